@@ -16,7 +16,7 @@ import argparse
 import statistics
 
 import tbuffer
-from tbuffer.renderer import Renderer
+from tbuffer.pipeline.renderer import Renderer
 
 
 class _Recorder:

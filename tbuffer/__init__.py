@@ -14,7 +14,7 @@ __version__ = "0.1.0"
 def __getattr__(name):
     # The OpenCL renderer imports pyopencl; load it only when asked for.
     if name == "Renderer":
-        from .renderer import Renderer
+        from .pipeline.renderer import Renderer
         return Renderer
     raise AttributeError(name)
 

@@ -5,7 +5,7 @@ import numpy as np
 
 from .errors import DeviceError, SceneError
 from .relativity import object_from_camera
-from .shapes import _size
+from .shapes import box_size
 
 
 def _inside(shape: str, params: dict, x: np.ndarray) -> bool:
@@ -17,7 +17,7 @@ def _inside(shape: str, params: dict, x: np.ndarray) -> bool:
     if shape == "sphere":
         return bool(np.linalg.norm(x - center) < params.get("radius", 1.0))
     if shape == "box":
-        half = _size(params.get("size", (1.0, 1.0, 1.0))) / 2
+        half = box_size(params.get("size", (1.0, 1.0, 1.0))) / 2
         return bool(np.all(np.abs(x - center) < half))
     return False
 

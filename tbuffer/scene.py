@@ -110,9 +110,9 @@ class Scene:
         """A copy with the CLI overrides applied; beta goes to every moving (declared) frame."""
         scene = self.copy()
         if width is not None:
-            scene.camera.width = _check_size(width, "width", self.source)
+            scene.camera.width = check_size(width, "width", self.source)
         if height is not None:
-            scene.camera.height = _check_size(height, "height", self.source)
+            scene.camera.height = check_size(height, "height", self.source)
         if time is not None:
             scene.camera.time = _number(time, "camera.time", self.source)
         if beta is not None:
@@ -165,7 +165,7 @@ def _str(v, key, src, choices=None):
     return v
 
 
-def _check_size(v, key, src):
+def check_size(v, key, src):
     return _number(v, key, src, lo=1, hi=32768, integer=True)
 
 
@@ -187,14 +187,14 @@ _CAMERA_KEYS = {
     "look_at": lambda v, k, s: _vec(v, k, s),
     "up": lambda v, k, s: _vec(v, k, s),
     "fov": lambda v, k, s: _number(v, k, s, lo=0.0, hi=179.0, lo_open=True),
-    "width": _check_size,
-    "height": _check_size,
+    "width": check_size,
+    "height": check_size,
     "time": _number,
     "shutter": lambda v, k, s: _number(v, k, s, lo=0.0),
     "samples": lambda v, k, s: _number(v, k, s, lo=1, hi=4096, integer=True),
     "seed": lambda v, k, s: _number(v, k, s, lo=0, integer=True),
 }
-_RENDER_KEYS = {
+RENDER_KEYS = {
     "shading": lambda v, k, s: _str(v, k, s, SHADINGS),
     "ambient": lambda v, k, s: _number(v, k, s, lo=0.0),
     "doppler": _bool,
@@ -292,7 +292,7 @@ def _transform(v, key, src) -> np.ndarray:
     return m
 
 
-def _parse_section(table, parsers, where, src, target):
+def parse_section(table, parsers, where, src, target):
     _reject_unknown(table, parsers, where, src)
     for k, v in table.items():
         setattr(target, k, parsers[k](v, f"{where}{k}", src))
@@ -306,7 +306,7 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
                            "objects", "lights"}, "", src)
     c = _number(data.get("c", 1.0), "c", src, lo=0.0, lo_open=True)
     camera = Camera()
-    _parse_section(_table(data.get("camera", {}), "camera", src), _CAMERA_KEYS, "camera.",
+    parse_section(_table(data.get("camera", {}), "camera", src), _CAMERA_KEYS, "camera.",
                    src, camera)
     if np.linalg.norm(camera.look_at - camera.position) == 0:
         raise SceneError(f"{src}: camera.look_at equals camera.position")
@@ -314,7 +314,7 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
     if np.linalg.norm(np.cross(fwd, camera.up)) <= 1e-9 * np.linalg.norm(fwd) * np.linalg.norm(camera.up):
         raise SceneError(f"{src}: camera.up is parallel to the viewing direction")
     render = RenderSettings()
-    _parse_section(_table(data.get("render", {}), "render", src), _RENDER_KEYS, "render.",
+    parse_section(_table(data.get("render", {}), "render", src), RENDER_KEYS, "render.",
                    src, render)
     if render.searchlight and not render.doppler:
         raise SceneError(f"{src}: render.searchlight = true needs render.doppler = true "

@@ -48,13 +48,13 @@ def sphere(center=(0, 0, 0), radius=1.0, subdivisions=3) -> Mesh:
     return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), len(m.faces))
 
 
-def _size(size) -> np.ndarray:
+def box_size(size) -> np.ndarray:
     """A scalar or (3,) size -> (3,) float64."""
     return np.broadcast_to(np.asarray(size, dtype=np.float64), (3,)).copy()
 
 
 def box(center=(0, 0, 0), size=(1.0, 1.0, 1.0)) -> Mesh:
-    size = _size(size)
+    size = box_size(size)
     m = trimesh.creation.box(extents=size)
     return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), 6)
 

@@ -44,7 +44,7 @@ def scene_from_toml(text: str, tmp_path: Path, name: str = "scene.toml"):
 
 def run_main(*args) -> int:
     """Run `tbuffer ...` in-process; return the exit code (0 when it returns)."""
-    from tbuffer.cli import main
+    from tbuffer.tools.cli import main
     try:
         main([str(a) for a in args])
     except SystemExit as e:

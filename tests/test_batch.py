@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import tbuffer
-from tbuffer.batch_job import expand_job, load_job
+from tbuffer.tools.batch_job import expand_job, load_job
 from tbuffer.image import read_exr
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,13 +38,13 @@ def write_job(folder: Path, text: str, name: str = "job.toml") -> Path:
 
 
 def batch(args, cwd: Path, timeout=120, **env) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tbuffer.cli", "batch", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "batch", *map(str, args)],
                           cwd=cwd, env=_env(**env), capture_output=True, text=True,
                           timeout=timeout)
 
 
 def batch_inprocess(args, capsys) -> tuple[int, str, str]:
-    from tbuffer.cli import main
+    from tbuffer.tools.cli import main
     try:
         main(["batch", *map(str, args)])
         code = 0
@@ -319,7 +319,7 @@ def test_killed_run_leaves_no_partial_file(tmp_path, capsys):
         [sweep]
         time = { start = 10.0, stop = 20.0, count = 400 }
         """)
-    proc = subprocess.Popen([sys.executable, "-m", "tbuffer.cli", "batch", str(job),
+    proc = subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job),
                              "--workers", "2", "-q"], cwd=tmp_path, env=_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)

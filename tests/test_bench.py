@@ -9,8 +9,8 @@ import re
 
 import pytest
 
-from tbuffer import bench
-from tbuffer.bench import BenchConfig, TABLES
+from tbuffer.tools import bench
+from tbuffer.tools.bench import BenchConfig, TABLES
 
 CASE_KEYS = {"scene", "beta", "shadows", "renderer", "triangles", "polygons", "width", "height",
              "seconds", "polygons_per_second", "peak_memory_bytes", "device"}
@@ -129,7 +129,7 @@ def test_plots_written(tiny_results, tmp_path):
 
 def test_paper_quick_writes_index(tmp_path):
     from click.testing import CliRunner
-    from tbuffer import paper
+    from tbuffer.tools import paper
     out = tmp_path / "paper_out"
     res = CliRunner().invoke(paper.command, ["--out", str(out), "--quick"])
     assert res.exit_code == 0, res.output
@@ -151,7 +151,7 @@ def test_paper_quick_writes_index(tmp_path):
 
 @pytest.mark.parametrize("kind", ["file", "no_parent"])
 def test_bad_output_folder(tmp_path, capsys, kind):
-    from tbuffer.cli import main
+    from tbuffer.tools.cli import main
     if kind == "file":
         target = tmp_path / "taken"
         target.write_text("x")
@@ -166,7 +166,7 @@ def test_bad_output_folder(tmp_path, capsys, kind):
 
 
 def test_bench_bad_json_path(tmp_path, capsys):
-    from tbuffer.cli import main
+    from tbuffer.tools.cli import main
     with pytest.raises(SystemExit) as e:
         main(["bench", "--tiny", "--json", str(tmp_path / "nope" / "r.json")])
     assert e.value.code == 2
@@ -198,7 +198,7 @@ def _fake_compare(a, b):
 
 @pytest.fixture
 def fake_renderers(monkeypatch):
-    from tbuffer import paper
+    from tbuffer.tools import paper
     fake = lambda threads=None: (_FakeRayTracer(threads), "")   # noqa: E731
     monkeypatch.setattr(bench, "load_raytracer", fake)
     monkeypatch.setattr(paper, "load_raytracer", fake)
@@ -219,7 +219,7 @@ def test_integration_with_a_ray_tracer(fake_renderers):
 
 
 def test_paper_with_a_ray_tracer_and_diff(fake_renderers, tmp_path):
-    from tbuffer import paper
+    from tbuffer.tools import paper
     doc = paper.run_paper(tmp_path / "p", size=48, rt_size=32, tables="none", progress=False)
     for f in doc["figures"]:
         assert f["diff"]["prim_agreement"] == 1.0 and f["diff"]["psnr"] == "inf"

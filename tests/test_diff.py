@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from tbuffer.diff import abs_difference, compare, error_map, to_json, write_heatmap, write_strip
+from tbuffer.tools.diff import abs_difference, compare, error_map, to_json, write_heatmap, write_strip
 from tbuffer.errors import TBufferError
 from tbuffer.image import BACKGROUND_ID, Image, read_exr, write_exr
 

@@ -34,7 +34,7 @@ def test_installed_wheel_renders_from_its_own_kernels(wheel, tmp_path):
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
                     str(target), str(wheel)], check=True, capture_output=True)
-    code = ("import tbuffer, tbuffer.opencl as o; print(o.kernel_dir()); "
+    code = ("import tbuffer, tbuffer.pipeline.opencl as o; print(o.kernel_dir()); "
             "img = tbuffer.Renderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
             "print(int(img.covered.sum()))")
     env = dict(os.environ, PYTHONPATH=str(target))

@@ -765,7 +765,7 @@ def test_camera_inside_an_object_is_refused(tmp_path, tracer):
 
 
 def test_cli_raytrace_writes_channels_and_reports_errors_in_one_line(tmp_path, capsys):
-    from tbuffer.cli import main
+    from tbuffer.tools.cli import main
     out = tmp_path / "out.exr"
     main(["raytrace", "spheres", "-o", str(out), "--width", "32", "--height", "24",
           "--threads", "2"])

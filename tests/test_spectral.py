@@ -324,7 +324,7 @@ def test_auto_exposure_puts_the_log_average_at_middle_grey():
 
 def test_cli_says_which_preview_exposure_it_used(tmp_path):
     def run(*args):
-        return subprocess.run([sys.executable, "-m", "tbuffer.cli", "render", *args,
+        return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "render", *args,
                                "--width", "24", "--height", "24"], capture_output=True, text=True)
     r = run("doppler_lattice_05", "-o", str(tmp_path / "a.png"))
     assert r.returncode == 0, r.stderr
@@ -398,7 +398,7 @@ def test_both_renderers_agree_on_doppler_colour(renderer, tracer, tmp_path, save
                                                 name, searchlight):
     """The T-Buffer's tables against the ray tracer's direct integration of the shifted
     spectra: same-frame and cross-frame lights, saturated colours, both modes."""
-    from tbuffer.diff import compare
+    from tbuffer.tools.diff import compare
     if name == "saturated":
         scene = scene_from_toml(SATURATED.format(searchlight=str(searchlight).lower()), tmp_path)
     else:

@@ -406,7 +406,7 @@ def test_device_memory_limit_gives_a_clear_error(renderer):
 
 
 def run_cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "tbuffer.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", *args], capture_output=True,
                           text=True, cwd=cwd)
 
 

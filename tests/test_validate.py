@@ -1,4 +1,4 @@
-"""The cross-check suite (tbuffer.validate) as tests.
+"""The cross-check suite (tbuffer.tools.validate) as tests.
 
 Every case is rendered at 64x64 (TBUFFER_FULL=1: the scenes' own 512x512) and checked:
 - T-Buffer against the reference ray tracer (skipped while raytrace_ref has no RayTracer);
@@ -20,7 +20,7 @@ import pytest
 from tbuffer.errors import TBufferError
 from tbuffer.image import BACKGROUND_ID, Image
 from tbuffer.relativity import camera_from_object, object_from_camera
-from tbuffer import validate as V
+from tbuffer.tools import validate as V
 
 from conftest import run_main
 

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import CameraBasis
-from .relativity import boost_matrix, gamma_of, object_from_camera
-from .scene import Scene
+from ..camera import CameraBasis
+from ..relativity import boost_matrix, gamma_of, object_from_camera
+from ..scene import Scene
 
 VIEW_ROWS = 12        # float4/int4 members of View
 FRAME_ROWS = 9        # ... of FrameView

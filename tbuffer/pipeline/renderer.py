@@ -13,17 +13,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from .binning import BinningStage
-from .camera import camera_basis, imaging_times
-from .checks import check_renderable
+from ..camera import camera_basis, imaging_times
+from ..checks import check_renderable
 from .device_buffers import DeviceBuffers
 from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
-from .geometry import SceneGeometry, build_geometry, geometry_key
-from .image import Image
-from .lights import light_rgb
+from ..geometry import SceneGeometry, build_geometry, geometry_key
+from ..image import Image
+from ..lights import light_rgb
 from .opencl import ProgramCache, create_context
 from .raster import RasterStage
 from .resolve import ResolveStage
-from .scene import Scene
+from ..scene import Scene
 from .shadows import ShadowStage, faces_rows, no_shadows
 from .triangles import TriangleStage
 
@@ -102,7 +102,7 @@ class Renderer:
         """Build and upload the spectral Doppler tables (tbuffer/spectral.py); skipped while
         the materials, light spectra and velocity ranges are unchanged (the last few table
         sets are kept on the host, so switching between scenes only re-uploads them)."""
-        from .spectral import build_doppler_tables, doppler_tables_key
+        from ..spectral import build_doppler_tables, doppler_tables_key
         key = doppler_tables_key(scene)
         if key != self._doppler_key:
             tables = self._doppler_cache.pop(key, None)

@@ -69,7 +69,7 @@ class BinningStage:
         np.cumsum(counts[:-1], out=offsets[1:])
         entries = int(offsets[-1] + counts[-1]) if n_tiles else 0
         if entries >= 2**31:
-            from .errors import DeviceError
+            from ..errors import DeviceError
             raise DeviceError(f"{entries} tile-list entries overflow 32-bit offsets: "
                               "reduce the resolution or the triangle count")
 

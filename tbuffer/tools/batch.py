@@ -29,7 +29,7 @@ from pathlib import Path
 import click
 
 from .batch_job import FrameSpec, Job, JobError, expand_job, load_job, output_state
-from .errors import TBufferError
+from ..errors import TBufferError
 
 MANIFEST = "manifest.json"
 VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".webm", ".avi", ".gif")
@@ -52,7 +52,7 @@ def _renderer(kind: str, device: str | None, threads: int | None):
     key = (kind, device, threads)
     if key not in _renderers:
         if kind == "tbuffer":
-            from .renderer import Renderer
+            from ..pipeline.renderer import Renderer
             r = Renderer(device=device)
             r.batch_device = r.device_name
         else:
@@ -248,7 +248,7 @@ def _now() -> str:
 
 def _write_manifest_file(path: Path, data: dict) -> None:
     """JSON with one line per frame, so the file stays readable (and diffable) for long jobs."""
-    from .image import atomic_output
+    from ..image import atomic_output
     head = {k: v for k, v in data.items() if k != "frames"}
     lines = [json.dumps(head, indent=1, default=str)[:-2] + ",", ' "frames": [']
     frames = [json.dumps(e, default=str) for e in data["frames"]]
@@ -447,7 +447,7 @@ def _fmt(v) -> str:
 def assemble_video(frames: list[FrameSpec], out: Path, fps: float, exposure, tonemap) -> int:
     """Write the frames that exist, in index order, as a video or GIF; returns their count."""
     import numpy as np
-    from .image import atomic_output, preview_rgb8, read_exr
+    from ..image import atomic_output, preview_rgb8, read_exr
     present = [f for f in frames if f.output.is_file()]
     if not present:
         raise TBufferError(f"--video {out}: no frames to assemble")
@@ -511,8 +511,8 @@ def _local_pool(workers: int | None, todo: int, renderer: str, device: str | Non
     """The local pool for `todo` frames (default: one worker per core), and the ray-tracing
     threads per worker. The workers share the cores rather than each using all of them."""
     if device is not None and renderer == "tbuffer":
-        from .opencl import _pick_device
-        _pick_device(device)          # a bad --device is a bad job: say so before any work
+        from ..pipeline.opencl import pick_device
+        pick_device(device)          # a bad --device is a bad job: say so before any work
     n = max(1, min(workers or _cores(), todo))
     share = max(1, _cores() // n)
     env = {}

@@ -25,8 +25,8 @@ import numpy as np
 from .bench import (BenchConfig, Progress, load_compare, load_raytracer, machine_lines,
                     prepare_folder, result_tables, run_bench, to_markdown, write_json,
                     write_plots, write_text)
-from .errors import TBufferError
-from .image import atomic_output, preview_rgb8, write_png
+from ..errors import TBufferError
+from ..image import atomic_output, preview_rgb8, write_png
 
 
 @dataclass
@@ -58,7 +58,7 @@ BLUR_SHUTTER, BLUR_SAMPLES = 0.05, 8
 
 
 def figure_scene(fig: Figure, size: int):
-    from .scene import builtin_names, load_scene
+    from ..scene import builtin_names, load_scene
     name = fig.scene
     if fig.blur and "bars_blur" in builtin_names():
         scene = load_scene("bars_blur", width=size, height=size)
@@ -113,7 +113,7 @@ def diff_png(path: Path, a, b) -> Path:
 
 def render_figures(out: Path, size: int, rt_size: int, device=None, threads=None,
                    raytrace: bool = True, progress: bool = True) -> tuple[list, dict]:
-    from .renderer import Renderer
+    from ..pipeline.renderer import Renderer
     figdir = prepare_folder(out / "figures", "--out")
     renderer = Renderer(device=device)
     rt, rt_reason = load_raytracer(threads) if raytrace else (None, "switched off (--no-raytrace)")
@@ -277,7 +277,7 @@ def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
     if not meta["diff_available"]:
         notes.append("tbuffer.diff is not installed in this build: the pairs show a difference "
                      "image but no metrics.")
-    from . import __version__
+    from .. import __version__
     html = env.from_string(_TEMPLATE).render(
         version=__version__,
         created=_dt.datetime.now().isoformat(timespec="seconds"), wall=f"{wall:.0f}",

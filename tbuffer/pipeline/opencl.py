@@ -13,14 +13,14 @@ from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
-from .errors import DeviceError
+from ..errors import DeviceError
 
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$', re.MULTILINE)
 
 
 def kernel_dir() -> Path:
     """Folder of the .cl/.h sources: the repository's cl/ or the installed tbuffer/cl."""
-    repo = Path(__file__).resolve().parent.parent / "cl"
+    repo = Path(__file__).resolve().parents[2] / "cl"
     if (repo / "raster.cl").is_file():
         return repo
     return Path(str(resources.files("tbuffer").joinpath("cl")))
@@ -43,7 +43,7 @@ def kernel_source(name: str) -> str:
     return expand(name)
 
 
-def _pick_device(spec: str | None):
+def pick_device(spec: str | None):
     import pyopencl as cl
     try:
         platforms = cl.get_platforms()
@@ -79,7 +79,7 @@ def create_context(device: str | None = None):
     PYOPENCL_CTX if set, else the PoCL CPU device."""
     import pyopencl as cl
     spec = device if device is not None else os.environ.get("PYOPENCL_CTX") or None
-    chosen = _pick_device(spec)
+    chosen = pick_device(spec)
     try:
         return cl.Context([chosen])
     except cl.Error as e:

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import camera_basis
+from ..camera import camera_basis
 from .frame_setup import pack_frames, pack_view
-from .relativity import camera_from_object, object_from_camera
+from ..relativity import camera_from_object, object_from_camera
 
 FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)),
              ((0, -1, 0), (0, 0, 1)), ((0, 0, 1), (0, 1, 0)), ((0, 0, -1), (0, 1, 0))]

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import click
 
-from .errors import TBufferError
-from .image import OUTPUT_TYPES, check_writable
+from ..errors import TBufferError
+from ..image import OUTPUT_TYPES, check_writable
 
 
 def parse_beta(value: str | None):
@@ -70,7 +70,7 @@ def _save(img, output: Path, exposure, tonemap):
     """Write the image; for a PNG say which exposure and tone map the preview used."""
     img.save(output, exposure=exposure, tonemap=tonemap)
     if output.suffix.lower() == ".png":
-        from .image import exposure_stops
+        from ..image import exposure_stops
         stops = exposure_stops(img.rgb, exposure)
         how = "auto, log-average luminance -> 0.18" if exposure == "auto" else "fixed"
         click.echo(f"preview {output}: exposure {stops:+.2f} stops ({how}), tone map {tonemap}",
@@ -78,7 +78,7 @@ def _save(img, output: Path, exposure, tonemap):
 
 
 def load_cli_scene(scene, width, height, beta, time_):
-    from .scene import load_scene
+    from ..scene import load_scene
     return load_scene(scene, width=width, height=height, beta=parse_beta(beta), time=time_)
 
 
@@ -103,8 +103,8 @@ def _report(img, out: Path, what: str):
 class LazyGroup(click.Group):
     """Commands that live in their own module (`command` attribute), imported on use."""
 
-    lazy = {"diff": "tbuffer.diff", "validate": "tbuffer.validate", "bench": "tbuffer.bench",
-            "paper": "tbuffer.paper", "batch": "tbuffer.batch"}
+    lazy = {"diff": "tbuffer.tools.diff", "validate": "tbuffer.tools.validate",
+            "bench": "tbuffer.tools.bench", "paper": "tbuffer.tools.paper", "batch": "tbuffer.tools.batch"}
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.lazy))
@@ -139,7 +139,7 @@ def cli():
 def render(scene, output, width, height, beta, time_, exposure, tonemap, device):
     """Render SCENE (a built-in name or a .toml file) with the OpenCL T-Buffer."""
     def make():
-        from .renderer import Renderer
+        from ..pipeline.renderer import Renderer
         return Renderer(device=device)
     _render_command("render", make, scene, output, width, height, beta, time_, exposure, tonemap)
 
@@ -162,7 +162,7 @@ def raytrace(scene, output, width, height, beta, time_, exposure, tonemap, threa
 @cli.command()
 def scenes():
     """List the built-in scenes."""
-    from .scene import builtin_description, builtin_names
+    from ..scene import builtin_description, builtin_names
     for name in builtin_names():
         click.echo(f"{name:16s} {builtin_description(name)}")
 
@@ -174,14 +174,14 @@ def info(device):
     import os
     import time
     import pyopencl as cl
-    from .opencl import kernel_dir
+    from ..pipeline.opencl import kernel_dir
     for pi, p in enumerate(cl.get_platforms()):
         for di, d in enumerate(p.get_devices()):
             click.echo(f"[{pi}:{di}] {d.name.strip()} | {p.name.strip()} {p.version} | "
                        f"{d.max_compute_units} compute units, {d.global_mem_size / 2**30:.1f} GiB")
     click.echo(f"kernel sources: {kernel_dir()}")
     click.echo(f"PoCL kernel cache: {os.environ.get('POCL_CACHE_DIR', '~/.cache/pocl/kcache (default)')}")
-    from .renderer import Renderer
+    from ..pipeline.renderer import Renderer
     t0 = time.perf_counter()
     r = Renderer(device=device)
     click.echo(f"using: {r.device_name}")

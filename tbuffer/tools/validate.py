@@ -43,12 +43,12 @@ from typing import Callable
 import click
 import numpy as np
 
-from .camera import camera_basis
+from ..camera import camera_basis
 from .diff import compare, to_json, write_heatmap, write_strip
-from .errors import TBufferError
-from .image import BACKGROUND_ID, Image, atomic_output
-from .relativity import gamma_of, object_from_camera, ray_direction_in_frame
-from .scene import Scene, load_scene, parse_scene
+from ..errors import TBufferError
+from ..image import BACKGROUND_ID, Image, atomic_output
+from ..relativity import gamma_of, object_from_camera, ray_direction_in_frame
+from ..scene import Scene, load_scene, parse_scene
 
 DEFAULT_SIZE = 128
 DEFAULT_RENDERERS = "tbuffer,raytrace"
@@ -195,7 +195,7 @@ def _ray_sphere(dir_object, m, radius):
 def inscribed_radius(params: dict) -> float:
     """Radius of the largest sphere, about the centre, inside the icosphere mesh: the least
     distance from the centre to the plane of a face. The mesh lies between it and the sphere."""
-    from .shapes import build_mesh
+    from ..shapes import build_mesh
     mesh = build_mesh("sphere", params)
     center = np.asarray(params.get("center", (0.0, 0.0, 0.0)), np.float64)
     tri = mesh.vertices[mesh.faces] - center
@@ -283,7 +283,7 @@ def plane_distances(scene: Scene, img: Image) -> np.ndarray:
     (DESIGN.md section 2: x'(s) = x'_from + s D' in the triangle's rest frame; the plane of
     triangle (v0, v1, v2) with normal n is met at s = n.(v0 - x'_from) / n.D'). NaN where
     nothing is seen or the ID is not a triangle of the scene."""
-    from .shapes import build_mesh
+    from ..shapes import build_mesh
     tris, frames = [], []
     for obj in scene.objects:
         mesh = build_mesh(obj.shape, obj.params)
@@ -343,7 +343,7 @@ def make_renderer(spec: str) -> NamedRenderer:
     """'tbuffer', 'tbuffer@DEVICE' or 'raytrace' -> NamedRenderer."""
     kind, _, device = spec.strip().partition("@")
     if kind == "tbuffer":
-        from .renderer import Renderer
+        from ..pipeline.renderer import Renderer
         return NamedRenderer(spec.strip(), Renderer(device=device or None))
     if kind in ("raytrace", "raytrace_ref"):
         if device:

@@ -30,8 +30,8 @@ from pathlib import Path
 
 import click
 
-from .errors import TBufferError
-from .image import atomic_output
+from ..errors import TBufferError
+from ..image import atomic_output
 
 SCHEMA = "tbuffer-bench/1"
 STAGES = ("scan", "tbuffer", "shading", "total")
@@ -224,7 +224,7 @@ def load_compare():
 # ----------------------------------------------------------------------------- scenes
 
 def table_scene(name: str, beta: float, size: int, shadows: bool):
-    from .scene import load_scene
+    from ..scene import load_scene
     scene = load_scene(name, width=size, height=size, beta=(beta, 0.0, 0.0))
     scene.render.shadows = bool(shadows)
     return scene
@@ -266,7 +266,7 @@ def sphere_grid_scene(subdivisions: int, width: int = 512, height: int = 512, be
     triangles each (n = 4: 1,280 at s=1 .. 1,310,720 at s=6; 13 spheres at s=6: 1,064,960),
     at rest in a frame passing at beta, lit like the teapot. Screen coverage does not change
     with s, so the cost grows with the triangle count alone."""
-    from .scene import parse_scene
+    from ..scene import parse_scene
     spacing = 1.5
     objects = [{"shape": "sphere", "frame": "grid", "radius": 0.6, "subdivisions": int(subdivisions),
                 "center": [(i - (n - 1) / 2) * spacing, (j - (n - 1) / 2) * spacing, -12.0],
@@ -436,7 +436,7 @@ class _Bench:
 
     def tbuffer(self, tile_height: int):
         if tile_height not in self.renderers:
-            from .renderer import Renderer
+            from ..pipeline.renderer import Renderer
             t0 = time.perf_counter()
             r = Renderer(device=self.config.device, tile_height=tile_height)
             self.compile[f"tile_height={tile_height}"] = {

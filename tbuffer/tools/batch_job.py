@@ -32,9 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import SceneError, TBufferError
-from .relativity import check_beta
-from .scene import _RENDER_KEYS, Scene, _check_size, _parse_section, builtin_names, load_scene
+from ..errors import SceneError, TBufferError
+from ..relativity import check_beta
+from ..scene import RENDER_KEYS, Scene, check_size, parse_section, builtin_names, load_scene
 
 RENDERERS = ("tbuffer", "raytrace")
 JOB_KEYS = ("scene", "renderer", "output", "width", "height", "render", "sweep",
@@ -197,7 +197,7 @@ def load_job(path) -> Job:
     for k in ("width", "height"):
         if k in data:
             try:
-                setattr(job, k, _check_size(data[k], k, src))
+                setattr(job, k, check_size(data[k], k, src))
             except SceneError as e:
                 raise JobError(str(e)) from None
     if "render" in data:
@@ -205,7 +205,7 @@ def load_job(path) -> Job:
             raise _err(src, "[render] must be a table of scene render settings")
         probe = dataclasses.replace(scene.render)
         try:
-            _parse_section(data["render"], _RENDER_KEYS, "render.", src, probe)
+            parse_section(data["render"], RENDER_KEYS, "render.", src, probe)
         except SceneError as e:
             raise JobError(str(e)) from None
         job.render_overrides = {k: getattr(probe, k) for k in data["render"]}
@@ -418,7 +418,7 @@ def output_state(frame: FrameSpec, recorded_key: str | None = None) -> str:
     cam = frame.scene.camera
     try:
         if path.suffix.lower() == ".exr":
-            from .image import read_exr
+            from ..image import read_exr
             img = read_exr(path)
             if (img.height, img.width) != (cam.height, cam.width):
                 return "incomplete"
