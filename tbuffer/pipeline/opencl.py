@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ..errors import DeviceError
 
-_INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$', re.MULTILINE)
+INCLUDE = re.compile(r'\s*#\s*include\s+"([^"]+)"\s*')
 
 
 def kernel_dir() -> Path:
@@ -28,7 +28,9 @@ def kernel_dir() -> Path:
 
 @lru_cache(maxsize=None)
 def kernel_source(name: str) -> str:
-    """Source of cl/<name> with its local #include "..." files inlined (each once)."""
+    """Source of cl/<name> with its local #include "..." files inlined (each once).
+
+    #line directives keep every line's origin, so a build error names cl/FILE:LINE."""
     seen: set[str] = set()
 
     def expand(fname: str) -> str:
@@ -38,9 +40,17 @@ def kernel_source(name: str) -> str:
         path = kernel_dir() / fname
         if not path.is_file():
             raise DeviceError(f"kernel source {path} is missing from the installation")
-        return _INCLUDE.sub(lambda m: expand(m.group(1)), path.read_text())
+        out = [f'#line 1 "cl/{fname}"']
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            include = INCLUDE.fullmatch(line)
+            inlined = expand(include.group(1)) if include else None
+            if inlined:
+                out += [inlined, f'#line {number + 1} "cl/{fname}"']
+            else:
+                out.append("" if include else line)     # a header already inlined
+        return "\n".join(out)
 
-    return expand(name)
+    return expand(name) + "\n"
 
 
 def pick_device(spec: str | None):
