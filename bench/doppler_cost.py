@@ -1,7 +1,7 @@
 """Cost of spectral Doppler shading (issue 7): a scene at 512 x 512 (default the teapot), one
 Renderer reused, Doppler (+ searchlight) off and on alternating, medians over frames.
 
-    PYTHONPATH=. python bench/doppler_cost.py [--scene teapot] [--frames 21] [--size 512]
+    python bench/doppler_cost.py [--scene teapot] [--frames 21] [--size 512]
 
 Two light setups, each its own block (the Doppler tables stay on the device, as in an
 animation): the first light at rest with the objects (same-frame tables) and at rest in the

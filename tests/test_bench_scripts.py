@@ -1,0 +1,23 @@
+"""Every script in bench/ runs (tiny sizes): bench/ is the benchmark's home, not a drawer."""
+from __future__ import annotations
+
+import runpy
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+
+
+@pytest.mark.slow
+def test_doppler_cost_script_reports_both_light_setups(capsys):
+    main = runpy.run_path(str(BENCH / "doppler_cost.py"))["main"]
+    main(["--frames", "1", "--size", "32"])
+    out = capsys.readouterr().out
+    assert "lights at rest with the objects" in out and "lights at rest in the camera frame" in out
+    assert out.count("Doppler cost") == 2
+
+
+def test_every_bench_script_is_tested():
+    tested = {"doppler_cost.py"}
+    assert {p.name for p in BENCH.glob("*.py")} == tested
