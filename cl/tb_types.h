@@ -25,6 +25,10 @@ typedef struct {
     float4 beta_hi, beta_lo;  /* beta as float-float */
 } FrameView;
 
+/* Per-triangle flags (tbuffer/pipeline/renderer.py triangle_flags). */
+#define TB_TRANSLUCENT 1     /* drawn by the A-Buffer pass, not the opaque one */
+#define TB_CULL_BACK 2       /* opaque, on a closed outward-wound surface */
+
 /* One triangle seen from the imaging event: every test is `a x + b y + c + e r` in the
  * pixel (x, y), with r = |p(x, y)|. */
 typedef struct {

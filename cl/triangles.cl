@@ -16,6 +16,7 @@
 #ifndef TILE_H
 #define TILE_H 16
 #endif
+#define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
 
 /* Cross product written out, so that cross(a, b) == -cross(b, a) bit for bit. */
 inline float3 cross_exact(float3 a, float3 b)
@@ -49,7 +50,7 @@ inline bool cap_extent(float3 cap_axis, float cos_r, float sin_r, float3 forward
 
 __kernel void setup_triangles(__global const float4* v0_object, __global const float4* v1_object,
                               __global const float4* v2_object, __global const int* frame_index,
-                              __global const uchar* translucent,
+                              __global const uchar* flags,
                               __constant const View* view, __global const FrameView* frames,
                               __global TriSetup* setup, __global int4* tile_box)
 {
@@ -77,16 +78,25 @@ __kernel void setup_triangles(__global const float4* v0_object, __global const f
     ts.edge[1] = orient * pixel_form(view, fv, n1);
     ts.edge[2] = orient * pixel_form(view, fv, n2);
     ts.den = pixel_form(view, fv, normal);
-    ts.misc = (float4)(num, translucent[i] ? 1.0f : 0.0f, 0.0f, -1.0f);
+    uchar flag = flags[i];
+    ts.misc = (float4)(num, (flag & TB_TRANSLUCENT) ? 1.0f : 0.0f, 0.0f, -1.0f);
 
     /* One straight path for every triangle (PoCL vectorises it across work-items);
      * `visible` collects the reasons to drop it. */
     bool visible = num != 0.0f && num - num == 0.0f;     /* not edge-on, finite */
+    /* Back face of a closed surface: the ray's path in S' is the straight line from x'_from,
+     * so sign(num) = sign(n . D') at every hit (s > 0); num > 0 faces away from the ray. */
+    visible = visible && !((flag & TB_CULL_BACK) && num > 0.0f);
 
-    /* Cap of S' directions holding the triangle (exact while its radius is < 90 degrees). */
+    /* Cap of S' directions holding the triangle (exact while its radius is < 90 degrees).
+     * Radii come from chords |u - axis|, which stay accurate for tiny triangles (a cosine
+     * near 1 does not); the slack covers float rounding, more of it at high gamma. */
+    float slack = 1e-5f + 2e-6f * fv.gbeta.w * fv.gbeta.w;
     float3 u0 = unit3(w0), u1 = unit3(w1), u2 = unit3(w2);
     float3 axis = unit3(u0 + u1 + u2);
-    float cos_r = minf(minf(dot3(axis, u0), dot3(axis, u1)), dot3(axis, u2)) - 1e-5f;
+    float chord = sqrt(maxf(maxf(dist2(axis, u0), dist2(axis, u1)), dist2(axis, u2)))
+                  * 1.0001f + slack;
+    float cos_r = 1.0f - 0.5f * chord * chord;
     /* The cap's boundary points in the plane of axis and beta map to the ends of a diameter
      * of the image cap (aberration is symmetric about beta); at rest the map is the identity. */
     float3 b = fv.bhat.xyz;
@@ -94,16 +104,17 @@ __kernel void setup_triangles(__global const float4* v0_object, __global const f
     float3 other = absf(axis.x) < 0.9f ? (float3)(1.0f, 0.0f, 0.0f) : (float3)(0.0f, 1.0f, 0.0f);
     perp = dot3(perp, perp) < 1e-12f ? other : perp;
     perp = unit3(perp - dot3(perp, axis) * axis);
-    float sin_r = sqrt(maxf(1.0f - cos_r * cos_r, 0.0f));
+    float sin_r = chord * sqrt(maxf(1.0f - 0.25f * chord * chord, 0.0f));
     float3 d_plus = camera_direction_from_object(fv, cos_r * axis + sin_r * perp);
     float3 d_minus = camera_direction_from_object(fv, cos_r * axis - sin_r * perp);
     float3 d_axis = camera_direction_from_object(fv, axis);
     float3 mid = d_plus + d_minus;
     float3 cap = unit3(mid);
-    float cos_cap = dot3(cap, d_plus) - 1e-5f;
+    float chord_cap = sqrt(dist2(cap, d_plus)) * 1.0001f + slack;
+    float cos_cap = 1.0f - 0.5f * chord_cap * chord_cap;
     bool bounded = cos_r > 0.0f && dot3(mid, mid) > 1e-12f && cos_cap > 0.0f &&
-                   dot3(cap, d_axis) >= cos_cap;
-    float sin_cap = sqrt(maxf(1.0f - cos_cap * cos_cap, 0.0f));
+                   dist2(cap, d_axis) <= chord_cap * chord_cap;
+    float sin_cap = chord_cap * sqrt(maxf(1.0f - 0.25f * chord_cap * chord_cap, 0.0f));
     visible = visible && !(bounded && dot3(cap, view->forward.xyz) < -sin_cap);  /* behind */
 
     int W = view->size.x, H = view->size.y;
@@ -116,12 +127,13 @@ __kernel void setup_triangles(__global const float4* v0_object, __global const f
     float x_hi = bounded ? (sx_hi / view->lens.x + 1.0f) * 0.5f * W - 0.5f : W - 1.0f;
     float y_lo = bounded ? (1.0f - sy_hi / view->lens.y) * 0.5f * H - 0.5f : 0.0f;
     float y_hi = bounded ? (1.0f - sy_lo / view->lens.y) * 0.5f * H - 0.5f : H - 1.0f;
-    /* Off screen (NaN fails too), else one pixel of margin for rounding and clip. */
-    visible = visible && x_hi >= -2.0f && y_hi >= -2.0f && x_lo <= W + 1.0f && y_lo <= H + 1.0f;
-    int px_lo = (int)floor(maxf(x_lo, 0.0f)), px_hi = (int)ceil(minf(x_hi, W - 1.0f));
-    int py_lo = (int)floor(maxf(y_lo, 0.0f)), py_hi = (int)ceil(minf(y_hi, H - 1.0f));
-    px_lo = maxi(px_lo - 1, 0); px_hi = mini(px_hi + 1, W - 1);
-    py_lo = maxi(py_lo - 1, 0); py_hi = mini(py_hi + 1, H - 1);
+    /* The pixel centres inside the box (with PIXEL_EPS of margin for the rounding of the
+     * projection); none, or off screen (NaN fails too): dropped. */
+    float fx_lo = ceil(maxf(x_lo - PIXEL_EPS, 0.0f)), fx_hi = floor(minf(x_hi + PIXEL_EPS, W - 1.0f));
+    float fy_lo = ceil(maxf(y_lo - PIXEL_EPS, 0.0f)), fy_hi = floor(minf(y_hi + PIXEL_EPS, H - 1.0f));
+    visible = visible && fx_lo <= fx_hi && fy_lo <= fy_hi;
+    int px_lo = visible ? (int)fx_lo : 0, px_hi = visible ? (int)fx_hi : 0;
+    int py_lo = visible ? (int)fy_lo : 0, py_hi = visible ? (int)fy_hi : 0;
     ts.misc.zw = (float2)(py_lo, py_hi);        /* raster rows outside skip the triangle */
     setup[i] = ts;
     tile_box[i] = visible ? (int4)(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H)

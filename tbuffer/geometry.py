@@ -21,6 +21,8 @@ class SceneGeometry:
 
     v0, v1, v2: (T, 3) float32 vertices in the triangle's own rest frame.
     frame_index, obj_index, prim_id: (T,) int32 / uint32 / uint32.
+    closed: (T,) bool, the triangle belongs to a closed outward-wound surface (its back
+    faces are hidden by its front faces from any viewpoint outside it).
     color (O, 3), reflectivity/transmission/ior/opacity (O,) float32 per object.
     frame_count: number of frames (frame 0 is the camera frame); their velocities stay in the
     Scene, since the geometry is kept while only velocities change.
@@ -31,6 +33,7 @@ class SceneGeometry:
     frame_index: np.ndarray
     obj_index: np.ndarray
     prim_id: np.ndarray
+    closed: np.ndarray
     color: np.ndarray
     reflectivity: np.ndarray
     transmission: np.ndarray
@@ -70,7 +73,7 @@ def geometry_key(scene: Scene) -> str:
 
 
 def build_geometry(scene: Scene) -> SceneGeometry:
-    v0s, v1s, v2s, frames, objs, prims = [], [], [], [], [], []
+    v0s, v1s, v2s, frames, objs, prims, closed = [], [], [], [], [], [], []
     polygons = 0
     prim_base = 0
     degenerate = 0
@@ -93,6 +96,7 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         v0s.append(tri[:, 0]); v1s.append(tri[:, 1]); v2s.append(tri[:, 2])
         frames.append(np.full(len(tri), scene.frame_index(obj.frame), np.int32))
         objs.append(np.full(len(tri), oi, np.uint32))
+        closed.append(np.full(len(tri), mesh.closed, bool))
         prims.append((prim_base + np.nonzero(ok)[0]).astype(np.uint32))
         prim_base += len(mesh.faces)
         polygons += mesh.polygons
@@ -107,7 +111,7 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         v0=cat(v0s, (0, 3), np.float32), v1=cat(v1s, (0, 3), np.float32),
         v2=cat(v2s, (0, 3), np.float32),
         frame_index=cat(frames, (0,), np.int32), obj_index=cat(objs, (0,), np.uint32),
-        prim_id=cat(prims, (0,), np.uint32),
+        prim_id=cat(prims, (0,), np.uint32), closed=cat(closed, (0,), bool),
         color=np.array([m.color for m in mats], np.float32).reshape(-1, 3),
         reflectivity=np.array([m.reflectivity for m in mats], np.float32),
         transmission=np.array([m.transmission for m in mats], np.float32),

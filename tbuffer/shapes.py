@@ -22,13 +22,14 @@ class Mesh:
     vertices: np.ndarray   # (N, 3) float64
     faces: np.ndarray      # (M, 3) int64
     polygons: int          # paper-style polygon count (a quad is one polygon)
+    closed: bool = False   # closed surfaces wound outward: back faces are never visible
 
     @staticmethod
     def concatenate(meshes: list["Mesh"]) -> "Mesh":
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
         return Mesh(np.concatenate([m.vertices for m in meshes]),
                     np.concatenate([m.faces + o for m, o in zip(meshes, offsets)]),
-                    sum(m.polygons for m in meshes))
+                    sum(m.polygons for m in meshes), all(m.closed for m in meshes))
 
 
 def _quads_to_triangles(quads: np.ndarray) -> np.ndarray:
@@ -45,7 +46,8 @@ def _grid_quads(nu: int, nv: int, offset: int = 0) -> np.ndarray:
 
 def sphere(center=(0, 0, 0), radius=1.0, subdivisions=3) -> Mesh:
     m = trimesh.creation.icosphere(subdivisions=int(subdivisions), radius=float(radius))
-    return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), len(m.faces))
+    return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), len(m.faces),
+                closed=True)
 
 
 def box_size(size) -> np.ndarray:
@@ -56,7 +58,7 @@ def box_size(size) -> np.ndarray:
 def box(center=(0, 0, 0), size=(1.0, 1.0, 1.0)) -> Mesh:
     size = box_size(size)
     m = trimesh.creation.box(extents=size)
-    return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), 6)
+    return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), 6, closed=True)
 
 
 def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16) -> Mesh:
@@ -68,7 +70,8 @@ def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16)
     center = np.asarray(center, dtype=np.float64)
     m = trimesh.creation.cylinder(radius=float(radius), sections=int(sides),
                                   segment=[center - half, center + half])
-    return Mesh(np.asarray(m.vertices), np.asarray(m.faces, np.int64), int(sides) + 2)
+    return Mesh(np.asarray(m.vertices), np.asarray(m.faces, np.int64), int(sides) + 2,
+                closed=True)
 
 
 def plane(center=(0, 0, 0), normal=(0, 1, 0), size=(10.0, 10.0, 10.0), divisions=1) -> Mesh:
@@ -142,7 +145,7 @@ def lattice(center=(0, 0, 0), count=12, spacing=1.0, node_radius=0.12, rod_radiu
     nv = len(ball.vertices)
     balls = Mesh((ball.vertices[None] + nodes[:, None]).reshape(-1, 3),
                  (ball.faces[None] + nv * np.arange(len(nodes))[:, None, None]).reshape(-1, 3),
-                 ball.polygons * len(nodes))
+                 ball.polygons * len(nodes), closed=True)
     length = (count - 1) * spacing
     rods = []
     for axis in range(3):
@@ -189,5 +192,7 @@ def build_mesh(shape: str, params: dict) -> Mesh:
         mesh = BUILDERS[shape](**params)
     if transform is not None:
         v = mesh.vertices @ transform[:3, :3].T + transform[:3, 3]
-        mesh = Mesh(v, mesh.faces, mesh.polygons)
+        # a mirroring transform turns the winding inside out
+        mesh = Mesh(v, mesh.faces, mesh.polygons,
+                    mesh.closed and np.linalg.det(transform[:3, :3]) > 0)
     return mesh

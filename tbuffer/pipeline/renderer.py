@@ -38,6 +38,13 @@ class VisibilityPass:
     binned_at: float
 
 
+def triangle_flags(geometry: SceneGeometry) -> np.ndarray:
+    """(T,) uint8 per triangle for cl/triangles.cl: TB_TRANSLUCENT (the A-Buffer pass draws
+    it), TB_CULL_BACK (opaque and closed: drop it when it faces away from the ray)."""
+    translucent = geometry.opacity[geometry.obj_index] < 1.0
+    return (translucent * 1 + (geometry.closed & ~translucent) * 2).astype(np.uint8)
+
+
 class Renderer:
     """T-Buffer renderer on one OpenCL device (default: PoCL on the CPU)."""
 
@@ -91,8 +98,7 @@ class Renderer:
                 "obj_index": b.upload(q, "obj_index", geometry.obj_index),
                 "prim_id": b.upload(q, "prim_id", geometry.prim_id),
                 "color": b.upload(q, "color", f4(geometry.color)),
-                "translucent": b.upload(q, "translucent", (geometry.opacity[geometry.obj_index]
-                                                           < 1.0).astype(np.uint8)),
+                "flags": b.upload(q, "triangle_flags", triangle_flags(geometry)),
                 "opacity": b.upload(q, "opacity", geometry.opacity),
             }
             self._geometry, self.geometry_key = geometry, key

@@ -24,6 +24,6 @@ class TriangleStage:
         tile_box = buffers.get("tile_box", triangles * 16)
         g = geometry_buffers
         self.kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,),
-                    g["v0"], g["v1"], g["v2"], g["frame_index"], g["translucent"], view_buf, frames_buf,
+                    g["v0"], g["v1"], g["v2"], g["frame_index"], g["flags"], view_buf, frames_buf,
                     setup, tile_box)
         return setup, tile_box
