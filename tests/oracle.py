@@ -1,22 +1,22 @@
 """An independent brute-force renderer in float64 numpy, for small test images.
 
-Every pixel's backward null ray is transformed into every frame with tbuffer.relativity and
-intersected with every triangle (Moller-Trumbore); the smallest S-distance wins.
+Every pixel's backward null ray is transformed into every frame with the independent
+tbuffer.tools.reference (not the tbuffer.relativity / tbuffer.camera code the renderer uses)
+and intersected with every triangle (Moller-Trumbore); the smallest S-distance wins. Only the
+triangle list, the input, comes from tbuffer.geometry.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from tbuffer.camera import camera_basis
 from tbuffer.geometry import build_geometry
-from tbuffer.relativity import object_from_camera, ray_direction_in_frame
+from tbuffer.tools import reference
 
 
 def brute_force(scene):
     """Returns (s (H, W) float64 with inf for nothing, triangle index (H, W) int, -1 nothing)."""
     cam = scene.camera
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
-    d = basis.pixel_directions().reshape(-1, 3)
+    d = reference.camera_rays(cam).reshape(-1, 3)
     g = build_geometry(scene)
     best_s = np.full(len(d), np.inf)
     best_i = np.full(len(d), -1)
@@ -24,8 +24,8 @@ def brute_force(scene):
         idx = g.frame_triangles(f)
         if not len(idx):
             continue
-        x_from, _ = object_from_camera(cam.position, cam.time, frame.beta, scene.c)
-        dp = ray_direction_in_frame(d, frame.beta)               # (P, 3)
+        x_from, _, dp = reference.backward_ray(cam.position, cam.time, d, frame.beta,
+                                               scene.c)                 # dp (P, 3)
         v0 = g.v0[idx].astype(np.float64)
         e1 = g.v1[idx] - v0
         e2 = g.v2[idx] - v0

@@ -2,8 +2,7 @@
 import numpy as np
 import pytest
 
-from tbuffer.camera import camera_basis
-from tbuffer.relativity import object_from_camera, ray_direction_in_frame
+from tbuffer.tools import reference
 
 from conftest import scene_from_toml
 
@@ -43,9 +42,8 @@ intensity = [40.0, 40.0, 40.0]
 
 def floor_points_in_ship_frame(img, scene):
     cam, beta = scene.camera, scene.frames[1].beta
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
-    x_from, _ = object_from_camera(cam.position, cam.time, beta)
-    dp = ray_direction_in_frame(basis.pixel_directions(), beta)
+    x_from, _, dp = reference.backward_ray(cam.position, cam.time, reference.camera_rays(cam),
+                                           beta)
     return x_from + np.where(np.isfinite(img.z), img.z, 0)[..., None] * dp
 
 
@@ -100,17 +98,16 @@ def test_lamp_in_another_frame_shadow_moves_with_retardation(renderer, tmp_path,
     bound = img.info["shadow_error_bound"]
     assert 0 < bound < 0.5
     cam = scene.camera
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
     floor = img.obj_id == 0
     beta = scene.frames[1].beta
     # Receiver events in S, the retarded photon from the lamp (at rest in S), into the ship frame.
-    d = basis.pixel_directions()
+    d = reference.camera_rays(cam)
     z = np.where(np.isfinite(img.z), img.z, 0)
     x_p, t_p = cam.position + z[..., None] * d, cam.time - z
     lamp = np.array([1.5, 6.0, -4.0])
     r = np.linalg.norm(x_p - lamp, axis=-1)
-    x_e_ship, _ = object_from_camera(np.broadcast_to(lamp, x_p.shape), t_p - r, beta)
-    x_p_ship, _ = object_from_camera(x_p, t_p, beta)
+    x_e_ship, _ = reference.boost(np.broadcast_to(lamp, x_p.shape), t_p - r, beta)
+    x_p_ship, _ = reference.boost(x_p, t_p, beta)
     dist = segment_sphere_distance(x_p_ship, x_e_ship, np.array([0.0, 0.5, -6.0]))
     shadowed = img.rgb[..., 0] < 0.8 * 0.1 + 1e-4
     margin = 0.05 + bound

@@ -14,10 +14,9 @@ import pytest
 
 import tbuffer
 from tbuffer import spectral as sp
-from tbuffer.camera import camera_basis
 from tbuffer.image import exposure_stops, read_exr
 from tbuffer.lights import blackbody_rgb, light_rgb
-from tbuffer.relativity import camera_from_object, doppler_factor, object_from_camera
+from tbuffer.tools import reference
 
 from conftest import scene_from_toml
 
@@ -42,11 +41,7 @@ def pixel_xyz(img) -> np.ndarray:
 
 
 def pixel_directions(scene) -> np.ndarray:
-    cam = scene.camera
-    b = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
-    yy, xx = np.mgrid[0:cam.height, 0:cam.width]
-    p = b.p00 + xx[..., None] * b.px + yy[..., None] * b.py
-    return p / np.linalg.norm(p, axis=-1, keepdims=True)
+    return reference.camera_rays(scene.camera)
 
 
 def sample_pixels(mask: np.ndarray, n: int = 12) -> list:
@@ -207,11 +202,11 @@ def light_doppler(scene, img) -> np.ndarray:
     light = scene.lights[0]
     beta_l = scene.frames[scene.frame_index(light.frame)].beta
     beta_p = scene.frames[scene.frame_index(scene.objects[0].frame)].beta
-    x_l, _ = object_from_camera(x, t, beta_l)
+    x_l, _ = reference.boost(x, t, beta_l)
     photon = x_l - light.position
     dt_l = np.linalg.norm(photon, axis=-1)
-    photon_s, dt_s = camera_from_object(photon, dt_l, beta_l)
-    _, dt_p = object_from_camera(photon_s, dt_s, beta_p)
+    photon_s, dt_s = reference.unboost(photon, dt_l, beta_l)
+    _, dt_p = reference.boost(photon_s, dt_s, beta_p)
     return dt_p / dt_l
 
 
@@ -228,7 +223,7 @@ def test_grey_surface_under_blackbody_at_rest_with_it_looks_like_blackbody_at_d_
     lit = img.covered & (rest.rgb.sum(-1) > 0)
     assert lit.mean() > 0.2
     d = img.extra["D"]
-    expected_d = doppler_factor(pixel_directions(scene), scene.frames[1].beta)
+    expected_d = reference.doppler(pixel_directions(scene), scene.frames[1].beta)
     np.testing.assert_allclose(d[img.covered], expected_d[img.covered], rtol=1e-5)
     assert np.all(d[~img.covered] == 0.0)
     xyz, xyz_rest, xyz_shift = pixel_xyz(img), pixel_xyz(rest), pixel_xyz(shift)

@@ -7,9 +7,8 @@ import pytest
 from scipy import ndimage
 
 import tbuffer
-from tbuffer.camera import camera_basis
 from tbuffer.image import BACKGROUND_ID, read_exr
-from tbuffer.relativity import camera_direction_from_object, object_from_camera
+from tbuffer.tools import reference
 
 from conftest import boundary_mask, scene_from_toml
 from oracle import brute_force
@@ -84,9 +83,7 @@ def test_beta_zero_is_the_classical_image(renderer, tmp_path):
     assert agree >= 0.998
     np.testing.assert_allclose(a.z[same], s_ref[same], rtol=3e-6)   # float32 pixel directions
     # And the classical pinhole: the box's front face (z = -7.5 plane) at distance |p|*7.5/p_z.
-    basis = camera_basis(moving.camera.position, moving.camera.look_at, moving.camera.up,
-                         moving.camera.fov, 64, 48)
-    d = basis.pixel_directions()
+    d = reference.camera_rays(moving.camera)
     s_plane = (-7.5 - moving.camera.position[2]) / d[..., 2]
     front = (a.obj_id == 0) & (np.abs(a.z - s_plane) < 1e-3)
     assert front.sum() > 100
@@ -118,7 +115,7 @@ def predicted_cap(scene):
     """S-direction cap (axis, angular radius) of a sphere: the S' cap mapped by aberration."""
     frame = scene.frames[1]
     obj = scene.objects[0]
-    x_from, _ = object_from_camera(scene.camera.position, scene.camera.time, frame.beta, scene.c)
+    x_from, _ = reference.boost(scene.camera.position, scene.camera.time, frame.beta, scene.c)
     to_center = obj.params["center"] - x_from
     dist = np.linalg.norm(to_center)
     axis_obj = to_center / dist
@@ -130,7 +127,7 @@ def predicted_cap(scene):
         perp = np.cross(axis_obj, [0.0, 1.0, 0.0])
     perp /= np.linalg.norm(perp)
     ends = [np.cos(radius_obj) * axis_obj + sgn * np.sin(radius_obj) * perp for sgn in (1, -1)]
-    d1, d2 = camera_direction_from_object(np.array(ends), frame.beta)
+    d1, d2 = reference.camera_direction(np.array(ends), frame.beta, scene.c)
     axis = (d1 + d2) / np.linalg.norm(d1 + d2)
     return axis, np.arccos(np.clip(axis @ d1, -1, 1))
 
@@ -147,9 +144,8 @@ def test_penrose_sphere_outline_is_a_circle(renderer, tmp_path, save_on_failure,
     save_on_failure(("sphere", img))
     axis, radius = predicted_cap(scene)
     cam = scene.camera
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
-    ang = np.arccos(np.clip(basis.pixel_directions() @ axis, -1, 1))
-    pixel_angle = 2 * basis.tan_half_fov / cam.height
+    ang = np.arccos(np.clip(reference.camera_rays(cam) @ axis, -1, 1))
+    pixel_angle = 2 * np.tan(np.radians(cam.fov) / 2) / cam.height
     # Tessellation: subdivision 6 edges span ~0.017 rad of the sphere; the outline lies
     # within R(1 - cos) of the true one, far below a pixel here.
     tol = 1.5 * pixel_angle
@@ -179,12 +175,13 @@ beta = [0.8, 0.0, 0.1]
 {objs}""", tmp_path)
     img = renderer.render(scene)
     cam = scene.camera
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
     beta = scene.frames[1].beta
-    x_from, _ = object_from_camera(cam.position, cam.time, beta, scene.c)
+    x_from, _ = reference.boost(cam.position, cam.time, beta, scene.c)
     for i, c in enumerate(centers):
         n_obj = (np.array(c) - x_from) / np.linalg.norm(np.array(c) - x_from)
-        expected = basis.project(camera_direction_from_object(n_obj, beta))
+        expected = reference.pixel_of(reference.camera_direction(n_obj, beta, scene.c),
+                                      cam.position, cam.look_at, cam.up, cam.fov,
+                                      cam.width, cam.height)
         ys, xs = np.nonzero(img.obj_id == i)
         assert len(xs) > 0, f"object {i} not visible"
         np.testing.assert_allclose([xs.mean() + 0.5, ys.mean() + 0.5], expected, atol=0.6)
@@ -214,10 +211,8 @@ divisions = 8
 """, tmp_path)
     img = renderer.render(scene)
     cam, beta = scene.camera, scene.frames[1].beta
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
-    from tbuffer.relativity import ray_direction_in_frame
-    dp = ray_direction_in_frame(basis.pixel_directions(), beta)
-    x_from, _ = object_from_camera(cam.position, cam.time, beta, scene.c)
+    x_from, _, dp = reference.backward_ray(cam.position, cam.time, reference.camera_rays(cam),
+                                           beta, scene.c)
     n = np.array([0.2, 0.1, 1.0]) / np.linalg.norm([0.2, 0.1, 1.0])
     center = np.array([0.0, 0.0, -6.0])
     s = n @ (center - x_from) / (dp @ n)
@@ -304,10 +299,9 @@ intensity = [16.0, 16.0, 16.0]
     img = renderer.render(scene_from_toml(text.format(b=0.8), tmp_path))
     scene = scene_from_toml(text.format(b=0.8), tmp_path)
     cam, beta = scene.camera, scene.frames[1].beta
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
-    from tbuffer.relativity import ray_direction_in_frame
-    x_from, _ = object_from_camera(cam.position, cam.time, beta)
-    x_hit = x_from + img.z[..., None] * ray_direction_in_frame(basis.pixel_directions(), beta)
+    x_from, _, dp = reference.backward_ray(cam.position, cam.time, reference.camera_rays(cam),
+                                           beta)
+    x_hit = x_from + img.z[..., None] * dp
     to_light = np.array([0.0, 0.0, -6.0]) - x_hit
     r2 = (to_light ** 2).sum(-1)
     expected = 0.5 * 16.0 * (to_light[..., 2] / np.sqrt(r2)) / r2
@@ -349,13 +343,12 @@ intensity = [10.0, 10.0, 10.0]
         scene = scene_from_toml(text.format(b=b), tmp_path)
         img = renderer.render(scene)
         cam = scene.camera
-        basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
-        d = basis.pixel_directions()
+        d = reference.camera_rays(cam)
         x_p = cam.position + img.z[..., None] * d
         photon = x_p - np.array([0.0, 0.0, -3.0])                  # in S (lamp frame)
         length = np.linalg.norm(photon, axis=-1)
         beta = scene.frames[1].beta
-        ph_obj, _ = object_from_camera(photon, length, beta)      # displacement into S'
+        ph_obj, _ = reference.boost(photon, length, beta)        # displacement into S'
         r2 = (ph_obj ** 2).sum(-1)
         # the wall normal (0, 0, 1) faces the camera; cos = n . (-photon) / r
         expected = 0.8 * 10.0 * np.maximum(-ph_obj[..., 2], 0) / np.sqrt(r2) / r2

@@ -19,7 +19,7 @@ import pytest
 
 from tbuffer.errors import TBufferError
 from tbuffer.image import BACKGROUND_ID, Image
-from tbuffer.relativity import camera_from_object, object_from_camera
+from tbuffer.tools import reference
 from tbuffer.tools import validate as V
 
 from conftest import run_main
@@ -93,7 +93,7 @@ def test_seen_at_rest_time_puts_the_centre_at_its_rest_position():
         distance = np.linalg.norm(center - scene.camera.position)
         t_emit = t_from - distance / scene.c
         # The centre's worldline in S at t_emit: find its object time, then its S position.
-        x0, t0 = camera_from_object(center, 0.0, beta)
+        x0, t0 = reference.unboost(center, 0.0, beta)
         velocity = np.asarray(beta, float)
         x_emit = x0 + velocity * (t_emit - t0)
         np.testing.assert_allclose(x_emit, center, atol=1e-9)
@@ -102,9 +102,8 @@ def test_seen_at_rest_time_puts_the_centre_at_its_rest_position():
 def test_analytic_sphere_at_rest_is_the_classical_disc():
     scene = V.sphere_scene((0, 0, 0), center=(0.0, 0.0, -8.0)).with_overrides(width=96, height=96)
     ref = V.analytic_spheres(scene)
-    from tbuffer.camera import camera_basis
     cam = scene.camera
-    d = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, 96, 96).pixel_directions()
+    d = reference.camera_rays(cam)
     angle = np.arccos(np.clip(-d[..., 2], -1, 1))
     inside = angle < np.arcsin(1.0 / 8.0)
     assert ((ref.obj_id == 0) == inside).mean() > 0.998

@@ -1,7 +1,9 @@
 """The cross-check suite: `tbuffer validate` renders every case with two renderers, diffs them
 (`tbuffer.diff.compare`), checks each renderer's emission times against the exact (float64)
 planes of the triangles it reports, and for sphere scenes checks both against closed-form
-spheres. When A and B disagree, the closed-form checks say which one is off.
+spheres. When A and B disagree, the closed-form checks say which one is off. The closed
+forms compute with `tbuffer.tools.reference` (textbook formulas, no tbuffer import), not with
+the tbuffer.relativity and tbuffer.camera code the renderer uses.
 
 Cases (`CASES`): the paper's scenes teapot and bars at rest, at 0.9c transverse and at 0.99c
 towards the viewer; a single analytic sphere at 0.9c transverse and 0.99c approaching; the
@@ -43,11 +45,10 @@ from typing import Callable
 import click
 import numpy as np
 
-from ..camera import camera_basis
+from . import reference as ref_physics
 from .diff import compare, to_json, write_heatmap, write_strip
 from ..errors import TBufferError
 from ..image import BACKGROUND_ID, Image, atomic_output
-from ..relativity import gamma_of, object_from_camera, ray_direction_in_frame
 from ..scene import Scene, load_scene, parse_scene
 
 DEFAULT_SIZE = 128
@@ -92,7 +93,7 @@ def seen_at_rest_time(scene: Scene, obj_index: int = 0) -> float:
     t_emit = 0.0
     if speed > 0:
         along = float(center @ beta) / speed
-        t_emit = along * (1.0 - 1.0 / gamma_of(beta)) / (speed * scene.c)
+        t_emit = along * (1.0 - 1.0 / ref_physics.gamma(beta)) / (speed * scene.c)
     return t_emit + float(np.linalg.norm(center - scene.camera.position)) / scene.c
 
 
@@ -216,8 +217,7 @@ def analytic_spheres(scene: Scene) -> Image:
     ray meets it, else the exit from the true sphere. A correct mesh renderer's Z lies in
     [Z, S_FAR] wherever it sees the same sphere."""
     cam = scene.camera
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
-    d = basis.pixel_directions()                                    # (H, W, 3) unit, float64
+    d = ref_physics.camera_rays(cam)                                # (H, W, 3) unit, float64
     best_s = np.full(d.shape[:2], np.inf)
     far_s = np.full(d.shape[:2], np.inf)
     best_obj = np.full(d.shape[:2], BACKGROUND_ID, np.uint32)
@@ -227,10 +227,10 @@ def analytic_spheres(scene: Scene) -> Image:
                                f"object {oi} is a {obj.shape}"
                                + (" with a transform" if obj.shape == "sphere" else ""))
         beta = scene.frames[scene.frame_index(obj.frame)].beta
-        x_from, _ = object_from_camera(cam.position, cam.time, beta, scene.c)
+        x_from, _, dir_object = ref_physics.backward_ray(cam.position, cam.time, d, beta,
+                                                         scene.c)       # D', not unit
         center = np.asarray(obj.params.get("center", (0.0, 0.0, 0.0)), np.float64)
         radius = float(obj.params.get("radius", 1.0))
-        dir_object = ray_direction_in_frame(d, beta)                 # D', not unit
         m = x_from - center
         s0, s1 = _ray_sphere(dir_object, m, radius)
         i0, _ = _ray_sphere(dir_object, m, inscribed_radius(obj.params))
@@ -294,17 +294,16 @@ def plane_distances(scene: Scene, img: Image) -> np.ndarray:
         return s
     tris, frames = np.concatenate(tris), np.concatenate(frames)
     cam = scene.camera
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
     ys, xs = np.nonzero((img.prim_id != BACKGROUND_ID) & (img.prim_id < len(tris)))
     prim = img.prim_id[ys, xs].astype(np.int64)
-    d = basis.pixel_directions()[ys, xs]
+    d = ref_physics.camera_rays(cam)[ys, xs]
     for f in np.unique(frames[prim]):
         sel = frames[prim] == f
         beta = scene.frames[f].beta
-        x_from, _ = object_from_camera(cam.position, cam.time, beta, scene.c)
+        x_from, _, dir_object = ref_physics.backward_ray(cam.position, cam.time, d[sel], beta,
+                                                         scene.c)
         tri = tris[prim[sel]]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        dir_object = ray_direction_in_frame(d[sel], beta)
         with np.errstate(divide="ignore", invalid="ignore"):
             s[ys[sel], xs[sel]] = (np.einsum("ij,ij->i", n, tri[:, 0] - x_from)
                                    / np.einsum("ij,ij->i", n, dir_object))
