@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tbuffer.camera import camera_basis, imaging_times
+from tbuffer.camera import imaging_times
 from tbuffer.checks import check_renderable
 from tbuffer.geometry import SceneGeometry, build_geometry, geometry_key
 from tbuffer.image import BACKGROUND_ID, Image
@@ -120,7 +120,7 @@ class RayTracer:
         t_built = time.perf_counter()
 
         cam = scene.camera
-        basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+        basis = cam.basis()
         width, height = cam.width, cam.height
         n_pix = width * height
         times = imaging_times(cam)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .camera import CameraBasis, camera_basis
 from .errors import SceneError
 from .relativity import check_beta
 
@@ -37,6 +38,10 @@ class Camera:
     shutter: float = 0.0
     samples: int = 1
     seed: int = 0
+
+    def basis(self) -> CameraBasis:
+        """The pinhole basis of this camera at its own resolution (tbuffer.camera.camera_basis)."""
+        return camera_basis(self.position, self.look_at, self.up, self.fov, self.width, self.height)
 
 
 @dataclass

@@ -1,6 +1,10 @@
-"""Shared fixtures: one OpenCL renderer per test session (kernels are built once)."""
+"""Shared fixtures and helpers: one OpenCL renderer and one reference ray tracer per test
+session (kernels are built once), and the one place that keeps failure images
+(tests/_failures/)."""
 from __future__ import annotations
 
+import re
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +15,43 @@ FAILURES = Path(__file__).parent / "_failures"
 
 @pytest.fixture(scope="session")
 def renderer():
+    """The T-Buffer renderer shared by every test (tests that need a second OpenCL context
+    build their own on purpose)."""
     import tbuffer
     return tbuffer.Renderer()
+
+
+@pytest.fixture(scope="session")
+def tracer():
+    """The Embree reference ray tracer shared by every test (it rebuilds its BVHs whenever
+    the scene's objects change)."""
+    from raytrace_ref import RayTracer
+    return RayTracer()
+
+
+def failure_dir(name: str) -> Path:
+    """tests/_failures/<name>/ (created), for a test that keeps more than images."""
+    folder = FAILURES / re.sub(r"[^\w.-]+", "_", name)
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def save_failure_images(name: str, images: dict) -> None:
+    """Write each Image as tests/_failures/<name>_<key>.exr and an auto-exposed .png."""
+    FAILURES.mkdir(exist_ok=True)
+    for key, img in images.items():
+        img.save(FAILURES / f"{name}_{key}.exr")
+        img.save(FAILURES / f"{name}_{key}.png", exposure="auto")
+
+
+@contextmanager
+def saved_on_failure(name: str, **images):
+    """Keep the images when the block raises (an assertion failure included)."""
+    try:
+        yield
+    except BaseException:
+        save_failure_images(name, images)
+        raise
 
 
 @pytest.fixture
@@ -22,10 +61,7 @@ def save_on_failure(request):
     yield kept.append
     rep = getattr(request.node, "rep_call", None)
     if rep is not None and rep.failed:
-        FAILURES.mkdir(exist_ok=True)
-        for name, img in kept:
-            img.save(FAILURES / f"{request.node.name}_{name}.exr")
-            img.save(FAILURES / f"{request.node.name}_{name}.png")
+        save_failure_images(request.node.name, dict(kept))
 
 
 @pytest.hookimpl(hookwrapper=True)

@@ -114,6 +114,7 @@ def test_ranges_lists_zip_and_product(tmp_path):
 
 # ----------------------------------------------------------------------------- rendering
 
+@pytest.mark.slow
 def test_frames_equal_single_renders(tmp_path, renderer):
     job = write_job(tmp_path, """
         scene = "bars"
@@ -146,6 +147,7 @@ def test_frames_equal_single_renders(tmp_path, renderer):
     assert gif.shape[:3] == (4, 32, 48)
 
 
+@pytest.mark.slow
 def test_camera_path_and_per_frame_beta_equal_single_renders(tmp_path, renderer):
     job = write_job(tmp_path, """
         scene = "spheres"
@@ -170,8 +172,8 @@ def test_camera_path_and_per_frame_beta_equal_single_renders(tmp_path, renderer)
         assert rd.count_frames() == 2
 
 
-def test_raytrace_frames_equal_single_renders(tmp_path):
-    raytrace_ref = pytest.importorskip("raytrace_ref")
+@pytest.mark.slow
+def test_raytrace_frames_equal_single_renders(tmp_path, tracer):
     job = write_job(tmp_path, """
         scene = "spheres"
         renderer = "raytrace"
@@ -187,13 +189,13 @@ def test_raytrace_frames_equal_single_renders(tmp_path):
     m = manifest(tmp_path / "rt")
     assert [e["renderer"] for e in m["frames"]] == ["raytrace"] * 2
     assert all("Embree" in e["device"] for e in m["frames"])
-    tracer = raytrace_ref.RayTracer()
     for i, (t, speed) in enumerate([(9.0, 0.3), (11.0, 0.7)]):
         scene = tbuffer.load_scene("spheres", width=32, height=24, time=t)
         scene.frames[scene.frame_index("slow")].beta = np.array([speed, 0.0, 0.0])
         assert_same_image(tmp_path / "rt" / f"{i}.exr", tracer.render(scene))
 
 
+@pytest.mark.slow
 def test_failing_frame_reported_rest_rendered(tmp_path):
     # frame 1 puts the camera inside the sphere at rest: that frame fails, the others render
     job = write_job(tmp_path, """
@@ -213,6 +215,7 @@ def test_failing_frame_reported_rest_rendered(tmp_path):
     assert "inside object" in m["frames"][1]["error"] and m["status"] == "failed"
 
 
+@pytest.mark.slow
 def test_resume_renders_only_missing(tmp_path, capsys):
     job = write_job(tmp_path, """
         scene = "teapot"
@@ -258,6 +261,7 @@ def test_resume_renders_only_missing(tmp_path, capsys):
     assert all((p.stat().st_ino, p.stat().st_mtime_ns) == before[p] for p in (outs[0], outs[3]))
 
 
+@pytest.mark.slow
 def test_local_worker_crash_is_retried(tmp_path):
     job = write_job(tmp_path, """
         scene = "bars"
@@ -277,8 +281,9 @@ def test_local_worker_crash_is_retried(tmp_path):
     assert all(read_exr(tmp_path / "c" / f"{i}.exr").width == 32 for i in range(3))
 
 
+@pytest.mark.slow
 def test_dask_cluster_renders_job(tmp_path, monkeypatch, renderer):
-    distributed = pytest.importorskip("distributed")
+    import distributed   # (a dependency; imported here because it is slow to import)
     job = write_job(tmp_path, """
         scene = "bars"
         output = "dask/{index}.exr"
@@ -310,6 +315,7 @@ def test_dask_cluster_renders_job(tmp_path, monkeypatch, renderer):
         assert_same_image(tmp_path / "dask" / f"{i}.exr", renderer.render(scene))
 
 
+@pytest.mark.slow
 def test_killed_run_leaves_no_partial_file(tmp_path, capsys):
     job = write_job(tmp_path, """
         scene = "bars"
@@ -395,6 +401,7 @@ def test_bad_job_one_message_no_frames(tmp_path, capsys, case):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["job.toml"]   # nothing written
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_fails_fast(tmp_path, capsys):
     import socket
     with socket.socket() as s:                     # a loopback port nobody listens on
@@ -422,3 +429,43 @@ def test_bad_options(tmp_path, capsys):
     code, _, err = batch_inprocess([tmp_path / "nojob.toml"], capsys)
     assert code == 2 and "no such job file" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["job.toml"]
+
+
+def test_pool_broken_between_wait_and_submit_loses_no_frame(monkeypatch):
+    """The race behind a rare failure of test_local_worker_crash_is_retried under load: frame 0
+    finishes, wait() returns it, and frame 1's worker dies before frame 2 is submitted. The
+    pool marks itself broken as soon as it notices, so that submit raises BrokenProcessPool
+    (and only then do the futures it held fail). Played here in order with a stand-in pool."""
+    import concurrent.futures as cf
+    from concurrent.futures.process import BrokenProcessPool
+    from tbuffer.tools.batch import LocalPool
+
+    pools = []
+
+    class DyingPool:
+        def __init__(self, workers, **kwargs):
+            self.held = []
+            pools.append(self)
+
+        def submit(self, fn, task):
+            first = len(pools) == 1
+            if first and task["index"] == 2:          # frame 1's worker has just died
+                for f in self.held:
+                    f.set_exception(BrokenProcessPool("a child process terminated abruptly"))
+                raise BrokenProcessPool("a child process terminated abruptly")
+            f = cf.Future()
+            if first and task["index"] == 1:
+                self.held.append(f)                    # still running when its worker dies
+            else:
+                f.set_result({"index": task["index"], "status": "rendered"})
+            return f
+
+        def shutdown(self, wait=True, cancel_futures=False):
+            pass
+
+    monkeypatch.setattr(cf, "ProcessPoolExecutor", DyingPool)
+    results = []
+    LocalPool(2).run([{"index": i} for i in range(3)], lambda r: results.append(r) or False)
+    assert sorted((r["index"], r["status"], r["attempts"]) for r in results) == [
+        (0, "rendered", 1), (1, "rendered", 2), (2, "rendered", 1)]
+    assert len(pools) == 2

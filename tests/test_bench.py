@@ -21,6 +21,7 @@ def tiny_results():
     return bench.run_bench(BenchConfig.tiny(), progress=False)
 
 
+@pytest.mark.slow
 def test_tiny_run_has_schema_keys(tiny_results):
     r = tiny_results
     assert r["schema"] == bench.SCHEMA
@@ -37,6 +38,7 @@ def test_tiny_run_has_schema_keys(tiny_results):
     assert all(c["device_buffer_bytes"] > 0 and c["polygons_per_second"] > 0 for c in ok)
 
 
+@pytest.mark.slow
 def test_every_table_row_with_both_renderers(tiny_results):
     cases = tiny_results["cases"]
     for table, scene, beta in TABLES:
@@ -51,6 +53,7 @@ def test_every_table_row_with_both_renderers(tiny_results):
                     assert c["status"] == "ok" and c["seconds"]["total"] > 0
 
 
+@pytest.mark.slow
 def test_sweeps_and_goals_present(tiny_results):
     sw = tiny_results["sweeps"]
     assert [c["triangles"] for c in sw["triangles"] if c["renderer"] == "tbuffer"] == [320, 1280]
@@ -63,6 +66,7 @@ def test_sweeps_and_goals_present(tiny_results):
     assert all(g["passed"] is None for g in tiny_results["goals"])
 
 
+@pytest.mark.slow
 def test_markdown_layout(tiny_results):
     md = bench.to_markdown(tiny_results)
     for n in (1, 2, 3):
@@ -107,6 +111,7 @@ def test_goal_logic_on_synthetic_results():
     assert goals["speedup_shadows"]["passed"] is None and goals["1m_time"]["passed"] is None
 
 
+@pytest.mark.slow
 def test_bench_cli_writes_outputs(tmp_path):
     from click.testing import CliRunner
     runner = CliRunner()
@@ -120,6 +125,7 @@ def test_bench_cli_writes_outputs(tmp_path):
     assert not list(tmp_path.glob(".*part*"))       # no temporary files left behind
 
 
+@pytest.mark.slow
 def test_plots_written(tiny_results, tmp_path):
     paths = bench.write_plots(tiny_results, tmp_path / "plots")
     names = sorted(p.name for p in paths)
@@ -127,6 +133,7 @@ def test_plots_written(tiny_results, tmp_path):
     assert all(p.read_bytes()[:4] == b"\x89PNG" for p in paths)
 
 
+@pytest.mark.slow
 def test_paper_quick_writes_index(tmp_path):
     from click.testing import CliRunner
     from tbuffer.tools import paper
@@ -205,6 +212,7 @@ def fake_renderers(monkeypatch):
     monkeypatch.setattr(paper, "load_compare", lambda: _fake_compare)
 
 
+@pytest.mark.slow
 def test_integration_with_a_ray_tracer(fake_renderers):
     r = bench.run_bench(BenchConfig.tiny(sphere_subdivisions=[0], resolutions=[], betas=[],
                                          tile_heights=[]), progress=False)
@@ -218,6 +226,7 @@ def test_integration_with_a_ray_tracer(fake_renderers):
     assert goals["speedup_noshadows"]["measured"] > 1      # measured, though not judged at 32x32
 
 
+@pytest.mark.slow
 def test_paper_with_a_ray_tracer_and_diff(fake_renderers, tmp_path):
     from tbuffer.tools import paper
     doc = paper.run_paper(tmp_path / "p", size=48, rt_size=32, tables="none", progress=False)

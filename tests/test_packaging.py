@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow   # builds and installs a wheel in subprocesses
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import textwrap
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -20,10 +19,7 @@ from tbuffer.errors import SceneError, TBufferError
 from raytrace_ref import RayTracer
 from tbuffer.image import BACKGROUND_ID
 
-from conftest import boundary_mask
-
-FAILURES = Path(__file__).parent / "_failures"
-
+from conftest import boundary_mask, saved_on_failure
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -31,19 +27,6 @@ def load(text: str, tmp_path: Path, **overrides):
     path = tmp_path / "scene.toml"
     path.write_text(textwrap.dedent(text))
     return tbuffer.load_scene(path, **overrides)
-
-
-@contextmanager
-def saved_on_failure(name: str, **images):
-    """Save the rendered images under tests/_failures when the block fails."""
-    try:
-        yield
-    except BaseException:
-        FAILURES.mkdir(exist_ok=True)
-        for key, img in images.items():
-            img.save(FAILURES / f"{name}_{key}.exr")
-            img.save(FAILURES / f"{name}_{key}.png", exposure="auto")
-        raise
 
 
 def pixel_dirs(camera) -> np.ndarray:
@@ -105,16 +88,6 @@ def fit_circle_on_sphere(dirs: np.ndarray):
     ang = np.arccos(np.clip(dirs @ k, -1, 1))
     rho = math.acos(cos_rho)
     return k, rho, float(np.sqrt(np.mean((ang - rho) ** 2)))
-
-
-@pytest.fixture(scope="module")
-def tracer():
-    return RayTracer()
-
-
-@pytest.fixture(scope="module")
-def tbuffer_renderer():
-    return tbuffer.Renderer()
 
 
 # ----------------------------------------------------------------------------- closed forms
@@ -550,9 +523,9 @@ def test_shadow_of_a_sphere_matches_the_static_shadow_in_its_frame(tmp_path, tra
 # ----------------------------------------------------------------------------- vs T-Buffer
 
 @pytest.mark.parametrize("name", ["spheres", "teapot", "bars"])
-def test_ids_and_rgb_agree_with_the_tbuffer(name, tracer, tbuffer_renderer):
+def test_ids_and_rgb_agree_with_the_tbuffer(name, tracer, renderer):
     scene = tbuffer.load_scene(name, width=96, height=96)
-    ref = tbuffer_renderer.render(scene)
+    ref = renderer.render(scene)
     img = tracer.render(scene)
     with saved_on_failure("test_ids_and_rgb_agree_with_the_tbuffer", raytrace=img, tbuffer=ref):
         covered = ref.covered | img.covered
@@ -568,11 +541,11 @@ def test_ids_and_rgb_agree_with_the_tbuffer(name, tracer, tbuffer_renderer):
         assert np.all(img.rgb[bg] == scene.render.background.astype(np.float32))
 
 
-def test_cross_frame_lights_and_motion_blur_agree_with_the_tbuffer(tracer, tbuffer_renderer):
+def test_cross_frame_lights_and_motion_blur_agree_with_the_tbuffer(tracer, renderer):
     # Lights at rest in the camera frame shining on spheres in two moving frames, over a shutter.
     scene = tbuffer.load_scene("spheres", width=64, height=64)
     scene.camera.shutter, scene.camera.samples = 2.0, 3
-    ref = tbuffer_renderer.render(scene)
+    ref = renderer.render(scene)
     img = tracer.render(scene)
     assert img.info["imaging_times"] == ref.info["imaging_times"]
     same = (ref.prim_id == img.prim_id) & ref.covered

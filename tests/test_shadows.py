@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 
-from tbuffer.camera import camera_basis
 from tbuffer.relativity import object_from_camera, ray_direction_in_frame
 
 from conftest import scene_from_toml
@@ -43,7 +42,7 @@ intensity = [40.0, 40.0, 40.0]
 
 def floor_points_in_ship_frame(img, scene):
     cam, beta = scene.camera, scene.frames[1].beta
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+    basis = cam.basis()
     x_from, _ = object_from_camera(cam.position, cam.time, beta)
     dp = ray_direction_in_frame(basis.pixel_directions(), beta)
     return x_from + np.where(np.isfinite(img.z), img.z, 0)[..., None] * dp
@@ -100,7 +99,7 @@ def test_lamp_in_another_frame_shadow_moves_with_retardation(renderer, tmp_path,
     bound = img.info["shadow_error_bound"]
     assert 0 < bound < 0.5
     cam = scene.camera
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+    basis = cam.basis()
     floor = img.obj_id == 0
     beta = scene.frames[1].beta
     # Receiver events in S, the retarded photon from the lamp (at rest in S), into the ship frame.

@@ -9,19 +9,18 @@ import math
 import subprocess
 import sys
 
+import colour
 import numpy as np
 import pytest
 
 import tbuffer
 from tbuffer import spectral as sp
-from tbuffer.camera import camera_basis
 from tbuffer.image import exposure_stops, read_exr
 from tbuffer.lights import blackbody_rgb, light_rgb
 from tbuffer.relativity import camera_from_object, doppler_factor, object_from_camera
 
 from conftest import scene_from_toml
 
-colour = pytest.importorskip("colour")
 pytestmark = pytest.mark.filterwarnings("ignore:Aligning")     # colour-science's notices
 trapezoid = getattr(np, "trapezoid", None) or np.trapz
 SHAPE = colour.SpectralShape(360, 780, 1)
@@ -43,7 +42,7 @@ def pixel_xyz(img) -> np.ndarray:
 
 def pixel_directions(scene) -> np.ndarray:
     cam = scene.camera
-    b = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+    b = cam.basis()
     yy, xx = np.mgrid[0:cam.height, 0:cam.width]
     p = b.p00 + xx[..., None] * b.px + yy[..., None] * b.py
     return p / np.linalg.norm(p, axis=-1, keepdims=True)
@@ -322,6 +321,7 @@ def test_auto_exposure_puts_the_log_average_at_middle_grey():
     assert exposure_stops(rgb, 1.5) == 1.5
 
 
+@pytest.mark.slow
 def test_cli_says_which_preview_exposure_it_used(tmp_path):
     def run(*args):
         return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "render", *args,
@@ -382,13 +382,6 @@ frame = "fast"
 position = [-4.0, -3.0, -5.0]
 intensity = [30.0, 15.0, 5.0]
 """
-
-
-@pytest.fixture(scope="module")
-def tracer():
-    pytest.importorskip("embreex")
-    from raytrace_ref import RayTracer
-    return RayTracer()
 
 
 @pytest.mark.parametrize("name, searchlight", [

@@ -7,7 +7,6 @@ import pytest
 from scipy import ndimage
 
 import tbuffer
-from tbuffer.camera import camera_basis
 from tbuffer.image import BACKGROUND_ID, read_exr
 from tbuffer.relativity import camera_direction_from_object, object_from_camera
 
@@ -84,8 +83,7 @@ def test_beta_zero_is_the_classical_image(renderer, tmp_path):
     assert agree >= 0.998
     np.testing.assert_allclose(a.z[same], s_ref[same], rtol=3e-6)   # float32 pixel directions
     # And the classical pinhole: the box's front face (z = -7.5 plane) at distance |p|*7.5/p_z.
-    basis = camera_basis(moving.camera.position, moving.camera.look_at, moving.camera.up,
-                         moving.camera.fov, 64, 48)
+    basis = moving.camera.basis()
     d = basis.pixel_directions()
     s_plane = (-7.5 - moving.camera.position[2]) / d[..., 2]
     front = (a.obj_id == 0) & (np.abs(a.z - s_plane) < 1e-3)
@@ -147,7 +145,7 @@ def test_penrose_sphere_outline_is_a_circle(renderer, tmp_path, save_on_failure,
     save_on_failure(("sphere", img))
     axis, radius = predicted_cap(scene)
     cam = scene.camera
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+    basis = cam.basis()
     ang = np.arccos(np.clip(basis.pixel_directions() @ axis, -1, 1))
     pixel_angle = 2 * basis.tan_half_fov / cam.height
     # Tessellation: subdivision 6 edges span ~0.017 rad of the sphere; the outline lies
@@ -179,7 +177,7 @@ beta = [0.8, 0.0, 0.1]
 {objs}""", tmp_path)
     img = renderer.render(scene)
     cam = scene.camera
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+    basis = cam.basis()
     beta = scene.frames[1].beta
     x_from, _ = object_from_camera(cam.position, cam.time, beta, scene.c)
     for i, c in enumerate(centers):
@@ -214,7 +212,7 @@ divisions = 8
 """, tmp_path)
     img = renderer.render(scene)
     cam, beta = scene.camera, scene.frames[1].beta
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+    basis = cam.basis()
     from tbuffer.relativity import ray_direction_in_frame
     dp = ray_direction_in_frame(basis.pixel_directions(), beta)
     x_from, _ = object_from_camera(cam.position, cam.time, beta, scene.c)
@@ -304,7 +302,7 @@ intensity = [16.0, 16.0, 16.0]
     img = renderer.render(scene_from_toml(text.format(b=0.8), tmp_path))
     scene = scene_from_toml(text.format(b=0.8), tmp_path)
     cam, beta = scene.camera, scene.frames[1].beta
-    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+    basis = cam.basis()
     from tbuffer.relativity import ray_direction_in_frame
     x_from, _ = object_from_camera(cam.position, cam.time, beta)
     x_hit = x_from + img.z[..., None] * ray_direction_in_frame(basis.pixel_directions(), beta)
@@ -349,7 +347,7 @@ intensity = [10.0, 10.0, 10.0]
         scene = scene_from_toml(text.format(b=b), tmp_path)
         img = renderer.render(scene)
         cam = scene.camera
-        basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+        basis = cam.basis()
         d = basis.pixel_directions()
         x_p = cam.position + img.z[..., None] * d
         photon = x_p - np.array([0.0, 0.0, -3.0])                  # in S (lamp frame)
@@ -420,6 +418,7 @@ def run_cli(*args, cwd=None):
     (["render", "teapot", "-o", "FILE/x.exr"], "is not a folder"),
     (["raytrace", "teapot", "-o", "MISSING/x.exr"], "does not exist"),
 ])
+@pytest.mark.slow
 def test_cli_bad_input_is_one_line_no_traceback_no_file(tmp_path, args, message):
     bad = tmp_path / "bad.toml"
     bad.write_text("[camera]\nwidht = 3\n")
@@ -434,6 +433,7 @@ def test_cli_bad_input_is_one_line_no_traceback_no_file(tmp_path, args, message)
     assert list(tmp_path.iterdir()) == [bad]
 
 
+@pytest.mark.slow
 def test_cli_checks_the_output_before_rendering(tmp_path):
     """The camera sits inside the sphere (a render-time error); the missing output folder
     must be reported first."""
@@ -444,6 +444,7 @@ def test_cli_checks_the_output_before_rendering(tmp_path):
         assert r.returncode == 2 and "does not exist" in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_cli_render_writes_exr(tmp_path):
     r = run_cli("render", "bars", "-o", str(tmp_path / "b.exr"), "--width", "40", "--height", "30")
     assert r.returncode == 0, r.stderr

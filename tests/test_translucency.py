@@ -47,12 +47,6 @@ intensity = [30.0, 30.0, 30.0]
 """
 
 
-@pytest.fixture(scope="module")
-def tracer():
-    from raytrace_ref import RayTracer
-    return RayTracer()
-
-
 @pytest.mark.parametrize("shading", ["flat", "lambert"])
 def test_translucent_layers_match_the_ray_tracer(renderer, tracer, tmp_path, save_on_failure, shading):
     scene = scene_from_toml(SCENE.format(shading=shading, fragments=8), tmp_path)

@@ -1,7 +1,7 @@
 """The cross-check suite (tbuffer.tools.validate) as tests.
 
 Every case is rendered at 64x64 (TBUFFER_FULL=1: the scenes' own 512x512) and checked:
-- T-Buffer against the reference ray tracer (skipped while raytrace_ref has no RayTracer);
+- T-Buffer against the reference ray tracer;
 - T-Buffer against a second T-Buffer renderer (a fresh OpenCL context): bit-identical;
 - sphere cases against the closed-form spheres.
 A failing case writes what it rendered (EXRs, previews, heat maps, metrics.json) to
@@ -11,22 +11,20 @@ from __future__ import annotations
 
 import json
 import os
-import re
-from pathlib import Path
+import sys
 
 import numpy as np
 import pytest
 
-from tbuffer.errors import TBufferError
 from tbuffer.image import BACKGROUND_ID, Image
 from tbuffer.relativity import camera_from_object, object_from_camera
 from tbuffer.tools import validate as V
 
-from conftest import run_main
+import conftest
+from conftest import failure_dir, run_main
 
 FULL = os.environ.get("TBUFFER_FULL", "") not in ("", "0")
 SIZE = None if FULL else 64
-FAILURES = Path(__file__).parent / "_failures"
 CASE_NAMES = [c.name for c in V.CASES]
 
 # Known T-Buffer defect, found by this suite: objects approaching at 0.99c get emission times
@@ -43,17 +41,14 @@ def tbuffer_pair():
 
 @pytest.fixture(scope="module")
 def raytracer():
-    try:
-        return V.make_renderer("raytrace")
-    except TBufferError as e:
-        pytest.skip(f"reference ray tracer not available: {e}")
+    return V.make_renderer("raytrace")
 
 
 def _check(result: V.CaseResult, request):
     """Assert the case passed; on failure save what was rendered and say where."""
     if result.passed:
         return
-    folder = FAILURES / re.sub(r"[^\w.-]+", "_", request.node.name)
+    folder = failure_dir(request.node.name)
     V.save_case(result, folder, exr=True)
     pytest.fail(f"{result.case.name} ({result.case.description}):\n  "
                 + "\n  ".join(result.failures) + f"\nrendered images and maps: {folder}")
@@ -102,9 +97,8 @@ def test_seen_at_rest_time_puts_the_centre_at_its_rest_position():
 def test_analytic_sphere_at_rest_is_the_classical_disc():
     scene = V.sphere_scene((0, 0, 0), center=(0.0, 0.0, -8.0)).with_overrides(width=96, height=96)
     ref = V.analytic_spheres(scene)
-    from tbuffer.camera import camera_basis
     cam = scene.camera
-    d = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, 96, 96).pixel_directions()
+    d = cam.basis().pixel_directions()
     angle = np.arccos(np.clip(-d[..., 2], -1, 1))
     inside = angle < np.arcsin(1.0 / 8.0)
     assert ((ref.obj_id == 0) == inside).mean() > 0.998
@@ -170,6 +164,7 @@ def test_suite_reports_a_failing_case(tbuffer_pair, tmp_path):
     assert "<html" in (tmp_path / "report.html").read_text()
 
 
+@pytest.mark.slow
 def test_cli_validate_passes_and_writes_report(tmp_path, capsys):
     out = tmp_path / "v"
     rc = run_main("validate", "--renderers", "tbuffer,tbuffer", "--cases", "bars_rest,sphere_0.9c",
@@ -185,6 +180,7 @@ def test_cli_validate_passes_and_writes_report(tmp_path, capsys):
     assert not list(out.rglob("*.part*"))
 
 
+@pytest.mark.slow
 def test_cli_validate_fails_on_threshold(tmp_path, capsys, monkeypatch):
     real = V.make_renderer
 
@@ -217,12 +213,8 @@ def test_cli_validate_out_is_a_file(tmp_path, capsys):
                    "--out", tmp_path / "f") == 2
 
 
-def test_cli_validate_without_ray_tracer(tmp_path, capsys):
-    try:
-        from raytrace_ref import RayTracer  # noqa: F401
-        pytest.skip("the ray tracer is available")
-    except ImportError:
-        pass
+def test_cli_validate_without_ray_tracer(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "raytrace_ref", None)   # `import raytrace_ref` fails
     assert run_main("validate", "--cases", "bars_rest", "--out", tmp_path / "v") == 2
     assert "tbuffer,tbuffer" in capsys.readouterr().err
 
@@ -234,7 +226,7 @@ def test_cli_validate_list(capsys):
 
 
 def test_failing_case_saves_what_it_rendered(tbuffer_pair, tmp_path, monkeypatch, request):
-    monkeypatch.setitem(globals(), "FAILURES", tmp_path)
+    monkeypatch.setattr(conftest, "FAILURES", tmp_path)
     renderers = [tbuffer_pair[0], V.NamedRenderer("perturbed", Perturbed(tbuffer_pair[1]))]
     result = V.run_case(_case("bars_rest"), renderers, 48)
     with pytest.raises(pytest.fail.Exception, match="prim_agreement"):

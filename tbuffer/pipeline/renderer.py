@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .binning import BinningStage
-from ..camera import camera_basis, imaging_times
+from ..camera import imaging_times
 from ..checks import check_renderable
 from .device_buffers import DeviceBuffers
 from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
@@ -132,7 +132,7 @@ class Renderer:
         geometry = self.prepare(scene)
         check_renderable(scene, geometry)
         cam = scene.camera
-        basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+        basis = cam.basis()
         doppler = None
         spectral_rows = None
         if scene.render.doppler:

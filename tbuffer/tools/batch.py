@@ -154,7 +154,15 @@ class LocalPool:
                 while True:
                     while queue and not broken and not stop and len(inflight) < self.workers:
                         t = queue.popleft()
-                        inflight[ex.submit(render_frame, t)] = t
+                        try:
+                            inflight[ex.submit(render_frame, t)] = t
+                        except BrokenProcessPool:
+                            # A worker died after wait() returned but before this submit
+                            # (the pool refuses new work as soon as it notices). The frame
+                            # never ran: it goes back unchanged; the frames in flight fail
+                            # with BrokenProcessPool below and are retried as usual.
+                            queue.appendleft(t)
+                            broken = True
                     if not inflight:
                         break
                     done, _ = wait(inflight, return_when=FIRST_COMPLETED)
