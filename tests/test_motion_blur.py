@@ -1,6 +1,5 @@
 """Stochastic T-Buffer motion blur: stratified imaging times over the shutter."""
 import numpy as np
-import pytest
 
 import tbuffer
 from tbuffer.camera import imaging_times

@@ -9,6 +9,7 @@ import math
 import subprocess
 import sys
 
+import colour
 import numpy as np
 import pytest
 
@@ -20,7 +21,6 @@ from tbuffer.tools import reference
 
 from conftest import scene_from_toml
 
-colour = pytest.importorskip("colour")
 pytestmark = pytest.mark.filterwarnings("ignore:Aligning")     # colour-science's notices
 trapezoid = getattr(np, "trapezoid", None) or np.trapz
 SHAPE = colour.SpectralShape(360, 780, 1)
@@ -317,6 +317,7 @@ def test_auto_exposure_puts_the_log_average_at_middle_grey():
     assert exposure_stops(rgb, 1.5) == 1.5
 
 
+@pytest.mark.slow
 def test_cli_says_which_preview_exposure_it_used(tmp_path):
     def run(*args):
         return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "render", *args,
@@ -377,13 +378,6 @@ frame = "fast"
 position = [-4.0, -3.0, -5.0]
 intensity = [30.0, 15.0, 5.0]
 """
-
-
-@pytest.fixture(scope="module")
-def tracer():
-    pytest.importorskip("embreex")
-    from raytrace_ref import RayTracer
-    return RayTracer()
 
 
 @pytest.mark.parametrize("name, searchlight", [

@@ -413,6 +413,7 @@ def run_cli(*args, cwd=None):
     (["render", "teapot", "-o", "FILE/x.exr"], "is not a folder"),
     (["raytrace", "teapot", "-o", "MISSING/x.exr"], "does not exist"),
 ])
+@pytest.mark.slow
 def test_cli_bad_input_is_one_line_no_traceback_no_file(tmp_path, args, message):
     bad = tmp_path / "bad.toml"
     bad.write_text("[camera]\nwidht = 3\n")
@@ -427,6 +428,7 @@ def test_cli_bad_input_is_one_line_no_traceback_no_file(tmp_path, args, message)
     assert list(tmp_path.iterdir()) == [bad]
 
 
+@pytest.mark.slow
 def test_cli_checks_the_output_before_rendering(tmp_path):
     """The camera sits inside the sphere (a render-time error); the missing output folder
     must be reported first."""
@@ -437,6 +439,7 @@ def test_cli_checks_the_output_before_rendering(tmp_path):
         assert r.returncode == 2 and "does not exist" in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_cli_render_writes_exr(tmp_path):
     r = run_cli("render", "bars", "-o", str(tmp_path / "b.exr"), "--width", "40", "--height", "30")
     assert r.returncode == 0, r.stderr

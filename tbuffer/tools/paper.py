@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import os
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import fnmatch
 import html
-import json
 import math
 import sys
 import time
