@@ -1,11 +1,12 @@
-/* Stage 2: per-triangle setup (host: tbuffer/triangles.py).
+/* Stage 2b: per-triangle setup (host: tbuffer/pipeline/triangles.py).
  *
- * For each triangle, in its own rest frame S', relative to the imaging event x'_from:
+ * For each triangle, assembled from its vertices' setup (cl/vertices.cl), in its own rest
+ * frame S', relative to the imaging event x'_from:
  *  - the three edge functions and the hit-distance denominator as `a x + b y + c + e r`
  *    in the pixel (x, y) (DESIGN.md section 3, step 4);
- *  - a conservative tile box of its curved screen image: the cap of S' directions that
- *    holds the triangle maps to a cap of S directions (aberration maps circles to circles),
- *    and a cap projects to a conic whose bounding box has a closed form.
+ *  - a conservative box of the pixel centres its curved screen image may cover, from the
+ *    vertices' S directions and a bound on the curvature of the edges' images; back faces
+ *    of closed surfaces and triangles that cover no pixel centre are dropped here.
  */
 #pragma OPENCL FP_CONTRACT OFF   /* keep cross products antisymmetric: no cracks */
 #include "tb_relativity.h"
@@ -32,24 +33,8 @@ inline float4 pixel_form(__constant const View* view, const FrameView fv, float3
                     dot3(fv.gbeta.xyz, m));
 }
 
-/* Pixel range [lo, hi] along one screen axis of a cap (axis cap_axis, cos/sin of its
- * radius), for the camera axis `side` (right or up). Returns false when the cap reaches
- * behind the camera plane (the caller then takes the whole screen). */
-inline bool cap_extent(float3 cap_axis, float cos_r, float sin_r, float3 forward, float3 side,
-                       float* lo, float* hi)
-{
-    float cf = dot3(cap_axis, forward), cs = dot3(cap_axis, side);
-    if (cf <= sin_r * 1.0001f + 1e-6f)
-        return false;
-    float den = cf * cf - sin_r * sin_r;
-    float root = sin_r * sqrt(maxf(cf * cf + cs * cs - sin_r * sin_r, 0.0f));
-    *lo = (cs * cf - root) / den;
-    *hi = (cs * cf + root) / den;
-    return true;
-}
-
-__kernel void setup_triangles(__global const float4* v0_object, __global const float4* v1_object,
-                              __global const float4* v2_object, __global const int* frame_index,
+__kernel void setup_triangles(__global const int4* faces, __global const float4* w_object,
+                              __global const float4* d_camera, __global const int* frame_index,
                               __global const uchar* flags,
                               __constant const View* view, __global const FrameView* frames,
                               __global TriSetup* setup, __global int4* tile_box)
@@ -62,9 +47,8 @@ __kernel void setup_triangles(__global const float4* v0_object, __global const f
         tile_box[i] = (int4)(1, 1, 0, 0);
         return;
     }
-    float3 w0 = v0_object[i].xyz - fv.x_from.xyz;
-    float3 w1 = v1_object[i].xyz - fv.x_from.xyz;
-    float3 w2 = v2_object[i].xyz - fv.x_from.xyz;
+    int4 f = faces[i];
+    float3 w0 = w_object[f.x].xyz, w1 = w_object[f.y].xyz, w2 = w_object[f.z].xyz;
     float3 n0 = cross_exact(w1, w2), n1 = cross_exact(w2, w0), n2 = cross_exact(w0, w1);
     float3 normal = cross_exact(w1 - w0, w2 - w0);
     float num = dot3(normal, w0);
@@ -88,40 +72,32 @@ __kernel void setup_triangles(__global const float4* v0_object, __global const f
      * so sign(num) = sign(n . D') at every hit (s > 0); num > 0 faces away from the ray. */
     visible = visible && !((flag & TB_CULL_BACK) && num > 0.0f);
 
-    /* Cap of S' directions holding the triangle (exact while its radius is < 90 degrees).
-     * Radii come from chords |u - axis|, which stay accurate for tiny triangles (a cosine
-     * near 1 does not); the slack covers float rounding, more of it at high gamma. */
-    float slack = 1e-5f + 2e-6f * fv.gbeta.w * fv.gbeta.w;
-    float3 u0 = unit3(w0), u1 = unit3(w1), u2 = unit3(w2);
-    float3 axis = unit3(u0 + u1 + u2);
-    float chord = sqrt(maxf(maxf(dist2(axis, u0), dist2(axis, u1)), dist2(axis, u2)))
-                  * 1.0001f + slack;
-    float cos_r = 1.0f - 0.5f * chord * chord;
-    /* The cap's boundary points in the plane of axis and beta map to the ends of a diameter
-     * of the image cap (aberration is symmetric about beta); at rest the map is the identity. */
-    float3 b = fv.bhat.xyz;
-    float3 perp = b - dot3(b, axis) * axis;
-    float3 other = absf(axis.x) < 0.9f ? (float3)(1.0f, 0.0f, 0.0f) : (float3)(0.0f, 1.0f, 0.0f);
-    perp = dot3(perp, perp) < 1e-12f ? other : perp;
-    perp = unit3(perp - dot3(perp, axis) * axis);
-    float sin_r = chord * sqrt(maxf(1.0f - 0.25f * chord * chord, 0.0f));
-    float3 d_plus = camera_direction_from_object(fv, cos_r * axis + sin_r * perp);
-    float3 d_minus = camera_direction_from_object(fv, cos_r * axis - sin_r * perp);
-    float3 d_axis = camera_direction_from_object(fv, axis);
-    float3 mid = d_plus + d_minus;
-    float3 cap = unit3(mid);
-    float chord_cap = sqrt(dist2(cap, d_plus)) * 1.0001f + slack;
-    float cos_cap = 1.0f - 0.5f * chord_cap * chord_cap;
-    bool bounded = cos_r > 0.0f && dot3(mid, mid) > 1e-12f && cos_cap > 0.0f &&
-                   dist2(cap, d_axis) <= chord_cap * chord_cap;
-    float sin_cap = chord_cap * sqrt(maxf(1.0f - 0.25f * chord_cap * chord_cap, 0.0f));
-    visible = visible && !(bounded && dot3(cap, view->forward.xyz) < -sin_cap);  /* behind */
+    /* Conservative screen box of the curved image. Aberration maps the great circles of the
+     * edges (seen from x'_from in S') to circles of geodesic curvature <= beta gamma in S, so
+     * each edge's image lies within h = kappa l^2 / 4 of the geodesic between its vertices'
+     * directions d_i (l: their angle, <= the chord). The pinhole maps geodesics to straight
+     * lines and stretches angles by at most 1 / cos^2 of the off-axis angle, so the box of
+     * the projected d_i, widened by h / cos^2, holds the image. Triangles too large or too
+     * close to the camera plane for that bound take the whole screen (binning's per-tile
+     * edge test still prunes); small ones wholly behind the camera are dropped. */
+    float3 fwd = view->forward.xyz;
+    float3 d0 = d_camera[f.x].xyz, d1 = d_camera[f.y].xyz, d2 = d_camera[f.z].xyz;
+    float chord2 = maxf(maxf(dist2(d0, d1), dist2(d1, d2)), dist2(d2, d0));
+    float kappa = fv.bhat.w * fv.gbeta.w;
+    float h = 0.25f * kappa * chord2 * 1.0001f + 1e-5f + 2e-6f * fv.gbeta.w * fv.gbeta.w;
+    float c0 = dot3(d0, fwd), c1 = dot3(d1, fwd), c2 = dot3(d2, fwd);
+    float c_min = minf(minf(c0, c1), c2) - h;
+    bool small = chord2 < 0.04f && kappa * kappa * chord2 < 1.0f;
+    visible = visible && !(small && maxf(maxf(c0, c1), c2) < -h);      /* behind */
+    bool bounded = small && c_min > 0.05f;
+    float3 right = view->right.xyz, up = view->up.xyz;
+    float sx0 = dot3(d0, right) / c0, sx1 = dot3(d1, right) / c1, sx2 = dot3(d2, right) / c2;
+    float sy0 = dot3(d0, up) / c0, sy1 = dot3(d1, up) / c1, sy2 = dot3(d2, up) / c2;
+    float margin = h / (c_min * c_min) * 1.001f + 1e-6f;
+    float sx_lo = minf(minf(sx0, sx1), sx2) - margin, sx_hi = maxf(maxf(sx0, sx1), sx2) + margin;
+    float sy_lo = minf(minf(sy0, sy1), sy2) - margin, sy_hi = maxf(maxf(sy0, sy1), sy2) + margin;
 
     int W = view->size.x, H = view->size.y;
-    float sx_lo, sx_hi, sy_lo, sy_hi;
-    bounded = bounded &&
-        cap_extent(cap, cos_cap, sin_cap, view->forward.xyz, view->right.xyz, &sx_lo, &sx_hi) &&
-        cap_extent(cap, cos_cap, sin_cap, view->forward.xyz, view->up.xyz, &sy_lo, &sy_hi);
     /* screen coordinates -> pixel indices (pixel centres at index + 0.5); else the screen */
     float x_lo = bounded ? (sx_lo / view->lens.x + 1.0f) * 0.5f * W - 0.5f : 0.0f;
     float x_hi = bounded ? (sx_hi / view->lens.x + 1.0f) * 0.5f * W - 0.5f : W - 1.0f;

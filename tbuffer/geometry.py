@@ -20,6 +20,8 @@ class SceneGeometry:
     """Triangles at rest in their frames. T triangles, O objects, F frames, L lights.
 
     v0, v1, v2: (T, 3) float32 vertices in the triangle's own rest frame.
+    vertices (V, 3) float32, vertex_frame (V,) int32, faces (T, 3) int32: the same triangles
+    as an indexed mesh (v0 == vertices[faces[:, 0]]), shared vertices stored once.
     frame_index, obj_index, prim_id: (T,) int32 / uint32 / uint32.
     closed: (T,) bool, the triangle belongs to a closed outward-wound surface (its back
     faces are hidden by its front faces from any viewpoint outside it).
@@ -30,6 +32,9 @@ class SceneGeometry:
     v0: np.ndarray
     v1: np.ndarray
     v2: np.ndarray
+    vertices: np.ndarray
+    vertex_frame: np.ndarray
+    faces: np.ndarray
     frame_index: np.ndarray
     obj_index: np.ndarray
     prim_id: np.ndarray
@@ -74,6 +79,8 @@ def geometry_key(scene: Scene) -> str:
 
 def build_geometry(scene: Scene) -> SceneGeometry:
     v0s, v1s, v2s, frames, objs, prims, closed = [], [], [], [], [], [], []
+    verts, vert_frames, faces = [], [], []
+    vertex_base = 0
     polygons = 0
     prim_base = 0
     degenerate = 0
@@ -94,7 +101,12 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         degenerate += int((~ok).sum())
         tri = tri[ok].astype(np.float32)
         v0s.append(tri[:, 0]); v1s.append(tri[:, 1]); v2s.append(tri[:, 2])
-        frames.append(np.full(len(tri), scene.frame_index(obj.frame), np.int32))
+        frame = scene.frame_index(obj.frame)
+        verts.append(mesh.vertices.astype(np.float32))
+        vert_frames.append(np.full(len(mesh.vertices), frame, np.int32))
+        faces.append((mesh.faces[ok] + vertex_base).astype(np.int32))
+        vertex_base += len(mesh.vertices)
+        frames.append(np.full(len(tri), frame, np.int32))
         objs.append(np.full(len(tri), oi, np.uint32))
         closed.append(np.full(len(tri), mesh.closed, bool))
         prims.append((prim_base + np.nonzero(ok)[0]).astype(np.uint32))
@@ -110,6 +122,8 @@ def build_geometry(scene: Scene) -> SceneGeometry:
     return SceneGeometry(
         v0=cat(v0s, (0, 3), np.float32), v1=cat(v1s, (0, 3), np.float32),
         v2=cat(v2s, (0, 3), np.float32),
+        vertices=cat(verts, (0, 3), np.float32), vertex_frame=cat(vert_frames, (0,), np.int32),
+        faces=cat(faces, (0, 3), np.int32),
         frame_index=cat(frames, (0,), np.int32), obj_index=cat(objs, (0,), np.uint32),
         prim_id=cat(prims, (0,), np.uint32), closed=cat(closed, (0,), bool),
         color=np.array([m.color for m in mats], np.float32).reshape(-1, 3),

@@ -26,6 +26,7 @@ from .resolve import ResolveStage
 from ..scene import Scene
 from .shadows import ShadowStage, faces_rows, no_shadows
 from .triangles import TriangleStage
+from .vertices import VertexStage
 
 
 @dataclass
@@ -57,6 +58,7 @@ class Renderer:
         self.programs = ProgramCache(self.context)
         t0 = time.perf_counter()
         self.tile_height = tile_height
+        self.vertices = VertexStage(self.programs)
         self.triangles = TriangleStage(self.programs, tile_height)
         self.binning = BinningStage(self.programs, tile_height)
         self.raster = RasterStage(self.programs, tile_height)
@@ -93,6 +95,9 @@ class Renderer:
             self._geometry_buffers = {
                 "v0": b.upload(q, "v0", f4(geometry.v0)), "v1": b.upload(q, "v1", f4(geometry.v1)),
                 "v2": b.upload(q, "v2", f4(geometry.v2)),
+                "vertices": b.upload(q, "vertices", f4(geometry.vertices)),
+                "vertex_frame": b.upload(q, "vertex_frame", geometry.vertex_frame),
+                "faces": b.upload(q, "faces", np.pad(geometry.faces, ((0, 0), (0, 1)))),
                 "normal": b.upload(q, "normal", f4(normal)),
                 "frame_index": b.upload(q, "frame_index", geometry.frame_index),
                 "obj_index": b.upload(q, "obj_index", geometry.obj_index),
@@ -192,8 +197,10 @@ class Renderer:
         chunks_buf = list_buf = setup_buf = None
         n_chunks = 0
         if triangles:
-            setup_buf, tile_box = self.triangles.run(q, b, self._geometry_buffers, view_buf,
-                                                     frames_buf, triangles)
+            w_object, d_camera = self.vertices.run(q, b, self._geometry_buffers, view_buf,
+                                                   frames_buf, len(self._geometry.vertices))
+            setup_buf, tile_box = self.triangles.run(q, b, self._geometry_buffers, w_object,
+                                                     d_camera, view_buf, frames_buf, triangles)
             chunks_buf, n_chunks, list_buf, _ = self.binning.run(q, b, tile_box, setup_buf,
                                                                  view_buf, basis, triangles)
         q.finish()

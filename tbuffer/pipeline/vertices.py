@@ -1,0 +1,23 @@
+"""Stage 2a host side: per-vertex setup (cl/vertices.cl), once per shared vertex."""
+from __future__ import annotations
+
+import numpy as np
+
+from .triangles import LOCAL_SIZE, round_up
+
+
+class VertexStage:
+    """Fills `w_object` (float4 per vertex: v - x'_from in its rest frame) and `d_camera`
+    (float4: the unit S direction of the vertex as the camera sees it)."""
+
+    def __init__(self, programs):
+        self.kernel = programs.kernel("vertices.cl", "setup_vertices")
+
+    def run(self, queue, buffers, geometry_buffers, view_buf, frames_buf, vertices: int):
+        w_object = buffers.get("vertex_w", vertices * 16)
+        d_camera = buffers.get("vertex_d", vertices * 16)
+        g = geometry_buffers
+        self.kernel(queue, (round_up(vertices, LOCAL_SIZE),), (LOCAL_SIZE,), g["vertices"],
+                    g["vertex_frame"], view_buf, frames_buf, w_object, d_camera,
+                    np.int32(vertices))
+        return w_object, d_camera
