@@ -152,11 +152,21 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
     int W = view->size.x, H = view->size.y;
     if (pix >= W * H)
         return;
+    ulong key = tbuffer[pix];
+#if !TB_FRAGMENTS
+    if (key == 0) {                              /* background: no shading inputs needed */
+        vstore3(view->background.xyz, pix, rgb);
+        t_out[pix] = -INFINITY;
+        z_out[pix] = INFINITY;
+        d_out[pix] = 0.0f;
+        id_out[pix] = obj_out[pix] = 0xffffffffu;
+        return;
+    }
+#endif
     ShadeInputs in = {view, frames, lights, v0_object, v1_object, v2_object, frame_index,
                       obj_index, normal_object, color, shadow_maps, shadow_info, shadow_faces,
                       dv, table1d, table2d, material_index};
     int x = pix % W, y = pix / W;
-    ulong key = tbuffer[pix];
     HitChannels hit = {-INFINITY, INFINITY, 0.0f};
     uint nearest = 0xffffffffu;                  /* triangle of the nearest surface */
     float3 colour = view->background.xyz;

@@ -111,7 +111,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     int px_lo = visible ? (int)fx_lo : 0, px_hi = visible ? (int)fx_hi : 0;
     int py_lo = visible ? (int)fy_lo : 0, py_hi = visible ? (int)fy_hi : 0;
     ts.misc.zw = (float2)(py_lo, py_hi);        /* raster rows outside skip the triangle */
-    setup[i] = ts;
+    if (visible)                                /* only binned triangles are read again */
+        setup[i] = ts;
     tile_box[i] = visible ? (int4)(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H)
                           : (int4)(1, 1, 0, 0);
 }

@@ -5,6 +5,8 @@ Two builds of one kernel: the RGB one (no options) and the spectral Doppler one
 """
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 LOCAL_SIZE = 64
@@ -14,6 +16,7 @@ DOPPLER_VIEW_BYTES = 7 * 16     # sizeof(DopplerView), cl/tb_spectral.h
 class ResolveStage:
     def __init__(self, programs):
         self.programs = programs
+        self._host_blocks: list[np.ndarray] = []
         self.variants = {(False, 0): programs.kernel("resolve.cl", "resolve_shade")}
 
     @property
@@ -60,6 +63,17 @@ class ResolveStage:
     OUTPUTS = (("rgb", np.float32, 3), ("t", np.float32, 1), ("z", np.float32, 1),
                ("prim_id", np.uint32, 1), ("obj_id", np.uint32, 1), ("d", np.float32, 1))
 
+    def _free_host_block(self, nbytes: int) -> np.ndarray:
+        """A host block of nbytes that no Image still uses: a freed one is reused, since
+        the first write to fresh memory costs a page fault per 4 KiB (~20 ms at 1080p)."""
+        for raw in self._host_blocks:
+            # references: the list, the loop variable and getrefcount's argument
+            if raw.nbytes == nbytes and sys.getrefcount(raw) <= 3:
+                return raw
+        raw = np.empty(nbytes, np.uint8)
+        self._host_blocks = [b for b in self._host_blocks if b.nbytes == nbytes][-3:] + [raw]
+        return raw
+
     def _output_planes(self, buffers, width, height):
         """A fresh host array per frame (the Image keeps it), wrapped as the device buffer
         the kernel writes (CL_MEM_USE_HOST_PTR: no copy on a CPU device) and cut into aligned
@@ -71,7 +85,7 @@ class ResolveStage:
         for _, dtype, k in self.OUTPUTS:
             offsets.append(size)
             size += -(-n * k * np.dtype(dtype).itemsize // align) * align
-        raw = np.empty(size + align, np.uint8)
+        raw = self._free_host_block(size + align)
         start = -raw.ctypes.data % align
         host = raw[start:start + size]
         buf = cl.Buffer(buffers.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
