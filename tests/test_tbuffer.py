@@ -454,3 +454,21 @@ def test_outputs_get_ordinary_permissions(renderer, tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert (tmp_path / "p.exr").stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_images_kept_by_the_caller_are_never_overwritten(renderer):
+    """Resolve recycles host blocks only once no Image uses them."""
+    import tbuffer
+    a = tbuffer.load_scene("teapot", width=64, height=48, beta=(0.9, 0, 0))
+    b = tbuffer.load_scene("teapot", width=64, height=48, beta=(0.0, 0, 0))
+    first = renderer.render(a)
+    kept = first.rgb.copy(), first.t.copy(), first.prim_id.copy()
+    second = renderer.render(b)
+    assert not np.array_equal(second.prim_id, first.prim_id)
+    np.testing.assert_array_equal(first.rgb, kept[0])
+    np.testing.assert_array_equal(first.t, kept[1])
+    np.testing.assert_array_equal(first.prim_id, kept[2])
+    del first
+    third = renderer.render(a)                  # may reuse the first block: still right
+    np.testing.assert_array_equal(third.prim_id, kept[2])
+    np.testing.assert_array_equal(second.prim_id, renderer.render(b).prim_id)
