@@ -61,7 +61,7 @@ def test_sweeps_and_goals_present(tiny_results):
     assert {c["beta"] for c in sw["beta"]} == {0.0, 0.9}
     ids = [g["id"] for g in tiny_results["goals"]]
     assert ids == ["frame_10ms", "beta_ratio", "speedup_noshadows", "speedup_shadows",
-                   "1m_time", "1m_memory"]
+                   "1m_time", "1m_memory", "floor_teapot", "floor_1_31m", "floor_sweep"]
     # 32x32 is not the goals' 512x512: nothing is judged.
     assert all(g["passed"] is None for g in tiny_results["goals"])
 
@@ -147,8 +147,16 @@ def test_paper_quick_writes_index(tmp_path):
         assert (out / s).is_file(), s
     for f in paper.FIGURES:
         assert (out / "figures" / f"{f.id}_tbuffer.exr").is_file()
-    assert "Table 1" in html and "Speed goals" in html
+    assert "Table 1" in html and "Measured ratios" in html
+    # The pass/fail goals stay in `tbuffer bench`: the paper greets nobody with [FAIL].
+    assert "Speed goals" not in html and "FAIL" not in html and "PASS" not in html
+    assert "[FAIL]" not in res.output and "[PASS]" not in res.output
+    assert "T-Buffer / floor" in res.output and "ray tracer / T-Buffer" in res.output
+    assert "Measured in this run: T-Buffer on" in res.output
     doc = json.loads((out / "paper.json").read_text())
+    assert "goals" not in doc and "goals" not in json.loads((out / "bench" / "results.json").read_text())
+    teapot = [r for r in doc["ratios"] if r.get("scene") == "teapot"]
+    assert len(teapot) == 4 and all(r["tbuffer_over_floor"] > 0 for r in teapot)
     assert [f["id"] for f in doc["figures"]] == [f.id for f in paper.FIGURES]
     assert (out / "bench" / "results.json").is_file() and (out / "diffs.json").is_file()
     fig5 = next(f for f in doc["figures"] if f["id"] == "fig5")
@@ -238,3 +246,98 @@ def test_paper_with_a_ray_tracer_and_diff(fake_renderers, tmp_path):
     assert "prim_agreement" in html and "fig7_raytrace.png" in html
     diffs = json.loads((tmp_path / "p" / "diffs.json").read_text())
     assert set(diffs) == {f.id for f in paper.FIGURES}
+
+
+# ----------------------------------------------------------------------------- Embree floor
+
+def _floored(cases):
+    return [c for c in cases if c.get("floor") is not None]
+
+
+@pytest.mark.slow
+def test_floor_column_beside_every_row(tiny_results):
+    r = tiny_results
+    rows = r["cases"] + [c for pts in r["sweeps"].values() for c in pts]
+    tb_rows = [c for c in rows if c["renderer"] == "tbuffer"]
+    assert tb_rows and len(_floored(tb_rows)) == len(tb_rows)        # every T-Buffer row
+    assert len(_floored(r["cases"])) == len(r["cases"])               # every table row
+    for c in rows:
+        fl = c["floor"]
+        assert fl["status"] == "ok" and fl["seconds"] > 0 and fl["build_seconds"] > 0
+        assert fl["frame_seconds"] and fl["rays"] == c["width"] * c["height"]
+        assert fl["rays_per_second"] > 0 and fl["threads"] >= 1
+        assert c["floor_seconds"] == fl["seconds"]
+        if c["status"] == "ok":
+            assert c["floor_ratio"] == pytest.approx(c["seconds"]["total"] / fl["seconds"])
+        else:
+            assert c["floor_ratio"] is None
+    # The table's T-Buffer row and ray-tracer row share one floor measurement.
+    for table, _, _ in TABLES:
+        tb = bench.find_case(r["cases"], table=table, renderer="tbuffer", shadows=False)
+        rt = bench.find_case(r["cases"], table=table, renderer="raytrace", shadows=False)
+        assert tb["floor"] is rt["floor"]
+    big = bench.find_case(r["goal_cases"], goal="floor_big")
+    assert big["triangles"] == 1280 and (big["width"], big["height"]) == (64, 36)
+    assert big["floor_ratio"] == pytest.approx(big["seconds"]["total"] / big["floor_seconds"])
+
+
+@pytest.mark.slow
+def test_floor_in_markdown_and_goals(tiny_results):
+    md = bench.to_markdown(tiny_results)
+    header = next(line for line in md.splitlines() if line.startswith("| renderer |"))
+    assert "| Embree floor ms | total / floor |" in header
+    sweep = next(line for line in md.splitlines() if line.startswith("| triangles |"))
+    assert "Embree floor ms" in sweep and "total / floor" in sweep
+    assert "## Goal cases against the Embree floor" in md
+    goals = {g["id"]: g for g in tiny_results["goals"]}
+    tb = bench.find_case(tiny_results["cases"], table=2, renderer="tbuffer", shadows=False)
+    assert goals["floor_teapot"]["measured"] == tb["floor_ratio"]
+    assert goals["floor_teapot"]["threshold"] == 0.5 and goals["floor_teapot"]["passed"] is None
+    worst = max(c["floor_ratio"] for c in tiny_results["sweeps"]["triangles"]
+                if c["renderer"] == "tbuffer")
+    assert goals["floor_sweep"]["measured"] == worst
+    assert goals["floor_1_31m"]["measured"] > 0 and "stand-in" in goals["floor_1_31m"]["note"]
+    lines = bench.ratio_lines(tiny_results)
+    assert "T-Buffer / floor" in lines and tiny_results["machine"]["device"] in lines
+
+
+def test_floor_goals_on_synthetic_results():
+    def case(table, renderer, total, floor):
+        return {"table": table, "renderer": renderer, "shadows": False, "status": "ok",
+                "seconds": {"total": total}, "floor_seconds": floor, "floor": {"status": "ok"},
+                "floor_ratio": total / floor, "width": 512, "height": 512}
+    cases = [case(2, "tbuffer", 0.004, 0.010), case(2, "raytrace", 0.2, 0.010)]
+    sweep = [dict(case(None, "tbuffer", t, 0.01), triangles=n, sweep="triangles")
+             for n, t in ((1280, 0.002), (1_310_720, 0.006))]
+    big = dict(case(None, "tbuffer", 0.03, 0.05), goal="floor_big", triangles=1_310_720,
+               width=1920, height=1080)
+    goals = {g["id"]: g for g in bench.check_goals(
+        {"cases": cases, "config": {"size": 512}, "sweeps": {"triangles": sweep},
+         "goal_cases": [big]})}
+    assert goals["floor_teapot"]["passed"] is True
+    assert goals["floor_teapot"]["measured"] == pytest.approx(0.4)
+    assert goals["floor_1_31m"]["passed"] is False            # 0.6x
+    assert goals["floor_sweep"]["passed"] is False and "1,310,720" in goals["floor_sweep"]["note"]
+    # A sweep point without its floor leaves the sweep goal unjudged, not passed.
+    sweep[1].update(floor_ratio=None, floor_seconds=None, floor={"status": "unavailable",
+                                                                   "note": "no embreex"})
+    goals = {g["id"]: g for g in bench.check_goals(
+        {"cases": cases, "config": {"size": 512}, "sweeps": {"triangles": sweep}})}
+    assert goals["floor_sweep"]["passed"] is None and "no embreex" in goals["floor_sweep"]["note"]
+    assert goals["floor_1_31m"]["passed"] is None
+    ratios = bench.measured_ratios({"cases": cases})
+    assert ratios[0]["tbuffer_over_floor"] == pytest.approx(0.4)
+    assert ratios[0]["speedup_vs_raytrace"] == pytest.approx(50)
+    assert ratios[0]["raytrace_over_floor"] == pytest.approx(20)
+
+
+def test_embree_floor_pass():
+    pytest.importorskip("embreex")
+    from tbuffer.tools import floor
+    scene = bench.sphere_grid_scene(1, 40, 30, 0.9)
+    r = floor.measure_floor(scene, repeats=3, warmup=1, threads=2)
+    assert r["status"] == "ok" and r["triangles"] == 1280 and r["rays"] == 1200
+    assert len(r["frame_seconds"]) == 3 and r["seconds"] > 0 and r["build_seconds"] > 0
+    assert 0 < r["hits"] < r["rays"]                  # the spheres cover part of the screen
+    # Same hits with one thread and with several (row chunks cover every pixel once).
+    assert floor.measure_floor(scene, repeats=1, warmup=0, threads=1)["hits"] == r["hits"]

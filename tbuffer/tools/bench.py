@@ -39,6 +39,9 @@ RENDERERS = ("tbuffer", "raytrace")
 GIB = 2**30
 GOAL_SIZE = 512                      # the speed goals are stated at 512x512
 GOAL_1M_SPHERES = 13                 # 13 icospheres of 81,920 triangles: 1,064,960 >= 1M
+FLOOR_RATIO = 0.5                    # issue 12: T-Buffer frame <= 0.5x the bare Embree pass
+FLOOR_BIG_TRIANGLES = 1_310_720      # sphere_grid_scene(6): the 1.31M floor goal case
+FLOOR_BIG_SIZE = (1920, 1080)
 
 # The rows of the paper's Tables 1-3: (table, scene, beta along x).
 TABLES = [(1, "teapot", 0.0), (2, "teapot", 0.9), (3, "bars", 0.9)]
@@ -81,6 +84,14 @@ class BenchConfig:
     rt_max_pixels: int = 2048 * 2048
     goal_1m: bool = True             # the 1M-triangle 1920x1080 goal case
     goal_1m_size: tuple = (1920, 1080)
+    # The Embree floor (tools/floor.py): a bare primary-visibility pass measured beside every
+    # T-Buffer and ray-tracer row. floor_big_*: the 1.31M-triangle floor goal case
+    # (sphere_grid_scene(6, 1920, 1080, 0.9); None: not run).
+    floor: bool = True
+    floor_repeats: int = 9
+    floor_warmup: int = 2
+    floor_big_subdivisions: int | None = 6
+    floor_big_size: tuple = FLOOR_BIG_SIZE
     # Time guards (None: none). A case stops repeating after case_seconds of steady state
     # (at least one frame); the ray tracer's cases are skipped once rt_budget_seconds are spent.
     case_seconds: float | None = None
@@ -99,18 +110,21 @@ class BenchConfig:
                     sphere_subdivisions=[1, 2, 3, 4, 5], resolutions=[256, 512, 1024],
                     betas=[0.0, 0.5, 0.9, 0.99], tile_heights=[8, 16, 32], sweep_repeats=3,
                     rt_max_triangles=400_000, rt_max_pixels=512 * 512, case_seconds=8.0,
-                    rt_budget_seconds=100.0)
+                    rt_budget_seconds=100.0, floor_repeats=5, floor_warmup=1,
+                    floor_big_subdivisions=None)
         base.update(kw)
         return cls(**base)
 
     @classmethod
     def tiny(cls, **kw):
-        """Seconds, for tests: 32x32 tables, one frame, two points per sweep, no 1M case."""
+        """Seconds, for tests: 32x32 tables, one frame, two points per sweep, no 1M case; the
+        floor goal case on a small stand-in (1,280 triangles at 64x36: measured, not judged)."""
         base = dict(mode="tiny", size=32, repeats=1, warmup=1, rt_repeats=1, rt_warmup=0,
                     sphere_subdivisions=[0, 1], resolutions=[32, 64], betas=[0.0, 0.9],
                     tile_heights=[8, 16], sweep_repeats=1, rt_max_triangles=10_000,
                     rt_max_pixels=64 * 64, goal_1m=False, case_seconds=2.0,
-                    rt_budget_seconds=20.0)
+                    rt_budget_seconds=20.0, floor_repeats=2, floor_warmup=1,
+                    floor_big_subdivisions=1, floor_big_size=(64, 36))
         base.update(kw)
         return cls(**base)
 
@@ -450,6 +464,7 @@ class _Bench:
         n = len(TABLES) * len(c.shadows) * 2
         n += 2 * (len(c.sphere_subdivisions) + len(c.resolutions) + len(c.betas))
         n += len(c.tile_heights) + (1 if c.goal_1m else 0) + (len(FEATURES) if c.features else 0)
+        n += 1 if c.floor_big_subdivisions is not None else 0
         return n
 
     def step(self, what: str):
@@ -489,6 +504,17 @@ class _Bench:
         self.step(f"ray tracer {scene.name}")
         return case
 
+    def run_floor(self, scene) -> dict:
+        """The Embree floor of `scene` (tools/floor.py), measured now: call it right next to
+        the T-Buffer case it stands beside, so that both see the same machine."""
+        c = self.config
+        if not c.floor:
+            return {"status": "skipped", "note": "Embree floor switched off (--no-floor)",
+                    "seconds": None}
+        from .floor import measure_floor
+        return measure_floor(scene, repeats=c.floor_repeats, warmup=c.floor_warmup,
+                             threads=c.threads, max_seconds=c.case_seconds)
+
     def rt_cap(self, counts, scene) -> str | None:
         c = self.config
         px = scene.camera.width * scene.camera.height
@@ -497,6 +523,17 @@ class _Bench:
         if px > c.rt_max_pixels:
             return f"skipped in {c.mode} mode: more than {c.rt_max_pixels:,} pixels"
         return None
+
+
+def attach_floor(case: dict, floor: dict) -> dict:
+    """Put the Embree floor beside a T-Buffer or ray-tracer case: case['floor'] (the floor's
+    own record, per-frame times included), case['floor_seconds'] (its median frame) and
+    case['floor_ratio'] = the case's median total / the floor's median frame."""
+    fs = floor.get("seconds") if floor.get("status") == "ok" else None
+    total = _total(case)
+    case.update(floor=floor, floor_seconds=fs,
+                floor_ratio=(total / fs) if (total and fs) else None)
+    return case
 
 
 def _counts(case) -> dict:
@@ -518,45 +555,60 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
                 # The T-Buffer's frames are taken half before and half after the ray
                 # tracer's, so a ratio of the two sees the same spells of machine noise.
                 half = max(config.repeats // 2, 1)
+                # The Embree floor sits between the halves too.
                 before = b.run_tbuffer(scene, repeats=config.repeats - half, table=table)
+                floor = b.run_floor(scene)
                 rt = b.run_raytrace(scene, _counts(before), table=table)
                 after = b.run_tbuffer(scene, repeats=half, table=table, step=False)
-                cases += [merge_cases(before, after), rt]
+                cases += [attach_floor(merge_cases(before, after), floor),
+                          attach_floor(rt, floor)]
         sweeps = {"triangles": [], "resolution": [], "beta": [], "tile_height": [], "features": []}
         for s in config.sphere_subdivisions:
             scene = sphere_grid_scene(s, config.size, config.size)
             tb = b.run_tbuffer(scene, repeats=config.sweep_repeats, sweep="triangles")
-            sweeps["triangles"].append(tb)
-            sweeps["triangles"].append(b.run_raytrace(
+            floor = b.run_floor(scene)
+            sweeps["triangles"].append(attach_floor(tb, floor))
+            sweeps["triangles"].append(attach_floor(b.run_raytrace(
                 scene, _counts(tb), repeats=config.rt_repeats, capped=b.rt_cap(_counts(tb), scene),
-                sweep="triangles"))
+                sweep="triangles"), floor))
         for size in config.resolutions:
             scene = table_scene("teapot", 0.9, size, False)
             tb = b.run_tbuffer(scene, repeats=config.sweep_repeats, sweep="resolution")
-            sweeps["resolution"].append(tb)
-            sweeps["resolution"].append(b.run_raytrace(
-                scene, _counts(tb), capped=b.rt_cap(_counts(tb), scene), sweep="resolution"))
+            floor = b.run_floor(scene)
+            sweeps["resolution"].append(attach_floor(tb, floor))
+            sweeps["resolution"].append(attach_floor(b.run_raytrace(
+                scene, _counts(tb), capped=b.rt_cap(_counts(tb), scene), sweep="resolution"),
+                floor))
         for beta in config.betas:
             scene = table_scene("teapot", beta, config.size, False)
             tb = b.run_tbuffer(scene, repeats=config.sweep_repeats, sweep="beta")
-            sweeps["beta"].append(tb)
-            sweeps["beta"].append(b.run_raytrace(
-                scene, _counts(tb), capped=b.rt_cap(_counts(tb), scene), sweep="beta"))
+            floor = b.run_floor(scene)
+            sweeps["beta"].append(attach_floor(tb, floor))
+            sweeps["beta"].append(attach_floor(b.run_raytrace(
+                scene, _counts(tb), capped=b.rt_cap(_counts(tb), scene), sweep="beta"), floor))
         for th in config.tile_heights:
             scene = table_scene("teapot", 0.9, config.size, False)
-            sweeps["tile_height"].append(b.run_tbuffer(scene, repeats=config.sweep_repeats,
-                                                       tile_height=th, sweep="tile_height"))
+            tb = b.run_tbuffer(scene, repeats=config.sweep_repeats, tile_height=th,
+                               sweep="tile_height")
+            sweeps["tile_height"].append(attach_floor(tb, b.run_floor(scene)))
         for label, change in FEATURES if config.features else []:
             scene = table_scene("teapot", 0.9, config.size, False)
             change(scene)
-            sweeps["features"].append(b.run_tbuffer(scene, repeats=config.sweep_repeats,
-                                                    sweep="features", feature=label))
+            tb = b.run_tbuffer(scene, repeats=config.sweep_repeats, sweep="features",
+                               feature=label)
+            sweeps["features"].append(attach_floor(tb, b.run_floor(scene)))
         goal_cases = []
         if config.goal_1m:
             w, h = config.goal_1m_size
             scene = sphere_grid_scene(6, w, h, count=GOAL_1M_SPHERES)
             goal_cases.append(b.run_tbuffer(scene, repeats=max(3, min(config.sweep_repeats, 5)),
                                             goal="1m_triangles"))
+        if config.floor_big_subdivisions is not None:
+            w, h = config.floor_big_size
+            scene = sphere_grid_scene(config.floor_big_subdivisions, w, h, 0.9)
+            tb = b.run_tbuffer(scene, repeats=max(3, min(config.sweep_repeats, 5)),
+                               goal="floor_big")
+            goal_cases.append(attach_floor(tb, b.run_floor(scene)))
     finally:
         b.close()
     machine["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
@@ -643,6 +695,68 @@ def check_goals(results: dict) -> list[dict]:
     goals.append(_goal("1m_memory", f"1M triangles at {size1}: peak memory < 2 GiB "
                        "(process peak RSS, device buffers included on PoCL)",
                        mem, 2 * GIB, "bytes", "<=", note))
+    goals += floor_goals(results)
+    return goals
+
+
+def _floor_note(case) -> str:
+    """Why a case has no floor ratio ('' when it has one)."""
+    if case is None:
+        return "not measured"
+    if case.get("floor_ratio") is not None:
+        return ""
+    if case.get("status") != "ok":
+        return case.get("note") or f"T-Buffer case {case.get('status')}"
+    return (case.get("floor") or {}).get("note") or "Embree floor not measured"
+
+
+def floor_goals(results: dict) -> list[dict]:
+    """Issue 12: the T-Buffer frame at most FLOOR_RATIO x the bare Embree pass (the floor of
+    any ray tracer on this machine): teapot 512x512 0.9c, 1.31M triangles at 1920x1080 0.9c,
+    and every point of the triangle sweep."""
+    cases = results.get("cases", [])
+    size = (results.get("config") or {}).get("size", 512)
+    at512 = size == GOAL_SIZE
+    off = f"goal defined at {GOAL_SIZE}x{GOAL_SIZE}, measured at {size}x{size}: not judged"
+    goals = []
+    tb = find_case(cases, table=2, renderer="tbuffer", shadows=False)
+    goals.append(_goal("floor_teapot", f"teapot 0.9c {size}x{size}: T-Buffer frame <= "
+                       f"{FLOOR_RATIO:g}x the Embree floor", (tb or {}).get("floor_ratio"),
+                       FLOOR_RATIO, "x", "<=", _floor_note(tb) if at512 else off, at512))
+    gb = find_case(results.get("goal_cases", []), goal="floor_big")
+    if gb is None:
+        big_note, big_text, judged = "not measured in this mode", \
+            f"{FLOOR_BIG_TRIANGLES:,} triangles {FLOOR_BIG_SIZE[0]}x{FLOOR_BIG_SIZE[1]}", False
+    else:
+        big_text = f"{gb.get('triangles') or 0:,} triangles {gb['width']}x{gb['height']}"
+        judged = (gb.get("triangles") == FLOOR_BIG_TRIANGLES
+                  and (gb["width"], gb["height"]) == tuple(FLOOR_BIG_SIZE))
+        big_note = _floor_note(gb) if judged else (
+            f"goal defined at {FLOOR_BIG_TRIANGLES:,} triangles {FLOOR_BIG_SIZE[0]}x"
+            f"{FLOOR_BIG_SIZE[1]}: a small stand-in, not judged")
+    goals.append(_goal("floor_1_31m", f"{big_text} 0.9c: T-Buffer frame <= {FLOOR_RATIO:g}x "
+                       "the Embree floor", (gb or {}).get("floor_ratio"), FLOOR_RATIO, "x", "<=",
+                       big_note, judged))
+    pts = [c for c in (results.get("sweeps") or {}).get("triangles", [])
+           if c.get("renderer") == "tbuffer"]
+    rated = [c for c in pts if c.get("floor_ratio") is not None]
+    worst = max(rated, key=lambda c: c["floor_ratio"]) if rated else None
+    tris = [c.get("triangles") or 0 for c in pts]
+    span = f"{min(tris):,}-{max(tris):,} triangles" if tris else "no sweep"
+    if not pts:
+        note = "triangle sweep not run"
+    elif len(rated) < len(pts):
+        note = f"{len(pts) - len(rated)} of {len(pts)} points without a floor ratio " \
+               f"({_floor_note(next(c for c in pts if c.get('floor_ratio') is None))})"
+    else:
+        note = f"worst point: {worst['triangles']:,} triangles"
+    if pts and not at512:
+        note = off
+    # Every point must have its ratio: a missing one leaves the goal unjudged, not passed.
+    measured = worst["floor_ratio"] if (worst and len(rated) == len(pts)) else None
+    goals.append(_goal("floor_sweep", f"triangle sweep ({span}, {size}x{size}, 0.9c): T-Buffer "
+                       f"frame <= {FLOOR_RATIO:g}x the Embree floor at every point (worst point)",
+                       measured, FLOOR_RATIO, "x", "<=", note, at512))
     return goals
 
 
@@ -667,6 +781,17 @@ def _rate(v):
         if v >= f:
             return f"{v / f:.2f} {unit}"
     return f"{v:.0f}"
+
+
+def _ratio(v):
+    return "n/a" if v is None else f"{v:.2f}x"
+
+
+FLOOR_NOTE = ("Embree floor: a bare Embree primary-visibility pass over the same triangles at "
+              "rest (one closest-hit primID query per pixel centre, every core, BVH built "
+              "apart), measured in this run next to the row; the floor of any ray tracer on "
+              "this machine. total / floor = the row's total / that floor (T-Buffer rows: "
+              "goal <= 0.5x).")
 
 
 def _mib(v):
@@ -725,13 +850,15 @@ def result_tables(results: dict) -> list[Table]:
                 _int(c.get("polygons")), _int(c.get("triangles")), f"{c['width']}x{c['height']}",
                 *[_ms((c.get("seconds") or {}).get(k)) for k in stage_keys],
                 _rate(c.get("polygons_per_second")), _mib(c.get("peak_memory_bytes")),
-                speed or "n/a", _own_stages(c),
+                speed or "n/a", _ms(c.get("floor_seconds")), _ratio(c.get("floor_ratio")),
+                _own_stages(c),
                 _int(PAPER_POLYGONS.get(name)), _sec(paper_s), paper_speed or "n/a"])
         notes = [f"Stage times in ms: medians over {results.get('config', {}).get('repeats', '?')} "
                  "steady-state T-Buffer frames (ray tracer: "
                  f"{results.get('config', {}).get('rt_repeats', '?')}); scan = setup + binning, "
                  "tbuffer = raster + compare/replace, other = total minus the named stages; "
                  "the ray tracer's own stages are listed apart.",
+                 FLOOR_NOTE,
                  "Paper columns: Hsiung, Thibadeau & Wu (1990) on 1990 hardware, in seconds; "
                  "n/a = no exact figure known to us."]
         if table in PAPER_SPEEDUP_TEXT:
@@ -748,7 +875,8 @@ def result_tables(results: dict) -> list[Table]:
             f"Table {table}: {name} at {beta:.1f}c",
             ["renderer", "shadows", "polygons", "triangles", "resolution",
              *[f"{k} ms" for k in stage_keys], "polygons/s", "peak RSS MiB",
-             "speed-up vs ray tracer", "ray-tracer stages ms", "paper polygons",
+             "speed-up vs ray tracer", "Embree floor ms", "total / floor",
+             "ray-tracer stages ms", "paper polygons",
              "paper total s", "paper speed-up"],
             rows, notes))
     goals = results.get("goals") or []
@@ -785,10 +913,21 @@ def result_tables(results: dict) -> list[Table]:
             status = "" if c.get("status") == "ok" else f" ({c.get('status')})"
             rows.append([key(c), ("T-Buffer" if c["renderer"] == "tbuffer" else "ray tracer") + status,
                          *[_ms((c.get("seconds") or {}).get(k)) for k in keys],
+                         _ms(c.get("floor_seconds")), _ratio(c.get("floor_ratio")),
                          _rate(c.get("triangles_per_second")), _mib(c.get("peak_memory_bytes")),
                          _mib(c.get("device_buffer_bytes"))])
         tables.append(Table(f"Sweep: {label}", [label, "renderer", *[f"{k} ms" for k in keys],
-                                                 "triangles/s", "peak RSS MiB", "device MiB"], rows))
+                                                 "Embree floor ms", "total / floor",
+                                                 "triangles/s", "peak RSS MiB", "device MiB"], rows,
+                            [FLOOR_NOTE]))
+    gc = [c for c in results.get("goal_cases", []) if c.get("floor") is not None]
+    if gc:
+        rows = [[c.get("goal"), f"{_int(c.get('triangles'))} triangles {c['width']}x{c['height']}",
+                 _ms(_total(c)), _ms(c.get("floor_seconds")), _ratio(c.get("floor_ratio")),
+                 _ms((c.get("floor") or {}).get("build_seconds"))] for c in gc]
+        tables.append(Table("Goal cases against the Embree floor",
+                            ["case", "scene", "T-Buffer total ms", "Embree floor ms",
+                             "total / floor", "floor BVH build ms"], rows, [FLOOR_NOTE]))
     return tables
 
 
@@ -849,6 +988,71 @@ def goal_summary(results: dict) -> str:
     return "\n".join(lines)
 
 
+def measured_ratios(results: dict) -> list[dict]:
+    """The ratios this run measured, no pass/fail: per Tables 1-3 row (T-Buffer), its total
+    against the ray tracer's and against the Embree floor; then the goal cases with a floor.
+    Each entry: what, tbuffer_seconds, raytrace_seconds, floor_seconds, speedup_vs_raytrace
+    (ray tracer / T-Buffer), tbuffer_over_floor, raytrace_over_floor (None where unmeasured)."""
+    cases = results.get("cases", [])
+    out = []
+    for table, name, beta in TABLES:
+        for shadows in (False, True):
+            tb = find_case(cases, table=table, renderer="tbuffer", shadows=shadows)
+            if tb is None:
+                continue
+            rt = find_case(cases, table=table, renderer="raytrace", shadows=shadows)
+            t, r = _total(tb), _total(rt)
+            out.append({"what": f"Table {table}: {name} {beta:.1f}c {tb['width']}x{tb['height']}, "
+                                f"shadows {'on' if shadows else 'off'}",
+                        "table": table, "scene": name, "beta": beta, "shadows": shadows,
+                        "tbuffer_seconds": t, "raytrace_seconds": r,
+                        "floor_seconds": tb.get("floor_seconds"),
+                        "speedup_vs_raytrace": (r / t) if (r and t) else None,
+                        "tbuffer_over_floor": tb.get("floor_ratio"),
+                        "raytrace_over_floor": (rt or {}).get("floor_ratio")})
+    for c in results.get("goal_cases", []):
+        if c.get("floor") is None:
+            continue
+        out.append({"what": f"{_int(c.get('triangles'))} triangles {c['width']}x{c['height']} "
+                            f"{c.get('beta', 0):.1f}c", "goal": c.get("goal"),
+                    "tbuffer_seconds": _total(c), "raytrace_seconds": None,
+                    "floor_seconds": c.get("floor_seconds"), "speedup_vs_raytrace": None,
+                    "tbuffer_over_floor": c.get("floor_ratio"), "raytrace_over_floor": None})
+    return out
+
+
+def ratio_table(results: dict) -> Table:
+    """measured_ratios as a table (no pass/fail column)."""
+    rows = [[r["what"], _ms(r["tbuffer_seconds"]), _ms(r["raytrace_seconds"]),
+             _ratio(r["speedup_vs_raytrace"]), _ms(r["floor_seconds"]),
+             _ratio(r["tbuffer_over_floor"]), _ratio(r["raytrace_over_floor"])]
+            for r in measured_ratios(results)]
+    return Table("Measured ratios (this run)",
+                 ["case", "T-Buffer ms", "ray tracer ms", "ray tracer / T-Buffer",
+                  "Embree floor ms", "T-Buffer / floor", "ray tracer / floor"], rows,
+                 [ratio_lines(results).splitlines()[0] + ".", FLOOR_NOTE], left=1)
+
+
+def ratio_lines(results: dict, ratios: list[dict] | None = None) -> str:
+    """The measured ratios as text, the devices named (what `tbuffer paper` prints)."""
+    m = results.get("machine") or {}
+    threads = (results.get("config") or {}).get("threads") or m.get("logical_cores")
+    lines = [f"Measured in this run: T-Buffer on {m.get('device')}; ray tracer and Embree floor "
+             f"on {threads} CPU threads of {m.get('cpu')} (timings depend on the machine and "
+             "its load)"]
+    for r in measured_ratios(results) if ratios is None else ratios:
+        parts = [f"T-Buffer {_ms(r['tbuffer_seconds'])} ms"]
+        if r.get("raytrace_seconds") is not None:
+            parts.append(f"ray tracer {_ms(r['raytrace_seconds'])} ms "
+                         f"(ray tracer / T-Buffer {_ratio(r['speedup_vs_raytrace'])})")
+        elif "table" in r:
+            parts.append("ray tracer n/a")
+        parts.append(f"Embree floor {_ms(r['floor_seconds'])} ms "
+                     f"(T-Buffer / floor {_ratio(r['tbuffer_over_floor'])})")
+        lines.append(f"  {r['what']}: " + "; ".join(parts))
+    return "\n".join(lines)
+
+
 # ----------------------------------------------------------------------------- plots
 
 def _xy(pts, renderer, xkey, stage="total"):
@@ -861,6 +1065,16 @@ def _xy(pts, renderer, xkey, stage="total"):
             continue
         xs.append(xkey(c))
         ys.append(y * 1000)
+    return xs, ys
+
+
+def _floor_xy(pts, xkey):
+    """The Embree floor beside each T-Buffer point of a sweep, in ms."""
+    xs, ys = [], []
+    for c in pts:
+        if c.get("renderer") == "tbuffer" and c.get("floor_seconds"):
+            xs.append(xkey(c))
+            ys.append(c["floor_seconds"] * 1000)
     return xs, ys
 
 
@@ -893,6 +1107,12 @@ def write_plots(results: dict, folder) -> list[Path]:
             if xs:
                 ax.plot(xs, ys, style, label=label, linewidth=2)
                 any_line = True
+        fx, fy = _floor_xy(pts, xkey)
+        if fx:
+            ax.plot(fx, fy, "k^-", label="Embree floor (bare primary pass)", linewidth=1.5)
+            ax.plot(fx, [y * FLOOR_RATIO for y in fy], color="0.45", linewidth=1.2,
+                    linestyle=(0, (6, 2, 1, 2, 1, 2)),
+                    label=f"{FLOOR_RATIO:g}x Embree floor (T-Buffer goal)")
         for stage, style in (("scan", ":"), ("tbuffer", "--"), ("shading", "-.")):
             xs, ys = _xy(pts, "tbuffer", xkey, stage)
             if xs and any(y > 0 for y in ys):
@@ -984,11 +1204,12 @@ def write_json(path, data) -> Path:
 @click.option("--repeats", type=int, help="Steady-state frames per T-Buffer case.")
 @click.option("--no-sweeps", is_flag=True, help="Only Tables 1-3 and the goals.")
 @click.option("--no-raytrace", is_flag=True, help="Skip the ray tracer (rows say so).")
+@click.option("--no-floor", is_flag=True, help="Skip the Embree floor column (and its goals).")
 @click.option("--device", help="OpenCL device for the T-Buffer.")
-@click.option("--threads", type=int, help="Ray-tracer threads (default: every core).")
+@click.option("--threads", type=int, help="Ray-tracer and Embree-floor threads (default: every core).")
 @click.option("--tiny", is_flag=True, hidden=True, help="Seconds-long run for tests.")
-def command(quick, json_path, markdown, plots, size, repeats, no_sweeps, no_raytrace, device,
-            threads, tiny):
+def command(quick, json_path, markdown, plots, size, repeats, no_sweeps, no_raytrace, no_floor,
+            device, threads, tiny):
     """Tables 1-3 of the paper with both renderers, the speed goals and scaling sweeps."""
     if json_path:
         check_output_file(json_path, "--json")
@@ -1000,14 +1221,14 @@ def command(quick, json_path, markdown, plots, size, repeats, no_sweeps, no_rayt
         raise TBufferError(f"--size must be at least 1, got {size}")
     if repeats is not None and repeats < 1:
         raise TBufferError(f"--repeats must be at least 1, got {repeats}")
-    kw = {"device": device, "threads": threads, "raytrace": not no_raytrace}
+    kw = {"device": device, "threads": threads, "raytrace": not no_raytrace, "floor": not no_floor}
     if size:
         kw["size"] = size
     if repeats:
         kw["repeats"] = repeats
     if no_sweeps:
         kw.update(sphere_subdivisions=[], resolutions=[], betas=[], tile_heights=[], goal_1m=False,
-                  features=False)
+                  features=False, floor_big_subdivisions=None)
     config = (BenchConfig.tiny if tiny else BenchConfig.quick if quick else BenchConfig.full)(**kw)
     results = run_bench(config, progress=True)
     if plots:

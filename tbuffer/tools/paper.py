@@ -21,8 +21,8 @@ import click
 import numpy as np
 
 from .bench import (BenchConfig, Progress, load_compare, load_raytracer, machine_lines,
-                    prepare_folder, result_tables, run_bench, to_markdown, write_json,
-                    write_plots, write_text)
+                    measured_ratios, prepare_folder, ratio_lines, ratio_table, result_tables,
+                    run_bench, to_markdown, write_json, write_plots, write_text)
 from ..errors import TBufferError
 from ..image import atomic_output, preview_rgb8, write_png
 
@@ -280,7 +280,8 @@ def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
         version=__version__,
         created=_dt.datetime.now().isoformat(timespec="seconds"), wall=f"{wall:.0f}",
         machine=machine_lines(results) if results else [f"device: {meta['device']}"],
-        notes=notes, figures=figs, tables=result_tables(results) if results else [],
+        notes=notes, figures=figs,
+        tables=([ratio_table(results)] + result_tables(results)) if results else [],
         plots=plots)
     path = out / "index.html"
     with atomic_output(path) as tmp:
@@ -300,6 +301,9 @@ def run_paper(out, size=512, rt_size=None, tables="quick", device=None, threads=
         presets = {"quick": BenchConfig.quick, "full": BenchConfig.full, "tiny": BenchConfig.tiny}
         config = presets[tables](device=device, threads=threads, raytrace=raytrace)
         results = run_bench(config, progress=progress)
+        # The pass/fail speed goals belong to `tbuffer bench` (they depend on the machine);
+        # the paper reports the ratios it measured instead.
+        results.pop("goals", None)
         bdir = prepare_folder(out / "bench", "--out")
         plots = [str(p.relative_to(out)) for p in write_plots(results, bdir / "plots")]
         results["plots"] = plots
@@ -309,7 +313,8 @@ def run_paper(out, size=512, rt_size=None, tables="quick", device=None, threads=
     write_json(out / "diffs.json", diffs)
     wall = time.perf_counter() - t0
     doc = {"figures": figures, "meta": meta, "size": size, "rt_size": rt_size, "tables": tables,
-           "goals": (results or {}).get("goals"), "wall_seconds": wall}
+           "ratios": measured_ratios(results) if results else None,
+           "ratio_lines": ratio_lines(results) if results else None, "wall_seconds": wall}
     write_json(out / "paper.json", doc)
     write_index(out, figures, meta, results, plots, wall)
     return doc
@@ -340,8 +345,7 @@ def command(out, size, rt_size, tables, quick, no_raytrace, device, threads):
             raise TBufferError(f"{name} must be between 8 and 8192 pixels, got {v}")
     doc = run_paper(out, size=size, rt_size=rt_size, tables=tables, device=device,
                     threads=threads, raytrace=not no_raytrace)
-    if doc.get("goals"):
-        from .bench import goal_summary
-        click.echo(goal_summary({"goals": doc["goals"]}), err=True)
+    if doc.get("ratio_lines"):
+        click.echo(doc["ratio_lines"], err=True)
     click.echo(f"paper: {len(doc['figures'])} figures in {doc['wall_seconds']:.0f} s -> "
                f"{Path(out) / 'index.html'}", err=True)
