@@ -1,9 +1,13 @@
-/* Stage 3: binning triangles into screen tiles (host: tbuffer/binning.py).
+/* Stage 3: binning triangles into screen tiles (host: tbuffer/pipeline/binning.py).
  *
- * count_tiles: each triangle adds one to every tile of its box that it may cover. The host
- * scans the counts into list offsets; fill_tiles then writes each triangle's index into the
- * same tiles' lists. The order inside a list depends on scheduling; the raster result does
- * not (atom_max). */
+ * count_tiles: each triangle adds one to every tile of its box that it may cover.
+ * scan_tiles (one work-item) scans the counts into list offsets and cuts each tile's list
+ * into chunks of at most CHUNK triangles (one raster work-group each, so crowded tiles
+ * spread over the cores); fill_tiles then writes each triangle's index into the same
+ * tiles' lists. Everything stays on the device: lists longer than the capacity are not
+ * written, and the host, reading the totals at the end of the pass, grows the buffers and
+ * runs the pass again. The order inside a list depends on scheduling; the raster result
+ * does not (atom_max). */
 #include "tb_types.h"
 #include "tb_fast.h"
 
@@ -70,10 +74,30 @@ __kernel void count_tiles(__global const int4* tile_box, __global const TriSetup
         }
 }
 
+/* totals: x = list entries, y = chunks; chunks beyond chunk_capacity are not written. */
+__kernel void scan_tiles(__global const int* tile_count, int tiles, __global int* tile_offset,
+                         __global int4* chunks, int chunk_capacity, __global long* totals)
+{
+    long offset = 0;
+    int n_chunks = 0;
+    for (int t = 0; t < tiles; ++t) {
+        int count = tile_count[t];
+        int base = (int)min(offset, (long)INT_MAX);
+        tile_offset[t] = base;
+        for (int start = 0; start < count; start += CHUNK, ++n_chunks)
+            if (n_chunks < chunk_capacity)
+                chunks[n_chunks] = (int4)(t, base + start, base + min(start + CHUNK, count), 0);
+        offset += count;
+    }
+    totals[0] = offset;
+    totals[1] = n_chunks;
+}
+
 __kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup* setup,
                          __constant const View* view, __global const float8* tile_table,
                          __global const ulong* tile_masks, __global const int* tile_offset,
-                         __global volatile int* tile_cursor, __global uint* tile_list)
+                         __global volatile int* tile_cursor, __global uint* tile_list,
+                         int capacity)
 {
     int i = get_global_id(0);
     if (i >= view->counts.w)
@@ -90,7 +114,10 @@ __kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup*
                 float8 t = tile_table[tile];
                 covers = tile_may_cover(&setup[i], t.s0123, t.s45);
             }
-            if (covers)
-                tile_list[tile_offset[tile] + atomic_inc(&tile_cursor[tile])] = (uint)i;
+            if (covers) {
+                long k = (long)tile_offset[tile] + atomic_inc(&tile_cursor[tile]);
+                if (k < capacity)
+                    tile_list[k] = (uint)i;
+            }
         }
 }

@@ -61,11 +61,11 @@ inline int16 triangle_hits(__global const TriSetup* ts, float4 misc, float16 x, 
 
 /* Opaque triangles: the nearest hit per pixel (translucent ones, misc.y != 0, are skipped).
  * Kept as (s, triangle) per lane, compared like the key: smaller s, then larger index. */
-__kernel void raster_tiles(__global const int4* chunks, __global const uint* tile_list,
-                           __global const TriSetup* setup, __constant const View* view,
-                           __global volatile ulong* tbuffer)
+/* One chunk (tile, list start, list end) of a tile's list: this work-item's pixel row. */
+inline void raster_chunk(int4 chunk, __global const uint* tile_list,
+                         __global const TriSetup* setup, __constant const View* view,
+                         __global volatile ulong* tbuffer)
 {
-    int4 chunk = chunks[get_group_id(0)];      /* tile, list start, list end */
     int W = view->size.x, x0;
     float16 x, r;
     int y = row_of_tile(view, chunk.x, &x, &r, &x0);
@@ -104,12 +104,11 @@ __kernel void raster_tiles(__global const int4* chunks, __global const uint* til
  * the pixel's FRAGMENTS slots, kept sorted nearest first by a chain of atom_max: each slot
  * keeps the larger key and passes the smaller on. The result is the FRAGMENTS nearest
  * fragments whatever the schedule; farther ones are dropped and counted. */
-__kernel void raster_fragments(__global const int4* chunks, __global const uint* tile_list,
-                               __global const TriSetup* setup, __constant const View* view,
-                               __global const ulong* tbuffer, __global volatile ulong* fragments,
-                               __global volatile int* dropped)
+inline void fragments_chunk(int4 chunk, __global const uint* tile_list,
+                            __global const TriSetup* setup, __constant const View* view,
+                            __global const ulong* tbuffer, __global volatile ulong* fragments,
+                            __global volatile int* dropped)
 {
-    int4 chunk = chunks[get_group_id(0)];
     int W = view->size.x, x0;
     float16 x, r;
     int y = row_of_tile(view, chunk.x, &x, &r, &x0);
@@ -145,4 +144,27 @@ __kernel void raster_fragments(__global const int4* chunks, __global const uint*
                 atomic_inc(dropped);
         }
     }
+}
+
+__kernel void raster_tiles(__global const int4* chunks, __global const long* totals,
+                           int capacity, __global const uint* tile_list,
+                           __global const TriSetup* setup, __constant const View* view,
+                           __global volatile ulong* tbuffer)
+{
+    if (totals[0] > capacity)                   /* lists incomplete: the host runs it again */
+        return;
+    for (int c = get_group_id(0); c < (int)totals[1]; c += get_num_groups(0))
+        raster_chunk(chunks[c], tile_list, setup, view, tbuffer);
+}
+
+__kernel void raster_fragments(__global const int4* chunks, __global const long* totals,
+                               int capacity, __global const uint* tile_list,
+                               __global const TriSetup* setup, __constant const View* view,
+                               __global const ulong* tbuffer, __global volatile ulong* fragments,
+                               __global volatile int* dropped)
+{
+    if (totals[0] > capacity)
+        return;
+    for (int c = get_group_id(0); c < (int)totals[1]; c += get_num_groups(0))
+        fragments_chunk(chunks[c], tile_list, setup, view, tbuffer, fragments, dropped);
 }

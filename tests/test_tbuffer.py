@@ -472,3 +472,16 @@ def test_images_kept_by_the_caller_are_never_overwritten(renderer):
     third = renderer.render(a)                  # may reuse the first block: still right
     np.testing.assert_array_equal(third.prim_id, kept[2])
     np.testing.assert_array_equal(second.prim_id, renderer.render(b).prim_id)
+
+
+def test_tile_lists_longer_than_their_capacity_rerun_the_pass(renderer):
+    """Binning stays on the device; lists that overflow grow the capacity and the pass runs
+    again, giving the same image."""
+    import tbuffer
+    scene = tbuffer.load_scene("teapot", width=96, height=64, beta=(0.9, 0, 0))
+    expected = renderer.render(scene)
+    renderer.binning.capacity = 16
+    again = renderer.render(scene)
+    assert renderer.binning.capacity > 16
+    np.testing.assert_array_equal(again.prim_id, expected.prim_id)
+    np.testing.assert_array_equal(again.rgb, expected.rgb)

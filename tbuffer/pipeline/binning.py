@@ -1,8 +1,8 @@
 """Stage 3 host side: binning triangles into tiles (cl/binning.cl).
 
-The per-tile counts come back to the host (a few KiB), which scans them into list offsets
-and cuts every tile's list into chunks of at most CHUNK triangles: one raster work-group
-each, so crowded tiles spread over the cores.
+Count, scan and fill run on the device; the scan also cuts every tile's list into chunks
+of at most CHUNK triangles (one raster work-group each, so crowded tiles spread over the
+cores). Only the two totals come back, at the end of the pass, to check the capacity.
 """
 from __future__ import annotations
 
@@ -18,8 +18,11 @@ class BinningStage:
     def __init__(self, programs, tile_height: int):
         self.tile_height = tile_height
         self._table_key = self._table_buf = None
-        defines = {"TILE_W": TILE_W, "TILE_H": tile_height}
+        self.capacity = 1 << 16                 # tile-list entries; grows when a pass needs more
+        self._totals = np.zeros(2, np.int64)
+        defines = {"TILE_W": TILE_W, "TILE_H": tile_height, "CHUNK": CHUNK}
         self.count = programs.kernel("binning.cl", "count_tiles", **defines)
+        self.scan = programs.kernel("binning.cl", "scan_tiles", **defines)
         self.fill = programs.kernel("binning.cl", "fill_tiles", **defines)
 
     def tile_table(self, queue, buffers, basis):
@@ -52,7 +55,11 @@ class BinningStage:
         return self._table_buf
 
     def run(self, queue, buffers, tile_box, setup_buf, view_buf, basis, triangles: int):
-        """Returns (chunks buffer of int4 (tile, start, end, 0), chunk count, list entries)."""
+        """Enqueues count, scan and fill; nothing comes back to the host here. Returns
+        (chunks buffer of int4 (tile, start, end, 0), totals buffer (entries, chunks) as
+        two longs, tile list buffer, its capacity in entries). `overflowed()` says, once
+        the queue has run, whether the lists were longer than the capacity (then the
+        capacity has grown: run the pass again)."""
         import pyopencl as cl
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
         n_tiles = tiles_x * tiles_y
@@ -63,30 +70,30 @@ class BinningStage:
         gsize = (round_up(triangles, LOCAL_SIZE),)
         self.count(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, view_buf, table_buf,
                    masks_buf, counts_buf)
-        counts = np.empty(n_tiles, np.int32)
-        cl.enqueue_copy(queue, counts, counts_buf)
-        offsets = np.zeros(n_tiles, np.int64)
-        np.cumsum(counts[:-1], out=offsets[1:])
-        entries = int(offsets[-1] + counts[-1]) if n_tiles else 0
+        capacity = self.capacity = max(self.capacity, 4 * n_tiles)
+        chunk_capacity = n_tiles + capacity // CHUNK + 1     # enough while entries fit
+        offsets_buf = buffers.get("tile_offset", n_tiles * 4)
+        chunks_buf = buffers.get("chunks", chunk_capacity * 16)
+        totals_buf = buffers.get("tile_totals", 16)
+        self.scan(queue, (1,), (1,), counts_buf, np.int32(n_tiles), offsets_buf, chunks_buf,
+                  np.int32(chunk_capacity), totals_buf)
+        cursor_buf = buffers.get("tile_cursor", n_tiles * 4)
+        cl.enqueue_fill_buffer(queue, cursor_buf, np.int32(0), 0, n_tiles * 4)
+        list_buf = buffers.get("tile_list", capacity * 4)
+        self.fill(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, view_buf, table_buf,
+                  masks_buf, offsets_buf, cursor_buf, list_buf, np.int32(capacity))
+        cl.enqueue_copy(queue, self._totals, totals_buf, is_blocking=False)
+        return chunks_buf, totals_buf, list_buf, capacity
+
+    def overflowed(self) -> bool:
+        """After the queue has finished: did the last pass's lists exceed their capacity?
+        If so the capacity grows to fit them (a quarter more)."""
+        entries = int(self._totals[0])
+        if entries <= self.capacity:
+            return False
         if entries >= 2**31:
             from ..errors import DeviceError
             raise DeviceError(f"{entries} tile-list entries overflow 32-bit offsets: "
                               "reduce the resolution or the triangle count")
-
-        per_tile = (counts + CHUNK - 1) // CHUNK
-        tile_of_chunk = np.repeat(np.arange(n_tiles, dtype=np.int32), per_tile)
-        first_chunk = np.cumsum(per_tile) - per_tile
-        k = np.arange(len(tile_of_chunk)) - np.repeat(first_chunk, per_tile)
-        chunks = np.zeros((len(tile_of_chunk), 4), np.int32)
-        chunks[:, 0] = tile_of_chunk
-        chunks[:, 1] = offsets[tile_of_chunk] + k * CHUNK
-        chunks[:, 2] = np.minimum(chunks[:, 1] + CHUNK, offsets[tile_of_chunk] + counts[tile_of_chunk])
-
-        offsets_buf = buffers.upload(queue, "tile_offset", offsets.astype(np.int32))
-        cursor_buf = buffers.get("tile_cursor", n_tiles * 4)
-        cl.enqueue_fill_buffer(queue, cursor_buf, np.int32(0), 0, n_tiles * 4)
-        list_buf = buffers.get("tile_list", entries * 4)
-        self.fill(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, view_buf, table_buf,
-                  masks_buf, offsets_buf, cursor_buf, list_buf)
-        chunks_buf = buffers.upload(queue, "chunks", chunks)
-        return chunks_buf, len(chunks), list_buf, entries
+        self.capacity = min(entries + entries // 4, 2**31 - 1)
+        return True

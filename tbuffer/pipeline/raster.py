@@ -12,19 +12,25 @@ class RasterStage:
         self.tile_height = tile_height
         self.kernel = programs.kernel("raster.cl", "raster_tiles", TILE_W=TILE_W, TILE_H=tile_height)
 
-    def run(self, queue, buffers, chunks_buf, n_chunks, list_buf, setup_buf, view_buf, pixels,
-            name="tbuffer"):
-        """Clears the Time-Buffer `name` (ulong per pixel, 0 = nothing) and rasterizes every chunk."""
+    def run(self, queue, buffers, bins, view_buf, pixels, name="tbuffer"):
+        """Clears the Time-Buffer `name` (ulong per pixel, 0 = nothing) and rasterizes every
+        chunk of `bins` (BinningStage.run's buffers and list capacity, plus the triangle
+        setup; None: no triangles)."""
         import pyopencl as cl
         tbuf = buffers.get(name, pixels * 8)
         cl.enqueue_fill_buffer(queue, tbuf, np.uint64(0), 0, pixels * 8)
-        if n_chunks:
-            self.kernel(queue, (n_chunks * self.tile_height,), (self.tile_height,), chunks_buf, list_buf, setup_buf,
+        if bins is not None:
+            chunks_buf, totals_buf, list_buf, capacity, setup_buf = bins
+            self.kernel(queue, (self._groups(pixels) * self.tile_height,), (self.tile_height,),
+                        chunks_buf, totals_buf, np.int32(capacity), list_buf, setup_buf,
                         view_buf, tbuf)
         return tbuf
 
-    def run_fragments(self, queue, buffers, chunks_buf, n_chunks, list_buf, setup_buf, view_buf,
-                      tbuf, pixels, slots):
+    def _groups(self, pixels: int) -> int:
+        """Work-groups launched; each takes every G-th chunk (the count stays on the device)."""
+        return max(pixels // (TILE_W * self.tile_height), 64)
+
+    def run_fragments(self, queue, buffers, bins, view_buf, tbuf, pixels, slots):
         """A-Buffer pass: the `slots` nearest translucent fragments in front of the opaque
         surface, per pixel (ulong keys, nearest first, 0 = none). Returns (buffer, count of
         fragments dropped because a pixel had more)."""
@@ -35,9 +41,11 @@ class RasterStage:
         cl.enqueue_fill_buffer(queue, frags, np.uint64(0), 0, pixels * slots * 8)
         dropped = buffers.get("fragments_dropped", 4)
         cl.enqueue_fill_buffer(queue, dropped, np.int32(0), 0, 4)
-        if n_chunks:
-            kernel(queue, (n_chunks * self.tile_height,), (self.tile_height,), chunks_buf,
-                   list_buf, setup_buf, view_buf, tbuf, frags, dropped)
+        if bins is not None:
+            chunks_buf, totals_buf, list_buf, capacity, setup_buf = bins
+            kernel(queue, (self._groups(pixels) * self.tile_height,), (self.tile_height,),
+                   chunks_buf, totals_buf, np.int32(capacity), list_buf, setup_buf, view_buf,
+                   tbuf, frags, dropped)
         count = np.zeros(1, np.int32)
         cl.enqueue_copy(queue, count, dropped)
         return frags, int(count[0])

@@ -32,7 +32,8 @@ from .vertices import VertexStage
 @dataclass
 class VisibilityPass:
     """What one visibility pass left on the device: its View and FrameView buffers, its
-    tile bins (chunks, chunk count, tile lists, triangle setup), and when binning ended."""
+    tile bins (chunks, totals, tile lists, list capacity, triangle setup; None without
+    triangles), and when binning ended."""
     view: object
     frames: object
     bins: tuple
@@ -194,20 +195,20 @@ class Renderer:
         q, b = self.queue, self.buffers
         view_buf = b.upload(q, name + "_view", view_rows)
         frames_buf = b.upload(q, name + "_frames", frame_rows)
-        chunks_buf = list_buf = setup_buf = None
-        n_chunks = 0
-        if triangles:
-            w_object, d_camera = self.vertices.run(q, b, self._geometry_buffers, view_buf,
-                                                   frames_buf, len(self._geometry.vertices))
-            setup_buf, tile_box = self.triangles.run(q, b, self._geometry_buffers, w_object,
-                                                     d_camera, view_buf, frames_buf, triangles)
-            chunks_buf, n_chunks, list_buf, _ = self.binning.run(q, b, tile_box, setup_buf,
-                                                                 view_buf, basis, triangles)
-        q.finish()
-        binned = VisibilityPass(view_buf, frames_buf, (chunks_buf, n_chunks, list_buf, setup_buf),
-                                time.perf_counter())
-        return self.raster.run(q, b, chunks_buf, n_chunks, list_buf, setup_buf, view_buf,
-                               basis.width * basis.height, name), binned
+        while True:
+            bins = None
+            if triangles:
+                w_object, d_camera = self.vertices.run(q, b, self._geometry_buffers, view_buf,
+                                                       frames_buf, len(self._geometry.vertices))
+                setup_buf, tile_box = self.triangles.run(q, b, self._geometry_buffers, w_object,
+                                                         d_camera, view_buf, frames_buf, triangles)
+                bins = (*self.binning.run(q, b, tile_box, setup_buf, view_buf, basis, triangles),
+                        setup_buf)
+            q.finish()                          # for the stage timings; the totals are here
+            if not (triangles and self.binning.overflowed()):
+                break
+        binned = VisibilityPass(view_buf, frames_buf, bins, time.perf_counter())
+        return self.raster.run(q, b, bins, view_buf, basis.width * basis.height, name), binned
 
     def _render_event(self, scene, geometry, basis, t_from, lights_buf, doppler=None):
         q, b = self.queue, self.buffers
@@ -222,7 +223,7 @@ class Renderer:
         info = {}
         if geometry.translucent_count:
             slots = scene.render.fragments
-            fragments_buf, dropped = self.raster.run_fragments(q, b, *binned.bins, binned.view,
+            fragments_buf, dropped = self.raster.run_fragments(q, b, binned.bins, binned.view,
                                                                tbuf, W * H, slots)
             fragments = (fragments_buf, slots)
             info["fragments_dropped"] = dropped
