@@ -35,7 +35,7 @@ inline float4 pixel_form(__constant const View* view, const FrameView fv, float3
 
 __kernel void setup_triangles(__global const int4* faces, __global const float4* w_object,
                               __global const float4* d_camera, __global const int* frame_index,
-                              __global const uchar* flags,
+                              __global const uchar* flags, __global const uchar* cluster_visible,
                               __constant const View* view, __global const FrameView* frames,
                               __global TriSetup* setup, __global int4* tile_box)
 {
@@ -43,7 +43,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     if (i >= view->counts.w)
         return;
     const FrameView fv = frames[frame_index[i]];
-    if (fv.bhat.w < 0.0f) {                     /* frame left out of this render */
+    /* a work-group is a cluster (cl/clusters.cl): dropped whole, or frame left out */
+    if (!cluster_visible[get_group_id(0)] || fv.bhat.w < 0.0f) {
         tile_box[i] = (int4)(1, 1, 0, 0);
         return;
     }

@@ -485,3 +485,58 @@ def test_tile_lists_longer_than_their_capacity_rerun_the_pass(renderer):
     assert renderer.binning.capacity > 16
     np.testing.assert_array_equal(again.prim_id, expected.prim_id)
     np.testing.assert_array_equal(again.rgb, expected.rgb)
+
+
+def test_cluster_culling_drops_clusters_without_changing_the_image(renderer, monkeypatch, tmp_path):
+    """Back-facing and off-screen clusters are skipped whole; the image is the one with
+    every cluster drawn."""
+    import pyopencl as cl
+
+    from tbuffer.pipeline import clusters
+    scene = scene_from_toml("""
+[camera]
+position = [0.0, 0.0, 0.0]
+look_at = [0.0, 0.0, -1.0]
+width = 96
+height = 64
+time = 10.0
+[[frames]]
+name = "ship"
+beta = [0.9, 0.0, 0.0]
+[[objects]]
+shape = "sphere"
+frame = "ship"
+center = [-6.0, 0.0, -10.0]
+radius = 1.5
+subdivisions = 4
+[[objects]]
+shape = "sphere"
+center = [40.0, 0.0, -10.0]
+radius = 1.0
+subdivisions = 3
+[[lights]]
+position = [0.0, 10.0, 0.0]
+intensity = [100.0, 100.0, 100.0]
+""", tmp_path)
+    renderer.geometry_key = None
+    culled = renderer.render(scene)
+    k = renderer._geometry_buffers["clusters"]
+    flags = np.empty(k, np.uint8)
+    cl.enqueue_copy(renderer.queue, flags, renderer.buffers.get("cluster_visible", k))
+    geometry = renderer._geometry
+    on_screen = np.arange(k) * clusters.CLUSTER < (geometry.obj_index == 0).sum()
+    assert 0.3 < 1 - flags[on_screen].mean() < 0.7         # about half of a sphere faces away
+    assert not flags[~on_screen].any()                     # the sphere off to the side
+
+    def no_culling(geometry, cull_back):
+        sphere, cone, frame = original(geometry, cull_back)
+        sphere[:, 3] = np.inf
+        cone[:, 3] = clusters.NO_CONE
+        return sphere, cone, frame
+    original = clusters.cluster_bounds
+    monkeypatch.setattr(clusters, "cluster_bounds", no_culling)
+    renderer.geometry_key = None
+    drawn = renderer.render(scene)
+    renderer.geometry_key = None
+    for channel in ("prim_id", "rgb", "t", "z"):
+        np.testing.assert_array_equal(getattr(culled, channel), getattr(drawn, channel))

@@ -25,6 +25,7 @@ from .raster import RasterStage
 from .resolve import ResolveStage
 from ..scene import Scene
 from .shadows import ShadowStage, faces_rows, no_shadows
+from .clusters import ClusterStage
 from .triangles import TriangleStage
 from .vertices import VertexStage
 
@@ -60,6 +61,7 @@ class Renderer:
         t0 = time.perf_counter()
         self.tile_height = tile_height
         self.vertices = VertexStage(self.programs)
+        self.clusters = ClusterStage(self.programs)
         self.triangles = TriangleStage(self.programs, tile_height)
         self.binning = BinningStage(self.programs, tile_height)
         self.raster = RasterStage(self.programs, tile_height)
@@ -93,6 +95,7 @@ class Renderer:
                 return out
             normal = np.cross(geometry.v1 - geometry.v0, geometry.v2 - geometry.v0)
             normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+            flags = triangle_flags(geometry)
             self._geometry_buffers = {
                 "v0": b.upload(q, "v0", f4(geometry.v0)), "v1": b.upload(q, "v1", f4(geometry.v1)),
                 "v2": b.upload(q, "v2", f4(geometry.v2)),
@@ -104,9 +107,11 @@ class Renderer:
                 "obj_index": b.upload(q, "obj_index", geometry.obj_index),
                 "prim_id": b.upload(q, "prim_id", geometry.prim_id),
                 "color": b.upload(q, "color", f4(geometry.color)),
-                "flags": b.upload(q, "triangle_flags", triangle_flags(geometry)),
+                "flags": b.upload(q, "triangle_flags", flags),
                 "opacity": b.upload(q, "opacity", geometry.opacity),
             }
+            self._geometry_buffers.update(self.clusters.upload(q, b, geometry,
+                                                               (flags & 2) != 0))
             self._geometry, self.geometry_key = geometry, key
         return self._geometry
 
@@ -200,8 +205,10 @@ class Renderer:
             if triangles:
                 w_object, d_camera = self.vertices.run(q, b, self._geometry_buffers, view_buf,
                                                        frames_buf, len(self._geometry.vertices))
+                visible = self.clusters.run(q, b, self._geometry_buffers, view_buf, frames_buf)
                 setup_buf, tile_box = self.triangles.run(q, b, self._geometry_buffers, w_object,
-                                                         d_camera, view_buf, frames_buf, triangles)
+                                                         d_camera, visible, view_buf, frames_buf,
+                                                         triangles)
                 bins = (*self.binning.run(q, b, tile_box, setup_buf, view_buf, basis, triangles),
                         setup_buf)
             q.finish()                          # for the stage timings; the totals are here

@@ -19,13 +19,15 @@ class TriangleStage:
         self.kernel = programs.kernel("triangles.cl", "setup_triangles", TILE_W=TILE_W,
                                       TILE_H=tile_height)
 
-    def run(self, queue, buffers, geometry_buffers, w_object, d_camera, view_buf, frames_buf,
-            triangles: int):
-        """w_object, d_camera: the vertex stage's buffers (tbuffer/pipeline/vertices.py)."""
+    def run(self, queue, buffers, geometry_buffers, w_object, d_camera, cluster_visible,
+            view_buf, frames_buf, triangles: int):
+        """w_object, d_camera: the vertex stage's buffers (tbuffer/pipeline/vertices.py);
+        cluster_visible: the cluster stage's flags, one per work-group (clusters.py)."""
         setup = buffers.get("setup", triangles * self.SETUP_BYTES)
         tile_box = buffers.get("tile_box", triangles * 16)
         g = geometry_buffers
         self.kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,),
-                    g["faces"], w_object, d_camera, g["frame_index"], g["flags"], view_buf,
+                    g["faces"], w_object, d_camera, g["frame_index"], g["flags"],
+                    cluster_visible, view_buf,
                     frames_buf, setup, tile_box)
         return setup, tile_box

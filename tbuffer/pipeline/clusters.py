@@ -1,0 +1,77 @@
+"""Stage 2c host side: cluster culling (cl/clusters.cl).
+
+Clusters are the work-groups of the triangle stage: CLUSTER consecutive triangles. Their
+static bounds in their rest frame (a sphere round the vertices, a cone round the normals)
+are built once per geometry; per view a kernel flags the clusters that are back-facing or
+off screen, and the triangle stage skips them whole.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry import SceneGeometry
+from .triangles import LOCAL_SIZE, round_up
+
+CLUSTER = LOCAL_SIZE       # triangles per cluster = per triangle-stage work-group
+NO_CONE = -2.0             # cone.w of a cluster without the back-facing test
+
+
+def cluster_bounds(geometry: SceneGeometry, cull_back: np.ndarray):
+    """Per cluster of CLUSTER triangles (the last one padded): sphere (K, 4) float32
+    (centre in the rest frame, radius), cone (K, 4) float32 (unit axis, cos of its
+    half-angle, or NO_CONE), frame (K,) int32. A cluster spanning two frames gets an
+    infinite sphere (never culled). cull_back: (T,) bool, triangles on closed opaque
+    surfaces."""
+    T = geometry.triangle_count
+    K = -(-T // CLUSTER)
+    pad = K * CLUSTER - T
+
+    def clustered(a):
+        a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a
+        return a.reshape(K, CLUSTER, *a.shape[1:])
+
+    tri = np.stack([geometry.v0, geometry.v1, geometry.v2], axis=1).astype(np.float64)
+    points = clustered(tri).reshape(K, CLUSTER * 3, 3)
+    lo, hi = points.min(axis=1), points.max(axis=1)
+    centre = (lo + hi) / 2
+    radius = np.linalg.norm(points - centre[:, None], axis=2).max(axis=1)
+    radius = radius * (1 + 1e-5) + 1e-6 * np.abs(centre).max(axis=1)
+
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n = clustered(n)
+    axis = n.sum(axis=1)
+    length = np.linalg.norm(axis, axis=1, keepdims=True)
+    axis = np.divide(axis, length, out=np.zeros_like(axis), where=length > 1e-9)
+    cos_alpha = np.einsum("kij,kj->ki", n, axis).min(axis=1) - 1e-5
+    testable = clustered(cull_back).all(axis=1) & (cos_alpha > 0.0)
+
+    frames = clustered(geometry.frame_index)
+    one_frame = (frames == frames[:, :1]).all(axis=1)
+    sphere = np.zeros((K, 4), np.float32)
+    sphere[:, :3], sphere[:, 3] = centre, np.where(one_frame, radius, np.inf)
+    cone = np.zeros((K, 4), np.float32)
+    cone[:, :3], cone[:, 3] = axis, np.where(testable & one_frame, cos_alpha, NO_CONE)
+    return sphere, cone, frames[:, 0].astype(np.int32)
+
+
+class ClusterStage:
+    def __init__(self, programs):
+        self.kernel = programs.kernel("clusters.cl", "cull_clusters")
+
+    def upload(self, queue, buffers, geometry: SceneGeometry, cull_back: np.ndarray) -> dict:
+        """The static cluster bounds on the device (once per geometry)."""
+        sphere, cone, frame = cluster_bounds(geometry, cull_back)
+        return {"cluster_sphere": buffers.upload(queue, "cluster_sphere", sphere),
+                "cluster_cone": buffers.upload(queue, "cluster_cone", cone),
+                "cluster_frame": buffers.upload(queue, "cluster_frame", frame),
+                "clusters": len(frame)}
+
+    def run(self, queue, buffers, geometry_buffers, view_buf, frames_buf):
+        """Returns the per-cluster visibility flags (uchar per cluster) for one view."""
+        g = geometry_buffers
+        k = g["clusters"]
+        visible = buffers.get("cluster_visible", k)
+        self.kernel(queue, (round_up(k, 64),), (64,), g["cluster_sphere"], g["cluster_cone"],
+                    g["cluster_frame"], view_buf, frames_buf, visible, np.int32(k))
+        return visible
