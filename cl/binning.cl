@@ -50,11 +50,12 @@ inline ulong tile_mask(__global const TriSetup* ts, int4 box, __global const flo
 }
 
 __kernel void count_tiles(__global const int4* tile_box, __global const TriSetup* setup,
+                          __global const uchar* cluster_visible,
                           __constant const View* view, __global const float8* tile_table,
                           __global ulong* tile_masks, __global volatile int* tile_count)
 {
     int i = get_global_id(0);
-    if (i >= view->counts.w)
+    if (i >= view->counts.w || !cluster_visible[get_group_id(0)])  /* culled clusters: whole */
         return;
     int4 box = tile_box[i];
     int tiles_x = view->size.z, nx = box.z - box.x + 1;
@@ -94,13 +95,14 @@ __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int
 }
 
 __kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup* setup,
+                         __global const uchar* cluster_visible,
                          __constant const View* view, __global const float8* tile_table,
                          __global const ulong* tile_masks, __global const int* tile_offset,
                          __global volatile int* tile_cursor, __global uint* tile_list,
                          int capacity)
 {
     int i = get_global_id(0);
-    if (i >= view->counts.w)
+    if (i >= view->counts.w || !cluster_visible[get_group_id(0)])
         return;
     int4 box = tile_box[i];
     int tiles_x = view->size.z;

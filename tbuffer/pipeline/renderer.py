@@ -209,8 +209,8 @@ class Renderer:
                 setup_buf, tile_box = self.triangles.run(q, b, self._geometry_buffers, w_object,
                                                          d_camera, visible, view_buf, frames_buf,
                                                          triangles)
-                bins = (*self.binning.run(q, b, tile_box, setup_buf, view_buf, basis, triangles),
-                        setup_buf)
+                bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, view_buf, basis,
+                                          triangles), setup_buf)
             q.finish()                          # for the stage timings; the totals are here
             if not (triangles and self.binning.overflowed()):
                 break
