@@ -29,10 +29,7 @@ typedef struct {
     __constant const View* view;
     __global const FrameView* frames;
     __global const LightData* lights;
-    __global const float4 *v0_object, *v1_object, *v2_object;
-    __global const int* frame_index;
-    __global const uint* obj_index;
-    __global const float4* normal_object;
+    __global const TriRecord* records;
     __global const float4* color;
     __global const ulong* shadow_maps;
     __global const ShadowInfo* shadow_info;
@@ -53,14 +50,14 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
     __constant const View* view = in->view;
     float c = view->lens.z;
     float t_from = view->x_from.w;
-    int f = in->frame_index[tri];
+    const TriRecord rec = in->records[tri];
+    int f = as_int(rec.v0.w);
     const FrameView fv = in->frames[f];
-    real s_precise = precise_hit_distance(view, fv, x, y, in->v0_object[tri].xyz,
-                                          in->v1_object[tri].xyz, in->v2_object[tri].xyz);
+    real s_precise = precise_hit_distance(view, fv, x, y, rec.v0.xyz, rec.v1.xyz, rec.v2.xyz);
     float s = (float)s_precise;
 
     float3 d_camera = unit3(view->p00.xyz + (float)x * view->px.xyz + (float)y * view->py.xyz);
-    uint obj = in->obj_index[tri];
+    uint obj = as_uint(rec.v1.w);
     out->t = (float)(((real)t_from + (real)view->x_from_lo.w) - s_precise / (real)c);
     out->z = s;
 
@@ -81,7 +78,7 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
 #endif
         return albedo;
     }
-    float3 n = in->normal_object[tri].xyz;
+    float3 n = rec.normal.xyz;
     if (dot3(n, dir_object) > 0.0f)              /* two-sided: face the viewer */
         n = -n;
 
@@ -135,10 +132,7 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
 
 __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View* view,
                             __global const FrameView* frames, __global const LightData* lights,
-                            __global const float4* v0_object, __global const float4* v1_object,
-                            __global const float4* v2_object,
-                            __global const int* frame_index, __global const uint* obj_index,
-                            __global const uint* prim_id, __global const float4* normal_object,
+                            __global const TriRecord* records,
                             __global const float4* color, __global const ulong* shadow_maps,
                             __global const ShadowInfo* shadow_info,
                             __global const float4* shadow_faces,
@@ -163,8 +157,7 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
         return;
     }
 #endif
-    ShadeInputs in = {view, frames, lights, v0_object, v1_object, v2_object, frame_index,
-                      obj_index, normal_object, color, shadow_maps, shadow_info, shadow_faces,
+    ShadeInputs in = {view, frames, lights, records, color, shadow_maps, shadow_info, shadow_faces,
                       dv, table1d, table2d, material_index};
     int x = pix % W, y = pix / W;
     HitChannels hit = {-INFINITY, INFINITY, 0.0f};
@@ -185,7 +178,7 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
         uint tri = (uint)(fkey & 0xffffffffUL);
         HitChannels fragment_hit;
         float3 c = shade_hit(&in, tri, x, y, &fragment_hit);
-        float alpha = opacity[obj_index[tri]];
+        float alpha = opacity[as_uint(records[tri].v1.w)];
         sum += passed * alpha * c;
         passed *= 1.0f - alpha;
         if (k == 0) {
@@ -199,6 +192,6 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
     t_out[pix] = hit.t;
     z_out[pix] = hit.z;
     d_out[pix] = hit.doppler;
-    id_out[pix] = nearest == 0xffffffffu ? 0xffffffffu : prim_id[nearest];
-    obj_out[pix] = nearest == 0xffffffffu ? 0xffffffffu : obj_index[nearest];
+    id_out[pix] = nearest == 0xffffffffu ? 0xffffffffu : as_uint(records[nearest].v2.w);
+    obj_out[pix] = nearest == 0xffffffffu ? 0xffffffffu : as_uint(records[nearest].v1.w);
 }

@@ -25,6 +25,15 @@ typedef struct {
     float4 beta_hi, beta_lo;  /* beta as float-float */
 } FrameView;
 
+/* What resolve reads of the triangle it shades, in one 64-byte line (a shaded pixel costs
+ * one cache miss at a million triangles, not seven). Vertices in the triangle's rest frame. */
+typedef struct {
+    float4 v0;                /* xyz: vertex 0, w: frame index (int bits) */
+    float4 v1;                /* xyz: vertex 1, w: object index (uint bits) */
+    float4 v2;                /* xyz: vertex 2, w: primitive ID (uint bits) */
+    float4 normal;            /* xyz: unit geometric normal (winding v0 v1 v2), w unused */
+} TriRecord;
+
 /* Per-triangle flags (tbuffer/pipeline/renderer.py triangle_flags). */
 #define TB_TRANSLUCENT 1     /* drawn by the A-Buffer pass, not the opaque one */
 #define TB_CULL_BACK 2       /* opaque, on a closed outward-wound surface */

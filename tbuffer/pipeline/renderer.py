@@ -48,6 +48,19 @@ def triangle_flags(geometry: SceneGeometry) -> np.ndarray:
     return (translucent * 1 + (geometry.closed & ~translucent) * 2).astype(np.uint8)
 
 
+def triangle_records(geometry: SceneGeometry) -> np.ndarray:
+    """(T, 4, 4) float32 TriRecord rows (cl/tb_types.h): vertices with the frame, object and
+    primitive indices as bits in w, and the unit normal."""
+    records = np.zeros((geometry.triangle_count, 4, 4), np.float32)
+    records[:, 0, :3], records[:, 1, :3], records[:, 2, :3] = geometry.v0, geometry.v1, geometry.v2
+    bits = records.view(np.uint32)
+    bits[:, 0, 3] = geometry.frame_index.view(np.uint32)
+    bits[:, 1, 3], bits[:, 2, 3] = geometry.obj_index, geometry.prim_id
+    normal = np.cross(geometry.v1 - geometry.v0, geometry.v2 - geometry.v0)
+    records[:, 3, :3] = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    return records
+
+
 class Renderer:
     """T-Buffer renderer on one OpenCL device (default: PoCL on the CPU)."""
 
@@ -93,19 +106,13 @@ class Renderer:
                 out = np.zeros((len(a), 4), np.float32)
                 out[:, :3] = a
                 return out
-            normal = np.cross(geometry.v1 - geometry.v0, geometry.v2 - geometry.v0)
-            normal /= np.linalg.norm(normal, axis=1, keepdims=True)
             flags = triangle_flags(geometry)
             self._geometry_buffers = {
-                "v0": b.upload(q, "v0", f4(geometry.v0)), "v1": b.upload(q, "v1", f4(geometry.v1)),
-                "v2": b.upload(q, "v2", f4(geometry.v2)),
                 "vertices": b.upload(q, "vertices", f4(geometry.vertices)),
                 "vertex_frame": b.upload(q, "vertex_frame", geometry.vertex_frame),
                 "faces": b.upload(q, "faces", np.pad(geometry.faces, ((0, 0), (0, 1)))),
-                "normal": b.upload(q, "normal", f4(normal)),
+                "records": b.upload(q, "triangle_records", triangle_records(geometry)),
                 "frame_index": b.upload(q, "frame_index", geometry.frame_index),
-                "obj_index": b.upload(q, "obj_index", geometry.obj_index),
-                "prim_id": b.upload(q, "prim_id", geometry.prim_id),
                 "color": b.upload(q, "color", f4(geometry.color)),
                 "flags": b.upload(q, "triangle_flags", flags),
                 "opacity": b.upload(q, "opacity", geometry.opacity),
@@ -184,6 +191,9 @@ class Renderer:
         info.update({"renderer": "tbuffer", "device": self.device_name, "scene": scene.name,
                      "triangles": geometry.triangle_count, "polygons": geometry.polygons,
                      "degenerate_skipped": geometry.degenerate, "samples": len(times),
+                     "device_bytes": self.buffers.total_bytes,
+                     "device_bytes_per_triangle": self.buffers.total_bytes
+                     / max(geometry.triangle_count, 1),
                      "imaging_times": [float(t) for t in times]})
         if doppler is not None:
             info["doppler"] = dict(self._doppler_tables.info,

@@ -50,9 +50,7 @@ class ResolveStage:
                        buffers.get("doppler_unused", 16))
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)
         kernel(queue, (round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
-               lights_buf, g["v0"], g["v1"], g["v2"], g["frame_index"], g["obj_index"],
-               g["prim_id"], g["normal"],
-               g["color"], maps_buf, info_buf, faces_buf, *doppler, fragments_buf, g["opacity"],
+               lights_buf, g["records"], g["color"], maps_buf, info_buf, faces_buf, *doppler, fragments_buf, g["opacity"],
                *planes)
         # Mapping makes the results visible in the host array (free on a CPU device).
         mapped, _ = cl.enqueue_map_buffer(queue, buf, cl.map_flags.READ, 0, (buf.size,), np.uint8)
