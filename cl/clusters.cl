@@ -29,15 +29,15 @@ __kernel void cull_clusters(__global const float4* sphere_object, __global const
     bool visible = fv.bhat.w >= 0.0f;                          /* frame left out: none */
 
     /* back-facing */
-    float cos_t = dot3(cone.xyz, v) / L, sin_t = sqrt(maxf(1.0f - cos_t * cos_t, 0.0f));
-    float cos_a = cone.w, sin_a = sqrt(maxf(1.0f - cos_a * cos_a, 0.0f));
+    float cos_t = dot3(cone.xyz, v) / L, sin_t = sqrtf_(maxf(1.0f - cos_t * cos_t, 0.0f));
+    float cos_a = cone.w, sin_a = sqrtf_(maxf(1.0f - cos_a * cos_a, 0.0f));
     bool away = cos_a >= -1.0f && L > R && L * (cos_t * cos_a - sin_t * sin_a) > R + 1e-4f * L;
     visible = visible && !away;
 
     /* off screen: the sphere's direction cap in S', its boundary points in the plane of the
      * axis and beta map to a diameter of the S cap (as in the triangle stage) */
     float3 axis = v / L;
-    float sin_r = R / L, cos_r = sqrt(maxf(1.0f - sin_r * sin_r, 0.0f));
+    float sin_r = R / L, cos_r = sqrtf_(maxf(1.0f - sin_r * sin_r, 0.0f));
     float3 b = fv.bhat.xyz;
     float3 perp = b - dot3(b, axis) * axis;
     float3 other = absf(axis.x) < 0.9f ? (float3)(1.0f, 0.0f, 0.0f) : (float3)(0.0f, 1.0f, 0.0f);
@@ -49,8 +49,8 @@ __kernel void cull_clusters(__global const float4* sphere_object, __global const
     float3 mid = d_plus + d_minus;
     float3 cap = unit3(mid);
     float slack = 1e-4f + 2e-6f * fv.gbeta.w * fv.gbeta.w;
-    float chord = sqrt(dist2(cap, d_plus)) * 1.001f + slack;
-    float sin_cap = chord * sqrt(maxf(1.0f - 0.25f * chord * chord, 0.0f));
+    float chord = sqrtf_(dist2(cap, d_plus)) * 1.001f + slack;
+    float sin_cap = chord * sqrtf_(maxf(1.0f - 0.25f * chord * chord, 0.0f));
     bool bounded = L > R * 1.01f && cos_r > 0.01f && dot3(mid, mid) > 1e-12f &&
                    dist2(cap, d_axis) <= chord * chord && chord < 1.4f;  /* radius < 90 deg */
     /* inward normals of the four frustum sides (unnormalised): tan fwd -/+ side */

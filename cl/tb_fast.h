@@ -11,7 +11,13 @@ inline float absf(float a) { return a < 0.0f ? -a : a; }
 inline int maxi(int a, int b) { return a > b ? a : b; }
 inline int mini(int a, int b) { return a < b ? a : b; }
 inline float dist2(float3 a, float3 b) { float3 d = a - b; return dot3(d, d); }
-inline float len3(float3 v) { return sqrt(dot3(v, v)); }
-inline float3 unit3(float3 v) { return v * (1.0f / sqrt(dot3(v, v))); }
+/* sqrt, floor and ceil as LLVM intrinsics (correctly rounded / exact, as the builtins):
+ * PoCL's builtins are never-inline library calls, which keep a kernel from being
+ * vectorised across work-items at all. */
+inline float sqrtf_(float x) { return __builtin_sqrtf(x); }
+inline float floorf_(float x) { return __builtin_floorf(x); }
+inline float ceilf_(float x) { return __builtin_ceilf(x); }
+inline float len3(float3 v) { return sqrtf_(dot3(v, v)); }
+inline float3 unit3(float3 v) { return v * (1.0f / sqrtf_(dot3(v, v))); }
 
 #endif

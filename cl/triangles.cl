@@ -106,8 +106,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     float y_hi = bounded ? (1.0f - sy_lo / view->lens.y) * 0.5f * H - 0.5f : H - 1.0f;
     /* The pixel centres inside the box (with PIXEL_EPS of margin for the rounding of the
      * projection); none, or off screen (NaN fails too): dropped. */
-    float fx_lo = ceil(maxf(x_lo - PIXEL_EPS, 0.0f)), fx_hi = floor(minf(x_hi + PIXEL_EPS, W - 1.0f));
-    float fy_lo = ceil(maxf(y_lo - PIXEL_EPS, 0.0f)), fy_hi = floor(minf(y_hi + PIXEL_EPS, H - 1.0f));
+    float fx_lo = ceilf_(maxf(x_lo - PIXEL_EPS, 0.0f)), fx_hi = floorf_(minf(x_hi + PIXEL_EPS, W - 1.0f));
+    float fy_lo = ceilf_(maxf(y_lo - PIXEL_EPS, 0.0f)), fy_hi = floorf_(minf(y_hi + PIXEL_EPS, H - 1.0f));
     visible = visible && fx_lo <= fx_hi && fy_lo <= fy_hi;
     int px_lo = visible ? (int)fx_lo : 0, px_hi = visible ? (int)fx_hi : 0;
     int py_lo = visible ? (int)fy_lo : 0, py_hi = visible ? (int)fy_hi : 0;
