@@ -130,6 +130,14 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
 #endif
 }
 
+/* vstore3 without PoCL's library call */
+inline void store_rgb(float3 c, int pix, __global float* rgb)
+{
+    rgb[3 * pix] = c.x;
+    rgb[3 * pix + 1] = c.y;
+    rgb[3 * pix + 2] = c.z;
+}
+
 __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View* view,
                             __global const FrameView* frames, __global const LightData* lights,
                             __global const TriRecord* records,
@@ -149,7 +157,7 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
     ulong key = tbuffer[pix];
 #if !TB_FRAGMENTS
     if (key == 0) {                              /* background: no shading inputs needed */
-        vstore3(view->background.xyz, pix, rgb);
+        store_rgb(view->background.xyz, pix, rgb);
         t_out[pix] = -INFINITY;
         z_out[pix] = INFINITY;
         d_out[pix] = 0.0f;
@@ -188,7 +196,7 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
     }
     colour = sum + passed * colour;
 #endif
-    vstore3(colour, pix, rgb);
+    store_rgb(colour, pix, rgb);
     t_out[pix] = hit.t;
     z_out[pix] = hit.z;
     d_out[pix] = hit.doppler;

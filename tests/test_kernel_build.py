@@ -45,3 +45,27 @@ def test_line_directives_map_every_line_back():
         number += 1
         checked += 1
     assert checked > 300
+
+
+class _Device:
+    name = "Toy GPU "
+
+    def __init__(self, extensions):
+        self.extensions = " ".join(extensions)
+
+
+def test_device_without_64_bit_atomics_is_named_in_one_line():
+    with pytest.raises(DeviceError) as err:
+        opencl.check_device(_Device(["cl_khr_fp64", "cl_khr_int64_base_atomics"]))
+    message = str(err.value)
+    assert "Toy GPU" in message and "cl_khr_int64_extended_atomics" in message
+    assert "\n" not in message
+
+
+def test_precision_is_recorded(renderer):
+    atomics = ["cl_khr_int64_base_atomics", "cl_khr_int64_extended_atomics"]
+    assert opencl.check_device(_Device(atomics)) == "fp32"
+    assert opencl.check_device(_Device(atomics + ["cl_khr_fp64"])) == "fp64"
+    import tbuffer
+    img = renderer.render(tbuffer.load_scene("teapot", width=32, height=32))
+    assert img.info["precision"] == renderer.precision in ("fp64", "fp32")

@@ -96,6 +96,23 @@ def create_context(device: str | None = None):
         raise DeviceError(f"cannot open OpenCL device {chosen.name.strip()!r}: {e}") from None
 
 
+REQUIRED_EXTENSIONS = {
+    "cl_khr_int64_base_atomics": "64-bit atomics (the Time-Buffer's atom_max)",
+    "cl_khr_int64_extended_atomics": "64-bit atom_max",
+}
+
+
+def check_device(device) -> str:
+    """Raises DeviceError naming what the T-Buffer needs and `device` lacks; returns the
+    precision T and Z are recomputed in: "fp64", or "fp32" on devices without doubles."""
+    extensions = set(device.extensions.split())
+    missing = [f"{name} ({why})" for name, why in REQUIRED_EXTENSIONS.items()
+               if name not in extensions]
+    if missing:
+        raise DeviceError(f"OpenCL device {device.name.strip()!r} lacks " + ", ".join(missing))
+    return "fp64" if "cl_khr_fp64" in extensions else "fp32"
+
+
 class ProgramCache:
     """Programs of one context, built once per (file, options); kernels kept, not re-fetched."""
 

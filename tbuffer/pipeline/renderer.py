@@ -20,7 +20,7 @@ from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
 from ..geometry import SceneGeometry, build_geometry, geometry_key
 from ..image import Image
 from ..lights import light_rgb
-from .opencl import ProgramCache, create_context
+from .opencl import ProgramCache, check_device, create_context
 from .raster import RasterStage
 from .resolve import ResolveStage
 from ..scene import Scene
@@ -69,6 +69,7 @@ class Renderer:
         import pyopencl as cl
         self.context = context or create_context(device)
         self.device = self.context.devices[0]
+        self.precision = check_device(self.device)
         self.queue = cl.CommandQueue(self.context)
         self.programs = ProgramCache(self.context)
         t0 = time.perf_counter()
@@ -189,6 +190,7 @@ class Renderer:
             rgb_sum = out["rgb"] if rgb_sum is None else rgb_sum + out["rgb"]
         timings["total"] = time.perf_counter() - t_start
         info.update({"renderer": "tbuffer", "device": self.device_name, "scene": scene.name,
+                     "precision": self.precision,
                      "triangles": geometry.triangle_count, "polygons": geometry.polygons,
                      "degenerate_skipped": geometry.degenerate, "samples": len(times),
                      "device_bytes": self.buffers.total_bytes,
