@@ -6,6 +6,7 @@
  * hit distance s > 0. The key packs ~bits(s) high (smallest s = latest emission time wins)
  * and the triangle index low; a tile split into several chunks meets in the 64-bit atom_max.
  */
+#pragma OPENCL FP_CONTRACT OFF   /* same arithmetic as the one-pixel path of triangles.cl */
 #pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
 #pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
@@ -167,4 +168,18 @@ __kernel void raster_fragments(__global const int4* chunks, __global const long*
         return;
     for (int c = get_group_id(0); c < (int)totals[1]; c += get_num_groups(0))
         fragments_chunk(chunks[c], tile_list, setup, view, tbuffer, fragments, dropped);
+}
+
+/* The one-pixel triangles' keys (cl/triangles.cl), into the Time-Buffer; culled clusters
+ * are skipped whole. */
+__kernel void scatter_points(__global const ulong* point_key, __global const int* point_pixel,
+                             __global const uchar* cluster_visible, __constant const View* view,
+                             __global volatile ulong* tbuffer)
+{
+    int i = get_global_id(0);
+    if (i >= view->counts.w || !cluster_visible[get_group_id(0)])
+        return;
+    ulong key = point_key[i];
+    if (key != 0)
+        atom_max(&tbuffer[point_pixel[i]], key);
 }

@@ -25,6 +25,24 @@ inline float3 cross_exact(float3 a, float3 b)
     return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
 }
 
+/* cross(w_a, w_b), the normal of the plane through x'_from and an edge, computed as
+ * cross(w_lo, v_hi - v_lo): far from x'_from the w are long and nearly parallel, and their
+ * cross product loses most of its digits, the short edge v_hi - v_lo does not. lo/hi order
+ * the ends by position, so the two triangles on an edge compute the same vector and their
+ * edge functions are exact negatives (no cracks). */
+inline float3 edge_normal(float3 wa, float3 wb, float3 va, float3 vb)
+{
+    bool swap = va.x > vb.x || (va.x == vb.x && (va.y > vb.y || (va.y == vb.y && va.z > vb.z)));
+    float3 n = swap ? cross_exact(wb, va - vb) : cross_exact(wa, vb - va);
+    return swap ? -n : n;
+}
+
+/* a x + b y + c + e r at one pixel, in raster.cl's order of operations (form16) */
+inline float form1(float4 f, float x, float y, float r)
+{
+    return f.x * x + (f.y * y + f.z) + f.w * r;
+}
+
 /* Coefficients of M.(A p) + e r with p = p00 + x px + y py. */
 inline float4 pixel_form(__constant const View* view, const FrameView fv, float3 m)
 {
@@ -33,11 +51,13 @@ inline float4 pixel_form(__constant const View* view, const FrameView fv, float3
                     dot3(fv.gbeta.xyz, m));
 }
 
-__kernel void setup_triangles(__global const int4* faces, __global const float4* w_object,
+__kernel void setup_triangles(__global const int4* faces, __global const float4* v_object,
+                              __global const float4* w_object,
                               __global const float4* d_camera, __global const int* frame_index,
                               __global const uchar* flags, __global const uchar* cluster_visible,
                               __constant const View* view, __global const FrameView* frames,
-                              __global TriSetup* setup, __global int4* tile_box)
+                              __global TriSetup* setup, __global int4* tile_box,
+                              __global ulong* point_key, __global int* point_pixel)
 {
     int i = get_global_id(0);
     if (i >= view->counts.w)
@@ -46,12 +66,15 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     /* a work-group is a cluster (cl/clusters.cl): dropped whole, or frame left out */
     if (!cluster_visible[get_group_id(0)] || fv.bhat.w < 0.0f) {
         tile_box[i] = (int4)(1, 1, 0, 0);
+        point_key[i] = 0;
         return;
     }
     int4 f = faces[i];
     float3 w0 = w_object[f.x].xyz, w1 = w_object[f.y].xyz, w2 = w_object[f.z].xyz;
-    float3 n0 = cross_exact(w1, w2), n1 = cross_exact(w2, w0), n2 = cross_exact(w0, w1);
-    float3 normal = cross_exact(w1 - w0, w2 - w0);
+    float3 v0 = v_object[f.x].xyz, v1 = v_object[f.y].xyz, v2 = v_object[f.z].xyz;
+    float3 n0 = edge_normal(w1, w2, v1, v2), n1 = edge_normal(w2, w0, v2, v0);
+    float3 n2 = edge_normal(w0, w1, v0, v1);
+    float3 normal = cross_exact(v1 - v0, v2 - v0);
     float num = dot3(normal, w0);
 
     /* Oriented so that all three are >= 0 exactly where the backward ray meets the
@@ -112,8 +135,23 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     int px_lo = visible ? (int)fx_lo : 0, px_hi = visible ? (int)fx_hi : 0;
     int py_lo = visible ? (int)fy_lo : 0, py_hi = visible ? (int)fy_hi : 0;
     ts.misc.zw = (float2)(py_lo, py_hi);        /* raster rows outside skip the triangle */
-    if (visible)                                /* only binned triangles are read again */
+
+    /* One pixel centre in the box (most triangles at a million): its key is computed here,
+     * with raster.cl's arithmetic (FP_CONTRACT off in both), and scatter_points stores it;
+     * the triangle skips binning and raster. */
+    bool single = visible && px_lo == px_hi && py_lo == py_hi && !(flag & TB_TRANSLUCENT);
+    float xf = (float)px_lo, yf = (float)py_lo;
+    float3 row = view->p00.xyz + yf * view->py.xyz;
+    float dx = row.x + xf * view->px.x, dy = row.y + xf * view->px.y, dz = row.z + xf * view->px.z;
+    float r = sqrtf_(dx * dx + dy * dy + dz * dz);
+    bool inside = form1(ts.edge[0], xf, yf, r) >= 0.0f && form1(ts.edge[1], xf, yf, r) >= 0.0f &&
+                  form1(ts.edge[2], xf, yf, r) >= 0.0f;
+    float s = num * r / form1(ts.den, xf, yf, r);
+    point_key[i] = single && inside && s > 0.0f ? ((ulong)(~as_uint(s)) << 32) | (ulong)i : 0;
+    point_pixel[i] = py_lo * W + px_lo;
+
+    if (visible && !single)                     /* only binned triangles are read again */
         setup[i] = ts;
-    tile_box[i] = visible ? (int4)(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H)
-                          : (int4)(1, 1, 0, 0);
+    tile_box[i] = visible && !single ?
+        (int4)(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H) : (int4)(1, 1, 0, 0);
 }

@@ -1,9 +1,11 @@
-"""Stages 4-5 host side: tiled rasterization into the Time-Buffer (cl/raster.cl)."""
+"""Stages 4-5 host side: tiled rasterization into the Time-Buffer (cl/raster.cl), and the
+one-pixel triangles' keys scattered straight into it."""
 from __future__ import annotations
 
 import numpy as np
 
 from .frame_setup import TILE_W
+from .triangles import LOCAL_SIZE, round_up
 
 
 class RasterStage:
@@ -11,19 +13,29 @@ class RasterStage:
         self.programs = programs
         self.tile_height = tile_height
         self.kernel = programs.kernel("raster.cl", "raster_tiles", TILE_W=TILE_W, TILE_H=tile_height)
+        self.scatter_kernel = programs.kernel("raster.cl", "scatter_points", TILE_W=TILE_W,
+                                              TILE_H=tile_height)
 
-    def run(self, queue, buffers, bins, view_buf, pixels, name="tbuffer"):
-        """Clears the Time-Buffer `name` (ulong per pixel, 0 = nothing) and rasterizes every
-        chunk of `bins` (BinningStage.run's buffers and list capacity, plus the triangle
-        setup; None: no triangles)."""
+    def clear(self, queue, buffers, pixels, name="tbuffer"):
+        """The Time-Buffer `name` (ulong per pixel), cleared to 0 = nothing."""
         import pyopencl as cl
         tbuf = buffers.get(name, pixels * 8)
         cl.enqueue_fill_buffer(queue, tbuf, np.uint64(0), 0, pixels * 8)
-        if bins is not None:
-            chunks_buf, totals_buf, list_buf, capacity, setup_buf = bins
-            self.kernel(queue, (self._groups(pixels) * self.tile_height,), (self.tile_height,),
-                        chunks_buf, totals_buf, np.int32(capacity), list_buf, setup_buf,
-                        view_buf, tbuf)
+        return tbuf
+
+    def scatter(self, queue, point_key, point_pixel, cluster_visible, view_buf, tbuf,
+                triangles: int):
+        """Stores the keys of the one-pixel triangles (triangles.py) into `tbuf`."""
+        self.scatter_kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,), point_key,
+                            point_pixel, cluster_visible, view_buf, tbuf)
+
+    def run(self, queue, tbuf, bins, view_buf, pixels):
+        """Rasterizes every chunk of `bins` (BinningStage.run's buffers and list capacity,
+        plus the triangle setup) into `tbuf`."""
+        chunks_buf, totals_buf, list_buf, capacity, setup_buf = bins
+        self.kernel(queue, (self._groups(pixels) * self.tile_height,), (self.tile_height,),
+                    chunks_buf, totals_buf, np.int32(capacity), list_buf, setup_buf,
+                    view_buf, tbuf)
         return tbuf
 
     def _groups(self, pixels: int) -> int:

@@ -212,22 +212,27 @@ class Renderer:
         q, b = self.queue, self.buffers
         view_buf = b.upload(q, name + "_view", view_rows)
         frames_buf = b.upload(q, name + "_frames", frame_rows)
+        pixels = basis.width * basis.height
         while True:
+            tbuf = self.raster.clear(q, b, pixels, name)
             bins = None
             if triangles:
                 w_object, d_camera = self.vertices.run(q, b, self._geometry_buffers, view_buf,
                                                        frames_buf, len(self._geometry.vertices))
                 visible = self.clusters.run(q, b, self._geometry_buffers, view_buf, frames_buf)
-                setup_buf, tile_box = self.triangles.run(q, b, self._geometry_buffers, w_object,
-                                                         d_camera, visible, view_buf, frames_buf,
-                                                         triangles)
+                setup_buf, tile_box, point_key, point_pixel = self.triangles.run(
+                    q, b, self._geometry_buffers, w_object, d_camera, visible, view_buf,
+                    frames_buf, triangles)
+                self.raster.scatter(q, point_key, point_pixel, visible, view_buf, tbuf, triangles)
                 bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, view_buf, basis,
                                           triangles), setup_buf)
             q.finish()                          # for the stage timings; the totals are here
             if not (triangles and self.binning.overflowed()):
                 break
         binned = VisibilityPass(view_buf, frames_buf, bins, time.perf_counter())
-        return self.raster.run(q, b, bins, view_buf, basis.width * basis.height, name), binned
+        if bins is not None:
+            self.raster.run(q, tbuf, bins, view_buf, pixels)
+        return tbuf, binned
 
     def _render_event(self, scene, geometry, basis, t_from, lights_buf, doppler=None):
         q, b = self.queue, self.buffers

@@ -11,7 +11,9 @@ def round_up(n: int, m: int) -> int:
 
 
 class TriangleStage:
-    """Fills `setup` (TriSetup per triangle, 80 B) and `tile_box` (int4 per triangle)."""
+    """Fills `setup` (TriSetup per binned triangle, 80 B), `tile_box` (int4 per triangle)
+    and, for triangles with one pixel centre in their box, `point_key` (ulong, 0: none) and
+    `point_pixel` (int)."""
 
     SETUP_BYTES = 80
 
@@ -25,9 +27,10 @@ class TriangleStage:
         cluster_visible: the cluster stage's flags, one per work-group (clusters.py)."""
         setup = buffers.get("setup", triangles * self.SETUP_BYTES)
         tile_box = buffers.get("tile_box", triangles * 16)
+        point_key = buffers.get("point_key", triangles * 8)
+        point_pixel = buffers.get("point_pixel", triangles * 4)
         g = geometry_buffers
         self.kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,),
-                    g["faces"], w_object, d_camera, g["frame_index"], g["flags"],
-                    cluster_visible, view_buf,
-                    frames_buf, setup, tile_box)
-        return setup, tile_box
+                    g["faces"], g["vertices"], w_object, d_camera, g["frame_index"], g["flags"],
+                    cluster_visible, view_buf, frames_buf, setup, tile_box, point_key, point_pixel)
+        return setup, tile_box, point_key, point_pixel
