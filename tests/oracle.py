@@ -48,3 +48,47 @@ def brute_force(scene):
             best_s[better] = sk[better]
             best_i[better] = idx[sl][k[better]]
     return best_s.reshape(cam.height, cam.width), best_i.reshape(cam.height, cam.width), g
+
+
+def brute_force_rows(scene, rows, margin=2.0):
+    """The nearest triangle (index, -1 nothing) along every pixel of `rows` (R, W), for
+    scenes of many small triangles: candidates are the triangles whose vertices, seen from
+    the imaging event (reference inverse aberration), project within `margin` pixels of the
+    pixel (their images' curvature is negligible at that size). One frame per triangle."""
+    cam = scene.camera
+    g = build_geometry(scene)
+    out = np.full((len(rows), cam.width), -1)
+    rays = reference.camera_rays(cam)
+    for f, frame in enumerate(scene.frames):
+        idx = g.frame_triangles(f)
+        if not len(idx):
+            continue
+        x_from, _ = reference.boost(cam.position, cam.time, frame.beta, scene.c)
+        verts = np.stack([g.v0[idx], g.v1[idx], g.v2[idx]], 1).astype(np.float64) - x_from
+        n = reference.camera_direction(verts / np.linalg.norm(verts, axis=2, keepdims=True),
+                                       frame.beta, scene.c)
+        pix = reference.pixel_of(n, cam.position, cam.look_at, cam.up, cam.fov, cam.width,
+                                 cam.height) - 0.5                     # (K, 3, 2) centre index
+        lo, hi = pix.min(1) - margin, pix.max(1) + margin
+        v0 = g.v0[idx].astype(np.float64)
+        e1, e2 = g.v1[idx] - v0, g.v2[idx] - v0
+        for r, y in enumerate(rows):
+            xo, _, dp = reference.backward_ray(cam.position, cam.time, rays[y], frame.beta,
+                                               scene.c)
+            in_row = np.nonzero((lo[:, 1] <= y) & (hi[:, 1] >= y))[0]
+            for x in range(cam.width):
+                c = in_row[(lo[in_row, 0] <= x) & (hi[in_row, 0] >= x)]
+                if not len(c):
+                    continue
+                pv = np.cross(dp[x], e2[c])
+                det = (pv * e1[c]).sum(1)
+                tv = xo - v0[c]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    u = (pv * tv).sum(1) / det
+                    qv = np.cross(tv, e1[c])
+                    v = (qv @ dp[x]) / det
+                    s = (e2[c] * qv).sum(1) / det
+                hit = (u >= 0) & (v >= 0) & (u + v <= 1) & (s > 0)
+                if hit.any():
+                    out[r, x] = idx[c[np.argmin(np.where(hit, s, np.inf))]]
+    return out, g

@@ -540,3 +540,37 @@ intensity = [100.0, 100.0, 100.0]
     renderer.geometry_key = None
     for channel in ("prim_id", "rgb", "t", "z"):
         np.testing.assert_array_equal(getattr(culled, channel), getattr(drawn, channel))
+
+
+def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_path):
+    """A finely tessellated sphere at 0.9c, a quarter pixel per triangle, 25 units from
+    x'_from: every pixel covered in the exact image is covered in the T-Buffer (the
+    one-pixel fast path and the tight boxes are conservative) and sees the same triangle."""
+    from oracle import brute_force_rows
+    scene = scene_from_toml("""
+[camera]
+position = [0.0, 0.0, 0.0]
+look_at = [0.0, 0.0, -12.0]
+fov = 6.0
+width = 96
+height = 96
+time = 12.0
+[[frames]]
+name = "grid"
+beta = [0.9, 0.0, 0.0]
+[[objects]]
+shape = "sphere"
+frame = "grid"
+center = [0.0, 0.0, -12.0]
+radius = 0.6
+subdivisions = 6
+""", tmp_path)
+    img = renderer.render(scene)
+    rows = list(range(8, 96, 11))
+    expected, g = brute_force_rows(scene, rows)
+    got = img.prim_id[rows]
+    covered = expected >= 0
+    assert covered.sum() > 300
+    np.testing.assert_array_equal(got != 0xFFFFFFFF, covered)         # no holes, no extras
+    agree = (got[covered] == g.prim_id[expected[covered]]).mean()
+    assert agree >= 0.995
