@@ -40,6 +40,7 @@ typedef struct {
     __constant const DopplerView* dv;
     __global const float4 *table1d, *table2d;
     __global const int* material_index;
+    ShadowOccluders occluders;                  /* exact shadow lists (tb_shadow.h) */
 } ShadeInputs;
 
 /* Channels of one visible event. */
@@ -115,7 +116,7 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
         if (cos_in > 0.0f) {
             float visible = light_visibility(in->shadow_maps, in->shadow_info[l],
                                              in->shadow_faces, lv, light.position.xyz, e_camera,
-                                             c, cos_in, fv, n);
+                                             c, cos_in, fv, n, &in->occluders);
 #if TB_DOPPLER
             sum = tb_sum_add(in->dv, in->table1d, in->table2d, material, sum,
                              (int)light.spectrum.y, lf == f,
@@ -145,6 +146,8 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
                             __constant const DopplerView* dv, __global const float4* table1d,
                             __global const float4* table2d, __global const int* material_index,
                             __global const ulong* fragments, __global const float* opacity,
+                            __global const int* shadow_tile_start,
+                            __global const int* shadow_tile_tris,
                             __global float* rgb, __global float* t_out, __global float* z_out,
                             __global uint* id_out, __global uint* obj_out, __global float* d_out)
 {
@@ -154,7 +157,9 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
         return;
     ShadeInputs in = {view, frames, lights, v0_object, v1_object, v2_object, frame_index,
                       obj_index, normal_object, color, shadow_maps, shadow_info, shadow_faces,
-                      dv, table1d, table2d, material_index};
+                      dv, table1d, table2d, material_index,
+                      {frames, v0_object, v1_object, v2_object, frame_index, obj_index, opacity,
+                       shadow_tile_start, shadow_tile_tris}};
     int x = pix % W, y = pix / W;
     ulong key = tbuffer[pix];
     HitChannels hit = {-INFINITY, INFINITY, 0.0f};

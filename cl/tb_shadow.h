@@ -1,4 +1,4 @@
-/* Shadow T-Buffer lookups for resolve.cl (maps rendered by tbuffer/shadows.py). */
+/* Shadow tests for resolve.cl: static cube maps and exact segment lists (tbuffer/pipeline/shadows.py). */
 #ifndef TB_SHADOW_H
 #define TB_SHADOW_H
 #include "tb_relativity.h"
@@ -30,41 +30,115 @@ inline float cube_visibility(__global const ulong* maps, int first_face, int n,
     return vis;
 }
 
+/* The occluders of the exact lists: triangles in their rest frames, binned per light into
+ * tiles of light directions (tile_start: first list entry of each tile, one past the end
+ * at the next tile; tile_tris: triangle indices). */
+typedef struct {
+    __global const FrameView* frames;
+    __global const float4 *v0, *v1, *v2;
+    __global const int* frame_index;
+    __global const uint* obj_index;
+    __global const float* opacity;
+    __global const int* tile_start;
+    __global const int* tile_tris;
+} ShadowOccluders;
+
+/* The tile of direction v (light frame) in G x G tiles per cube face, as shadows.py bins. */
+inline int cube_tile(__global const float4* faces, float3 v, int g)
+{
+    float3 a = (float3)(absf(v.x), absf(v.y), absf(v.z));
+    int face = (a.x >= a.y && a.x >= a.z) ? (v.x > 0.0f ? 0 : 1)
+             : (a.y >= a.z ? (v.y > 0.0f ? 2 : 3) : (v.z > 0.0f ? 4 : 5));
+    float f = dot3(v, faces[3 * face].xyz);
+    float sx = dot3(v, faces[3 * face + 1].xyz) / f, sy = dot3(v, faces[3 * face + 2].xyz) / f;
+    int tx = maxi(mini((int)floor((sx + 1.0f) * 0.5f * g), g - 1), 0);
+    int ty = maxi(mini((int)floor((1.0f - sy) * 0.5f * g), g - 1), 0);
+    return (face * g + ty) * g + tx;
+}
+
+/* Fraction of light passing the photon segment from the (lifted) receiver event e_receiver
+ * to the emission event e_emit (both in S): each triangle of the tile that the segment
+ * crosses, tested in its own rest frame (Moller-Trumbore), passes 1 - opacity. The segment
+ * stops `gap` (in each occluder's frame) short of the light, as in raytrace_ref. */
+inline float exact_visibility(const ShadowOccluders* occ, int tile, float4 e_receiver,
+                              float4 e_emit, float c, float gap)
+{
+    float vis = 1.0f;
+    int f_current = -1;
+    float3 a = (float3)(0.0f), u = (float3)(0.0f);
+    float lam_max = 0.0f;
+    int end = occ->tile_start[tile + 1];
+    for (int i = occ->tile_start[tile]; i < end; ++i) {
+        int tri = occ->tile_tris[i];
+        int f = occ->frame_index[tri];
+        if (f != f_current) {                   /* the segment in this triangle's frame */
+            const FrameView fo = occ->frames[f];
+            a = object_from_camera(fo, e_receiver, c).xyz;
+            u = object_from_camera(fo, e_emit, c).xyz - a;
+            lam_max = 1.0f - gap / maxf(len3(u), 1e-30f);
+            f_current = f;
+        }
+        if (lam_max <= 0.0f)
+            continue;
+        float3 v0 = occ->v0[tri].xyz;
+        float3 e1 = occ->v1[tri].xyz - v0, e2 = occ->v2[tri].xyz - v0;
+        float3 pv = cross(u, e2);
+        float det = dot3(e1, pv);
+        if (det == 0.0f)
+            continue;
+        float inv = 1.0f / det;
+        float3 tv = a - v0;
+        float bu = dot3(tv, pv) * inv;
+        if (bu < 0.0f || bu > 1.0f)
+            continue;
+        float3 qv = cross(tv, e1);
+        float bv = dot3(u, qv) * inv;
+        if (bv < 0.0f || bu + bv > 1.0f)
+            continue;
+        float lam = dot3(e2, qv) * inv;
+        if (lam >= 0.0f && lam < lam_max) {
+            vis *= 1.0f - occ->opacity[occ->obj_index[tri]];
+            if (vis <= 0.0f)
+                return 0.0f;
+        }
+    }
+    return vis;
+}
+
 /* Visibility of light l from the receiver event e_camera (S), receiver at rest in fv with
- * unit normal n_object there. The static map holds the occluders at rest with the light
- * (exact); the slabs hold the others, each rendered for one emission time in the light
- * frame, in S along forward null rays. */
+ * unit normal n_object (facing the viewer) there. The static map holds the opaque occluders
+ * at rest with the light (exact up to its texels); every other occluder is tested exactly
+ * against the receiver's own photon segment (exact_visibility). */
 inline float light_visibility(__global const ulong* maps, const ShadowInfo info,
                               __global const float4* faces, const FrameView lv, float3 x_light,
                               float4 e_camera, float c, float cos_in, const FrameView fv,
-                              float3 n_object)
+                              float3 n_object, const ShadowOccluders* occ)
 {
     int n = info.maps.w;
-    if (n == 0)
-        return 1.0f;
-    float texel = 2.0f / n;
-    float tan_in = minf(sqrt(maxf(1.0f - cos_in * cos_in, 0.0f)) / maxf(cos_in, 1e-3f), 8.0f);
-    float slope = texel * (1.5f + 2.0f * tan_in) + 1e-4f;
-    float3 v_light = object_from_camera(lv, e_camera, c).xyz - x_light;     /* light frame */
+    float4 e_light = object_from_camera(lv, e_camera, c);
+    float3 v_light = e_light.xyz - x_light;                             /* light frame */
     float dist_light = len3(v_light);
     float vis = 1.0f;
-    if (info.maps.x >= 0)
+    if (info.maps.x >= 0 && n > 0) {
+        float texel = 2.0f / n;
+        float tan_in = minf(sqrt(maxf(1.0f - cos_in * cos_in, 0.0f)) / maxf(cos_in, 1e-3f), 8.0f);
+        float slope = texel * (1.5f + 2.0f * tan_in) + 1e-4f;
         vis = cube_visibility(maps, info.maps.x, n, faces, v_light, dist_light, slope * dist_light);
+    }
     if (info.maps.y >= 0 && vis > 0.0f) {
-        float t_emit = object_from_camera(lv, e_camera, c).w - dist_light / c;
-        float k_real = info.slabs.y > 0.0f ? (t_emit - info.slabs.x) / info.slabs.y : 0.0f;
-        int k = maxi(mini((int)floor(k_real + 0.5f), info.maps.z - 1), 0);
-        float t_slab = info.slabs.x + k * info.slabs.y;
-        float3 x_slab = camera_from_object(lv, (float4)(x_light, t_slab), c).xyz;  /* in S */
-        float3 v = e_camera.xyz - x_slab;
-        float dist = len3(v);
-        /* In the slab the receiver's own surface stands where it was at t_slab: moved by
-         * beta c (t_slab - t_emit); only the part along its normal changes its depth. */
-        float3 beta_receiver = fv.gbeta.xyz / fv.gbeta.w;
-        float cos_ray = absf(dot3(v, n_object)) / dist;
-        float bias = slope * dist + absf(dot3(beta_receiver, n_object)) * c *
-                     absf(t_emit - t_slab) / maxf(cos_ray, 0.2f);
-        vis *= cube_visibility(maps, info.maps.y + 6 * k, n, faces, v, dist, bias);
+        float t_emit = e_light.w - dist_light / c;
+        int g = info.maps.z;
+        int k = maxi(mini((int)floor((t_emit - info.exact.z) / info.exact.w), info.slices.x - 1), 0);
+        int tile = info.maps.y + k * 6 * g * g + cube_tile(faces, v_light, g);
+        if (occ->tile_start[tile] < occ->tile_start[tile + 1]) {
+            /* The receiver lifted off its surface along the normal at its own rest time, and
+             * the retarded emission event, both in S. */
+            float4 e_object = object_from_camera(fv, e_camera, c);
+            e_object.xyz += info.exact.x * n_object;
+            float4 e_receiver = camera_from_object(fv, e_object, c);
+            float4 e_emit = camera_from_object(lv, (float4)(x_light, t_emit), c);
+            vis *= exact_visibility(occ, tile, e_receiver, e_emit, c, info.exact.y);
+        }
     }
     return vis;
 }

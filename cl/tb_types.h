@@ -41,14 +41,22 @@ typedef struct {
     float4 spectrum;          /* Doppler shading: x: scale k, y: spectrum index (tb_spectral.h) */
 } LightData;
 
-/* Shadow T-Buffers of one light (tbuffer/shadows.py). Maps are cube maps of six N x N
- * faces of Time-Buffer keys: the first occluder along each forward null ray. */
+/* Shadows of one light (tbuffer/pipeline/shadows.py).
+ * - static map: a cube map of six N x N faces of Time-Buffer keys (the first occluder along
+ *   each forward null ray) of the opaque occluders at rest with the light;
+ * - exact lists: every other occluder (moving relative to the light, or translucent) binned
+ *   into G x G tiles per cube face of light directions and K slices of emission time; each
+ *   receiver tests its own photon segment against the triangles of its tile and slice, in
+ *   each triangle's rest frame. */
 typedef struct {
     int4 maps;                /* x: first face of the static map in the light's frame (-1: none),
-                                 y: first face of the emission-time slabs (-1: none),
-                                 z: slab count, w: face resolution N */
-    float4 slabs;             /* x: light-frame emission time of slab 0, y: slab spacing,
-                                 z: speed bound for the slab bias, w: unused */
+                                 y: first tile of the exact lists (-1: none),
+                                 z: tiles per face side G, w: static face resolution N */
+    float4 exact;             /* x: receiver lift along its normal, y: end gap before the light
+                                 (both scene units, as raytrace_ref's epsilon), z: light-frame
+                                 emission time where slice 0 starts, w: slice length */
+    int4 slices;              /* x: emission-time slices K (the lists hold K * 6 * G * G
+                                 tiles, slice-major), yzw: unused */
 } ShadowInfo;
 
 #endif

@@ -58,6 +58,7 @@ class Renderer:
         self.buffers = DeviceBuffers(self.context)
         self.shadows = ShadowStage(self, shadow_resolution)
         self._uploaded_maps = None
+        self._eps, self._eps_key = 1e-5, None     # shadow lift / end gap (ShadowStage.epsilon)
         self._faces_buf = self.buffers.upload(self.queue, "shadow_faces", faces_rows())
         self.geometry_key = None
         self._geometry: SceneGeometry | None = None
@@ -216,42 +217,38 @@ class Renderer:
         q.finish()
         t2 = time.perf_counter()
         if scene.render.shadows and scene.lights:
-            receivers = self._receiver_sample(tbuf, basis, t_from, scene.c) \
-                if self._needs_slabs(scene, geometry) else (np.zeros((0, 3)), np.zeros(0))
-            maps, shadow_info, bound = self.shadows.prepare(scene, geometry, receivers)
+            sh = self.shadows
+            if self._eps_key != self.geometry_key:
+                self._eps, self._eps_key = sh.epsilon(geometry), self.geometry_key
+            receivers = ((tbuf, binned.view, binned.frames, lights_buf, W, H, fragments)
+                         if self._needs_exact(geometry, scene) else None)
+            maps, shadow_info, lists, bound, stats = sh.prepare(
+                scene, geometry, self._eps, receivers)
             info["shadow_error_bound"] = bound
+            info["shadow_exact"] = stats
             if maps is not self._uploaded_maps:       # static maps stay on the device
                 b.upload(q, "shadow_maps", maps)
                 self._uploaded_maps = maps
             maps_buf = b.get("shadow_maps", maps.nbytes)
             info_buf = b.upload(q, "shadow_info", shadow_info)
+            tiles = lists or (b.get("shadow_tiles_unused", 16),) * 2
             q.finish()
         else:
             maps_buf = b.get("shadow_maps", 16)
             info_buf = b.upload(q, "shadow_info", no_shadows(len(scene.lights)))
+            tiles = (b.get("shadow_tiles_unused", 16), b.get("shadow_tiles_unused", 16))
         t3 = time.perf_counter()
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
                                self._geometry_buffers, maps_buf, info_buf, self._faces_buf, W, H,
-                               doppler, fragments)
+                               doppler, fragments, tiles)
         q.finish()
         t4 = time.perf_counter()
         stage = {"scan": t1 - t0, "tbuffer": t2 - t1, "shadows": t3 - t2, "shading": t4 - t3}
         return out, stage, info
 
     @staticmethod
-    def _needs_slabs(scene, geometry) -> bool:
+    def _needs_exact(geometry, scene) -> bool:
+        """Any occluder for the exact lists: not at rest with some light, or translucent."""
         used = geometry.used_frames
-        return any(used - {scene.frame_index(l.frame)} for l in scene.lights)
-
-    def _receiver_sample(self, tbuf, basis, t_from, c, step=4):
-        """Visible receiver events (x (P, 3), t (P,)) in S on every step-th pixel."""
-        import pyopencl as cl
-        W, H = basis.width, basis.height
-        keys = np.empty(W * H, np.uint64)
-        cl.enqueue_copy(self.queue, keys, tbuf)
-        ys, xs = np.mgrid[0:H:step, 0:W:step]
-        k = keys.reshape(H, W)[ys, xs].ravel()
-        hit = k != 0
-        s = (~(k[hit] >> np.uint64(32)).astype(np.uint32)).view(np.float32).astype(np.float64)
-        d = basis.pixel_directions(xs.ravel()[hit] + 0.5, ys.ravel()[hit] + 0.5)
-        return basis.position + s[:, None] * d, t_from - s / c
+        return bool(geometry.translucent_count) or any(
+            used - {scene.frame_index(l.frame)} for l in scene.lights)

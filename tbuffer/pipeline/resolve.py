@@ -31,11 +31,12 @@ class ResolveStage:
         return self.variants[key]
 
     def run(self, queue, buffers, tbuf, view_buf, frames_buf, lights_buf, g, maps_buf, info_buf,
-            faces_buf, width, height, doppler=None, fragments=None):
+            faces_buf, width, height, doppler=None, fragments=None, shadow_tiles=None):
         """Returns host arrays rgb (H, W, 3), t, z, d (H, W) float32, prim_id, obj_id (H, W)
         uint32. doppler: None (RGB shading) or the device buffers (view, table1d, table2d,
         material) of the spectral Doppler shading. fragments: None or (buffer, slots) of the
-        A-Buffer written by raster_fragments."""
+        A-Buffer written by raster_fragments. shadow_tiles: None or the device buffers
+        (tile_start, tile_tris) of the exact shadow lists (tbuffer/pipeline/shadows.py)."""
         import pyopencl as cl
         from .triangles import round_up
         n = width * height
@@ -46,11 +47,13 @@ class ResolveStage:
                        buffers.get("doppler_unused", 16), buffers.get("doppler_unused", 16),
                        buffers.get("doppler_unused", 16))
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)
+        if shadow_tiles is None:
+            shadow_tiles = (buffers.get("shadow_tiles_unused", 16),) * 2
         kernel(queue, (round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
                lights_buf, g["v0"], g["v1"], g["v2"], g["frame_index"], g["obj_index"],
                g["prim_id"], g["normal"],
                g["color"], maps_buf, info_buf, faces_buf, *doppler, fragments_buf, g["opacity"],
-               *planes)
+               *shadow_tiles, *planes)
         # Mapping makes the results visible in the host array (free on a CPU device).
         mapped, _ = cl.enqueue_map_buffer(queue, buf, cl.map_flags.READ, 0, (buf.size,), np.uint8)
         mapped.base.release()

@@ -1,21 +1,21 @@
-"""Shadow T-Buffers: the raster pipeline run from each light along forward null rays.
+"""Shadows: for a light at rest in frame S_L, the receiver event e_P is lit by the photon
+emitted at the retarded event of the light; the shadow test is that photon's null segment
+against every occluder in its own rest frame (DESIGN.md section 2). Two kinds of occluders:
 
-For a light at rest in frame S_L, the receiver event e_P is lit by the photon emitted at the
-retarded event of the light; the shadow test is that photon's null segment against every
-occluder in its own rest frame (DESIGN.md section 2). Two kinds of maps (cube maps of six
-90-degree faces of Time-Buffer keys; the key's distance is the first occluder):
-
-- static: the occluders at rest with the light, rendered in S_L from the light. They do not
-  move in S_L, so one map is exact for every emission time; it is cached between frames.
-- slabs: the occluders in other frames, rendered for K emission times t_k (light frame)
-  spanning those of the visible receivers. A forward null ray from an event is a backward
-  ray of the time-reversed world (t -> -t, every beta -> -beta, rest coordinates unchanged),
-  so each slab is an ordinary T-Buffer render in S from the light's position at t_k, at
-  imaging time -t_k, with the frames' velocities negated. A receiver uses the slab nearest
-  its own emission time t_E: the occluders are then seen as they were up to dt/2 = |t_E - t_k|
-  away from the right time, so a shadow edge is off by at most v dt/2 (v: the largest
-  occluder or light speed in S). That bound is reported as img.info["shadow_error_bound"]
-  and added to the depth bias.
+- static: the opaque occluders at rest with the light, in a cube map (six 90-degree faces
+  of Time-Buffer keys, the first occluder along each ray) rendered in S_L from the light.
+  They do not move in S_L, so one map is exact (up to its texels) for every emission time;
+  it is cached on the device between frames.
+- exact lists: every other occluder (moving relative to the light, or translucent). Per
+  frame, a device reduction (cl/shadow_window.cl) finds the light-frame time window
+  [earliest emission, latest reception] of the visible receivers' photons; every triangle
+  position a photon segment can meet lies in the convex hull of the triangle's positions
+  (in S_L) at the window's two ends. That hull, projected from the light onto the cube
+  faces, gives a conservative box of G x G tiles per face; the resolve kernel tests each
+  receiver's own segment against the triangles of its tile, in each triangle's rest frame
+  (cl/tb_shadow.h exact_visibility), with raytrace_ref's lift and end gap. This is exact
+  up to float rounding, so img.info["shadow_error_bound"] is 0 for these occluders; a
+  translucent occluder passes (1 - opacity) per surface crossed, as in raytrace_ref.
 """
 from __future__ import annotations
 
@@ -23,8 +23,8 @@ import numpy as np
 
 from ..camera import camera_basis
 from .frame_setup import pack_frames, pack_view
-from ..relativity import camera_from_object, object_from_camera
 
+SHADOW_INFO_ROWS = 3      # float4/int4 members of ShadowInfo (cl/tb_types.h)
 FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)),
              ((0, -1, 0), (0, 0, 1)), ((0, 0, 1), (0, 1, 0)), ((0, 0, -1), (0, 1, 0))]
 
@@ -46,35 +46,25 @@ def faces_rows() -> np.ndarray:
 
 def no_shadows(lights: int) -> np.ndarray:
     """ShadowInfo rows (at least one) that make every light unshadowed: no maps."""
-    rows = np.zeros((max(lights, 1), 2, 4), np.float32)
+    rows = np.zeros((max(lights, 1), SHADOW_INFO_ROWS, 4), np.float32)
     rows.view(np.int32)[:, 0] = [-1, -1, 0, 0]
     return rows.ravel()
-
-
-def faces_near(directions, margin: float = 0.8) -> set[int]:
-    """Cube faces (as in cl/tb_shadow.h) that directions (N, 3) fall on, and the faces
-    beside them for directions near an edge (within `margin` of the major axis), so the
-    receivers between the sampled ones find their face rendered too."""
-    a = np.abs(directions)
-    major = a.max(axis=1, keepdims=True)
-    near = a >= margin * major                                   # (N, 3) candidate axes
-    positive = directions > 0
-    faces = set()
-    for axis in range(3):
-        sel = near[:, axis]
-        faces |= {2 * axis + (0 if p else 1) for p in np.unique(positive[sel, axis])}
-    return faces
 
 
 class ShadowStage:
     """Renders and keeps the shadow maps of a scene's lights; see the module docstring."""
 
-    def __init__(self, renderer, resolution: int = 512, max_slabs: int = 32,
-                 tolerance: float = 0.01):
+    def __init__(self, renderer, resolution: int = 512, tiles: int = 32, slices: int = 32):
         self.renderer = renderer
         self.resolution = resolution
-        self.max_slabs = max_slabs
-        self.tolerance = tolerance      # slab error bound / median light-receiver distance
+        self.tiles = tiles              # G: exact-list tiles per cube face side
+        self.slices = slices            # K: exact-list emission-time slices
+        self._faces = faces_rows().reshape(6, 3, 4)[:, :, :3].astype(np.float64)
+        self._window_kernels: dict = {}
+        self._occupancy_kernels: dict = {}
+        self._bin_kernels: dict = {}
+        self._worldline_key: dict = {}
+        self._worldlines_cache: dict = {}
         self._static_key = None
         self._static: dict[int, np.ndarray] = {}      # light index -> host copy of its faces
         self._static_maps = None                      # their concatenation, when that is all
@@ -94,25 +84,161 @@ class ShadowStage:
             cl.enqueue_copy(r.queue, out[i], tbuf)
         return out
 
-    def prepare(self, scene, geometry, receivers):
-        """Maps for every light. receivers: (x (P, 3), t (P,)) sampled visible receiver events
-        in S, for the slab times. Returns (maps (M, N, N) uint64, info (L, 8) int32/float32
-        rows of ShadowInfo, error bound in scene units)."""
+    def window(self, tbuf, view_buf, frames_buf, lights_buf, lights: int, height: int,
+               fragments=None):
+        """Per light, the light-frame earliest emission, latest emission and latest reception
+        times of the photons lighting the visible receivers: (L, 3) float64 (first > last: no
+        receivers). Runs on the device; reads back 4 ints per light."""
+        import pyopencl as cl
+        r = self.renderer
+        q, b = r.queue, r.buffers
+        slots = fragments[1] if fragments else 0
+        kernel = self._window_kernels.get(slots)
+        if kernel is None:
+            defines = {"TB_FRAGMENTS": slots} if slots else {}
+            kernel = self._window_kernels[slots] = r.programs.kernel(
+                "shadow_window.cl", "shadow_window", **defines)
+        init = np.empty((max(lights, 1), 4), np.int32)
+        init[:, 0], init[:, 1:] = np.iinfo(np.int32).max, np.iinfo(np.int32).min
+        out_buf = b.upload(q, "shadow_window", init)
+        frag_buf = fragments[0] if fragments else b.get("fragments_unused", 16)
+        kernel(q, (height,), None, tbuf, view_buf, frames_buf, lights_buf, frag_buf, out_buf)
+        cl.enqueue_copy(q, init, out_buf)
+        return decode_ordered(init).astype(np.float64)[:lights, :3]
+
+    @staticmethod
+    def epsilon(geometry) -> float:
+        """raytrace_ref's epsilon (receiver lift and end gap): 1e-5 of the scene's size."""
+        if not geometry.triangle_count:
+            return 1e-5
+        verts = np.concatenate([geometry.v0, geometry.v1, geometry.v2]).astype(np.float64)
+        return 1e-5 * max(float(np.abs(verts).max()),
+                          float(np.linalg.norm(verts.max(0) - verts.min(0))), 1e-6)
+
+    def occupancy(self, receivers, info_rows, n_tiles: int):
+        """Device buffer of one bit per exact-list tile (uint32 words): set where some
+        visible receiver looks the tile up (the tile of its light direction in the slice of
+        its emission time); a device pass over the Time-Buffer, nothing read back."""
+        import pyopencl as cl
+        from .triangles import round_up
+        tbuf, view_buf, frames_buf, lights_buf, width, height, fragments = receivers
+        r = self.renderer
+        q, b = r.queue, r.buffers
+        slots = fragments[1] if fragments else 0
+        kernel = self._occupancy_kernels.get(slots)
+        if kernel is None:
+            defines = {"TB_FRAGMENTS": slots} if slots else {}
+            kernel = self._occupancy_kernels[slots] = r.programs.kernel(
+                "shadow_window.cl", "shadow_occupancy", **defines)
+        words = np.zeros((n_tiles + 31) // 32, np.uint32)
+        bits_buf = b.upload(q, "shadow_occupancy", words)
+        info_buf = b.upload(q, "shadow_info_plan", info_rows)
+        frag_buf = fragments[0] if fragments else b.get("fragments_unused", 16)
+        n = width * height
+        kernel(q, (round_up(n, 64),), (64,), tbuf, view_buf, frames_buf, lights_buf, frag_buf,
+               info_buf, r._faces_buf, bits_buf)
+        return bits_buf
+
+    def _kernel(self, name):
+        if name not in self._bin_kernels:
+            self._bin_kernels[name] = self.renderer.programs.kernel("shadow_bin.cl", name)
+        return self._bin_kernels[name]
+
+    def bin(self, plans, bits_buf, n_tiles: int, scene, geometry):
+        """Fill the exact lists on the device (cl/shadow_bin.cl): count, scan, fill. plans:
+        (light index, light frame, triangle indices, (t_first, dt, K, t_last), first tile).
+        Returns the device buffers (tile_start (n_tiles + 1,), tile_tris) and the number of
+        (tile, triangle) entries (the one number read back, to size the lists)."""
+        import pyopencl as cl
+        r = self.renderer
+        q, b = r.queue, r.buffers
+        g = self.tiles
+        counts = b.get("shadow_tile_counts", 4 * n_tiles)
+        cl.enqueue_fill_buffer(q, counts, np.int32(0), 0, 4 * n_tiles)
+        start = b.get("shadow_tile_start", 4 * (n_tiles + 1))
+        kernel = self._kernel("shadow_bin")
+        args = []
+        for li, lf, exact, (t_first, dt, k, t_last), first in plans:
+            x0, v = self._worldlines(scene, geometry, lf, exact, scene.lights[li].position,
+                                     t_first)
+            bufs = (b.upload(q, f"shadow_wl_x0_{li}", x0), b.upload(q, f"shadow_wl_v_{li}", v),
+                    b.upload(q, f"shadow_wl_tri_{li}", exact.astype(np.int32)))
+            args.append((bufs, np.int32(len(exact)), np.int32(k), np.float32(t_first),
+                         np.float32(dt), np.float32(t_last), np.float32(scene.c), np.int32(g),
+                         np.int32(first), r._faces_buf, bits_buf, counts, start))
+        def run(mode, tris):
+            for a in args:
+                n_exact, k = int(a[1]), int(a[2])
+                kernel(q, (n_exact, k), None, *a[0], *a[1:], tris, np.int32(mode))
+        dummy = b.get("shadow_tile_tris_unused", 16)
+        run(0, dummy)
+        self._kernel("shadow_scan")(q, (1,), None, counts, start, np.int32(n_tiles))
+        total = np.zeros(1, np.int32)
+        cl.enqueue_copy(q, total, start, src_offset=4 * n_tiles)
+        tris = b.get("shadow_tile_tris", 4 * max(int(total[0]), 1))
+        run(1, tris)
+        return start, tris, int(total[0])
+
+    def _worldlines(self, scene, geometry, light_frame, exact, x_light, t_ref):
+        """(x0, v) (3 T, 4) float32 for shadow_bin.cl: per vertex of triangles `exact`, its
+        light-frame position relative to the light at time t_ref (xyz; w = t_ref) and its
+        velocity. Cached per geometry and frame velocities; shifted to t_ref per frame."""
+        key = (self.renderer.geometry_key, light_frame,
+               tuple(tuple(f.beta) for f in scene.frames), tuple(np.asarray(x_light).tolist()))
+        if self._worldline_key.get(light_frame) != key:
+            m = len(exact)
+            xa = np.empty((m, 3, 3))
+            ta = np.empty((m, 3))
+            va = np.empty((m, 3, 3))
+            fi = geometry.frame_index[exact]
+            beta_light = scene.frames[light_frame].beta
+            for f in np.unique(fi):
+                sel = np.nonzero(fi == f)[0]
+                tri = exact[sel]
+                verts = np.stack([geometry.v0[tri], geometry.v1[tri], geometry.v2[tri]], 1)
+                x, t, vel = worldlines_in_light_frame(verts.reshape(-1, 3), scene.frames[f].beta,
+                                                      beta_light, scene.c)
+                xa[sel], ta[sel], va[sel] = x.reshape(-1, 3, 3), t.reshape(-1, 3), vel.reshape(-1, 3, 3)
+            xa -= np.asarray(x_light, np.float64)
+            self._worldlines_cache[light_frame] = (xa.reshape(-1, 3), ta.ravel(), va.reshape(-1, 3))
+            self._worldline_key[light_frame] = key
+        xa, ta, va = self._worldlines_cache[light_frame]
+        x0 = np.empty((len(xa), 4), np.float32)
+        x0[:, :3] = xa + (t_ref - ta)[:, None] * va
+        x0[:, 3] = t_ref
+        v = np.zeros((len(xa), 4), np.float32)
+        v[:, :3] = va
+        return x0, v
+
+    def prepare(self, scene, geometry, eps: float, receivers=None):
+        """Static maps and exact lists for every light. receivers: None (no exact lists
+        needed) or the visible pass's device buffers (tbuf, view, frames, lights, width,
+        height, fragments or None) for window() and occupancy(). Returns (maps (M, N, N)
+        uint64, info (L * 12,) float32 rows of ShadowInfo, lists: None or the device buffers
+        (tile_start, tile_tris) of the exact lists, error bound in scene units, stats dict)."""
         n = self.resolution
         lights = repr([(l.frame, l.position.tolist()) for l in scene.lights])
         key = (self.renderer.geometry_key, lights, n)    # the key prepare() just computed
         if key != self._static_key:
             self._static, self._static_key, self._static_maps = {}, key, None
-        maps, info = [], no_shadows(len(scene.lights)).reshape(-1, 2, 4)
+        maps, info = [], no_shadows(len(scene.lights)).reshape(-1, SHADOW_INFO_ROWS, 4)
         info_int = info.view(np.int32)
         used_frames = set(geometry.used_frames)
-        bound = 0.0
+        translucent = geometry.opacity[geometry.obj_index] < 1.0
         faces = 0
+        stats = {"exact_triangles": 0, "exact_pairs": 0}
+        g, k = self.tiles, self.slices
+        windows = None
+        if receivers is not None:
+            tbuf, view_buf, frames_buf, lights_buf, _, height, fragments = receivers
+            windows = self.window(tbuf, view_buf, frames_buf, lights_buf, len(scene.lights),
+                                  height, fragments)
+        plans, tiles_done = [], 0
         for li, light in enumerate(scene.lights):
             lf = scene.frame_index(light.frame)
-            beta_l = scene.frames[lf].beta
             info_int[li, 0, 3] = n
-            if lf in used_frames:
+            info[li, 1, :2] = eps
+            if lf in used_frames and not np.all(translucent[geometry.frame_index == lf]):
                 if li not in self._static:
                     # In the light's frame: its own occluders at rest, the light as camera.
                     betas = np.zeros((len(scene.frames), 3))
@@ -122,42 +248,55 @@ class ShadowStage:
                 maps.append(self._static[li])
                 info_int[li, 0, 0] = faces
                 faces += 6
-            others = sorted(used_frames - {lf})
-            if not others or len(receivers[0]) == 0:
+            exact = np.nonzero((geometry.frame_index != lf) | translucent)[0]
+            if windows is None or len(exact) == 0:
                 continue
-            x_l, t_l = object_from_camera(receivers[0], receivers[1], beta_l, scene.c)
-            dist_l = np.linalg.norm(x_l - light.position, axis=1)
-            t_emit = t_l - dist_l / scene.c
-            speed = max(float(np.linalg.norm(scene.frames[f].beta)) for f in others + [lf])
-            # Slabs over a little more than the sampled receivers' emission times (for those
-            # between the samples), enough that v dt / 2 stays within `tolerance` of the
-            # typical distance.
-            pad = 0.02 * float(t_emit.max() - t_emit.min())
-            t_first, t_last = float(t_emit.min()) - pad, float(t_emit.max()) + pad
-            span = t_last - t_first
-            dt_goal = 2 * self.tolerance * float(np.median(dist_l)) / max(speed * scene.c, 1e-12)
-            k = int(np.clip(np.ceil(span / dt_goal) + 1, 1, self.max_slabs)) if span > 0 else 1
-            t_slabs = np.linspace(t_first, t_last, k)
-            dt = float(t_slabs[1] - t_slabs[0]) if k > 1 else 0.0
-            slab_of = (np.clip(np.round((t_emit - t_first) / dt), 0, k - 1) if dt
-                       else np.zeros(len(t_emit)))
-            enabled = [f in others for f in range(len(scene.frames))]
-            reversed_betas = -np.array([f.beta for f in scene.frames])
-            info_int[li, 0, 1], info_int[li, 0, 2] = faces, k
-            info[li, 1, :3] = [t_slabs[0], dt, speed]
-            for j, t_k in enumerate(t_slabs):
-                x_k, t_k_camera = camera_from_object(light.position, t_k, beta_l, scene.c)
-                # Only the faces that this slab's receivers (and its neighbours') look up.
-                near = np.abs(slab_of - j) <= 1
-                used = faces_near(receivers[0][near] - x_k)
-                maps.append(self._render_cube(x_k, -float(t_k_camera), reversed_betas, enabled,
-                                              geometry, scene.c, used))
-                faces += 6
-            bound = max(bound, speed * scene.c * dt / 2)
+            lo, mid, hi = windows[li]
+            if not lo <= mid <= hi:
+                continue
+            # Float rounding of the kernels' receiver events: pad the window a little.
+            pad = 1e-4 * (hi - lo) + 1e-5 * max(abs(lo), abs(hi), 1.0)
+            lo, mid, hi = lo - pad, mid + pad, hi + pad
+            dt = (mid - lo) / k
+            info[li, 1, 2:] = lo, dt
+            info_int[li, 2, 0] = k
+            info_int[li, 0, 1], info_int[li, 0, 2] = tiles_done, g
+            plans.append((li, lf, exact, (lo, dt, k, hi), tiles_done))
+            tiles_done += k * 6 * g * g
+        lists = None
+        if plans:
+            bits = self.occupancy(receivers, info.ravel(), tiles_done)
+            start, tris, total = self.bin(plans, bits, tiles_done, scene, geometry)
+            lists = (start, tris)
+            stats["exact_triangles"] = sum(len(p[2]) for p in plans)
+            stats["exact_pairs"] = total
         if faces == len(self._static) * 6 and self._static_maps is not None:
             all_maps = self._static_maps          # static maps only: the same array as before
         else:
             all_maps = np.concatenate(maps) if maps else np.zeros((1, 1, 1), np.uint64)
             if faces == len(self._static) * 6:
                 self._static_maps = all_maps
-        return all_maps, info.ravel(), bound
+        return all_maps, info.ravel(), lists, 0.0, stats
+
+
+def decode_ordered(ints: np.ndarray) -> np.ndarray:
+    """Inverse of cl/shadow_window.cl ordered(): int32 -> float32."""
+    i = np.asarray(ints, np.int32)
+    return np.where(i >= 0, i, i ^ np.int32(0x7fffffff)).astype(np.int32).view(np.float32)
+
+
+def worldlines_in_light_frame(x_rest, beta, beta_light, c: float = 1.0):
+    """Worldlines in the light's frame (velocity beta_light) of points at rest in the frame
+    of velocity beta (x_rest (N, 3), rest coordinates): an event (x0 (N, 3), t0 (N,)) on each
+    and the velocity v (N, 3), so the point is at x0 + (t - t0) v at light-frame time t
+    (Lorentz-contracted, moving with the frame's velocity in the light frame)."""
+    from ..relativity import camera_from_object, object_from_camera
+    x_rest = np.asarray(x_rest, np.float64)
+    events = []
+    for tau in (0.0, 1.0):
+        x_s, t_s = camera_from_object(x_rest, np.full(len(x_rest), tau), beta, c)
+        events.append(object_from_camera(x_s, t_s, beta_light, c))
+    (xa, ta), (xb, tb) = events
+    return xa, ta, (xb - xa) / (tb - ta)[:, None]
+
+

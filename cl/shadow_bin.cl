@@ -1,0 +1,163 @@
+/* Binning of the exact shadow lists (host: tbuffer/pipeline/shadows.py).
+ *
+ * One work-item per (occluder triangle, emission-time slice) of one light. A photon emitted
+ * at light-frame time t_E meets an occluder point at distance r from the light at time
+ * t_E + r / c, so for slice [e0, e1] the triangle matters only over [e0 + r_lo / c, t_hi]:
+ * r_lo a lower bound of its distance (refined over the range), t_hi the latest time one of
+ * its vertices meets the light cone of e1 (t - |x(t)|/c increases along a worldline and |x|
+ * is convex, so then every point of the triangle has t - |x|/c >= e1). Over that range the
+ * triangle lies in the convex hull of its vertices at the two ends (6 points). Per cube face
+ * the hull is clipped to z >= r_lo / sqrt(3) (a face's directions at distance r have
+ * z >= r / sqrt(3)) and projected from the light: a conservative box of tiles. Only tiles
+ * that receivers look up (the occupancy bits of shadow_window.cl) get the triangle.
+ * mode 0 counts per tile (atomic_inc), then shadow_scan turns counts into list starts, and
+ * mode 1 fills the lists (the order inside a tile depends on the schedule; the visibility
+ * product does not, up to float rounding of translucent products).
+ *
+ * Worldlines: vertex j of triangle i is at x0[3i+j].xyz + (t - x0[3i+j].w) v[3i+j].xyz
+ * (light frame, relative to the light).
+ */
+#include "tb_shadow.h"
+
+inline float3 at_time(float4 x0, float4 v, float t) { return x0.xyz + (t - x0.w) * v.xyz; }
+
+/* Time t >= t_emit at which the worldline (x0, v) meets the light cone of emission t_emit. */
+inline float cone_time(float4 x0, float4 v, float t_emit, float c)
+{
+    float delta = t_emit - x0.w;
+    float a = c * c - dot3(v.xyz, v.xyz);
+    float half_b = c * c * delta + dot3(x0.xyz, v.xyz);
+    float disc = maxf(half_b * half_b - a * (c * c * delta * delta - dot3(x0.xyz, x0.xyz)), 0.0f);
+    return x0.w + (half_b + sqrt(disc)) / a;
+}
+
+/* Lower bound of the distance from the light (origin) to the hull of p[6]: to its box. */
+inline float distance_lo(const float3* p)
+{
+    float3 lo = p[0], hi = p[0];
+    for (int j = 1; j < 6; ++j) {
+        lo = fmin(lo, p[j]);
+        hi = fmax(hi, p[j]);
+    }
+    float3 d = fmax(fmax(lo, -hi), (float3)(0.0f));
+    return len3(d);
+}
+
+inline void hull(__global const float4* x0, __global const float4* v, int i, float a, float b,
+                 float3* p)
+{
+    for (int j = 0; j < 3; ++j) {
+        p[j] = at_time(x0[3 * i + j], v[3 * i + j], a);
+        p[3 + j] = at_time(x0[3 * i + j], v[3 * i + j], b);
+    }
+}
+
+__kernel void shadow_bin(__global const float4* x0, __global const float4* v,
+                         __global const int* triangle, int n, int slices, float t_first,
+                         float dt, float t_last, float c, int g, int first_tile,
+                         __global const float4* faces, __global const uint* occupied,
+                         __global int* counts, __global const int* start,
+                         __global int* tris, int mode)
+{
+    int i = get_global_id(0), k = get_global_id(1);
+    if (i >= n || k >= slices)
+        return;
+    float e0 = t_first + k * dt, e1 = e0 + dt;
+    float3 p[6];
+    hull(x0, v, i, t_first, t_last, p);
+    float r_lo = distance_lo(p), r_hi = 0.0f;
+    for (int j = 0; j < 6; ++j)
+        r_hi = maxf(r_hi, len3(p[j]));
+    float tol = 1e-4f * (dt + absf(t_first) + absf(t_last)) + 1e-6f;
+    float a = maxf(e0 + r_lo / c - tol, t_first);
+    float t_cone = -INFINITY;
+    for (int j = 0; j < 3; ++j)
+        t_cone = maxf(t_cone, cone_time(x0[3 * i + j], v[3 * i + j], e1, c));
+    float b = minf(minf(e1 + r_hi / c, t_last), t_cone) + tol;
+    if (a > b)
+        return;
+    for (int it = 0; it < 2; ++it) {
+        hull(x0, v, i, a, b, p);
+        a = maxf(a, e0 + distance_lo(p) / c - tol);
+        if (a > b)
+            return;
+    }
+    hull(x0, v, i, a, b, p);
+    float h = distance_lo(p) * 0.57735f * (1.0f - 1e-4f);
+    int base = first_tile + k * 6 * g * g;
+    for (int face = 0; face < 6; ++face) {
+        float3 fw = faces[3 * face].xyz, rt = faces[3 * face + 1].xyz, up = faces[3 * face + 2].xyz;
+        float z[6];
+        float zmin = INFINITY, zmax = -INFINITY;
+        for (int j = 0; j < 6; ++j) {
+            z[j] = dot3(p[j], fw);
+            zmin = minf(zmin, z[j]);
+            zmax = maxf(zmax, z[j]);
+        }
+        float x_lo = INFINITY, x_hi = -INFINITY, y_lo = INFINITY, y_hi = -INFINITY;
+        if (h > 0.0f) {
+            if (zmax < h)
+                continue;
+            for (int j = 0; j < 6; ++j) {
+                if (z[j] >= h) {
+                    float sx = dot3(p[j], rt) / z[j], sy = dot3(p[j], up) / z[j];
+                    x_lo = minf(x_lo, sx); x_hi = maxf(x_hi, sx);
+                    y_lo = minf(y_lo, sy); y_hi = maxf(y_hi, sy);
+                }
+                for (int m = j + 1; m < 6; ++m) {
+                    if ((z[j] < h) == (z[m] < h))
+                        continue;
+                    float lam = (z[j] - h) / (z[j] - z[m]);
+                    float3 q = p[j] + lam * (p[m] - p[j]);
+                    float sx = dot3(q, rt) / h, sy = dot3(q, up) / h;
+                    x_lo = minf(x_lo, sx); x_hi = maxf(x_hi, sx);
+                    y_lo = minf(y_lo, sy); y_hi = maxf(y_hi, sy);
+                }
+            }
+        } else if (zmin > 0.0f) {
+            for (int j = 0; j < 6; ++j) {
+                float sx = dot3(p[j], rt) / z[j], sy = dot3(p[j], up) / z[j];
+                x_lo = minf(x_lo, sx); x_hi = maxf(x_hi, sx);
+                y_lo = minf(y_lo, sy); y_hi = maxf(y_hi, sy);
+            }
+        } else if (zmax > 0.0f) {
+            x_lo = y_lo = -1.0f;                /* the light at the hull: the whole face */
+            x_hi = y_hi = 1.0f;
+        } else {
+            continue;
+        }
+        float margin = 1e-3f;
+        x_lo -= margin; y_lo -= margin; x_hi += margin; y_hi += margin;
+        if (x_hi < -1.0f || x_lo > 1.0f || y_hi < -1.0f || y_lo > 1.0f)
+            continue;
+        int tx0 = maxi((int)floor((maxf(x_lo, -1.0f) + 1.0f) * 0.5f * g), 0);
+        int tx1 = mini((int)floor((minf(x_hi, 1.0f) + 1.0f) * 0.5f * g), g - 1);
+        int ty0 = maxi((int)floor((1.0f - minf(y_hi, 1.0f)) * 0.5f * g), 0);
+        int ty1 = mini((int)floor((1.0f - maxf(y_lo, -1.0f)) * 0.5f * g), g - 1);
+        for (int ty = ty0; ty <= ty1; ++ty)
+            for (int tx = tx0; tx <= tx1; ++tx) {
+                int tile = base + (face * g + ty) * g + tx;
+                if (!(occupied[tile >> 5] & (1u << (tile & 31))))
+                    continue;
+                if (mode == 0)
+                    atomic_inc(&counts[tile]);
+                else
+                    tris[start[tile] + atomic_inc(&counts[tile])] = triangle[i];
+            }
+    }
+}
+
+/* counts (n) -> start (n + 1), the exclusive prefix sum, with counts reset to 0 for the
+ * fill pass. One work-item: n is a few hundred thousand tiles at most, a fraction of a ms. */
+__kernel void shadow_scan(__global int* counts, __global int* start, int n)
+{
+    if (get_global_id(0) != 0)
+        return;
+    int sum = 0;
+    for (int i = 0; i < n; ++i) {
+        start[i] = sum;
+        sum += counts[i];
+        counts[i] = 0;
+    }
+    start[n] = sum;
+}
