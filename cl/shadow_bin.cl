@@ -1,6 +1,6 @@
 /* Binning of the exact shadow lists (host: tbuffer/pipeline/shadows.py).
  *
- * One work-item per (occluder triangle, emission-time slice) of one light. A photon emitted
+ * One work-item per occluder triangle of one light, looping over the emission-time slices. A photon emitted
  * at light-frame time t_E meets an occluder point at distance r from the light at time
  * t_E + r / c, so for slice [e0, e1] the triangle matters only over [e0 + r_lo / c, t_hi]:
  * r_lo a lower bound of its distance (refined over the range), t_hi the latest time one of
@@ -10,8 +10,8 @@
  * the hull is clipped to z >= r_lo / sqrt(3) (a face's directions at distance r have
  * z >= r / sqrt(3)) and projected from the light: a conservative box of tiles. Only tiles
  * that receivers look up (the occupancy bits of shadow_window.cl) get the triangle.
- * mode 0 counts per tile (atomic_inc), then shadow_scan turns counts into list starts, and
- * mode 1 fills the lists (the order inside a tile depends on the schedule; the visibility
+ * shadow_bin_count counts per tile (atomic_inc) and keeps the boxes, shadow_scan turns the
+ * counts into list starts, and shadow_bin_fill fills the lists (the order inside a tile depends on the schedule; the visibility
  * product does not, up to float rounding of translucent products).
  *
  * Worldlines: vertex j of triangle i is at x0[3i+j].xyz + (t - x0[3i+j].w) v[3i+j].xyz
@@ -52,48 +52,30 @@ inline void hull(__global const float4* x0, __global const float4* v, int i, flo
     }
 }
 
-__kernel void shadow_bin(__global const float4* x0, __global const float4* v,
-                         __global const int* triangle, int n, int slices, float t_first,
-                         float dt, float t_last, float c, int g, int first_tile,
-                         __global const float4* faces, __global const uint* occupied,
-                         __global int* counts, __global const int* start,
-                         __global int* tris, int mode)
+/* The tile boxes of hull p[6] on the six faces (into box[6]), counting occupied tiles. */
+inline void box_faces(const float3* p, int g, __global const float4* faces,
+                      __global const uint* occupied, __global int* counts, int base,
+                      __global uint* box)
 {
-    int i = get_global_id(0), k = get_global_id(1);
-    if (i >= n || k >= slices)
-        return;
-    float e0 = t_first + k * dt, e1 = e0 + dt;
-    float3 p[6];
-    hull(x0, v, i, t_first, t_last, p);
-    float r_lo = distance_lo(p), r_hi = 0.0f;
-    for (int j = 0; j < 6; ++j)
-        r_hi = maxf(r_hi, len3(p[j]));
-    float tol = 1e-4f * (dt + absf(t_first) + absf(t_last)) + 1e-6f;
-    float a = maxf(e0 + r_lo / c - tol, t_first);
-    float t_cone = -INFINITY;
-    for (int j = 0; j < 3; ++j)
-        t_cone = maxf(t_cone, cone_time(x0[3 * i + j], v[3 * i + j], e1, c));
-    float b = minf(minf(e1 + r_hi / c, t_last), t_cone) + tol;
-    if (a > b)
-        return;
-    for (int it = 0; it < 2; ++it) {
-        hull(x0, v, i, a, b, p);
-        a = maxf(a, e0 + distance_lo(p) / c - tol);
-        if (a > b)
-            return;
-    }
-    hull(x0, v, i, a, b, p);
     float h = distance_lo(p) * 0.57735f * (1.0f - 1e-4f);
-    int base = first_tile + k * 6 * g * g;
     for (int face = 0; face < 6; ++face) {
         float3 fw = faces[3 * face].xyz, rt = faces[3 * face + 1].xyz, up = faces[3 * face + 2].xyz;
         float z[6];
         float zmin = INFINITY, zmax = -INFINITY;
+        /* The face's pyramid is z >= |x|, z >= |y|: a hull wholly outside one of those four
+         * planes misses the face (the common case, tested first). */
+        float s0 = -INFINITY, s1 = -INFINITY, s2 = -INFINITY, s3 = -INFINITY;
         for (int j = 0; j < 6; ++j) {
             z[j] = dot3(p[j], fw);
+            float xr = dot3(p[j], rt), yu = dot3(p[j], up);
+            s0 = maxf(s0, z[j] - xr); s1 = maxf(s1, z[j] + xr);
+            s2 = maxf(s2, z[j] - yu); s3 = maxf(s3, z[j] + yu);
             zmin = minf(zmin, z[j]);
             zmax = maxf(zmax, z[j]);
         }
+        float slack = -1e-3f * (absf(zmax) + absf(zmin)) - 1e-6f;
+        if (s0 < slack || s1 < slack || s2 < slack || s3 < slack)
+            continue;
         float x_lo = INFINITY, x_hi = -INFINITY, y_lo = INFINITY, y_hi = -INFINITY;
         if (h > 0.0f) {
             if (zmax < h)
@@ -134,17 +116,80 @@ __kernel void shadow_bin(__global const float4* x0, __global const float4* v,
         int tx1 = mini((int)floor((minf(x_hi, 1.0f) + 1.0f) * 0.5f * g), g - 1);
         int ty0 = maxi((int)floor((1.0f - minf(y_hi, 1.0f)) * 0.5f * g), 0);
         int ty1 = mini((int)floor((1.0f - maxf(y_lo, -1.0f)) * 0.5f * g), g - 1);
+        box[face] = (uint)tx0 | ((uint)tx1 << 6) | ((uint)ty0 << 12) | ((uint)ty1 << 18) | (1u << 24);
         for (int ty = ty0; ty <= ty1; ++ty)
             for (int tx = tx0; tx <= tx1; ++tx) {
                 int tile = base + (face * g + ty) * g + tx;
-                if (!(occupied[tile >> 5] & (1u << (tile & 31))))
-                    continue;
-                if (mode == 0)
+                if (occupied[tile >> 5] & (1u << (tile & 31)))
                     atomic_inc(&counts[tile]);
-                else
-                    tris[start[tile] + atomic_inc(&counts[tile])] = triangle[i];
             }
     }
+}
+
+/* Pass 1, one work-item per triangle: per slice and face the conservative tile box
+ * (packed tx0 | tx1 << 6 | ty0 << 12 | ty1 << 18 | 1 << 24; 0: none) into boxes, and the
+ * count of every occupied tile in it into counts. */
+__kernel void shadow_bin_count(__global const float4* x0, __global const float4* v, int n,
+                               int slices, float t_first, float dt, float t_last, float c,
+                               int g, int first_tile, __global const float4* faces,
+                               __global const uint* occupied, __global int* counts,
+                               __global uint* boxes)
+{
+    int i = get_global_id(0);
+    if (i >= n)
+        return;
+    __global uint* box = boxes + (size_t)i * slices * 6;
+    for (int j = 0; j < slices * 6; ++j)
+        box[j] = 0u;
+    float3 p[6];
+    hull(x0, v, i, t_first, t_last, p);
+    float r_lo_window = distance_lo(p), r_hi = 0.0f;
+    for (int j = 0; j < 6; ++j)
+        r_hi = maxf(r_hi, len3(p[j]));
+    float tol = 1e-4f * (dt + absf(t_first) + absf(t_last)) + 1e-6f;
+    for (int k = 0; k < slices; ++k) {
+        float e0 = t_first + k * dt, e1 = e0 + dt;
+        float a = maxf(e0 + r_lo_window / c - tol, t_first);
+        float t_cone = -INFINITY;
+        for (int j = 0; j < 3; ++j)
+            t_cone = maxf(t_cone, cone_time(x0[3 * i + j], v[3 * i + j], e1, c));
+        float b = minf(minf(e1 + r_hi / c, t_last), t_cone) + tol;
+        for (int it = 0; it < 2 && a <= b; ++it) {
+            hull(x0, v, i, a, b, p);
+            a = maxf(a, e0 + distance_lo(p) / c - tol);
+        }
+        if (a > b)
+            continue;
+        hull(x0, v, i, a, b, p);
+        int base = first_tile + k * 6 * g * g;
+        box_faces(p, g, faces, occupied, counts, base, box + 6 * k);
+    }
+}
+
+/* Pass 2 (after shadow_scan): each triangle into the occupied tiles of its boxes. */
+__kernel void shadow_bin_fill(__global const int* triangle, int n, int slices, int g,
+                              int first_tile, __global const uint* occupied,
+                              __global int* cursor, __global const int* start,
+                              __global const uint* boxes, __global int* tris)
+{
+    int i = get_global_id(0);
+    if (i >= n)
+        return;
+    __global const uint* box = boxes + (size_t)i * slices * 6;
+    for (int k = 0; k < slices; ++k)
+        for (int face = 0; face < 6; ++face) {
+            uint bx = box[6 * k + face];
+            if (!bx)
+                continue;
+            int tx0 = bx & 63, tx1 = (bx >> 6) & 63, ty0 = (bx >> 12) & 63, ty1 = (bx >> 18) & 63;
+            int base = first_tile + k * 6 * g * g;
+            for (int ty = ty0; ty <= ty1; ++ty)
+                for (int tx = tx0; tx <= tx1; ++tx) {
+                    int tile = base + (face * g + ty) * g + tx;
+                    if (occupied[tile >> 5] & (1u << (tile & 31)))
+                        tris[start[tile] + atomic_inc(&cursor[tile])] = triangle[i];
+                }
+        }
 }
 
 /* counts (n) -> start (n + 1), the exclusive prefix sum, with counts reset to 0 for the

@@ -83,9 +83,20 @@ inline void mark(__global const ShadowInfo* info, __global const float4* faces,
     float k_real = (t_emit - info->exact.z) / info->exact.w;
     int k0 = maxi(mini((int)floor(k_real - 1e-4f), info->slices.x - 1), 0);
     int k1 = maxi(mini((int)floor(k_real + 1e-4f), info->slices.x - 1), 0);
+    /* Away from tile and slice borders (the common case) only the receiver's own tile. */
+    float3 a = (float3)(absf(v_light.x), absf(v_light.y), absf(v_light.z));
+    float major = maxf(a.x, maxf(a.y, a.z));
+    float3 w = v_light / major;                 /* the major axis is +-1, the others in [-1, 1] */
+    float3 f = (w + 1.0f) * 0.5f * g;
+    float3 frac = f - floor(f);
+    float lim = 2e-4f * g;
+    bool near_border = k0 != k1 ||
+        (a.x != major && (frac.x < lim || frac.x > 1.0f - lim || absf(w.x) > 1.0f - 2e-4f)) ||
+        (a.y != major && (frac.y < lim || frac.y > 1.0f - lim || absf(w.y) > 1.0f - 2e-4f)) ||
+        (a.z != major && (frac.z < lim || frac.z > 1.0f - lim || absf(w.z) > 1.0f - 2e-4f));
     float h = 1e-4f * dist;
     for (int k = k0; k <= k1; ++k)
-        for (int j = 0; j < 7; ++j) {
+        for (int j = 0; j < (near_border ? 7 : 1); ++j) {
             float3 v = v_light;
             if (j > 0) {
                 float step = (j & 1) ? h : -h;
@@ -93,7 +104,9 @@ inline void mark(__global const ShadowInfo* info, __global const float4* faces,
                               j >= 5 ? step : 0.0f);
             }
             int tile = info->maps.y + k * 6 * g * g + cube_tile(faces, v, g);
-            atomic_or(&bits[tile >> 5], 1u << (tile & 31));
+            uint bit = 1u << (tile & 31);
+            if (!(bits[tile >> 5] & bit))       /* most are set already: read before the atomic */
+                atomic_or(&bits[tile >> 5], bit);
         }
 }
 

@@ -54,7 +54,7 @@ def no_shadows(lights: int) -> np.ndarray:
 class ShadowStage:
     """Renders and keeps the shadow maps of a scene's lights; see the module docstring."""
 
-    def __init__(self, renderer, resolution: int = 512, tiles: int = 32, slices: int = 32):
+    def __init__(self, renderer, resolution: int = 512, tiles: int = 32, slices: int = 16):
         self.renderer = renderer
         self.resolution = resolution
         self.tiles = tiles              # G: exact-list tiles per cube face side
@@ -102,7 +102,8 @@ class ShadowStage:
         init[:, 0], init[:, 1:] = np.iinfo(np.int32).max, np.iinfo(np.int32).min
         out_buf = b.upload(q, "shadow_window", init)
         frag_buf = fragments[0] if fragments else b.get("fragments_unused", 16)
-        kernel(q, (height,), None, tbuf, view_buf, frames_buf, lights_buf, frag_buf, out_buf)
+        kernel(q, (-(-height // 16) * 16,), (16,), tbuf, view_buf, frames_buf, lights_buf,
+               frag_buf, out_buf)
         cl.enqueue_copy(q, init, out_buf)
         return decode_ordered(init).astype(np.float64)[:lights, :3]
 
@@ -156,27 +157,28 @@ class ShadowStage:
         counts = b.get("shadow_tile_counts", 4 * n_tiles)
         cl.enqueue_fill_buffer(q, counts, np.int32(0), 0, 4 * n_tiles)
         start = b.get("shadow_tile_start", 4 * (n_tiles + 1))
-        kernel = self._kernel("shadow_bin")
-        args = []
+        count, fill = self._kernel("shadow_bin_count"), self._kernel("shadow_bin_fill")
+        jobs = []
         for li, lf, exact, (t_first, dt, k, t_last), first in plans:
             x0, v = self._worldlines(scene, geometry, lf, exact, scene.lights[li].position,
                                      t_first)
-            bufs = (b.upload(q, f"shadow_wl_x0_{li}", x0), b.upload(q, f"shadow_wl_v_{li}", v),
-                    b.upload(q, f"shadow_wl_tri_{li}", exact.astype(np.int32)))
-            args.append((bufs, np.int32(len(exact)), np.int32(k), np.float32(t_first),
-                         np.float32(dt), np.float32(t_last), np.float32(scene.c), np.int32(g),
-                         np.int32(first), r._faces_buf, bits_buf, counts, start))
-        def run(mode, tris):
-            for a in args:
-                n_exact, k = int(a[1]), int(a[2])
-                kernel(q, (n_exact, k), None, *a[0], *a[1:], tris, np.int32(mode))
-        dummy = b.get("shadow_tile_tris_unused", 16)
-        run(0, dummy)
+            n_exact = len(exact)
+            size = (-(-n_exact // 64) * 64,)
+            x0_buf, v_buf = b.upload(q, f"shadow_wl_x0_{li}", x0), b.upload(q, f"shadow_wl_v_{li}", v)
+            tri_buf = b.upload(q, f"shadow_wl_tri_{li}", exact.astype(np.int32))
+            boxes = b.get(f"shadow_boxes_{li}", 4 * n_exact * k * 6)
+            count(q, size, (64,), x0_buf, v_buf, np.int32(n_exact), np.int32(k),
+                  np.float32(t_first), np.float32(dt), np.float32(t_last), np.float32(scene.c),
+                  np.int32(g), np.int32(first), r._faces_buf, bits_buf, counts, boxes)
+            jobs.append((size, tri_buf, np.int32(n_exact), np.int32(k), np.int32(g),
+                         np.int32(first), boxes))
         self._kernel("shadow_scan")(q, (1,), None, counts, start, np.int32(n_tiles))
         total = np.zeros(1, np.int32)
         cl.enqueue_copy(q, total, start, src_offset=4 * n_tiles)
         tris = b.get("shadow_tile_tris", 4 * max(int(total[0]), 1))
-        run(1, tris)
+        for size, tri_buf, n_exact, k, g_, first, boxes in jobs:
+            fill(q, size, (64,), tri_buf, n_exact, k, g_, first, bits_buf, counts, start, boxes,
+                 tris)
         return start, tris, int(total[0])
 
     def _worldlines(self, scene, geometry, light_frame, exact, x_light, t_ref):
