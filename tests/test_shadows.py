@@ -91,14 +91,14 @@ def test_nothing_to_cast_a_shadow_gives_the_unshadowed_image(renderer, tmp_path)
 
 def test_lamp_in_another_frame_shadow_moves_with_retardation(renderer, tmp_path, save_on_failure):
     """A lamp at rest in S lights a floor and sphere flying at 0.8c: the shadow test is the
-    retarded photon's segment against the sphere in its own frame; the slab method must
-    agree with that within its reported error bound."""
+    retarded photon's segment against the sphere in its own frame. The exact lists test that
+    very segment, so the mask is exact up to the sphere's tessellation (bound 0)."""
     scene = scene_from_toml(SCENE.format(shadows="true", beta="[0.8, 0.0, 0.0]",
                                          light_frame="camera"), tmp_path)
     img = renderer.render(scene)
     save_on_failure(("lamp", img))
     bound = img.info["shadow_error_bound"]
-    assert 0 < bound < 0.5
+    assert bound == 0.0
     cam = scene.camera
     basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
     floor = img.obj_id == 0
@@ -116,5 +116,5 @@ def test_lamp_in_another_frame_shadow_moves_with_retardation(renderer, tmp_path,
     margin = 0.05 + bound
     sure_in, sure_out = floor & (dist < 1 - margin), floor & (dist > 1 + margin)
     assert sure_in.sum() > 30
-    assert shadowed[sure_in].mean() > 0.98
-    assert shadowed[sure_out].mean() < 0.02
+    assert shadowed[sure_in].all()
+    assert not shadowed[sure_out].any()

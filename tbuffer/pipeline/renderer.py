@@ -160,6 +160,8 @@ class Renderer:
             if "shadow_error_bound" in event_info:
                 info["shadow_error_bound"] = max(info.get("shadow_error_bound", 0.0),
                                                  event_info["shadow_error_bound"])
+            if "shadow_exact" in event_info:      # the exact lists' sizes, latest sample
+                info["shadow_exact"] = event_info["shadow_exact"]
             if "fragments_dropped" in event_info:
                 info["fragments_dropped"] = (info.get("fragments_dropped", 0)
                                              + event_info["fragments_dropped"])

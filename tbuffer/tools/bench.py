@@ -236,6 +236,16 @@ def _lamp_in_camera_frame(scene):
         light.frame = "camera"
 
 
+def _issue13_box(scene):
+    """Issue 13's scene instead of the teapot: a 2-unit box passing at 0.8c over a floor
+    and a cylinder at rest, the lamp at rest with the floor (exact moving-occluder
+    shadows), at the teapot's pixel count."""
+    from ..scene import load_scene
+    pixels = scene.camera.width * scene.camera.height
+    w = max(int(round((pixels * 1.5) ** 0.5)), 3)
+    return load_scene("shadow_box", width=w, height=max(int(round(w / 1.5)), 2))
+
+
 def _blur(scene):
     scene.camera.shutter, scene.camera.samples = 0.05, 8
 
@@ -249,11 +259,13 @@ def _doppler(scene):
     scene.render.doppler = scene.render.searchlight = True
 
 
-# Features measured against the plain teapot 0.9c frame: (label, change to the scene).
+# Features measured against the plain teapot 0.9c frame: (label, change to the scene, or a
+# function returning the scene to use instead).
 FEATURES = [
     ("plain", lambda scene: None),
     ("shadows, light at rest with the teapot", lambda scene: setattr(scene.render, "shadows", True)),
-    ("shadows, lamp in the camera frame (slabs)", _lamp_in_camera_frame),
+    ("shadows, lamp in the camera frame (exact lists)", _lamp_in_camera_frame),
+    ("shadows, issue 13 box at 0.8c, lamp with the floor", _issue13_box),
     ("motion blur, 8 imaging times", _blur),
     ("translucency, opacity 0.5", _translucent),
     ("Doppler + searchlight", _doppler),
@@ -548,7 +560,7 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
                                                        tile_height=th, sweep="tile_height"))
         for label, change in FEATURES if config.features else []:
             scene = table_scene("teapot", 0.9, config.size, False)
-            change(scene)
+            scene = change(scene) or scene
             sweeps["features"].append(b.run_tbuffer(scene, repeats=config.sweep_repeats,
                                                     sweep="features", feature=label))
         goal_cases = []

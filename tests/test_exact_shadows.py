@@ -1,0 +1,384 @@
+"""Exact moving-occluder shadows (issue 13): the T-Buffer's exact lists against the ray
+tracer, against closed forms in numpy, and what stays on the device."""
+import numpy as np
+import pytest
+
+import tbuffer
+
+from conftest import scene_from_toml
+
+raytrace_ref = pytest.importorskip("raytrace_ref")
+
+
+@pytest.fixture(scope="module")
+def tracer():
+    return raytrace_ref.RayTracer()
+
+
+def rgb_mismatch(a, b):
+    """Per pixel: the largest channel difference relative to b's brightest channel."""
+    return np.abs(a - b).max(-1) / np.maximum(b.max(-1), 1e-3)
+
+
+def near(mask, radius):
+    """Pixels within `radius` (Chebyshev) of a True pixel of mask."""
+    out = mask.copy()
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            out |= np.roll(np.roll(mask, dy, 0), dx, 1)
+    return out
+
+
+def shadow_edges(lit_fraction):
+    """Pixels whose light class (the fraction of unshadowed light, in eighths) differs from a
+    4-neighbour's: the shadow edges of an image."""
+    level = np.round(np.nan_to_num(lit_fraction, nan=1.0) * 8).astype(int)
+    edge = np.zeros(level.shape, bool)
+    for axis in (0, 1):
+        d = np.diff(level, axis=axis) != 0
+        if axis == 0:
+            edge[1:] |= d
+            edge[:-1] |= d
+        else:
+            edge[:, 1:] |= d
+            edge[:, :-1] |= d
+    return edge
+
+
+def compare_with_tracer(scene, renderer, tracer, save_on_failure):
+    """The issue's goals: at most 0.5% of the covered pixels more than 5% off the tracer in
+    RGB, and none of those more than 2 px from one of the tracer's shadow edges (pixels at
+    object silhouettes, where the two renderers' coverage differs, aside)."""
+    img = renderer.render(scene)
+    ref = tracer.render(scene)
+    scene.render.shadows = False
+    ref_unshadowed = tracer.render(scene)
+    scene.render.shadows = True
+    save_on_failure(("tbuffer", img))
+    save_on_failure(("raytrace", ref))
+    covered = img.covered & ref.covered
+    bad = covered & (rgb_mismatch(img.rgb, ref.rgb) > 0.05)
+    assert bad.sum() <= 0.005 * covered.sum(), (bad.sum(), covered.sum())
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lit = ref.rgb.sum(-1) / ref_unshadowed.rgb.sum(-1)
+    obj = np.where(covered, ref.obj_id.astype(np.int64), -1)
+    silhouette = near(shadow_edges(obj / (obj.max() + 1.0)) | (img.obj_id != ref.obj_id), 1)
+    far_from_edge = bad & ~near(shadow_edges(lit), 2) & ~silhouette
+    assert not far_from_edge.any(), np.argwhere(far_from_edge)[:10]
+    # The scene must have shadows to test: a good share of covered pixels darkened.
+    assert ((lit < 0.9) & covered).sum() > 0.01 * covered.sum()
+    assert img.info["shadow_error_bound"] == 0.0
+    return img, ref, lit
+
+
+@pytest.mark.parametrize("name", ["shadow_box", "shadow_sphere"])
+def test_issue13_scenes_match_the_ray_tracer(renderer, tracer, save_on_failure, name):
+    scene = tbuffer.load_scene(name)
+    img, _, _ = compare_with_tracer(scene, renderer, tracer, save_on_failure)
+    assert img.info["shadow_exact"]["exact_pairs"] > 0
+
+
+THREE_FRAMES = """
+[camera]
+position = [0.0, 5.0, 8.0]
+look_at = [0.0, 0.0, -2.0]
+fov = 60.0
+width = 192
+height = 128
+time = 10.0
+[render]
+shading = "lambert"
+ambient = 0.1
+shadows = true
+[[frames]]
+name = "lamp"
+beta = {lamp}
+[[frames]]
+name = "ship"
+beta = [0.6, 0.0, 0.0]
+[[frames]]
+name = "ground"
+beta = {ground}
+[[objects]]
+shape = "plane"
+frame = "ground"
+center = [0.0, 0.0, -2.0]
+size = [40.0, 30.0]
+divisions = 6
+[[objects]]
+shape = "sphere"
+frame = "ship"
+center = [0.0, 1.6, -2.0]
+radius = 1.0
+subdivisions = 3
+color = [0.8, 0.4, 0.3]
+[[objects]]
+shape = "box"
+frame = "ship"
+center = [-3.0, 1.0, -3.0]
+size = [0.6, 2.0, 0.6]
+opacity = {opacity}
+[[lights]]
+frame = "lamp"
+position = [-1.0, 6.0, 0.0]
+intensity = [50.0, 50.0, 50.0]
+"""
+
+
+@pytest.mark.parametrize("lamp, ground, opacity", [
+    ("[0.0, 0.0, -0.3]", "[-0.4, 0.0, 0.0]", 1.0),   # light, occluders, receivers: 3 frames
+    ("[0.6, 0.0, 0.0]", "[0.0, 0.0, 0.0]", 0.5),     # lamp with the occluders, floor moving
+    ("[0.0, 0.0, 0.0]", "[0.0, 0.0, 0.0]", 0.5),     # translucent moving occluder
+])
+def test_light_occluders_receivers_in_different_frames_match_the_tracer(
+        renderer, tracer, tmp_path, save_on_failure, lamp, ground, opacity):
+    scene = scene_from_toml(THREE_FRAMES.format(lamp=lamp, ground=ground, opacity=opacity),
+                            tmp_path)
+    compare_with_tracer(scene, renderer, tracer, save_on_failure)
+
+
+TRANSLUCENT = """
+[camera]
+position = [0.0, 5.0, 8.0]
+look_at = [0.0, 0.0, -2.0]
+fov = 60.0
+width = 192
+height = 128
+time = 10.0
+[render]
+shading = "lambert"
+ambient = 0.1
+shadows = true
+[[frames]]
+name = "ship"
+beta = [0.7, 0.0, 0.0]
+[[objects]]
+shape = "plane"
+center = [0.0, 0.0, -2.0]
+size = [40.0, 30.0]
+[[objects]]
+shape = "box"
+frame = "ship"
+center = [0.5, 2.0, -2.0]
+size = [2.0, 1.0, 2.0]
+opacity = 0.4
+[[objects]]
+shape = "box"
+center = [3.0, 1.5, -0.5]
+size = [2.5, 0.4, 2.5]
+opacity = 0.7
+[[lights]]
+position = [0.0, 7.0, -1.0]
+intensity = [50.0, 50.0, 50.0]
+"""
+
+
+def test_translucent_occluders_pass_one_minus_opacity_per_surface(renderer, tracer, tmp_path,
+                                                                 save_on_failure):
+    """A closed translucent box (moving, or at rest with the lamp) is crossed twice: the floor
+    behind it gets (1 - opacity)^2 of the light, as in the ray tracer."""
+    scene = scene_from_toml(TRANSLUCENT, tmp_path)
+    img, ref, lit = compare_with_tracer(scene, renderer, tracer, save_on_failure)
+    floor = (img.obj_id == 0) & (ref.obj_id == 0)
+    scene.render.shadows = False
+    off = renderer.render(scene)
+    ambient = 0.1 * 0.8
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = (img.rgb[..., 0] - ambient) / (off.rgb[..., 0] - ambient)
+    inner = ~near(shadow_edges(lit), 2) & floor
+    for alpha in (0.4, 0.7):
+        assert (inner & (np.abs(ratio - (1 - alpha) ** 2) < 0.05)).sum() > 30, alpha
+    assert np.isclose(np.median(ratio[inner & (np.abs(ratio - 0.36) < 0.05)]), 0.36, atol=2e-3)
+    assert np.isclose(np.median(ratio[inner & (np.abs(ratio - 0.09) < 0.05)]), 0.09, atol=2e-3)
+
+
+CLOSED_FORM = """
+[camera]
+position = [0.0, 6.0, 4.0]
+look_at = [0.0, 0.0, -3.0]
+fov = 70.0
+width = 200
+height = 150
+time = 10.0
+[render]
+shading = "lambert"
+ambient = 0.1
+shadows = true
+[[frames]]
+name = "ship"
+beta = [{beta}, 0.0, 0.0]
+[[objects]]
+shape = "plane"
+center = [0.0, 0.0, -3.0]
+size = [40.0, 40.0]
+divisions = 4
+[[objects]]
+shape = "sphere"
+frame = "ship"
+center = [{cx}, 1.5, -3.0]
+radius = 1.0
+subdivisions = 4
+[[lights]]
+frame = "{lamp_frame}"
+position = [{lx}, 6.0, -2.0]
+intensity = [50.0, 50.0, 50.0]
+"""
+
+
+def closed_form_shadow(beta, lamp_in_ship, center_rest, lamp_rest, cam, basis_rows, c=1.0,
+                       frozen=False):
+    """Scaled distance (H, W) of each floor pixel's photon segment from the sphere (< 1:
+    shadowed), all in the camera frame S with numpy alone: the sphere at rest in a frame
+    moving at (beta, 0, 0) is, at S time t, the ellipsoid of centre (X'/gamma + beta t, Y', Z')
+    contracted by gamma along x; a lamp at rest in that frame moves the same way, one at
+    rest in S stays. The photon reaching the floor point P at t_P left the lamp at the
+    retarded time t_E (light-cone equation) and runs straight in S. frozen: the sphere held
+    where it is at t_P instead (what a renderer without retardation would show)."""
+    g = 1.0 / np.sqrt(1.0 - beta * beta)
+    v = np.array([beta * c, 0.0, 0.0])
+    fwd, right, up, th, aspect, w, h = basis_rows
+    xs = ((np.arange(w) + 0.5) / w * 2 - 1) * th * aspect
+    ys = (1 - (np.arange(h) + 0.5) / h * 2) * th
+    d = fwd + xs[None, :, None] * right + ys[:, None, None] * up
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    s = -cam[1] / d[..., 1]                                   # the floor: y = 0 in S
+    p = cam + s[..., None] * d
+    t_p = 10.0 - s / c
+
+    def rest_to_s(x_rest):          # position at S time 0 of a point at rest in the ship
+        return np.array([x_rest[0] / g, x_rest[1], x_rest[2]])
+    c0 = rest_to_s(center_rest)
+    if lamp_in_ship:
+        d0 = p - rest_to_s(lamp_rest)                         # P - L(t) = d0 - v t
+        qa = v @ v - c * c
+        qb = 2 * (c * c * t_p - d0 @ v)
+        qc = (d0 * d0).sum(-1) - c * c * t_p ** 2
+        disc = np.sqrt(qb * qb - 4 * qa * qc)
+        roots = np.stack([(-qb + disc) / (2 * qa), (-qb - disc) / (2 * qa)])
+        t_e = np.where(roots[0] < t_p, roots[0], roots[1])
+        x_e = rest_to_s(lamp_rest) + t_e[..., None] * v
+    else:
+        x_e = np.broadcast_to(np.asarray(lamp_rest, float), p.shape)
+        t_e = t_p - np.linalg.norm(p - x_e, axis=-1) / c
+    # photon x(t) = x_e + (p - x_e)(t - t_e)/(t_p - t_e); sphere centre c0 + v t
+    rate = (p - x_e) / (t_p - t_e)[..., None]
+    a = x_e - rate * t_e[..., None] - c0                      # x(t) - centre = a + b t
+    b = rate - v
+    if frozen:
+        a, b = x_e - rate * t_e[..., None] - (c0 + t_p[..., None] * v), rate
+    scale = np.array([g, 1.0, 1.0])
+    sa, sb = a * scale, b * scale
+    t = -(sa * sb).sum(-1) / (sb * sb).sum(-1)
+    t = np.clip(t, t_e, t_p)
+    return np.linalg.norm(sa + t[..., None] * sb, axis=-1)
+
+
+def foot_distance(cam, basis_rows, lx, lamp_in_ship, beta):
+    """Horizontal distance (H, W) of each pixel's floor point from the lamp's foot (the
+    lamp's S position at S time -4 when it moves with the ship)."""
+    fwd, right, up, th, aspect, w, h = basis_rows
+    xs = ((np.arange(w) + 0.5) / w * 2 - 1) * th * aspect
+    ys = (1 - (np.arange(h) + 0.5) / h * 2) * th
+    d = fwd + xs[None, :, None] * right + ys[:, None, None] * up
+    p = cam + (-cam[1] / d[..., 1])[..., None] * d
+    x_lamp = lx * np.sqrt(1 - beta * beta) + beta * -4.0 if lamp_in_ship else lx
+    return np.hypot(p[..., 0] - x_lamp, p[..., 2] + 2.0)
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5, 0.9])
+@pytest.mark.parametrize("lamp_in_ship", [False, True])
+def test_sphere_shadow_on_a_plane_closed_form(renderer, tmp_path, save_on_failure, beta,
+                                              lamp_in_ship):
+    """The shadow is where the sphere was when the photon passed it (not where it is now):
+    the T-Buffer's shadow mask equals the closed form away from a thin band (tessellation,
+    and the static map's texels when the lamp is at rest with the sphere)."""
+    g = 1.0 / np.sqrt(1.0 - beta * beta)
+    # The sphere over the floor's middle at S time -1, the lamp over it at about t = -4.
+    cx = g * beta * 1.0
+    lx = g * (-1.0 + 4.0 * beta) if lamp_in_ship else -1.0
+    scene = scene_from_toml(CLOSED_FORM.format(beta=beta, cx=cx, lx=lx,
+                                               lamp_frame="ship" if lamp_in_ship else "camera"),
+                            tmp_path)
+    img = renderer.render(scene)
+    save_on_failure(("shadow", img))
+    cam = np.array([0.0, 6.0, 4.0])
+    fwd = np.array([0.0, -6.0, -7.0]) / np.linalg.norm([0.0, -6.0, -7.0])
+    right = np.cross(fwd, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    th = np.tan(np.radians(35.0))
+    dist = closed_form_shadow(beta, lamp_in_ship, (cx, 1.5, -3.0), (lx, 6.0, -2.0), cam,
+                              (fwd, right, up, th, 200 / 150, 200, 150))
+    # The floor within 10 units of the lamp's foot: farther out, at grazing incidence, the
+    # static map's depth bias leaves acne (a limit of the static map, not of the lists).
+    # Only where the lamp is above the floor's horizon as seen in its frame (lit at all).
+    scene.render.shadows = False
+    lit = renderer.render(scene).rgb[..., 0] > 0.08 + 1e-3   # ambient 0.1 x colour 0.8
+    floor = lit & (img.obj_id == 0) & (foot_distance(
+        cam, (fwd, right, up, th, 200 / 150, 200, 150), lx, lamp_in_ship, beta) < 10.0)
+    shadowed = img.rgb[..., 0] < 0.08 + 1e-4
+    margin = 0.03 if not lamp_in_ship else 0.06
+    sure_in, sure_out = floor & (dist < 1 - margin), floor & (dist > 1 + margin)
+    assert sure_in.sum() > 200 and sure_out.sum() > 5000
+    assert shadowed[sure_in].all(), np.argwhere(sure_in & ~shadowed)[:5]
+    assert not shadowed[sure_out].any(), np.argwhere(sure_out & shadowed)[:5]
+    if beta >= 0.5:
+        # The test can tell: the shadow of the sphere frozen where it is when each photon
+        # arrives (no retardation) is far from the one rendered.
+        frozen = closed_form_shadow(beta, lamp_in_ship, (cx, 1.5, -3.0), (lx, 6.0, -2.0), cam,
+                                    (fwd, right, up, th, 200 / 150, 200, 150), frozen=True)
+        assert (floor & (frozen < 1) & ~shadowed).sum() > 100
+
+
+def test_time_window_bounds_every_receiver(renderer):
+    """The device reduction's window holds every visible receiver's light-frame emission
+    and reception times (computed here from the image's Z in numpy)."""
+    from tbuffer.camera import camera_basis
+    from tbuffer.relativity import object_from_camera
+    scene = tbuffer.load_scene("shadow_sphere", width=96, height=64)
+    seen = {}
+    window = renderer.shadows.window
+    def spy(*a, **k):
+        seen["w"] = window(*a, **k)
+        return seen["w"]
+    renderer.shadows.window = spy
+    try:
+        img = renderer.render(scene)
+    finally:
+        del renderer.shadows.window
+    lo, mid, hi = seen["w"][0]
+    cam = scene.camera
+    basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
+    z = img.z[img.covered]
+    x = cam.position + z[:, None] * basis.pixel_directions()[img.covered]
+    x_l, t_l = object_from_camera(x, cam.time - z, scene.frames[0].beta)
+    t_emit = t_l - np.linalg.norm(x_l - scene.lights[0].position, axis=1)
+    tol = 1e-4 * (1 + np.abs(t_emit).max())
+    assert lo <= t_emit.min() + tol and t_emit.max() - tol <= mid <= t_emit.max() + tol
+    assert hi >= t_l.max() - tol and hi <= t_l.max() + tol
+
+
+def test_steady_frames_read_back_only_a_few_numbers(renderer, monkeypatch):
+    """Shadow data stays on the device: after the first frame (static cube maps), a frame
+    with exact lists copies only a few numbers to the host (window, list size)."""
+    import pyopencl as cl
+    scene = tbuffer.load_scene("shadow_box", width=96, height=64)
+    renderer.render(scene)
+    read = []
+    real = cl.enqueue_copy
+
+    def counting(queue, dest, src, **kw):
+        if isinstance(dest, np.ndarray):
+            read.append(dest.nbytes)
+        return real(queue, dest, src, **kw)
+    prepare = renderer.shadows.prepare
+    def shadow_stage_only(*a, **k):       # the visibility stages are another module's
+        monkeypatch.setattr(cl, "enqueue_copy", counting)
+        try:
+            return prepare(*a, **k)
+        finally:
+            monkeypatch.setattr(cl, "enqueue_copy", real)
+    monkeypatch.setattr(renderer.shadows, "prepare", shadow_stage_only)
+    img = renderer.render(scene)
+    assert img.info["shadow_exact"]["exact_pairs"] > 0
+    assert sum(read) <= 64, read
