@@ -382,3 +382,19 @@ def test_steady_frames_read_back_only_a_few_numbers(renderer, monkeypatch):
     img = renderer.render(scene)
     assert img.info["shadow_exact"]["exact_pairs"] > 0
     assert sum(read) <= 64, read
+
+
+def test_float_precision_limit_is_reported_not_silent(renderer, tmp_path):
+    """Far from t = 0 the float32 event coordinates round to more than the shadow epsilon:
+    the renderer warns and says so in img.info instead of silently losing exactness."""
+    text = THREE_FRAMES.format(lamp="[0.0, 0.0, 0.0]", ground="[0.0, 0.0, 0.0]", opacity=1.0)
+    scene = scene_from_toml(text.replace("time = 10.0", "time = 1.0e6"), tmp_path)
+    with pytest.warns(RuntimeWarning, match="exact shadows"):
+        img = renderer.render(scene)
+    assert "precision_warning" in img.info["shadow_exact"]
+    scene = scene_from_toml(text, tmp_path)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        img = renderer.render(scene)
+    assert "precision_warning" not in img.info["shadow_exact"]

@@ -19,6 +19,8 @@ against every occluder in its own rest frame (DESIGN.md section 2). Two kinds of
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..camera import camera_basis
@@ -57,6 +59,8 @@ class ShadowStage:
     def __init__(self, renderer, resolution: int = 512, tiles: int = 32, slices: int = 16):
         self.renderer = renderer
         self.resolution = resolution
+        if not 1 <= tiles <= 64:
+            raise ValueError("tiles must be in 1..64 (shadow_bin.cl packs tile boxes in 6 bits)")
         self.tiles = tiles              # G: exact-list tiles per cube face side
         self.slices = slices            # K: exact-list emission-time slices
         self._faces = faces_rows().reshape(6, 3, 4)[:, :, :3].astype(np.float64)
@@ -160,8 +164,7 @@ class ShadowStage:
         count, fill = self._kernel("shadow_bin_count"), self._kernel("shadow_bin_fill")
         jobs = []
         for li, lf, exact, (t_first, dt, k, t_last), first in plans:
-            x0, v = self._worldlines(scene, geometry, lf, exact, scene.lights[li].position,
-                                     t_first)
+            x0, v = self._worldlines(scene, geometry, li, lf, exact, t_first)
             n_exact = len(exact)
             size = (-(-n_exact // 64) * 64,)
             x0_buf, v_buf = b.upload(q, f"shadow_wl_x0_{li}", x0), b.upload(q, f"shadow_wl_v_{li}", v)
@@ -181,13 +184,14 @@ class ShadowStage:
                  tris)
         return start, tris, int(total[0])
 
-    def _worldlines(self, scene, geometry, light_frame, exact, x_light, t_ref):
+    def _worldlines(self, scene, geometry, li, light_frame, exact, t_ref):
         """(x0, v) (3 T, 4) float32 for shadow_bin.cl: per vertex of triangles `exact`, its
         light-frame position relative to the light at time t_ref (xyz; w = t_ref) and its
         velocity. Cached per geometry and frame velocities; shifted to t_ref per frame."""
+        x_light = scene.lights[li].position
         key = (self.renderer.geometry_key, light_frame,
                tuple(tuple(f.beta) for f in scene.frames), tuple(np.asarray(x_light).tolist()))
-        if self._worldline_key.get(light_frame) != key:
+        if self._worldline_key.get(li) != key:
             m = len(exact)
             xa = np.empty((m, 3, 3))
             ta = np.empty((m, 3))
@@ -202,9 +206,9 @@ class ShadowStage:
                                                       beta_light, scene.c)
                 xa[sel], ta[sel], va[sel] = x.reshape(-1, 3, 3), t.reshape(-1, 3), vel.reshape(-1, 3, 3)
             xa -= np.asarray(x_light, np.float64)
-            self._worldlines_cache[light_frame] = (xa.reshape(-1, 3), ta.ravel(), va.reshape(-1, 3))
-            self._worldline_key[light_frame] = key
-        xa, ta, va = self._worldlines_cache[light_frame]
+            self._worldlines_cache[li] = (xa.reshape(-1, 3), ta.ravel(), va.reshape(-1, 3))
+            self._worldline_key[li] = key
+        xa, ta, va = self._worldlines_cache[li]
         x0 = np.empty((len(xa), 4), np.float32)
         x0[:, :3] = xa + (t_ref - ta)[:, None] * va
         x0[:, 3] = t_ref
@@ -260,6 +264,18 @@ class ShadowStage:
             pad = 1e-4 * (hi - lo) + 1e-5 * max(abs(lo), abs(hi), 1.0)
             lo, mid, hi = lo - pad, mid + pad, hi + pad
             dt = (mid - lo) / k
+            # Exact to float rounding: warn where float32 event coordinates are too coarse
+            # for raytrace_ref's epsilon (lift and end gap) that both renderers use.
+            speed = max(float(np.linalg.norm(f.beta)) for f in scene.frames)
+            magnitude = (max(abs(lo), abs(hi)) * scene.c * (1 + 2 * speed / np.sqrt(
+                max(1 - speed * speed, 1e-12))) + eps * 1e5)
+            if 4 * magnitude * 2.0 ** -24 > eps:     # a few float32 roundings
+                stats["precision_warning"] = (
+                    f"light {li}: event coordinates up to {magnitude:.3g} scene units in "
+                    f"float32 round to more than the shadow epsilon {eps:.3g}: moving-occluder "
+                    "shadows may show acne or leaks (move the scene's times towards 0)")
+                warnings.warn("exact shadows: " + stats["precision_warning"], RuntimeWarning,
+                              stacklevel=4)
             info[li, 1, 2:] = lo, dt
             info_int[li, 2, 0] = k
             info_int[li, 0, 1], info_int[li, 0, 2] = tiles_done, g
