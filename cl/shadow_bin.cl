@@ -52,13 +52,31 @@ inline void hull(__global const float4* x0, __global const float4* v, int i, flo
     }
 }
 
+/* The cube face of direction v, as cube_tile (tb_shadow.h) picks it, or -1 within 0.1%
+ * of a tie between two axes (where rounding could pick the other face). */
+inline int cube_face(float3 v)
+{
+    float3 a = (float3)(absf(v.x), absf(v.y), absf(v.z));
+    float major = maxf(a.x, maxf(a.y, a.z)), lim = 0.999f * major;
+    int n_near = (a.x >= lim) + (a.y >= lim) + (a.z >= lim);
+    if (n_near > 1)
+        return -1;
+    return (a.x >= a.y && a.x >= a.z) ? (v.x > 0.0f ? 0 : 1)
+         : (a.y >= a.z ? (v.y > 0.0f ? 2 : 3) : (v.z > 0.0f ? 4 : 5));
+}
+
 /* The tile boxes of hull p[6] on the six faces (into box[6]), counting occupied tiles. */
 inline void box_faces(const float3* p, int g, __global const float4* faces,
                       __global const uint* occupied, __global int* counts, int base,
                       __global uint* box)
 {
     float h = distance_lo(p) * 0.57735f * (1.0f - 1e-4f);
-    for (int face = 0; face < 6; ++face) {
+    /* Fast path: all 6 points in one face's pyramid (convex), so the hull is too. */
+    int f0 = cube_face(p[0]);
+    bool one_face = h > 0.0f && f0 >= 0;
+    for (int j = 1; j < 6; ++j)
+        one_face = one_face && cube_face(p[j]) == f0;
+    for (int face = one_face ? f0 : 0; face < (one_face ? f0 + 1 : 6); ++face) {
         float3 fw = faces[3 * face].xyz, rt = faces[3 * face + 1].xyz, up = faces[3 * face + 2].xyz;
         float z[6];
         float zmin = INFINITY, zmax = -INFINITY;
