@@ -6,16 +6,23 @@ against every occluder in its own rest frame (DESIGN.md section 2). Two kinds of
   of Time-Buffer keys, the first occluder along each ray) rendered in S_L from the light.
   They do not move in S_L, so one map is exact (up to its texels) for every emission time;
   it is cached on the device between frames.
-- exact lists: every other occluder (moving relative to the light, or translucent). Per
-  frame, a device reduction (cl/shadow_window.cl) finds the light-frame time window
-  [earliest emission, latest reception] of the visible receivers' photons; every triangle
-  position a photon segment can meet lies in the convex hull of the triangle's positions
-  (in S_L) at the window's two ends. That hull, projected from the light onto the cube
-  faces, gives a conservative box of G x G tiles per face; the resolve kernel tests each
-  receiver's own segment against the triangles of its tile, in each triangle's rest frame
-  (cl/tb_shadow.h exact_visibility), with raytrace_ref's lift and end gap. This is exact
-  up to float rounding, so img.info["shadow_error_bound"] is 0 for these occluders; a
-  translucent occluder passes (1 - opacity) per surface crossed, as in raytrace_ref.
+- exact lists: every other occluder (moving relative to the light, or translucent), per
+  frame and all on the device:
+  1. window(): a reduction over the Time-Buffer (cl/shadow_window.cl) gives the light-frame
+     times [earliest emission, latest emission, latest reception] of the visible receivers'
+     photons (4 ints per light read back);
+  2. the emission times are cut into K slices, the light directions into G x G tiles per
+     cube face; occupancy() sets one bit per (slice, tile) that a receiver looks up;
+  3. bin() (cl/shadow_bin.cl) puts each triangle, per slice, into the occupied tiles of a
+     conservative bound of where it is while photons of that slice can meet it: count,
+     prefix sum, fill (the list size is the one number read back);
+  4. the resolve kernel tests each receiver's own photon segment against the triangles of
+     its (slice, tile), in each triangle's rest frame (cl/tb_shadow.h exact_visibility),
+     with raytrace_ref's lift and end gap.
+  This is exact up to float rounding, so img.info["shadow_error_bound"] is 0; a translucent
+  occluder passes (1 - opacity) per surface crossed, as in raytrace_ref. Where float32
+  rounding of the events may exceed that epsilon, a RuntimeWarning is issued and recorded
+  in img.info["shadow_exact"]["precision_warning"].
 """
 from __future__ import annotations
 
@@ -54,7 +61,8 @@ def no_shadows(lights: int) -> np.ndarray:
 
 
 class ShadowStage:
-    """Renders and keeps the shadow maps of a scene's lights; see the module docstring."""
+    """Renders and keeps the static shadow maps of a scene's lights and builds the exact
+    lists of the other occluders every frame; see the module docstring."""
 
     def __init__(self, renderer, resolution: int = 512, tiles: int = 32, slices: int = 16):
         self.renderer = renderer
@@ -135,8 +143,9 @@ class ShadowStage:
             defines = {"TB_FRAGMENTS": slots} if slots else {}
             kernel = self._occupancy_kernels[slots] = r.programs.kernel(
                 "shadow_window.cl", "shadow_occupancy", **defines)
-        words = np.zeros((n_tiles + 31) // 32, np.uint32)
-        bits_buf = b.upload(q, "shadow_occupancy", words)
+        n_words = (n_tiles + 31) // 32
+        bits_buf = b.get("shadow_occupancy", 4 * n_words)
+        cl.enqueue_fill_buffer(q, bits_buf, np.uint32(0), 0, 4 * n_words)
         info_buf = b.upload(q, "shadow_info_plan", info_rows)
         frag_buf = fragments[0] if fragments else b.get("fragments_unused", 16)
         n = width * height
