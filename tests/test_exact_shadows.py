@@ -398,3 +398,18 @@ def test_float_precision_limit_is_reported_not_silent(renderer, tmp_path):
         warnings.simplefilter("error")
         img = renderer.render(scene)
     assert "precision_warning" not in img.info["shadow_exact"]
+
+
+def test_two_lights_in_two_frames_match_the_tracer(renderer, tracer, save_on_failure):
+    """Each light has its own lists (tile offsets, slices, window): a lamp at rest in the
+    camera frame and one riding with the sphere, both casting the sphere's shadow."""
+    from tbuffer.scene import Light
+    scene = tbuffer.load_scene("shadow_sphere", width=192, height=128)
+    first = scene.lights[0]
+    # The riding lamp first: its lists (the floor only) come first, the other's after them.
+    scene.lights.insert(0, Light(frame="ship", position=np.array([2.0, 5.0, -3.0]),
+                                 intensity=first.intensity))
+    img, _, _ = compare_with_tracer(scene, renderer, tracer, save_on_failure)
+    frame_index = renderer.prepare(scene).frame_index
+    assert img.info["shadow_exact"]["exact_triangles"] == sum(
+        int((frame_index != scene.frame_index(light.frame)).sum()) for light in scene.lights)
