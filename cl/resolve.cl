@@ -5,7 +5,9 @@
  * Lambert: cosine law in the surface's rest frame. A light at rest in frame S_L lights the
  * receiver event by the photon emitted at the retarded event (t_E = t_P - |x_P - x_L|/c in
  * S_L); that photon's displacement, transformed into S', gives the aberrated incident
- * direction and the distance the photon travelled in S'.
+ * direction and the distance the photon travelled in S'. Shadows (tb_shadow.h): the static
+ * cube map of the opaque occluders at rest with the light, and the exact lists of the others
+ * (the photon's own segment against each listed triangle in the triangle's rest frame).
  * With -DTB_DOPPLER=1 (scene `doppler = true`) the colour is spectral: the Doppler factors
  * of the camera (D) and of each light's photon (D_L) index precomputed tables (tb_spectral.h).
  * D = 1/|D'| is written to d_out in both variants (0 where nothing is visible).
