@@ -10,9 +10,10 @@
  * the hull is clipped to z >= r_lo / sqrt(3) (a face's directions at distance r have
  * z >= r / sqrt(3)) and projected from the light: a conservative box of tiles. Only tiles
  * that receivers look up (the occupancy bits of shadow_window.cl) get the triangle.
- * shadow_bin_count counts per tile (atomic_inc) and keeps the boxes, shadow_scan turns the
- * counts into list starts, and shadow_bin_fill fills the lists (the order inside a tile depends on the schedule; the visibility
- * product does not, up to float rounding of translucent products).
+ * Per light, shadow_bin_count counts per tile (atomic_inc) and keeps the boxes, shadow_scan
+ * turns the counts into list starts, and shadow_bin_fill fills the lists (the order inside a
+ * tile depends on the schedule; the visibility product does not, up to the float rounding of
+ * products of several translucent surfaces).
  *
  * Worldlines: vertex j of triangle i is at x0[3i+j].xyz + (t - x0[3i+j].w) v[3i+j].xyz
  * (light frame, relative to the light).
@@ -210,17 +211,19 @@ __kernel void shadow_bin_fill(__global const int* triangle, int n, int slices, i
         }
 }
 
-/* counts (n) -> start (n + 1), the exclusive prefix sum, with counts reset to 0 for the
- * fill pass. One work-item: n is a few hundred thousand tiles at most, a fraction of a ms. */
-__kernel void shadow_scan(__global int* counts, __global int* start, int n)
+/* One light's tiles [first, first + n): counts -> list starts, continuing from start[first]
+ * (0, or where the previous light's lists end), and start[first + n] = where they end; the
+ * counts are reset to 0 for the fill pass's cursors. One work-item: n is about 10^5 tiles,
+ * a fraction of a millisecond. */
+__kernel void shadow_scan(__global int* counts, __global int* start, int first, int n)
 {
     if (get_global_id(0) != 0)
         return;
-    int sum = 0;
-    for (int i = 0; i < n; ++i) {
+    int sum = start[first];
+    for (int i = first; i < first + n; ++i) {
         start[i] = sum;
         sum += counts[i];
         counts[i] = 0;
     }
-    start[n] = sum;
+    start[first + n] = sum;
 }

@@ -34,6 +34,10 @@ class DeviceBuffers:
             self._sizes[name] = nbytes
         return self._buffers[name]
 
+    def size(self, name: str) -> int:
+        """Bytes allocated for buffer `name` (0: none yet)."""
+        return self._sizes.get(name, 0)
+
     def upload(self, queue, name: str, array: np.ndarray):
         array = np.ascontiguousarray(array)
         buf = self.get(name, array.nbytes)

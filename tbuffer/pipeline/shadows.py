@@ -159,10 +159,11 @@ class ShadowStage:
         return self._bin_kernels[name]
 
     def bin(self, plans, bits_buf, n_tiles: int, scene, geometry):
-        """Fill the exact lists on the device (cl/shadow_bin.cl): count, scan, fill. plans:
-        (light index, light frame, triangle indices, (t_first, dt, K, t_last), first tile).
-        Returns the device buffers (tile_start (n_tiles + 1,), tile_tris) and the number of
-        (tile, triangle) entries (the one number read back, to size the lists)."""
+        """Fill the exact lists on the device (cl/shadow_bin.cl), one light after the other:
+        count (keeping each triangle's tile boxes), scan, fill. plans: (light index, light
+        frame, triangle indices, (t_first, dt, K, t_last), first tile). Returns the device
+        buffers (tile_start (n_tiles + 1,), tile_tris) and the number of (tile, triangle)
+        entries; one int per light is read back, to size the lists."""
         import pyopencl as cl
         r = self.renderer
         q, b = r.queue, r.buffers
@@ -170,28 +171,38 @@ class ShadowStage:
         counts = b.get("shadow_tile_counts", 4 * n_tiles)
         cl.enqueue_fill_buffer(q, counts, np.int32(0), 0, 4 * n_tiles)
         start = b.get("shadow_tile_start", 4 * (n_tiles + 1))
+        cl.enqueue_fill_buffer(q, start, np.int32(0), 0, 4)
         count, fill = self._kernel("shadow_bin_count"), self._kernel("shadow_bin_fill")
-        jobs = []
+        scan = self._kernel("shadow_scan")
+        names = sorted(["shadow_tile_tris", "shadow_tile_tris_grown"], key=b.size, reverse=True)
+        tris = b.get(names[0], 16)                 # the larger of the two, from earlier frames
+        capacity, total = b.size(names[0]) // 4, 0
+        end = np.zeros(1, np.int32)
         for li, lf, exact, (t_first, dt, k, t_last), first in plans:
             x0, v = self._worldlines(scene, geometry, li, lf, exact, t_first)
             n_exact = len(exact)
             size = (-(-n_exact // 64) * 64,)
-            x0_buf, v_buf = b.upload(q, f"shadow_wl_x0_{li}", x0), b.upload(q, f"shadow_wl_v_{li}", v)
-            tri_buf = b.upload(q, f"shadow_wl_tri_{li}", exact.astype(np.int32))
-            boxes = b.get(f"shadow_boxes_{li}", 4 * n_exact * k * 6)
+            x0_buf = b.upload(q, "shadow_worldline_x0", x0)
+            v_buf = b.upload(q, "shadow_worldline_v", v)
+            tri_buf = b.upload(q, "shadow_worldline_tri", exact.astype(np.int32))
+            boxes = b.get("shadow_boxes", 4 * n_exact * k * 6)    # one light's at a time
             count(q, size, (64,), x0_buf, v_buf, np.int32(n_exact), np.int32(k),
                   np.float32(t_first), np.float32(dt), np.float32(t_last), np.float32(scene.c),
                   np.int32(g), np.int32(first), r._faces_buf, bits_buf, counts, boxes)
-            jobs.append((size, tri_buf, np.int32(n_exact), np.int32(k), np.int32(g),
-                         np.int32(first), boxes))
-        self._kernel("shadow_scan")(q, (1,), None, counts, start, np.int32(n_tiles))
-        total = np.zeros(1, np.int32)
-        cl.enqueue_copy(q, total, start, src_offset=4 * n_tiles)
-        tris = b.get("shadow_tile_tris", 4 * max(int(total[0]), 1))
-        for size, tri_buf, n_exact, k, g_, first, boxes in jobs:
-            fill(q, size, (64,), tri_buf, n_exact, k, g_, first, bits_buf, counts, start, boxes,
-                 tris)
-        return start, tris, int(total[0])
+            n_light = k * 6 * g * g
+            scan(q, (1,), None, counts, start, np.int32(first), np.int32(n_light))
+            cl.enqueue_copy(q, end, start, src_offset=4 * (first + n_light))
+            if int(end[0]) > capacity:            # grow, keeping the earlier lights' lists
+                capacity = max(int(end[0]), 2 * capacity)
+                grown = b.get(names[1], 4 * capacity)
+                if total:
+                    cl.enqueue_copy(q, grown, tris, byte_count=4 * total)
+                names.reverse()
+                tris = grown
+            total = int(end[0])
+            fill(q, size, (64,), tri_buf, np.int32(n_exact), np.int32(k), np.int32(g),
+                 np.int32(first), bits_buf, counts, start, boxes, tris)
+        return start, tris, total
 
     def _worldlines(self, scene, geometry, li, light_frame, exact, t_ref):
         """(x0, v) (3 T, 4) float32 for shadow_bin.cl: per vertex of triangles `exact`, its
