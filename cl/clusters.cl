@@ -22,6 +22,10 @@ __kernel void cull_clusters(__global const float4* sphere_object, __global const
     int k = get_global_id(0);
     if (k >= clusters)
         return;
+    if (cluster_frame[k] < 0) {                /* triangles of several frames: no test */
+        cluster_visible[k] = 1;
+        return;
+    }
     const FrameView fv = frames[cluster_frame[k]];
     float4 sphere = sphere_object[k], cone = cone_object[k];    /* cone.w: cos(alpha), < -1: no test */
     float3 v = sphere.xyz - fv.x_from.xyz;

@@ -5,7 +5,9 @@
  * Lambert: cosine law in the surface's rest frame. A light at rest in frame S_L lights the
  * receiver event by the photon emitted at the retarded event (t_E = t_P - |x_P - x_L|/c in
  * S_L); that photon's displacement, transformed into S', gives the aberrated incident
- * direction and the distance the photon travelled in S'.
+ * direction and the distance the photon travelled in S'. Shadows (tb_shadow.h): the static
+ * cube map of the opaque occluders at rest with the light, and the exact lists of the others
+ * (the photon's own segment against each listed triangle in the triangle's rest frame).
  * With -DTB_DOPPLER=1 (scene `doppler = true`) the colour is spectral: the Doppler factors
  * of the camera (D) and of each light's photon (D_L) index precomputed tables (tb_spectral.h).
  * D = 1/|D'| is written to d_out in both variants (0 where nothing is visible).
@@ -37,6 +39,7 @@ typedef struct {
     __constant const DopplerView* dv;
     __global const float4 *table1d, *table2d;
     __global const int* material_index;
+    ShadowOccluders occluders;                  /* exact shadow lists (tb_shadow.h) */
 } ShadeInputs;
 
 /* Channels of one visible event. */
@@ -112,7 +115,7 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
         if (cos_in > 0.0f) {
             float visible = light_visibility(in->shadow_maps, in->shadow_info[l],
                                              in->shadow_faces, lv, light.position.xyz, e_camera,
-                                             c, cos_in, fv, n);
+                                             c, cos_in, fv, n, &in->occluders);
 #if TB_DOPPLER
             sum = tb_sum_add(in->dv, in->table1d, in->table2d, material, sum,
                              (int)light.spectrum.y, lf == f,
@@ -147,6 +150,8 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
                             __constant const DopplerView* dv, __global const float4* table1d,
                             __global const float4* table2d, __global const int* material_index,
                             __global const ulong* fragments, __global const float* opacity,
+                            __global const int* shadow_tile_start,
+                            __global const int* shadow_tile_tris,
                             __global float* rgb, __global float* t_out, __global float* z_out,
                             __global uint* id_out, __global uint* obj_out, __global float* d_out)
 {
@@ -166,7 +171,8 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
     }
 #endif
     ShadeInputs in = {view, frames, lights, records, color, shadow_maps, shadow_info, shadow_faces,
-                      dv, table1d, table2d, material_index};
+                      dv, table1d, table2d, material_index,
+                      {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
     int x = pix % W, y = pix / W;
     HitChannels hit = {-INFINITY, INFINITY, 0.0f};
     uint nearest = 0xffffffffu;                  /* triangle of the nearest surface */

@@ -17,6 +17,12 @@ inline float dist2(float3 a, float3 b) { float3 d = a - b; return dot3(d, d); }
 inline float sqrtf_(float x) { return __builtin_sqrtf(x); }
 inline float floorf_(float x) { return __builtin_floorf(x); }
 inline float ceilf_(float x) { return __builtin_ceilf(x); }
+/* Cross product written out (the builtin is a library call), so that cross3(a, b) ==
+ * -cross3(b, a) bit for bit under FP_CONTRACT off. */
+inline float3 cross3(float3 a, float3 b)
+{
+    return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+}
 inline float len3(float3 v) { return sqrtf_(dot3(v, v)); }
 inline float3 unit3(float3 v) { return v * (1.0f / sqrtf_(dot3(v, v))); }
 

@@ -19,12 +19,6 @@
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
 
-/* Cross product written out, so that cross(a, b) == -cross(b, a) bit for bit. */
-inline float3 cross_exact(float3 a, float3 b)
-{
-    return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
-}
-
 /* cross(w_a, w_b), the normal of the plane through x'_from and an edge, computed as
  * cross(w_lo, v_hi - v_lo): far from x'_from the w are long and nearly parallel, and their
  * cross product loses most of its digits, the short edge v_hi - v_lo does not. lo/hi order
@@ -33,7 +27,7 @@ inline float3 cross_exact(float3 a, float3 b)
 inline float3 edge_normal(float3 wa, float3 wb, float3 va, float3 vb)
 {
     bool swap = va.x > vb.x || (va.x == vb.x && (va.y > vb.y || (va.y == vb.y && va.z > vb.z)));
-    float3 n = swap ? cross_exact(wb, va - vb) : cross_exact(wa, vb - va);
+    float3 n = swap ? cross3(wb, va - vb) : cross3(wa, vb - va);
     return swap ? -n : n;
 }
 
@@ -74,7 +68,7 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     float3 v0 = v_object[f.x].xyz, v1 = v_object[f.y].xyz, v2 = v_object[f.z].xyz;
     float3 n0 = edge_normal(w1, w2, v1, v2), n1 = edge_normal(w2, w0, v2, v0);
     float3 n2 = edge_normal(w0, w1, v0, v1);
-    float3 normal = cross_exact(v1 - v0, v2 - v0);
+    float3 normal = cross3(v1 - v0, v2 - v0);
     float num = dot3(normal, w0);
 
     /* Oriented so that all three are >= 0 exactly where the backward ray meets the

@@ -530,9 +530,7 @@ intensity = [100.0, 100.0, 100.0]
 
     def no_culling(geometry, cull_back):
         sphere, cone, frame = original(geometry, cull_back)
-        sphere[:, 3] = np.inf
-        cone[:, 3] = clusters.NO_CONE
-        return sphere, cone, frame
+        return sphere, cone, np.full_like(frame, -1)
     original = clusters.cluster_bounds
     monkeypatch.setattr(clusters, "cluster_bounds", no_culling)
     renderer.geometry_key = None

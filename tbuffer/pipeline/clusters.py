@@ -19,9 +19,8 @@ NO_CONE = -2.0             # cone.w of a cluster without the back-facing test
 def cluster_bounds(geometry: SceneGeometry, cull_back: np.ndarray):
     """Per cluster of CLUSTER triangles (the last one padded): sphere (K, 4) float32
     (centre in the rest frame, radius), cone (K, 4) float32 (unit axis, cos of its
-    half-angle, or NO_CONE), frame (K,) int32. A cluster spanning two frames gets an
-    infinite sphere (never culled). cull_back: (T,) bool, triangles on closed opaque
-    surfaces."""
+    half-angle, or NO_CONE), frame (K,) int32: -1 for a cluster spanning two frames (never
+    culled). cull_back: (T,) bool, triangles on closed opaque surfaces."""
     T = geometry.triangle_count
     K = -(-T // CLUSTER)
     pad = K * CLUSTER - T
@@ -49,10 +48,10 @@ def cluster_bounds(geometry: SceneGeometry, cull_back: np.ndarray):
     frames = clustered(geometry.frame_index)
     one_frame = (frames == frames[:, :1]).all(axis=1)
     sphere = np.zeros((K, 4), np.float32)
-    sphere[:, :3], sphere[:, 3] = centre, np.where(one_frame, radius, np.inf)
+    sphere[:, :3], sphere[:, 3] = centre, radius
     cone = np.zeros((K, 4), np.float32)
-    cone[:, :3], cone[:, 3] = axis, np.where(testable & one_frame, cos_alpha, NO_CONE)
-    return sphere, cone, frames[:, 0].astype(np.int32)
+    cone[:, :3], cone[:, 3] = axis, np.where(testable, cos_alpha, NO_CONE)
+    return sphere, cone, np.where(one_frame, frames[:, 0], -1).astype(np.int32)
 
 
 class ClusterStage:
