@@ -58,9 +58,9 @@ class BinningStage:
             triangles: int):
         """Enqueues count, scan and fill; nothing comes back to the host here. Returns
         (chunks buffer of int4 (tile, start, end, 0), totals buffer (entries, chunks) as
-        two longs, tile list buffer, its capacity in entries). `overflowed()` says, once
-        the queue has run, whether the lists were longer than the capacity (then the
-        capacity has grown: run the pass again)."""
+        two longs, tile list buffer, its capacity in entries). `overflowed()` says whether
+        the lists were longer than the capacity (then the capacity has grown: run the pass
+        again)."""
         import pyopencl as cl
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
         n_tiles = tiles_x * tiles_y
@@ -83,12 +83,15 @@ class BinningStage:
         list_buf = buffers.get("tile_list", capacity * 4)
         self.fill(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, cluster_visible, view_buf,
                   table_buf, masks_buf, offsets_buf, cursor_buf, list_buf, np.int32(capacity))
-        cl.enqueue_copy(queue, self._totals, totals_buf, is_blocking=False)
+        self._totals_buf = totals_buf
         return chunks_buf, totals_buf, list_buf, capacity
 
-    def overflowed(self) -> bool:
-        """After the queue has finished: did the last pass's lists exceed their capacity?
-        If so the capacity grows to fit them (a quarter more)."""
+    def overflowed(self, queue) -> bool:
+        """Did the last pass's lists exceed their capacity? (Reads the two totals, so it
+        waits for the pass: call it where the frame waits anyway.) If so the capacity grows
+        to fit them (a quarter more)."""
+        import pyopencl as cl
+        cl.enqueue_copy(queue, self._totals, self._totals_buf)
         entries = int(self._totals[0])
         if entries <= self.capacity:
             return False

@@ -34,11 +34,11 @@ from .vertices import VertexStage
 class VisibilityPass:
     """What one visibility pass left on the device: its View and FrameView buffers, its
     tile bins (chunks, totals, tile lists, list capacity, triangle setup; None without
-    triangles), and when binning ended."""
+    triangles), and a marker event at the end of binning."""
     view: object
     frames: object
     bins: tuple
-    binned_at: float
+    binned: object
 
 
 def triangle_flags(geometry: SceneGeometry) -> np.ndarray:
@@ -61,6 +61,17 @@ def triangle_records(geometry: SceneGeometry) -> np.ndarray:
     return records
 
 
+def cl_marker(queue):
+    """An event that completes when everything enqueued before it has (profiling on)."""
+    import pyopencl as cl
+    return cl.enqueue_marker(queue)
+
+
+def seconds(first, second) -> float:
+    """Device time between two completed markers."""
+    return max(second.profile.end - first.profile.end, 0) * 1e-9
+
+
 class Renderer:
     """T-Buffer renderer on one OpenCL device (default: PoCL on the CPU)."""
 
@@ -70,7 +81,9 @@ class Renderer:
         self.context = context or create_context(device)
         self.device = self.context.devices[0]
         self.precision = check_device(self.device)
-        self.queue = cl.CommandQueue(self.context)
+        # profiling on: stage times come from marker events, not from waiting on the device
+        self.queue = cl.CommandQueue(self.context,
+                                     properties=cl.command_queue_properties.PROFILING_ENABLE)
         self.programs = ProgramCache(self.context)
         t0 = time.perf_counter()
         self.tile_height = tile_height
@@ -86,6 +99,7 @@ class Renderer:
         self._uploaded_maps = None
         self._eps, self._eps_key = 1e-5, None     # shadow lift / end gap (ShadowStage.epsilon)
         self._faces_buf = self.buffers.upload(self.queue, "shadow_faces", faces_rows())
+        self._no_shadows_lights = None
         self.geometry_key = None
         self._geometry: SceneGeometry | None = None
         self._geometry_buffers: dict = {}
@@ -209,9 +223,12 @@ class Renderer:
                      prim_id=out["prim_id"], obj_id=out["obj_id"], timings=timings, info=info,
                      extra={"D": out["d"]})
 
-    def visibility(self, view_rows, frame_rows, basis, triangles, name="tbuffer"):
+    def visibility(self, view_rows, frame_rows, basis, triangles, name="tbuffer", check=True):
         """Stages 2-5 for one view: returns the Time-Buffer (device, ulong per pixel) and
-        the pass's device inputs and bins (VisibilityPass), which later stages reuse."""
+        the pass's device inputs and bins (VisibilityPass), which later stages reuse.
+        Nothing waits on the device here unless `check`: then the pass is run again until
+        its tile lists fit (else the caller checks `self.binning.overflowed()` once the
+        queue has run, and renders again)."""
         q, b = self.queue, self.buffers
         view_buf = b.upload(q, name + "_view", view_rows)
         frames_buf = b.upload(q, name + "_frames", frame_rows)
@@ -229,23 +246,22 @@ class Renderer:
                 self.raster.scatter(q, point_key, point_pixel, visible, view_buf, tbuf, triangles)
                 bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, view_buf, basis,
                                           triangles), setup_buf)
-            q.finish()                          # for the stage timings; the totals are here
-            if not (triangles and self.binning.overflowed()):
-                break
-        binned = VisibilityPass(view_buf, frames_buf, bins, time.perf_counter())
-        if bins is not None:
-            self.raster.run(q, tbuf, bins, view_buf, pixels)
-        return tbuf, binned
+            binned = VisibilityPass(view_buf, frames_buf, bins, cl_marker(q))
+            if bins is not None:
+                self.raster.run(q, tbuf, bins, view_buf, pixels)
+            if not check or not bins or not self.binning.overflowed(q):
+                return tbuf, binned
 
     def _render_event(self, scene, geometry, basis, t_from, lights_buf, doppler=None):
         q, b = self.queue, self.buffers
         W, H = basis.width, basis.height
         n_tri = geometry.triangle_count
-        t0 = time.perf_counter()
+        started = cl_marker(q)
         view_rows = pack_scene_view(basis, scene, n_tri, t_from, self.tile_height)
         frame_rows = pack_scene_frames(scene, basis, t_from)
-        tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri)
-        t1 = binned.binned_at
+        # Shadow passes bin into the same lists: with shadows the pass is checked now.
+        shadows = bool(scene.render.shadows and scene.lights)
+        tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=shadows)
         fragments = None
         info = {}
         if geometry.translucent_count:
@@ -254,9 +270,8 @@ class Renderer:
                                                                tbuf, W * H, slots)
             fragments = (fragments_buf, slots)
             info["fragments_dropped"] = dropped
-        q.finish()
-        t2 = time.perf_counter()
-        if scene.render.shadows and scene.lights:
+        rastered = cl_marker(q)
+        if shadows:
             sh = self.shadows
             if self._eps_key != self.geometry_key:
                 self._eps, self._eps_key = sh.epsilon(geometry), self.geometry_key
@@ -275,16 +290,26 @@ class Renderer:
             q.finish()
         else:
             maps_buf = b.get("shadow_maps", 16)
-            info_buf = b.upload(q, "shadow_info", no_shadows(len(scene.lights)))
+            info_buf = self._no_shadows_buffer(len(scene.lights))
             tiles = (b.get("shadow_tiles_unused", 16), b.get("shadow_tiles_unused", 16))
-        t3 = time.perf_counter()
+        shadowed = cl_marker(q)
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
                                self._geometry_buffers, maps_buf, info_buf, self._faces_buf, W, H,
                                doppler, fragments, tiles)
-        q.finish()
-        t4 = time.perf_counter()
-        stage = {"scan": t1 - t0, "tbuffer": t2 - t1, "shadows": t3 - t2, "shading": t4 - t3}
+        done = cl_marker(q)
+        done.wait()
+        if n_tri and not shadows and self.binning.overflowed(q):   # lists outgrew buffers
+            return self._render_event(scene, geometry, basis, t_from, lights_buf, doppler)
+        stage = {"scan": seconds(started, binned.binned), "tbuffer": seconds(binned.binned, rastered),
+                 "shadows": seconds(rastered, shadowed), "shading": seconds(shadowed, done)}
         return out, stage, info
+
+    def _no_shadows_buffer(self, lights: int):
+        """ShadowInfo rows with no maps, uploaded once per light count."""
+        if self._no_shadows_lights != lights:
+            self.buffers.upload(self.queue, "no_shadows", no_shadows(lights))
+            self._no_shadows_lights = lights
+        return self.buffers.get("no_shadows", 16)
 
     @staticmethod
     def _needs_exact(geometry, scene) -> bool:
