@@ -55,10 +55,10 @@ __kernel void count_tiles(__global const int4* tile_box, __global const TriSetup
                           __global ulong* tile_masks, __global volatile int* tile_count)
 {
     int i = get_global_id(0);
-    if (i >= view->counts.w || !cluster_visible[get_group_id(0)])  /* culled clusters: whole */
+    if (i >= view->triangles || !cluster_visible[get_group_id(0)])  /* culled clusters: whole */
         return;
     int4 box = tile_box[i];
-    int tiles_x = view->size.z, nx = box.z - box.x + 1;
+    int tiles_x = view->tiles_x, nx = box.z - box.x + 1;
     ulong mask = tile_mask(&setup[i], box, tile_table, tiles_x);
     tile_masks[i] = mask;
     int j = 0;
@@ -102,10 +102,10 @@ __kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup*
                          int capacity)
 {
     int i = get_global_id(0);
-    if (i >= view->counts.w || !cluster_visible[get_group_id(0)])
+    if (i >= view->triangles || !cluster_visible[get_group_id(0)])
         return;
     int4 box = tile_box[i];
-    int tiles_x = view->size.z;
+    int tiles_x = view->tiles_x;
     ulong mask = tile_masks[i];
     int j = 0;
     for (int ty = box.y; ty <= box.w; ++ty)

@@ -59,7 +59,7 @@ __kernel void cull_clusters(__global const float4* sphere_object, __global const
                    dist2(cap, d_axis) <= chord * chord && chord < 1.4f;  /* radius < 90 deg */
     /* inward normals of the four frustum sides (unnormalised): tan fwd -/+ side */
     float3 fwd = view->forward.xyz, right = view->right.xyz, up = view->up.xyz;
-    float tx = view->lens.x, ty = view->lens.y;
+    float tx = view->tan_half_fov_x, ty = view->tan_half_fov_y;
     float3 sides[4] = {tx * fwd - right, tx * fwd + right, ty * fwd - up, ty * fwd + up};
     bool outside = false;
     for (int j = 0; j < 4; ++j)

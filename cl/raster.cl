@@ -27,7 +27,7 @@ inline float16 form16(float4 f, float16 x, float y, float16 r)
 /* The pixel row of a work-item: x coordinates of its 16 lanes and r = |p| per lane. */
 inline int row_of_tile(__constant const View* view, int tile, float16* x, float16* r, int* x0)
 {
-    int tiles_x = view->size.z;
+    int tiles_x = view->tiles_x;
     int y = (tile / tiles_x) * TILE_H + get_local_id(0);
     *x0 = (tile % tiles_x) * TILE_W;
     *x = (float16)(*x0) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
@@ -47,7 +47,7 @@ inline bool any16(int16 m)
 }
 
 /* Lanes (pixel centres) that triangle `ts` covers, with their hit distances in *s. */
-inline int16 triangle_hits(__global const TriSetup* ts, float4 misc, float16 x, float y,
+inline int16 triangle_hits(__global const TriSetup* ts, float num, float16 x, float y,
                            float16 r, float16* s)
 {
     float16 e0 = form16(ts->edge[0], x, y, r);
@@ -56,21 +56,21 @@ inline int16 triangle_hits(__global const TriSetup* ts, float4 misc, float16 x, 
     int16 inside = (e0 >= 0.0f) & (e1 >= 0.0f) & (e2 >= 0.0f);     /* oriented edges */
     if (!any16(inside))
         return inside;
-    *s = misc.x * r / form16(ts->den, x, y, r);
+    *s = num * r / form16(ts->den, x, y, r);
     return inside & (*s > 0.0f);                /* s > 0: grazing rounding; NaN fails */
 }
 
-/* Opaque triangles: the nearest hit per pixel (translucent ones, misc.y != 0, are skipped).
+/* Opaque triangles: the nearest hit per pixel (translucent ones are skipped).
  * Kept as (s, triangle) per lane, compared like the key: smaller s, then larger index. */
 /* One chunk (tile, list start, list end) of a tile's list: this work-item's pixel row. */
 inline void raster_chunk(int4 chunk, __global const uint* tile_list,
                          __global const TriSetup* setup, __constant const View* view,
                          __global volatile ulong* tbuffer)
 {
-    int W = view->size.x, x0;
+    int W = view->width, x0;
     float16 x, r;
     int y = row_of_tile(view, chunk.x, &x, &r, &x0);
-    if (y >= view->size.y)
+    if (y >= view->height)
         return;
     float yf = (float)y;
     float16 best_s = (float16)(INFINITY);
@@ -78,11 +78,11 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
     for (int k = chunk.y; k < chunk.z; ++k) {
         uint tri = tile_list[k];
         __global const TriSetup* ts = &setup[tri];
-        float4 misc = ts->misc;
-        if (misc.y != 0.0f || yf < misc.z || yf > misc.w)
+        const TriRows rows = ts->rows;           /* one 16-byte load */
+        if (rows.translucent != 0.0f || yf < rows.first_row || yf > rows.last_row)
             continue;
         float16 s;
-        int16 inside = triangle_hits(ts, misc, x, yf, r, &s);
+        int16 inside = triangle_hits(ts, rows.num, x, yf, r, &s);
         if (!any16(inside))
             continue;
         uint16 t16 = (uint16)(tri);
@@ -110,20 +110,20 @@ inline void fragments_chunk(int4 chunk, __global const uint* tile_list,
                             __global const ulong* tbuffer, __global volatile ulong* fragments,
                             __global volatile int* dropped)
 {
-    int W = view->size.x, x0;
+    int W = view->width, x0;
     float16 x, r;
     int y = row_of_tile(view, chunk.x, &x, &r, &x0);
-    if (y >= view->size.y)
+    if (y >= view->height)
         return;
     int lanes = min(TILE_W, W - x0);
     for (int k = chunk.y; k < chunk.z; ++k) {
         uint tri = tile_list[k];
         __global const TriSetup* ts = &setup[tri];
-        float4 misc = ts->misc;
-        if (misc.y == 0.0f || y < misc.z || y > misc.w)
+        const TriRows rows = ts->rows;           /* one 16-byte load */
+        if (rows.translucent == 0.0f || y < rows.first_row || y > rows.last_row)
             continue;
         float16 s;
-        int16 inside = triangle_hits(ts, misc, x, (float)y, r, &s);
+        int16 inside = triangle_hits(ts, rows.num, x, (float)y, r, &s);
         if (!any16(inside))
             continue;
         float s_lane[16];
@@ -177,7 +177,7 @@ __kernel void scatter_points(__global const ulong* point_key, __global const int
                              __global volatile ulong* tbuffer)
 {
     int i = get_global_id(0);
-    if (i >= view->counts.w || !cluster_visible[get_group_id(0)])
+    if (i >= view->triangles || !cluster_visible[get_group_id(0)])
         return;
     ulong key = point_key[i];
     if (key != 0)

@@ -51,7 +51,7 @@ typedef struct {
 inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChannels* out)
 {
     __constant const View* view = in->view;
-    float c = view->lens.z;
+    float c = view->c;
     float t_from = view->x_from.w;
     const TriRecord rec = in->records[tri];
     int f = as_int(rec.v0.w);
@@ -74,7 +74,7 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
 #endif
 
     float3 albedo = in->color[obj].xyz;
-    if (view->counts.z == 0) {                  /* flat: unlit object colour */
+    if (view->shading == 0) {                   /* flat: unlit object colour */
 #if TB_DOPPLER                                  /* ... under white light at rest with it */
         albedo = tb_xyz_to_rgb(in->dv, tb_sum_xyz(in->dv, in->table1d, in->table2d, material,
                                                   tb_sum_init(1.0f), log_d));
@@ -91,9 +91,9 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
 
     float3 irradiance = (float3)(0.0f);
 #if TB_DOPPLER                                  /* ambient: white, at rest with the surface */
-    sum = tb_sum_init(view->lens.w);
+    sum = tb_sum_init(view->ambient);
 #endif
-    for (int l = 0; l < view->counts.x; ++l) {
+    for (int l = 0; l < view->lights; ++l) {
         LightData light = in->lights[l];
         int lf = (int)light.position.w;
         const FrameView lv = in->frames[lf];
@@ -118,8 +118,8 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
                                              c, cos_in, fv, n, &in->occluders);
 #if TB_DOPPLER
             sum = tb_sum_add(in->dv, in->table1d, in->table2d, material, sum,
-                             (int)light.spectrum.y, lf == f,
-                             light.spectrum.x * (cos_in / dist2) * visible, log_d, log_dl);
+                             (int)light.spectrum_index, lf == f,
+                             light.spectrum_scale * (cos_in / dist2) * visible, log_d, log_dl);
 #else
             irradiance += light.intensity.xyz * (cos_in / dist2) * visible;
 #endif
@@ -129,7 +129,7 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
     float3 xyz = tb_sum_xyz(in->dv, in->table1d, in->table2d, material, sum, log_d);
     return tb_xyz_to_rgb(in->dv, xyz);
 #else
-    return albedo * (view->lens.w + irradiance);
+    return albedo * (view->ambient + irradiance);
 #endif
 }
 
@@ -156,7 +156,7 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
                             __global uint* id_out, __global uint* obj_out, __global float* d_out)
 {
     int pix = get_global_id(0);
-    int W = view->size.x, H = view->size.y;
+    int W = view->width, H = view->height;
     if (pix >= W * H)
         return;
     ulong key = tbuffer[pix];

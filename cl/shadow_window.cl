@@ -36,11 +36,11 @@ __kernel void shadow_window(__global const ulong* tbuffer, __constant const View
                             __global const ulong* fragments, __global int* window)
 {
     int y = get_global_id(0);
-    int W = view->size.x;
-    if (y >= view->size.y)
+    int W = view->width;
+    if (y >= view->height)
         return;
-    float c = view->lens.z;
-    for (int l = 0; l < view->counts.x; ++l) {
+    float c = view->c;
+    for (int l = 0; l < view->lights; ++l) {
         LightData light = lights[l];
         const FrameView lv = frames[(int)light.position.w];
         float lo = INFINITY, mid = -INFINITY, hi = -INFINITY;
@@ -79,10 +79,10 @@ inline void mark(__global const ShadowInfo* info, __global const float4* faces,
     float3 v_light = e_light.xyz - x_light;
     float dist = len3(v_light);
     float t_emit = e_light.w - dist / c;
-    int g = info->maps.z;
-    float k_real = (t_emit - info->exact.z) / info->exact.w;
-    int k0 = maxi(mini((int)floor(k_real - 1e-4f), info->slices.x - 1), 0);
-    int k1 = maxi(mini((int)floor(k_real + 1e-4f), info->slices.x - 1), 0);
+    int g = info->tiles_per_side;
+    float k_real = (t_emit - info->slice_start) / info->slice_length;
+    int k0 = maxi(mini((int)floor(k_real - 1e-4f), info->slices - 1), 0);
+    int k1 = maxi(mini((int)floor(k_real + 1e-4f), info->slices - 1), 0);
     /* Away from tile and slice borders (the common case) only the receiver's own tile. */
     float3 a = (float3)(absf(v_light.x), absf(v_light.y), absf(v_light.z));
     float major = maxf(a.x, maxf(a.y, a.z));
@@ -103,7 +103,7 @@ inline void mark(__global const ShadowInfo* info, __global const float4* faces,
                 v += (float3)(j <= 2 ? step : 0.0f, (j == 3 || j == 4) ? step : 0.0f,
                               j >= 5 ? step : 0.0f);
             }
-            int tile = info->maps.y + k * 6 * g * g + cube_tile(faces, v, g);
+            int tile = info->first_tile + k * 6 * g * g + cube_tile(faces, v, g);
             uint bit = 1u << (tile & 31);
             if (!(bits[tile >> 5] & bit))       /* most are set already: read before the atomic */
                 atomic_or(&bits[tile >> 5], bit);
@@ -116,14 +116,14 @@ __kernel void shadow_occupancy(__global const ulong* tbuffer, __constant const V
                                __global const float4* faces, __global uint* bits)
 {
     int pix = get_global_id(0);
-    int W = view->size.x;
-    if (pix >= W * view->size.y)
+    int W = view->width;
+    if (pix >= W * view->height)
         return;
     int x = pix % W, y = pix / W;
-    float c = view->lens.z;
+    float c = view->c;
     float3 d = unit3(view->p00.xyz + (float)x * view->px.xyz + (float)y * view->py.xyz);
-    for (int l = 0; l < view->counts.x; ++l) {
-        if (info[l].maps.y < 0)
+    for (int l = 0; l < view->lights; ++l) {
+        if (info[l].first_tile < 0)
             continue;
         LightData light = lights[l];
         const FrameView lv = frames[(int)light.position.w];

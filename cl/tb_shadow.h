@@ -113,30 +113,30 @@ inline float light_visibility(__global const ulong* maps, const ShadowInfo info,
                               float4 e_camera, float c, float cos_in, const FrameView fv,
                               float3 n_object, const ShadowOccluders* occ)
 {
-    int n = info.maps.w;
+    int n = info.face_resolution;
     float4 e_light = object_from_camera(lv, e_camera, c);
     float3 v_light = e_light.xyz - x_light;                             /* light frame */
     float dist_light = len3(v_light);
     float vis = 1.0f;
-    if (info.maps.x >= 0 && n > 0) {
+    if (info.first_face >= 0 && n > 0) {
         float texel = 2.0f / n;
         float tan_in = minf(sqrt(maxf(1.0f - cos_in * cos_in, 0.0f)) / maxf(cos_in, 1e-3f), 8.0f);
         float slope = texel * (1.5f + 2.0f * tan_in) + 1e-4f;
-        vis = cube_visibility(maps, info.maps.x, n, faces, v_light, dist_light, slope * dist_light);
+        vis = cube_visibility(maps, info.first_face, n, faces, v_light, dist_light, slope * dist_light);
     }
-    if (info.maps.y >= 0 && vis > 0.0f) {
+    if (info.first_tile >= 0 && vis > 0.0f) {
         float t_emit = e_light.w - dist_light / c;
-        int g = info.maps.z;
-        int k = maxi(mini((int)floor((t_emit - info.exact.z) / info.exact.w), info.slices.x - 1), 0);
-        int tile = info.maps.y + k * 6 * g * g + cube_tile(faces, v_light, g);
+        int g = info.tiles_per_side;
+        int k = maxi(mini((int)floor((t_emit - info.slice_start) / info.slice_length), info.slices - 1), 0);
+        int tile = info.first_tile + k * 6 * g * g + cube_tile(faces, v_light, g);
         if (occ->tile_start[tile] < occ->tile_start[tile + 1]) {
             /* The receiver lifted off its surface along the normal at its own rest time, and
              * the retarded emission event, both in S. */
             float4 e_object = object_from_camera(fv, e_camera, c);
-            e_object.xyz += info.exact.x * n_object;
+            e_object.xyz += info.lift * n_object;
             float4 e_receiver = camera_from_object(fv, e_object, c);
             float4 e_emit = camera_from_object(lv, (float4)(x_light, t_emit), c);
-            vis *= exact_visibility(occ, tile, e_receiver, e_emit, c, info.exact.y);
+            vis *= exact_visibility(occ, tile, e_receiver, e_emit, c, info.end_gap);
         }
     }
     return vis;

@@ -22,8 +22,12 @@ typedef struct {
     float4 xyz_to_rgb[3];     /* rows of the XYZ -> linear Rec.709 matrix */
     float4 grid1;             /* 1D tables: x: -U, y: 1/h_u, z: -V, w: 1/h_v (n1 nodes each) */
     float4 grid2;             /* 2D tables: x: -U, y: 1/h_u, z: -V, w: 1/h_v (n2 x n2 nodes) */
-    int4 counts;              /* x: n1, y: n2, z: light spectra S, w: searchlight (0 or 1) */
-    int4 offsets;             /* x: first row of the light-alone tables in table1d */
+    int n1;                   /* nodes per side of the 1D tables */
+    int n2;                   /* nodes per side of the 2D tables */
+    int spectra;              /* light spectra S */
+    int searchlight;          /* 1: searchlight (D^5 D_L^5), 0: colour shift only */
+    int light_table_row;      /* first row of the light-alone tables in table1d */
+    int unused[3];
 } DopplerView;
 
 /* exp and log as plain arithmetic (relative error ~2e-7): this PoCL runs the builtins as
@@ -67,7 +71,7 @@ inline float3 tb_lerp_rows(__global const float4* table, int base, float x, int 
 inline float3 tb_log_xyz_same_frame(__constant const DopplerView* dv,
                                     __global const float4* table1d, int pair, float log_d)
 {
-    int n1 = dv->counts.x;
+    int n1 = dv->n1;
     return tb_lerp_rows(table1d, pair * (n1 + 1), (log_d - dv->grid1.x) * dv->grid1.y, n1);
 }
 
@@ -78,8 +82,8 @@ inline float3 tb_log_xyz_cross_frame(__constant const DopplerView* dv,
                                      __global const float4* table2d,
                                      int pair, int spectrum, float log_d, float log_ddl)
 {
-    int n1 = dv->counts.x, n2 = dv->counts.y;
-    float3 light = tb_lerp_rows(table1d, dv->offsets.x + spectrum * n1,
+    int n1 = dv->n1, n2 = dv->n2;
+    float3 light = tb_lerp_rows(table1d, dv->light_table_row + spectrum * n1,
                                 (log_ddl - dv->grid1.z) * dv->grid1.w, n1);
     float x = minf(maxf((log_d - dv->grid2.x) * dv->grid2.y, 0.0f), (float)(n2 - 1));
     float y = minf(maxf((log_ddl - dv->grid2.z) * dv->grid2.w, 0.0f), (float)(n2 - 1));
@@ -97,9 +101,9 @@ inline float3 tb_log_xyz_cross_frame(__constant const DopplerView* dv,
 inline float3 tb_doppler_log(__constant const DopplerView* dv, __global const float4* table1d,
                              int pair, float3 log_xyz, float log_ddl)
 {
-    if (dv->counts.w)
+    if (dv->searchlight)
         return log_xyz + 5.0f * log_ddl;
-    float rest_log_y = table1d[pair * (dv->counts.x + 1) + dv->counts.x].y;
+    float rest_log_y = table1d[pair * (dv->n1 + 1) + dv->n1].y;
     return log_xyz + (rest_log_y - log_xyz.y);
 }
 
@@ -111,7 +115,7 @@ inline float3 tb_doppler_light(__constant const DopplerView* dv, __global const 
                                __global const float4* table2d, int material, int spectrum,
                                bool same_frame, float log_d, float log_dl)
 {
-    int pair = material * dv->counts.z + spectrum;
+    int pair = material * dv->spectra + spectrum;
     if (same_frame) {
         float3 g = tb_doppler_log(dv, table1d, pair,
                                   tb_log_xyz_same_frame(dv, table1d, pair, log_d), log_d);

@@ -1,5 +1,8 @@
-/* Parameter structs shared by the T-Buffer kernels and tbuffer/frame_setup.py.
- * Every member is a float4 or int4 so the host can fill them as flat 16-byte rows. */
+/* Parameter structs shared by the T-Buffer kernels and the host: the only place a layout is
+ * written. tbuffer/pipeline/layouts.py has the matching numpy dtypes (the host fills records
+ * by member name); tests/test_layouts.py checks every sizeof and offsetof on the device
+ * (cl/layout_check.cl). Vector members come first or in groups of four scalars, so no member
+ * straddles a 16-byte line. A float4 that holds a point or vector says what its w holds. */
 #ifndef TB_TYPES_H
 #define TB_TYPES_H
 
@@ -8,10 +11,16 @@ typedef struct {
     float4 p00, px, py;       /* pixel direction p(x, y) = p00 + x px + y py (unnormalised) */
     float4 forward, right, up;/* orthonormal camera axes */
     float4 x_from;            /* xyz: camera position, w: imaging time t_from */
-    float4 lens;              /* x: tan(fov/2) * aspect, y: tan(fov/2), z: c, w: ambient */
-    float4 background;        /* rgb of pixels where nothing is visible */
-    int4 size;                /* width, height, tiles_x, tiles_y */
-    int4 counts;              /* x: lights, y: frames, z: shading (0 flat, 1 lambert), w: triangles */
+    float tan_half_fov_x;     /* tan(fov/2) * aspect */
+    float tan_half_fov_y;     /* tan(fov/2) */
+    float c;                  /* speed of light (scene units per time unit) */
+    float ambient;            /* ambient light added to every lit surface */
+    float4 background;        /* rgb of pixels where nothing is visible, w unused */
+    int width, height;        /* image size in pixels */
+    int tiles_x, tiles_y;     /* raster tiles per row and column */
+    int lights, frames;       /* LightData and FrameView entries */
+    int shading;              /* 0: flat (unlit object colour), 1: lambert */
+    int triangles;            /* triangles of the scene */
     float4 x_from_lo;         /* x_from - (float)x_from: with x_from, the event as float-float */
 } View;
 
@@ -38,20 +47,29 @@ typedef struct {
 #define TB_TRANSLUCENT 1     /* drawn by the A-Buffer pass, not the opaque one */
 #define TB_CULL_BACK 2       /* opaque, on a closed outward-wound surface */
 
+/* What raster reads first of a triangle, in one 16-byte load. */
+typedef struct {
+    float num;                /* n.(v0' - x'_from): hit distance s = num r / den */
+    float translucent;        /* 1: drawn by the A-Buffer pass, 0: by the opaque one */
+    float first_row;          /* first and last pixel row of its conservative box */
+    float last_row;           /* (raster rows outside skip the triangle) */
+} TriRows;
+
 /* One triangle seen from the imaging event: every test is `a x + b y + c + e r` in the
  * pixel (x, y), with r = |p(x, y)|. */
 typedef struct {
     float4 edge[3];           /* edge functions: all >= 0 or all <= 0 inside the image */
     float4 den;               /* n.(A p) + gamma r (n.beta): s = num r / den */
-    float4 misc;              /* x: num = n.(v0' - x'_from), y: 1 if translucent,
-                                 zw: first and last pixel row of its conservative box */
+    TriRows rows;             /* 16-byte aligned (it follows float4s): one load in raster */
 } TriSetup;
 
 /* A point light at rest in its own frame. */
 typedef struct {
     float4 position;          /* xyz: position in the light's frame, w: frame index */
     float4 intensity;         /* rgb intensity (radiant intensity in scene units), w unused */
-    float4 spectrum;          /* Doppler shading: x: scale k, y: spectrum index (tb_spectral.h) */
+    float spectrum_scale;     /* Doppler shading (tb_spectral.h): scale k of its spectrum */
+    float spectrum_index;     /* ... and the spectrum's index in the tables (a whole number) */
+    float unused[2];
 } LightData;
 
 /* Shadows of one light (tbuffer/pipeline/shadows.py).
@@ -62,14 +80,17 @@ typedef struct {
  *   receiver tests its own photon segment against the triangles of its tile and slice, in
  *   each triangle's rest frame. */
 typedef struct {
-    int4 maps;                /* x: first face of the static map in the light's frame (-1: none),
-                                 y: first tile of the exact lists (-1: none),
-                                 z: tiles per face side G, w: static face resolution N */
-    float4 exact;             /* x: receiver lift along its normal, y: end gap before the light
-                                 (both scene units, as raytrace_ref's epsilon), z: light-frame
-                                 emission time where slice 0 starts, w: slice length */
-    int4 slices;              /* x: emission-time slices K (the lists hold K * 6 * G * G
-                                 tiles, slice-major), yzw: unused */
+    int first_face;           /* first face of the static map in the light's frame (-1: none) */
+    int first_tile;           /* first tile of the exact lists (-1: none) */
+    int tiles_per_side;       /* exact-list tiles per cube face side G */
+    int face_resolution;      /* static map face resolution N */
+    float lift;               /* receiver lift along its normal (scene units, as raytrace_ref's */
+    float end_gap;            /* epsilon) and end gap before the light (the same) */
+    float slice_start;        /* light-frame emission time where slice 0 starts */
+    float slice_length;       /* emission-time length of a slice */
+    int slices;               /* emission-time slices K (the lists hold K * 6 * G * G tiles,
+                                 slice-major) */
+    int unused[3];
 } ShadowInfo;
 
 #endif

@@ -54,7 +54,7 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
                               __global ulong* point_key, __global int* point_pixel)
 {
     int i = get_global_id(0);
-    if (i >= view->counts.w)
+    if (i >= view->triangles)
         return;
     const FrameView fv = frames[frame_index[i]];
     /* a work-group is a cluster (cl/clusters.cl): dropped whole, or frame left out */
@@ -81,7 +81,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     ts.edge[2] = orient * pixel_form(view, fv, n2);
     ts.den = pixel_form(view, fv, normal);
     uchar flag = flags[i];
-    ts.misc = (float4)(num, (flag & TB_TRANSLUCENT) ? 1.0f : 0.0f, 0.0f, -1.0f);
+    ts.rows.num = num;
+    ts.rows.translucent = (flag & TB_TRANSLUCENT) ? 1.0f : 0.0f;
 
     /* One straight path for every triangle (PoCL vectorises it across work-items);
      * `visible` collects the reasons to drop it. */
@@ -115,12 +116,12 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     float sx_lo = minf(minf(sx0, sx1), sx2) - margin, sx_hi = maxf(maxf(sx0, sx1), sx2) + margin;
     float sy_lo = minf(minf(sy0, sy1), sy2) - margin, sy_hi = maxf(maxf(sy0, sy1), sy2) + margin;
 
-    int W = view->size.x, H = view->size.y;
+    int W = view->width, H = view->height;
     /* screen coordinates -> pixel indices (pixel centres at index + 0.5); else the screen */
-    float x_lo = bounded ? (sx_lo / view->lens.x + 1.0f) * 0.5f * W - 0.5f : 0.0f;
-    float x_hi = bounded ? (sx_hi / view->lens.x + 1.0f) * 0.5f * W - 0.5f : W - 1.0f;
-    float y_lo = bounded ? (1.0f - sy_hi / view->lens.y) * 0.5f * H - 0.5f : 0.0f;
-    float y_hi = bounded ? (1.0f - sy_lo / view->lens.y) * 0.5f * H - 0.5f : H - 1.0f;
+    float x_lo = bounded ? (sx_lo / view->tan_half_fov_x + 1.0f) * 0.5f * W - 0.5f : 0.0f;
+    float x_hi = bounded ? (sx_hi / view->tan_half_fov_x + 1.0f) * 0.5f * W - 0.5f : W - 1.0f;
+    float y_lo = bounded ? (1.0f - sy_hi / view->tan_half_fov_y) * 0.5f * H - 0.5f : 0.0f;
+    float y_hi = bounded ? (1.0f - sy_lo / view->tan_half_fov_y) * 0.5f * H - 0.5f : H - 1.0f;
     /* The pixel centres inside the box (with PIXEL_EPS of margin for the rounding of the
      * projection); none, or off screen (NaN fails too): dropped. */
     float fx_lo = ceilf_(maxf(x_lo - PIXEL_EPS, 0.0f)), fx_hi = floorf_(minf(x_hi + PIXEL_EPS, W - 1.0f));
@@ -128,7 +129,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     visible = visible && fx_lo <= fx_hi && fy_lo <= fy_hi;
     int px_lo = visible ? (int)fx_lo : 0, px_hi = visible ? (int)fx_hi : 0;
     int py_lo = visible ? (int)fy_lo : 0, py_hi = visible ? (int)fy_hi : 0;
-    ts.misc.zw = (float2)(py_lo, py_hi);        /* raster rows outside skip the triangle */
+    ts.rows.first_row = (float)py_lo;           /* raster rows outside skip the triangle */
+    ts.rows.last_row = (float)py_hi;
 
     /* One pixel centre in the box (most triangles at a million): its key is computed here,
      * with raster.cl's arithmetic (FP_CONTRACT off in both), and scatter_points stores it;

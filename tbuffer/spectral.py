@@ -355,20 +355,6 @@ class DopplerTables:
     v_max: float
     info: dict = field(default_factory=dict)
 
-    VIEW_ROWS = 7
-
-    def pack_view(self, searchlight: bool) -> np.ndarray:
-        """The DopplerView struct of cl/tb_spectral.h, (VIEW_ROWS * 4,) float32."""
-        rows = np.zeros((self.VIEW_ROWS, 4), np.float32)
-        rows[0:3, :3] = xyz_to_rgb_matrix()
-        n1, n2, U, V = self.n1, self.n2, self.u_max, self.v_max
-        rows[3] = [-U, (n1 - 1) / (2 * U), -V, (n1 - 1) / (2 * V)]
-        rows[4] = [-U, (n2 - 1) / (2 * U), -V, (n2 - 1) / (2 * V)]
-        ints = rows.view(np.int32)
-        ints[5] = [n1, n2, self.n_spectra, 1 if searchlight else 0]
-        ints[6] = [self.light_table_row, 0, 0, 0]
-        return rows.ravel()
-
     @property
     def light_table_row(self) -> int:
         """First row of the light-alone tables in table1d: P * (n1 + 1)."""

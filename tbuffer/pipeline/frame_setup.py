@@ -1,7 +1,7 @@
 """Stage 1: setup per imaging event (pairs with the View/FrameView structs of cl/tb_types.h).
 
 Packs the camera, the imaging event (x_from, t_from) as seen in every frame, and the lights
-into flat float32 rows of 16 bytes, the layout of the OpenCL structs.
+into records of the structs' numpy dtypes (tbuffer/pipeline/layouts.py), filled by name.
 """
 from __future__ import annotations
 
@@ -10,10 +10,8 @@ import numpy as np
 from ..camera import CameraBasis
 from ..relativity import boost_matrix, gamma_of, object_from_camera
 from ..scene import Scene
+from .layouts import FRAME_VIEW, LIGHT_DATA, VIEW, records
 
-VIEW_ROWS = 12        # float4/int4 members of View
-FRAME_ROWS = 9        # ... of FrameView
-LIGHT_ROWS = 3        # ... of LightData
 TILE_W = 16           # tile width: raster.cl works on float16 rows
 
 
@@ -24,18 +22,23 @@ def tiles(pixels: int, tile: int) -> int:
 def pack_view(basis: CameraBasis, t_from: float, triangles: int, tile_height: int,
               c: float = 1.0, ambient: float = 0.0, background=(0.0, 0.0, 0.0), lights: int = 0,
               frames: int = 1, lambert: bool = True) -> np.ndarray:
-    """View struct for one imaging event, as (VIEW_ROWS * 4,) float32 (int rows bit-cast)."""
-    rows = np.zeros((VIEW_ROWS, 4), np.float32)
-    rows[0, :3], rows[1, :3], rows[2, :3] = basis.p00, basis.px, basis.py
-    rows[3, :3], rows[4, :3], rows[5, :3] = basis.forward, basis.right, basis.up
-    rows[6] = [*basis.position, t_from]
-    rows[11] = np.array([*basis.position, t_from]) - rows[6].astype(np.float64)
-    rows[7] = [basis.tan_half_fov * basis.aspect, basis.tan_half_fov, c, ambient]
-    rows[8, :3] = background
-    ints = rows.view(np.int32)
-    ints[9] = [basis.width, basis.height, tiles(basis.width, TILE_W), tiles(basis.height, tile_height)]
-    ints[10] = [lights, frames, 1 if lambert else 0, triangles]
-    return rows.ravel()
+    """View struct for one imaging event: one record of layouts.VIEW."""
+    out = records(VIEW)
+    v = out[0]
+    v["p00"][:3], v["px"][:3], v["py"][:3] = basis.p00, basis.px, basis.py
+    v["forward"][:3], v["right"][:3], v["up"][:3] = basis.forward, basis.right, basis.up
+    v["x_from"] = [*basis.position, t_from]
+    v["x_from_lo"] = np.array([*basis.position, t_from]) - v["x_from"].astype(np.float64)
+    v["tan_half_fov_x"] = basis.tan_half_fov * basis.aspect
+    v["tan_half_fov_y"] = basis.tan_half_fov
+    v["c"], v["ambient"] = c, ambient
+    v["background"][:3] = background
+    v["width"], v["height"] = basis.width, basis.height
+    v["tiles_x"], v["tiles_y"] = tiles(basis.width, TILE_W), tiles(basis.height, tile_height)
+    v["lights"], v["frames"] = lights, frames
+    v["shading"] = 1 if lambert else 0
+    v["triangles"] = triangles
+    return out
 
 
 def pack_scene_view(basis: CameraBasis, scene: Scene, triangles: int, t_from: float,
@@ -48,22 +51,22 @@ def pack_scene_view(basis: CameraBasis, scene: Scene, triangles: int, t_from: fl
 def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None) -> np.ndarray:
     """FrameView per frame (velocities `betas` (F, 3) relative to the rendering frame): the
     imaging event (x_from, t_from) in that frame and its boost. Frames with enabled[f] False
-    are left out of the render. Returns (F * 24,) float32."""
-    out = np.zeros((len(betas), FRAME_ROWS, 4), np.float32)
-    for i, beta in enumerate(np.asarray(betas, np.float64)):
+    are left out of the render. Returns F records of layouts.FRAME_VIEW."""
+    out = records(FRAME_VIEW, len(betas))
+    for fv, beta in zip(out, np.asarray(betas, np.float64)):
         x_from_object, t_from_object = object_from_camera(x_from, t_from, beta, c)
         speed = float(np.linalg.norm(beta))
         g = gamma_of(beta)
-        out[i, 0] = [*x_from_object, t_from_object]
-        out[i, 6] = np.array([*x_from_object, t_from_object]) - out[i, 0].astype(np.float64)
-        out[i, 7, :3] = beta
-        out[i, 8, :3] = beta - out[i, 7, :3].astype(np.float64)
-        out[i, 1:4, :3] = boost_matrix(beta)
-        out[i, 4] = [*(g * beta), g]
-        out[i, 5] = [*(beta / speed if speed > 0 else np.zeros(3)), speed]
-        if enabled is not None and not enabled[i]:
-            out[i, 5, 3] = -1.0
-    return out.ravel()
+        fv["x_from"] = [*x_from_object, t_from_object]
+        fv["x_from_lo"] = np.array([*x_from_object, t_from_object]) - fv["x_from"].astype(np.float64)
+        fv["beta_hi"][:3] = beta
+        fv["beta_lo"][:3] = beta - fv["beta_hi"][:3].astype(np.float64)
+        fv["a0"][:3], fv["a1"][:3], fv["a2"][:3] = boost_matrix(beta)
+        fv["gbeta"] = [*(g * beta), g]
+        fv["bhat"] = [*(beta / speed if speed > 0 else np.zeros(3)), speed]
+    if enabled is not None:
+        out["bhat"][~np.asarray(enabled, bool), 3] = -1.0
+    return out
 
 
 def pack_scene_frames(scene: Scene, basis: CameraBasis, t_from: float) -> np.ndarray:
@@ -71,14 +74,15 @@ def pack_scene_frames(scene: Scene, basis: CameraBasis, t_from: float) -> np.nda
 
 
 def pack_lights(scene: Scene, light_rgb, spectral_rows=None) -> np.ndarray:
-    """LightData per light (at least one row so the buffer is never empty).
+    """LightData records, one per light (at least one so the buffer is never empty).
 
     spectral_rows (L, 2): (scale k, spectrum index) per light for Doppler shading
     (DopplerTables.light_rows); zeros without."""
-    out = np.zeros((max(len(scene.lights), 1), LIGHT_ROWS, 4), np.float32)
-    for i, light in enumerate(scene.lights):
-        out[i, 0] = [*light.position, scene.frame_index(light.frame)]
-        out[i, 1, :3] = light_rgb(light)
-        if spectral_rows is not None:
-            out[i, 2, :2] = spectral_rows[i]
-    return out.ravel()
+    out = records(LIGHT_DATA, max(len(scene.lights), 1))
+    for rec, light in zip(out, scene.lights):
+        rec["position"] = [*light.position, scene.frame_index(light.frame)]
+        rec["intensity"][:3] = light_rgb(light)
+    if spectral_rows is not None and len(scene.lights):
+        out["spectrum_scale"][:len(scene.lights)] = np.asarray(spectral_rows)[:, 0]
+        out["spectrum_index"][:len(scene.lights)] = np.asarray(spectral_rows)[:, 1]
+    return out

@@ -20,9 +20,10 @@ from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
 from ..geometry import SceneGeometry, build_geometry, geometry_key
 from ..image import Image
 from ..lights import light_rgb
+from .layouts import TRI_RECORD, records
 from .opencl import ProgramCache, check_device, create_context
 from .raster import RasterStage
-from .resolve import ResolveStage
+from .resolve import ResolveStage, pack_doppler_view
 from ..scene import Scene
 from .shadows import ShadowStage, faces_rows, no_shadows
 from .clusters import ClusterStage
@@ -49,16 +50,16 @@ def triangle_flags(geometry: SceneGeometry) -> np.ndarray:
 
 
 def triangle_records(geometry: SceneGeometry) -> np.ndarray:
-    """(T, 4, 4) float32 TriRecord rows (cl/tb_types.h): vertices with the frame, object and
-    primitive indices as bits in w, and the unit normal."""
-    records = np.zeros((geometry.triangle_count, 4, 4), np.float32)
-    records[:, 0, :3], records[:, 1, :3], records[:, 2, :3] = geometry.v0, geometry.v1, geometry.v2
-    bits = records.view(np.uint32)
-    bits[:, 0, 3] = geometry.frame_index.view(np.uint32)
-    bits[:, 1, 3], bits[:, 2, 3] = geometry.obj_index, geometry.prim_id
+    """TriRecord per triangle (layouts.TRI_RECORD): vertices with the frame, object and
+    primitive indices as bits in their w, and the unit normal."""
+    out = records(TRI_RECORD, geometry.triangle_count)
+    out["v0"][:, :3], out["v1"][:, :3], out["v2"][:, :3] = geometry.v0, geometry.v1, geometry.v2
+    out["v0"][:, 3] = geometry.frame_index.astype(np.int32).view(np.float32)
+    out["v1"][:, 3] = geometry.obj_index.astype(np.uint32).view(np.float32)
+    out["v2"][:, 3] = geometry.prim_id.astype(np.uint32).view(np.float32)
     normal = np.cross(geometry.v1 - geometry.v0, geometry.v2 - geometry.v0)
-    records[:, 3, :3] = normal / np.linalg.norm(normal, axis=1, keepdims=True)
-    return records
+    out["normal"][:, :3] = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    return out
 
 
 def cl_marker(queue):
@@ -179,7 +180,7 @@ class Renderer:
             tables = self.prepare_doppler(scene)
             spectral_rows = tables.light_rows
             view = self.buffers.upload(self.queue, "doppler_view",
-                                       tables.pack_view(scene.render.searchlight))
+                                       pack_doppler_view(tables, scene.render.searchlight))
             d = self._doppler_buffers
             doppler = (view, d["table1d"], d["table2d"], d["material"])
         lights_buf = self.buffers.upload(self.queue, "lights",

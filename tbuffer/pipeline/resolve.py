@@ -9,8 +9,25 @@ import sys
 
 import numpy as np
 
+from .layouts import DOPPLER_VIEW, records
+
 LOCAL_SIZE = 64
-DOPPLER_VIEW_BYTES = 7 * 16     # sizeof(DopplerView), cl/tb_spectral.h
+
+
+def pack_doppler_view(tables, searchlight: bool) -> np.ndarray:
+    """The DopplerView struct of cl/tb_spectral.h for the tables of tbuffer/spectral.py
+    (DopplerTables): one record of layouts.DOPPLER_VIEW."""
+    from ..spectral import xyz_to_rgb_matrix
+    out = records(DOPPLER_VIEW)
+    dv = out[0]
+    dv["xyz_to_rgb"][:, :3] = xyz_to_rgb_matrix()
+    n1, n2, U, V = tables.n1, tables.n2, tables.u_max, tables.v_max
+    dv["grid1"] = [-U, (n1 - 1) / (2 * U), -V, (n1 - 1) / (2 * V)]
+    dv["grid2"] = [-U, (n2 - 1) / (2 * U), -V, (n2 - 1) / (2 * V)]
+    dv["n1"], dv["n2"], dv["spectra"] = n1, n2, tables.n_spectra
+    dv["searchlight"] = 1 if searchlight else 0
+    dv["light_table_row"] = tables.light_table_row
+    return out
 
 
 class ResolveStage:
@@ -46,7 +63,7 @@ class ResolveStage:
         buf, planes, views = self._output_planes(buffers, width, height)
         kernel = self.variant(doppler is not None, fragments[1] if fragments else 0)
         if doppler is None:
-            doppler = (buffers.get("doppler_unused_view", DOPPLER_VIEW_BYTES),
+            doppler = (buffers.get("doppler_unused_view", DOPPLER_VIEW.itemsize),
                        buffers.get("doppler_unused", 16), buffers.get("doppler_unused", 16),
                        buffers.get("doppler_unused", 16))
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)

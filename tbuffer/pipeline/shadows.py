@@ -32,8 +32,7 @@ import numpy as np
 
 from ..camera import camera_basis
 from .frame_setup import pack_frames, pack_view
-
-SHADOW_INFO_ROWS = 3      # float4/int4 members of ShadowInfo (cl/tb_types.h)
+from .layouts import SHADOW_INFO, records
 FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)),
              ((0, -1, 0), (0, 0, 1)), ((0, 0, 1), (0, 1, 0)), ((0, 0, -1), (0, 1, 0))]
 
@@ -54,10 +53,10 @@ def faces_rows() -> np.ndarray:
 
 
 def no_shadows(lights: int) -> np.ndarray:
-    """ShadowInfo rows (at least one) that make every light unshadowed: no maps."""
-    rows = np.zeros((max(lights, 1), SHADOW_INFO_ROWS, 4), np.float32)
-    rows.view(np.int32)[:, 0] = [-1, -1, 0, 0]
-    return rows.ravel()
+    """ShadowInfo records (at least one) that make every light unshadowed: no maps."""
+    out = records(SHADOW_INFO, max(lights, 1))
+    out["first_face"], out["first_tile"] = -1, -1
+    return out
 
 
 class ShadowStage:
@@ -240,15 +239,14 @@ class ShadowStage:
         """Static maps and exact lists for every light. receivers: None (no exact lists
         needed) or the visible pass's device buffers (tbuf, view, frames, lights, width,
         height, fragments or None) for window() and occupancy(). Returns (maps (M, N, N)
-        uint64, info (L * 12,) float32 rows of ShadowInfo, lists: None or the device buffers
+        uint64, info: ShadowInfo records (layouts.SHADOW_INFO), lists: None or the device buffers
         (tile_start, tile_tris) of the exact lists, error bound in scene units, stats dict)."""
         n = self.resolution
         lights = repr([(l.frame, l.position.tolist()) for l in scene.lights])
         key = (self.renderer.geometry_key, lights, n)    # the key prepare() just computed
         if key != self._static_key:
             self._static, self._static_key, self._static_maps = {}, key, None
-        maps, info = [], no_shadows(len(scene.lights)).reshape(-1, SHADOW_INFO_ROWS, 4)
-        info_int = info.view(np.int32)
+        maps, info = [], no_shadows(len(scene.lights))
         used_frames = set(geometry.used_frames)
         translucent = geometry.opacity[geometry.obj_index] < 1.0
         faces = 0
@@ -262,8 +260,8 @@ class ShadowStage:
         plans, tiles_done = [], 0
         for li, light in enumerate(scene.lights):
             lf = scene.frame_index(light.frame)
-            info_int[li, 0, 3] = n
-            info[li, 1, :2] = eps
+            info[li]["face_resolution"] = n
+            info[li]["lift"], info[li]["end_gap"] = eps, eps
             if lf in used_frames and not np.all(translucent[geometry.frame_index == lf]):
                 if li not in self._static:
                     # In the light's frame: its own occluders at rest, the light as camera.
@@ -272,7 +270,7 @@ class ShadowStage:
                     self._static[li] = self._render_cube(light.position, 0.0, betas, enabled,
                                                          geometry, scene.c)
                 maps.append(self._static[li])
-                info_int[li, 0, 0] = faces
+                info[li]["first_face"] = faces
                 faces += 6
             exact = np.nonzero((geometry.frame_index != lf) | translucent)[0]
             if windows is None or len(exact) == 0:
@@ -296,14 +294,14 @@ class ShadowStage:
                     "shadows may show acne or leaks (move the scene's times towards 0)")
                 warnings.warn("exact shadows: " + stats["precision_warning"], RuntimeWarning,
                               stacklevel=4)
-            info[li, 1, 2:] = lo, dt
-            info_int[li, 2, 0] = k
-            info_int[li, 0, 1], info_int[li, 0, 2] = tiles_done, g
+            info[li]["slice_start"], info[li]["slice_length"] = lo, dt
+            info[li]["slices"] = k
+            info[li]["first_tile"], info[li]["tiles_per_side"] = tiles_done, g
             plans.append((li, lf, exact, (lo, dt, k, hi), tiles_done))
             tiles_done += k * 6 * g * g
         lists = None
         if plans:
-            bits = self.occupancy(receivers, info.ravel(), tiles_done)
+            bits = self.occupancy(receivers, info, tiles_done)
             start, tris, total = self.bin(plans, bits, tiles_done, scene, geometry)
             lists = (start, tris)
             stats["exact_triangles"] = sum(len(p[2]) for p in plans)
@@ -314,7 +312,7 @@ class ShadowStage:
             all_maps = np.concatenate(maps) if maps else np.zeros((1, 1, 1), np.uint64)
             if faces == len(self._static) * 6:
                 self._static_maps = all_maps
-        return all_maps, info.ravel(), lists, 0.0, stats
+        return all_maps, info, lists, 0.0, stats
 
 
 def decode_ordered(ints: np.ndarray) -> np.ndarray:

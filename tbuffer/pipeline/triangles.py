@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from .frame_setup import TILE_W
+from .layouts import TRI_SETUP
 
 LOCAL_SIZE = 64
 
@@ -11,11 +12,9 @@ def round_up(n: int, m: int) -> int:
 
 
 class TriangleStage:
-    """Fills `setup` (TriSetup per binned triangle, 80 B), `tile_box` (int4 per triangle)
+    """Fills `setup` (TriSetup per binned triangle), `tile_box` (int4 per triangle)
     and, for triangles with one pixel centre in their box, `point_key` (ulong, 0: none) and
     `point_pixel` (int)."""
-
-    SETUP_BYTES = 80
 
     def __init__(self, programs, tile_height: int):
         self.kernel = programs.kernel("triangles.cl", "setup_triangles", TILE_W=TILE_W,
@@ -25,7 +24,7 @@ class TriangleStage:
             view_buf, frames_buf, triangles: int):
         """w_object, d_camera: the vertex stage's buffers (tbuffer/pipeline/vertices.py);
         cluster_visible: the cluster stage's flags, one per work-group (clusters.py)."""
-        setup = buffers.get("setup", triangles * self.SETUP_BYTES)
+        setup = buffers.get("setup", triangles * TRI_SETUP.itemsize)
         tile_box = buffers.get("tile_box", triangles * 16)
         point_key = buffers.get("point_key", triangles * 8)
         point_pixel = buffers.get("point_pixel", triangles * 4)
