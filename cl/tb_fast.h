@@ -11,6 +11,7 @@ inline float absf(float a) { return a < 0.0f ? -a : a; }
 inline int maxi(int a, int b) { return a > b ? a : b; }
 inline int mini(int a, int b) { return a < b ? a : b; }
 inline float dist2(float3 a, float3 b) { float3 d = a - b; return dot3(d, d); }
+inline float dist2_2(float2 a, float2 b) { float2 d = a - b; return d.x * d.x + d.y * d.y; }
 /* sqrt, floor and ceil as LLVM intrinsics (correctly rounded / exact, as the builtins):
  * PoCL's builtins are never-inline library calls, which keep a kernel from being
  * vectorised across work-items at all. */

@@ -238,11 +238,11 @@ class Renderer:
             tbuf = self.raster.clear(q, b, pixels, name)
             bins = None
             if triangles:
-                w_object, d_camera = self.vertices.run(q, b, self._geometry_buffers, view_buf,
+                w_object, screen = self.vertices.run(q, b, self._geometry_buffers, view_buf,
                                                        frames_buf, len(self._geometry.vertices))
                 visible = self.clusters.run(q, b, self._geometry_buffers, view_buf, frames_buf)
                 setup_buf, tile_box, point_key, point_pixel = self.triangles.run(
-                    q, b, self._geometry_buffers, w_object, d_camera, visible, view_buf,
+                    q, b, self._geometry_buffers, w_object, screen, visible, view_buf,
                     frames_buf, triangles)
                 self.raster.scatter(q, point_key, point_pixel, visible, view_buf, tbuf, triangles)
                 bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, view_buf, basis,

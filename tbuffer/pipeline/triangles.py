@@ -20,9 +20,9 @@ class TriangleStage:
         self.kernel = programs.kernel("triangles.cl", "setup_triangles", TILE_W=TILE_W,
                                       TILE_H=tile_height)
 
-    def run(self, queue, buffers, geometry_buffers, w_object, d_camera, cluster_visible,
+    def run(self, queue, buffers, geometry_buffers, w_object, screen, cluster_visible,
             view_buf, frames_buf, triangles: int):
-        """w_object, d_camera: the vertex stage's buffers (tbuffer/pipeline/vertices.py);
+        """w_object, screen: the vertex stage's buffers (tbuffer/pipeline/vertices.py);
         cluster_visible: the cluster stage's flags, one per work-group (clusters.py)."""
         setup = buffers.get("setup", triangles * TRI_SETUP.itemsize)
         tile_box = buffers.get("tile_box", triangles * 16)
@@ -30,6 +30,6 @@ class TriangleStage:
         point_pixel = buffers.get("point_pixel", triangles * 4)
         g = geometry_buffers
         self.kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,),
-                    g["faces"], g["vertices"], w_object, d_camera, g["frame_index"], g["flags"],
+                    g["faces"], g["vertices"], w_object, screen, g["frame_index"], g["flags"],
                     cluster_visible, view_buf, frames_buf, setup, tile_box, point_key, point_pixel)
         return setup, tile_box, point_key, point_pixel

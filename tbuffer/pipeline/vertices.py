@@ -7,17 +7,17 @@ from .triangles import LOCAL_SIZE, round_up
 
 
 class VertexStage:
-    """Fills `w_object` (float4 per vertex: v - x'_from in its rest frame) and `d_camera`
-    (float4: the unit S direction of the vertex as the camera sees it)."""
+    """Fills `w_object` (float4 per vertex: v - x'_from in its rest frame) and `screen`
+    (float4: where the camera sees it, projected on the image plane; cl/vertices.cl)."""
 
     def __init__(self, programs):
         self.kernel = programs.kernel("vertices.cl", "setup_vertices")
 
     def run(self, queue, buffers, geometry_buffers, view_buf, frames_buf, vertices: int):
         w_object = buffers.get("vertex_w", vertices * 16)
-        d_camera = buffers.get("vertex_d", vertices * 16)
+        screen = buffers.get("vertex_screen", vertices * 16)
         g = geometry_buffers
         self.kernel(queue, (round_up(vertices, LOCAL_SIZE),), (LOCAL_SIZE,), g["vertices"],
-                    g["vertex_frame"], view_buf, frames_buf, w_object, d_camera,
+                    g["vertex_frame"], view_buf, frames_buf, w_object, screen,
                     np.int32(vertices))
-        return w_object, d_camera
+        return w_object, screen
