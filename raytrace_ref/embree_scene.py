@@ -9,6 +9,10 @@ Embree is asked only for the primitive (embreex's primID-only queries run withou
 its `output=1` path takes the GIL for every ray). The hit parameter is then recomputed in
 float64 from the triangle's plane, so the hit point is exact to double precision and
 independent of Embree's float32 arithmetic.
+
+Fewer queries: a ray goes to a frame's BVH only when that frame's bounding box (padded,
+in the frame's rest coordinates) could still hold a hit nearer than the best so far; the
+transforms, the float32 inputs and the exact parameter are fused loops (kernels.py).
 """
 from __future__ import annotations
 
@@ -18,10 +22,14 @@ import numpy as np
 
 from tbuffer.geometry import SceneGeometry
 
-from .frames import FrameTransform, apply
+from . import kernels
+from .frames import FrameTransform
 
 # Embree's "no limit" tfar (it takes float32).
 _FAR = np.float32(1e37)
+# A frame's bounding box is padded by this fraction of its size (plus an absolute floor),
+# far more than Embree's float32 error, so the box test never drops a hit Embree would find.
+BOX_PAD_RELATIVE = 1e-4
 
 
 class FrameScenes:
@@ -46,6 +54,7 @@ class FrameScenes:
         self.normal = n / np.linalg.norm(n, axis=1, keepdims=True).clip(1e-300)
         self.device = rtc.EmbreeDevice()
         self.frames: list[tuple[int, object, np.ndarray]] = []   # (frame, scene, tri_of_prim)
+        self.boxes: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # frame -> padded (lo, hi)
         self._meshes = []
         for f in range(geometry.frame_count):
             tri = geometry.frame_triangles(f).astype(np.int64)
@@ -57,6 +66,12 @@ class FrameScenes:
             # The first run commits the BVH; do it now, before threads share the scene.
             scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32))
             self.frames.append((f, scene, tri))
+            pts = verts.reshape(-1, 3).astype(np.float64)
+            lo, hi = pts.min(0), pts.max(0)
+            pad = BOX_PAD_RELATIVE * max(float(np.abs(pts).max()), float(np.linalg.norm(hi - lo)),
+                                         1e-6)
+            self.boxes[f] = (lo - pad, hi + pad)
+        self.tri_of_prim = {f: np.ascontiguousarray(tri, np.int64) for f, _, tri in self.frames}
 
     def bind(self, transforms: list[FrameTransform]) -> "FrameScenes":
         """The same BVHs with the frame transforms of one render (frame velocities may
@@ -77,41 +92,23 @@ class FrameScenes:
         of Embree ray queries made.
         """
         n = len(t)
+        x, t, u, ut = _c64(x), _c64(t), _c64(u), _c64(ut)
         best_lam = np.full(n, np.inf)
         best_tri = np.full(n, -1, np.int64)
+        lam_max = _NO_LIMIT if lam_max is None else _c64(lam_max)
         queries = 0
-        for f, scene, tri_of_prim in self.frames:
+        buf = _Buffers(n)
+        for f, scene, _ in self.frames:
             m = self.transforms[f].object_from_camera
-            x_f, _ = apply(m, x, t)
-            u_f, _ = apply(m, u, ut)
-            tfar = np.minimum(best_lam * (1.0 + 1e-6), _FAR)
-            if lam_max is not None:
-                limit = lam_max
-                if end_gap > 0.0:
-                    limit = lam_max - end_gap / np.linalg.norm(u_f, axis=1).clip(1e-300)
-                tfar = np.minimum(tfar, limit)
-            todo = tfar > 0.0
-            if not np.any(todo):
+            lo, hi = self.boxes[f]
+            k = kernels.frame_queries(m, x, t, u, ut, best_lam, lam_max, float(end_gap), lo, hi,
+                                      buf.org, buf.dir, buf.tfar, buf.idx)
+            if k == 0:
                 continue
-            idx = np.nonzero(todo)[0]
-            prim = scene.run(np.ascontiguousarray(x_f[idx], np.float32),
-                             np.ascontiguousarray(u_f[idx], np.float32),
-                             dists=np.ascontiguousarray(tfar[idx], np.float32))
-            queries += len(idx)
-            hit = prim >= 0
-            if not np.any(hit):
-                continue
-            rows = idx[hit]
-            tri = tri_of_prim[prim[hit]]
-            nrm = self.normal[tri]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lam = (np.einsum("ij,ij->i", self.v0[tri] - x_f[rows], nrm)
-                       / np.einsum("ij,ij->i", u_f[rows], nrm))
-            # A ray lying in the triangle's plane has no usable plane parameter.
-            lam = np.where(np.isfinite(lam), np.maximum(lam, 0.0), np.inf)
-            better = lam < best_lam[rows]
-            best_lam[rows[better]] = lam[better]
-            best_tri[rows[better]] = tri[better]
+            prim = scene.run(buf.org[:k], buf.dir[:k], dists=buf.tfar[:k])
+            queries += k
+            kernels.take_hits(prim, buf.idx, k, self.tri_of_prim[f], self.v0, self.normal, m,
+                              x, t, u, ut, best_lam, best_tri)
         return best_lam, best_tri, queries
 
     def occluded(self, x, t, u, ut, end_gap: float):
@@ -121,23 +118,40 @@ class FrameScenes:
         (blocked (N,) bool, Embree queries).
         """
         n = len(t)
+        x, t, u, ut = _c64(x), _c64(t), _c64(u), _c64(ut)
         blocked = np.zeros(n, bool)
+        # Rows still open: tfar limit inf; blocked rows get 0 and are not queried again.
+        open_lam = np.full(n, np.inf)
+        lam_max = np.ones(n)
         queries = 0
+        buf = _Buffers(n)
         for f, scene, _ in self.frames:
-            idx = np.nonzero(~blocked)[0]
-            if len(idx) == 0:
-                break
             m = self.transforms[f].object_from_camera
-            x_f, _ = apply(m, x[idx], t[idx])
-            u_f, _ = apply(m, u[idx], ut[idx])
-            tfar = 1.0 - end_gap / np.linalg.norm(u_f, axis=1).clip(1e-300)
-            go = tfar > 0.0
-            rows = idx[go]
-            if len(rows) == 0:
+            lo, hi = self.boxes[f]
+            k = kernels.frame_queries(m, x, t, u, ut, open_lam, lam_max, float(end_gap), lo, hi,
+                                      buf.org, buf.dir, buf.tfar, buf.idx)
+            if k == 0:
                 continue
-            geom = scene.run(np.ascontiguousarray(x_f[go], np.float32),
-                             np.ascontiguousarray(u_f[go], np.float32),
-                             dists=np.ascontiguousarray(tfar[go], np.float32), query="OCCLUDED")
-            queries += len(rows)
-            blocked[rows[geom >= 0]] = True
+            geom = scene.run(buf.org[:k], buf.dir[:k], dists=buf.tfar[:k], query="OCCLUDED")
+            queries += k
+            rows = buf.idx[:k][geom >= 0]
+            blocked[rows] = True
+            open_lam[rows] = 0.0
         return blocked, queries
+
+
+_NO_LIMIT = np.zeros(0)
+
+
+def _c64(a):
+    return np.ascontiguousarray(a, np.float64)
+
+
+class _Buffers:
+    """Embree inputs of one query batch: float32 origins, directions, tfar; the rows sent."""
+
+    def __init__(self, n: int):
+        self.org = np.empty((n, 3), np.float32)
+        self.dir = np.empty((n, 3), np.float32)
+        self.tfar = np.empty(n, np.float32)
+        self.idx = np.empty(n, np.int64)

@@ -1,8 +1,12 @@
 """The REST-frame reference ray tracer (DESIGN.md section 2, README "Reference ray tracer").
 
 Wavefront loop: a batch of rays (all pixels of one camera sample, then the rays they
-spawn) is cut into chunks; each chunk is intersected, shaded and split into its secondary
-rays by one worker thread (embreex queries and the numpy work release the GIL). The
+spawn) is cut into chunks; each chunk is made (camera rays), intersected, shaded and split
+into its secondary rays by one worker thread of a pool kept between frames (embreex queries,
+the fused loops of kernels.py and the numpy work release the GIL, so chunks overlap). Misses
+and opaque diffuse hits without Doppler spectra or shadow rays are shaded by one fused loop
+(kernels.shade_simple); every other hit takes the general numpy path (_shade_frame), which
+spells out the same formulas (RayTracer(fused=False) sends every hit there). The
 nearest hit over all frames is the smallest ray parameter; shading and optics happen in
 the rest frame of the surface hit; every ray is an event plus a 4-direction in S.
 
@@ -37,6 +41,7 @@ from tbuffer.image import BACKGROUND_ID, Image
 from tbuffer.lights import light_rgb
 from tbuffer.relativity import doppler_factor
 
+from . import kernels
 from .embree_scene import FrameScenes
 from .frames import FrameTransform, apply, frame_transforms
 from .optics import dot, face_forward, fresnel_dielectric, reflect, refract
@@ -78,6 +83,15 @@ class _Context:
     fresnel: bool
     doppler: bool = False
     searchlight: bool = False
+    # Flat arrays for the fused loops (kernels.py).
+    frame_of_tri: np.ndarray = None     # (T,) int64
+    simple_of_tri: np.ndarray = None    # (T,) bool: opaque, diffuse, shaded by shade_simple
+    diffuse_of_tri: np.ndarray = None   # (T,) float64: opacity * max(1 - rho - tau, 0)
+    obj_from_cam: np.ndarray = None     # (F, 4, 4) object_from_camera per frame
+    cam_from_obj: np.ndarray = None     # (F, 4, 4) camera_from_object per frame
+    light_frame: np.ndarray = None      # (L,) int64
+    light_pos: np.ndarray = None        # (L, 3) float64, in the light's frame
+    light_rgb: np.ndarray = None        # (L, 3) float64
 
 
 @dataclass
@@ -97,22 +111,31 @@ class RayTracer:
     fresnel: split a transmissive surface's share between reflection and refraction by
     the dielectric Fresnel reflectance (default); False sends all of it into refraction
     (total internal reflection still reflects).
+
+    fused: shade misses and opaque diffuse hits in the fused loop of kernels.py (default);
+    False sends every hit through the general numpy path (a cross-check of the two).
     """
 
     def __init__(self, threads: int | None = None, chunk_size: int | None = None,
-                 fresnel: bool = True):
+                 fresnel: bool = True, fused: bool = True):
         self.threads = validate_threads(threads) or os.cpu_count() or 1
         self.chunk_size = validate_threads(chunk_size)
         self.fresnel = bool(fresnel)
+        self.fused = bool(fused)
         self._geometry_key = None
         self._geometry: SceneGeometry | None = None
         self._scenes: FrameScenes | None = None
+        self._per_tri: dict | None = None
+        self._build_seconds = 0.0
+        self._pool: ThreadPoolExecutor | None = None
 
     def render(self, scene) -> Image:
         """Render `scene`. RGB averages camera.samples imaging times x render.spp pixel
         positions; T, Z, ID and OBJ are those of the pixel-centre ray at the latest
         imaging time, as in the T-Buffer."""
         t_start = time.perf_counter()
+        jit_s = kernels.warm_up()
+        t_start += jit_s
         validate_scene(scene)
         geometry, scenes = self._prepare(scene)
         check_renderable(scene, geometry)
@@ -132,33 +155,32 @@ class RayTracer:
         ch_tri = np.full(n_pix, -1, np.int64)
         stats = {"camera_rays": 0, "secondary_rays": 0, "shadow_rays": 0, "queries": 0,
                  "intersect_s": 0.0, "shade_s": 0.0, "shadow_s": 0.0}
-        pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
-        try:
-            last = len(times) - 1
-            passes = [(ti, j) for ti in range(len(times)) for j in range(spp)]
-            if spp > 1:
-                # Channels come from the pixel centres, like the T-Buffer's: one more
-                # camera ray per pixel, intersected but carrying no radiance.
-                passes.append((last, None))
-            for ti, j in passes:
-                if j is None:
-                    px, py = pixel_positions(cam, 1, ti, 0)
-                    weight, channel = 0.0, True
+        pool = self._get_pool()
+        last = len(times) - 1
+        passes = [(ti, j) for ti in range(len(times)) for j in range(spp)]
+        if spp > 1:
+            # Channels come from the pixel centres, like the T-Buffer's: one more
+            # camera ray per pixel, intersected but carrying no radiance.
+            passes.append((last, None))
+        for ti, j in passes:
+            if j is None:
+                px = py = None
+                weight, channel = 0.0, True
+            else:
+                if spp == 1:
+                    px = py = None                      # pixel centres, made per chunk
                 else:
                     px, py = pixel_positions(cam, spp, ti, j)
-                    weight, channel = sample_weight, (ti == last) and spp == 1
-                px, py = px.ravel(), py.ravel()
-                # A block of pixels at a time keeps the rays in flight to a bounded size.
-                for start in range(0, n_pix, PIXEL_BLOCK):
-                    block = slice(start, min(start + PIXEL_BLOCK, n_pix))
-                    d = basis.pixel_directions(px[block], py[block])
-                    rays = self._camera_rays(basis, float(times[ti]), d, weight, channel,
-                                             scene.c, first_pixel=start)
-                    stats["camera_rays"] += len(rays)
-                    self._trace(ctx, rays, pool, rgb, ch_lam, ch_tri, stats)
-        finally:
-            if pool is not None:
-                pool.shutdown()
+                    px, py = px.ravel(), py.ravel()
+                weight, channel = sample_weight, (ti == last) and spp == 1
+            cam_rays = _CameraRays(basis, float(times[ti]), px, py, weight, channel, scene.c)
+            # A block of pixels at a time keeps the rays in flight to a bounded size.
+            for start in range(0, n_pix, PIXEL_BLOCK):
+                stop = min(start + PIXEL_BLOCK, n_pix)
+                step = self._chunk(stop - start)
+                jobs = [(cam_rays, a, min(a + step, stop)) for a in range(start, stop, step)]
+                stats["camera_rays"] += stop - start
+                self._trace(ctx, jobs, pool, rgb, ch_lam, ch_tri, stats)
         t_traced = time.perf_counter()
 
         hit = ch_tri >= 0
@@ -172,7 +194,8 @@ class RayTracer:
 
         rays_total = stats["camera_rays"] + stats["secondary_rays"] + stats["shadow_rays"]
         trace_s = t_traced - t_built
-        timings = {"build": t_built - t_start, "trace": trace_s,
+        timings = {"build": t_built - t_start, "bvh_build": self._build_seconds,
+                   "jit_compile": jit_s, "trace": trace_s,
                    "intersect": stats["intersect_s"], "shade": stats["shade_s"],
                    "shadow": stats["shadow_s"], "total": t_end - t_start}
         info = {"renderer": "raytrace_ref", "device": f"CPU, Embree (embreex), {self.threads} threads",
@@ -187,7 +210,10 @@ class RayTracer:
                 "rays_per_second": rays_total / trace_s if trace_s > 0 else float("nan"),
                 "embree_queries_per_second": stats["queries"] / trace_s if trace_s > 0 else float("nan"),
                 "epsilon": ctx.eps,
-                "stage_timings_note": "intersect/shade/shadow: seconds summed over worker threads"}
+                "stage_timings_note": ("intersect/shade/shadow: seconds summed over worker "
+                                       "threads; bvh_build (part of build): BVHs and triangle "
+                                       "arrays, 0 when reused; jit_compile: kernels.py compiled "
+                                       "or loaded, once per process, not in total")}
         if scene.render.doppler:
             info["doppler"] = {"searchlight": bool(scene.render.searchlight),
                                "method": "direct integration, 1 nm"}
@@ -203,28 +229,49 @@ class RayTracer:
     def _doppler_channel(scene, basis, geometry, ch_tri) -> np.ndarray:
         """D (P,) float32 of the first surface seen through each pixel centre (0: nothing),
         1 / (gamma (1 + d.beta)) with beta the velocity of the surface's frame."""
-        cam = scene.camera
-        ys, xs = np.divmod(np.arange(cam.width * cam.height), cam.width)
+        betas = np.array([f.beta for f in scene.frames], np.float64).reshape(-1, 3)
+        gammas = 1.0 / np.sqrt(1.0 - np.einsum("ij,ij->i", betas, betas))
         out = np.zeros(len(ch_tri), np.float32)
-        hit = np.nonzero(ch_tri >= 0)[0]
-        frame = geometry.frame_index[ch_tri[hit]]
-        d = basis.pixel_directions(xs[hit] + 0.5, ys[hit] + 0.5)
-        for f in np.unique(frame):
-            sel = frame == f
-            out[hit[sel]] = doppler_factor(d[sel], scene.frames[f].beta)
+        kernels.doppler_channel(ch_tri, geometry.frame_index.astype(np.int64), betas, gammas,
+                                basis.width, basis.height, float(basis.tan_half_fov),
+                                float(basis.aspect), basis.forward, basis.right, basis.up, out)
         return out
+
+    def _get_pool(self):
+        """The worker threads, started once and kept between frames."""
+        if self.threads <= 1:
+            return None
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.threads)
+        return self._pool
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
 
     # ------------------------------------------------------------------ setup
 
     def _prepare(self, scene):
         """Triangles and BVHs of the scene, rebuilt only when its objects change (repeated
-        renders of one scene, e.g. an animation or other velocities, reuse them)."""
+        renders of one scene, e.g. an animation or other velocities, reuse them). The
+        seconds spent building them are kept in self._build_seconds (0 when reused)."""
         key = geometry_key(scene)
+        self._build_seconds = 0.0
         if key != self._geometry_key:
+            t0 = time.perf_counter()
             self._geometry_key = None
             geometry = build_geometry(scene)
             self._geometry, self._scenes = geometry, FrameScenes(geometry)
+            self._per_tri = _per_triangle(geometry)
             self._geometry_key = key
+            self._build_seconds = time.perf_counter() - t0
         return self._geometry, self._scenes
 
     def _context(self, scene, geometry: SceneGeometry, scenes: FrameScenes) -> _Context:
@@ -232,48 +279,40 @@ class RayTracer:
         betas = np.array([f.beta for f in scene.frames], np.float64)
         transforms = frame_transforms(betas, scene.c)
         scenes = scenes.bind(transforms)
-        if geometry.triangle_count:
-            verts = np.concatenate([geometry.v0, geometry.v1, geometry.v2]).astype(np.float64)
-            scale = max(float(np.abs(verts).max()),
-                        float(np.linalg.norm(verts.max(0) - verts.min(0))), 1e-6)
-        else:
-            scale = 1.0
-        eps = EPS_RELATIVE * scale
-        obj = geometry.obj_index.astype(np.int64)
-        opacity_of_tri = geometry.opacity.astype(np.float64)[obj]
+        pt = self._per_tri
+        eps = EPS_RELATIVE * pt["scale"]
+        opacity_of_tri = pt["opacity"]
         doppler = bool(scene.render.doppler)
         if doppler:
             from tbuffer.spectral import light_spectrum
         lights = [LightSource(scene.frame_index(li.frame), np.asarray(li.position, np.float64),
                               light_rgb(li), light_spectrum(li) if doppler else None)
                   for li in scene.lights]
-        shader = LambertShader(lights, transforms, scene.c, scenes, opacity_of_tri,
-                               bool(scene.render.shadows), eps)
+        lambert = scene.render.shading == "lambert"
+        shadows = bool(scene.render.shadows)
+        shader = LambertShader(lights, transforms, scene.c, scenes, opacity_of_tri, shadows, eps)
+        # The fused loop shades opaque diffuse hits without Doppler spectra or shadow rays;
+        # every other hit takes the general (numpy) path below.
+        fused = self.fused and not doppler and not (lambert and shadows and lights)
+        simple = pt["simple"] if fused else np.zeros(geometry.triangle_count, bool)
         return _Context(
             scene=scene, geometry=geometry, transforms=transforms, scenes=scenes, shader=shader,
-            color_of_tri=geometry.color.astype(np.float64)[obj],
-            reflectivity_of_tri=geometry.reflectivity.astype(np.float64)[obj],
-            transmission_of_tri=geometry.transmission.astype(np.float64)[obj],
-            ior_of_tri=geometry.ior.astype(np.float64)[obj], opacity_of_tri=opacity_of_tri,
-            lambert=scene.render.shading == "lambert", ambient=float(scene.render.ambient),
+            color_of_tri=pt["color"], reflectivity_of_tri=pt["reflectivity"],
+            transmission_of_tri=pt["transmission"], ior_of_tri=pt["ior"],
+            opacity_of_tri=opacity_of_tri,
+            lambert=lambert, ambient=float(scene.render.ambient),
             background=np.asarray(scene.render.background, np.float64),
             max_depth=int(scene.render.max_depth),
             min_weight=MIN_THROUGHPUT / (len(imaging_times(scene.camera)) * scene.render.spp),
             eps=eps, c=float(scene.c), fresnel=self.fresnel, doppler=doppler,
-            searchlight=bool(scene.render.searchlight))
-
-    @staticmethod
-    def _camera_rays(basis, t_from: float, d: np.ndarray, weight: float, channel: bool,
-                     c: float, first_pixel: int = 0) -> Rays:
-        """Backward light rays from the imaging event (x_from, t_from), directions d (N, 3),
-        for the pixels first_pixel, first_pixel + 1, ..."""
-        n = len(d)
-        return Rays(x=np.broadcast_to(basis.position, (n, 3)).copy(), t=np.full(n, t_from),
-                    u=np.ascontiguousarray(d, np.float64), ut=np.full(n, -1.0 / c),
-                    weight=np.full((n, 3), weight),
-                    pixel=np.arange(first_pixel, first_pixel + n, dtype=np.int64),
-                    depth=np.zeros(n, np.int32), layers=np.zeros(n, np.int32),
-                    channel=np.full(n, channel), doppler=np.ones(n))
+            searchlight=bool(scene.render.searchlight),
+            frame_of_tri=scenes.frame_of_tri, simple_of_tri=simple,
+            diffuse_of_tri=pt["diffuse"],
+            obj_from_cam=np.ascontiguousarray([tf.object_from_camera for tf in transforms]),
+            cam_from_obj=np.ascontiguousarray([tf.camera_from_object for tf in transforms]),
+            light_frame=np.array([li.frame for li in lights], np.int64),
+            light_pos=np.array([li.position for li in lights], np.float64).reshape(-1, 3),
+            light_rgb=np.array([li.rgb for li in lights], np.float64).reshape(-1, 3))
 
     # ------------------------------------------------------------------ wavefront
 
@@ -282,20 +321,19 @@ class RayTracer:
             return self.chunk_size
         return int(min(32768, max(2048, math.ceil(n / (4 * self.threads)))))
 
-    def _trace(self, ctx: _Context, rays: Rays, pool, rgb, ch_lam, ch_tri, stats) -> None:
-        """Trace rays and everything they spawn; add radiance into rgb (P, 3), channels
-        into ch_lam, ch_tri (P,)."""
-        while len(rays):
-            chunks = rays.chunks(self._chunk(len(rays)))
-            if pool is None or len(chunks) == 1:
-                results = [_step(ctx, ch) for ch in chunks]
+    def _trace(self, ctx: _Context, jobs: list, pool, rgb, ch_lam, ch_tri, stats) -> None:
+        """Trace the camera-ray chunks `jobs` ((_CameraRays, first pixel, stop)) and every
+        ray they spawn; add radiance into rgb (P, 3), channels into ch_lam, ch_tri (P,)."""
+        work = [lambda job=job: _step(ctx, job[0].make(*job[1:])) for job in jobs]
+        while work:
+            if pool is None or len(work) == 1:
+                results = [w() for w in work]
             else:
-                results = list(pool.map(lambda ch: _step(ctx, ch), chunks))
+                results = list(pool.map(lambda w: w(), work))
             spawned = []
             for r in results:
                 if len(r.pixel):
-                    for k in range(3):
-                        rgb[:, k] += np.bincount(r.pixel, weights=r.rgb[:, k], minlength=len(rgb))
+                    kernels.scatter_add(rgb, r.pixel, r.rgb)
                 ch_lam[r.channel_pixel] = r.channel_lam
                 ch_tri[r.channel_pixel] = r.channel_tri
                 for k, v in r.stats.items():
@@ -303,6 +341,55 @@ class RayTracer:
                 spawned.append(r.spawned)
             rays = Rays.concat(spawned)
             stats["secondary_rays"] += len(rays)
+            work = [lambda ch=ch: _step(ctx, ch) for ch in rays.chunks(self._chunk(len(rays)))] \
+                if len(rays) else []
+
+
+class _CameraRays:
+    """Backward light rays from the imaging event (x_from, t_from) of one camera sample,
+    made a chunk of pixels at a time inside the worker that traces them. px, py (P,): the
+    continuous pixel coordinates, or None for the pixel centres."""
+
+    def __init__(self, basis, t_from: float, px, py, weight: float, channel: bool, c: float):
+        self.basis, self.t_from, self.weight, self.channel, self.c = basis, t_from, weight, channel, c
+        self.px = np.zeros(0) if px is None else np.ascontiguousarray(px, np.float64)
+        self.py = np.zeros(0) if py is None else np.ascontiguousarray(py, np.float64)
+        self.centres = px is None
+
+    def make(self, first: int, stop: int) -> Rays:
+        b, n = self.basis, stop - first
+        d = np.empty((n, 3))
+        kernels.camera_directions(self.px, self.py, first, n, self.centres, b.width, b.height,
+                                  float(b.tan_half_fov), float(b.aspect), b.forward, b.right,
+                                  b.up, d)
+        return Rays(x=np.broadcast_to(b.position, (n, 3)).copy(), t=np.full(n, self.t_from),
+                    u=d, ut=np.full(n, -1.0 / self.c), weight=np.full((n, 3), self.weight),
+                    pixel=np.arange(first, stop, dtype=np.int64),
+                    depth=np.zeros(n, np.int32), layers=np.zeros(n, np.int32),
+                    channel=np.full(n, self.channel), doppler=np.ones(n))
+
+
+def _per_triangle(geometry: SceneGeometry) -> dict:
+    """Material arrays per triangle (T,) float64 / (T, 3), and the scene's size: these depend
+    on the geometry only, so they are computed once with the BVHs."""
+    if geometry.triangle_count:
+        verts = np.concatenate([geometry.v0, geometry.v1, geometry.v2]).astype(np.float64)
+        scale = max(float(np.abs(verts).max()),
+                    float(np.linalg.norm(verts.max(0) - verts.min(0))), 1e-6)
+    else:
+        scale = 1.0
+    obj = geometry.obj_index.astype(np.int64)
+    out = {"scale": scale,
+           "color": np.ascontiguousarray(geometry.color.astype(np.float64)[obj]).reshape(-1, 3),
+           "reflectivity": geometry.reflectivity.astype(np.float64)[obj],
+           "transmission": geometry.transmission.astype(np.float64)[obj],
+           "ior": geometry.ior.astype(np.float64)[obj],
+           "opacity": geometry.opacity.astype(np.float64)[obj]}
+    out["diffuse"] = out["opacity"] * np.maximum(1.0 - out["reflectivity"] - out["transmission"],
+                                                 0.0)
+    out["simple"] = ((out["opacity"] >= 1.0) & (out["reflectivity"] == 0.0)
+                     & (out["transmission"] == 0.0))
+    return out
 
 
 def _lift(transform: FrameTransform, p: np.ndarray, tp: np.ndarray, normal: np.ndarray,
@@ -330,21 +417,24 @@ def _step(ctx: _Context, rays: Rays) -> _StepResult:
     stats["intersect_s"] += t1 - t0
 
     chan = np.nonzero(rays.channel)[0]
-    out_pix, out_rgb, spawned = [], [], []
-    live = rays.weight.max(axis=1) > 0.0
-    miss = np.nonzero(live & (tri < 0))[0]
-    if len(miss):
-        out_pix.append(rays.pixel[miss])
-        out_rgb.append(rays.weight[miss] * ctx.background)
-
-    hit = np.nonzero(live & (tri >= 0))[0]
-    frame_of_hit = ctx.scenes.frame_of_tri[tri[hit]]
-    for f in np.unique(frame_of_hit):
-        idx = hit[frame_of_hit == f]
-        pix, rgb, new = _shade_frame(ctx, int(f), rays.take(idx), lam[idx], tri[idx], stats)
-        out_pix.append(pix)
-        out_rgb.append(rgb)
-        spawned.extend(new)
+    # Misses and opaque diffuse hits in one fused loop; the rest below, per frame.
+    fused_rgb = np.empty((len(rays), 3))
+    done = np.empty(len(rays), bool)
+    kernels.shade_simple(rays.x, rays.t, rays.u, rays.ut, rays.weight, lam, tri,
+                         ctx.frame_of_tri, ctx.simple_of_tri, ctx.scenes.normal,
+                         ctx.color_of_tri, ctx.diffuse_of_tri, ctx.obj_from_cam,
+                         ctx.cam_from_obj, ctx.lambert, ctx.ambient, ctx.background,
+                         ctx.light_frame, ctx.light_pos, ctx.light_rgb, ctx.c, fused_rgb, done)
+    out_pix, out_rgb, spawned = [rays.pixel], [fused_rgb], []
+    hit = np.nonzero(~done)[0]
+    if len(hit):
+        frame_of_hit = ctx.frame_of_tri[tri[hit]]
+        for f in np.unique(frame_of_hit):
+            idx = hit[frame_of_hit == f]
+            pix, rgb, new = _shade_frame(ctx, int(f), rays.take(idx), lam[idx], tri[idx], stats)
+            out_pix.append(pix)
+            out_rgb.append(rgb)
+            spawned.extend(new)
     stats["shade_s"] += time.perf_counter() - t1 - stats["shadow_s"]
     return _StepResult(
         pixel=np.concatenate(out_pix) if out_pix else np.zeros(0, np.int64),
