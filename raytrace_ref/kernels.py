@@ -17,269 +17,263 @@ import time
 
 import numpy as np
 
-try:
-    import numba
-    from numba import njit
-    HAVE_NUMBA = True
-except ImportError:                       # pragma: no cover - numba is a dependency
-    HAVE_NUMBA = False
+from numba import njit
 
 FAR = 1e37          # Embree's "no limit" tfar (float32)
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy", fastmath=False)
 
 
-if HAVE_NUMBA:
-    @njit(**_JIT)
-    def frame_queries(m, x, t, u, ut, best_lam, lam_max, end_gap, lo, hi,
-                      org, dirn, tfar, idx):
-        """Rays (x + lam u, t + lam ut) in S -> Embree inputs in the frame of m.
+@njit(**_JIT)
+def frame_queries(m, x, t, u, ut, best_lam, lam_max, end_gap, lo, hi,
+                  org, dirn, tfar, idx):
+    """Rays (x + lam u, t + lam ut) in S -> Embree inputs in the frame of m.
 
-        m (4, 4) object_from_camera; x, u (N, 3), t, ut, best_lam (N,) float64; lam_max (N,)
-        or empty (no limit); end_gap as in FrameScenes.nearest; lo, hi (3,) the frame's
-        padded bounding box (a ray whose entry into it lies beyond its tfar cannot hit
-        anything nearer there and is not queried). Writes org, dirn (N, 3), tfar (N,)
-        float32 and idx (N,) int64 (rows queried); returns how many.
-        """
-        n = t.shape[0]
-        has_max = lam_max.shape[0] == n
-        k = 0
-        for i in range(n):
-            xf0 = x[i, 0] * m[0, 0] + x[i, 1] * m[0, 1] + x[i, 2] * m[0, 2] + t[i] * m[0, 3]
-            xf1 = x[i, 0] * m[1, 0] + x[i, 1] * m[1, 1] + x[i, 2] * m[1, 2] + t[i] * m[1, 3]
-            xf2 = x[i, 0] * m[2, 0] + x[i, 1] * m[2, 1] + x[i, 2] * m[2, 2] + t[i] * m[2, 3]
-            uf0 = u[i, 0] * m[0, 0] + u[i, 1] * m[0, 1] + u[i, 2] * m[0, 2] + ut[i] * m[0, 3]
-            uf1 = u[i, 0] * m[1, 0] + u[i, 1] * m[1, 1] + u[i, 2] * m[1, 2] + ut[i] * m[1, 3]
-            uf2 = u[i, 0] * m[2, 0] + u[i, 1] * m[2, 1] + u[i, 2] * m[2, 2] + ut[i] * m[2, 3]
-            tf = min(best_lam[i] * (1.0 + 1e-6), FAR)
-            if has_max:
-                limit = lam_max[i]
-                if end_gap > 0.0:
-                    limit = limit - end_gap / max(math.sqrt(uf0 * uf0 + uf1 * uf1 + uf2 * uf2),
-                                                  1e-300)
-                tf = min(tf, limit)
-            if not tf > 0.0:
-                continue
-            # Slab test against the padded box: the nearest lam it could hold.
-            enter = 0.0
-            leave = tf
-            ok = True
-            for a in range(3):
-                o = xf0 if a == 0 else (xf1 if a == 1 else xf2)
-                d = uf0 if a == 0 else (uf1 if a == 1 else uf2)
-                if d == 0.0:
-                    if o < lo[a] or o > hi[a]:
-                        ok = False
-                        break
-                else:
-                    l1 = (lo[a] - o) / d
-                    l2 = (hi[a] - o) / d
-                    if l1 > l2:
-                        l1, l2 = l2, l1
-                    if l1 > enter:
-                        enter = l1
-                    if l2 < leave:
-                        leave = l2
-                    if not enter <= leave:
-                        ok = False
-                        break
-            if not ok:
-                continue
-            org[k, 0] = xf0
-            org[k, 1] = xf1
-            org[k, 2] = xf2
-            dirn[k, 0] = uf0
-            dirn[k, 1] = uf1
-            dirn[k, 2] = uf2
-            tfar[k] = tf
-            idx[k] = i
-            k += 1
-        return k
-
-    @njit(**_JIT)
-    def take_hits(prim, idx, k, tri_of_prim, v0, normal, m, x, t, u, ut, best_lam, best_tri):
-        """Embree's primIDs prim (k,) for rows idx -> the exact float64 plane parameter of
-        each hit; keep it where it is nearer than best_lam (N,), with its triangle."""
-        for j in range(k):
-            p = prim[j]
-            if p < 0:
-                continue
-            i = idx[j]
-            tri = tri_of_prim[p]
-            xf0 = x[i, 0] * m[0, 0] + x[i, 1] * m[0, 1] + x[i, 2] * m[0, 2] + t[i] * m[0, 3]
-            xf1 = x[i, 0] * m[1, 0] + x[i, 1] * m[1, 1] + x[i, 2] * m[1, 2] + t[i] * m[1, 3]
-            xf2 = x[i, 0] * m[2, 0] + x[i, 1] * m[2, 1] + x[i, 2] * m[2, 2] + t[i] * m[2, 3]
-            uf0 = u[i, 0] * m[0, 0] + u[i, 1] * m[0, 1] + u[i, 2] * m[0, 2] + ut[i] * m[0, 3]
-            uf1 = u[i, 0] * m[1, 0] + u[i, 1] * m[1, 1] + u[i, 2] * m[1, 2] + ut[i] * m[1, 3]
-            uf2 = u[i, 0] * m[2, 0] + u[i, 1] * m[2, 1] + u[i, 2] * m[2, 2] + ut[i] * m[2, 3]
-            n0, n1, n2 = normal[tri, 0], normal[tri, 1], normal[tri, 2]
-            num = (v0[tri, 0] - xf0) * n0 + (v0[tri, 1] - xf1) * n1 + (v0[tri, 2] - xf2) * n2
-            den = uf0 * n0 + uf1 * n1 + uf2 * n2
-            lam = num / den
-            # A ray lying in the triangle's plane has no usable plane parameter.
-            if math.isfinite(lam):
-                lam = max(lam, 0.0)
+    m (4, 4) object_from_camera; x, u (N, 3), t, ut, best_lam (N,) float64; lam_max (N,)
+    or empty (no limit); end_gap as in FrameScenes.nearest; lo, hi (3,) the frame's
+    padded bounding box (a ray whose entry into it lies beyond its tfar cannot hit
+    anything nearer there and is not queried). Writes org, dirn (N, 3), tfar (N,)
+    float32 and idx (N,) int64 (rows queried); returns how many.
+    """
+    n = t.shape[0]
+    has_max = lam_max.shape[0] == n
+    k = 0
+    for i in range(n):
+        xf0 = x[i, 0] * m[0, 0] + x[i, 1] * m[0, 1] + x[i, 2] * m[0, 2] + t[i] * m[0, 3]
+        xf1 = x[i, 0] * m[1, 0] + x[i, 1] * m[1, 1] + x[i, 2] * m[1, 2] + t[i] * m[1, 3]
+        xf2 = x[i, 0] * m[2, 0] + x[i, 1] * m[2, 1] + x[i, 2] * m[2, 2] + t[i] * m[2, 3]
+        uf0 = u[i, 0] * m[0, 0] + u[i, 1] * m[0, 1] + u[i, 2] * m[0, 2] + ut[i] * m[0, 3]
+        uf1 = u[i, 0] * m[1, 0] + u[i, 1] * m[1, 1] + u[i, 2] * m[1, 2] + ut[i] * m[1, 3]
+        uf2 = u[i, 0] * m[2, 0] + u[i, 1] * m[2, 1] + u[i, 2] * m[2, 2] + ut[i] * m[2, 3]
+        tf = min(best_lam[i] * (1.0 + 1e-6), FAR)
+        if has_max:
+            limit = lam_max[i]
+            if end_gap > 0.0:
+                limit = limit - end_gap / max(math.sqrt(uf0 * uf0 + uf1 * uf1 + uf2 * uf2),
+                                              1e-300)
+            tf = min(tf, limit)
+        if not tf > 0.0:
+            continue
+        # Slab test against the padded box: the nearest lam it could hold.
+        enter = 0.0
+        leave = tf
+        ok = True
+        for a in range(3):
+            o = xf0 if a == 0 else (xf1 if a == 1 else xf2)
+            d = uf0 if a == 0 else (uf1 if a == 1 else uf2)
+            if d == 0.0:
+                if o < lo[a] or o > hi[a]:
+                    ok = False
+                    break
             else:
-                lam = math.inf
-            if lam < best_lam[i]:
-                best_lam[i] = lam
-                best_tri[i] = tri
+                l1 = (lo[a] - o) / d
+                l2 = (hi[a] - o) / d
+                if l1 > l2:
+                    l1, l2 = l2, l1
+                if l1 > enter:
+                    enter = l1
+                if l2 < leave:
+                    leave = l2
+                if not enter <= leave:
+                    ok = False
+                    break
+        if not ok:
+            continue
+        org[k, 0] = xf0
+        org[k, 1] = xf1
+        org[k, 2] = xf2
+        dirn[k, 0] = uf0
+        dirn[k, 1] = uf1
+        dirn[k, 2] = uf2
+        tfar[k] = tf
+        idx[k] = i
+        k += 1
+    return k
 
-    @njit(**_JIT)
-    def camera_directions(px, py, first, n, spp1, width, height, th, aspect,
-                          fwd, right, up, out):
-        """Unit backward directions (n, 3) of pixels first .. first + n - 1 (row-major),
-        at their centres (spp1) or at the continuous coordinates px, py (P,). The formula of
-        tbuffer.camera.CameraBasis.pixel_directions."""
-        for j in range(n):
-            pix = first + j
-            if spp1:
-                yy = pix // width
-                xs = pix - yy * width + 0.5
-                ys = yy + 0.5
-            else:
-                xs = px[pix]
-                ys = py[pix]
-            sx = (xs / width * 2.0 - 1.0) * th * aspect
-            sy = (1.0 - ys / height * 2.0) * th
-            d0 = fwd[0] + sx * right[0] + sy * up[0]
-            d1 = fwd[1] + sx * right[1] + sy * up[1]
-            d2 = fwd[2] + sx * right[2] + sy * up[2]
-            r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            out[j, 0] = d0 / r
-            out[j, 1] = d1 / r
-            out[j, 2] = d2 / r
+@njit(**_JIT)
+def take_hits(prim, idx, k, tri_of_prim, v0, normal, m, x, t, u, ut, best_lam, best_tri):
+    """Embree's primIDs prim (k,) for rows idx -> the exact float64 plane parameter of
+    each hit; keep it where it is nearer than best_lam (N,), with its triangle."""
+    for j in range(k):
+        p = prim[j]
+        if p < 0:
+            continue
+        i = idx[j]
+        tri = tri_of_prim[p]
+        xf0 = x[i, 0] * m[0, 0] + x[i, 1] * m[0, 1] + x[i, 2] * m[0, 2] + t[i] * m[0, 3]
+        xf1 = x[i, 0] * m[1, 0] + x[i, 1] * m[1, 1] + x[i, 2] * m[1, 2] + t[i] * m[1, 3]
+        xf2 = x[i, 0] * m[2, 0] + x[i, 1] * m[2, 1] + x[i, 2] * m[2, 2] + t[i] * m[2, 3]
+        uf0 = u[i, 0] * m[0, 0] + u[i, 1] * m[0, 1] + u[i, 2] * m[0, 2] + ut[i] * m[0, 3]
+        uf1 = u[i, 0] * m[1, 0] + u[i, 1] * m[1, 1] + u[i, 2] * m[1, 2] + ut[i] * m[1, 3]
+        uf2 = u[i, 0] * m[2, 0] + u[i, 1] * m[2, 1] + u[i, 2] * m[2, 2] + ut[i] * m[2, 3]
+        n0, n1, n2 = normal[tri, 0], normal[tri, 1], normal[tri, 2]
+        num = (v0[tri, 0] - xf0) * n0 + (v0[tri, 1] - xf1) * n1 + (v0[tri, 2] - xf2) * n2
+        den = uf0 * n0 + uf1 * n1 + uf2 * n2
+        lam = num / den
+        # A ray lying in the triangle's plane has no usable plane parameter.
+        if math.isfinite(lam):
+            lam = max(lam, 0.0)
+        else:
+            lam = math.inf
+        if lam < best_lam[i]:
+            best_lam[i] = lam
+            best_tri[i] = tri
 
-    @njit(**_JIT)
-    def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, normal,
-                     color, diffuse, obj_from_cam, cam_from_obj, lambert, ambient, background,
-                     light_frame, light_pos, light_rgb, c, out_rgb, out_ok):
-        """Radiance of the rays that need no secondary rays: misses (background) and hits
-        on opaque, diffuse, unlit-by-shadow-rays surfaces (simple_of_tri). out_rgb (N, 3)
-        gets weight x radiance; out_ok (N,) True where done here (the rest, live hits on
-        other surfaces, go to the general numpy path).
-
-        Lambert, per light at rest in frame L, receiver in frame f (shading.py): the
-        receiver event in S_L, the photon from the retarded emission event, carried into
-        S_f, gives the incident direction and distance; weight max(0, cos) / r^2.
-        """
-        n = t.shape[0]
-        nl = light_frame.shape[0]
-        for i in range(n):
-            out_ok[i] = False
-            out_rgb[i, 0] = 0.0
-            out_rgb[i, 1] = 0.0
-            out_rgb[i, 2] = 0.0
-            w0, w1, w2 = weight[i, 0], weight[i, 1], weight[i, 2]
-            if not max(w0, max(w1, w2)) > 0.0:
-                out_ok[i] = True           # a dead ray: nothing to add
-                continue
-            k = tri[i]
-            if k < 0:
-                out_rgb[i, 0] = w0 * background[0]
-                out_rgb[i, 1] = w1 * background[1]
-                out_rgb[i, 2] = w2 * background[2]
-                out_ok[i] = True
-                continue
-            if not simple_of_tri[k]:
-                continue
-            f = frame_of_tri[k]
-            m = obj_from_cam[f]
-            s = lam[i]
-            c0, c1, c2 = color[k, 0], color[k, 1], color[k, 2]
-            if lambert:
-                uf0 = u[i, 0] * m[0, 0] + u[i, 1] * m[0, 1] + u[i, 2] * m[0, 2] + ut[i] * m[0, 3]
-                uf1 = u[i, 0] * m[1, 0] + u[i, 1] * m[1, 1] + u[i, 2] * m[1, 2] + ut[i] * m[1, 3]
-                uf2 = u[i, 0] * m[2, 0] + u[i, 1] * m[2, 1] + u[i, 2] * m[2, 2] + ut[i] * m[2, 3]
-                xf0 = x[i, 0] * m[0, 0] + x[i, 1] * m[0, 1] + x[i, 2] * m[0, 2] + t[i] * m[0, 3]
-                xf1 = x[i, 0] * m[1, 0] + x[i, 1] * m[1, 1] + x[i, 2] * m[1, 2] + t[i] * m[1, 3]
-                xf2 = x[i, 0] * m[2, 0] + x[i, 1] * m[2, 1] + x[i, 2] * m[2, 2] + t[i] * m[2, 3]
-                p0 = xf0 + s * uf0                     # hit point in S_f
-                p1 = xf1 + s * uf1
-                p2 = xf2 + s * uf2
-                speed = math.sqrt(uf0 * uf0 + uf1 * uf1 + uf2 * uf2)
-                in0, in1, in2 = uf0 / speed, uf1 / speed, uf2 / speed
-                g0, g1, g2 = normal[k, 0], normal[k, 1], normal[k, 2]
-                if g0 * in0 + g1 * in1 + g2 * in2 > 0.0:   # face the viewer
-                    g0, g1, g2 = -g0, -g1, -g2
-                xc0 = x[i, 0] + s * u[i, 0]            # receiver event in S
-                xc1 = x[i, 1] + s * u[i, 1]
-                xc2 = x[i, 2] + s * u[i, 2]
-                tc = t[i] + s * ut[i]
-                e0 = 0.0
-                e1 = 0.0
-                e2 = 0.0
-                for li in range(nl):
-                    lf = light_frame[li]
-                    ml = obj_from_cam[lf]
-                    q0 = xc0 * ml[0, 0] + xc1 * ml[0, 1] + xc2 * ml[0, 2] + tc * ml[0, 3]
-                    q1 = xc0 * ml[1, 0] + xc1 * ml[1, 1] + xc2 * ml[1, 2] + tc * ml[1, 3]
-                    q2 = xc0 * ml[2, 0] + xc1 * ml[2, 1] + xc2 * ml[2, 2] + tc * ml[2, 3]
-                    ph0 = q0 - light_pos[li, 0]           # emission -> reception, in S_L
-                    ph1 = q1 - light_pos[li, 1]
-                    ph2 = q2 - light_pos[li, 2]
-                    if lf == f:
-                        l0 = light_pos[li, 0] - p0
-                        l1 = light_pos[li, 1] - p1
-                        l2 = light_pos[li, 2] - p2
-                    else:
-                        dist = math.sqrt(ph0 * ph0 + ph1 * ph1 + ph2 * ph2)
-                        pht = dist / c
-                        mc = cam_from_obj[lf]              # S_L -> S, then S -> S_f
-                        a0 = ph0 * mc[0, 0] + ph1 * mc[0, 1] + ph2 * mc[0, 2] + pht * mc[0, 3]
-                        a1 = ph0 * mc[1, 0] + ph1 * mc[1, 1] + ph2 * mc[1, 2] + pht * mc[1, 3]
-                        a2 = ph0 * mc[2, 0] + ph1 * mc[2, 1] + ph2 * mc[2, 2] + pht * mc[2, 3]
-                        at = ph0 * mc[3, 0] + ph1 * mc[3, 1] + ph2 * mc[3, 2] + pht * mc[3, 3]
-                        l0 = -(a0 * m[0, 0] + a1 * m[0, 1] + a2 * m[0, 2] + at * m[0, 3])
-                        l1 = -(a0 * m[1, 0] + a1 * m[1, 1] + a2 * m[1, 2] + at * m[1, 3])
-                        l2 = -(a0 * m[2, 0] + a1 * m[2, 1] + a2 * m[2, 2] + at * m[2, 3])
-                    r2 = l0 * l0 + l1 * l1 + l2 * l2
-                    cos_in = (g0 * l0 + g1 * l1 + g2 * l2) / math.sqrt(r2)
-                    wl = cos_in / r2 if cos_in > 0.0 else 0.0
-                    if not math.isfinite(wl):
-                        wl = 0.0
-                    e0 += wl * light_rgb[li, 0]
-                    e1 += wl * light_rgb[li, 1]
-                    e2 += wl * light_rgb[li, 2]
-                c0 = c0 * (ambient + e0)
-                c1 = c1 * (ambient + e1)
-                c2 = c2 * (ambient + e2)
-            dk = diffuse[k]
-            out_rgb[i, 0] = w0 * dk * c0
-            out_rgb[i, 1] = w1 * dk * c1
-            out_rgb[i, 2] = w2 * dk * c2
-            out_ok[i] = True
-
-    @njit(**_JIT)
-    def scatter_add(rgb, pixel, values):
-        """rgb[pixel[i]] += values[i] for i in order; rgb (P, 3), values (M, 3)."""
-        for i in range(pixel.shape[0]):
-            p = pixel[i]
-            rgb[p, 0] += values[i, 0]
-            rgb[p, 1] += values[i, 1]
-            rgb[p, 2] += values[i, 2]
-
-    @njit(**_JIT)
-    def doppler_channel(ch_tri, frame_of_tri, betas, gammas, width, height, th, aspect,
-                        fwd, right, up, out):
-        """D (P,) of the first surface through each pixel centre, 1 / (gamma (1 + d.beta))."""
-        for pix in range(ch_tri.shape[0]):
-            k = ch_tri[pix]
-            if k < 0:
-                out[pix] = 0.0
-                continue
-            f = frame_of_tri[k]
+@njit(**_JIT)
+def camera_directions(px, py, first, n, spp1, width, height, th, aspect,
+                      fwd, right, up, out):
+    """Unit backward directions (n, 3) of pixels first .. first + n - 1 (row-major),
+    at their centres (spp1) or at the continuous coordinates px, py (P,). The formula of
+    tbuffer.camera.CameraBasis.pixel_directions."""
+    for j in range(n):
+        pix = first + j
+        if spp1:
             yy = pix // width
             xs = pix - yy * width + 0.5
             ys = yy + 0.5
-            sx = (xs / width * 2.0 - 1.0) * th * aspect
-            sy = (1.0 - ys / height * 2.0) * th
-            d0 = fwd[0] + sx * right[0] + sy * up[0]
-            d1 = fwd[1] + sx * right[1] + sy * up[1]
-            d2 = fwd[2] + sx * right[2] + sy * up[2]
-            r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            db = (d0 / r) * betas[f, 0] + (d1 / r) * betas[f, 1] + (d2 / r) * betas[f, 2]
-            out[pix] = 1.0 / (gammas[f] * (1.0 + db))
+        else:
+            xs = px[pix]
+            ys = py[pix]
+        sx = (xs / width * 2.0 - 1.0) * th * aspect
+        sy = (1.0 - ys / height * 2.0) * th
+        d0 = fwd[0] + sx * right[0] + sy * up[0]
+        d1 = fwd[1] + sx * right[1] + sy * up[1]
+        d2 = fwd[2] + sx * right[2] + sy * up[2]
+        r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        out[j, 0] = d0 / r
+        out[j, 1] = d1 / r
+        out[j, 2] = d2 / r
+
+@njit(**_JIT)
+def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, normal,
+                 color, diffuse, obj_from_cam, cam_from_obj, lambert, ambient, background,
+                 light_frame, light_pos, light_rgb, c, out_rgb, out_ok):
+    """Radiance of the rays that need no secondary rays: misses (background) and hits
+    on opaque, diffuse, unlit-by-shadow-rays surfaces (simple_of_tri). out_rgb (N, 3)
+    gets weight x radiance; out_ok (N,) True where done here (the rest, live hits on
+    other surfaces, go to the general numpy path).
+
+    Lambert, per light at rest in frame L, receiver in frame f (shading.py): the
+    receiver event in S_L, the photon from the retarded emission event, carried into
+    S_f, gives the incident direction and distance; weight max(0, cos) / r^2.
+    """
+    n = t.shape[0]
+    nl = light_frame.shape[0]
+    for i in range(n):
+        out_ok[i] = False
+        out_rgb[i, 0] = 0.0
+        out_rgb[i, 1] = 0.0
+        out_rgb[i, 2] = 0.0
+        w0, w1, w2 = weight[i, 0], weight[i, 1], weight[i, 2]
+        if not max(w0, max(w1, w2)) > 0.0:
+            out_ok[i] = True           # a dead ray: nothing to add
+            continue
+        k = tri[i]
+        if k < 0:
+            out_rgb[i, 0] = w0 * background[0]
+            out_rgb[i, 1] = w1 * background[1]
+            out_rgb[i, 2] = w2 * background[2]
+            out_ok[i] = True
+            continue
+        if not simple_of_tri[k]:
+            continue
+        f = frame_of_tri[k]
+        m = obj_from_cam[f]
+        s = lam[i]
+        c0, c1, c2 = color[k, 0], color[k, 1], color[k, 2]
+        if lambert:
+            uf0 = u[i, 0] * m[0, 0] + u[i, 1] * m[0, 1] + u[i, 2] * m[0, 2] + ut[i] * m[0, 3]
+            uf1 = u[i, 0] * m[1, 0] + u[i, 1] * m[1, 1] + u[i, 2] * m[1, 2] + ut[i] * m[1, 3]
+            uf2 = u[i, 0] * m[2, 0] + u[i, 1] * m[2, 1] + u[i, 2] * m[2, 2] + ut[i] * m[2, 3]
+            xf0 = x[i, 0] * m[0, 0] + x[i, 1] * m[0, 1] + x[i, 2] * m[0, 2] + t[i] * m[0, 3]
+            xf1 = x[i, 0] * m[1, 0] + x[i, 1] * m[1, 1] + x[i, 2] * m[1, 2] + t[i] * m[1, 3]
+            xf2 = x[i, 0] * m[2, 0] + x[i, 1] * m[2, 1] + x[i, 2] * m[2, 2] + t[i] * m[2, 3]
+            p0 = xf0 + s * uf0                     # hit point in S_f
+            p1 = xf1 + s * uf1
+            p2 = xf2 + s * uf2
+            speed = math.sqrt(uf0 * uf0 + uf1 * uf1 + uf2 * uf2)
+            in0, in1, in2 = uf0 / speed, uf1 / speed, uf2 / speed
+            g0, g1, g2 = normal[k, 0], normal[k, 1], normal[k, 2]
+            if g0 * in0 + g1 * in1 + g2 * in2 > 0.0:   # face the viewer
+                g0, g1, g2 = -g0, -g1, -g2
+            xc0 = x[i, 0] + s * u[i, 0]            # receiver event in S
+            xc1 = x[i, 1] + s * u[i, 1]
+            xc2 = x[i, 2] + s * u[i, 2]
+            tc = t[i] + s * ut[i]
+            e0 = 0.0
+            e1 = 0.0
+            e2 = 0.0
+            for li in range(nl):
+                lf = light_frame[li]
+                ml = obj_from_cam[lf]
+                q0 = xc0 * ml[0, 0] + xc1 * ml[0, 1] + xc2 * ml[0, 2] + tc * ml[0, 3]
+                q1 = xc0 * ml[1, 0] + xc1 * ml[1, 1] + xc2 * ml[1, 2] + tc * ml[1, 3]
+                q2 = xc0 * ml[2, 0] + xc1 * ml[2, 1] + xc2 * ml[2, 2] + tc * ml[2, 3]
+                ph0 = q0 - light_pos[li, 0]           # emission -> reception, in S_L
+                ph1 = q1 - light_pos[li, 1]
+                ph2 = q2 - light_pos[li, 2]
+                if lf == f:
+                    l0 = light_pos[li, 0] - p0
+                    l1 = light_pos[li, 1] - p1
+                    l2 = light_pos[li, 2] - p2
+                else:
+                    dist = math.sqrt(ph0 * ph0 + ph1 * ph1 + ph2 * ph2)
+                    pht = dist / c
+                    mc = cam_from_obj[lf]              # S_L -> S, then S -> S_f
+                    a0 = ph0 * mc[0, 0] + ph1 * mc[0, 1] + ph2 * mc[0, 2] + pht * mc[0, 3]
+                    a1 = ph0 * mc[1, 0] + ph1 * mc[1, 1] + ph2 * mc[1, 2] + pht * mc[1, 3]
+                    a2 = ph0 * mc[2, 0] + ph1 * mc[2, 1] + ph2 * mc[2, 2] + pht * mc[2, 3]
+                    at = ph0 * mc[3, 0] + ph1 * mc[3, 1] + ph2 * mc[3, 2] + pht * mc[3, 3]
+                    l0 = -(a0 * m[0, 0] + a1 * m[0, 1] + a2 * m[0, 2] + at * m[0, 3])
+                    l1 = -(a0 * m[1, 0] + a1 * m[1, 1] + a2 * m[1, 2] + at * m[1, 3])
+                    l2 = -(a0 * m[2, 0] + a1 * m[2, 1] + a2 * m[2, 2] + at * m[2, 3])
+                r2 = l0 * l0 + l1 * l1 + l2 * l2
+                cos_in = (g0 * l0 + g1 * l1 + g2 * l2) / math.sqrt(r2)
+                wl = cos_in / r2 if cos_in > 0.0 else 0.0
+                if not math.isfinite(wl):
+                    wl = 0.0
+                e0 += wl * light_rgb[li, 0]
+                e1 += wl * light_rgb[li, 1]
+                e2 += wl * light_rgb[li, 2]
+            c0 = c0 * (ambient + e0)
+            c1 = c1 * (ambient + e1)
+            c2 = c2 * (ambient + e2)
+        dk = diffuse[k]
+        out_rgb[i, 0] = w0 * dk * c0
+        out_rgb[i, 1] = w1 * dk * c1
+        out_rgb[i, 2] = w2 * dk * c2
+        out_ok[i] = True
+
+@njit(**_JIT)
+def scatter_add(rgb, pixel, values):
+    """rgb[pixel[i]] += values[i] for i in order; rgb (P, 3), values (M, 3)."""
+    for i in range(pixel.shape[0]):
+        p = pixel[i]
+        rgb[p, 0] += values[i, 0]
+        rgb[p, 1] += values[i, 1]
+        rgb[p, 2] += values[i, 2]
+
+@njit(**_JIT)
+def doppler_channel(ch_tri, frame_of_tri, betas, gammas, width, height, th, aspect,
+                    fwd, right, up, out):
+    """D (P,) of the first surface through each pixel centre, 1 / (gamma (1 + d.beta))."""
+    for pix in range(ch_tri.shape[0]):
+        k = ch_tri[pix]
+        if k < 0:
+            out[pix] = 0.0
+            continue
+        f = frame_of_tri[k]
+        yy = pix // width
+        xs = pix - yy * width + 0.5
+        ys = yy + 0.5
+        sx = (xs / width * 2.0 - 1.0) * th * aspect
+        sy = (1.0 - ys / height * 2.0) * th
+        d0 = fwd[0] + sx * right[0] + sy * up[0]
+        d1 = fwd[1] + sx * right[1] + sy * up[1]
+        d2 = fwd[2] + sx * right[2] + sy * up[2]
+        r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        db = (d0 / r) * betas[f, 0] + (d1 / r) * betas[f, 1] + (d2 / r) * betas[f, 2]
+        out[pix] = 1.0 / (gammas[f] * (1.0 + db))
 
 
 _WARM = {"done": False, "seconds": 0.0}
@@ -291,7 +285,7 @@ def warm_up() -> float:
     if _WARM["done"]:
         return 0.0
     t0 = time.perf_counter()
-    f8, i8 = np.float64, np.int64
+    i8 = np.int64
     m = np.eye(4)
     x = np.zeros((1, 3)); u = np.ones((1, 3)); t = np.zeros(1); ut = -np.ones(1)
     lo, hi = -np.ones(3), np.ones(3)

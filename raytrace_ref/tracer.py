@@ -39,7 +39,6 @@ from tbuffer.checks import check_renderable
 from tbuffer.geometry import SceneGeometry, build_geometry, geometry_key
 from tbuffer.image import BACKGROUND_ID, Image
 from tbuffer.lights import light_rgb
-from tbuffer.relativity import doppler_factor
 
 from . import kernels
 from .embree_scene import FrameScenes
@@ -324,7 +323,11 @@ class RayTracer:
     def _trace(self, ctx: _Context, jobs: list, pool, rgb, ch_lam, ch_tri, stats) -> None:
         """Trace the camera-ray chunks `jobs` ((_CameraRays, first pixel, stop)) and every
         ray they spawn; add radiance into rgb (P, 3), channels into ch_lam, ch_tri (P,)."""
-        work = [lambda job=job: _step(ctx, job[0].make(*job[1:])) for job in jobs]
+        # Camera chunks cover disjoint pixels, so their workers add radiance and channels
+        # straight into the image (no serial pass); secondary rays may share pixels across
+        # chunks and are added here, in order.
+        work = [lambda job=job: _step(ctx, job[0].make(*job[1:]), (rgb, ch_lam, ch_tri))
+                for job in jobs]
         while work:
             if pool is None or len(work) == 1:
                 results = [w() for w in work]
@@ -406,8 +409,10 @@ def _doppler_local(ctx: _Context, rays: Rays, ut_f, loc, color, ambient, terms):
     return doppler_rgb_direct(color[loc], log_d, ambient, terms, ctx.searchlight)
 
 
-def _step(ctx: _Context, rays: Rays) -> _StepResult:
-    """Intersect one chunk of rays, shade the hits, and return the rays they spawn."""
+def _step(ctx: _Context, rays: Rays, into=None) -> _StepResult:
+    """Intersect one chunk of rays, shade the hits, and return the rays they spawn.
+    into: (rgb, ch_lam, ch_tri) to add this chunk's radiance and channels to directly
+    (only when no other chunk in flight touches its pixels); else they are returned."""
     stats = {"intersect_s": 0.0, "shade_s": 0.0, "shadow_s": 0.0, "queries": 0,
              "shadow_rays": 0}
     t0 = time.perf_counter()
@@ -435,6 +440,13 @@ def _step(ctx: _Context, rays: Rays) -> _StepResult:
             out_pix.append(pix)
             out_rgb.append(rgb)
             spawned.extend(new)
+    if into is not None:
+        rgb_img, ch_lam, ch_tri = into
+        for pix, val in zip(out_pix, out_rgb):
+            kernels.scatter_add(rgb_img, pix, val)
+        ch_lam[rays.pixel[chan]] = lam[chan]
+        ch_tri[rays.pixel[chan]] = tri[chan]
+        out_pix, out_rgb, chan = [], [], chan[:0]
     stats["shade_s"] += time.perf_counter() - t1 - stats["shadow_s"]
     return _StepResult(
         pixel=np.concatenate(out_pix) if out_pix else np.zeros(0, np.int64),
