@@ -111,7 +111,7 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
 #endif
         }
         float dist2 = dot3(to_light, to_light);
-        float cos_in = dot3(n, to_light) / sqrt(dist2);
+        float cos_in = dot3(n, to_light) / sqrtf_(dist2);
         if (cos_in > 0.0f) {
             float visible = light_visibility(in->shadow_maps, in->shadow_info[l],
                                              in->shadow_faces, lv, light.position.xyz, e_camera,

@@ -29,7 +29,7 @@ inline float cone_time(float4 x0, float4 v, float t_emit, float c)
     float a = c * c - dot3(v.xyz, v.xyz);
     float half_b = c * c * delta + dot3(x0.xyz, v.xyz);
     float disc = maxf(half_b * half_b - a * (c * c * delta * delta - dot3(x0.xyz, x0.xyz)), 0.0f);
-    return x0.w + (half_b + sqrt(disc)) / a;
+    return x0.w + (half_b + sqrtf_(disc)) / a;
 }
 
 /* Lower bound of the distance from the light (origin) to the hull of p[6]: to its box. */
@@ -37,10 +37,10 @@ inline float distance_lo(const float3* p)
 {
     float3 lo = p[0], hi = p[0];
     for (int j = 1; j < 6; ++j) {
-        lo = fmin(lo, p[j]);
-        hi = fmax(hi, p[j]);
+        lo = min3(lo, p[j]);
+        hi = max3(hi, p[j]);
     }
-    float3 d = fmax(fmax(lo, -hi), (float3)(0.0f));
+    float3 d = max3(max3(lo, -hi), (float3)(0.0f));
     return len3(d);
 }
 
@@ -131,10 +131,10 @@ inline void box_faces(const float3* p, int g, __global const float4* faces,
         x_lo -= margin; y_lo -= margin; x_hi += margin; y_hi += margin;
         if (x_hi < -1.0f || x_lo > 1.0f || y_hi < -1.0f || y_lo > 1.0f)
             continue;
-        int tx0 = maxi((int)floor((maxf(x_lo, -1.0f) + 1.0f) * 0.5f * g), 0);
-        int tx1 = mini((int)floor((minf(x_hi, 1.0f) + 1.0f) * 0.5f * g), g - 1);
-        int ty0 = maxi((int)floor((1.0f - minf(y_hi, 1.0f)) * 0.5f * g), 0);
-        int ty1 = mini((int)floor((1.0f - maxf(y_lo, -1.0f)) * 0.5f * g), g - 1);
+        int tx0 = maxi((int)floorf_((maxf(x_lo, -1.0f) + 1.0f) * 0.5f * g), 0);
+        int tx1 = mini((int)floorf_((minf(x_hi, 1.0f) + 1.0f) * 0.5f * g), g - 1);
+        int ty0 = maxi((int)floorf_((1.0f - minf(y_hi, 1.0f)) * 0.5f * g), 0);
+        int ty1 = mini((int)floorf_((1.0f - maxf(y_lo, -1.0f)) * 0.5f * g), g - 1);
         box[face] = (uint)tx0 | ((uint)tx1 << 6) | ((uint)ty0 << 12) | ((uint)ty1 << 18) | (1u << 24);
         for (int ty = ty0; ty <= ty1; ++ty)
             for (int tx = tx0; tx <= tx1; ++tx) {

@@ -81,14 +81,14 @@ inline void mark(__global const ShadowInfo* info, __global const float4* faces,
     float t_emit = e_light.w - dist / c;
     int g = info->tiles_per_side;
     float k_real = (t_emit - info->slice_start) / info->slice_length;
-    int k0 = maxi(mini((int)floor(k_real - 1e-4f), info->slices - 1), 0);
-    int k1 = maxi(mini((int)floor(k_real + 1e-4f), info->slices - 1), 0);
+    int k0 = maxi(mini((int)floorf_(k_real - 1e-4f), info->slices - 1), 0);
+    int k1 = maxi(mini((int)floorf_(k_real + 1e-4f), info->slices - 1), 0);
     /* Away from tile and slice borders (the common case) only the receiver's own tile. */
     float3 a = (float3)(absf(v_light.x), absf(v_light.y), absf(v_light.z));
     float major = maxf(a.x, maxf(a.y, a.z));
     float3 w = v_light / major;                 /* the major axis is +-1, the others in [-1, 1] */
     float3 f = (w + 1.0f) * 0.5f * g;
-    float3 frac = f - floor(f);
+    float3 frac = f - (float3)(floorf_(f.x), floorf_(f.y), floorf_(f.z));
     float lim = 2e-4f * g;
     bool near_border = k0 != k1 ||
         (a.x != major && (frac.x < lim || frac.x > 1.0f - lim || absf(w.x) > 1.0f - 2e-4f)) ||

@@ -10,6 +10,8 @@ inline float minf(float a, float b) { return a < b ? a : b; }
 inline float absf(float a) { return a < 0.0f ? -a : a; }
 inline int maxi(int a, int b) { return a > b ? a : b; }
 inline int mini(int a, int b) { return a < b ? a : b; }
+inline float3 min3(float3 a, float3 b) { return (float3)(minf(a.x, b.x), minf(a.y, b.y), minf(a.z, b.z)); }
+inline float3 max3(float3 a, float3 b) { return (float3)(maxf(a.x, b.x), maxf(a.y, b.y), maxf(a.z, b.z)); }
 inline float dist2(float3 a, float3 b) { float3 d = a - b; return dot3(d, d); }
 inline float dist2_2(float2 a, float2 b) { float2 d = a - b; return d.x * d.x + d.y * d.y; }
 /* sqrt, floor and ceil as LLVM intrinsics (correctly rounded / exact, as the builtins):

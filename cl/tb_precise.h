@@ -19,6 +19,12 @@ typedef float3 real3;
 #define TO_REAL3(v) (v)
 #endif
 
+/* sqrt as an LLVM intrinsic (PoCL's builtin is a library call; both correctly rounded) */
+#ifdef cl_khr_fp64
+inline real sqrtr(real x) { return __builtin_sqrt(x); }
+#else
+inline real sqrtr(real x) { return __builtin_sqrtf(x); }
+#endif
 inline real dot3r(real3 a, real3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 
 inline real3 cross3r(real3 a, real3 b)
@@ -38,10 +44,10 @@ inline real precise_hit_distance(__constant const View* view, const FrameView fv
 {
     real3 d = TO_REAL3(view->p00.xyz) + (real)x * TO_REAL3(view->px.xyz) +
               (real)y * TO_REAL3(view->py.xyz);
-    d = d / sqrt(dot3r(d, d));
+    d = d / sqrtr(dot3r(d, d));
     real3 beta = real3_of(fv.beta_hi, fv.beta_lo);
     real speed2 = dot3r(beta, beta);
-    real gamma = 1.0 / sqrt(1.0 - speed2);
+    real gamma = 1.0 / sqrtr(1.0 - speed2);
     real k = speed2 > 0.0 ? (gamma - 1.0) * dot3r(d, beta) / speed2 : 0.0;
     real3 d_object = d + k * beta + gamma * beta;            /* D' = A d + gamma beta */
     real3 a = TO_REAL3(v0), e1 = TO_REAL3(v1) - a, e2 = TO_REAL3(v2) - a;

@@ -15,7 +15,7 @@ inline float cube_visibility(__global const ulong* maps, int first_face, int n,
     float f = dot3(v, faces[3 * face].xyz);
     float sx = dot3(v, faces[3 * face + 1].xyz) / f, sy = dot3(v, faces[3 * face + 2].xyz) / f;
     float px = (sx + 1.0f) * 0.5f * n - 0.5f, py = (1.0f - sy) * 0.5f * n - 0.5f;
-    int x0 = (int)floor(px), y0 = (int)floor(py);
+    int x0 = (int)floorf_(px), y0 = (int)floorf_(py);
     float fx = px - x0, fy = py - y0;
     __global const ulong* map = maps + (size_t)(first_face + face) * n * n;
     float vis = 0.0f;
@@ -120,14 +120,14 @@ inline float light_visibility(__global const ulong* maps, const ShadowInfo info,
     float vis = 1.0f;
     if (info.first_face >= 0 && n > 0) {
         float texel = 2.0f / n;
-        float tan_in = minf(sqrt(maxf(1.0f - cos_in * cos_in, 0.0f)) / maxf(cos_in, 1e-3f), 8.0f);
+        float tan_in = minf(sqrtf_(maxf(1.0f - cos_in * cos_in, 0.0f)) / maxf(cos_in, 1e-3f), 8.0f);
         float slope = texel * (1.5f + 2.0f * tan_in) + 1e-4f;
         vis = cube_visibility(maps, info.first_face, n, faces, v_light, dist_light, slope * dist_light);
     }
     if (info.first_tile >= 0 && vis > 0.0f) {
         float t_emit = e_light.w - dist_light / c;
         int g = info.tiles_per_side;
-        int k = maxi(mini((int)floor((t_emit - info.slice_start) / info.slice_length), info.slices - 1), 0);
+        int k = maxi(mini((int)floorf_((t_emit - info.slice_start) / info.slice_length), info.slices - 1), 0);
         int tile = info.first_tile + k * 6 * g * g + cube_tile(faces, v_light, g);
         if (occ->tile_start[tile] < occ->tile_start[tile + 1]) {
             /* The receiver lifted off its surface along the normal at its own rest time, and

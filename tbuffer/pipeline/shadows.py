@@ -179,6 +179,7 @@ class ShadowStage:
         end = np.zeros(1, np.int32)
         for li, lf, exact, (t_first, dt, k, t_last), first in plans:
             x0, v = self._worldlines(scene, geometry, li, lf, exact, t_first)
+            x0, v, exact = entering_faces(x0, v, exact, geometry, t_last)
             n_exact = len(exact)
             size = (-(-n_exact // 64) * 64,)
             x0_buf = b.upload(q, "shadow_worldline_x0", x0)
@@ -313,6 +314,28 @@ class ShadowStage:
             if faces == len(self._static) * 6:
                 self._static_maps = all_maps
         return all_maps, info, lists, 0.0, stats
+
+
+def entering_faces(x0, v, exact, geometry, t_last):
+    """Drops from the exact lists the triangles of closed opaque surfaces that no photon of
+    the window can enter through. A photon from the light (the origin of the light frame)
+    enters a face from its front side, so the light must be in front of the face's plane
+    when the photon leaves: -n . P0(t_E) > 0 (a face translates rigidly in the light frame,
+    so n is constant and n . P0 linear in t). A face with the light behind its plane at
+    both ends of the window can only be an exit, and every blocked photon of a closed
+    surface also crosses an entry. x0, v: (3 T, 4) worldlines (shadow_bin.cl, w = t_first);
+    returns them and `exact` without the dropped triangles."""
+    p = x0.reshape(-1, 3, 4).astype(np.float64)
+    vel = v.reshape(-1, 3, 4)[:, 0, :3].astype(np.float64)
+    n = np.cross(p[:, 1, :3] - p[:, 0, :3], p[:, 2, :3] - p[:, 0, :3])
+    p_last = p[:, 0, :3] + (t_last - p[:, 0, 3])[:, None] * vel
+    margin = 1e-5 * np.linalg.norm(n, axis=1) * (np.linalg.norm(p[:, 0, :3], axis=1) + 1.0)
+    behind = ((np.einsum("ij,ij->i", n, p[:, 0, :3]) > margin)
+              & (np.einsum("ij,ij->i", n, p_last) > margin))
+    opaque_closed = geometry.closed[exact] & (geometry.opacity[geometry.obj_index[exact]] >= 1.0)
+    keep = ~(behind & opaque_closed)
+    return (x0.reshape(-1, 3, 4)[keep].reshape(-1, 4), v.reshape(-1, 3, 4)[keep].reshape(-1, 4),
+            exact[keep])
 
 
 def decode_ordered(ints: np.ndarray) -> np.ndarray:
