@@ -413,3 +413,36 @@ def test_two_lights_in_two_frames_match_the_tracer(renderer, tracer, save_on_fai
     frame_index = renderer.prepare(scene).frame_index
     assert img.info["shadow_exact"]["exact_triangles"] == sum(
         int((frame_index != scene.frame_index(light.frame)).sum()) for light in scene.lights)
+
+
+def test_only_faces_a_photon_can_enter_stay_in_the_lists():
+    """entering_faces: a closed opaque face with the light behind its plane for the whole
+    window is dropped; one facing the light, one whose plane the light crosses during the
+    window, and faces of open or translucent surfaces stay."""
+    from types import SimpleNamespace
+
+    from tbuffer.pipeline.shadows import entering_faces
+
+    def face(z, normal_sign, vz=0.0):
+        """A triangle in the plane z (light at the origin), normal +/- z, moving along z."""
+        tri = np.array([[0, 0, z], [1, 0, z], [0, 1, z]], float)
+        if normal_sign < 0:
+            tri = tri[[0, 2, 1]]
+        x0 = np.zeros((3, 4), np.float32)
+        x0[:, :3], x0[:, 3] = tri, 0.0
+        v = np.zeros((3, 4), np.float32)
+        v[:, 2] = vz
+        return x0, v
+
+    faces = [face(2.0, -1),         # normal towards the light: an entry
+             face(2.0, +1),         # light behind the plane: exit only -> dropped
+             face(2.0, +1, -0.9),   # the plane passes the light at t = 2.2: stays
+             face(2.0, +1),         # open surface: stays
+             face(2.0, +1)]         # translucent: stays
+    x0 = np.concatenate([f[0] for f in faces])
+    v = np.concatenate([f[1] for f in faces])
+    geometry = SimpleNamespace(closed=np.array([True, True, True, False, True]),
+                               obj_index=np.array([0, 0, 0, 0, 1]),
+                               opacity=np.array([1.0, 0.5]))
+    _, _, kept = entering_faces(x0, v, np.arange(5), geometry, t_last=4.0)
+    assert kept.tolist() == [0, 2, 3, 4]
