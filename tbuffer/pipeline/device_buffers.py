@@ -39,10 +39,14 @@ class DeviceBuffers:
         return self._sizes.get(name, 0)
 
     def upload(self, queue, name: str, array: np.ndarray):
-        array = np.ascontiguousarray(array)
+        """Copies `array` into the buffer `name`. Small arrays (setup records, a frame's
+        lists) go without waiting for the queue (a private copy travels, so the caller may
+        reuse its array); large ones (geometry) block."""
+        small = array.nbytes <= 1 << 20
+        array = np.array(array, order="C", copy=True) if small else np.ascontiguousarray(array)
         buf = self.get(name, array.nbytes)
         if array.nbytes:
-            self._cl.enqueue_copy(queue, buf, array)
+            self._cl.enqueue_copy(queue, buf, array, is_blocking=not small)
         return buf
 
     @property
