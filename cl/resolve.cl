@@ -104,8 +104,8 @@ inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChanne
         } else {
             float3 x_light_frame = object_from_camera(lv, e_camera, c).xyz;
             float3 photon = x_light_frame - light.position.xyz;        /* in S_L */
-            float4 photon_camera = camera_from_object(lv, (float4)(photon, len3(photon) / c), c);
-            to_light = -object_from_camera(fv, photon_camera, c).xyz;
+            float4 photon_camera = camera_from_object_vec(lv, (float4)(photon, len3(photon) / c), c);
+            to_light = -object_from_camera_vec(fv, photon_camera, c).xyz;
 #if TB_DOPPLER       /* photon frequency ratio = ratio of its path lengths in S' and S_L */
             log_dl = 0.5f * tb_log(dot3(to_light, to_light) / dot3(photon, photon));
 #endif

@@ -25,8 +25,8 @@ inline float3 camera_direction_from_object(const FrameView fv, float3 n_object)
     return unit3(n_object + (gamma - 1.0f) * dot3(n_object, b) * b - fv.gbeta.xyz);
 }
 
-/* Lorentz transformation of an event or displacement (xyz, w = t) from S to S' (eq. 1). */
-inline float4 object_from_camera(const FrameView fv, float4 e_camera, float c)
+/* Lorentz transformation of a displacement or 4-direction (xyz, w = t) from S to S' (eq. 1). */
+inline float4 object_from_camera_vec(const FrameView fv, float4 e_camera, float c)
 {
     float3 x = boost_apply(fv, e_camera.xyz) - (c * e_camera.w) * fv.gbeta.xyz;
     float t = fv.gbeta.w * e_camera.w - dot3(fv.gbeta.xyz, e_camera.xyz) / c;
@@ -34,11 +34,22 @@ inline float4 object_from_camera(const FrameView fv, float4 e_camera, float c)
 }
 
 /* The inverse, S' -> S (eq. 2): beta -> -beta. */
-inline float4 camera_from_object(const FrameView fv, float4 e_object, float c)
+inline float4 camera_from_object_vec(const FrameView fv, float4 e_object, float c)
 {
     float3 x = boost_apply(fv, e_object.xyz) + (c * e_object.w) * fv.gbeta.xyz;
     float t = fv.gbeta.w * e_object.w + dot3(fv.gbeta.xyz, e_object.xyz) / c;
     return (float4)(x, t);
+}
+
+/* Events: the same about the frame's origin event (FrameView.offset, zero by default). */
+inline float4 object_from_camera(const FrameView fv, float4 e_camera, float c)
+{
+    return object_from_camera_vec(fv, e_camera, c) - fv.offset;
+}
+
+inline float4 camera_from_object(const FrameView fv, float4 e_object, float c)
+{
+    return camera_from_object_vec(fv, e_object + fv.offset, c);
 }
 
 #endif

@@ -5,6 +5,12 @@ A ray in the reference tracer is an event plus a 4-direction: the events
 coincide at t = t' = 0, so the same matrix maps events and 4-directions, and a ray keeps
 its parameter lam in every frame (DESIGN.md section 2). For the backward light ray of a
 camera pixel, u = d (unit), u_t = -1/c, and lam is the S-distance s.
+
+A frame with an origin event o (DESIGN.md 5a: `origin`, `origin_time`) has rest coordinates
+M (e - o) = M e - k, k = M o (frame_offsets): an affine map. The tracer keeps the linear
+matrices M and works in each frame's coordinates M e, in which the frame's rest geometry
+and lights sit at their rest positions plus k (a constant 4-translation: for anything at
+rest in the frame only its position shifts); see shift_to_linear.
 """
 from __future__ import annotations
 
@@ -12,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tbuffer.relativity import event_matrix
+from tbuffer.relativity import event_matrix, event_offset
 
 
 @dataclass(frozen=True)
@@ -41,3 +47,26 @@ def apply(m: np.ndarray, x: np.ndarray, t: np.ndarray):
 def frame_transforms(betas: np.ndarray, c: float) -> list[FrameTransform]:
     """One FrameTransform per frame velocity, betas (F, 3)."""
     return [FrameTransform.of(b, c) for b in np.asarray(betas, dtype=np.float64)]
+
+
+def frame_offsets(frames, c: float) -> np.ndarray:
+    """(F, 4) k = M o per scene Frame: its origin event under its linear event matrix."""
+    return np.array([event_offset(f.beta, c, f.origin, f.origin_time) for f in frames],
+                    np.float64).reshape(-1, 4)
+
+
+def shift_to_linear(geometry, offsets: np.ndarray):
+    """The geometry with each frame's rest vertices moved by its offset k[:3] (rest coordinates
+    -> the frame's linear coordinates M e); the same geometry when every offset is zero."""
+    import dataclasses
+    offsets = np.asarray(offsets, np.float64)
+    if not np.any(offsets[:, :3]):
+        return geometry
+    shift = offsets[:, :3]
+    fi = geometry.frame_index
+    return dataclasses.replace(
+        geometry,
+        v0=(geometry.v0 + shift[fi]).astype(geometry.v0.dtype),
+        v1=(geometry.v1 + shift[fi]).astype(geometry.v1.dtype),
+        v2=(geometry.v2 + shift[fi]).astype(geometry.v2.dtype),
+        vertices=(geometry.vertices + shift[geometry.vertex_frame]).astype(geometry.vertices.dtype))

@@ -42,7 +42,7 @@ from tbuffer.lights import light_rgb
 
 from . import kernels
 from .embree_scene import FrameScenes
-from .frames import FrameTransform, apply, frame_transforms
+from .frames import FrameTransform, apply, frame_offsets, frame_transforms, shift_to_linear
 from .optics import dot, face_forward, fresnel_dielectric, reflect, refract
 from .rays import Rays
 from .sampling import pixel_positions
@@ -261,12 +261,15 @@ class RayTracer:
         """Triangles and BVHs of the scene, rebuilt only when its objects change (repeated
         renders of one scene, e.g. an animation or other velocities, reuse them). The
         seconds spent building them are kept in self._build_seconds (0 when reused)."""
+        offsets = frame_offsets(scene.frames, scene.c)
         key = geometry_key(scene)
+        if np.any(offsets[:, :3]):          # frame origins move the rest geometry (frames.py)
+            key = (key, offsets[:, :3].tobytes())
         self._build_seconds = 0.0
         if key != self._geometry_key:
             t0 = time.perf_counter()
             self._geometry_key = None
-            geometry = build_geometry(scene)
+            geometry = shift_to_linear(build_geometry(scene), offsets)
             self._geometry, self._scenes = geometry, FrameScenes(geometry)
             self._per_tri = _per_triangle(geometry)
             self._geometry_key = key
@@ -284,7 +287,10 @@ class RayTracer:
         doppler = bool(scene.render.doppler)
         if doppler:
             from tbuffer.spectral import light_spectrum
-        lights = [LightSource(scene.frame_index(li.frame), np.asarray(li.position, np.float64),
+        offsets = frame_offsets(scene.frames, scene.c)      # rest -> linear coordinates
+        lights = [LightSource(scene.frame_index(li.frame),
+                              np.asarray(li.position, np.float64)
+                              + offsets[scene.frame_index(li.frame), :3],
                               light_rgb(li), light_spectrum(li) if doppler else None)
                   for li in scene.lights]
         lambert = scene.render.shading == "lambert"

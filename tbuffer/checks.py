@@ -36,8 +36,9 @@ def check_renderable(scene, geometry) -> None:
         raise DeviceError(f"{scene.source}: a {cam.width}x{cam.height} image needs about "
                           f"{need / 2**30:.1f} GiB of host memory, {free / 2**30:.1f} GiB are free")
     for i, obj in enumerate(scene.objects):
-        beta = scene.frames[scene.frame_index(obj.frame)].beta
-        x_object, _ = object_from_camera(cam.position, cam.time, beta, scene.c)
+        fr = scene.frames[scene.frame_index(obj.frame)]
+        x_object, _ = object_from_camera(cam.position, cam.time, fr.beta, scene.c, fr.origin,
+                                         fr.origin_time)
         if _inside(obj.shape, obj.params, x_object):
             raise SceneError(f"{scene.source}: the camera at {cam.position.tolist()} is inside "
                              f"object {i} ({obj.name}, a {obj.shape}) at the imaging time "

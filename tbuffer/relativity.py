@@ -1,7 +1,9 @@
 """Special relativity for T-Buffer, vectorised over numpy arrays (DESIGN.md section 2).
 
 Frames: the camera frame is S; an object frame S' moves with velocity beta (units of c)
-relative to S. Axes are parallel and all frames coincide at t = t' = 0. Events are given as
+relative to S. Axes are parallel; a frame's rest origin is at S position ``origin`` at S time
+``origin_time`` (default 0, 0: all frames coincide at t = t' = 0), and its rest coordinates
+are the Lorentz transformation about that event (DESIGN.md 5a). Events are given as
 positions ``x`` (..., 3) and times ``t`` (...). Names carry their frame: ``object_from_camera``
 maps S coordinates to S' coordinates.
 
@@ -44,14 +46,20 @@ def boost_matrix(beta) -> np.ndarray:
     return np.eye(3) + (g - 1.0) / speed2 * np.outer(beta, beta)
 
 
-def object_from_camera(x_camera, t_camera, beta, c: float = 1.0):
-    """Lorentz transformation S -> S' (paper eq. 1).
+def object_from_camera(x_camera, t_camera, beta, c: float = 1.0, origin=None,
+                       origin_time: float = 0.0):
+    """Lorentz transformation S -> S' (paper eq. 1), about the frame's origin event.
 
     x_camera (..., 3), t_camera (...) -> (x_object (..., 3), t_object (...)).
-    X' = X + [(gamma-1)/|V|^2 (X.V) - gamma t] V,  t' = gamma (t - X.V/c^2), V = beta c.
+    X' = X + [(gamma-1)/|V|^2 (X.V) - gamma t] V,  t' = gamma (t - X.V/c^2), V = beta c,
+    with X = x - origin, t = t - origin_time (origin None: the frames coincide at 0, 0).
     """
     x = np.asarray(x_camera, dtype=np.float64)
     t = np.asarray(t_camera, dtype=np.float64)
+    if origin is not None:
+        x = x - np.asarray(origin, dtype=np.float64)
+    if origin_time:
+        t = t - float(origin_time)
     beta = np.asarray(beta, dtype=np.float64)
     g = gamma_of(beta)
     x_dot_beta = x @ beta
@@ -62,9 +70,35 @@ def object_from_camera(x_camera, t_camera, beta, c: float = 1.0):
     return x_object, t_object
 
 
-def camera_from_object(x_object, t_object, beta, c: float = 1.0):
-    """Inverse transformation S' -> S (paper eq. 2): the same with beta -> -beta."""
-    return object_from_camera(x_object, t_object, -np.asarray(beta, dtype=np.float64), c)
+def camera_from_object(x_object, t_object, beta, c: float = 1.0, origin=None,
+                       origin_time: float = 0.0):
+    """Inverse transformation S' -> S (paper eq. 2): the same with beta -> -beta, then the
+    origin event added back."""
+    x, t = object_from_camera(x_object, t_object, -np.asarray(beta, dtype=np.float64), c)
+    if origin is not None:
+        x = x + np.asarray(origin, dtype=np.float64)
+    if origin_time:
+        t = t + float(origin_time)
+    return x, t
+
+
+def frame_from_camera(frame, x_camera, t_camera, c: float = 1.0):
+    """S -> rest coordinates of a scene Frame (its beta, origin and origin_time)."""
+    return object_from_camera(x_camera, t_camera, frame.beta, c, frame.origin, frame.origin_time)
+
+
+def camera_from_frame(frame, x_object, t_object, c: float = 1.0):
+    """Rest coordinates of a scene Frame -> S."""
+    return camera_from_object(x_object, t_object, frame.beta, c, frame.origin, frame.origin_time)
+
+
+def event_offset(beta, c: float = 1.0, origin=None, origin_time: float = 0.0) -> np.ndarray:
+    """(4,) the linear image M (origin, origin_time) of the origin event under event_matrix:
+    rest coordinates are M e - offset, and S events M^-1 (e' + offset)."""
+    if origin is None and not origin_time:
+        return np.zeros(4)
+    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    return event_matrix(beta, c) @ np.array([*o, float(origin_time)])
 
 
 def event_matrix(beta, c: float = 1.0) -> np.ndarray:

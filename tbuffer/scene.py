@@ -59,9 +59,16 @@ class RenderSettings:
 
 @dataclass
 class Frame:
-    """An inertial frame moving with velocity beta (units of c) relative to S."""
+    """An inertial frame moving with velocity beta (units of c) relative to S; its rest origin
+    is at S position `origin` at S time `origin_time` (DESIGN.md 5a)."""
     name: str
     beta: np.ndarray
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    origin_time: float = 0.0
+
+    @property
+    def has_origin(self) -> bool:
+        return bool(np.any(self.origin != 0.0) or self.origin_time != 0.0)
 
 
 @dataclass
@@ -332,15 +339,18 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
     for i, f in enumerate(raw_frames):
         where = f"frames[{i}]."
         f = _table(f, f"frames[{i}]", src)
-        _reject_unknown(f, {"name", "beta"}, where, src)
+        _reject_unknown(f, {"name", "beta", "origin", "origin_time"}, where, src)
         if "name" not in f or "beta" not in f:
             raise SceneError(f"{src}: frames[{i}] needs 'name' and 'beta'")
         fname = _str(f["name"], where + "name", src)
         if any(fr.name == fname for fr in frames):
             raise SceneError(f"{src}: frames[{i}].name {fname!r} is used twice"
                              + (" ('camera' is the camera frame S)" if fname == CAMERA_FRAME else ""))
+        origin = _vec(f.get("origin", [0.0, 0.0, 0.0]), where + "origin", src)
+        origin_time = _number(f.get("origin_time", 0.0), where + "origin_time", src)
         frames.append(Frame(fname, check_beta(_vec(f["beta"], where + "beta", src),
-                                              f"{src}: {where}beta")))
+                                              f"{src}: {where}beta"),
+                            origin, float(origin_time)))
     frame_names = {f.name for f in frames}
 
     objects = []

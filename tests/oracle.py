@@ -25,7 +25,8 @@ def brute_force(scene):
         if not len(idx):
             continue
         x_from, _, dp = reference.backward_ray(cam.position, cam.time, d, frame.beta,
-                                               scene.c)                 # dp (P, 3)
+                                               scene.c, frame.origin,
+                                               frame.origin_time)       # dp (P, 3)
         v0 = g.v0[idx].astype(np.float64)
         e1 = g.v1[idx] - v0
         e2 = g.v2[idx] - v0
@@ -63,7 +64,8 @@ def brute_force_rows(scene, rows, margin=2.0):
         idx = g.frame_triangles(f)
         if not len(idx):
             continue
-        x_from, _ = reference.boost(cam.position, cam.time, frame.beta, scene.c)
+        x_from, _ = reference.boost(cam.position, cam.time, frame.beta, scene.c, frame.origin,
+                                    frame.origin_time)
         verts = np.stack([g.v0[idx], g.v1[idx], g.v2[idx]], 1).astype(np.float64) - x_from
         n = reference.camera_direction(verts / np.linalg.norm(verts, axis=2, keepdims=True),
                                        frame.beta, scene.c)
@@ -74,7 +76,7 @@ def brute_force_rows(scene, rows, margin=2.0):
         e1, e2 = g.v1[idx] - v0, g.v2[idx] - v0
         for r, y in enumerate(rows):
             xo, _, dp = reference.backward_ray(cam.position, cam.time, rays[y], frame.beta,
-                                               scene.c)
+                                               scene.c, frame.origin, frame.origin_time)
             in_row = np.nonzero((lo[:, 1] <= y) & (hi[:, 1] >= y))[0]
             for x in range(cam.width):
                 c = in_row[(lo[in_row, 0] <= x) & (hi[in_row, 0] >= x)]

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..camera import CameraBasis
-from ..relativity import boost_matrix, gamma_of, object_from_camera
+from ..relativity import boost_matrix, event_offset, gamma_of, object_from_camera
 from ..scene import Scene
 from .layouts import FRAME_VIEW, LIGHT_DATA, VIEW, records
 
@@ -48,13 +48,20 @@ def pack_scene_view(basis: CameraBasis, scene: Scene, triangles: int, t_from: fl
                      scene.render.shading == "lambert")
 
 
-def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None) -> np.ndarray:
+def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
+                origins=None) -> np.ndarray:
     """FrameView per frame (velocities `betas` (F, 3) relative to the rendering frame): the
-    imaging event (x_from, t_from) in that frame and its boost. Frames with enabled[f] False
-    are left out of the render. Returns F records of layouts.FRAME_VIEW."""
+    imaging event (x_from, t_from) in that frame's rest coordinates and its boost. origins:
+    None (every frame coincides with the rendering frame at 0, 0) or one (origin (3,),
+    origin_time) per frame, the frame's origin event (DESIGN.md 5a). Frames with enabled[f]
+    False are left out of the render. Returns F records of layouts.FRAME_VIEW."""
     out = records(FRAME_VIEW, len(betas))
-    for fv, beta in zip(out, np.asarray(betas, np.float64)):
-        x_from_object, t_from_object = object_from_camera(x_from, t_from, beta, c)
+    if origins is None:
+        origins = [(None, 0.0)] * len(betas)
+    for fv, beta, (origin, origin_time) in zip(out, np.asarray(betas, np.float64), origins):
+        x_from_object, t_from_object = object_from_camera(x_from, t_from, beta, c, origin,
+                                                          origin_time)
+        fv["offset"] = event_offset(beta, c, origin, origin_time)
         speed = float(np.linalg.norm(beta))
         g = gamma_of(beta)
         fv["x_from"] = [*x_from_object, t_from_object]
@@ -70,7 +77,8 @@ def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None) -> n
 
 
 def pack_scene_frames(scene: Scene, basis: CameraBasis, t_from: float) -> np.ndarray:
-    return pack_frames([f.beta for f in scene.frames], basis.position, t_from, scene.c)
+    return pack_frames([f.beta for f in scene.frames], basis.position, t_from, scene.c,
+                       origins=[(f.origin, f.origin_time) for f in scene.frames])
 
 
 def pack_lights(scene: Scene, light_rgb, spectral_rows=None) -> np.ndarray:

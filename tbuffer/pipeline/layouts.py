@@ -69,7 +69,7 @@ VIEW = cl_struct("View", [
 FRAME_VIEW = cl_struct("FrameView", [
     ("x_from", "float4"), ("a0", "float4"), ("a1", "float4"), ("a2", "float4"),
     ("gbeta", "float4"), ("bhat", "float4"), ("x_from_lo", "float4"),
-    ("beta_hi", "float4"), ("beta_lo", "float4"),
+    ("beta_hi", "float4"), ("beta_lo", "float4"), ("offset", "float4"),
 ])
 
 TRI_RECORD = cl_struct("TriRecord", [

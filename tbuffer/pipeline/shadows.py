@@ -210,20 +210,22 @@ class ShadowStage:
         velocity. Cached per geometry and frame velocities; shifted to t_ref per frame."""
         x_light = scene.lights[li].position
         key = (self.renderer.geometry_key, light_frame,
-               tuple(tuple(f.beta) for f in scene.frames), tuple(np.asarray(x_light).tolist()))
+               tuple((tuple(f.beta), tuple(f.origin), f.origin_time) for f in scene.frames),
+               tuple(np.asarray(x_light).tolist()))
         if self._worldline_key.get(li) != key:
             m = len(exact)
             xa = np.empty((m, 3, 3))
             ta = np.empty((m, 3))
             va = np.empty((m, 3, 3))
             fi = geometry.frame_index[exact]
-            beta_light = scene.frames[light_frame].beta
+            frame_light = scene.frames[light_frame]
             for f in np.unique(fi):
                 sel = np.nonzero(fi == f)[0]
                 tri = exact[sel]
                 verts = np.stack([geometry.v0[tri], geometry.v1[tri], geometry.v2[tri]], 1)
                 x, t, vel = worldlines_in_light_frame(verts.reshape(-1, 3), scene.frames[f].beta,
-                                                      beta_light, scene.c)
+                                                      frame_light.beta, scene.c,
+                                                      scene.frames[f], frame_light)
                 xa[sel], ta[sel], va[sel] = x.reshape(-1, 3, 3), t.reshape(-1, 3), vel.reshape(-1, 3, 3)
             xa -= np.asarray(x_light, np.float64)
             self._worldlines_cache[li] = (xa.reshape(-1, 3), ta.ravel(), va.reshape(-1, 3))
@@ -344,17 +346,22 @@ def decode_ordered(ints: np.ndarray) -> np.ndarray:
     return np.where(i >= 0, i, i ^ np.int32(0x7fffffff)).astype(np.int32).view(np.float32)
 
 
-def worldlines_in_light_frame(x_rest, beta, beta_light, c: float = 1.0):
+def worldlines_in_light_frame(x_rest, beta, beta_light, c: float = 1.0, frame=None,
+                              frame_light=None):
     """Worldlines in the light's frame (velocity beta_light) of points at rest in the frame
     of velocity beta (x_rest (N, 3), rest coordinates): an event (x0 (N, 3), t0 (N,)) on each
     and the velocity v (N, 3), so the point is at x0 + (t - t0) v at light-frame time t
-    (Lorentz-contracted, moving with the frame's velocity in the light frame)."""
+    (Lorentz-contracted, moving with the frame's velocity in the light frame). frame and
+    frame_light (scene Frames, optional) bring their origin events (DESIGN.md 5a); without
+    them both frames coincide with S at 0, 0."""
     from ..relativity import camera_from_object, object_from_camera
     x_rest = np.asarray(x_rest, np.float64)
+    o, ot = (None, 0.0) if frame is None else (frame.origin, frame.origin_time)
+    ol, olt = (None, 0.0) if frame_light is None else (frame_light.origin, frame_light.origin_time)
     events = []
     for tau in (0.0, 1.0):
-        x_s, t_s = camera_from_object(x_rest, np.full(len(x_rest), tau), beta, c)
-        events.append(object_from_camera(x_s, t_s, beta_light, c))
+        x_s, t_s = camera_from_object(x_rest, np.full(len(x_rest), tau), beta, c, o, ot)
+        events.append(object_from_camera(x_s, t_s, beta_light, c, ol, olt))
     (xa, ta), (xb, tb) = events
     return xa, ta, (xb - xa) / (tb - ta)[:, None]
 

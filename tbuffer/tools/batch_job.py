@@ -309,7 +309,10 @@ def scene_fingerprint(scene: Scene) -> dict:
         "c": scene.c,
         "camera": _plain(vars(scene.camera)),
         "render": _plain(vars(scene.render)),
-        "frames": [[f.name, _plain(f.beta)] for f in scene.frames],
+        # origin events only when set, so default scenes keep their earlier keys
+        "frames": [[f.name, _plain(f.beta)]
+                   + ([_plain(f.origin), f.origin_time] if f.has_origin else [])
+                   for f in scene.frames],
         "objects": [[o.shape, o.frame, o.name, _plain(o.params), _plain(vars(o.material))]
                     for o in scene.objects],
         "lights": [[li.frame, _plain(li.position), _plain(li.intensity), li.blackbody]

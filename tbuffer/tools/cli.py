@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import click
+import numpy as np
 
 from ..errors import TBufferError
 from ..image import OUTPUT_TYPES, check_writable
@@ -91,6 +92,9 @@ def _render_command(what, make_renderer, scene, output, width, height, beta, tim
     img = make_renderer().render(sc)
     _save(img, output, exposure, tonemap)
     _report(img, output, what)
+    if not np.any(np.asarray(img.obj_id) != 0xFFFFFFFF):      # an empty image: say why
+        from .where import nothing_visible
+        click.echo(nothing_visible(sc), err=True)
 
 
 def _report(img, out: Path, what: str):
@@ -104,7 +108,8 @@ class LazyGroup(click.Group):
     """Commands that live in their own module (`command` attribute), imported on use."""
 
     lazy = {"diff": "tbuffer.tools.diff", "validate": "tbuffer.tools.validate",
-            "bench": "tbuffer.tools.bench", "paper": "tbuffer.tools.paper", "batch": "tbuffer.tools.batch"}
+            "bench": "tbuffer.tools.bench", "paper": "tbuffer.tools.paper", "batch": "tbuffer.tools.batch",
+            "where": "tbuffer.tools.where"}
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.lazy))

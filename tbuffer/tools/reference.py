@@ -5,8 +5,9 @@ mistake in tbuffer.relativity or tbuffer.camera (which the renderer's host code 
 also be in the expected values computed here (tests/test_reference.py checks the imports).
 
 Frames: the camera frame S and an object frame S' moving with velocity beta (3,) (units of c)
-relative to S, axes parallel, coinciding at t = t' = 0. (The scene model has no frame
-origin/origin_time, so every boost is about that common event.) Names carry their frame:
+relative to S, axes parallel. The frame's rest origin is at S position `origin` at S time
+`origin_time` (default: the frames coincide at t = t' = 0); every boost here is about that
+event: x' = Boost(x - origin, t - origin_time). Names carry their frame:
 x_camera, t_camera in S; x_object, t_object in S'.
 """
 from __future__ import annotations
@@ -22,15 +23,17 @@ def gamma(beta) -> float:
     return 1.0 / math.sqrt(1.0 - float(b @ b))
 
 
-def boost(x_camera, t_camera, beta, c: float = 1.0):
-    """Events S -> S' (paper eq. 1), V = beta c:
+def boost(x_camera, t_camera, beta, c: float = 1.0, origin=(0.0, 0.0, 0.0),
+          origin_time: float = 0.0):
+    """Events S -> S' (paper eq. 1), V = beta c, about the origin event:
 
-        X' = X + [(g - 1)/|V|^2 (X.V) - g t] V,    t' = g (t - X.V / c^2).
+        X' = X + [(g - 1)/|V|^2 (X.V) - g t] V,    t' = g (t - X.V / c^2),
+        X = x - origin, t = t - origin_time.
 
     x_camera (..., 3), t_camera (...) -> (x_object (..., 3), t_object (...)).
     """
-    x = np.asarray(x_camera, dtype=np.float64)
-    t = np.asarray(t_camera, dtype=np.float64)
+    x = np.asarray(x_camera, dtype=np.float64) - np.asarray(origin, dtype=np.float64)
+    t = np.asarray(t_camera, dtype=np.float64) - float(origin_time)
     v = np.asarray(beta, dtype=np.float64) * c
     g = gamma(beta)
     v2 = float(v @ v)
@@ -41,12 +44,16 @@ def boost(x_camera, t_camera, beta, c: float = 1.0):
     return x_object, t_object
 
 
-def unboost(x_object, t_object, beta, c: float = 1.0):
-    """Events S' -> S: the inverse boost, S moves with -beta relative to S'. Shapes as boost."""
-    return boost(x_object, t_object, -np.asarray(beta, dtype=np.float64), c)
+def unboost(x_object, t_object, beta, c: float = 1.0, origin=(0.0, 0.0, 0.0),
+            origin_time: float = 0.0):
+    """Events S' -> S: the inverse boost, S moves with -beta relative to S', then the origin
+    event added back. Shapes as boost."""
+    x, t = boost(x_object, t_object, -np.asarray(beta, dtype=np.float64), c)
+    return x + np.asarray(origin, dtype=np.float64), t + float(origin_time)
 
 
-def backward_ray(x_from, t_from, d_camera, beta, c: float = 1.0):
+def backward_ray(x_from, t_from, d_camera, beta, c: float = 1.0, origin=(0.0, 0.0, 0.0),
+                 origin_time: float = 0.0):
     """The backward null ray from the imaging event (x_from (3,), t_from) along unit S-directions
     d_camera (..., 3), in S': boosts two events of the null line, (x_from, t_from) and
     (x_from + d, t_from - 1/c), one S-distance unit back.
@@ -54,10 +61,11 @@ def backward_ray(x_from, t_from, d_camera, beta, c: float = 1.0):
     Returns (x_from_object (3,), t_from_object, dir_object (..., 3)): the line is
     x'(s) = x_from_object + s dir_object with s the S-distance (not unit; |dir_object| = 1/D).
     """
-    x_from_object, t_from_object = boost(x_from, t_from, beta, c)
+    x_from_object, t_from_object = boost(x_from, t_from, beta, c, origin, origin_time)
     d = np.asarray(d_camera, dtype=np.float64)
     x_back_object, _ = boost(np.asarray(x_from, dtype=np.float64) + d,
-                             np.full(d.shape[:-1], t_from - 1.0 / c), beta, c)
+                             np.full(d.shape[:-1], t_from - 1.0 / c), beta, c, origin,
+                             origin_time)
     return x_from_object, t_from_object, x_back_object - x_from_object
 
 
@@ -122,3 +130,23 @@ def camera_rays(camera) -> np.ndarray:
     """pixel_rays of a scene camera (anything with position, look_at, up, fov, width, height)."""
     return pixel_rays(camera.position, camera.look_at, camera.up, camera.fov,
                       camera.width, camera.height)
+
+
+def retarded_event(x_rest, beta, x_camera, t_camera, c: float = 1.0, origin=(0.0, 0.0, 0.0),
+                   origin_time: float = 0.0):
+    """The event on the worldline of a point at rest at x_rest (3,) in S' whose light reaches
+    the camera event (x_camera, t_camera): in S the point is at p(t) = p0 + v t, v = beta c,
+    p0 = unboost(x_rest, 0) - v t0; solve |x_camera - p(t)| = c (t_camera - t), t <= t_camera
+    (a quadratic). Returns (unit S-direction from the camera to it (3,), S emission time)."""
+    v = np.asarray(beta, dtype=np.float64) * c
+    xa, ta = unboost(np.asarray(x_rest, np.float64), 0.0, beta, c, origin, origin_time)
+    p0 = xa - v * ta                                   # the S position at S time 0
+    w = np.asarray(x_camera, np.float64) - p0 - v * t_camera   # x_cam - p(t_cam)
+    # with tau = t_camera - t >= 0: |w + v tau|^2 = c^2 tau^2
+    a = c * c - float(v @ v)
+    b = -2.0 * float(w @ v)
+    cc = -float(w @ w)
+    tau = (-b + math.sqrt(b * b - 4.0 * a * cc)) / (2.0 * a)
+    t = t_camera - tau
+    d = (p0 + v * t) - np.asarray(x_camera, np.float64)
+    return d / np.linalg.norm(d), t

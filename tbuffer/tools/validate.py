@@ -225,9 +225,10 @@ def analytic_spheres(scene: Scene) -> Image:
             raise TBufferError(f"{scene.source}: analytic images need plain spheres; "
                                f"object {oi} is a {obj.shape}"
                                + (" with a transform" if obj.shape == "sphere" else ""))
-        beta = scene.frames[scene.frame_index(obj.frame)].beta
-        x_from, _, dir_object = ref_physics.backward_ray(cam.position, cam.time, d, beta,
-                                                         scene.c)       # D', not unit
+        fr = scene.frames[scene.frame_index(obj.frame)]
+        x_from, _, dir_object = ref_physics.backward_ray(cam.position, cam.time, d, fr.beta,
+                                                         scene.c, fr.origin,
+                                                         fr.origin_time)  # D', not unit
         center = np.asarray(obj.params.get("center", (0.0, 0.0, 0.0)), np.float64)
         radius = float(obj.params.get("radius", 1.0))
         m = x_from - center
@@ -298,9 +299,9 @@ def plane_distances(scene: Scene, img: Image) -> np.ndarray:
     d = ref_physics.camera_rays(cam)[ys, xs]
     for f in np.unique(frames[prim]):
         sel = frames[prim] == f
-        beta = scene.frames[f].beta
-        x_from, _, dir_object = ref_physics.backward_ray(cam.position, cam.time, d[sel], beta,
-                                                         scene.c)
+        fr = scene.frames[f]
+        x_from, _, dir_object = ref_physics.backward_ray(cam.position, cam.time, d[sel], fr.beta,
+                                                         scene.c, fr.origin, fr.origin_time)
         tri = tris[prim[sel]]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         with np.errstate(divide="ignore", invalid="ignore"):
