@@ -71,9 +71,6 @@ class ShadowStage:
         self.tiles = tiles              # G: exact-list tiles per cube face side
         self.slices = slices            # K: exact-list emission-time slices
         self._faces = faces_rows().reshape(6, 3, 4)[:, :, :3].astype(np.float64)
-        self._window_kernels: dict = {}
-        self._occupancy_kernels: dict = {}
-        self._bin_kernels: dict = {}
         self._worldline_key: dict = {}
         self._worldlines_cache: dict = {}
         self._static_key = None
@@ -103,12 +100,7 @@ class ShadowStage:
         import pyopencl as cl
         r = self.renderer
         q, b = r.queue, r.buffers
-        slots = fragments[1] if fragments else 0
-        kernel = self._window_kernels.get(slots)
-        if kernel is None:
-            defines = {"TB_FRAGMENTS": slots} if slots else {}
-            kernel = self._window_kernels[slots] = r.programs.kernel(
-                "shadow_window.cl", "shadow_window", **defines)
+        kernel = self._receiver_kernel("shadow_window", fragments)
         init = np.empty((max(lights, 1), 4), np.int32)
         init[:, 0], init[:, 1:] = np.iinfo(np.int32).max, np.iinfo(np.int32).min
         out_buf = b.upload(q, "shadow_window", init)
@@ -136,12 +128,7 @@ class ShadowStage:
         tbuf, view_buf, frames_buf, lights_buf, width, height, fragments = receivers
         r = self.renderer
         q, b = r.queue, r.buffers
-        slots = fragments[1] if fragments else 0
-        kernel = self._occupancy_kernels.get(slots)
-        if kernel is None:
-            defines = {"TB_FRAGMENTS": slots} if slots else {}
-            kernel = self._occupancy_kernels[slots] = r.programs.kernel(
-                "shadow_window.cl", "shadow_occupancy", **defines)
+        kernel = self._receiver_kernel("shadow_occupancy", fragments)
         n_words = (n_tiles + 31) // 32
         bits_buf = b.get("shadow_occupancy", 4 * n_words)
         cl.enqueue_fill_buffer(q, bits_buf, np.uint32(0), 0, 4 * n_words)
@@ -152,10 +139,15 @@ class ShadowStage:
                info_buf, r._faces_buf, bits_buf)
         return bits_buf
 
+    def _receiver_kernel(self, name, fragments):
+        """A kernel of cl/shadow_window.cl over the receivers, built for the A-Buffer's
+        slots when there are fragments (ProgramCache keeps each build)."""
+        slots = fragments[1] if fragments else 0
+        defines = {"TB_FRAGMENTS": slots} if slots else {}
+        return self.renderer.programs.kernel("shadow_window.cl", name, **defines)
+
     def _kernel(self, name):
-        if name not in self._bin_kernels:
-            self._bin_kernels[name] = self.renderer.programs.kernel("shadow_bin.cl", name)
-        return self._bin_kernels[name]
+        return self.renderer.programs.kernel("shadow_bin.cl", name)
 
     def bin(self, plans, bits_buf, n_tiles: int, scene, geometry):
         """Fill the exact lists on the device (cl/shadow_bin.cl), one light after the other:
