@@ -4,7 +4,6 @@
 import re
 
 import numpy as np
-import pytest
 
 from tbuffer.pipeline import layouts
 from tbuffer.pipeline.opencl import kernel_dir
