@@ -1,33 +1,114 @@
 """Checks that a scene can be rendered as asked, shared by both renderers."""
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
+from .camera import imaging_times
 from .errors import DeviceError, SceneError
 from .relativity import object_from_camera
-from .shapes import box_size
-
-
-def _inside(shape: str, params: dict, x: np.ndarray) -> bool:
-    """Is the point x (object rest frame) strictly inside a closed sphere or box?"""
-    transform = params.get("transform")
-    if transform is not None:
-        x = np.linalg.solve(transform[:3, :3], x - transform[:3, 3])
-    center = np.asarray(params.get("center", (0.0, 0.0, 0.0)))
-    if shape == "sphere":
-        return bool(np.linalg.norm(x - center) < params.get("radius", 1.0))
-    if shape == "box":
-        half = box_size(params.get("size", (1.0, 1.0, 1.0))) / 2
-        return bool(np.all(np.abs(x - center) < half))
-    return False
-
 
 HOST_BYTES_PER_PIXEL = 64      # output channels, keys and working copies, both renderers
 
+# Three fixed, generic directions (no axis, no diagonal of a box face): a ray through an
+# edge or a vertex could count a crossing twice or not at all; the majority of three cannot
+# be fooled by one such accident.
+_PROBE_DIRECTIONS = np.array([[0.5773, 0.6123, 0.5401], [-0.6651, 0.2113, 0.7162],
+                              [0.1432, -0.8467, 0.5124]])
+_PROBE_DIRECTIONS /= np.linalg.norm(_PROBE_DIRECTIONS, axis=1, keepdims=True)
+
+
+class EmptySceneWarning(UserWarning):
+    """The scene has no objects: the image is the background alone."""
+
+
+def winding_numbers(points: np.ndarray, v0: np.ndarray, v1: np.ndarray, v2: np.ndarray,
+                    direction: np.ndarray) -> np.ndarray:
+    """Signed crossings of the rays points + s direction (s > 0) with the triangles.
+
+    points (P, 3); v0, v1, v2 (T, 3) float64, outward wound; direction (3,) unit.
+    -> (P,) int: for closed outward-wound surfaces, the number of them the point lies in
+    (a ray from inside leaves each surface once more than it enters it; one from outside
+    enters and leaves each surface it meets). Triangles whose projection along the ray
+    misses the point are dropped first; Moller-Trumbore on the rest.
+    """
+    helper = np.array([1.0, 0, 0]) if abs(direction[0]) < 0.9 else np.array([0, 1.0, 0])
+    a = np.cross(direction, helper)
+    a /= np.linalg.norm(a)
+    b = np.cross(direction, a)
+    ab = np.stack([a, b], axis=1)                         # (3, 2): the plane across the ray
+    q0, q1, q2 = v0 @ ab, v1 @ ab, v2 @ ab                # (T, 2) projected vertices
+    lo = np.minimum(np.minimum(q0, q1), q2)
+    hi = np.maximum(np.maximum(q0, q1), q2)
+    out = np.zeros(len(points), np.int64)
+    for i, p in enumerate(points):
+        pq = p @ ab
+        near = np.nonzero(np.all((lo <= pq) & (pq <= hi), axis=1))[0]
+        if len(near) == 0:
+            continue
+        t0, e1, e2 = v0[near], v1[near] - v0[near], v2[near] - v0[near]
+        pvec = np.cross(direction, e2)
+        det = (e1 * pvec).sum(1)                          # = -d.(e1 x e2)
+        ok = np.abs(det) > 1e-300
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        tvec = p - t0
+        u = (tvec * pvec).sum(1) * inv
+        qvec = np.cross(tvec, e1)
+        v = (qvec @ direction) * inv
+        s = (qvec * e2).sum(1) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (s > 0)
+        out[i] = -int(np.sign(det[hit]).sum())            # det < 0: d.n > 0, leaving
+    return out
+
+
+def points_inside_closed(points: np.ndarray, v0, v1, v2, bounds=None) -> np.ndarray:
+    """(P,) bool: is each point (P, 3) inside the closed outward-wound triangle surfaces
+    (T, 3) x 3? Bounding-box reject first (bounds: their (lo, hi), if known), then signed
+    ray crossings along three directions (majority vote)."""
+    points = np.atleast_2d(np.asarray(points, np.float64))
+    inside = np.zeros(len(points), bool)
+    if len(v0) == 0:
+        return inside
+    if bounds is None:
+        bounds = _bounds(v0, v1, v2)
+    lo, hi = bounds
+    cand = np.nonzero(np.all((points > lo) & (points < hi), axis=1))[0]
+    if len(cand) == 0:
+        return inside
+    v0, v1, v2 = (np.asarray(x, np.float64) for x in (v0, v1, v2))
+    votes = sum((winding_numbers(points[cand], v0, v1, v2, d) > 0).astype(int)
+                for d in _PROBE_DIRECTIONS)
+    inside[cand] = votes >= 2
+    return inside
+
+
+def _bounds(v0, v1, v2):
+    lo = np.minimum(np.minimum(v0, v1), v2).min(0).astype(np.float64)
+    hi = np.maximum(np.maximum(v0, v1), v2).max(0).astype(np.float64)
+    return lo, hi
+
+
+def _closed_objects(geometry) -> dict:
+    """{object index: (triangle indices, (lo, hi))} of the closed objects, computed once per
+    geometry (renderers keep it between frames) and kept on it."""
+    cached = geometry.__dict__.get("_closed_objects")
+    if cached is None:
+        cached = {}
+        closed = np.nonzero(np.asarray(geometry.closed, bool))[0]
+        objs = np.asarray(geometry.obj_index)[closed]
+        order = np.argsort(objs, kind="stable")
+        ids, starts = np.unique(objs[order], return_index=True)
+        for i, sel in zip(ids.tolist(), np.split(closed[order], starts[1:])):
+            cached[i] = (sel, _bounds(geometry.v0[sel], geometry.v1[sel], geometry.v2[sel]))
+        geometry.__dict__["_closed_objects"] = cached
+    return cached
+
 
 def check_renderable(scene, geometry) -> None:
-    """Raise SceneError when the camera sits inside a closed object at the imaging time, or
-    DeviceError when the image cannot fit in the host's free memory."""
+    """Raise SceneError when the camera sits inside a closed object at any imaging time of
+    the exposure, or DeviceError when the image cannot fit in the host's free memory. Warn
+    (EmptySceneWarning) when the scene has no objects at all."""
     import psutil
     cam = scene.camera
     need = cam.width * cam.height * HOST_BYTES_PER_PIXEL
@@ -35,10 +116,31 @@ def check_renderable(scene, geometry) -> None:
     if need > free:
         raise DeviceError(f"{scene.source}: a {cam.width}x{cam.height} image needs about "
                           f"{need / 2**30:.1f} GiB of host memory, {free / 2**30:.1f} GiB are free")
-    for i, obj in enumerate(scene.objects):
+    if not scene.objects:
+        warnings.warn(f"{scene.source}: the scene has no [[objects]]: the image is the "
+                      "background alone", EmptySceneWarning, stacklevel=3)
+        return
+    check_camera_outside(scene, geometry)
+
+
+def check_camera_outside(scene, geometry) -> None:
+    """SceneError if the camera event at some imaging time lies inside a closed object,
+    tested in the object's rest frame against its triangles (geometry.closed marks them)."""
+    cam = scene.camera
+    times = imaging_times(cam)
+    for i, (sel, bounds) in sorted(_closed_objects(geometry).items()):
+        obj = scene.objects[i]
         beta = scene.frames[scene.frame_index(obj.frame)].beta
-        x_object, _ = object_from_camera(cam.position, cam.time, beta, scene.c)
-        if _inside(obj.shape, obj.params, x_object):
+        x_object, _ = object_from_camera(np.broadcast_to(cam.position, (len(times), 3)),
+                                         times, beta, scene.c)
+        inside = points_inside_closed(x_object, geometry.v0[sel], geometry.v1[sel],
+                                      geometry.v2[sel], bounds)
+        if inside.any():
+            k = int(np.argmax(inside))
+            when = (f"at the imaging time {times[k]:g}" if len(times) == 1 else
+                    f"at imaging time {times[k]:g} of the shutter "
+                    f"[{cam.time - cam.shutter:g}, {cam.time:g}] ({int(inside.sum())} of "
+                    f"{len(times)} imaging times)")
             raise SceneError(f"{scene.source}: the camera at {cam.position.tolist()} is inside "
-                             f"object {i} ({obj.name}, a {obj.shape}) at the imaging time "
-                             f"{cam.time}: nothing outside it would be visible")
+                             f"object {i} ({obj.name}, a closed {obj.shape}) {when}: nothing "
+                             "outside it would be visible")

@@ -12,7 +12,6 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from .errors import SceneError
 
@@ -45,6 +44,7 @@ def _grid_quads(nu: int, nv: int, offset: int = 0) -> np.ndarray:
 
 
 def sphere(center=(0, 0, 0), radius=1.0, subdivisions=3) -> Mesh:
+    import trimesh      # imported on use: it costs ~0.5 s, and teapot scenes never need it
     m = trimesh.creation.icosphere(subdivisions=int(subdivisions), radius=float(radius))
     return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), len(m.faces),
                 closed=True)
@@ -55,10 +55,17 @@ def box_size(size) -> np.ndarray:
     return np.broadcast_to(np.asarray(size, dtype=np.float64), (3,)).copy()
 
 
+# trimesh.creation.box's corners and outward-wound triangles, written out so that scenes of
+# boxes (bars) start without importing trimesh (~0.5 s); tests/test_scene.py keeps them equal.
+_BOX_CORNERS = np.array([[i, j, k] for i in (-0.5, 0.5) for j in (-0.5, 0.5) for k in (-0.5, 0.5)])
+_BOX_FACES = np.array([[1, 3, 0], [4, 1, 0], [0, 3, 2], [2, 4, 0], [1, 7, 3], [5, 1, 4],
+                       [5, 7, 1], [3, 7, 2], [6, 4, 2], [2, 7, 6], [6, 5, 4], [7, 5, 6]],
+                      dtype=np.int64)
+
+
 def box(center=(0, 0, 0), size=(1.0, 1.0, 1.0)) -> Mesh:
     size = box_size(size)
-    m = trimesh.creation.box(extents=size)
-    return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), 6, closed=True)
+    return Mesh(_BOX_CORNERS * size + center, _BOX_FACES.copy(), 6, closed=True)
 
 
 def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16) -> Mesh:
@@ -67,6 +74,7 @@ def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16)
     if n == 0:
         raise SceneError("cylinder axis must not be zero")
     half = axis / n * height / 2
+    import trimesh
     center = np.asarray(center, dtype=np.float64)
     m = trimesh.creation.cylinder(radius=float(radius), sections=int(sides),
                                   segment=[center - half, center + half])
@@ -163,6 +171,7 @@ def lattice(center=(0, 0, 0), count=12, spacing=1.0, node_radius=0.12, rod_radiu
 
 def load_mesh_file(path: Path) -> Mesh:
     """OBJ/PLY/STL/glTF through trimesh, scenes flattened into one triangle mesh."""
+    import trimesh
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"mesh file not found: {path}")
@@ -175,7 +184,13 @@ def load_mesh_file(path: Path) -> Mesh:
     v = np.asarray(m.vertices, dtype=np.float64)
     if not np.all(np.isfinite(v)):
         raise SceneError(f"mesh file {path} has NaN or infinite vertex coordinates")
-    return Mesh(v, np.asarray(m.faces, np.int64), len(m.faces))
+    # Closed: once coincident vertices are merged (STL stores each triangle's own), every
+    # edge is shared by exactly two faces, consistently wound, enclosing a positive volume
+    # (wound outward). The triangles themselves stay as in the file (process=False).
+    merged = m.copy()
+    merged.merge_vertices()
+    closed = bool(merged.is_watertight and merged.is_winding_consistent and merged.volume > 0)
+    return Mesh(v, np.asarray(m.faces, np.int64), len(m.faces), closed=closed)
 
 
 BUILDERS = {"sphere": sphere, "box": box, "cylinder": cylinder, "plane": plane,

@@ -18,6 +18,17 @@ def test_doppler_cost_script_reports_both_light_setups(capsys):
     assert out.count("Doppler cost") == 2
 
 
+@pytest.mark.slow
+def test_startup_script_reports_floor_and_one_shot_render(capsys):
+    # Times are printed, never asserted: they depend on the machine and its load.
+    main = runpy.run_path(str(BENCH / "startup.py"))["main"]
+    res = main(["--repeats", "1", "--size", "16"])
+    out = capsys.readouterr().out
+    assert "floor (python + numpy + pyopencl + PoCL context and queue)" in out
+    assert "one-shot `tbuffer render teapot` at 16x16" in out and "x the floor" in out
+    assert res["floor_s"] > 0 and res["render_s"] > 0
+
+
 def test_every_bench_script_is_tested():
-    tested = {"doppler_cost.py"}
+    tested = {"doppler_cost.py", "startup.py"}
     assert {p.name for p in BENCH.glob("*.py")} == tested

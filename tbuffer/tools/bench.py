@@ -159,13 +159,26 @@ def peak_rss_bytes() -> int:
 
 # ----------------------------------------------------------------------------- machine
 
-def _git_commit() -> str | None:
+def _git_commit() -> str:
+    """The commit this tbuffer was installed from (tbuffer/_commit.txt, written by setup.py
+    at build time); in a source checkout (tests, PYTHONPATH) the checkout's HEAD; else
+    "unknown". Never the HEAD of some other repository the install happens to sit in."""
+    from importlib import resources
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).parent,
+        stamp = resources.files("tbuffer").joinpath("_commit.txt").read_text().strip()
+        if stamp:
+            return stamp
+    except (OSError, FileNotFoundError):
+        pass
+    root = Path(__file__).resolve().parents[2]
+    if not ((root / "pyproject.toml").is_file() and (root / ".git").exists()):
+        return "unknown"
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
                              capture_output=True, text=True, timeout=5)
-        return out.stdout.strip() or None
+        return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
-        return None
+        return "unknown"
 
 
 def _cpu_model() -> str:

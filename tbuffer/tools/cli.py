@@ -146,7 +146,8 @@ def render(scene, output, width, height, beta, time_, exposure, tonemap, device)
 
 @cli.command()
 @click.argument("scene")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Output .exr (all channels) or .png (preview).")
 @scene_options
 @output_options
 @click.option("--threads", type=int, default=None, help="Ray-tracing threads (default: all cores).")
@@ -163,8 +164,10 @@ def raytrace(scene, output, width, height, beta, time_, exposure, tonemap, threa
 def scenes():
     """List the built-in scenes."""
     from ..scene import builtin_description, builtin_names
-    for name in builtin_names():
-        click.echo(f"{name:16s} {builtin_description(name)}")
+    names = builtin_names()
+    width = max(len(n) for n in names)
+    for name in names:
+        click.echo(f"{name:<{width}}  {builtin_description(name)}".rstrip())
 
 
 @cli.command()
@@ -191,7 +194,14 @@ def info(device):
                "(a second run reads PoCL's cache and is faster)")
 
 
+def _one_line_warning(message, category, filename, lineno, line=None):
+    """Warnings reach the user as one line, like errors (no source line, no path)."""
+    return f"warning: {message}\n"
+
+
 def main(argv=None):
+    import warnings
+    warnings.formatwarning = _one_line_warning
     try:
         cli.main(args=argv, standalone_mode=False)
     except click.exceptions.Abort:

@@ -53,6 +53,17 @@ FIGURES = [
            caption="The Newell teapot flying past at 0.9c with both renderers."),
 ]
 BLUR_SHUTTER, BLUR_SAMPLES = 0.05, 8
+STEADY_TBUFFER, STEADY_RAYTRACE = 2, 1     # repeat renders timed after the first (warm-up) one
+
+
+def steady_timings(render, scene, first, repeats: int) -> dict:
+    """{"first": s, "steady": median s of `repeats` further renders, "repeats": n}: the first
+    frame pays for kernel work-group builds, BVHs and caches; the steady state is what a
+    frame costs after that."""
+    times = [render(scene).timings["total"] for _ in range(repeats)]
+    return {"first": first.timings["total"],
+            "steady": float(np.median(times)) if times else first.timings["total"],
+            "repeats": len(times)}
 
 
 def figure_scene(fig: Figure, size: int):
@@ -133,6 +144,8 @@ def render_figures(out: Path, size: int, rt_size: int, device=None, threads=None
             img = renderer.render(scene)
             entry["info"] = {k: v for k, v in img.info.items() if k != "imaging_times"}
             entry["timings"]["tbuffer"] = dict(img.timings)
+            entry["frame_seconds"] = {"tbuffer": steady_timings(renderer.render, scene, img,
+                                                                STEADY_TBUFFER)}
             for ext in ("exr", "png"):
                 p = img.save(figdir / f"{fig.id}_tbuffer.{ext}")
                 entry["files"][f"tbuffer_{ext}"] = str(p.relative_to(out))
@@ -150,6 +163,8 @@ def render_figures(out: Path, size: int, rt_size: int, device=None, threads=None
                 bar.step(f"{fig.id} ray tracer")
                 continue
             entry["timings"]["raytrace"] = dict(ref.timings)
+            entry["frame_seconds"]["raytrace"] = steady_timings(rt.render, rscene, ref,
+                                                                STEADY_RAYTRACE)
             entry["rt_size"] = [rscene.camera.width, rscene.camera.height]
             for ext in ("exr", "png"):
                 p = ref.save(figdir / f"{fig.id}_raytrace.{ext}")
@@ -190,21 +205,28 @@ _TEMPLATE = """<!doctype html>
 <html lang="en"><head><meta charset="utf-8">
 <title>T-Buffer: the paper's figures and tables</title>
 <style>
-body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1300px; padding: 0 1em; color: #222; }
+/* Readable from 800 px to 1920 px: images scale down, wide tables scroll in their wrapper. */
+*, *::before, *::after { box-sizing: border-box; }
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1300px; padding: 0 1em; color: #222; overflow-wrap: anywhere; }
 h1 { margin-bottom: 0.2em; } .sub { color: #666; margin-top: 0; }
 .fig { border-top: 1px solid #ddd; padding: 1em 0; }
 .imgs { display: flex; flex-wrap: wrap; gap: 1em; align-items: flex-start; }
-.imgs figure { margin: 0; } .imgs img { max-width: 512px; width: 100%; image-rendering: pixelated; border: 1px solid #ccc; }
+.imgs figure { margin: 0; flex: 1 1 240px; max-width: 512px; min-width: 0; }
+img { max-width: 100%; height: auto; }
+.imgs img { width: 100%; image-rendering: pixelated; border: 1px solid #ccc; }
 figcaption { font-size: 0.85em; color: #555; }
-table { border-collapse: collapse; margin: 0.5em 0 1em; font-size: 0.85em; }
-th, td { border: 1px solid #ccc; padding: 3px 6px; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
+.scroll { max-width: 100%; overflow-x: auto; margin: 0.5em 0 1em; }
+table { border-collapse: collapse; font-size: 0.85em; }
+th, td { border: 1px solid #ccc; padding: 3px 6px; overflow-wrap: normal; } td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
 th { background: #f3f3f3; } .note { font-size: 0.8em; color: #555; margin: 0.2em 0; }
 .pass { color: #070; font-weight: bold; } .fail { color: #b00; font-weight: bold; }
-.plots img { max-width: 620px; width: 100%; }
+.plots figure { max-width: 620px; flex-basis: 320px; }
 </style></head><body>
 <h1>T-Buffer: the paper's figures and tables</h1>
 <p class="sub">Hsiung, Thibadeau &amp; Wu (1990), "T-buffer: fast visualization of relativistic effects
-in spacetime", re-rendered by tbuffer {{ version }} on {{ created }} ({{ wall }} s).</p>
+in spacetime", re-rendered by tbuffer {{ version }} (commit {{ commit }}) on {{ created }} ({{ wall }} s).
+Frame times are the steady state (median of repeat renders); the first frame, which pays for
+kernel builds, BVHs and caches, is given apart.</p>
 <ul>{% for line in machine %}<li>{{ line }}</li>{% endfor %}</ul>
 {% for n in notes %}<p class="note">{{ n }}</p>{% endfor %}
 
@@ -213,18 +235,18 @@ in spacetime", re-rendered by tbuffer {{ version }} on {{ created }} ({{ wall }}
 <div class="fig"><h3>{{ f.title }}</h3><p>{{ f.caption }}</p>
 <div class="imgs">
   <figure><img src="{{ f.files.tbuffer_png }}" alt="{{ f.id }} T-Buffer"><figcaption>T-Buffer {{ f.size[0] }}x{{ f.size[1] }},
-  {{ "%.1f"|format(f.timings.tbuffer.total * 1000) }} ms
+  {{ f.frame_text.tbuffer }}
   (<a href="{{ f.files.tbuffer_exr }}">EXR</a>)</figcaption></figure>
   {% if f.files.raytrace_png %}
   <figure><img src="{{ f.files.raytrace_png }}" alt="{{ f.id }} ray tracer"><figcaption>ray tracer {{ f.rt_size[0] }}x{{ f.rt_size[1] }},
-  {{ "%.1f"|format(f.timings.raytrace.total * 1000) }} ms
+  {{ f.frame_text.raytrace }}
   (<a href="{{ f.files.raytrace_exr }}">EXR</a>)</figcaption></figure>
   <figure><img src="{{ f.files.diff_png }}" alt="{{ f.id }} difference"><figcaption>{{ f.diff_image }} at
   {{ f.rt_size[0] }}x{{ f.rt_size[1] }}</figcaption></figure>
   {% endif %}
 </div>
-{% if f.diff %}<table><tr>{% for k in f.diff_keys %}<th>{{ k }}</th>{% endfor %}</tr>
-<tr>{% for k in f.diff_keys %}<td class="num">{{ f.diff_fmt[k] }}</td>{% endfor %}</tr></table>{% endif %}
+{% if f.diff %}<div class="scroll"><table><tr>{% for k in f.diff_keys %}<th>{{ k }}</th>{% endfor %}</tr>
+<tr>{% for k in f.diff_keys %}<td class="num">{{ f.diff_fmt[k] }}</td>{% endfor %}</tr></table></div>{% endif %}
 {% for n in f.notes %}<p class="note">{{ n }}</p>{% endfor %}
 </div>
 {% endfor %}
@@ -233,9 +255,9 @@ in spacetime", re-rendered by tbuffer {{ version }} on {{ created }} ({{ wall }}
 <p class="note">Full numbers: <a href="bench/results.json">results.json</a>,
 <a href="bench/results.md">results.md</a>.</p>
 {% for t in tables %}<h3>{{ t.title }}</h3>
-<table><tr>{% for h in t.headers %}<th>{{ h }}</th>{% endfor %}</tr>
+<div class="scroll"><table><tr>{% for h in t.headers %}<th>{{ h }}</th>{% endfor %}</tr>
 {% for r in t.rows %}<tr>{% for x in r %}<td class="{{ 'num' if loop.index > t.left else '' }}{{ ' pass' if x == 'PASS' else '' }}{{ ' fail' if x == 'FAIL' else '' }}">{{ x }}</td>{% endfor %}</tr>
-{% endfor %}</table>
+{% endfor %}</table></div>
 {% for n in t.notes %}<p class="note">{{ n }}</p>{% endfor %}
 {% endfor %}{% endif %}
 
@@ -251,6 +273,14 @@ def _fmt(v):
     return str(v)
 
 
+def frame_text(fs: dict | None, total: float | None) -> str:
+    """Caption text for one renderer's frame time: steady state, first frame apart."""
+    if not fs:
+        return "" if total is None or not math.isfinite(total) else f"{total * 1000:.1f} ms"
+    return (f"{fs['steady'] * 1000:.1f} ms a frame (steady state, median of {fs['repeats']}; "
+            f"first frame {fs['first'] * 1000:.1f} ms with warm-up)")
+
+
 def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
     import jinja2
     env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
@@ -261,6 +291,9 @@ def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
         f["files"] = {"tbuffer_png": "", "tbuffer_exr": "", "raytrace_png": "", "raytrace_exr": "",
                       "diff_png": ""} | f["files"]
         f["timings"] = {"raytrace": {"total": float("nan")}} | f["timings"]
+        fs = f.get("frame_seconds") or {}
+        f["frame_text"] = {k: frame_text(fs.get(k), f["timings"][k].get("total"))
+                           for k in ("tbuffer", "raytrace")}
         diff = {k: v for k, v in (f.get("diff") or {}).items() if not isinstance(v, dict)}
         shown = [k for k in DIFF_KEYS if k in diff] or list(diff)
         diff = {k: diff[k] for k in shown}
@@ -276,8 +309,9 @@ def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
         notes.append("tbuffer.diff is not installed in this build: the pairs show a difference "
                      "image but no metrics.")
     from .. import __version__
+    from .bench import _git_commit
     html = env.from_string(_TEMPLATE).render(
-        version=__version__,
+        version=__version__, commit=(meta.get("commit") or _git_commit()),
         created=_dt.datetime.now().isoformat(timespec="seconds"), wall=f"{wall:.0f}",
         machine=machine_lines(results) if results else [f"device: {meta['device']}"],
         notes=notes, figures=figs,
@@ -323,21 +357,27 @@ def run_paper(out, size=512, rt_size=None, tables="quick", device=None, threads=
 @click.command("paper")
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path),
               help="Output folder (created; its parent must exist).")
-@click.option("--size", type=int, default=512, show_default=True,
-              help="T-Buffer figure resolution (square).")
+@click.option("--size", type=int, default=None,
+              help="T-Buffer figure resolution (square)  [default: 512; 96 with --quick].")
 @click.option("--rt-size", type=int, default=None,
               help="Ray-tracer resolution (default: --size); each pair is diffed at this size.")
-@click.option("--tables", type=click.Choice(["quick", "full", "tiny", "none"]), default="quick",
-              show_default=True, help="Which benchmark tables to run.")
+@click.option("--tables", type=click.Choice(["quick", "full", "tiny", "none"]), default=None,
+              help="Which benchmark tables to run  [default: quick; tiny with --quick].")
 @click.option("--quick", is_flag=True,
-              help="Smoke run in seconds: 96 px figures, 48 px ray tracing, tiny tables.")
+              help="Smoke run in seconds: 96 px figures, 48 px ray tracing, tiny tables "
+                   "(an explicit --size, --rt-size or --tables wins).")
 @click.option("--no-raytrace", is_flag=True, help="T-Buffer only.")
 @click.option("--device", help="OpenCL device for the T-Buffer.")
 @click.option("--threads", type=int, help="Ray-tracer threads (default: every core).")
 def command(out, size, rt_size, tables, quick, no_raytrace, device, threads):
     """Render the paper's Figures 3-8, run Tables 1-3, diff the renderers: OUT/index.html."""
+    # --quick only supplies defaults: a flag given explicitly beside it wins.
     if quick:
-        size, rt_size, tables = 96, 48, "tiny"
+        size = 96 if size is None else size
+        rt_size = min(48, size) if rt_size is None else rt_size
+        tables = "tiny" if tables is None else tables
+    size = 512 if size is None else size
+    tables = "quick" if tables is None else tables
     if rt_size is None:
         rt_size = size
     for name, v in (("--size", size), ("--rt-size", rt_size)):
