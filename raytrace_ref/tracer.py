@@ -1,4 +1,4 @@
-"""The REST-frame reference ray tracer (DESIGN.md section 2, README "Reference ray tracer").
+"""The REST-frame reference ray tracer (docs/conventions.md "Physics", README "Reference ray tracer").
 
 Wavefront loop: a batch of rays (all pixels of one camera sample, then the rays they
 spawn) is cut into chunks; each chunk is made (camera rays), intersected, shaded and split

@@ -1,4 +1,4 @@
-"""Pinhole camera in the camera frame S (DESIGN.md section 1), shared by both renderers."""
+"""Pinhole camera in the camera frame S (docs/conventions.md, "Camera"), shared by both renderers."""
 from __future__ import annotations
 
 from dataclasses import dataclass

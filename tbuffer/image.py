@@ -1,4 +1,4 @@
-"""Rendered images: the channels of DESIGN.md section 5, EXR through OpenEXR, PNG previews.
+"""Rendered images: the channels of docs/conventions.md ("Outputs: EXR channels"), EXR through OpenEXR, PNG previews.
 
 Every file is written to a temporary name in the target folder and renamed, so no partial
 file ever carries the final name.

@@ -1,4 +1,4 @@
-"""Scene model and TOML scene files (DESIGN.md section 5).
+"""Scene model and TOML scene files (every key: docs/scenes.md).
 
 A scene is plain data: a camera in S, render options, inertial frames (each a velocity
 relative to S), objects at rest in their frames, and point lights at rest in any frame.

@@ -43,11 +43,49 @@ def _grid_quads(nu: int, nv: int, offset: int = 0) -> np.ndarray:
     return np.stack([a, a + nv + 1, a + nv + 2, a + 1], axis=1)
 
 
+# trimesh's icosahedron (trimesh.creation.icosahedron), written out with the subdivision
+# below so that sphere scenes start without importing trimesh (~0.5 s). The triangles come
+# out identical to trimesh.creation.icosphere's, in the same order, bit for bit (only the
+# numbering of the shared vertices may differ); tests/test_checks.py holds them equal.
+_ICO_A, _ICO_B = 0.5257311121191336, 0.85065080835204
+_ICOSAHEDRON_VERTICES = np.array([
+    [-_ICO_A, _ICO_B, 0.0], [_ICO_A, _ICO_B, 0.0], [-_ICO_A, -_ICO_B, 0.0], [_ICO_A, -_ICO_B, 0.0],
+    [0.0, -_ICO_A, _ICO_B], [0.0, _ICO_A, _ICO_B], [0.0, -_ICO_A, -_ICO_B], [0.0, _ICO_A, -_ICO_B],
+    [_ICO_B, 0.0, -_ICO_A], [_ICO_B, 0.0, _ICO_A], [-_ICO_B, 0.0, -_ICO_A], [-_ICO_B, 0.0, _ICO_A]])
+_ICOSAHEDRON_FACES = np.array([
+    [0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+    [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
+    [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]], dtype=np.int64)
+
+
+def _subdivide(vertices: np.ndarray, faces: np.ndarray):
+    """Each triangle into four (trimesh.remesh.subdivide's order): one midpoint per edge."""
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    unique, inverse = np.unique(edges, axis=0, return_inverse=True)
+    mid = vertices[unique].mean(axis=1)
+    m = inverse.reshape(-1, 3) + len(vertices)
+    f = np.column_stack([faces[:, 0], m[:, 0], m[:, 2], m[:, 0], faces[:, 1], m[:, 1],
+                         m[:, 2], m[:, 1], faces[:, 2], m[:, 0], m[:, 1], m[:, 2]]).reshape(-1, 3)
+    return np.vstack((vertices, mid)), f
+
+
+def _to_radius(vertices: np.ndarray, radius: float) -> np.ndarray:
+    scalar = np.sqrt(np.dot(vertices ** 2, [1, 1, 1]))
+    unit = vertices / scalar.reshape((-1, 1))
+    vertices += unit * (radius - scalar).reshape((-1, 1))
+    return vertices
+
+
 def sphere(center=(0, 0, 0), radius=1.0, subdivisions=3) -> Mesh:
-    import trimesh      # imported on use: it costs ~0.5 s, and teapot scenes never need it
-    m = trimesh.creation.icosphere(subdivisions=int(subdivisions), radius=float(radius))
-    return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), len(m.faces),
-                closed=True)
+    """An icosphere: the icosahedron subdivided `subdivisions` times, 20 * 4^n triangles."""
+    radius, n = float(radius), int(subdivisions)
+    v, f = _ICOSAHEDRON_VERTICES.copy(), _ICOSAHEDRON_FACES.copy()
+    for _ in range(n):
+        v, f = _subdivide(v, f)
+        v = _to_radius(v, radius)
+    if n <= 0:
+        v = _to_radius(v, radius)
+    return Mesh(v + center, f, len(f), closed=True)
 
 
 def box_size(size) -> np.ndarray:

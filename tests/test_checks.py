@@ -161,3 +161,31 @@ def test_scenes_list_is_aligned(capsys):
     lines = capsys.readouterr().out.splitlines()
     starts = {len(ln) - len(ln.split(None, 1)[1]) for ln in lines}
     assert len(lines) >= 10 and len(starts) == 1
+
+
+def test_sphere_without_trimesh_equals_trimesh_icosphere():
+    import trimesh
+    for n in range(0, 6):
+        for r in (1.0, 0.12, 2.5):
+            m = trimesh.creation.icosphere(subdivisions=n, radius=r)
+            s = sphere((0.5, -1.0, 2.0), r, n)
+            assert len(s.vertices) == len(m.vertices) and s.closed
+            np.testing.assert_array_equal(s.vertices[s.faces],
+                                          np.asarray(m.vertices)[m.faces] + [0.5, -1.0, 2.0])
+
+
+def test_render_of_teapot_bars_and_spheres_does_not_import_trimesh():
+    import subprocess
+    import sys
+    from pathlib import Path
+    code = ("import sys, tbuffer\n"
+            "from tbuffer.geometry import build_geometry\n"
+            "for s in ('teapot', 'bars', 'spheres'):\n"
+            "    build_geometry(tbuffer.load_scene(s))\n"
+            "import tbuffer.pipeline.renderer, tbuffer.tools.cli\n"
+            "print(sorted(m for m in ('trimesh', 'matplotlib', 'dask', 'colour', 'scipy') "
+            "if m in sys.modules))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=Path(tbuffer.__file__).parents[1], timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

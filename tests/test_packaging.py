@@ -45,3 +45,20 @@ def test_installed_wheel_renders_from_its_own_kernels(wheel, tmp_path):
     assert r.returncode == 0, r.stderr
     kernel_dir, covered = r.stdout.split()
     assert kernel_dir.startswith(str(target)) and int(covered) > 0
+
+
+def test_wheel_names_the_commit_it_was_built_from(wheel, tmp_path):
+    # the paper's report page and bench results read it; outside a checkout: "unknown"
+    z = zipfile.ZipFile(wheel)
+    stamp = z.read("tbuffer/_commit.txt").decode().strip()
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                          text=True).stdout.strip()
+    assert stamp == (head or "unknown")
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
+                    str(target), str(wheel)], check=True, capture_output=True)
+    r = subprocess.run([sys.executable, "-c", "from tbuffer.tools.bench import _git_commit; "
+                        "print(_git_commit())"], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(target)), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == stamp

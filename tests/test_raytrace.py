@@ -1,8 +1,8 @@
 """Tests of the Embree reference ray tracer (raytrace_ref).
 
-Closed forms first (DESIGN.md section 2: beta = 0, Penrose outline, T channel, mirror,
+Closed forms first (docs/conventions.md, "Physics": beta = 0, Penrose outline, T channel, mirror,
 Snell offset, static shadow), then agreement with the T-Buffer, then sampling, threads and
-bad input. The closed forms are written out here from DESIGN.md, independently of the
+bad input. The closed forms are written out here from docs/conventions.md, independently of the
 tbuffer.relativity and tbuffer.camera code the tracer uses.
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ def load(text: str, tmp_path: Path, **overrides):
 
 
 def pixel_dirs(camera) -> np.ndarray:
-    """Unit pixel-centre directions (H, W, 3) from the formula of DESIGN.md section 1."""
+    """Unit pixel-centre directions (H, W, 3) from the formula of docs/conventions.md, "Camera"."""
     pos, look, up = (np.asarray(v, float) for v in (camera.position, camera.look_at, camera.up))
     fwd = (look - pos) / np.linalg.norm(look - pos)
     right = np.cross(fwd, up)

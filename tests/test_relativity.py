@@ -1,4 +1,4 @@
-"""Closed forms of DESIGN.md section 2 for tbuffer.relativity."""
+"""Closed forms of docs/conventions.md ("Physics") for tbuffer.relativity."""
 import numpy as np
 import pytest
 

@@ -94,3 +94,14 @@ def test_report_page_fits_the_window(browser, tmp_path, width):
     imgs = browser.execute_script(
         "return [...document.images].map(i => i.getBoundingClientRect().right)")
     assert imgs and max(imgs) <= inner
+
+
+@pytest.mark.slow
+def test_real_quick_report_fits_800_px(browser, tmp_path):
+    paper.run_paper(tmp_path / "p", size=96, rt_size=48, tables="tiny", progress=False)
+    browser.set_window_size(800, 1000)
+    browser.get((tmp_path / "p" / "index.html").as_uri())
+    inner = browser.execute_script("return window.innerWidth")
+    assert browser.execute_script("return document.body.scrollWidth") <= inner
+    assert browser.execute_script("return document.documentElement.scrollWidth") <= inner
+    assert browser.execute_script("return document.querySelectorAll('.scroll table').length") >= 3

@@ -24,7 +24,7 @@ def parse_beta(value: str | None):
 
 
 def scene_options(f):
-    """The overrides every command that loads a scene takes (DESIGN.md section 5)."""
+    """The overrides every command that loads a scene takes (docs/conventions.md, "Command line")."""
     for opt in reversed([
         click.option("--width", type=int, help="Image width in pixels."),
         click.option("--height", type=int, help="Image height in pixels."),

@@ -205,7 +205,7 @@ def inscribed_radius(params: dict) -> float:
 
 
 def analytic_spheres(scene: Scene) -> Image:
-    """Closed-form image of a scene made only of spheres (DESIGN.md section 2): per pixel the
+    """Closed-form image of a scene made only of spheres (docs/conventions.md, "Physics"): per pixel the
     backward null ray x'(s) = x'_from + s D' in each sphere's rest frame meets the true sphere
     |x' - C'| = R at the smallest s > 0 over all spheres. T = time - s/c, Z = s, OBJ = that
     sphere's index; ID is background (no triangles); RGB is 0. The imaging time is
@@ -279,7 +279,7 @@ def by_object(img: Image) -> Image:
 def plane_distances(scene: Scene, img: Image) -> np.ndarray:
     """(H, W) float64: per covered pixel, the S-distance s at which the pixel-centre ray
     meets the plane of the triangle `img.prim_id` names, in float64 from the scene's meshes
-    (DESIGN.md section 2: x'(s) = x'_from + s D' in the triangle's rest frame; the plane of
+    (docs/conventions.md, "Physics": x'(s) = x'_from + s D' in the triangle's rest frame; the plane of
     triangle (v0, v1, v2) with normal n is met at s = n.(v0 - x'_from) / n.D'). NaN where
     nothing is seen or the ID is not a triangle of the scene."""
     from ..shapes import build_mesh
