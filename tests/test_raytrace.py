@@ -724,7 +724,9 @@ def test_empty_scene_is_background(tmp_path, tracer):
         background = [0.5, 0.25, 1.0]
         spp = 2
     """, tmp_path)
-    img = tracer.render(scene)
+    from tbuffer.checks import EmptySceneWarning
+    with pytest.warns(EmptySceneWarning):           # rendered, with a warning
+        img = tracer.render(scene)
     assert not img.covered.any()
     np.testing.assert_allclose(img.rgb, np.broadcast_to([0.5, 0.25, 1.0], (6, 8, 3)))
     assert np.all(np.isneginf(img.t)) and np.all(np.isposinf(img.z))
