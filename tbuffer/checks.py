@@ -133,8 +133,16 @@ def check_camera_outside(scene, geometry) -> None:
         beta = scene.frames[scene.frame_index(obj.frame)].beta
         x_object, _ = object_from_camera(np.broadcast_to(cam.position, (len(times), 3)),
                                          times, beta, scene.c)
-        inside = points_inside_closed(x_object, geometry.v0[sel], geometry.v1[sel],
-                                      geometry.v2[sel], bounds)
+        # Frames of an animation or a bench repeat the same events: remember the answers.
+        memo = geometry.__dict__.setdefault("_inside_memo", {})
+        key = (i, x_object.tobytes())
+        inside = memo.get(key)
+        if inside is None:
+            inside = points_inside_closed(x_object, geometry.v0[sel], geometry.v1[sel],
+                                          geometry.v2[sel], bounds)
+            if len(memo) > 4096:
+                memo.clear()
+            memo[key] = inside
         if inside.any():
             k = int(np.argmax(inside))
             when = (f"at the imaging time {times[k]:g}" if len(times) == 1 else
