@@ -12,7 +12,6 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from .errors import SceneError
 
@@ -44,10 +43,49 @@ def _grid_quads(nu: int, nv: int, offset: int = 0) -> np.ndarray:
     return np.stack([a, a + nv + 1, a + nv + 2, a + 1], axis=1)
 
 
+# trimesh's icosahedron (trimesh.creation.icosahedron), written out with the subdivision
+# below so that sphere scenes start without importing trimesh (~0.5 s). The triangles come
+# out identical to trimesh.creation.icosphere's, in the same order, bit for bit (only the
+# numbering of the shared vertices may differ); tests/test_checks.py holds them equal.
+_ICO_A, _ICO_B = 0.5257311121191336, 0.85065080835204
+_ICOSAHEDRON_VERTICES = np.array([
+    [-_ICO_A, _ICO_B, 0.0], [_ICO_A, _ICO_B, 0.0], [-_ICO_A, -_ICO_B, 0.0], [_ICO_A, -_ICO_B, 0.0],
+    [0.0, -_ICO_A, _ICO_B], [0.0, _ICO_A, _ICO_B], [0.0, -_ICO_A, -_ICO_B], [0.0, _ICO_A, -_ICO_B],
+    [_ICO_B, 0.0, -_ICO_A], [_ICO_B, 0.0, _ICO_A], [-_ICO_B, 0.0, -_ICO_A], [-_ICO_B, 0.0, _ICO_A]])
+_ICOSAHEDRON_FACES = np.array([
+    [0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+    [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
+    [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]], dtype=np.int64)
+
+
+def _subdivide(vertices: np.ndarray, faces: np.ndarray):
+    """Each triangle into four (trimesh.remesh.subdivide's order): one midpoint per edge."""
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    unique, inverse = np.unique(edges, axis=0, return_inverse=True)
+    mid = vertices[unique].mean(axis=1)
+    m = inverse.reshape(-1, 3) + len(vertices)
+    f = np.column_stack([faces[:, 0], m[:, 0], m[:, 2], m[:, 0], faces[:, 1], m[:, 1],
+                         m[:, 2], m[:, 1], faces[:, 2], m[:, 0], m[:, 1], m[:, 2]]).reshape(-1, 3)
+    return np.vstack((vertices, mid)), f
+
+
+def _to_radius(vertices: np.ndarray, radius: float) -> np.ndarray:
+    scalar = np.sqrt(np.dot(vertices ** 2, [1, 1, 1]))
+    unit = vertices / scalar.reshape((-1, 1))
+    vertices += unit * (radius - scalar).reshape((-1, 1))
+    return vertices
+
+
 def sphere(center=(0, 0, 0), radius=1.0, subdivisions=3) -> Mesh:
-    m = trimesh.creation.icosphere(subdivisions=int(subdivisions), radius=float(radius))
-    return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), len(m.faces),
-                closed=True)
+    """An icosphere: the icosahedron subdivided `subdivisions` times, 20 * 4^n triangles."""
+    radius, n = float(radius), int(subdivisions)
+    v, f = _ICOSAHEDRON_VERTICES.copy(), _ICOSAHEDRON_FACES.copy()
+    for _ in range(n):
+        v, f = _subdivide(v, f)
+        v = _to_radius(v, radius)
+    if n <= 0:
+        v = _to_radius(v, radius)
+    return Mesh(v + center, f, len(f), closed=True)
 
 
 def box_size(size) -> np.ndarray:
@@ -55,10 +93,17 @@ def box_size(size) -> np.ndarray:
     return np.broadcast_to(np.asarray(size, dtype=np.float64), (3,)).copy()
 
 
+# trimesh.creation.box's corners and outward-wound triangles, written out so that scenes of
+# boxes (bars) start without importing trimesh (~0.5 s); tests/test_scene.py keeps them equal.
+_BOX_CORNERS = np.array([[i, j, k] for i in (-0.5, 0.5) for j in (-0.5, 0.5) for k in (-0.5, 0.5)])
+_BOX_FACES = np.array([[1, 3, 0], [4, 1, 0], [0, 3, 2], [2, 4, 0], [1, 7, 3], [5, 1, 4],
+                       [5, 7, 1], [3, 7, 2], [6, 4, 2], [2, 7, 6], [6, 5, 4], [7, 5, 6]],
+                      dtype=np.int64)
+
+
 def box(center=(0, 0, 0), size=(1.0, 1.0, 1.0)) -> Mesh:
     size = box_size(size)
-    m = trimesh.creation.box(extents=size)
-    return Mesh(np.asarray(m.vertices) + center, np.asarray(m.faces, np.int64), 6, closed=True)
+    return Mesh(_BOX_CORNERS * size + center, _BOX_FACES.copy(), 6, closed=True)
 
 
 def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16) -> Mesh:
@@ -67,6 +112,7 @@ def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16)
     if n == 0:
         raise SceneError("cylinder axis must not be zero")
     half = axis / n * height / 2
+    import trimesh
     center = np.asarray(center, dtype=np.float64)
     m = trimesh.creation.cylinder(radius=float(radius), sections=int(sides),
                                   segment=[center - half, center + half])
@@ -163,6 +209,7 @@ def lattice(center=(0, 0, 0), count=12, spacing=1.0, node_radius=0.12, rod_radiu
 
 def load_mesh_file(path: Path) -> Mesh:
     """OBJ/PLY/STL/glTF through trimesh, scenes flattened into one triangle mesh."""
+    import trimesh
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"mesh file not found: {path}")
@@ -175,7 +222,13 @@ def load_mesh_file(path: Path) -> Mesh:
     v = np.asarray(m.vertices, dtype=np.float64)
     if not np.all(np.isfinite(v)):
         raise SceneError(f"mesh file {path} has NaN or infinite vertex coordinates")
-    return Mesh(v, np.asarray(m.faces, np.int64), len(m.faces))
+    # Closed: once coincident vertices are merged (STL stores each triangle's own), every
+    # edge is shared by exactly two faces, consistently wound, enclosing a positive volume
+    # (wound outward). The triangles themselves stay as in the file (process=False).
+    merged = m.copy()
+    merged.merge_vertices()
+    closed = bool(merged.is_watertight and merged.is_winding_consistent and merged.volume > 0)
+    return Mesh(v, np.asarray(m.faces, np.int64), len(m.faces), closed=closed)
 
 
 BUILDERS = {"sphere": sphere, "box": box, "cylinder": cylinder, "plane": plane,

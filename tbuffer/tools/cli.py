@@ -25,7 +25,7 @@ def parse_beta(value: str | None):
 
 
 def scene_options(f):
-    """The overrides every command that loads a scene takes (DESIGN.md section 5)."""
+    """The overrides every command that loads a scene takes (docs/conventions.md, "Command line")."""
     for opt in reversed([
         click.option("--width", type=int, help="Image width in pixels."),
         click.option("--height", type=int, help="Image height in pixels."),
@@ -92,7 +92,8 @@ def _render_command(what, make_renderer, scene, output, width, height, beta, tim
     img = make_renderer().render(sc)
     _save(img, output, exposure, tonemap)
     _report(img, output, what)
-    if not np.any(np.asarray(img.obj_id) != 0xFFFFFFFF):      # an empty image: say why
+    # an empty image says why (an empty scene has had its warning already)
+    if sc.objects and not np.any(np.asarray(img.obj_id) != 0xFFFFFFFF):
         from .where import nothing_visible
         click.echo(nothing_visible(sc), err=True)
 
@@ -151,7 +152,8 @@ def render(scene, output, width, height, beta, time_, exposure, tonemap, device)
 
 @cli.command()
 @click.argument("scene")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Output .exr (all channels) or .png (preview).")
 @scene_options
 @output_options
 @click.option("--threads", type=int, default=None, help="Ray-tracing threads (default: all cores).")
@@ -168,8 +170,10 @@ def raytrace(scene, output, width, height, beta, time_, exposure, tonemap, threa
 def scenes():
     """List the built-in scenes."""
     from ..scene import builtin_description, builtin_names
-    for name in builtin_names():
-        click.echo(f"{name:16s} {builtin_description(name)}")
+    names = builtin_names()
+    width = max(len(n) for n in names)
+    for name in names:
+        click.echo(f"{name:<{width}}  {builtin_description(name)}".rstrip())
 
 
 @cli.command()
@@ -196,7 +200,14 @@ def info(device):
                "(a second run reads PoCL's cache and is faster)")
 
 
+def _one_line_warning(message, category, filename, lineno, line=None):
+    """Warnings reach the user as one line, like errors (no source line, no path)."""
+    return f"warning: {message}\n"
+
+
 def main(argv=None):
+    import warnings
+    warnings.formatwarning = _one_line_warning
     try:
         cli.main(args=argv, standalone_mode=False)
     except click.exceptions.Abort:
