@@ -1,5 +1,5 @@
 /* Inline stand-ins for OpenCL builtins that this PoCL runs as slow library calls
- * (measured: fma/mad ~40x, any()/max()/select() on vectors several x; DESIGN.md section 4).
+ * (measured: fma/mad ~40x, any()/max()/select() on vectors several x; docs/ARCHITECTURE.md, PoCL notes).
  * Plain operators and swizzles compile to native vector instructions. */
 #ifndef TB_FAST_H
 #define TB_FAST_H

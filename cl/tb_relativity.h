@@ -1,4 +1,4 @@
-/* Special relativity for the kernels; mirrors tbuffer/relativity.py (DESIGN.md section 2). */
+/* Special relativity for the kernels; mirrors tbuffer/relativity.py (docs/conventions.md, Physics). */
 #ifndef TB_RELATIVITY_H
 #define TB_RELATIVITY_H
 #include "tb_types.h"

@@ -3,7 +3,7 @@
  * For each triangle, assembled from its vertices' setup (cl/vertices.cl), in its own rest
  * frame S', relative to the imaging event x'_from:
  *  - the three edge functions and the hit-distance denominator as `a x + b y + c + e r`
- *    in the pixel (x, y) (DESIGN.md section 3, step 4);
+ *    in the pixel (x, y) (docs/ARCHITECTURE.md, One frame);
  *  - a conservative box of the pixel centres its curved screen image may cover, from the
  *    vertices' S directions and a bound on the curvature of the edges' images; back faces
  *    of closed surfaces and triangles that cover no pixel centre are dropped here.

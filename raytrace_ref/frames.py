@@ -3,10 +3,10 @@
 A ray in the reference tracer is an event plus a 4-direction: the events
 (x + lam u, t + lam u_t), lam >= 0. The Lorentz transformation is linear and all frames
 coincide at t = t' = 0, so the same matrix maps events and 4-directions, and a ray keeps
-its parameter lam in every frame (DESIGN.md section 2). For the backward light ray of a
+its parameter lam in every frame (docs/conventions.md, Physics). For the backward light ray of a
 camera pixel, u = d (unit), u_t = -1/c, and lam is the S-distance s.
 
-A frame with an origin event o (DESIGN.md 5a: `origin`, `origin_time`) has rest coordinates
+A frame with an origin event o (docs/scenes.md: `origin`, `origin_time`) has rest coordinates
 M (e - o) = M e - k, k = M o (frame_offsets): an affine map. The tracer keeps the linear
 matrices M and works in each frame's coordinates M e, in which the frame's rest geometry
 and lights sit at their rest positions plus k (a constant 4-translation: for anything at

@@ -1,9 +1,9 @@
-"""Special relativity for T-Buffer, vectorised over numpy arrays (DESIGN.md section 2).
+"""Special relativity for T-Buffer, vectorised over numpy arrays (docs/conventions.md, Physics).
 
 Frames: the camera frame is S; an object frame S' moves with velocity beta (units of c)
 relative to S. Axes are parallel; a frame's rest origin is at S position ``origin`` at S time
 ``origin_time`` (default 0, 0: all frames coincide at t = t' = 0), and its rest coordinates
-are the Lorentz transformation about that event (DESIGN.md 5a). Events are given as
+are the Lorentz transformation about that event (docs/scenes.md). Events are given as
 positions ``x`` (..., 3) and times ``t`` (...). Names carry their frame: ``object_from_camera``
 maps S coordinates to S' coordinates.
 

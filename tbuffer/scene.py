@@ -60,7 +60,7 @@ class RenderSettings:
 @dataclass
 class Frame:
     """An inertial frame moving with velocity beta (units of c) relative to S; its rest origin
-    is at S position `origin` at S time `origin_time` (DESIGN.md 5a)."""
+    is at S position `origin` at S time `origin_time` (docs/scenes.md)."""
     name: str
     beta: np.ndarray
     origin: np.ndarray = field(default_factory=lambda: np.zeros(3))

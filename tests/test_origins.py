@@ -1,4 +1,4 @@
-"""Frame origins (DESIGN.md 5a: [[frames]] origin, origin_time) in both renderers, the
+"""Frame origins (docs/scenes.md: [[frames]] origin, origin_time) in both renderers, the
 independent reference, and `tbuffer where` (issue 14)."""
 from __future__ import annotations
 

@@ -53,7 +53,7 @@ def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
     """FrameView per frame (velocities `betas` (F, 3) relative to the rendering frame): the
     imaging event (x_from, t_from) in that frame's rest coordinates and its boost. origins:
     None (every frame coincides with the rendering frame at 0, 0) or one (origin (3,),
-    origin_time) per frame, the frame's origin event (DESIGN.md 5a). Frames with enabled[f]
+    origin_time) per frame, the frame's origin event (docs/scenes.md). Frames with enabled[f]
     False are left out of the render. Returns F records of layouts.FRAME_VIEW."""
     out = records(FRAME_VIEW, len(betas))
     if origins is None:

@@ -1,4 +1,4 @@
-"""The T-Buffer renderer: the pipeline of DESIGN.md section 3 on an OpenCL device.
+"""The T-Buffer renderer: the pipeline of docs/ARCHITECTURE.md on an OpenCL device.
 
 setup (host, per imaging time) -> triangles -> binning -> raster + atom_max -> resolve/shade.
 Kernels are built once, when the Renderer is made; geometry stays on the device while the

@@ -1,6 +1,6 @@
 """Shadows: for a light at rest in frame S_L, the receiver event e_P is lit by the photon
 emitted at the retarded event of the light; the shadow test is that photon's null segment
-against every occluder in its own rest frame (DESIGN.md section 2). Two kinds of occluders:
+against every occluder in its own rest frame (docs/conventions.md, Physics). Two kinds of occluders:
 
 - static: the opaque occluders at rest with the light, in a cube map (six 90-degree faces
   of Time-Buffer keys, the first occluder along each ray) rendered in S_L from the light.
@@ -344,7 +344,7 @@ def worldlines_in_light_frame(x_rest, beta, beta_light, c: float = 1.0, frame=No
     of velocity beta (x_rest (N, 3), rest coordinates): an event (x0 (N, 3), t0 (N,)) on each
     and the velocity v (N, 3), so the point is at x0 + (t - t0) v at light-frame time t
     (Lorentz-contracted, moving with the frame's velocity in the light frame). frame and
-    frame_light (scene Frames, optional) bring their origin events (DESIGN.md 5a); without
+    frame_light (scene Frames, optional) bring their origin events (docs/scenes.md); without
     them both frames coincide with S at 0, 0."""
     from ..relativity import camera_from_object, object_from_camera
     x_rest = np.asarray(x_rest, np.float64)
