@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .frame_setup import TILE_W, tiles
+from .frame_setup import CHUNK, TILE_W, pipeline_kernel, tiles
 from .triangles import LOCAL_SIZE, round_up
 
-CHUNK = 64
 
 
 class BinningStage:
@@ -20,10 +19,9 @@ class BinningStage:
         self._table_key = self._table_buf = None
         self.capacity = 1 << 16                 # tile-list entries; grows when a pass needs more
         self._totals = np.zeros(2, np.int64)
-        defines = {"TILE_W": TILE_W, "TILE_H": tile_height, "CHUNK": CHUNK}
-        self.count = programs.kernel("binning.cl", "count_tiles", **defines)
-        self.scan = programs.kernel("binning.cl", "scan_tiles", **defines)
-        self.fill = programs.kernel("binning.cl", "fill_tiles", **defines)
+        self.count = pipeline_kernel(programs, "count_tiles", tile_height)
+        self.scan = pipeline_kernel(programs, "scan_tiles", tile_height)
+        self.fill = pipeline_kernel(programs, "fill_tiles", tile_height)
 
     def tile_table(self, queue, buffers, basis):
         """Per tile (x_lo, x_hi, y_lo, y_hi, r_min, r_max, 0, 0) float32: its pixel-centre

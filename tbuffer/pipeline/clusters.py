@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import SceneGeometry
+from .frame_setup import pipeline_kernel
 from .triangles import LOCAL_SIZE, round_up
 
 CLUSTER = LOCAL_SIZE       # triangles per cluster = per triangle-stage work-group
@@ -55,8 +56,8 @@ def cluster_bounds(geometry: SceneGeometry, cull_back: np.ndarray):
 
 
 class ClusterStage:
-    def __init__(self, programs):
-        self.kernel = programs.kernel("clusters.cl", "cull_clusters")
+    def __init__(self, programs, tile_height: int):
+        self.kernel = pipeline_kernel(programs, "cull_clusters", tile_height)
 
     def upload(self, queue, buffers, geometry: SceneGeometry, cull_back: np.ndarray) -> dict:
         """The static cluster bounds on the device (once per geometry)."""

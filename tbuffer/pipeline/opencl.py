@@ -122,24 +122,28 @@ class ProgramCache:
         self._programs = {}
         self._kernels = {}
 
-    def kernel(self, file: str, name: str, **defines):
+    def kernel(self, file, name: str, **defines):
+        """Kernel `name` of cl/<file>, or of several files built as one program (a tuple:
+        one build, one PoCL cache load)."""
         options = tuple(f"-D{k}={v}" for k, v in sorted(defines.items()))
         key = (file, name, options)
         if key not in self._kernels:
             self._kernels[key] = getattr(self.program(file, options), name)
         return self._kernels[key]
 
-    def program(self, file: str, options: tuple = ()):
+    def program(self, file, options: tuple = ()):
         import pyopencl as cl
         key = (file, options)
+        files = (file,) if isinstance(file, str) else tuple(file)
         if key not in self._programs:
             t0 = time.perf_counter()
             try:
-                prg = cl.Program(self.context, kernel_source(file)).build(options=list(options))
+                source = "\n".join(kernel_source(f) for f in files)
+                prg = cl.Program(self.context, source).build(options=list(options))
             except cl.RuntimeError as e:
-                raise DeviceError(f"building cl/{file} with options {' '.join(options) or '(none)'} "
-                                  f"failed:\n{e}") from None
-            self.build_seconds[file + (" " + " ".join(options) if options else "")] = \
+                raise DeviceError(f"building {' + '.join('cl/' + f for f in files)} with options "
+                                  f"{' '.join(options) or '(none)'} failed:\n{e}") from None
+            self.build_seconds["+".join(files) + (" " + " ".join(options) if options else "")] = \
                 time.perf_counter() - t0
             self._programs[key] = prg
         return self._programs[key]

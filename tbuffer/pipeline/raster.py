@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .frame_setup import TILE_W
+from .frame_setup import TILE_W, pipeline_kernel
 from .triangles import LOCAL_SIZE, round_up
 
 
@@ -12,9 +12,8 @@ class RasterStage:
     def __init__(self, programs, tile_height: int):
         self.programs = programs
         self.tile_height = tile_height
-        self.kernel = programs.kernel("raster.cl", "raster_tiles", TILE_W=TILE_W, TILE_H=tile_height)
-        self.scatter_kernel = programs.kernel("raster.cl", "scatter_points", TILE_W=TILE_W,
-                                              TILE_H=tile_height)
+        self.kernel = pipeline_kernel(programs, "raster_tiles", tile_height)
+        self.scatter_kernel = pipeline_kernel(programs, "scatter_points", tile_height)
 
     def clear(self, queue, buffers, pixels, name="tbuffer"):
         """The Time-Buffer `name` (ulong per pixel), cleared to 0 = nothing."""

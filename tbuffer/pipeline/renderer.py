@@ -88,8 +88,8 @@ class Renderer:
         self.programs = ProgramCache(self.context)
         t0 = time.perf_counter()
         self.tile_height = tile_height
-        self.vertices = VertexStage(self.programs)
-        self.clusters = ClusterStage(self.programs)
+        self.vertices = VertexStage(self.programs, tile_height)
+        self.clusters = ClusterStage(self.programs, tile_height)
         self.triangles = TriangleStage(self.programs, tile_height)
         self.binning = BinningStage(self.programs, tile_height)
         self.raster = RasterStage(self.programs, tile_height)

@@ -1,7 +1,7 @@
 """Stage 2 host side: per-triangle setup (cl/triangles.cl)."""
 from __future__ import annotations
 
-from .frame_setup import TILE_W
+from .frame_setup import pipeline_kernel
 from .layouts import TRI_SETUP
 
 LOCAL_SIZE = 64
@@ -17,8 +17,7 @@ class TriangleStage:
     `point_pixel` (int)."""
 
     def __init__(self, programs, tile_height: int):
-        self.kernel = programs.kernel("triangles.cl", "setup_triangles", TILE_W=TILE_W,
-                                      TILE_H=tile_height)
+        self.kernel = pipeline_kernel(programs, "setup_triangles", tile_height)
 
     def run(self, queue, buffers, geometry_buffers, w_object, screen, cluster_visible,
             view_buf, frames_buf, triangles: int):

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .frame_setup import pipeline_kernel
 from .triangles import LOCAL_SIZE, round_up
 
 
@@ -10,8 +11,8 @@ class VertexStage:
     """Fills `w_object` (float4 per vertex: v - x'_from in its rest frame) and `screen`
     (float4: where the camera sees it, projected on the image plane; cl/vertices.cl)."""
 
-    def __init__(self, programs):
-        self.kernel = programs.kernel("vertices.cl", "setup_vertices")
+    def __init__(self, programs, tile_height: int):
+        self.kernel = pipeline_kernel(programs, "setup_vertices", tile_height)
 
     def run(self, queue, buffers, geometry_buffers, view_buf, frames_buf, vertices: int):
         w_object = buffers.get("vertex_w", vertices * 16)
