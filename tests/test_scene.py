@@ -151,3 +151,15 @@ def test_mesh_transform(tmp_path):
                             'transform = {translate = [1.0, 2.0, -5.0], scale = 2.0}\n', tmp_path)
     g = build_geometry(scene)
     np.testing.assert_allclose(g.v1[0], [3.0, 2.0, -5.0])
+
+
+def test_indexed_mesh_gives_the_same_triangles():
+    """geometry.vertices[faces] are the triangle list's vertices, in ID order, for every
+    shape (the vertex stage reads the indexed form, resolve the triangle list)."""
+    import tbuffer
+    for name in ("spheres", "bars", "teapot", "lattice"):
+        g = build_geometry(tbuffer.load_scene(name))
+        for k, v in enumerate((g.v0, g.v1, g.v2)):
+            np.testing.assert_array_equal(g.vertices[g.faces[:, k]], v)
+        assert len(g.vertex_frame) == len(g.vertices)
+        np.testing.assert_array_equal(g.vertex_frame[g.faces[:, 0]], g.frame_index)
