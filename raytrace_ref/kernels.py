@@ -276,6 +276,27 @@ def doppler_channel(ch_tri, frame_of_tri, betas, gammas, width, height, th, aspe
         out[pix] = 1.0 / (gammas[f] * (1.0 + db))
 
 
+@njit(**_JIT)
+def image_channels(ch_lam, ch_tri, rgb, t_last, c, prim_of_tri, obj_of_tri,
+                   rgb_out, t_out, z_out, prim_out, obj_out):
+    """The Image's planes from the pixel-centre channels, in one pass: Z = lam (inf where
+    nothing), T = t_last - Z / c (-inf), ID and OBJ (2^32 - 1), RGB as float32."""
+    for pix in range(ch_tri.shape[0]):
+        for k in range(3):
+            rgb_out[pix, k] = rgb[pix, k]
+        tri = ch_tri[pix]
+        if tri < 0:
+            z_out[pix] = np.inf
+            t_out[pix] = -np.inf
+            prim_out[pix] = 0xFFFFFFFF
+            obj_out[pix] = 0xFFFFFFFF
+        else:
+            z_out[pix] = ch_lam[pix]
+            t_out[pix] = t_last - ch_lam[pix] / c
+            prim_out[pix] = prim_of_tri[tri]
+            obj_out[pix] = obj_of_tri[tri]
+
+
 _WARM = {"done": False, "seconds": 0.0}
 
 
@@ -308,6 +329,9 @@ def warm_up() -> float:
     scatter_add(np.zeros((1, 3)), np.zeros(1, i8), out)
     doppler_channel(np.zeros(1, i8), np.zeros(1, i8), np.zeros((1, 3)), np.ones(1), 1, 1,
                     1.0, 1.0, basis3 + 1, basis3, basis3, np.zeros(1, np.float32))
+    f4, u4 = np.zeros(1, np.float32), np.zeros(1, np.uint32)
+    image_channels(np.ones(1), np.zeros(1, i8), np.zeros((1, 3)), 0.0, 1.0, u4, u4,
+                   np.zeros((1, 3), np.float32), f4, f4.copy(), u4.copy(), u4.copy())
     _WARM["done"] = True
     _WARM["seconds"] = time.perf_counter() - t0
     return _WARM["seconds"]

@@ -37,7 +37,7 @@ import numpy as np
 from tbuffer.camera import imaging_times
 from tbuffer.checks import check_renderable
 from tbuffer.geometry import SceneGeometry, build_geometry, geometry_key
-from tbuffer.image import BACKGROUND_ID, Image
+from tbuffer.image import Image
 from tbuffer.lights import light_rgb
 
 from . import kernels
@@ -182,14 +182,18 @@ class RayTracer:
                 self._trace(ctx, jobs, pool, rgb, ch_lam, ch_tri, stats)
         t_traced = time.perf_counter()
 
-        hit = ch_tri >= 0
-        prim = np.full(n_pix, BACKGROUND_ID, np.uint32)
-        obj = np.full(n_pix, BACKGROUND_ID, np.uint32)
-        prim[hit] = geometry.prim_id[ch_tri[hit]]
-        obj[hit] = geometry.obj_index[ch_tri[hit]]
-        z = np.where(hit, ch_lam, np.inf)
-        t_chan = np.where(hit, float(times[-1]) - z / scene.c, -np.inf)
-        t_end = time.perf_counter()
+        planes = {"rgb": np.empty((height, width, 3), np.float32),
+                  "t": np.empty((height, width), np.float32),
+                  "z": np.empty((height, width), np.float32),
+                  "prim_id": np.empty((height, width), np.uint32),
+                  "obj_id": np.empty((height, width), np.uint32)}
+        kernels.image_channels(ch_lam, ch_tri, rgb, float(times[-1]), float(scene.c),
+                               geometry.prim_id, geometry.obj_index,
+                               *(a.reshape(n_pix, -1) if k == "rgb" else a.ravel()
+                                 for k, a in planes.items()))
+        channels = dict(planes, extra={"D": self._doppler_channel(scene, basis, geometry,
+                                                                  ch_tri).reshape(height, width)})
+        t_end = time.perf_counter()                 # the output arrays are part of the frame
 
         rays_total = stats["camera_rays"] + stats["secondary_rays"] + stats["shadow_rays"]
         trace_s = t_traced - t_built
@@ -216,13 +220,7 @@ class RayTracer:
         if scene.render.doppler:
             info["doppler"] = {"searchlight": bool(scene.render.searchlight),
                                "method": "direct integration, 1 nm"}
-        return Image(rgb=rgb.reshape(height, width, 3).astype(np.float32),
-                     t=t_chan.reshape(height, width).astype(np.float32),
-                     z=z.reshape(height, width).astype(np.float32),
-                     prim_id=prim.reshape(height, width), obj_id=obj.reshape(height, width),
-                     timings=timings, info=info,
-                     extra={"D": self._doppler_channel(scene, basis, geometry, ch_tri)
-                            .reshape(height, width)})
+        return Image(timings=timings, info=info, **channels)
 
     @staticmethod
     def _doppler_channel(scene, basis, geometry, ch_tri) -> np.ndarray:
