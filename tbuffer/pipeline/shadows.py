@@ -63,7 +63,7 @@ class ShadowStage:
     """Renders and keeps the static shadow maps of a scene's lights and builds the exact
     lists of the other occluders every frame; see the module docstring."""
 
-    def __init__(self, renderer, resolution: int = 512, tiles: int = 32, slices: int = 16):
+    def __init__(self, renderer, resolution: int = 512, tiles: int = 40, slices: int = 12):
         self.renderer = renderer
         self.resolution = resolution
         if not 1 <= tiles <= 64:
