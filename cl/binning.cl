@@ -14,7 +14,7 @@
 /* Conservative: false only if one oriented edge function is negative at every pixel
  * centre of the tile. E = a x + b y + c + e r: the linear part peaks at a corner, e r at
  * r_min or r_max. tile: (x_lo, x_hi, y_lo, y_hi) pixel centres, (r_min, r_max) of the tile
- * (host table, tbuffer/binning.py). */
+ * (host table, tbuffer/pipeline/binning.py). */
 inline bool tile_may_cover(__global const TriSetup* ts, float4 corners, float2 r)
 {
     for (int k = 0; k < 3; ++k) {

@@ -11,13 +11,15 @@
  *  - it is off screen: the cap of S' directions holding its sphere, mapped to S by the
  *    inverse aberration (circles map to circles), lies outside one side of the view frustum.
  * Dropped clusters cost the triangle stage nothing (the test is uniform per work-group).
+ * Back faces are culled only in camera views (cull_back): the camera is never inside a
+ * closed object (a SceneError), a light may be, and then every face it sees is a back face.
  */
 #include "tb_relativity.h"
 
 __kernel void cull_clusters(__global const float4* sphere_object, __global const float4* cone_object,
                             __global const int* cluster_frame, __constant const View* view,
                             __global const FrameView* frames, __global uchar* cluster_visible,
-                            int clusters)
+                            int clusters, int cull_back)
 {
     int k = get_global_id(0);
     if (k >= clusters)
@@ -35,7 +37,7 @@ __kernel void cull_clusters(__global const float4* sphere_object, __global const
     /* back-facing */
     float cos_t = dot3(cone.xyz, v) / L, sin_t = sqrtf_(maxf(1.0f - cos_t * cos_t, 0.0f));
     float cos_a = cone.w, sin_a = sqrtf_(maxf(1.0f - cos_a * cos_a, 0.0f));
-    bool away = cos_a >= -1.0f && L > R && L * (cos_t * cos_a - sin_t * sin_a) > R + 1e-4f * L;
+    bool away = cull_back && cos_a >= -1.0f && L > R && L * (cos_t * cos_a - sin_t * sin_a) > R + 1e-4f * L;
     visible = visible && !away;
 
     /* off screen: the sphere's direction cap in S', its boundary points in the plane of the

@@ -1,4 +1,4 @@
-/* Stage 4+5: tiled rasterization and the Time-Buffer compare (host: tbuffer/raster.py).
+/* Stage 4+5: tiled rasterization and the Time-Buffer compare (host: tbuffer/pipeline/raster.py).
  *
  * One work-group per chunk of a tile's triangle list; one work-item per tile row, 16 pixels
  * wide as float16 (PoCL does not vectorise a kernel with its own triangle loop across
@@ -10,6 +10,7 @@
 #pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
 #pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
+#include "tb_fast.h"
 
 #ifndef FRAGMENTS
 #define FRAGMENTS 8       /* A-Buffer slots per pixel (raster_fragments) */
@@ -33,7 +34,12 @@ inline int row_of_tile(__constant const View* view, int tile, float16* x, float1
     *x = (float16)(*x0) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     float3 row = view->p00.xyz + (float)y * view->py.xyz;
     float16 dx = row.x + *x * view->px.x, dy = row.y + *x * view->px.y, dz = row.z + *x * view->px.z;
-    *r = sqrt(dx * dx + dy * dy + dz * dz);
+    /* lane by lane with the intrinsic, as the one-pixel path of triangles.cl does */
+    float r_lane[16];
+    vstore16(dx * dx + dy * dy + dz * dz, 0, r_lane);
+    for (int j = 0; j < 16; ++j)
+        r_lane[j] = sqrtf_(r_lane[j]);
+    *r = vload16(0, r_lane);
     return y;
 }
 

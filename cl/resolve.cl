@@ -1,4 +1,4 @@
-/* Stage 6: resolve and shade (host: tbuffer/resolve.py).
+/* Stage 6: resolve and shade (host: tbuffer/pipeline/resolve.py).
  *
  * Per pixel: unpack the Time-Buffer key, rebuild the hit in the triangle's rest frame S',
  * write T (S emission time), Z (S-distance), ID, OBJ and the shaded colour.

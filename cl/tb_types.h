@@ -33,7 +33,7 @@ typedef struct {
     float4 x_from_lo;         /* low parts of x_from (float-float, for tb_precise.h) */
     float4 beta_hi, beta_lo;  /* beta as float-float */
     float4 offset;            /* M (origin, origin_time): the frame's origin event under the
-                               * linear boost; rest coordinates are M e - offset (DESIGN 5a) */
+                               * linear boost; rest coordinates are M e - offset (docs/scenes.md) */
 } FrameView;
 
 /* What resolve reads of the triangle it shades, in one 64-byte line (a shaded pixel costs

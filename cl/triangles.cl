@@ -51,7 +51,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
                               __global const uchar* flags, __global const uchar* cluster_visible,
                               __constant const View* view, __global const FrameView* frames,
                               __global TriSetup* setup, __global int4* tile_box,
-                              __global ulong* point_key, __global int* point_pixel)
+                              __global ulong* point_key, __global int* point_pixel,
+                              int cull_back)
 {
     int i = get_global_id(0);
     if (i >= view->triangles)
@@ -75,7 +76,7 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     /* Edge-on or not finite; or the back face of a closed surface: the ray's path in S' is
      * the straight line from x'_from, so sign(num) = sign(n . D') at every hit (s > 0), and
      * num > 0 faces away from the ray. */
-    if (!(num != 0.0f && num - num == 0.0f) || ((flag & TB_CULL_BACK) && num > 0.0f))
+    if (!(num != 0.0f && num - num == 0.0f) || (cull_back && (flag & TB_CULL_BACK) && num > 0.0f))
         return;
 
     /* Conservative screen box of the curved image. Aberration maps the great circles of the

@@ -423,9 +423,10 @@ def test_only_faces_a_photon_can_enter_stay_in_the_lists():
 
     from tbuffer.pipeline.shadows import entering_faces
 
-    def face(z, normal_sign, vz=0.0):
-        """A triangle in the plane z (light at the origin), normal +/- z, moving along z."""
-        tri = np.array([[0, 0, z], [1, 0, z], [0, 1, z]], float)
+    def face(z, normal_sign, vz=0.0, x=1.0):
+        """A triangle in the plane z (light at the origin), normal +/- z, moving along z,
+        off the light's axis by x."""
+        tri = np.array([[x, 0, z], [x + 1, 0, z], [x, 1, z]], float)
         if normal_sign < 0:
             tri = tri[[0, 2, 1]]
         x0 = np.zeros((3, 4), np.float32)
@@ -446,3 +447,12 @@ def test_only_faces_a_photon_can_enter_stay_in_the_lists():
                                opacity=np.array([1.0, 0.5]))
     _, _, kept = entering_faces(x0, v, np.arange(5), geometry, t_last=4.0)
     assert kept.tolist() == [0, 2, 3, 4]
+    # A closed object whose box holds the light keeps its exit-only faces: a photon from
+    # inside crosses no entry.
+    x0_in, v_in = face(2.0, +1, x=-0.5)
+    x0_in = np.concatenate([x0_in, face(-2.0, -1, x=-0.5)[0]])
+    v_in = np.concatenate([v_in, v_in])
+    around = SimpleNamespace(closed=np.array([True, True]), obj_index=np.array([0, 0]),
+                             opacity=np.array([1.0]))
+    _, _, kept = entering_faces(x0_in, v_in, np.arange(2), around, t_last=4.0)
+    assert kept.tolist() == [0, 1]

@@ -115,3 +115,48 @@ def test_lamp_in_another_frame_shadow_moves_with_retardation(renderer, tmp_path,
     assert sure_in.sum() > 30
     assert shadowed[sure_in].all()
     assert not shadowed[sure_out].any()
+
+
+@pytest.mark.parametrize("box_frame,box_beta", [("camera", 0.0), ("ship", 0.1)])
+def test_light_inside_a_closed_box_lights_nothing_outside(renderer, tracer, tmp_path,
+                                                          box_frame, box_beta):
+    """A lamp inside a closed opaque box: every face the lamp sees is a back face and an
+    exit. At rest with the lamp (static map) the floor outside is dark; moving past it
+    (exact lists) the box holds the lamp only for the later emission times, and the floor
+    agrees with the ray tracer."""
+    scene = scene_from_toml(f"""
+[camera]
+position = [0.0, 6.0, 8.0]
+look_at = [0.0, 0.0, -2.0]
+width = 64
+height = 48
+time = 0.0
+[render]
+shadows = true
+ambient = 0.1
+[[frames]]
+name = "ship"
+beta = [{box_beta}, 0.0, 0.0]
+[[objects]]
+shape = "plane"
+center = [0.0, 0.0, -2.0]
+size = [30.0, 30.0]
+[[objects]]
+shape = "box"
+frame = "{box_frame}"
+center = [0.0, 3.0, -2.0]
+size = 6.0
+[[lights]]
+position = [0.0, 3.0, -2.0]
+intensity = [200.0, 200.0, 200.0]
+""", tmp_path)
+    img = renderer.render(scene)
+    floor = img.obj_id == 0
+    assert floor.sum() > 500
+    if box_beta == 0.0:
+        np.testing.assert_allclose(img.rgb[floor], 0.08, atol=1e-4)   # ambient 0.1 x 0.8
+    ref = tracer.render(scene)
+    both = floor & (ref.obj_id == 0)
+    off = np.abs(img.rgb - ref.rgb).max(axis=2) > 0.05 * np.abs(ref.rgb).max(axis=2)
+    assert off[both].mean() <= 0.005
+    assert (ref.rgb[both][:, 0] > 0.0801).any() == (box_beta > 0)  # lit only when moving

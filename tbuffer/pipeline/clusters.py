@@ -67,11 +67,13 @@ class ClusterStage:
                 "cluster_frame": buffers.upload(queue, "cluster_frame", frame),
                 "clusters": len(frame)}
 
-    def run(self, queue, buffers, geometry_buffers, view_buf, frames_buf):
-        """Returns the per-cluster visibility flags (uchar per cluster) for one view."""
+    def run(self, queue, buffers, geometry_buffers, view_buf, frames_buf, cull_back: bool):
+        """Returns the per-cluster visibility flags (uchar per cluster) for one view;
+        cull_back: drop back-facing clusters (camera views only)."""
         g = geometry_buffers
         k = g["clusters"]
         visible = buffers.get("cluster_visible", k)
         self.kernel(queue, (round_up(k, 64),), (64,), g["cluster_sphere"], g["cluster_cone"],
-                    g["cluster_frame"], view_buf, frames_buf, visible, np.int32(k))
+                    g["cluster_frame"], view_buf, frames_buf, visible, np.int32(k),
+                    np.int32(cull_back))
         return visible

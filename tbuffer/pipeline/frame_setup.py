@@ -12,7 +12,7 @@ from ..relativity import boost_matrix, event_offset, gamma_of, object_from_camer
 from ..scene import Scene
 from .layouts import FRAME_VIEW, LIGHT_DATA, VIEW, records
 
-TILE_W = 16
+TILE_W = 16           # tile width: raster.cl works on float16 rows
 CHUNK = 64            # triangles per raster work-group of a tile's list (binning.py)
 # The per-frame stages' kernels, built as one program: one PoCL cache load instead of five
 # at Renderer() (one-shot renders pay it). Their files stay one stage each.
@@ -21,7 +21,10 @@ PIPELINE = ("vertices.cl", "clusters.cl", "triangles.cl", "binning.cl", "raster.
 
 def pipeline_kernel(programs, name: str, tile_height: int):
     """Kernel `name` of the per-frame stages' program for tiles of TILE_W x tile_height."""
-    return programs.kernel(PIPELINE, name, TILE_W=TILE_W, TILE_H=tile_height, CHUNK=CHUNK)           # tile width: raster.cl works on float16 rows
+    # correctly rounded division: the one-pixel path (scalar) and raster (float16) must
+    # compute the same key for the same pixel on any device
+    return programs.kernel(PIPELINE, name, flags=("-cl-fp32-correctly-rounded-divide-sqrt",),
+                           TILE_W=TILE_W, TILE_H=tile_height, CHUNK=CHUNK)
 
 
 def tiles(pixels: int, tile: int) -> int:

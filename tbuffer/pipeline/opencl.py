@@ -122,10 +122,10 @@ class ProgramCache:
         self._programs = {}
         self._kernels = {}
 
-    def kernel(self, file, name: str, **defines):
+    def kernel(self, file, name: str, flags: tuple = (), **defines):
         """Kernel `name` of cl/<file>, or of several files built as one program (a tuple:
-        one build, one PoCL cache load)."""
-        options = tuple(f"-D{k}={v}" for k, v in sorted(defines.items()))
+        one build, one PoCL cache load); flags: other build options."""
+        options = tuple(flags) + tuple(f"-D{k}={v}" for k, v in sorted(defines.items()))
         key = (file, name, options)
         if key not in self._kernels:
             self._kernels[key] = getattr(self.program(file, options), name)

@@ -224,12 +224,14 @@ class Renderer:
                      prim_id=out["prim_id"], obj_id=out["obj_id"], timings=timings, info=info,
                      extra={"D": out["d"]})
 
-    def visibility(self, view_rows, frame_rows, basis, triangles, name="tbuffer", check=True):
+    def visibility(self, view_rows, frame_rows, basis, triangles, name="tbuffer", check=True,
+                   cull_back=True):
         """Stages 2-5 for one view: returns the Time-Buffer (device, ulong per pixel) and
         the pass's device inputs and bins (VisibilityPass), which later stages reuse.
         Nothing waits on the device here unless `check`: then the pass is run again until
         its tile lists fit (else the caller checks `self.binning.overflowed()` once the
-        queue has run, and renders again)."""
+        queue has run, and renders again). cull_back: drop the back faces of closed opaque
+        surfaces (camera views: the camera is never inside one; not from a light)."""
         q, b = self.queue, self.buffers
         view_buf = b.upload(q, name + "_view", view_rows)
         frames_buf = b.upload(q, name + "_frames", frame_rows)
@@ -240,10 +242,11 @@ class Renderer:
             if triangles:
                 w_object, screen = self.vertices.run(q, b, self._geometry_buffers, view_buf,
                                                        frames_buf, len(self._geometry.vertices))
-                visible = self.clusters.run(q, b, self._geometry_buffers, view_buf, frames_buf)
+                visible = self.clusters.run(q, b, self._geometry_buffers, view_buf, frames_buf,
+                                            cull_back)
                 setup_buf, tile_box, point_key, point_pixel = self.triangles.run(
                     q, b, self._geometry_buffers, w_object, screen, visible, view_buf,
-                    frames_buf, triangles)
+                    frames_buf, triangles, cull_back)
                 self.raster.scatter(q, point_key, point_pixel, visible, view_buf, tbuf, triangles)
                 bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, view_buf, basis,
                                           triangles), setup_buf)

@@ -88,15 +88,17 @@ class ShadowStage:
             if i not in faces:
                 continue
             view = pack_view(basis, t_from, geometry.triangle_count, r.tile_height, c)
-            tbuf, _ = r.visibility(view, frames, basis, geometry.triangle_count, "shadow_tbuffer")
+            # no back-face culling from a light: it may sit inside a closed object
+            tbuf, _ = r.visibility(view, frames, basis, geometry.triangle_count, "shadow_tbuffer",
+                                   cull_back=False)
             cl.enqueue_copy(r.queue, out[i], tbuf)
         return out
 
     def window(self, tbuf, view_buf, frames_buf, lights_buf, lights: int, height: int,
                fragments=None):
         """Per light, the light-frame earliest emission, latest emission and latest reception
-        times of the photons lighting the visible receivers: (L, 3) float64 (first > last: no
-        receivers). Runs on the device; reads back 4 ints per light."""
+        times of the photons lighting the visible receivers: (L, 3) float64 (NaN, or first >
+        last: no receivers). Runs on the device; reads back 4 ints per light."""
         import pyopencl as cl
         r = self.renderer
         q, b = r.queue, r.buffers
@@ -184,6 +186,10 @@ class ShadowStage:
             n_light = k * 6 * g * g
             scan(q, (1,), None, counts, start, np.int32(first), np.int32(n_light))
             cl.enqueue_copy(q, end, start, src_offset=4 * (first + n_light))
+            if int(end[0]) < 0:                   # the 32-bit offsets wrapped
+                from ..errors import DeviceError
+                raise DeviceError("the exact shadow lists need more than 2^31 entries: reduce "
+                                  "the occluders' triangle count or the number of lights")
             if int(end[0]) > capacity:            # grow, keeping the earlier lights' lists
                 capacity = max(int(end[0]), 2 * capacity)
                 grown = b.get(names[1], 4 * capacity)
@@ -201,7 +207,7 @@ class ShadowStage:
         light-frame position relative to the light at time t_ref (xyz; w = t_ref) and its
         velocity. Cached per geometry and frame velocities; shifted to t_ref per frame."""
         x_light = scene.lights[li].position
-        key = (self.renderer.geometry_key, light_frame,
+        key = (self.renderer.geometry_key, light_frame, scene.c,
                tuple((tuple(f.beta), tuple(f.origin), f.origin_time) for f in scene.frames),
                tuple(np.asarray(x_light).tolist()))
         if self._worldline_key.get(li) != key:
@@ -317,7 +323,8 @@ def entering_faces(x0, v, exact, geometry, t_last):
     when the photon leaves: -n . P0(t_E) > 0 (a face translates rigidly in the light frame,
     so n is constant and n . P0 linear in t). A face with the light behind its plane at
     both ends of the window can only be an exit, and every blocked photon of a closed
-    surface also crosses an entry. x0, v: (3 T, 4) worldlines (shadow_bin.cl, w = t_first);
+    surface also crosses an entry, as long as the light is outside it. x0, v: (3 T, 4)
+    worldlines (shadow_bin.cl, w = t_first);
     returns them and `exact` without the dropped triangles."""
     p = x0.reshape(-1, 3, 4).astype(np.float64)
     vel = v.reshape(-1, 3, 4)[:, 0, :3].astype(np.float64)
@@ -326,8 +333,21 @@ def entering_faces(x0, v, exact, geometry, t_last):
     margin = 1e-5 * np.linalg.norm(n, axis=1) * (np.linalg.norm(p[:, 0, :3], axis=1) + 1.0)
     behind = ((np.einsum("ij,ij->i", n, p[:, 0, :3]) > margin)
               & (np.einsum("ij,ij->i", n, p_last) > margin))
-    opaque_closed = geometry.closed[exact] & (geometry.opacity[geometry.obj_index[exact]] >= 1.0)
-    keep = ~(behind & opaque_closed)
+    obj = geometry.obj_index[exact]
+    opaque_closed = geometry.closed[exact] & (geometry.opacity[obj] >= 1.0)
+    # The argument needs the light outside the surface: objects whose swept box (the box of
+    # their vertices at both ends of the window, moving linearly) holds the light keep all
+    # their faces.
+    ends = np.concatenate([p[:, :, :3], p[:, :, :3] + (t_last - p[:, :, 3:4]) * vel[:, None]], 1)
+    lo, hi = ends.min(axis=1), ends.max(axis=1)                   # per triangle (T, 3)
+    objects, inverse = np.unique(obj, return_inverse=True)
+    obj_lo = np.full((len(objects), 3), np.inf)
+    obj_hi = np.full((len(objects), 3), -np.inf)
+    np.minimum.at(obj_lo, inverse, lo)
+    np.maximum.at(obj_hi, inverse, hi)
+    pad = 1e-6 * (np.abs(obj_lo) + np.abs(obj_hi)) + 1e-9
+    around_light = np.all((obj_lo - pad <= 0.0) & (obj_hi + pad >= 0.0), axis=1)[inverse]
+    keep = ~(behind & opaque_closed & ~around_light)
     return (x0.reshape(-1, 3, 4)[keep].reshape(-1, 4), v.reshape(-1, 3, 4)[keep].reshape(-1, 4),
             exact[keep])
 

@@ -1,6 +1,8 @@
 """Stage 2 host side: per-triangle setup (cl/triangles.cl)."""
 from __future__ import annotations
 
+import numpy as np
+
 from .frame_setup import pipeline_kernel
 from .layouts import TRI_SETUP
 
@@ -20,7 +22,7 @@ class TriangleStage:
         self.kernel = pipeline_kernel(programs, "setup_triangles", tile_height)
 
     def run(self, queue, buffers, geometry_buffers, w_object, screen, cluster_visible,
-            view_buf, frames_buf, triangles: int):
+            view_buf, frames_buf, triangles: int, cull_back: bool):
         """w_object, screen: the vertex stage's buffers (tbuffer/pipeline/vertices.py);
         cluster_visible: the cluster stage's flags, one per work-group (clusters.py)."""
         setup = buffers.get("setup", triangles * TRI_SETUP.itemsize)
@@ -30,5 +32,6 @@ class TriangleStage:
         g = geometry_buffers
         self.kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,),
                     g["faces"], g["vertices"], w_object, screen, g["frame_index"], g["flags"],
-                    cluster_visible, view_buf, frames_buf, setup, tile_box, point_key, point_pixel)
+                    cluster_visible, view_buf, frames_buf, setup, tile_box, point_key, point_pixel,
+                    np.int32(cull_back))
         return setup, tile_box, point_key, point_pixel
