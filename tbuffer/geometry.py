@@ -58,10 +58,16 @@ class SceneGeometry:
         """Indices of the frames that hold at least one triangle."""
         return frozenset(np.unique(self.frame_index).tolist())
 
-    @property
+    @functools.cached_property
+    def translucent(self) -> np.ndarray:
+        """(T,) bool: the triangle's object has opacity < 1 (drawn by the A-Buffer pass).
+        Kept: at a million triangles the gather costs milliseconds a frame."""
+        return self.opacity[self.obj_index] < 1.0
+
+    @functools.cached_property
     def translucent_count(self) -> int:
         """Triangles of objects with opacity < 1 (the A-Buffer's)."""
-        return int((self.opacity[self.obj_index] < 1.0).sum()) if len(self.obj_index) else 0
+        return int(self.translucent.sum())
 
     def frame_triangles(self, f: int) -> np.ndarray:
         """Indices (into the triangle arrays) of the triangles at rest in frame f."""

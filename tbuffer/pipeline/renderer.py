@@ -42,11 +42,15 @@ class VisibilityPass:
     binned: object
 
 
+TB_TRANSLUCENT, TB_CULL_BACK = 1, 2         # the per-triangle flag bits of cl/tb_types.h
+
+
 def triangle_flags(geometry: SceneGeometry) -> np.ndarray:
     """(T,) uint8 per triangle for cl/triangles.cl: TB_TRANSLUCENT (the A-Buffer pass draws
     it), TB_CULL_BACK (opaque and closed: drop it when it faces away from the ray)."""
-    translucent = geometry.opacity[geometry.obj_index] < 1.0
-    return (translucent * 1 + (geometry.closed & ~translucent) * 2).astype(np.uint8)
+    translucent = geometry.translucent
+    return (translucent * TB_TRANSLUCENT + (geometry.closed & ~translucent) * TB_CULL_BACK
+            ).astype(np.uint8)
 
 
 def triangle_records(geometry: SceneGeometry) -> np.ndarray:
@@ -135,7 +139,7 @@ class Renderer:
                 "opacity": b.upload(q, "opacity", geometry.opacity),
             }
             self._geometry_buffers.update(self.clusters.upload(q, b, geometry,
-                                                               (flags & 2) != 0))
+                                                               (flags & TB_CULL_BACK) != 0))
             self._geometry, self.geometry_key = geometry, key
         return self._geometry
 

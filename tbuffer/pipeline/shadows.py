@@ -71,6 +71,7 @@ class ShadowStage:
         self.tiles = tiles              # G: exact-list tiles per cube face side
         self.slices = slices            # K: exact-list emission-time slices
         self._faces = faces_rows().reshape(6, 3, 4)[:, :, :3].astype(np.float64)
+        self._occluder_cache: dict = {}       # (geometry key, light frame) -> _occluders
         self._worldline_key: dict = {}
         self._worldlines_cache: dict = {}
         self._static_key = None
@@ -140,6 +141,20 @@ class ShadowStage:
         kernel(q, (round_up(n, 64),), (64,), tbuf, view_buf, frames_buf, lights_buf, frag_buf,
                info_buf, r._faces_buf, bits_buf)
         return bits_buf
+
+    def _occluders(self, geometry, light_frame: int):
+        """For a light at rest in `light_frame`: whether opaque triangles are at rest with it
+        (a static map), and the indices of the triangles the exact lists hold (those of other
+        frames, and the translucent ones). Kept per geometry: each is a pass over every
+        triangle."""
+        key = (self.renderer.geometry_key, light_frame)
+        if key not in self._occluder_cache:
+            if self._occluder_cache and next(iter(self._occluder_cache))[0] != key[0]:
+                self._occluder_cache.clear()
+            at_rest = geometry.frame_index == light_frame
+            self._occluder_cache[key] = (bool(np.any(at_rest & ~geometry.translucent)),
+                                         np.nonzero(~at_rest | geometry.translucent)[0])
+        return self._occluder_cache[key]
 
     def _receiver_kernel(self, name, fragments):
         """A kernel of cl/shadow_window.cl over the receivers, built for the A-Buffer's
@@ -248,8 +263,6 @@ class ShadowStage:
         if key != self._static_key:
             self._static, self._static_key, self._static_maps = {}, key, None
         maps, info = [], no_shadows(len(scene.lights))
-        used_frames = set(geometry.used_frames)
-        translucent = geometry.opacity[geometry.obj_index] < 1.0
         faces = 0
         stats = {"exact_triangles": 0, "exact_pairs": 0}
         g, k = self.tiles, self.slices
@@ -263,7 +276,8 @@ class ShadowStage:
             lf = scene.frame_index(light.frame)
             info[li]["face_resolution"] = n
             info[li]["lift"], info[li]["end_gap"] = eps, eps
-            if lf in used_frames and not np.all(translucent[geometry.frame_index == lf]):
+            opaque_at_rest, exact = self._occluders(geometry, lf)
+            if opaque_at_rest:
                 if li not in self._static:
                     # In the light's frame: its own occluders at rest, the light as camera.
                     betas = np.zeros((len(scene.frames), 3))
@@ -273,7 +287,6 @@ class ShadowStage:
                 maps.append(self._static[li])
                 info[li]["first_face"] = faces
                 faces += 6
-            exact = np.nonzero((geometry.frame_index != lf) | translucent)[0]
             if windows is None or len(exact) == 0:
                 continue
             lo, mid, hi = windows[li]
