@@ -24,6 +24,14 @@ FAR = 1e37          # Embree's "no limit" tfar (float32)
 _JIT = dict(cache=True, nogil=True, error_model="numpy", fastmath=False)
 
 
+@njit(inline="always", **_JIT)
+def apply3(m, a, b, c, d):
+    """The spatial rows of the 4x4 event matrix m applied to (a, b, c, d) (d: the time)."""
+    return (a * m[0, 0] + b * m[0, 1] + c * m[0, 2] + d * m[0, 3],
+            a * m[1, 0] + b * m[1, 1] + c * m[1, 2] + d * m[1, 3],
+            a * m[2, 0] + b * m[2, 1] + c * m[2, 2] + d * m[2, 3])
+
+
 @njit(**_JIT)
 def frame_queries(m, x, t, u, ut, best_lam, lam_max, end_gap, lo, hi,
                   org, dirn, tfar, idx):
@@ -39,12 +47,8 @@ def frame_queries(m, x, t, u, ut, best_lam, lam_max, end_gap, lo, hi,
     has_max = lam_max.shape[0] == n
     k = 0
     for i in range(n):
-        xf0 = x[i, 0] * m[0, 0] + x[i, 1] * m[0, 1] + x[i, 2] * m[0, 2] + t[i] * m[0, 3]
-        xf1 = x[i, 0] * m[1, 0] + x[i, 1] * m[1, 1] + x[i, 2] * m[1, 2] + t[i] * m[1, 3]
-        xf2 = x[i, 0] * m[2, 0] + x[i, 1] * m[2, 1] + x[i, 2] * m[2, 2] + t[i] * m[2, 3]
-        uf0 = u[i, 0] * m[0, 0] + u[i, 1] * m[0, 1] + u[i, 2] * m[0, 2] + ut[i] * m[0, 3]
-        uf1 = u[i, 0] * m[1, 0] + u[i, 1] * m[1, 1] + u[i, 2] * m[1, 2] + ut[i] * m[1, 3]
-        uf2 = u[i, 0] * m[2, 0] + u[i, 1] * m[2, 1] + u[i, 2] * m[2, 2] + ut[i] * m[2, 3]
+        xf0, xf1, xf2 = apply3(m, x[i, 0], x[i, 1], x[i, 2], t[i])
+        uf0, uf1, uf2 = apply3(m, u[i, 0], u[i, 1], u[i, 2], ut[i])
         tf = min(best_lam[i] * (1.0 + 1e-6), FAR)
         if has_max:
             limit = lam_max[i]
@@ -100,12 +104,8 @@ def take_hits(prim, idx, k, tri_of_prim, v0, normal, m, x, t, u, ut, best_lam, b
             continue
         i = idx[j]
         tri = tri_of_prim[p]
-        xf0 = x[i, 0] * m[0, 0] + x[i, 1] * m[0, 1] + x[i, 2] * m[0, 2] + t[i] * m[0, 3]
-        xf1 = x[i, 0] * m[1, 0] + x[i, 1] * m[1, 1] + x[i, 2] * m[1, 2] + t[i] * m[1, 3]
-        xf2 = x[i, 0] * m[2, 0] + x[i, 1] * m[2, 1] + x[i, 2] * m[2, 2] + t[i] * m[2, 3]
-        uf0 = u[i, 0] * m[0, 0] + u[i, 1] * m[0, 1] + u[i, 2] * m[0, 2] + ut[i] * m[0, 3]
-        uf1 = u[i, 0] * m[1, 0] + u[i, 1] * m[1, 1] + u[i, 2] * m[1, 2] + ut[i] * m[1, 3]
-        uf2 = u[i, 0] * m[2, 0] + u[i, 1] * m[2, 1] + u[i, 2] * m[2, 2] + ut[i] * m[2, 3]
+        xf0, xf1, xf2 = apply3(m, x[i, 0], x[i, 1], x[i, 2], t[i])
+        uf0, uf1, uf2 = apply3(m, u[i, 0], u[i, 1], u[i, 2], ut[i])
         n0, n1, n2 = normal[tri, 0], normal[tri, 1], normal[tri, 2]
         num = (v0[tri, 0] - xf0) * n0 + (v0[tri, 1] - xf1) * n1 + (v0[tri, 2] - xf2) * n2
         den = uf0 * n0 + uf1 * n1 + uf2 * n2
@@ -182,12 +182,8 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
         s = lam[i]
         c0, c1, c2 = color[k, 0], color[k, 1], color[k, 2]
         if lambert:
-            uf0 = u[i, 0] * m[0, 0] + u[i, 1] * m[0, 1] + u[i, 2] * m[0, 2] + ut[i] * m[0, 3]
-            uf1 = u[i, 0] * m[1, 0] + u[i, 1] * m[1, 1] + u[i, 2] * m[1, 2] + ut[i] * m[1, 3]
-            uf2 = u[i, 0] * m[2, 0] + u[i, 1] * m[2, 1] + u[i, 2] * m[2, 2] + ut[i] * m[2, 3]
-            xf0 = x[i, 0] * m[0, 0] + x[i, 1] * m[0, 1] + x[i, 2] * m[0, 2] + t[i] * m[0, 3]
-            xf1 = x[i, 0] * m[1, 0] + x[i, 1] * m[1, 1] + x[i, 2] * m[1, 2] + t[i] * m[1, 3]
-            xf2 = x[i, 0] * m[2, 0] + x[i, 1] * m[2, 1] + x[i, 2] * m[2, 2] + t[i] * m[2, 3]
+            uf0, uf1, uf2 = apply3(m, u[i, 0], u[i, 1], u[i, 2], ut[i])
+            xf0, xf1, xf2 = apply3(m, x[i, 0], x[i, 1], x[i, 2], t[i])
             p0 = xf0 + s * uf0                     # hit point in S_f
             p1 = xf1 + s * uf1
             p2 = xf2 + s * uf2
@@ -206,9 +202,7 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
             for li in range(nl):
                 lf = light_frame[li]
                 ml = obj_from_cam[lf]
-                q0 = xc0 * ml[0, 0] + xc1 * ml[0, 1] + xc2 * ml[0, 2] + tc * ml[0, 3]
-                q1 = xc0 * ml[1, 0] + xc1 * ml[1, 1] + xc2 * ml[1, 2] + tc * ml[1, 3]
-                q2 = xc0 * ml[2, 0] + xc1 * ml[2, 1] + xc2 * ml[2, 2] + tc * ml[2, 3]
+                q0, q1, q2 = apply3(ml, xc0, xc1, xc2, tc)
                 ph0 = q0 - light_pos[li, 0]           # emission -> reception, in S_L
                 ph1 = q1 - light_pos[li, 1]
                 ph2 = q2 - light_pos[li, 2]
@@ -220,13 +214,10 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
                     dist = math.sqrt(ph0 * ph0 + ph1 * ph1 + ph2 * ph2)
                     pht = dist / c
                     mc = cam_from_obj[lf]              # S_L -> S, then S -> S_f
-                    a0 = ph0 * mc[0, 0] + ph1 * mc[0, 1] + ph2 * mc[0, 2] + pht * mc[0, 3]
-                    a1 = ph0 * mc[1, 0] + ph1 * mc[1, 1] + ph2 * mc[1, 2] + pht * mc[1, 3]
-                    a2 = ph0 * mc[2, 0] + ph1 * mc[2, 1] + ph2 * mc[2, 2] + pht * mc[2, 3]
+                    a0, a1, a2 = apply3(mc, ph0, ph1, ph2, pht)
                     at = ph0 * mc[3, 0] + ph1 * mc[3, 1] + ph2 * mc[3, 2] + pht * mc[3, 3]
-                    l0 = -(a0 * m[0, 0] + a1 * m[0, 1] + a2 * m[0, 2] + at * m[0, 3])
-                    l1 = -(a0 * m[1, 0] + a1 * m[1, 1] + a2 * m[1, 2] + at * m[1, 3])
-                    l2 = -(a0 * m[2, 0] + a1 * m[2, 1] + a2 * m[2, 2] + at * m[2, 3])
+                    l0, l1, l2 = apply3(m, a0, a1, a2, at)
+                    l0, l1, l2 = -l0, -l1, -l2
                 r2 = l0 * l0 + l1 * l1 + l2 * l2
                 cos_in = (g0 * l0 + g1 * l1 + g2 * l2) / math.sqrt(r2)
                 wl = cos_in / r2 if cos_in > 0.0 else 0.0
