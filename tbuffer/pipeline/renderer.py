@@ -1,6 +1,7 @@
 """The T-Buffer renderer: the pipeline of docs/ARCHITECTURE.md on an OpenCL device.
 
-setup (host, per imaging time) -> triangles -> binning -> raster + atom_max -> resolve/shade.
+setup (host, per imaging time) -> vertices -> clusters -> triangles (one-pixel keys scattered)
+-> binning -> raster + atom_max -> (shadows) -> resolve/shade.
 Kernels are built once, when the Renderer is made; geometry stays on the device while the
 scene's objects do not change, so repeated frames (animations, benchmarks) only upload the
 few hundred bytes of the per-frame setup.
@@ -294,12 +295,12 @@ class Renderer:
                 self._uploaded_maps = maps
             maps_buf = b.get("shadow_maps", maps.nbytes)
             info_buf = b.upload(q, "shadow_info", shadow_info)
-            tiles = lists or (b.get("shadow_tiles_unused", 16),) * 2
+            tiles = lists                             # None: no exact lists
             q.finish()
         else:
             maps_buf = b.get("shadow_maps", 16)
             info_buf = self._no_shadows_buffer(len(scene.lights))
-            tiles = (b.get("shadow_tiles_unused", 16), b.get("shadow_tiles_unused", 16))
+            tiles = None
         shadowed = cl_marker(q)
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
                                self._geometry_buffers, maps_buf, info_buf, self._faces_buf, W, H,
