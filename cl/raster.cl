@@ -12,9 +12,6 @@
 #include "tb_types.h"
 #include "tb_fast.h"
 
-#ifndef FRAGMENTS
-#define FRAGMENTS 8       /* A-Buffer slots per pixel (raster_fragments) */
-#endif
 
 #if TILE_W != 16
 #error "raster.cl processes tiles 16 pixels wide (float16 rows)"
@@ -108,13 +105,13 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
 }
 
 /* Translucent triangles (A-Buffer): every fragment nearer than the opaque surface goes into
- * the pixel's FRAGMENTS slots, kept sorted nearest first by a chain of atom_max: each slot
- * keeps the larger key and passes the smaller on. The result is the FRAGMENTS nearest
+ * the pixel's `slots` slots, kept sorted nearest first by a chain of atom_max: each slot
+ * keeps the larger key and passes the smaller on. The result is the `slots` nearest
  * fragments whatever the schedule; farther ones are dropped and counted. */
 inline void fragments_chunk(int4 chunk, __global const uint* tile_list,
                             __global const TriSetup* setup, __constant const View* view,
                             __global const ulong* tbuffer, __global volatile ulong* fragments,
-                            __global volatile int* dropped)
+                            int slots, __global volatile int* dropped)
 {
     int W = view->width, x0;
     float16 x, r;
@@ -143,8 +140,8 @@ inline void fragments_chunk(int4 chunk, __global const uint* tile_list,
             ulong key = ((ulong)(~as_uint(s_lane[j])) << 32) | (ulong)tri;
             if (key <= tbuffer[pix])            /* behind the opaque surface */
                 continue;
-            for (int slot = 0; slot < FRAGMENTS && key != 0; ++slot) {
-                ulong old = atom_max(&fragments[(size_t)pix * FRAGMENTS + slot], key);
+            for (int slot = 0; slot < slots && key != 0; ++slot) {
+                ulong old = atom_max(&fragments[(size_t)pix * slots + slot], key);
                 key = min(old, key);
             }
             if (key != 0)
@@ -168,12 +165,12 @@ __kernel void raster_fragments(__global const int4* chunks, __global const long*
                                int capacity, __global const uint* tile_list,
                                __global const TriSetup* setup, __constant const View* view,
                                __global const ulong* tbuffer, __global volatile ulong* fragments,
-                               __global volatile int* dropped)
+                               int slots, __global volatile int* dropped)
 {
     if (totals[0] > capacity)
         return;
     for (int c = get_group_id(0); c < (int)totals[1]; c += get_num_groups(0))
-        fragments_chunk(chunks[c], tile_list, setup, view, tbuffer, fragments, dropped);
+        fragments_chunk(chunks[c], tile_list, setup, view, tbuffer, fragments, slots, dropped);
 }
 
 /* The one-pixel triangles' keys (cl/triangles.cl), into the Time-Buffer; culled clusters

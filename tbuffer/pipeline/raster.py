@@ -10,10 +10,10 @@ from .triangles import LOCAL_SIZE, round_up
 
 class RasterStage:
     def __init__(self, programs, tile_height: int):
-        self.programs = programs
         self.tile_height = tile_height
         self.kernel = pipeline_kernel(programs, "raster_tiles", tile_height)
         self.scatter_kernel = pipeline_kernel(programs, "scatter_points", tile_height)
+        self.fragments_kernel = pipeline_kernel(programs, "raster_fragments", tile_height)
 
     def clear(self, queue, buffers, pixels, name="tbuffer"):
         """The Time-Buffer `name` (ulong per pixel), cleared to 0 = nothing."""
@@ -46,17 +46,16 @@ class RasterStage:
         surface, per pixel (ulong keys, nearest first, 0 = none). Returns (buffer, count of
         fragments dropped because a pixel had more)."""
         import pyopencl as cl
-        kernel = self.programs.kernel("raster.cl", "raster_fragments", TILE_W=TILE_W,
-                                      TILE_H=self.tile_height, FRAGMENTS=slots)
         frags = buffers.get("fragments", pixels * slots * 8)
         cl.enqueue_fill_buffer(queue, frags, np.uint64(0), 0, pixels * slots * 8)
         dropped = buffers.get("fragments_dropped", 4)
         cl.enqueue_fill_buffer(queue, dropped, np.int32(0), 0, 4)
         if bins is not None:
             chunks_buf, totals_buf, list_buf, capacity, setup_buf = bins
-            kernel(queue, (self._groups(pixels) * self.tile_height,), (self.tile_height,),
-                   chunks_buf, totals_buf, np.int32(capacity), list_buf, setup_buf, view_buf,
-                   tbuf, frags, dropped)
+            self.fragments_kernel(queue, (self._groups(pixels) * self.tile_height,),
+                                  (self.tile_height,), chunks_buf, totals_buf, np.int32(capacity),
+                                  list_buf, setup_buf, view_buf, tbuf, frags, np.int32(slots),
+                                  dropped)
         count = np.zeros(1, np.int32)
         cl.enqueue_copy(queue, count, dropped)
         return frags, int(count[0])
