@@ -120,29 +120,41 @@ def take_hits(prim, idx, k, tri_of_prim, v0, normal, m, x, t, u, ut, best_lam, b
             best_tri[i] = tri
 
 @njit(**_JIT)
-def camera_directions(px, py, first, n, spp1, width, height, th, aspect,
-                      fwd, right, up, out):
-    """Unit backward directions (n, 3) of pixels first .. first + n - 1 (row-major),
-    at their centres (spp1) or at the continuous coordinates px, py (P,). The formula of
-    tbuffer.camera.CameraBasis.pixel_directions."""
+def camera_rays(px, py, first, spp1, width, height, th, aspect, fwd, right, up, position,
+                t_from, ut, weight, x_out, t_out, u_out, ut_out, weight_out, pixel_out):
+    """Camera rays of pixels first .. first + n - 1 (row-major, n = len(t_out)): events
+    (position, t_from) with unit backward directions through the pixel centres (spp1) or
+    the continuous coordinates px, py (P,), 4-direction time part ut, throughput weight.
+    The direction formula of tbuffer.camera.CameraBasis.pixel_directions."""
+    n = t_out.shape[0]
+    row = first // width
+    col = first - row * width
     for j in range(n):
-        pix = first + j
         if spp1:
-            yy = pix // width
-            xs = pix - yy * width + 0.5
-            ys = yy + 0.5
+            xs = col + 0.5
+            ys = row + 0.5
         else:
-            xs = px[pix]
-            ys = py[pix]
+            xs = px[first + j]
+            ys = py[first + j]
         sx = (xs / width * 2.0 - 1.0) * th * aspect
         sy = (1.0 - ys / height * 2.0) * th
         d0 = fwd[0] + sx * right[0] + sy * up[0]
         d1 = fwd[1] + sx * right[1] + sy * up[1]
         d2 = fwd[2] + sx * right[2] + sy * up[2]
         r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        out[j, 0] = d0 / r
-        out[j, 1] = d1 / r
-        out[j, 2] = d2 / r
+        u_out[j, 0] = d0 / r
+        u_out[j, 1] = d1 / r
+        u_out[j, 2] = d2 / r
+        for k in range(3):
+            x_out[j, k] = position[k]
+            weight_out[j, k] = weight
+        t_out[j] = t_from
+        ut_out[j] = ut
+        pixel_out[j] = first + j
+        col += 1
+        if col == width:
+            col = 0
+            row += 1
 
 @njit(**_JIT)
 def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, normal,
@@ -246,9 +258,10 @@ def scatter_add(rgb, pixel, values):
 
 @njit(**_JIT)
 def doppler_channel(ch_tri, frame_of_tri, betas, gammas, width, height, th, aspect,
-                    fwd, right, up, out):
-    """D (P,) of the first surface through each pixel centre, 1 / (gamma (1 + d.beta))."""
-    for pix in range(ch_tri.shape[0]):
+                    fwd, right, up, out, first, stop):
+    """D (P,) of the first surface through each pixel centre, 1 / (gamma (1 + d.beta)),
+    for pixels first .. stop - 1."""
+    for pix in range(first, stop):
         k = ch_tri[pix]
         if k < 0:
             out[pix] = 0.0
@@ -269,10 +282,10 @@ def doppler_channel(ch_tri, frame_of_tri, betas, gammas, width, height, th, aspe
 
 @njit(**_JIT)
 def image_channels(ch_lam, ch_tri, rgb, t_last, c, prim_of_tri, obj_of_tri,
-                   rgb_out, t_out, z_out, prim_out, obj_out):
-    """The Image's planes from the pixel-centre channels, in one pass: Z = lam (inf where
-    nothing), T = t_last - Z / c (-inf), ID and OBJ (2^32 - 1), RGB as float32."""
-    for pix in range(ch_tri.shape[0]):
+                   rgb_out, t_out, z_out, prim_out, obj_out, first, stop):
+    """The Image's planes from the pixel-centre channels, pixels first .. stop - 1: Z = lam
+    (inf where nothing), T = t_last - Z / c (-inf), ID and OBJ (2^32 - 1), RGB as float32."""
+    for pix in range(first, stop):
         for k in range(3):
             rgb_out[pix, k] = rgb[pix, k]
         tri = ch_tri[pix]
@@ -311,18 +324,19 @@ def warm_up() -> float:
               np.ones((1, 3)), m, x, t, u, ut, np.full(1, np.inf), np.zeros(1, i8))
     out = np.zeros((1, 3))
     basis3 = np.zeros(3)
-    camera_directions(np.zeros(0), np.zeros(0), 0, 1, True, 1, 1, 1.0, 1.0,
-                      basis3 + 1, basis3, basis3, out)
+    camera_rays(np.zeros(0), np.zeros(0), 0, True, 1, 1, 1.0, 1.0, basis3 + 1, basis3, basis3,
+                basis3, 0.0, -1.0, 1.0, np.zeros((1, 3)), np.zeros(1), np.zeros((1, 3)),
+                np.zeros(1), np.zeros((1, 3)), np.zeros(1, i8))
     shade_simple(x, t, u, ut, np.ones((1, 3)), np.ones(1), np.zeros(1, i8), np.zeros(1, i8),
                  np.ones(1, np.bool_), np.ones((1, 3)), np.ones((1, 3)), np.ones(1),
                  np.eye(4)[None].copy(), np.eye(4)[None].copy(), True, 0.0, np.zeros(3), np.zeros(1, i8),
                  np.zeros((1, 3)), np.ones((1, 3)), 1.0, out, np.zeros(1, np.bool_))
     scatter_add(np.zeros((1, 3)), np.zeros(1, i8), out)
     doppler_channel(np.zeros(1, i8), np.zeros(1, i8), np.zeros((1, 3)), np.ones(1), 1, 1,
-                    1.0, 1.0, basis3 + 1, basis3, basis3, np.zeros(1, np.float32))
+                    1.0, 1.0, basis3 + 1, basis3, basis3, np.zeros(1, np.float32), 0, 1)
     f4, u4 = np.zeros(1, np.float32), np.zeros(1, np.uint32)
     image_channels(np.ones(1), np.zeros(1, i8), np.zeros((1, 3)), 0.0, 1.0, u4, u4,
-                   np.zeros((1, 3), np.float32), f4, f4.copy(), u4.copy(), u4.copy())
+                   np.zeros((1, 3), np.float32), f4, f4.copy(), u4.copy(), u4.copy(), 0, 1)
     _WARM["done"] = True
     _WARM["seconds"] = time.perf_counter() - t0
     return _WARM["seconds"]

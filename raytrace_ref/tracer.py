@@ -3,7 +3,9 @@
 Wavefront loop: a batch of rays (all pixels of one camera sample, then the rays they
 spawn) is cut into chunks; each chunk is made (camera rays), intersected, shaded and split
 into its secondary rays by one worker thread of a pool kept between frames (embreex queries,
-the fused loops of kernels.py and the numpy work release the GIL, so chunks overlap). Misses
+the fused loops of kernels.py and the numpy work release the GIL, so chunks overlap); the
+image planes are filled in slices on the same pool. glibc is told to keep freed memory
+(memory.py), so a frame's arrays reuse pages instead of faulting in fresh ones. Misses
 and opaque diffuse hits without Doppler spectra or shadow rays are shaded by one fused loop
 (kernels.shade_simple); every other hit takes the general numpy path (_shade_frame), which
 spells out the same formulas (RayTracer(fused=False) sends every hit there). The
@@ -42,6 +44,7 @@ from tbuffer.lights import light_rgb
 
 from . import kernels
 from .embree_scene import FrameScenes
+from .memory import keep_freed_memory
 from .frames import FrameTransform, apply, frame_offsets, frame_transforms, shift_to_linear
 from .optics import dot, face_forward, fresnel_dielectric, reflect, refract
 from .rays import Rays
@@ -127,6 +130,7 @@ class RayTracer:
         self._per_tri: dict | None = None
         self._build_seconds = 0.0
         self._pool: ThreadPoolExecutor | None = None
+        keep_freed_memory()
 
     def render(self, scene) -> Image:
         """Render `scene`. RGB averages camera.samples imaging times x render.spp pixel
@@ -187,12 +191,24 @@ class RayTracer:
                   "z": np.empty((height, width), np.float32),
                   "prim_id": np.empty((height, width), np.uint32),
                   "obj_id": np.empty((height, width), np.uint32)}
-        kernels.image_channels(ch_lam, ch_tri, rgb, float(times[-1]), float(scene.c),
-                               geometry.prim_id, geometry.obj_index,
-                               *(a.reshape(n_pix, -1) if k == "rgb" else a.ravel()
-                                 for k, a in planes.items()))
-        channels = dict(planes, extra={"D": self._doppler_channel(scene, basis, geometry,
-                                                                  ch_tri).reshape(height, width)})
+        d_plane = np.empty((height, width), np.float32)
+        flat = [a.reshape(n_pix, -1) if k == "rgb" else a.ravel() for k, a in planes.items()]
+        betas = np.array([f.beta for f in scene.frames], np.float64).reshape(-1, 3)
+        gammas = 1.0 / np.sqrt(1.0 - np.einsum("ij,ij->i", betas, betas))
+        frame_of_tri = ctx.frame_of_tri
+
+        def finish(first: int, stop: int) -> None:
+            """The Image's planes, and D of the surface seen through each pixel centre (0:
+            nothing; 1 / (gamma (1 + d.beta)), beta that of the surface's frame)."""
+            kernels.image_channels(ch_lam, ch_tri, rgb, float(times[-1]), float(scene.c),
+                                   geometry.prim_id, geometry.obj_index, *flat, first, stop)
+            kernels.doppler_channel(ch_tri, frame_of_tri, betas, gammas, width, height,
+                                    float(basis.tan_half_fov), float(basis.aspect),
+                                    basis.forward, basis.right, basis.up, d_plane.ravel(),
+                                    first, stop)
+
+        _in_slices(pool, self.threads, n_pix, finish)
+        channels = dict(planes, extra={"D": d_plane})
         t_end = time.perf_counter()                 # the output arrays are part of the frame
 
         rays_total = stats["camera_rays"] + stats["secondary_rays"] + stats["shadow_rays"]
@@ -221,18 +237,6 @@ class RayTracer:
             info["doppler"] = {"searchlight": bool(scene.render.searchlight),
                                "method": "direct integration, 1 nm"}
         return Image(timings=timings, info=info, **channels)
-
-    @staticmethod
-    def _doppler_channel(scene, basis, geometry, ch_tri) -> np.ndarray:
-        """D (P,) float32 of the first surface seen through each pixel centre (0: nothing),
-        1 / (gamma (1 + d.beta)) with beta the velocity of the surface's frame."""
-        betas = np.array([f.beta for f in scene.frames], np.float64).reshape(-1, 3)
-        gammas = 1.0 / np.sqrt(1.0 - np.einsum("ij,ij->i", betas, betas))
-        out = np.zeros(len(ch_tri), np.float32)
-        kernels.doppler_channel(ch_tri, geometry.frame_index.astype(np.int64), betas, gammas,
-                                basis.width, basis.height, float(basis.tan_half_fov),
-                                float(basis.aspect), basis.forward, basis.right, basis.up, out)
-        return out
 
     def _get_pool(self):
         """The worker threads, started once and kept between frames."""
@@ -352,6 +356,16 @@ class RayTracer:
                 if len(rays) else []
 
 
+def _in_slices(pool, parts: int, n: int, fn) -> None:
+    """fn(first, stop) over `parts` equal slices of range(n), on the pool when there is one."""
+    bounds = [(n * i // parts, n * (i + 1) // parts) for i in range(parts)]
+    if pool is None:
+        for a, b in bounds:
+            fn(a, b)
+    else:
+        list(pool.map(lambda ab: fn(*ab), bounds))
+
+
 class _CameraRays:
     """Backward light rays from the imaging event (x_from, t_from) of one camera sample,
     made a chunk of pixels at a time inside the worker that traces them. px, py (P,): the
@@ -365,13 +379,13 @@ class _CameraRays:
 
     def make(self, first: int, stop: int) -> Rays:
         b, n = self.basis, stop - first
-        d = np.empty((n, 3))
-        kernels.camera_directions(self.px, self.py, first, n, self.centres, b.width, b.height,
-                                  float(b.tan_half_fov), float(b.aspect), b.forward, b.right,
-                                  b.up, d)
-        return Rays(x=np.broadcast_to(b.position, (n, 3)).copy(), t=np.full(n, self.t_from),
-                    u=d, ut=np.full(n, -1.0 / self.c), weight=np.full((n, 3), self.weight),
-                    pixel=np.arange(first, stop, dtype=np.int64),
+        x, u, weight = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+        t, ut, pixel = np.empty(n), np.empty(n), np.empty(n, np.int64)
+        kernels.camera_rays(self.px, self.py, first, self.centres, b.width, b.height,
+                            float(b.tan_half_fov), float(b.aspect), b.forward, b.right, b.up,
+                            np.asarray(b.position, np.float64), self.t_from, -1.0 / self.c,
+                            self.weight, x, t, u, ut, weight, pixel)
+        return Rays(x=x, t=t, u=u, ut=ut, weight=weight, pixel=pixel,
                     depth=np.zeros(n, np.int32), layers=np.zeros(n, np.int32),
                     channel=np.full(n, self.channel), doppler=np.ones(n))
 

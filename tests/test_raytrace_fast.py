@@ -117,3 +117,39 @@ def test_bvh_reused_and_jit_reported_apart():
     assert again.timings["bvh_build"] == 0.0
     assert again.timings["jit_compile"] == 0.0
     assert "jit_compile" in first.timings
+
+
+@pytest.mark.parametrize("first, n", [(0, 96 * 72), (37, 500), (95, 97)])
+def test_camera_rays_match_the_camera_basis(first, n):
+    """kernels.camera_rays steps row and column from any first pixel; its directions are
+    CameraBasis.pixel_directions', at the centres and at given sub-pixel positions."""
+    from raytrace_ref import kernels
+    from tbuffer.camera import camera_basis
+    b = camera_basis([1.0, 2.0, 3.0], [0.0, -1.0, -9.0], [0.0, 1.0, 0.0], 55.0, 96, 72)
+    rng = np.random.default_rng(3)
+    sub_x, sub_y = rng.uniform(0, 96, 96 * 72), rng.uniform(0, 72, 96 * 72)
+    for centres, px, py in [(True, np.zeros(0), np.zeros(0)), (False, sub_x, sub_y)]:
+        x, u, w = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+        t, ut, pixel = np.empty(n), np.empty(n), np.empty(n, np.int64)
+        kernels.camera_rays(px, py, first, centres, 96, 72, float(b.tan_half_fov),
+                            float(b.aspect), b.forward, b.right, b.up, b.position, 4.0, -0.5,
+                            0.25, x, t, u, ut, w, pixel)
+        want_pix = np.arange(first, first + n)
+        if centres:
+            want = b.pixel_directions().reshape(-1, 3)[want_pix]
+        else:
+            want = b.pixel_directions(sub_x[want_pix], sub_y[want_pix])
+        np.testing.assert_allclose(u, want, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(pixel, want_pix)
+        np.testing.assert_array_equal(x, np.broadcast_to(b.position, (n, 3)))
+        assert np.all(t == 4.0) and np.all(ut == -0.5) and np.all(w == 0.25)
+
+
+def test_freed_memory_is_kept_on_glibc():
+    """The tracer fixes glibc's malloc thresholds (raytrace_ref/memory.py): on Linux with
+    glibc mallopt must accept them; elsewhere the call is a no-op that says so."""
+    import platform
+    from raytrace_ref.memory import keep_freed_memory
+    RayTracer(threads=1)
+    glibc = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+    assert keep_freed_memory() is glibc
