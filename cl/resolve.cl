@@ -25,6 +25,9 @@
 #ifndef TB_FRAGMENTS
 #define TB_FRAGMENTS 0
 #endif
+#ifndef TB_RESOLVE_LOCAL                        /* the work-group size: resolve.py passes */
+#define TB_RESOLVE_LOCAL 64                     /* its LOCAL_SIZE */
+#endif
 
 /* The buffers every shaded hit reads (kernel arguments, gathered to keep calls short). */
 typedef struct {
@@ -47,13 +50,13 @@ typedef struct {
     float t, z, doppler;
 } HitChannels;
 
-/* Colour of the hit of triangle `tri` at pixel (x, y), and its channels. */
-inline float3 shade_hit(const ShadeInputs* in, uint tri, int x, int y, HitChannels* out)
+/* Colour of the hit of triangle record `rec` at pixel (x, y), and its channels. */
+inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y,
+                        HitChannels* out)
 {
     __constant const View* view = in->view;
     float c = view->c;
     float t_from = view->x_from.w;
-    const TriRecord rec = in->records[tri];
     int f = as_int(rec.v0.w);
     const FrameView fv = in->frames[f];
     real s_precise = precise_hit_distance(view, fv, x, y, rec.v0.xyz, rec.v1.xyz, rec.v2.xyz);
@@ -157,9 +160,17 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
 {
     int pix = get_global_id(0);
     int W = view->width, H = view->height;
+    /* Stage the work-group's triangle records first: at a million triangles each shaded
+     * pixel's record is a cache miss, and loads in a loop of their own overlap (the shading
+     * in between would keep them one at a time). */
+    __local TriRecord staged[TB_RESOLVE_LOCAL];
+    int lid = get_local_id(0);
+    ulong key = pix < W * H ? tbuffer[pix] : 0;
+    if (key != 0)
+        staged[lid] = records[(uint)(key & 0xffffffffUL)];
+    barrier(CLK_LOCAL_MEM_FENCE);
     if (pix >= W * H)
         return;
-    ulong key = tbuffer[pix];
 #if !TB_FRAGMENTS
     if (key == 0) {                              /* background: no shading inputs needed */
         store_rgb(view->background.xyz, pix, rgb);
@@ -175,10 +186,11 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
                       {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
     int x = pix % W, y = pix / W;
     HitChannels hit = {-INFINITY, INFINITY, 0.0f};
-    uint nearest = 0xffffffffu;                  /* triangle of the nearest surface */
+    TriRecord nearest;                           /* record of the nearest surface */
+    bool any = key != 0;
     float3 colour = view->background.xyz;
-    if (key != 0) {
-        nearest = (uint)(key & 0xffffffffUL);
+    if (any) {
+        nearest = staged[lid];
         colour = shade_hit(&in, nearest, x, y, &hit);
     }
 #if TB_FRAGMENTS
@@ -189,15 +201,16 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
         ulong fkey = fragments[(size_t)pix * TB_FRAGMENTS + k];
         if (fkey == 0)
             break;
-        uint tri = (uint)(fkey & 0xffffffffUL);
+        const TriRecord rec = records[(uint)(fkey & 0xffffffffUL)];
         HitChannels fragment_hit;
-        float3 c = shade_hit(&in, tri, x, y, &fragment_hit);
-        float alpha = opacity[as_uint(records[tri].v1.w)];
+        float3 c = shade_hit(&in, rec, x, y, &fragment_hit);
+        float alpha = opacity[as_uint(rec.v1.w)];
         sum += passed * alpha * c;
         passed *= 1.0f - alpha;
         if (k == 0) {
             hit = fragment_hit;
-            nearest = tri;
+            nearest = rec;
+            any = true;
         }
     }
     colour = sum + passed * colour;
@@ -206,6 +219,6 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
     t_out[pix] = hit.t;
     z_out[pix] = hit.z;
     d_out[pix] = hit.doppler;
-    id_out[pix] = nearest == 0xffffffffu ? 0xffffffffu : as_uint(records[nearest].v2.w);
-    obj_out[pix] = nearest == 0xffffffffu ? 0xffffffffu : as_uint(records[nearest].v1.w);
+    id_out[pix] = any ? as_uint(nearest.v2.w) : 0xffffffffu;
+    obj_out[pix] = any ? as_uint(nearest.v1.w) : 0xffffffffu;
 }

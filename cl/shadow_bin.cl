@@ -145,14 +145,28 @@ inline void box_faces(const float3* p, int g, __global const float4* faces,
     }
 }
 
+/* An exit face (host: tbuffer/pipeline/shadows.py _Worldlines): the light behind the
+ * triangle's plane at both ends of the window, with a margin against rounding. */
+inline bool exit_face(__global const float4* x0, __global const float4* v, int i,
+                      float t_first, float t_last)
+{
+    float3 p0 = at_time(x0[3 * i], v[3 * i], t_first);
+    float3 n = cross3(at_time(x0[3 * i + 1], v[3 * i + 1], t_first) - p0,
+                      at_time(x0[3 * i + 2], v[3 * i + 2], t_first) - p0);
+    float margin = 1e-5f * len3(n) * (len3(p0) + 1.0f);
+    return dot3(n, p0) > margin && dot3(n, at_time(x0[3 * i], v[3 * i], t_last)) > margin;
+}
+
 /* Pass 1, one work-item per triangle: per slice and face the conservative tile box
  * (packed tx0 | tx1 << 6 | ty0 << 12 | ty1 << 18 | 1 << 24; 0: none) into boxes, and the
- * count of every occupied tile in it into counts. */
+ * count of every occupied tile in it into counts. Exit faces of the objects with
+ * exit_culled[slot] set get no boxes (slot: the triangle's object, -1: never culled). */
 __kernel void shadow_bin_count(__global const float4* x0, __global const float4* v, int n,
                                int slices, float t_first, float dt, float t_last, float c,
                                int g, int first_tile, __global const float4* faces,
                                __global const uint* occupied, __global int* counts,
-                               __global uint* boxes)
+                               __global uint* boxes, __global const int* slot,
+                               __global const int* exit_culled)
 {
     int i = get_global_id(0);
     if (i >= n)
@@ -160,6 +174,8 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
     __global uint* box = boxes + (size_t)i * slices * 6;
     for (int j = 0; j < slices * 6; ++j)
         box[j] = 0u;
+    if (slot[i] >= 0 && exit_culled[slot[i]] && exit_face(x0, v, i, t_first, t_last))
+        return;
     float3 p[6];
     hull(x0, v, i, t_first, t_last, p);
     float r_lo_window = distance_lo(p), r_hi = 0.0f;

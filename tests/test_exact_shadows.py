@@ -415,44 +415,57 @@ def test_two_lights_in_two_frames_match_the_tracer(renderer, tracer, save_on_fai
         int((frame_index != scene.frame_index(light.frame)).sum()) for light in scene.lights)
 
 
-def test_only_faces_a_photon_can_enter_stay_in_the_lists():
-    """entering_faces: a closed opaque face with the light behind its plane for the whole
-    window is dropped; one facing the light, one whose plane the light crosses during the
+def _binned(renderer, tris, vz, geometry, t_last=4.0):
+    """Which of the triangles tris (T, 3, 3) (light frame, light at the origin, velocity
+    (0, 0, vz[i])) shadow_bin_count gives any tile box over the window [0, t_last] (one
+    slice, every tile occupied), through _Worldlines' device buffers and exit_culled()."""
+    import pyopencl as cl
+
+    from tbuffer.pipeline.shadows import _Worldlines
+    m, g = len(tris), 8
+    va = np.zeros((m, 3, 3))
+    va[:, :, 2] = np.asarray(vz)[:, None]
+    lines = _Worldlines(renderer, 99, np.asarray(tris, float), np.zeros((m, 3)), va,
+                        np.arange(m), geometry)
+    q, b = renderer.queue, renderer.buffers
+    n_tiles = 6 * g * g
+    bits = b.upload(q, "test_bits", np.full((n_tiles + 31) // 32, 0xFFFFFFFF, np.uint32))
+    counts = b.upload(q, "test_counts", np.zeros(n_tiles, np.int32))
+    boxes = b.get("test_boxes", 4 * m * 6)
+    cull = b.upload(q, "test_cull", lines.exit_culled(0.0, t_last))
+    kernel = renderer.programs.kernel("shadow_bin.cl", "shadow_bin_count")
+    kernel(q, (64,), (64,), lines.x0, lines.v, np.int32(m), np.int32(1), np.float32(0.0),
+           np.float32(t_last), np.float32(t_last), np.float32(1.0), np.int32(g), np.int32(0),
+           renderer._faces_buf, bits, counts, boxes, lines.slot, cull)
+    out = np.empty((m, 6), np.uint32)
+    cl.enqueue_copy(q, out, boxes)
+    return np.nonzero(out.any(axis=1))[0].tolist()
+
+
+def test_only_faces_a_photon_can_enter_stay_in_the_lists(renderer):
+    """shadow_bin_count drops a closed opaque face with the light behind its plane for the
+    whole window; one facing the light, one whose plane the light crosses during the
     window, and faces of open or translucent surfaces stay."""
     from types import SimpleNamespace
 
-    from tbuffer.pipeline.shadows import entering_faces
-
-    def face(z, normal_sign, vz=0.0, x=1.0):
-        """A triangle in the plane z (light at the origin), normal +/- z, moving along z,
-        off the light's axis by x."""
+    def face(z, normal_sign, x=1.0):
+        """A triangle in the plane z (light at the origin), normal +/- z, off the light's
+        axis by x."""
         tri = np.array([[x, 0, z], [x + 1, 0, z], [x, 1, z]], float)
-        if normal_sign < 0:
-            tri = tri[[0, 2, 1]]
-        x0 = np.zeros((3, 4), np.float32)
-        x0[:, :3], x0[:, 3] = tri, 0.0
-        v = np.zeros((3, 4), np.float32)
-        v[:, 2] = vz
-        return x0, v
+        return tri[[0, 2, 1]] if normal_sign < 0 else tri
 
-    faces = [face(2.0, -1),         # normal towards the light: an entry
-             face(2.0, +1),         # light behind the plane: exit only -> dropped
-             face(2.0, +1, -0.9),   # the plane passes the light at t = 2.2: stays
-             face(2.0, +1),         # open surface: stays
-             face(2.0, +1)]         # translucent: stays
-    x0 = np.concatenate([f[0] for f in faces])
-    v = np.concatenate([f[1] for f in faces])
+    tris = [face(2.0, -1),          # normal towards the light: an entry
+            face(2.0, +1),          # light behind the plane: exit only -> dropped
+            face(2.0, +1),          # moving at -0.9c: the plane passes the light at t = 2.2
+            face(2.0, +1),          # open surface: stays
+            face(2.0, +1)]          # translucent: stays
     geometry = SimpleNamespace(closed=np.array([True, True, True, False, True]),
-                               obj_index=np.array([0, 0, 0, 0, 1]),
-                               opacity=np.array([1.0, 0.5]))
-    _, _, kept = entering_faces(x0, v, np.arange(5), geometry, t_last=4.0)
-    assert kept.tolist() == [0, 2, 3, 4]
-    # A closed object whose box holds the light keeps its exit-only faces: a photon from
-    # inside crosses no entry.
-    x0_in, v_in = face(2.0, +1, x=-0.5)
-    x0_in = np.concatenate([x0_in, face(-2.0, -1, x=-0.5)[0]])
-    v_in = np.concatenate([v_in, v_in])
+                               obj_index=np.array([0, 0, 2, 0, 1]),
+                               opacity=np.array([1.0, 0.5, 1.0]))
+    assert _binned(renderer, tris, [0, 0, -0.9, 0, 0], geometry) == [0, 2, 3, 4]
+    # A closed object whose swept box holds the light keeps its exit-only faces: a photon
+    # from inside crosses no entry.
     around = SimpleNamespace(closed=np.array([True, True]), obj_index=np.array([0, 0]),
                              opacity=np.array([1.0]))
-    _, _, kept = entering_faces(x0_in, v_in, np.arange(2), around, t_last=4.0)
-    assert kept.tolist() == [0, 1]
+    assert _binned(renderer, [face(2.0, +1, x=-0.5), face(-2.0, -1, x=-0.5)], [0, 0],
+                   around) == [0, 1]

@@ -34,7 +34,8 @@ class ResolveStage:
     def __init__(self, programs):
         self.programs = programs
         self._host_blocks: list[np.ndarray] = []
-        self.variants = {(False, 0): programs.kernel("resolve.cl", "resolve_shade")}
+        self.variants = {(False, 0): programs.kernel("resolve.cl", "resolve_shade",
+                                                     TB_RESOLVE_LOCAL=LOCAL_SIZE)}
 
     @property
     def kernel(self):
@@ -44,7 +45,9 @@ class ResolveStage:
         """The plain build, or one with Doppler and/or A-Buffer compositing (built on first use)."""
         key = (bool(doppler), int(fragments))
         if key not in self.variants:
-            defines = {"TB_DOPPLER": 1} if doppler else {}
+            defines = {"TB_RESOLVE_LOCAL": LOCAL_SIZE}
+            if doppler:
+                defines["TB_DOPPLER"] = 1
             if fragments:
                 defines["TB_FRAGMENTS"] = fragments
             self.variants[key] = self.programs.kernel("resolve.cl", "resolve_shade", **defines)

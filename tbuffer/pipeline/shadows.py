@@ -187,17 +187,15 @@ class ShadowStage:
         capacity, total = b.size(names[0]) // 4, 0
         end = np.zeros(1, np.int32)
         for li, lf, exact, (t_first, dt, k, t_last), first in plans:
-            x0, v = self._worldlines(scene, geometry, li, lf, exact, t_first)
-            x0, v, exact = entering_faces(x0, v, exact, geometry, t_last)
+            lines = self._worldlines(scene, geometry, li, lf, exact)
             n_exact = len(exact)
             size = (-(-n_exact // 64) * 64,)
-            x0_buf = b.upload(q, "shadow_worldline_x0", x0)
-            v_buf = b.upload(q, "shadow_worldline_v", v)
-            tri_buf = b.upload(q, "shadow_worldline_tri", exact.astype(np.int32))
+            cull_buf = b.upload(q, "shadow_cull_objects", lines.exit_culled(t_first, t_last))
             boxes = b.get("shadow_boxes", 4 * n_exact * k * 6)    # one light's at a time
-            count(q, size, (64,), x0_buf, v_buf, np.int32(n_exact), np.int32(k),
+            count(q, size, (64,), lines.x0, lines.v, np.int32(n_exact), np.int32(k),
                   np.float32(t_first), np.float32(dt), np.float32(t_last), np.float32(scene.c),
-                  np.int32(g), np.int32(first), r._faces_buf, bits_buf, counts, boxes)
+                  np.int32(g), np.int32(first), r._faces_buf, bits_buf, counts, boxes,
+                  lines.slot, cull_buf)
             n_light = k * 6 * g * g
             scan(q, (1,), None, counts, start, np.int32(first), np.int32(n_light))
             cl.enqueue_copy(q, end, start, src_offset=4 * (first + n_light))
@@ -213,14 +211,13 @@ class ShadowStage:
                 names.reverse()
                 tris = grown
             total = int(end[0])
-            fill(q, size, (64,), tri_buf, np.int32(n_exact), np.int32(k), np.int32(g),
+            fill(q, size, (64,), lines.tri, np.int32(n_exact), np.int32(k), np.int32(g),
                  np.int32(first), bits_buf, counts, start, boxes, tris)
         return start, tris, total
 
-    def _worldlines(self, scene, geometry, li, light_frame, exact, t_ref):
-        """(x0, v) (3 T, 4) float32 for shadow_bin.cl: per vertex of triangles `exact`, its
-        light-frame position relative to the light at time t_ref (xyz; w = t_ref) and its
-        velocity. Cached per geometry and frame velocities; shifted to t_ref per frame."""
+    def _worldlines(self, scene, geometry, li, light_frame, exact) -> "_Worldlines":
+        """The worldlines of light li's exact-list triangles on the device, uploaded once per
+        geometry, frame velocities and light position (_Worldlines)."""
         x_light = scene.lights[li].position
         key = (self.renderer.geometry_key, light_frame, scene.c,
                tuple((tuple(f.beta), tuple(f.origin), f.origin_time) for f in scene.frames),
@@ -241,15 +238,10 @@ class ShadowStage:
                                                       scene.frames[f], frame_light)
                 xa[sel], ta[sel], va[sel] = x.reshape(-1, 3, 3), t.reshape(-1, 3), vel.reshape(-1, 3, 3)
             xa -= np.asarray(x_light, np.float64)
-            self._worldlines_cache[li] = (xa.reshape(-1, 3), ta.ravel(), va.reshape(-1, 3))
+            self._worldlines_cache[li] = _Worldlines(self.renderer, li, xa, ta, va, exact,
+                                                     geometry)
             self._worldline_key[li] = key
-        xa, ta, va = self._worldlines_cache[li]
-        x0 = np.empty((len(xa), 4), np.float32)
-        x0[:, :3] = xa + (t_ref - ta)[:, None] * va
-        x0[:, 3] = t_ref
-        v = np.zeros((len(xa), 4), np.float32)
-        v[:, :3] = va
-        return x0, v
+        return self._worldlines_cache[li]
 
     def prepare(self, scene, geometry, eps: float, receivers=None):
         """Static maps and exact lists for every light. receivers: None (no exact lists
@@ -329,40 +321,58 @@ class ShadowStage:
         return all_maps, info, lists, 0.0, stats
 
 
-def entering_faces(x0, v, exact, geometry, t_last):
-    """Drops from the exact lists the triangles of closed opaque surfaces that no photon of
-    the window can enter through. A photon from the light (the origin of the light frame)
-    enters a face from its front side, so the light must be in front of the face's plane
-    when the photon leaves: -n . P0(t_E) > 0 (a face translates rigidly in the light frame,
-    so n is constant and n . P0 linear in t). A face with the light behind its plane at
-    both ends of the window can only be an exit, and every blocked photon of a closed
-    surface also crosses an entry, as long as the light is outside it. x0, v: (3 T, 4)
-    worldlines (shadow_bin.cl, w = t_first);
-    returns them and `exact` without the dropped triangles."""
-    p = x0.reshape(-1, 3, 4).astype(np.float64)
-    vel = v.reshape(-1, 3, 4)[:, 0, :3].astype(np.float64)
-    n = np.cross(p[:, 1, :3] - p[:, 0, :3], p[:, 2, :3] - p[:, 0, :3])
-    p_last = p[:, 0, :3] + (t_last - p[:, 0, 3])[:, None] * vel
-    margin = 1e-5 * np.linalg.norm(n, axis=1) * (np.linalg.norm(p[:, 0, :3], axis=1) + 1.0)
-    behind = ((np.einsum("ij,ij->i", n, p[:, 0, :3]) > margin)
-              & (np.einsum("ij,ij->i", n, p_last) > margin))
-    obj = geometry.obj_index[exact]
-    opaque_closed = geometry.closed[exact] & (geometry.opacity[obj] >= 1.0)
-    # The argument needs the light outside the surface: objects whose swept box (the box of
-    # their vertices at both ends of the window, moving linearly) holds the light keep all
-    # their faces.
-    ends = np.concatenate([p[:, :, :3], p[:, :, :3] + (t_last - p[:, :, 3:4]) * vel[:, None]], 1)
-    lo, hi = ends.min(axis=1), ends.max(axis=1)                   # per triangle (T, 3)
-    objects, inverse = np.unique(obj, return_inverse=True)
-    obj_lo = np.full((len(objects), 3), np.inf)
-    obj_hi = np.full((len(objects), 3), -np.inf)
-    np.minimum.at(obj_lo, inverse, lo)
-    np.maximum.at(obj_hi, inverse, hi)
-    pad = 1e-6 * (np.abs(obj_lo) + np.abs(obj_hi)) + 1e-9
-    around_light = np.all((obj_lo - pad <= 0.0) & (obj_hi + pad >= 0.0), axis=1)[inverse]
-    keep = ~(behind & opaque_closed & ~around_light)
-    return (x0.reshape(-1, 3, 4)[keep].reshape(-1, 4), v.reshape(-1, 3, 4)[keep].reshape(-1, 4),
-            exact[keep])
+class _Worldlines:
+    """One light's exact-list triangles on the device, for cl/shadow_bin.cl: x0, v (3 T, 4)
+    float32 per vertex, its light-frame position relative to the light at a reference time
+    t_ref (xyz; w = t_ref) and its velocity; tri (T,) int32 the triangle indices; slot (T,)
+    int32 each triangle's object among `objects`, -1 for faces of open or translucent
+    surfaces.
+
+    Exit faces: a photon from the light (the origin of the light frame) enters a face from
+    its front side, so the light must be in front of the face's plane when the photon
+    leaves. A face of a closed opaque surface with the light behind its plane at both ends
+    of the window (n . P0(t) is linear in t: the face translates rigidly) can only be an
+    exit, and every photon such a surface blocks also crosses an entry, as long as the light
+    is outside it. shadow_bin_count drops those faces of the objects exit_culled() names."""
+
+    def __init__(self, renderer, li, xa, ta, va, exact, geometry):
+        q, b = renderer.queue, renderer.buffers
+        # The reference time keeps float32 positions near the times the kernels ask for.
+        self.t_ref = float(np.median(ta))
+        x_ref = xa + (self.t_ref - ta)[..., None] * va            # (T, 3, 3) at t_ref
+        x0 = np.empty((x_ref.size // 3, 4), np.float32)
+        x0[:, :3], x0[:, 3] = x_ref.reshape(-1, 3), self.t_ref
+        v = np.zeros((len(x0), 4), np.float32)
+        v[:, :3] = va.reshape(-1, 3)
+        obj = geometry.obj_index[exact]
+        self.objects, slot = np.unique(obj, return_inverse=True)
+        # Per object its box at t_ref and its velocity (points at rest in one frame share
+        # one light-frame velocity).
+        self.lo = np.full((len(self.objects), 3), np.inf)
+        self.hi = np.full((len(self.objects), 3), -np.inf)
+        np.minimum.at(self.lo, slot, x_ref.min(axis=1))
+        np.maximum.at(self.hi, slot, x_ref.max(axis=1))
+        self.velocity = np.zeros((len(self.objects), 3))
+        self.velocity[slot] = va[:, 0]
+        # Faces of open or translucent surfaces always stay: slot -1.
+        closed_opaque = geometry.closed[exact] & (geometry.opacity[obj] >= 1.0)
+        slot = np.where(closed_opaque, slot, -1)
+        self.x0 = b.upload(q, f"shadow_worldline_x0/{li}", x0)
+        self.v = b.upload(q, f"shadow_worldline_v/{li}", v)
+        self.tri = b.upload(q, f"shadow_worldline_tri/{li}", exact.astype(np.int32))
+        self.slot = b.upload(q, f"shadow_worldline_slot/{li}", slot.astype(np.int32))
+
+    def exit_culled(self, t_first: float, t_last: float) -> np.ndarray:
+        """(objects,) int32: 1 where shadow_bin_count may drop exit faces over the window
+        [t_first, t_last]: objects whose swept box (at both ends, moving linearly) does not
+        hold the light."""
+        ends = [(self.lo + (t - self.t_ref) * self.velocity, self.hi + (t - self.t_ref) * self.velocity)
+                for t in (t_first, t_last)]
+        lo = np.minimum(ends[0][0], ends[1][0])
+        hi = np.maximum(ends[0][1], ends[1][1])
+        pad = 1e-6 * (np.abs(lo) + np.abs(hi)) + 1e-9
+        around_light = np.all((lo - pad <= 0.0) & (hi + pad >= 0.0), axis=1)
+        return (~around_light).astype(np.int32)
 
 
 def decode_ordered(ints: np.ndarray) -> np.ndarray:
