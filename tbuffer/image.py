@@ -5,6 +5,7 @@ file ever carries the final name.
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -252,6 +253,49 @@ def preview_rgb8(rgb: np.ndarray, exposure: float | str = 0.0, tonemap: str = "c
             factor = np.where(lum > 0, 1.0 / (1.0 + lum), 1.0)
         rgb = rgb * factor[..., None]
     return np.round(srgb_encode(rgb) * 255.0).astype(np.uint8)
+
+
+def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
+                      tonemap: str = "clip") -> np.ndarray:
+    """preview_rgb8, bit for bit, in a few ms at 512 x 512 instead of ~20 (the viewer's frames).
+
+    With the clip tone map each channel's 8-bit value is a non-decreasing function of its
+    float32 value alone, so one table over the top 16 bits of the float (sign, exponent and 7
+    mantissa bits) gives the value at the start of each bucket of floats and the one float of
+    the bucket, if any, where the value steps up by one (a bucket spans less than one step).
+    Other tone maps and other dtypes take preview_rgb8 itself."""
+    rgb = np.ascontiguousarray(rgb)
+    if tonemap != "clip" or rgb.dtype != np.float32:
+        return preview_rgb8(rgb, exposure, tonemap)
+    start, step = _preview_table(exposure_stops(rgb, exposure))
+    bucket = rgb.view(np.uint32) >> 16
+    return start[bucket] + (rgb >= step[bucket])
+
+
+@functools.lru_cache(maxsize=16)
+def _preview_table(stops: float) -> tuple[np.ndarray, np.ndarray]:
+    """(start uint8, step float32) per top-16-bit bucket of a float32 for preview_rgb8 at
+    `stops`; step is NaN (never reached) where the value is constant over the bucket.
+    Negative floats, infinities and NaN are buckets of 0, as in preview_rgb8."""
+    def value(bits):
+        x = np.asarray(bits, np.uint32).view(np.float32).reshape(-1, 1, 1)
+        return preview_rgb8(x, stops, "clip").ravel().astype(np.int64)
+    finite = np.arange(0x7F80, dtype=np.uint32)          # the positive finite buckets
+    lo_bits, hi_bits = finite << 16, (finite << 16) | 0xFFFF
+    first, last = value(lo_bits), value(hi_bits)
+    if np.any(last - first > 1):
+        raise AssertionError("a preview table bucket spans more than one 8-bit step")
+    rising = np.nonzero(last > first)[0]
+    lo, hi = lo_bits[rising], hi_bits[rising]            # value(lo) = first, value(hi) = first + 1
+    while np.any(hi - lo > 1):                           # bisect to the first float that steps up
+        mid = lo + (hi - lo) // 2
+        up = value(mid) > first[rising]
+        hi, lo = np.where(up, mid, hi), np.where(up, lo, mid)
+    start = np.zeros(1 << 16, np.uint8)
+    start[:len(finite)] = first
+    step = np.full(1 << 16, np.nan, np.float32)
+    step[rising] = hi.view(np.float32)
+    return start, step
 
 
 def write_png(path: Path, rgb8: np.ndarray) -> None:

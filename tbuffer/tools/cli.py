@@ -67,6 +67,11 @@ def _tonemap(value: str | None, scene) -> str:
     return value or ("reinhard" if _searchlight(scene) else "clip")
 
 
+def preview_defaults(scene) -> tuple:
+    """(exposure, tonemap) of a PNG preview written without --exposure or --tonemap."""
+    return _exposure(None, scene), _tonemap(None, scene)
+
+
 def _save(img, output: Path, exposure, tonemap):
     """Write the image; for a PNG say which exposure and tone map the preview used."""
     img.save(output, exposure=exposure, tonemap=tonemap)
@@ -110,7 +115,7 @@ class LazyGroup(click.Group):
 
     lazy = {"diff": "tbuffer.tools.diff", "validate": "tbuffer.tools.validate",
             "bench": "tbuffer.tools.bench", "paper": "tbuffer.tools.paper", "batch": "tbuffer.tools.batch",
-            "where": "tbuffer.tools.where"}
+            "where": "tbuffer.tools.where", "view": "tbuffer.tools.view"}
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.lazy))

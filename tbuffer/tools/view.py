@@ -1,0 +1,385 @@
+"""`tbuffer view SCENE`: an interactive viewer in the browser, fed by the renderers.
+
+One aiohttp server, on loopback unless --host says otherwise, with four fixed routes:
+
+    GET /        the page (tbuffer/view_page/index.html, shipped in the package)
+    GET /scene   JSON: the scene's camera, frames and render toggles (the page's controls)
+    GET /frame   image/png: the pixels of `tbuffer render|raytrace SCENE -o x.png` with the
+                 query's overrides (FRAME_PARAMS; each optional); a bad query is a 400
+    GET /ws      WebSocket: the page sends its settings as they change; the server answers
+                 each with a JPEG frame and, once they rest for SETTLE_SECONDS, the same
+                 frame as PNG
+
+Frames render on one thread (the executor below) that owns the OpenCL renderer and the ray
+tracer for the server's life, so kernels are built once and access is serialised; the
+event loop stays free. Each WebSocket keeps only its latest request: requests that arrive
+while a frame renders replace one another, so the image never lags behind the controls.
+
+The server reads the scene file (and its meshes) once, at start, and its packaged page; no
+request names a file, and nothing is written.
+"""
+from __future__ import annotations
+
+import asyncio
+import io
+import ipaddress
+import json
+import math
+import struct
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from importlib import resources
+
+import click
+import numpy as np
+from aiohttp import WSMsgType, web
+
+from ..errors import TBufferError
+from ..image import preview_rgb8_fast
+from ..scene import Scene
+from .cli import load_cli_scene, preview_defaults, scene_options
+from .diff import compare, error_map, to_json
+
+DEFAULT_PORT = 8716
+MAX_SIDE = 4096                 # width or height beyond this is refused (400)
+SETTLE_SECONDS = 0.25           # controls at rest this long: the lossless frame follows
+RENDERERS = ("tbuffer", "raytrace")
+BOOLEAN = {"1": True, "true": True, "0": False, "false": False}
+# /frame's query keys (and the WebSocket's settings); `beta.NAME` sets one frame's velocity.
+FRAME_PARAMS = ("beta", "time", "width", "height", "renderer", "fov", "position", "look_at",
+                "doppler", "searchlight", "shadows")
+
+
+class QueryError(TBufferError):
+    """A /frame query (or WebSocket request) the server refuses: a 400, and it goes on."""
+
+
+@dataclass
+class FrameRequest:
+    scene: Scene
+    renderer: str
+
+
+# ----------------------------------------------------------------------------- queries
+
+def _number(key: str, text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v):
+        raise QueryError(f"{key} must be a finite number, got {text!r}")
+    return v
+
+
+def _vector(key: str, text: str) -> list[float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise QueryError(f"{key} must be three comma-separated numbers (x,y,z), got {text!r}")
+    return [_number(key, p) for p in parts]
+
+
+def _side(key: str, text: str) -> int:
+    if not text.strip().isdigit() or not 1 <= int(text) <= MAX_SIDE:
+        raise QueryError(f"{key} must be a whole number of pixels from 1 to {MAX_SIDE}, "
+                         f"got {text!r}")
+    return int(text)
+
+
+def parse_query(base: Scene, query) -> FrameRequest:
+    """The scene and renderer a /frame query asks for: `base` with the query's overrides.
+
+    query: a mapping of str to str (aiohttp's MultiDict: a key given twice is refused).
+    beta, time, width and height act as the CLI's --beta --time --width --height
+    (Scene.with_overrides), so the pixels are those of `tbuffer render` with them.
+    Raises QueryError (or SceneError, e.g. |beta| >= 1) with a one-line message."""
+    keys = [k for k, _ in query.items()]
+    frame_names = [f.name for f in base.frames[1:]]
+    for k in keys:
+        if k not in FRAME_PARAMS and not (k.startswith("beta.") and k[5:] in frame_names):
+            known = ", ".join(list(FRAME_PARAMS) + [f"beta.{n}" for n in frame_names])
+            raise QueryError(f"unknown parameter {k!r} (known: {known})")
+        if keys.count(k) > 1:
+            raise QueryError(f"parameter {k!r} given more than once")
+    q = dict(query)
+    renderer = q.get("renderer", "tbuffer")
+    if renderer not in RENDERERS:
+        raise QueryError(f"renderer must be one of {', '.join(RENDERERS)}, got {renderer!r}")
+    scene = base.with_overrides(
+        width=_side("width", q["width"]) if "width" in q else None,
+        height=_side("height", q["height"]) if "height" in q else None,
+        beta=_vector("beta", q["beta"]) if "beta" in q else None,
+        time=_number("time", q["time"]) if "time" in q else None)
+    from ..relativity import check_beta
+    for f in scene.frames[1:]:
+        key = f"beta.{f.name}"
+        if key in q:
+            f.beta = check_beta(_vector(key, q[key]), key)
+    cam = scene.camera
+    if "fov" in q:
+        cam.fov = _number("fov", q["fov"])
+        if not 0 < cam.fov <= 179:
+            raise QueryError(f"fov must be in (0, 179] degrees, got {q['fov']!r}")
+    for key in ("position", "look_at"):
+        if key in q:
+            setattr(cam, key, np.array(_vector(key, q[key])))
+    forward = cam.look_at - cam.position
+    if np.linalg.norm(np.cross(forward, cam.up)) <= 1e-9 * np.linalg.norm(forward) * np.linalg.norm(cam.up):
+        raise QueryError("position and look_at must differ, and the view must not be "
+                         "parallel to the camera's up")
+    for key in ("doppler", "searchlight", "shadows"):
+        if key in q:
+            if q[key].lower() not in BOOLEAN:
+                raise QueryError(f"{key} must be 0, 1, true or false, got {q[key]!r}")
+            setattr(scene.render, key, BOOLEAN[q[key].lower()])
+    if scene.render.searchlight and not scene.render.doppler:
+        raise QueryError("searchlight needs doppler (the D^5 law acts on the shifted spectrum)")
+    return FrameRequest(scene, renderer)
+
+
+def scene_summary(scene: Scene) -> dict:
+    """What the page's controls start from (GET /scene)."""
+    cam = scene.camera
+    return {"name": scene.name, "source": scene.source, "c": scene.c,
+            "camera": {"position": cam.position.tolist(), "look_at": cam.look_at.tolist(),
+                       "up": cam.up.tolist(), "fov": cam.fov, "width": cam.width,
+                       "height": cam.height, "time": cam.time},
+            "frames": [{"name": f.name, "beta": f.beta.tolist()} for f in scene.frames[1:]],
+            "render": {k: getattr(scene.render, k) for k in ("doppler", "searchlight", "shadows")},
+            "renderers": list(RENDERERS), "max_side": MAX_SIDE, "settle_seconds": SETTLE_SECONDS}
+
+
+# ----------------------------------------------------------------------------- rendering
+
+def encode(rgb8: np.ndarray, fmt: str) -> bytes:
+    """uint8 (H, W, 3) -> PNG (lossless, fast zlib level) or JPEG bytes."""
+    from PIL import Image as PILImage
+    out = io.BytesIO()
+    if fmt == "png":
+        PILImage.fromarray(rgb8).save(out, format="PNG", compress_level=1)
+    else:
+        PILImage.fromarray(rgb8).save(out, format="JPEG", quality=85)
+    return out.getvalue()
+
+
+def heatmap_rgb8(ref, img) -> tuple[np.ndarray, float]:
+    """The FLIP error of `img` against `ref` (tbuffer.diff.error_map) as magma uint8 RGB,
+    and its mean."""
+    from matplotlib import colormaps
+    values, style = error_map(ref, img, "flip")
+    rgba = colormaps[style["cmap"]](np.clip(np.nan_to_num(values), 0.0, 1.0))
+    return np.round(rgba[..., :3] * 255).astype(np.uint8), float(np.mean(values))
+
+
+class Viewer:
+    """The scene, the renderers and the one thread they run on, for the server's life."""
+
+    def __init__(self, scene: Scene, device=None, threads=None):
+        self.scene = scene
+        self.device, self.threads = device, threads
+        self.executor = ThreadPoolExecutor(1, thread_name_prefix="tbuffer-view")
+        self._renderers: dict = {}
+
+    def renderer(self, name: str):
+        """The T-Buffer Renderer or RayTracer, made on first use (call on the executor)."""
+        if name not in self._renderers:
+            if name == "tbuffer":
+                from ..pipeline.renderer import Renderer
+                self._renderers[name] = Renderer(device=self.device)
+            else:
+                from raytrace_ref import RayTracer
+                self._renderers[name] = RayTracer(threads=self.threads)
+        return self._renderers[name]
+
+    async def run(self, fn, *args):
+        """fn(*args) on the render thread."""
+        return await asyncio.get_running_loop().run_in_executor(self.executor, fn, *args)
+
+    def preview(self, img, scene) -> np.ndarray:
+        exposure, tonemap = preview_defaults(scene)
+        return preview_rgb8_fast(img.rgb, exposure, tonemap)
+
+    def frame_png(self, req: FrameRequest) -> bytes:
+        """GET /frame: the PNG `tbuffer render|raytrace` would write."""
+        img = self.renderer(req.renderer).render(req.scene)
+        return encode(self.preview(img, req.scene), "png")
+
+    def frame_views(self, req: FrameRequest, both: bool) -> dict:
+        """A WebSocket frame: {"images": {name: uint8 RGB}, "timings": ..., ...}; with
+        both, both renderers and the FLIP heat map of the T-Buffer against the ray tracer."""
+        t0 = time.perf_counter()
+        names = RENDERERS if both else (req.renderer,)
+        imgs = {n: self.renderer(n).render(req.scene) for n in names}
+        out = {"images": {n: self.preview(img, req.scene) for n, img in imgs.items()},
+               "timings": {n: {k: v * 1000 for k, v in img.timings.items()
+                               if isinstance(v, (int, float))} for n, img in imgs.items()},
+               "info": {n: {k: img.info[k] for k in ("triangles", "device") if k in img.info}
+                        for n, img in imgs.items()}}
+        if both:
+            out["images"]["heatmap"], flip_mean = heatmap_rgb8(imgs["raytrace"], imgs["tbuffer"])
+            metrics = compare(imgs["raytrace"], imgs["tbuffer"], colour=False)
+            out["metrics"] = {"flip_mean": flip_mean} | {
+                k: metrics[k] for k in ("prim_agreement", "obj_agreement", "t_max_abs")}
+        out["server_ms"] = (time.perf_counter() - t0) * 1000
+        return out
+
+
+def pack_frame(header: dict, views: dict, fmt: str) -> bytes:
+    """One binary WebSocket message: 4-byte big-endian header length, the JSON header
+    (with each image's name, MIME type and byte count), then the images back to back."""
+    blobs = [(name, encode(rgb8, fmt)) for name, rgb8 in views["images"].items()]
+    header = header | {k: v for k, v in views.items() if k != "images"} | {
+        "format": fmt, "lossless": fmt == "png",
+        "images": [{"name": n, "mime": f"image/{fmt}", "bytes": len(b)} for n, b in blobs]}
+    head = to_json(header).encode()          # non-finite numbers as strings: JSON.parse-able
+    return struct.pack(">I", len(head)) + head + b"".join(b for _, b in blobs)
+
+
+# ----------------------------------------------------------------------------- the server
+
+def one_line(e: Exception) -> str:
+    return " ".join(str(e).split())
+
+
+def make_app(viewer: Viewer) -> web.Application:
+    page = resources.files("tbuffer.view_page").joinpath("index.html").read_bytes()
+    sockets: set = set()
+
+    async def index(request):
+        return web.Response(body=page, content_type="text/html", charset="utf-8")
+
+    async def scene(request):
+        return web.json_response(scene_summary(viewer.scene))
+
+    async def frame(request):
+        try:
+            png = await viewer.run(viewer.frame_png, parse_query(viewer.scene, request.query))
+        except (TBufferError, MemoryError) as e:
+            raise web.HTTPBadRequest(text=one_line(e) or "out of host memory") from None
+        return web.Response(body=png, content_type="image/png")
+
+    async def websocket(request):
+        # A page on another site may not drive the viewer (browsers let any page open a
+        # WebSocket to loopback; they send its Origin).
+        origin = request.headers.get("Origin")
+        if origin is not None and origin.split("://", 1)[-1] != request.host:
+            raise web.HTTPForbidden(text=f"WebSocket from another origin ({origin}) refused")
+        ws = web.WebSocketResponse(max_msg_size=1 << 16)
+        await ws.prepare(request)
+        sockets.add(ws)
+        latest: list = [None]
+        wake = asyncio.Event()
+        worker = asyncio.create_task(serve_latest(ws, latest, wake))
+        try:
+            async for msg in ws:
+                if msg.type == WSMsgType.TEXT:
+                    latest[0] = msg.data
+                    wake.set()
+        finally:
+            worker.cancel()
+            sockets.discard(ws)
+        return ws
+
+    async def serve_latest(ws, latest, wake):
+        """Render the latest request, send it as JPEG; if none newer comes within
+        SETTLE_SECONDS, send the same frame as PNG."""
+        while True:
+            await wake.wait()
+            wake.clear()
+            try:
+                header, req, both = read_request(latest[0])
+                views = await viewer.run(viewer.frame_views, req, both)
+            except (TBufferError, MemoryError) as e:
+                await ws.send_json({"error": one_line(e) or "out of host memory"})
+                continue
+            await ws.send_bytes(await viewer.run(pack_frame, header, views, "jpeg"))
+            try:
+                await asyncio.wait_for(wake.wait(), SETTLE_SECONDS)
+            except asyncio.TimeoutError:
+                await ws.send_bytes(await viewer.run(pack_frame, header, views, "png"))
+
+    def read_request(text: str):
+        """A WebSocket request {"seq": n, "params": {key: value}, "compare": bool} ->
+        (header echoed back, FrameRequest, both renderers?); params as /frame's query."""
+        try:
+            msg = json.loads(text)
+        except ValueError:
+            msg = None
+        if not isinstance(msg, dict) or not isinstance(msg.get("params", {}), dict):
+            raise QueryError("a request is a JSON object with a 'params' object")
+        params = {str(k): str(v) for k, v in msg.get("params", {}).items()}
+        return ({"seq": msg.get("seq"), "params": params},
+                parse_query(viewer.scene, params), bool(msg.get("compare")))
+
+    async def close_sockets(app):
+        for ws in list(sockets):
+            await ws.close(code=1001, message=b"server stopping")
+
+    app = web.Application()
+    app.router.add_get("/", index)
+    app.router.add_get("/scene", scene)
+    app.router.add_get("/frame", frame)
+    app.router.add_get("/ws", websocket)
+    app.on_shutdown.append(close_sockets)
+    return app
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+async def serve(viewer: Viewer, host: str, port: int, open_browser: bool) -> None:
+    """Build the kernels, listen, say where, and serve until cancelled (Ctrl-C)."""
+    t0 = time.perf_counter()
+    await viewer.run(viewer.renderer, "tbuffer")
+    ready = time.perf_counter() - t0
+    runner = web.AppRunner(make_app(viewer), access_log=None)
+    await runner.setup()
+    site = web.TCPSite(runner, host, port, shutdown_timeout=1.0)
+    try:
+        await site.start()
+    except OSError as e:
+        await runner.cleanup()
+        raise TBufferError(f"cannot listen on {host}:{port}: {e.strerror or e}") from None
+    bound = runner.addresses[0][1] if runner.addresses else port
+    url = f"http://{'[' + host + ']' if ':' in host else host}:{bound}/"
+    click.echo(f"tbuffer view: {viewer.scene.name} at {url} (renderer ready in {ready:.1f} s; "
+               "Ctrl-C stops)", err=True)
+    if open_browser:
+        import webbrowser
+        await asyncio.get_running_loop().run_in_executor(None, webbrowser.open, url)
+    try:
+        await asyncio.Event().wait()
+    finally:
+        await runner.cleanup()
+
+
+@click.command("view")
+@click.argument("scene")
+@click.option("--port", type=click.IntRange(0, 65535), default=DEFAULT_PORT, show_default=True,
+              help="TCP port (0: any free one; the URL is printed).")
+@click.option("--host", default="127.0.0.1", show_default=True,
+              help="Address to listen on; anything but loopback is reachable from elsewhere.")
+@click.option("--no-browser", is_flag=True, help="Do not open the page in a browser.")
+@scene_options
+@click.option("--device", help="OpenCL device for the T-Buffer.")
+@click.option("--threads", type=int, help="Ray-tracer threads (default: every core).")
+def command(scene, port, host, no_browser, width, height, beta, time_, device, threads):
+    """Interactive viewer of SCENE in the browser (T-Buffer and ray tracer, live controls)."""
+    sc = load_cli_scene(scene, width, height, beta, time_)
+    if not is_loopback(host):
+        click.echo(f"warning: listening on {host}, not loopback: anyone who can reach it can "
+                   "use this viewer", err=True)
+    viewer = Viewer(sc, device, threads)
+    try:
+        asyncio.run(serve(viewer, host, port, not no_browser))
+    except KeyboardInterrupt:
+        click.echo("tbuffer view: stopped", err=True)
+    finally:
+        viewer.executor.shutdown(wait=True, cancel_futures=True)

@@ -1,0 +1,1 @@
+"""The page of `tbuffer view` (index.html), shipped as package data."""
