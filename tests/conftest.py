@@ -1,9 +1,11 @@
 """Shared fixtures and helpers: one OpenCL renderer and one reference ray tracer per test
-session (kernels are built once), and the one place that keeps failure images
-(tests/_failures/)."""
+session (kernels are built once), the one place that keeps failure images
+(tests/_failures/), and the headless browser of the page tests."""
 from __future__ import annotations
 
+import os
 import re
+import shutil
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -96,3 +98,36 @@ def boundary_mask(covered: np.ndarray) -> np.ndarray:
     edge = c & ~inner
     edge[0, :] = edge[-1, :] = edge[:, 0] = edge[:, -1] = False
     return edge
+
+
+def _browser_or_skip():
+    why = None
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        why = "selenium is not installed (pip install '.[test]')"
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    driver = shutil.which("chromedriver")
+    if why is None and (chromium is None or driver is None):
+        why = "no headless browser: apt-get install chromium chromium-driver"
+    if why is not None:
+        if os.environ.get("TBUFFER_REQUIRE_BROWSER") == "1":
+            pytest.fail(f"TBUFFER_REQUIRE_BROWSER=1 but {why}")
+        pytest.skip(why)
+    return chromium, driver
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Headless Chromium through selenium (test_report_page.py, test_view.py)."""
+    chromium, driver = _browser_or_skip()
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+              "--hide-scrollbars"):
+        opts.add_argument(a)
+    d = webdriver.Chrome(service=Service(driver), options=opts)
+    yield d
+    d.quit()

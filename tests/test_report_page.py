@@ -2,51 +2,17 @@
 Chromium through selenium, at 800 and 1920 px. Nothing may stick out sideways (wide tables
 scroll inside their wrapper, images scale down).
 
-Skips, saying why, where selenium, chromium or chromedriver is missing;
-TBUFFER_REQUIRE_BROWSER=1 (set by .ci/run) turns that skip into a failure.
+The `browser` fixture (conftest.py) skips, saying why, where selenium, chromium or
+chromedriver is missing; TBUFFER_REQUIRE_BROWSER=1 (set by .ci/run) turns that skip into a
+failure.
 """
 from __future__ import annotations
-
-import os
-import shutil
 
 import numpy as np
 import pytest
 
 from tbuffer.image import preview_rgb8, write_png
 from tbuffer.tools import paper
-
-
-def _browser_or_skip():
-    why = None
-    try:
-        import selenium  # noqa: F401
-    except ImportError:
-        why = "selenium is not installed (pip install '.[test]')"
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
-    driver = shutil.which("chromedriver")
-    if why is None and (chromium is None or driver is None):
-        why = "no headless browser: apt-get install chromium chromium-driver"
-    if why is not None:
-        if os.environ.get("TBUFFER_REQUIRE_BROWSER") == "1":
-            pytest.fail(f"TBUFFER_REQUIRE_BROWSER=1 but {why}")
-        pytest.skip(why)
-    return chromium, driver
-
-
-@pytest.fixture(scope="module")
-def browser():
-    chromium, driver = _browser_or_skip()
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = chromium
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--hide-scrollbars"):
-        opts.add_argument(a)
-    d = webdriver.Chrome(service=Service(driver), options=opts)
-    yield d
-    d.quit()
 
 
 def _page(tmp_path):

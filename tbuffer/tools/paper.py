@@ -66,6 +66,14 @@ def steady_timings(render, scene, first, repeats: int) -> dict:
             "repeats": len(times)}
 
 
+def view_command(fig: Figure) -> str:
+    """The `tbuffer view` command that opens the figure's scene in the interactive viewer."""
+    if fig.blur:
+        return "tbuffer view bars_blur"
+    beta = f" --beta {','.join(f'{b:g}' for b in fig.beta)}" if fig.beta is not None else ""
+    return f"tbuffer view {fig.scene}{beta}"
+
+
 def figure_scene(fig: Figure, size: int):
     from ..scene import builtin_names, load_scene
     name = fig.scene
@@ -133,6 +141,7 @@ def render_figures(out: Path, size: int, rt_size: int, device=None, threads=None
     try:
         for fig in FIGURES:
             entry = {"id": fig.id, "title": fig.title, "caption": fig.caption, "scene": fig.scene,
+                     "view": view_command(fig),
                      "files": {}, "timings": {}, "diff": None, "notes": []}
             scene = figure_scene(fig, size)
             entry["scene"] = scene.name
@@ -248,6 +257,7 @@ kernel builds, BVHs and caches, is given apart.</p>
 {% if f.diff %}<div class="scroll"><table><tr>{% for k in f.diff_keys %}<th>{{ k }}</th>{% endfor %}</tr>
 <tr>{% for k in f.diff_keys %}<td class="num">{{ f.diff_fmt[k] }}</td>{% endfor %}</tr></table></div>{% endif %}
 {% for n in f.notes %}<p class="note">{{ n }}</p>{% endfor %}
+{% if f.view %}<p class="note">Interactive: <code>{{ f.view }}</code> opens this scene in the viewer (docs/viewer.md).</p>{% endif %}
 </div>
 {% endfor %}
 
@@ -298,6 +308,7 @@ def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
         shown = [k for k in DIFF_KEYS if k in diff] or list(diff)
         diff = {k: diff[k] for k in shown}
         f.setdefault("diff_image", "")
+        f.setdefault("view", "")
         f["diff_keys"] = list(diff)
         f["diff_fmt"] = {k: _fmt(v) for k, v in diff.items()}
         f["diff"] = diff

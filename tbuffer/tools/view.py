@@ -175,11 +175,11 @@ def heatmap_rgb8(ref, img) -> tuple[np.ndarray, float]:
 class Viewer:
     """The scene, the renderers and the one thread they run on, for the server's life."""
 
-    def __init__(self, scene: Scene, device=None, threads=None):
+    def __init__(self, scene: Scene, device=None, threads=None, renderers=None):
         self.scene = scene
         self.device, self.threads = device, threads
         self.executor = ThreadPoolExecutor(1, thread_name_prefix="tbuffer-view")
-        self._renderers: dict = {}
+        self._renderers: dict = dict(renderers or {})     # name -> renderer made elsewhere
 
     def renderer(self, name: str):
         """The T-Buffer Renderer or RayTracer, made on first use (call on the executor)."""
@@ -334,21 +334,26 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+async def start_server(viewer: Viewer, host: str, port: int) -> tuple[web.AppRunner, str]:
+    """Listen on host:port (0: a free port); returns the runner (cleanup() stops it) and
+    the page's URL."""
+    runner = web.AppRunner(make_app(viewer), access_log=None, shutdown_timeout=1.0)
+    await runner.setup()
+    try:
+        await web.TCPSite(runner, host, port).start()
+    except OSError as e:
+        await runner.cleanup()
+        raise TBufferError(f"cannot listen on {host}:{port}: {e.strerror or e}") from None
+    bound = runner.addresses[0][1]
+    return runner, f"http://{'[' + host + ']' if ':' in host else host}:{bound}/"
+
+
 async def serve(viewer: Viewer, host: str, port: int, open_browser: bool) -> None:
     """Build the kernels, listen, say where, and serve until cancelled (Ctrl-C)."""
     t0 = time.perf_counter()
     await viewer.run(viewer.renderer, "tbuffer")
     ready = time.perf_counter() - t0
-    runner = web.AppRunner(make_app(viewer), access_log=None)
-    await runner.setup()
-    site = web.TCPSite(runner, host, port, shutdown_timeout=1.0)
-    try:
-        await site.start()
-    except OSError as e:
-        await runner.cleanup()
-        raise TBufferError(f"cannot listen on {host}:{port}: {e.strerror or e}") from None
-    bound = runner.addresses[0][1] if runner.addresses else port
-    url = f"http://{'[' + host + ']' if ':' in host else host}:{bound}/"
+    runner, url = await start_server(viewer, host, port)
     click.echo(f"tbuffer view: {viewer.scene.name} at {url} (renderer ready in {ready:.1f} s; "
                "Ctrl-C stops)", err=True)
     if open_browser:

@@ -1,0 +1,385 @@
+"""`tbuffer view`: GET /frame has the pixels of `tbuffer render|raytrace` under the same
+overrides, bad queries are 400s the server survives, the WebSocket sends the latest request
+(JPEG, then PNG once the settings rest), and the page in a real headless Chromium shows
+what /frame returns for its settings.
+
+The quick tests serve in-process, on a thread, with the session's renderers; the `slow`
+ones run `tbuffer view` in a subprocess (CLI errors, --host warning, Ctrl-C)."""
+from __future__ import annotations
+
+import asyncio
+import base64
+import io
+import json
+import os
+import re
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from contextlib import contextmanager
+from pathlib import Path
+from urllib.parse import parse_qsl, urlencode
+
+import numpy as np
+import pytest
+
+import tbuffer
+from tbuffer.image import preview_rgb8
+from tbuffer.tools.cli import preview_defaults
+
+aiohttp = pytest.importorskip("aiohttp")
+from tbuffer.tools import view as V  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SCENE = """
+[camera]
+width = 64
+height = 48
+[render]
+ambient = 0.1
+[[frames]]
+name = "ship"
+beta = [0.5, 0.0, 0.0]
+[[frames]]
+name = "rock"
+beta = [0.0, 0.3, 0.0]
+[[objects]]
+shape = "sphere"
+frame = "ship"
+center = [0.0, 0.0, -6.0]
+subdivisions = 3
+[[objects]]
+shape = "box"
+frame = "rock"
+center = [2.0, 0.0, -8.0]
+size = [1.0, 1.0, 1.0]
+color = [0.9, 0.3, 0.2]
+[[lights]]
+position = [0.0, 5.0, 0.0]
+intensity = [40.0, 40.0, 40.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def scene_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("view") / "ships.toml"
+    path.write_text(SCENE)
+    return path
+
+
+@pytest.fixture(scope="module")
+def server(scene_path, renderer, tracer):
+    """The viewer's app on a free loopback port, its event loop on a thread."""
+    viewer = V.Viewer(tbuffer.load_scene(scene_path),
+                      renderers={"tbuffer": renderer, "raytrace": tracer})
+    loop = asyncio.new_event_loop()
+    runner, url = loop.run_until_complete(V.start_server(viewer, "127.0.0.1", 0))
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    yield url
+    asyncio.run_coroutine_threadsafe(runner.cleanup(), loop).result(10)
+    loop.call_soon_threadsafe(loop.stop)
+    thread.join(10)
+    viewer.executor.shutdown()
+
+
+def get(url: str, timeout: float = 60) -> tuple[int, str, bytes]:
+    """(status, content type, body) of a GET, error statuses included."""
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as r:
+            return r.status, r.headers.get_content_type(), r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.headers.get_content_type(), e.read()
+
+
+def pixels(png: bytes) -> np.ndarray:
+    from PIL import Image
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+
+def frame(url: str, **query) -> np.ndarray:
+    status, ctype, body = get(url + "frame?" + urlencode(query))
+    assert (status, ctype) == (200, "image/png"), body[:300]
+    return pixels(body)
+
+
+def cli_preview(scene, img) -> np.ndarray:
+    """What `tbuffer render|raytrace SCENE -o x.png` writes for this image."""
+    return preview_rgb8(img.rgb, *preview_defaults(scene))
+
+
+def test_frame_has_the_pixels_of_tbuffer_render(server, scene_path, renderer):
+    # the CLI's overrides, exactly as `tbuffer render` applies them
+    for query in ({}, {"beta": "0.8,0,0", "time": "2"}, {"width": "40", "height": "30"}):
+        overrides = {"beta": [float(x) for x in query["beta"].split(",")] if "beta" in query else None,
+                     "time": float(query["time"]) if "time" in query else None,
+                     "width": int(query["width"]) if "width" in query else None,
+                     "height": int(query["height"]) if "height" in query else None}
+        sc = tbuffer.load_scene(scene_path, **overrides)
+        np.testing.assert_array_equal(frame(server, **query), cli_preview(sc, renderer.render(sc)))
+    # the page's further settings: one frame's velocity, the camera, the render toggles
+    sc = tbuffer.load_scene(scene_path)
+    sc.frames[2].beta = np.array([0.0, 0.0, 0.6])
+    sc.camera.fov, sc.camera.position = 45.0, np.array([1.0, 1.0, 2.0])
+    sc.render.doppler = sc.render.searchlight = sc.render.shadows = True
+    served = frame(server, **{"beta.rock": "0,0,0.6", "fov": "45", "position": "1,1,2",
+                              "doppler": "1", "searchlight": "true", "shadows": "1"})
+    np.testing.assert_array_equal(served, cli_preview(sc, renderer.render(sc)))
+
+
+def test_frame_has_the_pixels_of_tbuffer_raytrace(server, scene_path, tracer):
+    sc = tbuffer.load_scene(scene_path, beta=[0.3, 0.0, 0.0])
+    np.testing.assert_array_equal(frame(server, renderer="raytrace", beta="0.3,0,0"),
+                                  cli_preview(sc, tracer.render(sc)))
+
+
+BAD_QUERIES = [
+    ("beta=a,b,c", "beta must be a finite number"),
+    ("beta=0.5,0", "three comma-separated numbers"),
+    ("beta=0.9,0.9,0", ">= 1"),
+    ("beta.ship=1,0,0", ">= 1"),
+    ("time=nan", "finite number"),
+    ("time=soon", "finite number"),
+    ("width=0", "from 1 to 4096"),
+    ("width=-5", "from 1 to 4096"),
+    ("height=100000", "from 1 to 4096"),
+    ("width=1.5", "whole number"),
+    ("renderer=pbrt", "renderer must be one of tbuffer, raytrace"),
+    ("bogus=1", "unknown parameter 'bogus'"),
+    ("beta.nosuchframe=0,0,0", "unknown parameter"),
+    ("time=1&time=2", "more than once"),
+    ("fov=0", "fov"),
+    ("doppler=maybe", "doppler must be"),
+    ("searchlight=1", "searchlight needs doppler"),
+    ("position=0,0,-1&look_at=0,0,-1", "must differ"),
+    ("position=0,0,-6", "inside object 0"),               # the camera inside the sphere
+]
+
+
+def test_bad_queries_are_400_with_one_line_and_the_server_goes_on(server):
+    for query, message in BAD_QUERIES:
+        status, ctype, body = get(server + "frame?" + query)
+        text = body.decode()
+        assert (status, ctype) == (400, "text/plain"), (query, status, text)
+        assert message in text and "\n" not in text.strip() and "Traceback" not in text, (query, text)
+        assert get(server + "frame?width=8&height=8")[0] == 200, query
+
+
+def test_fixed_routes_only(server):
+    status, ctype, body = get(server)
+    assert (status, ctype) == (200, "text/html") and b"tbuffer view" in body
+    status, ctype, body = get(server + "scene")
+    summary = json.loads(body)
+    assert [f["name"] for f in summary["frames"]] == ["ship", "rock"]
+    assert summary["camera"]["width"] == 64
+    for path in ("index.html", "view_page/index.html", "..%2f..%2fetc%2fpasswd", "static/x",
+                 "frame/../scene.toml"):
+        assert get(server + path)[0] == 404, path
+    req = urllib.request.Request(server + "frame", method="POST", data=b"")
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(req, timeout=30)
+    assert e.value.code == 405
+
+
+def unpack(message: bytes) -> tuple[dict, dict]:
+    """A WebSocket frame message -> (header, {image name: bytes})."""
+    n = struct.unpack(">I", message[:4])[0]
+    head = json.loads(message[4:4 + n])
+    images, at = {}, 4 + n
+    for im in head["images"]:
+        images[im["name"]] = message[at:at + im["bytes"]]
+        at += im["bytes"]
+    return head, images
+
+
+async def _exchange(url: str, batches: list, origin=None) -> list:
+    """Send each batch of requests at once, then collect messages until an error or the PNG
+    of the batch's last seq; returns every message (errors as dicts, frames as unpack())."""
+    got = []
+    headers = {"Origin": origin} if origin else {}
+    async with aiohttp.ClientSession() as s:
+        async with s.ws_connect(url.replace("http", "ws") + "ws", headers=headers) as ws:
+            for batch in batches:
+                for r in batch:
+                    await ws.send_str(r if isinstance(r, str) else json.dumps(r))
+                while True:
+                    msg = await asyncio.wait_for(ws.receive(), 60)
+                    if msg.type == aiohttp.WSMsgType.TEXT:
+                        got.append(json.loads(msg.data))
+                        break
+                    assert msg.type == aiohttp.WSMsgType.BINARY, msg
+                    got.append(unpack(msg.data))
+                    if got[-1][0]["lossless"] and got[-1][0]["seq"] == batch[-1]["seq"]:
+                        break
+    return got
+
+
+def test_websocket_sends_the_latest_request_jpeg_then_png(server):
+    requests = [{"seq": i, "params": {"time": str(0.1 * i)}} for i in range(1, 21)]
+    got = asyncio.run(_exchange(server, [requests]))
+    frames = [g for g in got if isinstance(g, tuple)]
+    seqs = [h["seq"] for h, _ in frames]
+    assert seqs == sorted(seqs) and len(set(seqs)) < 20, seqs    # stale requests were dropped
+    head, images = frames[-1]
+    assert frames[-2][0]["seq"] == 20 and frames[-2][0]["format"] == "jpeg"
+    assert head["format"] == "png" and head["params"] == {"time": "2.0"}
+    assert set(head["timings"]["tbuffer"]) >= {"scan", "tbuffer", "shading", "total"}
+    np.testing.assert_array_equal(pixels(images["tbuffer"]), frame(server, time="2.0"))
+
+
+def test_websocket_compare_and_errors(server):
+    bad = {"seq": 1, "params": {"width": "0"}}
+    both = {"seq": 2, "params": {"beta": "0.4,0,0"}, "compare": True}
+    got = asyncio.run(_exchange(server, [["not json"], [bad], [both]]))
+    assert "JSON object" in got[0]["error"] and "from 1 to 4096" in got[1]["error"]
+    head, images = got[-1]
+    assert list(images) == ["tbuffer", "raytrace", "heatmap"]
+    assert 0 <= head["metrics"]["flip_mean"] <= 1 and head["metrics"]["prim_agreement"] > 0.9
+    np.testing.assert_array_equal(pixels(images["raytrace"]),
+                                  frame(server, beta="0.4,0,0", renderer="raytrace"))
+    assert pixels(images["heatmap"]).shape == (48, 64, 3)
+
+
+def test_websocket_from_another_origin_is_refused(server):
+    with pytest.raises(aiohttp.WSServerHandshakeError) as e:
+        asyncio.run(_exchange(server, [], origin="http://evil.example"))
+    assert e.value.status == 403
+
+
+# ----------------------------------------------------------------------------- the page
+
+def _wait(browser, script: str, timeout: float = 60):
+    from selenium.webdriver.support.ui import WebDriverWait
+    return WebDriverWait(browser, timeout, poll_frequency=0.05).until(
+        lambda d: d.execute_script(script))
+
+
+def _shown_png(browser, element="view-main") -> bytes:
+    """The bytes behind the <img> the page shows."""
+    b64 = browser.execute_async_script(
+        "const done = arguments[arguments.length - 1];"
+        f"fetch(document.getElementById('{element}').src).then(r => r.arrayBuffer())"
+        ".then(b => done(btoa(String.fromCharCode(...new Uint8Array(b)))));")
+    return base64.b64decode(b64)
+
+
+def test_page_in_a_browser_shows_frame_for_its_settings(browser, server):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+    browser.set_window_size(1200, 900)
+    browser.get(server)
+    first = _wait(browser, "const s = window.tbView.shown; return s && s.lossless && s.query")
+    before = pixels(_shown_png(browser))
+    np.testing.assert_array_equal(before, frame(server, **dict(parse_qsl(first))))
+    browser.find_element(By.ID, "time").send_keys(Keys.PAGE_UP)        # a user moves the slider
+    query = _wait(browser, "const s = window.tbView.shown; "
+                           f"return s && s.lossless && s.query !== {json.dumps(first)} && s.query")
+    params = dict(parse_qsl(query))
+    assert float(params["time"]) > 1.0, params
+    shown = pixels(_shown_png(browser))
+    assert not np.array_equal(shown, before)
+    np.testing.assert_array_equal(shown, frame(server, **params))
+    # compare mode: both renderers and the heat map
+    browser.execute_script("const m = document.getElementById('mode'); m.value = 'split';"
+                           "m.dispatchEvent(new Event('change'));")
+    _wait(browser, "const s = window.tbView.shown; return s && s.lossless && s.images.length === 3")
+    np.testing.assert_array_equal(pixels(_shown_png(browser, "view-raytrace")),
+                                  frame(server, **(params | {"renderer": "raytrace"})))
+
+
+# ----------------------------------------------------------------------------- the CLI
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    return env
+
+
+@contextmanager
+def view_process(*args, timeout: float = 60):
+    """`tbuffer view ARGS --no-browser` in a subprocess; yields (process, url, stderr lines
+    so far). Stopped with SIGINT (Ctrl-C) at the end."""
+    proc = subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "view", *map(str, args),
+                             "--no-browser"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                            text=True, env=_env())
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+    t0 = time.monotonic()
+    url = None
+    while url is None and proc.poll() is None and time.monotonic() - t0 < timeout:
+        url = next((m.group(1) for m in map(re.compile(r" at (http://\S+/) ").search, list(lines))
+                    if m), None)
+        time.sleep(0.05)
+    try:
+        yield proc, url, lines
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        reader.join(5)
+
+
+@pytest.mark.slow
+def test_cli_serves_frame_like_tbuffer_render_and_stops_on_ctrl_c(scene_path, tmp_path):
+    with view_process(scene_path, "--port", 0) as (proc, url, lines):
+        assert url and url.startswith("http://127.0.0.1:"), lines
+        served = frame(url, beta="0.7,0.1,0", time="1.5")
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(20) == 0
+    err = "".join(lines)
+    assert "stopped" in err and "Traceback" not in err and "warning" not in err, err
+    out = tmp_path / "x.png"
+    r = subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "render", scene_path, "-o", out,
+                        "--beta", "0.7,0.1,0", "--time", "1.5"], capture_output=True, text=True,
+                       env=_env(), timeout=120)
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_array_equal(served, pixels(out.read_bytes()))
+
+
+@pytest.mark.slow
+def test_cli_warns_when_not_on_loopback(scene_path):
+    with view_process(scene_path, "--port", 0, "--host", "0.0.0.0") as (proc, url, lines):
+        assert url, lines
+        warnings = [line for line in lines if line.startswith("warning:")]
+        assert len(warnings) == 1 and "0.0.0.0" in warnings[0] and "not loopback" in warnings[0]
+        port = url.rsplit(":", 1)[1].rstrip("/")
+        assert get(f"http://127.0.0.1:{port}/frame?width=8&height=8")[0] == 200
+
+
+@pytest.mark.slow
+def test_cli_user_errors_are_one_line_exit_2(scene_path, tmp_path):
+    def view(*args):
+        return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "view", *map(str, args),
+                               "--no-browser"], capture_output=True, text=True, env=_env(),
+                              timeout=120)
+    r = view(tmp_path / "missing.toml")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no scene" in r.stderr, r.stderr
+    r = view(scene_path, "--beta", "2,0,0")
+    assert r.returncode == 2 and ">= 1" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        r = view(scene_path, "--port", taken.getsockname()[1])
+    assert r.returncode == 2 and "cannot listen on 127.0.0.1:" in r.stderr, r.stderr
+    assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+
+
+def test_paper_index_says_how_to_open_each_figure_in_the_viewer(tmp_path):
+    from tbuffer.tools import paper
+    fig = {"id": "fig4", "title": "t", "caption": "c", "scene": "bars",
+           "view": paper.view_command(paper.FIGURES[1]), "size": [8, 8],
+           "files": {}, "timings": {"tbuffer": {"total": 0.1}}, "notes": []}
+    html = paper.write_index(tmp_path, [fig], {"device": "d", "raytracer": {"available": True},
+                                                "diff_available": True}, None, [], 1.0).read_text()
+    assert "tbuffer view bars --beta 0.9,0,0" in html
