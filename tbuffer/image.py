@@ -268,8 +268,10 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
     if tonemap != "clip" or rgb.dtype != np.float32:
         return preview_rgb8(rgb, exposure, tonemap)
     start, step = _preview_table(exposure_stops(rgb, exposure))
-    bucket = rgb.view(np.uint32) >> 16
-    return start[bucket] + (rgb >= step[bucket])
+    bucket = (rgb.view(np.uint32) >> 16).astype(np.intp)     # take() is fastest with intp
+    out = start.take(bucket)
+    out += rgb >= step.take(bucket)
+    return out
 
 
 @functools.lru_cache(maxsize=16)

@@ -139,6 +139,27 @@ def test_frame_has_the_pixels_of_tbuffer_raytrace(server, scene_path, tracer):
                                   cli_preview(sc, tracer.render(sc)))
 
 
+@pytest.mark.parametrize("exposure", [0.0, -1.3, 2.7, "auto"])
+def test_fast_preview_is_preview_rgb8_bit_for_bit(exposure):
+    from tbuffer.image import _preview_table, exposure_stops, preview_rgb8_fast
+    rng = np.random.default_rng(7)
+    rgb = (rng.standard_normal((96, 64, 3)) * np.exp(rng.uniform(-25, 6, (96, 64, 3))))
+    rgb = rgb.astype(np.float32)
+    rgb[0, :8, 0] = [np.nan, np.inf, -np.inf, -0.0, 0.0, 1e-45, 3e38, -3e38]
+    stops = exposure_stops(rgb, exposure)
+    _, step = _preview_table(stops)
+    # every float where the 8-bit value steps up, and the float just below it
+    steps = step[np.isfinite(step)]
+    edges = np.concatenate([steps, np.nextafter(steps, np.float32(0))]).astype(np.float32)
+    rgb[1:, :, :] = np.resize(edges, rgb[1:].shape) if exposure == 0.0 else rgb[1:]
+    for x in (rgb, edges.reshape(-1, 1, 1).repeat(3, axis=2)):
+        np.testing.assert_array_equal(preview_rgb8_fast(x, stops), preview_rgb8(x, stops))
+    np.testing.assert_array_equal(preview_rgb8_fast(rgb, exposure), preview_rgb8(rgb, exposure))
+    assert len(steps) == 255 or exposure == "auto"    # auto: 3e38 darkens all but the top
+    np.testing.assert_array_equal(preview_rgb8_fast(rgb, exposure, "reinhard"),
+                                  preview_rgb8(rgb, exposure, "reinhard"))
+
+
 BAD_QUERIES = [
     ("beta=a,b,c", "beta must be a finite number"),
     ("beta=0.5,0", "three comma-separated numbers"),
