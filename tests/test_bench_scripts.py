@@ -29,6 +29,16 @@ def test_startup_script_reports_floor_and_one_shot_render(capsys):
     assert res["floor_s"] > 0 and res["render_s"] > 0
 
 
+@pytest.mark.slow
+def test_view_latency_script_reports_in_process_and_served_medians(capsys):
+    main = runpy.run_path(str(BENCH / "view_latency.py"))["main"]
+    res = main(["--repeats", "1", "--size", "16", "--scene", "bars"])
+    out = capsys.readouterr().out
+    assert "in-process render (tbuffer, bars 16x16)" in out and "GET /frame round trip" in out
+    assert "compile/start-up (apart)" in out and "x the in-process render" in out
+    assert res["render_s"] > 0 and res["get_s"] > 0
+
+
 def test_every_bench_script_is_tested():
-    tested = {"doppler_cost.py", "startup.py"}
+    tested = {"doppler_cost.py", "startup.py", "view_latency.py"}
     assert {p.name for p in BENCH.glob("*.py")} == tested

@@ -151,7 +151,6 @@ def test_fast_preview_is_preview_rgb8_bit_for_bit(exposure):
     # every float where the 8-bit value steps up, and the float just below it
     steps = step[np.isfinite(step)]
     edges = np.concatenate([steps, np.nextafter(steps, np.float32(0))]).astype(np.float32)
-    rgb[1:, :, :] = np.resize(edges, rgb[1:].shape) if exposure == 0.0 else rgb[1:]
     for x in (rgb, edges.reshape(-1, 1, 1).repeat(3, axis=2)):
         np.testing.assert_array_equal(preview_rgb8_fast(x, stops), preview_rgb8(x, stops))
     np.testing.assert_array_equal(preview_rgb8_fast(rgb, exposure), preview_rgb8(rgb, exposure))
