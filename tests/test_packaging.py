@@ -1,4 +1,5 @@
-"""`pip install .` (not only editable) ships the kernels from cl/ and finds them at run time."""
+"""`pip install .` (not only editable) ships the kernels from cl/ and finds them at run time,
+and the viewer's page."""
 import os
 import subprocess
 import sys
@@ -30,6 +31,7 @@ def test_wheel_contains_kernels_scenes_and_data(wheel):
         assert f"tbuffer/cl/{k}" in names
     assert "tbuffer/scenes/teapot.toml" in names
     assert "tbuffer/data/newell_teapot.json" in names
+    assert "tbuffer/view_page/index.html" in names and "tbuffer/tools/view.py" in names
     assert "raytrace_ref/__init__.py" in names
 
 
