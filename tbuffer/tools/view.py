@@ -21,9 +21,11 @@ request names a file, and nothing is written.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import ipaddress
 import json
+import logging
 import math
 import struct
 import time
@@ -279,6 +281,8 @@ def make_app(viewer: Viewer) -> web.Application:
         finally:
             worker.cancel()
             sockets.discard(ws)
+            with contextlib.suppress(asyncio.CancelledError, ConnectionError):
+                await worker              # a bug in it shows here, in aiohttp's log
         return ws
 
     async def serve_latest(ws, latest, wake):
@@ -292,6 +296,10 @@ def make_app(viewer: Viewer) -> web.Application:
                 views = await viewer.run(viewer.frame_views, req, both)
             except (TBufferError, MemoryError) as e:
                 await ws.send_json({"error": one_line(e) or "out of host memory"})
+                continue
+            except Exception as e:        # a bug, or OpenCL failing: say so, keep serving
+                logging.getLogger(__name__).exception("rendering %s", latest[0])
+                await ws.send_json({"error": f"internal error: {type(e).__name__}: {one_line(e)}"})
                 continue
             await ws.send_bytes(await viewer.run(pack_frame, header, views, "jpeg"))
             try:
