@@ -313,6 +313,36 @@ def test_page_in_a_browser_shows_frame_for_its_settings(browser, server):
                                   frame(server, **(params | {"renderer": "raytrace"})))
 
 
+def test_page_orbit_fly_play_and_renderer_controls(browser, server):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    browser.get(server)
+    shown = "return window.tbView.shown && window.tbView.shown.params"
+    start = _wait(browser, shown)
+
+    def after(action, key):
+        action()
+        return _wait(browser, f"const p = ({shown.replace('return ', '')}); "
+                              f"return p && p[{json.dumps(key)}] !== {json.dumps(start[key])} && p")
+    vp = browser.find_element(By.ID, "viewport")
+    orbited = after(lambda: ActionChains(browser).move_to_element(vp).click_and_hold()
+                    .move_by_offset(60, 20).release().perform(), "position")
+    assert orbited["look_at"] == start["look_at"]            # orbit turns about look_at
+    flown = after(lambda: ActionChains(browser).click(vp).key_down("w").pause(0.3).key_up("w")
+                  .perform(), "look_at")
+    assert flown["position"] != orbited["position"]          # fly moves both
+    play = browser.find_element(By.ID, "play")
+    played = after(play.click, "time")
+    play.click()
+    assert float(played["time"]) > float(start["time"])
+    traced = after(browser.find_element(By.CSS_SELECTOR, "input[value=raytrace]").click, "renderer")
+    assert traced["renderer"] == "raytrace"
+    query = _wait(browser, "const s = window.tbView.shown; return s.lossless && "
+                           "s.params.renderer === 'raytrace' && s.query")
+    np.testing.assert_array_equal(pixels(_shown_png(browser)), frame(server, **dict(parse_qsl(query))))
+    assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+
+
 # ----------------------------------------------------------------------------- the CLI
 
 def _env() -> dict:
