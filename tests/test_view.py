@@ -26,15 +26,14 @@ from contextlib import contextmanager
 from pathlib import Path
 from urllib.parse import parse_qsl, urlencode
 
+import aiohttp
 import numpy as np
 import pytest
 
 import tbuffer
 from tbuffer.image import preview_rgb8
+from tbuffer.tools import view as V
 from tbuffer.tools.cli import preview_defaults
-
-aiohttp = pytest.importorskip("aiohttp")
-from tbuffer.tools import view as V  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SCENE = """

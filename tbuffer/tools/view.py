@@ -204,8 +204,7 @@ class Viewer:
 
     def frame_png(self, req: FrameRequest) -> bytes:
         """GET /frame: the PNG `tbuffer render|raytrace` would write."""
-        img = self.renderer(req.renderer).render(req.scene)
-        return encode(self.preview(img, req.scene), "png")
+        return encode(self.frame_views(req, False)["images"][req.renderer], "png")
 
     def frame_views(self, req: FrameRequest, both: bool) -> dict:
         """A WebSocket frame: {"images": {name: uint8 RGB}, "timings": ..., ...}; with
