@@ -316,12 +316,13 @@ def test_page_orbit_fly_play_and_renderer_controls(browser, server):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
     browser.get(server)
-    shown = "return window.tbView.shown && window.tbView.shown.params"
-    start = _wait(browser, shown)
+    shown = "window.tbView.shown && window.tbView.shown.params"
+    start = _wait(browser, f"return {shown}")
 
     def after(action, key):
+        """Do `action`; the params of the first frame shown whose `key` has changed."""
         action()
-        return _wait(browser, f"const p = ({shown.replace('return ', '')}); "
+        return _wait(browser, f"const p = {shown}; "
                               f"return p && p[{json.dumps(key)}] !== {json.dumps(start[key])} && p")
     vp = browser.find_element(By.ID, "viewport")
     orbited = after(lambda: ActionChains(browser).move_to_element(vp).click_and_hold()
