@@ -154,7 +154,7 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
                             __global const float4* table2d, __global const int* material_index,
                             __global const ulong* fragments, __global const float* opacity,
                             __global const int* shadow_tile_start,
-                            __global const int* shadow_tile_tris,
+                            __global const int2* shadow_tile_tris,
                             __global float* rgb, __global float* t_out, __global float* z_out,
                             __global uint* id_out, __global uint* obj_out, __global float* d_out)
 {

@@ -66,10 +66,20 @@ inline int cube_face(float3 v)
          : (a.y >= a.z ? (v.y > 0.0f ? 2 : 3) : (v.z > 0.0f ? 4 : 5));
 }
 
+/* The face-coordinate box [x_lo, x_hi] x [y_lo, y_hi] in the fine cells of cube_fine
+ * (tb_shadow.h), packed lo_x | hi_x << 8 | lo_y << 16 | hi_y << 24: a receiver whose cell
+ * lies outside it cannot see the triangle through this face in this slice. */
+inline uint fine_box(float x_lo, float x_hi, float y_lo, float y_hi)
+{
+    int fx0 = fine_cell(x_lo + 1.0f), fx1 = fine_cell(x_hi + 1.0f);
+    int fy0 = fine_cell(1.0f - y_hi), fy1 = fine_cell(1.0f - y_lo);
+    return (uint)fx0 | ((uint)fx1 << 8) | ((uint)fy0 << 16) | ((uint)fy1 << 24);
+}
+
 /* The tile boxes of hull p[6] on the six faces (into box[6]), counting occupied tiles. */
 inline void box_faces(const float3* p, int g, __global const float4* faces,
                       __global const uint* occupied, __global int* counts, int base,
-                      __global uint* box)
+                      __global uint2* box)
 {
     float h = distance_lo(p) * 0.57735f * (1.0f - 1e-4f);
     /* Fast path: all 6 points in one face's pyramid (convex), so the hull is too. */
@@ -101,10 +111,13 @@ inline void box_faces(const float3* p, int g, __global const float4* faces,
                 continue;
             for (int j = 0; j < 6; ++j) {
                 if (z[j] >= h) {
-                    float sx = dot3(p[j], rt) / z[j], sy = dot3(p[j], up) / z[j];
+                    float inv = 1.0f / z[j];
+                    float sx = dot3(p[j], rt) * inv, sy = dot3(p[j], up) * inv;
                     x_lo = minf(x_lo, sx); x_hi = maxf(x_hi, sx);
                     y_lo = minf(y_lo, sy); y_hi = maxf(y_hi, sy);
                 }
+                if (zmin >= h)                  /* nothing to clip (the common case) */
+                    continue;
                 for (int m = j + 1; m < 6; ++m) {
                     if ((z[j] < h) == (z[m] < h))
                         continue;
@@ -135,7 +148,9 @@ inline void box_faces(const float3* p, int g, __global const float4* faces,
         int tx1 = mini((int)floorf_((minf(x_hi, 1.0f) + 1.0f) * 0.5f * g), g - 1);
         int ty0 = maxi((int)floorf_((1.0f - minf(y_hi, 1.0f)) * 0.5f * g), 0);
         int ty1 = mini((int)floorf_((1.0f - maxf(y_lo, -1.0f)) * 0.5f * g), g - 1);
-        box[face] = (uint)tx0 | ((uint)tx1 << 6) | ((uint)ty0 << 12) | ((uint)ty1 << 18) | (1u << 24);
+        box[face] = (uint2)((uint)tx0 | ((uint)tx1 << 6) | ((uint)ty0 << 12) | ((uint)ty1 << 18) |
+                            (1u << 24),
+                            fine_box(x_lo, x_hi, y_lo, y_hi));
         for (int ty = ty0; ty <= ty1; ++ty)
             for (int tx = tx0; tx <= tx1; ++tx) {
                 int tile = base + (face * g + ty) * g + tx;
@@ -158,22 +173,23 @@ inline bool exit_face(__global const float4* x0, __global const float4* v, int i
 }
 
 /* Pass 1, one work-item per triangle: per slice and face the conservative tile box
- * (packed tx0 | tx1 << 6 | ty0 << 12 | ty1 << 18 | 1 << 24; 0: none) into boxes, and the
+ * (x: packed tx0 | tx1 << 6 | ty0 << 12 | ty1 << 18 | 1 << 24, 0: none; y: fine_box) into
+ * boxes, and the
  * count of every occupied tile in it into counts. Exit faces of the objects with
  * exit_culled[slot] set get no boxes (slot: the triangle's object, -1: never culled). */
 __kernel void shadow_bin_count(__global const float4* x0, __global const float4* v, int n,
                                int slices, float t_first, float dt, float t_last, float c,
                                int g, int first_tile, __global const float4* faces,
                                __global const uint* occupied, __global int* counts,
-                               __global uint* boxes, __global const int* slot,
+                               __global uint2* boxes, __global const int* slot,
                                __global const int* exit_culled)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
-    __global uint* box = boxes + (size_t)i * slices * 6;
+    __global uint2* box = boxes + (size_t)i * slices * 6;
     for (int j = 0; j < slices * 6; ++j)
-        box[j] = 0u;
+        box[j] = (uint2)(0u);
     if (slot[i] >= 0 && exit_culled[slot[i]] && exit_face(x0, v, i, t_first, t_last))
         return;
     float3 p[6];
@@ -201,19 +217,21 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
     }
 }
 
-/* Pass 2 (after shadow_scan): each triangle into the occupied tiles of its boxes. */
+/* Pass 2 (after shadow_scan): each triangle, with its fine box, into the occupied tiles of
+ * its boxes. */
 __kernel void shadow_bin_fill(__global const int* triangle, int n, int slices, int g,
                               int first_tile, __global const uint* occupied,
                               __global int* cursor, __global const int* start,
-                              __global const uint* boxes, __global int* tris)
+                              __global const uint2* boxes, __global int2* tris)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
-    __global const uint* box = boxes + (size_t)i * slices * 6;
+    __global const uint2* box = boxes + (size_t)i * slices * 6;
     for (int k = 0; k < slices; ++k)
         for (int face = 0; face < 6; ++face) {
-            uint bx = box[6 * k + face];
+            uint bx = box[6 * k + face].x;
+            uint fine = box[6 * k + face].y;
             if (!bx)
                 continue;
             int tx0 = bx & 63, tx1 = (bx >> 6) & 63, ty0 = (bx >> 12) & 63, ty1 = (bx >> 18) & 63;
@@ -222,7 +240,7 @@ __kernel void shadow_bin_fill(__global const int* triangle, int n, int slices, i
                 for (int tx = tx0; tx <= tx1; ++tx) {
                     int tile = base + (face * g + ty) * g + tx;
                     if (occupied[tile >> 5] & (1u << (tile & 31)))
-                        tris[start[tile] + atomic_inc(&cursor[tile])] = triangle[i];
+                        tris[start[tile] + atomic_inc(&cursor[tile])] = (int2)(triangle[i], (int)fine);
                 }
         }
 }

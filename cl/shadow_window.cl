@@ -103,7 +103,8 @@ inline void mark(__global const ShadowInfo* info, __global const float4* faces,
                 v += (float3)(j <= 2 ? step : 0.0f, (j == 3 || j == 4) ? step : 0.0f,
                               j >= 5 ? step : 0.0f);
             }
-            int tile = info->first_tile + k * 6 * g * g + cube_tile(faces, v, g);
+            int fine;
+            int tile = info->first_tile + k * 6 * g * g + cube_tile(faces, v, g, &fine);
             uint bit = 1u << (tile & 31);
             if (!(bits[tile >> 5] & bit))       /* most are set already: read before the atomic */
                 atomic_or(&bits[tile >> 5], bit);

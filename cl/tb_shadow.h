@@ -38,11 +38,20 @@ typedef struct {
     __global const TriRecord* records;
     __global const float* opacity;
     __global const int* tile_start;
-    __global const int* tile_tris;
+    __global const int2* tile_tris;             /* (triangle, fine box) */
 } ShadowOccluders;
 
-/* The tile of direction v (light frame) in G x G tiles per cube face, as shadows.py bins. */
-inline int cube_tile(__global const float4* faces, float3 v, int g)
+/* Fine cells: 256 per face side, u = coordinate + 1 in [0, 2] (clamped), for the per-entry
+ * boxes of the exact lists (shadow_bin.cl fine_box). */
+#define TB_FINE_CELLS 256
+inline int fine_cell(float u)
+{
+    return maxi(mini((int)floorf_(u * (0.5f * TB_FINE_CELLS)), TB_FINE_CELLS - 1), 0);
+}
+
+/* The tile of direction v (light frame) in G x G tiles per cube face, as shadows.py bins,
+ * and its fine cell (x | y << 8) for the entries' fine boxes. */
+inline int cube_tile(__global const float4* faces, float3 v, int g, int* fine)
 {
     float3 a = (float3)(absf(v.x), absf(v.y), absf(v.z));
     int face = (a.x >= a.y && a.x >= a.z) ? (v.x > 0.0f ? 0 : 1)
@@ -51,6 +60,7 @@ inline int cube_tile(__global const float4* faces, float3 v, int g)
     float sx = dot3(v, faces[3 * face + 1].xyz) / f, sy = dot3(v, faces[3 * face + 2].xyz) / f;
     int tx = maxi(mini((int)floorf_((sx + 1.0f) * 0.5f * g), g - 1), 0);
     int ty = maxi(mini((int)floorf_((1.0f - sy) * 0.5f * g), g - 1), 0);
+    *fine = fine_cell(sx + 1.0f) | (fine_cell(1.0f - sy) << 8);
     return (face * g + ty) * g + tx;
 }
 
@@ -58,16 +68,22 @@ inline int cube_tile(__global const float4* faces, float3 v, int g)
  * to the emission event e_emit (both in S): each triangle of the tile that the segment
  * crosses, tested in its own rest frame (Moller-Trumbore), passes 1 - opacity. The segment
  * stops `gap` (in each occluder's frame) short of the light, as in raytrace_ref. */
-inline float exact_visibility(const ShadowOccluders* occ, int tile, float4 e_receiver,
-                              float4 e_emit, float c, float gap)
+inline float exact_visibility(const ShadowOccluders* occ, int tile, int fine,
+                              float4 e_receiver, float4 e_emit, float c, float gap)
 {
+    int fx = fine & 255, fy = fine >> 8;
     float vis = 1.0f;
     int f_current = -1;
     float3 a = (float3)(0.0f), u = (float3)(0.0f);
     float lam_max = 0.0f;
     int end = occ->tile_start[tile + 1];
     for (int i = occ->tile_start[tile]; i < end; ++i) {
-        int tri = occ->tile_tris[i];
+        int2 entry = occ->tile_tris[i];
+        uint box = (uint)entry.y;               /* fine box: a cheap first rejection */
+        if (fx < (int)(box & 255) || fx > (int)((box >> 8) & 255) ||
+            fy < (int)((box >> 16) & 255) || fy > (int)(box >> 24))
+            continue;
+        int tri = entry.x;
         const TriRecord rec = occ->records[tri];
         int f = as_int(rec.v0.w);
         if (f != f_current) {                   /* the segment in this triangle's frame */
@@ -85,16 +101,18 @@ inline float exact_visibility(const ShadowOccluders* occ, int tile, float4 e_rec
         float det = dot3(e1, pv);
         if (det == 0.0f)
             continue;
-        float inv = 1.0f / det;
+        /* Moller-Trumbore with the barycentric tests scaled by |det|, so that a miss costs
+         * no division (the same comparisons as bu = dot(tv, pv) / det etc.). */
+        float sgn = det > 0.0f ? 1.0f : -1.0f, adet = det * sgn;
         float3 tv = a - v0;
-        float bu = dot3(tv, pv) * inv;
-        if (bu < 0.0f || bu > 1.0f)
+        float bu = dot3(tv, pv) * sgn;
+        if (bu < 0.0f || bu > adet)
             continue;
         float3 qv = cross3(tv, e1);
-        float bv = dot3(u, qv) * inv;
-        if (bv < 0.0f || bu + bv > 1.0f)
+        float bv = dot3(u, qv) * sgn;
+        if (bv < 0.0f || bu + bv > adet)
             continue;
-        float lam = dot3(e2, qv) * inv;
+        float lam = dot3(e2, qv) / det;
         if (lam >= 0.0f && lam < lam_max) {
             vis *= 1.0f - occ->opacity[as_uint(rec.v1.w)];
             if (vis <= 0.0f)
@@ -128,7 +146,8 @@ inline float light_visibility(__global const ulong* maps, const ShadowInfo info,
         float t_emit = e_light.w - dist_light / c;
         int g = info.tiles_per_side;
         int k = maxi(mini((int)floorf_((t_emit - info.slice_start) / info.slice_length), info.slices - 1), 0);
-        int tile = info.first_tile + k * 6 * g * g + cube_tile(faces, v_light, g);
+        int fine;
+        int tile = info.first_tile + k * 6 * g * g + cube_tile(faces, v_light, g, &fine);
         if (occ->tile_start[tile] < occ->tile_start[tile + 1]) {
             /* The receiver lifted off its surface along the normal at its own rest time, and
              * the retarded emission event, both in S. */
@@ -136,7 +155,7 @@ inline float light_visibility(__global const ulong* maps, const ShadowInfo info,
             e_object.xyz += info.lift * n_object;
             float4 e_receiver = camera_from_object(fv, e_object, c);
             float4 e_emit = camera_from_object(lv, (float4)(x_light, t_emit), c);
-            vis *= exact_visibility(occ, tile, e_receiver, e_emit, c, info.end_gap);
+            vis *= exact_visibility(occ, tile, fine, e_receiver, e_emit, c, info.end_gap);
         }
     }
     return vis;

@@ -431,15 +431,15 @@ def _binned(renderer, tris, vz, geometry, t_last=4.0):
     n_tiles = 6 * g * g
     bits = b.upload(q, "test_bits", np.full((n_tiles + 31) // 32, 0xFFFFFFFF, np.uint32))
     counts = b.upload(q, "test_counts", np.zeros(n_tiles, np.int32))
-    boxes = b.get("test_boxes", 4 * m * 6)
+    boxes = b.get("test_boxes", 8 * m * 6)             # (tile box, fine box) per face
     cull = b.upload(q, "test_cull", lines.exit_culled(0.0, t_last))
     kernel = renderer.programs.kernel("shadow_bin.cl", "shadow_bin_count")
     kernel(q, (64,), (64,), lines.x0, lines.v, np.int32(m), np.int32(1), np.float32(0.0),
            np.float32(t_last), np.float32(t_last), np.float32(1.0), np.int32(g), np.int32(0),
            renderer._faces_buf, bits, counts, boxes, lines.slot, cull)
-    out = np.empty((m, 6), np.uint32)
+    out = np.empty((m, 6, 2), np.uint32)
     cl.enqueue_copy(q, out, boxes)
-    return np.nonzero(out.any(axis=1))[0].tolist()
+    return np.nonzero(out[:, :, 0].any(axis=1))[0].tolist()
 
 
 def test_only_faces_a_photon_can_enter_stay_in_the_lists(renderer):

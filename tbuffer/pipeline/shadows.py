@@ -33,6 +33,7 @@ import numpy as np
 from ..camera import camera_basis
 from .frame_setup import pack_frames, pack_view
 from .layouts import SHADOW_INFO, records
+ENTRY_BYTES = 8         # an exact-list entry: (triangle, fine box) int2 (cl/shadow_bin.cl)
 FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)),
              ((0, -1, 0), (0, 0, 1)), ((0, 0, 1), (0, 1, 0)), ((0, 0, -1), (0, 1, 0))]
 
@@ -184,14 +185,14 @@ class ShadowStage:
         scan = self._kernel("shadow_scan")
         names = sorted(["shadow_tile_tris", "shadow_tile_tris_grown"], key=b.size, reverse=True)
         tris = b.get(names[0], 16)                 # the larger of the two, from earlier frames
-        capacity, total = b.size(names[0]) // 4, 0
+        capacity, total = b.size(names[0]) // ENTRY_BYTES, 0
         end = np.zeros(1, np.int32)
         for li, lf, exact, (t_first, dt, k, t_last), first in plans:
             lines = self._worldlines(scene, geometry, li, lf, exact)
             n_exact = len(exact)
             size = (-(-n_exact // 64) * 64,)
             cull_buf = b.upload(q, "shadow_cull_objects", lines.exit_culled(t_first, t_last))
-            boxes = b.get("shadow_boxes", 4 * n_exact * k * 6)    # one light's at a time
+            boxes = b.get("shadow_boxes", 8 * n_exact * k * 6)    # one light's at a time
             count(q, size, (64,), lines.x0, lines.v, np.int32(n_exact), np.int32(k),
                   np.float32(t_first), np.float32(dt), np.float32(t_last), np.float32(scene.c),
                   np.int32(g), np.int32(first), r._faces_buf, bits_buf, counts, boxes,
@@ -205,9 +206,9 @@ class ShadowStage:
                                   "the occluders' triangle count or the number of lights")
             if int(end[0]) > capacity:            # grow, keeping the earlier lights' lists
                 capacity = max(int(end[0]), 2 * capacity)
-                grown = b.get(names[1], 4 * capacity)
+                grown = b.get(names[1], ENTRY_BYTES * capacity)
                 if total:
-                    cl.enqueue_copy(q, grown, tris, byte_count=4 * total)
+                    cl.enqueue_copy(q, grown, tris, byte_count=ENTRY_BYTES * total)
                 names.reverse()
                 tris = grown
             total = int(end[0])
