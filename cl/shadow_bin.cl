@@ -172,6 +172,45 @@ inline bool exit_face(__global const float4* x0, __global const float4* v, int i
     return dot3(n, p0) > margin && dot3(n, at_time(x0[3 * i], v[3 * i], t_last)) > margin;
 }
 
+/* A cheap test before the hull of a slice: over [a, b] the triangle lies in the capsule of
+ * radius `radius` around its centroid's path (cv: the centroid's worldline, as x0 and v),
+ * which, seen from the light on one face, lies in the box of its ends' face coordinates
+ * widened by radius (1 + |s|) / (z - radius) <= 2 radius / (z_min - radius) (|s| <= 1 on
+ * the face), plus box_faces' margin. True when that box is on one face and holds no tile a
+ * receiver looks up: box_faces would count nothing. False: go the full way. */
+inline bool sees_no_receiver(const float4* cv, float radius, float a, float b, int g,
+                             __global const float4* faces, __global const uint* occupied,
+                             int base)
+{
+    float3 pa = at_time(cv[0], cv[1], a), pb = at_time(cv[0], cv[1], b);
+    int face = cube_face(pa);
+    if (face < 0 || cube_face(pb) != face)
+        return false;
+    float3 fw = faces[3 * face].xyz, rt = faces[3 * face + 1].xyz, up = faces[3 * face + 2].xyz;
+    float za = dot3(pa, fw), zb = dot3(pb, fw);
+    float z_min = minf(za, zb) - radius;
+    if (!(z_min > 0.0f))
+        return false;
+    float m = 2.0f * radius / z_min + 2e-3f;
+    float sxa = dot3(pa, rt) / za, sya = dot3(pa, up) / za;
+    float sxb = dot3(pb, rt) / zb, syb = dot3(pb, up) / zb;
+    float x_lo = minf(sxa, sxb) - m, x_hi = maxf(sxa, sxb) + m;
+    float y_lo = minf(sya, syb) - m, y_hi = maxf(sya, syb) + m;
+    if (!(x_lo >= -1.0f && x_hi <= 1.0f && y_lo >= -1.0f && y_hi <= 1.0f))
+        return false;
+    int tx0 = maxi((int)floorf_((x_lo + 1.0f) * 0.5f * g), 0);
+    int tx1 = mini((int)floorf_((x_hi + 1.0f) * 0.5f * g), g - 1);
+    int ty0 = maxi((int)floorf_((1.0f - y_hi) * 0.5f * g), 0);
+    int ty1 = mini((int)floorf_((1.0f - y_lo) * 0.5f * g), g - 1);
+    for (int ty = ty0; ty <= ty1; ++ty)
+        for (int tx = tx0; tx <= tx1; ++tx) {
+            int tile = base + (face * g + ty) * g + tx;
+            if (occupied[tile >> 5] & (1u << (tile & 31)))
+                return false;
+        }
+    return true;
+}
+
 /* Pass 1, one work-item per triangle: per slice and face the conservative tile box
  * (x: packed tx0 | tx1 << 6 | ty0 << 12 | ty1 << 18 | 1 << 24, 0: none; y: fine_box) into
  * boxes, and the
@@ -198,6 +237,16 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
     for (int j = 0; j < 6; ++j)
         r_hi = maxf(r_hi, len3(p[j]));
     float tol = 1e-4f * (dt + absf(t_first) + absf(t_last)) + 1e-6f;
+    /* The triangle within `radius` of its centroid (it translates rigidly), for the cheap
+     * test of sees_no_receiver. */
+    float4 centre = (float4)((x0[3 * i].xyz + x0[3 * i + 1].xyz + x0[3 * i + 2].xyz) / 3.0f,
+                             x0[3 * i].w);
+    float4 velocity = v[3 * i];
+    float radius = 0.0f;
+    for (int j = 0; j < 3; ++j)
+        radius = maxf(radius, len3(x0[3 * i + j].xyz - centre.xyz));
+    radius = radius * 1.001f + 1e-5f * (len3(centre.xyz) + 1.0f);
+    float4 centre_v[2] = {centre, velocity};
     for (int k = 0; k < slices; ++k) {
         float e0 = t_first + k * dt, e1 = e0 + dt;
         float a = maxf(e0 + r_lo_window / c - tol, t_first);
@@ -205,6 +254,9 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
         for (int j = 0; j < 3; ++j)
             t_cone = maxf(t_cone, cone_time(x0[3 * i + j], v[3 * i + j], e1, c));
         float b = minf(minf(e1 + r_hi / c, t_last), t_cone) + tol;
+        int base = first_tile + k * 6 * g * g;
+        if (a <= b && sees_no_receiver(centre_v, radius, a, b, g, faces, occupied, base))
+            continue;
         for (int it = 0; it < 2 && a <= b; ++it) {
             hull(x0, v, i, a, b, p);
             a = maxf(a, e0 + distance_lo(p) / c - tol);
@@ -212,7 +264,6 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
         if (a > b)
             continue;
         hull(x0, v, i, a, b, p);
-        int base = first_tile + k * 6 * g * g;
         box_faces(p, g, faces, occupied, counts, base, box + 6 * k);
     }
 }
