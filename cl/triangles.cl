@@ -57,15 +57,17 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     int i = get_global_id(0);
     if (i >= view->triangles)
         return;
-    /* Dropped triangles leave an empty box and no point key. The checks run cheapest
-     * first and return early: PoCL runs this kernel one work-item at a time (its float3
-     * arithmetic is not vectorised across work-items), so a dropped triangle costs only the
-     * tests before its exit. */
+    /* A work-group is a cluster (cl/clusters.cl): a culled one is skipped whole here and by
+     * every later stage, so it writes nothing. In the others, dropped triangles leave an
+     * empty box and no point key. The checks run cheapest first and return early: PoCL
+     * runs this kernel one work-item at a time (its float3 arithmetic is not vectorised
+     * across work-items), so a dropped triangle costs only the tests before its exit. */
+    if (!cluster_visible[get_group_id(0)])
+        return;
     tile_box[i] = (int4)(1, 1, 0, 0);
     point_key[i] = 0;
     const FrameView fv = frames[frame_index[i]];
-    /* a work-group is a cluster (cl/clusters.cl): dropped whole, or frame left out */
-    if (!cluster_visible[get_group_id(0)] || fv.bhat.w < 0.0f)
+    if (fv.bhat.w < 0.0f)                       /* frame left out */
         return;
     int4 f = faces[i];
     float3 v0 = v_object[f.x].xyz, v1 = v_object[f.y].xyz, v2 = v_object[f.z].xyz;
