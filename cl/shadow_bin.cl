@@ -192,8 +192,9 @@ inline bool sees_no_receiver(const float4* cv, float radius, float a, float b, i
     if (!(z_min > 0.0f))
         return false;
     float m = 2.0f * radius / z_min + 2e-3f;
-    float sxa = dot3(pa, rt) / za, sya = dot3(pa, up) / za;
-    float sxb = dot3(pb, rt) / zb, syb = dot3(pb, up) / zb;
+    float ia = 1.0f / za, ib = 1.0f / zb;
+    float sxa = dot3(pa, rt) * ia, sya = dot3(pa, up) * ia;
+    float sxb = dot3(pb, rt) * ib, syb = dot3(pb, up) * ib;
     float x_lo = minf(sxa, sxb) - m, x_hi = maxf(sxa, sxb) + m;
     float y_lo = minf(sya, syb) - m, y_hi = maxf(sya, syb) + m;
     if (!(x_lo >= -1.0f && x_hi <= 1.0f && y_lo >= -1.0f && y_hi <= 1.0f))
@@ -250,13 +251,17 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
     for (int k = 0; k < slices; ++k) {
         float e0 = t_first + k * dt, e1 = e0 + dt;
         float a = maxf(e0 + r_lo_window / c - tol, t_first);
+        float b_end = minf(e1 + r_hi / c, t_last);
+        /* First with one light cone, the centroid's for e1 + radius / c, which every point
+         * of the triangle has reached by then: a later end, so a cheap test first. */
+        float b = minf(b_end, cone_time(centre, velocity, e1 + radius / c, c)) + tol;
+        int base = first_tile + k * 6 * g * g;
+        if (a > b || sees_no_receiver(centre_v, radius, a, b, g, faces, occupied, base))
+            continue;
         float t_cone = -INFINITY;
         for (int j = 0; j < 3; ++j)
             t_cone = maxf(t_cone, cone_time(x0[3 * i + j], v[3 * i + j], e1, c));
-        float b = minf(minf(e1 + r_hi / c, t_last), t_cone) + tol;
-        int base = first_tile + k * 6 * g * g;
-        if (a <= b && sees_no_receiver(centre_v, radius, a, b, g, faces, occupied, base))
-            continue;
+        b = minf(b_end, t_cone) + tol;
         for (int it = 0; it < 2 && a <= b; ++it) {
             hull(x0, v, i, a, b, p);
             a = maxf(a, e0 + distance_lo(p) / c - tol);
