@@ -214,24 +214,25 @@ inline bool sees_no_receiver(const float4* cv, float radius, float a, float b, i
 
 /* Pass 1, one work-item per triangle: per slice and face the conservative tile box
  * (x: packed tx0 | tx1 << 6 | ty0 << 12 | ty1 << 18 | 1 << 24, 0: none; y: fine_box) into
- * boxes, and the
- * count of every occupied tile in it into counts. Exit faces of the objects with
- * exit_culled[slot] set get no boxes (slot: the triangle's object, -1: never culled). */
+ * boxes, and the count of every occupied tile in it into counts; slice_mask[i] has bit k
+ * set where slice k's six boxes were written (the others are left as they were). Exit
+ * faces of the objects with exit_culled[slot] set get no boxes (slot: the triangle's
+ * object, -1: never culled). slices <= 32. */
 __kernel void shadow_bin_count(__global const float4* x0, __global const float4* v, int n,
                                int slices, float t_first, float dt, float t_last, float c,
                                int g, int first_tile, __global const float4* faces,
                                __global const uint* occupied, __global int* counts,
-                               __global uint2* boxes, __global const int* slot,
-                               __global const int* exit_culled)
+                               __global uint2* boxes, __global uint* slice_mask,
+                               __global const int* slot, __global const int* exit_culled)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
     __global uint2* box = boxes + (size_t)i * slices * 6;
-    for (int j = 0; j < slices * 6; ++j)
-        box[j] = (uint2)(0u);
+    slice_mask[i] = 0u;
     if (slot[i] >= 0 && exit_culled[slot[i]] && exit_face(x0, v, i, t_first, t_last))
         return;
+    uint mask = 0u;
     float3 p[6];
     hull(x0, v, i, t_first, t_last, p);
     float r_lo_window = distance_lo(p), r_hi = 0.0f;
@@ -269,22 +270,28 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
         if (a > b)
             continue;
         hull(x0, v, i, a, b, p);
+        for (int face = 0; face < 6; ++face)
+            box[6 * k + face] = (uint2)(0u);
         box_faces(p, g, faces, occupied, counts, base, box + 6 * k);
+        mask |= 1u << k;
     }
+    slice_mask[i] = mask;
 }
 
 /* Pass 2 (after shadow_scan): each triangle, with its fine box, into the occupied tiles of
- * its boxes. */
+ * its boxes (of the slices in its slice_mask). */
 __kernel void shadow_bin_fill(__global const int* triangle, int n, int slices, int g,
                               int first_tile, __global const uint* occupied,
                               __global int* cursor, __global const int* start,
-                              __global const uint2* boxes, __global int2* tris)
+                              __global const uint2* boxes, __global const uint* slice_mask,
+                              __global int2* tris)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
     __global const uint2* box = boxes + (size_t)i * slices * 6;
-    for (int k = 0; k < slices; ++k)
+    for (uint mask = slice_mask[i]; mask; mask &= mask - 1) {
+        int k = 31 - clz(mask & (0u - mask));   /* the lowest slice left */
         for (int face = 0; face < 6; ++face) {
             uint bx = box[6 * k + face].x;
             uint fine = box[6 * k + face].y;
@@ -299,6 +306,7 @@ __kernel void shadow_bin_fill(__global const int* triangle, int n, int slices, i
                         tris[start[tile] + atomic_inc(&cursor[tile])] = (int2)(triangle[i], (int)fine);
                 }
         }
+    }
 }
 
 /* One light's tiles [first, first + n): counts -> list starts, continuing from start[first]

@@ -434,12 +434,15 @@ def _binned(renderer, tris, vz, geometry, t_last=4.0):
     boxes = b.get("test_boxes", 8 * m * 6)             # (tile box, fine box) per face
     cull = b.upload(q, "test_cull", lines.exit_culled(0.0, t_last))
     kernel = renderer.programs.kernel("shadow_bin.cl", "shadow_bin_count")
+    mask = b.get("test_slice_mask", 4 * m)
     kernel(q, (64,), (64,), lines.x0, lines.v, np.int32(m), np.int32(1), np.float32(0.0),
            np.float32(t_last), np.float32(t_last), np.float32(1.0), np.int32(g), np.int32(0),
-           renderer._faces_buf, bits, counts, boxes, lines.slot, cull)
-    out = np.empty((m, 6, 2), np.uint32)
+           renderer._faces_buf, bits, counts, boxes, mask, lines.slot, cull)
+    out, slices = np.empty((m, 6, 2), np.uint32), np.empty(m, np.uint32)
     cl.enqueue_copy(q, out, boxes)
-    return np.nonzero(out[:, :, 0].any(axis=1))[0].tolist()
+    cl.enqueue_copy(q, slices, mask)
+    written = (slices & 1).astype(bool)                # boxes of unwritten slices are stale
+    return np.nonzero(written & out[:, :, 0].any(axis=1))[0].tolist()
 
 
 def test_only_faces_a_photon_can_enter_stay_in_the_lists(renderer):

@@ -70,6 +70,8 @@ class ShadowStage:
         if not 1 <= tiles <= 64:
             raise ValueError("tiles must be in 1..64 (shadow_bin.cl packs tile boxes in 6 bits)")
         self.tiles = tiles              # G: exact-list tiles per cube face side
+        if not 1 <= slices <= 32:
+            raise ValueError("slices must be in 1..32 (shadow_bin.cl keeps a 32-bit slice mask)")
         self.slices = slices            # K: exact-list emission-time slices
         self._faces = faces_rows().reshape(6, 3, 4)[:, :, :3].astype(np.float64)
         self._occluder_cache: dict = {}       # (geometry key, light frame) -> _occluders
@@ -193,10 +195,11 @@ class ShadowStage:
             size = (-(-n_exact // 64) * 64,)
             cull_buf = b.upload(q, "shadow_cull_objects", lines.exit_culled(t_first, t_last))
             boxes = b.get("shadow_boxes", 8 * n_exact * k * 6)    # one light's at a time
+            slice_mask = b.get("shadow_slice_mask", 4 * n_exact)
             count(q, size, (64,), lines.x0, lines.v, np.int32(n_exact), np.int32(k),
                   np.float32(t_first), np.float32(dt), np.float32(t_last), np.float32(scene.c),
                   np.int32(g), np.int32(first), r._faces_buf, bits_buf, counts, boxes,
-                  lines.slot, cull_buf)
+                  slice_mask, lines.slot, cull_buf)
             n_light = k * 6 * g * g
             scan(q, (1,), None, counts, start, np.int32(first), np.int32(n_light))
             cl.enqueue_copy(q, end, start, src_offset=4 * (first + n_light))
@@ -213,7 +216,7 @@ class ShadowStage:
                 tris = grown
             total = int(end[0])
             fill(q, size, (64,), lines.tri, np.int32(n_exact), np.int32(k), np.int32(g),
-                 np.int32(first), bits_buf, counts, start, boxes, tris)
+                 np.int32(first), bits_buf, counts, start, boxes, slice_mask, tris)
         return start, tris, total
 
     def _worldlines(self, scene, geometry, li, light_frame, exact) -> "_Worldlines":
