@@ -61,7 +61,8 @@ def test_sweeps_and_goals_present(tiny_results):
     assert {c["beta"] for c in sw["beta"]} == {0.0, 0.9}
     ids = [g["id"] for g in tiny_results["goals"]]
     assert ids == ["frame_10ms", "beta_ratio", "speedup_noshadows", "speedup_shadows",
-                   "1m_time", "1m_memory", "floor_teapot", "floor_1_31m", "floor_sweep"]
+                   "1m_time", "1m_memory", "tracer_floor", "floor_teapot", "floor_1_31m",
+                   "floor_sweep", "shadow_speed", "shadow_error"]
     # 32x32 is not the goals' 512x512: nothing is judged.
     assert all(g["passed"] is None for g in tiny_results["goals"])
 
@@ -101,14 +102,39 @@ def test_goal_logic_on_synthetic_results():
         {"cases": cases, "config": {"size": 512}, "goal_cases": [g1]})}
     assert goals["frame_10ms"]["passed"] is True
     assert goals["beta_ratio"]["passed"] is True and goals["beta_ratio"]["measured"] == pytest.approx(1.125)
-    assert goals["speedup_noshadows"]["passed"] is True
-    assert goals["speedup_shadows"]["passed"] is False
-    assert "table 3" in goals["speedup_shadows"]["note"]
+    # The first tracer's 10x goals are reported, not judged (bench.RETIRED).
+    assert goals["speedup_noshadows"]["passed"] is None
+    assert goals["speedup_noshadows"]["measured"] == pytest.approx(12)
+    assert goals["speedup_shadows"]["measured"] == pytest.approx(5)
+    assert "table 3" in goals["speedup_shadows"]["note"] and "issue 17" in goals["speedup_shadows"]["note"]
     assert goals["1m_time"]["passed"] is True and goals["1m_memory"]["passed"] is False
     # A missing ray tracer leaves the speed-up goals unjudged rather than failed.
     cases = [c for c in cases if c["renderer"] == "tbuffer"]
     goals = {g["id"]: g for g in bench.check_goals({"cases": cases, "config": {"size": 512}})}
-    assert goals["speedup_shadows"]["passed"] is None and goals["1m_time"]["passed"] is None
+    assert goals["speedup_shadows"]["measured"] is None and goals["1m_time"]["passed"] is None
+    assert goals["tracer_floor"]["passed"] is None and goals["shadow_speed"]["passed"] is None
+
+
+def test_tracer_and_shadow_goals_on_synthetic_results():
+    """Issue 17: the ray tracer's teapot 0.9c row against the Embree floor; issue 13: the
+    worst scene's T-Buffer / ray tracer ratio and fraction of pixels > 5% off."""
+    rt = dict(_fake(2, "raytrace", False, 0.02), floor_ratio=2.5)
+    shadow = [{"scene": "shadow_box", "width": 384, "height": 256, "tbuffer_seconds": 0.01,
+               "raytrace_seconds": 0.04, "tbuffer_over_raytrace": 0.25, "off_fraction": 0.0001},
+              {"scene": "shadow_sphere", "width": 384, "height": 256, "tbuffer_seconds": 0.03,
+               "raytrace_seconds": 0.05, "tbuffer_over_raytrace": 0.6, "off_fraction": 0.0}]
+    goals = {g["id"]: g for g in bench.check_goals(
+        {"cases": [rt], "config": {"size": 512}, "shadow_cases": shadow})}
+    assert goals["tracer_floor"]["passed"] is True and goals["tracer_floor"]["measured"] == 2.5
+    assert goals["shadow_speed"]["passed"] is False and "shadow_sphere" in goals["shadow_speed"]["note"]
+    assert goals["shadow_error"]["passed"] is True
+    assert goals["shadow_error"]["measured"] == pytest.approx(0.0001)
+    assert "0.010%" in bench.goal_summary({"goals": [goals["shadow_error"]]})
+    # A scene at another size is measured, not judged.
+    shadow[1]["width"] = 48
+    goals = {g["id"]: g for g in bench.check_goals(
+        {"cases": [rt], "config": {"size": 512}, "shadow_cases": shadow})}
+    assert goals["shadow_speed"]["passed"] is None and "not judged" in goals["shadow_speed"]["note"]
 
 
 @pytest.mark.slow

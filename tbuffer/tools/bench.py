@@ -40,6 +40,14 @@ GIB = 2**30
 GOAL_SIZE = 512                      # the speed goals are stated at 512x512
 GOAL_1M_SPHERES = 13                 # 13 icospheres of 81,920 triangles: 1,064,960 >= 1M
 FLOOR_RATIO = 0.5                    # issue 12: T-Buffer frame <= 0.5x the bare Embree pass
+TRACER_FLOOR_RATIO = 3.0             # issue 17: ray tracer frame <= 3x the bare Embree pass
+RETIRED = ("reported, not judged: set against the first tracer; the reference tracer is now "
+           "within 3x of Embree's bare pass (issue 17), so the floor goals judge the T-Buffer")
+# Issue 13's moving-occluder scenes (built in, at their own 384x256): T-Buffer frame <= 0.5x
+# the ray tracer's, and at most 0.5% of the covered pixels more than 5% off the tracer.
+SHADOW_SCENES = ("shadow_box", "shadow_sphere")
+SHADOW_SPEED_RATIO = 0.5
+SHADOW_OFF_FRACTION = 0.005
 FLOOR_BIG_TRIANGLES = 1_310_720      # sphere_grid_scene(6): the 1.31M floor goal case
 FLOOR_BIG_SIZE = (1920, 1080)
 
@@ -78,6 +86,7 @@ class BenchConfig:
     betas: list = field(default_factory=lambda: [0.0, 0.3, 0.6, 0.8, 0.9, 0.95, 0.99])
     tile_heights: list = field(default_factory=lambda: [8, 16, 32])
     features: bool = True            # the cost of shadows, blur samples, translucency, Doppler
+    shadow_scenes: bool = True       # issue 13's scenes against the ray tracer
     sweep_repeats: int = 7
     # The ray tracer's sweep points are capped (it is slow at 1M triangles and 2048^2).
     rt_max_triangles: int = 2_000_000
@@ -125,6 +134,7 @@ class BenchConfig:
                     rt_max_pixels=64 * 64, goal_1m=False, case_seconds=2.0,
                     rt_budget_seconds=20.0, floor_repeats=2, floor_warmup=1,
                     floor_big_subdivisions=1, floor_big_size=(64, 36))
+        # (the shadow scenes then render at 48x32: measured, not judged)
         base.update(kw)
         return cls(**base)
 
@@ -565,6 +575,36 @@ def _counts(case) -> dict:
     return {"triangles": case.get("triangles"), "polygons": case.get("polygons")}
 
 
+def shadow_disagreement(a, b) -> float:
+    """Fraction of the pixels covered in either image whose RGB differs from b's by more
+    than 5% (of b's largest channel, at least 1e-6): issue 13's error measure."""
+    import numpy as np
+    covered = (a.obj_id != 0xFFFFFFFF) | (b.obj_id != 0xFFFFFFFF)
+    rel = np.abs(a.rgb - b.rgb).max(axis=2) / np.maximum(np.abs(b.rgb).max(axis=2), 1e-6)
+    return float((rel[covered] > 0.05).mean()) if covered.any() else 0.0
+
+
+def shadow_case(b: "_Bench", name: str, config: BenchConfig) -> dict:
+    """Issue 13's scene `name` (at its own size; 48x32 in tiny mode): the T-Buffer and the
+    ray tracer, their ratio and shadow_disagreement, in one run (the T-Buffer's frames half
+    before and half after the tracer's, like the table rows)."""
+    from ..scene import load_scene
+    scene = load_scene(name, **({"width": 48, "height": 32} if config.mode == "tiny" else {}))
+    half = max(config.repeats // 2, 1)
+    before = b.run_tbuffer(scene, repeats=config.repeats - half, shadow_scene=name)
+    rt = b.run_raytrace(scene, _counts(before), repeats=max(config.rt_repeats, 3),
+                        shadow_scene=name)
+    after = b.run_tbuffer(scene, repeats=half, shadow_scene=name, step=False)
+    tb = merge_cases(before, after)
+    t, r = _total(tb), _total(rt)
+    off = None
+    if b.rt is not None and rt.get("status") == "ok":
+        off = shadow_disagreement(b.tbuffer(16).render(scene), b.rt.render(scene))
+    return {"scene": name, "width": scene.camera.width, "height": scene.camera.height,
+            "tbuffer": tb, "raytrace": rt, "tbuffer_seconds": t, "raytrace_seconds": r,
+            "tbuffer_over_raytrace": (t / r) if (t and r) else None, "off_fraction": off}
+
+
 def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict:
     """Measure everything `config` asks for; returns the JSON document (see bench/README.md)."""
     config = config or BenchConfig.full()
@@ -622,6 +662,9 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
             tb = b.run_tbuffer(scene, repeats=config.sweep_repeats, sweep="features",
                                feature=label)
             sweeps["features"].append(attach_floor(tb, b.run_floor(scene)))
+        shadow_cases = []
+        for name in SHADOW_SCENES if config.shadow_scenes else []:
+            shadow_cases.append(shadow_case(b, name, config))
         goal_cases = []
         if config.goal_1m:
             w, h = config.goal_1m_size
@@ -644,7 +687,7 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
         "raytracer": {"available": b.rt is not None, "note": b.rt_reason or None},
         "cases": cases, "sweeps": sweeps, "goal_cases": goal_cases,
-        "wall_seconds": None,
+        "shadow_cases": shadow_cases, "wall_seconds": None,
     }
     results["goals"] = check_goals(results)
     results["wall_seconds"] = time.perf_counter() - t_start
@@ -709,7 +752,7 @@ def check_goals(results: dict) -> list[dict]:
                            f"T-Buffer >= 10x faster than the ray tracer (all cores), "
                            f"{'with' if shadows else 'without'} shadows, every table row "
                            "(paper: 6-7x)", worst[0] if worst else None, 10.0, "x", ">=",
-                           note if at512 else off, at512))
+                           f"{RETIRED}; {note}" if at512 else off, False))
     g1 = find_case(results.get("goal_cases", []), goal="1m_triangles")
     t1 = _total(g1)
     tri = (g1 or {}).get("triangles")
@@ -720,8 +763,37 @@ def check_goals(results: dict) -> list[dict]:
     goals.append(_goal("1m_memory", f"1M triangles at {size1}: peak memory < 2 GiB "
                        "(process peak RSS, device buffers included on PoCL)",
                        mem, 2 * GIB, "bytes", "<=", note))
-    goals += floor_goals(results)
+    rt09 = find_case(cases, table=2, renderer="raytrace", shadows=False)
+    goals.append(_goal("tracer_floor", f"teapot 0.9c {res}: ray tracer frame <= "
+                       f"{TRACER_FLOOR_RATIO:g}x the Embree floor",
+                       (rt09 or {}).get("floor_ratio"), TRACER_FLOOR_RATIO, "x", "<=",
+                       _floor_note(rt09) if at512 else off, at512))
+    goals += floor_goals(results) + shadow_goals(results)
     return goals
+
+
+def shadow_goals(results: dict) -> list[dict]:
+    """Issue 13 on its two scenes at 384x256: the worst T-Buffer / ray tracer ratio and the
+    worst fraction of pixels more than 5% off."""
+    sc = results.get("shadow_cases") or []
+    judged = bool(sc) and all((c["width"], c["height"]) == (384, 256) for c in sc)
+    note = "not measured" if not sc else ("" if judged else "goal defined at 384x256: not judged")
+    out = []
+    for gid, key, threshold, text in (
+            ("shadow_speed", "tbuffer_over_raytrace", SHADOW_SPEED_RATIO,
+             f"exact shadows ({', '.join(SHADOW_SCENES)}): T-Buffer frame <= "
+             f"{SHADOW_SPEED_RATIO:g}x the ray tracer's (worst scene)"),
+            ("shadow_error", "off_fraction", SHADOW_OFF_FRACTION,
+             f"exact shadows: at most {SHADOW_OFF_FRACTION:.1%} of the covered pixels more "
+             "than 5% off the ray tracer (worst scene)")):
+        values = [c.get(key) for c in sc]
+        worst = max(values) if values and None not in values else None
+        where = ""
+        if worst is not None and judged:
+            where = f"worst: {sc[values.index(worst)]['scene']}"
+        out.append(_goal(gid, text, worst, threshold,
+                         "fraction" if key == "off_fraction" else "x", "<=", note or where, judged))
+    return out
 
 
 def _floor_note(case) -> str:
@@ -945,6 +1017,17 @@ def result_tables(results: dict) -> list[Table]:
                                                  "Embree floor ms", "total / floor",
                                                  "triangles/s", "peak RSS MiB", "device MiB"], rows,
                             [FLOOR_NOTE]))
+    sc = results.get("shadow_cases") or []
+    if sc:
+        rows = [[c["scene"], f"{c['width']}x{c['height']}", _ms(c["tbuffer_seconds"]),
+                 _ms(c["raytrace_seconds"]), _ratio(c["tbuffer_over_raytrace"]),
+                 "n/a" if c["off_fraction"] is None else f"{c['off_fraction']:.3%}"] for c in sc]
+        tables.append(Table("Exact moving-occluder shadows (issue 13 scenes)",
+                            ["scene", "size", "T-Buffer ms", "ray tracer ms",
+                             "T-Buffer / ray tracer", "pixels > 5% off"], rows,
+                            ["Both renderers in one run; pixels > 5% off: of the pixels covered "
+                             "in either image, those whose RGB differs from the ray tracer's by "
+                             "more than 5%."]))
     gc = [c for c in results.get("goal_cases", []) if c.get("floor") is not None]
     if gc:
         rows = [[c.get("goal"), f"{_int(c.get('triangles'))} triangles {c['width']}x{c['height']}",
@@ -1007,6 +1090,8 @@ def goal_summary(results: dict) -> str:
             vs = f"{v * 1000:.1f} ms"
         elif g["unit"] == "bytes":
             vs = f"{v / 2**20:.0f} MiB"
+        elif g["unit"] == "fraction":
+            vs = f"{v:.3%}"
         else:
             vs = f"{v:.3f}x" if v < 10 else f"{v:.1f}x"
         lines.append(f"[{mark}] {g['goal']}: {vs}" + (f" ({g['note']})" if g.get("note") else ""))
