@@ -172,12 +172,8 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
     if (pix >= W * H)
         return;
 #if !TB_FRAGMENTS
-    if (key == 0) {                              /* background: no shading inputs needed */
+    if (key == 0) {             /* background: resolve.py filled T, Z, D, ID and OBJ */
         store_rgb(view->background.xyz, pix, rgb);
-        t_out[pix] = -INFINITY;
-        z_out[pix] = INFINITY;
-        d_out[pix] = 0.0f;
-        id_out[pix] = obj_out[pix] = 0xffffffffu;
         return;
     }
 #endif

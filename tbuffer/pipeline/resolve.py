@@ -12,6 +12,9 @@ import numpy as np
 from .layouts import DOPPLER_VIEW, records
 
 LOCAL_SIZE = 64
+# What a pixel with nothing visible holds (docs/conventions.md, EXR channels), but RGB
+BACKGROUND = {"t": np.float32(-np.inf), "z": np.float32(np.inf), "prim_id": np.uint32(0xFFFFFFFF),
+              "obj_id": np.uint32(0xFFFFFFFF), "d": np.float32(0.0)}
 
 
 def pack_doppler_view(tables, searchlight: bool) -> np.ndarray:
@@ -72,6 +75,12 @@ class ResolveStage:
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)
         if shadow_tiles is None:
             shadow_tiles = (buffers.get("shadow_tiles_unused", 16),) * 2
+        if not fragments:
+            # Background values by fill (PoCL's fill is a vectorised memset): the kernel
+            # writes only the RGB of background pixels, and all of a visible pixel.
+            for plane, (name, dtype, _) in zip(planes, self.OUTPUTS):
+                if name in BACKGROUND:
+                    cl.enqueue_fill_buffer(queue, plane, BACKGROUND[name], 0, n * 4)
         kernel(queue, (round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
                lights_buf, g["records"], g["color"], maps_buf, info_buf, faces_buf, *doppler,
                fragments_buf, g["opacity"], *shadow_tiles, *planes)
