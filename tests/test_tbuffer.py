@@ -572,3 +572,38 @@ subdivisions = 6
     np.testing.assert_array_equal(got != 0xFFFFFFFF, covered)         # no holes, no extras
     agree = (got[covered] == g.prim_id[expected[covered]]).mean()
     assert agree >= 0.995
+
+
+@pytest.mark.parametrize("background", [[0.0, 0.0, 0.0], [0.25, 0.25, 0.25], [0.1, 0.2, 0.3]])
+def test_empty_pixels_hold_the_background_after_a_covered_frame(renderer, tmp_path, background):
+    """Empty pixels' T, Z, D, ID and OBJ (and a grey background's RGB) come from buffer
+    fills, the rest from the kernel; the output blocks are recycled, so a frame whose pixels
+    were covered in the frame before must still show the background there, in every channel."""
+    toml = """
+[camera]
+position = [0.0, 0.0, 0.0]
+look_at = [0.0, 0.0, -1.0]
+fov = 60.0
+width = 48
+height = 32
+[render]
+background = %s
+[[objects]]
+shape = "sphere"
+center = [%s, 0.0, -4.0]
+radius = 1.2
+color = [0.9, 0.5, 0.2]
+"""
+    near = scene_from_toml(toml % (background, "0.0"), tmp_path, "near.toml")
+    away = scene_from_toml(toml % (background, "40.0"), tmp_path, "away.toml")
+    covered = renderer.render(near).obj_id != BACKGROUND_ID
+    assert covered.sum() > 100
+    img = renderer.render(away)
+    assert np.all(img.obj_id == BACKGROUND_ID) and np.all(img.prim_id == BACKGROUND_ID)
+    assert np.all(img.t == -np.inf) and np.all(img.z == np.inf) and np.all(img.extra["D"] == 0)
+    np.testing.assert_array_equal(img.rgb, np.broadcast_to(np.float32(background), img.rgb.shape))
+    # and a covered frame after an empty one shows the sphere again
+    again = renderer.render(near)
+    assert np.array_equal(again.obj_id != BACKGROUND_ID, covered)
+    np.testing.assert_array_equal(again.rgb[~covered],
+                                  np.broadcast_to(np.float32(background), again.rgb[~covered].shape))
