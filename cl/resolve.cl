@@ -156,8 +156,7 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
                             __global const int* shadow_tile_start,
                             __global const int2* shadow_tile_tris,
                             __global float* rgb, __global float* t_out, __global float* z_out,
-                            __global uint* id_out, __global uint* obj_out, __global float* d_out,
-                            int background_filled)
+                            __global uint* id_out, __global uint* obj_out, __global float* d_out)
 {
     int pix = get_global_id(0);
     int W = view->width, H = view->height;
@@ -173,9 +172,12 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
     if (pix >= W * H)
         return;
 #if !TB_FRAGMENTS
-    if (key == 0) {             /* background: resolve.py filled T, Z, D, ID and OBJ, */
-        if (!background_filled) /* and RGB too where the background is grey */
-            store_rgb(view->background.xyz, pix, rgb);
+    if (key == 0) {                              /* background: no shading inputs needed */
+        store_rgb(view->background.xyz, pix, rgb);
+        t_out[pix] = -INFINITY;
+        z_out[pix] = INFINITY;
+        d_out[pix] = 0.0f;
+        id_out[pix] = obj_out[pix] = 0xffffffffu;
         return;
     }
 #endif

@@ -304,7 +304,7 @@ class Renderer:
         shadowed = cl_marker(q)
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
                                self._geometry_buffers, maps_buf, info_buf, self._faces_buf, W, H,
-                               scene.render.background, doppler, fragments, tiles)
+                               doppler, fragments, tiles)
         done = cl_marker(q)
         done.wait()
         if n_tri and not shadows and self.binning.overflowed(q):   # lists outgrew buffers

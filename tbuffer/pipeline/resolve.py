@@ -12,9 +12,6 @@ import numpy as np
 from .layouts import DOPPLER_VIEW, records
 
 LOCAL_SIZE = 64
-# What a pixel with nothing visible holds (docs/conventions.md, EXR channels), but RGB
-BACKGROUND = {"t": np.float32(-np.inf), "z": np.float32(np.inf), "prim_id": np.uint32(0xFFFFFFFF),
-              "obj_id": np.uint32(0xFFFFFFFF), "d": np.float32(0.0)}
 
 
 def pack_doppler_view(tables, searchlight: bool) -> np.ndarray:
@@ -57,9 +54,8 @@ class ResolveStage:
         return self.variants[key]
 
     def run(self, queue, buffers, tbuf, view_buf, frames_buf, lights_buf, g, maps_buf, info_buf,
-            faces_buf, width, height, background, doppler=None, fragments=None,
-            shadow_tiles=None):
-        """background: the scene's RGB (3,) for empty pixels. Returns host arrays rgb (H, W, 3), t, z, d (H, W) float32, prim_id, obj_id (H, W)
+            faces_buf, width, height, doppler=None, fragments=None, shadow_tiles=None):
+        """Returns host arrays rgb (H, W, 3), t, z, d (H, W) float32, prim_id, obj_id (H, W)
         uint32. doppler: None (RGB shading) or the device buffers (view, table1d, table2d,
         material) of the spectral Doppler shading. fragments: None or (buffer, slots) of the
         A-Buffer written by raster_fragments. shadow_tiles: None or the device buffers
@@ -76,19 +72,9 @@ class ResolveStage:
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)
         if shadow_tiles is None:
             shadow_tiles = (buffers.get("shadow_tiles_unused", 16),) * 2
-        # Background values by fill (PoCL's fill is a vectorised memset), so the kernel
-        # writes nothing for an empty pixel; RGB only where the background is grey (a fill
-        # pattern is a power of two bytes, an RGB triple 12). With fragments every pixel is
-        # written by the kernel.
-        fill = {} if fragments else dict(BACKGROUND)
-        if fragments is None and background[0] == background[1] == background[2]:
-            fill["rgb"] = np.float32(background[0])
-        for plane, (name, _, k) in zip(planes, self.OUTPUTS):
-            if name in fill:
-                cl.enqueue_fill_buffer(queue, plane, fill[name], 0, n * k * 4)
         kernel(queue, (round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
                lights_buf, g["records"], g["color"], maps_buf, info_buf, faces_buf, *doppler,
-               fragments_buf, g["opacity"], *shadow_tiles, *planes, np.int32("rgb" in fill))
+               fragments_buf, g["opacity"], *shadow_tiles, *planes)
         # Mapping makes the results visible in the host array (free on a CPU device).
         mapped, _ = cl.enqueue_map_buffer(queue, buf, cl.map_flags.READ, 0, (buf.size,), np.uint8)
         mapped.base.release()
