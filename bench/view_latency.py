@@ -13,8 +13,6 @@ in-process.
 from __future__ import annotations
 
 import argparse
-import os
-import re
 import signal
 import statistics
 import subprocess
@@ -27,19 +25,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def start_view(scene: str, renderer: str) -> tuple[subprocess.Popen, str, float]:
+def start_view(scene: str) -> tuple[subprocess.Popen, str, float]:
     """`tbuffer view` in a subprocess: (process, URL, seconds until it served)."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in [env.get("PYTHONPATH")] if p])
+    from tbuffer.tools.view import launch
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "view", scene,
-                             "--no-browser", "--port", "0"], stderr=subprocess.PIPE,
-                            stdout=subprocess.DEVNULL, text=True, env=env)
-    for line in proc.stderr:
-        m = re.search(r" at (http://\S+/) ", line)
-        if m:
-            return proc, m.group(1), time.perf_counter() - t0
-    raise SystemExit(f"tbuffer view did not start (exit {proc.wait()})")
+    proc, url, _, _ = launch(scene, "--port", "0", timeout=600)
+    if url is None:
+        proc.kill()
+        raise SystemExit(f"tbuffer view did not start (exit {proc.wait()})")
+    return proc, url, time.perf_counter() - t0
 
 
 def measure(scene: str = "teapot", size: int = 512, repeats: int = 15,
@@ -51,7 +45,7 @@ def measure(scene: str = "teapot", size: int = 512, repeats: int = 15,
     t0 = time.perf_counter()
     r = viewer.renderer(renderer)
     build_s = time.perf_counter() - t0
-    proc, url, start_s = start_view(scene, renderer)
+    proc, url, start_s = start_view(scene)
     frame_url = f"{url}frame?width={size}&height={size}&renderer={renderer}"
 
     def in_process():

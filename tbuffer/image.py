@@ -263,11 +263,15 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
     float32 value alone, so one table over the top 16 bits of the float (sign, exponent and 7
     mantissa bits) gives the value at the start of each bucket of floats and the one float of
     the bucket, if any, where the value steps up by one (a bucket spans less than one step).
-    Other tone maps and other dtypes take preview_rgb8 itself."""
+    Other tone maps and other dtypes, and exposures where a bucket spans more, take
+    preview_rgb8 itself."""
     rgb = np.ascontiguousarray(rgb)
     if tonemap != "clip" or rgb.dtype != np.float32:
         return preview_rgb8(rgb, exposure, tonemap)
-    start, step = _preview_table(exposure_stops(rgb, exposure))
+    table = _preview_table(exposure_stops(rgb, exposure))
+    if table is None:
+        return preview_rgb8(rgb, exposure, tonemap)
+    start, step = table
     bucket = (rgb.view(np.uint32) >> 16).astype(np.intp)     # take() is fastest with intp
     out = start.take(bucket)
     out += rgb >= step.take(bucket)
@@ -275,10 +279,12 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
 
 
 @functools.lru_cache(maxsize=16)
-def _preview_table(stops: float) -> tuple[np.ndarray, np.ndarray]:
+def _preview_table(stops: float) -> tuple[np.ndarray, np.ndarray] | None:
     """(start uint8, step float32) per top-16-bit bucket of a float32 for preview_rgb8 at
     `stops`; step is NaN (never reached) where the value is constant over the bucket.
-    Negative floats, infinities and NaN are buckets of 0, as in preview_rgb8."""
+    Negative floats, infinities and NaN are buckets of 0, as in preview_rgb8. None where a
+    bucket spans more than one 8-bit step (from ~122 stops up, the subnormals' buckets,
+    which are evenly spaced, not relative to their value, span several)."""
     def value(bits):
         x = np.asarray(bits, np.uint32).view(np.float32).reshape(-1, 1, 1)
         return preview_rgb8(x, stops, "clip").ravel().astype(np.int64)
@@ -286,7 +292,7 @@ def _preview_table(stops: float) -> tuple[np.ndarray, np.ndarray]:
     lo_bits, hi_bits = finite << 16, (finite << 16) | 0xFFFF
     first, last = value(lo_bits), value(hi_bits)
     if np.any(last - first > 1):
-        raise AssertionError("a preview table bucket spans more than one 8-bit step")
+        return None
     rising = np.nonzero(last > first)[0]
     lo, hi = lo_bits[rising], hi_bits[rising]            # value(lo) = first, value(hi) = first + 1
     while np.any(hi - lo > 1):                           # bisect to the first float that steps up

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
+import http.client
 import io
 import json
 import os
-import re
 import signal
 import socket
 import struct
@@ -22,7 +23,6 @@ import threading
 import time
 import urllib.error
 import urllib.request
-from contextlib import contextmanager
 from pathlib import Path
 from urllib.parse import parse_qsl, urlencode
 
@@ -48,6 +48,9 @@ beta = [0.5, 0.0, 0.0]
 [[frames]]
 name = "rock"
 beta = [0.0, 0.3, 0.0]
+[[frames]]
+name = "a&b <i>"               # no objects: a name for the page to show as it is
+beta = [0.2, 0.1, 0.0]         # a direction off the sliders' whole degrees
 [[objects]]
 shape = "sphere"
 frame = "ship"
@@ -72,26 +75,35 @@ def scene_path(tmp_path_factory):
     return path
 
 
-@pytest.fixture(scope="module")
-def server(scene_path, renderer, tracer):
-    """The viewer's app on a free loopback port, its event loop on a thread."""
-    viewer = V.Viewer(tbuffer.load_scene(scene_path),
-                      renderers={"tbuffer": renderer, "raytrace": tracer})
+@contextlib.contextmanager
+def serving(viewer):
+    """The viewer's app on a free loopback port, its event loop on a thread; yields the URL."""
     loop = asyncio.new_event_loop()
     runner, url = loop.run_until_complete(V.start_server(viewer, "127.0.0.1", 0))
     thread = threading.Thread(target=loop.run_forever, daemon=True)
     thread.start()
-    yield url
-    asyncio.run_coroutine_threadsafe(runner.cleanup(), loop).result(10)
-    loop.call_soon_threadsafe(loop.stop)
-    thread.join(10)
-    viewer.executor.shutdown()
+    try:
+        yield url
+    finally:
+        asyncio.run_coroutine_threadsafe(runner.cleanup(), loop).result(10)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(10)
+        viewer.executor.shutdown()
 
 
-def get(url: str, timeout: float = 60) -> tuple[int, str, bytes]:
+@pytest.fixture(scope="module")
+def server(scene_path, renderer, tracer):
+    viewer = V.Viewer(tbuffer.load_scene(scene_path),
+                      renderers={"tbuffer": renderer, "raytrace": tracer})
+    with serving(viewer) as url:
+        yield url
+
+
+def get(url: str, timeout: float = 60, headers=None) -> tuple[int, str, bytes]:
     """(status, content type, body) of a GET, error statuses included."""
     try:
-        with urllib.request.urlopen(url, timeout=timeout) as r:
+        with urllib.request.urlopen(urllib.request.Request(url, headers=headers or {}),
+                                    timeout=timeout) as r:
             return r.status, r.headers.get_content_type(), r.read()
     except urllib.error.HTTPError as e:
         return e.code, e.headers.get_content_type(), e.read()
@@ -138,7 +150,19 @@ def test_frame_has_the_pixels_of_tbuffer_raytrace(server, scene_path, tracer):
                                   cli_preview(sc, tracer.render(sc)))
 
 
-@pytest.mark.parametrize("exposure", [0.0, -1.3, 2.7, "auto"])
+def test_frame_has_the_pixels_of_fresh_renderers(server, scene_path):
+    """Against renderers made for this test alone (not the server's warm ones), with the
+    Doppler and shadow toggles too."""
+    from raytrace_ref import RayTracer
+    query = {"beta": "0.6,0.2,0", "time": "0.5", "doppler": "1", "shadows": "1"}
+    sc = tbuffer.load_scene(scene_path, beta=[0.6, 0.2, 0.0], time=0.5)
+    sc.render.doppler = sc.render.shadows = True
+    for name, make in (("tbuffer", tbuffer.Renderer), ("raytrace", RayTracer)):
+        np.testing.assert_array_equal(frame(server, renderer=name, **query),
+                                      cli_preview(sc, make().render(sc)), err_msg=name)
+
+
+@pytest.mark.parametrize("exposure", [0.0, -1.3, 2.7, "auto", 130.0])
 def test_fast_preview_is_preview_rgb8_bit_for_bit(exposure):
     from tbuffer.image import _preview_table, exposure_stops, preview_rgb8_fast
     rng = np.random.default_rng(7)
@@ -146,6 +170,10 @@ def test_fast_preview_is_preview_rgb8_bit_for_bit(exposure):
     rgb = rgb.astype(np.float32)
     rgb[0, :8, 0] = [np.nan, np.inf, -np.inf, -0.0, 0.0, 1e-45, 3e38, -3e38]
     stops = exposure_stops(rgb, exposure)
+    if stops > 120:           # the subnormals' buckets span several 8-bit steps: no table
+        assert _preview_table(stops) is None
+        np.testing.assert_array_equal(preview_rgb8_fast(rgb, exposure), preview_rgb8(rgb, exposure))
+        return
     _, step = _preview_table(stops)
     # every float where the 8-bit value steps up, and the float just below it
     steps = step[np.isfinite(step)]
@@ -158,17 +186,33 @@ def test_fast_preview_is_preview_rgb8_bit_for_bit(exposure):
                                   preview_rgb8(rgb, exposure, "reinhard"))
 
 
+def test_fast_preview_of_a_nearly_black_image_with_auto_exposure():
+    from tbuffer.image import exposure_stops, preview_rgb8_fast
+    rgb = np.full((4, 4, 3), 1e-38, np.float32)
+    rgb[0, 0] = [2e-38, 5e-39, 1e-40]
+    assert exposure_stops(rgb, "auto") > 122
+    np.testing.assert_array_equal(preview_rgb8_fast(rgb, "auto"), preview_rgb8(rgb, "auto"))
+
+
 BAD_QUERIES = [
     ("beta=a,b,c", "beta must be a finite number"),
+    ("beta=nan,0,0", "beta must be a finite number"),
+    ("beta=0.5,0,%D9%A1", "beta must be a finite number"),     # an Arabic-Indic digit one
     ("beta=0.5,0", "three comma-separated numbers"),
     ("beta=0.9,0.9,0", ">= 1"),
     ("beta.ship=1,0,0", ">= 1"),
     ("time=nan", "finite number"),
     ("time=soon", "finite number"),
+    ("time=inf", "finite number"),
+    ("time=" + "1" * 400, "finite number"),                   # float() gives inf
     ("width=0", "from 1 to 4096"),
     ("width=-5", "from 1 to 4096"),
     ("height=100000", "from 1 to 4096"),
     ("width=1.5", "whole number"),
+    ("width=%C2%B2", "whole number"),                         # superscript two: isdigit()
+    ("height=%D9%A1%D9%A2", "whole number"),                  # Arabic-Indic twelve
+    ("width=" + "9" * 5000, "whole number"),                  # int() refuses 4300+ digits
+    ("width=" + "0" * 20 + "8", "whole number"),
     ("renderer=pbrt", "renderer must be one of tbuffer, raytrace"),
     ("bogus=1", "unknown parameter 'bogus'"),
     ("beta.nosuchframe=0,0,0", "unknown parameter"),
@@ -178,6 +222,11 @@ BAD_QUERIES = [
     ("searchlight=1", "searchlight needs doppler"),
     ("position=0,0,-1&look_at=0,0,-1", "must differ"),
     ("position=0,0,-6", "inside object 0"),               # the camera inside the sphere
+    ("position=inf,0,0", "position must be a finite number"),
+    ("look_at=0,-nan,0", "look_at must be a finite number"),
+    ("position=1e300,0,0", "within +-1e+30"),
+    ("position=0,-2e30,0", "within +-1e+30"),
+    ("look_at=1e31,0,0", "within +-1e+30"),
 ]
 
 
@@ -195,7 +244,7 @@ def test_fixed_routes_only(server):
     assert (status, ctype) == (200, "text/html") and b"tbuffer view" in body
     status, ctype, body = get(server + "scene")
     summary = json.loads(body)
-    assert [f["name"] for f in summary["frames"]] == ["ship", "rock"]
+    assert [f["name"] for f in summary["frames"]] == ["ship", "rock", "a&b <i>"]
     assert summary["camera"]["width"] == 64
     for path in ("index.html", "view_page/index.html", "..%2f..%2fetc%2fpasswd", "static/x",
                  "frame/../scene.toml"):
@@ -204,6 +253,70 @@ def test_fixed_routes_only(server):
     with pytest.raises(urllib.error.HTTPError) as e:
         urllib.request.urlopen(req, timeout=30)
     assert e.value.code == 405
+
+
+def test_requests_naming_another_host_are_refused(server):
+    """DNS rebinding: a page of evil.example, its name resolved to 127.0.0.1, sends its own
+    name as the Host."""
+    port = int(server.rsplit(":", 1)[1].rstrip("/"))
+    for path in ("", "scene", "frame?width=8&height=8", "ws"):
+        for host in (f"evil.example:{port}", "evil.example", f"127.0.0.1:{port + 1}",
+                     f"localhost.evil.example:{port}"):
+            status, _, body = get(server + path, headers={"Host": host})
+            assert status == 403 and b"not this viewer's address" in body, (path, host, status)
+        for host in (f"127.0.0.1:{port}", f"localhost:{port}", f"[::1]:{port}"):
+            assert get(server + path, headers={"Host": host})[0] in (200, 400), (path, host)
+    with pytest.raises(aiohttp.WSServerHandshakeError) as e:
+        asyncio.run(_exchange(server, [], headers={"Host": f"evil.example:{port}"}))
+    assert e.value.status == 403
+
+
+def test_host_allowed():
+    assert V.host_allowed("127.0.0.1:8716", "127.0.0.1", 8716)
+    assert V.host_allowed("LOCALHOST:8716", "127.0.0.1", 8716)
+    assert not V.host_allowed("127.0.0.1", "127.0.0.1", 8716)            # port 80
+    assert V.host_allowed("localhost", "127.0.0.1", 80)
+    assert V.host_allowed("[::1]:8716", "::1", 8716)
+    assert V.host_allowed("10.1.2.3:8716", "10.1.2.3", 8716)              # --host 10.1.2.3
+    assert not V.host_allowed("10.1.2.4:8716", "10.1.2.3", 8716)
+    assert V.host_allowed("myhost.lan:8716", "myhost.lan", 8716)
+    assert V.host_allowed("192.168.0.9:8716", "0.0.0.0", 8716)            # every address
+    assert V.host_allowed("[fe80::1]:8716", "::", 8716)
+    assert not V.host_allowed("evil.example:8716", "0.0.0.0", 8716)
+    assert not V.host_allowed("evil.example:8716", "127.0.0.1", 8716)
+
+
+def test_cross_site_requests_are_refused(server):
+    for path in ("scene", "frame?width=4096&height=4096&renderer=raytrace", "ws"):
+        status, _, body = get(server + path, headers={"Sec-Fetch-Site": "cross-site"})
+        assert status == 403 and b"another site" in body, (path, status, body)
+    assert get(server, headers={"Sec-Fetch-Site": "cross-site"})[0] == 200   # a link to it
+    for site in ("same-origin", "none"):
+        assert get(server + "frame?width=8&height=8", headers={"Sec-Fetch-Site": site})[0] == 200
+
+
+def test_unavailable_renderer_and_internal_errors_are_one_line(scene_path, renderer, monkeypatch,
+                                                               caplog):
+    monkeypatch.setitem(sys.modules, "raytrace_ref", None)     # import raytrace_ref fails
+    viewer = V.Viewer(tbuffer.load_scene(scene_path), renderers={"tbuffer": renderer})
+    failures = [RuntimeError("clEnqueueNDRangeKernel failed:\nOUT_OF_RESOURCES")]
+
+    def preview(img, scene):
+        if failures:
+            raise failures.pop()
+        return V.Viewer.preview(viewer, img, scene)
+    monkeypatch.setattr(viewer, "preview", preview)
+    with serving(viewer) as url:
+        status, ctype, body = get(url + "frame?width=8&height=8")
+        assert (status, ctype) == (500, "text/plain"), (status, body)
+        assert body.decode() == "internal error: RuntimeError: clEnqueueNDRangeKernel failed: OUT_OF_RESOURCES"
+        status, ctype, body = get(url + "frame?renderer=raytrace")
+        assert (status, ctype) == (503, "text/plain"), (status, body)
+        assert body.decode().startswith("the ray tracer is unavailable: ") and b"\n" not in body
+        assert get(url + "frame?width=8&height=8")[0] == 200               # still serving
+    errors = [r for r in caplog.records if r.name == V.__name__]
+    assert len(errors) == 1 and "RuntimeError" in errors[0].getMessage(), errors
+    assert "\n" not in errors[0].getMessage() and not errors[0].exc_info
 
 
 def unpack(message: bytes) -> tuple[dict, dict]:
@@ -217,18 +330,18 @@ def unpack(message: bytes) -> tuple[dict, dict]:
     return head, images
 
 
-async def _exchange(url: str, batches: list, origin=None) -> list:
+async def _exchange(url: str, batches: list, origin=None, headers=None, timeout=60) -> list:
     """Send each batch of requests at once, then collect messages until an error or the PNG
     of the batch's last seq; returns every message (errors as dicts, frames as unpack())."""
     got = []
-    headers = {"Origin": origin} if origin else {}
+    headers = dict(headers or {}) | ({"Origin": origin} if origin else {})
     async with aiohttp.ClientSession() as s:
         async with s.ws_connect(url.replace("http", "ws") + "ws", headers=headers) as ws:
             for batch in batches:
                 for r in batch:
                     await ws.send_str(r if isinstance(r, str) else json.dumps(r))
                 while True:
-                    msg = await asyncio.wait_for(ws.receive(), 60)
+                    msg = await asyncio.wait_for(ws.receive(), timeout)
                     if msg.type == aiohttp.WSMsgType.TEXT:
                         got.append(json.loads(msg.data))
                         break
@@ -265,6 +378,28 @@ def test_websocket_compare_and_errors(server):
     assert pixels(images["heatmap"]).shape == (48, 64, 3)
 
 
+def test_websocket_compare_is_capped(server):
+    big = {"seq": 1, "params": {"width": "4096", "height": "2048"}, "compare": True}
+    got = asyncio.run(_exchange(server, [[big]]))
+    assert "at most 4194304 pixels (2048 x 2048), got 4096 x 2048" in got[0]["error"], got
+
+
+def test_websocket_survives_a_failure_while_sending(server, monkeypatch):
+    """A failure outside the render (packing the frame) is reported, and the next request
+    is served on the same socket."""
+    pack, failures = V.pack_frame, [RuntimeError("packing failed")]
+
+    def pack_frame(*args):
+        if failures:
+            raise failures.pop()
+        return pack(*args)
+    monkeypatch.setattr(V, "pack_frame", pack_frame)
+    got = asyncio.run(_exchange(server, [[{"seq": 1, "params": {"time": "0.3"}}],
+                                         [{"seq": 2, "params": {"time": "0.4"}}]], timeout=20))
+    assert got[0] == {"error": "internal error: RuntimeError: packing failed"}, got
+    assert got[-1][0]["seq"] == 2 and got[-1][0]["lossless"]
+
+
 def test_websocket_from_another_origin_is_refused(server):
     with pytest.raises(aiohttp.WSServerHandshakeError) as e:
         asyncio.run(_exchange(server, [], origin="http://evil.example"))
@@ -281,11 +416,11 @@ def _wait(browser, script: str, timeout: float = 60):
 
 def _shown_png(browser, element="view-main") -> bytes:
     """The bytes behind the <img> the page shows."""
-    b64 = browser.execute_async_script(
+    url = browser.execute_async_script(
         "const done = arguments[arguments.length - 1];"
-        f"fetch(document.getElementById('{element}').src).then(r => r.arrayBuffer())"
-        ".then(b => done(btoa(String.fromCharCode(...new Uint8Array(b)))));")
-    return base64.b64decode(b64)
+        f"fetch(document.getElementById('{element}').src).then(r => r.blob()).then(b => {{"
+        "const f = new FileReader(); f.onload = () => done(f.result); f.readAsDataURL(b); });")
+    return base64.b64decode(url.split(",", 1)[1])
 
 
 def test_page_in_a_browser_shows_frame_for_its_settings(browser, server):
@@ -343,6 +478,42 @@ def test_page_orbit_fly_play_and_renderer_controls(browser, server):
     assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
 
 
+def test_page_frame_controls_fps_and_a_cancelled_drag(browser, server):
+    from selenium.webdriver.common.by import By
+    browser.get(server)
+    _wait(browser, "const s = window.tbView.shown; return s && s.lossless")
+    # the frame's name as written (not parsed as HTML, not stripped of < > &)
+    legends = [e.text for e in browser.find_elements(By.CSS_SELECTOR, "#frames legend")]
+    assert legends == ["frame ship", "frame rock", "frame a&b <i>"], legends
+    assert not browser.find_elements(By.CSS_SELECTOR, "#frames i")
+    # |beta| alone: the direction stays the scene's (0.2, 0.1, 0), not whole degrees
+    seq = browser.execute_script("return window.tbView.shown.seq")
+    browser.execute_script("const s = document.getElementById('beta-a&b <i>'); s.value = 0.5;"
+                           "s.dispatchEvent(new Event('input'));")
+    params = _wait(browser, f"const s = window.tbView.shown; return s.seq > {seq} && s.lossless && s.params")
+    beta = np.array([float(x) for x in params["beta.a&b <i>"].split(",")])
+    np.testing.assert_allclose(beta, 0.5 * np.array([0.2, 0.1, 0.0]) / np.hypot(0.2, 0.1), atol=2e-6)
+    # fps counts frames, not the JPEG and the PNG of one frame twice
+    time.sleep(1.2)                                  # nothing arrived within the last second
+    seq = browser.execute_script("return window.tbView.shown.seq")
+    browser.execute_script("const t = document.getElementById('time-num'); t.value = 3.25;"
+                           "t.dispatchEvent(new Event('change'));")
+    fps = _wait(browser, f"const s = window.tbView.shown; return s.seq > {seq} && s.lossless && "
+                         "document.getElementById('fps').textContent")
+    assert fps == "1 fps", fps
+    # a drag the browser cancels (a touch turned into a scroll, a lost capture) ends the orbit
+    sent = browser.execute_script(
+        "const vp = document.getElementById('viewport'), at = (x) => ({pointerId: 1, "
+        "clientX: x, clientY: 10, bubbles: true});"
+        "vp.dispatchEvent(new PointerEvent('pointerdown', at(10)));"
+        "vp.dispatchEvent(new PointerEvent('pointercancel', at(10)));"
+        "vp.dispatchEvent(new PointerEvent('pointermove', at(200)));"
+        "return window.tbView.sent;")
+    time.sleep(0.3)
+    assert browser.execute_script("return window.tbView.sent") == sent
+    assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+
+
 # ----------------------------------------------------------------------------- the CLI
 
 def _env() -> dict:
@@ -351,22 +522,11 @@ def _env() -> dict:
     return env
 
 
-@contextmanager
+@contextlib.contextmanager
 def view_process(*args, timeout: float = 60):
-    """`tbuffer view ARGS --no-browser` in a subprocess; yields (process, url, stderr lines
-    so far). Stopped with SIGINT (Ctrl-C) at the end."""
-    proc = subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "view", *map(str, args),
-                             "--no-browser"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                            text=True, env=_env())
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
-    reader.start()
-    t0 = time.monotonic()
-    url = None
-    while url is None and proc.poll() is None and time.monotonic() - t0 < timeout:
-        url = next((m.group(1) for m in map(re.compile(r" at (http://\S+/) ").search, list(lines))
-                    if m), None)
-        time.sleep(0.05)
+    """`tbuffer view ARGS --no-browser` in a subprocess (V.launch); yields (process, url,
+    stderr lines so far). Stopped with SIGINT (Ctrl-C) at the end."""
+    proc, url, lines, reader = V.launch(*args, timeout=timeout)
     try:
         yield proc, url, lines
     finally:
@@ -398,6 +558,41 @@ def test_cli_serves_frame_like_tbuffer_render_and_stops_on_ctrl_c(scene_path, tm
 
 
 @pytest.mark.slow
+def test_ctrl_c_does_not_wait_for_a_render_in_flight(scene_path):
+    """A 4096 x 4096 ray trace takes seconds here; Ctrl-C while it runs stops at once."""
+    slow = "frame?width=4096&height=4096&renderer=raytrace&shadows=1"
+    with view_process(scene_path, "--port", 0) as (proc, url, lines):
+        assert url, lines
+        def request():
+            with contextlib.suppress(OSError, http.client.HTTPException):  # cut off: expected
+                get(url + slow)
+        threading.Thread(target=request, daemon=True).start()
+        time.sleep(1.0)                               # the render has begun
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(20) == 0
+        stopped_in = time.monotonic() - t0
+    err = "".join(lines)
+    assert stopped_in < 1.0, (stopped_in, err)
+    assert err.count("stopped") == 1 and "Traceback" not in err, err
+
+
+@pytest.mark.slow
+def test_a_second_ctrl_c_while_stopping_has_no_traceback(scene_path):
+    for pause in (0.0, 0.01, 0.03, 0.2):
+        with view_process(scene_path, "--port", 0) as (proc, url, lines):
+            assert url, lines
+            assert get(url + "frame?width=8&height=8")[0] == 200
+            proc.send_signal(signal.SIGINT)
+            time.sleep(pause)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+            assert proc.wait(20) == 0
+        err = "".join(lines)
+        assert "stopped" in err and "Traceback" not in err and "Exception" not in err, (pause, err)
+
+
+@pytest.mark.slow
 def test_cli_warns_when_not_on_loopback(scene_path):
     with view_process(scene_path, "--port", 0, "--host", "0.0.0.0") as (proc, url, lines):
         assert url, lines
@@ -405,6 +600,8 @@ def test_cli_warns_when_not_on_loopback(scene_path):
         assert len(warnings) == 1 and "0.0.0.0" in warnings[0] and "not loopback" in warnings[0]
         port = url.rsplit(":", 1)[1].rstrip("/")
         assert get(f"http://127.0.0.1:{port}/frame?width=8&height=8")[0] == 200
+        assert get(f"http://127.0.0.1:{port}/frame?width=8&height=8",
+                   headers={"Host": f"evil.example:{port}"})[0] == 403
 
 
 @pytest.mark.slow

@@ -1,6 +1,7 @@
 """The `tbuffer` command line. User errors print one line and exit 2, without a traceback."""
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -11,17 +12,28 @@ from ..errors import TBufferError
 from ..image import OUTPUT_TYPES, check_writable
 
 
-def parse_beta(value: str | None):
-    if value is None:
-        return None
-    parts = value.split(",")
+def parse_number(text: str, what: str) -> float:
+    """A finite number written in ASCII (float() alone also takes 'nan', 'inf' and other
+    scripts' digits, e.g. '\u0661')."""
     try:
-        beta = [float(p) for p in parts]
+        v = float(text) if text.isascii() else math.nan
     except ValueError:
-        beta = []
-    if len(beta) != 3:
-        raise TBufferError(f"--beta must be three comma-separated numbers (bx,by,bz), got {value!r}")
-    return beta
+        v = math.nan
+    if not math.isfinite(v):
+        raise TBufferError(f"{what} must be a finite number, got {text!r}")
+    return v
+
+
+def parse_vector(text: str, what: str, names: str = "x,y,z") -> list[float]:
+    """Three comma-separated finite numbers (parse_number each)."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise TBufferError(f"{what} must be three comma-separated numbers ({names}), got {text!r}")
+    return [parse_number(p, what) for p in parts]
+
+
+def parse_beta(value: str | None):
+    return None if value is None else parse_vector(value, "--beta", "bx,by,bz")
 
 
 def scene_options(f):

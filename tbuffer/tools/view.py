@@ -15,8 +15,11 @@ tracer for the server's life, so kernels are built once and access is serialised
 event loop stays free. Each WebSocket keeps only its latest request: requests that arrive
 while a frame renders replace one another, so the image never lags behind the controls.
 
-The server reads the scene file (and its meshes) once, at start, and its packaged page; no
-request names a file, and nothing is written.
+The server reads the scene file once, at start, and its packaged page; the meshes the scene
+names are read when each renderer builds the geometry (the T-Buffer at start, the ray tracer
+on its first frame; no request changes the objects). No request names a file, and nothing is
+written. Requests whose Host header is not the server's address (DNS rebinding) and
+requests from another site's pages (Sec-Fetch-Site: cross-site) are refused, 403.
 """
 from __future__ import annotations
 
@@ -26,12 +29,16 @@ import io
 import ipaddress
 import json
 import logging
-import math
+import os
+import signal
 import struct
+import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from importlib import resources
+from pathlib import Path
 
 import click
 import numpy as np
@@ -39,12 +46,15 @@ from aiohttp import WSMsgType, web
 
 from ..errors import TBufferError
 from ..image import preview_rgb8_fast
+from ..relativity import check_beta
 from ..scene import Scene
-from .cli import load_cli_scene, preview_defaults, scene_options
+from .cli import load_cli_scene, parse_number, parse_vector, preview_defaults, scene_options
 from .diff import compare, error_map, to_json
 
 DEFAULT_PORT = 8716
 MAX_SIDE = 4096                 # width or height beyond this is refused (400)
+MAX_COMPARE_PIXELS = 2048 * 2048    # compare mode renders both and a FLIP map: at most this
+MAX_COORDINATE = 1e30           # |position|, |look_at| components (as the geometry's check)
 SETTLE_SECONDS = 0.25           # controls at rest this long: the lossless frame follows
 RENDERERS = ("tbuffer", "raytrace")
 BOOLEAN = {"1": True, "true": True, "0": False, "false": False}
@@ -57,6 +67,10 @@ class QueryError(TBufferError):
     """A /frame query (or WebSocket request) the server refuses: a 400, and it goes on."""
 
 
+class RendererUnavailable(TBufferError):
+    """A renderer whose packages cannot be imported: a 503 for the frames that need it."""
+
+
 @dataclass
 class FrameRequest:
     scene: Scene
@@ -65,28 +79,22 @@ class FrameRequest:
 
 # ----------------------------------------------------------------------------- queries
 
-def _number(key: str, text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not math.isfinite(v):
-        raise QueryError(f"{key} must be a finite number, got {text!r}")
-    return v
-
-
-def _vector(key: str, text: str) -> list[float]:
-    parts = text.split(",")
-    if len(parts) != 3:
-        raise QueryError(f"{key} must be three comma-separated numbers (x,y,z), got {text!r}")
-    return [_number(key, p) for p in parts]
+def _point(key: str, text: str) -> np.ndarray:
+    v = parse_vector(text, key)
+    if max(map(abs, v)) > MAX_COORDINATE:
+        raise QueryError(f"{key} coordinates must be within +-{MAX_COORDINATE:g} (the renderers' "
+                         f"float32 range), got {text!r}")
+    return np.array(v)
 
 
 def _side(key: str, text: str) -> int:
-    if not text.strip().isdigit() or not 1 <= int(text) <= MAX_SIDE:
+    t = text.strip()
+    # isdecimal() alone takes other scripts' digits; int() of 4300+ digits raises
+    v = int(t) if t.isascii() and t.isdecimal() and len(t) <= 9 else 0
+    if not 1 <= v <= MAX_SIDE:
         raise QueryError(f"{key} must be a whole number of pixels from 1 to {MAX_SIDE}, "
                          f"got {text!r}")
-    return int(text)
+    return v
 
 
 def parse_query(base: Scene, query) -> FrameRequest:
@@ -95,7 +103,7 @@ def parse_query(base: Scene, query) -> FrameRequest:
     query: a mapping of str to str (aiohttp's MultiDict: a key given twice is refused).
     beta, time, width and height act as the CLI's --beta --time --width --height
     (Scene.with_overrides), so the pixels are those of `tbuffer render` with them.
-    Raises QueryError (or SceneError, e.g. |beta| >= 1) with a one-line message."""
+    Raises a TBufferError (QueryError, SceneError, e.g. |beta| >= 1) with a one-line message."""
     keys = [k for k, _ in query.items()]
     frame_names = [f.name for f in base.frames[1:]]
     for k in keys:
@@ -111,21 +119,20 @@ def parse_query(base: Scene, query) -> FrameRequest:
     scene = base.with_overrides(
         width=_side("width", q["width"]) if "width" in q else None,
         height=_side("height", q["height"]) if "height" in q else None,
-        beta=_vector("beta", q["beta"]) if "beta" in q else None,
-        time=_number("time", q["time"]) if "time" in q else None)
-    from ..relativity import check_beta
+        beta=parse_vector(q["beta"], "beta") if "beta" in q else None,
+        time=parse_number(q["time"], "time") if "time" in q else None)
     for f in scene.frames[1:]:
         key = f"beta.{f.name}"
         if key in q:
-            f.beta = check_beta(_vector(key, q[key]), key)
+            f.beta = check_beta(parse_vector(q[key], key), key)
     cam = scene.camera
     if "fov" in q:
-        cam.fov = _number("fov", q["fov"])
+        cam.fov = parse_number(q["fov"], "fov")
         if not 0 < cam.fov <= 179:
             raise QueryError(f"fov must be in (0, 179] degrees, got {q['fov']!r}")
     for key in ("position", "look_at"):
         if key in q:
-            setattr(cam, key, np.array(_vector(key, q[key])))
+            setattr(cam, key, _point(key, q[key]))
     forward = cam.look_at - cam.position
     if np.linalg.norm(np.cross(forward, cam.up)) <= 1e-9 * np.linalg.norm(forward) * np.linalg.norm(cam.up):
         raise QueryError("position and look_at must differ, and the view must not be "
@@ -182,21 +189,40 @@ class Viewer:
         self.device, self.threads = device, threads
         self.executor = ThreadPoolExecutor(1, thread_name_prefix="tbuffer-view")
         self._renderers: dict = dict(renderers or {})     # name -> renderer made elsewhere
+        self.busy = False                                 # the render thread is in a call
 
     def renderer(self, name: str):
-        """The T-Buffer Renderer or RayTracer, made on first use (call on the executor)."""
+        """The T-Buffer Renderer or RayTracer, made on first use (call on the executor).
+        A renderer whose packages are missing raises RendererUnavailable."""
         if name not in self._renderers:
-            if name == "tbuffer":
-                from ..pipeline.renderer import Renderer
-                self._renderers[name] = Renderer(device=self.device)
-            else:
-                from raytrace_ref import RayTracer
-                self._renderers[name] = RayTracer(threads=self.threads)
+            what = "the T-Buffer renderer" if name == "tbuffer" else "the ray tracer"
+            try:
+                if name == "tbuffer":
+                    from ..pipeline.renderer import Renderer
+                    self._renderers[name] = Renderer(device=self.device)
+                else:
+                    from raytrace_ref import RayTracer
+                    self._renderers[name] = RayTracer(threads=self.threads)
+            except ImportError as e:
+                raise RendererUnavailable(f"{what} is unavailable: {one_line(e)}") from None
         return self._renderers[name]
+
+    def _call(self, fn, args):
+        self.busy = True
+        try:
+            return fn(*args)
+        finally:
+            self.busy = False
 
     async def run(self, fn, *args):
         """fn(*args) on the render thread."""
-        return await asyncio.get_running_loop().run_in_executor(self.executor, fn, *args)
+        return await asyncio.get_running_loop().run_in_executor(self.executor, self._call, fn, args)
+
+    def stop(self) -> bool:
+        """Take no more work (what is queued is dropped) without waiting; True while a call
+        is still running on the render thread."""
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        return self.busy
 
     def preview(self, img, scene) -> np.ndarray:
         exposure, tonemap = preview_defaults(scene)
@@ -239,13 +265,69 @@ def pack_frame(header: dict, views: dict, fmt: str) -> bytes:
 
 # ----------------------------------------------------------------------------- the server
 
+log = logging.getLogger(__name__)
+
+
 def one_line(e: Exception) -> str:
     return " ".join(str(e).split())
 
 
-def make_app(viewer: Viewer) -> web.Application:
+def describe(e: Exception) -> str:
+    """An unexpected exception (a bug, OpenCL failing) in one line."""
+    return f"{type(e).__name__}: {one_line(e)}" if one_line(e) else type(e).__name__
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _is_ip(name: str) -> bool:
+    try:
+        ipaddress.ip_address(name)
+        return True
+    except ValueError:
+        return False
+
+
+def host_allowed(header: str, listen: str, port: int) -> bool:
+    """Whether a request's Host header names this server: the loopback names, the address
+    it listens on, or (on every address, 0.0.0.0 or ::) any IP address; never another DNS
+    name, which is what a DNS-rebinding page sends (its own name, resolved to us)."""
+    header = header.strip().lower()
+    if header.startswith("["):
+        name, _, rest = header[1:].partition("]")
+        given = rest[1:] if rest.startswith(":") else rest
+    else:
+        name, _, given = header.partition(":")
+    if (given or "80") != str(port):
+        return False
+    listen = listen.lower().strip("[]")
+    if name in ("127.0.0.1", "localhost", "::1", listen):
+        return True
+    return listen in ("0.0.0.0", "::", "") and _is_ip(name)
+
+
+def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
+    """The app; with `listening` ({"listen": host, "port": ...}, filled in once bound), requests
+    whose Host header is not this server's (host_allowed) are refused (403)."""
     page = resources.files("tbuffer.view_page").joinpath("index.html").read_bytes()
     sockets: set = set()
+
+    @web.middleware
+    async def guard(request, handler):
+        # DNS rebinding: another site's page whose name now resolves to this address
+        host = request.headers.get("Host")
+        if listening and host is not None and not host_allowed(host, **listening):
+            raise web.HTTPForbidden(text=f"Host {host!r} is not this viewer's address")
+        # a page of another site may link to the viewer but not use it (<img>, fetch, forms)
+        if request.headers.get("Sec-Fetch-Site") == "cross-site" and request.path != "/":
+            raise web.HTTPForbidden(text="requests from a page of another site are refused")
+        return await handler(request)
 
     async def index(request):
         return web.Response(body=page, content_type="text/html", charset="utf-8")
@@ -256,8 +338,13 @@ def make_app(viewer: Viewer) -> web.Application:
     async def frame(request):
         try:
             png = await viewer.run(viewer.frame_png, parse_query(viewer.scene, request.query))
+        except RendererUnavailable as e:
+            raise web.HTTPServiceUnavailable(text=one_line(e)) from None
         except (TBufferError, MemoryError) as e:
             raise web.HTTPBadRequest(text=one_line(e) or "out of host memory") from None
+        except Exception as e:            # a bug, or OpenCL failing: say so, keep serving
+            log.error("GET %s: %s", request.path_qs, describe(e))
+            raise web.HTTPInternalServerError(text=f"internal error: {describe(e)}") from None
         return web.Response(body=png, content_type="image/png")
 
     async def websocket(request):
@@ -286,25 +373,31 @@ def make_app(viewer: Viewer) -> web.Application:
 
     async def serve_latest(ws, latest, wake):
         """Render the latest request, send it as JPEG; if none newer comes within
-        SETTLE_SECONDS, send the same frame as PNG."""
-        while True:
-            await wake.wait()
-            wake.clear()
-            try:
-                header, req, both = read_request(latest[0])
-                views = await viewer.run(viewer.frame_views, req, both)
-            except (TBufferError, MemoryError) as e:
-                await ws.send_json({"error": one_line(e) or "out of host memory"})
-                continue
-            except Exception as e:        # a bug, or OpenCL failing: say so, keep serving
-                logging.getLogger(__name__).exception("rendering %s", latest[0])
-                await ws.send_json({"error": f"internal error: {type(e).__name__}: {one_line(e)}"})
-                continue
-            await ws.send_bytes(await viewer.run(pack_frame, header, views, "jpeg"))
-            try:
-                await asyncio.wait_for(wake.wait(), SETTLE_SECONDS)
-            except asyncio.TimeoutError:
-                await ws.send_bytes(await viewer.run(pack_frame, header, views, "png"))
+        SETTLE_SECONDS, send the same frame as PNG. Errors go to the page as text messages;
+        if this ends for any other reason, the socket is closed (the page reconnects)."""
+        try:
+            while True:
+                await wake.wait()
+                wake.clear()
+                text = latest[0]          # newer ones may come while this one renders
+                try:
+                    header, req, both = read_request(text)
+                    views = await viewer.run(viewer.frame_views, req, both)
+                    await ws.send_bytes(await viewer.run(pack_frame, header, views, "jpeg"))
+                    try:
+                        await asyncio.wait_for(wake.wait(), SETTLE_SECONDS)
+                    except asyncio.TimeoutError:
+                        await ws.send_bytes(await viewer.run(pack_frame, header, views, "png"))
+                except ConnectionError:
+                    return                # the page went away
+                except (TBufferError, MemoryError) as e:
+                    await ws.send_json({"error": one_line(e) or "out of host memory"})
+                except Exception as e:    # a bug, or OpenCL failing: say so, keep serving
+                    log.error("WebSocket request %.200s: %s", text, describe(e))
+                    await ws.send_json({"error": f"internal error: {describe(e)}"})
+        finally:
+            if not ws.closed:
+                await ws.close(code=1011, message=b"viewer error")
 
     def read_request(text: str):
         """A WebSocket request {"seq": n, "params": {key: value}, "compare": bool} ->
@@ -316,14 +409,19 @@ def make_app(viewer: Viewer) -> web.Application:
         if not isinstance(msg, dict) or not isinstance(msg.get("params", {}), dict):
             raise QueryError("a request is a JSON object with a 'params' object")
         params = {str(k): str(v) for k, v in msg.get("params", {}).items()}
-        return ({"seq": msg.get("seq"), "params": params},
-                parse_query(viewer.scene, params), bool(msg.get("compare")))
+        req, both = parse_query(viewer.scene, params), bool(msg.get("compare"))
+        cam = req.scene.camera
+        if both and cam.width * cam.height > MAX_COMPARE_PIXELS:
+            raise QueryError(f"compare renders both renderers and a heat map: at most "
+                             f"{MAX_COMPARE_PIXELS} pixels (2048 x 2048), got "
+                             f"{cam.width} x {cam.height}")
+        return {"seq": msg.get("seq"), "params": params}, req, both
 
     async def close_sockets(app):
         for ws in list(sockets):
             await ws.close(code=1001, message=b"server stopping")
 
-    app = web.Application()
+    app = web.Application(middlewares=[guard])
     app.router.add_get("/", index)
     app.router.add_get("/scene", scene)
     app.router.add_get("/frame", frame)
@@ -332,19 +430,11 @@ def make_app(viewer: Viewer) -> web.Application:
     return app
 
 
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 async def start_server(viewer: Viewer, host: str, port: int) -> tuple[web.AppRunner, str]:
     """Listen on host:port (0: a free port); returns the runner (cleanup() stops it) and
     the page's URL."""
-    runner = web.AppRunner(make_app(viewer), access_log=None, shutdown_timeout=1.0)
+    listening: dict = {}
+    runner = web.AppRunner(make_app(viewer, listening), access_log=None, shutdown_timeout=1.0)
     await runner.setup()
     try:
         await web.TCPSite(runner, host, port).start()
@@ -352,7 +442,18 @@ async def start_server(viewer: Viewer, host: str, port: int) -> tuple[web.AppRun
         await runner.cleanup()
         raise TBufferError(f"cannot listen on {host}:{port}: {e.strerror or e}") from None
     bound = runner.addresses[0][1]
+    listening.update(listen=host, port=bound)
     return runner, f"http://{'[' + host + ']' if ':' in host else host}:{bound}/"
+
+
+def _stop_now(signum=None, frame=None):
+    """Stop the process at once, without a traceback: Ctrl-C during a render (nothing is
+    being written, so nothing is lost), or a second Ctrl-C while stopping."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os.write(2, b"tbuffer view: stopped\n")
+    os._exit(0)
 
 
 async def serve(viewer: Viewer, host: str, port: int, open_browser: bool) -> None:
@@ -369,7 +470,40 @@ async def serve(viewer: Viewer, host: str, port: int, open_browser: bool) -> Non
     try:
         await asyncio.Event().wait()
     finally:
-        await runner.cleanup()
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, _stop_now)
+        if not viewer.stop():             # a render in flight: no graceful close waits for it
+            await runner.cleanup()
+
+
+def launch(*args, timeout: float = 120.0):
+    """`tbuffer view ARGS --no-browser` in a subprocess, for the tests and
+    bench/view_latency.py: (process, URL or None if it exited or `timeout` passed first,
+    its stderr lines so far, the thread that gathers them as they come: join it after the
+    process ends for the rest). The subprocess imports this tbuffer (its folder first on
+    PYTHONPATH)."""
+    import re
+    import subprocess
+    root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in [env.get("PYTHONPATH")] if p])
+    proc = subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "view", *map(str, args),
+                             "--no-browser"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                            text=True, env=env)
+    lines: list[str] = []
+    got_url = threading.Event()
+
+    def read():
+        for line in proc.stderr:
+            lines.append(line)
+            if re.match(r"tbuffer view: .* at http://\S+/ ", line):
+                got_url.set()
+        got_url.set()                     # it exited
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    got_url.wait(timeout)
+    found = [re.match(r"tbuffer view: .* at (http://\S+/) ", line) for line in list(lines)]
+    return proc, next((m.group(1) for m in found if m), None), lines, reader
 
 
 @click.command("view")
@@ -392,6 +526,12 @@ def command(scene, port, host, no_browser, width, height, beta, time_, device, t
     try:
         asyncio.run(serve(viewer, host, port, not no_browser))
     except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, _stop_now)   # a second Ctrl-C: out at once
+        if viewer.stop():             # a render in flight: do not wait for it (nor at exit)
+            _stop_now()
         click.echo("tbuffer view: stopped", err=True)
+        # from here only the interpreter's exit (ms): ignore Ctrl-C (Python would otherwise
+        # restore the default action while it finalises, and a second one would kill it)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     finally:
-        viewer.executor.shutdown(wait=True, cancel_futures=True)
+        viewer.stop()
