@@ -14,7 +14,7 @@ from ..image import OUTPUT_TYPES, check_writable
 
 def parse_number(text: str, what: str) -> float:
     """A finite number written in ASCII (float() alone also takes 'nan', 'inf' and other
-    scripts' digits, e.g. '\u0661')."""
+    scripts' digits, such as Arabic-Indic ones)."""
     try:
         v = float(text) if text.isascii() else math.nan
     except ValueError:
