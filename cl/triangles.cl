@@ -46,7 +46,6 @@ inline float4 pixel_form(__constant const View* view, const FrameView fv, float3
 }
 
 __kernel void setup_triangles(__global const int4* faces, __global const float4* v_object,
-                              __global const float4* w_object,
                               __global const float4* screen, __global const int* frame_index,
                               __global const uchar* flags, __global const uchar* cluster_visible,
                               __constant const View* view, __global const FrameView* frames,
@@ -71,7 +70,7 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
         return;
     int4 f = faces[i];
     float3 v0 = v_object[f.x].xyz, v1 = v_object[f.y].xyz, v2 = v_object[f.z].xyz;
-    float3 w0 = w_object[f.x].xyz;
+    float3 w0 = v0 - fv.x_from.xyz;            /* relative to x'_from, as cl/vertices.cl */
     float3 normal = cross3(v1 - v0, v2 - v0);
     float num = dot3(normal, w0);
     uchar flag = flags[i];
@@ -124,7 +123,7 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     /* Edge functions, oriented so that all three are >= 0 exactly where the backward ray
      * meets the triangle in front of the camera: then D' = sum c_i w_i with c_i = E_i / num
      * >= 0. Negation is exact, so a shared edge still gives exactly opposite values. */
-    float3 w1 = w_object[f.y].xyz, w2 = w_object[f.z].xyz;
+    float3 w1 = v1 - fv.x_from.xyz, w2 = v2 - fv.x_from.xyz;
     float orient = num > 0.0f ? 1.0f : -1.0f;
     TriSetup ts;
     ts.edge[0] = orient * pixel_form(view, fv, edge_normal(w1, w2, v1, v2));

@@ -245,13 +245,13 @@ class Renderer:
             tbuf = self.raster.clear(q, b, pixels, name)
             bins = None
             if triangles:
-                w_object, screen = self.vertices.run(q, b, self._geometry_buffers, view_buf,
-                                                       frames_buf, len(self._geometry.vertices))
+                screen = self.vertices.run(q, b, self._geometry_buffers, view_buf, frames_buf,
+                                           len(self._geometry.vertices))
                 visible = self.clusters.run(q, b, self._geometry_buffers, view_buf, frames_buf,
                                             cull_back)
                 setup_buf, tile_box, point_key, point_pixel = self.triangles.run(
-                    q, b, self._geometry_buffers, w_object, screen, visible, view_buf,
-                    frames_buf, triangles, cull_back)
+                    q, b, self._geometry_buffers, screen, visible, view_buf, frames_buf,
+                    triangles, cull_back)
                 self.raster.scatter(q, point_key, point_pixel, visible, view_buf, tbuf, triangles)
                 bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, view_buf, basis,
                                           triangles), setup_buf)

@@ -21,9 +21,9 @@ class TriangleStage:
     def __init__(self, programs, tile_height: int):
         self.kernel = pipeline_kernel(programs, "setup_triangles", tile_height)
 
-    def run(self, queue, buffers, geometry_buffers, w_object, screen, cluster_visible,
+    def run(self, queue, buffers, geometry_buffers, screen, cluster_visible,
             view_buf, frames_buf, triangles: int, cull_back: bool):
-        """w_object, screen: the vertex stage's buffers (tbuffer/pipeline/vertices.py);
+        """screen: the vertex stage's buffer (tbuffer/pipeline/vertices.py);
         cluster_visible: the cluster stage's flags, one per work-group (clusters.py)."""
         setup = buffers.get("setup", triangles * TRI_SETUP.itemsize)
         tile_box = buffers.get("tile_box", triangles * 16)
@@ -31,7 +31,7 @@ class TriangleStage:
         point_pixel = buffers.get("point_pixel", triangles * 4)
         g = geometry_buffers
         self.kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,),
-                    g["faces"], g["vertices"], w_object, screen, g["frame_index"], g["flags"],
+                    g["faces"], g["vertices"], screen, g["frame_index"], g["flags"],
                     cluster_visible, view_buf, frames_buf, setup, tile_box, point_key, point_pixel,
                     np.int32(cull_back))
         return setup, tile_box, point_key, point_pixel

@@ -8,17 +8,15 @@ from .triangles import LOCAL_SIZE, round_up
 
 
 class VertexStage:
-    """Fills `w_object` (float4 per vertex: v - x'_from in its rest frame) and `screen`
-    (float4: where the camera sees it, projected on the image plane; cl/vertices.cl)."""
+    """Fills `screen` (float4 per vertex: where the camera sees it, projected on the image
+    plane; cl/vertices.cl)."""
 
     def __init__(self, programs, tile_height: int):
         self.kernel = pipeline_kernel(programs, "setup_vertices", tile_height)
 
     def run(self, queue, buffers, geometry_buffers, view_buf, frames_buf, vertices: int):
-        w_object = buffers.get("vertex_w", vertices * 16)
         screen = buffers.get("vertex_screen", vertices * 16)
         g = geometry_buffers
         self.kernel(queue, (round_up(vertices, LOCAL_SIZE),), (LOCAL_SIZE,), g["vertices"],
-                    g["vertex_frame"], view_buf, frames_buf, w_object, screen,
-                    np.int32(vertices))
-        return w_object, screen
+                    g["vertex_frame"], view_buf, frames_buf, screen, np.int32(vertices))
+        return screen
