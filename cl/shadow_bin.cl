@@ -66,7 +66,7 @@ inline int cube_face(float3 v)
          : (a.y >= a.z ? (v.y > 0.0f ? 2 : 3) : (v.z > 0.0f ? 4 : 5));
 }
 
-/* The face-coordinate box [x_lo, x_hi] x [y_lo, y_hi] in the fine cells of cube_fine
+/* The face-coordinate box [x_lo, x_hi] x [y_lo, y_hi] in the fine cells of fine_cell
  * (tb_shadow.h), packed lo_x | hi_x << 8 | lo_y << 16 | hi_y << 24: a receiver whose cell
  * lies outside it cannot see the triangle through this face in this slice. */
 inline uint fine_box(float x_lo, float x_hi, float y_lo, float y_hi)
@@ -176,8 +176,9 @@ inline bool exit_face(__global const float4* x0, __global const float4* v, int i
  * radius `radius` around its centroid's path (cv: the centroid's worldline, as x0 and v),
  * which, seen from the light on one face, lies in the box of its ends' face coordinates
  * widened by radius (1 + |s|) / (z - radius) <= 2 radius / (z_min - radius) (|s| <= 1 on
- * the face), plus box_faces' margin. True when that box is on one face and holds no tile a
- * receiver looks up: box_faces would count nothing. False: go the full way. */
+ * the face), plus box_faces' margin. True when that box lies on one face, 5% of the face's
+ * half-width inside its border (so box_faces' slack cannot reach a neighbouring face), and
+ * holds no tile a receiver looks up: box_faces would count nothing. False: go the full way. */
 inline bool sees_no_receiver(const float4* cv, float radius, float a, float b, int g,
                              __global const float4* faces, __global const uint* occupied,
                              int base)
@@ -197,7 +198,7 @@ inline bool sees_no_receiver(const float4* cv, float radius, float a, float b, i
     float sxb = dot3(pb, rt) * ib, syb = dot3(pb, up) * ib;
     float x_lo = minf(sxa, sxb) - m, x_hi = maxf(sxa, sxb) + m;
     float y_lo = minf(sya, syb) - m, y_hi = maxf(sya, syb) + m;
-    if (!(x_lo >= -1.0f && x_hi <= 1.0f && y_lo >= -1.0f && y_hi <= 1.0f))
+    if (!(x_lo >= -0.95f && x_hi <= 0.95f && y_lo >= -0.95f && y_hi <= 0.95f))
         return false;
     int tx0 = maxi((int)floorf_((x_lo + 1.0f) * 0.5f * g), 0);
     int tx1 = mini((int)floorf_((x_hi + 1.0f) * 0.5f * g), g - 1);
@@ -257,8 +258,12 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
          * of the triangle has reached by then: a later end, so a cheap test first. */
         float b = minf(b_end, cone_time(centre, velocity, e1 + radius / c, c)) + tol;
         int base = first_tile + k * 6 * g * g;
-        if (a > b || sees_no_receiver(centre_v, radius, a, b, g, faces, occupied, base))
+        if (a > b)
             continue;
+#ifndef TB_NO_PRETEST
+        if (sees_no_receiver(centre_v, radius, a, b, g, faces, occupied, base))
+            continue;
+#endif
         float t_cone = -INFINITY;
         for (int j = 0; j < 3; ++j)
             t_cone = maxf(t_cone, cone_time(x0[3 * i + j], v[3 * i + j], e1, c));

@@ -472,3 +472,24 @@ def test_only_faces_a_photon_can_enter_stay_in_the_lists(renderer):
                              opacity=np.array([1.0]))
     assert _binned(renderer, [face(2.0, +1, x=-0.5), face(-2.0, -1, x=-0.5)], [0, 0],
                    around) == [0, 1]
+
+
+def test_the_slice_pretest_changes_no_list(renderer):
+    """shadow_bin_count's capsule pretest only skips slices that would get no entry: with it
+    and without it the lists hold as many entries and the images are the same, on the
+    issue 13 scenes and with the lamp where the sphere's shadow crosses cube-face borders."""
+    from tbuffer.pipeline.shadows import ShadowStage
+    scenes = [tbuffer.load_scene("shadow_box", width=96, height=64),
+              tbuffer.load_scene("shadow_sphere", width=96, height=64)]
+    diagonal = tbuffer.load_scene("shadow_sphere", width=96, height=64)
+    light = diagonal.lights[0]
+    sphere = next(o for o in diagonal.objects if o.shape == "sphere")
+    # the lamp on a cube diagonal from the sphere: its shadow crosses three faces' borders
+    light.position = np.asarray(sphere.params["center"], float) + np.array([2.0, 2.0, 2.0])
+    scenes.append(diagonal)
+    full = tbuffer.Renderer()
+    full.shadows = ShadowStage(full, pretest=False)
+    for scene in scenes:
+        a, b = renderer.render(scene), full.render(scene)
+        assert a.info["shadow_exact"]["exact_pairs"] == b.info["shadow_exact"]["exact_pairs"] > 0
+        np.testing.assert_array_equal(a.rgb, b.rgb)

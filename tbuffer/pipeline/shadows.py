@@ -64,8 +64,12 @@ class ShadowStage:
     """Renders and keeps the static shadow maps of a scene's lights and builds the exact
     lists of the other occluders every frame; see the module docstring."""
 
-    def __init__(self, renderer, resolution: int = 512, tiles: int = 40, slices: int = 12):
+    def __init__(self, renderer, resolution: int = 512, tiles: int = 40, slices: int = 12,
+                 pretest: bool = True):
         self.renderer = renderer
+        # pretest: shadow_bin_count's capsule test before each slice's hull (False: every
+        # slice the full way; the lists are the same, a cross-check of the shortcut).
+        self.pretest = bool(pretest)
         self.resolution = resolution
         if not 1 <= tiles <= 64:
             raise ValueError("tiles must be in 1..64 (shadow_bin.cl packs tile boxes in 6 bits)")
@@ -167,7 +171,8 @@ class ShadowStage:
         return self.renderer.programs.kernel("shadow_window.cl", name, **defines)
 
     def _kernel(self, name):
-        return self.renderer.programs.kernel("shadow_bin.cl", name)
+        defines = {} if self.pretest else {"TB_NO_PRETEST": 1}
+        return self.renderer.programs.kernel("shadow_bin.cl", name, **defines)
 
     def bin(self, plans, bits_buf, n_tiles: int, scene, geometry):
         """Fill the exact lists on the device (cl/shadow_bin.cl), one light after the other:
