@@ -427,6 +427,7 @@ def _binned(renderer, tris, vz, geometry, t_last=4.0):
     va[:, :, 2] = np.asarray(vz)[:, None]
     lines = _Worldlines(renderer, 99, np.asarray(tris, float), np.zeros((m, 3)), va,
                         np.arange(m), geometry)
+    lines.rebase(renderer.queue, 0.0)
     q, b = renderer.queue, renderer.buffers
     n_tiles = 6 * g * g
     bits = b.upload(q, "test_bits", np.full((n_tiles + 31) // 32, 0xFFFFFFFF, np.uint32))
@@ -493,3 +494,28 @@ def test_the_slice_pretest_changes_no_list(renderer):
         a, b = renderer.render(scene), full.render(scene)
         assert a.info["shadow_exact"]["exact_pairs"] == b.info["shadow_exact"]["exact_pairs"] > 0
         np.testing.assert_array_equal(a.rgb, b.rgb)
+
+
+def test_worldlines_rebase_when_the_window_drifts(renderer):
+    """_Worldlines keeps its float32 positions near the window's times: a small step keeps
+    the reference time, a long one uploads positions at the new time (computed in float64)."""
+    import pyopencl as cl
+    from types import SimpleNamespace
+
+    from tbuffer.pipeline.shadows import _Worldlines
+    tri = np.array([[[1.0, 0, 2], [2, 0, 2], [1, 1, 2]]])
+    va = np.zeros((1, 3, 3))
+    va[:, :, 0] = 0.6
+    geometry = SimpleNamespace(closed=np.array([True]), obj_index=np.array([0]),
+                               opacity=np.array([1.0]))
+    lines = _Worldlines(renderer, 98, tri, np.zeros((1, 3)), va, np.arange(1), geometry)
+    lines.rebase(renderer.queue, 0.0)
+    assert lines.t_ref == 0.0
+    lines.rebase(renderer.queue, 0.01)                  # 0.006 units: kept
+    assert lines.t_ref == 0.0
+    lines.rebase(renderer.queue, 1000.0)                # 600 units: re-referenced
+    assert lines.t_ref == 1000.0
+    x0 = np.empty((3, 4), np.float32)
+    cl.enqueue_copy(renderer.queue, x0, lines.x0)
+    np.testing.assert_array_equal(x0[:, :3], (tri[0] + 1000.0 * va[0]).astype(np.float32))
+    assert np.all(x0[:, 3] == 1000.0)

@@ -196,6 +196,7 @@ class ShadowStage:
         end = np.zeros(1, np.int32)
         for li, lf, exact, (t_first, dt, k, t_last), first in plans:
             lines = self._worldlines(scene, geometry, li, lf, exact)
+            lines.rebase(q, t_first)
             n_exact = len(exact)
             size = (-(-n_exact // 64) * 64,)
             cull_buf = b.upload(q, "shadow_cull_objects", lines.exit_culled(t_first, t_last))
@@ -335,7 +336,8 @@ class _Worldlines:
     float32 per vertex, its light-frame position relative to the light at a reference time
     t_ref (xyz; w = t_ref) and its velocity; tri (T,) int32 the triangle indices; slot (T,)
     int32 each triangle's object among `objects`, -1 for faces of open or translucent
-    surfaces.
+    surfaces. rebase() moves t_ref to the frame's window when it has drifted away, so the
+    float32 positions stay as exact as where they were uploaded.
 
     Exit faces: a photon from the light (the origin of the light frame) enters a face from
     its front side, so the light must be in front of the face's plane when the photon
@@ -346,36 +348,47 @@ class _Worldlines:
 
     def __init__(self, renderer, li, xa, ta, va, exact, geometry):
         q, b = renderer.queue, renderer.buffers
-        # The reference time keeps float32 positions near the times the kernels ask for.
-        self.t_ref = float(np.median(ta))
-        x_ref = xa + (self.t_ref - ta)[..., None] * va            # (T, 3, 3) at t_ref
-        x0 = np.empty((x_ref.size // 3, 4), np.float32)
-        x0[:, :3], x0[:, 3] = x_ref.reshape(-1, 3), self.t_ref
-        v = np.zeros((len(x0), 4), np.float32)
-        v[:, :3] = va.reshape(-1, 3)
+        self._buffers, self._name = b, f"shadow_worldline_x0/{li}"
+        self._x_at_0 = xa - ta[..., None] * va                     # (T, 3, 3) at time 0
+        self._va = va
+        self._speed = float(np.abs(va).max(initial=0.0))
+        self.t_ref, self._scale, self.x0 = None, 1.0, None
         obj = geometry.obj_index[exact]
         self.objects, slot = np.unique(obj, return_inverse=True)
-        # Per object its box at t_ref and its velocity (points at rest in one frame share
+        # Per object its box at time 0 and its velocity (points at rest in one frame share
         # one light-frame velocity).
         self.lo = np.full((len(self.objects), 3), np.inf)
         self.hi = np.full((len(self.objects), 3), -np.inf)
-        np.minimum.at(self.lo, slot, x_ref.min(axis=1))
-        np.maximum.at(self.hi, slot, x_ref.max(axis=1))
+        np.minimum.at(self.lo, slot, self._x_at_0.min(axis=1))
+        np.maximum.at(self.hi, slot, self._x_at_0.max(axis=1))
         self.velocity = np.zeros((len(self.objects), 3))
         self.velocity[slot] = va[:, 0]
         # Faces of open or translucent surfaces always stay: slot -1.
         closed_opaque = geometry.closed[exact] & (geometry.opacity[obj] >= 1.0)
         slot = np.where(closed_opaque, slot, -1)
-        self.x0 = b.upload(q, f"shadow_worldline_x0/{li}", x0)
+        v = np.zeros((va.size // 3, 4), np.float32)
+        v[:, :3] = va.reshape(-1, 3)
         self.v = b.upload(q, f"shadow_worldline_v/{li}", v)
         self.tri = b.upload(q, f"shadow_worldline_tri/{li}", exact.astype(np.int32))
         self.slot = b.upload(q, f"shadow_worldline_slot/{li}", slot.astype(np.int32))
+
+    def rebase(self, queue, t_first: float) -> None:
+        """Upload x0 at t_ref = t_first unless the kernels' step from t_ref to the window
+        moves the vertices less than 1% of their distance from the light."""
+        if self.t_ref is not None and abs(t_first - self.t_ref) * self._speed <= 0.01 * self._scale:
+            return
+        x_ref = self._x_at_0 + t_first * self._va
+        x0 = np.empty((x_ref.size // 3, 4), np.float32)
+        x0[:, :3], x0[:, 3] = x_ref.reshape(-1, 3), t_first
+        self.x0 = self._buffers.upload(queue, self._name, x0)
+        self.t_ref = t_first
+        self._scale = float(np.linalg.norm(x_ref, axis=-1).max(initial=0.0)) + 1.0
 
     def exit_culled(self, t_first: float, t_last: float) -> np.ndarray:
         """(objects,) int32: 1 where shadow_bin_count may drop exit faces over the window
         [t_first, t_last]: objects whose swept box (at both ends, moving linearly) does not
         hold the light."""
-        ends = [(self.lo + (t - self.t_ref) * self.velocity, self.hi + (t - self.t_ref) * self.velocity)
+        ends = [(self.lo + t * self.velocity, self.hi + t * self.velocity)
                 for t in (t_first, t_last)]
         lo = np.minimum(ends[0][0], ends[1][0])
         hi = np.maximum(ends[0][1], ends[1][1])
