@@ -160,16 +160,16 @@ inline void box_faces(const float3* p, int g, __global const float4* faces,
     }
 }
 
-/* An exit face (host: tbuffer/pipeline/shadows.py _Worldlines): the light behind the
- * triangle's plane at both ends of the window, with a margin against rounding. */
-inline bool exit_face(__global const float4* x0, __global const float4* v, int i,
-                      float t_first, float t_last)
+/* An exit face over [a, b] (host: tbuffer/pipeline/shadows.py _Worldlines): the light
+ * behind the plane of the triangle (vertex 0's worldline x0, v; normal n, constant: it
+ * translates rigidly) at both ends, so throughout (n . P0(t) is linear), with a margin
+ * against rounding. A photon emitted in [a, b] that meets the plane in [a, b] reaches it
+ * from behind: it leaves through the face. */
+inline bool exit_face(float4 x0, float4 v, float3 n, float a, float b)
 {
-    float3 p0 = at_time(x0[3 * i], v[3 * i], t_first);
-    float3 n = cross3(at_time(x0[3 * i + 1], v[3 * i + 1], t_first) - p0,
-                      at_time(x0[3 * i + 2], v[3 * i + 2], t_first) - p0);
-    float margin = 1e-5f * len3(n) * (len3(p0) + 1.0f);
-    return dot3(n, p0) > margin && dot3(n, at_time(x0[3 * i], v[3 * i], t_last)) > margin;
+    float3 pa = at_time(x0, v, a), pb = at_time(x0, v, b);
+    float margin = 1e-5f * len3(n) * (maxf(len3(pa), len3(pb)) + 1.0f);
+    return dot3(n, pa) > margin && dot3(n, pb) > margin;
 }
 
 /* A cheap test before the hull of a slice: over [a, b] the triangle lies in the capsule of
@@ -231,7 +231,12 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
         return;
     __global uint2* box = boxes + (size_t)i * slices * 6;
     slice_mask[i] = 0u;
-    if (slot[i] >= 0 && exit_culled[slot[i]] && exit_face(x0, v, i, t_first, t_last))
+    /* Exit faces are dropped per slice, from the slice's first emission to the last time
+     * its photons can meet them (an entry face of the same surface is then in the slice's
+     * lists): over the whole window at once first. */
+    bool may_exit = slot[i] >= 0 && exit_culled[slot[i]];
+    float3 normal = cross3(x0[3 * i + 1].xyz - x0[3 * i].xyz, x0[3 * i + 2].xyz - x0[3 * i].xyz);
+    if (may_exit && exit_face(x0[3 * i], v[3 * i], normal, t_first, t_last))
         return;
     uint mask = 0u;
     float3 p[6];
@@ -258,7 +263,11 @@ __kernel void shadow_bin_count(__global const float4* x0, __global const float4*
          * of the triangle has reached by then: a later end, so a cheap test first. */
         float b = minf(b_end, cone_time(centre, velocity, e1 + radius / c, c)) + tol;
         int base = first_tile + k * 6 * g * g;
-        if (a > b)
+        /* Exit: the light behind the plane from the earliest emission (e0) to the latest
+         * meeting (b), so the photon leaves the plane's back at the light and reaches it
+         * from there (a moving plane: the sign at both times matters, not the direction). */
+        if (a > b || (may_exit && exit_face(x0[3 * i], v[3 * i], normal,
+                                            maxf(e0 - tol, t_first), b)))
             continue;
 #ifndef TB_NO_PRETEST
         if (sees_no_receiver(centre_v, radius, a, b, g, faces, occupied, base))
