@@ -136,7 +136,16 @@ inline float light_visibility(__global const ulong* maps, const ShadowInfo info,
     float3 v_light = e_light.xyz - x_light;                             /* light frame */
     float dist_light = len3(v_light);
     float vis = 1.0f;
-    if (info.first_face >= 0 && n > 0) {
+    /* Occluders all in one plane (a floor) cannot block a photon between two points on one
+     * side of it: receivers on the light's side, or on the plane, skip the map. */
+    bool beside_plane = false;
+    if (info.static_planar) {
+        float side_light = dot3(info.static_plane.xyz, x_light) - info.static_plane.w;
+        float side = dot3(info.static_plane.xyz, e_light.xyz) - info.static_plane.w;
+        float tol = 10.0f * info.lift;
+        beside_plane = absf(side_light) > tol && (side_light > 0.0f ? side : -side) > -tol;
+    }
+    if (info.first_face >= 0 && n > 0 && !beside_plane) {
         float texel = 2.0f / n;
         float tan_in = minf(sqrtf_(maxf(1.0f - cos_in * cos_in, 0.0f)) / maxf(cos_in, 1e-3f), 8.0f);
         float slope = texel * (1.5f + 2.0f * tan_in) + 1e-4f;

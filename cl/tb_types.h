@@ -92,7 +92,9 @@ typedef struct {
     float slice_length;       /* emission-time length of a slice */
     int slices;               /* emission-time slices K (the lists hold K * 6 * G * G tiles,
                                  slice-major) */
-    int unused[3];
+    int static_planar;        /* 1: the static map's occluders all lie in static_plane */
+    int unused[2];
+    float4 static_plane;      /* xyz: unit normal, w: offset (n . x = w), light's rest frame */
 } ShadowInfo;
 
 #endif

@@ -519,3 +519,59 @@ def test_worldlines_rebase_when_the_window_drifts(renderer):
     cl.enqueue_copy(renderer.queue, x0, lines.x0)
     np.testing.assert_array_equal(x0[:, :3], (tri[0] + 1000.0 * va[0]).astype(np.float32))
     assert np.all(x0[:, 3] == 1000.0)
+
+
+def test_a_planar_static_occluder_set_still_shadows_the_far_side(renderer, tracer, tmp_path):
+    """With every static occluder in one plane (a quad at rest with the lamp), receivers on
+    the light's side skip the static map (a plane cannot block a photon between two points
+    on one side of it); a receiver behind the quad is still in its shadow, as in the ray
+    tracer. The spheres drift slowly in a frame of their own, so the static set is the quad."""
+    from tbuffer.pipeline.shadows import common_plane
+    scene = scene_from_toml("""
+[camera]
+position = [0.0, 1.0, 6.0]
+look_at = [0.0, 0.0, 0.0]
+fov = 60.0
+width = 96
+height = 72
+[render]
+shading = "lambert"
+ambient = 0.05
+shadows = true
+[[frames]]
+name = "drift"
+beta = [0.001, 0.0, 0.0]
+[[objects]]
+shape = "plane"
+center = [0.0, 0.0, 0.0]
+size = [3.0, 3.0]
+normal = [0.0, 1.0, 0.0]
+[[objects]]
+shape = "sphere"
+frame = "drift"
+center = [0.0, -1.2, 0.0]
+radius = 0.5
+[[objects]]
+shape = "sphere"
+frame = "drift"
+center = [2.6, 1.0, 0.0]
+radius = 0.5
+[[lights]]
+position = [0.0, 4.0, 0.0]
+intensity = [40.0, 40.0, 40.0]
+""", tmp_path)
+    geometry = renderer.prepare(scene)
+    static = geometry.frame_index == scene.frame_index("camera")
+    plane = common_plane(geometry, static)                                # the quad alone
+    assert plane is not None and abs(abs(plane[0][1]) - 1.0) < 1e-6
+    assert common_plane(geometry, geometry.obj_index >= 0) is None       # spheres too
+    img, ref = renderer.render(scene), tracer.render(scene)
+    below = img.obj_id == 1
+    assert below.sum() > 50
+    # the sphere under the quad gets no direct light: ambient only, in both renderers
+    assert img.rgb[below].max() <= 0.05 + 1e-4 and ref.rgb[ref.obj_id == 1].max() <= 0.05 + 1e-4
+    covered = (img.obj_id != 0xFFFFFFFF) | (ref.obj_id != 0xFFFFFFFF)
+    off = np.abs(img.rgb - ref.rgb).max(-1) > 0.05 * np.maximum(np.abs(ref.rgb).max(-1), 1e-6)
+    assert (off & covered).sum() <= 0.005 * covered.sum()
+    lit_above = img.obj_id == 2
+    assert img.rgb[lit_above].max() > 0.3                 # the side sphere is lit

@@ -91,7 +91,8 @@ SHADOW_INFO = cl_struct("ShadowInfo", [
     ("first_face", "int"), ("first_tile", "int"), ("tiles_per_side", "int"),
     ("face_resolution", "int"),
     ("lift", "float"), ("end_gap", "float"), ("slice_start", "float"), ("slice_length", "float"),
-    ("slices", "int"), ("unused", "int", 3),
+    ("slices", "int"), ("static_planar", "int"), ("unused", "int", 2),
+    ("static_plane", "float4"),
 ])
 
 DOPPLER_VIEW = cl_struct("DopplerView", [

@@ -151,15 +151,16 @@ class ShadowStage:
 
     def _occluders(self, geometry, light_frame: int):
         """For a light at rest in `light_frame`: whether opaque triangles are at rest with it
-        (a static map), and the indices of the triangles the exact lists hold (those of other
-        frames, and the translucent ones). Kept per geometry: each is a pass over every
-        triangle."""
+        (a static map), the plane (unit normal (3,), offset) they all lie in or None, and the
+        indices of the triangles the exact lists hold (those of other frames, and the
+        translucent ones). Kept per geometry: each is a pass over every triangle."""
         key = (self.renderer.geometry_key, light_frame)
         if key not in self._occluder_cache:
             if self._occluder_cache and next(iter(self._occluder_cache))[0] != key[0]:
                 self._occluder_cache.clear()
             at_rest = geometry.frame_index == light_frame
-            self._occluder_cache[key] = (bool(np.any(at_rest & ~geometry.translucent)),
+            static = at_rest & ~geometry.translucent
+            self._occluder_cache[key] = (bool(np.any(static)), common_plane(geometry, static),
                                          np.nonzero(~at_rest | geometry.translucent)[0])
         return self._occluder_cache[key]
 
@@ -278,7 +279,10 @@ class ShadowStage:
             lf = scene.frame_index(light.frame)
             info[li]["face_resolution"] = n
             info[li]["lift"], info[li]["end_gap"] = eps, eps
-            opaque_at_rest, exact = self._occluders(geometry, lf)
+            opaque_at_rest, plane, exact = self._occluders(geometry, lf)
+            if plane is not None:
+                info[li]["static_planar"] = 1
+                info[li]["static_plane"] = [*plane[0], plane[1]]
             if opaque_at_rest:
                 if li not in self._static:
                     # In the light's frame: its own occluders at rest, the light as camera.
@@ -395,6 +399,24 @@ class _Worldlines:
         pad = 1e-6 * (np.abs(lo) + np.abs(hi)) + 1e-9
         around_light = np.all((lo - pad <= 0.0) & (hi + pad >= 0.0), axis=1)
         return (~around_light).astype(np.int32)
+
+
+def common_plane(geometry, mask):
+    """The plane (unit normal (3,), offset w: n . x = w) that all triangles `mask` (T,) bool
+    lie in, within 1e-6 of the scene's size, or None (none selected, or not coplanar)."""
+    idx = np.nonzero(mask)[0]
+    if len(idx) == 0:
+        return None
+    verts = np.concatenate([geometry.v0[idx], geometry.v1[idx], geometry.v2[idx]]).astype(np.float64)
+    normals = np.cross(geometry.v1[idx] - geometry.v0[idx], geometry.v2[idx] - geometry.v0[idx])
+    k = int(np.argmax(np.einsum("ij,ij->i", normals, normals)))
+    n = normals[k].astype(np.float64)
+    if not np.linalg.norm(n) > 0:
+        return None
+    n /= np.linalg.norm(n)
+    w = float(n @ geometry.v0[idx[k]].astype(np.float64))
+    size = max(float(np.abs(verts).max()), 1e-6)
+    return (n, w) if np.abs(verts @ n - w).max() <= 1e-6 * size else None
 
 
 def decode_ordered(ints: np.ndarray) -> np.ndarray:
