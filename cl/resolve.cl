@@ -35,6 +35,7 @@ typedef struct {
     __global const FrameView* frames;
     __global const LightData* lights;
     __global const TriRecord* records;
+    __global const TriShading* shading;
     __global const float4* color;
     __global const ulong* shadow_maps;
     __global const ShadowInfo* shadow_info;
@@ -49,6 +50,18 @@ typedef struct {
 typedef struct {
     float t, z, doppler;
 } HitChannels;
+
+/* The shading normal of a smooth triangle at rest-frame point x: its vertex normals
+ * interpolated barycentrically (x projected onto the triangle's plane) and normalised. */
+inline float3 smooth_normal(const TriShading sh, const TriRecord rec, float3 x)
+{
+    float3 e1 = rec.v1.xyz - rec.v0.xyz, e2 = rec.v2.xyz - rec.v0.xyz, p = x - rec.v0.xyz;
+    float3 n = cross3(e1, e2);
+    float inv = 1.0f / dot3(n, n);
+    float b1 = dot3(cross3(p, e2), n) * inv;
+    float b2 = dot3(cross3(e1, p), n) * inv;
+    return unit3((1.0f - b1 - b2) * sh.n0.xyz + b1 * sh.n1.xyz + b2 * sh.n2.xyz);
+}
 
 /* Colour of the hit of triangle record `rec` at pixel (x, y), and its channels. */
 inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y,
@@ -84,13 +97,20 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
 #endif
         return albedo;
     }
-    float3 n = rec.normal.xyz;
-    if (dot3(n, dir_object) > 0.0f)              /* two-sided: face the viewer */
-        n = -n;
-
     /* The receiver event in S, and in S'. */
     float4 e_camera = (float4)(view->x_from.xyz + s * d_camera, t_from - s / c);
     float3 x_object = fv.x_from.xyz + s * dir_object;
+
+    /* n: the geometric normal, which decides the side facing the viewer (two-sided), lifts
+     * shadow receivers and (smooth triangles) which lights are in front; n_shade: the
+     * normal of the cosine law, the interpolated one of a smooth triangle, turned with n. */
+    float3 n = rec.normal.xyz;
+    int shading_row = as_int(rec.normal.w);
+    float3 n_shade = shading_row >= 0 ? smooth_normal(in->shading[shading_row], rec, x_object) : n;
+    if (dot3(n, dir_object) > 0.0f) {
+        n = -n;
+        n_shade = -n_shade;
+    }
 
     float3 irradiance = (float3)(0.0f);
 #if TB_DOPPLER                                  /* ambient: white, at rest with the surface */
@@ -114,8 +134,10 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
 #endif
         }
         float dist2 = dot3(to_light, to_light);
-        float cos_in = dot3(n, to_light) / sqrtf_(dist2);
-        if (cos_in > 0.0f) {
+        float cos_in = dot3(n_shade, to_light) / sqrtf_(dist2);
+        /* a smooth triangle is lit only from in front of its own plane too: behind it the
+         * tessellated surface shades itself (the terminator stays where the facets put it) */
+        if (cos_in > 0.0f && (shading_row < 0 || dot3(n, to_light) > 0.0f)) {
             float visible = light_visibility(in->shadow_maps, in->shadow_info[l],
                                              in->shadow_faces, lv, light.position.xyz, e_camera,
                                              c, cos_in, fv, n, &in->occluders);
@@ -147,7 +169,7 @@ inline void store_rgb(float3 c, int pix, __global float* rgb)
 __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View* view,
                             __global const FrameView* frames, __global const LightData* lights,
                             __global const TriRecord* records,
-                            __global const float4* color, __global const ulong* shadow_maps,
+                            __global const TriShading* shading, __global const float4* color, __global const ulong* shadow_maps,
                             __global const ShadowInfo* shadow_info,
                             __global const float4* shadow_faces,
                             __constant const DopplerView* dv, __global const float4* table1d,
@@ -181,7 +203,7 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
         return;
     }
 #endif
-    ShadeInputs in = {view, frames, lights, records, color, shadow_maps, shadow_info, shadow_faces,
+    ShadeInputs in = {view, frames, lights, records, shading, color, shadow_maps, shadow_info, shadow_faces,
                       dv, table1d, table2d, material_index,
                       {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
     int x = pix % W, y = pix / W;

@@ -42,8 +42,16 @@ typedef struct {
     float4 v0;                /* xyz: vertex 0, w: frame index (int bits) */
     float4 v1;                /* xyz: vertex 1, w: object index (uint bits) */
     float4 v2;                /* xyz: vertex 2, w: primitive ID (uint bits) */
-    float4 normal;            /* xyz: unit geometric normal (winding v0 v1 v2), w unused */
+    float4 normal;            /* xyz: unit geometric normal (winding v0 v1 v2), w: its
+                               * TriShading index (int bits), -1: flat (shaded by xyz) */
 } TriRecord;
+
+/* Vertex normals of a triangle of an object with normals = "smooth", read only for those
+ * (tbuffer/geometry.py corner_normals): interpolated at the hit and normalised. */
+typedef struct {
+    float4 n0, n1, n2;        /* xyz: unit normal at vertex 0, 1, 2 in the rest frame, on
+                               * the side of the geometric normal; w unused */
+} TriShading;
 
 /* Per-triangle flags (tbuffer/pipeline/renderer.py triangle_flags). */
 #define TB_TRANSLUCENT 1     /* drawn by the A-Buffer pass, not the opaque one */

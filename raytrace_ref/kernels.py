@@ -156,9 +156,32 @@ def camera_rays(px, py, first, spp1, width, height, th, aspect, fwd, right, up, 
             col = 0
             row += 1
 
+@njit(inline="always", **_JIT)
+def smooth_at(vn, vv, r, p0, p1, p2):
+    """Unit normal at point p of smooth triangle r: vertex normals vn[r] (3, 3) at the
+    barycentric coordinates of p in the triangle vv[r] (dot-product form), normalised."""
+    a0, a1, a2 = vv[r, 1, 0] - vv[r, 0, 0], vv[r, 1, 1] - vv[r, 0, 1], vv[r, 1, 2] - vv[r, 0, 2]
+    b0, b1, b2 = vv[r, 2, 0] - vv[r, 0, 0], vv[r, 2, 1] - vv[r, 0, 1], vv[r, 2, 2] - vv[r, 0, 2]
+    q0, q1, q2 = p0 - vv[r, 0, 0], p1 - vv[r, 0, 1], p2 - vv[r, 0, 2]
+    d00 = a0 * a0 + a1 * a1 + a2 * a2
+    d01 = a0 * b0 + a1 * b1 + a2 * b2
+    d11 = b0 * b0 + b1 * b1 + b2 * b2
+    d20 = q0 * a0 + q1 * a1 + q2 * a2
+    d21 = q0 * b0 + q1 * b1 + q2 * b2
+    den = d00 * d11 - d01 * d01
+    w1 = (d11 * d20 - d01 * d21) / den
+    w2 = (d00 * d21 - d01 * d20) / den
+    w0 = 1.0 - w1 - w2
+    n0 = w0 * vn[r, 0, 0] + w1 * vn[r, 1, 0] + w2 * vn[r, 2, 0]
+    n1 = w0 * vn[r, 0, 1] + w1 * vn[r, 1, 1] + w2 * vn[r, 2, 1]
+    n2 = w0 * vn[r, 0, 2] + w1 * vn[r, 1, 2] + w2 * vn[r, 2, 2]
+    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    return n0 * inv, n1 * inv, n2 * inv
+
+
 @njit(**_JIT)
 def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, normal,
-                 color, diffuse, obj_from_cam, cam_from_obj, lambert, ambient, background,
+                 smooth_row, smooth_normal, smooth_vertex, color, diffuse, obj_from_cam, cam_from_obj, lambert, ambient, background,
                  light_frame, light_pos, light_rgb, c, out_rgb, out_ok):
     """Radiance of the rays that need no secondary rays: misses (background) and hits
     on opaque, diffuse, unlit-by-shadow-rays surfaces (simple_of_tri). out_rgb (N, 3)
@@ -168,9 +191,14 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
     Lambert, per light at rest in frame L, receiver in frame f (shading.py): the
     receiver event in S_L, the photon from the retarded emission event, carried into
     S_f, gives the incident direction and distance; weight max(0, cos) / r^2.
+    The cosine's normal: the triangle's (turned to the viewer), or for a smooth one
+    (smooth_row[k] >= 0; smooth_row empty when none is) its vertex normals smooth_normal at
+    the hit's barycentric coordinates in smooth_vertex, normalised and turned with it; a
+    smooth triangle takes no light from behind its own plane.
     """
     n = t.shape[0]
     nl = light_frame.shape[0]
+    any_smooth = smooth_row.shape[0] > 0
     for i in range(n):
         out_ok[i] = False
         out_rgb[i, 0] = 0.0
@@ -202,8 +230,15 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
             speed = math.sqrt(uf0 * uf0 + uf1 * uf1 + uf2 * uf2)
             in0, in1, in2 = uf0 / speed, uf1 / speed, uf2 / speed
             g0, g1, g2 = normal[k, 0], normal[k, 1], normal[k, 2]
-            if g0 * in0 + g1 * in1 + g2 * in2 > 0.0:   # face the viewer
+            flip = g0 * in0 + g1 * in1 + g2 * in2 > 0.0    # face the viewer
+            if flip:
                 g0, g1, g2 = -g0, -g1, -g2
+            smooth = any_smooth and smooth_row[k] >= 0
+            h0, h1, h2 = g0, g1, g2                     # the cosine law's normal
+            if smooth:
+                h0, h1, h2 = smooth_at(smooth_normal, smooth_vertex, smooth_row[k], p0, p1, p2)
+                if flip:
+                    h0, h1, h2 = -h0, -h1, -h2
             xc0 = x[i, 0] + s * u[i, 0]            # receiver event in S
             xc1 = x[i, 1] + s * u[i, 1]
             xc2 = x[i, 2] + s * u[i, 2]
@@ -231,8 +266,10 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
                     l0, l1, l2 = apply3(m, a0, a1, a2, at)
                     l0, l1, l2 = -l0, -l1, -l2
                 r2 = l0 * l0 + l1 * l1 + l2 * l2
-                cos_in = (g0 * l0 + g1 * l1 + g2 * l2) / math.sqrt(r2)
+                cos_in = (h0 * l0 + h1 * l1 + h2 * l2) / math.sqrt(r2)
                 wl = cos_in / r2 if cos_in > 0.0 else 0.0
+                if smooth and not g0 * l0 + g1 * l1 + g2 * l2 > 0.0:
+                    wl = 0.0                    # behind the triangle's own plane
                 if not math.isfinite(wl):
                     wl = 0.0
                 e0 += wl * light_rgb[li, 0]
@@ -328,7 +365,8 @@ def warm_up() -> float:
                 basis3, 0.0, -1.0, 1.0, np.zeros((1, 3)), np.zeros(1), np.zeros((1, 3)),
                 np.zeros(1), np.zeros((1, 3)), np.zeros(1, i8))
     shade_simple(x, t, u, ut, np.ones((1, 3)), np.ones(1), np.zeros(1, i8), np.zeros(1, i8),
-                 np.ones(1, np.bool_), np.ones((1, 3)), np.ones((1, 3)), np.ones(1),
+                 np.ones(1, np.bool_), np.ones((1, 3)), np.zeros(0, i8), np.zeros((0, 3, 3)),
+                 np.zeros((0, 3, 3)), np.ones((1, 3)), np.ones(1),
                  np.eye(4)[None].copy(), np.eye(4)[None].copy(), True, 0.0, np.zeros(3), np.zeros(1, i8),
                  np.zeros((1, 3)), np.ones((1, 3)), 1.0, out, np.zeros(1, np.bool_))
     scatter_add(np.zeros((1, 3)), np.zeros(1, i8), out)

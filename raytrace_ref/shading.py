@@ -1,7 +1,9 @@
 """Local shading: the shared Lambert model of the README, with shadow rays.
 
-Matches cl/resolve.cl term by term. In the receiver's rest frame S_f, with the flat
-triangle normal n turned to face the viewer, each point light at rest in frame S_L lights
+Matches cl/resolve.cl term by term. In the receiver's rest frame S_f, with the triangle
+normal n turned to face the viewer (for normals = "smooth", the vertex normals interpolated
+at the hit, turned with the triangle's, and no light from behind the triangle's own plane),
+each point light at rest in frame S_L lights
 the receiver event e_P by the photon emitted at the retarded event of its worldline,
 t_E = t_P - |x_P - x_L| / c in S_L. That photon's displacement (emission -> reception),
 carried from S_L through S into S_f, gives the incident direction and the distance r it
@@ -46,7 +48,9 @@ class Receivers:
     """Surface points to light, all at rest in one frame f. N points.
 
     x_camera (N, 3), t_camera (N,): the receiver events in S. x_object (N, 3): the same
-    points in S_f. normal (N, 3): unit, facing the viewer, in S_f. x_shadow_camera (N, 3),
+    points in S_f. normal (N, 3): unit, facing the viewer, in S_f: the cosine law's (smooth
+    or the triangle's). facing (N, 3) or None (the same as normal): the triangle's own normal
+    turned to the viewer; lights behind it give nothing. x_shadow_camera (N, 3),
     t_shadow_camera (N,): start events of shadow rays in S (the receiver lifted off its
     surface along the normal, against self-shadowing).
     """
@@ -57,6 +61,7 @@ class Receivers:
     normal: np.ndarray
     x_shadow_camera: np.ndarray
     t_shadow_camera: np.ndarray
+    facing: np.ndarray | None = None
 
 
 class LambertShader:
@@ -102,7 +107,10 @@ class LambertShader:
             r2 = dot(to_light, to_light)
             with np.errstate(divide="ignore", invalid="ignore"):
                 cos_in = dot(r.normal, to_light) / np.sqrt(r2)
-                weight = np.where(cos_in > 0.0, cos_in / r2, 0.0)
+                lit = cos_in > 0.0
+                if r.facing is not None:
+                    lit &= dot(r.facing, to_light) > 0.0
+                weight = np.where(lit, cos_in / r2, 0.0)
             weight = np.nan_to_num(weight, nan=0.0, posinf=0.0)
             if self.shadows:
                 lit = np.nonzero(weight > 0.0)[0]

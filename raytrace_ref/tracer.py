@@ -89,6 +89,9 @@ class _Context:
     frame_of_tri: np.ndarray = None     # (T,) int64
     simple_of_tri: np.ndarray = None    # (T,) bool: opaque, diffuse, shaded by shade_simple
     diffuse_of_tri: np.ndarray = None   # (T,) float64: opacity * max(1 - rho - tau, 0)
+    smooth_row: np.ndarray = None       # (T,) int64 row in smooth_*, -1 flat; (0,) if none
+    smooth_normal: np.ndarray = None    # (K, 3, 3) float64 vertex normals of smooth triangles
+    smooth_vertex: np.ndarray = None    # (K, 3, 3) float64 their vertices (frame coordinates)
     obj_from_cam: np.ndarray = None     # (F, 4, 4) object_from_camera per frame
     cam_from_obj: np.ndarray = None     # (F, 4, 4) camera_from_object per frame
     light_frame: np.ndarray = None      # (L,) int64
@@ -314,7 +317,8 @@ class RayTracer:
             eps=eps, c=float(scene.c), fresnel=self.fresnel, doppler=doppler,
             searchlight=bool(scene.render.searchlight),
             frame_of_tri=scenes.frame_of_tri, simple_of_tri=simple,
-            diffuse_of_tri=pt["diffuse"],
+            diffuse_of_tri=pt["diffuse"], smooth_row=pt["smooth_row"],
+            smooth_normal=pt["smooth_normal"], smooth_vertex=pt["smooth_vertex"],
             obj_from_cam=np.ascontiguousarray([tf.object_from_camera for tf in transforms]),
             cam_from_obj=np.ascontiguousarray([tf.camera_from_object for tf in transforms]),
             light_frame=np.array([li.frame for li in lights], np.int64),
@@ -410,6 +414,41 @@ def _per_triangle(geometry: SceneGeometry) -> dict:
                                                  0.0)
     out["simple"] = ((out["opacity"] >= 1.0) & (out["reflectivity"] == 0.0)
                      & (out["transmission"] == 0.0))
+    smooth = np.nonzero(geometry.shading_index >= 0)[0]
+    out["smooth_row"] = (geometry.shading_index.astype(np.int64) if len(smooth)
+                         else np.zeros(0, np.int64))
+    rows = geometry.shading_index[smooth]
+    out["smooth_normal"] = np.ascontiguousarray(geometry.corner_normals[rows], np.float64)
+    out["smooth_vertex"] = np.ascontiguousarray(
+        np.stack([geometry.v0[smooth], geometry.v1[smooth], geometry.v2[smooth]], axis=1),
+        np.float64).reshape(-1, 3, 3)
+    return out
+
+
+def _shading_normals(ctx: _Context, tri: np.ndarray, p: np.ndarray,
+                     normal: np.ndarray, flipped: np.ndarray) -> np.ndarray:
+    """The cosine law's normals (N, 3) of hits on triangles tri (N,) at frame points p:
+    `normal` (the geometric one, turned to the viewer) for flat triangles; for smooth
+    ones the vertex normals at p's barycentric coordinates (dot-product form), normalised,
+    turned with it (flipped (N,) bool)."""
+    if not len(ctx.smooth_row):
+        return normal
+    row = ctx.smooth_row[tri]
+    i = np.nonzero(row >= 0)[0]
+    if not len(i):
+        return normal
+    v = ctx.smooth_vertex[row[i]]
+    e1, e2, q = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], p[i] - v[:, 0]
+    d00, d01, d11 = dot(e1, e1), dot(e1, e2), dot(e2, e2)
+    d20, d21 = dot(q, e1), dot(q, e2)
+    den = d00 * d11 - d01 * d01
+    b1 = (d11 * d20 - d01 * d21) / den
+    b2 = (d00 * d21 - d01 * d20) / den
+    vn = ctx.smooth_normal[row[i]]
+    n = (1.0 - b1 - b2)[:, None] * vn[:, 0] + b1[:, None] * vn[:, 1] + b2[:, None] * vn[:, 2]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    out = normal.copy()
+    out[i] = np.where(flipped[i, None], -n, n)
     return out
 
 
@@ -445,6 +484,7 @@ def _step(ctx: _Context, rays: Rays, into=None) -> _StepResult:
     done = np.empty(len(rays), bool)
     kernels.shade_simple(rays.x, rays.t, rays.u, rays.ut, rays.weight, lam, tri,
                          ctx.frame_of_tri, ctx.simple_of_tri, ctx.scenes.normal,
+                         ctx.smooth_row, ctx.smooth_normal, ctx.smooth_vertex,
                          ctx.color_of_tri, ctx.diffuse_of_tri, ctx.obj_from_cam,
                          ctx.cam_from_obj, ctx.lambert, ctx.ambient, ctx.background,
                          ctx.light_frame, ctx.light_pos, ctx.light_rgb, ctx.c, fused_rgb, done)
@@ -485,7 +525,7 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
     incident = u_f / speed[:, None]                    # unit backward direction in S_f
     eta_in = -ctx.c * ut_f / speed                     # index of the medium the ray is in
     n_geo = ctx.scenes.normal[tri]
-    normal = face_forward(n_geo, incident)
+    normal = face_forward(n_geo, incident)       # geometric: optics and shadow-ray lifts
 
     alpha = ctx.opacity_of_tri[tri]
     rho = ctx.reflectivity_of_tri[tri]
@@ -501,8 +541,12 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
         if ctx.lambert:
             x_cam = rays.x[loc] + lam[loc, None] * rays.u[loc]
             t_cam = rays.t[loc] + lam[loc] * rays.ut[loc]
-            x_sh, t_sh = _lift(tf, p[loc], tp[loc], normal[loc], ctx.eps)
-            receivers = Receivers(f, x_cam, t_cam, p[loc], normal[loc], x_sh, t_sh)
+            n_loc = normal[loc]
+            x_sh, t_sh = _lift(tf, p[loc], tp[loc], n_loc, ctx.eps)
+            flipped = dot(n_geo[loc], incident[loc]) > 0.0
+            shade_n = _shading_normals(ctx, tri[loc], p[loc], n_loc, flipped)
+            receivers = Receivers(f, x_cam, t_cam, p[loc], shade_n, x_sh, t_sh,
+                                  None if shade_n is n_loc else n_loc)
             if ctx.doppler:
                 terms = [(*light.spectrum, weight, log_dl) for light, weight, log_dl
                          in ctx.shader.light_terms(receivers, stats)]

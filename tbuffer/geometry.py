@@ -25,6 +25,10 @@ class SceneGeometry:
     frame_index, obj_index, prim_id: (T,) int32 / uint32 / uint32.
     closed: (T,) bool, the triangle belongs to a closed outward-wound surface (its back
     faces are hidden by its front faces from any viewpoint outside it).
+    shading_index (T,) int32: -1 for a flat triangle (the geometric normal shades it), else
+    its row in corner_normals (K, 3, 3) float32: unit normals at its corners v0, v1, v2 in
+    its rest frame, on the side of its geometric normal (objects with normals = "smooth";
+    the renderers interpolate them barycentrically at the hit and normalise).
     color (O, 3), reflectivity/transmission/ior/opacity (O,) float32 per object.
     frame_count: number of frames (frame 0 is the camera frame); their velocities stay in the
     Scene, since the geometry is kept while only velocities change.
@@ -39,6 +43,8 @@ class SceneGeometry:
     obj_index: np.ndarray
     prim_id: np.ndarray
     closed: np.ndarray
+    shading_index: np.ndarray
+    corner_normals: np.ndarray
     color: np.ndarray
     reflectivity: np.ndarray
     transmission: np.ndarray
@@ -78,7 +84,7 @@ def geometry_key(scene: Scene) -> str:
     """A string that changes whenever the triangles or materials of the scene change."""
     def plain(v):
         return v.tolist() if isinstance(v, np.ndarray) else str(v)
-    return repr([(o.shape, o.frame, sorted((k, plain(v)) for k, v in o.params.items()),
+    return repr([(o.shape, o.frame, o.normals, sorted((k, plain(v)) for k, v in o.params.items()),
                   sorted((k, plain(v)) for k, v in vars(o.material).items()))
                  for o in scene.objects] + [f.name for f in scene.frames])
 
@@ -86,6 +92,7 @@ def geometry_key(scene: Scene) -> str:
 def build_geometry(scene: Scene) -> SceneGeometry:
     v0s, v1s, v2s, frames, objs, prims, closed = [], [], [], [], [], [], []
     verts, vert_frames, faces = [], [], []
+    shading, normals, shaded = [], [], 0
     vertex_base = 0
     polygons = 0
     prim_base = 0
@@ -122,6 +129,21 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         objs.append(np.full(len(tri), oi, np.uint32))
         closed.append(np.full(len(tri), mesh.closed, bool))
         prims.append((prim_base + np.nonzero(ok)[0]).astype(np.uint32))
+        if obj.normals == "smooth":
+            corner = mesh.smooth_normals()[ok]
+            # on the geometric normal's side, which decides which side faces the viewer
+            face_n = np.cross(e1[ok], e2[ok])
+            flip = np.einsum("mkj,mj->mk", corner, face_n) < 0.0
+            corner = np.where(flip[..., None], -corner, corner)
+            # a vertex whose faces' normals cancel has none: its faces' own stand in
+            missing = ~(np.linalg.norm(corner, axis=-1) > 0.5)
+            face_unit = face_n / np.linalg.norm(face_n, axis=1, keepdims=True)
+            corner = np.where(missing[..., None], face_unit[:, None, :], corner)
+            normals.append(corner.astype(np.float32))
+            shading.append(np.arange(shaded, shaded + len(tri), dtype=np.int32))
+            shaded += len(tri)
+        else:
+            shading.append(np.full(len(tri), -1, np.int32))
         prim_base += len(mesh.faces)
         polygons += mesh.polygons
     if prim_base >= 2**32 - 1:
@@ -138,6 +160,8 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         faces=cat(faces, (0, 3), np.int32),
         frame_index=cat(frames, (0,), np.int32), obj_index=cat(objs, (0,), np.uint32),
         prim_id=cat(prims, (0,), np.uint32), closed=cat(closed, (0,), bool),
+        shading_index=cat(shading, (0,), np.int32),
+        corner_normals=cat(normals, (0, 3, 3), np.float32),
         color=np.array([m.color for m in mats], np.float32).reshape(-1, 3),
         reflectivity=np.array([m.reflectivity for m in mats], np.float32),
         transmission=np.array([m.transmission for m in mats], np.float32),

@@ -24,6 +24,7 @@ from .relativity import check_beta
 CAMERA_FRAME = "camera"
 SHAPES = ("sphere", "box", "plane", "teapot", "bars", "lattice", "mesh", "cylinder")
 SHADINGS = ("lambert", "flat")
+NORMALS = ("flat", "smooth")
 
 
 @dataclass
@@ -87,6 +88,7 @@ class SceneObject:
     params: dict[str, Any]
     material: Material
     name: str = ""
+    normals: str = "flat"       # "smooth": interpolated vertex normals (docs/scenes.md)
 
 
 @dataclass
@@ -235,7 +237,7 @@ _SHAPE_KEYS = {
     "lattice": {"center", "count", "spacing", "node_radius", "rod_radius"},
     "mesh": {"path"},
 }
-_COMMON_OBJECT_KEYS = {"shape", "frame", "name", "transform"} | set(_MATERIAL_KEYS)
+_COMMON_OBJECT_KEYS = {"shape", "frame", "name", "transform", "normals"} | set(_MATERIAL_KEYS)
 _SHAPE_PARAM_PARSERS = {
     "center": lambda v, k, s: _vec(v, k, s),
     "normal": lambda v, k, s: _vec(v, k, s),
@@ -383,7 +385,8 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
             p = Path(params["path"])
             params["path"] = p if p.is_absolute() else (base_dir or Path.cwd()) / p
         name_o = _str(o.get("name", f"{shape}{i}"), where + "name", src)
-        objects.append(SceneObject(shape, frame, params, material, name_o))
+        normals = _str(o.get("normals", "flat"), where + "normals", src, NORMALS)
+        objects.append(SceneObject(shape, frame, params, material, name_o, normals))
 
     lights = []
     raw_lights = data.get("lights", [])

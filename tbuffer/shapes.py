@@ -1,7 +1,10 @@
 """Triangle meshes of the scene shapes, in the coordinates of the object's rest frame.
 
 Each builder returns a Mesh: vertices (N, 3) float64, faces (M, 3) int64 and the number of
-polygons (quads count once) the paper's tables would report.
+polygons (quads count once) the paper's tables would report. Shapes with an exact surface
+normal (sphere, cylinder, teapot patches) and mesh files with their own normals also give
+corner normals, used by `normals = "smooth"`; the others get area-weighted ones
+(Mesh.smooth_normals).
 """
 from __future__ import annotations
 
@@ -22,13 +25,46 @@ class Mesh:
     faces: np.ndarray      # (M, 3) int64
     polygons: int          # paper-style polygon count (a quad is one polygon)
     closed: bool = False   # closed surfaces wound outward: back faces are never visible
+    # (M, 3, 3) float64 unit normal at each corner of each face (the exact surface normal or
+    # the file's), or None: area-weighted vertex normals (smooth_normals)
+    corner_normals: np.ndarray | None = None
 
     @staticmethod
     def concatenate(meshes: list["Mesh"]) -> "Mesh":
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
+        normals = None
+        if any(m.corner_normals is not None for m in meshes):
+            normals = np.concatenate([m.smooth_normals() for m in meshes])
         return Mesh(np.concatenate([m.vertices for m in meshes]),
                     np.concatenate([m.faces + o for m, o in zip(meshes, offsets)]),
-                    sum(m.polygons for m in meshes), all(m.closed for m in meshes))
+                    sum(m.polygons for m in meshes), all(m.closed for m in meshes), normals)
+
+    def smooth_normals(self) -> np.ndarray:
+        """(M, 3, 3) float64 unit normals at the face corners: corner_normals, else the
+        area-weighted normals of the vertices, coincident vertices merged (an STL's
+        triangles then share their normals too)."""
+        if self.corner_normals is not None:
+            return self.corner_normals
+        return area_weighted_normals(self.vertices, self.faces)
+
+
+def unit_rows(v: np.ndarray) -> np.ndarray:
+    """Rows of v (..., 3) scaled to unit length (zero rows stay zero)."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0.0, n, 1.0)
+
+
+def area_weighted_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) corner normals: at each vertex (coincident ones merged) the sum of its faces'
+    unnormalised cross products (twice their areas times their normals), normalised."""
+    _, merged = np.unique(vertices, axis=0, return_inverse=True)
+    merged = merged.reshape(-1)
+    tri = vertices[faces]
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    at_vertex = np.zeros((merged.max(initial=-1) + 1, 3))
+    for k in range(3):
+        np.add.at(at_vertex, merged[faces[:, k]], face_n)
+    return unit_rows(at_vertex[merged[faces]])
 
 
 def _quads_to_triangles(quads: np.ndarray) -> np.ndarray:
@@ -85,7 +121,7 @@ def sphere(center=(0, 0, 0), radius=1.0, subdivisions=3) -> Mesh:
         v = _to_radius(v, radius)
     if n <= 0:
         v = _to_radius(v, radius)
-    return Mesh(v + center, f, len(f), closed=True)
+    return Mesh(v + center, f, len(f), closed=True, corner_normals=unit_rows(v)[f])
 
 
 def box_size(size) -> np.ndarray:
@@ -116,8 +152,16 @@ def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16)
     center = np.asarray(center, dtype=np.float64)
     m = trimesh.creation.cylinder(radius=float(radius), sections=int(sides),
                                   segment=[center - half, center + half])
-    return Mesh(np.asarray(m.vertices), np.asarray(m.faces, np.int64), int(sides) + 2,
-                closed=True)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+    # exact normals: radial on the side, the axis on the caps (whose faces are normal to it)
+    a = axis / n
+    tri = v[f]
+    face_n = unit_rows(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+    cap = np.abs(face_n @ a) > 0.999
+    rel = tri - center
+    radial = unit_rows(rel - (rel @ a)[..., None] * a)
+    normals = np.where(cap[:, None, None], face_n[:, None, :], radial)
+    return Mesh(v, f, int(sides) + 2, closed=True, corner_normals=normals)
 
 
 def plane(center=(0, 0, 0), normal=(0, 1, 0), size=(10.0, 10.0, 10.0), divisions=1) -> Mesh:
@@ -157,12 +201,26 @@ def teapot(center=(0, 0, 0), scale=1.0, tessellation=17) -> Mesh:
     n = int(tessellation)
     t = np.linspace(0.0, 1.0, n + 1)
     bern = np.stack([(1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t ** 2 * (1 - t), t ** 3], axis=1)
+    dbern = np.stack([-3 * (1 - t) ** 2, 3 * (1 - t) ** 2 - 6 * t * (1 - t),
+                      6 * t * (1 - t) - 3 * t ** 2, 3 * t ** 2], axis=1)
     cp = control[patches].reshape(len(patches), 4, 4, 3)
     pts = np.einsum("ui,vj,pijk->puvk", bern, bern, cp).reshape(-1, 3)
+    # The patches' analytic normals dP/du x dP/dv (the quads run +u then +v, so this is
+    # their winding's side). Where a patch is degenerate (the lid's and the bottom's
+    # centres), the cross product vanishes: those vertices take area-weighted normals.
+    du = np.einsum("ui,vj,pijk->puvk", dbern, bern, cp).reshape(-1, 3)
+    dv = np.einsum("ui,vj,pijk->puvk", bern, dbern, cp).reshape(-1, 3)
+    normal = np.cross(du, dv)
     quads = np.concatenate([_grid_quads(n, n, p * (n + 1) ** 2) for p in range(len(patches))])
+    faces = _quads_to_triangles(quads)
+    length = np.linalg.norm(normal, axis=1)
+    degenerate = length <= 1e-6 * max(float(length.max()), 1e-300)
+    corner = unit_rows(normal)[faces]
+    bad = degenerate[faces]
+    corner[bad] = area_weighted_normals(pts, faces)[bad]
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pts = (pts - (lo + hi) / 2) * scale + center
-    return Mesh(pts, _quads_to_triangles(quads), len(quads))
+    return Mesh(pts, faces, len(quads), corner_normals=corner)
 
 
 def bars(center=(0, 0, 0), rows=7, columns=16, spacing=1.0, bar_size=(0.3, 3.0, 0.3),
@@ -207,28 +265,61 @@ def lattice(center=(0, 0, 0), count=12, spacing=1.0, node_radius=0.12, rod_radiu
     return Mesh.concatenate([balls] + rods)
 
 
+def _file_normals(part) -> np.ndarray | None:
+    """The vertex normals a trimesh part read from its file (None when it has none: trimesh
+    would compute them, and keeps those it read in its cache until the mesh changes)."""
+    cache = getattr(getattr(part, "_cache", None), "cache", {})
+    n = cache.get("vertex_normals")
+    if n is None or np.shape(n) != np.shape(part.vertices):
+        return None
+    return np.asarray(n, dtype=np.float64)
+
+
 def load_mesh_file(path: Path) -> Mesh:
-    """OBJ/PLY/STL/glTF through trimesh, scenes flattened into one triangle mesh."""
+    """OBJ/PLY/STL/glTF through trimesh, the parts of a scene file (each placed by its node
+    transform) flattened into one triangle mesh, with the file's vertex normals."""
     import trimesh
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"mesh file not found: {path}")
     try:
-        m = trimesh.load(str(path), force="mesh", process=False)
+        loaded = trimesh.load(str(path), force="scene", process=False)
+        parts = [(loaded.graph[node][0], loaded.geometry[loaded.graph[node][1]])
+                 for node in loaded.graph.nodes_geometry]
     except Exception as e:  # trimesh raises many types for unreadable files
         raise SceneError(f"cannot read mesh file {path}: {e}") from None
-    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+    parts = [(np.asarray(m, np.float64), g) for m, g in parts
+             if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+    if not parts:
         raise SceneError(f"mesh file {path} contains no triangles")
-    v = np.asarray(m.vertices, dtype=np.float64)
+    verts, faces, normals, base = [], [], [], 0
+    for matrix, g in parts:
+        v = np.asarray(g.vertices, dtype=np.float64)
+        f = np.asarray(g.faces, np.int64)
+        linear = matrix[:3, :3]
+        verts.append(v @ linear.T + matrix[:3, 3])
+        faces.append(f + base)
+        base += len(v)
+        n = _file_normals(g)
+        normals.append(None if n is None else
+                       unit_rows(n @ np.linalg.inv(linear))[f])   # (M^-T n) per corner
+    v, f = np.concatenate(verts), np.concatenate(faces)
     if not np.all(np.isfinite(v)):
         raise SceneError(f"mesh file {path} has NaN or infinite vertex coordinates")
+    corner = None
+    if any(n is not None for n in normals):
+        own = [n if n is not None else area_weighted_normals(verts[i], faces[i] - faces[i].min())
+               for i, n in enumerate(normals)]
+        corner = np.concatenate(own)
+        if not np.all(np.isfinite(corner)):
+            raise SceneError(f"mesh file {path} has NaN or infinite vertex normals")
+    m = trimesh.Trimesh(v, f, process=False)
     # Closed: once coincident vertices are merged (STL stores each triangle's own), every
     # edge is shared by exactly two faces, consistently wound, enclosing a positive volume
     # (wound outward). The triangles themselves stay as in the file (process=False).
-    merged = m.copy()
-    merged.merge_vertices()
-    closed = bool(merged.is_watertight and merged.is_winding_consistent and merged.volume > 0)
-    return Mesh(v, np.asarray(m.faces, np.int64), len(m.faces), closed=closed)
+    m.merge_vertices()
+    closed = bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
+    return Mesh(v, f, len(f), closed=closed, corner_normals=corner)
 
 
 BUILDERS = {"sphere": sphere, "box": box, "cylinder": cylinder, "plane": plane,
@@ -245,7 +336,10 @@ def build_mesh(shape: str, params: dict) -> Mesh:
         mesh = BUILDERS[shape](**params)
     if transform is not None:
         v = mesh.vertices @ transform[:3, :3].T + transform[:3, 3]
+        normals = mesh.corner_normals
+        if normals is not None:          # normals transform by the inverse transpose
+            normals = unit_rows(normals @ np.linalg.inv(transform[:3, :3]))
         # a mirroring transform turns the winding inside out
         mesh = Mesh(v, mesh.faces, mesh.polygons,
-                    mesh.closed and np.linalg.det(transform[:3, :3]) > 0)
+                    mesh.closed and np.linalg.det(transform[:3, :3]) > 0, normals)
     return mesh

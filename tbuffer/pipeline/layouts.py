@@ -76,6 +76,8 @@ TRI_RECORD = cl_struct("TriRecord", [
     ("v0", "float4"), ("v1", "float4"), ("v2", "float4"), ("normal", "float4"),
 ])
 
+TRI_SHADING = cl_struct("TriShading", [("n0", "float4"), ("n1", "float4"), ("n2", "float4")])
+
 TRI_ROWS = cl_struct("TriRows", [
     ("num", "float"), ("translucent", "float"), ("first_row", "float"), ("last_row", "float"),
 ])

@@ -21,7 +21,7 @@ from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
 from ..geometry import SceneGeometry, build_geometry, geometry_key
 from ..image import Image
 from ..lights import light_rgb
-from .layouts import TRI_RECORD, records
+from .layouts import TRI_RECORD, TRI_SHADING, records
 from .opencl import ProgramCache, check_device, create_context
 from .raster import RasterStage
 from .resolve import ResolveStage, pack_doppler_view
@@ -56,7 +56,8 @@ def triangle_flags(geometry: SceneGeometry) -> np.ndarray:
 
 def triangle_records(geometry: SceneGeometry) -> np.ndarray:
     """TriRecord per triangle (layouts.TRI_RECORD): vertices with the frame, object and
-    primitive indices as bits in their w, and the unit normal."""
+    primitive indices as bits in their w, and the unit normal with the triangle's
+    TriShading row (-1: flat) in its w."""
     out = records(TRI_RECORD, geometry.triangle_count)
     out["v0"][:, :3], out["v1"][:, :3], out["v2"][:, :3] = geometry.v0, geometry.v1, geometry.v2
     out["v0"][:, 3] = geometry.frame_index.astype(np.int32).view(np.float32)
@@ -64,6 +65,16 @@ def triangle_records(geometry: SceneGeometry) -> np.ndarray:
     out["v2"][:, 3] = geometry.prim_id.astype(np.uint32).view(np.float32)
     normal = np.cross(geometry.v1 - geometry.v0, geometry.v2 - geometry.v0)
     out["normal"][:, :3] = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    out["normal"][:, 3] = geometry.shading_index.astype(np.int32).view(np.float32)
+    return out
+
+
+def triangle_shading(geometry: SceneGeometry) -> np.ndarray:
+    """TriShading rows (layouts.TRI_SHADING) of the smooth triangles (one zeroed row when
+    there are none: a buffer is never empty)."""
+    out = records(TRI_SHADING, max(len(geometry.corner_normals), 1))
+    for k, name in enumerate(("n0", "n1", "n2")):
+        out[name][:len(geometry.corner_normals), :3] = geometry.corner_normals[:, k]
     return out
 
 
@@ -134,6 +145,7 @@ class Renderer:
                 "vertex_frame": b.upload(q, "vertex_frame", geometry.vertex_frame),
                 "faces": b.upload(q, "faces", np.pad(geometry.faces, ((0, 0), (0, 1)))),
                 "records": b.upload(q, "triangle_records", triangle_records(geometry)),
+                "shading": b.upload(q, "triangle_shading", triangle_shading(geometry)),
                 "frame_index": b.upload(q, "frame_index", geometry.frame_index),
                 "color": b.upload(q, "color", f4(geometry.color)),
                 "flags": b.upload(q, "triangle_flags", flags),
