@@ -8,7 +8,8 @@
 
 /* The camera and the imaging event, in the camera frame S. */
 typedef struct {
-    float4 p00, px, py;       /* pixel direction p(x, y) = p00 + x px + y py (unnormalised) */
+    float4 p00, px, py;       /* pixel direction p(x, y) = p00 + x px + y py (unnormalised),
+                               * through the point `sample` of pixel (x, y) */
     float4 forward, right, up;/* orthonormal camera axes */
     float4 x_from;            /* xyz: camera position, w: imaging time t_from */
     float tan_half_fov_x;     /* tan(fov/2) * aspect */
@@ -22,6 +23,9 @@ typedef struct {
     int shading;              /* 0: flat (unlit object colour), 1: lambert */
     int triangles;            /* triangles of the scene */
     float4 x_from_lo;         /* x_from - (float)x_from: with x_from, the event as float-float */
+    float4 sample;            /* xy: where in its pixel p(x, y) points ((0, 0): the pixel's
+                               * top-left corner, (0.5, 0.5): its centre; render.spp passes
+                               * shift the grid, tbuffer.camera.subpixel_offsets), zw unused */
 } View;
 
 /* One inertial frame S' seen from the imaging event. */

@@ -105,13 +105,15 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
         float margin = h / (c_min * c_min) * 1.001f + 1e-6f;
         float sx_lo = minf(minf(p0.x, p1.x), p2.x) - margin, sx_hi = maxf(maxf(p0.x, p1.x), p2.x) + margin;
         float sy_lo = minf(minf(p0.y, p1.y), p2.y) - margin, sy_hi = maxf(maxf(p0.y, p1.y), p2.y) + margin;
-        /* screen coordinates -> pixel indices (pixel centres at index + 0.5) */
-        x_lo = (sx_lo / view->tan_half_fov_x + 1.0f) * 0.5f * W - 0.5f;
-        x_hi = (sx_hi / view->tan_half_fov_x + 1.0f) * 0.5f * W - 0.5f;
-        y_lo = (1.0f - sy_hi / view->tan_half_fov_y) * 0.5f * H - 0.5f;
-        y_hi = (1.0f - sy_lo / view->tan_half_fov_y) * 0.5f * H - 0.5f;
+        /* screen coordinates -> pixel indices (samples at index + view->sample, the pixel
+         * centres (0.5) unless a render.spp pass shifts them) */
+        float ox = view->sample.x, oy = view->sample.y;
+        x_lo = (sx_lo / view->tan_half_fov_x + 1.0f) * 0.5f * W - ox;
+        x_hi = (sx_hi / view->tan_half_fov_x + 1.0f) * 0.5f * W - ox;
+        y_lo = (1.0f - sy_hi / view->tan_half_fov_y) * 0.5f * H - oy;
+        y_hi = (1.0f - sy_lo / view->tan_half_fov_y) * 0.5f * H - oy;
     }
-    /* The pixel centres inside the box (with PIXEL_EPS of margin for the rounding of the
+    /* The pixel samples inside the box (with PIXEL_EPS of margin for the rounding of the
      * projection); none, or off screen (NaN fails too): dropped. */
     float fx_lo = ceilf_(maxf(x_lo - PIXEL_EPS, 0.0f)), fx_hi = floorf_(minf(x_hi + PIXEL_EPS, W - 1.0f));
     float fy_lo = ceilf_(maxf(y_lo - PIXEL_EPS, 0.0f)), fy_hi = floorf_(minf(y_hi + PIXEL_EPS, H - 1.0f));

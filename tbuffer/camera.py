@@ -96,3 +96,40 @@ def imaging_times(camera) -> np.ndarray:
     n = camera.samples
     jitter = np.random.default_rng(camera.seed).random(n)
     return np.sort(camera.time - camera.shutter + camera.shutter * (np.arange(n) + jitter) / n)
+
+
+# Mixed into the seed so the sub-pixel stream differs from the imaging-time stream.
+_JITTER_STREAM = 0x52415954
+
+
+def radical_inverse_base2(i: np.ndarray) -> np.ndarray:
+    """Van der Corput sequence in base 2 for integer indices (N,) -> (N,) float64 in [0, 1)."""
+    i = np.asarray(i, dtype=np.uint64)
+    out = np.zeros(i.shape)
+    scale = 0.5
+    while np.any(i):
+        out += (i & np.uint64(1)) * scale
+        i = i >> np.uint64(1)
+        scale *= 0.5
+    return out
+
+
+def hammersley(n: int) -> np.ndarray:
+    """n points (n, 2) in [0, 1)^2: ((i + 0.5) / n, radical_inverse_2(i))."""
+    i = np.arange(n)
+    return np.stack([(i + 0.5) / n, radical_inverse_base2(i)], axis=1)
+
+
+def subpixel_offsets(camera, spp: int, time_index: int) -> np.ndarray:
+    """(spp, 2) float64 sample positions (x, y) inside a pixel, (0, 0) its top-left corner,
+    the same in every pixel of one imaging time: the centre (0.5, 0.5) when spp == 1, else
+    the Hammersley set of spp points shifted by one random toroidal offset per imaging time
+    (Cranley-Patterson rotation, seeded by camera.seed): stratified and deterministic.
+
+    One offset for the whole image (not one per pixel) makes each sample an ordinary pinhole
+    image with its pixel grid shifted, which the T-Buffer renders exactly like the centred
+    one (its one-pixel triangles, tile bins and exact shadow lists all work on the grid)."""
+    if spp == 1:
+        return np.array([[0.5, 0.5]])
+    rng = np.random.default_rng([int(camera.seed), _JITTER_STREAM, int(time_index)])
+    return np.mod(hammersley(spp) + rng.random(2), 1.0)

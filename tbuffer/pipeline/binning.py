@@ -23,25 +23,28 @@ class BinningStage:
         self.scan = pipeline_kernel(programs, "scan_tiles", tile_height)
         self.fill = pipeline_kernel(programs, "fill_tiles", tile_height)
 
-    def tile_table(self, queue, buffers, basis):
-        """Per tile (x_lo, x_hi, y_lo, y_hi, r_min, r_max, 0, 0) float32: its pixel-centre
-        range and the range of r = |p| over it (uploaded once per camera lens and size)."""
+    def tile_table(self, queue, buffers, basis, sample=(0.5, 0.5)):
+        """Per tile (x_lo, x_hi, y_lo, y_hi, r_min, r_max, 0, 0) float32: its pixel range
+        and the range of r = |p| over its samples, at `sample` in each pixel (the centres
+        unless a render.spp pass shifts them; uploaded once per camera lens, size and
+        sample position)."""
         W, H, th = basis.width, basis.height, basis.tan_half_fov
-        key = (W, H, th, self.tile_height)
+        ox, oy = float(sample[0]), float(sample[1])
+        key = (W, H, th, self.tile_height, ox, oy)
         if key != self._table_key:
             x_lo = np.arange(0, W, TILE_W, dtype=np.float64)
             x_hi = np.minimum(x_lo + TILE_W - 1, W - 1)
             y_lo = np.arange(0, H, self.tile_height, dtype=np.float64)
             y_hi = np.minimum(y_lo + self.tile_height - 1, H - 1)
 
-            def screen(lo, hi, n, scale, sign):
-                a = sign * ((lo + 0.5) * 2 / n - 1) * scale
-                b = sign * ((hi + 0.5) * 2 / n - 1) * scale
+            def screen(lo, hi, n, scale, sign, o):
+                a = sign * ((lo + o) * 2 / n - 1) * scale
+                b = sign * ((hi + o) * 2 / n - 1) * scale
                 near = np.where(a * b <= 0, 0.0, np.minimum(abs(a), abs(b)))
                 return near, np.maximum(abs(a), abs(b))
 
-            xn, xf = screen(x_lo, x_hi, W, th * W / H, 1)
-            yn, yf = screen(y_lo, y_hi, H, th, -1)
+            xn, xf = screen(x_lo, x_hi, W, th * W / H, 1, ox)
+            yn, yf = screen(y_lo, y_hi, H, th, -1, oy)
             table = np.zeros((len(y_lo), len(x_lo), 8), np.float32)
             table[..., 0], table[..., 1] = x_lo[None], x_hi[None]
             table[..., 2], table[..., 3] = y_lo[:, None], y_hi[:, None]
@@ -53,16 +56,16 @@ class BinningStage:
         return self._table_buf
 
     def run(self, queue, buffers, tile_box, setup_buf, cluster_visible, view_buf, basis,
-            triangles: int):
+            triangles: int, sample=(0.5, 0.5)):
         """Enqueues count, scan and fill; nothing comes back to the host here. Returns
         (chunks buffer of int4 (tile, start, end, 0), totals buffer (entries, chunks) as
         two longs, tile list buffer, its capacity in entries). `overflowed()` says whether
         the lists were longer than the capacity (then the capacity has grown: run the pass
-        again)."""
+        again). sample: the View's sub-pixel sample position (tile_table)."""
         import pyopencl as cl
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
         n_tiles = tiles_x * tiles_y
-        table_buf = self.tile_table(queue, buffers, basis)
+        table_buf = self.tile_table(queue, buffers, basis, sample)
         masks_buf = buffers.get("tile_masks", triangles * 8)
         counts_buf = buffers.get("tile_count", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, n_tiles * 4)

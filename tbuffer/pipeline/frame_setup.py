@@ -33,11 +33,16 @@ def tiles(pixels: int, tile: int) -> int:
 
 def pack_view(basis: CameraBasis, t_from: float, triangles: int, tile_height: int,
               c: float = 1.0, ambient: float = 0.0, background=(0.0, 0.0, 0.0), lights: int = 0,
-              frames: int = 1, lambert: bool = True) -> np.ndarray:
-    """View struct for one imaging event: one record of layouts.VIEW."""
+              frames: int = 1, lambert: bool = True, pixel_offset=(0.5, 0.5)) -> np.ndarray:
+    """View struct for one imaging event: one record of layouts.VIEW. pixel_offset: where in
+    each pixel the sample lies ((0, 0) its top-left corner; the centre by default): the pixel
+    grid p(x, y) = p00 + x px + y py is shifted by it (tbuffer.camera.subpixel_offsets)."""
     out = records(VIEW)
     v = out[0]
-    v["p00"][:3], v["px"][:3], v["py"][:3] = basis.p00, basis.px, basis.py
+    ox, oy = pixel_offset[0] - 0.5, pixel_offset[1] - 0.5
+    p00 = basis.p00 + ox * basis.px + oy * basis.py if ox or oy else basis.p00
+    v["p00"][:3], v["px"][:3], v["py"][:3] = p00, basis.px, basis.py
+    v["sample"][:2] = pixel_offset
     v["forward"][:3], v["right"][:3], v["up"][:3] = basis.forward, basis.right, basis.up
     v["x_from"] = [*basis.position, t_from]
     v["x_from_lo"] = np.array([*basis.position, t_from]) - v["x_from"].astype(np.float64)
@@ -54,10 +59,10 @@ def pack_view(basis: CameraBasis, t_from: float, triangles: int, tile_height: in
 
 
 def pack_scene_view(basis: CameraBasis, scene: Scene, triangles: int, t_from: float,
-                    tile_height: int) -> np.ndarray:
+                    tile_height: int, pixel_offset=(0.5, 0.5)) -> np.ndarray:
     return pack_view(basis, t_from, triangles, tile_height, scene.c, scene.render.ambient,
                      scene.render.background, len(scene.lights), len(scene.frames),
-                     scene.render.shading == "lambert")
+                     scene.render.shading == "lambert", pixel_offset)
 
 
 def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,

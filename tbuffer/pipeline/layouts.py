@@ -63,7 +63,7 @@ VIEW = cl_struct("View", [
     ("background", "float4"),
     ("width", "int"), ("height", "int"), ("tiles_x", "int"), ("tiles_y", "int"),
     ("lights", "int"), ("frames", "int"), ("shading", "int"), ("triangles", "int"),
-    ("x_from_lo", "float4"),
+    ("x_from_lo", "float4"), ("sample", "float4"),
 ])
 
 FRAME_VIEW = cl_struct("FrameView", [

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .binning import BinningStage
-from ..camera import imaging_times
+from ..camera import imaging_times, subpixel_offsets
 from ..checks import check_renderable
 from .device_buffers import DeviceBuffers
 from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
@@ -118,6 +118,7 @@ class Renderer:
         self._faces_buf = self.buffers.upload(self.queue, "shadow_faces", faces_rows())
         self._no_shadows_lights = None
         self.geometry_key = None
+        self._vertex_event, self._vertex_outputs = None, None   # visibility: reused stages
         self._geometry: SceneGeometry | None = None
         self._geometry_buffers: dict = {}
         self._doppler_key = None
@@ -185,7 +186,11 @@ class Renderer:
         """Render `scene`; with shutter > 0, RGB averages the imaging-time samples and
         T, Z, ID, OBJ (and D) are those of the latest sample, which lies in the last stratum
         of the shutter, up to shutter/samples before camera.time (exactly camera.time
-        without a shutter)."""
+        without a shutter). With render.spp = N > 1 each imaging time is N passes, each with
+        the pixel grid shifted to one sub-pixel position (tbuffer.camera.subpixel_offsets),
+        RGB their average, and one more pass at the pixel centres of the latest time gives
+        the other channels. The passes of one imaging time share its vertex and cluster
+        stages; triangle setup, binning, raster, shadows and resolve run per pass."""
         t_start = time.perf_counter()
         geometry = self.prepare(scene)
         check_renderable(scene, geometry)
@@ -206,13 +211,23 @@ class Renderer:
         if scene.render.shadows:
             timings["shadows"] = 0.0
         times = imaging_times(cam)
+        spp = scene.render.spp
+        # passes: (imaging time, sub-pixel position) with radiance; with spp > 1 one more at
+        # the pixel centres of the latest time for the channels only (as the tracer's)
+        passes = [(ti, tuple(o)) for ti in range(len(times))
+                  for o in subpixel_offsets(cam, spp, ti)]
+        if spp > 1:
+            passes.append((len(times) - 1, None))
         rgb_sum = None
         info = {}
-        for t_from in times:
-            out, stage, event_info = self._render_event(scene, geometry, basis, float(t_from),
-                                                        lights_buf, doppler)
+        for ti, offset in passes:
+            out, stage, event_info = self._render_event(scene, geometry, basis, float(times[ti]),
+                                                        lights_buf, doppler,
+                                                        offset or (0.5, 0.5))
             for k in timings:
                 timings[k] += stage[k]
+            if offset is None:                    # the channels' pass: no radiance
+                continue
             # over the samples: the largest error bound, every dropped fragment
             if "shadow_error_bound" in event_info:
                 info["shadow_error_bound"] = max(info.get("shadow_error_bound", 0.0),
@@ -222,12 +237,18 @@ class Renderer:
             if "fragments_dropped" in event_info:
                 info["fragments_dropped"] = (info.get("fragments_dropped", 0)
                                              + event_info["fragments_dropped"])
-            rgb_sum = out["rgb"] if rgb_sum is None else rgb_sum + out["rgb"]
+            if len(passes) == 1:
+                rgb_sum = out["rgb"]
+            elif rgb_sum is None:
+                rgb_sum = out["rgb"].astype(np.float64)
+            else:
+                rgb_sum += out["rgb"]
         timings["total"] = time.perf_counter() - t_start
         info.update({"renderer": "tbuffer", "device": self.device_name, "scene": scene.name,
                      "precision": self.precision,
                      "triangles": geometry.triangle_count, "polygons": geometry.polygons,
                      "degenerate_skipped": geometry.degenerate, "samples": len(times),
+                     "spp": spp,
                      "device_bytes": self.buffers.total_bytes,
                      "device_bytes_per_triangle": self.buffers.total_bytes
                      / max(geometry.triangle_count, 1),
@@ -236,7 +257,8 @@ class Renderer:
             info["doppler"] = dict(self._doppler_tables.info,
                                    searchlight=bool(scene.render.searchlight))
         # D: Doppler factor of the visible surface (of the latest imaging time), 0 = nothing.
-        rgb = rgb_sum if len(times) == 1 else (rgb_sum / np.float32(len(times))).astype(np.float32)
+        weights = len(times) * spp
+        rgb = rgb_sum if len(passes) == 1 else (rgb_sum / weights).astype(np.float32)
         return Image(rgb=rgb, t=out["t"], z=out["z"],
                      prim_id=out["prim_id"], obj_id=out["obj_id"], timings=timings, info=info,
                      extra={"D": out["d"]})
@@ -253,32 +275,44 @@ class Renderer:
         view_buf = b.upload(q, name + "_view", view_rows)
         frames_buf = b.upload(q, name + "_frames", frame_rows)
         pixels = basis.width * basis.height
+        # The vertex and cluster stages depend on the imaging event and the camera axes, not
+        # on where the pixel grid lies: a pass at another sub-pixel position of the same view
+        # (no other pass since) reuses their outputs, which stay in their device buffers.
+        grid_free = view_rows.copy()
+        grid_free["p00"], grid_free["sample"] = 0.0, 0.0
+        event = (name, frame_rows.tobytes(), grid_free.tobytes(), cull_back, self.geometry_key)
         while True:
             tbuf = self.raster.clear(q, b, pixels, name)
             bins = None
             if triangles:
-                w_object, screen = self.vertices.run(q, b, self._geometry_buffers, view_buf,
-                                                       frames_buf, len(self._geometry.vertices))
-                visible = self.clusters.run(q, b, self._geometry_buffers, view_buf, frames_buf,
-                                            cull_back)
+                if event == self._vertex_event:
+                    w_object, screen, visible = self._vertex_outputs
+                else:
+                    w_object, screen = self.vertices.run(q, b, self._geometry_buffers, view_buf,
+                                                         frames_buf, len(self._geometry.vertices))
+                    visible = self.clusters.run(q, b, self._geometry_buffers, view_buf,
+                                                frames_buf, cull_back)
+                    self._vertex_event, self._vertex_outputs = event, (w_object, screen, visible)
                 setup_buf, tile_box, point_key, point_pixel = self.triangles.run(
                     q, b, self._geometry_buffers, w_object, screen, visible, view_buf,
                     frames_buf, triangles, cull_back)
                 self.raster.scatter(q, point_key, point_pixel, visible, view_buf, tbuf, triangles)
                 bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, view_buf, basis,
-                                          triangles), setup_buf)
+                                          triangles, view_rows[0]["sample"][:2]), setup_buf)
             binned = VisibilityPass(view_buf, frames_buf, bins, cl_marker(q))
             if bins is not None:
                 self.raster.run(q, tbuf, bins, view_buf, pixels)
             if not check or not bins or not self.binning.overflowed(q):
                 return tbuf, binned
+            self._vertex_event = None               # buffers may have grown: run them again
 
-    def _render_event(self, scene, geometry, basis, t_from, lights_buf, doppler=None):
+    def _render_event(self, scene, geometry, basis, t_from, lights_buf, doppler=None,
+                      pixel_offset=(0.5, 0.5)):
         q, b = self.queue, self.buffers
         W, H = basis.width, basis.height
         n_tri = geometry.triangle_count
         started = cl_marker(q)
-        view_rows = pack_scene_view(basis, scene, n_tri, t_from, self.tile_height)
+        view_rows = pack_scene_view(basis, scene, n_tri, t_from, self.tile_height, pixel_offset)
         frame_rows = pack_scene_frames(scene, basis, t_from)
         # Shadow passes bin into the same lists: with shadows the pass is checked now.
         shadows = bool(scene.render.shadows and scene.lights)
@@ -320,7 +354,8 @@ class Renderer:
         done = cl_marker(q)
         done.wait()
         if n_tri and not shadows and self.binning.overflowed(q):   # lists outgrew buffers
-            return self._render_event(scene, geometry, basis, t_from, lights_buf, doppler)
+            return self._render_event(scene, geometry, basis, t_from, lights_buf, doppler,
+                                      pixel_offset)
         stage = {"scan": seconds(started, binned.binned), "tbuffer": seconds(binned.binned, rastered),
                  "shadows": seconds(rastered, shadowed), "shading": seconds(shadowed, done)}
         return out, stage, info

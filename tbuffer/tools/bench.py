@@ -286,6 +286,12 @@ def _doppler(scene):
     scene.render.doppler = scene.render.searchlight = True
 
 
+def _spp(n: int):
+    def set_spp(scene):
+        scene.render.spp = n
+    return set_spp
+
+
 # Features measured against the plain teapot 0.9c frame: (label, change to the scene, or a
 # function returning the scene to use instead).
 FEATURES = [
@@ -296,6 +302,8 @@ FEATURES = [
     ("motion blur, 8 imaging times", _blur),
     ("translucency, opacity 0.5", _translucent),
     ("Doppler + searchlight", _doppler),
+    ("anti-aliasing, spp 4", _spp(4)),
+    ("anti-aliasing, spp 16", _spp(16)),
 ]
 
 
