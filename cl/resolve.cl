@@ -37,6 +37,8 @@ typedef struct {
     __global const TriRecord* records;
     __global const TriShading* shading;
     __global const float4* color;
+    __global const TextureInfo* texture_info;
+    __global const float4* texels;
     __global const ulong* shadow_maps;
     __global const ShadowInfo* shadow_info;
     __global const float4* shadow_faces;
@@ -51,16 +53,37 @@ typedef struct {
     float t, z, doppler;
 } HitChannels;
 
-/* The shading normal of a smooth triangle at rest-frame point x: its vertex normals
- * interpolated barycentrically (x projected onto the triangle's plane) and normalised. */
-inline float3 smooth_normal(const TriShading sh, const TriRecord rec, float3 x)
+/* Barycentric coordinates (of vertices 1 and 2) of rest-frame point x projected onto the
+ * triangle's plane. */
+inline float2 barycentric(const TriRecord rec, float3 x)
 {
     float3 e1 = rec.v1.xyz - rec.v0.xyz, e2 = rec.v2.xyz - rec.v0.xyz, p = x - rec.v0.xyz;
     float3 n = cross3(e1, e2);
     float inv = 1.0f / dot3(n, n);
-    float b1 = dot3(cross3(p, e2), n) * inv;
-    float b2 = dot3(cross3(e1, p), n) * inv;
-    return unit3((1.0f - b1 - b2) * sh.n0.xyz + b1 * sh.n1.xyz + b2 * sh.n2.xyz);
+    return (float2)(dot3(cross3(p, e2), n) * inv, dot3(cross3(e1, p), n) * inv);
+}
+
+inline int wrap_index(int i, int n)
+{
+    int k = i % n;
+    return k < 0 ? k + n : k;
+}
+
+/* Texture t at (u, v) (v = 0: the image's bottom row), bilinear between texel centres,
+ * wrap mode repeat. */
+inline float3 texture_sample(__global const TextureInfo* info, __global const float4* texels,
+                             int t, float u, float v)
+{
+    const TextureInfo ti = info[t];
+    float x = u * (float)ti.width - 0.5f, y = (1.0f - v) * (float)ti.height - 0.5f;
+    float x0 = floorf_(x), y0 = floorf_(y);
+    float ax = x - x0, ay = y - y0;
+    int c0 = wrap_index((int)x0, ti.width), c1 = wrap_index((int)x0 + 1, ti.width);
+    int r0 = wrap_index((int)y0, ti.height), r1 = wrap_index((int)y0 + 1, ti.height);
+    __global const float4* img = texels + ti.first;
+    float3 top = (1.0f - ax) * img[r0 * ti.width + c0].xyz + ax * img[r0 * ti.width + c1].xyz;
+    float3 bottom = (1.0f - ax) * img[r1 * ti.width + c0].xyz + ax * img[r1 * ti.width + c1].xyz;
+    return (1.0f - ay) * top + ay * bottom;
 }
 
 /* Colour of the hit of triangle record `rec` at pixel (x, y), and its channels. */
@@ -89,7 +112,27 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
     TbDopplerSum sum;                           /* XYZ at the camera */
 #endif
 
-    float3 albedo = in->color[obj].xyz;
+    /* The receiver event in S, and in S'. */
+    float4 e_camera = (float4)(view->x_from.xyz + s * d_camera, t_from - s / c);
+    float3 x_object = fv.x_from.xyz + s * dir_object;
+
+    /* A smooth or textured triangle's corner data, at the hit's barycentric coordinates. */
+    float4 colour_row = in->color[obj];
+    float3 albedo = colour_row.xyz;
+    int shading_row = as_int(rec.normal.w);
+    TriShading corners;
+    float b0 = 1.0f, b1 = 0.0f, b2 = 0.0f;
+    if (shading_row >= 0) {
+        corners = in->shading[shading_row];
+        float2 b = barycentric(rec, x_object);
+        b0 = 1.0f - b.x - b.y, b1 = b.x, b2 = b.y;
+        int texture = as_int(colour_row.w);
+        if (texture >= 0)                       /* the texel multiplies the colour */
+            albedo *= texture_sample(in->texture_info, in->texels, texture,
+                                     b0 * corners.n0.w + b1 * corners.n1.w + b2 * corners.n2.w,
+                                     b0 * corners.tex_v.x + b1 * corners.tex_v.y +
+                                     b2 * corners.tex_v.z);
+    }
     if (view->shading == 0) {                   /* flat: unlit object colour */
 #if TB_DOPPLER                                  /* ... under white light at rest with it */
         albedo = tb_xyz_to_rgb(in->dv, tb_sum_xyz(in->dv, in->table1d, in->table2d, material,
@@ -97,16 +140,13 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
 #endif
         return albedo;
     }
-    /* The receiver event in S, and in S'. */
-    float4 e_camera = (float4)(view->x_from.xyz + s * d_camera, t_from - s / c);
-    float3 x_object = fv.x_from.xyz + s * dir_object;
-
     /* n: the geometric normal, which decides the side facing the viewer (two-sided), lifts
      * shadow receivers and (smooth triangles) which lights are in front; n_shade: the
      * normal of the cosine law, the interpolated one of a smooth triangle, turned with n. */
     float3 n = rec.normal.xyz;
-    int shading_row = as_int(rec.normal.w);
-    float3 n_shade = shading_row >= 0 ? smooth_normal(in->shading[shading_row], rec, x_object) : n;
+    bool smooth = shading_row >= 0 && corners.tex_v.w != 0.0f;
+    float3 n_shade = smooth ? unit3(b0 * corners.n0.xyz + b1 * corners.n1.xyz + b2 * corners.n2.xyz)
+                            : n;
     if (dot3(n, dir_object) > 0.0f) {
         n = -n;
         n_shade = -n_shade;
@@ -137,7 +177,7 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
         float cos_in = dot3(n_shade, to_light) / sqrtf_(dist2);
         /* a smooth triangle is lit only from in front of its own plane too: behind it the
          * tessellated surface shades itself (the terminator stays where the facets put it) */
-        if (cos_in > 0.0f && (shading_row < 0 || dot3(n, to_light) > 0.0f)) {
+        if (cos_in > 0.0f && (!smooth || dot3(n, to_light) > 0.0f)) {
             float visible = light_visibility(in->shadow_maps, in->shadow_info[l],
                                              in->shadow_faces, lv, light.position.xyz, e_camera,
                                              c, cos_in, fv, n, &in->occluders);
@@ -169,7 +209,9 @@ inline void store_rgb(float3 c, int pix, __global float* rgb)
 __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View* view,
                             __global const FrameView* frames, __global const LightData* lights,
                             __global const TriRecord* records,
-                            __global const TriShading* shading, __global const float4* color, __global const ulong* shadow_maps,
+                            __global const TriShading* shading, __global const float4* color,
+                            __global const TextureInfo* texture_info,
+                            __global const float4* texels, __global const ulong* shadow_maps,
                             __global const ShadowInfo* shadow_info,
                             __global const float4* shadow_faces,
                             __constant const DopplerView* dv, __global const float4* table1d,
@@ -203,7 +245,7 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
         return;
     }
 #endif
-    ShadeInputs in = {view, frames, lights, records, shading, color, shadow_maps, shadow_info, shadow_faces,
+    ShadeInputs in = {view, frames, lights, records, shading, color, texture_info, texels, shadow_maps, shadow_info, shadow_faces,
                       dv, table1d, table2d, material_index,
                       {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
     int x = pix % W, y = pix / W;

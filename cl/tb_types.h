@@ -50,12 +50,24 @@ typedef struct {
                                * TriShading index (int bits), -1: flat (shaded by xyz) */
 } TriRecord;
 
-/* Vertex normals of a triangle of an object with normals = "smooth", read only for those
- * (tbuffer/geometry.py corner_normals): interpolated at the hit and normalised. */
+/* Per-corner shading data of a triangle of a smooth or textured object, read only for those
+ * (tbuffer/geometry.py corner_normals, corner_uv): interpolated at the hit. */
 typedef struct {
     float4 n0, n1, n2;        /* xyz: unit normal at vertex 0, 1, 2 in the rest frame, on
-                               * the side of the geometric normal; w unused */
+                               * the side of the geometric normal (normalised after
+                               * interpolation); w: texture u at that vertex */
+    float4 tex_v;             /* xyz: texture v at vertex 0, 1, 2; w: 1 smooth (interpolate
+                               * the normals), 0 flat (textured only: the geometric normal) */
 } TriShading;
+
+/* One texture of the texel buffer (tbuffer/textures.py): float4 texels (rgb linear, w
+ * unused), row-major from the image's top row. An object's colour row holds its index in
+ * its w (int bits, -1: none). */
+typedef struct {
+    int first;                /* index of its top-left texel in the texel buffer */
+    int width, height;        /* texels per row, rows */
+    int unused;
+} TextureInfo;
 
 /* Per-triangle flags (tbuffer/pipeline/renderer.py triangle_flags). */
 #define TB_TRANSLUCENT 1     /* drawn by the A-Buffer pass, not the opaque one */

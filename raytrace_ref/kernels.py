@@ -157,9 +157,9 @@ def camera_rays(px, py, first, spp1, width, height, th, aspect, fwd, right, up, 
             row += 1
 
 @njit(inline="always", **_JIT)
-def smooth_at(vn, vv, r, p0, p1, p2):
-    """Unit normal at point p of smooth triangle r: vertex normals vn[r] (3, 3) at the
-    barycentric coordinates of p in the triangle vv[r] (dot-product form), normalised."""
+def barycentric(vv, r, p0, p1, p2):
+    """Barycentric coordinates (w0, w1, w2) of point p in triangle vv[r] (3, 3), p projected
+    onto its plane (dot-product form)."""
     a0, a1, a2 = vv[r, 1, 0] - vv[r, 0, 0], vv[r, 1, 1] - vv[r, 0, 1], vv[r, 1, 2] - vv[r, 0, 2]
     b0, b1, b2 = vv[r, 2, 0] - vv[r, 0, 0], vv[r, 2, 1] - vv[r, 0, 1], vv[r, 2, 2] - vv[r, 0, 2]
     q0, q1, q2 = p0 - vv[r, 0, 0], p1 - vv[r, 0, 1], p2 - vv[r, 0, 2]
@@ -171,17 +171,33 @@ def smooth_at(vn, vv, r, p0, p1, p2):
     den = d00 * d11 - d01 * d01
     w1 = (d11 * d20 - d01 * d21) / den
     w2 = (d00 * d21 - d01 * d20) / den
-    w0 = 1.0 - w1 - w2
-    n0 = w0 * vn[r, 0, 0] + w1 * vn[r, 1, 0] + w2 * vn[r, 2, 0]
-    n1 = w0 * vn[r, 0, 1] + w1 * vn[r, 1, 1] + w2 * vn[r, 2, 1]
-    n2 = w0 * vn[r, 0, 2] + w1 * vn[r, 1, 2] + w2 * vn[r, 2, 2]
-    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    return n0 * inv, n1 * inv, n2 * inv
+    return 1.0 - w1 - w2, w1, w2
+
+
+@njit(inline="always", **_JIT)
+def texel(texels, info, t, u, v):
+    """Bilinear texel (r, g, b) of texture t (info[t]: first texel, width, height; rows from
+    the image's top) at (u, v), v = 0 the bottom row; wrap mode repeat."""
+    first, w, h = info[t, 0], info[t, 1], info[t, 2]
+    x = u * w - 0.5
+    y = (1.0 - v) * h - 0.5
+    fx, fy = math.floor(x), math.floor(y)
+    ax, ay = x - fx, y - fy
+    c0, r0 = int(fx) % w, int(fy) % h
+    c1, r1 = (c0 + 1) % w, (r0 + 1) % h
+    i00, i01 = first + r0 * w + c0, first + r0 * w + c1
+    i10, i11 = first + r1 * w + c0, first + r1 * w + c1
+    w00, w01 = (1.0 - ay) * (1.0 - ax), (1.0 - ay) * ax
+    w10, w11 = ay * (1.0 - ax), ay * ax
+    return (w00 * texels[i00, 0] + w01 * texels[i01, 0] + w10 * texels[i10, 0] + w11 * texels[i11, 0],
+            w00 * texels[i00, 1] + w01 * texels[i01, 1] + w10 * texels[i10, 1] + w11 * texels[i11, 1],
+            w00 * texels[i00, 2] + w01 * texels[i01, 2] + w10 * texels[i10, 2] + w11 * texels[i11, 2])
 
 
 @njit(**_JIT)
 def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, normal,
-                 smooth_row, smooth_normal, smooth_vertex, color, diffuse, obj_from_cam, cam_from_obj, lambert, ambient, background,
+                 corner_row, corner_vertex, corner_normal, corner_smooth, corner_uv,
+                 texture_of_tri, texels, texture_info, color, diffuse, obj_from_cam, cam_from_obj, lambert, ambient, background,
                  light_frame, light_pos, light_rgb, c, out_rgb, out_ok):
     """Radiance of the rays that need no secondary rays: misses (background) and hits
     on opaque, diffuse, unlit-by-shadow-rays surfaces (simple_of_tri). out_rgb (N, 3)
@@ -191,14 +207,15 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
     Lambert, per light at rest in frame L, receiver in frame f (shading.py): the
     receiver event in S_L, the photon from the retarded emission event, carried into
     S_f, gives the incident direction and distance; weight max(0, cos) / r^2.
-    The cosine's normal: the triangle's (turned to the viewer), or for a smooth one
-    (smooth_row[k] >= 0; smooth_row empty when none is) its vertex normals smooth_normal at
-    the hit's barycentric coordinates in smooth_vertex, normalised and turned with it; a
-    smooth triangle takes no light from behind its own plane.
+    Smooth or textured triangles (corner_row[k] >= 0; corner_row empty when there are none):
+    at the hit's barycentric coordinates in corner_vertex, a textured one's colour is
+    multiplied by its texel at the interpolated corner_uv (texture_of_tri[k] >= 0), and a
+    smooth one's cosine takes the interpolated corner_normal, normalised and turned with the
+    triangle's normal, and no light from behind the triangle's own plane.
     """
     n = t.shape[0]
     nl = light_frame.shape[0]
-    any_smooth = smooth_row.shape[0] > 0
+    any_corners = corner_row.shape[0] > 0
     for i in range(n):
         out_ok[i] = False
         out_rgb[i, 0] = 0.0
@@ -221,22 +238,40 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
         m = obj_from_cam[f]
         s = lam[i]
         c0, c1, c2 = color[k, 0], color[k, 1], color[k, 2]
-        if lambert:
+        row = corner_row[k] if any_corners else -1
+        p0 = p1 = p2 = 0.0
+        uf0 = uf1 = uf2 = 0.0
+        if lambert or row >= 0:
             uf0, uf1, uf2 = apply3(m, u[i, 0], u[i, 1], u[i, 2], ut[i])
             xf0, xf1, xf2 = apply3(m, x[i, 0], x[i, 1], x[i, 2], t[i])
             p0 = xf0 + s * uf0                     # hit point in S_f
             p1 = xf1 + s * uf1
             p2 = xf2 + s * uf2
+        smooth = False
+        bw0, bw1, bw2 = 1.0, 0.0, 0.0
+        if row >= 0:
+            bw0, bw1, bw2 = barycentric(corner_vertex, row, p0, p1, p2)
+            tx = texture_of_tri[k]
+            if tx >= 0:
+                tu = bw0 * corner_uv[row, 0, 0] + bw1 * corner_uv[row, 1, 0] + bw2 * corner_uv[row, 2, 0]
+                tv = bw0 * corner_uv[row, 0, 1] + bw1 * corner_uv[row, 1, 1] + bw2 * corner_uv[row, 2, 1]
+                t0, t1, t2 = texel(texels, texture_info, tx, tu, tv)
+                c0, c1, c2 = c0 * t0, c1 * t1, c2 * t2
+            smooth = corner_smooth[row]
+        if lambert:
             speed = math.sqrt(uf0 * uf0 + uf1 * uf1 + uf2 * uf2)
             in0, in1, in2 = uf0 / speed, uf1 / speed, uf2 / speed
             g0, g1, g2 = normal[k, 0], normal[k, 1], normal[k, 2]
             flip = g0 * in0 + g1 * in1 + g2 * in2 > 0.0    # face the viewer
             if flip:
                 g0, g1, g2 = -g0, -g1, -g2
-            smooth = any_smooth and smooth_row[k] >= 0
             h0, h1, h2 = g0, g1, g2                     # the cosine law's normal
             if smooth:
-                h0, h1, h2 = smooth_at(smooth_normal, smooth_vertex, smooth_row[k], p0, p1, p2)
+                h0 = bw0 * corner_normal[row, 0, 0] + bw1 * corner_normal[row, 1, 0] + bw2 * corner_normal[row, 2, 0]
+                h1 = bw0 * corner_normal[row, 0, 1] + bw1 * corner_normal[row, 1, 1] + bw2 * corner_normal[row, 2, 1]
+                h2 = bw0 * corner_normal[row, 0, 2] + bw1 * corner_normal[row, 1, 2] + bw2 * corner_normal[row, 2, 2]
+                inv = 1.0 / math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+                h0, h1, h2 = h0 * inv, h1 * inv, h2 * inv
                 if flip:
                     h0, h1, h2 = -h0, -h1, -h2
             xc0 = x[i, 0] + s * u[i, 0]            # receiver event in S
@@ -366,7 +401,8 @@ def warm_up() -> float:
                 np.zeros(1), np.zeros((1, 3)), np.zeros(1, i8))
     shade_simple(x, t, u, ut, np.ones((1, 3)), np.ones(1), np.zeros(1, i8), np.zeros(1, i8),
                  np.ones(1, np.bool_), np.ones((1, 3)), np.zeros(0, i8), np.zeros((0, 3, 3)),
-                 np.zeros((0, 3, 3)), np.ones((1, 3)), np.ones(1),
+                 np.zeros((0, 3, 3)), np.zeros(0, np.bool_), np.zeros((0, 3, 2)), np.zeros(0, i8),
+                 np.zeros((1, 3)), np.zeros((1, 3), i8), np.ones((1, 3)), np.ones(1),
                  np.eye(4)[None].copy(), np.eye(4)[None].copy(), True, 0.0, np.zeros(3), np.zeros(1, i8),
                  np.zeros((1, 3)), np.ones((1, 3)), 1.0, out, np.zeros(1, np.bool_))
     scatter_add(np.zeros((1, 3)), np.zeros(1, i8), out)

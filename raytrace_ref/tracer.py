@@ -89,9 +89,15 @@ class _Context:
     frame_of_tri: np.ndarray = None     # (T,) int64
     simple_of_tri: np.ndarray = None    # (T,) bool: opaque, diffuse, shaded by shade_simple
     diffuse_of_tri: np.ndarray = None   # (T,) float64: opacity * max(1 - rho - tau, 0)
-    smooth_row: np.ndarray = None       # (T,) int64 row in smooth_*, -1 flat; (0,) if none
-    smooth_normal: np.ndarray = None    # (K, 3, 3) float64 vertex normals of smooth triangles
-    smooth_vertex: np.ndarray = None    # (K, 3, 3) float64 their vertices (frame coordinates)
+    # Smooth or textured triangles (geometry.shading_index): per-corner data of row K.
+    corner_row: np.ndarray = None       # (T,) int64 row, -1 flat untextured; (0,) if none
+    corner_vertex: np.ndarray = None    # (K, 3, 3) float64 vertices (frame coordinates)
+    corner_normal: np.ndarray = None    # (K, 3, 3) float64 vertex normals
+    corner_smooth: np.ndarray = None    # (K,) bool: interpolate them (else the triangle's)
+    corner_uv: np.ndarray = None        # (K, 3, 2) float64 texture coordinates
+    texture_of_tri: np.ndarray = None   # (T,) int64 texture index, -1 none
+    texels: np.ndarray = None           # (N, 3) float64 every texture's texels, top row first
+    texture_info: np.ndarray = None     # (X, 3) int64 per texture: first texel, width, height
     obj_from_cam: np.ndarray = None     # (F, 4, 4) object_from_camera per frame
     cam_from_obj: np.ndarray = None     # (F, 4, 4) camera_from_object per frame
     light_frame: np.ndarray = None      # (L,) int64
@@ -317,8 +323,10 @@ class RayTracer:
             eps=eps, c=float(scene.c), fresnel=self.fresnel, doppler=doppler,
             searchlight=bool(scene.render.searchlight),
             frame_of_tri=scenes.frame_of_tri, simple_of_tri=simple,
-            diffuse_of_tri=pt["diffuse"], smooth_row=pt["smooth_row"],
-            smooth_normal=pt["smooth_normal"], smooth_vertex=pt["smooth_vertex"],
+            diffuse_of_tri=pt["diffuse"],
+            **{k: pt[k] for k in ("corner_row", "corner_vertex", "corner_normal",
+                                  "corner_smooth", "corner_uv", "texture_of_tri", "texels",
+                                  "texture_info")},
             obj_from_cam=np.ascontiguousarray([tf.object_from_camera for tf in transforms]),
             cam_from_obj=np.ascontiguousarray([tf.camera_from_object for tf in transforms]),
             light_frame=np.array([li.frame for li in lights], np.int64),
@@ -414,42 +422,56 @@ def _per_triangle(geometry: SceneGeometry) -> dict:
                                                  0.0)
     out["simple"] = ((out["opacity"] >= 1.0) & (out["reflectivity"] == 0.0)
                      & (out["transmission"] == 0.0))
-    smooth = np.nonzero(geometry.shading_index >= 0)[0]
-    out["smooth_row"] = (geometry.shading_index.astype(np.int64) if len(smooth)
+    rows = np.nonzero(geometry.shading_index >= 0)[0]
+    k = geometry.shading_index[rows]
+    out["corner_row"] = (geometry.shading_index.astype(np.int64) if len(rows)
                          else np.zeros(0, np.int64))
-    rows = geometry.shading_index[smooth]
-    out["smooth_normal"] = np.ascontiguousarray(geometry.corner_normals[rows], np.float64)
-    out["smooth_vertex"] = np.ascontiguousarray(
-        np.stack([geometry.v0[smooth], geometry.v1[smooth], geometry.v2[smooth]], axis=1),
-        np.float64).reshape(-1, 3, 3)
+    out["corner_vertex"] = np.zeros((len(geometry.corner_normals), 3, 3))
+    out["corner_vertex"][k] = np.stack([geometry.v0[rows], geometry.v1[rows], geometry.v2[rows]],
+                                       axis=1)
+    out["corner_normal"] = np.ascontiguousarray(geometry.corner_normals, np.float64)
+    out["corner_smooth"] = np.ascontiguousarray(geometry.smooth, np.bool_)
+    out["corner_uv"] = np.ascontiguousarray(geometry.corner_uv, np.float64)
+    out["texture_of_tri"] = geometry.texture_of_object.astype(np.int64)[obj] \
+        if len(geometry.texture_of_object) else np.zeros(0, np.int64)
+    info, texels, first = np.zeros((max(len(geometry.textures), 1), 3), np.int64), [], 0
+    for t, tex in enumerate(geometry.textures):
+        info[t] = first, tex.shape[1], tex.shape[0]
+        texels.append(tex.reshape(-1, 3).astype(np.float64))
+        first += tex.shape[0] * tex.shape[1]
+    out["texels"] = np.concatenate(texels) if texels else np.zeros((1, 3))
+    out["texture_info"] = info
     return out
 
 
-def _shading_normals(ctx: _Context, tri: np.ndarray, p: np.ndarray,
-                     normal: np.ndarray, flipped: np.ndarray) -> np.ndarray:
-    """The cosine law's normals (N, 3) of hits on triangles tri (N,) at frame points p:
-    `normal` (the geometric one, turned to the viewer) for flat triangles; for smooth
-    ones the vertex normals at p's barycentric coordinates (dot-product form), normalised,
-    turned with it (flipped (N,) bool)."""
-    if not len(ctx.smooth_row):
-        return normal
-    row = ctx.smooth_row[tri]
-    i = np.nonzero(row >= 0)[0]
-    if not len(i):
-        return normal
-    v = ctx.smooth_vertex[row[i]]
+def _surface_at(ctx: _Context, tri: np.ndarray, p: np.ndarray):
+    """Barycentric coordinates (dot-product form) of frame points p (N, 3) in their triangles
+    tri (N,), for the smooth or textured ones: (i (n,) their rows in tri, b (n, 3))."""
+    if not len(ctx.corner_row):
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    i = np.nonzero(ctx.corner_row[tri] >= 0)[0]
+    v = ctx.corner_vertex[ctx.corner_row[tri[i]]]
     e1, e2, q = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], p[i] - v[:, 0]
     d00, d01, d11 = dot(e1, e1), dot(e1, e2), dot(e2, e2)
     d20, d21 = dot(q, e1), dot(q, e2)
     den = d00 * d11 - d01 * d01
     b1 = (d11 * d20 - d01 * d21) / den
     b2 = (d00 * d21 - d01 * d20) / den
-    vn = ctx.smooth_normal[row[i]]
-    n = (1.0 - b1 - b2)[:, None] * vn[:, 0] + b1[:, None] * vn[:, 1] + b2[:, None] * vn[:, 2]
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    out = normal.copy()
-    out[i] = np.where(flipped[i, None], -n, n)
-    return out
+    return i, np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+
+
+def _texel(ctx: _Context, texture: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Bilinear texels (N, 3) of textures texture (N,) at (u, v) (v = 0: the bottom row),
+    wrap mode repeat."""
+    first, w, h = ctx.texture_info[texture].T
+    x, y = u * w - 0.5, (1.0 - v) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    ax, ay = (x - x0)[:, None], (y - y0)[:, None]
+    c0, r0 = x0.astype(np.int64) % w, y0.astype(np.int64) % h
+    c1, r1 = (c0 + 1) % w, (r0 + 1) % h
+    t = ctx.texels
+    return ((1 - ay) * ((1 - ax) * t[first + r0 * w + c0] + ax * t[first + r0 * w + c1])
+            + ay * ((1 - ax) * t[first + r1 * w + c0] + ax * t[first + r1 * w + c1]))
 
 
 def _lift(transform: FrameTransform, p: np.ndarray, tp: np.ndarray, normal: np.ndarray,
@@ -484,7 +506,9 @@ def _step(ctx: _Context, rays: Rays, into=None) -> _StepResult:
     done = np.empty(len(rays), bool)
     kernels.shade_simple(rays.x, rays.t, rays.u, rays.ut, rays.weight, lam, tri,
                          ctx.frame_of_tri, ctx.simple_of_tri, ctx.scenes.normal,
-                         ctx.smooth_row, ctx.smooth_normal, ctx.smooth_vertex,
+                         ctx.corner_row, ctx.corner_vertex, ctx.corner_normal,
+                         ctx.corner_smooth, ctx.corner_uv, ctx.texture_of_tri, ctx.texels,
+                         ctx.texture_info,
                          ctx.color_of_tri, ctx.diffuse_of_tri, ctx.obj_from_cam,
                          ctx.cam_from_obj, ctx.lambert, ctx.ambient, ctx.background,
                          ctx.light_frame, ctx.light_pos, ctx.light_rgb, ctx.c, fused_rgb, done)
@@ -531,6 +555,24 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
     rho = ctx.reflectivity_of_tri[tri]
     tau = ctx.transmission_of_tri[tri]
     color = ctx.color_of_tri[tri]
+    # smooth or textured triangles: the texel multiplies the colour; the smooth normal
+    corner_i, bary = _surface_at(ctx, tri, p)
+    shade_normal = normal
+    if len(corner_i):
+        row = ctx.corner_row[tri[corner_i]]
+        texture = ctx.texture_of_tri[tri[corner_i]]
+        j = np.nonzero(texture >= 0)[0]
+        if len(j):
+            uv = np.einsum("nk,nkc->nc", bary[j], ctx.corner_uv[row[j]])
+            color = color.copy()
+            color[corner_i[j]] *= _texel(ctx, texture[j], uv[:, 0], uv[:, 1])
+        j = np.nonzero(ctx.corner_smooth[row])[0]
+        if len(j):
+            n = np.einsum("nk,nkc->nc", bary[j], ctx.corner_normal[row[j]])
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            flipped = dot(n_geo[corner_i[j]], incident[corner_i[j]]) > 0.0
+            shade_normal = normal.copy()
+            shade_normal[corner_i[j]] = np.where(flipped[:, None], -n, n)
     w = rays.weight
     diffuse = alpha * np.maximum(1.0 - rho - tau, 0.0)
 
@@ -541,12 +583,9 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
         if ctx.lambert:
             x_cam = rays.x[loc] + lam[loc, None] * rays.u[loc]
             t_cam = rays.t[loc] + lam[loc] * rays.ut[loc]
-            n_loc = normal[loc]
-            x_sh, t_sh = _lift(tf, p[loc], tp[loc], n_loc, ctx.eps)
-            flipped = dot(n_geo[loc], incident[loc]) > 0.0
-            shade_n = _shading_normals(ctx, tri[loc], p[loc], n_loc, flipped)
-            receivers = Receivers(f, x_cam, t_cam, p[loc], shade_n, x_sh, t_sh,
-                                  None if shade_n is n_loc else n_loc)
+            x_sh, t_sh = _lift(tf, p[loc], tp[loc], normal[loc], ctx.eps)
+            receivers = Receivers(f, x_cam, t_cam, p[loc], shade_normal[loc], x_sh, t_sh,
+                                  None if shade_normal is normal else normal[loc])
             if ctx.doppler:
                 terms = [(*light.spectrum, weight, log_dl) for light, weight, log_dl
                          in ctx.shader.light_terms(receivers, stats)]

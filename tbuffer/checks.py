@@ -116,6 +116,11 @@ def check_renderable(scene, geometry) -> None:
     if need > free:
         raise DeviceError(f"{scene.source}: a {cam.width}x{cam.height} image needs about "
                           f"{need / 2**30:.1f} GiB of host memory, {free / 2**30:.1f} GiB are free")
+    textured = [o.name for o in scene.objects if o.texture is not None]
+    if scene.render.doppler and textured:
+        raise SceneError(f"{scene.source}: render.doppler = true with a textured object "
+                         f"({textured[0]}) is not supported yet (a texel's colour has no "
+                         "reflectance spectrum)")
     if not scene.objects:
         warnings.warn(f"{scene.source}: the scene has no [[objects]]: the image is the "
                       "background alone", EmptySceneWarning, stacklevel=3)

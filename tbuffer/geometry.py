@@ -13,6 +13,7 @@ import numpy as np
 from .errors import SceneError
 from .scene import Scene
 from .shapes import build_mesh
+from .textures import load_texture
 
 
 @dataclass
@@ -25,10 +26,16 @@ class SceneGeometry:
     frame_index, obj_index, prim_id: (T,) int32 / uint32 / uint32.
     closed: (T,) bool, the triangle belongs to a closed outward-wound surface (its back
     faces are hidden by its front faces from any viewpoint outside it).
-    shading_index (T,) int32: -1 for a flat triangle (the geometric normal shades it), else
-    its row in corner_normals (K, 3, 3) float32: unit normals at its corners v0, v1, v2 in
-    its rest frame, on the side of its geometric normal (objects with normals = "smooth";
-    the renderers interpolate them barycentrically at the hit and normalise).
+    shading_index (T,) int32: -1 for a flat untextured triangle (the geometric normal shades
+    it, its object's colour alone), else its row K in the per-corner arrays, which the
+    renderers interpolate barycentrically at the hit:
+    corner_normals (K, 3, 3) float32: unit normals at its corners v0, v1, v2 in its rest
+    frame, on the side of its geometric normal (normalised after interpolation); used where
+    smooth (K,) bool (objects with normals = "smooth"), else the geometric normal;
+    corner_uv (K, 3, 2) float32: texture coordinates (u, v) at the corners (zero when its
+    object has no texture).
+    texture_of_object (O,) int32: index into textures (-1: none); textures: (H, W, 3)
+    float32 linear RGB each, row 0 the image's top (tbuffer/textures.py).
     color (O, 3), reflectivity/transmission/ior/opacity (O,) float32 per object.
     frame_count: number of frames (frame 0 is the camera frame); their velocities stay in the
     Scene, since the geometry is kept while only velocities change.
@@ -45,6 +52,10 @@ class SceneGeometry:
     closed: np.ndarray
     shading_index: np.ndarray
     corner_normals: np.ndarray
+    smooth: np.ndarray
+    corner_uv: np.ndarray
+    texture_of_object: np.ndarray
+    textures: list
     color: np.ndarray
     reflectivity: np.ndarray
     transmission: np.ndarray
@@ -84,7 +95,15 @@ def geometry_key(scene: Scene) -> str:
     """A string that changes whenever the triangles or materials of the scene change."""
     def plain(v):
         return v.tolist() if isinstance(v, np.ndarray) else str(v)
-    return repr([(o.shape, o.frame, o.normals, sorted((k, plain(v)) for k, v in o.params.items()),
+    def texture(o):                  # the file's path and modification time
+        if o.texture is None:
+            return None
+        try:
+            return str(o.texture), o.texture.stat().st_mtime_ns
+        except OSError:
+            return str(o.texture), None
+    return repr([(o.shape, o.frame, o.normals, texture(o),
+                  sorted((k, plain(v)) for k, v in o.params.items()),
                   sorted((k, plain(v)) for k, v in vars(o.material).items()))
                  for o in scene.objects] + [f.name for f in scene.frames])
 
@@ -92,7 +111,8 @@ def geometry_key(scene: Scene) -> str:
 def build_geometry(scene: Scene) -> SceneGeometry:
     v0s, v1s, v2s, frames, objs, prims, closed = [], [], [], [], [], [], []
     verts, vert_frames, faces = [], [], []
-    shading, normals, shaded = [], [], 0
+    shading, normals, smooth, uvs, shaded = [], [], [], [], 0
+    textures, texture_of_object, texture_paths = [], [], {}
     vertex_base = 0
     polygons = 0
     prim_base = 0
@@ -129,17 +149,35 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         objs.append(np.full(len(tri), oi, np.uint32))
         closed.append(np.full(len(tri), mesh.closed, bool))
         prims.append((prim_base + np.nonzero(ok)[0]).astype(np.uint32))
-        if obj.normals == "smooth":
-            corner = mesh.smooth_normals()[ok]
-            # on the geometric normal's side, which decides which side faces the viewer
+        texture = -1
+        if obj.texture is not None:
+            if mesh.corner_uv is None:
+                raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has a texture, but "
+                                 f"its mesh file {obj.params.get('path')} has no texture "
+                                 "coordinates")
+            key = str(obj.texture)
+            if key not in texture_paths:
+                texture_paths[key] = len(textures)
+                textures.append(load_texture(obj.texture))
+            texture = texture_paths[key]
+        texture_of_object.append(texture)
+        if obj.normals == "smooth" or texture >= 0:
             face_n = np.cross(e1[ok], e2[ok])
-            flip = np.einsum("mkj,mj->mk", corner, face_n) < 0.0
-            corner = np.where(flip[..., None], -corner, corner)
-            # a vertex whose faces' normals cancel has none: its faces' own stand in
-            missing = ~(np.linalg.norm(corner, axis=-1) > 0.5)
             face_unit = face_n / np.linalg.norm(face_n, axis=1, keepdims=True)
-            corner = np.where(missing[..., None], face_unit[:, None, :], corner)
+            if obj.normals == "smooth":
+                corner = mesh.smooth_normals()[ok]
+                # on the geometric normal's side, which decides which side faces the viewer
+                flip = np.einsum("mkj,mj->mk", corner, face_n) < 0.0
+                corner = np.where(flip[..., None], -corner, corner)
+                # a vertex whose faces' normals cancel has none: its faces' own stand in
+                missing = ~(np.linalg.norm(corner, axis=-1) > 0.5)
+                corner = np.where(missing[..., None], face_unit[:, None, :], corner)
+            else:
+                corner = np.repeat(face_unit[:, None, :], 3, axis=1)
             normals.append(corner.astype(np.float32))
+            smooth.append(np.full(len(tri), obj.normals == "smooth"))
+            uvs.append(mesh.corner_uv[ok].astype(np.float32) if texture >= 0
+                       else np.zeros((len(tri), 3, 2), np.float32))
             shading.append(np.arange(shaded, shaded + len(tri), dtype=np.int32))
             shaded += len(tri)
         else:
@@ -161,7 +199,9 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         frame_index=cat(frames, (0,), np.int32), obj_index=cat(objs, (0,), np.uint32),
         prim_id=cat(prims, (0,), np.uint32), closed=cat(closed, (0,), bool),
         shading_index=cat(shading, (0,), np.int32),
-        corner_normals=cat(normals, (0, 3, 3), np.float32),
+        corner_normals=cat(normals, (0, 3, 3), np.float32), smooth=cat(smooth, (0,), bool),
+        corner_uv=cat(uvs, (0, 3, 2), np.float32),
+        texture_of_object=np.array(texture_of_object, np.int32), textures=textures,
         color=np.array([m.color for m in mats], np.float32).reshape(-1, 3),
         reflectivity=np.array([m.reflectivity for m in mats], np.float32),
         transmission=np.array([m.transmission for m in mats], np.float32),

@@ -89,6 +89,7 @@ class SceneObject:
     material: Material
     name: str = ""
     normals: str = "flat"       # "smooth": interpolated vertex normals (docs/scenes.md)
+    texture: Path | None = None  # colour texture file (tbuffer/textures.py), multiplies color
 
 
 @dataclass
@@ -237,7 +238,8 @@ _SHAPE_KEYS = {
     "lattice": {"center", "count", "spacing", "node_radius", "rod_radius"},
     "mesh": {"path"},
 }
-_COMMON_OBJECT_KEYS = {"shape", "frame", "name", "transform", "normals"} | set(_MATERIAL_KEYS)
+_COMMON_OBJECT_KEYS = ({"shape", "frame", "name", "transform", "normals", "texture"}
+                       | set(_MATERIAL_KEYS))
 _SHAPE_PARAM_PARSERS = {
     "center": lambda v, k, s: _vec(v, k, s),
     "normal": lambda v, k, s: _vec(v, k, s),
@@ -386,7 +388,15 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
             params["path"] = p if p.is_absolute() else (base_dir or Path.cwd()) / p
         name_o = _str(o.get("name", f"{shape}{i}"), where + "name", src)
         normals = _str(o.get("normals", "flat"), where + "normals", src, NORMALS)
-        objects.append(SceneObject(shape, frame, params, material, name_o, normals))
+        texture = None
+        if "texture" in o:
+            texture = Path(_str(o["texture"], where + "texture", src))
+            if not texture.is_absolute():
+                texture = (base_dir or Path.cwd()) / texture
+            if render.doppler:
+                raise SceneError(f"{src}: {where}texture with render.doppler = true is not "
+                                 "supported yet (a texel's colour has no reflectance spectrum)")
+        objects.append(SceneObject(shape, frame, params, material, name_o, normals, texture))
 
     lights = []
     raw_lights = data.get("lights", [])

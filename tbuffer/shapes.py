@@ -4,7 +4,8 @@ Each builder returns a Mesh: vertices (N, 3) float64, faces (M, 3) int64 and the
 polygons (quads count once) the paper's tables would report. Shapes with an exact surface
 normal (sphere, cylinder, teapot patches) and mesh files with their own normals also give
 corner normals, used by `normals = "smooth"`; the others get area-weighted ones
-(Mesh.smooth_normals).
+(Mesh.smooth_normals). Every builder gives texture coordinates (u, v) at the face corners
+(v = 0 at the image's bottom row, as OBJ's vt; the mappings are in docs/scenes.md).
 """
 from __future__ import annotations
 
@@ -28,6 +29,8 @@ class Mesh:
     # (M, 3, 3) float64 unit normal at each corner of each face (the exact surface normal or
     # the file's), or None: area-weighted vertex normals (smooth_normals)
     corner_normals: np.ndarray | None = None
+    # (M, 3, 2) float64 texture coordinates (u, v) at the face corners, or None (none known)
+    corner_uv: np.ndarray | None = None
 
     @staticmethod
     def concatenate(meshes: list["Mesh"]) -> "Mesh":
@@ -35,9 +38,12 @@ class Mesh:
         normals = None
         if any(m.corner_normals is not None for m in meshes):
             normals = np.concatenate([m.smooth_normals() for m in meshes])
+        uv = None
+        if all(m.corner_uv is not None for m in meshes):
+            uv = np.concatenate([m.corner_uv for m in meshes])
         return Mesh(np.concatenate([m.vertices for m in meshes]),
                     np.concatenate([m.faces + o for m, o in zip(meshes, offsets)]),
-                    sum(m.polygons for m in meshes), all(m.closed for m in meshes), normals)
+                    sum(m.polygons for m in meshes), all(m.closed for m in meshes), normals, uv)
 
     def smooth_normals(self) -> np.ndarray:
         """(M, 3, 3) float64 unit normals at the face corners: corner_normals, else the
@@ -65,6 +71,33 @@ def area_weighted_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray
     for k in range(3):
         np.add.at(at_vertex, merged[faces[:, k]], face_n)
     return unit_rows(at_vertex[merged[faces]])
+
+
+def _unwrap_seam(u: np.ndarray) -> np.ndarray:
+    """Corner u (M, 3) of an angle mapped to [0, 1): a face straddling the seam (its corners
+    more than half a turn apart) gets 1 added to its small ones, so that it interpolates
+    across the seam (wrap mode repeat samples u and u - 1 alike)."""
+    straddles = (u.max(axis=1) - u.min(axis=1)) > 0.5
+    return np.where(straddles[:, None] & (u < 0.5), u + 1.0, u)
+
+
+def _angle_uv(x: np.ndarray, z: np.ndarray, on_axis: np.ndarray) -> np.ndarray:
+    """u = 0.5 + atan2(x, z) / 2 pi at face corners (M, 3), seam unwrapped; corners on the
+    axis (on_axis (M, 3) bool, where the angle is undefined) take the mean of the others."""
+    u = _unwrap_seam(0.5 + np.arctan2(x, z) / (2.0 * np.pi))
+    others = np.where(on_axis, 0.0, u).sum(axis=1) / np.maximum((~on_axis).sum(axis=1), 1)
+    return np.where(on_axis, others[:, None], u)
+
+
+def _face_uv(p: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Planar (u, v) of corners p (M, 3, 3) (in units of the face's size, centred) on faces
+    with axis-aligned outward normals (M, 3): v up (+y) on the sides, towards -z on a face
+    looking up, +z on one looking down; u = v x n, so the image reads upright from outside."""
+    up = np.where(np.abs(normal[:, 1:2]) > 0.5, np.array([[0.0, 0.0, -1.0]]) * normal[:, 1:2],
+                  np.array([[0.0, 1.0, 0.0]]))
+    right = np.cross(up, normal)
+    return np.stack([np.einsum("mkj,mj->mk", p, right) + 0.5,
+                     np.einsum("mkj,mj->mk", p, up) + 0.5], axis=-1)
 
 
 def _quads_to_triangles(quads: np.ndarray) -> np.ndarray:
@@ -121,7 +154,12 @@ def sphere(center=(0, 0, 0), radius=1.0, subdivisions=3) -> Mesh:
         v = _to_radius(v, radius)
     if n <= 0:
         v = _to_radius(v, radius)
-    return Mesh(v + center, f, len(f), closed=True, corner_normals=unit_rows(v)[f])
+    n = unit_rows(v)[f]
+    # equirectangular: u = 0.5 + atan2(x, z) / 2 pi (0.5 facing +z, growing towards +x),
+    # v = 0.5 + asin(y) / pi (1 at the north pole, +y)
+    uv = np.stack([_angle_uv(n[..., 0], n[..., 2], np.hypot(n[..., 0], n[..., 2]) < 1e-9),
+                   0.5 + np.arcsin(np.clip(n[..., 1], -1.0, 1.0)) / np.pi], axis=-1)
+    return Mesh(v + center, f, len(f), closed=True, corner_normals=n, corner_uv=uv)
 
 
 def box_size(size) -> np.ndarray:
@@ -139,7 +177,10 @@ _BOX_FACES = np.array([[1, 3, 0], [4, 1, 0], [0, 3, 2], [2, 4, 0], [1, 7, 3], [5
 
 def box(center=(0, 0, 0), size=(1.0, 1.0, 1.0)) -> Mesh:
     size = box_size(size)
-    return Mesh(_BOX_CORNERS * size + center, _BOX_FACES.copy(), 6, closed=True)
+    tri = _BOX_CORNERS[_BOX_FACES]
+    normal = np.round(unit_rows(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])))
+    return Mesh(_BOX_CORNERS * size + center, _BOX_FACES.copy(), 6, closed=True,
+                corner_uv=_face_uv(tri, normal))
 
 
 def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16) -> Mesh:
@@ -161,7 +202,18 @@ def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16)
     rel = tri - center
     radial = unit_rows(rel - (rel @ a)[..., None] * a)
     normals = np.where(cap[:, None, None], face_n[:, None, :], radial)
-    return Mesh(v, f, int(sides) + 2, closed=True, corner_normals=normals)
+    # texture: the side wraps once around the axis (u as a sphere's about its axis, with e1
+    # in place of +z and e2 = axis x e1 of +x; v = 0 at the base), the caps planar
+    helper = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = unit_rows(helper - (helper @ a) * a)
+    e2 = np.cross(a, e1)
+    x1, x2, along = rel @ e2, rel @ e1, rel @ a
+    side = np.stack([_angle_uv(x1, x2, np.hypot(x1, x2) < 1e-9 * max(radius, 1e-300)),
+                     along / float(height) + 0.5], axis=-1)
+    facing = (face_n @ a)[:, None]                 # +1 top cap, -1 bottom cap
+    caps = np.stack([x1 / (2.0 * radius) + 0.5, -facing * x2 / (2.0 * radius) + 0.5], axis=-1)
+    uv = np.where(cap[:, None, None], caps, side)
+    return Mesh(v, f, int(sides) + 2, closed=True, corner_normals=normals, corner_uv=uv)
 
 
 def plane(center=(0, 0, 0), normal=(0, 1, 0), size=(10.0, 10.0, 10.0), divisions=1) -> Mesh:
@@ -179,7 +231,12 @@ def plane(center=(0, 0, 0), normal=(0, 1, 0), size=(10.0, 10.0, 10.0), divisions
     s = np.linspace(-0.5, 0.5, n + 1)
     a, b = np.meshgrid(s * size[0], s * size[1], indexing="ij")
     verts = np.asarray(center) + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
-    return Mesh(verts, _quads_to_triangles(_grid_quads(n, n)), n * n)
+    faces = _quads_to_triangles(_grid_quads(n, n))
+    # texture: u along v (size[1]), v along u (size[0]): v x u = normal, so the image reads
+    # upright from the side the normal points to (normal +z: u along +x, v along +y)
+    sa, sb = np.meshgrid(s + 0.5, s + 0.5, indexing="ij")
+    uv = np.stack([sb.ravel(), sa.ravel()], axis=1)[faces]
+    return Mesh(verts, faces, n * n, corner_uv=uv)
 
 
 @lru_cache(maxsize=1)
@@ -218,9 +275,12 @@ def teapot(center=(0, 0, 0), scale=1.0, tessellation=17) -> Mesh:
     corner = unit_rows(normal)[faces]
     bad = degenerate[faces]
     corner[bad] = area_weighted_normals(pts, faces)[bad]
+    # texture: each patch holds the whole image in its own (u, v) parameters
+    pu, pv = np.meshgrid(t, t, indexing="ij")
+    uv = np.tile(np.stack([pu.ravel(), pv.ravel()], axis=1), (len(patches), 1))[faces]
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pts = (pts - (lo + hi) / 2) * scale + center
-    return Mesh(pts, faces, len(quads), corner_normals=corner)
+    return Mesh(pts, faces, len(quads), corner_normals=corner, corner_uv=uv)
 
 
 def bars(center=(0, 0, 0), rows=7, columns=16, spacing=1.0, bar_size=(0.3, 3.0, 0.3),
@@ -249,7 +309,9 @@ def lattice(center=(0, 0, 0), count=12, spacing=1.0, node_radius=0.12, rod_radiu
     nv = len(ball.vertices)
     balls = Mesh((ball.vertices[None] + nodes[:, None]).reshape(-1, 3),
                  (ball.faces[None] + nv * np.arange(len(nodes))[:, None, None]).reshape(-1, 3),
-                 ball.polygons * len(nodes), closed=True)
+                 ball.polygons * len(nodes), closed=True,
+                 corner_normals=np.tile(ball.corner_normals, (len(nodes), 1, 1)),
+                 corner_uv=np.tile(ball.corner_uv, (len(nodes), 1, 1)))
     length = (count - 1) * spacing
     rods = []
     for axis in range(3):
@@ -292,7 +354,7 @@ def load_mesh_file(path: Path) -> Mesh:
              if isinstance(g, trimesh.Trimesh) and len(g.faces)]
     if not parts:
         raise SceneError(f"mesh file {path} contains no triangles")
-    verts, faces, normals, base = [], [], [], 0
+    verts, faces, normals, uvs, base = [], [], [], [], 0
     for matrix, g in parts:
         v = np.asarray(g.vertices, dtype=np.float64)
         f = np.asarray(g.faces, np.int64)
@@ -303,6 +365,8 @@ def load_mesh_file(path: Path) -> Mesh:
         n = _file_normals(g)
         normals.append(None if n is None else
                        unit_rows(n @ np.linalg.inv(linear))[f])   # (M^-T n) per corner
+        uv = getattr(g.visual, "uv", None)
+        uvs.append(None if uv is None or len(uv) != len(v) else np.asarray(uv, np.float64)[f])
     v, f = np.concatenate(verts), np.concatenate(faces)
     if not np.all(np.isfinite(v)):
         raise SceneError(f"mesh file {path} has NaN or infinite vertex coordinates")
@@ -319,7 +383,10 @@ def load_mesh_file(path: Path) -> Mesh:
     # (wound outward). The triangles themselves stay as in the file (process=False).
     m.merge_vertices()
     closed = bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
-    return Mesh(v, f, len(f), closed=closed, corner_normals=corner)
+    uv = np.concatenate(uvs) if all(u is not None for u in uvs) else None
+    if uv is not None and not np.all(np.isfinite(uv)):
+        raise SceneError(f"mesh file {path} has NaN or infinite texture coordinates")
+    return Mesh(v, f, len(f), closed=closed, corner_normals=corner, corner_uv=uv)
 
 
 BUILDERS = {"sphere": sphere, "box": box, "cylinder": cylinder, "plane": plane,
@@ -341,5 +408,5 @@ def build_mesh(shape: str, params: dict) -> Mesh:
             normals = unit_rows(normals @ np.linalg.inv(transform[:3, :3]))
         # a mirroring transform turns the winding inside out
         mesh = Mesh(v, mesh.faces, mesh.polygons,
-                    mesh.closed and np.linalg.det(transform[:3, :3]) > 0, normals)
+                    mesh.closed and np.linalg.det(transform[:3, :3]) > 0, normals, mesh.corner_uv)
     return mesh

@@ -76,7 +76,11 @@ TRI_RECORD = cl_struct("TriRecord", [
     ("v0", "float4"), ("v1", "float4"), ("v2", "float4"), ("normal", "float4"),
 ])
 
-TRI_SHADING = cl_struct("TriShading", [("n0", "float4"), ("n1", "float4"), ("n2", "float4")])
+TRI_SHADING = cl_struct("TriShading", [("n0", "float4"), ("n1", "float4"), ("n2", "float4"),
+                                       ("tex_v", "float4")])
+
+TEXTURE_INFO = cl_struct("TextureInfo", [("first", "int"), ("width", "int"), ("height", "int"),
+                                         ("unused", "int")])
 
 TRI_ROWS = cl_struct("TriRows", [
     ("num", "float"), ("translucent", "float"), ("first_row", "float"), ("last_row", "float"),

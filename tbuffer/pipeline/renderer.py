@@ -21,7 +21,7 @@ from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
 from ..geometry import SceneGeometry, build_geometry, geometry_key
 from ..image import Image
 from ..lights import light_rgb
-from .layouts import TRI_RECORD, TRI_SHADING, records
+from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
 from .opencl import ProgramCache, check_device, create_context
 from .raster import RasterStage
 from .resolve import ResolveStage, pack_doppler_view
@@ -70,12 +70,40 @@ def triangle_records(geometry: SceneGeometry) -> np.ndarray:
 
 
 def triangle_shading(geometry: SceneGeometry) -> np.ndarray:
-    """TriShading rows (layouts.TRI_SHADING) of the smooth triangles (one zeroed row when
-    there are none: a buffer is never empty)."""
-    out = records(TRI_SHADING, max(len(geometry.corner_normals), 1))
-    for k, name in enumerate(("n0", "n1", "n2")):
-        out[name][:len(geometry.corner_normals), :3] = geometry.corner_normals[:, k]
+    """TriShading rows (layouts.TRI_SHADING) of the smooth or textured triangles (one zeroed
+    row when there are none: a buffer is never empty)."""
+    k = len(geometry.corner_normals)
+    out = records(TRI_SHADING, max(k, 1))
+    for c, name in enumerate(("n0", "n1", "n2")):
+        out[name][:k, :3] = geometry.corner_normals[:, c]
+        out[name][:k, 3] = geometry.corner_uv[:, c, 0]
+    out["tex_v"][:k, :3] = geometry.corner_uv[:, :, 1]
+    out["tex_v"][:k, 3] = geometry.smooth
     return out
+
+
+def object_colors(geometry: SceneGeometry) -> np.ndarray:
+    """(O, 4) float32 per object: its colour, and its texture index (int bits, -1 none) in w."""
+    out = np.zeros((max(len(geometry.color), 1), 4), np.float32)
+    out[:len(geometry.color), :3] = geometry.color
+    out[:len(geometry.color), 3] = geometry.texture_of_object.astype(np.int32).view(np.float32)
+    return out
+
+
+def texture_buffers(geometry: SceneGeometry):
+    """(texels (N, 4) float32 of every texture, top row first; TextureInfo rows), each at
+    least one row long."""
+    infos = records(TEXTURE_INFO, max(len(geometry.textures), 1))
+    texels, first = [np.zeros((0, 4), np.float32)], 0
+    for info, tex in zip(infos, geometry.textures):
+        h, w, _ = tex.shape
+        info["first"], info["width"], info["height"] = first, w, h
+        rows = np.zeros((h * w, 4), np.float32)
+        rows[:, :3] = tex.reshape(-1, 3)
+        texels.append(rows)
+        first += h * w
+    texels = np.concatenate(texels) if first else np.zeros((1, 4), np.float32)
+    return texels, infos
 
 
 def cl_marker(queue):
@@ -148,10 +176,13 @@ class Renderer:
                 "records": b.upload(q, "triangle_records", triangle_records(geometry)),
                 "shading": b.upload(q, "triangle_shading", triangle_shading(geometry)),
                 "frame_index": b.upload(q, "frame_index", geometry.frame_index),
-                "color": b.upload(q, "color", f4(geometry.color)),
+                "color": b.upload(q, "color", object_colors(geometry)),
                 "flags": b.upload(q, "triangle_flags", flags),
                 "opacity": b.upload(q, "opacity", geometry.opacity),
             }
+            texels, infos = texture_buffers(geometry)
+            self._geometry_buffers["texels"] = b.upload(q, "texels", texels)
+            self._geometry_buffers["texture_info"] = b.upload(q, "texture_info", infos)
             self._geometry_buffers.update(self.clusters.upload(q, b, geometry,
                                                                (flags & TB_CULL_BACK) != 0))
             self._geometry, self.geometry_key = geometry, key

@@ -73,7 +73,8 @@ class ResolveStage:
         if shadow_tiles is None:
             shadow_tiles = (buffers.get("shadow_tiles_unused", 16),) * 2
         kernel(queue, (round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
-               lights_buf, g["records"], g["shading"], g["color"], maps_buf, info_buf, faces_buf, *doppler,
+               lights_buf, g["records"], g["shading"], g["color"], g["texture_info"],
+               g["texels"], maps_buf, info_buf, faces_buf, *doppler,
                fragments_buf, g["opacity"], *shadow_tiles, *planes)
         # Mapping makes the results visible in the host array (free on a CPU device).
         mapped, _ = cl.enqueue_map_buffer(queue, buf, cl.map_flags.READ, 0, (buf.size,), np.uint8)
