@@ -116,9 +116,9 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
     float4 e_camera = (float4)(view->x_from.xyz + s * d_camera, t_from - s / c);
     float3 x_object = fv.x_from.xyz + s * dir_object;
 
-    /* A smooth or textured triangle's corner data, at the hit's barycentric coordinates. */
-    float4 colour_row = in->color[obj];
-    float3 albedo = colour_row.xyz;
+    /* A smooth or textured triangle's corner data, at the hit's barycentric coordinates:
+     * the reflectance is colour * factor * texel. */
+    float3 albedo = in->color[obj].xyz;
     int shading_row = as_int(rec.normal.w);
     TriShading corners;
     float b0 = 1.0f, b1 = 0.0f, b2 = 0.0f;
@@ -126,8 +126,9 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
         corners = in->shading[shading_row];
         float2 b = barycentric(rec, x_object);
         b0 = 1.0f - b.x - b.y, b1 = b.x, b2 = b.y;
-        int texture = as_int(colour_row.w);
-        if (texture >= 0)                       /* the texel multiplies the colour */
+        albedo *= corners.material.xyz;
+        int texture = as_int(corners.material.w);
+        if (texture >= 0)
             albedo *= texture_sample(in->texture_info, in->texels, texture,
                                      b0 * corners.n0.w + b1 * corners.n1.w + b2 * corners.n2.w,
                                      b0 * corners.tex_v.x + b1 * corners.tex_v.y +

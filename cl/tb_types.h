@@ -57,12 +57,14 @@ typedef struct {
                                * the side of the geometric normal (normalised after
                                * interpolation); w: texture u at that vertex */
     float4 tex_v;             /* xyz: texture v at vertex 0, 1, 2; w: 1 smooth (interpolate
-                               * the normals), 0 flat (textured only: the geometric normal) */
+                               * the normals), 0 flat (the geometric normal) */
+    float4 material;          /* xyz: base colour factor (a glTF material's, else 1), which
+                               * multiplies the object's colour; w: its texture's index
+                               * (int bits), -1: none */
 } TriShading;
 
 /* One texture of the texel buffer (tbuffer/textures.py): float4 texels (rgb linear, w
- * unused), row-major from the image's top row. An object's colour row holds its index in
- * its w (int bits, -1: none). */
+ * unused), row-major from the image's top row. */
 typedef struct {
     int first;                /* index of its top-left texel in the texel buffer */
     int width, height;        /* texels per row, rows */

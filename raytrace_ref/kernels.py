@@ -197,7 +197,7 @@ def texel(texels, info, t, u, v):
 @njit(**_JIT)
 def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, normal,
                  corner_row, corner_vertex, corner_normal, corner_smooth, corner_uv,
-                 texture_of_tri, texels, texture_info, color, diffuse, obj_from_cam, cam_from_obj, lambert, ambient, background,
+                 corner_factor, corner_texture, texels, texture_info, color, diffuse, obj_from_cam, cam_from_obj, lambert, ambient, background,
                  light_frame, light_pos, light_rgb, c, out_rgb, out_ok):
     """Radiance of the rays that need no secondary rays: misses (background) and hits
     on opaque, diffuse, unlit-by-shadow-rays surfaces (simple_of_tri). out_rgb (N, 3)
@@ -208,8 +208,9 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
     receiver event in S_L, the photon from the retarded emission event, carried into
     S_f, gives the incident direction and distance; weight max(0, cos) / r^2.
     Smooth or textured triangles (corner_row[k] >= 0; corner_row empty when there are none):
-    at the hit's barycentric coordinates in corner_vertex, a textured one's colour is
-    multiplied by its texel at the interpolated corner_uv (texture_of_tri[k] >= 0), and a
+    at the hit's barycentric coordinates in corner_vertex, the colour is multiplied by the
+    row's corner_factor and, for a textured one (corner_texture >= 0), by its texel at the
+    interpolated corner_uv, and a
     smooth one's cosine takes the interpolated corner_normal, normalised and turned with the
     triangle's normal, and no light from behind the triangle's own plane.
     """
@@ -251,7 +252,10 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
         bw0, bw1, bw2 = 1.0, 0.0, 0.0
         if row >= 0:
             bw0, bw1, bw2 = barycentric(corner_vertex, row, p0, p1, p2)
-            tx = texture_of_tri[k]
+            c0 *= corner_factor[row, 0]
+            c1 *= corner_factor[row, 1]
+            c2 *= corner_factor[row, 2]
+            tx = corner_texture[row]
             if tx >= 0:
                 tu = bw0 * corner_uv[row, 0, 0] + bw1 * corner_uv[row, 1, 0] + bw2 * corner_uv[row, 2, 0]
                 tv = bw0 * corner_uv[row, 0, 1] + bw1 * corner_uv[row, 1, 1] + bw2 * corner_uv[row, 2, 1]
@@ -401,8 +405,8 @@ def warm_up() -> float:
                 np.zeros(1), np.zeros((1, 3)), np.zeros(1, i8))
     shade_simple(x, t, u, ut, np.ones((1, 3)), np.ones(1), np.zeros(1, i8), np.zeros(1, i8),
                  np.ones(1, np.bool_), np.ones((1, 3)), np.zeros(0, i8), np.zeros((0, 3, 3)),
-                 np.zeros((0, 3, 3)), np.zeros(0, np.bool_), np.zeros((0, 3, 2)), np.zeros(0, i8),
-                 np.zeros((1, 3)), np.zeros((1, 3), i8), np.ones((1, 3)), np.ones(1),
+                 np.zeros((0, 3, 3)), np.zeros(0, np.bool_), np.zeros((0, 3, 2)), np.zeros((0, 3)),
+                 np.zeros(0, i8), np.zeros((1, 3)), np.zeros((1, 3), i8), np.ones((1, 3)), np.ones(1),
                  np.eye(4)[None].copy(), np.eye(4)[None].copy(), True, 0.0, np.zeros(3), np.zeros(1, i8),
                  np.zeros((1, 3)), np.ones((1, 3)), 1.0, out, np.zeros(1, np.bool_))
     scatter_add(np.zeros((1, 3)), np.zeros(1, i8), out)

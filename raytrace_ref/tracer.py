@@ -95,7 +95,8 @@ class _Context:
     corner_normal: np.ndarray = None    # (K, 3, 3) float64 vertex normals
     corner_smooth: np.ndarray = None    # (K,) bool: interpolate them (else the triangle's)
     corner_uv: np.ndarray = None        # (K, 3, 2) float64 texture coordinates
-    texture_of_tri: np.ndarray = None   # (T,) int64 texture index, -1 none
+    corner_factor: np.ndarray = None    # (K, 3) float64 colour factor (glTF material; else 1)
+    corner_texture: np.ndarray = None   # (K,) int64 texture index, -1 none
     texels: np.ndarray = None           # (N, 3) float64 every texture's texels, top row first
     texture_info: np.ndarray = None     # (X, 3) int64 per texture: first texel, width, height
     obj_from_cam: np.ndarray = None     # (F, 4, 4) object_from_camera per frame
@@ -325,7 +326,8 @@ class RayTracer:
             frame_of_tri=scenes.frame_of_tri, simple_of_tri=simple,
             diffuse_of_tri=pt["diffuse"],
             **{k: pt[k] for k in ("corner_row", "corner_vertex", "corner_normal",
-                                  "corner_smooth", "corner_uv", "texture_of_tri", "texels",
+                                  "corner_smooth", "corner_uv", "corner_factor",
+                                  "corner_texture", "texels",
                                   "texture_info")},
             obj_from_cam=np.ascontiguousarray([tf.object_from_camera for tf in transforms]),
             cam_from_obj=np.ascontiguousarray([tf.camera_from_object for tf in transforms]),
@@ -432,8 +434,8 @@ def _per_triangle(geometry: SceneGeometry) -> dict:
     out["corner_normal"] = np.ascontiguousarray(geometry.corner_normals, np.float64)
     out["corner_smooth"] = np.ascontiguousarray(geometry.smooth, np.bool_)
     out["corner_uv"] = np.ascontiguousarray(geometry.corner_uv, np.float64)
-    out["texture_of_tri"] = geometry.texture_of_object.astype(np.int64)[obj] \
-        if len(geometry.texture_of_object) else np.zeros(0, np.int64)
+    out["corner_factor"] = np.ascontiguousarray(geometry.factor, np.float64)
+    out["corner_texture"] = geometry.texture.astype(np.int64)
     info, texels, first = np.zeros((max(len(geometry.textures), 1), 3), np.int64), [], 0
     for t, tex in enumerate(geometry.textures):
         info[t] = first, tex.shape[1], tex.shape[0]
@@ -507,7 +509,8 @@ def _step(ctx: _Context, rays: Rays, into=None) -> _StepResult:
     kernels.shade_simple(rays.x, rays.t, rays.u, rays.ut, rays.weight, lam, tri,
                          ctx.frame_of_tri, ctx.simple_of_tri, ctx.scenes.normal,
                          ctx.corner_row, ctx.corner_vertex, ctx.corner_normal,
-                         ctx.corner_smooth, ctx.corner_uv, ctx.texture_of_tri, ctx.texels,
+                         ctx.corner_smooth, ctx.corner_uv, ctx.corner_factor,
+                         ctx.corner_texture, ctx.texels,
                          ctx.texture_info,
                          ctx.color_of_tri, ctx.diffuse_of_tri, ctx.obj_from_cam,
                          ctx.cam_from_obj, ctx.lambert, ctx.ambient, ctx.background,
@@ -555,16 +558,17 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
     rho = ctx.reflectivity_of_tri[tri]
     tau = ctx.transmission_of_tri[tri]
     color = ctx.color_of_tri[tri]
-    # smooth or textured triangles: the texel multiplies the colour; the smooth normal
+    # smooth or textured triangles: colour x factor x texel; the smooth normal
     corner_i, bary = _surface_at(ctx, tri, p)
     shade_normal = normal
     if len(corner_i):
         row = ctx.corner_row[tri[corner_i]]
-        texture = ctx.texture_of_tri[tri[corner_i]]
+        texture = ctx.corner_texture[row]
+        color = color.copy()
+        color[corner_i] *= ctx.corner_factor[row]
         j = np.nonzero(texture >= 0)[0]
         if len(j):
             uv = np.einsum("nk,nkc->nc", bary[j], ctx.corner_uv[row[j]])
-            color = color.copy()
             color[corner_i[j]] *= _texel(ctx, texture[j], uv[:, 0], uv[:, 1])
         j = np.nonzero(ctx.corner_smooth[row])[0]
         if len(j):

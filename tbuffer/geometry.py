@@ -27,15 +27,17 @@ class SceneGeometry:
     closed: (T,) bool, the triangle belongs to a closed outward-wound surface (its back
     faces are hidden by its front faces from any viewpoint outside it).
     shading_index (T,) int32: -1 for a flat untextured triangle (the geometric normal shades
-    it, its object's colour alone), else its row K in the per-corner arrays, which the
-    renderers interpolate barycentrically at the hit:
+    it, its object's colour alone), else its row K in the per-row arrays; the per-corner
+    ones the renderers interpolate barycentrically at the hit:
     corner_normals (K, 3, 3) float32: unit normals at its corners v0, v1, v2 in its rest
     frame, on the side of its geometric normal (normalised after interpolation); used where
     smooth (K,) bool (objects with normals = "smooth"), else the geometric normal;
-    corner_uv (K, 3, 2) float32: texture coordinates (u, v) at the corners (zero when its
-    object has no texture).
-    texture_of_object (O,) int32: index into textures (-1: none); textures: (H, W, 3)
-    float32 linear RGB each, row 0 the image's top (tbuffer/textures.py).
+    corner_uv (K, 3, 2) float32: texture coordinates (u, v) at the corners (zero when it
+    has no texture);
+    factor (K, 3) float32: its base colour factor (a glTF material's; else 1), multiplying
+    its object's colour; texture (K,) int32: its colour texture in textures (-1: none);
+    textures: (H, W, 3) float32 linear RGB each, row 0 the image's top (tbuffer/textures.py).
+    The reflectance at a hit is colour * factor * texel.
     color (O, 3), reflectivity/transmission/ior/opacity (O,) float32 per object.
     frame_count: number of frames (frame 0 is the camera frame); their velocities stay in the
     Scene, since the geometry is kept while only velocities change.
@@ -54,7 +56,8 @@ class SceneGeometry:
     corner_normals: np.ndarray
     smooth: np.ndarray
     corner_uv: np.ndarray
-    texture_of_object: np.ndarray
+    factor: np.ndarray
+    texture: np.ndarray
     textures: list
     color: np.ndarray
     reflectivity: np.ndarray
@@ -112,7 +115,13 @@ def build_geometry(scene: Scene) -> SceneGeometry:
     v0s, v1s, v2s, frames, objs, prims, closed = [], [], [], [], [], [], []
     verts, vert_frames, faces = [], [], []
     shading, normals, smooth, uvs, shaded = [], [], [], [], 0
-    textures, texture_of_object, texture_paths = [], [], {}
+    factors, row_textures, textures, texture_keys = [], [], [], {}
+
+    def register(key, load):
+        if key not in texture_keys:
+            texture_keys[key] = len(textures)
+            textures.append(load())
+        return texture_keys[key]
     vertex_base = 0
     polygons = 0
     prim_base = 0
@@ -149,19 +158,23 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         objs.append(np.full(len(tri), oi, np.uint32))
         closed.append(np.full(len(tri), mesh.closed, bool))
         prims.append((prim_base + np.nonzero(ok)[0]).astype(np.uint32))
-        texture = -1
+        # per triangle: texture (the object's, else its glTF material's) and colour factor
+        texture = np.full(len(tri), -1, np.int32)
+        factor = np.ones((len(tri), 3), np.float32)
+        if mesh.materials is not None:
+            per_material = [register((str(obj.params["path"]), m), lambda t=t: t)
+                            if t is not None else -1
+                            for m, (_, t) in enumerate(mesh.materials)]
+            texture[:] = np.array(per_material, np.int32)[mesh.face_material[ok]]
+            factor[:] = np.array([f for f, _ in mesh.materials], np.float32)[mesh.face_material[ok]]
         if obj.texture is not None:
-            if mesh.corner_uv is None:
-                raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has a texture, but "
-                                 f"its mesh file {obj.params.get('path')} has no texture "
-                                 "coordinates")
-            key = str(obj.texture)
-            if key not in texture_paths:
-                texture_paths[key] = len(textures)
-                textures.append(load_texture(obj.texture))
-            texture = texture_paths[key]
-        texture_of_object.append(texture)
-        if obj.normals == "smooth" or texture >= 0:
+            texture[:] = register(str(obj.texture), lambda: load_texture(obj.texture))
+        textured = bool(np.any(texture >= 0))
+        if textured and mesh.corner_uv is None:
+            raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has a texture, but "
+                             f"its mesh file {obj.params.get('path')} has no texture "
+                             "coordinates")
+        if obj.normals == "smooth" or textured or np.any(factor != 1.0):
             face_n = np.cross(e1[ok], e2[ok])
             face_unit = face_n / np.linalg.norm(face_n, axis=1, keepdims=True)
             if obj.normals == "smooth":
@@ -176,8 +189,10 @@ def build_geometry(scene: Scene) -> SceneGeometry:
                 corner = np.repeat(face_unit[:, None, :], 3, axis=1)
             normals.append(corner.astype(np.float32))
             smooth.append(np.full(len(tri), obj.normals == "smooth"))
-            uvs.append(mesh.corner_uv[ok].astype(np.float32) if texture >= 0
+            uvs.append(mesh.corner_uv[ok].astype(np.float32) if textured
                        else np.zeros((len(tri), 3, 2), np.float32))
+            factors.append(factor)
+            row_textures.append(texture)
             shading.append(np.arange(shaded, shaded + len(tri), dtype=np.int32))
             shaded += len(tri)
         else:
@@ -201,7 +216,8 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         shading_index=cat(shading, (0,), np.int32),
         corner_normals=cat(normals, (0, 3, 3), np.float32), smooth=cat(smooth, (0,), bool),
         corner_uv=cat(uvs, (0, 3, 2), np.float32),
-        texture_of_object=np.array(texture_of_object, np.int32), textures=textures,
+        factor=cat(factors, (0, 3), np.float32), texture=cat(row_textures, (0,), np.int32),
+        textures=textures,
         color=np.array([m.color for m in mats], np.float32).reshape(-1, 3),
         reflectivity=np.array([m.reflectivity for m in mats], np.float32),
         transmission=np.array([m.transmission for m in mats], np.float32),

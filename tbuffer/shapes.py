@@ -31,6 +31,10 @@ class Mesh:
     corner_normals: np.ndarray | None = None
     # (M, 3, 2) float64 texture coordinates (u, v) at the face corners, or None (none known)
     corner_uv: np.ndarray | None = None
+    # a glTF file's materials: (base colour factor (3,) float64 linear, base colour texture
+    # (H, W, 3) float32 linear or None) each, and the material of each face (M,) int64
+    materials: list | None = None
+    face_material: np.ndarray | None = None
 
     @staticmethod
     def concatenate(meshes: list["Mesh"]) -> "Mesh":
@@ -354,7 +358,9 @@ def load_mesh_file(path: Path) -> Mesh:
              if isinstance(g, trimesh.Trimesh) and len(g.faces)]
     if not parts:
         raise SceneError(f"mesh file {path} contains no triangles")
+    gltf = path.suffix.lower() in (".gltf", ".glb")
     verts, faces, normals, uvs, base = [], [], [], [], 0
+    materials, face_material, seen = [], [], {}
     for matrix, g in parts:
         v = np.asarray(g.vertices, dtype=np.float64)
         f = np.asarray(g.faces, np.int64)
@@ -367,6 +373,12 @@ def load_mesh_file(path: Path) -> Mesh:
                        unit_rows(n @ np.linalg.inv(linear))[f])   # (M^-T n) per corner
         uv = getattr(g.visual, "uv", None)
         uvs.append(None if uv is None or len(uv) != len(v) else np.asarray(uv, np.float64)[f])
+        if gltf:
+            material = getattr(g.visual, "material", None)
+            if id(material) not in seen:
+                seen[id(material)] = len(materials)
+                materials.append(_gltf_material(material, path))
+            face_material.append(np.full(len(f), seen[id(material)], np.int64))
     v, f = np.concatenate(verts), np.concatenate(faces)
     if not np.all(np.isfinite(v)):
         raise SceneError(f"mesh file {path} has NaN or infinite vertex coordinates")
@@ -386,7 +398,22 @@ def load_mesh_file(path: Path) -> Mesh:
     uv = np.concatenate(uvs) if all(u is not None for u in uvs) else None
     if uv is not None and not np.all(np.isfinite(uv)):
         raise SceneError(f"mesh file {path} has NaN or infinite texture coordinates")
-    return Mesh(v, f, len(f), closed=closed, corner_normals=corner, corner_uv=uv)
+    return Mesh(v, f, len(f), closed=closed, corner_normals=corner, corner_uv=uv,
+                materials=materials or None,
+                face_material=np.concatenate(face_material) if gltf else None)
+
+
+def _gltf_material(material, path):
+    """(base colour factor (3,) linear, base colour texture (H, W, 3) linear or None) of a
+    glTF primitive's material as trimesh reads it (its baseColorFactor to 1/255 a channel;
+    the texture sRGB-decoded per the glTF spec); no material: white, no texture."""
+    from .textures import texture_from_image
+    factor = getattr(material, "baseColorFactor", None)
+    factor = (np.ones(3) if factor is None
+              else np.asarray(factor, np.float64)[:3] / (255.0 if np.asarray(factor).dtype.kind == "u" else 1.0))
+    image = getattr(material, "baseColorTexture", None)
+    texture = None if image is None else texture_from_image(image, f"{path} baseColorTexture")
+    return factor, texture
 
 
 BUILDERS = {"sphere": sphere, "box": box, "cylinder": cylinder, "plane": plane,
@@ -408,5 +435,6 @@ def build_mesh(shape: str, params: dict) -> Mesh:
             normals = unit_rows(normals @ np.linalg.inv(transform[:3, :3]))
         # a mirroring transform turns the winding inside out
         mesh = Mesh(v, mesh.faces, mesh.polygons,
-                    mesh.closed and np.linalg.det(transform[:3, :3]) > 0, normals, mesh.corner_uv)
+                    mesh.closed and np.linalg.det(transform[:3, :3]) > 0, normals, mesh.corner_uv,
+                    mesh.materials, mesh.face_material)
     return mesh

@@ -65,6 +65,17 @@ def _load(path: str, mtime_ns: int, size: int) -> np.ndarray:
         except (UnidentifiedImageError, OSError, ValueError) as e:
             raise SceneError(f"cannot read texture {path}: {e}") from None
         rgb = srgb_to_linear(encoded)
+    return _checked(rgb, path)
+
+
+def texture_from_image(image, what: str) -> np.ndarray:
+    """A decoded PIL image holding sRGB-encoded colours (a glTF baseColorTexture) -> (H, W, 3)
+    float32 linear RGB, checked as load_texture's."""
+    encoded = np.asarray(image.convert("RGB"), np.float64) / 255.0
+    return _checked(srgb_to_linear(encoded), what)
+
+
+def _checked(rgb: np.ndarray, path) -> np.ndarray:
     if rgb.ndim != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
         raise SceneError(f"texture {path} has no texels")
     if rgb.shape[0] * rgb.shape[1] > MAX_TEXELS:

@@ -77,7 +77,7 @@ TRI_RECORD = cl_struct("TriRecord", [
 ])
 
 TRI_SHADING = cl_struct("TriShading", [("n0", "float4"), ("n1", "float4"), ("n2", "float4"),
-                                       ("tex_v", "float4")])
+                                       ("tex_v", "float4"), ("material", "float4")])
 
 TEXTURE_INFO = cl_struct("TextureInfo", [("first", "int"), ("width", "int"), ("height", "int"),
                                          ("unused", "int")])

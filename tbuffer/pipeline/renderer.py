@@ -79,14 +79,8 @@ def triangle_shading(geometry: SceneGeometry) -> np.ndarray:
         out[name][:k, 3] = geometry.corner_uv[:, c, 0]
     out["tex_v"][:k, :3] = geometry.corner_uv[:, :, 1]
     out["tex_v"][:k, 3] = geometry.smooth
-    return out
-
-
-def object_colors(geometry: SceneGeometry) -> np.ndarray:
-    """(O, 4) float32 per object: its colour, and its texture index (int bits, -1 none) in w."""
-    out = np.zeros((max(len(geometry.color), 1), 4), np.float32)
-    out[:len(geometry.color), :3] = geometry.color
-    out[:len(geometry.color), 3] = geometry.texture_of_object.astype(np.int32).view(np.float32)
+    out["material"][:k, :3] = geometry.factor
+    out["material"][:k, 3] = geometry.texture.astype(np.int32).view(np.float32)
     return out
 
 
@@ -176,7 +170,7 @@ class Renderer:
                 "records": b.upload(q, "triangle_records", triangle_records(geometry)),
                 "shading": b.upload(q, "triangle_shading", triangle_shading(geometry)),
                 "frame_index": b.upload(q, "frame_index", geometry.frame_index),
-                "color": b.upload(q, "color", object_colors(geometry)),
+                "color": b.upload(q, "color", f4(geometry.color)),
                 "flags": b.upload(q, "triangle_flags", flags),
                 "opacity": b.upload(q, "opacity", geometry.opacity),
             }
