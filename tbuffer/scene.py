@@ -451,7 +451,8 @@ def load_scene(name_or_path, width=None, height=None, beta=None, time=None) -> S
     key = str(name_or_path)
     if key in builtin_names():
         text = resources.files("tbuffer.scenes").joinpath(f"{key}.toml").read_text()
-        source, base_dir = f"built-in scene {key!r}", Path.cwd()
+        # files a built-in scene names (textures) ship beside it
+        source, base_dir = f"built-in scene {key!r}", Path(str(resources.files("tbuffer.scenes")))
     else:
         path = Path(key)
         if not path.exists():

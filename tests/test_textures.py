@@ -196,3 +196,20 @@ def test_bad_texture_keys_and_combinations_are_errors(tmp_path):
           ).save(tmp_path / "bright.exr")
     with pytest.raises(SceneError, match=r"must lie in \[0, 1\]"):
         load_texture(tmp_path / "bright.exr")
+
+
+def test_the_builtin_textured_scene_renders_alike_from_any_folder(renderer, tracer, tmp_path,
+                                                                 monkeypatch):
+    import tbuffer
+    monkeypatch.chdir(tmp_path)                    # its textures ship beside the scene
+    scene = tbuffer.load_scene("textured", width=64, height=48)
+    assert scene.render.spp == 4 and {o.normals for o in scene.objects} == {"smooth", "flat"}
+    assert all(o.texture is not None and o.texture.is_file() for o in scene.objects)
+    ref = renderer.render(scene)
+    img = tracer.render(scene)
+    with saved_on_failure("builtin_textured", raytrace=img, tbuffer=ref):
+        assert set(np.unique(ref.obj_id[ref.covered])) == {0, 1, 2}
+        covered = ref.covered | img.covered
+        assert (ref.prim_id == img.prim_id)[covered].mean() >= 0.99
+        close = np.all(np.abs(img.rgb - ref.rgb) <= 1e-3 * np.abs(ref.rgb) + 1e-5, axis=-1)
+        assert close.mean() > 0.99

@@ -1,4 +1,5 @@
-"""`tbuffer paper --out DIR`: the paper's Figures 3-8, Tables 1-3 and the renderer diffs.
+"""`tbuffer paper --out DIR`: the paper's Figures 3-8, Tables 1-3 and the renderer diffs, and
+a textured example of our own (fig9: textures, smooth normals, anti-aliasing at 0.9c).
 
 For every figure the T-Buffer renders the hero image at `--size`; the ray tracer renders the
 same scene at `--rt-size`, and a T-Buffer image at that size makes the pair that
@@ -51,6 +52,11 @@ FIGURES = [
     Figure("fig7", "Figures 7-8: teapot at 0.9c (T-Buffer / ray tracer)", "teapot",
            beta=(0.9, 0.0, 0.0),
            caption="The Newell teapot flying past at 0.9c with both renderers."),
+    Figure("fig9", "Textured box and sphere at 0.9c (smooth normals, spp 4)", "textured",
+           caption="Our own example, not the paper's: a checker-textured box and a "
+                   "globe-textured smooth sphere passing at 0.9c over a checker floor at rest, "
+                   "anti-aliased with 4 sub-pixel positions. The globe's red marker faces the "
+                   "camera in the sphere's rest frame; aberration turns it aside (Terrell)."),
 ]
 BLUR_SHUTTER, BLUR_SAMPLES = 0.05, 8
 STEADY_TBUFFER, STEADY_RAYTRACE = 2, 1     # repeat renders timed after the first (warm-up) one
