@@ -197,7 +197,8 @@ def texel(texels, info, t, u, v):
 @njit(**_JIT)
 def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, normal,
                  corner_row, corner_vertex, corner_normal, corner_smooth, corner_uv,
-                 corner_factor, corner_texture, texels, texture_info, color, diffuse, obj_from_cam, cam_from_obj, lambert, ambient, background,
+                 corner_factor, corner_texture, texels, texture_info, color, diffuse,
+                 obj_from_cam, cam_from_obj, lambert, ambient, background,
                  light_frame, light_pos, light_rgb, c, out_rgb, out_ok):
     """Radiance of the rays that need no secondary rays: misses (background) and hits
     on opaque, diffuse, unlit-by-shadow-rays surfaces (simple_of_tri). out_rgb (N, 3)
@@ -210,9 +211,9 @@ def shade_simple(x, t, u, ut, weight, lam, tri, frame_of_tri, simple_of_tri, nor
     Smooth or textured triangles (corner_row[k] >= 0; corner_row empty when there are none):
     at the hit's barycentric coordinates in corner_vertex, the colour is multiplied by the
     row's corner_factor and, for a textured one (corner_texture >= 0), by its texel at the
-    interpolated corner_uv, and a
-    smooth one's cosine takes the interpolated corner_normal, normalised and turned with the
-    triangle's normal, and no light from behind the triangle's own plane.
+    interpolated corner_uv; a smooth one's cosine takes the interpolated corner_normal,
+    normalised and turned with the triangle's normal, and no light from behind the
+    triangle's own plane.
     """
     n = t.shape[0]
     nl = light_frame.shape[0]

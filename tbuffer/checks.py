@@ -116,11 +116,11 @@ def check_renderable(scene, geometry) -> None:
     if need > free:
         raise DeviceError(f"{scene.source}: a {cam.width}x{cam.height} image needs about "
                           f"{need / 2**30:.1f} GiB of host memory, {free / 2**30:.1f} GiB are free")
-    textured = [o.name for o in scene.objects if o.texture is not None]
-    if scene.render.doppler and textured:
+    if scene.render.doppler and (np.any(geometry.texture >= 0) or np.any(geometry.factor != 1)):
+        textured = scene.objects[int(geometry.obj_index[geometry.shading_index >= 0][0])].name
         raise SceneError(f"{scene.source}: render.doppler = true with a textured object "
-                         f"({textured[0]}) is not supported yet (a texel's colour has no "
-                         "reflectance spectrum)")
+                         f"({textured}: a texture or glTF base colour) is not supported yet "
+                         "(its colours have no reflectance spectra)")
     if not scene.objects:
         warnings.warn(f"{scene.source}: the scene has no [[objects]]: the image is the "
                       "background alone", EmptySceneWarning, stacklevel=3)

@@ -393,9 +393,6 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
             texture = Path(_str(o["texture"], where + "texture", src))
             if not texture.is_absolute():
                 texture = (base_dir or Path.cwd()) / texture
-            if render.doppler:
-                raise SceneError(f"{src}: {where}texture with render.doppler = true is not "
-                                 "supported yet (a texel's colour has no reflectance spectrum)")
         objects.append(SceneObject(shape, frame, params, material, name_o, normals, texture))
 
     lights = []

@@ -409,8 +409,11 @@ def _gltf_material(material, path):
     the texture sRGB-decoded per the glTF spec); no material: white, no texture."""
     from .textures import texture_from_image
     factor = getattr(material, "baseColorFactor", None)
-    factor = (np.ones(3) if factor is None
-              else np.asarray(factor, np.float64)[:3] / (255.0 if np.asarray(factor).dtype.kind == "u" else 1.0))
+    if factor is None:
+        factor = np.ones(3)
+    else:                                # trimesh keeps it as uint8 RGBA
+        factor = np.asarray(factor)
+        factor = factor[:3] / (255.0 if factor.dtype.kind == "u" else 1.0)
     image = getattr(material, "baseColorTexture", None)
     texture = None if image is None else texture_from_image(image, f"{path} baseColorTexture")
     return factor, texture

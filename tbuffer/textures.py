@@ -31,12 +31,12 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
 def load_texture(path) -> np.ndarray:
     """The texture file `path` as (H, W, 3) float32 linear RGB, row 0 the image's top row.
     Bad files raise SceneError with one line (missing, unreadable, empty, not finite or
-    outside [0, 1])."""
+    outside [0, 1]). The array is read-only: files are cached while unchanged."""
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"texture file not found: {path}")
     stat = path.stat()
-    return _load(str(path.resolve()), stat.st_mtime_ns, stat.st_size).copy()
+    return _load(str(path.resolve()), stat.st_mtime_ns, stat.st_size)
 
 
 @lru_cache(maxsize=16)

@@ -175,14 +175,17 @@ def test_bad_texture_files_are_one_line_errors(setup, message, tmp_path, capsys)
     assert not (tmp_path / "x.exr").exists()
 
 
-def test_bad_texture_keys_and_combinations_are_errors(tmp_path):
+def test_bad_texture_keys_and_combinations_are_errors(renderer, tracer, tmp_path):
     PILImage.fromarray(CODES).save(tmp_path / "tex.png")
     with pytest.raises(SceneError, match="'objects\\[0\\].texture' must be a string"):
         scene_from_toml(QUAD_AT_REST.replace("OBJECT", PLANE).replace('"tex.png"', "3"),
                         tmp_path)
-    with pytest.raises(SceneError, match="render.doppler = true is not supported yet"):
-        scene_from_toml(QUAD_AT_REST.replace("OBJECT", PLANE)
-                        .replace('shading = "flat"', 'shading = "flat"\ndoppler = true'), tmp_path)
+    doppler = scene_from_toml(QUAD_AT_REST.replace("OBJECT", PLANE)
+                              .replace('shading = "flat"', 'shading = "flat"\ndoppler = true'),
+                              tmp_path)
+    for render in (renderer.render, tracer.render):
+        with pytest.raises(SceneError, match="render.doppler = true with a textured object"):
+            render(doppler)
     from tbuffer.geometry import build_geometry
     (tmp_path / "bare.obj").write_text("v -1 -1 -3\nv 1 -1 -3\nv 1 1 -3\nf 1 2 3\n")
     scene = scene_from_toml(QUAD_AT_REST.replace("OBJECT", 'shape = "mesh"\npath = "bare.obj"'),

@@ -217,6 +217,7 @@ class Renderer:
         the other channels. The passes of one imaging time share its vertex and cluster
         stages; triangle setup, binning, raster, shadows and resolve run per pass."""
         t_start = time.perf_counter()
+        self._vertex_event = None        # stages are shared within one render, never across
         geometry = self.prepare(scene)
         check_renderable(scene, geometry)
         cam = scene.camera
@@ -302,7 +303,8 @@ class Renderer:
         pixels = basis.width * basis.height
         # The vertex and cluster stages depend on the imaging event and the camera axes, not
         # on where the pixel grid lies: a pass at another sub-pixel position of the same view
-        # (no other pass since) reuses their outputs, which stay in their device buffers.
+        # in the same render (no other pass since) reuses their outputs, which stay in their
+        # device buffers.
         grid_free = view_rows.copy()
         grid_free["p00"], grid_free["sample"] = 0.0, 0.0
         event = (name, frame_rows.tobytes(), grid_free.tobytes(), cull_back, self.geometry_key)
@@ -329,7 +331,7 @@ class Renderer:
                 self.raster.run(q, tbuf, bins, view_buf, pixels)
             if not check or not bins or not self.binning.overflowed(q):
                 return tbuf, binned
-            self._vertex_event = None               # buffers may have grown: run them again
+            self._vertex_event = None               # the pass runs again, all of it
 
     def _render_event(self, scene, geometry, basis, t_from, lights_buf, doppler=None,
                       pixel_offset=(0.5, 0.5)):
