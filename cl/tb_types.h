@@ -8,7 +8,8 @@
 
 /* The camera and the imaging event, in the camera frame S. */
 typedef struct {
-    float4 p00, px, py;       /* pixel direction p(x, y) = p00 + x px + y py (unnormalised) */
+    float4 p00, px, py;       /* pixel direction p(x, y) = p00 + x px + y py (unnormalised),
+                               * through the point `sample` of pixel (x, y) */
     float4 forward, right, up;/* orthonormal camera axes */
     float4 x_from;            /* xyz: camera position, w: imaging time t_from */
     float tan_half_fov_x;     /* tan(fov/2) * aspect */
@@ -22,6 +23,9 @@ typedef struct {
     int shading;              /* 0: flat (unlit object colour), 1: lambert */
     int triangles;            /* triangles of the scene */
     float4 x_from_lo;         /* x_from - (float)x_from: with x_from, the event as float-float */
+    float4 sample;            /* xy: where in its pixel p(x, y) points ((0, 0): the pixel's
+                               * top-left corner, (0.5, 0.5): its centre; render.spp passes
+                               * shift the grid, tbuffer.camera.subpixel_offsets), zw unused */
 } View;
 
 /* One inertial frame S' seen from the imaging event. */
@@ -42,8 +46,30 @@ typedef struct {
     float4 v0;                /* xyz: vertex 0, w: frame index (int bits) */
     float4 v1;                /* xyz: vertex 1, w: object index (uint bits) */
     float4 v2;                /* xyz: vertex 2, w: primitive ID (uint bits) */
-    float4 normal;            /* xyz: unit geometric normal (winding v0 v1 v2), w unused */
+    float4 normal;            /* xyz: unit geometric normal (winding v0 v1 v2), w: its
+                               * TriShading index (int bits), -1: flat (shaded by xyz) */
 } TriRecord;
+
+/* Per-corner shading data of a triangle of a smooth or textured object, read only for those
+ * (tbuffer/geometry.py corner_normals, corner_uv): interpolated at the hit. */
+typedef struct {
+    float4 n0, n1, n2;        /* xyz: unit normal at vertex 0, 1, 2 in the rest frame, on
+                               * the side of the geometric normal (normalised after
+                               * interpolation); w: texture u at that vertex */
+    float4 tex_v;             /* xyz: texture v at vertex 0, 1, 2; w: 1 smooth (interpolate
+                               * the normals), 0 flat (the geometric normal) */
+    float4 material;          /* xyz: base colour factor (a glTF material's, else 1), which
+                               * multiplies the object's colour; w: its texture's index
+                               * (int bits), -1: none */
+} TriShading;
+
+/* One texture of the texel buffer (tbuffer/textures.py): float4 texels (rgb linear, w
+ * unused), row-major from the image's top row. */
+typedef struct {
+    int first;                /* index of its top-left texel in the texel buffer */
+    int width, height;        /* texels per row, rows */
+    int unused;
+} TextureInfo;
 
 /* Per-triangle flags (tbuffer/pipeline/renderer.py triangle_flags). */
 #define TB_TRANSLUCENT 1     /* drawn by the A-Buffer pass, not the opaque one */

@@ -89,6 +89,16 @@ class _Context:
     frame_of_tri: np.ndarray = None     # (T,) int64
     simple_of_tri: np.ndarray = None    # (T,) bool: opaque, diffuse, shaded by shade_simple
     diffuse_of_tri: np.ndarray = None   # (T,) float64: opacity * max(1 - rho - tau, 0)
+    # Smooth or textured triangles (geometry.shading_index): per-corner data of row K.
+    corner_row: np.ndarray = None       # (T,) int64 row, -1 flat untextured; (0,) if none
+    corner_vertex: np.ndarray = None    # (K, 3, 3) float64 vertices (frame coordinates)
+    corner_normal: np.ndarray = None    # (K, 3, 3) float64 vertex normals
+    corner_smooth: np.ndarray = None    # (K,) bool: interpolate them (else the triangle's)
+    corner_uv: np.ndarray = None        # (K, 3, 2) float64 texture coordinates
+    corner_factor: np.ndarray = None    # (K, 3) float64 colour factor (glTF material; else 1)
+    corner_texture: np.ndarray = None   # (K,) int64 texture index, -1 none
+    texels: np.ndarray = None           # (N, 3) float64 every texture's texels, top row first
+    texture_info: np.ndarray = None     # (X, 3) int64 per texture: first texel, width, height
     obj_from_cam: np.ndarray = None     # (F, 4, 4) object_from_camera per frame
     cam_from_obj: np.ndarray = None     # (F, 4, 4) camera_from_object per frame
     light_frame: np.ndarray = None      # (L,) int64
@@ -315,6 +325,9 @@ class RayTracer:
             searchlight=bool(scene.render.searchlight),
             frame_of_tri=scenes.frame_of_tri, simple_of_tri=simple,
             diffuse_of_tri=pt["diffuse"],
+            **{k: pt[k] for k in ("corner_row", "corner_vertex", "corner_normal",
+                                  "corner_smooth", "corner_uv", "corner_factor",
+                                  "corner_texture", "texels", "texture_info")},
             obj_from_cam=np.ascontiguousarray([tf.object_from_camera for tf in transforms]),
             cam_from_obj=np.ascontiguousarray([tf.camera_from_object for tf in transforms]),
             light_frame=np.array([li.frame for li in lights], np.int64),
@@ -410,7 +423,56 @@ def _per_triangle(geometry: SceneGeometry) -> dict:
                                                  0.0)
     out["simple"] = ((out["opacity"] >= 1.0) & (out["reflectivity"] == 0.0)
                      & (out["transmission"] == 0.0))
+    rows = np.nonzero(geometry.shading_index >= 0)[0]
+    k = geometry.shading_index[rows]
+    out["corner_row"] = (geometry.shading_index.astype(np.int64) if len(rows)
+                         else np.zeros(0, np.int64))
+    out["corner_vertex"] = np.zeros((len(geometry.corner_normals), 3, 3))
+    out["corner_vertex"][k] = np.stack([geometry.v0[rows], geometry.v1[rows], geometry.v2[rows]],
+                                       axis=1)
+    out["corner_normal"] = np.ascontiguousarray(geometry.corner_normals, np.float64)
+    out["corner_smooth"] = np.ascontiguousarray(geometry.smooth, np.bool_)
+    out["corner_uv"] = np.ascontiguousarray(geometry.corner_uv, np.float64)
+    out["corner_factor"] = np.ascontiguousarray(geometry.factor, np.float64)
+    out["corner_texture"] = geometry.texture.astype(np.int64)
+    info, texels, first = np.zeros((max(len(geometry.textures), 1), 3), np.int64), [], 0
+    for t, tex in enumerate(geometry.textures):
+        info[t] = first, tex.shape[1], tex.shape[0]
+        texels.append(tex.reshape(-1, 3).astype(np.float64))
+        first += tex.shape[0] * tex.shape[1]
+    out["texels"] = np.concatenate(texels) if texels else np.zeros((1, 3))
+    out["texture_info"] = info
     return out
+
+
+def _surface_at(ctx: _Context, tri: np.ndarray, p: np.ndarray):
+    """Barycentric coordinates (dot-product form) of frame points p (N, 3) in their triangles
+    tri (N,), for the smooth or textured ones: (i (n,) their rows in tri, b (n, 3))."""
+    if not len(ctx.corner_row):
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    i = np.nonzero(ctx.corner_row[tri] >= 0)[0]
+    v = ctx.corner_vertex[ctx.corner_row[tri[i]]]
+    e1, e2, q = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], p[i] - v[:, 0]
+    d00, d01, d11 = dot(e1, e1), dot(e1, e2), dot(e2, e2)
+    d20, d21 = dot(q, e1), dot(q, e2)
+    den = d00 * d11 - d01 * d01
+    b1 = (d11 * d20 - d01 * d21) / den
+    b2 = (d00 * d21 - d01 * d20) / den
+    return i, np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+
+
+def _texel(ctx: _Context, texture: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Bilinear texels (N, 3) of textures texture (N,) at (u, v) (v = 0: the bottom row),
+    wrap mode repeat."""
+    first, w, h = ctx.texture_info[texture].T
+    x, y = u * w - 0.5, (1.0 - v) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    ax, ay = (x - x0)[:, None], (y - y0)[:, None]
+    c0, r0 = x0.astype(np.int64) % w, y0.astype(np.int64) % h
+    c1, r1 = (c0 + 1) % w, (r0 + 1) % h
+    t = ctx.texels
+    return ((1 - ay) * ((1 - ax) * t[first + r0 * w + c0] + ax * t[first + r0 * w + c1])
+            + ay * ((1 - ax) * t[first + r1 * w + c0] + ax * t[first + r1 * w + c1]))
 
 
 def _lift(transform: FrameTransform, p: np.ndarray, tp: np.ndarray, normal: np.ndarray,
@@ -445,6 +507,9 @@ def _step(ctx: _Context, rays: Rays, into=None) -> _StepResult:
     done = np.empty(len(rays), bool)
     kernels.shade_simple(rays.x, rays.t, rays.u, rays.ut, rays.weight, lam, tri,
                          ctx.frame_of_tri, ctx.simple_of_tri, ctx.scenes.normal,
+                         ctx.corner_row, ctx.corner_vertex, ctx.corner_normal,
+                         ctx.corner_smooth, ctx.corner_uv, ctx.corner_factor,
+                         ctx.corner_texture, ctx.texels, ctx.texture_info,
                          ctx.color_of_tri, ctx.diffuse_of_tri, ctx.obj_from_cam,
                          ctx.cam_from_obj, ctx.lambert, ctx.ambient, ctx.background,
                          ctx.light_frame, ctx.light_pos, ctx.light_rgb, ctx.c, fused_rgb, done)
@@ -485,12 +550,31 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
     incident = u_f / speed[:, None]                    # unit backward direction in S_f
     eta_in = -ctx.c * ut_f / speed                     # index of the medium the ray is in
     n_geo = ctx.scenes.normal[tri]
-    normal = face_forward(n_geo, incident)
+    normal = face_forward(n_geo, incident)       # geometric: optics and shadow-ray lifts
 
     alpha = ctx.opacity_of_tri[tri]
     rho = ctx.reflectivity_of_tri[tri]
     tau = ctx.transmission_of_tri[tri]
     color = ctx.color_of_tri[tri]
+    # smooth or textured triangles: colour x factor x texel; the smooth normal
+    corner_i, bary = _surface_at(ctx, tri, p)
+    shade_normal = normal
+    if len(corner_i):
+        row = ctx.corner_row[tri[corner_i]]
+        texture = ctx.corner_texture[row]
+        color = color.copy()
+        color[corner_i] *= ctx.corner_factor[row]
+        j = np.nonzero(texture >= 0)[0]
+        if len(j):
+            uv = np.einsum("nk,nkc->nc", bary[j], ctx.corner_uv[row[j]])
+            color[corner_i[j]] *= _texel(ctx, texture[j], uv[:, 0], uv[:, 1])
+        j = np.nonzero(ctx.corner_smooth[row])[0]
+        if len(j):
+            n = np.einsum("nk,nkc->nc", bary[j], ctx.corner_normal[row[j]])
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            flipped = dot(n_geo[corner_i[j]], incident[corner_i[j]]) > 0.0
+            shade_normal = normal.copy()
+            shade_normal[corner_i[j]] = np.where(flipped[:, None], -n, n)
     w = rays.weight
     diffuse = alpha * np.maximum(1.0 - rho - tau, 0.0)
 
@@ -502,7 +586,8 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
             x_cam = rays.x[loc] + lam[loc, None] * rays.u[loc]
             t_cam = rays.t[loc] + lam[loc] * rays.ut[loc]
             x_sh, t_sh = _lift(tf, p[loc], tp[loc], normal[loc], ctx.eps)
-            receivers = Receivers(f, x_cam, t_cam, p[loc], normal[loc], x_sh, t_sh)
+            receivers = Receivers(f, x_cam, t_cam, p[loc], shade_normal[loc], x_sh, t_sh,
+                                  None if shade_normal is normal else normal[loc])
             if ctx.doppler:
                 terms = [(*light.spectrum, weight, log_dl) for light, weight, log_dl
                          in ctx.shader.light_terms(receivers, stats)]

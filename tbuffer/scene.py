@@ -24,6 +24,7 @@ from .relativity import check_beta
 CAMERA_FRAME = "camera"
 SHAPES = ("sphere", "box", "plane", "teapot", "bars", "lattice", "mesh", "cylinder")
 SHADINGS = ("lambert", "flat")
+NORMALS = ("flat", "smooth")
 
 
 @dataclass
@@ -87,6 +88,8 @@ class SceneObject:
     params: dict[str, Any]
     material: Material
     name: str = ""
+    normals: str = "flat"       # "smooth": interpolated vertex normals (docs/scenes.md)
+    texture: Path | None = None  # colour texture file (tbuffer/textures.py), multiplies color
 
 
 @dataclass
@@ -235,7 +238,8 @@ _SHAPE_KEYS = {
     "lattice": {"center", "count", "spacing", "node_radius", "rod_radius"},
     "mesh": {"path"},
 }
-_COMMON_OBJECT_KEYS = {"shape", "frame", "name", "transform"} | set(_MATERIAL_KEYS)
+_COMMON_OBJECT_KEYS = ({"shape", "frame", "name", "transform", "normals", "texture"}
+                       | set(_MATERIAL_KEYS))
 _SHAPE_PARAM_PARSERS = {
     "center": lambda v, k, s: _vec(v, k, s),
     "normal": lambda v, k, s: _vec(v, k, s),
@@ -383,7 +387,13 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
             p = Path(params["path"])
             params["path"] = p if p.is_absolute() else (base_dir or Path.cwd()) / p
         name_o = _str(o.get("name", f"{shape}{i}"), where + "name", src)
-        objects.append(SceneObject(shape, frame, params, material, name_o))
+        normals = _str(o.get("normals", "flat"), where + "normals", src, NORMALS)
+        texture = None
+        if "texture" in o:
+            texture = Path(_str(o["texture"], where + "texture", src))
+            if not texture.is_absolute():
+                texture = (base_dir or Path.cwd()) / texture
+        objects.append(SceneObject(shape, frame, params, material, name_o, normals, texture))
 
     lights = []
     raw_lights = data.get("lights", [])
@@ -438,7 +448,8 @@ def load_scene(name_or_path, width=None, height=None, beta=None, time=None) -> S
     key = str(name_or_path)
     if key in builtin_names():
         text = resources.files("tbuffer.scenes").joinpath(f"{key}.toml").read_text()
-        source, base_dir = f"built-in scene {key!r}", Path.cwd()
+        # files a built-in scene names (textures) ship beside it
+        source, base_dir = f"built-in scene {key!r}", Path(str(resources.files("tbuffer.scenes")))
     else:
         path = Path(key)
         if not path.exists():

@@ -1,7 +1,11 @@
 """Triangle meshes of the scene shapes, in the coordinates of the object's rest frame.
 
 Each builder returns a Mesh: vertices (N, 3) float64, faces (M, 3) int64 and the number of
-polygons (quads count once) the paper's tables would report.
+polygons (quads count once) the paper's tables would report. Shapes with an exact surface
+normal (sphere, cylinder, teapot patches) and mesh files with their own normals also give
+corner normals, used by `normals = "smooth"`; the others get area-weighted ones
+(Mesh.smooth_normals). Every builder gives texture coordinates (u, v) at the face corners
+(v = 0 at the image's bottom row, as OBJ's vt; the mappings are in docs/scenes.md).
 """
 from __future__ import annotations
 
@@ -22,13 +26,82 @@ class Mesh:
     faces: np.ndarray      # (M, 3) int64
     polygons: int          # paper-style polygon count (a quad is one polygon)
     closed: bool = False   # closed surfaces wound outward: back faces are never visible
+    # (M, 3, 3) float64 unit normal at each corner of each face (the exact surface normal or
+    # the file's), or None: area-weighted vertex normals (smooth_normals)
+    corner_normals: np.ndarray | None = None
+    # (M, 3, 2) float64 texture coordinates (u, v) at the face corners, or None (none known)
+    corner_uv: np.ndarray | None = None
+    # a glTF file's materials: (base colour factor (3,) float64 linear, base colour texture
+    # (H, W, 3) float32 linear or None) each, and the material of each face (M,) int64
+    materials: list | None = None
+    face_material: np.ndarray | None = None
 
     @staticmethod
     def concatenate(meshes: list["Mesh"]) -> "Mesh":
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
+        normals = None
+        if any(m.corner_normals is not None for m in meshes):
+            normals = np.concatenate([m.smooth_normals() for m in meshes])
+        uv = None
+        if all(m.corner_uv is not None for m in meshes):
+            uv = np.concatenate([m.corner_uv for m in meshes])
         return Mesh(np.concatenate([m.vertices for m in meshes]),
                     np.concatenate([m.faces + o for m, o in zip(meshes, offsets)]),
-                    sum(m.polygons for m in meshes), all(m.closed for m in meshes))
+                    sum(m.polygons for m in meshes), all(m.closed for m in meshes), normals, uv)
+
+    def smooth_normals(self) -> np.ndarray:
+        """(M, 3, 3) float64 unit normals at the face corners: corner_normals, else the
+        area-weighted normals of the vertices, coincident vertices merged (an STL's
+        triangles then share their normals too)."""
+        if self.corner_normals is not None:
+            return self.corner_normals
+        return area_weighted_normals(self.vertices, self.faces)
+
+
+def unit_rows(v: np.ndarray) -> np.ndarray:
+    """Rows of v (..., 3) scaled to unit length (zero rows stay zero)."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0.0, n, 1.0)
+
+
+def area_weighted_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) corner normals: at each vertex (coincident ones merged) the sum of its faces'
+    unnormalised cross products (twice their areas times their normals), normalised."""
+    _, merged = np.unique(vertices, axis=0, return_inverse=True)
+    merged = merged.reshape(-1)
+    tri = vertices[faces]
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    at_vertex = np.zeros((merged.max(initial=-1) + 1, 3))
+    for k in range(3):
+        np.add.at(at_vertex, merged[faces[:, k]], face_n)
+    return unit_rows(at_vertex[merged[faces]])
+
+
+def _unwrap_seam(u: np.ndarray) -> np.ndarray:
+    """Corner u (M, 3) of an angle mapped to [0, 1): a face straddling the seam (its corners
+    more than half a turn apart) gets 1 added to its small ones, so that it interpolates
+    across the seam (wrap mode repeat samples u and u - 1 alike)."""
+    straddles = (u.max(axis=1) - u.min(axis=1)) > 0.5
+    return np.where(straddles[:, None] & (u < 0.5), u + 1.0, u)
+
+
+def _angle_uv(x: np.ndarray, z: np.ndarray, on_axis: np.ndarray) -> np.ndarray:
+    """u = 0.5 + atan2(x, z) / 2 pi at face corners (M, 3), seam unwrapped; corners on the
+    axis (on_axis (M, 3) bool, where the angle is undefined) take the mean of the others."""
+    u = _unwrap_seam(0.5 + np.arctan2(x, z) / (2.0 * np.pi))
+    others = np.where(on_axis, 0.0, u).sum(axis=1) / np.maximum((~on_axis).sum(axis=1), 1)
+    return np.where(on_axis, others[:, None], u)
+
+
+def _face_uv(p: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Planar (u, v) of corners p (M, 3, 3) (in units of the face's size, centred) on faces
+    with axis-aligned outward normals (M, 3): v up (+y) on the sides, towards -z on a face
+    looking up, +z on one looking down; u = v x n, so the image reads upright from outside."""
+    up = np.where(np.abs(normal[:, 1:2]) > 0.5, np.array([[0.0, 0.0, -1.0]]) * normal[:, 1:2],
+                  np.array([[0.0, 1.0, 0.0]]))
+    right = np.cross(up, normal)
+    return np.stack([np.einsum("mkj,mj->mk", p, right) + 0.5,
+                     np.einsum("mkj,mj->mk", p, up) + 0.5], axis=-1)
 
 
 def _quads_to_triangles(quads: np.ndarray) -> np.ndarray:
@@ -85,7 +158,12 @@ def sphere(center=(0, 0, 0), radius=1.0, subdivisions=3) -> Mesh:
         v = _to_radius(v, radius)
     if n <= 0:
         v = _to_radius(v, radius)
-    return Mesh(v + center, f, len(f), closed=True)
+    n = unit_rows(v)[f]
+    # equirectangular: u = 0.5 + atan2(x, z) / 2 pi (0.5 facing +z, growing towards +x),
+    # v = 0.5 + asin(y) / pi (1 at the north pole, +y)
+    uv = np.stack([_angle_uv(n[..., 0], n[..., 2], np.hypot(n[..., 0], n[..., 2]) < 1e-9),
+                   0.5 + np.arcsin(np.clip(n[..., 1], -1.0, 1.0)) / np.pi], axis=-1)
+    return Mesh(v + center, f, len(f), closed=True, corner_normals=n, corner_uv=uv)
 
 
 def box_size(size) -> np.ndarray:
@@ -103,7 +181,10 @@ _BOX_FACES = np.array([[1, 3, 0], [4, 1, 0], [0, 3, 2], [2, 4, 0], [1, 7, 3], [5
 
 def box(center=(0, 0, 0), size=(1.0, 1.0, 1.0)) -> Mesh:
     size = box_size(size)
-    return Mesh(_BOX_CORNERS * size + center, _BOX_FACES.copy(), 6, closed=True)
+    tri = _BOX_CORNERS[_BOX_FACES]
+    normal = np.round(unit_rows(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])))
+    return Mesh(_BOX_CORNERS * size + center, _BOX_FACES.copy(), 6, closed=True,
+                corner_uv=_face_uv(tri, normal))
 
 
 def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16) -> Mesh:
@@ -116,8 +197,27 @@ def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16)
     center = np.asarray(center, dtype=np.float64)
     m = trimesh.creation.cylinder(radius=float(radius), sections=int(sides),
                                   segment=[center - half, center + half])
-    return Mesh(np.asarray(m.vertices), np.asarray(m.faces, np.int64), int(sides) + 2,
-                closed=True)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+    # exact normals: radial on the side, the axis on the caps (whose faces are normal to it)
+    a = axis / n
+    tri = v[f]
+    face_n = unit_rows(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+    cap = np.abs(face_n @ a) > 0.999
+    rel = tri - center
+    radial = unit_rows(rel - (rel @ a)[..., None] * a)
+    normals = np.where(cap[:, None, None], face_n[:, None, :], radial)
+    # texture: the side wraps once around the axis (u as a sphere's about its axis, with e1
+    # in place of +z and e2 = axis x e1 of +x; v = 0 at the base), the caps planar
+    helper = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = unit_rows(helper - (helper @ a) * a)
+    e2 = np.cross(a, e1)
+    x1, x2, along = rel @ e2, rel @ e1, rel @ a
+    side = np.stack([_angle_uv(x1, x2, np.hypot(x1, x2) < 1e-9 * max(radius, 1e-300)),
+                     along / float(height) + 0.5], axis=-1)
+    facing = (face_n @ a)[:, None]                 # +1 top cap, -1 bottom cap
+    caps = np.stack([x1 / (2.0 * radius) + 0.5, -facing * x2 / (2.0 * radius) + 0.5], axis=-1)
+    uv = np.where(cap[:, None, None], caps, side)
+    return Mesh(v, f, int(sides) + 2, closed=True, corner_normals=normals, corner_uv=uv)
 
 
 def plane(center=(0, 0, 0), normal=(0, 1, 0), size=(10.0, 10.0, 10.0), divisions=1) -> Mesh:
@@ -135,7 +235,12 @@ def plane(center=(0, 0, 0), normal=(0, 1, 0), size=(10.0, 10.0, 10.0), divisions
     s = np.linspace(-0.5, 0.5, n + 1)
     a, b = np.meshgrid(s * size[0], s * size[1], indexing="ij")
     verts = np.asarray(center) + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
-    return Mesh(verts, _quads_to_triangles(_grid_quads(n, n)), n * n)
+    faces = _quads_to_triangles(_grid_quads(n, n))
+    # texture: u along v (size[1]), v along u (size[0]): v x u = normal, so the image reads
+    # upright from the side the normal points to (normal +z: u along +x, v along +y)
+    sa, sb = np.meshgrid(s + 0.5, s + 0.5, indexing="ij")
+    uv = np.stack([sb.ravel(), sa.ravel()], axis=1)[faces]
+    return Mesh(verts, faces, n * n, corner_uv=uv)
 
 
 @lru_cache(maxsize=1)
@@ -157,12 +262,29 @@ def teapot(center=(0, 0, 0), scale=1.0, tessellation=17) -> Mesh:
     n = int(tessellation)
     t = np.linspace(0.0, 1.0, n + 1)
     bern = np.stack([(1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t ** 2 * (1 - t), t ** 3], axis=1)
+    dbern = np.stack([-3 * (1 - t) ** 2, 3 * (1 - t) ** 2 - 6 * t * (1 - t),
+                      6 * t * (1 - t) - 3 * t ** 2, 3 * t ** 2], axis=1)
     cp = control[patches].reshape(len(patches), 4, 4, 3)
     pts = np.einsum("ui,vj,pijk->puvk", bern, bern, cp).reshape(-1, 3)
+    # The patches' analytic normals dP/du x dP/dv (the quads run +u then +v, so this is
+    # their winding's side). Where a patch is degenerate (the lid's and the bottom's
+    # centres), the cross product vanishes: those vertices take area-weighted normals.
+    du = np.einsum("ui,vj,pijk->puvk", dbern, bern, cp).reshape(-1, 3)
+    dv = np.einsum("ui,vj,pijk->puvk", bern, dbern, cp).reshape(-1, 3)
+    normal = np.cross(du, dv)
     quads = np.concatenate([_grid_quads(n, n, p * (n + 1) ** 2) for p in range(len(patches))])
+    faces = _quads_to_triangles(quads)
+    length = np.linalg.norm(normal, axis=1)
+    degenerate = length <= 1e-6 * max(float(length.max()), 1e-300)
+    corner = unit_rows(normal)[faces]
+    bad = degenerate[faces]
+    corner[bad] = area_weighted_normals(pts, faces)[bad]
+    # texture: each patch holds the whole image in its own (u, v) parameters
+    pu, pv = np.meshgrid(t, t, indexing="ij")
+    uv = np.tile(np.stack([pu.ravel(), pv.ravel()], axis=1), (len(patches), 1))[faces]
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pts = (pts - (lo + hi) / 2) * scale + center
-    return Mesh(pts, _quads_to_triangles(quads), len(quads))
+    return Mesh(pts, faces, len(quads), corner_normals=corner, corner_uv=uv)
 
 
 def bars(center=(0, 0, 0), rows=7, columns=16, spacing=1.0, bar_size=(0.3, 3.0, 0.3),
@@ -191,7 +313,9 @@ def lattice(center=(0, 0, 0), count=12, spacing=1.0, node_radius=0.12, rod_radiu
     nv = len(ball.vertices)
     balls = Mesh((ball.vertices[None] + nodes[:, None]).reshape(-1, 3),
                  (ball.faces[None] + nv * np.arange(len(nodes))[:, None, None]).reshape(-1, 3),
-                 ball.polygons * len(nodes), closed=True)
+                 ball.polygons * len(nodes), closed=True,
+                 corner_normals=np.tile(ball.corner_normals, (len(nodes), 1, 1)),
+                 corner_uv=np.tile(ball.corner_uv, (len(nodes), 1, 1)))
     length = (count - 1) * spacing
     rods = []
     for axis in range(3):
@@ -207,28 +331,92 @@ def lattice(center=(0, 0, 0), count=12, spacing=1.0, node_radius=0.12, rod_radiu
     return Mesh.concatenate([balls] + rods)
 
 
+def _file_normals(part) -> np.ndarray | None:
+    """The vertex normals a trimesh part read from its file (None when it has none: trimesh
+    would compute them, and keeps those it read in its cache until the mesh changes)."""
+    cache = getattr(getattr(part, "_cache", None), "cache", {})
+    n = cache.get("vertex_normals")
+    if n is None or np.shape(n) != np.shape(part.vertices):
+        return None
+    return np.asarray(n, dtype=np.float64)
+
+
 def load_mesh_file(path: Path) -> Mesh:
-    """OBJ/PLY/STL/glTF through trimesh, scenes flattened into one triangle mesh."""
+    """OBJ/PLY/STL/glTF through trimesh, the parts of a scene file (each placed by its node
+    transform) flattened into one triangle mesh, with the file's vertex normals."""
     import trimesh
     path = Path(path)
     if not path.is_file():
         raise SceneError(f"mesh file not found: {path}")
     try:
-        m = trimesh.load(str(path), force="mesh", process=False)
+        loaded = trimesh.load(str(path), force="scene", process=False)
+        parts = [(loaded.graph[node][0], loaded.geometry[loaded.graph[node][1]])
+                 for node in loaded.graph.nodes_geometry]
     except Exception as e:  # trimesh raises many types for unreadable files
         raise SceneError(f"cannot read mesh file {path}: {e}") from None
-    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+    parts = [(np.asarray(m, np.float64), g) for m, g in parts
+             if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+    if not parts:
         raise SceneError(f"mesh file {path} contains no triangles")
-    v = np.asarray(m.vertices, dtype=np.float64)
+    gltf = path.suffix.lower() in (".gltf", ".glb")
+    verts, faces, normals, uvs, base = [], [], [], [], 0
+    materials, face_material, seen = [], [], {}
+    for matrix, g in parts:
+        v = np.asarray(g.vertices, dtype=np.float64)
+        f = np.asarray(g.faces, np.int64)
+        linear = matrix[:3, :3]
+        verts.append(v @ linear.T + matrix[:3, 3])
+        faces.append(f + base)
+        base += len(v)
+        n = _file_normals(g)
+        normals.append(None if n is None else
+                       unit_rows(n @ np.linalg.inv(linear))[f])   # (M^-T n) per corner
+        uv = getattr(g.visual, "uv", None)
+        uvs.append(None if uv is None or len(uv) != len(v) else np.asarray(uv, np.float64)[f])
+        if gltf:
+            material = getattr(g.visual, "material", None)
+            if id(material) not in seen:
+                seen[id(material)] = len(materials)
+                materials.append(_gltf_material(material, path))
+            face_material.append(np.full(len(f), seen[id(material)], np.int64))
+    v, f = np.concatenate(verts), np.concatenate(faces)
     if not np.all(np.isfinite(v)):
         raise SceneError(f"mesh file {path} has NaN or infinite vertex coordinates")
+    corner = None
+    if any(n is not None for n in normals):
+        own = [n if n is not None else area_weighted_normals(verts[i], faces[i] - faces[i].min())
+               for i, n in enumerate(normals)]
+        corner = np.concatenate(own)
+        if not np.all(np.isfinite(corner)):
+            raise SceneError(f"mesh file {path} has NaN or infinite vertex normals")
+    m = trimesh.Trimesh(v, f, process=False)
     # Closed: once coincident vertices are merged (STL stores each triangle's own), every
     # edge is shared by exactly two faces, consistently wound, enclosing a positive volume
     # (wound outward). The triangles themselves stay as in the file (process=False).
-    merged = m.copy()
-    merged.merge_vertices()
-    closed = bool(merged.is_watertight and merged.is_winding_consistent and merged.volume > 0)
-    return Mesh(v, np.asarray(m.faces, np.int64), len(m.faces), closed=closed)
+    m.merge_vertices()
+    closed = bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
+    uv = np.concatenate(uvs) if all(u is not None for u in uvs) else None
+    if uv is not None and not np.all(np.isfinite(uv)):
+        raise SceneError(f"mesh file {path} has NaN or infinite texture coordinates")
+    return Mesh(v, f, len(f), closed=closed, corner_normals=corner, corner_uv=uv,
+                materials=materials or None,
+                face_material=np.concatenate(face_material) if gltf else None)
+
+
+def _gltf_material(material, path):
+    """(base colour factor (3,) linear, base colour texture (H, W, 3) linear or None) of a
+    glTF primitive's material as trimesh reads it (its baseColorFactor to 1/255 a channel;
+    the texture sRGB-decoded per the glTF spec); no material: white, no texture."""
+    from .textures import texture_from_image
+    factor = getattr(material, "baseColorFactor", None)
+    if factor is None:
+        factor = np.ones(3)
+    else:                                # trimesh keeps it as uint8 RGBA
+        factor = np.asarray(factor)
+        factor = factor[:3] / (255.0 if factor.dtype.kind == "u" else 1.0)
+    image = getattr(material, "baseColorTexture", None)
+    texture = None if image is None else texture_from_image(image, f"{path} baseColorTexture")
+    return factor, texture
 
 
 BUILDERS = {"sphere": sphere, "box": box, "cylinder": cylinder, "plane": plane,
@@ -245,7 +433,11 @@ def build_mesh(shape: str, params: dict) -> Mesh:
         mesh = BUILDERS[shape](**params)
     if transform is not None:
         v = mesh.vertices @ transform[:3, :3].T + transform[:3, 3]
+        normals = mesh.corner_normals
+        if normals is not None:          # normals transform by the inverse transpose
+            normals = unit_rows(normals @ np.linalg.inv(transform[:3, :3]))
         # a mirroring transform turns the winding inside out
         mesh = Mesh(v, mesh.faces, mesh.polygons,
-                    mesh.closed and np.linalg.det(transform[:3, :3]) > 0)
+                    mesh.closed and np.linalg.det(transform[:3, :3]) > 0, normals, mesh.corner_uv,
+                    mesh.materials, mesh.face_material)
     return mesh

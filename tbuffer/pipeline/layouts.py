@@ -63,7 +63,7 @@ VIEW = cl_struct("View", [
     ("background", "float4"),
     ("width", "int"), ("height", "int"), ("tiles_x", "int"), ("tiles_y", "int"),
     ("lights", "int"), ("frames", "int"), ("shading", "int"), ("triangles", "int"),
-    ("x_from_lo", "float4"),
+    ("x_from_lo", "float4"), ("sample", "float4"),
 ])
 
 FRAME_VIEW = cl_struct("FrameView", [
@@ -75,6 +75,12 @@ FRAME_VIEW = cl_struct("FrameView", [
 TRI_RECORD = cl_struct("TriRecord", [
     ("v0", "float4"), ("v1", "float4"), ("v2", "float4"), ("normal", "float4"),
 ])
+
+TRI_SHADING = cl_struct("TriShading", [("n0", "float4"), ("n1", "float4"), ("n2", "float4"),
+                                       ("tex_v", "float4"), ("material", "float4")])
+
+TEXTURE_INFO = cl_struct("TextureInfo", [("first", "int"), ("width", "int"), ("height", "int"),
+                                         ("unused", "int")])
 
 TRI_ROWS = cl_struct("TriRows", [
     ("num", "float"), ("translucent", "float"), ("first_row", "float"), ("last_row", "float"),
