@@ -10,6 +10,12 @@ from .errors import DeviceError, SceneError
 from .relativity import object_from_camera
 
 HOST_BYTES_PER_PIXEL = 64      # output channels, keys and working copies, both renderers
+SMALL_IMAGE_BYTES = 64 << 20   # images below this need not ask the OS for free memory
+
+
+def _available_memory() -> int:
+    import psutil
+    return psutil.virtual_memory().available
 
 # Three fixed, generic directions (no axis, no diagonal of a box face): a ray through an
 # edge or a vertex could count a crossing twice or not at all; the majority of three cannot
@@ -109,13 +115,12 @@ def check_renderable(scene, geometry) -> None:
     """Raise SceneError when the camera sits inside a closed object at any imaging time of
     the exposure, or DeviceError when the image cannot fit in the host's free memory. Warn
     (EmptySceneWarning) when the scene has no objects at all."""
-    import psutil
     cam = scene.camera
     need = cam.width * cam.height * HOST_BYTES_PER_PIXEL
-    free = psutil.virtual_memory().available
-    if need > free:
+    if need > SMALL_IMAGE_BYTES and need > _available_memory():
         raise DeviceError(f"{scene.source}: a {cam.width}x{cam.height} image needs about "
-                          f"{need / 2**30:.1f} GiB of host memory, {free / 2**30:.1f} GiB are free")
+                          f"{need / 2**30:.1f} GiB of host memory, "
+                          f"{_available_memory() / 2**30:.1f} GiB are free")
     if scene.render.doppler and (np.any(geometry.texture >= 0) or np.any(geometry.factor != 1)):
         textured = scene.objects[int(geometry.obj_index[geometry.shading_index >= 0][0])].name
         raise SceneError(f"{scene.source}: render.doppler = true with a textured object "

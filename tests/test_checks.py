@@ -189,3 +189,19 @@ def test_render_of_teapot_bars_and_spheres_does_not_import_trimesh():
                        cwd=Path(tbuffer.__file__).parents[1], timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+def test_an_image_larger_than_free_host_memory_is_a_device_error(tmp_path, monkeypatch):
+    """A big image asks the OS for free memory and fails in one line when it cannot fit;
+    a small one does not ask at all (the check runs every frame)."""
+    from tbuffer import checks
+    from tbuffer.errors import DeviceError
+    monkeypatch.setattr(checks, "_available_memory", lambda: 100 << 20)      # 100 MiB free
+    big = _scene("[camera]\nwidth = 2048\nheight = 2048\n", tmp_path, "big.toml")
+    with pytest.raises(DeviceError, match=r"2048x2048 image needs about 0\.2 GiB of host memory"):
+        _check(big)
+
+    def asked():
+        raise AssertionError("a small image asked for free memory")
+    monkeypatch.setattr(checks, "_available_memory", asked)
+    _check(_scene(CAMERA, tmp_path))

@@ -5,6 +5,8 @@ into records of the structs' numpy dtypes (tbuffer/pipeline/layouts.py), filled 
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from ..camera import CameraBasis
@@ -78,19 +80,36 @@ def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
     for fv, beta, (origin, origin_time) in zip(out, np.asarray(betas, np.float64), origins):
         x_from_object, t_from_object = object_from_camera(x_from, t_from, beta, c, origin,
                                                           origin_time)
-        fv["offset"] = event_offset(beta, c, origin, origin_time)
-        speed = float(np.linalg.norm(beta))
-        g = gamma_of(beta)
         fv["x_from"] = [*x_from_object, t_from_object]
         fv["x_from_lo"] = np.array([*x_from_object, t_from_object]) - fv["x_from"].astype(np.float64)
-        fv["beta_hi"][:3] = beta
-        fv["beta_lo"][:3] = beta - fv["beta_hi"][:3].astype(np.float64)
-        fv["a0"][:3], fv["a1"][:3], fv["a2"][:3] = boost_matrix(beta)
-        fv["gbeta"] = [*(g * beta), g]
-        fv["bhat"] = [*(beta / speed if speed > 0 else np.zeros(3)), speed]
+        boost = _frame_boost(tuple(beta.tolist()), float(c),
+                             None if origin is None else tuple(np.ravel(origin).tolist()),
+                             float(origin_time))
+        for name in FRAME_BOOST:
+            fv[name] = boost[name]
     if enabled is not None:
         out["bhat"][~np.asarray(enabled, bool), 3] = -1.0
     return out
+
+
+FRAME_BOOST = ("offset", "beta_hi", "beta_lo", "a0", "a1", "a2", "gbeta", "bhat")
+
+
+@lru_cache(maxsize=256)
+def _frame_boost(beta: tuple, c: float, origin, origin_time: float) -> np.void:
+    """The members of a FrameView that depend on the frame alone, not on the imaging event
+    (kept: a frame's velocity rarely changes between frames)."""
+    rec = records(FRAME_VIEW)[0]
+    b = np.asarray(beta, np.float64)
+    rec["offset"] = event_offset(b, c, None if origin is None else np.asarray(origin), origin_time)
+    speed = float(np.linalg.norm(b))
+    g = gamma_of(b)
+    rec["beta_hi"][:3] = b
+    rec["beta_lo"][:3] = b - rec["beta_hi"][:3].astype(np.float64)
+    rec["a0"][:3], rec["a1"][:3], rec["a2"][:3] = boost_matrix(b)
+    rec["gbeta"] = [*(g * b), g]
+    rec["bhat"] = [*(b / speed if speed > 0 else np.zeros(3)), speed]
+    return rec
 
 
 def pack_scene_frames(scene: Scene, basis: CameraBasis, t_from: float) -> np.ndarray:
