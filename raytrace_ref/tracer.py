@@ -44,8 +44,8 @@ from tbuffer.lights import light_rgb
 
 from . import kernels
 from .embree_scene import FrameScenes
-from .memory import keep_freed_memory
 from .frames import FrameTransform, apply, frame_offsets, frame_transforms, shift_to_linear
+from .memory import keep_freed_memory
 from .optics import dot, face_forward, fresnel_dielectric, reflect, refract
 from .rays import Rays
 from .sampling import pixel_positions
