@@ -216,3 +216,30 @@ def test_the_builtin_textured_scene_renders_alike_from_any_folder(renderer, trac
         assert (ref.prim_id == img.prim_id)[covered].mean() >= 0.99
         close = np.all(np.abs(img.rgb - ref.rgb) <= 1e-3 * np.abs(ref.rgb) + 1e-5, axis=-1)
         assert close.mean() > 0.99
+
+
+def test_the_doppler_texture_error_names_the_textured_object(tmp_path):
+    """A smooth untextured sphere (its triangles have shading rows too) before a textured box:
+    the error names the box."""
+    from tbuffer.checks import check_renderable
+    from tbuffer.geometry import build_geometry
+    PILImage.fromarray(CODES).save(tmp_path / "tex.png")
+    scene = scene_from_toml("""
+[camera]
+width = 8
+height = 8
+[render]
+doppler = true
+[[objects]]
+name = "plain ball"
+shape = "sphere"
+center = [-1.0, 0.0, -5.0]
+normals = "smooth"
+[[objects]]
+name = "painted box"
+shape = "box"
+center = [1.0, 0.0, -5.0]
+texture = "tex.png"
+""", tmp_path)
+    with pytest.raises(SceneError, match=r"textured object \(painted box:"):
+        check_renderable(scene, build_geometry(scene))
