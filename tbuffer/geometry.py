@@ -170,7 +170,8 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         if obj.texture is not None:
             texture[:] = register(str(obj.texture), lambda: load_texture(obj.texture))
         textured = bool(np.any(texture >= 0))
-        if textured and mesh.corner_uv is None:
+        if textured and (mesh.corner_uv is None or (mesh.uv_known is not None and np.any(
+                ~mesh.uv_known[ok][texture >= 0]))):
             raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has a texture, but "
                              f"its mesh file {obj.params.get('path')} has no texture "
                              "coordinates")

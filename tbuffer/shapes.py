@@ -31,6 +31,9 @@ class Mesh:
     corner_normals: np.ndarray | None = None
     # (M, 3, 2) float64 texture coordinates (u, v) at the face corners, or None (none known)
     corner_uv: np.ndarray | None = None
+    # (M,) bool: the faces whose corner_uv came from the file (the others hold zeros: a mesh
+    # file's parts without texture coordinates), or None: all of them (or corner_uv is None)
+    uv_known: np.ndarray | None = None
     # a glTF file's materials: (base colour factor (3,) float64 linear, base colour texture
     # (H, W, 3) float32 linear or None) each, and the material of each face (M,) int64
     materials: list | None = None
@@ -359,13 +362,16 @@ def load_mesh_file(path: Path) -> Mesh:
     if not parts:
         raise SceneError(f"mesh file {path} contains no triangles")
     gltf = path.suffix.lower() in (".gltf", ".glb")
-    verts, faces, normals, uvs, base = [], [], [], [], 0
+    if gltf:
+        _check_gltf_images(path)
+    verts, faces, own_faces, normals, uvs, base = [], [], [], [], [], 0
     materials, face_material, seen = [], [], {}
     for matrix, g in parts:
         v = np.asarray(g.vertices, dtype=np.float64)
         f = np.asarray(g.faces, np.int64)
         linear = matrix[:3, :3]
         verts.append(v @ linear.T + matrix[:3, 3])
+        own_faces.append(f)
         faces.append(f + base)
         base += len(v)
         n = _file_normals(g)
@@ -384,7 +390,9 @@ def load_mesh_file(path: Path) -> Mesh:
         raise SceneError(f"mesh file {path} has NaN or infinite vertex coordinates")
     corner = None
     if any(n is not None for n in normals):
-        own = [n if n is not None else area_weighted_normals(verts[i], faces[i] - faces[i].min())
+        # a part without normals: its own faces' (its indices need not start at 0, as when
+        # glTF primitives share one POSITION accessor)
+        own = [n if n is not None else area_weighted_normals(verts[i], own_faces[i])
                for i, n in enumerate(normals)]
         corner = np.concatenate(own)
         if not np.all(np.isfinite(corner)):
@@ -395,12 +403,61 @@ def load_mesh_file(path: Path) -> Mesh:
     # (wound outward). The triangles themselves stay as in the file (process=False).
     m.merge_vertices()
     closed = bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
-    uv = np.concatenate(uvs) if all(u is not None for u in uvs) else None
+    # parts without texture coordinates get zeros (marked in uv_known): only a textured
+    # triangle needs them (build_geometry checks)
+    uv = uv_known = None
+    if any(u is not None for u in uvs):
+        uv = np.concatenate([u if u is not None else np.zeros((len(f_), 3, 2))
+                             for u, f_ in zip(uvs, own_faces)])
+        if not all(u is not None for u in uvs):
+            uv_known = np.concatenate([np.full(len(f_), u is not None)
+                                       for u, f_ in zip(uvs, own_faces)])
     if uv is not None and not np.all(np.isfinite(uv)):
         raise SceneError(f"mesh file {path} has NaN or infinite texture coordinates")
     return Mesh(v, f, len(f), closed=closed, corner_normals=corner, corner_uv=uv,
-                materials=materials or None,
+                uv_known=uv_known, materials=materials or None,
                 face_material=np.concatenate(face_material) if gltf else None)
+
+
+def _gltf_json(path: Path) -> dict | None:
+    """The JSON document of a .gltf or .glb file (None if it cannot be read: trimesh has
+    read the file by then and says why itself)."""
+    import struct
+    try:
+        data = path.read_bytes()
+        if data[:4] == b"glTF":                        # GLB: the first chunk is the JSON
+            length, kind = struct.unpack_from("<I4s", data, 12)
+            if kind != b"JSON":
+                return None
+            data = data[20:20 + length]
+        doc = json.loads(data.decode("utf-8"))
+        return doc if isinstance(doc, dict) else None
+    except (OSError, ValueError, struct.error):
+        return None
+
+
+def _check_gltf_images(path: Path) -> None:
+    """SceneError naming the file when a material's baseColorTexture image is an external
+    file that does not exist (trimesh only logs it, and the mesh would render untextured)."""
+    from urllib.parse import unquote
+    doc = _gltf_json(path)
+    if doc is None:
+        return
+    try:
+        for material in doc.get("materials", []):
+            ref = material.get("pbrMetallicRoughness", {}).get("baseColorTexture")
+            if ref is None:
+                continue
+            image = doc["images"][doc["textures"][ref["index"]]["source"]]
+            uri = image.get("uri")
+            if uri is None or uri.startswith("data:"):
+                continue
+            file = path.parent / unquote(uri)
+            if not file.is_file():
+                raise SceneError(f"mesh file {path}: baseColorTexture image file not found: "
+                                 f"{file}")
+    except (AttributeError, KeyError, IndexError, TypeError):
+        return                           # malformed references: trimesh's to judge
 
 
 def _gltf_material(material, path):
@@ -439,5 +496,5 @@ def build_mesh(shape: str, params: dict) -> Mesh:
         # a mirroring transform turns the winding inside out
         mesh = Mesh(v, mesh.faces, mesh.polygons,
                     mesh.closed and np.linalg.det(transform[:3, :3]) > 0, normals, mesh.corner_uv,
-                    mesh.materials, mesh.face_material)
+                    mesh.uv_known, mesh.materials, mesh.face_material)
     return mesh

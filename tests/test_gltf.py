@@ -175,3 +175,136 @@ def test_a_broken_gltf_is_a_one_line_error(tmp_path, capsys):
     assert run_main("render", path, "-o", tmp_path / "x.exr") == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot read mesh file" in err[0], err
+
+
+def write_primitives(path, positions, primitives, materials=(), image_uri=None):
+    """A .gltf of one mesh over one shared POSITION accessor (positions (N, 3)); each
+    primitive a dict: "indices" (K,), optional "normals" (N, 3) and "uv" (N, 2) attributes,
+    optional "material" index. materials: (factor RGB, textured) each; image_uri: the one
+    image's uri (default the CODES PNG inline)."""
+    blobs, accessors = [], []
+
+    def accessor(array, kind, ctype):
+        b = array.tobytes()
+        accessors.append({"bufferView": len(blobs), "componentType": ctype,
+                          "count": len(array), "type": kind})
+        if kind == "VEC3" and not blobs:
+            accessors[-1].update(min=array.min(0).tolist(), max=array.max(0).tolist())
+        blobs.append(b + b"\0" * (-len(b) % 4))
+        return len(accessors) - 1
+
+    pos = accessor(np.asarray(positions, np.float32), "VEC3", 5126)
+    prims = []
+    for p in primitives:
+        attributes = {"POSITION": pos}
+        if "normals" in p:
+            attributes["NORMAL"] = accessor(np.asarray(p["normals"], np.float32), "VEC3", 5126)
+        if "uv" in p:
+            attributes["TEXCOORD_0"] = accessor(np.asarray(p["uv"], np.float32), "VEC2", 5126)
+        prim = {"attributes": attributes,
+                "indices": accessor(np.asarray(p["indices"], np.uint16), "SCALAR", 5123)}
+        if "material" in p:
+            prim["material"] = p["material"]
+        prims.append(prim)
+    views, offset = [], 0
+    for b in blobs:
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(b)})
+        offset += len(b)
+    data = b"".join(blobs)
+    if image_uri is None:
+        png = io.BytesIO()
+        PILImage.fromarray(CODES).save(png, format="PNG")
+        image_uri = "data:image/png;base64," + base64.b64encode(png.getvalue()).decode()
+    mats = []
+    for factor, textured in materials:
+        pbr = {"baseColorFactor": list(factor) + [1.0]}
+        if textured:
+            pbr["baseColorTexture"] = {"index": 0}
+        mats.append({"pbrMetallicRoughness": pbr})
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
+           "nodes": [{"mesh": 0}], "meshes": [{"primitives": prims}],
+           "accessors": accessors, "bufferViews": views,
+           "buffers": [{"byteLength": len(data), "uri": "data:application/octet-stream;base64,"
+                        + base64.b64encode(data).decode()}]}
+    if mats:
+        doc["materials"] = mats
+        doc["textures"] = [{"source": 0}]
+        doc["images"] = [{"uri": image_uri}]
+    path.write_text(json.dumps(doc))
+
+
+# two unit quads: 0-3 at z = -3 facing +z, 4-7 at x = 2 facing +x
+TWO_QUADS = np.array([[-1, -1, -3], [1, -1, -3], [1, 1, -3], [-1, 1, -3],
+                      [2, -1, -4], [2, 1, -4], [2, 1, -2], [2, -1, -2]], np.float64)
+QUAD_UV = np.tile([[0, 1], [1, 1], [1, 0], [0, 0]], (2, 1))
+
+
+def quad_indices(first):
+    return np.array([0, 1, 2, 0, 2, 3]) + first
+
+
+def geometry_of(path, tmp_path, texture=False):
+    scene = scene_from_toml(SCENE.replace("PATH", path.name).replace("SHADING", "flat")
+                            .replace("BETA", "0.0"), tmp_path)
+    return build_geometry(scene)
+
+
+@pytest.mark.parametrize("second", ["no_uv", "no_material"])
+def test_a_textured_primitive_beside_one_without_uvs_loads(second, tmp_path):
+    """Parts without TEXCOORD_0 (or without a material) get zero uvs; only a textured
+    triangle needs them."""
+    other = {"indices": quad_indices(4)}
+    if second == "no_uv":
+        other["material"] = 1
+    write_primitives(tmp_path / "m.gltf", TWO_QUADS,
+                     [{"indices": quad_indices(0), "uv": QUAD_UV, "material": 0}, other],
+                     materials=[(FACTOR_A, True), (FACTOR_B, False)])
+    g = geometry_of(tmp_path / "m.gltf", tmp_path)
+    rows = g.shading_index
+    textured = g.texture[rows] >= 0
+    assert textured.sum() == 2
+    v0 = g.v0.astype(np.float64)
+    assert np.all(v0[textured][:, 2] == -3) and np.all(v0[~textured][:, 0] == 2)
+    uv_file = QUAD_UV[:4].astype(np.float64)
+    np.testing.assert_allclose(g.corner_uv[rows[textured]],
+                               (uv_file * [1, -1] + [0, 1])[[[0, 1, 2], [0, 2, 3]]], atol=1e-6)
+    assert np.all(g.corner_uv[rows[~textured]] == 0)
+
+
+def test_a_textured_primitive_without_uvs_is_an_error(tmp_path):
+    from tbuffer.errors import SceneError
+    write_primitives(tmp_path / "m.gltf", TWO_QUADS,
+                     [{"indices": quad_indices(0), "uv": QUAD_UV, "material": 1},
+                      {"indices": quad_indices(4), "material": 0}],
+                     materials=[(FACTOR_A, True), (FACTOR_B, False)])
+    with pytest.raises(SceneError, match="has no texture coordinates"):
+        geometry_of(tmp_path / "m.gltf", tmp_path)
+
+
+def test_area_weighted_normals_of_a_primitive_not_starting_at_vertex_0(tmp_path):
+    """Two primitives over one POSITION accessor, the second (vertices 4-7, facing +x)
+    without normals: its area-weighted normals are its own faces', (1, 0, 0)."""
+    normals = np.tile([0.0, 0.0, 1.0], (8, 1))
+    write_primitives(tmp_path / "m.gltf", TWO_QUADS,
+                     [{"indices": quad_indices(0), "normals": normals},
+                      {"indices": quad_indices(4)}])
+    g = geometry_of(tmp_path / "m.gltf", tmp_path)
+    side = g.v0[:, 0] == 2
+    assert side.sum() == 2
+    rows = g.shading_index
+    np.testing.assert_allclose(g.corner_normals[rows[side]],
+                               np.broadcast_to([1, 0, 0], (2, 3, 3)), atol=1e-6)
+    np.testing.assert_allclose(g.corner_normals[rows[~side]],
+                               np.broadcast_to([0, 0, 1], (2, 3, 3)), atol=1e-6)
+
+
+def test_a_missing_base_colour_texture_file_is_a_one_line_error(tmp_path, capsys):
+    write_primitives(tmp_path / "m.gltf", TWO_QUADS[:4],
+                     [{"indices": quad_indices(0), "uv": QUAD_UV[:4], "material": 0}],
+                     materials=[(FACTOR_A, True)], image_uri="gone%20away.png")
+    path = tmp_path / "scene.toml"
+    path.write_text(SCENE.replace("PATH", "m.gltf").replace("SHADING", "flat")
+                    .replace("BETA", "0.0"))
+    assert run_main("render", path, "-o", tmp_path / "x.exr") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "gone away.png" in err[0] and "not found" in err[0], err
