@@ -168,7 +168,10 @@ def build_geometry(scene: Scene) -> SceneGeometry:
             texture[:] = np.array(per_material, np.int32)[mesh.face_material[ok]]
             factor[:] = np.array([f for f, _ in mesh.materials], np.float32)[mesh.face_material[ok]]
         if obj.texture is not None:
-            texture[:] = register(str(obj.texture), lambda: load_texture(obj.texture))
+            try:
+                texture[:] = register(str(obj.texture), lambda: load_texture(obj.texture))
+            except SceneError as e:
+                raise SceneError(f"{scene.source}: object {oi} ({obj.name}): {e}") from None
         textured = bool(np.any(texture >= 0))
         if textured and (mesh.corner_uv is None or (mesh.uv_known is not None and np.any(
                 ~mesh.uv_known[ok][texture >= 0]))):

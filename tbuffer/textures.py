@@ -48,9 +48,16 @@ def _load(path: str, mtime_ns: int, size: int) -> np.ndarray:
         except TBufferError as e:
             raise SceneError(f"cannot read texture {e}") from None
     else:
+        import warnings
         from PIL import Image, UnidentifiedImageError
         try:
-            with Image.open(path) as im:
+            with warnings.catch_warnings():      # over PIL's pixel limit: an error here
+                warnings.simplefilter("error", Image.DecompressionBombWarning)
+                im = Image.open(path)
+            with im:
+                if im.size[0] * im.size[1] > MAX_TEXELS:       # before decoding it
+                    raise SceneError(f"texture {path} is {im.size[0]}x{im.size[1]}: more "
+                                     f"than {MAX_TEXELS} texels")
                 im.load()
                 if im.format not in ("PNG", "JPEG"):
                     raise SceneError(f"texture {path}: {im.format} image; textures are PNG, "
@@ -62,7 +69,8 @@ def _load(path: str, mtime_ns: int, size: int) -> np.ndarray:
                     encoded = np.asarray(im.convert("RGB"), np.float64) / 255.0
         except SceneError:
             raise
-        except (UnidentifiedImageError, OSError, ValueError) as e:
+        except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError,
+                Image.DecompressionBombWarning) as e:
             raise SceneError(f"cannot read texture {path}: {e}") from None
         rgb = srgb_to_linear(encoded)
     return _checked(rgb, path)

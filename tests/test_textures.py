@@ -243,3 +243,29 @@ texture = "tex.png"
 """, tmp_path)
     with pytest.raises(SceneError, match=r"textured object \(painted box:"):
         check_renderable(scene, build_geometry(scene))
+
+
+# 12 texels: over twice the limit (PIL's error), over the limit only (PIL's warning)
+@pytest.mark.parametrize("limit", [4, 8])
+def test_decompression_bombs_are_one_line_errors_naming_the_object(limit, tmp_path, capsys,
+                                                                   monkeypatch):
+    """PIL's DecompressionBombError (and its warning, over the limit but under twice it)."""
+    monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", limit)
+    PILImage.fromarray(CODES).save(tmp_path / "tex.png")
+    path = tmp_path / "scene.toml"
+    path.write_text(QUAD_AT_REST.replace("OBJECT", 'name = "poster"\n' + PLANE))
+    for command in ("render", "raytrace"):
+        assert run_main(command, path, "-o", tmp_path / "x.exr") == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error:"), err
+        assert "cannot read texture" in err[0] and "object 0 (poster)" in err[0], err
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_texture_read_errors_name_the_object(tmp_path):
+    from tbuffer.geometry import build_geometry
+    (tmp_path / "tex.png").write_text("not a picture")
+    scene = scene_from_toml(QUAD_AT_REST.replace("OBJECT", 'name = "poster"\n' + PLANE),
+                            tmp_path)
+    with pytest.raises(SceneError, match=r"object 0 \(poster\).*cannot read texture"):
+        build_geometry(scene)
