@@ -98,6 +98,7 @@ height = 64
 [render]
 shading = "SHADING"
 ambient = 0.1
+spp = 4
 [[frames]]
 name = "ship"
 beta = [0.9, 0.0, 0.0]
@@ -148,6 +149,7 @@ def test_renderers_agree_on_textured_shapes_at_09c(shading, renderer, tracer, tm
     ref = renderer.render(scene)
     img = tracer.render(scene)
     with saved_on_failure(f"texture_agree_{shading}", raytrace=img, tbuffer=ref):
+        assert ref.info["spp"] == 4      # the sub-pixel samples read the textures too
         covered = ref.covered | img.covered
         assert covered.sum() > 2000 and set(np.unique(ref.obj_id[ref.covered])) == {0, 1, 2, 3}
         assert (ref.prim_id == img.prim_id)[covered].mean() >= 0.99
