@@ -2,9 +2,10 @@
  *
  * Per pixel: unpack the Time-Buffer key, rebuild the hit in the triangle's rest frame S',
  * write T (S emission time), Z (S-distance), ID, OBJ and the shaded colour.
- * A triangle of a smooth or textured object (TriRecord.normal.w >= 0) reads its TriShading
- * row: at the hit's barycentric coordinates its vertex normals (normals = "smooth") and its
- * texture coordinates; the reflectance is colour * factor * texel (bilinear, repeat).
+ * A triangle of a smooth or textured object, or with a glTF base colour factor other than 1
+ * (TriRecord.normal.w >= 0), reads its TriShading row: at the hit's barycentric coordinates
+ * its vertex normals (normals = "smooth") and its texture coordinates; the reflectance is
+ * colour * factor * texel (bilinear, repeat).
  * Lambert: cosine law in the surface's rest frame. A light at rest in frame S_L lights the
  * receiver event by the photon emitted at the retarded event (t_E = t_P - |x_P - x_L|/c in
  * S_L); that photon's displacement, transformed into S', gives the aberrated incident
