@@ -181,3 +181,18 @@ def test_bad_spp_is_a_one_line_error(value, message, tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error:") and message in err[0], err
     assert not (tmp_path / "x.exr").exists()
+
+
+def test_tile_tables_are_kept_per_sample_position(renderer, tmp_path, monkeypatch):
+    """The binning stage's tile tables (one per sub-pixel position) are uploaded once, not
+    on every pass of every frame."""
+    scene = scene_from_toml(MOVING_AT_09C, tmp_path)
+    first = renderer.render(scene)
+    uploads = []
+    upload = renderer.buffers.upload
+    monkeypatch.setattr(renderer.buffers, "upload", lambda q, name, a: (
+        uploads.append(name) if name.startswith("tile_table") else None) or upload(q, name, a))
+    again = renderer.render(scene)
+    assert uploads == []
+    np.testing.assert_array_equal(again.rgb, first.rgb)
+    np.testing.assert_array_equal(again.prim_id, first.prim_id)

@@ -11,12 +11,15 @@ import numpy as np
 from .frame_setup import CHUNK, TILE_W, pipeline_kernel, tiles
 from .triangles import LOCAL_SIZE, round_up
 
-
+# Tile tables kept on the device (each its own buffer), most recently used last: render.spp
+# passes shift the sample position (another one per imaging time of a shutter), so a frame
+# needs up to samples * spp + 1 of them; a few KiB each (64 KiB at 1080p).
+TILE_TABLES_KEPT = 64
 
 class BinningStage:
     def __init__(self, programs, tile_height: int):
         self.tile_height = tile_height
-        self._table_key = self._table_buf = None
+        self._tables = {}                       # key -> (buffer name, buffer), LRU order
         self.capacity = 1 << 16                 # tile-list entries; grows when a pass needs more
         self._totals = np.zeros(2, np.int64)
         self.count = pipeline_kernel(programs, "count_tiles", tile_height)
@@ -27,11 +30,12 @@ class BinningStage:
         """Per tile (x_lo, x_hi, y_lo, y_hi, r_min, r_max, 0, 0) float32: its pixel range
         and the range of r = |p| over its samples, at `sample` in each pixel (the centres
         unless a render.spp pass shifts them; uploaded once per camera lens, size and
-        sample position)."""
+        sample position, the last TILE_TABLES_KEPT kept)."""
         W, H, th = basis.width, basis.height, basis.tan_half_fov
         ox, oy = float(sample[0]), float(sample[1])
         key = (W, H, th, self.tile_height, ox, oy)
-        if key != self._table_key:
+        kept = self._tables.pop(key, None)
+        if kept is None:
             x_lo = np.arange(0, W, TILE_W, dtype=np.float64)
             x_hi = np.minimum(x_lo + TILE_W - 1, W - 1)
             y_lo = np.arange(0, H, self.tile_height, dtype=np.float64)
@@ -51,9 +55,13 @@ class BinningStage:
             # rounded outwards so that the float32 bounds stay conservative
             table[..., 4] = np.sqrt(1 + xn[None] ** 2 + yn[:, None] ** 2) * (1 - 1e-6)
             table[..., 5] = np.sqrt(1 + xf[None] ** 2 + yf[:, None] ** 2) * (1 + 1e-6)
-            self._table_buf = buffers.upload(queue, "tile_table", table)
-            self._table_key = key
-        return self._table_buf
+            if len(self._tables) >= TILE_TABLES_KEPT:     # the least recently used goes
+                name, _ = self._tables.pop(next(iter(self._tables)))
+            else:
+                name = f"tile_table_{len(self._tables)}"
+            kept = (name, buffers.upload(queue, name, table))
+        self._tables[key] = kept
+        return kept[1]
 
     def run(self, queue, buffers, tile_box, setup_buf, cluster_visible, view_buf, basis,
             triangles: int, sample=(0.5, 0.5)):
