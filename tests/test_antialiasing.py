@@ -196,3 +196,30 @@ def test_tile_tables_are_kept_per_sample_position(renderer, tmp_path, monkeypatc
     assert uploads == []
     np.testing.assert_array_equal(again.rgb, first.rgb)
     np.testing.assert_array_equal(again.prim_id, first.prim_id)
+
+
+def test_the_centre_pass_of_spp_skips_the_shading(renderer, tmp_path, monkeypatch):
+    """With spp > 1 the extra pixel-centre pass gives T, Z, ID, OBJ and D only: no shadow
+    preparation, no lights (the channels equal the spp = 1 image's, a translucent box's
+    fragment included)."""
+    toml = (MOVING_AT_09C.replace("ambient = 0.1", "ambient = 0.1\nshadows = true")
+            .replace("size = [1.0, 2.0, 1.0]", "size = [1.0, 2.0, 1.0]\nopacity = 0.5"))
+    scene = scene_from_toml(toml, tmp_path)
+    prepared, lights = [], []
+    prepare, visibility = renderer.shadows.prepare, renderer.visibility
+    monkeypatch.setattr(renderer.shadows, "prepare",
+                        lambda *a, **k: prepared.append(1) or prepare(*a, **k))
+    def camera_visibility(view_rows, frame_rows, basis, triangles, name="tbuffer", **k):
+        if name == "tbuffer":                           # not the shadow maps' views
+            lights.append(int(view_rows[0]["lights"]))
+        return visibility(view_rows, frame_rows, basis, triangles, name, **k)
+    monkeypatch.setattr(renderer, "visibility", camera_visibility)
+    img = renderer.render(scene)
+    assert len(prepared) == 4 and lights == [1, 1, 1, 1, 0]
+    centre = scene.copy()
+    centre.render.spp = 1
+    one = renderer.render(centre)
+    for k in ("prim_id", "obj_id", "t", "z"):
+        np.testing.assert_array_equal(getattr(img, k), getattr(one, k))
+    np.testing.assert_array_equal(img.extra["D"], one.extra["D"])
+    assert (img.obj_id == 1).sum() > 50                  # the translucent box shows

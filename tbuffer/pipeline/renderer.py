@@ -249,10 +249,11 @@ class Renderer:
         for ti, offset in passes:
             out, stage, event_info = self._render_event(scene, geometry, basis, float(times[ti]),
                                                         lights_buf, doppler,
-                                                        offset or (0.5, 0.5))
+                                                        offset or (0.5, 0.5),
+                                                        shade=offset is not None)
             for k in timings:
                 timings[k] += stage[k]
-            if offset is None:                    # the channels' pass: no radiance
+            if offset is None:                    # the channels' pass: its colour unlit
                 continue
             # over the samples: the largest error bound, every dropped fragment
             if "shadow_error_bound" in event_info:
@@ -307,6 +308,7 @@ class Renderer:
         # device buffers.
         grid_free = view_rows.copy()
         grid_free["p00"], grid_free["sample"] = 0.0, 0.0
+        grid_free["lights"] = 0              # nor on the lights (the channels' pass has none)
         event = (name, frame_rows.tobytes(), grid_free.tobytes(), cull_back, self.geometry_key)
         while True:
             tbuf = self.raster.clear(q, b, pixels, name)
@@ -334,15 +336,19 @@ class Renderer:
             self._vertex_event = None               # the pass runs again, all of it
 
     def _render_event(self, scene, geometry, basis, t_from, lights_buf, doppler=None,
-                      pixel_offset=(0.5, 0.5)):
+                      pixel_offset=(0.5, 0.5), shade=True):
+        """One pass. shade False: only T, Z, ID, OBJ and D are wanted (the pixel-centre
+        pass of spp > 1): no lights in its view and no shadows (its RGB is left unlit)."""
         q, b = self.queue, self.buffers
         W, H = basis.width, basis.height
         n_tri = geometry.triangle_count
         started = cl_marker(q)
         view_rows = pack_scene_view(basis, scene, n_tri, t_from, self.tile_height, pixel_offset)
+        if not shade:
+            view_rows["lights"] = 0
         frame_rows = pack_scene_frames(scene, basis, t_from)
         # Shadow passes bin into the same lists: with shadows the pass is checked now.
-        shadows = bool(scene.render.shadows and scene.lights)
+        shadows = bool(shade and scene.render.shadows and scene.lights)
         tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=shadows)
         fragments = None
         info = {}
@@ -382,7 +388,7 @@ class Renderer:
         done.wait()
         if n_tri and not shadows and self.binning.overflowed(q):   # lists outgrew buffers
             return self._render_event(scene, geometry, basis, t_from, lights_buf, doppler,
-                                      pixel_offset)
+                                      pixel_offset, shade)
         stage = {"scan": seconds(started, binned.binned), "tbuffer": seconds(binned.binned, rastered),
                  "shadows": seconds(rastered, shadowed), "shading": seconds(shadowed, done)}
         return out, stage, info
