@@ -182,10 +182,12 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
         float cos_in = dot3(n_shade, to_light) / sqrtf_(dist2);
         /* a smooth triangle is lit only from in front of its own plane too: behind it the
          * tessellated surface shades itself (the terminator stays where the facets put it) */
-        if (cos_in > 0.0f && (!smooth || dot3(n, to_light) > 0.0f)) {
+        float cos_facet = dot3(n, to_light) / sqrtf_(dist2);
+        if (cos_in > 0.0f && (!smooth || cos_facet > 0.0f)) {
+            /* the slope bias: the shadow map holds the flat facets, so the facet's cosine */
             float visible = light_visibility(in->shadow_maps, in->shadow_info[l],
                                              in->shadow_faces, lv, light.position.xyz, e_camera,
-                                             c, cos_in, fv, n, &in->occluders);
+                                             c, cos_facet, fv, n, &in->occluders);
 #if TB_DOPPLER
             sum = tb_sum_add(in->dv, in->table1d, in->table2d, material, sum,
                              (int)light.spectrum_index, lf == f,

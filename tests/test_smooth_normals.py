@@ -209,3 +209,46 @@ def test_bad_normals_are_one_line_errors(value, message, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and "normals" in err[0]
     assert not (tmp_path / "x.exr").exists()
+
+
+SMOOTH_ON_A_FLOOR = """
+[camera]
+position = [0.0, 0.5, 0.0]
+look_at = [0.0, -0.5, -5.0]
+fov = 40.0
+width = 96
+height = 72
+[render]
+shading = "lambert"
+ambient = 0.05
+shadows = true
+[[objects]]
+shape = "sphere"
+center = [0.0, 0.0, -5.0]
+radius = 1.0
+subdivisions = 0
+normals = "smooth"
+color = [0.8, 0.3, 0.2]
+[[objects]]
+shape = "box"
+center = [0.0, -1.2, -5.0]
+size = [8.0, 0.4, 6.0]
+[[lights]]
+position = LIGHT
+intensity = 60.0
+"""
+
+
+@pytest.mark.parametrize("light", ["[2.0, 0.0, -1.0]", "[-5.0, 1.0, -4.0]"])
+def test_smooth_icosahedron_near_its_terminator_has_no_shadow_acne(light, renderer, tracer,
+                                                                   tmp_path):
+    """The shadow map holds the flat facets: its slope bias takes the facet's cosine, not
+    the smooth normal's (which, near the terminator, may face the light much more and
+    leave too small a bias: self-shadowed speckles the tracer has not)."""
+    scene = scene_from_toml(SMOOTH_ON_A_FLOOR.replace("LIGHT", light), tmp_path)
+    ref = renderer.render(scene)
+    img = tracer.render(scene)
+    with saved_on_failure("smooth_acne", raytrace=img, tbuffer=ref):
+        sphere = (ref.prim_id == img.prim_id) & ref.covered & (ref.obj_id == 0)
+        assert sphere.sum() > 800
+        np.testing.assert_allclose(img.rgb[sphere], ref.rgb[sphere], rtol=1e-3, atol=1e-6)
