@@ -252,3 +252,51 @@ def test_smooth_icosahedron_near_its_terminator_has_no_shadow_acne(light, render
         sphere = (ref.prim_id == img.prim_id) & ref.covered & (ref.obj_id == 0)
         assert sphere.sum() > 800
         np.testing.assert_allclose(img.rgb[sphere], ref.rgb[sphere], rtol=1e-3, atol=1e-6)
+
+
+# Closed-form checks of each builder's corner normals against docs/scenes.md
+def test_builder_corner_normals_are_the_documented_ones():
+    from tbuffer.shapes import build_mesh
+    from test_textures import bezier, teapot_patches
+    # sphere: radial
+    centre = np.array([0.5, -1.0, 2.0])
+    m = build_mesh("sphere", {"center": centre, "radius": 2.0, "subdivisions": 2})
+    np.testing.assert_allclose(m.corner_normals, (m.vertices[m.faces] - centre) / 2.0, atol=1e-9)
+    # cylinder: radial on the side, the axis on the caps
+    centre, axis = np.array([0.0, 1.0, -2.0]), np.array([0.0, 1.0, 0.0])
+    m = build_mesh("cylinder", {"center": centre, "radius": 0.7, "height": 1.6, "sides": 12})
+    tri = m.vertices[m.faces]
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    face_n /= np.linalg.norm(face_n, axis=1, keepdims=True)
+    cap = np.abs(face_n[:, 1]) > 0.999
+    radial = (tri - centre) * [1.0, 0.0, 1.0] / 0.7
+    np.testing.assert_allclose(m.corner_normals[~cap], radial[~cap], atol=1e-9)
+    np.testing.assert_allclose(m.corner_normals[cap],
+                               np.sign(face_n[cap, 1])[:, None, None] * axis
+                               * np.ones((1, 3, 1)), atol=1e-12)
+    # teapot: the patch's dP/du x dP/dv (central differences), where it does not vanish
+    n = 5
+    m = build_mesh("teapot", {"tessellation": n})
+    cp, h = teapot_patches(n), 1e-6
+    for k in range(3):
+        u, v = m.corner_uv[:, k, 0], m.corner_uv[:, k, 1]
+        du = (bezier(cp, np.minimum(u + h, 1), v) - bezier(cp, np.maximum(u - h, 0), v))
+        dv = (bezier(cp, u, np.minimum(v + h, 1)) - bezier(cp, u, np.maximum(v - h, 0)))
+        normal = np.cross(du, dv)
+        length = np.linalg.norm(normal, axis=1)
+        ok = length > 1e-3 * length.max()
+        assert ok.mean() > 0.9
+        np.testing.assert_allclose(m.corner_normals[ok, k], normal[ok] / length[ok, None],
+                                   atol=1e-5)
+    # box: no exact normal, the area-weighted one: at a unit cube's corner the sum of the
+    # face normals of the triangles meeting there (one or two per face)
+    m = build_mesh("box", {"size": 1.0})
+    assert m.corner_normals is None
+    smooth = m.smooth_normals()
+    tri = m.vertices[m.faces]
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    for f, face in enumerate(m.faces):
+        for k, vertex in enumerate(face):
+            expect = face_n[np.any(m.faces == vertex, axis=1)].sum(0)
+            np.testing.assert_allclose(smooth[f, k], expect / np.linalg.norm(expect), atol=1e-12)
+            assert np.all(np.sign(smooth[f, k]) == np.sign(m.vertices[vertex]))

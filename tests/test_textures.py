@@ -271,3 +271,110 @@ def test_texture_read_errors_name_the_object(tmp_path):
                             tmp_path)
     with pytest.raises(SceneError, match=r"object 0 \(poster\).*cannot read texture"):
         build_geometry(scene)
+
+
+# Closed-form checks of each builder's texture coordinates against docs/scenes.md's table
+def _same_u(u, expect):
+    """u equal modulo 1 (the seam's unwrapping adds 1 to some corners)."""
+    np.testing.assert_allclose((u - expect + 0.5) % 1.0 - 0.5, 0.0, atol=1e-9)
+
+
+def test_sphere_uv_is_equirectangular_about_y():
+    from tbuffer.shapes import build_mesh
+    centre = np.array([0.5, -1.0, 2.0])
+    m = build_mesh("sphere", {"center": centre, "radius": 2.0, "subdivisions": 2})
+    d = (m.vertices[m.faces] - centre) / 2.0                 # unit directions (M, 3, 3)
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    uv = m.corner_uv
+    np.testing.assert_allclose(uv[..., 1], 0.5 + np.arcsin(np.clip(y, -1, 1)) / np.pi, atol=1e-9)
+    pole = np.hypot(x, z) < 1e-9
+    assert pole.sum() > 0
+    _same_u(uv[..., 0][~pole], 0.5 + np.arctan2(x, z)[~pole] / (2 * np.pi))
+    # 0.5 facing +z, growing towards +x
+    front = np.all(z > 0.9, axis=1)
+    assert front.sum() > 0 and np.all(np.abs(uv[front][..., 0] - 0.5) < 0.1)
+    # seam unwrapped: no triangle's corners more than half a turn apart
+    u_faces = np.where(pole, np.nan, uv[..., 0])
+    assert np.nanmax(np.nanmax(u_faces, 1) - np.nanmin(u_faces, 1)) < 0.5
+    # a pole corner takes the mean u of its triangle's other corners
+    rows, cols = np.nonzero(pole)
+    others = (uv[rows, :, 0].sum(1) - uv[rows, cols, 0]) / 2
+    np.testing.assert_allclose(uv[rows, cols, 0], others, atol=1e-12)
+
+
+# box faces: outward normal -> (u direction, v direction), from docs/scenes.md: v along +y
+# on the sides, towards -z on top, +z on the bottom; u = v x normal
+BOX_FACE_AXES = {(0, 0, 1): ((1, 0, 0), (0, 1, 0)), (0, 0, -1): ((-1, 0, 0), (0, 1, 0)),
+                 (1, 0, 0): ((0, 0, -1), (0, 1, 0)), (-1, 0, 0): ((0, 0, 1), (0, 1, 0)),
+                 (0, 1, 0): ((1, 0, 0), (0, 0, -1)), (0, -1, 0): ((1, 0, 0), (0, 0, 1))}
+
+
+def test_box_uv_puts_the_whole_image_upright_on_each_face():
+    from tbuffer.shapes import build_mesh
+    centre, size = np.array([1.0, 2.0, -3.0]), np.array([2.0, 0.5, 4.0])
+    m = build_mesh("box", {"center": centre, "size": size})
+    tri = m.vertices[m.faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    rel = (tri - centre) / size                               # in [-0.5, 0.5]
+    seen = set()
+    for i, n in enumerate(normal):
+        key = tuple(int(k) for k in np.sign(np.round(n, 9)))
+        u_dir, v_dir = BOX_FACE_AXES[key]
+        seen.add(key)
+        np.testing.assert_allclose(m.corner_uv[i, :, 0], rel[i] @ u_dir + 0.5, atol=1e-12)
+        np.testing.assert_allclose(m.corner_uv[i, :, 1], rel[i] @ v_dir + 0.5, atol=1e-12)
+    assert len(seen) == 6
+
+
+def test_cylinder_uv_wraps_the_side_and_maps_the_caps():
+    from tbuffer.shapes import build_mesh
+    centre, r, h = np.array([0.0, 1.0, -2.0]), 0.7, 1.6
+    m = build_mesh("cylinder", {"center": centre, "radius": r, "height": h, "sides": 12})
+    tri = m.vertices[m.faces]
+    rel = tri - centre
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    top, bottom = normal[:, 1] > 0.999, normal[:, 1] < -0.999
+    side = ~(top | bottom)
+    assert top.sum() and bottom.sum() and side.sum()
+    x, y, z = rel[..., 0], rel[..., 1], rel[..., 2]
+    uv = m.corner_uv
+    # side: as the sphere's about the axis (+y), v 0 at the base to 1 at the top
+    _same_u(uv[side][..., 0], 0.5 + np.arctan2(x[side], z[side]) / (2 * np.pi))
+    np.testing.assert_allclose(uv[side][..., 1], y[side] / h + 0.5, atol=1e-12)
+    assert np.max(np.ptp(uv[side][..., 0], axis=1)) < 0.5
+    # caps: the image across the diameter, upright from outside (as the box's top, bottom)
+    for cap, (u_dir, v_dir) in ((top, BOX_FACE_AXES[(0, 1, 0)]),
+                                (bottom, BOX_FACE_AXES[(0, -1, 0)])):
+        np.testing.assert_allclose(uv[cap][..., 0], rel[cap] @ u_dir / (2 * r) + 0.5, atol=1e-12)
+        np.testing.assert_allclose(uv[cap][..., 1], rel[cap] @ v_dir / (2 * r) + 0.5, atol=1e-12)
+
+
+def bezier(cp, u, v):
+    """Newell patch control points cp (4, 4, 3) at (u, v) (u along the first index)."""
+    b = lambda t: np.stack([(1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t ** 2 * (1 - t), t ** 3], -1)
+    return np.einsum("ni,nj,nijk->nk", b(u), b(v), cp)
+
+
+def teapot_patches(n):
+    """The control points (M, 4, 4, 3) of each triangle's patch of a teapot tessellated n x n
+    (faces: every quad's first triangle, then every second one, patch by patch)."""
+    from tbuffer.shapes import _teapot_data
+    control, patches = _teapot_data()
+    cp = control[patches].reshape(len(patches), 4, 4, 3)
+    per_patch = np.repeat(np.arange(len(patches)), n * n)
+    return cp[np.concatenate([per_patch, per_patch])]
+
+
+def test_teapot_uv_is_each_patch_parameters():
+    from tbuffer.shapes import build_mesh
+    n = 5
+    m = build_mesh("teapot", {"tessellation": n, "scale": 1.0})
+    cp = teapot_patches(n)
+    assert len(cp) == len(m.faces)
+    uv = m.corner_uv
+    assert uv.min() == 0.0 and uv.max() == 1.0
+    for k in range(3):
+        p = bezier(cp, uv[:, k, 0], uv[:, k, 1])
+        offset = m.vertices[m.faces[:, k]] - p                # the centring shift, one for all
+        np.testing.assert_allclose(offset, np.broadcast_to(offset[0], offset.shape), atol=1e-9)
