@@ -175,9 +175,10 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         textured = bool(np.any(texture >= 0))
         if textured and (mesh.corner_uv is None or (mesh.uv_known is not None and np.any(
                 ~mesh.uv_known[ok][texture >= 0]))):
+            where = "" if mesh.corner_uv is None else " on some of its textured triangles"
             raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has a texture, but "
                              f"its mesh file {obj.params.get('path')} has no texture "
-                             "coordinates")
+                             f"coordinates{where}")
         if obj.normals == "smooth" or textured or np.any(factor != 1.0):
             face_n = np.cross(e1[ok], e2[ok])
             face_unit = face_n / np.linalg.norm(face_n, axis=1, keepdims=True)

@@ -243,7 +243,7 @@ def quad_indices(first):
     return np.array([0, 1, 2, 0, 2, 3]) + first
 
 
-def geometry_of(path, tmp_path, texture=False):
+def geometry_of(path, tmp_path):
     scene = scene_from_toml(SCENE.replace("PATH", path.name).replace("SHADING", "flat")
                             .replace("BETA", "0.0"), tmp_path)
     return build_geometry(scene)
@@ -277,7 +277,7 @@ def test_a_textured_primitive_without_uvs_is_an_error(tmp_path):
                      [{"indices": quad_indices(0), "uv": QUAD_UV, "material": 1},
                       {"indices": quad_indices(4), "material": 0}],
                      materials=[(FACTOR_A, True), (FACTOR_B, False)])
-    with pytest.raises(SceneError, match="has no texture coordinates"):
+    with pytest.raises(SceneError, match="has no texture coordinates on some of its textured"):
         geometry_of(tmp_path / "m.gltf", tmp_path)
 
 
