@@ -2,9 +2,10 @@
  *
  * Per pixel: unpack the Time-Buffer key, rebuild the hit in the triangle's rest frame S',
  * write T (S emission time), Z (S-distance), ID, OBJ and the shaded colour.
- * A triangle of a smooth or textured object (TriRecord.normal.w >= 0) reads its TriShading
- * row: at the hit's barycentric coordinates its vertex normals (normals = "smooth") and its
- * texture coordinates; the reflectance is colour * factor * texel (bilinear, repeat).
+ * A triangle of a smooth or textured object, or with a glTF base colour factor other than 1
+ * (TriRecord.normal.w >= 0), reads its TriShading row: at the hit's barycentric coordinates
+ * its vertex normals (normals = "smooth") and its texture coordinates; the reflectance is
+ * colour * factor * texel (bilinear, repeat).
  * Lambert: cosine law in the surface's rest frame. A light at rest in frame S_L lights the
  * receiver event by the photon emitted at the retarded event (t_E = t_P - |x_P - x_L|/c in
  * S_L); that photon's displacement, transformed into S', gives the aberrated incident
@@ -181,10 +182,12 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
         float cos_in = dot3(n_shade, to_light) / sqrtf_(dist2);
         /* a smooth triangle is lit only from in front of its own plane too: behind it the
          * tessellated surface shades itself (the terminator stays where the facets put it) */
-        if (cos_in > 0.0f && (!smooth || dot3(n, to_light) > 0.0f)) {
+        float cos_facet = dot3(n, to_light) / sqrtf_(dist2);
+        if (cos_in > 0.0f && (!smooth || cos_facet > 0.0f)) {
+            /* the slope bias: the shadow map holds the flat facets, so the facet's cosine */
             float visible = light_visibility(in->shadow_maps, in->shadow_info[l],
                                              in->shadow_faces, lv, light.position.xyz, e_camera,
-                                             c, cos_in, fv, n, &in->occluders);
+                                             c, cos_facet, fv, n, &in->occluders);
 #if TB_DOPPLER
             sum = tb_sum_add(in->dv, in->table1d, in->table2d, material, sum,
                              (int)light.spectrum_index, lf == f,

@@ -168,12 +168,17 @@ def build_geometry(scene: Scene) -> SceneGeometry:
             texture[:] = np.array(per_material, np.int32)[mesh.face_material[ok]]
             factor[:] = np.array([f for f, _ in mesh.materials], np.float32)[mesh.face_material[ok]]
         if obj.texture is not None:
-            texture[:] = register(str(obj.texture), lambda: load_texture(obj.texture))
+            try:
+                texture[:] = register(str(obj.texture), lambda: load_texture(obj.texture))
+            except SceneError as e:
+                raise SceneError(f"{scene.source}: object {oi} ({obj.name}): {e}") from None
         textured = bool(np.any(texture >= 0))
-        if textured and mesh.corner_uv is None:
+        if textured and (mesh.corner_uv is None or (mesh.uv_known is not None and np.any(
+                ~mesh.uv_known[ok][texture >= 0]))):
+            where = "" if mesh.corner_uv is None else " on some of its textured triangles"
             raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has a texture, but "
                              f"its mesh file {obj.params.get('path')} has no texture "
-                             "coordinates")
+                             f"coordinates{where}")
         if obj.normals == "smooth" or textured or np.any(factor != 1.0):
             face_n = np.cross(e1[ok], e2[ok])
             face_unit = face_n / np.linalg.norm(face_n, axis=1, keepdims=True)
