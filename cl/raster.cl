@@ -172,17 +172,3 @@ __kernel void raster_fragments(__global const int4* chunks, __global const long*
     for (int c = get_group_id(0); c < (int)totals[1]; c += get_num_groups(0))
         fragments_chunk(chunks[c], tile_list, setup, view, tbuffer, fragments, slots, dropped);
 }
-
-/* The one-pixel triangles' keys (cl/triangles.cl), into the Time-Buffer; culled clusters
- * are skipped whole. */
-__kernel void scatter_points(__global const ulong* point_key, __global const int* point_pixel,
-                             __global const uchar* cluster_visible, __constant const View* view,
-                             __global volatile ulong* tbuffer)
-{
-    int i = get_global_id(0);
-    if (i >= view->triangles || !cluster_visible[get_group_id(0)])
-        return;
-    ulong key = point_key[i];
-    if (key != 0)
-        atom_max(&tbuffer[point_pixel[i]], key);
-}

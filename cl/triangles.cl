@@ -9,6 +9,8 @@
  *    of closed surfaces and triangles that cover no pixel centre are dropped here.
  */
 #pragma OPENCL FP_CONTRACT OFF   /* keep cross products antisymmetric: no cracks */
+#pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
+#pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_relativity.h"
 
 #ifndef TILE_W
@@ -50,21 +52,19 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
                               __global const uchar* flags, __global const uchar* cluster_visible,
                               __constant const View* view, __global const FrameView* frames,
                               __global TriSetup* setup, __global int4* tile_box,
-                              __global ulong* point_key, __global int* point_pixel,
-                              int cull_back)
+                              __global volatile ulong* tbuffer, int cull_back)
 {
     int i = get_global_id(0);
     if (i >= view->triangles)
         return;
     /* A work-group is a cluster (cl/clusters.cl): a culled one is skipped whole here and by
      * every later stage, so it writes nothing. In the others, dropped triangles leave an
-     * empty box and no point key. The checks run cheapest first and return early: PoCL
+     * empty box. The checks run cheapest first and return early: PoCL
      * runs this kernel one work-item at a time (its float3 arithmetic is not vectorised
      * across work-items), so a dropped triangle costs only the tests before its exit. */
     if (!cluster_visible[get_group_id(0)])
         return;
     tile_box[i] = (int4)(1, 1, 0, 0);
-    point_key[i] = 0;
     const FrameView fv = frames[frame_index[i]];
     if (fv.bhat.w < 0.0f)                       /* frame left out */
         return;
@@ -138,8 +138,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     ts.rows.last_row = (float)py_hi;
 
     /* One pixel centre in the box (most triangles at a million): its key is computed here,
-     * with raster.cl's arithmetic (FP_CONTRACT off in both), and scatter_points stores it;
-     * the triangle skips binning and raster. */
+     * with raster.cl's arithmetic (FP_CONTRACT off in both), and goes straight into the
+     * Time-Buffer (atom_max, as raster's); the triangle skips binning and raster. */
     if (px_lo == px_hi && py_lo == py_hi && !(flag & TB_TRANSLUCENT)) {
         float xf = (float)px_lo, yf = (float)py_lo;
         float3 row = view->p00.xyz + yf * view->py.xyz;
@@ -148,10 +148,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
         bool inside = form1(ts.edge[0], xf, yf, r) >= 0.0f &&
                       form1(ts.edge[1], xf, yf, r) >= 0.0f && form1(ts.edge[2], xf, yf, r) >= 0.0f;
         float s = num * r / form1(ts.den, xf, yf, r);
-        if (inside && s > 0.0f) {
-            point_key[i] = ((ulong)(~as_uint(s)) << 32) | (ulong)i;
-            point_pixel[i] = py_lo * W + px_lo;
-        }
+        if (inside && s > 0.0f)
+            atom_max(&tbuffer[py_lo * W + px_lo], ((ulong)(~as_uint(s)) << 32) | (ulong)i);
         return;
     }
     setup[i] = ts;                              /* only binned triangles are read again */

@@ -1,5 +1,5 @@
-"""Stages 4-5 host side: tiled rasterization into the Time-Buffer (cl/raster.cl), and the
-one-pixel triangles' keys scattered straight into it."""
+"""Stages 4-5 host side: tiled rasterization into the Time-Buffer (cl/raster.cl); the
+one-pixel triangles' keys are stored by the triangle stage itself."""
 from __future__ import annotations
 
 import numpy as np
@@ -12,7 +12,6 @@ class RasterStage:
     def __init__(self, programs, tile_height: int):
         self.tile_height = tile_height
         self.kernel = pipeline_kernel(programs, "raster_tiles", tile_height)
-        self.scatter_kernel = pipeline_kernel(programs, "scatter_points", tile_height)
         self.fragments_kernel = pipeline_kernel(programs, "raster_fragments", tile_height)
 
     def clear(self, queue, buffers, pixels, name="tbuffer"):
@@ -21,12 +20,6 @@ class RasterStage:
         tbuf = buffers.get(name, pixels * 8)
         cl.enqueue_fill_buffer(queue, tbuf, np.uint64(0), 0, pixels * 8)
         return tbuf
-
-    def scatter(self, queue, point_key, point_pixel, cluster_visible, view_buf, tbuf,
-                triangles: int):
-        """Stores the keys of the one-pixel triangles (triangles.py) into `tbuf`."""
-        self.scatter_kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,), point_key,
-                            point_pixel, cluster_visible, view_buf, tbuf)
 
     def run(self, queue, tbuf, bins, view_buf, pixels):
         """Rasterizes every chunk of `bins` (BinningStage.run's buffers and list capacity,

@@ -1,6 +1,6 @@
 """The T-Buffer renderer: the pipeline of docs/ARCHITECTURE.md on an OpenCL device.
 
-setup (host, per imaging time) -> vertices -> clusters -> triangles (one-pixel keys scattered)
+setup (host, per imaging time) -> vertices -> clusters -> triangles (one-pixel keys stored)
 -> binning -> raster + atom_max -> (shadows) -> resolve/shade.
 Kernels are built once, when the Renderer is made; geometry stays on the device while the
 scene's objects do not change, so repeated frames (animations, benchmarks) only upload the
@@ -322,10 +322,9 @@ class Renderer:
                     visible = self.clusters.run(q, b, self._geometry_buffers, view_buf,
                                                 frames_buf, cull_back)
                     self._vertex_event, self._vertex_outputs = event, (screen, visible)
-                setup_buf, tile_box, point_key, point_pixel = self.triangles.run(
-                    q, b, self._geometry_buffers, screen, visible, view_buf, frames_buf,
+                setup_buf, tile_box = self.triangles.run(
+                    q, b, self._geometry_buffers, screen, visible, view_buf, frames_buf, tbuf,
                     triangles, cull_back)
-                self.raster.scatter(q, point_key, point_pixel, visible, view_buf, tbuf, triangles)
                 bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, view_buf, basis,
                                           triangles, view_rows[0]["sample"][:2]), setup_buf)
             binned = VisibilityPass(view_buf, frames_buf, bins, cl_marker(q))
