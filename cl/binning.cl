@@ -50,12 +50,13 @@ inline ulong tile_mask(__global const TriSetup* ts, int4 box, __global const flo
 }
 
 __kernel void count_tiles(__global const int4* tile_box, __global const TriSetup* setup,
-                          __global const uchar* cluster_visible,
+                          __global const uchar* cluster_visible, __global const uchar* binned,
                           __constant const View* view, __global const float8* tile_table,
                           __global ulong* tile_masks, __global volatile int* tile_count)
 {
     int i = get_global_id(0);
-    if (i >= view->triangles || !cluster_visible[get_group_id(0)])  /* culled clusters: whole */
+    /* culled clusters whole, then the triangles the triangle stage did not bin */
+    if (i >= view->triangles || !cluster_visible[get_group_id(0)] || !binned[i])
         return;
     int4 box = tile_box[i];
     int tiles_x = view->tiles_x, nx = box.z - box.x + 1;
@@ -95,14 +96,14 @@ __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int
 }
 
 __kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup* setup,
-                         __global const uchar* cluster_visible,
+                         __global const uchar* cluster_visible, __global const uchar* binned,
                          __constant const View* view, __global const float8* tile_table,
                          __global const ulong* tile_masks, __global const int* tile_offset,
                          __global volatile int* tile_cursor, __global uint* tile_list,
                          int capacity)
 {
     int i = get_global_id(0);
-    if (i >= view->triangles || !cluster_visible[get_group_id(0)])
+    if (i >= view->triangles || !cluster_visible[get_group_id(0)] || !binned[i])
         return;
     int4 box = tile_box[i];
     int tiles_x = view->tiles_x;

@@ -52,19 +52,20 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
                               __global const uchar* flags, __global const uchar* cluster_visible,
                               __constant const View* view, __global const FrameView* frames,
                               __global TriSetup* setup, __global int4* tile_box,
-                              __global volatile ulong* tbuffer, int cull_back)
+                              __global uchar* binned, __global volatile ulong* tbuffer,
+                              int cull_back)
 {
     int i = get_global_id(0);
     if (i >= view->triangles)
         return;
     /* A work-group is a cluster (cl/clusters.cl): a culled one is skipped whole here and by
-     * every later stage, so it writes nothing. In the others, dropped triangles leave an
-     * empty box. The checks run cheapest first and return early: PoCL
+     * every later stage, so it writes nothing. In the others, a triangle is binned (binned[i]
+     * = 1, with its setup and tile box) or dropped. The checks run cheapest first and return early: PoCL
      * runs this kernel one work-item at a time (its float3 arithmetic is not vectorised
      * across work-items), so a dropped triangle costs only the tests before its exit. */
     if (!cluster_visible[get_group_id(0)])
         return;
-    tile_box[i] = (int4)(1, 1, 0, 0);
+    binned[i] = 0;
     const FrameView fv = frames[frame_index[i]];
     if (fv.bhat.w < 0.0f)                       /* frame left out */
         return;
@@ -154,4 +155,5 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     }
     setup[i] = ts;                              /* only binned triangles are read again */
     tile_box[i] = (int4)(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H);
+    binned[i] = 1;
 }

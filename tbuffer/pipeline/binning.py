@@ -63,8 +63,8 @@ class BinningStage:
         self._tables[key] = kept
         return kept[1]
 
-    def run(self, queue, buffers, tile_box, setup_buf, cluster_visible, view_buf, basis,
-            triangles: int, sample=(0.5, 0.5)):
+    def run(self, queue, buffers, tile_box, setup_buf, cluster_visible, binned, view_buf,
+            basis, triangles: int, sample=(0.5, 0.5)):
         """Enqueues count, scan and fill; nothing comes back to the host here. Returns
         (chunks buffer of int4 (tile, start, end, 0), totals buffer (entries, chunks) as
         two longs, tile list buffer, its capacity in entries). `overflowed()` says whether
@@ -78,8 +78,8 @@ class BinningStage:
         counts_buf = buffers.get("tile_count", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, n_tiles * 4)
         gsize = (round_up(triangles, LOCAL_SIZE),)
-        self.count(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, cluster_visible, view_buf,
-                   table_buf, masks_buf, counts_buf)
+        self.count(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, cluster_visible, binned,
+                   view_buf, table_buf, masks_buf, counts_buf)
         capacity = self.capacity = max(self.capacity, 4 * n_tiles)
         chunk_capacity = n_tiles + capacity // CHUNK + 1     # enough while entries fit
         offsets_buf = buffers.get("tile_offset", n_tiles * 4)
@@ -90,8 +90,9 @@ class BinningStage:
         cursor_buf = buffers.get("tile_cursor", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, cursor_buf, np.int32(0), 0, n_tiles * 4)
         list_buf = buffers.get("tile_list", capacity * 4)
-        self.fill(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, cluster_visible, view_buf,
-                  table_buf, masks_buf, offsets_buf, cursor_buf, list_buf, np.int32(capacity))
+        self.fill(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, cluster_visible, binned,
+                  view_buf, table_buf, masks_buf, offsets_buf, cursor_buf, list_buf,
+                  np.int32(capacity))
         self._totals_buf = totals_buf
         return chunks_buf, totals_buf, list_buf, capacity
 

@@ -14,8 +14,9 @@ def round_up(n: int, m: int) -> int:
 
 
 class TriangleStage:
-    """Fills `setup` (TriSetup per binned triangle) and `tile_box` (int4 per triangle);
-    a triangle with one pixel centre in its box stores its key in the Time-Buffer itself."""
+    """Fills `binned` (uchar per triangle of a visible cluster: 1 binned, 0 dropped) and for
+    the binned ones `setup` (TriSetup) and `tile_box` (int4); a triangle with one pixel
+    centre in its box stores its key in the Time-Buffer itself."""
 
     def __init__(self, programs, tile_height: int):
         self.kernel = pipeline_kernel(programs, "setup_triangles", tile_height)
@@ -27,9 +28,10 @@ class TriangleStage:
         tbuf: the Time-Buffer, cleared, that one-pixel triangles store their keys in."""
         setup = buffers.get("setup", triangles * TRI_SETUP.itemsize)
         tile_box = buffers.get("tile_box", triangles * 16)
+        binned = buffers.get("binned", triangles)
         g = geometry_buffers
         self.kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,),
                     g["faces"], g["vertices"], screen, g["frame_index"], g["flags"],
-                    cluster_visible, view_buf, frames_buf, setup, tile_box, tbuf,
+                    cluster_visible, view_buf, frames_buf, setup, tile_box, binned, tbuf,
                     np.int32(cull_back))
-        return setup, tile_box
+        return setup, tile_box, binned
