@@ -204,4 +204,5 @@ def test_an_image_larger_than_free_host_memory_is_a_device_error(tmp_path, monke
     def asked():
         raise AssertionError("a small image asked for free memory")
     monkeypatch.setattr(checks, "_available_memory", asked)
-    _check(_scene(CAMERA, tmp_path))
+    with pytest.warns(EmptySceneWarning):
+        _check(_scene(CAMERA, tmp_path))
