@@ -39,8 +39,8 @@ def main(argv=None):
     import pyopencl as cl
     r = Renderer()
     r.queue = cl.CommandQueue(r.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    rgb_kernel = r.resolve.variants[(False, 0)] = _Recorder(r.resolve.variant(False, 0))
-    doppler_kernel = r.resolve.variants[(True, 0)] = _Recorder(r.resolve.variant(True, 0))
+    rgb_kernel = r.resolve.variants[(False, 0, False)] = _Recorder(r.resolve.variant(False, 0))
+    doppler_kernel = r.resolve.variants[(True, 0, False)] = _Recorder(r.resolve.variant(True, 0))
 
     base = tbuffer.load_scene(args.scene, width=args.size, height=args.size)
     blocks = []

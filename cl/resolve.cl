@@ -14,6 +14,10 @@
  * (the photon's own segment against each listed triangle in the triangle's rest frame).
  * With -DTB_DOPPLER=1 (scene `doppler = true`) the colour is spectral: the Doppler factors
  * of the camera (D) and of each light's photon (D_L) index precomputed tables (tb_spectral.h).
+ * With -DTB_DOPPLER_TEXTURES=1 as well (a textured or base-coloured object), such a
+ * triangle's reflectance is quantised to a palette (tbuffer/textures.py DopplerPalettes):
+ * each of the four bilinear texels is a material of the tables, and the Doppler-shifted
+ * XYZ of their materials (ambient and every light) are blended with the bilinear weights.
  * D = 1/|D'| is written to d_out in both variants (0 where nothing is visible).
  * With -DTB_FRAGMENTS=K (translucent objects) the K nearest translucent fragments of
  * raster_fragments are shaded too and composited front to back over the opaque surface;
@@ -28,6 +32,9 @@
 #endif
 #ifndef TB_FRAGMENTS
 #define TB_FRAGMENTS 0
+#endif
+#ifndef TB_DOPPLER_TEXTURES                     /* with TB_DOPPLER: textured or base-coloured */
+#define TB_DOPPLER_TEXTURES 0                   /* triangles read palette maps (below) */
 #endif
 #ifndef TB_RESOLVE_LOCAL                        /* the work-group size: resolve.py passes */
 #define TB_RESOLVE_LOCAL 64                     /* its LOCAL_SIZE */
@@ -90,6 +97,69 @@ inline float3 texture_sample(__global const TextureInfo* info, __global const fl
     return (1.0f - ay) * top + ay * bottom;
 }
 
+#if TB_DOPPLER && TB_DOPPLER_TEXTURES
+/* The table materials of the four texels around (u, v) of the palette map at `map` in
+ * material_index (width, height, then the texels' materials, top row first) and their
+ * bilinear weights, as texture_sample; repeated materials merged into the first one. */
+typedef struct {
+    int4 m;
+    float4 w;
+} TbTexelMaterials;
+
+inline TbTexelMaterials palette_corners(__global const int* mi, int map, float u, float v)
+{
+    int width = mi[map], height = mi[map + 1];
+    float x = u * (float)width - 0.5f, y = (1.0f - v) * (float)height - 0.5f;
+    float x0 = floorf_(x), y0 = floorf_(y);
+    float ax = x - x0, ay = y - y0;
+    int c0 = wrap_index((int)x0, width), c1 = wrap_index((int)x0 + 1, width);
+    int r0 = wrap_index((int)y0, height), r1 = wrap_index((int)y0 + 1, height);
+    __global const int* img = mi + map + 2;
+    TbTexelMaterials t;
+    t.m = (int4)(img[r0 * width + c0], img[r0 * width + c1], img[r1 * width + c0],
+                 img[r1 * width + c1]);
+    t.w = (float4)((1.0f - ax) * (1.0f - ay), ax * (1.0f - ay), (1.0f - ax) * ay, ax * ay);
+    if (t.m.w == t.m.x) {
+        t.w.x += t.w.w;
+        t.w.w = 0.0f;
+    } else if (t.m.w == t.m.y) {
+        t.w.y += t.w.w;
+        t.w.w = 0.0f;
+    } else if (t.m.w == t.m.z) {
+        t.w.z += t.w.w;
+        t.w.w = 0.0f;
+    }
+    if (t.m.z == t.m.x) {
+        t.w.x += t.w.z;
+        t.w.z = 0.0f;
+    } else if (t.m.z == t.m.y) {
+        t.w.y += t.w.z;
+        t.w.z = 0.0f;
+    }
+    if (t.m.y == t.m.x) {
+        t.w.x += t.w.y;
+        t.w.y = 0.0f;
+    }
+    return t;
+}
+
+/* XYZ of the four texels' sums, blended with their weights (zero weights skipped). */
+inline float3 tb_blend_xyz(__constant const DopplerView* dv, __global const float4* table1d,
+                           __global const float4* table2d, const TbTexelMaterials t,
+                           TbDopplerSum s0, TbDopplerSum s1, TbDopplerSum s2, TbDopplerSum s3,
+                           float log_d)
+{
+    float3 xyz = t.w.x * tb_sum_xyz(dv, table1d, table2d, t.m.x, s0, log_d);
+    if (t.w.y > 0.0f)
+        xyz += t.w.y * tb_sum_xyz(dv, table1d, table2d, t.m.y, s1, log_d);
+    if (t.w.z > 0.0f)
+        xyz += t.w.z * tb_sum_xyz(dv, table1d, table2d, t.m.z, s2, log_d);
+    if (t.w.w > 0.0f)
+        xyz += t.w.w * tb_sum_xyz(dv, table1d, table2d, t.m.w, s3, log_d);
+    return xyz;
+}
+#endif
+
 /* Colour of the hit of triangle record `rec` at pixel (x, y), and its channels. */
 inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y,
                         HitChannels* out)
@@ -114,6 +184,11 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
     float log_d = -tb_log(inv_doppler);
     int material = in->material_index[obj];
     TbDopplerSum sum;                           /* XYZ at the camera */
+#if TB_DOPPLER_TEXTURES                         /* a palette map's four texels: blend */
+    TbTexelMaterials tm;
+    bool blend = false;
+    TbDopplerSum sum1, sum2, sum3;              /* of texels 1, 2, 3 (sum: texel 0) */
+#endif
 #endif
 
     /* The receiver event in S, and in S'. */
@@ -132,14 +207,28 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
         b0 = 1.0f - b.x - b.y, b1 = b.x, b2 = b.y;
         albedo *= corners.material.xyz;
         int texture = as_int(corners.material.w);
+        float u = b0 * corners.n0.w + b1 * corners.n1.w + b2 * corners.n2.w;
+        float v = b0 * corners.tex_v.x + b1 * corners.tex_v.y + b2 * corners.tex_v.z;
         if (texture >= 0)
-            albedo *= texture_sample(in->texture_info, in->texels, texture,
-                                     b0 * corners.n0.w + b1 * corners.n1.w + b2 * corners.n2.w,
-                                     b0 * corners.tex_v.x + b1 * corners.tex_v.y +
-                                     b2 * corners.tex_v.z);
+            albedo *= texture_sample(in->texture_info, in->texels, texture, u, v);
+#if TB_DOPPLER && TB_DOPPLER_TEXTURES
+        int map = in->material_index[in->dv->texture_rows + shading_row];
+        if (map >= 0) {
+            tm = palette_corners(in->material_index, map, u, v);
+            material = tm.m.x;
+            blend = tm.w.y > 0.0f || tm.w.z > 0.0f || tm.w.w > 0.0f;
+        }
+#endif
     }
     if (view->shading == 0) {                   /* flat: unlit object colour */
 #if TB_DOPPLER                                  /* ... under white light at rest with it */
+#if TB_DOPPLER_TEXTURES
+        if (blend)
+            return tb_xyz_to_rgb(in->dv, tb_blend_xyz(in->dv, in->table1d, in->table2d, tm,
+                                                      tb_sum_init(1.0f), tb_sum_init(1.0f),
+                                                      tb_sum_init(1.0f), tb_sum_init(1.0f),
+                                                      log_d));
+#endif
         albedo = tb_xyz_to_rgb(in->dv, tb_sum_xyz(in->dv, in->table1d, in->table2d, material,
                                                   tb_sum_init(1.0f), log_d));
 #endif
@@ -160,6 +249,9 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
     float3 irradiance = (float3)(0.0f);
 #if TB_DOPPLER                                  /* ambient: white, at rest with the surface */
     sum = tb_sum_init(view->ambient);
+#if TB_DOPPLER_TEXTURES
+    sum1 = sum2 = sum3 = sum;
+#endif
 #endif
     for (int l = 0; l < view->lights; ++l) {
         LightData light = in->lights[l];
@@ -192,12 +284,32 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
             sum = tb_sum_add(in->dv, in->table1d, in->table2d, material, sum,
                              (int)light.spectrum_index, lf == f,
                              light.spectrum_scale * (cos_in / dist2) * visible, log_d, log_dl);
+#if TB_DOPPLER_TEXTURES
+            if (blend) {
+                float wl = light.spectrum_scale * (cos_in / dist2) * visible;
+                int s = (int)light.spectrum_index;
+                if (tm.w.y > 0.0f)
+                    sum1 = tb_sum_add(in->dv, in->table1d, in->table2d, tm.m.y, sum1, s, lf == f,
+                                      wl, log_d, log_dl);
+                if (tm.w.z > 0.0f)
+                    sum2 = tb_sum_add(in->dv, in->table1d, in->table2d, tm.m.z, sum2, s, lf == f,
+                                      wl, log_d, log_dl);
+                if (tm.w.w > 0.0f)
+                    sum3 = tb_sum_add(in->dv, in->table1d, in->table2d, tm.m.w, sum3, s, lf == f,
+                                      wl, log_d, log_dl);
+            }
+#endif
 #else
             irradiance += light.intensity.xyz * (cos_in / dist2) * visible;
 #endif
         }
     }
 #if TB_DOPPLER
+#if TB_DOPPLER_TEXTURES
+    if (blend)
+        return tb_xyz_to_rgb(in->dv, tb_blend_xyz(in->dv, in->table1d, in->table2d, tm, sum,
+                                                  sum1, sum2, sum3, log_d));
+#endif
     float3 xyz = tb_sum_xyz(in->dv, in->table1d, in->table2d, material, sum, log_d);
     return tb_xyz_to_rgb(in->dv, xyz);
 #else

@@ -27,7 +27,9 @@ typedef struct {
     int spectra;              /* light spectra S */
     int searchlight;          /* 1: searchlight (D^5 D_L^5), 0: colour shift only */
     int light_table_row;      /* first row of the light-alone tables in table1d */
-    int unused[3];
+    int texture_rows;         /* -DTB_DOPPLER_TEXTURES: where material_index holds, per
+                               * TriShading row, the offset of its palette map (-1: none) */
+    int unused[2];
 } DopplerView;
 
 /* exp and log as plain arithmetic (relative error ~2e-7): this PoCL runs the builtins as

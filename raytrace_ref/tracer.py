@@ -99,6 +99,11 @@ class _Context:
     corner_texture: np.ndarray = None   # (K,) int64 texture index, -1 none
     texels: np.ndarray = None           # (N, 3) float64 every texture's texels, top row first
     texture_info: np.ndarray = None     # (X, 3) int64 per texture: first texel, width, height
+    # Doppler palettes (tbuffer.textures.DopplerPalettes), only with doppler and palettes:
+    palette_row: np.ndarray = None      # (K,) int64 palette map of each row, -1 none
+    palette_info: np.ndarray = None     # (M, 3) int64 per map: first entry, width, height
+    palette_index: np.ndarray = None    # (E,) int64 every map's palette indices, top row first
+    palette_color: np.ndarray = None    # (P, 3) float64 palette colours
     obj_from_cam: np.ndarray = None     # (F, 4, 4) object_from_camera per frame
     cam_from_obj: np.ndarray = None     # (F, 4, 4) camera_from_object per frame
     light_frame: np.ndarray = None      # (L,) int64
@@ -311,6 +316,7 @@ class RayTracer:
         # The fused loop shades opaque diffuse hits without Doppler spectra or shadow rays;
         # every other hit takes the general (numpy) path below.
         fused = self.fused and not doppler and not (lambert and shadows and lights)
+        palette = _palette_arrays(scene, geometry) if doppler else {}
         simple = pt["simple"] if fused else np.zeros(geometry.triangle_count, bool)
         return _Context(
             scene=scene, geometry=geometry, transforms=transforms, scenes=scenes, shader=shader,
@@ -332,7 +338,8 @@ class RayTracer:
             cam_from_obj=np.ascontiguousarray([tf.camera_from_object for tf in transforms]),
             light_frame=np.array([li.frame for li in lights], np.int64),
             light_pos=np.array([li.position for li in lights], np.float64).reshape(-1, 3),
-            light_rgb=np.array([li.rgb for li in lights], np.float64).reshape(-1, 3))
+            light_rgb=np.array([li.rgb for li in lights], np.float64).reshape(-1, 3),
+            **palette)
 
     # ------------------------------------------------------------------ wavefront
 
@@ -445,6 +452,43 @@ def _per_triangle(geometry: SceneGeometry) -> dict:
     return out
 
 
+def _palette_arrays(scene, geometry: SceneGeometry) -> dict:
+    """The _Context's palette fields of a Doppler scene ({} without textured or base-coloured
+    triangles): the palettes of tbuffer.textures.doppler_palettes as flat arrays."""
+    from tbuffer.textures import doppler_palettes
+    pal = doppler_palettes(scene, geometry)
+    if not len(pal):
+        return {}
+    flat = pal.__dict__.get("_tracer_arrays")
+    if flat is None:
+        info = np.zeros((len(pal.maps), 3), np.int64)
+        first = 0
+        for i, m in enumerate(pal.maps):
+            info[i] = first, m.shape[1], m.shape[0]
+            first += m.size
+        flat = pal.__dict__["_tracer_arrays"] = {
+            "palette_row": pal.row_map.astype(np.int64), "palette_info": info,
+            "palette_index": np.concatenate([m.ravel() for m in pal.maps]).astype(np.int64),
+            "palette_color": np.asarray(pal.colors, np.float64)}
+    return flat
+
+
+def _palette_texels(ctx: _Context, maps: np.ndarray, u: np.ndarray, v: np.ndarray):
+    """The four texels around (u, v) (v = 0: the bottom row) of palette maps maps (N,), as
+    the bilinear texture lookup: (palette colour indices (N, 4), bilinear weights (N, 4))."""
+    first, w, h = ctx.palette_info[maps].T
+    x, y = u * w - 0.5, (1.0 - v) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    ax, ay = x - x0, y - y0
+    c0, r0 = x0.astype(np.int64) % w, y0.astype(np.int64) % h
+    c1, r1 = (c0 + 1) % w, (r0 + 1) % h
+    idx = ctx.palette_index
+    index = np.stack([idx[first + r0 * w + c0], idx[first + r0 * w + c1],
+                      idx[first + r1 * w + c0], idx[first + r1 * w + c1]], axis=1)
+    weight = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay], axis=1)
+    return index, weight
+
+
 def _surface_at(ctx: _Context, tri: np.ndarray, p: np.ndarray):
     """Barycentric coordinates (dot-product form) of frame points p (N, 3) in their triangles
     tri (N,), for the smooth or textured ones: (i (n,) their rows in tri, b (n, 3))."""
@@ -482,11 +526,28 @@ def _lift(transform: FrameTransform, p: np.ndarray, tp: np.ndarray, normal: np.n
     return apply(transform.camera_from_object, p + distance * normal, tp)
 
 
-def _doppler_local(ctx: _Context, rays: Rays, ut_f, loc, color, ambient, terms):
-    """Spectral local colour (len(loc), 3) of hits loc: D = rays.doppler * ut / ut_f."""
+def _doppler_local(ctx: _Context, rays: Rays, ut_f, loc, color, ambient, terms, palette=None):
+    """Spectral local colour (len(loc), 3) of hits loc: D = rays.doppler * ut / ut_f.
+    palette: None, or (index (N, 4), weight (N, 4)) per hit of rays, index -1 where the hit
+    is not on a palette map: there the colour is the four palette colours' spectral colours
+    (each integrated on its own) blended with the bilinear weights."""
     from tbuffer.spectral import doppler_rgb_direct
     log_d = np.log(rays.doppler[loc] * rays.ut[loc] / ut_f[loc])
-    return doppler_rgb_direct(color[loc], log_d, ambient, terms, ctx.searchlight)
+    if palette is None or not np.any(palette[0][loc, 0] >= 0):
+        return doppler_rgb_direct(color[loc], log_d, ambient, terms, ctx.searchlight)
+    index, weight = palette[0][loc], palette[1][loc]
+    plain = np.nonzero(index[:, 0] < 0)[0]
+    on_map = index[:, 0] >= 0
+    j, k = np.nonzero(on_map[:, None] & (weight > 0.0))
+    owner = np.concatenate([plain, j])
+    colors = np.concatenate([color[loc[plain]], ctx.palette_color[index[j, k]]])
+    w = np.concatenate([np.ones(len(plain)), weight[j, k]])
+    terms = [(key, scale, np.asarray(wl)[owner], np.asarray(ldl)[owner])
+             for key, scale, wl, ldl in terms]
+    rgb = doppler_rgb_direct(colors, log_d[owner], ambient, terms, ctx.searchlight)
+    out = np.zeros((len(loc), 3))
+    np.add.at(out, owner, w[:, None] * rgb)
+    return out
 
 
 def _step(ctx: _Context, rays: Rays, into=None) -> _StepResult:
@@ -559,6 +620,7 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
     # smooth or textured triangles: colour x factor x texel; the smooth normal
     corner_i, bary = _surface_at(ctx, tri, p)
     shade_normal = normal
+    palette = None                     # Doppler: palette texels and weights of the hits
     if len(corner_i):
         row = ctx.corner_row[tri[corner_i]]
         texture = ctx.corner_texture[row]
@@ -568,6 +630,14 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
         if len(j):
             uv = np.einsum("nk,nkc->nc", bary[j], ctx.corner_uv[row[j]])
             color[corner_i[j]] *= _texel(ctx, texture[j], uv[:, 0], uv[:, 1])
+        if ctx.doppler and ctx.palette_row is not None:
+            maps = ctx.palette_row[row]
+            j = np.nonzero(maps >= 0)[0]
+            if len(j):
+                uv = np.einsum("nk,nkc->nc", bary[j], ctx.corner_uv[row[j]])
+                palette = (np.full((len(rays), 4), -1, np.int64), np.zeros((len(rays), 4)))
+                palette[0][corner_i[j]], palette[1][corner_i[j]] = _palette_texels(
+                    ctx, maps[j], uv[:, 0], uv[:, 1])
         j = np.nonzero(ctx.corner_smooth[row])[0]
         if len(j):
             n = np.einsum("nk,nkc->nc", bary[j], ctx.corner_normal[row[j]])
@@ -591,11 +661,11 @@ def _shade_frame(ctx: _Context, f: int, rays: Rays, lam: np.ndarray, tri: np.nda
             if ctx.doppler:
                 terms = [(*light.spectrum, weight, log_dl) for light, weight, log_dl
                          in ctx.shader.light_terms(receivers, stats)]
-                local = _doppler_local(ctx, rays, ut_f, loc, color, ctx.ambient, terms)
+                local = _doppler_local(ctx, rays, ut_f, loc, color, ctx.ambient, terms, palette)
             else:
                 local = color[loc] * (ctx.ambient + ctx.shader.irradiance(receivers, stats))
         elif ctx.doppler:
-            local = _doppler_local(ctx, rays, ut_f, loc, color, 1.0, [])
+            local = _doppler_local(ctx, rays, ut_f, loc, color, 1.0, [], palette)
         else:
             local = color[loc]
         rgb[loc] = w[loc] * diffuse[loc, None] * local

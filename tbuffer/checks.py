@@ -121,16 +121,6 @@ def check_renderable(scene, geometry) -> None:
         raise DeviceError(f"{scene.source}: a {cam.width}x{cam.height} image needs about "
                           f"{need / 2**30:.1f} GiB of host memory, "
                           f"{_available_memory() / 2**30:.1f} GiB are free")
-    coloured = (geometry.texture >= 0) | np.any(geometry.factor != 1, axis=1)   # per row
-    if scene.render.doppler and np.any(coloured):
-        # the first triangle whose row has a texture or a base colour (smooth untextured
-        # triangles have rows too)
-        rows = geometry.shading_index
-        first = np.argmax((rows >= 0) & coloured[np.maximum(rows, 0)])
-        textured = scene.objects[int(geometry.obj_index[first])].name
-        raise SceneError(f"{scene.source}: render.doppler = true with a textured object "
-                         f"({textured}: a texture or glTF base colour) is not supported yet "
-                         "(its colours have no reflectance spectra)")
     if not scene.objects:
         warnings.warn(f"{scene.source}: the scene has no [[objects]]: the image is the "
                       "background alone", EmptySceneWarning, stacklevel=3)

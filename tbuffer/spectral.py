@@ -318,11 +318,14 @@ def _doppler_ranges(scene) -> tuple[float, float | None]:
     return u_max, (_round_up(u_max + max(cross)) if cross else None)
 
 
-def doppler_tables_key(scene) -> tuple:
+def doppler_tables_key(scene, extra_colors=None) -> tuple:
     """Changes whenever the tables of build_doppler_tables would change."""
     colors = tuple(tuple(float(v) for v in o.material.color) for o in scene.objects)
     lights = tuple((li.blackbody, tuple(float(v) for v in li.intensity)) for li in scene.lights)
-    return colors, lights, _doppler_ranges(scene)
+    key = colors, lights, _doppler_ranges(scene)
+    if extra_colors is not None and len(extra_colors):
+        key += (np.ascontiguousarray(extra_colors, np.float64).tobytes(),)
+    return key
 
 
 @dataclass
@@ -342,7 +345,9 @@ class DopplerTables:
       at (u_i, v_j) on an n2 x n2 grid, row-major in i. Splitting off the light's own (fast
       varying) term and interpolating it on the fine 1D grid keeps bilinear interpolation of
       the slowly varying remainder accurate (median error ~1e-5, see tests).
-    material_of_object (O,) int32; light_rows (L, 2) float64: (scale k, spectrum s) per light.
+    material_of_object (O,) int32; light_rows (L, 2) float64: (scale k, spectrum s) per light;
+    material_of_extra (E,) int32: the material of each of build_doppler_tables' extra_colors
+    (the textures' palette colours, tbuffer.textures.DopplerPalettes).
     """
     table1d: np.ndarray
     table2d: np.ndarray
@@ -354,6 +359,7 @@ class DopplerTables:
     u_max: float
     v_max: float
     info: dict = field(default_factory=dict)
+    material_of_extra: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
 
     @property
     def light_table_row(self) -> int:
@@ -424,14 +430,21 @@ def log_xyz_shifted(rho: Spectrum, light: Spectrum, doppler: float, doppler_ligh
     return out
 
 
-def build_doppler_tables(scene, nodes1: int = TABLE1_NODES,
-                         nodes2: int = TABLE2_NODES) -> DopplerTables:
-    """Precompute the Doppler tables of a scene (layout: DopplerTables)."""
+def build_doppler_tables(scene, nodes1: int = TABLE1_NODES, nodes2: int = TABLE2_NODES,
+                         extra_colors=None) -> DopplerTables:
+    """Precompute the Doppler tables of a scene (layout: DopplerTables). extra_colors
+    (E, 3): more material colours (the textures' palettes), looked up by material_of_extra."""
     colors = np.array([o.material.color for o in scene.objects], np.float64).reshape(-1, 3)
+    extra = (np.zeros((0, 3)) if extra_colors is None
+             else np.asarray(extra_colors, np.float64).reshape(-1, 3))
+    n_obj = len(colors)
+    colors = np.concatenate([colors, extra])
     if len(colors):
-        materials, material_of_object = np.unique(colors, axis=0, return_inverse=True)
+        materials, material_of_color = np.unique(colors, axis=0, return_inverse=True)
+        material_of_color = np.asarray(material_of_color).ravel()
     else:
-        materials, material_of_object = np.full((1, 3), 0.8), np.zeros(0, int)
+        materials, material_of_color = np.full((1, 3), 0.8), np.zeros(0, int)
+    material_of_object = material_of_color[:n_obj]
     keys = [WHITE_KEY]
     light_rows = np.zeros((len(scene.lights), 2))
     for i, light in enumerate(scene.lights):
@@ -487,6 +500,7 @@ def build_doppler_tables(scene, nodes1: int = TABLE1_NODES,
         table1d=table1d, table2d=table2d,
         material_of_object=np.asarray(material_of_object, np.int32).ravel(),
         light_rows=light_rows, n_spectra=S, n1=n1, n2=n2, u_max=u_max, v_max=v_max,
+        material_of_extra=np.asarray(material_of_color[n_obj:], np.int32),
         info={"materials": len(rhos), "spectra": S, "ln_d_range": u_max, "ln_ddl_range": v_max,
               "cross_frame": v_cross is not None, "table_bytes": table1d.nbytes + table2d.nbytes,
               "reflectance_fit_error": fit_error})

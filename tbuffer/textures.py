@@ -97,3 +97,122 @@ def _checked(rgb: np.ndarray, path) -> np.ndarray:
     out = rgb.astype(np.float32)
     out.setflags(write=False)
     return out
+
+
+# ----------------------------------------------------------------------------- Doppler palettes
+
+DOPPLER_PALETTE_SIZE = 16   # colours per textured object and texture under render.doppler
+KMEANS_ITERATIONS = 8       # Lloyd iterations after the median cut
+
+
+def quantise(colors: np.ndarray, size: int = DOPPLER_PALETTE_SIZE):
+    """Colours (..., 3) float64 -> (palette (k, 3) float64, k <= size; index (...) int32).
+
+    A texture with at most `size` distinct colours keeps them exactly (the palette is its
+    distinct colours, sorted). Otherwise: a median cut over the distinct colours weighted
+    by their texel counts (split the box with the largest count x widest channel range at
+    its weighted median, until `size` boxes), then KMEANS_ITERATIONS Lloyd iterations in
+    linear RGB; every texel takes its nearest palette colour. Deterministic: no random
+    start, ties resolved by index. Palette colours are means of texel colours, so they lie
+    in the texels' range."""
+    flat = np.asarray(colors, np.float64).reshape(-1, 3)
+    shape = np.shape(colors)[:-1]
+    uniq, inverse, counts = np.unique(flat, axis=0, return_inverse=True, return_counts=True)
+    inverse = np.asarray(inverse).ravel()
+    if len(uniq) <= size:
+        return uniq, inverse.astype(np.int32).reshape(shape)
+    weights = counts.astype(np.float64)
+    boxes = [np.arange(len(uniq))]
+    while len(boxes) < size:
+        score = [weights[b].sum() * np.ptp(uniq[b], axis=0).max() if len(b) > 1 else -1.0
+                 for b in boxes]
+        k = int(np.argmax(score))
+        if score[k] <= 0.0:
+            break
+        box = boxes.pop(k)
+        channel = int(np.argmax(np.ptp(uniq[box], axis=0)))
+        order = box[np.argsort(uniq[box, channel], kind="stable")]
+        cum = np.cumsum(weights[order])
+        cut = int(np.clip(np.searchsorted(cum, 0.5 * cum[-1]) + 1, 1, len(order) - 1))
+        boxes[k:k] = [order[:cut], order[cut:]]
+    palette = np.array([np.average(uniq[b], axis=0, weights=weights[b]) for b in boxes])
+
+    def nearest(p):                               # in blocks: memory stays small
+        out = np.empty(len(uniq), np.int64)
+        for s in range(0, len(uniq), 1 << 15):
+            u = uniq[s:s + (1 << 15)]
+            out[s:s + len(u)] = np.argmin(((u[:, None, :] - p[None]) ** 2).sum(-1), axis=1)
+        return out
+
+    for _ in range(KMEANS_ITERATIONS):
+        label = nearest(palette)
+        sums = np.zeros_like(palette)
+        np.add.at(sums, label, uniq * weights[:, None])
+        total = np.bincount(label, weights, minlength=len(palette))
+        keep = total > 0
+        palette = sums[keep] / total[keep, None]
+    label = nearest(palette)
+    used = np.unique(label)                       # drop colours no texel takes
+    remap = np.full(len(palette), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    palette = np.clip(palette[used], 0.0, 1.0)
+    return palette, remap[label][inverse].astype(np.int32).reshape(shape)
+
+
+class DopplerPalettes:
+    """Quantised reflectances of the textured and base-coloured triangles for Doppler shading
+    (docs/doppler.md, "Textures"): both renderers read these same palette colours.
+
+    colors (P, 3) float64: every palette colour (color x factor x texel, quantised), in the
+    order of the maps; row_map (K,) int32: per TriShading row the index of its map, -1 where
+    the row has neither texture nor factor (the object's own colour); maps: per distinct
+    (object colour, factor, texture) one (H, W) int32 array of indices into colors, row 0
+    the image's top (a 1 x 1 map for a factor without texture)."""
+
+    def __init__(self, colors, row_map, maps):
+        self.colors, self.row_map, self.maps = colors, row_map, maps
+
+    def __len__(self) -> int:
+        return len(self.maps)
+
+    def key(self) -> bytes:
+        return self.colors.tobytes()
+
+
+def doppler_palettes(scene, geometry, size: int = DOPPLER_PALETTE_SIZE) -> DopplerPalettes:
+    """The DopplerPalettes of a scene's geometry (cached on it per object colours)."""
+    colors = tuple(tuple(float(v) for v in o.material.color) for o in scene.objects)
+    cache = geometry.__dict__.setdefault("_doppler_palettes", {})
+    hit = cache.get((colors, size))
+    if hit is not None:
+        return hit
+    k = len(geometry.texture)
+    row_obj = np.zeros(k, np.int64)
+    rows = geometry.shading_index
+    mask = rows >= 0
+    row_obj[rows[mask]] = geometry.obj_index[mask]
+    row_map = np.full(k, -1, np.int32)
+    active = (geometry.texture >= 0) | np.any(geometry.factor != 1.0, axis=1)
+    palette_parts, maps, count = [], [], 0
+    act = np.nonzero(active)[0]
+    if len(act):
+        keys = np.concatenate([row_obj[act, None],
+                               geometry.factor[act].view(np.int32).astype(np.int64),
+                               geometry.texture[act, None].astype(np.int64)], axis=1)
+        combos, which = np.unique(keys, axis=0, return_inverse=True)
+        row_map[act] = np.asarray(which).ravel()
+        for key in combos:
+            factor = key[1:4].astype(np.int32).view(np.float32).astype(np.float64)
+            base = np.asarray(colors[int(key[0])], np.float64) * factor
+            if key[4] >= 0:
+                texels = base * geometry.textures[int(key[4])].astype(np.float64)
+            else:
+                texels = base.reshape(1, 1, 3)
+            palette, index = quantise(texels, size)
+            maps.append((index + count).astype(np.int32))
+            palette_parts.append(palette)
+            count += len(palette)
+    out = DopplerPalettes(np.concatenate(palette_parts) if palette_parts else np.zeros((0, 3)),
+                          row_map, maps)
+    cache[(colors, size)] = out
+    return out

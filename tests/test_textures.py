@@ -182,12 +182,6 @@ def test_bad_texture_keys_and_combinations_are_errors(renderer, tracer, tmp_path
     with pytest.raises(SceneError, match="'objects\\[0\\].texture' must be a string"):
         scene_from_toml(QUAD_AT_REST.replace("OBJECT", PLANE).replace('"tex.png"', "3"),
                         tmp_path)
-    doppler = scene_from_toml(QUAD_AT_REST.replace("OBJECT", PLANE)
-                              .replace('shading = "flat"', 'shading = "flat"\ndoppler = true'),
-                              tmp_path)
-    for render in (renderer.render, tracer.render):
-        with pytest.raises(SceneError, match="render.doppler = true with a textured object"):
-            render(doppler)
     from tbuffer.geometry import build_geometry
     (tmp_path / "bare.obj").write_text("v -1 -1 -3\nv 1 -1 -3\nv 1 1 -3\nf 1 2 3\n")
     scene = scene_from_toml(QUAD_AT_REST.replace("OBJECT", 'shape = "mesh"\npath = "bare.obj"'),
@@ -220,11 +214,13 @@ def test_the_builtin_textured_scene_renders_alike_from_any_folder(renderer, trac
         assert close.mean() > 0.99
 
 
-def test_the_doppler_texture_error_names_the_textured_object(tmp_path):
-    """A smooth untextured sphere (its triangles have shading rows too) before a textured box:
-    the error names the box."""
+def test_doppler_palettes_skip_smooth_untextured_rows(tmp_path):
+    """A smooth untextured sphere (its triangles have shading rows too) before a textured box
+    under doppler = true: only the box's rows get a palette map (the sphere keeps its own
+    colour), and the scene is renderable (textured Doppler: tests/test_doppler_textures.py)."""
     from tbuffer.checks import check_renderable
     from tbuffer.geometry import build_geometry
+    from tbuffer.textures import doppler_palettes
     PILImage.fromarray(CODES).save(tmp_path / "tex.png")
     scene = scene_from_toml("""
 [camera]
@@ -243,8 +239,17 @@ shape = "box"
 center = [1.0, 0.0, -5.0]
 texture = "tex.png"
 """, tmp_path)
-    with pytest.raises(SceneError, match=r"textured object \(painted box:"):
-        check_renderable(scene, build_geometry(scene))
+    geometry = build_geometry(scene)
+    check_renderable(scene, geometry)
+    pal = doppler_palettes(scene, geometry)
+    rows = geometry.shading_index
+    ball = pal.row_map[rows[(rows >= 0) & (geometry.obj_index == 0)]]
+    box = pal.row_map[rows[(rows >= 0) & (geometry.obj_index == 1)]]
+    assert len(ball) and np.all(ball == -1) and len(box) and np.all(box == 0)
+    assert len(pal) == 1 and pal.maps[0].shape == CODES.shape[:2]
+    # 12 distinct texels: kept exactly, colour x texel
+    np.testing.assert_array_equal(pal.colors[pal.maps[0]],
+                                  0.8 * load_texture(tmp_path / "tex.png").astype(np.float64))
 
 
 # 12 texels: over twice the limit (PIL's error), over the limit only (PIL's warning)

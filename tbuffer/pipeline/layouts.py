@@ -104,7 +104,7 @@ SHADOW_INFO = cl_struct("ShadowInfo", [
 DOPPLER_VIEW = cl_struct("DopplerView", [
     ("xyz_to_rgb", "float4", 3), ("grid1", "float4"), ("grid2", "float4"),
     ("n1", "int"), ("n2", "int"), ("spectra", "int"), ("searchlight", "int"),
-    ("light_table_row", "int"), ("unused", "int", 3),
+    ("light_table_row", "int"), ("texture_rows", "int"), ("unused", "int", 2),
 ])
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from .binning import BinningStage
 from ..camera import imaging_times, subpixel_offsets
 from ..checks import check_renderable
+from ..errors import SceneError
 from .device_buffers import DeviceBuffers
 from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
 from ..geometry import SceneGeometry, build_geometry, geometry_key
@@ -100,6 +101,29 @@ def texture_buffers(geometry: SceneGeometry):
     return texels, infos
 
 
+def doppler_material_buffer(tables, palettes):
+    """The Doppler kernel's int material buffer: the table material of each object (and a
+    trailing 0); with palettes (tbuffer/textures.py DopplerPalettes) then, from texture_rows
+    on, per TriShading row the offset of its palette map (-1: none), and the maps, each
+    width, height and its texels' table materials, top row first. Returns (buffer,
+    texture_rows: 0 without palettes)."""
+    head = np.append(tables.material_of_object, 0).astype(np.int32)
+    if palettes is None:
+        return head, 0
+    texture_rows = len(head)
+    offsets, parts, at = [], [], texture_rows + len(palettes.row_map)
+    for m in palettes.maps:
+        h, w = m.shape
+        offsets.append(at)
+        parts.append(np.concatenate([[w, h], tables.material_of_extra[m.ravel()]]))
+        at += 2 + h * w
+    offsets = np.asarray(offsets, np.int64)
+    rows = np.where(palettes.row_map >= 0, offsets[np.maximum(palettes.row_map, 0)], -1)
+    if at >= 2**31:
+        raise SceneError("the Doppler palette maps exceed 2^31 entries")
+    return np.concatenate([head, rows] + parts).astype(np.int32), texture_rows
+
+
 def cl_marker(queue):
     """An event that completes when everything enqueued before it has (profiling on)."""
     import pyopencl as cl
@@ -182,29 +206,42 @@ class Renderer:
             self._geometry, self.geometry_key = geometry, key
         return self._geometry
 
-    def prepare_doppler(self, scene: Scene):
+    def prepare_doppler(self, scene: Scene, geometry: SceneGeometry | None = None):
         """Build and upload the spectral Doppler tables (tbuffer/spectral.py); skipped while
         the materials, light spectra and velocity ranges are unchanged (the last few table
-        sets are kept on the host, so switching between scenes only re-uploads them)."""
+        sets are kept on the host, so switching between scenes only re-uploads them).
+        Textured or base-coloured triangles of `geometry` add their palettes' colours to the
+        materials (tbuffer/textures.py doppler_palettes) and their palette maps to the
+        material buffer (doppler_material_buffer)."""
         from ..spectral import build_doppler_tables, doppler_tables_key
-        key = doppler_tables_key(scene)
+        from ..textures import doppler_palettes
+        palettes = doppler_palettes(scene, geometry) if geometry is not None else None
+        if palettes is not None and not len(palettes):
+            palettes = None
+        extra = palettes.colors if palettes is not None else None
+        table_key = doppler_tables_key(scene, extra)
+        key = (table_key, self.geometry_key if palettes is not None else None)
         if key != self._doppler_key:
-            tables = self._doppler_cache.pop(key, None)
+            tables = self._doppler_cache.pop(table_key, None)
             if tables is None:
                 t0 = time.perf_counter()
-                tables = build_doppler_tables(scene)
+                tables = build_doppler_tables(scene, extra_colors=extra)
                 tables.info["build_seconds"] = time.perf_counter() - t0
-            self._doppler_cache[key] = tables   # most recent last; a few kept on the host
+            self._doppler_cache[table_key] = tables   # most recent last; a few kept
             while len(self._doppler_cache) > 8:
                 self._doppler_cache.pop(next(iter(self._doppler_cache)))
+            material, texture_rows = doppler_material_buffer(tables, palettes)
             q, b = self.queue, self.buffers
             self._doppler_buffers = {
                 "table1d": b.upload(q, "doppler_table1d", tables.table1d),
                 "table2d": b.upload(q, "doppler_table2d", tables.table2d),
-                "material": b.upload(q, "doppler_material",
-                                     np.append(tables.material_of_object, 0).astype(np.int32)),
+                "material": b.upload(q, "doppler_material", material),
+                "texture_rows": texture_rows,
             }
             self._doppler_tables, self._doppler_key = tables, key
+            if palettes is not None:
+                tables.info["palette_colors"] = len(palettes.colors)
+                tables.info["palettes"] = len(palettes)
         return self._doppler_tables
 
     def render(self, scene: Scene) -> Image:
@@ -225,12 +262,13 @@ class Renderer:
         doppler = None
         spectral_rows = None
         if scene.render.doppler:
-            tables = self.prepare_doppler(scene)
+            tables = self.prepare_doppler(scene, geometry)
             spectral_rows = tables.light_rows
-            view = self.buffers.upload(self.queue, "doppler_view",
-                                       pack_doppler_view(tables, scene.render.searchlight))
             d = self._doppler_buffers
-            doppler = (view, d["table1d"], d["table2d"], d["material"])
+            view = self.buffers.upload(self.queue, "doppler_view",
+                                       pack_doppler_view(tables, scene.render.searchlight,
+                                                         d["texture_rows"]))
+            doppler = (view, d["table1d"], d["table2d"], d["material"], d["texture_rows"] > 0)
         lights_buf = self.buffers.upload(self.queue, "lights",
                                          pack_lights(scene, light_rgb, spectral_rows))
         timings = {"scan": 0.0, "tbuffer": 0.0, "shading": 0.0}

@@ -14,7 +14,7 @@ from .layouts import DOPPLER_VIEW, records
 LOCAL_SIZE = 64
 
 
-def pack_doppler_view(tables, searchlight: bool) -> np.ndarray:
+def pack_doppler_view(tables, searchlight: bool, texture_rows: int = 0) -> np.ndarray:
     """The DopplerView struct of cl/tb_spectral.h for the tables of tbuffer/spectral.py
     (DopplerTables): one record of layouts.DOPPLER_VIEW."""
     from ..spectral import xyz_to_rgb_matrix
@@ -27,6 +27,7 @@ def pack_doppler_view(tables, searchlight: bool) -> np.ndarray:
     dv["n1"], dv["n2"], dv["spectra"] = n1, n2, tables.n_spectra
     dv["searchlight"] = 1 if searchlight else 0
     dv["light_table_row"] = tables.light_table_row
+    dv["texture_rows"] = texture_rows
     return out
 
 
@@ -34,20 +35,23 @@ class ResolveStage:
     def __init__(self, programs):
         self.programs = programs
         self._host_blocks: list[np.ndarray] = []
-        self.variants = {(False, 0): programs.kernel("resolve.cl", "resolve_shade",
+        self.variants = {(False, 0, False): programs.kernel("resolve.cl", "resolve_shade",
                                                      TB_RESOLVE_LOCAL=LOCAL_SIZE)}
 
     @property
     def kernel(self):
-        return self.variants[(False, 0)]
+        return self.variants[(False, 0, False)]
 
-    def variant(self, doppler: bool, fragments: int):
-        """The plain build, or one with Doppler and/or A-Buffer compositing (built on first use)."""
-        key = (bool(doppler), int(fragments))
+    def variant(self, doppler: bool, fragments: int, textures: bool = False):
+        """The plain build, or one with Doppler (and palette textures) and/or A-Buffer
+        compositing (built on first use)."""
+        key = (bool(doppler), int(fragments), bool(doppler and textures))
         if key not in self.variants:
             defines = {"TB_RESOLVE_LOCAL": LOCAL_SIZE}
             if doppler:
                 defines["TB_DOPPLER"] = 1
+            if key[2]:
+                defines["TB_DOPPLER_TEXTURES"] = 1
             if fragments:
                 defines["TB_FRAGMENTS"] = fragments
             self.variants[key] = self.programs.kernel("resolve.cl", "resolve_shade", **defines)
@@ -57,15 +61,18 @@ class ResolveStage:
             faces_buf, width, height, doppler=None, fragments=None, shadow_tiles=None):
         """Returns host arrays rgb (H, W, 3), t, z, d (H, W) float32, prim_id, obj_id (H, W)
         uint32. doppler: None (RGB shading) or the device buffers (view, table1d, table2d,
-        material) of the spectral Doppler shading. fragments: None or (buffer, slots) of the
+        material, palette textures: bool) of the spectral Doppler shading. fragments: None or (buffer, slots) of the
         A-Buffer written by raster_fragments. shadow_tiles: None or the device buffers
         (tile_start, tile_tris) of the exact shadow lists (tbuffer/pipeline/shadows.py)."""
         import pyopencl as cl
         from .triangles import round_up
         n = width * height
         buf, planes, views = self._output_planes(buffers, width, height)
-        kernel = self.variant(doppler is not None, fragments[1] if fragments else 0)
-        if doppler is None:
+        kernel = self.variant(doppler is not None, fragments[1] if fragments else 0,
+                              doppler is not None and doppler[4])
+        if doppler is not None:
+            doppler = doppler[:4]
+        else:
             doppler = (buffers.get("doppler_unused_view", DOPPLER_VIEW.itemsize),
                        buffers.get("doppler_unused", 16), buffers.get("doppler_unused", 16),
                        buffers.get("doppler_unused", 16))
