@@ -6,7 +6,7 @@ OpenCL profiling events; the Doppler tables' build time (with the reflectance fi
 first frame (with the palettes, tbuffer.textures.doppler_palettes) from a fresh Renderer; the ray
 tracer at a smaller size (its direct spectral integration is slow).
 
-    python bench/doppler_texture_cost.py [--frames 11] [--tracer-size 160]
+    python bench/doppler_texture_cost.py [--frames 15] [--size 512] [--tracer-size 160]
 """
 from __future__ import annotations
 
@@ -33,6 +33,9 @@ class _Recorder:
         return self.event
 
 
+BREAKDOWN = "textured, kernel without palettes (timing only)"
+
+
 def photo_texture(path: Path, size=256):
     from PIL import Image
     y, x = np.mgrid[0:size, 0:size] / size
@@ -41,8 +44,8 @@ def photo_texture(path: Path, size=256):
     Image.fromarray(np.round(rgb * 255).astype(np.uint8)).save(path)
 
 
-def variants(folder: Path):
-    base = tbuffer.load_scene("textured")
+def variants(folder: Path, size: int = 512):
+    base = tbuffer.load_scene("textured", width=size, height=size * 3 // 4)
     base.render.doppler, base.render.searchlight = True, True
     base.render.spp = 1          # one pass per frame: the recorded kernel is the frame's
     plain = base.copy()
@@ -56,57 +59,64 @@ def variants(folder: Path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=11)
+    ap.add_argument("--frames", type=int, default=15)
+    ap.add_argument("--size", type=int, default=512, help="T-Buffer image width (4:3)")
     ap.add_argument("--tracer-size", type=int, default=160)
     args = ap.parse_args(argv)
     import pyopencl as cl
     from raytrace_ref import RayTracer
     with tempfile.TemporaryDirectory() as tmp:
-        scenes = variants(Path(tmp))
-        r = Renderer()
-        r.queue = cl.CommandQueue(r.context,
-                                  properties=cl.command_queue_properties.PROFILING_ENABLE)
-        rec = {}
-        for textures in (False, True):
-            rec[textures] = r.resolve.variants[(True, 0, textures)] = _Recorder(
-                r.resolve.variant(True, 0, textures))
+        scenes = variants(Path(tmp), args.size)
         sc0 = next(iter(scenes.values()))
-        print(f"{r.device_name}; textured {sc0.camera.width}x{sc0.camera.height} spp "
-              f"{sc0.render.spp}, doppler + searchlight, median of {args.frames} frames")
         from tbuffer.spectral import build_doppler_tables, reflectance
         build_doppler_tables(sc0)              # imports, colorimetry, white(): once
-        for name, sc in scenes.items():
+        runs = {}
+        # timing only: the textured scene through the kernel without palettes (its triangles'
+        # own colours): what the textured geometry and the larger tables cost by themselves
+        scenes[BREAKDOWN] = scenes["textured (checker, globe)"]
+        for name, sc in scenes.items():        # one Renderer each, frames interleaved below
             reflectance.cache_clear()          # the reflectance fits count, as in a new scene
-            fresh = Renderer()
-            t0 = time.perf_counter()
-            fresh.render(sc)
-            first = time.perf_counter() - t0
-            info = fresh.render(sc).info["doppler"]
-            del fresh
-            r.render(sc)
-            r.render(sc)
-            frame, kernel = [], []
+            r = Renderer()
+            r.queue = cl.CommandQueue(r.context,
+                                      properties=cl.command_queue_properties.PROFILING_ENABLE)
             textured = name != "untextured"
-            for _ in range(args.frames):
+            rec = r.resolve.variants[(True, 0, textured)] = _Recorder(
+                r.resolve.variant(True, 0, textured and name != BREAKDOWN))
+            t0 = time.perf_counter()
+            r.render(sc)
+            first = time.perf_counter() - t0
+            info = r.render(sc).info["doppler"]
+            runs[name] = (r, rec, sc, first, info, [], [])
+        print(f"{r.device_name}; {sc0.camera.width}x{sc0.camera.height} spp {sc0.render.spp}, doppler + "
+              f"searchlight, median of {args.frames} frames (interleaved)")
+        for _ in range(args.frames):
+            for r, rec, sc, _, _, frame, kernel in runs.values():
                 img = r.render(sc)
                 frame.append(img.timings["total"])
-                e = rec[textured].event
+                e = rec.event
                 kernel.append((e.profile.end - e.profile.start) * 1e-9)
+        for name, (r, rec, sc, first, info, frame, kernel) in runs.items():
+            if name == BREAKDOWN:
+                print(f"  {name}: resolve kernel {statistics.median(kernel) * 1e3:6.2f} ms")
+                continue
             small = sc.copy()
             small.camera.width = args.tracer_size
             small.camera.height = args.tracer_size * 3 // 4
             small.render.spp = 1
             tracer = RayTracer()
             tracer.render(small)                       # BVHs, numba
-            t0 = time.perf_counter()
-            tracer.render(small)
-            t_tracer = time.perf_counter() - t0
+            t_tracer = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                tracer.render(small)
+                t_tracer.append(time.perf_counter() - t0)
             print(f"  {name}: materials {info['materials']}, palette colours "
                   f"{info.get('palette_colors', 0)}; tables {info['build_seconds']:.2f} s "
                   f"(first frame {first:.2f} s)")
             print(f"    T-Buffer frame {statistics.median(frame) * 1e3:7.2f} ms, resolve kernel "
                   f"{statistics.median(kernel) * 1e3:6.2f} ms; ray tracer "
-                  f"{small.camera.width}x{small.camera.height} spp 1: {t_tracer:.2f} s")
+                  f"{small.camera.width}x{small.camera.height} spp 1: "
+                  f"{statistics.median(t_tracer):.2f} s")
 
 
 if __name__ == "__main__":

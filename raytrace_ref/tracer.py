@@ -535,7 +535,12 @@ def _doppler_local(ctx: _Context, rays: Rays, ut_f, loc, color, ambient, terms, 
     log_d = np.log(rays.doppler[loc] * rays.ut[loc] / ut_f[loc])
     if palette is None or not np.any(palette[0][loc, 0] >= 0):
         return doppler_rgb_direct(color[loc], log_d, ambient, terms, ctx.searchlight)
-    index, weight = palette[0][loc], palette[1][loc]
+    index, weight = palette[0][loc], palette[1][loc].copy()
+    for k in (3, 2, 1):                # a colour met twice among the four: integrated once
+        for j in range(k):
+            same = (index[:, k] == index[:, j]) & (weight[:, k] > 0.0)
+            weight[same, j] += weight[same, k]
+            weight[same, k] = 0.0
     plain = np.nonzero(index[:, 0] < 0)[0]
     on_map = index[:, 0] >= 0
     j, k = np.nonzero(on_map[:, None] & (weight > 0.0))

@@ -19,6 +19,17 @@ def test_doppler_cost_script_reports_both_light_setups(capsys):
 
 
 @pytest.mark.slow
+def test_doppler_texture_cost_script_reports_every_variant(capsys):
+    main = runpy.run_path(str(BENCH / "doppler_texture_cost.py"))["main"]
+    main(["--frames", "1", "--size", "32", "--tracer-size", "16"])
+    out = capsys.readouterr().out
+    for name in ("untextured", "textured (checker, globe)", "photo-like globe",
+                 "textured, kernel without palettes"):
+        assert f"  {name}" in out, out
+    assert out.count("ray tracer") == 3 and out.count("tables") == 3
+
+
+@pytest.mark.slow
 def test_startup_script_reports_floor_and_one_shot_render(capsys):
     # Times are printed, never asserted: they depend on the machine and its load.
     main = runpy.run_path(str(BENCH / "startup.py"))["main"]
@@ -40,5 +51,5 @@ def test_view_latency_script_reports_in_process_and_served_medians(capsys):
 
 
 def test_every_bench_script_is_tested():
-    tested = {"doppler_cost.py", "startup.py", "view_latency.py"}
+    tested = {"doppler_cost.py", "doppler_texture_cost.py", "startup.py", "view_latency.py"}
     assert {p.name for p in BENCH.glob("*.py")} == tested
