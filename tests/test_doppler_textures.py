@@ -230,3 +230,20 @@ def test_renderers_agree_on_a_doppler_gltf_at_09c(renderer, tracer, tmp_path):
     with saved_on_failure("doppler_gltf_agree", tbuffer=fast, raytrace=ref):
         assert fast.covered.sum() > 200
         assert_agree(fast, ref)
+
+
+@pytest.mark.parametrize("translucent", [False, True])
+def test_renderers_agree_on_the_builtin_textured_scene_with_doppler(renderer, tracer,
+                                                                    translucent):
+    """`textured` (a globe and a checker box at 0.9c, spp 4) with doppler = true; with a
+    translucent floor (the A-Buffer build of the kernel), spp 1."""
+    scene = tbuffer.load_scene("textured", width=96, height=72)
+    scene.render.doppler = scene.render.searchlight = True
+    if translucent:
+        scene.objects[2].material.opacity = 0.5
+        scene.render.spp = 1
+    fast, ref = renderer.render(scene), tracer.render(scene)
+    with saved_on_failure(f"doppler_textured_builtin_{translucent}", tbuffer=fast,
+                          raytrace=ref):
+        assert set(np.unique(fast.obj_id[fast.covered])) == {0, 1, 2}
+        assert_agree(fast, ref)
