@@ -109,15 +109,18 @@ def quantise(colors: np.ndarray, size: int = DOPPLER_PALETTE_SIZE):
     """Colours (..., 3) float64 -> (palette (k, 3) float64, k <= size; index (...) int32).
 
     A texture with at most `size` distinct colours keeps them exactly (the palette is its
-    distinct colours, sorted). Otherwise: a median cut over the distinct colours weighted
+    distinct colours, in a fixed order). Otherwise: a median cut over the distinct colours weighted
     by their texel counts (split the box with the largest count x widest channel range at
     its weighted median, until `size` boxes), then KMEANS_ITERATIONS Lloyd iterations in
     linear RGB; every texel takes its nearest palette colour. Deterministic: no random
     start, ties resolved by index. Palette colours are means of texel colours, so they lie
     in the texels' range."""
-    flat = np.asarray(colors, np.float64).reshape(-1, 3)
+    flat = np.ascontiguousarray(np.asarray(colors, np.float64).reshape(-1, 3))
     shape = np.shape(colors)[:-1]
-    uniq, inverse, counts = np.unique(flat, axis=0, return_inverse=True, return_counts=True)
+    # distinct colours by their bytes (3x faster than np.unique(axis=0); a fixed order)
+    keys, inverse, counts = np.unique(flat.view(np.dtype((np.void, 24))).ravel(),
+                                      return_inverse=True, return_counts=True)
+    uniq = keys.view(np.float64).reshape(-1, 3)
     inverse = np.asarray(inverse).ravel()
     if len(uniq) <= size:
         return uniq, inverse.astype(np.int32).reshape(shape)
@@ -137,15 +140,19 @@ def quantise(colors: np.ndarray, size: int = DOPPLER_PALETTE_SIZE):
         boxes[k:k] = [order[:cut], order[cut:]]
     palette = np.array([np.average(uniq[b], axis=0, weights=weights[b]) for b in boxes])
 
-    def nearest(p):                               # in blocks: memory stays small
+    def nearest(p, fast=False):                   # in blocks: memory stays small
         out = np.empty(len(uniq), np.int64)
         for s in range(0, len(uniq), 1 << 15):
             u = uniq[s:s + (1 << 15)]
-            out[s:s + len(u)] = np.argmin(((u[:, None, :] - p[None]) ** 2).sum(-1), axis=1)
+            if fast:                              # |p|^2 - 2 u.p: the Lloyd iterations
+                d = (p * p).sum(1)[None, :] - 2.0 * (u @ p.T)
+            else:                                 # exact squared distances: the answer
+                d = ((u[:, None, :] - p[None]) ** 2).sum(-1)
+            out[s:s + len(u)] = np.argmin(d, axis=1)
         return out
 
     for _ in range(KMEANS_ITERATIONS):
-        label = nearest(palette)
+        label = nearest(palette, fast=True)
         sums = np.zeros_like(palette)
         np.add.at(sums, label, uniq * weights[:, None])
         total = np.bincount(label, weights, minlength=len(palette))

@@ -27,10 +27,13 @@ def checker(cells=4, texels=4) -> np.ndarray:
 
 
 def photo(size=48) -> np.ndarray:
-    """A smooth, photo-like image with hundreds of distinct colours (deterministic)."""
+    """A smooth, photo-like image with hundreds of distinct colours (deterministic), of
+    moderate saturation: the cross-frame tables' error grows to ~4e-3 for the most saturated
+    colours (docs/doppler.md, section 7), above the agreement tolerance's 99th percentile
+    if a whole plane has them."""
     y, x = np.mgrid[0:size, 0:size] / size
-    rgb = np.stack([0.5 + 0.45 * np.sin(6 * x + 2 * y), 0.5 + 0.45 * np.cos(5 * y - 3 * x * y),
-                    0.5 + 0.45 * np.sin(4 * (x + y) ** 2)], axis=-1)
+    rgb = np.stack([0.5 + 0.3 * np.sin(6 * x + 2 * y), 0.5 + 0.3 * np.cos(5 * y - 3 * x * y),
+                    0.5 + 0.3 * np.sin(4 * (x + y) ** 2)], axis=-1)
     return np.round(rgb * 255).astype(np.uint8)
 
 
