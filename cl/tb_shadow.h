@@ -3,17 +3,27 @@
 #define TB_SHADOW_H
 #include "tb_relativity.h"
 
+/* The cube face of direction v (faces: each face's forward, right, up axes) and v's
+ * coordinates (sx, sy) in [-1, 1] on it. */
+inline int cube_coords(__global const float4* faces, float3 v, float* sx, float* sy)
+{
+    float3 a = (float3)(absf(v.x), absf(v.y), absf(v.z));
+    int face = (a.x >= a.y && a.x >= a.z) ? (v.x > 0.0f ? 0 : 1)
+             : (a.y >= a.z ? (v.y > 0.0f ? 2 : 3) : (v.z > 0.0f ? 4 : 5));
+    float f = dot3(v, faces[3 * face].xyz);
+    *sx = dot3(v, faces[3 * face + 1].xyz) / f;
+    *sy = dot3(v, faces[3 * face + 2].xyz) / f;
+    return face;
+}
+
 /* Fraction of 2x2 nearest texels of cube map `first_face` whose first occluder along the
  * direction v (map frame) lies beyond dist - bias: 1 lit, 0 in shadow. faces holds each
  * face's forward, right, up axes (fov 90 degrees). */
 inline float cube_visibility(__global const ulong* maps, int first_face, int n,
                              __global const float4* faces, float3 v, float dist, float bias)
 {
-    float3 a = (float3)(absf(v.x), absf(v.y), absf(v.z));
-    int face = (a.x >= a.y && a.x >= a.z) ? (v.x > 0.0f ? 0 : 1)
-             : (a.y >= a.z ? (v.y > 0.0f ? 2 : 3) : (v.z > 0.0f ? 4 : 5));
-    float f = dot3(v, faces[3 * face].xyz);
-    float sx = dot3(v, faces[3 * face + 1].xyz) / f, sy = dot3(v, faces[3 * face + 2].xyz) / f;
+    float sx, sy;
+    int face = cube_coords(faces, v, &sx, &sy);
     float px = (sx + 1.0f) * 0.5f * n - 0.5f, py = (1.0f - sy) * 0.5f * n - 0.5f;
     int x0 = (int)floorf_(px), y0 = (int)floorf_(py);
     float fx = px - x0, fy = py - y0;
@@ -53,11 +63,8 @@ inline int fine_cell(float u)
  * and its fine cell (x | y << 8) for the entries' fine boxes. */
 inline int cube_tile(__global const float4* faces, float3 v, int g, int* fine)
 {
-    float3 a = (float3)(absf(v.x), absf(v.y), absf(v.z));
-    int face = (a.x >= a.y && a.x >= a.z) ? (v.x > 0.0f ? 0 : 1)
-             : (a.y >= a.z ? (v.y > 0.0f ? 2 : 3) : (v.z > 0.0f ? 4 : 5));
-    float f = dot3(v, faces[3 * face].xyz);
-    float sx = dot3(v, faces[3 * face + 1].xyz) / f, sy = dot3(v, faces[3 * face + 2].xyz) / f;
+    float sx, sy;
+    int face = cube_coords(faces, v, &sx, &sy);
     int tx = maxi(mini((int)floorf_((sx + 1.0f) * 0.5f * g), g - 1), 0);
     int ty = maxi(mini((int)floorf_((1.0f - sy) * 0.5f * g), g - 1), 0);
     *fine = fine_cell(sx + 1.0f) | (fine_cell(1.0f - sy) << 8);
