@@ -32,6 +32,19 @@ def apply3(m, a, b, c, d):
             a * m[2, 0] + b * m[2, 1] + c * m[2, 2] + d * m[2, 3])
 
 
+@njit(inline="always", **_JIT)
+def pixel_direction(xs, ys, width, height, th, aspect, fwd, right, up):
+    """Unit backward direction through the continuous pixel coordinates (xs, ys): the
+    formula of tbuffer.camera.CameraBasis.pixel_directions."""
+    sx = (xs / width * 2.0 - 1.0) * th * aspect
+    sy = (1.0 - ys / height * 2.0) * th
+    d0 = fwd[0] + sx * right[0] + sy * up[0]
+    d1 = fwd[1] + sx * right[1] + sy * up[1]
+    d2 = fwd[2] + sx * right[2] + sy * up[2]
+    r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return d0 / r, d1 / r, d2 / r
+
+
 @njit(**_JIT)
 def frame_queries(m, x, t, u, ut, best_lam, lam_max, end_gap, lo, hi,
                   org, dirn, tfar, idx):
@@ -125,7 +138,7 @@ def camera_rays(px, py, first, spp1, width, height, th, aspect, fwd, right, up, 
     """Camera rays of pixels first .. first + n - 1 (row-major, n = len(t_out)): events
     (position, t_from) with unit backward directions through the pixel centres (spp1) or
     the continuous coordinates px, py (P,), 4-direction time part ut, throughput weight.
-    The direction formula of tbuffer.camera.CameraBasis.pixel_directions."""
+    The directions are pixel_direction's."""
     n = t_out.shape[0]
     row = first // width
     col = first - row * width
@@ -136,15 +149,8 @@ def camera_rays(px, py, first, spp1, width, height, th, aspect, fwd, right, up, 
         else:
             xs = px[first + j]
             ys = py[first + j]
-        sx = (xs / width * 2.0 - 1.0) * th * aspect
-        sy = (1.0 - ys / height * 2.0) * th
-        d0 = fwd[0] + sx * right[0] + sy * up[0]
-        d1 = fwd[1] + sx * right[1] + sy * up[1]
-        d2 = fwd[2] + sx * right[2] + sy * up[2]
-        r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        u_out[j, 0] = d0 / r
-        u_out[j, 1] = d1 / r
-        u_out[j, 2] = d2 / r
+        u_out[j, 0], u_out[j, 1], u_out[j, 2] = pixel_direction(xs, ys, width, height, th,
+                                                                aspect, fwd, right, up)
         for k in range(3):
             x_out[j, k] = position[k]
             weight_out[j, k] = weight
@@ -347,13 +353,8 @@ def doppler_channel(ch_tri, frame_of_tri, betas, gammas, width, height, th, aspe
         yy = pix // width
         xs = pix - yy * width + 0.5
         ys = yy + 0.5
-        sx = (xs / width * 2.0 - 1.0) * th * aspect
-        sy = (1.0 - ys / height * 2.0) * th
-        d0 = fwd[0] + sx * right[0] + sy * up[0]
-        d1 = fwd[1] + sx * right[1] + sy * up[1]
-        d2 = fwd[2] + sx * right[2] + sy * up[2]
-        r = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        db = (d0 / r) * betas[f, 0] + (d1 / r) * betas[f, 1] + (d2 / r) * betas[f, 2]
+        d0, d1, d2 = pixel_direction(xs, ys, width, height, th, aspect, fwd, right, up)
+        db = d0 * betas[f, 0] + d1 * betas[f, 1] + d2 * betas[f, 2]
         out[pix] = 1.0 / (gammas[f] * (1.0 + db))
 
 
