@@ -19,7 +19,7 @@ import tbuffer
 from tbuffer.pipeline.renderer import Renderer
 
 
-class _Recorder:
+class Recorder:
     """Wraps a kernel: keeps the event of its last launch."""
 
     def __init__(self, kernel):
@@ -39,8 +39,8 @@ def main(argv=None):
     import pyopencl as cl
     r = Renderer()
     r.queue = cl.CommandQueue(r.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    rgb_kernel = r.resolve.variants[(False, 0, False)] = _Recorder(r.resolve.variant(False, 0))
-    doppler_kernel = r.resolve.variants[(True, 0, False)] = _Recorder(r.resolve.variant(True, 0))
+    rgb_kernel = r.resolve.variants[(False, 0, False)] = Recorder(r.resolve.variant(False, 0))
+    doppler_kernel = r.resolve.variants[(True, 0, False)] = Recorder(r.resolve.variant(True, 0))
 
     base = tbuffer.load_scene(args.scene, width=args.size, height=args.size)
     blocks = []

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -22,15 +23,8 @@ import tbuffer
 from tbuffer.pipeline.renderer import Renderer
 
 
-class _Recorder:
-    """Wraps a kernel: keeps the event of its last launch."""
-
-    def __init__(self, kernel):
-        self.kernel, self.event = kernel, None
-
-    def __call__(self, *args, **kwargs):
-        self.event = self.kernel(*args, **kwargs)
-        return self.event
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from doppler_cost import Recorder  # noqa: E402  (the sibling script's kernel-event wrapper)
 
 
 BREAKDOWN = "textured, kernel without palettes (timing only)"
@@ -80,7 +74,7 @@ def main(argv=None):
             r.queue = cl.CommandQueue(r.context,
                                       properties=cl.command_queue_properties.PROFILING_ENABLE)
             textured = name != "untextured"
-            rec = r.resolve.variants[(True, 0, textured)] = _Recorder(
+            rec = r.resolve.variants[(True, 0, textured)] = Recorder(
                 r.resolve.variant(True, 0, textured and name != BREAKDOWN))
             t0 = time.perf_counter()
             r.render(sc)
