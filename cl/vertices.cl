@@ -8,7 +8,10 @@
  * projected onto the plane behind it). The triangle stage bounds its curved image from these.
  */
 #include "tb_relativity.h"
+#include "tb_scalar.h"
 
+/* Written in scalars (tb_scalar.h) so that PoCL vectorises it across work-items; the
+ * arithmetic is camera_direction_from_object's (tb_relativity.h). */
 __kernel void setup_vertices(__global const float4* v_object, __global const int* frame_index,
                              __constant const View* view, __global const FrameView* frames,
                              __global float4* screen, int vertices)
@@ -16,9 +19,17 @@ __kernel void setup_vertices(__global const float4* v_object, __global const int
     int i = get_global_id(0);
     if (i >= vertices)
         return;
-    const FrameView fv = frames[frame_index[i]];
-    float3 w = v_object[i].xyz - fv.x_from.xyz;
-    float3 d = camera_direction_from_object(fv, unit3(w));
-    float c = dot3(d, view->forward.xyz), inv = 1.0f / maxf(absf(c), 1e-30f);
-    screen[i] = (float4)(dot3(d, view->right.xyz) * inv, dot3(d, view->up.xyz) * inv, c, 0.0f);
+    __global const float* fv = (__global const float*)(frames + frame_index[i]);
+    __constant const float* vw = (__constant const float*)view;
+    __global const float* v = (__global const float*)(v_object + i);
+    S3 n = s3_unit(s3_sub(s3(v[0], v[1], v[2]), FIELD3(fv, FrameView, x_from)));
+    S3 b = FIELD3(fv, FrameView, bhat);
+    float k = (FIELD_W(fv, FrameView, gbeta) - 1.0f) * s3_dot(n, b);
+    S3 d = s3_unit(s3_sub(s3_add(n, s3_scale(k, b)), FIELD3(fv, FrameView, gbeta)));
+    float c = s3_dot(d, FIELD3(vw, View, forward)), inv = 1.0f / maxf(absf(c), 1e-30f);
+    __global float* out = (__global float*)(screen + i);
+    out[0] = s3_dot(d, FIELD3(vw, View, right)) * inv;
+    out[1] = s3_dot(d, FIELD3(vw, View, up)) * inv;
+    out[2] = c;
+    out[3] = 0.0f;
 }
