@@ -7,7 +7,11 @@
  * tiles' lists. Everything stays on the device: lists longer than the capacity are not
  * written, and the host, reading the totals at the end of the pass, grows the buffers and
  * runs the pass again. The order inside a list depends on scheduling; the raster result
- * does not (atom_max). */
+ * does not (atom_max).
+ * count_tiles also stores the keys of the one-pixel triangles (TB_ONE_PIXEL) that the
+ * triangle stage computed (it is vectorised, atomics would keep it from that). */
+#pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
+#pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
 #include "tb_fast.h"
 
@@ -52,13 +56,19 @@ inline ulong tile_mask(__global const TriSetup* ts, int4 box, __global const flo
 __kernel void count_tiles(__global const int4* tile_box, __global const TriSetup* setup,
                           __global const uchar* cluster_visible, __global const uchar* binned,
                           __constant const View* view, __global const float8* tile_table,
-                          __global ulong* tile_masks, __global volatile int* tile_count)
+                          __global ulong* tile_masks, __global volatile int* tile_count,
+                          __global volatile ulong* tbuffer)
 {
     int i = get_global_id(0);
     /* culled clusters whole, then the triangles the triangle stage did not bin */
-    if (i >= view->triangles || !cluster_visible[get_group_id(0)] || !binned[i])
+    if (i >= view->triangles || !cluster_visible[get_group_id(0)])
         return;
-    int4 box = tile_box[i];
+    uchar state = binned[i];
+    int4 box = state != TB_DROPPED ? tile_box[i] : (int4)(0);
+    if (state == TB_ONE_PIXEL)                  /* (its pixel, high word of its key) */
+        atom_max(&tbuffer[box.x], ((ulong)(uint)box.y << 32) | (ulong)i);
+    if (state != TB_BINNED)
+        return;
     int tiles_x = view->tiles_x, nx = box.z - box.x + 1;
     ulong mask = tile_mask(&setup[i], box, tile_table, tiles_x);
     tile_masks[i] = mask;
@@ -103,7 +113,7 @@ __kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup*
                          int capacity)
 {
     int i = get_global_id(0);
-    if (i >= view->triangles || !cluster_visible[get_group_id(0)] || !binned[i])
+    if (i >= view->triangles || !cluster_visible[get_group_id(0)] || binned[i] != TB_BINNED)
         return;
     int4 box = tile_box[i];
     int tiles_x = view->tiles_x;

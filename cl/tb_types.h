@@ -75,6 +75,11 @@ typedef struct {
 #define TB_TRANSLUCENT 1     /* drawn by the A-Buffer pass, not the opaque one */
 #define TB_CULL_BACK 2       /* opaque, on a closed outward-wound surface */
 
+/* What the triangle stage made of a triangle of a visible cluster (its `binned` byte). */
+#define TB_DROPPED 0         /* covers no pixel centre, faces away, or its frame is left out */
+#define TB_BINNED 1          /* setup[i] and tile_box[i] (tiles x_lo, y_lo, x_hi, y_hi) */
+#define TB_ONE_PIXEL 2       /* tile_box[i].xy: its pixel and the high word of its key */
+
 /* What raster reads first of a triangle, in one 16-byte load. */
 typedef struct {
     float num;                /* n.(v0' - x'_from): hit distance s = num r / den */

@@ -64,12 +64,13 @@ class BinningStage:
         return kept[1]
 
     def run(self, queue, buffers, tile_box, setup_buf, cluster_visible, binned, view_buf,
-            basis, triangles: int, sample=(0.5, 0.5)):
+            basis, triangles: int, tbuf, sample=(0.5, 0.5)):
         """Enqueues count, scan and fill; nothing comes back to the host here. Returns
         (chunks buffer of int4 (tile, start, end, 0), totals buffer (entries, chunks) as
         two longs, tile list buffer, its capacity in entries). `overflowed()` says whether
         the lists were longer than the capacity (then the capacity has grown: run the pass
-        again). sample: the View's sub-pixel sample position (tile_table)."""
+        again). tbuf: the Time-Buffer, cleared, which count_tiles stores the one-pixel
+        triangles' keys in. sample: the View's sub-pixel sample position (tile_table)."""
         import pyopencl as cl
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
         n_tiles = tiles_x * tiles_y
@@ -79,7 +80,7 @@ class BinningStage:
         cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, n_tiles * 4)
         gsize = (round_up(triangles, LOCAL_SIZE),)
         self.count(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, cluster_visible, binned,
-                   view_buf, table_buf, masks_buf, counts_buf)
+                   view_buf, table_buf, masks_buf, counts_buf, tbuf)
         capacity = self.capacity = max(self.capacity, 4 * n_tiles)
         chunk_capacity = n_tiles + capacity // CHUNK + 1     # enough while entries fit
         offsets_buf = buffers.get("tile_offset", n_tiles * 4)

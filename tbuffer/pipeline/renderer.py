@@ -361,10 +361,10 @@ class Renderer:
                                                 frames_buf, cull_back)
                     self._vertex_event, self._vertex_outputs = event, (screen, visible)
                 setup_buf, tile_box, kept = self.triangles.run(
-                    q, b, self._geometry_buffers, screen, visible, view_buf, frames_buf, tbuf,
+                    q, b, self._geometry_buffers, screen, visible, view_buf, frames_buf,
                     triangles, cull_back)
                 bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, kept, view_buf,
-                                          basis, triangles, view_rows[0]["sample"][:2]),
+                                          basis, triangles, tbuf, view_rows[0]["sample"][:2]),
                         setup_buf)
             binned = VisibilityPass(view_buf, frames_buf, bins, cl_marker(q))
             if bins is not None:

@@ -6,7 +6,8 @@ import numpy as np
 from .frame_setup import pipeline_kernel
 from .layouts import TRI_SETUP
 
-LOCAL_SIZE = 64
+LOCAL_SIZE = 64       # triangles per work-group (a cluster)
+LANES = 16            # triangles per work-item (float16 lanes, cl/triangles.cl)
 
 
 def round_up(n: int, m: int) -> int:
@@ -14,24 +15,24 @@ def round_up(n: int, m: int) -> int:
 
 
 class TriangleStage:
-    """Fills `binned` (uchar per triangle of a visible cluster: 1 binned, 0 dropped) and for
-    the binned ones `setup` (TriSetup) and `tile_box` (int4); a triangle with one pixel
-    centre in its box stores its key in the Time-Buffer itself."""
+    """Fills `binned` (uchar per triangle of a visible cluster: TB_BINNED, TB_DROPPED or
+    TB_ONE_PIXEL of cl/tb_types.h) and for the binned ones `setup` (TriSetup) and
+    `tile_box` (int4); for a triangle with one pixel centre in its box, tile_box holds that
+    pixel and its key, which binning's count_tiles stores in the Time-Buffer."""
 
     def __init__(self, programs, tile_height: int):
         self.kernel = pipeline_kernel(programs, "setup_triangles", tile_height)
 
     def run(self, queue, buffers, geometry_buffers, screen, cluster_visible,
-            view_buf, frames_buf, tbuf, triangles: int, cull_back: bool):
+            view_buf, frames_buf, triangles: int, cull_back: bool):
         """screen: the vertex stage's buffer (tbuffer/pipeline/vertices.py);
-        cluster_visible: the cluster stage's flags, one per work-group (clusters.py);
-        tbuf: the Time-Buffer, cleared, that one-pixel triangles store their keys in."""
+        cluster_visible: the cluster stage's flags, one per work-group (clusters.py)."""
         setup = buffers.get("setup", triangles * TRI_SETUP.itemsize)
         tile_box = buffers.get("tile_box", triangles * 16)
         binned = buffers.get("binned", triangles)
         g = geometry_buffers
-        self.kernel(queue, (round_up(triangles, LOCAL_SIZE),), (LOCAL_SIZE,),
+        self.kernel(queue, (round_up(triangles, LOCAL_SIZE) // LANES,), (LOCAL_SIZE // LANES,),
                     g["faces"], g["vertices"], screen, g["frame_index"], g["flags"],
-                    cluster_visible, view_buf, frames_buf, setup, tile_box, binned, tbuf,
+                    cluster_visible, g["cluster_frame"], view_buf, frames_buf, setup, tile_box, binned,
                     np.int32(cull_back))
         return setup, tile_box, binned
