@@ -36,9 +36,7 @@
 #ifndef TB_DOPPLER_TEXTURES                     /* with TB_DOPPLER: textured or base-coloured */
 #define TB_DOPPLER_TEXTURES 0                   /* triangles read palette maps (below) */
 #endif
-#ifndef TB_RESOLVE_LOCAL                        /* the work-group size: resolve.py passes */
-#define TB_RESOLVE_LOCAL 64                     /* its LOCAL_SIZE */
-#endif
+#define TB_RESOLVE_RUN 16                       /* pixels per work-item (resolve.py RUN) */
 
 /* The buffers every shaded hit reads (kernel arguments, gathered to keep calls short). */
 typedef struct {
@@ -325,6 +323,40 @@ inline void store_rgb(float3 c, int pix, __global float* rgb)
     rgb[3 * pix + 2] = c.z;
 }
 
+/* Channels of background pixel pix. */
+inline void store_background(__constant const View* view, int pix, __global float* rgb,
+                             __global float* t_out, __global float* z_out, __global uint* id_out,
+                             __global uint* obj_out, __global float* d_out)
+{
+    store_rgb(view->background.xyz, pix, rgb);
+    t_out[pix] = -INFINITY;
+    z_out[pix] = INFINITY;
+    d_out[pix] = 0.0f;
+    id_out[pix] = obj_out[pix] = 0xffffffffu;
+}
+
+/* The same for a whole run of TB_RESOLVE_RUN pixels from `first` (a multiple of 16: every
+ * plane starts 64-byte aligned, resolve.py), in float16 stores. */
+inline void store_background_run(__constant const View* view, int first, __global float* rgb,
+                                 __global float* t_out, __global float* z_out,
+                                 __global uint* id_out, __global uint* obj_out,
+                                 __global float* d_out)
+{
+    float r = view->background.x, g = view->background.y, b = view->background.z;
+    __global float16* rgb16 = (__global float16*)(rgb + 3 * first);
+    rgb16[0] = (float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r);
+    rgb16[1] = (float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g);
+    rgb16[2] = (float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b);
+    *(__global float16*)(t_out + first) = (float16)(-INFINITY);
+    *(__global float16*)(z_out + first) = (float16)(INFINITY);
+    *(__global float16*)(d_out + first) = (float16)(0.0f);
+    *(__global uint16*)(id_out + first) = (uint16)(0xffffffffu);
+    *(__global uint16*)(obj_out + first) = (uint16)(0xffffffffu);
+}
+
+/* One work-item resolves a run of TB_RESOLVE_RUN consecutive pixels: most runs are all
+ * background (at 1080p and a million triangles, 94% of the pixels), written in a few
+ * vector stores; in the others each pixel is shaded in turn. */
 __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View* view,
                             __global const FrameView* frames, __global const LightData* lights,
                             __global const TriRecord* records,
@@ -341,67 +373,81 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
                             __global float* rgb, __global float* t_out, __global float* z_out,
                             __global uint* id_out, __global uint* obj_out, __global float* d_out)
 {
-    int pix = get_global_id(0);
-    int W = view->width, H = view->height;
-    /* Stage the work-group's triangle records first: at a million triangles each shaded
-     * pixel's record is a cache miss, and loads in a loop of their own overlap (the shading
-     * in between would keep them one at a time). */
-    __local TriRecord staged[TB_RESOLVE_LOCAL];
-    int lid = get_local_id(0);
-    ulong key = pix < W * H ? tbuffer[pix] : 0;
-    if (key != 0)
-        staged[lid] = records[(uint)(key & 0xffffffffUL)];
-    barrier(CLK_LOCAL_MEM_FENCE);
-    if (pix >= W * H)
+    int W = view->width, n = W * view->height;
+    int first = get_global_id(0) * TB_RESOLVE_RUN;
+    if (first >= n)
         return;
+    int count = mini(TB_RESOLVE_RUN, n - first);
+    ulong keys[TB_RESOLVE_RUN], any = 0;
+    for (int j = 0; j < count; ++j) {
+        keys[j] = tbuffer[first + j];
+        any |= keys[j];
+    }
 #if !TB_FRAGMENTS
-    if (key == 0) {                              /* background: no shading inputs needed */
-        store_rgb(view->background.xyz, pix, rgb);
-        t_out[pix] = -INFINITY;
-        z_out[pix] = INFINITY;
-        d_out[pix] = 0.0f;
-        id_out[pix] = obj_out[pix] = 0xffffffffu;
+    if (any == 0) {                              /* background: no shading inputs needed */
+        if (count == TB_RESOLVE_RUN)
+            store_background_run(view, first, rgb, t_out, z_out, id_out, obj_out, d_out);
+        else
+            for (int j = 0; j < count; ++j)
+                store_background(view, first + j, rgb, t_out, z_out, id_out, obj_out, d_out);
         return;
     }
 #endif
+    /* The run's triangle records first: at a million triangles each shaded pixel's record
+     * is a cache miss, and loads in a loop of their own overlap (the shading in between
+     * would keep them one at a time). */
+    TriRecord staged[TB_RESOLVE_RUN];
+    for (int j = 0; j < count; ++j)
+        if (keys[j] != 0)
+            staged[j] = records[(uint)(keys[j] & 0xffffffffUL)];
     ShadeInputs in = {view, frames, lights, records, shading, color, texture_info, texels,
                       shadow_maps, shadow_info, shadow_faces, dv, table1d, table2d, material_index,
                       {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
-    int x = pix % W, y = pix / W;
-    HitChannels hit = {-INFINITY, INFINITY, 0.0f};
-    TriRecord nearest;                           /* record of the nearest surface */
-    bool any = key != 0;
-    float3 colour = view->background.xyz;
-    if (any) {
-        nearest = staged[lid];
-        colour = shade_hit(&in, nearest, x, y, &hit);
-    }
-#if TB_FRAGMENTS
-    /* Translucent fragments, nearest first: front-to-back "over" onto the opaque colour. */
-    float3 sum = (float3)(0.0f);
-    float passed = 1.0f;
-    for (int k = 0; k < TB_FRAGMENTS; ++k) {
-        ulong fkey = fragments[(size_t)pix * TB_FRAGMENTS + k];
-        if (fkey == 0)
-            break;
-        const TriRecord rec = records[(uint)(fkey & 0xffffffffUL)];
-        HitChannels fragment_hit;
-        float3 c = shade_hit(&in, rec, x, y, &fragment_hit);
-        float alpha = opacity[as_uint(rec.v1.w)];
-        sum += passed * alpha * c;
-        passed *= 1.0f - alpha;
-        if (k == 0) {
-            hit = fragment_hit;
-            nearest = rec;
-            any = true;
+    for (int j = 0; j < count; ++j) {
+        int pix = first + j;
+        ulong key = keys[j];
+#if !TB_FRAGMENTS
+        if (key == 0) {
+            store_background(view, pix, rgb, t_out, z_out, id_out, obj_out, d_out);
+            continue;
         }
-    }
-    colour = sum + passed * colour;
 #endif
-    store_rgb(colour, pix, rgb);
-    t_out[pix] = hit.t;
-    z_out[pix] = hit.z;
-    d_out[pix] = hit.doppler;
-    id_out[pix] = any ? as_uint(nearest.v2.w) : 0xffffffffu;
-    obj_out[pix] = any ? as_uint(nearest.v1.w) : 0xffffffffu;
+        int x = pix % W, y = pix / W;
+        HitChannels hit = {-INFINITY, INFINITY, 0.0f};
+        TriRecord nearest;                       /* record of the nearest surface */
+        bool any_surface = key != 0;
+        float3 colour = view->background.xyz;
+        if (any_surface) {
+            nearest = staged[j];
+            colour = shade_hit(&in, nearest, x, y, &hit);
+        }
+#if TB_FRAGMENTS
+        /* Translucent fragments, nearest first: front-to-back "over" onto the opaque colour. */
+        float3 sum = (float3)(0.0f);
+        float passed = 1.0f;
+        for (int k = 0; k < TB_FRAGMENTS; ++k) {
+            ulong fkey = fragments[(size_t)pix * TB_FRAGMENTS + k];
+            if (fkey == 0)
+                break;
+            const TriRecord rec = records[(uint)(fkey & 0xffffffffUL)];
+            HitChannels fragment_hit;
+            float3 c = shade_hit(&in, rec, x, y, &fragment_hit);
+            float alpha = opacity[as_uint(rec.v1.w)];
+            sum += passed * alpha * c;
+            passed *= 1.0f - alpha;
+            if (k == 0) {
+                hit = fragment_hit;
+                nearest = rec;
+                any_surface = true;
+            }
+        }
+        colour = sum + passed * colour;
+#endif
+        store_rgb(colour, pix, rgb);
+        t_out[pix] = hit.t;
+        z_out[pix] = hit.z;
+        d_out[pix] = hit.doppler;
+        id_out[pix] = any_surface ? as_uint(nearest.v2.w) : 0xffffffffu;
+        obj_out[pix] = any_surface ? as_uint(nearest.v1.w) : 0xffffffffu;
+    }
 }

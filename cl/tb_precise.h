@@ -12,7 +12,7 @@
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 typedef double real;
 typedef double3 real3;
-#define TO_REAL3 convert_double3
+#define TO_REAL3(v) ((double3)((double)(v).x, (double)(v).y, (double)(v).z))
 #else
 typedef float real;
 typedef float3 real3;

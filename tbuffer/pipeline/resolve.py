@@ -11,7 +11,8 @@ import numpy as np
 
 from .layouts import DOPPLER_VIEW, records
 
-LOCAL_SIZE = 64
+RUN = 16              # pixels per work-item (cl/resolve.cl TB_RESOLVE_RUN)
+LOCAL_SIZE = 16       # work-items per work-group
 
 
 def pack_doppler_view(tables, searchlight: bool, texture_rows: int = 0) -> np.ndarray:
@@ -35,8 +36,7 @@ class ResolveStage:
     def __init__(self, programs):
         self.programs = programs
         self._host_blocks: list[np.ndarray] = []
-        self.variants = {(False, 0, False): programs.kernel("resolve.cl", "resolve_shade",
-                                                     TB_RESOLVE_LOCAL=LOCAL_SIZE)}
+        self.variants = {(False, 0, False): programs.kernel("resolve.cl", "resolve_shade")}
 
     @property
     def kernel(self):
@@ -47,7 +47,7 @@ class ResolveStage:
         compositing (built on first use)."""
         key = (bool(doppler), int(fragments), bool(doppler and textures))
         if key not in self.variants:
-            defines = {"TB_RESOLVE_LOCAL": LOCAL_SIZE}
+            defines = {}
             if doppler:
                 defines["TB_DOPPLER"] = 1
             if key[2]:
@@ -79,7 +79,7 @@ class ResolveStage:
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)
         if shadow_tiles is None:
             shadow_tiles = (buffers.get("shadow_tiles_unused", 16),) * 2
-        kernel(queue, (round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
+        kernel(queue, (round_up(-(-n // RUN), LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
                lights_buf, g["records"], g["shading"], g["color"], g["texture_info"],
                g["texels"], maps_buf, info_buf, faces_buf, *doppler,
                fragments_buf, g["opacity"], *shadow_tiles, *planes)
