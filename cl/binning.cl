@@ -53,23 +53,22 @@ inline ulong tile_mask(__global const TriSetup* ts, int4 box, __global const flo
     return mask;
 }
 
-__kernel void count_tiles(__global const int4* tile_box, __global const TriSetup* setup,
-                          __global const uchar* cluster_visible, __global const uchar* binned,
-                          __constant const View* view, __global const float8* tile_table,
-                          __global ulong* tile_masks, __global volatile int* tile_count,
-                          __global volatile ulong* tbuffer)
+/* count_tiles and fill_tiles take LANES consecutive triangles per work-item, as the
+ * triangle stage (a work-group is a cluster): PoCL's cost per work-item would otherwise be
+ * most of the stage, since most triangles at a million are dropped or one pixel. */
+inline void count_triangle(int i, uchar state, __global const int4* tile_box,
+                           __global const TriSetup* setup, __constant const View* view,
+                           __global const float8* tile_table, __global ulong* tile_masks,
+                           __global volatile int* tile_count, __global volatile ulong* tbuffer)
 {
-    int i = get_global_id(0);
-    /* culled clusters whole, then the triangles the triangle stage did not bin */
-    if (i >= view->triangles || !cluster_visible[get_group_id(0)])
+    if (state == TB_DROPPED)
         return;
-    uchar state = binned[i];
-    int4 box = state != TB_DROPPED ? tile_box[i] : (int4)(0);
-    if (state == TB_ONE_PIXEL)                  /* (its pixel, high word of its key) */
+    int4 box = tile_box[i];
+    if (state == TB_ONE_PIXEL) {                /* (its pixel, high word of its key) */
         atom_max(&tbuffer[box.x], ((ulong)(uint)box.y << 32) | (ulong)i);
-    if (state != TB_BINNED)
         return;
-    int tiles_x = view->tiles_x, nx = box.z - box.x + 1;
+    }
+    int tiles_x = view->tiles_x;
     ulong mask = tile_mask(&setup[i], box, tile_table, tiles_x);
     tile_masks[i] = mask;
     int j = 0;
@@ -84,6 +83,20 @@ __kernel void count_tiles(__global const int4* tile_box, __global const TriSetup
             if (covers)
                 atomic_inc(&tile_count[tile]);
         }
+}
+
+__kernel void count_tiles(__global const int4* tile_box, __global const TriSetup* setup,
+                          __global const uchar* cluster_visible, __global const uchar* binned,
+                          __constant const View* view, __global const float8* tile_table,
+                          __global ulong* tile_masks, __global volatile int* tile_count,
+                          __global volatile ulong* tbuffer)
+{
+    int first = get_global_id(0) * LANES, last = mini(first + LANES, view->triangles);
+    if (first >= last || !cluster_visible[get_group_id(0)])   /* culled clusters whole */
+        return;
+    for (int i = first; i < last; ++i)
+        count_triangle(i, binned[i], tile_box, setup, view, tile_table, tile_masks, tile_count,
+                       tbuffer);
 }
 
 /* totals: x = list entries, y = chunks; chunks beyond chunk_capacity are not written. */
@@ -105,16 +118,12 @@ __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int
     totals[1] = n_chunks;
 }
 
-__kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup* setup,
-                         __global const uchar* cluster_visible, __global const uchar* binned,
-                         __constant const View* view, __global const float8* tile_table,
-                         __global const ulong* tile_masks, __global const int* tile_offset,
-                         __global volatile int* tile_cursor, __global uint* tile_list,
-                         int capacity)
+inline void fill_triangle(int i, __global const int4* tile_box, __global const TriSetup* setup,
+                          __constant const View* view, __global const float8* tile_table,
+                          __global const ulong* tile_masks, __global const int* tile_offset,
+                          __global volatile int* tile_cursor, __global uint* tile_list,
+                          int capacity)
 {
-    int i = get_global_id(0);
-    if (i >= view->triangles || !cluster_visible[get_group_id(0)] || binned[i] != TB_BINNED)
-        return;
     int4 box = tile_box[i];
     int tiles_x = view->tiles_x;
     ulong mask = tile_masks[i];
@@ -133,4 +142,20 @@ __kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup*
                     tile_list[k] = (uint)i;
             }
         }
+}
+
+__kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup* setup,
+                         __global const uchar* cluster_visible, __global const uchar* binned,
+                         __constant const View* view, __global const float8* tile_table,
+                         __global const ulong* tile_masks, __global const int* tile_offset,
+                         __global volatile int* tile_cursor, __global uint* tile_list,
+                         int capacity)
+{
+    int first = get_global_id(0) * LANES, last = mini(first + LANES, view->triangles);
+    if (first >= last || !cluster_visible[get_group_id(0)])
+        return;
+    for (int i = first; i < last; ++i)
+        if (binned[i] == TB_BINNED)
+            fill_triangle(i, tile_box, setup, view, tile_table, tile_masks, tile_offset,
+                          tile_cursor, tile_list, capacity);
 }

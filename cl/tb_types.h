@@ -75,6 +75,10 @@ typedef struct {
 #define TB_TRANSLUCENT 1     /* drawn by the A-Buffer pass, not the opaque one */
 #define TB_CULL_BACK 2       /* opaque, on a closed outward-wound surface */
 
+/* Triangles per work-item of the triangle and binning stages (tbuffer/pipeline/triangles.py
+ * LANES): the lanes of float16 in the triangle stage. */
+#define LANES 16
+
 /* What the triangle stage made of a triangle of a visible cluster (its `binned` byte). */
 #define TB_DROPPED 0         /* covers no pixel centre, faces away, or its frame is left out */
 #define TB_BINNED 1          /* setup[i] and tile_box[i] (tiles x_lo, y_lo, x_hi, y_hi) */

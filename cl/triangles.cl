@@ -26,7 +26,6 @@
 #define TILE_H 16
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
-#define LANES 16             /* triangles per work-item (tbuffer/pipeline/triangles.py) */
 
 typedef union {
     float16 v;

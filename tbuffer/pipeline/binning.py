@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .frame_setup import CHUNK, TILE_W, pipeline_kernel, tiles
-from .triangles import LOCAL_SIZE, round_up
+from .triangles import LANES, LOCAL_SIZE, round_up
 
 # Tile tables kept on the device (each its own buffer), most recently used last: render.spp
 # passes shift the sample position (another one per imaging time of a shutter), so a frame
@@ -78,8 +78,9 @@ class BinningStage:
         masks_buf = buffers.get("tile_masks", triangles * 8)
         counts_buf = buffers.get("tile_count", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, n_tiles * 4)
-        gsize = (round_up(triangles, LOCAL_SIZE),)
-        self.count(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, cluster_visible, binned,
+        # LANES triangles per work-item, a cluster per work-group (as the triangle stage)
+        gsize, lsize = (round_up(triangles, LOCAL_SIZE) // LANES,), (LOCAL_SIZE // LANES,)
+        self.count(queue, gsize, lsize, tile_box, setup_buf, cluster_visible, binned,
                    view_buf, table_buf, masks_buf, counts_buf, tbuf)
         capacity = self.capacity = max(self.capacity, 4 * n_tiles)
         chunk_capacity = n_tiles + capacity // CHUNK + 1     # enough while entries fit
@@ -91,7 +92,7 @@ class BinningStage:
         cursor_buf = buffers.get("tile_cursor", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, cursor_buf, np.int32(0), 0, n_tiles * 4)
         list_buf = buffers.get("tile_list", capacity * 4)
-        self.fill(queue, gsize, (LOCAL_SIZE,), tile_box, setup_buf, cluster_visible, binned,
+        self.fill(queue, gsize, lsize, tile_box, setup_buf, cluster_visible, binned,
                   view_buf, table_buf, masks_buf, offsets_buf, cursor_buf, list_buf,
                   np.int32(capacity))
         self._totals_buf = totals_buf
