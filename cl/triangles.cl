@@ -9,10 +9,10 @@
  *    of closed surfaces and triangles that cover no pixel centre are dropped here;
  *  - for a triangle with one pixel centre in its box (most of them at a million), its
  *    Time-Buffer key: binning's count_tiles stores it (atom_max), and it skips raster.
- * A work-item sets up LANES = 16 consecutive triangles, one per lane of float16 (PoCL
- * vectorises nothing here by itself: LLVM 14 gives up on this kernel's loop over
- * work-items), a work-group of CLUSTER / LANES work-items is one cluster. Every triangle
- * runs every test, without early exits; the stores, lane by lane, come last.
+ * A work-item sets up LANES = 16 consecutive triangles, one per lane of float16 (PoCL does
+ * not vectorise this kernel across work-items by itself: docs/ARCHITECTURE.md, PoCL notes);
+ * a work-group of CLUSTER / LANES work-items is one cluster. Every triangle runs every
+ * test, without early exits; the stores, lane by lane, come last.
  */
 #pragma OPENCL FP_CONTRACT OFF   /* the one-pixel keys must be raster.cl's, bit for bit */
 #include "tb_types.h"
@@ -153,8 +153,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
                               __global const float4* screen, __global const int* frame_index,
                               __global const uchar* flags, __global const uchar* cluster_visible,
                               __global const int* cluster_frame, __constant const View* view,
-                              __global const FrameView* frames, __global TriSetup* setup, __global int4* tile_box,
-                              __global uchar* binned, int cull_back)
+                              __global const FrameView* frames, __global TriSetup* setup,
+                              __global int4* tile_box, __global uchar* binned, int cull_back)
 {
     int first = get_global_id(0) * LANES, T = view->triangles;
     /* A work-group is a cluster (cl/clusters.cl): a culled one is skipped whole here and by
