@@ -53,6 +53,19 @@ inline ulong tile_mask(__global const TriSetup* ts, int4 box, __global const flo
     return mask;
 }
 
+/* Does the triangle go into `tile`, the j-th tile of its box (row-major)? Bit j of its
+ * tile_mask, or for a box of more than 64 tiles the test itself (count and fill agree). */
+inline bool box_tile_covered(__global const TriSetup* ts, ulong mask, int j,
+                             __global const float8* tile_table, int tile)
+{
+    bool covers = j < 64 ? (mask >> j) & 1 : true;
+    if (covers && mask == ~(ulong)0) {
+        float8 t = tile_table[tile];
+        covers = tile_may_cover(ts, t.s0123, t.s45);
+    }
+    return covers;
+}
+
 /* count_tiles and fill_tiles take LANES consecutive triangles per work-item, as the
  * triangle stage (a work-group is a cluster): PoCL's cost per work-item would otherwise be
  * most of the stage, since most triangles at a million are dropped or one pixel. */
@@ -75,12 +88,7 @@ inline void count_triangle(int i, uchar state, __global const int4* tile_box,
     for (int ty = box.y; ty <= box.w; ++ty)
         for (int tx = box.x; tx <= box.z; ++tx, ++j) {
             int tile = ty * tiles_x + tx;
-            bool covers = j < 64 ? (mask >> j) & 1 : true;
-            if (covers && mask == ~(ulong)0) {
-                float8 t = tile_table[tile];
-                covers = tile_may_cover(&setup[i], t.s0123, t.s45);
-            }
-            if (covers)
+            if (box_tile_covered(&setup[i], mask, j, tile_table, tile))
                 atomic_inc(&tile_count[tile]);
         }
 }
@@ -131,12 +139,7 @@ inline void fill_triangle(int i, __global const int4* tile_box, __global const T
     for (int ty = box.y; ty <= box.w; ++ty)
         for (int tx = box.x; tx <= box.z; ++tx, ++j) {
             int tile = ty * tiles_x + tx;
-            bool covers = j < 64 ? (mask >> j) & 1 : true;
-            if (covers && mask == ~(ulong)0) {       /* big box: same test as count_tiles */
-                float8 t = tile_table[tile];
-                covers = tile_may_cover(&setup[i], t.s0123, t.s45);
-            }
-            if (covers) {
+            if (box_tile_covered(&setup[i], mask, j, tile_table, tile)) {
                 long k = (long)tile_offset[tile] + atomic_inc(&tile_cursor[tile]);
                 if (k < capacity)
                     tile_list[k] = (uint)i;

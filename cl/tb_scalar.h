@@ -3,10 +3,10 @@
  * PoCL runs a work-group as a loop over its work-items and leaves vectorising that loop to
  * LLVM's loop vectoriser, which (LLVM 14) gives up on a loop where any value has a vector
  * type: a float4 load, a float3 sum, even `p->v.x` (clang loads the whole float4). So the
- * per-vertex and per-triangle kernels read struct members as floats (FIELD3) and compute
- * on S3, a struct of three floats that LLVM splits into scalars. Every function does the
- * arithmetic of its float3 namesake in tb_fast.h in the same order, so results are
- * bit-identical to the vector code (raster.cl and resolve.cl recompute with that).
+ * vertex stage reads struct members as floats (FIELD3) and computes on S3, a struct of
+ * three floats that LLVM splits into scalars. Every function does the arithmetic of its
+ * float3 namesake in tb_fast.h in the same order, so results are bit-identical to the
+ * vector code. (The triangle stage uses FLOATS_TO only: it runs on explicit float16.)
  */
 #ifndef TB_SCALAR_H
 #define TB_SCALAR_H
@@ -22,14 +22,8 @@ inline S3 s3(float x, float y, float z)
 }
 inline S3 s3_add(S3 a, S3 b) { return s3(a.x + b.x, a.y + b.y, a.z + b.z); }
 inline S3 s3_sub(S3 a, S3 b) { return s3(a.x - b.x, a.y - b.y, a.z - b.z); }
-inline S3 s3_neg(S3 a) { return s3(-a.x, -a.y, -a.z); }
 inline S3 s3_scale(float k, S3 a) { return s3(k * a.x, k * a.y, k * a.z); }
-inline S3 s3_select(bool c, S3 a, S3 b) { return s3(c ? a.x : b.x, c ? a.y : b.y, c ? a.z : b.z); }
 inline float s3_dot(S3 a, S3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
-inline S3 s3_cross(S3 a, S3 b)
-{
-    return s3(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
-}
 inline S3 s3_unit(S3 v) { return s3_scale(1.0f / __builtin_sqrtf(s3_dot(v, v)), v); }
 
 /* Index in floats of struct member m of T, and the xyz of a float4 member of the record
@@ -37,12 +31,5 @@ inline S3 s3_unit(S3 v) { return s3_scale(1.0f / __builtin_sqrtf(s3_dot(v, v)), 
 #define FLOATS_TO(T, m) (__builtin_offsetof(T, m) / sizeof(float))
 #define FIELD3(p, T, m) s3((p)[FLOATS_TO(T, m)], (p)[FLOATS_TO(T, m) + 1], (p)[FLOATS_TO(T, m) + 2])
 #define FIELD_W(p, T, m) ((p)[FLOATS_TO(T, m) + 3])
-
-/* A v for the boost matrix A of the FrameView at fv (boost_apply of tb_relativity.h). */
-inline S3 s3_boost_apply(__global const float* fv, S3 v)
-{
-    return s3(s3_dot(FIELD3(fv, FrameView, a0), v), s3_dot(FIELD3(fv, FrameView, a1), v),
-              s3_dot(FIELD3(fv, FrameView, a2), v));
-}
 
 #endif
