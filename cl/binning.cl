@@ -66,45 +66,64 @@ inline bool box_tile_covered(__global const TriSetup* ts, ulong mask, int j,
     return covers;
 }
 
-/* count_tiles and fill_tiles take LANES consecutive triangles per work-item, as the
- * triangle stage (a work-group is a cluster): PoCL's cost per work-item would otherwise be
- * most of the stage, since most triangles at a million are dropped or one pixel. */
-inline void count_triangle(int i, uchar state, __global const int4* tile_box,
+/* count_tiles and fill_tiles run over the triangle stage's candidates (binned, tile_box and
+ * tile_masks are indexed by the place k in that list, setup by the triangle), LANES
+ * consecutive candidates per work-item in a loop over the list (its length stays on the
+ * device): PoCL's cost per work-item would otherwise be much of the stage. */
+/* Consecutive triangles often go into the same tile: a work-item adds its entries to a
+ * tile in runs, one atomic per run (the tile counters are contended, and PoCL's atomics
+ * are calls). */
+typedef struct {
+    int tile, length;
+    uint tri[LANES];          /* fill: the run's triangles */
+} TileRun;
+
+inline void count_triangle(int k, uint i, uchar state, __global const int4* tile_box,
                            __global const TriSetup* setup, __constant const View* view,
                            __global const float8* tile_table, __global ulong* tile_masks,
-                           __global volatile int* tile_count, __global volatile ulong* tbuffer)
+                           __global volatile int* tile_count, __global volatile ulong* tbuffer,
+                           TileRun* run)
 {
     if (state == TB_DROPPED)
         return;
-    int4 box = tile_box[i];
+    int4 box = tile_box[k];
     if (state == TB_ONE_PIXEL) {                /* (its pixel, high word of its key) */
         atom_max(&tbuffer[box.x], ((ulong)(uint)box.y << 32) | (ulong)i);
         return;
     }
     int tiles_x = view->tiles_x;
     ulong mask = tile_mask(&setup[i], box, tile_table, tiles_x);
-    tile_masks[i] = mask;
+    tile_masks[k] = mask;
     int j = 0;
     for (int ty = box.y; ty <= box.w; ++ty)
         for (int tx = box.x; tx <= box.z; ++tx, ++j) {
             int tile = ty * tiles_x + tx;
-            if (box_tile_covered(&setup[i], mask, j, tile_table, tile))
-                atomic_inc(&tile_count[tile]);
+            if (!box_tile_covered(&setup[i], mask, j, tile_table, tile))
+                continue;
+            if (tile != run->tile) {
+                if (run->length)
+                    atomic_add(&tile_count[run->tile], run->length);
+                run->tile = tile, run->length = 0;
+            }
+            ++run->length;
         }
 }
 
-__kernel void count_tiles(__global const int4* tile_box, __global const TriSetup* setup,
-                          __global const uchar* cluster_visible, __global const uchar* binned,
-                          __constant const View* view, __global const float8* tile_table,
-                          __global ulong* tile_masks, __global volatile int* tile_count,
-                          __global volatile ulong* tbuffer)
+__kernel void count_tiles(__global const int4* candidates, __global const int* candidate_count,
+                          __global const int4* tile_box, __global const TriSetup* setup,
+                          __global const uchar* binned, __constant const View* view,
+                          __global const float8* tile_table, __global ulong* tile_masks,
+                          __global volatile int* tile_count, __global volatile ulong* tbuffer)
 {
-    int first = get_global_id(0) * LANES, last = mini(first + LANES, view->triangles);
-    if (first >= last || !cluster_visible[get_group_id(0)])   /* culled clusters whole */
-        return;
-    for (int i = first; i < last; ++i)
-        count_triangle(i, binned[i], tile_box, setup, view, tile_table, tile_masks, tile_count,
-                       tbuffer);
+    int count = *candidate_count;
+    for (int first = get_global_id(0) * LANES; first < count; first += get_global_size(0) * LANES) {
+        TileRun run = {-1, 0};
+        for (int k = first; k < mini(first + LANES, count); ++k)
+            count_triangle(k, (uint)candidates[k].x, binned[k], tile_box, setup, view, tile_table,
+                           tile_masks, tile_count, tbuffer, &run);
+        if (run.length)
+            atomic_add(&tile_count[run.tile], run.length);
+    }
 }
 
 /* totals: x = list entries, y = chunks; chunks beyond chunk_capacity are not written. */
@@ -126,39 +145,55 @@ __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int
     totals[1] = n_chunks;
 }
 
-inline void fill_triangle(int i, __global const int4* tile_box, __global const TriSetup* setup,
-                          __constant const View* view, __global const float8* tile_table,
-                          __global const ulong* tile_masks, __global const int* tile_offset,
-                          __global volatile int* tile_cursor, __global uint* tile_list,
-                          int capacity)
+/* The run's triangles into its tile's list, at one atomic's worth of cursor. */
+inline void flush_run(const TileRun* run, __global const int* tile_offset,
+                      __global volatile int* tile_cursor, __global uint* tile_list, int capacity)
 {
-    int4 box = tile_box[i];
+    long at = (long)tile_offset[run->tile] + atomic_add(&tile_cursor[run->tile], run->length);
+    for (int n = 0; n < run->length; ++n)
+        if (at + n < capacity)
+            tile_list[at + n] = run->tri[n];
+}
+
+inline void fill_triangle(int k, uint i, __global const int4* tile_box,
+                          __global const TriSetup* setup, __constant const View* view,
+                          __global const float8* tile_table, __global const ulong* tile_masks,
+                          __global const int* tile_offset, __global volatile int* tile_cursor,
+                          __global uint* tile_list, int capacity, TileRun* run)
+{
+    int4 box = tile_box[k];
     int tiles_x = view->tiles_x;
-    ulong mask = tile_masks[i];
+    ulong mask = tile_masks[k];
     int j = 0;
     for (int ty = box.y; ty <= box.w; ++ty)
         for (int tx = box.x; tx <= box.z; ++tx, ++j) {
             int tile = ty * tiles_x + tx;
-            if (box_tile_covered(&setup[i], mask, j, tile_table, tile)) {
-                long k = (long)tile_offset[tile] + atomic_inc(&tile_cursor[tile]);
-                if (k < capacity)
-                    tile_list[k] = (uint)i;
+            if (!box_tile_covered(&setup[i], mask, j, tile_table, tile))
+                continue;
+            if (tile != run->tile) {
+                if (run->length)
+                    flush_run(run, tile_offset, tile_cursor, tile_list, capacity);
+                run->tile = tile, run->length = 0;
             }
+            run->tri[run->length++] = i;        /* (a triangle enters a tile once) */
         }
 }
 
-__kernel void fill_tiles(__global const int4* tile_box, __global const TriSetup* setup,
-                         __global const uchar* cluster_visible, __global const uchar* binned,
-                         __constant const View* view, __global const float8* tile_table,
-                         __global const ulong* tile_masks, __global const int* tile_offset,
-                         __global volatile int* tile_cursor, __global uint* tile_list,
-                         int capacity)
+__kernel void fill_tiles(__global const int4* candidates, __global const int* candidate_count,
+                         __global const int4* tile_box, __global const TriSetup* setup,
+                         __global const uchar* binned, __constant const View* view,
+                         __global const float8* tile_table, __global const ulong* tile_masks,
+                         __global const int* tile_offset, __global volatile int* tile_cursor,
+                         __global uint* tile_list, int capacity)
 {
-    int first = get_global_id(0) * LANES, last = mini(first + LANES, view->triangles);
-    if (first >= last || !cluster_visible[get_group_id(0)])
-        return;
-    for (int i = first; i < last; ++i)
-        if (binned[i] == TB_BINNED)
-            fill_triangle(i, tile_box, setup, view, tile_table, tile_masks, tile_offset,
-                          tile_cursor, tile_list, capacity);
+    int count = *candidate_count;
+    for (int first = get_global_id(0) * LANES; first < count; first += get_global_size(0) * LANES) {
+        TileRun run = {-1, 0};
+        for (int k = first; k < mini(first + LANES, count); ++k)
+            if (binned[k] == TB_BINNED)
+                fill_triangle(k, (uint)candidates[k].x, tile_box, setup, view, tile_table,
+                              tile_masks, tile_offset, tile_cursor, tile_list, capacity, &run);
+        if (run.length)
+            flush_run(&run, tile_offset, tile_cursor, tile_list, capacity);
+    }
 }

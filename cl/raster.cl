@@ -22,21 +22,23 @@ inline float16 form16(float4 f, float16 x, float y, float16 r)
     return f.x * x + (f.y * y + f.z) + f.w * r;
 }
 
-/* The pixel row of a work-item: x coordinates of its 16 lanes and r = |p| per lane. */
+/* r = |p| of the 16 pixel centres of row y starting at column x (the same arithmetic as
+ * the one-pixel path of triangles.cl: both sides of a shared edge see the same r). */
+inline float16 row_r(__constant const View* view, int y, float16 x)
+{
+    float3 row = view->p00.xyz + (float)y * view->py.xyz;
+    float16 dx = row.x + x * view->px.x, dy = row.y + x * view->px.y, dz = row.z + x * view->px.z;
+    return sqrt(dx * dx + dy * dy + dz * dz);
+}
+
+/* The pixel row of a work-item (the A-Buffer pass): x coordinates of its 16 lanes and r. */
 inline int row_of_tile(__constant const View* view, int tile, float16* x, float16* r, int* x0)
 {
     int tiles_x = view->tiles_x;
     int y = (tile / tiles_x) * TILE_H + get_local_id(0);
     *x0 = (tile % tiles_x) * TILE_W;
     *x = (float16)(*x0) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-    float3 row = view->p00.xyz + (float)y * view->py.xyz;
-    float16 dx = row.x + *x * view->px.x, dy = row.y + *x * view->px.y, dz = row.z + *x * view->px.z;
-    /* lane by lane with the intrinsic, as the one-pixel path of triangles.cl does */
-    float r_lane[16];
-    vstore16(dx * dx + dy * dy + dz * dz, 0, r_lane);
-    for (int j = 0; j < 16; ++j)
-        r_lane[j] = sqrtf_(r_lane[j]);
-    *r = vload16(0, r_lane);
+    *r = row_r(view, y, *x);
     return y;
 }
 
@@ -50,7 +52,7 @@ inline bool any16(int16 m)
 }
 
 /* Lanes (pixel centres) that triangle `ts` covers, with their hit distances in *s. */
-inline int16 triangle_hits(__global const TriSetup* ts, float num, float16 x, float y,
+inline int16 triangle_hits(const TriSetup* ts, float num, float16 x, float y,
                            float16 r, float16* s)
 {
     float16 e0 = form16(ts->edge[0], x, y, r);
@@ -63,45 +65,66 @@ inline int16 triangle_hits(__global const TriSetup* ts, float num, float16 x, fl
     return inside & (*s > 0.0f);                /* s > 0: grazing rounding; NaN fails */
 }
 
-/* Opaque triangles: the nearest hit per pixel (translucent ones are skipped).
- * Kept as (s, triangle) per lane, compared like the key: smaller s, then larger index. */
-/* One chunk (tile, list start, list end) of a tile's list: this work-item's pixel row. */
+/* Opaque triangles: the nearest hit per pixel (translucent ones are skipped), kept as
+ * (s, triangle) per lane and compared like the key: smaller s, then larger index.
+ * One work-item takes a whole chunk: each triangle is read once and tested on its own rows
+ * only (most span a row or two of the tile), the tile's rows kept in private arrays. */
 inline void raster_chunk(int4 chunk, __global const uint* tile_list,
                          __global const TriSetup* setup, __constant const View* view,
                          __global volatile ulong* tbuffer)
 {
-    int W = view->width, x0;
-    float16 x, r;
-    int y = row_of_tile(view, chunk.x, &x, &r, &x0);
-    if (y >= view->height)
-        return;
-    float yf = (float)y;
-    float16 best_s = (float16)(INFINITY);
-    uint16 best_tri = (uint16)(0);
-    for (int k = chunk.y; k < chunk.z; ++k) {
-        uint tri = tile_list[k];
-        __global const TriSetup* ts = &setup[tri];
-        const TriRows rows = ts->rows;           /* one 16-byte load */
-        if (rows.translucent != 0.0f || yf < rows.first_row || yf > rows.last_row)
-            continue;
-        float16 s;
-        int16 inside = triangle_hits(ts, rows.num, x, yf, r, &s);
-        if (!any16(inside))
-            continue;
-        uint16 t16 = (uint16)(tri);
-        int16 better = inside & ((s < best_s) | ((s == best_s) & (t16 > best_tri)));
-        best_s = better ? s : best_s;
-        best_tri = better ? t16 : best_tri;
+    int W = view->width, tiles_x = view->tiles_x;
+    int y0 = (chunk.x / tiles_x) * TILE_H, x0 = (chunk.x % tiles_x) * TILE_W;
+    int rows = min(TILE_H, view->height - y0);
+    float16 x = (float16)(x0) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    float16 r[TILE_H], best_s[TILE_H];
+    uint16 best_tri[TILE_H];
+    for (int j = 0; j < rows; ++j) {
+        r[j] = row_r(view, y0 + j, x);
+        best_s[j] = (float16)(INFINITY);
+        best_tri[j] = (uint16)(0);
     }
-    float s_out[16];
-    uint t_out[16];
-    vstore16(best_s, 0, s_out);
-    vstore16(best_tri, 0, t_out);
+    /* The chunk's setups first, in a loop of independent loads so that their cache misses
+     * overlap (at a million triangles the setup buffer is far larger than the caches). */
+    TriSetup local_setup[CHUNK];
+    uint local_tri[CHUNK];
+    int n = chunk.z - chunk.y;
+    for (int k = 0; k < n; ++k) {
+        uint tri = tile_list[chunk.y + k];
+        local_tri[k] = tri;
+        local_setup[k] = setup[tri];
+    }
+    for (int k = 0; k < n; ++k) {
+        const TriSetup* ts = &local_setup[k];
+        const TriRows box = ts->rows;
+        if (box.translucent != 0.0f)
+            continue;
+        /* first_row and last_row are whole numbers (the box's pixel rows) */
+        int lo = max((int)box.first_row - y0, 0), hi = min((int)box.last_row - y0, rows - 1);
+        uint16 t16 = (uint16)(local_tri[k]);
+        for (int j = lo; j <= hi; ++j) {
+            float16 s;
+            int16 inside = triangle_hits(ts, box.num, x, (float)(y0 + j), r[j], &s);
+            if (!any16(inside))
+                continue;
+            int16 better = inside & ((s < best_s[j]) | ((s == best_s[j]) & (t16 > best_tri[j])));
+            best_s[j] = better ? s : best_s[j];
+            best_tri[j] = better ? t16 : best_tri[j];
+        }
+    }
     int lanes = min(TILE_W, W - x0);
-    for (int j = 0; j < lanes; ++j)
-        if (s_out[j] < INFINITY)
-            atom_max(&tbuffer[y * W + x0 + j],
-                     ((ulong)(~as_uint(s_out[j])) << 32) | (ulong)t_out[j]);
+    for (int j = 0; j < rows; ++j) {
+        if (!any16(best_s[j] < INFINITY))
+            continue;
+        float s_out[16];
+        uint t_out[16];
+        vstore16(best_s[j], 0, s_out);
+        vstore16(best_tri[j], 0, t_out);
+        int pixel = (y0 + j) * W + x0;
+        for (int i = 0; i < lanes; ++i)
+            if (s_out[i] < INFINITY)
+                atom_max(&tbuffer[pixel + i], ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i]);
+    }
 }
 
 /* Translucent triangles (A-Buffer): every fragment nearer than the opaque surface goes into
@@ -125,8 +148,9 @@ inline void fragments_chunk(int4 chunk, __global const uint* tile_list,
         const TriRows rows = ts->rows;           /* one 16-byte load */
         if (rows.translucent == 0.0f || y < rows.first_row || y > rows.last_row)
             continue;
+        const TriSetup one = *ts;
         float16 s;
-        int16 inside = triangle_hits(ts, rows.num, x, (float)y, r, &s);
+        int16 inside = triangle_hits(&one, rows.num, x, (float)y, r, &s);
         if (!any16(inside))
             continue;
         float s_lane[16];
@@ -158,7 +182,7 @@ __kernel void raster_tiles(__global const int4* chunks, __global const long* tot
     if (totals[0] > capacity)                   /* lists incomplete: the host runs it again */
         return;
     for (int c = get_group_id(0); c < (int)totals[1]; c += get_num_groups(0))
-        raster_chunk(chunks[c], tile_list, setup, view, tbuffer);
+        raster_chunk(chunks[c], tile_list, setup, view, tbuffer);   /* (work-groups of 1) */
 }
 
 __kernel void raster_fragments(__global const int4* chunks, __global const long* totals,

@@ -344,20 +344,20 @@ inline void store_background_run(__constant const View* view, int first, __globa
 {
     float r = view->background.x, g = view->background.y, b = view->background.z;
     __global float16* rgb16 = (__global float16*)(rgb + 3 * first);
-    rgb16[0] = (float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r);
-    rgb16[1] = (float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g);
-    rgb16[2] = (float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b);
-    *(__global float16*)(t_out + first) = (float16)(-INFINITY);
-    *(__global float16*)(z_out + first) = (float16)(INFINITY);
-    *(__global float16*)(d_out + first) = (float16)(0.0f);
-    *(__global uint16*)(id_out + first) = (uint16)(0xffffffffu);
-    *(__global uint16*)(obj_out + first) = (uint16)(0xffffffffu);
+    __builtin_nontemporal_store((float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r), rgb16);
+    __builtin_nontemporal_store((float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g), rgb16 + 1);
+    __builtin_nontemporal_store((float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b), rgb16 + 2);
+    __builtin_nontemporal_store((float16)(-INFINITY), (__global float16*)(t_out + first));
+    __builtin_nontemporal_store((float16)(INFINITY), (__global float16*)(z_out + first));
+    __builtin_nontemporal_store((float16)(0.0f), (__global float16*)(d_out + first));
+    __builtin_nontemporal_store((uint16)(0xffffffffu), (__global uint16*)(id_out + first));
+    __builtin_nontemporal_store((uint16)(0xffffffffu), (__global uint16*)(obj_out + first));
 }
 
 /* One work-item resolves a run of TB_RESOLVE_RUN consecutive pixels: most runs are all
  * background (at 1080p and a million triangles, 94% of the pixels), written in a few
  * vector stores; in the others each pixel is shaded in turn. */
-__kernel void resolve_shade(__global const ulong* tbuffer, __constant const View* view,
+__kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view,
                             __global const FrameView* frames, __global const LightData* lights,
                             __global const TriRecord* records,
                             __global const TriShading* shading, __global const float4* color,
@@ -393,6 +393,11 @@ __kernel void resolve_shade(__global const ulong* tbuffer, __constant const View
         return;
     }
 #endif
+    /* The last reader of the Time-Buffer leaves it cleared for the next frame (host:
+     * RasterStage.clear), which saves clearing the whole buffer: background runs are 0. */
+    if (any != 0)
+        for (int j = 0; j < count; ++j)
+            tbuffer[first + j] = 0;
     /* The run's triangle records first: at a million triangles each shaded pixel's record
      * is a cache miss, and loads in a loop of their own overlap (the shading in between
      * would keep them one at a time). */

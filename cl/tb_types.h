@@ -78,6 +78,7 @@ typedef struct {
 /* Triangles per work-item of the triangle and binning stages (tbuffer/pipeline/triangles.py
  * LANES): the lanes of float16 in the triangle stage. */
 #define LANES 16
+#define CLUSTER 64           /* triangles per cluster (tbuffer/pipeline/clusters.py) */
 
 /* What the triangle stage made of a triangle of a visible cluster (its `binned` byte). */
 #define TB_DROPPED 0         /* covers no pixel centre, faces away, or its frame is left out */

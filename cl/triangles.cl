@@ -98,10 +98,9 @@ typedef struct {
     float16 gamma, speed;     /* gbeta.w, bhat.w (< 0: frame left out) */
 } FrameLanes;
 
-/* The frames of triangles first .. first + LANES - 1: one frame broadcast when the cluster
- * has one (cluster >= 0, nearly always), else gathered lane by lane. */
-inline FrameLanes frame_lanes(__global const FrameView* frames, __global const int* frame_index,
-                              int cluster, int first, int T)
+/* The frames of 16 triangles: `uniform` >= 0 broadcasts that frame (one frame for every
+ * lane, nearly always), else lane j reads frame.s[j]. */
+inline FrameLanes frame_lanes(__global const FrameView* frames, IntLanes frame, int uniform)
 {
     FloatLanes fr[17];
     const int at[17] = {FLOATS_TO(FrameView, x_from), FLOATS_TO(FrameView, x_from) + 1,
@@ -113,13 +112,13 @@ inline FrameLanes frame_lanes(__global const FrameView* frames, __global const i
                         FLOATS_TO(FrameView, gbeta), FLOATS_TO(FrameView, gbeta) + 1,
                         FLOATS_TO(FrameView, gbeta) + 2, FLOATS_TO(FrameView, gbeta) + 3,
                         FLOATS_TO(FrameView, bhat) + 3};
-    if (cluster >= 0) {
-        __global const float* fv = (__global const float*)(frames + cluster);
+    if (uniform >= 0) {
+        __global const float* fv = (__global const float*)(frames + uniform);
         for (int k = 0; k < 17; ++k)
             fr[k].v = (float16)(fv[at[k]]);
     } else {
         for (int j = 0; j < LANES; ++j) {
-            __global const float* fv = (__global const float*)(frames + frame_index[mini(first + j, T - 1)]);
+            __global const float* fv = (__global const float*)(frames + frame.s[j]);
             for (int k = 0; k < 17; ++k)
                 fr[k].s[j] = fv[at[k]];
         }
@@ -149,49 +148,159 @@ inline void store_form(__global float* out, PixelForms f, int j)
     out[3] = e.s[j];
 }
 
-__kernel void setup_triangles(__global const int4* faces, __global const float4* v_object,
-                              __global const float4* screen, __global const int* frame_index,
-                              __global const uchar* flags, __global const uchar* cluster_visible,
-                              __global const int* cluster_frame, __constant const View* view,
-                              __global const FrameView* frames, __global TriSetup* setup,
-                              __global int4* tile_box, __global uchar* binned, int cull_back)
+/* v[3 i + c] lane j: coordinate c of vertex i of triangle tri.s[j], as gather_screen. */
+inline void gather_vertices(int vertex[3][LANES], __global const float4* v_object,
+                            FloatLanes* v)
 {
-    int first = get_global_id(0) * LANES, T = view->triangles;
-    /* A work-group is a cluster (cl/clusters.cl): a culled one is skipped whole here and by
-     * every later stage, so it writes nothing. */
-    if (first >= T || !cluster_visible[get_group_id(0)])
-        return;
+    __global const float* xyz = (__global const float*)v_object;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < LANES; ++j) {
+            int at = 4 * vertex[i][j];
+            v[3 * i].s[j] = xyz[at];
+            v[3 * i + 1].s[j] = xyz[at + 1];
+            v[3 * i + 2].s[j] = xyz[at + 2];
+        }
+}
 
-    /* Gather the lanes' triangles and vertices (lanes past the last triangle repeat it and
-     * are never stored). */
-    IntLanes flag;
-    FloatLanes v[9], p[9];
+/* The full setup of a cluster's candidates first .. first + LANES - 1 of `count` (lanes
+ * past the last one repeat it and are never stored), from the work-item's list (ids:
+ * triangle and vertex indices, boxes: the pixel box); the candidates are number base + k
+ * of the pass's list. `frame` >= 0: the cluster's one frame. */
+inline void setup_candidates(int first, int count, int base, const int4* ids,
+                             const float4* boxes, int frame_of_cluster,
+                             __global const float4* v_object, __global const int* frame_index,
+                             __global const uchar* flags, __constant const View* view,
+                             __global const FrameView* frames, __global TriSetup* setup,
+                             __global int4* tile_box, __global uchar* binned, int cull_back)
+{
+    /* in scalar loops that LLVM turns into vector gathers (gather_screen) */
+    IntLanes tri, flag, frame;
+    FloatLanes v[9], fx_lo, fx_hi, fy_lo, fy_hi;
+    int vertex[3][LANES];
     for (int j = 0; j < LANES; ++j) {
-        int t = mini(first + j, T - 1);
-        int4 f = faces[t];
-        flag.s[j] = flags[t];
-        float4 a = v_object[f.x], b = v_object[f.y], c = v_object[f.z];
-        v[0].s[j] = a.x, v[1].s[j] = a.y, v[2].s[j] = a.z;
-        v[3].s[j] = b.x, v[4].s[j] = b.y, v[5].s[j] = b.z;
-        v[6].s[j] = c.x, v[7].s[j] = c.y, v[8].s[j] = c.z;
-        a = screen[f.x], b = screen[f.y], c = screen[f.z];
-        p[0].s[j] = a.x, p[1].s[j] = a.y, p[2].s[j] = a.z;
-        p[3].s[j] = b.x, p[4].s[j] = b.y, p[5].s[j] = b.z;
-        p[6].s[j] = c.x, p[7].s[j] = c.y, p[8].s[j] = c.z;
+        int k = mini(first + j, count - 1);
+        tri.s[j] = ids[k].x;
+        vertex[0][j] = ids[k].y;
+        vertex[1][j] = ids[k].z;
+        vertex[2][j] = ids[k].w;
+        fx_lo.s[j] = boxes[k].x, fx_hi.s[j] = boxes[k].y;
+        fy_lo.s[j] = boxes[k].z, fy_hi.s[j] = boxes[k].w;
     }
+    for (int j = 0; j < LANES; ++j)
+        flag.s[j] = flags[tri.s[j]];
+    if (frame_of_cluster < 0)
+        for (int j = 0; j < LANES; ++j)
+            frame.s[j] = frame_index[tri.s[j]];
+    int uniform = frame_of_cluster;
+    gather_vertices(vertex, v_object, v);
     V3 v0 = v3(v[0].v, v[1].v, v[2].v), v1 = v3(v[3].v, v[4].v, v[5].v), v2 = v3(v[6].v, v[7].v, v[8].v);
-    FrameLanes fv = frame_lanes(frames, frame_index, cluster_frame[get_group_id(0)], first, T);
+    FrameLanes fv = frame_lanes(frames, frame, uniform);
 
     V3 w0 = v3_sub(v0, fv.x_from), w1 = v3_sub(v1, fv.x_from), w2 = v3_sub(v2, fv.x_from);
     V3 normal = v3_cross(v3_sub(v1, v0), v3_sub(v2, v0));
     float16 num = v3_dot(normal, w0);
     int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     int16 cull = cull_back ? ((flag.v & TB_CULL_BACK) != 0) : (int16)(0);
-    /* Dropped: a lane past the end; its frame left out; edge-on or not finite; or the back
-     * face of a closed surface: the ray's path in S' is the straight line from x'_from, so
-     * sign(num) = sign(n . D') at every hit (s > 0), and num > 0 faces away from the ray. */
-    int16 keep = (first + lane < T) & ~(fv.speed < 0.0f) & (num != 0.0f) & (num - num == 0.0f) &
+    /* Dropped: edge-on or not finite; or the back face of a closed surface: the ray's path
+     * in S' is the straight line from x'_from, so sign(num) = sign(n . D') at every hit
+     * (s > 0), and num > 0 faces away from the ray. (select_triangles kept the rest.) */
+    int16 keep = (first + lane < count) & (num != 0.0f) & (num - num == 0.0f) &
                  ~(cull & (num > 0.0f));
+
+    /* Edge functions, oriented so that all three are >= 0 exactly where the backward ray
+     * meets the triangle in front of the camera: then D' = sum c_i w_i with c_i = E_i / num
+     * >= 0. Negation is exact, so a shared edge still gives exactly opposite values. */
+    float16 orient = num > 0.0f ? (float16)(1.0f) : (float16)(-1.0f);
+    PixelForms e0 = pixel_forms(view, &fv, edge_normal(w1, w2, v1, v2), orient);
+    PixelForms e1 = pixel_forms(view, &fv, edge_normal(w2, w0, v2, v0), orient);
+    PixelForms e2 = pixel_forms(view, &fv, edge_normal(w0, w1, v0, v1), orient);
+    PixelForms den = pixel_forms(view, &fv, normal, (float16)(1.0f));
+
+    /* One pixel centre in the box (most triangles at a million): its key, with raster.cl's
+     * arithmetic; count_tiles stores it in the Time-Buffer and the triangle skips raster. */
+    int16 one_pixel = (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & ((flag.v & TB_TRANSLUCENT) == 0);
+    float16 row_x = view->p00.x + fy_lo.v * view->py.x, row_y = view->p00.y + fy_lo.v * view->py.y;
+    float16 row_z = view->p00.z + fy_lo.v * view->py.z;
+    float16 dx = row_x + fx_lo.v * view->px.x, dy = row_y + fx_lo.v * view->px.y, dz = row_z + fx_lo.v * view->px.z;
+    float16 r = sqrt(dx * dx + dy * dy + dz * dz);          /* as raster.cl's row_r */
+    int16 inside = (form_at(e0, fx_lo.v, fy_lo.v, r) >= 0.0f) & (form_at(e1, fx_lo.v, fy_lo.v, r) >= 0.0f) &
+                   (form_at(e2, fx_lo.v, fy_lo.v, r) >= 0.0f);
+    FloatLanes s = {num * r / form_at(den, fx_lo.v, fy_lo.v, r)};
+    IntLanes state = {(keep & one_pixel & inside & (s.v > 0.0f)) ? (int16)(TB_ONE_PIXEL)
+                      : (keep & ~one_pixel) ? (int16)(TB_BINNED) : (int16)(TB_DROPPED)};
+
+    FloatLanes n = {num};
+    int last = mini(LANES, count - first);
+    for (int j = 0; j < last; ++j) {
+        int k = base + first + j, t = tri.s[j];
+        binned[k] = (uchar)state.s[j];
+        int px_lo = (int)fx_lo.s[j], px_hi = (int)fx_hi.s[j];
+        int py_lo = (int)fy_lo.s[j], py_hi = (int)fy_hi.s[j];
+        if (state.s[j] == TB_ONE_PIXEL)         /* (its pixel, high word of its key) */
+            tile_box[k] = (int4)(py_lo * view->width + px_lo, (int)~as_uint(s.s[j]), 0, 0);
+        if (state.s[j] != TB_BINNED)            /* only binned triangles are read again */
+            continue;
+        __global float* out = (__global float*)(setup + t);
+        store_form(out, e0, j);
+        store_form(out + 4, e1, j);
+        store_form(out + 8, e2, j);
+        store_form(out + 12, den, j);
+        out[16] = n.s[j];                       /* TriRows */
+        out[17] = (flag.s[j] & TB_TRANSLUCENT) ? 1.0f : 0.0f;
+        out[18] = fy_lo.s[j];                   /* raster rows outside skip it */
+        out[19] = fy_hi.s[j];
+        tile_box[k] = (int4)(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H);
+    }
+}
+
+/* p[3 i + c] lane j: component c (x, y, c of cl/vertices.cl) of vertex i of triangle
+ * first + j (past the last triangle: the last), in scalar loops that LLVM turns into
+ * vector gathers (the lanes then come back in whole vectors: 16 scalar stores read back
+ * as one vector would stall the load). */
+inline void gather_screen(int first, int T, __global const int4* faces,
+                          __global const float4* screen, FloatLanes* p, int vertex[3][LANES])
+{
+    __global const int* face = (__global const int*)faces;
+    __global const float* xyc = (__global const float*)screen;
+    for (int j = 0; j < LANES; ++j) {
+        int t = mini(first + j, T - 1);
+        vertex[0][j] = face[4 * t];
+        vertex[1][j] = face[4 * t + 1];
+        vertex[2][j] = face[4 * t + 2];
+    }
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < LANES; ++j) {
+            int at = 4 * vertex[i][j];
+            p[3 * i].s[j] = xyc[at];
+            p[3 * i + 1].s[j] = xyc[at + 1];
+            p[3 * i + 2].s[j] = xyc[at + 2];
+        }
+}
+
+/* Triangles first .. first + LANES - 1 (lanes past the last triangle repeat it and are
+ * never kept): appends the kept ones and their boxes to kept_tri and kept_box at *n. */
+inline void select_lanes(int first, int frame, __global const int4* faces,
+                         __global const float4* screen, __global const int* frame_index,
+                         __constant const View* view, __global const FrameView* frames,
+                         int4* kept_tri, float4* kept_box, int* n)
+{
+    int T = view->triangles;
+    FloatLanes p[9], speed, gamma;
+    int vertex[3][LANES];
+    gather_screen(first, T, faces, screen, p, vertex);
+    if (frame >= 0) {
+        speed.v = (float16)(frames[frame].bhat.w);
+        gamma.v = (float16)(frames[frame].gbeta.w);
+    } else {
+        for (int j = 0; j < LANES; ++j) {
+            __global const FrameView* fv = frames + frame_index[mini(first + j, T - 1)];
+            speed.s[j] = fv->bhat.w;
+            gamma.s[j] = fv->gbeta.w;
+        }
+    }
+    int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    /* a lane past the end, or its frame left out */
+    int16 keep = (first + lane < T) & ~(speed.v < 0.0f);
 
     /* Conservative screen box of the curved image. Aberration maps the great circles of the
      * edges (seen from x'_from in S') to circles of geodesic curvature <= beta gamma in S, so
@@ -206,8 +315,8 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     /* the pinhole stretches angles, so the projected distance bounds the angle l */
     float16 l2 = max16(max16(dist2_16(p[0].v, p[1].v, p[3].v, p[4].v), dist2_16(p[3].v, p[4].v, p[6].v, p[7].v)),
                        dist2_16(p[6].v, p[7].v, p[0].v, p[1].v));
-    float16 kappa = fv.speed * fv.gamma;
-    float16 h = 0.25f * kappa * l2 * 1.0001f + 1e-5f + 2e-6f * fv.gamma * fv.gamma;
+    float16 kappa = speed.v * gamma.v;
+    float16 h = 0.25f * kappa * l2 * 1.0001f + 1e-5f + 2e-6f * gamma.v * gamma.v;
     float16 c_min = min16(min16(c0, c1), c2) - h;
     int16 small = one_side & (l2 < 0.04f) & (kappa * kappa * l2 < 1.0f);
     keep &= ~(small & (max16(max16(c0, c1), c2) < -h));                    /* behind */
@@ -225,55 +334,55 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     float16 y_hi = bounded ? (1.0f - sy_lo / view->tan_half_fov_y) * 0.5f * H - oy : (float16)(H - 1.0f);
     /* The pixel samples inside the box (with PIXEL_EPS of margin for the rounding of the
      * projection); none, or off screen (NaN fails too): dropped. */
-    float16 fx_lo = __builtin_elementwise_ceil(max16(x_lo - PIXEL_EPS, (float16)(0.0f)));
-    float16 fx_hi = __builtin_elementwise_floor(min16(x_hi + PIXEL_EPS, (float16)(W - 1.0f)));
-    float16 fy_lo = __builtin_elementwise_ceil(max16(y_lo - PIXEL_EPS, (float16)(0.0f)));
-    float16 fy_hi = __builtin_elementwise_floor(min16(y_hi + PIXEL_EPS, (float16)(H - 1.0f)));
-    keep &= (fx_lo <= fx_hi) & (fy_lo <= fy_hi);
+    FloatLanes fx_lo = {__builtin_elementwise_ceil(max16(x_lo - PIXEL_EPS, (float16)(0.0f)))};
+    FloatLanes fx_hi = {__builtin_elementwise_floor(min16(x_hi + PIXEL_EPS, (float16)(W - 1.0f)))};
+    FloatLanes fy_lo = {__builtin_elementwise_ceil(max16(y_lo - PIXEL_EPS, (float16)(0.0f)))};
+    FloatLanes fy_hi = {__builtin_elementwise_floor(min16(y_hi + PIXEL_EPS, (float16)(H - 1.0f)))};
+    IntLanes kept = {keep & (fx_lo.v <= fx_hi.v) & (fy_lo.v <= fy_hi.v)};
 
-    /* Edge functions, oriented so that all three are >= 0 exactly where the backward ray
-     * meets the triangle in front of the camera: then D' = sum c_i w_i with c_i = E_i / num
-     * >= 0. Negation is exact, so a shared edge still gives exactly opposite values. */
-    float16 orient = num > 0.0f ? (float16)(1.0f) : (float16)(-1.0f);
-    PixelForms e0 = pixel_forms(view, &fv, edge_normal(w1, w2, v1, v2), orient);
-    PixelForms e1 = pixel_forms(view, &fv, edge_normal(w2, w0, v2, v0), orient);
-    PixelForms e2 = pixel_forms(view, &fv, edge_normal(w0, w1, v0, v1), orient);
-    PixelForms den = pixel_forms(view, &fv, normal, (float16)(1.0f));
-
-    /* One pixel centre in the box (most triangles at a million): its key, with raster.cl's
-     * arithmetic; count_tiles stores it in the Time-Buffer and the triangle skips raster. */
-    int16 one_pixel = (fx_lo == fx_hi) & (fy_lo == fy_hi) & ((flag.v & TB_TRANSLUCENT) == 0);
-    float16 row_x = view->p00.x + fy_lo * view->py.x, row_y = view->p00.y + fy_lo * view->py.y;
-    float16 row_z = view->p00.z + fy_lo * view->py.z;
-    float16 dx = row_x + fx_lo * view->px.x, dy = row_y + fx_lo * view->px.y, dz = row_z + fx_lo * view->px.z;
-    FloatLanes r = {dx * dx + dy * dy + dz * dz};
-    for (int j = 0; j < LANES; ++j)             /* lane by lane with the intrinsic, as raster */
-        r.s[j] = sqrtf_(r.s[j]);
-    int16 inside = (form_at(e0, fx_lo, fy_lo, r.v) >= 0.0f) & (form_at(e1, fx_lo, fy_lo, r.v) >= 0.0f) &
-                   (form_at(e2, fx_lo, fy_lo, r.v) >= 0.0f);
-    FloatLanes s = {num * r.v / form_at(den, fx_lo, fy_lo, r.v)};
-    IntLanes state = {(keep & one_pixel & inside & (s.v > 0.0f)) ? (int16)(TB_ONE_PIXEL)
-                      : (keep & ~one_pixel) ? (int16)(TB_BINNED) : (int16)(TB_DROPPED)};
-
-    FloatLanes x0 = {fx_lo}, x1 = {fx_hi}, y0 = {fy_lo}, y1 = {fy_hi}, n = {num};
-    int last = mini(LANES, T - first);
-    for (int j = 0; j < last; ++j) {
-        int t = first + j;
-        binned[t] = (uchar)state.s[j];
-        int px_lo = (int)x0.s[j], px_hi = (int)x1.s[j], py_lo = (int)y0.s[j], py_hi = (int)y1.s[j];
-        if (state.s[j] == TB_ONE_PIXEL)         /* (its pixel, high word of its key) */
-            tile_box[t] = (int4)(py_lo * (int)W + px_lo, (int)~as_uint(s.s[j]), 0, 0);
-        if (state.s[j] != TB_BINNED)            /* only binned triangles are read again */
-            continue;
-        __global float* out = (__global float*)(setup + t);
-        store_form(out, e0, j);
-        store_form(out + 4, e1, j);
-        store_form(out + 8, e2, j);
-        store_form(out + 12, den, j);
-        out[16] = n.s[j];                       /* TriRows */
-        out[17] = (flag.s[j] & TB_TRANSLUCENT) ? 1.0f : 0.0f;
-        out[18] = y0.s[j];                      /* raster rows outside skip it */
-        out[19] = y1.s[j];
-        tile_box[t] = (int4)(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H);
+    /* branch-free: every lane is written, the kept ones advance (the arrays have room for
+     * a cluster and LANES more) */
+    int at = *n;
+    for (int j = 0; j < LANES; ++j) {
+        kept_tri[at] = (int4)(first + j, vertex[0][j], vertex[1][j], vertex[2][j]);
+        kept_box[at] = (float4)(fx_lo.s[j], fx_hi.s[j], fy_lo.s[j], fy_hi.s[j]);
+        at -= kept.s[j];                        /* (true lanes are -1) */
     }
+    *n = at;
+}
+
+/* Stage 2b: the triangles of a visible cluster whose conservative box holds a pixel centre
+ * are its candidates (select_lanes needs only the vertex stage's directions, and most
+ * triangles at a million cover no pixel centre); the full setup then runs on the
+ * candidates, LANES at a time. A work-item takes a cluster (a culled one is skipped whole,
+ * here and by every later stage) and appends its candidates to the pass's list with one
+ * atomic: binning reads only the list. Its order depends on scheduling; nothing read from
+ * it does. */
+__kernel void setup_triangles(__global const int4* faces, __global const float4* screen,
+                              __global const float4* v_object, __global const int* frame_index,
+                              __global const uchar* flags,
+                              __global const uchar* cluster_visible,
+                              __global const int* cluster_frame, __constant const View* view,
+                              __global const FrameView* frames, __global int4* candidates,
+                              __global volatile int* candidate_count, __global TriSetup* setup,
+                              __global int4* tile_box, __global uchar* binned, int cull_back)
+{
+    int cluster = get_global_id(0), first = cluster * CLUSTER, T = view->triangles;
+    if (first >= T || !cluster_visible[cluster])
+        return;
+    int frame = cluster_frame[cluster];
+    int4 kept_tri[CLUSTER + LANES];
+    float4 kept_box[CLUSTER + LANES];
+    int n = 0;
+    for (int block = first; block < mini(first + CLUSTER, T); block += LANES)
+        select_lanes(block, frame, faces, screen, frame_index, view, frames, kept_tri, kept_box,
+                     &n);
+    if (n == 0)
+        return;
+    int base = atomic_add(candidate_count, n);
+    for (int k = 0; k < n; ++k)
+        candidates[base + k] = kept_tri[k];
+    for (int block = 0; block < n; block += LANES)
+        setup_candidates(block, n, base, kept_tri, kept_box, frame, v_object, frame_index, flags,
+                         view, frames, setup, tile_box, binned, cull_back);
 }

@@ -607,3 +607,29 @@ color = [0.9, 0.5, 0.2]
     assert np.array_equal(again.obj_id != BACKGROUND_ID, covered)
     np.testing.assert_array_equal(again.rgb[~covered],
                                   np.broadcast_to(np.float32(background), again.rgb[~covered].shape))
+
+
+def test_resolve_leaves_the_time_buffer_cleared_for_the_next_frame(renderer, tmp_path,
+                                                                   monkeypatch):
+    """Resolve zeroes every key it reads, so the next frame skips clearing the Time-Buffer;
+    frames of other sizes in between (the buffer is reused while large enough) and a fresh
+    buffer still give the image of a renderer of their own."""
+    import pyopencl as cl
+
+    import tbuffer
+    fills = []
+    fill = cl.enqueue_fill_buffer
+    monkeypatch.setattr(cl, "enqueue_fill_buffer",
+                        lambda q, buf, *a, **k: fills.append(buf) or fill(q, buf, *a, **k))
+    big = tbuffer.load_scene("teapot", width=64, height=48, beta=(0.9, 0, 0))
+    small = tbuffer.load_scene("teapot", width=40, height=24, beta=(0.0, 0.6, 0))
+    fresh = tbuffer.Renderer(context=renderer.context)
+    expected = {id(s): fresh.render(s) for s in (big, small)}
+    renderer.render(big)
+    for scene in (big, small, big, small):
+        fills.clear()
+        img = renderer.render(scene)
+        assert renderer.buffers.get("tbuffer", 8) not in fills    # the fill was skipped
+        for channel in ("prim_id", "t", "z", "rgb"):
+            np.testing.assert_array_equal(getattr(img, channel),
+                                          getattr(expected[id(scene)], channel))

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .frame_setup import CHUNK, TILE_W, pipeline_kernel, tiles
-from .triangles import LANES, LOCAL_SIZE, round_up
+from .triangles import list_grid
 
 # Tile tables kept on the device (each its own buffer), most recently used last: render.spp
 # passes shift the sample position (another one per imaging time of a shutter), so a frame
@@ -63,14 +63,15 @@ class BinningStage:
         self._tables[key] = kept
         return kept[1]
 
-    def run(self, queue, buffers, tile_box, setup_buf, cluster_visible, binned, view_buf,
-            basis, triangles: int, tbuf, sample=(0.5, 0.5)):
-        """Enqueues count, scan and fill; nothing comes back to the host here. Returns
-        (chunks buffer of int4 (tile, start, end, 0), totals buffer (entries, chunks) as
-        two longs, tile list buffer, its capacity in entries). `overflowed()` says whether
-        the lists were longer than the capacity (then the capacity has grown: run the pass
-        again). tbuf: the Time-Buffer, cleared, which count_tiles stores the one-pixel
-        triangles' keys in. sample: the View's sub-pixel sample position (tile_table)."""
+    def run(self, queue, buffers, candidates, view_buf, basis, triangles: int, tbuf,
+            sample=(0.5, 0.5)):
+        """Enqueues count, scan and fill over the triangle stage's `candidates`
+        (triangles.Candidates); nothing comes back to the host here. Returns (chunks buffer
+        of int4 (tile, start, end, 0), totals buffer (entries, chunks) as two longs, tile
+        list buffer, its capacity in entries). `overflowed()` says whether the lists were
+        longer than the capacity (then the capacity has grown: run the pass again). tbuf:
+        the Time-Buffer, cleared, which count_tiles stores the one-pixel triangles' keys in.
+        sample: the View's sub-pixel sample position (tile_table)."""
         import pyopencl as cl
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
         n_tiles = tiles_x * tiles_y
@@ -78,9 +79,9 @@ class BinningStage:
         masks_buf = buffers.get("tile_masks", triangles * 8)
         counts_buf = buffers.get("tile_count", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, n_tiles * 4)
-        # LANES triangles per work-item, a cluster per work-group (as the triangle stage)
-        gsize, lsize = (round_up(triangles, LOCAL_SIZE) // LANES,), (LOCAL_SIZE // LANES,)
-        self.count(queue, gsize, lsize, tile_box, setup_buf, cluster_visible, binned,
+        c = candidates
+        grid = list_grid(triangles)
+        self.count(queue, *grid, c.triangles, c.count, c.tile_box, c.setup, c.binned,
                    view_buf, table_buf, masks_buf, counts_buf, tbuf)
         capacity = self.capacity = max(self.capacity, 4 * n_tiles)
         chunk_capacity = n_tiles + capacity // CHUNK + 1     # enough while entries fit
@@ -92,7 +93,7 @@ class BinningStage:
         cursor_buf = buffers.get("tile_cursor", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, cursor_buf, np.int32(0), 0, n_tiles * 4)
         list_buf = buffers.get("tile_list", capacity * 4)
-        self.fill(queue, gsize, lsize, tile_box, setup_buf, cluster_visible, binned,
+        self.fill(queue, *grid, c.triangles, c.count, c.tile_box, c.setup, c.binned,
                   view_buf, table_buf, masks_buf, offsets_buf, cursor_buf, list_buf,
                   np.int32(capacity))
         self._totals_buf = totals_buf

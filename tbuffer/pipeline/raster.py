@@ -11,22 +11,29 @@ from .triangles import LOCAL_SIZE, round_up
 class RasterStage:
     def __init__(self, programs, tile_height: int):
         self.tile_height = tile_height
+        self._cleared = {}                      # Time-Buffer name -> buffer known to be 0
         self.kernel = pipeline_kernel(programs, "raster_tiles", tile_height)
         self.fragments_kernel = pipeline_kernel(programs, "raster_fragments", tile_height)
 
     def clear(self, queue, buffers, pixels, name="tbuffer"):
-        """The Time-Buffer `name` (ulong per pixel), cleared to 0 = nothing."""
+        """The Time-Buffer `name` (ulong per pixel), cleared to 0 = nothing: filled, unless
+        the buffer's last reader left it cleared (`left_cleared`)."""
         import pyopencl as cl
         tbuf = buffers.get(name, pixels * 8)
-        cl.enqueue_fill_buffer(queue, tbuf, np.uint64(0), 0, pixels * 8)
+        if self._cleared.pop(name, None) is not tbuf:
+            cl.enqueue_fill_buffer(queue, tbuf, np.uint64(0), 0, tbuf.size)
         return tbuf
+
+    def left_cleared(self, name, tbuf):
+        """Once enqueued, resolve (cl/resolve.cl) zeroes every key it reads: the next
+        `clear` of `name` skips the fill (a frame's worth of memory traffic at 1080p)."""
+        self._cleared[name] = tbuf
 
     def run(self, queue, tbuf, bins, view_buf, pixels):
         """Rasterizes every chunk of `bins` (BinningStage.run's buffers and list capacity,
         plus the triangle setup) into `tbuf`."""
         chunks_buf, totals_buf, list_buf, capacity, setup_buf = bins
-        self.kernel(queue, (self._groups(pixels) * self.tile_height,), (self.tile_height,),
-                    chunks_buf, totals_buf, np.int32(capacity), list_buf, setup_buf,
+        self.kernel(queue, (self._groups(pixels),), (1,), chunks_buf, totals_buf, np.int32(capacity), list_buf, setup_buf,
                     view_buf, tbuf)
         return tbuf
 

@@ -360,12 +360,11 @@ class Renderer:
                     visible = self.clusters.run(q, b, self._geometry_buffers, view_buf,
                                                 frames_buf, cull_back)
                     self._vertex_event, self._vertex_outputs = event, (screen, visible)
-                setup_buf, tile_box, kept = self.triangles.run(
-                    q, b, self._geometry_buffers, screen, visible, view_buf, frames_buf,
-                    triangles, cull_back)
-                bins = (*self.binning.run(q, b, tile_box, setup_buf, visible, kept, view_buf,
-                                          basis, triangles, tbuf, view_rows[0]["sample"][:2]),
-                        setup_buf)
+                candidates = self.triangles.run(q, b, self._geometry_buffers, screen, visible,
+                                                view_buf, frames_buf, triangles, cull_back)
+                bins = (*self.binning.run(q, b, candidates, view_buf, basis, triangles, tbuf,
+                                          view_rows[0]["sample"][:2]),
+                        candidates.setup)
             binned = VisibilityPass(view_buf, frames_buf, bins, cl_marker(q))
             if bins is not None:
                 self.raster.run(q, tbuf, bins, view_buf, pixels)
@@ -422,6 +421,7 @@ class Renderer:
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
                                self._geometry_buffers, maps_buf, info_buf, self._faces_buf, W, H,
                                doppler, fragments, tiles)
+        self.raster.left_cleared("tbuffer", tbuf)
         done = cl_marker(q)
         done.wait()
         if n_tri and not shadows and self.binning.overflowed(q):   # lists outgrew buffers

@@ -1,38 +1,66 @@
 """Stage 2 host side: per-triangle setup (cl/triangles.cl)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .frame_setup import pipeline_kernel
 from .layouts import TRI_SETUP
 
-LOCAL_SIZE = 64       # triangles per work-group (a cluster)
+LOCAL_SIZE = 64       # triangles per cluster (cl/tb_types.h CLUSTER)
+SELECT_GROUP = 16     # clusters per work-group of select_triangles (a cluster per work-item)
 LANES = 16            # triangles per work-item (float16 lanes, cl/triangles.cl)
+LIST_GROUPS = 64      # work-groups (of one work-item) of the kernels that loop over the
+                      # candidates, whose number stays on the device
 
 
 def round_up(n: int, m: int) -> int:
     return max((n + m - 1) // m * m, m)
 
 
+def list_grid(triangles: int):
+    """(global, local) sizes of a kernel looping over LANES candidates at a time."""
+    groups = min(LIST_GROUPS, -(-triangles // LANES))
+    return (max(groups, 1),), (1,)
+
+
+@dataclass
+class Candidates:
+    """What the triangle stage leaves on the device for binning: the candidates' triangle
+    indices and their number (one int), and per candidate its state `binned` (TB_BINNED,
+    TB_DROPPED or TB_ONE_PIXEL of cl/tb_types.h) and `tile_box` (int4: its tile box, or a
+    one-pixel triangle's pixel and key, which binning's count_tiles stores in the
+    Time-Buffer); `setup` (TriSetup) per triangle, of the binned ones."""
+    triangles: object
+    count: object
+    binned: object
+    tile_box: object
+    setup: object
+
+
 class TriangleStage:
-    """Fills `binned` (uchar per triangle of a visible cluster: TB_BINNED, TB_DROPPED or
-    TB_ONE_PIXEL of cl/tb_types.h) and for the binned ones `setup` (TriSetup) and
-    `tile_box` (int4); for a triangle with one pixel centre in its box, tile_box holds that
-    pixel and its key, which binning's count_tiles stores in the Time-Buffer."""
+    """setup_triangles (cl/triangles.cl): per visible cluster, its triangles whose
+    conservative box holds a pixel centre are appended to the pass's candidate list and
+    set up."""
 
     def __init__(self, programs, tile_height: int):
         self.kernel = pipeline_kernel(programs, "setup_triangles", tile_height)
 
     def run(self, queue, buffers, geometry_buffers, screen, cluster_visible,
-            view_buf, frames_buf, triangles: int, cull_back: bool):
+            view_buf, frames_buf, triangles: int, cull_back: bool) -> Candidates:
         """screen: the vertex stage's buffer (tbuffer/pipeline/vertices.py);
-        cluster_visible: the cluster stage's flags, one per work-group (clusters.py)."""
-        setup = buffers.get("setup", triangles * TRI_SETUP.itemsize)
-        tile_box = buffers.get("tile_box", triangles * 16)
-        binned = buffers.get("binned", triangles)
+        cluster_visible: the cluster stage's flags (clusters.py)."""
+        import pyopencl as cl
         g = geometry_buffers
-        self.kernel(queue, (round_up(triangles, LOCAL_SIZE) // LANES,), (LOCAL_SIZE // LANES,),
-                    g["faces"], g["vertices"], screen, g["frame_index"], g["flags"],
-                    cluster_visible, g["cluster_frame"], view_buf, frames_buf, setup, tile_box, binned,
-                    np.int32(cull_back))
-        return setup, tile_box, binned
+        out = Candidates(buffers.get("candidates", triangles * 16),
+                         buffers.get("candidate_count", 4), buffers.get("binned", triangles),
+                         buffers.get("tile_box", triangles * 16),
+                         buffers.get("setup", triangles * TRI_SETUP.itemsize))
+        cl.enqueue_fill_buffer(queue, out.count, np.int32(0), 0, 4)
+        clusters = -(-triangles // LOCAL_SIZE)
+        self.kernel(queue, (round_up(clusters, SELECT_GROUP),), (SELECT_GROUP,),
+                    g["faces"], screen, g["vertices"], g["frame_index"], g["flags"],
+                    cluster_visible, g["cluster_frame"], view_buf, frames_buf, out.triangles,
+                    out.count, out.setup, out.tile_box, out.binned, np.int32(cull_back))
+        return out
