@@ -574,6 +574,56 @@ subdivisions = 6
     assert agree >= 0.995
 
 
+def test_only_triangles_whose_box_holds_a_pixel_centre_are_set_up(renderer, tmp_path):
+    """The triangle stage's candidate list (cl/triangles.cl), which binning reads: every
+    triangle seen in the image is on it, each at most once with its own vertices, and most
+    of a finely tessellated sphere's sub-pixel triangles are not."""
+    import pyopencl as cl
+    scene = scene_from_toml("""
+[camera]
+position = [0.0, 0.0, 0.0]
+look_at = [0.0, 0.0, -12.0]
+fov = 6.0
+width = 64
+height = 64
+time = 12.0
+[[frames]]
+name = "grid"
+beta = [0.9, 0.0, 0.0]
+[[objects]]
+shape = "sphere"
+frame = "grid"
+center = [0.0, 0.0, -12.0]
+radius = 0.6
+subdivisions = 6
+""", tmp_path)
+    img = renderer.render(scene)
+    g = renderer._geometry
+    count = np.zeros(1, np.int32)
+    cl.enqueue_copy(renderer.queue, count, renderer.buffers.get("candidate_count", 4))
+    n = int(count[0])
+    candidates = np.zeros((max(n, 1), 4), np.int32)
+    cl.enqueue_copy(renderer.queue, candidates, renderer.buffers.get("candidates", n * 16))
+    candidates = candidates[:n]
+    triangles = candidates[:, 0]
+    assert len(np.unique(triangles)) == n
+    np.testing.assert_array_equal(candidates[:, 1:], g.faces[triangles])
+    seen = np.flatnonzero(np.isin(g.prim_id, np.unique(img.prim_id[img.covered])))
+    assert img.covered.sum() > 1000 and np.isin(seen, triangles).all()
+    assert n < 0.3 * g.triangle_count
+    # every candidate's vertices, as the vertex stage projected them, span a pixel centre
+    # (within a tenth of a pixel: the box's margins for the curved edges and the rounding)
+    screen = np.zeros((len(g.vertices), 4), np.float32)
+    cl.enqueue_copy(renderer.queue, screen, renderer.buffers.get("vertex_screen", screen.nbytes))
+    basis = scene.camera.basis()
+    corners = screen[g.faces[triangles]]                     # (n, 3 vertices, 4)
+    x = (corners[..., 0] / (basis.tan_half_fov * basis.aspect) + 1) * 32 - 0.5
+    y = (1 - corners[..., 1] / basis.tan_half_fov) * 32 - 0.5
+    spans = ((np.floor(x.max(1) + 0.1) >= np.ceil(x.min(1) - 0.1)) &
+             (np.floor(y.max(1) + 0.1) >= np.ceil(y.min(1) - 0.1)))
+    assert spans.all()
+
+
 @pytest.mark.parametrize("background", [[0.0, 0.0, 0.0], [0.25, 0.25, 0.25], [0.1, 0.2, 0.3]])
 def test_empty_pixels_hold_the_background_after_a_covered_frame(renderer, tmp_path, background):
     """Empty pixels' T, Z, D, ID and OBJ (and a grey background's RGB) come from buffer
