@@ -1,18 +1,19 @@
 /* Stage 2b: per-triangle setup (host: tbuffer/pipeline/triangles.py).
  *
- * For each triangle, assembled from its vertices' setup (cl/vertices.cl), in its own rest
- * frame S', relative to the imaging event x'_from:
+ * A work-item takes a cluster (cl/clusters.cl). First the triangles whose conservative box
+ * holds a pixel centre become candidates: the box of the pixel centres a triangle's curved
+ * screen image may cover comes from its vertices' S directions (cl/vertices.cl) and a
+ * bound on the curvature of the edges' images, and most triangles at a million have none.
+ * The candidates are appended to the pass's list, which binning reads, and set up, in
+ * their own rest frame S', relative to the imaging event x'_from:
  *  - the three edge functions and the hit-distance denominator as `a x + b y + c + e r`
- *    in the pixel (x, y) (docs/ARCHITECTURE.md, One frame);
- *  - a conservative box of the pixel centres its curved screen image may cover, from the
- *    vertices' S directions and a bound on the curvature of the edges' images; back faces
- *    of closed surfaces and triangles that cover no pixel centre are dropped here;
- *  - for a triangle with one pixel centre in its box (most of them at a million), its
+ *    in the pixel (x, y) (docs/ARCHITECTURE.md, One frame); back faces of closed surfaces
+ *    are dropped here;
+ *  - for a triangle with one pixel centre in its box (most candidates at a million), its
  *    Time-Buffer key: binning's count_tiles stores it (atom_max), and it skips raster.
- * A work-item sets up LANES = 16 consecutive triangles, one per lane of float16 (PoCL does
- * not vectorise this kernel across work-items by itself: docs/ARCHITECTURE.md, PoCL notes);
- * a work-group of CLUSTER / LANES work-items is one cluster. Every triangle runs every
- * test, without early exits; the stores, lane by lane, come last.
+ * Both steps take LANES = 16 triangles at a time, one per lane of float16 (PoCL does not
+ * vectorise this kernel across work-items by itself: docs/ARCHITECTURE.md, PoCL notes).
+ * Every triangle runs every test, without early exits; the stores, lane by lane, come last.
  */
 #pragma OPENCL FP_CONTRACT OFF   /* the one-pixel keys must be raster.cl's, bit for bit */
 #include "tb_types.h"
@@ -203,7 +204,7 @@ inline void setup_candidates(int first, int count, int base, const int4* ids,
     int16 cull = cull_back ? ((flag.v & TB_CULL_BACK) != 0) : (int16)(0);
     /* Dropped: edge-on or not finite; or the back face of a closed surface: the ray's path
      * in S' is the straight line from x'_from, so sign(num) = sign(n . D') at every hit
-     * (s > 0), and num > 0 faces away from the ray. (select_triangles kept the rest.) */
+     * (s > 0), and num > 0 faces away from the ray. (select_lanes kept the rest.) */
     int16 keep = (first + lane < count) & (num != 0.0f) & (num - num == 0.0f) &
                  ~(cull & (num > 0.0f));
 

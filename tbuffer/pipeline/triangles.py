@@ -9,7 +9,7 @@ from .frame_setup import pipeline_kernel
 from .layouts import TRI_SETUP
 
 LOCAL_SIZE = 64       # triangles per cluster (cl/tb_types.h CLUSTER)
-SELECT_GROUP = 16     # clusters per work-group of select_triangles (a cluster per work-item)
+SELECT_GROUP = 16     # clusters per work-group of setup_triangles (a cluster per work-item)
 LANES = 16            # triangles per work-item (float16 lanes, cl/triangles.cl)
 LIST_GROUPS = 64      # work-groups (of one work-item) of the kernels that loop over the
                       # candidates, whose number stays on the device
@@ -27,8 +27,8 @@ def list_grid(triangles: int):
 
 @dataclass
 class Candidates:
-    """What the triangle stage leaves on the device for binning: the candidates' triangle
-    indices and their number (one int), and per candidate its state `binned` (TB_BINNED,
+    """What the triangle stage leaves on the device for binning: the candidates (int4:
+    triangle and vertex indices) and their number (one int), and per candidate its state `binned` (TB_BINNED,
     TB_DROPPED or TB_ONE_PIXEL of cl/tb_types.h) and `tile_box` (int4: its tile box, or a
     one-pixel triangle's pixel and key, which binning's count_tiles stores in the
     Time-Buffer); `setup` (TriSetup) per triangle, of the binned ones."""
