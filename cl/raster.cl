@@ -51,18 +51,17 @@ inline bool any16(int16 m)
     return (c.x | c.y) < 0;
 }
 
-/* Lanes (pixel centres) that triangle `ts` covers, with their hit distances in *s. */
+/* Lanes (pixel centres) that triangle `ts` covers, with their hit distances in *s.
+ * Without branches: a mispredicted "no lane inside" costs more than the division. */
 inline int16 triangle_hits(const TriSetup* ts, float num, float16 x, float y,
                            float16 r, float16* s)
 {
     float16 e0 = form16(ts->edge[0], x, y, r);
     float16 e1 = form16(ts->edge[1], x, y, r);
     float16 e2 = form16(ts->edge[2], x, y, r);
-    int16 inside = (e0 >= 0.0f) & (e1 >= 0.0f) & (e2 >= 0.0f);     /* oriented edges */
-    if (!any16(inside))
-        return inside;
     *s = num * r / form16(ts->den, x, y, r);
-    return inside & (*s > 0.0f);                /* s > 0: grazing rounding; NaN fails */
+    /* oriented edges; s > 0: grazing rounding (NaN fails) */
+    return (e0 >= 0.0f) & (e1 >= 0.0f) & (e2 >= 0.0f) & (*s > 0.0f);
 }
 
 /* Opaque triangles: the nearest hit per pixel (translucent ones are skipped), kept as
@@ -105,8 +104,6 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
         for (int j = lo; j <= hi; ++j) {
             float16 s;
             int16 inside = triangle_hits(ts, box.num, x, (float)(y0 + j), r[j], &s);
-            if (!any16(inside))
-                continue;
             int16 better = inside & ((s < best_s[j]) | ((s == best_s[j]) & (t16 > best_tri[j])));
             best_s[j] = better ? s : best_s[j];
             best_tri[j] = better ? t16 : best_tri[j];
