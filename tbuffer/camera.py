@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -76,13 +77,23 @@ class CameraBasis:
 
 
 def camera_basis(position, look_at, up, fov_degrees, width, height) -> CameraBasis:
-    """fwd = normalize(look_at - position), right = normalize(fwd x up), up' = right x fwd."""
+    """fwd = normalize(look_at - position), right = normalize(fwd x up), up' = right x fwd.
+    Kept for the last few cameras (each frame of an animation with a still camera, every
+    benchmark frame asks again); its arrays are read-only."""
+    return _camera_basis(*(tuple(float(x) for x in np.ravel(v)) for v in (position, look_at, up)),
+                         float(fov_degrees), int(width), int(height))
+
+
+@lru_cache(maxsize=64)
+def _camera_basis(position, look_at, up, fov_degrees, width, height) -> CameraBasis:
     position = np.asarray(position, dtype=np.float64)
     forward = np.asarray(look_at, dtype=np.float64) - position
     forward = forward / np.linalg.norm(forward)
     right = np.cross(forward, np.asarray(up, dtype=np.float64))
     right = right / np.linalg.norm(right)
     up_ortho = np.cross(right, forward)
+    for a in (position, forward, right, up_ortho):
+        a.flags.writeable = False
     return CameraBasis(position, forward, right, up_ortho,
                        float(np.tan(np.radians(fov_degrees) / 2.0)), int(width), int(height))
 

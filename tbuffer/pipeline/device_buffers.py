@@ -5,6 +5,8 @@ import numpy as np
 
 from ..errors import DeviceError
 
+FILL_UPLOAD_BYTES = 1024      # arrays up to this size are uploaded as fills (upload)
+
 
 class DeviceBuffers:
     def __init__(self, context):
@@ -41,7 +43,20 @@ class DeviceBuffers:
     def upload(self, queue, name: str, array: np.ndarray):
         """Copies `array` into the buffer `name`. Small arrays (setup records, a frame's
         lists) go without waiting for the queue (a private copy travels, so the caller may
-        reuse its array); large ones (geometry) block."""
+        reuse its array); large ones (geometry) block. Records of a few hundred bytes (a
+        frame's View, FrameView and LightData rows) go as fills of their bytes: PoCL takes
+        ~60 us for a write command however small (a round trip to its worker thread), ~7 us
+        for a fill, which copies its pattern (at most 128 bytes) into the command."""
+        if 0 < array.nbytes <= FILL_UPLOAD_BYTES:
+            data = np.ascontiguousarray(array).view(np.uint8).ravel()
+            buf = self.get(name, -(-data.nbytes // 128) * 128)
+            for at in range(0, data.nbytes, 128):
+                chunk = data[at:at + 128]
+                size = 1 << (len(chunk) - 1).bit_length()    # a power of two, as fills need
+                pattern = np.zeros(size, np.uint8)
+                pattern[:len(chunk)] = chunk
+                self._cl.enqueue_fill_buffer(queue, buf, pattern, at, size)
+            return buf
         small = array.nbytes <= 1 << 20
         array = np.array(array, order="C", copy=True) if small else np.ascontiguousarray(array)
         buf = self.get(name, array.nbytes)
