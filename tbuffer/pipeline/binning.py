@@ -99,12 +99,20 @@ class BinningStage:
         self._totals_buf = totals_buf
         return chunks_buf, totals_buf, list_buf, capacity
 
-    def overflowed(self, queue) -> bool:
-        """Did the last pass's lists exceed their capacity? (Reads the two totals, so it
-        waits for the pass: call it where the frame waits anyway.) If so the capacity grows
-        to fit them (a quarter more)."""
+    def fetch_totals(self, queue):
+        """Enqueues the read of the last pass's two totals without waiting (overflowed()
+        then checks them once the queue has been waited on)."""
         import pyopencl as cl
-        cl.enqueue_copy(queue, self._totals, self._totals_buf)
+        cl.enqueue_copy(queue, self._totals, self._totals_buf, is_blocking=False)
+
+    def overflowed(self, queue=None) -> bool:
+        """Did the last pass's lists exceed their capacity? With `queue` the totals are read
+        now (so it waits for the pass: call it where the frame waits anyway); without, they
+        are the ones fetch_totals read. If so the capacity grows to fit them (a quarter
+        more)."""
+        if queue is not None:
+            import pyopencl as cl
+            cl.enqueue_copy(queue, self._totals, self._totals_buf)
         entries = int(self._totals[0])
         if entries <= self.capacity:
             return False

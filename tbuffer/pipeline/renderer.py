@@ -269,8 +269,7 @@ class Renderer:
                                        pack_doppler_view(tables, scene.render.searchlight,
                                                          d["texture_rows"]))
             doppler = (view, d["table1d"], d["table2d"], d["material"], d["texture_rows"] > 0)
-        lights_buf = self.buffers.upload(self.queue, "lights",
-                                         pack_lights(scene, light_rgb, spectral_rows))
+        lights_rows = pack_lights(scene, light_rgb, spectral_rows)
         timings = {"scan": 0.0, "tbuffer": 0.0, "shading": 0.0}
         if scene.render.shadows:
             timings["shadows"] = 0.0
@@ -286,7 +285,7 @@ class Renderer:
         info = {}
         for ti, offset in passes:
             out, stage, event_info = self._render_event(scene, geometry, basis, float(times[ti]),
-                                                        lights_buf, doppler,
+                                                        lights_rows, doppler,
                                                         offset or (0.5, 0.5),
                                                         shade=offset is not None)
             for k in timings:
@@ -372,21 +371,24 @@ class Renderer:
                 return tbuf, binned
             self._vertex_event = None               # the pass runs again, all of it
 
-    def _render_event(self, scene, geometry, basis, t_from, lights_buf, doppler=None,
+    def _render_event(self, scene, geometry, basis, t_from, lights_rows, doppler=None,
                       pixel_offset=(0.5, 0.5), shade=True):
         """One pass. shade False: only T, Z, ID, OBJ and D are wanted (the pixel-centre
-        pass of spp > 1): no lights in its view and no shadows (its RGB is left unlit)."""
+        pass of spp > 1): no lights in its view and no shadows (its RGB is left unlit).
+        The device idles between frames and takes ~0.1 ms to wake: the setup rows are
+        packed before the first command, and the lights go up once the pass is enqueued."""
         q, b = self.queue, self.buffers
         W, H = basis.width, basis.height
         n_tri = geometry.triangle_count
-        started = cl_marker(q)
         view_rows = pack_scene_view(basis, scene, n_tri, t_from, self.tile_height, pixel_offset)
         if not shade:
             view_rows["lights"] = 0
         frame_rows = pack_scene_frames(scene, basis, t_from)
+        started = cl_marker(q)
         # Shadow passes bin into the same lists: with shadows the pass is checked now.
         shadows = bool(shade and scene.render.shadows and scene.lights)
         tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=shadows)
+        lights_buf = b.upload(q, "lights", lights_rows)
         fragments = None
         info = {}
         if geometry.translucent_count:
@@ -423,9 +425,12 @@ class Renderer:
                                doppler, fragments, tiles)
         self.raster.left_cleared("tbuffer", tbuf)
         done = cl_marker(q)
-        done.wait()
-        if n_tri and not shadows and self.binning.overflowed(q):   # lists outgrew buffers
-            return self._render_event(scene, geometry, basis, t_from, lights_buf, doppler,
+        unchecked = bool(n_tri and not shadows)
+        if unchecked:
+            self.binning.fetch_totals(q)
+        self.resolve.wait(q)                      # the frame's one wait
+        if unchecked and self.binning.overflowed():   # lists outgrew buffers
+            return self._render_event(scene, geometry, basis, t_from, lights_rows, doppler,
                                       pixel_offset, shade)
         stage = {"scan": seconds(started, binned.binned), "tbuffer": seconds(binned.binned, rastered),
                  "shadows": seconds(rastered, shadowed), "shading": seconds(shadowed, done)}

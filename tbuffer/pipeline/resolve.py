@@ -36,6 +36,7 @@ class ResolveStage:
     def __init__(self, programs):
         self.programs = programs
         self._host_blocks: list[np.ndarray] = []
+        self._written = None                    # the last run's output buffer (wait)
         self.variants = {(False, 0, False): programs.kernel("resolve.cl", "resolve_shade")}
 
     @property
@@ -59,8 +60,8 @@ class ResolveStage:
 
     def run(self, queue, buffers, tbuf, view_buf, frames_buf, lights_buf, g, maps_buf, info_buf,
             faces_buf, width, height, doppler=None, fragments=None, shadow_tiles=None):
-        """Returns host arrays rgb (H, W, 3), t, z, d (H, W) float32, prim_id, obj_id (H, W)
-        uint32. doppler: None (RGB shading) or the device buffers (view, table1d, table2d,
+        """Enqueues the kernel; returns host arrays rgb (H, W, 3), t, z, d (H, W) float32,
+        prim_id, obj_id (H, W) uint32, which hold the image once `wait` has returned. doppler: None (RGB shading) or the device buffers (view, table1d, table2d,
         material, palette textures: bool) of the spectral Doppler shading. fragments: None or (buffer, slots) of the
         A-Buffer written by raster_fragments. shadow_tiles: None or the device buffers
         (tile_start, tile_tris) of the exact shadow lists (tbuffer/pipeline/shadows.py)."""
@@ -83,10 +84,16 @@ class ResolveStage:
                lights_buf, g["records"], g["shading"], g["color"], g["texture_info"],
                g["texels"], maps_buf, info_buf, faces_buf, *doppler,
                fragments_buf, g["opacity"], *shadow_tiles, *planes)
-        # Mapping makes the results visible in the host array (free on a CPU device).
+        self._written = buf
+        return views
+
+    def wait(self, queue):
+        """Waits for the queue, up to the last run's kernel and anything enqueued after it,
+        and makes its outputs visible in the host arrays (mapping: free on a CPU device)."""
+        import pyopencl as cl
+        buf, self._written = self._written, None
         mapped, _ = cl.enqueue_map_buffer(queue, buf, cl.map_flags.READ, 0, (buf.size,), np.uint8)
         mapped.base.release()
-        return views
 
     # (name, dtype, values per pixel), in the kernel's argument order
     OUTPUTS = (("rgb", np.float32, 3), ("t", np.float32, 1), ("z", np.float32, 1),
