@@ -67,9 +67,11 @@ inline bool box_tile_covered(__global const TriSetup* ts, ulong mask, int j,
 }
 
 /* count_tiles and fill_tiles run over the triangle stage's candidates (binned, tile_box and
- * tile_masks are indexed by the place k in that list, setup by the triangle), LANES
- * consecutive candidates per work-item in a loop over the list (its length stays on the
- * device): PoCL's cost per work-item would otherwise be much of the stage. */
+ * tile_masks are indexed by the place k in that list, setup by the triangle), LANES at a
+ * time, a work-item taking a contiguous share of the list (its length stays on the
+ * device): neighbouring candidates write the same tiles and Time-Buffer lines, and on two
+ * threads at once those lines would bounce between the cores (interleaved shares made
+ * count 1.6-1.9x slower at 1080p). */
 /* Consecutive triangles often go into the same tile: a work-item adds its entries to a
  * tile in runs, one atomic per run (the tile counters are contended, and PoCL's atomics
  * are calls). */
@@ -116,7 +118,9 @@ __kernel void count_tiles(__global const int4* candidates, __global const int* c
                           __global volatile int* tile_count, __global volatile ulong* tbuffer)
 {
     int count = *candidate_count;
-    for (int first = get_global_id(0) * LANES; first < count; first += get_global_size(0) * LANES) {
+    int blocks = (count + LANES - 1) / LANES, items = get_global_size(0), g = get_global_id(0);
+    for (int first = blocks * g / items * LANES; first < min(blocks * (g + 1) / items * LANES, count);
+         first += LANES) {
         TileRun run = {-1, 0};
         for (int k = first; k < mini(first + LANES, count); ++k)
             count_triangle(k, (uint)candidates[k].x, binned[k], tile_box, setup, view, tile_table,
@@ -187,7 +191,9 @@ __kernel void fill_tiles(__global const int4* candidates, __global const int* ca
                          __global uint* tile_list, int capacity)
 {
     int count = *candidate_count;
-    for (int first = get_global_id(0) * LANES; first < count; first += get_global_size(0) * LANES) {
+    int blocks = (count + LANES - 1) / LANES, items = get_global_size(0), g = get_global_id(0);
+    for (int first = blocks * g / items * LANES; first < min(blocks * (g + 1) / items * LANES, count);
+         first += LANES) {
         TileRun run = {-1, 0};
         for (int k = first; k < mini(first + LANES, count); ++k)
             if (binned[k] == TB_BINNED)
