@@ -178,8 +178,11 @@ __kernel void raster_tiles(__global const int4* chunks, __global const long* tot
 {
     if (totals[0] > capacity)                   /* lists incomplete: the host runs it again */
         return;
-    for (int c = get_group_id(0); c < (int)totals[1]; c += get_num_groups(0))
-        raster_chunk(chunks[c], tile_list, setup, view, tbuffer);   /* (work-groups of 1) */
+    /* a contiguous share of the chunks: a tile's chunks are neighbours and write the same
+     * Time-Buffer lines (work-groups of 1) */
+    int n = (int)totals[1], groups = get_num_groups(0), g = get_group_id(0);
+    for (int c = (int)((long)n * g / groups); c < (int)((long)n * (g + 1) / groups); ++c)
+        raster_chunk(chunks[c], tile_list, setup, view, tbuffer);
 }
 
 __kernel void raster_fragments(__global const int4* chunks, __global const long* totals,

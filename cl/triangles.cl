@@ -37,6 +37,14 @@ typedef union {
     int s[LANES];
 } IntLanes;
 
+/* A cluster's candidates, member by member in blocks of LANES (the setup reads whole
+ * lanes: a vector load each), with room for a cluster and LANES more. */
+#define KEPT_BLOCKS ((CLUSTER + LANES) / LANES)
+typedef struct {
+    IntLanes tri[KEPT_BLOCKS], v0[KEPT_BLOCKS], v1[KEPT_BLOCKS], v2[KEPT_BLOCKS];
+    FloatLanes x_lo[KEPT_BLOCKS], x_hi[KEPT_BLOCKS], y_lo[KEPT_BLOCKS], y_hi[KEPT_BLOCKS];
+} Kept;
+
 /* 16 triples */
 typedef struct {
     float16 x, y, z;
@@ -140,15 +148,6 @@ inline PixelForms pixel_forms(__constant const View* view, const FrameLanes* fv,
     return f;
 }
 
-inline void store_form(__global float* out, PixelForms f, int j)
-{
-    FloatLanes a = {f.a}, b = {f.b}, c = {f.c}, e = {f.e};
-    out[0] = a.s[j];
-    out[1] = b.s[j];
-    out[2] = c.s[j];
-    out[3] = e.s[j];
-}
-
 /* v[3 i + c] lane j: coordinate c of vertex i of triangle tri.s[j], as gather_screen. */
 inline void gather_vertices(int vertex[3][LANES], __global const float4* v_object,
                             FloatLanes* v)
@@ -167,25 +166,23 @@ inline void gather_vertices(int vertex[3][LANES], __global const float4* v_objec
  * past the last one repeat it and are never stored), from the work-item's list (ids:
  * triangle and vertex indices, boxes: the pixel box); the candidates are number base + k
  * of the pass's list. `frame` >= 0: the cluster's one frame. */
-inline void setup_candidates(int first, int count, int base, const int4* ids,
-                             const float4* boxes, int frame_of_cluster,
+inline void setup_candidates(int first, int count, int base, const Kept* kept,
+                             int frame_of_cluster,
                              __global const float4* v_object, __global const int* frame_index,
                              __global const uchar* flags, __constant const View* view,
                              __global const FrameView* frames, __global TriSetup* setup,
                              __global int4* tile_box, __global uchar* binned, int cull_back)
 {
     /* in scalar loops that LLVM turns into vector gathers (gather_screen) */
-    IntLanes tri, flag, frame;
-    FloatLanes v[9], fx_lo, fx_hi, fy_lo, fy_hi;
+    int b = first / LANES;
+    IntLanes tri = kept->tri[b], flag, frame;
+    FloatLanes v[9], fx_lo = kept->x_lo[b], fx_hi = kept->x_hi[b];
+    FloatLanes fy_lo = kept->y_lo[b], fy_hi = kept->y_hi[b];
     int vertex[3][LANES];
     for (int j = 0; j < LANES; ++j) {
-        int k = mini(first + j, count - 1);
-        tri.s[j] = ids[k].x;
-        vertex[0][j] = ids[k].y;
-        vertex[1][j] = ids[k].z;
-        vertex[2][j] = ids[k].w;
-        fx_lo.s[j] = boxes[k].x, fx_hi.s[j] = boxes[k].y;
-        fy_lo.s[j] = boxes[k].z, fy_hi.s[j] = boxes[k].w;
+        vertex[0][j] = kept->v0[b].s[j];
+        vertex[1][j] = kept->v1[b].s[j];
+        vertex[2][j] = kept->v2[b].s[j];
     }
     for (int j = 0; j < LANES; ++j)
         flag.s[j] = flags[tri.s[j]];
@@ -230,27 +227,29 @@ inline void setup_candidates(int first, int count, int base, const int4* ids,
     IntLanes state = {(keep & one_pixel & inside & (s.v > 0.0f)) ? (int16)(TB_ONE_PIXEL)
                       : (keep & ~one_pixel) ? (int16)(TB_BINNED) : (int16)(TB_DROPPED)};
 
-    FloatLanes n = {num};
+    /* The stores, lane by lane: every value a lane stores is first laid out in lanes
+     * (one vector store each), so that the loop only reads scalars. */
+    FloatLanes rows[20] = {{e0.a}, {e0.b}, {e0.c}, {e0.e}, {e1.a}, {e1.b}, {e1.c}, {e1.e},
+                           {e2.a}, {e2.b}, {e2.c}, {e2.e}, {den.a}, {den.b}, {den.c}, {den.e},
+                           {num}, {(flag.v & TB_TRANSLUCENT) != 0 ? (float16)(1.0f) : (float16)(0.0f)},
+                           {fy_lo.v}, {fy_hi.v}};     /* TriSetup: TriRows last */
+    int16 px_lo = __builtin_convertvector(fx_lo.v, int16), px_hi = __builtin_convertvector(fx_hi.v, int16);
+    int16 py_lo = __builtin_convertvector(fy_lo.v, int16), py_hi = __builtin_convertvector(fy_hi.v, int16);
+    int16 one = state.v == TB_ONE_PIXEL;
+    /* tile_box: a one-pixel triangle's (pixel, high word of its key), a binned one's tiles */
+    IntLanes box[4] = {{one ? py_lo * view->width + px_lo : px_lo / TILE_W},
+                       {one ? ~as_int16(s.v) : py_lo / TILE_H},
+                       {one ? (int16)(0) : px_hi / TILE_W}, {one ? (int16)(0) : py_hi / TILE_H}};
     int last = mini(LANES, count - first);
     for (int j = 0; j < last; ++j) {
-        int k = base + first + j, t = tri.s[j];
+        int k = base + first + j;
         binned[k] = (uchar)state.s[j];
-        int px_lo = (int)fx_lo.s[j], px_hi = (int)fx_hi.s[j];
-        int py_lo = (int)fy_lo.s[j], py_hi = (int)fy_hi.s[j];
-        if (state.s[j] == TB_ONE_PIXEL)         /* (its pixel, high word of its key) */
-            tile_box[k] = (int4)(py_lo * view->width + px_lo, (int)~as_uint(s.s[j]), 0, 0);
+        tile_box[k] = (int4)(box[0].s[j], box[1].s[j], box[2].s[j], box[3].s[j]);
         if (state.s[j] != TB_BINNED)            /* only binned triangles are read again */
             continue;
-        __global float* out = (__global float*)(setup + t);
-        store_form(out, e0, j);
-        store_form(out + 4, e1, j);
-        store_form(out + 8, e2, j);
-        store_form(out + 12, den, j);
-        out[16] = n.s[j];                       /* TriRows */
-        out[17] = (flag.s[j] & TB_TRANSLUCENT) ? 1.0f : 0.0f;
-        out[18] = fy_lo.s[j];                   /* raster rows outside skip it */
-        out[19] = fy_hi.s[j];
-        tile_box[k] = (int4)(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H);
+        __global float* out = (__global float*)(setup + tri.s[j]);
+        for (int m = 0; m < 20; ++m)
+            out[m] = rows[m].s[j];
     }
 }
 
@@ -283,7 +282,7 @@ inline void gather_screen(int first, int T, __global const int4* faces,
 inline void select_lanes(int first, int frame, __global const int4* faces,
                          __global const float4* screen, __global const int* frame_index,
                          __constant const View* view, __global const FrameView* frames,
-                         int4* kept_tri, float4* kept_box, int* n)
+                         Kept* kept, int* n)
 {
     int T = view->triangles;
     FloatLanes p[9], speed, gamma;
@@ -339,15 +338,19 @@ inline void select_lanes(int first, int frame, __global const int4* faces,
     FloatLanes fx_hi = {__builtin_elementwise_floor(min16(x_hi + PIXEL_EPS, (float16)(W - 1.0f)))};
     FloatLanes fy_lo = {__builtin_elementwise_ceil(max16(y_lo - PIXEL_EPS, (float16)(0.0f)))};
     FloatLanes fy_hi = {__builtin_elementwise_floor(min16(y_hi + PIXEL_EPS, (float16)(H - 1.0f)))};
-    IntLanes kept = {keep & (fx_lo.v <= fx_hi.v) & (fy_lo.v <= fy_hi.v)};
+    IntLanes kept_lane = {keep & (fx_lo.v <= fx_hi.v) & (fy_lo.v <= fy_hi.v)};
 
     /* branch-free: every lane is written, the kept ones advance (the arrays have room for
      * a cluster and LANES more) */
     int at = *n;
     for (int j = 0; j < LANES; ++j) {
-        kept_tri[at] = (int4)(first + j, vertex[0][j], vertex[1][j], vertex[2][j]);
-        kept_box[at] = (float4)(fx_lo.s[j], fx_hi.s[j], fy_lo.s[j], fy_hi.s[j]);
-        at -= kept.s[j];                        /* (true lanes are -1) */
+        int b = at / LANES, i = at % LANES;
+        kept->tri[b].s[i] = first + j;
+        kept->v0[b].s[i] = vertex[0][j], kept->v1[b].s[i] = vertex[1][j];
+        kept->v2[b].s[i] = vertex[2][j];
+        kept->x_lo[b].s[i] = fx_lo.s[j], kept->x_hi[b].s[i] = fx_hi.s[j];
+        kept->y_lo[b].s[i] = fy_lo.s[j], kept->y_hi[b].s[i] = fy_hi.s[j];
+        at -= kept_lane.s[j];                   /* (true lanes are -1) */
     }
     *n = at;
 }
@@ -372,18 +375,28 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     if (first >= T || !cluster_visible[cluster])
         return;
     int frame = cluster_frame[cluster];
-    int4 kept_tri[CLUSTER + LANES];
-    float4 kept_box[CLUSTER + LANES];
+    Kept kept;
     int n = 0;
     for (int block = first; block < mini(first + CLUSTER, T); block += LANES)
-        select_lanes(block, frame, faces, screen, frame_index, view, frames, kept_tri, kept_box,
-                     &n);
+        select_lanes(block, frame, faces, screen, frame_index, view, frames, &kept, &n);
     if (n == 0)
         return;
     int base = atomic_add(candidate_count, n);
-    for (int k = 0; k < n; ++k)
-        candidates[base + k] = kept_tri[k];
+    for (int k = 0; k < n; ++k) {
+        int b = k / LANES, i = k % LANES;
+        candidates[base + k] = (int4)(kept.tri[b].s[i], kept.v0[b].s[i], kept.v1[b].s[i],
+                                      kept.v2[b].s[i]);
+    }
+    /* the last block's lanes past the last candidate repeat it (they are never stored) */
+    for (int k = n; k % LANES != 0; ++k) {
+        int b = k / LANES, i = k % LANES, lb = (n - 1) / LANES, li = (n - 1) % LANES;
+        kept.tri[b].s[i] = kept.tri[lb].s[li];
+        kept.v0[b].s[i] = kept.v0[lb].s[li], kept.v1[b].s[i] = kept.v1[lb].s[li];
+        kept.v2[b].s[i] = kept.v2[lb].s[li];
+        kept.x_lo[b].s[i] = kept.x_lo[lb].s[li], kept.x_hi[b].s[i] = kept.x_hi[lb].s[li];
+        kept.y_lo[b].s[i] = kept.y_lo[lb].s[li], kept.y_hi[b].s[i] = kept.y_hi[lb].s[li];
+    }
     for (int block = 0; block < n; block += LANES)
-        setup_candidates(block, n, base, kept_tri, kept_box, frame, v_object, frame_index, flags,
-                         view, frames, setup, tile_box, binned, cull_back);
+        setup_candidates(block, n, base, &kept, frame, v_object, frame_index, flags, view,
+                         frames, setup, tile_box, binned, cull_back);
 }
