@@ -133,12 +133,21 @@ def check_camera_outside(scene, geometry) -> None:
     tested in the object's rest frame against its triangles (geometry.closed marks them)."""
     cam = scene.camera
     times = imaging_times(cam)
+    # Frames of an animation or a bench repeat the same events: remember the answers (a
+    # scene that passed with these camera events and frame motions passes again).
+    passed = geometry.__dict__.setdefault("_outside_memo", set())
+    events = (np.asarray(cam.position, np.float64).tobytes(), times.tobytes(), float(scene.c),
+           tuple((scene.frame_index(o.frame),) for o in scene.objects),
+           tuple((tuple(np.ravel(f.beta).tolist()),
+                  None if f.origin is None else tuple(np.ravel(f.origin).tolist()),
+                  float(f.origin_time)) for f in scene.frames))
+    if events in passed:
+        return
     for i, (sel, bounds) in sorted(_closed_objects(geometry).items()):
         obj = scene.objects[i]
         fr = scene.frames[scene.frame_index(obj.frame)]
         x_object, _ = object_from_camera(np.broadcast_to(cam.position, (len(times), 3)),
                                          times, fr.beta, scene.c, fr.origin, fr.origin_time)
-        # Frames of an animation or a bench repeat the same events: remember the answers.
         memo = geometry.__dict__.setdefault("_inside_memo", {})
         key = (i, x_object.tobytes())
         inside = memo.get(key)
@@ -157,3 +166,6 @@ def check_camera_outside(scene, geometry) -> None:
             raise SceneError(f"{scene.source}: the camera at {cam.position.tolist()} is inside "
                              f"object {i} ({obj.name}, a closed {obj.shape}) {when}: nothing "
                              "outside it would be visible")
+    if len(passed) > 4096:
+        passed.clear()
+    passed.add(events)

@@ -94,10 +94,11 @@ class SceneGeometry:
         return np.nonzero(self.frame_index == f)[0]
 
 
-def geometry_key(scene: Scene) -> str:
-    """A string that changes whenever the triangles or materials of the scene change."""
+def geometry_key(scene: Scene) -> tuple:
+    """A key (nested tuples, hashable) that changes whenever the triangles or materials of
+    the scene change. Built every frame: tuples, not a string (a repr of every number)."""
     def plain(v):
-        return v.tolist() if isinstance(v, np.ndarray) else str(v)
+        return tuple(np.ravel(v).tolist()) if isinstance(v, np.ndarray) else str(v)
     def texture(o):                  # the file's path and modification time
         if o.texture is None:
             return None
@@ -105,10 +106,10 @@ def geometry_key(scene: Scene) -> str:
             return str(o.texture), o.texture.stat().st_mtime_ns
         except OSError:
             return str(o.texture), None
-    return repr([(o.shape, o.frame, o.normals, texture(o),
-                  sorted((k, plain(v)) for k, v in o.params.items()),
-                  sorted((k, plain(v)) for k, v in vars(o.material).items()))
-                 for o in scene.objects] + [f.name for f in scene.frames])
+    return (tuple((o.shape, o.frame, o.normals, texture(o),
+                   tuple(sorted((k, plain(v)) for k, v in o.params.items())),
+                   tuple(sorted((k, plain(v)) for k, v in vars(o.material).items())))
+                  for o in scene.objects), tuple(f.name for f in scene.frames))
 
 
 def build_geometry(scene: Scene) -> SceneGeometry:

@@ -380,6 +380,24 @@ def test_camera_inside_object_is_an_error(renderer, tmp_path):
         renderer.render(scene)
 
 
+def test_camera_moved_into_an_object_after_a_passing_frame_is_an_error(renderer, tmp_path):
+    """The inside test remembers the camera events that passed; a camera moved into the
+    sphere, or the sphere's frame set moving onto it, is tested again."""
+    scene = scene_from_toml('[[frames]]\nname = "ship"\nbeta = [0.0, 0.0, 0.0]\n[[objects]]\nshape = "sphere"\n'
+                            'frame = "ship"\ncenter = [0.0, 0.0, -5.0]\n', tmp_path)
+    renderer.render(scene)
+    renderer.render(scene)
+    scene.camera.position = np.array([0.0, 0.0, -4.8])
+    with pytest.raises(tbuffer.SceneError, match="inside object 0"):
+        renderer.render(scene)
+    scene.camera.position = np.array([0.0, 0.0, 0.0])
+    renderer.render(scene)
+    scene.camera.time = 10.0                       # the sphere comes to the camera at 0.5c
+    scene.frames[scene.frame_index("ship")].beta = np.array([0.0, 0.0, 0.5])
+    with pytest.raises(tbuffer.SceneError, match="inside object 0"):
+        renderer.render(scene)
+
+
 def test_exr_round_trip_and_png(renderer, tmp_path):
     img = renderer.render(tbuffer.load_scene("teapot", width=48, height=40))
     img.save(tmp_path / "a.exr")
