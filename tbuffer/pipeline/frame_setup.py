@@ -77,28 +77,26 @@ def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
     out = records(FRAME_VIEW, len(betas))
     if origins is None:
         origins = [(None, 0.0)] * len(betas)
-    for fv, beta, (origin, origin_time) in zip(out, np.asarray(betas, np.float64), origins):
+    for i, (beta, (origin, origin_time)) in enumerate(zip(np.asarray(betas, np.float64), origins)):
+        # the members that depend on the frame alone, in one record copy
+        out[i] = _frame_boost(tuple(beta.tolist()), float(c),
+                              None if origin is None else tuple(np.ravel(origin).tolist()),
+                              float(origin_time))
         x_from_object, t_from_object = object_from_camera(x_from, t_from, beta, c, origin,
                                                           origin_time)
+        fv = out[i]
         fv["x_from"] = [*x_from_object, t_from_object]
         fv["x_from_lo"] = np.array([*x_from_object, t_from_object]) - fv["x_from"].astype(np.float64)
-        boost = _frame_boost(tuple(beta.tolist()), float(c),
-                             None if origin is None else tuple(np.ravel(origin).tolist()),
-                             float(origin_time))
-        for name in FRAME_BOOST:
-            fv[name] = boost[name]
     if enabled is not None:
         out["bhat"][~np.asarray(enabled, bool), 3] = -1.0
     return out
 
 
-FRAME_BOOST = ("offset", "beta_hi", "beta_lo", "a0", "a1", "a2", "gbeta", "bhat")
-
-
 @lru_cache(maxsize=256)
 def _frame_boost(beta: tuple, c: float, origin, origin_time: float) -> np.void:
-    """The members of a FrameView that depend on the frame alone, not on the imaging event
-    (kept: a frame's velocity rarely changes between frames)."""
+    """A FrameView with the members that depend on the frame alone, not on the imaging
+    event, filled (offset, beta_hi/lo, a0-a2, gbeta, bhat; kept: a frame's velocity rarely
+    changes between frames)."""
     rec = records(FRAME_VIEW)[0]
     b = np.asarray(beta, np.float64)
     rec["offset"] = event_offset(b, c, None if origin is None else np.asarray(origin), origin_time)
