@@ -4,7 +4,8 @@
  * 16 pixels wide as float16 (PoCL does not vectorise a kernel with its own triangle loop
  * across work-items, explicit vectors do it); the A-Buffer pass keeps a work-item per row.
  * Per pixel and triangle: three edge signs and the hit distance s > 0. The key packs
- * ~bits(s) high (smallest s = latest emission time wins) and the triangle index low; a tile split into several chunks meets in the 64-bit atom_max.
+ * ~bits(s) high (smallest s = latest emission time wins) and the triangle index low; a
+ * tile split into several chunks meets in the 64-bit atom_max.
  */
 #pragma OPENCL FP_CONTRACT OFF   /* same arithmetic as the one-pixel path of triangles.cl */
 #pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable

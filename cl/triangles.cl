@@ -163,9 +163,8 @@ inline void gather_vertices(int vertex[3][LANES], __global const float4* v_objec
 }
 
 /* The full setup of a cluster's candidates first .. first + LANES - 1 of `count` (lanes
- * past the last one repeat it and are never stored), from the work-item's list (ids:
- * triangle and vertex indices, boxes: the pixel box); the candidates are number base + k
- * of the pass's list. `frame` >= 0: the cluster's one frame. */
+ * past the last one repeat it and are never stored), read from `kept`; candidate k is
+ * number base + k of the pass's list. frame_of_cluster >= 0: the cluster's one frame. */
 inline void setup_candidates(int first, int count, int base, const Kept* kept,
                              int frame_of_cluster,
                              __global const float4* v_object, __global const int* frame_index,
@@ -173,7 +172,7 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
                              __global const FrameView* frames, __global TriSetup* setup,
                              __global int4* tile_box, __global uchar* binned, int cull_back)
 {
-    /* in scalar loops that LLVM turns into vector gathers (gather_screen) */
+    /* gathers in scalar loops that LLVM turns into vector gathers (gather_screen) */
     int b = first / LANES;
     IntLanes tri = kept->tri[b], flag, frame;
     FloatLanes v[9], fx_lo = kept->x_lo[b], fx_hi = kept->x_hi[b];
@@ -189,10 +188,9 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
     if (frame_of_cluster < 0)
         for (int j = 0; j < LANES; ++j)
             frame.s[j] = frame_index[tri.s[j]];
-    int uniform = frame_of_cluster;
     gather_vertices(vertex, v_object, v);
     V3 v0 = v3(v[0].v, v[1].v, v[2].v), v1 = v3(v[3].v, v[4].v, v[5].v), v2 = v3(v[6].v, v[7].v, v[8].v);
-    FrameLanes fv = frame_lanes(frames, frame, uniform);
+    FrameLanes fv = frame_lanes(frames, frame, frame_of_cluster);
 
     V3 w0 = v3_sub(v0, fv.x_from), w1 = v3_sub(v1, fv.x_from), w2 = v3_sub(v2, fv.x_from);
     V3 normal = v3_cross(v3_sub(v1, v0), v3_sub(v2, v0));
@@ -278,7 +276,7 @@ inline void gather_screen(int first, int T, __global const int4* faces,
 }
 
 /* Triangles first .. first + LANES - 1 (lanes past the last triangle repeat it and are
- * never kept): appends the kept ones and their boxes to kept_tri and kept_box at *n. */
+ * never kept): appends the kept ones (and their boxes) to `kept` at *n. */
 inline void select_lanes(int first, int frame, __global const int4* faces,
                          __global const float4* screen, __global const int* frame_index,
                          __constant const View* view, __global const FrameView* frames,
