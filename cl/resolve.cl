@@ -275,9 +275,11 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
         float cos_facet = dot3(n, to_light) / sqrtf_(dist2);
         if (cos_in > 0.0f && (!smooth || cos_facet > 0.0f)) {
             /* the slope bias: the shadow map holds the flat facets, so the facet's cosine */
-            float visible = light_visibility(in->shadow_maps, in->shadow_info[l],
-                                             in->shadow_faces, lv, light.position.xyz, e_camera,
-                                             c, cos_facet, fv, n, &in->occluders);
+            const ShadowInfo info = in->shadow_info[l];
+            float visible = info.first_face < 0 && info.first_tile < 0 ? 1.0f  /* unshadowed */
+                            : light_visibility(in->shadow_maps, info, in->shadow_faces, lv,
+                                               light.position.xyz, e_camera, c, cos_facet, fv,
+                                               n, &in->occluders);
 #if TB_DOPPLER
             sum = tb_sum_add(in->dv, in->table1d, in->table2d, material, sum,
                              (int)light.spectrum_index, lf == f,
