@@ -158,16 +158,19 @@ inline float3 tb_blend_xyz(__constant const DopplerView* dv, __global const floa
 }
 #endif
 
-/* Colour of the hit of triangle record `rec` at pixel (x, y), and its channels. */
+/* Colour of the hit of triangle record `rec` at pixel (x, y), and its channels. pf and
+ * pf_frame: the precise_frame kept from the last call and its frame (-1: none). */
 inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y,
-                        HitChannels* out)
+                        PreciseFrame* pf, int* pf_frame, HitChannels* out)
 {
     __constant const View* view = in->view;
     float c = view->c;
     float t_from = view->x_from.w;
     int f = as_int(rec.v0.w);
     const FrameView fv = in->frames[f];
-    real s_precise = precise_hit_distance(view, fv, x, y, rec.v0.xyz, rec.v1.xyz, rec.v2.xyz);
+    if (f != *pf_frame)                         /* (*pf: the frame of the last hit) */
+        *pf = precise_frame(fv), *pf_frame = f;
+    real s_precise = precise_hit_distance(view, pf, x, y, rec.v0.xyz, rec.v1.xyz, rec.v2.xyz);
     float s = (float)s_precise;
 
     float3 d_camera = unit3(view->p00.xyz + (float)x * view->px.xyz + (float)y * view->py.xyz);
@@ -410,6 +413,8 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     ShadeInputs in = {view, frames, lights, records, shading, color, texture_info, texels,
                       shadow_maps, shadow_info, shadow_faces, dv, table1d, table2d, material_index,
                       {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
+    PreciseFrame pf;
+    int pf_frame = -1;
     for (int j = 0; j < count; ++j) {
         int pix = first + j;
         ulong key = keys[j];
@@ -426,7 +431,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         float3 colour = view->background.xyz;
         if (any_surface) {
             nearest = staged[j];
-            colour = shade_hit(&in, nearest, x, y, &hit);
+            colour = shade_hit(&in, nearest, x, y, &pf, &pf_frame, &hit);
         }
 #if TB_FRAGMENTS
         /* Translucent fragments, nearest first: front-to-back "over" onto the opaque colour. */
@@ -438,7 +443,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
                 break;
             const TriRecord rec = records[(uint)(fkey & 0xffffffffUL)];
             HitChannels fragment_hit;
-            float3 c = shade_hit(&in, rec, x, y, &fragment_hit);
+            float3 c = shade_hit(&in, rec, x, y, &pf, &pf_frame, &fragment_hit);
             float alpha = opacity[as_uint(rec.v1.w)];
             sum += passed * alpha * c;
             passed *= 1.0f - alpha;

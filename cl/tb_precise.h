@@ -37,22 +37,38 @@ inline real3 real3_of(float4 hi, float4 lo)
     return TO_REAL3(hi.xyz) + TO_REAL3(lo.xyz);
 }
 
+/* What the hit distance needs of a frame, in double: beta, |beta|^2, gamma, x'_from
+ * (precise_frame: the same for every pixel of the frame, so kept between pixels). */
+typedef struct {
+    real3 beta, x_from;
+    real speed2, gamma;
+} PreciseFrame;
+
+inline PreciseFrame precise_frame(const FrameView fv)
+{
+    PreciseFrame pf;
+    pf.beta = real3_of(fv.beta_hi, fv.beta_lo);
+    pf.speed2 = dot3r(pf.beta, pf.beta);
+    pf.gamma = 1.0 / sqrtr(1.0 - pf.speed2);
+    pf.x_from = real3_of(fv.x_from, fv.x_from_lo);
+    return pf;
+}
+
 /* S-distance from the imaging event along pixel (x, y)'s backward ray to the plane of the
- * triangle (v0, v1, v2) at rest in frame fv. */
-inline real precise_hit_distance(__constant const View* view, const FrameView fv, int x, int y,
-                                 float3 v0, float3 v1, float3 v2)
+ * triangle (v0, v1, v2) at rest in frame pf. */
+inline real precise_hit_distance(__constant const View* view, const PreciseFrame* pf, int x,
+                                 int y, float3 v0, float3 v1, float3 v2)
 {
     real3 d = TO_REAL3(view->p00.xyz) + (real)x * TO_REAL3(view->px.xyz) +
               (real)y * TO_REAL3(view->py.xyz);
     d = d / sqrtr(dot3r(d, d));
-    real3 beta = real3_of(fv.beta_hi, fv.beta_lo);
-    real speed2 = dot3r(beta, beta);
-    real gamma = 1.0 / sqrtr(1.0 - speed2);
+    real3 beta = pf->beta;
+    real speed2 = pf->speed2, gamma = pf->gamma;
     real k = speed2 > 0.0 ? (gamma - 1.0) * dot3r(d, beta) / speed2 : 0.0;
     real3 d_object = d + k * beta + gamma * beta;            /* D' = A d + gamma beta */
     real3 a = TO_REAL3(v0), e1 = TO_REAL3(v1) - a, e2 = TO_REAL3(v2) - a;
     real3 n = cross3r(e1, e2);
-    real3 w0 = a - real3_of(fv.x_from, fv.x_from_lo);
+    real3 w0 = a - pf->x_from;
     return dot3r(n, w0) / dot3r(n, d_object);
 }
 
