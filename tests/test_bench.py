@@ -367,3 +367,33 @@ def test_embree_floor_pass():
     assert 0 < r["hits"] < r["rays"]                  # the spheres cover part of the screen
     # Same hits with one thread and with several (row chunks cover every pixel once).
     assert floor.measure_floor(scene, repeats=1, warmup=0, threads=1)["hits"] == r["hits"]
+
+
+def test_warmup_lasts_at_least_the_minimum_time():
+    """measure_case warms up for `warmup` frames and then until warmup_min_seconds have
+    passed (the steady state after a new scene); no warmup frames when warmup is 0."""
+    import time
+
+    from tbuffer.image import Image
+    import numpy as np
+    scene = bench.sphere_grid_scene(1, 8, 8, 0.9)
+    calls = []
+
+    def render(_scene):
+        calls.append(time.perf_counter())
+        time.sleep(0.01)
+        z = np.zeros((8, 8), np.float32)
+        return Image(rgb=np.zeros((8, 8, 3), np.float32), t=z, z=z, prim_id=z.astype(np.uint32),
+                     obj_id=z.astype(np.uint32), timings={"total": 0.01}, info={})
+
+    case = bench.measure_case(render, scene, "raytrace", repeats=2, warmup=1,
+                              warmup_min_seconds=0.08)
+    assert case["warmup_frames"] >= 7 and case["warmup_seconds"] >= 0.08
+    assert len(calls) == case["warmup_frames"] + 2
+    calls.clear()
+    case = bench.measure_case(render, scene, "raytrace", repeats=2, warmup=3)
+    assert case["warmup_frames"] == 3 and len(calls) == 5
+    calls.clear()
+    case = bench.measure_case(render, scene, "raytrace", repeats=1, warmup=0,
+                              warmup_min_seconds=1.0)
+    assert case["warmup_frames"] == 0 and len(calls) == 1

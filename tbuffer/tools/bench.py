@@ -4,9 +4,12 @@ Measurement model (bench/README.md explains every number):
 
 - One `Renderer` per tile height; its kernel build time is reported apart ("compile").
 - A case = one scene at one resolution and velocity, with or without shadows, on one renderer.
-  The first `warmup` frames are thrown away (geometry upload, PoCL's first launch of a new
-  work-group size); the `repeats` frames after them are the steady state, and every stage
-  time is the median over those frames.
+  The first `warmup` frames, and more until `warmup_min_seconds` have passed, are thrown
+  away (geometry upload, PoCL's first launch of a new work-group size, and the slower frames
+  that follow a new scene or another renderer's run on this VM: frames 5-8 after a switch
+  of geometry measured 15% slower than frames 13-16); the `repeats` frames after them are
+  the steady state, and every stage time is the median over those frames. The ray tracer
+  and the Embree floor warm up the same way.
 - Peak memory: the process's peak resident set (Linux VmHWM, reset before each case through
   /proc/self/clear_refs; elsewhere the lifetime peak from getrusage), which on PoCL includes
   the device buffers; `device_buffer_bytes` is what the renderer allocated on the device.
@@ -77,6 +80,7 @@ class BenchConfig:
     size: int = 512                  # width = height of the table rows and goal cases
     repeats: int = 24                # steady-state frames per T-Buffer case
     warmup: int = 4                  # also wakes the VM's idle cores before timing
+    warmup_min_seconds: float = 0.25 # ... and at least this long (every renderer, the floor)
     rt_repeats: int = 5              # frames per ray-tracer case
     rt_warmup: int = 1
     shadows: tuple = (False, True)
@@ -115,7 +119,7 @@ class BenchConfig:
 
     @classmethod
     def quick(cls, **kw):
-        base = dict(mode="quick", repeats=5, warmup=1, rt_repeats=2, rt_warmup=1,
+        base = dict(mode="quick", repeats=5, warmup=1, warmup_min_seconds=0.05, rt_repeats=2, rt_warmup=1,
                     sphere_subdivisions=[1, 2, 3, 4, 5], resolutions=[256, 512, 1024],
                     betas=[0.0, 0.5, 0.9, 0.99], tile_heights=[8, 16, 32], sweep_repeats=3,
                     rt_max_triangles=400_000, rt_max_pixels=512 * 512, case_seconds=8.0,
@@ -128,7 +132,7 @@ class BenchConfig:
     def tiny(cls, **kw):
         """Seconds, for tests: 32x32 tables, one frame, two points per sweep, no 1M case; the
         floor goal case on a small stand-in (1,280 triangles at 64x36: measured, not judged)."""
-        base = dict(mode="tiny", size=32, repeats=1, warmup=1, rt_repeats=1, rt_warmup=0,
+        base = dict(mode="tiny", size=32, repeats=1, warmup=1, warmup_min_seconds=0.0, rt_repeats=1, rt_warmup=0,
                     sphere_subdivisions=[0, 1], resolutions=[32, 64], betas=[0.0, 0.9],
                     tile_heights=[8, 16], sweep_repeats=1, rt_max_triangles=10_000,
                     rt_max_pixels=64 * 64, goal_1m=False, case_seconds=2.0,
@@ -385,16 +389,20 @@ def _base_case(scene, renderer_name, **extra) -> dict:
 
 def measure_case(render_fn, scene, renderer_name: str, repeats: int, warmup: int,
                  device: str | None = None, device_bytes_fn=None, counts=None,
-                 max_seconds: float | None = None, **extra) -> dict:
-    """Render `scene` warmup + repeats times with `render_fn(scene) -> Image`; median stages.
-    With max_seconds, stop repeating once the steady-state frames took that long (>= 1 frame)."""
+                 max_seconds: float | None = None, warmup_min_seconds: float = 0.0,
+                 **extra) -> dict:
+    """Render `scene` warmup + repeats times with `render_fn(scene) -> Image` (more warmup
+    frames until warmup_min_seconds have passed); median stages. With max_seconds, stop
+    repeating once the steady-state frames took that long (>= 1 frame)."""
     case = _base_case(scene, renderer_name, **extra)
     reset_peak_rss()
     try:
         t0 = time.perf_counter()
         img = None
-        for _ in range(max(warmup, 0)):
+        done = 0
+        while done < max(warmup, 0) or (done and time.perf_counter() - t0 < warmup_min_seconds):
             img = render_fn(scene)
+            done += 1
         first = time.perf_counter() - t0
         frames = []
         t1 = time.perf_counter()
@@ -411,7 +419,7 @@ def measure_case(render_fn, scene, renderer_name: str, repeats: int, warmup: int
     case.update(
         triangles=info.get("triangles", (counts or {}).get("triangles")),
         polygons=info.get("polygons", (counts or {}).get("polygons")),
-        warmup_frames=max(warmup, 0), warmup_seconds=first if warmup > 0 else None,
+        warmup_frames=done, warmup_seconds=first if done else None,
         peak_memory_bytes=peak_rss_bytes(),
         device_buffer_bytes=device_bytes_fn() if device_bytes_fn else None,
         device=device or info.get("device"), frame_seconds=frames)
@@ -522,7 +530,7 @@ class _Bench:
         case = measure_case(r.render, scene, "tbuffer", repeats or c.repeats,
                             c.warmup if warmup is None else warmup, device=r.device_name,
                             device_bytes_fn=lambda: r.buffers.total_bytes,
-                            max_seconds=c.case_seconds,
+                            max_seconds=c.case_seconds, warmup_min_seconds=c.warmup_min_seconds,
                             tile_height=tile_height, **extra)
         if step:
             self.step(f"T-Buffer {scene.name}")
@@ -542,6 +550,7 @@ class _Bench:
             case = measure_case(self.rt.render, scene, "raytrace", repeats or c.rt_repeats,
                                 c.rt_warmup, device=self.rt_device, counts=counts,
                                 max_seconds=c.case_seconds,
+                                warmup_min_seconds=c.warmup_min_seconds,
                                 threads=c.threads or os.cpu_count(), **extra)
             self.rt_spent += time.perf_counter() - t0
         self.step(f"ray tracer {scene.name}")
@@ -556,7 +565,8 @@ class _Bench:
                     "seconds": None}
         from .floor import measure_floor
         return measure_floor(scene, repeats=c.floor_repeats, warmup=c.floor_warmup,
-                             threads=c.threads, max_seconds=c.case_seconds)
+                             threads=c.threads, max_seconds=c.case_seconds,
+                             warmup_min_seconds=c.warmup_min_seconds)
 
     def rt_cap(self, counts, scene) -> str | None:
         c = self.config

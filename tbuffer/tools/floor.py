@@ -11,7 +11,7 @@ primary ray per pixel on the same BVH library can beat it.
 
 The BVH build is timed apart and reused across frames; the rays are generated once, before
 timing (the floor is the traversal alone). Frame time = the median of `repeats` frames
-after `warmup` frames.
+after `warmup` frames (more until `warmup_min_seconds` have passed).
 
 API: `EmbreeFloor(scene, threads)` then `.frame() -> (seconds, hits)`;
 `measure_floor(scene, repeats, warmup, threads) -> dict` (a bench case).
@@ -99,7 +99,7 @@ class EmbreeFloor:
 
 
 def measure_floor(scene, repeats: int = 5, warmup: int = 1, threads: int | None = None,
-                  max_seconds: float | None = None) -> dict:
+                  max_seconds: float | None = None, warmup_min_seconds: float = 0.0) -> dict:
     """The Embree floor of `scene`: {'status', 'seconds' (frame median), 'seconds_min',
     'frame_seconds', 'build_seconds', 'rays_per_second', 'rays', 'hits', 'triangles',
     'threads'}; status 'unavailable' (with a note) without embreex."""
@@ -108,8 +108,10 @@ def measure_floor(scene, repeats: int = 5, warmup: int = 1, threads: int | None 
         return {"status": "unavailable", "note": why, "seconds": None}
     try:
         with EmbreeFloor(scene, threads) as fl:
-            for _ in range(max(warmup, 0)):
+            t0, done = time.perf_counter(), 0
+            while done < max(warmup, 0) or (done and time.perf_counter() - t0 < warmup_min_seconds):
                 fl.frame()
+                done += 1
             frames, hits = [], 0
             t1 = time.perf_counter()
             for _ in range(max(repeats, 1)):
