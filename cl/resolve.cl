@@ -158,19 +158,46 @@ inline float3 tb_blend_xyz(__constant const DopplerView* dv, __global const floa
 }
 #endif
 
-/* Colour of the hit of triangle record `rec` at pixel (x, y), and its channels. pf and
+/* The hit distance of triangle record `rec` at pixel (x, y) (tb_precise.h). pf and
  * pf_frame: the precise_frame kept from the last call and its frame (-1: none). */
+inline real hit_distance(const ShadeInputs* in, const TriRecord* rec, int x, int y,
+                         PreciseFrame* pf, int* pf_frame)
+{
+    int f = as_int(rec->v0.w);
+    if (f != *pf_frame)
+        *pf = precise_frame(in->frames[f]), *pf_frame = f;
+    const PreciseView pv = precise_view(in->view);
+    return precise_hit_distance(&pv, pf, x, y, (const float*)rec);
+}
+
+/* The hit distances of the TB_RESOLVE_RUN pixels from `first`, their records in `staged`,
+ * all in frame pf (lanes without a hit compute garbage, unused), in a loop that LLVM
+ * vectorises: each pixel is a chain of double square roots and divisions, which one pixel
+ * at a time leaves unoverlapped. */
+inline void run_hit_distances(__constant const View* view, const PreciseFrame* pf,
+                              const TriRecord* staged, int first, int W, real* s)
+{
+    /* local copies, which s cannot alias: their loads leave the loop */
+    const PreciseView pv = precise_view(view);
+    const PreciseFrame frame = *pf;
+    int x0 = first % W, y0 = first / W;         /* a run crosses at most one row end */
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        int wrap = x0 + j >= W;
+        s[j] = precise_hit_distance(&pv, &frame, x0 + j - (wrap ? W : 0), y0 + wrap,
+                                    (const float*)(staged + j));
+    }
+}
+
+/* Colour of the hit of triangle record `rec` at pixel (x, y), at hit distance s_precise
+ * (hit_distance), and its channels. */
 inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y,
-                        PreciseFrame* pf, int* pf_frame, HitChannels* out)
+                        real s_precise, HitChannels* out)
 {
     __constant const View* view = in->view;
     float c = view->c;
     float t_from = view->x_from.w;
     int f = as_int(rec.v0.w);
     const FrameView fv = in->frames[f];
-    if (f != *pf_frame)                         /* (*pf: the frame of the last hit) */
-        *pf = precise_frame(fv), *pf_frame = f;
-    real s_precise = precise_hit_distance(view, pf, x, y, rec.v0.xyz, rec.v1.xyz, rec.v2.xyz);
     float s = (float)s_precise;
 
     float3 d_camera = unit3(view->p00.xyz + (float)x * view->px.xyz + (float)y * view->py.xyz);
@@ -415,6 +442,18 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
                       {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
     PreciseFrame pf;
     int pf_frame = -1;
+    /* The run's hit distances together when its hits are all in one frame (nearly always) */
+    real s_run[TB_RESOLVE_RUN];
+    int run_frame = -2;                          /* -2: no hit yet, -1: several frames */
+    for (int j = 0; j < count; ++j)
+        if (keys[j] != 0) {
+            int f = as_int(staged[j].v0.w);
+            run_frame = run_frame == -2 || run_frame == f ? f : -1;
+        }
+    if (run_frame >= 0) {
+        pf = precise_frame(frames[run_frame]), pf_frame = run_frame;
+        run_hit_distances(view, &pf, staged, first, W, s_run);
+    }
     for (int j = 0; j < count; ++j) {
         int pix = first + j;
         ulong key = keys[j];
@@ -431,7 +470,8 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         float3 colour = view->background.xyz;
         if (any_surface) {
             nearest = staged[j];
-            colour = shade_hit(&in, nearest, x, y, &pf, &pf_frame, &hit);
+            real s = run_frame >= 0 ? s_run[j] : hit_distance(&in, &nearest, x, y, &pf, &pf_frame);
+            colour = shade_hit(&in, nearest, x, y, s, &hit);
         }
 #if TB_FRAGMENTS
         /* Translucent fragments, nearest first: front-to-back "over" onto the opaque colour. */
@@ -443,7 +483,8 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
                 break;
             const TriRecord rec = records[(uint)(fkey & 0xffffffffUL)];
             HitChannels fragment_hit;
-            float3 c = shade_hit(&in, rec, x, y, &pf, &pf_frame, &fragment_hit);
+            float3 c = shade_hit(&in, rec, x, y, hit_distance(&in, &rec, x, y, &pf, &pf_frame),
+                                 &fragment_hit);
             float alpha = opacity[as_uint(rec.v1.w)];
             sum += passed * alpha * c;
             passed *= 1.0f - alpha;

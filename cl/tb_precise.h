@@ -27,11 +27,6 @@ inline real sqrtr(real x) { return __builtin_sqrtf(x); }
 #endif
 inline real dot3r(real3 a, real3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 
-inline real3 cross3r(real3 a, real3 b)
-{
-    return (real3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
-}
-
 inline real3 real3_of(float4 hi, float4 lo)
 {
     return TO_REAL3(hi.xyz) + TO_REAL3(lo.xyz);
@@ -54,22 +49,43 @@ inline PreciseFrame precise_frame(const FrameView fv)
     return pf;
 }
 
-/* S-distance from the imaging event along pixel (x, y)'s backward ray to the plane of the
- * triangle (v0, v1, v2) at rest in frame pf. */
-inline real precise_hit_distance(__constant const View* view, const PreciseFrame* pf, int x,
-                                 int y, float3 v0, float3 v1, float3 v2)
+/* The pixel directions p(x, y) = p00 + x px + y py of a View, in double. */
+typedef struct {
+    real p00x, p00y, p00z, pxx, pxy, pxz, pyx, pyy, pyz;
+} PreciseView;
+
+inline PreciseView precise_view(__constant const View* view)
 {
-    real3 d = TO_REAL3(view->p00.xyz) + (real)x * TO_REAL3(view->px.xyz) +
-              (real)y * TO_REAL3(view->py.xyz);
-    d = d / sqrtr(dot3r(d, d));
-    real3 beta = pf->beta;
-    real speed2 = pf->speed2, gamma = pf->gamma;
-    real k = speed2 > 0.0 ? (gamma - 1.0) * dot3r(d, beta) / speed2 : 0.0;
-    real3 d_object = d + k * beta + gamma * beta;            /* D' = A d + gamma beta */
-    real3 a = TO_REAL3(v0), e1 = TO_REAL3(v1) - a, e2 = TO_REAL3(v2) - a;
-    real3 n = cross3r(e1, e2);
-    real3 w0 = a - pf->x_from;
-    return dot3r(n, w0) / dot3r(n, d_object);
+    PreciseView pv = {view->p00.x, view->p00.y, view->p00.z, view->px.x, view->px.y,
+                      view->px.z, view->py.x, view->py.y, view->py.z};
+    return pv;
+}
+
+/* S-distance from the imaging event along pixel (x, y)'s backward ray to the plane of the
+ * triangle at rest in frame pf whose vertices are v[0..2], v[4..6] and v[8..10] (a
+ * TriRecord's first floats). Written in scalars, so that a loop over pixels of it
+ * vectorises (resolve.cl run_hit_distances). */
+__attribute__((always_inline))          /* (inlined, so that the run's loop vectorises) */
+inline real precise_hit_distance(const PreciseView* pv, const PreciseFrame* pf, int x, int y,
+                                 const float* v)
+{
+    real dx = pv->p00x + (real)x * pv->pxx + (real)y * pv->pyx;
+    real dy = pv->p00y + (real)x * pv->pxy + (real)y * pv->pyy;
+    real dz = pv->p00z + (real)x * pv->pxz + (real)y * pv->pyz;
+    real len = sqrtr(dx * dx + dy * dy + dz * dz);
+    dx = dx / len, dy = dy / len, dz = dz / len;
+    real bx = pf->beta.x, by = pf->beta.y, bz = pf->beta.z, speed2 = pf->speed2;
+    real gamma = pf->gamma;
+    real k = speed2 > 0.0 ? (gamma - 1.0) * (dx * bx + dy * by + dz * bz) / speed2 : 0.0;
+    /* D' = A d + gamma beta */
+    real ox = dx + k * bx + gamma * bx, oy = dy + k * by + gamma * by;
+    real oz = dz + k * bz + gamma * bz;
+    real ax = v[0], ay = v[1], az = v[2];
+    real e1x = (real)v[4] - ax, e1y = (real)v[5] - ay, e1z = (real)v[6] - az;
+    real e2x = (real)v[8] - ax, e2y = (real)v[9] - ay, e2z = (real)v[10] - az;
+    real nx = e1y * e2z - e1z * e2y, ny = e1z * e2x - e1x * e2z, nz = e1x * e2y - e1y * e2x;
+    real wx = ax - pf->x_from.x, wy = ay - pf->x_from.y, wz = az - pf->x_from.z;
+    return (nx * wx + ny * wy + nz * wz) / (nx * ox + ny * oy + nz * oz);
 }
 
 #endif

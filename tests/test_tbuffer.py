@@ -68,6 +68,21 @@ def test_ids_and_distances_match_brute_force(renderer, tmp_path, save_on_failure
     assert np.all(np.isneginf(img.t[~img.covered])) and np.all(np.isposinf(img.z[~img.covered]))
 
 
+def test_distances_at_an_odd_width_match_brute_force(renderer, tmp_path):
+    """Resolve computes a run of 16 pixels' hit distances together; at a width that is not
+    a multiple of 16 runs cross row ends, and a run's pixels may lie in two frames (the box
+    moves, the sphere does not): T and Z still match the brute force pixel by pixel."""
+    toml = TWO_OBJECTS.format(bx=0.9, bz=0.0).replace("width = 64\nheight = 48",
+                                                       "width = 37\nheight = 29")
+    scene = scene_from_toml(toml, tmp_path)
+    img = renderer.render(scene)
+    agree, same, s_ref = compare_with_oracle(img, scene)
+    assert img.covered.sum() > 100 and same.sum() > 100
+    assert agree >= 0.99
+    np.testing.assert_allclose(img.z[same], s_ref[same], rtol=2e-5)
+    np.testing.assert_allclose(img.t[same], scene.camera.time - s_ref[same] / scene.c, atol=2e-4)
+
+
 def test_beta_zero_is_the_classical_image(renderer, tmp_path):
     """beta = 0 in a frame gives exactly the image of the same objects at rest in S."""
     moving = scene_from_toml(TWO_OBJECTS.format(bx=0.0, bz=0.0), tmp_path)
