@@ -71,10 +71,9 @@ inline bool box_tile_covered(__global const TriSetup* ts, ulong mask, int j,
  * time, a work-item taking a contiguous share of the list (its length stays on the
  * device): neighbouring candidates write the same tiles and Time-Buffer lines, and on two
  * threads at once those lines would bounce between the cores (interleaved shares made
- * count 1.6-1.9x slower at 1080p). */
-/* Consecutive triangles often go into the same tile: a work-item adds its entries to a
- * tile in runs, one atomic per run (the tile counters are contended, and PoCL's atomics
- * are calls). */
+ * count 1.6-1.9x slower at 1080p). Consecutive triangles often go into the same tile, so a
+ * work-item adds its entries to a tile in runs, one atomic per run (PoCL's atomics are
+ * calls). */
 typedef struct {
     int tile, length;
     uint tri[LANES];          /* fill: the run's triangles */

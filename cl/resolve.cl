@@ -171,7 +171,7 @@ inline real hit_distance(const ShadeInputs* in, const TriRecord* rec, int x, int
 }
 
 /* The hit distances of the TB_RESOLVE_RUN pixels from `first`, their records in `staged`,
- * all in frame pf (lanes without a hit compute garbage, unused), in a loop that LLVM
+ * all in frame pf (lanes without a hit compute one that is not used), in a loop that LLVM
  * vectorises: each pixel is a chain of double square roots and divisions, which one pixel
  * at a time leaves unoverlapped. */
 inline void run_hit_distances(__constant const View* view, const PreciseFrame* pf,
@@ -411,8 +411,8 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         return;
     int count = mini(TB_RESOLVE_RUN, n - first);
     ulong keys[TB_RESOLVE_RUN], any = 0;
-    for (int j = 0; j < count; ++j) {
-        keys[j] = tbuffer[first + j];
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {  /* (past the last pixel: 0) */
+        keys[j] = j < count ? tbuffer[first + j] : 0;
         any |= keys[j];
     }
 #if !TB_FRAGMENTS
@@ -433,10 +433,9 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     /* The run's triangle records first: at a million triangles each shaded pixel's record
      * is a cache miss, and loads in a loop of their own overlap (the shading in between
      * would keep them one at a time). */
-    TriRecord staged[TB_RESOLVE_RUN];
-    for (int j = 0; j < count; ++j)
-        if (keys[j] != 0)
-            staged[j] = records[(uint)(keys[j] & 0xffffffffUL)];
+    TriRecord staged[TB_RESOLVE_RUN];           /* (no hit: triangle 0, never used) */
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j)
+        staged[j] = records[(uint)(keys[j] & 0xffffffffUL)];
     ShadeInputs in = {view, frames, lights, records, shading, color, texture_info, texels,
                       shadow_maps, shadow_info, shadow_faces, dv, table1d, table2d, material_index,
                       {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
