@@ -74,6 +74,15 @@ inline bool box_tile_covered(__global const TriSetup* ts, ulong mask, int j,
  * count 1.6-1.9x slower at 1080p). Consecutive triangles often go into the same tile, so a
  * work-item adds its entries to a tile in runs, one atomic per run (PoCL's atomics are
  * calls). */
+/* This work-item's contiguous share [*first, *end) of a list of `count` candidates, in
+ * whole blocks of LANES. */
+inline void list_share(int count, int* first, int* end)
+{
+    int blocks = (count + LANES - 1) / LANES, items = get_global_size(0), g = get_global_id(0);
+    *first = blocks * g / items * LANES;
+    *end = min(blocks * (g + 1) / items * LANES, count);
+}
+
 typedef struct {
     int tile, length;
     uint tri[LANES];          /* fill: the run's triangles */
@@ -116,10 +125,9 @@ __kernel void count_tiles(__global const int4* candidates, __global const int* c
                           __global const float8* tile_table, __global ulong* tile_masks,
                           __global volatile int* tile_count, __global volatile ulong* tbuffer)
 {
-    int count = *candidate_count;
-    int blocks = (count + LANES - 1) / LANES, items = get_global_size(0), g = get_global_id(0);
-    for (int first = blocks * g / items * LANES; first < min(blocks * (g + 1) / items * LANES, count);
-         first += LANES) {
+    int count = *candidate_count, first, end;
+    list_share(count, &first, &end);
+    for (; first < end; first += LANES) {
         TileRun run = {-1, 0};
         for (int k = first; k < mini(first + LANES, count); ++k)
             count_triangle(k, (uint)candidates[k].x, binned[k], tile_box, setup, view, tile_table,
@@ -189,10 +197,9 @@ __kernel void fill_tiles(__global const int4* candidates, __global const int* ca
                          __global const int* tile_offset, __global volatile int* tile_cursor,
                          __global uint* tile_list, int capacity)
 {
-    int count = *candidate_count;
-    int blocks = (count + LANES - 1) / LANES, items = get_global_size(0), g = get_global_id(0);
-    for (int first = blocks * g / items * LANES; first < min(blocks * (g + 1) / items * LANES, count);
-         first += LANES) {
+    int count = *candidate_count, first, end;
+    list_share(count, &first, &end);
+    for (; first < end; first += LANES) {
         TileRun run = {-1, 0};
         for (int k = first; k < mini(first + LANES, count); ++k)
             if (binned[k] == TB_BINNED)

@@ -160,25 +160,24 @@ inline float3 tb_blend_xyz(__constant const DopplerView* dv, __global const floa
 
 /* The hit distance of triangle record `rec` at pixel (x, y) (tb_precise.h). pf and
  * pf_frame: the precise_frame kept from the last call and its frame (-1: none). */
-inline real hit_distance(const ShadeInputs* in, const TriRecord* rec, int x, int y,
-                         PreciseFrame* pf, int* pf_frame)
+inline real hit_distance(const ShadeInputs* in, const PreciseView* pv, const TriRecord* rec,
+                         int x, int y, PreciseFrame* pf, int* pf_frame)
 {
     int f = as_int(rec->v0.w);
     if (f != *pf_frame)
         *pf = precise_frame(in->frames[f]), *pf_frame = f;
-    const PreciseView pv = precise_view(in->view);
-    return precise_hit_distance(&pv, pf, x, y, (const float*)rec);
+    return precise_hit_distance(pv, pf, x, y, (const float*)rec);
 }
 
 /* The hit distances of the TB_RESOLVE_RUN pixels from `first`, their records in `staged`,
  * all in frame pf (lanes without a hit compute one that is not used), in a loop that LLVM
  * vectorises: each pixel is a chain of double square roots and divisions, which one pixel
  * at a time leaves unoverlapped. */
-inline void run_hit_distances(__constant const View* view, const PreciseFrame* pf,
+inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
                               const TriRecord* staged, int first, int W, real* s)
 {
     /* local copies, which s cannot alias: their loads leave the loop */
-    const PreciseView pv = precise_view(view);
+    const PreciseView pv = *view;
     const PreciseFrame frame = *pf;
     int x0 = first % W, y0 = first / W;         /* a run crosses at most one row end */
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
@@ -439,6 +438,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     ShadeInputs in = {view, frames, lights, records, shading, color, texture_info, texels,
                       shadow_maps, shadow_info, shadow_faces, dv, table1d, table2d, material_index,
                       {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
+    const PreciseView pv = precise_view(view);
     PreciseFrame pf;
     int pf_frame = -1;
     /* The run's hit distances together when its hits are all in one frame (nearly always) */
@@ -451,7 +451,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         }
     if (run_frame >= 0) {
         pf = precise_frame(frames[run_frame]), pf_frame = run_frame;
-        run_hit_distances(view, &pf, staged, first, W, s_run);
+        run_hit_distances(&pv, &pf, staged, first, W, s_run);
     }
     for (int j = 0; j < count; ++j) {
         int pix = first + j;
@@ -469,7 +469,8 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         float3 colour = view->background.xyz;
         if (any_surface) {
             nearest = staged[j];
-            real s = run_frame >= 0 ? s_run[j] : hit_distance(&in, &nearest, x, y, &pf, &pf_frame);
+            real s = run_frame >= 0 ? s_run[j]
+                                    : hit_distance(&in, &pv, &nearest, x, y, &pf, &pf_frame);
             colour = shade_hit(&in, nearest, x, y, s, &hit);
         }
 #if TB_FRAGMENTS
@@ -482,7 +483,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
                 break;
             const TriRecord rec = records[(uint)(fkey & 0xffffffffUL)];
             HitChannels fragment_hit;
-            float3 c = shade_hit(&in, rec, x, y, hit_distance(&in, &rec, x, y, &pf, &pf_frame),
+            float3 c = shade_hit(&in, rec, x, y, hit_distance(&in, &pv, &rec, x, y, &pf, &pf_frame),
                                  &fragment_hit);
             float alpha = opacity[as_uint(rec.v1.w)];
             sum += passed * alpha * c;

@@ -148,11 +148,14 @@ inline PixelForms pixel_forms(__constant const View* view, const FrameLanes* fv,
     return f;
 }
 
-/* v[3 i + c] lane j: coordinate c of vertex i of triangle tri.s[j], as gather_screen. */
-inline void gather_vertices(int vertex[3][LANES], __global const float4* v_object,
+/* v[3 i + c] lane j: component c < 3 of float4 number vertex[i][j] of `points` (object
+ * positions, or the vertex stage's directions), in scalar loops that LLVM turns into
+ * vector gathers (the lanes then come back in whole vectors: 16 scalar stores read back
+ * as one vector would stall the load). */
+inline void gather_vertices(int vertex[3][LANES], __global const float4* points,
                             FloatLanes* v)
 {
-    __global const float* xyz = (__global const float*)v_object;
+    __global const float* xyz = (__global const float*)points;
     for (int i = 0; i < 3; ++i)
         for (int j = 0; j < LANES; ++j) {
             int at = 4 * vertex[i][j];
@@ -172,7 +175,6 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
                              __global const FrameView* frames, __global TriSetup* setup,
                              __global int4* tile_box, __global uchar* binned, int cull_back)
 {
-    /* gathers in scalar loops that LLVM turns into vector gathers (gather_screen) */
     int b = first / LANES;
     IntLanes tri = kept->tri[b], flag, frame;
     FloatLanes v[9], fx_lo = kept->x_lo[b], fx_hi = kept->x_hi[b];
@@ -252,27 +254,18 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
 }
 
 /* p[3 i + c] lane j: component c (x, y, c of cl/vertices.cl) of vertex i of triangle
- * first + j (past the last triangle: the last), in scalar loops that LLVM turns into
- * vector gathers (the lanes then come back in whole vectors: 16 scalar stores read back
- * as one vector would stall the load). */
+ * first + j (past the last triangle: the last), and in vertex[i][j] the vertex's index. */
 inline void gather_screen(int first, int T, __global const int4* faces,
                           __global const float4* screen, FloatLanes* p, int vertex[3][LANES])
 {
     __global const int* face = (__global const int*)faces;
-    __global const float* xyc = (__global const float*)screen;
     for (int j = 0; j < LANES; ++j) {
         int t = mini(first + j, T - 1);
         vertex[0][j] = face[4 * t];
         vertex[1][j] = face[4 * t + 1];
         vertex[2][j] = face[4 * t + 2];
     }
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < LANES; ++j) {
-            int at = 4 * vertex[i][j];
-            p[3 * i].s[j] = xyc[at];
-            p[3 * i + 1].s[j] = xyc[at + 1];
-            p[3 * i + 2].s[j] = xyc[at + 2];
-        }
+    gather_vertices(vertex, screen, p);
 }
 
 /* Triangles first .. first + LANES - 1 (lanes past the last triangle repeat it and are

@@ -573,18 +573,15 @@ intensity = [100.0, 100.0, 100.0]
         np.testing.assert_array_equal(getattr(culled, channel), getattr(drawn, channel))
 
 
-def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_path):
-    """A finely tessellated sphere at 0.9c, a quarter pixel per triangle, 25 units from
-    x'_from: every pixel covered in the exact image is covered in the T-Buffer (the
-    one-pixel fast path and the tight boxes are conservative) and sees the same triangle."""
-    from oracle import brute_force_rows
-    scene = scene_from_toml("""
+# A finely tessellated sphere at 0.9c, 12 units away in a 6-degree view: a quarter pixel
+# per triangle at 96x96 (width, height).
+TINY_TRIANGLES_SPHERE = """
 [camera]
 position = [0.0, 0.0, 0.0]
 look_at = [0.0, 0.0, -12.0]
 fov = 6.0
-width = 96
-height = 96
+width = %d
+height = %d
 time = 12.0
 [[frames]]
 name = "grid"
@@ -595,7 +592,15 @@ frame = "grid"
 center = [0.0, 0.0, -12.0]
 radius = 0.6
 subdivisions = 6
-""", tmp_path)
+"""
+
+
+def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_path):
+    """A finely tessellated sphere at 0.9c, a quarter pixel per triangle, 25 units from
+    x'_from: every pixel covered in the exact image is covered in the T-Buffer (the
+    one-pixel fast path and the tight boxes are conservative) and sees the same triangle."""
+    from oracle import brute_force_rows
+    scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (96, 96), tmp_path)
     img = renderer.render(scene)
     rows = list(range(8, 96, 11))
     expected, g = brute_force_rows(scene, rows)
@@ -612,24 +617,7 @@ def test_only_triangles_whose_box_holds_a_pixel_centre_are_set_up(renderer, tmp_
     triangle seen in the image is on it, each at most once with its own vertices, and most
     of a finely tessellated sphere's sub-pixel triangles are not."""
     import pyopencl as cl
-    scene = scene_from_toml("""
-[camera]
-position = [0.0, 0.0, 0.0]
-look_at = [0.0, 0.0, -12.0]
-fov = 6.0
-width = 64
-height = 64
-time = 12.0
-[[frames]]
-name = "grid"
-beta = [0.9, 0.0, 0.0]
-[[objects]]
-shape = "sphere"
-frame = "grid"
-center = [0.0, 0.0, -12.0]
-radius = 0.6
-subdivisions = 6
-""", tmp_path)
+    scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (64, 64), tmp_path)
     img = renderer.render(scene)
     g = renderer._geometry
     count = np.zeros(1, np.int32)

@@ -9,7 +9,7 @@ from .frame_setup import pipeline_kernel
 from .layouts import TRI_SETUP
 
 LOCAL_SIZE = 64       # triangles per cluster (cl/tb_types.h CLUSTER)
-SELECT_GROUP = 16     # clusters per work-group of setup_triangles (a cluster per work-item)
+CLUSTERS_PER_GROUP = 16  # work-group of setup_triangles (a cluster per work-item)
 LANES = 16            # triangles per work-item (float16 lanes, cl/triangles.cl)
 LIST_GROUPS = 64      # work-groups (of one work-item) of the kernels that loop over the
                       # candidates, whose number stays on the device
@@ -59,7 +59,7 @@ class TriangleStage:
                          buffers.get("setup", triangles * TRI_SETUP.itemsize))
         cl.enqueue_fill_buffer(queue, out.count, np.int32(0), 0, 4)
         clusters = -(-triangles // LOCAL_SIZE)
-        self.kernel(queue, (round_up(clusters, SELECT_GROUP),), (SELECT_GROUP,),
+        self.kernel(queue, (round_up(clusters, CLUSTERS_PER_GROUP),), (CLUSTERS_PER_GROUP,),
                     g["faces"], screen, g["vertices"], g["frame_index"], g["flags"],
                     cluster_visible, g["cluster_frame"], view_buf, frames_buf, out.triangles,
                     out.count, out.setup, out.tile_box, out.binned, np.int32(cull_back))
