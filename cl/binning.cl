@@ -119,7 +119,7 @@ inline void count_triangle(int k, uint i, uchar state, __global const int4* tile
         }
 }
 
-__kernel void count_tiles(__global const int4* candidates, __global const int* candidate_count,
+__kernel void count_tiles(__global const int* candidates, __global const int* candidate_count,
                           __global const int4* tile_box, __global const TriSetup* setup,
                           __global const uchar* binned, __constant const View* view,
                           __global const float8* tile_table, __global ulong* tile_masks,
@@ -130,7 +130,7 @@ __kernel void count_tiles(__global const int4* candidates, __global const int* c
     for (; first < end; first += LANES) {
         TileRun run = {-1, 0};
         for (int k = first; k < mini(first + LANES, count); ++k)
-            count_triangle(k, (uint)candidates[k].x, binned[k], tile_box, setup, view, tile_table,
+            count_triangle(k, (uint)candidates[k], binned[k], tile_box, setup, view, tile_table,
                            tile_masks, tile_count, tbuffer, &run);
         if (run.length)
             atomic_add(&tile_count[run.tile], run.length);
@@ -190,7 +190,7 @@ inline void fill_triangle(int k, uint i, __global const int4* tile_box,
         }
 }
 
-__kernel void fill_tiles(__global const int4* candidates, __global const int* candidate_count,
+__kernel void fill_tiles(__global const int* candidates, __global const int* candidate_count,
                          __global const int4* tile_box, __global const TriSetup* setup,
                          __global const uchar* binned, __constant const View* view,
                          __global const float8* tile_table, __global const ulong* tile_masks,
@@ -203,7 +203,7 @@ __kernel void fill_tiles(__global const int4* candidates, __global const int* ca
         TileRun run = {-1, 0};
         for (int k = first; k < mini(first + LANES, count); ++k)
             if (binned[k] == TB_BINNED)
-                fill_triangle(k, (uint)candidates[k].x, tile_box, setup, view, tile_table,
+                fill_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
                               tile_masks, tile_offset, tile_cursor, tile_list, capacity, &run);
         if (run.length)
             flush_run(&run, tile_offset, tile_cursor, tile_list, capacity);

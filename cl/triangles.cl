@@ -1,9 +1,12 @@
-/* Stage 2b: per-triangle setup (host: tbuffer/pipeline/triangles.py).
+/* Stage 2b: per-vertex and per-triangle setup (host: tbuffer/pipeline/triangles.py).
  *
- * A work-item takes a cluster (cl/clusters.cl). First the triangles whose conservative box
- * holds a pixel centre become candidates: the box of the pixel centres a triangle's curved
- * screen image may cover comes from its vertices' S directions (cl/vertices.cl) and a
- * bound on the curvature of the edges' images, and most triangles at a million have none.
+ * A work-item takes a visible cluster (cl/clusters.cl) and first transforms the cluster's
+ * own vertices (the paper's per-vertex transform; a cluster's triangles index a list of the
+ * vertices they use, tbuffer/pipeline/clusters.py cluster_vertices), in its private memory.
+ * Then the triangles whose conservative box holds a pixel centre become candidates: the box
+ * of the pixel centres a triangle's curved screen image may cover comes from its vertices'
+ * S directions and a bound on the curvature of the edges' images, and most triangles at a
+ * million have none.
  * The candidates are appended to the pass's list, which binning reads, and set up, in
  * their own rest frame S', relative to the imaging event x'_from:
  *  - the three edge functions and the hit-distance denominator as `a x + b y + c + e r`
@@ -11,7 +14,7 @@
  *    are dropped here;
  *  - for a triangle with one pixel centre in its box (most candidates at a million), its
  *    Time-Buffer key: binning's count_tiles stores it (atom_max), and it skips raster.
- * Both steps take LANES = 16 triangles at a time, one per lane of float16 (PoCL does not
+ * Every step takes LANES = 16 vertices or triangles at a time, one per lane of float16 (PoCL does not
  * vectorise this kernel across work-items by itself: docs/ARCHITECTURE.md, PoCL notes).
  * Every triangle runs every test, without early exits; the stores, lane by lane, come last.
  */
@@ -38,12 +41,21 @@ typedef union {
 } IntLanes;
 
 /* A cluster's candidates, member by member in blocks of LANES (the setup reads whole
- * lanes: a vector load each), with room for a cluster and LANES more. */
+ * lanes: a vector load each), with room for a cluster (and the last block's padding); face: the three
+ * indices into the cluster's vertices (cluster_vertices in tbuffer/pipeline/clusters.py). */
 #define KEPT_BLOCKS ((CLUSTER + LANES) / LANES)
 typedef struct {
-    IntLanes tri[KEPT_BLOCKS], v0[KEPT_BLOCKS], v1[KEPT_BLOCKS], v2[KEPT_BLOCKS];
+    IntLanes tri[KEPT_BLOCKS], face[KEPT_BLOCKS];
     FloatLanes x_lo[KEPT_BLOCKS], x_hi[KEPT_BLOCKS], y_lo[KEPT_BLOCKS], y_hi[KEPT_BLOCKS];
 } Kept;
+
+/* A cluster's vertices (at most 3 CLUSTER), in blocks of LANES: in its rest frame S' (x, y,
+ * z) and where the camera sees them (sx, sy, sc: transform_vertices). */
+#define VERTEX_BLOCKS (3 * CLUSTER / LANES)
+typedef struct {
+    FloatLanes x[VERTEX_BLOCKS], y[VERTEX_BLOCKS], z[VERTEX_BLOCKS];
+    FloatLanes sx[VERTEX_BLOCKS], sy[VERTEX_BLOCKS], sc[VERTEX_BLOCKS];
+} ClusterVertices;
 
 /* 16 triples */
 typedef struct {
@@ -56,7 +68,9 @@ inline V3 v3(float16 x, float16 y, float16 z)
     return r;
 }
 inline V3 v3_splat(float3 a) { return v3((float16)(a.x), (float16)(a.y), (float16)(a.z)); }
+inline V3 v3_add(V3 a, V3 b) { return v3(a.x + b.x, a.y + b.y, a.z + b.z); }
 inline V3 v3_sub(V3 a, V3 b) { return v3(a.x - b.x, a.y - b.y, a.z - b.z); }
+inline V3 v3_scale(float16 k, V3 a) { return v3(k * a.x, k * a.y, k * a.z); }
 inline V3 v3_neg(V3 a) { return v3(-a.x, -a.y, -a.z); }
 inline V3 v3_select(int16 m, V3 a, V3 b) { return v3(m ? a.x : b.x, m ? a.y : b.y, m ? a.z : b.z); }
 inline float16 max16(float16 a, float16 b) { return a > b ? a : b; }
@@ -107,8 +121,26 @@ typedef struct {
     float16 gamma, speed;     /* gbeta.w, bhat.w (< 0: frame left out) */
 } FrameLanes;
 
-/* The frames of 16 triangles: `uniform` >= 0 broadcasts that frame (one frame for every
- * lane, nearly always), else lane j reads frame.s[j]. */
+/* Members at[0..n-1] (float indices into FrameView) of the frames of 16 lanes: `uniform` >= 0
+ * broadcasts that frame (one frame for every lane, nearly always), else lane j reads
+ * frame.s[j]. */
+inline void frame_fields(__global const FrameView* frames, IntLanes frame, int uniform,
+                         const int* at, int n, FloatLanes* out)
+{
+    if (uniform >= 0) {
+        __global const float* fv = (__global const float*)(frames + uniform);
+        for (int k = 0; k < n; ++k)
+            out[k].v = (float16)(fv[at[k]]);
+    } else {
+        for (int j = 0; j < LANES; ++j) {
+            __global const float* fv = (__global const float*)(frames + frame.s[j]);
+            for (int k = 0; k < n; ++k)
+                out[k].s[j] = fv[at[k]];
+        }
+    }
+}
+
+/* The frames of 16 triangles (frame_fields). */
 inline FrameLanes frame_lanes(__global const FrameView* frames, IntLanes frame, int uniform)
 {
     FloatLanes fr[17];
@@ -121,17 +153,7 @@ inline FrameLanes frame_lanes(__global const FrameView* frames, IntLanes frame, 
                         FLOATS_TO(FrameView, gbeta), FLOATS_TO(FrameView, gbeta) + 1,
                         FLOATS_TO(FrameView, gbeta) + 2, FLOATS_TO(FrameView, gbeta) + 3,
                         FLOATS_TO(FrameView, bhat) + 3};
-    if (uniform >= 0) {
-        __global const float* fv = (__global const float*)(frames + uniform);
-        for (int k = 0; k < 17; ++k)
-            fr[k].v = (float16)(fv[at[k]]);
-    } else {
-        for (int j = 0; j < LANES; ++j) {
-            __global const float* fv = (__global const float*)(frames + frame.s[j]);
-            for (int k = 0; k < 17; ++k)
-                fr[k].s[j] = fv[at[k]];
-        }
-    }
+    frame_fields(frames, frame, uniform, at, 17, fr);
     FrameLanes fl = {v3(fr[0].v, fr[1].v, fr[2].v), v3(fr[3].v, fr[4].v, fr[5].v),
                      v3(fr[6].v, fr[7].v, fr[8].v), v3(fr[9].v, fr[10].v, fr[11].v),
                      v3(fr[12].v, fr[13].v, fr[14].v), fr[15].v, fr[16].v};
@@ -148,29 +170,77 @@ inline PixelForms pixel_forms(__constant const View* view, const FrameLanes* fv,
     return f;
 }
 
-/* v[3 i + c] lane j: component c < 3 of float4 number vertex[i][j] of `points` (object
- * positions, or the vertex stage's directions), in scalar loops that LLVM turns into
- * vector gathers (the lanes then come back in whole vectors: 16 scalar stores read back
- * as one vector would stall the load). */
-inline void gather_vertices(int vertex[3][LANES], __global const float4* points,
-                            FloatLanes* v)
+/* v[3 i + c] lane j: component c of vertex i of the triangle whose face (three 8-bit
+ * indices into the cluster's vertices) is face.s[j], from the arrays x, y, z (the rest
+ * frame, or the camera's view), in scalar loops that LLVM turns into vector gathers (the
+ * lanes then come back in whole vectors: 16 scalar stores read back as one vector would
+ * stall the load). */
+inline void gather_vertices(IntLanes face, const FloatLanes* x, const FloatLanes* y,
+                            const FloatLanes* z, FloatLanes* v)
 {
-    __global const float* xyz = (__global const float*)points;
+    const float *xs = (const float*)x, *ys = (const float*)y, *zs = (const float*)z;
     for (int i = 0; i < 3; ++i)
         for (int j = 0; j < LANES; ++j) {
-            int at = 4 * vertex[i][j];
-            v[3 * i].s[j] = xyz[at];
-            v[3 * i + 1].s[j] = xyz[at + 1];
-            v[3 * i + 2].s[j] = xyz[at + 2];
+            int at = (face.s[j] >> (8 * i)) & 0xff;
+            v[3 * i].s[j] = xs[at];
+            v[3 * i + 1].s[j] = ys[at];
+            v[3 * i + 2].s[j] = zs[at];
         }
+}
+
+/* The paper's per-vertex transform, once per vertex of a visible cluster (first .. first +
+ * count - 1 of `points`): where the camera sees it. Its position relative to the imaging
+ * event in its rest frame S' is w = v - x'_from; its S direction d is the inverse
+ * aberration of w's direction (camera_direction_from_object, tb_relativity.h), projected
+ * onto the image plane: (sx, sy) = (d.right, d.up) / |d.fwd|, sc = d.fwd (< 0: behind the
+ * camera, projected onto the plane behind it). The triangles' boxes come from these. */
+inline void transform_vertices(int first, int count, int frame, __global const float4* points,
+                               __constant const View* view, __global const FrameView* frames,
+                               ClusterVertices* cv)
+{
+    const int at[10] = {FLOATS_TO(FrameView, x_from), FLOATS_TO(FrameView, x_from) + 1,
+                        FLOATS_TO(FrameView, x_from) + 2, FLOATS_TO(FrameView, bhat),
+                        FLOATS_TO(FrameView, bhat) + 1, FLOATS_TO(FrameView, bhat) + 2,
+                        FLOATS_TO(FrameView, gbeta), FLOATS_TO(FrameView, gbeta) + 1,
+                        FLOATS_TO(FrameView, gbeta) + 2, FLOATS_TO(FrameView, gbeta) + 3};
+    V3 forward = v3_splat(view->forward.xyz), right = v3_splat(view->right.xyz);
+    V3 up = v3_splat(view->up.xyz);
+    for (int b = 0; b * LANES < count; ++b) {
+        /* 16 points as 4 vector loads, deinterleaved (lanes past `count` hold the next
+         * cluster's points, or the buffer's padding: never gathered) */
+        __global const float* p = (__global const float*)(points + first + b * LANES);
+        float16 q0 = vload16(0, p), q1 = vload16(1, p), q2 = vload16(2, p), q3 = vload16(3, p);
+        float16 xy0 = __builtin_shufflevector(q0, q1, 0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29);
+        float16 xy1 = __builtin_shufflevector(q2, q3, 0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29);
+        float16 zw0 = __builtin_shufflevector(q0, q1, 2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31);
+        float16 zw1 = __builtin_shufflevector(q2, q3, 2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31);
+        FloatLanes x = {__builtin_shufflevector(xy0, xy1, 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23)};
+        FloatLanes y = {__builtin_shufflevector(xy0, xy1, 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31)};
+        FloatLanes z = {__builtin_shufflevector(zw0, zw1, 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23)};
+        IntLanes vertex_frame = {as_int16(__builtin_shufflevector(zw0, zw1, 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31))};
+        FloatLanes fr[10];
+        frame_fields(frames, vertex_frame, frame, at, 10, fr);
+        V3 x_from = v3(fr[0].v, fr[1].v, fr[2].v), bhat = v3(fr[3].v, fr[4].v, fr[5].v);
+        V3 gbeta = v3(fr[6].v, fr[7].v, fr[8].v);
+        V3 w = v3_sub(v3(x.v, y.v, z.v), x_from);
+        V3 n = v3_scale(1.0f / sqrt(v3_dot(w, w)), w);
+        float16 k = (fr[9].v - 1.0f) * v3_dot(n, bhat);
+        V3 e = v3_sub(v3_add(n, v3_scale(k, bhat)), gbeta);
+        V3 d = v3_scale(1.0f / sqrt(v3_dot(e, e)), e);
+        float16 c = v3_dot(d, forward), inv = 1.0f / max16(fabs(c), (float16)(1e-30f));
+        cv->x[b].v = x.v, cv->y[b].v = y.v, cv->z[b].v = z.v;
+        cv->sx[b].v = v3_dot(d, right) * inv;
+        cv->sy[b].v = v3_dot(d, up) * inv;
+        cv->sc[b].v = c;
+    }
 }
 
 /* The full setup of a cluster's candidates first .. first + LANES - 1 of `count` (lanes
  * past the last one repeat it and are never stored), read from `kept`; candidate k is
  * number base + k of the pass's list. frame_of_cluster >= 0: the cluster's one frame. */
 inline void setup_candidates(int first, int count, int base, const Kept* kept,
-                             int frame_of_cluster,
-                             __global const float4* v_object, __global const int* frame_index,
+                             const ClusterVertices* cv, int frame_of_cluster,
+                             __global const int* frame_index,
                              __global const uchar* flags, __constant const View* view,
                              __global const FrameView* frames, __global TriSetup* setup,
                              __global int4* tile_box, __global uchar* binned, int cull_back)
@@ -179,18 +249,12 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
     IntLanes tri = kept->tri[b], flag, frame;
     FloatLanes v[9], fx_lo = kept->x_lo[b], fx_hi = kept->x_hi[b];
     FloatLanes fy_lo = kept->y_lo[b], fy_hi = kept->y_hi[b];
-    int vertex[3][LANES];
-    for (int j = 0; j < LANES; ++j) {
-        vertex[0][j] = kept->v0[b].s[j];
-        vertex[1][j] = kept->v1[b].s[j];
-        vertex[2][j] = kept->v2[b].s[j];
-    }
     for (int j = 0; j < LANES; ++j)
         flag.s[j] = flags[tri.s[j]];
     if (frame_of_cluster < 0)
         for (int j = 0; j < LANES; ++j)
             frame.s[j] = frame_index[tri.s[j]];
-    gather_vertices(vertex, v_object, v);
+    gather_vertices(kept->face[b], cv->x, cv->y, cv->z, v);
     V3 v0 = v3(v[0].v, v[1].v, v[2].v), v1 = v3(v[3].v, v[4].v, v[5].v), v2 = v3(v[6].v, v[7].v, v[8].v);
     FrameLanes fv = frame_lanes(frames, frame, frame_of_cluster);
 
@@ -253,32 +317,18 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
     }
 }
 
-/* p[3 i + c] lane j: component c (x, y, c of cl/vertices.cl) of vertex i of triangle
- * first + j (past the last triangle: the last), and in vertex[i][j] the vertex's index. */
-inline void gather_screen(int first, int T, __global const int4* faces,
-                          __global const float4* screen, FloatLanes* p, int vertex[3][LANES])
-{
-    __global const int* face = (__global const int*)faces;
-    for (int j = 0; j < LANES; ++j) {
-        int t = mini(first + j, T - 1);
-        vertex[0][j] = face[4 * t];
-        vertex[1][j] = face[4 * t + 1];
-        vertex[2][j] = face[4 * t + 2];
-    }
-    gather_vertices(vertex, screen, p);
-}
-
-/* Triangles first .. first + LANES - 1 (lanes past the last triangle repeat it and are
- * never kept): appends the kept ones (and their boxes) to `kept` at *n. */
-inline void select_lanes(int first, int frame, __global const int4* faces,
-                         __global const float4* screen, __global const int* frame_index,
+/* Triangles first .. first + LANES - 1 of the cluster whose vertices are `cv` (lanes past
+ * the last triangle repeat it and are never kept): appends the kept ones (and their
+ * boxes) to `kept` at *n. */
+inline void select_lanes(int first, int frame, __global const uint* faces,
+                         const ClusterVertices* cv, __global const int* frame_index,
                          __constant const View* view, __global const FrameView* frames,
                          Kept* kept, int* n)
 {
     int T = view->triangles;
     FloatLanes p[9], speed, gamma;
-    int vertex[3][LANES];
-    gather_screen(first, T, faces, screen, p, vertex);
+    IntLanes face = {as_int16(vload16(0, faces + first))};    /* padded to whole clusters */
+    gather_vertices(face, cv->sx, cv->sy, cv->sc, p);
     if (frame >= 0) {
         speed.v = (float16)(frames[frame].bhat.w);
         gamma.v = (float16)(frames[frame].gbeta.w);
@@ -298,7 +348,7 @@ inline void select_lanes(int first, int frame, __global const int4* faces,
      * each edge's image lies within h = kappa l^2 / 4 of the geodesic between its vertices'
      * directions d_i (l: their angle). The pinhole maps geodesics to straight lines and
      * stretches angles by at most 1 / cos^2 of the off-axis angle, so the box of the
-     * projected d_i (cl/vertices.cl), widened by h / cos^2, holds the image. Triangles too large or too
+     * projected d_i (transform_vertices), widened by h / cos^2, holds the image. Triangles too large or too
      * close to the camera plane for that bound take the whole screen (binning's per-tile
      * edge test still prunes); small ones wholly behind the camera are dropped. */
     float16 c0 = p[2].v, c1 = p[5].v, c2 = p[8].v;
@@ -331,34 +381,33 @@ inline void select_lanes(int first, int frame, __global const int4* faces,
     FloatLanes fy_hi = {__builtin_elementwise_floor(min16(y_hi + PIXEL_EPS, (float16)(H - 1.0f)))};
     IntLanes kept_lane = {keep & (fx_lo.v <= fx_hi.v) & (fy_lo.v <= fy_hi.v)};
 
-    /* branch-free: every lane is written, the kept ones advance (the arrays have room for
-     * a cluster and LANES more) */
-    int at = *n;
-    for (int j = 0; j < LANES; ++j) {
-        int b = at / LANES, i = at % LANES;
-        kept->tri[b].s[i] = first + j;
-        kept->v0[b].s[i] = vertex[0][j], kept->v1[b].s[i] = vertex[1][j];
-        kept->v2[b].s[i] = vertex[2][j];
+    /* the kept lanes, as a bit mask, then their values, lowest lane first */
+    uint mask = 0;
+    for (int j = 0; j < LANES; ++j)
+        mask |= (uint)(kept_lane.s[j] & 1) << j;
+    int kept_lanes = popcount(mask);
+    for (int k = *n; mask != 0; ++k, mask &= mask - 1) {
+        int j = 31 - clz(mask & -mask), b = k / LANES, i = k % LANES;
+        kept->tri[b].s[i] = first + j, kept->face[b].s[i] = face.s[j];
         kept->x_lo[b].s[i] = fx_lo.s[j], kept->x_hi[b].s[i] = fx_hi.s[j];
         kept->y_lo[b].s[i] = fy_lo.s[j], kept->y_hi[b].s[i] = fy_hi.s[j];
-        at -= kept_lane.s[j];                   /* (true lanes are -1) */
     }
-    *n = at;
+    *n += kept_lanes;
 }
 
-/* Stage 2b: the triangles of a visible cluster whose conservative box holds a pixel centre
- * are its candidates (select_lanes needs only the vertex stage's directions, and most
- * triangles at a million cover no pixel centre); the full setup then runs on the
- * candidates, LANES at a time. A work-item takes a cluster (a culled one is skipped whole,
- * here and by every later stage) and appends its candidates to the pass's list with one
+/* Stage 2b: a work-item takes a visible cluster (a culled one is skipped whole, here and by
+ * every later stage) and transforms its vertices; its triangles whose conservative box
+ * holds a pixel centre are its candidates (select_lanes needs only the vertices'
+ * directions, and most triangles at a million cover no pixel centre); the full setup then
+ * runs on the candidates, LANES at a time. The candidates go to the pass's list with one
  * atomic: binning reads only the list. Its order depends on scheduling; nothing read from
  * it does. */
-__kernel void setup_triangles(__global const int4* faces, __global const float4* screen,
-                              __global const float4* v_object, __global const int* frame_index,
+__kernel void setup_triangles(__global const int* cluster_first, __global const float4* points,
+                              __global const uint* faces, __global const int* frame_index,
                               __global const uchar* flags,
                               __global const uchar* cluster_visible,
                               __global const int* cluster_frame, __constant const View* view,
-                              __global const FrameView* frames, __global int4* candidates,
+                              __global const FrameView* frames, __global int* candidates,
                               __global volatile int* candidate_count, __global TriSetup* setup,
                               __global int4* tile_box, __global uchar* binned, int cull_back)
 {
@@ -366,28 +415,26 @@ __kernel void setup_triangles(__global const int4* faces, __global const float4*
     if (first >= T || !cluster_visible[cluster])
         return;
     int frame = cluster_frame[cluster];
+    ClusterVertices cv;
+    transform_vertices(cluster_first[cluster], cluster_first[cluster + 1] - cluster_first[cluster],
+                       frame, points, view, frames, &cv);
     Kept kept;
     int n = 0;
     for (int block = first; block < mini(first + CLUSTER, T); block += LANES)
-        select_lanes(block, frame, faces, screen, frame_index, view, frames, &kept, &n);
+        select_lanes(block, frame, faces, &cv, frame_index, view, frames, &kept, &n);
     if (n == 0)
         return;
     int base = atomic_add(candidate_count, n);
-    for (int k = 0; k < n; ++k) {
-        int b = k / LANES, i = k % LANES;
-        candidates[base + k] = (int4)(kept.tri[b].s[i], kept.v0[b].s[i], kept.v1[b].s[i],
-                                      kept.v2[b].s[i]);
-    }
+    for (int k = 0; k < n; ++k)
+        candidates[base + k] = kept.tri[k / LANES].s[k % LANES];
     /* the last block's lanes past the last candidate repeat it (they are never stored) */
     for (int k = n; k % LANES != 0; ++k) {
         int b = k / LANES, i = k % LANES, lb = (n - 1) / LANES, li = (n - 1) % LANES;
-        kept.tri[b].s[i] = kept.tri[lb].s[li];
-        kept.v0[b].s[i] = kept.v0[lb].s[li], kept.v1[b].s[i] = kept.v1[lb].s[li];
-        kept.v2[b].s[i] = kept.v2[lb].s[li];
+        kept.tri[b].s[i] = kept.tri[lb].s[li], kept.face[b].s[i] = kept.face[lb].s[li];
         kept.x_lo[b].s[i] = kept.x_lo[lb].s[li], kept.x_hi[b].s[i] = kept.x_hi[lb].s[li];
         kept.y_lo[b].s[i] = kept.y_lo[lb].s[li], kept.y_hi[b].s[i] = kept.y_hi[lb].s[li];
     }
     for (int block = 0; block < n; block += LANES)
-        setup_candidates(block, n, base, &kept, frame, v_object, frame_index, flags, view,
+        setup_candidates(block, n, base, &kept, &cv, frame, frame_index, flags, view,
                          frames, setup, tile_box, binned, cull_back);
 }

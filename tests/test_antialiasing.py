@@ -153,11 +153,11 @@ def test_renderers_agree_at_spp_4(renderer, tracer, tmp_path):
         np.testing.assert_allclose(img.rgb, ref.rgb, atol=0.26)  # a pixel: 1 sample of 4 at most
 
 
-def test_passes_of_one_imaging_time_share_the_vertex_and_cluster_stages(tmp_path, monkeypatch):
+def test_passes_of_one_imaging_time_share_the_cluster_stage(tmp_path, monkeypatch):
     r = tbuffer.Renderer()
     calls = []
-    run = r.vertices.run
-    monkeypatch.setattr(r.vertices, "run", lambda *a, **k: calls.append(1) or run(*a, **k))
+    run = r.clusters.run
+    monkeypatch.setattr(r.clusters, "run", lambda *a, **k: calls.append(1) or run(*a, **k))
     scene = scene_from_toml(MOVING_AT_09C, tmp_path)
     scene.camera.shutter, scene.camera.samples = 1.0, 2
     img = r.render(scene)

@@ -614,8 +614,8 @@ def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_
 
 def test_only_triangles_whose_box_holds_a_pixel_centre_are_set_up(renderer, tmp_path):
     """The triangle stage's candidate list (cl/triangles.cl), which binning reads: every
-    triangle seen in the image is on it, each at most once with its own vertices, and most
-    of a finely tessellated sphere's sub-pixel triangles are not."""
+    triangle seen in the image is on it, each at most once, and most of a finely
+    tessellated sphere's sub-pixel triangles are not."""
     import pyopencl as cl
     scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (64, 64), tmp_path)
     img = renderer.render(scene)
@@ -623,26 +623,54 @@ def test_only_triangles_whose_box_holds_a_pixel_centre_are_set_up(renderer, tmp_
     count = np.zeros(1, np.int32)
     cl.enqueue_copy(renderer.queue, count, renderer.buffers.get("candidate_count", 4))
     n = int(count[0])
-    candidates = np.zeros((max(n, 1), 4), np.int32)
-    cl.enqueue_copy(renderer.queue, candidates, renderer.buffers.get("candidates", n * 16))
-    candidates = candidates[:n]
-    triangles = candidates[:, 0]
+    triangles = np.zeros(max(n, 1), np.int32)
+    cl.enqueue_copy(renderer.queue, triangles, renderer.buffers.get("candidates", n * 4))
+    triangles = triangles[:n]
     assert len(np.unique(triangles)) == n
-    np.testing.assert_array_equal(candidates[:, 1:], g.faces[triangles])
     seen = np.flatnonzero(np.isin(g.prim_id, np.unique(img.prim_id[img.covered])))
     assert img.covered.sum() > 1000 and np.isin(seen, triangles).all()
     assert n < 0.3 * g.triangle_count
-    # every candidate's vertices, as the vertex stage projected them, span a pixel centre
-    # (within a tenth of a pixel: the box's margins for the curved edges and the rounding)
-    screen = np.zeros((len(g.vertices), 4), np.float32)
-    cl.enqueue_copy(renderer.queue, screen, renderer.buffers.get("vertex_screen", screen.nbytes))
-    basis = scene.camera.basis()
-    corners = screen[g.faces[triangles]]                     # (n, 3 vertices, 4)
-    x = (corners[..., 0] / (basis.tan_half_fov * basis.aspect) + 1) * 32 - 0.5
-    y = (1 - corners[..., 1] / basis.tan_half_fov) * 32 - 0.5
+    # every candidate's vertices, seen from the imaging event (the independent reference
+    # projection), span a pixel centre (within a tenth of a pixel: the box's margins for the
+    # curved edges and the rounding)
+    cam, frame = scene.camera, scene.frames[g.frame_index[0]]
+    x_from, _ = reference.boost(cam.position, cam.time, frame.beta, scene.c, frame.origin,
+                                frame.origin_time)
+    w = g.vertices[g.faces[triangles]].astype(np.float64) - x_from      # (n, 3 vertices, 3)
+    d = reference.camera_direction(w / np.linalg.norm(w, axis=2, keepdims=True), frame.beta,
+                                   scene.c)
+    pix = reference.pixel_of(d, cam.position, cam.look_at, cam.up, cam.fov, cam.width,
+                             cam.height) - 0.5
+    x, y = pix[..., 0], pix[..., 1]
     spans = ((np.floor(x.max(1) + 0.1) >= np.ceil(x.min(1) - 0.1)) &
              (np.floor(y.max(1) + 0.1) >= np.ceil(y.min(1) - 0.1)))
     assert spans.all()
+
+
+def test_cluster_vertices_index_each_clusters_own_copy_of_its_vertices(tmp_path):
+    """cluster_vertices (tbuffer/pipeline/clusters.py): the triangle stage's per-cluster
+    vertex lists give back every triangle's vertices and frame, a cluster's indices fit its
+    8 bits and stay inside its own list, and the list holds only the vertices it uses."""
+    from tbuffer.geometry import build_geometry
+    from tbuffer.pipeline.clusters import CLUSTER, cluster_vertices
+    small = '[[objects]]\nshape = "sphere"\ncenter = [2.0, 0.0, -12.0]\nsubdivisions = 1\n'
+    # a sphere of 80 triangles at rest after the moving one: a cluster spans both frames
+    scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (16, 16) + small, tmp_path)
+    g = build_geometry(scene)
+    assert len(np.unique(g.frame_index)) == 2
+    first, points, faces = cluster_vertices(g)
+    K = -(-g.triangle_count // CLUSTER)
+    assert len(first) == K + 1 and first[0] == 0 and len(points) == first[-1] + 16
+    local = np.stack([faces & 255, faces >> 8 & 255, faces >> 16 & 255], 1).astype(np.int64)
+    cluster = np.arange(len(faces)) // CLUSTER
+    assert (local < (first[1:] - first[:-1])[cluster][:, None]).all()
+    at = first[cluster][:, None] + local                  # (K * CLUSTER, 3) into points
+    T = g.triangle_count
+    np.testing.assert_array_equal(points[at[:T], :3], g.vertices[g.faces])
+    np.testing.assert_array_equal(points[at[:T], 3].view(np.int32), g.vertex_frame[g.faces])
+    for k in range(K):                                    # no unused vertex in a list
+        assert len(np.unique(at[k * CLUSTER:(k + 1) * CLUSTER])) == first[k + 1] - first[k]
+    assert len(points) - 16 < 3 * len(g.vertices)
 
 
 @pytest.mark.parametrize("background", [[0.0, 0.0, 0.0], [0.25, 0.25, 0.25], [0.1, 0.2, 0.3]])

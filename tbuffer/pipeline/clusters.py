@@ -1,9 +1,13 @@
-"""Stage 2c host side: cluster culling (cl/clusters.cl).
+"""Stage 2a host side: clusters and their culling (cl/clusters.cl).
 
-Clusters are the work-groups of the triangle stage: CLUSTER consecutive triangles. Their
-static bounds in their rest frame (a sphere round the vertices, a cone round the normals)
-are built once per geometry; per view a kernel flags the clusters that are back-facing or
-off screen, and the triangle stage skips them whole.
+Clusters are the work-items of the triangle stage: CLUSTER consecutive triangles. Built
+once per geometry:
+- their static bounds in their rest frame (a sphere round the vertices, a cone round the
+  normals): per view a kernel flags the clusters that are back-facing or off screen, and
+  the triangle stage skips them whole;
+- their own vertices (cluster_vertices): each cluster's triangles index a list of the
+  vertices they use, stored together, so that the triangle stage transforms a visible
+  cluster's vertices in its own memory and reads nothing of the others.
 """
 from __future__ import annotations
 
@@ -11,7 +15,7 @@ import numpy as np
 
 from ..geometry import SceneGeometry
 from .frame_setup import pipeline_kernel
-from .triangles import LOCAL_SIZE, round_up
+from .triangles import LANES, LOCAL_SIZE, round_up
 
 CLUSTER = LOCAL_SIZE       # triangles per cluster = per triangle-stage work-group
 NO_CONE = -2.0             # cone.w of a cluster without the back-facing test
@@ -55,14 +59,46 @@ def cluster_bounds(geometry: SceneGeometry, cull_back: np.ndarray):
     return sphere, cone, np.where(one_frame, frames[:, 0], -1).astype(np.int32)
 
 
+def cluster_vertices(geometry: SceneGeometry):
+    """Per cluster of CLUSTER triangles (the last one padded with copies of the last
+    triangle), the vertices its triangles use, in the order of the mesh's numbering:
+    first (K + 1,) int32, cluster k's are points[first[k]:first[k + 1]] (at most 3 CLUSTER);
+    points (N + LANES, 4) float32, xyz: the vertex in its rest frame, w: its frame index
+    (int bits); the last LANES are padding (frame 0), read in blocks of LANES;
+    faces (K * CLUSTER,) uint32, a triangle's three indices into its cluster's vertices,
+    8 bits each (bits 0-7: vertex 0, 8-15: vertex 1, 16-23: vertex 2). Shared vertices on
+    a cluster's border are stored once per cluster that uses them (about 1.4x the mesh's
+    vertices for sphere patches)."""
+    T, V = geometry.triangle_count, len(geometry.vertices)
+    K = -(-T // CLUSTER)
+    faces = geometry.faces.astype(np.int64)
+    if K * CLUSTER > T:
+        faces = np.concatenate([faces, np.repeat(faces[-1:], K * CLUSTER - T, axis=0)])
+    cluster = np.arange(K * CLUSTER, dtype=np.int64) // CLUSTER
+    used, local = np.unique(cluster[:, None] * V + faces, return_inverse=True)
+    first = np.searchsorted(used // V, np.arange(K + 1)).astype(np.int32)
+    local = local.reshape(-1, 3) - first[cluster][:, None]
+    vertex = used % V
+    points = np.zeros((len(used) + LANES, 4), np.float32)   # padded: read in blocks of LANES
+    points[:len(used), :3] = geometry.vertices[vertex]
+    points[:len(used), 3] = geometry.vertex_frame[vertex].view(np.float32)
+    packed = (local[:, 0] | local[:, 1] << 8 | local[:, 2] << 16).astype(np.uint32)
+    return first, points, packed
+
+
 class ClusterStage:
     def __init__(self, programs, tile_height: int):
         self.kernel = pipeline_kernel(programs, "cull_clusters", tile_height)
 
     def upload(self, queue, buffers, geometry: SceneGeometry, cull_back: np.ndarray) -> dict:
-        """The static cluster bounds on the device (once per geometry)."""
+        """The static cluster bounds and the clusters' vertices on the device (once per
+        geometry)."""
         sphere, cone, frame = cluster_bounds(geometry, cull_back)
-        return {"cluster_sphere": buffers.upload(queue, "cluster_sphere", sphere),
+        first, points, faces = cluster_vertices(geometry)
+        return {"cluster_first": buffers.upload(queue, "cluster_first", first),
+                "cluster_points": buffers.upload(queue, "cluster_points", points),
+                "cluster_faces": buffers.upload(queue, "cluster_faces", faces),
+                "cluster_sphere": buffers.upload(queue, "cluster_sphere", sphere),
                 "cluster_cone": buffers.upload(queue, "cluster_cone", cone),
                 "cluster_frame": buffers.upload(queue, "cluster_frame", frame),
                 "clusters": len(frame)}

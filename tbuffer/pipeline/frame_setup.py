@@ -16,9 +16,9 @@ from .layouts import FRAME_VIEW, LIGHT_DATA, VIEW, records
 
 TILE_W = 16           # tile width: raster.cl works on float16 rows
 CHUNK = 64            # triangles per raster work-group of a tile's list (binning.py)
-# The per-frame stages' kernels, built as one program: one PoCL cache load instead of five
+# The per-frame stages' kernels, built as one program: one PoCL cache load instead of four
 # at Renderer() (one-shot renders pay it). Their files stay one stage each.
-PIPELINE = ("vertices.cl", "clusters.cl", "triangles.cl", "binning.cl", "raster.cl")
+PIPELINE = ("clusters.cl", "triangles.cl", "binning.cl", "raster.cl")
 
 
 def pipeline_kernel(programs, name: str, tile_height: int):

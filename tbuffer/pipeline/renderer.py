@@ -30,7 +30,6 @@ from ..scene import Scene
 from .shadows import ShadowStage, faces_rows, no_shadows
 from .clusters import ClusterStage
 from .triangles import TriangleStage
-from .vertices import VertexStage
 
 
 @dataclass
@@ -150,7 +149,6 @@ class Renderer:
         self.programs = ProgramCache(self.context)
         t0 = time.perf_counter()
         self.tile_height = tile_height
-        self.vertices = VertexStage(self.programs, tile_height)
         self.clusters = ClusterStage(self.programs, tile_height)
         self.triangles = TriangleStage(self.programs, tile_height)
         self.binning = BinningStage(self.programs, tile_height)
@@ -164,7 +162,7 @@ class Renderer:
         self._faces_buf = self.buffers.upload(self.queue, "shadow_faces", faces_rows())
         self._no_shadows_lights = None
         self.geometry_key = None
-        self._vertex_event, self._vertex_outputs = None, None   # visibility: reused stages
+        self._cluster_event, self._cluster_visible = None, None   # visibility: reused stage
         self._geometry: SceneGeometry | None = None
         self._geometry_buffers: dict = {}
         self._doppler_key = None
@@ -188,9 +186,6 @@ class Renderer:
                 return out
             flags = triangle_flags(geometry)
             self._geometry_buffers = {
-                "vertices": b.upload(q, "vertices", f4(geometry.vertices)),
-                "vertex_frame": b.upload(q, "vertex_frame", geometry.vertex_frame),
-                "faces": b.upload(q, "faces", np.pad(geometry.faces, ((0, 0), (0, 1)))),
                 "records": b.upload(q, "triangle_records", triangle_records(geometry)),
                 "shading": b.upload(q, "triangle_shading", triangle_shading(geometry)),
                 "frame_index": b.upload(q, "frame_index", geometry.frame_index),
@@ -251,10 +246,10 @@ class Renderer:
         without a shutter). With render.spp = N > 1 each imaging time is N passes, each with
         the pixel grid shifted to one sub-pixel position (tbuffer.camera.subpixel_offsets),
         RGB their average, and one more pass at the pixel centres of the latest time gives
-        the other channels. The passes of one imaging time share its vertex and cluster
-        stages; triangle setup, binning, raster, shadows and resolve run per pass."""
+        the other channels. The passes of one imaging time share its cluster stage;
+        vertex and triangle setup, binning, raster, shadows and resolve run per pass."""
         t_start = time.perf_counter()
-        self._vertex_event = None        # stages are shared within one render, never across
+        self._cluster_event = None        # stages are shared within one render, never across
         geometry = self.prepare(scene)
         check_renderable(scene, geometry)
         cam = scene.camera
@@ -339,10 +334,10 @@ class Renderer:
         view_buf = b.upload(q, name + "_view", view_rows)
         frames_buf = b.upload(q, name + "_frames", frame_rows)
         pixels = basis.width * basis.height
-        # The vertex and cluster stages depend on the imaging event and the camera axes, not
+        # The cluster stage depends on the imaging event and the camera axes, not
         # on where the pixel grid lies: a pass at another sub-pixel position of the same view
-        # in the same render (no other pass since) reuses their outputs, which stay in their
-        # device buffers.
+        # in the same render (no other pass since) reuses its output, which stays in its
+        # device buffer.
         grid_free = view_rows.copy()
         grid_free["p00"], grid_free["sample"] = 0.0, 0.0
         grid_free["lights"] = 0              # nor on the lights (the channels' pass has none)
@@ -351,15 +346,13 @@ class Renderer:
             tbuf = self.raster.clear(q, b, pixels, name)
             bins = None
             if triangles:
-                if event == self._vertex_event:
-                    screen, visible = self._vertex_outputs
+                if event == self._cluster_event:
+                    visible = self._cluster_visible
                 else:
-                    screen = self.vertices.run(q, b, self._geometry_buffers, view_buf,
-                                               frames_buf, len(self._geometry.vertices))
                     visible = self.clusters.run(q, b, self._geometry_buffers, view_buf,
                                                 frames_buf, cull_back)
-                    self._vertex_event, self._vertex_outputs = event, (screen, visible)
-                candidates = self.triangles.run(q, b, self._geometry_buffers, screen, visible,
+                    self._cluster_event, self._cluster_visible = event, visible
+                candidates = self.triangles.run(q, b, self._geometry_buffers, visible,
                                                 view_buf, frames_buf, triangles, cull_back)
                 bins = (*self.binning.run(q, b, candidates, view_buf, basis, triangles, tbuf,
                                           view_rows[0]["sample"][:2]),
@@ -369,7 +362,7 @@ class Renderer:
                 self.raster.run(q, tbuf, bins, view_buf, pixels)
             if not check or not bins or not self.binning.overflowed(q):
                 return tbuf, binned
-            self._vertex_event = None               # the pass runs again, all of it
+            self._cluster_event = None               # the pass runs again, all of it
 
     def _render_event(self, scene, geometry, basis, t_from, lights_rows, doppler=None,
                       pixel_offset=(0.5, 0.5), shade=True):

@@ -27,8 +27,8 @@ def list_grid(triangles: int):
 
 @dataclass
 class Candidates:
-    """What the triangle stage leaves on the device for binning: the candidates (int4:
-    triangle and vertex indices) and their number (one int), and per candidate its state `binned` (TB_BINNED,
+    """What the triangle stage leaves on the device for binning: the candidates (int:
+    triangle index) and their number (one int), and per candidate its state `binned` (TB_BINNED,
     TB_DROPPED or TB_ONE_PIXEL of cl/tb_types.h) and `tile_box` (int4: its tile box, or a
     one-pixel triangle's pixel and key, which binning's count_tiles stores in the
     Time-Buffer); `setup` (TriSetup) per triangle, of the binned ones."""
@@ -40,27 +40,27 @@ class Candidates:
 
 
 class TriangleStage:
-    """setup_triangles (cl/triangles.cl): per visible cluster, its triangles whose
-    conservative box holds a pixel centre are appended to the pass's candidate list and
-    set up."""
+    """setup_triangles (cl/triangles.cl): per visible cluster, its vertices are transformed
+    and its triangles whose conservative box holds a pixel centre are appended to the
+    pass's candidate list and set up."""
 
     def __init__(self, programs, tile_height: int):
         self.kernel = pipeline_kernel(programs, "setup_triangles", tile_height)
 
-    def run(self, queue, buffers, geometry_buffers, screen, cluster_visible,
-            view_buf, frames_buf, triangles: int, cull_back: bool) -> Candidates:
-        """screen: the vertex stage's buffer (tbuffer/pipeline/vertices.py);
-        cluster_visible: the cluster stage's flags (clusters.py)."""
+    def run(self, queue, buffers, geometry_buffers, cluster_visible, view_buf, frames_buf,
+            triangles: int, cull_back: bool) -> Candidates:
+        """cluster_visible: the cluster stage's flags (clusters.py)."""
         import pyopencl as cl
         g = geometry_buffers
-        out = Candidates(buffers.get("candidates", triangles * 16),
+        out = Candidates(buffers.get("candidates", triangles * 4),
                          buffers.get("candidate_count", 4), buffers.get("binned", triangles),
                          buffers.get("tile_box", triangles * 16),
                          buffers.get("setup", triangles * TRI_SETUP.itemsize))
         cl.enqueue_fill_buffer(queue, out.count, np.int32(0), 0, 4)
         clusters = -(-triangles // LOCAL_SIZE)
         self.kernel(queue, (round_up(clusters, CLUSTERS_PER_GROUP),), (CLUSTERS_PER_GROUP,),
-                    g["faces"], screen, g["vertices"], g["frame_index"], g["flags"],
+                    g["cluster_first"], g["cluster_points"], g["cluster_faces"],
+                    g["frame_index"], g["flags"],
                     cluster_visible, g["cluster_frame"], view_buf, frames_buf, out.triangles,
                     out.count, out.setup, out.tile_box, out.binned, np.int32(cull_back))
         return out
