@@ -20,8 +20,7 @@
  */
 #pragma OPENCL FP_CONTRACT OFF   /* the one-pixel keys must be raster.cl's, bit for bit */
 #include "tb_types.h"
-#include "tb_fast.h"
-#include "tb_scalar.h"
+#include "tb_lanes.h"
 
 #ifndef TILE_W
 #define TILE_W 16
@@ -30,15 +29,6 @@
 #define TILE_H 16
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
-
-typedef union {
-    float16 v;
-    float s[LANES];
-} FloatLanes;
-typedef union {
-    int16 v;
-    int s[LANES];
-} IntLanes;
 
 /* A cluster's candidates, member by member in blocks of LANES (the setup reads whole
  * lanes: a vector load each), with room for a cluster (and the last block's padding); face: the three
@@ -56,41 +46,6 @@ typedef struct {
     FloatLanes x[VERTEX_BLOCKS], y[VERTEX_BLOCKS], z[VERTEX_BLOCKS];
     FloatLanes sx[VERTEX_BLOCKS], sy[VERTEX_BLOCKS], sc[VERTEX_BLOCKS];
 } ClusterVertices;
-
-/* 16 triples */
-typedef struct {
-    float16 x, y, z;
-} V3;
-
-inline V3 v3(float16 x, float16 y, float16 z)
-{
-    V3 r = {x, y, z};
-    return r;
-}
-inline V3 v3_splat(float3 a) { return v3((float16)(a.x), (float16)(a.y), (float16)(a.z)); }
-inline V3 v3_add(V3 a, V3 b) { return v3(a.x + b.x, a.y + b.y, a.z + b.z); }
-inline V3 v3_sub(V3 a, V3 b) { return v3(a.x - b.x, a.y - b.y, a.z - b.z); }
-inline V3 v3_scale(float16 k, V3 a) { return v3(k * a.x, k * a.y, k * a.z); }
-inline V3 v3_neg(V3 a) { return v3(-a.x, -a.y, -a.z); }
-inline V3 v3_select(int16 m, V3 a, V3 b) { return v3(m ? a.x : b.x, m ? a.y : b.y, m ? a.z : b.z); }
-inline float16 max16(float16 a, float16 b) { return a > b ? a : b; }
-inline float16 min16(float16 a, float16 b) { return a < b ? a : b; }
-
-/* Products contracted as tb_fast.h's dot3, cross3 and dist2_2 are in this program (their
- * definitions come before this file's FP_CONTRACT OFF), which the setup used before it
- * ran on float16: the same edge functions, bit for bit. */
-#pragma OPENCL FP_CONTRACT ON
-inline float16 v3_dot(V3 a, V3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
-inline V3 v3_cross(V3 a, V3 b)
-{
-    return v3(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
-}
-inline float16 dist2_16(float16 ax, float16 ay, float16 bx, float16 by)
-{
-    float16 dx = ax - bx, dy = ay - by;
-    return dx * dx + dy * dy;
-}
-#pragma OPENCL FP_CONTRACT OFF
 
 /* cross(w_a, w_b), the normal of the plane through x'_from and an edge, computed as
  * cross(w_lo, v_hi - v_lo): far from x'_from the w are long and nearly parallel, and their
@@ -120,25 +75,6 @@ typedef struct {
     V3 x_from, a0, a1, a2, gbeta;
     float16 gamma, speed;     /* gbeta.w, bhat.w (< 0: frame left out) */
 } FrameLanes;
-
-/* Members at[0..n-1] (float indices into FrameView) of the frames of 16 lanes: `uniform` >= 0
- * broadcasts that frame (one frame for every lane, nearly always), else lane j reads
- * frame.s[j]. */
-inline void frame_fields(__global const FrameView* frames, IntLanes frame, int uniform,
-                         const int* at, int n, FloatLanes* out)
-{
-    if (uniform >= 0) {
-        __global const float* fv = (__global const float*)(frames + uniform);
-        for (int k = 0; k < n; ++k)
-            out[k].v = (float16)(fv[at[k]]);
-    } else {
-        for (int j = 0; j < LANES; ++j) {
-            __global const float* fv = (__global const float*)(frames + frame.s[j]);
-            for (int k = 0; k < n; ++k)
-                out[k].s[j] = fv[at[k]];
-        }
-    }
-}
 
 /* The frames of 16 triangles (frame_fields). */
 inline FrameLanes frame_lanes(__global const FrameView* frames, IntLanes frame, int uniform)
@@ -206,29 +142,21 @@ inline void transform_vertices(int first, int count, int frame, __global const f
     V3 forward = v3_splat(view->forward.xyz), right = v3_splat(view->right.xyz);
     V3 up = v3_splat(view->up.xyz);
     for (int b = 0; b * LANES < count; ++b) {
-        /* 16 points as 4 vector loads, deinterleaved (lanes past `count` hold the next
-         * cluster's points, or the buffer's padding: never gathered) */
-        __global const float* p = (__global const float*)(points + first + b * LANES);
-        float16 q0 = vload16(0, p), q1 = vload16(1, p), q2 = vload16(2, p), q3 = vload16(3, p);
-        float16 xy0 = __builtin_shufflevector(q0, q1, 0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29);
-        float16 xy1 = __builtin_shufflevector(q2, q3, 0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29);
-        float16 zw0 = __builtin_shufflevector(q0, q1, 2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31);
-        float16 zw1 = __builtin_shufflevector(q2, q3, 2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31);
-        FloatLanes x = {__builtin_shufflevector(xy0, xy1, 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23)};
-        FloatLanes y = {__builtin_shufflevector(xy0, xy1, 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31)};
-        FloatLanes z = {__builtin_shufflevector(zw0, zw1, 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23)};
-        IntLanes vertex_frame = {as_int16(__builtin_shufflevector(zw0, zw1, 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31))};
-        FloatLanes fr[10];
+        /* 16 points (lanes past `count` hold the next cluster's points, or the buffer's
+         * padding: never gathered) */
+        FloatLanes p[4], fr[10];
+        load_records4((__global const float*)(points + first + b * LANES), p);
+        IntLanes vertex_frame = {as_int16(p[3].v)};
         frame_fields(frames, vertex_frame, frame, at, 10, fr);
         V3 x_from = v3(fr[0].v, fr[1].v, fr[2].v), bhat = v3(fr[3].v, fr[4].v, fr[5].v);
         V3 gbeta = v3(fr[6].v, fr[7].v, fr[8].v);
-        V3 w = v3_sub(v3(x.v, y.v, z.v), x_from);
+        V3 w = v3_sub(v3(p[0].v, p[1].v, p[2].v), x_from);
         V3 n = v3_scale(1.0f / sqrt(v3_dot(w, w)), w);
         float16 k = (fr[9].v - 1.0f) * v3_dot(n, bhat);
         V3 e = v3_sub(v3_add(n, v3_scale(k, bhat)), gbeta);
         V3 d = v3_scale(1.0f / sqrt(v3_dot(e, e)), e);
         float16 c = v3_dot(d, forward), inv = 1.0f / max16(fabs(c), (float16)(1e-30f));
-        cv->x[b].v = x.v, cv->y[b].v = y.v, cv->z[b].v = z.v;
+        cv->x[b] = p[0], cv->y[b] = p[1], cv->z[b] = p[2];
         cv->sx[b].v = v3_dot(d, right) * inv;
         cv->sy[b].v = v3_dot(d, up) * inv;
         cv->sc[b].v = c;

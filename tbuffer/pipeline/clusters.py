@@ -94,6 +94,9 @@ class ClusterStage:
         """The static cluster bounds and the clusters' vertices on the device (once per
         geometry)."""
         sphere, cone, frame = cluster_bounds(geometry, cull_back)
+        pad = -len(frame) % LANES          # the kernel reads LANES clusters at a time
+        sphere, cone = (np.pad(a, ((0, pad), (0, 0))) for a in (sphere, cone))
+        frame = np.pad(frame, (0, pad), constant_values=-1)
         first, points, faces = cluster_vertices(geometry)
         return {"cluster_first": buffers.upload(queue, "cluster_first", first),
                 "cluster_points": buffers.upload(queue, "cluster_points", points),
@@ -101,7 +104,7 @@ class ClusterStage:
                 "cluster_sphere": buffers.upload(queue, "cluster_sphere", sphere),
                 "cluster_cone": buffers.upload(queue, "cluster_cone", cone),
                 "cluster_frame": buffers.upload(queue, "cluster_frame", frame),
-                "clusters": len(frame)}
+                "clusters": len(frame) - pad}
 
     def run(self, queue, buffers, geometry_buffers, view_buf, frames_buf, cull_back: bool):
         """Returns the per-cluster visibility flags (uchar per cluster) for one view;
@@ -109,7 +112,7 @@ class ClusterStage:
         g = geometry_buffers
         k = g["clusters"]
         visible = buffers.get("cluster_visible", k)
-        self.kernel(queue, (round_up(k, 64),), (64,), g["cluster_sphere"], g["cluster_cone"],
+        self.kernel(queue, (round_up(-(-k // LANES), 16),), (16,), g["cluster_sphere"], g["cluster_cone"],
                     g["cluster_frame"], view_buf, frames_buf, visible, np.int32(k),
                     np.int32(cull_back))
         return visible

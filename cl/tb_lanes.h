@@ -1,0 +1,88 @@
+/* LANES (16) values at a time in float16 lanes, for the kernels where a work-item takes 16
+ * clusters, vertices or triangles (PoCL does not vectorise those across work-items by
+ * itself: docs/ARCHITECTURE.md, PoCL notes). Leaves FP_CONTRACT off. */
+#ifndef TB_LANES_H
+#define TB_LANES_H
+#include "tb_types.h"
+#include "tb_fast.h"
+#include "tb_scalar.h"
+
+typedef union {
+    float16 v;
+    float s[LANES];
+} FloatLanes;
+typedef union {
+    int16 v;
+    int s[LANES];
+} IntLanes;
+
+/* 16 triples */
+typedef struct {
+    float16 x, y, z;
+} V3;
+
+inline V3 v3(float16 x, float16 y, float16 z)
+{
+    V3 r = {x, y, z};
+    return r;
+}
+inline V3 v3_splat(float3 a) { return v3((float16)(a.x), (float16)(a.y), (float16)(a.z)); }
+inline V3 v3_add(V3 a, V3 b) { return v3(a.x + b.x, a.y + b.y, a.z + b.z); }
+inline V3 v3_sub(V3 a, V3 b) { return v3(a.x - b.x, a.y - b.y, a.z - b.z); }
+inline V3 v3_scale(float16 k, V3 a) { return v3(k * a.x, k * a.y, k * a.z); }
+inline V3 v3_neg(V3 a) { return v3(-a.x, -a.y, -a.z); }
+inline V3 v3_select(int16 m, V3 a, V3 b) { return v3(m ? a.x : b.x, m ? a.y : b.y, m ? a.z : b.z); }
+inline float16 max16(float16 a, float16 b) { return a > b ? a : b; }
+inline float16 min16(float16 a, float16 b) { return a < b ? a : b; }
+
+/* Products contracted as tb_fast.h's dot3, cross3 and dist2_2 are in the program (their
+ * definitions come before any FP_CONTRACT OFF), which the triangle setup used before it
+ * ran on float16: the same edge functions, bit for bit. */
+#pragma OPENCL FP_CONTRACT ON
+inline float16 v3_dot(V3 a, V3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+inline V3 v3_cross(V3 a, V3 b)
+{
+    return v3(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+}
+inline float16 dist2_16(float16 ax, float16 ay, float16 bx, float16 by)
+{
+    float16 dx = ax - bx, dy = ay - by;
+    return dx * dx + dy * dy;
+}
+#pragma OPENCL FP_CONTRACT OFF
+
+/* Lanes 0..15 of the four components of 16 float4 records from p: four vector loads,
+ * deinterleaved (out[c].s[j] = p[4 j + c]). */
+inline void load_records4(__global const float* p, FloatLanes* out)
+{
+    float16 q0 = vload16(0, p), q1 = vload16(1, p), q2 = vload16(2, p), q3 = vload16(3, p);
+    float16 xy0 = __builtin_shufflevector(q0, q1, 0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29);
+    float16 xy1 = __builtin_shufflevector(q2, q3, 0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29);
+    float16 zw0 = __builtin_shufflevector(q0, q1, 2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31);
+    float16 zw1 = __builtin_shufflevector(q2, q3, 2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31);
+    out[0].v = __builtin_shufflevector(xy0, xy1, 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23);
+    out[1].v = __builtin_shufflevector(xy0, xy1, 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31);
+    out[2].v = __builtin_shufflevector(zw0, zw1, 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23);
+    out[3].v = __builtin_shufflevector(zw0, zw1, 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31);
+}
+
+/* Members at[0..n-1] (float indices into FrameView) of the frames of 16 lanes: `uniform` >= 0
+ * broadcasts that frame (one frame for every lane, nearly always), else lane j reads
+ * frame.s[j]. */
+inline void frame_fields(__global const FrameView* frames, IntLanes frame, int uniform,
+                         const int* at, int n, FloatLanes* out)
+{
+    if (uniform >= 0) {
+        __global const float* fv = (__global const float*)(frames + uniform);
+        for (int k = 0; k < n; ++k)
+            out[k].v = (float16)(fv[at[k]]);
+    } else {
+        for (int j = 0; j < LANES; ++j) {
+            __global const float* fv = (__global const float*)(frames + frame.s[j]);
+            for (int k = 0; k < n; ++k)
+                out[k].s[j] = fv[at[k]];
+        }
+    }
+}
+
+#endif
