@@ -40,11 +40,12 @@ typedef struct {
 } Kept;
 
 /* A cluster's vertices (at most 3 CLUSTER), in blocks of LANES: in its rest frame S' (x, y,
- * z) and where the camera sees them (sx, sy, sc: transform_vertices). */
+ * z) and where the camera sees them (x_pixel, y_pixel, c: transform_vertices). */
 #define VERTEX_BLOCKS (3 * CLUSTER / LANES)
 typedef struct {
     FloatLanes x[VERTEX_BLOCKS], y[VERTEX_BLOCKS], z[VERTEX_BLOCKS];
-    FloatLanes sx[VERTEX_BLOCKS], sy[VERTEX_BLOCKS], sc[VERTEX_BLOCKS];
+    FloatLanes x_pixel[VERTEX_BLOCKS], y_pixel[VERTEX_BLOCKS], c[VERTEX_BLOCKS];
+    float c_min;                             /* the least c of the cluster's vertices */
 } ClusterVertices;
 
 /* cross(w_a, w_b), the normal of the plane through x'_from and an edge, computed as
@@ -120,7 +121,8 @@ inline void gather_vertices(IntLanes face, const FloatLanes* x, const FloatLanes
             int at = (face.s[j] >> (8 * i)) & 0xff;
             v[3 * i].s[j] = xs[at];
             v[3 * i + 1].s[j] = ys[at];
-            v[3 * i + 2].s[j] = zs[at];
+            if (z)                              /* (a constant at every call) */
+                v[3 * i + 2].s[j] = zs[at];
         }
 }
 
@@ -128,8 +130,9 @@ inline void gather_vertices(IntLanes face, const FloatLanes* x, const FloatLanes
  * count - 1 of `points`): where the camera sees it. Its position relative to the imaging
  * event in its rest frame S' is w = v - x'_from; its S direction d is the inverse
  * aberration of w's direction (camera_direction_from_object, tb_relativity.h), projected
- * onto the image plane: (sx, sy) = (d.right, d.up) / |d.fwd|, sc = d.fwd (< 0: behind the
- * camera, projected onto the plane behind it). The triangles' boxes come from these. */
+ * onto the image plane: (sx, sy) = (d.right, d.up) / |d.fwd|, c = d.fwd (< 0: behind the
+ * camera, projected onto the plane behind it), and (sx, sy) in pixels (x_pixel, y_pixel: the
+ * pixel index whose sample it is, fractional). The triangles' boxes come from these. */
 inline void transform_vertices(int first, int count, int frame, __global const float4* points,
                                __constant const View* view, __global const FrameView* frames,
                                ClusterVertices* cv)
@@ -141,6 +144,9 @@ inline void transform_vertices(int first, int count, int frame, __global const f
                         FLOATS_TO(FrameView, gbeta) + 2, FLOATS_TO(FrameView, gbeta) + 3};
     V3 forward = v3_splat(view->forward.xyz), right = v3_splat(view->right.xyz);
     V3 up = v3_splat(view->up.xyz);
+    float W = (float)view->width, H = (float)view->height;
+    float16 c_min = (float16)(INFINITY);
+    int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     for (int b = 0; b * LANES < count; ++b) {
         /* 16 points (lanes past `count` hold the next cluster's points, or the buffer's
          * padding: never gathered) */
@@ -157,10 +163,18 @@ inline void transform_vertices(int first, int count, int frame, __global const f
         V3 d = v3_scale(1.0f / sqrt(v3_dot(e, e)), e);
         float16 c = v3_dot(d, forward), inv = 1.0f / max16(fabs(c), (float16)(1e-30f));
         cv->x[b] = p[0], cv->y[b] = p[1], cv->z[b] = p[2];
-        cv->sx[b].v = v3_dot(d, right) * inv;
-        cv->sy[b].v = v3_dot(d, up) * inv;
-        cv->sc[b].v = c;
+        float16 sx = v3_dot(d, right) * inv, sy = v3_dot(d, up) * inv;
+        /* samples at index + view->sample: the pixel centres (0.5) unless a render.spp pass
+         * shifts them */
+        cv->x_pixel[b].v = (sx / view->tan_half_fov_x + 1.0f) * 0.5f * W - view->sample.x;
+        cv->y_pixel[b].v = (1.0f - sy / view->tan_half_fov_y) * 0.5f * H - view->sample.y;
+        cv->c[b].v = c;
+        c_min = b * LANES + lane < count ? min16(c_min, c) : c_min;
     }
+    FloatLanes least = {c_min};
+    cv->c_min = INFINITY;
+    for (int j = 0; j < LANES; ++j)
+        cv->c_min = minf(cv->c_min, least.s[j]);
 }
 
 /* The full setup of a cluster's candidates first .. first + LANES - 1 of `count` (lanes
@@ -256,7 +270,16 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
     int T = view->triangles;
     FloatLanes p[9], speed, gamma;
     IntLanes face = {as_int16(vload16(0, faces + first))};    /* padded to whole clusters */
-    gather_vertices(face, cv->sx, cv->sy, cv->sc, p);
+    /* A cluster wholly in front (every vertex's c >= c_cluster > 0.5, nearly always) takes
+     * c_cluster for its triangles' c: they are then on one side and never behind, and
+     * their c_min and margins only err on the large side; bounded is the same either way
+     * unless h > 0.45 (a gamma above ~450), and then the box only grows to the screen. */
+    if (cv->c_min > 0.5f) {
+        gather_vertices(face, cv->x_pixel, cv->y_pixel, 0, p);
+        p[2].v = p[5].v = p[8].v = (float16)(cv->c_min);
+    } else {
+        gather_vertices(face, cv->x_pixel, cv->y_pixel, cv->c, p);
+    }
     if (frame >= 0) {
         speed.v = (float16)(frames[frame].bhat.w);
         gamma.v = (float16)(frames[frame].gbeta.w);
@@ -281,26 +304,26 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
      * edge test still prunes); small ones wholly behind the camera are dropped. */
     float16 c0 = p[2].v, c1 = p[5].v, c2 = p[8].v;
     int16 one_side = ((c0 > 0.0f) & (c1 > 0.0f) & (c2 > 0.0f)) | ((c0 < 0.0f) & (c1 < 0.0f) & (c2 < 0.0f));
-    /* the pinhole stretches angles, so the projected distance bounds the angle l */
+    /* the pinhole stretches angles, so the projected distance bounds the angle l; pixels
+     * per unit of the image plane: to_pixels (square pixels: both axes nearly alike; the
+     * smaller one converts distances back, the larger one margins out) */
+    float W = (float)view->width, H = (float)view->height;
+    float to_x = 0.5f * W / view->tan_half_fov_x, to_y = 0.5f * H / view->tan_half_fov_y;
+    float to_pixels_lo = minf(to_x, to_y), to_pixels_hi = maxf(to_x, to_y);
     float16 l2 = max16(max16(dist2_16(p[0].v, p[1].v, p[3].v, p[4].v), dist2_16(p[3].v, p[4].v, p[6].v, p[7].v)),
-                       dist2_16(p[6].v, p[7].v, p[0].v, p[1].v));
+                       dist2_16(p[6].v, p[7].v, p[0].v, p[1].v)) / (to_pixels_lo * to_pixels_lo);
     float16 kappa = speed.v * gamma.v;
     float16 h = 0.25f * kappa * l2 * 1.0001f + 1e-5f + 2e-6f * gamma.v * gamma.v;
     float16 c_min = min16(min16(c0, c1), c2) - h;
     int16 small = one_side & (l2 < 0.04f) & (kappa * kappa * l2 < 1.0f);
     keep &= ~(small & (max16(max16(c0, c1), c2) < -h));                    /* behind */
     int16 bounded = small & (c_min > 0.05f);
-    float W = (float)view->width, H = (float)view->height;
-    float16 margin = h / (c_min * c_min) * 1.001f + 1e-6f;
-    float16 sx_lo = min16(min16(p[0].v, p[3].v), p[6].v) - margin, sx_hi = max16(max16(p[0].v, p[3].v), p[6].v) + margin;
-    float16 sy_lo = min16(min16(p[1].v, p[4].v), p[7].v) - margin, sy_hi = max16(max16(p[1].v, p[4].v), p[7].v) + margin;
-    /* screen coordinates -> pixel indices (samples at index + view->sample, the pixel
-     * centres (0.5) unless a render.spp pass shifts them); unbounded: the screen */
-    float ox = view->sample.x, oy = view->sample.y;
-    float16 x_lo = bounded ? (sx_lo / view->tan_half_fov_x + 1.0f) * 0.5f * W - ox : (float16)(0.0f);
-    float16 x_hi = bounded ? (sx_hi / view->tan_half_fov_x + 1.0f) * 0.5f * W - ox : (float16)(W - 1.0f);
-    float16 y_lo = bounded ? (1.0f - sy_hi / view->tan_half_fov_y) * 0.5f * H - oy : (float16)(0.0f);
-    float16 y_hi = bounded ? (1.0f - sy_lo / view->tan_half_fov_y) * 0.5f * H - oy : (float16)(H - 1.0f);
+    float16 margin = (h / (c_min * c_min) * 1.001f + 1e-6f) * to_pixels_hi;
+    /* in pixel indices; unbounded: the screen */
+    float16 x_lo = bounded ? min16(min16(p[0].v, p[3].v), p[6].v) - margin : (float16)(0.0f);
+    float16 x_hi = bounded ? max16(max16(p[0].v, p[3].v), p[6].v) + margin : (float16)(W - 1.0f);
+    float16 y_lo = bounded ? min16(min16(p[1].v, p[4].v), p[7].v) - margin : (float16)(0.0f);
+    float16 y_hi = bounded ? max16(max16(p[1].v, p[4].v), p[7].v) + margin : (float16)(H - 1.0f);
     /* The pixel samples inside the box (with PIXEL_EPS of margin for the rounding of the
      * projection); none, or off screen (NaN fails too): dropped. */
     FloatLanes fx_lo = {__builtin_elementwise_ceil(max16(x_lo - PIXEL_EPS, (float16)(0.0f)))};
