@@ -26,6 +26,7 @@
 #include "tb_shadow.h"
 #include "tb_precise.h"
 #include "tb_spectral.h"
+#include "tb_scalar.h"
 
 #ifndef TB_DOPPLER
 #define TB_DOPPLER 0
@@ -346,6 +347,87 @@ inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y
 #endif
 }
 
+/* A plain run: every hit in one frame f, on a flat untextured triangle (no TriShading row),
+ * flat-shaded or lit (Lambert) only by unshadowed lights at rest in f. Nearly every run of
+ * the benchmark scenes is one. */
+inline bool plain_run(const ShadeInputs* in, const ulong* keys, const TriRecord* staged, int f)
+{
+    bool plain = f >= 0;
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j)
+        plain = plain && (keys[j] == 0 || as_int(staged[j].normal.w) < 0);
+    for (int l = 0; l < in->view->lights && plain; ++l) {
+        const ShadowInfo info = in->shadow_info[l];
+        plain = (int)in->lights[l].position.w == f && info.first_face < 0 && info.first_tile < 0;
+    }
+    return plain;
+}
+
+/* The channels of a plain run's 16 pixels (lanes without a hit compute values that are not
+ * used): shade_hit's arithmetic for that case, in scalars (tb_scalar.h) and in loops over
+ * the pixels that LLVM vectorises (as run_hit_distances), with the same operations in the
+ * same order, so bit for bit the same. */
+typedef struct {
+    float r[TB_RESOLVE_RUN], g[TB_RESOLVE_RUN], b[TB_RESOLVE_RUN];
+    float t[TB_RESOLVE_RUN], z[TB_RESOLVE_RUN], doppler[TB_RESOLVE_RUN];
+} RunChannels;
+
+inline void shade_plain_run(const ShadeInputs* in, const TriRecord* staged, const real* s_run,
+                            int first, int W, int f, RunChannels* out)
+{
+    __constant const View* view = in->view;
+    __constant const float* vw = (__constant const float*)view;
+    __global const float* fv = (__global const float*)(in->frames + f);
+    const S3 p00 = FIELD3(vw, View, p00), px = FIELD3(vw, View, px), py = FIELD3(vw, View, py);
+    const S3 a0 = FIELD3(fv, FrameView, a0), a1 = FIELD3(fv, FrameView, a1);
+    const S3 a2 = FIELD3(fv, FrameView, a2), gbeta = FIELD3(fv, FrameView, gbeta);
+    const S3 x_from = FIELD3(fv, FrameView, x_from);
+    const real t_from = (real)view->x_from.w + (real)view->x_from_lo.w, c = (real)view->c;
+    const int lambert = view->shading != 0;
+    float xo[TB_RESOLVE_RUN], yo[TB_RESOLVE_RUN], zo[TB_RESOLVE_RUN];      /* x_object */
+    float nx[TB_RESOLVE_RUN], ny[TB_RESOLVE_RUN], nz[TB_RESOLVE_RUN];      /* n, facing */
+    float ir[TB_RESOLVE_RUN], ig[TB_RESOLVE_RUN], ib[TB_RESOLVE_RUN];      /* irradiance */
+    int x0 = first % W, y0 = first / W;         /* a run crosses at most one row end */
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        int wrap = x0 + j >= W;
+        float x = (float)(x0 + j - (wrap ? W : 0)), y = (float)(y0 + wrap);
+        float s = (float)s_run[j];
+        out->t[j] = (float)(t_from - s_run[j] / c);
+        out->z[j] = s;
+        S3 d_camera = s3_unit(s3(p00.x + x * px.x + y * py.x, p00.y + x * px.y + y * py.y,
+                                 p00.z + x * px.z + y * py.z));
+        S3 dir = s3(s3_dot(a0, d_camera), s3_dot(a1, d_camera), s3_dot(a2, d_camera));
+        dir = s3_add(dir, gbeta);
+        out->doppler[j] = 1.0f / __builtin_sqrtf(s3_dot(dir, dir));
+        xo[j] = x_from.x + s * dir.x, yo[j] = x_from.y + s * dir.y, zo[j] = x_from.z + s * dir.z;
+        S3 n = s3(staged[j].normal.x, staged[j].normal.y, staged[j].normal.z);
+        bool flip = s3_dot(n, dir) > 0.0f;
+        nx[j] = flip ? -n.x : n.x, ny[j] = flip ? -n.y : n.y, nz[j] = flip ? -n.z : n.z;
+        ir[j] = ig[j] = ib[j] = 0.0f;
+    }
+    for (int l = 0; l < view->lights && lambert; ++l) {
+        __global const float* light = (__global const float*)(in->lights + l);
+        const S3 position = FIELD3(light, LightData, position);
+        const S3 intensity = FIELD3(light, LightData, intensity);
+        for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+            S3 to_light = s3_sub(position, s3(xo[j], yo[j], zo[j]));
+            float dist2 = s3_dot(to_light, to_light);
+            float cos_in = s3_dot(s3(nx[j], ny[j], nz[j]), to_light) / __builtin_sqrtf(dist2);
+            bool lit = cos_in > 0.0f;
+            float k = cos_in / dist2;           /* visible: 1 (unshadowed) */
+            ir[j] = lit ? ir[j] + intensity.x * k * 1.0f : ir[j];
+            ig[j] = lit ? ig[j] + intensity.y * k * 1.0f : ig[j];
+            ib[j] = lit ? ib[j] + intensity.z * k * 1.0f : ib[j];
+        }
+    }
+    float ambient = view->ambient;
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        __global const float* albedo = (__global const float*)(in->color + as_uint(staged[j].v1.w));
+        out->r[j] = lambert ? albedo[0] * (ambient + ir[j]) : albedo[0];
+        out->g[j] = lambert ? albedo[1] * (ambient + ig[j]) : albedo[1];
+        out->b[j] = lambert ? albedo[2] * (ambient + ib[j]) : albedo[2];
+    }
+}
+
 /* vstore3 without PoCL's library call */
 inline void store_rgb(float3 c, int pix, __global float* rgb)
 {
@@ -453,6 +535,26 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         pf = precise_frame(frames[run_frame]), pf_frame = run_frame;
         run_hit_distances(&pv, &pf, staged, first, W, s_run);
     }
+#if !TB_DOPPLER && !TB_FRAGMENTS
+    if (plain_run(&in, keys, staged, run_frame)) {
+        RunChannels run;
+        shade_plain_run(&in, staged, s_run, first, W, run_frame, &run);
+        for (int j = 0; j < count; ++j) {
+            int pix = first + j;
+            if (keys[j] == 0) {
+                store_background(view, pix, rgb, t_out, z_out, id_out, obj_out, d_out);
+                continue;
+            }
+            store_rgb((float3)(run.r[j], run.g[j], run.b[j]), pix, rgb);
+            t_out[pix] = run.t[j];
+            z_out[pix] = run.z[j];
+            d_out[pix] = run.doppler[j];
+            id_out[pix] = as_uint(staged[j].v2.w);
+            obj_out[pix] = as_uint(staged[j].v1.w);
+        }
+        return;
+    }
+#endif
     for (int j = 0; j < count; ++j) {
         int pix = first + j;
         ulong key = keys[j];
