@@ -732,3 +732,55 @@ def test_resolve_leaves_the_time_buffer_cleared_for_the_next_frame(renderer, tmp
         for channel in ("prim_id", "t", "z", "rgb"):
             np.testing.assert_array_equal(getattr(img, channel),
                                           getattr(expected[id(scene)], channel))
+
+
+PLAIN_RUN_SCENE = """
+[camera]
+position = [0.0, 0.0, 0.0]
+look_at = [0.0, 0.0, -6.0]
+fov = 40.0
+width = 67
+height = 45
+time = 6.0
+[render]
+shading = "%s"
+ambient = 0.1
+[[frames]]
+name = "moving"
+beta = [0.8, 0.1, 0.0]
+[[objects]]
+shape = "sphere"
+frame = "moving"
+center = [0.0, 0.0, -6.0]
+radius = 1.0
+subdivisions = 3
+color = [0.8, 0.6, 0.4]
+[[objects]]
+shape = "box"
+frame = "moving"
+center = [0.0, -1.5, -6.5]
+size = [4.0, 0.6, 3.0]
+[[lights]]
+frame = "moving"
+position = [3.0, 4.0, -2.0]
+intensity = [30.0, 25.0, 20.0]
+"""
+
+
+@pytest.mark.parametrize("shading", ["lambert", "flat"])
+def test_plain_runs_shade_like_the_general_path_bit_for_bit(renderer, tmp_path, shading):
+    """resolve.cl shades a run of plain pixels (one frame, flat untextured triangles,
+    unshadowed lights at rest in that frame) in its own vectorised loops; a second light
+    of zero intensity at rest in another frame sends the same pixels through shade_hit,
+    whose channels must be the same, bit for bit."""
+    plain = renderer.render(scene_from_toml(PLAIN_RUN_SCENE % shading, tmp_path))
+    general = renderer.render(scene_from_toml(PLAIN_RUN_SCENE % shading + """
+[[lights]]
+position = [0.0, 5.0, 0.0]
+intensity = [0.0, 0.0, 0.0]
+""", tmp_path, "general.toml"))
+    assert plain.covered.mean() > 0.2 and np.ptp(plain.rgb[plain.covered]) > 0.1
+    for a, b in [(plain.rgb, general.rgb), (plain.t, general.t), (plain.z, general.z),
+                 (plain.prim_id, general.prim_id), (plain.obj_id, general.obj_id),
+                 (plain.extra["D"], general.extra["D"])]:
+        np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))
