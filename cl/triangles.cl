@@ -310,8 +310,9 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
     float W = (float)view->width, H = (float)view->height;
     float to_x = 0.5f * W / view->tan_half_fov_x, to_y = 0.5f * H / view->tan_half_fov_y;
     float to_pixels_lo = minf(to_x, to_y), to_pixels_hi = maxf(to_x, to_y);
-    float16 l2 = max16(max16(dist2_16(p[0].v, p[1].v, p[3].v, p[4].v), dist2_16(p[3].v, p[4].v, p[6].v, p[7].v)),
-                       dist2_16(p[6].v, p[7].v, p[0].v, p[1].v)) / (to_pixels_lo * to_pixels_lo);
+    float16 l2_pixels = max16(max16(dist2_16(p[0].v, p[1].v, p[3].v, p[4].v), dist2_16(p[3].v, p[4].v, p[6].v, p[7].v)),
+                              dist2_16(p[6].v, p[7].v, p[0].v, p[1].v));
+    float16 l2 = l2_pixels / (to_pixels_lo * to_pixels_lo);
     float16 kappa = speed.v * gamma.v;
     float16 h = 0.25f * kappa * l2 * 1.0001f + 1e-5f + 2e-6f * gamma.v * gamma.v;
     float16 c_min = min16(min16(c0, c1), c2) - h;
@@ -330,7 +331,26 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
     FloatLanes fx_hi = {__builtin_elementwise_floor(min16(x_hi + PIXEL_EPS, (float16)(W - 1.0f)))};
     FloatLanes fy_lo = {__builtin_elementwise_ceil(max16(y_lo - PIXEL_EPS, (float16)(0.0f)))};
     FloatLanes fy_hi = {__builtin_elementwise_floor(min16(y_hi + PIXEL_EPS, (float16)(H - 1.0f)))};
-    IntLanes kept_lane = {keep & (fx_lo.v <= fx_hi.v) & (fy_lo.v <= fy_hi.v)};
+    /* A box with one pixel sample P (most at a million triangles, and most of those miss
+     * it): dropped here when P lies clearly outside the triangle. The curved image lies
+     * within `margin` of the straight triangle of its vertices' images (the bound of the
+     * box, edge by edge), so P farther than margin + PIXEL_EPS (the rounding) beyond an
+     * edge's line, on the side away from the third vertex, is not covered. Only where that
+     * side is sure: |twice the area| above 2 PIXEL_EPS times the longest edge. */
+    float16 ax = p[0].v, ay = p[1].v, bx = p[3].v, by = p[4].v, cx = p[6].v, cy = p[7].v;
+    float16 area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax);
+    float16 side = area2 > 0.0f ? (float16)(1.0f) : (float16)(-1.0f);
+    float16 px = fx_lo.v, py = fy_lo.v;
+    float16 e_ab = side * ((bx - ax) * (py - ay) - (by - ay) * (px - ax));   /* < 0: beyond */
+    float16 e_bc = side * ((cx - bx) * (py - by) - (cy - by) * (px - bx));
+    float16 e_ca = side * ((ax - cx) * (py - cy) - (ay - cy) * (px - cx));
+    float16 reach = margin + PIXEL_EPS, reach2 = reach * reach;
+    int16 beyond = ((e_ab < 0.0f) & (e_ab * e_ab > reach2 * dist2_16(ax, ay, bx, by))) |
+                   ((e_bc < 0.0f) & (e_bc * e_bc > reach2 * dist2_16(bx, by, cx, cy))) |
+                   ((e_ca < 0.0f) & (e_ca * e_ca > reach2 * dist2_16(cx, cy, ax, ay)));
+    int16 sure = area2 * area2 > (4.0f * PIXEL_EPS * PIXEL_EPS) * l2_pixels;
+    int16 missed = bounded & (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & sure & beyond;
+    IntLanes kept_lane = {keep & (fx_lo.v <= fx_hi.v) & (fy_lo.v <= fy_hi.v) & ~missed};
 
     /* the kept lanes, as a bit mask, then their values, lowest lane first */
     uint mask = 0;
