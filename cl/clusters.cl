@@ -35,9 +35,9 @@ __kernel void cull_clusters(__global const float4* sphere_object, __global const
     if (first >= clusters)
         return;
     FloatLanes sphere[4], cone[4], fr[11];    /* cone w: cos(alpha), < -1: no test */
-    load_records4((__global const float*)(sphere_object + first), sphere);
-    load_records4((__global const float*)(cone_object + first), cone);
-    IntLanes frame = {vload16(0, cluster_frame + first)}, read;
+    load_records4(sphere_object + first, sphere);
+    load_records4(cone_object + first, cone);
+    IntLanes frame = {((__global const int16*)cluster_frame)[first / LANES]}, read;
     int uniform = frame.s[0];
     for (int j = 0; j < LANES; ++j) {
         uniform = frame.s[j] == uniform ? uniform : -1;

@@ -51,11 +51,13 @@ inline float16 dist2_16(float16 ax, float16 ay, float16 bx, float16 by)
 }
 #pragma OPENCL FP_CONTRACT OFF
 
-/* Lanes 0..15 of the four components of 16 float4 records from p: four vector loads,
- * deinterleaved (out[c].s[j] = p[4 j + c]). */
-inline void load_records4(__global const float* p, FloatLanes* out)
+/* Lanes 0..15 of the four components of the 16 float4 records from p (64-byte aligned):
+ * four vector loads, deinterleaved (out[c].s[j] = p[j].s[c]). (PoCL's vload16 is a
+ * library call.) */
+inline void load_records4(__global const float4* p, FloatLanes* out)
 {
-    float16 q0 = vload16(0, p), q1 = vload16(1, p), q2 = vload16(2, p), q3 = vload16(3, p);
+    __global const float16* q = (__global const float16*)p;
+    float16 q0 = q[0], q1 = q[1], q2 = q[2], q3 = q[3];
     float16 xy0 = __builtin_shufflevector(q0, q1, 0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29);
     float16 xy1 = __builtin_shufflevector(q2, q3, 0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29);
     float16 zw0 = __builtin_shufflevector(q0, q1, 2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31);

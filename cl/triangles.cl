@@ -127,7 +127,7 @@ inline void gather_vertices(IntLanes face, const FloatLanes* x, const FloatLanes
 }
 
 /* The paper's per-vertex transform, once per vertex of a visible cluster (first .. first +
- * count - 1 of `points`): where the camera sees it. Its position relative to the imaging
+ * count - 1 of `points`, first a multiple of LANES): where the camera sees it. Its position relative to the imaging
  * event in its rest frame S' is w = v - x'_from; its S direction d is the inverse
  * aberration of w's direction (camera_direction_from_object, tb_relativity.h), projected
  * onto the image plane: (sx, sy) = (d.right, d.up) / |d.fwd|, c = d.fwd (< 0: behind the
@@ -148,10 +148,9 @@ inline void transform_vertices(int first, int count, int frame, __global const f
     float16 c_min = (float16)(INFINITY);
     int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     for (int b = 0; b * LANES < count; ++b) {
-        /* 16 points (lanes past `count` hold the next cluster's points, or the buffer's
-         * padding: never gathered) */
+        /* 16 points (lanes past `count` hold the list's padding: never gathered) */
         FloatLanes p[4], fr[10];
-        load_records4((__global const float*)(points + first + b * LANES), p);
+        load_records4(points + first + b * LANES, p);
         IntLanes vertex_frame = {as_int16(p[3].v)};
         frame_fields(frames, vertex_frame, frame, at, 10, fr);
         V3 x_from = v3(fr[0].v, fr[1].v, fr[2].v), bhat = v3(fr[3].v, fr[4].v, fr[5].v);
@@ -269,7 +268,7 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
 {
     int T = view->triangles;
     FloatLanes p[9], speed, gamma;
-    IntLanes face = {as_int16(vload16(0, faces + first))};    /* padded to whole clusters */
+    IntLanes face = {as_int16(((__global const uint16*)faces)[first / LANES])};  /* padded to whole clusters */
     /* A cluster wholly in front (every vertex's c >= c_cluster > 0.5, nearly always) takes
      * c_cluster for its triangles' c: they are then on one side and never behind, and
      * their c_min and margins only err on the large side; bounded is the same either way
@@ -373,7 +372,7 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
  * runs on the candidates, LANES at a time. The candidates go to the pass's list with one
  * atomic: binning reads only the list. Its order depends on scheduling; nothing read from
  * it does. */
-__kernel void setup_triangles(__global const int* cluster_first, __global const float4* points,
+__kernel void setup_triangles(__global const int2* cluster_lists, __global const float4* points,
                               __global const uint* faces, __global const int* frame_index,
                               __global const uchar* flags,
                               __global const uchar* cluster_visible,
@@ -387,8 +386,8 @@ __kernel void setup_triangles(__global const int* cluster_first, __global const 
         return;
     int frame = cluster_frame[cluster];
     ClusterVertices cv;
-    transform_vertices(cluster_first[cluster], cluster_first[cluster + 1] - cluster_first[cluster],
-                       frame, points, view, frames, &cv);
+    int2 list = cluster_lists[cluster];         /* (first, count) of its vertices */
+    transform_vertices(list.x, list.y, frame, points, view, frames, &cv);
     Kept kept;
     int n = 0;
     for (int block = first; block < mini(first + CLUSTER, T); block += LANES)

@@ -658,19 +658,21 @@ def test_cluster_vertices_index_each_clusters_own_copy_of_its_vertices(tmp_path)
     scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (16, 16) + small, tmp_path)
     g = build_geometry(scene)
     assert len(np.unique(g.frame_index)) == 2
-    first, points, faces = cluster_vertices(g)
+    lists, points, faces = cluster_vertices(g)
     K = -(-g.triangle_count // CLUSTER)
-    assert len(first) == K + 1 and first[0] == 0 and len(points) == first[-1] + 16
+    first, count = lists[:, 0], lists[:, 1]
+    assert lists.shape == (K, 2) and (first % 16 == 0).all()          # aligned blocks
+    assert (first[1:] >= first[:-1] + count[:-1]).all() and len(points) >= first[-1] + count[-1]
     local = np.stack([faces & 255, faces >> 8 & 255, faces >> 16 & 255], 1).astype(np.int64)
     cluster = np.arange(len(faces)) // CLUSTER
-    assert (local < (first[1:] - first[:-1])[cluster][:, None]).all()
+    assert (local < count[cluster][:, None]).all()
     at = first[cluster][:, None] + local                  # (K * CLUSTER, 3) into points
     T = g.triangle_count
     np.testing.assert_array_equal(points[at[:T], :3], g.vertices[g.faces])
     np.testing.assert_array_equal(points[at[:T], 3].view(np.int32), g.vertex_frame[g.faces])
     for k in range(K):                                    # no unused vertex in a list
-        assert len(np.unique(at[k * CLUSTER:(k + 1) * CLUSTER])) == first[k + 1] - first[k]
-    assert len(points) - 16 < 3 * len(g.vertices)
+        assert len(np.unique(at[k * CLUSTER:(k + 1) * CLUSTER])) == count[k]
+    assert count.sum() < 3 * len(g.vertices)
 
 
 @pytest.mark.parametrize("background", [[0.0, 0.0, 0.0], [0.25, 0.25, 0.25], [0.1, 0.2, 0.3]])

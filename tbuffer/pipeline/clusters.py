@@ -62,9 +62,11 @@ def cluster_bounds(geometry: SceneGeometry, cull_back: np.ndarray):
 def cluster_vertices(geometry: SceneGeometry):
     """Per cluster of CLUSTER triangles (the last one padded with copies of the last
     triangle), the vertices its triangles use, in the order of the mesh's numbering:
-    first (K + 1,) int32, cluster k's are points[first[k]:first[k + 1]] (at most 3 CLUSTER);
-    points (N + LANES, 4) float32, xyz: the vertex in its rest frame, w: its frame index
-    (int bits); the last LANES are padding (frame 0), read in blocks of LANES;
+    lists (K, 2) int32 (first, n): cluster k's are points[first:first + n] (n <= 3 CLUSTER),
+    each list starting a block of LANES entries and padded to whole blocks, which the
+    triangle stage loads as aligned vectors;
+    points (N, 4) float32, xyz: the vertex in its rest frame, w: its frame index (int bits);
+    the padding is zeros (frame 0);
     faces (K * CLUSTER,) uint32, a triangle's three indices into its cluster's vertices,
     8 bits each (bits 0-7: vertex 0, 8-15: vertex 1, 16-23: vertex 2). Shared vertices on
     a cluster's border are stored once per cluster that uses them (about 1.4x the mesh's
@@ -76,14 +78,18 @@ def cluster_vertices(geometry: SceneGeometry):
         faces = np.concatenate([faces, np.repeat(faces[-1:], K * CLUSTER - T, axis=0)])
     cluster = np.arange(K * CLUSTER, dtype=np.int64) // CLUSTER
     used, local = np.unique(cluster[:, None] * V + faces, return_inverse=True)
-    first = np.searchsorted(used // V, np.arange(K + 1)).astype(np.int32)
-    local = local.reshape(-1, 3) - first[cluster][:, None]
+    used_first = np.searchsorted(used // V, np.arange(K + 1))
+    local = local.reshape(-1, 3) - used_first[cluster][:, None]
+    blocks = -(-np.diff(used_first) // LANES)
+    first = np.concatenate([[0], np.cumsum(blocks) * LANES]).astype(np.int32)
+    at = np.arange(len(used)) - used_first[used // V] + first[used // V]
     vertex = used % V
-    points = np.zeros((len(used) + LANES, 4), np.float32)   # padded: read in blocks of LANES
-    points[:len(used), :3] = geometry.vertices[vertex]
-    points[:len(used), 3] = geometry.vertex_frame[vertex].view(np.float32)
+    points = np.zeros((max(first[-1], 1), 4), np.float32)
+    points[at, :3] = geometry.vertices[vertex]
+    points[at, 3] = geometry.vertex_frame[vertex].view(np.float32)
     packed = (local[:, 0] | local[:, 1] << 8 | local[:, 2] << 16).astype(np.uint32)
-    return first, points, packed
+    lists = np.stack([first[:-1], np.diff(used_first)], axis=1).astype(np.int32)
+    return lists, points, packed
 
 
 class ClusterStage:
@@ -97,8 +103,8 @@ class ClusterStage:
         pad = -len(frame) % LANES          # the kernel reads LANES clusters at a time
         sphere, cone = (np.pad(a, ((0, pad), (0, 0))) for a in (sphere, cone))
         frame = np.pad(frame, (0, pad), constant_values=-1)
-        first, points, faces = cluster_vertices(geometry)
-        return {"cluster_first": buffers.upload(queue, "cluster_first", first),
+        lists, points, faces = cluster_vertices(geometry)
+        return {"cluster_lists": buffers.upload(queue, "cluster_lists", lists),
                 "cluster_points": buffers.upload(queue, "cluster_points", points),
                 "cluster_faces": buffers.upload(queue, "cluster_faces", faces),
                 "cluster_sphere": buffers.upload(queue, "cluster_sphere", sphere),

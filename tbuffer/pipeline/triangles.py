@@ -59,7 +59,7 @@ class TriangleStage:
         cl.enqueue_fill_buffer(queue, out.count, np.int32(0), 0, 4)
         clusters = -(-triangles // LOCAL_SIZE)
         self.kernel(queue, (round_up(clusters, CLUSTERS_PER_GROUP),), (CLUSTERS_PER_GROUP,),
-                    g["cluster_first"], g["cluster_points"], g["cluster_faces"],
+                    g["cluster_lists"], g["cluster_points"], g["cluster_faces"],
                     g["frame_index"], g["flags"],
                     cluster_visible, g["cluster_frame"], view_buf, frames_buf, out.triangles,
                     out.count, out.setup, out.tile_box, out.binned, np.int32(cull_back))
