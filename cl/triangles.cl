@@ -144,7 +144,13 @@ inline void transform_vertices(int first, int count, int frame, __global const f
                         FLOATS_TO(FrameView, gbeta) + 2, FLOATS_TO(FrameView, gbeta) + 3};
     V3 forward = v3_splat(view->forward.xyz), right = v3_splat(view->right.xyz);
     V3 up = v3_splat(view->up.xyz);
-    float W = (float)view->width, H = (float)view->height;
+    /* pixel indices: x = (sx / tan_x + 1) W / 2 - sample.x, y = (1 - sy / tan_y) H / 2 -
+     * sample.y (samples at index + view->sample, the pixel centres unless a render.spp pass
+     * shifts them) */
+    float to_x = 0.5f * (float)view->width / view->tan_half_fov_x;
+    float to_y = 0.5f * (float)view->height / view->tan_half_fov_y;
+    float x_centre = 0.5f * (float)view->width - view->sample.x;
+    float y_centre = 0.5f * (float)view->height - view->sample.y;
     float16 c_min = (float16)(INFINITY);
     int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     for (int b = 0; b * LANES < count; ++b) {
@@ -158,15 +164,12 @@ inline void transform_vertices(int first, int count, int frame, __global const f
         V3 w = v3_sub(v3(p[0].v, p[1].v, p[2].v), x_from);
         V3 n = v3_scale(1.0f / sqrt(v3_dot(w, w)), w);
         float16 k = (fr[9].v - 1.0f) * v3_dot(n, bhat);
-        V3 e = v3_sub(v3_add(n, v3_scale(k, bhat)), gbeta);
-        V3 d = v3_scale(1.0f / sqrt(v3_dot(e, e)), e);
-        float16 c = v3_dot(d, forward), inv = 1.0f / max16(fabs(c), (float16)(1e-30f));
+        V3 e = v3_sub(v3_add(n, v3_scale(k, bhat)), gbeta);       /* d = e / |e| */
+        float16 e_forward = v3_dot(e, forward), c = e_forward / sqrt(v3_dot(e, e));
+        float16 inv = 1.0f / max16(fabs(e_forward), (float16)(1e-30f));
         cv->x[b] = p[0], cv->y[b] = p[1], cv->z[b] = p[2];
-        float16 sx = v3_dot(d, right) * inv, sy = v3_dot(d, up) * inv;
-        /* samples at index + view->sample: the pixel centres (0.5) unless a render.spp pass
-         * shifts them */
-        cv->x_pixel[b].v = (sx / view->tan_half_fov_x + 1.0f) * 0.5f * W - view->sample.x;
-        cv->y_pixel[b].v = (1.0f - sy / view->tan_half_fov_y) * 0.5f * H - view->sample.y;
+        cv->x_pixel[b].v = v3_dot(e, right) * inv * to_x + x_centre;
+        cv->y_pixel[b].v = y_centre - v3_dot(e, up) * inv * to_y;
         cv->c[b].v = c;
         c_min = b * LANES + lane < count ? min16(c_min, c) : c_min;
     }
