@@ -358,9 +358,9 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
     uint mask = 0;
     for (int j = 0; j < LANES; ++j)
         mask |= (uint)(kept_lane.s[j] & 1) << j;
-    int kept_lanes = popcount(mask);
+    int kept_lanes = __builtin_popcount(mask);  /* (PoCL's popcount and clz are library calls) */
     for (int k = *n; mask != 0; ++k, mask &= mask - 1) {
-        int j = 31 - clz(mask & -mask), b = k / LANES, i = k % LANES;
+        int j = __builtin_ctz(mask), b = k / LANES, i = k % LANES;
         kept->tri[b].s[i] = first + j, kept->face[b].s[i] = face.s[j];
         kept->x_lo[b].s[i] = fx_lo.s[j], kept->x_hi[b].s[i] = fx_hi.s[j];
         kept->y_lo[b].s[i] = fy_lo.s[j], kept->y_hi[b].s[i] = fy_hi.s[j];
