@@ -68,7 +68,7 @@ class BinningStage:
         """Enqueues count, scan and fill over the triangle stage's `candidates`
         (triangles.Candidates); nothing comes back to the host here. Returns (chunks buffer
         of int4 (tile, start, end, 0), totals buffer (entries, chunks) as two longs, tile
-        list buffer, its capacity in entries). `overflowed()` says whether the lists were
+        list buffer, its capacity in entries). `overflowed(queue)` says whether the lists were
         longer than the capacity (then the capacity has grown: run the pass again). tbuf:
         the Time-Buffer, cleared, which count_tiles stores the one-pixel triangles' keys in.
         sample: the View's sub-pixel sample position (tile_table)."""
@@ -99,21 +99,25 @@ class BinningStage:
         self._totals_buf = totals_buf
         return chunks_buf, totals_buf, list_buf, capacity
 
-    def fetch_totals(self, queue):
-        """Enqueues the read of the last pass's two totals without waiting (overflowed()
-        then checks them once the queue has been waited on)."""
+    def map_totals(self, queue):
+        """Maps the last pass's two totals without waiting (an enqueued map returns at once,
+        a read into host memory waits for the queue, by polling): the array holds them once
+        the queue has finished."""
         import pyopencl as cl
-        cl.enqueue_copy(queue, self._totals, self._totals_buf, is_blocking=False)
+        totals, _ = cl.enqueue_map_buffer(queue, self._totals_buf, cl.map_flags.READ, 0, (2,),
+                                          np.int64, is_blocking=False)
+        return totals
 
-    def overflowed(self, queue=None) -> bool:
-        """Did the last pass's lists exceed their capacity? With `queue` the totals are read
-        now (so it waits for the pass: call it where the frame waits anyway); without, they
-        are the ones fetch_totals read. If so the capacity grows to fit them (a quarter
-        more)."""
-        if queue is not None:
-            import pyopencl as cl
-            cl.enqueue_copy(queue, self._totals, self._totals_buf)
-        entries = int(self._totals[0])
+    def overflowed(self, queue, totals=None) -> bool:
+        """Did the last pass's lists exceed their capacity? totals: map_totals' array once
+        the queue has finished; None: mapped and waited for now (clFinish: PoCL waits for a
+        read or a blocking map by polling, which takes a core from its workers, clFinish
+        sleeps). If so the capacity grows to fit them (a quarter more)."""
+        if totals is None:
+            totals = self.map_totals(queue)
+            queue.finish()
+        entries = int(totals[0])
+        totals.base.release()
         if entries <= self.capacity:
             return False
         if entries >= 2**31:

@@ -327,7 +327,7 @@ class Renderer:
         """Stages 2-5 for one view: returns the Time-Buffer (device, ulong per pixel) and
         the pass's device inputs and bins (VisibilityPass), which later stages reuse.
         Nothing waits on the device here unless `check`: then the pass is run again until
-        its tile lists fit (else the caller checks `self.binning.overflowed()` once the
+        its tile lists fit (else the caller checks `self.binning.overflowed(q)` once the
         queue has run, and renders again). cull_back: drop the back faces of closed opaque
         surfaces (camera views: the camera is never inside one; not from a light)."""
         q, b = self.queue, self.buffers
@@ -419,10 +419,15 @@ class Renderer:
         self.raster.left_cleared("tbuffer", tbuf)
         done = cl_marker(q)
         unchecked = bool(n_tri and not shadows)
-        if unchecked:
-            self.binning.fetch_totals(q)
-        self.resolve.wait(q)                      # the frame's one wait
-        if unchecked and self.binning.overflowed():   # lists outgrew buffers
+        outputs = self.resolve.map_outputs(q)
+        totals = self.binning.map_totals(q) if unchecked else None
+        # The frame's one wait, in clFinish, after the maps (enqueued, not waited for):
+        # PoCL waits for a read or a blocking map by polling, which takes a core from its
+        # workers while the kernels run (the triangle stage then took up to 1.6x as long,
+        # measured at 1.31M triangles); clFinish sleeps.
+        q.finish()
+        outputs.release()
+        if unchecked and self.binning.overflowed(q, totals):  # lists outgrew buffers
             return self._render_event(scene, geometry, basis, t_from, lights_rows, doppler,
                                       pixel_offset, shade)
         stage = {"scan": seconds(started, binned.binned), "tbuffer": seconds(binned.binned, rastered),

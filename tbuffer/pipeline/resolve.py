@@ -36,7 +36,7 @@ class ResolveStage:
     def __init__(self, programs):
         self.programs = programs
         self._host_blocks: list[np.ndarray] = []
-        self._written = None                    # the last run's output buffer (wait)
+        self._written = None                    # the last run's output buffer (map_outputs)
         self.variants = {(False, 0, False): programs.kernel("resolve.cl", "resolve_shade")}
 
     @property
@@ -61,7 +61,7 @@ class ResolveStage:
     def run(self, queue, buffers, tbuf, view_buf, frames_buf, lights_buf, g, maps_buf, info_buf,
             faces_buf, width, height, doppler=None, fragments=None, shadow_tiles=None):
         """Enqueues the kernel; returns host arrays rgb (H, W, 3), t, z, d (H, W) float32,
-        prim_id, obj_id (H, W) uint32, which hold the image once `wait` has returned. doppler: None (RGB shading) or the device buffers (view, table1d, table2d,
+        prim_id, obj_id (H, W) uint32, which hold the image once map_outputs' map is done. doppler: None (RGB shading) or the device buffers (view, table1d, table2d,
         material, palette textures: bool) of the spectral Doppler shading. fragments: None or (buffer, slots) of the
         A-Buffer written by raster_fragments. shadow_tiles: None or the device buffers
         (tile_start, tile_tris) of the exact shadow lists (tbuffer/pipeline/shadows.py)."""
@@ -87,13 +87,15 @@ class ResolveStage:
         self._written = buf
         return views
 
-    def wait(self, queue):
-        """Waits for the queue, up to the last run's kernel and anything enqueued after it,
-        and makes its outputs visible in the host arrays (mapping: free on a CPU device)."""
+    def map_outputs(self, queue):
+        """Maps the last run's output block without waiting (free on a CPU device, and an
+        enqueued map returns at once): its host arrays hold the image once the queue has
+        finished; release() the returned map then."""
         import pyopencl as cl
         buf, self._written = self._written, None
-        mapped, _ = cl.enqueue_map_buffer(queue, buf, cl.map_flags.READ, 0, (buf.size,), np.uint8)
-        mapped.base.release()
+        mapped, _ = cl.enqueue_map_buffer(queue, buf, cl.map_flags.READ, 0, (buf.size,), np.uint8,
+                                          is_blocking=False)
+        return mapped.base
 
     # (name, dtype, values per pixel), in the kernel's argument order
     OUTPUTS = (("rgb", np.float32, 3), ("t", np.float32, 1), ("z", np.float32, 1),
