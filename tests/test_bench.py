@@ -371,7 +371,8 @@ def test_embree_floor_pass():
 
 def test_warmup_lasts_at_least_the_minimum_time():
     """measure_case warms up for `warmup` frames and then until warmup_min_seconds have
-    passed (the steady state after a new scene); no warmup frames when warmup is 0."""
+    passed after the first frame (the steady state after a new scene: a slow first frame,
+    which builds the scene, does not count); no warmup frames when warmup is 0."""
     import time
 
     from tbuffer.image import Image
@@ -390,6 +391,19 @@ def test_warmup_lasts_at_least_the_minimum_time():
                               warmup_min_seconds=0.08)
     assert case["warmup_frames"] >= 7 and case["warmup_seconds"] >= 0.08
     assert len(calls) == case["warmup_frames"] + 2
+    assert calls[case["warmup_frames"] - 1] - calls[1] >= 0.07    # frames after the first
+    calls.clear()
+    slow_first = []
+
+    def render_slow_first(_scene):                # the first frame alone outlasts the minimum
+        if not slow_first:
+            slow_first.append(1)
+            time.sleep(0.1)
+        return render(_scene)
+
+    case = bench.measure_case(render_slow_first, scene, "raytrace", repeats=2, warmup=1,
+                              warmup_min_seconds=0.05)
+    assert case["warmup_frames"] >= 5 and case["warmup_seconds"] >= 0.15
     calls.clear()
     case = bench.measure_case(render, scene, "raytrace", repeats=2, warmup=3)
     assert case["warmup_frames"] == 3 and len(calls) == 5

@@ -4,10 +4,12 @@ Measurement model (bench/README.md explains every number):
 
 - One `Renderer` per tile height; its kernel build time is reported apart ("compile").
 - A case = one scene at one resolution and velocity, with or without shadows, on one renderer.
-  The first `warmup` frames, and more until `warmup_min_seconds` have passed, are thrown
-  away (geometry upload, PoCL's first launch of a new work-group size, and the slower frames
+  The first `warmup` frames, and more until `warmup_min_seconds` have passed after the first
+  of them (which builds and uploads the scene: 4 s at 1.31M triangles), are thrown away
+  (geometry upload, PoCL's first launch of a new work-group size, and the slower frames
   that follow a new scene or another renderer's run on this VM: frames 5-8 after a switch
-  of geometry measured 15% slower than frames 13-16); the `repeats` frames after them are
+  of geometry measured 15% slower than frames 13-16, and at 1.31M triangles the first ten
+  frames after the upload 1.3-2x the later ones); the `repeats` frames after them are
   the steady state, and every stage time is the median over those frames. The ray tracer
   and the Embree floor warm up the same way.
 - Peak memory: the process's peak resident set (Linux VmHWM, reset before each case through
@@ -35,6 +37,7 @@ import click
 
 from ..errors import TBufferError
 from ..image import atomic_output
+from .floor import warm_up
 
 SCHEMA = "tbuffer-bench/1"
 STAGES = ("scan", "tbuffer", "shading", "total")
@@ -392,18 +395,13 @@ def measure_case(render_fn, scene, renderer_name: str, repeats: int, warmup: int
                  max_seconds: float | None = None, warmup_min_seconds: float = 0.0,
                  **extra) -> dict:
     """Render `scene` warmup + repeats times with `render_fn(scene) -> Image` (more warmup
-    frames until warmup_min_seconds have passed); median stages. With max_seconds, stop
+    frames until warmup_min_seconds have passed after the first: floor.warm_up); median
+    stages. With max_seconds, stop
     repeating once the steady-state frames took that long (>= 1 frame)."""
     case = _base_case(scene, renderer_name, **extra)
     reset_peak_rss()
     try:
-        t0 = time.perf_counter()
-        img = None
-        done = 0
-        while done < max(warmup, 0) or (done and time.perf_counter() - t0 < warmup_min_seconds):
-            img = render_fn(scene)
-            done += 1
-        first = time.perf_counter() - t0
+        done, first, img = warm_up(lambda: render_fn(scene), warmup, warmup_min_seconds)
         frames = []
         t1 = time.perf_counter()
         for _ in range(max(repeats, 1)):

@@ -11,7 +11,7 @@ primary ray per pixel on the same BVH library can beat it.
 
 The BVH build is timed apart and reused across frames; the rays are generated once, before
 timing (the floor is the traversal alone). Frame time = the median of `repeats` frames
-after `warmup` frames (more until `warmup_min_seconds` have passed).
+after `warmup` frames (more until `warmup_min_seconds` have passed since the first: warm_up).
 
 API: `EmbreeFloor(scene, threads)` then `.frame() -> (seconds, hits)`;
 `measure_floor(scene, repeats, warmup, threads) -> dict` (a bench case).
@@ -98,6 +98,20 @@ class EmbreeFloor:
         self.close()
 
 
+def warm_up(frame, warmup: int, min_seconds: float = 0.0):
+    """Calls frame() `warmup` times, and more until min_seconds have passed since the first
+    call returned (a new scene's first frame builds and uploads it, which is not warming
+    up: the slower frames after it are); returns (frames, seconds) and the last result."""
+    t0, done, result = time.perf_counter(), 0, None
+    settled = t0
+    while done < max(warmup, 0) or (done and time.perf_counter() - settled < min_seconds):
+        result = frame()
+        done += 1
+        if done == 1:
+            settled = time.perf_counter()
+    return done, time.perf_counter() - t0, result
+
+
 def measure_floor(scene, repeats: int = 5, warmup: int = 1, threads: int | None = None,
                   max_seconds: float | None = None, warmup_min_seconds: float = 0.0) -> dict:
     """The Embree floor of `scene`: {'status', 'seconds' (frame median), 'seconds_min',
@@ -108,10 +122,7 @@ def measure_floor(scene, repeats: int = 5, warmup: int = 1, threads: int | None 
         return {"status": "unavailable", "note": why, "seconds": None}
     try:
         with EmbreeFloor(scene, threads) as fl:
-            t0, done = time.perf_counter(), 0
-            while done < max(warmup, 0) or (done and time.perf_counter() - t0 < warmup_min_seconds):
-                fl.frame()
-                done += 1
+            warm_up(fl.frame, warmup, warmup_min_seconds)
             frames, hits = [], 0
             t1 = time.perf_counter()
             for _ in range(max(repeats, 1)):
