@@ -517,6 +517,11 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     TriRecord staged[TB_RESOLVE_RUN];           /* (no hit: triangle 0, never used) */
     for (int j = 0; j < TB_RESOLVE_RUN; ++j)
         staged[j] = records[(uint)(keys[j] & 0xffffffffUL)];
+    /* ... and the next run's records are fetched into the cache while this run is shaded
+     * (PoCL runs the next work-item's run right after this one) */
+    if (first + 2 * TB_RESOLVE_RUN <= n)
+        for (int j = 0; j < TB_RESOLVE_RUN; ++j)
+            __builtin_prefetch(records + (uint)(tbuffer[first + TB_RESOLVE_RUN + j] & 0xffffffffUL));
     ShadeInputs in = {view, frames, lights, records, shading, color, texture_info, texels,
                       shadow_maps, shadow_info, shadow_faces, dv, table1d, table2d, material_index,
                       {frames, records, opacity, shadow_tile_start, shadow_tile_tris}};
