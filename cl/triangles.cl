@@ -180,7 +180,7 @@ inline void transform_vertices(int first, int count, int frame, __global const f
 }
 
 /* The full setup of a cluster's candidates first .. first + LANES - 1 of `count` (lanes
- * past the last one repeat it and are never stored), read from `kept`; candidate k is
+ * past the last one are set up but never stored), read from `kept`; candidate k is
  * number base + k of the pass's list. frame_of_cluster >= 0: the cluster's one frame. */
 inline void setup_candidates(int first, int count, int base, const Kept* kept,
                              const ClusterVertices* cv, int frame_of_cluster,
@@ -391,7 +391,10 @@ __kernel void setup_triangles(__global const int2* cluster_lists, __global const
     ClusterVertices cv;
     int2 list = cluster_lists[cluster];         /* (first, count) of its vertices */
     transform_vertices(list.x, list.y, frame, points, view, frames, &cv);
-    Kept kept;
+    /* zeroed: the last block's lanes past the last candidate are triangle 0 of vertex 0 (set
+     * up but never stored), written in vector stores long before they are read (vector
+     * loads of scalar stores still in flight stall) */
+    Kept kept = {};
     int n = 0;
     for (int block = first; block < mini(first + CLUSTER, T); block += LANES)
         select_lanes(block, frame, faces, &cv, frame_index, view, frames, &kept, &n);
@@ -400,13 +403,6 @@ __kernel void setup_triangles(__global const int2* cluster_lists, __global const
     int base = atomic_add(candidate_count, n);
     for (int k = 0; k < n; ++k)
         candidates[base + k] = kept.tri[k / LANES].s[k % LANES];
-    /* the last block's lanes past the last candidate repeat it (they are never stored) */
-    for (int k = n; k % LANES != 0; ++k) {
-        int b = k / LANES, i = k % LANES, lb = (n - 1) / LANES, li = (n - 1) % LANES;
-        kept.tri[b].s[i] = kept.tri[lb].s[li], kept.face[b].s[i] = kept.face[lb].s[li];
-        kept.x_lo[b].s[i] = kept.x_lo[lb].s[li], kept.x_hi[b].s[i] = kept.x_hi[lb].s[li];
-        kept.y_lo[b].s[i] = kept.y_lo[lb].s[li], kept.y_hi[b].s[i] = kept.y_hi[lb].s[li];
-    }
     for (int block = 0; block < n; block += LANES)
         setup_candidates(block, n, base, &kept, &cv, frame, frame_index, flags, view,
                          frames, setup, tile_box, binned, cull_back);
