@@ -181,10 +181,11 @@ inline void transform_vertices(int first, int count, int frame, __global const f
 
 /* The full setup of a cluster's candidates first .. first + LANES - 1 of `count` (lanes
  * past the last one are set up but never stored), read from `kept`; candidate k is
- * number base + k of the pass's list. frame_of_cluster >= 0: the cluster's one frame. */
+ * number base + k of the pass's list. frame_of_cluster, flags_of_cluster >= 0: the
+ * cluster's one frame, its triangles' one set of flags. */
 inline void setup_candidates(int first, int count, int base, const Kept* kept,
                              const ClusterVertices* cv, int frame_of_cluster,
-                             __global const int* frame_index,
+                             int flags_of_cluster, __global const int* frame_index,
                              __global const uchar* flags, __constant const View* view,
                              __global const FrameView* frames, __global TriSetup* setup,
                              __global int4* tile_box, __global uchar* binned, int cull_back)
@@ -193,8 +194,11 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
     IntLanes tri = kept->tri[b], flag, frame;
     FloatLanes v[9], fx_lo = kept->x_lo[b], fx_hi = kept->x_hi[b];
     FloatLanes fy_lo = kept->y_lo[b], fy_hi = kept->y_hi[b];
-    for (int j = 0; j < LANES; ++j)
-        flag.s[j] = flags[tri.s[j]];
+    if (flags_of_cluster >= 0)
+        flag.v = (int16)(flags_of_cluster);
+    else
+        for (int j = 0; j < LANES; ++j)
+            flag.s[j] = flags[tri.s[j]];
     if (frame_of_cluster < 0)
         for (int j = 0; j < LANES; ++j)
             frame.s[j] = frame_index[tri.s[j]];
@@ -375,7 +379,7 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
  * runs on the candidates, LANES at a time. The candidates go to the pass's list with one
  * atomic: binning reads only the list. Its order depends on scheduling; nothing read from
  * it does. */
-__kernel void setup_triangles(__global const int2* cluster_lists, __global const float4* points,
+__kernel void setup_triangles(__global const int4* cluster_lists, __global const float4* points,
                               __global const uint* faces, __global const int* frame_index,
                               __global const uchar* flags,
                               __global const uchar* cluster_visible,
@@ -389,7 +393,7 @@ __kernel void setup_triangles(__global const int2* cluster_lists, __global const
         return;
     int frame = cluster_frame[cluster];
     ClusterVertices cv;
-    int2 list = cluster_lists[cluster];         /* (first, count) of its vertices */
+    int4 list = cluster_lists[cluster];    /* its vertices (first, count), its flags or -1 */
     transform_vertices(list.x, list.y, frame, points, view, frames, &cv);
     /* zeroed: the last block's lanes past the last candidate are triangle 0 of vertex 0 (set
      * up but never stored), written in vector stores long before they are read (vector
@@ -404,6 +408,6 @@ __kernel void setup_triangles(__global const int2* cluster_lists, __global const
     for (int k = 0; k < n; ++k)
         candidates[base + k] = kept.tri[k / LANES].s[k % LANES];
     for (int block = 0; block < n; block += LANES)
-        setup_candidates(block, n, base, &kept, &cv, frame, frame_index, flags, view,
+        setup_candidates(block, n, base, &kept, &cv, frame, list.z, frame_index, flags, view,
                          frames, setup, tile_box, binned, cull_back);
 }

@@ -658,10 +658,12 @@ def test_cluster_vertices_index_each_clusters_own_copy_of_its_vertices(tmp_path)
     scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (16, 16) + small, tmp_path)
     g = build_geometry(scene)
     assert len(np.unique(g.frame_index)) == 2
-    lists, points, faces = cluster_vertices(g)
+    flags = (np.arange(g.triangle_count) >= 4000).astype(np.uint8) * 3  # clusters 0-61, 62, 63+
+    lists, points, faces = cluster_vertices(g, flags)
     K = -(-g.triangle_count // CLUSTER)
     first, count = lists[:, 0], lists[:, 1]
-    assert lists.shape == (K, 2) and (first % 16 == 0).all()          # aligned blocks
+    assert lists.shape == (K, 4) and (first % 16 == 0).all()          # aligned blocks
+    assert (lists[:62, 2] == 0).all() and lists[62, 2] == -1 and (lists[63:, 2] == 3).all()
     assert (first[1:] >= first[:-1] + count[:-1]).all() and len(points) >= first[-1] + count[-1]
     local = np.stack([faces & 255, faces >> 8 & 255, faces >> 16 & 255], 1).astype(np.int64)
     cluster = np.arange(len(faces)) // CLUSTER

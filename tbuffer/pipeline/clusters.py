@@ -59,12 +59,13 @@ def cluster_bounds(geometry: SceneGeometry, cull_back: np.ndarray):
     return sphere, cone, np.where(one_frame, frames[:, 0], -1).astype(np.int32)
 
 
-def cluster_vertices(geometry: SceneGeometry):
+def cluster_vertices(geometry: SceneGeometry, flags: np.ndarray):
     """Per cluster of CLUSTER triangles (the last one padded with copies of the last
     triangle), the vertices its triangles use, in the order of the mesh's numbering:
-    lists (K, 2) int32 (first, n): cluster k's are points[first:first + n] (n <= 3 CLUSTER),
-    each list starting a block of LANES entries and padded to whole blocks, which the
-    triangle stage loads as aligned vectors;
+    lists (K, 4) int32 (first, n, flags, 0): cluster k's are points[first:first + n]
+    (n <= 3 CLUSTER), each list starting a block of LANES entries and padded to whole
+    blocks, which the triangle stage loads as aligned vectors; flags: its triangles' flags
+    (`flags`, (T,) uint8) where they are all alike, else -1;
     points (N, 4) float32, xyz: the vertex in its rest frame, w: its frame index (int bits);
     the padding is zeros (frame 0);
     faces (K * CLUSTER,) uint32, a triangle's three indices into its cluster's vertices,
@@ -88,7 +89,10 @@ def cluster_vertices(geometry: SceneGeometry):
     points[at, :3] = geometry.vertices[vertex]
     points[at, 3] = geometry.vertex_frame[vertex].view(np.float32)
     packed = (local[:, 0] | local[:, 1] << 8 | local[:, 2] << 16).astype(np.uint32)
-    lists = np.stack([first[:-1], np.diff(used_first)], axis=1).astype(np.int32)
+    per_cluster = np.concatenate([flags, np.repeat(flags[-1:], K * CLUSTER - T)]).reshape(K, CLUSTER)
+    alike = (per_cluster == per_cluster[:, :1]).all(axis=1)
+    lists = np.stack([first[:-1], np.diff(used_first), np.where(alike, per_cluster[:, 0].astype(np.int32), -1),
+                      np.zeros(K)], axis=1).astype(np.int32)
     return lists, points, packed
 
 
@@ -96,14 +100,15 @@ class ClusterStage:
     def __init__(self, programs, tile_height: int):
         self.kernel = pipeline_kernel(programs, "cull_clusters", tile_height)
 
-    def upload(self, queue, buffers, geometry: SceneGeometry, cull_back: np.ndarray) -> dict:
+    def upload(self, queue, buffers, geometry: SceneGeometry, flags: np.ndarray,
+               cull_back: np.ndarray) -> dict:
         """The static cluster bounds and the clusters' vertices on the device (once per
-        geometry)."""
+        geometry). flags: (T,) the triangles' flags; cull_back: (T,) bool, closed opaque."""
         sphere, cone, frame = cluster_bounds(geometry, cull_back)
         pad = -len(frame) % LANES          # the kernel reads LANES clusters at a time
         sphere, cone = (np.pad(a, ((0, pad), (0, 0))) for a in (sphere, cone))
         frame = np.pad(frame, (0, pad), constant_values=-1)
-        lists, points, faces = cluster_vertices(geometry)
+        lists, points, faces = cluster_vertices(geometry, flags)
         return {"cluster_lists": buffers.upload(queue, "cluster_lists", lists),
                 "cluster_points": buffers.upload(queue, "cluster_points", points),
                 "cluster_faces": buffers.upload(queue, "cluster_faces", faces),

@@ -196,7 +196,7 @@ class Renderer:
             texels, infos = texture_buffers(geometry)
             self._geometry_buffers["texels"] = b.upload(q, "texels", texels)
             self._geometry_buffers["texture_info"] = b.upload(q, "texture_info", infos)
-            self._geometry_buffers.update(self.clusters.upload(q, b, geometry,
+            self._geometry_buffers.update(self.clusters.upload(q, b, geometry, flags,
                                                                (flags & TB_CULL_BACK) != 0))
             self._geometry, self.geometry_key = geometry, key
         return self._geometry
