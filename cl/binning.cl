@@ -8,8 +8,9 @@
  * written, and the host, reading the totals at the end of the pass, grows the buffers and
  * runs the pass again. The order inside a list depends on scheduling; the raster result
  * does not (atom_max).
- * count_tiles also stores the keys of the one-pixel triangles (TB_ONE_PIXEL) that the
- * triangle stage computed (it is vectorised, atomics would keep it from that). */
+ * count_tiles also stores the keys of the one- and few-pixel triangles (TB_ONE_PIXEL,
+ * TB_FEW_PIXELS) that the triangle stage computed (it is vectorised, atomics would keep it
+ * from that). */
 #pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
 #pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
@@ -99,6 +100,14 @@ inline void count_triangle(int k, uint i, uchar state, __global const int4* tile
     int4 box = tile_box[k];
     if (state == TB_ONE_PIXEL) {                /* (its pixel, high word of its key) */
         atom_max(&tbuffer[box.x], ((ulong)(uint)box.y << 32) | (ulong)i);
+        return;
+    }
+    if (state == TB_FEW_PIXELS) {               /* (high words of four samples' keys) */
+        int pixel = (int)tile_masks[k], W = view->width;
+        int at[4] = {pixel, pixel + 1, pixel + W, pixel + W + 1}, key[4] = {box.x, box.y, box.z, box.w};
+        for (int q = 0; q < 4; ++q)
+            if (key[q] != 0)
+                atom_max(&tbuffer[at[q]], ((ulong)(uint)key[q] << 32) | (ulong)i);
         return;
     }
     int tiles_x = view->tiles_x;

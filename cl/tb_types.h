@@ -84,6 +84,10 @@ typedef struct {
 #define TB_DROPPED 0         /* covers no pixel centre, faces away, or its frame is left out */
 #define TB_BINNED 1          /* setup[i] and tile_box[i] (tiles x_lo, y_lo, x_hi, y_hi) */
 #define TB_ONE_PIXEL 2       /* tile_box[i].xy: its pixel and the high word of its key */
+#define TB_FEW_PIXELS 3      /* a box of 2 to 4 pixel samples (2 x 2 at most): tile_box[i] the
+                              * high words of the keys of samples (x, y), (x + 1, y),
+                              * (x, y + 1), (x + 1, y + 1) (0: not covered), tile_masks[i]
+                              * the pixel (x, y) */
 
 /* What raster reads first of a triangle, in one 16-byte load. */
 typedef struct {

@@ -179,6 +179,22 @@ inline void transform_vertices(int first, int count, int frame, __global const f
         cv->c_min = minf(cv->c_min, least.s[j]);
 }
 
+/* The hit distance s of the pixel sample (x, y) (whole numbers) with raster.cl's
+ * arithmetic (row_r, triangle_hits), or 0 where the edge functions leave it outside. */
+inline float16 sample_distance(__constant const View* view, const PixelForms* e0,
+                               const PixelForms* e1, const PixelForms* e2,
+                               const PixelForms* den, float16 num, float16 x, float16 y)
+{
+    float16 row_x = view->p00.x + y * view->py.x, row_y = view->p00.y + y * view->py.y;
+    float16 row_z = view->p00.z + y * view->py.z;
+    float16 dx = row_x + x * view->px.x, dy = row_y + x * view->px.y, dz = row_z + x * view->px.z;
+    float16 r = sqrt(dx * dx + dy * dy + dz * dz);          /* as raster.cl's row_r */
+    int16 inside = (form_at(*e0, x, y, r) >= 0.0f) & (form_at(*e1, x, y, r) >= 0.0f) &
+                   (form_at(*e2, x, y, r) >= 0.0f);
+    float16 s = num * r / form_at(*den, x, y, r);
+    return inside ? s : (float16)(0.0f);
+}
+
 /* The full setup of a cluster's candidates first .. first + LANES - 1 of `count` (lanes
  * past the last one are set up but never stored), read from `kept`; candidate k is
  * number base + k of the pass's list. frame_of_cluster, flags_of_cluster >= 0: the
@@ -188,7 +204,8 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
                              int flags_of_cluster, __global const int* frame_index,
                              __global const uchar* flags, __constant const View* view,
                              __global const FrameView* frames, __global TriSetup* setup,
-                             __global int4* tile_box, __global uchar* binned, int cull_back)
+                             __global int4* tile_box, __global ulong* tile_masks,
+                             __global uchar* binned, int cull_back)
 {
     int b = first / LANES;
     IntLanes tri = kept->tri[b], flag, frame;
@@ -226,18 +243,29 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
     PixelForms e2 = pixel_forms(view, &fv, edge_normal(w0, w1, v0, v1), orient);
     PixelForms den = pixel_forms(view, &fv, normal, (float16)(1.0f));
 
-    /* One pixel centre in the box (most triangles at a million): its key, with raster.cl's
-     * arithmetic; count_tiles stores it in the Time-Buffer and the triangle skips raster. */
-    int16 one_pixel = (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & ((flag.v & TB_TRANSLUCENT) == 0);
-    float16 row_x = view->p00.x + fy_lo.v * view->py.x, row_y = view->p00.y + fy_lo.v * view->py.y;
-    float16 row_z = view->p00.z + fy_lo.v * view->py.z;
-    float16 dx = row_x + fx_lo.v * view->px.x, dy = row_y + fx_lo.v * view->px.y, dz = row_z + fx_lo.v * view->px.z;
-    float16 r = sqrt(dx * dx + dy * dy + dz * dz);          /* as raster.cl's row_r */
-    int16 inside = (form_at(e0, fx_lo.v, fy_lo.v, r) >= 0.0f) & (form_at(e1, fx_lo.v, fy_lo.v, r) >= 0.0f) &
-                   (form_at(e2, fx_lo.v, fy_lo.v, r) >= 0.0f);
-    FloatLanes s = {num * r / form_at(den, fx_lo.v, fy_lo.v, r)};
-    IntLanes state = {(keep & one_pixel & inside & (s.v > 0.0f)) ? (int16)(TB_ONE_PIXEL)
-                      : (keep & ~one_pixel) ? (int16)(TB_BINNED) : (int16)(TB_DROPPED)};
+    /* One pixel sample in the box (most triangles at a million): its key, with raster.cl's
+     * arithmetic; count_tiles stores it in the Time-Buffer and the triangle skips binning
+     * and raster. Two to four samples (a box of 2 x 2 at most: most triangles at ~100K)
+     * likewise, each sample's key or 0 (not covered). Translucent triangles are binned. */
+    int16 opaque = (flag.v & TB_TRANSLUCENT) == 0;
+    int16 one_pixel = (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & opaque;
+    FloatLanes s = {sample_distance(view, &e0, &e1, &e2, &den, num, fx_lo.v, fy_lo.v)};
+    int16 few = keep & ~one_pixel & opaque & (fx_hi.v - fx_lo.v <= 1.0f) & (fy_hi.v - fy_lo.v <= 1.0f);
+    IntLanes keys[4] = {{(int16)(0)}, {(int16)(0)}, {(int16)(0)}, {(int16)(0)}};
+    IntLanes few_lanes = {few};
+    uint any_few = 0;
+    for (int j = 0; j < LANES; ++j)
+        any_few |= few_lanes.s[j];
+    if (any_few)
+        for (int q = 0; q < 4; ++q) {
+            float16 x = fx_lo.v + (float)(q & 1), y = fy_lo.v + (float)(q >> 1);
+            float16 s_q = sample_distance(view, &e0, &e1, &e2, &den, num, x, y);
+            keys[q].v = ((x <= fx_hi.v) & (y <= fy_hi.v) & (s_q > 0.0f)) ? ~as_int16(s_q) : (int16)(0);
+        }
+    int16 few_hit = (keys[0].v | keys[1].v | keys[2].v | keys[3].v) != 0;
+    IntLanes state = {(keep & one_pixel & (s.v > 0.0f)) ? (int16)(TB_ONE_PIXEL)
+                      : (few & few_hit) ? (int16)(TB_FEW_PIXELS)
+                      : (keep & ~one_pixel & ~few) ? (int16)(TB_BINNED) : (int16)(TB_DROPPED)};
 
     /* The stores, lane by lane: every value a lane stores is first laid out in lanes
      * (one vector store each), so that the loop only reads scalars. */
@@ -247,16 +275,21 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
                            {fy_lo.v}, {fy_hi.v}};     /* TriSetup: TriRows last */
     int16 px_lo = __builtin_convertvector(fx_lo.v, int16), px_hi = __builtin_convertvector(fx_hi.v, int16);
     int16 py_lo = __builtin_convertvector(fy_lo.v, int16), py_hi = __builtin_convertvector(fy_hi.v, int16);
-    int16 one = state.v == TB_ONE_PIXEL;
-    /* tile_box: a one-pixel triangle's (pixel, high word of its key), a binned one's tiles */
-    IntLanes box[4] = {{one ? py_lo * view->width + px_lo : px_lo / TILE_W},
-                       {one ? ~as_int16(s.v) : py_lo / TILE_H},
-                       {one ? (int16)(0) : px_hi / TILE_W}, {one ? (int16)(0) : py_hi / TILE_H}};
+    int16 one = state.v == TB_ONE_PIXEL, some = state.v == TB_FEW_PIXELS;
+    IntLanes pixel = {py_lo * view->width + px_lo};
+    /* tile_box: a one-pixel triangle's (pixel, high word of its key), a few-pixel one's
+     * four high words (and its first pixel in tile_masks), a binned one's tiles */
+    IntLanes box[4] = {{one ? pixel.v : some ? keys[0].v : px_lo / TILE_W},
+                       {one ? ~as_int16(s.v) : some ? keys[1].v : py_lo / TILE_H},
+                       {one ? (int16)(0) : some ? keys[2].v : px_hi / TILE_W},
+                       {one ? (int16)(0) : some ? keys[3].v : py_hi / TILE_H}};
     int last = mini(LANES, count - first);
     for (int j = 0; j < last; ++j) {
         int k = base + first + j;
         binned[k] = (uchar)state.s[j];
         tile_box[k] = (int4)(box[0].s[j], box[1].s[j], box[2].s[j], box[3].s[j]);
+        if (state.s[j] == TB_FEW_PIXELS)
+            tile_masks[k] = (ulong)(uint)pixel.s[j];
         if (state.s[j] != TB_BINNED)            /* only binned triangles are read again */
             continue;
         __global float* out = (__global float*)(setup + tri.s[j]);
@@ -386,7 +419,8 @@ __kernel void setup_triangles(__global const int4* cluster_lists, __global const
                               __global const int* cluster_frame, __constant const View* view,
                               __global const FrameView* frames, __global int* candidates,
                               __global volatile int* candidate_count, __global TriSetup* setup,
-                              __global int4* tile_box, __global uchar* binned, int cull_back)
+                              __global int4* tile_box, __global ulong* tile_masks,
+                              __global uchar* binned, int cull_back)
 {
     int cluster = get_global_id(0), first = cluster * CLUSTER, T = view->triangles;
     if (first >= T || !cluster_visible[cluster])
@@ -409,5 +443,5 @@ __kernel void setup_triangles(__global const int4* cluster_lists, __global const
         candidates[base + k] = kept.tri[k / LANES].s[k % LANES];
     for (int block = 0; block < n; block += LANES)
         setup_candidates(block, n, base, &kept, &cv, frame, list.z, frame_index, flags, view,
-                         frames, setup, tile_box, binned, cull_back);
+                         frames, setup, tile_box, tile_masks, binned, cull_back);
 }

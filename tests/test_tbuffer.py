@@ -595,14 +595,23 @@ subdivisions = 6
 """
 
 
-def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_path):
-    """A finely tessellated sphere at 0.9c, a quarter pixel per triangle, 25 units from
-    x'_from: every pixel covered in the exact image is covered in the T-Buffer (the
-    one-pixel fast path and the tight boxes are conservative) and sees the same triangle."""
+@pytest.mark.parametrize("size, state", [(96, 2), (256, 3)])   # TB_ONE_PIXEL, TB_FEW_PIXELS
+def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_path, size, state):
+    """A finely tessellated sphere at 0.9c, 25 units from x'_from, a quarter pixel per
+    triangle at 96 x 96 (most take the one-pixel path) and about two pixels at 256 x 256
+    (most take the few-pixel path, boxes of 2 x 2 samples at most): every pixel covered in
+    the exact image is covered in the T-Buffer (the fast paths and the tight boxes are
+    conservative) and sees the same triangle."""
+    import pyopencl as cl
     from oracle import brute_force_rows
-    scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (96, 96), tmp_path)
+    scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (size, size), tmp_path)
     img = renderer.render(scene)
-    rows = list(range(8, 96, 11))
+    count = np.zeros(1, np.int32)
+    cl.enqueue_copy(renderer.queue, count, renderer.buffers.get("candidate_count", 4))
+    states = np.zeros(int(count[0]), np.uint8)
+    cl.enqueue_copy(renderer.queue, states, renderer.buffers.get("binned", len(states)))
+    assert (states == state).mean() > 0.4                 # the path under test
+    rows = list(range(8, size, 11 * size // 96))
     expected, g = brute_force_rows(scene, rows)
     got = img.prim_id[rows]
     covered = expected >= 0

@@ -76,7 +76,7 @@ class BinningStage:
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
         n_tiles = tiles_x * tiles_y
         table_buf = self.tile_table(queue, buffers, basis, sample)
-        masks_buf = buffers.get("tile_masks", triangles * 8)
+        masks_buf = candidates.tile_masks
         counts_buf = buffers.get("tile_count", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, n_tiles * 4)
         c = candidates

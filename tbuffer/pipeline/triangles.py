@@ -28,14 +28,17 @@ def list_grid(triangles: int):
 @dataclass
 class Candidates:
     """What the triangle stage leaves on the device for binning: the candidates (int:
-    triangle index) and their number (one int), and per candidate its state `binned` (TB_BINNED,
-    TB_DROPPED or TB_ONE_PIXEL of cl/tb_types.h) and `tile_box` (int4: its tile box, or a
-    one-pixel triangle's pixel and key, which binning's count_tiles stores in the
-    Time-Buffer); `setup` (TriSetup) per triangle, of the binned ones."""
+    triangle index) and their number (one int), and per candidate its state `binned`
+    (TB_BINNED, TB_DROPPED, TB_ONE_PIXEL or TB_FEW_PIXELS of cl/tb_types.h), `tile_box`
+    (int4: its tile box, or a one- or few-pixel triangle's keys, which binning's count_tiles
+    stores in the Time-Buffer) and `tile_masks` (ulong: a few-pixel triangle's first pixel;
+    count_tiles writes a binned one's tile mask there); `setup` (TriSetup) per triangle, of
+    the binned ones."""
     triangles: object
     count: object
     binned: object
     tile_box: object
+    tile_masks: object
     setup: object
 
 
@@ -55,6 +58,7 @@ class TriangleStage:
         out = Candidates(buffers.get("candidates", triangles * 4),
                          buffers.get("candidate_count", 4), buffers.get("binned", triangles),
                          buffers.get("tile_box", triangles * 16),
+                         buffers.get("tile_masks", triangles * 8),
                          buffers.get("setup", triangles * TRI_SETUP.itemsize))
         cl.enqueue_fill_buffer(queue, out.count, np.int32(0), 0, 4)
         clusters = -(-triangles // LOCAL_SIZE)
@@ -62,5 +66,6 @@ class TriangleStage:
                     g["cluster_lists"], g["cluster_points"], g["cluster_faces"],
                     g["frame_index"], g["flags"],
                     cluster_visible, g["cluster_frame"], view_buf, frames_buf, out.triangles,
-                    out.count, out.setup, out.tile_box, out.binned, np.int32(cull_back))
+                    out.count, out.setup, out.tile_box, out.tile_masks, out.binned,
+                    np.int32(cull_back))
         return out
