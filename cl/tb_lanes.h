@@ -51,6 +51,22 @@ inline float16 dist2_16(float16 ax, float16 ay, float16 bx, float16 by)
 }
 #pragma OPENCL FP_CONTRACT OFF
 
+/* base[index.s[j]] in lane j, from private arrays: one 16-wide gather where the device has
+ * AVX-512 (PoCL on such a CPU; LLVM turns the scalar loop into 8-wide gathers, whose two
+ * halves, stored and read back as one vector, stall the load), else the scalar loop. */
+inline float16 gather16(const float* base, int16 index)
+{
+#if defined(__AVX512F__)
+    return __builtin_ia32_gathersiv16sf((float16)(0.0f), base, index, (ushort)0xffff, 4);
+#else
+    FloatLanes out;
+    IntLanes at = {index};
+    for (int j = 0; j < LANES; ++j)
+        out.s[j] = base[at.s[j]];
+    return out.v;
+#endif
+}
+
 /* Lanes 0..15 of the four components of the 16 float4 records from p (64-byte aligned):
  * four vector loads, deinterleaved (out[c].s[j] = p[j].s[c]). (PoCL's vload16 is a
  * library call.) */

@@ -109,21 +109,17 @@ inline PixelForms pixel_forms(__constant const View* view, const FrameLanes* fv,
 
 /* v[3 i + c] lane j: component c of vertex i of the triangle whose face (three 8-bit
  * indices into the cluster's vertices) is face.s[j], from the arrays x, y, z (the rest
- * frame, or the camera's view), in scalar loops that LLVM turns into vector gathers (the
- * lanes then come back in whole vectors: 16 scalar stores read back as one vector would
- * stall the load). */
+ * frame, or the camera's view), by 16-wide gathers (tb_lanes.h). */
 inline void gather_vertices(IntLanes face, const FloatLanes* x, const FloatLanes* y,
                             const FloatLanes* z, FloatLanes* v)
 {
-    const float *xs = (const float*)x, *ys = (const float*)y, *zs = (const float*)z;
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < LANES; ++j) {
-            int at = (face.s[j] >> (8 * i)) & 0xff;
-            v[3 * i].s[j] = xs[at];
-            v[3 * i + 1].s[j] = ys[at];
-            if (z)                              /* (a constant at every call) */
-                v[3 * i + 2].s[j] = zs[at];
-        }
+    for (int i = 0; i < 3; ++i) {
+        int16 at = (face.v >> (8 * i)) & 0xff;
+        v[3 * i].v = gather16((const float*)x, at);
+        v[3 * i + 1].v = gather16((const float*)y, at);
+        if (z)                                  /* (a constant at every call) */
+            v[3 * i + 2].v = gather16((const float*)z, at);
+    }
 }
 
 /* The paper's per-vertex transform, once per vertex of a visible cluster (first .. first +
