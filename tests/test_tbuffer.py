@@ -797,3 +797,19 @@ intensity = [0.0, 0.0, 0.0]
                  (plain.prim_id, general.prim_id), (plain.obj_id, general.obj_id),
                  (plain.extra["D"], general.extra["D"])]:
         np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))
+
+
+def test_wait_idle_returns_once_the_queue_has_run(renderer):
+    """opencl.wait_idle (the frame's one wait, sleeping between looks): every command
+    enqueued before it has completed when it returns."""
+    import pyopencl as cl
+    from tbuffer.pipeline.opencl import wait_idle
+    q = renderer.queue
+    buf = cl.Buffer(renderer.context, cl.mem_flags.READ_WRITE, 64 << 20)
+    events = [cl.enqueue_fill_buffer(q, buf, np.uint32(k), 0, 64 << 20) for k in range(3)]
+    wait_idle(q)
+    assert all(e.command_execution_status == cl.command_execution_status.COMPLETE
+               for e in events)
+    out = np.zeros(4, np.uint32)
+    cl.enqueue_copy(q, out, buf)
+    assert (out == 2).all()

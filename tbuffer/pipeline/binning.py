@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .opencl import wait_idle
 from .frame_setup import CHUNK, TILE_W, pipeline_kernel, tiles
 from .triangles import list_grid
 
@@ -101,8 +102,8 @@ class BinningStage:
 
     def map_totals(self, queue):
         """Maps the last pass's two totals without waiting (an enqueued map returns at once,
-        a read into host memory waits for the queue, by polling): the array holds them once
-        the queue has finished."""
+        a read into host memory waits for the queue): the array holds them once the queue
+        has finished."""
         import pyopencl as cl
         totals, _ = cl.enqueue_map_buffer(queue, self._totals_buf, cl.map_flags.READ, 0, (2,),
                                           np.int64, is_blocking=False)
@@ -110,12 +111,11 @@ class BinningStage:
 
     def overflowed(self, queue, totals=None) -> bool:
         """Did the last pass's lists exceed their capacity? totals: map_totals' array once
-        the queue has finished; None: mapped and waited for now (clFinish: PoCL waits for a
-        read or a blocking map by polling, which takes a core from its workers, clFinish
-        sleeps). If so the capacity grows to fit them (a quarter more)."""
+        the queue has finished; None: mapped and waited for now (opencl.wait_idle). If so
+        the capacity grows to fit them (a quarter more)."""
         if totals is None:
             totals = self.map_totals(queue)
-            queue.finish()
+            wait_idle(queue)
         entries = int(totals[0])
         totals.base.release()
         if entries <= self.capacity:

@@ -18,6 +18,23 @@ from ..errors import DeviceError
 INCLUDE = re.compile(r'\s*#\s*include\s+"([^"]+)"\s*')
 
 
+WAIT_POLL_SECONDS = 100e-6   # wait_idle's sleep between looks at the queue
+
+
+def wait_idle(queue) -> None:
+    """Waits until everything enqueued on `queue` has run, sleeping between looks. PoCL's
+    own waits (clFinish, clWaitForEvents, blocking reads and maps) spin at times, and on a
+    machine with as many cores as PoCL has workers the spinning host thread takes one from
+    them: at 1.31M triangles the triangle stage took 1.6x as long in about half the frames
+    (frame medians 8.0-8.4 ms against 6.3-6.9 with this wait, measured in one session)."""
+    import pyopencl as cl
+    done = cl.enqueue_marker(queue)
+    queue.flush()
+    while done.command_execution_status != cl.command_execution_status.COMPLETE:
+        time.sleep(WAIT_POLL_SECONDS)
+    queue.finish()                               # (idle now: returns at once)
+
+
 def kernel_dir() -> Path:
     """Folder of the .cl/.h sources: the repository's cl/ or the installed tbuffer/cl."""
     repo = Path(__file__).resolve().parents[2] / "cl"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .frame_setup import TILE_W, pipeline_kernel
+from .opencl import wait_idle
 from .triangles import LOCAL_SIZE, round_up
 
 
@@ -57,5 +58,6 @@ class RasterStage:
                                   list_buf, setup_buf, view_buf, tbuf, frags, np.int32(slots),
                                   dropped)
         count = np.zeros(1, np.int32)
+        wait_idle(queue)                          # (the read then finds the queue idle)
         cl.enqueue_copy(queue, count, dropped)
         return frags, int(count[0])

@@ -23,7 +23,7 @@ from ..geometry import SceneGeometry, build_geometry, geometry_key
 from ..image import Image
 from ..lights import light_rgb
 from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
-from .opencl import ProgramCache, check_device, create_context
+from .opencl import ProgramCache, check_device, create_context, wait_idle
 from .raster import RasterStage
 from .resolve import ResolveStage, pack_doppler_view
 from ..scene import Scene
@@ -407,7 +407,7 @@ class Renderer:
             maps_buf = b.get("shadow_maps", maps.nbytes)
             info_buf = b.upload(q, "shadow_info", shadow_info)
             tiles = lists                             # None: no exact lists
-            q.finish()
+            wait_idle(q)
         else:
             maps_buf = b.get("shadow_maps", 16)
             info_buf = self._no_shadows_buffer(len(scene.lights))
@@ -421,11 +421,10 @@ class Renderer:
         unchecked = bool(n_tri and not shadows)
         outputs = self.resolve.map_outputs(q)
         totals = self.binning.map_totals(q) if unchecked else None
-        # The frame's one wait, in clFinish, after the maps (enqueued, not waited for):
-        # PoCL waits for a read or a blocking map by polling, which takes a core from its
-        # workers while the kernels run (the triangle stage then took up to 1.6x as long,
-        # measured at 1.31M triangles); clFinish sleeps.
-        q.finish()
+        # The frame's one wait, after the maps (enqueued, not waited for: a blocking read
+        # or map, like clFinish, may spin and take a core from PoCL's workers; wait_idle
+        # sleeps)
+        wait_idle(q)
         outputs.release()
         if unchecked and self.binning.overflowed(q, totals):  # lists outgrew buffers
             return self._render_event(scene, geometry, basis, t_from, lights_rows, doppler,

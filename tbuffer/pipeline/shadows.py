@@ -33,6 +33,7 @@ import numpy as np
 from ..camera import camera_basis
 from .frame_setup import pack_frames, pack_view
 from .layouts import SHADOW_INFO, records
+from .opencl import wait_idle
 ENTRY_BYTES = 8         # an exact-list entry: (triangle, fine box) int2 (cl/shadow_bin.cl)
 FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)),
              ((0, -1, 0), (0, 0, 1)), ((0, 0, 1), (0, 1, 0)), ((0, 0, -1), (0, 1, 0))]
@@ -117,6 +118,7 @@ class ShadowStage:
         frag_buf = fragments[0] if fragments else b.get("fragments_unused", 16)
         kernel(q, (-(-height // 16) * 16,), (16,), tbuf, view_buf, frames_buf, lights_buf,
                frag_buf, out_buf)
+        wait_idle(q)                              # (the read then finds the queue idle)
         cl.enqueue_copy(q, init, out_buf)
         return decode_ordered(init).astype(np.float64)[:lights, :3]
 
@@ -209,6 +211,7 @@ class ShadowStage:
                   slice_mask, lines.slot, cull_buf)
             n_light = k * 6 * g * g
             scan(q, (1,), None, counts, start, np.int32(first), np.int32(n_light))
+            wait_idle(q)                          # (the read then finds the queue idle)
             cl.enqueue_copy(q, end, start, src_offset=4 * (first + n_light))
             if int(end[0]) < 0:                   # the 32-bit offsets wrapped
                 from ..errors import DeviceError
