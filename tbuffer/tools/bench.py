@@ -94,7 +94,7 @@ class BenchConfig:
     tile_heights: list = field(default_factory=lambda: [8, 16, 32])
     features: bool = True            # the cost of shadows, blur samples, translucency, Doppler
     shadow_scenes: bool = True       # issue 13's scenes against the ray tracer
-    sweep_repeats: int = 7
+    sweep_repeats: int = 14
     # The ray tracer's sweep points are capped (it is slow at 1M triangles and 2048^2).
     rt_max_triangles: int = 2_000_000
     rt_max_pixels: int = 2048 * 2048
@@ -104,7 +104,7 @@ class BenchConfig:
     # T-Buffer and ray-tracer row. floor_big_*: the 1.31M-triangle floor goal case
     # (sphere_grid_scene(6, 1920, 1080, 0.9); None: not run).
     floor: bool = True
-    floor_repeats: int = 9
+    floor_repeats: int = 15
     floor_warmup: int = 2
     floor_big_subdivisions: int | None = 6
     floor_big_size: tuple = FLOOR_BIG_SIZE
@@ -646,12 +646,16 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
         sweeps = {"triangles": [], "resolution": [], "beta": [], "tile_height": [], "features": []}
         for s in config.sphere_subdivisions:
             scene = sphere_grid_scene(s, config.size, config.size)
-            tb = b.run_tbuffer(scene, repeats=config.sweep_repeats, sweep="triangles")
+            # The floor goal's sweep: the T-Buffer's frames half before and half after the
+            # floor and the tracer, as in the tables.
+            half = max(config.sweep_repeats // 2, 1)
+            before = b.run_tbuffer(scene, repeats=config.sweep_repeats - half, sweep="triangles")
             floor = b.run_floor(scene)
-            sweeps["triangles"].append(attach_floor(tb, floor))
-            sweeps["triangles"].append(attach_floor(b.run_raytrace(
-                scene, _counts(tb), repeats=config.rt_repeats, capped=b.rt_cap(_counts(tb), scene),
-                sweep="triangles"), floor))
+            rt = b.run_raytrace(scene, _counts(before), repeats=config.rt_repeats,
+                                capped=b.rt_cap(_counts(before), scene), sweep="triangles")
+            after = b.run_tbuffer(scene, repeats=half, sweep="triangles", step=False)
+            sweeps["triangles"] += [attach_floor(merge_cases(before, after), floor),
+                                    attach_floor(rt, floor)]
         for size in config.resolutions:
             scene = table_scene("teapot", 0.9, size, False)
             tb = b.run_tbuffer(scene, repeats=config.sweep_repeats, sweep="resolution")
