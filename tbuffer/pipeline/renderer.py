@@ -346,14 +346,14 @@ class Renderer:
             tbuf = self.raster.clear(q, b, pixels, name)
             bins = None
             if triangles:
-                if event == self._cluster_event:
-                    visible = self._cluster_visible
-                else:
+                culled = event != self._cluster_event
+                if culled:
                     visible = self.clusters.run(q, b, self._geometry_buffers, view_buf,
                                                 frames_buf, cull_back)
                     self._cluster_event, self._cluster_visible = event, visible
-                candidates = self.triangles.run(q, b, self._geometry_buffers, visible,
-                                                view_buf, frames_buf, triangles, cull_back)
+                candidates = self.triangles.run(q, b, self._geometry_buffers,
+                                                self._cluster_visible, view_buf, frames_buf,
+                                                triangles, cull_back, count_zeroed=culled)
                 bins = (*self.binning.run(q, b, candidates, view_buf, basis, triangles, tbuf,
                                           view_rows[0]["sample"][:2]),
                         candidates.setup)

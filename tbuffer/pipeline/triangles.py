@@ -51,8 +51,10 @@ class TriangleStage:
         self.kernel = pipeline_kernel(programs, "setup_triangles", tile_height)
 
     def run(self, queue, buffers, geometry_buffers, cluster_visible, view_buf, frames_buf,
-            triangles: int, cull_back: bool) -> Candidates:
-        """cluster_visible: the cluster stage's flags (clusters.py)."""
+            triangles: int, cull_back: bool, count_zeroed: bool) -> Candidates:
+        """cluster_visible: the cluster stage's flags (clusters.py); count_zeroed: the
+        cluster stage ran just before and zeroed the candidate count (else it is filled
+        here)."""
         import pyopencl as cl
         g = geometry_buffers
         out = Candidates(buffers.get("candidates", triangles * 4),
@@ -60,7 +62,8 @@ class TriangleStage:
                          buffers.get("tile_box", triangles * 16),
                          buffers.get("tile_masks", triangles * 8),
                          buffers.get("setup", triangles * TRI_SETUP.itemsize))
-        cl.enqueue_fill_buffer(queue, out.count, np.int32(0), 0, 4)
+        if not count_zeroed:
+            cl.enqueue_fill_buffer(queue, out.count, np.int32(0), 0, 4)
         clusters = -(-triangles // LOCAL_SIZE)
         self.kernel(queue, (round_up(clusters, CLUSTERS_PER_GROUP),), (CLUSTERS_PER_GROUP,),
                     g["cluster_lists"], g["cluster_points"], g["cluster_faces"],
