@@ -2,11 +2,12 @@
  *
  * PoCL runs a work-group as a loop over its work-items and leaves vectorising that loop to
  * LLVM's loop vectoriser, which (LLVM 14) gives up on a loop where any value has a vector
- * type: a float4 load, a float3 sum, even `p->v.x` (clang loads the whole float4). So the
- * vertex stage reads struct members as floats (FIELD3) and computes on S3, a struct of
- * three floats that LLVM splits into scalars. Every function does the arithmetic of its
- * float3 namesake in tb_fast.h in the same order, so results are bit-identical to the
- * vector code. (The triangle stage uses FLOATS_TO only: it runs on explicit float16.)
+ * type: a float4 load, a float3 sum, even `p->v.x` (clang loads the whole float4); so does
+ * its vectorising of a loop inside a work-item. So resolve's plain runs read struct members
+ * as floats (FIELD3) and compute on S3, a struct of three floats that LLVM splits into
+ * scalars. Every function does the arithmetic of its float3 namesake in tb_fast.h in the
+ * same order, so results are bit-identical to the vector code. (The lane kernels use
+ * FLOATS_TO only: they run on explicit float16.)
  */
 #ifndef TB_SCALAR_H
 #define TB_SCALAR_H

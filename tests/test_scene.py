@@ -155,7 +155,8 @@ def test_mesh_transform(tmp_path):
 
 def test_indexed_mesh_gives_the_same_triangles():
     """geometry.vertices[faces] are the triangle list's vertices, in ID order, for every
-    shape (the vertex stage reads the indexed form, resolve the triangle list)."""
+    shape (the clusters' vertex lists come from the indexed form, resolve reads the triangle
+    list)."""
     import tbuffer
     for name in ("spheres", "bars", "teapot", "lattice"):
         g = build_geometry(tbuffer.load_scene(name))
