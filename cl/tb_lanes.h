@@ -53,10 +53,14 @@ inline float16 dist2_16(float16 ax, float16 ay, float16 bx, float16 by)
 
 /* base[index.s[j]] in lane j, from private arrays: one 16-wide gather where the device has
  * AVX-512 (PoCL on such a CPU; LLVM turns the scalar loop into 8-wide gathers, whose two
- * halves, stored and read back as one vector, stall the load), else the scalar loop. */
+ * halves, stored and read back as one vector, stall the load), else the scalar loop (and
+ * with -DTB_PORTABLE=1: tbuffer/pipeline/opencl.py ProgramCache). */
+#ifndef TB_PORTABLE
+#define TB_PORTABLE 0
+#endif
 inline float16 gather16(const float* base, int16 index)
 {
-#if defined(__AVX512F__)
+#if defined(__AVX512F__) && !TB_PORTABLE
     return __builtin_ia32_gathersiv16sf((float16)(0.0f), base, index, (ushort)0xffff, 4);
 #else
     FloatLanes out;

@@ -813,3 +813,20 @@ def test_wait_idle_returns_once_the_queue_has_run(renderer):
     out = np.zeros(4, np.uint32)
     cl.enqueue_copy(q, out, buf)
     assert (out == 2).all()
+
+
+def test_portable_kernels_render_the_same_image(tmp_path, monkeypatch):
+    """TBUFFER_PORTABLE_KERNELS=1 builds the kernels without their device-specific paths
+    (the AVX-512 gathers: the code other devices run); both builds give the same image, bit
+    for bit, on a scene whose triangles take every path of the triangle stage."""
+    from tbuffer.pipeline.opencl import PORTABLE_ENV
+    scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (200, 200), tmp_path)   # all 3 paths
+    fast = tbuffer.Renderer().render(scene)
+    monkeypatch.setenv(PORTABLE_ENV, "1")
+    r = tbuffer.Renderer()
+    assert any("TB_PORTABLE=1" in k for k in r.programs.build_seconds)
+    portable = r.render(scene)
+    assert fast.covered.sum() > 1000
+    for a, b in [(fast.rgb, portable.rgb), (fast.t, portable.t), (fast.z, portable.z),
+                 (fast.prim_id, portable.prim_id)]:
+        np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))

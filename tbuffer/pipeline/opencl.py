@@ -130,18 +130,27 @@ def check_device(device) -> str:
     return "fp64" if "cl_khr_fp64" in extensions else "fp32"
 
 
+PORTABLE_ENV = "TBUFFER_PORTABLE_KERNELS"    # "1": no device-specific paths (the tests)
+
+
 class ProgramCache:
-    """Programs of one context, built once per (file, options); kernels kept, not re-fetched."""
+    """Programs of one context, built once per (file, options); kernels kept, not re-fetched.
+    With TBUFFER_PORTABLE_KERNELS=1 in the environment when it is made, every build gets
+    -DTB_PORTABLE=1: the kernels leave out their device-specific paths (the AVX-512 gathers
+    of cl/tb_lanes.h) and run the portable code that other devices run."""
 
     def __init__(self, context):
         self.context = context
         self.build_seconds: dict[str, float] = {}
         self._programs = {}
         self._kernels = {}
+        self._portable = os.environ.get(PORTABLE_ENV) == "1"
 
     def kernel(self, file, name: str, flags: tuple = (), **defines):
         """Kernel `name` of cl/<file>, or of several files built as one program (a tuple:
         one build, one PoCL cache load); flags: other build options."""
+        if self._portable:
+            defines = dict(defines, TB_PORTABLE=1)
         options = tuple(flags) + tuple(f"-D{k}={v}" for k, v in sorted(defines.items()))
         key = (file, name, options)
         if key not in self._kernels:
