@@ -12,8 +12,9 @@
  *  - the three edge functions and the hit-distance denominator as `a x + b y + c + e r`
  *    in the pixel (x, y) (docs/ARCHITECTURE.md, One frame); back faces of closed surfaces
  *    are dropped here;
- *  - for a triangle with one pixel centre in its box (most candidates at a million), its
- *    Time-Buffer key: binning's count_tiles stores it (atom_max), and it skips raster.
+ *  - for a triangle with one to four pixel centres in its box (2 x 2 at most: most
+ *    candidates from ~100K triangles on), their Time-Buffer keys: binning's count_tiles
+ *    stores them (atom_max), and it skips binning and raster.
  * Every step takes LANES = 16 vertices or triangles at a time, one per lane of float16 (PoCL does not
  * vectorise this kernel across work-items by itself: docs/ARCHITECTURE.md, PoCL notes).
  * Every triangle runs every test, without early exits; the stores, lane by lane, come last.
@@ -31,9 +32,9 @@
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
 
 /* A cluster's candidates, member by member in blocks of LANES (the setup reads whole
- * lanes: a vector load each), with room for a cluster (and the last block's padding); face: the three
- * indices into the cluster's vertices (cluster_vertices in tbuffer/pipeline/clusters.py). */
-#define KEPT_BLOCKS ((CLUSTER + LANES) / LANES)
+ * lanes: a vector load each), room for a whole cluster; face: the three indices into the
+ * cluster's vertices (cluster_vertices in tbuffer/pipeline/clusters.py). */
+#define KEPT_BLOCKS (CLUSTER / LANES)
 typedef struct {
     IntLanes tri[KEPT_BLOCKS], face[KEPT_BLOCKS];
     FloatLanes x_lo[KEPT_BLOCKS], x_hi[KEPT_BLOCKS], y_lo[KEPT_BLOCKS], y_hi[KEPT_BLOCKS];

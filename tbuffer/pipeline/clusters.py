@@ -21,19 +21,21 @@ CLUSTER = LOCAL_SIZE       # triangles per cluster = per triangle-stage work-gro
 NO_CONE = -2.0             # cone.w of a cluster without the back-facing test
 
 
+def clustered(a: np.ndarray) -> np.ndarray:
+    """(T, ...) per-triangle values -> (K, CLUSTER, ...), the last cluster padded with
+    copies of the last triangle's."""
+    K = -(-len(a) // CLUSTER)
+    pad = K * CLUSTER - len(a)
+    a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a
+    return a.reshape(K, CLUSTER, *a.shape[1:])
+
+
 def cluster_bounds(geometry: SceneGeometry, cull_back: np.ndarray):
     """Per cluster of CLUSTER triangles (the last one padded): sphere (K, 4) float32
     (centre in the rest frame, radius), cone (K, 4) float32 (unit axis, cos of its
     half-angle, or NO_CONE), frame (K,) int32: -1 for a cluster spanning two frames (never
     culled). cull_back: (T,) bool, triangles on closed opaque surfaces."""
-    T = geometry.triangle_count
-    K = -(-T // CLUSTER)
-    pad = K * CLUSTER - T
-
-    def clustered(a):
-        a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a
-        return a.reshape(K, CLUSTER, *a.shape[1:])
-
+    K = -(-geometry.triangle_count // CLUSTER)
     tri = np.stack([geometry.v0, geometry.v1, geometry.v2], axis=1).astype(np.float64)
     points = clustered(tri).reshape(K, CLUSTER * 3, 3)
     lo, hi = points.min(axis=1), points.max(axis=1)
@@ -72,11 +74,9 @@ def cluster_vertices(geometry: SceneGeometry, flags: np.ndarray):
     8 bits each (bits 0-7: vertex 0, 8-15: vertex 1, 16-23: vertex 2). Shared vertices on
     a cluster's border are stored once per cluster that uses them (about 1.4x the mesh's
     vertices for sphere patches)."""
-    T, V = geometry.triangle_count, len(geometry.vertices)
-    K = -(-T // CLUSTER)
-    faces = geometry.faces.astype(np.int64)
-    if K * CLUSTER > T:
-        faces = np.concatenate([faces, np.repeat(faces[-1:], K * CLUSTER - T, axis=0)])
+    V = len(geometry.vertices)
+    faces = clustered(geometry.faces.astype(np.int64)).reshape(-1, 3)
+    K = len(faces) // CLUSTER
     cluster = np.arange(K * CLUSTER, dtype=np.int64) // CLUSTER
     used, local = np.unique(cluster[:, None] * V + faces, return_inverse=True)
     used_first = np.searchsorted(used // V, np.arange(K + 1))
@@ -89,7 +89,7 @@ def cluster_vertices(geometry: SceneGeometry, flags: np.ndarray):
     points[at, :3] = geometry.vertices[vertex]
     points[at, 3] = geometry.vertex_frame[vertex].view(np.float32)
     packed = (local[:, 0] | local[:, 1] << 8 | local[:, 2] << 16).astype(np.uint32)
-    per_cluster = np.concatenate([flags, np.repeat(flags[-1:], K * CLUSTER - T)]).reshape(K, CLUSTER)
+    per_cluster = clustered(flags)
     alike = (per_cluster == per_cluster[:, :1]).all(axis=1)
     lists = np.stack([first[:-1], np.diff(used_first), np.where(alike, per_cluster[:, 0].astype(np.int32), -1),
                       np.zeros(K)], axis=1).astype(np.int32)

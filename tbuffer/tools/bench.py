@@ -534,6 +534,16 @@ class _Bench:
             self.step(f"T-Buffer {scene.name}")
         return case
 
+    def run_tbuffer_around(self, scene, repeats, between, **extra):
+        """The T-Buffer's `repeats` frames half before and half after `between(before)`
+        (the other renderers' frames), so that a ratio of the two sees the same spells of
+        machine noise; returns (the merged case, what `between` returned)."""
+        half = max(repeats // 2, 1)
+        before = self.run_tbuffer(scene, repeats=repeats - half, **extra)
+        middle = between(before)
+        after = self.run_tbuffer(scene, repeats=half, step=False, **extra)
+        return merge_cases(before, after), middle
+
     def run_raytrace(self, scene, counts=None, repeats=None, capped=None, **extra):
         c = self.config
         if self.rt is None:
@@ -606,12 +616,10 @@ def shadow_case(b: "_Bench", name: str, config: BenchConfig) -> dict:
     before and half after the tracer's, like the table rows)."""
     from ..scene import load_scene
     scene = load_scene(name, **({"width": 48, "height": 32} if config.mode == "tiny" else {}))
-    half = max(config.repeats // 2, 1)
-    before = b.run_tbuffer(scene, repeats=config.repeats - half, shadow_scene=name)
-    rt = b.run_raytrace(scene, _counts(before), repeats=max(config.rt_repeats, 3),
-                        shadow_scene=name)
-    after = b.run_tbuffer(scene, repeats=half, shadow_scene=name, step=False)
-    tb = merge_cases(before, after)
+    tb, rt = b.run_tbuffer_around(
+        scene, config.repeats, lambda before: b.run_raytrace(
+            scene, _counts(before), repeats=max(config.rt_repeats, 3), shadow_scene=name),
+        shadow_scene=name)
     t, r = _total(tb), _total(rt)
     off = None
     if b.rt is not None and rt.get("status") == "ok":
@@ -633,29 +641,23 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
         for table, name, beta in TABLES:
             for shadows in config.shadows:
                 scene = table_scene(name, beta, config.size, shadows)
-                # The T-Buffer's frames are taken half before and half after the ray
-                # tracer's, so a ratio of the two sees the same spells of machine noise.
-                half = max(config.repeats // 2, 1)
-                # The Embree floor sits between the halves too.
-                before = b.run_tbuffer(scene, repeats=config.repeats - half, table=table)
-                floor = b.run_floor(scene)
-                rt = b.run_raytrace(scene, _counts(before), table=table)
-                after = b.run_tbuffer(scene, repeats=half, table=table, step=False)
-                cases += [attach_floor(merge_cases(before, after), floor),
-                          attach_floor(rt, floor)]
+                # the floor's and the ray tracer's frames between the T-Buffer's halves
+                tb, (floor, rt) = b.run_tbuffer_around(
+                    scene, config.repeats, lambda before: (
+                        b.run_floor(scene), b.run_raytrace(scene, _counts(before), table=table)),
+                    table=table)
+                cases += [attach_floor(tb, floor), attach_floor(rt, floor)]
         sweeps = {"triangles": [], "resolution": [], "beta": [], "tile_height": [], "features": []}
         for s in config.sphere_subdivisions:
             scene = sphere_grid_scene(s, config.size, config.size)
-            # The floor goal's sweep: the T-Buffer's frames half before and half after the
-            # floor and the tracer, as in the tables.
-            half = max(config.sweep_repeats // 2, 1)
-            before = b.run_tbuffer(scene, repeats=config.sweep_repeats - half, sweep="triangles")
-            floor = b.run_floor(scene)
-            rt = b.run_raytrace(scene, _counts(before), repeats=config.rt_repeats,
-                                capped=b.rt_cap(_counts(before), scene), sweep="triangles")
-            after = b.run_tbuffer(scene, repeats=half, sweep="triangles", step=False)
-            sweeps["triangles"] += [attach_floor(merge_cases(before, after), floor),
-                                    attach_floor(rt, floor)]
+            # the floor goal's sweep: as the tables, the others' frames between the halves
+            tb, (floor, rt) = b.run_tbuffer_around(
+                scene, config.sweep_repeats, lambda before: (
+                    b.run_floor(scene),
+                    b.run_raytrace(scene, _counts(before), repeats=config.rt_repeats,
+                                   capped=b.rt_cap(_counts(before), scene), sweep="triangles")),
+                sweep="triangles")
+            sweeps["triangles"] += [attach_floor(tb, floor), attach_floor(rt, floor)]
         for size in config.resolutions:
             scene = table_scene("teapot", 0.9, size, False)
             tb = b.run_tbuffer(scene, repeats=config.sweep_repeats, sweep="resolution")
