@@ -71,6 +71,54 @@ inline float16 gather16(const float* base, int16 index)
 #endif
 }
 
+/* 1 / x and 1 / sqrt(x) in every lane, for bounds that carry a relative margin of 1e-4 or
+ * more (the triangle boxes): the AVX-512 estimates (relative error < 2^-14) refined by one
+ * Newton step (then within a few ulp) where the device has them, exact elsewhere. A
+ * division or PoCL's sqrt call takes ~16 cycles of a core's one divider per 16 lanes. */
+inline float16 recip16(float16 x)
+{
+#if defined(__AVX512F__) && !TB_PORTABLE
+    float16 y = __builtin_ia32_rcp14ps512_mask(x, (float16)(0.0f), (ushort)0xffff);
+    return y * (2.0f - x * y);
+#else
+    return 1.0f / x;
+#endif
+}
+inline float16 rsqrt16(float16 x)
+{
+#if defined(__AVX512F__) && !TB_PORTABLE
+    float16 y = __builtin_ia32_rsqrt14ps512_mask(x, (float16)(0.0f), (ushort)0xffff);
+    return y * (1.5f - (0.5f * x) * (y * y));
+#else
+    return 1.0f / sqrt(x);
+#endif
+}
+
+/* Bit j set where lane j of m is true (-1; comparisons' results): AVX-512's compare into a
+ * mask register where the device has it, else lane by lane. */
+inline uint lane_mask(int16 m)
+{
+#if defined(__AVX512F__) && !TB_PORTABLE
+    return (uint)__builtin_ia32_cmpd512_mask(m, (int16)(0), 4, (ushort)0xffff);  /* != 0 */
+#else
+    IntLanes l = {m};
+    uint mask = 0;
+    for (int j = 0; j < LANES; ++j)
+        mask |= (uint)(l.s[j] & 1) << j;
+    return mask;
+#endif
+}
+
+/* The least of the 16 lanes, by halves in registers (a vector stored and read back lane by
+ * lane waits for the store). */
+inline float min_lanes(float16 v)
+{
+    float8 a = v.lo < v.hi ? v.lo : v.hi;
+    float4 b = a.lo < a.hi ? a.lo : a.hi;
+    float2 c = b.lo < b.hi ? b.lo : b.hi;
+    return minf(c.x, c.y);
+}
+
 /* Lanes 0..15 of the four components of the 16 float4 records from p (64-byte aligned):
  * four vector loads, deinterleaved (out[c].s[j] = p[j].s[c]). (PoCL's vload16 is a
  * library call.) */

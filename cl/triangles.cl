@@ -150,30 +150,33 @@ inline void transform_vertices(int first, int count, int frame, __global const f
     float y_centre = 0.5f * (float)view->height - view->sample.y;
     float16 c_min = (float16)(INFINITY);
     int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    FloatLanes fr[10];
+    IntLanes vertex_frame = {(int16)(frame)};
+    if (frame >= 0)                          /* the cluster's one frame (nearly always) */
+        frame_fields(frames, vertex_frame, frame, at, 10, fr);
     for (int b = 0; b * LANES < count; ++b) {
         /* 16 points (lanes past `count` hold the list's padding: never gathered) */
-        FloatLanes p[4], fr[10];
+        FloatLanes p[4];
         load_records4(points + first + b * LANES, p);
-        IntLanes vertex_frame = {as_int16(p[3].v)};
-        frame_fields(frames, vertex_frame, frame, at, 10, fr);
+        if (frame < 0) {
+            vertex_frame.v = as_int16(p[3].v);
+            frame_fields(frames, vertex_frame, frame, at, 10, fr);
+        }
         V3 x_from = v3(fr[0].v, fr[1].v, fr[2].v), bhat = v3(fr[3].v, fr[4].v, fr[5].v);
         V3 gbeta = v3(fr[6].v, fr[7].v, fr[8].v);
         V3 w = v3_sub(v3(p[0].v, p[1].v, p[2].v), x_from);
-        V3 n = v3_scale(1.0f / sqrt(v3_dot(w, w)), w);
+        V3 n = v3_scale(rsqrt16(v3_dot(w, w)), w);
         float16 k = (fr[9].v - 1.0f) * v3_dot(n, bhat);
         V3 e = v3_sub(v3_add(n, v3_scale(k, bhat)), gbeta);       /* d = e / |e| */
-        float16 e_forward = v3_dot(e, forward), c = e_forward / sqrt(v3_dot(e, e));
-        float16 inv = 1.0f / max16(fabs(e_forward), (float16)(1e-30f));
+        float16 e_forward = v3_dot(e, forward), c = e_forward * rsqrt16(v3_dot(e, e));
+        float16 inv = recip16(max16(max16(e_forward, -e_forward), (float16)(1e-30f)));  /* |.| */
         cv->x[b] = p[0], cv->y[b] = p[1], cv->z[b] = p[2];
         cv->x_pixel[b].v = v3_dot(e, right) * inv * to_x + x_centre;
         cv->y_pixel[b].v = y_centre - v3_dot(e, up) * inv * to_y;
         cv->c[b].v = c;
         c_min = b * LANES + lane < count ? min16(c_min, c) : c_min;
     }
-    FloatLanes least = {c_min};
-    cv->c_min = INFINITY;
-    for (int j = 0; j < LANES; ++j)
-        cv->c_min = minf(cv->c_min, least.s[j]);
+    cv->c_min = min_lanes(c_min);
 }
 
 /* The hit distance s of the pixel sample (x, y) (whole numbers) with raster.cl's
@@ -249,11 +252,7 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
     FloatLanes s = {sample_distance(view, &e0, &e1, &e2, &den, num, fx_lo.v, fy_lo.v)};
     int16 few = keep & ~one_pixel & opaque & (fx_hi.v - fx_lo.v <= 1.0f) & (fy_hi.v - fy_lo.v <= 1.0f);
     IntLanes keys[4] = {{(int16)(0)}, {(int16)(0)}, {(int16)(0)}, {(int16)(0)}};
-    IntLanes few_lanes = {few};
-    uint any_few = 0;
-    for (int j = 0; j < LANES; ++j)
-        any_few |= few_lanes.s[j];
-    if (any_few)
+    if (lane_mask(few))
         for (int q = 0; q < 4; ++q) {
             float16 x = fx_lo.v + (float)(q & 1), y = fy_lo.v + (float)(q >> 1);
             float16 s_q = sample_distance(view, &e0, &e1, &e2, &den, num, x, y);
@@ -348,14 +347,14 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
     float to_pixels_lo = minf(to_x, to_y), to_pixels_hi = maxf(to_x, to_y);
     float16 l2_pixels = max16(max16(dist2_16(p[0].v, p[1].v, p[3].v, p[4].v), dist2_16(p[3].v, p[4].v, p[6].v, p[7].v)),
                               dist2_16(p[6].v, p[7].v, p[0].v, p[1].v));
-    float16 l2 = l2_pixels / (to_pixels_lo * to_pixels_lo);
+    float16 l2 = l2_pixels * (1.0f / (to_pixels_lo * to_pixels_lo));
     float16 kappa = speed.v * gamma.v;
     float16 h = 0.25f * kappa * l2 * 1.0001f + 1e-5f + 2e-6f * gamma.v * gamma.v;
     float16 c_min = min16(min16(c0, c1), c2) - h;
     int16 small = one_side & (l2 < 0.04f) & (kappa * kappa * l2 < 1.0f);
     keep &= ~(small & (max16(max16(c0, c1), c2) < -h));                    /* behind */
     int16 bounded = small & (c_min > 0.05f);
-    float16 margin = (h / (c_min * c_min) * 1.001f + 1e-6f) * to_pixels_hi;
+    float16 margin = (h * recip16(c_min * c_min) * 1.001f + 1e-6f) * to_pixels_hi;
     /* in pixel indices; unbounded: the screen */
     float16 x_lo = bounded ? min16(min16(p[0].v, p[3].v), p[6].v) - margin : (float16)(0.0f);
     float16 x_hi = bounded ? max16(max16(p[0].v, p[3].v), p[6].v) + margin : (float16)(W - 1.0f);
@@ -386,12 +385,8 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
                    ((e_ca < 0.0f) & (e_ca * e_ca > reach2 * dist2_16(cx, cy, ax, ay)));
     int16 sure = area2 * area2 > (4.0f * PIXEL_EPS * PIXEL_EPS) * l2_pixels;
     int16 missed = bounded & (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & sure & beyond;
-    IntLanes kept_lane = {keep & (fx_lo.v <= fx_hi.v) & (fy_lo.v <= fy_hi.v) & ~missed};
-
     /* the kept lanes, as a bit mask, then their values, lowest lane first */
-    uint mask = 0;
-    for (int j = 0; j < LANES; ++j)
-        mask |= (uint)(kept_lane.s[j] & 1) << j;
+    uint mask = lane_mask(keep & (fx_lo.v <= fx_hi.v) & (fy_lo.v <= fy_hi.v) & ~missed);
     int kept_lanes = __builtin_popcount(mask);  /* (PoCL's popcount and clz are library calls) */
     for (int k = *n; mask != 0; ++k, mask &= mask - 1) {
         int j = __builtin_ctz(mask), b = k / LANES, i = k % LANES;
