@@ -8,9 +8,8 @@
  * written, and the host, reading the totals at the end of the pass, grows the buffers and
  * runs the pass again. The order inside a list depends on scheduling; the raster result
  * does not (atom_max).
- * count_tiles also stores the keys of the one- and few-pixel triangles (TB_ONE_PIXEL,
- * TB_FEW_PIXELS) that the triangle stage computed (it is vectorised, atomics would keep it
- * from that). */
+ * Only binned candidates (TB_BINNED) are read: the one- and few-pixel ones went straight
+ * into the Time-Buffer in the triangle stage. */
 #pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
 #pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
@@ -67,21 +66,22 @@ inline bool box_tile_covered(__global const TriSetup* ts, ulong mask, int j,
     return covers;
 }
 
-/* count_tiles and fill_tiles run over the triangle stage's candidates (binned, tile_box and
- * tile_masks are indexed by the place k in that list, setup by the triangle), LANES at a
- * time, a work-item taking a contiguous share of the list (its length stays on the
- * device): neighbouring candidates write the same tiles and Time-Buffer lines, and on two
- * threads at once those lines would bounce between the cores (interleaved shares made
- * count 1.6-1.9x slower at 1080p). Consecutive triangles often go into the same tile, so a
- * work-item adds its entries to a tile in runs, one atomic per run (PoCL's atomics are
- * calls). */
-/* This work-item's contiguous share [*first, *end) of a list of `count` candidates, in
- * whole blocks of LANES. */
-inline void list_share(int count, int* first, int* end)
+/* count_tiles and fill_tiles run over the triangle stage's binned candidates (binned,
+ * tile_box and tile_masks are indexed by the slot k in that list, setup by the triangle):
+ * cluster c's are among slots c CLUSTER .. c CLUSTER + n_c - 1 (cluster_candidates[c] =
+ * n_c, plus TB_CLUSTER_BINNED where some are binned: only those clusters are read), taken
+ * LANES at a time, a work-item taking a contiguous share of the clusters: neighbouring candidates write the
+ * same tiles and Time-Buffer lines, and on two threads at once those lines would bounce
+ * between the cores (interleaved shares made count 1.6-1.9x slower at 1080p).
+ * Consecutive triangles often go into the same tile, so a work-item adds its entries to a
+ * tile in runs, one atomic per run (PoCL's atomics are calls). */
+/* This work-item's contiguous share [*first, *end) of the pass's clusters. */
+inline void cluster_share(__constant const View* view, int* first, int* end)
 {
-    int blocks = (count + LANES - 1) / LANES, items = get_global_size(0), g = get_global_id(0);
-    *first = blocks * g / items * LANES;
-    *end = min(blocks * (g + 1) / items * LANES, count);
+    int clusters = (view->triangles + CLUSTER - 1) / CLUSTER;
+    int items = get_global_size(0), g = get_global_id(0);
+    *first = (int)((long)clusters * g / items);
+    *end = (int)((long)clusters * (g + 1) / items);
 }
 
 typedef struct {
@@ -89,27 +89,12 @@ typedef struct {
     uint tri[LANES];          /* fill: the run's triangles */
 } TileRun;
 
-inline void count_triangle(int k, uint i, uchar state, __global const int4* tile_box,
+inline void count_triangle(int k, uint i, __global const int4* tile_box,
                            __global const TriSetup* setup, __constant const View* view,
                            __global const float8* tile_table, __global ulong* tile_masks,
-                           __global volatile int* tile_count, __global volatile ulong* tbuffer,
-                           TileRun* run)
+                           __global volatile int* tile_count, TileRun* run)
 {
-    if (state == TB_DROPPED)
-        return;
     int4 box = tile_box[k];
-    if (state == TB_ONE_PIXEL) {                /* (its pixel, high word of its key) */
-        atom_max(&tbuffer[box.x], ((ulong)(uint)box.y << 32) | (ulong)i);
-        return;
-    }
-    if (state == TB_FEW_PIXELS) {               /* (high words of four samples' keys) */
-        int pixel = (int)tile_masks[k], W = view->width;
-        int at[4] = {pixel, pixel + 1, pixel + W, pixel + W + 1}, key[4] = {box.x, box.y, box.z, box.w};
-        for (int q = 0; q < 4; ++q)
-            if (key[q] != 0)
-                atom_max(&tbuffer[at[q]], ((ulong)(uint)key[q] << 32) | (ulong)i);
-        return;
-    }
     int tiles_x = view->tiles_x;
     ulong mask = tile_mask(&setup[i], box, tile_table, tiles_x);
     tile_masks[k] = mask;
@@ -128,21 +113,35 @@ inline void count_triangle(int k, uint i, uchar state, __global const int4* tile
         }
 }
 
-__kernel void count_tiles(__global const int* candidates, __global const int* candidate_count,
+/* Cluster c's slots [*first, *last) when some of its candidates are binned, else none. */
+inline void binned_slots(__global const int* cluster_candidates, int c, int* first, int* last)
+{
+    int n = cluster_candidates[c];
+    *first = c * CLUSTER;
+    *last = *first + ((n & TB_CLUSTER_BINNED) ? (n & (TB_CLUSTER_BINNED - 1)) : 0);
+}
+
+__kernel void count_tiles(__global const int* candidates,
+                          __global const int* cluster_candidates,
                           __global const int4* tile_box, __global const TriSetup* setup,
                           __global const uchar* binned, __constant const View* view,
                           __global const float8* tile_table, __global ulong* tile_masks,
-                          __global volatile int* tile_count, __global volatile ulong* tbuffer)
+                          __global volatile int* tile_count)
 {
-    int count = *candidate_count, first, end;
-    list_share(count, &first, &end);
-    for (; first < end; first += LANES) {
-        TileRun run = {-1, 0};
-        for (int k = first; k < mini(first + LANES, count); ++k)
-            count_triangle(k, (uint)candidates[k], binned[k], tile_box, setup, view, tile_table,
-                           tile_masks, tile_count, tbuffer, &run);
-        if (run.length)
-            atomic_add(&tile_count[run.tile], run.length);
+    int c, end;
+    cluster_share(view, &c, &end);
+    for (; c < end; ++c) {
+        int first, last;
+        binned_slots(cluster_candidates, c, &first, &last);
+        for (; first < last; first += LANES) {
+            TileRun run = {-1, 0};
+            for (int k = first; k < mini(first + LANES, last); ++k)
+                if (binned[k] == TB_BINNED)
+                    count_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
+                                   tile_masks, tile_count, &run);
+            if (run.length)
+                atomic_add(&tile_count[run.tile], run.length);
+        }
     }
 }
 
@@ -199,22 +198,27 @@ inline void fill_triangle(int k, uint i, __global const int4* tile_box,
         }
 }
 
-__kernel void fill_tiles(__global const int* candidates, __global const int* candidate_count,
+__kernel void fill_tiles(__global const int* candidates, __global const int* cluster_candidates,
                          __global const int4* tile_box, __global const TriSetup* setup,
                          __global const uchar* binned, __constant const View* view,
                          __global const float8* tile_table, __global const ulong* tile_masks,
                          __global const int* tile_offset, __global volatile int* tile_cursor,
                          __global uint* tile_list, int capacity)
 {
-    int count = *candidate_count, first, end;
-    list_share(count, &first, &end);
-    for (; first < end; first += LANES) {
-        TileRun run = {-1, 0};
-        for (int k = first; k < mini(first + LANES, count); ++k)
-            if (binned[k] == TB_BINNED)
-                fill_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
-                              tile_masks, tile_offset, tile_cursor, tile_list, capacity, &run);
-        if (run.length)
-            flush_run(&run, tile_offset, tile_cursor, tile_list, capacity);
+    int c, end;
+    cluster_share(view, &c, &end);
+    for (; c < end; ++c) {
+        int first, last;
+        binned_slots(cluster_candidates, c, &first, &last);
+        for (; first < last; first += LANES) {
+            TileRun run = {-1, 0};
+            for (int k = first; k < mini(first + LANES, last); ++k)
+                if (binned[k] == TB_BINNED)
+                    fill_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
+                                  tile_masks, tile_offset, tile_cursor, tile_list, capacity,
+                                  &run);
+            if (run.length)
+                flush_run(&run, tile_offset, tile_cursor, tile_list, capacity);
+        }
     }
 }

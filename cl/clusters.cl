@@ -29,11 +29,9 @@ inline float16 sqrt_clamped(float16 x) { return sqrt(max16(x, (float16)(0.0f)));
 __kernel void cull_clusters(__global const float4* sphere_object, __global const float4* cone_object,
                             __global const int* cluster_frame, __constant const View* view,
                             __global const FrameView* frames, __global uchar* cluster_visible,
-                            int clusters, int cull_back, __global int* candidate_count)
+                            int clusters, int cull_back)
 {
     int first = get_global_id(0) * LANES;
-    if (first == 0)
-        *candidate_count = 0;                 /* the triangle stage's list starts empty */
     if (first >= clusters)
         return;
     FloatLanes sphere[4], cone[4], fr[11];    /* cone w: cos(alpha), < -1: no test */

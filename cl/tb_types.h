@@ -80,14 +80,15 @@ typedef struct {
 #define LANES 16
 #define CLUSTER 64           /* triangles per cluster (tbuffer/pipeline/clusters.py) */
 
-/* What the triangle stage made of a triangle of a visible cluster (its `binned` byte). */
+/* What the triangle stage made of a candidate (its `binned` byte). */
 #define TB_DROPPED 0         /* covers no pixel centre, faces away, or its frame is left out */
-#define TB_BINNED 1          /* setup[i] and tile_box[i] (tiles x_lo, y_lo, x_hi, y_hi) */
-#define TB_ONE_PIXEL 2       /* tile_box[i].xy: its pixel and the high word of its key */
-#define TB_FEW_PIXELS 3      /* a box of 2 to 4 pixel samples (2 x 2 at most): tile_box[i] the
-                              * high words of the keys of samples (x, y), (x + 1, y),
-                              * (x, y + 1), (x + 1, y + 1) (0: not covered), tile_masks[i]
-                              * the pixel (x, y) */
+#define TB_BINNED 1          /* setup[i] and tile_box[k] (tiles x_lo, y_lo, x_hi, y_hi) */
+#define TB_ONE_PIXEL 2       /* its key stored in the Time-Buffer by the triangle stage */
+#define TB_FEW_PIXELS 3      /* a box of 2 to 4 pixel samples (2 x 2 at most): their keys
+                              * likewise */
+/* cluster_candidates[c]: the number of cluster c's candidates, plus TB_CLUSTER_BINNED where
+ * some are binned (binning reads only those clusters). */
+#define TB_CLUSTER_BINNED 0x10000
 
 /* What raster reads first of a triangle, in one 16-byte load. */
 typedef struct {

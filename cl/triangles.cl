@@ -7,19 +7,22 @@
  * of the pixel centres a triangle's curved screen image may cover comes from its vertices'
  * S directions and a bound on the curvature of the edges' images, and most triangles at a
  * million have none.
- * The candidates are appended to the pass's list, which binning reads, and set up, in
- * their own rest frame S', relative to the imaging event x'_from:
+ * The candidates go to the cluster's slots of the pass's list (CLUSTER slots per cluster,
+ * their number in cluster_candidates), which binning reads, and are set up, in their own
+ * rest frame S', relative to the imaging event x'_from:
  *  - the three edge functions and the hit-distance denominator as `a x + b y + c + e r`
  *    in the pixel (x, y) (docs/ARCHITECTURE.md, One frame); back faces of closed surfaces
  *    are dropped here;
  *  - for a triangle with one to four pixel centres in its box (2 x 2 at most: most
- *    candidates from ~100K triangles on), their Time-Buffer keys: binning's count_tiles
- *    stores them (atom_max), and it skips binning and raster.
+ *    candidates from ~100K triangles on), their Time-Buffer keys, stored here (atom_max):
+ *    it skips binning and raster.
  * Every step takes LANES = 16 vertices or triangles at a time, one per lane of float16 (PoCL does not
  * vectorise this kernel across work-items by itself: docs/ARCHITECTURE.md, PoCL notes).
  * Every triangle runs every test, without early exits; the stores, lane by lane, come last.
  */
 #pragma OPENCL FP_CONTRACT OFF   /* the one-pixel keys must be raster.cl's, bit for bit */
+#pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
+#pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
 #include "tb_lanes.h"
 
@@ -197,15 +200,16 @@ inline float16 sample_distance(__constant const View* view, const PixelForms* e0
 
 /* The full setup of a cluster's candidates first .. first + LANES - 1 of `count` (lanes
  * past the last one are set up but never stored), read from `kept`; candidate k is
- * number base + k of the pass's list. frame_of_cluster, flags_of_cluster >= 0: the
- * cluster's one frame, its triangles' one set of flags. */
-inline void setup_candidates(int first, int count, int base, const Kept* kept,
+ * slot base + k of the pass's list. frame_of_cluster, flags_of_cluster >= 0: the
+ * cluster's one frame, its triangles' one set of flags. Returns whether any is binned. */
+inline bool setup_candidates(int first, int count, int base, const Kept* kept,
                              const ClusterVertices* cv, int frame_of_cluster,
                              int flags_of_cluster, __global const int* frame_index,
                              __global const uchar* flags, __constant const View* view,
                              __global const FrameView* frames, __global TriSetup* setup,
                              __global int4* tile_box, __global ulong* tile_masks,
-                             __global uchar* binned, int cull_back)
+                             __global uchar* binned, __global volatile ulong* tbuffer,
+                             int cull_back)
 {
     int b = first / LANES;
     IntLanes tri = kept->tri[b], flag, frame;
@@ -244,8 +248,7 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
     PixelForms den = pixel_forms(view, &fv, normal, (float16)(1.0f));
 
     /* One pixel sample in the box (most triangles at a million): its key, with raster.cl's
-     * arithmetic; count_tiles stores it in the Time-Buffer and the triangle skips binning
-     * and raster. Two to four samples (a box of 2 x 2 at most: most triangles at ~100K)
+     * arithmetic, stored in the Time-Buffer here; the triangle skips binning and raster. Two to four samples (a box of 2 x 2 at most: most triangles at ~100K)
      * likewise, each sample's key or 0 (not covered). Translucent triangles are binned. */
     int16 opaque = (flag.v & TB_TRANSLUCENT) == 0;
     int16 one_pixel = (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & opaque;
@@ -271,27 +274,33 @@ inline void setup_candidates(int first, int count, int base, const Kept* kept,
                            {fy_lo.v}, {fy_hi.v}};     /* TriSetup: TriRows last */
     int16 px_lo = __builtin_convertvector(fx_lo.v, int16), px_hi = __builtin_convertvector(fx_hi.v, int16);
     int16 py_lo = __builtin_convertvector(fy_lo.v, int16), py_hi = __builtin_convertvector(fy_hi.v, int16);
-    int16 one = state.v == TB_ONE_PIXEL, some = state.v == TB_FEW_PIXELS;
     IntLanes pixel = {py_lo * view->width + px_lo};
-    /* tile_box: a one-pixel triangle's (pixel, high word of its key), a few-pixel one's
-     * four high words (and its first pixel in tile_masks), a binned one's tiles */
-    IntLanes box[4] = {{one ? pixel.v : some ? keys[0].v : px_lo / TILE_W},
-                       {one ? ~as_int16(s.v) : some ? keys[1].v : py_lo / TILE_H},
-                       {one ? (int16)(0) : some ? keys[2].v : px_hi / TILE_W},
-                       {one ? (int16)(0) : some ? keys[3].v : py_hi / TILE_H}};
+    /* the high words of a one-pixel triangle's key, of a few-pixel one's four; a binned
+     * one's tiles */
+    int16 one = state.v == TB_ONE_PIXEL;
+    IntLanes high[4] = {{one ? ~as_int16(s.v) : keys[0].v}, keys[1], keys[2], keys[3]};
+    IntLanes tiles[4] = {{px_lo / TILE_W}, {py_lo / TILE_H}, {px_hi / TILE_W}, {py_hi / TILE_H}};
+    int W = view->width;
     int last = mini(LANES, count - first);
     for (int j = 0; j < last; ++j) {
         int k = base + first + j;
         binned[k] = (uchar)state.s[j];
-        tile_box[k] = (int4)(box[0].s[j], box[1].s[j], box[2].s[j], box[3].s[j]);
-        if (state.s[j] == TB_FEW_PIXELS)
-            tile_masks[k] = (ulong)(uint)pixel.s[j];
+        if (state.s[j] == TB_ONE_PIXEL || state.s[j] == TB_FEW_PIXELS) {
+            /* samples (x, y), (x + 1, y), (x, y + 1), (x + 1, y + 1) of the box (0: not
+             * covered; a one-pixel box has the first only) */
+            int at[4] = {pixel.s[j], pixel.s[j] + 1, pixel.s[j] + W, pixel.s[j] + W + 1};
+            for (int q = 0; q < 4; ++q)
+                if (high[q].s[j] != 0)
+                    atom_max(&tbuffer[at[q]], ((ulong)(uint)high[q].s[j] << 32) | (ulong)(uint)tri.s[j]);
+        }
         if (state.s[j] != TB_BINNED)            /* only binned triangles are read again */
             continue;
+        tile_box[k] = (int4)(tiles[0].s[j], tiles[1].s[j], tiles[2].s[j], tiles[3].s[j]);
         __global float* out = (__global float*)(setup + tri.s[j]);
         for (int m = 0; m < 20; ++m)
             out[m] = rows[m].s[j];
     }
+    return lane_mask(state.v == TB_BINNED) != 0;
 }
 
 /* Triangles first .. first + LANES - 1 of the cluster whose vertices are `cv` (lanes past
@@ -401,22 +410,28 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
  * every later stage) and transforms its vertices; its triangles whose conservative box
  * holds a pixel centre are its candidates (select_lanes needs only the vertices'
  * directions, and most triangles at a million cover no pixel centre); the full setup then
- * runs on the candidates, LANES at a time. The candidates go to the pass's list with one
- * atomic: binning reads only the list. Its order depends on scheduling; nothing read from
- * it does. */
+ * runs on the candidates, LANES at a time. They fill the first of the cluster's CLUSTER
+ * slots of the pass's list, their number goes to cluster_candidates (0: culled or none),
+ * and binning reads only those: no shared counter (one atomic per cluster on a line both
+ * cores wrote cost ~4% of the frame at 1.31M triangles). */
 __kernel void setup_triangles(__global const int4* cluster_lists, __global const float4* points,
                               __global const uint* faces, __global const int* frame_index,
                               __global const uchar* flags,
                               __global const uchar* cluster_visible,
                               __global const int* cluster_frame, __constant const View* view,
                               __global const FrameView* frames, __global int* candidates,
-                              __global volatile int* candidate_count, __global TriSetup* setup,
+                              __global int* cluster_candidates, __global TriSetup* setup,
                               __global int4* tile_box, __global ulong* tile_masks,
-                              __global uchar* binned, int cull_back)
+                              __global uchar* binned, __global volatile ulong* tbuffer,
+                              int cull_back)
 {
     int cluster = get_global_id(0), first = cluster * CLUSTER, T = view->triangles;
-    if (first >= T || !cluster_visible[cluster])
+    if (first >= T)
         return;
+    if (!cluster_visible[cluster]) {
+        cluster_candidates[cluster] = 0;
+        return;
+    }
     int frame = cluster_frame[cluster];
     ClusterVertices cv;
     int4 list = cluster_lists[cluster];    /* its vertices (first, count), its flags or -1 */
@@ -428,12 +443,13 @@ __kernel void setup_triangles(__global const int4* cluster_lists, __global const
     int n = 0;
     for (int block = first; block < mini(first + CLUSTER, T); block += LANES)
         select_lanes(block, frame, faces, &cv, frame_index, view, frames, &kept, &n);
-    if (n == 0)
-        return;
-    int base = atomic_add(candidate_count, n);
+    int base = first;                      /* the cluster's slots */
     for (int k = 0; k < n; ++k)
         candidates[base + k] = kept.tri[k / LANES].s[k % LANES];
+    bool any_binned = false;
     for (int block = 0; block < n; block += LANES)
-        setup_candidates(block, n, base, &kept, &cv, frame, list.z, frame_index, flags, view,
-                         frames, setup, tile_box, tile_masks, binned, cull_back);
+        any_binned |= setup_candidates(block, n, base, &kept, &cv, frame, list.z, frame_index,
+                                       flags, view, frames, setup, tile_box, tile_masks,
+                                       binned, tbuffer, cull_back);
+    cluster_candidates[cluster] = n | (any_binned ? TB_CLUSTER_BINNED : 0);
 }

@@ -595,6 +595,28 @@ subdivisions = 6
 """
 
 
+def read_candidates(renderer, triangles):
+    """The last pass's candidates (cl/triangles.cl): cluster c's fill its slots c 64 ..
+    c 64 + n_c - 1 (n_c in cluster_candidates). Returns their triangles and states, and
+    checks that each cluster's slots hold its own triangles, each once."""
+    import pyopencl as cl
+    q, b = renderer.queue, renderer.buffers
+    clusters = -(-triangles // 64)
+    counts = np.zeros(clusters, np.int32)
+    cl.enqueue_copy(q, counts, b.get("cluster_candidates", clusters * 4))
+    tri = np.zeros(triangles, np.int32)
+    cl.enqueue_copy(q, tri, b.get("candidates", triangles * 4))
+    states = np.zeros(triangles, np.uint8)
+    cl.enqueue_copy(q, states, b.get("binned", triangles))
+    counts &= 0xFFFF                    # (the bit above: some are binned)
+    assert ((counts >= 0) & (counts <= 64)).all()
+    cluster, slot = np.nonzero(np.arange(64)[None, :] < counts[:, None])
+    at = cluster * 64 + slot
+    assert (tri[at] // 64 == cluster).all()
+    assert len(np.unique(tri[at])) == len(at)
+    return tri[at], states[at]
+
+
 @pytest.mark.parametrize("size, state", [(96, 2), (256, 3)])   # TB_ONE_PIXEL, TB_FEW_PIXELS
 def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_path, size, state):
     """A finely tessellated sphere at 0.9c, 25 units from x'_from, a quarter pixel per
@@ -606,10 +628,7 @@ def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_
     from oracle import brute_force_rows
     scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (size, size), tmp_path)
     img = renderer.render(scene)
-    count = np.zeros(1, np.int32)
-    cl.enqueue_copy(renderer.queue, count, renderer.buffers.get("candidate_count", 4))
-    states = np.zeros(int(count[0]), np.uint8)
-    cl.enqueue_copy(renderer.queue, states, renderer.buffers.get("binned", len(states)))
+    _, states = read_candidates(renderer, img.info["triangles"])
     assert (states == state).mean() > 0.4                 # the path under test
     rows = list(range(8, size, 11 * size // 96))
     expected, g = brute_force_rows(scene, rows)
@@ -623,19 +642,13 @@ def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_
 
 def test_only_triangles_whose_box_holds_a_pixel_centre_are_set_up(renderer, tmp_path):
     """The triangle stage's candidate list (cl/triangles.cl), which binning reads: every
-    triangle seen in the image is on it, each at most once, and most of a finely
-    tessellated sphere's sub-pixel triangles are not."""
-    import pyopencl as cl
+    triangle seen in the image is on it, each at most once and in its cluster's slots, and
+    most of a finely tessellated sphere's sub-pixel triangles are not."""
     scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (64, 64), tmp_path)
     img = renderer.render(scene)
     g = renderer._geometry
-    count = np.zeros(1, np.int32)
-    cl.enqueue_copy(renderer.queue, count, renderer.buffers.get("candidate_count", 4))
-    n = int(count[0])
-    triangles = np.zeros(max(n, 1), np.int32)
-    cl.enqueue_copy(renderer.queue, triangles, renderer.buffers.get("candidates", n * 4))
-    triangles = triangles[:n]
-    assert len(np.unique(triangles)) == n
+    triangles, _ = read_candidates(renderer, g.triangle_count)
+    n = len(triangles)
     seen = np.flatnonzero(np.isin(g.prim_id, np.unique(img.prim_id[img.covered])))
     assert img.covered.sum() > 1000 and np.isin(seen, triangles).all()
     assert n < 0.3 * g.triangle_count

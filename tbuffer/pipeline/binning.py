@@ -64,14 +64,13 @@ class BinningStage:
         self._tables[key] = kept
         return kept[1]
 
-    def run(self, queue, buffers, candidates, view_buf, basis, triangles: int, tbuf,
+    def run(self, queue, buffers, candidates, view_buf, basis, triangles: int,
             sample=(0.5, 0.5)):
         """Enqueues count, scan and fill over the triangle stage's `candidates`
         (triangles.Candidates); nothing comes back to the host here. Returns (chunks buffer
         of int4 (tile, start, end, 0), totals buffer (entries, chunks) as two longs, tile
         list buffer, its capacity in entries). `overflowed(queue)` says whether the lists were
-        longer than the capacity (then the capacity has grown: run the pass again). tbuf:
-        the Time-Buffer, cleared, which count_tiles stores the one-pixel triangles' keys in.
+        longer than the capacity (then the capacity has grown: run the pass again).
         sample: the View's sub-pixel sample position (tile_table)."""
         import pyopencl as cl
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
@@ -82,8 +81,8 @@ class BinningStage:
         cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, n_tiles * 4)
         c = candidates
         grid = list_grid(triangles)
-        self.count(queue, *grid, c.triangles, c.count, c.tile_box, c.setup, c.binned,
-                   view_buf, table_buf, masks_buf, counts_buf, tbuf)
+        self.count(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
+                   view_buf, table_buf, masks_buf, counts_buf)
         capacity = self.capacity = max(self.capacity, 4 * n_tiles)
         chunk_capacity = n_tiles + capacity // CHUNK + 1     # enough while entries fit
         offsets_buf = buffers.get("tile_offset", n_tiles * 4)
@@ -94,7 +93,7 @@ class BinningStage:
         cursor_buf = buffers.get("tile_cursor", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, cursor_buf, np.int32(0), 0, n_tiles * 4)
         list_buf = buffers.get("tile_list", capacity * 4)
-        self.fill(queue, *grid, c.triangles, c.count, c.tile_box, c.setup, c.binned,
+        self.fill(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
                   view_buf, table_buf, masks_buf, offsets_buf, cursor_buf, list_buf,
                   np.int32(capacity))
         self._totals_buf = totals_buf

@@ -119,12 +119,11 @@ class ClusterStage:
 
     def run(self, queue, buffers, geometry_buffers, view_buf, frames_buf, cull_back: bool):
         """Returns the per-cluster visibility flags (uchar per cluster) for one view;
-        cull_back: drop back-facing clusters (camera views only). The kernel also zeroes
-        the triangle stage's candidate count (a command fewer: triangles.py)."""
+        cull_back: drop back-facing clusters (camera views only)."""
         g = geometry_buffers
         k = g["clusters"]
         visible = buffers.get("cluster_visible", k)
         self.kernel(queue, (round_up(-(-k // LANES), 16),), (16,), g["cluster_sphere"], g["cluster_cone"],
                     g["cluster_frame"], view_buf, frames_buf, visible, np.int32(k),
-                    np.int32(cull_back), buffers.get("candidate_count", 4))
+                    np.int32(cull_back))
         return visible

@@ -346,15 +346,14 @@ class Renderer:
             tbuf = self.raster.clear(q, b, pixels, name)
             bins = None
             if triangles:
-                culled = event != self._cluster_event
-                if culled:
+                if event != self._cluster_event:
                     visible = self.clusters.run(q, b, self._geometry_buffers, view_buf,
                                                 frames_buf, cull_back)
                     self._cluster_event, self._cluster_visible = event, visible
                 candidates = self.triangles.run(q, b, self._geometry_buffers,
                                                 self._cluster_visible, view_buf, frames_buf,
-                                                triangles, cull_back, count_zeroed=culled)
-                bins = (*self.binning.run(q, b, candidates, view_buf, basis, triangles, tbuf,
+                                                triangles, cull_back, tbuf)
+                bins = (*self.binning.run(q, b, candidates, view_buf, basis, triangles,
                                           view_rows[0]["sample"][:2]),
                         candidates.setup)
             binned = VisibilityPass(view_buf, frames_buf, bins, cl_marker(q))

@@ -20,22 +20,24 @@ def round_up(n: int, m: int) -> int:
 
 
 def list_grid(triangles: int):
-    """(global, local) sizes of a kernel looping over LANES candidates at a time."""
-    groups = min(LIST_GROUPS, -(-triangles // LANES))
+    """(global, local) sizes of a kernel looping over the clusters' candidates, LANES at a
+    time (each work-item a contiguous share of the clusters)."""
+    groups = min(LIST_GROUPS, -(-triangles // LOCAL_SIZE))
     return (max(groups, 1),), (1,)
 
 
 @dataclass
 class Candidates:
     """What the triangle stage leaves on the device for binning: the candidates (int:
-    triangle index) and their number (one int), and per candidate its state `binned`
-    (TB_BINNED, TB_DROPPED, TB_ONE_PIXEL or TB_FEW_PIXELS of cl/tb_types.h), `tile_box`
-    (int4: its tile box, or a one- or few-pixel triangle's keys, which binning's count_tiles
-    stores in the Time-Buffer) and `tile_masks` (ulong: a few-pixel triangle's first pixel;
-    count_tiles writes a binned one's tile mask there); `setup` (TriSetup) per triangle, of
-    the binned ones."""
+    triangle index; cluster c's in slots c LOCAL_SIZE .. c LOCAL_SIZE + n_c - 1) and their
+    numbers n_c (`cluster_counts`, int per cluster, plus TB_CLUSTER_BINNED of
+    cl/tb_types.h where some are binned), and per slot its state `binned` (TB_BINNED,
+    TB_DROPPED, TB_ONE_PIXEL or TB_FEW_PIXELS: the last two are in the Time-Buffer
+    already), and for binned ones `tile_box` (int4: its tile box) and `tile_masks` (ulong:
+    count_tiles writes its tile mask there); `setup` (TriSetup) per triangle, of the
+    binned ones."""
     triangles: object
-    count: object
+    cluster_counts: object
     binned: object
     tile_box: object
     tile_masks: object
@@ -44,31 +46,28 @@ class Candidates:
 
 class TriangleStage:
     """setup_triangles (cl/triangles.cl): per visible cluster, its vertices are transformed
-    and its triangles whose conservative box holds a pixel centre are appended to the
-    pass's candidate list and set up."""
+    and its triangles whose conservative box holds a pixel centre go to its slots of the
+    pass's candidate list and are set up."""
 
     def __init__(self, programs, tile_height: int):
         self.kernel = pipeline_kernel(programs, "setup_triangles", tile_height)
 
     def run(self, queue, buffers, geometry_buffers, cluster_visible, view_buf, frames_buf,
-            triangles: int, cull_back: bool, count_zeroed: bool) -> Candidates:
-        """cluster_visible: the cluster stage's flags (clusters.py); count_zeroed: the
-        cluster stage ran just before and zeroed the candidate count (else it is filled
-        here)."""
-        import pyopencl as cl
+            triangles: int, cull_back: bool, tbuf) -> Candidates:
+        """cluster_visible: the cluster stage's flags (clusters.py); tbuf: the Time-Buffer,
+        cleared, which the one- and few-pixel triangles' keys go into."""
         g = geometry_buffers
+        clusters = -(-triangles // LOCAL_SIZE)
         out = Candidates(buffers.get("candidates", triangles * 4),
-                         buffers.get("candidate_count", 4), buffers.get("binned", triangles),
+                         buffers.get("cluster_candidates", clusters * 4),
+                         buffers.get("binned", triangles),
                          buffers.get("tile_box", triangles * 16),
                          buffers.get("tile_masks", triangles * 8),
                          buffers.get("setup", triangles * TRI_SETUP.itemsize))
-        if not count_zeroed:
-            cl.enqueue_fill_buffer(queue, out.count, np.int32(0), 0, 4)
-        clusters = -(-triangles // LOCAL_SIZE)
         self.kernel(queue, (round_up(clusters, CLUSTERS_PER_GROUP),), (CLUSTERS_PER_GROUP,),
                     g["cluster_lists"], g["cluster_points"], g["cluster_faces"],
                     g["frame_index"], g["flags"],
                     cluster_visible, g["cluster_frame"], view_buf, frames_buf, out.triangles,
-                    out.count, out.setup, out.tile_box, out.tile_masks, out.binned,
-                    np.int32(cull_back))
+                    out.cluster_counts, out.setup, out.tile_box, out.tile_masks, out.binned,
+                    tbuf, np.int32(cull_back))
         return out
