@@ -371,8 +371,9 @@ typedef struct {
     float t[TB_RESOLVE_RUN], z[TB_RESOLVE_RUN], doppler[TB_RESOLVE_RUN];
 } RunChannels;
 
-inline void shade_plain_run(const ShadeInputs* in, const TriRecord* staged, const real* s_run,
-                            int first, int W, int f, RunChannels* out)
+inline void shade_plain_run(const ShadeInputs* in, const TriRecord* restrict staged,
+                            const real* restrict s_run, int first, int W, int f,
+                            RunChannels* restrict out)
 {
     __constant const View* view = in->view;
     __constant const float* vw = (__constant const float*)view;
@@ -399,7 +400,7 @@ inline void shade_plain_run(const ShadeInputs* in, const TriRecord* staged, cons
         dir = s3_add(dir, gbeta);
         out->doppler[j] = 1.0f / __builtin_sqrtf(s3_dot(dir, dir));
         xo[j] = x_from.x + s * dir.x, yo[j] = x_from.y + s * dir.y, zo[j] = x_from.z + s * dir.z;
-        S3 n = s3(staged[j].normal.x, staged[j].normal.y, staged[j].normal.z);
+        S3 n = FIELD3((const float*)(staged + j), TriRecord, normal);   /* (floats: see tb_scalar.h) */
         bool flip = s3_dot(n, dir) > 0.0f;
         nx[j] = flip ? -n.x : n.x, ny[j] = flip ? -n.y : n.y, nz[j] = flip ? -n.z : n.z;
         ir[j] = ig[j] = ib[j] = 0.0f;
@@ -421,7 +422,8 @@ inline void shade_plain_run(const ShadeInputs* in, const TriRecord* staged, cons
     }
     float ambient = view->ambient;
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
-        __global const float* albedo = (__global const float*)(in->color + as_uint(staged[j].v1.w));
+        uint obj = as_uint(FIELD_W((const float*)(staged + j), TriRecord, v1));
+        __global const float* albedo = (__global const float*)(in->color + obj);
         out->r[j] = lambert ? albedo[0] * (ambient + ir[j]) : albedo[0];
         out->g[j] = lambert ? albedo[1] * (ambient + ig[j]) : albedo[1];
         out->b[j] = lambert ? albedo[2] * (ambient + ib[j]) : albedo[2];
