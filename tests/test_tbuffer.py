@@ -760,6 +760,43 @@ def test_resolve_leaves_the_time_buffer_cleared_for_the_next_frame(renderer, tmp
                                           getattr(expected[id(scene)], channel))
 
 
+def test_setup_rows_go_up_only_when_they_change(renderer, tmp_path, monkeypatch):
+    """DeviceBuffers.upload_rows: a frame's View, FrameView and LightData rows are not
+    uploaded again while their buffer holds the same bytes; a moved camera, another scene
+    and a reallocated buffer upload them, and every frame is the image of a renderer of its
+    own."""
+    import pyopencl as cl
+
+    import tbuffer
+    from tbuffer.pipeline.device_buffers import DeviceBuffers
+    sent = []
+    upload = DeviceBuffers.upload
+    monkeypatch.setattr(DeviceBuffers, "upload",
+                        lambda self, q, name, a: sent.append(name) or upload(self, q, name, a))
+    scene = tbuffer.load_scene("teapot", width=48, height=40, beta=(0.9, 0, 0))
+    moved = tbuffer.load_scene("teapot", width=48, height=40, beta=(0.9, 0, 0))
+    moved.camera.time += 0.5
+    fresh = tbuffer.Renderer(context=renderer.context)
+    expected = {id(s): fresh.render(s) for s in (scene, moved)}
+    renderer.render(scene)
+    rows = {"tbuffer_view", "tbuffer_frames", "lights"}
+    for s, uploads in ((scene, set()), (scene, set()), (moved, {"tbuffer_view", "tbuffer_frames"}),
+                       (moved, set()), (scene, {"tbuffer_view", "tbuffer_frames"})):
+        sent.clear()
+        img = renderer.render(s)
+        assert set(sent) & rows == uploads
+        for channel in ("prim_id", "t", "rgb"):
+            np.testing.assert_array_equal(getattr(img, channel), getattr(expected[id(s)], channel))
+    # a buffer reallocated (larger) is filled again, even with the same bytes
+    b = renderer.buffers
+    first = b.get("lights", 16)
+    b.get("lights", first.size * 2)
+    sent.clear()
+    img = renderer.render(scene)
+    assert "lights" in sent
+    np.testing.assert_array_equal(img.rgb, expected[id(scene)].rgb)
+
+
 PLAIN_RUN_SCENE = """
 [camera]
 position = [0.0, 0.0, 0.0]

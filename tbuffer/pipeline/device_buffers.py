@@ -16,6 +16,7 @@ class DeviceBuffers:
         self.device = context.devices[0]
         self._buffers: dict[str, object] = {}
         self._sizes: dict[str, int] = {}
+        self._rows: dict[str, tuple] = {}      # upload_rows: name -> (buffer, bytes)
 
     def get(self, name: str, nbytes: int):
         """A buffer of at least nbytes (>= 16), reused while it is large enough."""
@@ -62,6 +63,19 @@ class DeviceBuffers:
         buf = self.get(name, array.nbytes)
         if array.nbytes:
             self._cl.enqueue_copy(queue, buf, array, is_blocking=not small)
+        return buf
+
+    def upload_rows(self, queue, name: str, array: np.ndarray):
+        """upload for a frame's setup rows, which no kernel writes (View, FrameView,
+        LightData): skipped while the buffer still holds these very bytes (a still camera
+        and scene: each upload is a few PoCL commands, ~0.1 ms of the host's frame)."""
+        data = np.ascontiguousarray(array).tobytes()
+        last = self._rows.get(name)
+        buf = self._buffers.get(name)
+        if last is not None and last[0] is buf and last[1] == data:
+            return buf
+        buf = self.upload(queue, name, array)
+        self._rows[name] = (buf, data)
         return buf
 
     @property

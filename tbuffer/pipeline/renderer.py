@@ -331,8 +331,8 @@ class Renderer:
         queue has run, and renders again). cull_back: drop the back faces of closed opaque
         surfaces (camera views: the camera is never inside one; not from a light)."""
         q, b = self.queue, self.buffers
-        view_buf = b.upload(q, name + "_view", view_rows)
-        frames_buf = b.upload(q, name + "_frames", frame_rows)
+        view_buf = b.upload_rows(q, name + "_view", view_rows)
+        frames_buf = b.upload_rows(q, name + "_frames", frame_rows)
         pixels = basis.width * basis.height
         # The cluster stage depends on the imaging event and the camera axes, not
         # on where the pixel grid lies: a pass at another sub-pixel position of the same view
@@ -380,7 +380,7 @@ class Renderer:
         # Shadow passes bin into the same lists: with shadows the pass is checked now.
         shadows = bool(shade and scene.render.shadows and scene.lights)
         tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=shadows)
-        lights_buf = b.upload(q, "lights", lights_rows)
+        lights_buf = b.upload_rows(q, "lights", lights_rows)
         fragments = None
         info = {}
         if geometry.translucent_count:
