@@ -33,6 +33,7 @@
 #define TILE_H 16
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
+#define MISS_EPS 0.002f      /* pixels of margin of select_lanes' single-sample miss test */
 
 /* A cluster's candidates, member by member in blocks of LANES (the setup reads whole
  * lanes: a vector load each), room for a whole cluster; face: the three indices into the
@@ -376,11 +377,15 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
     FloatLanes fy_lo = {__builtin_elementwise_ceil(max16(y_lo - PIXEL_EPS, (float16)(0.0f)))};
     FloatLanes fy_hi = {__builtin_elementwise_floor(min16(y_hi + PIXEL_EPS, (float16)(H - 1.0f)))};
     /* A box with one pixel sample P (most at a million triangles, and most of those miss
-     * it): dropped here when P lies clearly outside the triangle. The curved image lies
-     * within `margin` of the straight triangle of its vertices' images (the bound of the
-     * box, edge by edge), so P farther than margin + PIXEL_EPS (the rounding) beyond an
-     * edge's line, on the side away from the third vertex, is not covered. Only where that
-     * side is sure: |twice the area| above 2 PIXEL_EPS times the longest edge. */
+     * it): dropped here when P lies clearly outside the triangle. Each curved edge lies
+     * within `reach` of the straight edge between its vertices' images, so the image lies
+     * within `reach` of that straight triangle, and P farther than `reach` beyond an edge's
+     * line, on the side away from the third vertex, is not covered. Only where that side is
+     * sure: |twice the area| above 2 MISS_EPS times the longest edge. reach is the box's
+     * margin without its blanket 1e-5 of rounding, plus MISS_EPS: the vertex images and
+     * the setup's edge functions start from the same w = v - x'_from, and sphere grids at
+     * beta 0 to 0.999 showed no covered sample dropped with MISS_EPS = 0 (the rounding
+     * there is below 1e-3 pixels); the box keeps the wider margin. */
     float16 ax = p[0].v, ay = p[1].v, bx = p[3].v, by = p[4].v, cx = p[6].v, cy = p[7].v;
     float16 area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax);
     float16 side = area2 > 0.0f ? (float16)(1.0f) : (float16)(-1.0f);
@@ -388,11 +393,13 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
     float16 e_ab = side * ((bx - ax) * (py - ay) - (by - ay) * (px - ax));   /* < 0: beyond */
     float16 e_bc = side * ((cx - bx) * (py - by) - (cy - by) * (px - bx));
     float16 e_ca = side * ((ax - cx) * (py - cy) - (ay - cy) * (px - cx));
-    float16 reach = margin + PIXEL_EPS, reach2 = reach * reach;
+    float16 h_edges = 0.25f * kappa * l2 * 1.0001f + 1e-6f + 2e-6f * gamma.v * gamma.v;
+    float16 reach = (h_edges * recip16(c_min * c_min) * 1.001f + 1e-6f) * to_pixels_hi + MISS_EPS;
+    float16 reach2 = reach * reach;
     int16 beyond = ((e_ab < 0.0f) & (e_ab * e_ab > reach2 * dist2_16(ax, ay, bx, by))) |
                    ((e_bc < 0.0f) & (e_bc * e_bc > reach2 * dist2_16(bx, by, cx, cy))) |
                    ((e_ca < 0.0f) & (e_ca * e_ca > reach2 * dist2_16(cx, cy, ax, ay)));
-    int16 sure = area2 * area2 > (4.0f * PIXEL_EPS * PIXEL_EPS) * l2_pixels;
+    int16 sure = area2 * area2 > (4.0f * MISS_EPS * MISS_EPS) * l2_pixels;
     int16 missed = bounded & (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & sure & beyond;
     /* the kept lanes, as a bit mask, then their values, lowest lane first */
     uint mask = lane_mask(keep & (fx_lo.v <= fx_hi.v) & (fy_lo.v <= fy_hi.v) & ~missed);

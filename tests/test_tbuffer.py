@@ -765,14 +765,11 @@ def test_setup_rows_go_up_only_when_they_change(renderer, tmp_path, monkeypatch)
     uploaded again while their buffer holds the same bytes; a moved camera, another scene
     and a reallocated buffer upload them, and every frame is the image of a renderer of its
     own."""
-    import pyopencl as cl
-
     import tbuffer
-    from tbuffer.pipeline.device_buffers import DeviceBuffers
     sent = []
-    upload = DeviceBuffers.upload
-    monkeypatch.setattr(DeviceBuffers, "upload",
-                        lambda self, q, name, a: sent.append(name) or upload(self, q, name, a))
+    upload = renderer.buffers.upload
+    monkeypatch.setattr(renderer.buffers, "upload",
+                        lambda q, name, a: sent.append(name) or upload(q, name, a))
     scene = tbuffer.load_scene("teapot", width=48, height=40, beta=(0.9, 0, 0))
     moved = tbuffer.load_scene("teapot", width=48, height=40, beta=(0.9, 0, 0))
     moved.camera.time += 0.5
