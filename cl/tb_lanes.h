@@ -109,6 +109,22 @@ inline uint lane_mask(int16 m)
 #endif
 }
 
+/* Appends the lanes of v whose bit is set in mask to out[0..], lowest lane first; returns
+ * how many (AVX-512's compress store where the device has it). */
+inline int append_lanes(int* out, int16 v, uint mask)
+{
+#if defined(__AVX512F__) && !TB_PORTABLE
+    __builtin_ia32_compressstoresi512_mask((int16*)out, v, (ushort)mask);
+    return __builtin_popcount(mask);
+#else
+    IntLanes l = {v};
+    int k = 0;
+    for (; mask != 0; mask &= mask - 1)
+        out[k++] = l.s[__builtin_ctz(mask)];
+    return k;
+#endif
+}
+
 /* The least of the 16 lanes, by halves in registers (a vector stored and read back lane by
  * lane waits for the store). */
 inline float min_lanes(float16 v)
@@ -118,6 +134,7 @@ inline float min_lanes(float16 v)
     float2 c = b.lo < b.hi ? b.lo : b.hi;
     return minf(c.x, c.y);
 }
+inline float max_lanes(float16 v) { return -min_lanes(-v); }
 
 /* Lanes 0..15 of the four components of the 16 float4 records from p (64-byte aligned):
  * four vector loads, deinterleaved (out[c].s[j] = p[j].s[c]). (PoCL's vload16 is a

@@ -34,6 +34,9 @@
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
 #define MISS_EPS 0.002f      /* pixels of margin of select_lanes' single-sample miss test */
+#ifndef TB_CELL_TEST
+#define TB_CELL_TEST 1       /* 0: no cell_test (the tests compare the candidates) */
+#endif
 
 /* A cluster's candidates, member by member in blocks of LANES (the setup reads whole
  * lanes: a vector load each), room for a whole cluster; face: the three indices into the
@@ -51,6 +54,7 @@ typedef struct {
     FloatLanes x[VERTEX_BLOCKS], y[VERTEX_BLOCKS], z[VERTEX_BLOCKS];
     FloatLanes x_pixel[VERTEX_BLOCKS], y_pixel[VERTEX_BLOCKS], c[VERTEX_BLOCKS];
     float c_min;                             /* the least c of the cluster's vertices */
+    float x_min, x_max, y_min, y_max;        /* the box of their x_pixel, y_pixel */
 } ClusterVertices;
 
 /* cross(w_a, w_b), the normal of the plane through x'_from and an edge, computed as
@@ -152,7 +156,7 @@ inline void transform_vertices(int first, int count, int frame, __global const f
     float to_y = 0.5f * (float)view->height / view->tan_half_fov_y;
     float x_centre = 0.5f * (float)view->width - view->sample.x;
     float y_centre = 0.5f * (float)view->height - view->sample.y;
-    float16 c_min = (float16)(INFINITY);
+    float16 c_min = (float16)(INFINITY), x_min = c_min, y_min = c_min, x_max = -c_min, y_max = -c_min;
     int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     FloatLanes fr[10];
     IntLanes vertex_frame = {(int16)(frame)};
@@ -178,9 +182,16 @@ inline void transform_vertices(int first, int count, int frame, __global const f
         cv->x_pixel[b].v = v3_dot(e, right) * inv * to_x + x_centre;
         cv->y_pixel[b].v = y_centre - v3_dot(e, up) * inv * to_y;
         cv->c[b].v = c;
-        c_min = b * LANES + lane < count ? min16(c_min, c) : c_min;
+        int16 valid = b * LANES + lane < count;
+        c_min = valid ? min16(c_min, c) : c_min;
+        x_min = valid ? min16(x_min, cv->x_pixel[b].v) : x_min;
+        x_max = valid ? max16(x_max, cv->x_pixel[b].v) : x_max;
+        y_min = valid ? min16(y_min, cv->y_pixel[b].v) : y_min;
+        y_max = valid ? max16(y_max, cv->y_pixel[b].v) : y_max;
     }
     cv->c_min = min_lanes(c_min);
+    cv->x_min = min_lanes(x_min), cv->x_max = max_lanes(x_max);
+    cv->y_min = min_lanes(y_min), cv->y_max = max_lanes(y_max);
 }
 
 /* The hit distance s of the pixel sample (x, y) (whole numbers) with raster.cl's
@@ -304,17 +315,16 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     return lane_mask(state.v == TB_BINNED) != 0;
 }
 
-/* Triangles first .. first + LANES - 1 of the cluster whose vertices are `cv` (lanes past
- * the last triangle repeat it and are never kept): appends the kept ones (and their
- * boxes) to `kept` at *n. */
-inline void select_lanes(int first, int frame, __global const uint* faces,
+/* Triangles tri.s[0 .. valid - 1] (faces `face`) of the cluster whose vertices are `cv`
+ * (the other lanes are never kept): appends the kept ones (and their boxes) to `kept` at
+ * *n. */
+inline void select_lanes(IntLanes tri, IntLanes face, int valid, int frame,
                          const ClusterVertices* cv, __global const int* frame_index,
                          __constant const View* view, __global const FrameView* frames,
                          Kept* kept, int* n)
 {
     int T = view->triangles;
     FloatLanes p[9], speed, gamma;
-    IntLanes face = {as_int16(((__global const uint16*)faces)[first / LANES])};  /* padded to whole clusters */
     /* A cluster wholly in front (every vertex's c >= c_cluster > 0.5, nearly always) takes
      * c_cluster for its triangles' c: they are then on one side and never behind, and
      * their c_min and margins only err on the large side; bounded is the same either way
@@ -330,14 +340,14 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
         gamma.v = (float16)(frames[frame].gbeta.w);
     } else {
         for (int j = 0; j < LANES; ++j) {
-            __global const FrameView* fv = frames + frame_index[mini(first + j, T - 1)];
+            __global const FrameView* fv = frames + frame_index[clamp(tri.s[j], 0, T - 1)];
             speed.s[j] = fv->bhat.w;
             gamma.s[j] = fv->gbeta.w;
         }
     }
     int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     /* a lane past the end, or its frame left out */
-    int16 keep = (first + lane < T) & ~(speed.v < 0.0f);
+    int16 keep = (lane < valid) & ~(speed.v < 0.0f);
 
     /* Conservative screen box of the curved image. Aberration maps the great circles of the
      * edges (seen from x'_from in S') to circles of geodesic curvature <= beta gamma in S, so
@@ -406,11 +416,63 @@ inline void select_lanes(int first, int frame, __global const uint* faces,
     int kept_lanes = __builtin_popcount(mask);  /* (PoCL's popcount and clz are library calls) */
     for (int k = *n; mask != 0; ++k, mask &= mask - 1) {
         int j = __builtin_ctz(mask), b = k / LANES, i = k % LANES;
-        kept->tri[b].s[i] = first + j, kept->face[b].s[i] = face.s[j];
+        kept->tri[b].s[i] = tri.s[j], kept->face[b].s[i] = face.s[j];
         kept->x_lo[b].s[i] = fx_lo.s[j], kept->x_hi[b].s[i] = fx_hi.s[j];
         kept->y_lo[b].s[i] = fy_lo.s[j], kept->y_hi[b].s[i] = fy_hi.s[j];
     }
     *n += kept_lanes;
+}
+
+/* How far inside one pixel column or row a triangle's vertex images must lie for cell_test
+ * (pixels), or -1
+ * where the cluster cannot take the cell test: every triangle of a cluster wholly in front
+ * in one frame, whose vertex images span a box of diagonal l, is small and bounded in
+ * select_lanes with a margin at most that of an edge of length l (h grows with l, c_min
+ * falls), so a triangle whose three vertices lie more than margin + PIXEL_EPS (and some
+ * rounding) inside one pixel column or row has a box without a pixel sample. */
+inline float cell_reach(const ClusterVertices* cv, int frame, __constant const View* view,
+                        __global const FrameView* frames)
+{
+    if (frame < 0 || !(cv->c_min > 0.5f) || frames[frame].bhat.w < 0.0f)
+        return -1.0f;
+    float speed = frames[frame].bhat.w, gamma = frames[frame].gbeta.w;
+    float to_x = 0.5f * (float)view->width / view->tan_half_fov_x;
+    float to_y = 0.5f * (float)view->height / view->tan_half_fov_y;
+    float to_pixels_lo = minf(to_x, to_y), to_pixels_hi = maxf(to_x, to_y);
+    float dx = cv->x_max - cv->x_min, dy = cv->y_max - cv->y_min;
+    float l2 = (dx * dx + dy * dy) / (to_pixels_lo * to_pixels_lo);
+    float kappa = speed * gamma;
+    float h = 0.25f * kappa * l2 * 1.0001f + 1e-5f + 2e-6f * gamma * gamma;
+    float c_min = cv->c_min - h;
+    if (!(l2 < 0.04f && kappa * kappa * l2 < 1.0f && c_min > 0.05f))
+        return -1.0f;
+    float margin = (h / (c_min * c_min) * 1.001f + 1e-6f) * to_pixels_hi;
+    return (margin + PIXEL_EPS) * 1.01f + 1e-4f;
+}
+
+/* Has x_lo .. x_hi (16 lanes) no pixel index within `reach`: one column k with k + reach <
+ * x_lo and x_hi < k + 1 - reach? */
+inline int16 inside_one_cell(float16 lo, float16 hi, float reach)
+{
+    float16 k = __builtin_elementwise_floor(lo);
+    return (__builtin_elementwise_floor(hi) == k) & (lo - k > reach) & (k + 1.0f - hi > reach);
+}
+
+/* The triangles of a block (first: its first, faces `face`) whose vertex images lie more
+ * than `reach` inside one pixel column or row have no pixel sample in their box
+ * (cell_reach); the others are appended to tri and face at *n, for select_lanes. */
+inline void cell_test(int first, IntLanes face, int T, float reach, const ClusterVertices* cv,
+                      int* tri_out, int* face_out, int* n)
+{
+    FloatLanes p[9];
+    gather_vertices(face, cv->x_pixel, cv->y_pixel, 0, p);
+    float16 x_lo = min16(min16(p[0].v, p[3].v), p[6].v), x_hi = max16(max16(p[0].v, p[3].v), p[6].v);
+    float16 y_lo = min16(min16(p[1].v, p[4].v), p[7].v), y_hi = max16(max16(p[1].v, p[4].v), p[7].v);
+    int16 empty = inside_one_cell(x_lo, x_hi, reach) | inside_one_cell(y_lo, y_hi, reach);
+    int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    uint mask = lane_mask((first + lane < T) & ~empty);
+    append_lanes(tri_out + *n, first + lane, mask);
+    *n += append_lanes(face_out + *n, face.v, mask);
 }
 
 /* Stage 2b: a work-item takes a visible cluster (a culled one is skipped whole, here and by
@@ -447,9 +509,27 @@ __kernel void setup_triangles(__global const int4* cluster_lists, __global const
      * up but never stored), written in vector stores long before they are read (vector
      * loads of scalar stores still in flight stall) */
     Kept kept = {};
-    int n = 0;
-    for (int block = first; block < mini(first + CLUSTER, T); block += LANES)
-        select_lanes(block, frame, faces, &cv, frame_index, view, frames, &kept, &n);
+    int n = 0, last = mini(first + CLUSTER, T);
+    __global const int16* face_blocks = (__global const int16*)faces;  /* padded to whole clusters */
+    int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    float reach = TB_CELL_TEST ? cell_reach(&cv, frame, view, frames) : -1.0f;
+    if (reach > 0.0f) {
+        /* the cell test first (most triangles at a million), select on the rest */
+        IntLanes left_tri[KEPT_BLOCKS] = {}, left_face[KEPT_BLOCKS] = {};  /* (past `left`: 0) */
+        int left = 0;
+        for (int block = first; block < last; block += LANES) {
+            IntLanes face = {face_blocks[block / LANES]};
+            cell_test(block, face, T, reach, &cv, left_tri[0].s, left_face[0].s, &left);
+        }
+        for (int k = 0; k < left; k += LANES)
+            select_lanes(left_tri[k / LANES], left_face[k / LANES], left - k, frame, &cv,
+                         frame_index, view, frames, &kept, &n);
+    } else {
+        for (int block = first; block < last; block += LANES) {
+            IntLanes tri = {block + lane}, face = {face_blocks[block / LANES]};
+            select_lanes(tri, face, last - block, frame, &cv, frame_index, view, frames, &kept, &n);
+        }
+    }
     int base = first;                      /* the cluster's slots */
     for (int k = 0; k < n; ++k)
         candidates[base + k] = kept.tri[k / LANES].s[k % LANES];

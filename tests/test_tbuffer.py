@@ -669,6 +669,33 @@ def test_only_triangles_whose_box_holds_a_pixel_centre_are_set_up(renderer, tmp_
     assert spans.all()
 
 
+@pytest.mark.parametrize("size", [96, 200])
+def test_the_cell_test_drops_only_triangles_that_select_drops(renderer, tmp_path, monkeypatch,
+                                                               size):
+    """cl/triangles.cl cell_test, which rejects the triangles whose vertex images lie inside
+    one pixel column or row before select_lanes: the candidates (triangles and states) are
+    those of a build without it (TB_CELL_TEST=0), on a sphere of sub-pixel triangles."""
+    from tbuffer.pipeline.opencl import ProgramCache
+    scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (size, size), tmp_path)
+    img = renderer.render(scene)
+    with_test = read_candidates(renderer, img.info["triangles"])
+    kernel = ProgramCache.kernel
+
+    def without_cell_test(self, file, name, flags=(), **defines):
+        if "triangles.cl" in file:
+            defines = dict(defines, TB_CELL_TEST=0)
+        return kernel(self, file, name, flags, **defines)
+    monkeypatch.setattr(ProgramCache, "kernel", without_cell_test)
+    r = tbuffer.Renderer(context=renderer.context)
+    assert any("TB_CELL_TEST=0" in k for k in r.programs.build_seconds)
+    plain = r.render(scene)
+    without = read_candidates(r, img.info["triangles"])
+    assert len(with_test[0]) > 500
+    np.testing.assert_array_equal(with_test[0], without[0])
+    np.testing.assert_array_equal(with_test[1], without[1])
+    np.testing.assert_array_equal(img.prim_id, plain.prim_id)
+
+
 def test_cluster_vertices_index_each_clusters_own_copy_of_its_vertices(tmp_path):
     """cluster_vertices (tbuffer/pipeline/clusters.py): the triangle stage's per-cluster
     vertex lists give back every triangle's vertices and frame, a cluster's indices fit its
