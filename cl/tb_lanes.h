@@ -136,6 +136,34 @@ inline float min_lanes(float16 v)
 }
 inline float max_lanes(float16 v) { return -min_lanes(-v); }
 
+/* Pairs (x, y) in lanes: pairs[2 i], pairs[2 i + 1] of the float array hold x and y of
+ * element i (pair_lanes writes 16 elements, gather_pairs reads 16 at the given indices):
+ * two 8-wide 64-bit gathers where the device has AVX-512, half the loads of two 16-wide
+ * ones, else the scalar loop. */
+inline void pair_lanes(float16 x, float16 y, float16* pairs)
+{
+    pairs[0] = __builtin_shufflevector(x, y, 0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+    pairs[1] = __builtin_shufflevector(x, y, 8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+}
+inline void gather_pairs(const float* pairs, int16 index, float16* x, float16* y)
+{
+#if defined(__AVX512F__) && !TB_PORTABLE
+    long8 lo = __builtin_ia32_gathersiv8di((long8)(0), pairs, index.lo, (uchar)0xff, 8);
+    long8 hi = __builtin_ia32_gathersiv8di((long8)(0), pairs, index.hi, (uchar)0xff, 8);
+    float16 a = as_float16(lo), b = as_float16(hi);
+    *x = __builtin_shufflevector(a, b, 0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    *y = __builtin_shufflevector(a, b, 1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+#else
+    FloatLanes fx, fy;
+    IntLanes at = {index};
+    for (int j = 0; j < LANES; ++j) {
+        fx.s[j] = pairs[2 * at.s[j]];
+        fy.s[j] = pairs[2 * at.s[j] + 1];
+    }
+    *x = fx.v, *y = fy.v;
+#endif
+}
+
 /* Lanes 0..15 of the four components of the 16 float4 records from p (64-byte aligned):
  * four vector loads, deinterleaved (out[c].s[j] = p[j].s[c]). (PoCL's vload16 is a
  * library call.) */

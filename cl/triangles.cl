@@ -48,11 +48,13 @@ typedef struct {
 } Kept;
 
 /* A cluster's vertices (at most 3 CLUSTER), in blocks of LANES: in its rest frame S' (x, y,
- * z) and where the camera sees them (x_pixel, y_pixel, c: transform_vertices). */
+ * z) and where the camera sees them (x_pixel, y_pixel as pairs: pair_lanes, and c:
+ * transform_vertices). */
 #define VERTEX_BLOCKS (3 * CLUSTER / LANES)
 typedef struct {
     FloatLanes x[VERTEX_BLOCKS], y[VERTEX_BLOCKS], z[VERTEX_BLOCKS];
-    FloatLanes x_pixel[VERTEX_BLOCKS], y_pixel[VERTEX_BLOCKS], c[VERTEX_BLOCKS];
+    float16 pixel[2 * VERTEX_BLOCKS];
+    FloatLanes c[VERTEX_BLOCKS];
     float c_min;                             /* the least c of the cluster's vertices */
     float x_min, x_max, y_min, y_max;        /* the box of their x_pixel, y_pixel */
 } ClusterVertices;
@@ -131,6 +133,18 @@ inline void gather_vertices(IntLanes face, const FloatLanes* x, const FloatLanes
     }
 }
 
+/* p[3 i], p[3 i + 1] (and p[3 i + 2] with_c) lane j: x_pixel, y_pixel (and c) of vertex i of
+ * the triangle whose face is face.s[j] (transform_vertices). */
+inline void gather_images(IntLanes face, const ClusterVertices* cv, bool with_c, FloatLanes* p)
+{
+    for (int i = 0; i < 3; ++i) {
+        int16 at = (face.v >> (8 * i)) & 0xff;
+        gather_pairs((const float*)cv->pixel, at, &p[3 * i].v, &p[3 * i + 1].v);
+        if (with_c)                             /* (a constant at every call) */
+            p[3 * i + 2].v = gather16((const float*)cv->c, at);
+    }
+}
+
 /* The paper's per-vertex transform, once per vertex of a visible cluster (first .. first +
  * count - 1 of `points`, first a multiple of LANES): where the camera sees it. Its position relative to the imaging
  * event in its rest frame S' is w = v - x'_from; its S direction d is the inverse
@@ -179,15 +193,16 @@ inline void transform_vertices(int first, int count, int frame, __global const f
         float16 e_forward = v3_dot(e, forward), c = e_forward * rsqrt16(v3_dot(e, e));
         float16 inv = recip16(max16(max16(e_forward, -e_forward), (float16)(1e-30f)));  /* |.| */
         cv->x[b] = p[0], cv->y[b] = p[1], cv->z[b] = p[2];
-        cv->x_pixel[b].v = v3_dot(e, right) * inv * to_x + x_centre;
-        cv->y_pixel[b].v = y_centre - v3_dot(e, up) * inv * to_y;
+        float16 x_pixel = v3_dot(e, right) * inv * to_x + x_centre;
+        float16 y_pixel = y_centre - v3_dot(e, up) * inv * to_y;
+        pair_lanes(x_pixel, y_pixel, cv->pixel + 2 * b);
         cv->c[b].v = c;
         int16 valid = b * LANES + lane < count;
         c_min = valid ? min16(c_min, c) : c_min;
-        x_min = valid ? min16(x_min, cv->x_pixel[b].v) : x_min;
-        x_max = valid ? max16(x_max, cv->x_pixel[b].v) : x_max;
-        y_min = valid ? min16(y_min, cv->y_pixel[b].v) : y_min;
-        y_max = valid ? max16(y_max, cv->y_pixel[b].v) : y_max;
+        x_min = valid ? min16(x_min, x_pixel) : x_min;
+        x_max = valid ? max16(x_max, x_pixel) : x_max;
+        y_min = valid ? min16(y_min, y_pixel) : y_min;
+        y_max = valid ? max16(y_max, y_pixel) : y_max;
     }
     cv->c_min = min_lanes(c_min);
     cv->x_min = min_lanes(x_min), cv->x_max = max_lanes(x_max);
@@ -330,10 +345,10 @@ inline void select_lanes(IntLanes tri, IntLanes face, int valid, int frame,
      * their c_min and margins only err on the large side; bounded is the same either way
      * unless h > 0.45 (a gamma above ~450), and then the box only grows to the screen. */
     if (cv->c_min > 0.5f) {
-        gather_vertices(face, cv->x_pixel, cv->y_pixel, 0, p);
+        gather_images(face, cv, false, p);
         p[2].v = p[5].v = p[8].v = (float16)(cv->c_min);
     } else {
-        gather_vertices(face, cv->x_pixel, cv->y_pixel, cv->c, p);
+        gather_images(face, cv, true, p);
     }
     if (frame >= 0) {
         speed.v = (float16)(frames[frame].bhat.w);
@@ -465,7 +480,7 @@ inline void cell_test(int first, IntLanes face, int T, float reach, const Cluste
                       int* tri_out, int* face_out, int* n)
 {
     FloatLanes p[9];
-    gather_vertices(face, cv->x_pixel, cv->y_pixel, 0, p);
+    gather_images(face, cv, false, p);
     float16 x_lo = min16(min16(p[0].v, p[3].v), p[6].v), x_hi = max16(max16(p[0].v, p[3].v), p[6].v);
     float16 y_lo = min16(min16(p[1].v, p[4].v), p[7].v), y_hi = max16(max16(p[1].v, p[4].v), p[7].v);
     int16 empty = inside_one_cell(x_lo, x_hi, reach) | inside_one_cell(y_lo, y_hi, reach);
