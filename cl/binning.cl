@@ -70,8 +70,8 @@ inline bool box_tile_covered(__global const TriSetup* ts, ulong mask, int j,
  * tile_box and tile_masks are indexed by the slot k in that list, setup by the triangle):
  * cluster c's are among slots c CLUSTER .. c CLUSTER + n_c - 1 (cluster_candidates[c] =
  * n_c, plus TB_CLUSTER_BINNED where some are binned: only those clusters are read), taken
- * LANES at a time, a work-item taking a contiguous share of the clusters: neighbouring candidates write the
- * same tiles and Time-Buffer lines, and on two threads at once those lines would bounce
+ * LANES at a time, a work-item taking a contiguous share of the clusters: neighbouring
+ * candidates write the same tiles, and on two threads at once those lines would bounce
  * between the cores (interleaved shares made count 1.6-1.9x slower at 1080p).
  * Consecutive triangles often go into the same tile, so a work-item adds its entries to a
  * tile in runs, one atomic per run (PoCL's atomics are calls). */

@@ -275,8 +275,9 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     PixelForms den = pixel_forms(view, &fv, normal, (float16)(1.0f));
 
     /* One pixel sample in the box (most triangles at a million): its key, with raster.cl's
-     * arithmetic, stored in the Time-Buffer here; the triangle skips binning and raster. Two to four samples (a box of 2 x 2 at most: most triangles at ~100K)
-     * likewise, each sample's key or 0 (not covered). Translucent triangles are binned. */
+     * arithmetic, stored in the Time-Buffer here; the triangle skips binning and raster.
+     * Two to four samples (a box of 2 x 2 at most: most triangles at ~100K) likewise, each
+     * sample's key or 0 (not covered). Translucent triangles are binned. */
     int16 opaque = (flag.v & TB_TRANSLUCENT) == 0;
     int16 one_pixel = (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & opaque;
     FloatLanes s = {sample_distance(view, &e0, &e1, &e2, &den, num, fx_lo.v, fy_lo.v)};
@@ -439,12 +440,12 @@ inline void select_lanes(IntLanes tri, IntLanes face, int valid, int frame,
 }
 
 /* How far inside one pixel column or row a triangle's vertex images must lie for cell_test
- * (pixels), or -1
- * where the cluster cannot take the cell test: every triangle of a cluster wholly in front
- * in one frame, whose vertex images span a box of diagonal l, is small and bounded in
- * select_lanes with a margin at most that of an edge of length l (h grows with l, c_min
- * falls), so a triangle whose three vertices lie more than margin + PIXEL_EPS (and some
- * rounding) inside one pixel column or row has a box without a pixel sample. */
+ * (pixels), or -1 where the cluster cannot take the test. Every triangle of a cluster
+ * wholly in front in one frame, whose vertex images span a box of diagonal l, is small and
+ * bounded in select_lanes with a margin at most that of an edge of length l (h grows with
+ * l, c_min falls), so a triangle whose three vertex images lie more than that margin +
+ * PIXEL_EPS (and some rounding) inside one pixel column or row has a box without a pixel
+ * sample. */
 inline float cell_reach(const ClusterVertices* cv, int frame, __constant const View* view,
                         __global const FrameView* frames)
 {
@@ -465,8 +466,8 @@ inline float cell_reach(const ClusterVertices* cv, int frame, __constant const V
     return (margin + PIXEL_EPS) * 1.01f + 1e-4f;
 }
 
-/* Has x_lo .. x_hi (16 lanes) no pixel index within `reach`: one column k with k + reach <
- * x_lo and x_hi < k + 1 - reach? */
+/* The lanes whose range lo .. hi lies inside one pixel column (or row) k, more than `reach`
+ * from both its ends: k + reach < lo and hi < k + 1 - reach. */
 inline int16 inside_one_cell(float16 lo, float16 hi, float reach)
 {
     float16 k = __builtin_elementwise_floor(lo);
