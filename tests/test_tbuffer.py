@@ -787,6 +787,27 @@ def test_resolve_leaves_the_time_buffer_cleared_for_the_next_frame(renderer, tmp
                                           getattr(expected[id(scene)], channel))
 
 
+def test_objects_changed_in_place_are_rebuilt(renderer):
+    """geometry_key: a material's colour or a shape's parameter changed in place (numpy
+    arrays edited, dict values replaced) rebuilds the geometry; an unchanged scene does not."""
+    import tbuffer
+    from tbuffer.geometry import geometry_key
+    scene = tbuffer.load_scene("spheres", width=48, height=32)
+    key = geometry_key(scene)
+    assert geometry_key(scene) == key
+    first = renderer.render(scene)
+    obj = scene.objects[0]
+    obj.material.color[0] = 1.0 - obj.material.color[0]          # in place
+    assert geometry_key(scene) != key
+    recoloured = renderer.render(scene)
+    assert not np.array_equal(first.rgb, recoloured.rgb)
+    key = geometry_key(scene)
+    obj.params["radius"] = float(obj.params["radius"]) * 1.5
+    assert geometry_key(scene) != key
+    grown = renderer.render(scene)
+    assert grown.covered.sum() > recoloured.covered.sum()
+
+
 def test_setup_rows_go_up_only_when_they_change(renderer, tmp_path, monkeypatch):
     """DeviceBuffers.upload_rows: a frame's View, FrameView and LightData rows are not
     uploaded again while their buffer holds the same bytes; a moved camera, another scene
