@@ -52,7 +52,8 @@ typedef struct {
  * transform_vertices). */
 #define VERTEX_BLOCKS (3 * CLUSTER / LANES)
 typedef struct {
-    FloatLanes x[VERTEX_BLOCKS], y[VERTEX_BLOCKS], z[VERTEX_BLOCKS];
+    float16 xy[2 * VERTEX_BLOCKS];           /* x, y as pairs (pair_lanes) */
+    FloatLanes z[VERTEX_BLOCKS];
     float16 pixel[2 * VERTEX_BLOCKS];
     FloatLanes c[VERTEX_BLOCKS];
     float c_min;                             /* the least c of the cluster's vertices */
@@ -118,23 +119,9 @@ inline PixelForms pixel_forms(__constant const View* view, const FrameLanes* fv,
     return f;
 }
 
-/* v[3 i + c] lane j: component c of vertex i of the triangle whose face (three 8-bit
- * indices into the cluster's vertices) is face.s[j], from the arrays x, y, z (the rest
- * frame, or the camera's view), by 16-wide gathers (tb_lanes.h). */
-inline void gather_vertices(IntLanes face, const FloatLanes* x, const FloatLanes* y,
-                            const FloatLanes* z, FloatLanes* v)
-{
-    for (int i = 0; i < 3; ++i) {
-        int16 at = (face.v >> (8 * i)) & 0xff;
-        v[3 * i].v = gather16((const float*)x, at);
-        v[3 * i + 1].v = gather16((const float*)y, at);
-        if (z)                                  /* (a constant at every call) */
-            v[3 * i + 2].v = gather16((const float*)z, at);
-    }
-}
-
 /* p[3 i], p[3 i + 1] (and p[3 i + 2] with_c) lane j: x_pixel, y_pixel (and c) of vertex i of
- * the triangle whose face is face.s[j] (transform_vertices). */
+ * the triangle whose face (three 8-bit indices into the cluster's vertices) is face.s[j]
+ * (transform_vertices), by gathers (tb_lanes.h). */
 inline void gather_images(IntLanes face, const ClusterVertices* cv, bool with_c, FloatLanes* p)
 {
     for (int i = 0; i < 3; ++i) {
@@ -192,7 +179,8 @@ inline void transform_vertices(int first, int count, int frame, __global const f
         V3 e = v3_sub(v3_add(n, v3_scale(k, bhat)), gbeta);       /* d = e / |e| */
         float16 e_forward = v3_dot(e, forward), c = e_forward * rsqrt16(v3_dot(e, e));
         float16 inv = recip16(max16(max16(e_forward, -e_forward), (float16)(1e-30f)));  /* |.| */
-        cv->x[b] = p[0], cv->y[b] = p[1], cv->z[b] = p[2];
+        pair_lanes(p[0].v, p[1].v, cv->xy + 2 * b);
+        cv->z[b] = p[2];
         float16 x_pixel = v3_dot(e, right) * inv * to_x + x_centre;
         float16 y_pixel = y_centre - v3_dot(e, up) * inv * to_y;
         pair_lanes(x_pixel, y_pixel, cv->pixel + 2 * b);
@@ -250,7 +238,11 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     if (frame_of_cluster < 0)
         for (int j = 0; j < LANES; ++j)
             frame.s[j] = frame_index[tri.s[j]];
-    gather_vertices(kept->face[b], cv->x, cv->y, cv->z, v);
+    for (int i = 0; i < 3; ++i) {             /* the candidates' vertices in S' */
+        int16 at = (kept->face[b].v >> (8 * i)) & 0xff;
+        gather_pairs((const float*)cv->xy, at, &v[3 * i].v, &v[3 * i + 1].v);
+        v[3 * i + 2].v = gather16((const float*)cv->z, at);
+    }
     V3 v0 = v3(v[0].v, v[1].v, v[2].v), v1 = v3(v[3].v, v[4].v, v[5].v), v2 = v3(v[6].v, v[7].v, v[8].v);
     FrameLanes fv = frame_lanes(frames, frame, frame_of_cluster);
 
