@@ -19,8 +19,7 @@
 /* camera_direction_from_object (tb_relativity.h) in 16 lanes */
 inline V3 camera_direction_lanes(V3 n_object, V3 bhat, V3 gbeta, float16 gamma)
 {
-    float16 k = (gamma - 1.0f) * v3_dot(n_object, bhat);
-    V3 d = v3_sub(v3_add(n_object, v3_scale(k, bhat)), gbeta);
+    V3 d = camera_ray_lanes(n_object, bhat, gbeta, gamma);
     return v3_scale(1.0f / sqrt(v3_dot(d, d)), d);
 }
 inline float16 sqrt_clamped(float16 x) { return sqrt(max16(x, (float16)(0.0f))); }

@@ -33,6 +33,7 @@ inline V3 v3_scale(float16 k, V3 a) { return v3(k * a.x, k * a.y, k * a.z); }
 inline V3 v3_neg(V3 a) { return v3(-a.x, -a.y, -a.z); }
 inline V3 v3_select(int16 m, V3 a, V3 b) { return v3(m ? a.x : b.x, m ? a.y : b.y, m ? a.z : b.z); }
 inline float16 max16(float16 a, float16 b) { return a > b ? a : b; }
+#define LANE_INDEX ((int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
 inline float16 min16(float16 a, float16 b) { return a < b ? a : b; }
 
 /* Products contracted as tb_fast.h's dot3, cross3 and dist2_2 are in the program (their
@@ -50,6 +51,14 @@ inline float16 dist2_16(float16 ax, float16 ay, float16 bx, float16 by)
     return dx * dx + dy * dy;
 }
 #pragma OPENCL FP_CONTRACT OFF
+
+/* camera_direction_from_object (tb_relativity.h) in 16 lanes, not normalised: the S
+ * direction of the S' direction n_object is this over its length. */
+inline V3 camera_ray_lanes(V3 n_object, V3 bhat, V3 gbeta, float16 gamma)
+{
+    float16 k = (gamma - 1.0f) * v3_dot(n_object, bhat);
+    return v3_sub(v3_add(n_object, v3_scale(k, bhat)), gbeta);
+}
 
 /* base[index.s[j]] in lane j, from private arrays: one 16-wide gather where the device has
  * AVX-512 (PoCL on such a CPU; LLVM turns the scalar loop into 8-wide gathers, whose two

@@ -119,18 +119,42 @@ inline PixelForms pixel_forms(__constant const View* view, const FrameLanes* fv,
     return f;
 }
 
-/* p[3 i], p[3 i + 1] (and p[3 i + 2] with_c) lane j: x_pixel, y_pixel (and c) of vertex i of
- * the triangle whose face (three 8-bit indices into the cluster's vertices) is face.s[j]
- * (transform_vertices), by gathers (tb_lanes.h). */
-inline void gather_images(IntLanes face, const ClusterVertices* cv, bool with_c, FloatLanes* p)
+/* p[3 i], p[3 i + 1] (and p[3 i + 2] with `third`) lane j: vertex i's pair in `pairs`
+ * (pair_lanes) (and its value in `third`), of the triangle whose face (three 8-bit indices
+ * into the cluster's vertices) is face.s[j], by gathers (tb_lanes.h): the vertices' images
+ * (ClusterVertices pixel, c) or their rest-frame positions (xy, z). */
+inline void gather_corners(IntLanes face, const float16* pairs, const FloatLanes* third,
+                           FloatLanes* p)
 {
     for (int i = 0; i < 3; ++i) {
         int16 at = (face.v >> (8 * i)) & 0xff;
-        gather_pairs((const float*)cv->pixel, at, &p[3 * i].v, &p[3 * i + 1].v);
-        if (with_c)                             /* (a constant at every call) */
-            p[3 * i + 2].v = gather16((const float*)cv->c, at);
+        gather_pairs((const float*)pairs, at, &p[3 * i].v, &p[3 * i + 1].v);
+        if (third)                              /* (a constant at every call) */
+            p[3 * i + 2].v = gather16((const float*)third, at);
     }
 }
+
+/* Pixels per unit of the image plane along x and y (the projection of transform_vertices),
+ * and the smaller and larger of the two (square pixels: nearly alike; the smaller converts
+ * distances back to the image plane, the larger margins out). */
+inline void image_scale(__constant const View* view, float* to_x, float* to_y)
+{
+    *to_x = 0.5f * (float)view->width / view->tan_half_fov_x;
+    *to_y = 0.5f * (float)view->height / view->tan_half_fov_y;
+}
+inline void image_scale_range(__constant const View* view, float* lo, float* hi)
+{
+    float to_x, to_y;
+    image_scale(view, &to_x, &to_y);
+    *lo = minf(to_x, to_y), *hi = maxf(to_x, to_y);
+}
+
+/* How far (an angle, radians) an edge's curved image may stray from the geodesic between
+ * its ends' images: kappa l^2 / 4 for an edge of angle^2 l2 (kappa = beta gamma, the
+ * curvature bound of select_lanes), plus `rounding` and 2e-6 gamma^2 for the float
+ * directions' rounding. select_lanes' box, its miss test and cell_reach take it alike. */
+#define EDGE_BOW(kappa, l2, gamma, rounding) \
+    (0.25f * (kappa) * (l2) * 1.0001f + (rounding) + 2e-6f * (gamma) * (gamma))
 
 /* The paper's per-vertex transform, once per vertex of a visible cluster (first .. first +
  * count - 1 of `points`, first a multiple of LANES): where the camera sees it. Its position relative to the imaging
@@ -153,12 +177,12 @@ inline void transform_vertices(int first, int count, int frame, __global const f
     /* pixel indices: x = (sx / tan_x + 1) W / 2 - sample.x, y = (1 - sy / tan_y) H / 2 -
      * sample.y (samples at index + view->sample, the pixel centres unless a render.spp pass
      * shifts them) */
-    float to_x = 0.5f * (float)view->width / view->tan_half_fov_x;
-    float to_y = 0.5f * (float)view->height / view->tan_half_fov_y;
+    float to_x, to_y;
+    image_scale(view, &to_x, &to_y);
     float x_centre = 0.5f * (float)view->width - view->sample.x;
     float y_centre = 0.5f * (float)view->height - view->sample.y;
     float16 c_min = (float16)(INFINITY), x_min = c_min, y_min = c_min, x_max = -c_min, y_max = -c_min;
-    int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    int16 lane = LANE_INDEX;
     FloatLanes fr[10];
     IntLanes vertex_frame = {(int16)(frame)};
     if (frame >= 0)                          /* the cluster's one frame (nearly always) */
@@ -175,8 +199,7 @@ inline void transform_vertices(int first, int count, int frame, __global const f
         V3 gbeta = v3(fr[6].v, fr[7].v, fr[8].v);
         V3 w = v3_sub(v3(p[0].v, p[1].v, p[2].v), x_from);
         V3 n = v3_scale(rsqrt16(v3_dot(w, w)), w);
-        float16 k = (fr[9].v - 1.0f) * v3_dot(n, bhat);
-        V3 e = v3_sub(v3_add(n, v3_scale(k, bhat)), gbeta);       /* d = e / |e| */
+        V3 e = camera_ray_lanes(n, bhat, gbeta, fr[9].v);       /* d = e / |e| */
         float16 e_forward = v3_dot(e, forward), c = e_forward * rsqrt16(v3_dot(e, e));
         float16 inv = recip16(max16(max16(e_forward, -e_forward), (float16)(1e-30f)));  /* |.| */
         pair_lanes(p[0].v, p[1].v, cv->xy + 2 * b);
@@ -238,18 +261,14 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     if (frame_of_cluster < 0)
         for (int j = 0; j < LANES; ++j)
             frame.s[j] = frame_index[tri.s[j]];
-    for (int i = 0; i < 3; ++i) {             /* the candidates' vertices in S' */
-        int16 at = (kept->face[b].v >> (8 * i)) & 0xff;
-        gather_pairs((const float*)cv->xy, at, &v[3 * i].v, &v[3 * i + 1].v);
-        v[3 * i + 2].v = gather16((const float*)cv->z, at);
-    }
+    gather_corners(kept->face[b], cv->xy, cv->z, v);       /* the vertices in S' */
     V3 v0 = v3(v[0].v, v[1].v, v[2].v), v1 = v3(v[3].v, v[4].v, v[5].v), v2 = v3(v[6].v, v[7].v, v[8].v);
     FrameLanes fv = frame_lanes(frames, frame, frame_of_cluster);
 
     V3 w0 = v3_sub(v0, fv.x_from), w1 = v3_sub(v1, fv.x_from), w2 = v3_sub(v2, fv.x_from);
     V3 normal = v3_cross(v3_sub(v1, v0), v3_sub(v2, v0));
     float16 num = v3_dot(normal, w0);
-    int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    int16 lane = LANE_INDEX;
     int16 cull = cull_back ? ((flag.v & TB_CULL_BACK) != 0) : (int16)(0);
     /* Dropped: edge-on or not finite; or the back face of a closed surface: the ray's path
      * in S' is the straight line from x'_from, so sign(num) = sign(n . D') at every hit
@@ -338,10 +357,10 @@ inline void select_lanes(IntLanes tri, IntLanes face, int valid, int frame,
      * their c_min and margins only err on the large side; bounded is the same either way
      * unless h > 0.45 (a gamma above ~450), and then the box only grows to the screen. */
     if (cv->c_min > 0.5f) {
-        gather_images(face, cv, false, p);
+        gather_corners(face, cv->pixel, 0, p);
         p[2].v = p[5].v = p[8].v = (float16)(cv->c_min);
     } else {
-        gather_images(face, cv, true, p);
+        gather_corners(face, cv->pixel, cv->c, p);
     }
     if (frame >= 0) {
         speed.v = (float16)(frames[frame].bhat.w);
@@ -353,7 +372,7 @@ inline void select_lanes(IntLanes tri, IntLanes face, int valid, int frame,
             gamma.s[j] = fv->gbeta.w;
         }
     }
-    int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    int16 lane = LANE_INDEX;
     /* a lane past the end, or its frame left out */
     int16 keep = (lane < valid) & ~(speed.v < 0.0f);
 
@@ -367,17 +386,14 @@ inline void select_lanes(IntLanes tri, IntLanes face, int valid, int frame,
      * edge test still prunes); small ones wholly behind the camera are dropped. */
     float16 c0 = p[2].v, c1 = p[5].v, c2 = p[8].v;
     int16 one_side = ((c0 > 0.0f) & (c1 > 0.0f) & (c2 > 0.0f)) | ((c0 < 0.0f) & (c1 < 0.0f) & (c2 < 0.0f));
-    /* the pinhole stretches angles, so the projected distance bounds the angle l; pixels
-     * per unit of the image plane: to_pixels (square pixels: both axes nearly alike; the
-     * smaller one converts distances back, the larger one margins out) */
-    float W = (float)view->width, H = (float)view->height;
-    float to_x = 0.5f * W / view->tan_half_fov_x, to_y = 0.5f * H / view->tan_half_fov_y;
-    float to_pixels_lo = minf(to_x, to_y), to_pixels_hi = maxf(to_x, to_y);
+    /* the pinhole stretches angles, so the projected distance bounds the angle l */
+    float W = (float)view->width, H = (float)view->height, to_pixels_lo, to_pixels_hi;
+    image_scale_range(view, &to_pixels_lo, &to_pixels_hi);
     float16 l2_pixels = max16(max16(dist2_16(p[0].v, p[1].v, p[3].v, p[4].v), dist2_16(p[3].v, p[4].v, p[6].v, p[7].v)),
                               dist2_16(p[6].v, p[7].v, p[0].v, p[1].v));
     float16 l2 = l2_pixels * (1.0f / (to_pixels_lo * to_pixels_lo));
     float16 kappa = speed.v * gamma.v;
-    float16 h = 0.25f * kappa * l2 * 1.0001f + 1e-5f + 2e-6f * gamma.v * gamma.v;
+    float16 h = EDGE_BOW(kappa, l2, gamma.v, 1e-5f);
     float16 c_min = min16(min16(c0, c1), c2) - h;
     int16 small = one_side & (l2 < 0.04f) & (kappa * kappa * l2 < 1.0f);
     keep &= ~(small & (max16(max16(c0, c1), c2) < -h));                    /* behind */
@@ -411,7 +427,7 @@ inline void select_lanes(IntLanes tri, IntLanes face, int valid, int frame,
     float16 e_ab = side * ((bx - ax) * (py - ay) - (by - ay) * (px - ax));   /* < 0: beyond */
     float16 e_bc = side * ((cx - bx) * (py - by) - (cy - by) * (px - bx));
     float16 e_ca = side * ((ax - cx) * (py - cy) - (ay - cy) * (px - cx));
-    float16 h_edges = 0.25f * kappa * l2 * 1.0001f + 1e-6f + 2e-6f * gamma.v * gamma.v;
+    float16 h_edges = EDGE_BOW(kappa, l2, gamma.v, 1e-6f);
     float16 reach = (h_edges * recip16(c_min * c_min) * 1.001f + 1e-6f) * to_pixels_hi + MISS_EPS;
     float16 reach2 = reach * reach;
     int16 beyond = ((e_ab < 0.0f) & (e_ab * e_ab > reach2 * dist2_16(ax, ay, bx, by))) |
@@ -444,13 +460,12 @@ inline float cell_reach(const ClusterVertices* cv, int frame, __constant const V
     if (frame < 0 || !(cv->c_min > 0.5f) || frames[frame].bhat.w < 0.0f)
         return -1.0f;
     float speed = frames[frame].bhat.w, gamma = frames[frame].gbeta.w;
-    float to_x = 0.5f * (float)view->width / view->tan_half_fov_x;
-    float to_y = 0.5f * (float)view->height / view->tan_half_fov_y;
-    float to_pixels_lo = minf(to_x, to_y), to_pixels_hi = maxf(to_x, to_y);
+    float to_pixels_lo, to_pixels_hi;
+    image_scale_range(view, &to_pixels_lo, &to_pixels_hi);
     float dx = cv->x_max - cv->x_min, dy = cv->y_max - cv->y_min;
     float l2 = (dx * dx + dy * dy) / (to_pixels_lo * to_pixels_lo);
     float kappa = speed * gamma;
-    float h = 0.25f * kappa * l2 * 1.0001f + 1e-5f + 2e-6f * gamma * gamma;
+    float h = EDGE_BOW(kappa, l2, gamma, 1e-5f);
     float c_min = cv->c_min - h;
     if (!(l2 < 0.04f && kappa * kappa * l2 < 1.0f && c_min > 0.05f))
         return -1.0f;
@@ -473,11 +488,11 @@ inline void cell_test(int first, IntLanes face, int T, float reach, const Cluste
                       int* tri_out, int* face_out, int* n)
 {
     FloatLanes p[9];
-    gather_images(face, cv, false, p);
+    gather_corners(face, cv->pixel, 0, p);
     float16 x_lo = min16(min16(p[0].v, p[3].v), p[6].v), x_hi = max16(max16(p[0].v, p[3].v), p[6].v);
     float16 y_lo = min16(min16(p[1].v, p[4].v), p[7].v), y_hi = max16(max16(p[1].v, p[4].v), p[7].v);
     int16 empty = inside_one_cell(x_lo, x_hi, reach) | inside_one_cell(y_lo, y_hi, reach);
-    int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    int16 lane = LANE_INDEX;
     uint mask = lane_mask((first + lane < T) & ~empty);
     append_lanes(tri_out + *n, first + lane, mask);
     *n += append_lanes(face_out + *n, face.v, mask);
@@ -519,7 +534,7 @@ __kernel void setup_triangles(__global const int4* cluster_lists, __global const
     Kept kept = {};
     int n = 0, last = mini(first + CLUSTER, T);
     __global const int16* face_blocks = (__global const int16*)faces;  /* padded to whole clusters */
-    int16 lane = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    int16 lane = LANE_INDEX;
     float reach = TB_CELL_TEST ? cell_reach(&cv, frame, view, frames) : -1.0f;
     if (reach > 0.0f) {
         /* the cell test first (most triangles at a million), select on the rest */
