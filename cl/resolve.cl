@@ -438,16 +438,28 @@ inline void store_rgb(float3 c, int pix, __global float* rgb)
     rgb[3 * pix + 2] = c.z;
 }
 
+/* Channels of pixel pix: its colour, T, Z and D, and the IDs of the surface seen (`rec`;
+ * none: background IDs). */
+inline void store_pixel(int pix, float3 colour, float t, float z, float doppler, bool surface,
+                        const TriRecord* rec, __global float* rgb, __global float* t_out,
+                        __global float* z_out, __global uint* id_out, __global uint* obj_out,
+                        __global float* d_out)
+{
+    store_rgb(colour, pix, rgb);
+    t_out[pix] = t;
+    z_out[pix] = z;
+    d_out[pix] = doppler;
+    id_out[pix] = surface ? as_uint(rec->v2.w) : 0xffffffffu;
+    obj_out[pix] = surface ? as_uint(rec->v1.w) : 0xffffffffu;
+}
+
 /* Channels of background pixel pix. */
 inline void store_background(__constant const View* view, int pix, __global float* rgb,
                              __global float* t_out, __global float* z_out, __global uint* id_out,
                              __global uint* obj_out, __global float* d_out)
 {
-    store_rgb(view->background.xyz, pix, rgb);
-    t_out[pix] = -INFINITY;
-    z_out[pix] = INFINITY;
-    d_out[pix] = 0.0f;
-    id_out[pix] = obj_out[pix] = 0xffffffffu;
+    store_pixel(pix, view->background.xyz, -INFINITY, INFINITY, 0.0f, false, 0, rgb, t_out,
+                z_out, id_out, obj_out, d_out);
 }
 
 /* The same for a whole run of TB_RESOLVE_RUN pixels from `first` (a multiple of 16: every
@@ -552,12 +564,9 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
                 store_background(view, pix, rgb, t_out, z_out, id_out, obj_out, d_out);
                 continue;
             }
-            store_rgb((float3)(run.r[j], run.g[j], run.b[j]), pix, rgb);
-            t_out[pix] = run.t[j];
-            z_out[pix] = run.z[j];
-            d_out[pix] = run.doppler[j];
-            id_out[pix] = as_uint(staged[j].v2.w);
-            obj_out[pix] = as_uint(staged[j].v1.w);
+            store_pixel(pix, (float3)(run.r[j], run.g[j], run.b[j]), run.t[j], run.z[j],
+                        run.doppler[j], true, &staged[j], rgb, t_out, z_out, id_out, obj_out,
+                        d_out);
         }
         return;
     }
@@ -605,11 +614,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         }
         colour = sum + passed * colour;
 #endif
-        store_rgb(colour, pix, rgb);
-        t_out[pix] = hit.t;
-        z_out[pix] = hit.z;
-        d_out[pix] = hit.doppler;
-        id_out[pix] = any_surface ? as_uint(nearest.v2.w) : 0xffffffffu;
-        obj_out[pix] = any_surface ? as_uint(nearest.v1.w) : 0xffffffffu;
+        store_pixel(pix, colour, hit.t, hit.z, hit.doppler, any_surface, &nearest, rgb, t_out,
+                    z_out, id_out, obj_out, d_out);
     }
 }
