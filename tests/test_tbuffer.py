@@ -910,6 +910,39 @@ def test_wait_idle_returns_once_the_queue_has_run(renderer):
     assert (out == 2).all()
 
 
+SIGNAL_CHECK = """
+import ctypes, signal, sys
+import tbuffer
+
+class Action(ctypes.Structure):        # glibc's struct sigaction (Linux)
+    _fields_ = [("handler", ctypes.c_void_p), ("mask", ctypes.c_ulong * 16),
+                ("flags", ctypes.c_int), ("restorer", ctypes.c_void_p)]
+
+def handler_address(signum):
+    action = Action()
+    assert ctypes.CDLL(None).sigaction(signum, None, ctypes.byref(action)) == 0
+    return action.handler
+
+signal.signal(signal.SIGTERM, lambda *a: None)
+before = {s: handler_address(s) for s in (signal.SIGINT, signal.SIGTERM)}
+tbuffer.Renderer()
+after = {s: handler_address(s) for s in (signal.SIGINT, signal.SIGTERM)}
+print(before == after, before, after)
+sys.exit(0 if before == after else 1)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads glibc's sigaction")
+def test_making_a_renderer_leaves_pythons_signal_handlers_in_place():
+    """PoCL's LLVM takes SIGINT and SIGTERM over with one-shot handlers when a process makes
+    its first context (a second Ctrl-C during the first killed the process): create_context
+    puts Python's back (opencl.python_signal_handlers). Checked in a fresh process, at the C
+    level."""
+    done = subprocess.run([sys.executable, "-c", SIGNAL_CHECK], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
 def test_portable_kernels_render_the_same_image(tmp_path, monkeypatch):
     """TBUFFER_PORTABLE_KERNELS=1 builds the kernels without their device-specific paths
     (the AVX-512 gathers: the code other devices run); both builds give the same image, bit

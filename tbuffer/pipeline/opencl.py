@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import re
 import time
+from contextlib import contextmanager
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -108,9 +109,36 @@ def create_context(device: str | None = None):
     spec = device if device is not None else os.environ.get("PYOPENCL_CTX") or None
     chosen = pick_device(spec)
     try:
-        return cl.Context([chosen])
+        with python_signal_handlers():
+            return cl.Context([chosen])
     except cl.Error as e:
         raise DeviceError(f"cannot open OpenCL device {chosen.name.strip()!r}: {e}") from None
+
+
+# The signals whose handlers PoCL's LLVM takes over when a process makes its first context:
+# one-shot handlers (SA_RESETHAND) that remove LLVM's temporary files and pass the signal
+# on, so a second Ctrl-C that comes while the first is being handled kills the process
+# (status -2, no message), and Python's own handlers run only after LLVM's.
+LLVM_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP", "SIGUSR2")
+
+
+@contextmanager
+def python_signal_handlers():
+    """Puts the Python handlers of LLVM_SIGNALS back as they were on entering. Only in the
+    main thread (elsewhere Python cannot set them: a caller there sets its own afterwards,
+    as tbuffer view does)."""
+    import signal
+    import threading
+    saved = {}
+    if threading.current_thread() is threading.main_thread():
+        saved = {s: signal.getsignal(getattr(signal, s)) for s in LLVM_SIGNALS
+                 if hasattr(signal, s)}
+    try:
+        yield
+    finally:
+        for name, handler in saved.items():
+            if handler is not None:              # (None: set outside Python, left alone)
+                signal.signal(getattr(signal, name), handler)
 
 
 REQUIRED_EXTENSIONS = {

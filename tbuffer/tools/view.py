@@ -456,10 +456,23 @@ def _stop_now(signum=None, frame=None):
     os._exit(0)
 
 
+def _first_ctrl_c(signum=None, frame=None):
+    """The first Ctrl-C: a second one from now on stops at once (_stop_now), then the
+    serving stops as Ctrl-C stops Python. Set once the renderer exists, over asyncio.run's
+    handler (two Ctrl-Cs close together could land between its cancelling the server and
+    serve() taking over, and leave the graceful close waiting) and over the one-shot handler
+    of PoCL's LLVM (pipeline/opencl.py LLVM_SIGNALS: the renderer is made on the render
+    thread, where Python cannot put its own back)."""
+    signal.signal(signal.SIGINT, _stop_now)
+    raise KeyboardInterrupt
+
+
 async def serve(viewer: Viewer, host: str, port: int, open_browser: bool) -> None:
     """Build the kernels, listen, say where, and serve until cancelled (Ctrl-C)."""
     t0 = time.perf_counter()
     await viewer.run(viewer.renderer, "tbuffer")
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _first_ctrl_c)
     ready = time.perf_counter() - t0
     runner, url = await start_server(viewer, host, port)
     click.echo(f"tbuffer view: {viewer.scene.name} at {url} (renderer ready in {ready:.1f} s; "
