@@ -81,7 +81,7 @@ inline int wrap_index(int i, int n)
 
 /* Texture t at (u, v) (v = 0: the image's bottom row), bilinear between texel centres,
  * wrap mode repeat. */
-inline float3 texture_sample(__global const TextureInfo* info, __global const float4* texels,
+TB_INLINE float3 texture_sample(__global const TextureInfo* info, __global const float4* texels,
                              int t, float u, float v)
 {
     const TextureInfo ti = info[t];
@@ -143,7 +143,7 @@ inline TbTexelMaterials palette_corners(__global const int* mi, int map, float u
 }
 
 /* XYZ of the four texels' sums, blended with their weights (zero weights skipped). */
-inline float3 tb_blend_xyz(__constant const DopplerView* dv, __global const float4* table1d,
+TB_INLINE float3 tb_blend_xyz(__constant const DopplerView* dv, __global const float4* table1d,
                            __global const float4* table2d, const TbTexelMaterials t,
                            TbDopplerSum s0, TbDopplerSum s1, TbDopplerSum s2, TbDopplerSum s3,
                            float log_d)
@@ -190,7 +190,7 @@ inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
 
 /* Colour of the hit of triangle record `rec` at pixel (x, y), at hit distance s_precise
  * (hit_distance), and its channels. */
-inline float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y,
+TB_INLINE float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y,
                         real s_precise, HitChannels* out)
 {
     __constant const View* view = in->view;

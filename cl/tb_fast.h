@@ -4,6 +4,11 @@
 #ifndef TB_FAST_H
 #define TB_FAST_H
 
+/* For functions that return a vector and are big enough that a compiler may keep them as
+ * calls: Intel's OpenCL CPU runtime (2026.2) returned shade_hit's float3 one lane shifted,
+ * (0, r, g), to most work-items when it did (tests/test_devices.py runs them there). */
+#define TB_INLINE inline __attribute__((always_inline))
+
 inline float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 inline float maxf(float a, float b) { return a > b ? a : b; }
 inline float minf(float a, float b) { return a < b ? a : b; }

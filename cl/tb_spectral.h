@@ -60,7 +60,7 @@ inline float tb_log(float x)                                   /* x > 0, normal 
 }
 
 /* Linear interpolation of n rows from `base`, at fractional node x (clamped). */
-inline float3 tb_lerp_rows(__global const float4* table, int base, float x, int n)
+TB_INLINE float3 tb_lerp_rows(__global const float4* table, int base, float x, int n)
 {
     x = minf(maxf(x, 0.0f), (float)(n - 1));
     int i = mini((int)x, n - 2);
@@ -70,7 +70,7 @@ inline float3 tb_lerp_rows(__global const float4* table, int base, float x, int 
 }
 
 /* ln XYZ of rho(D lambda) S(D lambda): surface and light at rest in the same frame. */
-inline float3 tb_log_xyz_same_frame(__constant const DopplerView* dv,
+TB_INLINE float3 tb_log_xyz_same_frame(__constant const DopplerView* dv,
                                     __global const float4* table1d, int pair, float log_d)
 {
     int n1 = dv->n1;
@@ -79,7 +79,7 @@ inline float3 tb_log_xyz_same_frame(__constant const DopplerView* dv,
 
 /* ln XYZ of rho(D lambda) S(D D_L lambda): light alone on the fine 1D grid in v, plus the
  * slowly varying reflectance remainder from the bilinear 2D table. */
-inline float3 tb_log_xyz_cross_frame(__constant const DopplerView* dv,
+TB_INLINE float3 tb_log_xyz_cross_frame(__constant const DopplerView* dv,
                                      __global const float4* table1d,
                                      __global const float4* table2d,
                                      int pair, int spectrum, float log_d, float log_ddl)
@@ -100,7 +100,7 @@ inline float3 tb_log_xyz_cross_frame(__constant const DopplerView* dv,
 
 /* ln XYZ of one observed term: searchlight adds ln(D^5 D_L^5) = 5 v; shift only rescales
  * to the term's luminance at rest (row n1 of the pair's 1D table). */
-inline float3 tb_doppler_log(__constant const DopplerView* dv, __global const float4* table1d,
+TB_INLINE float3 tb_doppler_log(__constant const DopplerView* dv, __global const float4* table1d,
                              int pair, float3 log_xyz, float log_ddl)
 {
     if (dv->searchlight)
@@ -113,7 +113,7 @@ inline float3 tb_doppler_log(__constant const DopplerView* dv, __global const fl
  * log_dl = ln D_L (0 for a light at rest with the surface). Same-frame terms are evaluated
  * once per pixel, outside the light loop, where the exp() builtin vectorises; cross-frame
  * ones inside it, where tb_exp is much faster on this PoCL (measured, bench/doppler_cost.py). */
-inline float3 tb_doppler_light(__constant const DopplerView* dv, __global const float4* table1d,
+TB_INLINE float3 tb_doppler_light(__constant const DopplerView* dv, __global const float4* table1d,
                                __global const float4* table2d, int material, int spectrum,
                                bool same_frame, float log_d, float log_dl)
 {
@@ -180,14 +180,14 @@ inline TbDopplerSum tb_sum_add(__constant const DopplerView* dv, __global const 
     return sum;
 }
 
-inline float3 tb_sum_xyz(__constant const DopplerView* dv, __global const float4* table1d,
+TB_INLINE float3 tb_sum_xyz(__constant const DopplerView* dv, __global const float4* table1d,
                          __global const float4* table2d, int material, TbDopplerSum sum,
                          float log_d)
 {
     return tb_sum_flush(dv, table1d, table2d, material, sum, log_d).xyz;
 }
 
-inline float3 tb_xyz_to_rgb(__constant const DopplerView* dv, float3 xyz)
+TB_INLINE float3 tb_xyz_to_rgb(__constant const DopplerView* dv, float3 xyz)
 {
     return (float3)(dot3(dv->xyz_to_rgb[0].xyz, xyz), dot3(dv->xyz_to_rgb[1].xyz, xyz),
                     dot3(dv->xyz_to_rgb[2].xyz, xyz));

@@ -12,6 +12,7 @@ import numpy as np
 from ..camera import CameraBasis
 from ..relativity import boost_matrix, event_offset, gamma_of, object_from_camera
 from ..scene import Scene
+from .devices import BUILD_FLAGS   # (the probe builds with them too)
 from .layouts import FRAME_VIEW, LIGHT_DATA, VIEW, records
 
 TILE_W = 16           # tile width: raster.cl works on float16 rows
@@ -25,7 +26,7 @@ def pipeline_kernel(programs, name: str, tile_height: int):
     """Kernel `name` of the per-frame stages' program for tiles of TILE_W x tile_height."""
     # correctly rounded division: the one-pixel path (scalar) and raster (float16) must
     # compute the same key for the same pixel on any device
-    return programs.kernel(PIPELINE, name, flags=("-cl-fp32-correctly-rounded-divide-sqrt",),
+    return programs.kernel(PIPELINE, name, flags=BUILD_FLAGS,
                            TILE_W=TILE_W, TILE_H=tile_height, CHUNK=CHUNK)
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import re
 import time
+import warnings
 from contextlib import contextmanager
 from functools import lru_cache
 from importlib import resources
@@ -71,48 +72,19 @@ def kernel_source(name: str) -> str:
     return expand(name) + "\n"
 
 
-def pick_device(spec: str | None):
-    import pyopencl as cl
-    try:
-        platforms = cl.get_platforms()
-    except cl.Error as e:
-        raise DeviceError(f"no OpenCL platform found ({e}); is pocl-binary-distribution installed?") from None
-    devices = []
-    for p in platforms:
-        try:
-            devices += [(p, d) for d in p.get_devices()]
-        except cl.Error:                 # a platform with no devices
-            pass
-    if not devices:
-        raise DeviceError("no OpenCL device found")
-    if spec is None:
-        for p, d in devices:
-            if "portable computing language" in p.name.lower() and d.type & cl.device_type.CPU:
-                return d
-        return devices[0][1]
-    if re.fullmatch(r"\d+(:\d+)?", spec):
-        pi, _, di = spec.partition(":")
-        try:
-            return platforms[int(pi)].get_devices()[int(di or 0)]
-        except (IndexError, cl.Error):
-            raise DeviceError(f"no OpenCL device {spec!r}; see 'tbuffer info'") from None
-    for p, d in devices:
-        if spec.lower() in d.name.lower() or spec.lower() in p.name.lower():
-            return d
-    raise DeviceError(f"no OpenCL device matches {spec!r}; see 'tbuffer info'")
-
-
 def create_context(device: str | None = None):
-    """Context on `device` ("platform:device" indices or a name substring). Default:
-    PYOPENCL_CTX if set, else the PoCL CPU device."""
+    """Context on `device` (see devices.select: "P:D" indices, "cpu", "gpu" or a name
+    substring; default PYOPENCL_CTX if set), else on the most preferred device whose probe
+    passes (devices.choose). Returns (context, the devices tried and skipped before it)."""
     import pyopencl as cl
+    from .devices import choose
     spec = device if device is not None else os.environ.get("PYOPENCL_CTX") or None
-    chosen = pick_device(spec)
+    chosen, skipped = choose(spec)
     try:
         with python_signal_handlers():
-            return cl.Context([chosen])
+            return cl.Context([chosen.device]), skipped
     except cl.Error as e:
-        raise DeviceError(f"cannot open OpenCL device {chosen.name.strip()!r}: {e}") from None
+        raise DeviceError(f"cannot open OpenCL device {chosen.label}: {e}") from None
 
 
 # The signals whose handlers PoCL's LLVM takes over when a process makes its first context:
@@ -141,21 +113,14 @@ def python_signal_handlers():
                 signal.signal(getattr(signal, name), handler)
 
 
-REQUIRED_EXTENSIONS = {
-    "cl_khr_int64_base_atomics": "64-bit atomics (the Time-Buffer's atom_max)",
-    "cl_khr_int64_extended_atomics": "64-bit atom_max",
-}
-
-
 def check_device(device) -> str:
     """Raises DeviceError naming what the T-Buffer needs and `device` lacks; returns the
     precision T and Z are recomputed in: "fp64", or "fp32" on devices without doubles."""
-    extensions = set(device.extensions.split())
-    missing = [f"{name} ({why})" for name, why in REQUIRED_EXTENSIONS.items()
-               if name not in extensions]
+    from .devices import missing_extensions
+    missing = missing_extensions(device)
     if missing:
         raise DeviceError(f"OpenCL device {device.name.strip()!r} lacks " + ", ".join(missing))
-    return "fp64" if "cl_khr_fp64" in extensions else "fp32"
+    return "fp64" if "cl_khr_fp64" in device.extensions.split() else "fp32"
 
 
 PORTABLE_ENV = "TBUFFER_PORTABLE_KERNELS"    # "1": no device-specific paths (the tests)
@@ -193,7 +158,9 @@ class ProgramCache:
             t0 = time.perf_counter()
             try:
                 source = "\n".join(kernel_source(f) for f in files)
-                prg = cl.Program(self.context, source).build(options=list(options))
+                with warnings.catch_warnings():  # the compiler's remarks on our own kernels
+                    warnings.simplefilter("ignore", cl.CompilerWarning)
+                    prg = cl.Program(self.context, source).build(options=list(options))
             except cl.RuntimeError as e:
                 raise DeviceError(f"building {' + '.join('cl/' + f for f in files)} with options "
                                   f"{' '.join(options) or '(none)'} failed:\n{e}") from None

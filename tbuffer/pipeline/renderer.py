@@ -140,7 +140,8 @@ class Renderer:
     def __init__(self, device: str | None = None, context=None, tile_height: int = 16,
                  shadow_resolution: int = 512):
         import pyopencl as cl
-        self.context = context or create_context(device)
+        # skipped_devices: the devices preferred over this one whose probe failed, with why
+        self.context, self.skipped_devices = (context, []) if context else create_context(device)
         self.device = self.context.devices[0]
         self.precision = check_device(self.device)
         # profiling on: stage times come from marker events, not from waiting on the device

@@ -519,8 +519,8 @@ def _local_pool(workers: int | None, todo: int, renderer: str, device: str | Non
     """The local pool for `todo` frames (default: one worker per core), and the ray-tracing
     threads per worker. The workers share the cores rather than each using all of them."""
     if device is not None and renderer == "tbuffer":
-        from ..pipeline.opencl import pick_device
-        pick_device(device)          # a bad --device is a bad job: say so before any work
+        from ..pipeline.devices import choose
+        choose(device)               # a bad --device is a bad job: say so before any work
     n = max(1, min(workers or _cores(), todo))
     share = max(1, _cores() // n)
     env = {}

@@ -94,6 +94,7 @@ class BenchConfig:
     tile_heights: list = field(default_factory=lambda: [8, 16, 32])
     features: bool = True            # the cost of shadows, blur samples, translucency, Doppler
     shadow_scenes: bool = True       # issue 13's scenes against the ray tracer
+    runtimes: bool = True            # the teapot frame on every other device whose probe passes
     sweep_repeats: int = 14
     # The ray tracer's sweep points are capped (it is slow at 1M triangles and 2048^2).
     rt_max_triangles: int = 2_000_000
@@ -140,7 +141,7 @@ class BenchConfig:
                     tile_heights=[8, 16], sweep_repeats=1, rt_max_triangles=10_000,
                     rt_max_pixels=64 * 64, goal_1m=False, case_seconds=2.0,
                     rt_budget_seconds=20.0, floor_repeats=2, floor_warmup=1,
-                    floor_big_subdivisions=1, floor_big_size=(64, 36))
+                    floor_big_subdivisions=1, floor_big_size=(64, 36), runtimes=False)
         # (the shadow scenes then render at 48x32: measured, not judged)
         base.update(kw)
         return cls(**base)
@@ -687,6 +688,7 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
         shadow_cases = []
         for name in SHADOW_SCENES if config.shadow_scenes else []:
             shadow_cases.append(shadow_case(b, name, config))
+        runtime_cases = runtime_comparison(b) if config.runtimes else []
         goal_cases = []
         if config.goal_1m:
             w, h = config.goal_1m_size
@@ -709,11 +711,39 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
         "raytracer": {"available": b.rt is not None, "note": b.rt_reason or None},
         "cases": cases, "sweeps": sweeps, "goal_cases": goal_cases,
-        "shadow_cases": shadow_cases, "wall_seconds": None,
+        "shadow_cases": shadow_cases, "runtime_cases": runtime_cases, "wall_seconds": None,
     }
     results["goals"] = check_goals(results)
     results["wall_seconds"] = time.perf_counter() - t_start
     return results
+
+
+def runtime_comparison(b: "_Bench") -> list[dict]:
+    """The teapot at 0.9c on the bench's device and on every other OpenCL device whose probe
+    passes (the pip fallback beside PoCL, say), each other device's frames between two halves
+    of the main device's. One entry per other device: both cases and their ratio."""
+    from ..pipeline import devices
+    from ..pipeline.renderer import Renderer
+    main = b.main.device
+    scene = table_scene("teapot", 0.9, b.config.size, False)
+    out = []
+    for candidate in sorted(devices.candidates(), key=devices.Candidate.preference):
+        if candidate.device == main or not devices.probe(candidate).ok:
+            continue
+        t0 = time.perf_counter()
+        other = Renderer(device=candidate.index)
+        build = time.perf_counter() - t0
+        c = b.config
+        main_case, other_case = b.run_tbuffer_around(scene, c.repeats, lambda before: measure_case(
+            other.render, scene, "tbuffer", c.repeats, c.warmup, device=other.device_name,
+            max_seconds=c.case_seconds, warmup_min_seconds=c.warmup_min_seconds),
+            runtime="main")
+        ratio = (_total(other_case) / _total(main_case)) if _total(other_case) and _total(main_case) else None
+        out.append({"device": other.device_name, "main_device": b.main.device_name,
+                    "build_seconds": build, "main": main_case, "other": other_case,
+                    "other_over_main": ratio})
+        del other
+    return out
 
 
 # ----------------------------------------------------------------------------- goals
@@ -1050,6 +1080,19 @@ def result_tables(results: dict) -> list[Table]:
                             ["Both renderers in one run; pixels > 5% off: of the pixels covered "
                              "in either image, those whose RGB differs from the ray tracer's by "
                              "more than 5%."]))
+    rc = results.get("runtime_cases")
+    if rc is not None and results.get("config", {}).get("runtimes", True):
+        main_name = (results.get("machine") or {}).get("device")
+        rows = [[main_name, _ms(_total(rc[0]["main"])) if rc else "", "1.00x", "(the bench's)"]]
+        rows += [[c["device"], _ms(_total(c["other"])), _ratio(c["other_over_main"]),
+                  f"{c['build_seconds']:.1f} s"] for c in rc]
+        notes = ["Teapot 0.9c, visibility + Lambert, median frame; each device's frames "
+                 "between two halves of the bench device's, in one run. Devices whose probe "
+                 "fails are not run ('tbuffer info' says why)."]
+        if not rc:
+            notes.append("No other OpenCL device on this machine passes the probe.")
+        tables.append(Table("OpenCL runtimes on this machine", [
+            "device", "teapot 0.9c ms", "/ bench device", "kernel build"], rows, notes, left=1))
     gc = [c for c in results.get("goal_cases", []) if c.get("floor") is not None]
     if gc:
         rows = [[c.get("goal"), f"{_int(c.get('triangles'))} triangles {c['width']}x{c['height']}",
@@ -1371,5 +1414,8 @@ def command(quick, json_path, markdown, plots, size, repeats, no_sweeps, no_rayt
         write_text(markdown, to_markdown(results))
     click.echo(to_markdown(results) if not (json_path or markdown) else "", nl=False)
     click.echo(goal_summary(results), err=True)
-    click.echo(f"bench: {len(results['cases'])} table rows in {results['wall_seconds']:.1f} s",
-               err=True)
+    for c in results.get("runtime_cases") or []:
+        click.echo(f"bench: {c['device']}: teapot 0.9c {_ms(_total(c['other']))} ms, "
+                   f"{_ratio(c['other_over_main'])} the bench device's", err=True)
+    click.echo(f"bench: T-Buffer on {results['machine'].get('device')}; "
+               f"{len(results['cases'])} table rows in {results['wall_seconds']:.1f} s", err=True)

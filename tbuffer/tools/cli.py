@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ..errors import TBufferError
+from ..errors import DeviceError, TBufferError
 from ..image import OUTPUT_TYPES, check_writable
 
 
@@ -194,23 +194,43 @@ def scenes():
 
 
 @cli.command()
-@click.option("--device", help="OpenCL device to build the kernels for.")
+@click.option("--device", help="OpenCL device to build the kernels for (default: the first "
+                               "whose probe passes; see 'tbuffer render --help').")
 def info(device):
-    """Show the OpenCL devices, the chosen one, and the kernel build status."""
+    """List every OpenCL device with its probe result (probed afresh), mark the one the
+    renderer uses, and build its kernels."""
     import os
     import time
-    import pyopencl as cl
+    from ..pipeline import devices
     from ..pipeline.opencl import kernel_dir
-    for pi, p in enumerate(cl.get_platforms()):
-        for di, d in enumerate(p.get_devices()):
-            click.echo(f"[{pi}:{di}] {d.name.strip()} | {p.name.strip()} {p.version} | "
-                       f"{d.max_compute_units} compute units, {d.global_mem_size / 2**30:.1f} GiB")
+    fallback = devices.register_fallback()
+    found = devices.candidates()
+    spec = device if device is not None else os.environ.get("PYOPENCL_CTX") or None
+    pool, single = devices.select(spec, found)
+    results = {c.index: devices.probe(c, use_cache=False) for c in found}
+    chosen = next((c for c in pool if results[c.index].ok), None)
+    click.echo("OpenCL devices (* = the one the renderer uses; it takes the first that passes "
+               "the probe: GPUs, then PoCL on the CPU, then other CPU runtimes):")
+    for c in found:
+        r = results[c.index]
+        kind = "GPU" if c.is_gpu else "CPU" if c.is_cpu else "accelerator"
+        status = "builds" if r.ok else f"fails: {r.reason}"
+        click.echo(f"{'*' if c is chosen else ' '} [{c.index}] {c.label} | {kind}, "
+                   f"{c.device.max_compute_units} compute units, "
+                   f"{c.device.global_mem_size / 2**30:.1f} GiB | {status}")
+    click.echo(fallback)
+    click.echo(f"probe results cached in {devices.ProbeCache().path}")
     click.echo(f"kernel sources: {kernel_dir()}")
     click.echo(f"PoCL kernel cache: {os.environ.get('POCL_CACHE_DIR', '~/.cache/pocl/kcache (default)')}")
+    if chosen is None:
+        if not pool:
+            raise TBufferError(f"no OpenCL device matches {spec!r}")
+        raise DeviceError(devices.no_device_message(
+            [(c, results[c.index]) for c in pool], spec, single))
     from ..pipeline.renderer import Renderer
     t0 = time.perf_counter()
-    r = Renderer(device=device)
-    click.echo(f"using: {r.device_name}")
+    r = Renderer(device=chosen.index)
+    click.echo(f"using: [{chosen.index}] {chosen.label}")
     for name, seconds in r.programs.build_seconds.items():
         click.echo(f"  built {name}: {seconds * 1000:.0f} ms")
     click.echo(f"kernels ready in {time.perf_counter() - t0:.2f} s "
