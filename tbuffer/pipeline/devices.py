@@ -1,8 +1,8 @@
 """Which OpenCL device the T-Buffer runs on.
 
 Every device is tried with a probe (cl/probe.cl: 64-bit atom_max, float16 lanes, the build
-options of our kernels), built and run in a child process so that a driver that crashes or
-hangs costs only its own device. Devices are tried in order of preference, GPUs first, then
+options of our kernels, then the renderer's own programs), built and run in a child process
+so that a driver that crashes or hangs costs only its own device. Devices are tried in order of preference, GPUs first, then
 PoCL on the CPU, then other CPU runtimes (Intel's, the pip fallback), and the first whose
 probe builds and gives the right answer is used. Each result is cached under the device's
 identity (platform, device and driver versions, and the CPU), so a later start probes nothing
@@ -191,9 +191,13 @@ def cpu_description() -> str:
 
 
 def probe_source_hash() -> str:
-    from .opencl import kernel_source
-    text = kernel_source("probe.cl") + " ".join(BUILD_FLAGS)
-    return hashlib.sha256(text.encode()).hexdigest()[:12]
+    """Of every kernel source (the probe builds the renderer's programs too) and the build
+    options' switches: an edited kernel is probed again."""
+    from .opencl import PORTABLE_ENV, kernel_dir
+    digest = hashlib.sha256((" ".join(BUILD_FLAGS) + os.environ.get(PORTABLE_ENV, "")).encode())
+    for path in sorted(kernel_dir().glob("*.[ch]*")):
+        digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()[:12]
 
 
 # ----------------------------------------------------------------------------- the probe
@@ -287,6 +291,14 @@ def probe_here(index: str, identity: str) -> dict:
         return {"ok": False, "reason": "the probe ran but its float16 lane sums were wrong"}
     if not np.array_equal(keys, expected_keys):
         return {"ok": False, "reason": "the probe ran but its 64-bit atom_max results were wrong"}
+    # ... and the renderer's own programs build: the same builds as the parent's next, which
+    # then come from the runtime's cache (PoCL's, pyopencl's), so this costs no time overall
+    from .renderer import Renderer
+    try:
+        Renderer(context=context)
+    except DeviceError as e:
+        return {"ok": False, "reason": build_failure_reason(str(e), found[0]).replace(
+            "the probe kernel", "the T-Buffer's kernels")}
     return {"ok": True, "reason": ""}
 
 

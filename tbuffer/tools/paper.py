@@ -350,7 +350,9 @@ def run_paper(out, size=512, rt_size=None, tables="quick", device=None, threads=
     results, plots = None, []
     if tables != "none":
         presets = {"quick": BenchConfig.quick, "full": BenchConfig.full, "tiny": BenchConfig.tiny}
-        config = presets[tables](device=device, threads=threads, raytrace=raytrace)
+        # (the other OpenCL runtimes' frames are tbuffer bench's: each costs a kernel build)
+        config = presets[tables](device=device, threads=threads, raytrace=raytrace,
+                                 runtimes=False)
         results = run_bench(config, progress=progress)
         # The pass/fail speed goals belong to `tbuffer bench` (they depend on the machine);
         # the paper reports the ratios it measured instead.
@@ -404,5 +406,6 @@ def command(out, size, rt_size, tables, quick, no_raytrace, device, threads):
                     threads=threads, raytrace=not no_raytrace)
     if doc.get("ratio_lines"):
         click.echo(doc["ratio_lines"], err=True)
-    click.echo(f"paper: {len(doc['figures'])} figures in {doc['wall_seconds']:.0f} s -> "
+    click.echo(f"paper: T-Buffer on {doc['meta']['device']}; "
+               f"{len(doc['figures'])} figures in {doc['wall_seconds']:.0f} s -> "
                f"{Path(out) / 'index.html'}", err=True)
