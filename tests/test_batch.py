@@ -141,7 +141,7 @@ def test_frames_equal_single_renders(tmp_path, renderer):
         e = m["frames"][i]
         assert e["index"] == i and e["status"] == "rendered" and e["renderer"] == "tbuffer"
         assert e["params"]["time"] == t and e["params"]["beta"]["bars"] == [beta, 0.0, 0.0]
-        assert e["seconds"] > 0 and "Portable Computing Language" in e["device"]
+        assert e["seconds"] > 0 and e["device"] == renderer.device_name
     import imageio.v3 as iio
     gif = iio.imread(tmp_path / "sweep.gif", index=None)   # (identical frames would merge)
     assert gif.shape[:3] == (4, 32, 48)

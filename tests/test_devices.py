@@ -251,3 +251,21 @@ def test_info_lists_every_device_with_its_probe(tmp_path):
     assert sum(line.startswith("*") for line in rows) == 1
     assert all(line.endswith("builds") or "| fails: " in line for line in rows)
     assert "using: [" in out.stdout
+
+
+@pytest.mark.slow
+def test_render_on_an_explicit_device_that_cannot_build_is_one_line_and_no_file(tmp_path):
+    pocl = [c for c in real_candidates() if c.is_pocl]
+    if not pocl:
+        pytest.skip("no PoCL on this machine")
+    env = dict(os.environ, POCL_EXTRA_BUILD_FLAGS="-target-cpu generic",
+               **{devices.CACHE_ENV: str(tmp_path / "cache")})
+    out_file = tmp_path / "x.exr"
+    out = subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "render", "teapot",
+                          "-o", str(out_file), "--device", pocl[0].index],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 2
+    lines = [line for line in out.stderr.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and "Traceback" not in out.stderr
+    assert f"the OpenCL device '{pocl[0].index}' cannot run the T-Buffer's kernels" in lines[0]
+    assert "Invalid build option" in lines[0] and not out_file.exists()

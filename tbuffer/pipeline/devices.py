@@ -125,15 +125,7 @@ class Candidate:
 
     @property
     def label(self) -> str:
-        """'pthread-AMD EPYC (PoCL 3.0-rc2, LLVM 14.0.6)': name and runtime, for messages."""
-        if self.is_pocl:
-            pocl = re.search(r"PoCL (\S+)", self.platform_version)
-            llvm = re.search(r"LLVM (\S+)", self.platform_version)
-            runtime = ", ".join(x for x in (pocl and f"PoCL {pocl.group(1)}",
-                                            llvm and f"LLVM {llvm.group(1).rstrip(',')}") if x)
-        else:
-            runtime = f"{self.platform_name}, driver {self.driver}"
-        return f"{self.name} ({runtime or self.platform_name})"
+        return describe(self.platform_name, self.platform_version, self.name, self.driver)
 
     def preference(self) -> tuple:
         """Sort key: GPUs, then PoCL on the CPU, then other CPU runtimes, then the rest; the
@@ -146,6 +138,25 @@ class Candidate:
         """What the probe's result depends on: the device, its driver and the CPU."""
         return "|".join([self.platform_name, self.platform_version, self.name, self.driver,
                          str(self.device.version).strip(), cpu_identity(), probe_source_hash()])
+
+
+def describe(platform_name: str, platform_version: str, name: str, driver: str) -> str:
+    """'pthread-AMD EPYC (PoCL 3.0-rc2, LLVM 14.0.6)': a device and its runtime, for messages,
+    tbuffer info and the benchmarks."""
+    if "portable computing language" in platform_name.lower():
+        pocl = re.search(r"PoCL (\S+)", platform_version)
+        llvm = re.search(r"LLVM (\S+)", platform_version)
+        runtime = ", ".join(x for x in (pocl and f"PoCL {pocl.group(1)}",
+                                        llvm and f"LLVM {llvm.group(1).rstrip(',')}") if x)
+    else:
+        runtime = f"{platform_name}, driver {driver}"
+    return f"{name} ({runtime or platform_name})"
+
+
+def device_label(device) -> str:
+    """describe() of a pyopencl.Device."""
+    return describe(device.platform.name.strip(), device.platform.version.strip(),
+                    device.name.strip(), device.driver_version.strip())
 
 
 def candidates() -> list[Candidate]:

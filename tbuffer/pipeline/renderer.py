@@ -173,7 +173,9 @@ class Renderer:
 
     @property
     def device_name(self) -> str:
-        return f"{self.device.name.strip()} ({self.device.platform.name.strip()})"
+        """The device and its runtime: 'pthread-AMD EPYC (PoCL 3.0-rc2, LLVM 14.0.6)'."""
+        from .devices import device_label
+        return device_label(self.device)
 
     def prepare(self, scene: Scene) -> SceneGeometry:
         """Build the scene's triangles and upload them (skipped when the objects are unchanged)."""
