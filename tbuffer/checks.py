@@ -143,11 +143,19 @@ def check_camera_outside(scene, geometry) -> None:
                   float(f.origin_time)) for f in scene.frames))
     if events in passed:
         return
+    x_in_frame = {}              # frame index -> the camera events in its rest coordinates
     for i, (sel, bounds) in sorted(_closed_objects(geometry).items()):
         obj = scene.objects[i]
-        fr = scene.frames[scene.frame_index(obj.frame)]
-        x_object, _ = object_from_camera(np.broadcast_to(cam.position, (len(times), 3)),
-                                         times, fr.beta, scene.c, fr.origin, fr.origin_time)
+        f = scene.frame_index(obj.frame)
+        if f not in x_in_frame:
+            fr = scene.frames[f]
+            x_in_frame[f], _ = object_from_camera(
+                np.broadcast_to(cam.position, (len(times), 3)), times, fr.beta, scene.c,
+                fr.origin, fr.origin_time)
+        x_object = x_in_frame[f]
+        lo, hi = bounds
+        if not np.any(np.all((x_object > lo) & (x_object < hi), axis=1)):
+            continue             # outside its box: no need to gather its triangles
         memo = geometry.__dict__.setdefault("_inside_memo", {})
         key = (i, x_object.tobytes())
         inside = memo.get(key)

@@ -411,3 +411,23 @@ def test_warmup_lasts_at_least_the_minimum_time():
     case = bench.measure_case(render, scene, "raytrace", repeats=1, warmup=0,
                               warmup_min_seconds=1.0)
     assert case["warmup_frames"] == 0 and len(calls) == 1
+
+
+def test_every_timed_frame_is_a_new_imaging_time():
+    """As in a user's animation: per-event caches and uploads are not skipped (issue 27);
+    the scene's own time is put back afterwards."""
+    from tbuffer.image import Image
+    import numpy as np
+    scene = bench.sphere_grid_scene(1, 8, 8, 0.9)
+    t0 = scene.camera.time
+    times = []
+
+    def render(s):
+        times.append(s.camera.time)
+        z = np.zeros((8, 8), np.float32)
+        return Image(rgb=np.zeros((8, 8, 3), np.float32), t=z, z=z, prim_id=z.astype(np.uint32),
+                     obj_id=z.astype(np.uint32), timings={"total": 0.01}, info={})
+
+    bench.measure_case(render, scene, "raytrace", repeats=5, warmup=2)
+    assert len(times) == 7 and len(set(times)) == 7 and all(t != t0 for t in times)
+    assert max(times) - t0 < 1e-2 and scene.camera.time == t0

@@ -146,7 +146,7 @@ def test_paper_explicit_flags_win_over_quick(tmp_path, monkeypatch):
     from tbuffer.tools import paper
     seen = {}
     monkeypatch.setattr(paper, "run_paper", lambda out, **kw: seen.update(kw) or
-                        {"figures": [], "wall_seconds": 0.0})
+                        {"figures": [], "wall_seconds": 0.0, "meta": {"device": "stand-in"}})
     for args, want in ((["--quick"], (96, 48, "tiny")),
                        (["--quick", "--tables", "quick"], (96, 48, "quick")),
                        (["--quick", "--size", "64", "--rt-size", "40"], (64, 40, "tiny")),

@@ -391,6 +391,12 @@ def _base_case(scene, renderer_name, **extra) -> dict:
             "peak_memory_bytes": None, "device": None, "status": "ok", **extra}
 
 
+# The imaging time advances by this much between timed frames (scene time units): a new
+# camera event each frame, so that no per-event cache or upload is skipped, and images that
+# differ from the first by a sliver of motion (0.9c * 1e-4 per frame).
+ANIMATION_STEP = 1e-4
+
+
 def measure_case(render_fn, scene, renderer_name: str, repeats: int, warmup: int,
                  device: str | None = None, device_bytes_fn=None, counts=None,
                  max_seconds: float | None = None, warmup_min_seconds: float = 0.0,
@@ -401,12 +407,18 @@ def measure_case(render_fn, scene, renderer_name: str, repeats: int, warmup: int
     repeating once the steady-state frames took that long (>= 1 frame)."""
     case = _base_case(scene, renderer_name, **extra)
     reset_peak_rss()
+    t_camera = scene.camera.time
+    frame_index = iter(range(1, 1 << 30))
+
+    def animation_frame():       # each frame a new imaging time, as in a user's animation
+        scene.camera.time = t_camera + ANIMATION_STEP * next(frame_index)
+        return render_fn(scene)
     try:
-        done, first, img = warm_up(lambda: render_fn(scene), warmup, warmup_min_seconds)
+        done, first, img = warm_up(animation_frame, warmup, warmup_min_seconds)
         frames = []
         t1 = time.perf_counter()
         for _ in range(max(repeats, 1)):
-            img = render_fn(scene)
+            img = animation_frame()
             frames.append(_with_other(img.timings) if renderer_name == "tbuffer"
                           else {k: float(v) for k, v in img.timings.items() if v is not None})
             if max_seconds is not None and time.perf_counter() - t1 > max_seconds:
@@ -414,6 +426,8 @@ def measure_case(render_fn, scene, renderer_name: str, repeats: int, warmup: int
     except TBufferError as e:
         case.update(status="error", note=str(e), peak_memory_bytes=peak_rss_bytes())
         return case
+    finally:
+        scene.camera.time = t_camera
     info = img.info
     case.update(
         triangles=info.get("triangles", (counts or {}).get("triangles")),
