@@ -358,6 +358,49 @@ def test_killed_run_leaves_no_partial_file(tmp_path, capsys):
     assert code == 0 and f"400 frames, {400 - len(done)} to render, {len(done)} already done" in out
 
 
+@pytest.mark.slow
+def test_sigkill_of_the_batch_process_leaves_no_workers_and_the_next_run_says_so(tmp_path):
+    """A real SIGKILL of the batch process alone (not its group): its worker processes and
+    multiprocessing's resource tracker exit within seconds, and the next run of the same
+    command says it resumes an interrupted job, then finishes it."""
+    import psutil
+    job = write_job(tmp_path, """
+        scene = "bars"
+        output = "o/frame_{index:04d}.exr"
+        width = 64
+        height = 48
+        [sweep]
+        time = { start = 10.0, stop = 20.0, count = 300 }
+        """)
+    proc = subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job),
+                             "--workers", "2", "-q"], cwd=tmp_path, env=_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parent = psutil.Process(proc.pid)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(list((tmp_path / "o").glob("frame_*.exr"))) >= 3:
+                break
+            time.sleep(0.02)
+        children = parent.children(recursive=True)
+        assert proc.poll() is None and len(children) >= 2, "no worker pool to orphan"
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    gone, alive = psutil.wait_procs(children, timeout=10)
+    for p in alive:
+        p.kill()
+    assert not alive, [p.cmdline() for p in alive]
+    assert manifest(tmp_path / "o")["status"] == "running"
+    r = batch([job, "--workers", "2", "-q"], tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "resuming an interrupted job: the run started at" in r.stderr
+    m = manifest(tmp_path / "o")
+    assert m["status"] == "done" and m["summary"]["pending"] == 0
+    r = batch([job, "-q"], tmp_path)                      # a finished job is not "interrupted"
+    assert r.returncode == 0 and "interrupted" not in r.stderr
+
+
 # ----------------------------------------------------------------------------- bad input
 
 BAD_JOBS = {

@@ -120,8 +120,29 @@ def render_frame(task: dict) -> dict:
     return result
 
 
-def _pool_init(env: dict):
+def _pool_init(env: dict, parent_pid: int | None = None):
     os.environ.update(env)
+    if parent_pid is not None:
+        exit_with_parent(parent_pid)
+
+
+def exit_with_parent(parent_pid: int) -> None:
+    """Ends this worker process when the batch process dies, however it dies (SIGKILL
+    included): Linux sends it SIGTERM (PR_SET_PDEATHSIG); elsewhere a thread watches the
+    parent. A parent already gone ends it at once."""
+    import signal
+    if sys.platform.startswith("linux"):
+        import ctypes
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    else:
+        def watch():
+            while os.getppid() == parent_pid:
+                time.sleep(1.0)
+            os._exit(1)
+        threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+    if os.getppid() != parent_pid:       # died before the watch began
+        os._exit(1)
 
 
 # --------------------------------------------------------------------------- executors
@@ -147,7 +168,7 @@ class LocalPool:
         stop = False
         while queue and not stop:
             ex = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_pool_init,
-                                     initargs=(self.env,))
+                                     initargs=(self.env, os.getpid()))
             inflight: dict = {}
             broken = False
             try:
@@ -271,13 +292,38 @@ def manifest_folder(frames: list[FrameSpec]) -> Path:
     return Path(os.path.commonpath(sorted(parents)))
 
 
-def _read_manifest(path: Path) -> dict:
+def _read_manifest(path: Path) -> tuple[dict, dict]:
+    """(the manifest's head: job, status, pid, host, ...; its frames by output path), both
+    empty when it is missing or unreadable."""
     try:
         data = json.loads(path.read_text())
-        return {str(Path(path.parent, e["output"])): e for e in data.get("frames", [])
-                if isinstance(e, dict) and "output" in e}
+        frames = {str(Path(path.parent, e["output"])): e for e in data.get("frames", [])
+                  if isinstance(e, dict) and "output" in e}
+        return {k: v for k, v in data.items() if k != "frames"}, frames
     except Exception:
-        return {}
+        return {}, {}
+
+
+def interrupted_run(head: dict) -> str | None:
+    """What a manifest left 'running' says of the run that wrote it, when that run is gone
+    (killed, or its machine restarted): one line, else None."""
+    if head.get("status") != "running":
+        return None
+    pid, host = head.get("pid"), head.get("host")
+    if isinstance(pid, int) and host == socket.gethostname() and _alive(pid, head.get("started")):
+        return None              # (still running: its own manifest)
+    who = f"process {pid}" + (f" on {host}" if host and host != socket.gethostname() else "")
+    return f"the run started at {head.get('started')} ({who}) stopped without finishing"
+
+
+def _alive(pid: int, started) -> bool:
+    """Is process `pid` alive and older than the run's start (not a reused number)?"""
+    import psutil
+    try:
+        created = psutil.Process(pid).create_time()
+        return started is None or created <= datetime.fromisoformat(started).timestamp() + 1
+    except (psutil.Error, ValueError, TypeError):
+        return False
 
 
 class BatchRun:
@@ -287,7 +333,8 @@ class BatchRun:
         self.by_index = {f.index: f for f in frames}
         self.folder = manifest_folder(frames)
         self.manifest_path = self.folder / MANIFEST
-        previous = _read_manifest(self.manifest_path) if self.manifest_path.exists() else {}
+        head, previous = _read_manifest(self.manifest_path)
+        self.interrupted = interrupted_run(head)
         self.entries = {}
         self.states = {}
         for f in frames:
@@ -326,6 +373,7 @@ class BatchRun:
                 "renderer": self.job.renderer, "output": self.job.output,
                 "executor": self.executor_desc, "started": self.started,
                 "finished": None if status == "running" else _now(), "status": status,
+                "pid": os.getpid(), "host": socket.gethostname(),
                 "summary": self.counts(),
                 "frames": [self.entries[i] for i in sorted(self.entries)]}
         _write_manifest_file(self.manifest_path, data)
@@ -581,6 +629,10 @@ def command(job_file, workers, scheduler, connect_timeout, dry_run, force, video
             raise JobError(f"{job_file}: renderer 'raytrace' is not available ({e})") from None
     frames = expand_job(job)
     run = BatchRun(job, frames, force=force)
+    if run.interrupted and not dry_run:
+        done = len(frames) - len(run.todo)
+        click.echo(f"resuming an interrupted job: {run.interrupted}; {done} of {len(frames)} "
+                   "frames are done, the rest are rendered now", err=True)
     if dry_run:
         for line in run.plan_lines():
             click.echo(line)
