@@ -49,8 +49,13 @@ def machine(monkeypatch, tmp_path):
     """Stand-in devices, a fresh probe cache, and probes that answer from `verdicts`
     (index -> reason, "" for builds), counting each run."""
     monkeypatch.setenv(devices.CACHE_ENV, str(tmp_path / "cache"))
-    state = {"list": list(MACHINE), "verdicts": {}, "runs": []}
-    monkeypatch.setattr(devices, "candidates", lambda: state["list"])
+    state = {"list": list(MACHINE), "verdicts": {}, "runs": [], "loaded_fallback": []}
+
+    def candidates(fallback=True):
+        state["loaded_fallback"].append(fallback)
+        return state["list"]
+    monkeypatch.setattr(devices, "candidates", candidates)
+    monkeypatch.setattr(devices, "machine_hint_key", lambda: "machine:test")
 
     def run_probe(c):
         state["runs"].append(c.index)
@@ -68,6 +73,31 @@ def test_order_of_preference_gpu_then_pocl_then_other_cpus():
     assert not single
     assert [c.index for c in devices.select("cpu", MACHINE)[0]] == ["1:0", "2:0", "0:0"]
     assert [c.index for c in devices.select("gpu", MACHINE)[0]] == ["3:0"]
+
+
+def test_the_fallback_is_loaded_only_where_the_last_choice_needed_it(machine):
+    machine["list"] = [INTEL, WHEEL_POCL]
+    devices.choose()                              # no hint yet: every runtime
+    devices.choose()                              # the PoCL built: leave Intel's unloaded
+    devices.choose("cpu")                         # a named device: every runtime again
+    assert machine["loaded_fallback"] == [True, False, True]
+    machine["verdicts"] = {"2:0": "its LLVM 14.0.6 does not know this CPU"}
+    devices.ProbeCache().path.unlink()
+    with pytest.warns(UserWarning):
+        assert devices.choose()[0] is INTEL
+    devices.choose()
+    assert machine["loaded_fallback"][-2:] == [True, True]
+    # a wrong hint (the PoCL fails now, the fallback was left out) is dropped for next time
+    machine["verdicts"] = {}
+    devices.ProbeCache().path.unlink()
+    devices.choose()
+    machine["list"] = [WHEEL_POCL]
+    machine["verdicts"] = {"2:0": "broken since"}
+    devices.ProbeCache().path.unlink()
+    devices.ProbeCache().put("machine:test", {"fallback": False})
+    with pytest.raises(DeviceError):
+        devices.choose()
+    assert devices.ProbeCache().get("machine:test")["fallback"] is True
 
 
 def test_specs_by_index_name_and_label():

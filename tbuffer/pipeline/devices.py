@@ -124,6 +124,11 @@ class Candidate:
         return "portable computing language" in self.platform_name.lower()
 
     @property
+    def is_fallback(self) -> bool:
+        """Intel's CPU runtime (the pip fallback, or a system install of it)."""
+        return self.is_cpu and self.platform_name == "Intel(R) OpenCL"
+
+    @property
     def label(self) -> str:
         return describe(self.platform_name, self.platform_version, self.name, self.driver)
 
@@ -159,9 +164,11 @@ def device_label(device) -> str:
                     device.name.strip(), device.driver_version.strip())
 
 
-def candidates() -> list[Candidate]:
-    """Every OpenCL device of every platform, in the loader's order."""
-    register_fallback()
+def candidates(fallback: bool = True) -> list[Candidate]:
+    """Every OpenCL device of every platform, in the loader's order (with fallback False,
+    and the loader not yet started, without Intel's pip runtime)."""
+    if fallback:
+        register_fallback()
     import pyopencl as cl
     try:
         platforms = cl.get_platforms()
@@ -237,8 +244,8 @@ def probe(candidate: Candidate, use_cache: bool = True) -> ProbeResult:
     cache = ProbeCache()
     if use_cache:
         hit = cache.get(key)
-        if hit is not None:
-            return ProbeResult(hit["ok"], hit.get("reason", ""), 0.0, cached=True)
+        if hit is not None and isinstance(hit.get("ok"), bool):
+            return ProbeResult(hit["ok"], str(hit.get("reason", "")), 0.0, cached=True)
     result, verdict = run_probe(candidate)
     if verdict:                  # not a hang (maybe load) nor a child that could not start
         cache.put(key, {"ok": result.ok, "reason": result.reason, "device": candidate.label})
@@ -252,6 +259,8 @@ def run_probe(candidate: Candidate) -> tuple[ProbeResult, bool]:
     package_root = str(Path(__file__).resolve().parents[2])    # the child imports this tbuffer
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         p for p in (package_root, os.environ.get("PYTHONPATH")) if p))
+    if not (_fallback_state or "").startswith("Intel CPU runtime (pip): registered"):
+        env[FALLBACK_ENV] = "0"          # the child lists the devices this process lists
     cmd = [sys.executable, "-m", "tbuffer.pipeline.devices", "--probe", candidate.index,
            candidate.identity()]
     try:
@@ -269,7 +278,7 @@ def run_probe(candidate: Candidate) -> tuple[ProbeResult, bool]:
             return ProbeResult(False, f"the probe crashed (signal {-out.returncode})", seconds), True
         tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
         return ProbeResult(False, f"the probe failed: {tail[:160]}", seconds), False
-    return ProbeResult(answer["ok"], answer.get("reason", ""), seconds), True
+    return ProbeResult(answer["ok"], answer.get("reason", ""), seconds), answer.get("verdict", True)
 
 
 def probe_here(index: str, identity: str) -> dict:
@@ -279,7 +288,7 @@ def probe_here(index: str, identity: str) -> dict:
     from .opencl import kernel_source
     found = [c for c in candidates() if c.index == index]
     if not found or found[0].identity() != identity:
-        return {"ok": False, "reason": "the device list changed while probing"}
+        return {"ok": False, "reason": "the device list changed while probing", "verdict": False}
     context = cl.Context([found[0].device])
     try:
         program = cl.Program(context, kernel_source("probe.cl")).build(options=list(BUILD_FLAGS))
@@ -349,7 +358,7 @@ class ProbeCache:
 
     def get(self, key: str) -> dict | None:
         hit = self.load().get(key)
-        return hit if isinstance(hit, dict) and isinstance(hit.get("ok"), bool) else None
+        return hit if isinstance(hit, dict) else None
 
     def put(self, key: str, value: dict) -> None:
         data = self.load()
@@ -396,7 +405,11 @@ def choose(spec: str | None = None) -> tuple[Candidate, list[tuple[Candidate, Pr
     """The device to render on: the most preferred one `spec` allows whose probe passes.
     Returns it and the devices tried before it, with why each failed. Raises DeviceError
     with every device tried and the remedies when none passes."""
-    found = candidates()
+    # Loading Intel's runtime costs a start ~0.1 s: skipped where this machine's last
+    # automatic choice did not need it (the hint's key changes with the CPU and the drivers)
+    cache, hint = ProbeCache(), machine_hint_key()
+    lean = spec is None and (cache.get(hint) or {}).get("fallback") is False
+    found = candidates(fallback=not lean)
     if not found:
         raise DeviceError(f"no OpenCL device found; {REMEDIES}")
     pool, single = select(spec, found)
@@ -410,9 +423,27 @@ def choose(spec: str | None = None) -> tuple[Candidate, list[tuple[Candidate, Pr
             if fresh:            # said once: later starts read the cache ('tbuffer info')
                 import warnings
                 warnings.warn(f"using {candidate.label}, since " + "; ".join(fresh), stacklevel=2)
+            if spec is None:
+                cache.put(hint, {"fallback": candidate.is_fallback, "device": candidate.label})
             return candidate, tried
         tried.append((candidate, result))
+    if lean:                     # the hint was wrong: the next start loads the fallback too
+        cache.put(hint, {"fallback": True, "device": None})
     raise DeviceError(no_device_message(tried, spec, single))
+
+
+def machine_hint_key() -> str:
+    """What the automatic choice depends on besides the devices: the CPU, the system's .icd
+    files, the loader's variables and the pyopencl wheel's own PoCL."""
+    import pyopencl
+    parts = [cpu_identity(), probe_source_hash(), getattr(pyopencl, "VERSION_TEXT", "")]
+    parts += [f"{icd}={_read(icd)}" for icd in _vendor_icds()]
+    icd_files = [p for p in os.environ.get("OCL_ICD_FILENAMES", "").split(":")
+                 if "libintelocl" not in p]          # (not what register_fallback adds)
+    parts += [f"{k}={os.environ.get(k, '')}" for k in
+              ("OCL_ICD_VENDORS", "OPENCL_VENDOR_PATH", "POCL_DEVICES", FALLBACK_ENV)]
+    parts.append(":".join(icd_files))
+    return "machine:" + hashlib.sha256("|".join(parts).encode()).hexdigest()[:24]
 
 
 def no_device_message(tried: list[tuple[Candidate, ProbeResult]], spec: str | None,

@@ -504,6 +504,9 @@ class _Bench:
         self.config = config
         self.renderers = {}
         self.compile = {}
+        if config.runtimes:      # every OpenCL runtime, before the first context (runtime_comparison)
+            from ..pipeline.devices import register_fallback
+            register_fallback()
         self.main = self.tbuffer(16)
         self.rt, self.rt_reason = (load_raytracer(config.threads) if config.raytrace
                                    else (None, "ray tracer switched off (--no-raytrace)"))
