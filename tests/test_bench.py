@@ -225,7 +225,7 @@ class _FakeRayTracer:
         import time
         t0 = time.perf_counter()
         img = self.r.render(scene)
-        time.sleep(2 * img.timings["total"])
+        time.sleep(4 * img.timings["total"])    # a tracer clearly slower, even on a loaded machine
         img.timings = {"total": time.perf_counter() - t0}
         img.info = {"renderer": "raytrace", "rays_per_second": 1e6}
         return img
