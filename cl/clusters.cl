@@ -16,7 +16,7 @@
  */
 #include "tb_lanes.h"
 
-/* camera_direction_from_object (tb_relativity.h) in 16 lanes */
+/* The inverse aberration (TB_CAMERA_RAY, tb_formulas.h) in 16 lanes, normalised */
 inline V3 camera_direction_lanes(V3 n_object, V3 bhat, V3 gbeta, float16 gamma)
 {
     V3 d = camera_ray_lanes(n_object, bhat, gbeta, gamma);

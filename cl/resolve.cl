@@ -79,27 +79,44 @@ inline int wrap_index(int i, int n)
     return k < 0 ? k + n : k;
 }
 
-/* Texture t at (u, v) (v = 0: the image's bottom row), bilinear between texel centres,
- * wrap mode repeat. */
+/* The four texels around (u, v) of a width x height image (v = 0: its bottom row), wrap
+ * mode repeat: their indices, row-major (top-left, top-right, bottom-left, bottom-right),
+ * and the bilinear weights (ax, ay) between texel centres. The one texture addressing of
+ * the kernels: colour textures (texture_sample) and Doppler palette maps (palette_corners). */
+typedef struct {
+    int4 index;
+    float ax, ay;
+} TexelCorners;
+
+TB_INLINE TexelCorners texel_corners(int width, int height, float u, float v)
+{
+    float x = u * (float)width - 0.5f, y = (1.0f - v) * (float)height - 0.5f;
+    float x0 = floorf_(x), y0 = floorf_(y);
+    TexelCorners t;
+    t.ax = x - x0, t.ay = y - y0;
+    int c0 = wrap_index((int)x0, width), c1 = wrap_index((int)x0 + 1, width);
+    int r0 = wrap_index((int)y0, height), r1 = wrap_index((int)y0 + 1, height);
+    t.index = (int4)(r0 * width + c0, r0 * width + c1, r1 * width + c0, r1 * width + c1);
+    return t;
+}
+
+/* Texture t at (u, v), bilinear (texel_corners). */
 TB_INLINE float3 texture_sample(__global const TextureInfo* info, __global const float4* texels,
                              int t, float u, float v)
 {
     const TextureInfo ti = info[t];
-    float x = u * (float)ti.width - 0.5f, y = (1.0f - v) * (float)ti.height - 0.5f;
-    float x0 = floorf_(x), y0 = floorf_(y);
-    float ax = x - x0, ay = y - y0;
-    int c0 = wrap_index((int)x0, ti.width), c1 = wrap_index((int)x0 + 1, ti.width);
-    int r0 = wrap_index((int)y0, ti.height), r1 = wrap_index((int)y0 + 1, ti.height);
+    const TexelCorners k = texel_corners(ti.width, ti.height, u, v);
     __global const float4* img = texels + ti.first;
-    float3 top = (1.0f - ax) * img[r0 * ti.width + c0].xyz + ax * img[r0 * ti.width + c1].xyz;
-    float3 bottom = (1.0f - ax) * img[r1 * ti.width + c0].xyz + ax * img[r1 * ti.width + c1].xyz;
+    float ax = k.ax, ay = k.ay;
+    float3 top = (1.0f - ax) * img[k.index.x].xyz + ax * img[k.index.y].xyz;
+    float3 bottom = (1.0f - ax) * img[k.index.z].xyz + ax * img[k.index.w].xyz;
     return (1.0f - ay) * top + ay * bottom;
 }
 
 #if TB_DOPPLER && TB_DOPPLER_TEXTURES
-/* The table materials of the four texels around (u, v) of the palette map at `map` in
- * material_index (width, height, then the texels' materials, top row first) and their
- * bilinear weights, as texture_sample; repeated materials merged into the first one. */
+/* The table materials of the four texels around (u, v) (texel_corners) of the palette map
+ * at `map` in material_index (width, height, then the texels' materials, top row first)
+ * and their bilinear weights; repeated materials merged into the first one. */
 typedef struct {
     int4 m;
     float4 w;
@@ -107,16 +124,11 @@ typedef struct {
 
 inline TbTexelMaterials palette_corners(__global const int* mi, int map, float u, float v)
 {
-    int width = mi[map], height = mi[map + 1];
-    float x = u * (float)width - 0.5f, y = (1.0f - v) * (float)height - 0.5f;
-    float x0 = floorf_(x), y0 = floorf_(y);
-    float ax = x - x0, ay = y - y0;
-    int c0 = wrap_index((int)x0, width), c1 = wrap_index((int)x0 + 1, width);
-    int r0 = wrap_index((int)y0, height), r1 = wrap_index((int)y0 + 1, height);
+    const TexelCorners k = texel_corners(mi[map], mi[map + 1], u, v);
+    float ax = k.ax, ay = k.ay;
     __global const int* img = mi + map + 2;
     TbTexelMaterials t;
-    t.m = (int4)(img[r0 * width + c0], img[r0 * width + c1], img[r1 * width + c0],
-                 img[r1 * width + c1]);
+    t.m = (int4)(img[k.index.x], img[k.index.y], img[k.index.z], img[k.index.w]);
     t.w = (float4)((1.0f - ax) * (1.0f - ay), ax * (1.0f - ay), (1.0f - ax) * ay, ax * ay);
     if (t.m.w == t.m.x) {
         t.w.x += t.w.w;
@@ -396,8 +408,7 @@ inline void shade_plain_run(const ShadeInputs* in, const TriRecord* restrict sta
         out->z[j] = s;
         S3 d_camera = s3_unit(s3(p00.x + x * px.x + y * py.x, p00.y + x * px.y + y * py.y,
                                  p00.z + x * px.z + y * py.z));
-        S3 dir = s3(s3_dot(a0, d_camera), s3_dot(a1, d_camera), s3_dot(a2, d_camera));
-        dir = s3_add(dir, gbeta);
+        S3 dir = s3_ray_direction(a0, a1, a2, gbeta, d_camera);
         out->doppler[j] = 1.0f / __builtin_sqrtf(s3_dot(dir, dir));
         xo[j] = x_from.x + s * dir.x, yo[j] = x_from.y + s * dir.y, zo[j] = x_from.z + s * dir.z;
         S3 n = FIELD3((const float*)(staged + j), TriRecord, normal);   /* (floats: see tb_scalar.h) */

@@ -52,12 +52,11 @@ inline float16 dist2_16(float16 ax, float16 ay, float16 bx, float16 by)
 }
 #pragma OPENCL FP_CONTRACT OFF
 
-/* camera_direction_from_object (tb_relativity.h) in 16 lanes, not normalised: the S
- * direction of the S' direction n_object is this over its length. */
+/* The inverse aberration (tb_formulas.h) in 16 lanes, not normalised: the S direction of
+ * the S' direction n_object is this over its length. */
 inline V3 camera_ray_lanes(V3 n_object, V3 bhat, V3 gbeta, float16 gamma)
 {
-    float16 k = (gamma - 1.0f) * v3_dot(n_object, bhat);
-    return v3_sub(v3_add(n_object, v3_scale(k, bhat)), gbeta);
+    return TB_CAMERA_RAY(v3_dot, v3_add, v3_sub, v3_scale, n_object, bhat, gbeta, gamma);
 }
 
 /* base[index.s[j]] in lane j, from private arrays: one 16-wide gather where the device has

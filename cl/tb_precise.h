@@ -61,6 +61,21 @@ inline PreciseView precise_view(__constant const View* view)
     return pv;
 }
 
+/* D' = A d + gamma beta (TB_RAY_DIRECTION, tb_formulas.h) in double, in the form
+ * d + k beta + gamma beta, k = (gamma - 1)(d.beta) / |beta|^2: from beta itself (as
+ * float-float), not from the float boost rows. In scalars, so that loops over pixels of it
+ * vectorise. */
+__attribute__((always_inline))
+inline void precise_ray_direction(const PreciseFrame* pf, real dx, real dy, real dz,
+                                  real* ox, real* oy, real* oz)
+{
+    real bx = pf->beta.x, by = pf->beta.y, bz = pf->beta.z, speed2 = pf->speed2;
+    real gamma = pf->gamma;
+    real k = speed2 > 0.0 ? (gamma - 1.0) * (dx * bx + dy * by + dz * bz) / speed2 : 0.0;
+    *ox = dx + k * bx + gamma * bx, *oy = dy + k * by + gamma * by;
+    *oz = dz + k * bz + gamma * bz;
+}
+
 /* S-distance from the imaging event along pixel (x, y)'s backward ray to the plane of the
  * triangle at rest in frame pf whose vertices are v[0..2], v[4..6] and v[8..10] (a
  * TriRecord's first floats). Written in scalars, so that a loop over pixels of it
@@ -74,12 +89,8 @@ inline real precise_hit_distance(const PreciseView* pv, const PreciseFrame* pf, 
     real dz = pv->p00z + (real)x * pv->pxz + (real)y * pv->pyz;
     real len = sqrtr(dx * dx + dy * dy + dz * dz);
     dx = dx / len, dy = dy / len, dz = dz / len;
-    real bx = pf->beta.x, by = pf->beta.y, bz = pf->beta.z, speed2 = pf->speed2;
-    real gamma = pf->gamma;
-    real k = speed2 > 0.0 ? (gamma - 1.0) * (dx * bx + dy * by + dz * bz) / speed2 : 0.0;
-    /* D' = A d + gamma beta */
-    real ox = dx + k * bx + gamma * bx, oy = dy + k * by + gamma * by;
-    real oz = dz + k * bz + gamma * bz;
+    real ox, oy, oz;
+    precise_ray_direction(pf, dx, dy, dz, &ox, &oy, &oz);
     real ax = v[0], ay = v[1], az = v[2];
     real e1x = (real)v[4] - ax, e1y = (real)v[5] - ay, e1z = (real)v[6] - az;
     real e2x = (real)v[8] - ax, e2y = (real)v[9] - ay, e2z = (real)v[10] - az;

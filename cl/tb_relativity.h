@@ -3,6 +3,7 @@
 #define TB_RELATIVITY_H
 #include "tb_types.h"
 #include "tb_fast.h"
+#include "tb_formulas.h"
 
 /* A v for the symmetric spatial boost matrix A of frame fv. */
 inline float3 boost_apply(const FrameView fv, float3 v)
@@ -10,19 +11,11 @@ inline float3 boost_apply(const FrameView fv, float3 v)
     return (float3)(dot3(fv.a0.xyz, v), dot3(fv.a1.xyz, v), dot3(fv.a2.xyz, v));
 }
 
-/* Backward null ray: S-direction d (unit) -> S' direction D' = A d + gamma beta.
- * |D'| = gamma (1 + d.beta) = 1 / Doppler factor; a hit at parameter s is at S-distance s. */
+/* Backward null ray: S-direction d (unit) -> S' direction D' (tb_formulas.h). */
 inline float3 ray_direction_in_frame(const FrameView fv, float3 d_camera)
 {
-    return boost_apply(fv, d_camera) + fv.gbeta.xyz;
-}
-
-/* Inverse aberration: unit S' direction of a backward ray -> unit S direction. */
-inline float3 camera_direction_from_object(const FrameView fv, float3 n_object)
-{
-    float gamma = fv.gbeta.w;
-    float3 b = fv.bhat.xyz;
-    return unit3(n_object + (gamma - 1.0f) * dot3(n_object, b) * b - fv.gbeta.xyz);
+    return TB_RAY_DIRECTION(f3, dot3, add3, fv.a0.xyz, fv.a1.xyz, fv.a2.xyz, fv.gbeta.xyz,
+                            d_camera);
 }
 
 /* Lorentz transformation of a displacement or 4-direction (xyz, w = t) from S to S' (eq. 1). */

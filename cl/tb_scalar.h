@@ -11,6 +11,7 @@
  */
 #ifndef TB_SCALAR_H
 #define TB_SCALAR_H
+#include "tb_formulas.h"
 
 typedef struct {
     float x, y, z;
@@ -26,6 +27,11 @@ inline S3 s3_sub(S3 a, S3 b) { return s3(a.x - b.x, a.y - b.y, a.z - b.z); }
 inline S3 s3_scale(float k, S3 a) { return s3(k * a.x, k * a.y, k * a.z); }
 inline float s3_dot(S3 a, S3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 inline S3 s3_unit(S3 v) { return s3_scale(1.0f / __builtin_sqrtf(s3_dot(v, v)), v); }
+/* ray_direction_in_frame (tb_relativity.h) on S3, from the boost rows a0..a2 */
+inline S3 s3_ray_direction(S3 a0, S3 a1, S3 a2, S3 gbeta, S3 d_camera)
+{
+    return TB_RAY_DIRECTION(s3, s3_dot, s3_add, a0, a1, a2, gbeta, d_camera);
+}
 
 /* Index in floats of struct member m of T, and the xyz of a float4 member of the record
  * at float pointer p (any address space). */

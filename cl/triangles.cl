@@ -159,7 +159,7 @@ inline void image_scale_range(__constant const View* view, float* lo, float* hi)
 /* The paper's per-vertex transform, once per vertex of a visible cluster (first .. first +
  * count - 1 of `points`, first a multiple of LANES): where the camera sees it. Its position relative to the imaging
  * event in its rest frame S' is w = v - x'_from; its S direction d is the inverse
- * aberration of w's direction (camera_direction_from_object, tb_relativity.h), projected
+ * aberration of w's direction (camera_ray_lanes: TB_CAMERA_RAY, tb_formulas.h), projected
  * onto the image plane: (sx, sy) = (d.right, d.up) / |d.fwd|, c = d.fwd (< 0: behind the
  * camera, projected onto the plane behind it), and (sx, sy) in pixels (x_pixel, y_pixel: the
  * pixel index whose sample it is, fractional). The triangles' boxes come from these. */

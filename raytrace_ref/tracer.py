@@ -41,6 +41,7 @@ from tbuffer.checks import check_renderable
 from tbuffer.geometry import SceneGeometry, build_geometry, geometry_key
 from tbuffer.image import Image
 from tbuffer.lights import light_rgb
+from tbuffer.relativity import gamma_of
 
 from . import kernels
 from .embree_scene import FrameScenes
@@ -209,7 +210,7 @@ class RayTracer:
         d_plane = np.empty((height, width), np.float32)
         flat = [a.reshape(n_pix, -1) if k == "rgb" else a.ravel() for k, a in planes.items()]
         betas = np.array([f.beta for f in scene.frames], np.float64).reshape(-1, 3)
-        gammas = 1.0 / np.sqrt(1.0 - np.einsum("ij,ij->i", betas, betas))
+        gammas = gamma_of(betas)
         frame_of_tri = ctx.frame_of_tri
 
         def finish(first: int, stop: int) -> None:

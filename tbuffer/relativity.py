@@ -30,10 +30,13 @@ def check_beta(beta, what: str = "beta") -> np.ndarray:
     return beta
 
 
-def gamma_of(beta) -> float:
-    """Lorentz factor 1/sqrt(1 - |beta|^2) of a velocity (3,)."""
+def gamma_of(beta):
+    """Lorentz factor 1/sqrt(1 - |beta|^2) of a velocity (3,) (a float), or of each row of
+    (..., 3) (an array)."""
     beta = np.asarray(beta, dtype=np.float64)
-    return 1.0 / np.sqrt(1.0 - float(beta @ beta))
+    if beta.ndim == 1:
+        return 1.0 / np.sqrt(1.0 - float(beta @ beta))
+    return 1.0 / np.sqrt(1.0 - np.einsum("...i,...i->...", beta, beta))
 
 
 def boost_matrix(beta) -> np.ndarray:
