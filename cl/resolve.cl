@@ -37,7 +37,6 @@
 #ifndef TB_DOPPLER_TEXTURES                     /* with TB_DOPPLER: textured or base-coloured */
 #define TB_DOPPLER_TEXTURES 0                   /* triangles read palette maps (below) */
 #endif
-#define TB_RESOLVE_RUN 16                       /* pixels per work-item (resolve.py RUN) */
 
 /* The buffers every shaded hit reads (kernel arguments, gathered to keep calls short). */
 typedef struct {

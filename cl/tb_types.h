@@ -1,8 +1,10 @@
-/* Parameter structs shared by the T-Buffer kernels and the host: the only place a layout is
- * written. tbuffer/pipeline/layouts.py has the matching numpy dtypes (the host fills records
- * by member name); tests/test_layouts.py checks every sizeof and offsetof on the device
- * (cl/layout_check.cl). Vector members come first or in groups of four scalars, so no member
- * straddles a 16-byte line. A float4 that holds a point or vector says what its w holds. */
+/* Parameter structs and constants shared by the T-Buffer kernels and the host: the only
+ * place a layout or a shared constant is written. tbuffer/pipeline/layouts.py derives the
+ * numpy dtypes from the structs here (the host fills records by member name), and
+ * tbuffer/pipeline/constants.py reads every `#define NAME number`; tests/test_layouts.py
+ * checks every sizeof and offsetof on the device (cl/layout_check.cl). Vector members come
+ * first or in groups of four scalars, so no member straddles a 16-byte line. A float4 that
+ * holds a point or vector says what its w holds. */
 #ifndef TB_TYPES_H
 #define TB_TYPES_H
 
@@ -79,6 +81,15 @@ typedef struct {
  * LANES): the lanes of float16 in the triangle stage. */
 #define LANES 16
 #define CLUSTER 64           /* triangles per cluster (tbuffer/pipeline/clusters.py) */
+
+/* Raster tiles are TILE_W x TILE_H pixels (TILE_H: the Renderer's tile_height, passed as
+ * -DTILE_H); raster.cl works on float16 rows. Binning cuts a tile's list into chunks of at
+ * most CHUNK triangles, one raster work-item each (cl/binning.cl scan_tiles). */
+#define TILE_W 16
+#define CHUNK 64
+
+/* Pixels per work-item of resolve (cl/resolve.cl, tbuffer/pipeline/resolve.py). */
+#define TB_RESOLVE_RUN 16
 
 /* What the triangle stage made of a candidate (its `binned` byte). */
 #define TB_DROPPED 0         /* covers no pixel centre, faces away, or its frame is left out */

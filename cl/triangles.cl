@@ -26,11 +26,8 @@
 #include "tb_types.h"
 #include "tb_lanes.h"
 
-#ifndef TILE_W
-#define TILE_W 16
-#endif
 #ifndef TILE_H
-#define TILE_H 16
+#error "TILE_H: the host passes the tile height (-DTILE_H, tbuffer/pipeline/frame_setup.py)"
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
 #define MISS_EPS 0.002f      /* pixels of margin of select_lanes' single-sample miss test */

@@ -1,6 +1,7 @@
-"""The host's struct dtypes (tbuffer/pipeline/layouts.py) against the C structs they mirror
-(cl/tb_types.h, cl/tb_spectral.h): the same members in the same order, and on the device
-(cl/layout_check.cl) the same sizeof and offsetof for every struct and member."""
+"""The host's struct dtypes (tbuffer/pipeline/layouts.py, derived from cl/tb_types.h and
+cl/tb_spectral.h) against the C structs: the same members in the same order (read here by
+a second, independent parser), and on the device (cl/layout_check.cl) the same sizeof and
+offsetof for every struct and member."""
 import re
 
 import numpy as np
@@ -44,11 +45,15 @@ def test_every_header_struct_has_a_dtype_with_its_members_in_order():
         assert list(layouts.STRUCTS[name].names) == members, name
 
 
-def test_member_parser_sees_an_added_member():
-    """A member added in C only (even into padding) makes the check above fail."""
+def test_member_parsers_see_an_added_member():
+    """A member added to the header (even into padding) is seen by both parsers: this
+    test's, and the one layouts.py derives the dtypes with (which keeps its C type)."""
     text = (kernel_dir() / "tb_types.h").read_text().replace(
-        "    int slices;", "    int slices;\n    int added;  /* comment */")
+        "    int slices;", "    int slices;\n    int added;  /* comment; */")
     assert c_members(text)["ShadowInfo"] != list(layouts.SHADOW_INFO.names)
+    derived = dict(layouts.c_structs(text))["ShadowInfo"]
+    assert ("added", "int") in derived and ("unused", "int", 2) in derived
+    assert len(derived) == len(layouts.SHADOW_INFO.names) + 1
 
 
 def layout_entries():

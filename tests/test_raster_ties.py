@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import tbuffer
-from tbuffer.pipeline.frame_setup import CHUNK, TILE_W
+from tbuffer.pipeline.constants import (CHUNK, CLUSTER, TB_BINNED, TB_CLUSTER_BINNED,
+                                        TB_FEW_PIXELS, TB_ONE_PIXEL, TILE_W)
 
 from conftest import scene_from_toml
 
@@ -58,18 +59,18 @@ def tile_counts(r, tile_height: int) -> np.ndarray:
 
 
 def candidate_states(r, triangles: int) -> dict:
-    """triangle -> its state in the last pass (TB_BINNED 1, TB_ONE_PIXEL 2, TB_FEW_PIXELS 3;
-    cl/tb_types.h), for the candidates of every cluster of 64 triangles."""
+    """triangle -> its state in the last pass (TB_BINNED, TB_ONE_PIXEL, TB_FEW_PIXELS...), for
+    the candidates of every cluster (cl/triangles.cl setup_triangles)."""
     import pyopencl as cl
-    clusters = -(-triangles // 64)
+    clusters = -(-triangles // CLUSTER)
     counts = np.zeros(clusters, np.int32)
     cl.enqueue_copy(r.queue, counts, r.buffers.get("cluster_candidates", clusters * 4))
-    tri = np.zeros(clusters * 64, np.int32)
+    tri = np.zeros(clusters * CLUSTER, np.int32)
     cl.enqueue_copy(r.queue, tri, r.buffers.get("candidates", tri.nbytes))
-    states = np.zeros(clusters * 64, np.uint8)
+    states = np.zeros(clusters * CLUSTER, np.uint8)
     cl.enqueue_copy(r.queue, states, r.buffers.get("binned", states.nbytes))
-    counts &= 0xFFFF                    # (the bit above: some are binned)
-    return {int(tri[c * 64 + k]): int(states[c * 64 + k])
+    counts &= TB_CLUSTER_BINNED - 1     # (that bit: some are binned)
+    return {int(tri[c * CLUSTER + k]): int(states[c * CLUSTER + k])
             for c in range(clusters) for k in range(counts[c])}
 
 
@@ -81,7 +82,7 @@ DUPLICATES = [
     (2, 200, "one pixel"),               # sub-pixel triangles: the triangle stage's keys
     (2, 64, "few pixels"),               # ~1.5 px triangles: its keys of 2 to 4 samples
 ]
-STATES = {"one pixel": 2, "few pixels": 3}   # TB_ONE_PIXEL, TB_FEW_PIXELS (cl/tb_types.h)
+STATES = {"one pixel": TB_ONE_PIXEL, "few pixels": TB_FEW_PIXELS}
 
 
 @pytest.mark.parametrize("tile_height", TILE_HEIGHTS)
@@ -144,8 +145,8 @@ def test_coplanar_triangles_at_equal_distance_resolve_to_the_larger_index(
     for order in (["big_a", "big_c", "tiny"], ["tiny", "big_c", "big_a"]):
         img = r.render(scene_from_toml(triangle_objects(tmp_path, order), tmp_path))
         states = candidate_states(r, len(order))
-        assert states[order.index("tiny")] in (2, 3)          # the few-pixel path
-        assert states[order.index("big_a")] == states[order.index("big_c")] == 1
+        assert states[order.index("tiny")] in (TB_ONE_PIXEL, TB_FEW_PIXELS)
+        assert states[order.index("big_a")] == states[order.index("big_c")] == TB_BINNED
         expected = np.full((HEIGHT, WIDTH), 0xFFFFFFFF, np.uint32)
         for i, name in enumerate(order):                      # later objects win
             expected[alone[name]] = i

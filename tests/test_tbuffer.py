@@ -8,6 +8,7 @@ from scipy import ndimage
 
 import tbuffer
 from tbuffer.image import BACKGROUND_ID, read_exr
+from tbuffer.pipeline.constants import TB_FEW_PIXELS, TB_ONE_PIXEL
 from tbuffer.tools import reference
 
 from conftest import boundary_mask, scene_from_toml
@@ -596,28 +597,29 @@ subdivisions = 6
 
 
 def read_candidates(renderer, triangles):
-    """The last pass's candidates (cl/triangles.cl): cluster c's fill its slots c 64 ..
-    c 64 + n_c - 1 (n_c in cluster_candidates). Returns their triangles and states, and
+    """The last pass's candidates (cl/triangles.cl): cluster c's fill its slots c CLUSTER ..
+    c CLUSTER + n_c - 1 (n_c in cluster_candidates). Returns their triangles and states, and
     checks that each cluster's slots hold its own triangles, each once."""
     import pyopencl as cl
+    from tbuffer.pipeline.constants import CLUSTER, TB_CLUSTER_BINNED
     q, b = renderer.queue, renderer.buffers
-    clusters = -(-triangles // 64)
+    clusters = -(-triangles // CLUSTER)
     counts = np.zeros(clusters, np.int32)
     cl.enqueue_copy(q, counts, b.get("cluster_candidates", clusters * 4))
     tri = np.zeros(triangles, np.int32)
     cl.enqueue_copy(q, tri, b.get("candidates", triangles * 4))
     states = np.zeros(triangles, np.uint8)
     cl.enqueue_copy(q, states, b.get("binned", triangles))
-    counts &= 0xFFFF                    # (the bit above: some are binned)
-    assert ((counts >= 0) & (counts <= 64)).all()
-    cluster, slot = np.nonzero(np.arange(64)[None, :] < counts[:, None])
-    at = cluster * 64 + slot
-    assert (tri[at] // 64 == cluster).all()
+    counts &= TB_CLUSTER_BINNED - 1     # (that bit: some are binned)
+    assert ((counts >= 0) & (counts <= CLUSTER)).all()
+    cluster, slot = np.nonzero(np.arange(CLUSTER)[None, :] < counts[:, None])
+    at = cluster * CLUSTER + slot
+    assert (tri[at] // CLUSTER == cluster).all()
     assert len(np.unique(tri[at])) == len(at)
     return tri[at], states[at]
 
 
-@pytest.mark.parametrize("size, state", [(96, 2), (256, 3)])   # TB_ONE_PIXEL, TB_FEW_PIXELS
+@pytest.mark.parametrize("size, state", [(96, TB_ONE_PIXEL), (256, TB_FEW_PIXELS)])
 def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_path, size, state):
     """A finely tessellated sphere at 0.9c, 25 units from x'_from, a quarter pixel per
     triangle at 96 x 96 (most take the one-pixel path) and about two pixels at 256 x 256

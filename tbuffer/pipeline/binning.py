@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .constants import CHUNK, TILE_W
 from .opencl import wait_idle
-from .frame_setup import CHUNK, TILE_W, pipeline_kernel, tiles
+from .frame_setup import pipeline_kernel, tiles
 from .triangles import list_grid
 
 # Tile tables kept on the device (each its own buffer), most recently used last: render.spp

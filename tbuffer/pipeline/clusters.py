@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import SceneGeometry
+from .constants import CLUSTER, LANES
 from .frame_setup import pipeline_kernel
-from .triangles import LANES, LOCAL_SIZE, round_up
+from .triangles import round_up
 
-CLUSTER = LOCAL_SIZE       # triangles per cluster = per triangle-stage work-group
 NO_CONE = -2.0             # cone.w of a cluster without the back-facing test
 
 

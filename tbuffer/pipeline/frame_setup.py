@@ -12,11 +12,10 @@ import numpy as np
 from ..camera import CameraBasis
 from ..relativity import boost_matrix, event_offset, gamma_of, object_from_camera
 from ..scene import Scene
+from .constants import TILE_W
 from .devices import BUILD_FLAGS   # (the probe builds with them too)
 from .layouts import FRAME_VIEW, LIGHT_DATA, VIEW, records
 
-TILE_W = 16           # tile width: raster.cl works on float16 rows
-CHUNK = 64            # triangles per raster work-group of a tile's list (binning.py)
 # The per-frame stages' kernels, built as one program: one PoCL cache load instead of four
 # at Renderer() (one-shot renders pay it). Their files stay one stage each.
 PIPELINE = ("clusters.cl", "triangles.cl", "binning.cl", "raster.cl")
@@ -26,8 +25,8 @@ def pipeline_kernel(programs, name: str, tile_height: int):
     """Kernel `name` of the per-frame stages' program for tiles of TILE_W x tile_height."""
     # correctly rounded division: the one-pixel path (scalar) and raster (float16) must
     # compute the same key for the same pixel on any device
-    return programs.kernel(PIPELINE, name, flags=BUILD_FLAGS,
-                           TILE_W=TILE_W, TILE_H=tile_height, CHUNK=CHUNK)
+    # (TILE_W and CHUNK are cl/tb_types.h's; the tile height is the Renderer's)
+    return programs.kernel(PIPELINE, name, flags=BUILD_FLAGS, TILE_H=tile_height)
 
 
 def tiles(pixels: int, tile: int) -> int:

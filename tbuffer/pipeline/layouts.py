@@ -1,18 +1,23 @@
-"""numpy dtypes of the structs the host fills or sizes (cl/tb_types.h, cl/tb_spectral.h).
+"""numpy dtypes of the structs the host fills or sizes, derived from cl/tb_types.h (and
+DopplerView of cl/tb_spectral.h).
 
-The C headers are the only place a layout is written; this module names the same members in
-the same order with their OpenCL C types, and derives each offset from the OpenCL alignment
-rules (a vector of n components is aligned to n times its component, three counting as four;
-a struct to its largest member; its size rounded up to that). tests/test_layouts.py checks
-every struct's size and every member's offset on the device (cl/layout_check.cl) and that
-the members match the header's, so a member added on one side only fails the tests.
+The C headers are the only place a layout is written: this module reads each struct's
+members (name, OpenCL C type, array length) from the header text and derives every offset
+from the OpenCL alignment rules (a vector of n components is aligned to n times its
+component, three counting as four; a struct to its largest member; its size rounded up to
+that). tests/test_layouts.py checks every struct's size and every member's offset on the
+device (cl/layout_check.cl), so a rule this module gets wrong fails the tests.
 
 Packers fill records by member name: `rec["c"] = ...`, `rec["x_from"] = [x, y, z, t]`. A
 float4 or int4 member is a (4,) subarray; what its w holds is said in the header.
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
+
+from .opencl import kernel_dir
 
 # OpenCL C scalar types and their numpy equivalents
 SCALARS = {"float": np.float32, "int": np.int32, "uint": np.uint32}
@@ -55,64 +60,47 @@ def cl_struct(name: str, members) -> np.dtype:
 
 STRUCTS: dict[str, np.dtype] = {}
 
-VIEW = cl_struct("View", [
-    ("p00", "float4"), ("px", "float4"), ("py", "float4"),
-    ("forward", "float4"), ("right", "float4"), ("up", "float4"),
-    ("x_from", "float4"),
-    ("tan_half_fov_x", "float"), ("tan_half_fov_y", "float"), ("c", "float"), ("ambient", "float"),
-    ("background", "float4"),
-    ("width", "int"), ("height", "int"), ("tiles_x", "int"), ("tiles_y", "int"),
-    ("lights", "int"), ("frames", "int"), ("shading", "int"), ("triangles", "int"),
-    ("x_from_lo", "float4"), ("sample", "float4"),
-])
+# The headers whose structs the host sees, and which of their structs (None: all); the
+# others are kernel-private (TbDopplerSum: an accumulator of the Doppler shading).
+HOST_STRUCTS = (("tb_types.h", None), ("tb_spectral.h", ("DopplerView",)))
+STRUCT = re.compile(r"typedef\s+struct\s*\{(.*?)\}\s*(\w+)\s*;", re.S)
+MEMBER = re.compile(r"(\w+)\s*(?:\[\s*(\d+)\s*\])?")
 
-FRAME_VIEW = cl_struct("FrameView", [
-    ("x_from", "float4"), ("a0", "float4"), ("a1", "float4"), ("a2", "float4"),
-    ("gbeta", "float4"), ("bhat", "float4"), ("x_from_lo", "float4"),
-    ("beta_hi", "float4"), ("beta_lo", "float4"), ("offset", "float4"),
-])
 
-TRI_RECORD = cl_struct("TriRecord", [
-    ("v0", "float4"), ("v1", "float4"), ("v2", "float4"), ("normal", "float4"),
-])
+def c_structs(text: str) -> list:
+    """[(struct name, [(member name, C type[, array length]), ...]), ...] of the
+    `typedef struct { ... } Name;` definitions of C header text, in order."""
+    text = re.sub(r"/\*.*?\*/", " ", text, flags=re.S)
+    text = re.sub(r"//[^\n]*", " ", text)
+    structs = []
+    for body, name in STRUCT.findall(text):
+        members = []
+        for decl in filter(None, (d.strip() for d in body.split(";"))):
+            ctype, names = decl.split(None, 1)
+            for declarator in names.split(","):
+                field, count = MEMBER.fullmatch(declarator.strip()).groups()
+                members.append((field, ctype) if count is None else (field, ctype, int(count)))
+        structs.append((name, members))
+    return structs
 
-TRI_SHADING = cl_struct("TriShading", [("n0", "float4"), ("n1", "float4"), ("n2", "float4"),
-                                       ("tex_v", "float4"), ("material", "float4")])
 
-TEXTURE_INFO = cl_struct("TextureInfo", [("first", "int"), ("width", "int"), ("height", "int"),
-                                         ("unused", "int")])
+for _header, _wanted in HOST_STRUCTS:
+    for _name, _members in c_structs((kernel_dir() / _header).read_text()):
+        if _wanted is None or _name in _wanted:
+            cl_struct(_name, _members)
 
-TRI_ROWS = cl_struct("TriRows", [
-    ("num", "float"), ("translucent", "float"), ("first_row", "float"), ("last_row", "float"),
-])
-
-TRI_SETUP = cl_struct("TriSetup", [("edge", "float4", 3), ("den", "float4"), ("rows", "TriRows")])
-
-LIGHT_DATA = cl_struct("LightData", [
-    ("position", "float4"), ("intensity", "float4"),
-    ("spectrum_scale", "float"), ("spectrum_index", "float"), ("unused", "float", 2),
-])
-
-SHADOW_INFO = cl_struct("ShadowInfo", [
-    ("first_face", "int"), ("first_tile", "int"), ("tiles_per_side", "int"),
-    ("face_resolution", "int"),
-    ("lift", "float"), ("end_gap", "float"), ("slice_start", "float"), ("slice_length", "float"),
-    ("slices", "int"), ("static_planar", "int"), ("unused", "int", 2),
-    ("static_plane", "float4"),
-])
-
-DOPPLER_VIEW = cl_struct("DopplerView", [
-    ("xyz_to_rgb", "float4", 3), ("grid1", "float4"), ("grid2", "float4"),
-    ("n1", "int"), ("n2", "int"), ("spectra", "int"), ("searchlight", "int"),
-    ("light_table_row", "int"), ("texture_rows", "int"), ("unused", "int", 2),
-])
+VIEW = STRUCTS["View"]
+FRAME_VIEW = STRUCTS["FrameView"]
+TRI_RECORD = STRUCTS["TriRecord"]
+TRI_SHADING = STRUCTS["TriShading"]
+TEXTURE_INFO = STRUCTS["TextureInfo"]
+TRI_ROWS = STRUCTS["TriRows"]
+TRI_SETUP = STRUCTS["TriSetup"]
+LIGHT_DATA = STRUCTS["LightData"]
+SHADOW_INFO = STRUCTS["ShadowInfo"]
+DOPPLER_VIEW = STRUCTS["DopplerView"]
 
 
 def records(dtype: np.dtype, n: int = 1) -> np.ndarray:
     """n zeroed records of `dtype` (index [0] for one struct)."""
     return np.zeros(n, dtype)
-
-
-def as_bytes(recs: np.ndarray) -> np.ndarray:
-    """The records as the uint8 buffer the kernels read (no copy)."""
-    return np.ascontiguousarray(recs).view(np.uint8)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .frame_setup import TILE_W, pipeline_kernel
+from .constants import TILE_W
+from .frame_setup import pipeline_kernel
 from .opencl import wait_idle
-from .triangles import LOCAL_SIZE, round_up
 
 
 class RasterStage:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .binning import BinningStage
+from .constants import TB_CULL_BACK, TB_TRANSLUCENT
 from ..camera import imaging_times, subpixel_offsets
 from ..checks import check_renderable
 from ..errors import SceneError
@@ -41,9 +42,6 @@ class VisibilityPass:
     frames: object
     bins: tuple
     binned: object
-
-
-TB_TRANSLUCENT, TB_CULL_BACK = 1, 2         # the per-triangle flag bits of cl/tb_types.h
 
 
 def triangle_flags(geometry: SceneGeometry) -> np.ndarray:

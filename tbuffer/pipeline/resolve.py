@@ -9,9 +9,9 @@ import sys
 
 import numpy as np
 
+from .constants import TB_RESOLVE_RUN
 from .layouts import DOPPLER_VIEW, records
 
-RUN = 16              # pixels per work-item (cl/resolve.cl TB_RESOLVE_RUN)
 LOCAL_SIZE = 16       # work-items per work-group
 
 
@@ -80,7 +80,7 @@ class ResolveStage:
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)
         if shadow_tiles is None:
             shadow_tiles = (buffers.get("shadow_tiles_unused", 16),) * 2
-        kernel(queue, (round_up(-(-n // RUN), LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
+        kernel(queue, (round_up(-(-n // TB_RESOLVE_RUN), LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
                lights_buf, g["records"], g["shading"], g["color"], g["texture_info"],
                g["texels"], maps_buf, info_buf, faces_buf, *doppler,
                fragments_buf, g["opacity"], *shadow_tiles, *planes)

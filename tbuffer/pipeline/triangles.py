@@ -5,12 +5,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .constants import CLUSTER
 from .frame_setup import pipeline_kernel
 from .layouts import TRI_SETUP
 
-LOCAL_SIZE = 64       # triangles per cluster (cl/tb_types.h CLUSTER)
 CLUSTERS_PER_GROUP = 16  # work-group of setup_triangles (a cluster per work-item)
-LANES = 16            # triangles per work-item (float16 lanes, cl/triangles.cl)
 LIST_GROUPS = 64      # work-groups (of one work-item) of the kernels that loop over the
                       # candidates, whose number stays on the device
 
@@ -22,14 +21,14 @@ def round_up(n: int, m: int) -> int:
 def list_grid(triangles: int):
     """(global, local) sizes of a kernel looping over the clusters' candidates, LANES at a
     time (each work-item a contiguous share of the clusters)."""
-    groups = min(LIST_GROUPS, -(-triangles // LOCAL_SIZE))
+    groups = min(LIST_GROUPS, -(-triangles // CLUSTER))
     return (max(groups, 1),), (1,)
 
 
 @dataclass
 class Candidates:
     """What the triangle stage leaves on the device for binning: the candidates (int:
-    triangle index; cluster c's in slots c LOCAL_SIZE .. c LOCAL_SIZE + n_c - 1) and their
+    triangle index; cluster c's in slots c CLUSTER .. c CLUSTER + n_c - 1) and their
     numbers n_c (`cluster_counts`, int per cluster, plus TB_CLUSTER_BINNED of
     cl/tb_types.h where some are binned), and per slot its state `binned` (TB_BINNED,
     TB_DROPPED, TB_ONE_PIXEL or TB_FEW_PIXELS: the last two are in the Time-Buffer
@@ -57,7 +56,7 @@ class TriangleStage:
         """cluster_visible: the cluster stage's flags (clusters.py); tbuf: the Time-Buffer,
         cleared, which the one- and few-pixel triangles' keys go into."""
         g = geometry_buffers
-        clusters = -(-triangles // LOCAL_SIZE)
+        clusters = -(-triangles // CLUSTER)
         out = Candidates(buffers.get("candidates", triangles * 4),
                          buffers.get("cluster_candidates", clusters * 4),
                          buffers.get("binned", triangles),
