@@ -1,4 +1,4 @@
-/* Stage 2c: cluster culling (host: tbuffer/pipeline/clusters.py), before the triangles.
+/* Stage 2a: cluster culling (host: tbuffer/pipeline/clusters.py), before the triangles.
  *
  * A cluster is the CLUSTER consecutive triangles of one triangle-stage work-group, all in
  * one frame S'. Its bounds are static in S': a sphere (centre, radius) holding its

@@ -1,4 +1,4 @@
-/* Stage 4+5: tiled rasterization and the Time-Buffer compare (host: tbuffer/pipeline/raster.py).
+/* Stages 4-5: tiled rasterization and the Time-Buffer compare (host: tbuffer/pipeline/raster.py).
  *
  * One work-item per chunk of a tile's triangle list (raster_chunk), a tile row at a time,
  * 16 pixels wide as float16 (PoCL does not vectorise a kernel with its own triangle loop

@@ -132,25 +132,26 @@ intensity = 40.0
 
 def test_renderers_agree_at_spp_4(renderer, tracer, tmp_path):
     scene = scene_from_toml(MOVING_AT_09C, tmp_path)
-    ref = renderer.render(scene)
-    img = tracer.render(scene)
+    tb_img = renderer.render(scene)           # the T-Buffer's image
+    rt_img = tracer.render(scene)             # the ray tracer's
     centre = scene.copy()
     centre.render.spp = 1
-    one = renderer.render(centre)
-    with saved_on_failure("spp4_agree", raytrace=img, tbuffer=ref):
-        assert ref.info["spp"] == 4 and img.info["spp"] == 4
+    tb_centre = renderer.render(centre)
+    with saved_on_failure("spp4_agree", raytrace=rt_img, tbuffer=tb_img):
+        assert tb_img.info["spp"] == 4 and rt_img.info["spp"] == 4
         # the channels are the pixel centres' (T-Buffer: exactly its spp = 1 image)
         for k in ("prim_id", "obj_id", "t", "z"):
-            np.testing.assert_array_equal(getattr(ref, k), getattr(one, k))
-        np.testing.assert_array_equal(ref.extra["D"], one.extra["D"])
-        covered = ref.covered | img.covered
-        assert (ref.prim_id == img.prim_id)[covered].mean() >= 0.99
+            np.testing.assert_array_equal(getattr(tb_img, k), getattr(tb_centre, k))
+        np.testing.assert_array_equal(tb_img.extra["D"], tb_centre.extra["D"])
+        covered = tb_img.covered | rt_img.covered
+        assert (tb_img.prim_id == rt_img.prim_id)[covered].mean() >= 0.99
         # RGB: the same sub-pixel positions in both, so edges agree too
-        partial = np.any(ref.rgb != one.rgb, axis=-1)
+        partial = np.any(tb_img.rgb != tb_centre.rgb, axis=-1)
         assert partial.sum() > 200                       # antialiased outlines
-        close = np.all(np.abs(img.rgb - ref.rgb) <= 1e-3 * np.abs(ref.rgb) + 1e-5, axis=-1)
+        close = np.all(np.abs(rt_img.rgb - tb_img.rgb) <= 1e-3 * np.abs(tb_img.rgb) + 1e-5,
+                       axis=-1)
         assert close.mean() > 0.995 and close[partial].mean() > 0.98
-        np.testing.assert_allclose(img.rgb, ref.rgb, atol=0.26)  # a pixel: 1 sample of 4 at most
+        np.testing.assert_allclose(rt_img.rgb, tb_img.rgb, atol=0.26)  # 1 sample of 4 at most
 
 
 def test_passes_of_one_imaging_time_share_the_cluster_stage(tmp_path, monkeypatch):

@@ -1,7 +1,8 @@
 """The T-Buffer renderer: the pipeline of docs/ARCHITECTURE.md on an OpenCL device.
 
-setup (host, per imaging time) -> vertices -> clusters -> triangles (one-pixel keys stored)
--> binning -> raster + atom_max -> (shadows) -> resolve/shade.
+1 setup (host, per imaging time) -> 2a clusters (culling) -> 2b triangles (each visible
+cluster's vertices transformed, then its candidates set up; one- and few-pixel keys stored)
+-> 3 binning -> 4-5 raster + atom_max -> (shadows) -> 6 resolve/shade.
 Kernels are built once, when the Renderer is made; geometry stays on the device while the
 scene's objects do not change, so repeated frames (animations, benchmarks) only upload the
 few hundred bytes of the per-frame setup.
@@ -245,8 +246,8 @@ class Renderer:
         without a shutter). With render.spp = N > 1 each imaging time is N passes, each with
         the pixel grid shifted to one sub-pixel position (tbuffer.camera.subpixel_offsets),
         RGB their average, and one more pass at the pixel centres of the latest time gives
-        the other channels. The passes of one imaging time share its cluster stage;
-        vertex and triangle setup, binning, raster, shadows and resolve run per pass."""
+        the other channels. The passes of one imaging time share its cluster stage; the
+        triangle stage, binning, raster, shadows and resolve run per pass."""
         t_start = time.perf_counter()
         self._cluster_event = None        # stages are shared within one render, never across
         geometry = self.prepare(scene)

@@ -1,4 +1,5 @@
-"""Stage 2 host side: per-triangle setup (cl/triangles.cl)."""
+"""Stage 2b host side: the triangle stage, per visible cluster its vertex transform and its
+triangles' setup (cl/triangles.cl)."""
 from __future__ import annotations
 
 from dataclasses import dataclass

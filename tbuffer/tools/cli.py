@@ -111,7 +111,7 @@ def _render_command(what, make_renderer, scene, output, width, height, beta, tim
     _report(img, output, what)
     # an empty image says why (an empty scene has had its warning already)
     if sc.objects and not np.any(np.asarray(img.obj_id) != 0xFFFFFFFF):
-        from .where import nothing_visible
+        from ..apparent import nothing_visible
         click.echo(nothing_visible(sc), err=True)
 
 
