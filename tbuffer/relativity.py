@@ -82,11 +82,6 @@ def camera_from_object(x_object, t_object, beta, c: float = 1.0, origin=None,
     return x, t
 
 
-def frame_from_camera(frame, x_camera, t_camera, c: float = 1.0):
-    """S -> rest coordinates of a scene Frame (its beta, origin and origin_time)."""
-    return object_from_camera(x_camera, t_camera, frame.beta, c, frame.origin, frame.origin_time)
-
-
 def camera_from_frame(frame, x_object, t_object, c: float = 1.0):
     """Rest coordinates of a scene Frame -> S."""
     return camera_from_object(x_object, t_object, frame.beta, c, frame.origin, frame.origin_time)
@@ -111,41 +106,3 @@ def event_matrix(beta, c: float = 1.0) -> np.ndarray:
     m[3, :3] = -g * beta / c
     m[3, 3] = g
     return m
-
-
-def ray_direction_in_frame(d_camera, beta) -> np.ndarray:
-    """Backward null ray S-direction d (..., 3), unit -> its S' direction D' (..., 3).
-
-    D' = d + (gamma-1)(d.b) b + gamma beta. Not normalised: a hit at parameter s along D' is
-    at S-distance s, and |D'| = gamma (1 + d.beta) = 1 / Doppler factor.
-    """
-    d = np.asarray(d_camera, dtype=np.float64)
-    beta = np.asarray(beta, dtype=np.float64)
-    return d @ boost_matrix(beta).T + gamma_of(beta) * beta
-
-
-def camera_direction_from_object(n_object, beta) -> np.ndarray:
-    """Inverse aberration: unit S'-direction n' of a backward ray -> unit S-direction d."""
-    n = np.asarray(n_object, dtype=np.float64)
-    d = ray_direction_in_frame(n, -np.asarray(beta, dtype=np.float64))
-    return d / np.linalg.norm(d, axis=-1, keepdims=True)
-
-
-def aberrate_cos(cos_theta, speed: float):
-    """Einstein aberration along the motion: cos(theta') = (cos(theta)+beta)/(1+beta cos(theta)).
-
-    theta is the angle in S between the backward ray and beta, theta' the same angle in S'.
-    """
-    cos_theta = np.asarray(cos_theta, dtype=np.float64)
-    return (cos_theta + speed) / (1.0 + speed * cos_theta)
-
-
-def doppler_factor(d_camera, beta):
-    """D = nu_obs / nu_emit = 1 / (gamma (1 + d.beta)) for a source at rest in S'.
-
-    d_camera (..., 3): unit backward-ray direction from the camera to the source, in S.
-    D > 1 (blue shift) when the source approaches (d.beta < 0).
-    """
-    d = np.asarray(d_camera, dtype=np.float64)
-    beta = np.asarray(beta, dtype=np.float64)
-    return 1.0 / (gamma_of(beta) * (1.0 + d @ beta))

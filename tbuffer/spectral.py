@@ -74,11 +74,6 @@ def rgb_of(spectrum) -> np.ndarray:
     return xyz_of(spectrum) @ xyz_to_rgb_matrix().T
 
 
-def xy_of_xyz(xyz) -> np.ndarray:
-    xyz = np.asarray(xyz, np.float64)
-    return xyz[..., :2] / xyz.sum(-1, keepdims=True)
-
-
 # ----------------------------------------------------------------------------- spectra
 
 def log_planck(wavelength_nm, kelvin: float) -> np.ndarray:
@@ -422,7 +417,7 @@ def log_xyz_shifted(rho: Spectrum, light: Spectrum, doppler: float, doppler_ligh
                     searchlight: bool = True) -> np.ndarray:
     """Direct reference, no table: ln XYZ (3,) of the observed reflected spectrum
     D^5 D_L^5 rho(D lambda) S(D D_L lambda) (searchlight) or rho(D lambda) S(D D_L lambda)
-    (before the shift-only luminance normalisation). For tests and the reference ray tracer."""
+    (before the shift-only luminance normalisation). The tests' reference for the tables."""
     lam = WAVELENGTHS * doppler
     out = _log_xyz((rho.log_at(lam) + light.log_at(lam * doppler_light))[None])[0]
     if searchlight:

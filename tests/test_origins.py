@@ -81,12 +81,15 @@ def test_bad_origins_are_scene_errors_naming_file_and_key(tmp_path, bad, words):
 
 
 def test_origin_event_is_the_rest_origin(tmp_path):
-    from tbuffer.relativity import camera_from_frame, event_matrix, frame_from_camera
+    from tbuffer.relativity import camera_from_frame, event_matrix, object_from_camera
     from tbuffer.pipeline.frame_setup import pack_scene_frames
     from tbuffer.camera import camera_basis
     s = far(tmp_path)
     f = s.frames[1]
     f.origin_time = 2.5
+
+    def frame_from_camera(f, x, t):
+        return object_from_camera(x, t, f.beta, 1.0, f.origin, f.origin_time)
     x, t = frame_from_camera(f, f.origin, f.origin_time)
     np.testing.assert_allclose(x, 0, atol=1e-12) and np.testing.assert_allclose(t, 0, atol=1e-12)
     e = np.array([0.3, -1.0, 4.0]), 7.0

@@ -103,13 +103,6 @@ def test_renderer_relativity_agrees_with_the_reference(beta):
     for c in (1.0, 3.0):
         for mine, theirs in zip(rel.object_from_camera(x, t, beta, c), ref.boost(x, t, beta, c)):
             np.testing.assert_allclose(mine, theirs, atol=1e-12)
-    d = rng.normal(size=(20, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    np.testing.assert_allclose(rel.ray_direction_in_frame(d, beta),
-                               ref.backward_ray(x[0], t[0], d, beta)[2], atol=1e-12)
-    np.testing.assert_allclose(rel.doppler_factor(d, beta), ref.doppler(d, beta), rtol=1e-12)
-    np.testing.assert_allclose(rel.camera_direction_from_object(d, beta),
-                               ref.camera_direction(d, beta), atol=1e-12)
 
 
 def test_renderer_camera_agrees_with_the_reference():

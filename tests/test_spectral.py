@@ -26,6 +26,12 @@ trapezoid = getattr(np, "trapezoid", None) or np.trapz
 SHAPE = colour.SpectralShape(360, 780, 1)
 
 
+def xy_of_xyz(xyz) -> np.ndarray:
+    """CIE xy chromaticity of XYZ (..., 3)."""
+    xyz = np.asarray(xyz, np.float64)
+    return xyz[..., :2] / xyz.sum(-1, keepdims=True)
+
+
 def blackbody_xy(kelvin: float) -> np.ndarray:
     """colour-science's chromaticity of a Planck radiator (default CIE 1931 2-degree CMFs)."""
     return colour.XYZ_to_xy(colour.sd_to_XYZ(colour.sd_blackbody(kelvin, SHAPE)))
@@ -66,7 +72,7 @@ def test_planck_matches_colour_science_inside_and_far_outside_the_visible():
 def test_blackbody_colour_matches_colour_science_and_light_rgb():
     for kelvin in (1500.0, 3000.0, 6504.0, 20000.0):
         xyz = sp.Spectrum(kelvin=kelvin).xyz()
-        np.testing.assert_allclose(sp.xy_of_xyz(xyz), blackbody_xy(kelvin), atol=1e-12)
+        np.testing.assert_allclose(xy_of_xyz(xyz), blackbody_xy(kelvin), atol=1e-12)
         np.testing.assert_allclose(sp.rgb_of(sp.Spectrum(kelvin=kelvin).normalised().at(sp.WAVELENGTHS)),
                                    blackbody_rgb(kelvin), atol=1e-12)
 
@@ -93,7 +99,7 @@ def test_sigmoid_polynomial_matches_colour_science_jakob_2019():
 def test_white_is_rec709_white_and_reflectances_round_trip():
     white = sp.white()
     np.testing.assert_allclose(sp.rgb_of(white.at(sp.WAVELENGTHS)), 1.0, atol=1e-12)
-    np.testing.assert_allclose(sp.xy_of_xyz(white.xyz()),
+    np.testing.assert_allclose(xy_of_xyz(white.xyz()),
                                colour.RGB_COLOURSPACES["sRGB"].whitepoint, atol=1e-4)
     for rgb in [(0.85, 0.75, 0.55), (0.8, 0.3, 0.3), (0.1, 0.9, 0.2), (0.3, 0.3, 0.8)]:
         coefficients, err = sp.reflectance(rgb)
@@ -229,8 +235,8 @@ def test_grey_surface_under_blackbody_at_rest_with_it_looks_like_blackbody_at_d_
     xyz, xyz_rest, xyz_shift = pixel_xyz(img), pixel_xyz(rest), pixel_xyz(shift)
     for i, j in sample_pixels(lit):
         dt = float(d[i, j]) * kelvin
-        np.testing.assert_allclose(sp.xy_of_xyz(xyz[i, j]), blackbody_xy(dt), atol=1e-4)
-        np.testing.assert_allclose(sp.xy_of_xyz(xyz_shift[i, j]), blackbody_xy(dt), atol=1e-4)
+        np.testing.assert_allclose(xy_of_xyz(xyz[i, j]), blackbody_xy(dt), atol=1e-4)
+        np.testing.assert_allclose(xy_of_xyz(xyz_shift[i, j]), blackbody_xy(dt), atol=1e-4)
         # Searchlight: D^5 rho P_T(D lambda) = rho P_{DT}(lambda), so Y scales as Y(P_DT)/Y(P_T).
         ratio = blackbody_luminance(dt) / blackbody_luminance(kelvin)
         assert xyz[i, j, 1] / xyz_rest[i, j, 1] == pytest.approx(ratio, rel=1e-3)
@@ -257,7 +263,7 @@ def test_light_in_another_frame_is_doppler_shifted_onto_the_surface(
     xyz, xyz_rest = pixel_xyz(img), pixel_xyz(rest)
     for i, j in sample_pixels(lit):
         t_eff = float(total[i, j]) * kelvin
-        np.testing.assert_allclose(sp.xy_of_xyz(xyz[i, j]), blackbody_xy(t_eff), atol=1e-4)
+        np.testing.assert_allclose(xy_of_xyz(xyz[i, j]), blackbody_xy(t_eff), atol=1e-4)
         ratio = blackbody_luminance(t_eff) / blackbody_luminance(kelvin)
         assert xyz[i, j, 1] / xyz_rest[i, j, 1] == pytest.approx(ratio, rel=1e-3)
 
@@ -463,7 +469,7 @@ def test_ray_tracer_mirror_moving_along_its_normal_doubles_the_doppler_shift(tra
     factor = (1.0 + beta) / (1.0 - beta)
     xyz = centre @ np.linalg.inv(sp.xyz_to_rgb_matrix()).T
     for v in xyz:
-        np.testing.assert_allclose(sp.xy_of_xyz(v), blackbody_xy(factor * kelvin), atol=2e-4)
+        np.testing.assert_allclose(xy_of_xyz(v), blackbody_xy(factor * kelvin), atol=2e-4)
     # Searchlight: luminance Y(P_{D T}) / Y(P_T) times the rest luminance rho w k.
     rest = scene_from_toml(text.replace("doppler = true", "doppler = false")
                            .replace("searchlight = true", "searchlight = false"), tmp_path, "r.toml")
