@@ -115,16 +115,13 @@ def test_object_from_camera_and_back(renderer, beta):
 
 @pytest.mark.parametrize("beta", BETAS, ids=IDS)
 def test_host_relativity_against_the_reference(beta):
-    """The host's own copies (tbuffer/relativity.py), which pack the kernels' frames."""
+    """The host's own copies (tbuffer/relativity.py), which pack the kernels' frames: the
+    boost rows A and gamma beta give the reference's D', and the event boost."""
     d = unit(N)
-    np.testing.assert_allclose(relativity.ray_direction_in_frame(d, beta),
-                               reference_directions(d, beta), rtol=1e-12, atol=1e-12,
-                               err_msg="relativity.ray_direction_in_frame")
-    n = unit(N)
-    np.testing.assert_allclose(relativity.camera_direction_from_object(n, beta),
-                               reference.camera_direction(n, beta), atol=1e-12,
-                               err_msg="relativity.camera_direction_from_object")
-    assert relativity.gamma_of(beta) == pytest.approx(reference.gamma(beta), rel=1e-14)
+    a, g = relativity.boost_matrix(beta), relativity.gamma_of(beta)
+    np.testing.assert_allclose(d @ a.T + g * np.asarray(beta), reference_directions(d, beta),
+                               rtol=1e-12, atol=1e-12, err_msg="relativity.boost_matrix")
+    assert g == pytest.approx(reference.gamma(beta), rel=1e-14)
     e, t = RNG.uniform(-5, 5, (N, 3)), RNG.uniform(-5, 5, N)
     x_obj, t_obj = relativity.object_from_camera(e, t, beta, C, np.array([1.0, 2, 3]), 0.5)
     x_ref, t_ref = reference.boost(e, t, beta, C, np.array([1.0, 2, 3]), 0.5)

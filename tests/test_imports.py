@@ -5,8 +5,6 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-# Known and to be broken where those modules are worked on (issue 25's device probe)
-KNOWN_CYCLES = [{"tbuffer.pipeline.devices", "tbuffer.pipeline.opencl"}]
 
 
 def module_graph(package: Path) -> dict[str, set[str]]:
@@ -64,7 +62,7 @@ def cycles(graph: dict[str, set[str]]) -> list[set[str]]:
 def test_no_import_cycles():
     for package in ("tbuffer", "raytrace_ref"):
         found = cycles(module_graph(ROOT / package))
-        assert [c for c in found if c not in KNOWN_CYCLES] == [], package
+        assert found == [], package
 
 
 def test_the_cycle_finder_sees_a_cycle():

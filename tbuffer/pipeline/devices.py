@@ -27,12 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import DeviceError
+from .opencl import BUILD_FLAGS, PORTABLE_ENV, kernel_dir, missing_extensions, python_signal_handlers
 
-REQUIRED_EXTENSIONS = {
-    "cl_khr_int64_base_atomics": "64-bit atomics (the Time-Buffer's atom_max)",
-    "cl_khr_int64_extended_atomics": "64-bit atom_max",
-}
-BUILD_FLAGS = ("-cl-fp32-correctly-rounded-divide-sqrt",)   # the pipeline's own (frame_setup)
 PROBE_ITEMS = 64
 PROBE_TIMEOUT_S = 120.0          # a first build on a loaded machine; a hang costs this once
 CACHE_ENV = "TBUFFER_CACHE_DIR"  # default: $XDG_CACHE_HOME/tbuffer or ~/.cache/tbuffer
@@ -47,6 +43,7 @@ FALLBACK_LIBRARIES = (("intel-cmplr-lib-rt", ("libimf.so", "libsvml.so", "libirn
 # ----------------------------------------------------------------------------- the fallback
 
 _fallback_state: str | None = None
+_loader_started = False          # this process has listed the platforms (the loader is fixed)
 
 
 def _distribution_file(distribution: str, name: str) -> Path | None:
@@ -80,6 +77,8 @@ def register_fallback() -> str:
         return _fallback_state
     library = _distribution_file("intel-opencl-rt", "libintelocl.so")
     listed = [p for p in os.environ.get("OCL_ICD_FILENAMES", "").split(":") if p]
+    if _loader_started:
+        return "Intel CPU runtime (pip): not loaded (this process listed its devices without it)"
     if os.environ.get(FALLBACK_ENV) == "0":
         _fallback_state = f"Intel CPU runtime (pip): not registered ({FALLBACK_ENV}=0)"
     elif library is None:
@@ -167,6 +166,7 @@ def device_label(device) -> str:
 def candidates(fallback: bool = True) -> list[Candidate]:
     """Every OpenCL device of every platform, in the loader's order (with fallback False,
     and the loader not yet started, without Intel's pip runtime)."""
+    global _loader_started
     if fallback:
         register_fallback()
     import pyopencl as cl
@@ -174,6 +174,7 @@ def candidates(fallback: bool = True) -> list[Candidate]:
         platforms = cl.get_platforms()
     except cl.Error as e:
         raise DeviceError(f"no OpenCL platform found ({e}); {REMEDIES}") from None
+    _loader_started = True
     out = []
     for pi, p in enumerate(platforms):
         try:
@@ -211,7 +212,6 @@ def cpu_description() -> str:
 def probe_source_hash() -> str:
     """Of every kernel source (the probe builds the renderer's programs too) and the build
     options' switches: an edited kernel is probed again."""
-    from .opencl import PORTABLE_ENV, kernel_dir
     digest = hashlib.sha256((" ".join(BUILD_FLAGS) + os.environ.get(PORTABLE_ENV, "")).encode())
     for path in sorted(kernel_dir().glob("*.[ch]*")):
         digest.update(path.name.encode() + path.read_bytes())
@@ -226,12 +226,6 @@ class ProbeResult:
     reason: str = ""             # why not, in a phrase ("" when it builds)
     seconds: float = 0.0
     cached: bool = False
-
-
-def missing_extensions(device) -> list[str]:
-    extensions = set(device.extensions.split())
-    return [f"{name} ({why})" for name, why in REQUIRED_EXTENSIONS.items()
-            if name not in extensions]
 
 
 def probe(candidate: Candidate, use_cache: bool = True) -> ProbeResult:
@@ -261,8 +255,7 @@ def run_probe(candidate: Candidate) -> tuple[ProbeResult, bool]:
         p for p in (package_root, os.environ.get("PYTHONPATH")) if p))
     if not (_fallback_state or "").startswith("Intel CPU runtime (pip): registered"):
         env[FALLBACK_ENV] = "0"          # the child lists the devices this process lists
-    cmd = [sys.executable, "-m", "tbuffer.pipeline.devices", "--probe", candidate.index,
-           candidate.identity()]
+    cmd = [sys.executable, "-m", "tbuffer.pipeline.probe", candidate.index, candidate.identity()]
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=PROBE_TIMEOUT_S,
                              stdin=subprocess.DEVNULL, env=env)
@@ -279,47 +272,6 @@ def run_probe(candidate: Candidate) -> tuple[ProbeResult, bool]:
         tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
         return ProbeResult(False, f"the probe failed: {tail[:160]}", seconds), False
     return ProbeResult(answer["ok"], answer.get("reason", ""), seconds), answer.get("verdict", True)
-
-
-def probe_here(index: str, identity: str) -> dict:
-    """The child's side: build cl/probe.cl on device `index`, run it, check every value."""
-    import numpy as np
-    import pyopencl as cl
-    from .opencl import kernel_source
-    found = [c for c in candidates() if c.index == index]
-    if not found or found[0].identity() != identity:
-        return {"ok": False, "reason": "the device list changed while probing", "verdict": False}
-    context = cl.Context([found[0].device])
-    try:
-        program = cl.Program(context, kernel_source("probe.cl")).build(options=list(BUILD_FLAGS))
-    except cl.Error as e:
-        return {"ok": False, "reason": build_failure_reason(str(e), found[0])}
-    queue = cl.CommandQueue(context)
-    mf = cl.mem_flags
-    keys = np.zeros(4, np.uint64)
-    sums = np.zeros(PROBE_ITEMS, np.float32)
-    keys_buf = cl.Buffer(context, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=keys)
-    sums_buf = cl.Buffer(context, mf.WRITE_ONLY, sums.nbytes)
-    program.probe(queue, (PROBE_ITEMS,), None, keys_buf, sums_buf)
-    cl.enqueue_copy(queue, keys, keys_buf)
-    cl.enqueue_copy(queue, sums, sums_buf)
-    queue.finish()
-    expected_sums = (136.0 * np.arange(1, PROBE_ITEMS + 1)).astype(np.float32)
-    first = expected_sums[:4].view(np.uint32)
-    expected_keys = ((~first).astype(np.uint64) << np.uint64(32)) | np.arange(4, dtype=np.uint64)
-    if not np.array_equal(sums, expected_sums):
-        return {"ok": False, "reason": "the probe ran but its float16 lane sums were wrong"}
-    if not np.array_equal(keys, expected_keys):
-        return {"ok": False, "reason": "the probe ran but its 64-bit atom_max results were wrong"}
-    # ... and the renderer's own programs build: the same builds as the parent's next, which
-    # then come from the runtime's cache (PoCL's, pyopencl's), so this costs no time overall
-    from .renderer import Renderer
-    try:
-        Renderer(context=context)
-    except DeviceError as e:
-        return {"ok": False, "reason": build_failure_reason(str(e), found[0]).replace(
-            "the probe kernel", "the T-Buffer's kernels")}
-    return {"ok": True, "reason": ""}
 
 
 def build_failure_reason(log: str, candidate: Candidate) -> str:
@@ -458,15 +410,15 @@ def no_device_message(tried: list[tuple[Candidate, ProbeResult]], spec: str | No
     return f"{which} on this machine can run the T-Buffer's kernels. Tried: {reasons}. {REMEDIES[0].upper()}{REMEDIES[1:]}."
 
 
-def main(argv: list[str]) -> int:
-    """python -m tbuffer.pipeline.devices --probe P:D IDENTITY: the probe's child process.
-    Prints one JSON line {ok, reason}."""
-    if len(argv) != 3 or argv[0] != "--probe":
-        print("usage: python -m tbuffer.pipeline.devices --probe P:D IDENTITY", file=sys.stderr)
-        return 2
-    print(json.dumps(probe_here(argv[1], argv[2])))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+def create_context(device: str | None = None):
+    """Context on `device` (see devices.select: "P:D" indices, "cpu", "gpu" or a name
+    substring; default PYOPENCL_CTX if set), else on the most preferred device whose probe
+    passes (devices.choose). Returns (context, the devices tried and skipped before it)."""
+    import pyopencl as cl
+    spec = device if device is not None else os.environ.get("PYOPENCL_CTX") or None
+    chosen, skipped = choose(spec)
+    try:
+        with python_signal_handlers():
+            return cl.Context([chosen.device]), skipped
+    except cl.Error as e:
+        raise DeviceError(f"cannot open OpenCL device {chosen.label}: {e}") from None

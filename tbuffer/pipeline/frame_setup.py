@@ -13,7 +13,7 @@ from ..camera import CameraBasis
 from ..relativity import boost_matrix, event_offset, gamma_of, object_from_camera
 from ..scene import Scene
 from .constants import TILE_W
-from .devices import BUILD_FLAGS   # (the probe builds with them too)
+from .opencl import BUILD_FLAGS   # (the device probe builds with them too)
 from .layouts import FRAME_VIEW, LIGHT_DATA, VIEW, records
 
 # The per-frame stages' kernels, built as one program: one PoCL cache load instead of four

@@ -72,21 +72,6 @@ def kernel_source(name: str) -> str:
     return expand(name) + "\n"
 
 
-def create_context(device: str | None = None):
-    """Context on `device` (see devices.select: "P:D" indices, "cpu", "gpu" or a name
-    substring; default PYOPENCL_CTX if set), else on the most preferred device whose probe
-    passes (devices.choose). Returns (context, the devices tried and skipped before it)."""
-    import pyopencl as cl
-    from .devices import choose
-    spec = device if device is not None else os.environ.get("PYOPENCL_CTX") or None
-    chosen, skipped = choose(spec)
-    try:
-        with python_signal_handlers():
-            return cl.Context([chosen.device]), skipped
-    except cl.Error as e:
-        raise DeviceError(f"cannot open OpenCL device {chosen.label}: {e}") from None
-
-
 # The signals whose handlers PoCL's LLVM takes over when a process makes its first context:
 # one-shot handlers (SA_RESETHAND) that remove LLVM's temporary files and pass the signal
 # on, so a second Ctrl-C that comes while the first is being handled kills the process
@@ -113,10 +98,24 @@ def python_signal_handlers():
                 signal.signal(getattr(signal, name), handler)
 
 
+# What the T-Buffer's kernels need of a device (devices.py skips one that lacks them).
+REQUIRED_EXTENSIONS = {
+    "cl_khr_int64_base_atomics": "64-bit atomics (the Time-Buffer's atom_max)",
+    "cl_khr_int64_extended_atomics": "64-bit atom_max",
+}
+# Build options of the per-frame stages (frame_setup); the device probe builds with them too.
+BUILD_FLAGS = ("-cl-fp32-correctly-rounded-divide-sqrt",)
+
+
+def missing_extensions(device) -> list[str]:
+    extensions = set(device.extensions.split())
+    return [f"{name} ({why})" for name, why in REQUIRED_EXTENSIONS.items()
+            if name not in extensions]
+
+
 def check_device(device) -> str:
     """Raises DeviceError naming what the T-Buffer needs and `device` lacks; returns the
     precision T and Z are recomputed in: "fp64", or "fp32" on devices without doubles."""
-    from .devices import missing_extensions
     missing = missing_extensions(device)
     if missing:
         raise DeviceError(f"OpenCL device {device.name.strip()!r} lacks " + ", ".join(missing))

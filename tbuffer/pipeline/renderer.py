@@ -25,7 +25,8 @@ from ..geometry import SceneGeometry, build_geometry, geometry_key
 from ..image import Image
 from ..lights import light_rgb
 from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
-from .opencl import ProgramCache, check_device, create_context, wait_idle
+from .devices import create_context, device_label
+from .opencl import ProgramCache, check_device, wait_idle
 from .raster import RasterStage
 from .resolve import ResolveStage, pack_doppler_view
 from ..scene import Scene
@@ -173,7 +174,6 @@ class Renderer:
     @property
     def device_name(self) -> str:
         """The device and its runtime: 'pthread-AMD EPYC (PoCL 3.0-rc2, LLVM 14.0.6)'."""
-        from .devices import device_label
         return device_label(self.device)
 
     def prepare(self, scene: Scene) -> SceneGeometry:
