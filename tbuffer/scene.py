@@ -121,8 +121,20 @@ class Scene:
     def copy(self) -> "Scene":
         return copy.deepcopy(self)
 
-    def with_overrides(self, width=None, height=None, beta=None, time=None) -> "Scene":
-        """A copy with the CLI overrides applied; beta goes to every moving (declared) frame."""
+    def set_frame_beta(self, name: str, beta, what: str) -> None:
+        """Set the velocity of the moving frame `name`: the one check behind the CLI's
+        `--beta NAME=`, batch jobs' `sweep.beta.NAME` and the viewer's `beta.NAME`.
+        `what` names the setting in the messages (an unknown frame, |beta| >= 1)."""
+        moving = [f.name for f in self.frames[1:]]
+        if name not in moving:
+            have = f"its frames: {', '.join(moving)}" if moving else "it declares no [[frames]]"
+            raise SceneError(f"{what}: scene {self.name!r} has no moving frame {name!r} ({have})")
+        self.frames[self.frame_index(name)].beta = check_beta(beta, what)
+
+    def with_overrides(self, width=None, height=None, beta=None, time=None,
+                       frame_beta=None) -> "Scene":
+        """A copy with the CLI overrides applied; beta goes to every moving (declared) frame,
+        then frame_beta ({name: beta}) to the frames it names (set_frame_beta)."""
         scene = self.copy()
         if width is not None:
             scene.camera.width = check_size(width, "width", self.source)
@@ -137,6 +149,8 @@ class Scene:
                                  "[[frames]] to move (everything is at rest in the camera frame)")
             for f in scene.frames[1:]:
                 f.beta = b.copy()
+        for name, b in (frame_beta or {}).items():
+            scene.set_frame_beta(name, b, f"beta.{name}")
         return scene
 
 

@@ -280,6 +280,11 @@ def _read_manifest(path: Path) -> dict:
         return {}
 
 
+class BatchInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM) during a batch run; the message says how far it got and how to
+    go on (the CLI prints it instead of 'aborted', exit code 130)."""
+
+
 class BatchRun:
     def __init__(self, job: Job, frames: list[FrameSpec], force: bool = False):
         self.job = job
@@ -314,6 +319,8 @@ class BatchRun:
         self.started = _now()
         self.executor_desc = ""
         self._last_manifest = 0.0
+        # what an interrupted run tells the user (render_animation says its own command)
+        self.resume_hint = "run the same command again to resume: it renders only the rest"
 
     # -- reporting
     def counts(self) -> dict:
@@ -391,9 +398,18 @@ class BatchRun:
         try:
             executor.run(tasks, on_result)
             status = "failed" if (self.failures or self.fatal) else "done"
-        finally:
+        except KeyboardInterrupt:
             bar.close()
             self.write_manifest(status)
+            c = self.counts()
+            done = c["rendered"] + c["existing"]
+            raise BatchInterrupted(
+                f"interrupted: {done} of {c['frames']} frames done ({self.resume_hint}; "
+                f"manifest {os.path.relpath(self.manifest_path)})") from None
+        finally:
+            bar.close()
+            if status != "interrupted":
+                self.write_manifest(status)
 
     def _handle(self, res: dict, bar) -> bool:
         spec = self.by_index[res["index"]]
@@ -489,6 +505,47 @@ def assemble_video(frames: list[FrameSpec], out: Path, fps: float, exposure, ton
                 for im in images:
                     wr.append_data(np.pad(im, pad, mode="edge"))
     return len(images)
+
+
+# --------------------------------------------------------------------------- animation
+
+def render_animation(scene, out: Path, renderer: str, frames: int, times: tuple[float, float],
+                     fps: float = 24.0, exposure: float | str = 0.0, tonemap: str = "clip",
+                     device: str | None = None, threads: int | None = None,
+                     workers: int | None = None, quiet: bool = False) -> int:
+    """`frames` imaging times of `scene` from times[0] to times[1] (both included) as one
+    video or GIF at `out` (`tbuffer render SCENE --frames N --time A:B -o movie.mp4`, and
+    tbuffer.notebook.animate): a batch job without a job file. Its EXR frames go to a folder
+    beside `out`, `.NAME.frames/`, deleted once the video is written; an interrupted run
+    leaves them, and the same call renders only the rest. Returns the number of frames."""
+    import shutil
+    import numpy as np
+    out = Path(out)
+    folder = (out.parent / f".{out.name}.frames").resolve()
+    literal = str(folder).replace("{", "{{").replace("}", "}}")   # a pattern, not a name
+    job = Job(path=folder / "job", scene_ref=scene.name, renderer=renderer,
+              output=os.path.join(literal, "frame_{index:05d}.exr"), base_scene=scene,
+              axes=[("time", np.linspace(times[0], times[1], frames).tolist())],
+              exposure=exposure, tonemap=tonemap)
+    specs = expand_job(job)
+    run = BatchRun(job, specs)
+    run.resume_hint = (f"the frames are kept in {os.path.relpath(folder)}; the same command "
+                       "renders only the rest")
+    if run.todo:
+        executor, threads = _local_pool(workers, len(run.todo), renderer, device, threads)
+        restore_sigterm = _sigterm_as_interrupt()
+        try:
+            run.run(executor, device, threads, quiet)
+        finally:
+            restore_sigterm()
+    if run.fatal or run.failures:
+        index, err = run.failures[0] if run.failures else (None, run.fatal)
+        where = f"frame {index} (time {specs[index].params['time']:g})" if index is not None else "animation"
+        raise TBufferError(f"{where}: {err}; no video written (frames kept in "
+                           f"{os.path.relpath(folder)})")
+    n = assemble_video(specs, out, fps, exposure, tonemap)
+    shutil.rmtree(folder, ignore_errors=True)
+    return n
 
 
 # --------------------------------------------------------------------------- CLI

@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 
 from ..errors import SceneError, TBufferError
-from ..relativity import check_beta
 from ..scene import RENDER_KEYS, Scene, check_size, parse_section, builtin_names, load_scene
 
 RENDERERS = ("tbuffer", "raytrace")
@@ -286,7 +285,7 @@ def _apply_beta(scene: Scene, frame_name: str, value, src: str, where: str):
                             f"{frame_name!r} is at rest in the scene; give a vector [bx, by, bz]")
         beta = fr.beta / speed * value
     try:
-        fr.beta = check_beta(beta, f"{where} (frame {frame_name!r})")
+        scene.set_frame_beta(frame_name, beta, f"{where} (frame {frame_name!r})")
     except SceneError as e:
         raise _err(src, str(e)) from None
 

@@ -32,20 +32,70 @@ def parse_vector(text: str, what: str, names: str = "x,y,z") -> list[float]:
     return [parse_number(p, what) for p in parts]
 
 
-def parse_beta(value: str | None):
-    return None if value is None else parse_vector(value, "--beta", "bx,by,bz")
+def parse_beta(values) -> tuple[list[float] | None, dict[str, list[float]]]:
+    """--beta, repeatable: `bx,by,bz` for every moving frame (at most once), `NAME=bx,by,bz`
+    for the frame NAME (once per name, applied after the bare form). A single string is
+    one value. Returns (every frame's beta or None, {name: beta})."""
+    from ..relativity import check_beta
+    if values is None or isinstance(values, str):
+        values = () if values is None else (values,)
+    every, named = None, {}
+    for text in values:
+        if "=" in text:
+            name, _, vec = text.partition("=")
+            name = name.strip()
+            if not name:
+                raise TBufferError(f"--beta {text!r}: the form is NAME=bx,by,bz with a frame "
+                                   "name before '='")
+            if name in named:
+                raise TBufferError(f"--beta {name}= given more than once")
+            named[name] = check_beta(parse_vector(vec, f"--beta {name}", "bx,by,bz"),
+                                     f"--beta {name}").tolist()
+        else:
+            if every is not None:
+                raise TBufferError("--beta bx,by,bz (every frame) given more than once; "
+                                   "use --beta NAME=bx,by,bz for one frame")
+            every = check_beta(parse_vector(text, "--beta", "bx,by,bz"), "--beta").tolist()
+    return every, named
 
 
-def scene_options(f):
-    """The overrides every command that loads a scene takes (docs/conventions.md, "Command line")."""
-    for opt in reversed([
-        click.option("--width", type=int, help="Image width in pixels."),
-        click.option("--height", type=int, help="Image height in pixels."),
-        click.option("--beta", help="Velocity bx,by,bz (units of c) for every moving frame."),
-        click.option("--time", "time_", type=float, help="Imaging time in the camera frame."),
-    ]):
-        f = opt(f)
-    return f
+def parse_time(text, animation: bool = False):
+    """--time: a number, or with `animation` a range A:B (the first and last frames' times).
+    Returns a float, or a (A, B) tuple."""
+    if text is None or isinstance(text, (int, float)):
+        return text
+    if animation and ":" in text:
+        a, _, b = text.partition(":")
+        return parse_number(a, "--time A:B (start)"), parse_number(b, "--time A:B (end)")
+    return parse_number(text, "--time")
+
+
+def scene_options(f=None, *, animation: bool = False):
+    """The overrides every command that loads a scene takes (docs/conventions.md, "Command
+    line"). With animation (render, raytrace), --time also takes a range A:B, and --frames
+    and --fps make a video of it (render_animation)."""
+    def add(f):
+        time_help = ("Imaging time in the camera frame; A:B with --frames N: N frames from A to "
+                     "B, written as a video (-o movie.mp4 or .gif)." if animation
+                     else "Imaging time in the camera frame.")
+        opts = [
+            click.option("--width", type=int, help="Image width in pixels."),
+            click.option("--height", type=int, help="Image height in pixels."),
+            click.option("--beta", multiple=True, metavar="[NAME=]BX,BY,BZ",
+                         help="Velocity (units of c): bx,by,bz for every moving frame, "
+                              "NAME=bx,by,bz for the frame NAME only (repeatable)."),
+            click.option("--time", "time_", metavar="T" + ("|A:B" if animation else ""),
+                         help=time_help),
+        ]
+        if animation:
+            opts += [click.option("--frames", type=int, help="Frames of the animation "
+                                  "(with --time A:B and a video output)."),
+                     click.option("--fps", type=float, default=24.0, show_default=True,
+                                  help="Frame rate of the animation.")]
+        for opt in reversed(opts):
+            f = opt(f)
+        return f
+    return add(f) if f is not None else add
 
 
 def output_options(f):
@@ -96,15 +146,27 @@ def _save(img, output: Path, exposure, tonemap):
 
 
 def load_cli_scene(scene, width, height, beta, time_):
+    """The scene with the CLI's overrides (beta: --beta's values, as parse_beta takes them)."""
     from ..scene import load_scene
-    return load_scene(scene, width=width, height=height, beta=parse_beta(beta), time=time_)
+    every, named = parse_beta(beta)
+    sc = load_scene(scene, width=width, height=height, beta=every, time=parse_time(time_))
+    for name, b in named.items():
+        sc.set_frame_beta(name, b, f"--beta {name}=")
+    return sc
 
 
 def _render_command(what, make_renderer, scene, output, width, height, beta, time_, exposure,
-                    tonemap):
-    """render / raytrace: check the output path first, so a bad one costs no render."""
+                    tonemap, frames=None, fps=24.0, device=None, threads=None):
+    """render / raytrace: check the output path first, so a bad one costs no render.
+    A video output (or --frames, or --time A:B) makes an animation (render_animation)."""
+    times = parse_time(time_, animation=True)
+    from .batch import VIDEO_SUFFIXES
+    if (output.suffix.lower() in VIDEO_SUFFIXES or frames is not None
+            or isinstance(times, tuple)):
+        return _animation_command(what, scene, output, width, height, beta, times, frames, fps,
+                                  exposure, tonemap, device, threads)
     check_writable(output, OUTPUT_TYPES)
-    sc = load_cli_scene(scene, width, height, beta, time_)
+    sc = load_cli_scene(scene, width, height, beta, times)
     exposure, tonemap = _exposure(exposure, sc), _tonemap(tonemap, sc)
     img = make_renderer().render(sc)
     _save(img, output, exposure, tonemap)
@@ -113,6 +175,31 @@ def _render_command(what, make_renderer, scene, output, width, height, beta, tim
     if sc.objects and not np.any(np.asarray(img.obj_id) != 0xFFFFFFFF):
         from .where import nothing_visible
         click.echo(nothing_visible(sc), err=True)
+
+
+def _animation_command(what, scene, output, width, height, beta, times, frames, fps, exposure,
+                       tonemap, device, threads):
+    """`tbuffer render|raytrace SCENE --frames N --time A:B -o movie.mp4`: the batch
+    machinery renders the frames (resumable), then they become one video."""
+    from .batch import VIDEO_SUFFIXES, render_animation
+    if output.suffix.lower() not in VIDEO_SUFFIXES:
+        raise TBufferError(f"-o {output}: an animation (--frames, --time A:B) is written as a "
+                           f"video: use one of {', '.join(VIDEO_SUFFIXES)}")
+    if frames is None or not isinstance(times, tuple):
+        raise TBufferError(f"-o {output}: a video needs --frames N and --time A:B (the "
+                           "imaging times of the first and last frames)")
+    if frames < 1:
+        raise TBufferError(f"--frames must be at least 1, got {frames}")
+    if not (fps > 0 and math.isfinite(fps)):
+        raise TBufferError(f"--fps must be a positive number, got {fps:g}")
+    check_writable(output)
+    sc = load_cli_scene(scene, width, height, beta, None)
+    exposure, tonemap = _exposure(exposure, sc), _tonemap(tonemap, sc)
+    renderer = "tbuffer" if what == "render" else "raytrace"
+    n = render_animation(sc, output, renderer, frames, times, fps=fps, exposure=exposure,
+                         tonemap=tonemap, device=device, threads=threads)
+    click.echo(f"{what}: {n} frames, {sc.camera.width}x{sc.camera.height}, time "
+               f"{times[0]:g} to {times[1]:g} -> {output}", err=True)
 
 
 def _report(img, out: Path, what: str):
@@ -128,9 +215,42 @@ class LazyGroup(click.Group):
     lazy = {"diff": "tbuffer.tools.diff", "validate": "tbuffer.tools.validate",
             "bench": "tbuffer.tools.bench", "paper": "tbuffer.tools.paper", "batch": "tbuffer.tools.batch",
             "where": "tbuffer.tools.where", "view": "tbuffer.tools.view"}
+    # Their one-line help, so that `tbuffer --help` imports none of them (aiohttp, dask,
+    # matplotlib: most of a second). tests/test_cli_new.py holds these equal to the modules'.
+    summaries = {
+        "diff": "Compare two EXR images A and B (B against A, the reference).",
+        "validate": "Render the cross-check suite with two renderers, diff every case, write a "
+                    "report.",
+        "bench": "Tables 1-3 of the paper with both renderers, the speed goals and scaling "
+                 "sweeps.",
+        "paper": "Render the paper's Figures 3-8, run Tables 1-3, diff the renderers: "
+                 "OUT/index.html.",
+        "batch": "Render every frame of JOB.toml: a sweep over time, velocity or camera path.",
+        "where": "Where each object of SCENE appears at the camera time: the apparent direction "
+                 "of its centre (the retarded event), its emission time, its pixel, and whether "
+                 "it is in view.",
+        "view": "Interactive viewer of SCENE in the browser (T-Buffer and ray tracer, live "
+                "controls).",
+    }
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.lazy))
+
+    def format_commands(self, ctx, formatter):
+        """click's own, but the lazy commands' help comes from `summaries` (no import)."""
+        from click.utils import make_default_short_help
+        names = self.list_commands(ctx)
+        limit = formatter.width - 6 - max(map(len, names))
+        rows = []
+        for name in names:
+            if name in self.lazy:
+                rows.append((name, make_default_short_help(self.summaries[name], limit)))
+            else:
+                cmd = super().get_command(ctx, name)
+                if cmd is not None and not cmd.hidden:
+                    rows.append((name, cmd.get_short_help_str(limit)))
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
 
     def get_command(self, ctx, name):
         if name in self.lazy:
@@ -155,32 +275,57 @@ def cli():
 @click.argument("scene")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output .exr (all channels) or .png (preview).")
-@scene_options
+@scene_options(animation=True)
 @output_options
 @click.option("--device", help="OpenCL device: 'platform:device' or a name substring "
                                "(default: PYOPENCL_CTX, else PoCL on the CPU).")
-def render(scene, output, width, height, beta, time_, exposure, tonemap, device):
-    """Render SCENE (a built-in name or a .toml file) with the OpenCL T-Buffer."""
+def render(scene, output, width, height, beta, time_, frames, fps, exposure, tonemap, device):
+    """Render SCENE (a built-in name or a .toml file) with the OpenCL T-Buffer.
+
+    With --frames N --time A:B and a video output (-o movie.mp4 or .gif): an animation of
+    N frames from time A to B (resumable: an interrupted run picks up where it stopped)."""
     def make():
         from ..pipeline.renderer import Renderer
         return Renderer(device=device)
-    _render_command("render", make, scene, output, width, height, beta, time_, exposure, tonemap)
+    _render_command("render", make, scene, output, width, height, beta, time_, exposure, tonemap,
+                    frames, fps, device=device)
 
 
 @cli.command()
 @click.argument("scene")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output .exr (all channels) or .png (preview).")
-@scene_options
+@scene_options(animation=True)
 @output_options
 @click.option("--threads", type=int, default=None, help="Ray-tracing threads (default: all cores).")
-def raytrace(scene, output, width, height, beta, time_, exposure, tonemap, threads):
-    """Render SCENE with the Embree reference ray tracer (full optics)."""
+def raytrace(scene, output, width, height, beta, time_, frames, fps, exposure, tonemap, threads):
+    """Render SCENE with the Embree reference ray tracer (full optics).
+
+    --frames N --time A:B -o movie.mp4 makes an animation, as for `tbuffer render`."""
     def make():
         from raytrace_ref import RayTracer
         return RayTracer(threads=threads)
     _render_command("raytrace", make, scene, output, width, height, beta, time_, exposure,
-                    tonemap)
+                    tonemap, frames, fps, threads=threads)
+
+
+@cli.command()
+@click.argument("file", metavar="FILE.toml", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--force", is_flag=True, help="Overwrite FILE.toml if it exists.")
+def new(file, force):
+    """Write a commented starter scene to FILE.toml (it renders as it is)."""
+    from importlib import resources
+    from ..image import atomic_output
+    if file.suffix.lower() != ".toml":
+        raise TBufferError(f"{file}: a scene file's name ends in .toml")
+    if file.exists() and not force:
+        raise TBufferError(f"{file} exists; --force overwrites it")
+    check_writable(file)
+    text = resources.files("tbuffer.data").joinpath("starter.toml").read_text()
+    with atomic_output(file) as tmp:
+        tmp.write_text(text)
+    click.echo(f"wrote {file}: try `tbuffer render {file} -o {file.with_suffix('.png')}` "
+               "(every key: docs/scenes.md)", err=True)
 
 
 @cli.command()
@@ -247,8 +392,11 @@ def main(argv=None):
     warnings.formatwarning = _one_line_warning
     try:
         cli.main(args=argv, standalone_mode=False)
-    except click.exceptions.Abort:
-        click.echo("aborted", err=True)
+    except click.exceptions.Abort as e:
+        # a batch run says how far it got and how to resume (tools/batch.py)
+        cause = e.__cause__
+        click.echo(str(cause) if type(cause).__name__ == "BatchInterrupted" else "aborted",
+                   err=True)
         sys.exit(130)
     except click.ClickException as e:
         e.show()

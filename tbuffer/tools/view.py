@@ -46,7 +46,6 @@ from aiohttp import WSMsgType, web
 
 from ..errors import TBufferError
 from ..image import preview_rgb8_fast
-from ..relativity import check_beta
 from ..scene import Scene
 from .cli import load_cli_scene, parse_number, parse_vector, preview_defaults, scene_options
 from .diff import compare, error_map, to_json
@@ -120,11 +119,9 @@ def parse_query(base: Scene, query) -> FrameRequest:
         width=_side("width", q["width"]) if "width" in q else None,
         height=_side("height", q["height"]) if "height" in q else None,
         beta=parse_vector(q["beta"], "beta") if "beta" in q else None,
-        time=parse_number(q["time"], "time") if "time" in q else None)
-    for f in scene.frames[1:]:
-        key = f"beta.{f.name}"
-        if key in q:
-            f.beta = check_beta(parse_vector(q[key], key), key)
+        time=parse_number(q["time"], "time") if "time" in q else None,
+        frame_beta={n: parse_vector(q[f"beta.{n}"], f"beta.{n}") for n in frame_names
+                    if f"beta.{n}" in q})
     cam = scene.camera
     if "fov" in q:
         cam.fov = parse_number(q["fov"], "fov")
