@@ -11,12 +11,21 @@ from .scene import Scene, builtin_names, load_scene
 __version__ = "0.1.0"
 
 
+# Submodules that `tbuffer.NAME` imports on first use, so that `import tbuffer` stays fast
+# (diff: matplotlib, FLIP; notebook: the viewer's aiohttp) and `tbuffer.diff.compare(a, b)`
+# works without `import tbuffer.diff`.
+LAZY_SUBMODULES = ("diff", "notebook")
+
+
 def __getattr__(name):
     # The OpenCL renderer imports pyopencl; load it only when asked for.
     if name == "Renderer":
         from .pipeline.renderer import Renderer
         return Renderer
-    raise AttributeError(name)
+    if name in LAZY_SUBMODULES:
+        import importlib
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module 'tbuffer' has no attribute {name!r}")
 
 
 __all__ = ["load_scene", "Renderer", "Image", "read_exr", "Scene", "builtin_names",

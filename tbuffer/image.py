@@ -59,6 +59,30 @@ class Image:
         ch.update(self.extra)
         return {k: np.ascontiguousarray(v) for k, v in ch.items()}
 
+    def preview_settings(self) -> tuple:
+        """(exposure, tonemap) of the PNG that `tbuffer render|raytrace -o x.png` writes for
+        this image: auto exposure and Reinhard where the searchlight effect is on (both
+        renderers record it in info["doppler"]), else exposure 0 and clipping."""
+        searchlight = bool((self.info.get("doppler") or {}).get("searchlight"))
+        return ("auto", "reinhard") if searchlight else (0.0, "clip")
+
+    def png(self, exposure: float | str | None = None, tonemap: str | None = None) -> bytes:
+        """The PNG preview as bytes (preview_settings unless given)."""
+        e, t = self.preview_settings()
+        return png_bytes(preview_rgb8(self.rgb, e if exposure is None else exposure,
+                                      tonemap or t))
+
+    def _repr_png_(self) -> bytes:
+        """Jupyter's rich display: the pixels of `tbuffer render SCENE -o x.png`."""
+        return self.png()
+
+    def show(self, *channels: str, **options):
+        """The named channels side by side, each with its scale ("rgb", "R", "T", "Z", "ID",
+        "OBJ", "D", ...; default rgb, T, Z, OBJ): a notebook display
+        (tbuffer.notebook.channels, which takes the options)."""
+        from .notebook import channels as show_channels
+        return show_channels(self, *channels, **options)
+
     def save(self, path, exposure: float = 0.0, tonemap: str = "clip") -> Path:
         """Write .exr (all channels, linear) or .png (tone-mapped preview) atomically."""
         path = Path(path)
@@ -304,6 +328,15 @@ def _preview_table(stops: float) -> tuple[np.ndarray, np.ndarray] | None:
     step = np.full(1 << 16, np.nan, np.float32)
     step[rising] = hi.view(np.float32)
     return start, step
+
+
+def png_bytes(rgb8: np.ndarray) -> bytes:
+    """uint8 (H, W, 3) -> PNG file contents."""
+    import io
+    from PIL import Image as PILImage
+    out = io.BytesIO()
+    PILImage.fromarray(rgb8).save(out, format="PNG")
+    return out.getvalue()
 
 
 def write_png(path: Path, rgb8: np.ndarray) -> None:
