@@ -120,8 +120,17 @@ def render_frame(task: dict) -> dict:
     return result
 
 
+def _worker_ctrl_c(signum, frame):
+    """Ctrl-C reaches the whole process group: a pool worker leaves at once and quietly
+    (no traceback of its own; a file it was writing keeps its temporary name), and the
+    main process says how far the job got."""
+    os._exit(130)
+
+
 def _pool_init(env: dict):
+    import signal
     os.environ.update(env)
+    signal.signal(signal.SIGINT, _worker_ctrl_c)
 
 
 # --------------------------------------------------------------------------- executors
@@ -328,6 +337,19 @@ class BatchRun:
         return {"frames": len(self.frames), "rendered": c["rendered"], "existing": c["existing"],
                 "failed": c["failed"], "pending": c["pending"]}
 
+    def frames_done(self, since: float) -> int:
+        """Frames whose output is whole: those already done or recorded as rendered, and
+        those a worker wrote (renamed into place) since `since` whose result was not
+        handled yet (Ctrl-C comes between the two)."""
+        def written(f):
+            try:
+                return f.output.stat().st_mtime >= since
+            except OSError:
+                return False
+        return sum(1 for f in self.frames
+                   if self.entries[f.index]["status"] in ("rendered", "existing") or
+                   (self.states[f.index] != "complete" and written(f)))
+
     def write_manifest(self, status: str) -> None:
         data = {"job": str(self.job.path), "scene": self.job.scene_ref,
                 "renderer": self.job.renderer, "output": self.job.output,
@@ -395,16 +417,16 @@ class BatchRun:
             return stop
 
         status = "interrupted"
+        started = time.time()
         try:
             executor.run(tasks, on_result)
             status = "failed" if (self.failures or self.fatal) else "done"
         except KeyboardInterrupt:
             bar.close()
             self.write_manifest(status)
-            c = self.counts()
-            done = c["rendered"] + c["existing"]
             raise BatchInterrupted(
-                f"interrupted: {done} of {c['frames']} frames done ({self.resume_hint}; "
+                f"interrupted: {self.frames_done(started)} of {len(self.frames)} frames done "
+                f"({self.resume_hint}; "
                 f"manifest {os.path.relpath(self.manifest_path)})") from None
         finally:
             bar.close()
