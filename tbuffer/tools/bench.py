@@ -1104,7 +1104,9 @@ def result_tables(results: dict) -> list[Table]:
     return tables
 
 
-def machine_lines(results: dict) -> list[str]:
+def machine_lines(results: dict, mode: str | None = None) -> list[str]:
+    """The machine and run, one line each; `mode` replaces the bench preset's name (the
+    paper says what its whole run was)."""
     m = results.get("machine") or {}
     la = m.get("load_average_start")
     lines = [f"CPU: {m.get('cpu')} ({m.get('logical_cores')} logical / "
@@ -1113,7 +1115,8 @@ def machine_lines(results: dict) -> list[str]:
              f"OpenCL device: {m.get('device')} [{m.get('opencl_platform_version')}]",
              f"OS: {m.get('os')}; Python {m.get('python')}, numpy {m.get('numpy')}, "
              f"pyopencl {m.get('pyopencl')}, embreex {m.get('embreex')}",
-             f"tbuffer {m.get('tbuffer')} at commit {m.get('git_commit')}; mode {results.get('mode')}; "
+             f"tbuffer {m.get('tbuffer')} at commit {m.get('git_commit')}; "
+             f"{mode or 'mode ' + str(results.get('mode'))}; "
              f"{results.get('created')}"]
     if la:
         end = m.get("load_average_end") or []

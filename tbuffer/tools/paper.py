@@ -193,7 +193,7 @@ def render_figures(out: Path, size: int, rt_size: int, device=None, threads=None
             heatmap = load_heatmap() if compare is not None else None
             if heatmap is not None:
                 p = heatmap(figdir / f"{fig.id}_diff.png", ref, pair, "flip",
-                            f"{fig.id}: FLIP, ray tracer (reference) vs T-Buffer")
+                            f"{fig.id}: FLIP, ray tracer (reference) vs T-Buffer; black: no error")
                 entry["diff_image"] = "FLIP error of the T-Buffer against the ray tracer"
             else:
                 p = diff_png(figdir / f"{fig.id}_diff.png", pair, ref)
@@ -230,10 +230,19 @@ h1 { margin-bottom: 0.2em; } .sub { color: #666; margin-top: 0; }
 img { max-width: 100%; height: auto; }
 .imgs img { width: 100%; image-rendering: pixelated; border: 1px solid #ccc; }
 figcaption { font-size: 0.85em; color: #555; }
-.scroll { max-width: 100%; overflow-x: auto; margin: 0.5em 0 1em; }
+/* A table wider than the page scrolls sideways in its own box: a scroll bar that stays,
+   shadows at the edge that has more columns, and the first column kept in view. */
+.scroll { max-width: 100%; overflow-x: auto; margin: 0.5em 0 1em; scrollbar-width: thin;
+  background: linear-gradient(to right, #fff 30%, rgba(255,255,255,0)) left / 2em 100% no-repeat local,
+              linear-gradient(to left, #fff 30%, rgba(255,255,255,0)) right / 2em 100% no-repeat local,
+              radial-gradient(farthest-side at 0 50%, rgba(0,0,0,.25), transparent) left / 0.8em 100% no-repeat scroll,
+              radial-gradient(farthest-side at 100% 50%, rgba(0,0,0,.25), transparent) right / 0.8em 100% no-repeat scroll; }
+.scroll::-webkit-scrollbar { height: 10px; } .scroll::-webkit-scrollbar-thumb { background: #bbb; border-radius: 5px; }
 table { border-collapse: collapse; font-size: 0.85em; }
 th, td { border: 1px solid #ccc; padding: 3px 6px; overflow-wrap: normal; } td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+td.long { min-width: 16em; font-size: 0.9em; }
 th { background: #f3f3f3; } .note { font-size: 0.8em; color: #555; margin: 0.2em 0; }
+.wide tr > :first-child { position: sticky; left: 0; background: #f3f3f3; }
 .pass { color: #070; font-weight: bold; } .fail { color: #b00; font-weight: bold; }
 .plots figure { max-width: 620px; flex-basis: 320px; }
 </style></head><body>
@@ -257,7 +266,7 @@ kernel builds, BVHs and caches, is given apart.</p>
   {{ f.frame_text.raytrace }}
   (<a href="{{ f.files.raytrace_exr }}">EXR</a>)</figcaption></figure>
   <figure><img src="{{ f.files.diff_png }}" alt="{{ f.id }} difference"><figcaption>{{ f.diff_image }} at
-  {{ f.rt_size[0] }}x{{ f.rt_size[1] }}</figcaption></figure>
+  {{ f.rt_size[0] }}x{{ f.rt_size[1] }}{% if f.flip_note %}. {{ f.flip_note }}{% endif %}</figcaption></figure>
   {% endif %}
 </div>
 {% if f.diff %}<div class="scroll"><table><tr>{% for k in f.diff_keys %}<th>{{ k }}</th>{% endfor %}</tr>
@@ -271,8 +280,8 @@ kernel builds, BVHs and caches, is given apart.</p>
 <p class="note">Full numbers: <a href="bench/results.json">results.json</a>,
 <a href="bench/results.md">results.md</a>.</p>
 {% for t in tables %}<h3>{{ t.title }}</h3>
-<div class="scroll"><table><tr>{% for h in t.headers %}<th>{{ h }}</th>{% endfor %}</tr>
-{% for r in t.rows %}<tr>{% for x in r %}<td class="{{ 'num' if loop.index > t.left else '' }}{{ ' pass' if x == 'PASS' else '' }}{{ ' fail' if x == 'FAIL' else '' }}">{{ x }}</td>{% endfor %}</tr>
+<div class="scroll"><table{% if t.headers|length > 8 %} class="wide"{% endif %}><tr>{% for h in t.headers %}<th>{{ h }}</th>{% endfor %}</tr>
+{% for r in t.rows %}<tr>{% for x in r %}<td class="{{ ('long' if x|string|length > 24 else 'num') if loop.index > t.left else '' }}{{ ' pass' if x == 'PASS' else '' }}{{ ' fail' if x == 'FAIL' else '' }}">{{ x }}</td>{% endfor %}</tr>
 {% endfor %}</table></div>
 {% for n in t.notes %}<p class="note">{{ n }}</p>{% endfor %}
 {% endfor %}{% endif %}
@@ -297,6 +306,25 @@ def frame_text(fs: dict | None, total: float | None) -> str:
             f"first frame {fs['first'] * 1000:.1f} ms with warm-up)")
 
 
+def flip_note(mean) -> str:
+    """The heat map's caption: its scale, and why it is black where the renderers agree
+    (a map of zeros reads as a broken image otherwise)."""
+    if mean is None or not math.isfinite(mean):
+        return "The colour bar runs from 0 (black: no error) to 1"
+    text = f"The colour bar runs from 0 (black: no error) to 1; mean error {mean:.2g}"
+    if mean < 1 / 256:
+        text += (", below the bar's first step (1/256): an all-black map means the renderers "
+                 "agree, it is not a broken image")
+    return text
+
+
+def paper_mode(mode: str, size: int, rt_size: int, tables: str) -> str:
+    """What the report header says about the run ("mode" alone named only the bench preset,
+    "quick" on a full paper run)."""
+    return (f"paper {'--quick' if mode == 'quick' else 'full run'}: figures {size} px, "
+            f"ray tracer {rt_size} px, benchmark tables: the {tables!r} preset of tbuffer bench")
+
+
 def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
     import jinja2
     env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
@@ -315,6 +343,7 @@ def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
         diff = {k: diff[k] for k in shown}
         f.setdefault("diff_image", "")
         f.setdefault("view", "")
+        f["flip_note"] = flip_note(diff.get("flip_mean")) if "FLIP" in f["diff_image"] else ""
         f["diff_keys"] = list(diff)
         f["diff_fmt"] = {k: _fmt(v) for k, v in diff.items()}
         f["diff"] = diff
@@ -330,7 +359,8 @@ def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
     html = env.from_string(_TEMPLATE).render(
         version=__version__, commit=(meta.get("commit") or _git_commit()),
         created=_dt.datetime.now().isoformat(timespec="seconds"), wall=f"{wall:.0f}",
-        machine=machine_lines(results) if results else [f"device: {meta['device']}"],
+        machine=(machine_lines(results, meta.get("mode")) if results
+                 else [f"device: {meta['device']}"] + ([meta["mode"]] if meta.get("mode") else [])),
         notes=notes, figures=figs,
         tables=([ratio_table(results)] + result_tables(results)) if results else [],
         plots=plots)
@@ -341,12 +371,14 @@ def write_index(out: Path, figures, meta, results, plots, wall) -> Path:
 
 
 def run_paper(out, size=512, rt_size=None, tables="quick", device=None, threads=None,
-              raytrace=True, progress=True) -> dict:
-    """Everything `tbuffer paper` does; returns the paper.json document."""
+              raytrace=True, progress=True, mode="full") -> dict:
+    """Everything `tbuffer paper` does; returns the paper.json document. mode: "full" or
+    "quick" (`--quick`), for the report's header."""
     t0 = time.perf_counter()
     rt_size = size if rt_size is None else rt_size
     out = prepare_folder(out, "--out")
     figures, meta = render_figures(out, size, rt_size, device, threads, raytrace, progress)
+    meta["mode"] = paper_mode(mode, size, rt_size, tables)
     results, plots = None, []
     if tables != "none":
         presets = {"quick": BenchConfig.quick, "full": BenchConfig.full, "tiny": BenchConfig.tiny}
@@ -401,7 +433,8 @@ def command(out, size, rt_size, tables, quick, no_raytrace, device, threads):
         if v < 8 or v > 8192:
             raise TBufferError(f"{name} must be between 8 and 8192 pixels, got {v}")
     doc = run_paper(out, size=size, rt_size=rt_size, tables=tables, device=device,
-                    threads=threads, raytrace=not no_raytrace)
+                    threads=threads, raytrace=not no_raytrace,
+                    mode="quick" if quick else "full")
     if doc.get("ratio_lines"):
         click.echo(doc["ratio_lines"], err=True)
     click.echo(f"paper: {len(doc['figures'])} figures in {doc['wall_seconds']:.0f} s -> "
