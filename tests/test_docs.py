@@ -10,6 +10,7 @@ import numpy as np
 
 import tbuffer
 from tbuffer import scene as scene_mod
+from conftest import scene_from_toml
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -52,3 +53,39 @@ def test_conventions_worked_example(renderer, tmp_path):
     np.testing.assert_allclose([img.t[16, 16], img.z[16, 16]], [t_e, 5 - t_e], atol=2e-3)
     np.testing.assert_allclose(t_e, -18.65, atol=0.01)
     assert "-18.65" in (DOCS / "conventions.md").read_text()
+
+
+def test_plane_size_axes_as_documented(renderer, tmp_path):
+    """docs/scenes.md's table of which axis each number of a plane's `size` runs along
+    (the geometry for each row, and a render of the `size = [1, 4]` example)."""
+    from tbuffer import shapes
+    md = (DOCS / "scenes.md").read_text()
+    rows = re.findall(r"^\| `\[(\d), (\d), (\d)\]`[^|]*\| (\w) [^|]*\| (\w)\b", md, re.M)
+    assert len(rows) == 3, rows
+    for *normal, first, second in rows:
+        mesh = shapes.plane(normal=[float(x) for x in normal], size=[2.0, 6.0])
+        extent = dict(zip("xyz", np.ptp(mesh.vertices, axis=0)))
+        assert abs(extent[first] - 2.0) < 1e-9 and abs(extent[second] - 6.0) < 1e-9, normal
+    assert "`normal = [0, 0, 1]`,\n`size = [1, 4]`" in md and "4 wide and 1 tall" in md
+    img = renderer.render(scene_from_toml(
+        '[camera]\nwidth = 128\nheight = 128\nfov = 40.0\n[render]\nshading = "flat"\n'
+        '[[objects]]\nshape = "plane"\ncenter = [0.0, 0.0, -10.0]\nnormal = [0.0, 0.0, 1.0]\n'
+        'size = [1.0, 4.0]\n', tmp_path))
+    rows_hit, cols_hit = np.nonzero(img.covered)
+    height, width = np.ptp(rows_hit) + 1, np.ptp(cols_hit) + 1
+    assert 3.5 < width / height < 4.5, (width, height)
+
+
+def test_light_intensity_rule_of_thumb(renderer, tracer, tmp_path):
+    """docs/scenes.md: intensity = d^2 brings a surface facing the light at distance d to
+    its full colour (both renderers)."""
+    assert "`intensity = d^2` makes a surface facing the light at distance d reach its\nfull colour" \
+        in (DOCS / "scenes.md").read_text()
+    for d in (4.0, 10.0):
+        scene = scene_from_toml(
+            f'[camera]\nwidth = 33\nheight = 33\n[[objects]]\nshape = "plane"\n'
+            f'center = [0.0, 0.0, {-d}]\nnormal = [0.0, 0.0, 1.0]\nsize = 40.0\n'
+            f'color = [0.7, 0.5, 0.3]\n[[lights]]\nposition = [0.0, 0.0, 0.0]\n'
+            f'intensity = {d * d}\n', tmp_path)
+        for r in (renderer, tracer):
+            np.testing.assert_allclose(r.render(scene).rgb[16, 16], [0.7, 0.5, 0.3], rtol=1e-4)
