@@ -89,3 +89,25 @@ def test_light_intensity_rule_of_thumb(renderer, tracer, tmp_path):
             f'intensity = {d * d}\n', tmp_path)
         for r in (renderer, tracer):
             np.testing.assert_allclose(r.render(scene).rgb[16, 16], [0.7, 0.5, 0.3], rtol=1e-4)
+
+
+def test_readme_points_of_issue_30():
+    readme = (DOCS.parent / "README.md").read_text()
+    # the ray tracer does smooth normals (tests/test_smooth_normals.py)
+    not_modelled = next(line for line in readme.splitlines() if "Not modelled yet" in line)
+    assert "smooth" not in not_modelled, not_modelled
+    # which tests skip without a browser, and how to get one (the conftest's own advice)
+    import inspect
+    import conftest
+    advice = re.search(r"apt-get install chromium chromium-driver",
+                       inspect.getsource(conftest._browser_or_skip)).group(0)
+    assert advice in readme and "skip" in readme[readme.index(advice) - 600:readme.index(advice)]
+    # timings are ranges, with the machine they were measured on
+    tests = readme[readme.index("## Running the tests"):]
+    tests = tests[:tests.index("\n## ", 5)]
+    assert re.search(r"`tbuffer paper[^`]*` took \d+-\d+ s", tests), tests
+    assert re.search(r"quick tier[^.]*\d+-\d+ s", tests) and "AMD EPYC" in tests
+    # every CLI command is in docs/conventions.md's table
+    conventions = (DOCS / "conventions.md").read_text()
+    for cmd in ("tbuffer new FILE.toml", "--frames N --time A:B", "--beta NAME=bx,by,bz"):
+        assert cmd in conventions, cmd
