@@ -78,10 +78,9 @@ class Image:
 
     def show(self, *channels: str, **options):
         """The named channels side by side, each with its scale ("rgb", "R", "T", "Z", "ID",
-        "OBJ", "D", ...; default rgb, T, Z, OBJ): a notebook display
-        (tbuffer.notebook.channels, which takes the options)."""
-        from .notebook import channels as show_channels
-        return show_channels(self, *channels, **options)
+        "OBJ", "D", ...; default rgb, T, Z, OBJ): a notebook display (channel_panels,
+        which takes the options)."""
+        return channel_panels(self, *channels, **options)
 
     def save(self, path, exposure: float = 0.0, tonemap: str = "clip") -> Path:
         """Write .exr (all channels, linear) or .png (tone-mapped preview) atomically."""
@@ -343,3 +342,77 @@ def write_png(path: Path, rgb8: np.ndarray) -> None:
     from PIL import Image as PILImage
     with atomic_output(path) as tmp:
         PILImage.fromarray(rgb8).save(tmp, format="PNG")
+
+
+# ----------------------------------------------------------------------------- panels
+
+DEFAULT_CHANNELS = ("rgb", "T", "Z", "OBJ")
+
+
+class PNG:
+    """PNG bytes that a notebook shows (`_repr_png_`); `save(path)` writes them."""
+
+    def __init__(self, data: bytes):
+        self.data = data
+
+    def _repr_png_(self) -> bytes:
+        return self.data
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        with atomic_output(path) as tmp:
+            tmp.write_bytes(self.data)
+        return path
+
+
+def _id_colours(ids: np.ndarray) -> np.ndarray:
+    """uint32 IDs -> distinct RGB in [0, 1] (a multiplicative hash); background black."""
+    h = ((ids.astype(np.uint64) + np.uint64(1)) * np.uint64(2654435761)) & np.uint64(0xFFFFFF)
+    rgb = np.stack([(h >> np.uint64(s)) & np.uint64(255) for s in (16, 8, 0)], -1) / 255.0
+    rgb = 0.25 + 0.75 * rgb                               # no near-black object colours
+    rgb[ids == np.uint32(2**32 - 1)] = 0.0
+    return rgb
+
+
+def channel_panels(img: "Image", *names: str, exposure=None, tonemap=None, columns: int = 4,
+             size: float = 3.2) -> PNG:
+    """The named channels of `img` side by side, as one PNG a notebook shows: "rgb" (the
+    preview, exposure and tone map as img.png()), "R" "G" "B" "T" "Z" "D" (a colour scale
+    over the finite values, with its bar; black where nothing is visible), "ID" "OBJ"
+    (a colour per index; background black), and any other channel in img.extra."""
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+    import io
+    names = names or DEFAULT_CHANNELS
+    known = ["rgb", "R", "G", "B", "T", "Z", "ID", "OBJ", *img.extra]
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise TBufferError(f"unknown channel {unknown[0]!r} (this image has: "
+                           f"{', '.join(known)})")
+    cols = min(columns, len(names))
+    rows = -(-len(names) // cols)
+    aspect = img.height / img.width
+    fig = Figure(figsize=(size * cols, size * aspect * rows + 0.5 * rows), layout="constrained")
+    planes = img.channels()
+    for i, name in enumerate(names):
+        ax = fig.add_subplot(rows, cols, i + 1)
+        ax.set_axis_off()
+        ax.set_title(name)
+        if name == "rgb":
+            e, t = img.preview_settings()
+            ax.imshow(preview_rgb8(img.rgb, e if exposure is None else exposure, tonemap or t))
+        elif name in ("ID", "OBJ"):
+            ax.imshow(_id_colours(planes[name]))
+        else:
+            values = np.asarray(planes[name], np.float64)
+            finite = np.isfinite(values)
+            if name == "D":
+                finite &= values > 0                      # 0: nothing visible
+            cmap = colormaps["viridis"].with_extremes(bad="black")
+            shown = np.ma.masked_array(values, ~finite)
+            lo, hi = (values[finite].min(), values[finite].max()) if finite.any() else (0, 1)
+            im = ax.imshow(shown, cmap=cmap, vmin=lo, vmax=hi if hi > lo else lo + 1e-12)
+            fig.colorbar(im, ax=ax, shrink=0.8)
+    out = io.BytesIO()
+    fig.savefig(out, format="png", dpi=80)
+    return PNG(out.getvalue())

@@ -18,14 +18,11 @@ import tempfile
 import threading
 from pathlib import Path
 
-import numpy as np
-
 from .errors import TBufferError
-from .image import Image, png_bytes, preview_rgb8
+from .image import PNG, Image, channel_panels
 from .scene import Scene
 
 RENDERERS = ("tbuffer", "raytrace")
-DEFAULT_CHANNELS = ("rgb", "T", "Z", "OBJ")
 _renderers: dict = {}        # one renderer of each kind per kernel (kernels built once)
 
 
@@ -72,74 +69,8 @@ def render(scene, renderer: str = "tbuffer", width=None, height=None, beta=None,
 
 # ----------------------------------------------------------------------------- channels
 
-class PNG:
-    """PNG bytes that a notebook shows (`_repr_png_`); `save(path)` writes them."""
-
-    def __init__(self, data: bytes):
-        self.data = data
-
-    def _repr_png_(self) -> bytes:
-        return self.data
-
-    def save(self, path) -> Path:
-        from .image import atomic_output
-        path = Path(path)
-        with atomic_output(path) as tmp:
-            tmp.write_bytes(self.data)
-        return path
-
-
-def _id_colours(ids: np.ndarray) -> np.ndarray:
-    """uint32 IDs -> distinct RGB in [0, 1] (a multiplicative hash); background black."""
-    h = ((ids.astype(np.uint64) + np.uint64(1)) * np.uint64(2654435761)) & np.uint64(0xFFFFFF)
-    rgb = np.stack([(h >> np.uint64(s)) & np.uint64(255) for s in (16, 8, 0)], -1) / 255.0
-    rgb = 0.25 + 0.75 * rgb                               # no near-black object colours
-    rgb[ids == np.uint32(2**32 - 1)] = 0.0
-    return rgb
-
-
-def channels(img: Image, *names: str, exposure=None, tonemap=None, columns: int = 4,
-             size: float = 3.2) -> PNG:
-    """The named channels of `img` side by side, as one PNG a notebook shows: "rgb" (the
-    preview, exposure and tone map as img.png()), "R" "G" "B" "T" "Z" "D" (a colour scale
-    over the finite values, with its bar; black where nothing is visible), "ID" "OBJ"
-    (a colour per index; background black), and any other channel in img.extra."""
-    from matplotlib import colormaps
-    from matplotlib.figure import Figure
-    import io
-    names = names or DEFAULT_CHANNELS
-    known = ["rgb", "R", "G", "B", "T", "Z", "ID", "OBJ", *img.extra]
-    unknown = [n for n in names if n not in known]
-    if unknown:
-        raise TBufferError(f"unknown channel {unknown[0]!r} (this image has: "
-                           f"{', '.join(known)})")
-    cols = min(columns, len(names))
-    rows = -(-len(names) // cols)
-    aspect = img.height / img.width
-    fig = Figure(figsize=(size * cols, size * aspect * rows + 0.5 * rows), layout="constrained")
-    planes = img.channels()
-    for i, name in enumerate(names):
-        ax = fig.add_subplot(rows, cols, i + 1)
-        ax.set_axis_off()
-        ax.set_title(name)
-        if name == "rgb":
-            e, t = img.preview_settings()
-            ax.imshow(preview_rgb8(img.rgb, e if exposure is None else exposure, tonemap or t))
-        elif name in ("ID", "OBJ"):
-            ax.imshow(_id_colours(planes[name]))
-        else:
-            values = np.asarray(planes[name], np.float64)
-            finite = np.isfinite(values)
-            if name == "D":
-                finite &= values > 0                      # 0: nothing visible
-            cmap = colormaps["viridis"].with_extremes(bad="black")
-            shown = np.ma.masked_array(values, ~finite)
-            lo, hi = (values[finite].min(), values[finite].max()) if finite.any() else (0, 1)
-            im = ax.imshow(shown, cmap=cmap, vmin=lo, vmax=hi if hi > lo else lo + 1e-12)
-            fig.colorbar(im, ax=ax, shrink=0.8)
-    out = io.BytesIO()
-    fig.savefig(out, format="png", dpi=80)
-    return PNG(out.getvalue())
+# The channel panels are the Image's own display (Image.show, tbuffer/image.py).
+channels = channel_panels
 
 
 # ----------------------------------------------------------------------------- viewer

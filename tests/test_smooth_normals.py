@@ -9,7 +9,6 @@ import re
 import numpy as np
 import pytest
 
-import tbuffer
 from tbuffer.errors import SceneError
 from tbuffer.shapes import build_mesh
 

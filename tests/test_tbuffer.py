@@ -626,7 +626,6 @@ def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_
     (most take the few-pixel path, boxes of 2 x 2 samples at most): every pixel covered in
     the exact image is covered in the T-Buffer (the fast paths and the tight boxes are
     conservative) and sees the same triangle."""
-    import pyopencl as cl
     from oracle import brute_force_rows
     scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (size, size), tmp_path)
     img = renderer.render(scene)

@@ -65,7 +65,6 @@ class ResolveStage:
         material, palette textures: bool) of the spectral Doppler shading. fragments: None or (buffer, slots) of the
         A-Buffer written by raster_fragments. shadow_tiles: None or the device buffers
         (tile_start, tile_tris) of the exact shadow lists (tbuffer/pipeline/shadows.py)."""
-        import pyopencl as cl
         from .triangles import round_up
         n = width * height
         buf, planes, views = self._output_planes(buffers, width, height)

@@ -759,7 +759,6 @@ def runtime_comparison(b: "_Bench") -> list[dict]:
         out.append({"device": other.device_name, "main_device": b.main.device_name,
                     "build_seconds": build, "main": main_case, "other": other_case,
                     "other_over_main": ratio})
-        del other
     return out
 
 
