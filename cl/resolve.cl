@@ -112,7 +112,6 @@ TB_INLINE float3 texture_sample(__global const TextureInfo* info, __global const
     return (1.0f - ay) * top + ay * bottom;
 }
 
-#if TB_DOPPLER && TB_DOPPLER_TEXTURES
 /* The table materials of the four texels around (u, v) (texel_corners) of the palette map
  * at `map` in material_index (width, height, then the texels' materials, top row first)
  * and their bilinear weights; repeated materials merged into the first one. */
@@ -168,7 +167,6 @@ TB_INLINE float3 tb_blend_xyz(__constant const DopplerView* dv, __global const f
         xyz += t.w.w * tb_sum_xyz(dv, table1d, table2d, t.m.w, s3, log_d);
     return xyz;
 }
-#endif
 
 /* The hit distance of triangle record `rec` at pixel (x, y) (tb_precise.h). pf and
  * pf_frame: the precise_frame kept from the last call and its frame (-1: none). */
@@ -199,6 +197,162 @@ inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
     }
 }
 
+/* A hit's corner data: a smooth or textured triangle's TriShading row (row >= 0), and its
+ * barycentric weights b0, b1, b2 and texture coordinates (u, v) at the hit (row < 0: b0 = 1). */
+typedef struct {
+    int row;
+    TriShading corners;
+    float b0, b1, b2, u, v;
+} SurfacePoint;
+
+TB_INLINE void surface_point(const ShadeInputs* in, const TriRecord* rec, float3 x_object,
+                             SurfacePoint* p)
+{
+    p->row = as_int(rec->normal.w);
+    p->b0 = 1.0f, p->b1 = 0.0f, p->b2 = 0.0f;
+    p->u = 0.0f, p->v = 0.0f;
+    if (p->row >= 0) {
+        p->corners = in->shading[p->row];
+        float2 b = barycentric(*rec, x_object);
+        p->b0 = 1.0f - b.x - b.y, p->b1 = b.x, p->b2 = b.y;
+        const TriShading k = p->corners;
+        p->u = p->b0 * k.n0.w + p->b1 * k.n1.w + p->b2 * k.n2.w;
+        p->v = p->b0 * k.tex_v.x + p->b1 * k.tex_v.y + p->b2 * k.tex_v.z;
+    }
+}
+
+/* The shading variants: each defines SurfaceLight (the reflectance at a hit and the sum
+ * over its lights) and the same five steps, which shade_hit runs in order:
+ *   surface_reflectance  the reflectance of object obj at point p (D = 1/inv_doppler)
+ *   surface_unlit        the colour of flat shading: unlit (Doppler: white light at rest)
+ *   surface_light_init   starts the light sum (Doppler: with the white ambient term)
+ *   surface_add_light    one light's Lambert term: cos/r^2 `geometry`, `visible`, ln D_L
+ *   surface_colour       the lit colour */
+#if !TB_DOPPLER
+/* RGB: reflectance colour * factor * texel; irradiance summed per channel. */
+typedef struct {
+    float3 albedo, irradiance;
+} SurfaceLight;
+
+TB_INLINE void surface_reflectance(const ShadeInputs* in, uint obj, const SurfacePoint* p,
+                                   float inv_doppler, SurfaceLight* s)
+{
+    s->albedo = in->color[obj].xyz;
+    if (p->row >= 0) {
+        s->albedo *= p->corners.material.xyz;
+        int texture = as_int(p->corners.material.w);
+        if (texture >= 0)
+            s->albedo *= texture_sample(in->texture_info, in->texels, texture, p->u, p->v);
+    }
+}
+
+TB_INLINE float3 surface_unlit(const ShadeInputs* in, const SurfaceLight* s)
+{
+    return s->albedo;
+}
+
+TB_INLINE void surface_light_init(const ShadeInputs* in, SurfaceLight* s)
+{
+    s->irradiance = (float3)(0.0f);             /* (the ambient term: surface_colour) */
+}
+
+TB_INLINE void surface_add_light(const ShadeInputs* in, SurfaceLight* s, const LightData* light,
+                                 bool same_frame, float geometry, float visible, float log_dl)
+{
+    s->irradiance += light->intensity.xyz * geometry * visible;
+}
+
+TB_INLINE float3 surface_colour(const ShadeInputs* in, const SurfaceLight* s)
+{
+    return s->albedo * (in->view->ambient + s->irradiance);
+}
+#else
+/* Spectral Doppler: the reflectance is a material of the tables; the light sum is XYZ at the
+ * camera. A palette-mapped triangle (palette_reflectance) blends its four texels' materials,
+ * each with a light sum of its own (sum: texel 0 or the unmapped material; sum1..3). */
+typedef struct {
+    int material;
+    float log_d;                                /* ln D, surface frame -> camera */
+    bool blend;                                 /* palette texels 1..3 weigh in */
+    TbTexelMaterials tm;
+    TbDopplerSum sum, sum1, sum2, sum3;
+} SurfaceLight;
+
+#if TB_DOPPLER_TEXTURES
+/* A palette map's four texels around (u, v) (textured or base-coloured triangles). */
+TB_INLINE void palette_reflectance(const ShadeInputs* in, const SurfacePoint* p, SurfaceLight* s)
+{
+    if (p->row < 0)
+        return;
+    int map = in->material_index[in->dv->texture_rows + p->row];
+    if (map >= 0) {
+        s->tm = palette_corners(in->material_index, map, p->u, p->v);
+        s->material = s->tm.m.x;
+        s->blend = s->tm.w.y > 0.0f || s->tm.w.z > 0.0f || s->tm.w.w > 0.0f;
+    }
+}
+#else
+inline void palette_reflectance(const ShadeInputs* in, const SurfacePoint* p, SurfaceLight* s)
+{
+}                                               /* (no palette maps: one material per object) */
+#endif
+
+TB_INLINE void surface_reflectance(const ShadeInputs* in, uint obj, const SurfacePoint* p,
+                                   float inv_doppler, SurfaceLight* s)
+{
+    s->log_d = -tb_log(inv_doppler);
+    s->material = in->material_index[obj];
+    s->blend = false;
+    palette_reflectance(in, p, s);
+}
+
+TB_INLINE float3 surface_unlit(const ShadeInputs* in, const SurfaceLight* s)
+{
+    if (s->blend)
+        return tb_xyz_to_rgb(in->dv, tb_blend_xyz(in->dv, in->table1d, in->table2d, s->tm,
+                                                  tb_sum_init(1.0f), tb_sum_init(1.0f),
+                                                  tb_sum_init(1.0f), tb_sum_init(1.0f),
+                                                  s->log_d));
+    return tb_xyz_to_rgb(in->dv, tb_sum_xyz(in->dv, in->table1d, in->table2d, s->material,
+                                            tb_sum_init(1.0f), s->log_d));
+}
+
+TB_INLINE void surface_light_init(const ShadeInputs* in, SurfaceLight* s)
+{
+    s->sum = tb_sum_init(in->view->ambient);    /* ambient: white, at rest with the surface */
+    s->sum1 = s->sum2 = s->sum3 = s->sum;
+}
+
+TB_INLINE void surface_add_light(const ShadeInputs* in, SurfaceLight* s, const LightData* light,
+                                 bool same_frame, float geometry, float visible, float log_dl)
+{
+    float wl = light->spectrum_scale * geometry * visible;
+    int spectrum = (int)light->spectrum_index;
+    s->sum = tb_sum_add(in->dv, in->table1d, in->table2d, s->material, s->sum, spectrum,
+                        same_frame, wl, s->log_d, log_dl);
+    if (s->blend) {
+        if (s->tm.w.y > 0.0f)
+            s->sum1 = tb_sum_add(in->dv, in->table1d, in->table2d, s->tm.m.y, s->sum1, spectrum,
+                                 same_frame, wl, s->log_d, log_dl);
+        if (s->tm.w.z > 0.0f)
+            s->sum2 = tb_sum_add(in->dv, in->table1d, in->table2d, s->tm.m.z, s->sum2, spectrum,
+                                 same_frame, wl, s->log_d, log_dl);
+        if (s->tm.w.w > 0.0f)
+            s->sum3 = tb_sum_add(in->dv, in->table1d, in->table2d, s->tm.m.w, s->sum3, spectrum,
+                                 same_frame, wl, s->log_d, log_dl);
+    }
+}
+
+TB_INLINE float3 surface_colour(const ShadeInputs* in, const SurfaceLight* s)
+{
+    if (s->blend)
+        return tb_xyz_to_rgb(in->dv, tb_blend_xyz(in->dv, in->table1d, in->table2d, s->tm,
+                                                  s->sum, s->sum1, s->sum2, s->sum3, s->log_d));
+    float3 xyz = tb_sum_xyz(in->dv, in->table1d, in->table2d, s->material, s->sum, s->log_d);
+    return tb_xyz_to_rgb(in->dv, xyz);
+}
+#endif
+
 /* Colour of the hit of triangle record `rec` at pixel (x, y), at hit distance s_precise
  * (hit_distance), and its channels. */
 TB_INLINE float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, int y,
@@ -219,79 +373,31 @@ TB_INLINE float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, in
     float3 dir_object = ray_direction_in_frame(fv, d_camera);
     float inv_doppler = len3(dir_object);       /* |D'| = 1 / D */
     out->doppler = 1.0f / inv_doppler;
-#if TB_DOPPLER
-    float log_d = -tb_log(inv_doppler);
-    int material = in->material_index[obj];
-    TbDopplerSum sum;                           /* XYZ at the camera */
-#if TB_DOPPLER_TEXTURES                         /* a palette map's four texels: blend */
-    TbTexelMaterials tm;
-    bool blend = false;
-    TbDopplerSum sum1, sum2, sum3;              /* of texels 1, 2, 3 (sum: texel 0) */
-#endif
-#endif
 
     /* The receiver event in S, and in S'. */
     float4 e_camera = (float4)(view->x_from.xyz + s * d_camera, t_from - s / c);
     float3 x_object = fv.x_from.xyz + s * dir_object;
 
-    /* A smooth or textured triangle's corner data, at the hit's barycentric coordinates:
-     * the reflectance is colour * factor * texel. */
-    float3 albedo = in->color[obj].xyz;
-    int shading_row = as_int(rec.normal.w);
-    TriShading corners;
-    float b0 = 1.0f, b1 = 0.0f, b2 = 0.0f;
-    if (shading_row >= 0) {
-        corners = in->shading[shading_row];
-        float2 b = barycentric(rec, x_object);
-        b0 = 1.0f - b.x - b.y, b1 = b.x, b2 = b.y;
-        albedo *= corners.material.xyz;
-        int texture = as_int(corners.material.w);
-        float u = b0 * corners.n0.w + b1 * corners.n1.w + b2 * corners.n2.w;
-        float v = b0 * corners.tex_v.x + b1 * corners.tex_v.y + b2 * corners.tex_v.z;
-        if (texture >= 0)
-            albedo *= texture_sample(in->texture_info, in->texels, texture, u, v);
-#if TB_DOPPLER && TB_DOPPLER_TEXTURES
-        int map = in->material_index[in->dv->texture_rows + shading_row];
-        if (map >= 0) {
-            tm = palette_corners(in->material_index, map, u, v);
-            material = tm.m.x;
-            blend = tm.w.y > 0.0f || tm.w.z > 0.0f || tm.w.w > 0.0f;
-        }
-#endif
-    }
-    if (view->shading == 0) {                   /* flat: unlit object colour */
-#if TB_DOPPLER                                  /* ... under white light at rest with it */
-#if TB_DOPPLER_TEXTURES
-        if (blend)
-            return tb_xyz_to_rgb(in->dv, tb_blend_xyz(in->dv, in->table1d, in->table2d, tm,
-                                                      tb_sum_init(1.0f), tb_sum_init(1.0f),
-                                                      tb_sum_init(1.0f), tb_sum_init(1.0f),
-                                                      log_d));
-#endif
-        albedo = tb_xyz_to_rgb(in->dv, tb_sum_xyz(in->dv, in->table1d, in->table2d, material,
-                                                  tb_sum_init(1.0f), log_d));
-#endif
-        return albedo;
-    }
+    SurfacePoint p;
+    surface_point(in, &rec, x_object, &p);
+    SurfaceLight surface;
+    surface_reflectance(in, obj, &p, inv_doppler, &surface);
+    if (view->shading == 0)                     /* flat */
+        return surface_unlit(in, &surface);
     /* n: the geometric normal, which decides the side facing the viewer (two-sided), lifts
      * shadow receivers and (smooth triangles) which lights are in front; n_shade: the
      * normal of the cosine law, the interpolated one of a smooth triangle, turned with n. */
     float3 n = rec.normal.xyz;
-    bool smooth = shading_row >= 0 && corners.tex_v.w != 0.0f;
-    float3 n_shade = smooth ? unit3(b0 * corners.n0.xyz + b1 * corners.n1.xyz + b2 * corners.n2.xyz)
+    bool smooth = p.row >= 0 && p.corners.tex_v.w != 0.0f;
+    float3 n_shade = smooth ? unit3(p.b0 * p.corners.n0.xyz + p.b1 * p.corners.n1.xyz
+                                    + p.b2 * p.corners.n2.xyz)
                             : n;
     if (dot3(n, dir_object) > 0.0f) {
         n = -n;
         n_shade = -n_shade;
     }
 
-    float3 irradiance = (float3)(0.0f);
-#if TB_DOPPLER                                  /* ambient: white, at rest with the surface */
-    sum = tb_sum_init(view->ambient);
-#if TB_DOPPLER_TEXTURES
-    sum1 = sum2 = sum3 = sum;
-#endif
-#endif
+    surface_light_init(in, &surface);
     for (int l = 0; l < view->lights; ++l) {
         LightData light = in->lights[l];
         int lf = (int)light.position.w;
@@ -305,9 +411,9 @@ TB_INLINE float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, in
             float3 photon = x_light_frame - light.position.xyz;        /* in S_L */
             float4 photon_camera = camera_from_object_vec(lv, (float4)(photon, len3(photon) / c), c);
             to_light = -object_from_camera_vec(fv, photon_camera, c).xyz;
-#if TB_DOPPLER       /* photon frequency ratio = ratio of its path lengths in S' and S_L */
+            /* photon frequency ratio = ratio of its path lengths in S' and S_L (read by the
+             * Doppler variants only) */
             log_dl = 0.5f * tb_log(dot3(to_light, to_light) / dot3(photon, photon));
-#endif
         }
         float dist2 = dot3(to_light, to_light);
         float cos_in = dot3(n_shade, to_light) / sqrtf_(dist2);
@@ -321,41 +427,10 @@ TB_INLINE float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, in
                             : light_visibility(in->shadow_maps, info, in->shadow_faces, lv,
                                                light.position.xyz, e_camera, c, cos_facet, fv,
                                                n, &in->occluders);
-#if TB_DOPPLER
-            sum = tb_sum_add(in->dv, in->table1d, in->table2d, material, sum,
-                             (int)light.spectrum_index, lf == f,
-                             light.spectrum_scale * (cos_in / dist2) * visible, log_d, log_dl);
-#if TB_DOPPLER_TEXTURES
-            if (blend) {
-                float wl = light.spectrum_scale * (cos_in / dist2) * visible;
-                int s = (int)light.spectrum_index;
-                if (tm.w.y > 0.0f)
-                    sum1 = tb_sum_add(in->dv, in->table1d, in->table2d, tm.m.y, sum1, s, lf == f,
-                                      wl, log_d, log_dl);
-                if (tm.w.z > 0.0f)
-                    sum2 = tb_sum_add(in->dv, in->table1d, in->table2d, tm.m.z, sum2, s, lf == f,
-                                      wl, log_d, log_dl);
-                if (tm.w.w > 0.0f)
-                    sum3 = tb_sum_add(in->dv, in->table1d, in->table2d, tm.m.w, sum3, s, lf == f,
-                                      wl, log_d, log_dl);
-            }
-#endif
-#else
-            irradiance += light.intensity.xyz * (cos_in / dist2) * visible;
-#endif
+            surface_add_light(in, &surface, &light, lf == f, cos_in / dist2, visible, log_dl);
         }
     }
-#if TB_DOPPLER
-#if TB_DOPPLER_TEXTURES
-    if (blend)
-        return tb_xyz_to_rgb(in->dv, tb_blend_xyz(in->dv, in->table1d, in->table2d, tm, sum,
-                                                  sum1, sum2, sum3, log_d));
-#endif
-    float3 xyz = tb_sum_xyz(in->dv, in->table1d, in->table2d, material, sum, log_d);
-    return tb_xyz_to_rgb(in->dv, xyz);
-#else
-    return albedo * (view->ambient + irradiance);
-#endif
+    return surface_colour(in, &surface);
 }
 
 /* A plain run: every hit in one frame f, on a flat untextured triangle (no TriShading row),
