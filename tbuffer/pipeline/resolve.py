@@ -10,6 +10,7 @@ import sys
 import numpy as np
 
 from .constants import TB_RESOLVE_RUN
+from .kernel_args import ordered_args
 from .layouts import DOPPLER_VIEW, records
 
 LOCAL_SIZE = 16       # work-items per work-group
@@ -71,19 +72,22 @@ class ResolveStage:
         buf, planes, views = self._output_planes(buffers, width, height)
         kernel = self.variant(doppler is not None, fragments[1] if fragments else 0,
                               doppler is not None and doppler[4])
-        if doppler is not None:
-            doppler = doppler[:4]
-        else:
+        if doppler is None:                     # (RGB: small unread stand-ins)
             doppler = (buffers.get("doppler_unused_view", DOPPLER_VIEW.itemsize),
-                       buffers.get("doppler_unused", 16), buffers.get("doppler_unused", 16),
-                       buffers.get("doppler_unused", 16))
+                       *(buffers.get("doppler_unused", 16),) * 3)
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)
         if shadow_tiles is None:
             shadow_tiles = (buffers.get("shadow_tiles_unused", 16),) * 2
-        kernel(queue, (round_up(-(-n // TB_RESOLVE_RUN), LOCAL_SIZE),), (LOCAL_SIZE,), tbuf, view_buf, frames_buf,
-               lights_buf, g["records"], g["shading"], g["color"], g["texture_info"],
-               g["texels"], maps_buf, info_buf, faces_buf, *doppler,
-               fragments_buf, g["opacity"], *shadow_tiles, *planes)
+        args = ordered_args(
+            "resolve.cl", "resolve_shade", tbuffer=tbuf, view=view_buf, frames=frames_buf,
+            lights=lights_buf, records=g["records"], shading=g["shading"], color=g["color"],
+            texture_info=g["texture_info"], texels=g["texels"], shadow_maps=maps_buf,
+            shadow_info=info_buf, shadow_faces=faces_buf, dv=doppler[0], table1d=doppler[1],
+            table2d=doppler[2], material_index=doppler[3], fragments=fragments_buf,
+            opacity=g["opacity"], shadow_tile_start=shadow_tiles[0],
+            shadow_tile_tris=shadow_tiles[1],
+            **{arg: plane for (_, arg, _, _), plane in zip(self.OUTPUTS, planes)})
+        kernel(queue, (round_up(-(-n // TB_RESOLVE_RUN), LOCAL_SIZE),), (LOCAL_SIZE,), *args)
         self._written = buf
         return views
 
@@ -97,9 +101,10 @@ class ResolveStage:
                                           is_blocking=False)
         return mapped.base
 
-    # (name, dtype, values per pixel), in the kernel's argument order
-    OUTPUTS = (("rgb", np.float32, 3), ("t", np.float32, 1), ("z", np.float32, 1),
-               ("prim_id", np.uint32, 1), ("obj_id", np.uint32, 1), ("d", np.float32, 1))
+    # (channel, the kernel's parameter, dtype, values per pixel), in the host block's order
+    OUTPUTS = (("rgb", "rgb", np.float32, 3), ("t", "t_out", np.float32, 1),
+               ("z", "z_out", np.float32, 1), ("prim_id", "id_out", np.uint32, 1),
+               ("obj_id", "obj_out", np.uint32, 1), ("d", "d_out", np.float32, 1))
 
     def _free_host_block(self, nbytes: int) -> np.ndarray:
         """A host block of nbytes that no Image still uses: a freed one is reused, since
@@ -120,7 +125,7 @@ class ResolveStage:
         n = width * height
         align = max(buffers.device.mem_base_addr_align // 8, 64)
         offsets, size = [], 0
-        for _, dtype, k in self.OUTPUTS:
+        for _, _, dtype, k in self.OUTPUTS:
             offsets.append(size)
             size += -(-n * k * np.dtype(dtype).itemsize // align) * align
         raw = self._free_host_block(size + align)
@@ -129,9 +134,9 @@ class ResolveStage:
         buf = cl.Buffer(buffers.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
                         hostbuf=host)
         planes = [buf.get_sub_region(o, n * k * np.dtype(dt).itemsize)
-                  for o, (_, dt, k) in zip(offsets, self.OUTPUTS)]
+                  for o, (_, _, dt, k) in zip(offsets, self.OUTPUTS)]
         shape = (height, width)
         views = {name: host[o:o + n * k * np.dtype(dt).itemsize].view(dt).reshape(
                      shape + ((k,) if k > 1 else ()))
-                 for o, (name, dt, k) in zip(offsets, self.OUTPUTS)}
+                 for o, (name, _, dt, k) in zip(offsets, self.OUTPUTS)}
         return buf, planes, views

@@ -32,6 +32,7 @@ import numpy as np
 
 from ..camera import camera_basis
 from .frame_setup import pack_frames, pack_view
+from .kernel_args import ordered_args
 from .layouts import SHADOW_INFO, records
 from .opencl import wait_idle
 ENTRY_BYTES = 8         # an exact-list entry: (triangle, fine box) int2 (cl/shadow_bin.cl)
@@ -116,8 +117,10 @@ class ShadowStage:
         init[:, 0], init[:, 1:] = np.iinfo(np.int32).max, np.iinfo(np.int32).min
         out_buf = b.upload(q, "shadow_window", init)
         frag_buf = fragments[0] if fragments else b.get("fragments_unused", 16)
-        kernel(q, (-(-height // 16) * 16,), (16,), tbuf, view_buf, frames_buf, lights_buf,
-               frag_buf, out_buf)
+        kernel(q, (-(-height // 16) * 16,), (16,),
+               *ordered_args("shadow_window.cl", "shadow_window", tbuffer=tbuf, view=view_buf,
+                             frames=frames_buf, lights=lights_buf, fragments=frag_buf,
+                             window=out_buf))
         wait_idle(q)                              # (the read then finds the queue idle)
         cl.enqueue_copy(q, init, out_buf)
         return decode_ordered(init).astype(np.float64)[:lights, :3]
@@ -147,8 +150,10 @@ class ShadowStage:
         info_buf = b.upload(q, "shadow_info_plan", info_rows)
         frag_buf = fragments[0] if fragments else b.get("fragments_unused", 16)
         n = width * height
-        kernel(q, (round_up(n, 64),), (64,), tbuf, view_buf, frames_buf, lights_buf, frag_buf,
-               info_buf, r._faces_buf, bits_buf)
+        kernel(q, (round_up(n, 64),), (64,),
+               *ordered_args("shadow_window.cl", "shadow_occupancy", tbuffer=tbuf, view=view_buf,
+                             frames=frames_buf, lights=lights_buf, fragments=frag_buf,
+                             info=info_buf, faces=r._faces_buf, bits=bits_buf))
         return bits_buf
 
     def _occluders(self, geometry, light_frame: int):
