@@ -241,7 +241,7 @@ def _fake_compare(a, b):
 def fake_renderers(monkeypatch):
     from tbuffer.tools import paper
     fake = lambda threads=None: (_FakeRayTracer(threads), "")   # noqa: E731
-    monkeypatch.setattr(bench, "load_raytracer", fake)
+    monkeypatch.setattr(bench.measure, "load_raytracer", fake)   # (where run_bench looks it up)
     monkeypatch.setattr(paper, "load_raytracer", fake)
     monkeypatch.setattr(paper, "load_compare", lambda: _fake_compare)
 
