@@ -20,6 +20,7 @@ from raytrace_ref import RayTracer
 from tbuffer.image import BACKGROUND_ID
 
 from conftest import boundary_mask, saved_on_failure
+from scenes import build_scene, camera, plane, ship, sphere
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -247,41 +248,25 @@ def test_t_channel_is_t_from_minus_s_over_c_for_a_moving_plane(tmp_path, tracer)
     np.testing.assert_allclose(img.t[inside], 7.0 - s[inside] / c, rtol=1e-5, atol=1e-5)
 
 
-MIRROR = """
-    [camera]
-    position = [0.0, 0.0, 0.0]
-    look_at = [0.0, 0.0, -1.0]
-    fov = 30.0
-    width = 96
-    height = 96
-    time = 10.0
-    [render]
-    shading = "flat"
-    background = [0.0, 0.0, 1.0]
-    max_depth = 2
-    [[frames]]
-    name = "ship"
-    beta = [0.6, 0.0, 0.0]
-    [[objects]]
-    shape = "plane"
-    frame = "ship"
-    center = [0.0, 0.0, -12.0]
-    normal = [0.0, 0.0, 1.0]
-    size = [200.0, 200.0]
-    reflectivity = 1.0
-    color = [0.0, 1.0, 0.0]
-    [[objects]]
-    shape = "sphere"
-    frame = "ship"
-    center = [6.0, 0.0, -6.0]
-    radius = 1.5
-    subdivisions = 6
-    color = [1.0, 0.0, 0.0]
-"""
+def optics_scene(tmp_path, time, frame, objects, max_depth, background=(0.0, 0.0, 1.0)):
+    """The optics tests' view: flat shading, 96x96 px, 30 degrees down -z from the origin;
+    frame: (name, beta) of the one moving frame."""
+    return build_scene(tmp_path, camera=camera(fov=30.0, width=96, height=96, time=time),
+                       render={"shading": "flat", "background": list(background),
+                               "max_depth": max_depth},
+                       frames=[ship(frame[1], frame[0])], objects=objects)
+
+
+def mirror_scene(tmp_path):
+    """A mirror and a sphere at rest together in a frame passing at 0.6c."""
+    return optics_scene(tmp_path, 10.0, ("ship", [0.6, 0.0, 0.0]), [
+        plane([0.0, 0.0, -12.0], [200.0, 200.0], frame="ship", normal=[0.0, 0.0, 1.0],
+              reflectivity=1.0, color=[0.0, 1.0, 0.0]),
+        sphere([6.0, 0.0, -6.0], radius=1.5, frame="ship", color=[1.0, 0.0, 0.0])], max_depth=2)
 
 
 def test_moving_mirror_shows_the_sphere_as_seen_from_the_mirrored_camera(tmp_path, tracer):
-    scene = load(MIRROR, tmp_path)
+    scene = mirror_scene(tmp_path)
     img = tracer.render(scene)
     with saved_on_failure("test_moving_mirror_shows_the_sphere_as_seen_from_the_mirrored_camera", mirror=img):
         beta = np.array([0.6, 0.0, 0.0])
@@ -312,40 +297,20 @@ def test_moving_mirror_shows_the_sphere_as_seen_from_the_mirrored_camera(tmp_pat
         assert ((margin_rest < 0) & (s_m0 > 0) != (margin < 0) & via_mirror).sum() > 50
 
 
-SLAB = """
-    [camera]
-    position = [0.0, 0.0, 0.0]
-    look_at = [0.0, 0.0, -1.0]
-    fov = 30.0
-    width = 96
-    height = 96
-    time = 5.0
-    [render]
-    shading = "flat"
-    background = [0.0, 0.0, 1.0]
-    max_depth = 3
-    [[frames]]
-    name = "lab"
-    beta = [0.4, 0.0, 0.2]
-    [[objects]]
-    shape = "box"
-    frame = "lab"
-    transform = {rotate = [0.0, 35.0, 0.0], translate = [0.0, 0.0, -8.0]}
-    size = [12.0, 12.0, 1.5]
-    transmission = 1.0
-    ior = 1.6
-    [[objects]]
-    shape = "sphere"
-    frame = "lab"
-    center = [0.0, 0.0, -16.0]
-    radius = 1.2
-    subdivisions = 6
-    color = [1.0, 0.0, 0.0]
-"""
+def slab_scene(tmp_path, time=5.0, frame=("lab", [0.4, 0.0, 0.2]), slab_moves=True,
+               color=(1.0, 0.0, 0.0), **render):
+    """A glass slab (turned 35 degrees about y) before a sphere of `color`, both at rest in
+    `frame`, or the slab at rest in S (slab_moves False); render: optics_scene's options."""
+    slab = {"shape": "box", **({"frame": frame[0]} if slab_moves else {}),
+            "transform": {"rotate": [0.0, 35.0, 0.0], "translate": [0.0, 0.0, -8.0]},
+            "size": [12.0, 12.0, 1.5], "transmission": 1.0, "ior": 1.6}
+    return optics_scene(tmp_path, time, frame, [
+        slab, sphere([0.0, 0.0, -16.0], radius=1.2, frame=frame[0], color=list(color))],
+        **{"max_depth": 3, **render})
 
 
 def test_glass_slab_shifts_rays_by_the_snell_offset(tmp_path):
-    scene = load(SLAB, tmp_path)
+    scene = slab_scene(tmp_path)
     img = RayTracer(fresnel=False).render(scene)
     with saved_on_failure("test_glass_slab_shifts_rays_by_the_snell_offset", slab=img):
         beta = np.array([0.4, 0.0, 0.2])
@@ -395,10 +360,7 @@ def test_light_is_slower_in_glass_at_rest_so_a_moving_target_is_seen_earlier(tmp
     # Slab at rest in S; a sphere behind it passes at 0.8c. Inside the glass the light
     # travels at c / ior (in the glass's frame), so it left the sphere earlier than through
     # vacuum, when the sphere was elsewhere.
-    text = (SLAB.replace('frame = "lab"\n    transform', 'transform')
-                .replace('name = "lab"\n    beta = [0.4, 0.0, 0.2]', 'name = "fast"\n    beta = [0.8, 0.0, 0.0]')
-                .replace('frame = "lab"', 'frame = "fast"').replace("time = 5.0", "time = 17.0"))
-    scene = load(text, tmp_path)
+    scene = slab_scene(tmp_path, time=17.0, frame=("fast", [0.8, 0.0, 0.0]), slab_moves=False)
     img = RayTracer(fresnel=False).render(scene)
     with saved_on_failure("test_light_in_glass", slab=img):
         beta, eta = np.array([0.8, 0.0, 0.0]), 1.6
@@ -606,9 +568,8 @@ def test_opacity_and_reflectivity_mix_front_to_back(tmp_path, tracer):
 
 
 def test_glass_conserves_energy_and_depth_zero_stops_recursion(tmp_path, tracer):
-    text = SLAB.replace('color = [1.0, 0.0, 0.0]', 'color = [1.0, 1.0, 1.0]')
-    scene = load(text.replace("background = [0.0, 0.0, 1.0]", "background = [1.0, 1.0, 1.0]")
-                 .replace("max_depth = 3", "max_depth = 8"), tmp_path)
+    scene = slab_scene(tmp_path, color=(1.0, 1.0, 1.0), background=(1.0, 1.0, 1.0),
+                       max_depth=8)
     img = tracer.render(scene)
     # A white world seen through clear glass (Fresnel on) is white, up to the paths cut
     # by the depth limit and the throughput threshold.

@@ -12,6 +12,7 @@ from tbuffer.pipeline.constants import TB_FEW_PIXELS, TB_ONE_PIXEL
 from tbuffer.tools import reference
 
 from conftest import boundary_mask, scene_from_toml
+from scenes import build_scene, camera, plane, ship, sphere
 from oracle import brute_force
 
 TWO_OBJECTS = """
@@ -105,26 +106,10 @@ def test_beta_zero_is_the_classical_image(renderer, tmp_path):
     assert front.sum() > 100
 
 
-SPHERE = """
-[camera]
-position = [0.0, 0.0, 0.0]
-look_at = [0.0, 0.0, -1.0]
-fov = {fov}
-width = {n}
-height = {n}
-time = {time}
-[render]
-shading = "flat"
-[[frames]]
-name = "ship"
-beta = {beta}
-[[objects]]
-shape = "sphere"
-frame = "ship"
-center = {center}
-radius = 1.0
-subdivisions = 6
-"""
+def flat_ship_scene(tmp_path, beta, objects, **camera_keys):
+    """Flat-shaded objects in frame "ship" moving at beta, seen by the camera of camera_keys."""
+    return build_scene(tmp_path, camera=camera_keys, render={"shading": "flat"},
+                       frames=[ship(beta)], objects=objects)
 
 
 def predicted_cap(scene):
@@ -149,13 +134,13 @@ def predicted_cap(scene):
 
 
 @pytest.mark.parametrize("beta, center, time", [
-    ("[0.9, 0.0, 0.0]", "[0.0, 0.0, -10.0]", 10.0),
-    ("[0.0, 0.0, 0.9]", "[0.0, 0.0, -30.0]", 13.6),   # approaching
-    ("[0.6, 0.5, 0.0]", "[1.0, -1.0, -8.0]", 6.0),
+    ([0.9, 0.0, 0.0], [0.0, 0.0, -10.0], 10.0),
+    ([0.0, 0.0, 0.9], [0.0, 0.0, -30.0], 13.6),   # approaching
+    ([0.6, 0.5, 0.0], [1.0, -1.0, -8.0], 6.0),
 ])
 def test_penrose_sphere_outline_is_a_circle(renderer, tmp_path, save_on_failure, beta, center, time):
-    scene = scene_from_toml(SPHERE.format(fov=60.0, n=160, beta=beta, center=center, time=time),
-                            tmp_path)
+    scene = flat_ship_scene(tmp_path, beta, [sphere(center, frame="ship")],
+                            **camera(fov=60.0, width=160, height=160, time=time))
     img = renderer.render(scene)
     save_on_failure(("sphere", img))
     axis, radius = predicted_cap(scene)
@@ -175,20 +160,9 @@ def test_penrose_sphere_outline_is_a_circle(renderer, tmp_path, save_on_failure,
 def test_small_objects_appear_where_aberration_puts_them(renderer, tmp_path):
     """Tiny spheres at rest in a 0.8c frame: each centroid at the aberrated direction."""
     centers = [[-3.0, 1.0, -9.0], [0.0, 0.0, -12.0], [2.5, -1.5, -7.0], [4.0, 2.0, -10.0]]
-    objs = "".join(f'[[objects]]\nshape = "sphere"\nframe = "ship"\ncenter = {c}\n'
-                   'radius = 0.06\nsubdivisions = 3\n' for c in centers)
-    scene = scene_from_toml(f"""
-[camera]
-fov = 90.0
-width = 400
-height = 400
-time = 4.0
-[render]
-shading = "flat"
-[[frames]]
-name = "ship"
-beta = [0.8, 0.0, 0.1]
-{objs}""", tmp_path)
+    scene = flat_ship_scene(tmp_path, [0.8, 0.0, 0.1],
+                            [sphere(c, radius=0.06, subdivisions=3, frame="ship") for c in centers],
+                            fov=90.0, width=400, height=400, time=4.0)
     img = renderer.render(scene)
     cam = scene.camera
     beta = scene.frames[1].beta
@@ -204,27 +178,11 @@ beta = [0.8, 0.0, 0.1]
 
 
 def test_t_channel_on_a_moving_plane_is_analytic(renderer, tmp_path):
-    scene = scene_from_toml("""
-[camera]
-position = [0.5, 0.0, 1.0]
-look_at = [0.5, 0.0, -1.0]
-fov = 70.0
-width = 80
-height = 60
-time = 2.5
-[render]
-shading = "flat"
-[[frames]]
-name = "wall"
-beta = [0.7, 0.2, 0.3]
-[[objects]]
-shape = "plane"
-frame = "wall"
-center = [0.0, 0.0, -6.0]
-normal = [0.2, 0.1, 1.0]
-size = [400.0, 400.0]
-divisions = 8
-""", tmp_path)
+    scene = build_scene(tmp_path, camera=camera([0.5, 0.0, 1.0], [0.5, 0.0, -1.0], fov=70.0,
+                                                width=80, height=60, time=2.5),
+                        render={"shading": "flat"}, frames=[ship([0.7, 0.2, 0.3], "wall")],
+                        objects=[plane([0.0, 0.0, -6.0], [400.0, 400.0], frame="wall",
+                                       normal=[0.2, 0.1, 1.0], divisions=8)])
     img = renderer.render(scene)
     cam, beta = scene.camera, scene.frames[1].beta
     x_from, _, dp = reference.backward_ray(cam.position, cam.time, reference.camera_rays(cam),
@@ -244,29 +202,14 @@ divisions = 8
     np.testing.assert_allclose(img.t[expected], cam.time - s[expected] / scene.c, rtol=1e-5)
 
 
-@pytest.mark.parametrize("shape, beta, time", [("sphere", "[0.95, 0.0, 0.0]", 6.0),
-                                               ("box", "[0.0, 0.7, -0.7]", 6.0),
-                                               ("sphere", "[0.0, 0.0, 0.9]", 26.9)])
+@pytest.mark.parametrize("shape, beta, time", [("sphere", [0.95, 0.0, 0.0], 6.0),
+                                               ("box", [0.0, 0.7, -0.7], 6.0),
+                                               ("sphere", [0.0, 0.0, 0.9], 26.9)])
 def test_closed_meshes_are_watertight(renderer, tmp_path, save_on_failure, shape, beta, time):
-    params = "radius = 2.0\nsubdivisions = 4" if shape == "sphere" else "size = [3.0, 2.0, 2.5]"
-    center = "[0.3, 0.2, -60.0]" if "0.9]" in beta else "[0.3, 0.2, -6.0]"
-    scene = scene_from_toml(f"""
-[camera]
-fov = 80.0
-width = 200
-height = 200
-time = {time}
-[render]
-shading = "flat"
-[[frames]]
-name = "ship"
-beta = {beta}
-[[objects]]
-shape = "{shape}"
-frame = "ship"
-center = {center}
-{params}
-""", tmp_path)
+    center = [0.3, 0.2, -60.0] if beta[2] == 0.9 else [0.3, 0.2, -6.0]
+    mesh = (sphere(center, radius=2.0, subdivisions=4, frame="ship") if shape == "sphere"
+            else {"shape": "box", "frame": "ship", "center": center, "size": [3.0, 2.0, 2.5]})
+    scene = flat_ship_scene(tmp_path, beta, [mesh], fov=80.0, width=200, height=200, time=time)
     img = renderer.render(scene)
     save_on_failure((shape, img))
     assert 500 < img.covered.sum() < img.covered.size
