@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from .camera import camera_basis
+from .errors import SceneError
 from .relativity import camera_from_frame
 
 
@@ -58,7 +59,11 @@ def where(scene) -> list[dict]:
     rows = []
     for i, obj in enumerate(scene.objects):
         frame = scene.frames[scene.frame_index(obj.frame)]
-        x_e, t_e = retarded(frame, object_centre(obj), cam.position, cam.time, scene.c)
+        try:
+            centre = object_centre(obj)
+        except SceneError as e:          # a mesh file's: say which scene and object
+            raise SceneError(f"{scene.source}: object {i} ({obj.name}): {e}") from None
+        x_e, t_e = retarded(frame, centre, cam.position, cam.time, scene.c)
         rel = x_e - np.asarray(cam.position, np.float64)
         dist = float(np.linalg.norm(rel))
         d = rel / dist if dist > 0 else np.asarray(basis.forward, np.float64)

@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import SceneError
 from .scene import Scene
-from .shapes import build_mesh
+from .shapes import scene_object_mesh
 from .textures import load_texture
 
 
@@ -131,7 +131,7 @@ def build_geometry(scene: Scene) -> SceneGeometry:
     prim_base = 0
     degenerate = 0
     for oi, obj in enumerate(scene.objects):
-        mesh = build_mesh(obj.shape, obj.params)
+        mesh = scene_object_mesh(scene, oi)
         if not np.all(np.isfinite(mesh.vertices)):
             raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has NaN or infinite "
                              "coordinates")

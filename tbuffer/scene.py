@@ -194,8 +194,11 @@ def _str(v, key, src, choices=None):
     return v
 
 
+MAX_IMAGE_SIZE = 32768         # pixels along either side (docs/scenes.md)
+
+
 def check_size(v, key, src):
-    return _number(v, key, src, lo=1, hi=32768, integer=True)
+    return _number(v, key, src, lo=1, hi=MAX_IMAGE_SIZE, integer=True)
 
 
 def _table(v, key, src):

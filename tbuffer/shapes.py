@@ -344,6 +344,19 @@ def _file_normals(part) -> np.ndarray | None:
     return np.asarray(n, dtype=np.float64)
 
 
+MESH_KINDS = {".obj": "OBJ", ".ply": "PLY", ".stl": "STL", ".gltf": "glTF", ".glb": "glTF"}
+
+
+def _unreadable(path: Path, e: Exception) -> str:
+    """Why trimesh could not read `path`, in one line: its own messages range from 'Not a
+    ply file!' to 'list index out of range', and some span lines."""
+    kind = MESH_KINDS.get(path.suffix.lower())
+    detail = " ".join(str(e).split()) or type(e).__name__
+    if kind is None:
+        return f"unknown mesh format {path.suffix or '(no suffix)'!r} (OBJ, PLY, STL, glTF)"
+    return f"not a valid {kind} file (trimesh: {detail})"
+
+
 def load_mesh_file(path: Path) -> Mesh:
     """OBJ/PLY/STL/glTF through trimesh, the parts of a scene file (each placed by its node
     transform) flattened into one triangle mesh, with the file's vertex normals."""
@@ -356,7 +369,7 @@ def load_mesh_file(path: Path) -> Mesh:
         parts = [(loaded.graph[node][0], loaded.geometry[loaded.graph[node][1]])
                  for node in loaded.graph.nodes_geometry]
     except Exception as e:  # trimesh raises many types for unreadable files
-        raise SceneError(f"cannot read mesh file {path}: {e}") from None
+        raise SceneError(f"cannot read mesh file {path}: {_unreadable(path, e)}") from None
     parts = [(np.asarray(m, np.float64), g) for m, g in parts
              if isinstance(g, trimesh.Trimesh) and len(g.faces)]
     if not parts:
@@ -478,6 +491,16 @@ def _gltf_material(material, path):
 
 BUILDERS = {"sphere": sphere, "box": box, "cylinder": cylinder, "plane": plane,
             "teapot": teapot, "bars": bars, "lattice": lattice}
+
+
+def scene_object_mesh(scene, index: int) -> Mesh:
+    """build_mesh of scene.objects[index]; its errors name the scene file and the object
+    (as texture errors do: 'SCENE.toml: object 3 (mesh3): cannot read mesh file ...')."""
+    obj = scene.objects[index]
+    try:
+        return build_mesh(obj.shape, obj.params)
+    except SceneError as e:
+        raise SceneError(f"{scene.source}: object {index} ({obj.name}): {e}") from None
 
 
 def build_mesh(shape: str, params: dict) -> Mesh:

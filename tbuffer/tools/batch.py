@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import glob
 import json
+import math
 import os
 import socket
 import sys
@@ -689,12 +690,13 @@ def command(job_file, workers, scheduler, connect_timeout, dry_run, force, video
     if workers is not None and scheduler:
         raise TBufferError("--workers is for the local pool; with --scheduler the cluster's "
                            "workers render")
-    if fps <= 0:
-        raise TBufferError(f"--fps must be positive, got {fps:g}")
+    if not (fps > 0 and math.isfinite(fps)):          # nan, inf: not a frame rate
+        raise TBufferError(f"--fps must be a positive number, got {fps:g}")
     if threads is not None and threads < 1:
         raise TBufferError(f"--threads must be at least 1, got {threads}")
-    if connect_timeout <= 0:
-        raise TBufferError(f"--connect-timeout must be positive, got {connect_timeout:g}")
+    if not (connect_timeout > 0 and math.isfinite(connect_timeout)):
+        raise TBufferError(f"--connect-timeout must be a positive number of seconds, got "
+                           f"{connect_timeout:g}")
     if video is not None:
         if video.suffix.lower() not in VIDEO_SUFFIXES:
             raise TBufferError(f"--video {video}: use one of {', '.join(VIDEO_SUFFIXES)}")

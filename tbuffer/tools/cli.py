@@ -62,8 +62,10 @@ def parse_beta(values) -> tuple[list[float] | None, dict[str, list[float]]]:
 def parse_time(text, animation: bool = False):
     """--time: a number, or with `animation` a range A:B (the first and last frames' times).
     Returns a float, or a (A, B) tuple."""
-    if text is None or isinstance(text, (int, float)):
+    if text is None:
         return text
+    if isinstance(text, (int, float)):         # a click float option (where): nan, inf pass
+        return parse_number(repr(float(text)), "--time")
     if animation and ":" in text:
         a, _, b = text.partition(":")
         return parse_number(a, "--time A:B (start)"), parse_number(b, "--time A:B (end)")
@@ -145,9 +147,20 @@ def _save(img, output: Path, exposure, tonemap):
                    err=True)
 
 
+def check_count_flag(value, flag: str, hi: int | None = None):
+    """An integer flag (--width, --threads, ...) at least 1 (and at most hi), its error
+    naming the flag rather than the scene it overrides."""
+    if value is not None and (value < 1 or (hi is not None and value > hi)):
+        rng = f"from 1 to {hi}" if hi is not None else "at least 1"
+        raise TBufferError(f"{flag} must be {rng}, got {value}")
+    return value
+
+
 def load_cli_scene(scene, width, height, beta, time_):
     """The scene with the CLI's overrides (beta: --beta's values, as parse_beta takes them)."""
-    from ..scene import load_scene
+    from ..scene import MAX_IMAGE_SIZE, load_scene
+    check_count_flag(width, "--width", MAX_IMAGE_SIZE)
+    check_count_flag(height, "--height", MAX_IMAGE_SIZE)
     every, named = parse_beta(beta)
     sc = load_scene(scene, width=width, height=height, beta=every, time=parse_time(time_))
     for name, b in named.items():
@@ -302,6 +315,7 @@ def raytrace(scene, output, width, height, beta, time_, frames, fps, exposure, t
     """Render SCENE with the Embree reference ray tracer (full optics).
 
     --frames N --time A:B -o movie.mp4 makes an animation, as for `tbuffer render`."""
+    check_count_flag(threads, "--threads")
     def make():
         from raytrace_ref import RayTracer
         return RayTracer(threads=threads)

@@ -47,7 +47,7 @@ from aiohttp import WSMsgType, web
 from ..errors import TBufferError
 from ..image import preview_rgb8_fast
 from ..scene import Scene
-from .cli import load_cli_scene, parse_number, parse_vector, preview_defaults, scene_options
+from .cli import check_count_flag, load_cli_scene, parse_number, parse_vector, preview_defaults, scene_options
 from .diff import compare, error_map, to_json
 
 DEFAULT_PORT = 8716
@@ -528,6 +528,7 @@ def launch(*args, timeout: float = 120.0):
 @click.option("--threads", type=int, help="Ray-tracer threads (default: every core).")
 def command(scene, port, host, no_browser, width, height, beta, time_, device, threads):
     """Interactive viewer of SCENE in the browser (T-Buffer and ray tracer, live controls)."""
+    check_count_flag(threads, "--threads")
     sc = load_cli_scene(scene, width, height, beta, time_)
     if not is_loopback(host):
         click.echo(f"warning: listening on {host}, not loopback: anyone who can reach it can "
