@@ -111,6 +111,28 @@ def _closed_objects(geometry) -> dict:
     return cached
 
 
+def check_device_memory(scene, need: dict, global_bytes: int, alloc_bytes: int,
+                        device: str) -> None:
+    """DeviceError, naming the size and the limit, when the device buffers a render needs
+    cannot fit: `need` maps what ('a 8192x8192 image', '5780000 triangles') to (total bytes,
+    bytes of its largest single buffer). Checked before anything is allocated, so that no
+    allocation fails half-way (PoCL reports CL_MEM_OBJECT_ALLOCATION_FAILURE, or nothing)."""
+    mib = 2**20
+    for what, (_, largest) in need.items():
+        if largest > alloc_bytes:
+            raise DeviceError(
+                f"{scene.source}: {what}: {largest / mib:.0f} MiB in one device buffer, more "
+                f"than the {alloc_bytes / mib:.0f} MiB one allocation may take on {device}: "
+                "reduce the resolution or the triangle count")
+    total = sum(t for t, _ in need.values())
+    if total > global_bytes:
+        parts = " and ".join(need)
+        raise DeviceError(
+            f"{scene.source}: {parts}: about {total / mib:.0f} MiB of device memory, "
+            f"more than the {global_bytes / mib:.0f} MiB of {device}: reduce the resolution "
+            "or the triangle count")
+
+
 def check_renderable(scene, geometry) -> None:
     """Raise SceneError when the camera sits inside a closed object at any imaging time of
     the exposure, or DeviceError when the image cannot fit in the host's free memory. Warn

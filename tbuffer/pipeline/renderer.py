@@ -17,7 +17,7 @@ import numpy as np
 from .binning import BinningStage
 from .constants import TB_CULL_BACK, TB_TRANSLUCENT
 from ..camera import imaging_times, subpixel_offsets
-from ..checks import check_renderable
+from ..checks import check_device_memory, check_renderable
 from ..errors import SceneError
 from .device_buffers import DeviceBuffers
 from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
@@ -176,11 +176,40 @@ class Renderer:
         """The device and its runtime: 'pthread-AMD EPYC (PoCL 3.0-rc2, LLVM 14.0.6)'."""
         return device_label(self.device)
 
+    def device_memory_need(self, scene: Scene, geometry: SceneGeometry) -> dict:
+        """{what: (device bytes, bytes of its largest buffer)} of a render, for
+        check_device_memory: per triangle its records, setup, cluster and tile rows (~220 B,
+        measured on the buffers a frame allocates); per pixel the output planes (one buffer,
+        resolve's), the Time-Buffer's key and the A-Buffer's fragment keys."""
+        from .layouts import TRI_SETUP
+        n_tri = geometry.triangle_count
+        per_tri = TRI_RECORD.itemsize + TRI_SETUP.itemsize + 36 + 16 + 8 + 4 * 4 + 2
+        shaded = len(geometry.corner_normals) * TRI_SHADING.itemsize
+        texels = sum(t.shape[0] * t.shape[1] for t in geometry.textures) * 16
+        pixels = scene.camera.width * scene.camera.height
+        slots = scene.render.fragments if geometry.translucent_count else 0
+        outputs = sum(k * np.dtype(dt).itemsize for _, dt, k in ResolveStage.OUTPUTS) * pixels
+        cam = scene.camera
+        return {
+            f"{geometry.triangle_count} triangles":
+                (n_tri * per_tri + shaded + texels,
+                 max(n_tri * TRI_SETUP.itemsize, n_tri * TRI_RECORD.itemsize, shaded, texels)),
+            f"a {cam.width}x{cam.height} image":
+                (outputs + pixels * 8 * (1 + slots), max(outputs, pixels * 8 * max(slots, 1))),
+        }
+
+    def check_device_memory(self, scene: Scene, geometry: SceneGeometry) -> None:
+        """DeviceError before any allocation when the render cannot fit on the device."""
+        d = self.device
+        check_device_memory(scene, self.device_memory_need(scene, geometry),
+                            d.global_mem_size, d.max_mem_alloc_size, d.name.strip())
+
     def prepare(self, scene: Scene) -> SceneGeometry:
         """Build the scene's triangles and upload them (skipped when the objects are unchanged)."""
         key = geometry_key(scene)
         if key != self.geometry_key:
             geometry = build_geometry(scene)
+            self.check_device_memory(scene, geometry)       # before the uploads
             q, b = self.queue, self.buffers
             def f4(a):
                 out = np.zeros((len(a), 4), np.float32)
@@ -253,6 +282,7 @@ class Renderer:
         t_start = time.perf_counter()
         self._cluster_event = None        # stages are shared within one render, never across
         geometry = self.prepare(scene)
+        self.check_device_memory(scene, geometry)           # this resolution, kept geometry
         check_renderable(scene, geometry)
         cam = scene.camera
         basis = cam.basis()
