@@ -158,15 +158,15 @@ class Scene:
 
 def _number(v, key, src, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
     if isinstance(v, bool) or not isinstance(v, numbers.Real):    # numpy scalars welcome
-        raise SceneError(f"{src}: '{key}' must be a number, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be a number, got {_short(v)}")
     if integer and not (isinstance(v, numbers.Integral) or float(v).is_integer()):
-        raise SceneError(f"{src}: '{key}' must be an integer, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be an integer, got {_short(v)}")
     try:
         finite = math.isfinite(v)
     except OverflowError:                   # a TOML integer beyond any float
         raise SceneError(f"{src}: '{key}' = {v!r} is out of range") from None
     if not finite:
-        raise SceneError(f"{src}: '{key}' must be finite, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be finite, got {_short(v)}")
     if v < lo or v > hi or (lo_open and v == lo):
         bound = f"> {lo}" if lo_open else f">= {lo}"
         rng = f"{bound}" + (f" and <= {hi}" if hi != math.inf else "")
@@ -174,21 +174,37 @@ def _number(v, key, src, lo=-math.inf, hi=math.inf, lo_open=False, integer=False
     return int(v) if integer else float(v)
 
 
+# Vector components (positions, directions, colours, ...) beyond this are refused: the
+# renderers' float32 range (vertices beyond it are refused too: geometry.py), and the host's
+# float64 norms and cross products of such vectors stay finite (1e300 overflowed them).
+VECTOR_LIMIT = 1e30
+
+
 def _vec(v, key, src, n=3):
     if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise SceneError(f"{src}: '{key}' must be a list of {n} numbers, got {v!r}")
-    return np.array([_number(x, f"{key}[{i}]", src) for i, x in enumerate(v)])
+        raise SceneError(f"{src}: '{key}' must be a list of {n} numbers, got {_short(v)}")
+    out = np.array([_number(x, f"{key}[{i}]", src) for i, x in enumerate(v)])
+    if np.abs(out).max() > VECTOR_LIMIT:
+        raise SceneError(f"{src}: '{key}' = {_short(v)} has a component beyond "
+                         f"{VECTOR_LIMIT:g}, out of the renderers' float32 range")
+    return out
+
+
+def _short(v) -> str:
+    """repr(v), cut to a line (a fuzzed 100000-element array is no message)."""
+    r = repr(v)
+    return r if len(r) <= 80 else r[:60] + f"... ({len(r)} characters)"
 
 
 def _bool(v, key, src):
     if not isinstance(v, bool):
-        raise SceneError(f"{src}: '{key}' must be true or false, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be true or false, got {_short(v)}")
     return v
 
 
 def _str(v, key, src, choices=None):
     if not isinstance(v, str):
-        raise SceneError(f"{src}: '{key}' must be a string, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be a string, got {_short(v)}")
     if choices is not None and v not in choices:
         raise SceneError(f"{src}: '{key}' = {v!r} is not one of {', '.join(choices)}")
     return v
@@ -203,7 +219,7 @@ def check_size(v, key, src):
 
 def _table(v, key, src):
     if not isinstance(v, dict):
-        raise SceneError(f"{src}: '{key}' must be a table, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be a table, got {_short(v)}")
     return v
 
 
@@ -293,7 +309,7 @@ def _size(v, key, src, lengths=(2, 3)):
         v = [v] * max(lengths)
     if not isinstance(v, (list, tuple)) or len(v) not in lengths:
         counts = " or ".join(str(n) for n in lengths)
-        raise SceneError(f"{src}: '{key}' must be a number or a list of {counts} numbers, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be a number or a list of {counts} numbers, got {_short(v)}")
     out = np.array([_number(x, f"{key}[{i}]", src, lo=0.0, lo_open=True) for i, x in enumerate(v)])
     return out
 
