@@ -95,9 +95,12 @@ def log_sigmoid_polynomial(coefficients, wavelength_nm) -> np.ndarray:
     c0, c1, c2 = (float(c) for c in coefficients)
     lam = np.asarray(wavelength_nm, np.float64)
     u = (c0 * lam + c1) * lam + c2
-    root = np.sqrt(1.0 + u * u)
-    return np.where(u >= 0.0, np.log(0.5 + u / (2.0 * root)),
-                    -np.log(2.0 * root * (root - u)))
+    root = np.hypot(1.0, u)                      # sqrt(1 + u^2) without overflow
+    # each branch's log only of its own lanes: np.where evaluates both, and the other
+    # branch's argument reaches 0 (log(0): numpy's divide-by-zero warning)
+    pos = u >= 0.0
+    return np.where(pos, np.log(np.where(pos, 0.5 + u / (2.0 * root), 1.0)),
+                    -np.log(np.where(pos, 1.0, 2.0 * root * (root - u))))
 
 
 def sigmoid_polynomial(coefficients, wavelength_nm) -> np.ndarray:
