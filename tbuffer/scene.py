@@ -310,7 +310,8 @@ def _size(v, key, src, lengths=(2, 3)):
     if not isinstance(v, (list, tuple)) or len(v) not in lengths:
         counts = " or ".join(str(n) for n in lengths)
         raise SceneError(f"{src}: '{key}' must be a number or a list of {counts} numbers, got {_short(v)}")
-    out = np.array([_number(x, f"{key}[{i}]", src, lo=0.0, lo_open=True) for i, x in enumerate(v)])
+    out = np.array([_number(x, f"{key}[{i}]", src, lo=0.0, hi=VECTOR_LIMIT, lo_open=True)
+                    for i, x in enumerate(v)])
     return out
 
 
@@ -319,8 +320,8 @@ def _transform(v, key, src) -> np.ndarray:
     if isinstance(v, list):
         if len(v) != 4 or any(not isinstance(r, list) or len(r) != 4 for r in v):
             raise SceneError(f"{src}: '{key}' must be a 4x4 matrix or a table")
-        m = np.array([[_number(x, f"{key}[{i}][{j}]", src) for j, x in enumerate(r)]
-                      for i, r in enumerate(v)])
+        m = np.array([[_number(x, f"{key}[{i}][{j}]", src, lo=-VECTOR_LIMIT, hi=VECTOR_LIMIT)
+                       for j, x in enumerate(r)] for i, r in enumerate(v)])
     else:
         t = _table(v, key, src)
         _reject_unknown(t, {"translate", "rotate", "scale"}, f"{key}.", src)
