@@ -141,7 +141,7 @@ class Scene:
         if height is not None:
             scene.camera.height = check_size(height, "height", self.source)
         if time is not None:
-            scene.camera.time = _number(time, "camera.time", self.source)
+            scene.camera.time = check_time(time, "camera.time", self.source)
         if beta is not None:
             b = check_beta(beta, "beta override")
             if len(scene.frames) == 1:
@@ -188,6 +188,11 @@ def _vec(v, key, src, n=3):
         raise SceneError(f"{src}: '{key}' = {_short(v)} has a component beyond "
                          f"{VECTOR_LIMIT:g}, out of the renderers' float32 range")
     return out
+
+
+def check_time(v, key, src) -> float:
+    """A time within +-VECTOR_LIMIT (1e308 overflowed the float32 View row: frame_setup.py)."""
+    return _number(v, key, src, lo=-VECTOR_LIMIT, hi=VECTOR_LIMIT)
 
 
 def _short(v) -> str:
@@ -237,8 +242,8 @@ _CAMERA_KEYS = {
     "fov": lambda v, k, s: _number(v, k, s, lo=0.0, hi=179.0, lo_open=True),
     "width": check_size,
     "height": check_size,
-    "time": _number,
-    "shutter": lambda v, k, s: _number(v, k, s, lo=0.0),
+    "time": lambda v, k, s: check_time(v, k, s),
+    "shutter": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT),
     "samples": lambda v, k, s: _number(v, k, s, lo=1, hi=4096, integer=True),
     "seed": lambda v, k, s: _number(v, k, s, lo=0, integer=True),
 }
@@ -385,7 +390,7 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
             raise SceneError(f"{src}: frames[{i}].name {fname!r} is used twice"
                              + (" ('camera' is the camera frame S)" if fname == CAMERA_FRAME else ""))
         origin = _vec(f.get("origin", [0.0, 0.0, 0.0]), where + "origin", src)
-        origin_time = _number(f.get("origin_time", 0.0), where + "origin_time", src)
+        origin_time = check_time(f.get("origin_time", 0.0), where + "origin_time", src)
         frames.append(Frame(fname, check_beta(_vec(f["beta"], where + "beta", src),
                                               f"{src}: {where}beta"),
                             origin, float(origin_time)))

@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import SceneError, TBufferError
-from ..scene import RENDER_KEYS, Scene, check_size, parse_section, builtin_names, load_scene
+from ..scene import (RENDER_KEYS, VECTOR_LIMIT, Scene, builtin_names, check_size, load_scene,
+                     parse_section)
 
 RENDERERS = ("tbuffer", "raytrace")
 JOB_KEYS = ("scene", "renderer", "output", "width", "height", "render", "sweep",
@@ -90,8 +91,11 @@ def _err(src, msg):
 
 
 def _num(v, what, src):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise _err(src, f"{what} must be a finite number, got {v!r}")
+    # within the scene's VECTOR_LIMIT, as times and coordinates of scene files (abs(): no
+    # OverflowError for TOML integers beyond any float; nan fails the comparison)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not abs(v) <= VECTOR_LIMIT:
+        raise _err(src, f"{what} must be a finite number within +-{VECTOR_LIMIT:g}, got "
+                        f"{v!r}")
     return float(v)
 
 

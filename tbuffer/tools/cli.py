@@ -62,14 +62,21 @@ def parse_beta(values) -> tuple[list[float] | None, dict[str, list[float]]]:
 def parse_time(text, animation: bool = False):
     """--time: a number, or with `animation` a range A:B (the first and last frames' times).
     Returns a float, or a (A, B) tuple."""
+    from ..scene import VECTOR_LIMIT
+
+    def number(t, what):
+        v = parse_number(t, what)
+        if abs(v) > VECTOR_LIMIT:                # the scene's limit, named as the flag
+            raise TBufferError(f"{what} must lie within +-{VECTOR_LIMIT:g}, got {t!r}")
+        return v
     if text is None:
         return text
     if isinstance(text, (int, float)):         # a click float option (where): nan, inf pass
-        return parse_number(repr(float(text)), "--time")
+        return number(repr(float(text)), "--time")
     if animation and ":" in text:
         a, _, b = text.partition(":")
-        return parse_number(a, "--time A:B (start)"), parse_number(b, "--time A:B (end)")
-    return parse_number(text, "--time")
+        return number(a, "--time A:B (start)"), number(b, "--time A:B (end)")
+    return number(text, "--time")
 
 
 def scene_options(f=None, *, animation: bool = False):
