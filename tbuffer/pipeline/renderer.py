@@ -63,7 +63,9 @@ def triangle_records(geometry: SceneGeometry) -> np.ndarray:
     out["v0"][:, 3] = geometry.frame_index.astype(np.int32).view(np.float32)
     out["v1"][:, 3] = geometry.obj_index.astype(np.uint32).view(np.float32)
     out["v2"][:, 3] = geometry.prim_id.astype(np.uint32).view(np.float32)
-    normal = np.cross(geometry.v1 - geometry.v0, geometry.v2 - geometry.v0)
+    # in float64: edges of vertices near 1e30 overflow a float32 cross product
+    e1, e2 = (np.asarray(v - geometry.v0, np.float64) for v in (geometry.v1, geometry.v2))
+    normal = np.cross(e1, e2)
     out["normal"][:, :3] = normal / np.linalg.norm(normal, axis=1, keepdims=True)
     out["normal"][:, 3] = geometry.shading_index.astype(np.int32).view(np.float32)
     return out
