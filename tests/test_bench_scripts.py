@@ -50,6 +50,16 @@ def test_view_latency_script_reports_in_process_and_served_medians(capsys):
     assert res["render_s"] > 0 and res["get_s"] > 0
 
 
+@pytest.mark.slow
+def test_fuzz_script_reports_the_case_count_and_failures(capsys):
+    main = runpy.run_path(str(BENCH / "fuzz.py"))["main"]
+    res = main(["20"])
+    out = capsys.readouterr().out
+    assert out.startswith(f"fuzz: {res['cases']} cases in ") and res["cases"] == 20, out
+    assert "seconds by kind" in out and res["failures"] == []
+
+
 def test_every_bench_script_is_tested():
-    tested = {"doppler_cost.py", "doppler_texture_cost.py", "startup.py", "view_latency.py"}
+    tested = {"doppler_cost.py", "doppler_texture_cost.py", "fuzz.py", "startup.py",
+              "view_latency.py"}
     assert {p.name for p in BENCH.glob("*.py")} == tested

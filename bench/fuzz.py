@@ -1,0 +1,61 @@
+"""Fuzz tbuffer's inputs (issue 29, item 1): N seeded cases of scene TOML, TOML text, mesh
+and texture files and batch jobs (tests/fuzzing.py), each of which must give an image or
+one clear TBufferError. Prints the case count, the outcomes by kind and every failure (not
+shrunk: the tests' runs shrink). Exit status 1 if any case failed.
+
+    python bench/fuzz.py 2000            # about a minute per thousand on the 2-core machine
+    python bench/fuzz.py 500 --seed 7    # other cases (the default seed is the tests')
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+
+def main(argv=None) -> dict:
+    import fuzzing
+    from hypothesis import given, seed, settings
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("cases", type=int, nargs="?", default=1000, help="number of cases")
+    p.add_argument("--seed", type=int, default=None,
+                   help="hypothesis seed (default: derandomized, as the tests)")
+    args = p.parse_args(argv)
+    outcomes, failures = Counter(), []
+
+    seconds_by_kind = Counter()
+
+    def prop(case):
+        t = time.perf_counter()
+        try:
+            outcome = fuzzing.check_case(case)
+        except fuzzing.FuzzFailure as e:
+            failures.append(str(e))
+            outcome = "FAILED"
+        outcomes[(case.kind, outcome.split(":")[0])] += 1
+        seconds_by_kind[case.kind] += time.perf_counter() - t
+
+    test = given(fuzzing.any_case)(prop)
+    test = fuzzing.fuzz_settings(args.cases, seed_derandomize=args.seed is None)(test)
+    if args.seed is not None:
+        test = seed(args.seed)(test)
+    t0 = time.perf_counter()
+    test()
+    seconds = time.perf_counter() - t0
+    n = sum(outcomes.values())
+    print(f"fuzz: {n} cases in {seconds:.1f} s, {len(failures)} failed")
+    for (kind, outcome), count in sorted(outcomes.items()):
+        print(f"  {kind:<10} {outcome:<8} {count}")
+    print("  seconds by kind: " + ", ".join(f"{k} {v:.1f}" for k, v in
+                                           sorted(seconds_by_kind.items())))
+    for i, f in enumerate(failures, 1):
+        print(f"--- failure {i}: {f}")
+    return {"cases": n, "failures": failures, "seconds": seconds}
+
+
+if __name__ == "__main__":
+    sys.exit(1 if main()["failures"] else 0)

@@ -1,0 +1,526 @@
+"""Property-based fuzzing of tbuffer's input surfaces (issue 29, item 1), shared by
+tests/test_fuzz.py (seeded quick and slow runs) and bench/fuzz.py (N cases, a report).
+
+A case is a folder of input files (a scene TOML, perhaps a mesh or a texture it names, or
+a batch job file) and what to do with it: load the scene and render a tiny image with
+either renderer in process, or load and expand the job. The property (`check_case`):
+either an image or one TBufferError of one line, never another exception, never a warning
+(numpy's included: warnings are errors while a case runs), never NaN or inf in RGB (T may
+be -inf and Z +inf where nothing is visible: docs/conventions.md), never a stray file in
+the case's folder.
+
+Scenes are built from the keys docs/scenes.md documents plus junk keys, values of every
+TOML type, unicode, huge arrays and extreme finite numbers; mesh (OBJ, PLY, STL, glTF/GLB)
+and texture (PNG, EXR) files are valid small ones truncated, with bytes flipped or
+inserted, or random bytes. Counts that multiply the work (subdivisions, lattice nodes,
+imaging-time samples, ...) are drawn small when in range, so a case stays a few ms.
+"""
+from __future__ import annotations
+
+import io
+import json
+import math
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+# ----------------------------------------------------------------------------- TOML text
+
+def toml_value(v) -> str:
+    """v as a TOML inline value (tomllib reads it back as v; junk strings may not be
+    valid TOML, which is a case like any other)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)              # JSON's escapes are TOML's (lone surrogates aside)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_value(x)}"
+                               for k, x in v.items()) + "}"
+    raise TypeError(type(v))
+
+
+def toml_document(doc: dict) -> str:
+    """A scene or job dict as TOML: tables of scalars as [sections], the rest inline."""
+    top, tables = [], []
+    for k, v in doc.items():
+        key = json.dumps(str(k))
+        if isinstance(v, dict):
+            tables.append(f"[{key}]\n" + "".join(f"{json.dumps(str(a))} = {toml_value(b)}\n"
+                                                 for a, b in v.items()))
+        else:
+            top.append(f"{key} = {toml_value(v)}\n")
+    return "".join(top) + "\n".join(tables)
+
+
+# ----------------------------------------------------------------------------- values
+
+EXTREME = [0.0, -0.0, 1e-308, 5e-324, 1e-30, 1e30, 1e300, -1e300, 1.7976931348623157e308,
+           -1.7976931348623157e308, 3.4e38, 1e7, -1e7, 0.5, 1.0, 0.999999999, 1 - 1e-16]
+floats = st.one_of(st.floats(-10, 10), st.floats(-10, 10), st.floats(-10, 10),
+                   st.sampled_from(EXTREME), st.floats(-1e30, 1e30))
+sizes = st.one_of(st.floats(0.05, 3), st.floats(0.05, 3), floats)     # radii, lengths
+ints = st.one_of(st.integers(-3, 20), st.sampled_from([2**31, 2**63 - 1, -2**63, 10**30]))
+text = st.one_of(st.sampled_from(["", "camera", "ship", "sphere", "lambert", "flat", "smooth",
+                                  "ü∂ß", "\u202e", "a\nb", "🚀", "..", "/"]),
+                 st.text(max_size=8))
+scalars = st.one_of(floats, ints, st.booleans(), text,
+                    st.sampled_from([math.nan, math.inf, -math.inf]))
+junk = st.recursive(scalars, lambda inner: st.one_of(
+    st.lists(inner, max_size=4), st.dictionaries(text, inner, max_size=3)), max_leaves=8)
+huge_array = st.sampled_from([[0.0] * 20_000, [[1.0, 2.0, 3.0]] * 5000, list(range(5000))])
+vec3 = st.lists(floats, min_size=3, max_size=3)
+unit3 = st.lists(st.floats(0, 1), min_size=3, max_size=3)
+beta3 = st.one_of(*[st.lists(st.floats(-0.6, 0.6), min_size=3, max_size=3)] * 4,
+                  st.just([0.9999999, 0.0, 0.0]), st.just([1.0, 0.0, 0.0]))
+
+
+def maybe(good, p_junk=True):
+    """Mostly `good`; about one in 20 junk of any type, one in 100 a huge array."""
+    if not p_junk:
+        return good
+    return st.one_of(st.integers(0, 99).flatmap(
+        lambda r: junk if r < 4 else huge_array if r == 4 else good))
+
+
+def small_int(lo, hi):
+    return maybe(st.integers(lo, hi))
+
+
+CAMERA = {"position": maybe(vec3), "look_at": maybe(vec3), "up": maybe(vec3),
+          "fov": maybe(st.floats(0.0, 200.0)), "width": small_int(-1, 12),
+          "height": small_int(-1, 12), "time": maybe(floats),
+          "shutter": maybe(st.floats(0, 3)), "samples": small_int(0, 3),
+          "seed": small_int(-1, 100)}
+RENDER = {"shading": maybe(st.sampled_from(["lambert", "flat", "phong"])),
+          "ambient": maybe(st.floats(0, 2)), "doppler": maybe(st.booleans()),
+          "searchlight": maybe(st.booleans()), "shadows": maybe(st.booleans()),
+          "background": maybe(unit3), "max_depth": small_int(-1, 3),
+          "spp": small_int(0, 3), "fragments": small_int(0, 4)}
+SHAPE_PARAMS = {
+    "sphere": {"center": vec3, "radius": sizes, "subdivisions": st.integers(-1, 2)},
+    "box": {"center": vec3, "size": st.one_of(sizes, vec3)},
+    "plane": {"center": vec3, "normal": vec3, "size": st.one_of(sizes, vec3),
+              "divisions": st.integers(0, 4)},
+    "cylinder": {"center": vec3, "radius": sizes, "height": sizes, "axis": vec3,
+                 "sides": st.integers(2, 12)},
+    "teapot": {"center": vec3, "scale": sizes, "tessellation": st.integers(0, 3)},
+    "bars": {"center": vec3, "rows": st.integers(0, 3), "columns": st.integers(0, 3),
+             "spacing": sizes, "bar_size": st.one_of(sizes, vec3), "base": st.booleans()},
+    "lattice": {"center": vec3, "count": st.integers(0, 3), "spacing": sizes,
+                "node_radius": sizes, "rod_radius": sizes},
+    "mesh": {"path": st.sampled_from(["mesh.obj", "missing.ply", "", "."])},
+}
+MATERIAL = {"color": unit3, "reflectivity": st.floats(0, 1.2), "transmission": st.floats(0, 1),
+            "ior": st.floats(0.5, 11), "opacity": st.floats(0, 1),
+            "normals": st.sampled_from(["flat", "smooth", "x"]),
+            "texture": st.sampled_from(["tex.png", "missing.png"]),
+            "transform": st.one_of(
+                st.fixed_dictionaries({}, optional={"translate": vec3, "rotate": vec3,
+                                                    "scale": st.one_of(floats, vec3)}),
+                st.lists(st.lists(floats, min_size=4, max_size=4), min_size=4, max_size=4))}
+
+
+def section(spec: dict, extra_junk=True):
+    """A table with some of spec's keys (their values drawn) and perhaps a junk key."""
+    optional = {k: maybe(v) for k, v in spec.items()}
+    if extra_junk:
+        optional["junk_ünknown"] = junk
+    return st.fixed_dictionaries({}, optional=optional)
+
+
+@st.composite
+def scene_docs(draw, shapes=tuple(SHAPE_PARAMS)) -> dict:
+    doc = draw(st.fixed_dictionaries({}, optional={
+        "c": maybe(st.one_of(st.floats(0.01, 10), st.sampled_from(EXTREME))),
+        "name": maybe(text), "description": maybe(text)}))
+    doc["camera"] = draw(section(CAMERA))
+    if draw(st.booleans()):
+        doc["render"] = draw(section(RENDER))
+    frames = draw(st.lists(st.fixed_dictionaries(
+        {"name": maybe(st.sampled_from(["ship", "camera", "probe"])), "beta": maybe(beta3)},
+        optional={"origin": maybe(vec3), "origin_time": maybe(floats)}), max_size=2))
+    objects = []
+    for _ in range(draw(st.integers(0, 3))):
+        shape = draw(maybe(st.sampled_from(shapes)))
+        params = SHAPE_PARAMS.get(shape, {}) if isinstance(shape, str) else {}
+        obj = {"shape": shape}
+        obj.update(draw(section({**params, **MATERIAL})))
+        if draw(st.booleans()):
+            obj["frame"] = draw(maybe(st.sampled_from(["camera", "ship", "nowhere"])))
+        objects.append(obj)
+    lights = draw(st.lists(st.fixed_dictionaries(
+        {"position": maybe(vec3)},
+        optional={"intensity": maybe(st.one_of(floats, vec3)),
+                  "blackbody": maybe(st.floats(0, 2e6)),
+                  "frame": st.sampled_from(["camera", "ship"])}), max_size=2))
+    for key, rows in (("frames", frames), ("objects", objects), ("lights", lights)):
+        if rows or draw(st.booleans()):
+            doc[key] = rows
+    return doc
+
+
+# ----------------------------------------------------------------------------- files
+
+def _box_mesh_files() -> dict[str, bytes]:
+    """A small textured box in every mesh format (made once; trimesh writes them)."""
+    import trimesh
+    from PIL import Image as PILImage
+    box = trimesh.creation.box()
+    uv = np.random.default_rng(0).random((len(box.vertices), 2))
+    box.visual = trimesh.visual.TextureVisuals(
+        uv=uv, image=PILImage.new("RGB", (2, 2), (200, 100, 50)))
+    out = {}
+    for ext in ("obj", "ply", "stl", "glb"):
+        data = box.export(file_type=ext)
+        out[f"mesh.{ext}"] = data.encode() if isinstance(data, str) else bytes(data)
+    out["mesh.stl_ascii.stl"] = trimesh.exchange.stl.export_stl_ascii(box).encode()
+    out["mesh.ply_ascii.ply"] = trimesh.exchange.ply.export_ply(box, encoding="ascii")
+    gltf = box.export(file_type="gltf", embed_buffers=True)
+    out["mesh.gltf"] = gltf["model.gltf"]
+    return out
+
+
+def _texture_files() -> dict[str, bytes]:
+    from PIL import Image as PILImage
+    out = {}
+    rng = np.random.default_rng(1)
+    rgb = (rng.random((3, 4, 3)) * 255).astype(np.uint8)
+    for name, im in (("rgb.png", PILImage.fromarray(rgb)),
+                     ("rgba.png", PILImage.fromarray(rgb).convert("RGBA")),
+                     ("grey16.png", PILImage.fromarray((rgb[..., 0].astype(np.uint16) * 257))),
+                     ("palette.png", PILImage.fromarray(rgb).convert("P"))):
+        b = io.BytesIO()
+        im.save(b, format="PNG")
+        out[name] = b.getvalue()
+    from tbuffer.image import Image
+    img = Image(rgb=rng.random((3, 4, 3)).astype(np.float32),
+                t=np.zeros((3, 4), np.float32), z=np.zeros((3, 4), np.float32),
+                prim_id=np.zeros((3, 4), np.uint32), obj_id=np.zeros((3, 4), np.uint32))
+    with tempfile.TemporaryDirectory() as d:
+        img.save(Path(d) / "t.exr")
+        out["tex.exr"] = (Path(d) / "t.exr").read_bytes()
+    return out
+
+
+_SEEDS: dict[str, dict[str, bytes]] = {}
+
+
+def seed_files(kind: str) -> dict[str, bytes]:
+    if kind not in _SEEDS:
+        _SEEDS[kind] = _box_mesh_files() if kind == "mesh" else _texture_files()
+    return _SEEDS[kind]
+
+
+@st.composite
+def mutated(draw, seeds: dict[str, bytes]) -> tuple[str, bytes]:
+    """(file name, bytes): a seed file as it is, truncated, with bytes flipped or inserted,
+    or random bytes under its name."""
+    name = draw(st.sampled_from(sorted(seeds)))
+    data = bytearray(seeds[name])
+    how = draw(st.sampled_from(["as is", "truncate", "flip", "insert", "random", "empty"]))
+    if how == "truncate":
+        data = data[:draw(st.integers(0, max(len(data) - 1, 0)))]
+    elif how == "flip":
+        for _ in range(draw(st.integers(1, 8))):
+            i = draw(st.integers(0, len(data) - 1))
+            data[i] = draw(st.integers(0, 255))
+    elif how == "insert":
+        i = draw(st.integers(0, len(data)))
+        data[i:i] = draw(st.binary(min_size=1, max_size=64))
+    elif how == "random":
+        data = bytearray(draw(st.binary(max_size=256)))
+    elif how == "empty":
+        data = bytearray()
+    suffix = name.rsplit(".", 1)[1]
+    return f"input.{suffix}", bytes(data)
+
+
+# ----------------------------------------------------------------------------- cases
+
+@dataclass
+class Case:
+    """Files to write into a fresh folder, and what to run on them."""
+    kind: str                       # "scene", "mesh", "texture", "toml_text", "job"
+    files: dict[str, bytes]
+    renderer: str = "tbuffer"       # or "raytrace"
+    save: bool = False              # also write out.exr (the atomic rename)
+    notes: dict = field(default_factory=dict)
+
+    def describe(self) -> str:
+        main = next(iter(self.files))
+        lines = self.files[main].decode("utf-8", "replace").splitlines()
+        head = "\n".join(line if len(line) < 160 else line[:150] + f" ... ({len(line)} chars)"
+                         for line in lines[:40])
+        others = ", ".join(f"{k} ({len(v)} bytes)" for k, v in list(self.files.items())[1:])
+        return f"{self.kind} case ({self.renderer}), {main}:\n{head}\nwith: {others or '-'}"
+
+
+SIMPLE_CAMERA = {"position": [0.0, 0.0, 4.0], "width": 12, "height": 10}
+
+
+@st.composite
+def scene_cases(draw) -> Case:
+    doc = draw(scene_docs())
+    files = {"scene.toml": toml_document(doc).encode("utf-8", "surrogatepass")}
+    if any(isinstance(o, dict) and o.get("shape") == "mesh" for o in doc.get("objects", [])):
+        files["mesh.obj"] = seed_files("mesh")["mesh.obj"]
+    if any(isinstance(o, dict) and "texture" in o for o in doc.get("objects", [])):
+        files["tex.png"] = seed_files("texture")["rgb.png"]
+    return Case("scene", files, draw(st.sampled_from(["tbuffer", "tbuffer", "raytrace"])),
+                draw(st.booleans()))
+
+
+@st.composite
+def clean_scene_cases(draw) -> Case:
+    """Scenes whose keys and types are right (values still extreme at times): most render,
+    so the renderers, not the parser, meet the numbers."""
+    small = st.floats(-3, 3)
+    near3 = st.one_of(*[st.lists(st.floats(-10, 10), min_size=3, max_size=3)] * 4, vec3)
+    cam = {"position": draw(st.one_of(st.just([0.0, 0.0, 6.0]), near3)),
+           "width": draw(st.integers(1, 12)), "height": draw(st.integers(1, 12)),
+           **draw(st.fixed_dictionaries({}, optional={
+               "time": floats, "shutter": st.floats(0, 2), "samples": st.integers(1, 3),
+               "fov": st.floats(1, 179), "up": near3, "look_at": near3}))}
+    doc = {"camera": cam, "render": draw(st.fixed_dictionaries({}, optional={
+        k: v for k, v in {"shading": st.sampled_from(["lambert", "flat"]), "ambient": st.floats(0, 1),
+                     "doppler": st.booleans(), "shadows": st.booleans(),
+                     "spp": st.integers(1, 2), "fragments": st.integers(1, 3)}.items()})),
+           "frames": [{"name": "ship", "beta": draw(beta3),
+                       **draw(st.fixed_dictionaries({}, optional={"origin": near3,
+                                                                  "origin_time": floats}))}]}
+    objects = []
+    for _ in range(draw(st.integers(1, 3))):
+        shape = draw(st.sampled_from([k for k in SHAPE_PARAMS if k != "mesh"]))
+        obj = {"shape": shape, "frame": draw(st.sampled_from(["camera", "ship"])),
+               "center": [draw(small), draw(small), draw(st.floats(-8, -2))]}
+        obj.update(draw(st.fixed_dictionaries({}, optional={
+            k: v for k, v in {**SHAPE_PARAMS[shape], **MATERIAL}.items()
+            if k not in ("center", "texture")})))
+        objects.append(obj)
+    doc["objects"] = objects
+    doc["lights"] = [{"position": draw(near3), "frame": draw(st.sampled_from(["camera", "ship"]))}]
+    if doc["render"].get("doppler") and draw(st.booleans()):
+        doc["lights"][0].update(intensity=1.0, blackbody=draw(st.floats(1000, 20000)))
+    return Case("clean", {"scene.toml": toml_document(doc).encode()},
+                draw(st.sampled_from(["tbuffer", "tbuffer", "raytrace"])), draw(st.booleans()))
+
+
+@st.composite
+def toml_text_cases(draw) -> Case:
+    """Valid scene text cut short or with characters replaced: TOML syntax errors."""
+    text_ = toml_document(draw(scene_docs(shapes=("sphere", "box"))))
+    cut = draw(st.integers(0, len(text_)))
+    junk_ = draw(st.text(max_size=5))
+    return Case("toml_text", {"scene.toml": (text_[:cut] + junk_ + text_[cut + len(junk_):])
+                              .encode("utf-8", "surrogatepass")})
+
+
+@st.composite
+def mesh_cases(draw) -> Case:
+    name, data = draw(mutated(seed_files("mesh")))
+    obj = {"shape": "mesh", "path": name, "center": None}
+    obj.pop("center")
+    obj.update(draw(st.fixed_dictionaries({}, optional={
+        "normals": st.sampled_from(["flat", "smooth"]), "texture": st.just("tex.png"),
+        "transform": st.just({"translate": [0.0, 0.0, -3.0]})})))
+    doc = {"camera": dict(SIMPLE_CAMERA), "objects": [obj],
+           "lights": [{"position": [0.0, 5.0, 5.0]}]}
+    files = {"scene.toml": toml_document(doc).encode(), name: data}
+    if "texture" in obj:
+        files["tex.png"] = seed_files("texture")["rgb.png"]
+    return Case("mesh", files, draw(st.sampled_from(["tbuffer", "raytrace"])))
+
+
+@st.composite
+def texture_cases(draw) -> Case:
+    name, data = draw(mutated(seed_files("texture")))
+    doc = {"camera": dict(SIMPLE_CAMERA),
+           # Doppler palettes of a texture cost ~0.5 s: one case in four
+           "render": {"doppler": draw(st.integers(0, 3)) == 0, "shading": "flat"},
+           "frames": [{"name": "ship", "beta": [0.3, 0.0, 0.0]}],
+           "objects": [{"shape": draw(st.sampled_from(["sphere", "box", "plane"])),
+                        "frame": "ship", "texture": name, "center": [0.0, 0.0, -2.0]}]}
+    if doc["objects"][0]["shape"] == "plane":
+        doc["objects"][0]["normal"] = [0.0, 0.0, 1.0]
+    return Case("texture", {"scene.toml": toml_document(doc).encode(), name: data},
+                draw(st.sampled_from(["tbuffer", "raytrace"])))
+
+
+SWEEP = {"mode": st.sampled_from(["zip", "product", "spiral"]),
+         "time": st.one_of(st.lists(floats, max_size=3),
+                           st.fixed_dictionaries({"start": floats, "stop": floats,
+                                                  "count": st.one_of(st.integers(-1, 3),
+                                                                     st.just(10**12))})),
+         "beta": st.one_of(st.lists(st.one_of(beta3, st.floats(-1.1, 1.1)), max_size=3),
+                           st.fixed_dictionaries({"start": beta3, "stop": beta3,
+                                                  "count": st.integers(0, 3)})),
+         "beta.ship": st.lists(beta3, max_size=2),
+         "position": st.lists(vec3, max_size=2), "look_at": st.lists(vec3, max_size=2)}
+
+
+@st.composite
+def job_cases(draw) -> Case:
+    doc = draw(st.fixed_dictionaries(
+        {"scene": maybe(st.sampled_from(["spheres", "bars", "scene.toml", "nope", ""]))},
+        optional={"renderer": maybe(st.sampled_from(["tbuffer", "raytrace", "opengl"])),
+                  "output": maybe(st.sampled_from(
+                      ["f/{index}.exr", "f/{index:04d}.png", "f/x.exr", "{bad}.exr",
+                       "f/{time}.exr", "f/{index}.jpg", "{index!r}.exr", "{index:q}.exr",
+                       "../{index}.exr", "/{index}.exr"])),
+                  "width": small_int(-1, 8), "height": small_int(-1, 8),
+                  "exposure": maybe(st.one_of(floats, st.just("auto"))),
+                  "tonemap": maybe(st.sampled_from(["clip", "reinhard", "x"])),
+                  "render": section(RENDER), "sweep": section(SWEEP), "junk": junk}))
+    scene = toml_document({"camera": dict(SIMPLE_CAMERA),
+                           "frames": [{"name": "ship", "beta": [0.5, 0.0, 0.0]}],
+                           "objects": [{"shape": "sphere", "frame": "ship",
+                                        "center": [0.0, 0.0, -3.0]}]})
+    return Case("job", {"job.toml": toml_document(doc).encode("utf-8", "surrogatepass"),
+                        "scene.toml": scene.encode()})
+
+
+any_case = st.one_of(scene_cases(), scene_cases(), clean_scene_cases(), clean_scene_cases(),
+                     toml_text_cases(),
+                     mesh_cases(), texture_cases(), job_cases())
+
+
+# ----------------------------------------------------------------------------- the property
+
+class FuzzFailure(AssertionError):
+    """A case broke the property: what it did and the case."""
+
+
+_RENDERERS: dict = {}
+
+
+def renderer(kind: str):
+    if kind not in _RENDERERS:
+        if kind == "tbuffer":
+            import tbuffer
+            _RENDERERS[kind] = tbuffer.Renderer()
+        else:
+            from raytrace_ref import RayTracer
+            _RENDERERS[kind] = RayTracer(threads=2)
+    return _RENDERERS[kind]
+
+
+MAX_PIXELS = 16 * 16
+
+
+def run_case(case: Case, folder: Path) -> str:
+    """Run the case in `folder` (its files written there). Returns 'image', 'frames' or
+    'error: ...'; raises FuzzFailure when the property fails."""
+    import tbuffer
+    from tbuffer.checks import EmptySceneWarning
+    from tbuffer.errors import TBufferError
+    for name, data in case.files.items():
+        (folder / name).write_bytes(data)
+    inputs = sorted(case.files)
+    outcome = None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            # the project's own one-line warnings, meant for the user (checks.py, shadows.py)
+            warnings.filterwarnings("ignore", category=EmptySceneWarning)
+            warnings.filterwarnings("ignore", message="exact shadows: ", category=RuntimeWarning)
+            try:
+                if case.kind == "job":
+                    outcome = _run_job(folder / "job.toml")
+                else:
+                    outcome = _run_scene(case, folder / "scene.toml", folder)
+            except TBufferError as e:
+                msg = str(e)
+                if not msg or "\n" in msg.strip():
+                    raise FuzzFailure(f"an error of {len(msg.splitlines())} lines: {msg!r}")
+                outcome = f"error: {msg}"
+    except FuzzFailure:
+        raise
+    except Exception as e:
+        import traceback
+        frames = traceback.extract_tb(e.__traceback__)
+        at = next((f"{Path(f.filename).name}:{f.lineno} ({f.name})" for f in reversed(frames)
+                   if "tbuffer" in f.filename or "raytrace_ref" in f.filename), "?")
+        raise FuzzFailure(f"{type(e).__name__}: {e} [at {at}]") from e
+    left = sorted(p.name for p in folder.iterdir())
+    expected = inputs + (["out.exr"] if case.save and outcome == "image" else [])
+    if left != sorted(expected):
+        raise FuzzFailure(f"files left in the folder: {left}, expected {sorted(expected)}")
+    return outcome
+
+
+def _run_scene(case: Case, path: Path, folder: Path) -> str:
+    import tbuffer
+    scene = tbuffer.load_scene(path)
+    cam = scene.camera
+    if cam.width * cam.height > MAX_PIXELS:        # tiny images: the inputs are the point
+        scene = scene.with_overrides(width=min(cam.width, 16), height=min(cam.height, 16))
+    img = renderer(case.renderer).render(scene)
+    check_image(img, scene)
+    if case.save:
+        img.save(folder / "out.exr")
+    return "image"
+
+
+def check_image(img, scene) -> None:
+    h, w = scene.camera.height, scene.camera.width
+    if img.rgb.shape != (h, w, 3):
+        raise FuzzFailure(f"rgb shape {img.rgb.shape}, expected {(h, w, 3)}")
+    if not np.all(np.isfinite(img.rgb)):
+        raise FuzzFailure(f"{int((~np.isfinite(img.rgb)).sum())} NaN or inf values in RGB")
+    covered = np.asarray(img.obj_id) != 0xFFFFFFFF
+    t, z = np.asarray(img.t), np.asarray(img.z)
+    if np.isnan(t).any() or np.isnan(z).any():
+        raise FuzzFailure("NaN in T or Z")
+    if not (np.all(np.isfinite(t[covered])) and np.all(np.isfinite(z[covered]))):
+        raise FuzzFailure("inf in T or Z of a covered pixel")
+    if np.any(t[~covered] != -np.inf) or np.any(z[~covered] != np.inf):
+        raise FuzzFailure("background T is not -inf or Z not +inf")
+
+
+def _run_job(path: Path) -> str:
+    from tbuffer.tools.batch_job import expand_job, load_job
+    frames = expand_job(load_job(path))
+    return f"frames: {len(frames)}"
+
+
+def check_case(case: Case) -> str:
+    with tempfile.TemporaryDirectory(prefix="tbuffer-fuzz-") as d:
+        try:
+            return run_case(case, Path(d))
+        except FuzzFailure as e:
+            raise FuzzFailure(f"{e}\n{case.describe()}") from e.__cause__
+
+
+def fuzz_settings(n: int, seed_derandomize: bool = True):
+    """Seeded (derandomize: the same cases every run, in CI too), no example database, no
+    deadline (the first case builds the kernels)."""
+    return settings(max_examples=n, derandomize=seed_derandomize, database=None,
+                    deadline=None, print_blob=False, report_multiple_bugs=True,
+                    suppress_health_check=list(HealthCheck))
+
+
+def fuzz(n: int, strategy=any_case, on_case=None):
+    """Run n seeded cases of `strategy`; on_case(case, outcome) after each passing one.
+    Raises (hypothesis's shrunk failure, or an ExceptionGroup of them) if any fails."""
+    @fuzz_settings(n)
+    @given(strategy)
+    def prop(case):
+        outcome = check_case(case)
+        if on_case is not None:
+            on_case(case, outcome)
+    prop()

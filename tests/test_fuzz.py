@@ -1,0 +1,97 @@
+"""Property-based fuzzing of every input surface (issue 29, item 1; tests/fuzzing.py):
+each case gives an image or one clear TBufferError, never another exception, a warning,
+NaN or inf in RGB, or a stray file. Seeded (derandomized): the same cases every run."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import fuzzing
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_fuzz_quick_seeded_run():
+    """150 cases of every kind (~10 s): the quick tier's share."""
+    seen = []
+    fuzzing.fuzz(150, on_case=lambda case, outcome: seen.append((case.kind, outcome)))
+    kinds = {k for k, _ in seen}
+    assert kinds >= {"scene", "clean", "toml_text", "mesh", "texture", "job"}, kinds
+    assert any(o == "image" for _, o in seen) and any(o.startswith("error") for _, o in seen)
+
+
+@pytest.mark.slow
+def test_fuzz_long_seeded_run():
+    """2500 cases (~100 s on the 2-core machine)."""
+    seen = []
+    fuzzing.fuzz(2500, on_case=lambda case, outcome: seen.append(outcome))
+    assert sum(o == "image" for o in seen) > 100
+
+
+def test_the_property_catches_what_it_should(tmp_path):
+    """The checker fails a case on a numpy warning, NaN in RGB, and a stray file."""
+    import numpy as np
+    import tbuffer
+    scene = tbuffer.load_scene("spheres", width=4, height=4)
+    rgb = np.zeros((4, 4, 3), np.float32)
+    rgb[0, 0, 0] = np.nan
+    bad = tbuffer.Image(rgb=rgb, t=np.full((4, 4), -np.inf, np.float32),
+                        z=np.full((4, 4), np.inf, np.float32),
+                        prim_id=np.full((4, 4), 0xFFFFFFFF, np.uint32),
+                        obj_id=np.full((4, 4), 0xFFFFFFFF, np.uint32))
+    with pytest.raises(fuzzing.FuzzFailure, match="NaN or inf values in RGB"):
+        fuzzing.check_image(bad, scene)
+    with pytest.raises(fuzzing.FuzzFailure, match="RuntimeWarning"):
+        case = fuzzing.Case("scene", {"scene.toml": b"x = 1\n"})
+        orig = fuzzing._run_scene
+        try:
+            fuzzing._run_scene = lambda *a: str(np.float32(1e38) * np.float32(10))
+            fuzzing.check_case(case)
+        finally:
+            fuzzing._run_scene = orig
+    case = fuzzing.Case("scene", {"scene.toml": b""})
+    orig = fuzzing._run_scene
+    try:
+        fuzzing._run_scene = lambda c, p, folder: (folder / "stray.tmp").write_text("") and "image"
+        with pytest.raises(fuzzing.FuzzFailure, match="files left in the folder"):
+            fuzzing.check_case(case)
+    finally:
+        fuzzing._run_scene = orig
+
+
+CLI_CASES = [
+    ("render", fuzzing.seed_files("mesh")["mesh.obj"][:200], "input.obj"),
+    ("raytrace", b"\x89PNG\r\n\x1a\n" + bytes(40), "input.png"),
+    ("render", fuzzing.seed_files("texture")["tex.exr"][:300], "input.exr"),
+    ("raytrace", fuzzing.seed_files("mesh")["mesh.glb"][:900], "input.glb"),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command, data, name", CLI_CASES)
+def test_fuzzed_files_through_the_cli(tmp_path, command, data, name):
+    """Truncated and corrupt files through `tbuffer render|raytrace`: exit 0 with the image,
+    or exit 2 with one line; no traceback, no other file."""
+    (tmp_path / name).write_bytes(data)
+    key = "texture" if name.endswith((".png", ".exr")) else "path"
+    shape = "sphere" if key == "texture" else "mesh"
+    (tmp_path / "s.toml").write_text(
+        f'[camera]\nposition = [0.0, 0.0, 5.0]\nwidth = 8\nheight = 8\n'
+        f'[[objects]]\nshape = "{shape}"\n{key} = "{name}"\n')
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p))
+    r = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m",
+                        "tbuffer.tools.cli", command, "s.toml", "-o", "out.exr"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert "Traceback" not in r.stderr, r.stderr
+    files = sorted(p.name for p in tmp_path.iterdir())
+    if r.returncode == 0:
+        assert files == sorted([name, "s.toml", "out.exr"])
+    else:
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert "s.toml: object 0 (" in r.stderr, r.stderr
+        assert files == sorted([name, "s.toml"])
