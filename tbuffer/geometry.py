@@ -138,7 +138,9 @@ def build_geometry(scene: Scene) -> SceneGeometry:
         if np.abs(mesh.vertices).max(initial=0.0) > 1e30:
             raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has coordinates beyond "
                              "1e30, out of the renderers' float32 range")
-        tri = mesh.vertices[mesh.faces]                    # (M, 3, 3)
+        # as the renderers see them: far from the origin float32 rounding can collapse a
+        # triangle that is fine in float64 (its normal then 0/0: found by fuzzing)
+        tri = mesh.vertices[mesh.faces].astype(np.float32).astype(np.float64)   # (M, 3, 3)
         e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
         area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
         scale2 = np.maximum((e1 * e1).sum(1), (e2 * e2).sum(1))
