@@ -299,6 +299,11 @@ class ShadowStage:
             if windows is None or len(exact) == 0:
                 continue
             lo, mid, hi = windows[li]
+            if not np.all(np.isfinite([lo, mid, hi])):   # times near 1e30 at beta ~ 1
+                from ..errors import SceneError
+                raise SceneError(f"{scene.source}: exact shadows: light {li}: the shadow "
+                                 "window's event times overflow: move the scene's times "
+                                 "towards 0")
             if not lo <= mid <= hi:
                 continue
             # Float rounding of the kernels' receiver events: pad the window a little.
