@@ -42,7 +42,10 @@ FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0,
 def face_bases(position, n: int):
     """The six fov-90 cameras of a cube map at `position` (order: +x -x +y -y +z -z)."""
     position = np.asarray(position, np.float64)
-    return [camera_basis(position, position + np.array(f, float), up, 90.0, n, n)
+    # a step of the position's own scale: position + 1 rounds to position far out (a light
+    # at 1e30: forward 0/0, found by fuzzing); only the direction matters
+    step = max(1.0, float(np.abs(position).max()))
+    return [camera_basis(position, position + step * np.array(f, float), up, 90.0, n, n)
             for f, up in FACE_AXES]
 
 
