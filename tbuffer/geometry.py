@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import SceneError
 from .scene import Scene
-from .shapes import build_mesh
+from .shapes import scene_object_mesh
 from .textures import load_texture
 
 
@@ -131,14 +131,16 @@ def build_geometry(scene: Scene) -> SceneGeometry:
     prim_base = 0
     degenerate = 0
     for oi, obj in enumerate(scene.objects):
-        mesh = build_mesh(obj.shape, obj.params)
+        mesh = scene_object_mesh(scene, oi)
         if not np.all(np.isfinite(mesh.vertices)):
             raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has NaN or infinite "
                              "coordinates")
         if np.abs(mesh.vertices).max(initial=0.0) > 1e30:
             raise SceneError(f"{scene.source}: object {oi} ({obj.name}) has coordinates beyond "
                              "1e30, out of the renderers' float32 range")
-        tri = mesh.vertices[mesh.faces]                    # (M, 3, 3)
+        # as the renderers see them: far from the origin float32 rounding can collapse a
+        # triangle that is fine in float64 (its normal then 0/0: found by fuzzing)
+        tri = mesh.vertices[mesh.faces].astype(np.float32).astype(np.float64)   # (M, 3, 3)
         e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
         area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
         scale2 = np.maximum((e1 * e1).sum(1), (e2 * e2).sum(1))

@@ -141,7 +141,7 @@ class Scene:
         if height is not None:
             scene.camera.height = check_size(height, "height", self.source)
         if time is not None:
-            scene.camera.time = _number(time, "camera.time", self.source)
+            scene.camera.time = check_time(time, "camera.time", self.source)
         if beta is not None:
             b = check_beta(beta, "beta override")
             if len(scene.frames) == 1:
@@ -158,15 +158,15 @@ class Scene:
 
 def _number(v, key, src, lo=-math.inf, hi=math.inf, lo_open=False, integer=False):
     if isinstance(v, bool) or not isinstance(v, numbers.Real):    # numpy scalars welcome
-        raise SceneError(f"{src}: '{key}' must be a number, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be a number, got {_short(v)}")
     if integer and not (isinstance(v, numbers.Integral) or float(v).is_integer()):
-        raise SceneError(f"{src}: '{key}' must be an integer, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be an integer, got {_short(v)}")
     try:
         finite = math.isfinite(v)
     except OverflowError:                   # a TOML integer beyond any float
         raise SceneError(f"{src}: '{key}' = {v!r} is out of range") from None
     if not finite:
-        raise SceneError(f"{src}: '{key}' must be finite, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be finite, got {_short(v)}")
     if v < lo or v > hi or (lo_open and v == lo):
         bound = f"> {lo}" if lo_open else f">= {lo}"
         rng = f"{bound}" + (f" and <= {hi}" if hi != math.inf else "")
@@ -174,33 +174,57 @@ def _number(v, key, src, lo=-math.inf, hi=math.inf, lo_open=False, integer=False
     return int(v) if integer else float(v)
 
 
+# Vector components (positions, directions, colours, ...) beyond this are refused: the
+# renderers' float32 range (vertices beyond it are refused too: geometry.py), and the host's
+# float64 norms and cross products of such vectors stay finite (1e300 overflowed them).
+VECTOR_LIMIT = 1e30
+
+
 def _vec(v, key, src, n=3):
     if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise SceneError(f"{src}: '{key}' must be a list of {n} numbers, got {v!r}")
-    return np.array([_number(x, f"{key}[{i}]", src) for i, x in enumerate(v)])
+        raise SceneError(f"{src}: '{key}' must be a list of {n} numbers, got {_short(v)}")
+    out = np.array([_number(x, f"{key}[{i}]", src) for i, x in enumerate(v)])
+    if np.abs(out).max() > VECTOR_LIMIT:
+        raise SceneError(f"{src}: '{key}' = {_short(v)} has a component beyond "
+                         f"{VECTOR_LIMIT:g}, out of the renderers' float32 range")
+    return out
+
+
+def check_time(v, key, src) -> float:
+    """A time within +-VECTOR_LIMIT (1e308 overflowed the float32 View row: frame_setup.py)."""
+    return _number(v, key, src, lo=-VECTOR_LIMIT, hi=VECTOR_LIMIT)
+
+
+def _short(v) -> str:
+    """repr(v), cut to a line (a fuzzed 100000-element array is no message)."""
+    r = repr(v)
+    return r if len(r) <= 80 else r[:60] + f"... ({len(r)} characters)"
 
 
 def _bool(v, key, src):
     if not isinstance(v, bool):
-        raise SceneError(f"{src}: '{key}' must be true or false, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be true or false, got {_short(v)}")
     return v
 
 
 def _str(v, key, src, choices=None):
     if not isinstance(v, str):
-        raise SceneError(f"{src}: '{key}' must be a string, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be a string, got {_short(v)}")
     if choices is not None and v not in choices:
         raise SceneError(f"{src}: '{key}' = {v!r} is not one of {', '.join(choices)}")
     return v
 
 
+MAX_IMAGE_SIZE = 32768         # pixels along either side (docs/scenes.md)
+
+
 def check_size(v, key, src):
-    return _number(v, key, src, lo=1, hi=32768, integer=True)
+    return _number(v, key, src, lo=1, hi=MAX_IMAGE_SIZE, integer=True)
 
 
 def _table(v, key, src):
     if not isinstance(v, dict):
-        raise SceneError(f"{src}: '{key}' must be a table, got {v!r}")
+        raise SceneError(f"{src}: '{key}' must be a table, got {_short(v)}")
     return v
 
 
@@ -218,8 +242,8 @@ _CAMERA_KEYS = {
     "fov": lambda v, k, s: _number(v, k, s, lo=0.0, hi=179.0, lo_open=True),
     "width": check_size,
     "height": check_size,
-    "time": _number,
-    "shutter": lambda v, k, s: _number(v, k, s, lo=0.0),
+    "time": lambda v, k, s: check_time(v, k, s),
+    "shutter": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT),
     "samples": lambda v, k, s: _number(v, k, s, lo=1, hi=4096, integer=True),
     "seed": lambda v, k, s: _number(v, k, s, lo=0, integer=True),
 }
@@ -258,12 +282,12 @@ _SHAPE_PARAM_PARSERS = {
     "center": lambda v, k, s: _vec(v, k, s),
     "normal": lambda v, k, s: _vec(v, k, s),
     "axis": lambda v, k, s: _vec(v, k, s),
-    "radius": lambda v, k, s: _number(v, k, s, lo=0.0, lo_open=True),
-    "height": lambda v, k, s: _number(v, k, s, lo=0.0, lo_open=True),
-    "scale": lambda v, k, s: _number(v, k, s, lo=0.0, lo_open=True),
-    "spacing": lambda v, k, s: _number(v, k, s, lo=0.0, lo_open=True),
-    "node_radius": lambda v, k, s: _number(v, k, s, lo=0.0, lo_open=True),
-    "rod_radius": lambda v, k, s: _number(v, k, s, lo=0.0, lo_open=True),
+    "radius": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
+    "height": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
+    "scale": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
+    "spacing": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
+    "node_radius": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
+    "rod_radius": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
     "subdivisions": lambda v, k, s: _number(v, k, s, lo=0, hi=8, integer=True),
     "tessellation": lambda v, k, s: _number(v, k, s, lo=1, hi=256, integer=True),
     "divisions": lambda v, k, s: _number(v, k, s, lo=1, hi=4096, integer=True),
@@ -290,8 +314,9 @@ def _size(v, key, src, lengths=(2, 3)):
         v = [v] * max(lengths)
     if not isinstance(v, (list, tuple)) or len(v) not in lengths:
         counts = " or ".join(str(n) for n in lengths)
-        raise SceneError(f"{src}: '{key}' must be a number or a list of {counts} numbers, got {v!r}")
-    out = np.array([_number(x, f"{key}[{i}]", src, lo=0.0, lo_open=True) for i, x in enumerate(v)])
+        raise SceneError(f"{src}: '{key}' must be a number or a list of {counts} numbers, got {_short(v)}")
+    out = np.array([_number(x, f"{key}[{i}]", src, lo=0.0, hi=VECTOR_LIMIT, lo_open=True)
+                    for i, x in enumerate(v)])
     return out
 
 
@@ -300,8 +325,8 @@ def _transform(v, key, src) -> np.ndarray:
     if isinstance(v, list):
         if len(v) != 4 or any(not isinstance(r, list) or len(r) != 4 for r in v):
             raise SceneError(f"{src}: '{key}' must be a 4x4 matrix or a table")
-        m = np.array([[_number(x, f"{key}[{i}][{j}]", src) for j, x in enumerate(r)]
-                      for i, r in enumerate(v)])
+        m = np.array([[_number(x, f"{key}[{i}][{j}]", src, lo=-VECTOR_LIMIT, hi=VECTOR_LIMIT)
+                       for j, x in enumerate(r)] for i, r in enumerate(v)])
     else:
         t = _table(v, key, src)
         _reject_unknown(t, {"translate", "rotate", "scale"}, f"{key}.", src)
@@ -365,7 +390,7 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
             raise SceneError(f"{src}: frames[{i}].name {fname!r} is used twice"
                              + (" ('camera' is the camera frame S)" if fname == CAMERA_FRAME else ""))
         origin = _vec(f.get("origin", [0.0, 0.0, 0.0]), where + "origin", src)
-        origin_time = _number(f.get("origin_time", 0.0), where + "origin_time", src)
+        origin_time = check_time(f.get("origin_time", 0.0), where + "origin_time", src)
         frames.append(Frame(fname, check_beta(_vec(f["beta"], where + "beta", src),
                                               f"{src}: {where}beta"),
                             origin, float(origin_time)))

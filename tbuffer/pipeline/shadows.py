@@ -43,7 +43,10 @@ FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0,
 def face_bases(position, n: int):
     """The six fov-90 cameras of a cube map at `position` (order: +x -x +y -y +z -z)."""
     position = np.asarray(position, np.float64)
-    return [camera_basis(position, position + np.array(f, float), up, 90.0, n, n)
+    # a step of the position's own scale: position + 1 rounds to position far out (a light
+    # at 1e30: forward 0/0, found by fuzzing); only the direction matters
+    step = max(1.0, float(np.abs(position).max()))
+    return [camera_basis(position, position + step * np.array(f, float), up, 90.0, n, n)
             for f, up in FACE_AXES]
 
 
@@ -304,6 +307,11 @@ class ShadowStage:
             if windows is None or len(exact) == 0:
                 continue
             lo, mid, hi = windows[li]
+            if not np.all(np.isfinite([lo, mid, hi])):   # times near 1e30 at beta ~ 1
+                from ..errors import SceneError
+                raise SceneError(f"{scene.source}: exact shadows: light {li}: the shadow "
+                                 "window's event times overflow: move the scene's times "
+                                 "towards 0")
             if not lo <= mid <= hi:
                 continue
             # Float rounding of the kernels' receiver events: pad the window a little.
