@@ -190,7 +190,7 @@ class Renderer:
         texels = sum(t.shape[0] * t.shape[1] for t in geometry.textures) * 16
         pixels = scene.camera.width * scene.camera.height
         slots = scene.render.fragments if geometry.translucent_count else 0
-        outputs = sum(k * np.dtype(dt).itemsize for _, dt, k in ResolveStage.OUTPUTS) * pixels
+        outputs = sum(k * np.dtype(dt).itemsize for _, _, dt, k in ResolveStage.OUTPUTS) * pixels
         cam = scene.camera
         return {
             f"{geometry.triangle_count} triangles":
