@@ -359,7 +359,8 @@ def parse_scene(data: dict, source: str = "<memory>", base_dir: Path | None = No
     src = source
     _reject_unknown(data, {"c", "name", "description", "camera", "render", "frames",
                            "objects", "lights"}, "", src)
-    c = _number(data.get("c", 1.0), "c", src, lo=0.0, lo_open=True)
+    # (1e300 overflowed the float32 View row, as times did: a float32 range both ways)
+    c = _number(data.get("c", 1.0), "c", src, lo=1.0 / VECTOR_LIMIT, hi=VECTOR_LIMIT)
     camera = Camera()
     parse_section(_table(data.get("camera", {}), "camera", src), _CAMERA_KEYS, "camera.",
                    src, camera)

@@ -198,8 +198,14 @@ def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16)
     half = axis / n * height / 2
     import trimesh
     center = np.asarray(center, dtype=np.float64)
-    m = trimesh.creation.cylinder(radius=float(radius), sections=int(sides),
-                                  segment=[center - half, center + half])
+    try:     # (trimesh merges vertices on an integer grid: past ~1e10 units that overflows)
+        with np.errstate(all="raise"):
+            m = trimesh.creation.cylinder(radius=float(radius), sections=int(sides),
+                                          segment=[center - half, center + half])
+    except FloatingPointError:
+        raise SceneError(f"a cylinder of radius {radius:g} and height {height:g} at "
+                         f"{center.tolist()} is too large to build (coordinates up to about "
+                         "1e10 units)") from None
     v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
     # exact normals: radial on the side, the axis on the caps (whose faces are normal to it)
     a = axis / n

@@ -95,7 +95,9 @@ def log_sigmoid_polynomial(coefficients, wavelength_nm) -> np.ndarray:
     c0, c1, c2 = (float(c) for c in coefficients)
     lam = np.asarray(wavelength_nm, np.float64)
     u = (c0 * lam + c1) * lam + c2
-    root = np.hypot(1.0, u)                      # sqrt(1 + u^2) without overflow
+    with np.errstate(over="ignore"):             # (the tables depend on these bits: sqrt,
+        root = np.sqrt(1.0 + u * u)              # and hypot only where u^2 overflows)
+    root = np.where(np.isfinite(root), root, np.hypot(1.0, u))
     # each branch's log only of its own lanes: np.where evaluates both, and the other
     # branch's argument reaches 0 (log(0): numpy's divide-by-zero warning)
     pos = u >= 0.0

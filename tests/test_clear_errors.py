@@ -165,3 +165,21 @@ def test_scene_too_large_for_the_device_is_refused(tmp_path):
     one_clear_line(r.returncode, r.stderr, "big.toml: 5780000 triangles: 441 MiB in one "
                    "device buffer, more than the 256 MiB")
     assert [p.name for p in tmp_path.iterdir()] == ["big.toml"]
+
+
+@pytest.mark.parametrize("c", [1e300, 1e-300, 0.0, -1.0])
+def test_speed_of_light_out_of_the_float32_range_is_refused(tmp_path, c):
+    """Found by the long fuzz run: c = 1e300 overflowed the float32 View row."""
+    path = tmp_path / "s.toml"
+    path.write_text(f"c = {c!r}\n[camera]\n")
+    with pytest.raises(SceneError, match=r"'c' = .* is out of range"):
+        tbuffer.load_scene(str(path))
+
+
+@pytest.mark.parametrize("params", [{"radius": 1e30}, {"radius": 1.0, "height": 1e12},
+                                    {"radius": 1.0, "center": [1e12, 0.0, 0.0]}])
+def test_a_cylinder_too_large_to_build_is_a_scene_error(params):
+    """Found by the long fuzz run: trimesh's cylinder overflowed (numpy warnings) past ~1e10."""
+    from tbuffer.shapes import cylinder
+    with pytest.raises(SceneError, match="too large to build"):
+        cylinder(**params)

@@ -63,10 +63,20 @@ def triangle_records(geometry: SceneGeometry) -> np.ndarray:
     out["v0"][:, 3] = geometry.frame_index.astype(np.int32).view(np.float32)
     out["v1"][:, 3] = geometry.obj_index.astype(np.uint32).view(np.float32)
     out["v2"][:, 3] = geometry.prim_id.astype(np.uint32).view(np.float32)
-    # in float64: edges of vertices near 1e30 overflow a float32 cross product
-    e1, e2 = (np.asarray(v - geometry.v0, np.float64) for v in (geometry.v1, geometry.v2))
-    normal = np.cross(e1, e2)
-    out["normal"][:, :3] = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    # float32, as always (the images depend on these bits); the rare triangle whose edges
+    # overflow a float32 cross product (vertices near 1e30) in float64
+    with np.errstate(over="ignore", invalid="ignore"):
+        normal = np.cross(geometry.v1 - geometry.v0, geometry.v2 - geometry.v0)
+        length = np.linalg.norm(normal, axis=1, keepdims=True)
+    bad = ~np.isfinite(length[:, 0]) | (length[:, 0] == 0)
+    if bad.any():
+        e1, e2 = (np.asarray(v[bad] - geometry.v0[bad], np.float64)
+                  for v in (geometry.v1, geometry.v2))
+        wide = np.cross(e1, e2)
+        normal = normal.astype(np.float64)
+        normal[bad], length = wide, length.astype(np.float64)
+        length[bad] = np.linalg.norm(wide, axis=1, keepdims=True)
+    out["normal"][:, :3] = normal / length
     out["normal"][:, 3] = geometry.shading_index.astype(np.int32).view(np.float32)
     return out
 
