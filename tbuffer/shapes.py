@@ -190,6 +190,11 @@ def box(center=(0, 0, 0), size=(1.0, 1.0, 1.0)) -> Mesh:
                 corner_uv=_face_uv(tri, normal))
 
 
+# trimesh merges vertices on an integer grid of its tolerance (1e-8): coordinates past this
+# overflow it (numpy's "invalid value encountered in cast")
+MERGE_LIMIT = 1e10
+
+
 def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16) -> Mesh:
     axis = np.asarray(axis, dtype=np.float64)
     n = np.linalg.norm(axis)
@@ -198,7 +203,7 @@ def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16)
     half = axis / n * height / 2
     import trimesh
     center = np.asarray(center, dtype=np.float64)
-    try:     # (trimesh merges vertices on an integer grid: past ~1e10 units that overflows)
+    try:     # (past MERGE_LIMIT trimesh's own vertex merge overflows)
         with np.errstate(all="raise"):
             m = trimesh.creation.cylinder(radius=float(radius), sections=int(sides),
                                           segment=[center - half, center + half])
@@ -416,12 +421,15 @@ def load_mesh_file(path: Path) -> Mesh:
         corner = np.concatenate(own)
         if not np.all(np.isfinite(corner)):
             raise SceneError(f"mesh file {path} has NaN or infinite vertex normals")
-    m = trimesh.Trimesh(v, f, process=False)
     # Closed: once coincident vertices are merged (STL stores each triangle's own), every
     # edge is shared by exactly two faces, consistently wound, enclosing a positive volume
-    # (wound outward). The triangles themselves stay as in the file (process=False).
-    m.merge_vertices()
-    closed = bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
+    # (wound outward). The triangles themselves stay as in the file (process=False). Past
+    # MERGE_LIMIT trimesh's merge overflows its integer grid: such a mesh counts as open.
+    closed = False
+    if len(v) and np.abs(v).max() <= MERGE_LIMIT:
+        m = trimesh.Trimesh(v, f, process=False)
+        m.merge_vertices()
+        closed = bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
     # parts without texture coordinates get zeros (marked in uv_known): only a textured
     # triangle needs them (build_geometry checks)
     uv = uv_known = None

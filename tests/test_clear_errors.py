@@ -183,3 +183,19 @@ def test_a_cylinder_too_large_to_build_is_a_scene_error(params):
     from tbuffer.shapes import cylinder
     with pytest.raises(SceneError, match="too large to build"):
         cylinder(**params)
+
+
+def test_a_mesh_file_past_the_merge_limit_loads_as_open(tmp_path):
+    """Found by the long fuzz run: a corrupt STL with vertices near 1e38 overflowed trimesh's
+    vertex merge (a numpy warning); such a mesh now loads, counted as not closed."""
+    import warnings
+    import trimesh
+    from tbuffer.shapes import MERGE_LIMIT, load_mesh_file
+    box = trimesh.creation.box(extents=[1.0, 1.0, 1.0])
+    box.apply_scale(MERGE_LIMIT * 10)
+    path = tmp_path / "huge.stl"
+    box.export(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mesh = load_mesh_file(path)
+    assert not mesh.closed and len(mesh.faces) == 12
