@@ -178,6 +178,7 @@ def _number(v, key, src, lo=-math.inf, hi=math.inf, lo_open=False, integer=False
 # renderers' float32 range (vertices beyond it are refused too: geometry.py), and the host's
 # float64 norms and cross products of such vectors stay finite (1e300 overflowed them).
 VECTOR_LIMIT = 1e30
+SIZE_LIMIT = 1e-12   # the smallest radius, height, scale or size (a sphere of 1e-20 gave 0/0)
 
 
 def _vec(v, key, src, n=3):
@@ -282,12 +283,12 @@ _SHAPE_PARAM_PARSERS = {
     "center": lambda v, k, s: _vec(v, k, s),
     "normal": lambda v, k, s: _vec(v, k, s),
     "axis": lambda v, k, s: _vec(v, k, s),
-    "radius": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
-    "height": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
-    "scale": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
-    "spacing": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
-    "node_radius": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
-    "rod_radius": lambda v, k, s: _number(v, k, s, lo=0.0, hi=VECTOR_LIMIT, lo_open=True),
+    "radius": lambda v, k, s: _number(v, k, s, lo=SIZE_LIMIT, hi=VECTOR_LIMIT),
+    "height": lambda v, k, s: _number(v, k, s, lo=SIZE_LIMIT, hi=VECTOR_LIMIT),
+    "scale": lambda v, k, s: _number(v, k, s, lo=SIZE_LIMIT, hi=VECTOR_LIMIT),
+    "spacing": lambda v, k, s: _number(v, k, s, lo=SIZE_LIMIT, hi=VECTOR_LIMIT),
+    "node_radius": lambda v, k, s: _number(v, k, s, lo=SIZE_LIMIT, hi=VECTOR_LIMIT),
+    "rod_radius": lambda v, k, s: _number(v, k, s, lo=SIZE_LIMIT, hi=VECTOR_LIMIT),
     "subdivisions": lambda v, k, s: _number(v, k, s, lo=0, hi=8, integer=True),
     "tessellation": lambda v, k, s: _number(v, k, s, lo=1, hi=256, integer=True),
     "divisions": lambda v, k, s: _number(v, k, s, lo=1, hi=4096, integer=True),
@@ -315,7 +316,7 @@ def _size(v, key, src, lengths=(2, 3)):
     if not isinstance(v, (list, tuple)) or len(v) not in lengths:
         counts = " or ".join(str(n) for n in lengths)
         raise SceneError(f"{src}: '{key}' must be a number or a list of {counts} numbers, got {_short(v)}")
-    out = np.array([_number(x, f"{key}[{i}]", src, lo=0.0, hi=VECTOR_LIMIT, lo_open=True)
+    out = np.array([_number(x, f"{key}[{i}]", src, lo=SIZE_LIMIT, hi=VECTOR_LIMIT)
                     for i, x in enumerate(v)])
     return out
 

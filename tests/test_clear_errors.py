@@ -199,3 +199,12 @@ def test_a_mesh_file_past_the_merge_limit_loads_as_open(tmp_path):
         warnings.simplefilter("error")
         mesh = load_mesh_file(path)
     assert not mesh.closed and len(mesh.faces) == 12
+
+
+def test_sizes_below_the_size_limit_are_refused(tmp_path):
+    """Found by the fuzz run in the full suite: a sphere of radius 2e-63 gave 0/0 in its
+    vertex normalisation (a numpy warning)."""
+    path = tmp_path / "s.toml"
+    path.write_text('[[objects]]\nshape = "sphere"\nradius = 2.0e-63\n')
+    with pytest.raises(SceneError, match=r"radius' = .* is out of range \(must be >= 1e-12"):
+        tbuffer.load_scene(str(path))
