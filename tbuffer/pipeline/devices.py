@@ -23,7 +23,9 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 from ..errors import DeviceError
@@ -42,7 +44,8 @@ FALLBACK_LIBRARIES = (("intel-cmplr-lib-rt", ("libimf.so", "libsvml.so", "libirn
 
 # ----------------------------------------------------------------------------- the fallback
 
-_fallback_state: str | None = None
+_fallback_state: str | None = None   # register_fallback's one line, once decided
+_fallback_registered = False     # this process handed Intel's pip runtime to the loader
 _loader_started = False          # this process has listed the platforms (the loader is fixed)
 
 
@@ -72,16 +75,14 @@ def _vendor_icds() -> list[Path]:
 def register_fallback() -> str:
     """Hands Intel's pip-installed CPU runtime to the ICD loader, once per process and before
     its first OpenCL call. Returns one line saying what happened (for tbuffer info)."""
-    global _fallback_state
+    global _fallback_state, _fallback_registered
     if _fallback_state is not None:
         return _fallback_state
-    library = _distribution_file("intel-opencl-rt", "libintelocl.so")
-    listed = [p for p in os.environ.get("OCL_ICD_FILENAMES", "").split(":") if p]
     if _loader_started:
         return "Intel CPU runtime (pip): not loaded (this process listed its devices without it)"
     if os.environ.get(FALLBACK_ENV) == "0":
         _fallback_state = f"Intel CPU runtime (pip): not registered ({FALLBACK_ENV}=0)"
-    elif library is None:
+    elif (library := _distribution_file("intel-opencl-rt", "libintelocl.so")) is None:
         _fallback_state = f"Intel CPU runtime (pip): not installed ({FALLBACK_EXTRA} adds it)"
     elif any("libintelocl" in _read(icd) for icd in _vendor_icds()):
         _fallback_state = "Intel CPU runtime: registered by the system (/etc/OpenCL/vendors)"
@@ -91,9 +92,11 @@ def register_fallback() -> str:
                 path = _distribution_file(distribution, name)
                 if path is not None and path.parent != library.parent:
                     ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
+        listed = [p for p in os.environ.get("OCL_ICD_FILENAMES", "").split(":") if p]
         if str(library) not in listed:
             os.environ["OCL_ICD_FILENAMES"] = ":".join(listed + [str(library)])
         _fallback_state = f"Intel CPU runtime (pip): registered ({library})"
+        _fallback_registered = True
     return _fallback_state
 
 
@@ -120,7 +123,7 @@ class Candidate:
 
     @property
     def is_pocl(self) -> bool:
-        return "portable computing language" in self.platform_name.lower()
+        return is_pocl_platform(self.platform_name)
 
     @property
     def is_fallback(self) -> bool:
@@ -144,10 +147,14 @@ class Candidate:
                          str(self.device.version).strip(), cpu_identity(), probe_source_hash()])
 
 
+def is_pocl_platform(platform_name: str) -> bool:
+    return "portable computing language" in platform_name.lower()
+
+
 def describe(platform_name: str, platform_version: str, name: str, driver: str) -> str:
     """'pthread-AMD EPYC (PoCL 3.0-rc2, LLVM 14.0.6)': a device and its runtime, for messages,
     tbuffer info and the benchmarks."""
-    if "portable computing language" in platform_name.lower():
+    if is_pocl_platform(platform_name):
         pocl = re.search(r"PoCL (\S+)", platform_version)
         llvm = re.search(r"LLVM (\S+)", platform_version)
         runtime = ", ".join(x for x in (pocl and f"PoCL {pocl.group(1)}",
@@ -189,6 +196,7 @@ def candidates(fallback: bool = True) -> list[Candidate]:
     return out
 
 
+@lru_cache(maxsize=None)         # (read once a process: every identity and the hint use it)
 def cpu_identity() -> str:
     """The host CPU as a compiler sees it: vendor, family, model, name and feature flags."""
     try:
@@ -212,7 +220,12 @@ def cpu_description() -> str:
 def probe_source_hash() -> str:
     """Of every kernel source (the probe builds the renderer's programs too) and the build
     options' switches: an edited kernel is probed again."""
-    digest = hashlib.sha256((" ".join(BUILD_FLAGS) + os.environ.get(PORTABLE_ENV, "")).encode())
+    return _sources_hash(" ".join(BUILD_FLAGS) + os.environ.get(PORTABLE_ENV, ""))
+
+
+@lru_cache(maxsize=None)         # (the sources are read once a process, not per candidate)
+def _sources_hash(options: str) -> str:
+    digest = hashlib.sha256(options.encode())
     for path in sorted(kernel_dir().glob("*.[ch]*")):
         digest.update(path.name.encode() + path.read_bytes())
     return digest.hexdigest()[:12]
@@ -253,7 +266,7 @@ def run_probe(candidate: Candidate) -> tuple[ProbeResult, bool]:
     package_root = str(Path(__file__).resolve().parents[2])    # the child imports this tbuffer
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         p for p in (package_root, os.environ.get("PYTHONPATH")) if p))
-    if not (_fallback_state or "").startswith("Intel CPU runtime (pip): registered"):
+    if not _fallback_registered:
         env[FALLBACK_ENV] = "0"          # the child lists the devices this process lists
     cmd = [sys.executable, "-m", "tbuffer.pipeline.probe", candidate.index, candidate.identity()]
     try:
@@ -274,8 +287,8 @@ def run_probe(candidate: Candidate) -> tuple[ProbeResult, bool]:
     return ProbeResult(answer["ok"], answer.get("reason", ""), seconds), answer.get("verdict", True)
 
 
-def build_failure_reason(log: str, candidate: Candidate) -> str:
-    """The build log in a phrase, for the messages and tbuffer info."""
+def build_failure_reason(log: str, candidate: Candidate, what: str = "the probe kernel") -> str:
+    """The build log of `what` in a phrase, for the messages and tbuffer info."""
     if "unknown target CPU" in log:
         llvm = re.search(r"LLVM (\S+)", candidate.platform_version)
         version = f" {llvm.group(1).rstrip(',')}" if llvm else ""
@@ -289,7 +302,7 @@ def build_failure_reason(log: str, candidate: Candidate) -> str:
     detail = errors[-1] if errors else lines[0]
     detail = re.sub(r"^.*?error:\s*(<built-in>:\d+:\d+:\s*)?", "", detail)
     detail = re.sub(r"'(/[^']*/)([^'/]+)'", r"'\2'", detail)      # a path: its file name
-    return f"its compiler fails on the probe kernel: {detail[:160]}"
+    return f"its compiler fails on {what}: {detail[:160]}"
 
 
 class ProbeCache:
@@ -327,12 +340,13 @@ class ProbeCache:
 
 # ----------------------------------------------------------------------------- the choice
 
-REMEDIES = ("what to try, in this order: (1) your distribution's PoCL, which the loader finds "
-            "by itself (Debian and Ubuntu: `apt-get install pocl-opencl-icd`; Fedora: "
-            "`dnf install pocl`); (2) Intel's OpenCL CPU runtime, which also runs on AMD CPUs: "
-            f"`{FALLBACK_EXTRA}` (Intel's EULA); (3) a GPU's own OpenCL driver, or another "
-            "device with --device or PYOPENCL_CTX ('tbuffer info' lists them and why each "
-            "fails)")
+REMEDY_LIST = ("(1) your distribution's PoCL, which the loader finds by itself (Debian and "
+               "Ubuntu: `apt-get install pocl-opencl-icd`; Fedora: `dnf install pocl`); (2) "
+               "Intel's OpenCL CPU runtime, which also runs on AMD CPUs: "
+               f"`{FALLBACK_EXTRA}` (Intel's EULA); (3) a GPU's own OpenCL driver, or another "
+               "device with --device or PYOPENCL_CTX ('tbuffer info' lists them and why each "
+               "fails)")
+REMEDIES = "what to try, in this order: " + REMEDY_LIST
 
 
 def select(spec: str | None, all_candidates: list[Candidate]) -> tuple[list[Candidate], bool]:
@@ -373,7 +387,6 @@ def choose(spec: str | None = None) -> tuple[Candidate, list[tuple[Candidate, Pr
         if result.ok:
             fresh = [f"{c.label}: {r.reason}" for c, r in tried if not r.cached]
             if fresh:            # said once: later starts read the cache ('tbuffer info')
-                import warnings
                 warnings.warn(f"using {candidate.label}, since " + "; ".join(fresh), stacklevel=2)
             if spec is None:
                 cache.put(hint, {"fallback": candidate.is_fallback, "device": candidate.label})
@@ -405,9 +418,10 @@ def no_device_message(tried: list[tuple[Candidate, ProbeResult]], spec: str | No
     if single:
         return (f"the OpenCL device {spec!r} cannot run the T-Buffer's kernels ({reasons}); "
                 f"leave out --device and PYOPENCL_CTX to use the first device that can, or "
-                + REMEDIES.split("in this order: ", 1)[1])
+                + REMEDY_LIST)
     which = "no OpenCL device" if spec is None else f"no OpenCL device matching {spec!r}"
-    return f"{which} on this machine can run the T-Buffer's kernels. Tried: {reasons}. {REMEDIES[0].upper()}{REMEDIES[1:]}."
+    return (f"{which} on this machine can run the T-Buffer's kernels. Tried: {reasons}. "
+            f"What to try, in this order: {REMEDY_LIST}.")
 
 
 def create_context(device: str | None = None):

@@ -8,7 +8,7 @@ import sys
 
 from ..errors import DeviceError
 from . import devices
-from .opencl import kernel_source
+from .opencl import BUILD_FLAGS, ProgramCache
 from .renderer import Renderer
 
 
@@ -20,10 +20,9 @@ def probe_here(index: str, identity: str) -> dict:
     if not found or found[0].identity() != identity:
         return {"ok": False, "reason": "the device list changed while probing", "verdict": False}
     context = cl.Context([found[0].device])
-    try:
-        program = cl.Program(context, kernel_source("probe.cl")).build(
-            options=list(devices.BUILD_FLAGS))
-    except cl.Error as e:
+    try:        # (built as the renderer builds its programs: the same options and errors)
+        probe = ProgramCache(context).kernel("probe.cl", "probe", flags=BUILD_FLAGS)
+    except DeviceError as e:
         return {"ok": False, "reason": devices.build_failure_reason(str(e), found[0])}
     queue = cl.CommandQueue(context)
     mf = cl.mem_flags
@@ -31,7 +30,7 @@ def probe_here(index: str, identity: str) -> dict:
     sums = np.zeros(devices.PROBE_ITEMS, np.float32)
     keys_buf = cl.Buffer(context, mf.READ_WRITE | mf.COPY_HOST_PTR, hostbuf=keys)
     sums_buf = cl.Buffer(context, mf.WRITE_ONLY, sums.nbytes)
-    program.probe(queue, (devices.PROBE_ITEMS,), None, keys_buf, sums_buf)
+    probe(queue, (devices.PROBE_ITEMS,), None, keys_buf, sums_buf)
     cl.enqueue_copy(queue, keys, keys_buf)
     cl.enqueue_copy(queue, sums, sums_buf)
     queue.finish()
@@ -47,8 +46,8 @@ def probe_here(index: str, identity: str) -> dict:
     try:
         Renderer(context=context)
     except DeviceError as e:
-        return {"ok": False, "reason": devices.build_failure_reason(str(e), found[0]).replace(
-            "the probe kernel", "the T-Buffer's kernels")}
+        return {"ok": False, "reason": devices.build_failure_reason(str(e), found[0],
+                                                                    "the T-Buffer's kernels")}
     return {"ok": True, "reason": ""}
 
 

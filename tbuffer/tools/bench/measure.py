@@ -431,7 +431,7 @@ def runtime_comparison(b: "_Bench") -> list[dict]:
     main = b.main.device
     scene = table_scene("teapot", 0.9, b.config.size, False)
     out = []
-    for candidate in sorted(devices.candidates(), key=devices.Candidate.preference):
+    for candidate in devices.select(None, devices.candidates())[0]:   # in order of preference
         if candidate.device == main or not devices.probe(candidate).ok:
             continue
         t0 = time.perf_counter()
@@ -442,7 +442,8 @@ def runtime_comparison(b: "_Bench") -> list[dict]:
             other.render, scene, "tbuffer", c.repeats, c.warmup, device=other.device_name,
             max_seconds=c.case_seconds, warmup_min_seconds=c.warmup_min_seconds),
             runtime="main")
-        ratio = (case_total(other_case) / case_total(main_case)) if case_total(other_case) and case_total(main_case) else None
+        t_main, t_other = case_total(main_case), case_total(other_case)
+        ratio = t_other / t_main if t_main and t_other else None
         out.append({"device": other.device_name, "main_device": b.main.device_name,
                     "build_seconds": build, "main": main_case, "other": other_case,
                     "other_over_main": ratio})
