@@ -12,8 +12,6 @@
 inline float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 inline float3 f3(float x, float y, float z) { return (float3)(x, y, z); }
 inline float3 add3(float3 a, float3 b) { return a + b; }
-inline float3 sub3(float3 a, float3 b) { return a - b; }
-inline float3 scale3(float k, float3 a) { return k * a; }
 inline float maxf(float a, float b) { return a > b ? a : b; }
 inline float minf(float a, float b) { return a < b ? a : b; }
 inline float absf(float a) { return a < 0.0f ? -a : a; }

@@ -315,27 +315,41 @@ def test_dask_cluster_renders_job(tmp_path, monkeypatch, renderer):
         assert_same_image(tmp_path / "dask" / f"{i}.exr", renderer.render(scene))
 
 
-@pytest.mark.slow
-def test_killed_run_leaves_no_partial_file(tmp_path, capsys):
-    job = write_job(tmp_path, """
+def long_job(tmp_path: Path, folder: str, count: int) -> Path:
+    """A job of `count` small bars frames into tmp_path/folder: long enough to kill."""
+    return write_job(tmp_path, f"""
         scene = "bars"
-        output = "k/frame_{index:04d}.exr"
+        output = "{folder}/frame_{{index:04d}}.exr"
         width = 64
         height = 48
         [sweep]
-        time = { start = 10.0, stop = 20.0, count = 400 }
+        time = {{ start = 10.0, stop = 20.0, count = {count} }}
         """)
-    proc = subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job),
-                             "--workers", "2", "-q"], cwd=tmp_path, env=_env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+
+
+def start_batch(job: Path, cwd: Path, **popen) -> subprocess.Popen:
+    """`tbuffer batch JOB --workers 2 -q` in the background, its output discarded."""
+    return subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job),
+                             "--workers", "2", "-q"], cwd=cwd, env=_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **popen)
+
+
+def wait_for_frames(proc: subprocess.Popen, folder: Path, frames: int, seconds=60.0) -> None:
+    """Returns once `folder` holds `frames` finished frames, the job ended, or time ran out."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and proc.poll() is None:
+        if len(list(folder.glob("frame_*.exr"))) >= frames:
+            return
+        time.sleep(0.01)
+
+
+@pytest.mark.slow
+def test_killed_run_leaves_no_partial_file(tmp_path, capsys):
+    job = long_job(tmp_path, "k", 400)
+    proc = start_batch(job, tmp_path, start_new_session=True)
     folder = tmp_path / "k"
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            if folder.is_dir() and len(list(folder.glob("frame_*.exr"))) >= 5:
-                break
-            time.sleep(0.01)
+        wait_for_frames(proc, folder, 5)
         assert proc.poll() is None, "the job ended before it could be killed"
     finally:
         try:
@@ -364,24 +378,11 @@ def test_sigkill_of_the_batch_process_leaves_no_workers_and_the_next_run_says_so
     multiprocessing's resource tracker exit within seconds, and the next run of the same
     command says it resumes an interrupted job, then finishes it."""
     import psutil
-    job = write_job(tmp_path, """
-        scene = "bars"
-        output = "o/frame_{index:04d}.exr"
-        width = 64
-        height = 48
-        [sweep]
-        time = { start = 10.0, stop = 20.0, count = 300 }
-        """)
-    proc = subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job),
-                             "--workers", "2", "-q"], cwd=tmp_path, env=_env(),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    job = long_job(tmp_path, "o", 300)
+    proc = start_batch(job, tmp_path)
     parent = psutil.Process(proc.pid)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            if len(list((tmp_path / "o").glob("frame_*.exr"))) >= 3:
-                break
-            time.sleep(0.02)
+        wait_for_frames(proc, tmp_path / "o", 3)
         children = parent.children(recursive=True)
         assert proc.poll() is None and len(children) >= 2, "no worker pool to orphan"
     finally:
