@@ -36,12 +36,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tbuffer.camera import imaging_times
-from tbuffer.checks import check_renderable
-from tbuffer.geometry import SceneGeometry, build_geometry, geometry_key
+from tbuffer.camera import exposure_times
+from tbuffer.checks import check_camera_outside
+from tbuffer.geometry import SceneGeometry
 from tbuffer.image import Image
-from tbuffer.lights import light_rgb
-from tbuffer.relativity import gamma_of
+from tbuffer.prepared import PreparedScene, SceneCache
 
 from . import kernels
 from .embree_scene import FrameScenes
@@ -140,6 +139,9 @@ class RayTracer:
         self.chunk_size = validate_threads(chunk_size)
         self.fresnel = bool(fresnel)
         self.fused = bool(fused)
+        self.scenes = SceneCache()          # the model's caches (tbuffer/prepared.py)
+        self._prepared: PreparedScene | None = None     # the prepared scene set up last
+        self._ctx: _Context | None = None
         self._geometry_key = None
         self._geometry: SceneGeometry | None = None
         self._scenes: FrameScenes | None = None
@@ -149,24 +151,33 @@ class RayTracer:
         keep_freed_memory()
 
     def render(self, scene) -> Image:
-        """Render `scene`. RGB averages camera.samples imaging times x render.spp pixel
-        positions; T, Z, ID and OBJ are those of the pixel-centre ray at the latest
-        imaging time, as in the T-Buffer."""
+        """Render `scene` at its camera's time: prepare it (tbuffer/prepared.py, the model's
+        work, kept while its parts' keys are unchanged) and render that frame."""
         t_start = time.perf_counter()
+        validate_scene(scene)
+        return self.render_frame(self.scenes.prepare(scene, doppler_tables=False),
+                                 t_start=t_start)
+
+    def render_frame(self, prepared: PreparedScene, imaging_time: float | None = None,
+                     t_start: float | None = None) -> Image:
+        """One frame of a prepared scene, the camera's exposure ending at imaging_time
+        (default: the scene camera's time). RGB averages camera.samples imaging times x
+        render.spp pixel positions; T, Z, ID and OBJ are those of the pixel-centre ray at the
+        latest imaging time, as in the T-Buffer."""
+        t_start = time.perf_counter() if t_start is None else t_start
         jit_s = kernels.warm_up()
         t_start += jit_s
-        validate_scene(scene)
-        geometry, scenes = self._prepare(scene)
-        check_renderable(scene, geometry)
-        ctx = self._context(scene, geometry, scenes)
+        ctx = self._setup(prepared)
+        p = prepared
+        t_camera = p.time if imaging_time is None else float(imaging_time)
+        times = exposure_times(t_camera, p.shutter, p.samples, p.seed)
+        check_camera_outside(p.scene, p.geometry, times, t_camera)
         t_built = time.perf_counter()
 
-        cam = scene.camera
-        basis = cam.basis()
-        width, height = cam.width, cam.height
+        basis = p.basis
+        width, height = p.width, p.height
         n_pix = width * height
-        times = imaging_times(cam)
-        spp = scene.render.spp
+        spp = p.spp
         sample_weight = 1.0 / (len(times) * spp)
 
         rgb = np.zeros((n_pix, 3))
@@ -189,10 +200,10 @@ class RayTracer:
                 if spp == 1:
                     px = py = None                      # pixel centres, made per chunk
                 else:
-                    px, py = pixel_positions(cam, spp, ti, j)
+                    px, py = pixel_positions(width, height, p.subpixel[ti][j])
                     px, py = px.ravel(), py.ravel()
                 weight, channel = sample_weight, (ti == last) and spp == 1
-            cam_rays = _CameraRays(basis, float(times[ti]), px, py, weight, channel, scene.c)
+            cam_rays = _CameraRays(basis, float(times[ti]), px, py, weight, channel, p.c)
             # A block of pixels at a time keeps the rays in flight to a bounded size.
             for start in range(0, n_pix, PIXEL_BLOCK):
                 stop = min(start + PIXEL_BLOCK, n_pix)
@@ -209,14 +220,14 @@ class RayTracer:
                   "obj_id": np.empty((height, width), np.uint32)}
         d_plane = np.empty((height, width), np.float32)
         flat = [a.reshape(n_pix, -1) if k == "rgb" else a.ravel() for k, a in planes.items()]
-        betas = np.array([f.beta for f in scene.frames], np.float64).reshape(-1, 3)
-        gammas = gamma_of(betas)
+        betas, gammas = p.frame_beta, p.frame_gamma
         frame_of_tri = ctx.frame_of_tri
+        geometry = ctx.geometry
 
         def finish(first: int, stop: int) -> None:
             """The Image's planes, and D of the surface seen through each pixel centre (0:
             nothing; 1 / (gamma (1 + d.beta)), beta that of the surface's frame)."""
-            kernels.image_channels(ch_lam, ch_tri, rgb, float(times[-1]), float(scene.c),
+            kernels.image_channels(ch_lam, ch_tri, rgb, float(times[-1]), float(p.c),
                                    geometry.prim_id, geometry.obj_index, *flat, first, stop)
             kernels.doppler_channel(ch_tri, frame_of_tri, betas, gammas, width, height,
                                     float(basis.tan_half_fov), float(basis.aspect),
@@ -234,10 +245,10 @@ class RayTracer:
                    "intersect": stats["intersect_s"], "shade": stats["shade_s"],
                    "shadow": stats["shadow_s"], "total": t_end - t_start}
         info = {"renderer": "raytrace_ref", "device": f"CPU, Embree (embreex), {self.threads} threads",
-                "scene": scene.name, "triangles": geometry.triangle_count,
+                "scene": p.name, "triangles": p.triangle_count,
                 "polygons": geometry.polygons, "degenerate_skipped": geometry.degenerate,
                 "samples": len(times), "imaging_times": [float(t) for t in times], "spp": spp,
-                "max_depth": scene.render.max_depth, "shadows": bool(scene.render.shadows),
+                "max_depth": p.max_depth, "shadows": p.shadows,
                 "fresnel": self.fresnel, "threads": self.threads,
                 "camera_rays": stats["camera_rays"], "secondary_rays": stats["secondary_rays"],
                 "shadow_rays": stats["shadow_rays"], "rays": rays_total,
@@ -249,8 +260,8 @@ class RayTracer:
                                        "threads; bvh_build (part of build): BVHs and triangle "
                                        "arrays, 0 when reused; jit_compile: kernels.py compiled "
                                        "or loaded, once per process, not in total")}
-        if scene.render.doppler:
-            info["doppler"] = {"searchlight": bool(scene.render.searchlight),
+        if p.doppler is not None:
+            info["doppler"] = {"searchlight": p.searchlight,
                                "method": "direct integration, 1 nm"}
         return Image(timings=timings, info=info, **channels)
 
@@ -275,61 +286,75 @@ class RayTracer:
 
     # ------------------------------------------------------------------ setup
 
-    def _prepare(self, scene):
-        """Triangles and BVHs of the scene, rebuilt only when its objects change (repeated
-        renders of one scene, e.g. an animation or other velocities, reuse them). The
-        seconds spent building them are kept in self._build_seconds (0 when reused)."""
-        offsets = frame_offsets(scene.frames, scene.c)
-        key = geometry_key(scene)
+    def _setup(self, prepared: PreparedScene) -> _Context:
+        """The tracer's own setup of a prepared scene, once per prepared scene: its checks
+        (validate.py), BVHs and triangle arrays (_prepare) and the workers' _Context."""
+        if prepared is self._prepared:
+            self._build_seconds = 0.0
+            return self._ctx
+        self._prepared = None
+        validate_scene(prepared.scene)
+        geometry, scenes, offsets = self._prepare(prepared)
+        self._ctx = self._context(prepared, geometry, scenes, offsets)
+        self._prepared = prepared
+        return self._ctx
+
+    def _prepare(self, prepared: PreparedScene):
+        """Triangles (in the frames' linear coordinates, frames.shift_to_linear) and BVHs of
+        the prepared scene, rebuilt only when its geometry or its frames' origin offsets
+        change (repeated renders of one scene, e.g. an animation or other velocities, reuse
+        them). The seconds spent building them are kept in self._build_seconds (0 when
+        reused). Returns (geometry, BVHs, offsets (F, 4))."""
+        offsets = frame_offsets(prepared.frames, prepared.c)
+        key = prepared.geometry_key
         if np.any(offsets[:, :3]):          # frame origins move the rest geometry (frames.py)
             key = (key, offsets[:, :3].tobytes())
         self._build_seconds = 0.0
         if key != self._geometry_key:
             t0 = time.perf_counter()
             self._geometry_key = None
-            geometry = shift_to_linear(build_geometry(scene), offsets)
+            geometry = shift_to_linear(prepared.geometry, offsets)
             self._geometry, self._scenes = geometry, FrameScenes(geometry)
             self._per_tri = _per_triangle(geometry)
             self._geometry_key = key
             self._build_seconds = time.perf_counter() - t0
-        return self._geometry, self._scenes
+        return self._geometry, self._scenes, offsets
 
-    def _context(self, scene, geometry: SceneGeometry, scenes: FrameScenes) -> _Context:
+    def _context(self, prepared: PreparedScene, geometry: SceneGeometry, scenes: FrameScenes,
+                 offsets: np.ndarray) -> _Context:
+        p = prepared
         # Frame velocities are not part of the geometry key: take them from this scene.
-        betas = np.array([f.beta for f in scene.frames], np.float64)
-        transforms = frame_transforms(betas, scene.c)
+        transforms = frame_transforms(p.frame_beta, p.c)
         scenes = scenes.bind(transforms)
         pt = self._per_tri
         eps = EPS_RELATIVE * pt["scale"]
         opacity_of_tri = pt["opacity"]
-        doppler = bool(scene.render.doppler)
-        if doppler:
-            from tbuffer.spectral import light_spectrum
-        offsets = frame_offsets(scene.frames, scene.c)      # rest -> linear coordinates
-        lights = [LightSource(scene.frame_index(li.frame),
-                              np.asarray(li.position, np.float64)
-                              + offsets[scene.frame_index(li.frame), :3],
-                              light_rgb(li), light_spectrum(li) if doppler else None)
-                  for li in scene.lights]
-        lambert = scene.render.shading == "lambert"
-        shadows = bool(scene.render.shadows)
-        shader = LambertShader(lights, transforms, scene.c, scenes, opacity_of_tri, shadows, eps)
+        doppler = p.doppler is not None
+        li = p.lights
+        # rest -> linear coordinates: each light moved by its frame's offset
+        lights = [LightSource(int(li.frame[i]), li.position[i] + offsets[li.frame[i], :3],
+                              li.rgb[i], li.spectrum[i] if doppler else None)
+                  for i in range(len(li))]
+        lambert = p.lambert
+        shadows = p.shadows
+        shader = LambertShader(lights, transforms, p.c, scenes, opacity_of_tri, shadows, eps)
         # The fused loop shades opaque diffuse hits without Doppler spectra or shadow rays;
         # every other hit takes the general (numpy) path below.
         fused = self.fused and not doppler and not (lambert and shadows and lights)
-        palette = _palette_arrays(scene, geometry) if doppler else {}
-        simple = pt["simple"] if fused else np.zeros(geometry.triangle_count, bool)
+        palette = (_palette_arrays(p.doppler.palettes)
+                   if doppler and p.doppler.palettes is not None else {})
+        simple = pt["simple"] if fused else np.zeros(p.triangle_count, bool)
         return _Context(
-            scene=scene, geometry=geometry, transforms=transforms, scenes=scenes, shader=shader,
+            scene=p.scene, geometry=geometry, transforms=transforms, scenes=scenes, shader=shader,
             color_of_tri=pt["color"], reflectivity_of_tri=pt["reflectivity"],
             transmission_of_tri=pt["transmission"], ior_of_tri=pt["ior"],
             opacity_of_tri=opacity_of_tri,
-            lambert=lambert, ambient=float(scene.render.ambient),
-            background=np.asarray(scene.render.background, np.float64),
-            max_depth=int(scene.render.max_depth),
-            min_weight=MIN_THROUGHPUT / (len(imaging_times(scene.camera)) * scene.render.spp),
-            eps=eps, c=float(scene.c), fresnel=self.fresnel, doppler=doppler,
-            searchlight=bool(scene.render.searchlight),
+            lambert=lambert, ambient=float(p.ambient),
+            background=np.asarray(p.background, np.float64),
+            max_depth=int(p.max_depth),
+            min_weight=MIN_THROUGHPUT / (p.time_count * p.spp),
+            eps=eps, c=float(p.c), fresnel=self.fresnel, doppler=doppler,
+            searchlight=p.searchlight,
             frame_of_tri=scenes.frame_of_tri, simple_of_tri=simple,
             diffuse_of_tri=pt["diffuse"],
             **{k: pt[k] for k in ("corner_row", "corner_vertex", "corner_normal",
@@ -453,13 +478,10 @@ def _per_triangle(geometry: SceneGeometry) -> dict:
     return out
 
 
-def _palette_arrays(scene, geometry: SceneGeometry) -> dict:
-    """The _Context's palette fields of a Doppler scene ({} without textured or base-coloured
-    triangles): the palettes of tbuffer.textures.doppler_palettes as flat arrays."""
-    from tbuffer.textures import doppler_palettes
-    pal = doppler_palettes(scene, geometry)
-    if not len(pal):
-        return {}
+def _palette_arrays(pal) -> dict:
+    """The _Context's palette fields of a Doppler scene with textured or base-coloured
+    triangles: its palettes (tbuffer.textures.DopplerPalettes, prepared.doppler.palettes) as
+    flat arrays."""
     flat = pal.__dict__.get("_tracer_arrays")
     if flat is None:
         info = np.zeros((len(pal.maps), 3), np.int64)

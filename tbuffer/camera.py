@@ -1,7 +1,7 @@
 """Pinhole camera in the camera frame S (docs/conventions.md, "Camera"), shared by both renderers."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -12,7 +12,8 @@ class CameraBasis:
     """Orthonormal camera axes in S and the pixel-to-direction map.
 
     The unnormalised direction through pixel (x, y) is p = p00 + x * px + y * py, with
-    p00 the centre of pixel (0, 0); all (3,) float64.
+    p00 the centre of pixel (0, 0); all (3,) float64. aspect, px, py and p00 are computed
+    once, when the basis is made: the stages read them as plain fields every frame.
     """
     position: np.ndarray
     forward: np.ndarray
@@ -21,24 +22,22 @@ class CameraBasis:
     tan_half_fov: float
     width: int
     height: int
+    aspect: float = field(init=False, repr=False)
+    px: np.ndarray = field(init=False, repr=False)
+    py: np.ndarray = field(init=False, repr=False)
+    p00: np.ndarray = field(init=False, repr=False)
 
-    @property
-    def aspect(self) -> float:
-        return self.width / self.height
-
-    @property
-    def px(self) -> np.ndarray:
-        return self.right * (2.0 * self.tan_half_fov * self.aspect / self.width)
-
-    @property
-    def py(self) -> np.ndarray:
-        return self.up * (-2.0 * self.tan_half_fov / self.height)
-
-    @property
-    def p00(self) -> np.ndarray:
-        th, a = self.tan_half_fov, self.aspect
-        return (self.forward + (1.0 / self.width - 1.0) * th * a * self.right
-                + (1.0 - 1.0 / self.height) * th * self.up)
+    def __post_init__(self):
+        th, a = self.tan_half_fov, self.width / self.height
+        derived = {"aspect": a,
+                   "px": self.right * (2.0 * th * a / self.width),
+                   "py": self.up * (-2.0 * th / self.height),
+                   "p00": (self.forward + (1.0 / self.width - 1.0) * th * a * self.right
+                           + (1.0 - 1.0 / self.height) * th * self.up)}
+        for name, value in derived.items():
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False      # the basis is cached and shared
+            object.__setattr__(self, name, value)
 
     def pixel_directions(self, x=None, y=None, normalise: bool = True) -> np.ndarray:
         """Backward-ray directions d in S for pixel coordinates (float, centre at +0.5).
@@ -102,11 +101,17 @@ def imaging_times(camera) -> np.ndarray:
     """Imaging times of the exposure: `time` alone, or with shutter > 0 one time in each of
     `samples` equal strata of [time - shutter, time], jittered deterministically by `seed`.
     Sorted ascending, so the last is the latest."""
-    if camera.shutter <= 0.0:
-        return np.array([camera.time])
-    n = camera.samples
-    jitter = np.random.default_rng(camera.seed).random(n)
-    return np.sort(camera.time - camera.shutter + camera.shutter * (np.arange(n) + jitter) / n)
+    return exposure_times(camera.time, camera.shutter, camera.samples, camera.seed)
+
+
+def exposure_times(time: float, shutter: float, samples: int, seed: int) -> np.ndarray:
+    """imaging_times of a camera at `time` with this shutter, samples and seed (the frame
+    driver's entry: a prepared scene keeps the rest of the camera)."""
+    if shutter <= 0.0:
+        return np.array([time])
+    n = samples
+    jitter = np.random.default_rng(seed).random(n)
+    return np.sort(time - shutter + shutter * (np.arange(n) + jitter) / n)
 
 
 # Mixed into the seed so the sub-pixel stream differs from the imaging-time stream.

@@ -136,25 +136,43 @@ def check_device_memory(scene, need: dict, global_bytes: int, alloc_bytes: int,
 def check_renderable(scene, geometry) -> None:
     """Raise SceneError when the camera sits inside a closed object at any imaging time of
     the exposure, or DeviceError when the image cannot fit in the host's free memory. Warn
-    (EmptySceneWarning) when the scene has no objects at all."""
+    (EmptySceneWarning) when the scene has no objects at all. (A prepared scene runs the
+    first two checks once, tbuffer.prepared.prepare, and the last per frame.)"""
+    check_host_memory(scene)
+    if warn_if_empty(scene, stacklevel=4):
+        return
+    check_camera_outside(scene, geometry)
+
+
+def check_host_memory(scene) -> None:
+    """DeviceError when the image cannot fit in the host's free memory (asked of the OS only
+    for images above SMALL_IMAGE_BYTES)."""
     cam = scene.camera
     need = cam.width * cam.height * HOST_BYTES_PER_PIXEL
     if need > SMALL_IMAGE_BYTES and need > _available_memory():
         raise DeviceError(f"{scene.source}: a {cam.width}x{cam.height} image needs about "
                           f"{need / 2**30:.1f} GiB of host memory, "
                           f"{_available_memory() / 2**30:.1f} GiB are free")
-    if not scene.objects:
-        warnings.warn(f"{scene.source}: the scene has no [[objects]]: the image is the "
-                      "background alone", EmptySceneWarning, stacklevel=3)
-        return
-    check_camera_outside(scene, geometry)
 
 
-def check_camera_outside(scene, geometry) -> None:
-    """SceneError if the camera event at some imaging time lies inside a closed object,
-    tested in the object's rest frame against its triangles (geometry.closed marks them)."""
+def warn_if_empty(scene, stacklevel: int = 3) -> bool:
+    """Warn (EmptySceneWarning, attributed `stacklevel` frames up) when the scene has no
+    objects; returns whether it has none."""
+    if scene.objects:
+        return False
+    warnings.warn(f"{scene.source}: the scene has no [[objects]]: the image is the "
+                  "background alone", EmptySceneWarning, stacklevel=stacklevel)
+    return True
+
+
+def check_camera_outside(scene, geometry, times=None, time=None) -> None:
+    """SceneError if the camera event at some imaging time (`times` of an exposure ending at
+    `time`; default: the camera's own, camera.imaging_times) lies inside a closed object, tested in the object's rest
+    frame against its triangles (geometry.closed marks them). The one check a frame at a new
+    imaging time runs."""
     cam = scene.camera
-    times = imaging_times(cam)
+    times = imaging_times(cam) if times is None else np.asarray(times, np.float64)
+    time = cam.time if time is None else time
     # Frames of an animation or a bench repeat the same events: remember the answers (a
     # scene that passed with these camera events and frame motions passes again).
     passed = geometry.__dict__.setdefault("_outside_memo", set())
@@ -191,7 +209,7 @@ def check_camera_outside(scene, geometry) -> None:
             k = int(np.argmax(inside))
             when = (f"at the imaging time {times[k]:g}" if len(times) == 1 else
                     f"at imaging time {times[k]:g} of the shutter "
-                    f"[{cam.time - cam.shutter:g}, {cam.time:g}] ({int(inside.sum())} of "
+                    f"[{time - cam.shutter:g}, {time:g}] ({int(inside.sum())} of "
                     f"{len(times)} imaging times)")
             raise SceneError(f"{scene.source}: the camera at {cam.position.tolist()} is inside "
                              f"object {i} ({obj.name}, a closed {obj.shape}) {when}: nothing "

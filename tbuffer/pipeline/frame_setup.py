@@ -1,7 +1,8 @@
 """Stage 1: setup per imaging event (pairs with the View/FrameView structs of cl/tb_types.h).
 
 Packs the camera, the imaging event (x_from, t_from) as seen in every frame, and the lights
-into records of the structs' numpy dtypes (tbuffer/pipeline/layouts.py), filled by name.
+into records of the structs' numpy dtypes (tbuffer/pipeline/layouts.py), filled by name,
+from the fields of the prepared scene (tbuffer/prepared.py).
 """
 from __future__ import annotations
 
@@ -60,13 +61,6 @@ def pack_view(basis: CameraBasis, t_from: float, triangles: int, tile_height: in
     return out
 
 
-def pack_scene_view(basis: CameraBasis, scene: Scene, triangles: int, t_from: float,
-                    tile_height: int, pixel_offset=(0.5, 0.5)) -> np.ndarray:
-    return pack_view(basis, t_from, triangles, tile_height, scene.c, scene.render.ambient,
-                     scene.render.background, len(scene.lights), len(scene.frames),
-                     scene.render.shading == "lambert", pixel_offset)
-
-
 def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
                 origins=None) -> np.ndarray:
     """FrameView per frame (velocities `betas` (F, 3) relative to the rendering frame): the
@@ -115,16 +109,19 @@ def pack_scene_frames(scene: Scene, basis: CameraBasis, t_from: float) -> np.nda
                        origins=[(f.origin, f.origin_time) for f in scene.frames])
 
 
-def pack_lights(scene: Scene, light_rgb, spectral_rows=None) -> np.ndarray:
-    """LightData records, one per light (at least one so the buffer is never empty).
+def pack_lights(position, frame, rgb, spectral_rows=None) -> np.ndarray:
+    """LightData records, one per light (at least one so the buffer is never empty): position
+    (L, 3) in the light's frame, frame (L,) its index, rgb (L, 3) its intensity
+    (tbuffer.prepared.PreparedLights).
 
     spectral_rows (L, 2): (scale k, spectrum index) per light for Doppler shading
     (DopplerTables.light_rows); zeros without."""
-    out = records(LIGHT_DATA, max(len(scene.lights), 1))
-    for rec, light in zip(out, scene.lights):
-        rec["position"] = [*light.position, scene.frame_index(light.frame)]
-        rec["intensity"][:3] = light_rgb(light)
-    if spectral_rows is not None and len(scene.lights):
-        out["spectrum_scale"][:len(scene.lights)] = np.asarray(spectral_rows)[:, 0]
-        out["spectrum_index"][:len(scene.lights)] = np.asarray(spectral_rows)[:, 1]
+    n = len(frame)
+    out = records(LIGHT_DATA, max(n, 1))
+    out["position"][:n, :3] = position
+    out["position"][:n, 3] = frame
+    out["intensity"][:n, :3] = rgb
+    if spectral_rows is not None and n:
+        out["spectrum_scale"][:n] = np.asarray(spectral_rows)[:, 0]
+        out["spectrum_index"][:n] = np.asarray(spectral_rows)[:, 1]
     return out

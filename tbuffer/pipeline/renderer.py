@@ -1,11 +1,13 @@
 """The T-Buffer renderer: the pipeline of docs/ARCHITECTURE.md on an OpenCL device.
 
-1 setup (host, per imaging time) -> 2a clusters (culling) -> 2b triangles (each visible
-cluster's vertices transformed, then its candidates set up; one- and few-pixel keys stored)
--> 3 binning -> 4-5 raster + atom_max -> (shadows) -> 6 resolve/shade.
-Kernels are built once, when the Renderer is made; geometry stays on the device while the
-scene's objects do not change, so repeated frames (animations, benchmarks) only upload the
-few hundred bytes of the per-frame setup.
+prepare (the model, tbuffer/prepared.py; once per scene change) -> upload (once per
+prepared scene: its triangles, textures and Doppler tables go to the device while their
+keys are unchanged) -> per imaging time: 1 setup (host) -> 2a clusters (culling) ->
+2b triangles (each visible cluster's vertices transformed, then its candidates set up;
+one- and few-pixel keys stored) -> 3 binning -> 4-5 raster + atom_max (4b: the A-Buffer's
+fragments) -> shadows -> 6 resolve/shade.
+Kernels are built once, when the Renderer is made, so repeated frames (animations,
+benchmarks) only upload the few hundred bytes of the per-frame setup.
 """
 from __future__ import annotations
 
@@ -16,17 +18,17 @@ import numpy as np
 
 from .binning import BinningStage
 from .constants import TB_CULL_BACK, TB_TRANSLUCENT
-from ..camera import imaging_times, subpixel_offsets
-from ..checks import check_device_memory, check_renderable
+from ..camera import exposure_times
+from ..checks import check_camera_outside, check_device_memory
 from ..errors import SceneError
 from .device_buffers import DeviceBuffers
-from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
-from ..geometry import SceneGeometry, build_geometry, geometry_key
+from .frame_setup import pack_frames, pack_lights, pack_view
+from ..geometry import SceneGeometry
 from ..image import Image
-from ..lights import light_rgb
 from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
 from .devices import create_context, device_label
 from .opencl import ProgramCache, check_device, wait_idle
+from ..prepared import PreparedScene, SceneCache
 from .raster import RasterStage
 from .resolve import ResolveStage, pack_doppler_view
 from ..scene import Scene
@@ -171,17 +173,21 @@ class Renderer:
         self.buffers = DeviceBuffers(self.context)
         self.shadows = ShadowStage(self, shadow_resolution)
         self._uploaded_maps = None
-        self._eps, self._eps_key = 1e-5, None     # shadow lift / end gap (ShadowStage.epsilon)
         self._faces_buf = self.buffers.upload(self.queue, "shadow_faces", faces_rows())
         self._no_shadows_lights = None
-        self.geometry_key = None
         self._cluster_event, self._cluster_visible = None, None   # visibility: reused stage
+        # The model's caches (geometry, Doppler tables) and what is on the device: the
+        # prepared scene last uploaded, its geometry (under geometry_key) and Doppler tables.
+        self.scenes = SceneCache()
+        self._uploaded: PreparedScene | None = None
+        self.geometry_key = None
         self._geometry: SceneGeometry | None = None
         self._geometry_buffers: dict = {}
+        self._eps, self._eps_key = 1e-5, None     # shadow lift / end gap (ShadowStage.epsilon)
         self._doppler_key = None
-        self._doppler_tables = None
-        self._doppler_cache: dict = {}          # tables key -> DopplerTables (host)
         self._doppler_buffers: dict = {}
+        self._doppler_view_rows = None
+        self._lights_rows = None
 
     @property
     def device_name(self) -> str:
@@ -217,12 +223,24 @@ class Renderer:
                             d.global_mem_size, d.max_mem_alloc_size, d.name.strip())
 
     def prepare(self, scene: Scene) -> SceneGeometry:
-        """Build the scene's triangles and upload them (skipped when the objects are unchanged)."""
-        key = geometry_key(scene)
-        if key != self.geometry_key:
-            geometry = build_geometry(scene)
-            self.check_device_memory(scene, geometry)       # before the uploads
-            q, b = self.queue, self.buffers
+        """Prepare `scene` (tbuffer.prepared.prepare, through this renderer's SceneCache) and
+        upload it; returns its geometry (tools and tests look at the triangles)."""
+        prepared = self.scenes.prepare(scene)
+        self.upload(prepared)
+        return prepared.geometry
+
+    def upload(self, prepared: PreparedScene) -> None:
+        """Put a prepared scene on the device, once: its triangles, textures and cluster
+        bounds while its geometry_key is unchanged (renderer.geometry_key; None forces it),
+        its Doppler tables while their key is, and the packed rows of the lights and the
+        Doppler view. DeviceError before any allocation when it cannot fit."""
+        if prepared is self._uploaded:
+            return
+        self._uploaded = None
+        geometry = prepared.geometry
+        self.check_device_memory(prepared.scene, geometry)   # this resolution, any geometry
+        q, b = self.queue, self.buffers
+        if prepared.geometry_key != self.geometry_key:
             def f4(a):
                 out = np.zeros((len(a), 4), np.float32)
                 out[:, :3] = a
@@ -241,90 +259,72 @@ class Renderer:
             self._geometry_buffers["texture_info"] = b.upload(q, "texture_info", infos)
             self._geometry_buffers.update(self.clusters.upload(q, b, geometry, flags,
                                                                (flags & TB_CULL_BACK) != 0))
-            self._geometry, self.geometry_key = geometry, key
-        return self._geometry
-
-    def prepare_doppler(self, scene: Scene, geometry: SceneGeometry | None = None):
-        """Build and upload the spectral Doppler tables (tbuffer/spectral.py); skipped while
-        the materials, light spectra and velocity ranges are unchanged (the last few table
-        sets are kept on the host, so switching between scenes only re-uploads them).
-        Textured or base-coloured triangles of `geometry` add their palettes' colours to the
-        materials (tbuffer/textures.py doppler_palettes) and their palette maps to the
-        material buffer (doppler_material_buffer)."""
-        from ..spectral import build_doppler_tables, doppler_tables_key
-        from ..textures import doppler_palettes
-        palettes = doppler_palettes(scene, geometry) if geometry is not None else None
-        if palettes is not None and not len(palettes):
-            palettes = None
-        extra = palettes.colors if palettes is not None else None
-        table_key = doppler_tables_key(scene, extra)
-        key = (table_key, self.geometry_key if palettes is not None else None)
-        if key != self._doppler_key:
-            tables = self._doppler_cache.pop(table_key, None)
-            if tables is None:
-                t0 = time.perf_counter()
-                tables = build_doppler_tables(scene, extra_colors=extra)
-                tables.info["build_seconds"] = time.perf_counter() - t0
-            self._doppler_cache[table_key] = tables   # most recent last; a few kept
-            while len(self._doppler_cache) > 8:
-                self._doppler_cache.pop(next(iter(self._doppler_cache)))
-            material, texture_rows = doppler_material_buffer(tables, palettes)
-            q, b = self.queue, self.buffers
-            self._doppler_buffers = {
-                "table1d": b.upload(q, "doppler_table1d", tables.table1d),
-                "table2d": b.upload(q, "doppler_table2d", tables.table2d),
-                "material": b.upload(q, "doppler_material", material),
-                "texture_rows": texture_rows,
-            }
-            self._doppler_tables, self._doppler_key = tables, key
-            if palettes is not None:
-                tables.info["palette_colors"] = len(palettes.colors)
-                tables.info["palettes"] = len(palettes)
-        return self._doppler_tables
+            self._geometry, self.geometry_key = geometry, prepared.geometry_key
+        spectral_rows = None
+        self._doppler_view_rows = None
+        if prepared.doppler is not None:
+            d = prepared.doppler
+            if d.key != self._doppler_key:
+                material, texture_rows = doppler_material_buffer(d.tables, d.palettes)
+                self._doppler_buffers = {
+                    "table1d": b.upload(q, "doppler_table1d", d.tables.table1d),
+                    "table2d": b.upload(q, "doppler_table2d", d.tables.table2d),
+                    "material": b.upload(q, "doppler_material", material),
+                    "texture_rows": texture_rows,
+                }
+                self._doppler_key = d.key
+            spectral_rows = d.tables.light_rows
+            self._doppler_view_rows = pack_doppler_view(
+                d.tables, prepared.searchlight, self._doppler_buffers["texture_rows"],
+                d.xyz_to_rgb, d.light_table_row)
+        lights = prepared.lights
+        self._lights_rows = pack_lights(lights.position, lights.frame, lights.rgb, spectral_rows)
+        self._uploaded = prepared
 
     def render(self, scene: Scene) -> Image:
-        """Render `scene`; with shutter > 0, RGB averages the imaging-time samples and
-        T, Z, ID, OBJ (and D) are those of the latest sample, which lies in the last stratum
-        of the shutter, up to shutter/samples before camera.time (exactly camera.time
-        without a shutter). With render.spp = N > 1 each imaging time is N passes, each with
-        the pixel grid shifted to one sub-pixel position (tbuffer.camera.subpixel_offsets),
-        RGB their average, and one more pass at the pixel centres of the latest time gives
-        the other channels. The passes of one imaging time share its cluster stage; the
-        triangle stage, binning, raster, shadows and resolve run per pass."""
+        """Render `scene` at its camera's time: prepare it (the model's work, kept while its
+        parts' keys are unchanged: tbuffer/prepared.py) and render that frame
+        (render_frame)."""
         t_start = time.perf_counter()
+        return self.render_frame(self.scenes.prepare(scene), t_start=t_start)
+
+    def render_frame(self, prepared: PreparedScene, imaging_time: float | None = None,
+                     t_start: float | None = None) -> Image:
+        """One frame of a prepared scene with the camera's exposure ending at imaging_time
+        (default: the scene camera's time). With shutter > 0, RGB averages the imaging-time
+        samples and T, Z, ID, OBJ (and D) are those of the latest sample, which lies in the
+        last stratum of the shutter, up to shutter/samples before imaging_time (exactly
+        imaging_time without a shutter). With render.spp = N > 1 each imaging time is N
+        passes, each with the pixel grid shifted to one sub-pixel position
+        (prepared.subpixel), RGB their average, and one more pass at the pixel centres of
+        the latest time gives the other channels. The passes of one imaging time share its
+        cluster stage; the triangle stage, binning, raster, shadows and resolve run per pass.
+        Per frame the model is asked only what depends on the time (tbuffer/prepared.py)."""
+        t_start = time.perf_counter() if t_start is None else t_start
         self._cluster_event = None        # stages are shared within one render, never across
-        geometry = self.prepare(scene)
-        self.check_device_memory(scene, geometry)           # this resolution, kept geometry
-        check_renderable(scene, geometry)
-        cam = scene.camera
-        basis = cam.basis()
+        self.upload(prepared)
+        p = prepared
+        t_camera = p.time if imaging_time is None else float(imaging_time)
+        times = exposure_times(t_camera, p.shutter, p.samples, p.seed)
+        check_camera_outside(p.scene, p.geometry, times, t_camera)
         doppler = None
-        spectral_rows = None
-        if scene.render.doppler:
-            tables = self.prepare_doppler(scene, geometry)
-            spectral_rows = tables.light_rows
+        if p.doppler is not None:
             d = self._doppler_buffers
-            view = self.buffers.upload(self.queue, "doppler_view",
-                                       pack_doppler_view(tables, scene.render.searchlight,
-                                                         d["texture_rows"]))
+            view = self.buffers.upload(self.queue, "doppler_view", self._doppler_view_rows)
             doppler = (view, d["table1d"], d["table2d"], d["material"], d["texture_rows"] > 0)
-        lights_rows = pack_lights(scene, light_rgb, spectral_rows)
         timings = {"scan": 0.0, "tbuffer": 0.0, "shading": 0.0}
-        if scene.render.shadows:
+        if p.shadows:
             timings["shadows"] = 0.0
-        times = imaging_times(cam)
-        spp = scene.render.spp
+        spp = p.spp
         # passes: (imaging time, sub-pixel position) with radiance; with spp > 1 one more at
         # the pixel centres of the latest time for the channels only (as the tracer's)
-        passes = [(ti, tuple(o)) for ti in range(len(times))
-                  for o in subpixel_offsets(cam, spp, ti)]
+        passes = [(ti, tuple(o)) for ti in range(len(times)) for o in p.subpixel[ti]]
         if spp > 1:
             passes.append((len(times) - 1, None))
         rgb_sum = None
         info = {}
         for ti, offset in passes:
-            out, stage, event_info = self._render_event(scene, geometry, basis, float(times[ti]),
-                                                        lights_rows, doppler,
+            out, stage, event_info = self._render_event(p, float(times[ti]), doppler,
                                                         offset or (0.5, 0.5),
                                                         shade=offset is not None)
             for k in timings:
@@ -347,18 +347,18 @@ class Renderer:
             else:
                 rgb_sum += out["rgb"]
         timings["total"] = time.perf_counter() - t_start
-        info.update({"renderer": "tbuffer", "device": self.device_name, "scene": scene.name,
+        geometry = p.geometry
+        info.update({"renderer": "tbuffer", "device": self.device_name, "scene": p.name,
                      "precision": self.precision,
-                     "triangles": geometry.triangle_count, "polygons": geometry.polygons,
+                     "triangles": p.triangle_count, "polygons": geometry.polygons,
                      "degenerate_skipped": geometry.degenerate, "samples": len(times),
                      "spp": spp,
                      "device_bytes": self.buffers.total_bytes,
                      "device_bytes_per_triangle": self.buffers.total_bytes
-                     / max(geometry.triangle_count, 1),
+                     / max(p.triangle_count, 1),
                      "imaging_times": [float(t) for t in times]})
         if doppler is not None:
-            info["doppler"] = dict(self._doppler_tables.info,
-                                   searchlight=bool(scene.render.searchlight))
+            info["doppler"] = dict(p.doppler.tables.info, searchlight=p.searchlight)
         # D: Doppler factor of the visible surface (of the latest imaging time), 0 = nothing.
         weights = len(times) * spp
         rgb = rgb_sum if len(passes) == 1 else (rgb_sum / weights).astype(np.float32)
@@ -407,28 +407,33 @@ class Renderer:
                 return tbuf, binned
             self._cluster_event = None               # the pass runs again, all of it
 
-    def _render_event(self, scene, geometry, basis, t_from, lights_rows, doppler=None,
+    def _render_event(self, prepared: PreparedScene, t_from, doppler=None,
                       pixel_offset=(0.5, 0.5), shade=True):
         """One pass. shade False: only T, Z, ID, OBJ and D are wanted (the pixel-centre
         pass of spp > 1): no lights in its view and no shadows (its RGB is left unlit).
         The device idles between frames and takes ~0.1 ms to wake: the setup rows are
         packed before the first command, and the lights go up once the pass is enqueued."""
         q, b = self.queue, self.buffers
+        p = prepared
+        basis = p.basis
         W, H = basis.width, basis.height
-        n_tri = geometry.triangle_count
-        view_rows = pack_scene_view(basis, scene, n_tri, t_from, self.tile_height, pixel_offset)
+        n_tri = p.triangle_count
+        view_rows = pack_view(basis, t_from, n_tri, self.tile_height, p.c, p.ambient,
+                              p.background, len(p.lights), len(p.frames), p.lambert,
+                              pixel_offset)
         if not shade:
             view_rows["lights"] = 0
-        frame_rows = pack_scene_frames(scene, basis, t_from)
+        frame_rows = pack_frames(p.frame_beta, basis.position, t_from, p.c,
+                                 origins=p.frame_origins)
         started = cl_marker(q)
         # Shadow passes bin into the same lists: with shadows the pass is checked now.
-        shadows = bool(shade and scene.render.shadows and scene.lights)
+        shadows = bool(shade and p.shadows and len(p.lights))
         tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=shadows)
-        lights_buf = b.upload_rows(q, "lights", lights_rows)
+        lights_buf = b.upload_rows(q, "lights", self._lights_rows)
         fragments = None
         info = {}
-        if geometry.translucent_count:
-            slots = scene.render.fragments
+        if p.translucent_count:
+            slots = p.fragments
             fragments_buf, dropped = self.raster.run_fragments(q, b, binned.bins, binned.view,
                                                                tbuf, W * H, slots)
             fragments = (fragments_buf, slots)
@@ -437,11 +442,10 @@ class Renderer:
         if shadows:
             sh = self.shadows
             if self._eps_key != self.geometry_key:
-                self._eps, self._eps_key = sh.epsilon(geometry), self.geometry_key
+                self._eps, self._eps_key = sh.epsilon(p.geometry), self.geometry_key
             receivers = ((tbuf, binned.view, binned.frames, lights_buf, W, H, fragments)
-                         if self._needs_exact(geometry, scene) else None)
-            maps, shadow_info, lists, bound, stats = sh.prepare(
-                scene, geometry, self._eps, receivers)
+                         if p.needs_exact_shadows else None)
+            maps, shadow_info, lists, bound, stats = sh.prepare(p, self._eps, receivers)
             info["shadow_error_bound"] = bound
             info["shadow_exact"] = stats
             if maps is not self._uploaded_maps:       # static maps stay on the device
@@ -453,7 +457,7 @@ class Renderer:
             wait_idle(q)
         else:
             maps_buf = b.get("shadow_maps", 16)
-            info_buf = self._no_shadows_buffer(len(scene.lights))
+            info_buf = self._no_shadows_buffer(len(p.lights))
             tiles = None
         shadowed = cl_marker(q)
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
@@ -470,8 +474,7 @@ class Renderer:
         wait_idle(q)
         outputs.release()
         if unchecked and self.binning.overflowed(q, totals):  # lists outgrew buffers
-            return self._render_event(scene, geometry, basis, t_from, lights_rows, doppler,
-                                      pixel_offset, shade)
+            return self._render_event(p, t_from, doppler, pixel_offset, shade)
         stage = {"scan": seconds(started, binned.binned), "tbuffer": seconds(binned.binned, rastered),
                  "shadows": seconds(rastered, shadowed), "shading": seconds(shadowed, done)}
         return out, stage, info
@@ -482,10 +485,3 @@ class Renderer:
             self.buffers.upload(self.queue, "no_shadows", no_shadows(lights))
             self._no_shadows_lights = lights
         return self.buffers.get("no_shadows", 16)
-
-    @staticmethod
-    def _needs_exact(geometry, scene) -> bool:
-        """Any occluder for the exact lists: not at rest with some light, or translucent."""
-        used = geometry.used_frames
-        return bool(geometry.translucent_count) or any(
-            used - {scene.frame_index(l.frame)} for l in scene.lights)

@@ -16,19 +16,20 @@ from .layouts import DOPPLER_VIEW, records
 LOCAL_SIZE = 16       # work-items per work-group
 
 
-def pack_doppler_view(tables, searchlight: bool, texture_rows: int = 0) -> np.ndarray:
+def pack_doppler_view(tables, searchlight: bool, texture_rows: int, xyz_to_rgb,
+                      light_table_row: int) -> np.ndarray:
     """The DopplerView struct of cl/tb_spectral.h for the tables of tbuffer/spectral.py
-    (DopplerTables): one record of layouts.DOPPLER_VIEW."""
-    from ..spectral import xyz_to_rgb_matrix
+    (DopplerTables), with the XYZ -> RGB matrix and the tables' light row of the prepared
+    scene (tbuffer.prepared.PreparedDoppler): one record of layouts.DOPPLER_VIEW."""
     out = records(DOPPLER_VIEW)
     dv = out[0]
-    dv["xyz_to_rgb"][:, :3] = xyz_to_rgb_matrix()
+    dv["xyz_to_rgb"][:, :3] = xyz_to_rgb
     n1, n2, U, V = tables.n1, tables.n2, tables.u_max, tables.v_max
     dv["grid1"] = [-U, (n1 - 1) / (2 * U), -V, (n1 - 1) / (2 * V)]
     dv["grid2"] = [-U, (n2 - 1) / (2 * U), -V, (n2 - 1) / (2 * V)]
     dv["n1"], dv["n2"], dv["spectra"] = n1, n2, tables.n_spectra
     dv["searchlight"] = 1 if searchlight else 0
-    dv["light_table_row"] = tables.light_table_row
+    dv["light_table_row"] = light_table_row
     dv["texture_rows"] = texture_rows
     return out
 

@@ -185,7 +185,7 @@ class ShadowStage:
         defines = {} if self.pretest else {"TB_NO_PRETEST": 1}
         return self.renderer.programs.kernel("shadow_bin.cl", name, **defines)
 
-    def bin(self, plans, bits_buf, n_tiles: int, scene, geometry):
+    def bin(self, plans, bits_buf, n_tiles: int, prepared):
         """Fill the exact lists on the device (cl/shadow_bin.cl), one light after the other:
         count (keeping each triangle's tile boxes), scan, fill. plans: (light index, light
         frame, triangle indices, (t_first, dt, K, t_last), first tile). Returns the device
@@ -206,7 +206,7 @@ class ShadowStage:
         capacity, total = b.size(names[0]) // ENTRY_BYTES, 0
         end = np.zeros(1, np.int32)
         for li, lf, exact, (t_first, dt, k, t_last), first in plans:
-            lines = self._worldlines(scene, geometry, li, lf, exact)
+            lines = self._worldlines(prepared, li, lf, exact)
             lines.rebase(q, t_first)
             n_exact = len(exact)
             size = (-(-n_exact // 64) * 64,)
@@ -214,7 +214,7 @@ class ShadowStage:
             boxes = b.get("shadow_boxes", 8 * n_exact * k * 6)    # one light's at a time
             slice_mask = b.get("shadow_slice_mask", 4 * n_exact)
             count(q, size, (64,), lines.x0, lines.v, np.int32(n_exact), np.int32(k),
-                  np.float32(t_first), np.float32(dt), np.float32(t_last), np.float32(scene.c),
+                  np.float32(t_first), np.float32(dt), np.float32(t_last), np.float32(prepared.c),
                   np.int32(g), np.int32(first), r._faces_buf, bits_buf, counts, boxes,
                   slice_mask, lines.slot, cull_buf)
             n_light = k * 6 * g * g
@@ -237,12 +237,13 @@ class ShadowStage:
                  np.int32(first), bits_buf, counts, start, boxes, slice_mask, tris)
         return start, tris, total
 
-    def _worldlines(self, scene, geometry, li, light_frame, exact) -> "_Worldlines":
+    def _worldlines(self, prepared, li, light_frame, exact) -> "_Worldlines":
         """The worldlines of light li's exact-list triangles on the device, uploaded once per
         geometry, frame velocities and light position (_Worldlines)."""
-        x_light = scene.lights[li].position
-        key = (self.renderer.geometry_key, light_frame, scene.c,
-               tuple((tuple(f.beta), tuple(f.origin), f.origin_time) for f in scene.frames),
+        geometry, frames, c = prepared.geometry, prepared.frames, prepared.c
+        x_light = prepared.lights.position[li]
+        key = (self.renderer.geometry_key, light_frame, c,
+               tuple((tuple(f.beta), tuple(f.origin), f.origin_time) for f in frames),
                tuple(np.asarray(x_light).tolist()))
         if self._worldline_key.get(li) != key:
             m = len(exact)
@@ -250,14 +251,14 @@ class ShadowStage:
             ta = np.empty((m, 3))
             va = np.empty((m, 3, 3))
             fi = geometry.frame_index[exact]
-            frame_light = scene.frames[light_frame]
+            frame_light = frames[light_frame]
             for f in np.unique(fi):
                 sel = np.nonzero(fi == f)[0]
                 tri = exact[sel]
                 verts = np.stack([geometry.v0[tri], geometry.v1[tri], geometry.v2[tri]], 1)
-                x, t, vel = worldlines_in_light_frame(verts.reshape(-1, 3), scene.frames[f].beta,
-                                                      frame_light.beta, scene.c,
-                                                      scene.frames[f], frame_light)
+                x, t, vel = worldlines_in_light_frame(verts.reshape(-1, 3), frames[f].beta,
+                                                      frame_light.beta, c, frames[f],
+                                                      frame_light)
                 xa[sel], ta[sel], va[sel] = x.reshape(-1, 3, 3), t.reshape(-1, 3), vel.reshape(-1, 3, 3)
             xa -= np.asarray(x_light, np.float64)
             self._worldlines_cache[li] = _Worldlines(self.renderer, li, xa, ta, va, exact,
@@ -265,29 +266,31 @@ class ShadowStage:
             self._worldline_key[li] = key
         return self._worldlines_cache[li]
 
-    def prepare(self, scene, geometry, eps: float, receivers=None):
-        """Static maps and exact lists for every light. receivers: None (no exact lists
-        needed) or the visible pass's device buffers (tbuf, view, frames, lights, width,
-        height, fragments or None) for window() and occupancy(). Returns (maps (M, N, N)
-        uint64, info: ShadowInfo records (layouts.SHADOW_INFO), lists: None or the device buffers
-        (tile_start, tile_tris) of the exact lists, error bound in scene units, stats dict)."""
+    def prepare(self, prepared, eps: float, receivers=None):
+        """Static maps and exact lists for every light of a prepared scene
+        (tbuffer.prepared.PreparedScene). receivers: None (no exact lists needed) or the
+        visible pass's device buffers (tbuf, view, frames, lights, width, height, fragments or
+        None) for window() and occupancy(). Returns (maps (M, N, N) uint64, info: ShadowInfo
+        records (layouts.SHADOW_INFO), lists: None or the device buffers (tile_start,
+        tile_tris) of the exact lists, error bound in scene units, stats dict)."""
         n = self.resolution
-        lights = repr([(l.frame, l.position.tolist()) for l in scene.lights])
-        key = (self.renderer.geometry_key, lights, n)    # the key prepare() just computed
+        geometry, lights = prepared.geometry, prepared.lights
+        n_lights, n_frames = len(lights), len(prepared.frames)
+        key = (self.renderer.geometry_key, lights.frame.tobytes(), lights.position.tobytes(), n)
         if key != self._static_key:
             self._static, self._static_key, self._static_maps = {}, key, None
-        maps, info = [], no_shadows(len(scene.lights))
+        maps, info = [], no_shadows(n_lights)
         faces = 0
         stats = {"exact_triangles": 0, "exact_pairs": 0}
         g, k = self.tiles, self.slices
         windows = None
         if receivers is not None:
             tbuf, view_buf, frames_buf, lights_buf, _, height, fragments = receivers
-            windows = self.window(tbuf, view_buf, frames_buf, lights_buf, len(scene.lights),
+            windows = self.window(tbuf, view_buf, frames_buf, lights_buf, n_lights,
                                   height, fragments)
         plans, tiles_done = [], 0
-        for li, light in enumerate(scene.lights):
-            lf = scene.frame_index(light.frame)
+        for li in range(n_lights):
+            lf = int(lights.frame[li])
             info[li]["face_resolution"] = n
             info[li]["lift"], info[li]["end_gap"] = eps, eps
             opaque_at_rest, plane, exact = self._occluders(geometry, lf)
@@ -297,10 +300,10 @@ class ShadowStage:
             if opaque_at_rest:
                 if li not in self._static:
                     # In the light's frame: its own occluders at rest, the light as camera.
-                    betas = np.zeros((len(scene.frames), 3))
-                    enabled = [f == lf for f in range(len(scene.frames))]
-                    self._static[li] = self._render_cube(light.position, 0.0, betas, enabled,
-                                                         geometry, scene.c)
+                    betas = np.zeros((n_frames, 3))
+                    enabled = [f == lf for f in range(n_frames)]
+                    self._static[li] = self._render_cube(lights.position[li], 0.0, betas,
+                                                         enabled, geometry, prepared.c)
                 maps.append(self._static[li])
                 info[li]["first_face"] = faces
                 faces += 6
@@ -309,7 +312,7 @@ class ShadowStage:
             lo, mid, hi = windows[li]
             if not np.all(np.isfinite([lo, mid, hi])):   # times near 1e30 at beta ~ 1
                 from ..errors import SceneError
-                raise SceneError(f"{scene.source}: exact shadows: light {li}: the shadow "
+                raise SceneError(f"{prepared.source}: exact shadows: light {li}: the shadow "
                                  "window's event times overflow: move the scene's times "
                                  "towards 0")
             if not lo <= mid <= hi:
@@ -320,8 +323,8 @@ class ShadowStage:
             dt = (mid - lo) / k
             # Exact to float rounding: warn where float32 event coordinates are too coarse
             # for raytrace_ref's epsilon (lift and end gap) that both renderers use.
-            speed = max(float(np.linalg.norm(f.beta)) for f in scene.frames)
-            magnitude = (max(abs(lo), abs(hi)) * scene.c * (1 + 2 * speed / np.sqrt(
+            speed = max(float(np.linalg.norm(b)) for b in prepared.frame_beta)
+            magnitude = (max(abs(lo), abs(hi)) * prepared.c * (1 + 2 * speed / np.sqrt(
                 max(1 - speed * speed, 1e-12))) + eps * 1e5)
             if 4 * magnitude * 2.0 ** -24 > eps:     # a few float32 roundings
                 stats["precision_warning"] = (
@@ -338,7 +341,7 @@ class ShadowStage:
         lists = None
         if plans:
             bits = self.occupancy(receivers, info, tiles_done)
-            start, tris, total = self.bin(plans, bits, tiles_done, scene, geometry)
+            start, tris, total = self.bin(plans, bits, tiles_done, prepared)
             lists = (start, tris)
             stats["exact_triangles"] = sum(len(p[2]) for p in plans)
             stats["exact_pairs"] = total

@@ -1,0 +1,230 @@
+"""The prepared scene: the model's work on a Scene, done once per scene change, before any
+stage runs (docs/ARCHITECTURE.md, "Data flow"; DESIGN.md section 6).
+
+    prepared = prepare(scene, cache)              # the model: geometry, materials, textures,
+                                                  # lights, Doppler tables, time-free checks
+    img = Renderer().render_frame(prepared, t)    # a back end: its stages, top to bottom
+    img = RayTracer().render_frame(prepared, t)
+
+A back end's frame reads what it needs from the model as fields of the PreparedScene. Per
+imaging time it calls back into the model only for what depends on that time: the exposure's
+imaging times (camera.exposure_times), the camera-inside check at those times
+(checks.check_camera_outside), the imaging event in every frame's coordinates
+(relativity.object_from_camera) and, in the tracer's Doppler shading, the spectra integrated
+per hit (spectral.doppler_rgb_direct). tests/test_prepared.py pins that list.
+
+SceneCache keeps what is costly between scenes, each part under its own key: the geometry
+under geometry_key (the objects and their materials), the Doppler tables under their key
+(colours, light spectra, velocity ranges). A frame at a new imaging time prepares nothing;
+a change of velocity rebuilds only what depends on it (the Doppler tables when a velocity
+range grows; the back ends' frame boosts and shadow worldlines, under their own keys).
+"""
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import CameraBasis, imaging_times, subpixel_offsets
+from .checks import check_host_memory, warn_if_empty
+from .geometry import SceneGeometry, build_geometry, geometry_key
+from .lights import light_rgb
+from .relativity import gamma_of
+from .scene import Scene
+
+DOPPLER_TABLE_SETS = 8          # Doppler table sets kept on the host (switching scenes)
+
+
+@dataclass(frozen=True)
+class PreparedLights:
+    """L point lights: frame (L,) int64 the index of the frame each is at rest in, position
+    (L, 3) float64 in that frame's rest coordinates, rgb (L, 3) float64 radiant intensity
+    (lights.light_rgb); spectrum: per light the (shape key, scale) of
+    spectral.light_spectrum, with Doppler shading only (else None)."""
+    frame: np.ndarray
+    position: np.ndarray
+    rgb: np.ndarray
+    spectrum: tuple | None = None
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+
+@dataclass(frozen=True)
+class PreparedDoppler:
+    """The spectral Doppler shading's model data (docs/doppler.md): the tables
+    (spectral.DopplerTables), the palettes of textured or base-coloured triangles
+    (textures.DopplerPalettes; None when there are none), the XYZ -> linear RGB matrix, the
+    tables' light row, and `key`: changes whenever any of them would."""
+    tables: object
+    palettes: object | None
+    xyz_to_rgb: np.ndarray
+    light_table_row: int
+    key: tuple
+
+
+@dataclass(frozen=True)
+class PreparedScene:
+    """Everything the back ends need from the model for one scene, at any imaging time.
+
+    scene: the Scene it came from (it must not change while prepared: prepare again);
+    source, name: for messages and Image.info.
+    geometry (geometry.SceneGeometry) under geometry_key; triangle_count and
+    translucent_count (triangles of objects with opacity < 1) as plain ints.
+    Camera: basis (camera.CameraBasis, its pixel grid's vectors as fields), time (the
+    imaging time of the scene's camera, a frame's default), shutter, samples, seed (the
+    exposure: camera.exposure_times), spp and subpixel: per imaging-time index the (spp, 2)
+    sub-pixel positions (camera.subpixel_offsets; they do not depend on the time).
+    Settings: c, ambient, background (3,), lambert (shading = "lambert"), shadows,
+    searchlight, fragments (A-Buffer slots), max_depth (the tracer's recursion).
+    Frames: frames (the scene's Frame records), frame_beta (F, 3), frame_gamma (F,),
+    frame_origins: per frame (origin (3,), origin_time).
+    lights (PreparedLights); doppler (PreparedDoppler) or None without render.doppler
+    (its tables None when prepare was asked for none: the tracer integrates spectra itself).
+    needs_exact_shadows: some occluder is not at rest with some light, or is translucent
+    (a T-Buffer with shadows builds the exact lists every frame).
+    """
+    scene: Scene
+    source: str
+    name: str
+    geometry: SceneGeometry
+    geometry_key: tuple
+    triangle_count: int
+    translucent_count: int
+    basis: CameraBasis
+    width: int
+    height: int
+    time: float
+    shutter: float
+    samples: int
+    seed: int
+    spp: int
+    subpixel: tuple
+    c: float
+    ambient: float
+    background: np.ndarray
+    lambert: bool
+    shadows: bool
+    searchlight: bool
+    fragments: int
+    max_depth: int
+    frames: tuple
+    frame_beta: np.ndarray
+    frame_gamma: np.ndarray
+    frame_origins: tuple
+    lights: PreparedLights
+    doppler: PreparedDoppler | None
+    needs_exact_shadows: bool
+
+    @property
+    def time_count(self) -> int:
+        """Imaging times per frame (camera.samples with a shutter, else 1)."""
+        return len(self.subpixel)
+
+
+class SceneCache:
+    """What prepare() keeps between scenes: the last geometry (under geometry_key) and the
+    last few Doppler table sets (under spectral.doppler_tables_key). One per renderer, as
+    each renderer keeps its own device copies."""
+
+    def __init__(self):
+        self.geometry_key = None
+        self.geometry: SceneGeometry | None = None
+        self.doppler_tables: dict = {}            # tables key -> DopplerTables, newest last
+        self.builds = {"geometry": 0, "doppler_tables": 0}
+
+    def prepare(self, scene: Scene, doppler_tables: bool = True) -> "PreparedScene":
+        """prepare(scene) with this cache."""
+        return prepare(scene, self, doppler_tables)
+
+    def geometry_of(self, scene: Scene) -> tuple[SceneGeometry, tuple]:
+        key = geometry_key(scene)
+        if key != self.geometry_key or self.geometry is None:
+            self.geometry, self.geometry_key = build_geometry(scene), key
+            self.builds["geometry"] += 1
+        return self.geometry, key
+
+    def tables_of(self, scene: Scene, extra_colors):
+        from .spectral import build_doppler_tables, doppler_tables_key
+        key = doppler_tables_key(scene, extra_colors)
+        tables = self.doppler_tables.pop(key, None)
+        if tables is None:
+            t0 = _time.perf_counter()
+            tables = build_doppler_tables(scene, extra_colors=extra_colors)
+            tables.info["build_seconds"] = _time.perf_counter() - t0
+            self.builds["doppler_tables"] += 1
+        self.doppler_tables[key] = tables
+        while len(self.doppler_tables) > DOPPLER_TABLE_SETS:
+            self.doppler_tables.pop(next(iter(self.doppler_tables)))
+        return tables, key
+
+
+def prepare(scene: Scene, cache: SceneCache | None = None,
+            doppler_tables: bool = True) -> PreparedScene:
+    """The PreparedScene of `scene`: its geometry (SceneError for a scene that cannot be
+    built), lights, Doppler tables and palettes, and the checks that do not depend on the
+    imaging time (host memory: DeviceError; no objects: checks.EmptySceneWarning). With a
+    cache, the geometry and the Doppler tables come from it while their keys are unchanged.
+    doppler_tables False: no tables (the ray tracer integrates the spectra per hit)."""
+    cache = SceneCache() if cache is None else cache
+    geometry, key = cache.geometry_of(scene)
+    check_host_memory(scene)
+    warn_if_empty(scene, stacklevel=4)
+    cam, render = scene.camera, scene.render
+    n_times = len(imaging_times(cam))
+    subpixel = tuple(subpixel_offsets(cam, render.spp, ti) for ti in range(n_times))
+    frame_of = [scene.frame_index(li.frame) for li in scene.lights]
+    doppler = bool(render.doppler)
+    lights = PreparedLights(
+        frame=np.array(frame_of, np.int64),
+        position=np.array([li.position for li in scene.lights], np.float64).reshape(-1, 3),
+        rgb=np.array([light_rgb(li) for li in scene.lights], np.float64).reshape(-1, 3),
+        spectrum=_light_spectra(scene) if doppler else None)
+    betas = np.array([f.beta for f in scene.frames], np.float64).reshape(-1, 3)
+    used = geometry.used_frames
+    return PreparedScene(
+        scene=scene, source=scene.source, name=scene.name,
+        geometry=geometry, geometry_key=key, triangle_count=geometry.triangle_count,
+        translucent_count=geometry.translucent_count,
+        basis=cam.basis(), width=cam.width, height=cam.height, time=float(cam.time),
+        shutter=cam.shutter, samples=cam.samples, seed=cam.seed, spp=render.spp,
+        subpixel=subpixel, c=scene.c, ambient=render.ambient,
+        background=np.asarray(render.background, np.float64),
+        lambert=render.shading == "lambert", shadows=bool(render.shadows),
+        searchlight=bool(render.searchlight), fragments=render.fragments,
+        max_depth=render.max_depth, frames=tuple(scene.frames), frame_beta=betas,
+        frame_gamma=gamma_of(betas),
+        frame_origins=tuple((f.origin, f.origin_time) for f in scene.frames),
+        lights=lights,
+        doppler=_prepare_doppler(scene, geometry, key, cache, doppler_tables) if doppler else None,
+        needs_exact_shadows=bool(geometry.translucent_count) or any(
+            used - {f} for f in frame_of))
+
+
+def _light_spectra(scene: Scene) -> tuple:
+    from .spectral import light_spectrum
+    return tuple(light_spectrum(li) for li in scene.lights)
+
+
+def _prepare_doppler(scene: Scene, geometry: SceneGeometry, key, cache: SceneCache,
+                     with_tables: bool) -> PreparedDoppler:
+    """The palettes and the Doppler tables, the palettes' colours among their materials."""
+    from .spectral import xyz_to_rgb_matrix
+    from .textures import doppler_palettes
+    palettes = doppler_palettes(scene, geometry)
+    if not len(palettes):
+        palettes = None
+    if not with_tables:
+        return PreparedDoppler(tables=None, palettes=palettes, xyz_to_rgb=xyz_to_rgb_matrix(),
+                               light_table_row=-1, key=(None, key))
+    tables, table_key = cache.tables_of(scene, palettes.colors if palettes is not None else None)
+    if palettes is not None:
+        tables.info["palette_colors"] = len(palettes.colors)
+        tables.info["palettes"] = len(palettes)
+    return PreparedDoppler(tables=tables, palettes=palettes, xyz_to_rgb=xyz_to_rgb_matrix(),
+                           light_table_row=tables.light_table_row,
+                           key=(table_key, key if palettes is not None else None))
+
+
+__all__ = ["PreparedScene", "PreparedLights", "PreparedDoppler", "SceneCache", "prepare"]
