@@ -7,7 +7,7 @@ its parameter lam in every frame (docs/conventions.md, Physics). For the backwar
 camera pixel, u = d (unit), u_t = -1/c, and lam is the S-distance s.
 
 A frame with an origin event o (docs/scenes.md: `origin`, `origin_time`) has rest coordinates
-M (e - o) = M e - k, k = M o (frame_offsets): an affine map. The tracer keeps the linear
+M (e - o) = M e - k, k = M o (prepared.frame_offset): an affine map. The tracer keeps the linear
 matrices M and works in each frame's coordinates M e, in which the frame's rest geometry
 and lights sit at their rest positions plus k (a constant 4-translation: for anything at
 rest in the frame only its position shifts); see shift_to_linear.
@@ -18,8 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tbuffer.relativity import event_matrix, event_offset
-
 
 @dataclass(frozen=True)
 class FrameTransform:
@@ -27,11 +25,6 @@ class FrameTransform:
     acting on column vectors (x, y, z, t)."""
     object_from_camera: np.ndarray
     camera_from_object: np.ndarray
-
-    @staticmethod
-    def of(beta, c: float) -> "FrameTransform":
-        beta = np.asarray(beta, dtype=np.float64)
-        return FrameTransform(event_matrix(beta, c), event_matrix(-beta, c))
 
 
 def apply(m: np.ndarray, x: np.ndarray, t: np.ndarray):
@@ -44,15 +37,10 @@ def apply(m: np.ndarray, x: np.ndarray, t: np.ndarray):
     return x_out, t_out
 
 
-def frame_transforms(betas: np.ndarray, c: float) -> list[FrameTransform]:
-    """One FrameTransform per frame velocity, betas (F, 3)."""
-    return [FrameTransform.of(b, c) for b in np.asarray(betas, dtype=np.float64)]
-
-
-def frame_offsets(frames, c: float) -> np.ndarray:
-    """(F, 4) k = M o per scene Frame: its origin event under its linear event matrix."""
-    return np.array([event_offset(f.beta, c, f.origin, f.origin_time) for f in frames],
-                    np.float64).reshape(-1, 4)
+def frame_transforms(matrices: np.ndarray) -> list[FrameTransform]:
+    """One FrameTransform per frame from prepared.frame_matrices (F, 2, 4, 4): the model's
+    event matrices (tbuffer.relativity.event_matrix of beta and -beta)."""
+    return [FrameTransform(m[0], m[1]) for m in matrices]
 
 
 def shift_to_linear(geometry, offsets: np.ndarray):

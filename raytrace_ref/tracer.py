@@ -44,7 +44,7 @@ from tbuffer.prepared import PreparedScene, SceneCache
 
 from . import kernels
 from .embree_scene import FrameScenes
-from .frames import FrameTransform, apply, frame_offsets, frame_transforms, shift_to_linear
+from .frames import FrameTransform, apply, frame_transforms, shift_to_linear
 from .memory import keep_freed_memory
 from .optics import dot, face_forward, fresnel_dielectric, reflect, refract
 from .rays import Rays
@@ -305,7 +305,7 @@ class RayTracer:
         change (repeated renders of one scene, e.g. an animation or other velocities, reuse
         them). The seconds spent building them are kept in self._build_seconds (0 when
         reused). Returns (geometry, BVHs, offsets (F, 4))."""
-        offsets = frame_offsets(prepared.frames, prepared.c)
+        offsets = prepared.frame_offset
         key = prepared.geometry_key
         if np.any(offsets[:, :3]):          # frame origins move the rest geometry (frames.py)
             key = (key, offsets[:, :3].tobytes())
@@ -324,7 +324,7 @@ class RayTracer:
                  offsets: np.ndarray) -> _Context:
         p = prepared
         # Frame velocities are not part of the geometry key: take them from this scene.
-        transforms = frame_transforms(p.frame_beta, p.c)
+        transforms = frame_transforms(p.frame_matrices)
         scenes = scenes.bind(transforms)
         pt = self._per_tri
         eps = EPS_RELATIVE * pt["scale"]
@@ -334,7 +334,7 @@ class RayTracer:
         # rest -> linear coordinates: each light moved by its frame's offset
         lights = [LightSource(int(li.frame[i]), li.position[i] + offsets[li.frame[i], :3],
                               li.rgb[i], li.spectrum[i] if doppler else None)
-                  for i in range(len(li))]
+                  for i in range(li.count)]
         lambert = p.lambert
         shadows = p.shadows
         shader = LambertShader(lights, transforms, p.c, scenes, opacity_of_tri, shadows, eps)

@@ -5,6 +5,7 @@ triangles are dropped, so both renderers (and every run) report the same IDs.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -68,10 +69,10 @@ class SceneGeometry:
     polygons: int
     triangles_total: int       # including the degenerate ones that were dropped
     degenerate: int
+    triangle_count: int = dataclasses.field(init=False)    # len(prim_id): a field, not a call
 
-    @property
-    def triangle_count(self) -> int:
-        return len(self.prim_id)
+    def __post_init__(self):
+        self.triangle_count = len(self.prim_id)
 
     @functools.cached_property
     def used_frames(self) -> frozenset:

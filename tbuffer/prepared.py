@@ -30,7 +30,7 @@ from .camera import CameraBasis, imaging_times, subpixel_offsets
 from .checks import check_host_memory, warn_if_empty
 from .geometry import SceneGeometry, build_geometry, geometry_key
 from .lights import light_rgb
-from .relativity import gamma_of
+from .relativity import event_matrix, event_offset, gamma_of
 from .scene import Scene
 
 DOPPLER_TABLE_SETS = 8          # Doppler table sets kept on the host (switching scenes)
@@ -38,17 +38,15 @@ DOPPLER_TABLE_SETS = 8          # Doppler table sets kept on the host (switching
 
 @dataclass(frozen=True)
 class PreparedLights:
-    """L point lights: frame (L,) int64 the index of the frame each is at rest in, position
+    """`count` (L) point lights: frame (L,) int64 the index of the frame each is at rest in, position
     (L, 3) float64 in that frame's rest coordinates, rgb (L, 3) float64 radiant intensity
     (lights.light_rgb); spectrum: per light the (shape key, scale) of
     spectral.light_spectrum, with Doppler shading only (else None)."""
+    count: int
     frame: np.ndarray
     position: np.ndarray
     rgb: np.ndarray
     spectrum: tuple | None = None
-
-    def __len__(self) -> int:
-        return len(self.frame)
 
 
 @dataclass(frozen=True)
@@ -74,12 +72,16 @@ class PreparedScene:
     translucent_count (triangles of objects with opacity < 1) as plain ints.
     Camera: basis (camera.CameraBasis, its pixel grid's vectors as fields), time (the
     imaging time of the scene's camera, a frame's default), shutter, samples, seed (the
-    exposure: camera.exposure_times), spp and subpixel: per imaging-time index the (spp, 2)
-    sub-pixel positions (camera.subpixel_offsets; they do not depend on the time).
+    exposure: camera.exposure_times; time_count imaging times a frame), spp and subpixel: per
+    imaging-time index the (spp, 2) sub-pixel positions (camera.subpixel_offsets; they do
+    not depend on the time).
     Settings: c, ambient, background (3,), lambert (shading = "lambert"), shadows,
     searchlight, fragments (A-Buffer slots), max_depth (the tracer's recursion).
     Frames: frames (the scene's Frame records), frame_beta (F, 3), frame_gamma (F,),
-    frame_origins: per frame (origin (3,), origin_time).
+    frame_origins: per frame (origin (3,), origin_time); frame_offset (F, 4) each origin
+    event under its frame's linear event matrix (relativity.event_offset), frame_matrices
+    (F, 2, 4, 4) the event matrices object_from_camera and camera_from_object
+    (relativity.event_matrix of beta and -beta).
     lights (PreparedLights); doppler (PreparedDoppler) or None without render.doppler
     (its tables None when prepare was asked for none: the tracer integrates spectra itself).
     needs_exact_shadows: some occluder is not at rest with some light, or is translucent
@@ -116,11 +118,9 @@ class PreparedScene:
     lights: PreparedLights
     doppler: PreparedDoppler | None
     needs_exact_shadows: bool
-
-    @property
-    def time_count(self) -> int:
-        """Imaging times per frame (camera.samples with a shutter, else 1)."""
-        return len(self.subpixel)
+    time_count: int
+    frame_offset: np.ndarray
+    frame_matrices: np.ndarray
 
 
 class SceneCache:
@@ -177,7 +177,7 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
     frame_of = [scene.frame_index(li.frame) for li in scene.lights]
     doppler = bool(render.doppler)
     lights = PreparedLights(
-        frame=np.array(frame_of, np.int64),
+        count=len(frame_of), frame=np.array(frame_of, np.int64),
         position=np.array([li.position for li in scene.lights], np.float64).reshape(-1, 3),
         rgb=np.array([light_rgb(li) for li in scene.lights], np.float64).reshape(-1, 3),
         spectrum=_light_spectra(scene) if doppler else None)
@@ -199,7 +199,12 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
         lights=lights,
         doppler=_prepare_doppler(scene, geometry, key, cache, doppler_tables) if doppler else None,
         needs_exact_shadows=bool(geometry.translucent_count) or any(
-            used - {f} for f in frame_of))
+            used - {f} for f in frame_of),
+        time_count=n_times,
+        frame_offset=np.array([event_offset(f.beta, scene.c, f.origin, f.origin_time)
+                               for f in scene.frames], np.float64).reshape(-1, 4),
+        frame_matrices=np.array([(event_matrix(b, scene.c), event_matrix(-b, scene.c))
+                                 for b in betas], np.float64).reshape(-1, 2, 4, 4))
 
 
 def _light_spectra(scene: Scene) -> tuple:

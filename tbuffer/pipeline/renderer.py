@@ -419,7 +419,7 @@ class Renderer:
         W, H = basis.width, basis.height
         n_tri = p.triangle_count
         view_rows = pack_view(basis, t_from, n_tri, self.tile_height, p.c, p.ambient,
-                              p.background, len(p.lights), len(p.frames), p.lambert,
+                              p.background, p.lights.count, len(p.frames), p.lambert,
                               pixel_offset)
         if not shade:
             view_rows["lights"] = 0
@@ -427,7 +427,7 @@ class Renderer:
                                  origins=p.frame_origins)
         started = cl_marker(q)
         # Shadow passes bin into the same lists: with shadows the pass is checked now.
-        shadows = bool(shade and p.shadows and len(p.lights))
+        shadows = bool(shade and p.shadows and p.lights.count)
         tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=shadows)
         lights_buf = b.upload_rows(q, "lights", self._lights_rows)
         fragments = None
@@ -457,7 +457,7 @@ class Renderer:
             wait_idle(q)
         else:
             maps_buf = b.get("shadow_maps", 16)
-            info_buf = self._no_shadows_buffer(len(p.lights))
+            info_buf = self._no_shadows_buffer(p.lights.count)
             tiles = None
         shadowed = cl_marker(q)
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,

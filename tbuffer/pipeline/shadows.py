@@ -275,7 +275,7 @@ class ShadowStage:
         tile_tris) of the exact lists, error bound in scene units, stats dict)."""
         n = self.resolution
         geometry, lights = prepared.geometry, prepared.lights
-        n_lights, n_frames = len(lights), len(prepared.frames)
+        n_lights, n_frames = lights.count, len(prepared.frames)
         key = (self.renderer.geometry_key, lights.frame.tobytes(), lights.position.tobytes(), n)
         if key != self._static_key:
             self._static, self._static_key, self._static_maps = {}, key, None
