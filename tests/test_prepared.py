@@ -1,0 +1,170 @@
+"""The prepared scene (tbuffer/prepared.py): the model's work is done once per scene change,
+and a frame at a new imaging time calls back into the model only for what depends on the
+time (issue 26: "at most 4 climbs back up"). The calls are seen by a profiler, so a stage
+that starts asking the model for something per frame fails here, naming the call."""
+import sys
+
+import numpy as np
+import pytest
+
+import tbuffer
+from raytrace_ref import RayTracer
+from tbuffer import prepared as prepared_module
+from tbuffer.prepared import SceneCache, prepare
+
+MODEL = {f"tbuffer.{m}" for m in ("scene", "geometry", "shapes", "textures", "checks", "camera",
+                                   "relativity", "spectral", "lights", "prepared")}
+# What a frame may ask the model, each depending on the imaging time (prepared.py docstring)
+PER_FRAME = {"tbuffer.camera.exposure_times", "tbuffer.checks.check_camera_outside",
+             "tbuffer.relativity.object_from_camera", "tbuffer.spectral.doppler_rgb_direct"}
+CHANNELS = ("rgb", "t", "z", "prim_id", "obj_id")
+
+
+def model_calls(fn) -> set[str]:
+    """The model functions (module.function) that back-end code (tbuffer.pipeline,
+    raytrace_ref) calls directly while fn() runs on this thread."""
+    seen = set()
+
+    def profile(frame, event, arg):
+        if event != "call" or frame.f_globals.get("__name__") not in MODEL:
+            return
+        caller = frame.f_back
+        module = caller.f_globals.get("__name__", "") if caller else ""
+        if module.startswith(("tbuffer.pipeline", "raytrace_ref")):
+            seen.add(f"{frame.f_globals['__name__']}.{frame.f_code.co_name}")
+    sys.setprofile(profile)
+    try:
+        fn()
+    finally:
+        sys.setprofile(None)
+    return seen
+
+
+def scene_of(name, **render):
+    scene = tbuffer.load_scene(name, width=32, height=24)
+    for k, v in render.items():
+        setattr(scene.render, k, v)
+    return scene
+
+
+# shadows with exact lists (moving occluders), Doppler with textures, spp and a shutter
+CASES = [("shadow_box", {"spp": 2}), ("textured", {"doppler": True}), ("bars_blur", {}),
+         ("doppler_lattice_05", {"shadows": True})]
+
+
+@pytest.fixture(scope="module")
+def one_thread_tracer():
+    """The tracer on this thread alone (the profiler sees only its own thread)."""
+    tracer = RayTracer(threads=1)
+    yield tracer
+    tracer.close()
+
+
+@pytest.mark.parametrize("name,render", CASES, ids=[c[0] for c in CASES])
+@pytest.mark.parametrize("which", ["tbuffer", "raytrace"])
+def test_a_frame_asks_the_model_only_what_depends_on_the_time(which, name, render, renderer,
+                                                              one_thread_tracer):
+    r = renderer if which == "tbuffer" else one_thread_tracer
+    p = prepare(scene_of(name, **render), doppler_tables=which == "tbuffer")
+    r.render_frame(p, p.time)                          # uploads, builds the BVHs, JIT
+    calls = model_calls(lambda: r.render_frame(p, p.time + 0.25))
+    assert calls <= PER_FRAME, sorted(calls - PER_FRAME)
+    assert len(calls) <= 4
+    assert "tbuffer.camera.exposure_times" in calls    # (the profiler sees the calls)
+    if which == "tbuffer":
+        assert "tbuffer.relativity.object_from_camera" in calls
+
+
+@pytest.mark.parametrize("which", ["tbuffer", "raytrace"])
+def test_render_of_a_scene_prepares_then_renders_one_frame(which, renderer, one_thread_tracer):
+    """Renderer.render(scene) in steady state: one descent into the model (prepare), the
+    per-frame calls, and for the T-Buffer the device-memory check of the upload."""
+    r = renderer if which == "tbuffer" else one_thread_tracer
+    scene = scene_of("shadow_box", spp=2)
+    r.render(scene)
+    later = scene.copy()
+    later.camera.time += 0.25
+    calls = model_calls(lambda: r.render(later))
+    allowed = PER_FRAME | {"tbuffer.prepared.prepare", "tbuffer.checks.check_device_memory"}
+    assert calls <= allowed, sorted(calls - allowed)
+    assert len(calls - {"tbuffer.prepared.prepare"}) <= 4
+
+
+@pytest.mark.parametrize("which", ["tbuffer", "raytrace"])
+def test_frames_at_new_imaging_times_prepare_nothing(which, renderer, one_thread_tracer,
+                                                     monkeypatch):
+    """A prepared scene renders at other imaging times without the model preparing anything
+    again, and each frame is the image of the scene with its camera at that time."""
+    r = renderer if which == "tbuffer" else one_thread_tracer
+    scene = scene_of("textured", doppler=True, spp=2)
+    p = prepare(scene, doppler_tables=which == "tbuffer")
+
+    def again(*args, **kwargs):
+        raise AssertionError("prepared again")
+    for fn in ("prepare", "build_geometry"):
+        monkeypatch.setattr(prepared_module, fn, again)
+    frames = {t: r.render_frame(p, t) for t in (0.0, 0.5, 1.5)}
+    monkeypatch.undo()
+    for t, img in frames.items():
+        at_t = scene.copy()
+        at_t.camera.time = t
+        ref = r.render(at_t)
+        for k in CHANNELS:
+            np.testing.assert_array_equal(getattr(img, k), getattr(ref, k), err_msg=f"{t} {k}")
+    assert not np.array_equal(frames[0.0].t, frames[1.5].t)     # the times were used
+
+
+def test_the_cache_rebuilds_only_what_a_change_touches():
+    """Under one SceneCache: new imaging times build nothing; a velocity change keeps the
+    geometry and rebuilds the Doppler tables only when their velocity range grows; a colour
+    change rebuilds both."""
+    cache = SceneCache()
+    scene = scene_of("doppler_lattice_05")
+    p0 = cache.prepare(scene)
+    for t in (0.5, 1.0):
+        s = scene.copy()
+        s.camera.time = t
+        assert cache.prepare(s).doppler.tables is p0.doppler.tables
+    assert cache.builds == {"geometry": 1, "doppler_tables": 1}
+    faster = scene.copy()
+    for f in faster.frames[1:]:
+        f.beta = np.asarray(f.beta) * 1.8                # 0.5c -> 0.9c
+    p1 = cache.prepare(faster)
+    assert cache.builds == {"geometry": 1, "doppler_tables": 2}
+    assert p1.geometry is p0.geometry
+    assert p1.doppler.tables.u_max > p0.doppler.tables.u_max
+    np.testing.assert_allclose(p1.frame_gamma[1:], 1 / np.sqrt(1 - 0.9 ** 2))
+    assert cache.prepare(scene).doppler.tables is p0.doppler.tables    # kept, not rebuilt
+    red = scene.copy()
+    red.objects[0].material.color = np.array([0.9, 0.1, 0.1])
+    cache.prepare(red)
+    assert cache.builds == {"geometry": 2, "doppler_tables": 3}
+
+
+def test_a_velocity_change_renders_as_a_fresh_renderer_would(renderer):
+    """The shared renderer, after frames of one velocity, renders another velocity (re-
+    prepared: Doppler tables, frame boosts, shadow worldlines) exactly as a new Renderer."""
+    scene = scene_of("doppler_lattice_05", shadows=True)
+    renderer.render(scene)
+    faster = scene.copy()
+    for f in faster.frames[1:]:
+        f.beta = np.asarray(f.beta) * 1.8
+    img = renderer.render(faster)
+    fresh = tbuffer.Renderer().render(faster)
+    for k in CHANNELS:
+        np.testing.assert_array_equal(getattr(img, k), getattr(fresh, k), err_msg=k)
+    np.testing.assert_array_equal(img.extra["D"], fresh.extra["D"])
+
+
+def test_a_camera_inside_an_object_at_a_frames_time_is_refused(renderer, tracer, tmp_path):
+    """The one check that depends on the imaging time runs per frame: a sphere at rest in a
+    frame at 0.5c along z, its centre 10 units ahead at t = 0 (8.66 in S), reaches the camera
+    at t = 17.3 and has passed it by t = 40."""
+    from scenes import build_scene, camera, ship, sphere
+    scene = build_scene(tmp_path, camera=camera(width=16, height=12), frames=[ship((0, 0, 0.5))],
+                        objects=[sphere([0.0, 0.0, -10.0], frame="ship", subdivisions=3)])
+    for r, p in ((renderer, prepare(scene)), (tracer, prepare(scene, doppler_tables=False))):
+        r.render_frame(p, 0.0)
+        with pytest.raises(tbuffer.SceneError, match=r"inside object 0 .* imaging time 17\.3"):
+            r.render_frame(p, 17.3)
+        r.render_frame(p, 40.0)
