@@ -150,10 +150,15 @@ class RayTracer:
         self._pool: ThreadPoolExecutor | None = None
         keep_freed_memory()
 
-    def render(self, scene) -> Image:
+    def render(self, scene, imaging_time: float | None = None) -> Image:
         """Render `scene` at its camera's time: prepare it (tbuffer/prepared.py, the model's
-        work, kept while its parts' keys are unchanged) and render that frame."""
+        work, kept while its parts' keys are unchanged) and render that frame. Given a
+        PreparedScene, render its frame at imaging_time (render_frame)."""
         t_start = time.perf_counter()
+        if isinstance(scene, PreparedScene):
+            return self.render_frame(scene, imaging_time, t_start)
+        if imaging_time is not None:
+            raise TypeError("imaging_time is for a prepared scene (set scene.camera.time)")
         validate_scene(scene)
         return self.render_frame(self.scenes.prepare(scene, doppler_tables=False),
                                  t_start=t_start)

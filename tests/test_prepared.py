@@ -104,7 +104,10 @@ def test_frames_at_new_imaging_times_prepare_nothing(which, renderer, one_thread
     for fn in ("prepare", "build_geometry"):
         monkeypatch.setattr(prepared_module, fn, again)
     frames = {t: r.render_frame(p, t) for t in (0.0, 0.5, 1.5)}
+    again_via_render = r.render(p, 1.5)                  # render(prepared, imaging_time)
     monkeypatch.undo()
+    for k in CHANNELS:
+        np.testing.assert_array_equal(getattr(again_via_render, k), getattr(frames[1.5], k))
     for t, img in frames.items():
         at_t = scene.copy()
         at_t.camera.time = t

@@ -281,11 +281,15 @@ class Renderer:
         self._lights_rows = pack_lights(lights.position, lights.frame, lights.rgb, spectral_rows)
         self._uploaded = prepared
 
-    def render(self, scene: Scene) -> Image:
+    def render(self, scene: Scene | PreparedScene, imaging_time: float | None = None) -> Image:
         """Render `scene` at its camera's time: prepare it (the model's work, kept while its
-        parts' keys are unchanged: tbuffer/prepared.py) and render that frame
-        (render_frame)."""
+        parts' keys are unchanged: tbuffer/prepared.py) and render that frame. Given a
+        PreparedScene, render its frame at imaging_time (render_frame)."""
         t_start = time.perf_counter()
+        if isinstance(scene, PreparedScene):
+            return self.render_frame(scene, imaging_time, t_start)
+        if imaging_time is not None:
+            raise TypeError("imaging_time is for a prepared scene (set scene.camera.time)")
         return self.render_frame(self.scenes.prepare(scene), t_start=t_start)
 
     def render_frame(self, prepared: PreparedScene, imaging_time: float | None = None,
