@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import time as _time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -182,6 +183,10 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
         rgb=np.array([light_rgb(li) for li in scene.lights], np.float64).reshape(-1, 3),
         spectrum=_light_spectra(scene) if doppler else None)
     betas = np.array([f.beta for f in scene.frames], np.float64).reshape(-1, 3)
+    gammas, offsets, matrices = _frame_motion(
+        tuple((tuple(b.tolist()),
+               None if f.origin is None else tuple(np.ravel(f.origin).tolist()),
+               float(f.origin_time)) for b, f in zip(betas, scene.frames)), scene.c)
     used = geometry.used_frames
     return PreparedScene(
         scene=scene, source=scene.source, name=scene.name,
@@ -194,17 +199,30 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
         lambert=render.shading == "lambert", shadows=bool(render.shadows),
         searchlight=bool(render.searchlight), fragments=render.fragments,
         max_depth=render.max_depth, frames=tuple(scene.frames), frame_beta=betas,
-        frame_gamma=gamma_of(betas),
+        frame_gamma=gammas,
         frame_origins=tuple((f.origin, f.origin_time) for f in scene.frames),
         lights=lights,
         doppler=_prepare_doppler(scene, geometry, key, cache, doppler_tables) if doppler else None,
         needs_exact_shadows=bool(geometry.translucent_count) or any(
             used - {f} for f in frame_of),
-        time_count=n_times,
-        frame_offset=np.array([event_offset(f.beta, scene.c, f.origin, f.origin_time)
-                               for f in scene.frames], np.float64).reshape(-1, 4),
-        frame_matrices=np.array([(event_matrix(b, scene.c), event_matrix(-b, scene.c))
-                                 for b in betas], np.float64).reshape(-1, 2, 4, 4))
+        time_count=n_times, frame_offset=offsets, frame_matrices=matrices)
+
+
+@lru_cache(maxsize=64)
+def _frame_motion(frames: tuple, c: float):
+    """Per frame ((beta, origin, origin_time) tuples): gamma (F,), the origin event under the
+    frame's linear event matrix (F, 4) and the event matrices (F, 2, 4, 4), read-only.
+    Kept for the last few motions: a frame's velocity rarely changes between frames."""
+    betas = np.array([b for b, _, _ in frames], np.float64).reshape(-1, 3)
+    out = (gamma_of(betas),
+           np.array([event_offset(np.array(b), c, None if o is None else np.array(o), t)
+                     for b, o, t in frames],
+                    np.float64).reshape(-1, 4),
+           np.array([(event_matrix(b, c), event_matrix(-b, c)) for b in betas],
+                    np.float64).reshape(-1, 2, 4, 4))
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def _light_spectra(scene: Scene) -> tuple:
