@@ -3,6 +3,9 @@
     scene = tbuffer.load_scene("teapot", width=512, height=512, beta=(0.9, 0, 0))
     img = tbuffer.Renderer().render(scene)
     img.save("teapot.exr")
+
+    renderer, prepared = tbuffer.Renderer(), tbuffer.prepare(scene)   # tbuffer/prepared.py
+    frames = [renderer.render(prepared, t) for t in (0.0, 0.5, 1.0)]  # nothing rebuilt
 """
 from .errors import DeviceError, SceneError, TBufferError
 from .image import Image, read_exr
@@ -22,11 +25,14 @@ def __getattr__(name):
     if name == "Renderer":
         from .pipeline.renderer import Renderer
         return Renderer
+    if name == "prepare":            # geometry, shapes, trimesh: loaded when first asked for
+        from .prepared import prepare
+        return prepare
     if name in LAZY_SUBMODULES:
         import importlib
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module 'tbuffer' has no attribute {name!r}")
 
 
-__all__ = ["load_scene", "Renderer", "Image", "read_exr", "Scene", "builtin_names",
+__all__ = ["load_scene", "prepare", "Renderer", "Image", "read_exr", "Scene", "builtin_names",
            "TBufferError", "SceneError", "DeviceError"]

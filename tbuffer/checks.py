@@ -6,7 +6,7 @@ import warnings
 import numpy as np
 
 from .camera import imaging_times
-from .errors import DeviceError, SceneError
+from .errors import DeviceError, SceneError, caller_stacklevel
 from .relativity import object_from_camera
 
 HOST_BYTES_PER_PIXEL = 64      # output channels, keys and working copies, both renderers
@@ -139,7 +139,7 @@ def check_renderable(scene, geometry) -> None:
     (EmptySceneWarning) when the scene has no objects at all. (A prepared scene runs the
     first two checks once, tbuffer.prepared.prepare, and the last per frame.)"""
     check_host_memory(scene)
-    if warn_if_empty(scene, stacklevel=4):
+    if warn_if_empty(scene):
         return
     check_camera_outside(scene, geometry)
 
@@ -155,13 +155,13 @@ def check_host_memory(scene) -> None:
                           f"{_available_memory() / 2**30:.1f} GiB are free")
 
 
-def warn_if_empty(scene, stacklevel: int = 3) -> bool:
-    """Warn (EmptySceneWarning, attributed `stacklevel` frames up) when the scene has no
-    objects; returns whether it has none."""
+def warn_if_empty(scene) -> bool:
+    """Warn (EmptySceneWarning, attributed to the caller of the model or renderer) when the
+    scene has no objects; returns whether it has none."""
     if scene.objects:
         return False
     warnings.warn(f"{scene.source}: the scene has no [[objects]]: the image is the "
-                  "background alone", EmptySceneWarning, stacklevel=stacklevel)
+                  "background alone", EmptySceneWarning, stacklevel=caller_stacklevel())
     return True
 
 

@@ -171,7 +171,7 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
     cache = SceneCache() if cache is None else cache
     geometry, key = cache.geometry_of(scene)
     check_host_memory(scene)
-    warn_if_empty(scene, stacklevel=4)
+    warn_if_empty(scene)
     cam, render = scene.camera, scene.render
     n_times = len(imaging_times(cam))
     subpixel = tuple(subpixel_offsets(cam, render.spp, ti) for ti in range(n_times))

@@ -31,6 +31,7 @@ import warnings
 import numpy as np
 
 from ..camera import camera_basis
+from ..errors import caller_stacklevel
 from .frame_setup import pack_frames, pack_view
 from .kernel_args import ordered_args
 from .layouts import SHADOW_INFO, records
@@ -332,7 +333,7 @@ class ShadowStage:
                     f"float32 round to more than the shadow epsilon {eps:.3g}: moving-occluder "
                     "shadows may show acne or leaks (move the scene's times towards 0)")
                 warnings.warn("exact shadows: " + stats["precision_warning"], RuntimeWarning,
-                              stacklevel=4)
+                              stacklevel=caller_stacklevel())
             info[li]["slice_start"], info[li]["slice_length"] = lo, dt
             info[li]["slices"] = k
             info[li]["first_tile"], info[li]["tiles_per_side"] = tiles_done, g
