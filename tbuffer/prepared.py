@@ -3,8 +3,8 @@ stage runs (docs/ARCHITECTURE.md, "Data flow"; DESIGN.md section 6).
 
     prepared = prepare(scene, cache)              # the model: geometry, materials, textures,
                                                   # lights, Doppler tables, time-free checks
-    img = Renderer().render_frame(prepared, t)    # a back end: its stages, top to bottom
-    img = RayTracer().render_frame(prepared, t)
+    img = Renderer().render(prepared, t)          # a back end: its stages, top to bottom
+    img = RayTracer().render(prepared, t)         # (render_frame(prepared, t): the same)
 
 A back end's frame reads what it needs from the model as fields of the PreparedScene. Per
 imaging time it calls back into the model only for what depends on that time: the exposure's
@@ -39,9 +39,9 @@ DOPPLER_TABLE_SETS = 8          # Doppler table sets kept on the host (switching
 
 @dataclass(frozen=True)
 class PreparedLights:
-    """`count` (L) point lights: frame (L,) int64 the index of the frame each is at rest in, position
-    (L, 3) float64 in that frame's rest coordinates, rgb (L, 3) float64 radiant intensity
-    (lights.light_rgb); spectrum: per light the (shape key, scale) of
+    """`count` (L) point lights: frame (L,) int64 the index of the frame each is at rest in,
+    position (L, 3) float64 in that frame's rest coordinates, rgb (L, 3) float64 radiant
+    intensity (lights.light_rgb); spectrum: per light the (shape key, scale) of
     spectral.light_spectrum, with Doppler shading only (else None)."""
     count: int
     frame: np.ndarray
@@ -183,10 +183,11 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
         rgb=np.array([light_rgb(li) for li in scene.lights], np.float64).reshape(-1, 3),
         spectrum=_light_spectra(scene) if doppler else None)
     betas = np.array([f.beta for f in scene.frames], np.float64).reshape(-1, 3)
-    gammas, offsets, matrices = _frame_motion(
+    # copies of the kept arrays (writable, as the tracer's numba kernels were compiled for)
+    gammas, offsets, matrices = (a.copy() for a in _frame_motion(
         tuple((tuple(b.tolist()),
                None if f.origin is None else tuple(np.ravel(f.origin).tolist()),
-               float(f.origin_time)) for b, f in zip(betas, scene.frames)), scene.c)
+               float(f.origin_time)) for b, f in zip(betas, scene.frames)), scene.c))
     used = geometry.used_frames
     return PreparedScene(
         scene=scene, source=scene.source, name=scene.name,
@@ -211,8 +212,8 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
 @lru_cache(maxsize=64)
 def _frame_motion(frames: tuple, c: float):
     """Per frame ((beta, origin, origin_time) tuples): gamma (F,), the origin event under the
-    frame's linear event matrix (F, 4) and the event matrices (F, 2, 4, 4), read-only.
-    Kept for the last few motions: a frame's velocity rarely changes between frames."""
+    frame's linear event matrix (F, 4) and the event matrices (F, 2, 4, 4). Kept for the
+    last few motions (a frame's velocity rarely changes between frames): never modified."""
     betas = np.array([b for b, _, _ in frames], np.float64).reshape(-1, 3)
     out = (gamma_of(betas),
            np.array([event_offset(np.array(b), c, None if o is None else np.array(o), t)
@@ -220,8 +221,6 @@ def _frame_motion(frames: tuple, c: float):
                     np.float64).reshape(-1, 4),
            np.array([(event_matrix(b, c), event_matrix(-b, c)) for b in betas],
                     np.float64).reshape(-1, 2, 4, 4))
-    for a in out:
-        a.flags.writeable = False
     return out
 
 
