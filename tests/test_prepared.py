@@ -115,6 +115,8 @@ def test_frames_at_new_imaging_times_prepare_nothing(which, renderer, one_thread
         for k in CHANNELS:
             np.testing.assert_array_equal(getattr(img, k), getattr(ref, k), err_msg=f"{t} {k}")
     assert not np.array_equal(frames[0.0].t, frames[1.5].t)     # the times were used
+    with pytest.raises(TypeError, match="prepared scene"):
+        r.render(scene, 1.5)                             # a Scene carries its own time
 
 
 def test_the_cache_rebuilds_only_what_a_change_touches():

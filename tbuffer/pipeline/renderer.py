@@ -234,7 +234,7 @@ class Renderer:
         bounds while its geometry_key is unchanged (renderer.geometry_key; None forces it),
         its Doppler tables while their key is, and the packed rows of the lights and the
         Doppler view. DeviceError before any allocation when it cannot fit."""
-        if prepared is self._uploaded:
+        if prepared is self._uploaded and prepared.geometry_key == self.geometry_key:
             return
         self._uploaded = None
         geometry = prepared.geometry
