@@ -97,3 +97,40 @@ def scene_beta(scene) -> float:
     if len(scene.frames) < 2:
         return 0.0
     return float(math.sqrt(sum(float(b) ** 2 for b in scene.frames[1].beta)))
+
+
+# The dense anchor case (issue 27): 20 x 6 icospheres of subdivision 5 (20,480 triangles
+# each: 2,457,600 in all), touching in rows that fill the view's height, passing at beta.
+# 20 columns: at 0.9c aberration squeezes the grid's apparent width to about half, and 20
+# columns still fill 16:9 (about 77% of the pixels covered at 0.9c and at rest alike).
+DENSE_GRID = (20, 6)
+DENSE_SUBDIVISIONS = 5
+
+
+def dense_scene(width: int = 1920, height: int = 1080, beta: float = 0.9,
+                subdivisions: int = DENSE_SUBDIVISIONS, grid: tuple = DENSE_GRID):
+    """grid[0] x grid[1] touching icospheres (radius 0.5, spacing 1) at distance 10 in a
+    frame passing at beta, the camera's field of view fitted to the grid's height: the
+    spheres cover about 77% of the image at 0.9c and at rest, and the triangles are small
+    (a few pixels each at 1080p)."""
+    from ...scene import parse_scene
+    cols, rows = (int(v) for v in grid)
+    distance = 10.0
+    fov = 2.0 * math.degrees(math.atan(rows / 2.0 / distance))
+    objects = [{"shape": "sphere", "frame": "grid", "radius": 0.5,
+                "subdivisions": int(subdivisions),
+                "center": [i - (cols - 1) / 2.0, j - (rows - 1) / 2.0, -distance],
+                "color": [0.8, 0.7, 0.6]}
+               for j in range(rows) for i in range(cols)]
+    data = {"c": 1.0,
+            "camera": {"position": [0.0, 0.0, 0.0], "look_at": [0.0, 0.0, -distance],
+                       "up": [0.0, 1.0, 0.0], "fov": fov, "width": int(width),
+                       "height": int(height), "time": 12.0},
+            "render": {"shading": "lambert", "ambient": 0.1},
+            "frames": [{"name": "grid", "beta": [float(beta), 0.0, 0.0]}],
+            "objects": objects,
+            "lights": [{"frame": "grid", "position": [4.0, 12.0, 0.0],
+                        "intensity": [200.0, 200.0, 200.0]}]}
+    tri = len(objects) * 20 * 4 ** int(subdivisions)
+    return parse_scene(data, source=f"bench dense grid {cols}x{rows} s={subdivisions}",
+                       name=f"dense_{tri}")
