@@ -62,7 +62,9 @@ def test_sweeps_and_goals_present(tiny_results):
     ids = [g["id"] for g in tiny_results["goals"]]
     assert ids == ["frame_10ms", "beta_ratio", "speedup_noshadows", "speedup_shadows",
                    "1m_time", "1m_memory", "tracer_floor", "floor_teapot", "floor_1_31m",
-                   "floor_sweep", "shadow_speed", "shadow_error"]
+                   "floor_sweep", "shadow_speed", "shadow_error",
+                   "anchor_teapot_packets", "anchor_teapot_llvmpipe", "anchor_dense_packets",
+                   "anchor_dense_llvmpipe"]
     # 32x32 is not the goals' 512x512: nothing is judged.
     assert all(g["passed"] is None for g in tiny_results["goals"])
 
@@ -431,3 +433,55 @@ def test_every_timed_frame_is_a_new_imaging_time():
     bench.measure_case(render, scene, "raytrace", repeats=5, warmup=2)
     assert len(times) == 7 and len(set(times)) == 7 and all(t != t0 for t in times)
     assert max(times) - t0 < 1e-2 and scene.camera.time == t0
+
+
+@pytest.mark.slow
+def test_anchor_cases(tiny_results):
+    """Issue 27: the anchors beside the T-Buffer and the floor, ratios from one run; a
+    missing part says why; the T-Buffer's stage times name the host time."""
+    ac = tiny_results["anchor_cases"]
+    assert [a["scene"] for a in ac] == ["teapot", "dense_9600"]
+    for a in ac:
+        tb = a["tbuffer"]
+        assert tb["status"] == "ok" and tb["frames"] >= 2          # both halves
+        host = tb["seconds"]["host"]
+        named = sum(v for k, v in tb["seconds"].items()
+                    if v is not None and k not in ("total", "host"))
+        assert host == pytest.approx(max(tb["seconds"]["total"] - named, 0.0), abs=2e-3)
+        for part in ("packets", "llvmpipe"):
+            p = a[part]
+            if p["status"] == "ok":
+                assert p["seconds"] > 0 and a[f"tbuffer_over_{part}"] == pytest.approx(
+                    a["tbuffer_seconds"] / p["seconds"])
+                assert p["threads"] == 2 and p["triangles"] == tb["triangles"]
+            else:
+                assert p["note"] and a[f"tbuffer_over_{part}"] is None
+    md = bench.to_markdown(tiny_results)
+    assert "## Anchors: Embree packets and Mesa llvmpipe" in md and "host ms" in md
+
+
+def test_anchor_unavailable_says_why(monkeypatch):
+    from tbuffer.tools import anchors
+    from tbuffer.tools.anchors import embree_packets, llvmpipe
+    from tbuffer.tools.bench.measure import anchor_record
+    from tbuffer.tools.bench.tables import anchor_tables
+    monkeypatch.setattr(embree_packets, "packets_available", lambda: (False, "no numba here"))
+    monkeypatch.setattr(llvmpipe, "llvmpipe_available", lambda threads=2: (False, "no EGL here"))
+    scene = bench.sphere_grid_scene(0, 8, 8)
+    p, g = anchors.measure_packets(scene), anchors.measure_llvmpipe(scene)
+    assert (p["status"], p["note"]) == ("unavailable", "no numba here")
+    assert (g["status"], g["note"]) == ("unavailable", "no EGL here")
+    tb = {"scene": "s", "beta": 0.9, "width": 8, "height": 8, "triangles": 320,
+          "status": "ok", "seconds": {"total": 0.01, "host": 0.002}}
+    a = anchor_record("s 8x8", tb, p, g)
+    assert a["tbuffer_over_packets"] is None and a["tbuffer_over_llvmpipe"] is None
+    row = anchor_tables({"anchor_cases": [a]})[0].rows[0]
+    assert "unavailable: no numba here" in row and "unavailable: no EGL here" in row
+    goals = {g["id"]: g for g in bench.check_goals({"anchor_cases": [a]})}
+    assert goals["anchor_dense_packets"]["passed"] is None     # 'not measured in this mode'
+    assert goals["anchor_dense_packets"]["note"] == "not measured in this mode"
+
+
+def test_anchors_flags_contradict():
+    from conftest import run_main
+    assert run_main("bench", "--anchors", "--no-anchors") != 0

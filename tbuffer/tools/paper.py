@@ -382,9 +382,10 @@ def run_paper(out, size=512, rt_size=None, tables="quick", device=None, threads=
     results, plots = None, []
     if tables != "none":
         presets = {"quick": BenchConfig.quick, "full": BenchConfig.full, "tiny": BenchConfig.tiny}
-        # (the other OpenCL runtimes' frames are tbuffer bench's: each costs a kernel build)
+        # (the other OpenCL runtimes' frames and issue 27's anchors are tbuffer bench's:
+        # each costs a kernel build)
         config = presets[tables](device=device, threads=threads, raytrace=raytrace,
-                                 runtimes=False)
+                                 runtimes=False, anchors=False)
         results = run_bench(config, progress=progress)
         # The pass/fail speed goals belong to `tbuffer bench` (they depend on the machine);
         # the paper reports the ratios it measured instead.

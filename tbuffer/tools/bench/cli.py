@@ -28,9 +28,18 @@ from .tables import _ms, _ratio, goal_summary, to_markdown
 @click.option("--no-floor", is_flag=True, help="Skip the Embree floor column (and its goals).")
 @click.option("--device", help="OpenCL device for the T-Buffer.")
 @click.option("--threads", type=int, help="Ray-tracer and Embree-floor threads (default: every core).")
+@click.option("--anchors", "only_anchors", is_flag=True,
+              help="Only issue 27's anchor cases: the T-Buffer beside Embree's coherent packets, "
+                   "Mesa llvmpipe and the Embree floor, interleaved (teapot and bars at --size, "
+                   "the dense 1080p case).")
+@click.option("--scaling", "only_scaling", is_flag=True,
+              help="Only goal 6's scaling sweeps: frame time against triangles (1k-10M at "
+                   "1080p) and resolution (256^2-4K), with both anchors (with --anchors: both).")
+@click.option("--no-anchors", is_flag=True, help="Skip the Embree-packet and llvmpipe anchors.")
+@click.option("--no-dense", is_flag=True, help="Skip the dense 1080p anchor case.")
 @click.option("--tiny", is_flag=True, hidden=True, help="Seconds-long run for tests.")
 def command(quick, json_path, markdown, plots, size, repeats, no_sweeps, no_raytrace, no_floor,
-            device, threads, tiny):
+            device, threads, only_anchors, only_scaling, no_anchors, no_dense, tiny):
     """Tables 1-3 of the paper with both renderers, the speed goals and scaling sweeps."""
     if json_path:
         check_output_file(json_path, "--json")
@@ -47,9 +56,20 @@ def command(quick, json_path, markdown, plots, size, repeats, no_sweeps, no_rayt
         kw["size"] = size
     if repeats:
         kw["repeats"] = repeats
-    if no_sweeps:
+    if no_anchors and only_anchors:
+        raise TBufferError("--anchors and --no-anchors contradict each other")
+    if no_anchors:
+        kw["anchors"] = False
+    if no_dense:
+        kw["dense"] = False
+    if no_sweeps or only_anchors or only_scaling:
         kw.update(sphere_subdivisions=[], resolutions=[], betas=[], tile_heights=[], goal_1m=False,
                   features=False, floor_big_subdivisions=None)
+    if only_anchors or only_scaling:            # nothing but the parts asked for
+        kw.update(shadows=(), shadow_scenes=False, runtimes=False, anchors=only_anchors,
+                  scaling=only_scaling)
+        if only_anchors and not no_dense:
+            kw["dense"] = True                  # the dense case is the point, even in --quick
     config = (BenchConfig.tiny if tiny else BenchConfig.quick if quick else BenchConfig.full)(**kw)
     results = run_bench(config, progress=True)
     if plots:

@@ -24,6 +24,14 @@ SHADOW_SPEED_RATIO = 0.5
 SHADOW_OFF_FRACTION = 0.005
 FLOOR_BIG_TRIANGLES = 1_310_720      # sphere_grid_scene(6): the 1.31M floor goal case
 FLOOR_BIG_SIZE = (1920, 1080)
+ANCHOR_RATIO = 0.5                   # issue 27: T-Buffer <= 0.5x Embree packets and llvmpipe
+DENSE_SIZE = (1920, 1080)            # issue 27's dense case: over 1M triangles at 1080p
+DENSE_SUBDIVISIONS = 5               # scenes.dense_scene: 20 x 6 icospheres, 2,457,600 triangles
+# Goal 6: (subdivisions, spheres of a sphere grid) from 1,280 to 10,485,760 triangles, and
+# the resolutions from 256^2 to 4K.
+SCALING_TRIANGLES = ((1, 16), (2, 16), (3, 16), (4, 16), (5, 16), (6, 16), (7, 16), (7, 32))
+SCALING_RESOLUTIONS = ((256, 256), (512, 512), (1024, 1024), (1920, 1080), (2048, 2048),
+                       (3840, 2160))
 
 # The rows of the paper's Tables 1-3: (table, scene, beta along x).
 TABLES = [(1, "teapot", 0.0), (2, "teapot", 0.9), (3, "bars", 0.9)]
@@ -84,6 +92,22 @@ class BenchConfig:
     device: str | None = None
     threads: int | None = None       # ray tracer threads (None: every core)
     raytrace: bool = True            # measure the ray tracer where it is installed
+    # Issue 27's anchors (tools/anchors): Embree's coherent packets and Mesa llvmpipe beside
+    # the T-Buffer and the Embree floor, interleaved, on anchor_threads threads; the anchor
+    # cases are the table scenes at 0.9c at `size`, then (with dense) the dense case.
+    anchors: bool = True
+    anchor_scenes: tuple = (("teapot", 0.9), ("bars", 0.9))
+    anchor_threads: int = 2
+    dense: bool = True
+    dense_size: tuple = DENSE_SIZE
+    dense_subdivisions: int = DENSE_SUBDIVISIONS
+    # Goal 6's scaling sweeps (opt-in: `tbuffer bench --scaling`): frame time against the
+    # triangle count (sphere grids at scaling_size) and against the resolution (the dense
+    # case), the T-Buffer with both anchors at every point.
+    scaling: bool = False
+    scaling_size: tuple = DENSE_SIZE
+    scaling_triangles: list = field(default_factory=lambda: list(SCALING_TRIANGLES))
+    scaling_resolutions: list = field(default_factory=lambda: list(SCALING_RESOLUTIONS))
 
     @classmethod
     def full(cls, **kw):
@@ -96,7 +120,9 @@ class BenchConfig:
                     betas=[0.0, 0.5, 0.9, 0.99], tile_heights=[8, 16, 32], sweep_repeats=3,
                     rt_max_triangles=400_000, rt_max_pixels=512 * 512, case_seconds=8.0,
                     rt_budget_seconds=100.0, floor_repeats=5, floor_warmup=1,
-                    floor_big_subdivisions=None)
+                    floor_big_subdivisions=None, dense=False,
+                    scaling_triangles=[(1, 16), (3, 16), (5, 16), (6, 16)],
+                    scaling_resolutions=[(256, 256), (512, 512), (1920, 1080)])
         base.update(kw)
         return cls(**base)
 
@@ -109,7 +135,10 @@ class BenchConfig:
                     tile_heights=[8, 16], sweep_repeats=1, rt_max_triangles=10_000,
                     rt_max_pixels=64 * 64, goal_1m=False, case_seconds=2.0,
                     rt_budget_seconds=20.0, floor_repeats=2, floor_warmup=1,
-                    floor_big_subdivisions=1, floor_big_size=(64, 36), runtimes=False)
+                    floor_big_subdivisions=1, floor_big_size=(64, 36), runtimes=False,
+                    anchor_scenes=(("teapot", 0.9),), dense_size=(64, 36), dense_subdivisions=1,
+                    scaling_size=(48, 32), scaling_triangles=[(0, 16), (1, 16)],
+                    scaling_resolutions=[(32, 32), (64, 36)])
         # (the shadow scenes then render at 48x32: measured, not judged)
         base.update(kw)
         return cls(**base)

@@ -1,6 +1,6 @@
 """The speed goals: each a measured number against its threshold (check_goals)."""
 from __future__ import annotations
-from .config import FLOOR_BIG_SIZE, FLOOR_BIG_TRIANGLES, FLOOR_RATIO, GIB, GOAL_SIZE, PAPER_SLOWDOWN_09, RETIRED, SHADOW_OFF_FRACTION, SHADOW_SCENES, SHADOW_SPEED_RATIO, TABLES, TRACER_FLOOR_RATIO
+from .config import ANCHOR_RATIO, DENSE_SIZE, FLOOR_BIG_SIZE, FLOOR_BIG_TRIANGLES, FLOOR_RATIO, GIB, GOAL_SIZE, PAPER_SLOWDOWN_09, RETIRED, SHADOW_OFF_FRACTION, SHADOW_SCENES, SHADOW_SPEED_RATIO, TABLES, TRACER_FLOOR_RATIO
 
 
 
@@ -80,7 +80,7 @@ def check_goals(results: dict) -> list[dict]:
                        f"{TRACER_FLOOR_RATIO:g}x the Embree floor",
                        (rt09 or {}).get("floor_ratio"), TRACER_FLOOR_RATIO, "x", "<=",
                        _floor_note(rt09) if at512 else off, at512))
-    goals += floor_goals(results) + shadow_goals(results)
+    goals += floor_goals(results) + shadow_goals(results) + anchor_goals(results)
     return goals
 
 
@@ -167,3 +167,32 @@ def floor_goals(results: dict) -> list[dict]:
                        f"frame <= {FLOOR_RATIO:g}x the Embree floor at every point (worst point)",
                        measured, FLOOR_RATIO, "x", "<=", note, at512))
     return goals
+
+
+def anchor_goals(results: dict) -> list[dict]:
+    """Issue 27's goals: at the teapot (512x512, 0.9c) and at the dense case (over 1M
+    triangles at 1920x1080, 0.9c), the T-Buffer's frame <= 0.5x Embree's coherent-packet
+    pass and <= 0.5x llvmpipe's classical frame, all measured in one run (anchor_cases)."""
+    out = []
+    cases = results.get("anchor_cases") or []
+    teapot = next((a for a in cases if a["scene"] == "teapot"), None)
+    dense = next((a for a in cases if a["scene"].startswith("dense")), None)
+    for gid, what, a, judged in (
+            ("teapot", f"teapot {GOAL_SIZE}x{GOAL_SIZE} 0.9c", teapot,
+             teapot is not None and teapot["width"] == teapot["height"] == GOAL_SIZE),
+            ("dense", "dense case (> 1M triangles, 1920x1080, 0.9c)", dense,
+             dense is not None and (dense["width"], dense["height"]) == DENSE_SIZE
+             and (dense.get("triangles") or 0) > 1_000_000)):
+        for anchor, name in (("packets", "Embree's coherent packets"), ("llvmpipe", "llvmpipe")):
+            measured = a.get(f"tbuffer_over_{anchor}") if a else None
+            if a is None:
+                note = "not measured in this mode"
+            elif measured is None:
+                part = a[anchor] if a[anchor].get("status") != "ok" else a["tbuffer"]
+                note = f"{part.get('status')}: {part.get('note')}"
+            else:
+                note = f"{a['case']}" + ("" if judged else ": not the goal's case, not judged")
+            out.append(_goal(f"anchor_{gid}_{anchor}",
+                             f"{what}: T-Buffer frame <= {ANCHOR_RATIO:g}x {name}",
+                             measured, ANCHOR_RATIO, "x", "<=", note, judged))
+    return out

@@ -4,6 +4,7 @@ for (the JSON document, bench/README.md)."""
 from __future__ import annotations
 
 import datetime as _dt
+import math
 import os
 import statistics
 import sys
@@ -16,7 +17,7 @@ from ..floor import warm_up
 from .config import BenchConfig, GOAL_1M_SPHERES, SCHEMA, SHADOW_SCENES, STAGES, TABLES
 from .goals import case_total, check_goals
 from .machine import machine_info, peak_rss_bytes, reset_peak_rss
-from .scenes import FEATURES, scene_beta, sphere_grid_scene, table_scene
+from .scenes import FEATURES, dense_scene, scene_beta, sphere_grid_scene, table_scene
 
 
 # ----------------------------------------------------------------------------- renderers
@@ -59,13 +60,14 @@ def _median_timings(frames: list[dict]) -> dict:
     return out
 
 
-def _with_other(timings: dict) -> dict:
-    """The frame's stage times plus 'other': total minus the named stages (host-side checks,
-    uploads of the per-frame setup, read-back), where the renderer names stages at all."""
+def _with_host(timings: dict) -> dict:
+    """The frame's stage times plus 'host': the wall time of the render() call minus the
+    device's stage times (the renderer's marker events), i.e. the time the device spends in
+    no named stage: host-side checks and setup, uploads, enqueueing and the read-back."""
     t = {k: float(v) for k, v in timings.items() if v is not None}
     named = [v for k, v in t.items() if k != "total"]
     if named and "total" in t:
-        t["other"] = max(t["total"] - sum(named), 0.0)
+        t["host"] = max(t["total"] - sum(named), 0.0)
     return t
 
 
@@ -106,7 +108,7 @@ def measure_case(render_fn, scene, renderer_name: str, repeats: int, warmup: int
         t1 = time.perf_counter()
         for _ in range(max(repeats, 1)):
             img = animation_frame()
-            frames.append(_with_other(img.timings) if renderer_name == "tbuffer"
+            frames.append(_with_host(img.timings) if renderer_name == "tbuffer"
                           else {k: float(v) for k, v in img.timings.items() if v is not None})
             if max_seconds is not None and time.perf_counter() - t1 > max_seconds:
                 break
@@ -219,6 +221,10 @@ class _Bench:
         n += 2 * (len(c.sphere_subdivisions) + len(c.resolutions) + len(c.betas))
         n += len(c.tile_heights) + (1 if c.goal_1m else 0) + (len(FEATURES) if c.features else 0)
         n += 1 if c.floor_big_subdivisions is not None else 0
+        if c.anchors:
+            n += len(c.anchor_scenes) + (1 if c.dense else 0)
+        if c.scaling:
+            n += len(c.scaling_triangles) + len(c.scaling_resolutions)
         return n
 
     def step(self, what: str):
@@ -239,12 +245,12 @@ class _Bench:
             self.step(f"T-Buffer {scene.name}")
         return case
 
-    def run_tbuffer_around(self, scene, repeats, between, **extra):
+    def run_tbuffer_around(self, scene, repeats, between, step=True, **extra):
         """The T-Buffer's `repeats` frames half before and half after `between(before)`
         (the other renderers' frames), so that a ratio of the two sees the same spells of
         machine noise; returns (the merged case, what `between` returned)."""
         half = max(repeats // 2, 1)
-        before = self.run_tbuffer(scene, repeats=repeats - half, **extra)
+        before = self.run_tbuffer(scene, repeats=repeats - half, step=step, **extra)
         middle = between(before)
         after = self.run_tbuffer(scene, repeats=half, step=False, **extra)
         return merge_cases(before, after), middle
@@ -281,6 +287,34 @@ class _Bench:
                              threads=c.threads, max_seconds=c.case_seconds,
                              warmup_min_seconds=c.warmup_min_seconds)
 
+    def anchor_kw(self) -> dict:
+        c = self.config
+        return dict(repeats=c.floor_repeats, warmup=c.floor_warmup, threads=c.anchor_threads,
+                    max_seconds=c.case_seconds, warmup_min_seconds=c.warmup_min_seconds)
+
+    def run_anchors(self, scene, label: str) -> dict:
+        """Issue 27's anchors of `scene`: the Embree floor, Embree's coherent packets and
+        llvmpipe between the two halves of the T-Buffer's frames (anchor_record)."""
+        from ..anchors import measure_llvmpipe, measure_packets
+
+        def between(before):
+            return (self.run_floor(scene), measure_packets(scene, **self.anchor_kw()),
+                    measure_llvmpipe(scene, **self.anchor_kw()))
+        tb, (floor, packets, gl) = self.run_tbuffer_around(scene, self.config.repeats, between,
+                                                           step=False, anchor=label)
+        self.step(f"anchors {label}")
+        return anchor_record(label, attach_floor(tb, floor), packets, gl)
+
+    def run_scaling_point(self, scene, axis: str) -> dict:
+        """One point of a scaling sweep: the T-Buffer, then Embree's packets and llvmpipe."""
+        from ..anchors import measure_llvmpipe, measure_packets
+        tb = self.run_tbuffer(scene, repeats=self.config.sweep_repeats, step=False,
+                              sweep=f"scaling_{axis}")
+        out = anchor_record(axis, tb, measure_packets(scene, **self.anchor_kw()),
+                            measure_llvmpipe(scene, **self.anchor_kw()))
+        self.step(f"scaling {axis} {scene.name} {scene.camera.width}x{scene.camera.height}")
+        return out
+
     def sweep_point(self, scene, sweep: str) -> list[dict]:
         """One point of a resolution or velocity sweep: the T-Buffer case, then the Embree
         floor and the ray tracer (capped by size), each with the floor beside it."""
@@ -309,6 +343,23 @@ def attach_floor(case: dict, floor: dict) -> dict:
     case.update(floor=floor, floor_seconds=fs,
                 floor_ratio=(total / fs) if (total and fs) else None)
     return case
+
+
+def anchor_record(label: str, tbuffer: dict, packets: dict, llvmpipe: dict) -> dict:
+    """One anchor case: the T-Buffer case (its Embree floor attached, where measured),
+    Embree's packets and llvmpipe, and the T-Buffer's total over each."""
+    t = case_total(tbuffer)
+
+    def over(anchor):
+        s = anchor.get("seconds") if anchor.get("status") == "ok" else None
+        return (t / s) if (t and s) else None
+    return {"case": label, "scene": tbuffer["scene"], "beta": tbuffer["beta"],
+            "width": tbuffer["width"], "height": tbuffer["height"],
+            "triangles": tbuffer.get("triangles") or packets.get("triangles"),
+            "tbuffer": tbuffer, "packets": packets, "llvmpipe": llvmpipe,
+            "tbuffer_seconds": t, "floor_seconds": tbuffer.get("floor_seconds"),
+            "tbuffer_over_floor": tbuffer.get("floor_ratio"),
+            "tbuffer_over_packets": over(packets), "tbuffer_over_llvmpipe": over(llvmpipe)}
 
 
 def _counts(case) -> dict:
@@ -405,6 +456,25 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
             tb = b.run_tbuffer(scene, repeats=max(3, min(config.sweep_repeats, 5)),
                                goal="floor_big")
             goal_cases.append(attach_floor(tb, b.run_floor(scene)))
+        anchor_cases = []
+        if config.anchors:
+            for name, beta in config.anchor_scenes:
+                anchor_cases.append(b.run_anchors(table_scene(name, beta, config.size, False),
+                                                  f"{name} {config.size}x{config.size} {beta:g}c"))
+            if config.dense:
+                w, h = config.dense_size
+                scene = dense_scene(w, h, 0.9, subdivisions=config.dense_subdivisions)
+                anchor_cases.append(b.run_anchors(scene, f"dense {w}x{h} 0.9c"))
+        scaling = {"triangles": [], "resolution": []}
+        if config.scaling:
+            w, h = config.scaling_size
+            for subdivisions, count in config.scaling_triangles:
+                n = int(math.ceil(math.sqrt(count)))
+                scene = sphere_grid_scene(subdivisions, w, h, 0.9, n=n, count=count)
+                scaling["triangles"].append(b.run_scaling_point(scene, "triangles"))
+            for w, h in config.scaling_resolutions:
+                scene = dense_scene(w, h, 0.9, subdivisions=config.dense_subdivisions)
+                scaling["resolution"].append(b.run_scaling_point(scene, "resolution"))
     finally:
         b.close()
     machine["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
@@ -415,7 +485,8 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
         "raytracer": {"available": b.rt is not None, "note": b.rt_reason or None},
         "cases": cases, "sweeps": sweeps, "goal_cases": goal_cases,
-        "shadow_cases": shadow_cases, "runtime_cases": runtime_cases, "wall_seconds": None,
+        "shadow_cases": shadow_cases, "runtime_cases": runtime_cases,
+        "anchor_cases": anchor_cases, "scaling": scaling, "wall_seconds": None,
     }
     results["goals"] = check_goals(results)
     results["wall_seconds"] = time.perf_counter() - t_start

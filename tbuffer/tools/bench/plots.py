@@ -91,4 +91,57 @@ def write_plots(results: dict, folder) -> list[Path]:
             fig.savefig(tmp, format="png")
         plt.close(fig)
         written.append(path)
+    return written + _scaling_plots(results, folder, plt)
+
+
+def _anchor_ms(a):
+    return a["seconds"] * 1000 if a and a.get("status") == "ok" and a.get("seconds") else None
+
+
+def _scaling_plots(results: dict, folder: Path, plt) -> list[Path]:
+    """Goal 6: scaling_triangles.png and scaling_resolution.png, log-log, the T-Buffer's
+    frame and host time beside Embree's packets and llvmpipe."""
+    written = []
+    specs = {"triangles": ("triangles", lambda a: a["triangles"],
+                           "Frame time against triangle count (sphere grids, 0.9c, {size})"),
+             "resolution": ("pixels", lambda a: a["width"] * a["height"],
+                            "Frame time against resolution (dense case, {tri} triangles, 0.9c)")}
+    for axis, pts in (results.get("scaling") or {}).items():
+        pts = [a for a in pts if a.get("triangles")]
+        if not pts or axis not in specs:
+            continue
+        xlabel, xkey, title = specs[axis]
+        lines = [("T-Buffer frame (0.9c)", "o-", lambda a: (a["tbuffer_seconds"] or 0) * 1000 or None),
+                 ("T-Buffer host time", "o:", lambda a: 1000 * ((a["tbuffer"].get("seconds") or {})
+                                                               .get("host") or 0) or None),
+                 ("Embree coherent packets", "s-", lambda a: _anchor_ms(a["packets"])),
+                 ("Mesa llvmpipe", "^-", lambda a: _anchor_ms(a["llvmpipe"]))]
+        fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=110)
+        drawn = False
+        for label, style, value in lines:
+            xy = [(xkey(a), value(a)) for a in pts if value(a)]
+            if xy:
+                ax.plot(*zip(*xy), style, label=label, linewidth=1.8)
+                drawn = True
+        for a in pts:                             # points past the memory limit, named
+            if a["tbuffer"].get("status") == "error":
+                ax.annotate("T-Buffer: error", (xkey(a), ax.get_ylim()[0]), fontsize=7,
+                            rotation=90, va="bottom")
+        if not drawn:
+            plt.close(fig)
+            continue
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("milliseconds per frame (median)")
+        size = f"{pts[0]['width']}x{pts[0]['height']}"
+        ax.set_title(title.format(size=size, tri=f"{pts[0]['triangles']:,}"), fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = folder / f"scaling_{axis}.png"
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, format="png")
+        plt.close(fig)
+        written.append(path)
     return written

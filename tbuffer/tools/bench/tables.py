@@ -54,9 +54,9 @@ def _stage_keys(cases) -> list[str]:
         if c.get("renderer") != "tbuffer":
             continue
         for k in (c.get("seconds") or {}):
-            if k not in keys and k not in ("total", "other"):
+            if k not in keys and k not in ("total", "host"):
                 keys.append(k)
-    return keys + ["other", "total"]
+    return keys + ["host", "total"]
 
 
 def _own_stages(case) -> str:
@@ -105,7 +105,10 @@ def result_tables(results: dict) -> list[Table]:
         notes = [f"Stage times in ms: medians over {results.get('config', {}).get('repeats', '?')} "
                  "steady-state T-Buffer frames (ray tracer: "
                  f"{results.get('config', {}).get('rt_repeats', '?')}); scan = setup + binning, "
-                 "tbuffer = raster + compare/replace, other = total minus the named stages; "
+                 "tbuffer = raster + compare/replace (device times, OpenCL marker events); "
+                 "host = the frame's wall time minus those device stages (host-side checks "
+                 "and setup, uploads, enqueueing, read-back); every timed frame is a new "
+                 "imaging time, as in an animation; "
                  "the ray tracer's own stages are listed apart.",
                  FLOOR_NOTE,
                  "Paper columns: Hsiung, Thibadeau & Wu (1990) on 1990 hardware, in seconds; "
@@ -120,6 +123,8 @@ def result_tables(results: dict) -> list[Table]:
                        None)
         if st_note:
             notes.append(f"Ray-tracer stages: {st_note}.")
+        if not rows:                 # a run of the anchors or the scaling sweeps alone
+            continue
         tables.append(Table(
             f"Table {table}: {name} at {beta:.1f}c",
             ["renderer", "shadows", "polygons", "triangles", "resolution",
@@ -201,6 +206,75 @@ def result_tables(results: dict) -> list[Table]:
         tables.append(Table("Goal cases against the Embree floor",
                             ["case", "scene", "T-Buffer total ms", "Embree floor ms",
                              "total / floor", "floor BVH build ms"], rows, [FLOOR_NOTE]))
+    return tables + anchor_tables(results)
+
+
+ANCHOR_NOTE = ("Anchors (issue 27), measured in this run between the two halves of the "
+               "T-Buffer's frames: the same triangles at rest (the classical picture), camera "
+               "and pixels. Embree packets: our ctypes + numba binding to Embree 4, "
+               "rtcIntersect8/16 (the widest native packet) with the coherent flag, rays made "
+               "in compiled code every frame, a BVH of high build quality, primary hits (t, "
+               "primID) only. llvmpipe: Mesa's OpenGL rasterizer through EGL and moderngl, "
+               "depth test, back faces culled on closed surfaces, draw + glFinish. Both on "
+               "the threads shown. T-Buffer ms: its relativistic frame at the case's beta.")
+
+
+SCALING_NOTE = ("Each point: the T-Buffer's frames (a new imaging time each), then Embree's "
+                "coherent packets and llvmpipe on the same triangles at rest, camera and "
+                "pixels (as in the anchors table). A point past the device's memory shows the "
+                "T-Buffer's error instead of a time.")
+
+
+def _anchor_ms(a) -> str:
+    if not a:
+        return "n/a"
+    if a.get("status") != "ok":
+        return f"{a.get('status', 'n/a')}: {a.get('note', '')}".rstrip(": ")
+    return _ms(a.get("seconds"))
+
+
+def anchor_tables(results: dict) -> list[Table]:
+    """The anchors table (issue 27) and the scaling sweeps (goal 6)."""
+    tables = []
+    ac = results.get("anchor_cases") or []
+    if ac:
+        rows = []
+        for a in ac:
+            tb, p, g = a["tbuffer"], a["packets"], a["llvmpipe"]
+            status = "" if tb.get("status") == "ok" else f" ({tb.get('status')}: {tb.get('note')})"
+            sec = tb.get("seconds") or {}
+            rows.append([a["case"], _int(a.get("triangles")), _ms(a["tbuffer_seconds"]) + status,
+                         _ms(sec.get("host")), _anchor_ms(p), _anchor_ms(g),
+                         _ms(a.get("floor_seconds")), _ratio(a["tbuffer_over_packets"]),
+                         _ratio(a["tbuffer_over_llvmpipe"]), _ratio(a.get("tbuffer_over_floor")),
+                         f"{p.get('threads', '?')} / {g.get('threads', '?')}"
+                         + (f", packets of {p['packet']}" if p.get("packet") else "")])
+        tables.append(Table("Anchors: Embree packets and Mesa llvmpipe (issue 27)",
+                            ["case", "triangles", "T-Buffer ms", "T-Buffer host ms",
+                             "Embree packets ms", "llvmpipe ms", "Embree floor ms",
+                             "T-Buffer / packets", "T-Buffer / llvmpipe", "T-Buffer / floor",
+                             "anchor threads"], rows,
+                            [ANCHOR_NOTE, "Goal (issue 27): T-Buffer / packets <= 0.5x and "
+                             "T-Buffer / llvmpipe <= 0.5x.", FLOOR_NOTE], left=1))
+    for axis, pts in (results.get("scaling") or {}).items():
+        if not pts:
+            continue
+        rows = []
+        for a in pts:
+            tb = a["tbuffer"]
+            sec = tb.get("seconds") or {}
+            status = "" if tb.get("status") == "ok" else f" ({tb.get('status')}: {tb.get('note')})"
+            rows.append([_int(a.get("triangles")), f"{a['width']}x{a['height']}",
+                         _ms(a["tbuffer_seconds"]) + status, _ms(sec.get("host")),
+                         _mib(tb.get("device_buffer_bytes")), _mib(tb.get("peak_memory_bytes")),
+                         _anchor_ms(a["packets"]), _anchor_ms(a["llvmpipe"]),
+                         _ratio(a["tbuffer_over_packets"]), _ratio(a["tbuffer_over_llvmpipe"])])
+        what = ("sphere grids at 0.9c" if axis == "triangles" else "the dense case at 0.9c")
+        tables.append(Table(f"Scaling: frame time against {axis} ({what})",
+                            ["triangles", "resolution", "T-Buffer ms", "T-Buffer host ms",
+                             "device MiB", "peak RSS MiB", "Embree packets ms", "llvmpipe ms",
+                             "T-Buffer / packets", "T-Buffer / llvmpipe"], rows,
+                            [SCALING_NOTE], left=2))
     return tables
 
 
