@@ -108,6 +108,7 @@ class BenchConfig:
     scaling_size: tuple = DENSE_SIZE
     scaling_triangles: list = field(default_factory=lambda: list(SCALING_TRIANGLES))
     scaling_resolutions: list = field(default_factory=lambda: list(SCALING_RESOLUTIONS))
+    scaling_repeats: int = 5         # frames per point and renderer (10M triangles: seconds each)
 
     @classmethod
     def full(cls, **kw):
@@ -122,7 +123,8 @@ class BenchConfig:
                     rt_budget_seconds=100.0, floor_repeats=5, floor_warmup=1,
                     floor_big_subdivisions=None, dense=False,
                     scaling_triangles=[(1, 16), (3, 16), (5, 16), (6, 16)],
-                    scaling_resolutions=[(256, 256), (512, 512), (1920, 1080)])
+                    scaling_resolutions=[(256, 256), (512, 512), (1920, 1080)],
+                    scaling_repeats=3)
         base.update(kw)
         return cls(**base)
 
@@ -138,7 +140,7 @@ class BenchConfig:
                     floor_big_subdivisions=1, floor_big_size=(64, 36), runtimes=False,
                     anchor_scenes=(("teapot", 0.9),), dense_size=(64, 36), dense_subdivisions=1,
                     scaling_size=(48, 32), scaling_triangles=[(0, 16), (1, 16)],
-                    scaling_resolutions=[(32, 32), (64, 36)])
+                    scaling_resolutions=[(32, 32), (64, 36)], scaling_repeats=1)
         # (the shadow scenes then render at 48x32: measured, not judged)
         base.update(kw)
         return cls(**base)

@@ -287,9 +287,10 @@ class _Bench:
                              threads=c.threads, max_seconds=c.case_seconds,
                              warmup_min_seconds=c.warmup_min_seconds)
 
-    def anchor_kw(self) -> dict:
+    def anchor_kw(self, repeats=None) -> dict:
         c = self.config
-        return dict(repeats=c.floor_repeats, warmup=c.floor_warmup, threads=c.anchor_threads,
+        return dict(repeats=repeats or c.floor_repeats, warmup=c.floor_warmup,
+                    threads=c.anchor_threads,
                     max_seconds=c.case_seconds, warmup_min_seconds=c.warmup_min_seconds)
 
     def run_anchors(self, scene, label: str) -> dict:
@@ -308,10 +309,10 @@ class _Bench:
     def run_scaling_point(self, scene, axis: str) -> dict:
         """One point of a scaling sweep: the T-Buffer, then Embree's packets and llvmpipe."""
         from ..anchors import measure_llvmpipe, measure_packets
-        tb = self.run_tbuffer(scene, repeats=self.config.sweep_repeats, step=False,
-                              sweep=f"scaling_{axis}")
-        out = anchor_record(axis, tb, measure_packets(scene, **self.anchor_kw()),
-                            measure_llvmpipe(scene, **self.anchor_kw()))
+        n = self.config.scaling_repeats
+        tb = self.run_tbuffer(scene, repeats=n, step=False, sweep=f"scaling_{axis}")
+        out = anchor_record(axis, tb, measure_packets(scene, **self.anchor_kw(n)),
+                            measure_llvmpipe(scene, **self.anchor_kw(n)))
         self.step(f"scaling {axis} {scene.name} {scene.camera.width}x{scene.camera.height}")
         return out
 
