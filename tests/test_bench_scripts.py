@@ -63,3 +63,14 @@ def test_every_bench_script_is_tested():
     tested = {"doppler_cost.py", "doppler_texture_cost.py", "fuzz.py", "startup.py",
               "view_latency.py"}
     assert {p.name for p in BENCH.glob("*.py")} == tested
+
+
+@pytest.mark.slow
+def test_kernel_profile_script_lists_stages_and_kernels(capsys):
+    main = runpy.run_path(str(BENCH / "kernel_profile.py"))["main"]
+    assert main(["--frames", "2", "--width", "48", "--height", "27", "--subdivisions", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "dense_9600 48x27 0.9c, 9,600 triangles" in out
+    for line in ("scan", "tbuffer", "shading", "host", "total", "setup_triangles", "raster_tiles",
+                 "resolve_shade"):
+        assert f"\n{line} " in out, (line, out)
