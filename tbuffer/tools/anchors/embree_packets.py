@@ -193,13 +193,23 @@ class EmbreePackets:
 
     def __init__(self, scene, threads: int | None = 2, packet: int | None = None):
         from ...geometry import build_geometry
+        if packet not in (None, 8, 16):
+            raise TBufferError(f"Embree packets: packet size must be 8 or 16, got {packet}")
         lib = _load()
         self.lib = lib
+        self.device = self.scene = self._pool = None
         self.threads = max(int(threads or os.cpu_count() or 1), 1)
         g = build_geometry(scene)
         self.triangles = int(len(g.v0))
         if self.triangles == 0:
             raise TBufferError("Embree packets: the scene has no triangles")
+        try:
+            self._build(lib, g, scene.camera, packet)
+        except BaseException:
+            self.close()
+            raise
+
+    def _build(self, lib, g, cam, packet):
         self.device = lib.rtcNewDevice(f"threads={self.threads}".encode())
         if not self.device:
             raise TBufferError("Embree packets: rtcNewDevice failed")
@@ -207,8 +217,6 @@ class EmbreePackets:
         if packet is None:
             packet = 16 if lib.rtcGetDeviceProperty(
                 self.device, RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED) else 8
-        if packet not in (8, 16):
-            raise TBufferError(f"Embree packets: packet size must be 8 or 16, got {packet}")
         self.packet = packet
         t0 = time.perf_counter()
         self.scene = lib.rtcNewScene(self.device)
@@ -238,7 +246,6 @@ class EmbreePackets:
         # RTCIntersectArguments: flags, feature_mask, then null context/filter/intersect
         self._args = np.zeros(8, np.uint64)
         self._args.view(np.uint32)[:2] = (RTC_RAY_QUERY_FLAG_COHERENT, RTC_FEATURE_FLAG_ALL)
-        cam = scene.camera
         basis = cam.basis()
         self.width, self.height = int(cam.width), int(cam.height)
         self._origin = np.asarray(cam.position, np.float32)
