@@ -60,8 +60,8 @@ def test_fuzz_script_reports_the_case_count_and_failures(capsys):
 
 
 def test_every_bench_script_is_tested():
-    tested = {"doppler_cost.py", "doppler_texture_cost.py", "fuzz.py", "startup.py",
-              "view_latency.py"}
+    tested = {"doppler_cost.py", "doppler_texture_cost.py", "fuzz.py", "kernel_profile.py",
+              "startup.py", "view_latency.py"}
     assert {p.name for p in BENCH.glob("*.py")} == tested
 
 
