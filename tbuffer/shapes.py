@@ -332,7 +332,7 @@ def lattice(center=(0, 0, 0), count=12, spacing=1.0, node_radius=0.12, rod_radiu
                  corner_uv=np.tile(ball.corner_uv, (len(nodes), 1, 1)))
     length = (count - 1) * spacing
     rods = []
-    for axis in range(3):
+    for axis in range(3 if count > 1 else 0):      # one node: a ball and no rods
         a, b = [i for i in range(3) if i != axis]
         for u in k:
             for v in k:

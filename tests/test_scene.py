@@ -164,3 +164,16 @@ def test_indexed_mesh_gives_the_same_triangles():
             np.testing.assert_array_equal(g.vertices[g.faces[:, k]], v)
         assert len(g.vertex_frame) == len(g.vertices)
         np.testing.assert_array_equal(g.vertex_frame[g.faces[:, 0]], g.frame_index)
+
+
+def test_lattice_of_one_node_is_a_ball_without_rods():
+    """count = 1: rods of length 0 would divide by zero (found by the long fuzz run)."""
+    import warnings
+    from tbuffer import shapes
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        one = shapes.lattice(count=1, node_radius=0.5)
+        two = shapes.lattice(count=2)
+    assert one.polygons == 80 and one.closed
+    assert np.allclose(np.linalg.norm(one.vertices, axis=1), 0.5)
+    assert two.polygons == 8 * 80 + 12 * 10
