@@ -9,6 +9,7 @@ import functools
 import json
 import os
 import tempfile
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,14 @@ from .errors import TBufferError
 BACKGROUND_ID = np.uint32(2**32 - 1)
 CORE_CHANNELS = ("R", "G", "B", "T", "Z", "ID", "OBJ")
 OUTPUT_TYPES = (".exr", ".png")
+# OpenEXR's lossless compressions (PXR24, B44 and DWA round float32 data: never used here).
+# Measured on a 512x512 teapot frame (8 channels, 8 MB raw), one core, loaded VM (issue 27):
+# none 14 ms 8.2 MB, rle 36 ms 1.6 MB, zips 56 ms 485 kB, zip 43 ms 431 kB, piz 54 ms
+# 549 kB, zstd 21 ms 323 kB. zstd is the fastest that compresses, and the smallest; it needs
+# OpenEXR 3.4 or later to read, so single images keep zip, which every reader knows.
+EXR_COMPRESSIONS = ("none", "rle", "zips", "zip", "piz", "zstd")
+EXR_COMPRESSION = "zip"
+PNG_COMPRESSION = 6              # zlib level (Pillow's default); 0 none .. 9 smallest
 
 
 @dataclass
@@ -82,17 +91,32 @@ class Image:
         which takes the options)."""
         return channel_panels(self, *channels, **options)
 
-    def save(self, path, exposure: float = 0.0, tonemap: str = "clip") -> Path:
-        """Write .exr (all channels, linear) or .png (tone-mapped preview) atomically."""
+    def save(self, path, exposure: float = 0.0, tonemap: str = "clip",
+             exr_compression: str = EXR_COMPRESSION, png_compression: int = PNG_COMPRESSION
+             ) -> Path:
+        """Write .exr (all channels, linear; exr_compression one of EXR_COMPRESSIONS) or
+        .png (tone-mapped preview; png_compression a zlib level 0-9) atomically."""
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix == ".exr":
-            write_exr(path, self.channels(), self.info)
+            write_exr(path, self.channels(), self.info, exr_compression)
         elif suffix == ".png":
-            write_png(path, preview_rgb8(self.rgb, exposure, tonemap))
+            write_png(path, preview_rgb8_fast(self.rgb, exposure, tonemap), png_compression)
         else:
             check_writable(path, OUTPUT_TYPES)
         return path
+
+
+_umask_lock = threading.Lock()
+
+
+def _umask() -> int:
+    """The process's umask. Reading it means setting it for a moment: the lock keeps another
+    writer thread (tbuffer batch writes on several) from reading that 0 as the umask."""
+    with _umask_lock:
+        umask = os.umask(0)
+        os.umask(umask)
+    return umask
 
 
 @contextmanager
@@ -106,9 +130,7 @@ def atomic_output(path: Path):
     except OSError as e:
         raise TBufferError(f"{path}: cannot write there ({e.strerror})") from None
     os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)          # mkstemp's 0600 would stick to the final file
+    os.chmod(tmp, 0o666 & ~_umask())       # mkstemp's 0600 would stick to the final file
     try:
         yield Path(tmp)
         try:
@@ -136,9 +158,31 @@ def check_writable(path, suffixes=None) -> Path:
     return path
 
 
-def write_exr(path: Path, channels: dict, info: dict | None = None) -> None:
+def exr_compression(name: str):
+    """OpenEXR's constant for one of EXR_COMPRESSIONS; TBufferError for another name, or
+    for zstd where the installed OpenEXR predates it."""
     import OpenEXR
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if name not in EXR_COMPRESSIONS:
+        raise TBufferError(f"unknown EXR compression {name!r} (use one of "
+                           f"{', '.join(EXR_COMPRESSIONS)})")
+    value = getattr(OpenEXR, f"{'NO' if name == 'none' else name.upper()}_COMPRESSION", None)
+    if value is None:
+        raise TBufferError(f"EXR compression {name!r} needs OpenEXR 3.4 or later (installed: "
+                           f"{getattr(OpenEXR, '__version__', 'unknown')}); use zip")
+    return value
+
+
+def check_png_compression(level, what: str = "PNG compression") -> int:
+    """A zlib level 0-9 for PNG output, else TBufferError."""
+    if isinstance(level, bool) or not isinstance(level, int) or not 0 <= level <= 9:
+        raise TBufferError(f"{what} must be a zlib level 0-9, got {level!r}")
+    return level
+
+
+def write_exr(path: Path, channels: dict, info: dict | None = None,
+              compression: str = EXR_COMPRESSION) -> None:
+    import OpenEXR
+    header = {"compression": exr_compression(compression), "type": OpenEXR.scanlineimage}
     if info:
         header["tbuffer_info"] = json.dumps(info, default=str)
     with atomic_output(path) as tmp:
@@ -205,7 +249,8 @@ def read_exr(path) -> Image:
     try:
         with _quiet_native_output(), OpenEXR.File(str(path), separate_channels=True) as f:
             ch = {k: np.array(v.pixels) for k, v in f.channels().items()}
-            header = f.header()
+            # read inside: OpenEXR 3.5 empties the header's attributes when the file closes
+            info_text = f.header().get("tbuffer_info")
     except Exception as e:
         raise TBufferError(f"{path}: truncated or corrupt OpenEXR file (OpenEXR: {e})") from None
     missing = [c for c in ("R", "G", "B") if c not in ch]
@@ -217,9 +262,9 @@ def read_exr(path) -> Image:
         raise TBufferError(f"{path}: channel(s) {', '.join(odd)} differ in size from R "
                            f"({shape[1]}x{shape[0]}); subsampled channels are not supported")
     info = {}
-    if "tbuffer_info" in header:
+    if info_text is not None:
         try:
-            info = json.loads(header["tbuffer_info"])
+            info = json.loads(info_text)
         except (TypeError, ValueError):
             info = {}
     bg = np.full(shape, BACKGROUND_ID, np.uint32)
@@ -338,10 +383,11 @@ def png_bytes(rgb8: np.ndarray) -> bytes:
     return out.getvalue()
 
 
-def write_png(path: Path, rgb8: np.ndarray) -> None:
+def write_png(path: Path, rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> None:
     from PIL import Image as PILImage
+    level = check_png_compression(compression)
     with atomic_output(path) as tmp:
-        PILImage.fromarray(rgb8).save(tmp, format="PNG")
+        PILImage.fromarray(rgb8).save(tmp, format="PNG", compress_level=level)
 
 
 # ----------------------------------------------------------------------------- panels

@@ -402,6 +402,121 @@ def test_sigkill_of_the_batch_process_leaves_no_workers_and_the_next_run_says_so
     assert r.returncode == 0 and "interrupted" not in r.stderr
 
 
+# ----------------------------------------------------------------------------- overlapped writes
+
+def exr_compression_of(path: Path) -> str:
+    import OpenEXR
+    with OpenEXR.File(str(path)) as f:
+        return str(f.header()["compression"])
+
+
+@pytest.mark.slow
+def test_overlapped_writes_equal_sequential_ones_and_single_renders(tmp_path, renderer):
+    # One worker with 3 writer threads (groups of 2 frames: writes overlap the next renders)
+    # against writes in the render's own thread: the same files, bit for bit, every frame.
+    for name in ("overlap", "sequential"):
+        write_job(tmp_path, f"""
+            scene = "bars"
+            output = "{name}/{{index:02d}}.exr"
+            width = 40
+            height = 24
+            [sweep]
+            time = {{ start = 12.0, stop = 16.0, count = 9 }}
+            """, f"{name}.toml")
+    r = batch(["overlap.toml", "--workers", "1", "--writers", "3", "-q"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    r = batch(["sequential.toml", "--workers", "1", "--writers", "0", "-q"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert manifest(tmp_path / "overlap")["executor"] == \
+        "local pool, 1 worker process, 3 writer threads each"
+    for i in range(9):
+        a, b = read_exr(tmp_path / "overlap" / f"{i:02d}.exr"), \
+            read_exr(tmp_path / "sequential" / f"{i:02d}.exr")
+        assert a.info["channels"] == ["B", "D", "G", "ID", "OBJ", "R", "T", "Z"]
+        assert a.info["batch"]["index"] == i
+        for name in ("rgb", "t", "z", "prim_id", "obj_id"):
+            assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), (i, name)
+        assert np.array_equal(a.extra["D"], b.extra["D"])
+    frames = expand_job(load_job(tmp_path / "overlap.toml"))
+    for i in (0, 8):
+        assert_same_image(tmp_path / "overlap" / f"{i:02d}.exr", renderer.render(frames[i].scene))
+    assert exr_compression_of(tmp_path / "overlap" / "00.exr") == "Compression.ZSTD_COMPRESSION"
+    assert [e["status"] for e in manifest(tmp_path / "overlap")["frames"]] == ["rendered"] * 9
+    assert not list(tmp_path.rglob("*.part*"))                 # every write renamed into place
+
+
+@pytest.mark.slow
+def test_png_frames_are_the_preview_and_compression_is_chosen(tmp_path, renderer):
+    from tbuffer.image import preview_rgb8
+    from PIL import Image as PILImage
+    for level in (0, 9):
+        write_job(tmp_path, f"""
+            scene = "bars"
+            output = "png{level}/{{index}}.png"
+            width = 40
+            height = 24
+            exr_compression = "piz"
+            png_compression = {level}
+            exposure = 0.5
+            [sweep]
+            time = [12.0, 15.0]
+            """, f"png{level}.toml")
+        r = batch([f"png{level}.toml", "-q"], tmp_path)
+        assert r.returncode == 0, r.stderr
+    frames = expand_job(load_job(tmp_path / "png0.toml"))
+    for i, f in enumerate(frames):
+        expected = preview_rgb8(renderer.render(f.scene).rgb, 0.5)
+        for level in (0, 9):
+            with PILImage.open(tmp_path / f"png{level}" / f"{i}.png") as im:
+                assert np.array_equal(np.asarray(im.convert("RGB")), expected)
+    assert (tmp_path / "png0" / "0.png").stat().st_size > (tmp_path / "png9" / "0.png").stat().st_size
+    # an option on the command line wins over the job's
+    r = batch(["png0.toml", "--force", "-q", "--png-compression", "9"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "png0" / "0.png").read_bytes() == (tmp_path / "png9" / "0.png").read_bytes()
+
+
+def test_exr_compression_choices(tmp_path, renderer):
+    from tbuffer.image import EXR_COMPRESSIONS
+    img = renderer.render(tbuffer.load_scene("bars", width=24, height=16))
+    for name in EXR_COMPRESSIONS:                   # all lossless: the same pixels back
+        path = img.save(tmp_path / f"{name}.exr", exr_compression=name)
+        back = read_exr(path)
+        assert exr_compression_of(path) == f"Compression.{'NO' if name == 'none' else name.upper()}_COMPRESSION"
+        for ch in ("rgb", "t", "z", "prim_id", "obj_id"):
+            assert np.array_equal(getattr(back, ch), getattr(img, ch), equal_nan=True), (name, ch)
+    assert exr_compression_of(img.save(tmp_path / "default.exr")) == "Compression.ZIP_COMPRESSION"
+    with pytest.raises(tbuffer.TBufferError, match="unknown EXR compression 'pxr24'"):
+        img.save(tmp_path / "lossy.exr", exr_compression="pxr24")
+    assert not (tmp_path / "lossy.exr").exists()
+
+
+def test_a_failed_overlapped_write_is_reported_and_the_others_written(tmp_path, renderer):
+    # The worker's own loop, in this process: frame 2's folder is gone when its write comes.
+    from tbuffer.tools.batch import BatchRun, render_frames
+    job = load_job(write_job(tmp_path, """
+        scene = "bars"
+        output = "w/{index}/f.exr"
+        width = 24
+        height = 16
+        [sweep]
+        time = [12.0, 13.0, 14.0, 15.0]
+        """))
+    frames = expand_job(job)
+    for f in frames:
+        if f.index != 2:
+            f.output.parent.mkdir(parents=True)
+    results = render_frames(BatchRun(job, frames).tasks(None, None, writers=2))
+    assert [r["index"] for r in results] == [0, 1, 2, 3]
+    assert [r["status"] for r in results] == ["rendered", "rendered", "failed", "rendered"]
+    assert results[2]["error"] == (f"cannot write {frames[2].output}: {frames[2].output}: "
+                                   f"folder {frames[2].output.parent} does not exist")
+    for f in frames:
+        if f.index != 2:
+            assert_same_image(f.output, renderer.render(f.scene))
+    assert sorted(p.name for p in (tmp_path / "w").rglob("*") if p.is_file()) == ["f.exr"] * 3
+
+
 # ----------------------------------------------------------------------------- bad input
 
 BAD_JOBS = {
@@ -491,7 +606,8 @@ def test_pool_broken_between_wait_and_submit_loses_no_frame(monkeypatch):
             self.held = []
             pools.append(self)
 
-        def submit(self, fn, task):
+        def submit(self, fn, group):
+            (task,) = group                            # 3 frames, 2 workers: one per group
             first = len(pools) == 1
             if first and task["index"] == 2:          # frame 1's worker has just died
                 for f in self.held:
@@ -501,7 +617,7 @@ def test_pool_broken_between_wait_and_submit_loses_no_frame(monkeypatch):
             if first and task["index"] == 1:
                 self.held.append(f)                    # still running when its worker dies
             else:
-                f.set_result({"index": task["index"], "status": "rendered"})
+                f.set_result([{"index": task["index"], "status": "rendered"}])
             return f
 
         def shutdown(self, wait=True, cancel_futures=False):

@@ -24,18 +24,22 @@ import threading
 import time
 import uuid
 from collections import Counter, deque
+from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime, timezone
 from pathlib import Path
 
 import click
 
-from .batch_job import FrameSpec, Job, JobError, expand_job, load_job, output_state
+from .batch_job import (FrameSpec, Job, JobError, check_exr_compression, expand_job, load_job,
+                        output_state)
+from ..image import EXR_COMPRESSIONS
 from ..errors import TBufferError
 
 MANIFEST = "manifest.json"
 VIDEO_SUFFIXES = (".mp4", ".mov", ".mkv", ".webm", ".avi", ".gif")
 LOCAL_ATTEMPTS = 3            # a frame whose worker process dies is tried this many times
 MANIFEST_INTERVAL = 2.0       # seconds between manifest rewrites while running
+GROUP_FRAMES = 8              # frames a local worker gets at once (their writes overlap)
 FAULT_ENV = "TBUFFER_BATCH_FAULT"   # tests only: "crash:INDEX:MARKER" kills the worker once
 
 # --------------------------------------------------------------------------- worker side
@@ -78,15 +82,14 @@ def save_frame(img, task: dict) -> None:
     """Write a rendered frame to its output (temporary name + rename), tagged with its key."""
     img.info["batch"] = {"job": task["job"], "index": task["index"], "key": task["key"]}
     out = Path(task["output"])
-    img.save(out, exposure=task.get("exposure", 0.0), tonemap=task.get("tonemap", "clip"))
+    img.save(out, exposure=task.get("exposure", 0.0), tonemap=task.get("tonemap", "clip"),
+             exr_compression=task["exr_compression"], png_compression=task["png_compression"])
 
 
-def render_frame(task: dict) -> dict:
-    """Render one frame (runs in a worker process). With task['write'], the worker writes the
-    file itself (the local pool: same file system); otherwise the Image goes back in the result.
-
-    Never raises for a render error: the result says 'failed' with the message, and 'fatal'
-    when the renderer itself cannot start."""
+def _render(task: dict) -> tuple[dict, object]:
+    """(the frame's result, its Image or None) in this worker process. Never raises for a
+    render error: the result says 'failed' with the message, and 'fatal' when the renderer
+    itself cannot start."""
     index = task["index"]
     result = {"index": index, "worker": f"{socket.gethostname()}:{os.getpid()}"}
     with _render_lock:
@@ -95,7 +98,8 @@ def render_frame(task: dict) -> dict:
             renderer = _renderer(task["renderer"], task.get("device"), task.get("threads"))
         except Exception as e:
             return result | {"status": "failed", "fatal": True,
-                             "error": f"cannot start the {task['renderer']} renderer: {_one_line(e)}"}
+                             "error": f"cannot start the {task['renderer']} renderer: "
+                                      f"{_one_line(e)}"}, None
         setup = time.perf_counter() - t0
         _maybe_fault(index)
         t1 = time.perf_counter()
@@ -104,21 +108,64 @@ def render_frame(task: dict) -> dict:
         except Exception as e:
             return result | {"status": "failed", "error": _one_line(e),
                              "seconds": time.perf_counter() - t1,
-                             "device": renderer.batch_device}
+                             "device": renderer.batch_device}, None
         seconds = time.perf_counter() - t1
     result |= {"status": "rendered", "seconds": seconds,
                "device": img.info.get("device", renderer.batch_device)}
     if setup > 0.01:
         result["setup_seconds"] = setup
-    if task.get("write"):
-        try:
-            save_frame(img, task)
-        except Exception as e:
-            return result | {"status": "failed",
-                             "error": f"cannot write {task['output']}: {_one_line(e)}"}
-    else:
+    return result, img
+
+
+def render_frame(task: dict) -> dict:
+    """Render one frame on a Dask worker: the Image goes back in the result (this process
+    writes it: a cluster needs no shared file system). Never raises for a render error."""
+    result, img = _render(task)
+    if img is not None:
         result["image"] = img
     return result
+
+
+_writers: ThreadPoolExecutor | None = None      # a local pool worker's writer threads
+
+
+def render_frames(tasks: list[dict]) -> list[dict]:
+    """Render a few frames in order in a local pool worker, which writes their files (same
+    file system): each frame's file is written on the worker's writer threads while the
+    next frames render (OpenEXR and Pillow encode without the GIL), at most task['writers']
+    writes at a time (0: each frame is written before the next renders). Returns every
+    frame's result once its file is written or has failed; a frame whose write failed is
+    'failed' with the message. Stops at a 'fatal' result."""
+    global _writers
+    writers = tasks[0]["writers"]
+    if _writers is None and writers:
+        _writers = ThreadPoolExecutor(writers, thread_name_prefix="batch-write")
+    results, writing = [], deque()
+
+    def settle(result, written, task):
+        try:
+            written() if callable(written) else written.result()
+        except Exception as e:
+            result |= {"status": "failed",
+                       "error": f"cannot write {task['output']}: {_one_line(e)}"}
+        results.append(result)
+
+    for task in tasks:
+        result, img = _render(task)
+        if img is None:
+            results.append(result)
+            if result.get("fatal"):
+                break
+            continue
+        if not writers:
+            settle(result, lambda: save_frame(img, task), task)
+            continue
+        while len(writing) >= writers:                # bounded: images wait in memory
+            settle(*writing.popleft())
+        writing.append((result, _writers.submit(save_frame, img, task), task))
+    while writing:
+        settle(*writing.popleft())
+    return sorted(results, key=lambda r: r["index"])
 
 
 def _worker_ctrl_c(signum, frame):
@@ -158,21 +205,30 @@ def exit_with_parent(parent_pid: int) -> None:
 # --------------------------------------------------------------------------- executors
 
 class LocalPool:
-    """A pool of worker processes (spawned, so no OpenCL state is ever forked). At most one
-    frame per worker is in flight; if a worker process dies, the pool is rebuilt and the
-    frames it may have held are tried again, up to LOCAL_ATTEMPTS times each."""
+    """A pool of worker processes (spawned, so no OpenCL state is ever forked). Each worker
+    gets a few frames at a time (render_frames: their writes overlap the next renders), at
+    most one such group per worker in flight. If a worker process dies, the pool is rebuilt
+    and the frames it may have held are tried again, up to LOCAL_ATTEMPTS times each."""
 
-    def __init__(self, workers: int, env: dict | None = None):
+    def __init__(self, workers: int, env: dict | None = None, writers: int = 1):
         self.workers = workers
         self.env = env or {}
-        self.description = f"local pool, {workers} worker process{'es' if workers > 1 else ''}"
+        self.writers = writers
+        self.description = (f"local pool, {workers} worker process{'es' if workers > 1 else ''}"
+                            f", {writers} writer thread{'s' if writers != 1 else ''} each")
+
+    def groups(self, tasks: list[dict]) -> deque:
+        """The frames in order, in groups of up to GROUP_FRAMES: at least 4 per worker, so
+        the last groups end together and the progress bar moves."""
+        size = max(1, min(GROUP_FRAMES, len(tasks) // (4 * self.workers)))
+        return deque(tasks[i:i + size] for i in range(0, len(tasks), size))
 
     def run(self, tasks: list[dict], on_result) -> None:
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
         from concurrent.futures.process import BrokenProcessPool
 
-        queue = deque(tasks)
+        queue = self.groups(tasks)
         attempts: Counter = Counter()
         ctx = mp.get_context("spawn")
         stop = False
@@ -184,37 +240,43 @@ class LocalPool:
             try:
                 while True:
                     while queue and not broken and not stop and len(inflight) < self.workers:
-                        t = queue.popleft()
+                        group = queue.popleft()
                         try:
-                            inflight[ex.submit(render_frame, t)] = t
+                            inflight[ex.submit(render_frames, group)] = group
                         except BrokenProcessPool:
                             # A worker died after wait() returned but before this submit
-                            # (the pool refuses new work as soon as it notices). The frame
-                            # never ran: it goes back unchanged; the frames in flight fail
+                            # (the pool refuses new work as soon as it notices). The frames
+                            # never ran: they go back unchanged; the frames in flight fail
                             # with BrokenProcessPool below and are retried as usual.
-                            queue.appendleft(t)
+                            queue.appendleft(group)
                             broken = True
                     if not inflight:
                         break
                     done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                     for f in done:
-                        t = inflight.pop(f)
+                        group = inflight.pop(f)
                         try:
-                            res = f.result()
+                            results = f.result()
                         except BrokenProcessPool:
                             broken = True
-                            attempts[t["index"]] += 1
-                            if attempts[t["index"]] < LOCAL_ATTEMPTS:
-                                queue.appendleft(t)
-                            else:
-                                stop = on_result({"index": t["index"], "status": "failed",
-                                                  "error": f"its worker process died "
-                                                           f"{LOCAL_ATTEMPTS} times"}) or stop
+                            again = []
+                            for t in group:
+                                attempts[t["index"]] += 1
+                                if attempts[t["index"]] < LOCAL_ATTEMPTS:
+                                    again.append(t)
+                                else:
+                                    stop = on_result({"index": t["index"], "status": "failed",
+                                                      "error": f"its worker process died "
+                                                               f"{LOCAL_ATTEMPTS} times"}) or stop
+                            if again:
+                                queue.appendleft(again)
                             continue
                         except Exception as e:   # e.g. an unpicklable result
-                            res = {"index": t["index"], "status": "failed", "error": _one_line(e)}
-                        res["attempts"] = attempts[t["index"]] + 1
-                        stop = on_result(res) or stop
+                            results = [{"index": t["index"], "status": "failed",
+                                        "error": _one_line(e)} for t in group]
+                        for res in results:
+                            res["attempts"] = attempts[res["index"]] + 1
+                            stop = on_result(res) or stop
             finally:
                 ex.shutdown(wait=True, cancel_futures=True)
 
@@ -443,6 +505,15 @@ class BatchRun:
             f.output.parent.mkdir(parents=True, exist_ok=True)
         self.folder.mkdir(parents=True, exist_ok=True)
 
+    def tasks(self, device: str | None, threads: int | None, writers: int) -> list[dict]:
+        """The frames to render as worker tasks (writers: a local worker's writer threads)."""
+        return [{"index": f.index, "renderer": self.job.renderer, "device": device,
+                 "threads": threads, "scene": f.scene, "output": str(f.output), "key": f.key,
+                 "job": str(self.job.path), "exposure": self.job.exposure,
+                 "tonemap": self.job.tonemap, "exr_compression": self.job.exr_compression,
+                 "png_compression": self.job.png_compression, "writers": writers}
+                for f in self.todo]
+
     def run(self, executor, device: str | None, threads: int | None, quiet: bool) -> None:
         from tqdm import tqdm
         self.executor_desc = executor.description
@@ -452,11 +523,7 @@ class BatchRun:
         bar = tqdm(total=len(self.frames), initial=done_before, unit="frame", desc="batch",
                    file=sys.stderr, dynamic_ncols=True, disable=quiet, smoothing=0.1,
                    mininterval=0.5 if sys.stderr.isatty() else 10.0)
-        write = isinstance(executor, LocalPool)   # same machine: workers write their files
-        tasks = [{"index": f.index, "renderer": self.job.renderer, "device": device,
-                  "threads": threads, "scene": f.scene, "output": str(f.output), "key": f.key,
-                  "job": str(self.job.path), "exposure": self.job.exposure,
-                  "tonemap": self.job.tonemap, "write": write} for f in self.todo]
+        tasks = self.tasks(device, threads, getattr(executor, "writers", 1))
         self._tasks = {t["index"]: t for t in tasks}
 
         def on_result(res: dict) -> bool:
@@ -643,9 +710,12 @@ def _cores() -> int:
 
 
 def _local_pool(workers: int | None, todo: int, renderer: str, device: str | None,
-                threads: int | None) -> tuple[LocalPool, int | None]:
-    """The local pool for `todo` frames (default: one worker per core), and the ray-tracing
-    threads per worker. The workers share the cores rather than each using all of them."""
+                threads: int | None, writers: int | None = None) -> tuple[LocalPool, int | None]:
+    """The local pool for `todo` frames (default: one worker per core, each with one writer
+    thread per core it has), and the ray-tracing threads per worker. The workers share the
+    cores rather than each using all of them. (On the 2-core VM, teapot 512x512 EXR frames:
+    2 workers with a writer each wrote 21-22 frames/s, 1 worker with 2 writers 13-16: one
+    process's renderer and writers share its GIL.)"""
     if device is not None and renderer == "tbuffer":
         from ..pipeline.devices import choose
         choose(device)               # a bad --device is a bad job: say so before any work
@@ -658,7 +728,7 @@ def _local_pool(workers: int | None, todo: int, renderer: str, device: str | Non
                 env[var] = str(share)
     if threads is None and renderer == "raytrace":
         threads = share
-    return LocalPool(n, env), threads
+    return LocalPool(n, env, share if writers is None else writers), threads
 
 
 @click.command("batch")
@@ -677,9 +747,16 @@ def _local_pool(workers: int | None, todo: int, renderer: str, device: str | Non
 @click.option("--device", help="OpenCL device for the tbuffer renderer on each worker.")
 @click.option("--threads", type=int, default=None,
               help="Ray-tracing threads per worker (raytrace; default: cores / workers).")
+@click.option("--writers", type=int, default=None,
+              help="Writer threads per local worker: frames are written while the next render "
+                   "(default: cores / workers; 0 writes each frame before the next renders).")
+@click.option("--exr-compression", type=click.Choice(EXR_COMPRESSIONS), default=None,
+              help="EXR compression, lossless (default: the job's exr_compression, else zstd).")
+@click.option("--png-compression", type=click.IntRange(0, 9), default=None,
+              help="PNG zlib level (default: the job's png_compression, else 1).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 def command(job_file, workers, scheduler, connect_timeout, dry_run, force, video, fps, device,
-            threads, quiet):
+            threads, writers, exr_compression, png_compression, quiet):
     """Render every frame of JOB.toml: a sweep over time, velocity or camera path.
 
     Frames already rendered are skipped, so a re-run of a killed job renders only what is
@@ -694,6 +771,11 @@ def command(job_file, workers, scheduler, connect_timeout, dry_run, force, video
         raise TBufferError(f"--fps must be a positive number, got {fps:g}")
     if threads is not None and threads < 1:
         raise TBufferError(f"--threads must be at least 1, got {threads}")
+    if writers is not None and writers < 0:
+        raise TBufferError(f"--writers must be 0 or more, got {writers}")
+    if writers is not None and scheduler:
+        raise TBufferError("--writers is for the local pool; with --scheduler this process "
+                           "writes the frames")
     if not (connect_timeout > 0 and math.isfinite(connect_timeout)):
         raise TBufferError(f"--connect-timeout must be a positive number of seconds, got "
                            f"{connect_timeout:g}")
@@ -703,6 +785,10 @@ def command(job_file, workers, scheduler, connect_timeout, dry_run, force, video
         if not video.parent.resolve().is_dir():
             raise TBufferError(f"--video {video}: folder {video.parent} does not exist")
     job = load_job(job_file)
+    if exr_compression is not None:
+        job.exr_compression = check_exr_compression(exr_compression, "--exr-compression")
+    if png_compression is not None:
+        job.png_compression = png_compression
     if job.renderer == "raytrace":
         try:
             from raytrace_ref import RayTracer  # noqa: F401
@@ -727,7 +813,7 @@ def command(job_file, workers, scheduler, connect_timeout, dry_run, force, video
             executor = DaskCluster(scheduler, connect_timeout)
         else:
             executor, threads = _local_pool(workers, len(run.todo), job.renderer, device,
-                                            threads)
+                                            threads, writers)
     restore_sigterm = _sigterm_as_interrupt()
     try:
         if executor is not None:

@@ -7,6 +7,8 @@ A job file (TOML) names a scene, a renderer, an output pattern and a sweep:
     output = "frames/frame_{index:04d}.exr" # relative to this file's folder unless absolute
     width = 256                             # optional image size overrides
     height = 256
+    exr_compression = "zstd"                # optional: none, rle, zips, zip, piz, zstd
+    png_compression = 1                     # optional: zlib level 0-9 of .png outputs
     [render]                                # optional scene render-setting overrides
     ambient = 0.2
     [sweep]
@@ -33,12 +35,14 @@ from typing import Any
 import numpy as np
 
 from ..errors import SceneError, TBufferError
+from ..image import EXR_COMPRESSIONS, check_png_compression, exr_compression
 from ..scene import (RENDER_KEYS, VECTOR_LIMIT, Scene, builtin_names, check_size, load_scene,
                      parse_section)
 
 RENDERERS = ("tbuffer", "raytrace")
 JOB_KEYS = ("scene", "renderer", "output", "width", "height", "render", "sweep",
-            "exposure", "tonemap", "name", "description")
+            "exposure", "tonemap", "exr_compression", "png_compression", "name",
+            "description")
 SWEEP_AXES = ("time", "beta", "position", "look_at")
 SWEEP_MODES = ("zip", "product")
 RANGE_KEYS = ("start", "stop", "count")
@@ -69,6 +73,11 @@ class Job:
     axes: list[tuple[str, list]] = field(default_factory=list)   # (axis name, values)
     exposure: float | str = 0.0
     tonemap: str = "clip"
+    # the encoders' settings (not in the frame key: they never change a pixel). zstd: the
+    # fastest lossless EXR compression that compresses, and the smallest (tbuffer/image.py);
+    # zlib level 1: PNG encodes ~2x faster than level 6 for ~30% more bytes
+    exr_compression: str = "zstd"
+    png_compression: int = 1
 
     @property
     def folder(self) -> Path:
@@ -152,6 +161,17 @@ def _axis_values(name: str, spec, src: str, kind: str) -> list:
                     f"got {spec!r}")
 
 
+def check_exr_compression(name, src: str) -> str:
+    """One of EXR_COMPRESSIONS that the installed OpenEXR writes, else JobError."""
+    if name not in EXR_COMPRESSIONS:
+        raise _err(src, f"exr_compression = {name!r} is not one of {', '.join(EXR_COMPRESSIONS)}")
+    try:
+        exr_compression(name)
+    except TBufferError as e:
+        raise _err(src, f"exr_compression: {e}") from None
+    return name
+
+
 def _resolve_scene(ref: str, folder: Path, src: str) -> Scene:
     if not isinstance(ref, str) or not ref:
         raise _err(src, f"'scene' must be a built-in name or a .toml path, got {ref!r}")
@@ -221,6 +241,14 @@ def load_job(path) -> Job:
         if data["tonemap"] not in ("clip", "reinhard"):
             raise _err(src, f"tonemap = {data['tonemap']!r} is not one of clip, reinhard")
         job.tonemap = data["tonemap"]
+    if "exr_compression" in data:
+        job.exr_compression = check_exr_compression(data["exr_compression"], src)
+    if "png_compression" in data:
+        try:
+            job.png_compression = check_png_compression(data["png_compression"],
+                                                        f"{src}: png_compression")
+        except TBufferError as e:
+            raise JobError(str(e)) from None
 
     sweep = data.get("sweep", {})
     if not isinstance(sweep, dict):
