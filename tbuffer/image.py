@@ -25,7 +25,7 @@ OUTPUT_TYPES = (".exr", ".png")
 # Measured on a 512x512 teapot frame (8 channels, 8 MB raw), one core, loaded VM (issue 27):
 # none 14 ms 8.2 MB, rle 36 ms 1.6 MB, zips 56 ms 485 kB, zip 43 ms 431 kB, piz 54 ms
 # 549 kB, zstd 21 ms 323 kB. zstd is the fastest that compresses, and the smallest; it needs
-# OpenEXR 3.4 or later to read, so single images keep zip, which every reader knows.
+# OpenEXR 3.5 or later to read, so single images keep zip, which every reader knows.
 EXR_COMPRESSIONS = ("none", "rle", "zips", "zip", "piz", "zstd")
 EXR_COMPRESSION = "zip"
 PNG_COMPRESSION = 6              # zlib level (Pillow's default); 0 none .. 9 smallest
@@ -167,7 +167,7 @@ def exr_compression(name: str):
                            f"{', '.join(EXR_COMPRESSIONS)})")
     value = getattr(OpenEXR, f"{'NO' if name == 'none' else name.upper()}_COMPRESSION", None)
     if value is None:
-        raise TBufferError(f"EXR compression {name!r} needs OpenEXR 3.4 or later (installed: "
+        raise TBufferError(f"EXR compression {name!r} needs OpenEXR 3.5 or later (installed: "
                            f"{getattr(OpenEXR, '__version__', 'unknown')}); use zip")
     return value
 
