@@ -36,6 +36,10 @@ from .kernel_args import ordered_args
 from .layouts import SHADOW_INFO, records
 from .opencl import wait_idle
 ENTRY_BYTES = 8         # an exact-list entry: (triangle, fine box) int2 (cl/shadow_bin.cl)
+# The exact lists' kernels, built as one program: every build costs a first frame ~130 ms
+# even from PoCL's cache (an empty kernel's program as much), on the 2-core VM; without
+# fragments (opaque scenes) the window, occupancy and binning kernels share one build.
+SHADOW_PROGRAM = ("shadow_window.cl", "shadow_bin.cl")
 FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)),
              ((0, -1, 0), (0, 0, 1)), ((0, 0, 1), (0, 1, 0)), ((0, 0, -1), (0, 1, 0))]
 
@@ -174,16 +178,18 @@ class ShadowStage:
                                          np.nonzero(~at_rest | geometry.translucent)[0])
         return self._occluder_cache[key]
 
+    def _defines(self) -> dict:
+        return {} if self.pretest else {"TB_NO_PRETEST": 1}
+
     def _receiver_kernel(self, name, fragments):
         """A kernel of cl/shadow_window.cl over the receivers, built for the A-Buffer's
         slots when there are fragments (ProgramCache keeps each build)."""
         slots = fragments[1] if fragments else 0
-        defines = {"TB_FRAGMENTS": slots} if slots else {}
-        return self.renderer.programs.kernel("shadow_window.cl", name, **defines)
+        defines = self._defines() | ({"TB_FRAGMENTS": slots} if slots else {})
+        return self.renderer.programs.kernel(SHADOW_PROGRAM, name, **defines)
 
     def _kernel(self, name):
-        defines = {} if self.pretest else {"TB_NO_PRETEST": 1}
-        return self.renderer.programs.kernel("shadow_bin.cl", name, **defines)
+        return self.renderer.programs.kernel(SHADOW_PROGRAM, name, **self._defines())
 
     def bin(self, plans, bits_buf, n_tiles: int, scene, geometry):
         """Fill the exact lists on the device (cl/shadow_bin.cl), one light after the other:
