@@ -496,6 +496,28 @@ def test_the_slice_pretest_changes_no_list(renderer):
         np.testing.assert_array_equal(a.rgb, b.rgb)
 
 
+def test_skipping_the_occupancy_pass_changes_no_image(renderer):
+    """Without the occupancy pass (every tile's bit set; the default where the exact lists'
+    triangles are few) the lists hold more entries (tiles no receiver reads) and the tiles
+    the receivers read the same triangles: the images are those of the pass, bit for bit."""
+    from tbuffer.pipeline.shadows import ShadowStage
+    plan = lambda n: [(0, 1, np.arange(n), (0.0, 1.0, 12, 1.0), 0)]     # noqa: E731
+    assert renderer.shadows._skip_occupancy(plan(12))           # a moving box: skipped
+    assert not renderer.shadows._skip_occupancy(plan(2000))
+    with_pass, without = tbuffer.Renderer(), tbuffer.Renderer()
+    with_pass.shadows = ShadowStage(with_pass, max_unoccupied_entries=0)
+    without.shadows = ShadowStage(without, max_unoccupied_entries=1 << 40)
+    for name in ("shadow_box", "shadow_sphere"):
+        scene = tbuffer.load_scene(name, width=96, height=64)
+        for time in (scene.camera.time, scene.camera.time + 1.5):
+            sc = scene.copy()
+            sc.camera.time = time
+            a, b = without.render(sc), with_pass.render(sc)
+            assert a.info["shadow_exact"]["exact_pairs"] > b.info["shadow_exact"]["exact_pairs"] > 0
+            for ch in ("rgb", "t", "z", "prim_id", "obj_id"):
+                np.testing.assert_array_equal(getattr(a, ch), getattr(b, ch))
+
+
 def test_worldlines_rebase_when_the_window_drifts(renderer):
     """_Worldlines keeps its float32 positions near the window's times: a small step keeps
     the reference time, a long one uploads positions at the new time (computed in float64)."""

@@ -40,6 +40,7 @@ ENTRY_BYTES = 8         # an exact-list entry: (triangle, fine box) int2 (cl/sha
 # even from PoCL's cache (an empty kernel's program as much), on the 2-core VM; without
 # fragments (opaque scenes) the window, occupancy and binning kernels share one build.
 SHADOW_PROGRAM = ("shadow_window.cl", "shadow_bin.cl")
+MAX_UNOCCUPIED_ENTRIES = 1 << 21   # 16 MB of list entries (ShadowStage._skip_occupancy)
 FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)),
              ((0, -1, 0), (0, 0, 1)), ((0, 0, 1), (0, 1, 0)), ((0, 0, -1), (0, 1, 0))]
 
@@ -74,8 +75,11 @@ class ShadowStage:
     lists of the other occluders every frame; see the module docstring."""
 
     def __init__(self, renderer, resolution: int = 512, tiles: int = 40, slices: int = 12,
-                 pretest: bool = True):
+                 pretest: bool = True, max_unoccupied_entries: int = MAX_UNOCCUPIED_ENTRIES):
         self.renderer = renderer
+        # max_unoccupied_entries: skip occupancy() where the lists cannot outgrow this (0:
+        # never skip; the lists' tiles that receivers read are the same either way).
+        self.max_unoccupied_entries = max_unoccupied_entries
         # pretest: shadow_bin_count's capsule test before each slice's hull (False: every
         # slice the full way; the lists are the same, a cross-check of the shortcut).
         self.pretest = bool(pretest)
@@ -161,6 +165,22 @@ class ShadowStage:
                *ordered_args("shadow_window.cl", "shadow_occupancy", tbuffer=tbuf, view=view_buf,
                              frames=frames_buf, lights=lights_buf, fragments=frag_buf,
                              info=info_buf, faces=r._faces_buf, bits=bits_buf))
+        return bits_buf
+
+    def _skip_occupancy(self, plans) -> bool:
+        """Few exact-list triangles: binning each into every tile of its bound costs less
+        than occupancy()'s pass over every pixel, and the tiles receivers read hold the same
+        triangles either way; the lists then hold at most max_unoccupied_entries."""
+        worst = sum(len(exact) * k * 6 * self.tiles ** 2 for _, _, exact, (_, _, k, _), _ in plans)
+        return worst <= self.max_unoccupied_entries
+
+    def every_tile(self, n_tiles: int):
+        """occupancy()'s buffer with every tile's bit set."""
+        import pyopencl as cl
+        n_words = (n_tiles + 31) // 32
+        bits_buf = self.renderer.buffers.get("shadow_occupancy", 4 * n_words)
+        cl.enqueue_fill_buffer(self.renderer.queue, bits_buf, np.uint32(0xFFFFFFFF), 0,
+                               4 * n_words)
         return bits_buf
 
     def _occluders(self, geometry, light_frame: int):
@@ -343,7 +363,8 @@ class ShadowStage:
             tiles_done += k * 6 * g * g
         lists = None
         if plans:
-            bits = self.occupancy(receivers, info, tiles_done)
+            bits = (self.every_tile(tiles_done) if self._skip_occupancy(plans)
+                    else self.occupancy(receivers, info, tiles_done))
             start, tris, total = self.bin(plans, bits, tiles_done, scene, geometry)
             lists = (start, tris)
             stats["exact_triangles"] = sum(len(p[2]) for p in plans)
