@@ -59,7 +59,36 @@ def test_fuzz_script_reports_the_case_count_and_failures(capsys):
     assert "seconds by kind" in out and res["failures"] == []
 
 
+@pytest.mark.slow
+def test_batch_rate_script_reports_both_rates_and_the_ratio(capsys):
+    main = runpy.run_path(str(BENCH / "batch_rate.py"))["main"]
+    res = main(["--frames", "4", "--size", "16", "--rounds", "1", "--scene", "bars"])
+    out = capsys.readouterr().out
+    assert "renderer's own rate" in out and "batch, steady" in out and "goal >= 0.5x" in out
+    assert res["render_fps"] > 0 and res["batch_steady_fps"] > 0 and res["ratio"] > 0
+
+
+@pytest.mark.slow
+def test_shadow_cost_script_reports_both_frames_and_the_first(capsys):
+    main = runpy.run_path(str(BENCH / "shadow_cost.py"))["main"]
+    res = main(["--frames", "2"])
+    out = capsys.readouterr().out
+    assert "first frame with shadows" in out and "ratio:" in out and "goal <= 2x" in out
+    assert res["with_s"] > 0 and res["without_s"] > 0 and res["exact"]["exact_pairs"] > 0
+
+
+@pytest.mark.slow
+def test_view_fps_script_reports_the_shown_rate(capsys):
+    from conftest import _browser_or_skip
+    _browser_or_skip()
+    main = runpy.run_path(str(BENCH / "view_fps.py"))["main"]
+    res = main(["--size", "32", "--seconds", "1", "--scene", "bars"])
+    out = capsys.readouterr().out
+    assert "orbiting for" in out and "goal >= 30" in out and res["engine"] == "stream"
+    assert res["fps"] > 0
+
+
 def test_every_bench_script_is_tested():
-    tested = {"doppler_cost.py", "doppler_texture_cost.py", "fuzz.py", "startup.py",
-              "view_latency.py"}
+    tested = {"batch_rate.py", "doppler_cost.py", "doppler_texture_cost.py", "fuzz.py",
+              "shadow_cost.py", "startup.py", "view_fps.py", "view_latency.py"}
     assert {p.name for p in BENCH.glob("*.py")} == tested
