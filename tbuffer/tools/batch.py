@@ -218,7 +218,7 @@ class LocalPool:
                             f", {writers} writer thread{'s' if writers != 1 else ''} each")
 
     def groups(self, tasks: list[dict]) -> deque:
-        """The frames in order, in groups of up to GROUP_FRAMES: at least 4 per worker, so
+        """The frames in order, in groups of up to GROUP_FRAMES, at least 4 groups a worker, so
         the last groups end together and the progress bar moves."""
         size = max(1, min(GROUP_FRAMES, len(tasks) // (4 * self.workers)))
         return deque(tasks[i:i + size] for i in range(0, len(tasks), size))
