@@ -11,6 +11,8 @@ Mirrored for the kernels in ``cl/tb_relativity.h``.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import SceneError
@@ -23,7 +25,8 @@ def check_beta(beta, what: str = "beta") -> np.ndarray:
         raise SceneError(f"{what} must be 3 numbers, got {beta.tolist()!r}")
     if not np.all(np.isfinite(beta)):
         raise SceneError(f"{what} must be finite, got {beta.tolist()!r}")
-    speed = float(np.linalg.norm(beta))
+    # a component of 1 or more is too fast already (and 1e308 would overflow the norm)
+    speed = float(np.linalg.norm(beta)) if np.abs(beta).max() < 1.0 else math.hypot(*beta)
     if speed >= 1.0:
         raise SceneError(f"{what} = {beta.tolist()} has |beta| = {speed:.6g} >= 1: "
                          "nothing moves at or above the speed of light")

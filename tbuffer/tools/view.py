@@ -358,8 +358,8 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
         worker = asyncio.create_task(serve_latest(ws, latest, wake))
         try:
             async for msg in ws:
-                if msg.type == WSMsgType.TEXT:
-                    latest[0] = msg.data
+                if msg.type in (WSMsgType.TEXT, WSMsgType.BINARY):
+                    latest[0] = msg.data      # bytes: refused by read_request
                     wake.set()
         finally:
             worker.cancel()
@@ -399,6 +399,8 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
     def read_request(text: str):
         """A WebSocket request {"seq": n, "params": {key: value}, "compare": bool} ->
         (header echoed back, FrameRequest, both renderers?); params as /frame's query."""
+        if not isinstance(text, str):
+            raise QueryError("a request is a text message (JSON), not binary")
         try:
             msg = json.loads(text)
         except ValueError:
