@@ -19,7 +19,8 @@ The server reads the scene file once, at start, and its packaged page; the meshe
 names are read when each renderer builds the geometry (the T-Buffer at start, the ray tracer
 on its first frame; no request changes the objects). No request names a file, and nothing is
 written. Requests whose Host header is not the server's address (DNS rebinding) and
-requests from another site's pages (Sec-Fetch-Site: cross-site) are refused, 403.
+requests from another origin's pages (Sec-Fetch-Site: cross-site or same-site, or an Origin
+header that is not the server's) are refused, 403, except for the page itself.
 """
 from __future__ import annotations
 
@@ -321,9 +322,18 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
         host = request.headers.get("Host")
         if listening and host is not None and not host_allowed(host, **listening):
             raise web.HTTPForbidden(text=f"Host {host!r} is not this viewer's address")
-        # a page of another site may link to the viewer but not use it (<img>, fetch, forms)
-        if request.headers.get("Sec-Fetch-Site") == "cross-site" and request.path != "/":
-            raise web.HTTPForbidden(text="requests from a page of another site are refused")
+        # A page of another origin may link to the viewer but not use it (<img>, fetch,
+        # forms, WebSocket: browsers let any page open one to loopback). Another port of
+        # this host is another origin but the same site: Sec-Fetch-Site says "same-site",
+        # and the Origin header (sent with fetches and WebSockets) names it.
+        if request.path != "/":
+            site, origin = request.headers.get("Sec-Fetch-Site"), request.headers.get("Origin")
+            if site == "cross-site":
+                raise web.HTTPForbidden(text="requests from a page of another site are refused")
+            if site == "same-site" or (origin is not None and
+                                       origin.split("://", 1)[-1].lower() != request.host.lower()):
+                raise web.HTTPForbidden(text="requests from a page of another origin "
+                                             f"({origin or 'the same site'}) are refused")
         return await handler(request)
 
     async def index(request):
@@ -344,12 +354,7 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
             raise web.HTTPInternalServerError(text=f"internal error: {describe(e)}") from None
         return web.Response(body=png, content_type="image/png")
 
-    async def websocket(request):
-        # A page on another site may not drive the viewer (browsers let any page open a
-        # WebSocket to loopback; they send its Origin).
-        origin = request.headers.get("Origin")
-        if origin is not None and origin.split("://", 1)[-1] != request.host:
-            raise web.HTTPForbidden(text=f"WebSocket from another origin ({origin}) refused")
+    async def websocket(request):            # (another origin's page: refused by guard)
         ws = web.WebSocketResponse(max_msg_size=1 << 16)
         await ws.prepare(request)
         sockets.add(ws)
