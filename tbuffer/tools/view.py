@@ -263,6 +263,28 @@ def pack_frame(header: dict, views: dict, fmt: str) -> bytes:
 
 # ----------------------------------------------------------------------------- the server
 
+SIOCOUTQNSD = 0x894B                # Linux: bytes of a TCP socket not yet sent
+
+
+def unsent_bytes(transport) -> int:
+    """Bytes written to `transport` that have not gone out to the network: its own buffer
+    and (Linux) the kernel's unsent queue; those the peer's window already took are sent."""
+    n = transport.get_write_buffer_size()
+    sock = transport.get_extra_info("socket")
+    if sys.platform.startswith("linux") and sock is not None:
+        import fcntl
+        with contextlib.suppress(OSError):
+            n += struct.unpack("i", fcntl.ioctl(sock.fileno(), SIOCOUTQNSD, b"\0" * 4))[0]
+    return n
+
+
+async def sent_out(transport, poll: float = 0.002) -> None:
+    """Wait until what was written to `transport` has gone out (or it closes): a peer that
+    reads slowly closes its TCP window, and this waits with it instead of queueing frames
+    in the server's buffers (its newer requests replace each other meanwhile)."""
+    while transport is not None and not transport.is_closing() and unsent_bytes(transport):
+        await asyncio.sleep(poll)
+
 log = logging.getLogger(__name__)
 
 
@@ -360,7 +382,7 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
         sockets.add(ws)
         latest: list = [None]
         wake = asyncio.Event()
-        worker = asyncio.create_task(serve_latest(ws, latest, wake))
+        worker = asyncio.create_task(serve_latest(ws, latest, wake, request))
         try:
             async for msg in ws:
                 if msg.type in (WSMsgType.TEXT, WSMsgType.BINARY):
@@ -373,9 +395,10 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
                 await worker              # a bug in it shows here, in aiohttp's log
         return ws
 
-    async def serve_latest(ws, latest, wake):
+    async def serve_latest(ws, latest, wake, request):
         """Render the latest request, send it as JPEG; if none newer comes within
-        SETTLE_SECONDS, send the same frame as PNG. Errors go to the page as text messages;
+        SETTLE_SECONDS, send the same frame as PNG. Each frame is sent out (sent_out) before
+        the next is rendered, so a page that reads slowly has frames dropped, not queued. Errors go to the page as text messages;
         if this ends for any other reason, the socket is closed (the page reconnects)."""
         try:
             while True:
@@ -386,10 +409,12 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
                     header, req, both = read_request(text)
                     views = await viewer.run(viewer.frame_views, req, both)
                     await ws.send_bytes(await viewer.run(pack_frame, header, views, "jpeg"))
+                    await sent_out(request.transport)
                     try:
                         await asyncio.wait_for(wake.wait(), SETTLE_SECONDS)
                     except asyncio.TimeoutError:
                         await ws.send_bytes(await viewer.run(pack_frame, header, views, "png"))
+                        await sent_out(request.transport)
                 except ConnectionError:
                     return                # the page went away
                 except (TBufferError, MemoryError) as e:

@@ -1,0 +1,41 @@
+"""The viewer's soak and backpressure (issue 29, item 4), shortened: bench/view_soak.py's
+run with 8 WebSocket clients (7 orbiting, 1 reading slowly) for 12 s, a stream of /frame
+requests (a quarter malformed) and hostile WebSocket messages, against a real `tbuffer view`
+subprocess on loopback. Each requirement is one verdict: no crash, RSS growth < 100 MB,
+the slow client's frames dropped (not queued), the others at >= half their solo rate
+(solo measured in the same run), every PNG served equal to /frame's. (The bench script
+does the issue's 60 s run.)"""
+from __future__ import annotations
+
+import runpy
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+
+
+@pytest.mark.slow
+def test_view_soak_8_clients_12_seconds():
+    soak = runpy.run_path(str(BENCH / "view_soak.py"))["soak"]
+    report = soak(clients=8, seconds=12.0, solo=1.5)
+    failed = [name for name, ok in report["verdicts"].items() if not ok]
+    assert not failed, (failed, {k: v for k, v in report.items() if k != "rss_mb"})
+    assert len(report["loaded_fps"]) == 7 and sum(report["hostile_survived"].values()) >= 8
+
+
+def test_the_soak_verdicts_can_fail():
+    """A queueing server, a starved client, memory growth and a wrong PNG each fail."""
+    verdicts = runpy.run_path(str(BENCH / "view_soak.py"))["verdicts"]
+    good = {"rss_mb": [100, 150], "slow": {"sent": 100, "received": 20, "backlog": 10,
+                                           "last": 100},
+            "loaded_fps": [5.0, 6.0], "solo_fps": [9.0, 9.0],
+            "frame_statuses": {200: 5, 400: 2},
+            "hostile_survived": {"oversized": 1, "binary": 1}, "pngs_checked": 3,
+            "png_mismatches": 0}
+    assert all(verdicts(good).values())
+    bad = [("rss_mb", [100, 201]), ("slow", good["slow"] | {"backlog": 70}),
+           ("loaded_fps", [4.4, 6.0]), ("frame_statuses", {200: 5, 400: 1, 500: 1}),
+           ("hostile_survived", {"oversized": 0, "binary": 1}), ("png_mismatches", 1)]
+    for key, value in bad:
+        assert not all(verdicts(good | {key: value}).values()), key
