@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tbuffer.camera import imaging_times
-from tbuffer.checks import check_renderable
+from tbuffer.checks import check_renderable, check_times_in_range
 from tbuffer.geometry import SceneGeometry, build_geometry, geometry_key
 from tbuffer.image import Image
 from tbuffer.lights import light_rgb
@@ -252,6 +252,7 @@ class RayTracer:
         if scene.render.doppler:
             info["doppler"] = {"searchlight": bool(scene.render.searchlight),
                                "method": "direct integration, 1 nm"}
+        check_times_in_range(scene, channels["t"], channels["z"])
         return Image(timings=timings, info=info, **channels)
 
     def _get_pool(self):

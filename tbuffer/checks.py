@@ -150,6 +150,19 @@ def check_renderable(scene, geometry) -> None:
     check_camera_outside(scene, geometry)
 
 
+def check_times_in_range(scene, t: np.ndarray, z: np.ndarray) -> None:
+    """Raise SceneError when a visible pixel's emission time T = t - Z/c is beyond float32
+    (docs/conventions.md, Numeric range): -inf is the T of nothing visible, so such a T
+    would read as the background. Happens only for light travel times Z/c above ~3e38
+    (a far object with a tiny c)."""
+    bad = np.isfinite(z) & ~np.isfinite(t)
+    if bad.any():
+        raise SceneError(
+            f"{scene.source}: a visible point's emission time is beyond the float32 range of "
+            f"the T channel (distance {float(z[bad].max()):.3g} / c = {scene.c:g} gives a "
+            f"light travel time above 3.4e38): use a larger c or shorter distances")
+
+
 def check_camera_outside(scene, geometry) -> None:
     """SceneError if the camera event at some imaging time lies inside a closed object,
     tested in the object's rest frame against its triangles (geometry.closed marks them)."""

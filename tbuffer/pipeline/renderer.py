@@ -17,7 +17,7 @@ import numpy as np
 from .binning import BinningStage
 from .constants import TB_CULL_BACK, TB_TRANSLUCENT
 from ..camera import imaging_times, subpixel_offsets
-from ..checks import check_device_memory, check_renderable
+from ..checks import check_device_memory, check_renderable, check_times_in_range
 from ..errors import SceneError
 from .device_buffers import DeviceBuffers
 from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
@@ -362,6 +362,7 @@ class Renderer:
         # D: Doppler factor of the visible surface (of the latest imaging time), 0 = nothing.
         weights = len(times) * spp
         rgb = rgb_sum if len(passes) == 1 else (rgb_sum / weights).astype(np.float32)
+        check_times_in_range(scene, out["t"], out["z"])
         return Image(rgb=rgb, t=out["t"], z=out["z"],
                      prim_id=out["prim_id"], obj_id=out["obj_id"], timings=timings, info=info,
                      extra={"D": out["d"]})
