@@ -61,5 +61,5 @@ def test_fuzz_script_reports_the_case_count_and_failures(capsys):
 
 def test_every_bench_script_is_tested():
     tested = {"doppler_cost.py", "doppler_texture_cost.py", "fuzz.py", "startup.py",
-              "view_latency.py"}
+              "view_latency.py", "view_soak.py"}     # view_soak.py: tests/test_view_soak.py
     assert {p.name for p in BENCH.glob("*.py")} == tested

@@ -39,3 +39,14 @@ def test_the_view_property_catches_what_it_should(renderer, tracer, monkeypatch)
         monkeypatch.setattr(V, "parse_query", lambda *a: 1 / 0)
         with pytest.raises(view_fuzzing.FuzzFailure, match="logged"):
             view_fuzzing.check_frame(served, [("time", "3")])
+
+
+@pytest.mark.slow
+def test_fuzz_script_runs_the_viewer_surface(capsys):
+    import runpy
+    from pathlib import Path
+    main = runpy.run_path(str(Path(__file__).resolve().parents[1] / "bench" / "fuzz.py"))["main"]
+    res = main(["15", "--surface", "view"])
+    out = capsys.readouterr().out
+    assert out.startswith("fuzz: 15 cases in ") and res["failures"] == [], out
+    assert "  frame " in out and "  ws " in out
