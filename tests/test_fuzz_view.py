@@ -28,6 +28,22 @@ def test_fuzz_view_long_seeded_run(renderer, tracer):
     assert {"frame image", "frame error", "ws image", "ws error", "ws refused"} <= set(seen)
 
 
+def test_extreme_times_are_a_400_naming_the_range(renderer, tracer):
+    """/frame?time=1e308 (was a 200 with numpy overflow warnings in the log): a 400 that
+    names the parameter and the range; the edge itself renders."""
+    import urllib.error
+    import urllib.request
+    with view_fuzzing.serving({"tbuffer": renderer, "raytrace": tracer}) as served:
+        for q in ("1e308", "-1e31", "1.0000001e30"):
+            with pytest.raises(urllib.error.HTTPError) as e:
+                urllib.request.urlopen(served.url + "frame?time=" + q)
+            assert e.value.code == 400
+            assert e.value.read().decode() == (f"time must be within +-1e+30 (docs/conventions"
+                                               f".md, Numeric range), got '{q}'")
+        assert view_fuzzing.check_frame(served, [("time", "-1e30")]) == "image"
+        view_fuzzing._check_log(served, "extreme times")
+
+
 def test_the_view_property_catches_what_it_should(renderer, tracer, monkeypatch):
     """The checker fails a 500, a PNG that is not the in-process render, and a log record."""
     from tbuffer.tools import view as V

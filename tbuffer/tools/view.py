@@ -47,14 +47,14 @@ from aiohttp import WSMsgType, web
 
 from ..errors import TBufferError
 from ..image import preview_rgb8_fast
-from ..scene import Scene
+from ..scene import VECTOR_LIMIT, Scene
 from .cli import check_count_flag, load_cli_scene, parse_number, parse_vector, preview_defaults, scene_options
 from .diff import compare, error_map, to_json
 
 DEFAULT_PORT = 8716
 MAX_SIDE = 4096                 # width or height beyond this is refused (400)
 MAX_COMPARE_PIXELS = 2048 * 2048    # compare mode renders both and a FLIP map: at most this
-MAX_COORDINATE = 1e30           # |position|, |look_at| components (as the geometry's check)
+MAX_COORDINATE = VECTOR_LIMIT   # |position|, |look_at| components (as the geometry's check)
 SETTLE_SECONDS = 0.25           # controls at rest this long: the lossless frame follows
 RENDERERS = ("tbuffer", "raytrace")
 BOOLEAN = {"1": True, "true": True, "0": False, "false": False}
@@ -85,6 +85,14 @@ def _point(key: str, text: str) -> np.ndarray:
         raise QueryError(f"{key} coordinates must be within +-{MAX_COORDINATE:g} (the renderers' "
                          f"float32 range), got {text!r}")
     return np.array(v)
+
+
+def _time(text: str) -> float:
+    v = parse_number(text, "time")
+    if abs(v) > VECTOR_LIMIT:
+        raise QueryError(f"time must be within +-{VECTOR_LIMIT:g} (docs/conventions.md, "
+                         f"Numeric range), got {text!r}")
+    return v
 
 
 def _side(key: str, text: str) -> int:
@@ -120,7 +128,7 @@ def parse_query(base: Scene, query) -> FrameRequest:
         width=_side("width", q["width"]) if "width" in q else None,
         height=_side("height", q["height"]) if "height" in q else None,
         beta=parse_vector(q["beta"], "beta") if "beta" in q else None,
-        time=parse_number(q["time"], "time") if "time" in q else None,
+        time=_time(q["time"]) if "time" in q else None,
         frame_beta={n: parse_vector(q[f"beta.{n}"], f"beta.{n}") for n in frame_names
                     if f"beta.{n}" in q})
     cam = scene.camera
