@@ -37,7 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tbuffer.camera import imaging_times
-from tbuffer.checks import check_renderable, check_times_in_range
+from tbuffer.checks import (check_float32_range, check_renderable, check_times_in_range,
+                            coordinates_in_play, vertex_extents)
 from tbuffer.geometry import SceneGeometry, build_geometry, geometry_key
 from tbuffer.image import Image
 from tbuffer.lights import light_rgb
@@ -144,6 +145,7 @@ class RayTracer:
         self._geometry: SceneGeometry | None = None
         self._scenes: FrameScenes | None = None
         self._per_tri: dict | None = None
+        self._extents = None              # (geometry, tbuffer.checks.vertex_extents of it)
         self._build_seconds = 0.0
         self._pool: ThreadPoolExecutor | None = None
         keep_freed_memory()
@@ -253,6 +255,13 @@ class RayTracer:
             info["doppler"] = {"searchlight": bool(scene.render.searchlight),
                                "method": "direct integration, 1 nm"}
         check_times_in_range(scene, channels["t"], channels["z"])
+        if self._extents is None or self._extents[0] is not geometry:
+            self._extents = (geometry, vertex_extents(geometry, len(scene.frames)))
+        check_float32_range(scene, coordinates_in_play(scene, self._extents[1], times,
+                                                       linear=True),
+                            channels["z"], channels["obj_id"],
+                            "move the scene nearer the origin and its frames' origin events "
+                            "nearer the camera's (the T-Buffer re-references them)")
         return Image(timings=timings, info=info, **channels)
 
     def _get_pool(self):

@@ -163,6 +163,64 @@ def check_times_in_range(scene, t: np.ndarray, z: np.ndarray) -> None:
             f"light travel time above 3.4e38): use a larger c or shorter distances")
 
 
+# A float32 stage places a point to about 8 roundings of 2^-24 of the largest coordinate
+# magnitude M it works with (measured: docs/conventions.md, Numeric range).
+FLOAT32_PLACEMENT = 2.0**-21
+
+
+def vertex_extents(geometry, frames: int) -> np.ndarray:
+    """(frames,) the largest |coordinate| of each frame's vertices (0 where it has none);
+    the renderers keep it with the geometry."""
+    out = np.zeros(frames)
+    for f in np.unique(geometry.vertex_frame):
+        out[f] = np.abs(geometry.vertices[geometry.vertex_frame == f]).max()
+    return out
+
+
+def coordinates_in_play(scene, extents: np.ndarray, times, linear: bool = False) -> np.ndarray:
+    """(F,) per frame of the scene: the largest coordinate magnitude its float32 stages
+    work with, its vertices' (`extents`, vertex_extents) and the camera's at each imaging
+    time, in the frame's rest coordinates about its origin event (the T-Buffer: frame_setup
+    re-references in float64) or, linear, in its linear coordinates M e (the ray tracer,
+    whose geometry is shifted by the origin offsets: raytrace_ref/frames.py)."""
+    from .relativity import object_from_camera
+    out = np.zeros(len(scene.frames))
+    n = min(len(out), len(extents))       # (kept geometry: frames without objects added)
+    out[:n] = extents[:n]
+    t = np.asarray(times, np.float64)
+    for f, frame in enumerate(scene.frames):
+        x, _ = object_from_camera(scene.camera.position, t, frame.beta, scene.c,
+                                  None if linear else frame.origin,
+                                  0.0 if linear else frame.origin_time)
+        out[f] = max(out[f], float(np.abs(x).max()))
+    return out
+
+
+def check_float32_range(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.ndarray,
+                        remedy: str) -> None:
+    """Raise SceneError when a visible pixel's point is placed (FLOAT32_PLACEMENT of its
+    frame's coordinates in play, `in_play`) worse than a pixel's angle at its distance Z:
+    outside the renderer's numeric range (docs/conventions.md), where the image would not
+    be exact. The common case is one min over Z."""
+    cam = scene.camera
+    pixel = 2.0 * np.tan(np.radians(cam.fov) / 2.0) / cam.height
+    z_min = float(np.min(z)) if z.size else np.inf
+    if not np.isfinite(z_min) or FLOAT32_PLACEMENT * in_play.max() <= pixel * z_min:
+        return
+    frame_of_object = np.array([scene.frame_index(o.frame) for o in scene.objects])
+    seen = np.isfinite(z) & (obj_id < len(frame_of_object))
+    m = in_play[frame_of_object[obj_id[seen]]]
+    error = FLOAT32_PLACEMENT * m / np.maximum(z[seen], np.finfo(np.float32).tiny)
+    worst = int(np.argmax(error))
+    if error[worst] > pixel:
+        obj = int(obj_id[seen][worst])
+        raise SceneError(
+            f"{scene.source}: outside the renderers' float32 range: object {obj} "
+            f"({scene.objects[obj].shape}) works with coordinates up to {m[worst]:.3g}, "
+            f"placed to {FLOAT32_PLACEMENT * m[worst]:.2g}, more than a pixel at its distance "
+            f"{float(z[seen][worst]):.3g}; {remedy} (docs/conventions.md, Numeric range)")
+
+
 def check_camera_outside(scene, geometry) -> None:
     """SceneError if the camera event at some imaging time lies inside a closed object,
     tested in the object's rest frame against its triangles (geometry.closed marks them)."""

@@ -1,7 +1,8 @@
 """The documented numeric range (docs/conventions.md, "Numeric range"; issue 29, item 2):
 both renderers against the closed form of the Penrose sphere (its outline is the circle
 aberration maps the rest-frame cone to) near the range's edges, for large times, large
-offsets of the whole scene, and small and large c; outside, a clear error.
+offsets of the whole scene, and small and large c; outside, a clear error (the float32
+bound, and a T beyond float32).
 
 The closed form is computed for the scene at the origin, at time 10 and c = 1; each case is
 the same scene moved in space, time or units (a frame's `origin`, `origin_time`, the
@@ -112,18 +113,22 @@ def test_penrose_outline_near_the_edges_of_the_range(name, tmp_path, renderer, t
                                        atol=8 * 2.0**-24 * DISTANCE)
 
 
-@pytest.mark.slow
-def test_beyond_the_float32_bound_the_outline_is_lost(tmp_path, renderer, tracer):
-    """The bound is real: 30 x M_LIMIT in S coordinates, and (the ray tracer) a frame
-    origin 30 x its edge, put the outline pixels off (what the range excludes)."""
-    scene0 = penrose(tmp_path, frame_origin=False)
-    far = penrose(tmp_path, offset=(30 * M_LIMIT, 0.0, 0.0), frame_origin=False)
+@pytest.mark.parametrize("factor", [3.0, 30.0])
+def test_beyond_the_float32_bound_a_clear_error(tmp_path, renderer, tracer, factor):
+    """Outside the range, where the outline would be pixels off, each renderer refuses the
+    scene (one line, naming the object and the remedy): S coordinates beyond the bound in
+    both; a frame origin beyond it in the ray tracer only, since the T-Buffer re-references
+    the frame and stays exact there."""
+    far = penrose(tmp_path, offset=(factor * M_LIMIT, 0.0, 0.0), frame_origin=False)
     for r in (renderer, tracer):
-        assert outline_error(r.render(far), scene0, False) > TOL
-    moving0 = penrose(tmp_path)
-    far_frame = penrose(tmp_path, offset=(30 * M_LIMIT, 0.0, 0.0))
-    assert outline_error(tracer.render(far_frame), moving0, True) > TOL
-    assert outline_error(renderer.render(far_frame), moving0, True) < TOL
+        with pytest.raises(SceneError, match=r"outside the renderers' float32 range: object 0 "
+                                             r"\(sphere\) works with coordinates up to .*"
+                                             r"Numeric range\)$"):
+            r.render(far)
+    far_frame = penrose(tmp_path, offset=(factor * M_LIMIT, 0.0, 0.0))
+    with pytest.raises(SceneError, match="the T-Buffer re-references them"):
+        tracer.render(far_frame)
+    assert outline_error(renderer.render(far_frame), penrose(tmp_path), True) < TOL
 
 
 def test_a_light_travel_time_beyond_float32_is_a_clear_error(tmp_path, renderer, tracer):

@@ -17,7 +17,8 @@ import numpy as np
 from .binning import BinningStage
 from .constants import TB_CULL_BACK, TB_TRANSLUCENT
 from ..camera import imaging_times, subpixel_offsets
-from ..checks import check_device_memory, check_renderable, check_times_in_range
+from ..checks import (check_device_memory, check_float32_range, check_renderable,
+                      check_times_in_range, coordinates_in_play, vertex_extents)
 from ..errors import SceneError
 from .device_buffers import DeviceBuffers
 from .frame_setup import pack_lights, pack_scene_frames, pack_scene_view
@@ -180,6 +181,7 @@ class Renderer:
         self._geometry_buffers: dict = {}
         self._doppler_key = None
         self._doppler_tables = None
+        self._extents = None              # (geometry, checks.vertex_extents of it)
         self._doppler_cache: dict = {}          # tables key -> DopplerTables (host)
         self._doppler_buffers: dict = {}
 
@@ -363,6 +365,12 @@ class Renderer:
         weights = len(times) * spp
         rgb = rgb_sum if len(passes) == 1 else (rgb_sum / weights).astype(np.float32)
         check_times_in_range(scene, out["t"], out["z"])
+        if self._extents is None or self._extents[0] is not geometry:
+            self._extents = (geometry, vertex_extents(geometry, len(scene.frames)))
+        check_float32_range(scene, coordinates_in_play(scene, self._extents[1], times),
+                            out["z"], out["obj_id"], "move the objects at rest in the camera "
+                            "frame nearer the origin, or give them a frame with an origin "
+                            "near them")
         return Image(rgb=rgb, t=out["t"], z=out["z"],
                      prim_id=out["prim_id"], obj_id=out["obj_id"], timings=timings, info=info,
                      extra={"D": out["d"]})
