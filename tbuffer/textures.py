@@ -69,8 +69,8 @@ def _load(path: str, mtime_ns: int, size: int) -> np.ndarray:
                     encoded = np.asarray(im.convert("RGB"), np.float64) / 255.0
         except SceneError:
             raise
-        except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError,
-                Image.DecompressionBombWarning) as e:
+        except (UnidentifiedImageError, OSError, ValueError, SyntaxError,   # (PIL: bad chunk)
+                Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
             raise SceneError(f"cannot read texture {path}: {e}") from None
         rgb = srgb_to_linear(encoded)
     return _checked(rgb, path)

@@ -286,12 +286,14 @@ def unsent_bytes(transport) -> int:
     return n
 
 
-async def sent_out(transport, poll: float = 0.002) -> None:
+async def sent_out(transport, poll: float = 0.001) -> None:
     """Wait until what was written to `transport` has gone out (or it closes): a peer that
     reads slowly closes its TCP window, and this waits with it instead of queueing frames
-    in the server's buffers (its newer requests replace each other meanwhile)."""
+    in the server's buffers (its newer requests replace each other meanwhile). Polls, from
+    1 ms up to 50 ms while it stays blocked."""
     while transport is not None and not transport.is_closing() and unsent_bytes(transport):
         await asyncio.sleep(poll)
+        poll = min(2 * poll, 0.05)
 
 log = logging.getLogger(__name__)
 
@@ -406,8 +408,9 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
     async def serve_latest(ws, latest, wake, request):
         """Render the latest request, send it as JPEG; if none newer comes within
         SETTLE_SECONDS, send the same frame as PNG. Each frame is sent out (sent_out) before
-        the next is rendered, so a page that reads slowly has frames dropped, not queued. Errors go to the page as text messages;
-        if this ends for any other reason, the socket is closed (the page reconnects)."""
+        the next is rendered, so a page that reads slowly has frames dropped, not queued.
+        Errors go to the page as text messages; if this ends for any other reason, the
+        socket is closed (the page reconnects)."""
         try:
             while True:
                 await wake.wait()
