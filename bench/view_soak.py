@@ -6,8 +6,9 @@ clients and time.
 - --clients WebSocket clients orbit the camera about `look_at`, each sending its next
   request at --rate per second once the frame of the last one came (as a page does while
   dragging), and resting now and then (SETTLE_SECONDS and more) to get the lossless PNG;
-- one of them reads slowly: it requests at the same rate but takes one message every
-  --slow-read seconds, so the server's send to it waits (TCP backpressure);
+- one of them reads slowly: it requests at the same rate (frames of 4x the side) but takes
+  one message every --slow-read seconds, so the server's send to it waits (TCP
+  backpressure);
 - a stream of /frame requests, one in four malformed (each must be 200 or 400, never 500);
 - hostile WebSocket messages on fresh sockets: oversized (close 1009), not UTF-8 (1007),
   binary and junk JSON ({"error"} replies), each followed by a good request on the socket.
@@ -246,6 +247,8 @@ async def run_soak(url: str, pid: int, clients: int, seconds: float, solo: float
             summary = await r.json()
         normal = clients - 1
         orbits = [Orbit(summary, 2 * math.pi * i / clients, size) for i in range(clients)]
+        # the slow reader asks for 4x the side: the TCP buffers hold fewer of its frames
+        orbits[-1].size = (4 * size[0], 4 * size[1])
         # warm-up, then each orbiting client alone: its solo frame rate
         await orbit_client(session, ws_url, orbits[0], rate, time.monotonic() + 1.0, [])
         solo_fps = []
