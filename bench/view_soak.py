@@ -131,8 +131,12 @@ async def slow_client(ws_url, orbit: Orbit, rate: float, until: float,
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 16384)
         return sock
     seqs, sent = [], 0
-    async with aiohttp.ClientSession(connector=aiohttp.TCPConnector(
-            socket_factory=small_window)) as own, own.ws_connect(ws_url, max_msg_size=0) as ws:
+    try:
+        connector = aiohttp.TCPConnector(socket_factory=small_window)
+    except TypeError:                     # aiohttp < 3.12: the default window
+        connector = aiohttp.TCPConnector()
+    async with aiohttp.ClientSession(connector=connector) as own, \
+            own.ws_connect(ws_url, max_msg_size=0) as ws:
 
         async def send():
             nonlocal sent
