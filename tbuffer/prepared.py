@@ -28,7 +28,7 @@ from functools import lru_cache
 import numpy as np
 
 from .camera import CameraBasis, imaging_times, subpixel_offsets
-from .checks import check_host_memory, warn_if_empty
+from .checks import check_host_memory, vertex_extents, warn_if_empty
 from .geometry import SceneGeometry, build_geometry, geometry_key
 from .lights import light_rgb
 from .relativity import event_matrix, event_offset, gamma_of
@@ -87,6 +87,8 @@ class PreparedScene:
     (its tables None when prepare was asked for none: the tracer integrates spectra itself).
     needs_exact_shadows: some occluder is not at rest with some light, or is translucent
     (a T-Buffer with shadows builds the exact lists every frame).
+    vertex_extents (F,): per frame the largest |coordinate| of its vertices
+    (checks.vertex_extents, for the per-frame numeric-range check).
     """
     scene: Scene
     source: str
@@ -122,6 +124,7 @@ class PreparedScene:
     time_count: int
     frame_offset: np.ndarray
     frame_matrices: np.ndarray
+    vertex_extents: np.ndarray
 
 
 class SceneCache:
@@ -132,6 +135,7 @@ class SceneCache:
     def __init__(self):
         self.geometry_key = None
         self.geometry: SceneGeometry | None = None
+        self.extents: tuple | None = None      # (frame count, checks.vertex_extents)
         self.doppler_tables: dict = {}            # tables key -> DopplerTables, newest last
         self.builds = {"geometry": 0, "doppler_tables": 0}
 
@@ -143,8 +147,14 @@ class SceneCache:
         key = geometry_key(scene)
         if key != self.geometry_key or self.geometry is None:
             self.geometry, self.geometry_key = build_geometry(scene), key
+            self.extents = None
             self.builds["geometry"] += 1
         return self.geometry, key
+
+    def extents_of(self, geometry: SceneGeometry, frames: int) -> np.ndarray:
+        if self.extents is None or self.extents[0] != frames:
+            self.extents = (frames, vertex_extents(geometry, frames))
+        return self.extents[1]
 
     def tables_of(self, scene: Scene, extra_colors):
         from .spectral import build_doppler_tables, doppler_tables_key
@@ -206,7 +216,8 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
         doppler=_prepare_doppler(scene, geometry, key, cache, doppler_tables) if doppler else None,
         needs_exact_shadows=bool(geometry.translucent_count) or any(
             used - {f} for f in frame_of),
-        time_count=n_times, frame_offset=offsets, frame_matrices=matrices)
+        time_count=n_times, frame_offset=offsets, frame_matrices=matrices,
+        vertex_extents=cache.extents_of(geometry, len(scene.frames)))
 
 
 @lru_cache(maxsize=64)

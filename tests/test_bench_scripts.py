@@ -91,7 +91,7 @@ def test_view_fps_script_reports_the_shown_rate(capsys):
 def test_every_bench_script_is_tested():
     tested = {"batch_rate.py", "doppler_cost.py", "doppler_texture_cost.py", "fuzz.py",
               "kernel_profile.py", "shadow_cost.py", "startup.py", "view_fps.py",
-              "view_latency.py"}
+              "view_latency.py", "view_soak.py"}     # view_soak.py: tests/test_view_soak.py
     assert {p.name for p in BENCH.glob("*.py")} == tested
 
 

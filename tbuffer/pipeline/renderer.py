@@ -19,9 +19,9 @@ import numpy as np
 from .binning import BinningStage
 from .constants import TB_CULL_BACK, TB_TRANSLUCENT
 from ..camera import exposure_times
-from ..checks import check_camera_outside, check_device_memory
+from ..checks import check_camera_outside, check_frame_range
 from ..errors import SceneError
-from .device_buffers import DeviceBuffers
+from .device_buffers import DeviceBuffers, check_device_memory
 from .frame_setup import pack_frames, pack_lights, pack_view
 from ..geometry import SceneGeometry
 from ..image import Image
@@ -366,6 +366,9 @@ class Renderer:
         # D: Doppler factor of the visible surface (of the latest imaging time), 0 = nothing.
         weights = len(times) * spp
         rgb = rgb_sum if len(passes) == 1 else (rgb_sum / weights).astype(np.float32)
+        check_frame_range(p.scene, p.vertex_extents, times, out["t"], out["z"], out["obj_id"],
+                          linear=False, remedy="move the objects at rest in the camera frame "
+                          "nearer the origin, or give them a frame with an origin near them")
         return Image(rgb=rgb, t=out["t"], z=out["z"],
                      prim_id=out["prim_id"], obj_id=out["obj_id"], timings=timings, info=info,
                      extra={"D": out["d"]})
