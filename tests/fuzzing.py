@@ -47,6 +47,9 @@ def toml_value(v) -> str:
     if isinstance(v, str):
         return json.dumps(v)              # JSON's escapes are TOML's (lone surrogates aside)
     if isinstance(v, (list, tuple)):
+        for huge, text_ in _HUGE_TEXT:      # written once: thousands of items each
+            if v is huge:
+                return text_
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
         return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_value(x)}"
@@ -82,7 +85,10 @@ scalars = st.one_of(floats, ints, st.booleans(), text,
                     st.sampled_from([math.nan, math.inf, -math.inf]))
 junk = st.recursive(scalars, lambda inner: st.one_of(
     st.lists(inner, max_size=4), st.dictionaries(text, inner, max_size=3)), max_leaves=8)
-huge_array = st.sampled_from([[0.0] * 20_000, [[1.0, 2.0, 3.0]] * 5000, list(range(5000))])
+HUGE_ARRAYS = ([0.0] * 20_000, [[1.0, 2.0, 3.0]] * 5000, list(range(5000)))
+huge_array = st.sampled_from(HUGE_ARRAYS)
+_HUGE_TEXT: list = []
+_HUGE_TEXT.extend((a, toml_value(a)) for a in HUGE_ARRAYS)
 vec3 = st.lists(floats, min_size=3, max_size=3)
 unit3 = st.lists(st.floats(0, 1), min_size=3, max_size=3)
 beta3 = st.one_of(*[st.lists(st.floats(-0.6, 0.6), min_size=3, max_size=3)] * 4,
@@ -514,13 +520,37 @@ def fuzz_settings(n: int, seed_derandomize: bool = True):
                     suppress_health_check=list(HealthCheck))
 
 
-def fuzz(n: int, strategy=any_case, on_case=None):
+def import_local_modules() -> None:
+    """Import every module of tbuffer and raytrace_ref. Hypothesis also draws constants
+    found in the source of the local modules loaded at the time (providers.py,
+    _get_local_constants), so without this a seeded run's cases would depend on which
+    tests ran before it in the process (under pytest-xdist: on the scheduling)."""
+    import importlib
+    import pkgutil
+
+    import raytrace_ref
+    import tbuffer
+    for package in (tbuffer, raytrace_ref):
+        for module in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
+            try:
+                importlib.import_module(module.name)
+            except ImportError:             # an optional part's library is missing
+                pass
+
+
+def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None):
     """Run n seeded cases of `strategy`; on_case(case, outcome) after each passing one.
-    Raises (hypothesis's shrunk failure, or an ExceptionGroup of them) if any fails."""
+    seed: None derandomizes (the same cases every run); an int picks another fixed set of
+    cases (the slow tier runs its share in several seeded parts, which pytest-xdist can
+    spread over the cores). Raises (hypothesis's shrunk failure, or an ExceptionGroup of
+    them) if any fails."""
+    from hypothesis import seed as with_seed
+    import_local_modules()
+
     @fuzz_settings(n)
     @given(strategy)
     def prop(case):
         outcome = check_case(case)
         if on_case is not None:
             on_case(case, outcome)
-    prop()
+    (prop if seed is None else with_seed(seed)(prop))()

@@ -6,11 +6,13 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
 
 import fuzzing
+from conftest import run_main
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -25,11 +27,14 @@ def test_fuzz_quick_seeded_run():
 
 
 @pytest.mark.slow
-def test_fuzz_long_seeded_run():
-    """2500 cases (~100 s on the 2-core machine)."""
+@pytest.mark.parametrize("part", [pytest.param(k, marks=pytest.mark.xdist_group(f"fuzz-{k}"))
+                                  for k in range(4)])
+def test_fuzz_long_seeded_run(part):
+    """2500 cases in four seeded parts of 625 (~25 s each on the 2-core machine; under
+    pytest-xdist the parts run on both cores): other cases than the quick run's."""
     seen = []
-    fuzzing.fuzz(2500, on_case=lambda case, outcome: seen.append(outcome))
-    assert sum(o == "image" for o in seen) > 100
+    fuzzing.fuzz(625, on_case=lambda case, outcome: seen.append(outcome), seed=part)
+    assert len(seen) == 625 and sum(o == "image" for o in seen) > 25
 
 
 def test_the_property_catches_what_it_should(tmp_path):
@@ -63,35 +68,48 @@ def test_the_property_catches_what_it_should(tmp_path):
         fuzzing._run_scene = orig
 
 
-CLI_CASES = [
-    ("render", fuzzing.seed_files("mesh")["mesh.obj"][:200], "input.obj"),
-    ("raytrace", b"\x89PNG\r\n\x1a\n" + bytes(40), "input.png"),
-    ("render", fuzzing.seed_files("texture")["tex.exr"][:300], "input.exr"),
-    ("raytrace", fuzzing.seed_files("mesh")["mesh.glb"][:900], "input.glb"),
+CLI_CASES = [          # (command, file bytes, file name, in a real subprocess)
+    ("render", fuzzing.seed_files("mesh")["mesh.obj"][:200], "input.obj", True),
+    ("raytrace", b"\x89PNG\r\n\x1a\n" + bytes(40), "input.png", False),
+    ("render", fuzzing.seed_files("texture")["tex.exr"][:300], "input.exr", False),
+    ("raytrace", fuzzing.seed_files("mesh")["mesh.glb"][:900], "input.glb", False),
 ]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("command, data, name", CLI_CASES)
-def test_fuzzed_files_through_the_cli(tmp_path, command, data, name):
+@pytest.mark.parametrize("command, data, name, subprocess_", CLI_CASES,
+                         ids=[f"{c[0]}-{c[2]}" for c in CLI_CASES])
+def test_fuzzed_files_through_the_cli(tmp_path, monkeypatch, capsys, command, data, name,
+                                      subprocess_):
     """Truncated and corrupt files through `tbuffer render|raytrace`: exit 0 with the image,
-    or exit 2 with one line; no traceback, no other file."""
+    or exit 2 with one line; no traceback, no other file. One case runs the real command
+    (`python -W error::RuntimeWarning -m tbuffer.tools.cli`); the others call the CLI's
+    main in process, RuntimeWarnings as errors (an exception other than the CLI's exit
+    fails the test as a traceback would)."""
     (tmp_path / name).write_bytes(data)
     key = "texture" if name.endswith((".png", ".exr")) else "path"
     shape = "sphere" if key == "texture" else "mesh"
     (tmp_path / "s.toml").write_text(
         f'[camera]\nposition = [0.0, 0.0, 5.0]\nwidth = 8\nheight = 8\n'
         f'[[objects]]\nshape = "{shape}"\n{key} = "{name}"\n')
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p))
-    r = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m",
-                        "tbuffer.tools.cli", command, "s.toml", "-o", "out.exr"],
-                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
-    assert "Traceback" not in r.stderr, r.stderr
+    if subprocess_:
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p))
+        r = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m",
+                            "tbuffer.tools.cli", command, "s.toml", "-o", "out.exr"],
+                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+        code, stderr = r.returncode, r.stderr
+    else:
+        monkeypatch.chdir(tmp_path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)
+            code = run_main(command, "s.toml", "-o", "out.exr")
+        stderr = capsys.readouterr().err
+    assert "Traceback" not in stderr, stderr
     files = sorted(p.name for p in tmp_path.iterdir())
-    if r.returncode == 0:
+    if code == 0:
         assert files == sorted([name, "s.toml", "out.exr"])
     else:
-        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-        assert "s.toml: object 0 (" in r.stderr, r.stderr
+        assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+        assert "s.toml: object 0 (" in stderr, stderr
         assert files == sorted([name, "s.toml"])
