@@ -66,6 +66,16 @@ def save_on_failure(request):
         save_failure_images(request.node.name, dict(kept))
 
 
+def pytest_collection_modifyitems(items):
+    """Under pytest-xdist (`--dist loadgroup`, pyproject.toml) each test file runs on one
+    worker, so its module-scoped fixtures (a browser, a built wheel, two renderers) are
+    made once; a test that names its own xdist_group (the long fuzz run's parts) is
+    scheduled on its own."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
     outcome = yield
