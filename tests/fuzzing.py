@@ -23,6 +23,7 @@ import math
 import tempfile
 import warnings
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -141,39 +142,60 @@ MATERIAL = {"color": unit3, "reflectivity": st.floats(0, 1.2), "transmission": s
                 st.lists(st.lists(floats, min_size=4, max_size=4), min_size=4, max_size=4))}
 
 
+_SECTIONS: dict = {}
+
+
 def section(spec: dict, extra_junk=True):
-    """A table with some of spec's keys (their values drawn) and perhaps a junk key."""
-    optional = {k: maybe(v) for k, v in spec.items()}
-    if extra_junk:
-        optional["junk_ünknown"] = junk
-    return st.fixed_dictionaries({}, optional=optional)
+    """A table with some of spec's keys (their values drawn) and perhaps a junk key. Made
+    once per spec (its values are module-level strategies): a strategy made afresh at every
+    draw is validated afresh, which cost more than drawing from it."""
+    key = (tuple(spec), tuple(id(v) for v in spec.values()), extra_junk)
+    if key not in _SECTIONS:
+        optional = {k: maybe(v) for k, v in spec.items()}
+        if extra_junk:
+            optional["junk_ünknown"] = junk
+        _SECTIONS[key] = (st.fixed_dictionaries({}, optional=optional), spec)   # spec: ids live
+    return _SECTIONS[key][0]
+
+
+@lru_cache(maxsize=None)
+def _scene_doc_parts(shapes: tuple) -> dict:
+    """scene_docs' strategies, made once (see section)."""
+    return {
+        "top": st.fixed_dictionaries({}, optional={
+            "c": maybe(st.one_of(st.floats(0.01, 10), st.sampled_from(EXTREME))),
+            "name": maybe(text), "description": maybe(text)}),
+        "frames": st.lists(st.fixed_dictionaries(
+            {"name": maybe(st.sampled_from(["ship", "camera", "probe"])), "beta": maybe(beta3)},
+            optional={"origin": maybe(vec3), "origin_time": maybe(floats)}), max_size=2),
+        "count": st.integers(0, 3),
+        "shape": maybe(st.sampled_from(shapes)),
+        "frame": maybe(st.sampled_from(["camera", "ship", "nowhere"])),
+        "lights": st.lists(st.fixed_dictionaries(
+            {"position": maybe(vec3)},
+            optional={"intensity": maybe(st.one_of(floats, vec3)),
+                      "blackbody": maybe(st.floats(0, 2e6)),
+                      "frame": st.sampled_from(["camera", "ship"])}), max_size=2)}
 
 
 @st.composite
 def scene_docs(draw, shapes=tuple(SHAPE_PARAMS)) -> dict:
-    doc = draw(st.fixed_dictionaries({}, optional={
-        "c": maybe(st.one_of(st.floats(0.01, 10), st.sampled_from(EXTREME))),
-        "name": maybe(text), "description": maybe(text)}))
+    parts = _scene_doc_parts(shapes)
+    doc = draw(parts["top"])
     doc["camera"] = draw(section(CAMERA))
     if draw(st.booleans()):
         doc["render"] = draw(section(RENDER))
-    frames = draw(st.lists(st.fixed_dictionaries(
-        {"name": maybe(st.sampled_from(["ship", "camera", "probe"])), "beta": maybe(beta3)},
-        optional={"origin": maybe(vec3), "origin_time": maybe(floats)}), max_size=2))
+    frames = draw(parts["frames"])
     objects = []
-    for _ in range(draw(st.integers(0, 3))):
-        shape = draw(maybe(st.sampled_from(shapes)))
+    for _ in range(draw(parts["count"])):
+        shape = draw(parts["shape"])
         params = SHAPE_PARAMS.get(shape, {}) if isinstance(shape, str) else {}
         obj = {"shape": shape}
         obj.update(draw(section({**params, **MATERIAL})))
         if draw(st.booleans()):
-            obj["frame"] = draw(maybe(st.sampled_from(["camera", "ship", "nowhere"])))
+            obj["frame"] = draw(parts["frame"])
         objects.append(obj)
-    lights = draw(st.lists(st.fixed_dictionaries(
-        {"position": maybe(vec3)},
-        optional={"intensity": maybe(st.one_of(floats, vec3)),
-                  "blackbody": maybe(st.floats(0, 2e6)),
-                  "frame": st.sampled_from(["camera", "ship"])}), max_size=2))
+    lights = draw(parts["lights"])
     for key, rows in (("frames", frames), ("objects", objects), ("lights", lights)):
         if rows or draw(st.booleans()):
             doc[key] = rows
@@ -291,39 +313,56 @@ def scene_cases(draw) -> Case:
                 draw(st.booleans()))
 
 
+@lru_cache(maxsize=None)
+def _clean_parts() -> dict:
+    """clean_scene_cases' strategies, made once (see section)."""
+    near3 = st.one_of(*[st.lists(st.floats(-10, 10), min_size=3, max_size=3)] * 4, vec3)
+    shapes = [k for k in SHAPE_PARAMS if k != "mesh"]
+    return {
+        "small": st.floats(-3, 3), "near3": near3,
+        "position": st.one_of(st.just([0.0, 0.0, 6.0]), near3), "size": st.integers(1, 12),
+        "camera": st.fixed_dictionaries({}, optional={
+            "time": floats, "shutter": st.floats(0, 2), "samples": st.integers(1, 3),
+            "fov": st.floats(1, 179), "up": near3, "look_at": near3}),
+        "render": st.fixed_dictionaries({}, optional={
+            k: v for k, v in {"shading": st.sampled_from(["lambert", "flat"]),
+                              "ambient": st.floats(0, 1), "doppler": st.booleans(),
+                              "shadows": st.booleans(), "spp": st.integers(1, 2),
+                              "fragments": st.integers(1, 3)}.items()}),
+        "frame": st.fixed_dictionaries({}, optional={"origin": near3, "origin_time": floats}),
+        "count": st.integers(1, 3), "shape": st.sampled_from(shapes),
+        "frame_name": st.sampled_from(["camera", "ship"]), "z": st.floats(-8, -2),
+        "object": {shape: st.fixed_dictionaries({}, optional={
+            k: v for k, v in {**SHAPE_PARAMS[shape], **MATERIAL}.items()
+            if k not in ("center", "texture")}) for shape in shapes},
+        "kelvin": st.floats(1000, 20000),
+        "renderer": st.sampled_from(["tbuffer", "tbuffer", "raytrace"])}
+
+
 @st.composite
 def clean_scene_cases(draw) -> Case:
     """Scenes whose keys and types are right (values still extreme at times): most render,
     so the renderers, not the parser, meet the numbers."""
-    small = st.floats(-3, 3)
-    near3 = st.one_of(*[st.lists(st.floats(-10, 10), min_size=3, max_size=3)] * 4, vec3)
-    cam = {"position": draw(st.one_of(st.just([0.0, 0.0, 6.0]), near3)),
-           "width": draw(st.integers(1, 12)), "height": draw(st.integers(1, 12)),
-           **draw(st.fixed_dictionaries({}, optional={
-               "time": floats, "shutter": st.floats(0, 2), "samples": st.integers(1, 3),
-               "fov": st.floats(1, 179), "up": near3, "look_at": near3}))}
-    doc = {"camera": cam, "render": draw(st.fixed_dictionaries({}, optional={
-        k: v for k, v in {"shading": st.sampled_from(["lambert", "flat"]), "ambient": st.floats(0, 1),
-                     "doppler": st.booleans(), "shadows": st.booleans(),
-                     "spp": st.integers(1, 2), "fragments": st.integers(1, 3)}.items()})),
-           "frames": [{"name": "ship", "beta": draw(beta3),
-                       **draw(st.fixed_dictionaries({}, optional={"origin": near3,
-                                                                  "origin_time": floats}))}]}
+    s = _clean_parts()
+    small, near3 = s["small"], s["near3"]
+    cam = {"position": draw(s["position"]),
+           "width": draw(s["size"]), "height": draw(s["size"]),
+           **draw(s["camera"])}
+    doc = {"camera": cam, "render": draw(s["render"]),
+           "frames": [{"name": "ship", "beta": draw(beta3), **draw(s["frame"])}]}
     objects = []
-    for _ in range(draw(st.integers(1, 3))):
-        shape = draw(st.sampled_from([k for k in SHAPE_PARAMS if k != "mesh"]))
-        obj = {"shape": shape, "frame": draw(st.sampled_from(["camera", "ship"])),
-               "center": [draw(small), draw(small), draw(st.floats(-8, -2))]}
-        obj.update(draw(st.fixed_dictionaries({}, optional={
-            k: v for k, v in {**SHAPE_PARAMS[shape], **MATERIAL}.items()
-            if k not in ("center", "texture")})))
+    for _ in range(draw(s["count"])):
+        shape = draw(s["shape"])
+        obj = {"shape": shape, "frame": draw(s["frame_name"]),
+               "center": [draw(small), draw(small), draw(s["z"])]}
+        obj.update(draw(s["object"][shape]))
         objects.append(obj)
     doc["objects"] = objects
-    doc["lights"] = [{"position": draw(near3), "frame": draw(st.sampled_from(["camera", "ship"]))}]
+    doc["lights"] = [{"position": draw(near3), "frame": draw(s["frame_name"])}]
     if doc["render"].get("doppler") and draw(st.booleans()):
-        doc["lights"][0].update(intensity=1.0, blackbody=draw(st.floats(1000, 20000)))
+        doc["lights"][0].update(intensity=1.0, blackbody=draw(s["kelvin"]))
     return Case("clean", {"scene.toml": toml_document(doc).encode()},
-                draw(st.sampled_from(["tbuffer", "tbuffer", "raytrace"])), draw(st.booleans()))
+                draw(s["renderer"]), draw(st.booleans()))
 
 
 @st.composite
