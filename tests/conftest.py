@@ -67,12 +67,16 @@ def save_on_failure(request):
 
 
 def pytest_collection_modifyitems(items):
-    """Under pytest-xdist (`--dist loadgroup`, pyproject.toml) each test file runs on one
-    worker, so its module-scoped fixtures (a browser, a built wheel, two renderers) are
-    made once; a test that names its own xdist_group (the long fuzz run's parts) is
-    scheduled on its own."""
+    """Under pytest-xdist (`--dist loadgroup`, pyproject.toml) a test that uses a module- or
+    class-scoped fixture (a browser, a built wheel, two renderers) runs on the worker of the
+    other such tests of its file, so the fixture is made once; every other test is
+    scheduled on its own (the long fuzz run's parts name their own groups)."""
     for item in items:
-        if item.get_closest_marker("xdist_group") is None:
+        if item.get_closest_marker("xdist_group") is not None:
+            continue
+        info = getattr(item, "_fixtureinfo", None)
+        defs = info.name2fixturedefs.values() if info is not None else ()
+        if any(d[-1].scope in ("module", "class", "package") for d in defs if d):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
 
