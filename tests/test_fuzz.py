@@ -30,8 +30,9 @@ def test_fuzz_quick_seeded_run():
 @pytest.mark.parametrize("part", [pytest.param(k, marks=pytest.mark.xdist_group(f"fuzz-{k}"))
                                   for k in range(4)])
 def test_fuzz_long_seeded_run(part):
-    """2500 cases in four seeded parts of 625 (~25 s each on the 2-core machine; under
-    pytest-xdist the parts run on both cores): other cases than the quick run's."""
+    """2500 cases in four seeded parts of 625 (15-50 CPU-seconds each: a part with Doppler
+    textures fits many palettes; under pytest-xdist the parts run on both cores): other
+    cases than the quick run's."""
     seen = []
     fuzzing.fuzz(625, on_case=lambda case, outcome: seen.append(outcome), seed=part)
     assert len(seen) == 625 and sum(o == "image" for o in seen) > 25
