@@ -220,9 +220,28 @@ def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.nd
     its emission times within float32 (check_times_in_range) and its visible points placed
     within a pixel (check_float32_range of coordinates_in_play at the frame's imaging
     `times`; extents: vertex_extents of the prepared geometry). One call per frame."""
+    in_play = coordinates_in_play(scene, extents, times, linear)
+    check_covered_finite(scene, in_play, z, obj_id, remedy)
     check_times_in_range(scene, t, z)
-    check_float32_range(scene, coordinates_in_play(scene, extents, times, linear), z, obj_id,
-                        remedy)
+    check_float32_range(scene, in_play, z, obj_id, remedy)
+
+
+def check_covered_finite(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.ndarray,
+                         remedy: str) -> None:
+    """Raise SceneError when a covered pixel's Z is not finite: an object so small
+    against the coordinates in play that float32 collapses its triangles (a sphere of radius
+    1 seen from 9e8 units, where float32 resolves 64 units), which no per-pixel bound sees."""
+    covered = obj_id < len(scene.objects)
+    bad = covered & ~np.isfinite(z)
+    if not bad.any():
+        return
+    obj = int(obj_id[bad].flat[0])
+    m = float(in_play[scene.frame_index(scene.objects[obj].frame)])
+    raise SceneError(
+        f"{scene.source}: outside the renderers' float32 range: object {obj} "
+        f"({scene.objects[obj].shape}) is seen from coordinates up to {m:.3g}, where float32 "
+        f"resolves {float(np.spacing(np.float32(m))):.2g} units, and its distance cannot be "
+        f"computed; {remedy} (docs/conventions.md, Numeric range)")
 
 
 def check_camera_outside(scene, geometry, times=None, time=None) -> None:

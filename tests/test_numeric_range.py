@@ -140,3 +140,18 @@ def test_a_light_travel_time_beyond_float32_is_a_clear_error(tmp_path, renderer,
         with pytest.raises(SceneError, match=r"emission time is beyond the float32 range .*"
                                              r"/ c = 1e-30"):
             r.render(scene)
+
+
+def test_an_object_collapsed_by_float32_is_a_clear_error_not_an_infinite_channel(
+        tmp_path, renderer):
+    """A sphere of radius 1 seen from 8.85e8 units (float32 resolves 64 there): its
+    triangles collapse in the T-Buffer's float32 setup, and the covered pixel's Z and T
+    came out -inf and +inf (found by the seeded fuzz run); now a SceneError naming the
+    object. The ray tracer, in float64, gives the right T."""
+    scene = build_scene(tmp_path, camera=camera((0.0, 0.0, 885107424.0), (0.0, 0.0, -2.0),
+                                                width=1, height=3),
+                        objects=[sphere([0.0, 0.0, -2.0])])
+    with pytest.raises(SceneError, match=r"float32 range: object 0 \(sphere\) is seen from "
+                                         r"coordinates up to 8.85e\+08, where float32 "
+                                         r"resolves 64 units"):
+        renderer.render(scene)
