@@ -256,8 +256,34 @@ def white() -> Spectrum:
 @lru_cache(maxsize=4096)
 def reflectance(rgb: tuple) -> tuple[tuple, float]:
     """Smooth reflectance spectrum of a material colour (3 floats in [0, 1]):
-    (Jakob-Hanika coefficients in nm units, max abs RGB error under white())."""
-    return fit_sigmoid(rgb)
+    (Jakob-Hanika coefficients in nm units, max abs RGB error under white()). A fit takes
+    0.1-0.3 s, so fits are kept on disk too (reflectances.json in tbuffer's cache folder,
+    tbuffer/cache.py), exactly (float.hex), under this module's source and the versions
+    of colour-science and numpy: a later process gets the same bits without fitting."""
+    store, version = _fit_store()
+    key = version + ":" + ",".join(float(v).hex() for v in rgb)
+    hit = store.get(key)
+    if isinstance(hit, list) and len(hit) == 4:
+        try:
+            values = [float.fromhex(h) for h in hit]
+            return tuple(values[:3]), values[3]
+        except (TypeError, ValueError):
+            pass                                   # a damaged entry: fit again
+    coefficients, err = fit_sigmoid(rgb)
+    store.put(key, [float(c).hex() for c in coefficients] + [float(err).hex()])
+    return coefficients, err
+
+
+@lru_cache(maxsize=1)
+def _fit_store():
+    """(the reflectance fits' JsonStore, the version part of its keys)."""
+    import hashlib
+    from pathlib import Path
+    import colour
+    from .cache import JsonStore
+    digest = hashlib.sha256(Path(__file__).read_bytes())
+    digest.update(f"{colour.__version__} {np.__version__}".encode())
+    return JsonStore("reflectances"), digest.hexdigest()[:12]
 
 
 def reflectance_spectrum(rgb) -> Spectrum:

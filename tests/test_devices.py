@@ -11,6 +11,7 @@ import warnings
 
 import pytest
 
+from tbuffer.cache import CACHE_ENV
 from tbuffer.errors import DeviceError
 from tbuffer.pipeline import devices
 
@@ -48,7 +49,7 @@ ZEN5_LOG = ("clBuildProgram failed: BUILD_PROGRAM_FAILURE - clBuildProgram faile
 def machine(monkeypatch, tmp_path):
     """Stand-in devices, a fresh probe cache, and probes that answer from `verdicts`
     (index -> reason, "" for builds), counting each run."""
-    monkeypatch.setenv(devices.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))
     state = {"list": list(MACHINE), "verdicts": {}, "runs": [], "loaded_fallback": []}
 
     def candidates(fallback=True):
@@ -223,7 +224,7 @@ def real_candidates():
 
 
 def test_the_real_probe_passes_on_the_chosen_device(tmp_path, monkeypatch):
-    monkeypatch.setenv(devices.CACHE_ENV, str(tmp_path))
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
     chosen, _ = devices.choose()
     result, verdict = devices.run_probe(chosen)
     assert result.ok and verdict, result.reason
@@ -232,7 +233,7 @@ def test_the_real_probe_passes_on_the_chosen_device(tmp_path, monkeypatch):
 
 
 def test_pocl_is_chosen_wherever_one_builds(tmp_path, monkeypatch):
-    monkeypatch.setenv(devices.CACHE_ENV, str(tmp_path))
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
     found = real_candidates()
     if any(c.is_gpu for c in found):
         pytest.skip("a GPU is preferred on this machine")
@@ -248,7 +249,7 @@ def test_a_real_pocl_build_failure_is_skipped(tmp_path):
     real runtime. Every PoCL then fails; the choice skips each with its reason and falls back
     to a non-PoCL device where one builds, else gives the one-paragraph error."""
     env = dict(os.environ, POCL_EXTRA_BUILD_FLAGS="-target-cpu generic",
-               **{devices.CACHE_ENV: str(tmp_path)})
+               **{CACHE_ENV: str(tmp_path)})
     code = ("import warnings, tbuffer.pipeline.devices as d\n"
             "warnings.simplefilter('ignore')\n"
             "try:\n"
@@ -272,7 +273,7 @@ def test_a_real_pocl_build_failure_is_skipped(tmp_path):
 
 @pytest.mark.slow
 def test_info_lists_every_device_with_its_probe(tmp_path):
-    env = dict(os.environ, **{devices.CACHE_ENV: str(tmp_path)})
+    env = dict(os.environ, **{CACHE_ENV: str(tmp_path)})
     out = subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "info"],
                          capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr
@@ -289,7 +290,7 @@ def test_render_on_an_explicit_device_that_cannot_build_is_one_line_and_no_file(
     if not pocl:
         pytest.skip("no PoCL on this machine")
     env = dict(os.environ, POCL_EXTRA_BUILD_FLAGS="-target-cpu generic",
-               **{devices.CACHE_ENV: str(tmp_path / "cache")})
+               **{CACHE_ENV: str(tmp_path / "cache")})
     out_file = tmp_path / "x.exr"
     out = subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "render", "teapot",
                           "-o", str(out_file), "--device", pocl[0].label],

@@ -477,3 +477,33 @@ def test_ray_tracer_mirror_moving_along_its_normal_doubles_the_doppler_shift(tra
         np.linalg.inv(sp.xyz_to_rgb_matrix())[1]
     ratio = blackbody_luminance(factor * kelvin) / blackbody_luminance(kelvin)
     np.testing.assert_allclose(xyz[:, 1] / y_rest, ratio, rtol=2e-3)
+
+
+def test_reflectance_fits_are_kept_on_disk_bit_for_bit(tmp_path, monkeypatch):
+    """A fit is stored exactly (float.hex) in the cache folder; a later process (here: the
+    in-memory caches cleared) reads the same bits without fitting, and a damaged entry is
+    fitted again."""
+    from tbuffer import spectral
+    from tbuffer.cache import CACHE_ENV
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    spectral._fit_store.cache_clear()
+    spectral.reflectance.cache_clear()
+    try:
+        rgb = (0.8, 0.3, 0.1)
+        fitted = spectral.reflectance(rgb)
+        assert fitted == spectral.fit_sigmoid(rgb)
+        assert (tmp_path / "reflectances.json").exists()
+        spectral.reflectance.cache_clear()
+
+        def no_fit(_):
+            raise AssertionError("fitted again")
+        monkeypatch.setattr(spectral, "fit_sigmoid", no_fit)
+        assert spectral.reflectance(rgb) == fitted
+        store, _ = spectral._fit_store()
+        store.update({k: ["junk"] * 4 for k in store.load()})
+        spectral.reflectance.cache_clear()
+        with pytest.raises(AssertionError, match="fitted again"):
+            spectral.reflectance(rgb)
+    finally:
+        spectral._fit_store.cache_clear()
+        spectral.reflectance.cache_clear()

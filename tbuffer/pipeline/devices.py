@@ -21,19 +21,18 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+from ..cache import JsonStore
 from ..errors import DeviceError
 from .opencl import BUILD_FLAGS, PORTABLE_ENV, kernel_dir, missing_extensions, python_signal_handlers
 
 PROBE_ITEMS = 64
 PROBE_TIMEOUT_S = 120.0          # a first build on a loaded machine; a hang costs this once
-CACHE_ENV = "TBUFFER_CACHE_DIR"  # default: $XDG_CACHE_HOME/tbuffer or ~/.cache/tbuffer
 FALLBACK_ENV = "TBUFFER_OPENCL_FALLBACK"   # "0": do not register Intel's pip runtime
 FALLBACK_EXTRA = "pip install 'tbuffer[intel-cpu]'"
 # Intel's runtime needs these beside it; its RUNPATH ($ORIGIN) finds them when pip put them in
@@ -305,37 +304,16 @@ def build_failure_reason(log: str, candidate: Candidate, what: str = "the probe 
     return f"its compiler fails on {what}: {detail[:160]}"
 
 
-class ProbeCache:
-    """devices.json in the cache folder: {identity hash: {ok, reason, device}}. A file that
-    cannot be read or written is no cache (never an error)."""
+class ProbeCache(JsonStore):
+    """devices.json in the cache folder (tbuffer/cache.py): {identity hash: {ok, reason,
+    device}}."""
 
     def __init__(self):
-        base = os.environ.get(CACHE_ENV) or Path(
-            os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tbuffer"
-        self.path = Path(base) / "devices.json"
-
-    def load(self) -> dict:
-        try:
-            data = json.loads(self.path.read_text())
-            return data if isinstance(data, dict) else {}
-        except (OSError, ValueError):
-            return {}
+        super().__init__("devices")
 
     def get(self, key: str) -> dict | None:
-        hit = self.load().get(key)
+        hit = super().get(key)
         return hit if isinstance(hit, dict) else None
-
-    def put(self, key: str, value: dict) -> None:
-        data = self.load()
-        data[key] = value
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=".devices.", suffix=".part", dir=self.path.parent)
-            with os.fdopen(fd, "w") as f:
-                json.dump(data, f, indent=1, sort_keys=True)
-            os.replace(tmp, self.path)
-        except OSError:
-            pass
 
 
 # ----------------------------------------------------------------------------- the choice

@@ -1,0 +1,60 @@
+"""tbuffer's cache folder: small JSON stores of results that are slow to compute and never
+change for the same inputs (device probes, fitted reflectance spectra).
+
+The folder is $TBUFFER_CACHE_DIR, else $XDG_CACHE_HOME/tbuffer, else ~/.cache/tbuffer. A
+store that cannot be read or written is no cache, never an error; a write goes to a
+temporary name and is renamed, so a reader never sees half a file (two processes writing at
+once: the last one's entries stay, the other's are computed again next time)."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+CACHE_ENV = "TBUFFER_CACHE_DIR"
+
+
+def cache_dir() -> Path:
+    base = os.environ.get(CACHE_ENV) or Path(
+        os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tbuffer"
+    return Path(base)
+
+
+class JsonStore:
+    """NAME.json in the cache folder: {key: JSON value}, oldest first; past `limit` entries
+    the oldest are dropped."""
+
+    def __init__(self, name: str, limit: int = 10_000):
+        self.path = cache_dir() / f"{name}.json"
+        self.limit = limit
+
+    def load(self) -> dict:
+        try:
+            data = json.loads(self.path.read_text())
+            return data if isinstance(data, dict) else {}
+        except (OSError, ValueError):
+            return {}
+
+    def get(self, key: str):
+        return self.load().get(key)
+
+    def put(self, key: str, value) -> None:
+        self.update({key: value})
+
+    def update(self, entries: dict) -> None:
+        data = self.load()
+        for key in entries:
+            data.pop(key, None)           # re-added last: the newest
+        data.update(entries)
+        for key in list(data)[:max(len(data) - self.limit, 0)]:
+            del data[key]
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".part",
+                                       dir=self.path.parent)
+            with os.fdopen(fd, "w") as f:
+                json.dump(data, f, indent=1)
+            os.replace(tmp, self.path)
+        except OSError:
+            pass
