@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -111,6 +112,34 @@ def _closed_objects(geometry) -> dict:
     return cached
 
 
+@dataclass(frozen=True)
+class ClosedBoxes:
+    """The closed objects' boxes stacked, once per geometry, so that a frame tests them all
+    in one numpy expression: objects (K,) their indices, ascending; frame (K,) the index of
+    the frame each is at rest in; lo, hi (K, 3) their boxes; frames: the distinct frames."""
+    objects: np.ndarray
+    frame: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    frames: tuple
+
+
+def closed_boxes(geometry) -> ClosedBoxes:
+    """ClosedBoxes of `geometry` (kept on it). An object's triangles are all at rest in its
+    frame (geometry.frame_index), so the frame of its first triangle is the object's."""
+    cached = geometry.__dict__.get("_closed_boxes")
+    if cached is None:
+        closed = _closed_objects(geometry)
+        ids = np.array(sorted(closed), np.int64)
+        frame_index = np.asarray(geometry.frame_index)
+        frame = np.array([int(frame_index[closed[i][0][0]]) for i in ids], np.int64)
+        lo = np.array([closed[i][1][0] for i in ids], np.float64).reshape(-1, 3)
+        hi = np.array([closed[i][1][1] for i in ids], np.float64).reshape(-1, 3)
+        cached = ClosedBoxes(ids, frame, lo, hi, tuple(np.unique(frame).tolist()))
+        geometry.__dict__["_closed_boxes"] = cached
+    return cached
+
+
 def check_device_memory(scene, need: dict, global_bytes: int, alloc_bytes: int,
                         device: str) -> None:
     """DeviceError, naming the size and the limit, when the device buffers a render needs
@@ -167,35 +196,41 @@ def warn_if_empty(scene) -> bool:
 
 def check_camera_outside(scene, geometry, times=None, time=None) -> None:
     """SceneError if the camera event at some imaging time (`times` of an exposure ending at
-    `time`; default: the camera's own, camera.imaging_times) lies inside a closed object, tested in the object's rest
-    frame against its triangles (geometry.closed marks them). The one check a frame at a new
-    imaging time runs."""
+    `time`; default: the camera's own, camera.imaging_times) lies inside a closed object,
+    tested in the object's rest frame against its triangles (geometry.closed marks them).
+    The one check a frame at a new imaging time runs: every closed object's box at once
+    (closed_boxes), the triangles gathered only for the objects whose box holds a camera
+    event."""
     cam = scene.camera
     times = imaging_times(cam) if times is None else np.asarray(times, np.float64)
     time = cam.time if time is None else time
+    boxes = closed_boxes(geometry)
+    if not len(boxes.objects):
+        return
     # Frames of an animation or a bench repeat the same events: remember the answers (a
-    # scene that passed with these camera events and frame motions passes again).
+    # scene that passed with these camera events and frame motions passes again; which
+    # object is at rest in which frame is the geometry's, whose memo this is).
     passed = geometry.__dict__.setdefault("_outside_memo", set())
     events = (np.asarray(cam.position, np.float64).tobytes(), times.tobytes(), float(scene.c),
-           tuple((scene.frame_index(o.frame),) for o in scene.objects),
-           tuple((tuple(np.ravel(f.beta).tolist()),
-                  None if f.origin is None else tuple(np.ravel(f.origin).tolist()),
-                  float(f.origin_time)) for f in scene.frames))
+              tuple((tuple(np.ravel(f.beta).tolist()),
+                     None if f.origin is None else tuple(np.ravel(f.origin).tolist()),
+                     float(f.origin_time)) for f in scene.frames))
     if events in passed:
         return
-    x_in_frame = {}              # frame index -> the camera events in its rest coordinates
-    for i, (sel, bounds) in sorted(_closed_objects(geometry).items()):
-        obj = scene.objects[i]
-        f = scene.frame_index(obj.frame)
-        if f not in x_in_frame:
-            fr = scene.frames[f]
-            x_in_frame[f], _ = object_from_camera(
-                np.broadcast_to(cam.position, (len(times), 3)), times, fr.beta, scene.c,
-                fr.origin, fr.origin_time)
-        x_object = x_in_frame[f]
-        lo, hi = bounds
-        if not np.any(np.all((x_object > lo) & (x_object < hi), axis=1)):
-            continue             # outside its box: no need to gather its triangles
+    # the camera events in each used frame's rest coordinates: (frames, times, 3)
+    x_in_frame = np.zeros((len(scene.frames), len(times), 3))
+    for f in boxes.frames:
+        fr = scene.frames[f]
+        x_in_frame[f], _ = object_from_camera(
+            np.broadcast_to(cam.position, (len(times), 3)), times, fr.beta, scene.c,
+            fr.origin, fr.origin_time)
+    x_objects = x_in_frame[boxes.frame]                   # (K, times, 3)
+    in_box = np.all((x_objects > boxes.lo[:, None]) & (x_objects < boxes.hi[:, None]), axis=2)
+    closed = _closed_objects(geometry)
+    for k in np.nonzero(in_box.any(axis=1))[0].tolist():  # ascending object index
+        i = int(boxes.objects[k])
+        sel, bounds = closed[i]
+        x_object = x_objects[k]
         memo = geometry.__dict__.setdefault("_inside_memo", {})
         key = (i, x_object.tobytes())
         inside = memo.get(key)
@@ -206,9 +241,10 @@ def check_camera_outside(scene, geometry, times=None, time=None) -> None:
                 memo.clear()
             memo[key] = inside
         if inside.any():
-            k = int(np.argmax(inside))
-            when = (f"at the imaging time {times[k]:g}" if len(times) == 1 else
-                    f"at imaging time {times[k]:g} of the shutter "
+            obj = scene.objects[i]
+            j = int(np.argmax(inside))
+            when = (f"at the imaging time {times[j]:g}" if len(times) == 1 else
+                    f"at imaging time {times[j]:g} of the shutter "
                     f"[{time - cam.shutter:g}, {time:g}] ({int(inside.sum())} of "
                     f"{len(times)} imaging times)")
             raise SceneError(f"{scene.source}: the camera at {cam.position.tolist()} is inside "
