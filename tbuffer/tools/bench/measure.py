@@ -86,6 +86,22 @@ def _base_case(scene, renderer_name, **extra) -> dict:
 ANIMATION_STEP = 1e-4
 
 
+def animation(renderer, **prepare_kw):
+    """measure_case's render_fn for a renderer with the prepared flow (the T-Buffer's, the
+    tracer's): the scene prepared once, on the first frame (renderer.scenes.prepare), then
+    every frame renderer.render_frame(prepared, imaging time), as a user's animation renders
+    (tbuffer/prepared.py): measure_case changes only the camera's time between frames, so
+    no frame needs the model's per-scene work again (geometry key, validation, tables)."""
+    prepared = {}
+
+    def frame(scene):
+        p = prepared.get(id(scene))
+        if p is None or p.scene is not scene:
+            p = prepared[id(scene)] = renderer.scenes.prepare(scene, **prepare_kw)
+        return renderer.render_frame(p, scene.camera.time)
+    return frame
+
+
 def measure_case(render_fn, scene, renderer_name: str, repeats: int, warmup: int,
                  device: str | None = None, device_bytes_fn=None, counts=None,
                  max_seconds: float | None = None, warmup_min_seconds: float = 0.0,
@@ -236,7 +252,7 @@ class _Bench:
     def run_tbuffer(self, scene, repeats=None, warmup=None, tile_height=16, step=True, **extra):
         r = self.tbuffer(tile_height)
         c = self.config
-        case = measure_case(r.render, scene, "tbuffer", repeats or c.repeats,
+        case = measure_case(animation(r), scene, "tbuffer", repeats or c.repeats,
                             c.warmup if warmup is None else warmup, device=r.device_name,
                             device_bytes_fn=lambda: r.buffers.total_bytes,
                             max_seconds=c.case_seconds, warmup_min_seconds=c.warmup_min_seconds,
@@ -266,7 +282,8 @@ class _Bench:
             case["status"] = "skipped"
         else:
             t0 = time.perf_counter()
-            case = measure_case(self.rt.render, scene, "raytrace", repeats or c.rt_repeats,
+            case = measure_case(animation(self.rt, doppler_tables=False), scene, "raytrace",
+                                repeats or c.rt_repeats,
                                 c.rt_warmup, device=self.rt_device, counts=counts,
                                 max_seconds=c.case_seconds,
                                 warmup_min_seconds=c.warmup_min_seconds,
@@ -511,7 +528,7 @@ def runtime_comparison(b: "_Bench") -> list[dict]:
         build = time.perf_counter() - t0
         c = b.config
         main_case, other_case = b.run_tbuffer_around(scene, c.repeats, lambda before: measure_case(
-            other.render, scene, "tbuffer", c.repeats, c.warmup, device=other.device_name,
+            animation(other), scene, "tbuffer", c.repeats, c.warmup, device=other.device_name,
             max_seconds=c.case_seconds, warmup_min_seconds=c.warmup_min_seconds),
             runtime="main")
         t_main, t_other = case_total(main_case), case_total(other_case)
