@@ -3,7 +3,8 @@
     python3 bench/kernel_profile.py [--scene dense|teapot] [--width W --height H] [--frames N]
                                     [--beta B] [--subdivisions S]
 
-Renders the scene `--frames` times, each at a new imaging time (as `tbuffer bench` does),
+Renders the scene `--frames` times, each at a new imaging time through the prepared flow
+(render_frame, as `tbuffer bench` does),
 records every kernel launch's OpenCL profiling event (the queue profiles already; this script
 wraps pyopencl.Kernel.__call__ and changes no kernel), and prints the median device time
 per kernel and frame beside the renderer's own stage table (scan, tbuffer, shading, host).
@@ -51,11 +52,11 @@ def main(argv=None) -> int:
         r = Renderer()
         t0 = scene.camera.time
         r.render(scene)                                       # upload, first launches
+        prepared = r.scenes.prepare(scene)                    # an animation's frames: once
         per_kernel, stages = defaultdict(list), defaultdict(list)
         for i in range(1, args.frames + 1):
             launches.clear()
-            scene.camera.time = t0 + ANIMATION_STEP * i
-            img = r.render(scene)
+            img = r.render_frame(prepared, t0 + ANIMATION_STEP * i)
             frame = defaultdict(float)
             for name, ev in launches:
                 ev.wait()

@@ -40,6 +40,15 @@ def pack_view(basis: CameraBasis, t_from: float, triangles: int, tile_height: in
     """View struct for one imaging event: one record of layouts.VIEW. pixel_offset: where in
     each pixel the sample lies ((0, 0) its top-left corner; the centre by default): the pixel
     grid p(x, y) = p00 + x px + y py is shifted by it (tbuffer.camera.subpixel_offsets)."""
+    return view_at(view_template(basis, triangles, tile_height, c, ambient, background, lights,
+                                 frames, lambert, pixel_offset), basis, t_from)
+
+
+def view_template(basis: CameraBasis, triangles: int, tile_height: int, c: float = 1.0,
+                  ambient: float = 0.0, background=(0.0, 0.0, 0.0), lights: int = 0,
+                  frames: int = 1, lambert: bool = True, pixel_offset=(0.5, 0.5)) -> np.ndarray:
+    """pack_view's record without the imaging event (view_at fills it): the members that
+    do not change between the frames of an animation, packed once per prepared scene."""
     out = records(VIEW)
     v = out[0]
     ox, oy = pixel_offset[0] - 0.5, pixel_offset[1] - 0.5
@@ -47,8 +56,6 @@ def pack_view(basis: CameraBasis, t_from: float, triangles: int, tile_height: in
     v["p00"][:3], v["px"][:3], v["py"][:3] = p00, basis.px, basis.py
     v["sample"][:2] = pixel_offset
     v["forward"][:3], v["right"][:3], v["up"][:3] = basis.forward, basis.right, basis.up
-    v["x_from"] = [*basis.position, t_from]
-    v["x_from_lo"] = np.array([*basis.position, t_from]) - v["x_from"].astype(np.float64)
     v["tan_half_fov_x"] = basis.tan_half_fov * basis.aspect
     v["tan_half_fov_y"] = basis.tan_half_fov
     v["c"], v["ambient"] = c, ambient
@@ -61,28 +68,51 @@ def pack_view(basis: CameraBasis, t_from: float, triangles: int, tile_height: in
     return out
 
 
+def view_at(template: np.ndarray, basis: CameraBasis, t_from: float) -> np.ndarray:
+    """A copy of view_template's record with the imaging event (the camera's position,
+    t_from) as float32 and the float32 residual."""
+    out = template.copy()
+    event = np.empty(4)
+    event[:3], event[3] = basis.position, t_from
+    out["x_from"] = event
+    out["x_from_lo"] = event - out["x_from"].astype(np.float64)
+    return out
+
+
 def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
-                origins=None) -> np.ndarray:
+                origins=None, template=None) -> np.ndarray:
     """FrameView per frame (velocities `betas` (F, 3) relative to the rendering frame): the
     imaging event (x_from, t_from) in that frame's rest coordinates and its boost. origins:
     None (every frame coincides with the rendering frame at 0, 0) or one (origin (3,),
     origin_time) per frame, the frame's origin event (docs/scenes.md). Frames with enabled[f]
-    False are left out of the render. Returns F records of layouts.FRAME_VIEW."""
-    out = records(FRAME_VIEW, len(betas))
+    False are left out of the render. template: frames_template(betas, c, origins), kept
+    by a caller that packs the same frames at many imaging times (an animation). Returns F
+    records of layouts.FRAME_VIEW."""
+    betas = np.asarray(betas, np.float64)
     if origins is None:
         origins = [(None, 0.0)] * len(betas)
-    for i, (beta, (origin, origin_time)) in enumerate(zip(np.asarray(betas, np.float64), origins)):
-        # the members that depend on the frame alone, in one record copy
+    out = (frames_template(betas, c, origins) if template is None else template).copy()
+    event = np.empty((len(betas), 4))           # the imaging event in each frame, float64
+    for i, (beta, (origin, origin_time)) in enumerate(zip(betas, origins)):
+        event[i, :3], event[i, 3] = object_from_camera(x_from, t_from, beta, c, origin,
+                                                       origin_time)
+    out["x_from"] = event
+    out["x_from_lo"] = event - out["x_from"].astype(np.float64)
+    if enabled is not None:
+        out["bhat"][~np.asarray(enabled, bool), 3] = -1.0
+    return out
+
+
+def frames_template(betas, c: float = 1.0, origins=None) -> np.ndarray:
+    """pack_frames' records with the members that depend on the frames alone filled, not
+    on the imaging event (_frame_boost per frame)."""
+    betas = np.asarray(betas, np.float64)
+    out = records(FRAME_VIEW, len(betas))
+    for i, (beta, (origin, origin_time)) in enumerate(
+            zip(betas, origins or [(None, 0.0)] * len(betas))):
         out[i] = _frame_boost(tuple(beta.tolist()), float(c),
                               None if origin is None else tuple(np.ravel(origin).tolist()),
                               float(origin_time))
-        x_from_object, t_from_object = object_from_camera(x_from, t_from, beta, c, origin,
-                                                          origin_time)
-        fv = out[i]
-        fv["x_from"] = [*x_from_object, t_from_object]
-        fv["x_from_lo"] = np.array([*x_from_object, t_from_object]) - fv["x_from"].astype(np.float64)
-    if enabled is not None:
-        out["bhat"][~np.asarray(enabled, bool), 3] = -1.0
     return out
 
 

@@ -22,7 +22,7 @@ from ..camera import exposure_times
 from ..checks import check_camera_outside, check_device_memory
 from ..errors import SceneError
 from .device_buffers import DeviceBuffers
-from .frame_setup import pack_frames, pack_lights, pack_view
+from .frame_setup import frames_template, pack_frames, pack_lights, view_at, view_template
 from ..geometry import SceneGeometry
 from ..image import Image
 from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
@@ -157,6 +157,7 @@ class Renderer:
         # skipped_devices: the devices preferred over this one whose probe failed, with why
         self.context, self.skipped_devices = (context, []) if context else create_context(device)
         self.device = self.context.devices[0]
+        self._device_name = None
         self.precision = check_device(self.device)
         # profiling on: stage times come from marker events, not from waiting on the device
         self.queue = cl.CommandQueue(self.context,
@@ -188,11 +189,15 @@ class Renderer:
         self._doppler_buffers: dict = {}
         self._doppler_view_rows = None
         self._lights_rows = None
+        self._templates, self._templates_of = {}, None   # _setup_templates
 
     @property
     def device_name(self) -> str:
-        """The device and its runtime: 'pthread-AMD EPYC (PoCL 3.0-rc2, LLVM 14.0.6)'."""
-        return device_label(self.device)
+        """The device and its runtime: 'pthread-AMD EPYC (PoCL 3.0-rc2, LLVM 14.0.6)'
+        (asked of the runtime once: every frame's Image.info names it)."""
+        if self._device_name is None:
+            self._device_name = device_label(self.device)
+        return self._device_name
 
     def device_memory_need(self, scene: Scene, geometry: SceneGeometry) -> dict:
         """{what: (device bytes, bytes of its largest buffer)} of a render, for
@@ -422,13 +427,12 @@ class Renderer:
         basis = p.basis
         W, H = basis.width, basis.height
         n_tri = p.triangle_count
-        view_rows = pack_view(basis, t_from, n_tri, self.tile_height, p.c, p.ambient,
-                              p.background, p.lights.count, len(p.frames), p.lambert,
-                              pixel_offset)
+        view_fixed, frames_fixed = self._setup_templates(p, pixel_offset)
+        view_rows = view_at(view_fixed, basis, t_from)
         if not shade:
             view_rows["lights"] = 0
         frame_rows = pack_frames(p.frame_beta, basis.position, t_from, p.c,
-                                 origins=p.frame_origins)
+                                 origins=p.frame_origins, template=frames_fixed)
         started = cl_marker(q)
         # Shadow passes bin into the same lists: with shadows the pass is checked now.
         shadows = bool(shade and p.shadows and p.lights.count)
@@ -482,6 +486,22 @@ class Renderer:
         stage = {"scan": seconds(started, binned.binned), "tbuffer": seconds(binned.binned, rastered),
                  "shadows": seconds(rastered, shadowed), "shading": seconds(shadowed, done)}
         return out, stage, info
+
+    def _setup_templates(self, prepared: PreparedScene, pixel_offset):
+        """The View and FrameView records' members that do not depend on the imaging
+        event (frame_setup.view_template, frames_template), packed once per prepared scene
+        and sub-pixel position: a frame fills in only its imaging event."""
+        if self._templates_of is not prepared:
+            self._templates, self._templates_of = {}, prepared
+        key = tuple(pixel_offset)
+        if key not in self._templates:
+            p = prepared
+            self._templates[key] = (
+                view_template(p.basis, p.triangle_count, self.tile_height, p.c, p.ambient,
+                              p.background, p.lights.count, len(p.frames), p.lambert,
+                              pixel_offset),
+                frames_template(p.frame_beta, p.c, p.frame_origins))
+        return self._templates[key]
 
     def _no_shadows_buffer(self, lights: int):
         """ShadowInfo rows with no maps, uploaded once per light count."""

@@ -1,0 +1,65 @@
+"""The per-frame setup records come from templates packed once per prepared scene
+(frame_setup.view_template / view_at, frames_template / pack_frames(template=)): the bytes
+must be those of the records packed from scratch, member by member, at any imaging time."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tbuffer.pipeline.frame_setup import (frames_template, pack_frames, pack_view, view_at,
+                                          view_template)
+from tbuffer.pipeline.layouts import FRAME_VIEW, VIEW, records
+from tbuffer.prepared import prepare
+from tbuffer.relativity import object_from_camera
+from tbuffer.scene import builtin_names, load_scene
+
+
+def event_rows(x, t):
+    """The imaging event as the float32 pair (value, residual) a record holds."""
+    full = np.array([*x, t], np.float64)
+    hi = full.astype(np.float32)
+    return hi, (full - hi.astype(np.float64)).astype(np.float32)
+
+
+@pytest.mark.parametrize("name", builtin_names())
+def test_templates_give_the_records_packed_from_scratch(name):
+    p = prepare(load_scene(name, width=37, height=23))
+    rng = np.random.default_rng(len(name))
+    view_fixed = view_template(p.basis, p.triangle_count, 16, p.c, p.ambient, p.background,
+                               p.lights.count, len(p.frames), p.lambert, (0.25, 0.75))
+    frames_fixed = frames_template(p.frame_beta, p.c, p.frame_origins)
+    for t in [0.0, 1e-4, 12.0001, *rng.uniform(-50, 50, 5)]:
+        view = view_at(view_fixed, p.basis, t)
+        assert view.tobytes() == pack_view(
+            p.basis, t, p.triangle_count, 16, p.c, p.ambient, p.background, p.lights.count,
+            len(p.frames), p.lambert, (0.25, 0.75)).tobytes()
+        hi, lo = event_rows(p.basis.position, t)
+        assert view["x_from"][0].tobytes() == hi.tobytes()
+        assert view["x_from_lo"][0].tobytes() == lo.tobytes()
+        rest = records(VIEW)
+        rest[0] = view[0]
+        rest["x_from"], rest["x_from_lo"] = 0, 0
+        assert rest.tobytes() == view_fixed.tobytes()         # nothing else moved
+
+        frames = pack_frames(p.frame_beta, p.basis.position, t, p.c, origins=p.frame_origins,
+                             template=frames_fixed)
+        assert frames.tobytes() == pack_frames(p.frame_beta, p.basis.position, t, p.c,
+                                               origins=p.frame_origins).tobytes()
+        assert frames.dtype == FRAME_VIEW and len(frames) == len(p.frames)
+        for f, (beta, (origin, origin_time)) in enumerate(zip(p.frame_beta, p.frame_origins)):
+            x, t_object = object_from_camera(p.basis.position, t, beta, p.c, origin,
+                                             origin_time)
+            hi, lo = event_rows(x, t_object)
+            assert frames["x_from"][f].tobytes() == hi.tobytes()
+            assert frames["x_from_lo"][f].tobytes() == lo.tobytes()
+    assert frames_fixed["x_from"].tobytes() == np.zeros((len(p.frames), 4), np.float32).tobytes()
+
+
+def test_disabled_frames_are_marked_on_the_copy_not_the_template():
+    p = prepare(load_scene("bars", width=16, height=16))
+    fixed = frames_template(p.frame_beta, p.c, p.frame_origins)
+    before = fixed.tobytes()
+    enabled = np.zeros(len(p.frames), bool)
+    out = pack_frames(p.frame_beta, p.basis.position, 1.0, p.c, enabled,
+                      p.frame_origins, template=fixed)
+    assert np.all(out["bhat"][:, 3] == -1.0) and fixed.tobytes() == before
