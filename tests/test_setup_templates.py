@@ -63,3 +63,21 @@ def test_disabled_frames_are_marked_on_the_copy_not_the_template():
     out = pack_frames(p.frame_beta, p.basis.position, 1.0, p.c, enabled,
                       p.frame_origins, template=fixed)
     assert np.all(out["bhat"][:, 3] == -1.0) and fixed.tobytes() == before
+
+
+def test_templates_follow_the_prepared_scene(renderer):
+    """A renderer keeps its templates for one prepared scene: another prepared scene (here
+    another field of view, ambient and image size) renders as a fresh renderer renders it."""
+    from tbuffer.pipeline.renderer import Renderer
+    a = load_scene("spheres", width=20, height=14)
+    b = load_scene("spheres", width=22, height=12)
+    b.camera.fov = a.camera.fov * 0.8
+    b.render.ambient = 0.3
+    first = renderer.render(renderer.scenes.prepare(a), a.camera.time + 0.1)
+    second = renderer.render(renderer.scenes.prepare(b), b.camera.time + 0.1)
+    fresh = Renderer(context=renderer.context)
+    for img, scene in ((second, b), (first, a)):
+        ref = fresh.render(fresh.scenes.prepare(scene), scene.camera.time + 0.1)
+        for x, y in ((img.rgb, ref.rgb), (img.t, ref.t), (img.prim_id, ref.prim_id)):
+            assert np.array_equal(x, y)
+    assert not np.array_equal(first.rgb.shape, second.rgb.shape)
