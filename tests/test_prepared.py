@@ -16,6 +16,7 @@ MODEL = {f"tbuffer.{m}" for m in ("scene", "geometry", "shapes", "textures", "ch
                                    "relativity", "spectral", "lights", "prepared")}
 # What a frame may ask the model, each depending on the imaging time (prepared.py docstring)
 PER_FRAME = {"tbuffer.camera.exposure_times", "tbuffer.checks.check_camera_outside",
+             "tbuffer.checks.check_frame_range",
              "tbuffer.relativity.object_from_camera", "tbuffer.spectral.doppler_rgb_direct"}
 CHANNELS = ("rgb", "t", "z", "prim_id", "obj_id")
 
@@ -78,14 +79,14 @@ def test_a_frame_asks_the_model_only_what_depends_on_the_time(which, name, rende
 @pytest.mark.parametrize("which", ["tbuffer", "raytrace"])
 def test_render_of_a_scene_prepares_then_renders_one_frame(which, renderer, one_thread_tracer):
     """Renderer.render(scene) in steady state: one descent into the model (prepare), the
-    per-frame calls, and for the T-Buffer the device-memory check of the upload."""
+    per-frame calls (the upload's device-memory check is the pipeline's own)."""
     r = renderer if which == "tbuffer" else one_thread_tracer
     scene = scene_of("shadow_box", spp=2)
     r.render(scene)
     later = scene.copy()
     later.camera.time += 0.25
     calls = model_calls(lambda: r.render(later))
-    allowed = PER_FRAME | {"tbuffer.prepared.prepare", "tbuffer.checks.check_device_memory"}
+    allowed = PER_FRAME | {"tbuffer.prepared.prepare"}
     assert calls <= allowed, sorted(calls - allowed)
     assert len(calls - {"tbuffer.prepared.prepare"}) <= 4
 

@@ -19,7 +19,8 @@ The server reads the scene file once, at start, and its packaged page; the meshe
 names are read when each renderer builds the geometry (the T-Buffer at start, the ray tracer
 on its first frame; no request changes the objects). No request names a file, and nothing is
 written. Requests whose Host header is not the server's address (DNS rebinding) and
-requests from another site's pages (Sec-Fetch-Site: cross-site) are refused, 403.
+requests from another origin's pages (Sec-Fetch-Site: cross-site or same-site, or an Origin
+header that is not the server's) are refused, 403, except for the page itself.
 """
 from __future__ import annotations
 
@@ -46,14 +47,14 @@ from aiohttp import WSMsgType, web
 
 from ..errors import TBufferError
 from ..image import preview_rgb8_fast
-from ..scene import Scene
+from ..scene import VECTOR_LIMIT, Scene
 from .cli import check_count_flag, load_cli_scene, parse_number, parse_vector, preview_defaults, scene_options
 from .diff import compare, error_map, to_json
 
 DEFAULT_PORT = 8716
 MAX_SIDE = 4096                 # width or height beyond this is refused (400)
 MAX_COMPARE_PIXELS = 2048 * 2048    # compare mode renders both and a FLIP map: at most this
-MAX_COORDINATE = 1e30           # |position|, |look_at| components (as the geometry's check)
+MAX_COORDINATE = VECTOR_LIMIT   # |position|, |look_at| components (as the geometry's check)
 SETTLE_SECONDS = 0.25           # controls at rest this long: the lossless frame follows
 RENDERERS = ("tbuffer", "raytrace")
 BOOLEAN = {"1": True, "true": True, "0": False, "false": False}
@@ -84,6 +85,14 @@ def _point(key: str, text: str) -> np.ndarray:
         raise QueryError(f"{key} coordinates must be within +-{MAX_COORDINATE:g} (the renderers' "
                          f"float32 range), got {text!r}")
     return np.array(v)
+
+
+def _time(text: str) -> float:
+    v = parse_number(text, "time")
+    if abs(v) > VECTOR_LIMIT:
+        raise QueryError(f"time must be within +-{VECTOR_LIMIT:g} (docs/conventions.md, "
+                         f"Numeric range), got {text!r}")
+    return v
 
 
 def _side(key: str, text: str) -> int:
@@ -119,7 +128,7 @@ def parse_query(base: Scene, query) -> FrameRequest:
         width=_side("width", q["width"]) if "width" in q else None,
         height=_side("height", q["height"]) if "height" in q else None,
         beta=parse_vector(q["beta"], "beta") if "beta" in q else None,
-        time=parse_number(q["time"], "time") if "time" in q else None,
+        time=_time(q["time"]) if "time" in q else None,
         frame_beta={n: parse_vector(q[f"beta.{n}"], f"beta.{n}") for n in frame_names
                     if f"beta.{n}" in q})
     cam = scene.camera
@@ -262,6 +271,30 @@ def pack_frame(header: dict, views: dict, fmt: str) -> bytes:
 
 # ----------------------------------------------------------------------------- the server
 
+SIOCOUTQNSD = 0x894B                # Linux: bytes of a TCP socket not yet sent
+
+
+def unsent_bytes(transport) -> int:
+    """Bytes written to `transport` that have not gone out to the network: its own buffer
+    and (Linux) the kernel's unsent queue; those the peer's window already took are sent."""
+    n = transport.get_write_buffer_size()
+    sock = transport.get_extra_info("socket")
+    if sys.platform.startswith("linux") and sock is not None:
+        import fcntl
+        with contextlib.suppress(OSError):
+            n += struct.unpack("i", fcntl.ioctl(sock.fileno(), SIOCOUTQNSD, b"\0" * 4))[0]
+    return n
+
+
+async def sent_out(transport, poll: float = 0.001) -> None:
+    """Wait until what was written to `transport` has gone out (or it closes): a peer that
+    reads slowly closes its TCP window, and this waits with it instead of queueing frames
+    in the server's buffers (its newer requests replace each other meanwhile). Polls, from
+    1 ms up to 50 ms while it stays blocked."""
+    while transport is not None and not transport.is_closing() and unsent_bytes(transport):
+        await asyncio.sleep(poll)
+        poll = min(2 * poll, 0.05)
+
 log = logging.getLogger(__name__)
 
 
@@ -321,9 +354,18 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
         host = request.headers.get("Host")
         if listening and host is not None and not host_allowed(host, **listening):
             raise web.HTTPForbidden(text=f"Host {host!r} is not this viewer's address")
-        # a page of another site may link to the viewer but not use it (<img>, fetch, forms)
-        if request.headers.get("Sec-Fetch-Site") == "cross-site" and request.path != "/":
-            raise web.HTTPForbidden(text="requests from a page of another site are refused")
+        # A page of another origin may link to the viewer but not use it (<img>, fetch,
+        # forms, WebSocket: browsers let any page open one to loopback). Another port of
+        # this host is another origin but the same site: Sec-Fetch-Site says "same-site",
+        # and the Origin header (sent with fetches and WebSockets) names it.
+        if request.path != "/":
+            site, origin = request.headers.get("Sec-Fetch-Site"), request.headers.get("Origin")
+            if site == "cross-site":
+                raise web.HTTPForbidden(text="requests from a page of another site are refused")
+            if site == "same-site" or (origin is not None and
+                                       origin.split("://", 1)[-1].lower() != request.host.lower()):
+                raise web.HTTPForbidden(text="requests from a page of another origin "
+                                             f"({origin or 'the same site'}) are refused")
         return await handler(request)
 
     async def index(request):
@@ -344,22 +386,17 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
             raise web.HTTPInternalServerError(text=f"internal error: {describe(e)}") from None
         return web.Response(body=png, content_type="image/png")
 
-    async def websocket(request):
-        # A page on another site may not drive the viewer (browsers let any page open a
-        # WebSocket to loopback; they send its Origin).
-        origin = request.headers.get("Origin")
-        if origin is not None and origin.split("://", 1)[-1] != request.host:
-            raise web.HTTPForbidden(text=f"WebSocket from another origin ({origin}) refused")
+    async def websocket(request):            # (another origin's page: refused by guard)
         ws = web.WebSocketResponse(max_msg_size=1 << 16)
         await ws.prepare(request)
         sockets.add(ws)
         latest: list = [None]
         wake = asyncio.Event()
-        worker = asyncio.create_task(serve_latest(ws, latest, wake))
+        worker = asyncio.create_task(serve_latest(ws, latest, wake, request))
         try:
             async for msg in ws:
-                if msg.type == WSMsgType.TEXT:
-                    latest[0] = msg.data
+                if msg.type in (WSMsgType.TEXT, WSMsgType.BINARY):
+                    latest[0] = msg.data      # bytes: refused by read_request
                     wake.set()
         finally:
             worker.cancel()
@@ -368,10 +405,12 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
                 await worker              # a bug in it shows here, in aiohttp's log
         return ws
 
-    async def serve_latest(ws, latest, wake):
+    async def serve_latest(ws, latest, wake, request):
         """Render the latest request, send it as JPEG; if none newer comes within
-        SETTLE_SECONDS, send the same frame as PNG. Errors go to the page as text messages;
-        if this ends for any other reason, the socket is closed (the page reconnects)."""
+        SETTLE_SECONDS, send the same frame as PNG. Each frame is sent out (sent_out) before
+        the next is rendered, so a page that reads slowly has frames dropped, not queued.
+        Errors go to the page as text messages; if this ends for any other reason, the
+        socket is closed (the page reconnects)."""
         try:
             while True:
                 await wake.wait()
@@ -381,10 +420,12 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
                     header, req, both = read_request(text)
                     views = await viewer.run(viewer.frame_views, req, both)
                     await ws.send_bytes(await viewer.run(pack_frame, header, views, "jpeg"))
+                    await sent_out(request.transport)
                     try:
                         await asyncio.wait_for(wake.wait(), SETTLE_SECONDS)
                     except asyncio.TimeoutError:
                         await ws.send_bytes(await viewer.run(pack_frame, header, views, "png"))
+                        await sent_out(request.transport)
                 except ConnectionError:
                     return                # the page went away
                 except (TBufferError, MemoryError) as e:
@@ -399,6 +440,8 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
     def read_request(text: str):
         """A WebSocket request {"seq": n, "params": {key: value}, "compare": bool} ->
         (header echoed back, FrameRequest, both renderers?); params as /frame's query."""
+        if not isinstance(text, str):
+            raise QueryError("a request is a text message (JSON), not binary")
         try:
             msg = json.loads(text)
         except ValueError:
