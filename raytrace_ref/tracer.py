@@ -241,6 +241,10 @@ class RayTracer:
 
         _in_slices(pool, self.threads, n_pix, finish)
         channels = dict(planes, extra={"D": d_plane})
+        check_frame_range(p.scene, p.vertex_extents, times, channels["t"], channels["z"],
+                          channels["obj_id"], linear=True,
+                          remedy="move the scene nearer the origin and its frames' origin "
+                          "events nearer the camera's (the T-Buffer re-references them)")
         t_end = time.perf_counter()                 # the output arrays are part of the frame
 
         rays_total = stats["camera_rays"] + stats["secondary_rays"] + stats["shadow_rays"]
@@ -268,10 +272,6 @@ class RayTracer:
         if p.doppler is not None:
             info["doppler"] = {"searchlight": p.searchlight,
                                "method": "direct integration, 1 nm"}
-        check_frame_range(p.scene, p.vertex_extents, times, channels["t"], channels["z"],
-                          channels["obj_id"], linear=True,
-                          remedy="move the scene nearer the origin and its frames' origin "
-                          "events nearer the camera's (the T-Buffer re-references them)")
         return Image(timings=timings, info=info, **channels)
 
     def _get_pool(self):

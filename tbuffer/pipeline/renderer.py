@@ -355,6 +355,10 @@ class Renderer:
                 rgb_sum = out["rgb"].astype(np.float64)
             else:
                 rgb_sum += out["rgb"]
+        # (a per-frame host cost like any other: inside the frame's time)
+        check_frame_range(p.scene, p.vertex_extents, times, out["t"], out["z"], out["obj_id"],
+                          linear=False, remedy="move the objects at rest in the camera frame "
+                          "nearer the origin, or give them a frame with an origin near them")
         timings["total"] = time.perf_counter() - t_start
         geometry = p.geometry
         info.update({"renderer": "tbuffer", "device": self.device_name, "scene": p.name,
@@ -371,9 +375,6 @@ class Renderer:
         # D: Doppler factor of the visible surface (of the latest imaging time), 0 = nothing.
         weights = len(times) * spp
         rgb = rgb_sum if len(passes) == 1 else (rgb_sum / weights).astype(np.float32)
-        check_frame_range(p.scene, p.vertex_extents, times, out["t"], out["z"], out["obj_id"],
-                          linear=False, remedy="move the objects at rest in the camera frame "
-                          "nearer the origin, or give them a frame with an origin near them")
         return Image(rgb=rgb, t=out["t"], z=out["z"],
                      prim_id=out["prim_id"], obj_id=out["obj_id"], timings=timings, info=info,
                      extra={"D": out["d"]})
