@@ -24,7 +24,6 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import math
 import os
 import string
 import tomllib
