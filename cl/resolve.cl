@@ -434,18 +434,130 @@ TB_INLINE float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, in
 }
 
 /* A plain run: every hit in one frame f, on a flat untextured triangle (no TriShading row),
- * flat-shaded or lit (Lambert) only by unshadowed lights at rest in f. Nearly every run of
- * the benchmark scenes is one. */
+ * flat-shaded or lit (Lambert) only by lights at rest in f, shadowed or not. Nearly every
+ * run of the benchmark scenes is one. */
 inline bool plain_run(const ShadeInputs* in, const ulong* keys, const TriRecord* staged, int f)
 {
     bool plain = f >= 0;
     for (int j = 0; j < TB_RESOLVE_RUN; ++j)
         plain = plain && (keys[j] == 0 || as_int(staged[j].normal.w) < 0);
-    for (int l = 0; l < in->view->lights && plain; ++l) {
-        const ShadowInfo info = in->shadow_info[l];
-        plain = (int)in->lights[l].position.w == f && info.first_face < 0 && info.first_tile < 0;
-    }
+    for (int l = 0; l < in->view->lights && plain; ++l)
+        plain = (int)in->lights[l].position.w == f;
     return plain;
+}
+
+/* The face of direction v of a cube map and v's coordinates (sx, sy) on it: cube_coords
+ * (tb_shadow.h) on scalars; faces: the face rows as floats. */
+inline int s3_cube_coords(__global const float* faces, S3 v, float* sx, float* sy)
+{
+    float ax = absf(v.x), ay = absf(v.y), az = absf(v.z);
+    int face = (ax >= ay && ax >= az) ? (v.x > 0.0f ? 0 : 1)
+             : (ay >= az ? (v.y > 0.0f ? 2 : 3) : (v.z > 0.0f ? 4 : 5));
+    __global const float* row = faces + 12 * face;
+    float fw = s3_dot(v, s3(row[0], row[1], row[2]));
+    *sx = s3_dot(v, s3(row[4], row[5], row[6])) / fw;
+    *sy = s3_dot(v, s3(row[8], row[9], row[10])) / fw;
+    return face;
+}
+
+/* One texel's term of cube_visibility (tb_shadow.h): weight w where the first occluder of
+ * texel (xi, yi) of `map` lies beyond dist - bias. */
+inline float texel_visibility(__global const ulong* map, int n, int xi, int yi, float w,
+                              float dist, float bias)
+{
+    xi = maxi(mini(xi, n - 1), 0), yi = maxi(mini(yi, n - 1), 0);
+    ulong key = map[yi * n + xi];
+    float s_occluder = key ? as_float(~(uint)(key >> 32)) : INFINITY;
+    return dist <= s_occluder + bias ? w : 0.0f;
+}
+
+/* light_visibility (tb_shadow.h) for the lit hits (keys[j] != 0, cos_in[j] > 0) of a plain
+ * run, light l at rest in the receivers' frame f: receiver events (ex, ey, ez, et) in S,
+ * normals (nx, ny, nz) facing the viewer, flat facets' cosines cos_in. The plane test, the
+ * static map and the exact lists' tile lookup run in loops over the lanes that LLVM
+ * vectorises (on scalars, the same operations in the same order, so bit for bit the same);
+ * only the lanes whose tile lists hold triangles take the photon-segment test, one by one. */
+inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p, int l, int f,
+                                 const ulong* keys, const float* cos_in, const float* ex,
+                                 const float* ey, const float* ez, const float* et,
+                                 const float* nx, const float* ny, const float* nz,
+                                 float* restrict visible)
+{
+    const ShadowInfo info = *info_p;
+    __global const float* fv = (__global const float*)(in->frames + f);
+    const S3 a0 = FIELD3(fv, FrameView, a0), a1 = FIELD3(fv, FrameView, a1);
+    const S3 a2 = FIELD3(fv, FrameView, a2), gbeta = FIELD3(fv, FrameView, gbeta);
+    const float gamma = FIELD_W(fv, FrameView, gbeta);
+    const S3 offset = FIELD3(fv, FrameView, offset);
+    const float offset_t = FIELD_W(fv, FrameView, offset);
+    const S3 x_light = FIELD3((__global const float*)(in->lights + l), LightData, position);
+    const float c = in->view->c;
+    __global const float* faces = (__global const float*)in->shadow_faces;
+    const int n = info.face_resolution, g = info.tiles_per_side;
+    const bool use_map = info.first_face >= 0 && n > 0, use_lists = info.first_tile >= 0;
+    const S3 plane = s3(info.static_plane.x, info.static_plane.y, info.static_plane.z);
+    const float plane_w = info.static_plane.w, tol = 10.0f * info.lift;
+    const float side_light = s3_dot(plane, x_light) - plane_w;
+    const bool planar = info.static_planar && absf(side_light) > tol;
+    const float texel = 2.0f / n;
+    __global const ulong* maps = in->shadow_maps;
+    __global const int* tile_start = in->occluders.tile_start;
+    int tile[TB_RESOLVE_RUN], fine[TB_RESOLVE_RUN];
+    float t_emit[TB_RESOLVE_RUN];
+    bool segment[TB_RESOLVE_RUN];
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        bool lit = keys[j] != 0 && cos_in[j] > 0.0f;
+        /* e_light = object_from_camera(lv, e_camera, c), lv = fv */
+        S3 e = s3(ex[j], ey[j], ez[j]);
+        float ct = c * et[j];
+        S3 x_l = s3(s3_dot(a0, e) - ct * gbeta.x - offset.x, s3_dot(a1, e) - ct * gbeta.y - offset.y,
+                    s3_dot(a2, e) - ct * gbeta.z - offset.z);
+        float t_l = gamma * et[j] - s3_dot(gbeta, e) / c - offset_t;
+        S3 v_light = s3_sub(x_l, x_light);
+        float dist_light = __builtin_sqrtf(s3_dot(v_light, v_light));
+        float side = s3_dot(plane, x_l) - plane_w;
+        bool beside_plane = planar && (side_light > 0.0f ? side : -side) > -tol;
+        float sx, sy;
+        int face = s3_cube_coords(faces, v_light, &sx, &sy);
+        float vis = 1.0f;
+        if (use_map && !beside_plane) {
+            float ci = cos_in[j];
+            float tan_in = minf(__builtin_sqrtf(maxf(1.0f - ci * ci, 0.0f)) / maxf(ci, 1e-3f), 8.0f);
+            float slope = texel * (1.5f + 2.0f * tan_in) + 1e-4f;
+            float bias = slope * dist_light;
+            float px = (sx + 1.0f) * 0.5f * n - 0.5f, py = (1.0f - sy) * 0.5f * n - 0.5f;
+            int x0 = lit ? (int)floorf_(px) : 0, y0 = lit ? (int)floorf_(py) : 0;
+            float fx = px - x0, fy = py - y0;
+            __global const ulong* map = maps + (size_t)(info.first_face + (lit ? face : 0)) * n * n;
+            vis = 0.0f;
+            vis += texel_visibility(map, n, x0, y0, (1.0f - fx) * (1.0f - fy), dist_light, bias);
+            vis += texel_visibility(map, n, x0 + 1, y0, fx * (1.0f - fy), dist_light, bias);
+            vis += texel_visibility(map, n, x0, y0 + 1, (1.0f - fx) * fy, dist_light, bias);
+            vis += texel_visibility(map, n, x0 + 1, y0 + 1, fx * fy, dist_light, bias);
+        }
+        visible[j] = vis;
+        /* the exact lists' tile (light_visibility, cube_tile) */
+        t_emit[j] = t_l - dist_light / c;
+        int k = maxi(mini((int)floorf_((t_emit[j] - info.slice_start) / info.slice_length),
+                          info.slices - 1), 0);
+        int tx = maxi(mini((int)floorf_((sx + 1.0f) * 0.5f * g), g - 1), 0);
+        int ty = maxi(mini((int)floorf_((1.0f - sy) * 0.5f * g), g - 1), 0);
+        fine[j] = fine_cell(sx + 1.0f) | (fine_cell(1.0f - sy) << 8);
+        int t = info.first_tile + k * 6 * g * g + (face * g + ty) * g + tx;
+        tile[j] = t;
+        bool test = use_lists && lit && vis > 0.0f;
+        segment[j] = test && tile_start[test ? t : 0] < tile_start[test ? t + 1 : 0];
+    }
+    if (!use_lists)
+        return;
+    const FrameView frame = in->frames[f];
+    const float3 x_light3 = (float3)(x_light.x, x_light.y, x_light.z);
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j)
+        if (segment[j])
+            visible[j] *= segment_visibility(info, frame, x_light3,
+                                             (float4)(ex[j], ey[j], ez[j], et[j]), c, frame,
+                                             (float3)(nx[j], ny[j], nz[j]), &in->occluders,
+                                             tile[j], fine[j], t_emit[j]);
 }
 
 /* The channels of a plain run's 16 pixels (lanes without a hit compute values that are not
@@ -457,9 +569,9 @@ typedef struct {
     float t[TB_RESOLVE_RUN], z[TB_RESOLVE_RUN], doppler[TB_RESOLVE_RUN];
 } RunChannels;
 
-inline void shade_plain_run(const ShadeInputs* in, const TriRecord* restrict staged,
-                            const real* restrict s_run, int first, int W, int f,
-                            RunChannels* restrict out)
+inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
+                            const TriRecord* restrict staged, const real* restrict s_run,
+                            int first, int W, int f, RunChannels* restrict out)
 {
     __constant const View* view = in->view;
     __constant const float* vw = (__constant const float*)view;
@@ -473,6 +585,9 @@ inline void shade_plain_run(const ShadeInputs* in, const TriRecord* restrict sta
     float xo[TB_RESOLVE_RUN], yo[TB_RESOLVE_RUN], zo[TB_RESOLVE_RUN];      /* x_object */
     float nx[TB_RESOLVE_RUN], ny[TB_RESOLVE_RUN], nz[TB_RESOLVE_RUN];      /* n, facing */
     float ir[TB_RESOLVE_RUN], ig[TB_RESOLVE_RUN], ib[TB_RESOLVE_RUN];      /* irradiance */
+    float ex[TB_RESOLVE_RUN], ey[TB_RESOLVE_RUN], ez[TB_RESOLVE_RUN], et[TB_RESOLVE_RUN];
+    const S3 x_camera = FIELD3(vw, View, x_from);       /* e_camera: shade_hit's floats */
+    const float t_camera = view->x_from.w, c_float = view->c;
     int x0 = first % W, y0 = first / W;         /* a run crosses at most one row end */
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         int wrap = x0 + j >= W;
@@ -489,20 +604,31 @@ inline void shade_plain_run(const ShadeInputs* in, const TriRecord* restrict sta
         bool flip = s3_dot(n, dir) > 0.0f;
         nx[j] = flip ? -n.x : n.x, ny[j] = flip ? -n.y : n.y, nz[j] = flip ? -n.z : n.z;
         ir[j] = ig[j] = ib[j] = 0.0f;
+        ex[j] = x_camera.x + s * d_camera.x, ey[j] = x_camera.y + s * d_camera.y;
+        ez[j] = x_camera.z + s * d_camera.z, et[j] = t_camera - s / c_float;
     }
     for (int l = 0; l < view->lights && lambert; ++l) {
         __global const float* light = (__global const float*)(in->lights + l);
         const S3 position = FIELD3(light, LightData, position);
         const S3 intensity = FIELD3(light, LightData, intensity);
+        float cos_run[TB_RESOLVE_RUN], k_run[TB_RESOLVE_RUN], visible[TB_RESOLVE_RUN];
         for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
             S3 to_light = s3_sub(position, s3(xo[j], yo[j], zo[j]));
             float dist2 = s3_dot(to_light, to_light);
-            float cos_in = s3_dot(s3(nx[j], ny[j], nz[j]), to_light) / __builtin_sqrtf(dist2);
-            bool lit = cos_in > 0.0f;
-            float k = cos_in / dist2;           /* visible: 1 (unshadowed) */
-            ir[j] = lit ? ir[j] + intensity.x * k * 1.0f : ir[j];
-            ig[j] = lit ? ig[j] + intensity.y * k * 1.0f : ig[j];
-            ib[j] = lit ? ib[j] + intensity.z * k * 1.0f : ib[j];
+            cos_run[j] = s3_dot(s3(nx[j], ny[j], nz[j]), to_light) / __builtin_sqrtf(dist2);
+            k_run[j] = cos_run[j] / dist2;
+            visible[j] = 1.0f;                  /* (unshadowed) */
+        }
+        const ShadowInfo info = in->shadow_info[l];
+        if (info.first_face >= 0 || info.first_tile >= 0)
+            run_light_visibility(in, &info, l, f, keys, cos_run, ex, ey, ez, et, nx, ny, nz,
+                                 visible);
+        for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+            bool lit = cos_run[j] > 0.0f;
+            float k = k_run[j];
+            ir[j] = lit ? ir[j] + intensity.x * k * visible[j] : ir[j];
+            ig[j] = lit ? ig[j] + intensity.y * k * visible[j] : ig[j];
+            ib[j] = lit ? ib[j] + intensity.z * k * visible[j] : ib[j];
         }
     }
     float ambient = view->ambient;
@@ -642,7 +768,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
 #if !TB_DOPPLER && !TB_FRAGMENTS
     if (plain_run(&in, keys, staged, run_frame)) {
         RunChannels run;
-        shade_plain_run(&in, staged, s_run, first, W, run_frame, &run);
+        shade_plain_run(&in, keys, staged, s_run, first, W, run_frame, &run);
         for (int j = 0; j < count; ++j) {
             int pix = first + j;
             if (keys[j] == 0) {

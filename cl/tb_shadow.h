@@ -129,6 +129,20 @@ inline float exact_visibility(const ShadowOccluders* occ, int tile, int fine,
     return vis;
 }
 
+/* The exact lists' part of light_visibility: the receiver event e_camera (S) lifted off its
+ * surface along the normal at its own rest time, and the retarded emission event at t_emit
+ * (light frame lv), both in S, the segment between them against the lists of `tile`. */
+inline float segment_visibility(const ShadowInfo info, const FrameView lv, float3 x_light,
+                                float4 e_camera, float c, const FrameView fv, float3 n_object,
+                                const ShadowOccluders* occ, int tile, int fine, float t_emit)
+{
+    float4 e_object = object_from_camera(fv, e_camera, c);
+    e_object.xyz += info.lift * n_object;
+    float4 e_receiver = camera_from_object(fv, e_object, c);
+    float4 e_emit = camera_from_object(lv, (float4)(x_light, t_emit), c);
+    return exact_visibility(occ, tile, fine, e_receiver, e_emit, c, info.end_gap);
+}
+
 /* Visibility of light l from the receiver event e_camera (S), receiver at rest in fv with
  * unit normal n_object (facing the viewer) there. The static map holds the opaque occluders
  * at rest with the light (exact up to its texels); every other occluder is tested exactly
@@ -164,15 +178,9 @@ inline float light_visibility(__global const ulong* maps, const ShadowInfo info,
         int k = maxi(mini((int)floorf_((t_emit - info.slice_start) / info.slice_length), info.slices - 1), 0);
         int fine;
         int tile = info.first_tile + k * 6 * g * g + cube_tile(faces, v_light, g, &fine);
-        if (occ->tile_start[tile] < occ->tile_start[tile + 1]) {
-            /* The receiver lifted off its surface along the normal at its own rest time, and
-             * the retarded emission event, both in S. */
-            float4 e_object = object_from_camera(fv, e_camera, c);
-            e_object.xyz += info.lift * n_object;
-            float4 e_receiver = camera_from_object(fv, e_object, c);
-            float4 e_emit = camera_from_object(lv, (float4)(x_light, t_emit), c);
-            vis *= exact_visibility(occ, tile, fine, e_receiver, e_emit, c, info.end_gap);
-        }
+        if (occ->tile_start[tile] < occ->tile_start[tile + 1])
+            vis *= segment_visibility(info, lv, x_light, e_camera, c, fv, n_object, occ, tile,
+                                      fine, t_emit);
     }
     return vis;
 }
