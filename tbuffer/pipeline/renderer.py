@@ -430,9 +430,10 @@ class Renderer:
         frame_rows = pack_frames(p.frame_beta, basis.position, t_from, p.c,
                                  origins=p.frame_origins)
         started = cl_marker(q)
-        # Shadow passes bin into the same lists: with shadows the pass is checked now.
+        # Static shadow maps' passes bin into the same lists: before them the pass is checked.
         shadows = bool(shade and p.shadows and p.lights.count)
-        tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=shadows)
+        checked = shadows and self.shadows.static_maps_due(p)
+        tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=checked)
         lights_buf = b.upload_rows(q, "lights", self._lights_rows)
         fragments = None
         info = {}
@@ -458,7 +459,6 @@ class Renderer:
             maps_buf = b.get("shadow_maps", maps.nbytes)
             info_buf = b.upload(q, "shadow_info", shadow_info)
             tiles = lists                             # None: no exact lists
-            wait_idle(q)
         else:
             maps_buf = b.get("shadow_maps", 16)
             info_buf = self._no_shadows_buffer(p.lights.count)
@@ -469,7 +469,7 @@ class Renderer:
                                doppler, fragments, tiles)
         self.raster.left_cleared("tbuffer", tbuf)
         done = cl_marker(q)
-        unchecked = bool(n_tri and not shadows)
+        unchecked = bool(n_tri and not checked)
         outputs = self.resolve.map_outputs(q)
         totals = self.binning.map_totals(q) if unchecked else None
         # The frame's one wait, after the maps (enqueued, not waited for: a blocking read
@@ -477,6 +477,7 @@ class Renderer:
         # sleeps)
         wait_idle(q)
         outputs.release()
+        self.shadows.frame_done()
         if unchecked and self.binning.overflowed(q, totals):  # lists outgrew buffers
             return self._render_event(p, t_from, doppler, pixel_offset, shade)
         stage = {"scan": seconds(started, binned.binned), "tbuffer": seconds(binned.binned, rastered),

@@ -98,6 +98,7 @@ class ShadowStage:
         self._static_key = None
         self._static: dict[int, np.ndarray] = {}      # light index -> host copy of its faces
         self._static_maps = None                      # their concatenation, when that is all
+        self._pending = None                          # (stats, mapped entry count): frame_done
 
     def _render_cube(self, basis_position, t_from, betas, enabled, geometry, c, faces=range(6)):
         """Keys (6, N, N) uint64 of one cube map; faces not asked for stay empty (lit)."""
@@ -217,7 +218,8 @@ class ShadowStage:
         count (keeping each triangle's tile boxes), scan, fill. plans: (light index, light
         frame, triangle indices, (t_first, dt, K, t_last), first tile). Returns the device
         buffers (tile_start (n_tiles + 1,), tile_tris) and the number of (tile, triangle)
-        entries; one int per light is read back, to size the lists."""
+        entries; one int per light is read back, to size the lists, unless their bound is
+        small (then the number is a mapped (1,) array, valid once the queue has finished)."""
         import pyopencl as cl
         r = self.renderer
         q, b = r.queue, r.buffers
@@ -229,7 +231,11 @@ class ShadowStage:
         count, fill = self._kernel("shadow_bin_count"), self._kernel("shadow_bin_fill")
         scan = self._kernel("shadow_scan")
         names = sorted(["shadow_tile_tris", "shadow_tile_tris_grown"], key=b.size, reverse=True)
-        tris = b.get(names[0], 16)                 # the larger of the two, from earlier frames
+        # A triangle enters each tile at most once per slice: where that bound is small, lists
+        # of its size need no sizing read (and no wait for the queue).
+        worst = sum(len(exact) * k * 6 * g * g for _, _, exact, (_, _, k, _), _ in plans)
+        bounded = worst <= self.max_unoccupied_entries
+        tris = b.get(names[0], ENTRY_BYTES * worst if bounded else 16)   # (the larger of the two)
         capacity, total = b.size(names[0]) // ENTRY_BYTES, 0
         end = np.zeros(1, np.int32)
         for li, lf, exact, (t_first, dt, k, t_last), first in plans:
@@ -246,6 +252,10 @@ class ShadowStage:
                   slice_mask, lines.slot, cull_buf)
             n_light = k * 6 * g * g
             scan(q, (1,), None, counts, start, np.int32(first), np.int32(n_light))
+            if bounded:
+                fill(q, size, (64,), lines.tri, np.int32(n_exact), np.int32(k), np.int32(g),
+                     np.int32(first), bits_buf, counts, start, boxes, slice_mask, tris)
+                continue
             wait_idle(q)                          # (the read then finds the queue idle)
             cl.enqueue_copy(q, end, start, src_offset=4 * (first + n_light))
             if int(end[0]) < 0:                   # the 32-bit offsets wrapped
@@ -262,6 +272,9 @@ class ShadowStage:
             total = int(end[0])
             fill(q, size, (64,), lines.tri, np.int32(n_exact), np.int32(k), np.int32(g),
                  np.int32(first), bits_buf, counts, start, boxes, slice_mask, tris)
+        if bounded:                               # the entry count, read once the frame waits
+            total = cl.enqueue_map_buffer(q, start, cl.map_flags.READ, 4 * n_tiles, (1,),
+                                          np.int32, is_blocking=False)[0]
         return start, tris, total
 
     def _worldlines(self, prepared, li, light_frame, exact) -> "_Worldlines":
@@ -293,6 +306,29 @@ class ShadowStage:
             self._worldline_key[li] = key
         return self._worldlines_cache[li]
 
+    def _static_key_of(self, prepared):
+        lights = prepared.lights
+        return (self.renderer.geometry_key, lights.frame.tobytes(), lights.position.tobytes(),
+                self.resolution)
+
+    def static_maps_due(self, prepared) -> bool:
+        """Whether prepare() renders a static map this frame (its first with these lights
+        and geometry): those passes reuse the camera pass's tile lists, so the camera pass
+        is checked for overflow before them."""
+        fresh = self._static_key_of(prepared) != self._static_key
+        return any((fresh or li not in self._static)
+                   and self._occluders(prepared.geometry, int(prepared.lights.frame[li]))[0]
+                   for li in range(prepared.lights.count))
+
+    def frame_done(self) -> None:
+        """After the frame's wait: the exact lists' entry count into the frame's stats,
+        where bin() left it to be read then."""
+        if self._pending is not None:
+            stats, total = self._pending
+            stats["exact_pairs"] = int(total[0])
+            total.base.release()
+            self._pending = None
+
     def prepare(self, prepared, eps: float, receivers=None):
         """Static maps and exact lists for every light of a prepared scene
         (tbuffer.prepared.PreparedScene). receivers: None (no exact lists needed) or the
@@ -303,7 +339,7 @@ class ShadowStage:
         n = self.resolution
         geometry, lights = prepared.geometry, prepared.lights
         n_lights, n_frames = lights.count, len(prepared.frames)
-        key = (self.renderer.geometry_key, lights.frame.tobytes(), lights.position.tobytes(), n)
+        key = self._static_key_of(prepared)
         if key != self._static_key:
             self._static, self._static_key, self._static_maps = {}, key, None
         maps, info = [], no_shadows(n_lights)
@@ -372,7 +408,10 @@ class ShadowStage:
             start, tris, total = self.bin(plans, bits, tiles_done, prepared)
             lists = (start, tris)
             stats["exact_triangles"] = sum(len(p[2]) for p in plans)
-            stats["exact_pairs"] = total
+            if isinstance(total, np.ndarray):     # (frame_done fills it in)
+                self._pending = (stats, total)
+            else:
+                stats["exact_pairs"] = total
         if faces == len(self._static) * 6 and self._static_maps is not None:
             all_maps = self._static_maps          # static maps only: the same array as before
         else:
