@@ -446,27 +446,19 @@ inline bool plain_run(const ShadeInputs* in, const ulong* keys, const TriRecord*
     return plain;
 }
 
-/* The face of direction v of a cube map and v's coordinates (sx, sy) on it: cube_coords
- * (tb_shadow.h) on scalars; faces: the face rows as floats. */
-inline int s3_cube_coords(__global const float* faces, S3 v, float* sx, float* sy)
+/* s3_dot on six floats (the same arithmetic) */
+TB_INLINE float dot_floats(float ax, float ay, float az, float bx, float by, float bz)
 {
-    float ax = absf(v.x), ay = absf(v.y), az = absf(v.z);
-    int face = (ax >= ay && ax >= az) ? (v.x > 0.0f ? 0 : 1)
-             : (ay >= az ? (v.y > 0.0f ? 2 : 3) : (v.z > 0.0f ? 4 : 5));
-    __global const float* row = faces + 12 * face;
-    float fw = s3_dot(v, s3(row[0], row[1], row[2]));
-    *sx = s3_dot(v, s3(row[4], row[5], row[6])) / fw;
-    *sy = s3_dot(v, s3(row[8], row[9], row[10])) / fw;
-    return face;
+    return ax * bx + ay * by + az * bz;
 }
 
 /* One texel's term of cube_visibility (tb_shadow.h): weight w where the first occluder of
- * texel (xi, yi) of `map` lies beyond dist - bias. */
-inline float texel_visibility(__global const ulong* map, int n, int xi, int yi, float w,
-                              float dist, float bias)
+ * texel (xi, yi) of the face at `map` lies beyond dist - bias. */
+TB_INLINE float texel_visibility(__global const ulong* maps, size_t map, int n, int xi, int yi,
+                                 float w, float dist, float bias)
 {
     xi = maxi(mini(xi, n - 1), 0), yi = maxi(mini(yi, n - 1), 0);
-    ulong key = map[yi * n + xi];
+    ulong key = maps[map + yi * n + xi];
     float s_occluder = key ? as_float(~(uint)(key >> 32)) : INFINITY;
     return dist <= s_occluder + bias ? w : 0.0f;
 }
@@ -475,83 +467,124 @@ inline float texel_visibility(__global const ulong* map, int n, int xi, int yi, 
  * run, light l at rest in the receivers' frame f: receiver events (ex, ey, ez, et) in S,
  * normals (nx, ny, nz) facing the viewer, flat facets' cosines cos_in. The plane test, the
  * static map and the exact lists' tile lookup run in loops over the lanes that LLVM
- * vectorises (on scalars, the same operations in the same order, so bit for bit the same);
- * only the lanes whose tile lists hold triangles take the photon-segment test, one by one. */
+ * vectorises (on scalars, the same operations in the same order, so bit for bit the same;
+ * lanes that skip a lookup read index 0 of its buffer); only the lanes whose tile lists hold
+ * triangles take the photon-segment test, one by one. */
 inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p, int l, int f,
-                                 const ulong* keys, const float* cos_in, const float* ex,
-                                 const float* ey, const float* ez, const float* et,
-                                 const float* nx, const float* ny, const float* nz,
-                                 float* restrict visible)
+                                 const ulong* restrict keys, const float* restrict cos_in,
+                                 const float* restrict ex, const float* restrict ey,
+                                 const float* restrict ez, const float* restrict et,
+                                 const float* restrict nx, const float* restrict ny,
+                                 const float* restrict nz, float* restrict visible)
 {
     const ShadowInfo info = *info_p;
     __global const float* fv = (__global const float*)(in->frames + f);
-    const S3 a0 = FIELD3(fv, FrameView, a0), a1 = FIELD3(fv, FrameView, a1);
-    const S3 a2 = FIELD3(fv, FrameView, a2), gbeta = FIELD3(fv, FrameView, gbeta);
-    const float gamma = FIELD_W(fv, FrameView, gbeta);
-    const S3 offset = FIELD3(fv, FrameView, offset);
-    const float offset_t = FIELD_W(fv, FrameView, offset);
-    const S3 x_light = FIELD3((__global const float*)(in->lights + l), LightData, position);
+    /* (floats, not S3: see below) */
+    __global const float* lp = (__global const float*)(in->lights + l);
+#define TB_FV(m, i) const float m##_##i = fv[FLOATS_TO(FrameView, m) + i]
+    TB_FV(a0, 0); TB_FV(a0, 1); TB_FV(a0, 2); TB_FV(a1, 0); TB_FV(a1, 1); TB_FV(a1, 2);
+    TB_FV(a2, 0); TB_FV(a2, 1); TB_FV(a2, 2); TB_FV(gbeta, 0); TB_FV(gbeta, 1); TB_FV(gbeta, 2);
+    TB_FV(gbeta, 3); TB_FV(offset, 0); TB_FV(offset, 1); TB_FV(offset, 2); TB_FV(offset, 3);
+#undef TB_FV
+    const float xl0 = lp[FLOATS_TO(LightData, position)], xl1 = lp[FLOATS_TO(LightData, position) + 1];
+    const float xl2 = lp[FLOATS_TO(LightData, position) + 2];
     const float c = in->view->c;
-    __global const float* faces = (__global const float*)in->shadow_faces;
+    float rx[18], ry[18], rz[18];               /* the faces' forward, right, up */
+    __global const float* face_floats = (__global const float*)in->shadow_faces;
+    for (int k = 0; k < 18; ++k)
+        rx[k] = face_floats[4 * k], ry[k] = face_floats[4 * k + 1], rz[k] = face_floats[4 * k + 2];
     const int n = info.face_resolution, g = info.tiles_per_side;
     const bool use_map = info.first_face >= 0 && n > 0, use_lists = info.first_tile >= 0;
-    const S3 plane = s3(info.static_plane.x, info.static_plane.y, info.static_plane.z);
+    const float p0 = info.static_plane.x, p1 = info.static_plane.y, p2 = info.static_plane.z;
     const float plane_w = info.static_plane.w, tol = 10.0f * info.lift;
-    const float side_light = s3_dot(plane, x_light) - plane_w;
+    const float side_light = dot_floats(p0, p1, p2, xl0, xl1, xl2) - plane_w;
     const bool planar = info.static_planar && absf(side_light) > tol;
-    const float texel = 2.0f / n;
-    __global const ulong* maps = in->shadow_maps;
-    __global const int* tile_start = in->occluders.tile_start;
-    int tile[TB_RESOLVE_RUN], fine[TB_RESOLVE_RUN];
-    float t_emit[TB_RESOLVE_RUN];
-    bool segment[TB_RESOLVE_RUN];
+    float sx[TB_RESOLVE_RUN], sy[TB_RESOLVE_RUN], dist[TB_RESOLVE_RUN], t_emit[TB_RESOLVE_RUN];
+    int face[TB_RESOLVE_RUN];
+    bool lit[TB_RESOLVE_RUN], map_test[TB_RESOLVE_RUN];
+    /* the light-frame direction and distance of each receiver, its cube face, the plane test
+     * (on floats: S3 values here would leave <2 x float> pairs in the loop, which stop LLVM) */
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
-        bool lit = keys[j] != 0 && cos_in[j] > 0.0f;
+        lit[j] = (keys[j] != 0) & (cos_in[j] > 0.0f);
         /* e_light = object_from_camera(lv, e_camera, c), lv = fv */
-        S3 e = s3(ex[j], ey[j], ez[j]);
+        float e0 = ex[j], e1 = ey[j], e2 = ez[j];
         float ct = c * et[j];
-        S3 x_l = s3(s3_dot(a0, e) - ct * gbeta.x - offset.x, s3_dot(a1, e) - ct * gbeta.y - offset.y,
-                    s3_dot(a2, e) - ct * gbeta.z - offset.z);
-        float t_l = gamma * et[j] - s3_dot(gbeta, e) / c - offset_t;
-        S3 v_light = s3_sub(x_l, x_light);
-        float dist_light = __builtin_sqrtf(s3_dot(v_light, v_light));
-        float side = s3_dot(plane, x_l) - plane_w;
-        bool beside_plane = planar && (side_light > 0.0f ? side : -side) > -tol;
-        float sx, sy;
-        int face = s3_cube_coords(faces, v_light, &sx, &sy);
-        float vis = 1.0f;
-        if (use_map && !beside_plane) {
+        float d0 = dot_floats(a0_0, a0_1, a0_2, e0, e1, e2);
+        float d1 = dot_floats(a1_0, a1_1, a1_2, e0, e1, e2);
+        float d2 = dot_floats(a2_0, a2_1, a2_2, e0, e1, e2);
+        float xl = d0 - ct * gbeta_0 - offset_0, yl = d1 - ct * gbeta_1 - offset_1;
+        float zl = d2 - ct * gbeta_2 - offset_2;
+        float t_l = gbeta_3 * et[j] - dot_floats(gbeta_0, gbeta_1, gbeta_2, e0, e1, e2) / c - offset_3;
+        float vx = xl - xl0, vy = yl - xl1, vz = zl - xl2;
+        dist[j] = __builtin_sqrtf(dot_floats(vx, vy, vz, vx, vy, vz));
+        t_emit[j] = t_l - dist[j] / c;
+        float side = dot_floats(p0, p1, p2, xl, yl, zl) - plane_w;
+        bool beside_plane = planar & ((side_light > 0.0f ? side : -side) > -tol);
+        map_test[j] = lit[j] & use_map & !beside_plane;
+        /* cube_coords */
+        float ax = absf(vx), ay = absf(vy), az = absf(vz);
+        int k = (ax >= ay && ax >= az) ? (vx > 0.0f ? 0 : 1)
+              : (ay >= az ? (vy > 0.0f ? 2 : 3) : (vz > 0.0f ? 4 : 5));
+        /* v against every face's rows, the face's picked by selects (vectorised, where
+         * loading the face's rows would gather) */
+        float fw = 0.0f, right = 0.0f, up = 0.0f;
+#define TB_FACE(m)                                                                          \
+        fw = k == m ? dot_floats(vx, vy, vz, rx[3 * m], ry[3 * m], rz[3 * m]) : fw;           \
+        right = k == m ? dot_floats(vx, vy, vz, rx[3 * m + 1], ry[3 * m + 1], rz[3 * m + 1]) : right; \
+        up = k == m ? dot_floats(vx, vy, vz, rx[3 * m + 2], ry[3 * m + 2], rz[3 * m + 2]) : up;
+        TB_FACE(0) TB_FACE(1) TB_FACE(2) TB_FACE(3) TB_FACE(4) TB_FACE(5)   /* (unrolled: an
+                                           * inner loop would keep LLVM off this one) */
+#undef TB_FACE
+        sx[j] = right / fw;
+        sy[j] = up / fw;
+        face[j] = k;
+        visible[j] = 1.0f;
+    }
+    if (use_map) {                              /* cube_visibility */
+        const float texel = 2.0f / n;
+        __global const ulong* maps = in->shadow_maps;
+        for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+            bool test = map_test[j];
             float ci = cos_in[j];
             float tan_in = minf(__builtin_sqrtf(maxf(1.0f - ci * ci, 0.0f)) / maxf(ci, 1e-3f), 8.0f);
             float slope = texel * (1.5f + 2.0f * tan_in) + 1e-4f;
-            float bias = slope * dist_light;
-            float px = (sx + 1.0f) * 0.5f * n - 0.5f, py = (1.0f - sy) * 0.5f * n - 0.5f;
-            int x0 = lit ? (int)floorf_(px) : 0, y0 = lit ? (int)floorf_(py) : 0;
+            float bias = slope * dist[j];
+            float px = (sx[j] + 1.0f) * 0.5f * n - 0.5f, py = (1.0f - sy[j]) * 0.5f * n - 0.5f;
+            int x0 = test ? (int)floorf_(px) : 0, y0 = test ? (int)floorf_(py) : 0;
             float fx = px - x0, fy = py - y0;
-            __global const ulong* map = maps + (size_t)(info.first_face + (lit ? face : 0)) * n * n;
-            vis = 0.0f;
-            vis += texel_visibility(map, n, x0, y0, (1.0f - fx) * (1.0f - fy), dist_light, bias);
-            vis += texel_visibility(map, n, x0 + 1, y0, fx * (1.0f - fy), dist_light, bias);
-            vis += texel_visibility(map, n, x0, y0 + 1, (1.0f - fx) * fy, dist_light, bias);
-            vis += texel_visibility(map, n, x0 + 1, y0 + 1, fx * fy, dist_light, bias);
+            size_t map = (size_t)(info.first_face + (test ? face[j] : 0)) * n * n;
+            float vis = 0.0f;
+            vis += texel_visibility(maps, map, n, x0, y0, (1.0f - fx) * (1.0f - fy), dist[j], bias);
+            vis += texel_visibility(maps, map, n, x0 + 1, y0, fx * (1.0f - fy), dist[j], bias);
+            vis += texel_visibility(maps, map, n, x0, y0 + 1, (1.0f - fx) * fy, dist[j], bias);
+            vis += texel_visibility(maps, map, n, x0 + 1, y0 + 1, fx * fy, dist[j], bias);
+            visible[j] = test ? vis : 1.0f;
         }
-        visible[j] = vis;
-        /* the exact lists' tile (light_visibility, cube_tile) */
-        t_emit[j] = t_l - dist_light / c;
-        int k = maxi(mini((int)floorf_((t_emit[j] - info.slice_start) / info.slice_length),
-                          info.slices - 1), 0);
-        int tx = maxi(mini((int)floorf_((sx + 1.0f) * 0.5f * g), g - 1), 0);
-        int ty = maxi(mini((int)floorf_((1.0f - sy) * 0.5f * g), g - 1), 0);
-        fine[j] = fine_cell(sx + 1.0f) | (fine_cell(1.0f - sy) << 8);
-        int t = info.first_tile + k * 6 * g * g + (face * g + ty) * g + tx;
-        tile[j] = t;
-        bool test = use_lists && lit && vis > 0.0f;
-        segment[j] = test && tile_start[test ? t : 0] < tile_start[test ? t + 1 : 0];
     }
     if (!use_lists)
         return;
+    /* the exact lists' tile (light_visibility, cube_tile) and whether it holds triangles */
+    __global const int* tile_start = in->occluders.tile_start;
+    int tile[TB_RESOLVE_RUN], fine[TB_RESOLVE_RUN];
+    bool segment[TB_RESOLVE_RUN], any_segment = false;
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        bool test = lit[j] & (visible[j] > 0.0f);
+        int k = maxi(mini((int)floorf_((t_emit[j] - info.slice_start) / info.slice_length),
+                          info.slices - 1), 0);
+        int tx = maxi(mini((int)floorf_((sx[j] + 1.0f) * 0.5f * g), g - 1), 0);
+        int ty = maxi(mini((int)floorf_((1.0f - sy[j]) * 0.5f * g), g - 1), 0);
+        fine[j] = fine_cell(sx[j] + 1.0f) | (fine_cell(1.0f - sy[j]) << 8);
+        int t = test ? info.first_tile + k * 6 * g * g + (face[j] * g + ty) * g + tx : 0;
+        tile[j] = t;
+        int begin = tile_start[t], end = tile_start[t + 1];
+        segment[j] = test & (begin < end);
+    }
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j)
+        any_segment |= segment[j];
+    if (!any_segment)
+        return;
     const FrameView frame = in->frames[f];
-    const float3 x_light3 = (float3)(x_light.x, x_light.y, x_light.z);
+    const float3 x_light3 = (float3)(xl0, xl1, xl2);
     for (int j = 0; j < TB_RESOLVE_RUN; ++j)
         if (segment[j])
             visible[j] *= segment_visibility(info, frame, x_light3,
