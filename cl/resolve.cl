@@ -34,6 +34,9 @@
 #ifndef TB_FRAGMENTS
 #define TB_FRAGMENTS 0
 #endif
+#ifndef TB_NO_PLAIN_RUNS                        /* 1: every run through shade_hit (the tests' */
+#define TB_NO_PLAIN_RUNS 0                      /* reference for the plain-run path) */
+#endif
 #ifndef TB_DOPPLER_TEXTURES                     /* with TB_DOPPLER: textured or base-coloured */
 #define TB_DOPPLER_TEXTURES 0                   /* triangles read palette maps (below) */
 #endif
@@ -798,7 +801,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         pf = precise_frame(frames[run_frame]), pf_frame = run_frame;
         run_hit_distances(&pv, &pf, staged, first, W, s_run);
     }
-#if !TB_DOPPLER && !TB_FRAGMENTS
+#if !TB_DOPPLER && !TB_FRAGMENTS && !TB_NO_PLAIN_RUNS
     if (plain_run(&in, keys, staged, run_frame)) {
         RunChannels run;
         shade_plain_run(&in, keys, staged, s_run, first, W, run_frame, &run);

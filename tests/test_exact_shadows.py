@@ -597,3 +597,64 @@ intensity = [40.0, 40.0, 40.0]
     assert (off & covered).sum() <= 0.005 * covered.sum()
     lit_above = img.obj_id == 2
     assert img.rgb[lit_above].max() > 0.3                 # the side sphere is lit
+
+
+PLAIN_RUNS = """
+[camera]
+position = [0.0, 4.0, 10.0]
+look_at = [0.0, 0.5, 0.0]
+fov = 55.0
+width = 160
+height = 120
+time = {time}
+[render]
+shading = "lambert"
+ambient = 0.1
+shadows = true
+[[frames]]
+name = "cube"
+beta = [0.8, 0.0, 0.0]
+[[objects]]
+shape = "plane"
+size = [24.0, 16.0]
+divisions = 4
+[[objects]]
+shape = "sphere"
+center = [0.0, 1.0, 0.0]
+radius = 1.0
+[[objects]]
+shape = "box"
+frame = "cube"
+center = [-8.0, 1.0, -2.5]
+size = [1.5, 1.5, 1.5]
+[[lights]]
+position = [2.0, 8.0, 3.0]
+intensity = [80.0, 80.0, 80.0]
+[[lights]]
+position = [-3.0, 5.0, 4.0]
+intensity = [30.0, 30.0, 30.0]
+"""
+
+
+@pytest.mark.parametrize("time", [12.0, 14.0, 15.5])
+def test_plain_runs_shade_shadowed_lights_bit_for_bit_as_shade_hit(renderer, tmp_path, time):
+    """resolve.cl's plain runs with shadowed lights (static map, plane test and exact lists
+    on vectorised loops) give the very bits of shade_hit's per-pixel path (built with
+    TB_NO_PLAIN_RUNS=1), a moving cube's exact shadow and a sphere's static one on the floor."""
+    import tbuffer
+    scene = scene_from_toml(PLAIN_RUNS.format(time=time), tmp_path)
+    img = renderer.render(scene)
+    assert img.info["shadow_exact"]["exact_pairs"] > 0
+    reference = tbuffer.Renderer(context=renderer.context)
+    key = (False, 0, False)
+    reference.resolve.variants[key] = reference.programs.kernel("resolve.cl", "resolve_shade",
+                                                                TB_NO_PLAIN_RUNS=1)
+    ref = reference.render(scene)
+    for channel in ("rgb", "t", "z", "prim_id", "obj_id"):
+        assert np.array_equal(getattr(img, channel), getattr(ref, channel)), channel
+    assert np.array_equal(img.extra["D"], ref.extra["D"])
+    # the shadows are there: lit floor pixels darker with shadows than without
+    scene.render.shadows = False
+    off = renderer.render(scene)
+    floor = img.obj_id == 0
+    assert (img.rgb[floor].sum(-1) < off.rgb[floor].sum(-1) - 1e-3).sum() > 100
