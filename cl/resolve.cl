@@ -34,6 +34,9 @@
 #ifndef TB_FRAGMENTS
 #define TB_FRAGMENTS 0
 #endif
+#ifndef TB_NO_PLAIN_RUNS                        /* 1: every run through shade_hit (the tests' */
+#define TB_NO_PLAIN_RUNS 0                      /* reference for the plain-run path) */
+#endif
 #ifndef TB_DOPPLER_TEXTURES                     /* with TB_DOPPLER: textured or base-coloured */
 #define TB_DOPPLER_TEXTURES 0                   /* triangles read palette maps (below) */
 #endif
@@ -434,18 +437,163 @@ TB_INLINE float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, in
 }
 
 /* A plain run: every hit in one frame f, on a flat untextured triangle (no TriShading row),
- * flat-shaded or lit (Lambert) only by unshadowed lights at rest in f. Nearly every run of
- * the benchmark scenes is one. */
+ * flat-shaded or lit (Lambert) only by lights at rest in f, shadowed or not. Nearly every
+ * run of the benchmark scenes is one. */
 inline bool plain_run(const ShadeInputs* in, const ulong* keys, const TriRecord* staged, int f)
 {
     bool plain = f >= 0;
     for (int j = 0; j < TB_RESOLVE_RUN; ++j)
         plain = plain && (keys[j] == 0 || as_int(staged[j].normal.w) < 0);
-    for (int l = 0; l < in->view->lights && plain; ++l) {
-        const ShadowInfo info = in->shadow_info[l];
-        plain = (int)in->lights[l].position.w == f && info.first_face < 0 && info.first_tile < 0;
-    }
+    for (int l = 0; l < in->view->lights && plain; ++l)
+        plain = (int)in->lights[l].position.w == f;
     return plain;
+}
+
+/* s3_dot on six floats (the same arithmetic) */
+TB_INLINE float dot_floats(float ax, float ay, float az, float bx, float by, float bz)
+{
+    return ax * bx + ay * by + az * bz;
+}
+
+/* One texel's term of cube_visibility (tb_shadow.h): weight w where the first occluder of
+ * texel (xi, yi) of the face at `map` lies beyond dist - bias. */
+TB_INLINE float texel_visibility(__global const ulong* maps, size_t map, int n, int xi, int yi,
+                                 float w, float dist, float bias)
+{
+    xi = maxi(mini(xi, n - 1), 0), yi = maxi(mini(yi, n - 1), 0);
+    ulong key = maps[map + yi * n + xi];
+    float s_occluder = key ? as_float(~(uint)(key >> 32)) : INFINITY;
+    return dist <= s_occluder + bias ? w : 0.0f;
+}
+
+/* light_visibility (tb_shadow.h) for the lit hits (keys[j] != 0, cos_in[j] > 0) of a plain
+ * run, light l at rest in the receivers' frame f: receiver events (ex, ey, ez, et) in S,
+ * normals (nx, ny, nz) facing the viewer, flat facets' cosines cos_in. The plane test, the
+ * static map and the exact lists' tile lookup run in loops over the lanes that LLVM
+ * vectorises (on scalars, the same operations in the same order, so bit for bit the same;
+ * lanes that skip a lookup read index 0 of its buffer); only the lanes whose tile lists hold
+ * triangles take the photon-segment test, one by one. */
+inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p, int l, int f,
+                                 const ulong* restrict keys, const float* restrict cos_in,
+                                 const float* restrict ex, const float* restrict ey,
+                                 const float* restrict ez, const float* restrict et,
+                                 const float* restrict nx, const float* restrict ny,
+                                 const float* restrict nz, float* restrict visible)
+{
+    const ShadowInfo info = *info_p;
+    __global const float* fv = (__global const float*)(in->frames + f);
+    /* (floats, not S3: see below) */
+    __global const float* lp = (__global const float*)(in->lights + l);
+#define TB_FV(m, i) const float m##_##i = fv[FLOATS_TO(FrameView, m) + i]
+    TB_FV(a0, 0); TB_FV(a0, 1); TB_FV(a0, 2); TB_FV(a1, 0); TB_FV(a1, 1); TB_FV(a1, 2);
+    TB_FV(a2, 0); TB_FV(a2, 1); TB_FV(a2, 2); TB_FV(gbeta, 0); TB_FV(gbeta, 1); TB_FV(gbeta, 2);
+    TB_FV(gbeta, 3); TB_FV(offset, 0); TB_FV(offset, 1); TB_FV(offset, 2); TB_FV(offset, 3);
+#undef TB_FV
+    const float xl0 = lp[FLOATS_TO(LightData, position)], xl1 = lp[FLOATS_TO(LightData, position) + 1];
+    const float xl2 = lp[FLOATS_TO(LightData, position) + 2];
+    const float c = in->view->c;
+    float rx[18], ry[18], rz[18];               /* the faces' forward, right, up */
+    __global const float* face_floats = (__global const float*)in->shadow_faces;
+    for (int k = 0; k < 18; ++k)
+        rx[k] = face_floats[4 * k], ry[k] = face_floats[4 * k + 1], rz[k] = face_floats[4 * k + 2];
+    const int n = info.face_resolution, g = info.tiles_per_side;
+    const bool use_map = info.first_face >= 0 && n > 0, use_lists = info.first_tile >= 0;
+    const float p0 = info.static_plane.x, p1 = info.static_plane.y, p2 = info.static_plane.z;
+    const float plane_w = info.static_plane.w, tol = 10.0f * info.lift;
+    const float side_light = dot_floats(p0, p1, p2, xl0, xl1, xl2) - plane_w;
+    const bool planar = info.static_planar && absf(side_light) > tol;
+    float sx[TB_RESOLVE_RUN], sy[TB_RESOLVE_RUN], dist[TB_RESOLVE_RUN], t_emit[TB_RESOLVE_RUN];
+    int face[TB_RESOLVE_RUN];
+    bool lit[TB_RESOLVE_RUN], map_test[TB_RESOLVE_RUN];
+    /* the light-frame direction and distance of each receiver, its cube face, the plane test
+     * (on floats: S3 values here would leave <2 x float> pairs in the loop, which stop LLVM) */
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        lit[j] = (keys[j] != 0) & (cos_in[j] > 0.0f);
+        /* e_light = object_from_camera(lv, e_camera, c), lv = fv */
+        float e0 = ex[j], e1 = ey[j], e2 = ez[j];
+        float ct = c * et[j];
+        float d0 = dot_floats(a0_0, a0_1, a0_2, e0, e1, e2);
+        float d1 = dot_floats(a1_0, a1_1, a1_2, e0, e1, e2);
+        float d2 = dot_floats(a2_0, a2_1, a2_2, e0, e1, e2);
+        float xl = d0 - ct * gbeta_0 - offset_0, yl = d1 - ct * gbeta_1 - offset_1;
+        float zl = d2 - ct * gbeta_2 - offset_2;
+        float t_l = gbeta_3 * et[j] - dot_floats(gbeta_0, gbeta_1, gbeta_2, e0, e1, e2) / c - offset_3;
+        float vx = xl - xl0, vy = yl - xl1, vz = zl - xl2;
+        dist[j] = __builtin_sqrtf(dot_floats(vx, vy, vz, vx, vy, vz));
+        t_emit[j] = t_l - dist[j] / c;
+        float side = dot_floats(p0, p1, p2, xl, yl, zl) - plane_w;
+        bool beside_plane = planar & ((side_light > 0.0f ? side : -side) > -tol);
+        map_test[j] = lit[j] & use_map & !beside_plane;
+        /* cube_coords */
+        float ax = absf(vx), ay = absf(vy), az = absf(vz);
+        int k = (ax >= ay && ax >= az) ? (vx > 0.0f ? 0 : 1)
+              : (ay >= az ? (vy > 0.0f ? 2 : 3) : (vz > 0.0f ? 4 : 5));
+        /* v against every face's rows, the face's picked by selects (vectorised, where
+         * loading the face's rows would gather) */
+        float fw = 0.0f, right = 0.0f, up = 0.0f;
+#define TB_FACE(m)                                                                          \
+        fw = k == m ? dot_floats(vx, vy, vz, rx[3 * m], ry[3 * m], rz[3 * m]) : fw;           \
+        right = k == m ? dot_floats(vx, vy, vz, rx[3 * m + 1], ry[3 * m + 1], rz[3 * m + 1]) : right; \
+        up = k == m ? dot_floats(vx, vy, vz, rx[3 * m + 2], ry[3 * m + 2], rz[3 * m + 2]) : up;
+        TB_FACE(0) TB_FACE(1) TB_FACE(2) TB_FACE(3) TB_FACE(4) TB_FACE(5)   /* (unrolled: an
+                                           * inner loop would keep LLVM off this one) */
+#undef TB_FACE
+        sx[j] = right / fw;
+        sy[j] = up / fw;
+        face[j] = k;
+        visible[j] = 1.0f;
+    }
+    if (use_map) {                              /* cube_visibility */
+        const float texel = 2.0f / n;
+        __global const ulong* maps = in->shadow_maps;
+        for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+            bool test = map_test[j];
+            float ci = cos_in[j];
+            float tan_in = minf(__builtin_sqrtf(maxf(1.0f - ci * ci, 0.0f)) / maxf(ci, 1e-3f), 8.0f);
+            float slope = texel * (1.5f + 2.0f * tan_in) + 1e-4f;
+            float bias = slope * dist[j];
+            float px = (sx[j] + 1.0f) * 0.5f * n - 0.5f, py = (1.0f - sy[j]) * 0.5f * n - 0.5f;
+            int x0 = test ? (int)floorf_(px) : 0, y0 = test ? (int)floorf_(py) : 0;
+            float fx = px - x0, fy = py - y0;
+            size_t map = (size_t)(info.first_face + (test ? face[j] : 0)) * n * n;
+            float vis = 0.0f;
+            vis += texel_visibility(maps, map, n, x0, y0, (1.0f - fx) * (1.0f - fy), dist[j], bias);
+            vis += texel_visibility(maps, map, n, x0 + 1, y0, fx * (1.0f - fy), dist[j], bias);
+            vis += texel_visibility(maps, map, n, x0, y0 + 1, (1.0f - fx) * fy, dist[j], bias);
+            vis += texel_visibility(maps, map, n, x0 + 1, y0 + 1, fx * fy, dist[j], bias);
+            visible[j] = test ? vis : 1.0f;
+        }
+    }
+    if (!use_lists)
+        return;
+    /* the exact lists' tile (light_visibility, cube_tile) and whether it holds triangles */
+    __global const int* tile_start = in->occluders.tile_start;
+    int tile[TB_RESOLVE_RUN], fine[TB_RESOLVE_RUN];
+    bool segment[TB_RESOLVE_RUN], any_segment = false;
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        bool test = lit[j] & (visible[j] > 0.0f);
+        int k = maxi(mini((int)floorf_((t_emit[j] - info.slice_start) / info.slice_length),
+                          info.slices - 1), 0);
+        int tx = maxi(mini((int)floorf_((sx[j] + 1.0f) * 0.5f * g), g - 1), 0);
+        int ty = maxi(mini((int)floorf_((1.0f - sy[j]) * 0.5f * g), g - 1), 0);
+        fine[j] = fine_cell(sx[j] + 1.0f) | (fine_cell(1.0f - sy[j]) << 8);
+        int t = test ? info.first_tile + k * 6 * g * g + (face[j] * g + ty) * g + tx : 0;
+        tile[j] = t;
+        int begin = tile_start[t], end = tile_start[t + 1];
+        segment[j] = test & (begin < end);
+    }
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j)
+        any_segment |= segment[j];
+    if (!any_segment)
+        return;
+    const FrameView frame = in->frames[f];
+    const float3 x_light3 = (float3)(xl0, xl1, xl2);
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j)
+        if (segment[j])
+            visible[j] *= segment_visibility(info, frame, x_light3,
+                                             (float4)(ex[j], ey[j], ez[j], et[j]), c, frame,
+                                             (float3)(nx[j], ny[j], nz[j]), &in->occluders,
+                                             tile[j], fine[j], t_emit[j]);
 }
 
 /* The channels of a plain run's 16 pixels (lanes without a hit compute values that are not
@@ -457,9 +605,9 @@ typedef struct {
     float t[TB_RESOLVE_RUN], z[TB_RESOLVE_RUN], doppler[TB_RESOLVE_RUN];
 } RunChannels;
 
-inline void shade_plain_run(const ShadeInputs* in, const TriRecord* restrict staged,
-                            const real* restrict s_run, int first, int W, int f,
-                            RunChannels* restrict out)
+inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
+                            const TriRecord* restrict staged, const real* restrict s_run,
+                            int first, int W, int f, RunChannels* restrict out)
 {
     __constant const View* view = in->view;
     __constant const float* vw = (__constant const float*)view;
@@ -473,6 +621,9 @@ inline void shade_plain_run(const ShadeInputs* in, const TriRecord* restrict sta
     float xo[TB_RESOLVE_RUN], yo[TB_RESOLVE_RUN], zo[TB_RESOLVE_RUN];      /* x_object */
     float nx[TB_RESOLVE_RUN], ny[TB_RESOLVE_RUN], nz[TB_RESOLVE_RUN];      /* n, facing */
     float ir[TB_RESOLVE_RUN], ig[TB_RESOLVE_RUN], ib[TB_RESOLVE_RUN];      /* irradiance */
+    float ex[TB_RESOLVE_RUN], ey[TB_RESOLVE_RUN], ez[TB_RESOLVE_RUN], et[TB_RESOLVE_RUN];
+    const S3 x_camera = FIELD3(vw, View, x_from);       /* e_camera: shade_hit's floats */
+    const float t_camera = view->x_from.w, c_float = view->c;
     int x0 = first % W, y0 = first / W;         /* a run crosses at most one row end */
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         int wrap = x0 + j >= W;
@@ -489,20 +640,31 @@ inline void shade_plain_run(const ShadeInputs* in, const TriRecord* restrict sta
         bool flip = s3_dot(n, dir) > 0.0f;
         nx[j] = flip ? -n.x : n.x, ny[j] = flip ? -n.y : n.y, nz[j] = flip ? -n.z : n.z;
         ir[j] = ig[j] = ib[j] = 0.0f;
+        ex[j] = x_camera.x + s * d_camera.x, ey[j] = x_camera.y + s * d_camera.y;
+        ez[j] = x_camera.z + s * d_camera.z, et[j] = t_camera - s / c_float;
     }
     for (int l = 0; l < view->lights && lambert; ++l) {
         __global const float* light = (__global const float*)(in->lights + l);
         const S3 position = FIELD3(light, LightData, position);
         const S3 intensity = FIELD3(light, LightData, intensity);
+        float cos_run[TB_RESOLVE_RUN], k_run[TB_RESOLVE_RUN], visible[TB_RESOLVE_RUN];
         for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
             S3 to_light = s3_sub(position, s3(xo[j], yo[j], zo[j]));
             float dist2 = s3_dot(to_light, to_light);
-            float cos_in = s3_dot(s3(nx[j], ny[j], nz[j]), to_light) / __builtin_sqrtf(dist2);
-            bool lit = cos_in > 0.0f;
-            float k = cos_in / dist2;           /* visible: 1 (unshadowed) */
-            ir[j] = lit ? ir[j] + intensity.x * k * 1.0f : ir[j];
-            ig[j] = lit ? ig[j] + intensity.y * k * 1.0f : ig[j];
-            ib[j] = lit ? ib[j] + intensity.z * k * 1.0f : ib[j];
+            cos_run[j] = s3_dot(s3(nx[j], ny[j], nz[j]), to_light) / __builtin_sqrtf(dist2);
+            k_run[j] = cos_run[j] / dist2;
+            visible[j] = 1.0f;                  /* (unshadowed) */
+        }
+        const ShadowInfo info = in->shadow_info[l];
+        if (info.first_face >= 0 || info.first_tile >= 0)
+            run_light_visibility(in, &info, l, f, keys, cos_run, ex, ey, ez, et, nx, ny, nz,
+                                 visible);
+        for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+            bool lit = cos_run[j] > 0.0f;
+            float k = k_run[j];
+            ir[j] = lit ? ir[j] + intensity.x * k * visible[j] : ir[j];
+            ig[j] = lit ? ig[j] + intensity.y * k * visible[j] : ig[j];
+            ib[j] = lit ? ib[j] + intensity.z * k * visible[j] : ib[j];
         }
     }
     float ambient = view->ambient;
@@ -639,10 +801,10 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         pf = precise_frame(frames[run_frame]), pf_frame = run_frame;
         run_hit_distances(&pv, &pf, staged, first, W, s_run);
     }
-#if !TB_DOPPLER && !TB_FRAGMENTS
+#if !TB_DOPPLER && !TB_FRAGMENTS && !TB_NO_PLAIN_RUNS
     if (plain_run(&in, keys, staged, run_frame)) {
         RunChannels run;
-        shade_plain_run(&in, staged, s_run, first, W, run_frame, &run);
+        shade_plain_run(&in, keys, staged, s_run, first, W, run_frame, &run);
         for (int j = 0; j < count; ++j) {
             int pix = first + j;
             if (keys[j] == 0) {
