@@ -1,0 +1,136 @@
+/* The resolve pass (cl/resolve.cl shade_hit, RGB variant): per pixel, the visibility pass's
+ * key (triangle, s) gives the hit in the triangle's rest frame S'; its colour is flat or
+ * Lambert (cosine law in S', each light's photon from its retarded event, aberrated into
+ * S'), with smooth normals, base colour factors and bilinear textures. */
+uniform usampler2D u_keys;      /* the visibility pass's output */
+uniform sampler2D u_records;    /* as visibility.vert's */
+uniform sampler2D u_colors;     /* a row per object: its colour */
+uniform sampler2D u_shading;    /* 5 rows per TriShading row (cl/tb_types.h): n0, n1, n2
+                                 * (w: texture u), tex_v (w: 1 smooth), material (xyz: base
+                                 * colour factor, w: texture index, -1: none) */
+uniform sampler2D u_texels;     /* every texture's texels, top row first */
+uniform ivec4 u_texture_info[TB_TEXTURES];  /* first texel, width, height */
+uniform vec4 u_light_position[TB_LIGHTS];   /* xyz: in the light's frame, w: frame */
+uniform vec3 u_light_intensity[TB_LIGHTS];
+uniform int u_lights;
+uniform vec4 u_x_from;          /* the imaging event in S */
+uniform float u_c, u_ambient;
+uniform int u_lambert;
+uniform vec3 u_background;
+
+layout(location = 0) out vec4 o_colour;     /* rgb, w: the Doppler factor D (0: nothing) */
+
+/* Barycentric coordinates (of vertices 1 and 2) of point x projected onto the plane. */
+vec2 barycentric(vec3 v0, vec3 v1, vec3 v2, vec3 x)
+{
+    vec3 e1 = v1 - v0, e2 = v2 - v0, p = x - v0;
+    vec3 n = tb_cross(e1, e2);
+    float inv = 1.0 / tb_dot(n, n);
+    return vec2(tb_dot(tb_cross(p, e2), n) * inv, tb_dot(tb_cross(e1, p), n) * inv);
+}
+
+int wrap_index(int i, int n)
+{
+    int k = i % n;
+    return k < 0 ? k + n : k;
+}
+
+/* Texture t at (u, v) (v = 0: its bottom row), bilinear, repeat (texture_sample). */
+vec3 texture_sample(int t, float u, float v)
+{
+    ivec4 info = u_texture_info[t];
+    int width = info.y, height = info.z;
+    float x = u * float(width) - 0.5, y = (1.0 - v) * float(height) - 0.5;
+    float x0 = floor(x), y0 = floor(y);
+    float ax = x - x0, ay = y - y0;
+    int c0 = wrap_index(int(x0), width), c1 = wrap_index(int(x0) + 1, width);
+    int r0 = wrap_index(int(y0), height), r1 = wrap_index(int(y0) + 1, height);
+    int first = info.x;
+    vec3 top = (1.0 - ax) * row_at(u_texels, first + r0 * width + c0).xyz
+             + ax * row_at(u_texels, first + r0 * width + c1).xyz;
+    vec3 bottom = (1.0 - ax) * row_at(u_texels, first + r1 * width + c0).xyz
+                + ax * row_at(u_texels, first + r1 * width + c1).xyz;
+    return (1.0 - ay) * top + ay * bottom;
+}
+
+void main()
+{
+    ivec2 pixel = ivec2(gl_FragCoord.xy);
+    uvec2 key = texelFetch(u_keys, pixel, 0).xy;
+    if (key.x == 0u) {
+        o_colour = vec4(u_background, 0.0);
+        return;
+    }
+    int tri = int(key.x) - 1;
+    float s = uintBitsToFloat(key.y);
+    float x = float(pixel.x), y = float(pixel.y);
+    vec4 r0 = row_at(u_records, 4 * tri), r1 = row_at(u_records, 4 * tri + 1);
+    vec4 r2 = row_at(u_records, 4 * tri + 2), rn = row_at(u_records, 4 * tri + 3);
+    int f = int(r0.w);
+    Frame fv = frame_at(f);
+    float c = u_c;
+
+    vec3 p = u_p00 + x * u_px + y * u_py;
+    vec3 d_camera = p * (1.0 / sqrt(tb_dot(p, p)));
+    vec3 dir_object = ray_direction_in_frame(fv, d_camera);
+    float inv_doppler = sqrt(tb_dot(dir_object, dir_object));     /* |D'| = 1 / D */
+
+    /* the receiver event in S, and its point in S' */
+    vec4 e_camera = vec4(u_x_from.xyz + s * d_camera, u_x_from.w - s / c);
+    vec3 x_object = fv.x_from + s * dir_object;
+
+    /* surface point: a smooth or textured triangle's corner data at the hit */
+    int row = int(rn.w);
+    vec3 albedo = row_at(u_colors, int(r1.w)).xyz;
+    bool smooth_normals = false;
+    vec3 n = rn.xyz, n_shade = n;
+    if (row >= 0) {
+        vec4 k0 = row_at(u_shading, 5 * row), k1 = row_at(u_shading, 5 * row + 1);
+        vec4 k2 = row_at(u_shading, 5 * row + 2), kv = row_at(u_shading, 5 * row + 3);
+        vec4 material = row_at(u_shading, 5 * row + 4);
+        vec2 b = barycentric(r0.xyz, r1.xyz, r2.xyz, x_object);
+        float b0 = 1.0 - b.x - b.y, b1 = b.x, b2 = b.y;
+        float u = b0 * k0.w + b1 * k1.w + b2 * k2.w;
+        float v = b0 * kv.x + b1 * kv.y + b2 * kv.z;
+        albedo *= material.xyz;
+        int texture_index = int(material.w);
+        if (texture_index >= 0)
+            albedo *= texture_sample(texture_index, u, v);
+        smooth_normals = kv.w != 0.0;
+        if (smooth_normals) {
+            vec3 m = b0 * k0.xyz + b1 * k1.xyz + b2 * k2.xyz;
+            n_shade = m * (1.0 / sqrt(tb_dot(m, m)));
+        }
+    }
+    vec3 colour = albedo;
+    if (u_lambert != 0) {
+        /* two-sided: the side facing the viewer */
+        if (tb_dot(n, dir_object) > 0.0) {
+            n = -n;
+            n_shade = -n_shade;
+        }
+        vec3 irradiance = vec3(0.0);
+        for (int l = 0; l < u_lights; ++l) {
+            vec4 light = u_light_position[l];
+            int lf = int(light.w);
+            vec3 to_light;                      /* receiver -> retarded light, in S' */
+            if (lf == f) {
+                to_light = light.xyz - x_object;
+            } else {
+                Frame lv = frame_at(lf);
+                vec3 photon = object_from_camera(lv, e_camera, c).xyz - light.xyz;   /* S_L */
+                vec4 photon_camera = camera_from_object_vec(
+                    lv, vec4(photon, sqrt(tb_dot(photon, photon)) / c), c);
+                to_light = -object_from_camera_vec(fv, photon_camera, c).xyz;
+            }
+            float dist2 = tb_dot(to_light, to_light);
+            float cos_in = tb_dot(n_shade, to_light) / sqrt(dist2);
+            /* a smooth_normals triangle is lit only from in front of its own plane too */
+            float cos_facet = tb_dot(n, to_light) / sqrt(dist2);
+            if (cos_in > 0.0 && (!smooth_normals || cos_facet > 0.0))
+                irradiance += u_light_intensity[l] * (cos_in / dist2);
+        }
+        colour = albedo * (u_ambient + irradiance);
+    }
+    o_colour = vec4(colour, 1.0 / inv_doppler);
+}

@@ -1,0 +1,27 @@
+/* The T-Buffer's visibility pass, fragment stage: the exact test of cl/raster.cl at the
+ * pixel centre, in the triangle's rest frame (three edge signs of the backward light ray,
+ * and its hit distance s > 0), then the paper's inverted compare: gl_FragDepth is an
+ * order-reversing map of s's bits (a smaller s, a later emission time, gives a larger
+ * depth; the host compares GL_GREATER), exact and one-to-one for 2^-62 <= s <= 2^62. */
+#define S_LO 0x20800000u    /* bits of 2^-62 */
+#define S_HI 0x5E800000u    /* bits of 2^62 */
+
+flat in vec4 v_edge0, v_edge1, v_edge2, v_den;
+flat in float v_num;
+flat in int v_tri;
+
+layout(location = 0) out uvec2 o_key;   /* triangle index + 1 (0: nothing), bits of s */
+
+void main()
+{
+    float x = floor(gl_FragCoord.x), y = floor(gl_FragCoord.y);
+    float r = pixel_r(x, y);
+    float e0 = pixel_form(v_edge0, x, y, r), e1 = pixel_form(v_edge1, x, y, r);
+    float e2 = pixel_form(v_edge2, x, y, r);
+    float s = v_num * r / pixel_form(v_den, x, y, r);
+    if (!(e0 >= 0.0 && e1 >= 0.0 && e2 >= 0.0 && s > 0.0))
+        discard;
+    uint bits = floatBitsToUint(s);
+    gl_FragDepth = uintBitsToFloat(S_HI - clamp(bits, S_LO, S_HI) + 0x00800000u);
+    o_key = uvec2(uint(v_tri) + 1u, bits);
+}

@@ -1,0 +1,44 @@
+"""The OpenGL back end's GLSL sources (tbuffer/opengl/glsl/, shipped as package data).
+
+Each program is assembled from: a version header, the host's defines, cl/tb_formulas.h (the
+one definition of the ray formulas, shared with the OpenCL kernels: its macros are written
+over functions that GLSL has too), glsl/tb_common.glsl and the stage's file. The shaders
+keep to GLSL ES 3.00 (WebGL2), so the only difference between desktop GL and the browser
+is the header.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+# Mesa and every desktop driver of GL 4.3+ (ARB_ES3_compatibility) take ES 3.00 shaders
+# as they are; WebGL2 takes the same text.
+VERSION_HEADER = "#version 300 es\n"
+
+
+def glsl_dir() -> Path:
+    return Path(str(resources.files("tbuffer.opengl").joinpath("glsl")))
+
+
+@lru_cache(maxsize=None)
+def glsl_file(name: str) -> str:
+    return (glsl_dir() / name).read_text()
+
+
+@lru_cache(maxsize=None)
+def shared_formulas() -> str:
+    """cl/tb_formulas.h with its line continuations joined (GLSL ES 3.00 has them, some
+    drivers do not) and its include guard kept."""
+    from ..pipeline.opencl import kernel_dir
+    return (kernel_dir() / "tb_formulas.h").read_text().replace("\\\n", " ")
+
+
+def program_source(stage: str, defines: dict | None = None,
+                   header: str = VERSION_HEADER) -> str:
+    """Source of glsl/<stage> ready to compile: header, `#define NAME value` per define,
+    the shared formulas, tb_common.glsl, the stage."""
+    lines = [header]
+    lines += [f"#define {k} {v}\n" for k, v in (defines or {}).items()]
+    return "".join(lines) + shared_formulas() + "\n" + glsl_file("tb_common.glsl") + "\n" \
+        + glsl_file(stage)
