@@ -1,7 +1,7 @@
 """T-Buffer: fast visualisation of relativistic effects in spacetime.
 
     scene = tbuffer.load_scene("teapot", width=512, height=512, beta=(0.9, 0, 0))
-    img = tbuffer.Renderer().render(scene)
+    img = tbuffer.Renderer().render(scene)        # or tbuffer.GLRenderer(): OpenGL
     img.save("teapot.exr")
 """
 from .errors import DeviceError, SceneError, TBufferError
@@ -22,11 +22,14 @@ def __getattr__(name):
     if name == "Renderer":
         from .pipeline.renderer import Renderer
         return Renderer
+    if name == "GLRenderer":            # the OpenGL back end (moderngl, EGL): on first use
+        from .opengl import GLRenderer
+        return GLRenderer
     if name in LAZY_SUBMODULES:
         import importlib
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module 'tbuffer' has no attribute {name!r}")
 
 
-__all__ = ["load_scene", "Renderer", "Image", "read_exr", "Scene", "builtin_names",
+__all__ = ["load_scene", "Renderer", "GLRenderer", "Image", "read_exr", "Scene", "builtin_names",
            "TBufferError", "SceneError", "DeviceError"]

@@ -270,6 +270,7 @@ class GLRenderer:
         centre): returns the read-backs key (H, W, 2) uint32 and colour (H, W, 4) float32."""
         t0 = time.perf_counter()
         frames = pack_scene_frames(scene, basis, t_from)
+        self._frames, self._sample_grid = frames, (basis, sample)
         self._texture("frames", (7, len(frames)), frame_rows(frames))
         t1 = time.perf_counter()
         keys_tex, _, colour_tex, vis_fbo, res_fbo = self._framebuffers(basis.width, basis.height)
@@ -374,8 +375,9 @@ class GLRenderer:
                         BACKGROUND_ID).astype(np.uint32)
         obj = np.where(covered, geometry.obj_index[at] if len(geometry.obj_index) else 0,
                        BACKGROUND_ID).astype(np.uint32)
-        z = np.where(covered, s, np.float32(np.inf)).astype(np.float32)
-        t = np.where(covered, t_from - z.astype(np.float64) / scene.c, -np.inf).astype(np.float32)
+        s_precise = precise_distances(geometry, self._frames, self._sample_grid, tri, s)
+        z = np.where(covered, s_precise, np.inf).astype(np.float32)
+        t = np.where(covered, t_from - s_precise / scene.c, -np.inf).astype(np.float32)
         info = {"renderer": "tbuffer", "backend": BACKEND, "device": self.device_name,
                 "scene": scene.name, "triangles": geometry.triangle_count,
                 "polygons": geometry.polygons, "degenerate_skipped": geometry.degenerate,
@@ -383,6 +385,41 @@ class GLRenderer:
         return Image(rgb=np.ascontiguousarray(rgb, np.float32), t=t, z=z, prim_id=prim,
                      obj_id=obj, timings={}, info=info,
                      extra={"D": np.ascontiguousarray(colour[..., 3])})
+
+
+def precise_distances(geometry: SceneGeometry, frames: np.ndarray, grid, tri: np.ndarray,
+                      s: np.ndarray) -> np.ndarray:
+    """(H, W) float64 hit distances of the visible triangles `tri` (-1: none), recomputed
+    in double as cl/tb_precise.h precise_hit_distance does (the float-float imaging event
+    and beta of each FrameView, the triangle's own vertices): the T and Z channels then
+    match the OpenCL back end's, whose float32 raster distance is ill-conditioned when
+    |D'| = 1/D is small. s: the visibility pass's float distances (kept where none)."""
+    basis, sample = grid
+    out = s.astype(np.float64)
+    ys, xs = np.nonzero(tri >= 0)
+    if not len(xs):
+        return out
+    k = tri[ys, xs]
+    f = geometry.frame_index[k]
+    ox, oy = sample[0] - 0.5, sample[1] - 0.5
+    p00 = np.asarray(basis.p00, np.float64) + ox * basis.px + oy * basis.py if ox or oy \
+        else basis.p00
+    # the View's float32 pixel grid, in double (precise_view)
+    p00, px, py = (np.asarray(v, np.float32).astype(np.float64) for v in (p00, basis.px, basis.py))
+    d = p00 + xs[:, None] * px + ys[:, None] * py
+    d /= np.sqrt((d * d).sum(axis=1))[:, None]
+    beta = (frames["beta_hi"][:, :3].astype(np.float64) + frames["beta_lo"][:, :3])[f]
+    x_from = (frames["x_from"][:, :3].astype(np.float64) + frames["x_from_lo"][:, :3])[f]
+    speed2 = (beta * beta).sum(axis=1)
+    gamma = 1.0 / np.sqrt(1.0 - speed2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        kk = np.where(speed2 > 0, (gamma - 1.0) * (d * beta).sum(axis=1) / speed2, 0.0)
+    dir_object = d + (kk + gamma)[:, None] * beta
+    a = geometry.v0[k].astype(np.float64)
+    n = np.cross(geometry.v1[k] - a, geometry.v2[k] - a)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out[ys, xs] = (n * (a - x_from)).sum(axis=1) / (n * dir_object).sum(axis=1)
+    return out
 
 
 def float_depth(texture, width: int, height: int) -> None:

@@ -56,6 +56,9 @@ def _renderer(kind: str, device: str | None, threads: int | None):
             from ..pipeline.renderer import Renderer
             r = Renderer(device=device)
             r.batch_device = r.device_name
+        elif kind == "opengl":                      # the T-Buffer through OpenGL
+            from ..opengl import GLRenderer
+            r = GLRenderer()
         else:
             from raytrace_ref import RayTracer
             r = RayTracer(threads=threads) if threads else RayTracer()

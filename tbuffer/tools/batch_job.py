@@ -3,7 +3,7 @@
 A job file (TOML) names a scene, a renderer, an output pattern and a sweep:
 
     scene = "bars"                          # built-in name, or a .toml path relative to this file
-    renderer = "tbuffer"                    # or "raytrace"
+    renderer = "tbuffer"                    # or "raytrace", or "opengl" (the T-Buffer on OpenGL)
     output = "frames/frame_{index:04d}.exr" # relative to this file's folder unless absolute
     width = 256                             # optional image size overrides
     height = 256
@@ -36,7 +36,7 @@ from ..errors import SceneError, TBufferError
 from ..scene import (RENDER_KEYS, VECTOR_LIMIT, Scene, builtin_names, check_size, load_scene,
                      parse_section)
 
-RENDERERS = ("tbuffer", "raytrace")
+RENDERERS = ("tbuffer", "raytrace", "opengl")   # opengl: the T-Buffer through OpenGL
 JOB_KEYS = ("scene", "renderer", "output", "width", "height", "render", "sweep",
             "exposure", "tonemap", "name", "description")
 SWEEP_AXES = ("time", "beta", "position", "look_at")

@@ -176,7 +176,7 @@ def load_cli_scene(scene, width, height, beta, time_):
 
 
 def _render_command(what, make_renderer, scene, output, width, height, beta, time_, exposure,
-                    tonemap, frames=None, fps=24.0, device=None, threads=None):
+                    tonemap, frames=None, fps=24.0, device=None, threads=None, backend="opencl"):
     """render / raytrace: check the output path first, so a bad one costs no render.
     A video output (or --frames, or --time A:B) makes an animation (render_animation)."""
     times = parse_time(time_, animation=True)
@@ -184,7 +184,7 @@ def _render_command(what, make_renderer, scene, output, width, height, beta, tim
     if (output.suffix.lower() in VIDEO_SUFFIXES or frames is not None
             or isinstance(times, tuple)):
         return _animation_command(what, scene, output, width, height, beta, times, frames, fps,
-                                  exposure, tonemap, device, threads)
+                                  exposure, tonemap, device, threads, backend)
     check_writable(output, OUTPUT_TYPES)
     sc = load_cli_scene(scene, width, height, beta, times)
     exposure, tonemap = _exposure(exposure, sc), _tonemap(tonemap, sc)
@@ -198,7 +198,7 @@ def _render_command(what, make_renderer, scene, output, width, height, beta, tim
 
 
 def _animation_command(what, scene, output, width, height, beta, times, frames, fps, exposure,
-                       tonemap, device, threads):
+                       tonemap, device, threads, backend="opencl"):
     """`tbuffer render|raytrace SCENE --frames N --time A:B -o movie.mp4`: the batch
     machinery renders the frames (resumable), then they become one video."""
     from .batch import VIDEO_SUFFIXES, render_animation
@@ -215,7 +215,7 @@ def _animation_command(what, scene, output, width, height, beta, times, frames, 
     check_writable(output)
     sc = load_cli_scene(scene, width, height, beta, None)
     exposure, tonemap = _exposure(exposure, sc), _tonemap(tonemap, sc)
-    renderer = "tbuffer" if what == "render" else "raytrace"
+    renderer = ("opengl" if backend == "opengl" else "tbuffer") if what == "render" else "raytrace"
     n = render_animation(sc, output, renderer, frames, times, fps=fps, exposure=exposure,
                          tonemap=tonemap, device=device, threads=threads)
     click.echo(f"{what}: {n} frames, {sc.camera.width}x{sc.camera.height}, time "
@@ -299,16 +299,25 @@ def cli():
 @output_options
 @click.option("--device", help="OpenCL device: 'platform:device' or a name substring "
                                "(default: PYOPENCL_CTX, else PoCL on the CPU).")
-def render(scene, output, width, height, beta, time_, frames, fps, exposure, tonemap, device):
+@click.option("--backend", type=click.Choice(["opencl", "opengl"]), default="opencl",
+              show_default=True, help="The T-Buffer on OpenCL, or on OpenGL through EGL "
+                                      "(docs/opengl.md).")
+def render(scene, output, width, height, beta, time_, frames, fps, exposure, tonemap, device,
+           backend):
     """Render SCENE (a built-in name or a .toml file) with the OpenCL T-Buffer.
 
     With --frames N --time A:B and a video output (-o movie.mp4 or .gif): an animation of
     N frames from time A to B (resumable: an interrupted run picks up where it stopped)."""
+    if backend == "opengl" and device is not None:
+        raise TBufferError("--device picks an OpenCL device; the opengl backend uses EGL's")
     def make():
+        if backend == "opengl":
+            from ..opengl import GLRenderer
+            return GLRenderer()
         from ..pipeline.renderer import Renderer
         return Renderer(device=device)
     _render_command("render", make, scene, output, width, height, beta, time_, exposure, tonemap,
-                    frames, fps, device=device)
+                    frames, fps, device=device, backend=backend)
 
 
 @cli.command()

@@ -1,0 +1,322 @@
+"""The OpenGL back end (tbuffer/opengl, docs/opengl.md) against the OpenCL T-Buffer on every
+built-in scene it supports, against the closed forms the OpenCL tests hold, its shared
+formulas against the reference, and its errors for what it lacks. Skips where EGL or
+moderngl is missing; TBUFFER_REQUIRE_OPENGL=1 (.ci/run) makes that a failure."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+import tbuffer
+from tbuffer.errors import SceneError
+from tbuffer.image import BACKGROUND_ID, read_exr
+from tbuffer.tools import reference
+
+from conftest import saved_on_failure, scene_from_toml
+
+BUILTIN_SUPPORTED = ("bars", "bars_approach", "bars_blur", "lattice", "spheres", "teapot",
+                     "textured")
+BUILTIN_UNSUPPORTED = {"shadow_box": "shadows", "shadow_sphere": "shadows",
+                       "doppler_lamps": "Doppler", "doppler_lattice_05": "Doppler",
+                       "doppler_lattice_09": "Doppler", "doppler_lattice_09_shift_only": "Doppler"}
+
+
+@pytest.fixture(scope="module")
+def gl():
+    """The OpenGL renderer, or a skip (a failure with TBUFFER_REQUIRE_OPENGL=1) saying why."""
+    why = None
+    try:
+        import moderngl  # noqa: F401
+    except ImportError:
+        why = "no moderngl: pip install 'tbuffer[opengl]'"
+    if why is None:
+        from tbuffer.errors import DeviceError
+        try:
+            return tbuffer.GLRenderer()
+        except DeviceError as e:
+            why = f"no OpenGL through EGL ({e}): apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri"
+    if os.environ.get("TBUFFER_REQUIRE_OPENGL") == "1":
+        pytest.fail(f"TBUFFER_REQUIRE_OPENGL=1 but {why}")
+    pytest.skip(why)
+
+
+def test_the_builtin_lists_name_every_builtin_scene():
+    assert set(BUILTIN_SUPPORTED) | set(BUILTIN_UNSUPPORTED) == set(tbuffer.builtin_names())
+
+
+def outlines(prim_id: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels next to (or on) a change of triangle id, 8-neighbourhood."""
+    edge = np.zeros(prim_id.shape, bool)
+    for axis in (0, 1):
+        step = np.diff(prim_id, axis=axis) != 0
+        lo = [slice(None)] * 2
+        hi = [slice(None)] * 2
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        edge[tuple(lo)] |= step
+        edge[tuple(hi)] |= step
+    return ndimage.binary_dilation(edge, iterations=1)
+
+
+def assert_agrees(gl_img, cl_img, name: str):
+    """Issue 28's agreement: >= 99.9% of covered pixels the same triangle and the rest on
+    outlines; median |dT| <= 1e-4 of the time scale (the light time to what is seen, or the
+    imaging time's size); RGB within 1% on >= 99.5% of the pixels."""
+    with saved_on_failure(name, opengl=gl_img, opencl=cl_img):
+        covered = gl_img.covered | cl_img.covered
+        assert covered.sum() > 100, "the comparison needs something in view"
+        differ = (gl_img.prim_id != cl_img.prim_id) & covered
+        assert differ.sum() <= 1e-3 * covered.sum(), f"{differ.sum()} of {covered.sum()}"
+        assert np.all(outlines(cl_img.prim_id)[differ]), "an id differs off the outlines"
+        same = gl_img.covered & cl_img.covered & ~differ
+        z = cl_img.z[same].astype(np.float64)
+        scale = max(float(np.median(z)), 1.0)
+        dt = np.abs(gl_img.t[same].astype(np.float64) - cl_img.t[same])
+        assert np.median(dt) <= 1e-4 * scale
+        np.testing.assert_array_equal(gl_img.t[~covered], cl_img.t[~covered])
+        np.testing.assert_array_equal(gl_img.obj_id[~differ], cl_img.obj_id[~differ])
+        ref = np.abs(cl_img.rgb).max(axis=2)
+        err = np.abs(gl_img.rgb - cl_img.rgb).max(axis=2)
+        close = err <= 0.01 * np.maximum(ref, 1e-3)
+        assert close.mean() >= 0.995, f"RGB within 1% on {close.mean():.4%}"
+        d_gl, d_cl = gl_img.extra["D"], cl_img.extra["D"]
+        np.testing.assert_allclose(d_gl[same], d_cl[same], rtol=1e-4)
+
+
+@pytest.mark.parametrize("name", BUILTIN_SUPPORTED)
+def test_builtin_scenes_agree_with_the_opencl_tbuffer(gl, renderer, name):
+    scene = tbuffer.load_scene(name, width=160, height=120)
+    assert_agrees(gl.render(scene), renderer.render(scene), f"opengl_{name}")
+
+
+@pytest.mark.parametrize("beta", [(0.9, 0.0, 0.0), (0.99, 0.0, 0.0), (0.0, 0.0, -0.9),
+                                  (-0.6, 0.3, -0.6)])
+def test_the_teapot_agrees_at_speed(gl, renderer, beta):
+    scene = tbuffer.load_scene("teapot", width=200, height=150, beta=beta)
+    assert_agrees(gl.render(scene), renderer.render(scene), f"opengl_teapot_{beta}")
+
+
+# The closed forms of tests/test_tbuffer.py, run on the OpenGL renderer as they are.
+def test_penrose_outline_is_a_circle(gl, tmp_path, save_on_failure):
+    import test_tbuffer
+    for beta, center, time in ([0.9, 0.0, 0.0], [0.0, 0.0, -10.0], 10.0), \
+            ([0.0, 0.0, 0.9], [0.0, 0.0, -30.0], 13.6), ([0.6, 0.5, 0.0], [1.0, -1.0, -8.0], 6.0):
+        test_tbuffer.test_penrose_sphere_outline_is_a_circle(gl, tmp_path, save_on_failure,
+                                                             beta, center, time)
+
+
+def test_small_objects_appear_where_aberration_puts_them(gl, tmp_path):
+    import test_tbuffer
+    test_tbuffer.test_small_objects_appear_where_aberration_puts_them(gl, tmp_path)
+
+
+def test_t_channel_on_a_moving_plane_is_analytic(gl, tmp_path):
+    import test_tbuffer
+    test_tbuffer.test_t_channel_on_a_moving_plane_is_analytic(gl, tmp_path)
+
+
+def test_beta_zero_is_the_classical_image(gl, tmp_path):
+    import test_tbuffer
+    test_tbuffer.test_beta_zero_is_the_classical_image(gl, tmp_path)
+
+
+def test_lights_in_other_frames_agree(gl, renderer, tmp_path):
+    """A lamp at rest in the camera frame lights a moving box (retarded position,
+    aberration into the box's frame), one in the box's frame the sphere at rest."""
+    import test_tbuffer
+    scene = scene_from_toml(test_tbuffer.TWO_OBJECTS.format(bx=0.8, bz=-0.3).replace(
+        'frame = "ship"\nposition = [0.0, 6.0, -2.0]', 'frame = "camera"\nposition = [0.0, 6.0, -2.0]')
+        + '[[lights]]\nframe = "ship"\nposition = [3.0, 2.0, -4.0]\nintensity = [20.0, 10.0, 5.0]\n',
+        tmp_path)
+    assert {scene.frame_index(l.frame) for l in scene.lights} == {0, 1}
+    assert_agrees(gl.render(scene), renderer.render(scene), "opengl_lights")
+
+
+DUPLICATES = """
+[camera]
+position = [0.0, 0.0, 0.0]
+look_at = [0.0, 0.0, -1.0]
+fov = 40.0
+width = 64
+height = 48
+[render]
+shading = "flat"
+[[frames]]
+name = "ship"
+beta = [0.2, 0.0, 0.3]
+""" + "".join(f"""
+[[objects]]
+shape = "plane"
+frame = "ship"
+center = [0.0, 0.0, -5.0]
+normal = [0.0, 0.0, 1.0]
+size = [3.0, 3.0]
+divisions = 3
+color = [{0.2 * k}, 0.5, 0.5]
+""" for k in range(4))
+
+
+def test_coplanar_duplicates_resolve_to_the_larger_index(gl, renderer, tmp_path):
+    """Four copies of one plane: every covered pixel shows the last copy's triangle (equal
+    keys: the larger index), as the OpenCL key's tie-break."""
+    scene = scene_from_toml(DUPLICATES, tmp_path)
+    img, ref = gl.render(scene), renderer.render(scene)
+    assert img.covered.sum() > 500
+    assert np.all(img.obj_id[img.covered] == 3)
+    np.testing.assert_array_equal(img.prim_id, ref.prim_id)
+
+
+def test_exr_has_the_opencl_channels(gl, tmp_path):
+    scene = tbuffer.load_scene("spheres", width=64, height=48)
+    out = gl.render(scene).save(tmp_path / "gl.exr")
+    back = read_exr(out)
+    assert set(back.channels()) == {"R", "G", "B", "T", "Z", "ID", "OBJ", "D"}
+    assert back.prim_id.dtype == np.uint32 and (back.prim_id == BACKGROUND_ID).any()
+
+
+def test_nothing_in_view_is_all_background(gl, renderer):
+    """The camera turned around: no key is written, every channel is the background's."""
+    scene = tbuffer.load_scene("spheres", width=32, height=24)
+    cam = scene.camera
+    cam.look_at = 2 * np.asarray(cam.position) - np.asarray(cam.look_at)
+    img, ref = gl.render(scene), renderer.render(scene)
+    assert not img.covered.any() and not ref.covered.any()
+    for a, b in ((img.rgb, ref.rgb), (img.t, ref.t), (img.z, ref.z), (img.obj_id, ref.obj_id),
+                 (img.extra["D"], ref.extra["D"])):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN_UNSUPPORTED))
+def test_unsupported_features_are_one_clear_error(gl, name):
+    scene = tbuffer.load_scene(name, width=32, height=24)
+    with pytest.raises(SceneError, match=f"opengl backend does not support .*{BUILTIN_UNSUPPORTED[name]}"):
+        gl.render(scene)
+
+
+def test_translucent_objects_are_an_error(gl, tmp_path):
+    scene = scene_from_toml(DUPLICATES.replace("divisions = 3", "divisions = 3\nopacity = 0.5", 1),
+                            tmp_path)
+    with pytest.raises(SceneError, match="opengl backend does not support translucent"):
+        gl.render(scene)
+
+
+def test_camera_inside_an_object_is_an_error(gl, tmp_path):
+    import test_tbuffer
+    test_tbuffer.test_camera_inside_object_is_an_error(gl, tmp_path)
+
+
+def run_cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_cli_backend_opengl_writes_the_channels(gl, tmp_path):
+    r = run_cli("render", "teapot", "--backend", "opengl", "--width", "48", "--height", "32",
+                "-o", "t.exr", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert set(read_exr(tmp_path / "t.exr").channels()) >= {"T", "Z", "ID", "OBJ", "D"}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["shadow_box", "--backend", "opengl"], "the opengl backend does not support shadows"),
+    (["teapot", "--backend", "opengl", "--device", "0"], "--device picks an OpenCL device"),
+    (["teapot", "--backend", "vulkan"], "Invalid value for '--backend'"),
+])
+def test_cli_errors_are_one_line_exit_2_no_file(gl, tmp_path, args, message):
+    r = run_cli("render", *args, "-o", "x.exr", cwd=tmp_path)
+    assert r.returncode == 2
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_batch_job_renderer_opengl(gl, tmp_path):
+    (tmp_path / "job.toml").write_text(
+        'scene = "spheres"\nrenderer = "opengl"\noutput = "f_{index}.exr"\nwidth = 32\n'
+        'height = 24\n[sweep]\ntime = [0.0, 1.0]\n')
+    r = subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "batch", "job.toml", "-j", "1",
+                        "-q"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    ref = tbuffer.Renderer().render(tbuffer.load_scene("spheres", width=32, height=24, time=1.0))
+    np.testing.assert_array_equal(read_exr(tmp_path / "f_1.exr").prim_id, ref.prim_id)
+
+
+# Part 3 of issue 28: the GLSL takes cl/tb_formulas.h's macros as they are (one source);
+# here each GLSL function runs on random inputs, through transform feedback, against the
+# textbook reference, as tests/test_formulas.py runs the OpenCL variants.
+N = 256
+RNG = np.random.default_rng(28)
+C = 1.7
+BETAS = [np.array(b) for b in ([0.9, 0.0, 0.0], [0.3, -0.5, 0.6], [0.0, 0.0, -0.99],
+                               [1e-4, 2e-4, 0.0], [0.0, 0.0, 0.0])]
+
+
+def glsl_formulas(gl, beta, inputs, origin=None, origin_time=0.0):
+    from tbuffer.opengl.renderer import frame_rows, set_uniform
+    from tbuffer.opengl.shaders import program_source
+    from tbuffer.pipeline.frame_setup import pack_frames
+    origins = None if origin is None else [(np.asarray(origin), origin_time)]
+    frames = pack_frames([beta], np.zeros(3), 0.0, C, origins=origins)
+    gl._texture("frames", (7, 1), frame_rows(frames))
+    outs = ["o_ray_direction", "o_camera_ray", "o_object_event", "o_back"]
+    prog = gl.ctx.program(vertex_shader=program_source("formula_check.vert",
+                                                       {"TB_TEX_WIDTH": gl.tex_width}),
+                          varyings=outs)
+    gl._bind(prog, {"u_frames": "frames"})
+    set_uniform(prog, "u_c", C)
+    data = np.ascontiguousarray(inputs, np.float32)
+    vbo = gl.ctx.buffer(data.tobytes())
+    out = gl.ctx.buffer(reserve=len(data) * 14 * 4)
+    vao = gl.ctx.vertex_array(prog, [(vbo, "4f", "a_in")])
+    import moderngl
+    vao.transform(out, moderngl.POINTS, vertices=len(data))
+    rows = np.frombuffer(out.read(), np.float32).reshape(len(data), 14)
+    for o in (vao, vbo, out, prog):
+        o.release()
+    return rows[:, 0:3], rows[:, 3:6], rows[:, 6:10], rows[:, 10:14]
+
+
+def unit(n):
+    v = RNG.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("beta", BETAS, ids=["x 0.9", "oblique 0.84", "-z 0.99", "slow", "rest"])
+def test_glsl_formulas_against_the_reference(gl, beta):
+    d = unit(N)
+    inputs = np.zeros((N, 4))
+    inputs[:, :3] = d
+    ray, cam, _, _ = glsl_formulas(gl, beta, inputs)
+    _, _, want = reference.backward_ray(np.zeros(3), 0.0, d, beta, 1.0)
+    np.testing.assert_allclose(ray, want, rtol=2e-6, atol=2e-6, err_msg="ray_direction_in_frame")
+    cam = cam / np.linalg.norm(cam, axis=1, keepdims=True)
+    np.testing.assert_allclose(cam, reference.camera_direction(d, beta), rtol=0, atol=3e-6,
+                               err_msg="camera_ray")
+    origin, origin_time = np.array([1.0, -2.0, 0.5]), 3.0
+    e = np.zeros((N, 4))
+    e[:, :3] = RNG.uniform(-10, 10, (N, 3))
+    e[:, 3] = RNG.uniform(-10, 10, N)
+    e = e.astype(np.float32)
+    _, _, obj, back = glsl_formulas(gl, beta, e, origin, origin_time)
+    x_want, t_want = reference.boost(e[:, :3].astype(np.float64), e[:, 3].astype(np.float64),
+                                     beta, C, origin, origin_time)
+    scale = 1e-5 * (1 + np.abs(e).max()) * reference.gamma(beta) ** 2
+    np.testing.assert_allclose(obj[:, :3], x_want, atol=scale, err_msg="object_from_camera x")
+    np.testing.assert_allclose(obj[:, 3], t_want, atol=scale, err_msg="object_from_camera t")
+    np.testing.assert_allclose(back, e, atol=scale, err_msg="camera_from_object_vec")
+
+
+def test_the_glsl_takes_the_formulas_from_the_opencl_header():
+    """One source: the GLSL programs contain cl/tb_formulas.h's macros, and tb_common.glsl
+    writes no formula of its own (it calls the macros)."""
+    from tbuffer.opengl.shaders import glsl_file, program_source
+    from tbuffer.pipeline.opencl import kernel_dir
+    src = program_source("visibility.vert", {"TB_TEX_WIDTH": 16})
+    header = (kernel_dir() / "tb_formulas.h").read_text()
+    assert "#define TB_RAY_DIRECTION" in header and "#define TB_RAY_DIRECTION" in src
+    common = glsl_file("tb_common.glsl")
+    assert "TB_RAY_DIRECTION(" in common and "TB_CAMERA_RAY(" in common
+    assert "gamma - 1" not in common and "(gamma) - 1" not in common
