@@ -196,7 +196,10 @@ class GLRenderer:
             float_depth(depth, width, height)
             colour = ctx.texture((width, height), 4, dtype="f4")
             vis = ctx.framebuffer(color_attachments=[keys], depth_attachment=depth)
-            res = ctx.framebuffer(color_attachments=[colour])
+            # resolve shares the depth: its full-screen triangle at depth 0 passes the
+            # early depth test (GL_LESS) only where a key was written, so the shading runs on
+            # the covered pixels alone (llvmpipe runs both sides of a branch)
+            res = ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
             self._fbos[key] = (keys, depth, colour, vis, res)
         return self._fbos[key]
 
@@ -358,10 +361,17 @@ class GLRenderer:
         set_uniform(prog, "u_ambient", float(scene.render.ambient))
         set_uniform(prog, "u_lambert", int(scene.render.shading == "lambert"))
         set_uniform(prog, "u_background", tuple(float(v) for v in scene.render.background))
+        fbo.depth_mask = False                  # (the clear too keeps the depth)
         fbo.use()
         fbo.viewport = (0, 0, basis.width, basis.height)
-        self.ctx.disable(moderngl.DEPTH_TEST | moderngl.BLEND)
+        background = scene.render.background
+        fbo.clear(float(background[0]), float(background[1]), float(background[2]), 0.0)
+        ctx = self.ctx
+        ctx.disable(moderngl.BLEND)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.depth_func = "<"
         self._vao(prog).render(moderngl.TRIANGLES, vertices=3)
+        ctx.disable(moderngl.DEPTH_TEST)
 
     def _image(self, scene, geometry, t_from, key, colour, rgb) -> Image:
         """The Image's channels from the read-backs of the pass at the pixel centres of the

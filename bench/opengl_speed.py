@@ -1,0 +1,67 @@
+"""The OpenGL back end against the OpenCL T-Buffer (issue 28's speed goal: within 2x on the
+same CPU): one scene (default the teapot at 0.9c, 512 x 512), each renderer reused, frames
+interleaved (OpenCL, OpenGL, OpenCL, ...) so that both see the same load; medians of the
+wall-clock frame times, and the OpenGL back end's stages.
+
+    python bench/opengl_speed.py [--scene teapot] [--beta 0.9,0,0] [--size 512] [--frames 21]
+
+The image pair of the last frame is checked for agreement (same triangle id on covered
+pixels) so that a fast but wrong back end cannot pass.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+
+import tbuffer
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="teapot")
+    ap.add_argument("--beta", default="0.9,0,0")
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--frames", type=int, default=21)
+    ap.add_argument("--json", help="also write the numbers here")
+    args = ap.parse_args(argv)
+    beta = tuple(float(v) for v in args.beta.split(","))
+    scene = tbuffer.load_scene(args.scene, width=args.size, height=args.size, beta=beta)
+    cl, gl = tbuffer.Renderer(), tbuffer.GLRenderer()
+    for r in (cl, gl):                  # warm-up: kernels, shaders, geometry uploads
+        r.render(scene)
+    times = {"opencl": [], "opengl": []}
+    stages: dict[str, list] = {}
+    for _ in range(args.frames):
+        for name, r in (("opencl", cl), ("opengl", gl)):
+            t0 = time.perf_counter()
+            img = r.render(scene)
+            times[name].append(time.perf_counter() - t0)
+            if name == "opengl":
+                for k, v in img.timings.items():
+                    stages.setdefault(k, []).append(v)
+    a, b = cl.render(scene), gl.render(scene)
+    covered = a.covered | b.covered
+    agree = float((a.prim_id == b.prim_id)[covered].mean()) if covered.any() else 1.0
+    med = {k: statistics.median(v) for k, v in times.items()}
+    out = {"scene": args.scene, "beta": beta, "size": args.size, "frames": args.frames,
+           "opencl_device": cl.device_name, "opengl_device": gl.device_name,
+           "opencl_ms": med["opencl"] * 1e3, "opengl_ms": med["opengl"] * 1e3,
+           "ratio": med["opengl"] / med["opencl"], "id_agreement": agree,
+           "opengl_stages_ms": {k: statistics.median(v) * 1e3 for k, v in stages.items()}}
+    print(f"{args.scene} {args.size}x{args.size} beta {args.beta}: OpenCL {out['opencl_ms']:.2f} ms "
+          f"({cl.device_name}), OpenGL {out['opengl_ms']:.2f} ms ({gl.device_name}): "
+          f"{out['ratio']:.2f}x (goal <= 2x); ids agree on {agree:.4%} of covered pixels")
+    print("OpenGL stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in
+                                                    out["opengl_stages_ms"].items()))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return out
+
+
+if __name__ == "__main__":
+    main()
