@@ -255,12 +255,12 @@ BETAS = [np.array(b) for b in ([0.9, 0.0, 0.0], [0.3, -0.5, 0.6], [0.0, 0.0, -0.
 
 
 def glsl_formulas(gl, beta, inputs, origin=None, origin_time=0.0):
-    from tbuffer.opengl.renderer import frame_rows, set_uniform
+    from tbuffer.opengl.renderer import FRAME_MEMBERS, frame_rows, set_uniform
     from tbuffer.opengl.shaders import program_source
     from tbuffer.pipeline.frame_setup import pack_frames
     origins = None if origin is None else [(np.asarray(origin), origin_time)]
     frames = pack_frames([beta], np.zeros(3), 0.0, C, origins=origins)
-    gl._texture("frames", (7, 1), frame_rows(frames))
+    gl._texture("frames", (len(FRAME_MEMBERS), 1), frame_rows(frames))
     outs = ["o_ray_direction", "o_camera_ray", "o_object_event", "o_back"]
     prog = gl.ctx.program(vertex_shader=program_source("formula_check.vert",
                                                        {"TB_TEX_WIDTH": gl.tex_width}),

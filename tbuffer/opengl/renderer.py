@@ -23,7 +23,7 @@ from ..lights import light_rgb
 from ..pipeline.constants import TB_CULL_BACK
 from ..pipeline.frame_setup import pack_scene_frames
 from ..scene import Scene
-from .shaders import program_source
+from .shaders import DESKTOP_HEADER, VERSION_HEADER, program_source
 
 TEX_WIDTH = 4096          # texels per row of the row textures (WebGL2 guarantees 2048+)
 BACKEND = "opengl"
@@ -114,11 +114,14 @@ def shading_rows(geometry: SceneGeometry) -> np.ndarray:
     return out.reshape(-1, 4)
 
 
+FRAME_MEMBERS = ("x_from", "a0", "a1", "a2", "gbeta", "bhat", "offset", "x_from_lo", "beta_hi",
+                 "beta_lo")
+
+
 def frame_rows(frames: np.ndarray) -> np.ndarray:
-    """(F, 7, 4) float32 of FrameView records (frame_setup.pack_frames): x_from, a0, a1,
-    a2, gbeta, bhat, offset (glsl/tb_common.glsl frame_at)."""
-    return np.stack([frames[m] for m in ("x_from", "a0", "a1", "a2", "gbeta", "bhat", "offset")],
-                    axis=1).astype(np.float32)
+    """(F, 10, 4) float32 of FrameView records (frame_setup.pack_frames), a texture row per
+    frame (glsl/tb_common.glsl frame_at, resolve.frag precise_hit_distance)."""
+    return np.stack([frames[m] for m in FRAME_MEMBERS], axis=1).astype(np.float32)
 
 
 class GLRenderer:
@@ -146,14 +149,18 @@ class GLRenderer:
 
     # -- programs and textures ------------------------------------------------------------
 
-    def _program(self, vertex: str, fragment: str, **defines):
+    def _program(self, vertex: str, fragment: str | None, varyings=(), header=VERSION_HEADER,
+                 **defines):
+        """The program of glsl/<vertex> and glsl/<fragment> (None: a transform-feedback
+        pass writing `varyings`), built once per set of defines."""
         defines = {"TB_TEX_WIDTH": self.tex_width, **defines}
-        key = (vertex, fragment, tuple(sorted(defines.items())))
+        key = (vertex, fragment, tuple(varyings), header, tuple(sorted(defines.items())))
         if key not in self._programs:
             try:
                 self._programs[key] = self.ctx.program(
-                    vertex_shader=program_source(vertex, defines),
-                    fragment_shader=program_source(fragment, defines))
+                    vertex_shader=program_source(vertex, defines, header),
+                    fragment_shader=program_source(fragment, defines, header) if fragment else None,
+                    varyings=list(varyings))
             except Exception as e:
                 raise DeviceError(f"the opengl backend's shaders {vertex}/{fragment} did not "
                                   f"build on {self.device_name}: {e}") from None
@@ -183,7 +190,8 @@ class GLRenderer:
 
     def _framebuffers(self, width: int, height: int):
         """The visibility pass's key texture (RG32UI: triangle + 1, bits of s) and depth
-        (32F), and the resolve pass's colour texture (RGBA32F: rgb, D), kept per size."""
+        (32F), and the resolve pass's colour (RGBA32F: rgb, D) and channels (RGBA32UI: ID,
+        OBJ, bits of T and Z), kept per size."""
         key = (width, height)
         if key not in self._fbos:
             for fbos in self._fbos.values():
@@ -195,12 +203,13 @@ class GLRenderer:
             depth = ctx.depth_texture((width, height))
             float_depth(depth, width, height)
             colour = ctx.texture((width, height), 4, dtype="f4")
+            channels = ctx.texture((width, height), 4, dtype="u4")
             vis = ctx.framebuffer(color_attachments=[keys], depth_attachment=depth)
             # resolve shares the depth: its full-screen triangle at depth 0 passes the
             # early depth test (GL_LESS) only where a key was written, so the shading runs on
             # the covered pixels alone (llvmpipe runs both sides of a branch)
-            res = ctx.framebuffer(color_attachments=[colour], depth_attachment=depth)
-            self._fbos[key] = (keys, depth, colour, vis, res)
+            res = ctx.framebuffer(color_attachments=[colour, channels], depth_attachment=depth)
+            self._fbos[key] = (keys, depth, colour, channels, vis, res)
         return self._fbos[key]
 
     # -- the stages -------------------------------------------------------------------------
@@ -214,6 +223,10 @@ class GLRenderer:
             geometry = build_geometry(scene)
             flags = triangle_flags(geometry)
             self._rows_texture("records", triangle_rows(geometry, flags))
+            ids, (w, h) = row_texture_data(np.zeros((geometry.triangle_count, 4)), self.tex_width)
+            ids = np.zeros(w * h, np.uint32)
+            ids[:geometry.triangle_count] = geometry.prim_id
+            self._texture("prim_ids", (w, h), ids, components=1, dtype="u4")
             colours = np.zeros((len(geometry.color), 4), np.float32)
             colours[:, :3] = geometry.color
             self._rows_texture("colors", colours)
@@ -249,7 +262,8 @@ class GLRenderer:
         for ti, offset in passes:
             t_from = float(times[ti])
             key, colour = self._render_pass(scene, geometry, basis, t_from,
-                                            offset or (0.5, 0.5), timings)
+                                            offset or (0.5, 0.5), timings,
+                                            channels=(ti, offset) == passes[-1])
             if offset is None:                      # the channels' pass
                 continue
             if len(passes) == 1:
@@ -268,24 +282,24 @@ class GLRenderer:
         img.timings.update(timings)
         return img
 
-    def _render_pass(self, scene, geometry, basis, t_from, sample, timings):
+    def _render_pass(self, scene, geometry, basis, t_from, sample, timings, channels=True):
         """One imaging time at one sub-pixel position (sample: in the pixel, (0.5, 0.5) its
-        centre): returns the read-backs key (H, W, 2) uint32 and colour (H, W, 4) float32."""
+        centre): returns the read-backs channels (H, W, 4) uint32 (ID, OBJ, bits of T and
+        Z; None unless `channels`) and colour (H, W, 4) float32 (rgb, D)."""
         t0 = time.perf_counter()
         frames = pack_scene_frames(scene, basis, t_from)
-        self._frames, self._sample_grid = frames, (basis, sample)
-        self._texture("frames", (7, len(frames)), frame_rows(frames))
+        self._texture("frames", (len(FRAME_MEMBERS), len(frames)), frame_rows(frames))
         t1 = time.perf_counter()
-        keys_tex, _, colour_tex, vis_fbo, res_fbo = self._framebuffers(basis.width, basis.height)
+        keys_tex, _, colour_tex, _, vis_fbo, res_fbo = self._framebuffers(basis.width, basis.height)
         self._visibility(scene, geometry, basis, sample, vis_fbo)
         self.ctx.finish()
         t2 = time.perf_counter()
         self._resolve(scene, basis, sample, t_from, keys_tex, res_fbo)
         W, H = basis.width, basis.height
-        key = np.frombuffer(vis_fbo.read(components=2, dtype="u4", attachment=0),
-                            np.uint32).reshape(H, W, 2)
         colour = np.frombuffer(res_fbo.read(components=4, dtype="f4", attachment=0),
                                np.float32).reshape(H, W, 4)
+        key = np.frombuffer(res_fbo.read(components=4, dtype="u4", attachment=1),
+                            np.uint32).reshape(H, W, 4) if channels else None
         t3 = time.perf_counter()
         timings["setup"] += t1 - t0
         timings["tbuffer"] += t2 - t1
@@ -309,43 +323,72 @@ class GLRenderer:
             tex.use(location=unit)
             set_uniform(prog, uniform, unit)
 
+    # The setup pass's row per triangle (glsl/setup.vert), as the visibility pass reads it
+    SETUP_VARYINGS = ("t_edge0", "t_edge1", "t_edge2", "t_den", "t_box", "t_num")
+    SETUP_FORMAT = "4f 4f 4f 4f 4f 1f/i"
+    SETUP_ATTRIBUTES = ("a_edge0", "a_edge1", "a_edge2", "a_den", "a_box", "a_num")
+    SETUP_BYTES = 21 * 4
+
     def _visibility(self, scene, geometry, basis, sample, fbo):
+        """The setup pass (transform feedback: a row per triangle), then the visibility
+        pass (a quad per triangle over its box, the exact test per fragment) into fbo."""
         import moderngl
         ctx = self.ctx
+        n = geometry.triangle_count
+        fbo.use()                   # (a draw, even without rasterizing, needs a complete one)
+        if n:
+            setup = self._program("setup.vert", None, varyings=self.SETUP_VARYINGS)
+            self._view_uniforms(setup, basis, sample)
+            set_uniform(setup, "u_triangles", n)
+            set_uniform(setup, "u_cull_back", 1)
+            self._bind(setup, {"u_records": "records", "u_frames": "frames"})
+            rows = self._setup_rows(n)
+            self._vao(setup).transform(rows, moderngl.POINTS, vertices=n)
         fbo.use()
         fbo.viewport = (0, 0, basis.width, basis.height)
         fbo.color_mask = (True, True, False, False)
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
-        n = geometry.triangle_count
         if not n:
             return
         prog = self._program("visibility.vert", "visibility.frag")
         self._view_uniforms(prog, basis, sample)
         set_uniform(prog, "u_triangles", n)
-        set_uniform(prog, "u_cull_back", 1)
-        self._bind(prog, {"u_records": "records", "u_frames": "frames"})
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
-        vao = self._vao(prog)
-        vao.render(moderngl.TRIANGLE_STRIP, vertices=4, instances=n)
+        self._vao(prog, rows).render(moderngl.TRIANGLE_STRIP, vertices=4, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
 
-    def _vao(self, prog):
+    def _setup_rows(self, triangles: int):
+        """The setup pass's output buffer (kept while the triangle count stays)."""
+        size = triangles * self.SETUP_BYTES
+        rows = self.__dict__.get("_rows")
+        if rows is None or rows.size != size:
+            if rows is not None:
+                rows.release()
+            rows = self._rows = self.ctx.buffer(reserve=size)
+        return rows
+
+    def _vao(self, prog, rows=None):
+        """prog's vertex array: no attributes, or the setup rows per instance."""
         cache = self.__dict__.setdefault("_vaos", {})
-        if id(prog) not in cache:
-            cache[id(prog)] = self.ctx.vertex_array(prog, [])
-        return cache[id(prog)]
+        key = (id(prog), id(rows))
+        if key not in cache:
+            content = [] if rows is None else [(rows, self.SETUP_FORMAT, *self.SETUP_ATTRIBUTES)]
+            cache[key] = self.ctx.vertex_array(prog, content)
+        return cache[key]
 
     def _resolve(self, scene, basis, sample, t_from, keys_tex, fbo):
         import moderngl
         lights = scene.lights
-        prog = self._program("fullscreen.vert", "resolve.frag",
+        # desktop GL: the double hit distance (WebGL2 takes the float one, TB_FP64 0)
+        prog = self._program("fullscreen.vert", "resolve.frag", header=DESKTOP_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
-                             TB_LIGHTS=max(len(lights), 1))
+                             TB_LIGHTS=max(len(lights), 1), TB_FP64=1)
         self._view_uniforms(prog, basis, sample)
         self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
-                          "u_colors": "colors", "u_shading": "shading", "u_texels": "texels"})
+                          "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",
+                          "u_prim_ids": "prim_ids"})
         positions = np.zeros((max(len(lights), 1), 4), np.float32)
         intensity = np.zeros((max(len(lights), 1), 3), np.float32)
         for i, light in enumerate(lights):
@@ -357,79 +400,39 @@ class GLRenderer:
         set_uniform(prog, "u_lights", len(lights))
         set_uniform(prog, "u_x_from", tuple(float(v) for v in
                                             np.float32([*basis.position, t_from])))
+        t_hi = np.float32(t_from)
+        set_uniform(prog, "u_t_from", (float(t_hi), float(np.float32(t_from - float(t_hi)))))
         set_uniform(prog, "u_c", float(scene.c))
         set_uniform(prog, "u_ambient", float(scene.render.ambient))
         set_uniform(prog, "u_lambert", int(scene.render.shading == "lambert"))
-        set_uniform(prog, "u_background", tuple(float(v) for v in scene.render.background))
         fbo.depth_mask = False                  # (the clear too keeps the depth)
         fbo.use()
         fbo.viewport = (0, 0, basis.width, basis.height)
         background = scene.render.background
-        fbo.clear(float(background[0]), float(background[1]), float(background[2]), 0.0)
         ctx = self.ctx
         ctx.disable(moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST)
-        ctx.depth_func = "<"
+        empty = self._program("fullscreen.vert", "background.frag")
+        set_uniform(empty, "u_background", tuple(float(v) for v in background))
+        ctx.depth_func = "=="                   # nothing written: the background
+        self._vao(empty).render(moderngl.TRIANGLES, vertices=3)
+        ctx.depth_func = "<"                    # a key written: shaded
         self._vao(prog).render(moderngl.TRIANGLES, vertices=3)
         ctx.disable(moderngl.DEPTH_TEST)
 
-    def _image(self, scene, geometry, t_from, key, colour, rgb) -> Image:
-        """The Image's channels from the read-backs of the pass at the pixel centres of the
-        latest imaging time t_from: key (H, W, 2) uint32 (triangle + 1, bits of s), colour
+    def _image(self, scene, geometry, t_from, channels, colour, rgb) -> Image:
+        """The Image from the read-backs of the pass at the pixel centres of the latest
+        imaging time t_from: channels (H, W, 4) uint32 (ID, OBJ, bits of T and Z), colour
         (H, W, 4) float32 (rgb, D); rgb (H, W, 3) the passes' average."""
-        tri = key[..., 0].astype(np.int64) - 1
-        covered = tri >= 0
-        s = key[..., 1].view(np.float32)
-        at = np.maximum(tri, 0)
-        prim = np.where(covered, geometry.prim_id[at] if len(geometry.prim_id) else 0,
-                        BACKGROUND_ID).astype(np.uint32)
-        obj = np.where(covered, geometry.obj_index[at] if len(geometry.obj_index) else 0,
-                       BACKGROUND_ID).astype(np.uint32)
-        s_precise = precise_distances(geometry, self._frames, self._sample_grid, tri, s)
-        z = np.where(covered, s_precise, np.inf).astype(np.float32)
-        t = np.where(covered, t_from - s_precise / scene.c, -np.inf).astype(np.float32)
         info = {"renderer": "tbuffer", "backend": BACKEND, "device": self.device_name,
                 "scene": scene.name, "triangles": geometry.triangle_count,
                 "polygons": geometry.polygons, "degenerate_skipped": geometry.degenerate,
                 "samples": 1, "spp": 1, "imaging_times": [float(t_from)]}
-        return Image(rgb=np.ascontiguousarray(rgb, np.float32), t=t, z=z, prim_id=prim,
-                     obj_id=obj, timings={}, info=info,
-                     extra={"D": np.ascontiguousarray(colour[..., 3])})
-
-
-def precise_distances(geometry: SceneGeometry, frames: np.ndarray, grid, tri: np.ndarray,
-                      s: np.ndarray) -> np.ndarray:
-    """(H, W) float64 hit distances of the visible triangles `tri` (-1: none), recomputed
-    in double as cl/tb_precise.h precise_hit_distance does (the float-float imaging event
-    and beta of each FrameView, the triangle's own vertices): the T and Z channels then
-    match the OpenCL back end's, whose float32 raster distance is ill-conditioned when
-    |D'| = 1/D is small. s: the visibility pass's float distances (kept where none)."""
-    basis, sample = grid
-    out = s.astype(np.float64)
-    ys, xs = np.nonzero(tri >= 0)
-    if not len(xs):
-        return out
-    k = tri[ys, xs]
-    f = geometry.frame_index[k]
-    ox, oy = sample[0] - 0.5, sample[1] - 0.5
-    p00 = np.asarray(basis.p00, np.float64) + ox * basis.px + oy * basis.py if ox or oy \
-        else basis.p00
-    # the View's float32 pixel grid, in double (precise_view)
-    p00, px, py = (np.asarray(v, np.float32).astype(np.float64) for v in (p00, basis.px, basis.py))
-    d = p00 + xs[:, None] * px + ys[:, None] * py
-    d /= np.sqrt((d * d).sum(axis=1))[:, None]
-    beta = (frames["beta_hi"][:, :3].astype(np.float64) + frames["beta_lo"][:, :3])[f]
-    x_from = (frames["x_from"][:, :3].astype(np.float64) + frames["x_from_lo"][:, :3])[f]
-    speed2 = (beta * beta).sum(axis=1)
-    gamma = 1.0 / np.sqrt(1.0 - speed2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        kk = np.where(speed2 > 0, (gamma - 1.0) * (d * beta).sum(axis=1) / speed2, 0.0)
-    dir_object = d + (kk + gamma)[:, None] * beta
-    a = geometry.v0[k].astype(np.float64)
-    n = np.cross(geometry.v1[k] - a, geometry.v2[k] - a)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out[ys, xs] = (n * (a - x_from)).sum(axis=1) / (n * dir_object).sum(axis=1)
-    return out
+        plane = lambda a, k, dtype: np.ascontiguousarray(a[..., k]).view(dtype)   # noqa: E731
+        return Image(rgb=np.ascontiguousarray(rgb, np.float32), t=plane(channels, 2, np.float32),
+                     z=plane(channels, 3, np.float32), prim_id=plane(channels, 0, np.uint32),
+                     obj_id=plane(channels, 1, np.uint32), timings={}, info=info,
+                     extra={"D": plane(colour, 3, np.float32)})
 
 
 def float_depth(texture, width: int, height: int) -> None:

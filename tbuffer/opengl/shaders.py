@@ -15,6 +15,9 @@ from pathlib import Path
 # Mesa and every desktop driver of GL 4.3+ (ARB_ES3_compatibility) take ES 3.00 shaders
 # as they are; WebGL2 takes the same text.
 VERSION_HEADER = "#version 300 es\n"
+# Desktop GLSL for the one stage that uses double where the driver has it (resolve.frag's
+# hit distance under TB_FP64); the same text otherwise.
+DESKTOP_HEADER = "#version 430 core\n"
 
 
 def glsl_dir() -> Path:

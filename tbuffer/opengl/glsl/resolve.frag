@@ -16,9 +16,37 @@ uniform int u_lights;
 uniform vec4 u_x_from;          /* the imaging event in S */
 uniform float u_c, u_ambient;
 uniform int u_lambert;
-uniform vec3 u_background;
+uniform highp usampler2D u_prim_ids;   /* a row per triangle: its primitive ID */
+uniform vec2 u_t_from;          /* the imaging time as float-float (hi, lo) */
 
-layout(location = 0) out vec4 o_colour;     /* rgb, w: the Doppler factor D (0: nothing) */
+layout(location = 0) out vec4 o_colour;     /* rgb, w: the Doppler factor D */
+layout(location = 1) out uvec4 o_channels;  /* ID, OBJ, bits of T, bits of Z */
+
+#ifndef TB_FP64
+#define TB_FP64 0
+#endif
+#if TB_FP64
+/* The hit distance recomputed in double, as cl/tb_precise.h precise_hit_distance: the
+ * float-float imaging event and beta of frame f and the triangle's own vertices (the
+ * float distance of the visibility pass only had to pick the triangle; it is
+ * ill-conditioned where |D'| = 1/D is small). Desktop GL only (WebGL2 has no double). */
+double precise_hit_distance(int f, vec3 v0, vec3 v1, vec3 v2, float x, float y)
+{
+    dvec3 beta = dvec3(texelFetch(u_frames, ivec2(8, f), 0).xyz)
+               + dvec3(texelFetch(u_frames, ivec2(9, f), 0).xyz);
+    dvec3 x_from = dvec3(texelFetch(u_frames, ivec2(0, f), 0).xyz)
+                 + dvec3(texelFetch(u_frames, ivec2(7, f), 0).xyz);
+    double speed2 = dot(beta, beta);
+    double gamma = 1.0LF / sqrt(1.0LF - speed2);
+    dvec3 d = dvec3(u_p00) + double(x) * dvec3(u_px) + double(y) * dvec3(u_py);
+    d = d / sqrt(dot(d, d));
+    double k = speed2 > 0.0LF ? (gamma - 1.0LF) * dot(d, beta) / speed2 : 0.0LF;
+    dvec3 o = d + k * beta + gamma * beta;
+    dvec3 a = dvec3(v0);
+    dvec3 n = cross(dvec3(v1) - a, dvec3(v2) - a);
+    return dot(n, a - x_from) / dot(n, o);
+}
+#endif
 
 /* Barycentric coordinates (of vertices 1 and 2) of point x projected onto the plane. */
 vec2 barycentric(vec3 v0, vec3 v1, vec3 v2, vec3 x)
@@ -55,20 +83,26 @@ vec3 texture_sample(int t, float u, float v)
 
 void main()
 {
+    /* (only covered pixels run: the depth test passes where a key was written) */
     ivec2 pixel = ivec2(gl_FragCoord.xy);
     uvec2 key = texelFetch(u_keys, pixel, 0).xy;
-    if (key.x == 0u) {
-        o_colour = vec4(u_background, 0.0);
-        return;
-    }
     int tri = int(key.x) - 1;
-    float s = uintBitsToFloat(key.y);
     float x = float(pixel.x), y = float(pixel.y);
     vec4 r0 = row_at(u_records, 4 * tri), r1 = row_at(u_records, 4 * tri + 1);
     vec4 r2 = row_at(u_records, 4 * tri + 2), rn = row_at(u_records, 4 * tri + 3);
     int f = int(r0.w);
     Frame fv = frame_at(f);
     float c = u_c;
+#if TB_FP64
+    double s_precise = precise_hit_distance(f, r0.xyz, r1.xyz, r2.xyz, x, y);
+    float s = float(s_precise);
+    float t = float(double(u_t_from.x) + double(u_t_from.y) - s_precise / double(c));
+#else
+    float s = uintBitsToFloat(key.y);
+    float t = u_t_from.x - s / c;
+#endif
+    uint prim = texelFetch(u_prim_ids, ivec2(tri % TB_TEX_WIDTH, tri / TB_TEX_WIDTH), 0).x;
+    o_channels = uvec4(prim, uint(r1.w), floatBitsToUint(t), floatBitsToUint(s));
 
     vec3 p = u_p00 + x * u_px + y * u_py;
     vec3 d_camera = p * (1.0 / sqrt(tb_dot(p, p)));

@@ -13,9 +13,9 @@ precision highp usampler2D;
 uniform vec3 u_p00, u_px, u_py;
 uniform vec2 u_size;            /* width, height in pixels */
 
-/* Per frame TB_FRAME_TEXELS texels of the FrameView (cl/tb_types.h): x_from (w: t'_from),
- * a0, a1, a2 (rows of A), gbeta (w: gamma), bhat (w: |beta|, < 0: left out), offset. */
-#define TB_FRAME_TEXELS 7
+/* Per frame a row of the FrameView (cl/tb_types.h): x_from (w: t'_from), a0, a1, a2 (rows
+ * of A), gbeta (w: gamma), bhat (w: |beta|, < 0: left out), offset, x_from_lo, beta_hi,
+ * beta_lo (float-float, for the double hit distance of resolve.frag). */
 uniform sampler2D u_frames;
 
 /* Rows of float4s (triangle records, colours, shading rows, texels), TB_TEX_WIDTH a

@@ -1,121 +1,22 @@
-/* The T-Buffer's visibility pass, vertex stage: one instance per triangle, drawn as a quad
- * (a 4-vertex strip) over the conservative box of the pixel centres that the triangle's
- * curved image may cover. Each vertex repeats the triangle's setup of cl/triangles.cl (the
- * edge functions and the hit-distance denominator as `a x + b y + c + e r`, in the
- * triangle's rest frame S' relative to x'_from), which the fragment stage reads flat.
- * Instances run from the last triangle to the first: the depth compare is strict
- * (GL_GREATER), so of two equal keys the first drawn, the larger index, stays, as in the
- * OpenCL key's tie-break. */
-#define PIXEL_EPS 0.05      /* pixels of margin around the box (cl/triangles.cl: 0.01) */
-#define TB_CULL_BACK 2      /* cl/tb_types.h */
-
-uniform sampler2D u_records;    /* 4 rows per triangle: v0 (w: frame), v1 (w: object),
-                                 * v2 (w: flags), unit normal (w: shading row) */
-uniform vec3 u_forward, u_right, u_up;
-uniform vec2 u_tan;             /* tan(fov/2) * aspect, tan(fov/2) */
-uniform vec2 u_sample;          /* where in its pixel p(x, y) points ((0.5, 0.5): the centre) */
+/* The T-Buffer's visibility pass, vertex stage: one instance per triangle, a quad (a
+ * 4-vertex strip) over its conservative box, from its row of the setup pass (setup.vert,
+ * per instance). Instances run from the last triangle to the first: the depth compare is
+ * strict (GL_GREATER), so of two equal keys the first drawn, the larger index, stays, as in
+ * the OpenCL key's tie-break. */
 uniform int u_triangles;
-uniform int u_cull_back;
+
+in vec4 a_edge0, a_edge1, a_edge2, a_den, a_box;
+in float a_num;
 
 flat out vec4 v_edge0, v_edge1, v_edge2, v_den;
 flat out float v_num;
 flat out int v_tri;
 
-/* The normal of the plane through x'_from and an edge, as cl/triangles.cl edge_normal:
- * ends ordered by position, so both triangles of an edge compute the same vector and
- * their edge functions are exact negatives (no cracks). */
-vec3 edge_normal(vec3 wa, vec3 wb, vec3 va, vec3 vb)
-{
-    bool swap = va.x > vb.x || (va.x == vb.x && (va.y > vb.y || (va.y == vb.y && va.z > vb.z)));
-    vec3 n = swap ? tb_cross(wb, va - vb) : tb_cross(wa, vb - va);
-    return swap ? -n : n;
-}
-
-/* Coefficients of m.(A p) + e r with p = p00 + x px + y py, times sign (pixel_forms). */
-vec4 pixel_forms(Frame fv, vec3 m, float sign)
-{
-    vec3 am = boost_apply(fv, m);
-    return sign * vec4(tb_dot(u_px, am), tb_dot(u_py, am), tb_dot(u_p00, am), tb_dot(fv.gbeta, m));
-}
-
-/* Where the camera sees rest-frame point v (transform_vertices): pixel indices (x, y)
- * (fractional: the index whose sample it is) and
- * c = d.forward of its unit S direction d. */
-vec3 vertex_image(Frame fv, vec3 v)
-{
-    vec3 w = v - fv.x_from;
-    vec3 n = w / sqrt(tb_dot(w, w));
-    vec3 e = camera_ray(n, fv.bhat, fv.gbeta, fv.gamma);
-    float e_forward = tb_dot(e, u_forward);
-    float c = e_forward / sqrt(tb_dot(e, e));
-    float inv = 1.0 / max(abs(e_forward), 1e-30);
-    vec2 to = 0.5 * u_size / u_tan;
-    return vec3(tb_dot(e, u_right) * inv * to.x + 0.5 * u_size.x - u_sample.x,
-                0.5 * u_size.y - u_sample.y - tb_dot(e, u_up) * inv * to.y, c);
-}
-
-float dist2(vec3 a, vec3 b) { vec2 d = a.xy - b.xy; return tb_dot(vec3(d, 0.0), vec3(d, 0.0)); }
-
-/* How far an edge's curved image may stray from the geodesic between its ends' images
- * (cl/triangles.cl EDGE_BOW). */
-float edge_bow(float kappa, float l2, float gamma, float rounding)
-{
-    return 0.25 * kappa * l2 * 1.0001 + rounding + 2e-6 * gamma * gamma;
-}
-
 void main()
 {
-    int tri = u_triangles - 1 - gl_InstanceID;
-    vec4 r0 = row_at(u_records, 4 * tri), r1 = row_at(u_records, 4 * tri + 1);
-    vec4 r2 = row_at(u_records, 4 * tri + 2);
-    Frame fv = frame_at(int(r0.w));
-    int flags = int(r2.w);
-    vec3 v0 = r0.xyz, v1 = r1.xyz, v2 = r2.xyz;
-
-    /* the setup (setup_candidates) */
-    vec3 w0 = v0 - fv.x_from, w1 = v1 - fv.x_from, w2 = v2 - fv.x_from;
-    vec3 normal = tb_cross(v1 - v0, v2 - v0);
-    float num = tb_dot(normal, w0);
-    /* dropped: edge-on or not finite, its frame left out, or the back face of a closed
-     * surface (num > 0: it faces away from every backward ray that meets it) */
-    bool keep = num != 0.0 && !isnan(num) && !isinf(num) && fv.speed >= 0.0 &&
-                !(u_cull_back != 0 && (flags & TB_CULL_BACK) != 0 && num > 0.0);
-    float orient = num > 0.0 ? 1.0 : -1.0;
-    v_edge0 = pixel_forms(fv, edge_normal(w1, w2, v1, v2), orient);
-    v_edge1 = pixel_forms(fv, edge_normal(w2, w0, v2, v0), orient);
-    v_edge2 = pixel_forms(fv, edge_normal(w0, w1, v0, v1), orient);
-    v_den = pixel_forms(fv, normal, 1.0);
-    v_num = num;
-    v_tri = tri;
-
-    /* The conservative box of the curved image (select_lanes): aberration maps the edges'
-     * great circles to circles of geodesic curvature <= beta gamma, so each edge's image
-     * lies within h = kappa l^2 / 4 of the geodesic between its ends' directions; the
-     * pinhole maps geodesics to lines and stretches by at most 1 / c^2. Triangles too large
-     * or too near the camera plane for the bound take the whole screen. */
-    vec3 p0 = vertex_image(fv, v0), p1 = vertex_image(fv, v1), p2 = vertex_image(fv, v2);
-    float c0 = p0.z, c1 = p1.z, c2 = p2.z;
-    bool one_side = (c0 > 0.0 && c1 > 0.0 && c2 > 0.0) || (c0 < 0.0 && c1 < 0.0 && c2 < 0.0);
-    vec2 to = 0.5 * u_size / u_tan;
-    float to_lo = min(to.x, to.y), to_hi = max(to.x, to.y);
-    float l2 = max(max(dist2(p0, p1), dist2(p1, p2)), dist2(p2, p0)) / (to_lo * to_lo);
-    float kappa = fv.speed * fv.gamma;
-    float h = edge_bow(kappa, l2, fv.gamma, 1e-5);
-    float c_min = min(min(c0, c1), c2) - h;
-    bool small = one_side && l2 < 0.04 && kappa * kappa * l2 < 1.0;
-    keep = keep && !(small && max(max(c0, c1), c2) < -h);       /* wholly behind */
-    bool bounded = small && c_min > 0.05;
-    float margin = (h / (c_min * c_min) * 1.001 + 1e-6) * to_hi + PIXEL_EPS;
-    vec2 lo = vec2(0.0), hi = u_size - 1.0;
-    if (bounded) {
-        lo = max(min(min(p0.xy, p1.xy), p2.xy) - margin, lo);
-        hi = min(max(max(p0.xy, p1.xy), p2.xy) + margin, hi);
-    }
-    lo = ceil(lo), hi = floor(hi);          /* the pixel centres inside (indices) */
-    keep = keep && lo.x <= hi.x && lo.y <= hi.y;        /* (NaN fails too) */
-    /* the quad's corners on pixel borders: pixel index i spans [i, i + 1) in window
-     * coordinates, image row y is window row y (the host reads rows bottom-up) */
-    vec2 corner = vec2((gl_VertexID & 1) != 0 ? hi.x + 1.0 : lo.x,
-                       (gl_VertexID & 2) != 0 ? hi.y + 1.0 : lo.y);
-    gl_Position = keep ? vec4(corner / u_size * 2.0 - 1.0, 0.0, 1.0) : vec4(-2.0, -2.0, 0.0, 1.0);
+    v_edge0 = a_edge0, v_edge1 = a_edge1, v_edge2 = a_edge2, v_den = a_den, v_num = a_num;
+    v_tri = u_triangles - 1 - gl_InstanceID;
+    vec2 corner = vec2((gl_VertexID & 1) != 0 ? a_box.z : a_box.x,
+                       (gl_VertexID & 2) != 0 ? a_box.w : a_box.y);
+    gl_Position = vec4(corner / u_size * 2.0 - 1.0, 0.0, 1.0);    /* (dropped: a point) */
 }
