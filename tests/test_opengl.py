@@ -20,10 +20,9 @@ from tbuffer.tools import reference
 from conftest import saved_on_failure, scene_from_toml
 
 BUILTIN_SUPPORTED = ("bars", "bars_approach", "bars_blur", "lattice", "spheres", "teapot",
-                     "textured")
-BUILTIN_UNSUPPORTED = {"shadow_box": "shadows", "shadow_sphere": "shadows",
-                       "doppler_lamps": "Doppler", "doppler_lattice_05": "Doppler",
-                       "doppler_lattice_09": "Doppler", "doppler_lattice_09_shift_only": "Doppler"}
+                     "textured", "doppler_lamps", "doppler_lattice_05", "doppler_lattice_09",
+                     "doppler_lattice_09_shift_only")
+BUILTIN_UNSUPPORTED = {"shadow_box": "shadows", "shadow_sphere": "shadows"}
 
 
 @pytest.fixture(scope="module")
@@ -195,6 +194,36 @@ def test_unsupported_features_are_one_clear_error(gl, name):
     scene = tbuffer.load_scene(name, width=32, height=24)
     with pytest.raises(SceneError, match=f"opengl backend does not support .*{BUILTIN_UNSUPPORTED[name]}"):
         gl.render(scene)
+
+
+def test_doppler_of_textured_objects_is_an_error(gl):
+    scene = tbuffer.load_scene("textured", width=32, height=24)
+    scene.render.doppler = True
+    with pytest.raises(SceneError, match="opengl backend does not support spectral Doppler "
+                                         "colour of textured"):
+        gl.render(scene)
+
+
+# The Doppler closed forms and checks of tests/test_spectral.py on the OpenGL renderer.
+@pytest.mark.parametrize("name", ["teapot", "doppler_lamps"])
+@pytest.mark.parametrize("searchlight", [True, False])
+def test_doppler_at_rest_is_the_plain_image(gl, name, searchlight):
+    import test_spectral
+    test_spectral.test_beta_zero_gives_the_non_doppler_image(gl, name, searchlight)
+
+
+def test_doppler_d_channel_and_example_scenes(gl, tmp_path):
+    import test_spectral
+    test_spectral.test_exr_has_the_d_channel(gl, tmp_path)
+    test_spectral.test_doppler_example_scenes(gl)
+
+
+def test_doppler_colour_agrees_with_the_ray_tracer(gl, tracer, tmp_path, save_on_failure):
+    import test_spectral
+    for name, searchlight in (("doppler_lattice_09", True), ("saturated", False)):
+        test_spectral.test_both_renderers_agree_on_doppler_colour(gl, tracer, tmp_path,
+                                                                  save_on_failure, name,
+                                                                  searchlight)
 
 
 def test_translucent_objects_are_an_error(gl, tmp_path):

@@ -35,13 +35,21 @@ def unsupported_features(scene: Scene, geometry: SceneGeometry | None = None) ->
     out = []
     if r.shadows:
         out.append("shadows (render.shadows)")
-    if r.doppler:
-        out.append("spectral Doppler colour (render.doppler)")
+    if r.doppler and geometry is not None and doppler_palettes_of(scene, geometry) is not None:
+        out.append("spectral Doppler colour of textured or glTF base-coloured objects "
+                   "(render.doppler with textures)")
     translucent = (geometry.translucent_count if geometry is not None
                    else any(o.material.opacity < 1 for o in scene.objects))
     if translucent:
         out.append("translucent objects (opacity < 1: the A-Buffer)")
     return out
+
+
+def doppler_palettes_of(scene: Scene, geometry: SceneGeometry):
+    """The scene's Doppler palettes (tbuffer/textures.py), None when it has none."""
+    from ..textures import doppler_palettes
+    palettes = doppler_palettes(scene, geometry)
+    return palettes if palettes is not None and len(palettes) else None
 
 
 def check_supported(scene: Scene, geometry: SceneGeometry | None = None) -> None:
@@ -317,8 +325,8 @@ class GLRenderer:
         for name, v in values.items():
             set_uniform(prog, name, tuple(float(x) for x in np.asarray(v, np.float32).ravel()))
 
-    def _bind(self, prog, textures: dict):
-        for unit, (uniform, name) in enumerate(textures.items()):
+    def _bind(self, prog, textures: dict, first_unit: int = 0):
+        for unit, (uniform, name) in enumerate(textures.items(), first_unit):
             tex = self._textures[name] if isinstance(name, str) else name
             tex.use(location=unit)
             set_uniform(prog, uniform, unit)
@@ -328,6 +336,35 @@ class GLRenderer:
     SETUP_FORMAT = "4f 4f 4f 4f 4f 1f/i"
     SETUP_ATTRIBUTES = ("a_edge0", "a_edge1", "a_edge2", "a_den", "a_box", "a_num")
     SETUP_BYTES = 21 * 4
+
+    def _doppler_uniforms(self, scene, prog):
+        """The spectral tables of tbuffer/spectral.py (built once per materials, light
+        spectra and velocity range) as row textures, the DopplerView as uniforms."""
+        from ..pipeline.resolve import pack_doppler_view
+        from ..spectral import build_doppler_tables, doppler_tables_key
+        key = doppler_tables_key(scene, None)
+        if key != getattr(self, "_doppler_key", None):
+            tables = build_doppler_tables(scene)
+            self._rows_texture("table1d", tables.table1d)
+            self._rows_texture("table2d", tables.table2d)
+            material = np.zeros((len(tables.material_of_object), 4), np.float32)
+            material[:, 0] = tables.material_of_object
+            self._rows_texture("material", material)
+            self._doppler_tables, self._doppler_key = tables, key
+        tables = self._doppler_tables
+        dv = pack_doppler_view(tables, scene.render.searchlight)[0]
+        write_uniform(prog, "u_xyz_to_rgb", dv["xyz_to_rgb"][:, :3].astype(np.float32))
+        for name in ("grid1", "grid2"):
+            set_uniform(prog, "u_" + name, tuple(float(v) for v in dv[name]))
+        for name in ("n1", "n2", "searchlight", "light_table_row"):
+            set_uniform(prog, "u_" + name, int(dv[name]))
+        set_uniform(prog, "u_spectra", int(dv["spectra"]))
+        spectrum = np.zeros((max(len(scene.lights), 1), 2), np.float32)
+        if len(scene.lights):
+            spectrum[:len(scene.lights)] = np.asarray(tables.light_rows)[:, :2]
+        write_uniform(prog, "u_light_spectrum", spectrum)
+        self._bind(prog, {"u_table1d": "table1d", "u_table2d": "table2d",
+                          "u_material": "material"}, first_unit=8)
 
     def _visibility(self, scene, geometry, basis, sample, fbo):
         """The setup pass (transform feedback: a row per triangle), then the visibility
@@ -382,9 +419,12 @@ class GLRenderer:
         import moderngl
         lights = scene.lights
         # desktop GL: the double hit distance (WebGL2 takes the float one, TB_FP64 0)
+        doppler = bool(scene.render.doppler)
         prog = self._program("fullscreen.vert", "resolve.frag", header=DESKTOP_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
-                             TB_LIGHTS=max(len(lights), 1), TB_FP64=1)
+                             TB_LIGHTS=max(len(lights), 1), TB_FP64=1, TB_DOPPLER=int(doppler))
+        if doppler:
+            self._doppler_uniforms(scene, prog)
         self._view_uniforms(prog, basis, sample)
         self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
                           "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",

@@ -37,11 +37,15 @@ def shared_formulas() -> str:
     return (kernel_dir() / "tb_formulas.h").read_text().replace("\\\n", " ")
 
 
+# Files a stage's source starts with after tb_common.glsl (GLSL has no #include)
+STAGE_INCLUDES = {"resolve.frag": ("tb_spectral.glsl",)}
+
+
 def program_source(stage: str, defines: dict | None = None,
                    header: str = VERSION_HEADER) -> str:
     """Source of glsl/<stage> ready to compile: header, `#define NAME value` per define,
-    the shared formulas, tb_common.glsl, the stage."""
+    the shared formulas, tb_common.glsl, the stage's includes, the stage."""
     lines = [header]
     lines += [f"#define {k} {v}\n" for k, v in (defines or {}).items()]
-    return "".join(lines) + shared_formulas() + "\n" + glsl_file("tb_common.glsl") + "\n" \
-        + glsl_file(stage)
+    parts = ["tb_common.glsl", *STAGE_INCLUDES.get(stage, ()), stage]
+    return "".join(lines) + shared_formulas() + "\n" + "\n".join(glsl_file(f) for f in parts)

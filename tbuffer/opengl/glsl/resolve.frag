@@ -25,6 +25,10 @@ layout(location = 1) out uvec4 o_channels;  /* ID, OBJ, bits of T, bits of Z */
 #ifndef TB_FP64
 #define TB_FP64 0
 #endif
+#ifndef TB_DOPPLER                  /* 1: spectral Doppler colour (tb_spectral.glsl, which */
+#define TB_DOPPLER 0                /* the host puts before this file) */
+#endif
+uniform vec2 u_light_spectrum[TB_LIGHTS];   /* Doppler: scale k, spectrum index per light */
 #if TB_FP64
 /* The hit distance recomputed in double, as cl/tb_precise.h precise_hit_distance: the
  * float-float imaging event and beta of frame f and the triangle's own vertices (the
@@ -136,7 +140,15 @@ void main()
             n_shade = m * (1.0 / sqrt(tb_dot(m, m)));
         }
     }
+#if TB_DOPPLER
+    /* the reflectance is the object's table material; the light sum is XYZ at the camera */
+    float log_d = -log(inv_doppler);                    /* ln D, surface frame -> camera */
+    int material_id = int(row_at(u_material, int(r1.w)).x);
+    TbDopplerSum sum = tb_sum_init(u_lambert != 0 ? u_ambient : 1.0);   /* flat: white */
+    vec3 colour = vec3(0.0);
+#else
     vec3 colour = albedo;
+#endif
     if (u_lambert != 0) {
         /* two-sided: the side facing the viewer */
         if (tb_dot(n, dir_object) > 0.0) {
@@ -148,6 +160,7 @@ void main()
             vec4 light = u_light_position[l];
             int lf = int(light.w);
             vec3 to_light;                      /* receiver -> retarded light, in S' */
+            float log_dl = 0.0;                 /* ln D_L, light frame -> surface frame */
             if (lf == f) {
                 to_light = light.xyz - x_object;
             } else {
@@ -156,15 +169,26 @@ void main()
                 vec4 photon_camera = camera_from_object_vec(
                     lv, vec4(photon, sqrt(tb_dot(photon, photon)) / c), c);
                 to_light = -object_from_camera_vec(fv, photon_camera, c).xyz;
+                /* photon frequency ratio = ratio of its path lengths in S' and S_L */
+                log_dl = 0.5 * log(tb_dot(to_light, to_light) / tb_dot(photon, photon));
             }
             float dist2 = tb_dot(to_light, to_light);
             float cos_in = tb_dot(n_shade, to_light) / sqrt(dist2);
-            /* a smooth_normals triangle is lit only from in front of its own plane too */
+            /* a smooth triangle is lit only from in front of its own plane too */
             float cos_facet = tb_dot(n, to_light) / sqrt(dist2);
-            if (cos_in > 0.0 && (!smooth_normals || cos_facet > 0.0))
+            if (cos_in > 0.0 && (!smooth_normals || cos_facet > 0.0)) {
+#if TB_DOPPLER
+                sum = tb_sum_add(material_id, sum, int(u_light_spectrum[l].y), lf == f,
+                                 u_light_spectrum[l].x * (cos_in / dist2), log_d, log_dl);
+#else
                 irradiance += u_light_intensity[l] * (cos_in / dist2);
+#endif
+            }
         }
         colour = albedo * (u_ambient + irradiance);
     }
+#if TB_DOPPLER
+    colour = tb_xyz_to_rgb(tb_sum_flush(material_id, sum, log_d).xyz);
+#endif
     o_colour = vec4(colour, 1.0 / inv_doppler);
 }
