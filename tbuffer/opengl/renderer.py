@@ -332,10 +332,12 @@ class GLRenderer:
             set_uniform(prog, uniform, unit)
 
     # The setup pass's row per triangle (glsl/setup.vert), as the visibility pass reads it
-    SETUP_VARYINGS = ("t_edge0", "t_edge1", "t_edge2", "t_den", "t_box", "t_num")
-    SETUP_FORMAT = "4f 4f 4f 4f 4f 1f/i"
-    SETUP_ATTRIBUTES = ("a_edge0", "a_edge1", "a_edge2", "a_den", "a_box", "a_num")
-    SETUP_BYTES = 21 * 4
+    SETUP_VARYINGS = ("t_edge0", "t_edge1", "t_edge2", "t_den", "t_box", "t_num", "t_corners",
+                      "t_corner2")
+    SETUP_FORMAT = "4f 4f 4f 4f 4f 1f 4f 4f/i"
+    SETUP_ATTRIBUTES = ("a_edge0", "a_edge1", "a_edge2", "a_den", "a_box", "a_num", "a_corners",
+                        "a_corner2")
+    SETUP_BYTES = 29 * 4
 
     def _doppler_uniforms(self, scene, prog):
         """The spectral tables of tbuffer/spectral.py (built once per materials, light

@@ -6,6 +6,7 @@
  * the last triangle to the first (visibility.vert). */
 #define PIXEL_EPS 0.05      /* pixels of margin around the box (cl/triangles.cl: 0.01) */
 #define TB_CULL_BACK 2      /* cl/tb_types.h */
+#define MITER_MAX 1.0       /* pixels a dilated corner may move before the box is drawn */
 
 uniform sampler2D u_records;    /* 4 rows per triangle: v0 (w: frame), v1 (w: object),
                                  * v2 (w: flags), unit normal (w: shading row) */
@@ -19,6 +20,8 @@ out vec4 t_edge0, t_edge1, t_edge2, t_den;
 out vec4 t_box;                 /* the box's pixel borders: x_lo, y_lo, x_hi + 1, y_hi + 1
                                  * (window coordinates); all 0 when the triangle is dropped */
 out float t_num;                /* n.(v0' - x'_from): s = num r / den */
+out vec4 t_corners;             /* a bounded triangle's dilated image (below): corners 0 and 1 */
+out vec4 t_corner2;             /* ... corner 2 (xy, window coordinates), z: 1 drawn, 0 the box */
 
 /* The normal of the plane through x'_from and an edge, as cl/triangles.cl edge_normal:
  * ends ordered by position, so both triangles of an edge compute the same vector and
@@ -114,5 +117,29 @@ void main()
     /* pixel index i spans [i, i + 1) in window coordinates; image row y is window row y
      * (the host reads the rows bottom-up) */
     t_box = keep ? vec4(lo, hi + 1.0) : vec4(0.0);
+
+    /* A bounded triangle's image lies within `margin` of the straight triangle between its
+     * vertex images (each curved edge within it of its chord: cl/triangles.cl's one-sample
+     * miss test), so that triangle with its edges pushed out by `margin` holds it, in far
+     * fewer fragments than the box. Its corners move out by margin / sin(half the corner's
+     * angle); a sliver whose corners would move more than MITER_MAX keeps the box. */
+    t_corners = vec4(0.0), t_corner2 = vec4(0.0);
+    vec2 a = p0.xy, b = p1.xy, c = p2.xy;
+    float area2 = (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x);
+    if (area2 < 0.0) {                      /* counter-clockwise */
+        vec2 swap = b;
+        b = c, c = swap;
+    }
+    vec2 n_ab = normalize(vec2(b.y - a.y, a.x - b.x)), n_bc = normalize(vec2(c.y - b.y, b.x - c.x));
+    vec2 n_ca = normalize(vec2(a.y - c.y, c.x - a.x));          /* outward unit normals */
+    vec2 da = margin * (n_ca + n_ab) / (1.0 + dot(n_ca, n_ab));
+    vec2 db = margin * (n_ab + n_bc) / (1.0 + dot(n_ab, n_bc));
+    vec2 dc = margin * (n_bc + n_ca) / (1.0 + dot(n_bc, n_ca));
+    float moved = max(max(length(da), length(db)), length(dc));
+    if (keep && bounded && abs(area2) > 1e-3 && moved < MITER_MAX) {
+        /* pixel index x samples at window x + 0.5 (the pixel grid goes through it) */
+        t_corners = vec4(a + da + 0.5, b + db + 0.5);
+        t_corner2 = vec4(c + dc + 0.5, 1.0, 0.0);
+    }
     gl_Position = vec4(0.0);
 }
