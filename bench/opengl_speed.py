@@ -1,7 +1,8 @@
 """The OpenGL back end against the OpenCL T-Buffer (issue 28's speed goal: within 2x on the
 same CPU): one scene (default the teapot at 0.9c, 512 x 512), each renderer reused, frames
 interleaved (OpenCL, OpenGL, OpenCL, ...) so that both see the same load; medians of the
-wall-clock frame times, and the OpenGL back end's stages.
+wall-clock frame times and of the process's CPU time (all threads: PoCL's and llvmpipe's
+workers are threads of this process), and the OpenGL back end's stages.
 
     python bench/opengl_speed.py [--scene teapot] [--beta 0.9,0,0] [--size 512] [--frames 21]
 
@@ -34,12 +35,14 @@ def main(argv=None):
     for r in (cl, gl):                  # warm-up: kernels, shaders, geometry uploads
         r.render(scene)
     times = {"opencl": [], "opengl": []}
+    cpu = {"opencl": [], "opengl": []}
     stages: dict[str, list] = {}
     for _ in range(args.frames):
         for name, r in (("opencl", cl), ("opengl", gl)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             img = r.render(scene)
             times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
             if name == "opengl":
                 for k, v in img.timings.items():
                     stages.setdefault(k, []).append(v)
@@ -47,14 +50,20 @@ def main(argv=None):
     covered = a.covered | b.covered
     agree = float((a.prim_id == b.prim_id)[covered].mean()) if covered.any() else 1.0
     med = {k: statistics.median(v) for k, v in times.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
     out = {"scene": args.scene, "beta": beta, "size": args.size, "frames": args.frames,
            "opencl_device": cl.device_name, "opengl_device": gl.device_name,
            "opencl_ms": med["opencl"] * 1e3, "opengl_ms": med["opengl"] * 1e3,
            "ratio": med["opengl"] / med["opencl"], "id_agreement": agree,
+           "opencl_cpu_ms": med_cpu["opencl"] * 1e3, "opengl_cpu_ms": med_cpu["opengl"] * 1e3,
+           "cpu_ratio": med_cpu["opengl"] / med_cpu["opencl"],
            "opengl_stages_ms": {k: statistics.median(v) * 1e3 for k, v in stages.items()}}
     print(f"{args.scene} {args.size}x{args.size} beta {args.beta}: OpenCL {out['opencl_ms']:.2f} ms "
           f"({cl.device_name}), OpenGL {out['opengl_ms']:.2f} ms ({gl.device_name}): "
           f"{out['ratio']:.2f}x (goal <= 2x); ids agree on {agree:.4%} of covered pixels")
+    print(f"CPU time of the process (every thread; steadier on a loaded machine): OpenCL "
+          f"{out['opencl_cpu_ms']:.2f} ms, OpenGL {out['opengl_cpu_ms']:.2f} ms: "
+          f"{out['cpu_ratio']:.2f}x")
     print("OpenGL stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in
                                                     out["opengl_stages_ms"].items()))
     if args.json:

@@ -282,6 +282,7 @@ class GLRenderer:
                 rgb_sum += colour[..., :3]
         t0 = time.perf_counter()
         rgb = rgb_sum if len(passes) == 1 else (rgb_sum / (len(times) * spp)).astype(np.float32)
+        rgb = colour[..., :3] if len(passes) == 1 else rgb
         img = self._image(scene, geometry, t_from, key, colour, rgb)
         img.info.update({"samples": len(times), "spp": spp,
                          "imaging_times": [float(t) for t in times]})
@@ -304,10 +305,12 @@ class GLRenderer:
         t2 = time.perf_counter()
         self._resolve(scene, basis, sample, t_from, keys_tex, res_fbo)
         W, H = basis.width, basis.height
-        colour = np.frombuffer(res_fbo.read(components=4, dtype="f4", attachment=0),
-                               np.float32).reshape(H, W, 4)
-        key = np.frombuffer(res_fbo.read(components=4, dtype="u4", attachment=1),
-                            np.uint32).reshape(H, W, 4) if channels else None
+        colour = np.empty((H, W, 4), np.float32)      # (fresh: the Image keeps views)
+        res_fbo.read_into(colour, components=4, dtype="f4", attachment=0)
+        key = None
+        if channels:
+            key = np.empty((H, W, 4), np.uint32)
+            res_fbo.read_into(key, components=4, dtype="u4", attachment=1)
         t3 = time.perf_counter()
         timings["setup"] += t1 - t0
         timings["tbuffer"] += t2 - t1
@@ -470,11 +473,13 @@ class GLRenderer:
                 "scene": scene.name, "triangles": geometry.triangle_count,
                 "polygons": geometry.polygons, "degenerate_skipped": geometry.degenerate,
                 "samples": 1, "spp": 1, "imaging_times": [float(t_from)]}
-        plane = lambda a, k, dtype: np.ascontiguousarray(a[..., k]).view(dtype)   # noqa: E731
-        return Image(rgb=np.ascontiguousarray(rgb, np.float32), t=plane(channels, 2, np.float32),
-                     z=plane(channels, 3, np.float32), prim_id=plane(channels, 0, np.uint32),
-                     obj_id=plane(channels, 1, np.uint32), timings={}, info=info,
-                     extra={"D": plane(colour, 3, np.float32)})
+        # views into the two read-backs, no copies (Image.channels makes them contiguous
+        # for the EXR)
+        channels = channels.view(np.float32)
+        return Image(rgb=rgb, t=channels[..., 2], z=channels[..., 3],
+                     prim_id=channels[..., 0].view(np.uint32),
+                     obj_id=channels[..., 1].view(np.uint32), timings={}, info=info,
+                     extra={"D": colour[..., 3]})
 
 
 def float_depth(texture, width: int, height: int) -> None:
