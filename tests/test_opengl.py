@@ -99,6 +99,20 @@ def test_the_teapot_agrees_at_speed(gl, renderer, beta):
     assert_agrees(gl.render(scene), renderer.render(scene), f"opengl_teapot_{beta}")
 
 
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("doppler_lamps", None),
+                                        ("textured", None)])
+def test_the_webgl2_subset_renders_the_same_image(gl, renderer, name, beta):
+    """Every shader built as GLSL ES 3.00 with the float hit distance (what a WebGL2 page
+    runs) agrees with the OpenCL T-Buffer as well: ids and colours as above, T and Z to
+    float32 accuracy."""
+    webgl = tbuffer.GLRenderer(context=gl.ctx, webgl_subset=True)
+    scene = tbuffer.load_scene(name, width=160, height=120, beta=beta)
+    img, ref = webgl.render(scene), renderer.render(scene)
+    assert_agrees(img, ref, f"webgl_{name}")
+    same = img.covered & ref.covered & (img.prim_id == ref.prim_id)
+    np.testing.assert_allclose(img.z[same], ref.z[same], rtol=2e-5)
+
+
 # The closed forms of tests/test_tbuffer.py, run on the OpenGL renderer as they are.
 def test_penrose_outline_is_a_circle(gl, tmp_path, save_on_failure):
     import test_tbuffer

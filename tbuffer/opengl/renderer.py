@@ -137,7 +137,11 @@ class GLRenderer:
 
     backend = BACKEND
 
-    def __init__(self, context=None):
+    def __init__(self, context=None, webgl_subset: bool = False):
+        """webgl_subset: build every shader as GLSL ES 3.00, as a WebGL2 page would (the
+        float hit distance for T and Z, no double): the check that the shaders keep to the
+        browser's subset."""
+        self.webgl_subset = webgl_subset
         self.ctx = context or create_context()
         self._programs: dict = {}
         self._textures: dict = {}
@@ -425,9 +429,12 @@ class GLRenderer:
         lights = scene.lights
         # desktop GL: the double hit distance (WebGL2 takes the float one, TB_FP64 0)
         doppler = bool(scene.render.doppler)
-        prog = self._program("fullscreen.vert", "resolve.frag", header=DESKTOP_HEADER,
+        fp64 = not self.webgl_subset
+        prog = self._program("fullscreen.vert", "resolve.frag",
+                             header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
-                             TB_LIGHTS=max(len(lights), 1), TB_FP64=1, TB_DOPPLER=int(doppler))
+                             TB_LIGHTS=max(len(lights), 1), TB_FP64=int(fp64),
+                             TB_DOPPLER=int(doppler))
         if doppler:
             self._doppler_uniforms(scene, prog)
         self._view_uniforms(prog, basis, sample)
