@@ -247,6 +247,23 @@ def test_translucent_objects_are_an_error(gl, tmp_path):
         gl.render(scene)
 
 
+@pytest.mark.parametrize("background", [[0.0, 0.0, 0.0], [0.1, 0.2, 0.3]])
+def test_empty_pixels_hold_the_background_after_a_covered_frame(gl, tmp_path, background):
+    import test_tbuffer
+    test_tbuffer.test_empty_pixels_hold_the_background_after_a_covered_frame(gl, tmp_path,
+                                                                            background)
+
+
+def test_objects_changed_in_place_are_rebuilt(gl):
+    import test_tbuffer
+    test_tbuffer.test_objects_changed_in_place_are_rebuilt(gl)
+
+
+def test_images_kept_by_the_caller_are_never_overwritten(gl):
+    import test_tbuffer
+    test_tbuffer.test_images_kept_by_the_caller_are_never_overwritten(gl)
+
+
 def test_camera_inside_an_object_is_an_error(gl, tmp_path):
     import test_tbuffer
     test_tbuffer.test_camera_inside_object_is_an_error(gl, tmp_path)
@@ -257,6 +274,7 @@ def run_cli(*args, cwd):
                           capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 def test_cli_backend_opengl_writes_the_channels(gl, tmp_path):
     r = run_cli("render", "teapot", "--backend", "opengl", "--width", "48", "--height", "32",
                 "-o", "t.exr", cwd=tmp_path)
@@ -264,6 +282,7 @@ def test_cli_backend_opengl_writes_the_channels(gl, tmp_path):
     assert set(read_exr(tmp_path / "t.exr").channels()) >= {"T", "Z", "ID", "OBJ", "D"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, message", [
     (["shadow_box", "--backend", "opengl"], "the opengl backend does not support shadows"),
     (["teapot", "--backend", "opengl", "--device", "0"], "--device picks an OpenCL device"),
@@ -276,6 +295,7 @@ def test_cli_errors_are_one_line_exit_2_no_file(gl, tmp_path, args, message):
     assert not (tmp_path / "x.exr").exists()
 
 
+@pytest.mark.slow
 def test_batch_job_renderer_opengl(gl, tmp_path):
     (tmp_path / "job.toml").write_text(
         'scene = "spheres"\nrenderer = "opengl"\noutput = "f_{index}.exr"\nwidth = 32\n'
