@@ -24,6 +24,25 @@ def renderer():
 
 
 @pytest.fixture(scope="session")
+def gl():
+    """The OpenGL back end's renderer (tbuffer/opengl), or a skip saying why (moderngl or EGL
+    missing); with TBUFFER_REQUIRE_OPENGL=1 (.ci/run) a failure instead."""
+    import tbuffer
+    from tbuffer.errors import DeviceError
+    try:
+        import moderngl  # noqa: F401
+        return tbuffer.GLRenderer()
+    except ImportError:
+        why = "no moderngl: pip install 'tbuffer[opengl]'"
+    except DeviceError as e:
+        why = (f"no OpenGL through EGL ({e}): apt-get install libegl1 libegl-mesa0 "
+               "libgl1-mesa-dri")
+    if os.environ.get("TBUFFER_REQUIRE_OPENGL") == "1":
+        pytest.fail(f"TBUFFER_REQUIRE_OPENGL=1 but {why}")
+    pytest.skip(why)
+
+
+@pytest.fixture(scope="session")
 def tracer():
     """The Embree reference ray tracer shared by every test (it rebuilds its BVHs whenever
     the scene's objects change)."""

@@ -59,7 +59,16 @@ def test_fuzz_script_reports_the_case_count_and_failures(capsys):
     assert "seconds by kind" in out and res["failures"] == []
 
 
+@pytest.mark.slow
+def test_opengl_speed_script_reports_both_backends(capsys, gl):
+    main = runpy.run_path(str(BENCH / "opengl_speed.py"))["main"]
+    res = main(["--frames", "1", "--size", "32"])
+    out = capsys.readouterr().out
+    assert "OpenCL" in out and "OpenGL" in out and "(goal <= 2x)" in out
+    assert res["opencl_ms"] > 0 and res["opengl_ms"] > 0 and res["id_agreement"] > 0.99
+
+
 def test_every_bench_script_is_tested():
-    tested = {"doppler_cost.py", "doppler_texture_cost.py", "fuzz.py", "startup.py",
-              "view_latency.py"}
+    tested = {"doppler_cost.py", "doppler_texture_cost.py", "fuzz.py", "opengl_speed.py",
+              "startup.py", "view_latency.py"}
     assert {p.name for p in BENCH.glob("*.py")} == tested

@@ -1,10 +1,10 @@
 """The OpenGL back end (tbuffer/opengl, docs/opengl.md) against the OpenCL T-Buffer on every
 built-in scene it supports, against the closed forms the OpenCL tests hold, its shared
 formulas against the reference, and its errors for what it lacks. Skips where EGL or
-moderngl is missing; TBUFFER_REQUIRE_OPENGL=1 (.ci/run) makes that a failure."""
+moderngl is missing (the `gl` fixture of conftest.py); TBUFFER_REQUIRE_OPENGL=1 (.ci/run)
+makes that a failure."""
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 
@@ -23,25 +23,6 @@ BUILTIN_SUPPORTED = ("bars", "bars_approach", "bars_blur", "lattice", "spheres",
                      "textured", "doppler_lamps", "doppler_lattice_05", "doppler_lattice_09",
                      "doppler_lattice_09_shift_only")
 BUILTIN_UNSUPPORTED = {"shadow_box": "shadows", "shadow_sphere": "shadows"}
-
-
-@pytest.fixture(scope="module")
-def gl():
-    """The OpenGL renderer, or a skip (a failure with TBUFFER_REQUIRE_OPENGL=1) saying why."""
-    why = None
-    try:
-        import moderngl  # noqa: F401
-    except ImportError:
-        why = "no moderngl: pip install 'tbuffer[opengl]'"
-    if why is None:
-        from tbuffer.errors import DeviceError
-        try:
-            return tbuffer.GLRenderer()
-        except DeviceError as e:
-            why = f"no OpenGL through EGL ({e}): apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri"
-    if os.environ.get("TBUFFER_REQUIRE_OPENGL") == "1":
-        pytest.fail(f"TBUFFER_REQUIRE_OPENGL=1 but {why}")
-    pytest.skip(why)
 
 
 def test_the_builtin_lists_name_every_builtin_scene():
