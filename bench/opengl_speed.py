@@ -16,8 +16,6 @@ import json
 import statistics
 import time
 
-import numpy as np
-
 import tbuffer
 
 

@@ -1,12 +1,13 @@
 """The T-Buffer through OpenGL: the same exact visibility as the OpenCL pipeline, on the
 hardware rasterizer, and the same EXR channels.
 
-Per imaging time: 1 setup (host: frame_setup's FrameView rows, as the OpenCL path) ->
-2 visibility (glsl/visibility.vert/.frag: each triangle a quad over the conservative box of
-its curved image, the exact backward-ray test per fragment, the emission-time order in the
-depth buffer with the compare inverted) -> 3 resolve (glsl/resolve.frag: full-screen
-shading from the same per-triangle records) -> read back. docs/opengl.md maps it onto the
-paper's section 4.2.
+Per imaging time: 1 frames (host: frame_setup's FrameView rows, as the OpenCL path) ->
+2 triangle setup (glsl/setup.vert, transform feedback: edge functions and the conservative
+bound of each triangle's curved image) -> 3 visibility (glsl/visibility.vert/.frag: each
+triangle drawn over its bound, the exact backward-ray test per fragment, the emission-time
+order in the depth buffer with the compare inverted) -> 4 resolve (glsl/resolve.frag and
+background.frag: full-screen shading from the same per-triangle records, and the channels)
+-> read back. docs/opengl.md maps it onto the paper's section 4.2.
 """
 from __future__ import annotations
 
@@ -18,20 +19,20 @@ from ..camera import CameraBasis, imaging_times, subpixel_offsets
 from ..checks import check_renderable
 from ..errors import DeviceError, SceneError
 from ..geometry import SceneGeometry, build_geometry, geometry_key
-from ..image import BACKGROUND_ID, Image
+from ..image import Image
 from ..lights import light_rgb
-from ..pipeline.constants import TB_CULL_BACK
 from ..pipeline.frame_setup import pack_scene_frames
 from ..scene import Scene
 from .shaders import DESKTOP_HEADER, VERSION_HEADER, program_source
 
 TEX_WIDTH = 4096          # texels per row of the row textures (WebGL2 guarantees 2048+)
+EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
 
 
 def unsupported_features(scene: Scene, geometry: SceneGeometry | None = None) -> list[str]:
     """What `scene` asks for that this back end does not render yet (empty: none)."""
-    r, cam = scene.render, scene.camera
+    r = scene.render
     out = []
     if r.shadows:
         out.append("shadows (render.shadows)")
@@ -233,6 +234,10 @@ class GLRenderer:
         if key != self.geometry_key:
             from ..pipeline.renderer import texture_buffers, triangle_flags
             geometry = build_geometry(scene)
+            if max(geometry.triangle_count, len(geometry.color)) >= EXACT_FLOAT_INTS:
+                raise DeviceError(f"{scene.source}: the opengl backend takes fewer than 2^24 "
+                                  f"triangles and objects (the scene has "
+                                  f"{geometry.triangle_count} triangles)")
             flags = triangle_flags(geometry)
             self._rows_texture("records", triangle_rows(geometry, flags))
             ids, (w, h) = row_texture_data(np.zeros((geometry.triangle_count, 4)), self.tex_width)
@@ -276,17 +281,15 @@ class GLRenderer:
             key, colour = self._render_pass(scene, geometry, basis, t_from,
                                             offset or (0.5, 0.5), timings,
                                             channels=(ti, offset) == passes[-1])
-            if offset is None:                      # the channels' pass
+            if offset is None or len(passes) == 1:  # (the channels' pass: unlit)
                 continue
-            if len(passes) == 1:
-                rgb_sum = colour[..., :3]
-            elif rgb_sum is None:
+            if rgb_sum is None:
                 rgb_sum = colour[..., :3].astype(np.float64)
             else:
                 rgb_sum += colour[..., :3]
         t0 = time.perf_counter()
-        rgb = rgb_sum if len(passes) == 1 else (rgb_sum / (len(times) * spp)).astype(np.float32)
-        rgb = colour[..., :3] if len(passes) == 1 else rgb
+        rgb = colour[..., :3] if len(passes) == 1 else \
+            (rgb_sum / (len(times) * spp)).astype(np.float32)
         img = self._image(scene, geometry, t_from, key, colour, rgb)
         img.info.update({"samples": len(times), "spp": spp,
                          "imaging_times": [float(t) for t in times]})
