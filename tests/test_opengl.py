@@ -364,3 +364,14 @@ def test_the_glsl_takes_the_formulas_from_the_opencl_header():
     common = glsl_file("tb_common.glsl")
     assert "TB_RAY_DIRECTION(" in common and "TB_CAMERA_RAY(" in common
     assert "gamma - 1" not in common and "(gamma) - 1" not in common
+
+
+def test_gltf_factor_times_texture_and_agreement(gl, renderer, tracer, tmp_path):
+    """glTF base colour factors and textures: the closed form of tests/test_gltf.py at rest
+    (the OpenGL renderer in the OpenCL one's place), and agreement with OpenCL at 0.9c."""
+    import test_gltf
+    test_gltf.test_gltf_quad_at_rest_shows_factor_times_texture(gl, tracer, tmp_path)
+    test_gltf.write_glb(tmp_path / "q.glb")
+    scene = scene_from_toml(test_gltf.SCENE.replace("PATH", "q.glb").replace("SHADING", "lambert")
+                            .replace("BETA", "0.9"), tmp_path)
+    assert_agrees(gl.render(scene), renderer.render(scene), "opengl_gltf")

@@ -61,10 +61,10 @@ vec2 barycentric(vec3 v0, vec3 v1, vec3 v2, vec3 x)
     return vec2(tb_dot(tb_cross(p, e2), n) * inv, tb_dot(tb_cross(e1, p), n) * inv);
 }
 
+/* i mod n in [0, n) (GLSL leaves % of a negative operand undefined) */
 int wrap_index(int i, int n)
 {
-    int k = i % n;
-    return k < 0 ? k + n : k;
+    return i >= 0 ? i % n : n - 1 - (-i - 1) % n;
 }
 
 /* Texture t at (u, v) (v = 0: its bottom row), bilinear, repeat (texture_sample). */
