@@ -375,3 +375,38 @@ def test_gltf_factor_times_texture_and_agreement(gl, renderer, tracer, tmp_path)
     scene = scene_from_toml(test_gltf.SCENE.replace("PATH", "q.glb").replace("SHADING", "lambert")
                             .replace("BETA", "0.9"), tmp_path)
     assert_agrees(gl.render(scene), renderer.render(scene), "opengl_gltf")
+
+
+# More closed forms of the OpenCL suite, with the OpenGL renderer in the OpenCL one's place
+# (their "tbuffer" variant).
+def test_smooth_coarse_sphere_matches_the_exact_sphere(gl, tracer, tmp_path):
+    import test_smooth_normals
+    test_smooth_normals.test_smooth_coarse_sphere_matches_the_exact_sphere("tbuffer", gl, tracer,
+                                                                           tmp_path)
+
+
+@pytest.mark.parametrize("shape", ["plane", "obj"])
+def test_a_quad_at_rest_shows_its_texture_at_the_analytic_uv(gl, tracer, tmp_path, shape):
+    import test_textures
+    test_textures.test_a_quad_at_rest_shows_its_texture_at_the_analytic_uv(shape, gl, tracer,
+                                                                           tmp_path)
+
+
+def test_slanted_edge_coverage_at_spp_matches_the_exact_pixel_areas(gl, tracer, tmp_path):
+    import test_antialiasing
+    test_antialiasing.test_slanted_edge_coverage_matches_the_exact_pixel_areas("tbuffer", gl,
+                                                                               tracer, tmp_path)
+
+
+def test_blur_streak_is_the_time_average_of_exact_masks(gl, tmp_path, save_on_failure):
+    import test_motion_blur
+    test_motion_blur.test_blur_streak_is_the_time_average_of_exact_masks(gl, tmp_path,
+                                                                         save_on_failure)
+    test_motion_blur.test_no_shutter_is_bit_identical_to_one_sample(gl, tmp_path)
+
+
+def test_frame_origins(gl, tmp_path):
+    import test_origins
+    test_origins.test_tbuffer_sees_the_centre_straight_ahead(tmp_path, gl)
+    test_origins.test_tbuffer_matches_the_independent_oracle_with_origins(tmp_path, gl)
+    test_origins.test_origin_time_is_a_shift_of_the_rest_positions(tmp_path, gl)
