@@ -77,7 +77,24 @@ def test_builtin_scenes_agree_with_the_opencl_tbuffer(gl, renderer, name):
                                   (-0.6, 0.3, -0.6)])
 def test_the_teapot_agrees_at_speed(gl, renderer, beta):
     scene = tbuffer.load_scene("teapot", width=200, height=150, beta=beta)
-    assert_agrees(gl.render(scene), renderer.render(scene), f"opengl_teapot_{beta}")
+    img = gl.render(scene)
+    assert img.info["visibility_path"] == "points"      # every bound fits in a point
+    assert_agrees(img, renderer.render(scene), f"opengl_teapot_{beta}")
+
+
+def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path):
+    """A wall of wide triangles (bounds wider than a point): the quad path, with the
+    dilated-triangle bound for the bounded ones; the same image as the OpenCL T-Buffer."""
+    from scenes import build_scene, camera, plane, ship
+    scene = build_scene(tmp_path, camera=camera([0.5, 0.0, 1.0], [0.5, 0.0, -1.0], fov=70.0,
+                                                width=120, height=90, time=2.5),
+                        render={"shading": "lambert", "ambient": 0.2},
+                        frames=[ship([0.7, 0.2, 0.3], "wall")],
+                        objects=[plane([0.0, 0.0, -6.0], [40.0, 40.0], frame="wall",
+                                       normal=[0.2, 0.1, 1.0], divisions=6)])
+    img = gl.render(scene)
+    assert img.info["visibility_path"] == "quads"
+    assert_agrees(img, renderer.render(scene), "opengl_quads")
 
 
 @pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("doppler_lamps", None),

@@ -26,6 +26,8 @@ from ..scene import Scene
 from .shaders import DESKTOP_HEADER, VERSION_HEADER, program_source
 
 TEX_WIDTH = 4096          # texels per row of the row textures (WebGL2 guarantees 2048+)
+POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
+MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
 
@@ -152,6 +154,8 @@ class GLRenderer:
         max_size = self.ctx.info["GL_MAX_TEXTURE_SIZE"]
         self.tex_width = min(TEX_WIDTH, max_size)
         self.max_rows = max_size
+        # the point path's widest point (WebGL2 guarantees 1, browsers give 64 and more)
+        self.point_max = float(min(POINT_MAX, self.ctx.info.get("GL_POINT_SIZE_RANGE", (1, 1))[1]))
         self.batch_device = self.device_name
 
     @property
@@ -291,7 +295,7 @@ class GLRenderer:
         rgb = colour[..., :3] if len(passes) == 1 else \
             (rgb_sum / (len(times) * spp)).astype(np.float32)
         img = self._image(scene, geometry, t_from, key, colour, rgb)
-        img.info.update({"samples": len(times), "spp": spp,
+        img.info.update({"samples": len(times), "spp": spp, "visibility_path": self.last_path,
                          "imaging_times": [float(t) for t in times]})
         timings["channels"] += time.perf_counter() - t0
         timings["total"] = time.perf_counter() - t_start
@@ -379,34 +383,54 @@ class GLRenderer:
                           "u_material": "material"}, first_unit=8)
 
     def _visibility(self, scene, geometry, basis, sample, fbo):
-        """The setup pass (transform feedback: a row per triangle), then the visibility
-        pass (a quad per triangle over its box, the exact test per fragment) into fbo."""
+        """The visibility pass into fbo: the point path (a vertex per triangle sets it up
+        and draws a point over its bound), and where some triangle's bound is too wide for
+        a point, the quad path instead (the setup pass by transform feedback, then a quad
+        or a dilated triangle per triangle). One draw either way, in reverse triangle
+        order, so ties keep the larger index. The exact test is per fragment."""
         import moderngl
         ctx = self.ctx
         n = geometry.triangle_count
-        fbo.use()                   # (a draw, even without rasterizing, needs a complete one)
-        if n:
-            setup = self._program("setup.vert", None, varyings=self.SETUP_VARYINGS)
-            self._view_uniforms(setup, basis, sample)
-            set_uniform(setup, "u_triangles", n)
-            set_uniform(setup, "u_cull_back", 1)
-            self._bind(setup, {"u_records": "records", "u_frames": "frames"})
-            rows = self._setup_rows(n)
-            self._vao(setup).transform(rows, moderngl.POINTS, vertices=n)
         fbo.use()
         fbo.viewport = (0, 0, basis.width, basis.height)
         fbo.color_mask = (True, True, False, False)
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
+        self.last_path = "points"
         if not n:
             return
-        prog = self._program("visibility.vert", "visibility.frag")
-        self._view_uniforms(prog, basis, sample)
-        set_uniform(prog, "u_triangles", n)
+        textures = {"u_records": "records", "u_frames": "frames"}
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
-        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
-        self._vao(prog, rows).render(moderngl.TRIANGLE_STRIP, vertices=4, instances=n)
+        points = self._program("visibility_points.vert", "visibility.frag")
+        self._setup_uniforms(points, basis, sample, n, textures)
+        set_uniform(points, "u_point_max", self.point_max)
+        self._vao(points).render(moderngl.POINTS, vertices=n)
+        marker = np.frombuffer(fbo.read(viewport=(0, 0, 1, 1), components=2, dtype="u4"),
+                               np.uint32)
+        if marker[0] == MARKER:                 # the quad path
+            self.last_path = "quads"
+            setup = self._program("setup.vert", None, varyings=self.SETUP_VARYINGS)
+            self._setup_uniforms(setup, basis, sample, n, textures)
+            rows = self._setup_rows(n)
+            self._vao(setup).transform(rows, moderngl.POINTS, vertices=n)
+            fbo.use()
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
+            ctx.enable(moderngl.DEPTH_TEST)
+            ctx.depth_func = ">"
+            prog = self._program("visibility.vert", "visibility.frag")
+            self._view_uniforms(prog, basis, sample)
+            set_uniform(prog, "u_triangles", n)
+            self._vao(prog, rows).render(moderngl.TRIANGLE_STRIP, vertices=4, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
+
+    def _setup_uniforms(self, prog, basis, sample, triangles, textures):
+        """What tb_setup.glsl reads: the view, the triangle count, the back-face cull, the
+        records and frames."""
+        self._view_uniforms(prog, basis, sample)
+        set_uniform(prog, "u_triangles", triangles)
+        set_uniform(prog, "u_cull_back", 1)
+        self._bind(prog, textures)
 
     def _setup_rows(self, triangles: int):
         """The setup pass's output buffer (kept while the triangle count stays)."""
@@ -419,11 +443,14 @@ class GLRenderer:
         return rows
 
     def _vao(self, prog, rows=None):
-        """prog's vertex array: no attributes, or the setup rows per instance."""
+        """prog's vertex array: no attributes, or the setup rows per instance (quads)."""
         cache = self.__dict__.setdefault("_vaos", {})
         key = (id(prog), id(rows))
         if key not in cache:
-            content = [] if rows is None else [(rows, self.SETUP_FORMAT, *self.SETUP_ATTRIBUTES)]
+            if rows is None:
+                content = []
+            else:
+                content = [(rows, self.SETUP_FORMAT, *self.SETUP_ATTRIBUTES)]
             cache[key] = self.ctx.vertex_array(prog, content)
         return cache[key]
 

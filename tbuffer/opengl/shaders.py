@@ -38,7 +38,8 @@ def shared_formulas() -> str:
 
 
 # Files a stage's source starts with after tb_common.glsl (GLSL has no #include)
-STAGE_INCLUDES = {"resolve.frag": ("tb_spectral.glsl",)}
+STAGE_INCLUDES = {"resolve.frag": ("tb_spectral.glsl",), "setup.vert": ("tb_setup.glsl",),
+                  "visibility_points.vert": ("tb_setup.glsl",)}
 
 
 def program_source(stage: str, defines: dict | None = None,

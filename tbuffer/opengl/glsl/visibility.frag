@@ -9,11 +9,17 @@
 flat in vec4 v_edge0, v_edge1, v_edge2, v_den;
 flat in float v_num;
 flat in int v_tri;
+flat in int v_overflow;         /* 1: a point-path triangle too wide for a point: the marker */
 
 layout(location = 0) out uvec2 o_key;   /* triangle index + 1 (0: nothing), bits of s */
 
 void main()
 {
+    if (v_overflow != 0) {      /* the marker at pixel (0, 0): wins every compare */
+        gl_FragDepth = 1.0;
+        o_key = uvec2(0xFFFFFFFFu, 0u);
+        return;
+    }
     float x = floor(gl_FragCoord.x), y = floor(gl_FragCoord.y);
     float r = pixel_r(x, y);
     float e0 = pixel_form(v_edge0, x, y, r), e1 = pixel_form(v_edge1, x, y, r);

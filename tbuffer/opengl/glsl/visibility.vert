@@ -11,11 +11,13 @@ in float a_num;
 flat out vec4 v_edge0, v_edge1, v_edge2, v_den;
 flat out float v_num;
 flat out int v_tri;
+flat out int v_overflow;        /* (visibility_points.vert's; 0 here) */
 
 void main()
 {
     v_edge0 = a_edge0, v_edge1 = a_edge1, v_edge2 = a_edge2, v_den = a_den, v_num = a_num;
     v_tri = u_triangles - 1 - gl_InstanceID;
+    v_overflow = 0;
     vec2 corner = vec2((gl_VertexID & 1) != 0 ? a_box.z : a_box.x,
                        (gl_VertexID & 2) != 0 ? a_box.w : a_box.y);
     if (a_corner2.z != 0.0)
