@@ -304,7 +304,8 @@ def cli():
                                       "(docs/opengl.md).")
 def render(scene, output, width, height, beta, time_, frames, fps, exposure, tonemap, device,
            backend):
-    """Render SCENE (a built-in name or a .toml file) with the OpenCL T-Buffer.
+    """Render SCENE (a built-in name or a .toml file) with the T-Buffer (OpenCL; OpenGL with
+    --backend opengl).
 
     With --frames N --time A:B and a video output (-o movie.mp4 or .gif): an animation of
     N frames from time A to B (resumable: an interrupted run picks up where it stopped)."""
