@@ -66,3 +66,21 @@ def test_wheel_names_the_commit_it_was_built_from(wheel, tmp_path):
                        env=dict(os.environ, PYTHONPATH=str(target)), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == stamp
+
+
+def test_wheel_ships_the_opengl_shaders_and_renders_from_them(wheel, tmp_path, gl):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for f in (ROOT / "tbuffer" / "opengl" / "glsl").iterdir():
+        assert f"tbuffer/opengl/glsl/{f.name}" in names
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
+                    str(target), str(wheel)], check=True, capture_output=True)
+    code = ("import tbuffer, tbuffer.opengl.shaders as s; print(s.glsl_dir()); "
+            "img = tbuffer.GLRenderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
+            "print(int(img.covered.sum()))")
+    env = dict(os.environ, PYTHONPATH=str(target))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    glsl_dir, covered = r.stdout.split()
+    assert glsl_dir.startswith(str(target)) and int(covered) > 0
