@@ -427,3 +427,51 @@ def test_frame_origins(gl, tmp_path):
     test_origins.test_tbuffer_sees_the_centre_straight_ahead(tmp_path, gl)
     test_origins.test_tbuffer_matches_the_independent_oracle_with_origins(tmp_path, gl)
     test_origins.test_origin_time_is_a_shift_of_the_rest_positions(tmp_path, gl)
+
+
+LINK_PROGRAMS_JS = """
+const g = document.createElement('canvas').getContext('webgl2');
+if (!g) return {error: 'no WebGL2'};
+const out = {};
+for (const [name, [vs, fs, varyings]] of Object.entries(arguments[0])) {
+    const p = g.createProgram(), logs = [];
+    for (const [type, src] of [[g.VERTEX_SHADER, vs], [g.FRAGMENT_SHADER, fs]]) {
+        const s = g.createShader(type);
+        g.shaderSource(s, src);
+        g.compileShader(s);
+        if (!g.getShaderParameter(s, g.COMPILE_STATUS)) logs.push(g.getShaderInfoLog(s));
+        g.attachShader(p, s);
+    }
+    if (varyings.length) g.transformFeedbackVaryings(p, varyings, g.INTERLEAVED_ATTRIBS);
+    g.linkProgram(p);
+    if (!g.getProgramParameter(p, g.LINK_STATUS)) logs.push(g.getProgramInfoLog(p));
+    out[name] = logs.join('\\n');
+}
+return out;
+"""
+
+
+def test_the_shaders_compile_and_link_in_webgl2():
+    """Issue 28 part 2's first step: every program, built as a WebGL2 page would build it
+    (tbuffer.opengl.shaders.webgl_programs), compiles and links in headless Chromium's
+    WebGL2 (SwiftShader), transform feedback included."""
+    from conftest import _browser_or_skip
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from tbuffer.opengl.shaders import webgl_programs
+    chromium, driver = _browser_or_skip()
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
+              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
+        opts.add_argument(a)
+    d = webdriver.Chrome(service=Service(driver), options=opts)
+    try:
+        d.get("data:text/html,<title>webgl2</title>")
+        logs = d.execute_script(LINK_PROGRAMS_JS, webgl_programs())
+    finally:
+        d.quit()
+    assert "error" not in logs, logs
+    assert set(logs) == set(webgl_programs())
+    failed = {name: log for name, log in logs.items() if log}
+    assert not failed, failed

@@ -50,3 +50,22 @@ def program_source(stage: str, defines: dict | None = None,
     lines += [f"#define {k} {v}\n" for k, v in (defines or {}).items()]
     parts = ["tb_common.glsl", *STAGE_INCLUDES.get(stage, ()), stage]
     return "".join(lines) + shared_formulas() + "\n" + "\n".join(glsl_file(f) for f in parts)
+
+
+def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1) -> dict:
+    """name -> (vertex source, fragment source, transform-feedback varyings) of every
+    program of the back end as a WebGL2 page would build it (GLSL ES 3.00, the float hit
+    distance): what tests/test_opengl.py compiles and links in headless Chromium."""
+    from .renderer import GLRenderer
+    base = {"TB_TEX_WIDTH": tex_width}
+    resolve = dict(base, TB_TEXTURES=textures, TB_LIGHTS=lights, TB_FP64=0)
+    programs = {
+        "points": ("visibility_points.vert", "visibility.frag", base, ()),
+        "setup": ("setup.vert", "empty.frag", base, GLRenderer.SETUP_VARYINGS),
+        "quads": ("visibility.vert", "visibility.frag", base, ()),
+        "background": ("fullscreen.vert", "background.frag", base, ()),
+        "resolve": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=0), ()),
+        "resolve_doppler": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=1), ()),
+    }
+    return {name: (program_source(v, d), program_source(f, d), list(varyings))
+            for name, (v, f, d, varyings) in programs.items()}
