@@ -475,3 +475,53 @@ def test_the_shaders_compile_and_link_in_webgl2():
     assert set(logs) == set(webgl_programs())
     failed = {name: log for name, log in logs.items() if log}
     assert not failed, failed
+
+
+def webgl2_driver():
+    """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do)."""
+    from conftest import _browser_or_skip
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    chromium, driver = _browser_or_skip()
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
+              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
+        opts.add_argument(a)
+    return webdriver.Chrome(service=Service(driver), options=opts)
+
+
+RENDER_JS = """
+const out = new TBufferGL(document.createElement('canvas')).render(arguments[0]);
+if (out.error) return out;
+return {colour: tbufferBase64(out.colour), channels: tbufferBase64(out.channels)};
+"""
+
+
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("spheres", None)])
+def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, name, beta):
+    """tbuffer/opengl/tbuffer_webgl.js in headless Chromium (SwiftShader's WebGL2), fed one
+    frame by tbuffer.opengl.webgl.frame_payload, renders the image of the OpenGL back end
+    (its WebGL2 subset) and so agrees with the OpenCL T-Buffer."""
+    import base64
+    from tbuffer.opengl.webgl import engine_source, frame_payload
+    scene = tbuffer.load_scene(name, width=96, height=72, beta=beta)
+    payload = frame_payload(scene)
+    d = webgl2_driver()
+    try:
+        d.get("data:text/html,<title>tbuffer webgl</title>")
+        d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
+                         "window.tbufferBase64 = tbufferBase64;")
+        out = d.execute_script(RENDER_JS, payload)
+    finally:
+        d.quit()
+    assert "error" not in out, out
+    H, W = scene.camera.height, scene.camera.width
+    colour = np.frombuffer(base64.b64decode(out["colour"]), np.float32).reshape(H, W, 4)
+    channels = np.frombuffer(base64.b64decode(out["channels"]), np.uint32).reshape(H, W, 4)
+    page = tbuffer.Image(rgb=colour[..., :3], t=channels[..., 2].view(np.float32),
+                         z=channels[..., 3].view(np.float32), prim_id=channels[..., 0],
+                         obj_id=channels[..., 1], extra={"D": colour[..., 3]})
+    assert_agrees(page, renderer.render(scene), f"webgl_page_{name}")
+    local = tbuffer.GLRenderer(context=gl.ctx, webgl_subset=True).render(scene)
+    assert (page.prim_id == local.prim_id).mean() >= 0.999

@@ -329,15 +329,8 @@ class GLRenderer:
         return key, colour
 
     def _view_uniforms(self, prog, basis: CameraBasis, sample):
-        """The View's pixel grid through `sample` of each pixel (frame_setup.pack_view)."""
-        ox, oy = sample[0] - 0.5, sample[1] - 0.5
-        p00 = basis.p00 + ox * basis.px + oy * basis.py if ox or oy else basis.p00
-        values = {"u_p00": p00, "u_sample": sample, "u_px": basis.px, "u_py": basis.py,
-                  "u_size": (basis.width, basis.height),
-                  "u_forward": basis.forward, "u_right": basis.right, "u_up": basis.up,
-                  "u_tan": (basis.tan_half_fov * basis.aspect, basis.tan_half_fov)}
-        for name, v in values.items():
-            set_uniform(prog, name, tuple(float(x) for x in np.asarray(v, np.float32).ravel()))
+        for name, v in view_uniform_values(basis, sample).items():
+            set_uniform(prog, name, v)
 
     def _bind(self, prog, textures: dict, first_unit: int = 0):
         for unit, (uniform, name) in enumerate(textures.items(), first_unit):
@@ -471,13 +464,8 @@ class GLRenderer:
         self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
                           "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",
                           "u_prim_ids": "prim_ids"})
-        positions = np.zeros((max(len(lights), 1), 4), np.float32)
-        intensity = np.zeros((max(len(lights), 1), 3), np.float32)
-        for i, light in enumerate(lights):
-            positions[i] = [*light.position, scene.frame_index(light.frame)]
-            intensity[i] = light_rgb(light)
-        write_uniform(prog, "u_light_position", positions)
-        write_uniform(prog, "u_light_intensity", intensity)
+        for name, rows in light_uniform_values(scene).items():
+            write_uniform(prog, name, rows)
         write_uniform(prog, "u_texture_info", self._texture_info)
         set_uniform(prog, "u_lights", len(lights))
         set_uniform(prog, "u_x_from", tuple(float(v) for v in
@@ -517,6 +505,31 @@ class GLRenderer:
                      prim_id=channels[..., 0].view(np.uint32),
                      obj_id=channels[..., 1].view(np.uint32), timings={}, info=info,
                      extra={"D": colour[..., 3]})
+
+
+def view_uniform_values(basis: CameraBasis, sample) -> dict:
+    """The View's uniforms (tb_common.glsl, tb_setup.glsl): the pixel grid through `sample`
+    of each pixel (frame_setup.pack_view), in float32, as tuples."""
+    ox, oy = sample[0] - 0.5, sample[1] - 0.5
+    p00 = basis.p00 + ox * basis.px + oy * basis.py if ox or oy else basis.p00
+    values = {"u_p00": p00, "u_sample": sample, "u_px": basis.px, "u_py": basis.py,
+              "u_size": (basis.width, basis.height),
+              "u_forward": basis.forward, "u_right": basis.right, "u_up": basis.up,
+              "u_tan": (basis.tan_half_fov * basis.aspect, basis.tan_half_fov)}
+    return {name: tuple(float(x) for x in np.asarray(v, np.float32).ravel())
+            for name, v in values.items()}
+
+
+def light_uniform_values(scene: Scene) -> dict:
+    """resolve.frag's light arrays (at least one row): positions (xyz, w: frame) and RGB
+    intensities, (L, 4) and (L, 3) float32."""
+    lights = scene.lights
+    positions = np.zeros((max(len(lights), 1), 4), np.float32)
+    intensity = np.zeros((max(len(lights), 1), 3), np.float32)
+    for i, light in enumerate(lights):
+        positions[i] = [*light.position, scene.frame_index(light.frame)]
+        intensity[i] = light_rgb(light)
+    return {"u_light_position": positions, "u_light_intensity": intensity}
 
 
 def float_depth(texture, width: int, height: int) -> None:

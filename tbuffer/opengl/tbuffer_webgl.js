@@ -1,0 +1,146 @@
+// The T-Buffer in the browser (issue 28, part 2; docs/opengl.md): the OpenGL back end's
+// shaders (tbuffer/opengl/glsl, built by tbuffer.opengl.shaders.webgl_programs) on WebGL2,
+// for one frame given by tbuffer.opengl.webgl.frame_payload. The same stages as
+// tbuffer/opengl/renderer.py: the point path of the visibility pass (a vertex per triangle
+// sets it up and draws a point over its bound; the exact test per fragment; the emission
+// time in a DEPTH_COMPONENT32F buffer compared GL_GREATER), then the background and resolve
+// passes. Not yet here: the quad path (a bound wider than a point: render() says so), and
+// the per-frame setup in JavaScript (the payload carries it).
+"use strict";
+
+class TBufferGL {
+  constructor(canvas) {
+    const gl = canvas.getContext("webgl2", {antialias: false});
+    if (!gl) throw new Error("no WebGL2");
+    if (!gl.getExtension("EXT_color_buffer_float"))
+      throw new Error("no EXT_color_buffer_float (float render targets)");
+    this.gl = gl;
+    this.programs = {};
+    this.vao = gl.createVertexArray();          // no attributes: the shaders fetch
+  }
+
+  build(programs) {
+    const gl = this.gl;
+    for (const [name, [vs, fs, varyings]] of Object.entries(programs)) {
+      const p = gl.createProgram();
+      for (const [type, src] of [[gl.VERTEX_SHADER, vs], [gl.FRAGMENT_SHADER, fs]]) {
+        const s = gl.createShader(type);
+        gl.shaderSource(s, src);
+        gl.compileShader(s);
+        if (!gl.getShaderParameter(s, gl.COMPILE_STATUS))
+          throw new Error(`${name}: ${gl.getShaderInfoLog(s)}`);
+        gl.attachShader(p, s);
+      }
+      if (varyings.length) gl.transformFeedbackVaryings(p, varyings, gl.INTERLEAVED_ATTRIBS);
+      gl.linkProgram(p);
+      if (!gl.getProgramParameter(p, gl.LINK_STATUS))
+        throw new Error(`${name}: ${gl.getProgramInfoLog(p)}`);
+      this.programs[name] = p;
+    }
+  }
+
+  texture(desc) {
+    const gl = this.gl, t = gl.createTexture();
+    const bytes = Uint8Array.from(atob(desc.data), (c) => c.charCodeAt(0));
+    gl.bindTexture(gl.TEXTURE_2D, t);
+    if (desc.kind === "u32x1")
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.R32UI, desc.width, desc.height, 0, gl.RED_INTEGER,
+                    gl.UNSIGNED_INT, new Uint32Array(bytes.buffer));
+    else
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, desc.width, desc.height, 0, gl.RGBA,
+                    gl.FLOAT, new Float32Array(bytes.buffer));
+    for (const k of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER])
+      gl.texParameteri(gl.TEXTURE_2D, k, gl.NEAREST);
+    return t;
+  }
+
+  target(internal, width, height) {
+    const gl = this.gl, t = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D, t);
+    gl.texStorage2D(gl.TEXTURE_2D, 1, internal, width, height);
+    for (const k of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER])
+      gl.texParameteri(gl.TEXTURE_2D, k, gl.NEAREST);
+    return t;
+  }
+
+  // Every uniform of the payload the program has, and its samplers: u_<texture name>.
+  use(name, uniforms, textures) {
+    const gl = this.gl, p = this.programs[name];
+    gl.useProgram(p);
+    for (const [u, [type, v]] of Object.entries(uniforms)) {
+      const at = gl.getUniformLocation(p, u);
+      if (at === null) continue;
+      ({f: () => gl.uniform1f(at, v[0]), i: () => gl.uniform1i(at, v[0]),
+        "2f": () => gl.uniform2fv(at, v), "3f": () => gl.uniform3fv(at, v),
+        "4f": () => gl.uniform4fv(at, v), "2fv": () => gl.uniform2fv(at, v),
+        "3fv": () => gl.uniform3fv(at, v), "4fv": () => gl.uniform4fv(at, v),
+        "4iv": () => gl.uniform4iv(at, v)})[type]();
+    }
+    let unit = 0;
+    for (const [t, tex] of Object.entries(textures)) {
+      const at = gl.getUniformLocation(p, "u_" + t);
+      if (at === null) continue;
+      gl.activeTexture(gl.TEXTURE0 + unit);
+      gl.bindTexture(gl.TEXTURE_2D, tex);
+      gl.uniform1i(at, unit++);
+    }
+  }
+
+  // One frame: returns {colour: Float32Array (rgb, D), channels: Uint32Array (ID, OBJ,
+  // bits of T and Z)}, W x H x 4 each, row 0 the image's top row; or {error}.
+  render(payload) {
+    const gl = this.gl, W = payload.width, H = payload.height;
+    this.build(payload.programs);
+    const textures = {};
+    for (const [name, desc] of Object.entries(payload.textures)) textures[name] = this.texture(desc);
+    const keys = this.target(gl.RG32UI, W, H), depth = this.target(gl.DEPTH_COMPONENT32F, W, H);
+    const colour = this.target(gl.RGBA32F, W, H), channels = this.target(gl.RGBA32UI, W, H);
+    const vis = gl.createFramebuffer(), res = gl.createFramebuffer();
+    gl.bindFramebuffer(gl.FRAMEBUFFER, vis);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, keys, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.TEXTURE_2D, depth, 0);
+    gl.viewport(0, 0, W, H);
+    gl.clearBufferuiv(gl.COLOR, 0, [0, 0, 0, 0]);
+    gl.clearBufferfv(gl.DEPTH, 0, [0]);
+    gl.bindVertexArray(this.vao);
+    gl.enable(gl.DEPTH_TEST);
+    gl.depthFunc(gl.GREATER);                   // the paper's inverted compare
+    gl.depthMask(true);
+    if (payload.triangles) {
+      this.use("points", payload.uniforms, textures);
+      gl.drawArrays(gl.POINTS, 0, payload.triangles);
+      const marker = new Uint32Array(4);
+      gl.readPixels(0, 0, 1, 1, gl.RGBA_INTEGER, gl.UNSIGNED_INT, marker);
+      if (marker[0] === 0xFFFFFFFF)
+        return {error: "a bound wider than a point: the quad path is not in the page yet"};
+    }
+    gl.bindFramebuffer(gl.FRAMEBUFFER, res);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, colour, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, channels, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.TEXTURE_2D, depth, 0);
+    gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
+    gl.depthMask(false);
+    textures.keys = keys;
+    this.use("background", payload.uniforms, textures);
+    gl.depthFunc(gl.EQUAL);                     // nothing written: the background
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
+    this.use("resolve", payload.uniforms, textures);
+    gl.depthFunc(gl.LESS);                      // a key written: shaded
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
+    const out = {colour: new Float32Array(W * H * 4), channels: new Uint32Array(W * H * 4)};
+    gl.readBuffer(gl.COLOR_ATTACHMENT0);
+    gl.readPixels(0, 0, W, H, gl.RGBA, gl.FLOAT, out.colour);
+    gl.readBuffer(gl.COLOR_ATTACHMENT1);
+    gl.readPixels(0, 0, W, H, gl.RGBA_INTEGER, gl.UNSIGNED_INT, out.channels);
+    return out;
+  }
+}
+
+// (base64 of an array's bytes, for a test driver)
+function tbufferBase64(array) {
+  const bytes = new Uint8Array(array.buffer);
+  let s = "";
+  for (let i = 0; i < bytes.length; i += 0x8000)
+    s += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+  return btoa(s);
+}

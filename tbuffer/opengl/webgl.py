@@ -1,0 +1,94 @@
+"""What a WebGL2 page needs to render one frame of a scene with the OpenGL back end's
+shaders (issue 28, part 2; docs/opengl.md): the programs (shaders.webgl_programs), the row
+textures and the uniforms, as JSON-ready data, for tbuffer/opengl/tbuffer_webgl.js.
+
+The viewer is to send the geometry once and set up each frame in the page; for now the
+per-frame rows (FrameView, the view) come from the host too, which is enough to check that
+the browser renders the back end's image (tests/test_opengl.py).
+"""
+from __future__ import annotations
+
+import base64
+from importlib import resources
+
+import numpy as np
+
+from ..camera import imaging_times
+from ..geometry import build_geometry
+from ..pipeline.frame_setup import pack_scene_frames
+from ..pipeline.renderer import texture_buffers, triangle_flags
+from ..scene import Scene
+from .renderer import (FRAME_MEMBERS, POINT_MAX, check_supported, frame_rows,
+                       light_uniform_values, row_texture_data, shading_rows, triangle_rows,
+                       view_uniform_values)
+from .shaders import webgl_programs
+
+TEX_WIDTH = 2048          # WebGL2 guarantees textures of 2048
+
+
+def engine_source() -> str:
+    """tbuffer_webgl.js: the page's T-Buffer (class TBufferGL)."""
+    return resources.files("tbuffer.opengl").joinpath("tbuffer_webgl.js").read_text()
+
+
+def _texture(data: np.ndarray, size, kind: str = "f32x4") -> dict:
+    return {"width": int(size[0]), "height": int(size[1]), "kind": kind,
+            "data": base64.b64encode(np.ascontiguousarray(data).tobytes()).decode()}
+
+
+def _rows(rows) -> dict:
+    data, size = row_texture_data(rows, TEX_WIDTH)
+    return _texture(data, size)
+
+
+def frame_payload(scene: Scene) -> dict:
+    """One frame of `scene` at camera.time, pixel centres (no spp, no shutter), RGB shading
+    (no Doppler): {"programs", "textures", "uniforms", "width", "height", "triangles"}.
+    Uniform values are [type, values]: "f", "i", "2f", "3f", "4f", "3fv", "4fv", "2fv",
+    "4iv" (arrays flattened)."""
+    from ..errors import SceneError
+    check_supported(scene)
+    if scene.render.doppler or scene.render.spp > 1 or scene.camera.shutter > 0:
+        raise SceneError(f"{scene.source}: the page's T-Buffer has no Doppler, spp or "
+                         "motion blur yet")
+    geometry = build_geometry(scene)
+    check_supported(scene, geometry)
+    cam = scene.camera
+    basis = cam.basis()
+    t_from = float(imaging_times(cam)[-1])
+    n = geometry.triangle_count
+    textures = {"records": _rows(triangle_rows(geometry, triangle_flags(geometry)))}
+    _, (w, h) = row_texture_data(np.zeros((n, 4)), TEX_WIDTH)
+    ids = np.zeros(w * h, np.uint32)
+    ids[:n] = geometry.prim_id
+    textures["prim_ids"] = _texture(ids, (w, h), "u32x1")
+    colours = np.zeros((len(geometry.color), 4), np.float32)
+    colours[:, :3] = geometry.color
+    textures["colors"] = _rows(colours)
+    textures["shading"] = _rows(shading_rows(geometry))
+    texels, infos = texture_buffers(geometry)
+    textures["texels"] = _rows(texels)
+    frames = pack_scene_frames(scene, basis, t_from)
+    textures["frames"] = _texture(frame_rows(frames), (len(FRAME_MEMBERS), len(frames)))
+    info = np.stack([infos["first"], infos["width"], infos["height"],
+                     np.zeros(len(infos), np.int32)], axis=1).astype(np.int32)
+    uniforms = {k: ["2f" if len(v) == 2 else "3f", list(v)]
+                for k, v in view_uniform_values(basis, (0.5, 0.5)).items()}
+    lights = light_uniform_values(scene)
+    t_hi = np.float32(t_from)
+    uniforms.update({
+        "u_triangles": ["i", [n]], "u_cull_back": ["i", [1]],
+        "u_point_max": ["f", [float(POINT_MAX)]],
+        "u_light_position": ["4fv", lights["u_light_position"].ravel().tolist()],
+        "u_light_intensity": ["3fv", lights["u_light_intensity"].ravel().tolist()],
+        "u_texture_info": ["4iv", info.ravel().tolist()],
+        "u_lights": ["i", [len(scene.lights)]],
+        "u_x_from": ["4f", [float(v) for v in np.float32([*basis.position, t_from])]],
+        "u_t_from": ["2f", [float(t_hi), float(np.float32(t_from - float(t_hi)))]],
+        "u_c": ["f", [float(scene.c)]], "u_ambient": ["f", [float(scene.render.ambient)]],
+        "u_lambert": ["i", [int(scene.render.shading == "lambert")]],
+        "u_background": ["3f", [float(v) for v in scene.render.background]],
+    })
+    programs = webgl_programs(TEX_WIDTH, max(len(info), 1), max(len(scene.lights), 1))
+    return {"programs": programs, "textures": textures, "uniforms": uniforms,
+            "width": basis.width, "height": basis.height, "triangles": n}
