@@ -525,3 +525,93 @@ def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, name
     assert_agrees(page, renderer.render(scene), f"webgl_page_{name}")
     local = tbuffer.GLRenderer(context=gl.ctx, webgl_subset=True).render(scene)
     assert (page.prim_id == local.prim_id).mean() >= 0.999
+
+
+ORIGINS = """
+c = 1.3
+[camera]
+position = [0.4, -0.2, 1.0]
+look_at = [0.0, 0.3, -8.0]
+up = [0.1, 1.0, 0.0]
+fov = 55.0
+width = 80
+height = 64
+time = 3.5
+[render]
+shading = "lambert"
+ambient = 0.1
+[[frames]]
+name = "ship"
+beta = [0.7, 0.2, -0.4]
+origin = [1.0, -0.5, 2.0]
+origin_time = -1.5
+[[frames]]
+name = "slow"
+beta = [0.0, 0.0, 0.1]
+[[objects]]
+shape = "teapot"
+frame = "ship"
+center = [0.0, 0.0, -8.0]
+scale = 1.2
+[[objects]]
+shape = "sphere"
+frame = "slow"
+center = [-2.0, 1.0, -7.0]
+radius = 0.8
+[[lights]]
+frame = "camera"
+position = [0.0, 6.0, -2.0]
+intensity = [40.0, 40.0, 40.0]
+"""
+
+FRAME_SETUP_JS = """
+const [view, payload] = arguments;
+const setup = tbufferFrameSetup(view);
+const out = {frames: tbufferBase64(setup.frames), uniforms: setup.uniforms};
+payload.textures.frames = {width: 10, height: view.frames.length, kind: 'f32x4',
+                           data: out.frames};
+Object.assign(payload.uniforms, setup.uniforms);
+const img = new TBufferGL(document.createElement('canvas')).render(payload);
+if (img.error) return img;
+out.colour = tbufferBase64(img.colour);
+out.channels = tbufferBase64(img.channels);
+return out;
+"""
+
+
+def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path):
+    """tbufferFrameSetup (the page's per-frame setup: camera basis, each frame's boost and
+    imaging event about its origin event) gives the host's rows and uniforms, and the page
+    renders its own frame of a scene with two moving frames, origins and c = 1.3 as the
+    OpenCL T-Buffer does."""
+    import base64
+    from tbuffer.opengl.renderer import frame_rows, view_uniform_values
+    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    from tbuffer.pipeline.frame_setup import pack_scene_frames
+    scene = scene_from_toml(ORIGINS, tmp_path)
+    payload = frame_payload(scene)
+    del payload["textures"]["frames"]               # the page makes its own
+    d = webgl2_driver()
+    try:
+        d.get("data:text/html,<title>tbuffer webgl</title>")
+        d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
+                         "window.tbufferBase64 = tbufferBase64; "
+                         "window.tbufferFrameSetup = tbufferFrameSetup;")
+        out = d.execute_script(FRAME_SETUP_JS, view_of(scene), payload)
+    finally:
+        d.quit()
+    assert "error" not in out, out
+    basis = scene.camera.basis()
+    want = frame_rows(pack_scene_frames(scene, basis, scene.camera.time)).ravel()
+    got = np.frombuffer(base64.b64decode(out["frames"]), np.float32)
+    np.testing.assert_allclose(got, want, rtol=3e-7, atol=1e-12)
+    for name, value in view_uniform_values(basis, (0.5, 0.5)).items():
+        np.testing.assert_allclose(out["uniforms"][name][1], value, rtol=3e-7, atol=1e-12,
+                                   err_msg=name)
+    H, W = scene.camera.height, scene.camera.width
+    colour = np.frombuffer(base64.b64decode(out["colour"]), np.float32).reshape(H, W, 4)
+    channels = np.frombuffer(base64.b64decode(out["channels"]), np.uint32).reshape(H, W, 4)
+    page = tbuffer.Image(rgb=colour[..., :3], t=channels[..., 2].view(np.float32),
+                         z=channels[..., 3].view(np.float32), prim_id=channels[..., 0],
+                         obj_id=channels[..., 1], extra={"D": colour[..., 3]})
+    assert_agrees(page, renderer.render(scene), "webgl_page_origins")

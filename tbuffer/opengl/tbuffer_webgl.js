@@ -144,3 +144,55 @@ function tbufferBase64(array) {
     s += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
   return btoa(s);
 }
+
+// The per-frame setup in the page (tbuffer/pipeline/frame_setup.py pack_frames and the view
+// uniforms of tbuffer/opengl/renderer.py view_uniform_values), so that orbiting, flying,
+// scrubbing time and changing beta need no round trip: in double (JavaScript numbers),
+// rounded to float32 as the host does. view: {c, camera: {position, look_at, up, fov,
+// width, height, time}, frames: [{beta, origin, origin_time}]} (frame 0 the camera's).
+// Returns {frames: Float32Array (F rows of 10 RGBA texels, renderer.py FRAME_MEMBERS),
+// uniforms: the payload's view uniforms, u_x_from and u_t_from}.
+function tbufferFrameSetup(view) {
+  const f32 = Math.fround;
+  const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+  const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                           a[0] * b[1] - a[1] * b[0]];
+  const unit = (a) => { const n = Math.sqrt(dot(a, a)); return a.map((v) => v / n); };
+  const cam = view.camera, c = view.c, t_from = cam.time;
+  const forward = unit(cam.look_at.map((v, i) => v - cam.position[i]));
+  const right = unit(cross(forward, cam.up)), up = cross(right, forward);
+  const th = Math.tan(cam.fov * Math.PI / 180 / 2), W = cam.width, H = cam.height, a = W / H;
+  const p00 = forward.map((v, i) => v + (1 / W - 1) * th * a * right[i] + (1 - 1 / H) * th * up[i]);
+  const vec = (v) => ["3f", v.map(f32)];
+  const t_hi = f32(t_from);
+  const uniforms = {
+    u_p00: vec(p00), u_px: vec(right.map((v) => v * (2 * th * a / W))),
+    u_py: vec(up.map((v) => v * (-2 * th / H))), u_size: ["2f", [W, H]],
+    u_sample: ["2f", [0.5, 0.5]], u_forward: vec(forward), u_right: vec(right), u_up: vec(up),
+    u_tan: ["2f", [f32(th * a), f32(th)]],
+    u_x_from: ["4f", [...cam.position, t_from].map(f32)],
+    u_t_from: ["2f", [t_hi, f32(t_from - t_hi)]],
+  };
+  const rows = new Float32Array(view.frames.length * 40);
+  view.frames.forEach((fr, k) => {
+    const b = fr.beta, speed2 = dot(b, b), speed = Math.sqrt(speed2);
+    const g = 1 / Math.sqrt(1 - speed2);
+    const A = [0, 1, 2].map((i) => [0, 1, 2].map((j) =>
+      (i === j ? 1 : 0) + (speed2 > 0 ? (g - 1) / speed2 * b[i] * b[j] : 0)));
+    // the imaging event in the frame's rest coordinates, about its origin event
+    const o = fr.origin || [0, 0, 0], ot = fr.origin_time || 0;
+    const x = cam.position.map((v, i) => v - o[i]), t = t_from - ot, xb = dot(x, b);
+    const kk = speed2 > 0 ? (g - 1) / speed2 * xb : 0;
+    const x_obj = x.map((v, i) => v + (kk - g * c * t) * b[i]);
+    const t_obj = g * (t - xb / c);
+    const offset = (fr.origin || fr.origin_time) ?
+      [...[0, 1, 2].map((i) => dot(A[i], o) - g * c * b[i] * ot), -g * dot(b, o) / c + g * ot]
+      : [0, 0, 0, 0];
+    const x_from = [...x_obj, t_obj];
+    const texels = [x_from, [...A[0], 0], [...A[1], 0], [...A[2], 0], [...b.map((v) => g * v), g],
+                    [...b.map((v) => (speed > 0 ? v / speed : 0)), speed], offset,
+                    x_from.map((v) => v - f32(v)), [...b, 0], [...b.map((v) => v - f32(v)), 0]];
+    texels.forEach((tx, m) => rows.set(tx.map(f32), k * 40 + m * 4));
+  });
+  return {frames: rows, uniforms};
+}

@@ -41,6 +41,19 @@ def _rows(rows) -> dict:
     return _texture(data, size)
 
 
+def view_of(scene: Scene) -> dict:
+    """What the page's own per-frame setup (tbuffer_webgl.js tbufferFrameSetup) reads:
+    c, the camera and each frame's velocity and origin event, as plain lists."""
+    cam = scene.camera
+    listed = lambda v: [float(x) for x in np.ravel(v)]          # noqa: E731
+    return {"c": float(scene.c),
+            "camera": {"position": listed(cam.position), "look_at": listed(cam.look_at),
+                       "up": listed(cam.up), "fov": float(cam.fov), "width": int(cam.width),
+                       "height": int(cam.height), "time": float(cam.time)},
+            "frames": [{"beta": listed(f.beta), "origin": listed(f.origin),
+                        "origin_time": float(f.origin_time)} for f in scene.frames]}
+
+
 def frame_payload(scene: Scene) -> dict:
     """One frame of `scene` at camera.time, pixel centres (no spp, no shutter), RGB shading
     (no Doppler): {"programs", "textures", "uniforms", "width", "height", "triangles"}.
