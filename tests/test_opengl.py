@@ -95,6 +95,8 @@ def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path):
     img = gl.render(scene)
     assert img.info["visibility_path"] == "quads"
     assert_agrees(img, renderer.render(scene), "opengl_quads")
+    page = render_in_webgl2(scene)                  # the page's quad path too
+    assert_agrees(page, renderer.render(scene), "webgl_page_quads")
 
 
 @pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("doppler_lamps", None),
@@ -498,14 +500,10 @@ return {colour: tbufferBase64(out.colour), channels: tbufferBase64(out.channels)
 """
 
 
-@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("spheres", None)])
-def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, name, beta):
-    """tbuffer/opengl/tbuffer_webgl.js in headless Chromium (SwiftShader's WebGL2), fed one
-    frame by tbuffer.opengl.webgl.frame_payload, renders the image of the OpenGL back end
-    (its WebGL2 subset) and so agrees with the OpenCL T-Buffer."""
-    import base64
+def render_in_webgl2(scene):
+    """The frame of `scene` that tbuffer/opengl/tbuffer_webgl.js renders in headless
+    Chromium (SwiftShader's WebGL2) from tbuffer.opengl.webgl.frame_payload, as an Image."""
     from tbuffer.opengl.webgl import engine_source, frame_payload
-    scene = tbuffer.load_scene(name, width=96, height=72, beta=beta)
     payload = frame_payload(scene)
     d = webgl2_driver()
     try:
@@ -516,12 +514,30 @@ def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, name
     finally:
         d.quit()
     assert "error" not in out, out
+    return page_image(scene, out)
+
+
+def page_image(scene, out) -> tbuffer.Image:
+    """An Image from the page's two read-backs (base64: rgb + D, ID OBJ T Z)."""
+    import base64
     H, W = scene.camera.height, scene.camera.width
     colour = np.frombuffer(base64.b64decode(out["colour"]), np.float32).reshape(H, W, 4)
     channels = np.frombuffer(base64.b64decode(out["channels"]), np.uint32).reshape(H, W, 4)
-    page = tbuffer.Image(rgb=colour[..., :3], t=channels[..., 2].view(np.float32),
+    return tbuffer.Image(rgb=colour[..., :3], t=channels[..., 2].view(np.float32),
                          z=channels[..., 3].view(np.float32), prim_id=channels[..., 0],
                          obj_id=channels[..., 1], extra={"D": colour[..., 3]})
+
+
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("spheres", None),
+                                        ("textured", None)])
+def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, name, beta):
+    """tbuffer/opengl/tbuffer_webgl.js in headless Chromium (SwiftShader's WebGL2), fed one
+    frame by tbuffer.opengl.webgl.frame_payload, renders the image of the OpenGL back end
+    (its WebGL2 subset) and so agrees with the OpenCL T-Buffer."""
+    scene = tbuffer.load_scene(name, width=96, height=72, beta=beta)
+    if scene.render.spp > 1:
+        scene.render.spp = 1                    # (the page has no sub-pixel passes yet)
+    page = render_in_webgl2(scene)
     assert_agrees(page, renderer.render(scene), f"webgl_page_{name}")
     local = tbuffer.GLRenderer(context=gl.ctx, webgl_subset=True).render(scene)
     assert (page.prim_id == local.prim_id).mean() >= 0.999
@@ -608,10 +624,4 @@ def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path):
     for name, value in view_uniform_values(basis, (0.5, 0.5)).items():
         np.testing.assert_allclose(out["uniforms"][name][1], value, rtol=3e-7, atol=1e-12,
                                    err_msg=name)
-    H, W = scene.camera.height, scene.camera.width
-    colour = np.frombuffer(base64.b64decode(out["colour"]), np.float32).reshape(H, W, 4)
-    channels = np.frombuffer(base64.b64decode(out["channels"]), np.uint32).reshape(H, W, 4)
-    page = tbuffer.Image(rgb=colour[..., :3], t=channels[..., 2].view(np.float32),
-                         z=channels[..., 3].view(np.float32), prim_id=channels[..., 0],
-                         obj_id=channels[..., 1], extra={"D": colour[..., 3]})
-    assert_agrees(page, renderer.render(scene), "webgl_page_origins")
+    assert_agrees(page_image(scene, out), renderer.render(scene), "webgl_page_origins")

@@ -4,8 +4,9 @@
 // tbuffer/opengl/renderer.py: the point path of the visibility pass (a vertex per triangle
 // sets it up and draws a point over its bound; the exact test per fragment; the emission
 // time in a DEPTH_COMPONENT32F buffer compared GL_GREATER), then the background and resolve
-// passes. Not yet here: the quad path (a bound wider than a point: render() says so), and
-// the per-frame setup in JavaScript (the payload carries it).
+// passes, and the quad path where a bound is wider than a point (the setup by transform
+// feedback, then a quad or a dilated triangle per instance). tbufferFrameSetup below is the
+// per-frame setup, for a page that renders frames of its own.
 "use strict";
 
 class TBufferGL {
@@ -86,6 +87,50 @@ class TBufferGL {
     }
   }
 
+  // The quad path (renderer.py _visibility): the setup pass into a buffer by transform
+  // feedback, then one instance per triangle reading its row (SETUP_VARYINGS' layout).
+  quads(payload, textures) {
+    const gl = this.gl, n = payload.triangles, stride = 29 * 4;
+    if (!this.rows || this.rowsSize !== n * stride) {
+      this.rows = gl.createBuffer();
+      gl.bindBuffer(gl.ARRAY_BUFFER, this.rows);
+      gl.bufferData(gl.ARRAY_BUFFER, n * stride, gl.DYNAMIC_COPY);
+      gl.bindBuffer(gl.ARRAY_BUFFER, null);
+      this.rowsSize = n * stride;
+    }
+    this.use("setup", payload.uniforms, textures);
+    const tf = gl.createTransformFeedback();
+    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, tf);
+    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, this.rows);
+    gl.enable(gl.RASTERIZER_DISCARD);
+    gl.beginTransformFeedback(gl.POINTS);
+    gl.drawArrays(gl.POINTS, 0, n);
+    gl.endTransformFeedback();
+    gl.disable(gl.RASTERIZER_DISCARD);
+    gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, null);
+    gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
+    gl.deleteTransformFeedback(tf);
+    this.use("quads", payload.uniforms, textures);
+    const p = this.programs.quads, vao = gl.createVertexArray();
+    gl.bindVertexArray(vao);
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.rows);
+    for (const [name, size, offset] of [["a_edge0", 4, 0], ["a_edge1", 4, 16], ["a_edge2", 4, 32],
+                                        ["a_den", 4, 48], ["a_box", 4, 64], ["a_num", 1, 80],
+                                        ["a_corners", 4, 84], ["a_corner2", 4, 100]]) {
+      const at = gl.getAttribLocation(p, name);
+      if (at < 0) continue;
+      gl.enableVertexAttribArray(at);
+      gl.vertexAttribPointer(at, size, gl.FLOAT, false, stride, offset);
+      gl.vertexAttribDivisor(at, 1);
+    }
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    gl.clearBufferuiv(gl.COLOR, 0, [0, 0, 0, 0]);
+    gl.clearBufferfv(gl.DEPTH, 0, [0]);
+    gl.drawArraysInstanced(gl.TRIANGLE_STRIP, 0, 4, n);
+    gl.bindVertexArray(this.vao);
+    gl.deleteVertexArray(vao);
+  }
+
   // One frame: returns {colour: Float32Array (rgb, D), channels: Uint32Array (ID, OBJ,
   // bits of T and Z)}, W x H x 4 each, row 0 the image's top row; or {error}.
   render(payload) {
@@ -111,8 +156,8 @@ class TBufferGL {
       gl.drawArrays(gl.POINTS, 0, payload.triangles);
       const marker = new Uint32Array(4);
       gl.readPixels(0, 0, 1, 1, gl.RGBA_INTEGER, gl.UNSIGNED_INT, marker);
-      if (marker[0] === 0xFFFFFFFF)
-        return {error: "a bound wider than a point: the quad path is not in the page yet"};
+      if (marker[0] === 0xFFFFFFFF)             // a bound wider than a point
+        this.quads(payload, textures);
     }
     gl.bindFramebuffer(gl.FRAMEBUFFER, res);
     gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, colour, 0);
