@@ -529,7 +529,8 @@ def page_image(scene, out) -> tbuffer.Image:
 
 
 @pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("spheres", None),
-                                        ("textured", None)])
+                                        ("textured", None), ("doppler_lamps", None),
+                                        ("doppler_lattice_09_shift_only", None)])
 def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, name, beta):
     """tbuffer/opengl/tbuffer_webgl.js in headless Chromium (SwiftShader's WebGL2), fed one
     frame by tbuffer.opengl.webgl.frame_payload, renders the image of the OpenGL back end

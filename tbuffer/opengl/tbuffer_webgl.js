@@ -169,7 +169,7 @@ class TBufferGL {
     this.use("background", payload.uniforms, textures);
     gl.depthFunc(gl.EQUAL);                     // nothing written: the background
     gl.drawArrays(gl.TRIANGLES, 0, 3);
-    this.use("resolve", payload.uniforms, textures);
+    this.use(payload.doppler ? "resolve_doppler" : "resolve", payload.uniforms, textures);
     gl.depthFunc(gl.LESS);                      // a key written: shaded
     gl.drawArrays(gl.TRIANGLES, 0, 3);
     const out = {colour: new Float32Array(W * H * 4), channels: new Uint32Array(W * H * 4)};

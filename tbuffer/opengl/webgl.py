@@ -55,15 +55,15 @@ def view_of(scene: Scene) -> dict:
 
 
 def frame_payload(scene: Scene) -> dict:
-    """One frame of `scene` at camera.time, pixel centres (no spp, no shutter), RGB shading
-    (no Doppler): {"programs", "textures", "uniforms", "width", "height", "triangles"}.
+    """One frame of `scene` at camera.time, pixel centres (no spp, no shutter), RGB or
+    spectral Doppler shading: {"programs", "textures", "uniforms", "width", "height",
+    "triangles", "doppler"}.
     Uniform values are [type, values]: "f", "i", "2f", "3f", "4f", "3fv", "4fv", "2fv",
     "4iv" (arrays flattened)."""
     from ..errors import SceneError
     check_supported(scene)
-    if scene.render.doppler or scene.render.spp > 1 or scene.camera.shutter > 0:
-        raise SceneError(f"{scene.source}: the page's T-Buffer has no Doppler, spp or "
-                         "motion blur yet")
+    if scene.render.spp > 1 or scene.camera.shutter > 0:
+        raise SceneError(f"{scene.source}: the page's T-Buffer has no spp or motion blur yet")
     geometry = build_geometry(scene)
     check_supported(scene, geometry)
     cam = scene.camera
@@ -102,6 +102,33 @@ def frame_payload(scene: Scene) -> dict:
         "u_lambert": ["i", [int(scene.render.shading == "lambert")]],
         "u_background": ["3f", [float(v) for v in scene.render.background]],
     })
+    doppler = bool(scene.render.doppler)
+    if doppler:
+        textures.update(_doppler(scene, uniforms))
     programs = webgl_programs(TEX_WIDTH, max(len(info), 1), max(len(scene.lights), 1))
     return {"programs": programs, "textures": textures, "uniforms": uniforms,
-            "width": basis.width, "height": basis.height, "triangles": n}
+            "width": basis.width, "height": basis.height, "triangles": n, "doppler": doppler}
+
+
+def _doppler(scene: Scene, uniforms: dict) -> dict:
+    """The spectral tables (tbuffer/spectral.py) as row textures, and the DopplerView's
+    uniforms added to `uniforms` (as GLRenderer._doppler_uniforms)."""
+    from ..pipeline.resolve import pack_doppler_view
+    from ..spectral import build_doppler_tables
+    tables = build_doppler_tables(scene)
+    dv = pack_doppler_view(tables, scene.render.searchlight)[0]
+    material = np.zeros((len(tables.material_of_object), 4), np.float32)
+    material[:, 0] = tables.material_of_object
+    spectrum = np.zeros((max(len(scene.lights), 1), 2), np.float32)
+    if len(scene.lights):
+        spectrum[:len(scene.lights)] = np.asarray(tables.light_rows)[:, :2]
+    uniforms.update({
+        "u_xyz_to_rgb": ["3fv", dv["xyz_to_rgb"][:, :3].astype(np.float32).ravel().tolist()],
+        "u_grid1": ["4f", [float(v) for v in dv["grid1"]]],
+        "u_grid2": ["4f", [float(v) for v in dv["grid2"]]],
+        "u_light_spectrum": ["2fv", spectrum.ravel().tolist()],
+        **{"u_" + k: ["i", [int(dv[k])]] for k in ("n1", "n2", "searchlight", "light_table_row")},
+        "u_spectra": ["i", [int(dv["spectra"])]],
+    })
+    return {"table1d": _rows(tables.table1d), "table2d": _rows(tables.table2d),
+            "material": _rows(material)}
