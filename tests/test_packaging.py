@@ -72,6 +72,7 @@ def test_wheel_ships_the_opengl_shaders_and_renders_from_them(wheel, tmp_path, g
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in (ROOT / "tbuffer" / "opengl" / "glsl").iterdir():
         assert f"tbuffer/opengl/glsl/{f.name}" in names
+    assert "tbuffer/opengl/tbuffer_webgl.js" in names          # the page's engine
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
                     str(target), str(wheel)], check=True, capture_output=True)
