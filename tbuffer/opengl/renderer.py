@@ -349,7 +349,6 @@ class GLRenderer:
     def _doppler_uniforms(self, scene, prog):
         """The spectral tables of tbuffer/spectral.py (built once per materials, light
         spectra and velocity range) as row textures, the DopplerView as uniforms."""
-        from ..pipeline.resolve import pack_doppler_view
         from ..spectral import build_doppler_tables, doppler_tables_key
         key = doppler_tables_key(scene, None)
         if key != getattr(self, "_doppler_key", None):
@@ -361,7 +360,7 @@ class GLRenderer:
             self._rows_texture("material", material)
             self._doppler_tables, self._doppler_key = tables, key
         tables = self._doppler_tables
-        dv = pack_doppler_view(tables, scene.render.searchlight)[0]
+        dv = doppler_view(tables, scene.render.searchlight)
         write_uniform(prog, "u_xyz_to_rgb", dv["xyz_to_rgb"][:, :3].astype(np.float32))
         for name in ("grid1", "grid2"):
             set_uniform(prog, "u_" + name, tuple(float(v) for v in dv[name]))
@@ -518,6 +517,14 @@ def view_uniform_values(basis: CameraBasis, sample) -> dict:
               "u_tan": (basis.tan_half_fov * basis.aspect, basis.tan_half_fov)}
     return {name: tuple(float(x) for x in np.asarray(v, np.float32).ravel())
             for name, v in values.items()}
+
+
+def doppler_view(tables, searchlight: bool):
+    """The DopplerView record (cl/tb_spectral.h) of DopplerTables (no palette maps here)."""
+    from ..pipeline.resolve import pack_doppler_view
+    from ..spectral import xyz_to_rgb_matrix
+    return pack_doppler_view(tables, searchlight, 0, xyz_to_rgb_matrix(),
+                             tables.light_table_row)[0]
 
 
 def light_uniform_values(scene: Scene) -> dict:
