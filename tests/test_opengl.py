@@ -626,3 +626,18 @@ def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path):
         np.testing.assert_allclose(out["uniforms"][name][1], value, rtol=3e-7, atol=1e-12,
                                    err_msg=name)
     assert_agrees(page_image(scene, out), renderer.render(scene), "webgl_page_origins")
+
+
+def test_a_prepared_scene_renders_at_any_imaging_time(gl):
+    """render(prepared, imaging_time), the interface of Renderer.render: each frame is the
+    image of the scene with its camera at that time."""
+    scene = tbuffer.load_scene("bars_approach", width=64, height=48)
+    prepared = tbuffer.prepare(scene)
+    for t in (scene.camera.time - 2.0, scene.camera.time + 1.5):
+        frame = gl.render(prepared, t)
+        at = scene.copy()
+        at.camera.time = t
+        np.testing.assert_array_equal(frame.prim_id, gl.render(at).prim_id)
+        np.testing.assert_array_equal(frame.t, gl.render(at).t)
+    with pytest.raises(TypeError, match="imaging_time is for a prepared scene"):
+        gl.render(scene, 1.0)

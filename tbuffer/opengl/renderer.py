@@ -231,13 +231,13 @@ class GLRenderer:
 
     # -- the stages -------------------------------------------------------------------------
 
-    def prepare(self, scene: Scene) -> SceneGeometry:
-        """Build the scene's triangles and upload them (skipped while the objects are
-        unchanged)."""
-        key = geometry_key(scene)
+    def prepare(self, scene: Scene, prepared=None) -> SceneGeometry:
+        """Build the scene's triangles (or take a PreparedScene's) and upload them (skipped
+        while the objects are unchanged)."""
+        key = prepared.geometry_key if prepared is not None else geometry_key(scene)
         if key != self.geometry_key:
             from ..pipeline.renderer import texture_buffers, triangle_flags
-            geometry = build_geometry(scene)
+            geometry = prepared.geometry if prepared is not None else build_geometry(scene)
             if max(geometry.triangle_count, len(geometry.color)) >= EXACT_FLOAT_INTS:
                 raise DeviceError(f"{scene.source}: the opengl backend takes fewer than 2^24 "
                                   f"triangles and objects (the scene has "
@@ -259,15 +259,25 @@ class GLRenderer:
             self._geometry, self.geometry_key = geometry, key
         return self._geometry
 
-    def render(self, scene: Scene) -> Image:
-        """Render `scene`, as Renderer.render: with shutter > 0 RGB averages the imaging-time
+    def render(self, scene, imaging_time: float | None = None) -> Image:
+        """Render `scene` (a Scene, or a PreparedScene of tbuffer.prepare at imaging_time:
+        the interface of Renderer.render; its geometry is used as it is), as Renderer.render: with shutter > 0 RGB averages the imaging-time
         samples, with render.spp = N each imaging time is N passes at sub-pixel positions
         (tbuffer.camera.subpixel_offsets) and one more at the pixel centres of the latest
         time gives T, Z, ID, OBJ and D. SceneError for the features this back end lacks
         (check_supported)."""
         t_start = time.perf_counter()
+        from ..prepared import PreparedScene
+        prepared = None
+        if isinstance(scene, PreparedScene):
+            prepared, scene = scene, scene.scene
+            if imaging_time is not None:
+                scene = scene.copy()
+                scene.camera.time = float(imaging_time)
+        elif imaging_time is not None:
+            raise TypeError("imaging_time is for a prepared scene (set scene.camera.time)")
         check_supported(scene)                          # before any geometry is built
-        geometry = self.prepare(scene)
+        geometry = self.prepare(scene, prepared)
         check_supported(scene, geometry)
         check_renderable(scene, geometry)
         cam = scene.camera
