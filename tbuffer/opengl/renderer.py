@@ -23,7 +23,7 @@ from ..image import Image
 from ..lights import light_rgb
 from ..pipeline.frame_setup import pack_scene_frames
 from ..scene import Scene
-from .shaders import DESKTOP_HEADER, VERSION_HEADER, program_source
+from .shaders import DESKTOP_HEADER, SETUP_VARYINGS, VERSION_HEADER, program_source
 
 TEX_WIDTH = 4096          # texels per row of the row textures (WebGL2 guarantees 2048+)
 POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
@@ -349,8 +349,7 @@ class GLRenderer:
             set_uniform(prog, uniform, unit)
 
     # The setup pass's row per triangle (glsl/setup.vert), as the visibility pass reads it
-    SETUP_VARYINGS = ("t_edge0", "t_edge1", "t_edge2", "t_den", "t_box", "t_num", "t_corners",
-                      "t_corner2")
+    SETUP_VARYINGS = SETUP_VARYINGS
     SETUP_FORMAT = "4f 4f 4f 4f 4f 1f 4f 4f/i"
     SETUP_ATTRIBUTES = ("a_edge0", "a_edge1", "a_edge2", "a_den", "a_box", "a_num", "a_corners",
                         "a_corner2")

@@ -37,6 +37,11 @@ def shared_formulas() -> str:
     return (kernel_dir() / "tb_formulas.h").read_text().replace("\\\n", " ")
 
 
+# The setup pass's transform-feedback outputs (glsl/setup.vert), interleaved in this order:
+# a row of 29 floats per triangle, which the quad path reads per instance
+SETUP_VARYINGS = ("t_edge0", "t_edge1", "t_edge2", "t_den", "t_box", "t_num", "t_corners",
+                  "t_corner2")
+
 # Files a stage's source starts with after tb_common.glsl (GLSL has no #include)
 STAGE_INCLUDES = {"resolve.frag": ("tb_spectral.glsl",), "setup.vert": ("tb_setup.glsl",),
                   "visibility_points.vert": ("tb_setup.glsl",)}
@@ -56,12 +61,11 @@ def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1) ->
     """name -> (vertex source, fragment source, transform-feedback varyings) of every
     program of the back end as a WebGL2 page would build it (GLSL ES 3.00, the float hit
     distance): what tests/test_opengl.py compiles and links in headless Chromium."""
-    from .renderer import GLRenderer
     base = {"TB_TEX_WIDTH": tex_width}
     resolve = dict(base, TB_TEXTURES=textures, TB_LIGHTS=lights, TB_FP64=0)
     programs = {
         "points": ("visibility_points.vert", "visibility.frag", base, ()),
-        "setup": ("setup.vert", "empty.frag", base, GLRenderer.SETUP_VARYINGS),
+        "setup": ("setup.vert", "empty.frag", base, SETUP_VARYINGS),
         "quads": ("visibility.vert", "visibility.frag", base, ()),
         "background": ("fullscreen.vert", "background.frag", base, ()),
         "resolve": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=0), ()),
