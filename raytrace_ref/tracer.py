@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tbuffer.camera import exposure_times
-from tbuffer.checks import check_camera_outside
+from tbuffer.checks import check_camera_outside, check_frame_range
 from tbuffer.geometry import SceneGeometry
 from tbuffer.image import Image
 from tbuffer.prepared import PreparedScene, SceneCache
@@ -268,6 +268,10 @@ class RayTracer:
         if p.doppler is not None:
             info["doppler"] = {"searchlight": p.searchlight,
                                "method": "direct integration, 1 nm"}
+        check_frame_range(p.scene, p.vertex_extents, times, channels["t"], channels["z"],
+                          channels["obj_id"], linear=True,
+                          remedy="move the scene nearer the origin and its frames' origin "
+                          "events nearer the camera's (the T-Buffer re-references them)")
         return Image(timings=timings, info=info, **channels)
 
     def _get_pool(self):

@@ -111,28 +111,6 @@ def _closed_objects(geometry) -> dict:
     return cached
 
 
-def check_device_memory(scene, need: dict, global_bytes: int, alloc_bytes: int,
-                        device: str) -> None:
-    """DeviceError, naming the size and the limit, when the device buffers a render needs
-    cannot fit: `need` maps what ('a 8192x8192 image', '5780000 triangles') to (total bytes,
-    bytes of its largest single buffer). Checked before anything is allocated, so that no
-    allocation fails half-way (PoCL reports CL_MEM_OBJECT_ALLOCATION_FAILURE, or nothing)."""
-    mib = 2**20
-    for what, (_, largest) in need.items():
-        if largest > alloc_bytes:
-            raise DeviceError(
-                f"{scene.source}: {what}: {largest / mib:.0f} MiB in one device buffer, more "
-                f"than the {alloc_bytes / mib:.0f} MiB one allocation may take on {device}: "
-                "reduce the resolution or the triangle count")
-    total = sum(t for t, _ in need.values())
-    if total > global_bytes:
-        parts = " and ".join(need)
-        raise DeviceError(
-            f"{scene.source}: {parts}: about {total / mib:.0f} MiB of device memory, "
-            f"more than the {global_bytes / mib:.0f} MiB of {device}: reduce the resolution "
-            "or the triangle count")
-
-
 def check_renderable(scene, geometry) -> None:
     """Raise SceneError when the camera sits inside a closed object at any imaging time of
     the exposure, or DeviceError when the image cannot fit in the host's free memory. Warn
@@ -163,6 +141,88 @@ def warn_if_empty(scene) -> bool:
     warnings.warn(f"{scene.source}: the scene has no [[objects]]: the image is the "
                   "background alone", EmptySceneWarning, stacklevel=caller_stacklevel())
     return True
+
+
+def check_times_in_range(scene, t: np.ndarray, z: np.ndarray) -> None:
+    """Raise SceneError when a visible pixel's emission time T = t - Z/c is beyond float32
+    (docs/conventions.md, Numeric range): -inf is the T of nothing visible, so such a T
+    would read as the background. Happens only for light travel times Z/c above ~3e38
+    (a far object with a tiny c)."""
+    bad = np.isfinite(z) & ~np.isfinite(t)
+    if bad.any():
+        raise SceneError(
+            f"{scene.source}: a visible point's emission time is beyond the float32 range of "
+            f"the T channel (distance {float(z[bad].max()):.3g} / c = {scene.c:g} gives a "
+            f"light travel time above 3.4e38): use a larger c or shorter distances")
+
+
+# A float32 stage places a point to about 8 roundings of 2^-24 of the largest coordinate
+# magnitude M it works with (measured: docs/conventions.md, Numeric range).
+FLOAT32_PLACEMENT = 2.0**-21
+
+
+def vertex_extents(geometry, frames: int) -> np.ndarray:
+    """(frames,) the largest |coordinate| of each frame's vertices (0 where it has none);
+    the renderers keep it with the geometry."""
+    out = np.zeros(frames)
+    for f in np.unique(geometry.vertex_frame):
+        out[f] = np.abs(geometry.vertices[geometry.vertex_frame == f]).max()
+    return out
+
+
+def coordinates_in_play(scene, extents: np.ndarray, times, linear: bool = False) -> np.ndarray:
+    """(F,) per frame of the scene: the largest coordinate magnitude its float32 stages
+    work with, its vertices' (`extents`, vertex_extents) and the camera's at each imaging
+    time, in the frame's rest coordinates about its origin event (the T-Buffer: frame_setup
+    re-references in float64) or, linear, in its linear coordinates M e (the ray tracer,
+    whose geometry is shifted by the origin offsets: raytrace_ref/frames.py)."""
+    from .relativity import object_from_camera
+    out = np.zeros(len(scene.frames))
+    n = min(len(out), len(extents))       # (kept geometry: frames without objects added)
+    out[:n] = extents[:n]
+    t = np.asarray(times, np.float64)
+    for f, frame in enumerate(scene.frames):
+        x, _ = object_from_camera(scene.camera.position, t, frame.beta, scene.c,
+                                  None if linear else frame.origin,
+                                  0.0 if linear else frame.origin_time)
+        out[f] = max(out[f], float(np.abs(x).max()))
+    return out
+
+
+def check_float32_range(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.ndarray,
+                        remedy: str) -> None:
+    """Raise SceneError when a visible pixel's point is placed (FLOAT32_PLACEMENT of its
+    frame's coordinates in play, `in_play`) worse than a pixel's angle at its distance Z:
+    outside the renderer's numeric range (docs/conventions.md), where the image would not
+    be exact. The common case is one min over Z."""
+    cam = scene.camera
+    pixel = 2.0 * np.tan(np.radians(cam.fov) / 2.0) / cam.height
+    z_min = float(np.min(z)) if z.size else np.inf
+    if not np.isfinite(z_min) or FLOAT32_PLACEMENT * in_play.max() <= pixel * z_min:
+        return
+    frame_of_object = np.array([scene.frame_index(o.frame) for o in scene.objects])
+    seen = np.isfinite(z) & (obj_id < len(frame_of_object))
+    m = in_play[frame_of_object[obj_id[seen]]]
+    error = FLOAT32_PLACEMENT * m / np.maximum(z[seen], np.finfo(np.float32).tiny)
+    worst = int(np.argmax(error))
+    if error[worst] > pixel:
+        obj = int(obj_id[seen][worst])
+        raise SceneError(
+            f"{scene.source}: outside the renderers' float32 range: object {obj} "
+            f"({scene.objects[obj].shape}) works with coordinates up to {m[worst]:.3g}, "
+            f"placed to {FLOAT32_PLACEMENT * m[worst]:.2g}, more than a pixel at its distance "
+            f"{float(z[seen][worst]):.3g}; {remedy} (docs/conventions.md, Numeric range)")
+
+
+def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.ndarray,
+                      obj_id: np.ndarray, linear: bool, remedy: str) -> None:
+    """The numeric-range checks of a rendered frame (docs/conventions.md, Numeric range):
+    its emission times within float32 (check_times_in_range) and its visible points placed
+    within a pixel (check_float32_range of coordinates_in_play at the frame's imaging
+    `times`; extents: vertex_extents of the prepared geometry). One call per frame."""
+    check_times_in_range(scene, t, z)
+    check_float32_range(scene, coordinates_in_play(scene, extents, times, linear), z, obj_id,
+                        remedy)
 
 
 def check_camera_outside(scene, geometry, times=None, time=None) -> None:

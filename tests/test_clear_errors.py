@@ -113,7 +113,7 @@ def test_flag_errors_name_the_flag_not_the_scene(tmp_path, capsys, args, flag):
 # ----------------------------------------------------------------------------- device memory
 
 def test_device_memory_check_names_the_size_and_the_limit():
-    from tbuffer.checks import check_device_memory
+    from tbuffer.pipeline.device_buffers import check_device_memory
     scene = tbuffer.load_scene("spheres", width=8, height=8)
     mib = 2**20
     need = {"5000000 triangles": (1100 * mib, 400 * mib), "a 512x512 image": (10 * mib, 8 * mib)}

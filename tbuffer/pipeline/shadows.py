@@ -37,6 +37,11 @@ from .kernel_args import ordered_args
 from .layouts import SHADOW_INFO, records
 from .opencl import wait_idle
 ENTRY_BYTES = 8         # an exact-list entry: (triangle, fine box) int2 (cl/shadow_bin.cl)
+# The exact lists' kernels, built as one program: every build costs a first frame ~130 ms
+# even from PoCL's cache (an empty kernel's program as much), on the 2-core VM; without
+# fragments (opaque scenes) the window, occupancy and binning kernels share one build.
+SHADOW_PROGRAM = ("shadow_window.cl", "shadow_bin.cl")
+MAX_UNOCCUPIED_ENTRIES = 1 << 21   # 16 MB of list entries (ShadowStage._skip_occupancy)
 FACE_AXES = [((1, 0, 0), (0, 1, 0)), ((-1, 0, 0), (0, 1, 0)), ((0, 1, 0), (0, 0, 1)),
              ((0, -1, 0), (0, 0, 1)), ((0, 0, 1), (0, 1, 0)), ((0, 0, -1), (0, 1, 0))]
 
@@ -71,8 +76,11 @@ class ShadowStage:
     lists of the other occluders every frame; see the module docstring."""
 
     def __init__(self, renderer, resolution: int = 512, tiles: int = 40, slices: int = 12,
-                 pretest: bool = True):
+                 pretest: bool = True, max_unoccupied_entries: int = MAX_UNOCCUPIED_ENTRIES):
         self.renderer = renderer
+        # max_unoccupied_entries: skip occupancy() where the lists cannot outgrow this (0:
+        # never skip; the lists' tiles that receivers read are the same either way).
+        self.max_unoccupied_entries = max_unoccupied_entries
         # pretest: shadow_bin_count's capsule test before each slice's hull (False: every
         # slice the full way; the lists are the same, a cross-check of the shortcut).
         self.pretest = bool(pretest)
@@ -160,6 +168,22 @@ class ShadowStage:
                              info=info_buf, faces=r._faces_buf, bits=bits_buf))
         return bits_buf
 
+    def _skip_occupancy(self, plans) -> bool:
+        """Few exact-list triangles: binning each into every tile of its bound costs less
+        than occupancy()'s pass over every pixel, and the tiles receivers read hold the same
+        triangles either way; the lists then hold at most max_unoccupied_entries."""
+        worst = sum(len(exact) * k * 6 * self.tiles ** 2 for _, _, exact, (_, _, k, _), _ in plans)
+        return worst <= self.max_unoccupied_entries
+
+    def every_tile(self, n_tiles: int):
+        """occupancy()'s buffer with every tile's bit set."""
+        import pyopencl as cl
+        n_words = (n_tiles + 31) // 32
+        bits_buf = self.renderer.buffers.get("shadow_occupancy", 4 * n_words)
+        cl.enqueue_fill_buffer(self.renderer.queue, bits_buf, np.uint32(0xFFFFFFFF), 0,
+                               4 * n_words)
+        return bits_buf
+
     def _occluders(self, geometry, light_frame: int):
         """For a light at rest in `light_frame`: whether opaque triangles are at rest with it
         (a static map), the plane (unit normal (3,), offset) they all lie in or None, and the
@@ -175,16 +199,18 @@ class ShadowStage:
                                          np.nonzero(~at_rest | geometry.translucent)[0])
         return self._occluder_cache[key]
 
+    def _defines(self) -> dict:
+        return {} if self.pretest else {"TB_NO_PRETEST": 1}
+
     def _receiver_kernel(self, name, fragments):
         """A kernel of cl/shadow_window.cl over the receivers, built for the A-Buffer's
         slots when there are fragments (ProgramCache keeps each build)."""
         slots = fragments[1] if fragments else 0
-        defines = {"TB_FRAGMENTS": slots} if slots else {}
-        return self.renderer.programs.kernel("shadow_window.cl", name, **defines)
+        defines = self._defines() | ({"TB_FRAGMENTS": slots} if slots else {})
+        return self.renderer.programs.kernel(SHADOW_PROGRAM, name, **defines)
 
     def _kernel(self, name):
-        defines = {} if self.pretest else {"TB_NO_PRETEST": 1}
-        return self.renderer.programs.kernel("shadow_bin.cl", name, **defines)
+        return self.renderer.programs.kernel(SHADOW_PROGRAM, name, **self._defines())
 
     def bin(self, plans, bits_buf, n_tiles: int, prepared):
         """Fill the exact lists on the device (cl/shadow_bin.cl), one light after the other:
@@ -341,7 +367,8 @@ class ShadowStage:
             tiles_done += k * 6 * g * g
         lists = None
         if plans:
-            bits = self.occupancy(receivers, info, tiles_done)
+            bits = (self.every_tile(tiles_done) if self._skip_occupancy(plans)
+                    else self.occupancy(receivers, info, tiles_done))
             start, tris, total = self.bin(plans, bits, tiles_done, prepared)
             lists = (start, tris)
             stats["exact_triangles"] = sum(len(p[2]) for p in plans)
