@@ -1,7 +1,7 @@
 """T-Buffer: fast visualisation of relativistic effects in spacetime.
 
     scene = tbuffer.load_scene("teapot", width=512, height=512, beta=(0.9, 0, 0))
-    img = tbuffer.Renderer().render(scene)
+    img = tbuffer.Renderer().render(scene)        # or tbuffer.GLRenderer(): OpenGL
     img.save("teapot.exr")
 
     renderer, prepared = tbuffer.Renderer(), tbuffer.prepare(scene)   # tbuffer/prepared.py
@@ -25,6 +25,9 @@ def __getattr__(name):
     if name == "Renderer":
         from .pipeline.renderer import Renderer
         return Renderer
+    if name == "GLRenderer":            # the OpenGL back end (moderngl, EGL): on first use
+        from .opengl import GLRenderer
+        return GLRenderer
     if name == "prepare":            # geometry, shapes, trimesh: loaded when first asked for
         from .prepared import prepare
         return prepare
@@ -34,5 +37,5 @@ def __getattr__(name):
     raise AttributeError(f"module 'tbuffer' has no attribute {name!r}")
 
 
-__all__ = ["load_scene", "prepare", "Renderer", "Image", "read_exr", "Scene", "builtin_names",
-           "TBufferError", "SceneError", "DeviceError"]
+__all__ = ["load_scene", "prepare", "Renderer", "GLRenderer", "Image", "read_exr", "Scene",
+           "builtin_names", "TBufferError", "SceneError", "DeviceError"]

@@ -60,6 +60,14 @@ def test_fuzz_script_reports_the_case_count_and_failures(capsys):
 
 
 @pytest.mark.slow
+def test_opengl_speed_script_reports_both_backends(capsys, gl):
+    main = runpy.run_path(str(BENCH / "opengl_speed.py"))["main"]
+    res = main(["--frames", "1", "--size", "32"])
+    out = capsys.readouterr().out
+    assert "OpenCL" in out and "OpenGL" in out and "(goal <= 2x)" in out
+    assert res["opencl_ms"] > 0 and res["opengl_ms"] > 0 and res["id_agreement"] > 0.99
+
+
 def test_batch_rate_script_reports_both_rates_and_the_ratio(capsys):
     main = runpy.run_path(str(BENCH / "batch_rate.py"))["main"]
     res = main(["--frames", "4", "--size", "16", "--rounds", "1", "--scene", "bars"])
@@ -90,8 +98,8 @@ def test_view_fps_script_reports_the_shown_rate(capsys):
 
 def test_every_bench_script_is_tested():
     tested = {"batch_rate.py", "doppler_cost.py", "doppler_texture_cost.py", "fuzz.py",
-              "kernel_profile.py", "shadow_cost.py", "startup.py", "view_fps.py",
-              "view_latency.py", "view_soak.py"}     # view_soak.py: tests/test_view_soak.py
+              "kernel_profile.py", "opengl_speed.py", "shadow_cost.py", "startup.py",
+              "view_fps.py", "view_latency.py", "view_soak.py"}     # view_soak.py: tests/test_view_soak.py
     assert {p.name for p in BENCH.glob("*.py")} == tested
 
 

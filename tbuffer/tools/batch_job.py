@@ -3,7 +3,7 @@
 A job file (TOML) names a scene, a renderer, an output pattern and a sweep:
 
     scene = "bars"                          # built-in name, or a .toml path relative to this file
-    renderer = "tbuffer"                    # or "raytrace"
+    renderer = "tbuffer"                    # or "raytrace", or "opengl" (the T-Buffer on OpenGL)
     output = "frames/frame_{index:04d}.exr" # relative to this file's folder unless absolute
     width = 256                             # optional image size overrides
     height = 256
@@ -38,7 +38,7 @@ from ..image import EXR_COMPRESSIONS, check_png_compression, exr_compression
 from ..scene import (RENDER_KEYS, VECTOR_LIMIT, Scene, builtin_names, check_size, load_scene,
                      parse_section)
 
-RENDERERS = ("tbuffer", "raytrace")
+RENDERERS = ("tbuffer", "raytrace", "opengl")   # opengl: the T-Buffer through OpenGL
 JOB_KEYS = ("scene", "renderer", "output", "width", "height", "render", "sweep",
             "exposure", "tonemap", "exr_compression", "png_compression", "name",
             "description")

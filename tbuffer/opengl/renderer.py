@@ -1,0 +1,589 @@
+"""The T-Buffer through OpenGL: the same exact visibility as the OpenCL pipeline, on the
+hardware rasterizer, and the same EXR channels.
+
+Per imaging time: 1 frames (host: frame_setup's FrameView rows, as the OpenCL path) ->
+2 triangle setup (glsl/setup.vert, transform feedback: edge functions and the conservative
+bound of each triangle's curved image) -> 3 visibility (glsl/visibility.vert/.frag: each
+triangle drawn over its bound, the exact backward-ray test per fragment, the emission-time
+order in the depth buffer with the compare inverted) -> 4 resolve (glsl/resolve.frag and
+background.frag: full-screen shading from the same per-triangle records, and the channels)
+-> read back. docs/opengl.md maps it onto the paper's section 4.2.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..camera import CameraBasis, imaging_times, subpixel_offsets
+from ..checks import check_renderable
+from ..errors import DeviceError, SceneError
+from ..geometry import SceneGeometry, build_geometry, geometry_key
+from ..image import Image
+from ..lights import light_rgb
+from ..pipeline.frame_setup import pack_scene_frames
+from ..scene import Scene
+from .shaders import DESKTOP_HEADER, SETUP_VARYINGS, VERSION_HEADER, program_source
+
+TEX_WIDTH = 4096          # texels per row of the row textures (WebGL2 guarantees 2048+)
+POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
+MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
+EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
+BACKEND = "opengl"
+
+
+def unsupported_features(scene: Scene, geometry: SceneGeometry | None = None) -> list[str]:
+    """What `scene` asks for that this back end does not render yet (empty: none)."""
+    r = scene.render
+    out = []
+    if r.shadows:
+        out.append("shadows (render.shadows)")
+    if r.doppler and geometry is not None and doppler_palettes_of(scene, geometry) is not None:
+        out.append("spectral Doppler colour of textured or glTF base-coloured objects "
+                   "(render.doppler with textures)")
+    translucent = (geometry.translucent_count if geometry is not None
+                   else any(o.material.opacity < 1 for o in scene.objects))
+    if translucent:
+        out.append("translucent objects (opacity < 1: the A-Buffer)")
+    return out
+
+
+def doppler_palettes_of(scene: Scene, geometry: SceneGeometry):
+    """The scene's Doppler palettes (tbuffer/textures.py), None when it has none."""
+    from ..textures import doppler_palettes
+    palettes = doppler_palettes(scene, geometry)
+    return palettes if palettes is not None and len(palettes) else None
+
+
+def check_supported(scene: Scene, geometry: SceneGeometry | None = None) -> None:
+    """SceneError naming every feature of `scene` that the OpenGL back end lacks: it never
+    renders without them."""
+    missing = unsupported_features(scene, geometry)
+    if missing:
+        raise SceneError(f"{scene.source}: the opengl backend does not support "
+                         f"{', '.join(missing)} yet; render with the default OpenCL backend")
+
+
+def create_context():
+    """A headless OpenGL context through EGL (moderngl), or DeviceError saying why not."""
+    try:
+        import moderngl
+    except ImportError:
+        raise DeviceError("the opengl backend needs the Python package 'moderngl' "
+                          "(pip install 'tbuffer[opengl]') and EGL (Debian: libegl1 "
+                          "libegl-mesa0 libgl1-mesa-dri)") from None
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl")
+    except Exception as e:                          # (moderngl raises plain Exceptions)
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise DeviceError(f"the opengl backend could not create an EGL context ({msg}); "
+                          "install EGL and a driver (Debian: libegl1 libegl-mesa0 "
+                          "libgl1-mesa-dri)") from None
+    if ctx.version_code < 430:
+        raise DeviceError(f"the opengl backend needs OpenGL 4.3 (GLSL ES 3.00 shaders), "
+                          f"the driver has {ctx.info['GL_VERSION']}")
+    return ctx
+
+
+def row_texture_data(rows: np.ndarray, width: int = TEX_WIDTH) -> tuple[np.ndarray, tuple]:
+    """(N, 4) float32 rows laid out TEX_WIDTH a texture row (row i at (i % W, i // W)):
+    (padded data, (width, height)); at least one texel."""
+    rows = np.asarray(rows, np.float32).reshape(-1, 4)
+    n = max(len(rows), 1)
+    w = min(width, n)
+    h = -(-n // w)
+    out = np.zeros((h * w, 4), np.float32)
+    out[:len(rows)] = rows
+    return out, (w, h)
+
+
+def triangle_rows(geometry: SceneGeometry, flags: np.ndarray) -> np.ndarray:
+    """(4 T, 4) float32: per triangle v0 (w: frame), v1 (w: object), v2 (w: flags), the unit
+    normal (w: its shading row, -1: flat). Small integers are exact in float32 (and a
+    float texture never sees int bits, which a driver may flush as denormals)."""
+    from ..pipeline.renderer import triangle_records
+    rec = triangle_records(geometry)
+    out = np.zeros((geometry.triangle_count, 4, 4), np.float32)
+    out[:, 0, :3], out[:, 1, :3], out[:, 2, :3] = rec["v0"][:, :3], rec["v1"][:, :3], rec["v2"][:, :3]
+    out[:, 3, :3] = rec["normal"][:, :3]
+    out[:, 0, 3] = geometry.frame_index
+    out[:, 1, 3] = geometry.obj_index
+    out[:, 2, 3] = flags
+    out[:, 3, 3] = geometry.shading_index
+    return out.reshape(-1, 4)
+
+
+def shading_rows(geometry: SceneGeometry) -> np.ndarray:
+    """(5 K, 4) float32 per TriShading row (cl/tb_types.h): n0, n1, n2 (w: u), tex_v (w:
+    smooth), material (xyz: factor, w: texture index as a float, -1: none)."""
+    from ..pipeline.renderer import triangle_shading
+    k = len(geometry.corner_normals)
+    rec = triangle_shading(geometry)[:max(k, 1)]
+    out = np.stack([rec[m] for m in ("n0", "n1", "n2", "tex_v", "material")], axis=1)
+    out = out.astype(np.float32)
+    out[:k, 4, 3] = geometry.texture if k else 0
+    return out.reshape(-1, 4)
+
+
+FRAME_MEMBERS = ("x_from", "a0", "a1", "a2", "gbeta", "bhat", "offset", "x_from_lo", "beta_hi",
+                 "beta_lo")
+
+
+def frame_rows(frames: np.ndarray) -> np.ndarray:
+    """(F, 10, 4) float32 of FrameView records (frame_setup.pack_frames), a texture row per
+    frame (glsl/tb_common.glsl frame_at, resolve.frag precise_hit_distance)."""
+    return np.stack([frames[m] for m in FRAME_MEMBERS], axis=1).astype(np.float32)
+
+
+class GLRenderer:
+    """T-Buffer renderer on OpenGL (EGL, headless): render(scene) -> Image, as Renderer's."""
+
+    backend = BACKEND
+
+    def __init__(self, context=None, webgl_subset: bool = False):
+        """webgl_subset: build every shader as GLSL ES 3.00, as a WebGL2 page would (the
+        float hit distance for T and Z, no double): the check that the shaders keep to the
+        browser's subset."""
+        self.webgl_subset = webgl_subset
+        self.ctx = context or create_context()
+        self._programs: dict = {}
+        self._textures: dict = {}
+        self._fbos: dict = {}
+        self.geometry_key = None
+        self._geometry: SceneGeometry | None = None
+        max_size = self.ctx.info["GL_MAX_TEXTURE_SIZE"]
+        self.tex_width = min(TEX_WIDTH, max_size)
+        self.max_rows = max_size
+        # the point path's widest point (WebGL2 guarantees 1, browsers give 64 and more)
+        self.point_max = float(min(POINT_MAX, self.ctx.info.get("GL_POINT_SIZE_RANGE", (1, 1))[1]))
+        self.batch_device = self.device_name
+
+    @property
+    def device_name(self) -> str:
+        """The GL renderer and version: 'llvmpipe (LLVM 15.0.6, 256 bits) (OpenGL 4.5 ...)'."""
+        info = self.ctx.info
+        return f"{info['GL_RENDERER']} (OpenGL {info['GL_VERSION']})"
+
+    # -- programs and textures ------------------------------------------------------------
+
+    def _program(self, vertex: str, fragment: str | None, varyings=(), header=VERSION_HEADER,
+                 **defines):
+        """The program of glsl/<vertex> and glsl/<fragment> (None: a transform-feedback
+        pass writing `varyings`), built once per set of defines."""
+        defines = {"TB_TEX_WIDTH": self.tex_width, **defines}
+        key = (vertex, fragment, tuple(varyings), header, tuple(sorted(defines.items())))
+        if key not in self._programs:
+            try:
+                self._programs[key] = self.ctx.program(
+                    vertex_shader=program_source(vertex, defines, header),
+                    fragment_shader=program_source(fragment, defines, header) if fragment else None,
+                    varyings=list(varyings))
+            except Exception as e:
+                raise DeviceError(f"the opengl backend's shaders {vertex}/{fragment} did not "
+                                  f"build on {self.device_name}: {e}") from None
+        return self._programs[key]
+
+    def _rows_texture(self, name: str, rows: np.ndarray):
+        data, (w, h) = row_texture_data(rows, self.tex_width)
+        if h > self.max_rows:
+            raise DeviceError(f"{name}: {len(rows)} rows exceed the driver's texture size "
+                              f"({self.tex_width} x {self.max_rows})")
+        return self._texture(name, (w, h), data)
+
+    def _texture(self, name: str, size, data: np.ndarray, components: int = 4, dtype="f4"):
+        old = self._textures.get(name)
+        if old is not None and old.size == tuple(size):
+            old.write(np.ascontiguousarray(data).tobytes())
+            return old
+        if old is not None:
+            old.release()
+        import moderngl
+        tex = self.ctx.texture(tuple(size), components, np.ascontiguousarray(data).tobytes(),
+                               dtype=dtype)
+        tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        tex.repeat_x = tex.repeat_y = False
+        self._textures[name] = tex
+        return tex
+
+    def _framebuffers(self, width: int, height: int):
+        """The visibility pass's key texture (RG32UI: triangle + 1, bits of s) and depth
+        (32F), and the resolve pass's colour (RGBA32F: rgb, D) and channels (RGBA32UI: ID,
+        OBJ, bits of T and Z), kept per size."""
+        key = (width, height)
+        if key not in self._fbos:
+            for fbos in self._fbos.values():
+                for obj in fbos:
+                    obj.release()
+            self._fbos.clear()
+            ctx = self.ctx
+            keys = ctx.texture((width, height), 2, dtype="u4")
+            depth = ctx.depth_texture((width, height))
+            float_depth(depth, width, height)
+            colour = ctx.texture((width, height), 4, dtype="f4")
+            channels = ctx.texture((width, height), 4, dtype="u4")
+            vis = ctx.framebuffer(color_attachments=[keys], depth_attachment=depth)
+            # resolve shares the depth: its full-screen triangle at depth 0 passes the
+            # early depth test (GL_LESS) only where a key was written, so the shading runs on
+            # the covered pixels alone (llvmpipe runs both sides of a branch)
+            res = ctx.framebuffer(color_attachments=[colour, channels], depth_attachment=depth)
+            self._fbos[key] = (keys, depth, colour, channels, vis, res)
+        return self._fbos[key]
+
+    # -- the stages -------------------------------------------------------------------------
+
+    def prepare(self, scene: Scene, prepared=None) -> SceneGeometry:
+        """Build the scene's triangles (or take a PreparedScene's) and upload them (skipped
+        while the objects are unchanged)."""
+        key = prepared.geometry_key if prepared is not None else geometry_key(scene)
+        if key != self.geometry_key:
+            from ..pipeline.renderer import texture_buffers, triangle_flags
+            geometry = prepared.geometry if prepared is not None else build_geometry(scene)
+            if max(geometry.triangle_count, len(geometry.color)) >= EXACT_FLOAT_INTS:
+                raise DeviceError(f"{scene.source}: the opengl backend takes fewer than 2^24 "
+                                  f"triangles and objects (the scene has "
+                                  f"{geometry.triangle_count} triangles)")
+            flags = triangle_flags(geometry)
+            self._rows_texture("records", triangle_rows(geometry, flags))
+            ids, (w, h) = row_texture_data(np.zeros((geometry.triangle_count, 4)), self.tex_width)
+            ids = np.zeros(w * h, np.uint32)
+            ids[:geometry.triangle_count] = geometry.prim_id
+            self._texture("prim_ids", (w, h), ids, components=1, dtype="u4")
+            colours = np.zeros((len(geometry.color), 4), np.float32)
+            colours[:, :3] = geometry.color
+            self._rows_texture("colors", colours)
+            self._rows_texture("shading", shading_rows(geometry))
+            texels, infos = texture_buffers(geometry)
+            self._rows_texture("texels", texels)
+            self._texture_info = np.stack([infos["first"], infos["width"], infos["height"],
+                                           np.zeros(len(infos), np.int32)], axis=1).astype(np.int32)
+            self._geometry, self.geometry_key = geometry, key
+        return self._geometry
+
+    def render(self, scene, imaging_time: float | None = None) -> Image:
+        """Render `scene` (a Scene, or a PreparedScene of tbuffer.prepare at imaging_time:
+        the interface of Renderer.render; its geometry is used as it is), as Renderer.render: with shutter > 0 RGB averages the imaging-time
+        samples, with render.spp = N each imaging time is N passes at sub-pixel positions
+        (tbuffer.camera.subpixel_offsets) and one more at the pixel centres of the latest
+        time gives T, Z, ID, OBJ and D. SceneError for the features this back end lacks
+        (check_supported)."""
+        t_start = time.perf_counter()
+        from ..prepared import PreparedScene
+        prepared = None
+        if isinstance(scene, PreparedScene):
+            prepared, scene = scene, scene.scene
+            if imaging_time is not None:
+                scene = scene.copy()
+                scene.camera.time = float(imaging_time)
+        elif imaging_time is not None:
+            raise TypeError("imaging_time is for a prepared scene (set scene.camera.time)")
+        check_supported(scene)                          # before any geometry is built
+        geometry = self.prepare(scene, prepared)
+        check_supported(scene, geometry)
+        check_renderable(scene, geometry)
+        cam = scene.camera
+        basis = cam.basis()
+        times = imaging_times(cam)
+        spp = scene.render.spp
+        passes = [(ti, tuple(o)) for ti in range(len(times))
+                  for o in subpixel_offsets(cam, spp, ti)]
+        if spp > 1:
+            passes.append((len(times) - 1, None))
+        timings = {"setup": 0.0, "tbuffer": 0.0, "shading": 0.0, "channels": 0.0}
+        rgb_sum = None
+        for ti, offset in passes:
+            t_from = float(times[ti])
+            key, colour = self._render_pass(scene, geometry, basis, t_from,
+                                            offset or (0.5, 0.5), timings,
+                                            channels=(ti, offset) == passes[-1])
+            if offset is None or len(passes) == 1:  # (the channels' pass: unlit)
+                continue
+            if rgb_sum is None:
+                rgb_sum = colour[..., :3].astype(np.float64)
+            else:
+                rgb_sum += colour[..., :3]
+        t0 = time.perf_counter()
+        rgb = colour[..., :3] if len(passes) == 1 else \
+            (rgb_sum / (len(times) * spp)).astype(np.float32)
+        img = self._image(scene, geometry, t_from, key, colour, rgb)
+        img.info.update({"samples": len(times), "spp": spp, "visibility_path": self.last_path,
+                         "imaging_times": [float(t) for t in times]})
+        timings["channels"] += time.perf_counter() - t0
+        timings["total"] = time.perf_counter() - t_start
+        img.timings.update(timings)
+        return img
+
+    def _render_pass(self, scene, geometry, basis, t_from, sample, timings, channels=True):
+        """One imaging time at one sub-pixel position (sample: in the pixel, (0.5, 0.5) its
+        centre): returns the read-backs channels (H, W, 4) uint32 (ID, OBJ, bits of T and
+        Z; None unless `channels`) and colour (H, W, 4) float32 (rgb, D)."""
+        t0 = time.perf_counter()
+        frames = pack_scene_frames(scene, basis, t_from)
+        self._texture("frames", (len(FRAME_MEMBERS), len(frames)), frame_rows(frames))
+        t1 = time.perf_counter()
+        keys_tex, _, colour_tex, _, vis_fbo, res_fbo = self._framebuffers(basis.width, basis.height)
+        self._visibility(scene, geometry, basis, sample, vis_fbo)
+        self.ctx.finish()
+        t2 = time.perf_counter()
+        self._resolve(scene, basis, sample, t_from, keys_tex, res_fbo)
+        W, H = basis.width, basis.height
+        colour = np.empty((H, W, 4), np.float32)      # (fresh: the Image keeps views)
+        res_fbo.read_into(colour, components=4, dtype="f4", attachment=0)
+        key = None
+        if channels:
+            key = np.empty((H, W, 4), np.uint32)
+            res_fbo.read_into(key, components=4, dtype="u4", attachment=1)
+        t3 = time.perf_counter()
+        timings["setup"] += t1 - t0
+        timings["tbuffer"] += t2 - t1
+        timings["shading"] += t3 - t2
+        return key, colour
+
+    def _view_uniforms(self, prog, basis: CameraBasis, sample):
+        for name, v in view_uniform_values(basis, sample).items():
+            set_uniform(prog, name, v)
+
+    def _bind(self, prog, textures: dict, first_unit: int = 0):
+        for unit, (uniform, name) in enumerate(textures.items(), first_unit):
+            tex = self._textures[name] if isinstance(name, str) else name
+            tex.use(location=unit)
+            set_uniform(prog, uniform, unit)
+
+    # The setup pass's row per triangle (glsl/setup.vert), as the visibility pass reads it
+    SETUP_VARYINGS = SETUP_VARYINGS
+    SETUP_FORMAT = "4f 4f 4f 4f 4f 1f 4f 4f/i"
+    SETUP_ATTRIBUTES = ("a_edge0", "a_edge1", "a_edge2", "a_den", "a_box", "a_num", "a_corners",
+                        "a_corner2")
+    SETUP_BYTES = 29 * 4
+
+    def _doppler_uniforms(self, scene, prog):
+        """The spectral tables of tbuffer/spectral.py (built once per materials, light
+        spectra and velocity range) as row textures, the DopplerView as uniforms."""
+        from ..spectral import build_doppler_tables, doppler_tables_key
+        key = doppler_tables_key(scene, None)
+        if key != getattr(self, "_doppler_key", None):
+            tables = build_doppler_tables(scene)
+            self._rows_texture("table1d", tables.table1d)
+            self._rows_texture("table2d", tables.table2d)
+            material = np.zeros((len(tables.material_of_object), 4), np.float32)
+            material[:, 0] = tables.material_of_object
+            self._rows_texture("material", material)
+            self._doppler_tables, self._doppler_key = tables, key
+        tables = self._doppler_tables
+        dv = doppler_view(tables, scene.render.searchlight)
+        write_uniform(prog, "u_xyz_to_rgb", dv["xyz_to_rgb"][:, :3].astype(np.float32))
+        for name in ("grid1", "grid2"):
+            set_uniform(prog, "u_" + name, tuple(float(v) for v in dv[name]))
+        for name in ("n1", "n2", "searchlight", "light_table_row"):
+            set_uniform(prog, "u_" + name, int(dv[name]))
+        set_uniform(prog, "u_spectra", int(dv["spectra"]))
+        spectrum = np.zeros((max(len(scene.lights), 1), 2), np.float32)
+        if len(scene.lights):
+            spectrum[:len(scene.lights)] = np.asarray(tables.light_rows)[:, :2]
+        write_uniform(prog, "u_light_spectrum", spectrum)
+        self._bind(prog, {"u_table1d": "table1d", "u_table2d": "table2d",
+                          "u_material": "material"}, first_unit=8)
+
+    def _visibility(self, scene, geometry, basis, sample, fbo):
+        """The visibility pass into fbo: the point path (a vertex per triangle sets it up
+        and draws a point over its bound), and where some triangle's bound is too wide for
+        a point, the quad path instead (the setup pass by transform feedback, then a quad
+        or a dilated triangle per triangle). One draw either way, in reverse triangle
+        order, so ties keep the larger index. The exact test is per fragment."""
+        import moderngl
+        ctx = self.ctx
+        n = geometry.triangle_count
+        fbo.use()
+        fbo.viewport = (0, 0, basis.width, basis.height)
+        fbo.color_mask = (True, True, False, False)
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
+        self.last_path = "points"
+        if not n:
+            return
+        textures = {"u_records": "records", "u_frames": "frames"}
+        ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
+        ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
+        ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
+        points = self._program("visibility_points.vert", "visibility.frag")
+        self._setup_uniforms(points, basis, sample, n, textures)
+        set_uniform(points, "u_point_max", self.point_max)
+        self._vao(points).render(moderngl.POINTS, vertices=n)
+        marker = np.frombuffer(fbo.read(viewport=(0, 0, 1, 1), components=2, dtype="u4"),
+                               np.uint32)
+        if marker[0] == MARKER:                 # the quad path
+            self.last_path = "quads"
+            setup = self._program("setup.vert", None, varyings=self.SETUP_VARYINGS)
+            self._setup_uniforms(setup, basis, sample, n, textures)
+            rows = self._setup_rows(n)
+            self._vao(setup).transform(rows, moderngl.POINTS, vertices=n)
+            fbo.use()
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
+            ctx.enable(moderngl.DEPTH_TEST)
+            ctx.depth_func = ">"
+            prog = self._program("visibility.vert", "visibility.frag")
+            self._view_uniforms(prog, basis, sample)
+            set_uniform(prog, "u_triangles", n)
+            self._vao(prog, rows).render(moderngl.TRIANGLE_STRIP, vertices=4, instances=n)
+        ctx.disable(moderngl.DEPTH_TEST)
+
+    def _setup_uniforms(self, prog, basis, sample, triangles, textures):
+        """What tb_setup.glsl reads: the view, the triangle count, the back-face cull, the
+        records and frames."""
+        self._view_uniforms(prog, basis, sample)
+        set_uniform(prog, "u_triangles", triangles)
+        set_uniform(prog, "u_cull_back", 1)
+        self._bind(prog, textures)
+
+    def _setup_rows(self, triangles: int):
+        """The setup pass's output buffer (kept while the triangle count stays)."""
+        size = triangles * self.SETUP_BYTES
+        rows = self.__dict__.get("_rows")
+        if rows is None or rows.size != size:
+            if rows is not None:
+                rows.release()
+            rows = self._rows = self.ctx.buffer(reserve=size)
+        return rows
+
+    def _vao(self, prog, rows=None):
+        """prog's vertex array: no attributes, or the setup rows per instance (quads)."""
+        cache = self.__dict__.setdefault("_vaos", {})
+        key = (id(prog), id(rows))
+        if key not in cache:
+            if rows is None:
+                content = []
+            else:
+                content = [(rows, self.SETUP_FORMAT, *self.SETUP_ATTRIBUTES)]
+            cache[key] = self.ctx.vertex_array(prog, content)
+        return cache[key]
+
+    def _resolve(self, scene, basis, sample, t_from, keys_tex, fbo):
+        import moderngl
+        lights = scene.lights
+        # desktop GL: the double hit distance (WebGL2 takes the float one, TB_FP64 0)
+        doppler = bool(scene.render.doppler)
+        fp64 = not self.webgl_subset
+        prog = self._program("fullscreen.vert", "resolve.frag",
+                             header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
+                             TB_TEXTURES=max(len(self._texture_info), 1),
+                             TB_LIGHTS=max(len(lights), 1), TB_FP64=int(fp64),
+                             TB_DOPPLER=int(doppler))
+        if doppler:
+            self._doppler_uniforms(scene, prog)
+        self._view_uniforms(prog, basis, sample)
+        self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
+                          "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",
+                          "u_prim_ids": "prim_ids"})
+        for name, rows in light_uniform_values(scene).items():
+            write_uniform(prog, name, rows)
+        write_uniform(prog, "u_texture_info", self._texture_info)
+        set_uniform(prog, "u_lights", len(lights))
+        set_uniform(prog, "u_x_from", tuple(float(v) for v in
+                                            np.float32([*basis.position, t_from])))
+        t_hi = np.float32(t_from)
+        set_uniform(prog, "u_t_from", (float(t_hi), float(np.float32(t_from - float(t_hi)))))
+        set_uniform(prog, "u_c", float(scene.c))
+        set_uniform(prog, "u_ambient", float(scene.render.ambient))
+        set_uniform(prog, "u_lambert", int(scene.render.shading == "lambert"))
+        fbo.depth_mask = False                  # (the clear too keeps the depth)
+        fbo.use()
+        fbo.viewport = (0, 0, basis.width, basis.height)
+        background = scene.render.background
+        ctx = self.ctx
+        ctx.disable(moderngl.BLEND)
+        ctx.enable(moderngl.DEPTH_TEST)
+        empty = self._program("fullscreen.vert", "background.frag")
+        set_uniform(empty, "u_background", tuple(float(v) for v in background))
+        ctx.depth_func = "=="                   # nothing written: the background
+        self._vao(empty).render(moderngl.TRIANGLES, vertices=3)
+        ctx.depth_func = "<"                    # a key written: shaded
+        self._vao(prog).render(moderngl.TRIANGLES, vertices=3)
+        ctx.disable(moderngl.DEPTH_TEST)
+
+    def _image(self, scene, geometry, t_from, channels, colour, rgb) -> Image:
+        """The Image from the read-backs of the pass at the pixel centres of the latest
+        imaging time t_from: channels (H, W, 4) uint32 (ID, OBJ, bits of T and Z), colour
+        (H, W, 4) float32 (rgb, D); rgb (H, W, 3) the passes' average."""
+        info = {"renderer": "tbuffer", "backend": BACKEND, "device": self.device_name,
+                "scene": scene.name, "triangles": geometry.triangle_count,
+                "polygons": geometry.polygons, "degenerate_skipped": geometry.degenerate,
+                "samples": 1, "spp": 1, "imaging_times": [float(t_from)]}
+        # views into the two read-backs, no copies (Image.channels makes them contiguous
+        # for the EXR)
+        channels = channels.view(np.float32)
+        return Image(rgb=rgb, t=channels[..., 2], z=channels[..., 3],
+                     prim_id=channels[..., 0].view(np.uint32),
+                     obj_id=channels[..., 1].view(np.uint32), timings={}, info=info,
+                     extra={"D": colour[..., 3]})
+
+
+def view_uniform_values(basis: CameraBasis, sample) -> dict:
+    """The View's uniforms (tb_common.glsl, tb_setup.glsl): the pixel grid through `sample`
+    of each pixel (frame_setup.pack_view), in float32, as tuples."""
+    ox, oy = sample[0] - 0.5, sample[1] - 0.5
+    p00 = basis.p00 + ox * basis.px + oy * basis.py if ox or oy else basis.p00
+    values = {"u_p00": p00, "u_sample": sample, "u_px": basis.px, "u_py": basis.py,
+              "u_size": (basis.width, basis.height),
+              "u_forward": basis.forward, "u_right": basis.right, "u_up": basis.up,
+              "u_tan": (basis.tan_half_fov * basis.aspect, basis.tan_half_fov)}
+    return {name: tuple(float(x) for x in np.asarray(v, np.float32).ravel())
+            for name, v in values.items()}
+
+
+def doppler_view(tables, searchlight: bool):
+    """The DopplerView record (cl/tb_spectral.h) of DopplerTables (no palette maps here)."""
+    from ..pipeline.resolve import pack_doppler_view
+    from ..spectral import xyz_to_rgb_matrix
+    return pack_doppler_view(tables, searchlight, 0, xyz_to_rgb_matrix(),
+                             tables.light_table_row)[0]
+
+
+def light_uniform_values(scene: Scene) -> dict:
+    """resolve.frag's light arrays (at least one row): positions (xyz, w: frame) and RGB
+    intensities, (L, 4) and (L, 3) float32."""
+    lights = scene.lights
+    positions = np.zeros((max(len(lights), 1), 4), np.float32)
+    intensity = np.zeros((max(len(lights), 1), 3), np.float32)
+    for i, light in enumerate(lights):
+        positions[i] = [*light.position, scene.frame_index(light.frame)]
+        intensity[i] = light_rgb(light)
+    return {"u_light_position": positions, "u_light_intensity": intensity}
+
+
+def float_depth(texture, width: int, height: int) -> None:
+    """Give moderngl's depth texture (DEPTH_COMPONENT24) DEPTH_COMPONENT32F storage: the
+    visibility pass's depth is a float that must keep every bit (WebGL2 has the format as
+    it is). Through EGL's function lookup, on the context moderngl made current."""
+    import ctypes
+    egl = ctypes.CDLL("libEGL.so.1")
+    egl.eglGetProcAddress.restype = ctypes.c_void_p
+    egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+    u, i = ctypes.c_uint, ctypes.c_int
+
+    def gl(name, *args):
+        address = egl.eglGetProcAddress(name.encode())
+        if not address:
+            raise DeviceError(f"the opengl backend: EGL has no {name}")
+        return ctypes.CFUNCTYPE(None, *args)(address)
+
+    GL_TEXTURE_2D, GL_DEPTH_COMPONENT32F, GL_DEPTH_COMPONENT, GL_FLOAT = 0x0DE1, 0x8CAC, 0x1902, 0x1406
+    gl("glBindTexture", u, u)(GL_TEXTURE_2D, texture.glo)
+    gl("glTexImage2D", u, i, i, i, i, i, u, u, ctypes.c_void_p)(
+        GL_TEXTURE_2D, 0, GL_DEPTH_COMPONENT32F, width, height, 0, GL_DEPTH_COMPONENT,
+        GL_FLOAT, None)
+    gl("glBindTexture", u, u)(GL_TEXTURE_2D, 0)
+
+
+def set_uniform(prog, name: str, value) -> None:
+    """prog[name] = value, where the compiler kept the uniform (it drops unused ones)."""
+    try:
+        prog[name].value = value
+    except KeyError:
+        pass
+
+
+def write_uniform(prog, name: str, array: np.ndarray) -> None:
+    """An array uniform from its packed rows (float32 or int32)."""
+    try:
+        u = prog[name]
+    except KeyError:
+        return
+    u.write(np.ascontiguousarray(array).tobytes()[:u.array_length * u.dimension * 4])

@@ -1,0 +1,643 @@
+"""The OpenGL back end (tbuffer/opengl, docs/opengl.md) against the OpenCL T-Buffer on every
+built-in scene it supports, against the closed forms the OpenCL tests hold, its shared
+formulas against the reference, and its errors for what it lacks. Skips where EGL or
+moderngl is missing (the `gl` fixture of conftest.py); TBUFFER_REQUIRE_OPENGL=1 (.ci/run)
+makes that a failure."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+import tbuffer
+from tbuffer.errors import SceneError
+from tbuffer.image import BACKGROUND_ID, read_exr
+from tbuffer.tools import reference
+
+from conftest import saved_on_failure, scene_from_toml
+
+BUILTIN_SUPPORTED = ("bars", "bars_approach", "bars_blur", "lattice", "spheres", "teapot",
+                     "textured", "doppler_lamps", "doppler_lattice_05", "doppler_lattice_09",
+                     "doppler_lattice_09_shift_only")
+BUILTIN_UNSUPPORTED = {"shadow_box": "shadows", "shadow_sphere": "shadows"}
+
+
+def test_the_builtin_lists_name_every_builtin_scene():
+    assert set(BUILTIN_SUPPORTED) | set(BUILTIN_UNSUPPORTED) == set(tbuffer.builtin_names())
+
+
+def outlines(prim_id: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels next to (or on) a change of triangle id, 8-neighbourhood."""
+    edge = np.zeros(prim_id.shape, bool)
+    for axis in (0, 1):
+        step = np.diff(prim_id, axis=axis) != 0
+        lo = [slice(None)] * 2
+        hi = [slice(None)] * 2
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        edge[tuple(lo)] |= step
+        edge[tuple(hi)] |= step
+    return ndimage.binary_dilation(edge, iterations=1)
+
+
+def assert_agrees(gl_img, cl_img, name: str):
+    """Issue 28's agreement: >= 99.9% of covered pixels the same triangle and the rest on
+    outlines; median |dT| <= 1e-4 of the time scale (the light time to what is seen, or the
+    imaging time's size); RGB within 1% on >= 99.5% of the pixels."""
+    with saved_on_failure(name, opengl=gl_img, opencl=cl_img):
+        covered = gl_img.covered | cl_img.covered
+        assert covered.sum() > 100, "the comparison needs something in view"
+        differ = (gl_img.prim_id != cl_img.prim_id) & covered
+        assert differ.sum() <= 1e-3 * covered.sum(), f"{differ.sum()} of {covered.sum()}"
+        assert np.all(outlines(cl_img.prim_id)[differ]), "an id differs off the outlines"
+        same = gl_img.covered & cl_img.covered & ~differ
+        z = cl_img.z[same].astype(np.float64)
+        scale = max(float(np.median(z)), 1.0)
+        dt = np.abs(gl_img.t[same].astype(np.float64) - cl_img.t[same])
+        assert np.median(dt) <= 1e-4 * scale
+        np.testing.assert_array_equal(gl_img.t[~covered], cl_img.t[~covered])
+        np.testing.assert_array_equal(gl_img.obj_id[~differ], cl_img.obj_id[~differ])
+        ref = np.abs(cl_img.rgb).max(axis=2)
+        err = np.abs(gl_img.rgb - cl_img.rgb).max(axis=2)
+        close = err <= 0.01 * np.maximum(ref, 1e-3)
+        assert close.mean() >= 0.995, f"RGB within 1% on {close.mean():.4%}"
+        d_gl, d_cl = gl_img.extra["D"], cl_img.extra["D"]
+        np.testing.assert_allclose(d_gl[same], d_cl[same], rtol=1e-4)
+
+
+@pytest.mark.parametrize("name", BUILTIN_SUPPORTED)
+def test_builtin_scenes_agree_with_the_opencl_tbuffer(gl, renderer, name):
+    scene = tbuffer.load_scene(name, width=160, height=120)
+    assert_agrees(gl.render(scene), renderer.render(scene), f"opengl_{name}")
+
+
+@pytest.mark.parametrize("beta", [(0.9, 0.0, 0.0), (0.99, 0.0, 0.0), (0.0, 0.0, -0.9),
+                                  (-0.6, 0.3, -0.6)])
+def test_the_teapot_agrees_at_speed(gl, renderer, beta):
+    scene = tbuffer.load_scene("teapot", width=200, height=150, beta=beta)
+    img = gl.render(scene)
+    assert img.info["visibility_path"] == "points"      # every bound fits in a point
+    assert_agrees(img, renderer.render(scene), f"opengl_teapot_{beta}")
+
+
+def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path):
+    """A wall of wide triangles (bounds wider than a point): the quad path, with the
+    dilated-triangle bound for the bounded ones; the same image as the OpenCL T-Buffer."""
+    from scenes import build_scene, camera, plane, ship
+    scene = build_scene(tmp_path, camera=camera([0.5, 0.0, 1.0], [0.5, 0.0, -1.0], fov=70.0,
+                                                width=120, height=90, time=2.5),
+                        render={"shading": "lambert", "ambient": 0.2},
+                        frames=[ship([0.7, 0.2, 0.3], "wall")],
+                        objects=[plane([0.0, 0.0, -6.0], [40.0, 40.0], frame="wall",
+                                       normal=[0.2, 0.1, 1.0], divisions=6)])
+    img = gl.render(scene)
+    assert img.info["visibility_path"] == "quads"
+    assert_agrees(img, renderer.render(scene), "opengl_quads")
+    page = render_in_webgl2(scene)                  # the page's quad path too
+    assert_agrees(page, renderer.render(scene), "webgl_page_quads")
+
+
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("doppler_lamps", None),
+                                        ("textured", None)])
+def test_the_webgl2_subset_renders_the_same_image(gl, renderer, name, beta):
+    """Every shader built as GLSL ES 3.00 with the float hit distance (what a WebGL2 page
+    runs) agrees with the OpenCL T-Buffer as well: ids and colours as above, T and Z to
+    float32 accuracy."""
+    webgl = tbuffer.GLRenderer(context=gl.ctx, webgl_subset=True)
+    scene = tbuffer.load_scene(name, width=160, height=120, beta=beta)
+    img, ref = webgl.render(scene), renderer.render(scene)
+    assert_agrees(img, ref, f"webgl_{name}")
+    same = img.covered & ref.covered & (img.prim_id == ref.prim_id)
+    np.testing.assert_allclose(img.z[same], ref.z[same], rtol=2e-5)
+
+
+# The closed forms of tests/test_tbuffer.py, run on the OpenGL renderer as they are.
+def test_penrose_outline_is_a_circle(gl, tmp_path, save_on_failure):
+    import test_tbuffer
+    for beta, center, time in ([0.9, 0.0, 0.0], [0.0, 0.0, -10.0], 10.0), \
+            ([0.0, 0.0, 0.9], [0.0, 0.0, -30.0], 13.6), ([0.6, 0.5, 0.0], [1.0, -1.0, -8.0], 6.0):
+        test_tbuffer.test_penrose_sphere_outline_is_a_circle(gl, tmp_path, save_on_failure,
+                                                             beta, center, time)
+
+
+def test_small_objects_appear_where_aberration_puts_them(gl, tmp_path):
+    import test_tbuffer
+    test_tbuffer.test_small_objects_appear_where_aberration_puts_them(gl, tmp_path)
+
+
+def test_t_channel_on_a_moving_plane_is_analytic(gl, tmp_path):
+    import test_tbuffer
+    test_tbuffer.test_t_channel_on_a_moving_plane_is_analytic(gl, tmp_path)
+
+
+def test_beta_zero_is_the_classical_image(gl, tmp_path):
+    import test_tbuffer
+    test_tbuffer.test_beta_zero_is_the_classical_image(gl, tmp_path)
+
+
+def test_lights_in_other_frames_agree(gl, renderer, tmp_path):
+    """A lamp at rest in the camera frame lights a moving box (retarded position,
+    aberration into the box's frame), one in the box's frame the sphere at rest."""
+    import test_tbuffer
+    scene = scene_from_toml(test_tbuffer.TWO_OBJECTS.format(bx=0.8, bz=-0.3).replace(
+        'frame = "ship"\nposition = [0.0, 6.0, -2.0]', 'frame = "camera"\nposition = [0.0, 6.0, -2.0]')
+        + '[[lights]]\nframe = "ship"\nposition = [3.0, 2.0, -4.0]\nintensity = [20.0, 10.0, 5.0]\n',
+        tmp_path)
+    assert {scene.frame_index(l.frame) for l in scene.lights} == {0, 1}
+    assert_agrees(gl.render(scene), renderer.render(scene), "opengl_lights")
+
+
+DUPLICATES = """
+[camera]
+position = [0.0, 0.0, 0.0]
+look_at = [0.0, 0.0, -1.0]
+fov = 40.0
+width = 64
+height = 48
+[render]
+shading = "flat"
+[[frames]]
+name = "ship"
+beta = [0.2, 0.0, 0.3]
+""" + "".join(f"""
+[[objects]]
+shape = "plane"
+frame = "ship"
+center = [0.0, 0.0, -5.0]
+normal = [0.0, 0.0, 1.0]
+size = [3.0, 3.0]
+divisions = 3
+color = [{0.2 * k}, 0.5, 0.5]
+""" for k in range(4))
+
+
+def test_coplanar_duplicates_resolve_to_the_larger_index(gl, renderer, tmp_path):
+    """Four copies of one plane: every covered pixel shows the last copy's triangle (equal
+    keys: the larger index), as the OpenCL key's tie-break."""
+    scene = scene_from_toml(DUPLICATES, tmp_path)
+    img, ref = gl.render(scene), renderer.render(scene)
+    assert img.covered.sum() > 500
+    assert np.all(img.obj_id[img.covered] == 3)
+    np.testing.assert_array_equal(img.prim_id, ref.prim_id)
+
+
+def test_exr_has_the_opencl_channels(gl, tmp_path):
+    scene = tbuffer.load_scene("spheres", width=64, height=48)
+    out = gl.render(scene).save(tmp_path / "gl.exr")
+    back = read_exr(out)
+    assert set(back.channels()) == {"R", "G", "B", "T", "Z", "ID", "OBJ", "D"}
+    assert back.prim_id.dtype == np.uint32 and (back.prim_id == BACKGROUND_ID).any()
+
+
+def test_nothing_in_view_is_all_background(gl, renderer):
+    """The camera turned around: no key is written, every channel is the background's."""
+    scene = tbuffer.load_scene("spheres", width=32, height=24)
+    cam = scene.camera
+    cam.look_at = 2 * np.asarray(cam.position) - np.asarray(cam.look_at)
+    img, ref = gl.render(scene), renderer.render(scene)
+    assert not img.covered.any() and not ref.covered.any()
+    for a, b in ((img.rgb, ref.rgb), (img.t, ref.t), (img.z, ref.z), (img.obj_id, ref.obj_id),
+                 (img.extra["D"], ref.extra["D"])):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN_UNSUPPORTED))
+def test_unsupported_features_are_one_clear_error(gl, name):
+    scene = tbuffer.load_scene(name, width=32, height=24)
+    with pytest.raises(SceneError, match=f"opengl backend does not support .*{BUILTIN_UNSUPPORTED[name]}"):
+        gl.render(scene)
+
+
+def test_doppler_of_textured_objects_is_an_error(gl):
+    scene = tbuffer.load_scene("textured", width=32, height=24)
+    scene.render.doppler = True
+    with pytest.raises(SceneError, match="opengl backend does not support spectral Doppler "
+                                         "colour of textured"):
+        gl.render(scene)
+
+
+# The Doppler closed forms and checks of tests/test_spectral.py on the OpenGL renderer.
+@pytest.mark.parametrize("name", ["teapot", "doppler_lamps"])
+@pytest.mark.parametrize("searchlight", [True, False])
+def test_doppler_at_rest_is_the_plain_image(gl, name, searchlight):
+    import test_spectral
+    test_spectral.test_beta_zero_gives_the_non_doppler_image(gl, name, searchlight)
+
+
+def test_doppler_d_channel_and_example_scenes(gl, tmp_path):
+    import test_spectral
+    test_spectral.test_exr_has_the_d_channel(gl, tmp_path)
+    test_spectral.test_doppler_example_scenes(gl)
+
+
+def test_doppler_colour_agrees_with_the_ray_tracer(gl, tracer, tmp_path, save_on_failure):
+    import test_spectral
+    for name, searchlight in (("doppler_lattice_09", True), ("saturated", False)):
+        test_spectral.test_both_renderers_agree_on_doppler_colour(gl, tracer, tmp_path,
+                                                                  save_on_failure, name,
+                                                                  searchlight)
+
+
+def test_translucent_objects_are_an_error(gl, tmp_path):
+    scene = scene_from_toml(DUPLICATES.replace("divisions = 3", "divisions = 3\nopacity = 0.5", 1),
+                            tmp_path)
+    with pytest.raises(SceneError, match="opengl backend does not support translucent"):
+        gl.render(scene)
+
+
+@pytest.mark.parametrize("background", [[0.0, 0.0, 0.0], [0.1, 0.2, 0.3]])
+def test_empty_pixels_hold_the_background_after_a_covered_frame(gl, tmp_path, background):
+    import test_tbuffer
+    test_tbuffer.test_empty_pixels_hold_the_background_after_a_covered_frame(gl, tmp_path,
+                                                                            background)
+
+
+def test_objects_changed_in_place_are_rebuilt(gl):
+    import test_tbuffer
+    test_tbuffer.test_objects_changed_in_place_are_rebuilt(gl)
+
+
+def test_images_kept_by_the_caller_are_never_overwritten(gl):
+    import test_tbuffer
+    test_tbuffer.test_images_kept_by_the_caller_are_never_overwritten(gl)
+
+
+def test_camera_inside_an_object_is_an_error(gl, tmp_path):
+    import test_tbuffer
+    test_tbuffer.test_camera_inside_object_is_an_error(gl, tmp_path)
+
+
+def run_cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.slow
+def test_cli_backend_opengl_writes_the_channels(gl, tmp_path):
+    r = run_cli("render", "teapot", "--backend", "opengl", "--width", "48", "--height", "32",
+                "-o", "t.exr", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert set(read_exr(tmp_path / "t.exr").channels()) >= {"T", "Z", "ID", "OBJ", "D"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("args, message", [
+    (["shadow_box", "--backend", "opengl"], "the opengl backend does not support shadows"),
+    (["teapot", "--backend", "opengl", "--device", "0"], "--device picks an OpenCL device"),
+    (["teapot", "--backend", "vulkan"], "Invalid value for '--backend'"),
+])
+def test_cli_errors_are_one_line_exit_2_no_file(gl, tmp_path, args, message):
+    r = run_cli("render", *args, "-o", "x.exr", cwd=tmp_path)
+    assert r.returncode == 2
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "x.exr").exists()
+
+
+@pytest.mark.slow
+def test_batch_job_renderer_opengl(gl, tmp_path):
+    (tmp_path / "job.toml").write_text(
+        'scene = "spheres"\nrenderer = "opengl"\noutput = "f_{index}.exr"\nwidth = 32\n'
+        'height = 24\n[sweep]\ntime = [0.0, 1.0]\n')
+    r = subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "batch", "job.toml", "-j", "1",
+                        "-q"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    ref = tbuffer.Renderer().render(tbuffer.load_scene("spheres", width=32, height=24, time=1.0))
+    np.testing.assert_array_equal(read_exr(tmp_path / "f_1.exr").prim_id, ref.prim_id)
+
+
+# Part 3 of issue 28: the GLSL takes cl/tb_formulas.h's macros as they are (one source);
+# here each GLSL function runs on random inputs, through transform feedback, against the
+# textbook reference, as tests/test_formulas.py runs the OpenCL variants.
+N = 256
+RNG = np.random.default_rng(28)
+C = 1.7
+BETAS = [np.array(b) for b in ([0.9, 0.0, 0.0], [0.3, -0.5, 0.6], [0.0, 0.0, -0.99],
+                               [1e-4, 2e-4, 0.0], [0.0, 0.0, 0.0])]
+
+
+def glsl_formulas(gl, beta, inputs, origin=None, origin_time=0.0):
+    from tbuffer.opengl.renderer import FRAME_MEMBERS, frame_rows, set_uniform
+    from tbuffer.opengl.shaders import program_source
+    from tbuffer.pipeline.frame_setup import pack_frames
+    origins = None if origin is None else [(np.asarray(origin), origin_time)]
+    frames = pack_frames([beta], np.zeros(3), 0.0, C, origins=origins)
+    gl._texture("frames", (len(FRAME_MEMBERS), 1), frame_rows(frames))
+    outs = ["o_ray_direction", "o_camera_ray", "o_object_event", "o_back"]
+    prog = gl.ctx.program(vertex_shader=program_source("formula_check.vert",
+                                                       {"TB_TEX_WIDTH": gl.tex_width}),
+                          varyings=outs)
+    gl._bind(prog, {"u_frames": "frames"})
+    set_uniform(prog, "u_c", C)
+    data = np.ascontiguousarray(inputs, np.float32)
+    vbo = gl.ctx.buffer(data.tobytes())
+    out = gl.ctx.buffer(reserve=len(data) * 14 * 4)
+    vao = gl.ctx.vertex_array(prog, [(vbo, "4f", "a_in")])
+    import moderngl
+    vao.transform(out, moderngl.POINTS, vertices=len(data))
+    rows = np.frombuffer(out.read(), np.float32).reshape(len(data), 14)
+    for o in (vao, vbo, out, prog):
+        o.release()
+    return rows[:, 0:3], rows[:, 3:6], rows[:, 6:10], rows[:, 10:14]
+
+
+def unit(n):
+    v = RNG.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("beta", BETAS, ids=["x 0.9", "oblique 0.84", "-z 0.99", "slow", "rest"])
+def test_glsl_formulas_against_the_reference(gl, beta):
+    d = unit(N)
+    inputs = np.zeros((N, 4))
+    inputs[:, :3] = d
+    ray, cam, _, _ = glsl_formulas(gl, beta, inputs)
+    _, _, want = reference.backward_ray(np.zeros(3), 0.0, d, beta, 1.0)
+    np.testing.assert_allclose(ray, want, rtol=2e-6, atol=2e-6, err_msg="ray_direction_in_frame")
+    cam = cam / np.linalg.norm(cam, axis=1, keepdims=True)
+    np.testing.assert_allclose(cam, reference.camera_direction(d, beta), rtol=0, atol=3e-6,
+                               err_msg="camera_ray")
+    origin, origin_time = np.array([1.0, -2.0, 0.5]), 3.0
+    e = np.zeros((N, 4))
+    e[:, :3] = RNG.uniform(-10, 10, (N, 3))
+    e[:, 3] = RNG.uniform(-10, 10, N)
+    e = e.astype(np.float32)
+    _, _, obj, back = glsl_formulas(gl, beta, e, origin, origin_time)
+    x_want, t_want = reference.boost(e[:, :3].astype(np.float64), e[:, 3].astype(np.float64),
+                                     beta, C, origin, origin_time)
+    scale = 1e-5 * (1 + np.abs(e).max()) * reference.gamma(beta) ** 2
+    np.testing.assert_allclose(obj[:, :3], x_want, atol=scale, err_msg="object_from_camera x")
+    np.testing.assert_allclose(obj[:, 3], t_want, atol=scale, err_msg="object_from_camera t")
+    np.testing.assert_allclose(back, e, atol=scale, err_msg="camera_from_object_vec")
+
+
+def test_the_glsl_takes_the_formulas_from_the_opencl_header():
+    """One source: the GLSL programs contain cl/tb_formulas.h's macros, and tb_common.glsl
+    writes no formula of its own (it calls the macros)."""
+    from tbuffer.opengl.shaders import glsl_file, program_source
+    from tbuffer.pipeline.opencl import kernel_dir
+    src = program_source("visibility.vert", {"TB_TEX_WIDTH": 16})
+    header = (kernel_dir() / "tb_formulas.h").read_text()
+    assert "#define TB_RAY_DIRECTION" in header and "#define TB_RAY_DIRECTION" in src
+    common = glsl_file("tb_common.glsl")
+    assert "TB_RAY_DIRECTION(" in common and "TB_CAMERA_RAY(" in common
+    assert "gamma - 1" not in common and "(gamma) - 1" not in common
+
+
+def test_gltf_factor_times_texture_and_agreement(gl, renderer, tracer, tmp_path):
+    """glTF base colour factors and textures: the closed form of tests/test_gltf.py at rest
+    (the OpenGL renderer in the OpenCL one's place), and agreement with OpenCL at 0.9c."""
+    import test_gltf
+    test_gltf.test_gltf_quad_at_rest_shows_factor_times_texture(gl, tracer, tmp_path)
+    test_gltf.write_glb(tmp_path / "q.glb")
+    scene = scene_from_toml(test_gltf.SCENE.replace("PATH", "q.glb").replace("SHADING", "lambert")
+                            .replace("BETA", "0.9"), tmp_path)
+    assert_agrees(gl.render(scene), renderer.render(scene), "opengl_gltf")
+
+
+# More closed forms of the OpenCL suite, with the OpenGL renderer in the OpenCL one's place
+# (their "tbuffer" variant).
+def test_smooth_coarse_sphere_matches_the_exact_sphere(gl, tracer, tmp_path):
+    import test_smooth_normals
+    test_smooth_normals.test_smooth_coarse_sphere_matches_the_exact_sphere("tbuffer", gl, tracer,
+                                                                           tmp_path)
+
+
+@pytest.mark.parametrize("shape", ["plane", "obj"])
+def test_a_quad_at_rest_shows_its_texture_at_the_analytic_uv(gl, tracer, tmp_path, shape):
+    import test_textures
+    test_textures.test_a_quad_at_rest_shows_its_texture_at_the_analytic_uv(shape, gl, tracer,
+                                                                           tmp_path)
+
+
+def test_slanted_edge_coverage_at_spp_matches_the_exact_pixel_areas(gl, tracer, tmp_path):
+    import test_antialiasing
+    test_antialiasing.test_slanted_edge_coverage_matches_the_exact_pixel_areas("tbuffer", gl,
+                                                                               tracer, tmp_path)
+
+
+def test_blur_streak_is_the_time_average_of_exact_masks(gl, tmp_path, save_on_failure):
+    import test_motion_blur
+    test_motion_blur.test_blur_streak_is_the_time_average_of_exact_masks(gl, tmp_path,
+                                                                         save_on_failure)
+    test_motion_blur.test_no_shutter_is_bit_identical_to_one_sample(gl, tmp_path)
+
+
+def test_frame_origins(gl, tmp_path):
+    import test_origins
+    test_origins.test_tbuffer_sees_the_centre_straight_ahead(tmp_path, gl)
+    test_origins.test_tbuffer_matches_the_independent_oracle_with_origins(tmp_path, gl)
+    test_origins.test_origin_time_is_a_shift_of_the_rest_positions(tmp_path, gl)
+
+
+LINK_PROGRAMS_JS = """
+const g = document.createElement('canvas').getContext('webgl2');
+if (!g) return {error: 'no WebGL2'};
+const out = {};
+for (const [name, [vs, fs, varyings]] of Object.entries(arguments[0])) {
+    const p = g.createProgram(), logs = [];
+    for (const [type, src] of [[g.VERTEX_SHADER, vs], [g.FRAGMENT_SHADER, fs]]) {
+        const s = g.createShader(type);
+        g.shaderSource(s, src);
+        g.compileShader(s);
+        if (!g.getShaderParameter(s, g.COMPILE_STATUS)) logs.push(g.getShaderInfoLog(s));
+        g.attachShader(p, s);
+    }
+    if (varyings.length) g.transformFeedbackVaryings(p, varyings, g.INTERLEAVED_ATTRIBS);
+    g.linkProgram(p);
+    if (!g.getProgramParameter(p, g.LINK_STATUS)) logs.push(g.getProgramInfoLog(p));
+    out[name] = logs.join('\\n');
+}
+return out;
+"""
+
+
+def test_the_shaders_compile_and_link_in_webgl2():
+    """Issue 28 part 2's first step: every program, built as a WebGL2 page would build it
+    (tbuffer.opengl.shaders.webgl_programs), compiles and links in headless Chromium's
+    WebGL2 (SwiftShader), transform feedback included."""
+    from conftest import _browser_or_skip
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from tbuffer.opengl.shaders import webgl_programs
+    chromium, driver = _browser_or_skip()
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
+              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
+        opts.add_argument(a)
+    d = webdriver.Chrome(service=Service(driver), options=opts)
+    try:
+        d.get("data:text/html,<title>webgl2</title>")
+        logs = d.execute_script(LINK_PROGRAMS_JS, webgl_programs())
+    finally:
+        d.quit()
+    assert "error" not in logs, logs
+    assert set(logs) == set(webgl_programs())
+    failed = {name: log for name, log in logs.items() if log}
+    assert not failed, failed
+
+
+def webgl2_driver():
+    """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do)."""
+    from conftest import _browser_or_skip
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    chromium, driver = _browser_or_skip()
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
+              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
+        opts.add_argument(a)
+    return webdriver.Chrome(service=Service(driver), options=opts)
+
+
+RENDER_JS = """
+const out = new TBufferGL(document.createElement('canvas')).render(arguments[0]);
+if (out.error) return out;
+return {colour: tbufferBase64(out.colour), channels: tbufferBase64(out.channels)};
+"""
+
+
+def render_in_webgl2(scene):
+    """The frame of `scene` that tbuffer/opengl/tbuffer_webgl.js renders in headless
+    Chromium (SwiftShader's WebGL2) from tbuffer.opengl.webgl.frame_payload, as an Image."""
+    from tbuffer.opengl.webgl import engine_source, frame_payload
+    payload = frame_payload(scene)
+    d = webgl2_driver()
+    try:
+        d.get("data:text/html,<title>tbuffer webgl</title>")
+        d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
+                         "window.tbufferBase64 = tbufferBase64;")
+        out = d.execute_script(RENDER_JS, payload)
+    finally:
+        d.quit()
+    assert "error" not in out, out
+    return page_image(scene, out)
+
+
+def page_image(scene, out) -> tbuffer.Image:
+    """An Image from the page's two read-backs (base64: rgb + D, ID OBJ T Z)."""
+    import base64
+    H, W = scene.camera.height, scene.camera.width
+    colour = np.frombuffer(base64.b64decode(out["colour"]), np.float32).reshape(H, W, 4)
+    channels = np.frombuffer(base64.b64decode(out["channels"]), np.uint32).reshape(H, W, 4)
+    return tbuffer.Image(rgb=colour[..., :3], t=channels[..., 2].view(np.float32),
+                         z=channels[..., 3].view(np.float32), prim_id=channels[..., 0],
+                         obj_id=channels[..., 1], extra={"D": colour[..., 3]})
+
+
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("spheres", None),
+                                        ("textured", None), ("doppler_lamps", None),
+                                        ("doppler_lattice_09_shift_only", None)])
+def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, name, beta):
+    """tbuffer/opengl/tbuffer_webgl.js in headless Chromium (SwiftShader's WebGL2), fed one
+    frame by tbuffer.opengl.webgl.frame_payload, renders the image of the OpenGL back end
+    (its WebGL2 subset) and so agrees with the OpenCL T-Buffer."""
+    scene = tbuffer.load_scene(name, width=96, height=72, beta=beta)
+    if scene.render.spp > 1:
+        scene.render.spp = 1                    # (the page has no sub-pixel passes yet)
+    page = render_in_webgl2(scene)
+    assert_agrees(page, renderer.render(scene), f"webgl_page_{name}")
+    local = tbuffer.GLRenderer(context=gl.ctx, webgl_subset=True).render(scene)
+    assert (page.prim_id == local.prim_id).mean() >= 0.999
+
+
+ORIGINS = """
+c = 1.3
+[camera]
+position = [0.4, -0.2, 1.0]
+look_at = [0.0, 0.3, -8.0]
+up = [0.1, 1.0, 0.0]
+fov = 55.0
+width = 80
+height = 64
+time = 3.5
+[render]
+shading = "lambert"
+ambient = 0.1
+[[frames]]
+name = "ship"
+beta = [0.7, 0.2, -0.4]
+origin = [1.0, -0.5, 2.0]
+origin_time = -1.5
+[[frames]]
+name = "slow"
+beta = [0.0, 0.0, 0.1]
+[[objects]]
+shape = "teapot"
+frame = "ship"
+center = [0.0, 0.0, -8.0]
+scale = 1.2
+[[objects]]
+shape = "sphere"
+frame = "slow"
+center = [-2.0, 1.0, -7.0]
+radius = 0.8
+[[lights]]
+frame = "camera"
+position = [0.0, 6.0, -2.0]
+intensity = [40.0, 40.0, 40.0]
+"""
+
+FRAME_SETUP_JS = """
+const [view, payload] = arguments;
+const setup = tbufferFrameSetup(view);
+const out = {frames: tbufferBase64(setup.frames), uniforms: setup.uniforms};
+payload.textures.frames = {width: 10, height: view.frames.length, kind: 'f32x4',
+                           data: out.frames};
+Object.assign(payload.uniforms, setup.uniforms);
+const img = new TBufferGL(document.createElement('canvas')).render(payload);
+if (img.error) return img;
+out.colour = tbufferBase64(img.colour);
+out.channels = tbufferBase64(img.channels);
+return out;
+"""
+
+
+def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path):
+    """tbufferFrameSetup (the page's per-frame setup: camera basis, each frame's boost and
+    imaging event about its origin event) gives the host's rows and uniforms, and the page
+    renders its own frame of a scene with two moving frames, origins and c = 1.3 as the
+    OpenCL T-Buffer does."""
+    import base64
+    from tbuffer.opengl.renderer import frame_rows, view_uniform_values
+    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    from tbuffer.pipeline.frame_setup import pack_scene_frames
+    scene = scene_from_toml(ORIGINS, tmp_path)
+    payload = frame_payload(scene)
+    del payload["textures"]["frames"]               # the page makes its own
+    d = webgl2_driver()
+    try:
+        d.get("data:text/html,<title>tbuffer webgl</title>")
+        d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
+                         "window.tbufferBase64 = tbufferBase64; "
+                         "window.tbufferFrameSetup = tbufferFrameSetup;")
+        out = d.execute_script(FRAME_SETUP_JS, view_of(scene), payload)
+    finally:
+        d.quit()
+    assert "error" not in out, out
+    basis = scene.camera.basis()
+    want = frame_rows(pack_scene_frames(scene, basis, scene.camera.time)).ravel()
+    got = np.frombuffer(base64.b64decode(out["frames"]), np.float32)
+    np.testing.assert_allclose(got, want, rtol=3e-7, atol=1e-12)
+    for name, value in view_uniform_values(basis, (0.5, 0.5)).items():
+        np.testing.assert_allclose(out["uniforms"][name][1], value, rtol=3e-7, atol=1e-12,
+                                   err_msg=name)
+    assert_agrees(page_image(scene, out), renderer.render(scene), "webgl_page_origins")
+
+
+def test_a_prepared_scene_renders_at_any_imaging_time(gl):
+    """render(prepared, imaging_time), the interface of Renderer.render: each frame is the
+    image of the scene with its camera at that time."""
+    scene = tbuffer.load_scene("bars_approach", width=64, height=48)
+    prepared = tbuffer.prepare(scene)
+    for t in (scene.camera.time - 2.0, scene.camera.time + 1.5):
+        frame = gl.render(prepared, t)
+        at = scene.copy()
+        at.camera.time = t
+        np.testing.assert_array_equal(frame.prim_id, gl.render(at).prim_id)
+        np.testing.assert_array_equal(frame.t, gl.render(at).t)
+    with pytest.raises(TypeError, match="imaging_time is for a prepared scene"):
+        gl.render(scene, 1.0)
