@@ -222,11 +222,19 @@ class _FakeRayTracer:
     def __init__(self, threads=None):
         import tbuffer
         self.r = tbuffer.Renderer()
+        self.scenes = self.r.scenes             # the prepared flow (bench.measure.animation)
 
     def render(self, scene):
+        return self._slower(lambda: self.r.render(scene))
+
+    def render_frame(self, prepared, imaging_time):
+        return self._slower(lambda: self.r.render_frame(prepared, imaging_time))
+
+    @staticmethod
+    def _slower(render):
         import time
         t0 = time.perf_counter()
-        img = self.r.render(scene)
+        img = render()
         time.sleep(4 * img.timings["total"])    # a tracer clearly slower, even on a loaded machine
         img.timings = {"total": time.perf_counter() - t0}
         img.info = {"renderer": "raytrace", "rays_per_second": 1e6}

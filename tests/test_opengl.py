@@ -342,26 +342,30 @@ def glsl_formulas(gl, beta, inputs, origin=None, origin_time=0.0):
     return rows[:, 0:3], rows[:, 3:6], rows[:, 6:10], rows[:, 10:14]
 
 
-def unit(n):
-    v = RNG.normal(size=(n, 3))
+def unit(n, rng=None):
+    v = (RNG if rng is None else rng).normal(size=(n, 3))
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
 @pytest.mark.parametrize("beta", BETAS, ids=["x 0.9", "oblique 0.84", "-z 0.99", "slow", "rest"])
 def test_glsl_formulas_against_the_reference(gl, beta):
-    d = unit(N)
+    # inputs of their own (not the module's RNG, whose draws depend on the tests' order)
+    rng = np.random.default_rng(abs(hash(tuple(np.ravel(beta)))) % 2**32)
+    d = unit(N, rng)
     inputs = np.zeros((N, 4))
     inputs[:, :3] = d
     ray, cam, _, _ = glsl_formulas(gl, beta, inputs)
     _, _, want = reference.backward_ray(np.zeros(3), 0.0, d, beta, 1.0)
     np.testing.assert_allclose(ray, want, rtol=2e-6, atol=2e-6, err_msg="ray_direction_in_frame")
     cam = cam / np.linalg.norm(cam, axis=1, keepdims=True)
-    np.testing.assert_allclose(cam, reference.camera_direction(d, beta), rtol=0, atol=3e-6,
-                               err_msg="camera_ray")
+    # float32 rounding, magnified by the aberration map's largest stretch (1 + beta) gamma
+    stretch = (1 + np.linalg.norm(beta)) * reference.gamma(beta)
+    np.testing.assert_allclose(cam, reference.camera_direction(d, beta), rtol=0,
+                               atol=3e-6 * max(1.0, stretch / 4), err_msg="camera_ray")
     origin, origin_time = np.array([1.0, -2.0, 0.5]), 3.0
     e = np.zeros((N, 4))
-    e[:, :3] = RNG.uniform(-10, 10, (N, 3))
-    e[:, 3] = RNG.uniform(-10, 10, N)
+    e[:, :3] = rng.uniform(-10, 10, (N, 3))
+    e[:, 3] = rng.uniform(-10, 10, N)
     e = e.astype(np.float32)
     _, _, obj, back = glsl_formulas(gl, beta, e, origin, origin_time)
     x_want, t_want = reference.boost(e[:, :3].astype(np.float64), e[:, 3].astype(np.float64),

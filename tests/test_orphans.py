@@ -54,7 +54,8 @@ def test_view_killed_mid_render_leaves_no_process(tmp_path, sig):
     the process (render thread included) at once, and no child process ever existed."""
     import psutil
     scene = tmp_path / "s.toml"
-    scene.write_text(SCENE)
+    # 16 samples a pixel: the 2048 x 2048 frame takes seconds however fast the tracer is
+    scene.write_text(SCENE + "[render]\nspp = 16\n")
     proc, url, lines, reader = V.launch(scene, "--port", "0", timeout=120)
     try:
         assert url, "".join(lines)
