@@ -532,9 +532,11 @@ def page_image(scene, out) -> tbuffer.Image:
                          obj_id=channels[..., 1], extra={"D": colour[..., 3]})
 
 
-@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("spheres", None),
-                                        ("textured", None), ("doppler_lamps", None),
-                                        ("doppler_lattice_09_shift_only", None)])
+# the teapot in the quick tier; each other scene costs 7-9 s of SwiftShader (slow tier)
+@pytest.mark.parametrize("name, beta", [
+    ("teapot", (0.9, 0.0, 0.0)),
+    *(pytest.param(n, None, marks=pytest.mark.slow)
+      for n in ("spheres", "textured", "doppler_lamps", "doppler_lattice_09_shift_only"))])
 def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, name, beta):
     """tbuffer/opengl/tbuffer_webgl.js in headless Chromium (SwiftShader's WebGL2), fed one
     frame by tbuffer.opengl.webgl.frame_payload, renders the image of the OpenGL back end
