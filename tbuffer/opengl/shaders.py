@@ -70,6 +70,7 @@ def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1) ->
         "background": ("fullscreen.vert", "background.frag", base, ()),
         "resolve": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=0), ()),
         "resolve_doppler": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=1), ()),
+        "display": ("fullscreen.vert", "display.frag", base, ()),      # the viewer's preview
     }
     return {name: (program_source(v, d), program_source(f, d), list(varyings))
             for name, (v, f, d, varyings) in programs.items()}

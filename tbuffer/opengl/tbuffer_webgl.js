@@ -10,8 +10,10 @@
 "use strict";
 
 class TBufferGL {
-  constructor(canvas) {
-    const gl = canvas.getContext("webgl2", {antialias: false});
+  // options: more WebGL context attributes (the viewer keeps its drawing buffer, to read
+  // the canvas back)
+  constructor(canvas, options) {
+    const gl = canvas.getContext("webgl2", Object.assign({antialias: false}, options));
     if (!gl) throw new Error("no WebGL2");
     if (!gl.getExtension("EXT_color_buffer_float"))
       throw new Error("no EXT_color_buffer_float (float render targets)");
@@ -89,16 +91,17 @@ class TBufferGL {
 
   // The quad path (renderer.py _visibility): the setup pass into a buffer by transform
   // feedback, then one instance per triangle reading its row (SETUP_VARYINGS' layout).
-  quads(payload, textures) {
-    const gl = this.gl, n = payload.triangles, stride = 29 * 4;
+  quads(n, uniforms, textures) {
+    const gl = this.gl, stride = 29 * 4;
     if (!this.rows || this.rowsSize !== n * stride) {
+      if (this.rows) gl.deleteBuffer(this.rows);
       this.rows = gl.createBuffer();
       gl.bindBuffer(gl.ARRAY_BUFFER, this.rows);
       gl.bufferData(gl.ARRAY_BUFFER, n * stride, gl.DYNAMIC_COPY);
       gl.bindBuffer(gl.ARRAY_BUFFER, null);
       this.rowsSize = n * stride;
     }
-    this.use("setup", payload.uniforms, textures);
+    this.use("setup", uniforms, textures);
     const tf = gl.createTransformFeedback();
     gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, tf);
     gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, this.rows);
@@ -110,7 +113,7 @@ class TBufferGL {
     gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, null);
     gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
     gl.deleteTransformFeedback(tf);
-    this.use("quads", payload.uniforms, textures);
+    this.use("quads", uniforms, textures);
     const p = this.programs.quads, vao = gl.createVertexArray();
     gl.bindVertexArray(vao);
     gl.bindBuffer(gl.ARRAY_BUFFER, this.rows);
@@ -131,19 +134,55 @@ class TBufferGL {
     gl.deleteVertexArray(vao);
   }
 
-  // One frame: returns {colour: Float32Array (rgb, D), channels: Uint32Array (ID, OBJ,
-  // bits of T and Z)}, W x H x 4 each, row 0 the image's top row; or {error}.
-  render(payload) {
-    const gl = this.gl, W = payload.width, H = payload.height;
+  // The scene's part, once: the programs and the row textures of a payload.
+  load(payload) {
     this.build(payload.programs);
-    const textures = {};
-    for (const [name, desc] of Object.entries(payload.textures)) textures[name] = this.texture(desc);
-    const keys = this.target(gl.RG32UI, W, H), depth = this.target(gl.DEPTH_COMPONENT32F, W, H);
-    const colour = this.target(gl.RGBA32F, W, H), channels = this.target(gl.RGBA32UI, W, H);
-    const vis = gl.createFramebuffer(), res = gl.createFramebuffer();
-    gl.bindFramebuffer(gl.FRAMEBUFFER, vis);
-    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, keys, 0);
-    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.TEXTURE_2D, depth, 0);
+    this.textures = {};
+    for (const [name, desc] of Object.entries(payload.textures))
+      this.textures[name] = this.texture(desc);
+    this.triangles = payload.triangles;
+  }
+
+  // The frames texture (F rows of 10 RGBA texels) from tbufferFrameSetup's rows.
+  setFrames(rows, count) {
+    const gl = this.gl;
+    if (!this.textures.frames) this.textures.frames = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D, this.textures.frames);
+    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, 10, count, 0, gl.RGBA, gl.FLOAT, rows);
+    for (const k of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER])
+      gl.texParameteri(gl.TEXTURE_2D, k, gl.NEAREST);
+  }
+
+  // The render targets and framebuffers of a W x H frame, made again when the size changes.
+  targets(W, H) {
+    const gl = this.gl;
+    if (this.size && this.size[0] === W && this.size[1] === H) return this.frame;
+    if (this.frame) {
+      for (const t of ["keys", "depth", "colour", "channels"]) gl.deleteTexture(this.frame[t]);
+      gl.deleteFramebuffer(this.frame.vis);
+      gl.deleteFramebuffer(this.frame.res);
+    }
+    const f = {keys: this.target(gl.RG32UI, W, H), depth: this.target(gl.DEPTH_COMPONENT32F, W, H),
+               colour: this.target(gl.RGBA32F, W, H), channels: this.target(gl.RGBA32UI, W, H),
+               vis: gl.createFramebuffer(), res: gl.createFramebuffer()};
+    gl.bindFramebuffer(gl.FRAMEBUFFER, f.vis);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, f.keys, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.TEXTURE_2D, f.depth, 0);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, f.res);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, f.colour, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, f.channels, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.TEXTURE_2D, f.depth, 0);
+    gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
+    this.size = [W, H];
+    this.frame = f;
+    return f;
+  }
+
+  // One frame of the loaded scene into the targets: the visibility pass (points, or quads
+  // where a bound is wider than a point), then the background and resolve passes.
+  draw(uniforms, W, H, doppler) {
+    const gl = this.gl, f = this.targets(W, H), textures = this.textures;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, f.vis);
     gl.viewport(0, 0, W, H);
     gl.clearBufferuiv(gl.COLOR, 0, [0, 0, 0, 0]);
     gl.clearBufferfv(gl.DEPTH, 0, [0]);
@@ -151,33 +190,59 @@ class TBufferGL {
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.GREATER);                   // the paper's inverted compare
     gl.depthMask(true);
-    if (payload.triangles) {
-      this.use("points", payload.uniforms, textures);
-      gl.drawArrays(gl.POINTS, 0, payload.triangles);
+    if (this.triangles) {
+      this.use("points", uniforms, textures);
+      gl.drawArrays(gl.POINTS, 0, this.triangles);
       const marker = new Uint32Array(4);
       gl.readPixels(0, 0, 1, 1, gl.RGBA_INTEGER, gl.UNSIGNED_INT, marker);
       if (marker[0] === 0xFFFFFFFF)             // a bound wider than a point
-        this.quads(payload, textures);
+        this.quads(this.triangles, uniforms, textures);
     }
-    gl.bindFramebuffer(gl.FRAMEBUFFER, res);
-    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, colour, 0);
-    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, channels, 0);
-    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.TEXTURE_2D, depth, 0);
-    gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, f.res);
     gl.depthMask(false);
-    textures.keys = keys;
-    this.use("background", payload.uniforms, textures);
+    const resolveTextures = Object.assign({keys: f.keys}, textures);
+    this.use("background", uniforms, resolveTextures);
     gl.depthFunc(gl.EQUAL);                     // nothing written: the background
     gl.drawArrays(gl.TRIANGLES, 0, 3);
-    this.use(payload.doppler ? "resolve_doppler" : "resolve", payload.uniforms, textures);
+    this.use(doppler ? "resolve_doppler" : "resolve", uniforms, resolveTextures);
     gl.depthFunc(gl.LESS);                      // a key written: shaded
     gl.drawArrays(gl.TRIANGLES, 0, 3);
-    const out = {colour: new Float32Array(W * H * 4), channels: new Uint32Array(W * H * 4)};
+  }
+
+  // The drawn frame: {colour: Float32Array (rgb, D), channels: Uint32Array (ID, OBJ, bits
+  // of T and Z)}, W x H x 4 each, row 0 the image's top row. colourOnly: no channels.
+  read(colourOnly) {
+    const gl = this.gl, [W, H] = this.size;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.frame.res);
+    const out = {colour: new Float32Array(W * H * 4)};
     gl.readBuffer(gl.COLOR_ATTACHMENT0);
     gl.readPixels(0, 0, W, H, gl.RGBA, gl.FLOAT, out.colour);
-    gl.readBuffer(gl.COLOR_ATTACHMENT1);
-    gl.readPixels(0, 0, W, H, gl.RGBA_INTEGER, gl.UNSIGNED_INT, out.channels);
+    if (!colourOnly) {
+      out.channels = new Uint32Array(W * H * 4);
+      gl.readBuffer(gl.COLOR_ATTACHMENT1);
+      gl.readPixels(0, 0, W, H, gl.RGBA_INTEGER, gl.UNSIGNED_INT, out.channels);
+    }
     return out;
+  }
+
+  // One frame of a payload (tbuffer.opengl.webgl.frame_payload), read back.
+  render(payload) {
+    this.load(payload);
+    this.draw(payload.uniforms, payload.width, payload.height, payload.doppler);
+    return this.read(false);
+  }
+
+  // The drawn frame's 8-bit preview on the canvas (glsl/display.frag; needs the payload's
+  // "display" program): scale 2^stops, Reinhard or clipping.
+  show(scale, reinhard) {
+    const gl = this.gl, [W, H] = this.size;
+    if (gl.canvas.width !== W || gl.canvas.height !== H) [gl.canvas.width, gl.canvas.height] = [W, H];
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.viewport(0, 0, W, H);
+    gl.disable(gl.DEPTH_TEST);
+    this.use("display", {u_scale: ["f", [scale]], u_reinhard: ["i", [reinhard ? 1 : 0]],
+                         u_size: ["2f", [W, H]]}, {colour: this.frame.colour});
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
   }
 }
 

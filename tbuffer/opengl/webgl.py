@@ -132,3 +132,42 @@ def _doppler(scene: Scene, uniforms: dict) -> dict:
     })
     return {"table1d": _rows(tables.table1d), "table2d": _rows(tables.table2d),
             "material": _rows(material)}
+
+
+def page_scene(scene: Scene) -> dict:
+    """What the viewer's in-browser mode (`tbuffer view`, ?engine=webgl) fetches once (GET
+    /webgl): {"payload": frame_payload, "view": view_of, "searchlight_uniforms": the
+    DopplerView's uniforms with the searchlight on, "refuses": {toggle: why}} for the
+    scene's toggles the page cannot render (shadows; Doppler of textured objects), or
+    {"unsupported": why} where it can render none of the scene (translucency, spp, motion
+    blur). The payload is built with shadows off and, where the scene allows it, Doppler
+    on, so the page can turn those toggles as the streamed page does."""
+    from ..errors import SceneError
+    from .renderer import unsupported_features
+    plain = scene.copy()
+    plain.render.shadows = plain.render.doppler = plain.render.searchlight = False
+    missing = unsupported_features(plain)
+    if plain.render.spp > 1:
+        missing.append(f"sub-pixel samples (render.spp = {plain.render.spp})")
+    if plain.camera.shutter > 0:
+        missing.append("motion blur (camera.shutter)")
+    if missing:
+        return {"unsupported": f"the in-browser T-Buffer does not support {', '.join(missing)} "
+                               "yet"}
+    refuses = {"shadows": "the in-browser T-Buffer does not support shadows "
+                          "(render.shadows) yet"}
+    doppler = plain.copy()
+    doppler.render.doppler = True
+    try:
+        payload = frame_payload(doppler)
+        lit = doppler.copy()
+        lit.render.searchlight = True
+        searchlight: dict = {}
+        _doppler(lit, searchlight)
+    except SceneError as e:
+        payload, searchlight = frame_payload(plain), {}
+        refuses["doppler"] = ("the in-browser T-Buffer does not support "
+                              + str(e).split("does not support ", 1)[-1].split(" yet;")[0]
+                              + " yet")
+    return {"payload": payload, "view": view_of(scene), "searchlight_uniforms": searchlight,
+            "refuses": refuses}

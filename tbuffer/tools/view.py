@@ -1,6 +1,6 @@
 """`tbuffer view SCENE`: an interactive viewer in the browser, fed by the renderers.
 
-One aiohttp server, on loopback unless --host says otherwise, with four fixed routes:
+One aiohttp server, on loopback unless --host says otherwise, with six fixed routes:
 
     GET /        the page (tbuffer/view_page/index.html, shipped in the package)
     GET /scene   JSON: the scene's camera, frames and render toggles (the page's controls)
@@ -9,6 +9,10 @@ One aiohttp server, on loopback unless --host says otherwise, with four fixed ro
     GET /ws      WebSocket: the page sends its settings as they change; the server answers
                  each with a JPEG frame and, once they rest for SETTLE_SECONDS, the same
                  frame as PNG
+    GET /webgl   JSON: the in-browser mode's scene, once (tbuffer.opengl.webgl.page_scene:
+                 programs, geometry and records as row textures), or why the page cannot
+                 render it; the page then renders each frame itself with WebGL2
+    GET /tbuffer_webgl.js  the page's WebGL2 T-Buffer (tbuffer/opengl/tbuffer_webgl.js)
 
 Frames render on one thread (the executor below) that owns the OpenCL renderer and the ray
 tracer for the server's life, so kernels are built once and access is serialised; the
@@ -196,6 +200,18 @@ class Viewer:
         self.executor = ThreadPoolExecutor(1, thread_name_prefix="tbuffer-view")
         self._renderers: dict = dict(renderers or {})     # name -> renderer made elsewhere
         self.busy = False                                 # the render thread is in a call
+        self._page_scene: str | None = None
+
+    def page_scene(self) -> str:
+        """GET /webgl's JSON (call on the executor): made once, from the scene as loaded."""
+        if self._page_scene is None:
+            from ..opengl.webgl import page_scene
+            try:
+                scene = page_scene(self.scene)
+            except TBufferError as e:
+                scene = {"unsupported": one_line(e)}
+            self._page_scene = json.dumps(scene)
+        return self._page_scene
 
     def renderer(self, name: str):
         """The T-Buffer Renderer or RayTracer, made on first use (call on the executor).
@@ -346,6 +362,7 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
     """The app; with `listening` ({"listen": host, "port": ...}, filled in once bound), requests
     whose Host header is not this server's (host_allowed) are refused (403)."""
     page = resources.files("tbuffer.view_page").joinpath("index.html").read_bytes()
+    engine = resources.files("tbuffer.opengl").joinpath("tbuffer_webgl.js").read_bytes()
     sockets: set = set()
 
     @web.middleware
@@ -373,6 +390,17 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
 
     async def scene(request):
         return web.json_response(scene_summary(viewer.scene))
+
+    async def webgl(request):
+        try:
+            body = await viewer.run(viewer.page_scene)
+        except Exception as e:            # a bug: say so, keep serving
+            log.error("GET %s: %s", request.path_qs, describe(e))
+            raise web.HTTPInternalServerError(text=f"internal error: {describe(e)}") from None
+        return web.Response(text=body, content_type="application/json")
+
+    async def engine_js(request):
+        return web.Response(body=engine, content_type="text/javascript", charset="utf-8")
 
     async def frame(request):
         try:
@@ -466,6 +494,8 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
     app.router.add_get("/scene", scene)
     app.router.add_get("/frame", frame)
     app.router.add_get("/ws", websocket)
+    app.router.add_get("/webgl", webgl)
+    app.router.add_get("/tbuffer_webgl.js", engine_js)
     app.on_shutdown.append(close_sockets)
     return app
 
