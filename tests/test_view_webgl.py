@@ -1,0 +1,152 @@
+"""`tbuffer view`'s in-browser mode (issue 28, part 2; docs/viewer.md): in a real headless
+Chromium (SwiftShader's WebGL2) the page fetches the scene once from /webgl and renders
+each frame itself with the T-Buffer's WebGL2 shaders. Its image agrees with /frame's (the
+OpenCL T-Buffer's PNG); the engine control switches between the modes; a scene the GL
+back end cannot render (shadows) falls back to the stream and says why; and a page of
+another origin cannot fetch the scene route."""
+from __future__ import annotations
+
+import base64
+import io
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+
+import tbuffer
+from test_cross_origin import page_server
+from test_view import serving
+from tbuffer.tools import view as V
+
+SIZE = (128, 96)
+
+
+@pytest.fixture(scope="module")
+def webgl_browser():
+    """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do)."""
+    from conftest import _browser_or_skip
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    chromium, driver = _browser_or_skip()
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--hide-scrollbars",
+              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
+        opts.add_argument(a)
+    d = webdriver.Chrome(service=Service(driver), options=opts)
+    d.set_window_size(1200, 900)
+    yield d
+    d.quit()
+
+
+@pytest.fixture(scope="module")
+def teapot(renderer):
+    """The viewer of the teapot at 0.9c, its /webgl requests counted."""
+    scene = tbuffer.load_scene("teapot", width=SIZE[0], height=SIZE[1], beta=(0.9, 0.0, 0.0))
+    viewer = V.Viewer(scene, renderers={"tbuffer": renderer})
+    calls = []
+    page_scene = viewer.page_scene
+    viewer.page_scene = lambda: calls.append(1) or page_scene()
+    with serving(viewer) as url:
+        yield url, calls
+
+
+def wait_for(d, script: str, timeout: float = 120.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        value = d.execute_script(script)
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"the page did not get there in {timeout:g} s: {script}")
+
+
+def png_rgb(data: bytes) -> np.ndarray:
+    from PIL import Image
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).astype(np.int16)
+
+
+def page_pixels(d) -> np.ndarray:
+    url = d.execute_script("return window.tbuffer.pixels()")
+    assert url.startswith("data:image/png;base64,")
+    return png_rgb(base64.b64decode(url.split(",", 1)[1]))
+
+
+def test_the_page_renders_the_teapot_as_frame_does(webgl_browser, teapot):
+    url, _ = teapot
+    d = webgl_browser
+    d.get(url + "?engine=webgl")
+    shown = wait_for(d, "const s = window.tbView.shown; return s && s.engine === 'webgl' && s")
+    stats = d.execute_script("return window.tbuffer.stats()")
+    assert stats["engine"] == "webgl" and stats["frames"] >= 1
+    page = page_pixels(d)
+    with urllib.request.urlopen(url + "frame?" + shown["query"]) as r:
+        want = png_rgb(r.read())
+    assert page.shape == want.shape == (SIZE[1], SIZE[0], 3)
+    close = np.all(np.abs(page - want) <= 2, axis=-1)       # 8-bit rounding of float32 vs double
+    assert close.mean() >= 0.99, f"{close.mean():.4f} of the pixels agree"
+    teapot_pixels = (want != want[0, 0]).any(axis=-1)
+    assert teapot_pixels.mean() > 0.03                        # the teapot is in view
+    assert close[teapot_pixels].mean() >= 0.95, f"{close[teapot_pixels].mean():.4f} of its pixels"
+
+
+def test_the_engine_control_switches_modes(webgl_browser, teapot):
+    url, _ = teapot
+    d = webgl_browser
+    d.get(url)
+    wait_for(d, "const s = window.tbView.shown; return s && s.lossless")
+    assert d.execute_script("return window.tbuffer.stats().engine") == "stream"
+    streamed = page_pixels(d)
+    d.execute_script("const e = document.getElementById('engine'); e.value = 'webgl';"
+                     "e.dispatchEvent(new Event('change'));")
+    wait_for(d, "return window.tbuffer.stats().engine === 'webgl' && window.tbView.shown"
+                " && window.tbView.shown.engine === 'webgl'")
+    rendered = page_pixels(d)
+    assert np.all(np.abs(rendered - streamed) <= 2, axis=-1).mean() >= 0.99
+    # the ray tracer runs on the server: back to the stream, saying why
+    d.execute_script("document.querySelector('input[value=raytrace]').click();")
+    wait_for(d, "return window.tbuffer.stats().engine === 'stream'")
+    note = d.execute_script("return document.getElementById('engine-note').textContent")
+    assert "ray tracer runs on the server" in note
+    d.execute_script("document.querySelector('input[value=tbuffer]').click();"
+                     "const e = document.getElementById('engine'); e.value = 'webgl';"
+                     "e.dispatchEvent(new Event('change'));")
+    wait_for(d, "return window.tbuffer.stats().engine === 'webgl'")
+    d.execute_script("const e = document.getElementById('engine'); e.value = 'stream';"
+                     "e.dispatchEvent(new Event('change'));")
+    wait_for(d, "const s = window.tbView.shown; return window.tbuffer.stats().engine === "
+                "'stream' && s && s.lossless")
+
+
+def test_a_shadowed_scene_falls_back_with_its_reason(webgl_browser, renderer):
+    scene = tbuffer.load_scene("shadow_box", width=64, height=48)
+    assert scene.render.shadows
+    with serving(V.Viewer(scene, renderers={"tbuffer": renderer})) as url:
+        d = webgl_browser
+        d.get(url + "?engine=webgl")
+        note = wait_for(d, "return document.getElementById('engine-note').textContent")
+        wait_for(d, "const s = window.tbView.shown; return s && s.lossless")
+        assert d.execute_script("return window.tbuffer.stats().engine") == "stream"
+        assert d.execute_script("return document.getElementById('engine').value") == "stream"
+    assert "does not support shadows (render.shadows)" in note and "streaming" in note, note
+
+
+def test_another_origin_cannot_fetch_the_scene_route(webgl_browser, teapot):
+    url, calls = teapot
+    d = webgl_browser
+    with page_server() as port:
+        d.get(f"http://127.0.0.1:{port}/")
+        calls.clear()
+        d.set_script_timeout(30)
+        got = d.execute_async_script(
+            "const done = arguments[1]; fetch(arguments[0] + 'webgl').then("
+            "r => done('status ' + r.status), e => done('error'))", url)
+    try:
+        urllib.request.urlopen(urllib.request.Request(url + "webgl",
+                                                      headers={"Sec-Fetch-Site": "same-site"}))
+        code = 200
+    except urllib.error.HTTPError as e:
+        code = e.code
+    assert (got, calls, code) == ("error", [], 403)
