@@ -4,11 +4,13 @@
 chromedriver, as tests/conftest.py starts it) opens the page and, once the first lossless
 frame is shown, turns the camera about look_at a little on every animation frame (the page's
 own orbit(), as a drag does) for --seconds. The rate is the distinct frames the page showed
-in that time, from window.tbuffer.stats() (engine, fps, frames). For reference, the same
-scene's in-process render time (one renderer, this process, before the server starts).
+in that time, from window.tbuffer.stats() (engine, fps, frames). --engine webgl opens
+the page's in-browser mode (?engine=webgl: the page renders each frame itself with WebGL2;
+headless Chromium's is SwiftShader, on the CPU) instead of the stream. For reference, the
+same scene's in-process render time (one renderer, this process, before the server starts).
 The goal: >= 30 fps at 512x512 for the teapot on the 2-core VM.
 
-    python3 bench/view_fps.py [--scene teapot] [--size 512] [--seconds 10]
+    python3 bench/view_fps.py [--engine stream|webgl] [--scene teapot] [--size 512] [--seconds 10]
 """
 from __future__ import annotations
 
@@ -43,8 +45,8 @@ def browser():
         raise SystemExit("no headless browser: apt-get install chromium chromium-driver")
     opts = webdriver.ChromeOptions()
     opts.binary_location = chromium
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--hide-scrollbars"):
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--hide-scrollbars",
+              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):    # WebGL2 on the CPU
         opts.add_argument(a)
     d = webdriver.Chrome(service=Service(driver), options=opts)
     d.set_window_size(1200, 900)
@@ -75,7 +77,8 @@ def in_process_render_s(scene: str, size: int, repeats: int = 10) -> float:
     return statistics.median(times)
 
 
-def measure(scene: str = "teapot", size: int = 512, seconds: float = 10.0) -> dict:
+def measure(scene: str = "teapot", size: int = 512, seconds: float = 10.0,
+            engine: str = "stream") -> dict:
     from tbuffer.tools.view import launch
     render_s = in_process_render_s(scene, size)
     proc, url, _, _ = launch(scene, "--port", "0", "--width", size, "--height", size,
@@ -86,8 +89,12 @@ def measure(scene: str = "teapot", size: int = 512, seconds: float = 10.0) -> di
     d = None
     try:
         d = browser()
-        d.get(url)
+        d.get(url + ("?engine=webgl" if engine == "webgl" else ""))
         wait_for(d, "const s = window.tbView.shown; return s && s.lossless")
+        got = d.execute_script("return window.tbuffer.stats().engine")
+        if got != engine:
+            note = d.execute_script("return document.getElementById('engine-note').textContent")
+            raise SystemExit(f"the page runs engine {got}, not {engine}: {note}")
         d.execute_script(ORBIT)
         time.sleep(1.0)                           # into the steady state
         first = d.execute_script("return window.tbuffer.stats()")
@@ -115,8 +122,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--scene", default="teapot")
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--engine", choices=("stream", "webgl"), default="stream",
+                    help="stream: the server renders; webgl: the page renders (WebGL2)")
     a = ap.parse_args(argv)
-    res = measure(a.scene, a.size, a.seconds)
+    res = measure(a.scene, a.size, a.seconds, a.engine)
     print(f"{a.scene} {a.size}x{a.size}, orbiting for {res['seconds']:.1f} s in headless "
           f"Chromium, engine {res['engine']}")
     print(f"shown: {res['fps']:.1f} fps (the page's 1-s counter: median "

@@ -94,6 +94,10 @@ def test_view_fps_script_reports_the_shown_rate(capsys):
     out = capsys.readouterr().out
     assert "orbiting for" in out and "goal >= 30" in out and res["engine"] == "stream"
     assert res["fps"] > 0
+    res = main(["--size", "32", "--seconds", "1", "--scene", "bars", "--engine", "webgl"])
+    assert res["engine"] == "webgl" and res["fps"] > 0, res
+    with pytest.raises(SystemExit, match="engine stream, not webgl: .*shadows"):
+        main(["--size", "32", "--seconds", "1", "--scene", "shadow_box", "--engine", "webgl"])
 
 
 def test_every_bench_script_is_tested():
