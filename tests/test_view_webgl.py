@@ -150,3 +150,29 @@ def test_another_origin_cannot_fetch_the_scene_route(webgl_browser, teapot):
     except urllib.error.HTTPError as e:
         code = e.code
     assert (got, calls, code) == ("error", [], 403)
+
+
+TILED_JS = """
+const payload = arguments[0], out = {};
+for (const tile of [payload.tile, 0]) {
+  const img = new TBufferGL(document.createElement('canvas')).render(Object.assign({}, payload, {tile}));
+  out[tile ? 'tiled' : 'full'] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
+}
+return out;
+"""
+
+
+def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser):
+    """The page's resolve over covered tiles only (glsl/tiles.frag, resolve_tiles.vert) gives
+    every channel of the full-screen resolve pass, bit for bit (an image size that is not
+    a whole number of tiles)."""
+    from tbuffer.opengl.webgl import engine_source, frame_payload
+    payload = frame_payload(tbuffer.load_scene("teapot", width=100, height=70,
+                                               beta=(0.9, 0.0, 0.0)))
+    assert payload["tile"] > 1
+    d = webgl_browser
+    d.get("data:text/html,<title>tbuffer webgl</title>")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
+                     "window.tbufferBase64 = tbufferBase64;")
+    out = d.execute_script(TILED_JS, payload)
+    assert out["tiled"] == out["full"]

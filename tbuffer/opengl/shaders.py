@@ -57,6 +57,9 @@ def program_source(stage: str, defines: dict | None = None,
     return "".join(lines) + shared_formulas() + "\n" + "\n".join(glsl_file(f) for f in parts)
 
 
+PAGE_TILE = 16                  # the page's resolve tiles (tiles.frag), pixels a side
+
+
 def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1) -> dict:
     """name -> (vertex source, fragment source, transform-feedback varyings) of every
     program of the back end as a WebGL2 page would build it (GLSL ES 3.00, the float hit
@@ -71,6 +74,12 @@ def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1) ->
         "resolve": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=0), ()),
         "resolve_doppler": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=1), ()),
         "display": ("fullscreen.vert", "display.frag", base, ()),      # the viewer's preview
+        # the page's resolve over covered tiles (a CPU WebGL2 shades every fragment)
+        "tiles": ("fullscreen.vert", "tiles.frag", dict(base, TB_TILE=PAGE_TILE), ()),
+        "resolve_tiles": ("resolve_tiles.vert", "resolve.frag",
+                          dict(resolve, TB_DOPPLER=0, TB_TILE=PAGE_TILE), ()),
+        "resolve_doppler_tiles": ("resolve_tiles.vert", "resolve.frag",
+                                  dict(resolve, TB_DOPPLER=1, TB_TILE=PAGE_TILE), ()),
     }
     return {name: (program_source(v, d), program_source(f, d), list(varyings))
             for name, (v, f, d, varyings) in programs.items()}

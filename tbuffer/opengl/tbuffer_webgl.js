@@ -141,6 +141,7 @@ class TBufferGL {
     for (const [name, desc] of Object.entries(payload.textures))
       this.textures[name] = this.texture(desc);
     this.triangles = payload.triangles;
+    this.tile = payload.tile || 0;              // the tiled resolve, where the payload has it
   }
 
   // The frames texture (F rows of 10 RGBA texels) from tbufferFrameSetup's rows.
@@ -158,9 +159,8 @@ class TBufferGL {
     const gl = this.gl;
     if (this.size && this.size[0] === W && this.size[1] === H) return this.frame;
     if (this.frame) {
-      for (const t of ["keys", "depth", "colour", "channels"]) gl.deleteTexture(this.frame[t]);
-      gl.deleteFramebuffer(this.frame.vis);
-      gl.deleteFramebuffer(this.frame.res);
+      for (const t of ["keys", "depth", "colour", "channels", "tiles"]) gl.deleteTexture(this.frame[t]);
+      for (const b of ["vis", "res", "tileFb"]) gl.deleteFramebuffer(this.frame[b]);
     }
     const f = {keys: this.target(gl.RG32UI, W, H), depth: this.target(gl.DEPTH_COMPONENT32F, W, H),
                colour: this.target(gl.RGBA32F, W, H), channels: this.target(gl.RGBA32UI, W, H),
@@ -173,6 +173,14 @@ class TBufferGL {
     gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, f.channels, 0);
     gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.TEXTURE_2D, f.depth, 0);
     gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
+    if (this.tile) {                            // the covered tiles (tiles.frag)
+      f.columns = Math.ceil(W / this.tile);
+      f.rows = Math.ceil(H / this.tile);
+      f.tiles = this.target(gl.R8, f.columns, f.rows);
+      f.tileFb = gl.createFramebuffer();
+      gl.bindFramebuffer(gl.FRAMEBUFFER, f.tileFb);
+      gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, f.tiles, 0);
+    }
     this.size = [W, H];
     this.frame = f;
     return f;
@@ -198,15 +206,31 @@ class TBufferGL {
       if (marker[0] === 0xFFFFFFFF)             // a bound wider than a point
         this.quads(this.triangles, uniforms, textures);
     }
+    const resolveTextures = Object.assign({keys: f.keys}, textures);
+    if (this.tile) {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, f.tileFb);
+      gl.viewport(0, 0, f.columns, f.rows);
+      gl.disable(gl.DEPTH_TEST);
+      this.use("tiles", uniforms, {keys: f.keys});
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      gl.viewport(0, 0, W, H);
+      gl.enable(gl.DEPTH_TEST);
+      resolveTextures.tiles = f.tiles;
+    }
     gl.bindFramebuffer(gl.FRAMEBUFFER, f.res);
     gl.depthMask(false);
-    const resolveTextures = Object.assign({keys: f.keys}, textures);
     this.use("background", uniforms, resolveTextures);
     gl.depthFunc(gl.EQUAL);                     // nothing written: the background
     gl.drawArrays(gl.TRIANGLES, 0, 3);
-    this.use(doppler ? "resolve_doppler" : "resolve", uniforms, resolveTextures);
+    const resolve = doppler ? "resolve_doppler" : "resolve";
     gl.depthFunc(gl.LESS);                      // a key written: shaded
-    gl.drawArrays(gl.TRIANGLES, 0, 3);
+    if (this.tile) {
+      this.use(resolve + "_tiles", uniforms, resolveTextures);
+      gl.drawArraysInstanced(gl.TRIANGLE_STRIP, 0, 4, f.columns * f.rows);
+    } else {
+      this.use(resolve, uniforms, resolveTextures);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+    }
   }
 
   // The drawn frame: {colour: Float32Array (rgb, D), channels: Uint32Array (ID, OBJ, bits

@@ -21,7 +21,7 @@ from ..scene import Scene
 from .renderer import (FRAME_MEMBERS, POINT_MAX, check_supported, frame_rows,
                        light_uniform_values, row_texture_data, shading_rows, triangle_rows,
                        view_uniform_values)
-from .shaders import webgl_programs
+from .shaders import PAGE_TILE, webgl_programs
 
 TEX_WIDTH = 2048          # WebGL2 guarantees textures of 2048
 
@@ -58,6 +58,7 @@ def frame_payload(scene: Scene) -> dict:
     """One frame of `scene` at camera.time, pixel centres (no spp, no shutter), RGB or
     spectral Doppler shading: {"programs", "textures", "uniforms", "width", "height",
     "triangles", "doppler"}.
+    tile: the side of the page's resolve tiles (tbuffer_webgl.js).
     Uniform values are [type, values]: "f", "i", "2f", "3f", "4f", "3fv", "4fv", "2fv",
     "4iv" (arrays flattened)."""
     from ..errors import SceneError
@@ -107,7 +108,8 @@ def frame_payload(scene: Scene) -> dict:
         textures.update(_doppler(scene, uniforms))
     programs = webgl_programs(TEX_WIDTH, max(len(info), 1), max(len(scene.lights), 1))
     return {"programs": programs, "textures": textures, "uniforms": uniforms,
-            "width": basis.width, "height": basis.height, "triangles": n, "doppler": doppler}
+            "width": basis.width, "height": basis.height, "triangles": n, "doppler": doppler,
+            "tile": PAGE_TILE}
 
 
 def _doppler(scene: Scene, uniforms: dict) -> dict:
