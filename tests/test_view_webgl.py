@@ -176,3 +176,28 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser):
                      "window.tbufferBase64 = tbufferBase64;")
     out = d.execute_script(TILED_JS, payload)
     assert out["tiled"] == out["full"]
+
+
+@pytest.mark.parametrize("toggles", [("orbit",), ("doppler",), ("doppler", "searchlight")])
+def test_settings_changed_in_the_page_agree_with_frame(webgl_browser, teapot, toggles):
+    """Orbiting and scrubbing time, or turning Doppler colour (and the searchlight: auto
+    exposure and Reinhard in the preview) on, in the page needs no round trip and gives
+    /frame's image (each frame drawn anew: a frame after the first one too)."""
+    url, _ = teapot
+    d = webgl_browser
+    d.get(url + "?engine=webgl")
+    wait_for(d, "const s = window.tbView.shown; return s && s.engine === 'webgl'")
+    for name in toggles:
+        if name == "orbit":
+            d.execute_script("orbit(0.4, 0.2); setTime(st.time + 3);")
+        else:
+            d.execute_script(f"document.getElementById('{name}').click();")
+    shown = wait_for(d, "const s = window.tbView.shown; return s && s.engine === 'webgl' && "
+                        + ("s.seq > 1" if toggles == ("orbit",) else f"s.params.{toggles[-1]} === '1'")
+                        + " && s")
+    page = page_pixels(d)
+    with urllib.request.urlopen(url + "frame?" + shown["query"]) as r:
+        want = png_rgb(r.read())
+    close = np.all(np.abs(page - want) <= 2, axis=-1)
+    bad = ~close
+    assert close.mean() >= 0.99, f"{close.mean():.4f} of the pixels agree"

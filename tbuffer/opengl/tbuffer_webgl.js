@@ -192,12 +192,12 @@ class TBufferGL {
     const gl = this.gl, f = this.targets(W, H), textures = this.textures;
     gl.bindFramebuffer(gl.FRAMEBUFFER, f.vis);
     gl.viewport(0, 0, W, H);
+    gl.depthMask(true);                         // (a clear of depth obeys the mask)
     gl.clearBufferuiv(gl.COLOR, 0, [0, 0, 0, 0]);
     gl.clearBufferfv(gl.DEPTH, 0, [0]);
     gl.bindVertexArray(this.vao);
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.GREATER);                   // the paper's inverted compare
-    gl.depthMask(true);
     if (this.triangles) {
       this.use("points", uniforms, textures);
       gl.drawArrays(gl.POINTS, 0, this.triangles);
