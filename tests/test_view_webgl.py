@@ -178,7 +178,10 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser):
     assert out["tiled"] == out["full"]
 
 
-@pytest.mark.parametrize("toggles", [("orbit",), ("doppler",), ("doppler", "searchlight")])
+@pytest.mark.parametrize("toggles", [("orbit",),
+                                     pytest.param(("doppler",), marks=pytest.mark.slow),
+                                     pytest.param(("doppler", "searchlight"),
+                                                  marks=pytest.mark.slow)])
 def test_settings_changed_in_the_page_agree_with_frame(webgl_browser, teapot, toggles):
     """Orbiting and scrubbing time, or turning Doppler colour (and the searchlight: auto
     exposure and Reinhard in the preview) on, in the page needs no round trip and gives
