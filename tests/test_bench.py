@@ -104,11 +104,12 @@ def test_goal_logic_on_synthetic_results():
         {"cases": cases, "config": {"size": 512}, "goal_cases": [g1]})}
     assert goals["frame_10ms"]["passed"] is True
     assert goals["beta_ratio"]["passed"] is True and goals["beta_ratio"]["measured"] == pytest.approx(1.125)
-    # The first tracer's 10x goals are reported, not judged (bench.RETIRED).
-    assert goals["speedup_noshadows"]["passed"] is None
+    # The paper's 6x on every row (issue 27): 12x everywhere passes; bars with shadows at 5x fails
+    assert goals["speedup_noshadows"]["passed"] is True
     assert goals["speedup_noshadows"]["measured"] == pytest.approx(12)
+    assert goals["speedup_shadows"]["passed"] is False
     assert goals["speedup_shadows"]["measured"] == pytest.approx(5)
-    assert "table 3" in goals["speedup_shadows"]["note"] and "issue 17" in goals["speedup_shadows"]["note"]
+    assert "table 3" in goals["speedup_shadows"]["note"]
     assert goals["1m_time"]["passed"] is True and goals["1m_memory"]["passed"] is False
     # A missing ray tracer leaves the speed-up goals unjudged rather than failed.
     cases = [c for c in cases if c["renderer"] == "tbuffer"]

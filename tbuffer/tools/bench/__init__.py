@@ -23,7 +23,7 @@ tables, Markdown), plots, output (files), cli (the command).
 API: `run_bench(BenchConfig.quick()) -> dict` (the JSON document), `to_markdown(results)`,
 `write_plots(results, folder)`, `check_goals(results)`.
 """
-from .config import (FLOOR_RATIO, GOAL_SIZE, RENDERERS, RETIRED, SCHEMA, STAGES, TABLES,
+from .config import (FLOOR_RATIO, GOAL_SIZE, RENDERERS, SCHEMA, STAGES, TABLES,
                      TRACER_FLOOR_RATIO, BenchConfig)
 from .machine import _git_commit, machine_info, peak_rss_bytes, reset_peak_rss
 from .scenes import FEATURES, scene_beta, sphere_grid_scene, table_scene

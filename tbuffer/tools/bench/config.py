@@ -15,8 +15,7 @@ GOAL_SIZE = 512                      # the speed goals are stated at 512x512
 GOAL_1M_SPHERES = 13                 # 13 icospheres of 81,920 triangles: 1,064,960 >= 1M
 FLOOR_RATIO = 0.5                    # issue 12: T-Buffer frame <= 0.5x the bare Embree pass
 TRACER_FLOOR_RATIO = 3.0             # issue 17: ray tracer frame <= 3x the bare Embree pass
-RETIRED = ("reported, not judged: set against the first tracer; the reference tracer is now "
-           "within 3x of Embree's bare pass (issue 17), so the floor goals judge the T-Buffer")
+PAPER_SPEEDUP = 6.0                  # issue 27: the paper's 6x over ray tracing, every table row
 # Issue 13's moving-occluder scenes (built in, at their own 384x256): T-Buffer frame <= 0.5x
 # the ray tracer's, and at most 0.5% of the covered pixels more than 5% off the tracer.
 SHADOW_SCENES = ("shadow_box", "shadow_sphere")

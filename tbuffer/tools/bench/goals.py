@@ -1,6 +1,6 @@
 """The speed goals: each a measured number against its threshold (check_goals)."""
 from __future__ import annotations
-from .config import ANCHOR_RATIO, DENSE_SIZE, FLOOR_BIG_SIZE, FLOOR_BIG_TRIANGLES, FLOOR_RATIO, GIB, GOAL_SIZE, PAPER_SLOWDOWN_09, RETIRED, SHADOW_OFF_FRACTION, SHADOW_SCENES, SHADOW_SPEED_RATIO, TABLES, TRACER_FLOOR_RATIO
+from .config import ANCHOR_RATIO, DENSE_SIZE, FLOOR_BIG_SIZE, FLOOR_BIG_TRIANGLES, FLOOR_RATIO, GIB, GOAL_SIZE, PAPER_SLOWDOWN_09, PAPER_SPEEDUP, SHADOW_OFF_FRACTION, SHADOW_SCENES, SHADOW_SPEED_RATIO, TABLES, TRACER_FLOOR_RATIO
 
 
 
@@ -61,10 +61,10 @@ def check_goals(results: dict) -> list[dict]:
         if not any(c.get("shadows") == shadows for c in cases):
             note = "not measured"
         goals.append(_goal(f"speedup_{'shadows' if shadows else 'noshadows'}",
-                           f"T-Buffer >= 10x faster than the ray tracer (all cores), "
-                           f"{'with' if shadows else 'without'} shadows, every table row "
-                           "(paper: 6-7x)", worst[0] if worst else None, 10.0, "x", ">=",
-                           f"{RETIRED}; {note}" if at512 else off, False))
+                           f"T-Buffer >= {PAPER_SPEEDUP:g}x faster than the ray tracer as it "
+                           f"is (all cores), {'with' if shadows else 'without'} shadows, every "
+                           "table row (the paper's 6-7x)", worst[0] if worst else None,
+                           PAPER_SPEEDUP, "x", ">=", note if at512 else off, at512))
     g1 = find_case(results.get("goal_cases", []), goal="1m_triangles")
     t1 = case_total(g1)
     tri = (g1 or {}).get("triangles")
