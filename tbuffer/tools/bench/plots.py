@@ -80,18 +80,22 @@ def write_plots(results: dict, folder) -> list[Path]:
             ax.set_xscale("log", base=2 if name == "tile_height" else 10)
         if logy:
             ax.set_yscale("log")
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("milliseconds per frame (median)")
-        ax.set_title(title, fontsize=10)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        path = folder / f"{name}.png"
-        with atomic_output(path) as tmp:
-            fig.savefig(tmp, format="png")
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(plt, fig, ax, xlabel, title, folder / f"{name}.png"))
     return written + _scaling_plots(results, folder, plt)
+
+
+def _save(plt, fig, ax, xlabel: str, title: str, path: Path) -> Path:
+    """Label a plot of milliseconds per frame and write it to `path` (atomically)."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("milliseconds per frame (median)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+    return path
 
 
 def _anchor_ms(a):
@@ -132,16 +136,8 @@ def _scaling_plots(results: dict, folder: Path, plt) -> list[Path]:
             continue
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("milliseconds per frame (median)")
         size = f"{pts[0]['width']}x{pts[0]['height']}"
-        ax.set_title(title.format(size=size, tri=f"{pts[0]['triangles']:,}"), fontsize=10)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        path = folder / f"scaling_{axis}.png"
-        with atomic_output(path) as tmp:
-            fig.savefig(tmp, format="png")
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(plt, fig, ax, xlabel,
+                             title.format(size=size, tri=f"{pts[0]['triangles']:,}"),
+                             folder / f"scaling_{axis}.png"))
     return written

@@ -66,30 +66,38 @@ FEATURES = [
 ]
 
 
-def sphere_grid_scene(subdivisions: int, width: int = 512, height: int = 512, beta: float = 0.9,
-                      n: int = 4, count: int | None = None):
-    """The first `count` (default n*n) spheres of an n x n grid of icospheres, 20 x 4^s
-    triangles each (n = 4: 1,280 at s=1 .. 1,310,720 at s=6; 13 spheres at s=6: 1,064,960),
-    at rest in a frame passing at beta, lit like the teapot. Screen coverage does not change
-    with s, so the cost grows with the triangle count alone."""
+def _grid_scene(objects: list, fov: float, width: int, height: int, beta: float,
+                distance: float, source: str, name: str):
+    """The bench's sphere grids: `objects` at rest in frame "grid" passing at beta, the
+    camera at the origin looking down -z at `distance`, lit like the teapot; named
+    NAME_TRIANGLES."""
     from ...scene import parse_scene
-    spacing = 1.5
-    objects = [{"shape": "sphere", "frame": "grid", "radius": 0.6, "subdivisions": int(subdivisions),
-                "center": [(i - (n - 1) / 2) * spacing, (j - (n - 1) / 2) * spacing, -12.0],
-                "color": [0.8, 0.7, 0.6]}
-               for j in range(n) for i in range(n)][:count or n * n]
     data = {"c": 1.0,
-            "camera": {"position": [0.0, 0.0, 0.0], "look_at": [0.0, 0.0, -12.0],
-                       "up": [0.0, 1.0, 0.0], "fov": 50.0, "width": int(width),
+            "camera": {"position": [0.0, 0.0, 0.0], "look_at": [0.0, 0.0, -distance],
+                       "up": [0.0, 1.0, 0.0], "fov": fov, "width": int(width),
                        "height": int(height), "time": 12.0},
             "render": {"shading": "lambert", "ambient": 0.1},
             "frames": [{"name": "grid", "beta": [float(beta), 0.0, 0.0]}],
             "objects": objects,
             "lights": [{"frame": "grid", "position": [4.0, 12.0, 0.0],
                         "intensity": [200.0, 200.0, 200.0]}]}
-    tri = len(objects) * 20 * 4 ** int(subdivisions)
-    return parse_scene(data, source=f"bench sphere grid s={subdivisions}",
-                       name=f"sphere_grid_{tri}")
+    tri = sum(20 * 4 ** o["subdivisions"] for o in objects)
+    return parse_scene(data, source=source, name=f"{name}_{tri}")
+
+
+def sphere_grid_scene(subdivisions: int, width: int = 512, height: int = 512, beta: float = 0.9,
+                      n: int = 4, count: int | None = None):
+    """The first `count` (default n*n) spheres of an n x n grid of icospheres, 20 x 4^s
+    triangles each (n = 4: 1,280 at s=1 .. 1,310,720 at s=6; 13 spheres at s=6: 1,064,960),
+    at rest in a frame passing at beta, lit like the teapot. Screen coverage does not change
+    with s, so the cost grows with the triangle count alone."""
+    spacing = 1.5
+    objects = [{"shape": "sphere", "frame": "grid", "radius": 0.6, "subdivisions": int(subdivisions),
+                "center": [(i - (n - 1) / 2) * spacing, (j - (n - 1) / 2) * spacing, -12.0],
+                "color": [0.8, 0.7, 0.6]}
+               for j in range(n) for i in range(n)][:count or n * n]
+    return _grid_scene(objects, 50.0, width, height, beta, 12.0,
+                       f"bench sphere grid s={subdivisions}", "sphere_grid")
 
 
 def scene_beta(scene) -> float:
@@ -113,7 +121,6 @@ def dense_scene(width: int = 1920, height: int = 1080, beta: float = 0.9,
     frame passing at beta, the camera's field of view fitted to the grid's height: the
     spheres cover about 77% of the image at 0.9c and at rest, and the triangles are small
     (a few pixels each at 1080p)."""
-    from ...scene import parse_scene
     cols, rows = (int(v) for v in grid)
     distance = 10.0
     fov = 2.0 * math.degrees(math.atan(rows / 2.0 / distance))
@@ -122,15 +129,5 @@ def dense_scene(width: int = 1920, height: int = 1080, beta: float = 0.9,
                 "center": [i - (cols - 1) / 2.0, j - (rows - 1) / 2.0, -distance],
                 "color": [0.8, 0.7, 0.6]}
                for j in range(rows) for i in range(cols)]
-    data = {"c": 1.0,
-            "camera": {"position": [0.0, 0.0, 0.0], "look_at": [0.0, 0.0, -distance],
-                       "up": [0.0, 1.0, 0.0], "fov": fov, "width": int(width),
-                       "height": int(height), "time": 12.0},
-            "render": {"shading": "lambert", "ambient": 0.1},
-            "frames": [{"name": "grid", "beta": [float(beta), 0.0, 0.0]}],
-            "objects": objects,
-            "lights": [{"frame": "grid", "position": [4.0, 12.0, 0.0],
-                        "intensity": [200.0, 200.0, 200.0]}]}
-    tri = len(objects) * 20 * 4 ** int(subdivisions)
-    return parse_scene(data, source=f"bench dense grid {cols}x{rows} s={subdivisions}",
-                       name=f"dense_{tri}")
+    return _grid_scene(objects, fov, width, height, beta, distance,
+                       f"bench dense grid {cols}x{rows} s={subdivisions}", "dense")
