@@ -150,17 +150,26 @@ def _browser_or_skip():
     return chromium, driver
 
 
-@pytest.fixture(scope="module")
-def browser():
-    """Headless Chromium through selenium (test_report_page.py, test_view.py)."""
+# SwiftShader's WebGL2 on the CPU (test_opengl.py, test_view_webgl.py)
+WEBGL2_ARGS = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader")
+
+
+def chromium_driver(*args: str):
+    """Headless Chromium through selenium, with `args` after the common ones (skips, or
+    fails under TBUFFER_REQUIRE_BROWSER=1, as _browser_or_skip)."""
     chromium, driver = _browser_or_skip()
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
     opts = webdriver.ChromeOptions()
     opts.binary_location = chromium
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--hide-scrollbars"):
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", *args):
         opts.add_argument(a)
-    d = webdriver.Chrome(service=Service(driver), options=opts)
+    return webdriver.Chrome(service=Service(driver), options=opts)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Headless Chromium through selenium (test_report_page.py, test_view.py)."""
+    d = chromium_driver("--disable-gpu", "--hide-scrollbars")
     yield d
     d.quit()

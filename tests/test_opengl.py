@@ -461,17 +461,8 @@ def test_the_shaders_compile_and_link_in_webgl2():
     """Issue 28 part 2's first step: every program, built as a WebGL2 page would build it
     (tbuffer.opengl.shaders.webgl_programs), compiles and links in headless Chromium's
     WebGL2 (SwiftShader), transform feedback included."""
-    from conftest import _browser_or_skip
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
     from tbuffer.opengl.shaders import webgl_programs
-    chromium, driver = _browser_or_skip()
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = chromium
-    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
-              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
-        opts.add_argument(a)
-    d = webdriver.Chrome(service=Service(driver), options=opts)
+    d = webgl2_driver()
     try:
         d.get("data:text/html,<title>webgl2</title>")
         logs = d.execute_script(LINK_PROGRAMS_JS, webgl_programs())
@@ -485,16 +476,8 @@ def test_the_shaders_compile_and_link_in_webgl2():
 
 def webgl2_driver():
     """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do)."""
-    from conftest import _browser_or_skip
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-    chromium, driver = _browser_or_skip()
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = chromium
-    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
-              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
-        opts.add_argument(a)
-    return webdriver.Chrome(service=Service(driver), options=opts)
+    from conftest import WEBGL2_ARGS, chromium_driver
+    return chromium_driver(*WEBGL2_ARGS)
 
 
 RENDER_JS = """

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import base64
 import io
-import time
 import urllib.error
 import urllib.request
 
@@ -17,7 +16,7 @@ import pytest
 
 import tbuffer
 from test_cross_origin import page_server
-from test_view import serving
+from test_view import _wait, serving
 from tbuffer.tools import view as V
 
 SIZE = (128, 96)
@@ -26,16 +25,8 @@ SIZE = (128, 96)
 @pytest.fixture(scope="module")
 def webgl_browser():
     """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do)."""
-    from conftest import _browser_or_skip
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-    chromium, driver = _browser_or_skip()
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = chromium
-    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--hide-scrollbars",
-              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
-        opts.add_argument(a)
-    d = webdriver.Chrome(service=Service(driver), options=opts)
+    from conftest import WEBGL2_ARGS, chromium_driver
+    d = chromium_driver("--hide-scrollbars", *WEBGL2_ARGS)
     d.set_window_size(1200, 900)
     yield d
     d.quit()
@@ -54,13 +45,7 @@ def teapot(renderer):
 
 
 def wait_for(d, script: str, timeout: float = 120.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        value = d.execute_script(script)
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"the page did not get there in {timeout:g} s: {script}")
+    return _wait(d, script, timeout)       # (SwiftShader: a longer wait than test_view's)
 
 
 def png_rgb(data: bytes) -> np.ndarray:
@@ -202,5 +187,4 @@ def test_settings_changed_in_the_page_agree_with_frame(webgl_browser, teapot, to
     with urllib.request.urlopen(url + "frame?" + shown["query"]) as r:
         want = png_rgb(r.read())
     close = np.all(np.abs(page - want) <= 2, axis=-1)
-    bad = ~close
     assert close.mean() >= 0.99, f"{close.mean():.4f} of the pixels agree"
