@@ -36,18 +36,24 @@ def test_wheel_contains_kernels_scenes_and_data(wheel):
     assert "raytrace_ref/__init__.py" in names
 
 
-def test_installed_wheel_renders_from_its_own_kernels(wheel, tmp_path):
+def run_installed(wheel, tmp_path, code: str) -> tuple[str, object]:
+    """Install the wheel alone (no dependencies) into tmp_path/site and run `code` with only
+    it on PYTHONPATH, outside the checkout: (its stdout, the site folder)."""
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
                     str(target), str(wheel)], check=True, capture_output=True)
-    code = ("import tbuffer, tbuffer.pipeline.opencl as o; print(o.kernel_dir()); "
-            "img = tbuffer.Renderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
-            "print(int(img.covered.sum()))")
-    env = dict(os.environ, PYTHONPATH=str(target))
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                       cwd=tmp_path)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(target)), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    kernel_dir, covered = r.stdout.split()
+    return r.stdout, target
+
+
+def test_installed_wheel_renders_from_its_own_kernels(wheel, tmp_path):
+    out, target = run_installed(wheel, tmp_path, (
+        "import tbuffer, tbuffer.pipeline.opencl as o; print(o.kernel_dir()); "
+        "img = tbuffer.Renderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
+        "print(int(img.covered.sum()))"))
+    kernel_dir, covered = out.split()
     assert kernel_dir.startswith(str(target)) and int(covered) > 0
 
 
@@ -58,14 +64,9 @@ def test_wheel_names_the_commit_it_was_built_from(wheel, tmp_path):
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                           text=True).stdout.strip()
     assert stamp == (head or "unknown")
-    target = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
-                    str(target), str(wheel)], check=True, capture_output=True)
-    r = subprocess.run([sys.executable, "-c", "from tbuffer.tools.bench import _git_commit; "
-                        "print(_git_commit())"], capture_output=True, text=True,
-                       env=dict(os.environ, PYTHONPATH=str(target)), cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == stamp
+    out, _ = run_installed(wheel, tmp_path,
+                           "from tbuffer.tools.bench import _git_commit; print(_git_commit())")
+    assert out.strip() == stamp
 
 
 def test_wheel_ships_the_opengl_shaders_and_renders_from_them(wheel, tmp_path, gl):
@@ -73,15 +74,9 @@ def test_wheel_ships_the_opengl_shaders_and_renders_from_them(wheel, tmp_path, g
     for f in (ROOT / "tbuffer" / "opengl" / "glsl").iterdir():
         assert f"tbuffer/opengl/glsl/{f.name}" in names
     assert "tbuffer/opengl/tbuffer_webgl.js" in names          # the page's engine
-    target = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
-                    str(target), str(wheel)], check=True, capture_output=True)
-    code = ("import tbuffer, tbuffer.opengl.shaders as s; print(s.glsl_dir()); "
-            "img = tbuffer.GLRenderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
-            "print(int(img.covered.sum()))")
-    env = dict(os.environ, PYTHONPATH=str(target))
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                       cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    glsl_dir, covered = r.stdout.split()
+    out, target = run_installed(wheel, tmp_path, (
+        "import tbuffer, tbuffer.opengl.shaders as s; print(s.glsl_dir()); "
+        "img = tbuffer.GLRenderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
+        "print(int(img.covered.sum()))"))
+    glsl_dir, covered = out.split()
     assert glsl_dir.startswith(str(target)) and int(covered) > 0
