@@ -260,9 +260,9 @@ def reflectance(rgb: tuple) -> tuple[tuple, float]:
     0.1-0.3 s, so fits are kept on disk too (reflectances.json in tbuffer's cache folder,
     tbuffer/cache.py), exactly (float.hex), under this module's source and the versions
     of colour-science and numpy: a later process gets the same bits without fitting."""
-    store, version = _fit_store()
+    store, version, kept = _fit_store()
     key = version + ":" + ",".join(float(v).hex() for v in rgb)
-    hit = store.get(key)
+    hit = kept.get(key)
     if isinstance(hit, list) and len(hit) == 4:
         try:
             values = [float.fromhex(h) for h in hit]
@@ -270,20 +270,23 @@ def reflectance(rgb: tuple) -> tuple[tuple, float]:
         except (TypeError, ValueError):
             pass                                   # a damaged entry: fit again
     coefficients, err = fit_sigmoid(rgb)
-    store.put(key, [float(c).hex() for c in coefficients] + [float(err).hex()])
+    kept[key] = [float(c).hex() for c in coefficients] + [float(err).hex()]
+    store.put(key, kept[key])
     return coefficients, err
 
 
 @lru_cache(maxsize=1)
 def _fit_store():
-    """(the reflectance fits' JsonStore, the version part of its keys)."""
+    """(the reflectance fits' JsonStore, the version part of its keys, its entries as read
+    once a process: a scene's colours are looked up without reading the file each)."""
     import hashlib
     from pathlib import Path
     import colour
     from .cache import JsonStore
     digest = hashlib.sha256(Path(__file__).read_bytes())
     digest.update(f"{colour.__version__} {np.__version__}".encode())
-    return JsonStore("reflectances"), digest.hexdigest()[:12]
+    store = JsonStore("reflectances")
+    return store, digest.hexdigest()[:12], store.load()
 
 
 def reflectance_spectrum(rgb) -> Spectrum:

@@ -493,14 +493,16 @@ def test_reflectance_fits_are_kept_on_disk_bit_for_bit(tmp_path, monkeypatch):
         fitted = spectral.reflectance(rgb)
         assert fitted == spectral.fit_sigmoid(rgb)
         assert (tmp_path / "reflectances.json").exists()
+        spectral._fit_store.cache_clear()          # a new process: the file read again
         spectral.reflectance.cache_clear()
 
         def no_fit(_):
             raise AssertionError("fitted again")
         monkeypatch.setattr(spectral, "fit_sigmoid", no_fit)
         assert spectral.reflectance(rgb) == fitted
-        store, _ = spectral._fit_store()
+        store, _, _ = spectral._fit_store()
         store.update({k: ["junk"] * 4 for k in store.load()})
+        spectral._fit_store.cache_clear()
         spectral.reflectance.cache_clear()
         with pytest.raises(AssertionError, match="fitted again"):
             spectral.reflectance(rgb)
