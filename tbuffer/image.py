@@ -324,7 +324,7 @@ def preview_rgb8(rgb: np.ndarray, exposure: float | str = 0.0, tonemap: str = "c
 
 
 def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
-                      tonemap: str = "clip") -> np.ndarray:
+                      tonemap: str = "clip", jit: bool = False) -> np.ndarray:
     """preview_rgb8, bit for bit, in a few ms at 512 x 512 instead of ~20 (the viewer's frames).
 
     With the clip tone map each channel's 8-bit value is a non-decreasing function of its
@@ -332,7 +332,8 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
     mantissa bits) gives the value at the start of each bucket of floats and the one float of
     the bucket, if any, where the value steps up by one (a bucket spans less than one step).
     Other tone maps and other dtypes, and exposures where a bucket spans more, take
-    preview_rgb8 itself."""
+    preview_rgb8 itself. jit: look the table up in one numba loop (~1 ms instead of ~6 at
+    512 x 512; for a long-lived process such as the viewer: the first call imports numba)."""
     rgb = np.ascontiguousarray(rgb)
     if tonemap != "clip" or rgb.dtype != np.float32:
         return preview_rgb8(rgb, exposure, tonemap)
@@ -340,10 +341,29 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
     if table is None:
         return preview_rgb8(rgb, exposure, tonemap)
     start, step = table
+    if jit:
+        out = np.empty(rgb.shape, np.uint8)
+        _preview_lookup_jit()(rgb.reshape(-1), start, step, out.reshape(-1))
+        return out
     bucket = (rgb.view(np.uint32) >> 16).astype(np.intp)     # take() is fastest with intp
     out = start.take(bucket)
     out += rgb >= step.take(bucket)
     return out
+
+
+@functools.cache
+def _preview_lookup_jit():
+    """preview_rgb8_fast's two table lookups, one pass over the floats (numba, compiled once
+    and cached on disk)."""
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def lookup(flat, start, step, out):
+        bits = flat.view(np.uint32)
+        for i in range(flat.size):
+            bucket = bits[i] >> 16
+            out[i] = start[bucket] + (flat[i] >= step[bucket])
+    return lookup
 
 
 @functools.lru_cache(maxsize=16)

@@ -162,9 +162,14 @@ def test_frame_has_the_pixels_of_fresh_renderers(server, scene_path):
                                       cli_preview(sc, make().render(sc)), err_msg=name)
 
 
+@pytest.mark.parametrize("jit", [False, True])
 @pytest.mark.parametrize("exposure", [0.0, -1.3, 2.7, "auto", 130.0])
-def test_fast_preview_is_preview_rgb8_bit_for_bit(exposure):
-    from tbuffer.image import _preview_table, exposure_stops, preview_rgb8_fast
+def test_fast_preview_is_preview_rgb8_bit_for_bit(exposure, jit):
+    from functools import partial
+
+    from tbuffer.image import _preview_table, exposure_stops
+    from tbuffer.image import preview_rgb8_fast as fast
+    preview_rgb8_fast = partial(fast, jit=jit)
     rng = np.random.default_rng(7)
     rgb = (rng.standard_normal((96, 64, 3)) * np.exp(rng.uniform(-25, 6, (96, 64, 3))))
     rgb = rgb.astype(np.float32)
@@ -365,6 +370,31 @@ def test_websocket_sends_the_latest_request_jpeg_then_png(server):
     np.testing.assert_array_equal(pixels(images["tbuffer"]), frame(server, time="2.0"))
 
 
+def test_websocket_rgb8_sends_each_frame_once_as_its_raw_rows(server):
+    """"encoding": "rgb8": one message per frame rendered, lossless at once (no PNG after
+    it), the image as height x width x 3 bytes: those of /frame's PNG."""
+    requests = [{"seq": i, "params": {"time": str(0.1 * i)}, "encoding": "rgb8"}
+                for i in range(1, 11)]
+    got = asyncio.run(_exchange(server, [requests, [requests[-1] | {"seq": 11, "compare": True}]]))
+    frames = [g for g in got if isinstance(g, tuple)]
+    assert all(h["format"] == "rgb8" and h["lossless"] for h, _ in frames)
+    seqs = [h["seq"] for h, _ in frames]
+    assert len(seqs) == len(set(seqs)) and seqs[-2:] == [10, 11], seqs    # each sent once
+    head, images = frames[-2]
+    assert head["images"] == [{"name": "tbuffer", "mime": V.RGB8_MIME, "bytes": 48 * 64 * 3,
+                               "width": 64, "height": 48}]
+    shown = np.frombuffer(images["tbuffer"], np.uint8).reshape(48, 64, 3)
+    np.testing.assert_array_equal(shown, frame(server, time="1.0"))
+    head, images = frames[-1]                    # compare: three images, each its own rows
+    assert [im["name"] for im in head["images"]] == ["tbuffer", "raytrace", "heatmap"]
+    traced = np.frombuffer(images["raytrace"], np.uint8).reshape(48, 64, 3)
+    np.testing.assert_array_equal(traced, frame(server, time="1.0", renderer="raytrace"))
+    bad = asyncio.run(_exchange(server, [[{"seq": 1, "params": {}, "encoding": "webp"}],
+                                         [{"seq": 2, "params": {}, "encoding": ["rgb8"]}]]))
+    assert "encoding must be one of jpeg, rgb8, got 'webp'" in bad[0]["error"], bad
+    assert "encoding must be one of" in bad[1]["error"], bad
+
+
 def test_websocket_compare_and_errors(server):
     bad = {"seq": 1, "params": {"width": "0"}}
     both = {"seq": 2, "params": {"beta": "0.4,0,0"}, "compare": True}
@@ -415,11 +445,8 @@ def _wait(browser, script: str, timeout: float = 60):
 
 
 def _shown_png(browser, element="view-main") -> bytes:
-    """The bytes behind the <img> the page shows."""
-    url = browser.execute_async_script(
-        "const done = arguments[arguments.length - 1];"
-        f"fetch(document.getElementById('{element}').src).then(r => r.blob()).then(b => {{"
-        "const f = new FileReader(); f.onload = () => done(f.result); f.readAsDataURL(b); });")
+    """The pixels of the canvas the page shows, as a PNG."""
+    url = browser.execute_script(f"return document.getElementById('{element}').toDataURL('image/png')")
     return base64.b64decode(url.split(",", 1)[1])
 
 
@@ -445,6 +472,59 @@ def test_page_in_a_browser_shows_frame_for_its_settings(browser, server):
     _wait(browser, "const s = window.tbView.shown; return s && s.lossless && s.images.length === 3")
     np.testing.assert_array_equal(pixels(_shown_png(browser, "view-raytrace")),
                                   frame(server, **(params | {"renderer": "raytrace"})))
+
+
+MALFORMED = """
+const message = (head, extra) => {
+  const t = new TextEncoder().encode(typeof head === "string" ? head : JSON.stringify(head));
+  const b = new Uint8Array(4 + t.length + extra);
+  new DataView(b.buffer).setUint32(0, t.length);
+  b.set(t, 4);
+  return b.buffer;
+};
+const rgb = (w, h, bytes, mime) => ({seq: 1e9, params: {}, format: "rgb8", lossless: true,
+  timings: {}, info: {}, images: [{name: "tbuffer", mime: mime || RGB8, bytes: bytes, width: w, height: h}]});
+const short = new ArrayBuffer(8);
+new DataView(short).setUint32(0, 1000);          // a header longer than the message
+const cases = {
+  "3 bytes": new ArrayBuffer(3), "header past the end": short,
+  "truncated image": message(rgb(2, 2, 12), 12).slice(0, -1),
+  "size not width x height x 3": message(rgb(2, 3, 12), 12),
+  "negative size": message(rgb(2, 2, -1), 0), "fractional width": message(rgb(1.5, 2, 9), 9),
+  "unknown MIME type": message(rgb(2, 2, 12, "text/html"), 12),
+  "no images": message({seq: 1e9, images: []}, 0), "not JSON": message("{seq: 1", 0),
+  "JSON not an object": message("[1, 2]", 0),
+};
+const out = {};
+for (const [name, buf] of Object.entries(cases)) { view.error = null; receive(buf); out[name] = view.error; }
+return out;
+"""
+
+
+def test_page_jpeg_encoding_and_malformed_frame_messages(browser, server):
+    """?encoding=jpeg (what the page asks for away from loopback): JPEG while moving, then
+    the PNG, whose pixels are /frame's. Each malformed or truncated frame message is dropped
+    with one line in the status; the frame shown stays, and the next frames come."""
+    browser.get(server + "?encoding=jpeg")
+    query = _wait(browser, "const s = window.tbView.shown; "
+                           "return s && s.lossless && s.format === 'png' && s.query")
+    before = pixels(_shown_png(browser))
+    np.testing.assert_array_equal(before, frame(server, **dict(parse_qsl(query))))
+    seq = browser.execute_script("return window.tbView.shown.seq")
+    errors = browser.execute_script(MALFORMED)
+    assert all(e == "a malformed frame message from the server was dropped"
+               for e in errors.values()), errors
+    time.sleep(0.2)                                  # (a frame drawn would be by now)
+    assert browser.execute_script("return window.tbView.shown.seq") == seq
+    np.testing.assert_array_equal(pixels(_shown_png(browser)), before)
+    assert "malformed" in browser.find_element("id", "status").text
+    browser.execute_script("const t = document.getElementById('time-num'); t.value = 2.5;"
+                           "t.dispatchEvent(new Event('change'));")
+    query = _wait(browser, f"const s = window.tbView.shown; return s.seq > {seq} && s.lossless "
+                           "&& s.format === 'png' && s.query")
+    np.testing.assert_array_equal(pixels(_shown_png(browser)), frame(server, **dict(parse_qsl(query))))
+    assert browser.find_element("id", "status").text == ""
+    assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
 
 
 def test_page_orbit_fly_play_and_renderer_controls(browser, server):

@@ -8,7 +8,9 @@ One aiohttp server, on loopback unless --host says otherwise, with six fixed rou
                  query's overrides (FRAME_PARAMS; each optional); a bad query is a 400
     GET /ws      WebSocket: the page sends its settings as they change; the server answers
                  each with a JPEG frame and, once they rest for SETTLE_SECONDS, the same
-                 frame as PNG
+                 frame as PNG; or, where the request asks for "encoding": "rgb8" (the page
+                 on loopback), each with the frame's 8-bit RGB rows as they are (lossless,
+                 nothing to encode or decode)
     GET /webgl   JSON: the in-browser mode's scene, once (tbuffer.opengl.webgl.page_scene:
                  programs, geometry and records as row textures), or why the page cannot
                  render it; the page then renders each frame itself with WebGL2
@@ -60,6 +62,9 @@ MAX_SIDE = 4096                 # width or height beyond this is refused (400)
 MAX_COMPARE_PIXELS = 2048 * 2048    # compare mode renders both and a FLIP map: at most this
 MAX_COORDINATE = VECTOR_LIMIT   # |position|, |look_at| components (as the geometry's check)
 SETTLE_SECONDS = 0.25           # controls at rest this long: the lossless frame follows
+# a WebSocket request's "encoding": how its frames are sent (pack_frame)
+ENCODINGS = ("jpeg", "rgb8")    # JPEG while moving, then PNG; or raw 8-bit RGB rows
+RGB8_MIME = "application/x-tbuffer-rgb8"    # an image as height x width x 3 bytes, rows top down
 RENDERERS = ("tbuffer", "raytrace")
 BOOLEAN = {"1": True, "true": True, "0": False, "false": False}
 # /frame's query keys (and the WebSocket's settings); `beta.NAME` sets one frame's velocity.
@@ -248,7 +253,7 @@ class Viewer:
 
     def preview(self, img, scene) -> np.ndarray:
         exposure, tonemap = preview_defaults(scene)
-        return preview_rgb8_fast(img.rgb, exposure, tonemap)
+        return preview_rgb8_fast(img.rgb, exposure, tonemap, jit=True)
 
     def frame_png(self, req: FrameRequest) -> bytes:
         """GET /frame: the PNG `tbuffer render|raytrace` would write."""
@@ -276,13 +281,18 @@ class Viewer:
 
 def pack_frame(header: dict, views: dict, fmt: str) -> bytes:
     """One binary WebSocket message: 4-byte big-endian header length, the JSON header
-    (with each image's name, MIME type and byte count), then the images back to back."""
-    blobs = [(name, encode(rgb8, fmt)) for name, rgb8 in views["images"].items()]
+    (with each image's name, MIME type, byte count, width and height), then the images back
+    to back. fmt "png" or "jpeg": encoded files; "rgb8": the uint8 RGB rows as they are
+    (RGB8_MIME, width x height x 3 bytes; lossless)."""
+    blobs = [(name, rgb8.shape, np.ascontiguousarray(rgb8).tobytes() if fmt == "rgb8"
+              else encode(rgb8, fmt)) for name, rgb8 in views["images"].items()]
+    mime = RGB8_MIME if fmt == "rgb8" else f"image/{fmt}"
     header = header | {k: v for k, v in views.items() if k != "images"} | {
-        "format": fmt, "lossless": fmt == "png",
-        "images": [{"name": n, "mime": f"image/{fmt}", "bytes": len(b)} for n, b in blobs]}
+        "format": fmt, "lossless": fmt != "jpeg",
+        "images": [{"name": n, "mime": mime, "bytes": len(b), "width": shape[1],
+                    "height": shape[0]} for n, shape, b in blobs]}
     head = to_json(header).encode()          # non-finite numbers as strings: JSON.parse-able
-    return struct.pack(">I", len(head)) + head + b"".join(b for _, b in blobs)
+    return struct.pack(">I", len(head)) + head + b"".join(b for _, _, b in blobs)
 
 
 # ----------------------------------------------------------------------------- the server
@@ -435,8 +445,9 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
 
     async def serve_latest(ws, latest, wake, request):
         """Render the latest request, send it as JPEG; if none newer comes within
-        SETTLE_SECONDS, send the same frame as PNG. Each frame is sent out (sent_out) before
-        the next is rendered, so a page that reads slowly has frames dropped, not queued.
+        SETTLE_SECONDS, send the same frame as PNG (with "encoding": "rgb8", send it once,
+        as raw RGB: lossless already). Each frame is sent out (sent_out) before the next is
+        rendered, so a page that reads slowly has frames dropped, not queued.
         Errors go to the page as text messages; if this ends for any other reason, the
         socket is closed (the page reconnects)."""
         try:
@@ -445,10 +456,12 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
                 wake.clear()
                 text = latest[0]          # newer ones may come while this one renders
                 try:
-                    header, req, both = read_request(text)
+                    header, req, both, encoding = read_request(text)
                     views = await viewer.run(viewer.frame_views, req, both)
-                    await ws.send_bytes(await viewer.run(pack_frame, header, views, "jpeg"))
+                    await ws.send_bytes(await viewer.run(pack_frame, header, views, encoding))
                     await sent_out(request.transport)
+                    if encoding == "rgb8":
+                        continue
                     try:
                         await asyncio.wait_for(wake.wait(), SETTLE_SECONDS)
                     except asyncio.TimeoutError:
@@ -466,8 +479,9 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
                 await ws.close(code=1011, message=b"viewer error")
 
     def read_request(text: str):
-        """A WebSocket request {"seq": n, "params": {key: value}, "compare": bool} ->
-        (header echoed back, FrameRequest, both renderers?); params as /frame's query."""
+        """A WebSocket request {"seq": n, "params": {key: value}, "compare": bool,
+        "encoding": "jpeg" | "rgb8"} -> (header echoed back, FrameRequest, both renderers?,
+        encoding); params as /frame's query, encoding "jpeg" if not given."""
         if not isinstance(text, str):
             raise QueryError("a request is a text message (JSON), not binary")
         try:
@@ -477,13 +491,17 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
         if not isinstance(msg, dict) or not isinstance(msg.get("params", {}), dict):
             raise QueryError("a request is a JSON object with a 'params' object")
         params = {str(k): str(v) for k, v in msg.get("params", {}).items()}
+        encoding = msg.get("encoding", "jpeg")
+        if encoding not in ENCODINGS:
+            raise QueryError(f"encoding must be one of {', '.join(ENCODINGS)}, got "
+                             f"{str(encoding)[:40]!r}")
         req, both = parse_query(viewer.scene, params), bool(msg.get("compare"))
         cam = req.scene.camera
         if both and cam.width * cam.height > MAX_COMPARE_PIXELS:
             raise QueryError(f"compare renders both renderers and a heat map: at most "
                              f"{MAX_COMPARE_PIXELS} pixels (2048 x 2048), got "
                              f"{cam.width} x {cam.height}")
-        return {"seq": msg.get("seq"), "params": params}, req, both
+        return {"seq": msg.get("seq"), "params": params}, req, both, encoding
 
     async def close_sockets(app):
         for ws in list(sockets):
