@@ -425,7 +425,9 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
         return web.Response(body=png, content_type="image/png")
 
     async def websocket(request):            # (another origin's page: refused by guard)
-        ws = web.WebSocketResponse(max_msg_size=1 << 16)
+        # no permessage-deflate: a frame is JPEG or PNG (compressed already) or, on loopback,
+        # raw RGB, where deflating costs more CPU than sending it as it is
+        ws = web.WebSocketResponse(max_msg_size=1 << 16, compress=False)
         await ws.prepare(request)
         sockets.add(ws)
         latest: list = [None]
