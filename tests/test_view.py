@@ -370,28 +370,34 @@ def test_websocket_sends_the_latest_request_jpeg_then_png(server):
     np.testing.assert_array_equal(pixels(images["tbuffer"]), frame(server, time="2.0"))
 
 
-def test_websocket_rgb8_sends_each_frame_once_as_its_raw_rows(server):
-    """"encoding": "rgb8": one message per frame rendered, lossless at once (no PNG after
-    it), the image as height x width x 3 bytes: those of /frame's PNG."""
-    requests = [{"seq": i, "params": {"time": str(0.1 * i)}, "encoding": "rgb8"}
+def rgba_pixels(data: bytes, height: int, width: int) -> np.ndarray:
+    """An RGBA8_MIME image -> its RGB pixels; its alpha must be 255 throughout."""
+    rgba = np.frombuffer(data, np.uint8).reshape(height, width, 4)
+    assert np.all(rgba[..., 3] == 255)
+    return rgba[..., :3]
+
+
+def test_websocket_rgba8_sends_each_frame_once_as_its_raw_rows(server):
+    """"encoding": "rgba8": one message per frame rendered, lossless at once (no PNG after
+    it), the image as height x width x 4 bytes: /frame's PNG pixels, alpha 255."""
+    requests = [{"seq": i, "params": {"time": str(0.1 * i)}, "encoding": "rgba8"}
                 for i in range(1, 11)]
     got = asyncio.run(_exchange(server, [requests, [requests[-1] | {"seq": 11, "compare": True}]]))
     frames = [g for g in got if isinstance(g, tuple)]
-    assert all(h["format"] == "rgb8" and h["lossless"] for h, _ in frames)
+    assert all(h["format"] == "rgba8" and h["lossless"] for h, _ in frames)
     seqs = [h["seq"] for h, _ in frames]
     assert len(seqs) == len(set(seqs)) and seqs[-2:] == [10, 11], seqs    # each sent once
     head, images = frames[-2]
-    assert head["images"] == [{"name": "tbuffer", "mime": V.RGB8_MIME, "bytes": 48 * 64 * 3,
+    assert head["images"] == [{"name": "tbuffer", "mime": V.RGBA8_MIME, "bytes": 48 * 64 * 4,
                                "width": 64, "height": 48}]
-    shown = np.frombuffer(images["tbuffer"], np.uint8).reshape(48, 64, 3)
-    np.testing.assert_array_equal(shown, frame(server, time="1.0"))
+    np.testing.assert_array_equal(rgba_pixels(images["tbuffer"], 48, 64), frame(server, time="1.0"))
     head, images = frames[-1]                    # compare: three images, each its own rows
     assert [im["name"] for im in head["images"]] == ["tbuffer", "raytrace", "heatmap"]
-    traced = np.frombuffer(images["raytrace"], np.uint8).reshape(48, 64, 3)
-    np.testing.assert_array_equal(traced, frame(server, time="1.0", renderer="raytrace"))
+    np.testing.assert_array_equal(rgba_pixels(images["raytrace"], 48, 64),
+                                  frame(server, time="1.0", renderer="raytrace"))
     bad = asyncio.run(_exchange(server, [[{"seq": 1, "params": {}, "encoding": "webp"}],
-                                         [{"seq": 2, "params": {}, "encoding": ["rgb8"]}]]))
-    assert "encoding must be one of jpeg, rgb8, got 'webp'" in bad[0]["error"], bad
+                                         [{"seq": 2, "params": {}, "encoding": ["rgba8"]}]]))
+    assert "encoding must be one of jpeg, rgba8, got 'webp'" in bad[0]["error"], bad
     assert "encoding must be one of" in bad[1]["error"], bad
 
 
@@ -482,16 +488,16 @@ const message = (head, extra) => {
   b.set(t, 4);
   return b.buffer;
 };
-const rgb = (w, h, bytes, mime) => ({seq: 1e9, params: {}, format: "rgb8", lossless: true,
-  timings: {}, info: {}, images: [{name: "tbuffer", mime: mime || RGB8, bytes: bytes, width: w, height: h}]});
+const rgba = (w, h, bytes, mime) => ({seq: 1e9, params: {}, format: "rgba8", lossless: true,
+  timings: {}, info: {}, images: [{name: "tbuffer", mime: mime || RGBA8, bytes: bytes, width: w, height: h}]});
 const short = new ArrayBuffer(8);
 new DataView(short).setUint32(0, 1000);          // a header longer than the message
 const cases = {
   "3 bytes": new ArrayBuffer(3), "header past the end": short,
-  "truncated image": message(rgb(2, 2, 12), 12).slice(0, -1),
-  "size not width x height x 3": message(rgb(2, 3, 12), 12),
-  "negative size": message(rgb(2, 2, -1), 0), "fractional width": message(rgb(1.5, 2, 9), 9),
-  "unknown MIME type": message(rgb(2, 2, 12, "text/html"), 12),
+  "truncated image": message(rgba(2, 2, 16), 16).slice(0, -1),
+  "size not width x height x 4": message(rgba(2, 3, 16), 16),
+  "negative size": message(rgba(2, 2, -1), 0), "fractional width": message(rgba(1.5, 2, 12), 12),
+  "unknown MIME type": message(rgba(2, 2, 16, "text/html"), 16),
   "no images": message({seq: 1e9, images: []}, 0), "not JSON": message("{seq: 1", 0),
   "JSON not an object": message("[1, 2]", 0),
 };

@@ -8,9 +8,9 @@ One aiohttp server, on loopback unless --host says otherwise, with six fixed rou
                  query's overrides (FRAME_PARAMS; each optional); a bad query is a 400
     GET /ws      WebSocket: the page sends its settings as they change; the server answers
                  each with a JPEG frame and, once they rest for SETTLE_SECONDS, the same
-                 frame as PNG; or, where the request asks for "encoding": "rgb8" (the page
-                 on loopback), each with the frame's 8-bit RGB rows as they are (lossless,
-                 nothing to encode or decode)
+                 frame as PNG; or, where the request asks for "encoding": "rgba8" (the page
+                 on loopback), each with the frame's 8-bit RGBA rows (alpha 255: lossless,
+                 nothing to encode or decode, what the page's canvas takes as it is)
     GET /webgl   JSON: the in-browser mode's scene, once (tbuffer.opengl.webgl.page_scene:
                  programs, geometry and records as row textures), or why the page cannot
                  render it; the page then renders each frame itself with WebGL2
@@ -63,8 +63,9 @@ MAX_COMPARE_PIXELS = 2048 * 2048    # compare mode renders both and a FLIP map: 
 MAX_COORDINATE = VECTOR_LIMIT   # |position|, |look_at| components (as the geometry's check)
 SETTLE_SECONDS = 0.25           # controls at rest this long: the lossless frame follows
 # a WebSocket request's "encoding": how its frames are sent (pack_frame)
-ENCODINGS = ("jpeg", "rgb8")    # JPEG while moving, then PNG; or raw 8-bit RGB rows
-RGB8_MIME = "application/x-tbuffer-rgb8"    # an image as height x width x 3 bytes, rows top down
+ENCODINGS = ("jpeg", "rgba8")   # JPEG while moving, then PNG; or raw 8-bit RGBA rows
+RGBA8_MIME = "application/x-tbuffer-rgba8"  # an image as height x width x 4 bytes (R G B 255),
+                                            # rows top down: a canvas ImageData's layout
 RENDERERS = ("tbuffer", "raytrace")
 BOOLEAN = {"1": True, "true": True, "0": False, "false": False}
 # /frame's query keys (and the WebSocket's settings); `beta.NAME` sets one frame's velocity.
@@ -187,6 +188,13 @@ def encode(rgb8: np.ndarray, fmt: str) -> bytes:
     return out.getvalue()
 
 
+def rgba_bytes(rgb8: np.ndarray) -> bytes:
+    """uint8 (H, W, 3) -> its rows as R G B 255 bytes (RGBA8_MIME)."""
+    rgba = np.full(rgb8.shape[:2] + (4,), 255, np.uint8)
+    rgba[..., :3] = rgb8
+    return rgba.tobytes()
+
+
 def heatmap_rgb8(ref, img) -> tuple[np.ndarray, float]:
     """The FLIP error of `img` against `ref` (tbuffer.diff.error_map) as magma uint8 RGB,
     and its mean."""
@@ -282,11 +290,11 @@ class Viewer:
 def pack_frame(header: dict, views: dict, fmt: str) -> bytes:
     """One binary WebSocket message: 4-byte big-endian header length, the JSON header
     (with each image's name, MIME type, byte count, width and height), then the images back
-    to back. fmt "png" or "jpeg": encoded files; "rgb8": the uint8 RGB rows as they are
-    (RGB8_MIME, width x height x 3 bytes; lossless)."""
-    blobs = [(name, rgb8.shape, np.ascontiguousarray(rgb8).tobytes() if fmt == "rgb8"
-              else encode(rgb8, fmt)) for name, rgb8 in views["images"].items()]
-    mime = RGB8_MIME if fmt == "rgb8" else f"image/{fmt}"
+    to back. fmt "png" or "jpeg": encoded files; "rgba8": the uint8 RGB rows with alpha 255
+    (RGBA8_MIME, width x height x 4 bytes; lossless)."""
+    blobs = [(name, rgb8.shape, rgba_bytes(rgb8) if fmt == "rgba8" else encode(rgb8, fmt))
+             for name, rgb8 in views["images"].items()]
+    mime = RGBA8_MIME if fmt == "rgba8" else f"image/{fmt}"
     header = header | {k: v for k, v in views.items() if k != "images"} | {
         "format": fmt, "lossless": fmt != "jpeg",
         "images": [{"name": n, "mime": mime, "bytes": len(b), "width": shape[1],
@@ -426,7 +434,7 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
 
     async def websocket(request):            # (another origin's page: refused by guard)
         # no permessage-deflate: a frame is JPEG or PNG (compressed already) or, on loopback,
-        # raw RGB, where deflating costs more CPU than sending it as it is
+        # raw RGBA, where deflating costs more CPU than sending it as it is
         ws = web.WebSocketResponse(max_msg_size=1 << 16, compress=False)
         await ws.prepare(request)
         sockets.add(ws)
@@ -447,8 +455,8 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
 
     async def serve_latest(ws, latest, wake, request):
         """Render the latest request, send it as JPEG; if none newer comes within
-        SETTLE_SECONDS, send the same frame as PNG (with "encoding": "rgb8", send it once,
-        as raw RGB: lossless already). Each frame is sent out (sent_out) before the next is
+        SETTLE_SECONDS, send the same frame as PNG (with "encoding": "rgba8", send it once,
+        as raw RGBA: lossless already). Each frame is sent out (sent_out) before the next is
         rendered, so a page that reads slowly has frames dropped, not queued.
         Errors go to the page as text messages; if this ends for any other reason, the
         socket is closed (the page reconnects)."""
@@ -462,7 +470,7 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
                     views = await viewer.run(viewer.frame_views, req, both)
                     await ws.send_bytes(await viewer.run(pack_frame, header, views, encoding))
                     await sent_out(request.transport)
-                    if encoding == "rgb8":
+                    if encoding == "rgba8":
                         continue
                     try:
                         await asyncio.wait_for(wake.wait(), SETTLE_SECONDS)
@@ -482,7 +490,7 @@ def make_app(viewer: Viewer, listening: dict | None = None) -> web.Application:
 
     def read_request(text: str):
         """A WebSocket request {"seq": n, "params": {key: value}, "compare": bool,
-        "encoding": "jpeg" | "rgb8"} -> (header echoed back, FrameRequest, both renderers?,
+        "encoding": "jpeg" | "rgba8"} -> (header echoed back, FrameRequest, both renderers?,
         encoding); params as /frame's query, encoding "jpeg" if not given."""
         if not isinstance(text, str):
             raise QueryError("a request is a text message (JSON), not binary")
