@@ -10,11 +10,24 @@ headless Chromium's is SwiftShader, on the CPU) instead of the stream. For refer
 same scene's in-process render time (one renderer, this process, before the server starts).
 The goal: >= 30 fps at 512x512 for the teapot on the 2-core VM.
 
+Chromium: for the stream, with its software compositor (--disable-gpu, as the tests' browser
+and as headless Chromium runs on a machine without a GPU); --compositor swiftshader composites
+with SwiftShader's GL on the CPU instead, which the webgl engine needs for WebGL2 (and costs
+the stream 20-100 ms of CPU a frame in Chromium's GPU process). --encoding: the frames the
+page asks for (?encoding=: rgba8, raw rows, its choice on loopback; jpeg, JPEG while moving
+and PNG at rest, its choice elsewhere); several, comma-separated, are measured in turn,
+--rounds times, on one server (an A/B in one run). Each run also gives the CPU time per
+frame shown of the server and of each kind of Chromium process (psutil: what a frame costs
+on a CPU-bound machine, less sensitive to other load than the rate), the server's own stage
+times (render, and render + preview) from the frames' headers, and the load average.
+
     python3 bench/view_fps.py [--engine stream|webgl] [--scene teapot] [--size 512] [--seconds 10]
+                              [--encoding rgba8,jpeg] [--rounds 2] [--compositor swiftshader]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import signal
 import statistics
@@ -35,7 +48,11 @@ window.__orbiting = true;
 """
 
 
-def browser():
+COMPOSITOR_ARGS = {"software": ("--disable-gpu",),
+                   "swiftshader": ("--use-angle=swiftshader", "--enable-unsafe-swiftshader")}
+
+
+def browser(compositor: str = "swiftshader"):
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
     chromium = (shutil.which("chromium") or shutil.which("chromium-browser")
@@ -46,7 +63,7 @@ def browser():
     opts = webdriver.ChromeOptions()
     opts.binary_location = chromium
     for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--hide-scrollbars",
-              "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):    # WebGL2 on the CPU
+              *COMPOSITOR_ARGS[compositor]):
         opts.add_argument(a)
     d = webdriver.Chrome(service=Service(driver), options=opts)
     d.set_window_size(1200, 900)
@@ -77,44 +94,89 @@ def in_process_render_s(scene: str, size: int, repeats: int = 10) -> float:
     return statistics.median(times)
 
 
+def cpu_seconds(server_pid: int) -> dict:
+    """CPU seconds so far of this process's children: the server, and Chromium's processes by
+    kind (--type=renderer, gpu-process, ...; "browser" the main one)."""
+    import psutil
+    out: dict = {}
+    for p in psutil.Process().children(recursive=True):
+        try:
+            kind = "server" if p.pid == server_pid else next(
+                (a.split("=", 1)[1] for a in p.cmdline() if a.startswith("--type=")), "browser")
+            t = p.cpu_times()
+            out[kind] = out.get(kind, 0.0) + t.user + t.system
+        except psutil.Error:          # (a process that ended meanwhile)
+            pass
+    return out
+
+
+SHOWN = """const s = window.tbView.shown;
+return [window.tbuffer.stats(), s && s.server_ms, s && s.timings && s.timings.tbuffer &&
+        s.timings.tbuffer.total];"""
+
+
+def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: str,
+            compositor: str) -> dict:
+    """Open the page in a fresh Chromium, orbit for `seconds`, and measure."""
+    query = "?engine=webgl" if engine == "webgl" else ("?encoding=" + encoding if encoding else "")
+    d = browser(compositor)
+    try:
+        d.get(url + query)
+        wait_for(d, "const s = window.tbView.shown; return s && s.lossless")
+        got = d.execute_script("return window.tbuffer.stats().engine")
+        if got != engine:
+            note = d.execute_script("return document.getElementById('engine-note').textContent")
+            raise SystemExit(f"the page runs engine {got}, not {engine}: {note}")
+        fmt = d.execute_script("return window.tbView.shown.format")
+        d.execute_script(ORBIT)
+        time.sleep(1.0)                           # into the steady state
+        load = os.getloadavg()[0]
+        first, cpu0 = d.execute_script("return window.tbuffer.stats()"), cpu_seconds(server_pid)
+        t0 = time.monotonic()
+        samples, server_ms, render_ms = [], [], []
+        while time.monotonic() - t0 < seconds:
+            time.sleep(0.5)
+            stats, srv, ren = d.execute_script(SHOWN)
+            samples.append(stats["fps"])
+            server_ms += [srv] if srv is not None else []
+            render_ms += [ren] if ren is not None else []
+        last, cpu1 = d.execute_script("return window.tbuffer.stats()"), cpu_seconds(server_pid)
+        elapsed = time.monotonic() - t0
+        d.execute_script("window.__orbiting = false;")
+    finally:
+        d.quit()
+    frames = max(last["frames"] - first["frames"], 1)
+    med = lambda xs: statistics.median(xs) if xs else float("nan")
+    return {"engine": last["engine"],
+            "encoding": {"rgba8": "rgba8", "webgl": "webgl"}.get(fmt, "jpeg"),
+            "seconds": elapsed, "fps": (last["frames"] - first["frames"]) / elapsed,
+            "fps_samples_median": med(samples),
+            "cpu_ms_per_frame": {k: (v - cpu0.get(k, 0.0)) * 1000 / frames
+                                 for k, v in cpu1.items() if k not in ("zygote", "utility")},
+            "server_ms": med(server_ms), "render_ms": med(render_ms),
+            "load": (load, os.getloadavg()[0])}
+
+
 def measure(scene: str = "teapot", size: int = 512, seconds: float = 10.0,
-            engine: str = "stream") -> dict:
+            engine: str = "stream", encodings=("",), rounds: int = 1,
+            compositor: str | None = None) -> dict:
+    """The first run's figures at the top level (fps, engine, ...), every run in "runs"."""
     from tbuffer.tools.view import launch
+    compositor = compositor or ("software" if engine == "stream" else "swiftshader")
     render_s = in_process_render_s(scene, size)
     proc, url, _, _ = launch(scene, "--port", "0", "--width", size, "--height", size,
                              timeout=600)
     if url is None:
         proc.kill()
         raise SystemExit(f"tbuffer view did not start (exit {proc.wait()})")
-    d = None
     try:
-        d = browser()
-        d.get(url + ("?engine=webgl" if engine == "webgl" else ""))
-        wait_for(d, "const s = window.tbView.shown; return s && s.lossless")
-        got = d.execute_script("return window.tbuffer.stats().engine")
-        if got != engine:
-            note = d.execute_script("return document.getElementById('engine-note').textContent")
-            raise SystemExit(f"the page runs engine {got}, not {engine}: {note}")
-        d.execute_script(ORBIT)
-        time.sleep(1.0)                           # into the steady state
-        first = d.execute_script("return window.tbuffer.stats()")
-        t0 = time.monotonic()
-        samples = []
-        while time.monotonic() - t0 < seconds:
-            time.sleep(0.5)
-            samples.append(d.execute_script("return window.tbuffer.stats()")["fps"])
-        last = d.execute_script("return window.tbuffer.stats()")
-        elapsed = time.monotonic() - t0
-        d.execute_script("window.__orbiting = false;")
+        runs = [one_run(url, proc.pid, seconds, engine, enc, compositor)
+                for _ in range(rounds) for enc in encodings]
     finally:
-        if d is not None:
-            d.quit()
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
-    fps = (last["frames"] - first["frames"]) / elapsed
-    return {"scene": scene, "size": size, "seconds": elapsed, "engine": last["engine"],
-            "fps": fps, "fps_samples_median": statistics.median(samples),
-            "render_s": render_s}
+    return runs[0] | {"scene": scene, "size": size, "render_s": render_s,
+                      "compositor": compositor, "runs": runs}
 
 
 def main(argv=None) -> dict:
@@ -124,12 +186,25 @@ def main(argv=None) -> dict:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--engine", choices=("stream", "webgl"), default="stream",
                     help="stream: the server renders; webgl: the page renders (WebGL2)")
+    ap.add_argument("--encoding", default="",
+                    help="stream: rgba8, jpeg or both comma-separated (default: the page's choice)")
+    ap.add_argument("--rounds", type=int, default=1, help="measure each encoding this many times")
+    ap.add_argument("--compositor", choices=tuple(COMPOSITOR_ARGS),
+                    help="Chromium's compositing (default: software for the stream, swiftshader "
+                         "for webgl, which needs it)")
     a = ap.parse_args(argv)
-    res = measure(a.scene, a.size, a.seconds, a.engine)
-    print(f"{a.scene} {a.size}x{a.size}, orbiting for {res['seconds']:.1f} s in headless "
-          f"Chromium, engine {res['engine']}")
-    print(f"shown: {res['fps']:.1f} fps (the page's 1-s counter: median "
-          f"{res['fps_samples_median']:.0f}; goal >= 30)")
+    encodings = a.encoding.split(",")
+    if not set(encodings) <= {"", "rgba8", "jpeg"}:
+        ap.error(f"--encoding takes rgba8 and jpeg, got {a.encoding!r}")
+    res = measure(a.scene, a.size, a.seconds, a.engine, encodings, max(a.rounds, 1), a.compositor)
+    print(f"{a.scene} {a.size}x{a.size} in headless Chromium ({res['compositor']} compositing), "
+          f"engine {res['engine']}; goal >= 30 fps")
+    for r in res["runs"]:
+        cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(r["cpu_ms_per_frame"].items()))
+        print(f"  {r['encoding']:6s} orbiting for {r['seconds']:.1f} s: shown {r['fps']:.1f} fps "
+              f"(the page's 1-s counter: median {r['fps_samples_median']:.0f}); CPU ms per frame: "
+              f"{cpu}; server: render {r['render_ms']:.1f} ms, render + preview "
+              f"{r['server_ms']:.1f} ms; load average {r['load'][0]:.1f} -> {r['load'][1]:.1f}")
     print(f"in-process render for reference: {res['render_s'] * 1000:.1f} ms "
           f"({1 / res['render_s']:.0f} fps)")
     return res
