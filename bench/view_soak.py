@@ -120,9 +120,10 @@ async def orbit_client(session, ws_url, orbit: Orbit, rate: float, until: float,
 
 
 async def slow_client(ws_url, orbit: Orbit, rate: float, until: float,
-                      read_every: float) -> dict:
+                      read_every: float, encoding: str | None = None) -> dict:
     """Requests at `rate`, reads one message every read_every seconds; at `until` it stops
-    asking and drains: how many messages were waiting, and whether the last is its latest."""
+    asking and drains: how many messages were waiting, and whether the last is its latest.
+    encoding: the requests' "encoding" (the server's default, jpeg, if None)."""
     import aiohttp
 
     def small_window(addr_info):          # set before connecting: the window it advertises
@@ -142,7 +143,8 @@ async def slow_client(ws_url, orbit: Orbit, rate: float, until: float,
             nonlocal sent
             while time.monotonic() < until:
                 sent += 1
-                await ws.send_str(json.dumps({"seq": sent, "params": orbit.params()}))
+                request = {"seq": sent, "params": orbit.params()}
+                await ws.send_str(json.dumps(request | ({"encoding": encoding} if encoding else {})))
                 await asyncio.sleep(1.0 / rate)
         transport = ws._response.connection.transport     # (aiohttp has no public handle)
         sender = asyncio.create_task(send())

@@ -401,6 +401,23 @@ def test_websocket_rgba8_sends_each_frame_once_as_its_raw_rows(server):
     assert "encoding must be one of" in bad[1]["error"], bad
 
 
+def test_websocket_rgba8_to_a_slow_reader_drops_frames(server):
+    """The backpressure rule holds for raw frames too: a client with a 16 KiB receive window
+    that reads one message a second gets fewer than half the frames it asked for, counting
+    those still buffered when it stops, and the last is its latest (bench/view_soak.py's
+    slow client and verdict). 48 KiB frames: small enough that, without the rule, the
+    kernel's buffers queue them (checked: 32 of 39 came); 1 MiB ones aiohttp's own write
+    limit would hold back."""
+    import runpy
+    soak = runpy.run_path(str(REPO / "bench" / "view_soak.py"))
+    summary = json.loads(get(server + "scene")[2])
+    orbit = soak["Orbit"](summary, 0.0, (128, 96))
+    slow = asyncio.run(soak["slow_client"](server.replace("http", "ws") + "ws", orbit, 10.0,
+                                           time.monotonic() + 4.0, 1.0, encoding="rgba8"))
+    assert slow["received"] + slow["backlog"] < slow["sent"] / 2, slow
+    assert slow["last"] == slow["sent"], slow
+
+
 def test_websocket_compare_and_errors(server):
     bad = {"seq": 1, "params": {"width": "0"}}
     both = {"seq": 2, "params": {"beta": "0.4,0,0"}, "compare": True}
