@@ -263,6 +263,12 @@ class Viewer:
         exposure, tonemap = preview_defaults(scene)
         return preview_rgb8_fast(img.rgb, exposure, tonemap, jit=True)
 
+    def warm_up(self) -> None:
+        """The T-Buffer renderer made and the preview's numba loop compiled (or loaded from
+        numba's cache), before the first frame waits on them."""
+        self.renderer("tbuffer")
+        preview_rgb8_fast(np.zeros((1, 1, 3), np.float32), jit=True)
+
     def frame_png(self, req: FrameRequest) -> bytes:
         """GET /frame: the PNG `tbuffer render|raytrace` would write."""
         return encode(self.frame_views(req, False)["images"][req.renderer], "png")
@@ -568,7 +574,7 @@ def _first_ctrl_c(signum=None, frame=None):
 async def serve(viewer: Viewer, host: str, port: int, open_browser: bool) -> None:
     """Build the kernels, listen, say where, and serve until cancelled (Ctrl-C)."""
     t0 = time.perf_counter()
-    await viewer.run(viewer.renderer, "tbuffer")
+    await viewer.run(viewer.warm_up)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, _first_ctrl_c)
     ready = time.perf_counter() - t0
