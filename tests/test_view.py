@@ -1,7 +1,7 @@
 """`tbuffer view`: GET /frame has the pixels of `tbuffer render|raytrace` under the same
 overrides, bad queries are 400s the server survives, the WebSocket sends the latest request
-(JPEG, then PNG once the settings rest), and the page in a real headless Chromium shows
-what /frame returns for its settings.
+(JPEG, then PNG once the settings rest; or raw RGBA rows, once), and the page in a real
+headless Chromium shows what /frame returns for its settings and drops malformed frames.
 
 The quick tests serve in-process, on a thread, with the session's renderers; the `slow`
 ones run `tbuffer view` in a subprocess (CLI errors, --host warning, Ctrl-C)."""
