@@ -22,12 +22,14 @@ BACKGROUND_ID = np.uint32(2**32 - 1)
 CORE_CHANNELS = ("R", "G", "B", "T", "Z", "ID", "OBJ")
 OUTPUT_TYPES = (".exr", ".png")
 # OpenEXR's lossless compressions (PXR24, B44 and DWA round float32 data: never used here).
-# Measured on a 512x512 teapot frame (8 channels, 8 MB raw), one core, loaded VM (issue 27):
-# none 14 ms 8.2 MB, rle 36 ms 1.6 MB, zips 56 ms 485 kB, zip 43 ms 431 kB, piz 54 ms
-# 549 kB, zstd 21 ms 323 kB. zstd is the fastest that compresses, and the smallest; it needs
-# OpenEXR 3.5 or later to read, so single images keep zip, which every reader knows.
+# CPU time of one write of a 512x512 teapot frame (8 channels, 8 MB raw), loaded VM (issue
+# 27): none 11-14 ms 8.4 MB, rle 22-31 ms 1.7 MB, zips 44-67 ms 503 kB, zip 45-58 ms
+# 450 kB, piz 48-51 ms 568 kB, zstd 19-20 ms 331 kB at OpenEXR's default level 5 and 9 ms
+# 354 kB at level 1 (EXR_ZSTD_LEVEL). zstd at level 1 costs no more than no compression; it
+# needs OpenEXR 3.5 or later to read, so single images keep zip, which every reader knows.
 EXR_COMPRESSIONS = ("none", "rle", "zips", "zip", "piz", "zstd")
 EXR_COMPRESSION = "zip"
+EXR_ZSTD_LEVEL = 1               # libzstd level of every zstd EXR tbuffer writes (1 .. 22)
 PNG_COMPRESSION = 6              # zlib level (Pillow's default); 0 none .. 9 smallest
 
 
@@ -68,6 +70,14 @@ class Image:
         ch.update(self.extra)
         return {k: np.ascontiguousarray(v) for k, v in ch.items()}
 
+    def exr_planes(self) -> dict[str, np.ndarray]:
+        """channels() for write_exr without copying R, G and B out of rgb: OpenEXR writes an
+        (H, W, 3) array named "RGB" as the channels R, G and B (the same file, byte for
+        byte, ~1 ms less per 512x512 frame)."""
+        planes = {"RGB": self.rgb, "T": self.t, "Z": self.z, "ID": self.prim_id,
+                  "OBJ": self.obj_id, **self.extra}
+        return {k: np.ascontiguousarray(v) for k, v in planes.items()}
+
     def preview_settings(self) -> tuple:
         """(exposure, tonemap) of the PNG that `tbuffer render|raytrace -o x.png` writes for
         this image: auto exposure and Reinhard where the searchlight effect is on (both
@@ -99,7 +109,7 @@ class Image:
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix == ".exr":
-            write_exr(path, self.channels(), self.info, exr_compression)
+            write_exr(path, self.exr_planes(), self.info, exr_compression)
         elif suffix == ".png":
             write_png(path, preview_rgb8_fast(self.rgb, exposure, tonemap), png_compression)
         else:
@@ -179,10 +189,36 @@ def check_png_compression(level, what: str = "PNG compression") -> int:
     return level
 
 
+@functools.lru_cache(maxsize=None)
+def exr_zstd_level() -> int | None:
+    """Sets OpenEXR's zstd level to EXR_ZSTD_LEVEL, once a process; returns the level now in
+    use, None where the library has no such setting. The Python module has no per-file
+    level, so this calls the library's own C function (openexr_base.h), which sets the
+    process-wide default that every later zstd write takes. Level 1 halves the CPU time of
+    a 512x512 frame against the default 5 (9 ms against 19) for 7% more bytes."""
+    import ctypes
+    import OpenEXR
+    try:
+        lib = ctypes.CDLL(OpenEXR.__file__)
+        set_level = lib.exr_set_default_zstd_compression_level
+        get_level = lib.exr_get_default_zstd_compression_level
+    except (OSError, AttributeError):
+        return None
+    set_level.restype = get_level.restype = None          # both return void
+    set_level(ctypes.c_int(EXR_ZSTD_LEVEL))
+    level = ctypes.c_int(0)
+    get_level(ctypes.byref(level))
+    return level.value
+
+
 def write_exr(path: Path, channels: dict, info: dict | None = None,
               compression: str = EXR_COMPRESSION) -> None:
+    """`channels`: name -> (H, W) float32 or uint32 array; "RGB" -> (H, W, 3) is written
+    as R, G and B."""
     import OpenEXR
     header = {"compression": exr_compression(compression), "type": OpenEXR.scanlineimage}
+    if compression == "zstd":
+        exr_zstd_level()
     if info:
         header["tbuffer_info"] = json.dumps(info, default=str)
     with atomic_output(path) as tmp:
