@@ -19,7 +19,7 @@ import pytest
 
 import tbuffer
 from tbuffer.tools.batch_job import expand_job, load_job
-from tbuffer.image import read_exr
+from tbuffer.image import read_exr, write_exr
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -441,6 +441,7 @@ def test_overlapped_writes_equal_sequential_ones_and_single_renders(tmp_path, re
     for i in (0, 8):
         assert_same_image(tmp_path / "overlap" / f"{i:02d}.exr", renderer.render(frames[i].scene))
     assert exr_compression_of(tmp_path / "overlap" / "00.exr") == "Compression.ZSTD_COMPRESSION"
+    assert manifest(tmp_path / "overlap")["encoder"] == "EXR, zstd level 1"
     assert [e["status"] for e in manifest(tmp_path / "overlap")["frames"]] == ["rendered"] * 9
     assert not list(tmp_path.rglob("*.part*"))                 # every write renamed into place
 
@@ -470,6 +471,7 @@ def test_png_frames_are_the_preview_and_compression_is_chosen(tmp_path, renderer
             with PILImage.open(tmp_path / f"png{level}" / f"{i}.png") as im:
                 assert np.array_equal(np.asarray(im.convert("RGB")), expected)
     assert (tmp_path / "png0" / "0.png").stat().st_size > (tmp_path / "png9" / "0.png").stat().st_size
+    assert manifest(tmp_path / "png9")["encoder"] == "PNG, zlib level 9"
     # an option on the command line wins over the job's
     r = batch(["png0.toml", "--force", "-q", "--png-compression", "9"], tmp_path)
     assert r.returncode == 0, r.stderr
@@ -485,10 +487,49 @@ def test_exr_compression_choices(tmp_path, renderer):
         assert exr_compression_of(path) == f"Compression.{'NO' if name == 'none' else name.upper()}_COMPRESSION"
         for ch in ("rgb", "t", "z", "prim_id", "obj_id"):
             assert np.array_equal(getattr(back, ch), getattr(img, ch), equal_nan=True), (name, ch)
+        # rgb goes to OpenEXR as one RGB plane (Image.exr_planes): the file of three copies
+        write_exr(tmp_path / f"{name}.planes.exr", img.channels(), img.info, name)
+        assert path.read_bytes() == (tmp_path / f"{name}.planes.exr").read_bytes(), name
     assert exr_compression_of(img.save(tmp_path / "default.exr")) == "Compression.ZIP_COMPRESSION"
     with pytest.raises(tbuffer.TBufferError, match="unknown EXR compression 'pxr24'"):
         img.save(tmp_path / "lossy.exr", exr_compression="pxr24")
     assert not (tmp_path / "lossy.exr").exists()
+
+
+def test_zstd_exrs_are_written_at_the_chosen_level(tmp_path, renderer):
+    import ctypes
+    import OpenEXR
+    from tbuffer.image import EXR_ZSTD_LEVEL, exr_zstd_level
+    img = renderer.render(tbuffer.load_scene("teapot", width=96, height=64))
+    fast = img.save(tmp_path / "fast.exr", exr_compression="zstd")
+    assert exr_zstd_level() == EXR_ZSTD_LEVEL == 1
+    # the level is in effect: the library's own setter at 19 gives a smaller file, and
+    # exr_zstd_level (once a process) leaves it there
+    lib = ctypes.CDLL(OpenEXR.__file__)
+    lib.exr_set_default_zstd_compression_level(19)
+    try:
+        small = img.save(tmp_path / "small.exr", exr_compression="zstd")
+    finally:
+        lib.exr_set_default_zstd_compression_level(EXR_ZSTD_LEVEL)
+    assert small.stat().st_size < 0.95 * fast.stat().st_size
+    for path in (fast, small):
+        assert exr_compression_of(path) == "Compression.ZSTD_COMPRESSION"
+        back = read_exr(path)
+        for ch in ("rgb", "t", "z", "prim_id", "obj_id"):
+            assert np.array_equal(getattr(back, ch), getattr(img, ch), equal_nan=True), ch
+        assert back.extra.keys() == img.extra.keys()
+        assert all(np.array_equal(back.extra[k], v) for k, v in img.extra.items())
+
+
+def test_manifest_names_the_encoder(tmp_path):
+    from tbuffer.tools.batch import encoder_description
+    cases = {'output = "o/{index}.exr"': "EXR, zstd level 1",
+             'output = "o/{index}.exr"\nexr_compression = "piz"': "EXR, piz",
+             'output = "o/{index}.png"': "PNG, zlib level 1",
+             'output = "o/{index}.png"\npng_compression = 6': "PNG, zlib level 6"}
+    for text, expected in cases.items():
+        job = load_job(write_job(tmp_path, f'scene = "bars"\n{text}\n'))
+        assert encoder_description(job) == expected
 
 
 def test_a_failed_overlapped_write_is_reported_and_the_others_written(tmp_path, renderer):
@@ -545,6 +586,8 @@ BAD_JOBS = {
                          "renderer = 'povray'"),
     "bad render setting": ('scene = "bars"\noutput = "o/{index}.exr"\n[render]\nshading = "phong"\n',
                            "render.shading"),
+    "lossy exr compression": ('scene = "bars"\noutput = "o/{index}.exr"\nexr_compression = "b44"\n',
+                              "exr_compression = 'b44' is not one of none, rle, zips, zip, piz, zstd"),
 }
 
 
@@ -582,6 +625,9 @@ def test_bad_options(tmp_path, capsys):
     for args, expected in [(["--workers", "0"], "--workers must be at least 1"),
                            (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "--workers is for"),
                            (["--video", "x.avi2"], "--video"),
+                           (["--exr-compression", "dwaa"],
+                            "Invalid value for '--exr-compression': 'dwaa' is not one of"),
+                           (["--png-compression", "12"], "Invalid value for '--png-compression'"),
                            (["--device", "no-such-device-xyz"], "no OpenCL device matches")]:
         code, _, err = batch_inprocess([job, *args], capsys)
         assert code == 2 and expected in err

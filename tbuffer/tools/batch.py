@@ -32,7 +32,7 @@ import click
 
 from .batch_job import (FrameSpec, Job, JobError, check_exr_compression, expand_job, load_job,
                         output_state)
-from ..image import EXR_COMPRESSIONS
+from ..image import EXR_COMPRESSIONS, exr_zstd_level
 from ..errors import TBufferError
 
 MANIFEST = "manifest.json"
@@ -466,7 +466,8 @@ class BatchRun:
     def write_manifest(self, status: str) -> None:
         data = {"job": str(self.job.path), "scene": self.job.scene_ref,
                 "renderer": self.job.renderer, "output": self.job.output,
-                "executor": self.executor_desc, "started": self.started,
+                "executor": self.executor_desc, "encoder": encoder_description(self.job),
+                "started": self.started,
                 "finished": None if status == "running" else _now(), "status": status,
                 "pid": os.getpid(), "host": socket.gethostname(),
                 "summary": self.counts(),
@@ -599,6 +600,14 @@ class BatchRun:
             parts.append(f"{c['pending']} not rendered")
         return (f"batch: {c['frames']} frames, " + ", ".join(parts) +
                 f"; manifest {os.path.relpath(self.manifest_path)}")
+
+
+def encoder_description(job: Job) -> str:
+    """How the frames are encoded, for the manifest: 'EXR, zstd level 1', 'PNG, zlib level 1'."""
+    if Path(job.output).suffix.lower() == ".png":
+        return f"PNG, zlib level {job.png_compression}"
+    level = exr_zstd_level() if job.exr_compression == "zstd" else None
+    return f"EXR, {job.exr_compression}" + (f" level {level}" if level is not None else "")
 
 
 def _fmt(v) -> str:

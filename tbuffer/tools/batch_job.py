@@ -72,9 +72,10 @@ class Job:
     axes: list[tuple[str, list]] = field(default_factory=list)   # (axis name, values)
     exposure: float | str = 0.0
     tonemap: str = "clip"
-    # the encoders' settings (not in the frame key: they never change a pixel). zstd: the
-    # fastest lossless EXR compression that compresses, and the smallest (tbuffer/image.py);
-    # zlib level 1: PNG encodes ~2x faster than level 6 for ~30% more bytes
+    # the encoders' settings (not in the frame key: they never change a pixel). zstd (at
+    # image.EXR_ZSTD_LEVEL): the fastest lossless EXR compression, and the smallest
+    # (tbuffer/image.py); zlib level 1: PNG encodes ~2x faster than level 6 for ~30% more
+    # bytes
     exr_compression: str = "zstd"
     png_compression: int = 1
 
