@@ -6,12 +6,16 @@ every frame of the job, one warm-up frame first (the kernel build is not a frame
 `tbuffer batch JOB.toml --force` in a subprocess on a job with the same frames, writing
 EXR (all channels) or PNG. Its frames/s are counted two ways: end to end (the command's
 wall time, start-up included) and steady (from the file of frame --skip to the last, by
-their modification times: the rate a long job settles at). The two kinds of run alternate,
---rounds times each, so load drifts hit both alike; medians. The goal: steady batch
->= 0.5x the renderer's own rate.
+their modification times: the rate a long job settles at). Its CPU time per frame (all its
+processes, sampled while frames --skip to frames - --skip are written) is the figure that
+load on a shared machine moves least. The two kinds of run alternate, --rounds times each,
+so load drifts hit both alike; medians. The goal: steady batch >= 0.5x the renderer's own
+rate. --baseline DIR adds a third run each round: the `tbuffer batch` of another checkout
+(e.g. a worktree of main), for before/after ratios from one run.
 
     python3 bench/batch_rate.py [--scene teapot] [--size 512] [--frames 120] [--rounds 2]
                                 [--format exr] [--exr-compression zstd] [--png-compression 1]
+                                [--baseline DIR]
 """
 from __future__ import annotations
 
@@ -51,45 +55,103 @@ def render_rate(renderer, scenes) -> float:
     return len(scenes) / (time.perf_counter() - t0)
 
 
-def batch_rate(job: Path, frames: int, skip: int, workers: int | None) -> tuple[float, float]:
-    """(end-to-end frames/s, steady frames/s) of one `tbuffer batch --force` run."""
+def _tree_cpu(proc) -> float:
+    """CPU seconds (user + system) of a process and its children so far."""
+    import psutil
+    total = 0.0
+    for q in [proc, *proc.children(recursive=True)]:
+        try:
+            t = q.cpu_times()
+            total += t.user + t.system
+        except psutil.Error:
+            pass
+    return total
+
+
+def batch_rate(job: Path, frames: int, skip: int, workers: int | None,
+               root: Path = ROOT) -> tuple[float, float, float]:
+    """(end-to-end frames/s, steady frames/s, steady CPU ms per frame) of one
+    `tbuffer batch --force` run of the checkout at `root`."""
+    import psutil
     args = [sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job), "--force", "-q"]
     if workers:
         args += ["--workers", str(workers)]
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    t0 = time.perf_counter()
-    subprocess.run(args, check=True, env=env, cwd=job.parent, stdout=subprocess.DEVNULL)
-    wall = time.perf_counter() - t0
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     out = job.parent / "out"
+
+    def written() -> int:
+        try:
+            return sum(1 for p in out.iterdir() if p.name.startswith("frame_"))
+        except OSError:
+            return 0
+    for p in out.glob("frame_*"):          # count this run's files only (--force rewrites)
+        p.unlink()
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(args, env=env, cwd=job.parent, stdout=subprocess.DEVNULL)
+    ps = psutil.Process(proc.pid)
+    marks = []                              # (frames written, CPU seconds) at skip, frames - skip
+    for target in (skip, frames - skip):
+        while proc.poll() is None and written() < target:
+            time.sleep(0.01)
+        if proc.poll() is None:
+            marks.append((written(), _tree_cpu(ps)))
+    if proc.wait() != 0:
+        raise SystemExit(f"batch failed (exit code {proc.returncode})")
+    wall = time.perf_counter() - t0
     stamps = sorted(p.stat().st_mtime_ns for p in out.iterdir() if p.name.startswith("frame_"))
     if len(stamps) != frames:
         raise SystemExit(f"batch wrote {len(stamps)} of {frames} frames")
     span = (stamps[-1] - stamps[skip]) * 1e-9
-    return frames / wall, (frames - 1 - skip) / span if span > 0 else float("inf")
+    cpu_ms = (1e3 * (marks[1][1] - marks[0][1]) / (marks[1][0] - marks[0][0])
+              if len(marks) == 2 and marks[1][0] > marks[0][0] else float("nan"))
+    return frames / wall, (frames - 1 - skip) / span if span > 0 else float("inf"), cpu_ms
+
+
+def render_cpu_ms(renderer, scenes) -> float:
+    """The renderer's CPU ms per frame over the job's frames (this process)."""
+    c0 = time.process_time()
+    for sc in scenes:
+        renderer.render(sc)
+    return 1e3 * (time.process_time() - c0) / len(scenes)
 
 
 def measure(scene: str = "teapot", size: int = 512, frames: int = 120, rounds: int = 2,
             fmt: str = "exr", exr_compression: str | None = None,
-            png_compression: int | None = None, workers: int | None = None) -> dict:
+            png_compression: int | None = None, workers: int | None = None,
+            baseline: Path | None = None) -> dict:
     from tbuffer.pipeline.renderer import Renderer
     from tbuffer.tools.batch_job import expand_job, load_job
     skip = max(1, frames // 10)
+    runs = {"batch": ROOT} | ({"baseline": Path(baseline).resolve()} if baseline else {})
     with tempfile.TemporaryDirectory(prefix="batch_rate.") as tmp:
         job = write_job(Path(tmp), scene, size, frames, fmt, exr_compression, png_compression)
         scenes = [f.scene for f in expand_job(load_job(job))]
         renderer = Renderer()
-        renders, ends, steadies = [], [], []
+        renders, render_cpus = [], []
+        got = {name: {"end": [], "steady": [], "cpu": [], "ratio": []} for name in runs}
         for _ in range(rounds):
-            renders.append(render_rate(renderer, scenes))
-            end, steady = batch_rate(job, frames, skip, workers)
-            ends.append(end)
-            steadies.append(steady)
-    render_fps, end_fps, steady_fps = (statistics.median(x) for x in (renders, ends, steadies))
-    return {"scene": scene, "size": size, "frames": frames, "rounds": rounds, "format": fmt,
-            "exr_compression": exr_compression, "png_compression": png_compression,
-            "device": renderer.device_name, "render_fps": render_fps,
-            "batch_end_to_end_fps": end_fps, "batch_steady_fps": steady_fps,
-            "ratio": steady_fps / render_fps, "ratio_end_to_end": end_fps / render_fps}
+            for name, root in runs.items():
+                renders.append(render_rate(renderer, scenes))
+                end, steady, cpu = batch_rate(job, frames, skip, workers, root)
+                for k, v in (("end", end), ("steady", steady), ("cpu", cpu),
+                             ("ratio", steady / renders[-1])):
+                    got[name][k].append(v)
+            render_cpus.append(render_cpu_ms(renderer, scenes))
+    med = statistics.median
+    render_fps = med(renders)
+    res = {"scene": scene, "size": size, "frames": frames, "rounds": rounds, "format": fmt,
+           "exr_compression": exr_compression, "png_compression": png_compression,
+           "device": renderer.device_name, "render_fps": render_fps,
+           "render_cpu_ms": med(render_cpus), "load": os.getloadavg()[0]}
+    for name, g in got.items():
+        pre = "" if name == "batch" else "baseline_"
+        res |= {f"{pre}batch_end_to_end_fps": med(g["end"]),
+                f"{pre}batch_steady_fps": med(g["steady"]),
+                f"{pre}batch_cpu_ms": med(g["cpu"]),
+                f"{pre}ratio": med(g["steady"]) / render_fps,
+                f"{pre}ratio_end_to_end": med(g["end"]) / render_fps,
+                f"{pre}round_ratios": g["ratio"]}
+    return res
 
 
 def main(argv=None) -> dict:
@@ -103,18 +165,29 @@ def main(argv=None) -> dict:
     ap.add_argument("--png-compression", type=int, default=None,
                     help="job's png_compression (default: batch's)")
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="another checkout whose tbuffer batch runs alternately with this one")
     a = ap.parse_args(argv)
+    if a.frames < 20:
+        ap.error("--frames must be at least 20 (the steady rate skips the first tenth)")
     res = measure(a.scene, a.size, a.frames, a.rounds, a.format, a.exr_compression,
-                  a.png_compression, a.workers)
+                  a.png_compression, a.workers, a.baseline)
     how = {"exr": f"EXR, compression {a.exr_compression or 'default'}",
            "png": f"PNG, zlib level {a.png_compression if a.png_compression is not None else 'default'}"}
     print(f"{a.scene} {a.size}x{a.size}, {a.frames} imaging times, {how[a.format]}; "
-          f"{res['device']}")
-    print(f"renderer's own rate: {res['render_fps']:.1f} frames/s")
-    print(f"batch, steady: {res['batch_steady_fps']:.1f} frames/s written "
-          f"({res['ratio']:.2f}x the renderer; goal >= 0.5x)")
-    print(f"batch, end to end (start-up included): {res['batch_end_to_end_fps']:.1f} frames/s "
-          f"({res['ratio_end_to_end']:.2f}x)")
+          f"{res['device']}; load average {res['load']:.1f} at the end")
+    print(f"renderer's own rate: {res['render_fps']:.1f} frames/s, "
+          f"{res['render_cpu_ms']:.1f} ms CPU a frame")
+    for pre, what in (("", "batch"), ("baseline_", f"baseline {a.baseline}")):
+        if f"{pre}ratio" not in res:
+            continue
+        rounds = ", ".join(f"{r:.2f}" for r in res[f"{pre}round_ratios"])
+        print(f"{what}, steady: {res[f'{pre}batch_steady_fps']:.1f} frames/s written "
+              f"({res[f'{pre}ratio']:.2f}x the renderer; goal >= 0.5x; by round {rounds}), "
+              f"{res[f'{pre}batch_cpu_ms']:.1f} ms CPU a frame")
+        print(f"{what}, end to end (start-up included): "
+              f"{res[f'{pre}batch_end_to_end_fps']:.1f} frames/s "
+              f"({res[f'{pre}ratio_end_to_end']:.2f}x)")
     print(f"medians of {a.rounds} rounds, renderer and batch alternating")
     return res
 
