@@ -24,12 +24,17 @@ OUTPUT_TYPES = (".exr", ".png")
 # OpenEXR's lossless compressions (PXR24, B44 and DWA round float32 data: never used here).
 # CPU time of one write of a 512x512 teapot frame (8 channels, 8 MB raw), loaded VM (issue
 # 27): none 11-14 ms 8.4 MB, rle 22-31 ms 1.7 MB, zips 44-67 ms 503 kB, zip 45-58 ms
-# 450 kB, piz 48-51 ms 568 kB, zstd 19-20 ms 331 kB at OpenEXR's default level 5 and 9 ms
-# 354 kB at level 1 (EXR_ZSTD_LEVEL). zstd at level 1 costs no more than no compression; it
-# needs OpenEXR 3.5 or later to read, so single images keep zip, which every reader knows.
+# 450 kB, piz 48-51 ms 568 kB, zstd 19-20 ms 331 kB at OpenEXR's default level 5, 8-9 ms
+# 354 kB at level 1 (EXR_ZSTD_LEVEL), 6.7 ms 264 kB at level 1 in strips (EXR_ZSTD_STRIP).
+# zstd at level 1 costs less than no compression; it needs OpenEXR 3.5 or later to read, so
+# single images keep zip, which every reader knows.
 EXR_COMPRESSIONS = ("none", "rle", "zips", "zip", "piz", "zstd")
 EXR_COMPRESSION = "zip"
 EXR_ZSTD_LEVEL = 1               # libzstd level of every zstd EXR tbuffer writes (1 .. 22)
+# zstd EXRs are stored as strips: tiles as wide as the image, EXR_ZSTD_STRIP rows high. The
+# scan-line layout compresses each row by itself (16 kB at 512 wide); 16-row strips take
+# 20% less CPU at 512x512 (6.7 against 8.4 ms) and 25% fewer bytes, and read the same.
+EXR_ZSTD_STRIP = 16
 PNG_COMPRESSION = 6              # zlib level (Pillow's default); 0 none .. 9 smallest
 
 
@@ -219,6 +224,9 @@ def write_exr(path: Path, channels: dict, info: dict | None = None,
     header = {"compression": exr_compression(compression), "type": OpenEXR.scanlineimage}
     if compression == "zstd":
         exr_zstd_level()
+        strip = OpenEXR.TileDescription()
+        strip.xSize, strip.ySize = next(iter(channels.values())).shape[1], EXR_ZSTD_STRIP
+        header |= {"type": OpenEXR.tiledimage, "tiles": strip}
     if info:
         header["tbuffer_info"] = json.dumps(info, default=str)
     with atomic_output(path) as tmp:

@@ -496,10 +496,10 @@ def test_exr_compression_choices(tmp_path, renderer):
     assert not (tmp_path / "lossy.exr").exists()
 
 
-def test_zstd_exrs_are_written_at_the_chosen_level(tmp_path, renderer):
+def test_zstd_exrs_are_written_at_the_chosen_level_in_strips(tmp_path, renderer):
     import ctypes
     import OpenEXR
-    from tbuffer.image import EXR_ZSTD_LEVEL, exr_zstd_level
+    from tbuffer.image import EXR_ZSTD_LEVEL, EXR_ZSTD_STRIP, exr_zstd_level
     img = renderer.render(tbuffer.load_scene("teapot", width=96, height=64))
     fast = img.save(tmp_path / "fast.exr", exr_compression="zstd")
     assert exr_zstd_level() == EXR_ZSTD_LEVEL == 1
@@ -514,6 +514,10 @@ def test_zstd_exrs_are_written_at_the_chosen_level(tmp_path, renderer):
     assert small.stat().st_size < 0.95 * fast.stat().st_size
     for path in (fast, small):
         assert exr_compression_of(path) == "Compression.ZSTD_COMPRESSION"
+        with OpenEXR.File(str(path)) as f:                 # strips: tiles as wide as the image
+            header = f.header()
+            assert str(header["type"]) == "Storage.tiledimage"
+            assert (header["tiles"].xSize, header["tiles"].ySize) == (96, EXR_ZSTD_STRIP)
         back = read_exr(path)
         for ch in ("rgb", "t", "z", "prim_id", "obj_id"):
             assert np.array_equal(getattr(back, ch), getattr(img, ch), equal_nan=True), ch
