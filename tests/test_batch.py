@@ -441,7 +441,7 @@ def test_overlapped_writes_equal_sequential_ones_and_single_renders(tmp_path, re
     for i in (0, 8):
         assert_same_image(tmp_path / "overlap" / f"{i:02d}.exr", renderer.render(frames[i].scene))
     assert exr_compression_of(tmp_path / "overlap" / "00.exr") == "Compression.ZSTD_COMPRESSION"
-    assert manifest(tmp_path / "overlap")["encoder"] == "EXR, zstd level 1"
+    assert manifest(tmp_path / "overlap")["encoder"] == "EXR, zstd level 1 in 16-row strips"
     assert [e["status"] for e in manifest(tmp_path / "overlap")["frames"]] == ["rendered"] * 9
     assert not list(tmp_path.rglob("*.part*"))                 # every write renamed into place
 
@@ -523,11 +523,15 @@ def test_zstd_exrs_are_written_at_the_chosen_level_in_strips(tmp_path, renderer)
             assert np.array_equal(getattr(back, ch), getattr(img, ch), equal_nan=True), ch
         assert back.extra.keys() == img.extra.keys()
         assert all(np.array_equal(back.extra[k], v) for k, v in img.extra.items())
+    cut = tmp_path / "cut.exr"                # a strip file cut short is corrupt (resume)
+    cut.write_bytes(fast.read_bytes()[:fast.stat().st_size * 2 // 3])
+    with pytest.raises(tbuffer.TBufferError, match="truncated or corrupt"):
+        read_exr(cut)
 
 
 def test_manifest_names_the_encoder(tmp_path):
     from tbuffer.tools.batch import encoder_description
-    cases = {'output = "o/{index}.exr"': "EXR, zstd level 1",
+    cases = {'output = "o/{index}.exr"': "EXR, zstd level 1 in 16-row strips",
              'output = "o/{index}.exr"\nexr_compression = "piz"': "EXR, piz",
              'output = "o/{index}.png"': "PNG, zlib level 1",
              'output = "o/{index}.png"\npng_compression = 6': "PNG, zlib level 6"}

@@ -32,7 +32,7 @@ import click
 
 from .batch_job import (FrameSpec, Job, JobError, check_exr_compression, expand_job, load_job,
                         output_state)
-from ..image import EXR_COMPRESSIONS, exr_zstd_level
+from ..image import EXR_COMPRESSIONS, EXR_ZSTD_STRIP, exr_zstd_level
 from ..errors import TBufferError
 
 MANIFEST = "manifest.json"
@@ -603,11 +603,15 @@ class BatchRun:
 
 
 def encoder_description(job: Job) -> str:
-    """How the frames are encoded, for the manifest: 'EXR, zstd level 1', 'PNG, zlib level 1'."""
+    """How the frames are encoded, for the manifest: 'EXR, zstd level 1 in 16-row strips',
+    'EXR, zip', 'PNG, zlib level 1'."""
     if Path(job.output).suffix.lower() == ".png":
         return f"PNG, zlib level {job.png_compression}"
-    level = exr_zstd_level() if job.exr_compression == "zstd" else None
-    return f"EXR, {job.exr_compression}" + (f" level {level}" if level is not None else "")
+    if job.exr_compression == "zstd":
+        level = exr_zstd_level()
+        return (f"EXR, zstd{'' if level is None else f' level {level}'} in "
+                f"{EXR_ZSTD_STRIP}-row strips")
+    return f"EXR, {job.exr_compression}"
 
 
 def _fmt(v) -> str:
