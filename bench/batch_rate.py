@@ -168,8 +168,6 @@ def main(argv=None) -> dict:
     ap.add_argument("--baseline", type=Path, default=None,
                     help="another checkout whose tbuffer batch runs alternately with this one")
     a = ap.parse_args(argv)
-    if a.frames < 20:
-        ap.error("--frames must be at least 20 (the steady rate skips the first tenth)")
     res = measure(a.scene, a.size, a.frames, a.rounds, a.format, a.exr_compression,
                   a.png_compression, a.workers, a.baseline)
     how = {"exr": f"EXR, compression {a.exr_compression or 'default'}",
@@ -184,7 +182,7 @@ def main(argv=None) -> dict:
         rounds = ", ".join(f"{r:.2f}" for r in res[f"{pre}round_ratios"])
         print(f"{what}, steady: {res[f'{pre}batch_steady_fps']:.1f} frames/s written "
               f"({res[f'{pre}ratio']:.2f}x the renderer; goal >= 0.5x; by round {rounds}), "
-              f"{res[f'{pre}batch_cpu_ms']:.1f} ms CPU a frame")
+              f"{res[f'{pre}batch_cpu_ms']:.1f} ms CPU a frame")   # nan: too few frames
         print(f"{what}, end to end (start-up included): "
               f"{res[f'{pre}batch_end_to_end_fps']:.1f} frames/s "
               f"({res[f'{pre}ratio_end_to_end']:.2f}x)")

@@ -70,10 +70,13 @@ def test_opengl_speed_script_reports_both_backends(capsys, gl):
 
 def test_batch_rate_script_reports_both_rates_and_the_ratio(capsys):
     main = runpy.run_path(str(BENCH / "batch_rate.py"))["main"]
-    res = main(["--frames", "4", "--size", "16", "--rounds", "1", "--scene", "bars"])
+    res = main(["--frames", "4", "--size", "16", "--rounds", "1", "--scene", "bars",
+                "--baseline", str(BENCH.parent)])        # this checkout as its own baseline
     out = capsys.readouterr().out
     assert "renderer's own rate" in out and "batch, steady" in out and "goal >= 0.5x" in out
+    assert f"baseline {BENCH.parent}, steady" in out
     assert res["render_fps"] > 0 and res["batch_steady_fps"] > 0 and res["ratio"] > 0
+    assert res["baseline_batch_steady_fps"] > 0 and len(res["baseline_round_ratios"]) == 1
 
 
 @pytest.mark.slow
