@@ -1,6 +1,8 @@
 /* The visibility pass's point path (most triangles cover a pixel or a few): one vertex
  * per triangle, which sets the triangle up (tb_setup.glsl) and draws it as one point, a
- * square of side max(box) + 2 pixels centred on its box. Vertices run from the last
+ * square of side max(box) + 0.5 pixels centred on its box: the box's borders are whole
+ * pixels, so the square's edges lie a quarter pixel beyond the outer pixel centres (no
+ * rasterization tie) and it covers only the box's pixels along its longer side. Vertices run from the last
  * triangle to the first, so ties keep the larger index, as on the quad path. A triangle
  * whose box is wider than u_point_max instead marks pixel (0, 0) (v_overflow): the host
  * then draws the frame with the quad path (setup.vert, visibility.vert). */
@@ -18,7 +20,7 @@ void main()
     v_edge0 = ts.edge0, v_edge1 = ts.edge1, v_edge2 = ts.edge2, v_den = ts.den, v_num = ts.num;
     v_overflow = 0;
     vec2 size = ts.box.zw - ts.box.xy;
-    float side = max(size.x, size.y) + 2.0;
+    float side = max(size.x, size.y) + 0.5;
     gl_PointSize = 1.0;
     if (!(size.x > 0.0)) {                              /* dropped (its box is all 0) */
         gl_Position = vec4(-2.0, -2.0, 0.0, 1.0);
