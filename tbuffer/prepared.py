@@ -185,13 +185,9 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
     cam, render = scene.camera, scene.render
     n_times = len(imaging_times(cam))
     subpixel = tuple(subpixel_offsets(cam, render.spp, ti) for ti in range(n_times))
-    frame_of = [scene.frame_index(li.frame) for li in scene.lights]
     doppler = bool(render.doppler)
-    lights = PreparedLights(
-        count=len(frame_of), frame=np.array(frame_of, np.int64),
-        position=np.array([li.position for li in scene.lights], np.float64).reshape(-1, 3),
-        rgb=np.array([light_rgb(li) for li in scene.lights], np.float64).reshape(-1, 3),
-        spectrum=_light_spectra(scene) if doppler else None)
+    lights = prepare_lights(scene, spectra=doppler)
+    frame_of = lights.frame.tolist()
     betas = np.array([f.beta for f in scene.frames], np.float64).reshape(-1, 3)
     # copies of the kept arrays (writable, as the tracer's numba kernels were compiled for)
     gammas, offsets, matrices = (a.copy() for a in _frame_motion(
@@ -218,6 +214,17 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
             used - {f} for f in frame_of),
         time_count=n_times, frame_offset=offsets, frame_matrices=matrices,
         vertex_extents=cache.extents_of(geometry, len(scene.frames)))
+
+
+def prepare_lights(scene: Scene, spectra: bool = False) -> PreparedLights:
+    """The scene's lights as PreparedLights (spectra: with their spectra's keys, for the
+    Doppler shading)."""
+    frame_of = [scene.frame_index(li.frame) for li in scene.lights]
+    return PreparedLights(
+        count=len(frame_of), frame=np.array(frame_of, np.int64),
+        position=np.array([li.position for li in scene.lights], np.float64).reshape(-1, 3),
+        rgb=np.array([light_rgb(li) for li in scene.lights], np.float64).reshape(-1, 3),
+        spectrum=_light_spectra(scene) if spectra else None)
 
 
 @lru_cache(maxsize=64)
@@ -260,4 +267,5 @@ def _prepare_doppler(scene: Scene, geometry: SceneGeometry, key, cache: SceneCac
                            key=(table_key, key if palettes is not None else None))
 
 
-__all__ = ["PreparedScene", "PreparedLights", "PreparedDoppler", "SceneCache", "prepare"]
+__all__ = ["PreparedScene", "PreparedLights", "PreparedDoppler", "SceneCache", "prepare",
+           "prepare_lights"]

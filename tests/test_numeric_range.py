@@ -155,3 +155,22 @@ def test_an_object_collapsed_by_float32_is_a_clear_error_not_an_infinite_channel
                                          r"coordinates up to 8.85e\+08, where float32 "
                                          r"resolves 64 units"):
         renderer.render(scene)
+
+
+def test_the_opengl_backend_refuses_the_same_scenes(tmp_path, gl):
+    """The OpenGL T-Buffer runs the same per-frame range check (checks.check_frame_range)
+    with the same messages: S coordinates beyond the float32 bound and a light travel time
+    beyond float32 are refused; a far frame origin is re-referenced and renders exactly
+    (the frame setup is the OpenCL path's)."""
+    far = penrose(tmp_path, offset=(3.0 * M_LIMIT, 0.0, 0.0), frame_origin=False)
+    with pytest.raises(SceneError, match=r"outside the renderers' float32 range: object 0 "
+                                         r"\(sphere\) works with coordinates up to .*"
+                                         r"Numeric range\)$"):
+        gl.render(far)
+    far_frame = penrose(tmp_path, offset=(3.0 * M_LIMIT, 0.0, 0.0))
+    assert outline_error(gl.render(far_frame), penrose(tmp_path), True) < TOL
+    scene = build_scene(tmp_path, camera=camera(fov=60.0, width=16, height=16),
+                        objects=[sphere([0.0, 0.0, -1e10], radius=1e9)], c=1e-30)
+    with pytest.raises(SceneError, match=r"emission time is beyond the float32 range .*"
+                                         r"/ c = 1e-30"):
+        gl.render(scene)

@@ -1,7 +1,9 @@
 """The prepared scene (tbuffer/prepared.py): the model's work is done once per scene change,
 and a frame at a new imaging time calls back into the model only for what depends on the
 time (issue 26: "at most 4 climbs back up"). The calls are seen by a profiler, so a stage
-that starts asking the model for something per frame fails here, naming the call."""
+that starts asking the model for something per frame fails here, naming the call. The three
+back ends are held to it: the OpenCL T-Buffer, the ray tracer and the OpenGL T-Buffer (its
+tests skip where moderngl or EGL is missing: the `gl` fixture)."""
 import sys
 
 import numpy as np
@@ -19,11 +21,12 @@ PER_FRAME = {"tbuffer.camera.exposure_times", "tbuffer.checks.check_camera_outsi
              "tbuffer.checks.check_frame_range",
              "tbuffer.relativity.object_from_camera", "tbuffer.spectral.doppler_rgb_direct"}
 CHANNELS = ("rgb", "t", "z", "prim_id", "obj_id")
+BACK_ENDS = ("tbuffer.pipeline", "tbuffer.opengl", "raytrace_ref")
 
 
 def model_calls(fn) -> set[str]:
-    """The model functions (module.function) that back-end code (tbuffer.pipeline,
-    raytrace_ref) calls directly while fn() runs on this thread."""
+    """The model functions (module.function) that back-end code (BACK_ENDS) calls directly
+    while fn() runs on this thread."""
     seen = set()
 
     def profile(frame, event, arg):
@@ -31,7 +34,7 @@ def model_calls(fn) -> set[str]:
             return
         caller = frame.f_back
         module = caller.f_globals.get("__name__", "") if caller else ""
-        if module.startswith(("tbuffer.pipeline", "raytrace_ref")):
+        if module.startswith(BACK_ENDS):
             seen.add(f"{frame.f_globals['__name__']}.{frame.f_code.co_name}")
     sys.setprofile(profile)
     try:
@@ -51,6 +54,11 @@ def scene_of(name, **render):
 # shadows with exact lists (moving occluders), Doppler with textures, spp and a shutter
 CASES = [("shadow_box", {"spp": 2}), ("textured", {"doppler": True}), ("bars_blur", {}),
          ("doppler_lattice_05", {"shadows": True})]
+
+
+# The OpenGL back end's cases: what it renders (no shadows, no Doppler of textures)
+GL_CASES = [("spheres", {"spp": 2}), ("textured", {}), ("bars_blur", {}),
+            ("doppler_lattice_05", {})]
 
 
 @pytest.fixture(scope="module")
@@ -76,12 +84,32 @@ def test_a_frame_asks_the_model_only_what_depends_on_the_time(which, name, rende
         assert "tbuffer.relativity.object_from_camera" in calls
 
 
-@pytest.mark.parametrize("which", ["tbuffer", "raytrace"])
-def test_render_of_a_scene_prepares_then_renders_one_frame(which, renderer, one_thread_tracer):
+@pytest.mark.parametrize("name,render", GL_CASES, ids=[c[0] for c in GL_CASES])
+def test_an_opengl_frame_asks_the_model_only_what_depends_on_the_time(name, render, gl):
+    """The OpenGL back end reads the PreparedScene as Renderer.render_frame does: per frame
+    the exposure, the camera-inside check, the numeric range and the imaging events."""
+    p = prepare(scene_of(name, **render))
+    gl.render_frame(p, p.time)                         # uploads, builds the programs
+    calls = model_calls(lambda: gl.render_frame(p, p.time + 0.25))
+    assert calls <= PER_FRAME, sorted(calls - PER_FRAME)
+    assert len(calls) <= 4
+    assert {"tbuffer.camera.exposure_times", "tbuffer.checks.check_camera_outside",
+            "tbuffer.checks.check_frame_range",
+            "tbuffer.relativity.object_from_camera"} <= calls
+
+
+def renderer_of(which, request):
+    """The back end `which` names, through its fixture (the OpenGL one skips without EGL)."""
+    return request.getfixturevalue({"tbuffer": "renderer", "raytrace": "one_thread_tracer",
+                                    "opengl": "gl"}[which])
+
+
+@pytest.mark.parametrize("which", ["tbuffer", "raytrace", "opengl"])
+def test_render_of_a_scene_prepares_then_renders_one_frame(which, request):
     """Renderer.render(scene) in steady state: one descent into the model (prepare), the
     per-frame calls (the upload's device-memory check is the pipeline's own)."""
-    r = renderer if which == "tbuffer" else one_thread_tracer
-    scene = scene_of("shadow_box", spp=2)
+    r = renderer_of(which, request)
+    scene = scene_of("shadow_box", spp=2, shadows=which != "opengl")
     r.render(scene)
     later = scene.copy()
     later.camera.time += 0.25
@@ -91,13 +119,12 @@ def test_render_of_a_scene_prepares_then_renders_one_frame(which, renderer, one_
     assert len(calls - {"tbuffer.prepared.prepare"}) <= 4
 
 
-@pytest.mark.parametrize("which", ["tbuffer", "raytrace"])
-def test_frames_at_new_imaging_times_prepare_nothing(which, renderer, one_thread_tracer,
-                                                     monkeypatch):
+@pytest.mark.parametrize("which", ["tbuffer", "raytrace", "opengl"])
+def test_frames_at_new_imaging_times_prepare_nothing(which, monkeypatch, request):
     """A prepared scene renders at other imaging times without the model preparing anything
     again, and each frame is the image of the scene with its camera at that time."""
-    r = renderer if which == "tbuffer" else one_thread_tracer
-    scene = scene_of("textured", doppler=True, spp=2)
+    r = renderer_of(which, request)
+    scene = scene_of("textured", doppler=which != "opengl", spp=2)
     p = prepare(scene, doppler_tables=which == "tbuffer")
 
     def again(*args, **kwargs):
@@ -162,15 +189,17 @@ def test_a_velocity_change_renders_as_a_fresh_renderer_would(renderer):
     np.testing.assert_array_equal(img.extra["D"], fresh.extra["D"])
 
 
-def test_a_camera_inside_an_object_at_a_frames_time_is_refused(renderer, tracer, tmp_path):
+@pytest.mark.parametrize("which", ["tbuffer", "raytrace", "opengl"])
+def test_a_camera_inside_an_object_at_a_frames_time_is_refused(which, request, tmp_path):
     """The one check that depends on the imaging time runs per frame: a sphere at rest in a
     frame at 0.5c along z, its centre 10 units ahead at t = 0 (8.66 in S), reaches the camera
     at t = 17.3 and has passed it by t = 40."""
     from scenes import build_scene, camera, ship, sphere
     scene = build_scene(tmp_path, camera=camera(width=16, height=12), frames=[ship((0, 0, 0.5))],
                         objects=[sphere([0.0, 0.0, -10.0], frame="ship", subdivisions=3)])
-    for r, p in ((renderer, prepare(scene)), (tracer, prepare(scene, doppler_tables=False))):
-        r.render_frame(p, 0.0)
-        with pytest.raises(tbuffer.SceneError, match=r"inside object 0 .* imaging time 17\.3"):
-            r.render_frame(p, 17.3)
-        r.render_frame(p, 40.0)
+    r = renderer_of(which, request)
+    p = prepare(scene, doppler_tables=which != "raytrace")
+    r.render_frame(p, 0.0)
+    with pytest.raises(tbuffer.SceneError, match=r"inside object 0 .* imaging time 17\.3"):
+        r.render_frame(p, 17.3)
+    r.render_frame(p, 40.0)

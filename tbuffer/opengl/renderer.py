@@ -15,13 +15,14 @@ import time
 
 import numpy as np
 
-from ..camera import CameraBasis, imaging_times, subpixel_offsets
-from ..checks import check_renderable
+from ..camera import CameraBasis, exposure_times
+from ..checks import check_camera_outside, check_frame_range
 from ..errors import DeviceError, SceneError
-from ..geometry import SceneGeometry, build_geometry, geometry_key
+from ..geometry import SceneGeometry
 from ..image import Image
-from ..lights import light_rgb
-from ..pipeline.frame_setup import pack_scene_frames
+from ..pipeline.frame_setup import frames_template, pack_frames
+from ..pipeline.renderer import RANGE_REMEDY
+from ..prepared import PreparedLights, PreparedScene, SceneCache
 from ..scene import Scene
 from .shaders import DESKTOP_HEADER, SETUP_VARYINGS, VERSION_HEADER, program_source
 
@@ -32,16 +33,24 @@ EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as floa
 BACKEND = "opengl"
 
 
-def unsupported_features(scene: Scene, geometry: SceneGeometry | None = None) -> list[str]:
-    """What `scene` asks for that this back end does not render yet (empty: none)."""
+def unsupported_features(scene: Scene, geometry: SceneGeometry | None = None,
+                         prepared: PreparedScene | None = None) -> list[str]:
+    """What `scene` asks for that this back end does not render yet (empty: none); with
+    its geometry or its PreparedScene, also what only the triangles tell."""
     r = scene.render
     out = []
     if r.shadows:
         out.append("shadows (render.shadows)")
-    if r.doppler and geometry is not None and doppler_palettes_of(scene, geometry) is not None:
+    if prepared is not None:
+        palettes = prepared.doppler.palettes if prepared.doppler is not None else None
+    else:
+        palettes = (doppler_palettes_of(scene, geometry)
+                    if r.doppler and geometry is not None else None)
+    if r.doppler and palettes is not None:
         out.append("spectral Doppler colour of textured or glTF base-coloured objects "
                    "(render.doppler with textures)")
-    translucent = (geometry.translucent_count if geometry is not None
+    translucent = (prepared.translucent_count if prepared is not None
+                   else geometry.translucent_count if geometry is not None
                    else any(o.material.opacity < 1 for o in scene.objects))
     if translucent:
         out.append("translucent objects (opacity < 1: the A-Buffer)")
@@ -55,10 +64,11 @@ def doppler_palettes_of(scene: Scene, geometry: SceneGeometry):
     return palettes if palettes is not None and len(palettes) else None
 
 
-def check_supported(scene: Scene, geometry: SceneGeometry | None = None) -> None:
+def check_supported(scene: Scene, geometry: SceneGeometry | None = None,
+                    prepared: PreparedScene | None = None) -> None:
     """SceneError naming every feature of `scene` that the OpenGL back end lacks: it never
     renders without them."""
-    missing = unsupported_features(scene, geometry)
+    missing = unsupported_features(scene, geometry, prepared)
     if missing:
         raise SceneError(f"{scene.source}: the opengl backend does not support "
                          f"{', '.join(missing)} yet; render with the default OpenCL backend")
@@ -149,8 +159,11 @@ class GLRenderer:
         self._programs: dict = {}
         self._textures: dict = {}
         self._fbos: dict = {}
+        self.scenes = SceneCache()       # the model's work, kept while its keys are unchanged
         self.geometry_key = None
         self._geometry: SceneGeometry | None = None
+        self._uploaded: PreparedScene | None = None
+        self._doppler_key = None
         max_size = self.ctx.info["GL_MAX_TEXTURE_SIZE"]
         self.tex_width = min(TEX_WIDTH, max_size)
         self.max_rows = max_size
@@ -231,15 +244,29 @@ class GLRenderer:
 
     # -- the stages -------------------------------------------------------------------------
 
-    def prepare(self, scene: Scene, prepared=None) -> SceneGeometry:
-        """Build the scene's triangles (or take a PreparedScene's) and upload them (skipped
-        while the objects are unchanged)."""
-        key = prepared.geometry_key if prepared is not None else geometry_key(scene)
-        if key != self.geometry_key:
+    def prepare(self, scene: Scene) -> SceneGeometry:
+        """Prepare `scene` (tbuffer.prepared.prepare, through this renderer's SceneCache) and
+        upload it; returns its geometry (as Renderer.prepare)."""
+        check_supported(scene)                          # before any geometry is built
+        prepared = self.scenes.prepare(scene)
+        self.upload(prepared)
+        return prepared.geometry
+
+    def upload(self, prepared: PreparedScene) -> None:
+        """Put a prepared scene into textures and uniforms, once: its triangles while its
+        geometry_key is unchanged, its Doppler tables while their key is, and the rows of
+        its lights, Doppler view and frames' boosts. SceneError for the features this back
+        end lacks (check_supported)."""
+        if prepared is self._uploaded and prepared.geometry_key == self.geometry_key:
+            return
+        self._uploaded = None
+        p = prepared
+        check_supported(p.scene, prepared=p)
+        if p.geometry_key != self.geometry_key:
             from ..pipeline.renderer import texture_buffers, triangle_flags
-            geometry = prepared.geometry if prepared is not None else build_geometry(scene)
+            geometry = p.geometry
             if max(geometry.triangle_count, len(geometry.color)) >= EXACT_FLOAT_INTS:
-                raise DeviceError(f"{scene.source}: the opengl backend takes fewer than 2^24 "
+                raise DeviceError(f"{p.source}: the opengl backend takes fewer than 2^24 "
                                   f"triangles and objects (the scene has "
                                   f"{geometry.triangle_count} triangles)")
             flags = triangle_flags(geometry)
@@ -256,44 +283,59 @@ class GLRenderer:
             self._rows_texture("texels", texels)
             self._texture_info = np.stack([infos["first"], infos["width"], infos["height"],
                                            np.zeros(len(infos), np.int32)], axis=1).astype(np.int32)
-            self._geometry, self.geometry_key = geometry, key
-        return self._geometry
+            self._geometry, self.geometry_key = geometry, p.geometry_key
+        self._doppler_view = None
+        if p.doppler is not None:
+            d = p.doppler
+            if d.key != self._doppler_key:
+                self._rows_texture("table1d", d.tables.table1d)
+                self._rows_texture("table2d", d.tables.table2d)
+                material = np.zeros((len(d.tables.material_of_object), 4), np.float32)
+                material[:, 0] = d.tables.material_of_object
+                self._rows_texture("material", material)
+                self._doppler_key = d.key
+            self._doppler_view = doppler_view(d.tables, p.searchlight, d.xyz_to_rgb,
+                                              d.light_table_row)
+        self._light_uniforms = light_uniform_values(p.lights)
+        self._frames_template = frames_template(p.frame_beta, p.c, p.frame_origins)
+        self._uploaded = prepared
 
-    def render(self, scene, imaging_time: float | None = None) -> Image:
-        """Render `scene` (a Scene, or a PreparedScene of tbuffer.prepare at imaging_time:
-        the interface of Renderer.render; its geometry is used as it is), as Renderer.render: with shutter > 0 RGB averages the imaging-time
-        samples, with render.spp = N each imaging time is N passes at sub-pixel positions
-        (tbuffer.camera.subpixel_offsets) and one more at the pixel centres of the latest
-        time gives T, Z, ID, OBJ and D. SceneError for the features this back end lacks
-        (check_supported)."""
+    def render(self, scene: Scene | PreparedScene, imaging_time: float | None = None) -> Image:
+        """Render `scene` at its camera's time: prepare it (the model's work, kept while its
+        parts' keys are unchanged: tbuffer/prepared.py) and render that frame. Given a
+        PreparedScene, render its frame at imaging_time (render_frame). The interface of
+        Renderer.render."""
         t_start = time.perf_counter()
-        from ..prepared import PreparedScene
-        prepared = None
         if isinstance(scene, PreparedScene):
-            prepared, scene = scene, scene.scene
-            if imaging_time is not None:
-                scene = scene.copy()
-                scene.camera.time = float(imaging_time)
-        elif imaging_time is not None:
+            return self.render_frame(scene, imaging_time, t_start)
+        if imaging_time is not None:
             raise TypeError("imaging_time is for a prepared scene (set scene.camera.time)")
         check_supported(scene)                          # before any geometry is built
-        geometry = self.prepare(scene, prepared)
-        check_supported(scene, geometry)
-        check_renderable(scene, geometry)
-        cam = scene.camera
-        basis = cam.basis()
-        times = imaging_times(cam)
-        spp = scene.render.spp
-        passes = [(ti, tuple(o)) for ti in range(len(times))
-                  for o in subpixel_offsets(cam, spp, ti)]
-        if spp > 1:
+        return self.render_frame(self.scenes.prepare(scene), t_start=t_start)
+
+    def render_frame(self, prepared: PreparedScene, imaging_time: float | None = None,
+                     t_start: float | None = None) -> Image:
+        """One frame of a prepared scene with the camera's exposure ending at imaging_time
+        (default: the scene camera's time), as Renderer.render_frame: with shutter > 0 RGB
+        averages the imaging-time samples, with render.spp = N each imaging time is N passes
+        at sub-pixel positions (prepared.subpixel) and one more at the pixel centres of the
+        latest time gives T, Z, ID, OBJ and D. Per frame the model is asked only what
+        depends on the time (tbuffer/prepared.py), with the same checks as Renderer's: the
+        camera outside every object, the numeric range."""
+        t_start = time.perf_counter() if t_start is None else t_start
+        self.upload(prepared)
+        p = prepared
+        t_camera = p.time if imaging_time is None else float(imaging_time)
+        times = exposure_times(t_camera, p.shutter, p.samples, p.seed)
+        check_camera_outside(p.scene, p.geometry, times, t_camera)
+        passes = [(ti, tuple(o)) for ti in range(len(times)) for o in p.subpixel[ti]]
+        if p.spp > 1:
             passes.append((len(times) - 1, None))
         timings = {"setup": 0.0, "tbuffer": 0.0, "shading": 0.0, "channels": 0.0}
         rgb_sum = None
         for ti, offset in passes:
             t_from = float(times[ti])
-            key, colour = self._render_pass(scene, geometry, basis, t_from,
-                                            offset or (0.5, 0.5), timings,
+            key, colour = self._render_pass(p, t_from, offset or (0.5, 0.5), timings,
                                             channels=(ti, offset) == passes[-1])
             if offset is None or len(passes) == 1:  # (the channels' pass: unlit)
                 continue
@@ -303,28 +345,33 @@ class GLRenderer:
                 rgb_sum += colour[..., :3]
         t0 = time.perf_counter()
         rgb = colour[..., :3] if len(passes) == 1 else \
-            (rgb_sum / (len(times) * spp)).astype(np.float32)
-        img = self._image(scene, geometry, t_from, key, colour, rgb)
-        img.info.update({"samples": len(times), "spp": spp, "visibility_path": self.last_path,
+            (rgb_sum / (len(times) * p.spp)).astype(np.float32)
+        img = self._image(p, t_from, key, colour, rgb)
+        # the numeric range, as the OpenCL T-Buffer's (the same rasterization in float32)
+        check_frame_range(p.scene, p.vertex_extents, times, img.t, img.z, img.obj_id,
+                          linear=False, remedy=RANGE_REMEDY)
+        img.info.update({"samples": len(times), "spp": p.spp, "visibility_path": self.last_path,
                          "imaging_times": [float(t) for t in times]})
         timings["channels"] += time.perf_counter() - t0
         timings["total"] = time.perf_counter() - t_start
         img.timings.update(timings)
         return img
 
-    def _render_pass(self, scene, geometry, basis, t_from, sample, timings, channels=True):
+    def _render_pass(self, p: PreparedScene, t_from, sample, timings, channels=True):
         """One imaging time at one sub-pixel position (sample: in the pixel, (0.5, 0.5) its
         centre): returns the read-backs channels (H, W, 4) uint32 (ID, OBJ, bits of T and
         Z; None unless `channels`) and colour (H, W, 4) float32 (rgb, D)."""
         t0 = time.perf_counter()
-        frames = pack_scene_frames(scene, basis, t_from)
+        basis = p.basis
+        frames = pack_frames(p.frame_beta, basis.position, t_from, p.c, origins=p.frame_origins,
+                             template=self._frames_template)
         self._texture("frames", (len(FRAME_MEMBERS), len(frames)), frame_rows(frames))
         t1 = time.perf_counter()
         keys_tex, _, colour_tex, _, vis_fbo, res_fbo = self._framebuffers(basis.width, basis.height)
-        self._visibility(scene, geometry, basis, sample, vis_fbo)
+        self._visibility(p.triangle_count, basis, sample, vis_fbo)
         self.ctx.finish()
         t2 = time.perf_counter()
-        self._resolve(scene, basis, sample, t_from, keys_tex, res_fbo)
+        self._resolve(p, sample, t_from, keys_tex, res_fbo)
         W, H = basis.width, basis.height
         colour = np.empty((H, W, 4), np.float32)      # (fresh: the Image keeps views)
         res_fbo.read_into(colour, components=4, dtype="f4", attachment=0)
@@ -355,35 +402,25 @@ class GLRenderer:
                         "a_corner2")
     SETUP_BYTES = 29 * 4
 
-    def _doppler_uniforms(self, scene, prog):
-        """The spectral tables of tbuffer/spectral.py (built once per materials, light
-        spectra and velocity range) as row textures, the DopplerView as uniforms."""
-        from ..spectral import build_doppler_tables, doppler_tables_key
-        key = doppler_tables_key(scene, None)
-        if key != getattr(self, "_doppler_key", None):
-            tables = build_doppler_tables(scene)
-            self._rows_texture("table1d", tables.table1d)
-            self._rows_texture("table2d", tables.table2d)
-            material = np.zeros((len(tables.material_of_object), 4), np.float32)
-            material[:, 0] = tables.material_of_object
-            self._rows_texture("material", material)
-            self._doppler_tables, self._doppler_key = tables, key
-        tables = self._doppler_tables
-        dv = doppler_view(tables, scene.render.searchlight)
+    def _doppler_uniforms(self, p: PreparedScene, prog):
+        """The prepared spectral tables (tbuffer/spectral.py: row textures, uploaded while
+        their key is unchanged) and the DopplerView as uniforms."""
+        tables = p.doppler.tables
+        dv = self._doppler_view
         write_uniform(prog, "u_xyz_to_rgb", dv["xyz_to_rgb"][:, :3].astype(np.float32))
         for name in ("grid1", "grid2"):
             set_uniform(prog, "u_" + name, tuple(float(v) for v in dv[name]))
         for name in ("n1", "n2", "searchlight", "light_table_row"):
             set_uniform(prog, "u_" + name, int(dv[name]))
         set_uniform(prog, "u_spectra", int(dv["spectra"]))
-        spectrum = np.zeros((max(len(scene.lights), 1), 2), np.float32)
-        if len(scene.lights):
-            spectrum[:len(scene.lights)] = np.asarray(tables.light_rows)[:, :2]
+        spectrum = np.zeros((max(p.lights.count, 1), 2), np.float32)
+        if p.lights.count:
+            spectrum[:p.lights.count] = np.asarray(tables.light_rows)[:, :2]
         write_uniform(prog, "u_light_spectrum", spectrum)
         self._bind(prog, {"u_table1d": "table1d", "u_table2d": "table2d",
                           "u_material": "material"}, first_unit=8)
 
-    def _visibility(self, scene, geometry, basis, sample, fbo):
+    def _visibility(self, n: int, basis, sample, fbo):
         """The visibility pass into fbo: the point path (a vertex per triangle sets it up
         and draws a point over its bound), and where some triangle's bound is too wide for
         a point, the quad path instead (the setup pass by transform feedback, then a quad
@@ -391,7 +428,6 @@ class GLRenderer:
         order, so ties keep the larger index. The exact test is per fragment."""
         import moderngl
         ctx = self.ctx
-        n = geometry.triangle_count
         fbo.use()
         fbo.viewport = (0, 0, basis.width, basis.height)
         fbo.color_mask = (True, True, False, False)
@@ -455,38 +491,38 @@ class GLRenderer:
             cache[key] = self.ctx.vertex_array(prog, content)
         return cache[key]
 
-    def _resolve(self, scene, basis, sample, t_from, keys_tex, fbo):
+    def _resolve(self, p: PreparedScene, sample, t_from, keys_tex, fbo):
         import moderngl
-        lights = scene.lights
+        basis = p.basis
         # desktop GL: the double hit distance (WebGL2 takes the float one, TB_FP64 0)
-        doppler = bool(scene.render.doppler)
+        doppler = p.doppler is not None
         fp64 = not self.webgl_subset
         prog = self._program("fullscreen.vert", "resolve.frag",
                              header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
-                             TB_LIGHTS=max(len(lights), 1), TB_FP64=int(fp64),
+                             TB_LIGHTS=max(p.lights.count, 1), TB_FP64=int(fp64),
                              TB_DOPPLER=int(doppler))
         if doppler:
-            self._doppler_uniforms(scene, prog)
+            self._doppler_uniforms(p, prog)
         self._view_uniforms(prog, basis, sample)
         self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
                           "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",
                           "u_prim_ids": "prim_ids"})
-        for name, rows in light_uniform_values(scene).items():
+        for name, rows in self._light_uniforms.items():
             write_uniform(prog, name, rows)
         write_uniform(prog, "u_texture_info", self._texture_info)
-        set_uniform(prog, "u_lights", len(lights))
+        set_uniform(prog, "u_lights", p.lights.count)
         set_uniform(prog, "u_x_from", tuple(float(v) for v in
                                             np.float32([*basis.position, t_from])))
         t_hi = np.float32(t_from)
         set_uniform(prog, "u_t_from", (float(t_hi), float(np.float32(t_from - float(t_hi)))))
-        set_uniform(prog, "u_c", float(scene.c))
-        set_uniform(prog, "u_ambient", float(scene.render.ambient))
-        set_uniform(prog, "u_lambert", int(scene.render.shading == "lambert"))
+        set_uniform(prog, "u_c", float(p.c))
+        set_uniform(prog, "u_ambient", float(p.ambient))
+        set_uniform(prog, "u_lambert", int(p.lambert))
         fbo.depth_mask = False                  # (the clear too keeps the depth)
         fbo.use()
         fbo.viewport = (0, 0, basis.width, basis.height)
-        background = scene.render.background
+        background = p.background
         ctx = self.ctx
         ctx.disable(moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST)
@@ -498,12 +534,13 @@ class GLRenderer:
         self._vao(prog).render(moderngl.TRIANGLES, vertices=3)
         ctx.disable(moderngl.DEPTH_TEST)
 
-    def _image(self, scene, geometry, t_from, channels, colour, rgb) -> Image:
+    def _image(self, p: PreparedScene, t_from, channels, colour, rgb) -> Image:
         """The Image from the read-backs of the pass at the pixel centres of the latest
         imaging time t_from: channels (H, W, 4) uint32 (ID, OBJ, bits of T and Z), colour
         (H, W, 4) float32 (rgb, D); rgb (H, W, 3) the passes' average."""
+        geometry = p.geometry
         info = {"renderer": "tbuffer", "backend": BACKEND, "device": self.device_name,
-                "scene": scene.name, "triangles": geometry.triangle_count,
+                "scene": p.name, "triangles": p.triangle_count,
                 "polygons": geometry.polygons, "degenerate_skipped": geometry.degenerate,
                 "samples": 1, "spp": 1, "imaging_times": [float(t_from)]}
         # views into the two read-backs, no copies (Image.channels makes them contiguous
@@ -528,23 +565,26 @@ def view_uniform_values(basis: CameraBasis, sample) -> dict:
             for name, v in values.items()}
 
 
-def doppler_view(tables, searchlight: bool):
-    """The DopplerView record (cl/tb_spectral.h) of DopplerTables (no palette maps here)."""
+def doppler_view(tables, searchlight: bool, xyz_to_rgb=None, light_table_row=None):
+    """The DopplerView record (cl/tb_spectral.h) of DopplerTables (no palette maps here),
+    with a prepared scene's XYZ -> RGB matrix and light row (default: the colorimetry's
+    matrix, the tables' row)."""
     from ..pipeline.resolve import pack_doppler_view
-    from ..spectral import xyz_to_rgb_matrix
-    return pack_doppler_view(tables, searchlight, 0, xyz_to_rgb_matrix(),
-                             tables.light_table_row)[0]
+    if xyz_to_rgb is None:
+        from ..spectral import xyz_to_rgb_matrix
+        xyz_to_rgb = xyz_to_rgb_matrix()
+    row = tables.light_table_row if light_table_row is None else light_table_row
+    return pack_doppler_view(tables, searchlight, 0, xyz_to_rgb, row)[0]
 
 
-def light_uniform_values(scene: Scene) -> dict:
-    """resolve.frag's light arrays (at least one row): positions (xyz, w: frame) and RGB
-    intensities, (L, 4) and (L, 3) float32."""
-    lights = scene.lights
-    positions = np.zeros((max(len(lights), 1), 4), np.float32)
-    intensity = np.zeros((max(len(lights), 1), 3), np.float32)
-    for i, light in enumerate(lights):
-        positions[i] = [*light.position, scene.frame_index(light.frame)]
-        intensity[i] = light_rgb(light)
+def light_uniform_values(lights: PreparedLights) -> dict:
+    """resolve.frag's light arrays (at least one row) of the prepared lights: positions
+    (xyz, w: frame) and RGB intensities, (L, 4) and (L, 3) float32."""
+    positions = np.zeros((max(lights.count, 1), 4), np.float32)
+    intensity = np.zeros((max(lights.count, 1), 3), np.float32)
+    positions[:lights.count, :3] = lights.position
+    positions[:lights.count, 3] = lights.frame
+    intensity[:lights.count] = lights.rgb
     return {"u_light_position": positions, "u_light_intensity": intensity}
 
 

@@ -17,6 +17,7 @@ from ..camera import imaging_times
 from ..geometry import build_geometry
 from ..pipeline.frame_setup import pack_scene_frames
 from ..pipeline.renderer import texture_buffers, triangle_flags
+from ..prepared import prepare_lights
 from ..scene import Scene
 from .renderer import (FRAME_MEMBERS, POINT_MAX, check_supported, frame_rows,
                        light_uniform_values, row_texture_data, shading_rows, triangle_rows,
@@ -88,7 +89,7 @@ def frame_payload(scene: Scene) -> dict:
                      np.zeros(len(infos), np.int32)], axis=1).astype(np.int32)
     uniforms = {k: ["2f" if len(v) == 2 else "3f", list(v)]
                 for k, v in view_uniform_values(basis, (0.5, 0.5)).items()}
-    lights = light_uniform_values(scene)
+    lights = light_uniform_values(prepare_lights(scene))
     t_hi = np.float32(t_from)
     uniforms.update({
         "u_triangles": ["i", [n]], "u_cull_back": ["i", [1]],

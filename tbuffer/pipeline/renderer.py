@@ -48,6 +48,11 @@ class VisibilityPass:
     binned: object
 
 
+# What a scene refused by the T-Buffer's numeric-range check can do (checks.check_frame_range)
+RANGE_REMEDY = ("move the objects at rest in the camera frame nearer the origin, or give them a "
+                "frame with an origin near them")
+
+
 def triangle_flags(geometry: SceneGeometry) -> np.ndarray:
     """(T,) uint8 per triangle for cl/triangles.cl: TB_TRANSLUCENT (the A-Buffer pass draws
     it), TB_CULL_BACK (opaque and closed: drop it when it faces away from the ray)."""
@@ -357,8 +362,7 @@ class Renderer:
                 rgb_sum += out["rgb"]
         # (a per-frame host cost like any other: inside the frame's time)
         check_frame_range(p.scene, p.vertex_extents, times, out["t"], out["z"], out["obj_id"],
-                          linear=False, remedy="move the objects at rest in the camera frame "
-                          "nearer the origin, or give them a frame with an origin near them")
+                          linear=False, remedy=RANGE_REMEDY)
         timings["total"] = time.perf_counter() - t_start
         geometry = p.geometry
         info.update({"renderer": "tbuffer", "device": self.device_name, "scene": p.name,
