@@ -491,6 +491,58 @@ def test_anchor_unavailable_says_why(monkeypatch):
     assert goals["anchor_dense_packets"]["note"] == "not measured in this mode"
 
 
+@pytest.mark.slow
+def test_opengl_beside_every_table_row(tiny_results):
+    """Issue 28: the OpenGL back end on every Tables 1-3 row, between the halves of the
+    OpenCL T-Buffer's frames; the rows with shadows say the back end lacks them; without
+    moderngl or EGL each row says why."""
+    oc = tiny_results["opengl_cases"]
+    assert [(o["table"], o["shadows"]) for o in oc] == [
+        (t, s) for t, _, _ in TABLES for s in (False, True)]
+    for o in oc:
+        g = o["opengl"]
+        assert g["renderer"] == "opengl" and g["scene"] == o["tbuffer"]["scene"]
+        if o["shadows"]:
+            assert g["status"] == "unsupported" and "shadows" in g["note"]
+        elif g["status"] == "ok":
+            assert g["seconds"]["total"] > 0 and g["device"]
+            assert o["opengl_over_opencl"] == pytest.approx(
+                g["seconds"]["total"] / o["tbuffer"]["seconds"]["total"])
+        else:
+            assert g["status"] == "unavailable" and g["note"] and o["opengl_over_opencl"] is None
+    md = bench.to_markdown(tiny_results)
+    assert "## OpenGL back end beside the OpenCL T-Buffer (issue 28)" in md
+    assert "OpenGL / OpenCL" in md and "unsupported: the opengl backend does not support shadows" in md
+
+
+def test_opengl_unavailable_says_why(monkeypatch):
+    """With EGL hidden (the context cannot be made), the OpenGL column says
+    'unavailable: <why>' and no ratio, as the anchors do."""
+    from tbuffer.errors import DeviceError
+    from tbuffer.opengl import renderer as gl_renderer
+    from tbuffer.tools.bench import measure
+    from tbuffer.tools.bench.tables import opengl_tables
+
+    def no_egl():
+        raise DeviceError("the opengl backend could not create an EGL context (no EGL here)")
+    monkeypatch.setattr(gl_renderer, "create_context", no_egl)
+    monkeypatch.setenv("LP_NUM_THREADS", "2")
+    b = measure._Bench(BenchConfig.tiny(raytrace=False), progress=False)
+    try:
+        scene = bench.table_scene("teapot", 0.9, 16, False)
+        tb = b.run_tbuffer(scene, step=False, table=2)
+        g = b.run_opengl(scene, table=2)
+    finally:
+        b.close()
+    assert (g["status"], g["note"]) == (
+        "unavailable", "the opengl backend could not create an EGL context (no EGL here)")
+    record = measure.opengl_record(2, tb, g)
+    assert record["opengl_over_opencl"] is None and record["tbuffer_seconds"] > 0
+    row = opengl_tables({"opengl_cases": [record]})[0].rows[0]
+    assert "unavailable: the opengl backend could not create an EGL context (no EGL here)" in row
+    assert "n/a" in row
+
+
 def test_anchors_flags_contradict():
     from conftest import run_main
     assert run_main("bench", "--anchors", "--no-anchors") != 0

@@ -95,6 +95,26 @@ def create_context():
     return ctx
 
 
+HEAP_TOP_PAD = 64 << 20   # bytes of freed heap glibc keeps (keep_freed_heap)
+M_TOP_PAD = -2            # glibc's mallopt parameter (malloc.h)
+
+
+def keep_freed_heap(ctx) -> bool:
+    """On llvmpipe: ask glibc's malloc to keep HEAP_TOP_PAD of freed heap. llvmpipe
+    allocates each frame's bins (~8 MB for the teapot at 512x512) and frees them when the
+    frame is done; by default glibc hands the top of the heap back to the kernel, and the
+    next frame page-faults it in again, zero-filled: a quarter of the visibility pass's CPU
+    time. A process-wide malloc setting (RSS stays up to that much higher); nothing where
+    the C library is not glibc. Returns whether it was set."""
+    if "llvmpipe" not in ctx.info.get("GL_RENDERER", ""):
+        return False
+    import ctypes
+    try:
+        return bool(ctypes.CDLL("libc.so.6").mallopt(M_TOP_PAD, HEAP_TOP_PAD))
+    except (OSError, AttributeError):
+        return False
+
+
 def row_texture_data(rows: np.ndarray, width: int = TEX_WIDTH) -> tuple[np.ndarray, tuple]:
     """(N, 4) float32 rows laid out TEX_WIDTH a texture row (row i at (i % W, i // W)):
     (padded data, (width, height)); at least one texel."""
@@ -156,6 +176,7 @@ class GLRenderer:
         browser's subset."""
         self.webgl_subset = webgl_subset
         self.ctx = context or create_context()
+        keep_freed_heap(self.ctx)
         self._programs: dict = {}
         self._textures: dict = {}
         self._fbos: dict = {}
@@ -524,12 +545,13 @@ class GLRenderer:
         fbo.viewport = (0, 0, basis.width, basis.height)
         background = p.background
         ctx = self.ctx
-        ctx.disable(moderngl.BLEND)
-        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.disable(moderngl.BLEND | moderngl.DEPTH_TEST)
         empty = self._program("fullscreen.vert", "background.frag")
         set_uniform(empty, "u_background", tuple(float(v) for v in background))
-        ctx.depth_func = "=="                   # nothing written: the background
+        # every pixel the background (without a depth test: cheaper on llvmpipe than
+        # GL_EQUAL), then the covered ones shaded over it
         self._vao(empty).render(moderngl.TRIANGLES, vertices=3)
+        ctx.enable(moderngl.DEPTH_TEST)
         ctx.depth_func = "<"                    # a key written: shaded
         self._vao(prog).render(moderngl.TRIANGLES, vertices=3)
         ctx.disable(moderngl.DEPTH_TEST)

@@ -26,6 +26,7 @@ from .tables import _ms, _ratio, goal_summary, to_markdown
 @click.option("--no-sweeps", is_flag=True, help="Only Tables 1-3 and the goals.")
 @click.option("--no-raytrace", is_flag=True, help="Skip the ray tracer (rows say so).")
 @click.option("--no-floor", is_flag=True, help="Skip the Embree floor column (and its goals).")
+@click.option("--no-opengl", is_flag=True, help="Skip the OpenGL back end beside the Tables rows.")
 @click.option("--device", help="OpenCL device for the T-Buffer.")
 @click.option("--threads", type=int, help="Ray-tracer and Embree-floor threads (default: every core).")
 @click.option("--anchors", "only_anchors", is_flag=True,
@@ -39,7 +40,7 @@ from .tables import _ms, _ratio, goal_summary, to_markdown
 @click.option("--no-dense", is_flag=True, help="Skip the dense 1080p anchor case.")
 @click.option("--tiny", is_flag=True, hidden=True, help="Seconds-long run for tests.")
 def command(quick, json_path, markdown, plots, size, repeats, no_sweeps, no_raytrace, no_floor,
-            device, threads, only_anchors, only_scaling, no_anchors, no_dense, tiny):
+            no_opengl, device, threads, only_anchors, only_scaling, no_anchors, no_dense, tiny):
     """Tables 1-3 of the paper with both renderers, the speed goals and scaling sweeps."""
     if json_path:
         check_output_file(json_path, "--json")
@@ -51,7 +52,8 @@ def command(quick, json_path, markdown, plots, size, repeats, no_sweeps, no_rayt
         raise TBufferError(f"--size must be at least 1, got {size}")
     if repeats is not None and repeats < 1:
         raise TBufferError(f"--repeats must be at least 1, got {repeats}")
-    kw = {"device": device, "threads": threads, "raytrace": not no_raytrace, "floor": not no_floor}
+    kw = {"device": device, "threads": threads, "raytrace": not no_raytrace, "floor": not no_floor,
+          "opengl": not no_opengl}
     if size:
         kw["size"] = size
     if repeats:

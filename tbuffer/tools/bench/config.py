@@ -91,6 +91,7 @@ class BenchConfig:
     device: str | None = None
     threads: int | None = None       # ray tracer threads (None: every core)
     raytrace: bool = True            # measure the ray tracer where it is installed
+    opengl: bool = True              # the OpenGL back end beside every Tables 1-3 row (issue 28)
     # Issue 27's anchors (tools/anchors): Embree's coherent packets and Mesa llvmpipe beside
     # the T-Buffer and the Embree floor, interleaved, on anchor_threads threads; the anchor
     # cases are the table scenes at 0.9c at `size`, then (with dense) the dense case.

@@ -37,6 +37,20 @@ def load_raytracer(threads=None):
         return None, f"ray tracer unavailable: {e}"
 
 
+def load_opengl(threads: int):
+    """(GLRenderer or None, reason): the T-Buffer's OpenGL back end (tbuffer/opengl), which
+    needs moderngl and EGL; rows say why it is missing. llvmpipe's threads are set before
+    Mesa loads (LP_NUM_THREADS, once a process: the llvmpipe anchor's `threads` too)."""
+    os.environ.setdefault("LP_NUM_THREADS", str(threads))
+    try:
+        from ...opengl import GLRenderer
+        return GLRenderer(), ""
+    except ImportError as e:
+        return None, f"the opengl backend is not importable ({e})"
+    except TBufferError as e:
+        return None, str(e)
+
+
 def load_compare():
     """tbuffer.diff.compare, or None while the diff module is not installed."""
     try:
@@ -216,6 +230,8 @@ class _Bench:
         self.rt, self.rt_reason = (load_raytracer(config.threads) if config.raytrace
                                    else (None, "ray tracer switched off (--no-raytrace)"))
         self.rt_spent = 0.0
+        self._gl = None if config.opengl else (None, "the opengl backend switched off "
+                                                     "(--no-opengl)")
         self.rt_device = f"{os.cpu_count()} CPU threads (Embree)" if config.threads is None \
             else f"{config.threads} CPU threads (Embree)"
         self.bar = Progress(self.count_cases(), progress, "bench", "case")
@@ -290,6 +306,29 @@ class _Bench:
                                 threads=c.threads or os.cpu_count(), **extra)
             self.rt_spent += time.perf_counter() - t0
         self.step(f"ray tracer {scene.name}")
+        return case
+
+    def run_opengl(self, scene, counts=None, **extra) -> dict:
+        """The scene on the T-Buffer's OpenGL back end (the prepared flow, as the OpenCL
+        T-Buffer's cases): status 'unavailable' with the reason where moderngl or EGL is
+        missing, 'unsupported' where the back end lacks a feature the scene asks for."""
+        if self._gl is None:
+            self._gl = load_opengl(self.config.anchor_threads)
+        gl, reason = self._gl
+        if gl is None:
+            return unavailable_case(scene, "opengl", reason, counts, **extra)
+        from ...opengl.renderer import unsupported_features
+        missing = unsupported_features(scene)
+        if missing:
+            case = unavailable_case(scene, "opengl", "the opengl backend does not support "
+                                    + ", ".join(missing) + " yet", counts, **extra)
+            case["status"] = "unsupported"
+            return case
+        c = self.config
+        case = measure_case(animation(gl), scene, "opengl", c.repeats, c.warmup,
+                            max_seconds=c.case_seconds, warmup_min_seconds=c.warmup_min_seconds,
+                            **extra)
+        case["threads"] = os.environ.get("LP_NUM_THREADS")
         return case
 
     def run_floor(self, scene) -> dict:
@@ -380,6 +419,17 @@ def anchor_record(label: str, tbuffer: dict, packets: dict, llvmpipe: dict) -> d
             "tbuffer_over_packets": over(packets), "tbuffer_over_llvmpipe": over(llvmpipe)}
 
 
+def opengl_record(table: int, tbuffer: dict, opengl: dict) -> dict:
+    """A Tables 1-3 row's OpenGL back end beside its OpenCL T-Buffer case (issue 28): both
+    totals and opengl_over_opencl."""
+    t, g = case_total(tbuffer), case_total(opengl)
+    return {"table": table, "scene": tbuffer["scene"], "beta": tbuffer["beta"],
+            "shadows": tbuffer["shadows"], "width": tbuffer["width"],
+            "height": tbuffer["height"], "tbuffer": tbuffer, "opengl": opengl,
+            "tbuffer_seconds": t, "opengl_seconds": g,
+            "opengl_over_opencl": (g / t) if (t and g) else None}
+
+
 def _counts(case) -> dict:
     return {"triangles": case.get("triangles"), "polygons": case.get("polygons")}
 
@@ -420,16 +470,19 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
     b = _Bench(config, progress)
     try:
         machine = machine_info(b.main)
-        cases = []
+        cases, opengl_cases = [], []
         for table, name, beta in TABLES:
             for shadows in config.shadows:
                 scene = table_scene(name, beta, config.size, shadows)
-                # the floor's and the ray tracer's frames between the T-Buffer's halves
-                tb, (floor, rt) = b.run_tbuffer_around(
+                # the floor's, the ray tracer's and the OpenGL back end's frames between
+                # the T-Buffer's halves
+                tb, (floor, rt, gl) = b.run_tbuffer_around(
                     scene, config.repeats, lambda before: (
-                        b.run_floor(scene), b.run_raytrace(scene, _counts(before), table=table)),
+                        b.run_floor(scene), b.run_raytrace(scene, _counts(before), table=table),
+                        b.run_opengl(scene, _counts(before), table=table)),
                     table=table)
                 cases += [attach_floor(tb, floor), attach_floor(rt, floor)]
+                opengl_cases.append(opengl_record(table, tb, gl))
         sweeps = {"triangles": [], "resolution": [], "beta": [], "tile_height": [], "features": []}
         for s in config.sphere_subdivisions:
             scene = sphere_grid_scene(s, config.size, config.size)
@@ -504,7 +557,8 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
         "raytracer": {"available": b.rt is not None, "note": b.rt_reason or None},
         "cases": cases, "sweeps": sweeps, "goal_cases": goal_cases,
         "shadow_cases": shadow_cases, "runtime_cases": runtime_cases,
-        "anchor_cases": anchor_cases, "scaling": scaling, "wall_seconds": None,
+        "anchor_cases": anchor_cases, "scaling": scaling, "opengl_cases": opengl_cases,
+        "wall_seconds": None,
     }
     results["goals"] = check_goals(results)
     results["wall_seconds"] = time.perf_counter() - t_start

@@ -206,7 +206,34 @@ def result_tables(results: dict) -> list[Table]:
         tables.append(Table("Goal cases against the Embree floor",
                             ["case", "scene", "T-Buffer total ms", "Embree floor ms",
                              "total / floor", "floor BVH build ms"], rows, [FLOOR_NOTE]))
-    return tables + anchor_tables(results)
+    return tables + opengl_tables(results) + anchor_tables(results)
+
+
+OPENGL_NOTE = ("The T-Buffer's OpenGL back end (tbuffer/opengl: the same exact visibility on "
+               "the graphics rasterizer, docs/opengl.md) on the OpenGL driver shown, here "
+               "headless through EGL: Mesa llvmpipe, a CPU rasterizer, on this machine's CPU "
+               "unless a GPU's driver is installed; its frames between the two halves of the "
+               "OpenCL T-Buffer's, in one run, each a new imaging time. Goal (issue 28): "
+               "OpenGL / OpenCL <= 2x on llvmpipe.")
+
+
+def opengl_tables(results: dict) -> list[Table]:
+    """The OpenGL back end beside the OpenCL T-Buffer on every Tables 1-3 row (issue 28)."""
+    oc = results.get("opengl_cases") or []
+    if not oc:
+        return []
+    rows = []
+    for o in oc:
+        g = o["opengl"]
+        gl_ms = _ms(o["opengl_seconds"]) if g.get("status") == "ok" else _anchor_ms(g)
+        rows.append([f"Table {o['table']}", f"{o['scene']} {o['beta']:g}c",
+                     "on" if o["shadows"] else "off", f"{o['width']}x{o['height']}",
+                     _ms(o["tbuffer_seconds"]), gl_ms, _ratio(o["opengl_over_opencl"]),
+                     g.get("device") or "n/a", str(g.get("threads") or "n/a")])
+    return [Table("OpenGL back end beside the OpenCL T-Buffer (issue 28)",
+                  ["row", "scene", "shadows", "resolution", "OpenCL T-Buffer ms",
+                   "OpenGL T-Buffer ms", "OpenGL / OpenCL", "OpenGL device",
+                   "llvmpipe threads"], rows, [OPENGL_NOTE], left=4)]
 
 
 ANCHOR_NOTE = ("Anchors (issue 27), measured in this run between the two halves of the "
