@@ -32,18 +32,11 @@ inline bool tile_may_cover(__global const TriSetup* ts, float4 corners, float2 r
     return true;
 }
 
-/* Bit j of the result: the j-th tile of the box (row-major) may be covered. Boxes of more
- * than 64 tiles get all bits set here and are tested tile by tile in fill_tiles. */
+/* Bit j of the result: the j-th tile of a box of 2 to 64 tiles (row-major) may be covered. */
 inline ulong tile_mask(__global const TriSetup* ts, int4 box, __global const float8* tile_table,
                        int tiles_x)
 {
     int nx = box.z - box.x + 1, ny = box.w - box.y + 1;
-    if (nx <= 0 || ny <= 0)
-        return 0;
-    if (nx * ny == 1)
-        return 1;                   /* the box itself is conservative */
-    if (nx * ny > 64)
-        return ~(ulong)0;
     ulong mask = 0;
     for (int j = 0; j < nx * ny; ++j) {
         float8 t = tile_table[(box.y + j / nx) * tiles_x + box.x + j % nx];
@@ -51,19 +44,6 @@ inline ulong tile_mask(__global const TriSetup* ts, int4 box, __global const flo
             mask |= (ulong)1 << j;
     }
     return mask;
-}
-
-/* Does the triangle go into `tile`, the j-th tile of its box (row-major)? Bit j of its
- * tile_mask, or for a box of more than 64 tiles the test itself (count and fill agree). */
-inline bool box_tile_covered(__global const TriSetup* ts, ulong mask, int j,
-                             __global const float8* tile_table, int tile)
-{
-    bool covers = j < 64 ? (mask >> j) & 1 : true;
-    if (covers && mask == ~(ulong)0) {
-        float8 t = tile_table[tile];
-        covers = tile_may_cover(ts, t.s0123, t.s45);
-    }
-    return covers;
 }
 
 /* count_tiles and fill_tiles run over the triangle stage's binned candidates (binned,
@@ -89,28 +69,104 @@ typedef struct {
     uint tri[LANES];          /* fill: the run's triangles */
 } TileRun;
 
-inline void count_triangle(int k, uint i, __global const int4* tile_box,
-                           __global const TriSetup* setup, __constant const View* view,
-                           __global const float8* tile_table, __global ulong* tile_masks,
-                           __global volatile int* tile_count, TileRun* run)
+/* Where a run goes: count_tiles adds its length to the tile's count (count != 0);
+ * fill_tiles writes its triangles into the tile's list at one atomic's worth of cursor. */
+typedef struct {
+    __global volatile int* count;
+    __global const int* offset;
+    __global volatile int* cursor;
+    __global uint* list;
+    int capacity;
+} TileLists;
+
+inline void flush_run(TileRun* run, const TileLists* lists)
 {
+    if (run->length == 0)
+        return;
+    if (lists->count) {
+        atomic_add(&lists->count[run->tile], run->length);
+    } else {
+        long at = (long)lists->offset[run->tile] + atomic_add(&lists->cursor[run->tile], run->length);
+        for (int n = 0; n < run->length; ++n)
+            if (at + n < lists->capacity)
+                lists->list[at + n] = run->tri[n];
+    }
+    run->length = 0;
+}
+
+inline void add_entry(TileRun* run, int tile, uint i, const TileLists* lists)
+{
+    if (tile != run->tile) {
+        flush_run(run, lists);
+        run->tile = tile;
+    }
+    run->tri[run->length++] = i;        /* (a triangle enters a tile once) */
+}
+
+/* Triangle i (slot k) into every tile of its box that it may cover; count and fill walk
+ * the same tiles with the same tests. A box of up to 64 tiles: bit j of its tile mask
+ * (written by count, read by fill) is its j-th tile (row-major). A larger box (long
+ * triangles, and those that take the whole screen, which at 512x512 are 1,024 tiles) is
+ * walked in blocks of TILE_BLOCK x TILE_BLOCK tiles, and only the tiles of the blocks it
+ * may cover are tested: a block's bounds are the min and max of its tiles' entries, and
+ * tile_may_cover's float products, sums and maxima only grow with the bounds, so a block it
+ * rejects holds no tile it would keep. The tiles are those of the tile-by-tile test, bit for
+ * bit. Its mask then holds a bit per block the box meets (row-major), where those are at
+ * most 64; beyond, both kernels test the blocks. */
+inline void bin_triangle(int k, uint i, __global const int4* tile_box,
+                         __global const TriSetup* setup, __constant const View* view,
+                         __global const float8* tile_table, __global const float8* block_table,
+                         __global ulong* tile_masks, bool counting, const TileLists* lists,
+                         TileRun* run)
+{
+    __global const TriSetup* ts = &setup[i];
     int4 box = tile_box[k];
     int tiles_x = view->tiles_x;
-    ulong mask = tile_mask(&setup[i], box, tile_table, tiles_x);
-    tile_masks[k] = mask;
+    int nx = box.z - box.x + 1, ny = box.w - box.y + 1;
+    if (nx <= 0 || ny <= 0)
+        return;
+    if (nx * ny == 1) {                 /* the box itself is conservative */
+        add_entry(run, box.y * tiles_x + box.x, i, lists);
+        return;
+    }
+    if (nx * ny <= 64) {
+        ulong mask = counting ? tile_mask(ts, box, tile_table, tiles_x) : tile_masks[k];
+        if (counting)
+            tile_masks[k] = mask;
+        for (int j = 0; mask != 0; ++j, mask >>= 1)
+            if (mask & 1)
+                add_entry(run, (box.y + j / nx) * tiles_x + box.x + j % nx, i, lists);
+        return;
+    }
+    int blocks_x = (tiles_x + TILE_BLOCK - 1) / TILE_BLOCK;
+    int4 blocks = box / TILE_BLOCK;     /* the blocks the box meets */
+    bool kept = (blocks.z - blocks.x + 1) * (blocks.w - blocks.y + 1) <= 64;
+    ulong mask = kept && !counting ? tile_masks[k] : 0;
     int j = 0;
-    for (int ty = box.y; ty <= box.w; ++ty)
-        for (int tx = box.x; tx <= box.z; ++tx, ++j) {
-            int tile = ty * tiles_x + tx;
-            if (!box_tile_covered(&setup[i], mask, j, tile_table, tile))
-                continue;
-            if (tile != run->tile) {
-                if (run->length)
-                    atomic_add(&tile_count[run->tile], run->length);
-                run->tile = tile, run->length = 0;
+    for (int by = blocks.y; by <= blocks.w; ++by)
+        for (int bx = blocks.x; bx <= blocks.z; ++bx, ++j) {
+            bool covers;
+            if (kept && !counting) {
+                covers = (mask >> j) & 1;
+            } else {
+                float8 b = block_table[by * blocks_x + bx];
+                covers = tile_may_cover(ts, b.s0123, b.s45);
+                mask |= covers ? (ulong)1 << j : 0;
             }
-            ++run->length;
+            if (!covers)
+                continue;
+            int ty_end = min(by * TILE_BLOCK + TILE_BLOCK - 1, box.w);
+            int tx_end = min(bx * TILE_BLOCK + TILE_BLOCK - 1, box.z);
+            for (int ty = max(by * TILE_BLOCK, box.y); ty <= ty_end; ++ty)
+                for (int tx = max(bx * TILE_BLOCK, box.x); tx <= tx_end; ++tx) {
+                    int tile = ty * tiles_x + tx;
+                    float8 t = tile_table[tile];
+                    if (tile_may_cover(ts, t.s0123, t.s45))
+                        add_entry(run, tile, i, lists);
+                }
         }
+    if (counting && kept)
+        tile_masks[k] = mask;
 }
 
 /* Cluster c's slots [*first, *last) when some of its candidates are binned, else none. */
@@ -121,12 +177,13 @@ inline void binned_slots(__global const int* cluster_candidates, int c, int* fir
     *last = *first + ((n & TB_CLUSTER_BINNED) ? (n & (TB_CLUSTER_BINNED - 1)) : 0);
 }
 
-__kernel void count_tiles(__global const int* candidates,
-                          __global const int* cluster_candidates,
-                          __global const int4* tile_box, __global const TriSetup* setup,
-                          __global const uchar* binned, __constant const View* view,
-                          __global const float8* tile_table, __global ulong* tile_masks,
-                          __global volatile int* tile_count)
+/* count_tiles and fill_tiles: this work-item's share of the binned candidates, each into
+ * its tiles (bin_triangle), in runs of LANES candidates. */
+inline void bin_share(__global const int* candidates, __global const int* cluster_candidates,
+                      __global const int4* tile_box, __global const TriSetup* setup,
+                      __global const uchar* binned, __constant const View* view,
+                      __global const float8* tile_table, __global const float8* block_table,
+                      __global ulong* tile_masks, bool counting, const TileLists* lists)
 {
     int c, end;
     cluster_share(view, &c, &end);
@@ -137,12 +194,23 @@ __kernel void count_tiles(__global const int* candidates,
             TileRun run = {-1, 0};
             for (int k = first; k < mini(first + LANES, last); ++k)
                 if (binned[k] == TB_BINNED)
-                    count_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
-                                   tile_masks, tile_count, &run);
-            if (run.length)
-                atomic_add(&tile_count[run.tile], run.length);
+                    bin_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
+                                 block_table, tile_masks, counting, lists, &run);
+            flush_run(&run, lists);
         }
     }
+}
+
+__kernel void count_tiles(__global const int* candidates,
+                          __global const int* cluster_candidates,
+                          __global const int4* tile_box, __global const TriSetup* setup,
+                          __global const uchar* binned, __constant const View* view,
+                          __global const float8* tile_table, __global const float8* block_table,
+                          __global ulong* tile_masks, __global volatile int* tile_count)
+{
+    TileLists lists = {tile_count, 0, 0, 0, 0};
+    bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
+              block_table, tile_masks, true, &lists);
 }
 
 /* totals: x = list entries, y = chunks; chunks beyond chunk_capacity are not written. */
@@ -164,61 +232,15 @@ __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int
     totals[1] = n_chunks;
 }
 
-/* The run's triangles into its tile's list, at one atomic's worth of cursor. */
-inline void flush_run(const TileRun* run, __global const int* tile_offset,
-                      __global volatile int* tile_cursor, __global uint* tile_list, int capacity)
-{
-    long at = (long)tile_offset[run->tile] + atomic_add(&tile_cursor[run->tile], run->length);
-    for (int n = 0; n < run->length; ++n)
-        if (at + n < capacity)
-            tile_list[at + n] = run->tri[n];
-}
-
-inline void fill_triangle(int k, uint i, __global const int4* tile_box,
-                          __global const TriSetup* setup, __constant const View* view,
-                          __global const float8* tile_table, __global const ulong* tile_masks,
-                          __global const int* tile_offset, __global volatile int* tile_cursor,
-                          __global uint* tile_list, int capacity, TileRun* run)
-{
-    int4 box = tile_box[k];
-    int tiles_x = view->tiles_x;
-    ulong mask = tile_masks[k];
-    int j = 0;
-    for (int ty = box.y; ty <= box.w; ++ty)
-        for (int tx = box.x; tx <= box.z; ++tx, ++j) {
-            int tile = ty * tiles_x + tx;
-            if (!box_tile_covered(&setup[i], mask, j, tile_table, tile))
-                continue;
-            if (tile != run->tile) {
-                if (run->length)
-                    flush_run(run, tile_offset, tile_cursor, tile_list, capacity);
-                run->tile = tile, run->length = 0;
-            }
-            run->tri[run->length++] = i;        /* (a triangle enters a tile once) */
-        }
-}
-
 __kernel void fill_tiles(__global const int* candidates, __global const int* cluster_candidates,
                          __global const int4* tile_box, __global const TriSetup* setup,
                          __global const uchar* binned, __constant const View* view,
-                         __global const float8* tile_table, __global const ulong* tile_masks,
-                         __global const int* tile_offset, __global volatile int* tile_cursor,
-                         __global uint* tile_list, int capacity)
+                         __global const float8* tile_table, __global const float8* block_table,
+                         __global ulong* tile_masks, __global const int* tile_offset,
+                         __global volatile int* tile_cursor, __global uint* tile_list,
+                         int capacity)
 {
-    int c, end;
-    cluster_share(view, &c, &end);
-    for (; c < end; ++c) {
-        int first, last;
-        binned_slots(cluster_candidates, c, &first, &last);
-        for (; first < last; first += LANES) {
-            TileRun run = {-1, 0};
-            for (int k = first; k < mini(first + LANES, last); ++k)
-                if (binned[k] == TB_BINNED)
-                    fill_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
-                                  tile_masks, tile_offset, tile_cursor, tile_list, capacity,
-                                  &run);
-            if (run.length)
-                flush_run(&run, tile_offset, tile_cursor, tile_list, capacity);
-        }
-    }
+    TileLists lists = {0, tile_offset, tile_cursor, tile_list, capacity};
+    bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
+              block_table, tile_masks, false, &lists);
 }

@@ -87,6 +87,9 @@ typedef struct {
  * most CHUNK triangles, one raster work-item each (cl/binning.cl scan_tiles). */
 #define TILE_W 16
 #define CHUNK 64
+/* Binning walks a box of more than 64 tiles in blocks of TILE_BLOCK x TILE_BLOCK tiles
+ * (cl/binning.cl, the block table of tbuffer/pipeline/binning.py). */
+#define TILE_BLOCK 4
 
 /* Pixels per work-item of resolve (cl/resolve.cl, tbuffer/pipeline/resolve.py). */
 #define TB_RESOLVE_RUN 16

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import CHUNK, TILE_W
+from .constants import CHUNK, TILE_BLOCK, TILE_W
 from .opencl import wait_idle
 from .frame_setup import pipeline_kernel, tiles
 from .triangles import list_grid
@@ -17,6 +17,23 @@ from .triangles import list_grid
 # passes shift the sample position (another one per imaging time of a shutter), so a frame
 # needs up to samples * spp + 1 of them; a few KiB each (64 KiB at 1080p).
 TILE_TABLES_KEPT = 64
+
+def block_table(table: np.ndarray) -> np.ndarray:
+    """The tile table's entries (tiles_y, tiles_x, 8) per block of TILE_BLOCK x TILE_BLOCK
+    tiles: the least x_lo, y_lo and r_min and the largest x_hi, y_hi and r_max of its tiles,
+    the very floats, so that the block's edge test in cl/binning.cl rejects only where every
+    one of its tiles' tests would."""
+    ty, tx = table.shape[:2]
+    by, bx = -(-ty // TILE_BLOCK), -(-tx // TILE_BLOCK)
+    # the last row and column of tiles repeated into the blocks' spare places
+    padded = np.pad(table, ((0, by * TILE_BLOCK - ty), (0, bx * TILE_BLOCK - tx), (0, 0)),
+                    mode="edge").reshape(by, TILE_BLOCK, bx, TILE_BLOCK, 8)
+    lo, hi = padded.min(axis=(1, 3)), padded.max(axis=(1, 3))
+    blocks = np.zeros((by, bx, 8), np.float32)
+    blocks[..., 0:6:2] = lo[..., 0:6:2]               # x_lo, y_lo, r_min
+    blocks[..., 1:6:2] = hi[..., 1:6:2]               # x_hi, y_hi, r_max
+    return blocks
+
 
 class BinningStage:
     def __init__(self, programs, tile_height: int):
@@ -31,8 +48,9 @@ class BinningStage:
     def tile_table(self, queue, buffers, basis, sample=(0.5, 0.5)):
         """Per tile (x_lo, x_hi, y_lo, y_hi, r_min, r_max, 0, 0) float32: its pixel range
         and the range of r = |p| over its samples, at `sample` in each pixel (the centres
-        unless a render.spp pass shifts them; uploaded once per camera lens, size and
-        sample position, the last TILE_TABLES_KEPT kept)."""
+        unless a render.spp pass shifts them), and the same per block of TILE_BLOCK x
+        TILE_BLOCK tiles (block_table). Returns the two buffers, uploaded once per camera
+        lens, size and sample position, the last TILE_TABLES_KEPT kept."""
         W, H, th = basis.width, basis.height, basis.tan_half_fov
         ox, oy = float(sample[0]), float(sample[1])
         key = (W, H, th, self.tile_height, ox, oy)
@@ -58,12 +76,13 @@ class BinningStage:
             table[..., 4] = np.sqrt(1 + xn[None] ** 2 + yn[:, None] ** 2) * (1 - 1e-6)
             table[..., 5] = np.sqrt(1 + xf[None] ** 2 + yf[:, None] ** 2) * (1 + 1e-6)
             if len(self._tables) >= TILE_TABLES_KEPT:     # the least recently used goes
-                name, _ = self._tables.pop(next(iter(self._tables)))
+                name, _, _ = self._tables.pop(next(iter(self._tables)))
             else:
                 name = f"tile_table_{len(self._tables)}"
-            kept = (name, buffers.upload(queue, name, table))
+            kept = (name, buffers.upload(queue, name, table),
+                    buffers.upload(queue, name + "_blocks", block_table(table)))
         self._tables[key] = kept
-        return kept[1]
+        return kept[1], kept[2]
 
     def run(self, queue, buffers, candidates, view_buf, basis, triangles: int,
             sample=(0.5, 0.5)):
@@ -76,14 +95,14 @@ class BinningStage:
         import pyopencl as cl
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
         n_tiles = tiles_x * tiles_y
-        table_buf = self.tile_table(queue, buffers, basis, sample)
+        table_buf, blocks_buf = self.tile_table(queue, buffers, basis, sample)
         masks_buf = candidates.tile_masks
         counts_buf = buffers.get("tile_count", n_tiles * 4)
         cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, n_tiles * 4)
         c = candidates
         grid = list_grid(triangles)
         self.count(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
-                   view_buf, table_buf, masks_buf, counts_buf)
+                   view_buf, table_buf, blocks_buf, masks_buf, counts_buf)
         capacity = self.capacity = max(self.capacity, 4 * n_tiles)
         chunk_capacity = n_tiles + capacity // CHUNK + 1     # enough while entries fit
         offsets_buf = buffers.get("tile_offset", n_tiles * 4)
@@ -95,7 +114,7 @@ class BinningStage:
         cl.enqueue_fill_buffer(queue, cursor_buf, np.int32(0), 0, n_tiles * 4)
         list_buf = buffers.get("tile_list", capacity * 4)
         self.fill(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
-                  view_buf, table_buf, masks_buf, offsets_buf, cursor_buf, list_buf,
+                  view_buf, table_buf, blocks_buf, masks_buf, offsets_buf, cursor_buf, list_buf,
                   np.int32(capacity))
         self._totals_buf = totals_buf
         return chunks_buf, totals_buf, list_buf, capacity

@@ -34,11 +34,13 @@ _DEFINED = header_constants()
 # Per-triangle flags (renderer.triangle_flags)
 TB_TRANSLUCENT = _DEFINED["TB_TRANSLUCENT"]
 TB_CULL_BACK = _DEFINED["TB_CULL_BACK"]
-# The triangle stage's lanes and clusters; raster tiles and chunks; resolve's runs
+# The triangle stage's lanes and clusters; raster tiles, binning's blocks of them and
+# chunks; resolve's runs
 LANES = _DEFINED["LANES"]
 CLUSTER = _DEFINED["CLUSTER"]
 TILE_W = _DEFINED["TILE_W"]
 CHUNK = _DEFINED["CHUNK"]
+TILE_BLOCK = _DEFINED["TILE_BLOCK"]
 TB_RESOLVE_RUN = _DEFINED["TB_RESOLVE_RUN"]
 # A candidate's state (its `binned` byte) and the cluster count's flag bit
 TB_DROPPED = _DEFINED["TB_DROPPED"]
