@@ -12,6 +12,7 @@
 #pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
 #include "tb_fast.h"
+#include "tb_lanes.h"
 
 
 #if TILE_W != 16
@@ -65,6 +66,44 @@ inline int16 triangle_hits(const TriSetup* ts, float num, float16 x, float y,
     return (e0 >= 0.0f) & (e1 >= 0.0f) & (e2 >= 0.0f) & (*s > 0.0f);
 }
 
+/* Rows of a tile where triangle `ts` may cover a pixel centre, as bits (bit j: the tile's
+ * row base + j, j < 16), from its edge functions bounded over each row's 16 centres (the
+ * lanes are rows here): the linear part peaks at an end of the row, e r at the row's least
+ * or largest r (r_lo, r_hi: the very r of raster's test). A row is left out only where an
+ * edge's bound lies below -1e-5 of the edge's magnitude, far beyond the rounding of either
+ * evaluation, so the row test would find no lane inside: the hits are the same, bit for
+ * bit (binning's tile test, per row). Long triangles (the bars at 0.9c, those that take the
+ * whole screen) cross a tile in a few of its rows. */
+inline uint rows_may_cover(const TriSetup* ts, float x_lo, float x_hi, float16 y,
+                           float16 r_lo, float16 r_hi)
+{
+    int16 out = (int16)(0);
+    for (int k = 0; k < 3; ++k) {
+        float4 f = ts->edge[k];
+        float16 hi = maxf(f.x * x_lo, f.x * x_hi) + (f.y * y + f.z) + max16(f.w * r_lo, f.w * r_hi);
+        float16 scale = absf(f.x) * x_hi + absf(f.y) * y + absf(f.z) + absf(f.w) * r_hi;
+        out |= hi < -1e-5f * scale;
+    }
+    return ~lane_mask(out) & 0xffffu;
+}
+
+/* The least and largest of 16 lanes, with swizzles only (PoCL's vector min is a call). */
+inline float min_lane(float16 v)
+{
+    float8 a = v.lo < v.hi ? v.lo : v.hi;
+    float4 b = a.lo < a.hi ? a.lo : a.hi;
+    float2 c = b.lo < b.hi ? b.lo : b.hi;
+    return c.x < c.y ? c.x : c.y;
+}
+
+inline float max_lane(float16 v)
+{
+    float8 a = v.lo > v.hi ? v.lo : v.hi;
+    float4 b = a.lo > a.hi ? a.lo : a.hi;
+    float2 c = b.lo > b.hi ? b.lo : b.hi;
+    return c.x > c.y ? c.x : c.y;
+}
+
 /* Opaque triangles: the nearest hit per pixel (translucent ones are skipped), kept as
  * (s, triangle) per lane and compared like the key: smaller s, then larger index.
  * One work-item takes a whole chunk: each triangle is read once and tested on its own rows
@@ -79,11 +118,23 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
     float16 x = (float16)(x0) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     float16 r[TILE_H], best_s[TILE_H];
     uint16 best_tri[TILE_H];
+    /* per group of 16 of the tile's rows (lanes): their y and least and largest r, for
+     * rows_may_cover */
+    enum { GROUPS = (TILE_H + 15) / 16 };
+    FloatLanes r_lo[GROUPS], r_hi[GROUPS];
+    float16 y_rows[GROUPS];
+    for (int g = 0; g < GROUPS; ++g) {
+        r_lo[g].v = r_hi[g].v = (float16)(1.0f);
+        y_rows[g] = (float16)(y0 + 16 * g) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    }
     for (int j = 0; j < rows; ++j) {
         r[j] = row_r(view, y0 + j, x);
         best_s[j] = (float16)(INFINITY);
         best_tri[j] = (uint16)(0);
+        r_lo[j / 16].s[j % 16] = min_lane(r[j]);
+        r_hi[j / 16].s[j % 16] = max_lane(r[j]);
     }
+    float x_lo = (float)x0, x_hi = (float)(x0 + TILE_W - 1);
     /* The chunk's setups first, in a loop of independent loads so that their cache misses
      * overlap (at a million triangles the setup buffer is far larger than the caches). */
     TriSetup local_setup[CHUNK];
@@ -102,14 +153,27 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
         /* first_row and last_row are whole numbers (the box's pixel rows) */
         int lo = max((int)box.first_row - y0, 0), hi = min((int)box.last_row - y0, rows - 1);
         uint16 t16 = (uint16)(local_tri[k]);
-        for (int j = lo; j <= hi; ++j) {
-            float16 s;
-            int16 inside = triangle_hits(ts, box.num, x, (float)(y0 + j), r[j], &s);
-            int16 better = inside & ((s < best_s[j]) | ((s == best_s[j]) & (t16 > best_tri[j])));
-            best_s[j] = better ? s : best_s[j];
-            best_tri[j] = better ? t16 : best_tri[j];
+        for (int g = lo / 16; g <= hi / 16; ++g) {
+            int first = max(lo - 16 * g, 0), last = min(hi - 16 * g, 15);
+            uint todo = (0xffffu >> (15 - last)) & (0xffffu << first);
+            /* the row bound costs about one row's test: only where the box holds more
+             * than two of the rows (most triangles of a million span one or two) */
+            if (last - first > 1)
+                todo &= rows_may_cover(ts, x_lo, x_hi, y_rows[g], r_lo[g].v, r_hi[g].v);
+            for (; todo != 0; todo &= todo - 1) {
+                int j = 16 * g + __builtin_ctz(todo);
+                float16 s;
+                int16 inside = triangle_hits(ts, box.num, x, (float)(y0 + j), r[j], &s);
+                int16 better = inside & ((s < best_s[j]) | ((s == best_s[j]) & (t16 > best_tri[j])));
+                best_s[j] = better ? s : best_s[j];
+                best_tri[j] = better ? t16 : best_tri[j];
+            }
         }
     }
+    /* The tile's only chunk (chunk.w) is the only writer of its pixels in this kernel (the
+     * triangle stage's keys came before, on the in-order queue): a plain max, the same
+     * value as atom_max, without PoCL's atomic calls (up to 256 a tile). */
+    bool sole = chunk.w != 0;
     int lanes = min(TILE_W, W - x0);
     for (int j = 0; j < rows; ++j) {
         if (!any16(best_s[j] < INFINITY))
@@ -119,9 +183,16 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
         vstore16(best_s[j], 0, s_out);
         vstore16(best_tri[j], 0, t_out);
         int pixel = (y0 + j) * W + x0;
-        for (int i = 0; i < lanes; ++i)
-            if (s_out[i] < INFINITY)
-                atom_max(&tbuffer[pixel + i], ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i]);
+        for (int i = 0; i < lanes; ++i) {
+            if (!(s_out[i] < INFINITY))
+                continue;
+            ulong key = ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i];
+            ulong old = sole ? tbuffer[pixel + i] : 0;
+            if (sole)
+                tbuffer[pixel + i] = old > key ? old : key;   /* (PoCL's max is a call) */
+            else
+                atom_max(&tbuffer[pixel + i], key);
+        }
     }
 }
 
