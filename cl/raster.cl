@@ -104,6 +104,22 @@ inline float max_lane(float16 v)
     return c.x > c.y ? c.x : c.y;
 }
 
+/* For rows_may_cover: the tile's rows (r: their r at the 16 centres) in groups of 16 (a
+ * row per lane), their y and least and largest r. Returns true (made). */
+inline bool tile_row_bounds(const float16* r, int rows, int y0, FloatLanes* r_lo,
+                            FloatLanes* r_hi, float16* y_rows)
+{
+    for (int g = 0; g < (TILE_H + 15) / 16; ++g) {
+        y_rows[g] = (float16)(y0 + 16 * g) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        r_lo[g].v = r_hi[g].v = (float16)(1.0f);            /* (rows past the tile) */
+    }
+    for (int j = 0; j < rows; ++j) {
+        r_lo[j / 16].s[j % 16] = min_lane(r[j]);
+        r_hi[j / 16].s[j % 16] = max_lane(r[j]);
+    }
+    return true;
+}
+
 /* Opaque triangles: the nearest hit per pixel (translucent ones are skipped), kept as
  * (s, triangle) per lane and compared like the key: smaller s, then larger index.
  * One work-item takes a whole chunk: each triangle is read once and tested on its own rows
@@ -118,22 +134,17 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
     float16 x = (float16)(x0) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     float16 r[TILE_H], best_s[TILE_H];
     uint16 best_tri[TILE_H];
-    /* per group of 16 of the tile's rows (lanes): their y and least and largest r, for
-     * rows_may_cover */
-    enum { GROUPS = (TILE_H + 15) / 16 };
-    FloatLanes r_lo[GROUPS], r_hi[GROUPS];
-    float16 y_rows[GROUPS];
-    for (int g = 0; g < GROUPS; ++g) {
-        r_lo[g].v = r_hi[g].v = (float16)(1.0f);
-        y_rows[g] = (float16)(y0 + 16 * g) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-    }
     for (int j = 0; j < rows; ++j) {
         r[j] = row_r(view, y0 + j, x);
         best_s[j] = (float16)(INFINITY);
         best_tri[j] = (uint16)(0);
-        r_lo[j / 16].s[j % 16] = min_lane(r[j]);
-        r_hi[j / 16].s[j % 16] = max_lane(r[j]);
     }
+    /* tile_row_bounds, made when the first triangle needs them (chunks of small triangles
+     * never do) */
+    enum { GROUPS = (TILE_H + 15) / 16 };
+    FloatLanes r_lo[GROUPS], r_hi[GROUPS];
+    float16 y_rows[GROUPS];
+    bool row_bounds = false;
     float x_lo = (float)x0, x_hi = (float)(x0 + TILE_W - 1);
     /* The chunk's setups first, in a loop of independent loads so that their cache misses
      * overlap (at a million triangles the setup buffer is far larger than the caches). */
@@ -158,8 +169,11 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
             uint todo = (0xffffu >> (15 - last)) & (0xffffu << first);
             /* the row bound costs about one row's test: only where the box holds more
              * than two of the rows (most triangles of a million span one or two) */
-            if (last - first > 1)
+            if (last - first > 1) {
+                if (!row_bounds)
+                    row_bounds = tile_row_bounds(r, rows, y0, r_lo, r_hi, y_rows);
                 todo &= rows_may_cover(ts, x_lo, x_hi, y_rows[g], r_lo[g].v, r_hi[g].v);
+            }
             for (; todo != 0; todo &= todo - 1) {
                 int j = 16 * g + __builtin_ctz(todo);
                 float16 s;
