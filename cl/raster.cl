@@ -184,9 +184,12 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
             }
         }
     }
-    /* The tile's only chunk (chunk.w) is the only writer of its pixels in this kernel (the
-     * triangle stage's keys came before, on the in-order queue): a plain max, the same
-     * value as atom_max, without PoCL's atomic calls (up to 256 a tile). */
+    /* A key goes in where it beats the pixel's key, which only grows while the kernel
+     * runs: a key not above a plain load of it (aligned 64 bits, never torn) would leave
+     * atom_max's result unchanged.
+     * The tile's only chunk (chunk.w) is the only writer of its pixels in this kernel (the
+     * triangle stage's keys came before, on the in-order queue): a plain store. So most keys
+     * take no PoCL atomic call (up to 256 a chunk). */
     bool sole = chunk.w != 0;
     int lanes = min(TILE_W, W - x0);
     for (int j = 0; j < rows; ++j) {
@@ -201,9 +204,10 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
             if (!(s_out[i] < INFINITY))
                 continue;
             ulong key = ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i];
-            ulong old = sole ? tbuffer[pixel + i] : 0;
+            if (key <= tbuffer[pixel + i])
+                continue;
             if (sole)
-                tbuffer[pixel + i] = old > key ? old : key;   /* (PoCL's max is a call) */
+                tbuffer[pixel + i] = key;
             else
                 atom_max(&tbuffer[pixel + i], key);
         }
