@@ -19,6 +19,12 @@
 #error "raster.cl processes tiles 16 pixels wide (float16 rows)"
 #endif
 
+/* A triangle's rows in a tile are narrowed by its edge functions (narrow_rows) where its box
+ * holds more than this many of them: at 2 or 4 the teapot's raster took 25% or 10% longer,
+ * at 7 as long as without (measured interleaved in one process); long triangles (the bars
+ * at 0.9c: raster -25%) span whole tiles. */
+#define ROW_BOUND_MIN 7
+
 inline float16 form16(float4 f, float16 x, float y, float16 r)
 {
     return f.x * x + (f.y * y + f.z) + f.w * r;
@@ -120,6 +126,25 @@ inline bool tile_row_bounds(const float16* r, int rows, int y0, FloatLanes* r_lo
     return true;
 }
 
+/* Narrows the rows lo .. hi (of the tile) to the first and last that rows_may_cover keeps
+ * (none: hi < lo); the rows between are tested as before (a plain loop runs faster than
+ * one over the kept rows' bits). */
+inline void narrow_rows(const TriSetup* ts, float x_lo, float x_hi, const float16* y_rows,
+                        const FloatLanes* r_lo, const FloatLanes* r_hi, int* lo, int* hi)
+{
+    int first = -1, last = -2;
+    for (int g = *lo / 16; g <= *hi / 16; ++g) {
+        uint keep = rows_may_cover(ts, x_lo, x_hi, y_rows[g], r_lo[g].v, r_hi[g].v);
+        if (keep == 0)
+            continue;
+        if (first < 0)
+            first = 16 * g + __builtin_ctz(keep);
+        last = 16 * g + 31 - __builtin_clz(keep);
+    }
+    *lo = max(*lo, first < 0 ? *hi + 1 : first);
+    *hi = min(*hi, last);
+}
+
 /* Opaque triangles: the nearest hit per pixel (translucent ones are skipped), kept as
  * (s, triangle) per lane and compared like the key: smaller s, then larger index.
  * One work-item takes a whole chunk: each triangle is read once and tested on its own rows
@@ -163,33 +188,27 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
             continue;
         /* first_row and last_row are whole numbers (the box's pixel rows) */
         int lo = max((int)box.first_row - y0, 0), hi = min((int)box.last_row - y0, rows - 1);
+        /* where the box holds more than ROW_BOUND_MIN of the tile's rows (long triangles),
+         * the rows its edge functions may reach (about one row's test to bound) */
+        if (hi - lo >= ROW_BOUND_MIN) {
+            if (!row_bounds)
+                row_bounds = tile_row_bounds(r, rows, y0, r_lo, r_hi, y_rows);
+            narrow_rows(ts, x_lo, x_hi, y_rows, r_lo, r_hi, &lo, &hi);
+        }
         uint16 t16 = (uint16)(local_tri[k]);
-        for (int g = lo / 16; g <= hi / 16; ++g) {
-            int first = max(lo - 16 * g, 0), last = min(hi - 16 * g, 15);
-            uint todo = (0xffffu >> (15 - last)) & (0xffffu << first);
-            /* the row bound costs about one row's test: only where the box holds more
-             * than two of the rows (most triangles of a million span one or two) */
-            if (last - first > 1) {
-                if (!row_bounds)
-                    row_bounds = tile_row_bounds(r, rows, y0, r_lo, r_hi, y_rows);
-                todo &= rows_may_cover(ts, x_lo, x_hi, y_rows[g], r_lo[g].v, r_hi[g].v);
-            }
-            for (; todo != 0; todo &= todo - 1) {
-                int j = 16 * g + __builtin_ctz(todo);
-                float16 s;
-                int16 inside = triangle_hits(ts, box.num, x, (float)(y0 + j), r[j], &s);
-                int16 better = inside & ((s < best_s[j]) | ((s == best_s[j]) & (t16 > best_tri[j])));
-                best_s[j] = better ? s : best_s[j];
-                best_tri[j] = better ? t16 : best_tri[j];
-            }
+        for (int j = lo; j <= hi; ++j) {
+            float16 s;
+            int16 inside = triangle_hits(ts, box.num, x, (float)(y0 + j), r[j], &s);
+            int16 better = inside & ((s < best_s[j]) | ((s == best_s[j]) & (t16 > best_tri[j])));
+            best_s[j] = better ? s : best_s[j];
+            best_tri[j] = better ? t16 : best_tri[j];
         }
     }
-    /* A key goes in where it beats the pixel's key, which only grows while the kernel
-     * runs: a key not above a plain load of it (aligned 64 bits, never torn) would leave
-     * atom_max's result unchanged.
-     * The tile's only chunk (chunk.w) is the only writer of its pixels in this kernel (the
-     * triangle stage's keys came before, on the in-order queue): a plain store. So most keys
-     * take no PoCL atomic call (up to 256 a chunk). */
+    /* The tile's only chunk (chunk.w) is the only writer of its pixels in this kernel (the
+     * triangle stage's keys came before, on the in-order queue): a plain max, the value
+     * atom_max leaves, without PoCL's atomic calls (up to 256 a chunk; bars at 0.9c: raster
+     * -5%). Loading the key first to skip atom_max where it would not change it cost the
+     * crowded tiles of the teapot more than it saved. */
     bool sole = chunk.w != 0;
     int lanes = min(TILE_W, W - x0);
     for (int j = 0; j < rows; ++j) {
@@ -204,12 +223,10 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
             if (!(s_out[i] < INFINITY))
                 continue;
             ulong key = ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i];
-            if (key <= tbuffer[pixel + i])
-                continue;
-            if (sole)
-                tbuffer[pixel + i] = key;
-            else
+            if (!sole)
                 atom_max(&tbuffer[pixel + i], key);
+            else if (key > tbuffer[pixel + i])
+                tbuffer[pixel + i] = key;
         }
     }
 }
