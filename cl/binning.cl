@@ -151,7 +151,8 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
             } else {
                 float8 b = block_table[by * blocks_x + bx];
                 covers = tile_may_cover(ts, b.s0123, b.s45);
-                mask |= covers ? (ulong)1 << j : 0;
+                if (kept && covers)             /* (then j < 64) */
+                    mask |= (ulong)1 << j;
             }
             if (!covers)
                 continue;
