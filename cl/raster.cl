@@ -12,11 +12,18 @@
 #pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
 #include "tb_fast.h"
+#include "tb_lanes.h"
 
 
 #if TILE_W != 16
 #error "raster.cl processes tiles 16 pixels wide (float16 rows)"
 #endif
+
+/* A triangle's rows in a tile are narrowed by its edge functions (narrow_rows) where its box
+ * holds more than this many of them: at 2 or 4 the teapot's raster took 25% or 10% longer,
+ * at 7 as long as without (measured interleaved in one process); long triangles (the bars
+ * at 0.9c: raster -25%) span whole tiles. */
+#define ROW_BOUND_MIN 7
 
 inline float16 form16(float4 f, float16 x, float y, float16 r)
 {
@@ -65,6 +72,79 @@ inline int16 triangle_hits(const TriSetup* ts, float num, float16 x, float y,
     return (e0 >= 0.0f) & (e1 >= 0.0f) & (e2 >= 0.0f) & (*s > 0.0f);
 }
 
+/* Rows of a tile where triangle `ts` may cover a pixel centre, as bits (bit j: the tile's
+ * row base + j, j < 16), from its edge functions bounded over each row's 16 centres (the
+ * lanes are rows here): the linear part peaks at an end of the row, e r at the row's least
+ * or largest r (r_lo, r_hi: the very r of raster's test). A row is left out only where an
+ * edge's bound lies below -1e-5 of the edge's magnitude, far beyond the rounding of either
+ * evaluation, so the row test would find no lane inside: the hits are the same, bit for
+ * bit (binning's tile test, per row). Long triangles (the bars at 0.9c, those that take the
+ * whole screen) cross a tile in a few of its rows. */
+inline uint rows_may_cover(const TriSetup* ts, float x_lo, float x_hi, float16 y,
+                           float16 r_lo, float16 r_hi)
+{
+    int16 out = (int16)(0);
+    for (int k = 0; k < 3; ++k) {
+        float4 f = ts->edge[k];
+        float16 hi = maxf(f.x * x_lo, f.x * x_hi) + (f.y * y + f.z) + max16(f.w * r_lo, f.w * r_hi);
+        float16 scale = absf(f.x) * x_hi + absf(f.y) * y + absf(f.z) + absf(f.w) * r_hi;
+        out |= hi < -1e-5f * scale;
+    }
+    return ~lane_mask(out) & 0xffffu;
+}
+
+/* The least and largest of 16 lanes, with swizzles only (PoCL's vector min is a call). */
+inline float min_lane(float16 v)
+{
+    float8 a = v.lo < v.hi ? v.lo : v.hi;
+    float4 b = a.lo < a.hi ? a.lo : a.hi;
+    float2 c = b.lo < b.hi ? b.lo : b.hi;
+    return c.x < c.y ? c.x : c.y;
+}
+
+inline float max_lane(float16 v)
+{
+    float8 a = v.lo > v.hi ? v.lo : v.hi;
+    float4 b = a.lo > a.hi ? a.lo : a.hi;
+    float2 c = b.lo > b.hi ? b.lo : b.hi;
+    return c.x > c.y ? c.x : c.y;
+}
+
+/* For rows_may_cover: the tile's rows (r: their r at the 16 centres) in groups of 16 (a
+ * row per lane), their y and least and largest r. Returns true (made). */
+inline bool tile_row_bounds(const float16* r, int rows, int y0, FloatLanes* r_lo,
+                            FloatLanes* r_hi, float16* y_rows)
+{
+    for (int g = 0; g < (TILE_H + 15) / 16; ++g) {
+        y_rows[g] = (float16)(y0 + 16 * g) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        r_lo[g].v = r_hi[g].v = (float16)(1.0f);            /* (rows past the tile) */
+    }
+    for (int j = 0; j < rows; ++j) {
+        r_lo[j / 16].s[j % 16] = min_lane(r[j]);
+        r_hi[j / 16].s[j % 16] = max_lane(r[j]);
+    }
+    return true;
+}
+
+/* Narrows the rows lo .. hi (of the tile) to the first and last that rows_may_cover keeps
+ * (none: hi < lo); the rows between are tested as before (a plain loop runs faster than
+ * one over the kept rows' bits). */
+inline void narrow_rows(const TriSetup* ts, float x_lo, float x_hi, const float16* y_rows,
+                        const FloatLanes* r_lo, const FloatLanes* r_hi, int* lo, int* hi)
+{
+    int first = -1, last = -2;
+    for (int g = *lo / 16; g <= *hi / 16; ++g) {
+        uint keep = rows_may_cover(ts, x_lo, x_hi, y_rows[g], r_lo[g].v, r_hi[g].v);
+        if (keep == 0)
+            continue;
+        if (first < 0)
+            first = 16 * g + __builtin_ctz(keep);
+        last = 16 * g + 31 - __builtin_clz(keep);
+    }
+    *lo = max(*lo, first < 0 ? *hi + 1 : first);
+    *hi = min(*hi, last);
+}
+
 /* Opaque triangles: the nearest hit per pixel (translucent ones are skipped), kept as
  * (s, triangle) per lane and compared like the key: smaller s, then larger index.
  * One work-item takes a whole chunk: each triangle is read once and tested on its own rows
@@ -84,6 +164,13 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
         best_s[j] = (float16)(INFINITY);
         best_tri[j] = (uint16)(0);
     }
+    /* tile_row_bounds, made when the first triangle needs them (chunks of small triangles
+     * never do) */
+    enum { GROUPS = (TILE_H + 15) / 16 };
+    FloatLanes r_lo[GROUPS], r_hi[GROUPS];
+    float16 y_rows[GROUPS];
+    bool row_bounds = false;
+    float x_lo = (float)x0, x_hi = (float)(x0 + TILE_W - 1);
     /* The chunk's setups first, in a loop of independent loads so that their cache misses
      * overlap (at a million triangles the setup buffer is far larger than the caches). */
     TriSetup local_setup[CHUNK];
@@ -101,6 +188,13 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
             continue;
         /* first_row and last_row are whole numbers (the box's pixel rows) */
         int lo = max((int)box.first_row - y0, 0), hi = min((int)box.last_row - y0, rows - 1);
+        /* where the box holds more than ROW_BOUND_MIN of the tile's rows (long triangles),
+         * the rows its edge functions may reach (about one row's test to bound) */
+        if (hi - lo >= ROW_BOUND_MIN) {
+            if (!row_bounds)
+                row_bounds = tile_row_bounds(r, rows, y0, r_lo, r_hi, y_rows);
+            narrow_rows(ts, x_lo, x_hi, y_rows, r_lo, r_hi, &lo, &hi);
+        }
         uint16 t16 = (uint16)(local_tri[k]);
         for (int j = lo; j <= hi; ++j) {
             float16 s;
@@ -110,6 +204,12 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
             best_tri[j] = better ? t16 : best_tri[j];
         }
     }
+    /* The tile's only chunk (chunk.w) is the only writer of its pixels in this kernel (the
+     * triangle stage's keys came before, on the in-order queue): a plain max, the value
+     * atom_max leaves, without PoCL's atomic calls (up to 256 a chunk; bars at 0.9c: raster
+     * -5%). Loading the key first to skip atom_max where it would not change it cost the
+     * crowded tiles of the teapot more than it saved. */
+    bool sole = chunk.w != 0;
     int lanes = min(TILE_W, W - x0);
     for (int j = 0; j < rows; ++j) {
         if (!any16(best_s[j] < INFINITY))
@@ -119,9 +219,15 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
         vstore16(best_s[j], 0, s_out);
         vstore16(best_tri[j], 0, t_out);
         int pixel = (y0 + j) * W + x0;
-        for (int i = 0; i < lanes; ++i)
-            if (s_out[i] < INFINITY)
-                atom_max(&tbuffer[pixel + i], ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i]);
+        for (int i = 0; i < lanes; ++i) {
+            if (!(s_out[i] < INFINITY))
+                continue;
+            ulong key = ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i];
+            if (!sole)
+                atom_max(&tbuffer[pixel + i], key);
+            else if (key > tbuffer[pixel + i])
+                tbuffer[pixel + i] = key;
+        }
     }
 }
 
