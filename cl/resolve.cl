@@ -728,9 +728,19 @@ inline void store_background_run(__constant const View* view, int first, __globa
     __builtin_nontemporal_store((uint16)(0xffffffffu), (__global uint16*)(obj_out + first));
 }
 
+/* Whether the host's numeric-range checks (tbuffer/checks.py check_frame_range) must look
+ * at a surface pixel: T or Z not finite, or Z below range_z (the host's bound, rounded up);
+ * NaN fails every comparison. */
+inline bool range_suspect(float t, float z, float range_z)
+{
+    return !(z >= range_z && z <= FLT_MAX && t >= -FLT_MAX && t <= FLT_MAX);
+}
+
 /* One work-item resolves a run of TB_RESOLVE_RUN consecutive pixels: most runs are all
  * background (at 1080p and a million triangles, 94% of the pixels), written in a few
- * vector stores; in the others each pixel is shaded in turn. */
+ * vector stores; in the others each pixel is shaded in turn. range_out: per run, 1 where a
+ * surface pixel is range_suspect (background pixels never are: T -inf, Z +inf, no object),
+ * so that the host scans the channels only then. */
 __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view,
                             __global const FrameView* frames, __global const LightData* lights,
                             __global const TriRecord* records,
@@ -745,7 +755,8 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
                             __global const int* shadow_tile_start,
                             __global const int2* shadow_tile_tris,
                             __global float* rgb, __global float* t_out, __global float* z_out,
-                            __global uint* id_out, __global uint* obj_out, __global float* d_out)
+                            __global uint* id_out, __global uint* obj_out, __global float* d_out,
+                            float range_z, __global uchar* range_out)
 {
     int W = view->width, n = W * view->height;
     int first = get_global_id(0) * TB_RESOLVE_RUN;
@@ -759,6 +770,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     }
 #if !TB_FRAGMENTS
     if (any == 0) {                              /* background: no shading inputs needed */
+        range_out[get_global_id(0)] = 0;
         if (count == TB_RESOLVE_RUN)
             store_background_run(view, first, rgb, t_out, z_out, id_out, obj_out, d_out);
         else
@@ -805,6 +817,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     if (plain_run(&in, keys, staged, run_frame)) {
         RunChannels run;
         shade_plain_run(&in, keys, staged, s_run, first, W, run_frame, &run);
+        bool suspect = false;
         for (int j = 0; j < count; ++j) {
             int pix = first + j;
             if (keys[j] == 0) {
@@ -814,10 +827,13 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
             store_pixel(pix, (float3)(run.r[j], run.g[j], run.b[j]), run.t[j], run.z[j],
                         run.doppler[j], true, &staged[j], rgb, t_out, z_out, id_out, obj_out,
                         d_out);
+            suspect |= range_suspect(run.t[j], run.z[j], range_z);
         }
+        range_out[get_global_id(0)] = suspect;
         return;
     }
 #endif
+    bool suspect = false;
     for (int j = 0; j < count; ++j) {
         int pix = first + j;
         ulong key = keys[j];
@@ -863,5 +879,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
 #endif
         store_pixel(pix, colour, hit.t, hit.z, hit.doppler, any_surface, &nearest, rgb, t_out,
                     z_out, id_out, obj_out, d_out);
+        suspect |= any_surface && range_suspect(hit.t, hit.z, range_z);
     }
+    range_out[get_global_id(0)] = suspect;
 }

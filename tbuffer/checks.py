@@ -218,14 +218,19 @@ def coordinates_in_play(scene, extents: np.ndarray, times, linear: bool = False)
     return out
 
 
+def pixel_angle(cam) -> float:
+    """A pixel's angle (radians, small-angle): the image height's tangent span over its
+    pixels."""
+    return 2.0 * np.tan(np.radians(cam.fov) / 2.0) / cam.height
+
+
 def check_float32_range(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.ndarray,
                         remedy: str) -> None:
     """Raise SceneError when a visible pixel's point is placed (FLOAT32_PLACEMENT of its
     frame's coordinates in play, `in_play`) worse than a pixel's angle at its distance Z:
     outside the renderer's numeric range (docs/conventions.md), where the image would not
     be exact. The common case is one min over Z."""
-    cam = scene.camera
-    pixel = 2.0 * np.tan(np.radians(cam.fov) / 2.0) / cam.height
+    pixel = pixel_angle(scene.camera)
     z_min = float(np.min(z)) if z.size else np.inf
     if not np.isfinite(z_min) or FLOAT32_PLACEMENT * in_play.max() <= pixel * z_min:
         return
@@ -244,15 +249,32 @@ def check_float32_range(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.nd
 
 
 def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.ndarray,
-                      obj_id: np.ndarray, linear: bool, remedy: str) -> None:
+                      obj_id: np.ndarray, linear: bool, remedy: str, screened=None) -> float:
     """The numeric-range checks of a rendered frame (docs/conventions.md, Numeric range):
-    its emission times within float32 (check_times_in_range) and its visible points placed
-    within a pixel (check_float32_range of coordinates_in_play at the frame's imaging
-    `times`; extents: vertex_extents of the prepared geometry). One call per frame."""
+    its covered pixels' Z finite (check_covered_finite), its emission times within float32
+    (check_times_in_range) and its visible points placed within a pixel
+    (check_float32_range of coordinates_in_play at the frame's imaging `times`; extents:
+    vertex_extents of the prepared geometry). One call per frame.
+
+    screened: (flags, z_below) from a renderer that screened its pixels as it wrote them
+    (the T-Buffer's resolve kernel): flags set where a surface pixel has a non-finite T or
+    Z or a Z below z_below (a float32); background pixels are T -inf, Z +inf and no object.
+    With no flag set and z_below at or above the Z bound, every check passes: the channels
+    are not read (about 0.3 ms of numpy passes a 512x512 frame). Returns the Z bound, below
+    which check_float32_range looks at a pixel (its fast path), for the next frame's
+    screening."""
     in_play = coordinates_in_play(scene, extents, times, linear)
+    pixel = pixel_angle(scene.camera)
+    if screened is not None:
+        flags, z_below = screened
+        # check_float32_range's fast path with z_below, at most the frame's least Z
+        if (FLOAT32_PLACEMENT * in_play.max() <= pixel * float(np.float32(z_below))
+                and not flags.any()):
+            return FLOAT32_PLACEMENT * in_play.max() / pixel
     check_covered_finite(scene, in_play, z, obj_id, remedy)
     check_times_in_range(scene, t, z)
     check_float32_range(scene, in_play, z, obj_id, remedy)
+    return FLOAT32_PLACEMENT * in_play.max() / pixel
 
 
 def check_covered_finite(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.ndarray,

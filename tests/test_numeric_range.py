@@ -157,6 +157,53 @@ def test_an_object_collapsed_by_float32_is_a_clear_error_not_an_infinite_channel
         renderer.render(scene)
 
 
+def test_the_screened_frames_refuse_the_same_scenes(tmp_path, monkeypatch):
+    """The T-Buffer reads the channels for its range checks only where its resolve kernel
+    flagged a pixel or the Z bound grew past the kernel's (checks.check_frame_range,
+    screened): after frames of a scene in range, which skip the channels, the same
+    renderer still refuses each scene out of range, with the message the full checks give;
+    and with the kernel's Z bound already the scene's own (as after a frame of it), the
+    flags of non-finite T and Z alone refuse the scenes that need them."""
+    import tbuffer
+    from tbuffer import checks
+    from tbuffer.camera import imaging_times
+    r = tbuffer.Renderer()
+    (tmp_path / "near").mkdir()
+    near = penrose(tmp_path / "near")
+    scans = []
+    full = checks.check_covered_finite
+    monkeypatch.setattr(checks, "check_covered_finite",
+                        lambda *a, **k: (scans.append(1), full(*a, **k))[1])
+    r.render(near)
+    r.render(near)
+    assert len(scans) == 1 and np.isfinite(r._range_z)      # the second frame was screened
+    far = penrose(tmp_path, offset=(3.0 * M_LIMIT, 0.0, 0.0), frame_origin=False)
+    with pytest.raises(SceneError, match=r"float32 range: object 0 \(sphere\) works with"):
+        r.render(far)
+
+    def primed(scene):
+        """The renderer as after an accepted frame of `scene`: the kernel's Z bound its."""
+        p = r.scenes.prepare(scene)
+        in_play = checks.coordinates_in_play(scene, p.vertex_extents,
+                                             imaging_times(scene.camera))
+        bound = checks.FLOAT32_PLACEMENT * in_play.max() / checks.pixel_angle(scene.camera)
+        r._range_z = np.float32(2 * bound)
+        return scene
+    slow = build_scene(tmp_path, "slow.toml", camera=camera(fov=60.0, width=16, height=16),
+                       objects=[sphere([0.0, 0.0, -1e10], radius=1e9)], c=1e-30)
+    collapsed = build_scene(tmp_path, "collapsed.toml",
+                            camera=camera((0.0, 0.0, 885107424.0), (0.0, 0.0, -2.0),
+                                          width=1, height=3),
+                            objects=[sphere([0.0, 0.0, -2.0])])
+    for scene, message in ((slow, r"emission time is beyond the float32 range"),
+                           (collapsed, r"float32 range: object 0 \(sphere\) is seen from")):
+        r.render(near)
+        with pytest.raises(SceneError, match=message):
+            r.render(scene)
+        with pytest.raises(SceneError, match=message):
+            r.render(primed(scene))
+
+
 def test_the_opengl_backend_refuses_the_same_scenes(tmp_path, gl):
     """The OpenGL T-Buffer runs the same per-frame range check (checks.check_frame_range)
     with the same messages: S coordinates beyond the float32 bound and a light travel time

@@ -181,6 +181,9 @@ class Renderer:
         self._uploaded_maps = None
         self._faces_buf = self.buffers.upload(self.queue, "shadow_faces", faces_rows())
         self._no_shadows_lights = None
+        # resolve's screening for the range checks: it flags surface pixels with Z below
+        # this (twice the last frame's bound: the first frame, +inf, flags them all)
+        self._range_z = np.float32(np.inf)
         self._cluster_event, self._cluster_visible = None, None   # visibility: reused stage
         # The model's caches (geometry, Doppler tables) and what is on the device: the
         # prepared scene last uploaded, its geometry (under geometry_key) and Doppler tables.
@@ -360,9 +363,12 @@ class Renderer:
                 rgb_sum = out["rgb"].astype(np.float64)
             else:
                 rgb_sum += out["rgb"]
-        # (a per-frame host cost like any other: inside the frame's time)
-        check_frame_range(p.scene, p.vertex_extents, times, out["t"], out["z"], out["obj_id"],
-                          linear=False, remedy=RANGE_REMEDY)
+        # (a per-frame host cost like any other: inside the frame's time; the channels are
+        # read only where resolve's screening of the last pass flagged a run of pixels)
+        z_bound = check_frame_range(p.scene, p.vertex_extents, times, out["t"], out["z"],
+                                    out["obj_id"], linear=False, remedy=RANGE_REMEDY,
+                                    screened=(out["range"], self._range_z))
+        self._range_z = np.float32(min(2.0 * z_bound, np.finfo(np.float32).max))
         timings["total"] = time.perf_counter() - t_start
         geometry = p.geometry
         info.update({"renderer": "tbuffer", "device": self.device_name, "scene": p.name,
@@ -478,7 +484,7 @@ class Renderer:
         shadowed = cl_marker(q)
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
                                self._geometry_buffers, maps_buf, info_buf, self._faces_buf, W, H,
-                               doppler, fragments, tiles)
+                               doppler, fragments, tiles, range_z=self._range_z)
         self.raster.left_cleared("tbuffer", tbuf)
         done = cl_marker(q)
         unchecked = bool(n_tri and not checked)

@@ -61,12 +61,16 @@ class ResolveStage:
         return self.variants[key]
 
     def run(self, queue, buffers, tbuf, view_buf, frames_buf, lights_buf, g, maps_buf, info_buf,
-            faces_buf, width, height, doppler=None, fragments=None, shadow_tiles=None):
+            faces_buf, width, height, doppler=None, fragments=None, shadow_tiles=None,
+            range_z=np.inf):
         """Enqueues the kernel; returns host arrays rgb (H, W, 3), t, z, d (H, W) float32,
         prim_id, obj_id (H, W) uint32, which hold the image once map_outputs' map is done. doppler: None (RGB shading) or the device buffers (view, table1d, table2d,
         material, palette textures: bool) of the spectral Doppler shading. fragments: None or (buffer, slots) of the
         A-Buffer written by raster_fragments. shadow_tiles: None or the device buffers
-        (tile_start, tile_tris) of the exact shadow lists (tbuffer/pipeline/shadows.py)."""
+        (tile_start, tile_tris) of the exact shadow lists (tbuffer/pipeline/shadows.py).
+        range_z: the kernel's screening for the numeric-range checks (checks.py
+        check_frame_range): views["range"] (uint8 per run of TB_RESOLVE_RUN pixels) is 1
+        where a surface pixel has a non-finite T or Z or a Z below range_z."""
         from .triangles import round_up
         n = width * height
         buf, planes, views = self._output_planes(buffers, width, height)
@@ -86,7 +90,9 @@ class ResolveStage:
             table2d=doppler[2], material_index=doppler[3], fragments=fragments_buf,
             opacity=g["opacity"], shadow_tile_start=shadow_tiles[0],
             shadow_tile_tris=shadow_tiles[1],
-            **{arg: plane for (_, arg, _, _), plane in zip(self.OUTPUTS, planes)})
+            range_z=np.float32(range_z),
+            **{arg: plane for (_, arg, _, _), plane in zip(self.OUTPUTS + self.RUN_OUTPUTS,
+                                                           planes)})
         kernel(queue, (round_up(-(-n // TB_RESOLVE_RUN), LOCAL_SIZE),), (LOCAL_SIZE,), *args)
         self._written = buf
         return views
@@ -105,6 +111,8 @@ class ResolveStage:
     OUTPUTS = (("rgb", "rgb", np.float32, 3), ("t", "t_out", np.float32, 1),
                ("z", "z_out", np.float32, 1), ("prim_id", "id_out", np.uint32, 1),
                ("obj_id", "obj_out", np.uint32, 1), ("d", "d_out", np.float32, 1))
+    # the same, one value per run of TB_RESOLVE_RUN pixels (a flat array)
+    RUN_OUTPUTS = (("range", "range_out", np.uint8, 1),)
 
     def _free_host_block(self, nbytes: int) -> np.ndarray:
         """A host block of nbytes that no Image still uses: a freed one is reused, since
@@ -123,20 +131,24 @@ class ResolveStage:
         sub-buffers, one per output."""
         import pyopencl as cl
         n = width * height
+        runs = -(-n // TB_RESOLVE_RUN)
         align = max(buffers.device.mem_base_addr_align // 8, 64)
+        # (name, kernel parameter, dtype, values, shape of the host view) per plane
+        layout = ([(name, arg, dt, n * k, (height, width) + ((k,) if k > 1 else ()))
+                   for name, arg, dt, k in self.OUTPUTS]
+                  + [(name, arg, dt, runs * k, (runs * k,))
+                     for name, arg, dt, k in self.RUN_OUTPUTS])
         offsets, size = [], 0
-        for _, _, dtype, k in self.OUTPUTS:
+        for _, _, dtype, count, _ in layout:
             offsets.append(size)
-            size += -(-n * k * np.dtype(dtype).itemsize // align) * align
+            size += -(-count * np.dtype(dtype).itemsize // align) * align
         raw = self._free_host_block(size + align)
         start = -raw.ctypes.data % align
         host = raw[start:start + size]
         buf = cl.Buffer(buffers.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
                         hostbuf=host)
-        planes = [buf.get_sub_region(o, n * k * np.dtype(dt).itemsize)
-                  for o, (_, _, dt, k) in zip(offsets, self.OUTPUTS)]
-        shape = (height, width)
-        views = {name: host[o:o + n * k * np.dtype(dt).itemsize].view(dt).reshape(
-                     shape + ((k,) if k > 1 else ()))
-                 for o, (name, _, dt, k) in zip(offsets, self.OUTPUTS)}
+        planes = [buf.get_sub_region(o, count * np.dtype(dt).itemsize)
+                  for o, (_, _, dt, count, _) in zip(offsets, layout)]
+        views = {name: host[o:o + count * np.dtype(dt).itemsize].view(dt).reshape(shape)
+                 for o, (name, _, dt, count, shape) in zip(offsets, layout)}
         return buf, planes, views
