@@ -48,7 +48,7 @@ def toml_value(v) -> str:
     if isinstance(v, str):
         return json.dumps(v)              # JSON's escapes are TOML's (lone surrogates aside)
     if isinstance(v, (list, tuple)):
-        for huge, text_ in _HUGE_TEXT:      # written once: thousands of items each
+        for huge, text_ in _HUGE_TEXT:      # written once: a thousand items or more each
             if v is huge:
                 return text_
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
@@ -86,7 +86,9 @@ scalars = st.one_of(floats, ints, st.booleans(), text,
                     st.sampled_from([math.nan, math.inf, -math.inf]))
 junk = st.recursive(scalars, lambda inner: st.one_of(
     st.lists(inner, max_size=4), st.dictionaries(text, inner, max_size=3)), max_leaves=8)
-HUGE_ARRAYS = ([0.0] * 20_000, [[1.0, 2.0, 3.0]] * 5000, list(range(5000)))
+# Huge for a scene: far past what any key takes and what a message may quote (80
+# characters); not larger, since parsing the TOML was a third of the fuzz's time at 10x.
+HUGE_ARRAYS = ([0.0] * 2000, [[1.0, 2.0, 3.0]] * 500, list(range(1000)))
 huge_array = st.sampled_from(HUGE_ARRAYS)
 _HUGE_TEXT: list = []
 _HUGE_TEXT.extend((a, toml_value(a)) for a in HUGE_ARRAYS)

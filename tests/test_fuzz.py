@@ -69,11 +69,13 @@ def test_the_property_catches_what_it_should(tmp_path):
         fuzzing._run_scene = orig
 
 
-CLI_CASES = [          # (command, file bytes, file name, in a real subprocess)
-    ("render", fuzzing.seed_files("mesh")["mesh.obj"][:200], "input.obj", True),
-    ("raytrace", b"\x89PNG\r\n\x1a\n" + bytes(40), "input.png", False),
-    ("render", fuzzing.seed_files("texture")["tex.exr"][:300], "input.exr", False),
-    ("raytrace", fuzzing.seed_files("mesh")["mesh.glb"][:900], "input.glb", False),
+# (command, the file's bytes, file name, in a real subprocess); the bytes are a seed file
+# cut short, taken when the test runs (the seed files cost seconds to make: not at collection)
+CLI_CASES = [
+    ("render", lambda: fuzzing.seed_files("mesh")["mesh.obj"][:200], "input.obj", True),
+    ("raytrace", lambda: b"\x89PNG\r\n\x1a\n" + bytes(40), "input.png", False),
+    ("render", lambda: fuzzing.seed_files("texture")["tex.exr"][:300], "input.exr", False),
+    ("raytrace", lambda: fuzzing.seed_files("mesh")["mesh.glb"][:900], "input.glb", False),
 ]
 
 
@@ -87,7 +89,7 @@ def test_fuzzed_files_through_the_cli(tmp_path, monkeypatch, capsys, command, da
     (`python -W error::RuntimeWarning -m tbuffer.tools.cli`); the others call the CLI's
     main in process, RuntimeWarnings as errors (an exception other than the CLI's exit
     fails the test as a traceback would)."""
-    (tmp_path / name).write_bytes(data)
+    (tmp_path / name).write_bytes(data())
     key = "texture" if name.endswith((".png", ".exr")) else "path"
     shape = "sphere" if key == "texture" else "mesh"
     (tmp_path / "s.toml").write_text(

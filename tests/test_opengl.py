@@ -82,7 +82,7 @@ def test_the_teapot_agrees_at_speed(gl, renderer, beta):
     assert_agrees(img, renderer.render(scene), f"opengl_teapot_{beta}")
 
 
-def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path):
+def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path, webgl2):
     """A wall of wide triangles (bounds wider than a point): the quad path, with the
     dilated-triangle bound for the bounded ones; the same image as the OpenCL T-Buffer."""
     from scenes import build_scene, camera, plane, ship
@@ -95,7 +95,7 @@ def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path):
     img = gl.render(scene)
     assert img.info["visibility_path"] == "quads"
     assert_agrees(img, renderer.render(scene), "opengl_quads")
-    page = render_in_webgl2(scene)                  # the page's quad path too
+    page = render_in_webgl2(webgl2, scene)          # the page's quad path too
     assert_agrees(page, renderer.render(scene), "webgl_page_quads")
 
 
@@ -457,27 +457,28 @@ return out;
 """
 
 
-def test_the_shaders_compile_and_link_in_webgl2():
+def test_the_shaders_compile_and_link_in_webgl2(webgl2):
     """Issue 28 part 2's first step: every program, built as a WebGL2 page would build it
     (tbuffer.opengl.shaders.webgl_programs), compiles and links in headless Chromium's
     WebGL2 (SwiftShader), transform feedback included."""
     from tbuffer.opengl.shaders import webgl_programs
-    d = webgl2_driver()
-    try:
-        d.get("data:text/html,<title>webgl2</title>")
-        logs = d.execute_script(LINK_PROGRAMS_JS, webgl_programs())
-    finally:
-        d.quit()
+    webgl2.get("data:text/html,<title>webgl2</title>")
+    logs = webgl2.execute_script(LINK_PROGRAMS_JS, webgl_programs())
     assert "error" not in logs, logs
     assert set(logs) == set(webgl_programs())
     failed = {name: log for name, log in logs.items() if log}
     assert not failed, failed
 
 
-def webgl2_driver():
-    """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do)."""
+@pytest.fixture(scope="module")
+def webgl2():
+    """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do), one for
+    the file's page tests: a start costs 1-2 CPU-seconds, and the browser keeps the shaders
+    it compiled. Each test loads a page of its own."""
     from conftest import WEBGL2_ARGS, chromium_driver
-    return chromium_driver(*WEBGL2_ARGS)
+    d = chromium_driver(*WEBGL2_ARGS)
+    yield d
+    d.quit()
 
 
 RENDER_JS = """
@@ -487,19 +488,16 @@ return {colour: tbufferBase64(out.colour), channels: tbufferBase64(out.channels)
 """
 
 
-def render_in_webgl2(scene):
+def render_in_webgl2(d, scene):
     """The frame of `scene` that tbuffer/opengl/tbuffer_webgl.js renders in headless
-    Chromium (SwiftShader's WebGL2) from tbuffer.opengl.webgl.frame_payload, as an Image."""
+    Chromium `d` (SwiftShader's WebGL2), on a page of its own, from
+    tbuffer.opengl.webgl.frame_payload, as an Image."""
     from tbuffer.opengl.webgl import engine_source, frame_payload
     payload = frame_payload(scene)
-    d = webgl2_driver()
-    try:
-        d.get("data:text/html,<title>tbuffer webgl</title>")
-        d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
-                         "window.tbufferBase64 = tbufferBase64;")
-        out = d.execute_script(RENDER_JS, payload)
-    finally:
-        d.quit()
+    d.get("data:text/html,<title>tbuffer webgl</title>")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
+                     "window.tbufferBase64 = tbufferBase64;")
+    out = d.execute_script(RENDER_JS, payload)
     assert "error" not in out, out
     return page_image(scene, out)
 
@@ -520,14 +518,15 @@ def page_image(scene, out) -> tbuffer.Image:
     ("teapot", (0.9, 0.0, 0.0)),
     *(pytest.param(n, None, marks=pytest.mark.slow)
       for n in ("spheres", "textured", "doppler_lamps", "doppler_lattice_09_shift_only"))])
-def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, name, beta):
+def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, webgl2, name,
+                                                              beta):
     """tbuffer/opengl/tbuffer_webgl.js in headless Chromium (SwiftShader's WebGL2), fed one
     frame by tbuffer.opengl.webgl.frame_payload, renders the image of the OpenGL back end
     (its WebGL2 subset) and so agrees with the OpenCL T-Buffer."""
     scene = tbuffer.load_scene(name, width=96, height=72, beta=beta)
     if scene.render.spp > 1:
         scene.render.spp = 1                    # (the page has no sub-pixel passes yet)
-    page = render_in_webgl2(scene)
+    page = render_in_webgl2(webgl2, scene)
     assert_agrees(page, renderer.render(scene), f"webgl_page_{name}")
     local = tbuffer.GLRenderer(context=gl.ctx, webgl_subset=True).render(scene)
     assert (page.prim_id == local.prim_id).mean() >= 0.999
@@ -585,7 +584,7 @@ return out;
 """
 
 
-def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path):
+def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path, webgl2):
     """tbufferFrameSetup (the page's per-frame setup: camera basis, each frame's boost and
     imaging event about its origin event) gives the host's rows and uniforms, and the page
     renders its own frame of a scene with two moving frames, origins and c = 1.3 as the
@@ -597,15 +596,11 @@ def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path):
     scene = scene_from_toml(ORIGINS, tmp_path)
     payload = frame_payload(scene)
     del payload["textures"]["frames"]               # the page makes its own
-    d = webgl2_driver()
-    try:
-        d.get("data:text/html,<title>tbuffer webgl</title>")
-        d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
-                         "window.tbufferBase64 = tbufferBase64; "
-                         "window.tbufferFrameSetup = tbufferFrameSetup;")
-        out = d.execute_script(FRAME_SETUP_JS, view_of(scene), payload)
-    finally:
-        d.quit()
+    webgl2.get("data:text/html,<title>tbuffer webgl</title>")
+    webgl2.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
+                          "window.tbufferBase64 = tbufferBase64; "
+                          "window.tbufferFrameSetup = tbufferFrameSetup;")
+    out = webgl2.execute_script(FRAME_SETUP_JS, view_of(scene), payload)
     assert "error" not in out, out
     basis = scene.camera.basis()
     want = frame_rows(pack_scene_frames(scene, basis, scene.camera.time)).ravel()

@@ -6,8 +6,6 @@ P_{DT}(lambda)); lights in other frames shift by D_L too. Then spectral.py again
 colour-science and the tables against direct integration.
 """
 import math
-import subprocess
-import sys
 
 import colour
 import numpy as np
@@ -19,7 +17,7 @@ from tbuffer.image import exposure_stops, read_exr
 from tbuffer.lights import blackbody_rgb, light_rgb
 from tbuffer.tools import reference
 
-from conftest import scene_from_toml
+from conftest import run_main, scene_from_toml
 
 pytestmark = pytest.mark.filterwarnings("ignore:Aligning")     # colour-science's notices
 trapezoid = getattr(np, "trapezoid", None) or np.trapz
@@ -324,15 +322,17 @@ def test_auto_exposure_puts_the_log_average_at_middle_grey():
 
 
 @pytest.mark.slow
-def test_cli_says_which_preview_exposure_it_used(tmp_path):
+def test_cli_says_which_preview_exposure_it_used(tmp_path, capsys):
+    """(the CLI's main in process: what it prints, not the process, is the point)"""
     def run(*args):
-        return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "render", *args,
-                               "--width", "24", "--height", "24"], capture_output=True, text=True)
-    r = run("doppler_lattice_05", "-o", str(tmp_path / "a.png"))
-    assert r.returncode == 0, r.stderr
-    assert "(auto" in r.stderr and "reinhard" in r.stderr
-    r = run("doppler_lattice_05", "-o", str(tmp_path / "b.png"), "--exposure", "2", "--tonemap", "clip")
-    assert "+2.00 stops (fixed)" in r.stderr and "tone map clip" in r.stderr
+        code = run_main("render", *args, "--width", "24", "--height", "24")
+        return code, capsys.readouterr().err
+    code, err = run("doppler_lattice_05", "-o", tmp_path / "a.png")
+    assert code == 0, err
+    assert "(auto" in err and "reinhard" in err
+    code, err = run("doppler_lattice_05", "-o", tmp_path / "b.png", "--exposure", "2",
+                    "--tonemap", "clip")
+    assert "+2.00 stops (fixed)" in err and "tone map clip" in err
 
 
 # ----------------------------------------------------------------------------- ray tracer
