@@ -69,6 +69,17 @@ def tracer():
     return RayTracer()
 
 
+@pytest.fixture(scope="session")
+def paper_quick(tmp_path_factory):
+    """`tbuffer paper --quick`, run once (click's runner, in process): (its folder, the
+    result). Read by test_bench.py and test_report_page.py, whose tests that take it are in
+    the xdist group "paper_quick" (one worker, one run: ~8 CPU-seconds)."""
+    from click.testing import CliRunner
+    from tbuffer.tools import paper
+    out = tmp_path_factory.mktemp("paper") / "paper_out"
+    return out, CliRunner().invoke(paper.command, ["--out", str(out), "--quick"])
+
+
 def failure_dir(name: str) -> Path:
     """tests/_failures/<name>/ (created), for a test that keeps more than images."""
     folder = FAILURES / re.sub(r"[^\w.-]+", "_", name)
@@ -108,7 +119,10 @@ def pytest_collection_modifyitems(items):
     """Under pytest-xdist (`--dist loadgroup`, pyproject.toml) a test that uses a module- or
     class-scoped fixture (a browser, a built wheel, two renderers) runs on the worker of the
     other such tests of its file, so the fixture is made once; every other test is
-    scheduled on its own (the long fuzz run's parts name their own groups)."""
+    scheduled on its own (the long fuzz run's parts name their own groups). The slow tests
+    (the longest: seconds to a minute each) are handed out first, so that the short ones
+    fill in at the end rather than one long test running alone there."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)     # (stable)
     for item in items:
         if item.get_closest_marker("xdist_group") is not None:
             continue

@@ -163,11 +163,10 @@ def test_plots_written(tiny_results, tmp_path):
 
 
 @pytest.mark.slow
-def test_paper_quick_writes_index(tmp_path):
-    from click.testing import CliRunner
+@pytest.mark.xdist_group("paper_quick")
+def test_paper_quick_writes_index(paper_quick):
     from tbuffer.tools import paper
-    out = tmp_path / "paper_out"
-    res = CliRunner().invoke(paper.command, ["--out", str(out), "--quick"])
+    out, res = paper_quick
     assert res.exit_code == 0, res.output
     html = (out / "index.html").read_text()
     srcs = re.findall(r'<img src="([^"]+)"', html)

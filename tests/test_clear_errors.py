@@ -156,13 +156,14 @@ def test_resolution_too_large_for_the_device_is_refused(tmp_path):
 
 @pytest.mark.slow
 def test_scene_too_large_for_the_device_is_refused(tmp_path):
-    """5.78M triangles under a 1 GiB device (PoCL's POCL_MEMORY_LIMIT)."""
+    """3.65M triangles under a 1 GiB device (PoCL's POCL_MEMORY_LIMIT): their records just
+    past the quarter of it that one allocation may take (a bigger plane only costs time)."""
     scene = tmp_path / "big.toml"
     scene.write_text('[camera]\nposition = [0.0, 5.0, 10.0]\nlook_at = [0.0, 0.0, 0.0]\n'
                      'width = 64\nheight = 64\n[[objects]]\nshape = "plane"\n'
-                     'divisions = 1700\n')
+                     'divisions = 1350\n')
     r = _render_limited(tmp_path, scene)
-    one_clear_line(r.returncode, r.stderr, "big.toml: 5780000 triangles: 441 MiB in one "
+    one_clear_line(r.returncode, r.stderr, "big.toml: 3645000 triangles: 278 MiB in one "
                    "device buffer, more than the 256 MiB")
     assert [p.name for p in tmp_path.iterdir()] == ["big.toml"]
 

@@ -14,6 +14,9 @@ import pytest
 from tbuffer.image import preview_rgb8, write_png
 from tbuffer.tools import paper
 
+# One worker for the file (its browser) and test_bench.py's paper test (their paper run)
+pytestmark = pytest.mark.xdist_group("paper_quick")
+
 
 def _page(tmp_path, flip_mean=None):
     """A report page with the real template: big figures, a wide diff table, tables."""
@@ -128,10 +131,11 @@ def test_report_page_fits_the_window(browser, tmp_path, width):
 
 
 @pytest.mark.slow
-def test_real_quick_report_fits_800_px(browser, tmp_path):
-    paper.run_paper(tmp_path / "p", size=96, rt_size=48, tables="tiny", progress=False)
+def test_real_quick_report_fits_800_px(browser, paper_quick):
+    out, res = paper_quick
+    assert res.exit_code == 0, res.output
     browser.set_window_size(800, 1000)
-    browser.get((tmp_path / "p" / "index.html").as_uri())
+    browser.get((out / "index.html").as_uri())
     inner = browser.execute_script("return window.innerWidth")
     assert browser.execute_script("return document.body.scrollWidth") <= inner
     assert browser.execute_script("return document.documentElement.scrollWidth") <= inner
