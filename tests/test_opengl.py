@@ -318,9 +318,10 @@ BETAS = [np.array(b) for b in ([0.9, 0.0, 0.0], [0.3, -0.5, 0.6], [0.0, 0.0, -0.
 
 
 def glsl_formulas(gl, beta, inputs, origin=None, origin_time=0.0):
-    from tbuffer.opengl.renderer import FRAME_MEMBERS, frame_rows, set_uniform
+    from tbuffer.opengl.renderer import FRAME_MEMBERS, frame_rows, make_current, set_uniform
     from tbuffer.opengl.shaders import program_source
     from tbuffer.pipeline.frame_setup import pack_frames
+    make_current(gl.ctx)                    # (the llvmpipe anchor's context may be current)
     origins = None if origin is None else [(np.asarray(origin), origin_time)]
     frames = pack_frames([beta], np.zeros(3), 0.0, C, origins=origins)
     gl._texture("frames", (len(FRAME_MEMBERS), 1), frame_rows(frames))

@@ -85,6 +85,13 @@ def create_context():
     return ctx
 
 
+def make_current(ctx) -> None:
+    """Make `ctx` the thread's current OpenGL context before working in it: a process may
+    hold several (a second GLRenderer's, the llvmpipe anchor's), and each new one is made
+    current when created, so without this a renderer would draw into another's context."""
+    ctx.__enter__()                                 # (moderngl: eglMakeCurrent)
+
+
 def row_texture_data(rows: np.ndarray, width: int = TEX_WIDTH) -> tuple[np.ndarray, tuple]:
     """(N, 4) float32 rows laid out TEX_WIDTH a texture row (row i at (i % W, i // W)):
     (padded data, (width, height)); at least one texel."""
@@ -146,6 +153,7 @@ class GLRenderer:
         browser's subset."""
         self.webgl_subset = webgl_subset
         self.ctx = context or create_context()
+        make_current(self.ctx)
         self._programs: dict = {}
         self._textures: dict = {}
         self._fbos: dict = {}
@@ -234,6 +242,7 @@ class GLRenderer:
     def prepare(self, scene: Scene, prepared=None) -> SceneGeometry:
         """Build the scene's triangles (or take a PreparedScene's) and upload them (skipped
         while the objects are unchanged)."""
+        make_current(self.ctx)
         key = prepared.geometry_key if prepared is not None else geometry_key(scene)
         if key != self.geometry_key:
             from ..pipeline.renderer import texture_buffers, triangle_flags
@@ -277,7 +286,7 @@ class GLRenderer:
         elif imaging_time is not None:
             raise TypeError("imaging_time is for a prepared scene (set scene.camera.time)")
         check_supported(scene)                          # before any geometry is built
-        geometry = self.prepare(scene, prepared)
+        geometry = self.prepare(scene, prepared)        # (its context made current there)
         check_supported(scene, geometry)
         check_renderable(scene, geometry)
         cam = scene.camera

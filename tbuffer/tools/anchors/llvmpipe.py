@@ -84,8 +84,10 @@ class Llvmpipe:
     def __init__(self, scene, threads: int = 2):
         import moderngl
         from ...geometry import build_geometry
+        from ...opengl.renderer import make_current
         ctx = _context(threads)
-        self.ctx = ctx
+        self.ctx, self._make_current = ctx, make_current
+        make_current(ctx)
         self.renderer_name = ctx.info.get("GL_RENDERER", "?")
         self.threads = int(os.environ.get("LP_NUM_THREADS", threads))
         g = build_geometry(scene)
@@ -131,6 +133,7 @@ class Llvmpipe:
 
     def _draw(self):
         mgl, ctx = self._moderngl, self.ctx
+        self._make_current(ctx)                      # (a GLRenderer's may be current)
         self.fbo.use()
         ctx.viewport = (0, 0, self.width, self.height)
         self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
@@ -167,6 +170,7 @@ class Llvmpipe:
         return out
 
     def close(self):
+        self._make_current(self.ctx)
         for obj in (self.vao, self.vbo, self.fbo, self.color, self.depth, self.program):
             obj.release()
 
