@@ -95,6 +95,13 @@ def create_context():
     return ctx
 
 
+def make_current(ctx) -> None:
+    """Make `ctx` the thread's current OpenGL context before working in it: a process may
+    hold several (a second GLRenderer's, the llvmpipe anchor's), and each new one is made
+    current when created, so without this a renderer would draw into another's context."""
+    ctx.__enter__()                                 # (moderngl: eglMakeCurrent)
+
+
 HEAP_TOP_PAD = 64 << 20   # bytes of freed heap glibc keeps (keep_freed_heap)
 M_TOP_PAD = -2            # glibc's mallopt parameter (malloc.h)
 
@@ -176,6 +183,7 @@ class GLRenderer:
         browser's subset."""
         self.webgl_subset = webgl_subset
         self.ctx = context or create_context()
+        make_current(self.ctx)
         keep_freed_heap(self.ctx)
         self._programs: dict = {}
         self._textures: dict = {}
@@ -278,6 +286,7 @@ class GLRenderer:
         geometry_key is unchanged, its Doppler tables while their key is, and the rows of
         its lights, Doppler view and frames' boosts. SceneError for the features this back
         end lacks (check_supported)."""
+        make_current(self.ctx)
         if prepared is self._uploaded and prepared.geometry_key == self.geometry_key:
             return
         self._uploaded = None
@@ -344,7 +353,7 @@ class GLRenderer:
         depends on the time (tbuffer/prepared.py), with the same checks as Renderer's: the
         camera outside every object, the numeric range."""
         t_start = time.perf_counter() if t_start is None else t_start
-        self.upload(prepared)
+        self.upload(prepared)                           # (its context made current there)
         p = prepared
         t_camera = p.time if imaging_time is None else float(imaging_time)
         times = exposure_times(t_camera, p.shutter, p.samples, p.seed)
