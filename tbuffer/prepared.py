@@ -22,6 +22,7 @@ range grows; the back ends' frame boosts and shadow worldlines, under their own 
 from __future__ import annotations
 
 import time as _time
+import weakref
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -35,6 +36,12 @@ from .relativity import event_matrix, event_offset, gamma_of
 from .scene import Scene
 
 DOPPLER_TABLE_SETS = 8          # Doppler table sets kept on the host (switching scenes)
+
+# What any SceneCache of the process holds, by key, shared with the others (one scene
+# rendered by both renderers, or by the viewer's and a compare's, is built once). Weak
+# references: nothing here outlives the caches that keep it.
+_LIVE_GEOMETRY: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
+_LIVE_TABLES: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 
 
 @dataclass(frozen=True)
@@ -130,7 +137,8 @@ class PreparedScene:
 class SceneCache:
     """What prepare() keeps between scenes: the last geometry (under geometry_key) and the
     last few Doppler table sets (under spectral.doppler_tables_key). One per renderer, as
-    each renderer keeps its own device copies."""
+    each renderer keeps its own device copies; a part another cache of the process still
+    holds under the same key is taken from it, not built again (`builds` counts builds)."""
 
     def __init__(self):
         self.geometry_key = None
@@ -146,9 +154,12 @@ class SceneCache:
     def geometry_of(self, scene: Scene) -> tuple[SceneGeometry, tuple]:
         key = geometry_key(scene)
         if key != self.geometry_key or self.geometry is None:
-            self.geometry, self.geometry_key = build_geometry(scene), key
+            geometry = _LIVE_GEOMETRY.get(key)
+            if geometry is None:
+                geometry = _LIVE_GEOMETRY[key] = build_geometry(scene)
+                self.builds["geometry"] += 1
+            self.geometry, self.geometry_key = geometry, key
             self.extents = None
-            self.builds["geometry"] += 1
         return self.geometry, key
 
     def extents_of(self, geometry: SceneGeometry, frames: int) -> np.ndarray:
@@ -161,8 +172,10 @@ class SceneCache:
         key = doppler_tables_key(scene, extra_colors)
         tables = self.doppler_tables.pop(key, None)
         if tables is None:
+            tables = _LIVE_TABLES.get(key)
+        if tables is None:
             t0 = _time.perf_counter()
-            tables = build_doppler_tables(scene, extra_colors=extra_colors)
+            tables = _LIVE_TABLES[key] = build_doppler_tables(scene, extra_colors=extra_colors)
             tables.info["build_seconds"] = _time.perf_counter() - t0
             self.builds["doppler_tables"] += 1
         self.doppler_tables[key] = tables

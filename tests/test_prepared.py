@@ -151,6 +151,9 @@ def test_the_cache_rebuilds_only_what_a_change_touches():
     """Under one SceneCache: new imaging times build nothing; a velocity change keeps the
     geometry and rebuilds the Doppler tables only when their velocity range grows; a colour
     change rebuilds both."""
+    from tbuffer import prepared
+    prepared._LIVE_GEOMETRY.clear()                # (a cache alone in its process)
+    prepared._LIVE_TABLES.clear()
     cache = SceneCache()
     scene = scene_of("doppler_lattice_05")
     p0 = cache.prepare(scene)
@@ -172,6 +175,27 @@ def test_the_cache_rebuilds_only_what_a_change_touches():
     red.objects[0].material.color = np.array([0.9, 0.1, 0.1])
     cache.prepare(red)
     assert cache.builds == {"geometry": 2, "doppler_tables": 3}
+
+
+def test_caches_share_what_another_still_holds():
+    """A second SceneCache takes the geometry and Doppler tables a first one holds under the
+    same keys (built once a process); once no cache holds them, they are built again."""
+    import gc
+    from tbuffer import prepared
+    scene = scene_of("doppler_lattice_05")
+    scene.objects[0].material.color = np.array([0.25, 0.5, 0.75])     # a key no test holds
+    first, second = SceneCache(), SceneCache()
+    p0 = first.prepare(scene)
+    assert first.builds == {"geometry": 1, "doppler_tables": 1}
+    p1 = second.prepare(scene.copy())
+    assert second.builds == {"geometry": 0, "doppler_tables": 0}
+    assert p1.geometry is p0.geometry and p1.doppler.tables is p0.doppler.tables
+    del first, second, p0, p1
+    gc.collect()
+    assert prepared.geometry_key(scene) not in prepared._LIVE_GEOMETRY
+    third = SceneCache()
+    third.prepare(scene)
+    assert third.builds == {"geometry": 1, "doppler_tables": 1}
 
 
 def test_a_velocity_change_renders_as_a_fresh_renderer_would(renderer):
