@@ -179,9 +179,10 @@ def test_the_cache_rebuilds_only_what_a_change_touches():
 
 def test_caches_share_what_another_still_holds():
     """A second SceneCache takes the geometry and Doppler tables a first one holds under the
-    same keys (built once a process); once no cache holds them, they are built again."""
+    same keys (built once a process); once no cache holds them, the process lets them go."""
     import gc
     from tbuffer import prepared
+    from tbuffer.spectral import doppler_tables_key
     scene = scene_of("doppler_lattice_05")
     scene.objects[0].material.color = np.array([0.25, 0.5, 0.75])     # a key no test holds
     first, second = SceneCache(), SceneCache()
@@ -193,9 +194,7 @@ def test_caches_share_what_another_still_holds():
     del first, second, p0, p1
     gc.collect()
     assert prepared.geometry_key(scene) not in prepared._LIVE_GEOMETRY
-    third = SceneCache()
-    third.prepare(scene)
-    assert third.builds == {"geometry": 1, "doppler_tables": 1}
+    assert doppler_tables_key(scene) not in prepared._LIVE_TABLES
 
 
 def test_a_velocity_change_renders_as_a_fresh_renderer_would(renderer):
