@@ -314,6 +314,11 @@ class GLRenderer:
             self._texture_info = np.stack([infos["first"], infos["width"], infos["height"],
                                            np.zeros(len(infos), np.int32)], axis=1).astype(np.int32)
             self._geometry, self.geometry_key = geometry, p.geometry_key
+            self._frames_used = set(np.unique(geometry.frame_index).tolist())
+            self._shading_features = {
+                "TB_SHADING": glsl_bool(len(geometry.corner_normals) > 0),
+                "TB_TEXTURED": glsl_bool(len(geometry.corner_normals) > 0
+                                         and bool((np.asarray(geometry.texture) >= 0).any()))}
         self._doppler_view = None
         if p.doppler is not None:
             d = p.doppler
@@ -327,6 +332,9 @@ class GLRenderer:
             self._doppler_view = doppler_view(d.tables, p.searchlight, d.xyz_to_rgb,
                                               d.light_table_row)
         self._light_uniforms = light_uniform_values(p.lights)
+        one_frame = len(self._frames_used | set(np.asarray(p.lights.frame).tolist())) <= 1
+        self._resolve_features = dict(self._shading_features, TB_LAMBERT=glsl_bool(p.lambert),
+                                      TB_ONE_FRAME=glsl_bool(one_frame))
         self._frames_template = frames_template(p.frame_beta, p.c, p.frame_origins)
         self._uploaded = prepared
 
@@ -531,7 +539,7 @@ class GLRenderer:
                              header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
                              TB_LIGHTS=max(p.lights.count, 1), TB_FP64=int(fp64),
-                             TB_DOPPLER=int(doppler))
+                             TB_DOPPLER=int(doppler), **self._resolve_features)
         if doppler:
             self._doppler_uniforms(p, prog)
         self._view_uniforms(prog, basis, sample)
@@ -641,6 +649,11 @@ def float_depth(texture, width: int, height: int) -> None:
         GL_TEXTURE_2D, 0, GL_DEPTH_COMPONENT32F, width, height, 0, GL_DEPTH_COMPONENT,
         GL_FLOAT, None)
     gl("glBindTexture", u, u)(GL_TEXTURE_2D, 0)
+
+
+def glsl_bool(value) -> str:
+    """A define's value for a GLSL bool."""
+    return "true" if value else "false"
 
 
 def set_uniform(prog, name: str, value) -> None:

@@ -25,6 +25,22 @@ layout(location = 1) out uvec4 o_channels;  /* ID, OBJ, bits of T, bits of Z */
 #ifndef TB_FP64
 #define TB_FP64 0
 #endif
+/* What the scene uses, when the host knows it (GLRenderer: true or false, a program per
+ * set): llvmpipe runs both sides of a branch on its 8 or 16 lanes, so a feature no
+ * triangle has costs every pixel unless the compiler drops it. Left undefined (the page):
+ * decided per pixel. */
+#ifndef TB_LAMBERT
+#define TB_LAMBERT (u_lambert != 0)
+#endif
+#ifndef TB_SHADING                  /* false: no triangle has a TriShading row */
+#define TB_SHADING true
+#endif
+#ifndef TB_TEXTURED                 /* false: no TriShading row has a texture */
+#define TB_TEXTURED true
+#endif
+#ifndef TB_ONE_FRAME                /* true: every light and triangle in one frame */
+#define TB_ONE_FRAME false
+#endif
 #ifndef TB_DOPPLER                  /* 1: spectral Doppler colour (tb_spectral.glsl, which */
 #define TB_DOPPLER 0                /* the host puts before this file) */
 #endif
@@ -122,7 +138,7 @@ void main()
     vec3 albedo = row_at(u_colors, int(r1.w)).xyz;
     bool smooth_normals = false;
     vec3 n = rn.xyz, n_shade = n;
-    if (row >= 0) {
+    if (TB_SHADING && row >= 0) {
         vec4 k0 = row_at(u_shading, 5 * row), k1 = row_at(u_shading, 5 * row + 1);
         vec4 k2 = row_at(u_shading, 5 * row + 2), kv = row_at(u_shading, 5 * row + 3);
         vec4 material = row_at(u_shading, 5 * row + 4);
@@ -132,7 +148,7 @@ void main()
         float v = b0 * kv.x + b1 * kv.y + b2 * kv.z;
         albedo *= material.xyz;
         int texture_index = int(material.w);
-        if (texture_index >= 0)
+        if (TB_TEXTURED && texture_index >= 0)
             albedo *= texture_sample(texture_index, u, v);
         smooth_normals = kv.w != 0.0;
         if (smooth_normals) {
@@ -144,12 +160,12 @@ void main()
     /* the reflectance is the object's table material; the light sum is XYZ at the camera */
     float log_d = -log(inv_doppler);                    /* ln D, surface frame -> camera */
     int material_id = int(row_at(u_material, int(r1.w)).x);
-    TbDopplerSum sum = tb_sum_init(u_lambert != 0 ? u_ambient : 1.0);   /* flat: white */
+    TbDopplerSum sum = tb_sum_init(TB_LAMBERT ? u_ambient : 1.0);   /* flat: white */
     vec3 colour = vec3(0.0);
 #else
     vec3 colour = albedo;
 #endif
-    if (u_lambert != 0) {
+    if (TB_LAMBERT) {
         /* two-sided: the side facing the viewer */
         if (tb_dot(n, dir_object) > 0.0) {
             n = -n;
@@ -161,7 +177,7 @@ void main()
             int lf = int(light.w);
             vec3 to_light;                      /* receiver -> retarded light, in S' */
             float log_dl = 0.0;                 /* ln D_L, light frame -> surface frame */
-            if (lf == f) {
+            if (TB_ONE_FRAME || lf == f) {
                 to_light = light.xyz - x_object;
             } else {
                 Frame lv = frame_at(lf);
@@ -178,7 +194,8 @@ void main()
             float cos_facet = tb_dot(n, to_light) / sqrt(dist2);
             if (cos_in > 0.0 && (!smooth_normals || cos_facet > 0.0)) {
 #if TB_DOPPLER
-                sum = tb_sum_add(material_id, sum, int(u_light_spectrum[l].y), lf == f,
+                sum = tb_sum_add(material_id, sum, int(u_light_spectrum[l].y),
+                                 TB_ONE_FRAME || lf == f,
                                  u_light_spectrum[l].x * (cos_in / dist2), log_d, log_dl);
 #else
                 irradiance += u_light_intensity[l] * (cos_in / dist2);
