@@ -264,6 +264,24 @@ def test_images_kept_by_the_caller_are_never_overwritten(gl):
     test_tbuffer.test_images_kept_by_the_caller_are_never_overwritten(gl)
 
 
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("textured", None),
+                                        ("doppler_lamps", None), ("bars", None)])
+def test_the_resolve_features_compiled_in_give_the_runtime_branches_image(gl, name, beta):
+    """resolve.frag with the scene's features as defines (what GLRenderer builds: no
+    Lambert, TriShading rows, textures or lights in other frames where the scene has
+    none) renders bit for bit what the runtime branches (the page's build) render."""
+    from tbuffer.opengl.renderer import GLRenderer
+    scene = tbuffer.load_scene(name, width=96, height=72, beta=beta)
+    r = GLRenderer(context=gl.ctx)
+    compiled = r.render(scene)
+    assert r._resolve_features
+    r._resolve_features = {}                    # every macro at its runtime default
+    runtime = r.render(scene)
+    for channel in ("rgb", "t", "z", "prim_id", "obj_id"):
+        assert np.array_equal(getattr(compiled, channel), getattr(runtime, channel)), channel
+    assert np.array_equal(compiled.extra["D"], runtime.extra["D"])
+
+
 def test_camera_inside_an_object_is_an_error(gl, tmp_path):
     import test_tbuffer
     test_tbuffer.test_camera_inside_object_is_an_error(gl, tmp_path)
