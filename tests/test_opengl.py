@@ -271,15 +271,20 @@ def test_the_resolve_features_compiled_in_give_the_runtime_branches_image(gl, na
     Lambert, TriShading rows, textures or lights in other frames where the scene has
     none) renders bit for bit what the runtime branches (the page's build) render."""
     from tbuffer.opengl.renderer import GLRenderer
-    scene = tbuffer.load_scene(name, width=96, height=72, beta=beta)
     r = GLRenderer(context=gl.ctx)
-    compiled = r.render(scene)
-    assert r._resolve_features
+    # (a PreparedScene: uploaded once, so the features set below are the ones drawn)
+    p = r.scenes.prepare(tbuffer.load_scene(name, width=96, height=72, beta=beta))
+    compiled = r.render(p)
+    features = r._resolve_features
     r._resolve_features = {}                    # every macro at its runtime default
-    runtime = r.render(scene)
+    runtime = r.render(p)
     for channel in ("rgb", "t", "z", "prim_id", "obj_id"):
         assert np.array_equal(getattr(compiled, channel), getattr(runtime, channel)), channel
     assert np.array_equal(compiled.extra["D"], runtime.extra["D"])
+    # the defines are honoured: the flat build of a Lambert scene is another image
+    assert features["TB_LAMBERT"] == "true"
+    r._resolve_features = dict(features, TB_LAMBERT="false")
+    assert not np.array_equal(r.render(p).rgb, compiled.rgb)
 
 
 def test_camera_inside_an_object_is_an_error(gl, tmp_path):
