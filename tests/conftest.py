@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -13,6 +14,24 @@ import numpy as np
 import pytest
 
 FAILURES = Path(__file__).parent / "_failures"
+
+
+def _keep_bytecode() -> None:
+    """Under PYTHONDONTWRITEBYTECODE=1 every process of a run (each pytest-xdist worker, each
+    CLI subprocess) would compile tbuffer and the test modules, with pytest's assertion
+    rewriting, from source: ~4 CPU-seconds a worker and ~0.3 a subprocess. The run keeps
+    bytecode instead, outside the tree as the variable asks (tbuffer's cache folder), and
+    its workers and subprocesses inherit that."""
+    if not os.environ.get("PYTHONDONTWRITEBYTECODE") or os.environ.get("PYTHONPYCACHEPREFIX"):
+        return
+    from tbuffer.cache import cache_dir
+    prefix = str(cache_dir() / "pycache")
+    del os.environ["PYTHONDONTWRITEBYTECODE"]
+    os.environ["PYTHONPYCACHEPREFIX"] = sys.pycache_prefix = prefix
+    sys.dont_write_bytecode = False
+
+
+_keep_bytecode()
 
 
 @pytest.fixture(scope="session")
@@ -48,6 +67,17 @@ def tracer():
     the scene's objects change)."""
     from raytrace_ref import RayTracer
     return RayTracer()
+
+
+@pytest.fixture(scope="session")
+def paper_quick(tmp_path_factory):
+    """`tbuffer paper --quick`, run once (click's runner, in process): (its folder, the
+    result). Read by test_bench.py and test_report_page.py, whose tests that take it are in
+    the xdist group "paper_quick" (one worker, one run: ~8 CPU-seconds)."""
+    from click.testing import CliRunner
+    from tbuffer.tools import paper
+    out = tmp_path_factory.mktemp("paper") / "paper_out"
+    return out, CliRunner().invoke(paper.command, ["--out", str(out), "--quick"])
 
 
 def failure_dir(name: str) -> Path:
@@ -89,7 +119,10 @@ def pytest_collection_modifyitems(items):
     """Under pytest-xdist (`--dist loadgroup`, pyproject.toml) a test that uses a module- or
     class-scoped fixture (a browser, a built wheel, two renderers) runs on the worker of the
     other such tests of its file, so the fixture is made once; every other test is
-    scheduled on its own (the long fuzz run's parts name their own groups)."""
+    scheduled on its own (the long fuzz run's parts name their own groups). The slow tests
+    (the longest: seconds to a minute each) are handed out first, so that the short ones
+    fill in at the end rather than one long test running alone there."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)     # (stable)
     for item in items:
         if item.get_closest_marker("xdist_group") is not None:
             continue

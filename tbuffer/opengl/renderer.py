@@ -95,6 +95,13 @@ def create_context():
     return ctx
 
 
+def make_current(ctx) -> None:
+    """Make `ctx` the thread's current OpenGL context before working in it: a process may
+    hold several (a second GLRenderer's, the llvmpipe anchor's), and each new one is made
+    current when created, so without this a renderer would draw into another's context."""
+    ctx.__enter__()                                 # (moderngl: eglMakeCurrent)
+
+
 HEAP_TOP_PAD = 64 << 20   # bytes of freed heap glibc keeps (keep_freed_heap)
 M_TOP_PAD = -2            # glibc's mallopt parameter (malloc.h)
 
@@ -176,6 +183,7 @@ class GLRenderer:
         browser's subset."""
         self.webgl_subset = webgl_subset
         self.ctx = context or create_context()
+        make_current(self.ctx)
         keep_freed_heap(self.ctx)
         self._programs: dict = {}
         self._textures: dict = {}
@@ -278,6 +286,7 @@ class GLRenderer:
         geometry_key is unchanged, its Doppler tables while their key is, and the rows of
         its lights, Doppler view and frames' boosts. SceneError for the features this back
         end lacks (check_supported)."""
+        make_current(self.ctx)
         if prepared is self._uploaded and prepared.geometry_key == self.geometry_key:
             return
         self._uploaded = None
@@ -305,6 +314,11 @@ class GLRenderer:
             self._texture_info = np.stack([infos["first"], infos["width"], infos["height"],
                                            np.zeros(len(infos), np.int32)], axis=1).astype(np.int32)
             self._geometry, self.geometry_key = geometry, p.geometry_key
+            self._frames_used = set(np.unique(geometry.frame_index).tolist())
+            self._shading_features = {
+                "TB_SHADING": glsl_bool(len(geometry.corner_normals) > 0),
+                "TB_TEXTURED": glsl_bool(len(geometry.corner_normals) > 0
+                                         and bool((np.asarray(geometry.texture) >= 0).any()))}
         self._doppler_view = None
         if p.doppler is not None:
             d = p.doppler
@@ -318,6 +332,9 @@ class GLRenderer:
             self._doppler_view = doppler_view(d.tables, p.searchlight, d.xyz_to_rgb,
                                               d.light_table_row)
         self._light_uniforms = light_uniform_values(p.lights)
+        one_frame = len(self._frames_used | set(np.asarray(p.lights.frame).tolist())) <= 1
+        self._resolve_features = dict(self._shading_features, TB_LAMBERT=glsl_bool(p.lambert),
+                                      TB_ONE_FRAME=glsl_bool(one_frame))
         self._frames_template = frames_template(p.frame_beta, p.c, p.frame_origins)
         self._uploaded = prepared
 
@@ -344,7 +361,7 @@ class GLRenderer:
         depends on the time (tbuffer/prepared.py), with the same checks as Renderer's: the
         camera outside every object, the numeric range."""
         t_start = time.perf_counter() if t_start is None else t_start
-        self.upload(prepared)
+        self.upload(prepared)                           # (its context made current there)
         p = prepared
         t_camera = p.time if imaging_time is None else float(imaging_time)
         times = exposure_times(t_camera, p.shutter, p.samples, p.seed)
@@ -522,7 +539,7 @@ class GLRenderer:
                              header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
                              TB_LIGHTS=max(p.lights.count, 1), TB_FP64=int(fp64),
-                             TB_DOPPLER=int(doppler))
+                             TB_DOPPLER=int(doppler), **self._resolve_features)
         if doppler:
             self._doppler_uniforms(p, prog)
         self._view_uniforms(prog, basis, sample)
@@ -632,6 +649,11 @@ def float_depth(texture, width: int, height: int) -> None:
         GL_TEXTURE_2D, 0, GL_DEPTH_COMPONENT32F, width, height, 0, GL_DEPTH_COMPONENT,
         GL_FLOAT, None)
     gl("glBindTexture", u, u)(GL_TEXTURE_2D, 0)
+
+
+def glsl_bool(value) -> str:
+    """A define's value for a GLSL bool."""
+    return "true" if value else "false"
 
 
 def set_uniform(prog, name: str, value) -> None:
