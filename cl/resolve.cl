@@ -729,8 +729,8 @@ inline void store_background_run(__constant const View* view, int first, __globa
 }
 
 /* Whether the host's numeric-range checks (tbuffer/checks.py check_frame_range) must look
- * at a surface pixel: T or Z not finite, or Z below range_z (the host's bound, rounded up);
- * NaN fails every comparison. */
+ * at a surface pixel: T or Z not finite, or Z below range_z (twice the last frame's Z
+ * bound, renderer.py); NaN fails every comparison. */
 inline bool range_suspect(float t, float z, float range_z)
 {
     return !(z >= range_z && z <= FLT_MAX && t >= -FLT_MAX && t <= FLT_MAX);

@@ -260,21 +260,20 @@ def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.nd
     (the T-Buffer's resolve kernel): flags set where a surface pixel has a non-finite T or
     Z or a Z below z_below (a float32); background pixels are T -inf, Z +inf and no object.
     With no flag set and z_below at or above the Z bound, every check passes: the channels
-    are not read (about 0.3 ms of numpy passes a 512x512 frame). Returns the Z bound, below
-    which check_float32_range looks at a pixel (its fast path), for the next frame's
-    screening."""
+    are not read (0.4-1 ms of numpy passes at 512x512). Returns the Z bound, below which
+    check_float32_range looks at a pixel (its fast path), for the next frame's screening."""
     in_play = coordinates_in_play(scene, extents, times, linear)
     pixel = pixel_angle(scene.camera)
+    placement = FLOAT32_PLACEMENT * in_play.max()
     if screened is not None:
         flags, z_below = screened
-        # check_float32_range's fast path with z_below, at most the frame's least Z
-        if (FLOAT32_PLACEMENT * in_play.max() <= pixel * float(np.float32(z_below))
-                and not flags.any()):
-            return FLOAT32_PLACEMENT * in_play.max() / pixel
+        # check_float32_range's fast path with z_below, at most every surface pixel's Z
+        if placement <= pixel * float(np.float32(z_below)) and not flags.any():
+            return placement / pixel
     check_covered_finite(scene, in_play, z, obj_id, remedy)
     check_times_in_range(scene, t, z)
     check_float32_range(scene, in_play, z, obj_id, remedy)
-    return FLOAT32_PLACEMENT * in_play.max() / pixel
+    return placement / pixel
 
 
 def check_covered_finite(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.ndarray,
