@@ -648,6 +648,11 @@ def command(scene, port, host, no_browser, width, height, beta, time_, device, t
         if viewer.stop():             # a render in flight: do not wait for it (nor at exit)
             _stop_now()
         click.echo("tbuffer view: stopped", err=True)
+        # a Ctrl-C that landed inside one of the server's tasks left it holding the
+        # KeyboardInterrupt, which asyncio would log as "Task exception was never retrieved"
+        # with a traceback when the task is collected at exit: after a stop there is nothing
+        # to report
+        logging.getLogger("asyncio").setLevel(logging.CRITICAL)
         # from here only the interpreter's exit (ms): ignore Ctrl-C (Python would otherwise
         # restore the default action while it finalises, and a second one would kill it)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
