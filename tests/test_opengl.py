@@ -99,6 +99,27 @@ def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path, web
     assert_agrees(page, renderer.render(scene), "webgl_page_quads")
 
 
+def test_tiled_wide_boxes_give_the_same_image_bit_for_bit(gl, renderer, monkeypatch):
+    """The bars at 0.9c: their long triangles take the whole screen, and the quad path draws
+    such boxes as a grid of tiles, collapsing those the conservative edge test rules out
+    (glsl/visibility.vert). The culling must drop no pixel the exact test keeps: every
+    channel equals the box-whole draw's bit for bit, and the image agrees with OpenCL."""
+    from tbuffer.opengl import renderer as gl_renderer
+    scene = tbuffer.load_scene("bars", beta=(0.9, 0.0, 0.0), width=160, height=120)
+    monkeypatch.setattr(gl_renderer, "PIXELS_PER_VERTEX", 0)    # the tiles, whatever the cost
+    tiled = gl.render(scene)
+    assert (gl.last_path, gl.last_tile_grid) == ("quads", gl_renderer.TILE_GRID)
+    monkeypatch.setattr(gl_renderer, "TILE_GRID", 1)            # each box whole
+    whole = gl.render(scene)
+    assert (gl.last_path, gl.last_tile_grid) == ("quads", 1)
+    for name in ("rgb", "t", "z", "prim_id", "obj_id"):
+        a, b = getattr(tiled, name), getattr(whole, name)
+        assert np.array_equal(a.view(np.uint32), b.view(np.uint32)), name
+    assert np.array_equal(tiled.extra["D"].view(np.uint32), whole.extra["D"].view(np.uint32))
+    assert tiled.covered.mean() > 0.05
+    assert_agrees(tiled, renderer.render(scene), "opengl_tiles")
+
+
 @pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("doppler_lamps", None),
                                         ("textured", None)])
 def test_the_webgl2_subset_renders_the_same_image(gl, renderer, name, beta):

@@ -27,6 +27,9 @@ from ..scene import Scene
 from .shaders import DESKTOP_HEADER, SETUP_VARYINGS, VERSION_HEADER, program_source
 
 TEX_WIDTH = 4096          # texels per row of the row textures (WebGL2 guarantees 2048+)
+TILE_GRID = 8             # tiles a side of a wide box's grid (tile_grid)
+TILE_MIN = 64             # pixels: a wider box is drawn as tiles (glsl/visibility.vert)
+PIXELS_PER_VERTEX = 15    # (tile_grid; measured on llvmpipe)
 POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
@@ -470,7 +473,7 @@ class GLRenderer:
         fbo.viewport = (0, 0, basis.width, basis.height)
         fbo.color_mask = (True, True, False, False)
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
-        self.last_path = "points"
+        self.last_path, self.last_tile_grid = "points", 1
         if not n:
             return
         textures = {"u_records": "records", "u_frames": "frames"}
@@ -493,11 +496,15 @@ class GLRenderer:
             fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
             ctx.enable(moderngl.DEPTH_TEST)
             ctx.depth_func = ">"
-            prog = self._program("visibility.vert", "visibility.frag")
+            grid = self.last_tile_grid = tile_grid(rows, n)
+            prog = self._program("visibility.vert", "visibility.frag", TB_TILE_GRID=grid)
             self._view_uniforms(prog, basis, sample)
             set_uniform(prog, "u_triangles", n)
-            self._vao(prog, rows).render(moderngl.TRIANGLE_STRIP, vertices=4, instances=n)
+            self._vao(prog, rows).render(moderngl.TRIANGLES, vertices=6 * grid ** 2, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
+
+    SETUP_BOX = slice(16, 20)     # a_box's floats in a setup row (SETUP_FORMAT)
+    SETUP_DILATED = 27            # a_corner2.z: 1 where the dilated image is drawn
 
     def _setup_uniforms(self, prog, basis, sample, triangles, textures):
         """What tb_setup.glsl reads: the view, the triangle count, the back-face cull, the
@@ -589,6 +596,22 @@ class GLRenderer:
                      prim_id=channels[..., 0].view(np.uint32),
                      obj_id=channels[..., 1].view(np.uint32), timings={}, info=info,
                      extra={"D": colour[..., 3]})
+
+
+def tile_grid(rows, triangles: int) -> int:
+    """The quad path's tiles a side over a wide box (glsl/visibility.vert TB_TILE_GRID):
+    TILE_GRID where the wide boxes' pixels outweigh the grid's vertices (6 TILE_GRID^2 per
+    triangle, most of them collapsed), else 1 (the box whole, as the WebGL page draws it).
+    Both give the same image (the tile test is conservative). On llvmpipe a grid vertex
+    costs about what 7 exact per-pixel tests do; PIXELS_PER_VERTEX doubles that, since not
+    every pixel of a wide box is saved (measured: bars at 0.9c gains 4x, the textured
+    scene would lose 2x)."""
+    row = np.frombuffer(rows.read(), np.float32).reshape(triangles, -1)
+    box = row[:, GLRenderer.SETUP_BOX]
+    size = box[:, 2:] - box[:, :2]
+    wide = (size.max(axis=1) > TILE_MIN) & (row[:, GLRenderer.SETUP_DILATED] == 0)
+    pixels = float((size[wide, 0] * size[wide, 1]).sum())
+    return TILE_GRID if pixels > PIXELS_PER_VERTEX * 6 * TILE_GRID ** 2 * triangles else 1
 
 
 def view_uniform_values(basis: CameraBasis, sample) -> dict:

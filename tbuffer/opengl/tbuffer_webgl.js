@@ -129,7 +129,9 @@ class TBufferGL {
     gl.bindBuffer(gl.ARRAY_BUFFER, null);
     gl.clearBufferuiv(gl.COLOR, 0, [0, 0, 0, 0]);
     gl.clearBufferfv(gl.DEPTH, 0, [0]);
-    gl.drawArraysInstanced(gl.TRIANGLE_STRIP, 0, 4, n);
+    // one cell of 6 vertices: visibility.vert's TB_TILE_GRID 1 (the box whole; the
+    // desktop renderer's tile grid is not on the page yet)
+    gl.drawArraysInstanced(gl.TRIANGLES, 0, 6, n);
     gl.bindVertexArray(this.vao);
     gl.deleteVertexArray(vao);
   }

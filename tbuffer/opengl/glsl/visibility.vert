@@ -1,8 +1,23 @@
-/* The T-Buffer's visibility pass, vertex stage: one instance per triangle, a quad (a
- * 4-vertex strip) over its conservative box, or its dilated image (a triangle: the strip's
- * last corner repeated), from its row of the setup pass (setup.vert, per instance). Instances run from the last triangle to the first: the depth compare is
- * strict (GL_GREATER), so of two equal keys the first drawn, the larger index, stays, as in
- * the OpenCL key's tie-break. */
+/* The T-Buffer's visibility pass, vertex stage: one instance per triangle, from its row of
+ * the setup pass (setup.vert, per instance), as TB_TILE_GRID^2 cells of two triangles each
+ * (6 vertices a cell). A triangle draws its dilated image (cell 0's first triangle) or a
+ * quad over its conservative box (cell 0); one whose box is wider than TILE_MIN draws the
+ * box as a grid of TB_TILE_GRID x TB_TILE_GRID tiles instead, and collapses each tile that
+ * cl/binning.cl's conservative edge test (tile_may_cover, ported here) proves it cannot
+ * cover: at 0.9c the bars' long triangles take the whole screen, and the exact test
+ * (visibility.frag) then runs on their tiles alone. The tiles partition the box on whole
+ * pixels, so each pixel still gets at most one fragment per triangle. Unused cells collapse.
+ * Instances run from the last triangle to the first: the depth compare is strict
+ * (GL_GREATER), so of two equal keys the first drawn, the larger index, stays, as in the
+ * OpenCL key's tie-break. */
+#ifndef TB_TILE_GRID
+#define TB_TILE_GRID 1      /* renderer.py tile_grid; the WebGL page: 1 */
+#endif
+#ifndef TILE_MIN
+#define TILE_MIN 64.0       /* pixels: a box this wide or narrower is drawn whole
+                             * (renderer.py TILE_MIN) */
+#endif
+
 uniform int u_triangles;
 
 in vec4 a_edge0, a_edge1, a_edge2, a_den, a_box, a_corners, a_corner2;
@@ -13,14 +28,59 @@ flat out float v_num;
 flat out int v_tri;
 flat out int v_overflow;        /* (visibility_points.vert's; 0 here) */
 
+/* cl/binning.cl tile_may_cover for one edge form: false only if it is negative at every
+ * pixel centre of the tile (x_lo, x_hi, y_lo, y_hi indices; r in (r_lo, r_hi)). */
+bool edge_may_cover(vec4 f, vec4 tile, vec2 r)
+{
+    float hi = max(f.x * tile.x, f.x * tile.y) + max(f.y * tile.z, f.y * tile.w) + f.z +
+               max(f.w * r.x, f.w * r.y);
+    float scale = abs(f.x) * tile.y + abs(f.y) * tile.w + abs(f.z) + abs(f.w) * r.y;
+    return !(hi < -1e-5 * scale);
+}
+
+/* The range of r = |p(x, y)| over the tile's pixel centres, rounded outwards: its largest
+ * at a corner (|p| is convex), its least no nearer than the plane of the pixel grid. */
+vec2 tile_r(vec4 tile)
+{
+    float r_hi = max(max(pixel_r(tile.x, tile.z), pixel_r(tile.y, tile.z)),
+                     max(pixel_r(tile.x, tile.w), pixel_r(tile.y, tile.w)));
+    vec3 n = cross(u_px, u_py);
+    float r_lo = abs(dot(u_p00, n)) / length(n);
+    return vec2(r_lo * (1.0 - 1e-5), r_hi * (1.0 + 1e-5));
+}
+
 void main()
 {
     v_edge0 = a_edge0, v_edge1 = a_edge1, v_edge2 = a_edge2, v_den = a_den, v_num = a_num;
     v_tri = u_triangles - 1 - gl_InstanceID;
     v_overflow = 0;
-    vec2 corner = vec2((gl_VertexID & 1) != 0 ? a_box.z : a_box.x,
-                       (gl_VertexID & 2) != 0 ? a_box.w : a_box.y);
-    if (a_corner2.z != 0.0)
-        corner = gl_VertexID == 0 ? a_corners.xy : gl_VertexID == 1 ? a_corners.zw : a_corner2.xy;
-    gl_Position = vec4(corner / u_size * 2.0 - 1.0, 0.0, 1.0);    /* (dropped: a point) */
+    int cell = gl_VertexID / 6, k = gl_VertexID - 6 * cell;
+    int quad = k < 3 ? k : 6 - k;           /* the quad's corners: 0 1 2, 3 2 1 */
+    vec2 corner = vec2(0.0);
+    bool drawn = false;                     /* false: the cell collapses (off screen) */
+    vec2 size = a_box.zw - a_box.xy;
+    if (a_corner2.z != 0.0) {               /* the dilated image */
+        drawn = cell == 0 && k < 3;
+        if (drawn)
+            corner = k == 0 ? a_corners.xy : k == 1 ? a_corners.zw : a_corner2.xy;
+    } else if (max(size.x, size.y) <= TILE_MIN) {
+        drawn = cell == 0;
+        if (drawn)
+            corner = vec2((quad & 1) != 0 ? a_box.z : a_box.x, (quad & 2) != 0 ? a_box.w : a_box.y);
+    } else {                                /* a tile of the box's grid */
+        vec2 step = ceil(size / float(TB_TILE_GRID));
+        vec2 lo = a_box.xy + step * vec2(cell % TB_TILE_GRID, cell / TB_TILE_GRID);
+        vec2 hi = min(lo + step, a_box.zw);
+        if (lo.x < a_box.z && lo.y < a_box.w) {
+            vec4 tile = vec4(lo.x, hi.x - 1.0, lo.y, hi.y - 1.0);   /* pixel indices */
+            vec2 r = tile_r(tile);
+            if (edge_may_cover(a_edge0, tile, r) && edge_may_cover(a_edge1, tile, r) &&
+                edge_may_cover(a_edge2, tile, r)) {
+                drawn = true;
+                corner = vec2((quad & 1) != 0 ? hi.x : lo.x, (quad & 2) != 0 ? hi.y : lo.y);
+            }
+        }
+    }
+    gl_Position = !drawn ? vec4(-2.0, -2.0, 0.0, 1.0)
+                                   : vec4(corner / u_size * 2.0 - 1.0, 0.0, 1.0);
 }
