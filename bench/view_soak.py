@@ -36,7 +36,6 @@ import math
 import random
 import signal
 import socket
-import struct
 import sys
 import time
 import urllib.parse
@@ -45,17 +44,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from tbuffer.tools.view import unpack_frame  # noqa: E402  (the repo's tbuffer, above)
+
 RSS_LIMIT_MB = 100
 
 
-def unpack(data: bytes) -> tuple[dict, dict]:
-    n = struct.unpack(">I", data[:4])[0]
-    head = json.loads(data[4:4 + n])
-    images, at = {}, 4 + n
-    for im in head["images"]:
-        images[im["name"]] = data[at:at + im["bytes"]]
-        at += im["bytes"]
-    return head, images
 
 
 def pixels(png: bytes):
@@ -104,7 +97,7 @@ async def orbit_client(session, ws_url, orbit: Orbit, rate: float, until: float,
                     raise RuntimeError(f"orbit client: socket ended ({msg.type}, {msg.data})")
                 if msg.type == 1:
                     raise RuntimeError(f"orbit client: error {msg.data}")
-                head, images = unpack(msg.data)
+                head, images = unpack_frame(msg.data)
                 if head["seq"] != seq:
                     continue
                 if not head["lossless"]:
@@ -157,7 +150,7 @@ async def slow_client(ws_url, orbit: Orbit, rate: float, until: float,
             except asyncio.TimeoutError:
                 continue
             if msg.type == 2:
-                seqs.append(unpack(msg.data)[0]["seq"])
+                seqs.append(unpack_frame(msg.data)[0]["seq"])
         await sender
         backlog, last = 0, None
         while True:                       # the settled PNG of the latest request ends it
@@ -165,7 +158,7 @@ async def slow_client(ws_url, orbit: Orbit, rate: float, until: float,
             if msg.type != 2:
                 raise RuntimeError(f"slow client: socket ended ({msg.type}, {msg.data})")
             backlog += 1
-            head = unpack(msg.data)[0]
+            head = unpack_frame(msg.data)[0]
             last = head["seq"]
             if head["lossless"] and last == sent:
                 break
@@ -226,7 +219,7 @@ async def hostile(session, ws_url, until: float, size) -> dict:
                     m = await ws.receive(timeout=60)
                     if m.type != aiohttp.WSMsgType.BINARY:
                         ok = False
-                    elif unpack(m.data)[0]["lossless"]:
+                    elif unpack_frame(m.data)[0]["lossless"]:
                         break
             if not ok:
                 raise RuntimeError(f"hostile {kind}: got {msg.type} {str(msg.data)[:200]}, "

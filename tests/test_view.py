@@ -16,7 +16,6 @@ import json
 import os
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -324,15 +323,7 @@ def test_unavailable_renderer_and_internal_errors_are_one_line(scene_path, rende
     assert "\n" not in errors[0].getMessage() and not errors[0].exc_info
 
 
-def unpack(message: bytes) -> tuple[dict, dict]:
-    """A WebSocket frame message -> (header, {image name: bytes})."""
-    n = struct.unpack(">I", message[:4])[0]
-    head = json.loads(message[4:4 + n])
-    images, at = {}, 4 + n
-    for im in head["images"]:
-        images[im["name"]] = message[at:at + im["bytes"]]
-        at += im["bytes"]
-    return head, images
+unpack = V.unpack_frame            # a WebSocket frame message -> (header, {name: bytes})
 
 
 async def _exchange(url: str, batches: list, origin=None, headers=None, timeout=60) -> list:

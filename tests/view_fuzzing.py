@@ -258,7 +258,7 @@ def check_frame(served: Served, pairs: list[tuple[str, str]]) -> str:
 async def _ws_case(url: str, kind: str, data, timeout: float = 60):
     """Send one message on a fresh socket; ("close", code) or ("error", text) or
     ("frame", [unpacked binary messages up to the PNG])."""
-    import struct
+    from tbuffer.tools.view import unpack_frame
     got = []
     async with aiohttp.ClientSession() as s:
         async with s.ws_connect(url.replace("http", "ws") + "ws", max_msg_size=0) as ws:
@@ -275,12 +275,7 @@ async def _ws_case(url: str, kind: str, data, timeout: float = 60):
                     return "close", ws.close_code, got
                 if msg.type == aiohttp.WSMsgType.TEXT:
                     return "error", msg.data, got
-                n = struct.unpack(">I", msg.data[:4])[0]
-                head = json.loads(msg.data[4:4 + n])
-                images, at = {}, 4 + n
-                for im in head["images"]:
-                    images[im["name"]] = msg.data[at:at + im["bytes"]]
-                    at += im["bytes"]
+                head, images = unpack_frame(msg.data)
                 got.append((head, images))
                 if head["lossless"]:
                     return "frame", None, got

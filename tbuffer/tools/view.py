@@ -309,6 +309,18 @@ def pack_frame(header: dict, views: dict, fmt: str) -> bytes:
     return struct.pack(">I", len(head)) + head + b"".join(b for _, _, b in blobs)
 
 
+def unpack_frame(message: bytes) -> tuple[dict, dict]:
+    """pack_frame's message -> (its JSON header, {image name: its bytes}): what a client
+    reads (the tests, bench/view_soak.py)."""
+    n = struct.unpack(">I", message[:4])[0]
+    head = json.loads(message[4:4 + n])
+    images, at = {}, 4 + n
+    for im in head["images"]:
+        images[im["name"]] = message[at:at + im["bytes"]]
+        at += im["bytes"]
+    return head, images
+
+
 # ----------------------------------------------------------------------------- the server
 
 SIOCOUTQNSD = 0x894B                # Linux: bytes of a TCP socket not yet sent
