@@ -10,7 +10,9 @@ their modification times: the rate a long job settles at). Its CPU time per fram
 processes, sampled while frames --skip to frames - --skip are written) is the figure that
 load on a shared machine moves least. The two kinds of run alternate, --rounds times each,
 so load drifts hit both alike; medians. The goal: steady batch >= 0.5x the renderer's own
-rate. --baseline DIR adds a third run each round: the `tbuffer batch` of another checkout
+rate. The encoder alone (Image.save of rendered frames with the job's settings) is timed
+too: render + encode CPU per frame bound the batch on a CPU however its writes overlap.
+--baseline DIR adds a third run each round: the `tbuffer batch` of another checkout
 (e.g. a worktree of main), for before/after ratios from one run.
 
     python3 bench/batch_rate.py [--scene teapot] [--size 512] [--frames 120] [--rounds 2]
@@ -115,19 +117,34 @@ def render_cpu_ms(renderer, scenes) -> float:
     return 1e3 * (time.process_time() - c0) / len(scenes)
 
 
+def encode_cpu_ms(renderer, job, scenes, folder: Path, count: int = 24) -> float:
+    """CPU ms per frame of the batch's encoder alone (Image.save with the job's EXR or PNG
+    settings, as a batch worker calls it) on up to `count` of the job's frames, rendered
+    first; in this process, one thread, no render running beside it."""
+    images = [renderer.render(sc) for sc in scenes[:count]]
+    suffix = Path(job.output).suffix
+    c0 = time.process_time()
+    for i, img in enumerate(images):
+        img.save(folder / f"encode_{i % 4}{suffix}", exposure=job.exposure, tonemap=job.tonemap,
+                 exr_compression=job.exr_compression, png_compression=job.png_compression)
+    return 1e3 * (time.process_time() - c0) / len(images)
+
+
 def measure(scene: str = "teapot", size: int = 512, frames: int = 120, rounds: int = 2,
             fmt: str = "exr", exr_compression: str | None = None,
             png_compression: int | None = None, workers: int | None = None,
             baseline: Path | None = None) -> dict:
     from tbuffer.pipeline.renderer import Renderer
+    from tbuffer.tools.batch import encoder_description
     from tbuffer.tools.batch_job import expand_job, load_job
     skip = max(1, frames // 10)
     runs = {"batch": ROOT} | ({"baseline": Path(baseline).resolve()} if baseline else {})
     with tempfile.TemporaryDirectory(prefix="batch_rate.") as tmp:
         job = write_job(Path(tmp), scene, size, frames, fmt, exr_compression, png_compression)
-        scenes = [f.scene for f in expand_job(load_job(job))]
+        loaded = load_job(job)
+        scenes = [f.scene for f in expand_job(loaded)]
         renderer = Renderer()
-        renders, render_cpus = [], []
+        renders, render_cpus, encode_cpus = [], [], []
         got = {name: {"end": [], "steady": [], "cpu": [], "ratio": []} for name in runs}
         for _ in range(rounds):
             for name, root in runs.items():
@@ -137,12 +154,19 @@ def measure(scene: str = "teapot", size: int = 512, frames: int = 120, rounds: i
                              ("ratio", steady / renders[-1])):
                     got[name][k].append(v)
             render_cpus.append(render_cpu_ms(renderer, scenes))
+            encode_cpus.append(encode_cpu_ms(renderer, loaded, scenes, Path(tmp)))
     med = statistics.median
     render_fps = med(renders)
     res = {"scene": scene, "size": size, "frames": frames, "rounds": rounds, "format": fmt,
            "exr_compression": exr_compression, "png_compression": png_compression,
            "device": renderer.device_name, "render_fps": render_fps,
-           "render_cpu_ms": med(render_cpus), "load": os.getloadavg()[0]}
+           "render_cpu_ms": med(render_cpus), "encoder": encoder_description(loaded),
+           "encode_cpu_ms": med(encode_cpus), "cores": len(os.sched_getaffinity(0)), "load": os.getloadavg()[0]}
+    # Every frame of a batch costs at least its render and its encoding in CPU, so even with
+    # every core busy it writes at most cores / (render + encode CPU) frames a second: the
+    # ratio that no overlapping of writes and renders can pass (on a machine of its own).
+    res["cpu_bound_ratio"] = (1e3 * res["cores"] / (res["render_cpu_ms"] + res["encode_cpu_ms"])
+                              / render_fps)
     for name, g in got.items():
         pre = "" if name == "batch" else "baseline_"
         res |= {f"{pre}batch_end_to_end_fps": med(g["end"]),
@@ -176,6 +200,9 @@ def main(argv=None) -> dict:
           f"{res['device']}; load average {res['load']:.1f} at the end")
     print(f"renderer's own rate: {res['render_fps']:.1f} frames/s, "
           f"{res['render_cpu_ms']:.1f} ms CPU a frame")
+    print(f"encoder alone ({res['encoder']}): {res['encode_cpu_ms']:.1f} ms CPU a frame; "
+          f"render + encode on {res['cores']} cores busy: at most "
+          f"{res['cpu_bound_ratio']:.2f}x the renderer")
     for pre, what in (("", "batch"), ("baseline_", f"baseline {a.baseline}")):
         if f"{pre}ratio" not in res:
             continue

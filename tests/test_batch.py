@@ -112,6 +112,43 @@ def test_ranges_lists_zip_and_product(tmp_path):
     assert len(frames) == 1 and frames[0].params["time"] == 3.0
 
 
+def test_leftovers_of_this_job_are_removed_and_nothing_else(tmp_path):
+    """A killed run's temporary files (image.atomic_output's names) beside this job's outputs
+    go, in both of its folders; the outputs, another file's temporary and other files stay."""
+    from tbuffer.image import atomic_output
+    from tbuffer.tools.batch import BatchRun, temporary_of
+    job = load_job(write_job(tmp_path, """
+        scene = "bars"
+        output = "{scene}_{index}/f_{index:02d}.exr"
+        width = 8
+        height = 8
+        [sweep]
+        time = { start = 3, stop = 9, count = 12 }
+        """))
+    frames = expand_job(job)
+    stale, kept = [], []
+    for f in frames:
+        f.output.parent.mkdir(exist_ok=True)
+        f.output.write_bytes(b"done")
+        kept.append(f.output)
+        try:
+            with atomic_output(f.output) as tmp:     # the name a real write gives
+                assert temporary_of(tmp.name) == f.output.name
+                stale.append(tmp)
+                raise InterruptedError               # (the write fails: tmp is deleted)
+        except InterruptedError:
+            pass
+        stale[-1].write_bytes(b"partial")            # ... as a killed run leaves it
+    folder = frames[0].output.parent
+    for name in (".f_00.exr.txt", ".f_99.exr.abcd1234.part.exr", "f_00.exr.abcd1234.part.exr",
+                 ".f_00.exr.abcd1234.part.png", ".f_00.exr.part.exr", "notes.txt"):
+        (folder / name).write_bytes(b"other")
+        kept.append(folder / name)
+    assert BatchRun(job, frames).remove_leftovers() == len(stale) == 12
+    assert not any(p.exists() for p in stale)
+    assert all(p.exists() for p in kept) and frames[0].output.read_bytes() == b"done"
+
+
 # ----------------------------------------------------------------------------- rendering
 
 @pytest.mark.slow

@@ -14,7 +14,6 @@ unreachable scheduler) fails before anything is written, with one line and exit 
 """
 from __future__ import annotations
 
-import glob
 import json
 import math
 import os
@@ -71,6 +70,19 @@ def _renderer(kind: str, device: str | None, threads: int | None):
     return _renderers[key]
 
 
+_worker_names: dict[int, str] = {}
+
+
+def _worker_name() -> str:
+    """HOST:PID of this worker process, looked up once per process (not once per frame:
+    gethostname lets go of the GIL, and a writer thread holding it then delays the next
+    render by up to a switch interval)."""
+    pid = os.getpid()
+    if pid not in _worker_names:
+        _worker_names[pid] = f"{socket.gethostname()}:{pid}"
+    return _worker_names[pid]
+
+
 def _maybe_fault(index: int):
     spec = os.environ.get(FAULT_ENV)
     if not spec:
@@ -94,7 +106,7 @@ def _render(task: dict) -> tuple[dict, object]:
     render error: the result says 'failed' with the message, and 'fatal' when the renderer
     itself cannot start."""
     index = task["index"]
-    result = {"index": index, "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    result = {"index": index, "worker": _worker_name()}
     with _render_lock:
         t0 = time.perf_counter()
         try:
@@ -401,6 +413,19 @@ def _alive(pid: int, started) -> bool:
         return False
 
 
+def temporary_of(name: str) -> str | None:
+    """The output name whose temporary file `name` is (image.atomic_output names it
+    .NAME.XXXXXXXX.partSUFFIX: mkstemp's 8 characters, no dot among them), else None."""
+    head, dot, suffix = name.rpartition(".")
+    stem = head.removesuffix(".part")
+    if not name.startswith(".") or not dot or stem == head:
+        return None
+    output, dot, random = stem[1:].rpartition(".")
+    if not dot or not random or not output.endswith("." + suffix):
+        return None
+    return output
+
+
 class BatchInterrupted(KeyboardInterrupt):
     """Ctrl-C (or SIGTERM) during a batch run; the message says how far it got and how to
     go on (the CLI prints it instead of 'aborted', exit code 130)."""
@@ -491,16 +516,21 @@ class BatchRun:
     # -- running
     def remove_leftovers(self) -> int:
         """Delete the temporary files a killed run left beside this job's outputs (the names
-        image.atomic_output gives: .NAME.XXXXXXXX.partSUFFIX). Returns how many."""
-        n = 0
+        image.atomic_output gives: .NAME.XXXXXXXX.partSUFFIX). Returns how many. One listing
+        per output folder (a glob per frame took 3 s at 2000 frames: quadratic)."""
+        by_folder: dict[Path, set[str]] = {}
         for f in self.frames:
-            if not f.output.parent.is_dir():
+            by_folder.setdefault(f.output.parent, set()).add(f.output.name)
+        n = 0
+        for folder, names in by_folder.items():
+            try:
+                entries = [e.name for e in os.scandir(folder)]
+            except (FileNotFoundError, NotADirectoryError):
                 continue
-            pattern = glob.escape(str(f.output.parent / f".{f.output.name}.")) + "*.part" + \
-                glob.escape(f.output.suffix)
-            for stale in glob.glob(pattern):
-                Path(stale).unlink(missing_ok=True)
-                n += 1
+            for name in entries:
+                if temporary_of(name) in names:
+                    (folder / name).unlink(missing_ok=True)
+                    n += 1
         return n
 
     def _prepare_outputs(self):
