@@ -11,7 +11,8 @@ processes, sampled while frames --skip to frames - --skip are written) is the fi
 load on a shared machine moves least. The two kinds of run alternate, --rounds times each,
 so load drifts hit both alike; medians. The goal: steady batch >= 0.5x the renderer's own
 rate. The encoder alone (Image.save of rendered frames with the job's settings) is timed
-too: render + encode CPU per frame bound the batch on a CPU however its writes overlap.
+too: a batch on a CPU that keeps as many cores busy as the renderer reaches at most
+render / (render + encode) CPU of its rate, however its writes overlap.
 --baseline DIR adds a third run each round: the `tbuffer batch` of another checkout
 (e.g. a worktree of main), for before/after ratios from one run.
 
@@ -161,12 +162,11 @@ def measure(scene: str = "teapot", size: int = 512, frames: int = 120, rounds: i
            "exr_compression": exr_compression, "png_compression": png_compression,
            "device": renderer.device_name, "render_fps": render_fps,
            "render_cpu_ms": med(render_cpus), "encoder": encoder_description(loaded),
-           "encode_cpu_ms": med(encode_cpus), "cores": len(os.sched_getaffinity(0)), "load": os.getloadavg()[0]}
-    # Every frame of a batch costs at least its render and its encoding in CPU, so even with
-    # every core busy it writes at most cores / (render + encode CPU) frames a second: the
-    # ratio that no overlapping of writes and renders can pass (on a machine of its own).
-    res["cpu_bound_ratio"] = (1e3 * res["cores"] / (res["render_cpu_ms"] + res["encode_cpu_ms"])
-                              / render_fps)
+           "encode_cpu_ms": med(encode_cpus), "load": os.getloadavg()[0]}
+    # Every frame of a batch costs at least its render and its encoding in CPU: a batch that
+    # keeps as many cores busy as the renderer does reaches at most render / (render +
+    # encode) CPU of its rate, however its writes overlap (CPU times: little moved by load).
+    res["cpu_bound_ratio"] = res["render_cpu_ms"] / (res["render_cpu_ms"] + res["encode_cpu_ms"])
     for name, g in got.items():
         pre = "" if name == "batch" else "baseline_"
         res |= {f"{pre}batch_end_to_end_fps": med(g["end"]),
@@ -201,8 +201,8 @@ def main(argv=None) -> dict:
     print(f"renderer's own rate: {res['render_fps']:.1f} frames/s, "
           f"{res['render_cpu_ms']:.1f} ms CPU a frame")
     print(f"encoder alone ({res['encoder']}): {res['encode_cpu_ms']:.1f} ms CPU a frame; "
-          f"render + encode on {res['cores']} cores busy: at most "
-          f"{res['cpu_bound_ratio']:.2f}x the renderer")
+          f"a batch as busy as the renderer: at most {res['cpu_bound_ratio']:.2f}x "
+          f"(render / (render + encode) CPU)")
     for pre, what in (("", "batch"), ("baseline_", f"baseline {a.baseline}")):
         if f"{pre}ratio" not in res:
             continue
