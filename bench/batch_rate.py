@@ -121,13 +121,17 @@ def render_cpu_ms(renderer, scenes) -> float:
 def encode_cpu_ms(renderer, job, scenes, folder: Path, count: int = 24) -> float:
     """CPU ms per frame of the batch's encoder alone (Image.save with the job's EXR or PNG
     settings, as a batch worker calls it) on up to `count` of the job's frames, rendered
-    first; in this process, one thread, no render running beside it."""
+    first, one warm-up write before; in this process, one thread, no render beside it."""
     images = [renderer.render(sc) for sc in scenes[:count]]
     suffix = Path(job.output).suffix
-    c0 = time.process_time()
-    for i, img in enumerate(images):
+
+    def save(i, img):
         img.save(folder / f"encode_{i % 4}{suffix}", exposure=job.exposure, tonemap=job.tonemap,
                  exr_compression=job.exr_compression, png_compression=job.png_compression)
+    save(0, images[0])        # warm-up: the PNG preview's table and the zstd level, once
+    c0 = time.process_time()
+    for i, img in enumerate(images):
+        save(i, img)
     return 1e3 * (time.process_time() - c0) / len(images)
 
 
