@@ -144,6 +144,8 @@ def test_leftovers_of_this_job_are_removed_and_nothing_else(tmp_path):
                  ".f_00.exr.abcd1234.part.png", ".f_00.exr.part.exr", "notes.txt"):
         (folder / name).write_bytes(b"other")
         kept.append(folder / name)
+    (folder / ".f_00.exr.a1b2c3d4.part.exr").mkdir()          # a folder of that name: not ours
+    kept.append(folder / ".f_00.exr.a1b2c3d4.part.exr")
     assert BatchRun(job, frames).remove_leftovers() == len(stale) == 12
     assert not any(p.exists() for p in stale)
     assert all(p.exists() for p in kept) and frames[0].output.read_bytes() == b"done"

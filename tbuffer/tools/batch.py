@@ -523,9 +523,10 @@ class BatchRun:
             by_folder.setdefault(f.output.parent, set()).add(f.output.name)
         n = 0
         for folder, names in by_folder.items():
-            try:
-                entries = [e.name for e in os.scandir(folder)]
-            except (FileNotFoundError, NotADirectoryError):
+            try:                         # (a folder not made yet, or unreadable: none there)
+                entries = [e.name for e in os.scandir(folder)
+                           if not e.is_dir(follow_symlinks=False)]
+            except OSError:
                 continue
             for name in entries:
                 if temporary_of(name) in names:
