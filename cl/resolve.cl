@@ -718,14 +718,14 @@ inline void store_background_run(__constant const View* view, int first, __globa
 {
     float r = view->background.x, g = view->background.y, b = view->background.z;
     __global float16* rgb16 = (__global float16*)(rgb + 3 * first);
-    __builtin_nontemporal_store((float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r), rgb16);
-    __builtin_nontemporal_store((float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g), rgb16 + 1);
-    __builtin_nontemporal_store((float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b), rgb16 + 2);
-    __builtin_nontemporal_store((float16)(-INFINITY), (__global float16*)(t_out + first));
-    __builtin_nontemporal_store((float16)(INFINITY), (__global float16*)(z_out + first));
-    __builtin_nontemporal_store((float16)(0.0f), (__global float16*)(d_out + first));
-    __builtin_nontemporal_store((uint16)(0xffffffffu), (__global uint16*)(id_out + first));
-    __builtin_nontemporal_store((uint16)(0xffffffffu), (__global uint16*)(obj_out + first));
+    *(rgb16) = (float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r);
+    *(rgb16 + 1) = (float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g);
+    *(rgb16 + 2) = (float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b);
+    *((__global float16*)(t_out + first)) = (float16)(-INFINITY);
+    *((__global float16*)(z_out + first)) = (float16)(INFINITY);
+    *((__global float16*)(d_out + first)) = (float16)(0.0f);
+    *((__global uint16*)(id_out + first)) = (uint16)(0xffffffffu);
+    *((__global uint16*)(obj_out + first)) = (uint16)(0xffffffffu);
 }
 
 /* Whether the host's numeric-range checks (tbuffer/checks.py check_frame_range) must look
@@ -764,10 +764,14 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         return;
     int count = mini(TB_RESOLVE_RUN, n - first);
     ulong keys[TB_RESOLVE_RUN], any = 0;
-    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {  /* (past the last pixel: 0) */
-        keys[j] = j < count ? tbuffer[first + j] : 0;
+    if (count == TB_RESOLVE_RUN)                /* (a plain vector load, not a masked one) */
+        for (int j = 0; j < TB_RESOLVE_RUN; ++j)
+            keys[j] = tbuffer[first + j];
+    else
+        for (int j = 0; j < TB_RESOLVE_RUN; ++j)  /* (past the last pixel: 0) */
+            keys[j] = j < count ? tbuffer[first + j] : 0;
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j)
         any |= keys[j];
-    }
 #if !TB_FRAGMENTS
     if (any == 0) {                              /* background: no shading inputs needed */
         range_out[get_global_id(0)] = 0;

@@ -70,6 +70,11 @@ inline float16 gather16(const float* base, int16 index)
 {
 #if defined(__AVX512F__) && !TB_PORTABLE
     return __builtin_ia32_gathersiv16sf((float16)(0.0f), base, index, (ushort)0xffff, 4);
+#elif defined(__AVX2__) && !TB_PORTABLE
+    float8 all = as_float8((int8)(-1));          /* (AVX2: two 8-wide gathers, in registers) */
+    float8 lo = __builtin_ia32_gatherd_ps256((float8)(0.0f), base, index.lo, all, 4);
+    float8 hi = __builtin_ia32_gatherd_ps256((float8)(0.0f), base, index.hi, all, 4);
+    return __builtin_shufflevector(lo, hi, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
 #else
     FloatLanes out;
     IntLanes at = {index};
@@ -108,6 +113,10 @@ inline uint lane_mask(int16 m)
 {
 #if defined(__AVX512F__) && !TB_PORTABLE
     return (uint)__builtin_ia32_cmpd512_mask(m, (int16)(0), 4, (ushort)0xffff);  /* != 0 */
+#elif defined(__AVX2__) && !TB_PORTABLE
+    int16 t = m != 0;                            /* (AVX2: the sign bits of two halves) */
+    return (uint)__builtin_ia32_movmskps256(as_float8(t.lo))
+           | ((uint)__builtin_ia32_movmskps256(as_float8(t.hi)) << 8);
 #else
     IntLanes l = {m};
     uint mask = 0;
@@ -161,6 +170,9 @@ inline void gather_pairs(const float* pairs, int16 index, float16* x, float16* y
     float16 a = as_float16(lo), b = as_float16(hi);
     *x = __builtin_shufflevector(a, b, 0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
     *y = __builtin_shufflevector(a, b, 1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+#elif defined(__AVX2__) && !TB_PORTABLE
+    *x = gather16(pairs, 2 * index);             /* (AVX2: 8-wide gathers of x, then y) */
+    *y = gather16(pairs + 1, 2 * index);
 #else
     FloatLanes fx, fy;
     IntLanes at = {index};
