@@ -14,6 +14,11 @@
 #pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
 #include "tb_fast.h"
+#include "tb_lanes.h"
+
+#if TILE_BLOCK != 4
+#error "binning.cl tests a block's 4 x 4 tiles in one set of LANES (block_tiles)"
+#endif
 
 /* Conservative: false only if one oriented edge function is negative at every pixel
  * centre of the tile. E = a x + b y + c + e r: the linear part peaks at a corner, e r at
@@ -30,6 +35,35 @@ inline bool tile_may_cover(__global const TriSetup* ts, float4 corners, float2 r
             return false;
     }
     return true;
+}
+
+/* tile_may_cover for the tiles of one block (bx, by) inside the box (x_lo, y_lo, x_hi,
+ * y_hi), a tile per lane (lane 4 r + c: the block's row r, column c), with the same floats
+ * and operations, so the same verdicts: bit j of the result is lane j's (lanes outside
+ * the box: 0). One vector test instead of up to 16 scalar ones (the bars at 0.9c: 251
+ * triangles take the whole screen). */
+inline uint block_tiles(__global const TriSetup* ts, int bx, int by, int4 box,
+                        __global const float8* tile_table, int tiles_x)
+{
+    FloatLanes x_lo, x_hi, y_lo, y_hi, r_lo, r_hi;
+    uint inside = 0;
+    for (int j = 0; j < LANES; ++j) {
+        int tx = bx * TILE_BLOCK + j % TILE_BLOCK, ty = by * TILE_BLOCK + j / TILE_BLOCK;
+        bool in_box = tx >= box.x && tx <= box.z && ty >= box.y && ty <= box.w;
+        inside |= (uint)in_box << j;
+        float8 t = tile_table[in_box ? ty * tiles_x + tx : box.y * tiles_x + box.x];
+        x_lo.s[j] = t.s0, x_hi.s[j] = t.s1, y_lo.s[j] = t.s2, y_hi.s[j] = t.s3;
+        r_lo.s[j] = t.s4, r_hi.s[j] = t.s5;
+    }
+    int16 out = (int16)(0);
+    for (int k = 0; k < 3; ++k) {
+        float4 f = ts->edge[k];
+        float16 hi = max16(f.x * x_lo.v, f.x * x_hi.v) + max16(f.y * y_lo.v, f.y * y_hi.v) +
+                     f.z + max16(f.w * r_lo.v, f.w * r_hi.v);
+        float16 scale = absf(f.x) * x_hi.v + absf(f.y) * y_hi.v + absf(f.z) + absf(f.w) * r_hi.v;
+        out |= hi < -1e-5f * scale;
+    }
+    return ~lane_mask(out) & inside;
 }
 
 /* Bit j of the result: the j-th tile of a box of 2 to 64 tiles (row-major) may be covered. */
@@ -156,15 +190,12 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
             }
             if (!covers)
                 continue;
-            int ty_end = min(by * TILE_BLOCK + TILE_BLOCK - 1, box.w);
-            int tx_end = min(bx * TILE_BLOCK + TILE_BLOCK - 1, box.z);
-            for (int ty = max(by * TILE_BLOCK, box.y); ty <= ty_end; ++ty)
-                for (int tx = max(bx * TILE_BLOCK, box.x); tx <= tx_end; ++tx) {
-                    int tile = ty * tiles_x + tx;
-                    float8 t = tile_table[tile];
-                    if (tile_may_cover(ts, t.s0123, t.s45))
-                        add_entry(run, tile, i, lists);
-                }
+            /* its tiles in the box, row by row (the order of a tile-by-tile walk) */
+            for (uint t = block_tiles(ts, bx, by, box, tile_table, tiles_x); t != 0; t &= t - 1) {
+                int j = __builtin_ctz(t);
+                add_entry(run, (by * TILE_BLOCK + j / TILE_BLOCK) * tiles_x + bx * TILE_BLOCK +
+                          j % TILE_BLOCK, i, lists);
+            }
         }
     if (counting && kept)
         tile_masks[k] = mask;
