@@ -37,21 +37,17 @@ inline bool tile_may_cover(__global const TriSetup* ts, float4 corners, float2 r
     return true;
 }
 
-/* tile_may_cover for the tiles of one block (bx, by) inside the box (x_lo, y_lo, x_hi,
- * y_hi), a tile per lane (lane 4 r + c: the block's row r, column c), with the same floats
- * and operations, so the same verdicts: bit j of the result is lane j's (lanes outside
- * the box: 0). One vector test instead of up to 16 scalar ones (the bars at 0.9c: 251
- * triangles take the whole screen). */
-inline uint block_tiles(__global const TriSetup* ts, int bx, int by, int4 box,
-                        __global const float8* tile_table, int tiles_x)
+/* tile_may_cover on LANES entries of `table` at once (lane j: entry at.s[j], counted where
+ * bit j of `valid` is set; the others hold some valid entry), with the same floats and
+ * operations, so the same verdicts: bit j of the result is lane j's. One vector test
+ * instead of up to 16 scalar ones, for the blocks and tiles of large boxes (the bars at
+ * 0.9c: 251 triangles take the whole screen). */
+inline uint lanes_may_cover(__global const TriSetup* ts, __global const float8* table,
+                            IntLanes at, uint valid)
 {
     FloatLanes x_lo, x_hi, y_lo, y_hi, r_lo, r_hi;
-    uint inside = 0;
     for (int j = 0; j < LANES; ++j) {
-        int tx = bx * TILE_BLOCK + j % TILE_BLOCK, ty = by * TILE_BLOCK + j / TILE_BLOCK;
-        bool in_box = tx >= box.x && tx <= box.z && ty >= box.y && ty <= box.w;
-        inside |= (uint)in_box << j;
-        float8 t = tile_table[in_box ? ty * tiles_x + tx : box.y * tiles_x + box.x];
+        float8 t = table[at.s[j]];
         x_lo.s[j] = t.s0, x_hi.s[j] = t.s1, y_lo.s[j] = t.s2, y_hi.s[j] = t.s3;
         r_lo.s[j] = t.s4, r_hi.s[j] = t.s5;
     }
@@ -63,7 +59,39 @@ inline uint block_tiles(__global const TriSetup* ts, int bx, int by, int4 box,
         float16 scale = absf(f.x) * x_hi.v + absf(f.y) * y_hi.v + absf(f.z) + absf(f.w) * r_hi.v;
         out |= hi < -1e-5f * scale;
     }
-    return ~lane_mask(out) & inside;
+    return ~lane_mask(out) & valid;
+}
+
+/* The tiles of block (bx, by) inside the box (x_lo, y_lo, x_hi, y_hi) that triangle ts may
+ * cover: bit 4 r + c for the block's row r, column c (row-major, a tile-by-tile walk's
+ * order). */
+inline uint block_tiles(__global const TriSetup* ts, int bx, int by, int4 box,
+                        __global const float8* tile_table, int tiles_x)
+{
+    IntLanes at;
+    uint inside = 0;
+    for (int j = 0; j < LANES; ++j) {
+        int tx = bx * TILE_BLOCK + j % TILE_BLOCK, ty = by * TILE_BLOCK + j / TILE_BLOCK;
+        bool in_box = tx >= box.x && tx <= box.z && ty >= box.y && ty <= box.w;
+        inside |= (uint)in_box << j;
+        at.s[j] = in_box ? ty * tiles_x + tx : box.y * tiles_x + box.x;
+    }
+    return lanes_may_cover(ts, tile_table, at, inside);
+}
+
+/* Blocks j0 .. j0 + LANES - 1 (of `count`, row-major, `width` a row) of the box's `blocks`
+ * (first block column and row in x, y) that triangle ts may cover, as bits. */
+inline uint box_blocks(__global const TriSetup* ts, int4 blocks, int width, int count, int j0,
+                       __global const float8* block_table, int blocks_x)
+{
+    IntLanes at;
+    uint valid = 0;
+    for (int j = 0; j < LANES; ++j) {
+        int b = mini(j0 + j, count - 1);
+        valid |= (uint)(j0 + j < count) << j;
+        at.s[j] = (blocks.y + b / width) * blocks_x + blocks.x + b % width;
+    }
+    return lanes_may_cover(ts, block_table, at, valid);
 }
 
 /* Bit j of the result: the j-th tile of a box of 2 to 64 tiles (row-major) may be covered. */
@@ -174,29 +202,25 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
     }
     int blocks_x = (tiles_x + TILE_BLOCK - 1) / TILE_BLOCK;
     int4 blocks = box / TILE_BLOCK;     /* the blocks the box meets */
-    bool kept = (blocks.z - blocks.x + 1) * (blocks.w - blocks.y + 1) <= 64;
+    int width = blocks.z - blocks.x + 1, count = width * (blocks.w - blocks.y + 1);
+    bool kept = count <= 64;
     ulong mask = kept && !counting ? tile_masks[k] : 0;
-    int j = 0;
-    for (int by = blocks.y; by <= blocks.w; ++by)
-        for (int bx = blocks.x; bx <= blocks.z; ++bx, ++j) {
-            bool covers;
-            if (kept && !counting) {
-                covers = (mask >> j) & 1;
-            } else {
-                float8 b = block_table[by * blocks_x + bx];
-                covers = tile_may_cover(ts, b.s0123, b.s45);
-                if (kept && covers)             /* (then j < 64) */
-                    mask |= (ulong)1 << j;
-            }
-            if (!covers)
-                continue;
+    for (int j0 = 0; j0 < count; j0 += LANES) {
+        uint covers = kept && !counting ? (uint)(mask >> j0) & 0xffffu
+                      : box_blocks(ts, blocks, width, count, j0, block_table, blocks_x);
+        if (kept && counting)                   /* (then j0 < 64) */
+            mask |= (ulong)covers << j0;
+        for (; covers != 0; covers &= covers - 1) {
+            int j = j0 + __builtin_ctz(covers);
+            int bx = blocks.x + j % width, by = blocks.y + j / width;
             /* its tiles in the box, row by row (the order of a tile-by-tile walk) */
             for (uint t = block_tiles(ts, bx, by, box, tile_table, tiles_x); t != 0; t &= t - 1) {
-                int j = __builtin_ctz(t);
-                add_entry(run, (by * TILE_BLOCK + j / TILE_BLOCK) * tiles_x + bx * TILE_BLOCK +
-                          j % TILE_BLOCK, i, lists);
+                int q = __builtin_ctz(t);
+                add_entry(run, (by * TILE_BLOCK + q / TILE_BLOCK) * tiles_x + bx * TILE_BLOCK +
+                          q % TILE_BLOCK, i, lists);
             }
         }
+    }
     if (counting && kept)
         tile_masks[k] = mask;
 }
