@@ -214,7 +214,8 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
             int j = j0 + __builtin_ctz(covers);
             int bx = blocks.x + j % width, by = blocks.y + j / width;
             /* its tiles in the box, row by row (the order of a tile-by-tile walk) */
-            for (uint t = block_tiles(ts, bx, by, box, tile_table, tiles_x); t != 0; t &= t - 1) {
+            uint t = block_tiles(ts, bx, by, box, tile_table, tiles_x);
+            for (; t != 0; t &= t - 1) {
                 int q = __builtin_ctz(t);
                 add_entry(run, (by * TILE_BLOCK + q / TILE_BLOCK) * tiles_x + bx * TILE_BLOCK +
                           q % TILE_BLOCK, i, lists);

@@ -61,8 +61,9 @@ inline bool any16(int16 m)
 
 /* Lanes (pixel centres) that triangle `ts` covers, with their hit distances in *s, for
  * half a row (8 lanes): on AVX2 a 16-lane comparison's mask is packed into bytes and
- * unpacked again for every select, an 8-lane one is a register (raster -17% at the teapot, -26% at the bars at 0.9c, in one process).
- * Without branches: a mispredicted "no lane inside" costs more than the division. */
+ * unpacked again for every select, an 8-lane one stays a register (raster -17% at the
+ * teapot, -26% at the bars at 0.9c, measured in one process). Without branches: a
+ * mispredicted "no lane inside" costs more than the division. */
 inline int8 triangle_hits(const TriSetup* ts, float num, float8 x, float y, float8 r,
                           float8* s)
 {

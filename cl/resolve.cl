@@ -710,7 +710,9 @@ inline void store_background(__constant const View* view, int pix, __global floa
 }
 
 /* The same for a whole run of TB_RESOLVE_RUN pixels from `first` (a multiple of 16: every
- * plane starts 64-byte aligned, resolve.py), in float16 stores. */
+ * plane starts 64-byte aligned, resolve.py), in float16 stores. Plain stores, not streaming
+ * ones: the host block is recycled and stays in the cache (on the AMD VM, streaming stores
+ * of a 512x512 frame's planes took 1.7x as long, and resolve 20-25% longer). */
 inline void store_background_run(__constant const View* view, int first, __global float* rgb,
                                  __global float* t_out, __global float* z_out,
                                  __global uint* id_out, __global uint* obj_out,
