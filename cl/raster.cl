@@ -228,16 +228,17 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
     int lanes = min(TILE_W, W - x0);
     for (int j = 0; j < rows; ++j) {
         float16 row_s = (float16)(best_s[j][0], best_s[j][1]);
-        if (!any16(row_s < INFINITY))
+        /* the row's hit lanes as bits, then only those (a branch per lane mispredicts) */
+        uint hits = lane_mask(row_s < INFINITY) & ((1u << lanes) - 1u);
+        if (hits == 0)
             continue;
         float s_out[16];
         uint t_out[16];
         vstore16(row_s, 0, s_out);
         vstore16((uint16)(best_tri[j][0], best_tri[j][1]), 0, t_out);
         int pixel = (y0 + j) * W + x0;
-        for (int i = 0; i < lanes; ++i) {
-            if (!(s_out[i] < INFINITY))
-                continue;
+        for (; hits != 0; hits &= hits - 1u) {
+            int i = __builtin_ctz(hits);
             ulong key = ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i];
             if (!sole)
                 atom_max(&tbuffer[pixel + i], key);
