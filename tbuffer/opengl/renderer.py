@@ -31,6 +31,11 @@ TILE_GRID = 8             # tiles a side of a wide box's grid (tile_grid)
 TILE_MIN = 64             # pixels: a wider box is drawn as tiles (glsl/visibility.vert)
 PIXELS_PER_VERTEX = 15    # (tile_grid; measured on llvmpipe)
 POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
+POINT_BOX = 32            # pixels: the compacted point path draws a box this wide whole,
+POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl)
+ROW_BYTES = 6 * 16        # a setup row of the compacted point path (tb_compact.glsl ROW_VEC4S)
+GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
+MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
@@ -180,12 +185,16 @@ class GLRenderer:
 
     backend = BACKEND
 
-    def __init__(self, context=None, webgl_subset: bool = False):
+    def __init__(self, context=None, webgl_subset: bool = False, compacted: bool | None = None):
         """webgl_subset: build every shader as GLSL ES 3.00, as a WebGL2 page would (the
         float hit distance for T and Z, no double): the check that the shaders keep to the
-        browser's subset."""
+        browser's subset. compacted: the visibility pass's compacted point path (compute
+        shaders, desktop GL 4.3; default: unless webgl_subset), else the page's point and
+        quad paths; the same image either way."""
         self.webgl_subset = webgl_subset
         self.ctx = context or create_context()
+        self.compacted = (not webgl_subset and self.ctx.version_code >= 430
+                          if compacted is None else compacted)
         make_current(self.ctx)
         keep_freed_heap(self.ctx)
         self._programs: dict = {}
@@ -200,7 +209,10 @@ class GLRenderer:
         self.tex_width = min(TEX_WIDTH, max_size)
         self.max_rows = max_size
         # the point path's widest point (WebGL2 guarantees 1, browsers give 64 and more)
-        self.point_max = float(min(POINT_MAX, self.ctx.info.get("GL_POINT_SIZE_RANGE", (1, 1))[1]))
+        widest = self.ctx.info.get("GL_POINT_SIZE_RANGE", (1, 1))[1]
+        self.point_max = float(min(POINT_MAX, widest))
+        self.point_box = int(min(POINT_BOX, widest - 1))      # (a box's point: + 0.5)
+        self.point_tile = min(POINT_TILE, self.point_box)
         self.batch_device = self.device_name
 
     @property
@@ -227,6 +239,35 @@ class GLRenderer:
                 raise DeviceError(f"the opengl backend's shaders {vertex}/{fragment} did not "
                                   f"build on {self.device_name}: {e}") from None
         return self._programs[key]
+
+    def _compute(self, name: str, **defines):
+        """The compute program of glsl/<name> (desktop GL 4.3), built once per set of defines."""
+        defines = {"TB_TEX_WIDTH": self.tex_width, "TB_COMPUTE": 1,
+                   "TB_GROUP_SIZE": GROUP_SIZE, **self._point_defines, **defines}
+        key = (name, tuple(sorted(defines.items())))
+        if key not in self._programs:
+            try:
+                self._programs[key] = self.ctx.compute_shader(
+                    program_source(name, defines, DESKTOP_HEADER))
+            except Exception as e:
+                raise DeviceError(f"the opengl backend's shader {name} did not build on "
+                                  f"{self.device_name}: {e}") from None
+        return self._programs[key]
+
+    def _storage(self, name: str, size: int):
+        """A buffer of at least `size` bytes, kept (grown by doubling) between frames."""
+        buffers = self.__dict__.setdefault("_buffers", {})
+        old = buffers.get(name)
+        if old is not None and old.size >= size:
+            return old
+        grown = max(size, 2 * old.size if old is not None else 0, 16)
+        if old is not None:
+            vaos = self.__dict__.get("_vaos", {})
+            for key in [k for k in vaos if k[1] == id(old)]:   # (ids are reused)
+                vaos.pop(key).release()
+            old.release()
+        buffers[name] = self.ctx.buffer(reserve=grown)
+        return buffers[name]
 
     def _rows_texture(self, name: str, rows: np.ndarray):
         data, (w, h) = row_texture_data(rows, self.tex_width)
@@ -473,13 +514,27 @@ class GLRenderer:
         fbo.viewport = (0, 0, basis.width, basis.height)
         fbo.color_mask = (True, True, False, False)
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
-        self.last_path, self.last_tile_grid = "points", 1
+        self.last_path, self.last_tile_grid = "compacted" if self.compacted else "points", 1
         if not n:
             return
         textures = {"u_records": "records", "u_frames": "frames"}
+        if self.compacted:
+            points = self._compacted_points(n, basis, sample, textures)
+            fbo.use()
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
+        if self.compacted:
+            if points is not None:
+                prog = self._program("visibility_compact.vert", "visibility.frag",
+                                     header=DESKTOP_HEADER, **self._point_defines)
+                self._view_uniforms(prog, basis, sample)
+                set_uniform(prog, "u_triangles", n)
+                self._storage("setup_rows", 0).bind_to_storage_buffer(0)
+                buffer, count = points
+                self._point_vao(prog, buffer).render(moderngl.POINTS, vertices=count)
+            ctx.disable(moderngl.DEPTH_TEST)
+            return
         points = self._program("visibility_points.vert", "visibility.frag")
         self._setup_uniforms(points, basis, sample, n, textures)
         set_uniform(points, "u_point_max", self.point_max)
@@ -502,6 +557,83 @@ class GLRenderer:
             set_uniform(prog, "u_triangles", n)
             self._vao(prog, rows).render(moderngl.TRIANGLES, vertices=6 * grid ** 2, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
+
+    @property
+    def _point_defines(self) -> dict:
+        return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile}
+
+    def _compacted_points(self, n: int, basis, sample, textures):
+        """The compacted point path's list (glsl/tb_compact.glsl), in draw order: the setup
+        of every triangle in a compute pass (setup.comp: its row, how many points it
+        needs: 0 dropped, 1 its box, or its box's tiles), and for the wide boxes' tiles two
+        compute passes (wide_tiles.comp: count the tiles the conservative edge test keeps,
+        then write them); the host lays out the list by prefix sums of the counts, and
+        writes the boxes drawn whole itself. Dropped triangles and tiles never reach the
+        rasterizer. Returns (buffer of uvec2 draw slot and tile, count), or None when
+        nothing is drawn."""
+        import moderngl
+        ctx = self.ctx
+        rows = self._storage("setup_rows", n * ROW_BYTES)
+        counts = self._storage("point_counts", n * 4)
+        setup = self._compute("setup.comp")
+        self._setup_uniforms(setup, basis, sample, n, textures)
+        rows.bind_to_storage_buffer(0)
+        counts.bind_to_storage_buffer(1)
+        dispatch(setup, n)
+        ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
+        count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
+        wide = np.flatnonzero(count > 1)
+        if len(wide):
+            count[wide] = self._wide_tiles(wide, basis, sample)
+        ends = np.cumsum(count)
+        total = int(ends[-1]) if n else 0
+        if not total:
+            return None
+        whole = np.flatnonzero(count == 1)
+        if len(wide):
+            whole = whole[~np.isin(whole, wide, assume_unique=True)]
+        entries = np.zeros((total, 2), np.uint32)
+        entries[ends[whole] - 1, 0] = whole
+        points = self._storage("points", total * 8)
+        points.write(entries.tobytes())
+        kept = wide[count[wide] > 0]
+        if len(kept):
+            self._wide_tiles(kept, basis, sample, first=ends[kept] - count[kept], points=points)
+        return points, total
+
+    def _wide_tiles(self, slots: np.ndarray, basis, sample, first=None, points=None):
+        """wide_tiles.comp over the wide boxes of these draw slots: without `first`, the
+        number of each one's tiles the edge test keeps; with it, those tiles written into
+        `points` from first[w] on."""
+        import moderngl
+        write = first is not None
+        prog = self._compute("wide_tiles.comp", TB_WRITE=int(write))
+        self._view_uniforms(prog, basis, sample)
+        set_uniform(prog, "u_wide", len(slots))
+        wide = self._storage("wide_slots", len(slots) * 4)
+        wide.write(slots.astype(np.uint32).tobytes())
+        kept = self._storage("wide_kept", len(slots) * 4)
+        kept.write(np.zeros(len(slots), np.uint32).tobytes())
+        self._storage("setup_rows", 0).bind_to_storage_buffer(0)
+        wide.bind_to_storage_buffer(1)
+        kept.bind_to_storage_buffer(2)
+        if write:
+            starts = self._storage("wide_first", len(slots) * 4)
+            starts.write(np.asarray(first, np.uint32).tobytes())
+            starts.bind_to_storage_buffer(3)
+            points.bind_to_storage_buffer(4)
+        dispatch(prog, len(slots) * GROUP_SIZE)         # a work group per box
+        self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
+        if not write:
+            return np.frombuffer(kept.read(size=len(slots) * 4), np.uint32)
+
+    def _point_vao(self, prog, points):
+        """The compacted point path's vertex array: a uvec2 (draw slot, tile) per point."""
+        cache = self.__dict__.setdefault("_vaos", {})
+        key = (id(prog), id(points))
+        if key not in cache:
+            cache[key] = self.ctx.vertex_array(prog, [(points, "2u4", "a_point")])
+        return cache[key]
 
     SETUP_BOX = slice(16, 20)     # a_box's floats in a setup row (SETUP_FORMAT)
     SETUP_DILATED = 27            # a_corner2.z: 1 where the dilated image is drawn
@@ -612,6 +744,14 @@ def tile_grid(rows, triangles: int) -> int:
     wide = (size.max(axis=1) > TILE_MIN) & (row[:, GLRenderer.SETUP_DILATED] == 0)
     pixels = float((size[wide, 0] * size[wide, 1]).sum())
     return TILE_GRID if pixels > PIXELS_PER_VERTEX * 6 * TILE_GRID ** 2 * triangles else 1
+
+
+def dispatch(program, invocations: int) -> None:
+    """Run a compute program (GROUP_SIZE invocations a group) over `invocations`, in two
+    dimensions where one would pass MAX_GROUPS (glsl/tb_compact.glsl invocation_index)."""
+    groups = -(-invocations // GROUP_SIZE)
+    rows = -(-groups // MAX_GROUPS)
+    program.run(group_x=-(-groups // rows), group_y=rows)
 
 
 def view_uniform_values(basis: CameraBasis, sample) -> dict:

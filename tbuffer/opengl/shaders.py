@@ -44,7 +44,12 @@ SETUP_VARYINGS = ("t_edge0", "t_edge1", "t_edge2", "t_den", "t_box", "t_num", "t
 
 # Files a stage's source starts with after tb_common.glsl (GLSL has no #include)
 STAGE_INCLUDES = {"resolve.frag": ("tb_spectral.glsl",), "setup.vert": ("tb_setup.glsl",),
-                  "visibility_points.vert": ("tb_setup.glsl",)}
+                  "visibility_points.vert": ("tb_setup.glsl",),
+                  "visibility.vert": ("tb_tiles.glsl",),
+                  # the desktop's compacted point path (compute shaders: not in WebGL2)
+                  "setup.comp": ("tb_setup.glsl", "tb_compact.glsl"),
+                  "wide_tiles.comp": ("tb_tiles.glsl", "tb_compact.glsl"),
+                  "visibility_compact.vert": ("tb_compact.glsl",)}
 
 
 def program_source(stage: str, defines: dict | None = None,
