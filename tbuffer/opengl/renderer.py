@@ -32,7 +32,8 @@ TILE_MIN = 64             # pixels: a wider box is drawn as tiles (glsl/visibili
 PIXELS_PER_VERTEX = 15    # (tile_grid; measured on llvmpipe)
 POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
 POINT_BOX = 32            # pixels: the compacted point path draws a box this wide whole,
-POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl)
+POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl),
+TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
 ROW_BYTES = 6 * 16        # a setup row of the compacted point path (tb_compact.glsl ROW_VEC4S)
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
@@ -213,6 +214,7 @@ class GLRenderer:
         self.point_max = float(min(POINT_MAX, widest))
         self.point_box = int(min(POINT_BOX, widest - 1))      # (a box's point: + 0.5)
         self.point_tile = min(POINT_TILE, self.point_box)
+        self.tile_split = TILE_SPLIT
         self.batch_device = self.device_name
 
     @property
@@ -560,7 +562,8 @@ class GLRenderer:
 
     @property
     def _point_defines(self) -> dict:
-        return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile}
+        return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
+                "TB_TILE_SPLIT": self.tile_split}
 
     def _compacted_points(self, n: int, basis, sample, textures):
         """The compacted point path's list (glsl/tb_compact.glsl), in draw order: the setup

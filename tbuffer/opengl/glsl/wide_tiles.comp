@@ -1,7 +1,7 @@
 /* The desktop's tiles of wide boxes (renderer.py _visibility_compacted), a compute pass:
  * one work group per triangle whose box is wider than TB_POINT_BOX (draw slot
  * slots[w]), its invocations looping over the box's tiles (tb_compact.glsl) with the
- * conservative edge test of cl/binning.cl. TB_WRITE 0 counts the tiles kept; TB_WRITE 1
+ * conservative edge test of cl/binning.cl, first on blocks of tiles. TB_WRITE 0 counts the tiles kept; TB_WRITE 1
  * writes them, (draw slot, tile), from points[first[w]] on, in any order within the
  * triangle: its tiles are disjoint on whole pixels, and where two points' squares overlap
  * they give the same fragments of one triangle, so the image does not depend on it. */
@@ -15,6 +15,15 @@ layout(std430, binding = 4) writeonly buffer Points { uvec2 points[]; };
 #endif
 uniform int u_wide;
 
+/* The conservative edge test of the tile of pixels with borders b (point_tile's) */
+bool tile_kept(vec4 b, vec4 e0, vec4 e1, vec4 e2)
+{
+    vec4 tile = vec4(b.x, b.z - 1.0, b.y, b.w - 1.0);              /* pixel indices */
+    vec2 r = tile_r(tile);
+    return edge_may_cover(e0, tile, r) && edge_may_cover(e1, tile, r) &&
+           edge_may_cover(e2, tile, r);
+}
+
 void main()
 {
     uint w = gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x;
@@ -23,19 +32,28 @@ void main()
     uint j = slots[w], row = ROW_VEC4S * j;
     vec4 box = rows[row + 4u], e0 = rows[row], e1 = rows[row + 1u], e2 = rows[row + 2u];
     ivec2 grid = point_grid(box);
+    /* the tiles in blocks of TB_TILE_SPLIT x TB_TILE_SPLIT, each block tested first: a
+     * block the test rules out holds no pixel the exact test keeps */
+    ivec2 blocks = (grid + TB_TILE_SPLIT - 1) / TB_TILE_SPLIT;
     uint count = 0u;
-    for (int t = int(gl_LocalInvocationID.x); t < grid.x * grid.y; t += TB_GROUP_SIZE) {
-        vec4 b = point_tile(box, t);
-        vec4 tile = vec4(b.x, b.z - 1.0, b.y, b.w - 1.0);          /* pixel indices */
-        vec2 r = tile_r(tile);
-        if (edge_may_cover(e0, tile, r) && edge_may_cover(e1, tile, r) &&
-            edge_may_cover(e2, tile, r)) {
+    for (int c = int(gl_LocalInvocationID.x); c < blocks.x * blocks.y; c += TB_GROUP_SIZE) {
+        ivec2 lo = TB_TILE_SPLIT * ivec2(c % blocks.x, c / blocks.x);
+        ivec2 hi = min(lo + TB_TILE_SPLIT, grid);
+        vec4 block = vec4(point_tile(box, lo.y * grid.x + lo.x).xy,
+                          point_tile(box, (hi.y - 1) * grid.x + hi.x - 1).zw);
+        if (!tile_kept(block, e0, e1, e2))
+            continue;
+        for (int y = lo.y; y < hi.y; y++)
+            for (int x = lo.x; x < hi.x; x++) {
+                int t = y * grid.x + x;
+                if (tile_kept(point_tile(box, t), e0, e1, e2)) {
 #if TB_WRITE
-            points[first[w] + atomicAdd(kept[w], 1u)] = uvec2(j, uint(t));
+                    points[first[w] + atomicAdd(kept[w], 1u)] = uvec2(j, uint(t));
 #else
-            count++;
+                    count++;
 #endif
-        }
+                }
+            }
     }
 #if !TB_WRITE
     if (count != 0u)
