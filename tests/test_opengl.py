@@ -78,8 +78,11 @@ def test_builtin_scenes_agree_with_the_opencl_tbuffer(gl, renderer, name):
 def test_the_teapot_agrees_at_speed(gl, renderer, beta):
     scene = tbuffer.load_scene("teapot", width=200, height=150, beta=beta)
     img = gl.render(scene)
-    assert img.info["visibility_path"] == "points"      # every bound fits in a point
+    assert img.info["visibility_path"] == "compacted"   # (desktop GL: compute shaders)
     assert_agrees(img, renderer.render(scene), f"opengl_teapot_{beta}")
+    drawn = draw_paths(gl).render(scene)
+    assert drawn.info["visibility_path"] == "points"    # every bound fits in a point
+    assert_same_bits(drawn, img)
 
 
 def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path, webgl2):
@@ -92,9 +95,10 @@ def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path, web
                         frames=[ship([0.7, 0.2, 0.3], "wall")],
                         objects=[plane([0.0, 0.0, -6.0], [40.0, 40.0], frame="wall",
                                        normal=[0.2, 0.1, 1.0], divisions=6)])
-    img = gl.render(scene)
+    img = draw_paths(gl).render(scene)
     assert img.info["visibility_path"] == "quads"
     assert_agrees(img, renderer.render(scene), "opengl_quads")
+    assert_same_bits(gl.render(scene), img)             # the compacted point path's tiles
     page = render_in_webgl2(webgl2, scene)          # the page's quad path too
     assert_agrees(page, renderer.render(scene), "webgl_page_quads")
 
@@ -106,18 +110,99 @@ def test_tiled_wide_boxes_give_the_same_image_bit_for_bit(gl, renderer, monkeypa
     channel equals the box-whole draw's bit for bit, and the image agrees with OpenCL."""
     from tbuffer.opengl import renderer as gl_renderer
     scene = tbuffer.load_scene("bars", beta=(0.9, 0.0, 0.0), width=160, height=120)
+    drawn = draw_paths(gl)
     monkeypatch.setattr(gl_renderer, "PIXELS_PER_VERTEX", 0)    # the tiles, whatever the cost
-    tiled = gl.render(scene)
-    assert (gl.last_path, gl.last_tile_grid) == ("quads", gl_renderer.TILE_GRID)
+    tiled = drawn.render(scene)
+    assert (drawn.last_path, drawn.last_tile_grid) == ("quads", gl_renderer.TILE_GRID)
     monkeypatch.setattr(gl_renderer, "TILE_GRID", 1)            # each box whole
-    whole = gl.render(scene)
-    assert (gl.last_path, gl.last_tile_grid) == ("quads", 1)
-    for name in ("rgb", "t", "z", "prim_id", "obj_id"):
-        a, b = getattr(tiled, name), getattr(whole, name)
-        assert np.array_equal(a.view(np.uint32), b.view(np.uint32)), name
-    assert np.array_equal(tiled.extra["D"].view(np.uint32), whole.extra["D"].view(np.uint32))
+    whole = drawn.render(scene)
+    assert (drawn.last_path, drawn.last_tile_grid) == ("quads", 1)
+    assert_same_bits(tiled, whole)
     assert tiled.covered.mean() > 0.05
     assert_agrees(tiled, renderer.render(scene), "opengl_tiles")
+
+
+def draw_paths(gl) -> tbuffer.GLRenderer:
+    """A renderer on gl's context with the page's visibility paths (points, or quads where
+    a bound is wider than a point) instead of the desktop's compacted point path."""
+    return tbuffer.GLRenderer(context=gl.ctx, compacted=False)
+
+
+def assert_same_bits(a, b):
+    """Every channel of two images equal bit for bit."""
+    for name in ("rgb", "t", "z", "prim_id", "obj_id"):
+        assert np.array_equal(getattr(a, name).view(np.uint32),
+                              getattr(b, name).view(np.uint32)), name
+    assert np.array_equal(a.extra["D"].view(np.uint32), b.extra["D"].view(np.uint32)), "D"
+
+
+# (point_box, point_tile, tile_split): the default, and tiny tiles in partial blocks, so
+# that nearly every box is tiled and most grids end in part-filled rows and blocks
+POINT_LISTS = [None, (3, 2, 3)]
+
+
+@pytest.mark.parametrize("tiles", POINT_LISTS, ids=["default", "tiny tiles"])
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("bars", (0.9, 0.0, 0.0)),
+                                        ("spheres", None), ("textured", None),
+                                        ("doppler_lamps", None)])
+def test_the_compacted_point_path_gives_the_draw_paths_image(gl, name, beta, tiles):
+    """The desktop's compacted point path (compute setup, the wide boxes' tiles by the
+    conservative edge test, only kept points drawn: renderer.py _compacted_points) gives
+    the page's paths' image bit for bit, in every channel, whatever the tile sizes."""
+    scene = tbuffer.load_scene(name, width=160, height=120, beta=beta)
+    compacted = tbuffer.GLRenderer(context=gl.ctx)
+    if tiles:
+        compacted.point_box, compacted.point_tile, compacted.tile_split = tiles
+    img = compacted.render(scene)
+    assert img.info["visibility_path"] == "compacted"
+    assert_same_bits(img, draw_paths(gl).render(scene))
+    assert img.covered.mean() > 0.01
+
+
+def test_only_kept_triangles_reach_the_rasterizer(gl):
+    """The compacted list holds one point per triangle the setup keeps: as many as the
+    setup pass of the quad path (setup.vert, transform feedback) gives non-empty boxes;
+    the spheres' back faces and the triangles off screen are left out."""
+    import moderngl
+    scene = tbuffer.load_scene("spheres", width=160, height=120)
+    compacted = tbuffer.GLRenderer(context=gl.ctx)
+    compacted.render(scene)
+    drawn = draw_paths(gl)
+    drawn.render(scene)
+    p = drawn.scenes.prepare(scene)
+    n = p.triangle_count
+    setup = drawn._program("setup.vert", None, varyings=drawn.SETUP_VARYINGS)
+    drawn._setup_uniforms(setup, p.basis, (0.5, 0.5), n, {"u_records": "records",
+                                                          "u_frames": "frames"})
+    rows = drawn._setup_rows(n)
+    drawn._vao(setup).transform(rows, moderngl.POINTS, vertices=n)
+    box = np.frombuffer(rows.read(), np.float32).reshape(n, -1)[:, drawn.SETUP_BOX]
+    kept = int((box[:, 2] > box[:, 0]).sum())
+    assert (box[:, 2:] - box[:, :2]).max() <= compacted.point_box     # no tiles here
+    assert 0 < compacted.last_points == kept < n / 2
+
+
+def test_compute_passes_wider_than_one_dispatch_row(gl, monkeypatch):
+    """A compute pass over more work groups than a dispatch takes a side runs in two
+    dimensions (renderer.py dispatch, tb_compact.glsl invocation_index): the same image."""
+    from tbuffer.opengl import renderer as gl_renderer
+    scene = tbuffer.load_scene("bars", width=160, height=120, beta=(0.9, 0.0, 0.0))
+    one_row = tbuffer.GLRenderer(context=gl.ctx).render(scene)
+    monkeypatch.setattr(gl_renderer, "MAX_GROUPS", 3)
+    runs = []
+
+    class Recording:
+        def __init__(self, prog):
+            self.prog = prog
+
+        def run(self, group_x, group_y):
+            runs.append((group_x, group_y))
+            self.prog.run(group_x=group_x, group_y=group_y)
+
+    dispatch = gl_renderer.dispatch
+    monkeypatch.setattr(gl_renderer, "dispatch", lambda prog, k: dispatch(Recording(prog), k))
+    assert_same_bits(tbuffer.GLRenderer(context=gl.ctx).render(scene), one_row)
+    assert runs and all(x <= 3 for x, _ in runs) and max(y for _, y in runs) > 1
 
 
 @pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("doppler_lamps", None),
@@ -198,10 +283,14 @@ def test_coplanar_duplicates_resolve_to_the_larger_index(gl, renderer, tmp_path)
     """Four copies of one plane: every covered pixel shows the last copy's triangle (equal
     keys: the larger index), as the OpenCL key's tie-break."""
     scene = scene_from_toml(DUPLICATES, tmp_path)
-    img, ref = gl.render(scene), renderer.render(scene)
-    assert img.covered.sum() > 500
-    assert np.all(img.obj_id[img.covered] == 3)
-    np.testing.assert_array_equal(img.prim_id, ref.prim_id)
+    ref = renderer.render(scene)
+    tiny = tbuffer.GLRenderer(context=gl.ctx)           # the copies' boxes in many tiles
+    tiny.point_box, tiny.point_tile, tiny.tile_split = POINT_LISTS[1]
+    for r in (gl, draw_paths(gl), tiny):
+        img = r.render(scene)
+        assert img.covered.sum() > 500
+        assert np.all(img.obj_id[img.covered] == 3)
+        np.testing.assert_array_equal(img.prim_id, ref.prim_id)
 
 
 def test_exr_has_the_opencl_channels(gl, tmp_path):

@@ -517,6 +517,7 @@ class GLRenderer:
         fbo.color_mask = (True, True, False, False)
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
         self.last_path, self.last_tile_grid = "compacted" if self.compacted else "points", 1
+        self.last_points = 0            # (the compacted point path's points drawn)
         if not n:
             return
         textures = {"u_records": "records", "u_frames": "frames"}
@@ -534,6 +535,7 @@ class GLRenderer:
                 set_uniform(prog, "u_triangles", n)
                 self._storage("setup_rows", 0).bind_to_storage_buffer(0)
                 buffer, count = points
+                self.last_points = count
                 self._point_vao(prog, buffer).render(moderngl.POINTS, vertices=count)
             ctx.disable(moderngl.DEPTH_TEST)
             return
