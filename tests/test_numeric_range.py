@@ -157,17 +157,22 @@ def test_an_object_collapsed_by_float32_is_a_clear_error_not_an_infinite_channel
         renderer.render(scene)
 
 
-def test_the_screened_frames_refuse_the_same_scenes(tmp_path, monkeypatch):
+@pytest.mark.parametrize("backend", ["opencl", "opengl"])
+def test_the_screened_frames_refuse_the_same_scenes(tmp_path, monkeypatch, request, backend):
     """The T-Buffer reads the channels for its range checks only where its resolve kernel
-    flagged a pixel or the Z bound grew past the kernel's (checks.check_frame_range,
-    screened): after frames of a scene in range, which skip the channels, the same
-    renderer still refuses each scene out of range, with the message the full checks give;
-    and with the kernel's Z bound already the scene's own (as after a frame of it), the
-    flags of non-finite T and Z alone refuse the scenes that need them."""
+    (the OpenGL back end: its resolve pass, on desktop GL) flagged a pixel or the Z bound
+    grew past the kernel's (checks.check_frame_range, screened): after frames of a scene in
+    range, which skip the channels, the same renderer still refuses each scene out of
+    range, with the message the full checks give; and with the kernel's Z bound already
+    the scene's own (as after a frame of it), the flags of non-finite T and Z alone refuse
+    the scenes that need them."""
     import tbuffer
     from tbuffer import checks
     from tbuffer.camera import imaging_times
-    r = tbuffer.Renderer()
+    if backend == "opencl":
+        r = tbuffer.Renderer()
+    else:
+        r = tbuffer.GLRenderer(context=request.getfixturevalue("gl").ctx)
     (tmp_path / "near").mkdir()
     near = penrose(tmp_path / "near")
     scans = []
@@ -195,8 +200,11 @@ def test_the_screened_frames_refuse_the_same_scenes(tmp_path, monkeypatch):
                             camera=camera((0.0, 0.0, 885107424.0), (0.0, 0.0, -2.0),
                                           width=1, height=3),
                             objects=[sphere([0.0, 0.0, -2.0])])
-    for scene, message in ((slow, r"emission time is beyond the float32 range"),
-                           (collapsed, r"float32 range: object 0 \(sphere\) is seen from")):
+    cases = [(slow, r"emission time is beyond the float32 range"),
+             (collapsed, r"float32 range: object 0 \(sphere\) is seen from")]
+    if backend == "opengl":     # (its Z is computed in double there: finite, nothing to refuse)
+        cases = cases[:1]
+    for scene, message in cases:
         r.render(near)
         with pytest.raises(SceneError, match=message):
             r.render(scene)

@@ -196,6 +196,12 @@ class GLRenderer:
         self.ctx = context or create_context()
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430
                           if compacted is None else compacted)
+        # the resolve pass's screening for the range checks (desktop: a storage buffer), as
+        # the OpenCL resolve kernel's: it flags surface pixels with Z below this (twice the
+        # last frame's bound: the first frame, +inf, flags them all)
+        self.screens_range = not webgl_subset
+        self._range_z = np.float32(np.inf)
+        self._range_flag = None
         make_current(self.ctx)
         keep_freed_heap(self.ctx)
         self._programs: dict = {}
@@ -431,9 +437,13 @@ class GLRenderer:
         rgb = colour[..., :3] if len(passes) == 1 else \
             (rgb_sum / (len(times) * p.spp)).astype(np.float32)
         img = self._image(p, t_from, key, colour, rgb)
-        # the numeric range, as the OpenCL T-Buffer's (the same rasterization in float32)
-        check_frame_range(p.scene, p.vertex_extents, times, img.t, img.z, img.obj_id,
-                          linear=False, remedy=RANGE_REMEDY)
+        # the numeric range, as the OpenCL T-Buffer's (the same rasterization in float32),
+        # the channels read only where the last pass's screening flagged a pixel
+        screened = None if self._range_flag is None else (self._range_flag, self._range_z)
+        z_bound = check_frame_range(p.scene, p.vertex_extents, times, img.t, img.z,
+                                    img.obj_id, linear=False, remedy=RANGE_REMEDY,
+                                    screened=screened)
+        self._range_z = np.float32(min(2.0 * z_bound, np.finfo(np.float32).max))
         img.info.update({"samples": len(times), "spp": p.spp, "visibility_path": self.last_path,
                          "imaging_times": [float(t) for t in times]})
         timings["channels"] += time.perf_counter() - t0
@@ -463,6 +473,11 @@ class GLRenderer:
         if channels:
             key = np.empty((H, W, 4), np.uint32)
             res_fbo.read_into(key, components=4, dtype="u4", attachment=1)
+            if self.screens_range:
+                import moderngl
+                self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
+                self._range_flag = np.frombuffer(self._storage("range_screen", 4).read(size=4),
+                                                 np.uint32)
         t3 = time.perf_counter()
         timings["setup"] += t1 - t0
         timings["tbuffer"] += t2 - t1
@@ -683,7 +698,13 @@ class GLRenderer:
                              header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
                              TB_LIGHTS=max(p.lights.count, 1), TB_FP64=int(fp64),
-                             TB_DOPPLER=int(doppler), **self._resolve_features)
+                             TB_DOPPLER=int(doppler), **self._resolve_features,
+                             **({"TB_RANGE_SCREEN": 1} if self.screens_range else {}))
+        if self.screens_range:
+            screen = self._storage("range_screen", 4)
+            screen.write(np.zeros(1, np.uint32).tobytes())
+            screen.bind_to_storage_buffer(0)
+            set_uniform(prog, "u_range_z", float(self._range_z))
         if doppler:
             self._doppler_uniforms(p, prog)
         self._view_uniforms(prog, basis, sample)

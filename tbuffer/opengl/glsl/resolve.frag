@@ -21,6 +21,15 @@ uniform vec2 u_t_from;          /* the imaging time as float-float (hi, lo) */
 
 layout(location = 0) out vec4 o_colour;     /* rgb, w: the Doppler factor D */
 layout(location = 1) out uvec4 o_channels;  /* ID, OBJ, bits of T, bits of Z */
+#ifdef TB_RANGE_SCREEN
+/* Desktop GL (a storage buffer, not in WebGL2): the screening for the host's numeric-range
+ * checks (tbuffer/checks.py check_frame_range, as cl/resolve.cl's range_out): 1 where some
+ * pixel must be looked at; the host clears it */
+layout(std430, binding = 0) buffer RangeScreen { uint range_suspect; };
+/* a shader that writes memory would run before the depth test, on every pixel, unless told */
+layout(early_fragment_tests) in;
+uniform float u_range_z;        /* twice the last frame's Z bound (+inf: every pixel) */
+#endif
 
 #ifndef TB_FP64
 #define TB_FP64 0
@@ -123,6 +132,14 @@ void main()
 #endif
     uint prim = texelFetch(u_prim_ids, ivec2(tri % TB_TEX_WIDTH, tri / TB_TEX_WIDTH), 0).x;
     o_channels = uvec4(prim, uint(r1.w), floatBitsToUint(t), floatBitsToUint(s));
+#ifdef TB_RANGE_SCREEN
+    /* cl/resolve.cl range_suspect: T or Z not finite, or Z below u_range_z (by the bits:
+     * a compiler may assume no NaN) */
+    uint exponent = 0x7F800000u;
+    if ((floatBitsToUint(t) & exponent) == exponent || (floatBitsToUint(s) & exponent) == exponent ||
+        s < u_range_z)
+        range_suspect = 1u;
+#endif
 
     vec3 p = u_p00 + x * u_px + y * u_py;
     vec3 d_camera = p * (1.0 / sqrt(tb_dot(p, p)));
