@@ -262,20 +262,23 @@ class GLRenderer:
                                   f"{self.device_name}: {e}") from None
         return self._programs[key]
 
-    def _storage(self, name: str, size: int):
-        """A buffer of at least `size` bytes, kept (grown by doubling) between frames."""
+    def _storage(self, name: str, size: int, keep: int = 0):
+        """A buffer of at least `size` bytes, kept (grown by doubling) between frames; when
+        it grows, its first `keep` bytes are copied into the new one."""
         buffers = self.__dict__.setdefault("_buffers", {})
         old = buffers.get(name)
         if old is not None and old.size >= size:
             return old
         grown = max(size, 2 * old.size if old is not None else 0, 16)
+        new = buffers[name] = self.ctx.buffer(reserve=grown)
         if old is not None:
+            if keep:
+                self.ctx.copy_buffer(new, old, keep)
             vaos = self.__dict__.get("_vaos", {})
-            for key in [k for k in vaos if k[1] == id(old)]:   # (ids are reused)
+            for key in [k for k in vaos if id(old) in k[1:]]:   # (ids are reused)
                 vaos.pop(key).release()
             old.release()
-        buffers[name] = self.ctx.buffer(reserve=grown)
-        return buffers[name]
+        return new
 
     def _rows_texture(self, name: str, rows: np.ndarray):
         data, (w, h) = row_texture_data(rows, self.tex_width)
@@ -544,14 +547,13 @@ class GLRenderer:
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
         if self.compacted:
             if points is not None:
-                prog = self._program("visibility_compact.vert", "visibility.frag",
-                                     header=DESKTOP_HEADER, **self._point_defines)
+                prog = self._program("visibility_compact.vert", "visibility.frag")
                 self._view_uniforms(prog, basis, sample)
                 set_uniform(prog, "u_triangles", n)
-                self._storage("setup_rows", 0).bind_to_storage_buffer(0)
-                buffer, count = points
+                index, count = points
                 self.last_points = count
-                self._point_vao(prog, buffer).render(moderngl.POINTS, vertices=count)
+                self._point_vao(prog, self._storage("setup_rows", 0), index).render(
+                    moderngl.POINTS, vertices=count)
             ctx.disable(moderngl.DEPTH_TEST)
             return
         points = self._program("visibility_points.vert", "visibility.frag")
@@ -583,14 +585,13 @@ class GLRenderer:
                 "TB_TILE_SPLIT": self.tile_split}
 
     def _compacted_points(self, n: int, basis, sample, textures):
-        """The compacted point path's list (glsl/tb_compact.glsl), in draw order: the setup
+        """The compacted point path's rows and index list (glsl/tb_compact.glsl): the setup
         of every triangle in a compute pass (setup.comp: its row, how many points it
-        needs: 0 dropped, 1 its box, or its box's tiles), and for the wide boxes' tiles two
+        needs: 0 dropped, 1 its box, or its box's tiles), and for the wide boxes two
         compute passes (wide_tiles.comp: count the tiles the conservative edge test keeps,
-        then write them); the host lays out the list by prefix sums of the counts, and
-        writes the boxes drawn whole itself. Dropped triangles and tiles never reach the
-        rasterizer. Returns (buffer of uvec2 draw slot and tile, count), or None when
-        nothing is drawn."""
+        then write a row for each after the triangles'); the host lays out the index list
+        in draw order by prefix sums of the counts. Dropped triangles and tiles never reach
+        the rasterizer. Returns (index buffer, count), or None when nothing is drawn."""
         import moderngl
         ctx = self.ctx
         rows = self._storage("setup_rows", n * ROW_BYTES)
@@ -603,28 +604,34 @@ class GLRenderer:
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
         wide = np.flatnonzero(count > 1)
+        whole = np.flatnonzero(count == 1)
         if len(wide):
             count[wide] = self._wide_tiles(wide, basis, sample)
         ends = np.cumsum(count)
         total = int(ends[-1]) if n else 0
         if not total:
             return None
-        whole = np.flatnonzero(count == 1)
-        if len(wide):
-            whole = whole[~np.isin(whole, wide, assume_unique=True)]
-        entries = np.zeros((total, 2), np.uint32)
-        entries[ends[whole] - 1, 0] = whole
-        points = self._storage("points", total * 8)
-        points.write(entries.tobytes())
-        kept = wide[count[wide] > 0]
-        if len(kept):
-            self._wide_tiles(kept, basis, sample, first=ends[kept] - count[kept], points=points)
-        return points, total
+        if n + total >= 2**32 // 6:
+            raise DeviceError(f"the opengl backend: {total} points in one frame are too many")
+        index = np.empty(total, np.uint32)
+        index[ends[whole] - 1] = whole
+        tiles = total - len(whole)
+        if tiles:                               # the tiles' rows follow the triangles'
+            tiled = np.ones(total, bool)
+            tiled[ends[whole] - 1] = False
+            index[tiled] = n + np.arange(tiles, dtype=np.uint32)
+            kept = wide[count[wide] > 0]
+            first = n + np.cumsum(count[kept]) - count[kept]
+            self._storage("setup_rows", (n + tiles) * ROW_BYTES, keep=n * ROW_BYTES)
+            self._wide_tiles(kept, basis, sample, first=first)
+        indices = self._storage("point_index", total * 4)
+        indices.write(index.tobytes())
+        return indices, total
 
-    def _wide_tiles(self, slots: np.ndarray, basis, sample, first=None, points=None):
+    def _wide_tiles(self, slots: np.ndarray, basis, sample, first=None):
         """wide_tiles.comp over the wide boxes of these draw slots: without `first`, the
-        number of each one's tiles the edge test keeps; with it, those tiles written into
-        `points` from first[w] on."""
+        number of each one's tiles the edge test keeps; with it, a row for each of those
+        tiles from row first[w] on."""
         import moderngl
         write = first is not None
         prog = self._compute("wide_tiles.comp", TB_WRITE=int(write))
@@ -634,26 +641,32 @@ class GLRenderer:
         wide.write(slots.astype(np.uint32).tobytes())
         kept = self._storage("wide_kept", len(slots) * 4)
         kept.write(np.zeros(len(slots), np.uint32).tobytes())
-        self._storage("setup_rows", 0).bind_to_storage_buffer(0)
-        wide.bind_to_storage_buffer(1)
-        kept.bind_to_storage_buffer(2)
         if write:
             starts = self._storage("wide_first", len(slots) * 4)
             starts.write(np.asarray(first, np.uint32).tobytes())
             starts.bind_to_storage_buffer(3)
-            points.bind_to_storage_buffer(4)
+        self._storage("setup_rows", 0).bind_to_storage_buffer(0)
+        wide.bind_to_storage_buffer(1)
+        kept.bind_to_storage_buffer(2)
         dispatch(prog, len(slots) * GROUP_SIZE)         # a work group per box
         self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         if not write:
             return np.frombuffer(kept.read(size=len(slots) * 4), np.uint32)
 
-    def _point_vao(self, prog, points):
-        """The compacted point path's vertex array: a uvec2 (draw slot, tile) per point."""
+    def _point_vao(self, prog, rows, index):
+        """The compacted point path's vertex array: the rows as attributes (SETUP_ROW),
+        drawn by the index list."""
         cache = self.__dict__.setdefault("_vaos", {})
-        key = (id(prog), id(points))
+        key = (id(prog), id(rows), id(index))
         if key not in cache:
-            cache[key] = self.ctx.vertex_array(prog, [(points, "2u4", "a_point")])
+            cache[key] = self.ctx.vertex_array(prog, [(rows, self.COMPACT_FORMAT,
+                                                       *self.COMPACT_ATTRIBUTES)],
+                                               index_buffer=index, index_element_size=4)
         return cache[key]
+
+    # A row of the compacted point path (tb_compact.glsl), as the draw fetches it
+    COMPACT_FORMAT = "4f 4f 4f 4f 4f 1f 1u 8x"
+    COMPACT_ATTRIBUTES = ("a_edge0", "a_edge1", "a_edge2", "a_den", "a_box", "a_num", "a_slot")
 
     SETUP_BOX = slice(16, 20)     # a_box's floats in a setup row (SETUP_FORMAT)
     SETUP_DILATED = 27            # a_corner2.z: 1 where the dilated image is drawn

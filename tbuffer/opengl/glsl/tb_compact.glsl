@@ -1,9 +1,11 @@
-/* The desktop's compacted point path (renderer.py _visibility_compacted: GL 4.3 compute
+/* The desktop's compacted point path (renderer.py _compacted_points: GL 4.3 compute
  * shaders, which WebGL2 lacks). A kept triangle is drawn as points: one over its box, or,
  * where the box is wider than TB_POINT_BOX pixels, one per tile of TB_POINT_TILE pixels
  * a side that the conservative tile test (tb_tiles.glsl) keeps (wide_tiles.comp). Each
- * triangle's setup row is ROW_VEC4S vec4s of a storage buffer: edge0, edge1, edge2, den,
- * box, (num, 0, 0, 0). */
+ * point is a row of ROW_VEC4S vec4s in one buffer, which the draw fetches as vertex
+ * attributes by an index list in draw order: edge0, edge1, edge2, den, the box (or the
+ * tile's, in the same form), (num, draw slot's bits, 0, 0). Rows 0..T-1 are the
+ * triangles' (setup.comp), the tiles' follow. */
 #define ROW_VEC4S 6
 
 /* The tiles a side of a box's grid: (1, 1) for a box drawn whole */
@@ -15,7 +17,7 @@ ivec2 point_grid(vec4 box)
 }
 
 /* Tile t of the box's grid (row by row), its borders as the box's: x_lo, y_lo, x_hi + 1,
- * y_hi + 1 (window coordinates of whole pixels) */
+ * y_hi + 1 (window coordinates of whole pixels); the box itself when drawn whole */
 vec4 point_tile(vec4 box, int t)
 {
     ivec2 grid = point_grid(box);

@@ -1,11 +1,12 @@
-/* The desktop's compacted point path, vertex stage: one point per entry of the point list
- * (compact.comp: draw slot j, tile t), from the setup row of triangle T - 1 - j (storage
- * buffer, setup.comp), a square of side max(tile) + 0.5 pixels centred on the tile, as
- * visibility_points.vert's over a box. Every point is on the screen, so none reaches
- * llvmpipe's clipper (a draw where some do takes its slower path). */
-layout(std430, binding = 0) readonly buffer SetupRows { vec4 rows[]; };
+/* The desktop's compacted point path, vertex stage: one point per row of the index list
+ * (renderer.py _compacted_points: a triangle's row, or one of its tiles'; tb_compact.glsl),
+ * fetched as attributes, a square of side max(box) + 0.5 pixels centred on the row's box,
+ * as visibility_points.vert's. Every point is on the screen, so none reaches llvmpipe's
+ * clipper (a draw where some do takes its slower path). */
 uniform int u_triangles;
-in uvec2 a_point;
+in vec4 a_edge0, a_edge1, a_edge2, a_den, a_box;
+in float a_num;
+in uint a_slot;
 
 flat out vec4 v_edge0, v_edge1, v_edge2, v_den;
 flat out float v_num;
@@ -14,13 +15,10 @@ flat out int v_overflow;        /* (visibility_points.vert's; 0 here) */
 
 void main()
 {
-    uint row = ROW_VEC4S * a_point.x;
-    v_tri = u_triangles - 1 - int(a_point.x);
-    v_edge0 = rows[row], v_edge1 = rows[row + 1u], v_edge2 = rows[row + 2u];
-    v_den = rows[row + 3u], v_num = rows[row + 5u].x;
+    v_tri = u_triangles - 1 - int(a_slot);
+    v_edge0 = a_edge0, v_edge1 = a_edge1, v_edge2 = a_edge2, v_den = a_den, v_num = a_num;
     v_overflow = 0;
-    vec4 b = point_tile(rows[row + 4u], int(a_point.y));
-    vec2 size = b.zw - b.xy;
+    vec2 size = a_box.zw - a_box.xy;
     gl_PointSize = max(size.x, size.y) + 0.5;
-    gl_Position = vec4((b.xy + b.zw) / u_size - 1.0, 0.0, 1.0);
+    gl_Position = vec4((a_box.xy + a_box.zw) / u_size - 1.0, 0.0, 1.0);
 }

@@ -1,18 +1,20 @@
-/* The desktop's tiles of wide boxes (renderer.py _visibility_compacted), a compute pass:
- * one work group per triangle whose box is wider than TB_POINT_BOX (draw slot
- * slots[w]), its invocations looping over the box's tiles (tb_compact.glsl) with the
- * conservative edge test of cl/binning.cl, first on blocks of tiles. TB_WRITE 0 counts the tiles kept; TB_WRITE 1
- * writes them, (draw slot, tile), from points[first[w]] on, in any order within the
- * triangle: its tiles are disjoint on whole pixels, and where two points' squares overlap
- * they give the same fragments of one triangle, so the image does not depend on it. */
+/* The desktop's tiles of wide boxes (renderer.py _compacted_points), a compute pass: one
+ * work group per triangle whose box is wider than TB_POINT_BOX (draw slot slots[w]), its
+ * invocations looping over the box's tiles (tb_compact.glsl) with the conservative edge
+ * test of cl/binning.cl, first on blocks of tiles. TB_WRITE 0 counts the tiles kept;
+ * TB_WRITE 1 writes a row for each (the triangle's, with the tile for its box) from row
+ * first[w] on, in any order within the triangle: its tiles are disjoint on whole pixels,
+ * and where two points' squares overlap they give the same fragments of one triangle, so
+ * the image does not depend on it. */
 layout(local_size_x = TB_GROUP_SIZE) in;
+#if TB_WRITE
+layout(std430, binding = 0) buffer SetupRows { vec4 rows[]; };
+layout(std430, binding = 3) readonly buffer FirstRows { uint first[]; };
+#else
 layout(std430, binding = 0) readonly buffer SetupRows { vec4 rows[]; };
+#endif
 layout(std430, binding = 1) readonly buffer WideSlots { uint slots[]; };
 layout(std430, binding = 2) buffer TileCounts { uint kept[]; };    /* zeroed by the host */
-#if TB_WRITE
-layout(std430, binding = 3) readonly buffer FirstPoints { uint first[]; };
-layout(std430, binding = 4) writeonly buffer Points { uvec2 points[]; };
-#endif
 uniform int u_wide;
 
 /* The conservative edge test of the tile of pixels with borders b (point_tile's) */
@@ -48,7 +50,10 @@ void main()
                 int t = y * grid.x + x;
                 if (tile_kept(point_tile(box, t), e0, e1, e2)) {
 #if TB_WRITE
-                    points[first[w] + atomicAdd(kept[w], 1u)] = uvec2(j, uint(t));
+                    uint out_row = ROW_VEC4S * (first[w] + atomicAdd(kept[w], 1u));
+                    rows[out_row] = e0, rows[out_row + 1u] = e1, rows[out_row + 2u] = e2;
+                    rows[out_row + 3u] = rows[row + 3u], rows[out_row + 4u] = point_tile(box, t);
+                    rows[out_row + 5u] = rows[row + 5u];
 #else
                     count++;
 #endif
