@@ -34,7 +34,8 @@ POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_p
 POINT_BOX = 32            # pixels: the compacted point path draws a box this wide whole,
 POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl),
 TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
-ROW_BYTES = 6 * 16        # a setup row of the compacted point path (tb_compact.glsl ROW_VEC4S)
+ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.glsl)
+ROW_BYTES = ROW_VEC4S * 16
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
@@ -199,7 +200,7 @@ class GLRenderer:
         # the resolve pass's screening for the range checks (desktop: a storage buffer), as
         # the OpenCL resolve kernel's: it flags surface pixels with Z below this (twice the
         # last frame's bound: the first frame, +inf, flags them all)
-        self.screens_range = not webgl_subset
+        self.screens_range = not webgl_subset and self.ctx.version_code >= 430
         self._range_z = np.float32(np.inf)
         self._range_flag = None
         make_current(self.ctx)
@@ -611,7 +612,7 @@ class GLRenderer:
         total = int(ends[-1]) if n else 0
         if not total:
             return None
-        if n + total >= 2**32 // 6:
+        if ROW_VEC4S * (n + total) >= 2**32:        # (the shaders index vec4s by uint)
             raise DeviceError(f"the opengl backend: {total} points in one frame are too many")
         index = np.empty(total, np.uint32)
         index[ends[whole] - 1] = whole
@@ -654,7 +655,7 @@ class GLRenderer:
             return np.frombuffer(kept.read(size=len(slots) * 4), np.uint32)
 
     def _point_vao(self, prog, rows, index):
-        """The compacted point path's vertex array: the rows as attributes (SETUP_ROW),
+        """The compacted point path's vertex array: the rows as attributes (COMPACT_FORMAT),
         drawn by the index list."""
         cache = self.__dict__.setdefault("_vaos", {})
         key = (id(prog), id(rows), id(index))
