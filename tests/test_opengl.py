@@ -159,6 +159,22 @@ def test_the_compacted_point_path_gives_the_draw_paths_image(gl, name, beta, til
     assert img.covered.mean() > 0.01
 
 
+def test_the_compacted_point_path_follows_the_view(gl):
+    """The compacted point path's fragment stage fetches each pixel's r from a texture
+    (glsl/pixel_r.comp), kept while the view's pixel grid is unchanged: frames alternating
+    between sizes, fields of view and sub-pixel samples (render.spp) give the page's
+    paths' images bit for bit."""
+    compacted, drawn = tbuffer.GLRenderer(context=gl.ctx), draw_paths(gl)
+    a = tbuffer.load_scene("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0))
+    b = tbuffer.load_scene("teapot", width=96, height=64, beta=(0.0, 0.0, -0.9))
+    wide = tbuffer.load_scene("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0))
+    wide.camera.fov *= 1.3
+    spp = tbuffer.load_scene("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0))
+    spp.render.spp = 4
+    for scene in (a, b, a, wide, spp, a):
+        assert_same_bits(compacted.render(scene), drawn.render(scene))
+
+
 def test_only_kept_triangles_reach_the_rasterizer(gl):
     """The compacted list holds one point per triangle the setup keeps: as many as the
     setup pass of the quad path (setup.vert, transform feedback) gives non-empty boxes;

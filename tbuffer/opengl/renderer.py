@@ -548,9 +548,11 @@ class GLRenderer:
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
         if self.compacted:
             if points is not None:
-                prog = self._program("visibility_compact.vert", "visibility.frag")
+                prog = self._program("visibility_compact.vert", "visibility.frag",
+                                     TB_PIXEL_R=1)
                 self._view_uniforms(prog, basis, sample)
                 set_uniform(prog, "u_triangles", n)
+                self._bind(prog, {"u_pixel_r": self._pixel_r(basis, sample)})
                 index, count = points
                 self.last_points = count
                 self._point_vao(prog, self._storage("setup_rows", 0), index).render(
@@ -628,6 +630,28 @@ class GLRenderer:
         indices = self._storage("point_index", total * 4)
         indices.write(index.tobytes())
         return indices, total
+
+    def _pixel_r(self, basis, sample):
+        """The R32F texture of r = |p(x, y)| at every pixel (glsl/pixel_r.comp), kept while
+        the view's pixel grid is unchanged."""
+        import moderngl
+        values = view_uniform_values(basis, sample)
+        key = tuple(values[k] for k in ("u_size", "u_p00", "u_px", "u_py"))
+        if self.__dict__.get("_pixel_r_key") != key:
+            tex = self._textures.get("pixel_r")
+            if tex is None or tex.size != (basis.width, basis.height):
+                if tex is not None:
+                    tex.release()
+                tex = self._textures["pixel_r"] = self.ctx.texture(
+                    (basis.width, basis.height), 1, dtype="f4")
+                tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            prog = self._compute("pixel_r.comp")
+            self._view_uniforms(prog, basis, sample)
+            tex.bind_to_image(0, read=False, write=True)
+            prog.run(group_x=-(-basis.width // 8), group_y=-(-basis.height // 8))
+            self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
+            self._pixel_r_key = key
+        return self._textures["pixel_r"]
 
     def _wide_tiles(self, slots: np.ndarray, basis, sample, first=None):
         """wide_tiles.comp over the wide boxes of these draw slots: without `first`, the

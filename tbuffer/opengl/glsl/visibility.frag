@@ -10,6 +10,10 @@ flat in vec4 v_edge0, v_edge1, v_edge2, v_den;
 flat in float v_num;
 flat in int v_tri;
 flat in int v_overflow;         /* 1: a point-path triangle too wide for a point: the marker */
+#ifdef TB_PIXEL_R
+uniform highp sampler2D u_pixel_r;  /* desktop GL: r of every pixel (pixel_r.comp), fetched:
+                                     * cheaper on llvmpipe than its square root */
+#endif
 
 layout(location = 0) out uvec2 o_key;   /* triangle index + 1 (0: nothing), bits of s */
 
@@ -21,7 +25,11 @@ void main()
         return;
     }
     float x = floor(gl_FragCoord.x), y = floor(gl_FragCoord.y);
+#ifdef TB_PIXEL_R
+    float r = texelFetch(u_pixel_r, ivec2(gl_FragCoord.xy), 0).x;
+#else
     float r = pixel_r(x, y);
+#endif
     float e0 = pixel_form(v_edge0, x, y, r), e1 = pixel_form(v_edge1, x, y, r);
     float e2 = pixel_form(v_edge2, x, y, r);
     float s = v_num * r / pixel_form(v_den, x, y, r);
