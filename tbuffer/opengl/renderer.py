@@ -195,8 +195,6 @@ class GLRenderer:
         quad paths; the same image either way."""
         self.webgl_subset = webgl_subset
         self.ctx = context or create_context()
-        self.compacted = (not webgl_subset and self.ctx.version_code >= 430
-                          if compacted is None else compacted)
         # the resolve pass's screening for the range checks (desktop: a storage buffer), as
         # the OpenCL resolve kernel's: it flags surface pixels with Z below this (twice the
         # last frame's bound: the first frame, +inf, flags them all)
@@ -222,6 +220,8 @@ class GLRenderer:
         self.point_box = int(min(POINT_BOX, widest - 1))      # (a box's point: + 0.5)
         self.point_tile = min(POINT_TILE, self.point_box)
         self.tile_split = TILE_SPLIT
+        self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
+                          widest > POINT_TILE if compacted is None else compacted)
         self.batch_device = self.device_name
 
     @property
