@@ -690,7 +690,7 @@ class GLRenderer:
         return cache[key]
 
     # A row of the compacted point path (tb_compact.glsl), as the draw fetches it
-    COMPACT_FORMAT = "4f 4f 4f 4f 4f 1f 1u 8x"
+    COMPACT_FORMAT = "4f 4f 4f 4f 4f 1f 1f 8x"
     COMPACT_ATTRIBUTES = ("a_edge0", "a_edge1", "a_edge2", "a_den", "a_box", "a_num", "a_slot")
 
     SETUP_BOX = slice(16, 20)     # a_box's floats in a setup row (SETUP_FORMAT)

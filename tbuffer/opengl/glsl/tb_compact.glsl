@@ -4,7 +4,7 @@
  * a side that the conservative tile test (tb_tiles.glsl) keeps (wide_tiles.comp). Each
  * point is a row of ROW_VEC4S vec4s in one buffer, which the draw fetches as vertex
  * attributes by an index list in draw order: edge0, edge1, edge2, den, the box (or the
- * tile's, in the same form), (num, draw slot's bits, 0, 0). Rows 0..T-1 are the
+ * tile's, in the same form), (num, draw slot, 0, 0). Rows 0..T-1 are the
  * triangles' (setup.comp), the tiles' follow. */
 #define ROW_VEC4S 6
 

@@ -1,6 +1,6 @@
 /* The conservative tile test of cl/binning.cl, for the tiles of a wide box: the quad path
  * (visibility.vert) collapses the tiles it rules out, the desktop's compacted point path
- * (compact.comp) leaves them out. */
+ * (wide_tiles.comp) leaves them out. */
 /* cl/binning.cl tile_may_cover for one edge form: false only if it is negative at every
  * pixel centre of the tile (x_lo, x_hi, y_lo, y_hi indices; r in (r_lo, r_hi)). */
 bool edge_may_cover(vec4 f, vec4 tile, vec2 r)

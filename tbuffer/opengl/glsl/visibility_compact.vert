@@ -6,7 +6,7 @@
 uniform int u_triangles;
 in vec4 a_edge0, a_edge1, a_edge2, a_den, a_box;
 in float a_num;
-in uint a_slot;
+in float a_slot;
 
 flat out vec4 v_edge0, v_edge1, v_edge2, v_den;
 flat out float v_num;
