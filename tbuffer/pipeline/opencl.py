@@ -126,7 +126,8 @@ PORTABLE_ENV = "TBUFFER_PORTABLE_KERNELS"    # "1": no device-specific paths (th
 
 
 class ProgramCache:
-    """Programs of one context, built once per (file, options); kernels kept, not re-fetched.
+    """Programs of one context, built once per (file, options); kernels kept, not re-fetched,
+    as kernel_args.Launcher (arguments set only where they changed since the last launch).
     With TBUFFER_PORTABLE_KERNELS=1 in the environment when it is made, every build gets
     -DTB_PORTABLE=1: the kernels leave out their device-specific paths (the AVX-512 gathers
     of cl/tb_lanes.h) and run the portable code that other devices run."""
@@ -146,7 +147,8 @@ class ProgramCache:
         options = tuple(flags) + tuple(f"-D{k}={v}" for k, v in sorted(defines.items()))
         key = (file, name, options)
         if key not in self._kernels:
-            self._kernels[key] = getattr(self.program(file, options), name)
+            from .kernel_args import Launcher
+            self._kernels[key] = Launcher(getattr(self.program(file, options), name))
         return self._kernels[key]
 
     def program(self, file, options: tuple = ()):

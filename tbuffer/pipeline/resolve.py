@@ -37,7 +37,7 @@ def pack_doppler_view(tables, searchlight: bool, texture_rows: int, xyz_to_rgb,
 class ResolveStage:
     def __init__(self, programs):
         self.programs = programs
-        self._host_blocks: list[np.ndarray] = []
+        self._blocks: list[OutputBlock] = []   # _output_planes
         self._written = None                    # the last run's output buffer (map_outputs)
         self.variants = {(False, 0, False): programs.kernel("resolve.cl", "resolve_shade")}
 
@@ -114,41 +114,62 @@ class ResolveStage:
     # the same, one value per run of TB_RESOLVE_RUN pixels (a flat array)
     RUN_OUTPUTS = (("range", "range_out", np.uint8, 1),)
 
-    def _free_host_block(self, nbytes: int) -> np.ndarray:
-        """A host block of nbytes that no Image still uses: a freed one is reused, since
-        the first write to fresh memory costs a page fault per 4 KiB (~20 ms at 1080p)."""
-        for raw in self._host_blocks:
-            # references: the list, the loop variable and getrefcount's argument
-            if raw.nbytes == nbytes and sys.getrefcount(raw) <= 3:
-                return raw
-        raw = np.empty(nbytes, np.uint8)
-        self._host_blocks = [b for b in self._host_blocks if b.nbytes == nbytes][-3:] + [raw]
-        return raw
-
     def _output_planes(self, buffers, width, height):
-        """A fresh host array per frame (the Image keeps it), wrapped as the device buffer
-        the kernel writes (CL_MEM_USE_HOST_PTR: no copy on a CPU device) and cut into aligned
-        sub-buffers, one per output."""
+        """A host block no Image still uses (the Image keeps its planes), wrapped as the
+        device buffer the kernel writes (CL_MEM_USE_HOST_PTR: no copy on a CPU device) and
+        cut into aligned sub-buffers, one per output; returns (buffer, sub-buffers, a fresh
+        dict of the host views). A freed block is reused with its buffers and views (the
+        first write to fresh memory costs a page fault per 4 KiB, ~20 ms at 1080p; the views
+        and sub-buffers ~40 us a frame), the last OUTPUT_BLOCKS_KEPT of a size kept."""
+        for block in self._blocks:
+            if block.size == (width, height) and block.free():
+                return block.buf, block.planes, dict(block.views)
+        block = OutputBlock(buffers, width, height, self.OUTPUTS, self.RUN_OUTPUTS)
+        self._blocks = [b for b in self._blocks if b.size == (width, height)
+                        ][-(OUTPUT_BLOCKS_KEPT - 1):] + [block]
+        return block.buf, block.planes, dict(block.views)
+
+
+OUTPUT_BLOCKS_KEPT = 4
+
+
+class OutputBlock:
+    """One frame's output planes: a host block, its device buffer (CL_MEM_USE_HOST_PTR),
+    one aligned sub-buffer and one host view per output (ResolveStage.OUTPUTS, RUN_OUTPUTS)."""
+
+    def __init__(self, buffers, width: int, height: int, outputs, run_outputs):
         import pyopencl as cl
+        self.size = (width, height)
         n = width * height
         runs = -(-n // TB_RESOLVE_RUN)
         align = max(buffers.device.mem_base_addr_align // 8, 64)
         # (name, kernel parameter, dtype, values, shape of the host view) per plane
         layout = ([(name, arg, dt, n * k, (height, width) + ((k,) if k > 1 else ()))
-                   for name, arg, dt, k in self.OUTPUTS]
-                  + [(name, arg, dt, runs * k, (runs * k,))
-                     for name, arg, dt, k in self.RUN_OUTPUTS])
+                   for name, arg, dt, k in outputs]
+                  + [(name, arg, dt, runs * k, (runs * k,)) for name, arg, dt, k in run_outputs])
         offsets, size = [], 0
         for _, _, dtype, count, _ in layout:
             offsets.append(size)
             size += -(-count * np.dtype(dtype).itemsize // align) * align
-        raw = self._free_host_block(size + align)
-        start = -raw.ctypes.data % align
-        host = raw[start:start + size]
-        buf = cl.Buffer(buffers.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
-                        hostbuf=host)
-        planes = [buf.get_sub_region(o, count * np.dtype(dt).itemsize)
-                  for o, (_, _, dt, count, _) in zip(offsets, layout)]
-        views = {name: host[o:o + count * np.dtype(dt).itemsize].view(dt).reshape(shape)
-                 for o, (name, _, dt, count, shape) in zip(offsets, layout)}
-        return buf, planes, views
+        self.raw = np.empty(size + align, np.uint8)
+        start = -self.raw.ctypes.data % align
+        host = self.raw[start:start + size]
+        self.buf = cl.Buffer(buffers.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
+                             hostbuf=host)
+        self.planes = [self.buf.get_sub_region(o, count * np.dtype(dt).itemsize)
+                       for o, (_, _, dt, count, _) in zip(offsets, layout)]
+        self.views = {name: host[o:o + count * np.dtype(dt).itemsize].view(dt).reshape(shape)
+                      for o, (name, _, dt, count, shape) in zip(offsets, layout)}
+        del host
+        # references to the block's memory held by the block itself (views of a view name
+        # the block as their base, as numpy keeps no chains): any more are a user's
+        self._own_refs = self._references()
+
+    def _references(self) -> list[int]:
+        """Reference counts of the block's memory and of each of its views."""
+        return [sys.getrefcount(self.raw)] + [sys.getrefcount(v) for v in self.views.values()]
+
+    def free(self) -> bool:
+        """No Image or other array outside the block uses its memory: nothing holds one of
+        its views, nor a view of its own onto the block."""
+        return all(n <= own for n, own in zip(self._references(), self._own_refs))
