@@ -839,7 +839,7 @@ intensity = [0.0, 0.0, 0.0]
 
 
 def test_wait_idle_returns_once_the_queue_has_run(renderer):
-    """opencl.wait_idle (the frame's one wait, sleeping between looks): every command
+    """opencl.wait_idle (the frame's one wait, a clFinish): every command
     enqueued before it has completed when it returns."""
     import pyopencl as cl
     from tbuffer.pipeline.opencl import wait_idle

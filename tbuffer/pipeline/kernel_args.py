@@ -78,6 +78,7 @@ class Launcher:
     def __init__(self, kernel):
         self.kernel = kernel
         self.num_args = kernel.num_args
+        self._set_arg = kernel.set_arg
         self._keys: list = [object()] * self.num_args    # nothing set yet
 
     def __getattr__(self, name):
@@ -93,6 +94,6 @@ class Launcher:
             key = _arg_key(value)
             if key != keys[i]:
                 # (the key is kept only once the runtime took the value)
-                self.kernel.set_arg(i, value)
+                self._set_arg(i, value)
                 keys[i] = key
         return cl.enqueue_nd_range_kernel(queue, self.kernel, global_size, local_size)

@@ -20,21 +20,15 @@ from ..errors import DeviceError
 INCLUDE = re.compile(r'\s*#\s*include\s+"([^"]+)"\s*')
 
 
-WAIT_POLL_SECONDS = 100e-6   # wait_idle's sleep between looks at the queue
-
-
 def wait_idle(queue) -> None:
-    """Waits until everything enqueued on `queue` has run, sleeping between looks. PoCL's
-    own waits (clFinish, clWaitForEvents, blocking reads and maps) spin at times, and on a
-    machine with as many cores as PoCL has workers the spinning host thread takes one from
-    them: at 1.31M triangles the triangle stage took 1.6x as long in about half the frames
-    (frame medians 8.0-8.4 ms against 6.3-6.9 with this wait, measured in one session)."""
-    import pyopencl as cl
-    done = cl.enqueue_marker(queue)
-    queue.flush()
-    while done.command_execution_status != cl.command_execution_status.COMPLETE:
-        time.sleep(WAIT_POLL_SECONDS)
-    queue.finish()                               # (idle now: returns at once)
+    """Waits until everything enqueued on `queue` has run: clFinish, which PoCL 3.1 (pthread
+    device) waits in on a condition variable, without spinning (the host thread's CPU time
+    inside it is a few us). A sleep-poll (100 us between looks at a marker) woke the host
+    ~13 times a 4 ms frame, each wake-up taking a core from PoCL's workers on a machine with
+    as many cores as workers: frames took 1.09-1.11x as long at the teapot and the 1.31M
+    triangle dense case (interleaved frame by frame in one process, tests in
+    docs/limits.md), and noticed the end up to a poll late."""
+    queue.finish()
 
 
 def kernel_dir() -> Path:

@@ -148,9 +148,12 @@ def cl_marker(queue):
     return cl.enqueue_marker(queue)
 
 
-def seconds(first, second) -> float:
-    """Device time between two completed markers."""
-    return max(second.profile.end - first.profile.end, 0) * 1e-9
+def stage_seconds(markers, names) -> dict:
+    """{name: device seconds between consecutive completed markers}: names[i] is the time
+    from markers[i] to markers[i + 1] (each marker's end asked of the runtime once)."""
+    import pyopencl as cl
+    ends = [m.get_profiling_info(cl.profiling_info.END) for m in markers]
+    return {name: max(b - a, 0) * 1e-9 for name, a, b in zip(names, ends, ends[1:])}
 
 
 class Renderer:
@@ -490,16 +493,15 @@ class Renderer:
         unchecked = bool(n_tri and not checked)
         outputs = self.resolve.map_outputs(q)
         totals = self.binning.map_totals(q) if unchecked else None
-        # The frame's one wait, after the maps (enqueued, not waited for: a blocking read
-        # or map, like clFinish, may spin and take a core from PoCL's workers; wait_idle
-        # sleeps)
+        # The frame's one wait, after the maps (enqueued, not waited for: the wait is one
+        # clFinish, opencl.wait_idle)
         wait_idle(q)
         outputs.release()
         self.shadows.frame_done()
         if unchecked and self.binning.overflowed(q, totals):  # lists outgrew buffers
             return self._render_event(p, t_from, doppler, pixel_offset, shade)
-        stage = {"scan": seconds(started, binned.binned), "tbuffer": seconds(binned.binned, rastered),
-                 "shadows": seconds(rastered, shadowed), "shading": seconds(shadowed, done)}
+        stage = stage_seconds((started, binned.binned, rastered, shadowed, done),
+                              ("scan", "tbuffer", "shadows", "shading"))
         return out, stage, info
 
     def _setup_templates(self, prepared: PreparedScene, pixel_offset):
