@@ -6,7 +6,7 @@
 Renders the scene `--frames` times, each at a new imaging time through the prepared flow
 (render_frame, as `tbuffer bench` does),
 records every kernel launch's OpenCL profiling event (the queue profiles already; this script
-wraps pyopencl.Kernel.__call__ and changes no kernel), and prints the median device time
+wraps the renderer's kernel launches, kernel_args.Launcher.__call__, and changes no kernel), and prints the median device time
 per kernel and frame beside the renderer's own stage table (scan, tbuffer, shading, host).
 Device times of kernels that overlap would add up to more than the stage; on PoCL's in-order
 queue they do not overlap.
@@ -28,21 +28,21 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--subdivisions", type=int, default=5, help="the dense case's spheres")
     args = ap.parse_args(argv)
-    import pyopencl as cl
 
     from tbuffer.errors import TBufferError
     from tbuffer.pipeline.renderer import Renderer
     from tbuffer.tools.bench.measure import ANIMATION_STEP
     from tbuffer.tools.bench.scenes import dense_scene, table_scene
 
+    from tbuffer.pipeline.kernel_args import Launcher
     launches = []
-    plain_call = cl.Kernel.__call__
+    plain_call = Launcher.__call__
 
     def recording_call(self, *a, **kw):
         event = plain_call(self, *a, **kw)
         launches.append((self.function_name, event))
         return event
-    cl.Kernel.__call__ = recording_call
+    Launcher.__call__ = recording_call
     try:
         scene = (dense_scene(args.width, args.height, args.beta, args.subdivisions)
                  if args.scene == "dense"
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
         print(f"kernel_profile: {e}", file=sys.stderr)
         return 1
     finally:
-        cl.Kernel.__call__ = plain_call
+        Launcher.__call__ = plain_call
     total = statistics.median(stages["total"])
     print(f"{scene.name} {args.width}x{args.height} {args.beta:g}c, {img.info['triangles']:,} "
           f"triangles, {r.device_name}; medians of {args.frames} frames")
