@@ -6,7 +6,7 @@
 Renders the scene `--frames` times, each at a new imaging time through the prepared flow
 (render_frame, as `tbuffer bench` does),
 records every kernel launch's OpenCL profiling event (the queue profiles already; this script
-wraps the renderer's kernel launches, kernel_args.Launcher.__call__, and changes no kernel), and prints the median device time
+wraps the renderer's kernel launches, launcher.Launcher.__call__, and changes no kernel), and prints the median device time
 per kernel and frame beside the renderer's own stage table (scan, tbuffer, shading, host).
 Device times of kernels that overlap would add up to more than the stage; on PoCL's in-order
 queue they do not overlap.
@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     from tbuffer.tools.bench.measure import ANIMATION_STEP
     from tbuffer.tools.bench.scenes import dense_scene, table_scene
 
-    from tbuffer.pipeline.kernel_args import Launcher
+    from tbuffer.pipeline.launcher import Launcher
     launches = []
     plain_call = Launcher.__call__
 

@@ -1,11 +1,12 @@
 """The frame's per-frame host work: kernels that set only their changed arguments
-(kernel_args.Launcher), resolve's output blocks reused while no Image uses them, and the
+(launcher.Launcher), resolve's output blocks reused while no Image uses them, and the
 images that must not change for either (issue 27, goal 3)."""
 import numpy as np
 import pyopencl as cl
 import pytest
 
-from tbuffer.pipeline.kernel_args import KernelArgumentError, Launcher
+from tbuffer.pipeline.kernel_args import KernelArgumentError
+from tbuffer.pipeline.launcher import Launcher
 from tbuffer.pipeline.renderer import Renderer
 from tbuffer.scene import load_scene
 from tbuffer.tools.bench.scenes import table_scene

@@ -11,14 +11,13 @@ from __future__ import annotations
 import re
 from functools import lru_cache
 
+from .launcher import KernelArgumentError
 from .opencl import kernel_source
+
+__all__ = ["KernelArgumentError", "kernel_parameters", "ordered_args", "parameters_of"]
 
 COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
 NAME = re.compile(r"([A-Za-z_]\w*)\s*(?:\[[^\]]*\])?\s*$")   # last identifier (an array's too)
-
-
-class KernelArgumentError(TypeError):
-    """A host call's argument names differ from the kernel's parameter names."""
 
 
 def parameters_of(source: str, kernel: str) -> tuple[str, ...]:
@@ -56,44 +55,3 @@ def ordered_args(file: str, kernel: str, **named) -> list:
                                   f"not parameters of the kernel: {unknown}")
     return [named[p] for p in parameters]
 
-
-def _arg_key(value):
-    """What identifies a kernel argument's value: a memory object's cl_mem handle (no
-    reference kept: a freed buffer's handle reused by a new one names that very buffer to
-    the runtime), a scalar's type and bytes (NaN included), None as is."""
-    handle = getattr(value, "int_ptr", None)
-    if handle is not None:
-        return handle
-    if value is None:
-        return None
-    return type(value), value.tobytes()
-
-
-class Launcher:
-    """A kernel called as pyopencl's (`kernel(queue, global_size, local_size, *args)`),
-    which sets only the arguments that changed since its last launch: a frame's stages pass
-    the same buffers every frame, and each clSetKernelArg through pyopencl costs ~1 us (the
-    resolve kernel's 28: ~30 us a frame). Anything else is the kernel's (function_name...)."""
-
-    def __init__(self, kernel):
-        self.kernel = kernel
-        self.num_args = kernel.num_args
-        self._set_arg = kernel.set_arg
-        self._keys: list = [object()] * self.num_args    # nothing set yet
-
-    def __getattr__(self, name):
-        return getattr(self.kernel, name)
-
-    def __call__(self, queue, global_size, local_size, *args):
-        import pyopencl as cl
-        if len(args) != self.num_args:
-            raise KernelArgumentError(f"{self.kernel.function_name}: {len(args)} arguments "
-                                      f"given, the kernel takes {self.num_args}")
-        keys = self._keys
-        for i, value in enumerate(args):
-            key = _arg_key(value)
-            if key != keys[i]:
-                # (the key is kept only once the runtime took the value)
-                self._set_arg(i, value)
-                keys[i] = key
-        return cl.enqueue_nd_range_kernel(queue, self.kernel, global_size, local_size)

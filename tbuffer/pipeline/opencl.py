@@ -16,6 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 from ..errors import DeviceError
+from .launcher import Launcher
 
 INCLUDE = re.compile(r'\s*#\s*include\s+"([^"]+)"\s*')
 
@@ -121,7 +122,7 @@ PORTABLE_ENV = "TBUFFER_PORTABLE_KERNELS"    # "1": no device-specific paths (th
 
 class ProgramCache:
     """Programs of one context, built once per (file, options); kernels kept, not re-fetched,
-    as kernel_args.Launcher (arguments set only where they changed since the last launch).
+    as launcher.Launcher (arguments set only where they changed since the last launch).
     With TBUFFER_PORTABLE_KERNELS=1 in the environment when it is made, every build gets
     -DTB_PORTABLE=1: the kernels leave out their device-specific paths (the AVX-512 gathers
     of cl/tb_lanes.h) and run the portable code that other devices run."""
@@ -141,7 +142,6 @@ class ProgramCache:
         options = tuple(flags) + tuple(f"-D{k}={v}" for k, v in sorted(defines.items()))
         key = (file, name, options)
         if key not in self._kernels:
-            from .kernel_args import Launcher
             self._kernels[key] = Launcher(getattr(self.program(file, options), name))
         return self._kernels[key]
 
