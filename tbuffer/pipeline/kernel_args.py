@@ -11,14 +11,13 @@ from __future__ import annotations
 import re
 from functools import lru_cache
 
+from .launcher import KernelArgumentError
 from .opencl import kernel_source
+
+__all__ = ["KernelArgumentError", "kernel_parameters", "ordered_args", "parameters_of"]
 
 COMMENT = re.compile(r"/\*.*?\*/|//[^\n]*", re.S)
 NAME = re.compile(r"([A-Za-z_]\w*)\s*(?:\[[^\]]*\])?\s*$")   # last identifier (an array's too)
-
-
-class KernelArgumentError(TypeError):
-    """A host call's argument names differ from the kernel's parameter names."""
 
 
 def parameters_of(source: str, kernel: str) -> tuple[str, ...]:
@@ -55,3 +54,4 @@ def ordered_args(file: str, kernel: str, **named) -> list:
         raise KernelArgumentError(f"cl/{file} {kernel}: arguments not passed: {missing}; "
                                   f"not parameters of the kernel: {unknown}")
     return [named[p] for p in parameters]
+
