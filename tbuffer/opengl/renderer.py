@@ -469,19 +469,21 @@ class GLRenderer:
         self._visibility(p.triangle_count, basis, sample, vis_fbo)
         self.ctx.finish()
         t2 = time.perf_counter()
-        self._resolve(p, sample, t_from, keys_tex, res_fbo)
-        W, H = basis.width, basis.height
-        colour = np.empty((H, W, 4), np.float32)      # (fresh: the Image keeps views)
-        res_fbo.read_into(colour, components=4, dtype="f4", attachment=0)
+        bounds = self.drawn_bounds
+        self._resolve(p, sample, t_from, keys_tex, res_fbo, bounds)
+        colour_bg, key_bg = self._background_rows(basis.width, basis.height, p.background)
+        # (fresh arrays: the Image keeps views)
+        colour = read_back(res_fbo, 0, bounds, colour_bg)
         key = None
         if channels:
-            key = np.empty((H, W, 4), np.uint32)
-            res_fbo.read_into(key, components=4, dtype="u4", attachment=1)
-            if self.screens_range:
+            key = read_back(res_fbo, 1, bounds, key_bg)
+            if self.screens_range and bounds is not None:
                 import moderngl
                 self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
                 self._range_flag = np.frombuffer(self._storage("range_screen", 4).read(size=4),
                                                  np.uint32)
+            elif self.screens_range:                    # (nothing shaded: nothing flagged)
+                self._range_flag = np.zeros(1, np.uint32)
         t3 = time.perf_counter()
         timings["setup"] += t1 - t0
         timings["tbuffer"] += t2 - t1
@@ -537,6 +539,9 @@ class GLRenderer:
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
         self.last_path, self.last_tile_grid = "compacted" if self.compacted else "points", 1
         self.last_points = 0            # (the compacted point path's points drawn)
+        # the pixels the draw can have written (x0, y0, x1, y1; the compacted path bounds
+        # them, the others take the whole image)
+        self.drawn_bounds = (0, 0, basis.width, basis.height) if n else None
         if not n:
             return
         textures = {"u_records": "records", "u_frames": "frames"}
@@ -599,10 +604,12 @@ class GLRenderer:
         ctx = self.ctx
         rows = self._storage("setup_rows", n * ROW_BYTES)
         counts = self._storage("point_counts", n * 4)
+        reach = self._storage("point_reach", n * 16)
         setup = self._compute("setup.comp")
         self._setup_uniforms(setup, basis, sample, n, textures)
         rows.bind_to_storage_buffer(0)
         counts.bind_to_storage_buffer(1)
+        reach.bind_to_storage_buffer(2)
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
@@ -610,6 +617,9 @@ class GLRenderer:
         whole = np.flatnonzero(count == 1)
         if len(wide):
             count[wide] = self._wide_tiles(wide, basis, sample)
+        self.drawn_bounds = drawn_bounds(
+            np.frombuffer(reach.read(size=n * 16), np.float32).reshape(n, 4),
+            basis.width, basis.height)
         ends = np.cumsum(count)
         total = int(ends[-1]) if n else 0
         if not total:
@@ -726,8 +736,13 @@ class GLRenderer:
             cache[key] = self.ctx.vertex_array(prog, content)
         return cache[key]
 
-    def _resolve(self, p: PreparedScene, sample, t_from, keys_tex, fbo):
+    def _resolve(self, p: PreparedScene, sample, t_from, keys_tex, fbo, bounds):
+        """The background and the shading into fbo's attachments within bounds (x0, y0, x1,
+        y1: pixels; None: nothing drawn, nothing to do): read_back takes the background of
+        the pixels outside from the host's copy (_background_rows)."""
         import moderngl
+        if bounds is None:
+            return
         basis = p.basis
         # desktop GL: the double hit distance (WebGL2 takes the float one, TB_FP64 0)
         doppler = p.doppler is not None
@@ -761,6 +776,8 @@ class GLRenderer:
         set_uniform(prog, "u_ambient", float(p.ambient))
         set_uniform(prog, "u_lambert", int(p.lambert))
         fbo.depth_mask = False                  # (the clear too keeps the depth)
+        x0, y0, x1, y1 = bounds
+        fbo.scissor = (x0, y0, x1 - x0, y1 - y0)
         fbo.use()
         fbo.viewport = (0, 0, basis.width, basis.height)
         background = p.background
@@ -775,6 +792,21 @@ class GLRenderer:
         ctx.depth_func = "<"                    # a key written: shaded
         self._vao(prog).render(moderngl.TRIANGLES, vertices=3)
         ctx.disable(moderngl.DEPTH_TEST)
+        fbo.scissor = None
+
+    def _background_rows(self, width: int, height: int, background):
+        """The background's colour (rgb, D = 0) and channels (ID, OBJ 2^32 - 1, T = -inf,
+        Z = +inf) over the whole image, as glsl/background.frag writes them: what the pixels
+        outside the drawn bounds get (kept per size and background)."""
+        key = (width, height, tuple(float(v) for v in background))
+        if self.__dict__.get("_background_key") != key:
+            colour = np.empty((height, width, 4), np.float32)
+            colour[...] = [*np.float32(background), 0.0]
+            channels = np.empty((height, width, 4), np.uint32)
+            channels[...] = BACKGROUND_CHANNELS
+            self._background = colour, channels
+            self._background_key = key
+        return self._background
 
     def _image(self, p: PreparedScene, t_from, channels, colour, rgb) -> Image:
         """The Image from the read-backs of the pass at the pixel centres of the latest
@@ -792,6 +824,43 @@ class GLRenderer:
                      prim_id=channels[..., 0].view(np.uint32),
                      obj_id=channels[..., 1].view(np.uint32), timings={}, info=info,
                      extra={"D": colour[..., 3]})
+
+
+# glsl/background.frag's channels: ID, OBJ (2^32 - 1), bits of T = -inf and Z = +inf
+BACKGROUND_CHANNELS = np.array([0xFFFFFFFF, 0xFFFFFFFF, 0xFF800000, 0x7F800000], np.uint32)
+
+
+def drawn_bounds(reach: np.ndarray, width: int, height: int):
+    """The pixels the compacted point path's draw can write: (x0, y0, x1, y1), ends
+    exclusive, or None where nothing is drawn, from each triangle's window bounds of its
+    points (setup.comp: x_lo, y_lo, x_hi, y_hi; empty for a dropped one), plus a pixel."""
+    x0, y0 = (max(int(np.floor(reach[:, k].min())) - 1, 0) for k in (0, 1))
+    x1 = min(int(np.ceil(reach[:, 2].max())) + 1, width)
+    y1 = min(int(np.ceil(reach[:, 3].max())) + 1, height)
+    return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
+
+
+def read_back(fbo, attachment: int, bounds, background: np.ndarray) -> np.ndarray:
+    """A fresh (H, W, 4) array of fbo's colour attachment (0: RGBA32F, 1: RGBA32UI): the
+    pixels within bounds (x0, y0, x1, y1, or None) read back, the others copied from
+    `background`, the same shape. Window row y is image row y."""
+    out = np.empty_like(background)
+    if bounds is None:
+        out[...] = background
+        return out
+    x0, y0, x1, y1 = bounds
+    dtype = "f4" if attachment == 0 else "u4"
+    out[:y0], out[y1:] = background[:y0], background[y1:]
+    if x0 == 0 and x1 == out.shape[1]:          # whole rows: straight into the array
+        fbo.read_into(out[y0:y1], viewport=(0, y0, x1, y1 - y0), components=4, dtype=dtype,
+                      attachment=attachment)
+        return out
+    inside = np.empty((y1 - y0, x1 - x0, 4), background.dtype)
+    fbo.read_into(inside, viewport=(x0, y0, x1 - x0, y1 - y0), components=4, dtype=dtype,
+                  attachment=attachment)
+    out[y0:y1, :x0], out[y0:y1, x1:] = background[y0:y1, :x0], background[y0:y1, x1:]
+    out[y0:y1, x0:x1] = inside
+    return out
 
 
 def tile_grid(rows, triangles: int) -> int:

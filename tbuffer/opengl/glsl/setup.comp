@@ -1,10 +1,13 @@
 /* The desktop's triangle setup (renderer.py _compacted_points), a compute pass: one
  * invocation per draw slot j, the setup of triangle T - 1 - j (tb_setup.glsl: the points
  * are drawn from the last triangle to the first, so ties keep the larger index), its row
- * j (tb_compact.glsl) and how many points it needs (0: dropped). */
+ * j (tb_compact.glsl), how many points it needs (0: dropped) and the window bounds its
+ * points can reach (the host's bound on the pixels the draw writes: renderer.py
+ * drawn_bounds). */
 layout(local_size_x = TB_GROUP_SIZE) in;
 layout(std430, binding = 0) writeonly buffer SetupRows { vec4 rows[]; };
 layout(std430, binding = 1) writeonly buffer PointCounts { uint counts[]; };
+layout(std430, binding = 2) writeonly buffer PointReach { vec4 reach[]; };
 
 void main()
 {
@@ -18,4 +21,12 @@ void main()
     rows[row + 5u] = vec4(ts.num, float(j), 0.0, 0.0);    /* (exact: T < 2^24) */
     ivec2 grid = point_grid(ts.box);
     counts[j] = ts.box.z > ts.box.x ? uint(grid.x * grid.y) : 0u;    /* (a dropped box is 0) */
+    /* a point is a square of side max(box sides) + 0.5 centred on its box
+     * (visibility_compact.vert), past a box that is not square; a tile's (wide_tiles.comp)
+     * past the box by at most half a tile. A dropped box reaches nothing (empty bounds). */
+    vec2 size = ts.box.zw - ts.box.xy;
+    float past = (grid.x * grid.y > 1 ? 0.5 * float(TB_POINT_TILE) : 0.5 * abs(size.x - size.y))
+               + 0.25;
+    reach[j] = ts.box.z > ts.box.x ? vec4(ts.box.xy - past, ts.box.zw + past)
+                                   : vec4(3.0e38, 3.0e38, -3.0e38, -3.0e38);
 }
