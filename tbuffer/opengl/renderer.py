@@ -536,18 +536,22 @@ class GLRenderer:
         fbo.use()
         fbo.viewport = (0, 0, basis.width, basis.height)
         fbo.color_mask = (True, True, False, False)
-        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
         self.last_path, self.last_tile_grid = "compacted" if self.compacted else "points", 1
         self.last_points = 0            # (the compacted point path's points drawn)
-        # the pixels the draw can have written (x0, y0, x1, y1; the compacted path bounds
-        # them, the others take the whole image)
+        # the pixels the draw can write (x0, y0, x1, y1; None: none): the compacted path
+        # bounds them (and the resolve and the clear keep to them), the others take the image
         self.drawn_bounds = (0, 0, basis.width, basis.height) if n else None
+        if not self.compacted:
+            fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
         if not n:
             return
         textures = {"u_records": "records", "u_frames": "frames"}
         if self.compacted:
             points = self._compacted_points(n, basis, sample, textures)
             fbo.use()
+            if self.drawn_bounds is not None:
+                x0, y0, x1, y1 = self.drawn_bounds
+                fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0, viewport=(x0, y0, x1 - x0, y1 - y0))
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
