@@ -198,6 +198,54 @@ def test_only_kept_triangles_reach_the_rasterizer(gl):
     assert 0 < compacted.last_points == kept < n / 2
 
 
+def test_drawn_bounds_of_the_points_reach():
+    """renderer.drawn_bounds: the union of the triangles' point reaches (setup.comp), a
+    pixel more each side, clamped to the image; the empty reach of dropped triangles (and
+    a reach wholly off the image) bounds nothing."""
+    from tbuffer.opengl.renderer import drawn_bounds
+    empty = [3.0e38, 3.0e38, -3.0e38, -3.0e38]
+    reach = np.float32([[10.25, 20.75, 14.0, 22.25], empty, [30.5, 5.0, 31.0, 6.0]])
+    assert drawn_bounds(reach, 100, 50) == (9, 4, 32, 24)
+    assert drawn_bounds(np.float32([[-5.0, -5.0, 500.0, 70.0]]), 100, 50) == (0, 0, 100, 50)
+    assert drawn_bounds(np.float32([empty, empty]), 100, 50) is None
+    assert drawn_bounds(np.float32([[120.0, 10.0, 130.0, 20.0]]), 100, 50) is None
+
+
+@pytest.mark.parametrize("tiles", POINT_LISTS, ids=["default", "tiny tiles"])
+def test_the_resolve_keeps_to_the_drawn_bounds(gl, tiles):
+    """The compacted path clears, shades and reads back only within the bounds of what its
+    draw can write (renderer.py drawn_bounds; the rest of the image is the host's copy of
+    the background): every pixel the page's paths cover lies inside, the teapot's bounds
+    are a small part of the image, and with every attachment first filled with other values
+    (a depth that no fragment passes, keys, colours and channels of another frame) the
+    image is still the page's paths' bit for bit, over frames whose bounds move and
+    shrink."""
+    compacted, drawn = tbuffer.GLRenderer(context=gl.ctx), draw_paths(gl)
+    if tiles:
+        compacted.point_box, compacted.point_tile, compacted.tile_split = tiles
+    scenes = [tbuffer.load_scene("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0)),
+              tbuffer.load_scene("bars", width=160, height=120, beta=(0.9, 0.0, 0.0)),
+              tbuffer.load_scene("spheres", width=160, height=120),
+              tbuffer.load_scene("teapot", width=160, height=120, beta=(0.0, 0.0, -0.9))]
+    scenes[-1].camera.fov *= 0.5
+    for scene in scenes + scenes[::-1]:
+        ref = drawn.render(scene)
+        fbos = compacted._framebuffers(scene.camera.width, scene.camera.height)
+        vis, res = fbos[4], fbos[5]
+        vis.color_mask = (True, True, False, False)
+        vis.clear(7.0, 7.0, 0.0, 0.0, depth=1.0)            # (keys 7: another triangle)
+        res.depth_mask = False
+        res.clear(0.5, 0.25, 0.125, 3.0)
+        img = compacted.render(scene)
+        assert_same_bits(img, ref)
+        x0, y0, x1, y1 = compacted.drawn_bounds
+        inside = np.zeros(ref.covered.shape, bool)
+        inside[y0:y1, x0:x1] = True
+        assert ref.covered.any() and not (ref.covered & ~inside).any()
+        if scene is scenes[0]:      # (the bars' conservatively kept tiles reach the edges)
+            assert inside.mean() < 0.25
+
+
 def test_compute_passes_wider_than_one_dispatch_row(gl, monkeypatch):
     """A compute pass over more work groups than a dispatch takes a side runs in two
     dimensions (renderer.py dispatch, tb_compact.glsl invocation_index): the same image."""
