@@ -471,12 +471,12 @@ class GLRenderer:
         t2 = time.perf_counter()
         bounds = self.drawn_bounds
         self._resolve(p, sample, t_from, keys_tex, res_fbo, bounds)
-        colour_bg, key_bg = self._background_rows(basis.width, basis.height, p.background)
+        size = (basis.height, basis.width)
         # (fresh arrays: the Image keeps views)
-        colour = read_back(res_fbo, 0, bounds, colour_bg)
+        colour = read_back(res_fbo, 0, bounds, size, np.float32([*p.background, 0.0]))
         key = None
         if channels:
-            key = read_back(res_fbo, 1, bounds, key_bg)
+            key = read_back(res_fbo, 1, bounds, size, BACKGROUND_CHANNELS)
             if self.screens_range and bounds is not None:
                 import moderngl
                 self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
@@ -743,7 +743,7 @@ class GLRenderer:
     def _resolve(self, p: PreparedScene, sample, t_from, keys_tex, fbo, bounds):
         """The background and the shading into fbo's attachments within bounds (x0, y0, x1,
         y1: pixels; None: nothing drawn, nothing to do): read_back takes the background of
-        the pixels outside from the host's copy (_background_rows)."""
+        the background of the pixels outside from the host."""
         import moderngl
         if bounds is None:
             return
@@ -798,20 +798,6 @@ class GLRenderer:
         ctx.disable(moderngl.DEPTH_TEST)
         fbo.scissor = None
 
-    def _background_rows(self, width: int, height: int, background):
-        """The background's colour (rgb, D = 0) and channels (ID, OBJ 2^32 - 1, T = -inf,
-        Z = +inf) over the whole image, as glsl/background.frag writes them: what the pixels
-        outside the drawn bounds get (kept per size and background)."""
-        key = (width, height, tuple(float(v) for v in background))
-        if self.__dict__.get("_background_key") != key:
-            colour = np.empty((height, width, 4), np.float32)
-            colour[...] = [*np.float32(background), 0.0]
-            channels = np.empty((height, width, 4), np.uint32)
-            channels[...] = BACKGROUND_CHANNELS
-            self._background = colour, channels
-            self._background_key = key
-        return self._background
-
     def _image(self, p: PreparedScene, t_from, channels, colour, rgb) -> Image:
         """The Image from the read-backs of the pass at the pixel centres of the latest
         imaging time t_from: channels (H, W, 4) uint32 (ID, OBJ, bits of T and Z), colour
@@ -844,25 +830,31 @@ def drawn_bounds(reach: np.ndarray, width: int, height: int):
     return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
 
-def read_back(fbo, attachment: int, bounds, background: np.ndarray) -> np.ndarray:
-    """A fresh (H, W, 4) array of fbo's colour attachment (0: RGBA32F, 1: RGBA32UI): the
-    pixels within bounds (x0, y0, x1, y1, or None) read back, the others copied from
-    `background`, the same shape. Window row y is image row y."""
-    out = np.empty_like(background)
+def read_back(fbo, attachment: int, bounds, size, background: np.ndarray) -> np.ndarray:
+    """A fresh (H, W, 4) array (size (H, W)) of fbo's colour attachment (0: RGBA32F, 1:
+    RGBA32UI): the pixels within bounds (x0, y0, x1, y1, or None) read back, the others
+    the `background` pixel (4 values of the attachment's type: what background.frag
+    writes). Window row y is image row y."""
+    out = np.empty((*size, 4), background.dtype)
+    pixel = np.ascontiguousarray(background).view("V16")
+
+    def fill(region):                           # (16-byte pixels: a plain fill)
+        np.copyto(region.view("V16"), pixel)
+
     if bounds is None:
-        out[...] = background
+        fill(out)
         return out
     x0, y0, x1, y1 = bounds
     dtype = "f4" if attachment == 0 else "u4"
-    out[:y0], out[y1:] = background[:y0], background[y1:]
-    if x0 == 0 and x1 == out.shape[1]:          # whole rows: straight into the array
+    fill(out[:y0]), fill(out[y1:])
+    if x0 == 0 and x1 == size[1]:               # whole rows: straight into the array
         fbo.read_into(out[y0:y1], viewport=(0, y0, x1, y1 - y0), components=4, dtype=dtype,
                       attachment=attachment)
         return out
     inside = np.empty((y1 - y0, x1 - x0, 4), background.dtype)
     fbo.read_into(inside, viewport=(x0, y0, x1 - x0, y1 - y0), components=4, dtype=dtype,
                   attachment=attachment)
-    out[y0:y1, :x0], out[y0:y1, x1:] = background[y0:y1, :x0], background[y0:y1, x1:]
+    fill(out[y0:y1, :x0]), fill(out[y0:y1, x1:])
     out[y0:y1, x0:x1] = inside
     return out
 
