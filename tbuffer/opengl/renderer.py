@@ -742,8 +742,8 @@ class GLRenderer:
 
     def _resolve(self, p: PreparedScene, sample, t_from, keys_tex, fbo, bounds):
         """The background and the shading into fbo's attachments within bounds (x0, y0, x1,
-        y1: pixels; None: nothing drawn, nothing to do): read_back takes the background of
-        the background of the pixels outside from the host."""
+        y1: pixels; None: nothing drawn, nothing to do); read_back gives the pixels outside
+        the background on the host."""
         import moderngl
         if bounds is None:
             return
@@ -846,7 +846,8 @@ def read_back(fbo, attachment: int, bounds, size, background: np.ndarray) -> np.
         return out
     x0, y0, x1, y1 = bounds
     dtype = "f4" if attachment == 0 else "u4"
-    fill(out[:y0]), fill(out[y1:])
+    fill(out[:y0])
+    fill(out[y1:])
     if x0 == 0 and x1 == size[1]:               # whole rows: straight into the array
         fbo.read_into(out[y0:y1], viewport=(0, y0, x1, y1 - y0), components=4, dtype=dtype,
                       attachment=attachment)
@@ -854,7 +855,8 @@ def read_back(fbo, attachment: int, bounds, size, background: np.ndarray) -> np.
     inside = np.empty((y1 - y0, x1 - x0, 4), background.dtype)
     fbo.read_into(inside, viewport=(x0, y0, x1 - x0, y1 - y0), components=4, dtype=dtype,
                   attachment=attachment)
-    fill(out[y0:y1, :x0]), fill(out[y0:y1, x1:])
+    fill(out[y0:y1, :x0])
+    fill(out[y0:y1, x1:])
     out[y0:y1, x0:x1] = inside
     return out
 
