@@ -9,6 +9,9 @@
 // per-frame setup, for a page that renders frames of its own.
 "use strict";
 
+// ID, OBJ (2^32 - 1), bits of T = -inf and Z = +inf where nothing was hit (background.frag)
+const BACKGROUND_CHANNELS = new Uint32Array([0xFFFFFFFF, 0xFFFFFFFF, 0xFF800000, 0x7F800000]);
+
 class TBufferGL {
   // options: more WebGL context attributes (the viewer keeps its drawing buffer, to read
   // the canvas back)
@@ -221,14 +224,15 @@ class TBufferGL {
     }
     gl.bindFramebuffer(gl.FRAMEBUFFER, f.res);
     gl.depthMask(false);
-    this.use("background", uniforms, resolveTextures);
-    gl.depthFunc(gl.EQUAL);                     // nothing written: the background
-    gl.drawArrays(gl.TRIANGLES, 0, 3);
+    // every pixel the background's (glsl/background.frag's values), by clears: SwiftShader
+    // clears in a fraction of a full-screen pass
+    gl.clearBufferfv(gl.COLOR, 0, [...uniforms.u_background[1], 0]);
+    gl.clearBufferuiv(gl.COLOR, 1, BACKGROUND_CHANNELS);
     const resolve = doppler ? "resolve_doppler" : "resolve";
     gl.depthFunc(gl.LESS);                      // a key written: shaded
     if (this.tile) {
       this.use(resolve + "_tiles", uniforms, resolveTextures);
-      gl.drawArraysInstanced(gl.TRIANGLE_STRIP, 0, 4, f.columns * f.rows);
+      gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
     } else {
       this.use(resolve, uniforms, resolveTextures);
       gl.drawArrays(gl.TRIANGLES, 0, 3);

@@ -107,10 +107,26 @@ def frame_payload(scene: Scene) -> dict:
     doppler = bool(scene.render.doppler)
     if doppler:
         textures.update(_doppler(scene, uniforms))
-    programs = webgl_programs(TEX_WIDTH, max(len(info), 1), max(len(scene.lights), 1))
+    programs = webgl_programs(TEX_WIDTH, max(len(info), 1), max(len(scene.lights), 1),
+                              resolve_features(scene, geometry))
     return {"programs": programs, "textures": textures, "uniforms": uniforms,
             "width": basis.width, "height": basis.height, "triangles": n, "doppler": doppler,
             "tile": PAGE_TILE}
+
+
+def resolve_features(scene: Scene, geometry) -> dict:
+    """resolve.frag's defines for what the scene has, as GLRenderer sets them: SwiftShader,
+    as llvmpipe, runs both sides of a branch on its lanes, so a feature no triangle has
+    would cost every shaded pixel. None of them changes with the page's controls (Doppler
+    has programs of its own)."""
+    from .renderer import glsl_bool
+    smooth = len(geometry.corner_normals) > 0
+    frames = set(np.unique(geometry.frame_index).tolist())
+    frames |= set(np.asarray(prepare_lights(scene).frame).tolist())
+    return {"TB_LAMBERT": glsl_bool(scene.render.shading == "lambert"),
+            "TB_SHADING": glsl_bool(smooth),
+            "TB_TEXTURED": glsl_bool(smooth and bool((np.asarray(geometry.texture) >= 0).any())),
+            "TB_ONE_FRAME": glsl_bool(len(frames) <= 1)}
 
 
 def _doppler(scene: Scene, uniforms: dict) -> dict:
