@@ -163,6 +163,31 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser):
     assert out["tiled"] == out["full"]
 
 
+SETUP_BOTH_JS = """
+const payload = arguments[0], out = {};
+for (const setupInScript of [true, false]) {
+  const img = new TBufferGL(document.createElement('canvas')).render(
+    Object.assign({}, payload, {setupInScript}));
+  out[setupInScript ? 'script' : 'shader'] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
+}
+return out;
+"""
+
+
+@pytest.mark.parametrize("name", ["teapot", "spheres"])
+def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
+    """The point path with its setup in the page's script (glsl/visibility_rows.vert) gives
+    every channel of the GLSL point path (glsl/visibility_points.vert), bit for bit."""
+    from tbuffer.opengl.webgl import engine_source, frame_payload
+    payload = frame_payload(tbuffer.load_scene(name, width=100, height=70, beta=(0.9, 0.0, 0.0)))
+    d = webgl_browser
+    d.get("data:text/html,<title>tbuffer webgl</title>")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
+                     "window.tbufferBase64 = tbufferBase64;")
+    out = d.execute_script(SETUP_BOTH_JS, payload)
+    assert out["script"] == out["shader"]
+
+
 @pytest.mark.parametrize("toggles", [("orbit",),
                                      pytest.param(("doppler",), marks=pytest.mark.slow),
                                      pytest.param(("doppler", "searchlight"),
@@ -188,3 +213,78 @@ def test_settings_changed_in_the_page_agree_with_frame(webgl_browser, teapot, to
         want = png_rgb(r.read())
     close = np.all(np.abs(page - want) <= 2, axis=-1)
     assert close.mean() >= 0.99, f"{close.mean():.4f} of the pixels agree"
+
+
+SETUP_JS = """
+const [payload, N] = arguments;
+const e = new TBufferGL(document.createElement('canvas'));
+e.load(payload);
+const gl = e.gl, n = e.triangles, u = payload.uniforms;
+e.setupPass(n, u, e.textures);
+const shader = new Float32Array(n * 29);
+gl.bindBuffer(gl.ARRAY_BUFFER, e.rows);
+gl.getBufferSubData(gl.ARRAY_BUFFER, 0, shader);
+const rows = new Float32Array(n * ROW_FLOATS);
+const {kept, overflow} = tbufferSetupRows(e.records, n, e.frameRows, u, rows);
+return {shader: tbufferBase64(shader), script: tbufferBase64(rows.subarray(0, kept * ROW_FLOATS)),
+        kept, overflow, rowFloats: ROW_FLOATS};
+"""
+
+
+def random_records(n: int, frames: int, seed: int) -> np.ndarray:
+    """(4 n, 4) float32 records (renderer.py triangle_rows' layout) of random triangles
+    about the camera: small, large, behind it, edge-on and repeated vertices, closed and
+    open surfaces, every frame."""
+    rng = np.random.default_rng(seed)
+    v = rng.normal(0.0, 3.0, (n, 3, 3)) * rng.choice([0.01, 0.3, 1.0, 10.0], (n, 1, 1))
+    v += rng.normal(0.0, 4.0, (n, 1, 3)) + np.array([0.0, 0.0, -6.0])
+    v[::17, 2] = v[::17, 0]                                 # a repeated vertex: edge-on
+    v[::23, 2] = 0.5 * (v[::23, 0] + v[::23, 1])            # collinear
+    out = np.zeros((n, 4, 4), np.float32)
+    out[:, :3, :3] = v
+    out[:, 0, 3] = rng.integers(0, frames, n)
+    out[:, 2, 3] = rng.choice([0, 2], n)                    # TB_CULL_BACK or not
+    return out.reshape(-1, 4)
+
+
+@pytest.mark.parametrize("case", ["teapot", "spheres", "bars", "random"])
+def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
+    """The page's triangle setup in script (tbuffer_webgl.js tbufferSetupRows, for the point
+    path) gives the GLSL setup pass's rows (glsl/setup.vert by transform feedback, in
+    SwiftShader) bit for bit: the same kept triangles in the same order, the same edge
+    forms, denominator, num and box; and says when a box is wider than a point (the bars
+    at 0.9c: the quad path)."""
+    import base64
+    from tbuffer.opengl.webgl import TEX_WIDTH, _rows, engine_source, frame_payload
+    name = "teapot" if case == "random" else case
+    scene = tbuffer.load_scene(name, width=160, height=120, beta=(0.9, 0.0, 0.0))
+    payload = frame_payload(scene)
+    if case == "random":
+        n = 3000
+        payload["textures"]["records"] = _rows(random_records(n, payload["textures"]["frames"]["height"], 7))
+        payload["triangles"] = n
+        payload["uniforms"]["u_triangles"] = ["i", [n]]
+    d = webgl_browser
+    d.get("data:text/html,<title>tbuffer webgl</title>")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
+                     " tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; "
+                     "window.ROW_FLOATS = ROW_FLOATS;")
+    out = d.execute_script(SETUP_JS, payload)
+    shader = np.frombuffer(base64.b64decode(out["shader"]), np.float32).reshape(-1, 29)
+    script = np.frombuffer(base64.b64decode(out["script"]), np.float32).reshape(
+        -1, out["rowFloats"])
+    n = payload["triangles"]
+    box = shader[:, 16:20]
+    kept = (box != 0).any(axis=1)
+    assert out["kept"] == kept.sum() > 0
+    if case == "random":
+        assert 0.1 * n < kept.sum() < 0.9 * n           # some of each
+    np.testing.assert_array_equal(script[:, 21], (n - 1 - np.flatnonzero(kept)))
+    want = shader[kept]
+    np.testing.assert_array_equal(script[:, :16], want[:, :16])        # edges, den
+    np.testing.assert_array_equal(script[:, 16:20], want[:, 16:20])    # box
+    np.testing.assert_array_equal(script[:, 20], want[:, 20])          # num
+    side = (want[:, 18:20] - want[:, 16:18]).max(axis=1) + 0.5
+    assert out["overflow"] == bool((side > 64).any()) == (case in ("bars", "random"))
+    if case == "random":
+        assert (side < 16).sum() > 100                  # bounded boxes too

@@ -72,6 +72,8 @@ def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1,
     resolve = dict(base, TB_TEXTURES=textures, TB_LIGHTS=lights, TB_FP64=0, **(features or {}))
     programs = {
         "points": ("visibility_points.vert", "visibility.frag", base, ()),
+        # the page's point path, its setup done in the page's script (tbufferSetupRows)
+        "rows": ("visibility_rows.vert", "visibility.frag", base, ()),
         "setup": ("setup.vert", "empty.frag", base, SETUP_VARYINGS),
         "quads": ("visibility.vert", "visibility.frag", base, ()),
         "background": ("fullscreen.vert", "background.frag", base, ()),

@@ -47,7 +47,7 @@ class TBufferGL {
 
   texture(desc) {
     const gl = this.gl, t = gl.createTexture();
-    const bytes = Uint8Array.from(atob(desc.data), (c) => c.charCodeAt(0));
+    const bytes = tbufferBytes(desc.data);
     gl.bindTexture(gl.TEXTURE_2D, t);
     if (desc.kind === "u32x1")
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.R32UI, desc.width, desc.height, 0, gl.RED_INTEGER,
@@ -92,9 +92,9 @@ class TBufferGL {
     }
   }
 
-  // The quad path (renderer.py _visibility): the setup pass into a buffer by transform
-  // feedback, then one instance per triangle reading its row (SETUP_VARYINGS' layout).
-  quads(n, uniforms, textures) {
+  // The setup pass (glsl/setup.vert) into this.rows by transform feedback: a row of
+  // SETUP_VARYINGS (29 floats) per triangle, the last triangle's first.
+  setupPass(n, uniforms, textures) {
     const gl = this.gl, stride = 29 * 4;
     if (!this.rows || this.rowsSize !== n * stride) {
       if (this.rows) gl.deleteBuffer(this.rows);
@@ -116,6 +116,13 @@ class TBufferGL {
     gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, null);
     gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
     gl.deleteTransformFeedback(tf);
+  }
+
+  // The quad path (renderer.py _visibility): the setup pass, then one instance per
+  // triangle reading its row (SETUP_VARYINGS' layout).
+  quads(n, uniforms, textures) {
+    const gl = this.gl, stride = 29 * 4;
+    this.setupPass(n, uniforms, textures);
     this.use("quads", uniforms, textures);
     const p = this.programs.quads, vao = gl.createVertexArray();
     gl.bindVertexArray(vao);
@@ -147,6 +154,44 @@ class TBufferGL {
       this.textures[name] = this.texture(desc);
     this.triangles = payload.triangles;
     this.tile = payload.tile || 0;              // the tiled resolve, where the payload has it
+    // the records and frames as the script's setup reads them (tbufferSetupRows)
+    this.records = new Float32Array(tbufferBytes(payload.textures.records.data).buffer);
+    if (payload.textures.frames)
+      this.frameRows = new Float32Array(tbufferBytes(payload.textures.frames.data).buffer);
+    this.setupInScript = payload.setupInScript !== false;   // false: the GLSL setup (tests)
+  }
+
+  // The point path with the setup in the script: one point per kept triangle from its row
+  // (glsl/visibility_rows.vert). False, and nothing drawn, where a kept box is wider than
+  // a point: the frame then takes the quad path.
+  scriptPoints(uniforms) {
+    const gl = this.gl, n = this.triangles;
+    if (!this.rowData) {
+      this.rowData = new Float32Array(n * ROW_FLOATS);
+      this.rowBuffer = gl.createBuffer();
+      this.rowVao = gl.createVertexArray();
+      gl.bindVertexArray(this.rowVao);
+      gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
+      const p = this.programs.rows, stride = ROW_FLOATS * 4;
+      for (const [name, size, offset] of [["a_edge0", 4, 0], ["a_edge1", 4, 16], ["a_edge2", 4, 32],
+                                          ["a_den", 4, 48], ["a_box", 4, 64], ["a_num_tri", 2, 80]]) {
+        const at = gl.getAttribLocation(p, name);
+        gl.enableVertexAttribArray(at);
+        gl.vertexAttribPointer(at, size, gl.FLOAT, false, stride, offset);
+      }
+      gl.bindVertexArray(this.vao);
+    }
+    const {kept, overflow} = tbufferSetupRows(this.records, n, this.frameRows, uniforms,
+                                              this.rowData);
+    if (overflow) return false;
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
+    gl.bufferData(gl.ARRAY_BUFFER, this.rowData.subarray(0, kept * ROW_FLOATS), gl.STREAM_DRAW);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    this.use("rows", uniforms, {});
+    gl.bindVertexArray(this.rowVao);
+    gl.drawArrays(gl.POINTS, 0, kept);
+    gl.bindVertexArray(this.vao);
+    return true;
   }
 
   // The frames texture (F rows of 10 RGBA texels) from tbufferFrameSetup's rows.
@@ -155,6 +200,7 @@ class TBufferGL {
     if (!this.textures.frames) this.textures.frames = gl.createTexture();
     gl.bindTexture(gl.TEXTURE_2D, this.textures.frames);
     gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, 10, count, 0, gl.RGBA, gl.FLOAT, rows);
+    this.frameRows = rows;
     for (const k of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER])
       gl.texParameteri(gl.TEXTURE_2D, k, gl.NEAREST);
   }
@@ -203,7 +249,10 @@ class TBufferGL {
     gl.bindVertexArray(this.vao);
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.GREATER);                   // the paper's inverted compare
-    if (this.triangles) {
+    if (this.triangles && this.setupInScript) {
+      if (!this.scriptPoints(uniforms))         // a bound wider than a point
+        this.quads(this.triangles, uniforms, textures);
+    } else if (this.triangles) {
       this.use("points", uniforms, textures);
       gl.drawArrays(gl.POINTS, 0, this.triangles);
       const marker = new Uint32Array(4);
@@ -276,9 +325,152 @@ class TBufferGL {
   }
 }
 
+// The point path's triangle setup in the page (tb_setup.glsl setup_triangle, less the
+// dilated image the quad path draws), in float32: every operation of the GLSL, in its
+// order, rounded by Math.fround (a double result of +, -, *, / or sqrt of floats, rounded
+// once, is the float one). SwiftShader's vertex stage takes ~2 us a triangle for it (a
+// CPU WebGL2 runs shaders on the CPU as well, far slower than script): here, the page's
+// script does it, the dropped triangles never become primitives, and the points program
+// (glsl/visibility_rows.vert) only places each point. tests/test_view_webgl.py holds the
+// rows to the GLSL setup pass's (setup.vert by transform feedback) bit for bit.
+// records: Float32Array, 16 floats a triangle (renderer.py triangle_rows); frames: the
+// frames texture's rows (40 floats a frame); uniforms: the payload's. Writes the kept
+// triangles' rows into out (ROW_FLOATS each: edge0, edge1, edge2, den, box, num, the
+// triangle's index), the last triangle first (the draw order of the point path); returns
+// {kept, overflow: a kept box wider than u_point_max (the frame takes the quad path)}.
+const ROW_FLOATS = 22;
+const f32 = Math.fround;
+const dot3 = (ax, ay, az, bx, by, bz) => f32(f32(f32(ax * bx) + f32(ay * by)) + f32(az * bz));
+// the camera's constants of a frame's setup (tbufferSetupRows), in a Float64Array
+const SV = {p00: 0, px: 3, py: 6, forward: 9, right: 12, up: 15, to: 18, origin: 20, sample: 22};
+
+// vertex_image: where the camera sees the rest-frame point at w from x'_from: pixel
+// indices x, y and c = d.forward, into img[3 k], img[3 k + 1], img[3 k + 2]
+function setupImage(img, k, fv, sv, wx, wy, wz) {
+  const len = f32(Math.sqrt(dot3(wx, wy, wz, wx, wy, wz)));
+  const nx = f32(wx / len), ny = f32(wy / len), nz = f32(wz / len);
+  const bhx = fv[20], bhy = fv[21], bhz = fv[22];
+  const kk = f32(f32(fv[19] - 1) * dot3(nx, ny, nz, bhx, bhy, bhz));
+  const ex = f32(f32(nx + f32(kk * bhx)) - fv[16]), ey = f32(f32(ny + f32(kk * bhy)) - fv[17]),
+        ez = f32(f32(nz + f32(kk * bhz)) - fv[18]);
+  const ef = dot3(ex, ey, ez, sv[9], sv[10], sv[11]);
+  const inv = f32(1 / Math.max(Math.abs(ef), SETUP_E30));
+  img[3 * k] = f32(f32(f32(f32(dot3(ex, ey, ez, sv[12], sv[13], sv[14]) * inv) * sv[18]) + sv[20]) - sv[22]);
+  img[3 * k + 1] = f32(sv[21] - f32(f32(dot3(ex, ey, ez, sv[15], sv[16], sv[17]) * inv) * sv[19]));
+  img[3 * k + 2] = f32(ef / f32(Math.sqrt(dot3(ex, ey, ez, ex, ey, ez))));
+}
+
+// pixel_forms: the coefficients of m.(A p) + e r in the pixel, times sign, into out[o..o+3]
+function setupForms(out, o, fv, sv, mx, my, mz, sign) {
+  const ax = dot3(fv[4], fv[5], fv[6], mx, my, mz), ay = dot3(fv[8], fv[9], fv[10], mx, my, mz),
+        az = dot3(fv[12], fv[13], fv[14], mx, my, mz);
+  out[o] = sign * dot3(sv[3], sv[4], sv[5], ax, ay, az);
+  out[o + 1] = sign * dot3(sv[6], sv[7], sv[8], ax, ay, az);
+  out[o + 2] = sign * dot3(sv[0], sv[1], sv[2], ax, ay, az);
+  out[o + 3] = sign * dot3(fv[16], fv[17], fv[18], mx, my, mz);
+}
+
+// edge_normal(wa, wb, va, vb) (its ends ordered by position, so that both triangles of an
+// edge have exactly opposite forms), as pixel forms times sign
+function setupEdge(out, o, fv, sv, sign, wax, way, waz, wbx, wby, wbz, vax, vay, vaz, vbx, vby, vbz) {
+  const swap = vax > vbx || (vax === vbx && (vay > vby || (vay === vby && vaz > vbz)));
+  const px = swap ? wbx : wax, py = swap ? wby : way, pz = swap ? wbz : waz;
+  const dx = swap ? f32(vax - vbx) : f32(vbx - vax), dy = swap ? f32(vay - vby) : f32(vby - vay),
+        dz = swap ? f32(vaz - vbz) : f32(vbz - vaz);
+  setupForms(out, o, fv, sv, f32(f32(py * dz) - f32(pz * dy)), f32(f32(pz * dx) - f32(px * dz)),
+             f32(f32(px * dy) - f32(py * dx)), swap ? -sign : sign);
+}
+
+const SETUP_E30 = f32(1e-30), SETUP_BOW = f32(1.0001), SETUP_GAMMA2 = f32(2e-6),
+      SETUP_ROUNDING = f32(1e-5), SETUP_SMALL = f32(0.04), SETUP_C_MIN = f32(0.05),
+      SETUP_MARGIN = f32(1.001), SETUP_MARGIN_ADD = f32(1e-6), SETUP_PIXEL_EPS = f32(0.05);
+
+function tbufferSetupRows(records, count, frames, uniforms, out) {
+  const u = (name) => uniforms[name][1];
+  const [W, H] = u("u_size"), [tanx, tany] = u("u_tan"), [sx, sy] = u("u_sample");
+  const sv = new Float64Array(24);
+  sv.set(u("u_p00"), SV.p00); sv.set(u("u_px"), SV.px); sv.set(u("u_py"), SV.py);
+  sv.set(u("u_forward"), SV.forward); sv.set(u("u_right"), SV.right); sv.set(u("u_up"), SV.up);
+  const tox = f32(f32(0.5 * W) / tanx), toy = f32(f32(0.5 * H) / tany);
+  sv.set([tox, toy], SV.to);
+  sv.set([f32(0.5 * W), f32(f32(0.5 * H) - sy)], SV.origin);
+  sv.set([sx, sy], SV.sample);
+  const toLo = Math.min(tox, toy), toHi = Math.max(tox, toy), toLo2 = f32(toLo * toLo);
+  const cullBack = u("u_cull_back")[0] !== 0, pointMax = u("u_point_max")[0];
+  const frameRows = [];                 // x_from, A's rows, gamma beta, gamma, bhat, |beta|
+  for (let k = 0; 40 * k < frames.length; k++) frameRows.push(frames.subarray(40 * k, 40 * k + 24));
+  const img = new Float64Array(9);
+  let kept = 0, overflow = false, o = 0;
+  for (let j = 0; j < count; j++) {
+    const tri = count - 1 - j, r = 16 * tri;
+    const fv = frameRows[records[r + 3]], flags = records[r + 11];
+    const xf = fv[0], yf = fv[1], zf = fv[2], gamma = fv[19], speed = fv[23];
+    const v0x = records[r], v0y = records[r + 1], v0z = records[r + 2];
+    const v1x = records[r + 4], v1y = records[r + 5], v1z = records[r + 6];
+    const v2x = records[r + 8], v2y = records[r + 9], v2z = records[r + 10];
+    const w0x = f32(v0x - xf), w0y = f32(v0y - yf), w0z = f32(v0z - zf);
+    const w1x = f32(v1x - xf), w1y = f32(v1y - yf), w1z = f32(v1z - zf);
+    const w2x = f32(v2x - xf), w2y = f32(v2y - yf), w2z = f32(v2z - zf);
+    const e1x = f32(v1x - v0x), e1y = f32(v1y - v0y), e1z = f32(v1z - v0z);
+    const e2x = f32(v2x - v0x), e2y = f32(v2y - v0y), e2z = f32(v2z - v0z);
+    const nx = f32(f32(e1y * e2z) - f32(e1z * e2y)), ny = f32(f32(e1z * e2x) - f32(e1x * e2z)),
+          nz = f32(f32(e1x * e2y) - f32(e1y * e2x));
+    const num = dot3(nx, ny, nz, w0x, w0y, w0z);
+    // dropped: edge-on or not finite, its frame left out, or a closed surface's back face
+    if (!(num !== 0 && Number.isFinite(num) && speed >= 0 &&
+          !(cullBack && (flags & 2) !== 0 && num > 0))) continue;
+    // the conservative box of the curved image (select_lanes)
+    setupImage(img, 0, fv, sv, w0x, w0y, w0z);
+    setupImage(img, 1, fv, sv, w1x, w1y, w1z);
+    setupImage(img, 2, fv, sv, w2x, w2y, w2z);
+    const c0 = img[2], c1 = img[5], c2 = img[8];
+    const oneSide = (c0 > 0 && c1 > 0 && c2 > 0) || (c0 < 0 && c1 < 0 && c2 < 0);
+    let dx = f32(img[0] - img[3]), dy = f32(img[1] - img[4]);
+    let l2 = f32(f32(f32(dx * dx) + f32(dy * dy)) + 0);
+    dx = f32(img[3] - img[6]); dy = f32(img[4] - img[7]);
+    l2 = Math.max(l2, f32(f32(f32(dx * dx) + f32(dy * dy)) + 0));
+    dx = f32(img[6] - img[0]); dy = f32(img[7] - img[1]);
+    l2 = f32(Math.max(l2, f32(f32(f32(dx * dx) + f32(dy * dy)) + 0)) / toLo2);
+    const kappa = f32(speed * gamma);
+    const h = f32(f32(f32(f32(f32(0.25 * kappa) * l2) * SETUP_BOW) + SETUP_ROUNDING) +
+                  f32(f32(SETUP_GAMMA2 * gamma) * gamma));
+    const cMin = f32(Math.min(Math.min(c0, c1), c2) - h);
+    const small = oneSide && l2 < SETUP_SMALL && f32(f32(kappa * kappa) * l2) < 1;
+    if (small && Math.max(Math.max(c0, c1), c2) < -h) continue;        // wholly behind
+    let lox = 0, loy = 0, hix = W - 1, hiy = H - 1;
+    if (small && cMin > SETUP_C_MIN) {                                  // bounded
+      const margin = f32(f32(f32(f32(f32(h / f32(cMin * cMin)) * SETUP_MARGIN) + SETUP_MARGIN_ADD) *
+                             toHi) + SETUP_PIXEL_EPS);
+      lox = Math.max(f32(Math.min(Math.min(img[0], img[3]), img[6]) - margin), lox);
+      loy = Math.max(f32(Math.min(Math.min(img[1], img[4]), img[7]) - margin), loy);
+      hix = Math.min(f32(Math.max(Math.max(img[0], img[3]), img[6]) + margin), hix);
+      hiy = Math.min(f32(Math.max(Math.max(img[1], img[4]), img[7]) + margin), hiy);
+    }
+    lox = Math.ceil(lox); loy = Math.ceil(loy); hix = Math.floor(hix); hiy = Math.floor(hiy);
+    if (!(lox <= hix && loy <= hiy)) continue;                          // (NaN fails too)
+    // the edge forms and the denominator, oriented by num
+    const sign = num > 0 ? 1 : -1;
+    setupEdge(out, o, fv, sv, sign, w1x, w1y, w1z, w2x, w2y, w2z, v1x, v1y, v1z, v2x, v2y, v2z);
+    setupEdge(out, o + 4, fv, sv, sign, w2x, w2y, w2z, w0x, w0y, w0z, v2x, v2y, v2z, v0x, v0y, v0z);
+    setupEdge(out, o + 8, fv, sv, sign, w0x, w0y, w0z, w1x, w1y, w1z, v0x, v0y, v0z, v1x, v1y, v1z);
+    setupForms(out, o + 12, fv, sv, nx, ny, nz, 1);
+    out[o + 16] = lox; out[o + 17] = loy; out[o + 18] = hix + 1; out[o + 19] = hiy + 1;
+    out[o + 20] = num; out[o + 21] = tri;
+    o += ROW_FLOATS;
+    kept += 1;
+    if (Math.max(hix + 1 - lox, hiy + 1 - loy) + 0.5 > pointMax) overflow = true;
+  }
+  return {kept, overflow};
+}
+
+// The bytes of base64 text.
+function tbufferBytes(base64) {
+  return Uint8Array.from(atob(base64), (c) => c.charCodeAt(0));
+}
+
 // (base64 of an array's bytes, for a test driver)
 function tbufferBase64(array) {
-  const bytes = new Uint8Array(array.buffer);
+  const bytes = new Uint8Array(array.buffer, array.byteOffset, array.byteLength);
   let s = "";
   for (let i = 0; i < bytes.length; i += 0x8000)
     s += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
