@@ -147,12 +147,14 @@ return out;
 """
 
 
-def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser):
-    """The page's resolve over covered tiles only (glsl/tiles.frag, resolve_tiles.vert) gives
-    every channel of the full-screen resolve pass, bit for bit (an image size that is not
-    a whole number of tiles)."""
+@pytest.mark.parametrize("name", ["teapot", "bars"])
+def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser, name):
+    """The page's resolve over covered tiles only (resolve_tiles.vert; the tiles from the
+    script's boxes on the point path, glsl/tiles.frag on the quad path: the bars at 0.9c)
+    gives every channel of the full-screen resolve pass, bit for bit (an image size that is
+    not a whole number of tiles)."""
     from tbuffer.opengl.webgl import engine_source, frame_payload
-    payload = frame_payload(tbuffer.load_scene("teapot", width=100, height=70,
+    payload = frame_payload(tbuffer.load_scene(name, width=100, height=70,
                                                beta=(0.9, 0.0, 0.0)))
     assert payload["tile"] > 1
     d = webgl_browser

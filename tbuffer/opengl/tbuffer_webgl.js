@@ -162,9 +162,11 @@ class TBufferGL {
   }
 
   // The point path with the setup in the script: one point per kept triangle from its row
-  // (glsl/visibility_rows.vert). False, and nothing drawn, where a kept box is wider than
+  // (glsl/visibility_rows.vert), and with a tiled resolve, the tiles that some kept box
+  // meets (a superset of those holding a key: the resolve's depth test keeps its pixels),
+  // in place of the tiles pass. False, and nothing drawn, where a kept box is wider than
   // a point: the frame then takes the quad path.
-  scriptPoints(uniforms) {
+  scriptPoints(uniforms, f) {
     const gl = this.gl, n = this.triangles;
     if (!this.rowData) {
       this.rowData = new Float32Array(n * ROW_FLOATS);
@@ -184,6 +186,18 @@ class TBufferGL {
     const {kept, overflow} = tbufferSetupRows(this.records, n, this.frameRows, uniforms,
                                               this.rowData);
     if (overflow) return false;
+    if (this.tile) {
+      const T = this.tile, columns = f.columns, marks = new Uint8Array(columns * f.rows);
+      for (let o = 16; o < kept * ROW_FLOATS; o += ROW_FLOATS) {
+        const rows = this.rowData, x1 = (rows[o + 2] - 1) / T | 0, y1 = (rows[o + 3] - 1) / T | 0;
+        for (let y = rows[o + 1] / T | 0; y <= y1; y++)
+          for (let x = rows[o] / T | 0; x <= x1; x++) marks[y * columns + x] = 255;
+      }
+      gl.bindTexture(gl.TEXTURE_2D, f.tiles);
+      gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, columns, f.rows, gl.RED, gl.UNSIGNED_BYTE, marks);
+      gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
+    }
     gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
     gl.bufferData(gl.ARRAY_BUFFER, this.rowData.subarray(0, kept * ROW_FLOATS), gl.STREAM_DRAW);
     gl.bindBuffer(gl.ARRAY_BUFFER, null);
@@ -249,8 +263,10 @@ class TBufferGL {
     gl.bindVertexArray(this.vao);
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.GREATER);                   // the paper's inverted compare
+    let tilesMarked = false;                    // (by the script's point path)
     if (this.triangles && this.setupInScript) {
-      if (!this.scriptPoints(uniforms))         // a bound wider than a point
+      tilesMarked = this.scriptPoints(uniforms, f);
+      if (!tilesMarked)                         // a bound wider than a point
         this.quads(this.triangles, uniforms, textures);
     } else if (this.triangles) {
       this.use("points", uniforms, textures);
@@ -261,7 +277,7 @@ class TBufferGL {
         this.quads(this.triangles, uniforms, textures);
     }
     const resolveTextures = Object.assign({keys: f.keys}, textures);
-    if (this.tile) {
+    if (this.tile && !tilesMarked) {
       gl.bindFramebuffer(gl.FRAMEBUFFER, f.tileFb);
       gl.viewport(0, 0, f.columns, f.rows);
       gl.disable(gl.DEPTH_TEST);
@@ -269,8 +285,8 @@ class TBufferGL {
       gl.drawArrays(gl.TRIANGLES, 0, 3);
       gl.viewport(0, 0, W, H);
       gl.enable(gl.DEPTH_TEST);
-      resolveTextures.tiles = f.tiles;
     }
+    if (this.tile) resolveTextures.tiles = f.tiles;
     gl.bindFramebuffer(gl.FRAMEBUFFER, f.res);
     gl.depthMask(false);
     // every pixel the background's (glsl/background.frag's values), by clears: SwiftShader
