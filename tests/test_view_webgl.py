@@ -171,6 +171,8 @@ for (const setupInScript of [true, false]) {
   const img = new TBufferGL(document.createElement('canvas')).render(
     Object.assign({}, payload, {setupInScript}));
   out[setupInScript ? 'script' : 'shader'] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
+  out.colour = tbufferBase64(img.colour);
+  out.channels = tbufferBase64(img.channels);
 }
 return out;
 """
@@ -188,6 +190,16 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
                      "window.tbufferBase64 = tbufferBase64;")
     out = d.execute_script(SETUP_BOTH_JS, payload)
     assert out["script"] == out["shader"]
+    # the background by clears: background.frag's channels, the scene's colour, D = 0
+    import base64
+    colour = np.frombuffer(base64.b64decode(out["colour"]), np.float32).reshape(-1, 4)
+    channels = np.frombuffer(base64.b64decode(out["channels"]), np.uint32).reshape(-1, 4)
+    empty = channels[:, 0] == 0xFFFFFFFF
+    assert 0.2 < empty.mean() < 0.98
+    np.testing.assert_array_equal(channels[empty], [[0xFFFFFFFF, 0xFFFFFFFF, 0xFF800000,
+                                                     0x7F800000]] * int(empty.sum()))
+    background = np.float32(payload["uniforms"]["u_background"][1] + [0.0])
+    np.testing.assert_array_equal(colour[empty], np.tile(background, (int(empty.sum()), 1)))
 
 
 @pytest.mark.parametrize("toggles", [("orbit",),

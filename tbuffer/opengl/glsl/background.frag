@@ -1,6 +1,6 @@
 /* The resolve pass's other half: every pixel where nothing was written gets the
  * background's channels, as cl/resolve.cl store_background (the host draws it over every
- * pixel before the shaded pass, the page where the depth test GL_EQUAL 0 passes). */
+ * pixel before the shaded pass; the page clears its targets to the same values). */
 uniform vec3 u_background;
 
 layout(location = 0) out vec4 o_colour;     /* rgb, w: D = 0 */
