@@ -1,12 +1,13 @@
 // The T-Buffer in the browser (issue 28, part 2; docs/opengl.md): the OpenGL back end's
 // shaders (tbuffer/opengl/glsl, built by tbuffer.opengl.shaders.webgl_programs) on WebGL2,
 // for one frame given by tbuffer.opengl.webgl.frame_payload. The same stages as
-// tbuffer/opengl/renderer.py: the point path of the visibility pass (a vertex per triangle
-// sets it up and draws a point over its bound; the exact test per fragment; the emission
-// time in a DEPTH_COMPONENT32F buffer compared GL_GREATER), then the background and resolve
-// passes, and the quad path where a bound is wider than a point (the setup by transform
-// feedback, then a quad or a dilated triangle per instance). tbufferFrameSetup below is the
-// per-frame setup, for a page that renders frames of its own.
+// tbuffer/opengl/renderer.py: the point path of the visibility pass (each kept triangle a
+// point over its bound, set up here in the script, tbufferSetupRows, as tb_setup.glsl does;
+// the exact test per fragment; the emission time in a DEPTH_COMPONENT32F buffer compared
+// GL_GREATER), then the background (clears) and the resolve over the covered tiles, and
+// the quad path where a bound is wider than a point (the setup by transform feedback, then
+// a quad or a dilated triangle per instance). tbufferFrameSetup below is the per-frame
+// setup, for a page that renders frames of its own.
 "use strict";
 
 // ID, OBJ (2^32 - 1), bits of T = -inf and Z = +inf where nothing was hit (background.frag)
@@ -174,6 +175,7 @@ class TBufferGL {
       this.rowVao = gl.createVertexArray();
       gl.bindVertexArray(this.rowVao);
       gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
+      gl.bufferData(gl.ARRAY_BUFFER, this.rowData.byteLength, gl.DYNAMIC_DRAW);
       const p = this.programs.rows, stride = ROW_FLOATS * 4;
       for (const [name, size, offset] of [["a_edge0", 4, 0], ["a_edge1", 4, 16], ["a_edge2", 4, 32],
                                           ["a_den", 4, 48], ["a_box", 4, 64], ["a_num_tri", 2, 80]]) {
@@ -188,10 +190,11 @@ class TBufferGL {
     if (overflow) return false;
     if (this.tile) {
       const T = this.tile, columns = f.columns, marks = new Uint8Array(columns * f.rows);
+      const box = this.rowData;                 // (x_lo, y_lo, x_hi + 1, y_hi + 1 at 16)
       for (let o = 16; o < kept * ROW_FLOATS; o += ROW_FLOATS) {
-        const rows = this.rowData, x1 = (rows[o + 2] - 1) / T | 0, y1 = (rows[o + 3] - 1) / T | 0;
-        for (let y = rows[o + 1] / T | 0; y <= y1; y++)
-          for (let x = rows[o] / T | 0; x <= x1; x++) marks[y * columns + x] = 255;
+        const x1 = (box[o + 2] - 1) / T | 0, y1 = (box[o + 3] - 1) / T | 0;
+        for (let y = box[o + 1] / T | 0; y <= y1; y++)
+          for (let x = box[o] / T | 0; x <= x1; x++) marks[y * columns + x] = 255;
       }
       gl.bindTexture(gl.TEXTURE_2D, f.tiles);
       gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
@@ -199,7 +202,7 @@ class TBufferGL {
       gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
     }
     gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
-    gl.bufferData(gl.ARRAY_BUFFER, this.rowData.subarray(0, kept * ROW_FLOATS), gl.STREAM_DRAW);
+    gl.bufferSubData(gl.ARRAY_BUFFER, 0, this.rowData, 0, kept * ROW_FLOATS);
     gl.bindBuffer(gl.ARRAY_BUFFER, null);
     this.use("rows", uniforms, {});
     gl.bindVertexArray(this.rowVao);
