@@ -302,3 +302,52 @@ def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
     assert out["overflow"] == bool((side > 64).any()) == (case in ("bars", "random"))
     if case == "random":
         assert (side < 16).sum() > 100                  # bounded boxes too
+
+
+SHOW_TILES_JS = """
+const [payload, view] = arguments, W = view.camera.width, H = view.camera.height;
+const canvas = document.createElement('canvas');
+const e = new TBufferGL(canvas, {preserveDrawingBuffer: true});
+e.load(payload);
+const gl = e.gl, out = {partial: [], full: [], drawn: []};
+const canvasPixels = () => {
+  const px = new Uint8Array(W * H * 4);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+  gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px);
+  return tbufferBase64(px);
+};
+const look = view.camera.look_at, p0 = view.camera.position;
+for (let k = 0; k < 6; k++) {                   // orbiting, the teapot moving on the canvas
+  const a = 0.25 * k, off = p0.map((v, i) => v - look[i]);
+  const position = [look[0] + Math.cos(a) * off[0] + Math.sin(a) * off[2] + 0.4 * k, look[1] + off[1],
+                    look[2] - Math.sin(a) * off[0] + Math.cos(a) * off[2]];
+  const setup = tbufferFrameSetup(Object.assign({}, view, {camera: Object.assign({}, view.camera, {position})}));
+  e.setFrames(setup.frames, view.frames.length);
+  e.draw(Object.assign({}, payload.uniforms, setup.uniforms), W, H, false);
+  const partial = e.preserved && e.marks && e.lastMarks && e.shownState;
+  e.show(1, false);
+  out.drawn.push(!!partial);
+  out.partial.push(canvasPixels());
+  e.shownState = null;                          // the full preview of the same frame
+  e.show(1, false);
+  out.full.push(canvasPixels());
+}
+return out;
+"""
+
+
+def test_the_preview_of_changed_tiles_is_the_full_preview(webgl_browser):
+    """On a canvas that keeps its drawing buffer, show() redraws only the tiles covered in
+    this frame or the one before (glsl/display_tiles.vert); over a sequence of orbiting
+    frames the canvas is, byte for byte, the full preview of each frame."""
+    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
+    payload = frame_payload(scene)
+    d = webgl_browser
+    d.get("data:text/html,<title>tbuffer webgl</title>")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
+                     " tbufferBase64; window.tbufferFrameSetup = tbufferFrameSetup;")
+    out = d.execute_script(SHOW_TILES_JS, payload, view_of(scene))
+    assert out["drawn"] == [False] + [True] * 5          # the first frame is drawn whole
+    assert len(set(out["full"])) == 6                    # the frames differ
+    assert out["partial"] == out["full"]

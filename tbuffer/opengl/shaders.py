@@ -80,6 +80,7 @@ def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1,
         "resolve": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=0), ()),
         "resolve_doppler": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=1), ()),
         "display": ("fullscreen.vert", "display.frag", base, ()),      # the viewer's preview
+        "display_tiles": ("display_tiles.vert", "display.frag", dict(base, TB_TILE=PAGE_TILE), ()),
         # the page's resolve over covered tiles (a CPU WebGL2 shades every fragment)
         "tiles": ("fullscreen.vert", "tiles.frag", dict(base, TB_TILE=PAGE_TILE), ()),
         "resolve_tiles": ("resolve_tiles.vert", "resolve.frag",

@@ -22,6 +22,8 @@ class TBufferGL {
     if (!gl.getExtension("EXT_color_buffer_float"))
       throw new Error("no EXT_color_buffer_float (float render targets)");
     this.gl = gl;
+    // a canvas that keeps its drawing buffer lets show() redraw the changed tiles only
+    this.preserved = !!gl.getContextAttributes().preserveDrawingBuffer;
     this.programs = {};
     this.vao = gl.createVertexArray();          // no attributes: the shaders fetch
   }
@@ -200,6 +202,7 @@ class TBufferGL {
       gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
       gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, columns, f.rows, gl.RED, gl.UNSIGNED_BYTE, marks);
       gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
+      this.marks = marks;
     }
     gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
     gl.bufferSubData(gl.ARRAY_BUFFER, 0, this.rowData, 0, kept * ROW_FLOATS);
@@ -227,7 +230,8 @@ class TBufferGL {
     const gl = this.gl;
     if (this.size && this.size[0] === W && this.size[1] === H) return this.frame;
     if (this.frame) {
-      for (const t of ["keys", "depth", "colour", "channels", "tiles"]) gl.deleteTexture(this.frame[t]);
+      for (const t of ["keys", "depth", "colour", "channels", "tiles", "shownTiles"])
+        if (this.frame[t]) gl.deleteTexture(this.frame[t]);
       for (const b of ["vis", "res", "tileFb"]) gl.deleteFramebuffer(this.frame[b]);
     }
     const f = {keys: this.target(gl.RG32UI, W, H), depth: this.target(gl.DEPTH_COMPONENT32F, W, H),
@@ -267,6 +271,7 @@ class TBufferGL {
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.GREATER);                   // the paper's inverted compare
     let tilesMarked = false;                    // (by the script's point path)
+    this.marks = null;                          // its tiles (show)
     if (this.triangles && this.setupInScript) {
       tilesMarked = this.scriptPoints(uniforms, f);
       if (!tilesMarked)                         // a bound wider than a point
@@ -332,15 +337,38 @@ class TBufferGL {
 
   // The drawn frame's 8-bit preview on the canvas (glsl/display.frag; needs the payload's
   // "display" program): scale 2^stops, Reinhard or clipping.
+  // On a canvas that keeps its drawing buffer, where the frame before was shown with the
+  // same size and exposure and both frames' tiles are known (the script's point path),
+  // only the tiles covered in either are drawn (glsl/display_tiles.vert): every other
+  // pixel shows the background in both. (SwiftShader: the full preview costs about a
+  // fifth of a frame.)
   show(scale, reinhard) {
     const gl = this.gl, [W, H] = this.size;
     if (gl.canvas.width !== W || gl.canvas.height !== H) [gl.canvas.width, gl.canvas.height] = [W, H];
     gl.bindFramebuffer(gl.FRAMEBUFFER, null);
     gl.viewport(0, 0, W, H);
     gl.disable(gl.DEPTH_TEST);
-    this.use("display", {u_scale: ["f", [scale]], u_reinhard: ["i", [reinhard ? 1 : 0]],
-                         u_size: ["2f", [W, H]]}, {colour: this.frame.colour});
-    gl.drawArrays(gl.TRIANGLES, 0, 3);
+    const uniforms = {u_scale: ["f", [scale]], u_reinhard: ["i", [reinhard ? 1 : 0]],
+                      u_size: ["2f", [W, H]]};
+    const state = [W, H, scale, reinhard ? 1 : 0].join(), marks = this.marks, last = this.lastMarks;
+    const partial = this.preserved && marks && last && this.shownState === state &&
+                    last.length === marks.length;
+    this.shownState = state;
+    this.lastMarks = marks;
+    if (!partial) {
+      this.use("display", uniforms, {colour: this.frame.colour});
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      return;
+    }
+    const tiles = new Uint8Array(marks.length), f = this.frame;
+    for (let i = 0; i < marks.length; i++) tiles[i] = marks[i] | last[i];
+    if (!f.shownTiles) f.shownTiles = this.target(gl.R8, f.columns, f.rows);
+    gl.bindTexture(gl.TEXTURE_2D, f.shownTiles);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, f.columns, f.rows, gl.RED, gl.UNSIGNED_BYTE, tiles);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
+    this.use("display_tiles", uniforms, {colour: f.colour, tiles: f.shownTiles});
+    gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
   }
 }
 
