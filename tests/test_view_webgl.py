@@ -167,29 +167,54 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser, name):
 
 SETUP_BOTH_JS = """
 const payload = arguments[0], out = {};
-for (const setupInScript of [true, false]) {
-  const img = new TBufferGL(document.createElement('canvas')).render(
-    Object.assign({}, payload, {setupInScript}));
-  out[setupInScript ? 'script' : 'shader'] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
+for (const [name, setupInScript, trimInScript] of [['shader', false, false],
+                                                   ['script', true, false], ['trimmed', true, true]]) {
+  const e = new TBufferGL(document.createElement('canvas'));
+  const img = e.render(Object.assign({}, payload, {setupInScript, trimInScript}));
+  out[name] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
   out.colour = tbufferBase64(img.colour);
   out.channels = tbufferBase64(img.channels);
+  if (name === 'trimmed') {
+    const rows = new Float32Array(e.triangles * ROW_FLOATS);
+    const kept = tbufferSetupRows(e.records, e.triangles, e.frameRows, payload.uniforms, rows).kept;
+    out.points = [kept, tbufferTrimRows(rows, kept, payload.uniforms)];
+  }
 }
 return out;
 """
 
 
-@pytest.mark.parametrize("name", ["teapot", "spheres"])
+@pytest.mark.parametrize("name", ["teapot", "spheres", "random"])
 def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     """The point path with its setup in the page's script (glsl/visibility_rows.vert) gives
-    every channel of the GLSL point path (glsl/visibility_points.vert), bit for bit."""
-    from tbuffer.opengl.webgl import engine_source, frame_payload
-    payload = frame_payload(tbuffer.load_scene(name, width=100, height=70, beta=(0.9, 0.0, 0.0)))
+    every channel of the GLSL point path (glsl/visibility_points.vert), bit for bit, and so
+    does it with the rows trimmed (tbufferTrimRows: the boxes of a few pixels tested in the
+    script, dropped where no pixel passes, shrunk to those that do), which leaves fewer
+    points. random: 20,000 small random triangles in front of the camera."""
+    from tbuffer.opengl.webgl import _rows, engine_source, frame_payload
+    scene = tbuffer.load_scene("teapot" if name == "random" else name, width=160, height=120,
+                               beta=(0.9, 0.0, 0.0))
+    payload = frame_payload(scene)
+    if name == "random":
+        n = 20000
+        records = random_records(n, payload["textures"]["frames"]["height"], 11,
+                                 scales=(0.005, 0.02, 0.05))
+        payload["textures"]["records"] = _rows(records)
+        payload["triangles"] = n
+        payload["uniforms"]["u_triangles"] = ["i", [n]]
+        payload["uniforms"]["u_cull_back"] = ["i", [0]]
     d = webgl_browser
     d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
-                     "window.tbufferBase64 = tbufferBase64;")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
+                     " tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; "
+                     "window.tbufferTrimRows = tbufferTrimRows; window.ROW_FLOATS = ROW_FLOATS;")
     out = d.execute_script(SETUP_BOTH_JS, payload)
     assert out["script"] == out["shader"]
+    assert out["trimmed"] == out["shader"]
+    kept, trimmed = out["points"]
+    assert 0 < trimmed < 0.9 * kept                     # the trim drops points
+    if name == "random":
+        return
     # the background by clears: background.frag's channels, the scene's colour, D = 0
     import base64
     colour = np.frombuffer(base64.b64decode(out["colour"]), np.float32).reshape(-1, 4)
@@ -245,12 +270,13 @@ return {shader: tbufferBase64(shader), script: tbufferBase64(rows.subarray(0, ke
 """
 
 
-def random_records(n: int, frames: int, seed: int) -> np.ndarray:
+def random_records(n: int, frames: int, seed: int,
+                   scales=(0.01, 0.3, 1.0, 10.0)) -> np.ndarray:
     """(4 n, 4) float32 records (renderer.py triangle_rows' layout) of random triangles
     about the camera: small, large, behind it, edge-on and repeated vertices, closed and
     open surfaces, every frame."""
     rng = np.random.default_rng(seed)
-    v = rng.normal(0.0, 3.0, (n, 3, 3)) * rng.choice([0.01, 0.3, 1.0, 10.0], (n, 1, 1))
+    v = rng.normal(0.0, 3.0, (n, 3, 3)) * rng.choice(scales, (n, 1, 1))
     v += rng.normal(0.0, 4.0, (n, 1, 3)) + np.array([0.0, 0.0, -6.0])
     v[::17, 2] = v[::17, 0]                                 # a repeated vertex: edge-on
     v[::23, 2] = 0.5 * (v[::23, 0] + v[::23, 1])            # collinear

@@ -162,6 +162,7 @@ class TBufferGL {
     if (payload.textures.frames)
       this.frameRows = new Float32Array(tbufferBytes(payload.textures.frames.data).buffer);
     this.setupInScript = payload.setupInScript !== false;   // false: the GLSL setup (tests)
+    this.trimInScript = payload.trimInScript !== false;     // false: untrimmed rows (tests)
   }
 
   // The point path with the setup in the script: one point per kept triangle from its row
@@ -187,9 +188,9 @@ class TBufferGL {
       }
       gl.bindVertexArray(this.vao);
     }
-    const {kept, overflow} = tbufferSetupRows(this.records, n, this.frameRows, uniforms,
-                                              this.rowData);
-    if (overflow) return false;
+    const setup = tbufferSetupRows(this.records, n, this.frameRows, uniforms, this.rowData);
+    if (setup.overflow) return false;
+    const kept = this.trimInScript ? tbufferTrimRows(this.rowData, setup.kept, uniforms) : setup.kept;
     if (this.tile) {
       const T = this.tile, columns = f.columns, marks = new Uint8Array(columns * f.rows);
       const box = this.rowData;                 // (x_lo, y_lo, x_hi + 1, y_hi + 1 at 16)
@@ -508,6 +509,50 @@ function tbufferSetupRows(records, count, frames, uniforms, out) {
     if (Math.max(hix + 1 - lox, hiy + 1 - loy) + 0.5 > pointMax) overflow = true;
   }
   return {kept, overflow};
+}
+
+// The rows of tbufferSetupRows trimmed where the script can say exactly which pixels a
+// triangle covers: for a box of at most TRIM_PIXELS pixel centres, the exact test of
+// visibility.frag at each (in float32, its operations in order: pixel_r, pixel_form, the
+// hit distance s), and the row dropped where none passes, or its box shrunk to those that
+// do (the fragment stage still tests every pixel of the point; outside these it discards
+// anyway). Fewer and smaller points for SwiftShader, whose cost is per point and per
+// fragment. Compacts rows in place (order kept); returns how many are left.
+const TRIM_PIXELS = 16;
+// pixel_form: a x + b y + c + e r of the form at rows[k..k+3], in its order of operations
+const trimForm = (rows, k, x, y, r) =>
+  f32(f32(f32(rows[k] * x) + f32(f32(rows[k + 1] * y) + rows[k + 2])) + f32(rows[k + 3] * r));
+function tbufferTrimRows(rows, count, uniforms) {
+  const [p00x, p00y, p00z] = uniforms.u_p00[1], [pxx, pxy, pxz] = uniforms.u_px[1],
+        [pyx, pyy, pyz] = uniforms.u_py[1];
+  let left = 0;
+  for (let o = 0; o < count * ROW_FLOATS; o += ROW_FLOATS) {
+    const lox = rows[o + 16], loy = rows[o + 17], hix = rows[o + 18] - 1, hiy = rows[o + 19] - 1;
+    let keep = true;
+    if ((hix - lox + 1) * (hiy - loy + 1) <= TRIM_PIXELS) {
+      let x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
+      const num = rows[o + 20];
+      for (let y = loy; y <= hiy; y++) {
+        const rx = f32(p00x + f32(y * pyx)), ry = f32(p00y + f32(y * pyy)), rz = f32(p00z + f32(y * pyz));
+        for (let x = lox; x <= hix; x++) {
+          const dx = f32(rx + f32(x * pxx)), dy = f32(ry + f32(x * pxy)), dz = f32(rz + f32(x * pxz));
+          const r = f32(Math.sqrt(f32(f32(f32(dx * dx) + f32(dy * dy)) + f32(dz * dz))));
+          if (trimForm(rows, o, x, y, r) >= 0 && trimForm(rows, o + 4, x, y, r) >= 0 &&
+              trimForm(rows, o + 8, x, y, r) >= 0 && f32(f32(num * r) / trimForm(rows, o + 12, x, y, r)) > 0) {
+            x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y);
+          }
+        }
+      }
+      keep = x0 <= x1;
+      if (keep) {
+        rows[o + 16] = x0; rows[o + 17] = y0; rows[o + 18] = x1 + 1; rows[o + 19] = y1 + 1;
+      }
+    }
+    if (!keep) continue;
+    if (left * ROW_FLOATS !== o) rows.copyWithin(left * ROW_FLOATS, o, o + ROW_FLOATS);
+    left += 1;
+  }
+  return left;
 }
 
 // The bytes of base64 text.
