@@ -31,6 +31,13 @@ TILE_GRID = 8             # tiles a side of a wide box's grid (tile_grid)
 TILE_MIN = 64             # pixels: a wider box is drawn as tiles (glsl/visibility.vert)
 PIXELS_PER_VERTEX = 15    # (tile_grid; measured on llvmpipe)
 POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
+POINT_BOX = 32            # pixels: the compacted point path draws a box this wide whole,
+POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl),
+TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
+ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.glsl)
+ROW_BYTES = ROW_VEC4S * 16
+GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
+MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
@@ -180,12 +187,20 @@ class GLRenderer:
 
     backend = BACKEND
 
-    def __init__(self, context=None, webgl_subset: bool = False):
+    def __init__(self, context=None, webgl_subset: bool = False, compacted: bool | None = None):
         """webgl_subset: build every shader as GLSL ES 3.00, as a WebGL2 page would (the
         float hit distance for T and Z, no double): the check that the shaders keep to the
-        browser's subset."""
+        browser's subset. compacted: the visibility pass's compacted point path (compute
+        shaders, desktop GL 4.3; default: unless webgl_subset), else the page's point and
+        quad paths; the same image either way."""
         self.webgl_subset = webgl_subset
         self.ctx = context or create_context()
+        # the resolve pass's screening for the range checks (desktop: a storage buffer), as
+        # the OpenCL resolve kernel's: it flags surface pixels with Z below this (twice the
+        # last frame's bound: the first frame, +inf, flags them all)
+        self.screens_range = not webgl_subset and self.ctx.version_code >= 430
+        self._range_z = np.float32(np.inf)
+        self._range_flag = None
         make_current(self.ctx)
         keep_freed_heap(self.ctx)
         self._programs: dict = {}
@@ -200,7 +215,13 @@ class GLRenderer:
         self.tex_width = min(TEX_WIDTH, max_size)
         self.max_rows = max_size
         # the point path's widest point (WebGL2 guarantees 1, browsers give 64 and more)
-        self.point_max = float(min(POINT_MAX, self.ctx.info.get("GL_POINT_SIZE_RANGE", (1, 1))[1]))
+        widest = self.ctx.info.get("GL_POINT_SIZE_RANGE", (1, 1))[1]
+        self.point_max = float(min(POINT_MAX, widest))
+        self.point_box = int(min(POINT_BOX, widest - 1))      # (a box's point: + 0.5)
+        self.point_tile = min(POINT_TILE, self.point_box)
+        self.tile_split = TILE_SPLIT
+        self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
+                          widest > POINT_TILE if compacted is None else compacted)
         self.batch_device = self.device_name
 
     @property
@@ -227,6 +248,38 @@ class GLRenderer:
                 raise DeviceError(f"the opengl backend's shaders {vertex}/{fragment} did not "
                                   f"build on {self.device_name}: {e}") from None
         return self._programs[key]
+
+    def _compute(self, name: str, **defines):
+        """The compute program of glsl/<name> (desktop GL 4.3), built once per set of defines."""
+        defines = {"TB_TEX_WIDTH": self.tex_width, "TB_COMPUTE": 1,
+                   "TB_GROUP_SIZE": GROUP_SIZE, **self._point_defines, **defines}
+        key = (name, tuple(sorted(defines.items())))
+        if key not in self._programs:
+            try:
+                self._programs[key] = self.ctx.compute_shader(
+                    program_source(name, defines, DESKTOP_HEADER))
+            except Exception as e:
+                raise DeviceError(f"the opengl backend's shader {name} did not build on "
+                                  f"{self.device_name}: {e}") from None
+        return self._programs[key]
+
+    def _storage(self, name: str, size: int, keep: int = 0):
+        """A buffer of at least `size` bytes, kept (grown by doubling) between frames; when
+        it grows, its first `keep` bytes are copied into the new one."""
+        buffers = self.__dict__.setdefault("_buffers", {})
+        old = buffers.get(name)
+        if old is not None and old.size >= size:
+            return old
+        grown = max(size, 2 * old.size if old is not None else 0, 16)
+        new = buffers[name] = self.ctx.buffer(reserve=grown)
+        if old is not None:
+            if keep:
+                self.ctx.copy_buffer(new, old, keep)
+            vaos = self.__dict__.get("_vaos", {})
+            for key in [k for k in vaos if id(old) in k[1:]]:   # (ids are reused)
+                vaos.pop(key).release()
+            old.release()
+        return new
 
     def _rows_texture(self, name: str, rows: np.ndarray):
         data, (w, h) = row_texture_data(rows, self.tex_width)
@@ -388,9 +441,13 @@ class GLRenderer:
         rgb = colour[..., :3] if len(passes) == 1 else \
             (rgb_sum / (len(times) * p.spp)).astype(np.float32)
         img = self._image(p, t_from, key, colour, rgb)
-        # the numeric range, as the OpenCL T-Buffer's (the same rasterization in float32)
-        check_frame_range(p.scene, p.vertex_extents, times, img.t, img.z, img.obj_id,
-                          linear=False, remedy=RANGE_REMEDY)
+        # the numeric range, as the OpenCL T-Buffer's (the same rasterization in float32),
+        # the channels read only where the last pass's screening flagged a pixel
+        screened = None if self._range_flag is None else (self._range_flag, self._range_z)
+        z_bound = check_frame_range(p.scene, p.vertex_extents, times, img.t, img.z,
+                                    img.obj_id, linear=False, remedy=RANGE_REMEDY,
+                                    screened=screened)
+        self._range_z = np.float32(min(2.0 * z_bound, np.finfo(np.float32).max))
         img.info.update({"samples": len(times), "spp": p.spp, "visibility_path": self.last_path,
                          "imaging_times": [float(t) for t in times]})
         timings["channels"] += time.perf_counter() - t0
@@ -420,6 +477,11 @@ class GLRenderer:
         if channels:
             key = np.empty((H, W, 4), np.uint32)
             res_fbo.read_into(key, components=4, dtype="u4", attachment=1)
+            if self.screens_range:
+                import moderngl
+                self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
+                self._range_flag = np.frombuffer(self._storage("range_screen", 4).read(size=4),
+                                                 np.uint32)
         t3 = time.perf_counter()
         timings["setup"] += t1 - t0
         timings["tbuffer"] += t2 - t1
@@ -473,13 +535,30 @@ class GLRenderer:
         fbo.viewport = (0, 0, basis.width, basis.height)
         fbo.color_mask = (True, True, False, False)
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0)
-        self.last_path, self.last_tile_grid = "points", 1
+        self.last_path, self.last_tile_grid = "compacted" if self.compacted else "points", 1
+        self.last_points = 0            # (the compacted point path's points drawn)
         if not n:
             return
         textures = {"u_records": "records", "u_frames": "frames"}
+        if self.compacted:
+            points = self._compacted_points(n, basis, sample, textures)
+            fbo.use()
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
+        if self.compacted:
+            if points is not None:
+                prog = self._program("visibility_compact.vert", "visibility.frag",
+                                     TB_PIXEL_R=1)
+                self._view_uniforms(prog, basis, sample)
+                set_uniform(prog, "u_triangles", n)
+                self._bind(prog, {"u_pixel_r": self._pixel_r(basis, sample)})
+                index, count = points
+                self.last_points = count
+                self._point_vao(prog, self._storage("setup_rows", 0), index).render(
+                    moderngl.POINTS, vertices=count)
+            ctx.disable(moderngl.DEPTH_TEST)
+            return
         points = self._program("visibility_points.vert", "visibility.frag")
         self._setup_uniforms(points, basis, sample, n, textures)
         set_uniform(points, "u_point_max", self.point_max)
@@ -502,6 +581,117 @@ class GLRenderer:
             set_uniform(prog, "u_triangles", n)
             self._vao(prog, rows).render(moderngl.TRIANGLES, vertices=6 * grid ** 2, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
+
+    @property
+    def _point_defines(self) -> dict:
+        return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
+                "TB_TILE_SPLIT": self.tile_split}
+
+    def _compacted_points(self, n: int, basis, sample, textures):
+        """The compacted point path's rows and index list (glsl/tb_compact.glsl): the setup
+        of every triangle in a compute pass (setup.comp: its row, how many points it
+        needs: 0 dropped, 1 its box, or its box's tiles), and for the wide boxes two
+        compute passes (wide_tiles.comp: count the tiles the conservative edge test keeps,
+        then write a row for each after the triangles'); the host lays out the index list
+        in draw order by prefix sums of the counts. Dropped triangles and tiles never reach
+        the rasterizer. Returns (index buffer, count), or None when nothing is drawn."""
+        import moderngl
+        ctx = self.ctx
+        rows = self._storage("setup_rows", n * ROW_BYTES)
+        counts = self._storage("point_counts", n * 4)
+        setup = self._compute("setup.comp")
+        self._setup_uniforms(setup, basis, sample, n, textures)
+        rows.bind_to_storage_buffer(0)
+        counts.bind_to_storage_buffer(1)
+        dispatch(setup, n)
+        ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
+        count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
+        wide = np.flatnonzero(count > 1)
+        whole = np.flatnonzero(count == 1)
+        if len(wide):
+            count[wide] = self._wide_tiles(wide, basis, sample)
+        ends = np.cumsum(count)
+        total = int(ends[-1]) if n else 0
+        if not total:
+            return None
+        if ROW_VEC4S * (n + total) >= 2**32:        # (the shaders index vec4s by uint)
+            raise DeviceError(f"the opengl backend: {total} points in one frame are too many")
+        index = np.empty(total, np.uint32)
+        index[ends[whole] - 1] = whole
+        tiles = total - len(whole)
+        if tiles:                               # the tiles' rows follow the triangles'
+            tiled = np.ones(total, bool)
+            tiled[ends[whole] - 1] = False
+            index[tiled] = n + np.arange(tiles, dtype=np.uint32)
+            kept = wide[count[wide] > 0]
+            first = n + np.cumsum(count[kept]) - count[kept]
+            self._storage("setup_rows", (n + tiles) * ROW_BYTES, keep=n * ROW_BYTES)
+            self._wide_tiles(kept, basis, sample, first=first)
+        indices = self._storage("point_index", total * 4)
+        indices.write(index.tobytes())
+        return indices, total
+
+    def _pixel_r(self, basis, sample):
+        """The R32F texture of r = |p(x, y)| at every pixel (glsl/pixel_r.comp), kept while
+        the view's pixel grid is unchanged."""
+        import moderngl
+        values = view_uniform_values(basis, sample)
+        key = tuple(values[k] for k in ("u_size", "u_p00", "u_px", "u_py"))
+        if self.__dict__.get("_pixel_r_key") != key:
+            tex = self._textures.get("pixel_r")
+            if tex is None or tex.size != (basis.width, basis.height):
+                if tex is not None:
+                    tex.release()
+                tex = self._textures["pixel_r"] = self.ctx.texture(
+                    (basis.width, basis.height), 1, dtype="f4")
+                tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            prog = self._compute("pixel_r.comp")
+            self._view_uniforms(prog, basis, sample)
+            tex.bind_to_image(0, read=False, write=True)
+            prog.run(group_x=-(-basis.width // 8), group_y=-(-basis.height // 8))
+            self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
+            self._pixel_r_key = key
+        return self._textures["pixel_r"]
+
+    def _wide_tiles(self, slots: np.ndarray, basis, sample, first=None):
+        """wide_tiles.comp over the wide boxes of these draw slots: without `first`, the
+        number of each one's tiles the edge test keeps; with it, a row for each of those
+        tiles from row first[w] on."""
+        import moderngl
+        write = first is not None
+        prog = self._compute("wide_tiles.comp", TB_WRITE=int(write))
+        self._view_uniforms(prog, basis, sample)
+        set_uniform(prog, "u_wide", len(slots))
+        wide = self._storage("wide_slots", len(slots) * 4)
+        wide.write(slots.astype(np.uint32).tobytes())
+        kept = self._storage("wide_kept", len(slots) * 4)
+        kept.write(np.zeros(len(slots), np.uint32).tobytes())
+        if write:
+            starts = self._storage("wide_first", len(slots) * 4)
+            starts.write(np.asarray(first, np.uint32).tobytes())
+            starts.bind_to_storage_buffer(3)
+        self._storage("setup_rows", 0).bind_to_storage_buffer(0)
+        wide.bind_to_storage_buffer(1)
+        kept.bind_to_storage_buffer(2)
+        dispatch(prog, len(slots) * GROUP_SIZE)         # a work group per box
+        self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
+        if not write:
+            return np.frombuffer(kept.read(size=len(slots) * 4), np.uint32)
+
+    def _point_vao(self, prog, rows, index):
+        """The compacted point path's vertex array: the rows as attributes (COMPACT_FORMAT),
+        drawn by the index list."""
+        cache = self.__dict__.setdefault("_vaos", {})
+        key = (id(prog), id(rows), id(index))
+        if key not in cache:
+            cache[key] = self.ctx.vertex_array(prog, [(rows, self.COMPACT_FORMAT,
+                                                       *self.COMPACT_ATTRIBUTES)],
+                                               index_buffer=index, index_element_size=4)
+        return cache[key]
+
+    # A row of the compacted point path (tb_compact.glsl), as the draw fetches it
+    COMPACT_FORMAT = "4f 4f 4f 4f 4f 1f 1f 8x"
+    COMPACT_ATTRIBUTES = ("a_edge0", "a_edge1", "a_edge2", "a_den", "a_box", "a_num", "a_slot")
 
     SETUP_BOX = slice(16, 20)     # a_box's floats in a setup row (SETUP_FORMAT)
     SETUP_DILATED = 27            # a_corner2.z: 1 where the dilated image is drawn
@@ -546,7 +736,13 @@ class GLRenderer:
                              header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
                              TB_LIGHTS=max(p.lights.count, 1), TB_FP64=int(fp64),
-                             TB_DOPPLER=int(doppler), **self._resolve_features)
+                             TB_DOPPLER=int(doppler), **self._resolve_features,
+                             **({"TB_RANGE_SCREEN": 1} if self.screens_range else {}))
+        if self.screens_range:
+            screen = self._storage("range_screen", 4)
+            screen.write(np.zeros(1, np.uint32).tobytes())
+            screen.bind_to_storage_buffer(0)
+            set_uniform(prog, "u_range_z", float(self._range_z))
         if doppler:
             self._doppler_uniforms(p, prog)
         self._view_uniforms(prog, basis, sample)
@@ -612,6 +808,14 @@ def tile_grid(rows, triangles: int) -> int:
     wide = (size.max(axis=1) > TILE_MIN) & (row[:, GLRenderer.SETUP_DILATED] == 0)
     pixels = float((size[wide, 0] * size[wide, 1]).sum())
     return TILE_GRID if pixels > PIXELS_PER_VERTEX * 6 * TILE_GRID ** 2 * triangles else 1
+
+
+def dispatch(program, invocations: int) -> None:
+    """Run a compute program (GROUP_SIZE invocations a group) over `invocations`, in two
+    dimensions where one would pass MAX_GROUPS (glsl/tb_compact.glsl invocation_index)."""
+    groups = -(-invocations // GROUP_SIZE)
+    rows = -(-groups // MAX_GROUPS)
+    program.run(group_x=-(-groups // rows), group_y=rows)
 
 
 def view_uniform_values(basis: CameraBasis, sample) -> dict:
