@@ -147,12 +147,14 @@ return out;
 """
 
 
-def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser):
-    """The page's resolve over covered tiles only (glsl/tiles.frag, resolve_tiles.vert) gives
-    every channel of the full-screen resolve pass, bit for bit (an image size that is not
-    a whole number of tiles)."""
+@pytest.mark.parametrize("name", ["teapot", "bars"])
+def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser, name):
+    """The page's resolve over covered tiles only (resolve_tiles.vert; the tiles from the
+    script's boxes on the point path, glsl/tiles.frag on the quad path: the bars at 0.9c)
+    gives every channel of the full-screen resolve pass, bit for bit (an image size that is
+    not a whole number of tiles)."""
     from tbuffer.opengl.webgl import engine_source, frame_payload
-    payload = frame_payload(tbuffer.load_scene("teapot", width=100, height=70,
+    payload = frame_payload(tbuffer.load_scene(name, width=100, height=70,
                                                beta=(0.9, 0.0, 0.0)))
     assert payload["tile"] > 1
     d = webgl_browser
@@ -161,6 +163,68 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser):
                      "window.tbufferBase64 = tbufferBase64;")
     out = d.execute_script(TILED_JS, payload)
     assert out["tiled"] == out["full"]
+
+
+SETUP_BOTH_JS = """
+const payload = arguments[0], out = {};
+for (const [name, setupInScript, trimInScript] of [['shader', false, false],
+                                                   ['script', true, false], ['trimmed', true, true]]) {
+  const e = new TBufferGL(document.createElement('canvas'));
+  const img = e.render(Object.assign({}, payload, {setupInScript, trimInScript}));
+  out[name] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
+  out.colour = tbufferBase64(img.colour);
+  out.channels = tbufferBase64(img.channels);
+  if (name === 'trimmed') {
+    const rows = new Float32Array(e.triangles * ROW_FLOATS);
+    const kept = tbufferSetupRows(e.records, e.triangles, e.frameRows, payload.uniforms, rows).kept;
+    out.points = [kept, tbufferTrimRows(rows, kept, payload.uniforms)];
+  }
+}
+return out;
+"""
+
+
+@pytest.mark.parametrize("name", ["teapot", "spheres", "random"])
+def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
+    """The point path with its setup in the page's script (glsl/visibility_rows.vert) gives
+    every channel of the GLSL point path (glsl/visibility_points.vert), bit for bit, and so
+    does it with the rows trimmed (tbufferTrimRows: the boxes of a few pixels tested in the
+    script, dropped where no pixel passes, shrunk to those that do), which leaves fewer
+    points. random: 20,000 small random triangles in front of the camera."""
+    from tbuffer.opengl.webgl import _rows, engine_source, frame_payload
+    scene = tbuffer.load_scene("teapot" if name == "random" else name, width=160, height=120,
+                               beta=(0.9, 0.0, 0.0))
+    payload = frame_payload(scene)
+    if name == "random":
+        n = 20000
+        records = random_records(n, payload["textures"]["frames"]["height"], 11,
+                                 scales=(0.005, 0.02, 0.05))
+        payload["textures"]["records"] = _rows(records)
+        payload["triangles"] = n
+        payload["uniforms"]["u_triangles"] = ["i", [n]]
+        payload["uniforms"]["u_cull_back"] = ["i", [0]]
+    d = webgl_browser
+    d.get("data:text/html,<title>tbuffer webgl</title>")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
+                     " tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; "
+                     "window.tbufferTrimRows = tbufferTrimRows; window.ROW_FLOATS = ROW_FLOATS;")
+    out = d.execute_script(SETUP_BOTH_JS, payload)
+    assert out["script"] == out["shader"]
+    assert out["trimmed"] == out["shader"]
+    kept, trimmed = out["points"]
+    assert 0 < trimmed < 0.9 * kept                     # the trim drops points
+    if name == "random":
+        return
+    # the background by clears: background.frag's channels, the scene's colour, D = 0
+    import base64
+    colour = np.frombuffer(base64.b64decode(out["colour"]), np.float32).reshape(-1, 4)
+    channels = np.frombuffer(base64.b64decode(out["channels"]), np.uint32).reshape(-1, 4)
+    empty = channels[:, 0] == 0xFFFFFFFF
+    assert 0.2 < empty.mean() < 0.98
+    np.testing.assert_array_equal(channels[empty], [[0xFFFFFFFF, 0xFFFFFFFF, 0xFF800000,
+                                                     0x7F800000]] * int(empty.sum()))
+    background = np.float32(payload["uniforms"]["u_background"][1] + [0.0])
+    np.testing.assert_array_equal(colour[empty], np.tile(background, (int(empty.sum()), 1)))
 
 
 @pytest.mark.parametrize("toggles", [("orbit",),
@@ -188,3 +252,128 @@ def test_settings_changed_in_the_page_agree_with_frame(webgl_browser, teapot, to
         want = png_rgb(r.read())
     close = np.all(np.abs(page - want) <= 2, axis=-1)
     assert close.mean() >= 0.99, f"{close.mean():.4f} of the pixels agree"
+
+
+SETUP_JS = """
+const [payload, N] = arguments;
+const e = new TBufferGL(document.createElement('canvas'));
+e.load(payload);
+const gl = e.gl, n = e.triangles, u = payload.uniforms;
+e.setupPass(n, u, e.textures);
+const shader = new Float32Array(n * 29);
+gl.bindBuffer(gl.ARRAY_BUFFER, e.rows);
+gl.getBufferSubData(gl.ARRAY_BUFFER, 0, shader);
+const rows = new Float32Array(n * ROW_FLOATS);
+const {kept, overflow} = tbufferSetupRows(e.records, n, e.frameRows, u, rows);
+return {shader: tbufferBase64(shader), script: tbufferBase64(rows.subarray(0, kept * ROW_FLOATS)),
+        kept, overflow, rowFloats: ROW_FLOATS};
+"""
+
+
+def random_records(n: int, frames: int, seed: int,
+                   scales=(0.01, 0.3, 1.0, 10.0)) -> np.ndarray:
+    """(4 n, 4) float32 records (renderer.py triangle_rows' layout) of random triangles
+    about the camera: small, large, behind it, edge-on and repeated vertices, closed and
+    open surfaces, every frame."""
+    rng = np.random.default_rng(seed)
+    v = rng.normal(0.0, 3.0, (n, 3, 3)) * rng.choice(scales, (n, 1, 1))
+    v += rng.normal(0.0, 4.0, (n, 1, 3)) + np.array([0.0, 0.0, -6.0])
+    v[::17, 2] = v[::17, 0]                                 # a repeated vertex: edge-on
+    v[::23, 2] = 0.5 * (v[::23, 0] + v[::23, 1])            # collinear
+    out = np.zeros((n, 4, 4), np.float32)
+    out[:, :3, :3] = v
+    out[:, 0, 3] = rng.integers(0, frames, n)
+    out[:, 2, 3] = rng.choice([0, 2], n)                    # TB_CULL_BACK or not
+    return out.reshape(-1, 4)
+
+
+@pytest.mark.parametrize("case", ["teapot", "spheres", "bars", "random"])
+def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
+    """The page's triangle setup in script (tbuffer_webgl.js tbufferSetupRows, for the point
+    path) gives the GLSL setup pass's rows (glsl/setup.vert by transform feedback, in
+    SwiftShader) bit for bit: the same kept triangles in the same order, the same edge
+    forms, denominator, num and box; and says when a box is wider than a point (the bars
+    at 0.9c: the quad path)."""
+    import base64
+    from tbuffer.opengl.webgl import TEX_WIDTH, _rows, engine_source, frame_payload
+    name = "teapot" if case == "random" else case
+    scene = tbuffer.load_scene(name, width=160, height=120, beta=(0.9, 0.0, 0.0))
+    payload = frame_payload(scene)
+    if case == "random":
+        n = 3000
+        payload["textures"]["records"] = _rows(random_records(n, payload["textures"]["frames"]["height"], 7))
+        payload["triangles"] = n
+        payload["uniforms"]["u_triangles"] = ["i", [n]]
+    d = webgl_browser
+    d.get("data:text/html,<title>tbuffer webgl</title>")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
+                     " tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; "
+                     "window.ROW_FLOATS = ROW_FLOATS;")
+    out = d.execute_script(SETUP_JS, payload)
+    shader = np.frombuffer(base64.b64decode(out["shader"]), np.float32).reshape(-1, 29)
+    script = np.frombuffer(base64.b64decode(out["script"]), np.float32).reshape(
+        -1, out["rowFloats"])
+    n = payload["triangles"]
+    box = shader[:, 16:20]
+    kept = (box != 0).any(axis=1)
+    assert out["kept"] == kept.sum() > 0
+    if case == "random":
+        assert 0.1 * n < kept.sum() < 0.9 * n           # some of each
+    np.testing.assert_array_equal(script[:, 21], (n - 1 - np.flatnonzero(kept)))
+    want = shader[kept]
+    np.testing.assert_array_equal(script[:, :16], want[:, :16])        # edges, den
+    np.testing.assert_array_equal(script[:, 16:20], want[:, 16:20])    # box
+    np.testing.assert_array_equal(script[:, 20], want[:, 20])          # num
+    side = (want[:, 18:20] - want[:, 16:18]).max(axis=1) + 0.5
+    assert out["overflow"] == bool((side > 64).any()) == (case in ("bars", "random"))
+    if case == "random":
+        assert (side < 16).sum() > 100                  # bounded boxes too
+
+
+SHOW_TILES_JS = """
+const [payload, view] = arguments, W = view.camera.width, H = view.camera.height;
+const canvas = document.createElement('canvas');
+const e = new TBufferGL(canvas, {preserveDrawingBuffer: true});
+e.load(payload);
+const gl = e.gl, out = {partial: [], full: [], drawn: []};
+const canvasPixels = () => {
+  const px = new Uint8Array(W * H * 4);
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+  gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px);
+  return tbufferBase64(px);
+};
+const look = view.camera.look_at, p0 = view.camera.position;
+for (let k = 0; k < 6; k++) {                   // orbiting, the teapot moving on the canvas
+  const a = 0.25 * k, off = p0.map((v, i) => v - look[i]);
+  const position = [look[0] + Math.cos(a) * off[0] + Math.sin(a) * off[2] + 0.4 * k, look[1] + off[1],
+                    look[2] - Math.sin(a) * off[0] + Math.cos(a) * off[2]];
+  const setup = tbufferFrameSetup(Object.assign({}, view, {camera: Object.assign({}, view.camera, {position})}));
+  e.setFrames(setup.frames, view.frames.length);
+  e.draw(Object.assign({}, payload.uniforms, setup.uniforms), W, H, false);
+  const partial = e.preserved && e.marks && e.lastMarks && e.shownState;
+  e.show(1, false);
+  out.drawn.push(!!partial);
+  out.partial.push(canvasPixels());
+  e.shownState = null;                          // the full preview of the same frame
+  e.show(1, false);
+  out.full.push(canvasPixels());
+}
+return out;
+"""
+
+
+def test_the_preview_of_changed_tiles_is_the_full_preview(webgl_browser):
+    """On a canvas that keeps its drawing buffer, show() redraws only the tiles covered in
+    this frame or the one before (glsl/display_tiles.vert); over a sequence of orbiting
+    frames the canvas is, byte for byte, the full preview of each frame."""
+    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
+    payload = frame_payload(scene)
+    d = webgl_browser
+    d.get("data:text/html,<title>tbuffer webgl</title>")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
+                     " tbufferBase64; window.tbufferFrameSetup = tbufferFrameSetup;")
+    out = d.execute_script(SHOW_TILES_JS, payload, view_of(scene))
+    assert out["drawn"] == [False] + [True] * 5          # the first frame is drawn whole
+    assert len(set(out["full"])) == 6                    # the frames differ
+    assert out["partial"] == out["full"]

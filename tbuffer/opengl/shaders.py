@@ -64,20 +64,27 @@ def program_source(stage: str, defines: dict | None = None,
 PAGE_TILE = 16                  # the page's resolve tiles (tiles.frag), pixels a side
 
 
-def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1) -> dict:
+def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1,
+                   features: dict | None = None) -> dict:
     """name -> (vertex source, fragment source, transform-feedback varyings) of every
     program of the back end as a WebGL2 page would build it (GLSL ES 3.00, the float hit
-    distance): what tests/test_opengl.py compiles and links in headless Chromium."""
+    distance): what tests/test_opengl.py compiles and links in headless Chromium.
+    features: resolve.frag's scene defines (TB_LAMBERT, TB_SHADING, TB_TEXTURED,
+    TB_ONE_FRAME, as GLRenderer sets them; webgl.resolve_features), or None: each decided
+    per pixel."""
     base = {"TB_TEX_WIDTH": tex_width}
-    resolve = dict(base, TB_TEXTURES=textures, TB_LIGHTS=lights, TB_FP64=0)
+    resolve = dict(base, TB_TEXTURES=textures, TB_LIGHTS=lights, TB_FP64=0, **(features or {}))
     programs = {
         "points": ("visibility_points.vert", "visibility.frag", base, ()),
+        # the page's point path, its setup done in the page's script (tbufferSetupRows)
+        "rows": ("visibility_rows.vert", "visibility.frag", base, ()),
         "setup": ("setup.vert", "empty.frag", base, SETUP_VARYINGS),
         "quads": ("visibility.vert", "visibility.frag", base, ()),
         "background": ("fullscreen.vert", "background.frag", base, ()),
         "resolve": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=0), ()),
         "resolve_doppler": ("fullscreen.vert", "resolve.frag", dict(resolve, TB_DOPPLER=1), ()),
         "display": ("fullscreen.vert", "display.frag", base, ()),      # the viewer's preview
+        "display_tiles": ("display_tiles.vert", "display.frag", dict(base, TB_TILE=PAGE_TILE), ()),
         # the page's resolve over covered tiles (a CPU WebGL2 shades every fragment)
         "tiles": ("fullscreen.vert", "tiles.frag", dict(base, TB_TILE=PAGE_TILE), ()),
         "resolve_tiles": ("resolve_tiles.vert", "resolve.frag",

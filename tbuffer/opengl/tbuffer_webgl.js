@@ -1,13 +1,17 @@
 // The T-Buffer in the browser (issue 28, part 2; docs/opengl.md): the OpenGL back end's
 // shaders (tbuffer/opengl/glsl, built by tbuffer.opengl.shaders.webgl_programs) on WebGL2,
 // for one frame given by tbuffer.opengl.webgl.frame_payload. The same stages as
-// tbuffer/opengl/renderer.py: the point path of the visibility pass (a vertex per triangle
-// sets it up and draws a point over its bound; the exact test per fragment; the emission
-// time in a DEPTH_COMPONENT32F buffer compared GL_GREATER), then the background and resolve
-// passes, and the quad path where a bound is wider than a point (the setup by transform
-// feedback, then a quad or a dilated triangle per instance). tbufferFrameSetup below is the
-// per-frame setup, for a page that renders frames of its own.
+// tbuffer/opengl/renderer.py: the point path of the visibility pass (each kept triangle a
+// point over its bound, set up here in the script, tbufferSetupRows, as tb_setup.glsl does;
+// the exact test per fragment; the emission time in a DEPTH_COMPONENT32F buffer compared
+// GL_GREATER), then the background (clears) and the resolve over the covered tiles, and
+// the quad path where a bound is wider than a point (the setup by transform feedback, then
+// a quad or a dilated triangle per instance). tbufferFrameSetup below is the per-frame
+// setup, for a page that renders frames of its own.
 "use strict";
+
+// ID, OBJ (2^32 - 1), bits of T = -inf and Z = +inf where nothing was hit (background.frag)
+const BACKGROUND_CHANNELS = new Uint32Array([0xFFFFFFFF, 0xFFFFFFFF, 0xFF800000, 0x7F800000]);
 
 class TBufferGL {
   // options: more WebGL context attributes (the viewer keeps its drawing buffer, to read
@@ -18,6 +22,8 @@ class TBufferGL {
     if (!gl.getExtension("EXT_color_buffer_float"))
       throw new Error("no EXT_color_buffer_float (float render targets)");
     this.gl = gl;
+    // a canvas that keeps its drawing buffer lets show() redraw the changed tiles only
+    this.preserved = !!gl.getContextAttributes().preserveDrawingBuffer;
     this.programs = {};
     this.vao = gl.createVertexArray();          // no attributes: the shaders fetch
   }
@@ -44,7 +50,7 @@ class TBufferGL {
 
   texture(desc) {
     const gl = this.gl, t = gl.createTexture();
-    const bytes = Uint8Array.from(atob(desc.data), (c) => c.charCodeAt(0));
+    const bytes = tbufferBytes(desc.data);
     gl.bindTexture(gl.TEXTURE_2D, t);
     if (desc.kind === "u32x1")
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.R32UI, desc.width, desc.height, 0, gl.RED_INTEGER,
@@ -89,9 +95,9 @@ class TBufferGL {
     }
   }
 
-  // The quad path (renderer.py _visibility): the setup pass into a buffer by transform
-  // feedback, then one instance per triangle reading its row (SETUP_VARYINGS' layout).
-  quads(n, uniforms, textures) {
+  // The setup pass (glsl/setup.vert) into this.rows by transform feedback: a row of
+  // SETUP_VARYINGS (29 floats) per triangle, the last triangle's first.
+  setupPass(n, uniforms, textures) {
     const gl = this.gl, stride = 29 * 4;
     if (!this.rows || this.rowsSize !== n * stride) {
       if (this.rows) gl.deleteBuffer(this.rows);
@@ -113,6 +119,13 @@ class TBufferGL {
     gl.bindBufferBase(gl.TRANSFORM_FEEDBACK_BUFFER, 0, null);
     gl.bindTransformFeedback(gl.TRANSFORM_FEEDBACK, null);
     gl.deleteTransformFeedback(tf);
+  }
+
+  // The quad path (renderer.py _visibility): the setup pass, then one instance per
+  // triangle reading its row (SETUP_VARYINGS' layout).
+  quads(n, uniforms, textures) {
+    const gl = this.gl, stride = 29 * 4;
+    this.setupPass(n, uniforms, textures);
     this.use("quads", uniforms, textures);
     const p = this.programs.quads, vao = gl.createVertexArray();
     gl.bindVertexArray(vao);
@@ -144,6 +157,62 @@ class TBufferGL {
       this.textures[name] = this.texture(desc);
     this.triangles = payload.triangles;
     this.tile = payload.tile || 0;              // the tiled resolve, where the payload has it
+    // the records and frames as the script's setup reads them (tbufferSetupRows)
+    this.records = new Float32Array(tbufferBytes(payload.textures.records.data).buffer);
+    if (payload.textures.frames)
+      this.frameRows = new Float32Array(tbufferBytes(payload.textures.frames.data).buffer);
+    this.setupInScript = payload.setupInScript !== false;   // false: the GLSL setup (tests)
+    this.trimInScript = payload.trimInScript !== false;     // false: untrimmed rows (tests)
+  }
+
+  // The point path with the setup in the script: one point per kept triangle from its row
+  // (glsl/visibility_rows.vert), and with a tiled resolve, the tiles that some kept box
+  // meets (a superset of those holding a key: the resolve's depth test keeps its pixels),
+  // in place of the tiles pass. False, and nothing drawn, where a kept box is wider than
+  // a point: the frame then takes the quad path.
+  scriptPoints(uniforms, f) {
+    const gl = this.gl, n = this.triangles;
+    if (!this.rowData) {
+      this.rowData = new Float32Array(n * ROW_FLOATS);
+      this.rowBuffer = gl.createBuffer();
+      this.rowVao = gl.createVertexArray();
+      gl.bindVertexArray(this.rowVao);
+      gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
+      gl.bufferData(gl.ARRAY_BUFFER, this.rowData.byteLength, gl.DYNAMIC_DRAW);
+      const p = this.programs.rows, stride = ROW_FLOATS * 4;
+      for (const [name, size, offset] of [["a_edge0", 4, 0], ["a_edge1", 4, 16], ["a_edge2", 4, 32],
+                                          ["a_den", 4, 48], ["a_box", 4, 64], ["a_num_tri", 2, 80]]) {
+        const at = gl.getAttribLocation(p, name);
+        gl.enableVertexAttribArray(at);
+        gl.vertexAttribPointer(at, size, gl.FLOAT, false, stride, offset);
+      }
+      gl.bindVertexArray(this.vao);
+    }
+    const setup = tbufferSetupRows(this.records, n, this.frameRows, uniforms, this.rowData);
+    if (setup.overflow) return false;
+    const kept = this.trimInScript ? tbufferTrimRows(this.rowData, setup.kept, uniforms) : setup.kept;
+    if (this.tile) {
+      const T = this.tile, columns = f.columns, marks = new Uint8Array(columns * f.rows);
+      const box = this.rowData;                 // (x_lo, y_lo, x_hi + 1, y_hi + 1 at 16)
+      for (let o = 16; o < kept * ROW_FLOATS; o += ROW_FLOATS) {
+        const x1 = (box[o + 2] - 1) / T | 0, y1 = (box[o + 3] - 1) / T | 0;
+        for (let y = box[o + 1] / T | 0; y <= y1; y++)
+          for (let x = box[o] / T | 0; x <= x1; x++) marks[y * columns + x] = 255;
+      }
+      gl.bindTexture(gl.TEXTURE_2D, f.tiles);
+      gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, columns, f.rows, gl.RED, gl.UNSIGNED_BYTE, marks);
+      gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
+      this.marks = marks;
+    }
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
+    gl.bufferSubData(gl.ARRAY_BUFFER, 0, this.rowData, 0, kept * ROW_FLOATS);
+    gl.bindBuffer(gl.ARRAY_BUFFER, null);
+    this.use("rows", uniforms, {});
+    gl.bindVertexArray(this.rowVao);
+    gl.drawArrays(gl.POINTS, 0, kept);
+    gl.bindVertexArray(this.vao);
+    return true;
   }
 
   // The frames texture (F rows of 10 RGBA texels) from tbufferFrameSetup's rows.
@@ -152,6 +221,7 @@ class TBufferGL {
     if (!this.textures.frames) this.textures.frames = gl.createTexture();
     gl.bindTexture(gl.TEXTURE_2D, this.textures.frames);
     gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, 10, count, 0, gl.RGBA, gl.FLOAT, rows);
+    this.frameRows = rows;
     for (const k of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER])
       gl.texParameteri(gl.TEXTURE_2D, k, gl.NEAREST);
   }
@@ -161,7 +231,8 @@ class TBufferGL {
     const gl = this.gl;
     if (this.size && this.size[0] === W && this.size[1] === H) return this.frame;
     if (this.frame) {
-      for (const t of ["keys", "depth", "colour", "channels", "tiles"]) gl.deleteTexture(this.frame[t]);
+      for (const t of ["keys", "depth", "colour", "channels", "tiles", "shownTiles"])
+        if (this.frame[t]) gl.deleteTexture(this.frame[t]);
       for (const b of ["vis", "res", "tileFb"]) gl.deleteFramebuffer(this.frame[b]);
     }
     const f = {keys: this.target(gl.RG32UI, W, H), depth: this.target(gl.DEPTH_COMPONENT32F, W, H),
@@ -200,7 +271,13 @@ class TBufferGL {
     gl.bindVertexArray(this.vao);
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.GREATER);                   // the paper's inverted compare
-    if (this.triangles) {
+    let tilesMarked = false;                    // (by the script's point path)
+    this.marks = null;                          // its tiles (show)
+    if (this.triangles && this.setupInScript) {
+      tilesMarked = this.scriptPoints(uniforms, f);
+      if (!tilesMarked)                         // a bound wider than a point
+        this.quads(this.triangles, uniforms, textures);
+    } else if (this.triangles) {
       this.use("points", uniforms, textures);
       gl.drawArrays(gl.POINTS, 0, this.triangles);
       const marker = new Uint32Array(4);
@@ -209,7 +286,7 @@ class TBufferGL {
         this.quads(this.triangles, uniforms, textures);
     }
     const resolveTextures = Object.assign({keys: f.keys}, textures);
-    if (this.tile) {
+    if (this.tile && !tilesMarked) {
       gl.bindFramebuffer(gl.FRAMEBUFFER, f.tileFb);
       gl.viewport(0, 0, f.columns, f.rows);
       gl.disable(gl.DEPTH_TEST);
@@ -217,18 +294,19 @@ class TBufferGL {
       gl.drawArrays(gl.TRIANGLES, 0, 3);
       gl.viewport(0, 0, W, H);
       gl.enable(gl.DEPTH_TEST);
-      resolveTextures.tiles = f.tiles;
     }
+    if (this.tile) resolveTextures.tiles = f.tiles;
     gl.bindFramebuffer(gl.FRAMEBUFFER, f.res);
     gl.depthMask(false);
-    this.use("background", uniforms, resolveTextures);
-    gl.depthFunc(gl.EQUAL);                     // nothing written: the background
-    gl.drawArrays(gl.TRIANGLES, 0, 3);
+    // every pixel the background's (glsl/background.frag's values), by clears: SwiftShader
+    // clears in a fraction of a full-screen pass
+    gl.clearBufferfv(gl.COLOR, 0, [...uniforms.u_background[1], 0]);
+    gl.clearBufferuiv(gl.COLOR, 1, BACKGROUND_CHANNELS);
     const resolve = doppler ? "resolve_doppler" : "resolve";
     gl.depthFunc(gl.LESS);                      // a key written: shaded
     if (this.tile) {
       this.use(resolve + "_tiles", uniforms, resolveTextures);
-      gl.drawArraysInstanced(gl.TRIANGLE_STRIP, 0, 4, f.columns * f.rows);
+      gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
     } else {
       this.use(resolve, uniforms, resolveTextures);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
@@ -260,21 +338,231 @@ class TBufferGL {
 
   // The drawn frame's 8-bit preview on the canvas (glsl/display.frag; needs the payload's
   // "display" program): scale 2^stops, Reinhard or clipping.
+  // On a canvas that keeps its drawing buffer, where the frame before was shown with the
+  // same size and exposure and both frames' tiles are known (the script's point path),
+  // only the tiles covered in either are drawn (glsl/display_tiles.vert): every other
+  // pixel shows the background in both. (SwiftShader: the full preview costs about a
+  // fifth of a frame.)
   show(scale, reinhard) {
     const gl = this.gl, [W, H] = this.size;
     if (gl.canvas.width !== W || gl.canvas.height !== H) [gl.canvas.width, gl.canvas.height] = [W, H];
     gl.bindFramebuffer(gl.FRAMEBUFFER, null);
     gl.viewport(0, 0, W, H);
     gl.disable(gl.DEPTH_TEST);
-    this.use("display", {u_scale: ["f", [scale]], u_reinhard: ["i", [reinhard ? 1 : 0]],
-                         u_size: ["2f", [W, H]]}, {colour: this.frame.colour});
-    gl.drawArrays(gl.TRIANGLES, 0, 3);
+    const uniforms = {u_scale: ["f", [scale]], u_reinhard: ["i", [reinhard ? 1 : 0]],
+                      u_size: ["2f", [W, H]]};
+    const state = [W, H, scale, reinhard ? 1 : 0].join(), marks = this.marks, last = this.lastMarks;
+    const partial = this.preserved && marks && last && this.shownState === state &&
+                    last.length === marks.length;
+    this.shownState = state;
+    this.lastMarks = marks;
+    if (!partial) {
+      this.use("display", uniforms, {colour: this.frame.colour});
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      return;
+    }
+    const tiles = new Uint8Array(marks.length), f = this.frame;
+    for (let i = 0; i < marks.length; i++) tiles[i] = marks[i] | last[i];
+    if (!f.shownTiles) f.shownTiles = this.target(gl.R8, f.columns, f.rows);
+    gl.bindTexture(gl.TEXTURE_2D, f.shownTiles);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, f.columns, f.rows, gl.RED, gl.UNSIGNED_BYTE, tiles);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
+    this.use("display_tiles", uniforms, {colour: f.colour, tiles: f.shownTiles});
+    gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
   }
+}
+
+// The point path's triangle setup in the page (tb_setup.glsl setup_triangle, less the
+// dilated image the quad path draws), in float32: every operation of the GLSL, in its
+// order, rounded by Math.fround (a double result of +, -, *, / or sqrt of floats, rounded
+// once, is the float one). SwiftShader's vertex stage takes ~2 us a triangle for it (a
+// CPU WebGL2 runs shaders on the CPU as well, far slower than script): here, the page's
+// script does it, the dropped triangles never become primitives, and the points program
+// (glsl/visibility_rows.vert) only places each point. tests/test_view_webgl.py holds the
+// rows to the GLSL setup pass's (setup.vert by transform feedback) bit for bit.
+// records: Float32Array, 16 floats a triangle (renderer.py triangle_rows); frames: the
+// frames texture's rows (40 floats a frame); uniforms: the payload's. Writes the kept
+// triangles' rows into out (ROW_FLOATS each: edge0, edge1, edge2, den, box, num, the
+// triangle's index), the last triangle first (the draw order of the point path); returns
+// {kept, overflow: a kept box wider than u_point_max (the frame takes the quad path)}.
+const ROW_FLOATS = 22;
+const f32 = Math.fround;
+const dot3 = (ax, ay, az, bx, by, bz) => f32(f32(f32(ax * bx) + f32(ay * by)) + f32(az * bz));
+// the camera's constants of a frame's setup (tbufferSetupRows), in a Float64Array
+const SV = {p00: 0, px: 3, py: 6, forward: 9, right: 12, up: 15, to: 18, origin: 20, sample: 22};
+
+// vertex_image: where the camera sees the rest-frame point at w from x'_from: pixel
+// indices x, y and c = d.forward, into img[3 k], img[3 k + 1], img[3 k + 2]
+function setupImage(img, k, fv, sv, wx, wy, wz) {
+  const len = f32(Math.sqrt(dot3(wx, wy, wz, wx, wy, wz)));
+  const nx = f32(wx / len), ny = f32(wy / len), nz = f32(wz / len);
+  const bhx = fv[20], bhy = fv[21], bhz = fv[22];
+  const kk = f32(f32(fv[19] - 1) * dot3(nx, ny, nz, bhx, bhy, bhz));
+  const ex = f32(f32(nx + f32(kk * bhx)) - fv[16]), ey = f32(f32(ny + f32(kk * bhy)) - fv[17]),
+        ez = f32(f32(nz + f32(kk * bhz)) - fv[18]);
+  const ef = dot3(ex, ey, ez, sv[9], sv[10], sv[11]);
+  const inv = f32(1 / Math.max(Math.abs(ef), SETUP_E30));
+  img[3 * k] = f32(f32(f32(f32(dot3(ex, ey, ez, sv[12], sv[13], sv[14]) * inv) * sv[18]) + sv[20]) - sv[22]);
+  img[3 * k + 1] = f32(sv[21] - f32(f32(dot3(ex, ey, ez, sv[15], sv[16], sv[17]) * inv) * sv[19]));
+  img[3 * k + 2] = f32(ef / f32(Math.sqrt(dot3(ex, ey, ez, ex, ey, ez))));
+}
+
+// pixel_forms: the coefficients of m.(A p) + e r in the pixel, times sign, into out[o..o+3]
+function setupForms(out, o, fv, sv, mx, my, mz, sign) {
+  const ax = dot3(fv[4], fv[5], fv[6], mx, my, mz), ay = dot3(fv[8], fv[9], fv[10], mx, my, mz),
+        az = dot3(fv[12], fv[13], fv[14], mx, my, mz);
+  out[o] = sign * dot3(sv[3], sv[4], sv[5], ax, ay, az);
+  out[o + 1] = sign * dot3(sv[6], sv[7], sv[8], ax, ay, az);
+  out[o + 2] = sign * dot3(sv[0], sv[1], sv[2], ax, ay, az);
+  out[o + 3] = sign * dot3(fv[16], fv[17], fv[18], mx, my, mz);
+}
+
+// edge_normal(wa, wb, va, vb) (its ends ordered by position, so that both triangles of an
+// edge have exactly opposite forms), as pixel forms times sign
+function setupEdge(out, o, fv, sv, sign, wax, way, waz, wbx, wby, wbz, vax, vay, vaz, vbx, vby, vbz) {
+  const swap = vax > vbx || (vax === vbx && (vay > vby || (vay === vby && vaz > vbz)));
+  const px = swap ? wbx : wax, py = swap ? wby : way, pz = swap ? wbz : waz;
+  const dx = swap ? f32(vax - vbx) : f32(vbx - vax), dy = swap ? f32(vay - vby) : f32(vby - vay),
+        dz = swap ? f32(vaz - vbz) : f32(vbz - vaz);
+  setupForms(out, o, fv, sv, f32(f32(py * dz) - f32(pz * dy)), f32(f32(pz * dx) - f32(px * dz)),
+             f32(f32(px * dy) - f32(py * dx)), swap ? -sign : sign);
+}
+
+const SETUP_E30 = f32(1e-30), SETUP_BOW = f32(1.0001), SETUP_GAMMA2 = f32(2e-6),
+      SETUP_ROUNDING = f32(1e-5), SETUP_SMALL = f32(0.04), SETUP_C_MIN = f32(0.05),
+      SETUP_MARGIN = f32(1.001), SETUP_MARGIN_ADD = f32(1e-6), SETUP_PIXEL_EPS = f32(0.05);
+
+function tbufferSetupRows(records, count, frames, uniforms, out) {
+  const u = (name) => uniforms[name][1];
+  const [W, H] = u("u_size"), [tanx, tany] = u("u_tan"), [sx, sy] = u("u_sample");
+  const sv = new Float64Array(24);
+  sv.set(u("u_p00"), SV.p00); sv.set(u("u_px"), SV.px); sv.set(u("u_py"), SV.py);
+  sv.set(u("u_forward"), SV.forward); sv.set(u("u_right"), SV.right); sv.set(u("u_up"), SV.up);
+  const tox = f32(f32(0.5 * W) / tanx), toy = f32(f32(0.5 * H) / tany);
+  sv.set([tox, toy], SV.to);
+  sv.set([f32(0.5 * W), f32(f32(0.5 * H) - sy)], SV.origin);
+  sv.set([sx, sy], SV.sample);
+  const toLo = Math.min(tox, toy), toHi = Math.max(tox, toy), toLo2 = f32(toLo * toLo);
+  const cullBack = u("u_cull_back")[0] !== 0, pointMax = u("u_point_max")[0];
+  const frameRows = [];                 // x_from, A's rows, gamma beta, gamma, bhat, |beta|
+  for (let k = 0; 40 * k < frames.length; k++) frameRows.push(frames.subarray(40 * k, 40 * k + 24));
+  const img = new Float64Array(9);
+  let kept = 0, overflow = false, o = 0;
+  for (let j = 0; j < count; j++) {
+    const tri = count - 1 - j, r = 16 * tri;
+    const fv = frameRows[records[r + 3]], flags = records[r + 11];
+    const xf = fv[0], yf = fv[1], zf = fv[2], gamma = fv[19], speed = fv[23];
+    const v0x = records[r], v0y = records[r + 1], v0z = records[r + 2];
+    const v1x = records[r + 4], v1y = records[r + 5], v1z = records[r + 6];
+    const v2x = records[r + 8], v2y = records[r + 9], v2z = records[r + 10];
+    const w0x = f32(v0x - xf), w0y = f32(v0y - yf), w0z = f32(v0z - zf);
+    const w1x = f32(v1x - xf), w1y = f32(v1y - yf), w1z = f32(v1z - zf);
+    const w2x = f32(v2x - xf), w2y = f32(v2y - yf), w2z = f32(v2z - zf);
+    const e1x = f32(v1x - v0x), e1y = f32(v1y - v0y), e1z = f32(v1z - v0z);
+    const e2x = f32(v2x - v0x), e2y = f32(v2y - v0y), e2z = f32(v2z - v0z);
+    const nx = f32(f32(e1y * e2z) - f32(e1z * e2y)), ny = f32(f32(e1z * e2x) - f32(e1x * e2z)),
+          nz = f32(f32(e1x * e2y) - f32(e1y * e2x));
+    const num = dot3(nx, ny, nz, w0x, w0y, w0z);
+    // dropped: edge-on or not finite, its frame left out, or a closed surface's back face
+    if (!(num !== 0 && Number.isFinite(num) && speed >= 0 &&
+          !(cullBack && (flags & 2) !== 0 && num > 0))) continue;
+    // the conservative box of the curved image (select_lanes)
+    setupImage(img, 0, fv, sv, w0x, w0y, w0z);
+    setupImage(img, 1, fv, sv, w1x, w1y, w1z);
+    setupImage(img, 2, fv, sv, w2x, w2y, w2z);
+    const c0 = img[2], c1 = img[5], c2 = img[8];
+    const oneSide = (c0 > 0 && c1 > 0 && c2 > 0) || (c0 < 0 && c1 < 0 && c2 < 0);
+    let dx = f32(img[0] - img[3]), dy = f32(img[1] - img[4]);
+    let l2 = f32(f32(f32(dx * dx) + f32(dy * dy)) + 0);
+    dx = f32(img[3] - img[6]); dy = f32(img[4] - img[7]);
+    l2 = Math.max(l2, f32(f32(f32(dx * dx) + f32(dy * dy)) + 0));
+    dx = f32(img[6] - img[0]); dy = f32(img[7] - img[1]);
+    l2 = f32(Math.max(l2, f32(f32(f32(dx * dx) + f32(dy * dy)) + 0)) / toLo2);
+    const kappa = f32(speed * gamma);
+    const h = f32(f32(f32(f32(f32(0.25 * kappa) * l2) * SETUP_BOW) + SETUP_ROUNDING) +
+                  f32(f32(SETUP_GAMMA2 * gamma) * gamma));
+    const cMin = f32(Math.min(Math.min(c0, c1), c2) - h);
+    const small = oneSide && l2 < SETUP_SMALL && f32(f32(kappa * kappa) * l2) < 1;
+    if (small && Math.max(Math.max(c0, c1), c2) < -h) continue;        // wholly behind
+    let lox = 0, loy = 0, hix = W - 1, hiy = H - 1;
+    if (small && cMin > SETUP_C_MIN) {                                  // bounded
+      const margin = f32(f32(f32(f32(f32(h / f32(cMin * cMin)) * SETUP_MARGIN) + SETUP_MARGIN_ADD) *
+                             toHi) + SETUP_PIXEL_EPS);
+      lox = Math.max(f32(Math.min(Math.min(img[0], img[3]), img[6]) - margin), lox);
+      loy = Math.max(f32(Math.min(Math.min(img[1], img[4]), img[7]) - margin), loy);
+      hix = Math.min(f32(Math.max(Math.max(img[0], img[3]), img[6]) + margin), hix);
+      hiy = Math.min(f32(Math.max(Math.max(img[1], img[4]), img[7]) + margin), hiy);
+    }
+    lox = Math.ceil(lox); loy = Math.ceil(loy); hix = Math.floor(hix); hiy = Math.floor(hiy);
+    if (!(lox <= hix && loy <= hiy)) continue;                          // (NaN fails too)
+    // the edge forms and the denominator, oriented by num
+    const sign = num > 0 ? 1 : -1;
+    setupEdge(out, o, fv, sv, sign, w1x, w1y, w1z, w2x, w2y, w2z, v1x, v1y, v1z, v2x, v2y, v2z);
+    setupEdge(out, o + 4, fv, sv, sign, w2x, w2y, w2z, w0x, w0y, w0z, v2x, v2y, v2z, v0x, v0y, v0z);
+    setupEdge(out, o + 8, fv, sv, sign, w0x, w0y, w0z, w1x, w1y, w1z, v0x, v0y, v0z, v1x, v1y, v1z);
+    setupForms(out, o + 12, fv, sv, nx, ny, nz, 1);
+    out[o + 16] = lox; out[o + 17] = loy; out[o + 18] = hix + 1; out[o + 19] = hiy + 1;
+    out[o + 20] = num; out[o + 21] = tri;
+    o += ROW_FLOATS;
+    kept += 1;
+    if (Math.max(hix + 1 - lox, hiy + 1 - loy) + 0.5 > pointMax) overflow = true;
+  }
+  return {kept, overflow};
+}
+
+// The rows of tbufferSetupRows trimmed where the script can say exactly which pixels a
+// triangle covers: for a box of at most TRIM_PIXELS pixel centres, the exact test of
+// visibility.frag at each (in float32, its operations in order: pixel_r, pixel_form, the
+// hit distance s), and the row dropped where none passes, or its box shrunk to those that
+// do (the fragment stage still tests every pixel of the point; outside these it discards
+// anyway). Fewer and smaller points for SwiftShader, whose cost is per point and per
+// fragment. Compacts rows in place (order kept); returns how many are left.
+const TRIM_PIXELS = 16;
+// pixel_form: a x + b y + c + e r of the form at rows[k..k+3], in its order of operations
+const trimForm = (rows, k, x, y, r) =>
+  f32(f32(f32(rows[k] * x) + f32(f32(rows[k + 1] * y) + rows[k + 2])) + f32(rows[k + 3] * r));
+function tbufferTrimRows(rows, count, uniforms) {
+  const [p00x, p00y, p00z] = uniforms.u_p00[1], [pxx, pxy, pxz] = uniforms.u_px[1],
+        [pyx, pyy, pyz] = uniforms.u_py[1];
+  let left = 0;
+  for (let o = 0; o < count * ROW_FLOATS; o += ROW_FLOATS) {
+    const lox = rows[o + 16], loy = rows[o + 17], hix = rows[o + 18] - 1, hiy = rows[o + 19] - 1;
+    let keep = true;
+    if ((hix - lox + 1) * (hiy - loy + 1) <= TRIM_PIXELS) {
+      let x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
+      const num = rows[o + 20];
+      for (let y = loy; y <= hiy; y++) {
+        const rx = f32(p00x + f32(y * pyx)), ry = f32(p00y + f32(y * pyy)), rz = f32(p00z + f32(y * pyz));
+        for (let x = lox; x <= hix; x++) {
+          const dx = f32(rx + f32(x * pxx)), dy = f32(ry + f32(x * pxy)), dz = f32(rz + f32(x * pxz));
+          const r = f32(Math.sqrt(f32(f32(f32(dx * dx) + f32(dy * dy)) + f32(dz * dz))));
+          if (trimForm(rows, o, x, y, r) >= 0 && trimForm(rows, o + 4, x, y, r) >= 0 &&
+              trimForm(rows, o + 8, x, y, r) >= 0 && f32(f32(num * r) / trimForm(rows, o + 12, x, y, r)) > 0) {
+            x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y);
+          }
+        }
+      }
+      keep = x0 <= x1;
+      if (keep) {
+        rows[o + 16] = x0; rows[o + 17] = y0; rows[o + 18] = x1 + 1; rows[o + 19] = y1 + 1;
+      }
+    }
+    if (!keep) continue;
+    if (left * ROW_FLOATS !== o) rows.copyWithin(left * ROW_FLOATS, o, o + ROW_FLOATS);
+    left += 1;
+  }
+  return left;
+}
+
+// The bytes of base64 text.
+function tbufferBytes(base64) {
+  return Uint8Array.from(atob(base64), (c) => c.charCodeAt(0));
 }
 
 // (base64 of an array's bytes, for a test driver)
 function tbufferBase64(array) {
-  const bytes = new Uint8Array(array.buffer);
+  const bytes = new Uint8Array(array.buffer, array.byteOffset, array.byteLength);
   let s = "";
   for (let i = 0; i < bytes.length; i += 0x8000)
     s += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
