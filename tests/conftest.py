@@ -10,8 +10,15 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-import numpy as np
-import pytest
+# One OpenBLAS thread a process (set before numpy loads; the pytest-xdist workers and the CLI
+# subprocesses inherit it): each of the two workers has one of the two cores, and OpenBLAS's
+# idle threads spin for a while after each call, taking the other worker's core (the Doppler
+# tables' matrix products: test_doppler_textures.py used 27 CPU-seconds, 20 with one thread).
+# gemm splits its output between threads, so the results are the same.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 FAILURES = Path(__file__).parent / "_failures"
 

@@ -32,23 +32,42 @@ def brute_force(scene):
         e2 = g.v2[idx] - v0
         for k0 in range(0, len(idx), 256):
             sl = slice(k0, k0 + 256)
-            pvec = np.cross(dp[:, None, :], e2[None, sl])         # (P, K, 3)
+            rows = _rays_near(x_from, dp, v0[sl], e1[sl], e2[sl])   # the others miss them all
+            if not len(rows):
+                continue
+            dr = dp[rows]
+            pvec = np.cross(dr[:, None, :], e2[None, sl])         # (P, K, 3)
             det = np.einsum("pkj,kj->pk", pvec, e1[sl])
             with np.errstate(divide="ignore", invalid="ignore"):
                 inv = 1.0 / det
                 tvec = x_from - v0[sl]
                 u = np.einsum("pkj,kj->pk", pvec, tvec) * inv
                 qv = np.cross(tvec, e1[sl])                           # (K, 3)
-                v = (dp @ qv.T) * inv
+                v = (dr @ qv.T) * inv
                 s = (e2[sl] * qv).sum(1)[None, :] * inv
             hit = (det != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (s > 0)
             s = np.where(hit, s, np.inf)
             k = np.argmin(s, axis=1)
-            sk = s[np.arange(len(d)), k]
-            better = sk < best_s
-            best_s[better] = sk[better]
-            best_i[better] = idx[sl][k[better]]
+            sk = s[np.arange(len(rows)), k]
+            better = sk < best_s[rows]
+            best_s[rows[better]] = sk[better]
+            best_i[rows[better]] = idx[sl][k[better]]
     return best_s.reshape(cam.height, cam.width), best_i.reshape(cam.height, cam.width), g
+
+
+def _rays_near(x_from, dp, v0, e1, e2):
+    """Indices of the rays x_from + s dp that pass within the bounding sphere of the
+    triangles (v0, v0 + e1, v0 + e2), with a margin: a ray farther off hits none of them, so
+    brute_force tests every triangle only against these (the same answer, a fraction of the
+    work for a chunk of a mesh)."""
+    corners = np.concatenate([v0, v0 + e1, v0 + e2])
+    centre = 0.5 * (corners.min(0) + corners.max(0))
+    radius = np.sqrt(((corners - centre) ** 2).sum(1).max())
+    w = centre - x_from
+    along = np.maximum(dp @ w, 0.0)                 # a ray pointing away: nearest at x_from
+    miss2 = (w @ w) - along * along / (dp * dp).sum(1)            # squared distance
+    margin = 1e-6 * (radius + np.sqrt(w @ w))
+    return np.nonzero(miss2 <= (radius + margin) ** 2)[0]
 
 
 def brute_force_rows(scene, rows, margin=2.0):
