@@ -3,6 +3,7 @@ embreex's rtcIntersect1 and with the T-Buffer, Mesa llvmpipe's classical frame w
 T-Buffer's at beta = 0. Small scenes; no timing asserts (the speeds are `tbuffer bench`'s)."""
 from __future__ import annotations
 
+import functools
 import os
 
 import numpy as np
@@ -14,6 +15,9 @@ from tbuffer.scene import load_scene
 from tbuffer.tools.bench.scenes import dense_scene, sphere_grid_scene
 
 NONE = 0xFFFFFFFF
+# The packet tests on one pytest-xdist worker: each packet width's numba kernel compiles once
+# a process (~2 CPU-seconds; it calls Embree through a function pointer, so it is not cached).
+PACKETS = pytest.mark.xdist_group("embree_packets")
 
 
 def _packets_or_skip():
@@ -32,10 +36,18 @@ def _opengl_or_skip():
         pytest.skip(why)
 
 
+@functools.lru_cache(maxsize=1)
 def _scenes():
+    """The three scenes, made once a process (read only by the tests)."""
     return [load_scene("teapot", width=160, height=120, beta=(0.0, 0.0, 0.0)),  # open surfaces
             sphere_grid_scene(2, 224, 160, 0.0),                                 # closed ones
             dense_scene(192, 108, 0.0, subdivisions=2)]
+
+
+@functools.lru_cache(maxsize=None)
+def _reference_hits(which):
+    """_embreex_hits of _scenes()[which], once a process (both packet widths compare to it)."""
+    return _embreex_hits(_scenes()[which])
 
 
 def _embreex_hits(scene):
@@ -85,12 +97,13 @@ def _agreement(ids, reference):
     return 1.0 - differ.sum() / max(covered.sum(), 1), bool((~_on_outline(reference))[differ].sum() == 0)
 
 
+@PACKETS
 @pytest.mark.parametrize("packet", [8, 16])
 def test_packets_agree_with_rtcintersect1(packet):
     _packets_or_skip()
     from tbuffer.tools.anchors.embree_packets import EmbreePackets
-    for scene in _scenes():
-        t_ref, prim_ref = _embreex_hits(scene)
+    for which, scene in enumerate(_scenes()):
+        t_ref, prim_ref = _reference_hits(which)
         with EmbreePackets(scene, threads=2, packet=packet) as ep:
             t, prim = ep.hits()
             seconds, hits = ep.frame()
@@ -104,6 +117,7 @@ def test_packets_agree_with_rtcintersect1(packet):
         assert np.isinf(t[prim == NONE]).all()
 
 
+@PACKETS
 def test_packets_agree_with_the_tbuffer_at_rest(renderer):
     _packets_or_skip()
     from tbuffer.tools.anchors.embree_packets import EmbreePackets

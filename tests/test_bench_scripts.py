@@ -68,6 +68,7 @@ def test_opengl_speed_script_reports_both_backends(capsys, gl):
     assert res["opencl_ms"] > 0 and res["opengl_ms"] > 0 and res["id_agreement"] > 0.99
 
 
+@pytest.mark.slow
 def test_batch_rate_script_reports_both_rates_and_the_ratio(capsys):
     main = runpy.run_path(str(BENCH / "batch_rate.py"))["main"]
     res = main(["--frames", "4", "--size", "16", "--rounds", "1", "--scene", "bars",
