@@ -401,7 +401,9 @@ def test_warmup_lasts_at_least_the_minimum_time():
                               warmup_min_seconds=0.08)
     assert case["warmup_frames"] >= 7 and case["warmup_seconds"] >= 0.08
     assert len(calls) == case["warmup_frames"] + 2
-    assert calls[case["warmup_frames"] - 1] - calls[1] >= 0.07    # frames after the first
+    # after the first frame, until the first timed one (the warmup's last frame ends just
+    # before it starts: a frame slower than its 10 ms sleep, under load, shortens no span)
+    assert calls[case["warmup_frames"]] - calls[1] >= 0.07
     calls.clear()
     slow_first = []
 
