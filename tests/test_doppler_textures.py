@@ -97,6 +97,8 @@ def assert_agree(fast, ref):
     assert metrics["psnr"] > 60.0 and metrics["flip_mean"] < 0.01
 
 
+# (cases on one xdist worker: they share the Doppler tables, built once a process)
+@pytest.mark.xdist_group("doppler_textures_09c")
 @pytest.mark.parametrize("shading, searchlight", [("lambert", True), ("lambert", False),
                                                   ("flat", True)])
 def test_renderers_agree_on_doppler_textures_at_09c(renderer, tracer, tmp_path, shading,
@@ -235,6 +237,8 @@ def test_renderers_agree_on_a_doppler_gltf_at_09c(renderer, tracer, tmp_path):
         assert_agree(fast, ref)
 
 
+# (cases on one xdist worker: they share the Doppler tables, built once a process)
+@pytest.mark.xdist_group("doppler_textured_builtin")
 @pytest.mark.parametrize("translucent", [False, True])
 def test_renderers_agree_on_the_builtin_textured_scene_with_doppler(renderer, tracer,
                                                                     translucent):

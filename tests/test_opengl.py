@@ -240,6 +240,8 @@ def test_doppler_of_textured_objects_is_an_error(gl):
 
 
 # The Doppler closed forms and checks of tests/test_spectral.py on the OpenGL renderer.
+# (cases on one xdist worker: they share the Doppler tables, built once a process)
+@pytest.mark.xdist_group("gl_doppler_at_rest")
 @pytest.mark.parametrize("name", ["teapot", "doppler_lamps"])
 @pytest.mark.parametrize("searchlight", [True, False])
 def test_doppler_at_rest_is_the_plain_image(gl, name, searchlight):

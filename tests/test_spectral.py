@@ -266,6 +266,8 @@ def test_light_in_another_frame_is_doppler_shifted_onto_the_surface(
         assert xyz[i, j, 1] / xyz_rest[i, j, 1] == pytest.approx(ratio, rel=1e-3)
 
 
+# (cases on one xdist worker: they share the Doppler tables, built once a process)
+@pytest.mark.xdist_group("doppler_beta_zero")
 @pytest.mark.parametrize("name", ["teapot", "spheres", "doppler_lamps"])
 @pytest.mark.parametrize("searchlight", [True, False])
 def test_beta_zero_gives_the_non_doppler_image(renderer, name, searchlight):
@@ -386,6 +388,8 @@ intensity = [30.0, 15.0, 5.0]
 """
 
 
+# (cases on one xdist worker: they share the Doppler tables, built once a process)
+@pytest.mark.xdist_group("doppler_colour_agreement")
 @pytest.mark.parametrize("name, searchlight", [
     ("doppler_lattice_09", True), ("doppler_lamps", True), ("saturated", True),
     ("saturated", False)])
