@@ -127,9 +127,9 @@ def pytest_collection_modifyitems(items):
     class-scoped fixture (a browser, a built wheel, two renderers) runs on the worker of the
     other such tests of its file, so the fixture is made once; every other test is
     scheduled on its own (the long fuzz run's parts name their own groups). The slow tests
-    (the longest: seconds to a minute each) are handed out first, so that the short ones
-    fill in at the end rather than one long test running alone there."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)     # (stable)
+    (the longest: seconds to a minute each) are handed out first, then the groups (a browser
+    module: 5-20 s), so that the short ones fill in at the end rather than one long test or
+    group running alone there."""
     for item in items:
         if item.get_closest_marker("xdist_group") is not None:
             continue
@@ -137,6 +137,8 @@ def pytest_collection_modifyitems(items):
         defs = info.name2fixturedefs.values() if info is not None else ()
         if any(d[-1].scope in ("module", "class", "package") for d in defs if d):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+    items.sort(key=lambda item: (item.get_closest_marker("slow") is None,       # (stable)
+                                 item.get_closest_marker("xdist_group") is None))
 
 
 @pytest.hookimpl(hookwrapper=True)
