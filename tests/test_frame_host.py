@@ -82,6 +82,28 @@ def test_launcher_with_a_freed_buffer_replaced_writes_the_new_one(put):
         del out
 
 
+def test_launcher_holds_its_arguments_so_no_sub_buffer_takes_a_freed_handle(put):
+    """A buffer set, dropped by its caller, and a sub-buffer made next: were the handle
+    freed, the sub-buffer could take it, the argument would be left unset, and PoCL (which
+    resolves a sub-buffer to its parent when the argument is set) failed its assertion
+    `buf->parent == NULL` at launch, aborting the process."""
+    queue, context, program = put
+    lk, _ = launcher(program)
+    src = buffer(context, [1, 1, 1, 1])
+    align = max(queue.device.mem_base_addr_align // 8, 16)
+    parent = buffer(context, [0] * (2 * align))
+    for k in range(40):
+        out = buffer(context, [0] * 4)
+        handle = out.int_ptr
+        lk(queue, (4,), None, out, np.int32(k), np.float32(1.0), src)
+        queue.finish()                                # (PoCL frees at once when idle)
+        del out
+        sub = parent.get_sub_region(align, 16)        # the next cl_mem made
+        assert sub.int_ptr != handle                  # the first buffer is still held
+        lk(queue, (4,), None, sub, np.int32(k), np.float32(2.0), src)
+        assert read(queue, sub).tolist() == [k + 2] * 4
+
+
 def test_launcher_refuses_a_wrong_argument_count(renderer, put):
     queue, context, program = put
     lk = Launcher(cl.Kernel(program, "put"))

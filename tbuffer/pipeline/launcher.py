@@ -9,9 +9,10 @@ class KernelArgumentError(TypeError):
 
 
 def _arg_key(value):
-    """What identifies a kernel argument's value: a memory object's cl_mem handle (no
-    reference kept: a freed buffer's handle reused by a new one names that very buffer to
-    the runtime), a scalar's type and bytes (NaN included), None as is."""
+    """What identifies a kernel argument's value: a memory object's cl_mem handle (the
+    Launcher holds the object while it is the kernel's argument, so the handle is never
+    freed and reused by another object meanwhile), a scalar's type and bytes (NaN
+    included), None as is."""
     handle = getattr(value, "int_ptr", None)
     if handle is not None:
         return handle
@@ -31,6 +32,10 @@ class Launcher:
         self.num_args = kernel.num_args
         self._set_arg = kernel.set_arg
         self._keys: list = [object()] * self.num_args    # nothing set yet
+        # the values set, held: PoCL resolves a sub-buffer to its parent when the argument
+        # is set, so a freed buffer's handle reused by a sub-buffer, left unset, failed its
+        # assertion `buf->parent == NULL` at launch (or read freed memory)
+        self._values: list = [None] * self.num_args
 
     def __getattr__(self, name):
         return getattr(self.kernel, name)
@@ -47,4 +52,5 @@ class Launcher:
                 # (the key is kept only once the runtime took the value)
                 self._set_arg(i, value)
                 keys[i] = key
+                self._values[i] = value
         return cl.enqueue_nd_range_kernel(queue, self.kernel, global_size, local_size)
