@@ -184,6 +184,16 @@ return out;
 """
 
 
+def engine_page(driver):
+    """A blank page with the engine's script and its setup and trim functions on window."""
+    from tbuffer.opengl.webgl import engine_source
+    driver.get("data:text/html,<title>tbuffer webgl</title>")
+    driver.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64"
+                          " = tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; "
+                          "window.tbufferTrimRows = tbufferTrimRows; window.ROW_FLOATS = ROW_FLOATS;")
+    return driver
+
+
 @pytest.mark.parametrize("name", ["teapot", "spheres", "random"])
 def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     """The point path with its setup in the page's script (glsl/visibility_rows.vert) gives
@@ -191,7 +201,7 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     does it with the rows trimmed (tbufferTrimRows: the boxes of a few pixels tested in the
     script, dropped where no pixel passes, shrunk to those that do), which leaves fewer
     points. random: 20,000 small random triangles in front of the camera."""
-    from tbuffer.opengl.webgl import _rows, engine_source, frame_payload
+    from tbuffer.opengl.webgl import _rows, frame_payload
     scene = tbuffer.load_scene("teapot" if name == "random" else name, width=160, height=120,
                                beta=(0.9, 0.0, 0.0))
     payload = frame_payload(scene)
@@ -203,11 +213,7 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
         payload["triangles"] = n
         payload["uniforms"]["u_triangles"] = ["i", [n]]
         payload["uniforms"]["u_cull_back"] = ["i", [0]]
-    d = webgl_browser
-    d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
-                     " tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; "
-                     "window.tbufferTrimRows = tbufferTrimRows; window.ROW_FLOATS = ROW_FLOATS;")
+    d = engine_page(webgl_browser)
     out = d.execute_script(SETUP_BOTH_JS, payload)
     assert out["script"] == out["shader"]
     assert out["trimmed"] == out["shader"]
@@ -295,7 +301,7 @@ def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
     forms, denominator, num and box; and says when a box is wider than a point (the bars
     at 0.9c: the quad path)."""
     import base64
-    from tbuffer.opengl.webgl import TEX_WIDTH, _rows, engine_source, frame_payload
+    from tbuffer.opengl.webgl import _rows, frame_payload
     name = "teapot" if case == "random" else case
     scene = tbuffer.load_scene(name, width=160, height=120, beta=(0.9, 0.0, 0.0))
     payload = frame_payload(scene)
@@ -304,11 +310,7 @@ def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
         payload["textures"]["records"] = _rows(random_records(n, payload["textures"]["frames"]["height"], 7))
         payload["triangles"] = n
         payload["uniforms"]["u_triangles"] = ["i", [n]]
-    d = webgl_browser
-    d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
-                     " tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; "
-                     "window.ROW_FLOATS = ROW_FLOATS;")
+    d = engine_page(webgl_browser)
     out = d.execute_script(SETUP_JS, payload)
     shader = np.frombuffer(base64.b64decode(out["shader"]), np.float32).reshape(-1, 29)
     script = np.frombuffer(base64.b64decode(out["script"]), np.float32).reshape(
