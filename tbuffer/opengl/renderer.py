@@ -2,12 +2,16 @@
 hardware rasterizer, and the same EXR channels.
 
 Per imaging time: 1 frames (host: frame_setup's FrameView rows, as the OpenCL path) ->
-2 triangle setup (glsl/setup.vert, transform feedback: edge functions and the conservative
-bound of each triangle's curved image) -> 3 visibility (glsl/visibility.vert/.frag: each
-triangle drawn over its bound, the exact backward-ray test per fragment, the emission-time
-order in the depth buffer with the compare inverted) -> 4 resolve (glsl/resolve.frag and
-background.frag: full-screen shading from the same per-triangle records, and the channels)
--> read back. docs/opengl.md maps it onto the paper's section 4.2.
+2 triangle setup (edge functions and the conservative bound of each triangle's curved image:
+on desktop GL 4.3+ the compacted point path's compute pass glsl/setup.comp, which also counts
+each triangle's points and its reach; on the WebGL subset glsl/setup.vert by transform
+feedback) -> 3 visibility (the compacted path: wide boxes' tiles in glsl/wide_tiles.comp,
+then one draw of the kept points, glsl/visibility_compact.vert; the WebGL subset:
+glsl/visibility.vert; both glsl/visibility.frag: the exact backward-ray test per fragment,
+the emission-time order in the depth buffer with the compare inverted) -> 4 resolve
+(glsl/resolve.frag and background.frag: shading from the same per-triangle records, and the
+channels; on the compacted path only within the drawn bounds) -> read back. docs/opengl.md
+maps it onto the paper's section 4.2.
 """
 from __future__ import annotations
 
