@@ -374,11 +374,7 @@ class GLRenderer:
             self._texture_info = np.stack([infos["first"], infos["width"], infos["height"],
                                            np.zeros(len(infos), np.int32)], axis=1).astype(np.int32)
             self._geometry, self.geometry_key = geometry, p.geometry_key
-            self._frames_used = set(np.unique(geometry.frame_index).tolist())
-            self._shading_features = {
-                "TB_SHADING": glsl_bool(len(geometry.corner_normals) > 0),
-                "TB_TEXTURED": glsl_bool(len(geometry.corner_normals) > 0
-                                         and bool((np.asarray(geometry.texture) >= 0).any()))}
+            self._geometry_features = geometry_features(geometry)
         self._doppler_view = None
         if p.doppler is not None:
             d = p.doppler
@@ -392,9 +388,8 @@ class GLRenderer:
             self._doppler_view = doppler_view(d.tables, p.searchlight, d.xyz_to_rgb,
                                               d.light_table_row)
         self._light_uniforms = light_uniform_values(p.lights)
-        one_frame = len(self._frames_used | set(np.asarray(p.lights.frame).tolist())) <= 1
-        self._resolve_features = dict(self._shading_features, TB_LAMBERT=glsl_bool(p.lambert),
-                                      TB_ONE_FRAME=glsl_bool(one_frame))
+        self._resolve_features = resolve_features(self._geometry_features, p.lambert,
+                                                  p.lights.frame)
         self._frames_template = frames_template(p.frame_beta, p.c, p.frame_origins)
         self._uploaded = prepared
 
@@ -952,6 +947,26 @@ def float_depth(texture, width: int, height: int) -> None:
 def glsl_bool(value) -> str:
     """A define's value for a GLSL bool."""
     return "true" if value else "false"
+
+
+def geometry_features(geometry) -> tuple[dict, set]:
+    """What the triangles decide of resolve.frag's defines (TB_SHADING, TB_TEXTURED), and
+    the frames they use (resolve_features): once per geometry."""
+    smooth = len(geometry.corner_normals) > 0
+    textured = smooth and bool((np.asarray(geometry.texture) >= 0).any())
+    return ({"TB_SHADING": glsl_bool(smooth), "TB_TEXTURED": glsl_bool(textured)},
+            set(np.unique(geometry.frame_index).tolist()))
+
+
+def resolve_features(features_of_geometry: tuple[dict, set], lambert: bool,
+                     light_frames) -> dict:
+    """resolve.frag's scene defines (TB_LAMBERT, TB_SHADING, TB_TEXTURED, TB_ONE_FRAME), for
+    GLRenderer and the WebGL page alike: llvmpipe and SwiftShader run both sides of a branch
+    on their lanes, so a feature no triangle has would cost every shaded pixel.
+    features_of_geometry: geometry_features(geometry)."""
+    defines, frames = features_of_geometry
+    one_frame = len(frames | set(np.asarray(light_frames).tolist())) <= 1
+    return dict(defines, TB_LAMBERT=glsl_bool(lambert), TB_ONE_FRAME=glsl_bool(one_frame))
 
 
 def set_uniform(prog, name: str, value) -> None:

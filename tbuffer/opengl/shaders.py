@@ -70,7 +70,7 @@ def webgl_programs(tex_width: int = 2048, textures: int = 1, lights: int = 1,
     program of the back end as a WebGL2 page would build it (GLSL ES 3.00, the float hit
     distance): what tests/test_opengl.py compiles and links in headless Chromium.
     features: resolve.frag's scene defines (TB_LAMBERT, TB_SHADING, TB_TEXTURED,
-    TB_ONE_FRAME, as GLRenderer sets them; webgl.resolve_features), or None: each decided
+    TB_ONE_FRAME, as GLRenderer sets them: renderer.resolve_features), or None: each decided
     per pixel."""
     base = {"TB_TEX_WIDTH": tex_width}
     resolve = dict(base, TB_TEXTURES=textures, TB_LIGHTS=lights, TB_FP64=0, **(features or {}))

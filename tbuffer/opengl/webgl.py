@@ -20,8 +20,8 @@ from ..pipeline.renderer import texture_buffers, triangle_flags
 from ..prepared import prepare_lights
 from ..scene import Scene
 from .renderer import (FRAME_MEMBERS, POINT_MAX, check_supported, frame_rows,
-                       light_uniform_values, row_texture_data, shading_rows, triangle_rows,
-                       view_uniform_values)
+                       geometry_features, light_uniform_values, resolve_features,
+                       row_texture_data, shading_rows, triangle_rows, view_uniform_values)
 from .shaders import PAGE_TILE, webgl_programs
 
 TEX_WIDTH = 2048          # WebGL2 guarantees textures of 2048
@@ -89,7 +89,8 @@ def frame_payload(scene: Scene) -> dict:
                      np.zeros(len(infos), np.int32)], axis=1).astype(np.int32)
     uniforms = {k: ["2f" if len(v) == 2 else "3f", list(v)]
                 for k, v in view_uniform_values(basis, (0.5, 0.5)).items()}
-    lights = light_uniform_values(prepare_lights(scene))
+    prepared_lights = prepare_lights(scene)
+    lights = light_uniform_values(prepared_lights)
     t_hi = np.float32(t_from)
     uniforms.update({
         "u_triangles": ["i", [n]], "u_cull_back": ["i", [1]],
@@ -107,26 +108,14 @@ def frame_payload(scene: Scene) -> dict:
     doppler = bool(scene.render.doppler)
     if doppler:
         textures.update(_doppler(scene, uniforms))
-    programs = webgl_programs(TEX_WIDTH, max(len(info), 1), max(len(scene.lights), 1),
-                              resolve_features(scene, geometry))
+    # resolve.frag's scene defines, as GLRenderer's (none changes with the page's controls;
+    # Doppler has programs of its own)
+    features = resolve_features(geometry_features(geometry), scene.render.shading == "lambert",
+                                prepared_lights.frame)
+    programs = webgl_programs(TEX_WIDTH, max(len(info), 1), max(len(scene.lights), 1), features)
     return {"programs": programs, "textures": textures, "uniforms": uniforms,
             "width": basis.width, "height": basis.height, "triangles": n, "doppler": doppler,
             "tile": PAGE_TILE}
-
-
-def resolve_features(scene: Scene, geometry) -> dict:
-    """resolve.frag's defines for what the scene has, as GLRenderer sets them: SwiftShader,
-    as llvmpipe, runs both sides of a branch on its lanes, so a feature no triangle has
-    would cost every shaded pixel. None of them changes with the page's controls (Doppler
-    has programs of its own)."""
-    from .renderer import glsl_bool
-    smooth = len(geometry.corner_normals) > 0
-    frames = set(np.unique(geometry.frame_index).tolist())
-    frames |= set(np.asarray(prepare_lights(scene).frame).tolist())
-    return {"TB_LAMBERT": glsl_bool(scene.render.shading == "lambert"),
-            "TB_SHADING": glsl_bool(smooth),
-            "TB_TEXTURED": glsl_bool(smooth and bool((np.asarray(geometry.texture) >= 0).any())),
-            "TB_ONE_FRAME": glsl_bool(len(frames) <= 1)}
 
 
 def _doppler(scene: Scene, uniforms: dict) -> dict:
