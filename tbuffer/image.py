@@ -140,7 +140,7 @@ def atomic_output(path: Path):
     path = Path(path)
     check_writable(path)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part" + path.suffix,
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMPORARY_PART + path.suffix,
                                    dir=path.parent)
     except OSError as e:
         raise TBufferError(f"{path}: cannot write there ({e.strerror})") from None
@@ -155,6 +155,22 @@ def atomic_output(path: Path):
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+TEMPORARY_PART = ".part"      # atomic_output's temporary: .NAME.XXXXXXXX.partSUFFIX
+
+
+def temporary_of(name: str) -> str | None:
+    """The output name whose atomic_output temporary file `name` is (.NAME.XXXXXXXX.partSUFFIX:
+    mkstemp's 8 characters, no dot among them), else None: what a killed run left."""
+    head, dot, suffix = name.rpartition(".")
+    stem = head.removesuffix(TEMPORARY_PART)
+    if not name.startswith(".") or not dot or stem == head:
+        return None
+    output, dot, random = stem[1:].rpartition(".")
+    if not dot or not random or not output.endswith("." + suffix):
+        return None
+    return output
 
 
 def check_writable(path, suffixes=None) -> Path:

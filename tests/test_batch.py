@@ -115,8 +115,8 @@ def test_ranges_lists_zip_and_product(tmp_path):
 def test_leftovers_of_this_job_are_removed_and_nothing_else(tmp_path):
     """A killed run's temporary files (image.atomic_output's names) beside this job's outputs
     go, in both of its folders; the outputs, another file's temporary and other files stay."""
-    from tbuffer.image import atomic_output
-    from tbuffer.tools.batch import BatchRun, temporary_of
+    from tbuffer.image import atomic_output, temporary_of
+    from tbuffer.tools.batch import BatchRun
     job = load_job(write_job(tmp_path, """
         scene = "bars"
         output = "{scene}_{index}/f_{index:02d}.exr"

@@ -31,7 +31,7 @@ import click
 
 from .batch_job import (FrameSpec, Job, JobError, check_exr_compression, expand_job, load_job,
                         output_state)
-from ..image import EXR_COMPRESSIONS, EXR_ZSTD_STRIP, exr_zstd_level
+from ..image import EXR_COMPRESSIONS, EXR_ZSTD_STRIP, exr_zstd_level, temporary_of
 from ..errors import TBufferError
 
 MANIFEST = "manifest.json"
@@ -411,19 +411,6 @@ def _alive(pid: int, started) -> bool:
         return started is None or created <= datetime.fromisoformat(started).timestamp() + 1
     except (psutil.Error, ValueError, TypeError):
         return False
-
-
-def temporary_of(name: str) -> str | None:
-    """The output name whose temporary file `name` is (image.atomic_output names it
-    .NAME.XXXXXXXX.partSUFFIX: mkstemp's 8 characters, no dot among them), else None."""
-    head, dot, suffix = name.rpartition(".")
-    stem = head.removesuffix(".part")
-    if not name.startswith(".") or not dot or stem == head:
-        return None
-    output, dot, random = stem[1:].rpartition(".")
-    if not dot or not random or not output.endswith("." + suffix):
-        return None
-    return output
 
 
 class BatchInterrupted(KeyboardInterrupt):
