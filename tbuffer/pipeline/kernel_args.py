@@ -54,4 +54,3 @@ def ordered_args(file: str, kernel: str, **named) -> list:
         raise KernelArgumentError(f"cl/{file} {kernel}: arguments not passed: {missing}; "
                                   f"not parameters of the kernel: {unknown}")
     return [named[p] for p in parameters]
-
