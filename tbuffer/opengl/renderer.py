@@ -210,6 +210,10 @@ class GLRenderer:
         self._programs: dict = {}
         self._textures: dict = {}
         self._fbos: dict = {}
+        self._vaos: dict = {}            # (_vao, _point_vao)
+        self._buffers: dict = {}         # (_storage)
+        self._rows = None                # the setup pass's output (_setup_rows)
+        self._pixel_r_key = None         # the view the pixel_r texture was made for
         self.scenes = SceneCache()       # the model's work, kept while its keys are unchanged
         self.geometry_key = None
         self._geometry: SceneGeometry | None = None
@@ -270,7 +274,7 @@ class GLRenderer:
     def _storage(self, name: str, size: int, keep: int = 0):
         """A buffer of at least `size` bytes, kept (grown by doubling) between frames; when
         it grows, its first `keep` bytes are copied into the new one."""
-        buffers = self.__dict__.setdefault("_buffers", {})
+        buffers = self._buffers
         old = buffers.get(name)
         if old is not None and old.size >= size:
             return old
@@ -279,7 +283,7 @@ class GLRenderer:
         if old is not None:
             if keep:
                 self.ctx.copy_buffer(new, old, keep)
-            vaos = self.__dict__.get("_vaos", {})
+            vaos = self._vaos
             for key in [k for k in vaos if id(old) in k[1:]]:   # (ids are reused)
                 vaos.pop(key).release()
             old.release()
@@ -650,7 +654,7 @@ class GLRenderer:
         import moderngl
         values = view_uniform_values(basis, sample)
         key = tuple(values[k] for k in ("u_size", "u_p00", "u_px", "u_py"))
-        if self.__dict__.get("_pixel_r_key") != key:
+        if self._pixel_r_key != key:
             tex = self._textures.get("pixel_r")
             if tex is None or tex.size != (basis.width, basis.height):
                 if tex is not None:
@@ -694,7 +698,7 @@ class GLRenderer:
     def _point_vao(self, prog, rows, index):
         """The compacted point path's vertex array: the rows as attributes (COMPACT_FORMAT),
         drawn by the index list."""
-        cache = self.__dict__.setdefault("_vaos", {})
+        cache = self._vaos
         key = (id(prog), id(rows), id(index))
         if key not in cache:
             cache[key] = self.ctx.vertex_array(prog, [(rows, self.COMPACT_FORMAT,
@@ -720,7 +724,7 @@ class GLRenderer:
     def _setup_rows(self, triangles: int):
         """The setup pass's output buffer (kept while the triangle count stays)."""
         size = triangles * self.SETUP_BYTES
-        rows = self.__dict__.get("_rows")
+        rows = self._rows
         if rows is None or rows.size != size:
             if rows is not None:
                 rows.release()
@@ -729,7 +733,7 @@ class GLRenderer:
 
     def _vao(self, prog, rows=None):
         """prog's vertex array: no attributes, or the setup rows per instance (quads)."""
-        cache = self.__dict__.setdefault("_vaos", {})
+        cache = self._vaos
         key = (id(prog), id(rows))
         if key not in cache:
             if rows is None:
