@@ -72,6 +72,15 @@ class TBufferGL {
     return t;
   }
 
+  // A frame's R8 tile texture (one byte a tile: 255 marked) from marks.
+  writeTiles(texture, marks) {
+    const gl = this.gl, f = this.frame;
+    gl.bindTexture(gl.TEXTURE_2D, texture);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, f.columns, f.rows, gl.RED, gl.UNSIGNED_BYTE, marks);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
+  }
+
   // Every uniform of the payload the program has, and its samplers: u_<texture name>.
   use(name, uniforms, textures) {
     const gl = this.gl, p = this.programs[name];
@@ -199,10 +208,7 @@ class TBufferGL {
         for (let y = box[o + 1] / T | 0; y <= y1; y++)
           for (let x = box[o] / T | 0; x <= x1; x++) marks[y * columns + x] = 255;
       }
-      gl.bindTexture(gl.TEXTURE_2D, f.tiles);
-      gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
-      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, columns, f.rows, gl.RED, gl.UNSIGNED_BYTE, marks);
-      gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
+      this.writeTiles(f.tiles, marks);
       this.marks = marks;
     }
     gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
@@ -364,10 +370,7 @@ class TBufferGL {
     const tiles = new Uint8Array(marks.length), f = this.frame;
     for (let i = 0; i < marks.length; i++) tiles[i] = marks[i] | last[i];
     if (!f.shownTiles) f.shownTiles = this.target(gl.R8, f.columns, f.rows);
-    gl.bindTexture(gl.TEXTURE_2D, f.shownTiles);
-    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
-    gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, f.columns, f.rows, gl.RED, gl.UNSIGNED_BYTE, tiles);
-    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
+    this.writeTiles(f.shownTiles, tiles);
     this.use("display_tiles", uniforms, {colour: f.colour, tiles: f.shownTiles});
     gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
   }
