@@ -20,18 +20,23 @@
 #error "binning.cl tests a block's 4 x 4 tiles in one set of LANES (block_tiles)"
 #endif
 
-/* Conservative: false only if one oriented edge function is negative at every pixel
- * centre of the tile. E = a x + b y + c + e r: the linear part peaks at a corner, e r at
- * r_min or r_max. tile: (x_lo, x_hi, y_lo, y_hi) pixel centres, (r_min, r_max) of the tile
- * (host table, tbuffer/pipeline/binning.py). */
+/* Conservative: an edge form f = (a, b, c, e) misses a tile only if E = a x + b y + c + e r
+ * is negative at every pixel centre of it: the linear part peaks at a corner, e r at r_min
+ * or r_max. The tile: x_lo, x_hi, y_lo, y_hi pixel centres and r_lo, r_hi (r_min, r_max),
+ * all float (MAX maxf) or all float16 (MAX max16): one formula for tile_may_cover and
+ * lanes_may_cover, so both give the same verdicts. */
+#define EDGE_MISSES(f, MAX, x_lo, x_hi, y_lo, y_hi, r_lo, r_hi)                                \
+    (MAX((f).x * (x_lo), (f).x * (x_hi)) + MAX((f).y * (y_lo), (f).y * (y_hi)) + (f).z +     \
+     MAX((f).w * (r_lo), (f).w * (r_hi)) <                                                 \
+     -1e-5f * (absf((f).x) * (x_hi) + absf((f).y) * (y_hi) + absf((f).z) + absf((f).w) * (r_hi)))
+
+/* tile: (x_lo, x_hi, y_lo, y_hi) pixel centres, (r_min, r_max) of the tile (host table,
+ * tbuffer/pipeline/binning.py). */
 inline bool tile_may_cover(__global const TriSetup* ts, float4 corners, float2 r)
 {
     for (int k = 0; k < 3; ++k) {
         float4 f = ts->edge[k];
-        float hi = maxf(f.x * corners.x, f.x * corners.y) + maxf(f.y * corners.z, f.y * corners.w) +
-                   f.z + maxf(f.w * r.x, f.w * r.y);
-        float scale = absf(f.x) * corners.y + absf(f.y) * corners.w + absf(f.z) + absf(f.w) * r.y;
-        if (hi < -1e-5f * scale)
+        if (EDGE_MISSES(f, maxf, corners.x, corners.y, corners.z, corners.w, r.x, r.y))
             return false;
     }
     return true;
@@ -54,10 +59,7 @@ inline uint lanes_may_cover(__global const TriSetup* ts, __global const float8* 
     int16 out = (int16)(0);
     for (int k = 0; k < 3; ++k) {
         float4 f = ts->edge[k];
-        float16 hi = max16(f.x * x_lo.v, f.x * x_hi.v) + max16(f.y * y_lo.v, f.y * y_hi.v) +
-                     f.z + max16(f.w * r_lo.v, f.w * r_hi.v);
-        float16 scale = absf(f.x) * x_hi.v + absf(f.y) * y_hi.v + absf(f.z) + absf(f.w) * r_hi.v;
-        out |= hi < -1e-5f * scale;
+        out |= EDGE_MISSES(f, max16, x_lo.v, x_hi.v, y_lo.v, y_hi.v, r_lo.v, r_hi.v);
     }
     return ~lane_mask(out) & valid;
 }
