@@ -37,6 +37,8 @@ PIXELS_PER_VERTEX = 15    # (tile_grid; measured on llvmpipe)
 POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
 POINT_BOX = 32            # pixels: the compacted point path draws a box this wide whole,
 POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl),
+TRIM_PIXELS = 16          # a box of at most this many pixel centres trimmed to those its
+                          # triangle covers (glsl/setup.comp trimmed_box)
 TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
 ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.glsl)
 ROW_BYTES = ROW_VEC4S * 16
@@ -228,6 +230,7 @@ class GLRenderer:
         self.point_box = int(min(POINT_BOX, widest - 1))      # (a box's point: + 0.5)
         self.point_tile = min(POINT_TILE, self.point_box)
         self.tile_split = TILE_SPLIT
+        self.trim_pixels = TRIM_PIXELS
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
                           widest > POINT_TILE if compacted is None else compacted)
         self.batch_device = self.device_name
@@ -597,7 +600,7 @@ class GLRenderer:
     @property
     def _point_defines(self) -> dict:
         return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
-                "TB_TILE_SPLIT": self.tile_split}
+                "TB_TILE_SPLIT": self.tile_split, "TB_TRIM_PIXELS": self.trim_pixels}
 
     def _compacted_points(self, n: int, basis, sample, textures):
         """The compacted point path's rows and index list (glsl/tb_compact.glsl): the setup
