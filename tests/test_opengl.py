@@ -141,18 +141,23 @@ def assert_same_bits(a, b):
 POINT_LISTS = [None, (3, 2, 3)]
 
 
+@pytest.mark.parametrize("trim", [None, 0, 1024], ids=["trimmed", "untrimmed", "all trimmed"])
 @pytest.mark.parametrize("tiles", POINT_LISTS, ids=["default", "tiny tiles"])
 @pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("bars", (0.9, 0.0, 0.0)),
                                         ("spheres", None), ("textured", None),
                                         ("doppler_lamps", None)])
-def test_the_compacted_point_path_gives_the_draw_paths_image(gl, name, beta, tiles):
-    """The desktop's compacted point path (compute setup, the wide boxes' tiles by the
-    conservative edge test, only kept points drawn: renderer.py _compacted_points) gives
-    the page's paths' image bit for bit, in every channel, whatever the tile sizes."""
+def test_the_compacted_point_path_gives_the_draw_paths_image(gl, name, beta, tiles, trim):
+    """The desktop's compacted point path (compute setup, the small boxes trimmed to the
+    pixel centres the exact test keeps, the wide boxes' tiles by the conservative edge
+    test, only kept points drawn: renderer.py _compacted_points) gives the page's paths'
+    image bit for bit, in every channel, whatever the tile sizes and the boxes trimmed
+    (none, those of at most TRIM_PIXELS centres, every box drawn whole or tiled)."""
     scene = tbuffer.load_scene(name, width=160, height=120, beta=beta)
     compacted = tbuffer.GLRenderer(context=gl.ctx)
     if tiles:
         compacted.point_box, compacted.point_tile, compacted.tile_split = tiles
+    if trim is not None:
+        compacted.trim_pixels = trim
     img = compacted.render(scene)
     assert img.info["visibility_path"] == "compacted"
     assert_same_bits(img, draw_paths(gl).render(scene))
@@ -195,7 +200,13 @@ def test_only_kept_triangles_reach_the_rasterizer(gl):
     box = np.frombuffer(rows.read(), np.float32).reshape(n, -1)[:, drawn.SETUP_BOX]
     kept = int((box[:, 2] > box[:, 0]).sum())
     assert (box[:, 2:] - box[:, :2]).max() <= compacted.point_box     # no tiles here
-    assert 0 < compacted.last_points == kept < n / 2
+    untrimmed = tbuffer.GLRenderer(context=gl.ctx)
+    untrimmed.trim_pixels = 0
+    untrimmed.render(scene)
+    assert 0 < untrimmed.last_points == kept < n / 2
+    # trimmed (setup.comp trimmed_box): the small boxes where no pixel centre passes the
+    # exact test are dropped too
+    assert 0 < compacted.last_points < 0.8 * kept
 
 
 def test_drawn_bounds_of_the_points_reach():

@@ -37,7 +37,7 @@ PIXELS_PER_VERTEX = 15    # (tile_grid; measured on llvmpipe)
 POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
 POINT_BOX = 32            # pixels: the compacted point path draws a box this wide whole,
 POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl),
-TRIM_PIXELS = 16          # a box of at most this many pixel centres trimmed to those its
+TRIM_PIXELS = 36          # a box of at most this many pixel centres trimmed to those its
                           # triangle covers (glsl/setup.comp trimmed_box)
 TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
 ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.glsl)
