@@ -10,7 +10,7 @@ layout(std430, binding = 1) writeonly buffer PointCounts { uint counts[]; };
 layout(std430, binding = 2) writeonly buffer PointReach { vec4 reach[]; };
 
 /* A box of at most TB_TRIM_PIXELS pixel centres shrunk to those where visibility.frag's
- * exact test passes (its operations in its order, r as pixel_r.comp's), all 0 where none
+ * exact test passes (tb_common.glsl exact_hit, r as pixel_r.comp's), all 0 where none
  * does (the triangle is dropped): the draw tests every fragment of a point and discards
  * outside those centres anyway, so the image is the same from fewer and smaller points
  * (llvmpipe's cost is per point and per 4 x 4 block). As the page's tbufferTrimRows. */
@@ -23,11 +23,8 @@ vec4 trimmed_box(TriangleSetup ts)
     vec2 lo = box.zw, hi = box.xy - 1.0;
     for (float y = box.y; y < box.w; y += 1.0)
         for (float x = box.x; x < box.z; x += 1.0) {
-            float r = pixel_r(x, y);
-            float e0 = pixel_form(ts.edge0, x, y, r), e1 = pixel_form(ts.edge1, x, y, r);
-            float e2 = pixel_form(ts.edge2, x, y, r);
-            float s = ts.num * r / pixel_form(ts.den, x, y, r);
-            if (e0 >= 0.0 && e1 >= 0.0 && e2 >= 0.0 && s > 0.0)
+            float s;
+            if (exact_hit(ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num, x, y, pixel_r(x, y), s))
                 lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
         }
     return lo.x <= hi.x ? vec4(lo, hi + 1.0) : vec4(0.0);

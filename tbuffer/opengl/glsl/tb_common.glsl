@@ -107,6 +107,19 @@ float pixel_form(vec4 f, float x, float y, float r)
     return f.x * x + (f.y * y + f.z) + f.w * r;
 }
 
+/* The exact test of cl/raster.cl at the pixel (x, y), r = |p(x, y)|: whether the backward
+ * light ray meets the flat triangle in front of the camera (three edge signs, the hit
+ * distance s = num r / den > 0), and s. The fragment stage's (visibility.frag) and the
+ * desktop's trim of small boxes (setup.comp), which must agree bit for bit. */
+bool exact_hit(vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num, float x, float y,
+               float r, out float s)
+{
+    float e0 = pixel_form(edge0, x, y, r), e1 = pixel_form(edge1, x, y, r);
+    float e2 = pixel_form(edge2, x, y, r);
+    s = num * r / pixel_form(den, x, y, r);
+    return e0 >= 0.0 && e1 >= 0.0 && e2 >= 0.0 && s > 0.0;
+}
+
 /* r = |p(x, y)| at the pixel (x, y), as raster.cl's row_r */
 float pixel_r(float x, float y)
 {

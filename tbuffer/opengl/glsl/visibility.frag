@@ -30,10 +30,8 @@ void main()
 #else
     float r = pixel_r(x, y);
 #endif
-    float e0 = pixel_form(v_edge0, x, y, r), e1 = pixel_form(v_edge1, x, y, r);
-    float e2 = pixel_form(v_edge2, x, y, r);
-    float s = v_num * r / pixel_form(v_den, x, y, r);
-    if (!(e0 >= 0.0 && e1 >= 0.0 && e2 >= 0.0 && s > 0.0))
+    float s;
+    if (!exact_hit(v_edge0, v_edge1, v_edge2, v_den, v_num, x, y, r, s))
         discard;
     uint bits = floatBitsToUint(s);
     gl_FragDepth = uintBitsToFloat(S_HI - clamp(bits, S_LO, S_HI) + 0x00800000u);
