@@ -216,6 +216,7 @@ class GLRenderer:
         self._buffers: dict = {}         # (_storage)
         self._rows = None                # the setup pass's output (_setup_rows)
         self._pixel_r_key = None         # the view the pixel_r texture was made for
+        self._view_kept = None           # (basis, sample, view_uniform_values: _view_values)
         self.scenes = SceneCache()       # the model's work, kept while its keys are unchanged
         self.geometry_key = None
         self._geometry: SceneGeometry | None = None
@@ -496,8 +497,17 @@ class GLRenderer:
         timings["shading"] += t3 - t2
         return key, colour
 
+    def _view_values(self, basis: CameraBasis, sample) -> dict:
+        """view_uniform_values, kept for the last basis (frozen) and sample: a frame's
+        passes set them four times."""
+        sample = tuple(float(v) for v in sample)
+        kept = self._view_kept
+        if kept is None or kept[0] is not basis or kept[1] != sample:
+            kept = self._view_kept = (basis, sample, view_uniform_values(basis, sample))
+        return kept[2]
+
     def _view_uniforms(self, prog, basis: CameraBasis, sample):
-        for name, v in view_uniform_values(basis, sample).items():
+        for name, v in self._view_values(basis, sample).items():
             set_uniform(prog, name, v)
 
     def _bind(self, prog, textures: dict, first_unit: int = 0):
@@ -655,7 +665,7 @@ class GLRenderer:
         """The R32F texture of r = |p(x, y)| at every pixel (glsl/pixel_r.comp), kept while
         the view's pixel grid is unchanged."""
         import moderngl
-        values = view_uniform_values(basis, sample)
+        values = self._view_values(basis, sample)
         key = tuple(values[k] for k in ("u_size", "u_p00", "u_px", "u_py"))
         if self._pixel_r_key != key:
             tex = self._textures.get("pixel_r")
@@ -900,8 +910,7 @@ def view_uniform_values(basis: CameraBasis, sample) -> dict:
               "u_size": (basis.width, basis.height),
               "u_forward": basis.forward, "u_right": basis.right, "u_up": basis.up,
               "u_tan": (basis.tan_half_fov * basis.aspect, basis.tan_half_fov)}
-    return {name: tuple(float(x) for x in np.asarray(v, np.float32).ravel())
-            for name, v in values.items()}
+    return {name: tuple(np.asarray(v, np.float32).ravel().tolist()) for name, v in values.items()}
 
 
 def doppler_view(tables, searchlight: bool, xyz_to_rgb=None, light_table_row=None):

@@ -9,25 +9,13 @@ layout(std430, binding = 0) writeonly buffer SetupRows { vec4 rows[]; };
 layout(std430, binding = 1) writeonly buffer PointCounts { uint counts[]; };
 layout(std430, binding = 2) writeonly buffer PointReach { vec4 reach[]; };
 
-/* A box of at most TB_TRIM_PIXELS pixel centres shrunk to those where visibility.frag's
- * exact test passes (tb_common.glsl exact_hit, r as pixel_r.comp's), all 0 where none
- * does (the triangle is dropped): the draw tests every fragment of a point and discards
- * outside those centres anyway, so the image is the same from fewer and smaller points
- * (llvmpipe's cost is per point and per 4 x 4 block). As the page's tbufferTrimRows. */
+/* A box of at most TB_TRIM_PIXELS pixel centres shrunk to those its triangle covers
+ * (tb_compact.glsl covered_box), all 0 where none (the triangle is dropped) */
 vec4 trimmed_box(TriangleSetup ts)
 {
-    vec4 box = ts.box;
-    vec2 size = box.zw - box.xy;
-    if (!(box.z > box.x) || size.x * size.y > float(TB_TRIM_PIXELS))
-        return box;
-    vec2 lo = box.zw, hi = box.xy - 1.0;
-    for (float y = box.y; y < box.w; y += 1.0)
-        for (float x = box.x; x < box.z; x += 1.0) {
-            float s;
-            if (exact_hit(ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num, x, y, pixel_r(x, y), s))
-                lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
-        }
-    return lo.x <= hi.x ? vec4(lo, hi + 1.0) : vec4(0.0);
+    vec2 size = ts.box.zw - ts.box.xy;
+    return ts.box.z > ts.box.x && size.x * size.y <= float(TB_TRIM_PIXELS)
+        ? covered_box(ts.box, ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num) : ts.box;
 }
 
 void main()

@@ -29,6 +29,23 @@ vec4 point_tile(vec4 box, int t)
 }
 
 #ifdef TB_COMPUTE
+/* The box (borders as a point_tile's) shrunk to the pixel centres in it where
+ * visibility.frag's exact test passes (tb_common.glsl exact_hit, r as pixel_r.comp's), all
+ * 0 where none does: the draw discards outside those centres anyway, so the image is the
+ * same from fewer and smaller points (llvmpipe's cost is per point and per 4 x 4 block).
+ * As the page's tbufferTrimRows. */
+vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num)
+{
+    vec2 lo = box.zw, hi = box.xy - 1.0;
+    for (float y = box.y; y < box.w; y += 1.0)
+        for (float x = box.x; x < box.z; x += 1.0) {
+            float s;
+            if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s))
+                lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
+        }
+    return lo.x <= hi.x ? vec4(lo, hi + 1.0) : vec4(0.0);
+}
+
 /* The index of global invocation (x, y) of a compute dispatch that may need two
  * dimensions (renderer.py dispatch: at most 65535 groups a side) */
 uint invocation_index()
