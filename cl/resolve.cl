@@ -720,14 +720,35 @@ inline void store_background_run(__constant const View* view, int first, __globa
 {
     float r = view->background.x, g = view->background.y, b = view->background.z;
     __global float16* rgb16 = (__global float16*)(rgb + 3 * first);
-    *(rgb16) = (float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r);
-    *(rgb16 + 1) = (float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g);
-    *(rgb16 + 2) = (float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b);
-    *((__global float16*)(t_out + first)) = (float16)(-INFINITY);
-    *((__global float16*)(z_out + first)) = (float16)(INFINITY);
-    *((__global float16*)(d_out + first)) = (float16)(0.0f);
-    *((__global uint16*)(id_out + first)) = (uint16)(0xffffffffu);
-    *((__global uint16*)(obj_out + first)) = (uint16)(0xffffffffu);
+    const float16 rgb0 = (float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r);
+    const float16 rgb1 = (float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g);
+    const float16 rgb2 = (float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b);
+    __global uint16* t16 = (__global uint16*)(t_out + first);
+    __global uint16* z16 = (__global uint16*)(z_out + first);
+    __global uint16* d16 = (__global uint16*)(d_out + first);
+    __global uint16* id16 = (__global uint16*)(id_out + first);
+    __global uint16* obj16 = (__global uint16*)(obj_out + first);
+    const uint16 t_bg = (uint16)(0xff800000u), z_bg = (uint16)(0x7f800000u);
+    const uint16 none = (uint16)(0xffffffffu);
+    /* The recycled block mostly holds this run's background already (the frame before last
+     * wrote it): compared bit for bit first, and stored only where it differs, so that the
+     * run's lines stay clean (a store takes the line and writes it back) */
+    uint16 diff = (as_uint16(*rgb16) ^ as_uint16(rgb0)) | (as_uint16(*(rgb16 + 1)) ^ as_uint16(rgb1))
+                  | (as_uint16(*(rgb16 + 2)) ^ as_uint16(rgb2)) | (*t16 ^ t_bg) | (*z16 ^ z_bg)
+                  | *d16 | (*id16 ^ none) | (*obj16 ^ none);
+    ulong8 diff64 = as_ulong8(diff);
+    ulong4 diff32 = diff64.lo | diff64.hi;
+    ulong2 diff16 = diff32.lo | diff32.hi;
+    if ((diff16.x | diff16.y) == 0)
+        return;
+    *(rgb16) = rgb0;
+    *(rgb16 + 1) = rgb1;
+    *(rgb16 + 2) = rgb2;
+    *t16 = t_bg;
+    *z16 = z_bg;
+    *d16 = (uint16)(0u);
+    *id16 = none;
+    *obj16 = none;
 }
 
 /* Whether the host's numeric-range checks (tbuffer/checks.py check_frame_range) must look
@@ -736,6 +757,48 @@ inline void store_background_run(__constant const View* view, int first, __globa
 inline bool range_suspect(float t, float z, float range_z)
 {
     return !(z >= range_z && z <= FLT_MAX && t >= -FLT_MAX && t <= FLT_MAX);
+}
+
+/* A plain run's channels (shade_plain_run) and its background pixels' stored; returns
+ * whether a surface pixel is range_suspect. A whole run in one loop without branches, which
+ * LLVM vectorises (per pixel the values store_pixel and store_background would store). */
+inline bool store_plain_run(__constant const View* view, const ulong* restrict keys,
+                            const TriRecord* restrict staged, const RunChannels* restrict run,
+                            int first, int count, float range_z, __global float* rgb,
+                            __global float* t_out, __global float* z_out, __global uint* id_out,
+                            __global uint* obj_out, __global float* d_out)
+{
+    bool suspect = false;
+    if (count < TB_RESOLVE_RUN) {                /* (the image's last run) */
+        for (int j = 0; j < count; ++j) {
+            int pix = first + j;
+            if (keys[j] == 0) {
+                store_background(view, pix, rgb, t_out, z_out, id_out, obj_out, d_out);
+                continue;
+            }
+            store_pixel(pix, (float3)(run->r[j], run->g[j], run->b[j]), run->t[j], run->z[j],
+                        run->doppler[j], true, &staged[j], rgb, t_out, z_out, id_out, obj_out,
+                        d_out);
+            suspect |= range_suspect(run->t[j], run->z[j], range_z);
+        }
+        return suspect;
+    }
+    const float r = view->background.x, g = view->background.y, b = view->background.z;
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        int pix = first + j;
+        bool hit = keys[j] != 0;
+        const float* rec = (const float*)(staged + j);
+        rgb[3 * pix] = hit ? run->r[j] : r;
+        rgb[3 * pix + 1] = hit ? run->g[j] : g;
+        rgb[3 * pix + 2] = hit ? run->b[j] : b;
+        t_out[pix] = hit ? run->t[j] : -INFINITY;
+        z_out[pix] = hit ? run->z[j] : INFINITY;
+        d_out[pix] = hit ? run->doppler[j] : 0.0f;
+        id_out[pix] = hit ? as_uint(FIELD_W(rec, TriRecord, v2)) : 0xffffffffu;
+        obj_out[pix] = hit ? as_uint(FIELD_W(rec, TriRecord, v1)) : 0xffffffffu;
+        suspect |= hit & range_suspect(run->t[j], run->z[j], range_z);
+    }
+    return suspect;
 }
 
 /* One work-item resolves a run of TB_RESOLVE_RUN consecutive pixels: most runs are all
@@ -823,19 +886,9 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     if (plain_run(&in, keys, staged, run_frame)) {
         RunChannels run;
         shade_plain_run(&in, keys, staged, s_run, first, W, run_frame, &run);
-        bool suspect = false;
-        for (int j = 0; j < count; ++j) {
-            int pix = first + j;
-            if (keys[j] == 0) {
-                store_background(view, pix, rgb, t_out, z_out, id_out, obj_out, d_out);
-                continue;
-            }
-            store_pixel(pix, (float3)(run.r[j], run.g[j], run.b[j]), run.t[j], run.z[j],
-                        run.doppler[j], true, &staged[j], rgb, t_out, z_out, id_out, obj_out,
-                        d_out);
-            suspect |= range_suspect(run.t[j], run.z[j], range_z);
-        }
-        range_out[get_global_id(0)] = suspect;
+        range_out[get_global_id(0)] = store_plain_run(view, keys, staged, &run, first, count,
+                                                      range_z, rgb, t_out, z_out, id_out,
+                                                      obj_out, d_out);
         return;
     }
 #endif

@@ -199,16 +199,21 @@ def vertex_extents(geometry, frames: int) -> np.ndarray:
     return out
 
 
-def coordinates_in_play(scene, extents: np.ndarray, times, linear: bool = False) -> np.ndarray:
+def coordinates_in_play(scene, extents: np.ndarray, times, linear: bool = False,
+                        camera_extents=None) -> np.ndarray:
     """(F,) per frame of the scene: the largest coordinate magnitude its float32 stages
     work with, its vertices' (`extents`, vertex_extents) and the camera's at each imaging
     time, in the frame's rest coordinates about its origin event (the T-Buffer: frame_setup
     re-references in float64) or, linear, in its linear coordinates M e (the ray tracer,
-    whose geometry is shifted by the origin offsets: raytrace_ref/frames.py)."""
+    whose geometry is shifted by the origin offsets: raytrace_ref/frames.py).
+    camera_extents: (F,) the camera's part, from a caller that transformed the imaging
+    events already (the T-Buffer's frame_setup.frame_events, rest coordinates)."""
     from .relativity import object_from_camera
     out = np.zeros(len(scene.frames))
     n = min(len(out), len(extents))       # (kept geometry: frames without objects added)
     out[:n] = extents[:n]
+    if camera_extents is not None:
+        return np.maximum(out, camera_extents)
     t = np.asarray(times, np.float64)
     for f, frame in enumerate(scene.frames):
         x, _ = object_from_camera(scene.camera.position, t, frame.beta, scene.c,
@@ -249,7 +254,8 @@ def check_float32_range(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.nd
 
 
 def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.ndarray,
-                      obj_id: np.ndarray, linear: bool, remedy: str, screened=None) -> float:
+                      obj_id: np.ndarray, linear: bool, remedy: str, screened=None,
+                      camera_extents=None) -> float:
     """The numeric-range checks of a rendered frame (docs/conventions.md, Numeric range):
     its covered pixels' Z finite (check_covered_finite), its emission times within float32
     (check_times_in_range) and its visible points placed within a pixel
@@ -260,9 +266,10 @@ def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.nd
     (the T-Buffer's resolve kernel): flags set where a surface pixel has a non-finite T or
     Z or a Z below z_below (a float32); background pixels are T -inf, Z +inf and no object.
     With no flag set and z_below at or above the Z bound, every check passes: the channels
-    are not read (0.4-1 ms of numpy passes at 512x512). Returns the Z bound, below which
-    check_float32_range looks at a pixel (its fast path), for the next frame's screening."""
-    in_play = coordinates_in_play(scene, extents, times, linear)
+    are not read (0.4-1 ms of numpy passes at 512x512). camera_extents: coordinates_in_play's.
+    Returns the Z bound, below which check_float32_range looks at a pixel (its fast path),
+    for the next frame's screening."""
+    in_play = coordinates_in_play(scene, extents, times, linear, camera_extents)
     pixel = pixel_angle(scene.camera)
     placement = FLOAT32_PLACEMENT * in_play.max()
     if screened is not None:

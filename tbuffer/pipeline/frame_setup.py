@@ -79,23 +79,36 @@ def view_at(template: np.ndarray, basis: CameraBasis, t_from: float) -> np.ndarr
     return out
 
 
+def frame_events(betas, x_from, t_from: float, c: float = 1.0, origins=None) -> np.ndarray:
+    """(F, 4) float64: the imaging event (x_from, t_from) in each frame's rest coordinates
+    (velocities `betas` (F, 3), origins as pack_frames'). A frame's renderer computes them
+    once and gives them to pack_frames and to the range check
+    (checks.check_frame_range's camera_extents)."""
+    betas = np.asarray(betas, np.float64)
+    if origins is None:
+        origins = [(None, 0.0)] * len(betas)
+    event = np.empty((len(betas), 4))
+    for i, (beta, (origin, origin_time)) in enumerate(zip(betas, origins)):
+        event[i, :3], event[i, 3] = object_from_camera(x_from, t_from, beta, c, origin,
+                                                       origin_time)
+    return event
+
+
 def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
-                origins=None, template=None) -> np.ndarray:
+                origins=None, template=None, events=None) -> np.ndarray:
     """FrameView per frame (velocities `betas` (F, 3) relative to the rendering frame): the
     imaging event (x_from, t_from) in that frame's rest coordinates and its boost. origins:
     None (every frame coincides with the rendering frame at 0, 0) or one (origin (3,),
     origin_time) per frame, the frame's origin event (docs/scenes.md). Frames with enabled[f]
     False are left out of the render. template: frames_template(betas, c, origins), kept
-    by a caller that packs the same frames at many imaging times (an animation). Returns F
-    records of layouts.FRAME_VIEW."""
+    by a caller that packs the same frames at many imaging times (an animation). events:
+    frame_events of these arguments, where the caller has them. Returns F records of
+    layouts.FRAME_VIEW."""
     betas = np.asarray(betas, np.float64)
     if origins is None:
         origins = [(None, 0.0)] * len(betas)
     out = (frames_template(betas, c, origins) if template is None else template).copy()
-    event = np.empty((len(betas), 4))           # the imaging event in each frame, float64
-    for i, (beta, (origin, origin_time)) in enumerate(zip(betas, origins)):
-        event[i, :3], event[i, 3] = object_from_camera(x_from, t_from, beta, c, origin,
-                                                       origin_time)
+    event = frame_events(betas, x_from, t_from, c, origins) if events is None else events
     out["x_from"] = event
     out["x_from_lo"] = event - out["x_from"].astype(np.float64)
     if enabled is not None:

@@ -31,26 +31,33 @@ class Launcher:
         self.kernel = kernel
         self.num_args = kernel.num_args
         self._set_arg = kernel.set_arg
+        import pyopencl as cl
+        self._enqueue = cl.enqueue_nd_range_kernel
         self._keys: list = [object()] * self.num_args    # nothing set yet
         # the values set, held: PoCL resolves a sub-buffer to its parent when the argument
         # is set, so a freed buffer's handle reused by a sub-buffer, left unset, failed its
         # assertion `buf->parent == NULL` at launch (or read freed memory)
         self._values: list = [None] * self.num_args
+        self._held_memory: list = [False] * self.num_args   # _values[i] a memory object
 
     def __getattr__(self, name):
         return getattr(self.kernel, name)
 
     def __call__(self, queue, global_size, local_size, *args):
-        import pyopencl as cl
         if len(args) != self.num_args:
             raise KernelArgumentError(f"{self.kernel.function_name}: {len(args)} arguments "
                                       f"given, the kernel takes {self.num_args}")
-        keys = self._keys
+        keys, values, held = self._keys, self._values, self._held_memory
         for i, value in enumerate(args):
+            # the very memory object set last time (held, so its handle is its own): no
+            # key to compute (a frame passes the same buffers, ~90 arguments in all)
+            if held[i] and value is values[i]:
+                continue
             key = _arg_key(value)
             if key != keys[i]:
                 # (the key is kept only once the runtime took the value)
                 self._set_arg(i, value)
                 keys[i] = key
-                self._values[i] = value
-        return cl.enqueue_nd_range_kernel(queue, self.kernel, global_size, local_size)
+                values[i] = value
+                held[i] = key is not None and type(key) is not tuple
+        return self._enqueue(queue, self.kernel, global_size, local_size)

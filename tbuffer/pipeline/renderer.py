@@ -22,7 +22,8 @@ from ..camera import exposure_times
 from ..checks import check_camera_outside, check_frame_range
 from ..errors import SceneError
 from .device_buffers import DeviceBuffers, check_device_memory
-from .frame_setup import frames_template, pack_frames, pack_lights, view_at, view_template
+from .frame_setup import (frame_events, frames_template, pack_frames, pack_lights, view_at,
+                          view_template)
 from ..geometry import SceneGeometry
 from ..image import Image
 from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
@@ -343,10 +344,16 @@ class Renderer:
             passes.append((len(times) - 1, None))
         rgb_sum = None
         info = {}
+        # the imaging events in each frame's rest coordinates, once per imaging time: the
+        # passes' FrameView rows and the range check's camera coordinates
+        events = [frame_events(p.frame_beta, p.basis.position, float(t), p.c, p.frame_origins)
+                  for t in times]
+        camera_extents = np.max([np.abs(e[:, :3]).max(axis=1) for e in events], axis=0)
         for ti, offset in passes:
             out, stage, event_info = self._render_event(p, float(times[ti]), doppler,
                                                         offset or (0.5, 0.5),
-                                                        shade=offset is not None)
+                                                        shade=offset is not None,
+                                                        events=events[ti])
             for k in timings:
                 timings[k] += stage[k]
             if offset is None:                    # the channels' pass: its colour unlit
@@ -370,7 +377,8 @@ class Renderer:
         # read only where resolve's screening of the last pass flagged a run of pixels)
         z_bound = check_frame_range(p.scene, p.vertex_extents, times, out["t"], out["z"],
                                     out["obj_id"], linear=False, remedy=RANGE_REMEDY,
-                                    screened=(out["range"], self._range_z))
+                                    screened=(out["range"], self._range_z),
+                                    camera_extents=camera_extents)
         self._range_z = np.float32(min(2.0 * z_bound, np.finfo(np.float32).max))
         timings["total"] = time.perf_counter() - t_start
         geometry = p.geometry
@@ -434,9 +442,10 @@ class Renderer:
             self._cluster_event = None               # the pass runs again, all of it
 
     def _render_event(self, prepared: PreparedScene, t_from, doppler=None,
-                      pixel_offset=(0.5, 0.5), shade=True):
+                      pixel_offset=(0.5, 0.5), shade=True, events=None):
         """One pass. shade False: only T, Z, ID, OBJ and D are wanted (the pixel-centre
         pass of spp > 1): no lights in its view and no shadows (its RGB is left unlit).
+        events: frame_setup.frame_events at t_from, where the caller has them.
         The device idles between frames and takes ~0.1 ms to wake: the setup rows are
         packed before the first command, and the lights go up once the pass is enqueued."""
         q, b = self.queue, self.buffers
@@ -449,7 +458,7 @@ class Renderer:
         if not shade:
             view_rows["lights"] = 0
         frame_rows = pack_frames(p.frame_beta, basis.position, t_from, p.c,
-                                 origins=p.frame_origins, template=frames_fixed)
+                                 origins=p.frame_origins, template=frames_fixed, events=events)
         started = cl_marker(q)
         # Static shadow maps' passes bin into the same lists: before them the pass is checked.
         shadows = bool(shade and p.shadows and p.lights.count)
@@ -499,7 +508,7 @@ class Renderer:
         outputs.release()
         self.shadows.frame_done()
         if unchecked and self.binning.overflowed(q, totals):  # lists outgrew buffers
-            return self._render_event(p, t_from, doppler, pixel_offset, shade)
+            return self._render_event(p, t_from, doppler, pixel_offset, shade, events)
         stage = stage_seconds((started, binned.binned, rastered, shadowed, done),
                               ("scan", "tbuffer", "shadows", "shading"))
         return out, stage, info
