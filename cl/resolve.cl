@@ -596,13 +596,14 @@ inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p
                                              tile[j], fine[j], t_emit[j]);
 }
 
-/* The channels of a plain run's 16 pixels (lanes without a hit compute values that are not
- * used): shade_hit's arithmetic for that case, in scalars (tb_scalar.h) and in loops over
- * the pixels that LLVM vectorises (as run_hit_distances), with the same operations in the
- * same order, so bit for bit the same. */
+/* The channels of a plain run's 16 pixels, IDs included (lanes without a hit compute values
+ * that are not used, and hold the background's channels): shade_hit's arithmetic for that
+ * case, in scalars (tb_scalar.h) and in loops over the pixels that LLVM vectorises (as
+ * run_hit_distances), with the same operations in the same order, so bit for bit the same. */
 typedef struct {
     float r[TB_RESOLVE_RUN], g[TB_RESOLVE_RUN], b[TB_RESOLVE_RUN];
     float t[TB_RESOLVE_RUN], z[TB_RESOLVE_RUN], doppler[TB_RESOLVE_RUN];
+    uint id[TB_RESOLVE_RUN], obj[TB_RESOLVE_RUN];
 } RunChannels;
 
 inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
@@ -629,12 +630,13 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
         int wrap = x0 + j >= W;
         float x = (float)(x0 + j - (wrap ? W : 0)), y = (float)(y0 + wrap);
         float s = (float)s_run[j];
-        out->t[j] = (float)(t_from - s_run[j] / c);
-        out->z[j] = s;
+        bool hit = keys[j] != 0;
+        out->t[j] = hit ? (float)(t_from - s_run[j] / c) : -INFINITY;
+        out->z[j] = hit ? s : INFINITY;
         S3 d_camera = s3_unit(s3(p00.x + x * px.x + y * py.x, p00.y + x * px.y + y * py.y,
                                  p00.z + x * px.z + y * py.z));
         S3 dir = s3_ray_direction(a0, a1, a2, gbeta, d_camera);
-        out->doppler[j] = 1.0f / __builtin_sqrtf(s3_dot(dir, dir));
+        out->doppler[j] = hit ? 1.0f / __builtin_sqrtf(s3_dot(dir, dir)) : 0.0f;
         xo[j] = x_from.x + s * dir.x, yo[j] = x_from.y + s * dir.y, zo[j] = x_from.z + s * dir.z;
         S3 n = FIELD3((const float*)(staged + j), TriRecord, normal);   /* (floats: see tb_scalar.h) */
         bool flip = s3_dot(n, dir) > 0.0f;
@@ -668,12 +670,20 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
         }
     }
     float ambient = view->ambient;
+    const float background_r = view->background.x, background_g = view->background.y;
+    const float background_b = view->background.z;
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        bool hit = keys[j] != 0;
         uint obj = as_uint(FIELD_W((const float*)(staged + j), TriRecord, v1));
+        out->obj[j] = hit ? obj : 0xffffffffu;
+        out->id[j] = hit ? as_uint(FIELD_W((const float*)(staged + j), TriRecord, v2)) : 0xffffffffu;
         __global const float* albedo = (__global const float*)(in->color + obj);
-        out->r[j] = lambert ? albedo[0] * (ambient + ir[j]) : albedo[0];
-        out->g[j] = lambert ? albedo[1] * (ambient + ig[j]) : albedo[1];
-        out->b[j] = lambert ? albedo[2] * (ambient + ib[j]) : albedo[2];
+        float r = lambert ? albedo[0] * (ambient + ir[j]) : albedo[0];
+        float g = lambert ? albedo[1] * (ambient + ig[j]) : albedo[1];
+        float b = lambert ? albedo[2] * (ambient + ib[j]) : albedo[2];
+        out->r[j] = hit ? r : background_r;
+        out->g[j] = hit ? g : background_g;
+        out->b[j] = hit ? b : background_b;
     }
 }
 
@@ -759,14 +769,16 @@ inline bool range_suspect(float t, float z, float range_z)
     return !(z >= range_z && z <= FLT_MAX && t >= -FLT_MAX && t <= FLT_MAX);
 }
 
-/* A plain run's channels (shade_plain_run) and its background pixels' stored; returns
- * whether a surface pixel is range_suspect. A whole run in one loop without branches, which
- * LLVM vectorises (per pixel the values store_pixel and store_background would store). */
+/* A plain run's channels (shade_plain_run: its background pixels' too) stored; returns
+ * whether a surface pixel is range_suspect. A whole run in one loop of plain copies, which
+ * LLVM vectorises (the stores of store_pixel and store_background, one pixel at a time
+ * and branching on each key, were ~5% of the teapot's resolve). */
 inline bool store_plain_run(__constant const View* view, const ulong* restrict keys,
                             const TriRecord* restrict staged, const RunChannels* restrict run,
-                            int first, int count, float range_z, __global float* rgb,
-                            __global float* t_out, __global float* z_out, __global uint* id_out,
-                            __global uint* obj_out, __global float* d_out)
+                            int first, int count, float range_z,
+                            __global float* restrict rgb, __global float* restrict t_out,
+                            __global float* restrict z_out, __global uint* restrict id_out,
+                            __global uint* restrict obj_out, __global float* restrict d_out)
 {
     bool suspect = false;
     if (count < TB_RESOLVE_RUN) {                /* (the image's last run) */
@@ -783,20 +795,17 @@ inline bool store_plain_run(__constant const View* view, const ulong* restrict k
         }
         return suspect;
     }
-    const float r = view->background.x, g = view->background.y, b = view->background.z;
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         int pix = first + j;
-        bool hit = keys[j] != 0;
-        const float* rec = (const float*)(staged + j);
-        rgb[3 * pix] = hit ? run->r[j] : r;
-        rgb[3 * pix + 1] = hit ? run->g[j] : g;
-        rgb[3 * pix + 2] = hit ? run->b[j] : b;
-        t_out[pix] = hit ? run->t[j] : -INFINITY;
-        z_out[pix] = hit ? run->z[j] : INFINITY;
-        d_out[pix] = hit ? run->doppler[j] : 0.0f;
-        id_out[pix] = hit ? as_uint(FIELD_W(rec, TriRecord, v2)) : 0xffffffffu;
-        obj_out[pix] = hit ? as_uint(FIELD_W(rec, TriRecord, v1)) : 0xffffffffu;
-        suspect |= hit & range_suspect(run->t[j], run->z[j], range_z);
+        rgb[3 * pix] = run->r[j];
+        rgb[3 * pix + 1] = run->g[j];
+        rgb[3 * pix + 2] = run->b[j];
+        t_out[pix] = run->t[j];
+        z_out[pix] = run->z[j];
+        d_out[pix] = run->doppler[j];
+        id_out[pix] = run->id[j];
+        obj_out[pix] = run->obj[j];
+        suspect |= (keys[j] != 0) & range_suspect(run->t[j], run->z[j], range_z);
     }
     return suspect;
 }

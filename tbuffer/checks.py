@@ -301,36 +301,33 @@ def check_covered_finite(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.n
         f"computed; {remedy} (docs/conventions.md, Numeric range)")
 
 
-def check_camera_outside(scene, geometry, times=None, time=None) -> None:
+def check_camera_outside(scene, geometry, times=None, time=None, camera_events=None) -> None:
     """SceneError if the camera event at some imaging time (`times` of an exposure ending at
     `time`; default: the camera's own, camera.imaging_times) lies inside a closed object,
     tested in the object's rest frame against its triangles (geometry.closed marks them).
+    camera_events: (F, times, 3) those events in each frame's rest coordinates, from a
+    caller that transformed them already (the T-Buffer's frame_setup.frame_events).
     Run per frame at a new imaging time (as check_frame_range is): every closed object's box
     at once (closed_boxes), the triangles gathered only for the objects whose box holds a
-    camera event."""
+    camera event (and their verdicts kept per camera event in the object's frame: a bench
+    repeats its events)."""
     cam = scene.camera
     times = imaging_times(cam) if times is None else np.asarray(times, np.float64)
     time = cam.time if time is None else time
     boxes = closed_boxes(geometry)
     if not len(boxes.objects):
         return
-    # Frames of an animation or a bench repeat the same events: remember the answers (a
-    # scene that passed with these camera events and frame motions passes again; which
-    # object is at rest in which frame is the geometry's, whose memo this is).
-    passed = geometry.__dict__.setdefault("_outside_memo", set())
-    events = (np.asarray(cam.position, np.float64).tobytes(), times.tobytes(), float(scene.c),
-              tuple((tuple(np.ravel(f.beta).tolist()),
-                     None if f.origin is None else tuple(np.ravel(f.origin).tolist()),
-                     float(f.origin_time)) for f in scene.frames))
-    if events in passed:
-        return
-    # the camera events in each used frame's rest coordinates: (frames, times, 3)
-    x_in_frame = np.zeros((len(scene.frames), len(times), 3))
-    for f in boxes.frames:
-        fr = scene.frames[f]
-        x_in_frame[f], _ = object_from_camera(
-            np.broadcast_to(cam.position, (len(times), 3)), times, fr.beta, scene.c,
-            fr.origin, fr.origin_time)
+    # the camera events in each used frame's rest coordinates: (frames, times, 3). (An
+    # animation's frames are new events: computed and box-tested every frame, which costs
+    # less than a memo of every event and frame motion did, ~0.2 ms a frame.)
+    x_in_frame = camera_events
+    if x_in_frame is None:
+        x_in_frame = np.zeros((len(scene.frames), len(times), 3))
+        for f in boxes.frames:
+            fr = scene.frames[f]
+            x_in_frame[f], _ = object_from_camera(
+                np.broadcast_to(cam.position, (len(times), 3)), times, fr.beta, scene.c,
+                fr.origin, fr.origin_time)
     x_objects = x_in_frame[boxes.frame]                   # (K, times, 3)
     in_box = np.all((x_objects > boxes.lo[:, None]) & (x_objects < boxes.hi[:, None]), axis=2)
     closed = _closed_objects(geometry)
@@ -357,6 +354,3 @@ def check_camera_outside(scene, geometry, times=None, time=None) -> None:
             raise SceneError(f"{scene.source}: the camera at {cam.position.tolist()} is inside "
                              f"object {i} ({obj.name}, a closed {obj.shape}) {when}: nothing "
                              "outside it would be visible")
-    if len(passed) > 4096:
-        passed.clear()
-    passed.add(events)

@@ -133,3 +133,32 @@ def test_closed_boxes_stack_each_closed_objects_box_and_frame():
         np.testing.assert_array_equal(boxes.hi[k], closed[i][1][1])
     assert all(scene.objects[i].shape != "plane" for i in closed)   # planes are open
     assert closed_boxes(geometry) is boxes                           # kept on the geometry
+
+
+@pytest.mark.parametrize("shutter", [0.0, 0.4])
+def test_the_renderers_frame_events_give_the_checks_answers(shutter):
+    """The T-Buffer hands the check the camera events it transformed for its FrameView rows
+    (frame_setup.frame_events, one imaging time at a time): the same verdicts and messages
+    as the check's own transforms, inside and outside, over a shutter's times."""
+    from tbuffer.pipeline.frame_setup import frame_events
+    rng = np.random.default_rng(2027)
+    inside_seen = outside_seen = 0
+    for _ in range(25):
+        scene = random_scene(rng, shutter=shutter)
+        geometry = build_geometry(scene)
+        cam = scene.camera
+        times = exposure_times(cam.time, cam.shutter, cam.samples, cam.seed)
+        betas = [f.beta for f in scene.frames]
+        origins = [(f.origin, f.origin_time) for f in scene.frames]
+        events = np.stack([frame_events(betas, cam.position, float(t), scene.c, origins)
+                           for t in times], axis=1)[:, :, :3]
+        expected = answer(scene, geometry, times)
+        try:
+            check_camera_outside(scene, geometry, times, float(times[-1]), events)
+            got = None
+        except tbuffer.SceneError as e:
+            got = str(e)
+        assert got == expected
+        inside_seen += got is not None
+        outside_seen += got is None
+    assert inside_seen and outside_seen

@@ -173,3 +173,22 @@ def test_frames_on_one_renderer_equal_a_fresh_renderers(renderer):
             b = copies(fresh.render_frame(q, q.time + dt))
             assert same(a, b), (scene.name, dt)
         fresh = Renderer(context=fresh.context)   # fresh kernels for the next scene
+
+
+def test_a_dropped_image_changed_in_place_leaves_no_trace_in_later_frames(renderer):
+    """Resolve compares a background run with what the recycled block holds and stores it
+    only where it differs: a user's image overwritten in place (background pixels too) and
+    dropped gives its block back, and the frames that reuse it are still exact."""
+    scene = table_scene("teapot", 0.9, 64, False)
+    p = renderer.scenes.prepare(scene)
+    expected = [copies(renderer.render_frame(p, p.time + 0.1 * k)) for k in range(3)]
+    for k in range(3):
+        img = renderer.render_frame(p, p.time + 0.1 * k)
+        assert same(copies(img), expected[k])
+        covered = img.covered
+        assert covered.any() and (~covered).any()          # background runs too
+        for plane in channels(img).values():               # (the D plane's too)
+            plane.view(np.uint8)[...] = 0x5a
+        del img, plane
+    for k in range(3):
+        assert same(copies(renderer.render_frame(p, p.time + 0.1 * k)), expected[k])

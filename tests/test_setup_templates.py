@@ -81,3 +81,28 @@ def test_templates_follow_the_prepared_scene(renderer):
         for x, y in ((img.rgb, ref.rgb), (img.t, ref.t), (img.prim_id, ref.prim_id)):
             assert np.array_equal(x, y)
     assert not np.array_equal(first.rgb.shape, second.rgb.shape)
+
+
+@pytest.mark.parametrize("name", builtin_names())
+def test_frame_events_are_the_rows_events_and_the_range_checks_coordinates(name):
+    """frame_setup.frame_events, computed once a frame by the renderer, give pack_frames the
+    bytes it packs from scratch, and the range check (checks.coordinates_in_play) the
+    camera's coordinates it would transform itself, over a shutter's imaging times."""
+    from tbuffer.camera import exposure_times
+    from tbuffer.checks import coordinates_in_play
+    from tbuffer.pipeline.frame_setup import frame_events
+    scene = load_scene(name, width=37, height=23)
+    scene.camera.shutter, scene.camera.samples = 0.3, 4
+    p = prepare(scene)
+    times = exposure_times(p.time, p.shutter, p.samples, p.seed)
+    events = [frame_events(p.frame_beta, p.basis.position, float(t), p.c, p.frame_origins)
+              for t in times]
+    for t, e in zip(times, events):
+        assert pack_frames(p.frame_beta, p.basis.position, float(t), p.c,
+                           origins=p.frame_origins, events=e).tobytes() == pack_frames(
+            p.frame_beta, p.basis.position, float(t), p.c, origins=p.frame_origins).tobytes()
+    camera = np.abs(np.stack(events, axis=1)[:, :, :3]).max(axis=(1, 2))
+    own = coordinates_in_play(p.scene, p.vertex_extents, times)
+    assert own.tobytes() == coordinates_in_play(p.scene, p.vertex_extents, times,
+                                                camera_extents=camera).tobytes()
+    assert own.max() > 0

@@ -327,7 +327,12 @@ class Renderer:
         p = prepared
         t_camera = p.time if imaging_time is None else float(imaging_time)
         times = exposure_times(t_camera, p.shutter, p.samples, p.seed)
-        check_camera_outside(p.scene, p.geometry, times, t_camera)
+        # the imaging events in each frame's rest coordinates, once per imaging time: the
+        # camera check's, the passes' FrameView rows and the range check's camera extents
+        events = [frame_events(p.frame_beta, p.basis.position, float(t), p.c, p.frame_origins)
+                  for t in times]
+        camera_events = np.stack(events, axis=1)[:, :, :3]           # (frames, times, 3)
+        check_camera_outside(p.scene, p.geometry, times, t_camera, camera_events)
         doppler = None
         if p.doppler is not None:
             d = self._doppler_buffers
@@ -344,11 +349,7 @@ class Renderer:
             passes.append((len(times) - 1, None))
         rgb_sum = None
         info = {}
-        # the imaging events in each frame's rest coordinates, once per imaging time: the
-        # passes' FrameView rows and the range check's camera coordinates
-        events = [frame_events(p.frame_beta, p.basis.position, float(t), p.c, p.frame_origins)
-                  for t in times]
-        camera_extents = np.max([np.abs(e[:, :3]).max(axis=1) for e in events], axis=0)
+        camera_extents = np.abs(camera_events).max(axis=(1, 2))
         for ti, offset in passes:
             out, stage, event_info = self._render_event(p, float(times[ti]), doppler,
                                                         offset or (0.5, 0.5),
