@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -226,7 +227,14 @@ def coordinates_in_play(scene, extents: np.ndarray, times, linear: bool = False,
 def pixel_angle(cam) -> float:
     """A pixel's angle (radians, small-angle): the image height's tangent span over its
     pixels."""
-    return 2.0 * np.tan(np.radians(cam.fov) / 2.0) / cam.height
+    return _pixel_angle(float(cam.fov), int(cam.height))
+
+
+@lru_cache(maxsize=64)
+def _pixel_angle(fov: float, height: int) -> float:
+    # (kept: every frame's range check asks, right after the frame's wait, where numpy's
+    # calls cost the most)
+    return 2.0 * np.tan(np.radians(fov) / 2.0) / height
 
 
 def check_float32_range(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.ndarray,

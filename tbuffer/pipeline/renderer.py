@@ -494,12 +494,13 @@ class Renderer:
             maps_buf = b.get("shadow_maps", 16)
             info_buf = self._no_shadows_buffer(p.lights.count)
             tiles = None
-        shadowed = cl_marker(q)
+        # (no shadow work enqueued: the raster marker ends that stage too, one command less)
+        shadowed = cl_marker(q) if shadows else rastered
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
                                self._geometry_buffers, maps_buf, info_buf, self._faces_buf, W, H,
                                doppler, fragments, tiles, range_z=self._range_z)
         self.raster.left_cleared("tbuffer", tbuf)
-        done = cl_marker(q)
+        done = self.resolve.finished           # (resolve's own event: no marker)
         unchecked = bool(n_tri and not checked)
         outputs = self.resolve.map_outputs(q)
         totals = self.binning.map_totals(q) if unchecked else None

@@ -39,6 +39,7 @@ class ResolveStage:
         self.programs = programs
         self._blocks: list[OutputBlock] = []   # _output_planes
         self._written = None                    # the last run's output buffer (map_outputs)
+        self.finished = None                    # the last run's kernel event
         self.variants = {(False, 0, False): programs.kernel("resolve.cl", "resolve_shade")}
 
     @property
@@ -93,7 +94,8 @@ class ResolveStage:
             range_z=np.float32(range_z),
             **{arg: plane for (_, arg, _, _), plane in zip(self.OUTPUTS + self.RUN_OUTPUTS,
                                                            planes)})
-        kernel(queue, (round_up(-(-n // TB_RESOLVE_RUN), LOCAL_SIZE),), (LOCAL_SIZE,), *args)
+        self.finished = kernel(queue, (round_up(-(-n // TB_RESOLVE_RUN), LOCAL_SIZE),),
+                               (LOCAL_SIZE,), *args)
         self._written = buf
         return views
 
