@@ -331,7 +331,8 @@ class Renderer:
         # camera check's, the passes' FrameView rows and the range check's camera extents
         events = [frame_events(p.frame_beta, p.basis.position, float(t), p.c, p.frame_origins)
                   for t in times]
-        camera_events = np.stack(events, axis=1)[:, :, :3]           # (frames, times, 3)
+        camera_events = (events[0][:, None, :3] if len(events) == 1     # (frames, times, 3)
+                         else np.stack(events, axis=1)[:, :, :3])
         check_camera_outside(p.scene, p.geometry, times, t_camera, camera_events)
         doppler = None
         if p.doppler is not None:
