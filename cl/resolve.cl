@@ -811,8 +811,9 @@ inline bool store_plain_run(__constant const View* view, const ulong* restrict k
 }
 
 /* One work-item resolves a run of TB_RESOLVE_RUN consecutive pixels: most runs are all
- * background (at 1080p and a million triangles, 94% of the pixels), written in a few
- * vector stores; in the others each pixel is shaded in turn. range_out: per run, 1 where a
+ * background (at 1080p and a million triangles, 94% of the pixels), compared with the
+ * recycled block and written where they differ, in a few vector stores; in the others each
+ * pixel is shaded in turn (a plain run's 16 together). range_out: per run, 1 where a
  * surface pixel is range_suspect (background pixels never are: T -inf, Z +inf, no object),
  * so that the host scans the channels only then. */
 __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view,
