@@ -596,13 +596,14 @@ inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p
                                              tile[j], fine[j], t_emit[j]);
 }
 
-/* The channels of a plain run's 16 pixels (lanes without a hit compute values that are not
- * used): shade_hit's arithmetic for that case, in scalars (tb_scalar.h) and in loops over
- * the pixels that LLVM vectorises (as run_hit_distances), with the same operations in the
- * same order, so bit for bit the same. */
+/* The channels of a plain run's 16 pixels, IDs included (lanes without a hit compute values
+ * that are not used, and hold the background's channels): shade_hit's arithmetic for that
+ * case, in scalars (tb_scalar.h) and in loops over the pixels that LLVM vectorises (as
+ * run_hit_distances), with the same operations in the same order, so bit for bit the same. */
 typedef struct {
     float r[TB_RESOLVE_RUN], g[TB_RESOLVE_RUN], b[TB_RESOLVE_RUN];
     float t[TB_RESOLVE_RUN], z[TB_RESOLVE_RUN], doppler[TB_RESOLVE_RUN];
+    uint id[TB_RESOLVE_RUN], obj[TB_RESOLVE_RUN];
 } RunChannels;
 
 inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
@@ -629,12 +630,13 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
         int wrap = x0 + j >= W;
         float x = (float)(x0 + j - (wrap ? W : 0)), y = (float)(y0 + wrap);
         float s = (float)s_run[j];
-        out->t[j] = (float)(t_from - s_run[j] / c);
-        out->z[j] = s;
+        bool hit = keys[j] != 0;
+        out->t[j] = hit ? (float)(t_from - s_run[j] / c) : -INFINITY;
+        out->z[j] = hit ? s : INFINITY;
         S3 d_camera = s3_unit(s3(p00.x + x * px.x + y * py.x, p00.y + x * px.y + y * py.y,
                                  p00.z + x * px.z + y * py.z));
         S3 dir = s3_ray_direction(a0, a1, a2, gbeta, d_camera);
-        out->doppler[j] = 1.0f / __builtin_sqrtf(s3_dot(dir, dir));
+        out->doppler[j] = hit ? 1.0f / __builtin_sqrtf(s3_dot(dir, dir)) : 0.0f;
         xo[j] = x_from.x + s * dir.x, yo[j] = x_from.y + s * dir.y, zo[j] = x_from.z + s * dir.z;
         S3 n = FIELD3((const float*)(staged + j), TriRecord, normal);   /* (floats: see tb_scalar.h) */
         bool flip = s3_dot(n, dir) > 0.0f;
@@ -668,12 +670,20 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
         }
     }
     float ambient = view->ambient;
+    const float background_r = view->background.x, background_g = view->background.y;
+    const float background_b = view->background.z;
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        bool hit = keys[j] != 0;
         uint obj = as_uint(FIELD_W((const float*)(staged + j), TriRecord, v1));
+        out->obj[j] = hit ? obj : 0xffffffffu;
+        out->id[j] = hit ? as_uint(FIELD_W((const float*)(staged + j), TriRecord, v2)) : 0xffffffffu;
         __global const float* albedo = (__global const float*)(in->color + obj);
-        out->r[j] = lambert ? albedo[0] * (ambient + ir[j]) : albedo[0];
-        out->g[j] = lambert ? albedo[1] * (ambient + ig[j]) : albedo[1];
-        out->b[j] = lambert ? albedo[2] * (ambient + ib[j]) : albedo[2];
+        float r = lambert ? albedo[0] * (ambient + ir[j]) : albedo[0];
+        float g = lambert ? albedo[1] * (ambient + ig[j]) : albedo[1];
+        float b = lambert ? albedo[2] * (ambient + ib[j]) : albedo[2];
+        out->r[j] = hit ? r : background_r;
+        out->g[j] = hit ? g : background_g;
+        out->b[j] = hit ? b : background_b;
     }
 }
 
@@ -720,14 +730,35 @@ inline void store_background_run(__constant const View* view, int first, __globa
 {
     float r = view->background.x, g = view->background.y, b = view->background.z;
     __global float16* rgb16 = (__global float16*)(rgb + 3 * first);
-    *(rgb16) = (float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r);
-    *(rgb16 + 1) = (float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g);
-    *(rgb16 + 2) = (float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b);
-    *((__global float16*)(t_out + first)) = (float16)(-INFINITY);
-    *((__global float16*)(z_out + first)) = (float16)(INFINITY);
-    *((__global float16*)(d_out + first)) = (float16)(0.0f);
-    *((__global uint16*)(id_out + first)) = (uint16)(0xffffffffu);
-    *((__global uint16*)(obj_out + first)) = (uint16)(0xffffffffu);
+    const float16 rgb0 = (float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r);
+    const float16 rgb1 = (float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g);
+    const float16 rgb2 = (float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b);
+    __global uint16* t16 = (__global uint16*)(t_out + first);
+    __global uint16* z16 = (__global uint16*)(z_out + first);
+    __global uint16* d16 = (__global uint16*)(d_out + first);
+    __global uint16* id16 = (__global uint16*)(id_out + first);
+    __global uint16* obj16 = (__global uint16*)(obj_out + first);
+    const uint16 t_bg = (uint16)(0xff800000u), z_bg = (uint16)(0x7f800000u);
+    const uint16 none = (uint16)(0xffffffffu);
+    /* The recycled block mostly holds this run's background already (the frame before last
+     * wrote it): compared bit for bit first, and stored only where it differs, so that the
+     * run's lines stay clean (a store takes the line and writes it back) */
+    uint16 diff = (as_uint16(*rgb16) ^ as_uint16(rgb0)) | (as_uint16(*(rgb16 + 1)) ^ as_uint16(rgb1))
+                  | (as_uint16(*(rgb16 + 2)) ^ as_uint16(rgb2)) | (*t16 ^ t_bg) | (*z16 ^ z_bg)
+                  | *d16 | (*id16 ^ none) | (*obj16 ^ none);
+    ulong8 diff64 = as_ulong8(diff);
+    ulong4 diff32 = diff64.lo | diff64.hi;
+    ulong2 diff16 = diff32.lo | diff32.hi;
+    if ((diff16.x | diff16.y) == 0)
+        return;
+    *(rgb16) = rgb0;
+    *(rgb16 + 1) = rgb1;
+    *(rgb16 + 2) = rgb2;
+    *t16 = t_bg;
+    *z16 = z_bg;
+    *d16 = (uint16)(0u);
+    *id16 = none;
+    *obj16 = none;
 }
 
 /* Whether the host's numeric-range checks (tbuffer/checks.py check_frame_range) must look
@@ -738,9 +769,51 @@ inline bool range_suspect(float t, float z, float range_z)
     return !(z >= range_z && z <= FLT_MAX && t >= -FLT_MAX && t <= FLT_MAX);
 }
 
+/* A plain run's channels (shade_plain_run: its background pixels' too) stored; returns
+ * whether a surface pixel is range_suspect. A whole run in one loop of plain copies, which
+ * LLVM vectorises (the stores of store_pixel and store_background, one pixel at a time
+ * and branching on each key, were ~5% of the teapot's resolve). */
+inline bool store_plain_run(__constant const View* view, const ulong* restrict keys,
+                            const TriRecord* restrict staged, const RunChannels* restrict run,
+                            int first, int count, float range_z,
+                            __global float* restrict rgb, __global float* restrict t_out,
+                            __global float* restrict z_out, __global uint* restrict id_out,
+                            __global uint* restrict obj_out, __global float* restrict d_out)
+{
+    bool suspect = false;
+    if (count < TB_RESOLVE_RUN) {                /* (the image's last run) */
+        for (int j = 0; j < count; ++j) {
+            int pix = first + j;
+            if (keys[j] == 0) {
+                store_background(view, pix, rgb, t_out, z_out, id_out, obj_out, d_out);
+                continue;
+            }
+            store_pixel(pix, (float3)(run->r[j], run->g[j], run->b[j]), run->t[j], run->z[j],
+                        run->doppler[j], true, &staged[j], rgb, t_out, z_out, id_out, obj_out,
+                        d_out);
+            suspect |= range_suspect(run->t[j], run->z[j], range_z);
+        }
+        return suspect;
+    }
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        int pix = first + j;
+        rgb[3 * pix] = run->r[j];
+        rgb[3 * pix + 1] = run->g[j];
+        rgb[3 * pix + 2] = run->b[j];
+        t_out[pix] = run->t[j];
+        z_out[pix] = run->z[j];
+        d_out[pix] = run->doppler[j];
+        id_out[pix] = run->id[j];
+        obj_out[pix] = run->obj[j];
+        suspect |= (keys[j] != 0) & range_suspect(run->t[j], run->z[j], range_z);
+    }
+    return suspect;
+}
+
 /* One work-item resolves a run of TB_RESOLVE_RUN consecutive pixels: most runs are all
- * background (at 1080p and a million triangles, 94% of the pixels), written in a few
- * vector stores; in the others each pixel is shaded in turn. range_out: per run, 1 where a
+ * background (at 1080p and a million triangles, 94% of the pixels), compared with the
+ * recycled block and written where they differ, in a few vector stores; in the others each
+ * pixel is shaded in turn (a plain run's 16 together). range_out: per run, 1 where a
  * surface pixel is range_suspect (background pixels never are: T -inf, Z +inf, no object),
  * so that the host scans the channels only then. */
 __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view,
@@ -823,19 +896,9 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     if (plain_run(&in, keys, staged, run_frame)) {
         RunChannels run;
         shade_plain_run(&in, keys, staged, s_run, first, W, run_frame, &run);
-        bool suspect = false;
-        for (int j = 0; j < count; ++j) {
-            int pix = first + j;
-            if (keys[j] == 0) {
-                store_background(view, pix, rgb, t_out, z_out, id_out, obj_out, d_out);
-                continue;
-            }
-            store_pixel(pix, (float3)(run.r[j], run.g[j], run.b[j]), run.t[j], run.z[j],
-                        run.doppler[j], true, &staged[j], rgb, t_out, z_out, id_out, obj_out,
-                        d_out);
-            suspect |= range_suspect(run.t[j], run.z[j], range_z);
-        }
-        range_out[get_global_id(0)] = suspect;
+        range_out[get_global_id(0)] = store_plain_run(view, keys, staged, &run, first, count,
+                                                      range_z, rgb, t_out, z_out, id_out,
+                                                      obj_out, d_out);
         return;
     }
 #endif

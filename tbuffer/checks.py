@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -199,16 +200,21 @@ def vertex_extents(geometry, frames: int) -> np.ndarray:
     return out
 
 
-def coordinates_in_play(scene, extents: np.ndarray, times, linear: bool = False) -> np.ndarray:
+def coordinates_in_play(scene, extents: np.ndarray, times, linear: bool = False,
+                        camera_extents=None) -> np.ndarray:
     """(F,) per frame of the scene: the largest coordinate magnitude its float32 stages
     work with, its vertices' (`extents`, vertex_extents) and the camera's at each imaging
     time, in the frame's rest coordinates about its origin event (the T-Buffer: frame_setup
     re-references in float64) or, linear, in its linear coordinates M e (the ray tracer,
-    whose geometry is shifted by the origin offsets: raytrace_ref/frames.py)."""
+    whose geometry is shifted by the origin offsets: raytrace_ref/frames.py).
+    camera_extents: (F,) the camera's part, from a caller that transformed the imaging
+    events already (the T-Buffer's frame_setup.frame_events, rest coordinates)."""
     from .relativity import object_from_camera
     out = np.zeros(len(scene.frames))
     n = min(len(out), len(extents))       # (kept geometry: frames without objects added)
     out[:n] = extents[:n]
+    if camera_extents is not None:
+        return np.maximum(out, camera_extents)
     t = np.asarray(times, np.float64)
     for f, frame in enumerate(scene.frames):
         x, _ = object_from_camera(scene.camera.position, t, frame.beta, scene.c,
@@ -221,7 +227,14 @@ def coordinates_in_play(scene, extents: np.ndarray, times, linear: bool = False)
 def pixel_angle(cam) -> float:
     """A pixel's angle (radians, small-angle): the image height's tangent span over its
     pixels."""
-    return 2.0 * np.tan(np.radians(cam.fov) / 2.0) / cam.height
+    return _pixel_angle(float(cam.fov), int(cam.height))
+
+
+@lru_cache(maxsize=64)
+def _pixel_angle(fov: float, height: int) -> float:
+    # (kept: every frame's range check asks, right after the frame's wait, where numpy's
+    # calls cost the most)
+    return 2.0 * np.tan(np.radians(fov) / 2.0) / height
 
 
 def check_float32_range(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.ndarray,
@@ -249,7 +262,8 @@ def check_float32_range(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.nd
 
 
 def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.ndarray,
-                      obj_id: np.ndarray, linear: bool, remedy: str, screened=None) -> float:
+                      obj_id: np.ndarray, linear: bool, remedy: str, screened=None,
+                      camera_extents=None) -> float:
     """The numeric-range checks of a rendered frame (docs/conventions.md, Numeric range):
     its covered pixels' Z finite (check_covered_finite), its emission times within float32
     (check_times_in_range) and its visible points placed within a pixel
@@ -260,9 +274,10 @@ def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.nd
     (the T-Buffer's resolve kernel): flags set where a surface pixel has a non-finite T or
     Z or a Z below z_below (a float32); background pixels are T -inf, Z +inf and no object.
     With no flag set and z_below at or above the Z bound, every check passes: the channels
-    are not read (0.4-1 ms of numpy passes at 512x512). Returns the Z bound, below which
-    check_float32_range looks at a pixel (its fast path), for the next frame's screening."""
-    in_play = coordinates_in_play(scene, extents, times, linear)
+    are not read (0.4-1 ms of numpy passes at 512x512). camera_extents: coordinates_in_play's.
+    Returns the Z bound, below which check_float32_range looks at a pixel (its fast path),
+    for the next frame's screening."""
+    in_play = coordinates_in_play(scene, extents, times, linear, camera_extents)
     pixel = pixel_angle(scene.camera)
     placement = FLOAT32_PLACEMENT * in_play.max()
     if screened is not None:
@@ -294,36 +309,33 @@ def check_covered_finite(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.n
         f"computed; {remedy} (docs/conventions.md, Numeric range)")
 
 
-def check_camera_outside(scene, geometry, times=None, time=None) -> None:
+def check_camera_outside(scene, geometry, times=None, time=None, camera_events=None) -> None:
     """SceneError if the camera event at some imaging time (`times` of an exposure ending at
     `time`; default: the camera's own, camera.imaging_times) lies inside a closed object,
     tested in the object's rest frame against its triangles (geometry.closed marks them).
+    camera_events: (F, times, 3) those events in each frame's rest coordinates, from a
+    caller that transformed them already (the T-Buffer's frame_setup.frame_events).
     Run per frame at a new imaging time (as check_frame_range is): every closed object's box
     at once (closed_boxes), the triangles gathered only for the objects whose box holds a
-    camera event."""
+    camera event (and their verdicts kept per camera event in the object's frame: a bench
+    repeats its events)."""
     cam = scene.camera
     times = imaging_times(cam) if times is None else np.asarray(times, np.float64)
     time = cam.time if time is None else time
     boxes = closed_boxes(geometry)
     if not len(boxes.objects):
         return
-    # Frames of an animation or a bench repeat the same events: remember the answers (a
-    # scene that passed with these camera events and frame motions passes again; which
-    # object is at rest in which frame is the geometry's, whose memo this is).
-    passed = geometry.__dict__.setdefault("_outside_memo", set())
-    events = (np.asarray(cam.position, np.float64).tobytes(), times.tobytes(), float(scene.c),
-              tuple((tuple(np.ravel(f.beta).tolist()),
-                     None if f.origin is None else tuple(np.ravel(f.origin).tolist()),
-                     float(f.origin_time)) for f in scene.frames))
-    if events in passed:
-        return
-    # the camera events in each used frame's rest coordinates: (frames, times, 3)
-    x_in_frame = np.zeros((len(scene.frames), len(times), 3))
-    for f in boxes.frames:
-        fr = scene.frames[f]
-        x_in_frame[f], _ = object_from_camera(
-            np.broadcast_to(cam.position, (len(times), 3)), times, fr.beta, scene.c,
-            fr.origin, fr.origin_time)
+    # the camera events in each used frame's rest coordinates: (frames, times, 3). (An
+    # animation's frames are new events: computed and box-tested every frame, which costs
+    # less than a memo of every event and frame motion did, ~0.2 ms a frame.)
+    x_in_frame = camera_events
+    if x_in_frame is None:
+        x_in_frame = np.zeros((len(scene.frames), len(times), 3))
+        for f in boxes.frames:
+            fr = scene.frames[f]
+            x_in_frame[f], _ = object_from_camera(
+                np.broadcast_to(cam.position, (len(times), 3)), times, fr.beta, scene.c,
+                fr.origin, fr.origin_time)
     x_objects = x_in_frame[boxes.frame]                   # (K, times, 3)
     in_box = np.all((x_objects > boxes.lo[:, None]) & (x_objects < boxes.hi[:, None]), axis=2)
     closed = _closed_objects(geometry)
@@ -350,6 +362,3 @@ def check_camera_outside(scene, geometry, times=None, time=None) -> None:
             raise SceneError(f"{scene.source}: the camera at {cam.position.tolist()} is inside "
                              f"object {i} ({obj.name}, a closed {obj.shape}) {when}: nothing "
                              "outside it would be visible")
-    if len(passed) > 4096:
-        passed.clear()
-    passed.add(events)
