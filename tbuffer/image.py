@@ -25,16 +25,22 @@ OUTPUT_TYPES = (".exr", ".png")
 # CPU time of one write of a 512x512 teapot frame (8 channels, 8 MB raw), loaded VM (issue
 # 27): none 11-14 ms 8.4 MB, rle 22-31 ms 1.7 MB, zips 44-67 ms 503 kB, zip 45-58 ms
 # 450 kB, piz 48-51 ms 568 kB, zstd 19-20 ms 331 kB at OpenEXR's default level 5, 8-9 ms
-# 354 kB at level 1 (EXR_ZSTD_LEVEL), 6.7 ms 264 kB at level 1 in strips (EXR_ZSTD_STRIP).
+# 354 kB at level 1 (EXR_ZSTD_LEVEL), 6.7 ms 264 kB at level 1 in 16-row strips
+# (EXR_ZSTD_STRIP). HTJ2K256/HTJ2K32 are lossless here too, but cost 2x zstd's CPU.
 # zstd at level 1 costs less than no compression; it needs OpenEXR 3.5 or later to read, so
 # single images keep zip, which every reader knows.
 EXR_COMPRESSIONS = ("none", "rle", "zips", "zip", "piz", "zstd")
 EXR_COMPRESSION = "zip"
 EXR_ZSTD_LEVEL = 1               # libzstd level of every zstd EXR tbuffer writes (1 .. 22)
 # zstd EXRs are stored as strips: tiles as wide as the image, EXR_ZSTD_STRIP rows high. The
-# scan-line layout compresses each row by itself (16 kB at 512 wide); 16-row strips take
+# scan-line layout compresses each row by itself (16 kB at 512 wide); 16-row strips took
 # 20% less CPU at 512x512 (6.7 against 8.4 ms) and 25% fewer bytes, and read the same.
-EXR_ZSTD_STRIP = 16
+# 8-row strips take 4-6% less again (alternating runs, 512x512 and 1920x1080) for 2% more
+# bytes: a strip's buffers on their way through the codec (packed, sorted, shuffled,
+# compressed; 128 kB each at 512 wide) then stay within a core's 1 MB L2 (cachegrind with
+# a 1 MB last level: 27% fewer misses; callgrind: the same instructions at 8 to 64 rows).
+# 2-row strips cost 60% more at 1920 wide (per-strip overheads): the height is fixed.
+EXR_ZSTD_STRIP = 8
 PNG_COMPRESSION = 6              # zlib level (Pillow's default); 0 none .. 9 smallest
 
 

@@ -480,7 +480,7 @@ def test_overlapped_writes_equal_sequential_ones_and_single_renders(tmp_path, re
     for i in (0, 8):
         assert_same_image(tmp_path / "overlap" / f"{i:02d}.exr", renderer.render(frames[i].scene))
     assert exr_compression_of(tmp_path / "overlap" / "00.exr") == "Compression.ZSTD_COMPRESSION"
-    assert manifest(tmp_path / "overlap")["encoder"] == "EXR, zstd level 1 in 16-row strips"
+    assert manifest(tmp_path / "overlap")["encoder"] == "EXR, zstd level 1 in 8-row strips"
     assert [e["status"] for e in manifest(tmp_path / "overlap")["frames"]] == ["rendered"] * 9
     assert not list(tmp_path.rglob("*.part*"))                 # every write renamed into place
 
@@ -570,7 +570,7 @@ def test_zstd_exrs_are_written_at_the_chosen_level_in_strips(tmp_path, renderer)
 
 def test_manifest_names_the_encoder(tmp_path):
     from tbuffer.tools.batch import encoder_description
-    cases = {'output = "o/{index}.exr"': "EXR, zstd level 1 in 16-row strips",
+    cases = {'output = "o/{index}.exr"': "EXR, zstd level 1 in 8-row strips",
              'output = "o/{index}.exr"\nexr_compression = "piz"': "EXR, piz",
              'output = "o/{index}.png"': "PNG, zlib level 1",
              'output = "o/{index}.png"\npng_compression = 6': "PNG, zlib level 6"}

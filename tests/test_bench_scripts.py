@@ -76,7 +76,7 @@ def test_batch_rate_script_reports_both_rates_and_the_ratio(capsys):
     out = capsys.readouterr().out
     assert "renderer's own rate" in out and "batch, steady" in out and "goal >= 0.5x" in out
     assert f"baseline {BENCH.parent}, steady" in out
-    assert "encoder alone (EXR, zstd level 1 in 16-row strips):" in out
+    assert "encoder alone (EXR, zstd level 1 in 8-row strips):" in out
     assert res["render_fps"] > 0 and res["batch_steady_fps"] > 0 and res["ratio"] > 0
     assert res["encode_cpu_ms"] > 0 and 0 < res["cpu_bound_ratio"] < 1
     assert res["baseline_batch_steady_fps"] > 0 and len(res["baseline_round_ratios"]) == 1

@@ -621,7 +621,7 @@ class BatchRun:
 
 
 def encoder_description(job: Job) -> str:
-    """How the frames are encoded, for the manifest: 'EXR, zstd level 1 in 16-row strips',
+    """How the frames are encoded, for the manifest: 'EXR, zstd level 1 in 8-row strips',
     'EXR, zip', 'PNG, zlib level 1'."""
     if Path(job.output).suffix.lower() == ".png":
         return f"PNG, zlib level {job.png_compression}"
