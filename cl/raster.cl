@@ -24,6 +24,7 @@
  * at 7 as long as without (measured interleaved in one process); long triangles (the bars
  * at 0.9c: raster -25%) span whole tiles. */
 #define ROW_BOUND_MIN 7
+#define COLUMN_MASK ((1u << TB_COLUMN_BITS) - 1u)   /* TriRows.columns */
 
 inline float8 form8(float4 f, float8 x, float y, float8 r)
 {
@@ -201,7 +202,7 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
     for (int k = 0; k < n; ++k) {
         const TriSetup* ts = &local_setup[k];
         const TriRows box = ts->rows;
-        if (box.translucent != 0.0f)
+        if (box.columns & TB_ROWS_TRANSLUCENT)
             continue;
         /* first_row and last_row are whole numbers (the box's pixel rows) */
         int lo = max((int)box.first_row - y0, 0), hi = min((int)box.last_row - y0, rows - 1);
@@ -212,12 +213,17 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
                 row_bounds = tile_row_bounds(r, rows, y0, r_lo, r_hi, y_rows);
             narrow_rows(ts, x_lo, x_hi, y_rows, r_lo, r_hi, &lo, &hi);
         }
-        for (int j = lo; j <= hi; ++j) {
-            nearer_hits(ts, box.num, local_tri[k], x.lo, (float)(y0 + j), r[j].lo,
-                        &best_s[j][0], &best_tri[j][0]);
-            nearer_hits(ts, box.num, local_tri[k], x.hi, (float)(y0 + j), r[j].hi,
-                        &best_s[j][1], &best_tri[j][1]);
-        }
+        /* and the halves of the row its box's columns meet (most small triangles: one) */
+        int first_col = (int)(box.columns & COLUMN_MASK) - x0;
+        int last_col = (int)((box.columns >> TB_COLUMN_BITS) & COLUMN_MASK) - x0;
+        if (first_col < TILE_W / 2)
+            for (int j = lo; j <= hi; ++j)
+                nearer_hits(ts, box.num, local_tri[k], x.lo, (float)(y0 + j), r[j].lo,
+                            &best_s[j][0], &best_tri[j][0]);
+        if (last_col >= TILE_W / 2)
+            for (int j = lo; j <= hi; ++j)
+                nearer_hits(ts, box.num, local_tri[k], x.hi, (float)(y0 + j), r[j].hi,
+                            &best_s[j][1], &best_tri[j][1]);
     }
     /* The tile's only chunk (chunk.w) is the only writer of its pixels in this kernel (the
      * triangle stage's keys came before, on the in-order queue): a plain max, the value
@@ -267,7 +273,7 @@ inline void fragments_chunk(int4 chunk, __global const uint* tile_list,
         uint tri = tile_list[k];
         __global const TriSetup* ts = &setup[tri];
         const TriRows rows = ts->rows;           /* one 16-byte load */
-        if (rows.translucent == 0.0f || y < rows.first_row || y > rows.last_row)
+        if (!(rows.columns & TB_ROWS_TRANSLUCENT) || y < rows.first_row || y > rows.last_row)
             continue;
         const TriSetup one = *ts;
         float8 s_lo, s_hi;

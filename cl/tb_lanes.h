@@ -184,6 +184,26 @@ inline void gather_pairs(const float* pairs, int16 index, float16* x, float16* y
 #endif
 }
 
+/* Four values of each of 16 lanes as the lanes' int4s (lane[j] = (r0, r1, r2, r3) of lane
+ * j), transposed in registers by shuffles: a lane's record is then whole vector stores,
+ * not sixteen scalar loads from a vector just stored. */
+typedef union {
+    int16 v[4];
+    int4 lane[LANES];
+} LaneQuads;
+
+inline void quad_lanes(int16 r0, int16 r1, int16 r2, int16 r3, LaneQuads* q)
+{
+    int16 a = __builtin_shufflevector(r0, r1, 0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+    int16 b = __builtin_shufflevector(r2, r3, 0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+    int16 c = __builtin_shufflevector(r0, r1, 8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+    int16 d = __builtin_shufflevector(r2, r3, 8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+    q->v[0] = __builtin_shufflevector(a, b, 0, 1, 16, 17, 2, 3, 18, 19, 4, 5, 20, 21, 6, 7, 22, 23);
+    q->v[1] = __builtin_shufflevector(a, b, 8, 9, 24, 25, 10, 11, 26, 27, 12, 13, 28, 29, 14, 15, 30, 31);
+    q->v[2] = __builtin_shufflevector(c, d, 0, 1, 16, 17, 2, 3, 18, 19, 4, 5, 20, 21, 6, 7, 22, 23);
+    q->v[3] = __builtin_shufflevector(c, d, 8, 9, 24, 25, 10, 11, 26, 27, 12, 13, 28, 29, 14, 15, 30, 31);
+}
+
 /* Lanes 0..15 of the four components of the 16 float4 records from p (64-byte aligned):
  * four vector loads, deinterleaved (out[c].s[j] = p[j].s[c]). (PoCL's vload16 is a
  * library call.) */

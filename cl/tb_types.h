@@ -107,10 +107,15 @@ typedef struct {
 /* What raster reads first of a triangle, in one 16-byte load. */
 typedef struct {
     float num;                /* n.(v0' - x'_from): hit distance s = num r / den */
-    float translucent;        /* 1: drawn by the A-Buffer pass, 0: by the opaque one */
+    uint columns;             /* first and last pixel column of its conservative box, in
+                               * TB_COLUMN_BITS each (bits 0.., TB_COLUMN_BITS..), and
+                               * TB_ROWS_TRANSLUCENT: drawn by the A-Buffer pass, not the
+                               * opaque one */
     float first_row;          /* first and last pixel row of its conservative box */
     float last_row;           /* (raster rows outside skip the triangle) */
 } TriRows;
+#define TB_COLUMN_BITS 15     /* columns up to 32767 (scene.MAX_IMAGE_SIZE 32768) */
+#define TB_ROWS_TRANSLUCENT 0x80000000
 
 /* One triangle seen from the imaging event: every test is `a x + b y + c + e r` in the
  * pixel (x, y), with r = |p(x, y)|. */

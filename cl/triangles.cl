@@ -302,39 +302,45 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
                       : (few & few_hit) ? (int16)(TB_FEW_PIXELS)
                       : (keep & ~one_pixel & ~few) ? (int16)(TB_BINNED) : (int16)(TB_DROPPED)};
 
-    /* The stores, lane by lane: every value a lane stores is first laid out in lanes
-     * (one vector store each), so that the loop only reads scalars. */
-    FloatLanes rows[20] = {{e0.a}, {e0.b}, {e0.c}, {e0.e}, {e1.a}, {e1.b}, {e1.c}, {e1.e},
-                           {e2.a}, {e2.b}, {e2.c}, {e2.e}, {den.a}, {den.b}, {den.c}, {den.e},
-                           {num}, {(flag.v & TB_TRANSLUCENT) != 0 ? (float16)(1.0f) : (float16)(0.0f)},
-                           {fy_lo.v}, {fy_hi.v}};     /* TriSetup: TriRows last */
+    /* The stores: the states of the block's slots in one vector store (the slots past
+     * `count` are the cluster's own and never read), then lane by lane the keys and the
+     * binned triangles' rows. Those are laid out first as each lane's int4s (quad_lanes,
+     * in registers), so that a lane's TriSetup is five 16-byte stores. */
+    *(__global uchar16*)(binned + base + first) = __builtin_convertvector(state.v, uchar16);
     int16 px_lo = __builtin_convertvector(fx_lo.v, int16), px_hi = __builtin_convertvector(fx_hi.v, int16);
     int16 py_lo = __builtin_convertvector(fy_lo.v, int16), py_hi = __builtin_convertvector(fy_hi.v, int16);
+    int16 columns = px_lo | (px_hi << TB_COLUMN_BITS) |
+                    ((flag.v & TB_TRANSLUCENT) != 0 ? (int16)(TB_ROWS_TRANSLUCENT) : (int16)(0));
+    LaneQuads rows[5], tiles;                  /* TriSetup (TriRows last); a tile box */
+    quad_lanes(as_int16(e0.a), as_int16(e0.b), as_int16(e0.c), as_int16(e0.e), &rows[0]);
+    quad_lanes(as_int16(e1.a), as_int16(e1.b), as_int16(e1.c), as_int16(e1.e), &rows[1]);
+    quad_lanes(as_int16(e2.a), as_int16(e2.b), as_int16(e2.c), as_int16(e2.e), &rows[2]);
+    quad_lanes(as_int16(den.a), as_int16(den.b), as_int16(den.c), as_int16(den.e), &rows[3]);
+    quad_lanes(as_int16(num), columns, as_int16(fy_lo.v), as_int16(fy_hi.v), &rows[4]);
+    quad_lanes(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H, &tiles);
     IntLanes pixel = {py_lo * view->width + px_lo};
-    /* the high words of a one-pixel triangle's key, of a few-pixel one's four; a binned
-     * one's tiles */
+    /* the high words of a one-pixel triangle's key, of a few-pixel one's four */
     int16 one = state.v == TB_ONE_PIXEL;
     IntLanes high[4] = {{one ? ~as_int16(s.v) : keys[0].v}, keys[1], keys[2], keys[3]};
-    IntLanes tiles[4] = {{px_lo / TILE_W}, {py_lo / TILE_H}, {px_hi / TILE_W}, {py_hi / TILE_H}};
     int W = view->width;
-    int last = mini(LANES, count - first);
-    for (int j = 0; j < last; ++j) {
-        int k = base + first + j;
-        binned[k] = (uchar)state.s[j];
-        if (state.s[j] == TB_ONE_PIXEL || state.s[j] == TB_FEW_PIXELS) {
-            /* samples (x, y), (x + 1, y), (x, y + 1), (x + 1, y + 1) of the box (0: not
-             * covered; a one-pixel box has the first only) */
-            int at[4] = {pixel.s[j], pixel.s[j] + 1, pixel.s[j] + W, pixel.s[j] + W + 1};
-            for (int q = 0; q < 4; ++q)
-                if (high[q].s[j] != 0)
-                    atom_max(&tbuffer[at[q]], ((ulong)(uint)high[q].s[j] << 32) | (ulong)(uint)tri.s[j]);
-        }
-        if (state.s[j] != TB_BINNED)            /* only binned triangles are read again */
-            continue;
-        tile_box[k] = (int4)(tiles[0].s[j], tiles[1].s[j], tiles[2].s[j], tiles[3].s[j]);
-        __global float* out = (__global float*)(setup + tri.s[j]);
-        for (int m = 0; m < 20; ++m)
-            out[m] = rows[m].s[j];
+    uint valid = (1u << mini(LANES, count - first)) - 1u;       /* (count - first >= 1) */
+    for (uint keyed = lane_mask(one | (state.v == TB_FEW_PIXELS)) & valid; keyed != 0;
+         keyed &= keyed - 1) {
+        int j = __builtin_ctz(keyed);
+        /* samples (x, y), (x + 1, y), (x, y + 1), (x + 1, y + 1) of the box (0: not
+         * covered; a one-pixel box has the first only) */
+        int at[4] = {pixel.s[j], pixel.s[j] + 1, pixel.s[j] + W, pixel.s[j] + W + 1};
+        for (int q = 0; q < 4; ++q)
+            if (high[q].s[j] != 0)
+                atom_max(&tbuffer[at[q]], ((ulong)(uint)high[q].s[j] << 32) | (ulong)(uint)tri.s[j]);
+    }
+    /* only binned triangles are read again */
+    for (uint kept = lane_mask(state.v == TB_BINNED) & valid; kept != 0; kept &= kept - 1) {
+        int j = __builtin_ctz(kept);
+        tile_box[base + first + j] = tiles.lane[j];
+        __global int4* out = (__global int4*)(setup + tri.s[j]);
+        for (int m = 0; m < 5; ++m)
+            out[m] = rows[m].lane[j];
     }
     return lane_mask(state.v == TB_BINNED) != 0;
 }

@@ -79,3 +79,15 @@ def test_no_other_kernel_source_defines_a_header_constant():
             if names & set(defined):
                 again[path.name] = sorted(names & set(defined))
     assert again == {}
+
+
+def test_a_triangles_columns_fit_the_largest_image():
+    """TriRows.columns holds a box's first and last pixel column in TB_COLUMN_BITS each,
+    below the TB_ROWS_TRANSLUCENT bit (raster.cl reads which halves of a tile row a
+    triangle meets from them): every column of the largest image a scene may ask for fits,
+    and the two fields do not reach the flag."""
+    from tbuffer.scene import MAX_IMAGE_SIZE
+    defined = constants.header_constants()
+    bits = defined["TB_COLUMN_BITS"]
+    assert MAX_IMAGE_SIZE - 1 < 1 << bits
+    assert (1 << (2 * bits)) <= defined["TB_ROWS_TRANSLUCENT"]

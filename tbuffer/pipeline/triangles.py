@@ -60,7 +60,7 @@ class TriangleStage:
         clusters = -(-triangles // CLUSTER)
         out = Candidates(buffers.get("candidates", triangles * 4),
                          buffers.get("cluster_candidates", clusters * 4),
-                         buffers.get("binned", triangles),
+                         buffers.get("binned", clusters * CLUSTER),  # (whole blocks stored)
                          buffers.get("tile_box", triangles * 16),
                          buffers.get("tile_masks", triangles * 8),
                          buffers.get("setup", triangles * TRI_SETUP.itemsize))
