@@ -251,6 +251,16 @@ inline void bin_share(__global const int* candidates, __global const int* cluste
         binned_slots(cluster_candidates, c, &first, &last);
         for (; first < last; first += LANES) {
             TileRun run = {-1, 0};
+            /* count tests the edges of the triangles whose box holds 2 to 64 tiles: their
+             * setups' edge lines asked for first, so that their misses overlap (at a
+             * million triangles the setup buffer is far larger than the caches) */
+            if (counting)
+                for (int k = first; k < mini(first + LANES, last); ++k)
+                    if (binned[k] == TB_BINNED) {
+                        __global const char* edges = (__global const char*)&setup[candidates[k]];
+                        __builtin_prefetch(edges);
+                        __builtin_prefetch(edges + sizeof(float4) * 3 - 1);
+                    }
             for (int k = first; k < mini(first + LANES, last); ++k)
                 if (binned[k] == TB_BINNED)
                     bin_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
