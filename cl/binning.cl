@@ -282,8 +282,8 @@ __kernel void count_tiles(__global const int* candidates,
               block_table, tile_masks, true, &lists);
 }
 
-/* chunks: (tile, first entry, end, sole), sole = 1 where the chunk is its tile's only one;
- * totals: x = list entries, y = chunks; chunks beyond chunk_capacity are not written. */
+/* chunks: (tile, first entry, end, 0), a tile's chunks one after another (raster takes
+ * them in runs of one tile); totals: x = list entries, y = chunks; chunks beyond chunk_capacity are not written. */
 __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int* tile_offset,
                          __global int4* chunks, int chunk_capacity, __global long* totals)
 {
@@ -295,8 +295,7 @@ __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int
         tile_offset[t] = base;
         for (int start = 0; start < count; start += CHUNK, ++n_chunks)
             if (n_chunks < chunk_capacity)
-                chunks[n_chunks] = (int4)(t, base + start, base + min(start + CHUNK, count),
-                                          count <= CHUNK);
+                chunks[n_chunks] = (int4)(t, base + start, base + min(start + CHUNK, count), 0);
         offset += count;
     }
     totals[0] = offset;

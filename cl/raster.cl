@@ -1,11 +1,12 @@
 /* Stages 4-5: tiled rasterization and the Time-Buffer compare (host: tbuffer/pipeline/raster.py).
  *
- * One work-item per chunk of a tile's triangle list (raster_chunk), a tile row at a time,
- * 16 pixels wide as float16 (PoCL does not vectorise a kernel with its own triangle loop
- * across work-items, explicit vectors do it); the A-Buffer pass keeps a work-item per row.
- * Per pixel and triangle: three edge signs and the hit distance s > 0. The key packs
- * ~bits(s) high (smallest s = latest emission time wins) and the triangle index low; a
- * tile split into several chunks meets in the 64-bit atom_max.
+ * A work-item takes a contiguous share of the chunks of the tiles' triangle lists, a tile's
+ * chunks in it at a time (raster_tile), a tile row at a time, 16 pixels wide as float16
+ * (PoCL does not vectorise a kernel with its own triangle loop across work-items, explicit
+ * vectors do it); the A-Buffer pass keeps a work-item per row. Per pixel and triangle:
+ * three edge signs and the hit distance s > 0. The key packs ~bits(s) high (smallest s =
+ * latest emission time wins) and the triangle index low; a tile whose chunks two shares
+ * hold meets in the 64-bit atom_max.
  */
 #pragma OPENCL FP_CONTRACT OFF   /* same arithmetic as the one-pixel path of triangles.cl */
 #pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable
@@ -164,15 +165,24 @@ inline void narrow_rows(const TriSetup* ts, float x_lo, float x_hi, const float1
 
 /* Opaque triangles: the nearest hit per pixel (translucent ones are skipped), kept as
  * (s, triangle) per lane and compared like the key: smaller s, then larger index.
- * One work-item takes a whole chunk: each triangle is read once and tested on its own rows
- * only (most span a row or two of the tile), the tile's rows kept in private arrays. */
-inline void raster_chunk(int4 chunk, __global const uint* tile_list,
-                         __global const TriSetup* setup, __constant const View* view,
-                         __global volatile ulong* tbuffer)
+ * One work-item takes a tile's chunks first .. last (a run of its share): each triangle is
+ * read once and tested on its own rows only (most span a row or two of the tile), the
+ * tile's rows kept in private arrays and merged into the Time-Buffer once, at the end.
+ * whole: the run holds all of the tile's chunks. */
+inline void raster_tile(__global const int4* chunks, int first, int last, int end, bool whole,
+                        __global const uint* tile_list, __global const TriSetup* setup,
+                        __constant const View* view, __global volatile ulong* tbuffer)
 {
+    int tile = chunks[first].x;
     int W = view->width, tiles_x = view->tiles_x;
-    int y0 = (chunk.x / tiles_x) * TILE_H, x0 = (chunk.x % tiles_x) * TILE_W;
+    int y0 = (tile / tiles_x) * TILE_H, x0 = (tile % tiles_x) * TILE_W;
     int rows = min(TILE_H, view->height - y0);
+    /* the tile's Time-Buffer lines, merged into at the end, asked for now (the resolve of the
+     * last frame, which cleared them, has long left them) */
+    for (int j = 0; j < rows; ++j) {
+        __builtin_prefetch((__global const ulong*)tbuffer + (y0 + j) * W + x0);
+        __builtin_prefetch((__global const ulong*)tbuffer + (y0 + j) * W + x0 + TILE_W - 1);
+    }
     float16 x = (float16)(x0) + (float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
     float16 r[TILE_H];
     float8 best_s[TILE_H][2];                    /* (the row's halves: nearer_hits) */
@@ -189,48 +199,62 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
     float16 y_rows[GROUPS];
     bool row_bounds = false;
     float x_lo = (float)x0, x_hi = (float)(x0 + TILE_W - 1);
-    /* The chunk's setups first, in a loop of independent loads so that their cache misses
-     * overlap (at a million triangles the setup buffer is far larger than the caches). */
     TriSetup local_setup[CHUNK];
     uint local_tri[CHUNK];
-    int n = chunk.z - chunk.y;
-    for (int k = 0; k < n; ++k) {
-        uint tri = tile_list[chunk.y + k];
-        local_tri[k] = tri;
-        local_setup[k] = setup[tri];
-    }
-    for (int k = 0; k < n; ++k) {
-        const TriSetup* ts = &local_setup[k];
-        const TriRows box = ts->rows;
-        if (box.columns & TB_ROWS_TRANSLUCENT)
-            continue;
-        /* first_row and last_row are whole numbers (the box's pixel rows) */
-        int lo = max((int)box.first_row - y0, 0), hi = min((int)box.last_row - y0, rows - 1);
-        /* where the box holds more than ROW_BOUND_MIN of the tile's rows (long triangles),
-         * the rows its edge functions may reach (about one row's test to bound) */
-        if (hi - lo >= ROW_BOUND_MIN) {
-            if (!row_bounds)
-                row_bounds = tile_row_bounds(r, rows, y0, r_lo, r_hi, y_rows);
-            narrow_rows(ts, x_lo, x_hi, y_rows, r_lo, r_hi, &lo, &hi);
+    for (int c = first; c <= last; ++c) {
+        int4 chunk = chunks[c];
+        /* The chunk's setups first, in a loop of independent loads so that their cache
+         * misses overlap (at a million triangles the setup buffer is far larger than the
+         * caches). */
+        int n = chunk.z - chunk.y;
+        for (int k = 0; k < n; ++k) {
+            uint tri = tile_list[chunk.y + k];
+            local_tri[k] = tri;
+            local_setup[k] = setup[tri];
         }
-        /* and the halves of the row its box's columns meet (most small triangles: one) */
-        int first_col = (int)(box.columns & COLUMN_MASK) - x0;
-        int last_col = (int)((box.columns >> TB_COLUMN_BITS) & COLUMN_MASK) - x0;
-        if (first_col < TILE_W / 2)
-            for (int j = lo; j <= hi; ++j)
-                nearer_hits(ts, box.num, local_tri[k], x.lo, (float)(y0 + j), r[j].lo,
-                            &best_s[j][0], &best_tri[j][0]);
-        if (last_col >= TILE_W / 2)
-            for (int j = lo; j <= hi; ++j)
-                nearer_hits(ts, box.num, local_tri[k], x.hi, (float)(y0 + j), r[j].hi,
-                            &best_s[j][1], &best_tri[j][1]);
+        /* and the next chunk's setups asked for while this one's are tested */
+        if (c + 1 < end) {
+            int4 next = chunks[c + 1];
+            for (int k = next.y; k < next.z; ++k) {
+                __global const char* at = (__global const char*)&setup[tile_list[k]];
+                __builtin_prefetch(at);
+                __builtin_prefetch(at + sizeof(TriSetup) - 1);
+            }
+        }
+        for (int k = 0; k < n; ++k) {
+            const TriSetup* ts = &local_setup[k];
+            const TriRows box = ts->rows;
+            if (box.columns & TB_ROWS_TRANSLUCENT)
+                continue;
+            /* first_row and last_row are whole numbers (the box's pixel rows) */
+            int lo = max((int)box.first_row - y0, 0), hi = min((int)box.last_row - y0, rows - 1);
+            /* where the box holds more than ROW_BOUND_MIN of the tile's rows (long
+             * triangles), the rows its edge functions may reach (about one row's test to
+             * bound) */
+            if (hi - lo >= ROW_BOUND_MIN) {
+                if (!row_bounds)
+                    row_bounds = tile_row_bounds(r, rows, y0, r_lo, r_hi, y_rows);
+                narrow_rows(ts, x_lo, x_hi, y_rows, r_lo, r_hi, &lo, &hi);
+            }
+            /* and the halves of the row its box's columns meet (most small triangles: one) */
+            int first_col = (int)(box.columns & COLUMN_MASK) - x0;
+            int last_col = (int)((box.columns >> TB_COLUMN_BITS) & COLUMN_MASK) - x0;
+            if (first_col < TILE_W / 2)
+                for (int j = lo; j <= hi; ++j)
+                    nearer_hits(ts, box.num, local_tri[k], x.lo, (float)(y0 + j), r[j].lo,
+                                &best_s[j][0], &best_tri[j][0]);
+            if (last_col >= TILE_W / 2)
+                for (int j = lo; j <= hi; ++j)
+                    nearer_hits(ts, box.num, local_tri[k], x.hi, (float)(y0 + j), r[j].hi,
+                                &best_s[j][1], &best_tri[j][1]);
+        }
     }
-    /* The tile's only chunk (chunk.w) is the only writer of its pixels in this kernel (the
+    /* A run of all of the tile's chunks is the only writer of its pixels in this kernel (the
      * triangle stage's keys came before, on the in-order queue): a plain max, the value
-     * atom_max leaves, without PoCL's atomic calls (up to 256 a chunk; bars at 0.9c: raster
-     * -5%). Loading the key first to skip atom_max where it would not change it cost the
-     * crowded tiles of the teapot more than it saved. */
-    bool sole = chunk.w != 0;
+     * atom_max leaves, without the atomics (up to 256 a tile; bars at 0.9c: raster -5%; at
+     * the teapot the crowded tiles' chunks were merged by atom_max one by one, a fifth of
+     * raster). Loading the key first to skip atom_max where it would not change it cost
+     * the crowded tiles of the teapot more than it saved. */
     int lanes = min(TILE_W, W - x0);
     for (int j = 0; j < rows; ++j) {
         float16 row_s = (float16)(best_s[j][0], best_s[j][1]);
@@ -246,7 +270,7 @@ inline void raster_chunk(int4 chunk, __global const uint* tile_list,
         for (; hits != 0; hits &= hits - 1u) {
             int i = __builtin_ctz(hits);
             ulong key = ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i];
-            if (!sole)
+            if (!whole)
                 atom_max(&tbuffer[pixel + i], key);
             else if (key > tbuffer[pixel + i])
                 tbuffer[pixel + i] = key;
@@ -311,11 +335,19 @@ __kernel void raster_tiles(__global const int4* chunks, __global const long* tot
 {
     if (totals[0] > capacity)                   /* lists incomplete: the host runs it again */
         return;
-    /* a contiguous share of the chunks: a tile's chunks are neighbours and write the same
-     * Time-Buffer lines (work-groups of 1) */
+    /* a contiguous share of the chunks (work-groups of 1), a tile's chunks in it at a time:
+     * a tile's chunks are neighbours, so most tiles lie whole in one share */
     int n = (int)totals[1], groups = get_num_groups(0), g = get_group_id(0);
-    for (int c = (int)((long)n * g / groups); c < (int)((long)n * (g + 1) / groups); ++c)
-        raster_chunk(chunks[c], tile_list, setup, view, tbuffer);
+    int end = (int)((long)n * (g + 1) / groups);
+    for (int c = (int)((long)n * g / groups); c < end;) {
+        int tile = chunks[c].x, last = c;
+        while (last + 1 < end && chunks[last + 1].x == tile)
+            ++last;
+        bool whole = (c == 0 || chunks[c - 1].x != tile) &&
+                     (last + 1 == n || chunks[last + 1].x != tile);
+        raster_tile(chunks, c, last, end, whole, tile_list, setup, view, tbuffer);
+        c = last + 1;
+    }
 }
 
 __kernel void raster_fragments(__global const int4* chunks, __global const long* totals,

@@ -9,6 +9,14 @@ from .frame_setup import pipeline_kernel
 from .opencl import wait_idle
 
 
+# Work-groups (of one work-item) of raster_tiles, each a contiguous share of the chunks (their
+# number stays on the device): few enough that most of a tile's chunks lie in one share, whose
+# work-item merges them once (without atomics where they are all of the tile's), enough to
+# balance the cores (the teapot at 0.9c has 303 chunks in 101 tiles: raster took 0.61 ms
+# at 32 or 64 shares, 0.71 at 128, 0.74 at 1,024, interleaved in one run).
+RASTER_SHARES = 64
+
+
 class RasterStage:
     def __init__(self, programs, tile_height: int):
         self.tile_height = tile_height
@@ -34,12 +42,13 @@ class RasterStage:
         """Rasterizes every chunk of `bins` (BinningStage.run's buffers and list capacity,
         plus the triangle setup) into `tbuf`."""
         chunks_buf, totals_buf, list_buf, capacity, setup_buf = bins
-        self.kernel(queue, (self._groups(pixels),), (1,), chunks_buf, totals_buf, np.int32(capacity), list_buf, setup_buf,
-                    view_buf, tbuf)
+        self.kernel(queue, (RASTER_SHARES,), (1,), chunks_buf, totals_buf, np.int32(capacity),
+                    list_buf, setup_buf, view_buf, tbuf)
         return tbuf
 
     def _groups(self, pixels: int) -> int:
-        """Work-groups launched; each takes every G-th chunk (the count stays on the device)."""
+        """Work-groups of the A-Buffer pass; each takes every G-th chunk (the count stays on
+        the device)."""
         return max(pixels // (TILE_W * self.tile_height), 64)
 
     def run_fragments(self, queue, buffers, bins, view_buf, tbuf, pixels, slots):
