@@ -291,12 +291,14 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     FloatLanes s = {sample_distance(view, &e0, &e1, &e2, &den, num, fx_lo.v, fy_lo.v)};
     int16 few = keep & ~one_pixel & opaque & (fx_hi.v - fx_lo.v <= 1.0f) & (fy_hi.v - fy_lo.v <= 1.0f);
     IntLanes keys[4] = {{(int16)(0)}, {(int16)(0)}, {(int16)(0)}, {(int16)(0)}};
-    if (lane_mask(few))
-        for (int q = 0; q < 4; ++q) {
+    if (lane_mask(few)) {
+        keys[0].v = s.v > 0.0f ? ~as_int16(s.v) : (int16)(0);     /* (the box's first sample) */
+        for (int q = 1; q < 4; ++q) {
             float16 x = fx_lo.v + (float)(q & 1), y = fy_lo.v + (float)(q >> 1);
             float16 s_q = sample_distance(view, &e0, &e1, &e2, &den, num, x, y);
             keys[q].v = ((x <= fx_hi.v) & (y <= fy_hi.v) & (s_q > 0.0f)) ? ~as_int16(s_q) : (int16)(0);
         }
+    }
     int16 few_hit = (keys[0].v | keys[1].v | keys[2].v | keys[3].v) != 0;
     IntLanes state = {(keep & one_pixel & (s.v > 0.0f)) ? (int16)(TB_ONE_PIXEL)
                       : (few & few_hit) ? (int16)(TB_FEW_PIXELS)
