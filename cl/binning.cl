@@ -283,7 +283,8 @@ __kernel void count_tiles(__global const int* candidates,
 }
 
 /* chunks: (tile, first entry, end, 0), a tile's chunks one after another (raster takes
- * them in runs of one tile); totals: x = list entries, y = chunks; chunks beyond chunk_capacity are not written. */
+ * them in runs of one tile); totals: x = list entries, y = chunks; chunks beyond
+ * chunk_capacity are not written. */
 __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int* tile_offset,
                          __global int4* chunks, int chunk_capacity, __global long* totals)
 {
