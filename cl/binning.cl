@@ -251,6 +251,16 @@ inline void bin_share(__global const int* candidates, __global const int* cluste
         binned_slots(cluster_candidates, c, &first, &last);
         for (; first < last; first += LANES) {
             TileRun run = {-1, 0};
+            /* count tests the edges of the triangles whose box holds 2 to 64 tiles: their
+             * setups' edge lines asked for first, so that their misses overlap (at a
+             * million triangles the setup buffer is far larger than the caches) */
+            if (counting)
+                for (int k = first; k < mini(first + LANES, last); ++k)
+                    if (binned[k] == TB_BINNED) {
+                        __global const char* edges = (__global const char*)&setup[candidates[k]];
+                        __builtin_prefetch(edges);
+                        __builtin_prefetch(edges + sizeof(float4) * 3 - 1);
+                    }
             for (int k = first; k < mini(first + LANES, last); ++k)
                 if (binned[k] == TB_BINNED)
                     bin_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
@@ -272,8 +282,9 @@ __kernel void count_tiles(__global const int* candidates,
               block_table, tile_masks, true, &lists);
 }
 
-/* chunks: (tile, first entry, end, sole), sole = 1 where the chunk is its tile's only one;
- * totals: x = list entries, y = chunks; chunks beyond chunk_capacity are not written. */
+/* chunks: (tile, first entry, end, 0), a tile's chunks one after another (raster takes
+ * them in runs of one tile); totals: x = list entries, y = chunks; chunks beyond
+ * chunk_capacity are not written. */
 __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int* tile_offset,
                          __global int4* chunks, int chunk_capacity, __global long* totals)
 {
@@ -285,8 +296,7 @@ __kernel void scan_tiles(__global const int* tile_count, int tiles, __global int
         tile_offset[t] = base;
         for (int start = 0; start < count; start += CHUNK, ++n_chunks)
             if (n_chunks < chunk_capacity)
-                chunks[n_chunks] = (int4)(t, base + start, base + min(start + CHUNK, count),
-                                          count <= CHUNK);
+                chunks[n_chunks] = (int4)(t, base + start, base + min(start + CHUNK, count), 0);
         offset += count;
     }
     totals[0] = offset;
