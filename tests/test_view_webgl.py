@@ -167,10 +167,11 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser, name):
 
 SETUP_BOTH_JS = """
 const payload = arguments[0], out = {};
-for (const [name, setupInScript, trimInScript] of [['shader', false, false],
-                                                   ['script', true, false], ['trimmed', true, true]]) {
+for (const [name, setupInScript, trimInScript, visibilityInScript] of [
+    ['shader', false, false, false], ['script', true, false, false],
+    ['trimmed', true, true, false], ['visible', true, true, true], ['untrimmed', true, false, true]]) {
   const e = new TBufferGL(document.createElement('canvas'));
-  const img = e.render(Object.assign({}, payload, {setupInScript, trimInScript}));
+  const img = e.render(Object.assign({}, payload, {setupInScript, trimInScript, visibilityInScript}));
   out[name] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
   out.colour = tbufferBase64(img.colour);
   out.channels = tbufferBase64(img.channels);
@@ -200,7 +201,10 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     every channel of the GLSL point path (glsl/visibility_points.vert), bit for bit, and so
     does it with the rows trimmed (tbufferTrimRows: the boxes of a few pixels tested in the
     script, dropped where no pixel passes, shrunk to those that do), which leaves fewer
-    points. random: 20,000 small random triangles in front of the camera."""
+    points, and with the visibility pass in the script too (tbufferVisibility: the points'
+    fragments, the exact test and the depth test; the keys and depth uploaded), on the
+    trimmed rows and the untrimmed ones. random: 20,000 small random triangles in front of
+    the camera."""
     from tbuffer.opengl.webgl import _rows, frame_payload
     scene = tbuffer.load_scene("teapot" if name == "random" else name, width=160, height=120,
                                beta=(0.9, 0.0, 0.0))
@@ -217,6 +221,8 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     out = d.execute_script(SETUP_BOTH_JS, payload)
     assert out["script"] == out["shader"]
     assert out["trimmed"] == out["shader"]
+    assert out["visible"] == out["shader"]
+    assert out["untrimmed"] == out["shader"]
     kept, trimmed = out["points"]
     assert 0 < trimmed < 0.9 * kept                     # the trim drops points
     if name == "random":

@@ -172,6 +172,8 @@ class TBufferGL {
       this.frameRows = new Float32Array(tbufferBytes(payload.textures.frames.data).buffer);
     this.setupInScript = payload.setupInScript !== false;   // false: the GLSL setup (tests)
     this.trimInScript = payload.trimInScript !== false;     // false: untrimmed rows (tests)
+    // false: the kept rows drawn as points (glsl/visibility_rows.vert; tests)
+    this.visibilityInScript = payload.visibilityInScript !== false;
   }
 
   // The point path with the setup in the script: one point per kept triangle from its row
@@ -181,8 +183,26 @@ class TBufferGL {
   // a point: the frame then takes the quad path.
   scriptPoints(uniforms, f) {
     const gl = this.gl, n = this.triangles;
-    if (!this.rowData) {
-      this.rowData = new Float32Array(n * ROW_FLOATS);
+    if (!this.rowData) this.rowData = new Float32Array(n * ROW_FLOATS);
+    const setup = tbufferSetupRows(this.records, n, this.frameRows, uniforms, this.rowData);
+    if (setup.overflow) return false;
+    const kept = this.trimInScript ? tbufferTrimRows(this.rowData, setup.kept, uniforms) : setup.kept;
+    if (this.visibilityInScript) {
+      this.scriptVisibility(uniforms, f, kept);
+      return true;
+    }
+    if (this.tile) {
+      const T = this.tile, columns = f.columns, marks = new Uint8Array(columns * f.rows);
+      const box = this.rowData;                 // (x_lo, y_lo, x_hi + 1, y_hi + 1 at 16)
+      for (let o = 16; o < kept * ROW_FLOATS; o += ROW_FLOATS) {
+        const x1 = (box[o + 2] - 1) / T | 0, y1 = (box[o + 3] - 1) / T | 0;
+        for (let y = box[o + 1] / T | 0; y <= y1; y++)
+          for (let x = box[o] / T | 0; x <= x1; x++) marks[y * columns + x] = 255;
+      }
+      this.writeTiles(f.tiles, marks);
+      this.marks = marks;
+    }
+    if (!this.rowBuffer) {
       this.rowBuffer = gl.createBuffer();
       this.rowVao = gl.createVertexArray();
       gl.bindVertexArray(this.rowVao);
@@ -197,20 +217,6 @@ class TBufferGL {
       }
       gl.bindVertexArray(this.vao);
     }
-    const setup = tbufferSetupRows(this.records, n, this.frameRows, uniforms, this.rowData);
-    if (setup.overflow) return false;
-    const kept = this.trimInScript ? tbufferTrimRows(this.rowData, setup.kept, uniforms) : setup.kept;
-    if (this.tile) {
-      const T = this.tile, columns = f.columns, marks = new Uint8Array(columns * f.rows);
-      const box = this.rowData;                 // (x_lo, y_lo, x_hi + 1, y_hi + 1 at 16)
-      for (let o = 16; o < kept * ROW_FLOATS; o += ROW_FLOATS) {
-        const x1 = (box[o + 2] - 1) / T | 0, y1 = (box[o + 3] - 1) / T | 0;
-        for (let y = box[o + 1] / T | 0; y <= y1; y++)
-          for (let x = box[o] / T | 0; x <= x1; x++) marks[y * columns + x] = 255;
-      }
-      this.writeTiles(f.tiles, marks);
-      this.marks = marks;
-    }
     gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
     gl.bufferSubData(gl.ARRAY_BUFFER, 0, this.rowData, 0, kept * ROW_FLOATS);
     gl.bindBuffer(gl.ARRAY_BUFFER, null);
@@ -219,6 +225,38 @@ class TBufferGL {
     gl.drawArrays(gl.POINTS, 0, kept);
     gl.bindVertexArray(this.vao);
     return true;
+  }
+
+  // The visibility pass of the script's point path in the script too (tbufferVisibility:
+  // the points' fragments, visibility.frag's test and the depth test), its keys and depth
+  // uploaded over the rectangle the points reach (the targets were cleared: the rest is
+  // empty), and the resolve's tiles those that hold a key.
+  scriptVisibility(uniforms, f, kept) {
+    const gl = this.gl, [W, H] = this.size;
+    if (!this.vis || this.vis.width !== W || this.vis.height !== H)
+      this.vis = tbufferVisibilityBuffers(W, H, this.tile);
+    const v = this.vis;
+    const [x0, y0, x1, y1] = tbufferVisibility(this.rowData, kept, uniforms, v);
+    if (x0 <= x1 && y0 <= y1) {
+      const w = x1 - x0 + 1, h = y1 - y0 + 1;
+      gl.pixelStorei(gl.UNPACK_ROW_LENGTH, W);
+      gl.bindTexture(gl.TEXTURE_2D, f.keys);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, x0, y0, w, h, gl.RG_INTEGER, gl.UNSIGNED_INT,
+                       v.keys, 2 * (y0 * W + x0));
+      gl.bindTexture(gl.TEXTURE_2D, f.depth);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, x0, y0, w, h, gl.DEPTH_COMPONENT, gl.FLOAT,
+                       v.depth, y0 * W + x0);
+      gl.pixelStorei(gl.UNPACK_ROW_LENGTH, 0);
+      for (let y = y0; y <= y1; y++) {          // empty again for the next frame
+        v.keys.fill(0, 2 * (y * W + x0), 2 * (y * W + x1 + 1));
+        v.depthBits.fill(0, y * W + x0, y * W + x1 + 1);
+      }
+    }
+    if (this.tile) {
+      this.writeTiles(f.tiles, v.marks);
+      this.marks = v.marks.slice();
+      v.marks.fill(0);
+    }
   }
 
   // The frames texture (F rows of 10 RGBA texels) from tbufferFrameSetup's rows.
@@ -556,6 +594,87 @@ function tbufferTrimRows(rows, count, uniforms) {
     left += 1;
   }
   return left;
+}
+
+// The visibility pass of the script's point path, in the script (SwiftShader's cost is
+// per point and per fragment; here only the fragments' arithmetic): each row of
+// tbufferSetupRows / tbufferTrimRows, in their order, is the point glsl/visibility_rows.vert
+// draws (a square of side max(box sides) + 1/2 centred on the box: the pixels whose
+// centres it holds, its edges a quarter pixel from any centre), clipped to the image; at
+// each of its pixels visibility.frag's exact test in float32, its operations in order
+// (pixel_r, pixel_form, s = num r / den), and the depth test GL_GREATER of its depth
+// S_HI - clamp(bits(s)) + 2^23 (as bits: the order of the floats), the first drawn winning
+// a tie. So the keys (triangle + 1, bits of s) and the depth are the GPU point pass's, bit
+// for bit (tests/test_view_webgl.py). vis: tbufferVisibilityBuffers, zero where nothing
+// was written; writes keys, depth bits and the tiles holding a key (marks: 255); returns
+// the rectangle [x0, y0, x1, y1] the points reach (x0 > x1: none).
+const VIS_S_LO = 0x20800000, VIS_S_HI = 0x5E800000;     // bits of 2^-62, 2^62
+const VIS_FLOAT = new Float32Array(1), VIS_BITS = new Uint32Array(VIS_FLOAT.buffer);
+
+function tbufferVisibilityBuffers(W, H, tile) {
+  const depth = new Float32Array(W * H), columns = tile ? Math.ceil(W / tile) : 0;
+  return {width: W, height: H, keys: new Uint32Array(2 * W * H), depth,
+          depthBits: new Uint32Array(depth.buffer), r: new Float32Array(W * H),
+          tile, columns, marks: tile ? new Uint8Array(columns * Math.ceil(H / tile)) : null};
+}
+
+function tbufferVisibility(rows, count, uniforms, vis) {
+  const W = vis.width, H = vis.height, keys = vis.keys, depth = vis.depthBits, rTable = vis.r;
+  const marks = vis.marks, T = vis.tile, columns = vis.columns;
+  const [p00x, p00y, p00z] = uniforms.u_p00[1], [pxx, pxy, pxz] = uniforms.u_px[1],
+        [pyx, pyy, pyz] = uniforms.u_py[1];
+  // the points' squares (pixel ranges, into `squares`), and the rectangle they reach
+  const squares = new Int32Array(4 * count);
+  let bx0 = W, by0 = H, bx1 = -1, by1 = -1;
+  for (let k = 0, o = 0; k < count; k++, o += ROW_FLOATS) {
+    const lox = rows[o + 16], loy = rows[o + 17], hix = rows[o + 18], hiy = rows[o + 19];
+    const half = 0.5 * (Math.max(hix - lox, hiy - loy) + 0.5);
+    const cx = 0.5 * (lox + hix), cy = 0.5 * (loy + hiy);
+    const xa = Math.max(Math.ceil(cx - half - 0.5), 0), xb = Math.min(Math.floor(cx + half - 0.5), W - 1);
+    const ya = Math.max(Math.ceil(cy - half - 0.5), 0), yb = Math.min(Math.floor(cy + half - 0.5), H - 1);
+    squares[4 * k] = xa; squares[4 * k + 1] = ya; squares[4 * k + 2] = xb; squares[4 * k + 3] = yb;
+    if (xa > xb || ya > yb) continue;
+    bx0 = Math.min(bx0, xa); by0 = Math.min(by0, ya); bx1 = Math.max(bx1, xb); by1 = Math.max(by1, yb);
+  }
+  // r = |p(x, y)| over the rectangle (glsl pixel_r)
+  for (let y = by0; y <= by1; y++) {
+    const rx = f32(p00x + f32(y * pyx)), ry = f32(p00y + f32(y * pyy)), rz = f32(p00z + f32(y * pyz));
+    for (let x = bx0, p = y * W + bx0; x <= bx1; x++, p++) {
+      const dx = f32(rx + f32(x * pxx)), dy = f32(ry + f32(x * pxy)), dz = f32(rz + f32(x * pxz));
+      rTable[p] = f32(Math.sqrt(f32(f32(f32(dx * dx) + f32(dy * dy)) + f32(dz * dz))));
+    }
+  }
+  for (let k = 0, o = 0; k < count; k++, o += ROW_FLOATS) {
+    const xa = squares[4 * k], ya = squares[4 * k + 1], xb = squares[4 * k + 2], yb = squares[4 * k + 3];
+    const a0 = rows[o], b0 = rows[o + 1], c0 = rows[o + 2], e0 = rows[o + 3];
+    const a1 = rows[o + 4], b1 = rows[o + 5], c1 = rows[o + 6], e1 = rows[o + 7];
+    const a2 = rows[o + 8], b2 = rows[o + 9], c2 = rows[o + 10], e2 = rows[o + 11];
+    const ad = rows[o + 12], bd = rows[o + 13], cd = rows[o + 14], ed = rows[o + 15];
+    const num = rows[o + 20], key = rows[o + 21] + 1;
+    for (let y = ya; y <= yb; y++) {
+      // pixel_form: f.x x + (f.y y + f.z) + f.w r, the part in y once a row
+      const r0 = f32(f32(b0 * y) + c0), r1 = f32(f32(b1 * y) + c1), r2 = f32(f32(b2 * y) + c2),
+            rd = f32(f32(bd * y) + cd);
+      for (let x = xa, p = y * W + xa; x <= xb; x++, p++) {
+        const r = rTable[p];
+        if (!(f32(f32(f32(a0 * x) + r0) + f32(e0 * r)) >= 0)) continue;
+        if (!(f32(f32(f32(a1 * x) + r1) + f32(e1 * r)) >= 0)) continue;
+        if (!(f32(f32(f32(a2 * x) + r2) + f32(e2 * r)) >= 0)) continue;
+        const s = f32(f32(num * r) / f32(f32(f32(ad * x) + rd) + f32(ed * r)));
+        if (!(s > 0)) continue;
+        VIS_FLOAT[0] = s;
+        const bits = VIS_BITS[0];
+        const d = VIS_S_HI - Math.min(Math.max(bits, VIS_S_LO), VIS_S_HI) + 0x00800000;
+        if (d > depth[p]) {                     // GL_GREATER: the first drawn keeps a tie
+          depth[p] = d;
+          keys[2 * p] = key;
+          keys[2 * p + 1] = bits;
+          if (marks) marks[(y / T | 0) * columns + (x / T | 0)] = 255;
+        }
+      }
+    }
+  }
+  return [bx0, by0, bx1, by1];
 }
 
 // The bytes of base64 text.
