@@ -177,7 +177,7 @@ for (const [name, setupInScript, trimInScript, visibilityInScript] of [
   out.channels = tbufferBase64(img.channels);
   if (name === 'trimmed') {
     const rows = new Float32Array(e.triangles * ROW_FLOATS);
-    const kept = tbufferSetupRows(e.records, e.triangles, e.frameRows, payload.uniforms, rows).kept;
+    const kept = tbufferSetupRows(tbufferMesh(e.records, e.triangles), e.frameRows, payload.uniforms, rows).kept;
     out.points = [kept, tbufferTrimRows(rows, kept, payload.uniforms)];
   }
 }
@@ -190,7 +190,7 @@ def engine_page(driver):
     from tbuffer.opengl.webgl import engine_source
     driver.get("data:text/html,<title>tbuffer webgl</title>")
     driver.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64"
-                          " = tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; "
+                          " = tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; window.tbufferMesh = tbufferMesh; "
                           "window.tbufferTrimRows = tbufferTrimRows; window.ROW_FLOATS = ROW_FLOATS;")
     return driver
 
@@ -276,7 +276,7 @@ const shader = new Float32Array(n * 29);
 gl.bindBuffer(gl.ARRAY_BUFFER, e.rows);
 gl.getBufferSubData(gl.ARRAY_BUFFER, 0, shader);
 const rows = new Float32Array(n * ROW_FLOATS);
-const {kept, overflow} = tbufferSetupRows(e.records, n, e.frameRows, u, rows);
+const {kept, overflow} = tbufferSetupRows(tbufferMesh(e.records, n), e.frameRows, u, rows);
 return {shader: tbufferBase64(shader), script: tbufferBase64(rows.subarray(0, kept * ROW_FLOATS)),
         kept, overflow, rowFloats: ROW_FLOATS};
 """

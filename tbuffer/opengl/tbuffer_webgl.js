@@ -184,7 +184,8 @@ class TBufferGL {
   scriptPoints(uniforms, f) {
     const gl = this.gl, n = this.triangles;
     if (!this.rowData) this.rowData = new Float32Array(n * ROW_FLOATS);
-    const setup = tbufferSetupRows(this.records, n, this.frameRows, uniforms, this.rowData);
+    if (!this.mesh) this.mesh = tbufferMesh(this.records, n);
+    const setup = tbufferSetupRows(this.mesh, this.frameRows, uniforms, this.rowData);
     if (setup.overflow) return false;
     const kept = this.trimInScript ? tbufferTrimRows(this.rowData, setup.kept, uniforms) : setup.kept;
     if (this.visibilityInScript) {
@@ -459,22 +460,87 @@ function setupForms(out, o, fv, sv, mx, my, mz, sign) {
   out[o + 3] = sign * dot3(fv[16], fv[17], fv[18], mx, my, mz);
 }
 
-// edge_normal(wa, wb, va, vb) (its ends ordered by position, so that both triangles of an
-// edge have exactly opposite forms), as pixel forms times sign
-function setupEdge(out, o, fv, sv, sign, wax, way, waz, wbx, wby, wbz, vax, vay, vaz, vbx, vby, vbz) {
-  const swap = vax > vbx || (vax === vbx && (vay > vby || (vay === vby && vaz > vbz)));
-  const px = swap ? wbx : wax, py = swap ? wby : way, pz = swap ? wbz : waz;
-  const dx = swap ? f32(vax - vbx) : f32(vbx - vax), dy = swap ? f32(vay - vby) : f32(vby - vay),
-        dz = swap ? f32(vaz - vbz) : f32(vbz - vaz);
-  setupForms(out, o, fv, sv, f32(f32(py * dz) - f32(pz * dy)), f32(f32(pz * dx) - f32(px * dz)),
-             f32(f32(px * dy) - f32(py * dx)), swap ? -sign : sign);
+// Ids of keys of four 32-bit words, numbered in the order first seen (open addressing
+// in typed arrays: a Map of string keys took seconds for a mesh of 60k triangles).
+class TbufferIds {
+  constructor(capacity) {
+    let size = 2;
+    while (size < 2 * capacity) size *= 2;
+    this.slots = new Int32Array(size).fill(-1);
+    this.mask = size - 1;
+    this.keys = new Uint32Array(4 * capacity);
+    this.count = 0;
+  }
+
+  id(a, b, c, d) {
+    const keys = this.keys;
+    // (murmur3's mixing: the low bits of a float's bits are often all 0)
+    const mix = (h, word) => { h = Math.imul(h ^ word, 0xCC9E2D51); return Math.imul(h ^ (h >>> 15), 0x1B873593); };
+    let h = mix(mix(mix(mix(0, a), b), c), d);
+    h ^= h >>> 16;
+    for (;; h++) {
+      const slot = h & this.mask, id = this.slots[slot];
+      if (id < 0) {
+        const k = this.count++;
+        keys[4 * k] = a; keys[4 * k + 1] = b; keys[4 * k + 2] = c; keys[4 * k + 3] = d;
+        this.slots[slot] = k;
+        return k;
+      }
+      if (keys[4 * id] === a && keys[4 * id + 1] === b && keys[4 * id + 2] === c && keys[4 * id + 3] === d)
+        return id;
+    }
+  }
+}
+
+// The records' shared vertices and edges, for tbufferSetupRows: a vertex's image depends
+// only on its position and frame, and so does an edge's form, up to its sign (edge_normal
+// orders the ends by position, so that both triangles of an edge have exactly opposite
+// forms): each is computed once a frame, not for each triangle that has it (a mesh's
+// vertex has ~6, its edge 2). Vertices are the same where the bits of the position and
+// the frame are. Also each triangle's normal (e1 x e2, which no frame changes).
+function tbufferMesh(records, count) {
+  const bits = new Uint32Array(records.buffer, records.byteOffset, records.length);
+  const vertexOf = new Int32Array(3 * count), edgeOf = new Int32Array(3 * count);
+  const edgeSign = new Int8Array(3 * count), normal = new Float32Array(3 * count);
+  const vertexIds = new TbufferIds(3 * count), edgeIds = new TbufferIds(3 * count);
+  for (let tri = 0, r = 0; tri < count; tri++, r += 16)
+    for (let k = 0; k < 3; k++)
+      vertexOf[3 * tri + k] = vertexIds.id(bits[r + 4 * k], bits[r + 4 * k + 1], bits[r + 4 * k + 2], bits[r + 3]);
+  for (let tri = 0, r = 0; tri < count; tri++, r += 16) {
+    // edge k joins vertices k + 1 and k + 2 (edge0: v1 v2, edge1: v2 v0, edge2: v0 v1),
+    // its ends ordered by position: the form's sign flips where they were swapped
+    for (let k = 0; k < 3; k++) {
+      const qa = r + 4 * ((k + 1) % 3), qb = r + 4 * ((k + 2) % 3);
+      const vax = records[qa], vay = records[qa + 1], vaz = records[qa + 2];
+      const vbx = records[qb], vby = records[qb + 1], vbz = records[qb + 2];
+      const swap = vax > vbx || (vax === vbx && (vay > vby || (vay === vby && vaz > vbz)));
+      const ia = vertexOf[3 * tri + (k + 1) % 3], ib = vertexOf[3 * tri + (k + 2) % 3];
+      edgeOf[3 * tri + k] = swap ? edgeIds.id(ib, ia, 0, 0) : edgeIds.id(ia, ib, 0, 0);
+      edgeSign[3 * tri + k] = swap ? -1 : 1;
+    }
+    const e1x = f32(records[r + 4] - records[r]), e1y = f32(records[r + 5] - records[r + 1]),
+          e1z = f32(records[r + 6] - records[r + 2]);
+    const e2x = f32(records[r + 8] - records[r]), e2y = f32(records[r + 9] - records[r + 1]),
+          e2z = f32(records[r + 10] - records[r + 2]);
+    normal[3 * tri] = f32(f32(e1y * e2z) - f32(e1z * e2y));
+    normal[3 * tri + 1] = f32(f32(e1z * e2x) - f32(e1x * e2z));
+    normal[3 * tri + 2] = f32(f32(e1x * e2y) - f32(e1y * e2x));
+  }
+  const V = vertexIds.count, E = edgeIds.count;
+  return {records, count, vertexOf, edgeOf, edgeSign, normal,
+          vertices: new Float32Array(vertexIds.keys.buffer, 0, 4 * V),   // (bits: x y z, frame)
+          ends: new Int32Array(edgeIds.keys.buffer, 0, 4 * E),          // (lo, hi, 0, 0)
+          // a frame's values: w = v - x'_from, the image (x, y, c), the edge forms
+          w: new Float32Array(3 * V), image: new Float32Array(3 * V),
+          forms: new Float32Array(4 * E), stamp: 0, imageStamp: new Uint32Array(V),
+          formStamp: new Uint32Array(E)};
 }
 
 const SETUP_E30 = f32(1e-30), SETUP_BOW = f32(1.0001), SETUP_GAMMA2 = f32(2e-6),
       SETUP_ROUNDING = f32(1e-5), SETUP_SMALL = f32(0.04), SETUP_C_MIN = f32(0.05),
       SETUP_MARGIN = f32(1.001), SETUP_MARGIN_ADD = f32(1e-6), SETUP_PIXEL_EPS = f32(0.05);
 
-function tbufferSetupRows(records, count, frames, uniforms, out) {
+function tbufferSetupRows(mesh, frames, uniforms, out) {
   const u = (name) => uniforms[name][1];
   const [W, H] = u("u_size"), [tanx, tany] = u("u_tan"), [sx, sy] = u("u_sample");
   const sv = new Float64Array(24);
@@ -488,30 +554,54 @@ function tbufferSetupRows(records, count, frames, uniforms, out) {
   const cullBack = u("u_cull_back")[0] !== 0, pointMax = u("u_point_max")[0];
   const frameRows = [];                 // x_from, A's rows, gamma beta, gamma, bhat, |beta|
   for (let k = 0; 40 * k < frames.length; k++) frameRows.push(frames.subarray(40 * k, 40 * k + 24));
-  const img = new Float64Array(9);
+  const {records, count, vertexOf, edgeOf, edgeSign, normal, vertices, ends, w, image, forms,
+         imageStamp, formStamp} = mesh;
+  const stamp = ++mesh.stamp;           // (this frame's images and forms: those stamped so)
+  for (let i = 0, q = 0; q < vertices.length; i += 3, q += 4) {       // w = v - x'_from
+    const fv = frameRows[vertices[q + 3]];
+    if (fv === undefined) continue;     // (a frame left out: its triangles are dropped)
+    w[i] = f32(vertices[q] - fv[0]); w[i + 1] = f32(vertices[q + 1] - fv[1]);
+    w[i + 2] = f32(vertices[q + 2] - fv[2]);
+  }
+  const img = new Float64Array(9), vertexImage = (k, i, fv) => {
+    if (imageStamp[i] !== stamp) {
+      setupImage(image, i, fv, sv, w[3 * i], w[3 * i + 1], w[3 * i + 2]);
+      imageStamp[i] = stamp;
+    }
+    img[3 * k] = image[3 * i]; img[3 * k + 1] = image[3 * i + 1]; img[3 * k + 2] = image[3 * i + 2];
+  };
+  // edge k's form into out[o..o+3], times sign (edge_normal: m = w_lo x (v_hi - v_lo))
+  const edgeForm = (o, tri, k, fv, sign) => {
+    const e = edgeOf[3 * tri + k], f = 4 * e;
+    if (formStamp[e] !== stamp) {
+      const lo = ends[4 * e], hi = ends[4 * e + 1];
+      const px = w[3 * lo], py = w[3 * lo + 1], pz = w[3 * lo + 2];
+      const dx = f32(vertices[4 * hi] - vertices[4 * lo]), dy = f32(vertices[4 * hi + 1] - vertices[4 * lo + 1]),
+            dz = f32(vertices[4 * hi + 2] - vertices[4 * lo + 2]);
+      setupForms(forms, f, fv, sv, f32(f32(py * dz) - f32(pz * dy)), f32(f32(pz * dx) - f32(px * dz)),
+                 f32(f32(px * dy) - f32(py * dx)), 1);
+      formStamp[e] = stamp;
+    }
+    const s = edgeSign[3 * tri + k] * sign;
+    out[o] = s * forms[f]; out[o + 1] = s * forms[f + 1]; out[o + 2] = s * forms[f + 2];
+    out[o + 3] = s * forms[f + 3];
+  };
   let kept = 0, overflow = false, o = 0;
   for (let j = 0; j < count; j++) {
     const tri = count - 1 - j, r = 16 * tri;
     const fv = frameRows[records[r + 3]], flags = records[r + 11];
-    const xf = fv[0], yf = fv[1], zf = fv[2], gamma = fv[19], speed = fv[23];
-    const v0x = records[r], v0y = records[r + 1], v0z = records[r + 2];
-    const v1x = records[r + 4], v1y = records[r + 5], v1z = records[r + 6];
-    const v2x = records[r + 8], v2y = records[r + 9], v2z = records[r + 10];
-    const w0x = f32(v0x - xf), w0y = f32(v0y - yf), w0z = f32(v0z - zf);
-    const w1x = f32(v1x - xf), w1y = f32(v1y - yf), w1z = f32(v1z - zf);
-    const w2x = f32(v2x - xf), w2y = f32(v2y - yf), w2z = f32(v2z - zf);
-    const e1x = f32(v1x - v0x), e1y = f32(v1y - v0y), e1z = f32(v1z - v0z);
-    const e2x = f32(v2x - v0x), e2y = f32(v2y - v0y), e2z = f32(v2z - v0z);
-    const nx = f32(f32(e1y * e2z) - f32(e1z * e2y)), ny = f32(f32(e1z * e2x) - f32(e1x * e2z)),
-          nz = f32(f32(e1x * e2y) - f32(e1y * e2x));
-    const num = dot3(nx, ny, nz, w0x, w0y, w0z);
+    if (fv === undefined) continue;
+    const gamma = fv[19], speed = fv[23];
+    const i0 = vertexOf[3 * tri];
+    const num = dot3(normal[3 * tri], normal[3 * tri + 1], normal[3 * tri + 2],
+                     w[3 * i0], w[3 * i0 + 1], w[3 * i0 + 2]);
     // dropped: edge-on or not finite, its frame left out, or a closed surface's back face
     if (!(num !== 0 && Number.isFinite(num) && speed >= 0 &&
           !(cullBack && (flags & 2) !== 0 && num > 0))) continue;
     // the conservative box of the curved image (select_lanes)
-    setupImage(img, 0, fv, sv, w0x, w0y, w0z);
-    setupImage(img, 1, fv, sv, w1x, w1y, w1z);
-    setupImage(img, 2, fv, sv, w2x, w2y, w2z);
+    vertexImage(0, i0, fv);
+    vertexImage(1, vertexOf[3 * tri + 1], fv);
+    vertexImage(2, vertexOf[3 * tri + 2], fv);
     const c0 = img[2], c1 = img[5], c2 = img[8];
     const oneSide = (c0 > 0 && c1 > 0 && c2 > 0) || (c0 < 0 && c1 < 0 && c2 < 0);
     let dx = f32(img[0] - img[3]), dy = f32(img[1] - img[4]);
@@ -539,10 +629,10 @@ function tbufferSetupRows(records, count, frames, uniforms, out) {
     if (!(lox <= hix && loy <= hiy)) continue;                          // (NaN fails too)
     // the edge forms and the denominator, oriented by num
     const sign = num > 0 ? 1 : -1;
-    setupEdge(out, o, fv, sv, sign, w1x, w1y, w1z, w2x, w2y, w2z, v1x, v1y, v1z, v2x, v2y, v2z);
-    setupEdge(out, o + 4, fv, sv, sign, w2x, w2y, w2z, w0x, w0y, w0z, v2x, v2y, v2z, v0x, v0y, v0z);
-    setupEdge(out, o + 8, fv, sv, sign, w0x, w0y, w0z, w1x, w1y, w1z, v0x, v0y, v0z, v1x, v1y, v1z);
-    setupForms(out, o + 12, fv, sv, nx, ny, nz, 1);
+    edgeForm(o, tri, 0, fv, sign);
+    edgeForm(o + 4, tri, 1, fv, sign);
+    edgeForm(o + 8, tri, 2, fv, sign);
+    setupForms(out, o + 12, fv, sv, normal[3 * tri], normal[3 * tri + 1], normal[3 * tri + 2], 1);
     out[o + 16] = lox; out[o + 17] = loy; out[o + 18] = hix + 1; out[o + 19] = hiy + 1;
     out[o + 20] = num; out[o + 21] = tri;
     o += ROW_FLOATS;
