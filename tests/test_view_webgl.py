@@ -169,7 +169,7 @@ SETUP_BOTH_JS = """
 const payload = arguments[0], out = {};
 for (const [name, setupInScript, trimInScript, visibilityInScript] of [
     ['shader', false, false, false], ['script', true, false, false],
-    ['trimmed', true, true, false], ['visible', true, true, true], ['untrimmed', true, false, true]]) {
+    ['trimmed', true, true, false], ['visible', true, false, true]]) {
   const e = new TBufferGL(document.createElement('canvas'));
   const img = e.render(Object.assign({}, payload, {setupInScript, trimInScript, visibilityInScript}));
   out[name] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
@@ -202,9 +202,8 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     does it with the rows trimmed (tbufferTrimRows: the boxes of a few pixels tested in the
     script, dropped where no pixel passes, shrunk to those that do), which leaves fewer
     points, and with the visibility pass in the script too (tbufferVisibility: the points'
-    fragments, the exact test and the depth test; the keys and depth uploaded), on the
-    trimmed rows and the untrimmed ones. random: 20,000 small random triangles in front of
-    the camera."""
+    fragments, the exact test and the depth test; the keys and depth uploaded). random:
+    20,000 small random triangles in front of the camera."""
     from tbuffer.opengl.webgl import _rows, frame_payload
     scene = tbuffer.load_scene("teapot" if name == "random" else name, width=160, height=120,
                                beta=(0.9, 0.0, 0.0))
@@ -222,7 +221,6 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     assert out["script"] == out["shader"]
     assert out["trimmed"] == out["shader"]
     assert out["visible"] == out["shader"]
-    assert out["untrimmed"] == out["shader"]
     kept, trimmed = out["points"]
     assert 0 < trimmed < 0.9 * kept                     # the trim drops points
     if name == "random":
@@ -385,3 +383,51 @@ def test_the_preview_of_changed_tiles_is_the_full_preview(webgl_browser):
     assert out["drawn"] == [False] + [True] * 5          # the first frame is drawn whole
     assert len(set(out["full"])) == 6                    # the frames differ
     assert out["partial"] == out["full"]
+
+
+FRAMES_JS = """
+const [payload, view] = arguments, W = view.camera.width, H = view.camera.height;
+const e = new TBufferGL(document.createElement('canvas'));
+e.load(payload);
+const fresh = new TBufferGL(document.createElement('canvas'));
+fresh.load(payload);
+const out = {kept: [], fresh: [], quads: []};
+const look = view.camera.look_at, p0 = view.camera.position;
+// orbiting, the teapot moving across the image, then near enough for the quad path, and back
+const frames = [[0, 0, 1], [1, 0.4, 1], [2, 0.8, 1], [3, -0.8, 1], [3, -0.8, 0.25], [4, 0.4, 1],
+                [5, 0, 1]];
+for (const [k, shift, near] of frames) {
+  const a = 0.25 * k, off = p0.map((v, i) => (v - look[i]) * near);
+  const position = [look[0] + Math.cos(a) * off[0] + Math.sin(a) * off[2] + shift, look[1] + off[1],
+                    look[2] - Math.sin(a) * off[0] + Math.cos(a) * off[2]];
+  const setup = tbufferFrameSetup(Object.assign({}, view, {camera: Object.assign({}, view.camera, {position})}));
+  const uniforms = Object.assign({}, payload.uniforms, setup.uniforms);
+  fresh.size = null;                            // (its targets made anew: cleared)
+  for (const [engine, list] of [[e, out.kept], [fresh, out.fresh]]) {
+    engine.setFrames(setup.frames, view.frames.length);
+    engine.draw(uniforms, W, H, false);
+    const img = engine.read(false);
+    list.push(tbufferBase64(img.colour) + tbufferBase64(img.channels));
+    if (engine === e) out.quads.push(!e.marks);
+  }
+}
+return out;
+"""
+
+
+def test_a_sequence_of_frames_is_each_frame_drawn_afresh(webgl_browser):
+    """The script's visibility pass leaves keys and depth outside its tiles as they were,
+    and the background is cleared only where the frame before shaded: over orbiting frames
+    that move the teapot across the image, and frames of the quad path between them, every
+    channel of each frame is that of the same frame drawn by a new engine."""
+    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
+    d = webgl_browser
+    d.get("data:text/html,<title>tbuffer webgl</title>")
+    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
+                     " tbufferBase64; window.tbufferFrameSetup = tbufferFrameSetup;")
+    d.set_script_timeout(300)
+    out = d.execute_script(FRAMES_JS, frame_payload(scene), view_of(scene))
+    assert True in out["quads"] and False in out["quads"], out["quads"]
+    assert len(set(out["fresh"])) == len(out["fresh"])           # the frames differ
+    assert out["kept"] == out["fresh"]

@@ -171,9 +171,10 @@ class TBufferGL {
     if (payload.textures.frames)
       this.frameRows = new Float32Array(tbufferBytes(payload.textures.frames.data).buffer);
     this.setupInScript = payload.setupInScript !== false;   // false: the GLSL setup (tests)
-    this.trimInScript = payload.trimInScript !== false;     // false: untrimmed rows (tests)
-    // false: the kept rows drawn as points (glsl/visibility_rows.vert; tests)
+    // false: the kept rows drawn as points (glsl/visibility_rows.vert; tests), trimmed
+    // unless trimInScript is false
     this.visibilityInScript = payload.visibilityInScript !== false;
+    this.trimInScript = payload.trimInScript !== false;
   }
 
   // The point path with the setup in the script: one point per kept triangle from its row
@@ -187,11 +188,11 @@ class TBufferGL {
     if (!this.mesh) this.mesh = tbufferMesh(this.records, n);
     const setup = tbufferSetupRows(this.mesh, this.frameRows, uniforms, this.rowData);
     if (setup.overflow) return false;
-    const kept = this.trimInScript ? tbufferTrimRows(this.rowData, setup.kept, uniforms) : setup.kept;
-    if (this.visibilityInScript) {
-      this.scriptVisibility(uniforms, f, kept);
+    if (this.visibilityInScript) {            // (the trim would test the same pixels again)
+      this.scriptVisibility(uniforms, f, setup.kept);
       return true;
     }
+    const kept = this.trimInScript ? tbufferTrimRows(this.rowData, setup.kept, uniforms) : setup.kept;
     if (this.tile) {
       const T = this.tile, columns = f.columns, marks = new Uint8Array(columns * f.rows);
       const box = this.rowData;                 // (x_lo, y_lo, x_hi + 1, y_hi + 1 at 16)
@@ -237,16 +238,18 @@ class TBufferGL {
     if (!this.vis || this.vis.width !== W || this.vis.height !== H)
       this.vis = tbufferVisibilityBuffers(W, H, this.tile);
     const v = this.vis;
-    const [x0, y0, x1, y1] = tbufferVisibility(this.rowData, kept, uniforms, v);
+    const [x0, y0, x1, y1] = this.reached = tbufferVisibility(this.rowData, kept, uniforms, v);
     if (x0 <= x1 && y0 <= y1) {
-      const w = x1 - x0 + 1, h = y1 - y0 + 1;
+      // with tiles: the rectangle out to whole tiles, as the targets were not cleared
+      const T = this.tile || 1, ux0 = x0 - x0 % T, uy0 = y0 - y0 % T;
+      const w = Math.min(x1 - x1 % T + T, W) - ux0, h = Math.min(y1 - y1 % T + T, H) - uy0;
       gl.pixelStorei(gl.UNPACK_ROW_LENGTH, W);
       gl.bindTexture(gl.TEXTURE_2D, f.keys);
-      gl.texSubImage2D(gl.TEXTURE_2D, 0, x0, y0, w, h, gl.RG_INTEGER, gl.UNSIGNED_INT,
-                       v.keys, 2 * (y0 * W + x0));
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, ux0, uy0, w, h, gl.RG_INTEGER, gl.UNSIGNED_INT,
+                       v.keys, 2 * (uy0 * W + ux0));
       gl.bindTexture(gl.TEXTURE_2D, f.depth);
-      gl.texSubImage2D(gl.TEXTURE_2D, 0, x0, y0, w, h, gl.DEPTH_COMPONENT, gl.FLOAT,
-                       v.depth, y0 * W + x0);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, ux0, uy0, w, h, gl.DEPTH_COMPONENT, gl.FLOAT,
+                       v.depth, uy0 * W + ux0);
       gl.pixelStorei(gl.UNPACK_ROW_LENGTH, 0);
       for (let y = y0; y <= y1; y++) {          // empty again for the next frame
         v.keys.fill(0, 2 * (y * W + x0), 2 * (y * W + x1 + 1));
@@ -301,6 +304,7 @@ class TBufferGL {
     }
     this.size = [W, H];
     this.frame = f;
+    this.shaded = null;                         // (new targets: every pixel to be cleared)
     return f;
   }
 
@@ -311,8 +315,12 @@ class TBufferGL {
     gl.bindFramebuffer(gl.FRAMEBUFFER, f.vis);
     gl.viewport(0, 0, W, H);
     gl.depthMask(true);                         // (a clear of depth obeys the mask)
-    gl.clearBufferuiv(gl.COLOR, 0, [0, 0, 0, 0]);
-    gl.clearBufferfv(gl.DEPTH, 0, [0]);
+    // (the script's visibility pass uploads keys and depth over every tile it marks, and
+    // the tiled resolve reads no other; the quad path clears its own)
+    if (!(this.triangles && this.setupInScript && this.visibilityInScript && this.tile)) {
+      gl.clearBufferuiv(gl.COLOR, 0, [0, 0, 0, 0]);
+      gl.clearBufferfv(gl.DEPTH, 0, [0]);
+    }
     gl.bindVertexArray(this.vao);
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.GREATER);                   // the paper's inverted compare
@@ -343,10 +351,22 @@ class TBufferGL {
     if (this.tile) resolveTextures.tiles = f.tiles;
     gl.bindFramebuffer(gl.FRAMEBUFFER, f.res);
     gl.depthMask(false);
-    // every pixel the background's (glsl/background.frag's values), by clears: SwiftShader
-    // clears in a fraction of a full-screen pass
-    gl.clearBufferfv(gl.COLOR, 0, [...uniforms.u_background[1], 0]);
-    gl.clearBufferuiv(gl.COLOR, 1, BACKGROUND_CHANNELS);
+    // every pixel the background's (glsl/background.frag's values), by clears (SwiftShader
+    // clears in a fraction of a full-screen pass) of the rectangle that the frame before
+    // may have shaded (this.shaded; the whole image where not known): every other pixel
+    // still holds the background
+    const background = uniforms.u_background[1].join();
+    if (this.shadedBackground !== background) this.shaded = null;
+    const [sx0, sy0, sx1, sy1] = this.shaded || [0, 0, W - 1, H - 1];
+    if (sx0 <= sx1 && sy0 <= sy1) {
+      gl.enable(gl.SCISSOR_TEST);
+      gl.scissor(sx0, sy0, sx1 - sx0 + 1, sy1 - sy0 + 1);
+      gl.clearBufferfv(gl.COLOR, 0, [...uniforms.u_background[1], 0]);
+      gl.clearBufferuiv(gl.COLOR, 1, BACKGROUND_CHANNELS);
+      gl.disable(gl.SCISSOR_TEST);
+    }
+    this.shaded = tilesMarked && this.visibilityInScript ? this.reached : null;
+    this.shadedBackground = background;
     const resolve = doppler ? "resolve_doppler" : "resolve";
     gl.depthFunc(gl.LESS);                      // a key written: shaded
     if (this.tile) {
