@@ -81,6 +81,26 @@ class TBufferGL {
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
   }
 
+  // The two triangles of each marked tile (resolve_tiles.vert, display_tiles.vert: vertices
+  // 6k to 6k + 5 are tile k's), by a list of those tiles' vertices: SwiftShader's vertex
+  // stage costs ~0.6 us a vertex, and an unmarked tile's six would only collapse.
+  drawTiles(marks) {
+    const gl = this.gl;
+    if (!this.tileIndices || this.tileIndices.length < 6 * marks.length) {
+      this.tileIndices = new Uint32Array(6 * marks.length);
+      this.tileIndexBuffer = this.tileIndexBuffer || gl.createBuffer();
+    }
+    const list = this.tileIndices;
+    let n = 0;
+    for (let k = 0; k < marks.length; k++)
+      if (marks[k]) for (let j = 0; j < 6; j++) list[n++] = 6 * k + j;
+    if (!n) return;
+    gl.bindVertexArray(this.vao);
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, this.tileIndexBuffer);
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, list.subarray(0, n), gl.STREAM_DRAW);
+    gl.drawElements(gl.TRIANGLES, n, gl.UNSIGNED_INT, 0);
+  }
+
   // Every uniform of the payload the program has, and its samplers: u_<texture name>.
   use(name, uniforms, textures) {
     const gl = this.gl, p = this.programs[name];
@@ -371,7 +391,8 @@ class TBufferGL {
     gl.depthFunc(gl.LESS);                      // a key written: shaded
     if (this.tile) {
       this.use(resolve + "_tiles", uniforms, resolveTextures);
-      gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
+      if (this.marks) this.drawTiles(this.marks);
+      else gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
     } else {
       this.use(resolve, uniforms, resolveTextures);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
@@ -431,7 +452,7 @@ class TBufferGL {
     if (!f.shownTiles) f.shownTiles = this.target(gl.R8, f.columns, f.rows);
     this.writeTiles(f.shownTiles, tiles);
     this.use("display_tiles", uniforms, {colour: f.colour, tiles: f.shownTiles});
-    gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
+    this.drawTiles(tiles);
   }
 }
 
