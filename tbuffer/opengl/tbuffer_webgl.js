@@ -4,7 +4,8 @@
 // tbuffer/opengl/renderer.py: the point path of the visibility pass (each kept triangle a
 // point over its bound, set up here in the script, tbufferSetupRows, as tb_setup.glsl does;
 // the exact test per fragment; the emission time in a DEPTH_COMPONENT32F buffer compared
-// GL_GREATER), then the background (clears) and the resolve over the covered tiles, and
+// GL_GREATER; here in the script too, tbufferVisibility, its keys and depth uploaded),
+// then the background (clears) and the resolve over the covered tiles, and
 // the quad path where a bound is wider than a point (the setup by transform feedback, then
 // a quad or a dilated triangle per instance). tbufferFrameSetup below is the per-frame
 // setup, for a page that renders frames of its own.
