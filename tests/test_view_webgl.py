@@ -28,6 +28,7 @@ def webgl_browser():
     from conftest import WEBGL2_ARGS, chromium_driver
     d = chromium_driver("--hide-scrollbars", *WEBGL2_ARGS)
     d.set_window_size(1200, 900)
+    d.set_script_timeout(300)       # (SwiftShader compiles each engine's programs: slow at load)
     yield d
     d.quit()
 
@@ -426,7 +427,6 @@ def test_a_sequence_of_frames_is_each_frame_drawn_afresh(webgl_browser):
     d.get("data:text/html,<title>tbuffer webgl</title>")
     d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
                      " tbufferBase64; window.tbufferFrameSetup = tbufferFrameSetup;")
-    d.set_script_timeout(300)
     out = d.execute_script(FRAMES_JS, frame_payload(scene), view_of(scene))
     assert True in out["quads"] and False in out["quads"], out["quads"]
     assert len(set(out["fresh"])) == len(out["fresh"])           # the frames differ
