@@ -4,7 +4,8 @@
 // tbuffer/opengl/renderer.py: the point path of the visibility pass (each kept triangle a
 // point over its bound, set up here in the script, tbufferSetupRows, as tb_setup.glsl does;
 // the exact test per fragment; the emission time in a DEPTH_COMPONENT32F buffer compared
-// GL_GREATER), then the background (clears) and the resolve over the covered tiles, and
+// GL_GREATER; here in the script too, tbufferVisibility, its keys and depth uploaded),
+// then the background (clears) and the resolve over the covered tiles, and
 // the quad path where a bound is wider than a point (the setup by transform feedback, then
 // a quad or a dilated triangle per instance). tbufferFrameSetup below is the per-frame
 // setup, for a page that renders frames of its own.
@@ -79,6 +80,26 @@ class TBufferGL {
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
     gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, f.columns, f.rows, gl.RED, gl.UNSIGNED_BYTE, marks);
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 4);
+  }
+
+  // The two triangles of each marked tile (resolve_tiles.vert, display_tiles.vert: vertices
+  // 6k to 6k + 5 are tile k's), by a list of those tiles' vertices: SwiftShader's vertex
+  // stage costs ~0.6 us a vertex, and an unmarked tile's six would only collapse.
+  drawTiles(marks) {
+    const gl = this.gl;
+    if (!this.tileIndices || this.tileIndices.length < 6 * marks.length) {
+      this.tileIndices = new Uint32Array(6 * marks.length);
+      this.tileIndexBuffer = this.tileIndexBuffer || gl.createBuffer();
+    }
+    const list = this.tileIndices;
+    let n = 0;
+    for (let k = 0; k < marks.length; k++)
+      if (marks[k]) for (let j = 0; j < 6; j++) list[n++] = 6 * k + j;
+    if (!n) return;
+    gl.bindVertexArray(this.vao);
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, this.tileIndexBuffer);
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, list.subarray(0, n), gl.STREAM_DRAW);
+    gl.drawElements(gl.TRIANGLES, n, gl.UNSIGNED_INT, 0);
   }
 
   // Every uniform of the payload the program has, and its samplers: u_<texture name>.
@@ -171,7 +192,10 @@ class TBufferGL {
     if (payload.textures.frames)
       this.frameRows = new Float32Array(tbufferBytes(payload.textures.frames.data).buffer);
     this.setupInScript = payload.setupInScript !== false;   // false: the GLSL setup (tests)
-    this.trimInScript = payload.trimInScript !== false;     // false: untrimmed rows (tests)
+    // false: the kept rows drawn as points (glsl/visibility_rows.vert; tests), trimmed
+    // unless trimInScript is false
+    this.visibilityInScript = payload.visibilityInScript !== false;
+    this.trimInScript = payload.trimInScript !== false;
   }
 
   // The point path with the setup in the script: one point per kept triangle from its row
@@ -181,8 +205,27 @@ class TBufferGL {
   // a point: the frame then takes the quad path.
   scriptPoints(uniforms, f) {
     const gl = this.gl, n = this.triangles;
-    if (!this.rowData) {
-      this.rowData = new Float32Array(n * ROW_FLOATS);
+    if (!this.rowData) this.rowData = new Float32Array(n * ROW_FLOATS);
+    if (!this.mesh) this.mesh = tbufferMesh(this.records, n);
+    const setup = tbufferSetupRows(this.mesh, this.frameRows, uniforms, this.rowData);
+    if (setup.overflow) return false;
+    if (this.visibilityInScript) {            // (the trim would test the same pixels again)
+      this.scriptVisibility(uniforms, f, setup.kept);
+      return true;
+    }
+    const kept = this.trimInScript ? tbufferTrimRows(this.rowData, setup.kept, uniforms) : setup.kept;
+    if (this.tile) {
+      const T = this.tile, columns = f.columns, marks = new Uint8Array(columns * f.rows);
+      const box = this.rowData;                 // (x_lo, y_lo, x_hi + 1, y_hi + 1 at 16)
+      for (let o = 16; o < kept * ROW_FLOATS; o += ROW_FLOATS) {
+        const x1 = (box[o + 2] - 1) / T | 0, y1 = (box[o + 3] - 1) / T | 0;
+        for (let y = box[o + 1] / T | 0; y <= y1; y++)
+          for (let x = box[o] / T | 0; x <= x1; x++) marks[y * columns + x] = 255;
+      }
+      this.writeTiles(f.tiles, marks);
+      this.marks = marks;
+    }
+    if (!this.rowBuffer) {
       this.rowBuffer = gl.createBuffer();
       this.rowVao = gl.createVertexArray();
       gl.bindVertexArray(this.rowVao);
@@ -197,20 +240,6 @@ class TBufferGL {
       }
       gl.bindVertexArray(this.vao);
     }
-    const setup = tbufferSetupRows(this.records, n, this.frameRows, uniforms, this.rowData);
-    if (setup.overflow) return false;
-    const kept = this.trimInScript ? tbufferTrimRows(this.rowData, setup.kept, uniforms) : setup.kept;
-    if (this.tile) {
-      const T = this.tile, columns = f.columns, marks = new Uint8Array(columns * f.rows);
-      const box = this.rowData;                 // (x_lo, y_lo, x_hi + 1, y_hi + 1 at 16)
-      for (let o = 16; o < kept * ROW_FLOATS; o += ROW_FLOATS) {
-        const x1 = (box[o + 2] - 1) / T | 0, y1 = (box[o + 3] - 1) / T | 0;
-        for (let y = box[o + 1] / T | 0; y <= y1; y++)
-          for (let x = box[o] / T | 0; x <= x1; x++) marks[y * columns + x] = 255;
-      }
-      this.writeTiles(f.tiles, marks);
-      this.marks = marks;
-    }
     gl.bindBuffer(gl.ARRAY_BUFFER, this.rowBuffer);
     gl.bufferSubData(gl.ARRAY_BUFFER, 0, this.rowData, 0, kept * ROW_FLOATS);
     gl.bindBuffer(gl.ARRAY_BUFFER, null);
@@ -219,6 +248,40 @@ class TBufferGL {
     gl.drawArrays(gl.POINTS, 0, kept);
     gl.bindVertexArray(this.vao);
     return true;
+  }
+
+  // The visibility pass of the script's point path in the script too (tbufferVisibility:
+  // the points' fragments, visibility.frag's test and the depth test), its keys and depth
+  // uploaded over the rectangle the points reach (the targets were cleared: the rest is
+  // empty), and the resolve's tiles those that hold a key.
+  scriptVisibility(uniforms, f, kept) {
+    const gl = this.gl, [W, H] = this.size;
+    if (!this.vis || this.vis.width !== W || this.vis.height !== H)
+      this.vis = tbufferVisibilityBuffers(W, H, this.tile);
+    const v = this.vis;
+    const [x0, y0, x1, y1] = this.reached = tbufferVisibility(this.rowData, kept, uniforms, v);
+    if (x0 <= x1 && y0 <= y1) {
+      // with tiles: the rectangle out to whole tiles, as the targets were not cleared
+      const T = this.tile || 1, ux0 = x0 - x0 % T, uy0 = y0 - y0 % T;
+      const w = Math.min(x1 - x1 % T + T, W) - ux0, h = Math.min(y1 - y1 % T + T, H) - uy0;
+      gl.pixelStorei(gl.UNPACK_ROW_LENGTH, W);
+      gl.bindTexture(gl.TEXTURE_2D, f.keys);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, ux0, uy0, w, h, gl.RG_INTEGER, gl.UNSIGNED_INT,
+                       v.keys, 2 * (uy0 * W + ux0));
+      gl.bindTexture(gl.TEXTURE_2D, f.depth);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, ux0, uy0, w, h, gl.DEPTH_COMPONENT, gl.FLOAT,
+                       v.depth, uy0 * W + ux0);
+      gl.pixelStorei(gl.UNPACK_ROW_LENGTH, 0);
+      for (let y = y0; y <= y1; y++) {          // empty again for the next frame
+        v.keys.fill(0, 2 * (y * W + x0), 2 * (y * W + x1 + 1));
+        v.depthBits.fill(0, y * W + x0, y * W + x1 + 1);
+      }
+    }
+    if (this.tile) {
+      this.writeTiles(f.tiles, v.marks);
+      this.marks = v.marks.slice();
+      v.marks.fill(0);
+    }
   }
 
   // The frames texture (F rows of 10 RGBA texels) from tbufferFrameSetup's rows.
@@ -262,6 +325,7 @@ class TBufferGL {
     }
     this.size = [W, H];
     this.frame = f;
+    this.shaded = null;                         // (new targets: every pixel to be cleared)
     return f;
   }
 
@@ -272,8 +336,12 @@ class TBufferGL {
     gl.bindFramebuffer(gl.FRAMEBUFFER, f.vis);
     gl.viewport(0, 0, W, H);
     gl.depthMask(true);                         // (a clear of depth obeys the mask)
-    gl.clearBufferuiv(gl.COLOR, 0, [0, 0, 0, 0]);
-    gl.clearBufferfv(gl.DEPTH, 0, [0]);
+    // (the script's visibility pass uploads keys and depth over every tile it marks, and
+    // the tiled resolve reads no other; the quad path clears its own)
+    if (!(this.triangles && this.setupInScript && this.visibilityInScript && this.tile)) {
+      gl.clearBufferuiv(gl.COLOR, 0, [0, 0, 0, 0]);
+      gl.clearBufferfv(gl.DEPTH, 0, [0]);
+    }
     gl.bindVertexArray(this.vao);
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.GREATER);                   // the paper's inverted compare
@@ -304,15 +372,28 @@ class TBufferGL {
     if (this.tile) resolveTextures.tiles = f.tiles;
     gl.bindFramebuffer(gl.FRAMEBUFFER, f.res);
     gl.depthMask(false);
-    // every pixel the background's (glsl/background.frag's values), by clears: SwiftShader
-    // clears in a fraction of a full-screen pass
-    gl.clearBufferfv(gl.COLOR, 0, [...uniforms.u_background[1], 0]);
-    gl.clearBufferuiv(gl.COLOR, 1, BACKGROUND_CHANNELS);
+    // every pixel the background's (glsl/background.frag's values), by clears (SwiftShader
+    // clears in a fraction of a full-screen pass) of the rectangle that the frame before
+    // may have shaded (this.shaded; the whole image where not known): every other pixel
+    // still holds the background
+    const background = uniforms.u_background[1].join();
+    if (this.shadedBackground !== background) this.shaded = null;
+    const [sx0, sy0, sx1, sy1] = this.shaded || [0, 0, W - 1, H - 1];
+    if (sx0 <= sx1 && sy0 <= sy1) {
+      gl.enable(gl.SCISSOR_TEST);
+      gl.scissor(sx0, sy0, sx1 - sx0 + 1, sy1 - sy0 + 1);
+      gl.clearBufferfv(gl.COLOR, 0, [...uniforms.u_background[1], 0]);
+      gl.clearBufferuiv(gl.COLOR, 1, BACKGROUND_CHANNELS);
+      gl.disable(gl.SCISSOR_TEST);
+    }
+    this.shaded = tilesMarked && this.visibilityInScript ? this.reached : null;
+    this.shadedBackground = background;
     const resolve = doppler ? "resolve_doppler" : "resolve";
     gl.depthFunc(gl.LESS);                      // a key written: shaded
     if (this.tile) {
       this.use(resolve + "_tiles", uniforms, resolveTextures);
-      gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
+      if (this.marks) this.drawTiles(this.marks);
+      else gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
     } else {
       this.use(resolve, uniforms, resolveTextures);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
@@ -372,7 +453,7 @@ class TBufferGL {
     if (!f.shownTiles) f.shownTiles = this.target(gl.R8, f.columns, f.rows);
     this.writeTiles(f.shownTiles, tiles);
     this.use("display_tiles", uniforms, {colour: f.colour, tiles: f.shownTiles});
-    gl.drawArrays(gl.TRIANGLES, 0, 6 * f.columns * f.rows);
+    this.drawTiles(tiles);
   }
 }
 
@@ -421,22 +502,87 @@ function setupForms(out, o, fv, sv, mx, my, mz, sign) {
   out[o + 3] = sign * dot3(fv[16], fv[17], fv[18], mx, my, mz);
 }
 
-// edge_normal(wa, wb, va, vb) (its ends ordered by position, so that both triangles of an
-// edge have exactly opposite forms), as pixel forms times sign
-function setupEdge(out, o, fv, sv, sign, wax, way, waz, wbx, wby, wbz, vax, vay, vaz, vbx, vby, vbz) {
-  const swap = vax > vbx || (vax === vbx && (vay > vby || (vay === vby && vaz > vbz)));
-  const px = swap ? wbx : wax, py = swap ? wby : way, pz = swap ? wbz : waz;
-  const dx = swap ? f32(vax - vbx) : f32(vbx - vax), dy = swap ? f32(vay - vby) : f32(vby - vay),
-        dz = swap ? f32(vaz - vbz) : f32(vbz - vaz);
-  setupForms(out, o, fv, sv, f32(f32(py * dz) - f32(pz * dy)), f32(f32(pz * dx) - f32(px * dz)),
-             f32(f32(px * dy) - f32(py * dx)), swap ? -sign : sign);
+// Ids of keys of four 32-bit words, numbered in the order first seen (open addressing
+// in typed arrays: a Map of string keys took seconds for a mesh of 60k triangles).
+class TbufferIds {
+  constructor(capacity) {
+    let size = 2;
+    while (size < 2 * capacity) size *= 2;
+    this.slots = new Int32Array(size).fill(-1);
+    this.mask = size - 1;
+    this.keys = new Uint32Array(4 * capacity);
+    this.count = 0;
+  }
+
+  id(a, b, c, d) {
+    const keys = this.keys;
+    // (murmur3's mixing: the low bits of a float's bits are often all 0)
+    const mix = (h, word) => { h = Math.imul(h ^ word, 0xCC9E2D51); return Math.imul(h ^ (h >>> 15), 0x1B873593); };
+    let h = mix(mix(mix(mix(0, a), b), c), d);
+    h ^= h >>> 16;
+    for (;; h++) {
+      const slot = h & this.mask, id = this.slots[slot];
+      if (id < 0) {
+        const k = this.count++;
+        keys[4 * k] = a; keys[4 * k + 1] = b; keys[4 * k + 2] = c; keys[4 * k + 3] = d;
+        this.slots[slot] = k;
+        return k;
+      }
+      if (keys[4 * id] === a && keys[4 * id + 1] === b && keys[4 * id + 2] === c && keys[4 * id + 3] === d)
+        return id;
+    }
+  }
+}
+
+// The records' shared vertices and edges, for tbufferSetupRows: a vertex's image depends
+// only on its position and frame, and so does an edge's form, up to its sign (edge_normal
+// orders the ends by position, so that both triangles of an edge have exactly opposite
+// forms): each is computed once a frame, not for each triangle that has it (a mesh's
+// vertex has ~6, its edge 2). Vertices are the same where the bits of the position and
+// the frame are. Also each triangle's normal (e1 x e2, which no frame changes).
+function tbufferMesh(records, count) {
+  const bits = new Uint32Array(records.buffer, records.byteOffset, records.length);
+  const vertexOf = new Int32Array(3 * count), edgeOf = new Int32Array(3 * count);
+  const edgeSign = new Int8Array(3 * count), normal = new Float32Array(3 * count);
+  const vertexIds = new TbufferIds(3 * count), edgeIds = new TbufferIds(3 * count);
+  for (let tri = 0, r = 0; tri < count; tri++, r += 16)
+    for (let k = 0; k < 3; k++)
+      vertexOf[3 * tri + k] = vertexIds.id(bits[r + 4 * k], bits[r + 4 * k + 1], bits[r + 4 * k + 2], bits[r + 3]);
+  for (let tri = 0, r = 0; tri < count; tri++, r += 16) {
+    // edge k joins vertices k + 1 and k + 2 (edge0: v1 v2, edge1: v2 v0, edge2: v0 v1),
+    // its ends ordered by position: the form's sign flips where they were swapped
+    for (let k = 0; k < 3; k++) {
+      const qa = r + 4 * ((k + 1) % 3), qb = r + 4 * ((k + 2) % 3);
+      const vax = records[qa], vay = records[qa + 1], vaz = records[qa + 2];
+      const vbx = records[qb], vby = records[qb + 1], vbz = records[qb + 2];
+      const swap = vax > vbx || (vax === vbx && (vay > vby || (vay === vby && vaz > vbz)));
+      const ia = vertexOf[3 * tri + (k + 1) % 3], ib = vertexOf[3 * tri + (k + 2) % 3];
+      edgeOf[3 * tri + k] = swap ? edgeIds.id(ib, ia, 0, 0) : edgeIds.id(ia, ib, 0, 0);
+      edgeSign[3 * tri + k] = swap ? -1 : 1;
+    }
+    const e1x = f32(records[r + 4] - records[r]), e1y = f32(records[r + 5] - records[r + 1]),
+          e1z = f32(records[r + 6] - records[r + 2]);
+    const e2x = f32(records[r + 8] - records[r]), e2y = f32(records[r + 9] - records[r + 1]),
+          e2z = f32(records[r + 10] - records[r + 2]);
+    normal[3 * tri] = f32(f32(e1y * e2z) - f32(e1z * e2y));
+    normal[3 * tri + 1] = f32(f32(e1z * e2x) - f32(e1x * e2z));
+    normal[3 * tri + 2] = f32(f32(e1x * e2y) - f32(e1y * e2x));
+  }
+  const V = vertexIds.count, E = edgeIds.count;
+  return {records, count, vertexOf, edgeOf, edgeSign, normal,
+          vertices: new Float32Array(vertexIds.keys.buffer, 0, 4 * V),   // (bits: x y z, frame)
+          ends: new Int32Array(edgeIds.keys.buffer, 0, 4 * E),          // (lo, hi, 0, 0)
+          // a frame's values: w = v - x'_from, the image (x, y, c), the edge forms
+          w: new Float32Array(3 * V), image: new Float32Array(3 * V),
+          forms: new Float32Array(4 * E), stamp: 0, imageStamp: new Uint32Array(V),
+          formStamp: new Uint32Array(E)};
 }
 
 const SETUP_E30 = f32(1e-30), SETUP_BOW = f32(1.0001), SETUP_GAMMA2 = f32(2e-6),
       SETUP_ROUNDING = f32(1e-5), SETUP_SMALL = f32(0.04), SETUP_C_MIN = f32(0.05),
       SETUP_MARGIN = f32(1.001), SETUP_MARGIN_ADD = f32(1e-6), SETUP_PIXEL_EPS = f32(0.05);
 
-function tbufferSetupRows(records, count, frames, uniforms, out) {
+function tbufferSetupRows(mesh, frames, uniforms, out) {
   const u = (name) => uniforms[name][1];
   const [W, H] = u("u_size"), [tanx, tany] = u("u_tan"), [sx, sy] = u("u_sample");
   const sv = new Float64Array(24);
@@ -450,30 +596,54 @@ function tbufferSetupRows(records, count, frames, uniforms, out) {
   const cullBack = u("u_cull_back")[0] !== 0, pointMax = u("u_point_max")[0];
   const frameRows = [];                 // x_from, A's rows, gamma beta, gamma, bhat, |beta|
   for (let k = 0; 40 * k < frames.length; k++) frameRows.push(frames.subarray(40 * k, 40 * k + 24));
-  const img = new Float64Array(9);
+  const {records, count, vertexOf, edgeOf, edgeSign, normal, vertices, ends, w, image, forms,
+         imageStamp, formStamp} = mesh;
+  const stamp = ++mesh.stamp;           // (this frame's images and forms: those stamped so)
+  for (let i = 0, q = 0; q < vertices.length; i += 3, q += 4) {       // w = v - x'_from
+    const fv = frameRows[vertices[q + 3]];
+    if (fv === undefined) continue;     // (a frame left out: its triangles are dropped)
+    w[i] = f32(vertices[q] - fv[0]); w[i + 1] = f32(vertices[q + 1] - fv[1]);
+    w[i + 2] = f32(vertices[q + 2] - fv[2]);
+  }
+  const img = new Float64Array(9), vertexImage = (k, i, fv) => {
+    if (imageStamp[i] !== stamp) {
+      setupImage(image, i, fv, sv, w[3 * i], w[3 * i + 1], w[3 * i + 2]);
+      imageStamp[i] = stamp;
+    }
+    img[3 * k] = image[3 * i]; img[3 * k + 1] = image[3 * i + 1]; img[3 * k + 2] = image[3 * i + 2];
+  };
+  // edge k's form into out[o..o+3], times sign (edge_normal: m = w_lo x (v_hi - v_lo))
+  const edgeForm = (o, tri, k, fv, sign) => {
+    const e = edgeOf[3 * tri + k], f = 4 * e;
+    if (formStamp[e] !== stamp) {
+      const lo = ends[4 * e], hi = ends[4 * e + 1];
+      const px = w[3 * lo], py = w[3 * lo + 1], pz = w[3 * lo + 2];
+      const dx = f32(vertices[4 * hi] - vertices[4 * lo]), dy = f32(vertices[4 * hi + 1] - vertices[4 * lo + 1]),
+            dz = f32(vertices[4 * hi + 2] - vertices[4 * lo + 2]);
+      setupForms(forms, f, fv, sv, f32(f32(py * dz) - f32(pz * dy)), f32(f32(pz * dx) - f32(px * dz)),
+                 f32(f32(px * dy) - f32(py * dx)), 1);
+      formStamp[e] = stamp;
+    }
+    const s = edgeSign[3 * tri + k] * sign;
+    out[o] = s * forms[f]; out[o + 1] = s * forms[f + 1]; out[o + 2] = s * forms[f + 2];
+    out[o + 3] = s * forms[f + 3];
+  };
   let kept = 0, overflow = false, o = 0;
   for (let j = 0; j < count; j++) {
     const tri = count - 1 - j, r = 16 * tri;
     const fv = frameRows[records[r + 3]], flags = records[r + 11];
-    const xf = fv[0], yf = fv[1], zf = fv[2], gamma = fv[19], speed = fv[23];
-    const v0x = records[r], v0y = records[r + 1], v0z = records[r + 2];
-    const v1x = records[r + 4], v1y = records[r + 5], v1z = records[r + 6];
-    const v2x = records[r + 8], v2y = records[r + 9], v2z = records[r + 10];
-    const w0x = f32(v0x - xf), w0y = f32(v0y - yf), w0z = f32(v0z - zf);
-    const w1x = f32(v1x - xf), w1y = f32(v1y - yf), w1z = f32(v1z - zf);
-    const w2x = f32(v2x - xf), w2y = f32(v2y - yf), w2z = f32(v2z - zf);
-    const e1x = f32(v1x - v0x), e1y = f32(v1y - v0y), e1z = f32(v1z - v0z);
-    const e2x = f32(v2x - v0x), e2y = f32(v2y - v0y), e2z = f32(v2z - v0z);
-    const nx = f32(f32(e1y * e2z) - f32(e1z * e2y)), ny = f32(f32(e1z * e2x) - f32(e1x * e2z)),
-          nz = f32(f32(e1x * e2y) - f32(e1y * e2x));
-    const num = dot3(nx, ny, nz, w0x, w0y, w0z);
+    if (fv === undefined) continue;
+    const gamma = fv[19], speed = fv[23];
+    const i0 = vertexOf[3 * tri];
+    const num = dot3(normal[3 * tri], normal[3 * tri + 1], normal[3 * tri + 2],
+                     w[3 * i0], w[3 * i0 + 1], w[3 * i0 + 2]);
     // dropped: edge-on or not finite, its frame left out, or a closed surface's back face
     if (!(num !== 0 && Number.isFinite(num) && speed >= 0 &&
           !(cullBack && (flags & 2) !== 0 && num > 0))) continue;
     // the conservative box of the curved image (select_lanes)
-    setupImage(img, 0, fv, sv, w0x, w0y, w0z);
-    setupImage(img, 1, fv, sv, w1x, w1y, w1z);
-    setupImage(img, 2, fv, sv, w2x, w2y, w2z);
+    vertexImage(0, i0, fv);
+    vertexImage(1, vertexOf[3 * tri + 1], fv);
+    vertexImage(2, vertexOf[3 * tri + 2], fv);
     const c0 = img[2], c1 = img[5], c2 = img[8];
     const oneSide = (c0 > 0 && c1 > 0 && c2 > 0) || (c0 < 0 && c1 < 0 && c2 < 0);
     let dx = f32(img[0] - img[3]), dy = f32(img[1] - img[4]);
@@ -501,10 +671,10 @@ function tbufferSetupRows(records, count, frames, uniforms, out) {
     if (!(lox <= hix && loy <= hiy)) continue;                          // (NaN fails too)
     // the edge forms and the denominator, oriented by num
     const sign = num > 0 ? 1 : -1;
-    setupEdge(out, o, fv, sv, sign, w1x, w1y, w1z, w2x, w2y, w2z, v1x, v1y, v1z, v2x, v2y, v2z);
-    setupEdge(out, o + 4, fv, sv, sign, w2x, w2y, w2z, w0x, w0y, w0z, v2x, v2y, v2z, v0x, v0y, v0z);
-    setupEdge(out, o + 8, fv, sv, sign, w0x, w0y, w0z, w1x, w1y, w1z, v0x, v0y, v0z, v1x, v1y, v1z);
-    setupForms(out, o + 12, fv, sv, nx, ny, nz, 1);
+    edgeForm(o, tri, 0, fv, sign);
+    edgeForm(o + 4, tri, 1, fv, sign);
+    edgeForm(o + 8, tri, 2, fv, sign);
+    setupForms(out, o + 12, fv, sv, normal[3 * tri], normal[3 * tri + 1], normal[3 * tri + 2], 1);
     out[o + 16] = lox; out[o + 17] = loy; out[o + 18] = hix + 1; out[o + 19] = hiy + 1;
     out[o + 20] = num; out[o + 21] = tri;
     o += ROW_FLOATS;
@@ -556,6 +726,87 @@ function tbufferTrimRows(rows, count, uniforms) {
     left += 1;
   }
   return left;
+}
+
+// The visibility pass of the script's point path, in the script (SwiftShader's cost is
+// per point and per fragment; here only the fragments' arithmetic): each row of
+// tbufferSetupRows / tbufferTrimRows, in their order, is the point glsl/visibility_rows.vert
+// draws (a square of side max(box sides) + 1/2 centred on the box: the pixels whose
+// centres it holds, its edges a quarter pixel from any centre), clipped to the image; at
+// each of its pixels visibility.frag's exact test in float32, its operations in order
+// (pixel_r, pixel_form, s = num r / den), and the depth test GL_GREATER of its depth
+// S_HI - clamp(bits(s)) + 2^23 (as bits: the order of the floats), the first drawn winning
+// a tie. So the keys (triangle + 1, bits of s) and the depth are the GPU point pass's, bit
+// for bit (tests/test_view_webgl.py). vis: tbufferVisibilityBuffers, zero where nothing
+// was written; writes keys, depth bits and the tiles holding a key (marks: 255); returns
+// the rectangle [x0, y0, x1, y1] the points reach (x0 > x1: none).
+const VIS_S_LO = 0x20800000, VIS_S_HI = 0x5E800000;     // bits of 2^-62, 2^62
+const VIS_FLOAT = new Float32Array(1), VIS_BITS = new Uint32Array(VIS_FLOAT.buffer);
+
+function tbufferVisibilityBuffers(W, H, tile) {
+  const depth = new Float32Array(W * H), columns = tile ? Math.ceil(W / tile) : 0;
+  return {width: W, height: H, keys: new Uint32Array(2 * W * H), depth,
+          depthBits: new Uint32Array(depth.buffer), r: new Float32Array(W * H),
+          tile, columns, marks: tile ? new Uint8Array(columns * Math.ceil(H / tile)) : null};
+}
+
+function tbufferVisibility(rows, count, uniforms, vis) {
+  const W = vis.width, H = vis.height, keys = vis.keys, depth = vis.depthBits, rTable = vis.r;
+  const marks = vis.marks, T = vis.tile, columns = vis.columns;
+  const [p00x, p00y, p00z] = uniforms.u_p00[1], [pxx, pxy, pxz] = uniforms.u_px[1],
+        [pyx, pyy, pyz] = uniforms.u_py[1];
+  // the points' squares (pixel ranges, into `squares`), and the rectangle they reach
+  const squares = new Int32Array(4 * count);
+  let bx0 = W, by0 = H, bx1 = -1, by1 = -1;
+  for (let k = 0, o = 0; k < count; k++, o += ROW_FLOATS) {
+    const lox = rows[o + 16], loy = rows[o + 17], hix = rows[o + 18], hiy = rows[o + 19];
+    const half = 0.5 * (Math.max(hix - lox, hiy - loy) + 0.5);
+    const cx = 0.5 * (lox + hix), cy = 0.5 * (loy + hiy);
+    const xa = Math.max(Math.ceil(cx - half - 0.5), 0), xb = Math.min(Math.floor(cx + half - 0.5), W - 1);
+    const ya = Math.max(Math.ceil(cy - half - 0.5), 0), yb = Math.min(Math.floor(cy + half - 0.5), H - 1);
+    squares[4 * k] = xa; squares[4 * k + 1] = ya; squares[4 * k + 2] = xb; squares[4 * k + 3] = yb;
+    if (xa > xb || ya > yb) continue;
+    bx0 = Math.min(bx0, xa); by0 = Math.min(by0, ya); bx1 = Math.max(bx1, xb); by1 = Math.max(by1, yb);
+  }
+  // r = |p(x, y)| over the rectangle (glsl pixel_r)
+  for (let y = by0; y <= by1; y++) {
+    const rx = f32(p00x + f32(y * pyx)), ry = f32(p00y + f32(y * pyy)), rz = f32(p00z + f32(y * pyz));
+    for (let x = bx0, p = y * W + bx0; x <= bx1; x++, p++) {
+      const dx = f32(rx + f32(x * pxx)), dy = f32(ry + f32(x * pxy)), dz = f32(rz + f32(x * pxz));
+      rTable[p] = f32(Math.sqrt(f32(f32(f32(dx * dx) + f32(dy * dy)) + f32(dz * dz))));
+    }
+  }
+  for (let k = 0, o = 0; k < count; k++, o += ROW_FLOATS) {
+    const xa = squares[4 * k], ya = squares[4 * k + 1], xb = squares[4 * k + 2], yb = squares[4 * k + 3];
+    const a0 = rows[o], b0 = rows[o + 1], c0 = rows[o + 2], e0 = rows[o + 3];
+    const a1 = rows[o + 4], b1 = rows[o + 5], c1 = rows[o + 6], e1 = rows[o + 7];
+    const a2 = rows[o + 8], b2 = rows[o + 9], c2 = rows[o + 10], e2 = rows[o + 11];
+    const ad = rows[o + 12], bd = rows[o + 13], cd = rows[o + 14], ed = rows[o + 15];
+    const num = rows[o + 20], key = rows[o + 21] + 1;
+    for (let y = ya; y <= yb; y++) {
+      // pixel_form: f.x x + (f.y y + f.z) + f.w r, the part in y once a row
+      const r0 = f32(f32(b0 * y) + c0), r1 = f32(f32(b1 * y) + c1), r2 = f32(f32(b2 * y) + c2),
+            rd = f32(f32(bd * y) + cd);
+      for (let x = xa, p = y * W + xa; x <= xb; x++, p++) {
+        const r = rTable[p];
+        if (!(f32(f32(f32(a0 * x) + r0) + f32(e0 * r)) >= 0)) continue;
+        if (!(f32(f32(f32(a1 * x) + r1) + f32(e1 * r)) >= 0)) continue;
+        if (!(f32(f32(f32(a2 * x) + r2) + f32(e2 * r)) >= 0)) continue;
+        const s = f32(f32(num * r) / f32(f32(f32(ad * x) + rd) + f32(ed * r)));
+        if (!(s > 0)) continue;
+        VIS_FLOAT[0] = s;
+        const bits = VIS_BITS[0];
+        const d = VIS_S_HI - Math.min(Math.max(bits, VIS_S_LO), VIS_S_HI) + 0x00800000;
+        if (d > depth[p]) {                     // GL_GREATER: the first drawn keeps a tie
+          depth[p] = d;
+          keys[2 * p] = key;
+          keys[2 * p + 1] = bits;
+          if (marks) marks[(y / T | 0) * columns + (x / T | 0)] = 255;
+        }
+      }
+    }
+  }
+  return [bx0, by0, bx1, by1];
 }
 
 // The bytes of base64 text.
