@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import io
+import re
 import urllib.error
 import urllib.request
 
@@ -67,6 +68,9 @@ def test_the_page_renders_the_teapot_as_frame_does(webgl_browser, teapot):
     shown = wait_for(d, "const s = window.tbView.shown; return s && s.engine === 'webgl' && s")
     stats = d.execute_script("return window.tbuffer.stats()")
     assert stats["engine"] == "webgl" and stats["frames"] >= 1
+    # the setup and visibility in the script on a CPU WebGL only; on a GPU, in the shaders
+    software = re.search("swiftshader|llvmpipe|softpipe|software", stats["rasterizer"], re.I)
+    assert stats["visibility"] == ("script" if software else "gpu"), stats
     page = page_pixels(d)
     with urllib.request.urlopen(url + "frame?" + shown["query"]) as r:
         want = png_rgb(r.read())

@@ -25,6 +25,12 @@ class TBufferGL {
     this.gl = gl;
     // a canvas that keeps its drawing buffer lets show() redraw the changed tiles only
     this.preserved = !!gl.getContextAttributes().preserveDrawingBuffer;
+    // A CPU WebGL (SwiftShader, llvmpipe) pays per point and per fragment far more than the
+    // script's setup and exact test cost; a GPU's rasterizer does not: there the setup and
+    // the visibility pass stay in the shaders, the paper's hardware T-Buffer.
+    const info = gl.getExtension("WEBGL_debug_renderer_info");
+    this.rasterizer = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+    this.softwareGL = /swiftshader|llvmpipe|softpipe|software/i.test(this.rasterizer);
     this.programs = {};
     this.vao = gl.createVertexArray();          // no attributes: the shaders fetch
   }
@@ -191,10 +197,11 @@ class TBufferGL {
     this.records = new Float32Array(tbufferBytes(payload.textures.records.data).buffer);
     if (payload.textures.frames)
       this.frameRows = new Float32Array(tbufferBytes(payload.textures.frames.data).buffer);
-    this.setupInScript = payload.setupInScript !== false;   // false: the GLSL setup (tests)
-    // false: the kept rows drawn as points (glsl/visibility_rows.vert; tests), trimmed
-    // unless trimInScript is false
-    this.visibilityInScript = payload.visibilityInScript !== false;
+    // false: the GLSL setup; default: in the script on a CPU WebGL only
+    this.setupInScript = payload.setupInScript ?? this.softwareGL;
+    // false: the kept rows drawn as points (glsl/visibility_rows.vert), trimmed unless
+    // trimInScript is false; default: in the script on a CPU WebGL only
+    this.visibilityInScript = payload.visibilityInScript ?? this.softwareGL;
     this.trimInScript = payload.trimInScript !== false;
   }
 
