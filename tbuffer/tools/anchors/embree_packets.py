@@ -119,18 +119,20 @@ _KERNELS = {}
 
 
 def _kernel(width_n: int):
-    """The numba function tracing tiles [tile0, tile1) with rtcIntersect<width_n>."""
+    """The numba function tracing tiles [tile0, tile1) with rtcIntersect<width_n> (its first
+    argument). Compiled once and kept in numba's disk cache: the ctypes function comes in as
+    an argument, since a compiled-in one (an address of this process) cannot be cached, and
+    numba's cache keys a closure by its constants, so each width has its own entry."""
     if width_n in _KERNELS:
         return _KERNELS[width_n]
     import numba
-    intersect = getattr(_load(), f"rtcIntersect{width_n}")
     N, TW = width_n, TILE_WIDTH
     TH = N // TW
     HIT = RAY_FIELDS * N
 
-    @numba.njit(nogil=True)
-    def trace_tiles(scene, args, tile0, tile1, tiles_x, width, height, origin, p00, px, py,
-                    t_out, prim_out):
+    @numba.njit(nogil=True, cache=True)
+    def trace_tiles(intersect, scene, args, tile0, tile1, tiles_x, width, height, origin, p00,
+                    px, py, t_out, prim_out):
         raw = np.empty(LANE_WORDS * N + N + 16 * N, np.float32)
         shift = ((-raw.ctypes.data) % (4 * N)) // 4           # align to 4N bytes
         f = raw[shift:shift + LANE_WORDS * N + N]
@@ -258,6 +260,7 @@ class EmbreePackets:
         self.t = np.empty((self.height, self.width), np.float32)
         self.prim = np.empty((self.height, self.width), np.uint32)
         self._trace = _kernel(packet)
+        self._intersect = getattr(lib, f"rtcIntersect{packet}")
         self._pool = ThreadPoolExecutor(max_workers=self.threads)
         self._run(self._chunks[0])                   # compiles the kernel outside any frame
 
@@ -266,9 +269,9 @@ class EmbreePackets:
         return self.width * self.height
 
     def _run(self, chunk) -> int:
-        return self._trace(self.scene, self._args.ctypes.data, chunk[0], chunk[1],
-                           self._tiles_x, self.width, self.height, self._origin, self._p00,
-                           self._px, self._py, self.t, self.prim)
+        return self._trace(self._intersect, self.scene, self._args.ctypes.data, chunk[0],
+                           chunk[1], self._tiles_x, self.width, self.height, self._origin,
+                           self._p00, self._px, self._py, self.t, self.prim)
 
     def frame(self) -> tuple[float, int]:
         """Every pixel's ray made and traced: (seconds, rays that hit a triangle)."""
