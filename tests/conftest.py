@@ -87,6 +87,63 @@ def paper_quick(tmp_path_factory):
     return out, CliRunner().invoke(paper.command, ["--out", str(out), "--quick"])
 
 
+def _frozen(value):
+    """A hashable key of a scene object's parameter value, exact (floats by their bits,
+    arrays by dtype, shape and bytes); TypeError for a type it does not know."""
+    if isinstance(value, np.ndarray):
+        return ("array", value.dtype.str, value.shape, value.tobytes())
+    if isinstance(value, (list, tuple)):
+        return (type(value).__name__, tuple(_frozen(v) for v in value))
+    if isinstance(value, float):
+        return ("float", float(value).hex())
+    if isinstance(value, (bool, int, str)) or value is None:
+        return (type(value).__name__, value)
+    raise TypeError(type(value))
+
+
+MESH_MEMO_BYTES = 256 * 2**20          # the meshes a test process keeps, all together
+
+
+@pytest.fixture(scope="session", autouse=True)
+def built_in_meshes_built_once():
+    """Each built-in shape's mesh built once a test process: shapes.build_mesh memoised on
+    its shape and parameters (exactly), every caller given its own deep copy. The same
+    spheres, teapots, bars and lattices recur in hundreds of tests (fresh renderers, the
+    tracer, reloaded scenes): in the quick tier 1,700 of 2,500 builds repeated one made
+    earlier in that process, ~18 of its ~140 CPU-seconds. Mesh files are read every time
+    (a test may rewrite one); the tessellation itself stays tested by the first build of
+    each key and by the tests that call the shape functions directly."""
+    import copy
+    from collections import OrderedDict
+    from tbuffer import shapes
+    build = shapes.build_mesh
+    kept: OrderedDict = OrderedDict()
+
+    def size(mesh) -> int:
+        return sum(v.nbytes for v in vars(mesh).values() if isinstance(v, np.ndarray))
+
+    def memoised(shape: str, params: dict):
+        try:
+            key = None if shape == "mesh" else (shape, _frozen(sorted(params.items())))
+        except TypeError:
+            key = None
+        if key is None:
+            return build(shape, params)
+        if key in kept:
+            kept.move_to_end(key)
+            return copy.deepcopy(kept[key])
+        mesh = build(shape, params)
+        if size(mesh) <= MESH_MEMO_BYTES // 8:
+            kept[key] = copy.deepcopy(mesh)
+            while sum(size(m) for m in kept.values()) > MESH_MEMO_BYTES:
+                kept.popitem(last=False)
+        return mesh
+
+    shapes.build_mesh = memoised
+    yield
+    shapes.build_mesh = build
+
+
 def failure_dir(name: str) -> Path:
     """tests/_failures/<name>/ (created), for a test that keeps more than images."""
     folder = FAILURES / re.sub(r"[^\w.-]+", "_", name)
