@@ -262,7 +262,7 @@ class EmbreePackets:
         self._trace = _kernel(packet)
         self._intersect = getattr(lib, f"rtcIntersect{packet}")
         self._pool = ThreadPoolExecutor(max_workers=self.threads)
-        self._run(self._chunks[0])                   # compiles the kernel outside any frame
+        self._run(self._chunks[0])       # compiles (or loads) the kernel outside any frame
 
     @property
     def rays(self) -> int:
