@@ -116,6 +116,7 @@ def built_in_meshes_built_once():
     each key and by the tests that call the shape functions directly."""
     import copy
     from collections import OrderedDict
+
     from tbuffer import shapes
     build = shapes.build_mesh
     kept: OrderedDict = OrderedDict()
