@@ -200,7 +200,10 @@ def engine_page(driver):
     return driver
 
 
-@pytest.mark.parametrize("name", ["teapot", "spheres", "random"])
+# the teapot in the quick tier; the spheres and random triangles (5-9 s each in the
+# browser) in the whole suite
+@pytest.mark.parametrize("name", ["teapot", pytest.param("spheres", marks=pytest.mark.slow),
+                                  pytest.param("random", marks=pytest.mark.slow)])
 def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     """The point path with its setup in the page's script (glsl/visibility_rows.vert) gives
     every channel of the GLSL point path (glsl/visibility_points.vert), bit for bit, and so
