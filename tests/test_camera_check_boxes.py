@@ -66,15 +66,20 @@ def answer(scene, geometry, times):
     return None
 
 
+def random_cases(seed, shutter, n=25):
+    """n random scenes, each with its geometry and the exposure's imaging times."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        scene = random_scene(rng, shutter=shutter)
+        cam = scene.camera
+        yield scene, build_geometry(scene), exposure_times(cam.time, cam.shutter, cam.samples,
+                                                           cam.seed)
+
+
 @pytest.mark.parametrize("shutter", [0.0, 0.4])
 def test_vectorised_check_equals_the_loop_on_random_scenes(shutter):
-    rng = np.random.default_rng(27)
     inside_seen = outside_seen = 0
-    for _ in range(25):
-        scene = random_scene(rng, shutter=shutter)
-        geometry = build_geometry(scene)
-        cam = scene.camera
-        times = exposure_times(cam.time, cam.shutter, cam.samples, cam.seed)
+    for scene, geometry, times in random_cases(27, shutter):
         expected = loop_reference(scene, geometry, times)
         got = answer(scene, geometry, times)
         if expected is None:
@@ -141,13 +146,9 @@ def test_the_renderers_frame_events_give_the_checks_answers(shutter):
     (frame_setup.frame_events, one imaging time at a time): the same verdicts and messages
     as the check's own transforms, inside and outside, over a shutter's times."""
     from tbuffer.pipeline.frame_setup import frame_events
-    rng = np.random.default_rng(2027)
     inside_seen = outside_seen = 0
-    for _ in range(25):
-        scene = random_scene(rng, shutter=shutter)
-        geometry = build_geometry(scene)
+    for scene, geometry, times in random_cases(2027, shutter):
         cam = scene.camera
-        times = exposure_times(cam.time, cam.shutter, cam.samples, cam.seed)
         betas = [f.beta for f in scene.frames]
         origins = [(f.origin, f.origin_time) for f in scene.frames]
         events = np.stack([frame_events(betas, cam.position, float(t), scene.c, origins)
