@@ -19,6 +19,13 @@ BETAS = [np.array(b) for b in ([0.9, 0.0, 0.0], [0.3, -0.5, 0.6], [0.0, 0.0, -0.
 IDS = ["x 0.9", "oblique 0.84", "-z 0.99", "slow", "rest"]
 
 
+@pytest.fixture(autouse=True)
+def _same_inputs():
+    """Each test draws the same inputs however pytest-xdist shares the file's tests out."""
+    global RNG
+    RNG = np.random.default_rng(26)
+
+
 def unit(n):
     v = RNG.normal(size=(n, 3))
     return v / np.linalg.norm(v, axis=1, keepdims=True)
@@ -92,8 +99,12 @@ def test_camera_ray_lanes_inverse_aberration(renderer, beta):
                  [(np.float32, 3 * N)], scalars=(np.int32(N),), items=N // 16)
     got = out.reshape(3, N).T
     got /= np.linalg.norm(got, axis=1, keepdims=True)
-    np.testing.assert_allclose(got, reference.camera_direction(n, beta), rtol=0, atol=3e-6,
-                               err_msg="camera_ray_lanes")
+    # float32 rounding, magnified by the aberration's largest stretch of directions,
+    # gamma (1 + beta): 14 at 0.99c (Intel's runtime: 3.01e-6 there)
+    b = float(np.linalg.norm(beta))
+    stretch = (1.0 + b) / np.sqrt(1.0 - b * b)
+    np.testing.assert_allclose(got, reference.camera_direction(n, beta), rtol=0,
+                               atol=max(3e-6, 3e-7 * stretch), err_msg="camera_ray_lanes")
 
 
 @pytest.mark.parametrize("beta", BETAS, ids=IDS)
