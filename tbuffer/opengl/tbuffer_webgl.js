@@ -691,6 +691,18 @@ function tbufferSetupRows(mesh, frames, uniforms, out) {
   return {kept, overflow};
 }
 
+// glsl pixel_r over pixels x0..x1 of row y: r = |p00 + y py + x px| in float32, in the
+// shader's order, into out from `at` on (the trim's and the visibility pass's r)
+function pixelRRow(uniforms, y, x0, x1, out, at) {
+  const [p00x, p00y, p00z] = uniforms.u_p00[1], [pxx, pxy, pxz] = uniforms.u_px[1],
+        [pyx, pyy, pyz] = uniforms.u_py[1];
+  const rx = f32(p00x + f32(y * pyx)), ry = f32(p00y + f32(y * pyy)), rz = f32(p00z + f32(y * pyz));
+  for (let x = x0, p = at; x <= x1; x++, p++) {
+    const dx = f32(rx + f32(x * pxx)), dy = f32(ry + f32(x * pxy)), dz = f32(rz + f32(x * pxz));
+    out[p] = f32(Math.sqrt(dot3(dx, dy, dz, dx, dy, dz)));
+  }
+}
+
 // The rows of tbufferSetupRows trimmed where the script can say exactly which pixels a
 // triangle covers: for a box of at most TRIM_PIXELS pixel centres, the exact test of
 // visibility.frag at each (in float32, its operations in order: pixel_r, pixel_form, the
@@ -699,12 +711,11 @@ function tbufferSetupRows(mesh, frames, uniforms, out) {
 // anyway). Fewer and smaller points for SwiftShader, whose cost is per point and per
 // fragment. Compacts rows in place (order kept); returns how many are left.
 const TRIM_PIXELS = 16;
+const TRIM_R = new Float32Array(TRIM_PIXELS);
 // pixel_form: a x + b y + c + e r of the form at rows[k..k+3], in its order of operations
 const trimForm = (rows, k, x, y, r) =>
   f32(f32(f32(rows[k] * x) + f32(f32(rows[k + 1] * y) + rows[k + 2])) + f32(rows[k + 3] * r));
 function tbufferTrimRows(rows, count, uniforms) {
-  const [p00x, p00y, p00z] = uniforms.u_p00[1], [pxx, pxy, pxz] = uniforms.u_px[1],
-        [pyx, pyy, pyz] = uniforms.u_py[1];
   let left = 0;
   for (let o = 0; o < count * ROW_FLOATS; o += ROW_FLOATS) {
     const lox = rows[o + 16], loy = rows[o + 17], hix = rows[o + 18] - 1, hiy = rows[o + 19] - 1;
@@ -713,10 +724,9 @@ function tbufferTrimRows(rows, count, uniforms) {
       let x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
       const num = rows[o + 20];
       for (let y = loy; y <= hiy; y++) {
-        const rx = f32(p00x + f32(y * pyx)), ry = f32(p00y + f32(y * pyy)), rz = f32(p00z + f32(y * pyz));
+        pixelRRow(uniforms, y, lox, hix, TRIM_R, 0);
         for (let x = lox; x <= hix; x++) {
-          const dx = f32(rx + f32(x * pxx)), dy = f32(ry + f32(x * pxy)), dz = f32(rz + f32(x * pxz));
-          const r = f32(Math.sqrt(f32(f32(f32(dx * dx) + f32(dy * dy)) + f32(dz * dz))));
+          const r = TRIM_R[x - lox];
           if (trimForm(rows, o, x, y, r) >= 0 && trimForm(rows, o + 4, x, y, r) >= 0 &&
               trimForm(rows, o + 8, x, y, r) >= 0 && f32(f32(num * r) / trimForm(rows, o + 12, x, y, r)) > 0) {
             x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y);
@@ -760,8 +770,6 @@ function tbufferVisibilityBuffers(W, H, tile) {
 function tbufferVisibility(rows, count, uniforms, vis) {
   const W = vis.width, H = vis.height, keys = vis.keys, depth = vis.depthBits, rTable = vis.r;
   const marks = vis.marks, T = vis.tile, columns = vis.columns;
-  const [p00x, p00y, p00z] = uniforms.u_p00[1], [pxx, pxy, pxz] = uniforms.u_px[1],
-        [pyx, pyy, pyz] = uniforms.u_py[1];
   // the points' squares (pixel ranges, into `squares`), and the rectangle they reach
   const squares = new Int32Array(4 * count);
   let bx0 = W, by0 = H, bx1 = -1, by1 = -1;
@@ -775,14 +783,8 @@ function tbufferVisibility(rows, count, uniforms, vis) {
     if (xa > xb || ya > yb) continue;
     bx0 = Math.min(bx0, xa); by0 = Math.min(by0, ya); bx1 = Math.max(bx1, xb); by1 = Math.max(by1, yb);
   }
-  // r = |p(x, y)| over the rectangle (glsl pixel_r)
-  for (let y = by0; y <= by1; y++) {
-    const rx = f32(p00x + f32(y * pyx)), ry = f32(p00y + f32(y * pyy)), rz = f32(p00z + f32(y * pyz));
-    for (let x = bx0, p = y * W + bx0; x <= bx1; x++, p++) {
-      const dx = f32(rx + f32(x * pxx)), dy = f32(ry + f32(x * pxy)), dz = f32(rz + f32(x * pxz));
-      rTable[p] = f32(Math.sqrt(f32(f32(f32(dx * dx) + f32(dy * dy)) + f32(dz * dz))));
-    }
-  }
+  for (let y = by0; y <= by1; y++)             // r over the rectangle
+    pixelRRow(uniforms, y, bx0, bx1, rTable, y * W + bx0);
   for (let k = 0, o = 0; k < count; k++, o += ROW_FLOATS) {
     const xa = squares[4 * k], ya = squares[4 * k + 1], xb = squares[4 * k + 2], yb = squares[4 * k + 3];
     const a0 = rows[o], b0 = rows[o + 1], c0 = rows[o + 2], e0 = rows[o + 3];
