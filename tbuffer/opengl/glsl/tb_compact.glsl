@@ -7,6 +7,7 @@
  * tile's, in the same form), (num, draw slot, 0, 0). Rows 0..T-1 are the
  * triangles' (setup.comp), the tiles' follow. */
 #define ROW_VEC4S 6
+#define SPLAT_CONTENDER 0x80000000u /* a point count's flag: a splatted triangle that may win */
 
 /* The tiles a side of a box's grid: (1, 1) for a box drawn whole */
 ivec2 point_grid(vec4 box)
@@ -29,19 +30,35 @@ vec4 point_tile(vec4 box, int t)
 }
 
 #ifdef TB_COMPUTE
+#ifndef TB_SPLAT
+#define TB_SPLAT 0
+#endif
+#if TB_SPLAT
+/* The splat pass's keys (renderer.py _compacted_points): per pixel the largest emission
+ * key (tb_common.glsl) of the trimmed triangles whose exact test passes there, by
+ * imageAtomicMax (the paper's inverted compare on integers; zeroed by the host) */
+layout(r32ui, binding = 0) uniform highp uimage2D u_splat_key;
+#endif
+
 /* The box (borders as a point_tile's) shrunk to the pixel centres in it where
  * visibility.frag's exact test passes (tb_common.glsl exact_hit, r as pixel_r.comp's), all
  * 0 where none does: the draw discards outside those centres anyway, so the image is the
  * same from fewer and smaller points (llvmpipe's cost is per point and per 4 x 4 block).
  * As the page's tbufferTrimRows. */
-vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num)
+vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num,
+                 inout bool contender)
 {
     vec2 lo = box.zw, hi = box.xy - 1.0;
     for (float y = box.y; y < box.w; y += 1.0)
         for (float x = box.x; x < box.z; x += 1.0) {
             float s;
-            if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s))
+            if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s)) {
                 lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
+#if TB_SPLAT
+                uint key = emission_key(s);
+                contender = imageAtomicMax(u_splat_key, ivec2(x, y), key) <= key || contender;
+#endif
+            }
         }
     return lo.x <= hi.x ? vec4(lo, hi + 1.0) : vec4(0.0);
 }
