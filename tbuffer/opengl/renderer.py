@@ -39,6 +39,7 @@ POINT_BOX = 32            # pixels: the compacted point path draws a box this wi
 POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl),
 TRIM_PIXELS = 36          # a box of at most this many pixel centres trimmed to those its
                           # triangle covers (glsl/setup.comp trimmed_box)
+SPLAT_PIXELS = 36         # a trimmed box of at most this many pixel centres is splatted
 TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
 ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.glsl)
 ROW_BYTES = ROW_VEC4S * 16
@@ -48,7 +49,6 @@ SPLAT_CONTENDER = 1 << 31  # a point count's flag (glsl/tb_compact.glsl)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
-PROF = []
 
 
 def unsupported_features(scene: Scene, geometry: SceneGeometry | None = None,
@@ -239,6 +239,7 @@ class GLRenderer:
         # the compacted path's splat pass: the trimmed boxes keyed by image atomics in the
         # setup pass, not drawn (_compacted_points)
         self.splat = self.compacted
+        self.splat_pixels = SPLAT_PIXELS
         self._splat = None               # (key, id, framebuffer) of the splat pass
         self._splat_dirty = None         # the pixels the last splat pass may have written
         self._buffer_textures: dict = {}  # (buffer_texture)
@@ -594,7 +595,6 @@ class GLRenderer:
                 self.last_points = count
                 self._point_vao(prog, self._storage("setup_rows", 0), index).render(
                     moderngl.POINTS, vertices=count)
-                ctx.finish(); PROF.append(("draw", time.process_time()))
             if splat and self.drawn_bounds is not None:
                 # the splat's winners where no drawn fragment beat them (splat_merge.frag)
                 merge = self._program("fullscreen.vert", "splat_merge.frag")
@@ -603,7 +603,6 @@ class GLRenderer:
                 fbo.scissor = (x0, y0, x1 - x0, y1 - y0)
                 self._vao(merge).render(moderngl.TRIANGLES, vertices=3)
                 fbo.scissor = None
-                ctx.finish(); PROF.append(("merge", time.process_time()))
             ctx.disable(moderngl.DEPTH_TEST)
             return
         points = self._program("visibility_points.vert", "visibility.frag")
@@ -672,15 +671,14 @@ class GLRenderer:
                 x0, y0, x1, y1 = self._splat_dirty
                 splat[2].clear(0.0, 0.0, 0.0, 0.0, viewport=(x0, y0, x1 - x0, y1 - y0))
             splat[0].bind_to_image(0, read=True, write=True)
-        setup = self._compute("setup.comp", TB_SPLAT=int(splat is not None))
+        setup = self._compute("setup.comp", TB_SPLAT=int(splat is not None),
+                              TB_SPLAT_PIXELS=self.splat_pixels)
         self._setup_uniforms(setup, basis, sample, n, textures)
         rows.bind_to_storage_buffer(0)
         counts.bind_to_storage_buffer(1)
         reach.bind_to_storage_buffer(2)
-        PROF.append(("pre", time.process_time()))
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
-        ctx.finish(); PROF.append(("setup", time.process_time()))
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
         reached = np.frombuffer(reach.read(size=n * 16), np.float32).reshape(n, 4)
         if splat is not None:
@@ -688,7 +686,9 @@ class GLRenderer:
             count[contenders] = 0
             if len(contenders):
                 contenders = contenders.astype(np.uint32)
-                ties = self._compute("splat_ties.comp", TB_ROWS_UNIT=ROWS_UNIT)
+                ties = self._compute("splat_ties.comp", TB_ROWS_UNIT=ROWS_UNIT,
+                                     TB_KEYS_UNIT=KEYS_UNIT)
+                splat[0].use(location=KEYS_UNIT)
                 self._view_uniforms(ties, basis, sample)
                 set_uniform(ties, "u_triangles", n)
                 set_uniform(ties, "u_contenders", len(contenders))
@@ -699,7 +699,6 @@ class GLRenderer:
                 splat[1].bind_to_image(1, read=True, write=True)
                 dispatch(ties, len(contenders))
                 ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
-            ctx.finish(); PROF.append(("ties", time.process_time()))
         wide = np.flatnonzero(count > 1)
         whole = np.flatnonzero(count == 1)
         if len(wide):
@@ -726,7 +725,6 @@ class GLRenderer:
             self._wide_tiles(kept, basis, sample, first=first)
         indices = self._storage("point_index", total * 4)
         indices.write(index.tobytes())
-        ctx.finish(); PROF.append(("host", time.process_time()))
         return indices, total
 
     def _pixel_r(self, basis, sample):
@@ -1028,7 +1026,8 @@ def float_depth(texture, width: int, height: int) -> None:
     gl("glBindTexture", u, u)(GL_TEXTURE_2D, 0)
 
 
-ROWS_UNIT = 15            # the texture unit of the setup rows' buffer texture (splat_ties)
+ROWS_UNIT = 15            # splat_ties.comp's texture units: the setup rows' buffer texture,
+KEYS_UNIT = 14            # the splat's keys
 
 
 def gl_function(name: str, *argtypes):

@@ -21,16 +21,22 @@ void main()
      * covers (covered_box), all 0 where none (the triangle is dropped) */
     vec2 size = ts.box.zw - ts.box.xy;
     bool trimmed = ts.box.z > ts.box.x && size.x * size.y <= float(TB_TRIM_PIXELS);
-    bool contender = false;     /* splatted: its key was at least the pixel's at some centre */
     if (trimmed)
-        ts.box = covered_box(ts.box, ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num, contender);
-    bool splat = TB_SPLAT != 0 && trimmed;
+        ts.box = covered_box(ts.box, ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num);
     bool kept = ts.box.z > ts.box.x;
+    size = ts.box.zw - ts.box.xy;
+    /* a trimmed box of at most TB_SPLAT_PIXELS centres is splatted, not drawn */
+    bool splat = TB_SPLAT != 0 && trimmed && kept && size.x * size.y <= float(TB_SPLAT_PIXELS);
+    bool contender = false;
+#if TB_SPLAT
+    if (splat)
+        contender = splat_box(ts.box, ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num);
+#endif
     uint row = ROW_VEC4S * j;
     rows[row] = ts.edge0, rows[row + 1u] = ts.edge1, rows[row + 2u] = ts.edge2;
     rows[row + 3u] = ts.den, rows[row + 4u] = ts.box;
     /* (j exact: T < 2^24; z: 1 splatted) */
-    rows[row + 5u] = vec4(ts.num, float(j), splat && kept ? 1.0 : 0.0, 0.0);
+    rows[row + 5u] = vec4(ts.num, float(j), splat ? 1.0 : 0.0, 0.0);
     ivec2 grid = point_grid(ts.box);
     counts[j] = !kept ? 0u : !splat ? uint(grid.x * grid.y) : contender ? SPLAT_CONTENDER : 0u;
     /* a point is a square of side max(box sides) + 0.5 centred on its box

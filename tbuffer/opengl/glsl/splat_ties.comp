@@ -8,7 +8,8 @@ layout(local_size_x = TB_GROUP_SIZE) in;
 /* the setup rows (tb_compact.glsl) as a buffer texture over the storage buffer: llvmpipe
  * fetches a texture's texels for all lanes at once, a storage buffer's lane by lane */
 layout(binding = TB_ROWS_UNIT) uniform highp samplerBuffer u_rows;
-layout(r32ui, binding = 0) readonly uniform highp uimage2D u_splat_key;
+layout(binding = TB_KEYS_UNIT) uniform highp usampler2D u_splat_key;     /* (a texture: fetched
+                                                                 * for all lanes at once) */
 layout(r32ui, binding = 1) uniform highp uimage2D u_splat_id;
 uniform int u_triangles;
 uniform int u_contenders;
@@ -32,7 +33,7 @@ void main()
             float s;
             ivec2 pixel = ivec2(x, y);
             if (exact_hit(e0, e1, e2, den, meta.x, x, y, pixel_r(x, y), s) &&
-                imageLoad(u_splat_key, pixel).x == emission_key(s))
+                texelFetch(u_splat_key, pixel, 0).x == emission_key(s))
                 imageAtomicMax(u_splat_id, pixel, id);
         }
 }

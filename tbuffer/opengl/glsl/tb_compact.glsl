@@ -45,23 +45,37 @@ layout(r32ui, binding = 0) uniform highp uimage2D u_splat_key;
  * 0 where none does: the draw discards outside those centres anyway, so the image is the
  * same from fewer and smaller points (llvmpipe's cost is per point and per 4 x 4 block).
  * As the page's tbufferTrimRows. */
-vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num,
-                 inout bool contender)
+vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num)
 {
     vec2 lo = box.zw, hi = box.xy - 1.0;
     for (float y = box.y; y < box.w; y += 1.0)
         for (float x = box.x; x < box.z; x += 1.0) {
             float s;
-            if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s)) {
+            if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s))
                 lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
-#if TB_SPLAT
-                uint key = emission_key(s);
-                contender = imageAtomicMax(u_splat_key, ivec2(x, y), key) <= key || contender;
-#endif
-            }
         }
     return lo.x <= hi.x ? vec4(lo, hi + 1.0) : vec4(0.0);
 }
+
+#if TB_SPLAT
+/* The splat of a small trimmed box: at each of its centres where the exact test passes,
+ * the emission key into u_splat_key by imageAtomicMax. Returns whether the key was at
+ * least the pixel's at some centre (a contender: only those can win a pixel, so only
+ * those are tested again in splat_ties.comp). */
+bool splat_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num)
+{
+    bool contender = false;
+    for (float y = box.y; y < box.w; y += 1.0)
+        for (float x = box.x; x < box.z; x += 1.0) {
+            float s;
+            if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s)) {
+                uint key = emission_key(s);
+                contender = imageAtomicMax(u_splat_key, ivec2(x, y), key) <= key || contender;
+            }
+        }
+    return contender;
+}
+#endif
 
 /* The index of global invocation (x, y) of a compute dispatch that may need two
  * dimensions (renderer.py dispatch: at most 65535 groups a side) */
