@@ -39,13 +39,11 @@ POINT_BOX = 32            # pixels: the compacted point path draws a box this wi
 POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl),
 TRIM_PIXELS = 36          # a box of at most this many pixel centres trimmed to those its
                           # triangle covers (glsl/setup.comp trimmed_box)
-SPLAT_PIXELS = 36         # a trimmed box of at most this many pixel centres is splatted
 TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
 ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.glsl)
 ROW_BYTES = ROW_VEC4S * 16
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
-SPLAT_CONTENDER = 1 << 31  # a point count's flag (glsl/tb_compact.glsl)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
@@ -236,13 +234,6 @@ class GLRenderer:
         self.trim_pixels = TRIM_PIXELS
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
                           widest > POINT_TILE if compacted is None else compacted)
-        # the compacted path's splat pass: the trimmed boxes keyed by image atomics in the
-        # setup pass, not drawn (_compacted_points)
-        self.splat = self.compacted
-        self.splat_pixels = SPLAT_PIXELS
-        self._splat = None               # (key, id, framebuffer) of the splat pass
-        self._splat_dirty = None         # the pixels the last splat pass may have written
-        self._buffer_textures: dict = {}  # (buffer_texture)
         self.batch_device = self.device_name
 
     @property
@@ -572,8 +563,7 @@ class GLRenderer:
             return
         textures = {"u_records": "records", "u_frames": "frames"}
         if self.compacted:
-            splat = self._splat_targets(basis.width, basis.height) if self.splat else None
-            points = self._compacted_points(n, basis, sample, textures, splat)
+            points = self._compacted_points(n, basis, sample, textures)
             fbo.use()
             if self.drawn_bounds is not None:
                 x0, y0, x1, y1 = self.drawn_bounds
@@ -584,25 +574,14 @@ class GLRenderer:
         if self.compacted:
             if points is not None:
                 prog = self._program("visibility_compact.vert", "visibility.frag",
-                                     TB_PIXEL_R=1, **({"TB_SPLAT": 1} if splat else {}))
+                                     TB_PIXEL_R=1)
                 self._view_uniforms(prog, basis, sample)
                 set_uniform(prog, "u_triangles", n)
                 self._bind(prog, {"u_pixel_r": self._pixel_r(basis, sample)})
-                if splat:
-                    self._bind(prog, {"u_splat_key": splat[0], "u_splat_id": splat[1]},
-                               first_unit=1)
                 index, count = points
                 self.last_points = count
                 self._point_vao(prog, self._storage("setup_rows", 0), index).render(
                     moderngl.POINTS, vertices=count)
-            if splat and self.drawn_bounds is not None:
-                # the splat's winners where no drawn fragment beat them (splat_merge.frag)
-                merge = self._program("fullscreen.vert", "splat_merge.frag")
-                self._bind(merge, {"u_splat_key": splat[0], "u_splat_id": splat[1]})
-                x0, y0, x1, y1 = self.drawn_bounds
-                fbo.scissor = (x0, y0, x1 - x0, y1 - y0)
-                self._vao(merge).render(moderngl.TRIANGLES, vertices=3)
-                fbo.scissor = None
             ctx.disable(moderngl.DEPTH_TEST)
             return
         points = self._program("visibility_points.vert", "visibility.frag")
@@ -633,46 +612,20 @@ class GLRenderer:
         return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
                 "TB_TILE_SPLIT": self.tile_split, "TB_TRIM_PIXELS": self.trim_pixels}
 
-    def _splat_targets(self, width: int, height: int):
-        """The splat pass's R32UI images (key: the largest emission key, id: triangle + 1;
-        0: none) and a framebuffer of both for clearing them, kept per size, zero."""
-        if self._splat is None or self._splat[0].size != (width, height):
-            import moderngl
-            if self._splat is not None:
-                for obj in self._splat:
-                    obj.release()
-            images = [self.ctx.texture((width, height), 1, dtype="u4") for _ in range(2)]
-            for tex in images:
-                tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
-            fbo = self.ctx.framebuffer(color_attachments=images)
-            fbo.clear(0.0, 0.0, 0.0, 0.0)
-            self._splat = (*images, fbo)
-            self._splat_dirty = None
-        return self._splat
-
-    def _compacted_points(self, n: int, basis, sample, textures, splat=None):
+    def _compacted_points(self, n: int, basis, sample, textures):
         """The compacted point path's rows and index list (glsl/tb_compact.glsl): the setup
         of every triangle in a compute pass (setup.comp: its row, how many points it
         needs: 0 dropped, 1 its box, or its box's tiles), and for the wide boxes two
         compute passes (wide_tiles.comp: count the tiles the conservative edge test keeps,
         then write a row for each after the triangles'); the host lays out the index list
         in draw order by prefix sums of the counts. Dropped triangles and tiles never reach
-        the rasterizer. With `splat` (_splat_targets), the trimmed boxes are keyed in the
-        setup pass by image atomics instead of drawn, and splat_ties.comp settles the ties
-        (their images zeroed first where the last frame's could have written). Returns
-        (index buffer, count), or None when nothing is drawn."""
+        the rasterizer. Returns (index buffer, count), or None when nothing is drawn."""
         import moderngl
         ctx = self.ctx
         rows = self._storage("setup_rows", n * ROW_BYTES)
         counts = self._storage("point_counts", n * 4)
         reach = self._storage("point_reach", n * 16)
-        if splat is not None:
-            if self._splat_dirty is not None:
-                x0, y0, x1, y1 = self._splat_dirty
-                splat[2].clear(0.0, 0.0, 0.0, 0.0, viewport=(x0, y0, x1 - x0, y1 - y0))
-            splat[0].bind_to_image(0, read=True, write=True)
-        setup = self._compute("setup.comp", TB_SPLAT=int(splat is not None),
-                              TB_SPLAT_PIXELS=self.splat_pixels)
+        setup = self._compute("setup.comp")
         self._setup_uniforms(setup, basis, sample, n, textures)
         rows.bind_to_storage_buffer(0)
         counts.bind_to_storage_buffer(1)
@@ -680,32 +633,13 @@ class GLRenderer:
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
-        reached = np.frombuffer(reach.read(size=n * 16), np.float32).reshape(n, 4)
-        if splat is not None:
-            contenders = np.flatnonzero(count == SPLAT_CONTENDER)
-            count[contenders] = 0
-            if len(contenders):
-                contenders = contenders.astype(np.uint32)
-                ties = self._compute("splat_ties.comp", TB_ROWS_UNIT=ROWS_UNIT,
-                                     TB_KEYS_UNIT=KEYS_UNIT)
-                splat[0].use(location=KEYS_UNIT)
-                self._view_uniforms(ties, basis, sample)
-                set_uniform(ties, "u_triangles", n)
-                set_uniform(ties, "u_contenders", len(contenders))
-                listed = self._storage("splat_contenders", len(contenders) * 4)
-                listed.write(contenders.tobytes())
-                listed.bind_to_storage_buffer(1)
-                buffer_texture(self._buffer_textures, rows, ROWS_UNIT)
-                splat[1].bind_to_image(1, read=True, write=True)
-                dispatch(ties, len(contenders))
-                ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         wide = np.flatnonzero(count > 1)
         whole = np.flatnonzero(count == 1)
         if len(wide):
             count[wide] = self._wide_tiles(wide, basis, sample)
-        self.drawn_bounds = drawn_bounds(reached, basis.width, basis.height)
-        if splat is not None:
-            self._splat_dirty = self.drawn_bounds
+        self.drawn_bounds = drawn_bounds(
+            np.frombuffer(reach.read(size=n * 16), np.float32).reshape(n, 4),
+            basis.width, basis.height)
         ends = np.cumsum(count)
         total = int(ends[-1]) if n else 0
         if not total:
@@ -1024,40 +958,6 @@ def float_depth(texture, width: int, height: int) -> None:
         GL_TEXTURE_2D, 0, GL_DEPTH_COMPONENT32F, width, height, 0, GL_DEPTH_COMPONENT,
         GL_FLOAT, None)
     gl("glBindTexture", u, u)(GL_TEXTURE_2D, 0)
-
-
-ROWS_UNIT = 15            # splat_ties.comp's texture units: the setup rows' buffer texture,
-KEYS_UNIT = 14            # the splat's keys
-
-
-def gl_function(name: str, *argtypes):
-    """An OpenGL entry point moderngl does not wrap, through EGL's lookup (for the context
-    moderngl made current)."""
-    import ctypes
-    egl = ctypes.CDLL("libEGL.so.1")
-    egl.eglGetProcAddress.restype = ctypes.c_void_p
-    egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
-    address = egl.eglGetProcAddress(name.encode())
-    if not address:
-        raise DeviceError(f"the opengl backend: EGL has no {name}")
-    return ctypes.CFUNCTYPE(None, *argtypes)(address)
-
-
-def buffer_texture(cache: dict, buffer, unit: int) -> None:
-    """Bind an RGBA32F buffer texture over `buffer` to texture unit `unit` (GL 3.1
-    glTexBuffer, which moderngl lacks), one texture object per buffer object kept in
-    `cache` (buffer.glo -> texture name; re-pointed when a new buffer reuses the name)."""
-    import ctypes
-    u = ctypes.c_uint
-    GL_TEXTURE_BUFFER, GL_RGBA32F, GL_TEXTURE0 = 0x8C2A, 0x8814, 0x84C0
-    name = cache.get(buffer.glo)
-    if name is None:
-        created = u(0)
-        gl_function("glGenTextures", ctypes.c_int, ctypes.POINTER(u))(1, ctypes.byref(created))
-        name = cache[buffer.glo] = created.value
-    gl_function("glActiveTexture", u)(GL_TEXTURE0 + unit)
-    gl_function("glBindTexture", u, u)(GL_TEXTURE_BUFFER, name)
-    gl_function("glTexBuffer", u, u, u)(GL_TEXTURE_BUFFER, GL_RGBA32F, buffer.glo)
 
 
 def glsl_bool(value) -> str:

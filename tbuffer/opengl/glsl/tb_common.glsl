@@ -120,18 +120,6 @@ bool exact_hit(vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num, float x,
     return e0 >= 0.0 && e1 >= 0.0 && e2 >= 0.0 && s > 0.0;
 }
 
-/* The T-Buffer's key of the hit distance s, the paper's inverted compare: an
- * order-reversing, one-to-one map of s's bits (a smaller s, a later emission time t =
- * t_from - s/c, gives a larger key), exact for 2^-62 <= s <= 2^62 (clamped beyond). As
- * float bits it is visibility.frag's depth (compared GL_GREATER); the desktop's splat
- * pass (setup.comp) takes the integer's imageAtomicMax. */
-#define S_LO 0x20800000u    /* bits of 2^-62 */
-#define S_HI 0x5E800000u    /* bits of 2^62 */
-uint emission_key(float s)
-{
-    return S_HI - clamp(floatBitsToUint(s), S_LO, S_HI) + 0x00800000u;
-}
-
 /* r = |p(x, y)| at the pixel (x, y), as raster.cl's row_r */
 float pixel_r(float x, float y)
 {

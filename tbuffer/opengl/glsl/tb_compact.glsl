@@ -7,7 +7,6 @@
  * tile's, in the same form), (num, draw slot, 0, 0). Rows 0..T-1 are the
  * triangles' (setup.comp), the tiles' follow. */
 #define ROW_VEC4S 6
-#define SPLAT_CONTENDER 0x80000000u /* a point count's flag: a splatted triangle that may win */
 
 /* The tiles a side of a box's grid: (1, 1) for a box drawn whole */
 ivec2 point_grid(vec4 box)
@@ -30,16 +29,6 @@ vec4 point_tile(vec4 box, int t)
 }
 
 #ifdef TB_COMPUTE
-#ifndef TB_SPLAT
-#define TB_SPLAT 0
-#endif
-#if TB_SPLAT
-/* The splat pass's keys (renderer.py _compacted_points): per pixel the largest emission
- * key (tb_common.glsl) of the trimmed triangles whose exact test passes there, by
- * imageAtomicMax (the paper's inverted compare on integers; zeroed by the host) */
-layout(r32ui, binding = 0) uniform highp uimage2D u_splat_key;
-#endif
-
 /* The box (borders as a point_tile's) shrunk to the pixel centres in it where
  * visibility.frag's exact test passes (tb_common.glsl exact_hit, r as pixel_r.comp's), all
  * 0 where none does: the draw discards outside those centres anyway, so the image is the
@@ -56,26 +45,6 @@ vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float n
         }
     return lo.x <= hi.x ? vec4(lo, hi + 1.0) : vec4(0.0);
 }
-
-#if TB_SPLAT
-/* The splat of a small trimmed box: at each of its centres where the exact test passes,
- * the emission key into u_splat_key by imageAtomicMax. Returns whether the key was at
- * least the pixel's at some centre (a contender: only those can win a pixel, so only
- * those are tested again in splat_ties.comp). */
-bool splat_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num)
-{
-    bool contender = false;
-    for (float y = box.y; y < box.w; y += 1.0)
-        for (float x = box.x; x < box.z; x += 1.0) {
-            float s;
-            if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s)) {
-                uint key = emission_key(s);
-                contender = imageAtomicMax(u_splat_key, ivec2(x, y), key) <= key || contender;
-            }
-        }
-    return contender;
-}
-#endif
 
 /* The index of global invocation (x, y) of a compute dispatch that may need two
  * dimensions (renderer.py dispatch: at most 65535 groups a side) */

@@ -1,8 +1,11 @@
 /* The T-Buffer's visibility pass, fragment stage: the exact test of cl/raster.cl at the
  * pixel centre, in the triangle's rest frame (three edge signs of the backward light ray,
- * and its hit distance s > 0), then the paper's inverted compare: gl_FragDepth is the
- * emission key of s (tb_common.glsl: a smaller s, a later emission time, gives a larger
- * depth; the host compares GL_GREATER). */
+ * and its hit distance s > 0), then the paper's inverted compare: gl_FragDepth is an
+ * order-reversing map of s's bits (a smaller s, a later emission time, gives a larger
+ * depth; the host compares GL_GREATER), exact and one-to-one for 2^-62 <= s <= 2^62. */
+#define S_LO 0x20800000u    /* bits of 2^-62 */
+#define S_HI 0x5E800000u    /* bits of 2^62 */
+
 flat in vec4 v_edge0, v_edge1, v_edge2, v_den;
 flat in float v_num;
 flat in int v_tri;
@@ -10,13 +13,6 @@ flat in int v_overflow;         /* 1: a point-path triangle too wide for a point
 #ifdef TB_PIXEL_R
 uniform highp sampler2D u_pixel_r;  /* desktop GL: r of every pixel (pixel_r.comp), fetched:
                                      * cheaper on llvmpipe than its square root */
-#endif
-#ifdef TB_SPLAT
-/* desktop GL: the winner of the small triangles the splat pass (setup.comp, splat_ties.comp)
- * keyed already: a fragment goes on only where it beats it, by the same order (the larger
- * key, then the larger triangle index); splat_merge.frag puts the splat's winner where no
- * fragment did */
-uniform highp usampler2D u_splat_key, u_splat_id;
 #endif
 
 layout(location = 0) out uvec2 o_key;   /* triangle index + 1 (0: nothing), bits of s */
@@ -37,13 +33,7 @@ void main()
     float s;
     if (!exact_hit(v_edge0, v_edge1, v_edge2, v_den, v_num, x, y, r, s))
         discard;
-    uint key = emission_key(s);
-#ifdef TB_SPLAT
-    ivec2 pixel = ivec2(gl_FragCoord.xy);
-    uint splat = texelFetch(u_splat_key, pixel, 0).x;
-    if (key < splat || (key == splat && uint(v_tri) < texelFetch(u_splat_id, pixel, 0).x))
-        discard;
-#endif
-    gl_FragDepth = uintBitsToFloat(key);
-    o_key = uvec2(uint(v_tri) + 1u, floatBitsToUint(s));
+    uint bits = floatBitsToUint(s);
+    gl_FragDepth = uintBitsToFloat(S_HI - clamp(bits, S_LO, S_HI) + 0x00800000u);
+    o_key = uvec2(uint(v_tri) + 1u, bits);
 }
