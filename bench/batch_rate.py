@@ -58,23 +58,37 @@ def render_rate(renderer, scenes) -> float:
     return len(scenes) / (time.perf_counter() - t0)
 
 
-def _tree_cpu(proc) -> float:
-    """CPU seconds (user + system) of a process and its children so far."""
+def _tree_cpu(proc) -> dict:
+    """CPU seconds (user + system) so far of a batch process and its workers, by part:
+    'process' (the batch process: manifest, progress, task hand-out), 'writers' (the
+    workers' writer threads, named batch-write_N: encoding and file writes) and 'render'
+    (the rest of the workers: the renderer's host code and its PoCL threads, task and
+    result hand-offs). A thread that starts and ends between two samples is missed."""
     import psutil
-    total = 0.0
+    from tbuffer.tools.batch import WRITER_THREAD
+    parts = {"process": 0.0, "writers": 0.0, "render": 0.0}
     for q in [proc, *proc.children(recursive=True)]:
         try:
-            t = q.cpu_times()
-            total += t.user + t.system
+            threads = q.threads()
         except psutil.Error:
-            pass
-    return total
+            continue
+        for t in threads:
+            part = "process" if q.pid == proc.pid else "render"
+            if part == "render":
+                try:
+                    with open(f"/proc/{q.pid}/task/{t.id}/comm") as f:
+                        if f.read().startswith(WRITER_THREAD):
+                            part = "writers"
+                except OSError:
+                    pass
+            parts[part] += t.user_time + t.system_time
+    return parts
 
 
 def batch_rate(job: Path, frames: int, skip: int, workers: int | None,
-               root: Path = ROOT) -> tuple[float, float, float]:
-    """(end-to-end frames/s, steady frames/s, steady CPU ms per frame) of one
-    `tbuffer batch --force` run of the checkout at `root`."""
+               root: Path = ROOT) -> tuple[float, float, dict]:
+    """(end-to-end frames/s, steady frames/s, steady CPU ms per frame: 'total', and by
+    part as _tree_cpu) of one `tbuffer batch --force` run of the checkout at `root`."""
     import psutil
     args = [sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job), "--force", "-q"]
     if workers:
@@ -105,8 +119,10 @@ def batch_rate(job: Path, frames: int, skip: int, workers: int | None,
     if len(stamps) != frames:
         raise SystemExit(f"batch wrote {len(stamps)} of {frames} frames")
     span = (stamps[-1] - stamps[skip]) * 1e-9
-    cpu_ms = (1e3 * (marks[1][1] - marks[0][1]) / (marks[1][0] - marks[0][0])
-              if len(marks) == 2 and marks[1][0] > marks[0][0] else float("nan"))
+    cpu_ms = {k: 1e3 * (marks[1][1][k] - marks[0][1][k]) / (marks[1][0] - marks[0][0])
+              if len(marks) == 2 and marks[1][0] > marks[0][0] else float("nan")
+              for k in ("process", "writers", "render")}          # nan: too few frames
+    cpu_ms["total"] = sum(cpu_ms.values())
     return frames / wall, (frames - 1 - skip) / span if span > 0 else float("inf"), cpu_ms
 
 
@@ -158,8 +174,9 @@ def measure(scene: str = "teapot", size: int = 512, frames: int = 120, rounds: i
                 for k, v in (("end", end), ("steady", steady), ("cpu", cpu),
                              ("ratio", steady / renders[-1])):
                     got[name][k].append(v)
-            render_cpus.append(render_cpu_ms(renderer, scenes))
-            encode_cpus.append(encode_cpu_ms(renderer, loaded, scenes, Path(tmp)))
+                # the renderer's and the encoder's CPU beside each batch run: the same load
+                render_cpus.append(render_cpu_ms(renderer, scenes))
+                encode_cpus.append(encode_cpu_ms(renderer, loaded, scenes, Path(tmp)))
     med = statistics.median
     render_fps = med(renders)
     res = {"scene": scene, "size": size, "frames": frames, "rounds": rounds, "format": fmt,
@@ -175,7 +192,9 @@ def measure(scene: str = "teapot", size: int = 512, frames: int = 120, rounds: i
         pre = "" if name == "batch" else "baseline_"
         res |= {f"{pre}batch_end_to_end_fps": med(g["end"]),
                 f"{pre}batch_steady_fps": med(g["steady"]),
-                f"{pre}batch_cpu_ms": med(g["cpu"]),
+                f"{pre}batch_cpu_ms": med(c["total"] for c in g["cpu"]),
+                f"{pre}batch_cpu_parts_ms": {k: med(c[k] for c in g["cpu"])
+                                             for k in ("render", "writers", "process")},
                 f"{pre}ratio": med(g["steady"]) / render_fps,
                 f"{pre}ratio_end_to_end": med(g["end"]) / render_fps,
                 f"{pre}round_ratios": g["ratio"]}
@@ -214,6 +233,11 @@ def main(argv=None) -> dict:
         print(f"{what}, steady: {res[f'{pre}batch_steady_fps']:.1f} frames/s written "
               f"({res[f'{pre}ratio']:.2f}x the renderer; goal >= 0.5x; by round {rounds}), "
               f"{res[f'{pre}batch_cpu_ms']:.1f} ms CPU a frame")   # nan: too few frames
+        parts = res[f"{pre}batch_cpu_parts_ms"]
+        print(f"{what}, CPU a frame by part: workers' render {parts['render']:.1f} ms "
+              f"(renderer, its PoCL threads, hand-offs), writer threads "
+              f"{parts['writers']:.1f} ms (encoding, files), batch process "
+              f"{parts['process']:.1f} ms")
         print(f"{what}, end to end (start-up included): "
               f"{res[f'{pre}batch_end_to_end_fps']:.1f} frames/s "
               f"({res[f'{pre}ratio_end_to_end']:.2f}x)")

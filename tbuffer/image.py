@@ -8,6 +8,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import sys
 import tempfile
 import threading
 from contextlib import contextmanager
@@ -41,7 +42,7 @@ EXR_ZSTD_LEVEL = 1               # libzstd level of every zstd EXR tbuffer write
 # a 1 MB last level: 27% fewer misses; callgrind: the same instructions at 8 to 64 rows).
 # 2-row strips cost 60% more at 1920 wide (per-strip overheads): the height is fixed.
 EXR_ZSTD_STRIP = 8
-PNG_COMPRESSION = 6              # zlib level (Pillow's default); 0 none .. 9 smallest
+PNG_COMPRESSION = 6              # zlib level of single PNGs (batch: 1); 0 none .. 9 smallest
 
 
 @dataclass
@@ -411,9 +412,14 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
         out = np.empty(rgb.shape, np.uint8)
         _preview_lookup_jit()(rgb.reshape(-1), start, step, out.reshape(-1))
         return out
-    bucket = (rgb.view(np.uint32) >> 16).astype(np.intp)     # take() is fastest with intp
-    out = start.take(bucket)
-    out += rgb >= step.take(bucket)
+    if sys.byteorder == "little":       # a float's top 16 bits: its high uint16, no shift
+        bucket = rgb.view(np.uint16)[..., 1::2]
+    else:
+        bucket = rgb.view(np.uint32) >> 16
+    # (uint16 indices: half the time of the shifted uint32s made intp for take(), alternating
+    # runs at 512x512)
+    out = start[bucket]
+    out += rgb >= step[bucket]
     return out
 
 
@@ -460,20 +466,23 @@ def _preview_table(stops: float) -> tuple[np.ndarray, np.ndarray] | None:
     return start, step
 
 
-def png_bytes(rgb8: np.ndarray) -> bytes:
-    """uint8 (H, W, 3) -> PNG file contents."""
-    import io
-    from PIL import Image as PILImage
-    out = io.BytesIO()
-    PILImage.fromarray(rgb8).save(out, format="PNG")
-    return out.getvalue()
+def png_bytes(rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
+    """uint8 (H, W, 3) -> the contents of an RGB8 PNG: libpng through imagecodecs, every row
+    with PNG's Up filter (the row above subtracted), zlib at `compression` (0-9). Pillow
+    tries four filters on every row (no option turns that off): 4.3 ms of CPU a 512x512
+    teapot frame at level 1 against 2.0 (alternating runs), for 10% more bytes (21.3 kB
+    against 19.2; at level 6 15.8 against 14.2). Sub costs and weighs about as much as Up;
+    libpng's own choice among all five filters costs 10 ms."""
+    import imagecodecs
+    level = check_png_compression(compression)
+    return imagecodecs.png_encode(np.ascontiguousarray(rgb8), level=level,
+                                  filter=imagecodecs.PNG.FILTER.UP)
 
 
 def write_png(path: Path, rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> None:
-    from PIL import Image as PILImage
-    level = check_png_compression(compression)
+    data = png_bytes(rgb8, compression)
     with atomic_output(path) as tmp:
-        PILImage.fromarray(rgb8).save(tmp, format="PNG", compress_level=level)
+        tmp.write_bytes(data)
 
 
 # ----------------------------------------------------------------------------- panels

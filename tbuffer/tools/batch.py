@@ -142,6 +142,18 @@ def render_frame(task: dict) -> dict:
 
 
 _writers: ThreadPoolExecutor | None = None      # a local pool worker's writer threads
+WRITER_THREAD = "batch-write"                   # their names (the OS's too, on Linux)
+
+
+def _name_os_thread() -> None:
+    """Give this thread its Python name at the OS level too (Linux: what top -H shows, and
+    /proc/PID/task/TID/comm, by which bench/batch_rate.py tells writers' CPU time from the
+    renderer's); Python 3.11 names only its own Thread objects."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        PR_SET_NAME = 15
+        name = threading.current_thread().name.encode()[:15]     # the kernel keeps 15 bytes
+        ctypes.CDLL(None).prctl(PR_SET_NAME, ctypes.c_char_p(name), 0, 0, 0)
 
 
 def render_frames(tasks: list[dict]) -> list[dict]:
@@ -154,7 +166,8 @@ def render_frames(tasks: list[dict]) -> list[dict]:
     global _writers
     writers = tasks[0]["writers"]
     if _writers is None and writers:
-        _writers = ThreadPoolExecutor(writers, thread_name_prefix="batch-write")
+        _writers = ThreadPoolExecutor(writers, thread_name_prefix=WRITER_THREAD,
+                                      initializer=_name_os_thread)
     results, writing = [], deque()
 
     def settle(result, written, task):
