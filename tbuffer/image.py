@@ -8,7 +8,6 @@ from __future__ import annotations
 import functools
 import json
 import os
-import sys
 import tempfile
 import threading
 from contextlib import contextmanager
@@ -412,15 +411,26 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
         out = np.empty(rgb.shape, np.uint8)
         _preview_lookup_jit()(rgb.reshape(-1), start, step, out.reshape(-1))
         return out
-    if sys.byteorder == "little":       # a float's top 16 bits: its high uint16, no shift
-        bucket = rgb.view(np.uint16)[..., 1::2]
-    else:
-        bucket = rgb.view(np.uint32) >> 16
-    # (uint16 indices: half the time of the shifted uint32s made intp for take(), alternating
-    # runs at 512x512)
-    out = start[bucket]
-    out += rgb >= step[bucket]
-    return out
+    flat = rgb.reshape(-1)
+    out = np.empty(flat.shape, np.uint8)
+    # in slices of PREVIEW_SLICE values through small buffers: whole-image temporaries (the
+    # buckets as intp, 6 MB at 512x512) cost a page fault per 4 kB whenever the allocator
+    # has handed their memory back: 9-13 ms a frame against 3 when it had not (alternating
+    # runs); the slices take 3-4.6 ms either way
+    n = max(1, min(PREVIEW_SLICE, flat.size))
+    bucket, threshold, up = np.empty(n, np.intp), np.empty(n, np.float32), np.empty(n, bool)
+    for a in range(0, flat.size, n):
+        b = min(a + n, flat.size)
+        m = b - a
+        np.right_shift(flat[a:b].view(np.uint32), 16, out=bucket[:m], casting="unsafe")
+        np.take(start, bucket[:m], out=out[a:b])                  # take() is fastest with intp
+        np.take(step, bucket[:m], out=threshold[:m])
+        np.greater_equal(flat[a:b], threshold[:m], out=up[:m])
+        out[a:b] += up[:m]
+    return out.reshape(rgb.shape)
+
+
+PREVIEW_SLICE = 16384            # preview_rgb8_fast's slice: its buffers ~0.2 MB, in L2
 
 
 @functools.cache
