@@ -41,7 +41,7 @@ EXR_ZSTD_LEVEL = 1               # libzstd level of every zstd EXR tbuffer write
 # a 1 MB last level: 27% fewer misses; callgrind: the same instructions at 8 to 64 rows).
 # 2-row strips cost 60% more at 1920 wide (per-strip overheads): the height is fixed.
 EXR_ZSTD_STRIP = 8
-PNG_COMPRESSION = 6              # zlib level (Pillow's default); 0 none .. 9 smallest
+PNG_COMPRESSION = 6              # zlib level of single PNGs (batch: 1); 0 none .. 9 smallest
 
 
 @dataclass
@@ -411,10 +411,26 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
         out = np.empty(rgb.shape, np.uint8)
         _preview_lookup_jit()(rgb.reshape(-1), start, step, out.reshape(-1))
         return out
-    bucket = (rgb.view(np.uint32) >> 16).astype(np.intp)     # take() is fastest with intp
-    out = start.take(bucket)
-    out += rgb >= step.take(bucket)
-    return out
+    flat = rgb.reshape(-1)
+    out = np.empty(flat.shape, np.uint8)
+    # in slices of PREVIEW_SLICE values through small buffers: whole-image temporaries (the
+    # buckets as intp, 6 MB at 512x512) cost a page fault per 4 kB whenever the allocator
+    # has handed their memory back: 9-13 ms a frame against 3 when it had not (alternating
+    # runs); the slices take 3-4.6 ms either way
+    n = max(1, min(PREVIEW_SLICE, flat.size))
+    bucket, threshold, up = np.empty(n, np.intp), np.empty(n, np.float32), np.empty(n, bool)
+    for a in range(0, flat.size, n):
+        b = min(a + n, flat.size)
+        m = b - a
+        np.right_shift(flat[a:b].view(np.uint32), 16, out=bucket[:m], casting="unsafe")
+        np.take(start, bucket[:m], out=out[a:b])                  # take() is fastest with intp
+        np.take(step, bucket[:m], out=threshold[:m])
+        np.greater_equal(flat[a:b], threshold[:m], out=up[:m])
+        out[a:b] += up[:m]
+    return out.reshape(rgb.shape)
+
+
+PREVIEW_SLICE = 16384            # preview_rgb8_fast's slice: its buffers ~0.2 MB, in L2
 
 
 @functools.cache
@@ -460,20 +476,23 @@ def _preview_table(stops: float) -> tuple[np.ndarray, np.ndarray] | None:
     return start, step
 
 
-def png_bytes(rgb8: np.ndarray) -> bytes:
-    """uint8 (H, W, 3) -> PNG file contents."""
-    import io
-    from PIL import Image as PILImage
-    out = io.BytesIO()
-    PILImage.fromarray(rgb8).save(out, format="PNG")
-    return out.getvalue()
+def png_bytes(rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
+    """uint8 (H, W, 3) -> the contents of an RGB8 PNG: libpng through imagecodecs, every row
+    with PNG's Up filter (the row above subtracted), zlib at `compression` (0-9). Pillow
+    tries four filters on every row (no option turns that off): 4.3 ms of CPU a 512x512
+    teapot frame at level 1 against 2.0 (alternating runs), for 10% more bytes (21.3 kB
+    against 19.2; at level 6 15.8 against 14.2). Sub costs and weighs about as much as Up;
+    libpng's own choice among all five filters costs 10 ms."""
+    import imagecodecs
+    level = check_png_compression(compression)
+    return imagecodecs.png_encode(np.ascontiguousarray(rgb8), level=level,
+                                  filter=imagecodecs.PNG.FILTER.UP)
 
 
 def write_png(path: Path, rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> None:
-    from PIL import Image as PILImage
-    level = check_png_compression(compression)
+    data = png_bytes(rgb8, compression)
     with atomic_output(path) as tmp:
-        PILImage.fromarray(rgb8).save(tmp, format="PNG", compress_level=level)
+        tmp.write_bytes(data)
 
 
 # ----------------------------------------------------------------------------- panels
