@@ -1,8 +1,9 @@
 /* Stage 3: binning triangles into screen tiles (host: tbuffer/pipeline/binning.py).
  *
  * count_tiles: each triangle adds one to every tile of its box that it may cover.
- * scan_tiles (one work-item) scans the counts into list offsets and cuts each tile's list
- * into chunks of at most CHUNK triangles (one raster work-group each, so crowded tiles
+ * scan_tiles (one work-item) scans the counts into list offsets (each tile's fill cursor
+ * starts there), leaves the counts zeroed for the next pass's count, and cuts each tile's
+ * list into chunks of at most CHUNK triangles (one raster work-group each, so crowded tiles
  * spread over the cores); fill_tiles then writes each triangle's index into the same
  * tiles' lists. Everything stays on the device: lists longer than the capacity are not
  * written, and the host, reading the totals at the end of the pass, grows the buffers and
@@ -134,11 +135,11 @@ typedef struct {
 } TileRun;
 
 /* Where a run goes: count_tiles adds its length to the tile's count (count != 0);
- * fill_tiles writes its triangles into the tile's list at one atomic's worth of cursor. */
+ * fill_tiles writes its triangles into the tile's list at one atomic's worth of the tile's
+ * cursor, which scan_tiles started at the list's first entry. */
 typedef struct {
     __global volatile int* count;
-    __global const int* offset;
-    __global volatile int* cursor;
+    __global volatile uint* cursor;
     __global uint* list;
     int capacity;
 } TileLists;
@@ -150,7 +151,9 @@ inline void flush_run(TileRun* run, const TileLists* lists)
     if (lists->count) {
         atomic_add(&lists->count[run->tile], run->length);
     } else {
-        long at = (long)lists->offset[run->tile] + atomic_add(&lists->cursor[run->tile], run->length);
+        /* (uint: a cursor that starts at most at INT_MAX does not wrap; lists that long
+         * overflow the capacity, and the host grows it or refuses) */
+        long at = (long)atomic_add(&lists->cursor[run->tile], (uint)run->length);
         for (int n = 0; n < run->length; ++n)
             if (at + n < lists->capacity)
                 lists->list[at + n] = run->tri[n];
@@ -277,23 +280,26 @@ __kernel void count_tiles(__global const int* candidates,
                           __global const float8* tile_table, __global const float8* block_table,
                           __global ulong* tile_masks, __global volatile int* tile_count)
 {
-    TileLists lists = {tile_count, 0, 0, 0, 0};
+    TileLists lists = {tile_count, 0, 0, 0};
     bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
               block_table, tile_masks, true, &lists);
 }
 
 /* chunks: (tile, first entry, end, 0), a tile's chunks one after another (raster takes
  * them in runs of one tile); totals: x = list entries, y = chunks; chunks beyond
- * chunk_capacity are not written. */
-__kernel void scan_tiles(__global const int* tile_count, int tiles, __global int* tile_offset,
+ * chunk_capacity are not written. Each tile's fill cursor starts at its list's first entry,
+ * and its count is left zeroed for the next pass (the host need not clear it:
+ * BinningStage.run). */
+__kernel void scan_tiles(__global int* tile_count, int tiles, __global uint* tile_cursor,
                          __global int4* chunks, int chunk_capacity, __global long* totals)
 {
     long offset = 0;
     int n_chunks = 0;
     for (int t = 0; t < tiles; ++t) {
         int count = tile_count[t];
+        tile_count[t] = 0;
         int base = (int)min(offset, (long)INT_MAX);
-        tile_offset[t] = base;
+        tile_cursor[t] = (uint)base;
         for (int start = 0; start < count; start += CHUNK, ++n_chunks)
             if (n_chunks < chunk_capacity)
                 chunks[n_chunks] = (int4)(t, base + start, base + min(start + CHUNK, count), 0);
@@ -307,11 +313,10 @@ __kernel void fill_tiles(__global const int* candidates, __global const int* clu
                          __global const int4* tile_box, __global const TriSetup* setup,
                          __global const uchar* binned, __constant const View* view,
                          __global const float8* tile_table, __global const float8* block_table,
-                         __global ulong* tile_masks, __global const int* tile_offset,
-                         __global volatile int* tile_cursor, __global uint* tile_list,
-                         int capacity)
+                         __global ulong* tile_masks, __global volatile uint* tile_cursor,
+                         __global uint* tile_list, int capacity)
 {
-    TileLists lists = {0, tile_offset, tile_cursor, tile_list, capacity};
+    TileLists lists = {0, tile_cursor, tile_list, capacity};
     bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
               block_table, tile_masks, false, &lists);
 }

@@ -11,7 +11,7 @@ import pytest
 
 import tbuffer
 from tbuffer.pipeline.binning import block_table
-from tbuffer.pipeline.constants import CLUSTER, TB_BINNED, TB_CLUSTER_BINNED, TILE_BLOCK, TILE_W
+from tbuffer.pipeline.constants import CHUNK, CLUSTER, TB_BINNED, TB_CLUSTER_BINNED, TILE_BLOCK, TILE_W
 from tbuffer.pipeline.layouts import TRI_SETUP
 
 
@@ -51,6 +51,23 @@ def binned_candidates(r, triangles):
     return slots, tri[slots]
 
 
+def tile_lists(r, n_tiles):
+    """Each tile's list of the last pass, from its chunks (tile, first entry, end): a tile's
+    chunks follow one another, each at most CHUNK entries, and its lists lie end to end."""
+    entries, n_chunks = read(r, "tile_totals", np.int64, 2)
+    chunks = read(r, "chunks", np.int32, 4 * n_chunks).reshape(-1, 4)
+    lists = read(r, "tile_list", np.uint32, entries)
+    out = [[] for _ in range(n_tiles)]
+    at = 0
+    for k, (t, first, end, _) in enumerate(chunks):
+        assert first == at and 0 < end - first <= CHUNK
+        assert k == 0 or t >= chunks[k - 1][0]
+        out[t] += lists[first:end].tolist()
+        at = end
+    assert at == entries
+    return out
+
+
 @pytest.mark.parametrize("width, height", [(512, 512), (1280, 720)])
 def test_large_boxes_go_into_the_tiles_of_the_tile_by_tile_test(renderer, width, height):
     scene = tbuffer.load_scene("bars", width=width, height=height)
@@ -80,13 +97,12 @@ def test_large_boxes_go_into_the_tiles_of_the_tile_by_tile_test(renderer, width,
                 else np.ones(1, bool))                     # one tile: the box is conservative
         for t in tiles[keep]:
             expected[t].add(int(i))
-    counts = read(renderer, "tile_count", np.int32, tiles_x * tiles_y)
-    offsets = read(renderer, "tile_offset", np.int32, tiles_x * tiles_y)
-    lists = read(renderer, "tile_list", np.uint32, int(counts.sum()))
-    assert counts.tolist() == [len(e) for e in expected]
+    got = tile_lists(renderer, tiles_x * tiles_y)
+    assert [len(g) for g in got] == [len(e) for e in expected]
     for t, e in enumerate(expected):
-        got = lists[offsets[t]:offsets[t] + counts[t]]
-        assert len(set(got.tolist())) == len(got) and set(got.tolist()) == e, t
+        assert len(set(got[t])) == len(got[t]) and set(got[t]) == e, t
+    # the scan left the counts zeroed for the next pass's triangle stage to count into
+    assert not read(renderer, "tile_count", np.int32, tiles_x * tiles_y).any()
 
 
 def test_block_table_bounds_its_tiles():

@@ -50,12 +50,15 @@ divisions = {divisions}
 
 
 def tile_counts(r, tile_height: int) -> np.ndarray:
-    """Entries of each tile's list in the last pass (cl/binning.cl count_tiles)."""
+    """Entries of each tile's list in the last pass, from its chunks (tile, first entry,
+    end) (cl/binning.cl scan_tiles)."""
     import pyopencl as cl
     n = -(-WIDTH // TILE_W) * -(-HEIGHT // tile_height)
-    counts = np.zeros(n, np.int32)
-    cl.enqueue_copy(r.queue, counts, r.buffers.get("tile_count", n * 4))
-    return counts
+    totals = np.zeros(2, np.int64)
+    cl.enqueue_copy(r.queue, totals, r.buffers.get("tile_totals", 16))
+    chunks = np.zeros((int(totals[1]), 4), np.int32)
+    cl.enqueue_copy(r.queue, chunks, r.buffers.get("chunks", chunks.nbytes))
+    return np.bincount(chunks[:, 0], weights=chunks[:, 2] - chunks[:, 1], minlength=n)
 
 
 def candidate_states(r, triangles: int) -> dict:

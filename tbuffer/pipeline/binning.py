@@ -40,7 +40,8 @@ class BinningStage:
         self.tile_height = tile_height
         self._tables = {}                       # key -> (buffer name, buffer), LRU order
         self.capacity = 1 << 16                 # tile-list entries; grows when a pass needs more
-        self._totals = np.zeros(2, np.int64)
+        self._zeroed_counts = None              # the tile counts buffer known to be zeroed
+        self.finished = None                    # the last run's last kernel event
         self.count = pipeline_kernel(programs, "count_tiles", tile_height)
         self.scan = pipeline_kernel(programs, "scan_tiles", tile_height)
         self.fill = pipeline_kernel(programs, "fill_tiles", tile_height)
@@ -97,24 +98,28 @@ class BinningStage:
         n_tiles = tiles_x * tiles_y
         table_buf, blocks_buf = self.tile_table(queue, buffers, basis, sample)
         masks_buf = candidates.tile_masks
+        # the counts start zeroed: the last pass's scan left them so (cl/binning.cl
+        # scan_tiles), and only a new buffer, or one whose last count was not scanned, is
+        # filled
         counts_buf = buffers.get("tile_count", n_tiles * 4)
-        cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, n_tiles * 4)
+        if counts_buf is not self._zeroed_counts:
+            cl.enqueue_fill_buffer(queue, counts_buf, np.int32(0), 0, counts_buf.size)
+        self._zeroed_counts = None
+        capacity = self.capacity = max(self.capacity, 4 * n_tiles)
+        chunk_capacity = n_tiles + capacity // CHUNK + 1     # enough while entries fit
+        cursor_buf = buffers.get("tile_cursor", n_tiles * 4)
+        chunks_buf = buffers.get("chunks", chunk_capacity * 16)
+        totals_buf = buffers.get("tile_totals", 16)
+        list_buf = buffers.get("tile_list", capacity * 4)
         c = candidates
         grid = list_grid(triangles)
         self.count(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
                    view_buf, table_buf, blocks_buf, masks_buf, counts_buf)
-        capacity = self.capacity = max(self.capacity, 4 * n_tiles)
-        chunk_capacity = n_tiles + capacity // CHUNK + 1     # enough while entries fit
-        offsets_buf = buffers.get("tile_offset", n_tiles * 4)
-        chunks_buf = buffers.get("chunks", chunk_capacity * 16)
-        totals_buf = buffers.get("tile_totals", 16)
-        self.scan(queue, (1,), (1,), counts_buf, np.int32(n_tiles), offsets_buf, chunks_buf,
+        self.scan(queue, (1,), (1,), counts_buf, np.int32(n_tiles), cursor_buf, chunks_buf,
                   np.int32(chunk_capacity), totals_buf)
-        cursor_buf = buffers.get("tile_cursor", n_tiles * 4)
-        cl.enqueue_fill_buffer(queue, cursor_buf, np.int32(0), 0, n_tiles * 4)
-        list_buf = buffers.get("tile_list", capacity * 4)
-        self.fill(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
-                  view_buf, table_buf, blocks_buf, masks_buf, offsets_buf, cursor_buf, list_buf,
+        self._zeroed_counts = counts_buf           # (scan_tiles zeroes what it read)
+        self.finished = self.fill(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
+                  view_buf, table_buf, blocks_buf, masks_buf, cursor_buf, list_buf,
                   np.int32(capacity))
         self._totals_buf = totals_buf
         return chunks_buf, totals_buf, list_buf, capacity
