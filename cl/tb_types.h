@@ -14,6 +14,9 @@ typedef struct {
                                * through the point `sample` of pixel (x, y) */
     float4 forward, right, up;/* orthonormal camera axes */
     float4 x_from;            /* xyz: camera position, w: imaging time t_from */
+    float4 x_from_lo;         /* x_from - (float)x_from: with x_from, the event as float-float
+                               * (beside x_from: a frame's new imaging event is one 32-byte
+                               * upload, DeviceBuffers.upload_rows) */
     float tan_half_fov_x;     /* tan(fov/2) * aspect */
     float tan_half_fov_y;     /* tan(fov/2) */
     float c;                  /* speed of light (scene units per time unit) */
@@ -24,7 +27,6 @@ typedef struct {
     int lights, frames;       /* LightData and FrameView entries */
     int shading;              /* 0: flat (unlit object colour), 1: lambert */
     int triangles;            /* triangles of the scene */
-    float4 x_from_lo;         /* x_from - (float)x_from: with x_from, the event as float-float */
     float4 sample;            /* xy: where in its pixel p(x, y) points ((0, 0): the pixel's
                                * top-left corner, (0.5, 0.5): its centre; render.spp passes
                                * shift the grid, tbuffer.camera.subpixel_offsets), zw unused */
@@ -33,10 +35,11 @@ typedef struct {
 /* One inertial frame S' seen from the imaging event. */
 typedef struct {
     float4 x_from;            /* xyz: x'_from, w: t'_from (the imaging event in S') */
+    float4 x_from_lo;         /* low parts of x_from (float-float, for tb_precise.h; beside
+                               * x_from: what changes with the imaging event, 32 bytes) */
     float4 a0, a1, a2;        /* rows of A = I + (gamma - 1) b b^T, b = beta / |beta| */
     float4 gbeta;             /* xyz: gamma * beta, w: gamma */
     float4 bhat;              /* xyz: b (zero at rest), w: |beta|, or -1: frame left out */
-    float4 x_from_lo;         /* low parts of x_from (float-float, for tb_precise.h) */
     float4 beta_hi, beta_lo;  /* beta as float-float */
     float4 offset;            /* M (origin, origin_time): the frame's origin event under the
                                * linear boost; rest coordinates are M e - offset (docs/scenes.md) */

@@ -758,10 +758,17 @@ def test_setup_rows_go_up_only_when_they_change(renderer, tmp_path, monkeypatch)
     and a reallocated buffer upload them, and every frame is the image of a renderer of its
     own."""
     import tbuffer
-    sent = []
-    upload = renderer.buffers.upload
-    monkeypatch.setattr(renderer.buffers, "upload",
-                        lambda q, name, a: sent.append(name) or upload(q, name, a))
+    sent, sent_bytes = [], {}
+    b = renderer.buffers
+    upload, fill = b.upload, b._fill_bytes
+    monkeypatch.setattr(b, "upload", lambda q, name, a: sent.append(name) or upload(q, name, a))
+
+    def fill_bytes(q, buf, data, start, end):     # (a changed record's lines only)
+        for name in (n for n, held in b._buffers.items() if held is buf):
+            sent.append(name)
+            sent_bytes[name] = sent_bytes.get(name, 0) + end - start
+        return fill(q, buf, data, start, end)
+    monkeypatch.setattr(b, "_fill_bytes", fill_bytes)
     scene = tbuffer.load_scene("teapot", width=48, height=40, beta=(0.9, 0, 0))
     moved = tbuffer.load_scene("teapot", width=48, height=40, beta=(0.9, 0, 0))
     moved.camera.time += 0.5
@@ -772,12 +779,14 @@ def test_setup_rows_go_up_only_when_they_change(renderer, tmp_path, monkeypatch)
     for s, uploads in ((scene, set()), (scene, set()), (moved, {"tbuffer_view", "tbuffer_frames"}),
                        (moved, set()), (scene, {"tbuffer_view", "tbuffer_frames"})):
         sent.clear()
+        sent_bytes.clear()
         img = renderer.render(s)
         assert set(sent) & rows == uploads
+        if uploads:        # another imaging time: the View's event lines alone (cl/tb_types.h)
+            assert sent_bytes["tbuffer_view"] <= 32
         for channel in ("prim_id", "t", "rgb"):
             np.testing.assert_array_equal(getattr(img, channel), getattr(expected[id(s)], channel))
     # a buffer reallocated (larger) is filled again, even with the same bytes
-    b = renderer.buffers
     first = b.get("lights", 16)
     b.get("lights", first.size * 2)
     sent.clear()

@@ -42,6 +42,9 @@ class DeviceBuffers:
 
     def get(self, name: str, nbytes: int):
         """A buffer of at least nbytes (>= 16), reused while it is large enough."""
+        buf = self._buffers.get(name)
+        if buf is not None and self._sizes[name] >= nbytes:  # (a frame asks ~20 times)
+            return buf
         nbytes = max(int(nbytes), 16)
         if self._sizes.get(name, 0) < nbytes:
             if nbytes > self.device.max_mem_alloc_size:
@@ -71,14 +74,9 @@ class DeviceBuffers:
         ~60 us for a write command however small (a round trip to its worker thread), ~7 us
         for a fill, which copies its pattern (at most 128 bytes) into the command."""
         if 0 < array.nbytes <= FILL_UPLOAD_BYTES:
-            data = np.ascontiguousarray(array).view(np.uint8).ravel()
-            buf = self.get(name, -(-data.nbytes // 128) * 128)
-            for at in range(0, data.nbytes, 128):
-                chunk = data[at:at + 128]
-                size = 1 << (len(chunk) - 1).bit_length()    # a power of two, as fills need
-                pattern = np.zeros(size, np.uint8)
-                pattern[:len(chunk)] = chunk
-                self._cl.enqueue_fill_buffer(queue, buf, pattern, at, size)
+            data = np.ascontiguousarray(array).tobytes()
+            buf = self.get(name, -(-len(data) // 128) * 128)
+            self._fill_bytes(queue, buf, data, 0, len(data))
             return buf
         small = array.nbytes <= 1 << 20
         array = np.array(array, order="C", copy=True) if small else np.ascontiguousarray(array)
@@ -87,15 +85,43 @@ class DeviceBuffers:
             self._cl.enqueue_copy(queue, buf, array, is_blocking=not small)
         return buf
 
+    def _fill_bytes(self, queue, buf, data: bytes, start: int, end: int) -> None:
+        """data[start:end] into buf at the same offsets, as fills of at most 128 bytes (a
+        fill's pattern is a power of two long, its offset a multiple of it): start a
+        multiple of 16, the bytes past the data's end in the last one zeros."""
+        at = start
+        while at < end:
+            size = 128
+            while at % size or at + size // 2 >= end and size > 16:
+                size //= 2
+            chunk = data[at:at + size]
+            if len(chunk) < size:
+                chunk += bytes(size - len(chunk))
+            self._cl.enqueue_fill_buffer(queue, buf, np.frombuffer(chunk, np.uint8), at, size)
+            at += size
+
     def upload_rows(self, queue, name: str, array: np.ndarray):
         """upload for a frame's setup rows, which no kernel writes (View, FrameView,
         LightData): skipped while the buffer still holds these very bytes (a still camera
-        and scene: each upload is a few PoCL commands, ~0.1 ms of the host's frame)."""
+        and scene: each upload is a few PoCL commands, ~0.1 ms of the host's frame), and
+        where only some 16-byte lines differ from the bytes it holds (a new imaging event:
+        cl/tb_types.h keeps each record's event in 32 bytes), only their runs go up."""
         data = np.ascontiguousarray(array).tobytes()
         last = self._rows.get(name)
         buf = self._buffers.get(name)
-        if last is not None and last[0] is buf and last[1] == data:
-            return buf
+        if last is not None and last[0] is buf:
+            if last[1] == data:
+                return buf
+            if len(last[1]) == len(data) and len(data) <= FILL_UPLOAD_BYTES:
+                lines = [i for i in range(0, len(data), 16) if data[i:i + 16] != last[1][i:i + 16]]
+                run_start = lines[0]
+                for i, line in enumerate(lines):
+                    if i + 1 == len(lines) or lines[i + 1] != line + 16:
+                        self._fill_bytes(queue, buf, data, run_start, line + 16)
+                        if i + 1 < len(lines):
+                            run_start = lines[i + 1]
+                self._rows[name] = (buf, data)
+                return buf
         buf = self.upload(queue, name, array)
         self._rows[name] = (buf, data)
         return buf

@@ -48,7 +48,7 @@ def ordered_args(file: str, kernel: str, **named) -> list:
     """The values of `named` in the order of kernel's parameters in cl/<file>; every
     parameter must be named once, and nothing else."""
     parameters = kernel_parameters(file, kernel)
-    if len(named) != len(parameters) or any(p not in named for p in parameters):
+    if len(named) != len(parameters) or named.keys() != set(parameters):
         missing = [p for p in parameters if p not in named]
         unknown = [k for k in named if k not in parameters]
         raise KernelArgumentError(f"cl/{file} {kernel}: arguments not passed: {missing}; "

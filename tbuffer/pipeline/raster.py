@@ -21,6 +21,7 @@ class RasterStage:
     def __init__(self, programs, tile_height: int):
         self.tile_height = tile_height
         self._cleared = {}                      # Time-Buffer name -> buffer known to be 0
+        self.finished = None                    # the last run's kernel event
         self.kernel = pipeline_kernel(programs, "raster_tiles", tile_height)
         self.fragments_kernel = pipeline_kernel(programs, "raster_fragments", tile_height)
 
@@ -42,8 +43,8 @@ class RasterStage:
         """Rasterizes every chunk of `bins` (BinningStage.run's buffers and list capacity,
         plus the triangle setup) into `tbuf`."""
         chunks_buf, totals_buf, list_buf, capacity, setup_buf = bins
-        self.kernel(queue, (RASTER_SHARES,), (1,), chunks_buf, totals_buf, np.int32(capacity),
-                    list_buf, setup_buf, view_buf, tbuf)
+        self.finished = self.kernel(queue, (RASTER_SHARES,), (1,), chunks_buf, totals_buf,
+                                    np.int32(capacity), list_buf, setup_buf, view_buf, tbuf)
         return tbuf
 
     def _groups(self, pixels: int) -> int:

@@ -42,11 +42,34 @@ from .triangles import TriangleStage
 class VisibilityPass:
     """What one visibility pass left on the device: its View and FrameView buffers, its
     tile bins (chunks, totals, tile lists, list capacity, triangle setup; None without
-    triangles), and a marker event at the end of binning."""
+    triangles), and an event at the end of binning."""
     view: object
     frames: object
     bins: tuple
     binned: object
+
+
+class _ClusterEvent:
+    """What the cluster stage of a visibility pass depends on (the view's name, its FrameView
+    rows, its View rows but for the pixel grid's place and the lights, back-face culling,
+    the geometry), kept as the rows themselves (not changed once packed) and compared only
+    when another pass of the same render asks (render.spp: most frames have one pass)."""
+
+    def __init__(self, name, frame_rows, view_rows, cull_back, geometry_key):
+        self.fixed = (name, cull_back, geometry_key)
+        self.frame_rows, self.view_rows = frame_rows, view_rows
+        self._key = None
+
+    def key(self) -> tuple:
+        if self._key is None:
+            grid_free = self.view_rows.copy()
+            grid_free["p00"], grid_free["sample"] = 0.0, 0.0
+            grid_free["lights"] = 0        # nor on the lights (the channels' pass has none)
+            self._key = (self.fixed, self.frame_rows.tobytes(), grid_free.tobytes())
+        return self._key
+
+    def same(self, other: "_ClusterEvent") -> bool:
+        return self.fixed == other.fixed and self.key() == other.key()
 
 
 # What a scene refused by the T-Buffer's numeric-range check can do (checks.check_frame_range)
@@ -417,16 +440,13 @@ class Renderer:
         # The cluster stage depends on the imaging event and the camera axes, not
         # on where the pixel grid lies: a pass at another sub-pixel position of the same view
         # in the same render (no other pass since) reuses its output, which stays in its
-        # device buffer.
-        grid_free = view_rows.copy()
-        grid_free["p00"], grid_free["sample"] = 0.0, 0.0
-        grid_free["lights"] = 0              # nor on the lights (the channels' pass has none)
-        event = (name, frame_rows.tobytes(), grid_free.tobytes(), cull_back, self.geometry_key)
+        # device buffer. (Its inputs are kept, and compared only when a later pass comes.)
+        event = _ClusterEvent(name, frame_rows, view_rows, cull_back, self.geometry_key)
         while True:
             tbuf = self.raster.clear(q, b, pixels, name)
             bins = None
             if triangles:
-                if event != self._cluster_event:
+                if self._cluster_event is None or not event.same(self._cluster_event):
                     visible = self.clusters.run(q, b, self._geometry_buffers, view_buf,
                                                 frames_buf, cull_back)
                     self._cluster_event, self._cluster_visible = event, visible
@@ -436,7 +456,9 @@ class Renderer:
                 bins = (*self.binning.run(q, b, candidates, view_buf, basis, triangles,
                                           view_rows[0]["sample"][:2]),
                         candidates.setup)
-            binned = VisibilityPass(view_buf, frames_buf, bins, cl_marker(q))
+            # (binning's last kernel ends the stage: no marker where it ran)
+            binned = VisibilityPass(view_buf, frames_buf, bins,
+                                    self.binning.finished if bins is not None else cl_marker(q))
             if bins is not None:
                 self.raster.run(q, tbuf, bins, view_buf, pixels)
             if not check or not bins or not self.binning.overflowed(q):
@@ -475,7 +497,9 @@ class Renderer:
                                                                tbuf, W * H, slots)
             fragments = (fragments_buf, slots)
             info["fragments_dropped"] = dropped
-        rastered = cl_marker(q)
+        # (raster's kernel ends the stage where it is the last: no marker)
+        rastered = (cl_marker(q) if p.translucent_count else
+                    self.raster.finished if binned.bins is not None else binned.binned)
         if shadows:
             sh = self.shadows
             if self._eps_key != self.geometry_key:
