@@ -43,19 +43,51 @@ RAPIDITY_STEP = 0.125                            # ln D ranges are rounded up to
 # ----------------------------------------------------------------------------- colorimetry
 
 @lru_cache(maxsize=1)
+def colour_version() -> str:
+    """colour-science's version, read without importing it: `import colour` costs ~2
+    CPU-seconds (it loads matplotlib for colour.plotting), so its data this package uses
+    are kept on disk under this version (colour_data, lights.blackbody_rgb)."""
+    from importlib.metadata import version
+    return version("colour-science")
+
+
+def colour_data(name: str, compute) -> np.ndarray:
+    """The float64 array compute() gives from colour-science, kept in colour_data.json in
+    tbuffer's cache folder (tbuffer/cache.py) exactly (float.hex) under colour-science's
+    and numpy's versions: a later process gets the same bits without importing colour."""
+    from .cache import JsonStore
+    store = JsonStore("colour_data")
+    key = f"{colour_version()} {np.__version__} {name}"
+    hit = store.get(key)
+    if isinstance(hit, dict):
+        try:
+            return np.array([float.fromhex(h) for h in hit["values"]],
+                            np.float64).reshape(hit["shape"])
+        except (KeyError, TypeError, ValueError):
+            pass                                   # a damaged entry: computed again
+    values = np.asarray(compute(), np.float64)
+    store.put(key, {"shape": list(values.shape),
+                    "values": [float(v).hex() for v in values.ravel()]})
+    return values
+
+
+@lru_cache(maxsize=1)
 def cmfs() -> np.ndarray:
     """(N, 3) float64 CIE 1931 2-degree colour matching functions at WAVELENGTHS."""
-    import colour
-    shape = colour.SpectralShape(WAVELENGTHS[0], WAVELENGTHS[-1], 1)
-    c = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(shape)
-    return np.asarray(c.values, np.float64)
+    def compute():
+        import colour
+        shape = colour.SpectralShape(WAVELENGTHS[0], WAVELENGTHS[-1], 1)
+        return colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(shape).values
+    return colour_data("cmfs CIE 1931 2 Degree 360-780 nm", compute)
 
 
 @lru_cache(maxsize=1)
 def xyz_to_rgb_matrix() -> np.ndarray:
     """(3, 3) XYZ -> linear Rec.709 (colour-science's sRGB matrix, as in lights.blackbody_rgb)."""
-    import colour
-    return np.asarray(colour.RGB_COLOURSPACES["sRGB"].matrix_XYZ_to_RGB, np.float64)
+    def compute():
+        import colour
+        return colour.RGB_COLOURSPACES["sRGB"].matrix_XYZ_to_RGB
+    return colour_data("sRGB matrix_XYZ_to_RGB", compute)
 
 
 def rgb_to_xyz(rgb) -> np.ndarray:
@@ -281,10 +313,9 @@ def _fit_store():
     once a process: a scene's colours are looked up without reading the file each)."""
     import hashlib
     from pathlib import Path
-    import colour
     from .cache import JsonStore
     digest = hashlib.sha256(Path(__file__).read_bytes())
-    digest.update(f"{colour.__version__} {np.__version__}".encode())
+    digest.update(f"{colour_version()} {np.__version__}".encode())
     store = JsonStore("reflectances")
     return store, digest.hexdigest()[:12], store.load()
 

@@ -7,7 +7,6 @@ colour-science and the tables against direct integration.
 """
 import math
 
-import colour
 import numpy as np
 import pytest
 
@@ -21,7 +20,20 @@ from conftest import run_main, scene_from_toml
 
 pytestmark = pytest.mark.filterwarnings("ignore:Aligning")     # colour-science's notices
 trapezoid = getattr(np, "trapezoid", None) or np.trapz
-SHAPE = colour.SpectralShape(360, 780, 1)
+# The tests that compare with colour-science share one xdist worker: its import costs ~2
+# CPU-seconds a process (matplotlib, for colour.plotting), and tbuffer itself no longer
+# imports it once its data are in the cache folder (spectral.colour_data).
+COLOUR_SCIENCE = pytest.mark.xdist_group("colour_science")
+
+
+def cs():
+    """colour-science, imported by the tests that use it (not at collection)."""
+    import colour
+    return colour
+
+
+def shape_360_780():
+    return cs().SpectralShape(360, 780, 1)
 
 
 def xy_of_xyz(xyz) -> np.ndarray:
@@ -32,12 +44,12 @@ def xy_of_xyz(xyz) -> np.ndarray:
 
 def blackbody_xy(kelvin: float) -> np.ndarray:
     """colour-science's chromaticity of a Planck radiator (default CIE 1931 2-degree CMFs)."""
-    return colour.XYZ_to_xy(colour.sd_to_XYZ(colour.sd_blackbody(kelvin, SHAPE)))
+    return cs().XYZ_to_xy(cs().sd_to_XYZ(cs().sd_blackbody(kelvin, shape_360_780())))
 
 
 def blackbody_luminance(kelvin: float) -> float:
     """Unnormalised Y of Planck's law at `kelvin` (colour-science's units; ratios only)."""
-    return float(colour.sd_to_XYZ(colour.sd_blackbody(kelvin, SHAPE), k=1.0)[1])
+    return float(cs().sd_to_XYZ(cs().sd_blackbody(kelvin, shape_360_780()), k=1.0)[1])
 
 
 def pixel_xyz(img) -> np.ndarray:
@@ -55,6 +67,7 @@ def sample_pixels(mask: np.ndarray, n: int = 12) -> list:
 
 # ----------------------------------------------------------------------------- spectral.py
 
+@COLOUR_SCIENCE
 def test_planck_matches_colour_science_inside_and_far_outside_the_visible():
     from colour.colorimetry.blackbody import planck_law
     lam = np.array([20.0, 100.0, 360.0, 555.0, 780.0, 3000.0, 20000.0])
@@ -67,6 +80,7 @@ def test_planck_matches_colour_science_inside_and_far_outside_the_visible():
     assert np.isfinite(sp.log_planck(1.0, 1000.0)) and sp.log_planck(1.0, 1000.0) < -1e4
 
 
+@COLOUR_SCIENCE
 def test_blackbody_colour_matches_colour_science_and_light_rgb():
     for kelvin in (1500.0, 3000.0, 6504.0, 20000.0):
         xyz = sp.Spectrum(kelvin=kelvin).xyz()
@@ -85,20 +99,22 @@ def test_shifted_planck_is_planck_at_d_times_t():
         assert total == pytest.approx(d ** 4, rel=1e-4)
 
 
+@COLOUR_SCIENCE
 def test_sigmoid_polynomial_matches_colour_science_jakob_2019():
     from colour.recovery import sd_Jakob2019
     c = (-9e-05, 8.5e-02, -20.0)
-    ref = sd_Jakob2019(c, SHAPE)
+    ref = sd_Jakob2019(c, shape_360_780())
     np.testing.assert_allclose(sp.sigmoid_polynomial(c, ref.wavelengths), ref.values, rtol=1e-12)
     far = sp.sigmoid_polynomial(c, np.array([5.0, 50.0, 5000.0, 50000.0]))
     assert np.all(far > 0) and np.all(far < 1) and np.all(np.isfinite(np.log(far)))
 
 
+@COLOUR_SCIENCE
 def test_white_is_rec709_white_and_reflectances_round_trip():
     white = sp.white()
     np.testing.assert_allclose(sp.rgb_of(white.at(sp.WAVELENGTHS)), 1.0, atol=1e-12)
     np.testing.assert_allclose(xy_of_xyz(white.xyz()),
-                               colour.RGB_COLOURSPACES["sRGB"].whitepoint, atol=1e-4)
+                               cs().RGB_COLOURSPACES["sRGB"].whitepoint, atol=1e-4)
     for rgb in [(0.85, 0.75, 0.55), (0.8, 0.3, 0.3), (0.1, 0.9, 0.2), (0.3, 0.3, 0.8)]:
         coefficients, err = sp.reflectance(rgb)
         assert err < 1e-9
@@ -108,9 +124,9 @@ def test_white_is_rec709_white_and_reflectances_round_trip():
         far = sp.sigmoid_polynomial(coefficients, np.geomspace(20.0, 20000.0, 50))
         assert np.all((far > 0) & (far < 1))
         # Close to colour-science's own Jakob 2019 recovery under the same illuminant.
-        sd_white = colour.SpectralDistribution(dict(zip(sp.WAVELENGTHS, white.at(sp.WAVELENGTHS))))
-        cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(SHAPE)
-        ref = colour.XYZ_to_sd(sp.rgb_to_xyz(rgb) / white.xyz()[1], method="Jakob 2019",
+        sd_white = cs().SpectralDistribution(dict(zip(sp.WAVELENGTHS, white.at(sp.WAVELENGTHS))))
+        cmfs = cs().MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(shape_360_780())
+        ref = cs().XYZ_to_sd(sp.rgb_to_xyz(rgb) / white.xyz()[1], method="Jakob 2019",
                                cmfs=cmfs, illuminant=sd_white)
         assert np.abs(ref.values - rho).max() < 0.02
     assert sp.reflectance((0.8, 0.8, 0.8))[0][:2] == (0.0, 0.0)       # grey: a constant
@@ -214,6 +230,7 @@ def light_doppler(scene, img) -> np.ndarray:
     return dt_p / dt_l
 
 
+@COLOUR_SCIENCE
 @pytest.mark.parametrize("bx, bz", [(0.0, 0.6), (0.0, -0.6), (0.7, 0.0)])
 def test_grey_surface_under_blackbody_at_rest_with_it_looks_like_blackbody_at_d_t(
         renderer, tmp_path, save_on_failure, bx, bz):
@@ -242,6 +259,7 @@ def test_grey_surface_under_blackbody_at_rest_with_it_looks_like_blackbody_at_d_
         assert xyz_shift[i, j, 1] / xyz_rest[i, j, 1] == pytest.approx(1.0, rel=1e-4)
 
 
+@COLOUR_SCIENCE
 @pytest.mark.parametrize("plane_frame, light_frame, bx, lx", [
     ("camera", "lamp", 0.0, 0.7),        # surface at rest, lamp flying past: D = 1, D_L != 1
     ("ship", "camera", 0.6, 0.0),        # surface flying, lamp at rest in S: both shifts
@@ -457,6 +475,7 @@ intensity = 10.0
 """
 
 
+@COLOUR_SCIENCE
 @pytest.mark.parametrize("beta", [0.5, -0.3])
 def test_ray_tracer_mirror_moving_along_its_normal_doubles_the_doppler_shift(tracer, tmp_path,
                                                                             beta):
@@ -513,3 +532,43 @@ def test_reflectance_fits_are_kept_on_disk_bit_for_bit(tmp_path, monkeypatch):
     finally:
         spectral._fit_store.cache_clear()
         spectral.reflectance.cache_clear()
+
+
+@COLOUR_SCIENCE
+def test_colour_science_data_are_kept_on_disk_bit_for_bit(tmp_path, monkeypatch):
+    """cmfs(), the sRGB matrix and blackbody_rgb are colour-science's values bit for bit,
+    stored exactly (float.hex) in the cache folder; a later process (here: the in-memory
+    caches cleared) reads them without colour-science, and a damaged entry is computed
+    again."""
+    from tbuffer import lights, spectral
+    from tbuffer.cache import CACHE_ENV, JsonStore
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    cached = (spectral.cmfs, spectral.xyz_to_rgb_matrix, lights.blackbody_rgb)
+
+    def values():
+        for f in cached:
+            f.cache_clear()
+        return [spectral.cmfs(), spectral.xyz_to_rgb_matrix(), lights.blackbody_rgb(3000.0)]
+    try:
+        first = values()
+        cmfs = cs().MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy()
+        expected = [cmfs.align(shape_360_780()).values,
+                    cs().RGB_COLOURSPACES["sRGB"].matrix_XYZ_to_RGB]
+        for got, want in zip(first, expected):
+            assert got.dtype == np.float64 and np.array_equal(got, want)
+        assert (tmp_path / "colour_data.json").exists()
+
+        def no_compute(name, compute):
+            raise AssertionError(f"{name} computed again")
+        real = spectral.colour_data
+        monkeypatch.setattr(spectral, "colour_data", lambda name, compute: real(
+            name, lambda: no_compute(name, compute)))
+        for a, b in zip(values(), first):
+            assert a.tobytes() == b.tobytes()
+        store = JsonStore("colour_data")
+        store.update({k: {"shape": [3], "values": ["junk"]} for k in store.load()})
+        with pytest.raises(AssertionError, match="computed again"):
+            values()
+    finally:
+        for f in cached:
+            f.cache_clear()
