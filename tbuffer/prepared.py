@@ -168,14 +168,14 @@ class SceneCache:
         return self.extents[1]
 
     def tables_of(self, scene: Scene, extra_colors):
-        from .spectral import build_doppler_tables, doppler_tables_key
+        from .spectral import cached_doppler_tables, doppler_tables_key
         key = doppler_tables_key(scene, extra_colors)
         tables = self.doppler_tables.pop(key, None)
         if tables is None:
             tables = _LIVE_TABLES.get(key)
         if tables is None:
             t0 = _time.perf_counter()
-            tables = _LIVE_TABLES[key] = build_doppler_tables(scene, extra_colors=extra_colors)
+            tables = _LIVE_TABLES[key] = cached_doppler_tables(scene, extra_colors)
             tables.info["build_seconds"] = _time.perf_counter() - t0
             self.builds["doppler_tables"] += 1
         self.doppler_tables[key] = tables

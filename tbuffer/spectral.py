@@ -566,6 +566,60 @@ def build_doppler_tables(scene, nodes1: int = TABLE1_NODES, nodes2: int = TABLE2
               "reflectance_fit_error": fit_error})
 
 
+TABLES_ON_DISK_BYTES = 512 * 2**20       # the Doppler table sets kept on disk, all together
+
+
+def cached_doppler_tables(scene, extra_colors=None) -> DopplerTables:
+    """build_doppler_tables(scene, extra_colors=extra_colors), kept on disk (doppler_tables/
+    in tbuffer's cache folder, tbuffer/cache.py) exactly, under doppler_tables_key, this
+    module's source and the versions of colour-science and numpy (as the reflectance
+    fits): a set takes 0.1-2 s to build, and a later process loads the same bits. Past
+    TABLES_ON_DISK_BYTES the least recently used sets are dropped; a file that cannot be
+    read is built again, one that cannot be written is no cache."""
+    import hashlib
+    import json
+    import os
+    import tempfile
+    from .cache import cache_dir
+    _, version, _ = _fit_store()
+    name = hashlib.sha256(repr((version, doppler_tables_key(scene, extra_colors)))
+                          .encode()).hexdigest()[:32]
+    folder = cache_dir() / "doppler_tables"
+    path = folder / f"{name}.npz"
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            tables = DopplerTables(
+                table1d=f["table1d"], table2d=f["table2d"],
+                material_of_object=f["material_of_object"], light_rows=f["light_rows"],
+                n_spectra=int(f["n_spectra"]), n1=int(f["n1"]), n2=int(f["n2"]),
+                u_max=float(f["u_max"]), v_max=float(f["v_max"]),
+                info=json.loads(str(f["info"])), material_of_extra=f["material_of_extra"])
+        os.utime(path)                             # (recently used)
+        return tables
+    except Exception:                              # missing or damaged: built again
+        pass
+    tables = build_doppler_tables(scene, extra_colors=extra_colors)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".part", dir=folder)
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, table1d=tables.table1d, table2d=tables.table2d,
+                     material_of_object=tables.material_of_object, light_rows=tables.light_rows,
+                     n_spectra=tables.n_spectra, n1=tables.n1, n2=tables.n2,
+                     u_max=np.float64(tables.u_max), v_max=np.float64(tables.v_max),
+                     info=json.dumps(tables.info), material_of_extra=tables.material_of_extra)
+        os.replace(tmp, path)
+        kept = sorted(folder.glob("*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+        total = 0
+        for p in kept[1:]:                          # (the newest is kept)
+            total += p.stat().st_size
+            if total + kept[0].stat().st_size > TABLES_ON_DISK_BYTES:
+                p.unlink(missing_ok=True)
+    except OSError:
+        pass
+    return tables
+
+
 # ----------------------------------------------------------------------------- direct
 
 DIRECT_BLOCK = 4096      # hits integrated at a time by doppler_rgb_direct (memory bound)

@@ -20,6 +20,8 @@ def python_copies(source: str, names: set[str]) -> list[str]:
     """Where `source` gives one of `names` a number by hand: `NAME = 16`, `A, B = 1, 2`,
     or a keyword NAME=16 (a -D option to a kernel build)."""
     found = []
+    if not re.search(r"\b(%s)\b" % "|".join(map(re.escape, names)), source):
+        return found                    # (no name in it: nothing to parse)
 
     def is_number(node) -> bool:
         return (isinstance(node, ast.Constant) and isinstance(node.value, (int, float))

@@ -141,6 +141,19 @@ def assert_same_bits(a, b):
 POINT_LISTS = [None, (3, 2, 3)]
 
 
+# Each scene's draw paths image, the reference of its 6 cases below (rendered once: the
+# cases share one xdist worker)
+DRAWN: dict = {}
+
+
+def drawn_image(gl, name, beta):
+    if (name, beta) not in DRAWN:
+        scene = tbuffer.load_scene(name, width=160, height=120, beta=beta)
+        DRAWN[name, beta] = draw_paths(gl).render(scene)
+    return DRAWN[name, beta]
+
+
+@pytest.mark.xdist_group("compacted_point_path")
 @pytest.mark.parametrize("trim", [None, 0, 1024], ids=["trimmed", "untrimmed", "all trimmed"])
 @pytest.mark.parametrize("tiles", POINT_LISTS, ids=["default", "tiny tiles"])
 @pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("bars", (0.9, 0.0, 0.0)),
@@ -160,7 +173,7 @@ def test_the_compacted_point_path_gives_the_draw_paths_image(gl, name, beta, til
         compacted.trim_pixels = trim
     img = compacted.render(scene)
     assert img.info["visibility_path"] == "compacted"
-    assert_same_bits(img, draw_paths(gl).render(scene))
+    assert_same_bits(img, drawn_image(gl, name, beta))
     assert img.covered.mean() > 0.01
 
 

@@ -572,3 +572,45 @@ def test_colour_science_data_are_kept_on_disk_bit_for_bit(tmp_path, monkeypatch)
     finally:
         for f in cached:
             f.cache_clear()
+
+
+def test_doppler_tables_are_kept_on_disk_bit_for_bit(tmp_path, monkeypatch):
+    """The renderers' Doppler tables (spectral.cached_doppler_tables) are
+    build_doppler_tables' bit for bit; a later process reads the same bits without
+    building, a change of the tables' key (a colour) builds, a damaged file is built again,
+    and past TABLES_ON_DISK_BYTES the least recently used sets go."""
+    import dataclasses
+    from tbuffer import spectral
+    from tbuffer.cache import CACHE_ENV
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    scene = tbuffer.load_scene("spheres")        # 3 colours, a light in another frame
+    built = sp.build_doppler_tables(scene, extra_colors=[[0.2, 0.4, 0.6]])
+
+    def assert_same(a, b):
+        for f in dataclasses.fields(sp.DopplerTables):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            if isinstance(x, np.ndarray):
+                assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+            else:
+                assert type(x) is type(y) and x == y, f.name
+    assert_same(sp.cached_doppler_tables(scene, [[0.2, 0.4, 0.6]]), built)
+    files = list((tmp_path / "doppler_tables").glob("*.npz"))
+    assert len(files) == 1
+
+    def no_build(*args, **kwargs):
+        raise AssertionError("built again")
+    real_build = spectral.build_doppler_tables
+    monkeypatch.setattr(spectral, "build_doppler_tables", no_build)
+    assert_same(sp.cached_doppler_tables(scene, [[0.2, 0.4, 0.6]]), built)
+    with pytest.raises(AssertionError, match="built again"):
+        sp.cached_doppler_tables(scene, [[0.2, 0.4, 0.7]])
+    files[0].write_bytes(files[0].read_bytes()[:100])
+    with pytest.raises(AssertionError, match="built again"):
+        sp.cached_doppler_tables(scene, [[0.2, 0.4, 0.6]])
+    monkeypatch.setattr(spectral, "build_doppler_tables", real_build)
+    assert_same(sp.cached_doppler_tables(scene, [[0.2, 0.4, 0.6]]), built)
+    monkeypatch.setattr(spectral, "TABLES_ON_DISK_BYTES", files[0].stat().st_size)
+    other = sp.cached_doppler_tables(scene)
+    assert [p.name for p in (tmp_path / "doppler_tables").glob("*.npz")] != [files[0].name]
+    assert len(list((tmp_path / "doppler_tables").glob("*.npz"))) == 1
+    assert_same(sp.cached_doppler_tables(scene), other)
