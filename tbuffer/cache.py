@@ -1,5 +1,7 @@
 """tbuffer's cache folder: small JSON stores of results that are slow to compute and never
-change for the same inputs (device probes, fitted reflectance spectra).
+change for the same inputs (device probes, fitted reflectance spectra, colour-science's
+data: spectral.colour_data), and the Doppler tables (doppler_tables/*.npz:
+spectral.cached_doppler_tables).
 
 The folder is $TBUFFER_CACHE_DIR, else $XDG_CACHE_HOME/tbuffer, else ~/.cache/tbuffer. A
 store that cannot be read or written is no cache, never an error; a write goes to a

@@ -580,6 +580,8 @@ def cached_doppler_tables(scene, extra_colors=None) -> DopplerTables:
     import json
     import os
     import tempfile
+    import zipfile
+    from pathlib import Path
     from .cache import cache_dir
     _, version, _ = _fit_store()
     name = hashlib.sha256(repr((version, doppler_tables_key(scene, extra_colors)))
@@ -596,9 +598,10 @@ def cached_doppler_tables(scene, extra_colors=None) -> DopplerTables:
                 info=json.loads(str(f["info"])), material_of_extra=f["material_of_extra"])
         os.utime(path)                             # (recently used)
         return tables
-    except Exception:                              # missing or damaged: built again
-        pass
+    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile):
+        pass                                       # missing or damaged: built again
     tables = build_doppler_tables(scene, extra_colors=extra_colors)
+    tmp = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".part", dir=folder)
@@ -616,7 +619,8 @@ def cached_doppler_tables(scene, extra_colors=None) -> DopplerTables:
             if total + kept[0].stat().st_size > TABLES_ON_DISK_BYTES:
                 p.unlink(missing_ok=True)
     except OSError:
-        pass
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
     return tables
 
 
