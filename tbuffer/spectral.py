@@ -43,19 +43,51 @@ RAPIDITY_STEP = 0.125                            # ln D ranges are rounded up to
 # ----------------------------------------------------------------------------- colorimetry
 
 @lru_cache(maxsize=1)
+def colour_version() -> str:
+    """colour-science's version, read without importing it: `import colour` costs ~2
+    CPU-seconds (it loads matplotlib for colour.plotting), so its data this package uses
+    are kept on disk under this version (colour_data, lights.blackbody_rgb)."""
+    from importlib.metadata import version
+    return version("colour-science")
+
+
+def colour_data(name: str, compute) -> np.ndarray:
+    """The float64 array compute() gives from colour-science, kept in colour_data.json in
+    tbuffer's cache folder (tbuffer/cache.py) exactly (float.hex) under colour-science's
+    and numpy's versions: a later process gets the same bits without importing colour."""
+    from .cache import JsonStore
+    store = JsonStore("colour_data")
+    key = f"{colour_version()} {np.__version__} {name}"
+    hit = store.get(key)
+    if isinstance(hit, dict):
+        try:
+            return np.array([float.fromhex(h) for h in hit["values"]],
+                            np.float64).reshape(hit["shape"])
+        except (KeyError, TypeError, ValueError):
+            pass                                   # a damaged entry: computed again
+    values = np.asarray(compute(), np.float64)
+    store.put(key, {"shape": list(values.shape),
+                    "values": [float(v).hex() for v in values.ravel()]})
+    return values
+
+
+@lru_cache(maxsize=1)
 def cmfs() -> np.ndarray:
     """(N, 3) float64 CIE 1931 2-degree colour matching functions at WAVELENGTHS."""
-    import colour
-    shape = colour.SpectralShape(WAVELENGTHS[0], WAVELENGTHS[-1], 1)
-    c = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(shape)
-    return np.asarray(c.values, np.float64)
+    def compute():
+        import colour
+        shape = colour.SpectralShape(WAVELENGTHS[0], WAVELENGTHS[-1], 1)
+        return colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"].copy().align(shape).values
+    return colour_data("cmfs CIE 1931 2 Degree 360-780 nm", compute)
 
 
 @lru_cache(maxsize=1)
 def xyz_to_rgb_matrix() -> np.ndarray:
     """(3, 3) XYZ -> linear Rec.709 (colour-science's sRGB matrix, as in lights.blackbody_rgb)."""
-    import colour
-    return np.asarray(colour.RGB_COLOURSPACES["sRGB"].matrix_XYZ_to_RGB, np.float64)
+    def compute():
+        import colour
+        return colour.RGB_COLOURSPACES["sRGB"].matrix_XYZ_to_RGB
+    return colour_data("sRGB matrix_XYZ_to_RGB", compute)
 
 
 def rgb_to_xyz(rgb) -> np.ndarray:
@@ -281,10 +313,9 @@ def _fit_store():
     once a process: a scene's colours are looked up without reading the file each)."""
     import hashlib
     from pathlib import Path
-    import colour
     from .cache import JsonStore
     digest = hashlib.sha256(Path(__file__).read_bytes())
-    digest.update(f"{colour.__version__} {np.__version__}".encode())
+    digest.update(f"{colour_version()} {np.__version__}".encode())
     store = JsonStore("reflectances")
     return store, digest.hexdigest()[:12], store.load()
 
@@ -533,6 +564,64 @@ def build_doppler_tables(scene, nodes1: int = TABLE1_NODES, nodes2: int = TABLE2
         info={"materials": len(rhos), "spectra": S, "ln_d_range": u_max, "ln_ddl_range": v_max,
               "cross_frame": v_cross is not None, "table_bytes": table1d.nbytes + table2d.nbytes,
               "reflectance_fit_error": fit_error})
+
+
+TABLES_ON_DISK_BYTES = 512 * 2**20       # the Doppler table sets kept on disk, all together
+
+
+def cached_doppler_tables(scene, extra_colors=None) -> DopplerTables:
+    """build_doppler_tables(scene, extra_colors=extra_colors), kept on disk (doppler_tables/
+    in tbuffer's cache folder, tbuffer/cache.py) exactly, under doppler_tables_key, this
+    module's source and the versions of colour-science and numpy (as the reflectance
+    fits): a set takes 0.1-2 s to build, and a later process loads the same bits. Past
+    TABLES_ON_DISK_BYTES the least recently used sets are dropped; a file that cannot be
+    read is built again, one that cannot be written is no cache."""
+    import hashlib
+    import json
+    import os
+    import tempfile
+    import zipfile
+    from pathlib import Path
+    from .cache import cache_dir
+    _, version, _ = _fit_store()
+    name = hashlib.sha256(repr((version, doppler_tables_key(scene, extra_colors)))
+                          .encode()).hexdigest()[:32]
+    folder = cache_dir() / "doppler_tables"
+    path = folder / f"{name}.npz"
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            tables = DopplerTables(
+                table1d=f["table1d"], table2d=f["table2d"],
+                material_of_object=f["material_of_object"], light_rows=f["light_rows"],
+                n_spectra=int(f["n_spectra"]), n1=int(f["n1"]), n2=int(f["n2"]),
+                u_max=float(f["u_max"]), v_max=float(f["v_max"]),
+                info=json.loads(str(f["info"])), material_of_extra=f["material_of_extra"])
+        os.utime(path)                             # (recently used)
+        return tables
+    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile):
+        pass                                       # missing or damaged: built again
+    tables = build_doppler_tables(scene, extra_colors=extra_colors)
+    tmp = None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".part", dir=folder)
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, table1d=tables.table1d, table2d=tables.table2d,
+                     material_of_object=tables.material_of_object, light_rows=tables.light_rows,
+                     n_spectra=tables.n_spectra, n1=tables.n1, n2=tables.n2,
+                     u_max=np.float64(tables.u_max), v_max=np.float64(tables.v_max),
+                     info=json.dumps(tables.info), material_of_extra=tables.material_of_extra)
+        os.replace(tmp, path)
+        kept = sorted(folder.glob("*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+        total = 0
+        for p in kept[1:]:                          # (the newest is kept)
+            total += p.stat().st_size
+            if total + kept[0].stat().st_size > TABLES_ON_DISK_BYTES:
+                p.unlink(missing_ok=True)
+    except OSError:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+    return tables
 
 
 # ----------------------------------------------------------------------------- direct
