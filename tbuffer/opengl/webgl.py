@@ -121,9 +121,9 @@ def frame_payload(scene: Scene) -> dict:
 def _doppler(scene: Scene, uniforms: dict) -> dict:
     """The spectral tables (tbuffer/spectral.py) as row textures, and the DopplerView's
     uniforms added to `uniforms` (as GLRenderer._doppler_uniforms)."""
-    from ..spectral import build_doppler_tables
+    from ..spectral import cached_doppler_tables
     from .renderer import doppler_view
-    tables = build_doppler_tables(scene)
+    tables = cached_doppler_tables(scene)
     dv = doppler_view(tables, scene.render.searchlight)
     material = np.zeros((len(tables.material_of_object), 4), np.float32)
     material[:, 0] = tables.material_of_object
