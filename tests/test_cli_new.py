@@ -202,6 +202,10 @@ def test_bad_animation_input(args, message, tmp_path, capsys, monkeypatch):
 
 @pytest.mark.slow
 def test_batch_ctrl_c_says_how_far_and_how_to_resume(tmp_path):
+    """Ctrl-C once 3 frames are on disk. The job's process group runs only while this test
+    sleeps between looks (SIGSTOP before each count, SIGCONT after): the count and the
+    signal see the same frozen job, which cannot finish in between (at 5-10 ms a frame the
+    400 frames once did, on a loaded machine, between a count of 3 and the SIGINT)."""
     job = tmp_path / "job.toml"
     job.write_text('scene = "bars"\noutput = "k/f_{index:04d}.exr"\nwidth = 48\nheight = 32\n'
                    '[sweep]\ntime = { start = 10.0, stop = 20.0, count = 400 }\n')
@@ -211,12 +215,19 @@ def test_batch_ctrl_c_says_how_far_and_how_to_resume(tmp_path):
                             start_new_session=True)
     try:
         deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and proc.poll() is None:
-            if len(list((tmp_path / "k").glob("f_*.exr"))) >= 3:
+        while True:
+            time.sleep(0.02)                          # the job runs
+            try:
+                os.killpg(proc.pid, signal.SIGSTOP)   # ... and is frozen while we look
+            except ProcessLookupError:                # (the whole group has ended)
                 break
-            time.sleep(0.02)
+            if (proc.poll() is not None or time.monotonic() > deadline or
+                    len(list((tmp_path / "k").glob("f_*.exr"))) >= 3):
+                break
+            os.killpg(proc.pid, signal.SIGCONT)
         assert proc.poll() is None, "the job ended before it could be interrupted"
-        os.killpg(proc.pid, signal.SIGINT)            # Ctrl-C: the whole process group
+        os.killpg(proc.pid, signal.SIGINT)            # Ctrl-C: the whole process group,
+        os.killpg(proc.pid, signal.SIGCONT)           # delivered as it wakes
         err = proc.communicate(timeout=60)[1]
     finally:
         if proc.poll() is None:
