@@ -20,6 +20,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import tempfile
 import warnings
 from dataclasses import dataclass, field
@@ -545,8 +546,19 @@ def _run_job(path: Path) -> str:
     return f"frames: {len(frames)}"
 
 
+def _case_folders() -> str | None:
+    """Where the case folders go: a RAM file system where there is one (Linux's /dev/shm).
+    Creating and deleting a folder of files on the VM's ext4 /tmp took ~3 ms of waiting a
+    case (0.5 ms of CPU), a tenth of a case's time; the folder's contents are the same."""
+    shm = Path("/dev/shm")
+    return str(shm) if shm.is_dir() and os.access(shm, os.W_OK | os.X_OK) else None
+
+
+CASE_FOLDERS = _case_folders()
+
+
 def check_case(case: Case) -> str:
-    with tempfile.TemporaryDirectory(prefix="tbuffer-fuzz-") as d:
+    with tempfile.TemporaryDirectory(prefix="tbuffer-fuzz-", dir=CASE_FOLDERS) as d:
         try:
             return run_case(case, Path(d))
         except FuzzFailure as e:

@@ -245,7 +245,9 @@ def test_failing_frame_reported_rest_rendered(tmp_path):
         [sweep]
         position = [[0.0, 0.0, 0.0], [0.0, -2.2, -10.0], [0.0, 0.0, 1.0]]
         """)
-    r = batch([job, "--workers", "2"], tmp_path)
+    # one worker (each worker process costs ~1 CPU-second to start): it goes on after the
+    # failed frame; frames on two workers are test_frames_equal_single_renders' case
+    r = batch([job, "--workers", "1"], tmp_path)
     assert r.returncode == 1, r.stderr
     assert "frame 1" in r.stderr and "inside object" in r.stderr and "1 failed" in r.stderr
     assert sorted(p.name for p in (tmp_path / "f").glob("*.png")) == ["0.png", "2.png"]
@@ -264,7 +266,9 @@ def test_resume_renders_only_missing(tmp_path, capsys):
         [sweep]
         time = { start = 6.0, stop = 18.0, count = 5 }
         """)
-    r = batch([job, "--workers", "2"], tmp_path)
+    # one worker a run: resuming does not depend on how many render (a worker process
+    # costs ~1 CPU-second to start)
+    r = batch([job, "--workers", "1"], tmp_path)
     assert r.returncode == 0, r.stderr
     fly = tmp_path / "fly"
     outs = [fly / f"f_{i:03d}.exr" for i in range(5)]
@@ -280,7 +284,7 @@ def test_resume_renders_only_missing(tmp_path, capsys):
     assert "incomplete" in out
 
     time.sleep(0.01)
-    r = batch([job, "--workers", "2"], tmp_path)
+    r = batch([job, "--workers", "1"], tmp_path)
     assert r.returncode == 0, r.stderr
     m = manifest(fly)
     assert [e["status"] for e in m["frames"]] == ["existing", "rendered", "rendered",
