@@ -200,6 +200,13 @@ def test_bad_animation_input(args, message, tmp_path, capsys, monkeypatch):
 
 # ----------------------------------------------------------------------------- messages
 
+def _ctrl_c_as_from_a_terminal():
+    """(In the child, before exec.) SIGINT at its default, as a terminal's job has it: a
+    suite run as a background job (`pytest &`, nohup) has SIGINT ignored, which its
+    children inherit, and a Python started so never turns Ctrl-C into KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.slow
 def test_batch_ctrl_c_says_how_far_and_how_to_resume(tmp_path):
     """Ctrl-C once 3 frames are on disk. The job's process group runs only while this test
@@ -212,7 +219,7 @@ def test_batch_ctrl_c_says_how_far_and_how_to_resume(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job),
                              "--workers", "1", "-q"], cwd=tmp_path, env=_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_ctrl_c_as_from_a_terminal)
     try:
         deadline = time.monotonic() + 90
         while True:
