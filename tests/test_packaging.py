@@ -36,20 +36,27 @@ def test_wheel_contains_kernels_scenes_and_data(wheel):
     assert "raytrace_ref/__init__.py" in names
 
 
-def run_installed(wheel, tmp_path, code: str) -> tuple[str, object]:
-    """Install the wheel alone (no dependencies) into tmp_path/site and run `code` with only
-    it on PYTHONPATH, outside the checkout: (its stdout, the site folder)."""
-    target = tmp_path / "site"
+@pytest.fixture(scope="module")
+def site(wheel, tmp_path_factory) -> Path:
+    """The wheel installed alone (no dependencies) into a folder of its own, once for this
+    file's tests (each `pip install` is a pip process: ~2 CPU-seconds)."""
+    target = tmp_path_factory.mktemp("installed") / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
                     str(target), str(wheel)], check=True, capture_output=True)
+    return target
+
+
+def run_installed(site: Path, tmp_path, code: str) -> tuple[str, object]:
+    """Run `code` with only the installed wheel (`site`) on PYTHONPATH, outside the
+    checkout (in tmp_path): (its stdout, the site folder)."""
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       env=dict(os.environ, PYTHONPATH=str(target)), cwd=tmp_path)
+                       env=dict(os.environ, PYTHONPATH=str(site)), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    return r.stdout, target
+    return r.stdout, site
 
 
-def test_installed_wheel_renders_from_its_own_kernels(wheel, tmp_path):
-    out, target = run_installed(wheel, tmp_path, (
+def test_installed_wheel_renders_from_its_own_kernels(site, tmp_path):
+    out, target = run_installed(site, tmp_path, (
         "import tbuffer, tbuffer.pipeline.opencl as o; print(o.kernel_dir()); "
         "img = tbuffer.Renderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
         "print(int(img.covered.sum()))"))
@@ -57,24 +64,24 @@ def test_installed_wheel_renders_from_its_own_kernels(wheel, tmp_path):
     assert kernel_dir.startswith(str(target)) and int(covered) > 0
 
 
-def test_wheel_names_the_commit_it_was_built_from(wheel, tmp_path):
+def test_wheel_names_the_commit_it_was_built_from(wheel, site, tmp_path):
     # the paper's report page and bench results read it; outside a checkout: "unknown"
     z = zipfile.ZipFile(wheel)
     stamp = z.read("tbuffer/_commit.txt").decode().strip()
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                           text=True).stdout.strip()
     assert stamp == (head or "unknown")
-    out, _ = run_installed(wheel, tmp_path,
+    out, _ = run_installed(site, tmp_path,
                            "from tbuffer.tools.bench import _git_commit; print(_git_commit())")
     assert out.strip() == stamp
 
 
-def test_wheel_ships_the_opengl_shaders_and_renders_from_them(wheel, tmp_path, gl):
+def test_wheel_ships_the_opengl_shaders_and_renders_from_them(wheel, site, tmp_path, gl):
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in (ROOT / "tbuffer" / "opengl" / "glsl").iterdir():
         assert f"tbuffer/opengl/glsl/{f.name}" in names
     assert "tbuffer/opengl/tbuffer_webgl.js" in names          # the page's engine
-    out, target = run_installed(wheel, tmp_path, (
+    out, target = run_installed(site, tmp_path, (
         "import tbuffer, tbuffer.opengl.shaders as s; print(s.glsl_dir()); "
         "img = tbuffer.GLRenderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
         "print(int(img.covered.sum()))"))
