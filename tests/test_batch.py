@@ -377,13 +377,23 @@ def start_batch(job: Path, cwd: Path, **popen) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **popen)
 
 
-def wait_for_frames(proc: subprocess.Popen, folder: Path, frames: int, seconds=60.0) -> None:
-    """Returns once `folder` holds `frames` finished frames, the job ended, or time ran out."""
+def frozen_at_frames(proc: subprocess.Popen, folder: Path, frames: int, seconds=60.0) -> None:
+    """Returns once `folder` holds `frames` finished frames (or the job ended, or time ran
+    out) with the job's process group (start_new_session) stopped: it runs only between
+    looks (SIGSTOP before each count), so it cannot finish between the count and what the
+    caller does next (SIGKILL; SIGCONT to let it go on). A 400-frame job of 5 ms frames
+    once could on a loaded machine (test_cli_new's Ctrl-C test)."""
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline and proc.poll() is None:
-        if len(list(folder.glob("frame_*.exr"))) >= frames:
-            return
+    while True:
         time.sleep(0.01)
+        try:
+            os.killpg(proc.pid, signal.SIGSTOP)
+        except ProcessLookupError:                # the whole group has ended
+            return
+        if (proc.poll() is not None or time.monotonic() > deadline or
+                len(list(folder.glob("frame_*.exr"))) >= frames):
+            return
+        os.killpg(proc.pid, signal.SIGCONT)
 
 
 @pytest.mark.slow
@@ -392,7 +402,7 @@ def test_killed_run_leaves_no_partial_file(tmp_path, capsys):
     proc = start_batch(job, tmp_path, start_new_session=True)
     folder = tmp_path / "k"
     try:
-        wait_for_frames(proc, folder, 5)
+        frozen_at_frames(proc, folder, 5)
         assert proc.poll() is None, "the job ended before it could be killed"
     finally:
         try:
@@ -422,15 +432,19 @@ def test_sigkill_of_the_batch_process_leaves_no_workers_and_the_next_run_says_so
     command says it resumes an interrupted job, then finishes it."""
     import psutil
     job = long_job(tmp_path, "o", 300)
-    proc = start_batch(job, tmp_path)
+    proc = start_batch(job, tmp_path, start_new_session=True)
     parent = psutil.Process(proc.pid)
     try:
-        wait_for_frames(proc, tmp_path / "o", 3)
+        frozen_at_frames(proc, tmp_path / "o", 3)
         children = parent.children(recursive=True)
         assert proc.poll() is None and len(children) >= 2, "no worker pool to orphan"
     finally:
         proc.kill()
         proc.wait(timeout=30)
+        try:
+            os.killpg(proc.pid, signal.SIGCONT)   # its orphans wake to their parent's death
+        except ProcessLookupError:
+            pass
     gone, alive = psutil.wait_procs(children, timeout=10)
     for p in alive:
         p.kill()
