@@ -245,7 +245,9 @@ def test_failing_frame_reported_rest_rendered(tmp_path):
         [sweep]
         position = [[0.0, 0.0, 0.0], [0.0, -2.2, -10.0], [0.0, 0.0, 1.0]]
         """)
-    r = batch([job, "--workers", "2"], tmp_path)
+    # one worker (each worker process costs ~1 CPU-second to start): it goes on after the
+    # failed frame; frames on two workers are test_frames_equal_single_renders' case
+    r = batch([job, "--workers", "1"], tmp_path)
     assert r.returncode == 1, r.stderr
     assert "frame 1" in r.stderr and "inside object" in r.stderr and "1 failed" in r.stderr
     assert sorted(p.name for p in (tmp_path / "f").glob("*.png")) == ["0.png", "2.png"]
@@ -264,7 +266,9 @@ def test_resume_renders_only_missing(tmp_path, capsys):
         [sweep]
         time = { start = 6.0, stop = 18.0, count = 5 }
         """)
-    r = batch([job, "--workers", "2"], tmp_path)
+    # one worker a run: resuming does not depend on how many render (a worker process
+    # costs ~1 CPU-second to start)
+    r = batch([job, "--workers", "1"], tmp_path)
     assert r.returncode == 0, r.stderr
     fly = tmp_path / "fly"
     outs = [fly / f"f_{i:03d}.exr" for i in range(5)]
@@ -280,7 +284,7 @@ def test_resume_renders_only_missing(tmp_path, capsys):
     assert "incomplete" in out
 
     time.sleep(0.01)
-    r = batch([job, "--workers", "2"], tmp_path)
+    r = batch([job, "--workers", "1"], tmp_path)
     assert r.returncode == 0, r.stderr
     m = manifest(fly)
     assert [e["status"] for e in m["frames"]] == ["existing", "rendered", "rendered",
@@ -373,13 +377,23 @@ def start_batch(job: Path, cwd: Path, **popen) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **popen)
 
 
-def wait_for_frames(proc: subprocess.Popen, folder: Path, frames: int, seconds=60.0) -> None:
-    """Returns once `folder` holds `frames` finished frames, the job ended, or time ran out."""
+def frozen_at_frames(proc: subprocess.Popen, folder: Path, frames: int, seconds=60.0) -> None:
+    """Returns once `folder` holds `frames` finished frames (or the job ended, or time ran
+    out) with the job's process group (start_new_session) stopped: it runs only between
+    looks (SIGSTOP before each count), so it cannot finish between the count and what the
+    caller does next (SIGKILL; SIGCONT to let it go on). A 400-frame job of 5 ms frames
+    once could on a loaded machine (test_cli_new's Ctrl-C test)."""
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline and proc.poll() is None:
-        if len(list(folder.glob("frame_*.exr"))) >= frames:
-            return
+    while True:
         time.sleep(0.01)
+        try:
+            os.killpg(proc.pid, signal.SIGSTOP)
+        except ProcessLookupError:                # the whole group has ended
+            return
+        if (proc.poll() is not None or time.monotonic() > deadline or
+                len(list(folder.glob("frame_*.exr"))) >= frames):
+            return
+        os.killpg(proc.pid, signal.SIGCONT)
 
 
 @pytest.mark.slow
@@ -388,7 +402,7 @@ def test_killed_run_leaves_no_partial_file(tmp_path, capsys):
     proc = start_batch(job, tmp_path, start_new_session=True)
     folder = tmp_path / "k"
     try:
-        wait_for_frames(proc, folder, 5)
+        frozen_at_frames(proc, folder, 5)
         assert proc.poll() is None, "the job ended before it could be killed"
     finally:
         try:
@@ -418,15 +432,19 @@ def test_sigkill_of_the_batch_process_leaves_no_workers_and_the_next_run_says_so
     command says it resumes an interrupted job, then finishes it."""
     import psutil
     job = long_job(tmp_path, "o", 300)
-    proc = start_batch(job, tmp_path)
+    proc = start_batch(job, tmp_path, start_new_session=True)
     parent = psutil.Process(proc.pid)
     try:
-        wait_for_frames(proc, tmp_path / "o", 3)
+        frozen_at_frames(proc, tmp_path / "o", 3)
         children = parent.children(recursive=True)
         assert proc.poll() is None and len(children) >= 2, "no worker pool to orphan"
     finally:
         proc.kill()
         proc.wait(timeout=30)
+        try:
+            os.killpg(proc.pid, signal.SIGCONT)   # its orphans wake to their parent's death
+        except ProcessLookupError:
+            pass
     gone, alive = psutil.wait_procs(children, timeout=10)
     for p in alive:
         p.kill()
