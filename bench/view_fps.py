@@ -3,11 +3,12 @@
 `tbuffer view SCENE --no-browser --port 0` in a subprocess; headless Chromium (selenium and
 chromedriver, as tests/conftest.py starts it) opens the page and, once the first lossless
 frame is shown, turns the camera about look_at a little on every animation frame (the page's
-own orbit(), as a drag does) for --seconds. The rate is the distinct frames the page showed
+own orbit(), as a drag does) for --seconds, after --warmup seconds of it. The rate is the distinct frames the page showed
 in that time, from window.tbuffer.stats() (engine, fps, frames). --engine webgl opens
 the page's in-browser mode (?engine=webgl: the page renders each frame itself with WebGL2;
 headless Chromium's is SwiftShader, on the CPU) instead of the stream. For reference, the
-same scene's in-process render time (one renderer, this process, before the server starts).
+same scene's in-process render time (one renderer, this process, once the server has
+stopped).
 The goal: >= 30 fps at 512x512 for the teapot on the 2-core VM.
 
 Chromium: for the stream, with its software compositor (--disable-gpu, as the tests' browser
@@ -22,7 +23,8 @@ on a CPU-bound machine, less sensitive to other load than the rate), the server'
 times (render, and render + preview) from the frames' headers, and the load average.
 
     python3 bench/view_fps.py [--engine stream|webgl] [--scene teapot] [--size 512] [--seconds 10]
-                              [--encoding rgba8,jpeg] [--rounds 2] [--compositor swiftshader]
+                              [--warmup 1] [--encoding rgba8,jpeg] [--rounds 2]
+                              [--compositor swiftshader]
 """
 from __future__ import annotations
 
@@ -116,7 +118,7 @@ return [window.tbuffer.stats(), s && s.server_ms, s && s.timings && s.timings.tb
 
 
 def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: str,
-            compositor: str) -> dict:
+            compositor: str, warmup: float = 1.0) -> dict:
     """Open the page in a fresh Chromium, orbit for `seconds`, and measure."""
     query = "?engine=webgl" if engine == "webgl" else ("?encoding=" + encoding if encoding else "")
     d = browser(compositor)
@@ -129,7 +131,7 @@ def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: st
             raise SystemExit(f"the page runs engine {got}, not {engine}: {note}")
         fmt = d.execute_script("return window.tbView.shown.format")
         d.execute_script(ORBIT)
-        time.sleep(1.0)                           # into the steady state
+        time.sleep(warmup)                        # into the steady state
         load = os.getloadavg()[0]
         first, cpu0 = d.execute_script("return window.tbuffer.stats()"), cpu_seconds(server_pid)
         t0 = time.monotonic()
@@ -159,22 +161,22 @@ def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: st
 
 def measure(scene: str = "teapot", size: int = 512, seconds: float = 10.0,
             engine: str = "stream", encodings=("",), rounds: int = 1,
-            compositor: str | None = None) -> dict:
+            compositor: str | None = None, warmup: float = 1.0) -> dict:
     """The first run's figures at the top level (fps, engine, ...), every run in "runs"."""
     from tbuffer.tools.view import launch
     compositor = compositor or ("software" if engine == "stream" else "swiftshader")
-    render_s = in_process_render_s(scene, size)
     proc, url, _, _ = launch(scene, "--port", "0", "--width", size, "--height", size,
                              timeout=600)
     if url is None:
         proc.kill()
         raise SystemExit(f"tbuffer view did not start (exit {proc.wait()})")
     try:
-        runs = [one_run(url, proc.pid, seconds, engine, enc, compositor)
+        runs = [one_run(url, proc.pid, seconds, engine, enc, compositor, warmup)
                 for _ in range(rounds) for enc in encodings]
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
+    render_s = in_process_render_s(scene, size)         # (no server running)
     return runs[0] | {"scene": scene, "size": size, "render_s": render_s,
                       "compositor": compositor, "runs": runs}
 
@@ -184,6 +186,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--scene", default="teapot")
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--warmup", type=float, default=1.0,
+                    help="seconds of orbiting before the measured ones (into the steady state)")
     ap.add_argument("--engine", choices=("stream", "webgl"), default="stream",
                     help="stream: the server renders; webgl: the page renders (WebGL2)")
     ap.add_argument("--encoding", default="",
@@ -196,7 +200,8 @@ def main(argv=None) -> dict:
     encodings = a.encoding.split(",")
     if not set(encodings) <= {"", "rgba8", "jpeg"}:
         ap.error(f"--encoding takes rgba8 and jpeg, got {a.encoding!r}")
-    res = measure(a.scene, a.size, a.seconds, a.engine, encodings, max(a.rounds, 1), a.compositor)
+    res = measure(a.scene, a.size, a.seconds, a.engine, encodings, max(a.rounds, 1), a.compositor,
+                  max(a.warmup, 0.0))
     print(f"{a.scene} {a.size}x{a.size} in headless Chromium ({res['compositor']} compositing), "
           f"engine {res['engine']}; goal >= 30 fps")
     for r in res["runs"]:

@@ -1,7 +1,7 @@
 """Shared fixtures and helpers: one OpenCL renderer and one reference ray tracer per test
 session (kernels are built once), each built-in shape's mesh built once a test process,
 the one place that keeps failure images (tests/_failures/), and the headless browser of
-the page tests."""
+the page tests (one a test process)."""
 from __future__ import annotations
 
 import os
@@ -183,11 +183,11 @@ def save_on_failure(request):
 
 def pytest_collection_modifyitems(items):
     """Under pytest-xdist (`--dist loadgroup`, pyproject.toml) a test that uses a module- or
-    class-scoped fixture (a browser, a built wheel, two renderers) runs on the worker of the
+    class-scoped fixture (a served viewer, a built wheel, two renderers) runs on the worker of the
     other such tests of its file, so the fixture is made once; every other test is
     scheduled on its own (the long fuzz run's parts name their own groups). The slow tests
-    (the longest: seconds to a minute each) are handed out first, then the groups (a browser
-    module: 5-20 s), so that the short ones fill in at the end rather than one long test or
+    (the longest: seconds to a minute each) are handed out first, then the groups (a viewer's
+    page tests: 5-20 s), so that the short ones fill in at the end rather than one long test or
     group running alone there."""
     for item in items:
         if item.get_closest_marker("xdist_group") is not None:
@@ -251,8 +251,11 @@ def _browser_or_skip():
     return chromium, driver
 
 
-# SwiftShader's WebGL2 on the CPU (test_opengl.py, test_view_webgl.py)
+# WebGL2 on SwiftShader (ANGLE's Vulkan on the CPU: test_opengl.py, test_view_webgl.py).
+# With --disable-gpu too, Chromium composites the page in software, as it does on a machine
+# without a GPU (cheaper for the streamed page's frames), and WebGL2 stays SwiftShader's.
 WEBGL2_ARGS = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader")
+BROWSER_ARGS = ("--disable-gpu", "--hide-scrollbars", *WEBGL2_ARGS)
 
 
 def chromium_driver(*args: str):
@@ -268,9 +271,44 @@ def chromium_driver(*args: str):
     return webdriver.Chrome(service=Service(driver), options=opts)
 
 
-@pytest.fixture(scope="module")
-def browser():
-    """Headless Chromium through selenium (test_report_page.py, test_view.py)."""
-    d = chromium_driver("--disable-gpu", "--hide-scrollbars")
+@pytest.fixture(scope="session")
+def chromium_session():
+    """One headless Chromium a test process for every page test (test_view.py,
+    test_view_webgl.py, test_opengl.py, test_report_page.py, test_cross_origin.py): a start
+    costs 1-3 CPU-seconds, and its GPU process keeps what SwiftShader compiled for the
+    WebGL2 programs (the same programs in test_opengl.py and test_view_webgl.py)."""
+    d = chromium_driver(*BROWSER_ARGS)
     yield d
     d.quit()
+
+
+@pytest.fixture
+def browser(chromium_session):
+    """The session's headless Chromium, as each test finds a browser of its own: a 1200 x
+    900 window, a 300 s script timeout (SwiftShader compiles a page's programs: slow at
+    load), and no console messages from earlier tests (get_log reads those since it was
+    last called)."""
+    d = chromium_session
+    d.set_window_size(1200, 900)
+    d.set_script_timeout(300)
+    d.get_log("browser")
+    yield d
+    if d.title != ENGINE_PAGE:      # (no viewer page left running: its socket, its frames)
+        d.get("about:blank")
+
+
+ENGINE_PAGE = "tbuffer webgl"
+ENGINE_NAMES = ("TBufferGL", "tbufferBase64", "tbufferSetupRows", "tbufferMesh",
+                "tbufferTrimRows", "tbufferFrameSetup", "ROW_FLOATS")
+
+
+def engine_page(driver):
+    """A blank page with the page's T-Buffer (tbuffer/opengl/tbuffer_webgl.js) and the
+    functions the tests call on window. Loaded once and kept between tests (a load costs
+    ~0.3-0.5 CPU-seconds); each test makes engines, so WebGL2 contexts, of its own."""
+    if driver.title != ENGINE_PAGE or not driver.execute_script("return !!window.TBufferGL"):
+        from tbuffer.opengl.webgl import engine_source
+        driver.get(f"data:text/html,<title>{ENGINE_PAGE}</title>")
+        driver.execute_script(engine_source() + "\n" + " ".join(
+            f"window.{name} = {name};" for name in ENGINE_NAMES))
+    return driver

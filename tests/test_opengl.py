@@ -17,7 +17,7 @@ from tbuffer.errors import SceneError
 from tbuffer.image import BACKGROUND_ID, read_exr
 from tbuffer.tools import reference
 
-from conftest import saved_on_failure, scene_from_toml
+from conftest import engine_page, saved_on_failure, scene_from_toml
 
 BUILTIN_SUPPORTED = ("bars", "bars_approach", "bars_blur", "lattice", "spheres", "teapot",
                      "textured", "doppler_lamps", "doppler_lattice_05", "doppler_lattice_09",
@@ -673,23 +673,17 @@ def test_the_shaders_compile_and_link_in_webgl2(webgl2):
     (tbuffer.opengl.shaders.webgl_programs), compiles and links in headless Chromium's
     WebGL2 (SwiftShader), transform feedback included."""
     from tbuffer.opengl.shaders import webgl_programs
-    webgl2.get("data:text/html,<title>webgl2</title>")
-    logs = webgl2.execute_script(LINK_PROGRAMS_JS, webgl_programs())
+    logs = engine_page(webgl2).execute_script(LINK_PROGRAMS_JS, webgl_programs())
     assert "error" not in logs, logs
     assert set(logs) == set(webgl_programs())
     failed = {name: log for name, log in logs.items() if log}
     assert not failed, failed
 
 
-@pytest.fixture(scope="module")
-def webgl2():
-    """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do), one for
-    the file's page tests: a start costs 1-2 CPU-seconds, and the browser keeps the shaders
-    it compiled. Each test loads a page of its own."""
-    from conftest import WEBGL2_ARGS, chromium_driver
-    d = chromium_driver(*WEBGL2_ARGS)
-    yield d
-    d.quit()
+@pytest.fixture
+def webgl2(browser):
+    """The session's headless Chromium (tests/conftest.py), whose WebGL2 is SwiftShader's."""
+    return browser
 
 
 RENDER_JS = """
@@ -701,14 +695,11 @@ return {colour: tbufferBase64(out.colour), channels: tbufferBase64(out.channels)
 
 def render_in_webgl2(d, scene):
     """The frame of `scene` that tbuffer/opengl/tbuffer_webgl.js renders in headless
-    Chromium `d` (SwiftShader's WebGL2), on a page of its own, from
+    Chromium `d` (SwiftShader's WebGL2), on the engine page (conftest.engine_page), from
     tbuffer.opengl.webgl.frame_payload, as an Image."""
-    from tbuffer.opengl.webgl import engine_source, frame_payload
+    from tbuffer.opengl.webgl import frame_payload
     payload = frame_payload(scene)
-    d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
-                     "window.tbufferBase64 = tbufferBase64;")
-    out = d.execute_script(RENDER_JS, payload)
+    out = engine_page(d).execute_script(RENDER_JS, payload)
     assert "error" not in out, out
     return page_image(scene, out)
 
@@ -802,16 +793,12 @@ def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path, webgl2):
     OpenCL T-Buffer does."""
     import base64
     from tbuffer.opengl.renderer import frame_rows, view_uniform_values
-    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    from tbuffer.opengl.webgl import frame_payload, view_of
     from tbuffer.pipeline.frame_setup import pack_scene_frames
     scene = scene_from_toml(ORIGINS, tmp_path)
     payload = frame_payload(scene)
     del payload["textures"]["frames"]               # the page makes its own
-    webgl2.get("data:text/html,<title>tbuffer webgl</title>")
-    webgl2.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
-                          "window.tbufferBase64 = tbufferBase64; "
-                          "window.tbufferFrameSetup = tbufferFrameSetup;")
-    out = webgl2.execute_script(FRAME_SETUP_JS, view_of(scene), payload)
+    out = engine_page(webgl2).execute_script(FRAME_SETUP_JS, view_of(scene), payload)
     assert "error" not in out, out
     basis = scene.camera.basis()
     want = frame_rows(pack_scene_frames(scene, basis, scene.camera.time)).ravel()

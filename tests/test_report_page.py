@@ -18,12 +18,24 @@ from tbuffer.tools import paper
 pytestmark = pytest.mark.xdist_group("paper_quick")
 
 
+_BIG_PNG: list = []          # the figure's bytes, made once a process (~0.5 CPU-seconds)
+
+
+def _write_big_png(path) -> None:
+    """A 1024 x 1024 figure of noise (wider than the window: it must scale down)."""
+    if not _BIG_PNG:
+        rgb = np.random.default_rng(0).random((1024, 1024, 3)).astype(np.float32)
+        write_png(path, preview_rgb8(rgb))
+        _BIG_PNG.append(path.read_bytes())
+    else:
+        path.write_bytes(_BIG_PNG[0])
+
+
 def _page(tmp_path, flip_mean=None):
     """A report page with the real template: big figures, a wide diff table, tables."""
     figdir = tmp_path / "figures"
     figdir.mkdir()
-    rgb = np.random.default_rng(0).random((1024, 1024, 3)).astype(np.float32)
-    write_png(figdir / "big.png", preview_rgb8(rgb))
+    _write_big_png(figdir / "big.png")
     diff = {f"metric_with_a_long_name_{i}": 123456.789 * i for i in range(30)}
     if flip_mean is not None:
         diff["flip_mean"] = flip_mean

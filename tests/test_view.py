@@ -467,7 +467,6 @@ def _shown_png(browser, element="view-main") -> bytes:
 def test_page_in_a_browser_shows_frame_for_its_settings(browser, server):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
-    browser.set_window_size(1200, 900)
     browser.get(server)
     first = _wait(browser, "const s = window.tbView.shown; return s && s.lossless && s.query")
     before = pixels(_shown_png(browser))

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import tbuffer
+from conftest import engine_page
 from test_cross_origin import page_server
 from test_view import _wait, serving
 from tbuffer.tools import view as V
@@ -23,15 +24,10 @@ from tbuffer.tools import view as V
 SIZE = (128, 96)
 
 
-@pytest.fixture(scope="module")
-def webgl_browser():
-    """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do)."""
-    from conftest import WEBGL2_ARGS, chromium_driver
-    d = chromium_driver("--hide-scrollbars", *WEBGL2_ARGS)
-    d.set_window_size(1200, 900)
-    d.set_script_timeout(300)       # (SwiftShader compiles each engine's programs: slow at load)
-    yield d
-    d.quit()
+@pytest.fixture
+def webgl_browser(browser):
+    """The session's headless Chromium (tests/conftest.py), whose WebGL2 is SwiftShader's."""
+    return browser
 
 
 @pytest.fixture(scope="module")
@@ -158,14 +154,11 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser, name):
     script's boxes on the point path, glsl/tiles.frag on the quad path: the bars at 0.9c)
     gives every channel of the full-screen resolve pass, bit for bit (an image size that is
     not a whole number of tiles)."""
-    from tbuffer.opengl.webgl import engine_source, frame_payload
+    from tbuffer.opengl.webgl import frame_payload
     payload = frame_payload(tbuffer.load_scene(name, width=100, height=70,
                                                beta=(0.9, 0.0, 0.0)))
     assert payload["tile"] > 1
-    d = webgl_browser
-    d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
-                     "window.tbufferBase64 = tbufferBase64;")
+    d = engine_page(webgl_browser)
     out = d.execute_script(TILED_JS, payload)
     assert out["tiled"] == out["full"]
 
@@ -188,16 +181,6 @@ for (const [name, setupInScript, trimInScript, visibilityInScript] of [
 }
 return out;
 """
-
-
-def engine_page(driver):
-    """A blank page with the engine's script and its setup and trim functions on window."""
-    from tbuffer.opengl.webgl import engine_source
-    driver.get("data:text/html,<title>tbuffer webgl</title>")
-    driver.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64"
-                          " = tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; window.tbufferMesh = tbufferMesh; "
-                          "window.tbufferTrimRows = tbufferTrimRows; window.ROW_FLOATS = ROW_FLOATS;")
-    return driver
 
 
 # the teapot in the quick tier; the spheres and random triangles (5-9 s each in the
@@ -380,13 +363,10 @@ def test_the_preview_of_changed_tiles_is_the_full_preview(webgl_browser):
     """On a canvas that keeps its drawing buffer, show() redraws only the tiles covered in
     this frame or the one before (glsl/display_tiles.vert); over a sequence of orbiting
     frames the canvas is, byte for byte, the full preview of each frame."""
-    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    from tbuffer.opengl.webgl import frame_payload, view_of
     scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
     payload = frame_payload(scene)
-    d = webgl_browser
-    d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
-                     " tbufferBase64; window.tbufferFrameSetup = tbufferFrameSetup;")
+    d = engine_page(webgl_browser)
     out = d.execute_script(SHOW_TILES_JS, payload, view_of(scene))
     assert out["drawn"] == [False] + [True] * 5          # the first frame is drawn whole
     assert len(set(out["full"])) == 6                    # the frames differ
@@ -428,12 +408,9 @@ def test_a_sequence_of_frames_is_each_frame_drawn_afresh(webgl_browser):
     and the background is cleared only where the frame before shaded: over orbiting frames
     that move the teapot across the image, and frames of the quad path between them, every
     channel of each frame is that of the same frame drawn by a new engine."""
-    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    from tbuffer.opengl.webgl import frame_payload, view_of
     scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
-    d = webgl_browser
-    d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
-                     " tbufferBase64; window.tbufferFrameSetup = tbufferFrameSetup;")
+    d = engine_page(webgl_browser)
     out = d.execute_script(FRAMES_JS, frame_payload(scene), view_of(scene))
     assert True in out["quads"] and False in out["quads"], out["quads"]
     assert len(set(out["fresh"])) == len(out["fresh"])           # the frames differ
