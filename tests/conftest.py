@@ -293,8 +293,8 @@ def browser(chromium_session):
     d.set_script_timeout(300)
     d.get_log("browser")
     yield d
-    if d.title != ENGINE_PAGE:      # (no viewer page left running: its socket, its frames)
-        d.get("about:blank")
+    if d.current_url.startswith("http"):
+        d.get("about:blank")        # (no viewer's page left open: its socket retries)
 
 
 ENGINE_PAGE = "tbuffer webgl"

@@ -379,16 +379,18 @@ const e = new TBufferGL(document.createElement('canvas'));
 e.load(payload);
 const fresh = new TBufferGL(document.createElement('canvas'));
 fresh.load(payload);
-const out = {kept: [], fresh: [], quads: []};
+const out = {kept: [], fresh: [], quads: [], covered: []};
 const look = view.camera.look_at, p0 = view.camera.position;
-// orbiting, the teapot moving across the image, then near enough for the quad path, and back
-const frames = [[0, 0, 1], [1, 0.4, 1], [2, 0.8, 1], [3, -0.8, 1], [3, -0.8, 0.25], [4, 0.4, 1],
+// orbiting, the teapot moving across the image, then zoomed in (the field of view times zoom)
+// until its triangles' boxes are wider than a point, filling the image: the quad path; and back
+const frames = [[0, 0, 1], [1, 0.4, 1], [2, 0.8, 1], [3, -0.8, 1], [3, 0, 0.01], [4, 0.4, 1],
                 [5, 0, 1]];
-for (const [k, shift, near] of frames) {
-  const a = 0.25 * k, off = p0.map((v, i) => (v - look[i]) * near);
+for (const [k, shift, zoom] of frames) {
+  const a = 0.25 * k, off = p0.map((v, i) => v - look[i]);
   const position = [look[0] + Math.cos(a) * off[0] + Math.sin(a) * off[2] + shift, look[1] + off[1],
                     look[2] - Math.sin(a) * off[0] + Math.cos(a) * off[2]];
-  const setup = tbufferFrameSetup(Object.assign({}, view, {camera: Object.assign({}, view.camera, {position})}));
+  const camera = Object.assign({}, view.camera, {position, fov: view.camera.fov * zoom});
+  const setup = tbufferFrameSetup(Object.assign({}, view, {camera}));
   const uniforms = Object.assign({}, payload.uniforms, setup.uniforms);
   fresh.size = null;                            // (its targets made anew: cleared)
   for (const [engine, list] of [[e, out.kept], [fresh, out.fresh]]) {
@@ -396,7 +398,11 @@ for (const [k, shift, near] of frames) {
     engine.draw(uniforms, W, H, false);
     const img = engine.read(false);
     list.push(tbufferBase64(img.colour) + tbufferBase64(img.channels));
-    if (engine === e) out.quads.push(!e.marks);
+    if (engine !== e) continue;
+    out.quads.push(!e.marks);
+    let hit = 0;                                // (pixels with an ID: not the background)
+    for (let i = 0; i < W * H; i++) hit += img.channels[4 * i] !== 0xFFFFFFFF;
+    out.covered.push(hit / (W * H));
   }
 }
 return out;
@@ -406,12 +412,14 @@ return out;
 def test_a_sequence_of_frames_is_each_frame_drawn_afresh(webgl_browser):
     """The script's visibility pass leaves keys and depth outside its tiles as they were,
     and the background is cleared only where the frame before shaded: over orbiting frames
-    that move the teapot across the image, and frames of the quad path between them, every
-    channel of each frame is that of the same frame drawn by a new engine."""
+    that move the teapot across the image, and a frame of the quad path between them (zoomed
+    in: the teapot fills the image), every channel of each frame is that of the same frame
+    drawn by a new engine."""
     from tbuffer.opengl.webgl import frame_payload, view_of
     scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
     d = engine_page(webgl_browser)
     out = d.execute_script(FRAMES_JS, frame_payload(scene), view_of(scene))
     assert True in out["quads"] and False in out["quads"], out["quads"]
+    assert all(c > 0.5 for c, quads in zip(out["covered"], out["quads"]) if quads), out
     assert len(set(out["fresh"])) == len(out["fresh"])           # the frames differ
     assert out["kept"] == out["fresh"]
