@@ -3,12 +3,12 @@
 `tbuffer view SCENE --no-browser --port 0` in a subprocess; headless Chromium (selenium and
 chromedriver, as tests/conftest.py starts it) opens the page and, once the first lossless
 frame is shown, turns the camera about look_at a little on every animation frame (the page's
-own orbit(), as a drag does) for --seconds, after --warmup seconds of it. The rate is the distinct frames the page showed
-in that time, from window.tbuffer.stats() (engine, fps, frames). --engine webgl opens
-the page's in-browser mode (?engine=webgl: the page renders each frame itself with WebGL2;
-headless Chromium's is SwiftShader, on the CPU) instead of the stream. For reference, the
-same scene's in-process render time (one renderer, this process, once the server has
-stopped).
+own orbit(), as a drag does): --warmup seconds into the steady state, then --seconds
+measured. The rate is the distinct frames the page showed in the measured seconds, from
+window.tbuffer.stats() (engine, fps, frames). --engine webgl opens the page's in-browser
+mode (?engine=webgl: the page renders each frame itself with WebGL2; headless Chromium's is
+SwiftShader, on the CPU) instead of the stream. For reference, the same scene's in-process
+render time (one renderer, this process, once the server has stopped).
 The goal: >= 30 fps at 512x512 for the teapot on the 2-core VM.
 
 Chromium: for the stream, with its software compositor (--disable-gpu, as the tests' browser

@@ -283,18 +283,25 @@ def chromium_session():
 
 
 @pytest.fixture
-def browser(chromium_session):
+def browser(chromium_session, request):
     """The session's headless Chromium, as each test finds a browser of its own: a 1200 x
     900 window, a 300 s script timeout (SwiftShader compiles a page's programs: slow at
     load), and no console messages from earlier tests (get_log reads those since it was
-    last called)."""
+    last called). A viewer's page is not left open past the page tests that follow one
+    another (each loads its own page): its socket would retry once a second."""
     d = chromium_session
     d.set_window_size(1200, 900)
     d.set_script_timeout(300)
     d.get_log("browser")
     yield d
-    if d.current_url.startswith("http"):
-        d.get("about:blank")        # (no viewer's page left open: its socket retries)
+    after = getattr(request.node, "next_item", None)
+    if (after is None or "browser" not in after.fixturenames) and d.current_url.startswith("http"):
+        d.get("about:blank")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_teardown(item, nextitem):
+    item.next_item = nextitem                   # (for the browser fixture's teardown)
 
 
 ENGINE_PAGE = "tbuffer webgl"
