@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import tbuffer
+from conftest import engine_page
 from test_cross_origin import page_server
 from test_view import _wait, serving
 from tbuffer.tools import view as V
@@ -23,15 +24,10 @@ from tbuffer.tools import view as V
 SIZE = (128, 96)
 
 
-@pytest.fixture(scope="module")
-def webgl_browser():
-    """Headless Chromium with SwiftShader's WebGL2 (skips as the browser tests do)."""
-    from conftest import WEBGL2_ARGS, chromium_driver
-    d = chromium_driver("--hide-scrollbars", *WEBGL2_ARGS)
-    d.set_window_size(1200, 900)
-    d.set_script_timeout(300)       # (SwiftShader compiles each engine's programs: slow at load)
-    yield d
-    d.quit()
+@pytest.fixture
+def webgl_browser(browser):
+    """The session's headless Chromium (tests/conftest.py), whose WebGL2 is SwiftShader's."""
+    return browser
 
 
 @pytest.fixture(scope="module")
@@ -158,14 +154,11 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser, name):
     script's boxes on the point path, glsl/tiles.frag on the quad path: the bars at 0.9c)
     gives every channel of the full-screen resolve pass, bit for bit (an image size that is
     not a whole number of tiles)."""
-    from tbuffer.opengl.webgl import engine_source, frame_payload
+    from tbuffer.opengl.webgl import frame_payload
     payload = frame_payload(tbuffer.load_scene(name, width=100, height=70,
                                                beta=(0.9, 0.0, 0.0)))
     assert payload["tile"] > 1
-    d = webgl_browser
-    d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; "
-                     "window.tbufferBase64 = tbufferBase64;")
+    d = engine_page(webgl_browser)
     out = d.execute_script(TILED_JS, payload)
     assert out["tiled"] == out["full"]
 
@@ -188,16 +181,6 @@ for (const [name, setupInScript, trimInScript, visibilityInScript] of [
 }
 return out;
 """
-
-
-def engine_page(driver):
-    """A blank page with the engine's script and its setup and trim functions on window."""
-    from tbuffer.opengl.webgl import engine_source
-    driver.get("data:text/html,<title>tbuffer webgl</title>")
-    driver.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64"
-                          " = tbufferBase64; window.tbufferSetupRows = tbufferSetupRows; window.tbufferMesh = tbufferMesh; "
-                          "window.tbufferTrimRows = tbufferTrimRows; window.ROW_FLOATS = ROW_FLOATS;")
-    return driver
 
 
 # the teapot in the quick tier; the spheres and random triangles (5-9 s each in the
@@ -380,13 +363,10 @@ def test_the_preview_of_changed_tiles_is_the_full_preview(webgl_browser):
     """On a canvas that keeps its drawing buffer, show() redraws only the tiles covered in
     this frame or the one before (glsl/display_tiles.vert); over a sequence of orbiting
     frames the canvas is, byte for byte, the full preview of each frame."""
-    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    from tbuffer.opengl.webgl import frame_payload, view_of
     scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
     payload = frame_payload(scene)
-    d = webgl_browser
-    d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
-                     " tbufferBase64; window.tbufferFrameSetup = tbufferFrameSetup;")
+    d = engine_page(webgl_browser)
     out = d.execute_script(SHOW_TILES_JS, payload, view_of(scene))
     assert out["drawn"] == [False] + [True] * 5          # the first frame is drawn whole
     assert len(set(out["full"])) == 6                    # the frames differ
@@ -399,16 +379,18 @@ const e = new TBufferGL(document.createElement('canvas'));
 e.load(payload);
 const fresh = new TBufferGL(document.createElement('canvas'));
 fresh.load(payload);
-const out = {kept: [], fresh: [], quads: []};
+const out = {kept: [], fresh: [], quads: [], covered: []};
 const look = view.camera.look_at, p0 = view.camera.position;
-// orbiting, the teapot moving across the image, then near enough for the quad path, and back
-const frames = [[0, 0, 1], [1, 0.4, 1], [2, 0.8, 1], [3, -0.8, 1], [3, -0.8, 0.25], [4, 0.4, 1],
+// orbiting, the teapot moving across the image, then zoomed in (the field of view times zoom)
+// until its triangles' boxes are wider than a point, filling the image: the quad path; and back
+const frames = [[0, 0, 1], [1, 0.4, 1], [2, 0.8, 1], [3, -0.8, 1], [3, 0, 0.01], [4, 0.4, 1],
                 [5, 0, 1]];
-for (const [k, shift, near] of frames) {
-  const a = 0.25 * k, off = p0.map((v, i) => (v - look[i]) * near);
+for (const [k, shift, zoom] of frames) {
+  const a = 0.25 * k, off = p0.map((v, i) => v - look[i]);
   const position = [look[0] + Math.cos(a) * off[0] + Math.sin(a) * off[2] + shift, look[1] + off[1],
                     look[2] - Math.sin(a) * off[0] + Math.cos(a) * off[2]];
-  const setup = tbufferFrameSetup(Object.assign({}, view, {camera: Object.assign({}, view.camera, {position})}));
+  const camera = Object.assign({}, view.camera, {position, fov: view.camera.fov * zoom});
+  const setup = tbufferFrameSetup(Object.assign({}, view, {camera}));
   const uniforms = Object.assign({}, payload.uniforms, setup.uniforms);
   fresh.size = null;                            // (its targets made anew: cleared)
   for (const [engine, list] of [[e, out.kept], [fresh, out.fresh]]) {
@@ -416,7 +398,11 @@ for (const [k, shift, near] of frames) {
     engine.draw(uniforms, W, H, false);
     const img = engine.read(false);
     list.push(tbufferBase64(img.colour) + tbufferBase64(img.channels));
-    if (engine === e) out.quads.push(!e.marks);
+    if (engine !== e) continue;
+    out.quads.push(!e.marks);
+    let hit = 0;                                // (pixels with an ID: not the background)
+    for (let i = 0; i < W * H; i++) hit += img.channels[4 * i] !== 0xFFFFFFFF;
+    out.covered.push(hit / (W * H));
   }
 }
 return out;
@@ -426,15 +412,14 @@ return out;
 def test_a_sequence_of_frames_is_each_frame_drawn_afresh(webgl_browser):
     """The script's visibility pass leaves keys and depth outside its tiles as they were,
     and the background is cleared only where the frame before shaded: over orbiting frames
-    that move the teapot across the image, and frames of the quad path between them, every
-    channel of each frame is that of the same frame drawn by a new engine."""
-    from tbuffer.opengl.webgl import engine_source, frame_payload, view_of
+    that move the teapot across the image, and a frame of the quad path between them (zoomed
+    in: the teapot fills the image), every channel of each frame is that of the same frame
+    drawn by a new engine."""
+    from tbuffer.opengl.webgl import frame_payload, view_of
     scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
-    d = webgl_browser
-    d.get("data:text/html,<title>tbuffer webgl</title>")
-    d.execute_script(engine_source() + "\nwindow.TBufferGL = TBufferGL; window.tbufferBase64 ="
-                     " tbufferBase64; window.tbufferFrameSetup = tbufferFrameSetup;")
+    d = engine_page(webgl_browser)
     out = d.execute_script(FRAMES_JS, frame_payload(scene), view_of(scene))
     assert True in out["quads"] and False in out["quads"], out["quads"]
+    assert all(c > 0.5 for c, quads in zip(out["covered"], out["quads"]) if quads), out
     assert len(set(out["fresh"])) == len(out["fresh"])           # the frames differ
     assert out["kept"] == out["fresh"]
