@@ -598,6 +598,7 @@ def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None):
     spread over the cores). Raises (hypothesis's shrunk failure, or an ExceptionGroup of
     them) if any fails."""
     from hypothesis import seed as with_seed
+    from tbuffer import spectral
     import_local_modules()
 
     @fuzz_settings(n)
@@ -606,4 +607,12 @@ def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None):
         outcome = check_case(case)
         if on_case is not None:
             on_case(case, outcome)
-    (prop if seed is None else with_seed(seed)(prop))()
+    # a fuzzed scene's Doppler tables are one-offs: built, not kept on disk (thousands of
+    # them would crowd the tables of real scenes out of the cache, spectral.py)
+    kept = spectral.cached_doppler_tables
+    spectral.cached_doppler_tables = lambda scene, extra_colors=None: \
+        spectral.build_doppler_tables(scene, extra_colors=extra_colors)
+    try:
+        (prop if seed is None else with_seed(seed)(prop))()
+    finally:
+        spectral.cached_doppler_tables = kept

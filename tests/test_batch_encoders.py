@@ -84,6 +84,7 @@ def test_writer_threads_carry_their_name_at_the_os_level():
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="thread names from /proc")
+@pytest.mark.slow                   # (a tool test: bench/batch_rate.py on a subprocess tree)
 def test_bench_splits_a_process_tree_cpu_by_thread_name(tmp_path):
     """_tree_cpu: a child's named writer thread is 'writers', its other threads 'render',
     the process itself 'process' (a child that burns 0.3 s of CPU in each of two threads)."""
