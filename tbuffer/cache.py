@@ -51,12 +51,22 @@ class JsonStore:
         data.update(entries)
         for key in list(data)[:max(len(data) - self.limit, 0)]:
             del data[key]
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".part",
-                                       dir=self.path.parent)
-            with os.fdopen(fd, "w") as f:
-                json.dump(data, f, indent=1)
-            os.replace(tmp, self.path)
-        except OSError:
-            pass
+        write_cache_file(self.path, lambda f: f.write(json.dumps(data, indent=1).encode()))
+
+
+def write_cache_file(path: Path, write) -> bool:
+    """write(f) into a binary file at a temporary name beside `path`, then renamed onto it
+    (a reader never sees half a file). False, and no file left, where it cannot be written:
+    a cache that cannot be written is no cache, never an error."""
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".part", dir=path.parent)
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+        return True
+    except OSError:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        return False

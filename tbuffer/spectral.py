@@ -576,51 +576,39 @@ def cached_doppler_tables(scene, extra_colors=None) -> DopplerTables:
     fits): a set takes 0.1-2 s to build, and a later process loads the same bits. Past
     TABLES_ON_DISK_BYTES the least recently used sets are dropped; a file that cannot be
     read is built again, one that cannot be written is no cache."""
+    import dataclasses
     import hashlib
     import json
     import os
-    import tempfile
     import zipfile
-    from pathlib import Path
-    from .cache import cache_dir
+    from .cache import cache_dir, write_cache_file
     _, version, _ = _fit_store()
     name = hashlib.sha256(repr((version, doppler_tables_key(scene, extra_colors)))
                           .encode()).hexdigest()[:32]
     folder = cache_dir() / "doppler_tables"
     path = folder / f"{name}.npz"
+    names = [f.name for f in dataclasses.fields(DopplerTables)]
     try:
         with np.load(path, allow_pickle=False) as f:
-            tables = DopplerTables(
-                table1d=f["table1d"], table2d=f["table2d"],
-                material_of_object=f["material_of_object"], light_rows=f["light_rows"],
-                n_spectra=int(f["n_spectra"]), n1=int(f["n1"]), n2=int(f["n2"]),
-                u_max=float(f["u_max"]), v_max=float(f["v_max"]),
-                info=json.loads(str(f["info"])), material_of_extra=f["material_of_extra"])
+            # (0-d arrays back to Python's int, float and the info's JSON text)
+            stored = {n: f[n].item() if f[n].ndim == 0 else f[n] for n in names}
+        tables = DopplerTables(**stored | {"info": json.loads(stored["info"])})
         os.utime(path)                             # (recently used)
         return tables
     except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile):
         pass                                       # missing or damaged: built again
     tables = build_doppler_tables(scene, extra_colors=extra_colors)
-    tmp = None
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".part", dir=folder)
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, table1d=tables.table1d, table2d=tables.table2d,
-                     material_of_object=tables.material_of_object, light_rows=tables.light_rows,
-                     n_spectra=tables.n_spectra, n1=tables.n1, n2=tables.n2,
-                     u_max=np.float64(tables.u_max), v_max=np.float64(tables.v_max),
-                     info=json.dumps(tables.info), material_of_extra=tables.material_of_extra)
-        os.replace(tmp, path)
-        kept = sorted(folder.glob("*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
-        total = 0
-        for p in kept[1:]:                          # (the newest is kept)
-            total += p.stat().st_size
-            if total + kept[0].stat().st_size > TABLES_ON_DISK_BYTES:
-                p.unlink(missing_ok=True)
-    except OSError:
-        if tmp is not None:
-            Path(tmp).unlink(missing_ok=True)
+    arrays = {n: getattr(tables, n) for n in names} | {"info": json.dumps(tables.info)}
+    if write_cache_file(path, lambda f: np.savez(f, **arrays)):
+        try:
+            kept = sorted(folder.glob("*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+            total = 0
+            for p in kept[1:]:                      # (the newest is kept)
+                total += p.stat().st_size
+                if total + kept[0].stat().st_size > TABLES_ON_DISK_BYTES:
+                    p.unlink(missing_ok=True)
+        except OSError:
+            pass
     return tables
 
 
