@@ -26,6 +26,7 @@ import warnings
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
@@ -609,10 +610,7 @@ def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None):
             on_case(case, outcome)
     # a fuzzed scene's Doppler tables are one-offs: built, not kept on disk (thousands of
     # them would crowd the tables of real scenes out of the cache, spectral.py)
-    kept = spectral.cached_doppler_tables
-    spectral.cached_doppler_tables = lambda scene, extra_colors=None: \
-        spectral.build_doppler_tables(scene, extra_colors=extra_colors)
-    try:
+    with mock.patch.object(spectral, "cached_doppler_tables",
+                           lambda scene, extra_colors=None:
+                           spectral.build_doppler_tables(scene, extra_colors=extra_colors)):
         (prop if seed is None else with_seed(seed)(prop))()
-    finally:
-        spectral.cached_doppler_tables = kept
