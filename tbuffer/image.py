@@ -22,24 +22,16 @@ BACKGROUND_ID = np.uint32(2**32 - 1)
 CORE_CHANNELS = ("R", "G", "B", "T", "Z", "ID", "OBJ")
 OUTPUT_TYPES = (".exr", ".png")
 # OpenEXR's lossless compressions (PXR24, B44 and DWA round float32 data: never used here).
-# CPU time of one write of a 512x512 teapot frame (8 channels, 8 MB raw), loaded VM (issue
-# 27): none 11-14 ms 8.4 MB, rle 22-31 ms 1.7 MB, zips 44-67 ms 503 kB, zip 45-58 ms
-# 450 kB, piz 48-51 ms 568 kB, zstd 19-20 ms 331 kB at OpenEXR's default level 5, 8-9 ms
-# 354 kB at level 1 (EXR_ZSTD_LEVEL), 6.7 ms 264 kB at level 1 in 16-row strips
-# (EXR_ZSTD_STRIP). HTJ2K256/HTJ2K32 are lossless here too, but cost 2x zstd's CPU.
-# zstd at level 1 costs less than no compression; it needs OpenEXR 3.5 or later to read, so
-# single images keep zip, which every reader knows.
+# zstd at level 1 in strips is the cheapest to write, cheaper than none (the measurements:
+# bench/README.md); it needs OpenEXR 3.5 or later to read, so single images keep zip, which
+# every reader knows.
 EXR_COMPRESSIONS = ("none", "rle", "zips", "zip", "piz", "zstd")
 EXR_COMPRESSION = "zip"
 EXR_ZSTD_LEVEL = 1               # libzstd level of every zstd EXR tbuffer writes (1 .. 22)
-# zstd EXRs are stored as strips: tiles as wide as the image, EXR_ZSTD_STRIP rows high. The
-# scan-line layout compresses each row by itself (16 kB at 512 wide); 16-row strips took
-# 20% less CPU at 512x512 (6.7 against 8.4 ms) and 25% fewer bytes, and read the same.
-# 8-row strips take 4-6% less again (alternating runs, 512x512 and 1920x1080) for 2% more
-# bytes: a strip's buffers on their way through the codec (packed, sorted, shuffled,
-# compressed; 128 kB each at 512 wide) then stay within a core's 1 MB L2 (cachegrind with
-# a 1 MB last level: 27% fewer misses; callgrind: the same instructions at 8 to 64 rows).
-# 2-row strips cost 60% more at 1920 wide (per-strip overheads): the height is fixed.
+# zstd EXRs are stored as strips: tiles as wide as the image, EXR_ZSTD_STRIP rows high.
+# The scan-line layout compresses each row by itself; 8-row strips cost less CPU and fewer
+# bytes, their codec buffers staying within a core's L2, and read the same. Narrower ones
+# cost more (per-strip overheads): the height is fixed.
 EXR_ZSTD_STRIP = 8
 PNG_COMPRESSION = 6              # zlib level of single PNGs (batch: 1); 0 none .. 9 smallest
 
@@ -479,10 +471,8 @@ def _preview_table(stops: float) -> tuple[np.ndarray, np.ndarray] | None:
 def png_bytes(rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
     """uint8 (H, W, 3) -> the contents of an RGB8 PNG: libpng through imagecodecs, every row
     with PNG's Up filter (the row above subtracted), zlib at `compression` (0-9). Pillow
-    tries four filters on every row (no option turns that off): 4.3 ms of CPU a 512x512
-    teapot frame at level 1 against 2.0 (alternating runs), for 10% more bytes (21.3 kB
-    against 19.2; at level 6 15.8 against 14.2). Sub costs and weighs about as much as Up;
-    libpng's own choice among all five filters costs 10 ms."""
+    tries four filters on every row, with no option to stop it: one filter costs half the
+    CPU for ~10% more bytes (bench/README.md)."""
     import imagecodecs
     level = check_png_compression(compression)
     return imagecodecs.png_encode(np.ascontiguousarray(rgb8), level=level,
