@@ -7,7 +7,9 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import signal
 import sys
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -205,6 +207,27 @@ def pytest_runtest_makereport(item, call):
     outcome = yield
     rep = outcome.get_result()
     setattr(item, "rep_" + rep.when, rep)
+
+
+def frozen_at_frames(proc, folder: Path, frames: int, seconds: float = 60.0,
+                     pattern: str = "frame_*.exr") -> None:
+    """Returns once `folder` holds `frames` finished frames (files named `pattern`), the job
+    ended, or time ran out, with the job's process group stopped (a batch started with
+    start_new_session: test_batch.py, test_cli_new.py). It runs only between looks (SIGSTOP
+    before each count), so it cannot finish between the count and what the caller does next
+    (SIGKILL; SIGINT; SIGCONT to let it go on): a 400-frame job of 5 ms frames once did, on
+    a loaded machine."""
+    deadline = time.monotonic() + seconds
+    while True:
+        time.sleep(0.01)
+        try:
+            os.killpg(proc.pid, signal.SIGSTOP)
+        except ProcessLookupError:                # the whole group has ended
+            return
+        if (proc.poll() is not None or time.monotonic() > deadline or
+                len(list(folder.glob(pattern))) >= frames):
+            return
+        os.killpg(proc.pid, signal.SIGCONT)
 
 
 def scene_from_toml(text: str, tmp_path: Path, name: str = "scene.toml"):

@@ -20,6 +20,7 @@ import pytest
 import tbuffer
 from tbuffer.tools.batch_job import expand_job, load_job
 from tbuffer.image import read_exr, write_exr
+from conftest import frozen_at_frames
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -375,25 +376,6 @@ def start_batch(job: Path, cwd: Path, **popen) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job),
                              "--workers", "2", "-q"], cwd=cwd, env=_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **popen)
-
-
-def frozen_at_frames(proc: subprocess.Popen, folder: Path, frames: int, seconds=60.0) -> None:
-    """Returns once `folder` holds `frames` finished frames (or the job ended, or time ran
-    out) with the job's process group (start_new_session) stopped: it runs only between
-    looks (SIGSTOP before each count), so it cannot finish between the count and what the
-    caller does next (SIGKILL; SIGCONT to let it go on). A 400-frame job of 5 ms frames
-    once could on a loaded machine (test_cli_new's Ctrl-C test)."""
-    deadline = time.monotonic() + seconds
-    while True:
-        time.sleep(0.01)
-        try:
-            os.killpg(proc.pid, signal.SIGSTOP)
-        except ProcessLookupError:                # the whole group has ended
-            return
-        if (proc.poll() is not None or time.monotonic() > deadline or
-                len(list(folder.glob("frame_*.exr"))) >= frames):
-            return
-        os.killpg(proc.pid, signal.SIGCONT)
 
 
 @pytest.mark.slow

@@ -8,7 +8,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 import tomllib
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import numpy as np
 import pytest
 
 import tbuffer
-from conftest import run_main
+from conftest import frozen_at_frames, run_main
 from tbuffer.image import read_exr
 
 REPO = Path(__file__).resolve().parents[1]
@@ -221,17 +220,7 @@ def test_batch_ctrl_c_says_how_far_and_how_to_resume(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True, preexec_fn=_ctrl_c_as_from_a_terminal)
     try:
-        deadline = time.monotonic() + 90
-        while True:
-            time.sleep(0.02)                          # the job runs
-            try:
-                os.killpg(proc.pid, signal.SIGSTOP)   # ... and is frozen while we look
-            except ProcessLookupError:                # (the whole group has ended)
-                break
-            if (proc.poll() is not None or time.monotonic() > deadline or
-                    len(list((tmp_path / "k").glob("f_*.exr"))) >= 3):
-                break
-            os.killpg(proc.pid, signal.SIGCONT)
+        frozen_at_frames(proc, tmp_path / "k", 3, seconds=90, pattern="f_*.exr")
         assert proc.poll() is None, "the job ended before it could be interrupted"
         os.killpg(proc.pid, signal.SIGINT)            # Ctrl-C: the whole process group,
         os.killpg(proc.pid, signal.SIGCONT)           # delivered as it wakes
