@@ -46,22 +46,22 @@ def site(wheel, tmp_path_factory) -> Path:
     return target
 
 
-def run_installed(site: Path, tmp_path, code: str) -> tuple[str, object]:
+def run_installed(site: Path, tmp_path, code: str) -> str:
     """Run `code` with only the installed wheel (`site`) on PYTHONPATH, outside the
-    checkout (in tmp_path): (its stdout, the site folder)."""
+    checkout (in tmp_path): its stdout."""
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=str(site)), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    return r.stdout, site
+    return r.stdout
 
 
 def test_installed_wheel_renders_from_its_own_kernels(site, tmp_path):
-    out, target = run_installed(site, tmp_path, (
+    out = run_installed(site, tmp_path, (
         "import tbuffer, tbuffer.pipeline.opencl as o; print(o.kernel_dir()); "
         "img = tbuffer.Renderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
         "print(int(img.covered.sum()))"))
     kernel_dir, covered = out.split()
-    assert kernel_dir.startswith(str(target)) and int(covered) > 0
+    assert kernel_dir.startswith(str(site)) and int(covered) > 0
 
 
 def test_wheel_names_the_commit_it_was_built_from(wheel, site, tmp_path):
@@ -71,7 +71,7 @@ def test_wheel_names_the_commit_it_was_built_from(wheel, site, tmp_path):
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                           text=True).stdout.strip()
     assert stamp == (head or "unknown")
-    out, _ = run_installed(site, tmp_path,
+    out = run_installed(site, tmp_path,
                            "from tbuffer.tools.bench import _git_commit; print(_git_commit())")
     assert out.strip() == stamp
 
@@ -81,9 +81,9 @@ def test_wheel_ships_the_opengl_shaders_and_renders_from_them(wheel, site, tmp_p
     for f in (ROOT / "tbuffer" / "opengl" / "glsl").iterdir():
         assert f"tbuffer/opengl/glsl/{f.name}" in names
     assert "tbuffer/opengl/tbuffer_webgl.js" in names          # the page's engine
-    out, target = run_installed(site, tmp_path, (
+    out = run_installed(site, tmp_path, (
         "import tbuffer, tbuffer.opengl.shaders as s; print(s.glsl_dir()); "
         "img = tbuffer.GLRenderer().render(tbuffer.load_scene('bars', width=32, height=32)); "
         "print(int(img.covered.sum()))"))
     glsl_dir, covered = out.split()
-    assert glsl_dir.startswith(str(target)) and int(covered) > 0
+    assert glsl_dir.startswith(str(site)) and int(covered) > 0
