@@ -7,8 +7,9 @@ own orbit(), as a drag does): --warmup seconds into the steady state, then --sec
 measured. The rate is the distinct frames the page showed in the measured seconds, from
 window.tbuffer.stats() (engine, fps, frames). --engine webgl opens the page's in-browser
 mode (?engine=webgl: the page renders each frame itself with WebGL2; headless Chromium's is
-SwiftShader, on the CPU) instead of the stream. For reference, the same scene's in-process
-render time (one renderer, this process, once the server has stopped).
+SwiftShader, on the CPU) instead of the stream; --engine stream,webgl measures both in turn
+on one server. For reference, the same scene's in-process render time (one renderer, this
+process, once the server has stopped).
 The goal: >= 30 fps at 512x512 for the teapot on the 2-core VM.
 
 Chromium: for the stream, with its software compositor (--disable-gpu, as the tests' browser
@@ -22,8 +23,8 @@ frame shown of the server and of each kind of Chromium process (psutil: what a f
 on a CPU-bound machine, less sensitive to other load than the rate), the server's own stage
 times (render, and render + preview) from the frames' headers, and the load average.
 
-    python3 bench/view_fps.py [--engine stream|webgl] [--scene teapot] [--size 512] [--seconds 10]
-                              [--warmup 1] [--encoding rgba8,jpeg] [--rounds 2]
+    python3 bench/view_fps.py [--engine stream|webgl|stream,webgl] [--scene teapot] [--size 512]
+                              [--seconds 10] [--warmup 1] [--encoding rgba8,jpeg] [--rounds 2]
                               [--compositor swiftshader]
 """
 from __future__ import annotations
@@ -159,26 +160,33 @@ def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: st
             "load": (load, os.getloadavg()[0])}
 
 
+def default_compositor(engine: str) -> str:
+    return "software" if engine == "stream" else "swiftshader"
+
+
 def measure(scene: str = "teapot", size: int = 512, seconds: float = 10.0,
             engine: str = "stream", encodings=("",), rounds: int = 1,
             compositor: str | None = None, warmup: float = 1.0) -> dict:
-    """The first run's figures at the top level (fps, engine, ...), every run in "runs"."""
+    """The first run's figures at the top level (fps, engine, ...), every run in "runs".
+    `engine` may name both, comma-separated ("stream,webgl": an A/B on one server); the
+    encodings are the stream's (the webgl engine renders in the page: one run a round)."""
     from tbuffer.tools.view import launch
-    compositor = compositor or ("software" if engine == "stream" else "swiftshader")
+    engines = engine.split(",")
     proc, url, _, _ = launch(scene, "--port", "0", "--width", size, "--height", size,
                              timeout=600)
     if url is None:
         proc.kill()
         raise SystemExit(f"tbuffer view did not start (exit {proc.wait()})")
     try:
-        runs = [one_run(url, proc.pid, seconds, engine, enc, compositor, warmup)
-                for _ in range(rounds) for enc in encodings]
+        runs = [one_run(url, proc.pid, seconds, e, enc, compositor or default_compositor(e),
+                        warmup) | {"compositor": compositor or default_compositor(e)}
+                for _ in range(rounds) for e in engines
+                for enc in (encodings if e == "stream" else ("",))]
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
     render_s = in_process_render_s(scene, size)         # (no server running)
-    return runs[0] | {"scene": scene, "size": size, "render_s": render_s,
-                      "compositor": compositor, "runs": runs}
+    return runs[0] | {"scene": scene, "size": size, "render_s": render_s, "runs": runs}
 
 
 def main(argv=None) -> dict:
@@ -188,8 +196,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--warmup", type=float, default=1.0,
                     help="seconds of orbiting before the measured ones (into the steady state)")
-    ap.add_argument("--engine", choices=("stream", "webgl"), default="stream",
-                    help="stream: the server renders; webgl: the page renders (WebGL2)")
+    ap.add_argument("--engine", default="stream",
+                    help="stream: the server renders; webgl: the page renders (WebGL2); "
+                         "stream,webgl: both in turn, on one server")
     ap.add_argument("--encoding", default="",
                     help="stream: rgba8, jpeg or both comma-separated (default: the page's choice)")
     ap.add_argument("--rounds", type=int, default=1, help="measure each encoding this many times")
@@ -200,13 +209,15 @@ def main(argv=None) -> dict:
     encodings = a.encoding.split(",")
     if not set(encodings) <= {"", "rgba8", "jpeg"}:
         ap.error(f"--encoding takes rgba8 and jpeg, got {a.encoding!r}")
+    engines = a.engine.split(",")
+    if not engines or not set(engines) <= {"stream", "webgl"} or len(set(engines)) < len(engines):
+        ap.error(f"--engine takes stream, webgl or both comma-separated, got {a.engine!r}")
     res = measure(a.scene, a.size, a.seconds, a.engine, encodings, max(a.rounds, 1), a.compositor,
                   max(a.warmup, 0.0))
-    print(f"{a.scene} {a.size}x{a.size} in headless Chromium ({res['compositor']} compositing), "
-          f"engine {res['engine']}; goal >= 30 fps")
+    print(f"{a.scene} {a.size}x{a.size} in headless Chromium, engine {a.engine}; goal >= 30 fps")
     for r in res["runs"]:
         cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(r["cpu_ms_per_frame"].items()))
-        print(f"  {r['encoding']:6s} orbiting for {r['seconds']:.1f} s: shown {r['fps']:.1f} fps "
+        print(f"  {r['engine']} ({r['compositor']} compositing) {r['encoding']:6s} orbiting for {r['seconds']:.1f} s: shown {r['fps']:.1f} fps "
               f"(the page's 1-s counter: median {r['fps_samples_median']:.0f}); CPU ms per frame: "
               f"{cpu}; server: render {r['render_ms']:.1f} ms, render + preview "
               f"{r['server_ms']:.1f} ms; load average {r['load'][0]:.1f} -> {r['load'][1]:.1f}")

@@ -188,7 +188,7 @@ def test_frames_equal_single_renders(tmp_path, renderer):
 
 
 @pytest.mark.slow
-def test_camera_path_and_per_frame_beta_equal_single_renders(tmp_path, renderer):
+def test_camera_path_and_per_frame_beta_equal_single_renders(tmp_path, renderer, capsys):
     job = write_job(tmp_path, """
         scene = "spheres"
         output = "cam/{index}.exr"
@@ -199,8 +199,9 @@ def test_camera_path_and_per_frame_beta_equal_single_renders(tmp_path, renderer)
         position = { start = [0.0, 0.0, 0.0], stop = [0.5, 0.25, 0.0], count = 2 }
         look_at = [[0.0, 0.0, -1.0], [0.2, 0.0, -1.0]]
         """)
-    r = batch([job, "--workers", "1", "--video", "cam.mp4", "--fps", "5"], tmp_path)
-    assert r.returncode == 0, r.stderr
+    code, _, err = batch_inprocess([job, "--workers", "1", "--video", tmp_path / "cam.mp4",
+                                    "--fps", "5"], capsys)
+    assert code == 0, err
     for i, (b, p, la) in enumerate([([-0.5, 0, 0], [0, 0, 0], [0, 0, -1]),
                                     ([0, 0.3, 0], [0.5, 0.25, 0], [0.2, 0, -1])]):
         scene = tbuffer.load_scene("spheres", width=32, height=32)
@@ -213,7 +214,7 @@ def test_camera_path_and_per_frame_beta_equal_single_renders(tmp_path, renderer)
 
 
 @pytest.mark.slow
-def test_raytrace_frames_equal_single_renders(tmp_path, tracer):
+def test_raytrace_frames_equal_single_renders(tmp_path, tracer, capsys):
     job = write_job(tmp_path, """
         scene = "spheres"
         renderer = "raytrace"
@@ -224,8 +225,11 @@ def test_raytrace_frames_equal_single_renders(tmp_path, tracer):
         time = [9.0, 11.0]
         beta.slow = [0.3, 0.7]
         """)
-    r = batch([job, "--workers", "2"], tmp_path)
-    assert r.returncode == 0, r.stderr
+    # in this process, one worker (a worker process costs ~1 CPU-second to start): the
+    # frames' renderer is the claim; the CLI process and two workers are
+    # test_frames_equal_single_renders' case
+    code, _, err = batch_inprocess([job, "--workers", "1"], capsys)
+    assert code == 0, err
     m = manifest(tmp_path / "rt")
     assert [e["renderer"] for e in m["frames"]] == ["raytrace"] * 2
     assert all("Embree" in e["device"] for e in m["frames"])
@@ -267,10 +271,11 @@ def test_resume_renders_only_missing(tmp_path, capsys):
         [sweep]
         time = { start = 6.0, stop = 18.0, count = 5 }
         """)
-    # one worker a run: resuming does not depend on how many render (a worker process
-    # costs ~1 CPU-second to start)
-    r = batch([job, "--workers", "1"], tmp_path)
-    assert r.returncode == 0, r.stderr
+    # one worker a run, in this process: resuming depends neither on how many render (a
+    # worker process costs ~1 CPU-second to start) nor on the CLI's own process (an
+    # interrupted run's resume in a real one: test_sigkill_of_the_batch_process_...)
+    code, _, err = batch_inprocess([job, "--workers", "1"], capsys)
+    assert code == 0, err
     fly = tmp_path / "fly"
     outs = [fly / f"f_{i:03d}.exr" for i in range(5)]
     before = {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in outs}
@@ -285,8 +290,8 @@ def test_resume_renders_only_missing(tmp_path, capsys):
     assert "incomplete" in out
 
     time.sleep(0.01)
-    r = batch([job, "--workers", "1"], tmp_path)
-    assert r.returncode == 0, r.stderr
+    code, _, err = batch_inprocess([job, "--workers", "1"], capsys)
+    assert code == 0, err
     m = manifest(fly)
     assert [e["status"] for e in m["frames"]] == ["existing", "rendered", "rendered",
                                                    "existing", "existing"]
@@ -306,7 +311,10 @@ def test_resume_renders_only_missing(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_local_worker_crash_is_retried(tmp_path):
+def test_local_worker_crash_is_retried(tmp_path, monkeypatch, capsys):
+    """One worker, in this process (its pool is the claim, not the CLI's process): frame 1's
+    worker process dies once, the pool is rebuilt and frame 1 is tried again. (Two workers
+    and a death between wait and submit: test_pool_broken_between_wait_and_submit_...)"""
     job = write_job(tmp_path, """
         scene = "bars"
         output = "c/{index}.exr"
@@ -316,8 +324,9 @@ def test_local_worker_crash_is_retried(tmp_path):
         time = [13.0, 14.0, 15.0]
         """)
     marker = tmp_path / "crashed"
-    r = batch([job, "--workers", "2"], tmp_path, TBUFFER_BATCH_FAULT=f"crash:1:{marker}")
-    assert r.returncode == 0, r.stderr
+    monkeypatch.setenv("TBUFFER_BATCH_FAULT", f"crash:1:{marker}")   # (the workers inherit it)
+    code, _, err = batch_inprocess([job, "--workers", "1"], capsys)
+    assert code == 0, err
     assert marker.exists()                                     # the worker really died once
     m = manifest(tmp_path / "c")
     assert [e["status"] for e in m["frames"]] == ["rendered"] * 3
@@ -408,12 +417,15 @@ def test_killed_run_leaves_no_partial_file(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_sigkill_of_the_batch_process_leaves_no_workers_and_the_next_run_says_so(tmp_path):
+def test_sigkill_of_the_batch_process_leaves_no_workers_and_the_next_run_says_so(tmp_path,
+                                                                                 capsys):
     """A real SIGKILL of the batch process alone (not its group): its worker processes and
     multiprocessing's resource tracker exit within seconds, and the next run of the same
-    command says it resumes an interrupted job, then finishes it."""
+    command says it resumes an interrupted job, then finishes it. 60 frames: the job is
+    frozen (frozen_at_frames) once 3 are on disk, so it cannot end before the kill, and the
+    resuming run renders the rest (the claim does not grow with their number)."""
     import psutil
-    job = long_job(tmp_path, "o", 300)
+    job = long_job(tmp_path, "o", 60)
     proc = start_batch(job, tmp_path, start_new_session=True)
     parent = psutil.Process(proc.pid)
     try:
@@ -437,8 +449,8 @@ def test_sigkill_of_the_batch_process_leaves_no_workers_and_the_next_run_says_so
     assert "resuming an interrupted job: the run started at" in r.stderr
     m = manifest(tmp_path / "o")
     assert m["status"] == "done" and m["summary"]["pending"] == 0
-    r = batch([job, "-q"], tmp_path)                      # a finished job is not "interrupted"
-    assert r.returncode == 0 and "interrupted" not in r.stderr
+    code, _, err = batch_inprocess([job, "-q"], capsys)   # a finished job is not "interrupted"
+    assert code == 0 and "interrupted" not in err
 
 
 # ----------------------------------------------------------------------------- overlapped writes
@@ -450,7 +462,8 @@ def exr_compression_of(path: Path) -> str:
 
 
 @pytest.mark.slow
-def test_overlapped_writes_equal_sequential_ones_and_single_renders(tmp_path, renderer):
+def test_overlapped_writes_equal_sequential_ones_and_single_renders(tmp_path, renderer,
+                                                                    capsys):
     # One worker with 3 writer threads (groups of 2 frames: writes overlap the next renders)
     # against writes in the render's own thread: the same files, bit for bit, every frame.
     for name in ("overlap", "sequential"):
@@ -462,10 +475,11 @@ def test_overlapped_writes_equal_sequential_ones_and_single_renders(tmp_path, re
             [sweep]
             time = {{ start = 12.0, stop = 16.0, count = 9 }}
             """, f"{name}.toml")
-    r = batch(["overlap.toml", "--workers", "1", "--writers", "3", "-q"], tmp_path)
-    assert r.returncode == 0, r.stderr
-    r = batch(["sequential.toml", "--workers", "1", "--writers", "0", "-q"], tmp_path)
-    assert r.returncode == 0, r.stderr
+    # (in this process: the worker processes' writes are the claim, not the CLI's process)
+    for name, writers in (("overlap", 3), ("sequential", 0)):
+        code, _, err = batch_inprocess([tmp_path / f"{name}.toml", "--workers", "1",
+                                        "--writers", writers, "-q"], capsys)
+        assert code == 0, err
     assert manifest(tmp_path / "overlap")["executor"] == \
         "local pool, 1 worker process, 3 writer threads each"
     for i in range(9):
@@ -486,7 +500,9 @@ def test_overlapped_writes_equal_sequential_ones_and_single_renders(tmp_path, re
 
 
 @pytest.mark.slow
-def test_png_frames_are_the_preview_and_compression_is_chosen(tmp_path, renderer):
+def test_png_frames_are_the_preview_and_compression_is_chosen(tmp_path, renderer, capsys):
+    """In this process, one worker a run (a worker process costs ~1 CPU-second to start): the
+    frames' encoding and the options' precedence are the claim, not the CLI's process."""
     from tbuffer.image import preview_rgb8
     from PIL import Image as PILImage
     for level in (0, 9):
@@ -501,8 +517,9 @@ def test_png_frames_are_the_preview_and_compression_is_chosen(tmp_path, renderer
             [sweep]
             time = [12.0, 15.0]
             """, f"png{level}.toml")
-        r = batch([f"png{level}.toml", "-q"], tmp_path)
-        assert r.returncode == 0, r.stderr
+        code, _, err = batch_inprocess([tmp_path / f"png{level}.toml", "--workers", "1", "-q"],
+                                       capsys)
+        assert code == 0, err
     frames = expand_job(load_job(tmp_path / "png0.toml"))
     for i, f in enumerate(frames):
         expected = preview_rgb8(renderer.render(f.scene).rgb, 0.5)
@@ -512,8 +529,9 @@ def test_png_frames_are_the_preview_and_compression_is_chosen(tmp_path, renderer
     assert (tmp_path / "png0" / "0.png").stat().st_size > (tmp_path / "png9" / "0.png").stat().st_size
     assert manifest(tmp_path / "png9")["encoder"] == "PNG, zlib level 9"
     # an option on the command line wins over the job's
-    r = batch(["png0.toml", "--force", "-q", "--png-compression", "9"], tmp_path)
-    assert r.returncode == 0, r.stderr
+    code, _, err = batch_inprocess([tmp_path / "png0.toml", "--workers", "1", "--force", "-q",
+                                    "--png-compression", "9"], capsys)
+    assert code == 0, err
     assert (tmp_path / "png0" / "0.png").read_bytes() == (tmp_path / "png9" / "0.png").read_bytes()
 
 

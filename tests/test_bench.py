@@ -144,7 +144,10 @@ def test_tracer_and_shadow_goals_on_synthetic_results():
 def test_bench_cli_writes_outputs(tmp_path):
     from click.testing import CliRunner
     runner = CliRunner()
-    res = runner.invoke(bench.command, ["--tiny", "--no-sweeps", "--json", str(tmp_path / "r.json"),
+    # (the tables alone: the floor, OpenGL and anchor columns are tiny_results' claims)
+    res = runner.invoke(bench.command, ["--tiny", "--no-sweeps", "--no-floor", "--no-opengl",
+                                        "--no-anchors", "--no-dense",
+                                        "--json", str(tmp_path / "r.json"),
                                         "--markdown", str(tmp_path / "r.md"),
                                         "--plots", str(tmp_path / "plots")])
     assert res.exit_code == 0, res.output
@@ -258,8 +261,13 @@ def fake_renderers(monkeypatch):
 
 @pytest.mark.slow
 def test_integration_with_a_ray_tracer(fake_renderers):
+    """The tables' ray-tracer rows, their speed-ups and goals, with the stand-in tracer; the
+    run's other parts (floor, anchors, OpenGL, features, shadow scenes, the dense case) are
+    tiny_results' and left out here (they were 90 % of this run's time)."""
     r = bench.run_bench(BenchConfig.tiny(sphere_subdivisions=[0], resolutions=[], betas=[],
-                                         tile_heights=[]), progress=False)
+                                         tile_heights=[], floor=False, anchors=False,
+                                         opengl=False, features=False, shadow_scenes=False,
+                                         dense=False), progress=False)
     rt = [c for c in r["cases"] if c["renderer"] == "raytrace"]
     assert len(rt) == 6 and all(c["status"] == "ok" for c in rt)
     assert all(c["seconds"]["total"] > 0 and c["seconds"]["scan"] is None for c in rt)

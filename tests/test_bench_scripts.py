@@ -94,18 +94,20 @@ def test_shadow_cost_script_reports_both_frames_and_the_first(capsys):
 @pytest.mark.slow
 def test_view_fps_script_reports_the_shown_rate(capsys):
     """Short runs (0.2 s of orbiting into the steady state, 0.5 s measured: a rate above 0
-    is all that is asserted); the page refusing webgl ends the run before its reference
-    render."""
+    is all that is asserted), both engines in one run (one server: a server start costs
+    ~2 CPU-seconds); the page refusing webgl ends the run before its reference render."""
     from conftest import _browser_or_skip
     _browser_or_skip()
     main = runpy.run_path(str(BENCH / "view_fps.py"))["main"]
     short = ["--size", "32", "--seconds", "0.5", "--warmup", "0.2"]
-    res = main([*short, "--scene", "bars"])
+    res = main([*short, "--scene", "bars", "--engine", "stream,webgl"])
     out = capsys.readouterr().out
     assert "orbiting for" in out and "goal >= 30" in out and res["engine"] == "stream"
     assert res["fps"] > 0 and res["render_s"] > 0
-    res = main([*short, "--scene", "bars", "--engine", "webgl"])
-    assert res["engine"] == "webgl" and res["fps"] > 0, res
+    assert [r["engine"] for r in res["runs"]] == ["stream", "webgl"], res
+    assert [r["compositor"] for r in res["runs"]] == ["software", "swiftshader"], res
+    assert out.count("orbiting for") == 2 and "webgl (swiftshader compositing)" in out, out
+    assert res["runs"][1]["fps"] > 0, res
     with pytest.raises(SystemExit, match="engine stream, not webgl: .*shadows"):
         main([*short, "--scene", "shadow_box", "--engine", "webgl"])
 
