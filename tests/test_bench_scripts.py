@@ -71,7 +71,9 @@ def test_opengl_speed_script_reports_both_backends(capsys, gl):
 @pytest.mark.slow
 def test_batch_rate_script_reports_both_rates_and_the_ratio(capsys):
     main = runpy.run_path(str(BENCH / "batch_rate.py"))["main"]
+    # one worker process a batch run (each costs ~1 CPU-second to start)
     res = main(["--frames", "4", "--size", "16", "--rounds", "1", "--scene", "bars",
+                "--workers", "1",
                 "--baseline", str(BENCH.parent)])        # this checkout as its own baseline
     out = capsys.readouterr().out
     assert "renderer's own rate" in out and "batch, steady" in out and "goal >= 0.5x" in out

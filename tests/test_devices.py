@@ -223,17 +223,34 @@ def real_candidates():
         return []
 
 
-def test_the_real_probe_passes_on_the_chosen_device(tmp_path, monkeypatch):
-    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+@pytest.fixture(scope="module")
+def real_probe_cache(tmp_path_factory):
+    """One probe cache for the real-device tests below, empty at the first: a real probe is
+    a child process (~1.3 CPU-seconds), and the second test needs no probe the first ran."""
+    return tmp_path_factory.mktemp("probe_cache")
+
+
+def test_the_real_probe_passes_on_the_chosen_device(real_probe_cache, monkeypatch):
+    """The real probe's child process, as choose() runs it (the cache is empty): it passes
+    on the device chosen, and its verdict is cached under that device's label."""
+    monkeypatch.setenv(CACHE_ENV, str(real_probe_cache))
+    assert not (real_probe_cache / "devices.json").exists()
+    runs = {}
+    real_run_probe = devices.run_probe
+
+    def recording(c):
+        runs[c.index] = real_run_probe(c)
+        return runs[c.index]
+    monkeypatch.setattr(devices, "run_probe", recording)
     chosen, _ = devices.choose()
-    result, verdict = devices.run_probe(chosen)
+    result, verdict = runs[chosen.index]
     assert result.ok and verdict, result.reason
     assert any(chosen.label in str(v) for v in json.loads(
-        (tmp_path / "devices.json").read_text()).values())
+        (real_probe_cache / "devices.json").read_text()).values())
 
 
-def test_pocl_is_chosen_wherever_one_builds(tmp_path, monkeypatch):
-    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+def test_pocl_is_chosen_wherever_one_builds(real_probe_cache, monkeypatch):
+    monkeypatch.setenv(CACHE_ENV, str(real_probe_cache))
     found = real_candidates()
     if any(c.is_gpu for c in found):
         pytest.skip("a GPU is preferred on this machine")
@@ -244,26 +261,23 @@ def test_pocl_is_chosen_wherever_one_builds(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_a_real_pocl_build_failure_is_skipped(tmp_path):
+def test_a_real_pocl_build_failure_is_skipped(tmp_path, monkeypatch):
     """PoCL refuses unknown build options (POCL_EXTRA_BUILD_FLAGS): a real failed build of the
     real runtime. Every PoCL then fails; the choice skips each with its reason and falls back
-    to a non-PoCL device where one builds, else gives the one-paragraph error."""
-    env = dict(os.environ, POCL_EXTRA_BUILD_FLAGS="-target-cpu generic",
-               **{CACHE_ENV: str(tmp_path)})
-    code = ("import warnings, tbuffer.pipeline.devices as d\n"
-            "warnings.simplefilter('ignore')\n"
-            "try:\n"
-            "    c, tried = d.choose()\n"
-            "    print('CHOSE', c.is_pocl, [r.reason for _, r in tried])\n"
-            "except d.DeviceError as e:\n"
-            "    print('ERROR', e)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, timeout=300)
-    assert out.returncode == 0, out.stderr
+    to a non-PoCL device where one builds, else gives the one-paragraph error. (The choice
+    runs in this process: each probe is a child process, which reads the flags.)"""
+    monkeypatch.setenv("POCL_EXTRA_BUILD_FLAGS", "-target-cpu generic")
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            c, tried = devices.choose()
+            line = f"CHOSE {c.is_pocl} {[r.reason for _, r in tried]}"
+        except DeviceError as e:
+            line = f"ERROR {e}"
     poclish = [c for c in real_candidates() if c.is_pocl]
     if not poclish:
         pytest.skip("no PoCL on this machine")
-    line = out.stdout.strip().splitlines()[-1]
     assert "Invalid build option: -target-cpu" in line
     if line.startswith("CHOSE"):
         assert line.startswith("CHOSE False")

@@ -62,11 +62,16 @@ def test_view_killed_mid_render_leaves_no_process(tmp_path, sig):
         with urllib.request.urlopen(url + "frame?renderer=raytrace&width=8&height=8") as r:
             assert r.status == 200
         assert threads_of(proc.pid) > 2 and descendants(proc.pid) == []   # threads only
+        server = psutil.Process(proc.pid)
+        cpu0 = sum(server.cpu_times()[:2])
         fetch = subprocess.Popen([sys.executable, "-c", "import urllib.request, sys; "
                                   "urllib.request.urlopen(sys.argv[1])",
                                   url + "frame?renderer=raytrace&width=2048&height=2048"],
                                  stderr=subprocess.DEVNULL)
-        time.sleep(1.0)                   # the render is under way
+        deadline = time.monotonic() + 30  # the render is under way: the server's CPU time
+        while sum(server.cpu_times()[:2]) - cpu0 < 0.3 and time.monotonic() < deadline:
+            time.sleep(0.02)              # grows (by more than a request's parsing)
+        assert fetch.poll() is None, "the 2048 x 2048 frame came back before the signal"
         t0 = time.monotonic()
         proc.send_signal(sig)
         proc.wait(timeout=10)
