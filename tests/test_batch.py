@@ -335,7 +335,9 @@ def test_local_worker_crash_is_retried(tmp_path, monkeypatch, capsys):
 
 
 @pytest.mark.slow
-def test_dask_cluster_renders_job(tmp_path, monkeypatch, renderer):
+def test_dask_cluster_renders_job(tmp_path, monkeypatch, renderer, capsys):
+    """The submitter in this process (the cluster's frames are the claim; a real submitter
+    process SIGKILLed: tests/test_orphans.py)."""
     import distributed   # (a dependency; imported here because it is slow to import)
     job = write_job(tmp_path, """
         scene = "bars"
@@ -356,9 +358,9 @@ def test_dask_cluster_renders_job(tmp_path, monkeypatch, renderer):
                                   worker_dashboard_address="127.0.0.1:0") as cluster:
         address = cluster.scheduler_address
         assert address.startswith("tcp://127.0.0.1:")
-        r = batch([job, "--scheduler", address, "--connect-timeout", "20", "-q"], tmp_path,
-                  timeout=90)
-    assert r.returncode == 0, r.stderr
+        code, _, err = batch_inprocess([job, "--scheduler", address, "--connect-timeout", "20",
+                                        "-q"], capsys)
+    assert code == 0, err
     assert marker.exists()
     m = manifest(tmp_path / "dask")
     assert m["executor"].startswith(f"dask {address}")
