@@ -394,17 +394,18 @@ def test_websocket_rgba8_sends_each_frame_once_as_its_raw_rows(server):
 
 def test_websocket_rgba8_to_a_slow_reader_drops_frames(server):
     """The backpressure rule holds for raw frames too: a client with a 16 KiB receive window
-    that reads one message a second gets fewer than half the frames it asked for, counting
-    those still buffered when it stops, and the last is its latest (bench/view_soak.py's
-    slow client and verdict). 48 KiB frames: small enough that, without the rule, the
-    kernel's buffers queue them (checked: 32 of 39 came); 1 MiB ones aiohttp's own write
-    limit would hold back."""
+    that asks for 40 frames a second and reads one message every 0.25 s, for a second, gets
+    fewer than half the frames it asked for, counting those still buffered when it stops,
+    and the last is its latest (bench/view_soak.py's slow client and verdict). 48 KiB
+    frames: small enough that, without the rule, the kernel's buffers queue them (checked,
+    sent_out returning at once: all 38 came, 34 of them still waiting); 1 MiB ones
+    aiohttp's own write limit would hold back."""
     import runpy
     soak = runpy.run_path(str(REPO / "bench" / "view_soak.py"))
     summary = json.loads(get(server + "scene")[2])
     orbit = soak["Orbit"](summary, 0.0, (128, 96))
-    slow = asyncio.run(soak["slow_client"](server.replace("http", "ws") + "ws", orbit, 10.0,
-                                           time.monotonic() + 4.0, 1.0, encoding="rgba8"))
+    slow = asyncio.run(soak["slow_client"](server.replace("http", "ws") + "ws", orbit, 40.0,
+                                           time.monotonic() + 1.0, 0.25, encoding="rgba8"))
     assert slow["received"] + slow["backlog"] < slow["sent"] / 2, slow
     assert slow["last"] == slow["sent"], slow
 
@@ -553,11 +554,12 @@ def test_page_orbit_fly_play_and_renderer_controls(browser, server):
         return _wait(browser, f"const p = {shown}; "
                               f"return p && p[{json.dumps(key)}] !== {json.dumps(start[key])} && p")
     vp = browser.find_element(By.ID, "viewport")
-    orbited = after(lambda: ActionChains(browser).move_to_element(vp).click_and_hold()
+    # (pointer moves in one step, not selenium's 250 ms glide: a drag is a drag either way)
+    orbited = after(lambda: ActionChains(browser, duration=0).move_to_element(vp).click_and_hold()
                     .move_by_offset(60, 20).release().perform(), "position")
     assert orbited["look_at"] == start["look_at"]            # orbit turns about look_at
-    flown = after(lambda: ActionChains(browser).click(vp).key_down("w").pause(0.3).key_up("w")
-                  .perform(), "look_at")
+    flown = after(lambda: ActionChains(browser, duration=0).click(vp).key_down("w").pause(0.3)
+                  .key_up("w").perform(), "look_at")
     assert flown["position"] != orbited["position"]          # fly moves both
     play = browser.find_element(By.ID, "play")
     played = after(play.click, "time")
@@ -587,7 +589,7 @@ def test_page_frame_controls_fps_and_a_cancelled_drag(browser, server):
     beta = np.array([float(x) for x in params["beta.a&b <i>"].split(",")])
     np.testing.assert_allclose(beta, 0.5 * np.array([0.2, 0.1, 0.0]) / np.hypot(0.2, 0.1), atol=2e-6)
     # fps counts frames, not the JPEG and the PNG of one frame twice
-    time.sleep(1.2)                                  # nothing arrived within the last second
+    _wait(browser, "return window.tbuffer.stats().fps === 0")    # none within the last second
     seq = browser.execute_script("return window.tbView.shown.seq")
     browser.execute_script("const t = document.getElementById('time-num'); t.value = 3.25;"
                            "t.dispatchEvent(new Event('change'));")

@@ -51,6 +51,17 @@ def png_rgb(data: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).astype(np.int16)
 
 
+def scene_at(name: str, width: int = 100, height: int = 70) -> "tbuffer.scene.Scene":
+    """A built-in scene at 0.9c for the engine tests; the spheres at 4 subdivisions (15,360
+    triangles, not 61,440): each claim there is per triangle or per pixel, while the
+    payload's decoding in the page and the rows read back grow with the count."""
+    scene = tbuffer.load_scene(name, width=width, height=height, beta=(0.9, 0.0, 0.0))
+    if name == "spheres":
+        for obj in scene.objects:
+            obj.params["subdivisions"] = 4
+    return scene
+
+
 def page_pixels(d) -> np.ndarray:
     url = d.execute_script("return window.tbuffer.pixels()")
     assert url.startswith("data:image/png;base64,")
@@ -58,6 +69,10 @@ def page_pixels(d) -> np.ndarray:
 
 
 def test_the_page_renders_the_teapot_as_frame_does(webgl_browser, teapot):
+    """The page's first frame is /frame's, and so is the next after orbiting and scrubbing
+    time in the page (no round trip; each frame drawn anew: a frame after the first one
+    too). (test_settings_changed_in_the_page_agree_with_frame's orbit case, on this test's
+    page: one load of it.)"""
     url, _ = teapot
     d = webgl_browser
     d.get(url + "?engine=webgl")
@@ -68,14 +83,34 @@ def test_the_page_renders_the_teapot_as_frame_does(webgl_browser, teapot):
     software = re.search("swiftshader|llvmpipe|softpipe|software", stats["rasterizer"], re.I)
     assert stats["visibility"] == ("script" if software else "gpu"), stats
     page = page_pixels(d)
-    with urllib.request.urlopen(url + "frame?" + shown["query"]) as r:
-        want = png_rgb(r.read())
+    want = frame_pixels(url, shown)
     assert page.shape == want.shape == (SIZE[1], SIZE[0], 3)
     close = np.all(np.abs(page - want) <= 2, axis=-1)       # 8-bit rounding of float32 vs double
     assert close.mean() >= 0.99, f"{close.mean():.4f} of the pixels agree"
     teapot_pixels = (want != want[0, 0]).any(axis=-1)
     assert teapot_pixels.mean() > 0.03                        # the teapot is in view
     assert close[teapot_pixels].mean() >= 0.95, f"{close[teapot_pixels].mean():.4f} of its pixels"
+    assert_settings_agree_with_frame(d, url, "orbit")
+
+
+def frame_pixels(url: str, shown: dict) -> np.ndarray:
+    """/frame's pixels for the settings of the frame the page shows."""
+    with urllib.request.urlopen(url + "frame?" + shown["query"]) as r:
+        return png_rgb(r.read())
+
+
+def assert_settings_agree_with_frame(d, url: str, toggle: str) -> None:
+    """Orbit and scrub time ("orbit"), or click a render toggle, in the page: its next frame
+    (or the first with the toggle on) is /frame's for its settings."""
+    if toggle == "orbit":
+        d.execute_script("orbit(0.4, 0.2); setTime(st.time + 3);")
+        seen = "s.seq > 1"
+    else:
+        d.execute_script(f"document.getElementById('{toggle}').click();")
+        seen = f"s.params.{toggle} === '1'"
+    shown = wait_for(d, f"const s = window.tbView.shown; return s && s.engine === 'webgl' && {seen} && s")
+    close = np.all(np.abs(page_pixels(d) - frame_pixels(url, shown)) <= 2, axis=-1)
+    assert close.mean() >= 0.99, f"{toggle}: {close.mean():.4f} of the pixels agree"
 
 
 def test_the_engine_control_switches_modes(webgl_browser, teapot):
@@ -140,8 +175,14 @@ def test_another_origin_cannot_fetch_the_scene_route(webgl_browser, teapot):
 
 TILED_JS = """
 const payload = arguments[0], out = {};
+// one engine, its scene loaded once; each resolve on targets and the script's visibility
+// buffers made anew (size, vis null), as a new engine's would be
+const e = new TBufferGL(document.createElement('canvas'));
+e.load(payload);
 for (const tile of [payload.tile, 0]) {
-  const img = new TBufferGL(document.createElement('canvas')).render(Object.assign({}, payload, {tile}));
+  Object.assign(e, {tile, size: null, vis: null});
+  e.draw(payload.uniforms, payload.width, payload.height, payload.doppler);
+  const img = e.read(false);
   out[tile ? 'tiled' : 'full'] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
 }
 return out;
@@ -165,11 +206,16 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser, name):
 
 SETUP_BOTH_JS = """
 const payload = arguments[0], out = {};
+// one engine, its scene loaded once (decoding the payload costs more than the draws); each
+// variant drawn on targets made anew (size null: cleared), as a new engine's would be
+const e = new TBufferGL(document.createElement('canvas'));
+e.load(payload);
 for (const [name, setupInScript, trimInScript, visibilityInScript] of [
     ['shader', false, false, false], ['script', true, false, false],
     ['trimmed', true, true, false], ['visible', true, false, true]]) {
-  const e = new TBufferGL(document.createElement('canvas'));
-  const img = e.render(Object.assign({}, payload, {setupInScript, trimInScript, visibilityInScript}));
+  Object.assign(e, {setupInScript, trimInScript, visibilityInScript, size: null});
+  e.draw(payload.uniforms, payload.width, payload.height, payload.doppler);
+  const img = e.read(false);
   out[name] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
   out.colour = tbufferBase64(img.colour);
   out.channels = tbufferBase64(img.channels);
@@ -196,9 +242,7 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     fragments, the exact test and the depth test; the keys and depth uploaded). random:
     20,000 small random triangles in front of the camera."""
     from tbuffer.opengl.webgl import _rows, frame_payload
-    scene = tbuffer.load_scene("teapot" if name == "random" else name, width=160, height=120,
-                               beta=(0.9, 0.0, 0.0))
-    payload = frame_payload(scene)
+    payload = frame_payload(scene_at("teapot" if name == "random" else name))
     if name == "random":
         n = 20000
         records = random_records(n, payload["textures"]["frames"]["height"], 11,
@@ -228,31 +272,18 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     np.testing.assert_array_equal(colour[empty], np.tile(background, (int(empty.sum()), 1)))
 
 
-@pytest.mark.parametrize("toggles", [("orbit",),
-                                     pytest.param(("doppler",), marks=pytest.mark.slow),
-                                     pytest.param(("doppler", "searchlight"),
-                                                  marks=pytest.mark.slow)])
-def test_settings_changed_in_the_page_agree_with_frame(webgl_browser, teapot, toggles):
-    """Orbiting and scrubbing time, or turning Doppler colour (and the searchlight: auto
-    exposure and Reinhard in the preview) on, in the page needs no round trip and gives
-    /frame's image (each frame drawn anew: a frame after the first one too)."""
+# (the orbit case: in test_the_page_renders_the_teapot_as_frame_does, on its page)
+@pytest.mark.slow
+def test_settings_changed_in_the_page_agree_with_frame(webgl_browser, teapot):
+    """Turning Doppler colour on in the page, then the searchlight too (auto exposure and
+    Reinhard in the preview), needs no round trip and gives /frame's image each time (one
+    page: each frame is drawn anew)."""
     url, _ = teapot
     d = webgl_browser
     d.get(url + "?engine=webgl")
     wait_for(d, "const s = window.tbView.shown; return s && s.engine === 'webgl'")
-    for name in toggles:
-        if name == "orbit":
-            d.execute_script("orbit(0.4, 0.2); setTime(st.time + 3);")
-        else:
-            d.execute_script(f"document.getElementById('{name}').click();")
-    shown = wait_for(d, "const s = window.tbView.shown; return s && s.engine === 'webgl' && "
-                        + ("s.seq > 1" if toggles == ("orbit",) else f"s.params.{toggles[-1]} === '1'")
-                        + " && s")
-    page = page_pixels(d)
-    with urllib.request.urlopen(url + "frame?" + shown["query"]) as r:
-        want = png_rgb(r.read())
-    close = np.all(np.abs(page - want) <= 2, axis=-1)
-    assert close.mean() >= 0.99, f"{close.mean():.4f} of the pixels agree"
+    for toggle in ("doppler", "searchlight"):
+        assert_settings_agree_with_frame(d, url, toggle)
 
 
 SETUP_JS = """
@@ -298,8 +329,7 @@ def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
     import base64
     from tbuffer.opengl.webgl import _rows, frame_payload
     name = "teapot" if case == "random" else case
-    scene = tbuffer.load_scene(name, width=160, height=120, beta=(0.9, 0.0, 0.0))
-    payload = frame_payload(scene)
+    payload = frame_payload(scene_at(name))
     if case == "random":
         n = 3000
         payload["textures"]["records"] = _rows(random_records(n, payload["textures"]["frames"]["height"], 7))
