@@ -21,7 +21,7 @@ from test_cross_origin import page_server
 from test_view import _wait, serving
 from tbuffer.tools import view as V
 
-SIZE = (128, 96)
+SIZE = (100, 70)
 
 
 @pytest.fixture
