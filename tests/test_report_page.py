@@ -22,9 +22,12 @@ _BIG_PNG: list = []          # the figure's bytes, made once a process (~0.5 CPU
 
 
 def _write_big_png(path) -> None:
-    """A 1024 x 1024 figure of noise (wider than the window: it must scale down)."""
+    """A 1024 x 1024 figure (wider than the window: it must scale down), of gradients: its
+    size is the point, and noise (3 MiB of PNG) costs more to encode and for the browser to
+    decode."""
     if not _BIG_PNG:
-        rgb = np.random.default_rng(0).random((1024, 1024, 3)).astype(np.float32)
+        y, x = np.mgrid[0:1024, 0:1024].astype(np.float32) / 1024
+        rgb = np.stack([x, y, 0.5 * (x + y)], axis=-1)
         write_png(path, preview_rgb8(rgb))
         _BIG_PNG.append(path.read_bytes())
     else:

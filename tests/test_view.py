@@ -30,6 +30,7 @@ import numpy as np
 import pytest
 
 import tbuffer
+from conftest import run_main
 from tbuffer.image import preview_rgb8
 from tbuffer.tools import view as V
 from tbuffer.tools.cli import preview_defaults
@@ -644,11 +645,8 @@ def test_cli_serves_frame_like_tbuffer_render_and_stops_on_ctrl_c(scene_path, tm
         assert proc.wait(20) == 0
     err = "".join(lines)
     assert "stopped" in err and "Traceback" not in err and "warning" not in err, err
-    out = tmp_path / "x.png"
-    r = subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "render", scene_path, "-o", out,
-                        "--beta", "0.7,0.1,0", "--time", "1.5"], capture_output=True, text=True,
-                       env=_env(), timeout=120)
-    assert r.returncode == 0, r.stderr
+    out = tmp_path / "x.png"            # (`tbuffer render` in-process: its exit is not the claim)
+    assert run_main("render", scene_path, "-o", out, "--beta", "0.7,0.1,0", "--time", "1.5") == 0
     np.testing.assert_array_equal(served, pixels(out.read_bytes()))
 
 
@@ -700,14 +698,25 @@ def test_cli_warns_when_not_on_loopback(scene_path):
 
 
 @pytest.mark.slow
-def test_cli_user_errors_are_one_line_exit_2(scene_path, tmp_path):
+def test_cli_user_errors_are_one_line_exit_2(scene_path, tmp_path, capsys, monkeypatch):
+    """A missing scene and a bad --beta (refused before anything starts: in-process, where
+    a viewer that started would fail the test), and a port in use (the real process: its
+    server fails to start)."""
+    def started(*args):
+        raise AssertionError("the viewer started")
+    monkeypatch.setattr(V, "serve", started)
+
+    def in_process(*args):
+        code = run_main("view", *args, "--no-browser")
+        return subprocess.CompletedProcess(args, code, "", capsys.readouterr().err)
+
     def view(*args):
         return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "view", *map(str, args),
                                "--no-browser"], capture_output=True, text=True, env=_env(),
                               timeout=120)
-    r = view(tmp_path / "missing.toml")
+    r = in_process(tmp_path / "missing.toml")
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no scene" in r.stderr, r.stderr
-    r = view(scene_path, "--beta", "2,0,0")
+    r = in_process(scene_path, "--beta", "2,0,0")
     assert r.returncode == 2 and ">= 1" in r.stderr and "Traceback" not in r.stderr, r.stderr
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

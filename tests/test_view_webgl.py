@@ -240,11 +240,12 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
     script, dropped where no pixel passes, shrunk to those that do), which leaves fewer
     points, and with the visibility pass in the script too (tbufferVisibility: the points'
     fragments, the exact test and the depth test; the keys and depth uploaded). random:
-    20,000 small random triangles in front of the camera."""
+    10,000 small random triangles in front of the camera (1.4 a pixel at 100 x 70: denser
+    than the 20,000 at 160 x 120 this once drew)."""
     from tbuffer.opengl.webgl import _rows, frame_payload
     payload = frame_payload(scene_at("teapot" if name == "random" else name))
     if name == "random":
-        n = 20000
+        n = 10000
         records = random_records(n, payload["textures"]["frames"]["height"], 11,
                                  scales=(0.005, 0.02, 0.05))
         payload["textures"]["records"] = _rows(records)

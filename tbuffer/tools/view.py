@@ -584,19 +584,20 @@ def _first_ctrl_c(signum=None, frame=None):
 
 
 async def serve(viewer: Viewer, host: str, port: int, open_browser: bool) -> None:
-    """Build the kernels, listen, say where, and serve until cancelled (Ctrl-C)."""
-    t0 = time.perf_counter()
-    await viewer.run(viewer.warm_up)
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, _first_ctrl_c)
-    ready = time.perf_counter() - t0
+    """Listen (a port in use is said at once, not after the kernels), build the kernels,
+    say where, and serve until cancelled (Ctrl-C)."""
     runner, url = await start_server(viewer, host, port)
-    click.echo(f"tbuffer view: {viewer.scene.name} at {url} (renderer ready in {ready:.1f} s; "
-               "Ctrl-C stops)", err=True)
-    if open_browser:
-        import webbrowser
-        await asyncio.get_running_loop().run_in_executor(None, webbrowser.open, url)
     try:
+        t0 = time.perf_counter()
+        await viewer.run(viewer.warm_up)
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, _first_ctrl_c)
+        ready = time.perf_counter() - t0
+        click.echo(f"tbuffer view: {viewer.scene.name} at {url} (renderer ready in {ready:.1f} s; "
+                   "Ctrl-C stops)", err=True)
+        if open_browser:
+            import webbrowser
+            await asyncio.get_running_loop().run_in_executor(None, webbrowser.open, url)
         await asyncio.Event().wait()
     finally:
         if threading.current_thread() is threading.main_thread():
