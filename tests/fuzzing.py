@@ -592,12 +592,37 @@ def import_local_modules() -> None:
                 pass
 
 
-def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None):
+# Doppler table sets the fuzz built in this process, under spectral.doppler_tables_key
+# (which changes whenever the tables would): the texture cases' palettes recur within a
+# part and across the parts a test worker runs, and a set takes 0.3-0.7 s to build
+_DOPPLER_TABLES: dict = {}
+DOPPLER_TABLE_SETS = 16
+
+
+def _fuzz_doppler_tables(scene, extra_colors=None):
+    """spectral.cached_doppler_tables for the fuzz: a set is built the first time its key
+    is met in the process (a warning in the build fails that case), kept in memory, never
+    on disk (thousands of fuzzed sets would crowd the tables of real scenes out of the
+    cache, spectral.py)."""
+    from tbuffer import spectral
+    key = spectral.doppler_tables_key(scene, extra_colors)
+    tables = _DOPPLER_TABLES.pop(key, None)
+    if tables is None:
+        tables = spectral.build_doppler_tables(scene, extra_colors=extra_colors)
+    _DOPPLER_TABLES[key] = tables                     # (newest last)
+    while len(_DOPPLER_TABLES) > DOPPLER_TABLE_SETS:
+        _DOPPLER_TABLES.pop(next(iter(_DOPPLER_TABLES)))
+    return tables
+
+
+def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None,
+         renderers: dict | None = None):
     """Run n seeded cases of `strategy`; on_case(case, outcome) after each passing one.
     seed: None derandomizes (the same cases every run); an int picks another fixed set of
     cases (the slow tier runs its share in several seeded parts, which pytest-xdist can
-    spread over the cores). Raises (hypothesis's shrunk failure, or an ExceptionGroup of
-    them) if any fails."""
+    spread over the cores). renderers: {"tbuffer": ..., "raytrace": ...} to render with
+    (the tests' shared ones); by default this module makes its own. Raises (hypothesis's
+    shrunk failure, or an ExceptionGroup of them) if any fails."""
     from hypothesis import seed as with_seed
     from tbuffer import spectral
     import_local_modules()
@@ -608,9 +633,6 @@ def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None):
         outcome = check_case(case)
         if on_case is not None:
             on_case(case, outcome)
-    # a fuzzed scene's Doppler tables are one-offs: built, not kept on disk (thousands of
-    # them would crowd the tables of real scenes out of the cache, spectral.py)
-    with mock.patch.object(spectral, "cached_doppler_tables",
-                           lambda scene, extra_colors=None:
-                           spectral.build_doppler_tables(scene, extra_colors=extra_colors)):
+    with mock.patch.object(spectral, "cached_doppler_tables", _fuzz_doppler_tables), \
+            mock.patch.dict(_RENDERERS, renderers or {}):
         (prop if seed is None else with_seed(seed)(prop))()

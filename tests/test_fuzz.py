@@ -17,10 +17,11 @@ from conftest import run_main
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_fuzz_quick_seeded_run():
+def test_fuzz_quick_seeded_run(renderer, tracer):
     """150 cases of every kind (~10 s): the quick tier's share."""
     seen = []
-    fuzzing.fuzz(150, on_case=lambda case, outcome: seen.append((case.kind, outcome)))
+    fuzzing.fuzz(150, on_case=lambda case, outcome: seen.append((case.kind, outcome)),
+                 renderers={"tbuffer": renderer, "raytrace": tracer})
     kinds = {k for k, _ in seen}
     assert kinds >= {"scene", "clean", "toml_text", "mesh", "texture", "job"}, kinds
     assert any(o == "image" for _, o in seen) and any(o.startswith("error") for _, o in seen)
@@ -29,12 +30,13 @@ def test_fuzz_quick_seeded_run():
 @pytest.mark.slow
 @pytest.mark.parametrize("part", [pytest.param(k, marks=pytest.mark.xdist_group(f"fuzz-{k}"))
                                   for k in range(4)])
-def test_fuzz_long_seeded_run(part):
+def test_fuzz_long_seeded_run(part, renderer, tracer):
     """2500 cases in four seeded parts of 625 (15-50 CPU-seconds each: a part with Doppler
     textures fits many palettes; under pytest-xdist the parts run on both cores): other
     cases than the quick run's."""
     seen = []
-    fuzzing.fuzz(625, on_case=lambda case, outcome: seen.append(outcome), seed=part)
+    fuzzing.fuzz(625, on_case=lambda case, outcome: seen.append(outcome), seed=part,
+                 renderers={"tbuffer": renderer, "raytrace": tracer})
     assert len(seen) == 625 and sum(o == "image" for o in seen) > 25
 
 

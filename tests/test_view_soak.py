@@ -18,15 +18,23 @@ BENCH = Path(__file__).resolve().parents[1] / "bench"
 RATE = "other clients keep >= half their solo rate"
 
 
+# Its own xdist group: handed out with the first tests of a run (conftest.py sorts grouped
+# slow tests first), not last, where its ~20 s of mostly paced waiting left the other worker
+# idle at the end of the run
 @pytest.mark.slow
+@pytest.mark.xdist_group("view-soak")
 def test_view_soak_8_clients_12_seconds():
     """At 5 requests per second per client, the slow one reading one message a second (the
-    bench's 10 and 2 leave no headroom on a shared 2-core machine). The frame-rate verdict
-    alone is a timing: when only it fails, the run is repeated once (load from other work
-    can land on the loaded phase alone)."""
+    bench's 10 and 2 leave no headroom on a shared 2-core machine). Each orbiting client's
+    solo rate is measured alone for 0.6 s (3 paced requests; the bench's default is 2 s): a
+    client that paces itself at 5 per second measures 5 frames/s in any window while the
+    server keeps up (frames over the seconds up to the end of its last pacing interval),
+    and 1/render time when it does not, so a shorter window measures the same rate and
+    saves 6 s of the run's 25. The frame-rate verdict alone is a timing: when only it fails,
+    the run is repeated once (load from other work can land on the loaded phase alone)."""
     soak = runpy.run_path(str(BENCH / "view_soak.py"))["soak"]
     for attempt in range(2):
-        report = soak(clients=8, seconds=12.0, solo=1.5, rate=5.0, slow_read=1.0)
+        report = soak(clients=8, seconds=12.0, solo=0.6, rate=5.0, slow_read=1.0)
         failed = [name for name, ok in report["verdicts"].items() if not ok]
         if failed != [RATE]:
             break
