@@ -60,8 +60,12 @@ def run(args, outcomes, failures, strategy, check, failure_type, kind_of) -> dic
     test = fuzzing.fuzz_settings(args.cases, seed_derandomize=args.seed is None)(test)
     if args.seed is not None:
         test = seed(args.seed)(test)
+    from unittest import mock
+    from tbuffer import spectral
     t0 = time.perf_counter()
-    test()
+    # fuzzed Doppler tables: built once a process, not kept on disk (as in the tests' runs)
+    with mock.patch.object(spectral, "cached_doppler_tables", fuzzing._fuzz_doppler_tables):
+        test()
     seconds = time.perf_counter() - t0
     n = sum(outcomes.values())
     print(f"fuzz: {n} cases in {seconds:.1f} s, {len(failures)} failed")
