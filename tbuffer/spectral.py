@@ -614,7 +614,9 @@ def cached_doppler_tables(scene, extra_colors=None) -> DopplerTables:
 
 # ----------------------------------------------------------------------------- direct
 
-DIRECT_BLOCK = 4096      # hits integrated at a time by doppler_rgb_direct (memory bound)
+# hits integrated at a time by doppler_rgb_direct: a block's (hits, wavelengths) arrays stay
+# in the CPU's cache (256: ~30% less CPU than 4096; each row is its own, the same bits)
+DIRECT_BLOCK = 256
 
 
 def doppler_rgb_direct(colors, log_d, ambient: float, terms, searchlight: bool) -> np.ndarray:
@@ -638,15 +640,20 @@ def doppler_rgb_direct(colors, log_d, ambient: float, terms, searchlight: bool) 
                    if ambient > 0 else [])
         sources += [(shape_of(key), k, np.asarray(w, np.float64), np.asarray(ldl, np.float64))
                     for key, k, w, ldl in terms]
-        for shape, k, weight, log_dl in sources:
-            rows = rows_g[weight[rows_g] > 0.0]
-            if not len(rows) or k == 0.0:
-                continue
-            rest_log_y = _log_xyz((rho.log_at(WAVELENGTHS) + shape.log_at(WAVELENGTHS))[None])[0, 1]
-            for start in range(0, len(rows), DIRECT_BLOCK):
-                r = rows[start:start + DIRECT_BLOCK]
-                lam = WAVELENGTHS[None, :] * np.exp(log_d[r])[:, None]        # D lambda
-                log_s = rho.log_at(lam) + shape.log_at(lam * np.exp(log_dl[r])[:, None])
+        sources = [(shape, k, weight, log_dl,
+                    _log_xyz((rho.log_at(WAVELENGTHS) + shape.log_at(WAVELENGTHS))[None])[0, 1])
+                   for shape, k, weight, log_dl in sources
+                   if k != 0.0 and np.any(weight[rows_g] > 0.0)]
+        for start in range(0, len(rows_g) if sources else 0, DIRECT_BLOCK):
+            block = rows_g[start:start + DIRECT_BLOCK]
+            lam_block = WAVELENGTHS[None, :] * np.exp(log_d[block])[:, None]      # D lambda
+            log_rho_block = rho.log_at(lam_block)          # (the same for every source)
+            for shape, k, weight, log_dl, rest_log_y in sources:
+                lit = weight[block] > 0.0
+                r, lam = block[lit], lam_block[lit]
+                if not len(r):
+                    continue
+                log_s = log_rho_block[lit] + shape.log_at(lam * np.exp(log_dl[r])[:, None])
                 lx = _log_xyz(log_s)
                 if searchlight:
                     lx = lx + 5.0 * (log_d[r] + log_dl[r])[:, None]

@@ -122,6 +122,7 @@ def built_in_meshes_built_once():
     from tbuffer import shapes
     build = shapes.build_mesh
     kept: OrderedDict = OrderedDict()
+    kept_bytes = [0]                   # their sizes' sum, kept as they come and go
 
     def size(mesh) -> int:
         return sum(v.nbytes for v in vars(mesh).values() if isinstance(v, np.ndarray))
@@ -139,8 +140,9 @@ def built_in_meshes_built_once():
         mesh = build(shape, params)
         if size(mesh) <= MESH_MEMO_BYTES // 8:
             kept[key] = copy.deepcopy(mesh)
-            while sum(size(m) for m in kept.values()) > MESH_MEMO_BYTES:
-                kept.popitem(last=False)
+            kept_bytes[0] += size(mesh)
+            while kept_bytes[0] > MESH_MEMO_BYTES:
+                kept_bytes[0] -= size(kept.popitem(last=False)[1])
         return mesh
 
     shapes.build_mesh = memoised

@@ -243,8 +243,10 @@ def test_renderers_agree_on_a_doppler_gltf_at_09c(renderer, tracer, tmp_path):
 def test_renderers_agree_on_the_builtin_textured_scene_with_doppler(renderer, tracer,
                                                                     translucent):
     """`textured` (a globe and a checker box at 0.9c, spp 4) with doppler = true; with a
-    translucent floor (the A-Buffer build of the kernel), spp 1."""
-    scene = tbuffer.load_scene("textured", width=96, height=72)
+    translucent floor (the A-Buffer build of the kernel), spp 1. At 64x48: ~2,000 covered
+    pixels, each texel blend and Doppler shift its own check (the ray tracer's direct
+    integration is most of the cost)."""
+    scene = tbuffer.load_scene("textured", width=64, height=48)
     scene.render.doppler = scene.render.searchlight = True
     if translucent:
         scene.objects[2].material.opacity = 0.5

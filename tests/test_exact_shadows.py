@@ -636,20 +636,28 @@ intensity = [30.0, 30.0, 30.0]
 """
 
 
-@pytest.mark.parametrize("time", [12.0, 14.0, 15.5])
-def test_plain_runs_shade_shadowed_lights_bit_for_bit_as_shade_hit(renderer, tmp_path, time):
-    """resolve.cl's plain runs with shadowed lights (static map, plane test and exact lists
-    on vectorised loops) give the very bits of shade_hit's per-pixel path (built with
-    TB_NO_PLAIN_RUNS=1), a moving cube's exact shadow and a sphere's static one on the floor."""
+@pytest.fixture(scope="module")
+def per_pixel_renderer(renderer):
+    """A renderer whose resolve kernel is shade_hit's per-pixel path (TB_NO_PLAIN_RUNS=1),
+    built once for the cases below."""
     import tbuffer
-    scene = scene_from_toml(PLAIN_RUNS.format(time=time), tmp_path)
-    img = renderer.render(scene)
-    assert img.info["shadow_exact"]["exact_pairs"] > 0
     reference = tbuffer.Renderer(context=renderer.context)
     key = (False, 0, False)
     reference.resolve.variants[key] = reference.programs.kernel("resolve.cl", "resolve_shade",
                                                                 TB_NO_PLAIN_RUNS=1)
-    ref = reference.render(scene)
+    return reference
+
+
+@pytest.mark.parametrize("time", [12.0, 14.0, 15.5])
+def test_plain_runs_shade_shadowed_lights_bit_for_bit_as_shade_hit(renderer, per_pixel_renderer,
+                                                                   tmp_path, time):
+    """resolve.cl's plain runs with shadowed lights (static map, plane test and exact lists
+    on vectorised loops) give the very bits of shade_hit's per-pixel path (built with
+    TB_NO_PLAIN_RUNS=1), a moving cube's exact shadow and a sphere's static one on the floor."""
+    scene = scene_from_toml(PLAIN_RUNS.format(time=time), tmp_path)
+    img = renderer.render(scene)
+    assert img.info["shadow_exact"]["exact_pairs"] > 0
+    ref = per_pixel_renderer.render(scene)
     for channel in ("rgb", "t", "z", "prim_id", "obj_id"):
         assert np.array_equal(getattr(img, channel), getattr(ref, channel)), channel
     assert np.array_equal(img.extra["D"], ref.extra["D"])

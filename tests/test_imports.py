@@ -4,6 +4,8 @@ import order matter."""
 import ast
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -59,13 +61,19 @@ def cycles(graph: dict[str, set[str]]) -> list[set[str]]:
     return found
 
 
-def test_no_import_cycles():
-    for package in ("tbuffer", "raytrace_ref"):
-        found = cycles(module_graph(ROOT / package))
+@pytest.fixture(scope="module")
+def graphs() -> dict[str, dict[str, set[str]]]:
+    """Each package's module graph, parsed once for this file's tests (~1 CPU-second)."""
+    return {package: module_graph(ROOT / package) for package in ("tbuffer", "raytrace_ref")}
+
+
+def test_no_import_cycles(graphs):
+    for package, graph in graphs.items():
+        found = cycles(graph)
         assert found == [], package
 
 
-def test_the_cycle_finder_sees_a_cycle():
+def test_the_cycle_finder_sees_a_cycle(graphs):
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert cycles(graph) == [{"a", "b", "c"}]
-    assert "tbuffer.tools.cli" in module_graph(ROOT / "tbuffer")["tbuffer.tools.where"]
+    assert "tbuffer.tools.cli" in graphs["tbuffer"]["tbuffer.tools.where"]

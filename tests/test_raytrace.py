@@ -635,9 +635,15 @@ def test_threads_chunks_and_pixel_blocks_do_not_change_the_image(monkeypatch):
 
 
 def test_reused_tracer_follows_changed_velocities_and_materials():
+    """(The spheres at subdivision 3: each fresh tracer builds its own BVHs.)"""
+    def spheres(**kw):
+        scene = tbuffer.load_scene("spheres", width=40, height=40, **kw)
+        for o in scene.objects:
+            o.params["subdivisions"] = 3
+        return scene
     rt = RayTracer()
-    first = rt.render(tbuffer.load_scene("spheres", width=40, height=40))
-    scene = tbuffer.load_scene("spheres", width=40, height=40, beta=(0.0, 0.6, 0.0))
+    first = rt.render(spheres())
+    scene = spheres(beta=(0.0, 0.6, 0.0))
     again = rt.render(scene)
     fresh = RayTracer().render(scene)
     np.testing.assert_array_equal(again.prim_id, fresh.prim_id)

@@ -83,10 +83,11 @@ def _same(a, b):
 
 
 @pytest.mark.parametrize("name", ["teapot", "spheres", "bars_approach", "mixed"])
-def test_fused_shading_matches_general_path(name, tmp_path):
+def test_fused_shading_matches_general_path(name, tmp_path, tracer):
     scene = (_mixed(tmp_path) if name == "mixed"
              else tbuffer.load_scene(name, width=80, height=60))
-    fast = RayTracer(threads=2).render(scene)
+    assert tracer.fused
+    fast = tracer.render(scene)                 # (the shared tracer: fused, the default)
     general = RayTracer(threads=2, fused=False).render(scene)
     assert (fast.prim_id != 2**32 - 1).any()
     _same(fast, general)

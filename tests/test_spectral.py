@@ -578,11 +578,15 @@ def test_doppler_tables_are_kept_on_disk_bit_for_bit(tmp_path, monkeypatch):
     """The renderers' Doppler tables (spectral.cached_doppler_tables) are
     build_doppler_tables' bit for bit; a later process reads the same bits without
     building, a change of the tables' key (a colour) builds, a damaged file is built again,
-    and past TABLES_ON_DISK_BYTES the least recently used sets go."""
+    and past TABLES_ON_DISK_BYTES the least recently used sets go. (The tables with fewer
+    nodes, ~10x quicker to build: what is stored and read back is whatever the build gives.)"""
     import dataclasses
+    import functools
     from tbuffer import spectral
     from tbuffer.cache import CACHE_ENV
     monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    real_build = functools.partial(spectral.build_doppler_tables, nodes1=129, nodes2=25)
+    monkeypatch.setattr(spectral, "build_doppler_tables", real_build)
     scene = tbuffer.load_scene("spheres")        # 3 colours, a light in another frame
     built = sp.build_doppler_tables(scene, extra_colors=[[0.2, 0.4, 0.6]])
 
@@ -599,7 +603,6 @@ def test_doppler_tables_are_kept_on_disk_bit_for_bit(tmp_path, monkeypatch):
 
     def no_build(*args, **kwargs):
         raise AssertionError("built again")
-    real_build = spectral.build_doppler_tables
     monkeypatch.setattr(spectral, "build_doppler_tables", no_build)
     assert_same(sp.cached_doppler_tables(scene, [[0.2, 0.4, 0.6]]), built)
     with pytest.raises(AssertionError, match="built again"):

@@ -896,15 +896,16 @@ def test_making_a_renderer_leaves_pythons_signal_handlers_in_place():
     assert done.returncode == 0, done.stdout + done.stderr
 
 
-def test_portable_kernels_render_the_same_image(tmp_path, monkeypatch):
+def test_portable_kernels_render_the_same_image(renderer, tmp_path, monkeypatch):
     """TBUFFER_PORTABLE_KERNELS=1 builds the kernels without their device-specific paths
     (the AVX-512 gathers: the code other devices run); both builds give the same image, bit
     for bit, on a scene whose triangles take every path of the triangle stage."""
     from tbuffer.pipeline.opencl import PORTABLE_ENV
     scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (200, 200), tmp_path)   # all 3 paths
-    fast = tbuffer.Renderer().render(scene)
+    assert not any("TB_PORTABLE=1" in k for k in renderer.programs.build_seconds)
+    fast = renderer.render(scene)                     # the shared renderer's own build
     monkeypatch.setenv(PORTABLE_ENV, "1")
-    r = tbuffer.Renderer()
+    r = tbuffer.Renderer(context=renderer.context)
     assert any("TB_PORTABLE=1" in k for k in r.programs.build_seconds)
     portable = r.render(scene)
     assert fast.covered.sum() > 1000
