@@ -44,8 +44,8 @@ def model_calls(fn) -> set[str]:
     return seen
 
 
-def scene_of(name, **render):
-    scene = tbuffer.load_scene(name, width=32, height=24)
+def scene_of(name, width=32, height=24, **render):
+    scene = tbuffer.load_scene(name, width=width, height=height)
     for k, v in render.items():
         setattr(scene.render, k, v)
     return scene
@@ -122,9 +122,10 @@ def test_render_of_a_scene_prepares_then_renders_one_frame(which, request):
 @pytest.mark.parametrize("which", ["tbuffer", "raytrace", "opengl"])
 def test_frames_at_new_imaging_times_prepare_nothing(which, monkeypatch, request):
     """A prepared scene renders at other imaging times without the model preparing anything
-    again, and each frame is the image of the scene with its camera at that time."""
+    again, and each frame is the image of the scene with its camera at that time. (At 24 x 18:
+    seven frames, each compared bit for bit; the ray tracer's on one thread.)"""
     r = renderer_of(which, request)
-    scene = scene_of("textured", doppler=which != "opengl", spp=2)
+    scene = scene_of("textured", 24, 18, doppler=which != "opengl", spp=2)
     p = prepare(scene, doppler_tables=which == "tbuffer")
 
     def again(*args, **kwargs):

@@ -21,9 +21,25 @@ def event_rows(x, t):
     return hi, (full - hi.astype(np.float64)).astype(np.float32)
 
 
+@pytest.fixture(scope="module")
+def prepared():
+    """name -> the prepared built-in scene at 37 x 23 with a shutter of 4 imaging times,
+    each prepared once for this file's two tests of every built-in scene (the lattice's
+    152,000 triangles: ~0.5 CPU-seconds)."""
+    kept = {}
+
+    def of(name):
+        if name not in kept:
+            scene = load_scene(name, width=37, height=23)
+            scene.camera.shutter, scene.camera.samples = 0.3, 4
+            kept[name] = prepare(scene)
+        return kept[name]
+    return of
+
+
 @pytest.mark.parametrize("name", builtin_names())
-def test_templates_give_the_records_packed_from_scratch(name):
-    p = prepare(load_scene(name, width=37, height=23))
+def test_templates_give_the_records_packed_from_scratch(name, prepared):
+    p = prepared(name)
     rng = np.random.default_rng(len(name))
     view_fixed = view_template(p.basis, p.triangle_count, 16, p.c, p.ambient, p.background,
                                p.lights.count, len(p.frames), p.lambert, (0.25, 0.75))
@@ -84,16 +100,15 @@ def test_templates_follow_the_prepared_scene(renderer):
 
 
 @pytest.mark.parametrize("name", builtin_names())
-def test_frame_events_are_the_rows_events_and_the_range_checks_coordinates(name):
+def test_frame_events_are_the_rows_events_and_the_range_checks_coordinates(name, prepared):
     """frame_setup.frame_events, computed once a frame by the renderer, give pack_frames the
     bytes it packs from scratch, and the range check (checks.coordinates_in_play) the
     camera's coordinates it would transform itself, over a shutter's imaging times."""
     from tbuffer.camera import exposure_times
     from tbuffer.checks import coordinates_in_play
     from tbuffer.pipeline.frame_setup import frame_events
-    scene = load_scene(name, width=37, height=23)
-    scene.camera.shutter, scene.camera.samples = 0.3, 4
-    p = prepare(scene)
+    p = prepared(name)                      # (a shutter of 0.3, 4 imaging times)
+    assert (p.shutter, p.samples) == (0.3, 4)
     times = exposure_times(p.time, p.shutter, p.samples, p.seed)
     events = [frame_events(p.frame_beta, p.basis.position, float(t), p.c, p.frame_origins)
               for t in times]
