@@ -165,14 +165,15 @@ def test_frames_on_one_renderer_equal_a_fresh_renderers(renderer):
     arguments, its output blocks are reused) are bit-identical to a fresh renderer's."""
     scenes = [table_scene("teapot", 0.9, 64, True), load_scene("bars", width=48, height=32),
               table_scene("bars", 0.5, 64, False)]
-    fresh = Renderer()
+    context = None
     for scene in scenes + scenes[:1]:
+        fresh = Renderer(context=context)         # fresh kernels for each scene
+        context = fresh.context
         p, q = renderer.scenes.prepare(scene), fresh.scenes.prepare(scene)
         for dt in (0.0, 0.3, 0.0):
             a = copies(renderer.render_frame(p, p.time + dt))
             b = copies(fresh.render_frame(q, q.time + dt))
             assert same(a, b), (scene.name, dt)
-        fresh = Renderer(context=fresh.context)   # fresh kernels for the next scene
 
 
 def test_a_dropped_image_changed_in_place_leaves_no_trace_in_later_frames(renderer):

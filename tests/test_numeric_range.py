@@ -135,7 +135,7 @@ def test_a_light_travel_time_beyond_float32_is_a_clear_error(tmp_path, renderer,
     """T = t - Z/c must fit a float32 (-inf means nothing visible): Z = 1e10 with c = 1e-30
     is refused by both renderers, naming c."""
     scene = build_scene(tmp_path, camera=camera(fov=60.0, width=16, height=16),
-                        objects=[sphere([0.0, 0.0, -1e10], radius=1e9)], c=1e-30)
+                        objects=[sphere([0.0, 0.0, -1e10], radius=1e9, subdivisions=3)], c=1e-30)
     for r in (renderer, tracer):
         with pytest.raises(SceneError, match=r"emission time is beyond the float32 range .*"
                                              r"/ c = 1e-30"):
@@ -150,7 +150,7 @@ def test_an_object_collapsed_by_float32_is_a_clear_error_not_an_infinite_channel
     object. The ray tracer, in float64, gives the right T."""
     scene = build_scene(tmp_path, camera=camera((0.0, 0.0, 885107424.0), (0.0, 0.0, -2.0),
                                                 width=1, height=3),
-                        objects=[sphere([0.0, 0.0, -2.0])])
+                        objects=[sphere([0.0, 0.0, -2.0], subdivisions=3)])
     with pytest.raises(SceneError, match=r"float32 range: object 0 \(sphere\) is seen from "
                                          r"coordinates up to 8.85e\+08, where float32 "
                                          r"resolves 64 units"):
@@ -195,11 +195,11 @@ def test_the_screened_frames_refuse_the_same_scenes(tmp_path, monkeypatch, reque
         r._range_z = np.float32(2 * bound)
         return scene
     slow = build_scene(tmp_path, "slow.toml", camera=camera(fov=60.0, width=16, height=16),
-                       objects=[sphere([0.0, 0.0, -1e10], radius=1e9)], c=1e-30)
+                       objects=[sphere([0.0, 0.0, -1e10], radius=1e9, subdivisions=3)], c=1e-30)
     collapsed = build_scene(tmp_path, "collapsed.toml",
                             camera=camera((0.0, 0.0, 885107424.0), (0.0, 0.0, -2.0),
                                           width=1, height=3),
-                            objects=[sphere([0.0, 0.0, -2.0])])
+                            objects=[sphere([0.0, 0.0, -2.0], subdivisions=3)])
     cases = [(slow, r"emission time is beyond the float32 range"),
              (collapsed, r"float32 range: object 0 \(sphere\) is seen from")]
     if backend == "opengl":     # (its Z is computed in double there: finite, nothing to refuse)
@@ -225,7 +225,7 @@ def test_the_opengl_backend_refuses_the_same_scenes(tmp_path, gl):
     far_frame = penrose(tmp_path, offset=(3.0 * M_LIMIT, 0.0, 0.0))
     assert outline_error(gl.render(far_frame), penrose(tmp_path), True) < TOL
     scene = build_scene(tmp_path, camera=camera(fov=60.0, width=16, height=16),
-                        objects=[sphere([0.0, 0.0, -1e10], radius=1e9)], c=1e-30)
+                        objects=[sphere([0.0, 0.0, -1e10], radius=1e9, subdivisions=3)], c=1e-30)
     with pytest.raises(SceneError, match=r"emission time is beyond the float32 range .*"
                                          r"/ c = 1e-30"):
         gl.render(scene)
