@@ -818,9 +818,12 @@ function tbufferVisibility(rows, count, uniforms, vis) {
   return [bx0, by0, bx1, by1];
 }
 
-// The bytes of base64 text.
+// The bytes of base64 text. (An index loop: Uint8Array.from with a map function walks the
+// string's iterator, ~1 s for the spheres' 4 MB of records in Chromium, the loop ~60 ms.)
 function tbufferBytes(base64) {
-  return Uint8Array.from(atob(base64), (c) => c.charCodeAt(0));
+  const text = atob(base64), bytes = new Uint8Array(text.length);
+  for (let i = 0; i < text.length; i++) bytes[i] = text.charCodeAt(i);
+  return bytes;
 }
 
 // (base64 of an array's bytes, for a test driver)
