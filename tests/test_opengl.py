@@ -25,6 +25,30 @@ BUILTIN_SUPPORTED = ("bars", "bars_approach", "bars_blur", "lattice", "spheres",
 BUILTIN_UNSUPPORTED = {"shadow_box": "shadows", "shadow_sphere": "shadows"}
 
 
+# The built-in scenes' geometries, built once a module: kept here, every renderer's
+# SceneCache takes them (tbuffer/prepared.py: a part another cache of the process still
+# holds under the same key), where each test's renderers would build them again (~1.5
+# CPU-seconds of the quick tier: the same teapot, spheres and lamps in dozens of tests).
+KEPT_GEOMETRY: dict = {}
+
+
+def builtin(name: str, **overrides) -> tbuffer.Scene:
+    """tbuffer.load_scene, its geometry kept in KEPT_GEOMETRY."""
+    from tbuffer.geometry import geometry_key
+    from tbuffer.prepared import SceneCache
+    scene = tbuffer.load_scene(name, **overrides)
+    key = geometry_key(scene)
+    if key not in KEPT_GEOMETRY:
+        KEPT_GEOMETRY[key] = SceneCache().geometry_of(scene)[0]
+    return scene
+
+
+@pytest.fixture(scope="module", autouse=True)
+def geometry_kept_for_the_module():
+    yield
+    KEPT_GEOMETRY.clear()
+
+
 def test_the_builtin_lists_name_every_builtin_scene():
     assert set(BUILTIN_SUPPORTED) | set(BUILTIN_UNSUPPORTED) == set(tbuffer.builtin_names())
 
@@ -69,14 +93,14 @@ def assert_agrees(gl_img, cl_img, name: str):
 
 @pytest.mark.parametrize("name", BUILTIN_SUPPORTED)
 def test_builtin_scenes_agree_with_the_opencl_tbuffer(gl, renderer, name):
-    scene = tbuffer.load_scene(name, width=160, height=120)
+    scene = builtin(name, width=160, height=120)
     assert_agrees(gl.render(scene), renderer.render(scene), f"opengl_{name}")
 
 
 @pytest.mark.parametrize("beta", [(0.9, 0.0, 0.0), (0.99, 0.0, 0.0), (0.0, 0.0, -0.9),
                                   (-0.6, 0.3, -0.6)])
 def test_the_teapot_agrees_at_speed(gl, renderer, beta):
-    scene = tbuffer.load_scene("teapot", width=200, height=150, beta=beta)
+    scene = builtin("teapot", width=200, height=150, beta=beta)
     img = gl.render(scene)
     assert img.info["visibility_path"] == "compacted"   # (desktop GL: compute shaders)
     assert_agrees(img, renderer.render(scene), f"opengl_teapot_{beta}")
@@ -109,7 +133,7 @@ def test_tiled_wide_boxes_give_the_same_image_bit_for_bit(gl, renderer, monkeypa
     (glsl/visibility.vert). The culling must drop no pixel the exact test keeps: every
     channel equals the box-whole draw's bit for bit, and the image agrees with OpenCL."""
     from tbuffer.opengl import renderer as gl_renderer
-    scene = tbuffer.load_scene("bars", beta=(0.9, 0.0, 0.0), width=160, height=120)
+    scene = builtin("bars", beta=(0.9, 0.0, 0.0), width=160, height=120)
     drawn = draw_paths(gl)
     monkeypatch.setattr(gl_renderer, "PIXELS_PER_VERTEX", 0)    # the tiles, whatever the cost
     tiled = drawn.render(scene)
@@ -142,15 +166,34 @@ POINT_LISTS = [None, (3, 2, 3)]
 
 
 # Each scene's draw paths image, the reference of its 6 cases below (rendered once: the
-# cases share one xdist worker)
+# cases share one xdist worker), and its compacted point path renderer, shared by those
+# cases (the scene uploaded once; each case sets every list parameter it draws with)
 DRAWN: dict = {}
+COMPACTED: dict = {}
 
 
-def drawn_image(gl, name, beta):
-    if (name, beta) not in DRAWN:
-        scene = tbuffer.load_scene(name, width=160, height=120, beta=beta)
-        DRAWN[name, beta] = draw_paths(gl).render(scene)
-    return DRAWN[name, beta]
+def drawn_scene(name, beta, fov_scale=1.0) -> tbuffer.Scene:
+    scene = builtin(name, width=160, height=120, beta=beta)
+    scene.camera.fov *= fov_scale
+    return scene
+
+
+def drawn_image(gl, name, beta, fov_scale=1.0):
+    if (name, beta, fov_scale) not in DRAWN:
+        DRAWN[name, beta, fov_scale] = draw_paths(gl).render(drawn_scene(name, beta, fov_scale))
+    return DRAWN[name, beta, fov_scale]
+
+
+def compacted_renderer(gl, name, beta, tiles=None, trim=None) -> tbuffer.GLRenderer:
+    """The scene's shared compacted point path renderer with these point lists (point_box,
+    point_tile, tile_split; None: the defaults) and trim_pixels (None: the default)."""
+    if (name, beta) not in COMPACTED:
+        r = tbuffer.GLRenderer(context=gl.ctx)
+        COMPACTED[name, beta] = r, (r.point_box, r.point_tile, r.tile_split, r.trim_pixels)
+    r, defaults = COMPACTED[name, beta]
+    r.point_box, r.point_tile, r.tile_split = tiles or defaults[:3]
+    r.trim_pixels = defaults[3] if trim is None else trim
+    return r
 
 
 @pytest.mark.xdist_group("compacted_point_path")
@@ -165,13 +208,7 @@ def test_the_compacted_point_path_gives_the_draw_paths_image(gl, name, beta, til
     test, only kept points drawn: renderer.py _compacted_points) gives the page's paths'
     image bit for bit, in every channel, whatever the tile sizes and the boxes trimmed
     (none, those of at most TRIM_PIXELS centres, every box drawn whole or tiled)."""
-    scene = tbuffer.load_scene(name, width=160, height=120, beta=beta)
-    compacted = tbuffer.GLRenderer(context=gl.ctx)
-    if tiles:
-        compacted.point_box, compacted.point_tile, compacted.tile_split = tiles
-    if trim is not None:
-        compacted.trim_pixels = trim
-    img = compacted.render(scene)
+    img = compacted_renderer(gl, name, beta, tiles, trim).render(drawn_scene(name, beta))
     assert img.info["visibility_path"] == "compacted"
     assert_same_bits(img, drawn_image(gl, name, beta))
     assert img.covered.mean() > 0.01
@@ -183,11 +220,11 @@ def test_the_compacted_point_path_follows_the_view(gl):
     between sizes, fields of view and sub-pixel samples (render.spp) give the page's
     paths' images bit for bit."""
     compacted, drawn = tbuffer.GLRenderer(context=gl.ctx), draw_paths(gl)
-    a = tbuffer.load_scene("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0))
-    b = tbuffer.load_scene("teapot", width=96, height=64, beta=(0.0, 0.0, -0.9))
-    wide = tbuffer.load_scene("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0))
+    a = builtin("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0))
+    b = builtin("teapot", width=96, height=64, beta=(0.0, 0.0, -0.9))
+    wide = builtin("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0))
     wide.camera.fov *= 1.3
-    spp = tbuffer.load_scene("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0))
+    spp = builtin("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0))
     spp.render.spp = 4
     for scene in (a, b, a, wide, spp, a):
         assert_same_bits(compacted.render(scene), drawn.render(scene))
@@ -198,7 +235,7 @@ def test_only_kept_triangles_reach_the_rasterizer(gl):
     setup pass of the quad path (setup.vert, transform feedback) gives non-empty boxes;
     the spheres' back faces and the triangles off screen are left out."""
     import moderngl
-    scene = tbuffer.load_scene("spheres", width=160, height=120)
+    scene = builtin("spheres", width=160, height=120)
     compacted = tbuffer.GLRenderer(context=gl.ctx)
     compacted.render(scene)
     drawn = draw_paths(gl)
@@ -235,6 +272,7 @@ def test_drawn_bounds_of_the_points_reach():
     assert drawn_bounds(np.float32([[120.0, 10.0, 130.0, 20.0]]), 100, 50) is None
 
 
+@pytest.mark.xdist_group("compacted_point_path")        # (the draw paths' images: DRAWN)
 @pytest.mark.parametrize("tiles", POINT_LISTS, ids=["default", "tiny tiles"])
 def test_the_resolve_keeps_to_the_drawn_bounds(gl, tiles):
     """The compacted path clears, shades and reads back only within the bounds of what its
@@ -244,16 +282,13 @@ def test_the_resolve_keeps_to_the_drawn_bounds(gl, tiles):
     (a depth that no fragment passes, keys, colours and channels of another frame) the
     image is still the page's paths' bit for bit, over frames whose bounds move and
     shrink."""
-    compacted, drawn = tbuffer.GLRenderer(context=gl.ctx), draw_paths(gl)
+    compacted = tbuffer.GLRenderer(context=gl.ctx)
     if tiles:
         compacted.point_box, compacted.point_tile, compacted.tile_split = tiles
-    scenes = [tbuffer.load_scene("teapot", width=160, height=120, beta=(0.9, 0.0, 0.0)),
-              tbuffer.load_scene("bars", width=160, height=120, beta=(0.9, 0.0, 0.0)),
-              tbuffer.load_scene("spheres", width=160, height=120),
-              tbuffer.load_scene("teapot", width=160, height=120, beta=(0.0, 0.0, -0.9))]
-    scenes[-1].camera.fov *= 0.5
-    for scene in scenes + scenes[::-1]:
-        ref = drawn.render(scene)
+    views = [("teapot", (0.9, 0.0, 0.0)), ("bars", (0.9, 0.0, 0.0)), ("spheres", None),
+             ("teapot", (0.0, 0.0, -0.9), 0.5)]
+    for view in views + views[::-1]:
+        scene, ref = drawn_scene(*view), drawn_image(gl, *view)
         fbos = compacted._framebuffers(scene.camera.width, scene.camera.height)
         vis, res = fbos[4], fbos[5]
         vis.color_mask = (True, True, False, False)
@@ -266,7 +301,7 @@ def test_the_resolve_keeps_to_the_drawn_bounds(gl, tiles):
         inside = np.zeros(ref.covered.shape, bool)
         inside[y0:y1, x0:x1] = True
         assert ref.covered.any() and not (ref.covered & ~inside).any()
-        if scene is scenes[0]:      # (the bars' conservatively kept tiles reach the edges)
+        if view is views[0]:        # (the bars' conservatively kept tiles reach the edges)
             assert inside.mean() < 0.25
 
 
@@ -274,7 +309,7 @@ def test_compute_passes_wider_than_one_dispatch_row(gl, monkeypatch):
     """A compute pass over more work groups than a dispatch takes a side runs in two
     dimensions (renderer.py dispatch, tb_compact.glsl invocation_index): the same image."""
     from tbuffer.opengl import renderer as gl_renderer
-    scene = tbuffer.load_scene("bars", width=160, height=120, beta=(0.9, 0.0, 0.0))
+    scene = builtin("bars", width=160, height=120, beta=(0.9, 0.0, 0.0))
     one_row = tbuffer.GLRenderer(context=gl.ctx).render(scene)
     monkeypatch.setattr(gl_renderer, "MAX_GROUPS", 3)
     runs = []
@@ -300,7 +335,7 @@ def test_the_webgl2_subset_renders_the_same_image(gl, renderer, name, beta):
     runs) agrees with the OpenCL T-Buffer as well: ids and colours as above, T and Z to
     float32 accuracy."""
     webgl = tbuffer.GLRenderer(context=gl.ctx, webgl_subset=True)
-    scene = tbuffer.load_scene(name, width=160, height=120, beta=beta)
+    scene = builtin(name, width=160, height=120, beta=beta)
     img, ref = webgl.render(scene), renderer.render(scene)
     assert_agrees(img, ref, f"webgl_{name}")
     same = img.covered & ref.covered & (img.prim_id == ref.prim_id)
@@ -382,7 +417,7 @@ def test_coplanar_duplicates_resolve_to_the_larger_index(gl, renderer, tmp_path)
 
 
 def test_exr_has_the_opencl_channels(gl, tmp_path):
-    scene = tbuffer.load_scene("spheres", width=64, height=48)
+    scene = builtin("spheres", width=64, height=48)
     out = gl.render(scene).save(tmp_path / "gl.exr")
     back = read_exr(out)
     assert set(back.channels()) == {"R", "G", "B", "T", "Z", "ID", "OBJ", "D"}
@@ -391,7 +426,7 @@ def test_exr_has_the_opencl_channels(gl, tmp_path):
 
 def test_nothing_in_view_is_all_background(gl, renderer):
     """The camera turned around: no key is written, every channel is the background's."""
-    scene = tbuffer.load_scene("spheres", width=32, height=24)
+    scene = builtin("spheres", width=32, height=24)
     cam = scene.camera
     cam.look_at = 2 * np.asarray(cam.position) - np.asarray(cam.look_at)
     img, ref = gl.render(scene), renderer.render(scene)
@@ -409,7 +444,7 @@ def test_unsupported_features_are_one_clear_error(gl, name):
 
 
 def test_doppler_of_textured_objects_is_an_error(gl):
-    scene = tbuffer.load_scene("textured", width=32, height=24)
+    scene = builtin("textured", width=32, height=24)
     scene.render.doppler = True
     with pytest.raises(SceneError, match="opengl backend does not support spectral Doppler "
                                          "colour of textured"):
@@ -473,7 +508,7 @@ def test_the_resolve_features_compiled_in_give_the_runtime_branches_image(gl, na
     from tbuffer.opengl.renderer import GLRenderer
     r = GLRenderer(context=gl.ctx)
     # (a PreparedScene: uploaded once, so the features set below are the ones drawn)
-    p = r.scenes.prepare(tbuffer.load_scene(name, width=96, height=72, beta=beta))
+    p = r.scenes.prepare(builtin(name, width=96, height=72, beta=beta))
     compiled = r.render(p)
     features = r._resolve_features
     r._resolve_features = {}                    # every macro at its runtime default
@@ -738,7 +773,7 @@ def test_the_page_engine_renders_the_backends_image_in_webgl2(gl, renderer, webg
     """tbuffer/opengl/tbuffer_webgl.js in headless Chromium (SwiftShader's WebGL2), fed one
     frame by tbuffer.opengl.webgl.frame_payload, renders the image of the OpenGL back end
     (its WebGL2 subset) and so agrees with the OpenCL T-Buffer."""
-    scene = tbuffer.load_scene(name, width=96, height=72, beta=beta)
+    scene = builtin(name, width=96, height=72, beta=beta)
     if scene.render.spp > 1:
         scene.render.spp = 1                    # (the page has no sub-pixel passes yet)
     page = render_in_webgl2(webgl2, scene)
@@ -826,7 +861,7 @@ def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path, webgl2):
 def test_a_prepared_scene_renders_at_any_imaging_time(gl):
     """render(prepared, imaging_time), the interface of Renderer.render: each frame is the
     image of the scene with its camera at that time."""
-    scene = tbuffer.load_scene("bars_approach", width=64, height=48)
+    scene = builtin("bars_approach", width=64, height=48)
     prepared = tbuffer.prepare(scene)
     for t in (scene.camera.time - 2.0, scene.camera.time + 1.5):
         frame = gl.render(prepared, t)

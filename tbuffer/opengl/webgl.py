@@ -14,10 +14,9 @@ from importlib import resources
 import numpy as np
 
 from ..camera import imaging_times
-from ..geometry import build_geometry
 from ..pipeline.frame_setup import pack_scene_frames
 from ..pipeline.renderer import texture_buffers, triangle_flags
-from ..prepared import prepare_lights
+from ..prepared import SceneCache, prepare_lights
 from ..scene import Scene
 from .renderer import (FRAME_MEMBERS, POINT_MAX, check_supported, frame_rows,
                        geometry_features, light_uniform_values, resolve_features,
@@ -66,7 +65,7 @@ def frame_payload(scene: Scene) -> dict:
     check_supported(scene)
     if scene.render.spp > 1 or scene.camera.shutter > 0:
         raise SceneError(f"{scene.source}: the page's T-Buffer has no spp or motion blur yet")
-    geometry = build_geometry(scene)
+    geometry = SceneCache().geometry_of(scene)[0]      # (a renderer's, where one holds it)
     check_supported(scene, geometry)
     cam = scene.camera
     basis = cam.basis()
