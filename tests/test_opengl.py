@@ -119,12 +119,12 @@ def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path, web
                         frames=[ship([0.7, 0.2, 0.3], "wall")],
                         objects=[plane([0.0, 0.0, -6.0], [40.0, 40.0], frame="wall",
                                        normal=[0.2, 0.1, 1.0], divisions=6)])
-    img = draw_paths(gl).render(scene)
+    img, ref = draw_paths(gl).render(scene), renderer.render(scene)
     assert img.info["visibility_path"] == "quads"
-    assert_agrees(img, renderer.render(scene), "opengl_quads")
+    assert_agrees(img, ref, "opengl_quads")
     assert_same_bits(gl.render(scene), img)             # the compacted point path's tiles
     page = render_in_webgl2(webgl2, scene)          # the page's quad path too
-    assert_agrees(page, renderer.render(scene), "webgl_page_quads")
+    assert_agrees(page, ref, "webgl_page_quads")
 
 
 def test_tiled_wide_boxes_give_the_same_image_bit_for_bit(gl, renderer, monkeypatch):
