@@ -59,6 +59,9 @@ class BenchConfig:
     repeats: int = 24                # steady-state frames per T-Buffer case
     warmup: int = 4                  # also wakes the VM's idle cores before timing
     warmup_min_seconds: float = 0.25 # ... and at least this long (every renderer, the floor)
+    # Before the run's first case the T-Buffer and the ray tracer each render Table 1's scene
+    # this long, untimed: a process's first frames are slower on this VM (bench/README.md)
+    run_warmup_seconds: float = 1.0
     rt_repeats: int = 5              # frames per ray-tracer case
     rt_warmup: int = 1
     shadows: tuple = (False, True)
@@ -116,7 +119,7 @@ class BenchConfig:
 
     @classmethod
     def quick(cls, **kw):
-        base = dict(mode="quick", repeats=5, warmup=1, warmup_min_seconds=0.05, rt_repeats=2, rt_warmup=1,
+        base = dict(mode="quick", repeats=5, warmup=1, warmup_min_seconds=0.25, rt_repeats=2, rt_warmup=1,
                     sphere_subdivisions=[1, 2, 3, 4, 5], resolutions=[256, 512, 1024],
                     betas=[0.0, 0.5, 0.9, 0.99], tile_heights=[8, 16, 32], sweep_repeats=3,
                     rt_max_triangles=400_000, rt_max_pixels=512 * 512, case_seconds=8.0,
@@ -132,7 +135,8 @@ class BenchConfig:
     def tiny(cls, **kw):
         """Seconds, for tests: 32x32 tables, one frame, two points per sweep, no 1M case; the
         floor goal case on a small stand-in (1,280 triangles at 64x36: measured, not judged)."""
-        base = dict(mode="tiny", size=32, repeats=1, warmup=1, warmup_min_seconds=0.0, rt_repeats=1, rt_warmup=0,
+        base = dict(mode="tiny", size=32, repeats=1, warmup=1, warmup_min_seconds=0.0,
+                    run_warmup_seconds=0.0, rt_repeats=1, rt_warmup=0,
                     sphere_subdivisions=[0, 1], resolutions=[32, 64], betas=[0.0, 0.9],
                     tile_heights=[8, 16], sweep_repeats=1, rt_max_triangles=10_000,
                     rt_max_pixels=64 * 64, goal_1m=False, case_seconds=2.0,

@@ -265,6 +265,27 @@ class _Bench:
     def close(self):
         self.bar.close()
 
+    def warm_up_run(self, scene) -> dict:
+        """The run's warm-up, before its first case: the T-Buffer and the ray tracer (where
+        available) each render `scene` as an animation for config.run_warmup_seconds after its
+        first frame, untimed, the T-Buffer's frames half before and half after the tracer's,
+        as in a table row. Returns {renderer: frames rendered}, for the JSON."""
+        c = self.config
+        if c.run_warmup_seconds <= 0:
+            return {}
+        half = c.run_warmup_seconds / 2
+        r = self.tbuffer(16)
+
+        def frames(render_fn, seconds):
+            return measure_case(render_fn, scene, "warm-up", 1, 1,
+                                warmup_min_seconds=seconds).get("warmup_frames") or 0
+        done = {"tbuffer": frames(animation(r), half)}
+        if self.rt is not None:
+            done["raytrace"] = frames(animation(self.rt, doppler_tables=False),
+                                      c.run_warmup_seconds)
+        done["tbuffer"] += frames(animation(r), half)
+        return {"seconds": c.run_warmup_seconds, "frames": done}
+
     def run_tbuffer(self, scene, repeats=None, warmup=None, tile_height=16, step=True, **extra):
         r = self.tbuffer(tile_height)
         c = self.config
@@ -470,6 +491,8 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
     b = _Bench(config, progress)
     try:
         machine = machine_info(b.main)
+        first = next(iter(TABLES))
+        run_warmup = b.warm_up_run(table_scene(first[1], first[2], config.size, False))
         cases, opengl_cases = [], []
         for table, name, beta in TABLES:
             for shadows in config.shadows:
@@ -552,7 +575,7 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
     results = {
         "schema": SCHEMA, "created": created, "mode": config.mode,
         "command": " ".join(["tbuffer"] + sys.argv[1:]) if "tbuffer" in sys.argv[0] else None,
-        "machine": machine, "compile": b.compile,
+        "machine": machine, "compile": b.compile, "run_warmup": run_warmup,
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
         "raytracer": {"available": b.rt is not None, "note": b.rt_reason or None},
         "cases": cases, "sweeps": sweeps, "goal_cases": goal_cases,

@@ -43,6 +43,21 @@ FLOOR_NOTE = ("Embree floor: a bare Embree primary-visibility pass over the same
               "goal <= 0.5x).")
 
 
+def warm_up_note(results: dict) -> str:
+    """How the frames were warmed up: the run's warm-up (before its first case) and each
+    case's own, the same for every renderer."""
+    c = results.get("config", {})
+    run = (results.get("run_warmup") or {}).get("seconds")
+    case = (f"each case of every renderer warmed up by {c.get('warmup', '?')} frames (ray "
+            f"tracer: {c.get('rt_warmup', '?')}) and at least {c.get('warmup_min_seconds', 0):g} "
+            "s after its first")
+    if not run:
+        return case
+    return (f"{case}, and before the run's first case the T-Buffer and the ray tracer each "
+            f"rendered Table 1's scene for {run:g} s, untimed (a process's first frames are "
+            "slower on this VM)")
+
+
 def _mib(v):
     return "n/a" if v is None else f"{v / 2**20:,.0f}"
 
@@ -104,7 +119,8 @@ def result_tables(results: dict) -> list[Table]:
                 _int(PAPER_POLYGONS.get(name)), _sec(paper_s), paper_speed or "n/a"])
         notes = [f"Stage times in ms: medians over {results.get('config', {}).get('repeats', '?')} "
                  "steady-state T-Buffer frames (ray tracer: "
-                 f"{results.get('config', {}).get('rt_repeats', '?')}); scan = setup + binning, "
+                 f"{results.get('config', {}).get('rt_repeats', '?')}), {warm_up_note(results)}; "
+                 "scan = setup + binning, "
                  "tbuffer = raster + compare/replace (device times, OpenCL marker events); "
                  "host = the frame's wall time minus those device stages (host-side checks "
                  "and setup, uploads, enqueueing, read-back); every timed frame is a new "
