@@ -119,7 +119,7 @@ class BenchConfig:
 
     @classmethod
     def quick(cls, **kw):
-        base = dict(mode="quick", repeats=5, warmup=1, warmup_min_seconds=0.25, rt_repeats=2, rt_warmup=1,
+        base = dict(mode="quick", repeats=10, warmup=1, warmup_min_seconds=0.05, rt_repeats=3, rt_warmup=1,
                     sphere_subdivisions=[1, 2, 3, 4, 5], resolutions=[256, 512, 1024],
                     betas=[0.0, 0.5, 0.9, 0.99], tile_heights=[8, 16, 32], sweep_repeats=3,
                     rt_max_triangles=400_000, rt_max_pixels=512 * 512, case_seconds=8.0,
