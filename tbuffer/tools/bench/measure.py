@@ -269,7 +269,8 @@ class _Bench:
         """The run's warm-up, before its first case: the T-Buffer and the ray tracer (where
         available) each render `scene` as an animation for config.run_warmup_seconds after its
         first frame, untimed, the T-Buffer's frames half before and half after the tracer's,
-        as in a table row. Returns {renderer: frames rendered}, for the JSON."""
+        as in a table row. Returns the JSON's run_warmup: {'seconds', 'frames': {renderer:
+        frames rendered}}, or {} when switched off (tiny)."""
         c = self.config
         if c.run_warmup_seconds <= 0:
             return {}
