@@ -48,9 +48,9 @@ def warm_up_note(results: dict) -> str:
     case's own, the same for every renderer."""
     c = results.get("config", {})
     run = (results.get("run_warmup") or {}).get("seconds")
-    case = (f"each case of every renderer warmed up by {c.get('warmup', '?')} frames (ray "
-            f"tracer: {c.get('rt_warmup', '?')}) and at least {c.get('warmup_min_seconds', 0):g} "
-            "s after its first")
+    case = (f"each case of every renderer warmed up by a count of frames ({c.get('warmup', '?')}; "
+            f"ray tracer: {c.get('rt_warmup', '?')}) and at least "
+            f"{c.get('warmup_min_seconds', 0):g} s after its first")
     if not run:
         return case
     return (f"{case}, and before the run's first case the T-Buffer and the ray tracer each "
