@@ -399,11 +399,14 @@ def test_warmup_lasts_at_least_the_minimum_time():
 
     case = bench.measure_case(render, scene, "raytrace", repeats=2, warmup=1,
                               warmup_min_seconds=0.08)
-    assert case["warmup_frames"] >= 7 and case["warmup_seconds"] >= 0.08
-    assert len(calls) == case["warmup_frames"] + 2
+    # (frames of at least 10 ms: about 9 warm-up frames on an idle machine, fewer when a
+    # loaded one sleeps longer; the spans below hold either way)
+    done = case["warmup_frames"]
+    assert done >= 2 and case["warmup_seconds"] >= 0.08
+    assert len(calls) == done + 2
     # after the first frame, until the first timed one (the warmup's last frame ends just
     # before it starts: a frame slower than its 10 ms sleep, under load, shortens no span)
-    assert calls[case["warmup_frames"]] - calls[1] >= 0.07
+    assert calls[done] - calls[1] >= 0.07
     calls.clear()
     slow_first = []
 
@@ -415,7 +418,9 @@ def test_warmup_lasts_at_least_the_minimum_time():
 
     case = bench.measure_case(render_slow_first, scene, "raytrace", repeats=2, warmup=1,
                               warmup_min_seconds=0.05)
-    assert case["warmup_frames"] >= 5 and case["warmup_seconds"] >= 0.15
+    done = case["warmup_frames"]
+    assert done >= 2 and case["warmup_seconds"] >= 0.15
+    assert calls[done] - calls[1] >= 0.045
     calls.clear()
     case = bench.measure_case(render, scene, "raytrace", repeats=2, warmup=3)
     assert case["warmup_frames"] == 3 and len(calls) == 5
