@@ -4,10 +4,10 @@
 chromedriver, as tests/conftest.py starts it) opens the page and, once the first lossless
 frame is shown, turns the camera about look_at a little on every animation frame (the page's
 own orbit(), as a drag does): --warmup seconds into the steady state, then --seconds
-measured. The rate is the distinct frames the page showed in the measured seconds, from
-window.tbuffer.stats() (engine, fps, frames). --engine webgl opens the page's in-browser
-mode (?engine=webgl: the page renders each frame itself with WebGL2; headless Chromium's is
-SwiftShader, on the CPU) instead of the stream; --engine stream,webgl measures both in turn
+measured (and on until a frame is shown, at most a minute). The rate is the distinct frames
+the page showed in the measured seconds, from window.tbuffer.stats() (engine, fps, frames).
+--engine webgl opens the page's in-browser mode (?engine=webgl: the page renders each frame
+itself with WebGL2; headless Chromium's is SwiftShader, on the CPU) instead of the stream; --engine stream,webgl measures both in turn
 on one server. For reference, the same scene's in-process render time (one renderer, this
 process, once the server has stopped).
 The goal: >= 30 fps at 512x512 for the teapot on the 2-core VM.
@@ -137,7 +137,11 @@ def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: st
         first, cpu0 = d.execute_script("return window.tbuffer.stats()"), cpu_seconds(server_pid)
         t0 = time.monotonic()
         samples, server_ms, render_ms = [], [], []
-        while time.monotonic() - t0 < seconds:
+        stats = first
+        # `seconds`, and on until a frame is shown (a short run on a loaded machine: a rate
+        # of one frame or more, not 0; at most a minute)
+        while (time.monotonic() - t0 < seconds
+               or (stats["frames"] == first["frames"] and time.monotonic() - t0 < 60)):
             time.sleep(0.5)
             stats, srv, ren = d.execute_script(SHOWN)
             samples.append(stats["fps"])
