@@ -7,8 +7,8 @@ own orbit(), as a drag does): --warmup seconds into the steady state, then --sec
 measured (and on until a frame is shown, at most a minute). The rate is the distinct frames
 the page showed in the measured seconds, from window.tbuffer.stats() (engine, fps, frames).
 --engine webgl opens the page's in-browser mode (?engine=webgl: the page renders each frame
-itself with WebGL2; headless Chromium's is SwiftShader, on the CPU) instead of the stream; --engine stream,webgl measures both in turn
-on one server. For reference, the same scene's in-process render time (one renderer, this
+itself with WebGL2; headless Chromium's is SwiftShader, on the CPU) instead of the stream;
+--engine stream,webgl measures both in turn on one server. For reference, the same scene's in-process render time (one renderer, this
 process, once the server has stopped).
 The goal: >= 30 fps at 512x512 for the teapot on the 2-core VM.
 
