@@ -8,8 +8,8 @@ measured (and on until a frame is shown, at most a minute). The rate is the dist
 the page showed in the measured seconds, from window.tbuffer.stats() (engine, fps, frames).
 --engine webgl opens the page's in-browser mode (?engine=webgl: the page renders each frame
 itself with WebGL2; headless Chromium's is SwiftShader, on the CPU) instead of the stream;
---engine stream,webgl measures both in turn on one server. For reference, the same scene's in-process render time (one renderer, this
-process, once the server has stopped).
+--engine stream,webgl measures both in turn on one server. For reference, the same scene's
+in-process render time (one renderer, this process, once the server has stopped).
 The goal: >= 30 fps at 512x512 for the teapot on the 2-core VM.
 
 Chromium: for the stream, with its software compositor (--disable-gpu, as the tests' browser
