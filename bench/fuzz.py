@@ -63,7 +63,7 @@ def run(args, outcomes, failures, strategy, check, failure_type, kind_of) -> dic
     from unittest import mock
     from tbuffer import spectral
     t0 = time.perf_counter()
-    # fuzzed Doppler tables: built once a process, not kept on disk (as in the tests' runs)
+    # fuzzed Doppler tables: built, not kept on disk (as in the tests' runs)
     with mock.patch.object(spectral, "cached_doppler_tables", fuzzing._fuzz_doppler_tables):
         test()
     seconds = time.perf_counter() - t0

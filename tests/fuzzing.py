@@ -592,27 +592,13 @@ def import_local_modules() -> None:
                 pass
 
 
-# Doppler table sets the fuzz built in this process, under spectral.doppler_tables_key
-# (which changes whenever the tables would): the texture cases' palettes recur within a
-# part and across the parts a test worker runs, and a set takes 0.3-0.7 s to build
-_DOPPLER_TABLES: dict = {}
-DOPPLER_TABLE_SETS = 16
-
-
 def _fuzz_doppler_tables(scene, extra_colors=None):
-    """spectral.cached_doppler_tables for the fuzz: a set is built the first time its key
-    is met in the process (a warning in the build fails that case), kept in memory, never
-    on disk (thousands of fuzzed sets would crowd the tables of real scenes out of the
-    cache, spectral.py)."""
+    """spectral.cached_doppler_tables for the fuzz: built, never kept on disk (thousands of
+    fuzzed sets would crowd the tables of real scenes out of the cache, spectral.py). In
+    memory, the renderers' SceneCache keeps the recent sets already (prepared.py), so a
+    palette that recurs is not built again."""
     from tbuffer import spectral
-    key = spectral.doppler_tables_key(scene, extra_colors)
-    tables = _DOPPLER_TABLES.pop(key, None)
-    if tables is None:
-        tables = spectral.build_doppler_tables(scene, extra_colors=extra_colors)
-    _DOPPLER_TABLES[key] = tables                     # (newest last)
-    while len(_DOPPLER_TABLES) > DOPPLER_TABLE_SETS:
-        _DOPPLER_TABLES.pop(next(iter(_DOPPLER_TABLES)))
-    return tables
+    return spectral.build_doppler_tables(scene, extra_colors=extra_colors)
 
 
 def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None,
