@@ -240,12 +240,13 @@ def scene_from_toml(text: str, tmp_path: Path, name: str = "scene.toml"):
 
 
 def run_main(*args) -> int:
-    """Run `tbuffer ...` in-process; return the exit code (0 when it returns)."""
+    """Run `tbuffer ...` in-process; return the exit code as the process's would be (0
+    when it returns or exits with None, 1 for a message)."""
     from tbuffer.tools.cli import main
     try:
         main([str(a) for a in args])
     except SystemExit as e:
-        return e.code if isinstance(e.code, int) else 1
+        return 0 if e.code is None else e.code if isinstance(e.code, int) else 1
     return 0
 
 

@@ -20,7 +20,7 @@ import pytest
 import tbuffer
 from tbuffer.tools.batch_job import expand_job, load_job
 from tbuffer.image import read_exr, write_exr
-from conftest import frozen_at_frames
+from conftest import frozen_at_frames, run_main
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -45,12 +45,8 @@ def batch(args, cwd: Path, timeout=120, **env) -> subprocess.CompletedProcess:
 
 
 def batch_inprocess(args, capsys) -> tuple[int, str, str]:
-    from tbuffer.tools.cli import main
-    try:
-        main(["batch", *map(str, args)])
-        code = 0
-    except SystemExit as e:
-        code = e.code
+    """tbuffer batch ARGS in this process: (exit code, stdout, stderr)."""
+    code = run_main("batch", *args)
     out = capsys.readouterr()
     return code, out.out, out.err
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 import tbuffer
+from conftest import run_main
 from tbuffer.errors import DeviceError, SceneError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -19,13 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def cli_inprocess(args, capsys) -> tuple[int, str]:
     """tbuffer ARGS in this process: (exit code, stderr)."""
-    from tbuffer.tools.cli import main
-    try:
-        main([str(a) for a in args])
-        code = 0
-    except SystemExit as e:
-        code = e.code
-    return code, capsys.readouterr().err
+    return run_main(*args), capsys.readouterr().err
 
 
 def one_clear_line(code, err, *needles):
