@@ -474,7 +474,6 @@ MAX_PIXELS = 16 * 16
 def run_case(case: Case, folder: Path) -> str:
     """Run the case in `folder` (its files written there). Returns 'image', 'frames' or
     'error: ...'; raises FuzzFailure when the property fails."""
-    import tbuffer
     from tbuffer.checks import EmptySceneWarning
     from tbuffer.errors import TBufferError
     for name, data in case.files.items():
