@@ -345,3 +345,29 @@ def engine_page(driver):
         driver.execute_script(engine_source() + "\n" + " ".join(
             f"window.{name} = {name};" for name in ENGINE_NAMES))
     return driver
+
+
+KEPT_PAYLOADS = 4          # the payloads an engine page keeps (a teapot's: ~2 MB of JSON)
+
+
+def engine_script(driver, script: str, payload: dict, *args):
+    """`script` run on the engine page (engine_page) with arguments[0] a copy of `payload`
+    of its own and `args` after it. WebDriver takes ~0.25 s to send a scene's payload (its
+    records: megabytes); the page keeps the JSON of the last few, by digest, so that the
+    tests of one scene send it once (a copy parsed in the page: ~15 ms)."""
+    import hashlib
+    import json
+    text = json.dumps(payload)
+    key = hashlib.sha1(text.encode()).hexdigest()
+    run = ("const kept = window.tbPayloads || (window.tbPayloads = new Map());"
+           "const [key, text, ...rest] = arguments;"
+           "if (text !== null) {"
+           f"  if (kept.size >= {KEPT_PAYLOADS}) kept.delete(kept.keys().next().value);"
+           "  kept.set(key, text);"
+           "} else if (!kept.has(key)) return {tbPayloadMissing: true};"
+           "return (function () {\n" + script + "\n}).apply(null, [JSON.parse(kept.get(key)), ...rest]);")
+    d = engine_page(driver)
+    out = d.execute_script(run, key, None, *args)
+    if isinstance(out, dict) and out.get("tbPayloadMissing"):
+        out = d.execute_script(run, key, text, *args)
+    return out

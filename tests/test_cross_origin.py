@@ -16,6 +16,9 @@ import pytest
 
 import view_fuzzing
 
+# (one worker for every file's page tests: tests/test_view.py)
+pytestmark = pytest.mark.xdist_group("browser")
+
 SCRIPT = """
 const viewer = arguments[0], done = arguments[arguments.length - 1];
 const out = {};

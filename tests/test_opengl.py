@@ -17,7 +17,7 @@ from tbuffer.errors import SceneError
 from tbuffer.image import BACKGROUND_ID, read_exr
 from tbuffer.tools import reference
 
-from conftest import engine_page, saved_on_failure, scene_from_toml
+from conftest import engine_page, engine_script, saved_on_failure, scene_from_toml
 
 BUILTIN_SUPPORTED = ("bars", "bars_approach", "bars_blur", "lattice", "spheres", "teapot",
                      "textured", "doppler_lamps", "doppler_lattice_05", "doppler_lattice_09",
@@ -109,6 +109,7 @@ def test_the_teapot_agrees_at_speed(gl, renderer, beta):
     assert_same_bits(drawn, img)
 
 
+@pytest.mark.xdist_group("browser")            # (the page tests' worker: test_view.py)
 def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path, webgl2):
     """A wall of wide triangles (bounds wider than a point): the quad path, with the
     dilated-triangle bound for the bounded ones; the same image as the OpenCL T-Buffer."""
@@ -716,6 +717,7 @@ return out;
 """
 
 
+@pytest.mark.xdist_group("browser")            # (the page tests' worker: test_view.py)
 def test_the_shaders_compile_and_link_in_webgl2(webgl2):
     """Issue 28 part 2's first step: every program, built as a WebGL2 page would build it
     (tbuffer.opengl.shaders.webgl_programs), compiles and links in headless Chromium's
@@ -743,11 +745,11 @@ return {colour: tbufferBase64(out.colour), channels: tbufferBase64(out.channels)
 
 def render_in_webgl2(d, scene):
     """The frame of `scene` that tbuffer/opengl/tbuffer_webgl.js renders in headless
-    Chromium `d` (SwiftShader's WebGL2), on the engine page (conftest.engine_page), from
+    Chromium `d` (SwiftShader's WebGL2), on the engine page (conftest.engine_script), from
     tbuffer.opengl.webgl.frame_payload, as an Image."""
     from tbuffer.opengl.webgl import frame_payload
     payload = frame_payload(scene)
-    out = engine_page(d).execute_script(RENDER_JS, payload)
+    out = engine_script(d, RENDER_JS, payload)
     assert "error" not in out, out
     return page_image(scene, out)
 
@@ -764,6 +766,7 @@ def page_image(scene, out) -> tbuffer.Image:
 
 
 # the teapot in the quick tier; each other scene costs 7-9 s of SwiftShader (slow tier)
+@pytest.mark.xdist_group("browser")            # (the page tests' worker: test_view.py)
 @pytest.mark.parametrize("name, beta", [
     ("teapot", (0.9, 0.0, 0.0)),
     *(pytest.param(n, None, marks=pytest.mark.slow)
@@ -820,7 +823,7 @@ intensity = [40.0, 40.0, 40.0]
 """
 
 FRAME_SETUP_JS = """
-const [view, payload] = arguments;
+const [payload, view] = arguments;
 const setup = tbufferFrameSetup(view);
 const out = {frames: tbufferBase64(setup.frames), uniforms: setup.uniforms};
 payload.textures.frames = {width: 10, height: view.frames.length, kind: 'f32x4',
@@ -834,6 +837,7 @@ return out;
 """
 
 
+@pytest.mark.xdist_group("browser")            # (the page tests' worker: test_view.py)
 def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path, webgl2):
     """tbufferFrameSetup (the page's per-frame setup: camera basis, each frame's boost and
     imaging event about its origin event) gives the host's rows and uniforms, and the page
@@ -846,7 +850,7 @@ def test_the_page_sets_up_its_own_frames(gl, renderer, tmp_path, webgl2):
     scene = scene_from_toml(ORIGINS, tmp_path)
     payload = frame_payload(scene)
     del payload["textures"]["frames"]               # the page makes its own
-    out = engine_page(webgl2).execute_script(FRAME_SETUP_JS, view_of(scene), payload)
+    out = engine_script(webgl2, FRAME_SETUP_JS, payload, view_of(scene))
     assert "error" not in out, out
     basis = scene.camera.basis()
     want = frame_rows(pack_scene_frames(scene, basis, scene.camera.time)).ravel()

@@ -98,6 +98,7 @@ def test_flip_caption_on_the_page(tmp_path):
     assert "FLIP" in caption and "mean error 3e-06" in caption and "renderers agree" in caption
 
 
+@pytest.mark.xdist_group("browser")            # (the page tests' worker: test_view.py)
 @pytest.mark.parametrize("width", [1000, 1400])
 def test_wide_tables_scroll_in_their_own_box(browser, tmp_path, monkeypatch, width):
     path = _wide_page(tmp_path, monkeypatch)
@@ -126,6 +127,7 @@ def test_captions_give_steady_state_and_warm_up_apart(tmp_path):
     assert 'class="scroll"' in html and "commit " in html
 
 
+@pytest.mark.xdist_group("browser")            # (the page tests' worker: test_view.py)
 @pytest.mark.parametrize("width", [800, 1920])
 def test_report_page_fits_the_window(browser, tmp_path, width):
     path = _page(tmp_path)

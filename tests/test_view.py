@@ -35,6 +35,11 @@ from tbuffer.image import preview_rgb8
 from tbuffer.tools import view as V
 from tbuffer.tools.cli import preview_defaults
 
+# The page tests of every file on one pytest-xdist worker (one Chromium a run, its start
+# and SwiftShader's first WebGL2 page paid once): test_view.py, test_view_webgl.py,
+# test_cross_origin.py, and the browser tests of test_opengl.py and test_report_page.py.
+pytestmark = pytest.mark.xdist_group("browser")
+
 REPO = Path(__file__).resolve().parents[1]
 SCENE = """
 [camera]

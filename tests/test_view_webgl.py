@@ -16,10 +16,13 @@ import numpy as np
 import pytest
 
 import tbuffer
-from conftest import engine_page
+from conftest import engine_script
 from test_cross_origin import page_server
 from test_view import _wait, serving
 from tbuffer.tools import view as V
+
+# (one worker for every file's page tests: tests/test_view.py)
+pytestmark = pytest.mark.xdist_group("browser")
 
 SIZE = (100, 70)
 
@@ -173,7 +176,28 @@ def test_another_origin_cannot_fetch_the_scene_route(webgl_browser, teapot):
     assert (got, calls, code) == ("error", [], 403)
 
 
-TILED_JS = """
+# The digest of arrays' bytes by which the engine tests below compare images in the page,
+# in place of sending each back (a frame's channels: ~0.3 MB of base64; the sequence of
+# frames sent 4 MB). Two multiply-xor hashes over the 32-bit words (each step one-to-one,
+# so that images differing in one word always differ), and the word count.
+DIGEST_JS = """
+const digest = (...arrays) => {
+  let a = 0x811c9dc5, b = 0x9747b28c, n = 0;
+  for (const x of arrays) {
+    const w = new Uint32Array(x.buffer, x.byteOffset, x.byteLength >> 2);
+    for (let i = 0; i < w.length; i++) {
+      a = Math.imul(a ^ w[i], 0x01000193);
+      b = Math.imul(b ^ w[i], 0x5bd1e995);
+      b ^= b >>> 13;
+    }
+    n += w.length;
+  }
+  return (a >>> 0).toString(16) + "-" + (b >>> 0).toString(16) + "-" + n;
+};
+"""
+
+
+TILED_JS = DIGEST_JS + """
 const payload = arguments[0], out = {};
 // one engine, its scene loaded once; each resolve on targets and the script's visibility
 // buffers made anew (size, vis null), as a new engine's would be
@@ -183,7 +207,7 @@ for (const tile of [payload.tile, 0]) {
   Object.assign(e, {tile, size: null, vis: null});
   e.draw(payload.uniforms, payload.width, payload.height, payload.doppler);
   const img = e.read(false);
-  out[tile ? 'tiled' : 'full'] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
+  out[tile ? 'tiled' : 'full'] = digest(img.colour, img.channels);
 }
 return out;
 """
@@ -199,12 +223,11 @@ def test_the_tiled_resolve_is_the_full_screen_resolve(webgl_browser, name):
     payload = frame_payload(tbuffer.load_scene(name, width=100, height=70,
                                                beta=(0.9, 0.0, 0.0)))
     assert payload["tile"] > 1
-    d = engine_page(webgl_browser)
-    out = d.execute_script(TILED_JS, payload)
+    out = engine_script(webgl_browser, TILED_JS, payload)
     assert out["tiled"] == out["full"]
 
 
-SETUP_BOTH_JS = """
+SETUP_BOTH_JS = DIGEST_JS + """
 const payload = arguments[0], out = {};
 // one engine, its scene loaded once (decoding the payload costs more than the draws); each
 // variant drawn on targets made anew (size null: cleared), as a new engine's would be
@@ -216,9 +239,11 @@ for (const [name, setupInScript, trimInScript, visibilityInScript] of [
   Object.assign(e, {setupInScript, trimInScript, visibilityInScript, size: null});
   e.draw(payload.uniforms, payload.width, payload.height, payload.doppler);
   const img = e.read(false);
-  out[name] = tbufferBase64(img.colour) + tbufferBase64(img.channels);
-  out.colour = tbufferBase64(img.colour);
-  out.channels = tbufferBase64(img.channels);
+  out[name] = digest(img.colour, img.channels);
+  if (name === 'visible') {                 // (the last: its background checked below)
+    out.colour = tbufferBase64(img.colour);
+    out.channels = tbufferBase64(img.channels);
+  }
   if (name === 'trimmed') {
     const rows = new Float32Array(e.triangles * ROW_FLOATS);
     const kept = tbufferSetupRows(tbufferMesh(e.records, e.triangles), e.frameRows, payload.uniforms, rows).kept;
@@ -252,8 +277,7 @@ def test_the_script_setup_draws_the_shader_setups_image(webgl_browser, name):
         payload["triangles"] = n
         payload["uniforms"]["u_triangles"] = ["i", [n]]
         payload["uniforms"]["u_cull_back"] = ["i", [0]]
-    d = engine_page(webgl_browser)
-    out = d.execute_script(SETUP_BOTH_JS, payload)
+    out = engine_script(webgl_browser, SETUP_BOTH_JS, payload)
     assert out["script"] == out["shader"]
     assert out["trimmed"] == out["shader"]
     assert out["visible"] == out["shader"]
@@ -336,8 +360,7 @@ def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
         payload["textures"]["records"] = _rows(random_records(n, payload["textures"]["frames"]["height"], 7))
         payload["triangles"] = n
         payload["uniforms"]["u_triangles"] = ["i", [n]]
-    d = engine_page(webgl_browser)
-    out = d.execute_script(SETUP_JS, payload)
+    out = engine_script(webgl_browser, SETUP_JS, payload)
     shader = np.frombuffer(base64.b64decode(out["shader"]), np.float32).reshape(-1, 29)
     script = np.frombuffer(base64.b64decode(out["script"]), np.float32).reshape(
         -1, out["rowFloats"])
@@ -358,7 +381,7 @@ def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
         assert (side < 16).sum() > 100                  # bounded boxes too
 
 
-SHOW_TILES_JS = """
+SHOW_TILES_JS = DIGEST_JS + """
 const [payload, view] = arguments, W = view.camera.width, H = view.camera.height;
 const canvas = document.createElement('canvas');
 const e = new TBufferGL(canvas, {preserveDrawingBuffer: true});
@@ -368,7 +391,7 @@ const canvasPixels = () => {
   const px = new Uint8Array(W * H * 4);
   gl.bindFramebuffer(gl.FRAMEBUFFER, null);
   gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px);
-  return tbufferBase64(px);
+  return digest(px);
 };
 const look = view.camera.look_at, p0 = view.camera.position;
 for (let k = 0; k < 6; k++) {                   // orbiting, the teapot moving on the canvas
@@ -397,14 +420,13 @@ def test_the_preview_of_changed_tiles_is_the_full_preview(webgl_browser):
     from tbuffer.opengl.webgl import frame_payload, view_of
     scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
     payload = frame_payload(scene)
-    d = engine_page(webgl_browser)
-    out = d.execute_script(SHOW_TILES_JS, payload, view_of(scene))
+    out = engine_script(webgl_browser, SHOW_TILES_JS, payload, view_of(scene))
     assert out["drawn"] == [False] + [True] * 5          # the first frame is drawn whole
     assert len(set(out["full"])) == 6                    # the frames differ
     assert out["partial"] == out["full"]
 
 
-FRAMES_JS = """
+FRAMES_JS = DIGEST_JS + """
 const [payload, view] = arguments, W = view.camera.width, H = view.camera.height;
 const e = new TBufferGL(document.createElement('canvas'));
 e.load(payload);
@@ -428,7 +450,7 @@ for (const [k, shift, zoom] of frames) {
     engine.setFrames(setup.frames, view.frames.length);
     engine.draw(uniforms, W, H, false);
     const img = engine.read(false);
-    list.push(tbufferBase64(img.colour) + tbufferBase64(img.channels));
+    list.push(digest(img.colour, img.channels));
     if (engine !== e) continue;
     out.quads.push(!e.marks);
     let hit = 0;                                // (pixels with an ID: not the background)
@@ -448,8 +470,7 @@ def test_a_sequence_of_frames_is_each_frame_drawn_afresh(webgl_browser):
     drawn by a new engine."""
     from tbuffer.opengl.webgl import frame_payload, view_of
     scene = tbuffer.load_scene("teapot", width=100, height=70, beta=(0.9, 0.0, 0.0))
-    d = engine_page(webgl_browser)
-    out = d.execute_script(FRAMES_JS, frame_payload(scene), view_of(scene))
+    out = engine_script(webgl_browser, FRAMES_JS, frame_payload(scene), view_of(scene))
     assert True in out["quads"] and False in out["quads"], out["quads"]
     assert all(c > 0.5 for c, quads in zip(out["covered"], out["quads"]) if quads), out
     assert len(set(out["fresh"])) == len(out["fresh"])           # the frames differ
