@@ -112,10 +112,12 @@ def test_the_teapot_agrees_at_speed(gl, renderer, beta):
 @pytest.mark.xdist_group("browser")            # (the page tests' worker: test_view.py)
 def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path, webgl2):
     """A wall of wide triangles (bounds wider than a point): the quad path, with the
-    dilated-triangle bound for the bounded ones; the same image as the OpenCL T-Buffer."""
+    dilated-triangle bound for the bounded ones; the same image as the OpenCL T-Buffer.
+    (96 x 72: every bound still wider than a point, and SwiftShader's quads, the page's
+    cost, fill fewer pixels than at 120 x 90.)"""
     from scenes import build_scene, camera, plane, ship
     scene = build_scene(tmp_path, camera=camera([0.5, 0.0, 1.0], [0.5, 0.0, -1.0], fov=70.0,
-                                                width=120, height=90, time=2.5),
+                                                width=96, height=72, time=2.5),
                         render={"shading": "lambert", "ambient": 0.2},
                         frames=[ship([0.7, 0.2, 0.3], "wall")],
                         objects=[plane([0.0, 0.0, -6.0], [40.0, 40.0], frame="wall",

@@ -594,15 +594,8 @@ def test_page_frame_controls_fps_and_a_cancelled_drag(browser, server):
     params = _wait(browser, f"const s = window.tbView.shown; return s.seq > {seq} && s.lossless && s.params")
     beta = np.array([float(x) for x in params["beta.a&b <i>"].split(",")])
     np.testing.assert_allclose(beta, 0.5 * np.array([0.2, 0.1, 0.0]) / np.hypot(0.2, 0.1), atol=2e-6)
-    # fps counts frames, not the JPEG and the PNG of one frame twice
-    _wait(browser, "return window.tbuffer.stats().fps === 0")    # none within the last second
-    seq = browser.execute_script("return window.tbView.shown.seq")
-    browser.execute_script("const t = document.getElementById('time-num'); t.value = 3.25;"
-                           "t.dispatchEvent(new Event('change'));")
-    fps = _wait(browser, f"const s = window.tbView.shown; return s.seq > {seq} && s.lossless && "
-                         "document.getElementById('fps').textContent")
-    assert fps == "1 fps", fps
     # a drag the browser cancels (a touch turned into a scroll, a lost capture) ends the orbit
+    # (before the fps check below: its 0.3 s pass within the second that check waits out)
     sent = browser.execute_script(
         "const vp = document.getElementById('viewport'), at = (x) => ({pointerId: 1, "
         "clientX: x, clientY: 10, bubbles: true});"
@@ -612,6 +605,14 @@ def test_page_frame_controls_fps_and_a_cancelled_drag(browser, server):
         "return window.tbView.sent;")
     time.sleep(0.3)
     assert browser.execute_script("return window.tbView.sent") == sent
+    # fps counts frames, not the JPEG and the PNG of one frame twice
+    _wait(browser, "return window.tbuffer.stats().fps === 0")    # none within the last second
+    seq = browser.execute_script("return window.tbView.shown.seq")
+    browser.execute_script("const t = document.getElementById('time-num'); t.value = 3.25;"
+                           "t.dispatchEvent(new Event('change'));")
+    fps = _wait(browser, f"const s = window.tbView.shown; return s.seq > {seq} && s.lossless && "
+                         "document.getElementById('fps').textContent")
+    assert fps == "1 fps", fps
     assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
 
 
