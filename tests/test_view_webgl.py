@@ -322,7 +322,15 @@ gl.bindBuffer(gl.ARRAY_BUFFER, e.rows);
 gl.getBufferSubData(gl.ARRAY_BUFFER, 0, shader);
 const rows = new Float32Array(n * ROW_FLOATS);
 const {kept, overflow} = tbufferSetupRows(tbufferMesh(e.records, n), e.frameRows, u, rows);
-return {shader: tbufferBase64(shader), script: tbufferBase64(rows.subarray(0, kept * ROW_FLOATS)),
+// the shader's rows with a box (those it keeps), and their indices: not the others (half
+// of the 2 MB a teapot's rows take to send back)
+const index = [];
+for (let i = 0; i < n; i++)
+  if (shader.subarray(29 * i + 16, 29 * i + 20).some((v) => v !== 0)) index.push(i);
+const keptRows = new Float32Array(index.length * 29);
+index.forEach((i, k) => keptRows.set(shader.subarray(29 * i, 29 * i + 29), 29 * k));
+return {shader: tbufferBase64(keptRows), index: tbufferBase64(new Int32Array(index)),
+        script: tbufferBase64(rows.subarray(0, kept * ROW_FLOATS)),
         kept, overflow, rowFloats: ROW_FLOATS};
 """
 
@@ -361,17 +369,16 @@ def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
         payload["triangles"] = n
         payload["uniforms"]["u_triangles"] = ["i", [n]]
     out = engine_script(webgl_browser, SETUP_JS, payload)
-    shader = np.frombuffer(base64.b64decode(out["shader"]), np.float32).reshape(-1, 29)
+    want = np.frombuffer(base64.b64decode(out["shader"]), np.float32).reshape(-1, 29)
+    kept = np.frombuffer(base64.b64decode(out["index"]), np.int32)   # (a box: kept)
     script = np.frombuffer(base64.b64decode(out["script"]), np.float32).reshape(
         -1, out["rowFloats"])
     n = payload["triangles"]
-    box = shader[:, 16:20]
-    kept = (box != 0).any(axis=1)
-    assert out["kept"] == kept.sum() > 0
+    assert (want[:, 16:20] != 0).any(axis=1).all() and np.all(np.diff(kept) > 0)
+    assert out["kept"] == len(kept) > 0
     if case == "random":
-        assert 0.1 * n < kept.sum() < 0.9 * n           # some of each
-    np.testing.assert_array_equal(script[:, 21], (n - 1 - np.flatnonzero(kept)))
-    want = shader[kept]
+        assert 0.1 * n < len(kept) < 0.9 * n            # some of each
+    np.testing.assert_array_equal(script[:, 21], (n - 1 - kept))
     np.testing.assert_array_equal(script[:, :16], want[:, :16])        # edges, den
     np.testing.assert_array_equal(script[:, 16:20], want[:, 16:20])    # box
     np.testing.assert_array_equal(script[:, 20], want[:, 20])          # num
