@@ -14,7 +14,8 @@ import pytest
 from tbuffer.image import preview_rgb8, write_png
 from tbuffer.tools import paper
 
-# One worker for the file (its browser) and test_bench.py's paper test (their paper run)
+# One worker for the file and test_bench.py's paper test (their paper run); the quick browser
+# tests below on the page tests' worker (test_view.py)
 pytestmark = pytest.mark.xdist_group("paper_quick")
 
 
