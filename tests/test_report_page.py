@@ -14,10 +14,6 @@ import pytest
 from tbuffer.image import preview_rgb8, write_png
 from tbuffer.tools import paper
 
-# One worker for the file and test_bench.py's paper test (their paper run); the quick browser
-# tests below on the page tests' worker (test_view.py)
-pytestmark = pytest.mark.xdist_group("paper_quick")
-
 
 _BIG_PNG: list = []          # the figure's bytes, made once a process (~0.5 CPU-seconds)
 
@@ -149,6 +145,7 @@ def test_report_page_fits_the_window(browser, tmp_path, width):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("paper_quick")        # (test_bench.py's paper test's worker: one paper run)
 def test_real_quick_report_fits_800_px(browser, paper_quick):
     out, res = paper_quick
     assert res.exit_code == 0, res.output
