@@ -574,7 +574,7 @@ class GLRenderer:
         if self.compacted:
             if points is not None:
                 prog = self._program("visibility_compact.vert", "visibility.frag",
-                                     TB_PIXEL_R=1)
+                                     TB_PIXEL_R=1, **self._point_defines)
                 self._view_uniforms(prog, basis, sample)
                 set_uniform(prog, "u_triangles", n)
                 self._bind(prog, {"u_pixel_r": self._pixel_r(basis, sample)})

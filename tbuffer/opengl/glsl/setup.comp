@@ -31,12 +31,12 @@ void main()
     rows[row + 5u] = vec4(ts.num, float(j), 0.0, 0.0);    /* (exact: T < 2^24) */
     ivec2 grid = point_grid(ts.box);
     counts[j] = ts.box.z > ts.box.x ? uint(grid.x * grid.y) : 0u;    /* (a dropped box is 0) */
-    /* a point is a square of side max(box sides) + 0.5 centred on its box
-     * (visibility_compact.vert), past a box that is not square; a tile's (wide_tiles.comp)
-     * past the box by at most half a tile. A dropped box reaches nothing (empty bounds). */
+    /* a point is a square of side max(box sides) + 0.5 over its box (tb_compact.glsl
+     * point_start), up to the difference of the box's sides past it; a tile's
+     * (wide_tiles.comp) past its tile, and so past the box, by less than a tile. A dropped
+     * box reaches nothing (empty bounds). */
     vec2 size = ts.box.zw - ts.box.xy;
-    float past = (grid.x * grid.y > 1 ? 0.5 * float(TB_POINT_TILE) : 0.5 * abs(size.x - size.y))
-               + 0.25;
+    float past = (grid.x * grid.y > 1 ? float(TB_POINT_TILE) : abs(size.x - size.y)) + 0.25;
     reach[j] = ts.box.z > ts.box.x ? vec4(ts.box.xy - past, ts.box.zw + past)
                                    : vec4(3.0e38, 3.0e38, -3.0e38, -3.0e38);
 }

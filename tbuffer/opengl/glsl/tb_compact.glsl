@@ -28,6 +28,25 @@ vec4 point_tile(vec4 box, int t)
     return vec4(lo, min(lo + float(TB_POINT_TILE), box.zw));
 }
 
+/* Where the point over a row's box (borders as point_tile's) starts: its square of side
+ * max(box sides) + 0.5 spans [start - 0.25, start + side + 0.25] on each axis, so it holds
+ * `side` pixel centres a side, from pixel `start` on. Along the box's longer side that is
+ * the box; along the shorter one the square must hold the box's centres and is otherwise
+ * free: it starts at a multiple of 4 where it can (llvmpipe shades whole 4 x 4 blocks, and
+ * every block a point's centres reach costs its fragment shader on all 16 lanes), and stays
+ * within the image where the image is large enough. The centres outside the box are
+ * discarded by the exact test, as before; a box's point reaches at most side - (box side)
+ * pixels past it (setup.comp's reach). */
+vec2 point_start(vec4 box)
+{
+    vec2 size = box.zw - box.xy;
+    float side = max(size.x, size.y);
+    vec2 lo = max(box.zw - side, 0.0), hi = min(box.xy, u_size - side);
+    vec2 aligned = 4.0 * ceil(lo * 0.25);
+    vec2 start = mix(lo, aligned, lessThanEqual(aligned, hi));
+    return mix(start, box.xy + 0.5 * (size - side), greaterThan(lo, hi));   /* (too small an image) */
+}
+
 #ifdef TB_COMPUTE
 /* The box (borders as a point_tile's) shrunk to the pixel centres in it where
  * visibility.frag's exact test passes (tb_common.glsl exact_hit, r as pixel_r.comp's), all
