@@ -305,6 +305,34 @@ def test_the_resolve_keeps_to_the_drawn_bounds(gl, tiles):
             assert inside.mean() < 0.25
 
 
+def test_read_back_arrays_are_used_again_only_once_free(gl):
+    """The read-backs' arrays (renderer.py ReadBackArrays) are used again only once no
+    Image holds them, with the background restored where their last frame was read back:
+    Images kept by the caller stay as they were while later frames render, and frames
+    whose bounds move, grow and shrink, change size or background or draw nothing give the
+    images of a renderer that never used an array again, bit for bit."""
+    views = [("teapot", (0.9, 0.0, 0.0)), ("spheres", None), ("teapot", (0.0, 0.0, -0.9), 0.5),
+             ("bars", (0.9, 0.0, 0.0)), ("teapot", (0.9, 0.0, 0.0))]
+    scenes = [drawn_scene(*view) for view in views]
+    other = builtin("teapot", width=96, height=64, beta=(0.0, 0.0, -0.9))
+    dark = drawn_scene("teapot", (0.9, 0.0, 0.0))
+    dark.render.background = np.array([0.25, 0.5, 0.75])
+    empty = drawn_scene("teapot", (0.9, 0.0, 0.0))
+    cam = empty.camera                                      # turned around: nothing in view
+    cam.look_at = 2 * np.asarray(cam.position) - np.asarray(cam.look_at)
+    sequence = scenes + [other, scenes[0], dark, empty, scenes[1], dark] + scenes[::-1]
+    reused = tbuffer.GLRenderer(context=gl.ctx)
+    fresh = [tbuffer.GLRenderer(context=gl.ctx).render(s) for s in sequence]
+    kept = [reused.render(s) for s in scenes[:3]]       # held: none of them used again
+    for img, ref in zip(kept, fresh):
+        assert_same_bits(img, ref)
+    for scene, ref in zip(sequence, fresh):
+        assert_same_bits(reused.render(scene), ref)
+    for img, ref in zip(kept, fresh):
+        assert_same_bits(img, ref)
+    assert not fresh[len(scenes) + 3].covered.any()         # (the empty view)
+
+
 def test_compute_passes_wider_than_one_dispatch_row(gl, monkeypatch):
     """A compute pass over more work groups than a dispatch takes a side runs in two
     dimensions (renderer.py dispatch, tb_compact.glsl invocation_index): the same image."""

@@ -15,6 +15,7 @@ maps it onto the paper's section 4.2.
 """
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -217,6 +218,7 @@ class GLRenderer:
         self._rows = None                # the setup pass's output (_setup_rows)
         self._pixel_r_key = None         # the view the pixel_r texture was made for
         self._view_kept = None           # (basis, sample, view_uniform_values: _view_values)
+        self._arrays = ReadBackArrays()  # the read-backs' arrays, used again once free
         self.scenes = SceneCache()       # the model's work, kept while its keys are unchanged
         self.geometry_key = None
         self._geometry: SceneGeometry | None = None
@@ -478,12 +480,10 @@ class GLRenderer:
         t2 = time.perf_counter()
         bounds = self.drawn_bounds
         self._resolve(p, sample, t_from, keys_tex, res_fbo, bounds)
-        size = (basis.height, basis.width)
-        # (fresh arrays: the Image keeps views)
-        colour = read_back(res_fbo, 0, bounds, size, np.float32([*p.background, 0.0]))
+        colour = self._read_back(res_fbo, 0, bounds, basis, np.float32([*p.background, 0.0]))
         key = None
         if channels:
-            key = read_back(res_fbo, 1, bounds, size, BACKGROUND_CHANNELS)
+            key = self._read_back(res_fbo, 1, bounds, basis, BACKGROUND_CHANNELS)
             if self.screens_range and bounds is not None:
                 import moderngl
                 self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
@@ -496,6 +496,13 @@ class GLRenderer:
         timings["tbuffer"] += t2 - t1
         timings["shading"] += t3 - t2
         return key, colour
+
+    def _read_back(self, fbo, attachment: int, bounds, basis, background) -> np.ndarray:
+        """read_back into an array no Image holds (ReadBackArrays: the Image keeps views)."""
+        entry, stale = self._arrays.take(attachment, (basis.height, basis.width), background)
+        out = read_back(fbo, attachment, bounds, entry[0], stale, background)
+        entry[2] = bounds                       # (what the next frame in it must clear)
+        return out
 
     def _view_values(self, basis: CameraBasis, sample) -> dict:
         """view_uniform_values, kept for the last basis (frozen) and sample: a frame's
@@ -846,35 +853,67 @@ def drawn_bounds(reach: np.ndarray, width: int, height: int):
     return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
 
-def read_back(fbo, attachment: int, bounds, size, background: np.ndarray) -> np.ndarray:
-    """A fresh (H, W, 4) array (size (H, W)) of fbo's colour attachment (0: RGBA32F, 1:
-    RGBA32UI): the pixels within bounds (x0, y0, x1, y1, or None) read back, the others
-    the `background` pixel (4 values of the attachment's type: what background.frag
-    writes). Window row y is image row y."""
-    out = np.empty((*size, 4), background.dtype)
+def read_back(fbo, attachment: int, bounds, out: np.ndarray, stale, background: np.ndarray) -> np.ndarray:
+    """`out` (H, W, 4) as fbo's colour attachment (0: RGBA32F, 1: RGBA32UI): the pixels within
+    bounds (x0, y0, x1, y1, or None) read back, the others the `background` pixel (4 values
+    of the attachment's type: what background.frag writes), given that `out` holds it
+    already outside `stale` (a rectangle as bounds, or None: everywhere). Window row y is
+    image row y."""
     pixel = np.ascontiguousarray(background).view("V16")
 
     def fill(region):                           # (16-byte pixels: a plain fill)
         np.copyto(region.view("V16"), pixel)
 
+    if stale is not None:
+        x0, y0, x1, y1 = stale
+        fill(out[y0:y1, x0:x1])
     if bounds is None:
-        fill(out)
         return out
     x0, y0, x1, y1 = bounds
     dtype = "f4" if attachment == 0 else "u4"
-    fill(out[:y0])
-    fill(out[y1:])
-    if x0 == 0 and x1 == size[1]:               # whole rows: straight into the array
+    if x0 == 0 and x1 == out.shape[1]:          # whole rows: straight into the array
         fbo.read_into(out[y0:y1], viewport=(0, y0, x1, y1 - y0), components=4, dtype=dtype,
                       attachment=attachment)
         return out
     inside = np.empty((y1 - y0, x1 - x0, 4), background.dtype)
     fbo.read_into(inside, viewport=(x0, y0, x1 - x0, y1 - y0), components=4, dtype=dtype,
                   attachment=attachment)
-    fill(out[y0:y1, :x0])
-    fill(out[y0:y1, x1:])
     out[y0:y1, x0:x1] = inside
     return out
+
+
+class ReadBackArrays:
+    """The read-backs' full-size (H, W, 4) arrays, each used again once nothing else holds
+    it (an Image keeps views of the arrays it was made from, and a view holds its array):
+    such an array needs the background again only within the bounds its last frame read
+    back, not the fill of all its 4 MB (at 512 x 512) that a fresh one needs, ~0.5 ms a
+    frame of memory-bound writes. KEEP arrays are kept per attachment, so a caller may
+    hold the last frames' Images while the next one renders."""
+
+    KEEP = 3
+
+    def __init__(self):
+        # attachment -> [[array, its refcount when held here alone, stale, background], ...]
+        self._kept: dict = {}
+
+    def take(self, attachment: int, size, background: np.ndarray):
+        """(entry, stale) for read_back: entry[0] an array of `size` (H, W) that no one else
+        holds, and the rectangle outside which it already holds the `background` pixel
+        (None: everywhere; a fresh array: the whole image). The caller sets entry[2] to the
+        bounds it reads back."""
+        kept = self._kept.setdefault(attachment, [])
+        whole = (0, 0, size[1], size[0])
+        for entry in kept:
+            if sys.getrefcount(entry[0]) == entry[1] and entry[0].shape[:2] == tuple(size):
+                stale = entry[2] if entry[3] == background.tobytes() else whole
+                entry[2], entry[3] = whole, background.tobytes()   # (until read_back ends)
+                return entry, stale
+        entry = [np.empty((*size, 4), background.dtype), 0, whole, background.tobytes()]
+        if len(kept) >= self.KEEP:
+            kept.pop(0)
+        kept.append(entry)
+        entry[1] = sys.getrefcount(entry[0])
+        return entry, whole
 
 
 def tile_grid(rows, triangles: int) -> int:
