@@ -46,6 +46,7 @@ ROW_BYTES = ROW_VEC4S * 16
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
+PIXEL_R_UNIT = 1          # the image unit of the r of every pixel (visibility.frag TB_PIXEL_R)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
 
@@ -581,10 +582,12 @@ class GLRenderer:
         if self.compacted:
             if points is not None:
                 prog = self._program("visibility_compact.vert", "visibility.frag",
-                                     TB_PIXEL_R=1, **self._point_defines)
+                                     header=DESKTOP_HEADER, TB_PIXEL_R=PIXEL_R_UNIT,
+                                     **self._point_defines)
                 self._view_uniforms(prog, basis, sample)
                 set_uniform(prog, "u_triangles", n)
-                self._bind(prog, {"u_pixel_r": self._pixel_r(basis, sample)})
+                self._pixel_r(basis, sample).bind_to_image(PIXEL_R_UNIT, read=True,
+                                                           write=False)
                 index, count = points
                 self.last_points = count
                 self._point_vao(prog, self._storage("setup_rows", 0), index).render(

@@ -11,8 +11,9 @@ flat in float v_num;
 flat in int v_tri;
 flat in int v_overflow;         /* 1: a point-path triangle too wide for a point: the marker */
 #ifdef TB_PIXEL_R
-uniform highp sampler2D u_pixel_r;  /* desktop GL: r of every pixel (pixel_r.comp), fetched:
-                                     * cheaper on llvmpipe than its square root */
+/* desktop GL (the compacted point path, GLSL 4.30): r of every pixel (pixel_r.comp), loaded
+ * from an image: cheaper on llvmpipe than its square root, and than a texelFetch */
+layout(r32f, binding = TB_PIXEL_R) readonly uniform highp image2D u_pixel_r;
 #endif
 
 layout(location = 0) out uvec2 o_key;   /* triangle index + 1 (0: nothing), bits of s */
@@ -26,7 +27,7 @@ void main()
     }
     float x = floor(gl_FragCoord.x), y = floor(gl_FragCoord.y);
 #ifdef TB_PIXEL_R
-    float r = texelFetch(u_pixel_r, ivec2(gl_FragCoord.xy), 0).x;
+    float r = imageLoad(u_pixel_r, ivec2(gl_FragCoord.xy)).x;
 #else
     float r = pixel_r(x, y);
 #endif
