@@ -46,6 +46,9 @@ ROW_BYTES = ROW_VEC4S * 16
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
+# the row textures (glsl TB_ROWS): images where a program is built with TB_IMAGES (_bind)
+ROW_TEXTURES = frozenset(("u_records", "u_frames", "u_colors", "u_shading", "u_texels",
+                          "u_table1d", "u_table2d", "u_material"))
 PIXEL_R_UNIT = 1          # the image unit of the r of every pixel (visibility.frag TB_PIXEL_R)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
@@ -266,7 +269,7 @@ class GLRenderer:
 
     def _compute(self, name: str, **defines):
         """The compute program of glsl/<name> (desktop GL 4.3), built once per set of defines."""
-        defines = {"TB_TEX_WIDTH": self.tex_width, "TB_COMPUTE": 1,
+        defines = {"TB_TEX_WIDTH": self.tex_width, "TB_COMPUTE": 1, "TB_IMAGES": 1,
                    "TB_GROUP_SIZE": GROUP_SIZE, **self._point_defines, **defines}
         key = (name, tuple(sorted(defines.items())))
         if key not in self._programs:
@@ -518,10 +521,16 @@ class GLRenderer:
         for name, v in self._view_values(basis, sample).items():
             set_uniform(prog, name, v)
 
-    def _bind(self, prog, textures: dict, first_unit: int = 0):
+    def _bind(self, prog, textures: dict, first_unit: int = 0, images: bool = False):
+        """Bind prog's textures (uniform -> name in self._textures, or a texture) to units from
+        first_unit on; images: a program built with TB_IMAGES, whose row textures (TB_ROWS:
+        ROW_TEXTURES) are read-only images on image units of the same numbers."""
         for unit, (uniform, name) in enumerate(textures.items(), first_unit):
             tex = self._textures[name] if isinstance(name, str) else name
-            tex.use(location=unit)
+            if images and uniform in ROW_TEXTURES:
+                tex.bind_to_image(unit, read=True, write=False)
+            else:
+                tex.use(location=unit)
             set_uniform(prog, uniform, unit)
 
     # The setup pass's row per triangle (glsl/setup.vert), as the visibility pass reads it
@@ -531,7 +540,7 @@ class GLRenderer:
                         "a_corner2")
     SETUP_BYTES = 29 * 4
 
-    def _doppler_uniforms(self, p: PreparedScene, prog):
+    def _doppler_uniforms(self, p: PreparedScene, prog, images=False):
         """The prepared spectral tables (tbuffer/spectral.py: row textures, uploaded while
         their key is unchanged) and the DopplerView as uniforms."""
         tables = p.doppler.tables
@@ -547,7 +556,7 @@ class GLRenderer:
             spectrum[:p.lights.count] = np.asarray(tables.light_rows)[:, :2]
         write_uniform(prog, "u_light_spectrum", spectrum)
         self._bind(prog, {"u_table1d": "table1d", "u_table2d": "table2d",
-                          "u_material": "material"}, first_unit=8)
+                          "u_material": "material"}, first_unit=8, images=images)
 
     def _visibility(self, n: int, basis, sample, fbo):
         """The visibility pass into fbo: the point path (a vertex per triangle sets it up
@@ -636,7 +645,7 @@ class GLRenderer:
         counts = self._storage("point_counts", n * 4)
         reach = self._storage("point_reach", n * 16)
         setup = self._compute("setup.comp")
-        self._setup_uniforms(setup, basis, sample, n, textures)
+        self._setup_uniforms(setup, basis, sample, n, textures, images=True)
         rows.bind_to_storage_buffer(0)
         counts.bind_to_storage_buffer(1)
         reach.bind_to_storage_buffer(2)
@@ -736,13 +745,13 @@ class GLRenderer:
     SETUP_BOX = slice(16, 20)     # a_box's floats in a setup row (SETUP_FORMAT)
     SETUP_DILATED = 27            # a_corner2.z: 1 where the dilated image is drawn
 
-    def _setup_uniforms(self, prog, basis, sample, triangles, textures):
+    def _setup_uniforms(self, prog, basis, sample, triangles, textures, images=False):
         """What tb_setup.glsl reads: the view, the triangle count, the back-face cull, the
-        records and frames."""
+        records and frames (images: as _bind's)."""
         self._view_uniforms(prog, basis, sample)
         set_uniform(prog, "u_triangles", triangles)
         set_uniform(prog, "u_cull_back", 1)
-        self._bind(prog, textures)
+        self._bind(prog, textures, images=images)
 
     def _setup_rows(self, triangles: int):
         """The setup pass's output buffer (kept while the triangle count stays)."""
@@ -781,6 +790,7 @@ class GLRenderer:
                              header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
                              TB_LIGHTS=max(p.lights.count, 1), TB_FP64=int(fp64),
+                             **({"TB_IMAGES": 1} if fp64 else {}),
                              TB_DOPPLER=int(doppler), **self._resolve_features,
                              **({"TB_RANGE_SCREEN": 1} if self.screens_range else {}))
         if self.screens_range:
@@ -789,11 +799,11 @@ class GLRenderer:
             screen.bind_to_storage_buffer(0)
             set_uniform(prog, "u_range_z", float(self._range_z))
         if doppler:
-            self._doppler_uniforms(p, prog)
+            self._doppler_uniforms(p, prog, images=fp64)
         self._view_uniforms(prog, basis, sample)
         self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
                           "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",
-                          "u_prim_ids": "prim_ids"})
+                          "u_prim_ids": "prim_ids"}, images=fp64)
         for name, rows in self._light_uniforms.items():
             write_uniform(prog, name, rows)
         write_uniform(prog, "u_texture_info", self._texture_info)

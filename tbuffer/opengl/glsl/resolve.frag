@@ -3,12 +3,12 @@
  * Lambert (cosine law in S', each light's photon from its retarded event, aberrated into
  * S'), with smooth normals, base colour factors and bilinear textures. */
 uniform usampler2D u_keys;      /* the visibility pass's output */
-uniform sampler2D u_records;    /* as visibility.vert's */
-uniform sampler2D u_colors;     /* a row per object: its colour */
-uniform sampler2D u_shading;    /* 5 rows per TriShading row (cl/tb_types.h): n0, n1, n2
+TB_ROWS u_records;              /* as visibility.vert's */
+TB_ROWS u_colors;               /* a row per object: its colour */
+TB_ROWS u_shading;              /* 5 rows per TriShading row (cl/tb_types.h): n0, n1, n2
                                  * (w: texture u), tex_v (w: 1 smooth), material (xyz: base
                                  * colour factor, w: texture index, -1: none) */
-uniform sampler2D u_texels;     /* every texture's texels, top row first */
+TB_ROWS u_texels;               /* every texture's texels, top row first */
 uniform ivec4 u_texture_info[TB_TEXTURES];  /* first texel, width, height */
 uniform vec4 u_light_position[TB_LIGHTS];   /* xyz: in the light's frame, w: frame */
 uniform vec3 u_light_intensity[TB_LIGHTS];
@@ -61,10 +61,10 @@ uniform vec2 u_light_spectrum[TB_LIGHTS];   /* Doppler: scale k, spectrum index 
  * ill-conditioned where |D'| = 1/D is small). Desktop GL only (WebGL2 has no double). */
 double precise_hit_distance(int f, vec3 v0, vec3 v1, vec3 v2, float x, float y)
 {
-    dvec3 beta = dvec3(texelFetch(u_frames, ivec2(8, f), 0).xyz)
-               + dvec3(texelFetch(u_frames, ivec2(9, f), 0).xyz);
-    dvec3 x_from = dvec3(texelFetch(u_frames, ivec2(0, f), 0).xyz)
-                 + dvec3(texelFetch(u_frames, ivec2(7, f), 0).xyz);
+    dvec3 beta = dvec3(TB_FETCH(u_frames, ivec2(8, f)).xyz)
+               + dvec3(TB_FETCH(u_frames, ivec2(9, f)).xyz);
+    dvec3 x_from = dvec3(TB_FETCH(u_frames, ivec2(0, f)).xyz)
+                 + dvec3(TB_FETCH(u_frames, ivec2(7, f)).xyz);
     double speed2 = dot(beta, beta);
     double gamma = 1.0LF / sqrt(1.0LF - speed2);
     dvec3 d = dvec3(u_p00) + double(x) * dvec3(u_px) + double(y) * dvec3(u_py);

@@ -13,17 +13,27 @@ precision highp usampler2D;
 uniform vec3 u_p00, u_px, u_py;
 uniform vec2 u_size;            /* width, height in pixels */
 
+/* The textures of float4 rows (TB_ROWS) and their texels (TB_FETCH): samplers and texelFetch,
+ * as WebGL2 has them; on desktop GL (TB_IMAGES, GLSL 4.30: the resolve pass and setup.comp)
+ * read-only RGBA32F images and imageLoad, the same texels in fewer of llvmpipe's
+ * instructions (no sampler's level and border work at each lane's coordinate). */
+#ifdef TB_IMAGES
+#define TB_ROWS layout(rgba32f) readonly uniform highp image2D
+#define TB_FETCH(rows, coord) imageLoad(rows, coord)
+#else
+#define TB_ROWS uniform highp sampler2D
+#define TB_FETCH(rows, coord) texelFetch(rows, coord, 0)
+#endif
+
 /* Per frame a row of the FrameView (cl/tb_types.h): x_from (w: t'_from), a0, a1, a2 (rows
  * of A), gbeta (w: gamma), bhat (w: |beta|, < 0: left out), offset, x_from_lo, beta_hi,
  * beta_lo (float-float, for the double hit distance of resolve.frag). */
-uniform sampler2D u_frames;
+TB_ROWS u_frames;
 
 /* Rows of float4s (triangle records, colours, shading rows, texels), TB_TEX_WIDTH a
- * texture row: row i at (i % TB_TEX_WIDTH, i / TB_TEX_WIDTH). */
-vec4 row_at(sampler2D rows, int i)
-{
-    return texelFetch(rows, ivec2(i % TB_TEX_WIDTH, i / TB_TEX_WIDTH), 0);
-}
+ * texture row: row i at (i % TB_TEX_WIDTH, i / TB_TEX_WIDTH) (a macro: GLSL ES has no
+ * image parameters). */
+#define row_at(rows, i) TB_FETCH(rows, ivec2((i) % TB_TEX_WIDTH, (i) / TB_TEX_WIDTH))
 
 struct Frame {
     vec3 x_from;
@@ -36,14 +46,14 @@ struct Frame {
 Frame frame_at(int f)
 {
     Frame fv;
-    vec4 x = texelFetch(u_frames, ivec2(0, f), 0), g = texelFetch(u_frames, ivec2(4, f), 0);
-    vec4 b = texelFetch(u_frames, ivec2(5, f), 0);
+    vec4 x = TB_FETCH(u_frames, ivec2(0, f)), g = TB_FETCH(u_frames, ivec2(4, f));
+    vec4 b = TB_FETCH(u_frames, ivec2(5, f));
     fv.x_from = x.xyz, fv.t_from = x.w;
-    fv.a0 = texelFetch(u_frames, ivec2(1, f), 0).xyz;
-    fv.a1 = texelFetch(u_frames, ivec2(2, f), 0).xyz;
-    fv.a2 = texelFetch(u_frames, ivec2(3, f), 0).xyz;
+    fv.a0 = TB_FETCH(u_frames, ivec2(1, f)).xyz;
+    fv.a1 = TB_FETCH(u_frames, ivec2(2, f)).xyz;
+    fv.a2 = TB_FETCH(u_frames, ivec2(3, f)).xyz;
     fv.gbeta = g.xyz, fv.gamma = g.w, fv.bhat = b.xyz, fv.speed = b.w;
-    fv.offset = texelFetch(u_frames, ivec2(6, f), 0);
+    fv.offset = TB_FETCH(u_frames, ivec2(6, f));
     return fv;
 }
 

@@ -7,7 +7,7 @@
 #define TB_CULL_BACK 2      /* cl/tb_types.h */
 #define MITER_MAX 1.0       /* pixels a dilated corner may move before the box is drawn */
 
-uniform sampler2D u_records;    /* 4 rows per triangle: v0 (w: frame), v1 (w: object),
+TB_ROWS u_records;              /* 4 rows per triangle: v0 (w: frame), v1 (w: object),
                                  * v2 (w: flags), unit normal (w: shading row) */
 uniform vec3 u_forward, u_right, u_up;
 uniform vec2 u_tan;             /* tan(fov/2) * aspect, tan(fov/2) */

@@ -3,8 +3,8 @@
  * tables of tbuffer/spectral.py (DopplerTables) as row textures. resolve.frag includes it
  * under TB_DOPPLER. exp and log are GLSL's own (tb_exp and tb_log of the kernels are
  * stand-ins for PoCL's slow builtins, of the same accuracy). */
-uniform sampler2D u_table1d, u_table2d;   /* ln XYZ rows (xyz) */
-uniform sampler2D u_material;   /* a row per object: x its table material */
+TB_ROWS u_table1d, u_table2d;             /* ln XYZ rows (xyz) */
+TB_ROWS u_material;             /* a row per object: x its table material */
 uniform vec3 u_xyz_to_rgb[3];   /* rows of the XYZ -> linear Rec.709 matrix */
 uniform vec4 u_grid1, u_grid2;  /* -U, 1/h_u, -V, 1/h_v of the 1D and 2D tables */
 uniform int u_n1, u_n2, u_spectra, u_searchlight, u_light_table_row;
