@@ -2,7 +2,8 @@
 same CPU): one scene (default the teapot at 0.9c, 512 x 512), each renderer reused, frames
 interleaved (OpenCL, OpenGL, OpenCL, ...) so that both see the same load; medians of the
 wall-clock frame times and of the process's CPU time (all threads: PoCL's and llvmpipe's
-workers are threads of this process), and the OpenGL back end's stages.
+workers are threads of this process), the OpenGL back end's stages, and the load average
+before and after (on a shared machine only ratios measured in one run mean anything).
 
     python bench/opengl_speed.py [--scene teapot] [--beta 0.9,0,0] [--size 512] [--frames 21]
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 
@@ -32,6 +34,7 @@ def main(argv=None):
     cl, gl = tbuffer.Renderer(), tbuffer.GLRenderer()
     for r in (cl, gl):                  # warm-up: kernels, shaders, geometry uploads
         r.render(scene)
+    load_before = os.getloadavg()
     times = {"opencl": [], "opengl": []}
     cpu = {"opencl": [], "opengl": []}
     stages: dict[str, list] = {}
@@ -44,6 +47,7 @@ def main(argv=None):
             if name == "opengl":
                 for k, v in img.timings.items():
                     stages.setdefault(k, []).append(v)
+    load_after = os.getloadavg()
     a, b = cl.render(scene), gl.render(scene)
     covered = a.covered | b.covered
     agree = float((a.prim_id == b.prim_id)[covered].mean()) if covered.any() else 1.0
@@ -55,7 +59,8 @@ def main(argv=None):
            "ratio": med["opengl"] / med["opencl"], "id_agreement": agree,
            "opencl_cpu_ms": med_cpu["opencl"] * 1e3, "opengl_cpu_ms": med_cpu["opengl"] * 1e3,
            "cpu_ratio": med_cpu["opengl"] / med_cpu["opencl"],
-           "opengl_stages_ms": {k: statistics.median(v) * 1e3 for k, v in stages.items()}}
+           "opengl_stages_ms": {k: statistics.median(v) * 1e3 for k, v in stages.items()},
+           "load_average": [load_before[0], load_after[0]]}
     print(f"{args.scene} {args.size}x{args.size} beta {args.beta}: OpenCL {out['opencl_ms']:.2f} ms "
           f"({cl.device_name}), OpenGL {out['opengl_ms']:.2f} ms ({gl.device_name}): "
           f"{out['ratio']:.2f}x (goal <= 2x); ids agree on {agree:.4%} of covered pixels")
@@ -64,6 +69,8 @@ def main(argv=None):
           f"{out['cpu_ratio']:.2f}x")
     print("OpenGL stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in
                                                     out["opengl_stages_ms"].items()))
+    print(f"load average {out['load_average'][0]:.1f} -> {load_after[0]:.1f} (other jobs "
+          f"share the cores: compare ratios measured in one run)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
