@@ -56,12 +56,18 @@ vec2 point_start(vec4 box)
 vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num)
 {
     vec2 lo = box.zw, hi = box.xy - 1.0;
-    for (float y = box.y; y < box.w; y += 1.0)
-        for (float x = box.x; x < box.z; x += 1.0) {
-            float s;
-            if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s))
-                lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
-        }
+    /* one loop over the centres, row by row: the SIMD lanes of a group then loop as often
+     * as the group's largest box has centres, not its widest times its tallest */
+    float x = box.x, y = box.y;
+    int centres = int((box.z - box.x) * (box.w - box.y));
+    for (int k = 0; k < centres; ++k) {
+        float s;
+        if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s))
+            lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
+        bool row_done = x + 1.0 >= box.z;
+        x = row_done ? box.x : x + 1.0;
+        y = row_done ? y + 1.0 : y;
+    }
     return lo.x <= hi.x ? vec4(lo, hi + 1.0) : vec4(0.0);
 }
 
