@@ -255,8 +255,14 @@ def test_only_kept_triangles_reach_the_rasterizer(gl):
     untrimmed.render(scene)
     assert 0 < untrimmed.last_points == kept < n / 2
     # trimmed (setup.comp trimmed_box): the small boxes where no pixel centre passes the
-    # exact test are dropped too
-    assert 0 < compacted.last_points < 0.8 * kept
+    # exact test are dropped too, and those left with one centre are merged into the keys
+    # (renderer.py merge_singles), not drawn
+    singles = len(compacted._singles[0]) if compacted._singles is not None else 0
+    assert singles > 0 and 0 < compacted.last_points + singles < 0.8 * kept
+    unmerged = tbuffer.GLRenderer(context=gl.ctx)
+    unmerged.merge_singles = False
+    assert_same_bits(unmerged.render(scene), compacted.render(scene))
+    assert unmerged.last_points == compacted.last_points + singles
 
 
 def test_drawn_bounds_of_the_points_reach():
@@ -331,6 +337,34 @@ def test_read_back_arrays_are_used_again_only_once_free(gl):
     for img, ref in zip(kept, fresh):
         assert_same_bits(img, ref)
     assert not fresh[len(scenes) + 3].covered.any()         # (the empty view)
+
+
+def test_singles_merge_as_the_depth_test_would_keep_them():
+    """renderer.merge_singles: hits of triangles whose trimmed box is one pixel centre,
+    merged into the drawn keys as the draw's inverted compare would have kept them: the
+    smaller s (clamped to [2^-62, 2^62], as the depth) wins, of equal ones the larger
+    triangle, whether the rival was drawn or another single; empty pixels take the best
+    single; s beyond the clamp ties."""
+    from tbuffer.opengl.renderer import S_HI, key_depth, merge_singles
+
+    def bits(s):
+        return np.float32(s).view(np.uint32)
+
+    keys = np.zeros((6, 2), np.uint32)
+    keys[0] = (8, bits(2.0))            # drawn triangle 7 at s = 2
+    keys[1] = (8, bits(2.0))
+    keys[2] = (8, bits(2.0))
+    keys[4] = (3, bits(2.0**63))        # beyond the clamp: ties with any s >= 2^62
+    tri = np.array([5, 9, 3, 4, 6, 0, 1])
+    s = np.array([1.0, 2.0, 2.0, 5.0, 3.0, 2.0**70, 2.0**62], np.float32).view(np.uint32)
+    pixel = np.array([0, 1, 2, 3, 3, 4, 4])
+    won = merge_singles(keys, tri, s, pixel)
+    assert sorted(won.tolist()) == [0, 1, 3]
+    assert keys.tolist() == [[6, bits(1.0)], [10, bits(2.0)], [8, bits(2.0)],
+                             [7, bits(3.0)], [3, bits(2.0**63)], [0, 0]]
+    depth = key_depth(keys).view(np.uint32)
+    assert depth[5] == 0 and depth[0] == S_HI - bits(1.0) + 0x00800000
+    assert depth[4] == 0x00800000 + S_HI - S_HI        # (the clamp's far end)
 
 
 def test_compute_passes_wider_than_one_dispatch_row(gl, monkeypatch):

@@ -238,6 +238,8 @@ class GLRenderer:
         self.point_tile = min(POINT_TILE, self.point_box)
         self.tile_split = TILE_SPLIT
         self.trim_pixels = TRIM_PIXELS
+        self.merge_singles = True        # trimmed boxes of one centre merged, not drawn
+        self._singles = None             # (slots, bits of s, pixels) of the last setup
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
                           widest > POINT_TILE if compacted is None else compacted)
         self.batch_device = self.device_name
@@ -602,6 +604,8 @@ class GLRenderer:
                 self._point_vao(prog, self._storage("setup_rows", 0), index).render(
                     moderngl.POINTS, vertices=count)
             ctx.disable(moderngl.DEPTH_TEST)
+            if self._singles is not None:
+                self._merge_singles(fbo, basis)
             return
         points = self._program("visibility_points.vert", "visibility.frag")
         self._setup_uniforms(points, basis, sample, n, textures)
@@ -626,10 +630,32 @@ class GLRenderer:
             self._vao(prog, rows).render(moderngl.TRIANGLES, vertices=6 * grid ** 2, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
 
+    def _merge_singles(self, fbo, basis):
+        """The singles (setup.comp: triangles whose trimmed box is one pixel centre, with the
+        hit distance there) merged into the drawn keys and depth within the drawn bounds,
+        as the draw would have left them had it drawn them too (merge_singles): a point
+        costs llvmpipe ~0.2 us, the merge a read and a write of the bounds."""
+        tri, bits, pixel = self._singles
+        x0, y0, x1, y1 = self.drawn_bounds
+        width = x1 - x0
+        keys = np.empty((y1 - y0, width, 2), np.uint32)
+        viewport = (x0, y0, width, y1 - y0)
+        fbo.read_into(keys, viewport=viewport, components=2, dtype="u4", attachment=0)
+        pixel = pixel.astype(np.int64)
+        x, y = pixel % basis.width - x0, pixel // basis.width - y0     # (inside the bounds)
+        won = merge_singles(keys.reshape(-1, 2), tri, bits, y * width + x)
+        if len(won):
+            depth = np.empty((y1 - y0, width), np.float32)
+            fbo.read_into(depth, viewport=viewport, components=1, dtype="f4", attachment=-1)
+            depth.reshape(-1)[won] = key_depth(keys.reshape(-1, 2)[won])
+            fbo.color_attachments[0].write(keys, viewport=viewport)
+            fbo.depth_attachment.write(depth, viewport=viewport)
+
     @property
     def _point_defines(self) -> dict:
         return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
-                "TB_TILE_SPLIT": self.tile_split, "TB_TRIM_PIXELS": self.trim_pixels}
+                "TB_TILE_SPLIT": self.tile_split, "TB_TRIM_PIXELS": self.trim_pixels,
+                "TB_SINGLES": int(self.merge_singles)}
 
     def _compacted_points(self, n: int, basis, sample, textures):
         """The compacted point path's rows and index list (glsl/tb_compact.glsl): the setup
@@ -649,9 +675,18 @@ class GLRenderer:
         rows.bind_to_storage_buffer(0)
         counts.bind_to_storage_buffer(1)
         reach.bind_to_storage_buffer(2)
+        if self.merge_singles:
+            singles = self._storage("singles", n * 8)
+            singles.bind_to_storage_buffer(3)
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
+        self._singles = None
+        if self.merge_singles:
+            single = np.frombuffer(singles.read(size=n * 8), np.uint32).reshape(n, 2)
+            slots = np.flatnonzero(single[:, 0])        # (bits of an s > 0 are never 0)
+            if len(slots):
+                self._singles = (n - 1 - slots, single[slots, 0], single[slots, 1])
         wide = np.flatnonzero(count > 1)
         whole = np.flatnonzero(count == 1)
         if len(wide):
@@ -854,6 +889,46 @@ class GLRenderer:
 
 # glsl/background.frag's channels: ID, OBJ (2^32 - 1), bits of T = -inf and Z = +inf
 BACKGROUND_CHANNELS = np.array([0xFFFFFFFF, 0xFFFFFFFF, 0xFF800000, 0x7F800000], np.uint32)
+
+
+S_LO, S_HI = 0x20800000, 0x5E800000     # visibility.frag's bounds of s's bits: 2^-62, 2^62
+
+
+def depth_order(bits: np.ndarray) -> np.ndarray:
+    """visibility.frag's depth of a hit distance's bits (uint32), less 2^23, as uint64: the
+    larger, the later the emission (the depth test keeps the larger, the first drawn of
+    equals)."""
+    return np.uint64(S_HI) - np.minimum(np.maximum(bits, S_LO), S_HI).astype(np.uint64)
+
+
+def key_depth(keys: np.ndarray) -> np.ndarray:
+    """The depths (float32) visibility.frag writes with keys (..., 2) uint32 (triangle + 1,
+    bits of s): its S_HI - clamp(bits) + 2^23 as float bits; 0 (the clear) where no key."""
+    depth = (depth_order(keys[..., 1]) + np.uint64(0x00800000)).astype(np.uint32)
+    return np.where(keys[..., 0] > 0, depth, 0).view(np.float32)
+
+
+def merge_singles(keys: np.ndarray, tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray):
+    """Merge hits of triangles `tri` (bits of s > 0; each triangle once) at `pixel` (indices
+    into keys) into the drawn keys (N, 2) uint32 (triangle + 1, bits of s; 0: none; C
+    order) in place, each pixel's key the one the draw would have kept from all its
+    fragments: the larger depth_order, of equals the larger triangle (the draw runs from
+    the last triangle to the first and its compare is strict), as the OpenCL key's order.
+    Returns the pixels whose key changed."""
+    one, high = np.uint64(1), np.uint64(32)
+    rank = (depth_order(bits) << high | np.asarray(tri, np.uint64)) + one   # (0: no key)
+    best = np.zeros(len(keys), np.uint64)
+    np.maximum.at(best, pixel, rank)                    # each pixel's best single
+    packed = keys.view("<u8").reshape(-1)   # (the pair as one, little-endian: x low, y high)
+    drawn = packed[pixel]
+    drawn_tri = drawn & np.uint64(0xFFFFFFFF)
+    drawn_rank = np.where(drawn_tri > 0, (depth_order((drawn >> high).astype(np.uint32)) << high
+                                          | (drawn_tri - one)) + one, np.uint64(0))
+    wins = (rank == best[pixel]) & (rank > drawn_rank)  # (ranks differ: tri in each)
+    won = pixel[wins]
+    tri_plus_one = ((rank[wins] - one) & np.uint64(0xFFFFFFFF)) + one
+    packed[won] = (np.asarray(bits, np.uint64)[wins] << high) | tri_plus_one
+    return won
 
 
 def drawn_bounds(reach: np.ndarray, width: int, height: int):

@@ -1,21 +1,29 @@
 /* The desktop's triangle setup (renderer.py _compacted_points), a compute pass: one
  * invocation per draw slot j, the setup of triangle T - 1 - j (tb_setup.glsl: the points
  * are drawn from the last triangle to the first, so ties keep the larger index), its row
- * j (tb_compact.glsl), how many points it needs (0: dropped) and the window bounds its
- * points can reach (the host's bound on the pixels the draw writes: renderer.py
- * drawn_bounds). */
+ * j (tb_compact.glsl), how many points it needs (0: dropped, or a single), the window
+ * bounds its points can reach (the host's bound on the pixels the draw writes:
+ * renderer.py drawn_bounds), and under TB_SINGLES, where its trimmed box is one pixel
+ * centre, that centre and its hit distance (the host merges these singles into the keys
+ * instead of drawing them: renderer.py merge_singles). */
 layout(local_size_x = TB_GROUP_SIZE) in;
 layout(std430, binding = 0) writeonly buffer SetupRows { vec4 rows[]; };
 layout(std430, binding = 1) writeonly buffer PointCounts { uint counts[]; };
 layout(std430, binding = 2) writeonly buffer PointReach { vec4 reach[]; };
+#if TB_SINGLES
+layout(std430, binding = 3) writeonly buffer Singles { uvec2 singles[]; };  /* (bits of s,
+                                  * pixel y * width + x) of a single, (0, 0) otherwise */
+#endif
 
 /* A box of at most TB_TRIM_PIXELS pixel centres shrunk to those its triangle covers
- * (tb_compact.glsl covered_box), all 0 where none (the triangle is dropped) */
-vec4 trimmed_box(TriangleSetup ts)
+ * (tb_compact.glsl covered_box), all 0 where none (the triangle is dropped); s_hit as
+ * covered_box's (0: not trimmed) */
+vec4 trimmed_box(TriangleSetup ts, out float s_hit)
 {
     vec2 size = ts.box.zw - ts.box.xy;
+    s_hit = 0.0;
     return ts.box.z > ts.box.x && size.x * size.y <= float(TB_TRIM_PIXELS)
-        ? covered_box(ts.box, ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num) : ts.box;
+        ? covered_box(ts.box, ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num, s_hit) : ts.box;
 }
 
 void main()
@@ -24,13 +32,23 @@ void main()
     if (j >= uint(u_triangles))
         return;
     TriangleSetup ts = setup_triangle(u_triangles - 1 - int(j));
-    ts.box = trimmed_box(ts);
+    float s_hit;
+    ts.box = trimmed_box(ts, s_hit);
     uint row = ROW_VEC4S * j;
     rows[row] = ts.edge0, rows[row + 1u] = ts.edge1, rows[row + 2u] = ts.edge2;
     rows[row + 3u] = ts.den, rows[row + 4u] = ts.box;
     rows[row + 5u] = vec4(ts.num, float(j), 0.0, 0.0);    /* (exact: T < 2^24) */
     ivec2 grid = point_grid(ts.box);
     counts[j] = ts.box.z > ts.box.x ? uint(grid.x * grid.y) : 0u;    /* (a dropped box is 0) */
+#if TB_SINGLES
+    /* a trimmed box of one centre: its key is known (s_hit > 0 there), no point drawn */
+    bool single = s_hit > 0.0 && ts.box.z - ts.box.x == 1.0 && ts.box.w - ts.box.y == 1.0;
+    singles[j] = single ? uvec2(floatBitsToUint(s_hit), uint(ts.box.y) * uint(u_size.x) +
+                                uint(ts.box.x))
+                        : uvec2(0u);
+    if (single)
+        counts[j] = 0u;
+#endif
     /* a point is a square of side max(box sides) + 0.5 over its box (tb_compact.glsl
      * point_start), up to the difference of the box's sides past it; a tile's
      * (wide_tiles.comp) past its tile, and so past the box, by less than a tile. A dropped

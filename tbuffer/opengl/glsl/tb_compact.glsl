@@ -52,9 +52,12 @@ vec2 point_start(vec4 box)
  * visibility.frag's exact test passes (tb_common.glsl exact_hit, r as pixel_r.comp's), all
  * 0 where none does: the draw discards outside those centres anyway, so the image is the
  * same from fewer and smaller points (llvmpipe's cost is per point and per 4 x 4 block).
- * As the page's tbufferTrimRows. */
-vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num)
+ * As the page's tbufferTrimRows. s_hit: the hit distance at the last centre that passes
+ * (the only one, where the box shrinks to one centre: setup.comp's singles). */
+vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num,
+                 out float s_hit)
 {
+    s_hit = 0.0;
     vec2 lo = box.zw, hi = box.xy - 1.0;
     /* one loop over the centres, row by row: the SIMD lanes of a group then loop as often
      * as the group's largest box has centres, not its widest times its tallest */
@@ -63,7 +66,7 @@ vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float n
     for (int k = 0; k < centres; ++k) {
         float s;
         if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s))
-            lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
+            lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y)), s_hit = s;
         bool row_done = x + 1.0 >= box.z;
         x = row_done ? box.x : x + 1.0;
         y = row_done ? y + 1.0 : y;
