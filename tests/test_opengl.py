@@ -345,7 +345,8 @@ def test_singles_merge_as_the_depth_test_would_keep_them():
     smaller s (clamped to [2^-62, 2^62], as the depth) wins, of equal ones the larger
     triangle, whether the rival was drawn or another single; empty pixels take the best
     single; s beyond the clamp ties."""
-    from tbuffer.opengl.renderer import S_HI, key_depth, merge_singles
+    from tbuffer.opengl.renderer import S_HI, S_LO, key_depth, merge_singles
+    from tbuffer.opengl.shaders import glsl_file
 
     def bits(s):
         return np.float32(s).view(np.uint32)
@@ -365,6 +366,8 @@ def test_singles_merge_as_the_depth_test_would_keep_them():
     depth = key_depth(keys).view(np.uint32)
     assert depth[5] == 0 and depth[0] == S_HI - bits(1.0) + 0x00800000
     assert depth[4] == 0x00800000 + S_HI - S_HI        # (the clamp's far end)
+    frag = glsl_file("visibility.frag")                 # the host's constants are the shader's
+    assert f"#define S_LO 0x{S_LO:08X}u" in frag and f"#define S_HI 0x{S_HI:08X}u" in frag
 
 
 def test_compute_passes_wider_than_one_dispatch_row(gl, monkeypatch):

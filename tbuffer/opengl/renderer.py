@@ -941,7 +941,8 @@ def drawn_bounds(reach: np.ndarray, width: int, height: int):
     return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
 
-def read_back(fbo, attachment: int, bounds, out: np.ndarray, stale, background: np.ndarray) -> np.ndarray:
+def read_back(fbo, attachment: int, bounds, out: np.ndarray, stale,
+              background: np.ndarray) -> np.ndarray:
     """`out` (H, W, 4) as fbo's colour attachment (0: RGBA32F, 1: RGBA32UI): the pixels within
     bounds (x0, y0, x1, y1, or None) read back, the others the `background` pixel (4 values
     of the attachment's type: what background.frag writes), given that `out` holds it

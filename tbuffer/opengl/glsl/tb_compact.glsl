@@ -44,7 +44,8 @@ vec2 point_start(vec4 box)
     vec2 lo = max(box.zw - side, 0.0), hi = min(box.xy, u_size - side);
     vec2 aligned = 4.0 * ceil(lo * 0.25);
     vec2 start = mix(lo, aligned, lessThanEqual(aligned, hi));
-    return mix(start, box.xy + 0.5 * (size - side), greaterThan(lo, hi));   /* (too small an image) */
+    /* (an image narrower than the square: centred on the box) */
+    return mix(start, box.xy + 0.5 * (size - side), greaterThan(lo, hi));
 }
 
 #ifdef TB_COMPUTE
