@@ -370,6 +370,17 @@ def test_singles_merge_as_the_depth_test_would_keep_them():
     assert f"#define S_LO 0x{S_LO:08X}u" in frag and f"#define S_HI 0x{S_HI:08X}u" in frag
 
 
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("textured", None),
+                                        ("doppler_lamps", None)])
+def test_row_textures_as_images_or_samplers_give_the_same_image(gl, name, beta):
+    """The desktop's row textures read as images (TB_IMAGES: llvmpipe's choice) or through
+    samplers (a GPU's) in the resolve pass and setup.comp: the same image bit for bit."""
+    scene = builtin(name, width=160, height=120, beta=beta)
+    images, samplers = tbuffer.GLRenderer(context=gl.ctx), tbuffer.GLRenderer(context=gl.ctx)
+    images.row_images, samplers.row_images = True, False
+    assert_same_bits(images.render(scene), samplers.render(scene))
+
+
 def test_compute_passes_wider_than_one_dispatch_row(gl, monkeypatch):
     """A compute pass over more work groups than a dispatch takes a side runs in two
     dimensions (renderer.py dispatch, tb_compact.glsl invocation_index): the same image."""

@@ -239,6 +239,10 @@ class GLRenderer:
         self.tile_split = TILE_SPLIT
         self.trim_pixels = TRIM_PIXELS
         self.merge_singles = True        # trimmed boxes of one centre merged, not drawn
+        # the row textures read as images (TB_IMAGES) on desktop GL where the rasterizer is
+        # llvmpipe, whose image loads cost fewer instructions than its texel fetches (a GPU
+        # keeps its samplers, and its image units to the least GL 4.3 guarantees)
+        self.row_images = not webgl_subset and "llvmpipe" in self.ctx.info["GL_RENDERER"]
         self._singles = None             # (slots, bits of s, pixels) of the last setup
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
                           widest > POINT_TILE if compacted is None else compacted)
@@ -271,7 +275,8 @@ class GLRenderer:
 
     def _compute(self, name: str, **defines):
         """The compute program of glsl/<name> (desktop GL 4.3), built once per set of defines."""
-        defines = {"TB_TEX_WIDTH": self.tex_width, "TB_COMPUTE": 1, "TB_IMAGES": 1,
+        defines = {"TB_TEX_WIDTH": self.tex_width, "TB_COMPUTE": 1,
+                   **({"TB_IMAGES": 1} if self.row_images else {}),
                    "TB_GROUP_SIZE": GROUP_SIZE, **self._point_defines, **defines}
         key = (name, tuple(sorted(defines.items())))
         if key not in self._programs:
@@ -671,7 +676,7 @@ class GLRenderer:
         counts = self._storage("point_counts", n * 4)
         reach = self._storage("point_reach", n * 16)
         setup = self._compute("setup.comp")
-        self._setup_uniforms(setup, basis, sample, n, textures, images=True)
+        self._setup_uniforms(setup, basis, sample, n, textures, images=self.row_images)
         rows.bind_to_storage_buffer(0)
         counts.bind_to_storage_buffer(1)
         reach.bind_to_storage_buffer(2)
@@ -821,11 +826,12 @@ class GLRenderer:
         # desktop GL: the double hit distance (WebGL2 takes the float one, TB_FP64 0)
         doppler = p.doppler is not None
         fp64 = not self.webgl_subset
+        images = fp64 and self.row_images
         prog = self._program("fullscreen.vert", "resolve.frag",
                              header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
                              TB_LIGHTS=max(p.lights.count, 1), TB_FP64=int(fp64),
-                             **({"TB_IMAGES": 1} if fp64 else {}),
+                             **({"TB_IMAGES": 1} if images else {}),
                              TB_DOPPLER=int(doppler), **self._resolve_features,
                              **({"TB_RANGE_SCREEN": 1} if self.screens_range else {}))
         if self.screens_range:
@@ -834,11 +840,11 @@ class GLRenderer:
             screen.bind_to_storage_buffer(0)
             set_uniform(prog, "u_range_z", float(self._range_z))
         if doppler:
-            self._doppler_uniforms(p, prog, images=fp64)
+            self._doppler_uniforms(p, prog, images=images)
         self._view_uniforms(prog, basis, sample)
         self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
                           "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",
-                          "u_prim_ids": "prim_ids"}, images=fp64)
+                          "u_prim_ids": "prim_ids"}, images=images)
         for name, rows in self._light_uniforms.items():
             write_uniform(prog, name, rows)
         write_uniform(prog, "u_texture_info", self._texture_info)
