@@ -345,7 +345,7 @@ def test_singles_merge_as_the_depth_test_would_keep_them():
     smaller s (clamped to [2^-62, 2^62], as the depth) wins, of equal ones the larger
     triangle, whether the rival was drawn or another single; empty pixels take the best
     single; s beyond the clamp ties."""
-    from tbuffer.opengl.renderer import S_HI, S_LO, key_depth, merge_singles
+    from tbuffer.opengl.renderer import S_HI, S_LO, hit_depth, merge_singles
     from tbuffer.opengl.shaders import glsl_file
 
     def bits(s):
@@ -359,12 +359,13 @@ def test_singles_merge_as_the_depth_test_would_keep_them():
     tri = np.array([5, 9, 3, 4, 6, 0, 1])
     s = np.array([1.0, 2.0, 2.0, 5.0, 3.0, 2.0**70, 2.0**62], np.float32).view(np.uint32)
     pixel = np.array([0, 1, 2, 3, 3, 4, 4])
-    won = merge_singles(keys, tri, s, pixel)
+    won, won_bits = merge_singles(keys, tri, s, pixel)
     assert sorted(won.tolist()) == [0, 1, 3]
+    assert np.array_equal(keys[won, 1], won_bits)
     assert keys.tolist() == [[6, bits(1.0)], [10, bits(2.0)], [8, bits(2.0)],
                              [7, bits(3.0)], [3, bits(2.0**63)], [0, 0]]
-    depth = key_depth(keys).view(np.uint32)
-    assert depth[5] == 0 and depth[0] == S_HI - bits(1.0) + 0x00800000
+    depth = hit_depth(keys[:5, 1]).view(np.uint32)    # (visibility.frag's depths)
+    assert depth[0] == S_HI - bits(1.0) + 0x00800000
     assert depth[4] == 0x00800000 + S_HI - S_HI        # (the clamp's far end)
     frag = glsl_file("visibility.frag")                 # the host's constants are the shader's
     assert f"#define S_LO 0x{S_LO:08X}u" in frag and f"#define S_HI 0x{S_HI:08X}u" in frag

@@ -648,11 +648,11 @@ class GLRenderer:
         fbo.read_into(keys, viewport=viewport, components=2, dtype="u4", attachment=0)
         pixel = pixel.astype(np.int64)
         x, y = pixel % basis.width - x0, pixel // basis.width - y0     # (inside the bounds)
-        won = merge_singles(keys.reshape(-1, 2), tri, bits, y * width + x)
+        won, won_bits = merge_singles(keys.reshape(-1, 2), tri, bits, y * width + x)
         if len(won):
             depth = np.empty((y1 - y0, width), np.float32)
             fbo.read_into(depth, viewport=viewport, components=1, dtype="f4", attachment=-1)
-            depth.reshape(-1)[won] = key_depth(keys.reshape(-1, 2)[won])
+            depth.reshape(-1)[won] = hit_depth(won_bits)
             fbo.color_attachments[0].write(keys, viewport=viewport)
             fbo.depth_attachment.write(depth, viewport=viewport)
 
@@ -907,11 +907,10 @@ def depth_order(bits: np.ndarray) -> np.ndarray:
     return np.uint64(S_HI) - np.minimum(np.maximum(bits, S_LO), S_HI).astype(np.uint64)
 
 
-def key_depth(keys: np.ndarray) -> np.ndarray:
-    """The depths (float32) visibility.frag writes with keys (..., 2) uint32 (triangle + 1,
-    bits of s): its S_HI - clamp(bits) + 2^23 as float bits; 0 (the clear) where no key."""
-    depth = (depth_order(keys[..., 1]) + np.uint64(0x00800000)).astype(np.uint32)
-    return np.where(keys[..., 0] > 0, depth, 0).view(np.float32)
+def hit_depth(bits: np.ndarray) -> np.ndarray:
+    """The depth (float32) visibility.frag writes for a hit distance's bits (uint32): its
+    S_HI - clamp(bits) + 2^23 as float bits."""
+    return (depth_order(bits) + np.uint64(0x00800000)).astype(np.uint32).view(np.float32)
 
 
 def merge_singles(keys: np.ndarray, tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray):
@@ -920,7 +919,7 @@ def merge_singles(keys: np.ndarray, tri: np.ndarray, bits: np.ndarray, pixel: np
     order) in place, each pixel's key the one the draw would have kept from all its
     fragments: the larger depth_order, of equals the larger triangle (the draw runs from
     the last triangle to the first and its compare is strict), as the OpenCL key's order.
-    Returns the pixels whose key changed."""
+    Returns the pixels whose key changed, and their new bits of s."""
     one, high = np.uint64(1), np.uint64(32)
     rank = (depth_order(bits) << high | np.asarray(tri, np.uint64)) + one   # (0: no key)
     best = np.zeros(len(keys), np.uint64)
@@ -931,10 +930,10 @@ def merge_singles(keys: np.ndarray, tri: np.ndarray, bits: np.ndarray, pixel: np
     drawn_rank = np.where(drawn_tri > 0, (depth_order((drawn >> high).astype(np.uint32)) << high
                                           | (drawn_tri - one)) + one, np.uint64(0))
     wins = (rank == best[pixel]) & (rank > drawn_rank)  # (ranks differ: tri in each)
-    won = pixel[wins]
+    won, won_bits = pixel[wins], np.asarray(bits, np.uint32)[wins]
     tri_plus_one = ((rank[wins] - one) & np.uint64(0xFFFFFFFF)) + one
-    packed[won] = (np.asarray(bits, np.uint64)[wins] << high) | tri_plus_one
-    return won
+    packed[won] = (won_bits.astype(np.uint64) << high) | tri_plus_one
+    return won, won_bits
 
 
 def drawn_bounds(reach: np.ndarray, width: int, height: int):
