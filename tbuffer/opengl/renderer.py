@@ -238,11 +238,15 @@ class GLRenderer:
         self.point_tile = min(POINT_TILE, self.point_box)
         self.tile_split = TILE_SPLIT
         self.trim_pixels = TRIM_PIXELS
-        self.merge_singles = True        # trimmed boxes of one centre merged, not drawn
         # the row textures read as images (TB_IMAGES) on desktop GL where the rasterizer is
         # llvmpipe, whose image loads cost fewer instructions than its texel fetches (a GPU
         # keeps its samplers, and its image units to the least GL 4.3 guarantees)
-        self.row_images = not webgl_subset and "llvmpipe" in self.ctx.info["GL_RENDERER"]
+        llvmpipe = "llvmpipe" in self.ctx.info["GL_RENDERER"]
+        self.row_images = not webgl_subset and llvmpipe
+        # trimmed boxes of one centre merged on the host, not drawn: only where the
+        # rasterizer runs on the host's own CPU (a GPU draws a point for less than the
+        # read-back and write of the keys would cost)
+        self.merge_singles = llvmpipe
         self._singles = None             # (slots, bits of s, pixels) of the last setup
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
                           widest > POINT_TILE if compacted is None else compacted)
