@@ -37,6 +37,9 @@
 #ifndef TB_NO_PLAIN_RUNS                        /* 1: every run through shade_hit (the tests' */
 #define TB_NO_PLAIN_RUNS 0                      /* reference for the plain-run path) */
 #endif
+#ifndef TB_RESOLVE_AHEAD                        /* runs ahead of the output lines prefetched */
+#define TB_RESOLVE_AHEAD 8                      /* (0: none) */
+#endif
 #ifndef TB_DOPPLER_TEXTURES                     /* with TB_DOPPLER: textured or base-coloured */
 #define TB_DOPPLER_TEXTURES 0                   /* triangles read palette maps (below) */
 #endif
@@ -606,6 +609,35 @@ typedef struct {
     uint id[TB_RESOLVE_RUN], obj[TB_RESOLVE_RUN];
 } RunChannels;
 
+/* The unit direction in S of pixel j of a run from `first` (shade_hit's d_camera), in
+ * scalars for the plain runs' loops; a run crosses at most one row end. */
+TB_INLINE S3 run_pixel_direction(S3 p00, S3 px, S3 py, int first, int W, int j)
+{
+    int x0 = first % W, y0 = first / W;
+    int wrap = x0 + j >= W;
+    float x = (float)(x0 + j - (wrap ? W : 0)), y = (float)(y0 + wrap);
+    return s3_unit(s3(p00.x + x * px.x + y * py.x, p00.y + x * px.y + y * py.y,
+                      p00.z + x * px.z + y * py.z));
+}
+
+/* The receiver events in S (shade_hit's e_camera, floats) of a plain run's pixels at
+ * distances s: what the shadowed lights' run_light_visibility needs, computed only for
+ * them. */
+inline void run_receiver_events(__constant const View* view, const float* restrict s, int first,
+                                int W, float* restrict ex, float* restrict ey,
+                                float* restrict ez, float* restrict et)
+{
+    __constant const float* vw = (__constant const float*)view;
+    const S3 p00 = FIELD3(vw, View, p00), px = FIELD3(vw, View, px), py = FIELD3(vw, View, py);
+    const S3 x_camera = FIELD3(vw, View, x_from);
+    const float t_camera = view->x_from.w, c = view->c;
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        S3 d_camera = run_pixel_direction(p00, px, py, first, W, j);
+        ex[j] = x_camera.x + s[j] * d_camera.x, ey[j] = x_camera.y + s[j] * d_camera.y;
+        ez[j] = x_camera.z + s[j] * d_camera.z, et[j] = t_camera - s[j] / c;
+    }
+}
+
 inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
                             const TriRecord* restrict staged, const real* restrict s_run,
                             int first, int W, int f, RunChannels* restrict out)
@@ -622,19 +654,20 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
     float xo[TB_RESOLVE_RUN], yo[TB_RESOLVE_RUN], zo[TB_RESOLVE_RUN];      /* x_object */
     float nx[TB_RESOLVE_RUN], ny[TB_RESOLVE_RUN], nz[TB_RESOLVE_RUN];      /* n, facing */
     float ir[TB_RESOLVE_RUN], ig[TB_RESOLVE_RUN], ib[TB_RESOLVE_RUN];      /* irradiance */
-    float ex[TB_RESOLVE_RUN], ey[TB_RESOLVE_RUN], ez[TB_RESOLVE_RUN], et[TB_RESOLVE_RUN];
-    const S3 x_camera = FIELD3(vw, View, x_from);       /* e_camera: shade_hit's floats */
-    const float t_camera = view->x_from.w, c_float = view->c;
-    int x0 = first % W, y0 = first / W;         /* a run crosses at most one row end */
+    float s_float[TB_RESOLVE_RUN];
+    int hits[TB_RESOLVE_RUN];
+    /* the double arithmetic in a loop of its own: the float loop below then runs 8 lanes
+     * wide (AVX2), not the 4 that a loop with doubles gets */
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
-        int wrap = x0 + j >= W;
-        float x = (float)(x0 + j - (wrap ? W : 0)), y = (float)(y0 + wrap);
-        float s = (float)s_run[j];
-        bool hit = keys[j] != 0;
-        out->t[j] = hit ? (float)(t_from - s_run[j] / c) : -INFINITY;
+        hits[j] = keys[j] != 0;
+        out->t[j] = hits[j] ? (float)(t_from - s_run[j] / c) : -INFINITY;
+        s_float[j] = (float)s_run[j];
+    }
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        float s = s_float[j];
+        bool hit = hits[j];
         out->z[j] = hit ? s : INFINITY;
-        S3 d_camera = s3_unit(s3(p00.x + x * px.x + y * py.x, p00.y + x * px.y + y * py.y,
-                                 p00.z + x * px.z + y * py.z));
+        S3 d_camera = run_pixel_direction(p00, px, py, first, W, j);
         S3 dir = s3_ray_direction(a0, a1, a2, gbeta, d_camera);
         out->doppler[j] = hit ? 1.0f / __builtin_sqrtf(s3_dot(dir, dir)) : 0.0f;
         xo[j] = x_from.x + s * dir.x, yo[j] = x_from.y + s * dir.y, zo[j] = x_from.z + s * dir.z;
@@ -642,9 +675,9 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
         bool flip = s3_dot(n, dir) > 0.0f;
         nx[j] = flip ? -n.x : n.x, ny[j] = flip ? -n.y : n.y, nz[j] = flip ? -n.z : n.z;
         ir[j] = ig[j] = ib[j] = 0.0f;
-        ex[j] = x_camera.x + s * d_camera.x, ey[j] = x_camera.y + s * d_camera.y;
-        ez[j] = x_camera.z + s * d_camera.z, et[j] = t_camera - s / c_float;
     }
+    float ex[TB_RESOLVE_RUN], ey[TB_RESOLVE_RUN], ez[TB_RESOLVE_RUN], et[TB_RESOLVE_RUN];
+    bool events = false;                        /* ex..et computed (the first shadowed light) */
     for (int l = 0; l < view->lights && lambert; ++l) {
         __global const float* light = (__global const float*)(in->lights + l);
         const S3 position = FIELD3(light, LightData, position);
@@ -658,9 +691,13 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
             visible[j] = 1.0f;                  /* (unshadowed) */
         }
         const ShadowInfo info = in->shadow_info[l];
-        if (info.first_face >= 0 || info.first_tile >= 0)
+        if (info.first_face >= 0 || info.first_tile >= 0) {
+            if (!events)
+                run_receiver_events(view, s_float, first, W, ex, ey, ez, et);
+            events = true;
             run_light_visibility(in, &info, l, f, keys, cos_run, ex, ey, ez, et, nx, ny, nz,
                                  visible);
+        }
         for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
             bool lit = cos_run[j] > 0.0f;
             float k = k_run[j];
@@ -672,15 +709,22 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
     float ambient = view->ambient;
     const float background_r = view->background.x, background_g = view->background.y;
     const float background_b = view->background.z;
+    /* the lanes' albedos gathered in a loop of their own, so that the colours' loop
+     * vectorises (with the gathers in it, it ran one lane at a time) */
+    float albedo_r[TB_RESOLVE_RUN], albedo_g[TB_RESOLVE_RUN], albedo_b[TB_RESOLVE_RUN];
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
-        bool hit = keys[j] != 0;
+        bool hit = hits[j];
         uint obj = as_uint(FIELD_W((const float*)(staged + j), TriRecord, v1));
         out->obj[j] = hit ? obj : 0xffffffffu;
         out->id[j] = hit ? as_uint(FIELD_W((const float*)(staged + j), TriRecord, v2)) : 0xffffffffu;
         __global const float* albedo = (__global const float*)(in->color + obj);
-        float r = lambert ? albedo[0] * (ambient + ir[j]) : albedo[0];
-        float g = lambert ? albedo[1] * (ambient + ig[j]) : albedo[1];
-        float b = lambert ? albedo[2] * (ambient + ib[j]) : albedo[2];
+        albedo_r[j] = albedo[0], albedo_g[j] = albedo[1], albedo_b[j] = albedo[2];
+    }
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        bool hit = hits[j];
+        float r = lambert ? albedo_r[j] * (ambient + ir[j]) : albedo_r[j];
+        float g = lambert ? albedo_g[j] * (ambient + ig[j]) : albedo_g[j];
+        float b = lambert ? albedo_b[j] * (ambient + ib[j]) : albedo_b[j];
         out->r[j] = hit ? r : background_r;
         out->g[j] = hit ? g : background_g;
         out->b[j] = hit ? b : background_b;
@@ -838,6 +882,21 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     if (first >= n)
         return;
     int count = mini(TB_RESOLVE_RUN, n - first);
+#if TB_RESOLVE_AHEAD
+    /* The output planes' lines of the run TB_RESOLVE_AHEAD runs on, asked for now: a
+     * background run reads its lines (the compare with the recycled block), others write
+     * them, and the frame before last's block is mostly out of the cache */
+    if (first + (TB_RESOLVE_AHEAD + 1) * TB_RESOLVE_RUN <= n) {
+        int ahead = first + TB_RESOLVE_AHEAD * TB_RESOLVE_RUN;
+        for (int k = 0; k < 3; ++k)
+            __builtin_prefetch(rgb + 3 * ahead + 16 * k);
+        __builtin_prefetch(t_out + ahead);
+        __builtin_prefetch(z_out + ahead);
+        __builtin_prefetch(id_out + ahead);
+        __builtin_prefetch(obj_out + ahead);
+        __builtin_prefetch(d_out + ahead);
+    }
+#endif
     ulong keys[TB_RESOLVE_RUN], any = 0;
     if (count == TB_RESOLVE_RUN)                /* (a plain vector load, not a masked one) */
         for (int j = 0; j < TB_RESOLVE_RUN; ++j)

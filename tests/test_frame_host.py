@@ -37,10 +37,12 @@ def read(queue, buf, n=4):
 
 
 def launcher(program):
-    """A Launcher of `put` and the list of the argument indices it sets."""
+    """A Launcher of `put` and the list of the argument indices it sets (memory objects and
+    scalars, which it sets through separate calls)."""
     lk = Launcher(cl.Kernel(program, "put"))
-    calls, set_arg = [], lk._set_arg
+    calls, set_arg, set_scalar = [], lk._set_arg, lk._set_scalar
     lk._set_arg = lambda i, value: (calls.append(i), set_arg(i, value))
+    lk._set_scalar = lambda i, value: (calls.append(i), set_scalar(i, value))
     return lk, calls
 
 

@@ -121,3 +121,45 @@ def test_frame_events_are_the_rows_events_and_the_range_checks_coordinates(name,
     assert own.tobytes() == coordinates_in_play(p.scene, p.vertex_extents, times,
                                                 camera_extents=camera).tobytes()
     assert own.max() > 0
+
+
+def test_frame_events_are_object_from_camera_bit_for_bit():
+    """frame_events keeps object_from_camera's time-free parts per frame and does the rest
+    on Python floats: the same float64 bits, for random velocities (at rest too), camera
+    events, speeds of light and origin events, and the records' float32 pairs of them."""
+    from tbuffer.pipeline.frame_setup import frame_events
+    rng = np.random.default_rng(27)
+    for trial in range(400):
+        n = int(rng.integers(1, 4))
+        betas = rng.normal(size=(n, 3))
+        betas *= rng.uniform(0.0, 0.999, (n, 1)) / np.linalg.norm(betas, axis=1, keepdims=True)
+        betas[0] = 0.0 if trial % 5 == 0 else betas[0]
+        x = rng.normal(size=3) * 10.0 ** rng.uniform(-3, 4)
+        t = float(rng.normal() * 10.0 ** rng.uniform(-3, 4))
+        c = [1.0, 0.5, 3.0, 299792458.0][trial % 4]
+        origins = (None if trial % 2 else
+                   [(None if rng.random() < 0.3 else rng.normal(size=3) * 5.0,
+                     float(rng.choice([0.0, rng.normal()]))) for _ in range(n)])
+        events = frame_events(betas, x, t, c, origins)
+        for f, (beta, (origin, origin_time)) in enumerate(zip(betas, origins or [(None, 0.0)] * n)):
+            x_object, t_object = object_from_camera(x, t, beta, c, origin, origin_time)
+            assert events[f].tobytes() == np.array([*x_object, t_object]).tobytes()
+        template = frames_template(betas, c, origins)
+        frames = pack_frames(betas, x, t, c, origins=origins, template=template, events=events)
+        for f in range(n):
+            hi, lo = event_rows(events[f, :3], events[f, 3])
+            assert frames["x_from"][f].tobytes() == hi.tobytes()
+            assert frames["x_from_lo"][f].tobytes() == lo.tobytes()
+
+
+def test_an_event_beyond_float32_is_packed_as_numpy_packs_it():
+    """view_at writes the event's float32 pair through struct; an event float32 cannot hold
+    (or a NaN) is packed as numpy's casts pack it (inf and its residual)."""
+    class Basis:
+        position = np.array([1e39, float("nan"), -3.5])
+    template = records(VIEW)
+    with np.errstate(all="ignore"):
+        hi, lo = event_rows(Basis.position, 2.0)
+        view = view_at(template, Basis, 2.0)
+    assert view["x_from"][0].tobytes() == hi.tobytes() and np.isinf(view["x_from"][0, 0])
+    assert view["x_from_lo"][0].tobytes() == lo.tobytes()

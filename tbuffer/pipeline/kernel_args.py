@@ -48,9 +48,15 @@ def ordered_args(file: str, kernel: str, **named) -> list:
     """The values of `named` in the order of kernel's parameters in cl/<file>; every
     parameter must be named once, and nothing else."""
     parameters = kernel_parameters(file, kernel)
-    if len(named) != len(parameters) or named.keys() != set(parameters):
+    if named.keys() != _parameter_set(file, kernel):
         missing = [p for p in parameters if p not in named]
         unknown = [k for k in named if k not in parameters]
         raise KernelArgumentError(f"cl/{file} {kernel}: arguments not passed: {missing}; "
                                   f"not parameters of the kernel: {unknown}")
     return [named[p] for p in parameters]
+
+
+@lru_cache(maxsize=None)
+def _parameter_set(file: str, kernel: str) -> frozenset:
+    """kernel_parameters as a set (ordered_args compares every call's names with it)."""
+    return frozenset(kernel_parameters(file, kernel))

@@ -31,6 +31,9 @@ class Launcher:
         self.kernel = kernel
         self.num_args = kernel.num_args
         self._set_arg = kernel.set_arg
+        # scalars (numpy values) straight from their bytes: pyopencl's set_arg takes ~11 us
+        # for one (it tries the other argument kinds first), its _set_arg_buf ~0.5 us
+        self._set_scalar = getattr(kernel, "_set_arg_buf", kernel.set_arg)
         import pyopencl as cl
         self._enqueue = cl.enqueue_nd_range_kernel
         self._keys: list = [object()] * self.num_args    # nothing set yet
@@ -56,8 +59,9 @@ class Launcher:
             key = _arg_key(value)
             if key != keys[i]:
                 # (the key is kept only once the runtime took the value)
-                self._set_arg(i, value)
+                scalar = type(key) is tuple
+                (self._set_scalar if scalar else self._set_arg)(i, value)
                 keys[i] = key
                 values[i] = value
-                held[i] = key is not None and type(key) is not tuple
+                held[i] = key is not None and not scalar
         return self._enqueue(queue, self.kernel, global_size, local_size)

@@ -72,7 +72,6 @@ class ResolveStage:
         range_z: the kernel's screening for the numeric-range checks (checks.py
         check_frame_range): views["range"] (uint8 per run of TB_RESOLVE_RUN pixels) is 1
         where a surface pixel has a non-finite T or Z or a Z below range_z."""
-        from .triangles import round_up
         n = width * height
         buf, planes, views = self._output_planes(buffers, width, height)
         kernel = self.variant(doppler is not None, fragments[1] if fragments else 0,
@@ -94,8 +93,8 @@ class ResolveStage:
             range_z=np.float32(range_z),
             **{arg: plane for (_, arg, _, _), plane in zip(self.OUTPUTS + self.RUN_OUTPUTS,
                                                            planes)})
-        self.finished = kernel(queue, (round_up(-(-n // TB_RESOLVE_RUN), LOCAL_SIZE),),
-                               (LOCAL_SIZE,), *args)
+        groups = max(-(-n // (TB_RESOLVE_RUN * LOCAL_SIZE)), 1)
+        self.finished = kernel(queue, (groups * LOCAL_SIZE,), (LOCAL_SIZE,), *args)
         self._written = buf
         return views
 
