@@ -1,11 +1,30 @@
 """Device buffers kept between frames: reallocated only when a frame needs more room."""
 from __future__ import annotations
 
+import mmap
+
 import numpy as np
 
 from ..errors import DeviceError
 
 FILL_UPLOAD_BYTES = 1024      # arrays up to this size are uploaded as fills (upload)
+HUGE_PAGE = 2 << 20           # buffers of at least this size, on a CPU device: in huge pages
+
+
+def huge_page_block(nbytes: int) -> np.ndarray:
+    """nbytes of zeroed anonymous memory, starting on a 2 MiB boundary, that the kernel is
+    asked to back with transparent huge pages (madvise MADV_HUGEPAGE; where the system
+    allows them: Linux's "madvise" or "always" setting)."""
+    if hasattr(mmap, "MAP_PRIVATE"):
+        # (private: a shared anonymous mapping is shmem, which takes no huge pages here)
+        region = mmap.mmap(-1, nbytes + HUGE_PAGE, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        if hasattr(mmap, "MADV_HUGEPAGE"):
+            region.madvise(mmap.MADV_HUGEPAGE)
+        whole = np.frombuffer(region, np.uint8)
+    else:                                       # (no POSIX mmap: plain host memory)
+        whole = np.zeros(nbytes + HUGE_PAGE, np.uint8)
+    start = -whole.ctypes.data % HUGE_PAGE
+    return whole[start:start + nbytes]
 
 
 def check_device_memory(scene, need: dict, global_bytes: int, alloc_bytes: int,
@@ -31,6 +50,14 @@ def check_device_memory(scene, need: dict, global_bytes: int, alloc_bytes: int,
 
 
 class DeviceBuffers:
+    """Named device buffers. On a CPU device a buffer of HUGE_PAGE bytes or more lies in
+    host memory in huge pages (huge_page_block, CL_MEM_USE_HOST_PTR: PoCL's kernels then
+    use it in place): the kernels' scattered reads of triangle records, setups and lists
+    miss the TLB far less (a 4 KiB page per record read at a million triangles). PoCL's
+    own allocations get 4 KiB pages. A buffer replaced by a larger one is kept until
+    release_retired() (after the frame's wait): its host memory must outlive the commands
+    already enqueued on it."""
+
     def __init__(self, context):
         import pyopencl as cl
         self._cl = cl
@@ -39,6 +66,8 @@ class DeviceBuffers:
         self._buffers: dict[str, object] = {}
         self._sizes: dict[str, int] = {}
         self._rows: dict[str, tuple] = {}      # upload_rows: name -> (buffer, bytes)
+        self._host_memory = bool(self.device.type & cl.device_type.CPU)
+        self._retired: list = []
 
     def get(self, name: str, nbytes: int):
         """A buffer of at least nbytes (>= 16), reused while it is large enough."""
@@ -57,10 +86,22 @@ class DeviceBuffers:
                 raise DeviceError(
                     f"the scene needs {total / 2**30:.2f} GiB of device memory, more than the "
                     f"{self.device.global_mem_size / 2**30:.2f} GiB of {self.device.name.strip()}")
-            self._buffers.pop(name, None)
-            self._buffers[name] = self._cl.Buffer(self.context, self._cl.mem_flags.READ_WRITE, nbytes)
+            old = self._buffers.pop(name, None)
+            if old is not None:
+                self._retired.append(old)
+            mf = self._cl.mem_flags
+            if self._host_memory and nbytes >= HUGE_PAGE:
+                self._buffers[name] = self._cl.Buffer(self.context, mf.READ_WRITE | mf.USE_HOST_PTR,
+                                                      hostbuf=huge_page_block(nbytes))
+            else:
+                self._buffers[name] = self._cl.Buffer(self.context, mf.READ_WRITE, nbytes)
             self._sizes[name] = nbytes
         return self._buffers[name]
+
+    def release_retired(self) -> None:
+        """Lets go of the buffers that larger ones replaced: call once the queue has run
+        everything enqueued before (the frame's wait)."""
+        self._retired.clear()
 
     def size(self, name: str) -> int:
         """Bytes allocated for buffer `name` (0: none yet)."""

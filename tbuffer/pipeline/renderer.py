@@ -533,6 +533,7 @@ class Renderer:
         # clFinish, opencl.wait_idle)
         wait_idle(q)
         outputs.release()
+        b.release_retired()
         self.shadows.frame_done()
         if unchecked and self.binning.overflowed(q, totals):  # lists outgrew buffers
             return self._render_event(p, t_from, doppler, pixel_offset, shade, events)
