@@ -77,3 +77,19 @@ def test_a_replaced_buffer_is_kept_until_released_after_the_wait(device):
     assert alive() is None
     n = second.size // 4
     assert np.array_equal(written(queue, count, second, n), 3 * np.arange(n, dtype=np.uint32) + 1)
+
+
+def test_host_memory_the_system_refuses_is_a_clear_device_error(device, monkeypatch):
+    from tbuffer.errors import DeviceError
+    from tbuffer.pipeline import device_buffers
+    context, queue, _ = device
+    buffers = DeviceBuffers(context)
+
+    def refuse(*args, **kwargs):
+        raise OSError(12, "Cannot allocate memory")
+    monkeypatch.setattr(device_buffers.mmap, "mmap", refuse)
+    with pytest.raises(DeviceError, match=r"buffer 'setup' needs 4\.0 MiB of host memory.*"
+                                          r"Cannot allocate memory.*reduce the resolution"):
+        buffers.get("setup", 2 * HUGE_PAGE)
+    monkeypatch.undo()
+    assert buffers.get("setup", 2 * HUGE_PAGE).size == 2 * HUGE_PAGE   # nothing half-made

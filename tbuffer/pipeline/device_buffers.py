@@ -54,9 +54,9 @@ class DeviceBuffers:
     host memory in huge pages (huge_page_block, CL_MEM_USE_HOST_PTR: PoCL's kernels then
     use it in place): the kernels' scattered reads of triangle records, setups and lists
     miss the TLB far less (a 4 KiB page per record read at a million triangles). PoCL's
-    own allocations get 4 KiB pages. A buffer replaced by a larger one is kept until
+    own allocations get 4 KiB pages. Such a buffer replaced by a larger one is kept until
     release_retired() (after the frame's wait): its host memory must outlive the commands
-    already enqueued on it."""
+    already enqueued on it. A refused host allocation is a DeviceError."""
 
     def __init__(self, context):
         import pyopencl as cl
@@ -86,15 +86,21 @@ class DeviceBuffers:
                 raise DeviceError(
                     f"the scene needs {total / 2**30:.2f} GiB of device memory, more than the "
                     f"{self.device.global_mem_size / 2**30:.2f} GiB of {self.device.name.strip()}")
-            old = self._buffers.pop(name, None)
-            if old is not None:
-                self._retired.append(old)
-            mf = self._cl.mem_flags
+            mf, host = self._cl.mem_flags, None
             if self._host_memory and nbytes >= HUGE_PAGE:
-                self._buffers[name] = self._cl.Buffer(self.context, mf.READ_WRITE | mf.USE_HOST_PTR,
-                                                      hostbuf=huge_page_block(nbytes))
-            else:
-                self._buffers[name] = self._cl.Buffer(self.context, mf.READ_WRITE, nbytes)
+                try:
+                    host = huge_page_block(nbytes)      # (address space only, until touched)
+                except (OSError, MemoryError) as e:
+                    raise DeviceError(
+                        f"buffer {name!r} needs {nbytes / 2**20:.1f} MiB of host memory, which "
+                        f"the system refused ({e}): reduce the resolution or the triangle "
+                        "count") from None
+            old = self._buffers.pop(name, None)
+            if old is not None and old.hostbuf is not None:   # (PoCL's own memory it keeps
+                self._retired.append(old)                     # for the commands on it itself)
+            self._buffers[name] = (
+                self._cl.Buffer(self.context, mf.READ_WRITE | mf.USE_HOST_PTR, hostbuf=host)
+                if host is not None else self._cl.Buffer(self.context, mf.READ_WRITE, nbytes))
             self._sizes[name] = nbytes
         return self._buffers[name]
 
