@@ -12,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 from ..camera import CameraBasis
-from ..relativity import boost_matrix, event_offset, gamma_of, object_from_camera
+from ..relativity import boost_matrix, event_offset, gamma_of
 from ..scene import Scene
 from .constants import TILE_W
 from .opencl import BUILD_FLAGS   # (the device probe builds with them too)
