@@ -88,15 +88,15 @@ def test_a_frame_asks_the_model_only_what_depends_on_the_time(which, name, rende
 @pytest.mark.parametrize("name,render", GL_CASES, ids=[c[0] for c in GL_CASES])
 def test_an_opengl_frame_asks_the_model_only_what_depends_on_the_time(name, render, gl):
     """The OpenGL back end reads the PreparedScene as Renderer.render_frame does: per frame
-    the exposure, the camera-inside check and the numeric range."""
+    the exposure, the camera-inside check, the numeric range and the imaging events."""
     p = prepare(scene_of(name, **render))
     gl.render_frame(p, p.time)                         # uploads, builds the programs
     calls = model_calls(lambda: gl.render_frame(p, p.time + 0.25))
     assert calls <= PER_FRAME, sorted(calls - PER_FRAME)
     assert len(calls) <= 4
-    # (its imaging events: frame_setup.pack_frames', as the T-Buffer's, without a model call)
     assert {"tbuffer.camera.exposure_times", "tbuffer.checks.check_camera_outside",
-            "tbuffer.checks.check_frame_range"} <= calls
+            "tbuffer.checks.check_frame_range",
+            "tbuffer.relativity.object_from_camera"} <= calls
 
 
 def renderer_of(which, request):
