@@ -80,9 +80,8 @@ def test_a_frame_asks_the_model_only_what_depends_on_the_time(which, name, rende
     assert calls <= PER_FRAME, sorted(calls - PER_FRAME)
     assert len(calls) <= 4
     assert "tbuffer.camera.exposure_times" in calls    # (the profiler sees the calls)
-    # (the T-Buffer's imaging events are frame_setup.frame_events', object_from_camera's
-    # arithmetic on its kept time-free parts, which tests/test_setup_templates.py holds to
-    # object_from_camera's bits: no call into the model for them)
+    if which == "tbuffer":
+        assert "tbuffer.relativity.object_from_camera" in calls
 
 
 @pytest.mark.parametrize("name,render", GL_CASES, ids=[c[0] for c in GL_CASES])
