@@ -6,13 +6,12 @@ from the fields of the prepared scene (tbuffer/prepared.py).
 """
 from __future__ import annotations
 
-import struct
 from functools import lru_cache
 
 import numpy as np
 
 from ..camera import CameraBasis
-from ..relativity import boost_matrix, event_offset, gamma_of
+from ..relativity import boost_matrix, event_offset, gamma_of, object_from_camera
 from ..scene import Scene
 from .constants import TILE_W
 from .opencl import BUILD_FLAGS   # (the device probe builds with them too)
@@ -72,73 +71,27 @@ def view_template(basis: CameraBasis, triangles: int, tile_height: int, c: float
 def view_at(template: np.ndarray, basis: CameraBasis, t_from: float) -> np.ndarray:
     """A copy of view_template's record with the imaging event (the camera's position,
     t_from) as float32 and the float32 residual."""
-    return _with_events(template, [(*np.asarray(basis.position, np.float64).tolist(),
-                                    float(t_from))])
-
-
-def _with_events(template: np.ndarray, events) -> np.ndarray:
-    """A copy of records `template` (VIEW or FRAME_VIEW) with their imaging events (one
-    (x, y, z, t) per record, float64): x_from the event as float32 and x_from_lo the float32
-    residual, as `out["x_from"] = event; out["x_from_lo"] = event -
-    out["x_from"].astype(np.float64)` gives them, but written into the records' bytes with
-    struct (numpy's copy of a structured array and its field access cost ~20 us a frame)."""
-    data = bytearray(template.tobytes())
-    size, fields = template.dtype.itemsize, template.dtype.fields
-    at, lo = fields["x_from"][1], fields["x_from_lo"][1]
-    try:
-        for i, event in enumerate(events):
-            hi = struct.unpack("4f", struct.pack("4f", *event))   # rounded to float32
-            struct.pack_into("4f", data, i * size + at, *hi)
-            struct.pack_into("4f", data, i * size + lo, *(e - h for e, h in zip(event, hi)))
-    except OverflowError:                       # beyond float32: numpy's inf
-        out = template.copy()
-        event = np.asarray(events, np.float64).reshape(len(out), 4)
-        out["x_from"] = event
-        out["x_from_lo"] = event - out["x_from"].astype(np.float64)
-        return out
-    return np.frombuffer(data, template.dtype).reshape(template.shape)
+    out = template.copy()
+    event = np.empty(4)
+    event[:3], event[3] = basis.position, t_from
+    out["x_from"] = event
+    out["x_from_lo"] = event - out["x_from"].astype(np.float64)
+    return out
 
 
 def frame_events(betas, x_from, t_from: float, c: float = 1.0, origins=None) -> np.ndarray:
     """(F, 4) float64: the imaging event (x_from, t_from) in each frame's rest coordinates
     (velocities `betas` (F, 3), origins as pack_frames'). A frame's renderer computes them
     once and gives them to pack_frames and to the range check
-    (checks.check_frame_range's camera_extents). relativity.object_from_camera's numbers, bit
-    for bit: its parts that do not depend on the time are kept per frame and camera position
-    (_event_parts), and the rest is its arithmetic on Python floats (float64, the same
-    operations in the same order), ~5 us a frame where its numpy calls took ~35."""
+    (checks.check_frame_range's camera_extents)."""
     betas = np.asarray(betas, np.float64)
     if origins is None:
         origins = [(None, 0.0)] * len(betas)
-    x = tuple(np.asarray(x_from, np.float64).tolist())
-    t_camera, c = float(t_from), float(c)
-    rows = []
-    for beta, (origin, origin_time) in zip(betas.tolist(), origins):
-        origin_time = float(origin_time)
-        (x0, x1, x2), g, k, x_dot_beta = _event_parts(
-            tuple(beta), x, c, None if origin is None else tuple(np.ravel(origin).tolist()),
-            origin_time)
-        t = t_camera - origin_time if origin_time else t_camera
-        w = k - g * c * t                       # x' = x + (k - g c t) beta
-        rows.append((x0 + w * beta[0], x1 + w * beta[1], x2 + w * beta[2],
-                     g * (t - x_dot_beta / c)))
-    return np.array(rows, np.float64).reshape(len(rows), 4)
-
-
-@lru_cache(maxsize=256)
-def _event_parts(beta: tuple, x: tuple, c: float, origin, origin_time: float) -> tuple:
-    """object_from_camera's values that do not depend on the time, for one frame velocity
-    and camera position: x - origin (3 floats), gamma, k = (gamma - 1)/|beta|^2 (x.beta) and
-    x.beta, computed as it computes them (numpy's dot products included)."""
-    b = np.asarray(beta, np.float64)
-    xa = np.asarray(x, np.float64)
-    if origin is not None:
-        xa = xa - np.asarray(origin, np.float64)
-    g = gamma_of(b)
-    x_dot_beta = xa @ b
-    speed2 = float(b @ b)
-    k = (g - 1.0) / speed2 * x_dot_beta if speed2 > 0 else 0.0
-    return tuple(xa.tolist()), float(g), float(k), float(x_dot_beta)
+    event = np.empty((len(betas), 4))
+    for i, (beta, (origin, origin_time)) in enumerate(zip(betas, origins)):
+        event[i, :3], event[i, 3] = object_from_camera(x_from, t_from, beta, c, origin,
+                                                       origin_time)
+    return event
 
 
 def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
@@ -154,9 +107,10 @@ def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
     betas = np.asarray(betas, np.float64)
     if origins is None:
         origins = [(None, 0.0)] * len(betas)
+    out = (frames_template(betas, c, origins) if template is None else template).copy()
     event = frame_events(betas, x_from, t_from, c, origins) if events is None else events
-    out = _with_events(frames_template(betas, c, origins) if template is None else template,
-                       np.asarray(event, np.float64).tolist())
+    out["x_from"] = event
+    out["x_from_lo"] = event - out["x_from"].astype(np.float64)
     if enabled is not None:
         out["bhat"][~np.asarray(enabled, bool), 3] = -1.0
     return out
