@@ -258,8 +258,14 @@ def test_only_kept_triangles_reach_the_rasterizer(gl):
     untrimmed.render(scene)
     assert 0 < untrimmed.last_points == kept < n / 2
     # trimmed (setup.comp trimmed_box): the small boxes where no pixel centre passes the
-    # exact test are dropped too
-    assert 0 < compacted.last_points < 0.8 * kept
+    # exact test are dropped too, and those left with one centre are merged into the keys
+    # (renderer.py merge_singles), not drawn
+    singles = len(compacted._singles[0]) if compacted._singles is not None else 0
+    assert singles > 0 and 0 < compacted.last_points + singles < 0.8 * kept
+    unmerged = tbuffer.GLRenderer(context=gl.ctx)
+    unmerged.merge_singles = False
+    assert_same_bits(unmerged.render(scene), compacted.render(scene))
+    assert unmerged.last_points == compacted.last_points + singles
 
 
 def test_drawn_bounds_of_the_points_reach():
@@ -306,6 +312,77 @@ def test_the_resolve_keeps_to_the_drawn_bounds(gl, tiles):
         assert ref.covered.any() and not (ref.covered & ~inside).any()
         if view is views[0]:        # (the bars' conservatively kept tiles reach the edges)
             assert inside.mean() < 0.25
+
+
+def test_read_back_arrays_are_used_again_only_once_free(gl):
+    """The read-backs' arrays (renderer.py ReadBackArrays) are used again only once no
+    Image holds them, with the background restored where their last frame was read back:
+    Images kept by the caller stay as they were while later frames render, and frames
+    whose bounds move, grow and shrink, change size or background or draw nothing give the
+    images of a renderer that never used an array again, bit for bit."""
+    views = [("teapot", (0.9, 0.0, 0.0)), ("spheres", None), ("teapot", (0.0, 0.0, -0.9), 0.5),
+             ("bars", (0.9, 0.0, 0.0)), ("teapot", (0.9, 0.0, 0.0))]
+    scenes = [drawn_scene(*view) for view in views]
+    other = builtin("teapot", width=96, height=64, beta=(0.0, 0.0, -0.9))
+    dark = drawn_scene("teapot", (0.9, 0.0, 0.0))
+    dark.render.background = np.array([0.25, 0.5, 0.75])
+    empty = drawn_scene("teapot", (0.9, 0.0, 0.0))
+    cam = empty.camera                                      # turned around: nothing in view
+    cam.look_at = 2 * np.asarray(cam.position) - np.asarray(cam.look_at)
+    sequence = scenes + [other, scenes[0], dark, empty, scenes[1], dark] + scenes[::-1]
+    reused = tbuffer.GLRenderer(context=gl.ctx)
+    fresh = [tbuffer.GLRenderer(context=gl.ctx).render(s) for s in sequence]
+    kept = [reused.render(s) for s in scenes[:3]]       # held: none of them used again
+    for img, ref in zip(kept, fresh):
+        assert_same_bits(img, ref)
+    for scene, ref in zip(sequence, fresh):
+        assert_same_bits(reused.render(scene), ref)
+    for img, ref in zip(kept, fresh):
+        assert_same_bits(img, ref)
+    assert not fresh[len(scenes) + 3].covered.any()         # (the empty view)
+
+
+def test_singles_merge_as_the_depth_test_would_keep_them():
+    """renderer.merge_singles: hits of triangles whose trimmed box is one pixel centre,
+    merged into the drawn keys as the draw's inverted compare would have kept them: the
+    smaller s (clamped to [2^-62, 2^62], as the depth) wins, of equal ones the larger
+    triangle, whether the rival was drawn or another single; empty pixels take the best
+    single; s beyond the clamp ties."""
+    from tbuffer.opengl.renderer import S_HI, S_LO, hit_depth, merge_singles
+    from tbuffer.opengl.shaders import glsl_file
+
+    def bits(s):
+        return np.float32(s).view(np.uint32)
+
+    keys = np.zeros((6, 2), np.uint32)
+    keys[0] = (8, bits(2.0))            # drawn triangle 7 at s = 2
+    keys[1] = (8, bits(2.0))
+    keys[2] = (8, bits(2.0))
+    keys[4] = (3, bits(2.0**63))        # beyond the clamp: ties with any s >= 2^62
+    tri = np.array([5, 9, 3, 4, 6, 0, 1])
+    s = np.array([1.0, 2.0, 2.0, 5.0, 3.0, 2.0**70, 2.0**62], np.float32).view(np.uint32)
+    pixel = np.array([0, 1, 2, 3, 3, 4, 4])
+    won, won_bits = merge_singles(keys, tri, s, pixel)
+    assert sorted(won.tolist()) == [0, 1, 3]
+    assert np.array_equal(keys[won, 1], won_bits)
+    assert keys.tolist() == [[6, bits(1.0)], [10, bits(2.0)], [8, bits(2.0)],
+                             [7, bits(3.0)], [3, bits(2.0**63)], [0, 0]]
+    depth = hit_depth(keys[:5, 1]).view(np.uint32)    # (visibility.frag's depths)
+    assert depth[0] == S_HI - bits(1.0) + 0x00800000
+    assert depth[4] == 0x00800000 + S_HI - S_HI        # (the clamp's far end)
+    frag = glsl_file("visibility.frag")                 # the host's constants are the shader's
+    assert f"#define S_LO 0x{S_LO:08X}u" in frag and f"#define S_HI 0x{S_HI:08X}u" in frag
+
+
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("textured", None),
+                                        ("doppler_lamps", None)])
+def test_row_textures_as_images_or_samplers_give_the_same_image(gl, name, beta):
+    """The desktop's row textures read as images (TB_IMAGES: llvmpipe's choice) or through
+    samplers (a GPU's) in the resolve pass and setup.comp: the same image bit for bit."""
+    scene = builtin(name, width=160, height=120, beta=beta)
+    images, samplers = tbuffer.GLRenderer(context=gl.ctx), tbuffer.GLRenderer(context=gl.ctx)
+    images.row_images, samplers.row_images = True, False
+    assert_same_bits(images.render(scene), samplers.render(scene))
 
 
 def test_compute_passes_wider_than_one_dispatch_row(gl, monkeypatch):
