@@ -204,6 +204,17 @@ def pytest_collection_modifyitems(items):
                                  item.get_closest_marker("xdist_group") is None))
 
 
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """Every object left at the end is moved out of the garbage collector's reach: the
+    interpreter's shutdown would otherwise collect them all (a test process's modules,
+    renderers, tracers and memos: ~1.3 CPU-seconds a process, each pytest-xdist worker's
+    and the run's own, which waits for its workers). Nothing is saved by a collection at
+    exit (the reports are written by then; atexit handlers still run)."""
+    import gc
+    gc.freeze()
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
     outcome = yield
