@@ -112,10 +112,21 @@ def log_planck(wavelength_nm, kelvin: float) -> np.ndarray:
     """ln of Planck's spectral radiance (W sr^-1 m^-3, colour-science's planck_law units)
     at any wavelength (nm); stays finite where the radiance itself under/overflows."""
     lam = np.asarray(wavelength_nm, np.float64)
+    if lam.ndim == 0:
+        return log_planck(lam[None], kelvin)[0]
     x = PLANCK_C2_NM_K / (lam * kelvin)
-    # ln(expm1(x)) without overflow: x + ln(1 - e^-x) for large x.
-    log_expm1 = np.where(x > 30.0, x + np.log1p(-np.exp(-np.minimum(x, 700.0))),
-                         np.log(np.expm1(np.minimum(x, 30.0))))
+    # ln(expm1(x)) without overflow: x + ln(1 - e^-x) for large x. Each branch only on its
+    # own wavelengths (the same bits as both everywhere and a choice: ~20% less time, as
+    # the Doppler tables and the tracer's per-hit spectra evaluate this on large grids).
+    big = x > 30.0
+    if big.any():
+        log_expm1 = np.empty_like(x)
+        small = ~big
+        log_expm1[small] = np.log(np.expm1(np.minimum(x[small], 30.0)))
+        x_big = x[big]
+        log_expm1[big] = x_big + np.log1p(-np.exp(-np.minimum(x_big, 700.0)))
+    else:
+        log_expm1 = np.log(np.expm1(np.minimum(x, 30.0)))
     return math.log(PLANCK_C1 / math.pi) - 5.0 * np.log(lam * 1e-9) - log_expm1
 
 
@@ -124,17 +135,24 @@ def log_sigmoid_polynomial(coefficients, wavelength_nm) -> np.ndarray:
 
     rho = 1/2 + U / (2 sqrt(1 + U^2)), U = c0 lambda^2 + c1 lambda + c2, evaluated without
     cancellation for large negative U (far outside the visible band)."""
-    c0, c1, c2 = (float(c) for c in coefficients)
     lam = np.asarray(wavelength_nm, np.float64)
+    if lam.ndim == 0:
+        return log_sigmoid_polynomial(coefficients, lam[None])[0]
+    c0, c1, c2 = (float(c) for c in coefficients)
     u = (c0 * lam + c1) * lam + c2
     with np.errstate(over="ignore"):             # (the tables depend on these bits: sqrt,
         root = np.sqrt(1.0 + u * u)              # and hypot only where u^2 overflows)
-    root = np.where(np.isfinite(root), root, np.hypot(1.0, u))
-    # each branch's log only of its own lanes: np.where evaluates both, and the other
-    # branch's argument reaches 0 (log(0): numpy's divide-by-zero warning)
+    far = ~np.isfinite(root)
+    if far.any():
+        root[far] = np.hypot(1.0, u[far])
+    # u >= 0: ln(1/2 + u / 2 root); u < 0: -ln(2 root (root - u)), the same value without
+    # cancellation. One log of the branch each wavelength takes (np.where would evaluate
+    # both everywhere, and the other's argument can reach 0: log(0) warns).
     pos = u >= 0.0
-    return np.where(pos, np.log(np.where(pos, 0.5 + u / (2.0 * root), 1.0)),
-                    -np.log(np.where(pos, 1.0, 2.0 * root * (root - u))))
+    twice = 2.0 * root
+    out = np.log(np.where(pos, 0.5 + u / twice, twice * (root - u)))
+    np.negative(out, out=out, where=~pos)
+    return out
 
 
 def sigmoid_polynomial(coefficients, wavelength_nm) -> np.ndarray:

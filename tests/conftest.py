@@ -204,6 +204,14 @@ def pytest_collection_modifyitems(items):
                                  item.get_closest_marker("xdist_group") is None))
 
 
+def pytest_collection_finish(session):
+    """What the imports and the collection made (modules, the tests' items) stays to the
+    end: moved out of the garbage collector's reach, so that its full collections during
+    the run do not walk it again each time (~0.2-0.4 CPU-seconds a test process)."""
+    import gc
+    gc.freeze()
+
+
 @pytest.hookimpl(trylast=True)
 def pytest_unconfigure(config):
     """Every object left at the end is moved out of the garbage collector's reach: the

@@ -4,7 +4,6 @@ import sys
 
 import numpy as np
 import pytest
-from scipy import ndimage
 
 import tbuffer
 from tbuffer.image import BACKGROUND_ID, read_exr
@@ -213,6 +212,7 @@ def test_closed_meshes_are_watertight(renderer, tmp_path, save_on_failure, shape
     img = renderer.render(scene)
     save_on_failure((shape, img))
     assert 500 < img.covered.sum() < img.covered.size
+    from scipy import ndimage          # (here: its import costs a test process ~0.2 s)
     filled = ndimage.binary_fill_holes(img.covered)
     assert np.array_equal(filled, img.covered), f"{(filled & ~img.covered).sum()} holes"
 
