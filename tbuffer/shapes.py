@@ -191,8 +191,65 @@ def box(center=(0, 0, 0), size=(1.0, 1.0, 1.0)) -> Mesh:
 
 
 # trimesh merges vertices on an integer grid of its tolerance (1e-8): coordinates past this
-# overflow it (numpy's "invalid value encountered in cast")
+# overflow it (numpy's "invalid value encountered in cast"); _trimesh_cylinder does the same
 MERGE_LIMIT = 1e10
+
+
+def _trimesh_cylinder(radius: float, sides: int, segment) -> tuple[np.ndarray, np.ndarray]:
+    """trimesh.creation.cylinder(radius, sections=sides, segment=segment)'s vertices and
+    faces, bit for bit (its steps, in its order: align_vectors, revolve, transform_points,
+    merge_vertices; tests/test_checks.py compares the two), without importing trimesh: its
+    import costs a process ~1 CPU-second, and the lattice's 3 count^2 rods took ~0.7 ms
+    each through it (0.45 here)."""
+    segment = np.asarray(segment, np.float64)
+    vector = segment[1] - segment[0]
+    height = np.linalg.norm(vector)
+    midpoint = segment[0] + (vector * 0.5)
+    # align_vectors([0, 0, 1], vector): rotation between the two SVD frames
+    au = np.linalg.svd(np.array([0.0, 0.0, 1.0]).reshape((-1, 1)))[0]
+    bu = np.linalg.svd(vector.reshape((-1, 1)))[0]
+    if np.linalg.det(au) < 0:
+        au[:, -1] *= -1.0
+    if np.linalg.det(bu) < 0:
+        bu[:, -1] *= -1.0
+    rotation = np.eye(4)
+    rotation[:3, :3] = bu.dot(au.T)
+    translation = np.eye(4)
+    translation[:3, 3] = midpoint
+    transform = np.dot(translation, rotation)
+    # revolve the profile (0, -h/2) (r, -h/2) (r, h/2) (0, h/2) about z
+    half = abs(float(height)) / 2.0
+    profile = np.array([[0, -half], [radius, -half], [radius, half], [0, half]], np.float64)
+    theta = np.linspace(0, np.pi * 2.0, sides + 1)
+    ring = np.column_stack((np.cos(theta), np.sin(theta)))
+    per = len(profile)
+    vertices = np.column_stack((np.tile(ring, (1, per)).reshape((-1, 2))
+                                * np.tile(profile[:, 0], len(ring)).reshape((-1, 1)),
+                                np.tile(profile[:, 1], len(ring))))[:-per]
+    single = np.tile(np.array([0, per, 1, 1, per, per + 1]), per - 1).reshape((-1, 3))
+    single += np.tile(np.arange(per - 1), (2, 1)).T.reshape((-1, 1))
+    tri = vertices[single]
+    edges = tri[:, 1:, :] - tri[:, :2, :]
+    area = np.sqrt((np.cross(edges[:, 0], edges[:, 1]) ** 2).sum(axis=1)) / 2.0
+    single = single[area > 1e-8]
+    offset = np.tile(np.arange(sides) * per, (len(single), 1)).T.reshape((-1, 1))
+    faces = (np.tile(single.ravel(), sides).reshape((-1, 3)) + offset) % len(vertices)
+    if np.abs(transform - np.eye(4)).max() >= 1e-8:
+        vertices = np.dot(transform, np.column_stack((vertices, np.ones(len(vertices)))).T).T[:, :3]
+        if np.linalg.det(transform[:3, :3]) < 0.0:
+            faces = np.ascontiguousarray(np.fliplr(faces))
+    else:
+        vertices = np.ascontiguousarray(vertices.copy())
+    # merge vertices equal on trimesh's 1e-8 grid, in order of first use
+    referenced = np.zeros(len(vertices), bool)
+    referenced[faces] = True
+    grid = (vertices * (10 ** 8)).round().astype(np.int64)[referenced]
+    _, first, group = np.unique(grid, axis=0, return_index=True, return_inverse=True)
+    order = first.argsort()
+    inverse = np.zeros(len(vertices), np.int64)
+    inverse[referenced] = order.argsort()[np.ravel(group)]
+    keep = np.nonzero(referenced)[0][first[order]]
+    return vertices[keep], inverse[faces]
 
 
 def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16) -> Mesh:
@@ -201,17 +258,14 @@ def cylinder(center=(0, 0, 0), radius=0.5, height=1.0, axis=(0, 1, 0), sides=16)
     if n == 0:
         raise SceneError("cylinder axis must not be zero")
     half = axis / n * height / 2
-    import trimesh
     center = np.asarray(center, dtype=np.float64)
-    try:     # (past MERGE_LIMIT trimesh's own vertex merge overflows)
+    try:     # (past MERGE_LIMIT the vertex merge's grid overflows)
         with np.errstate(all="raise"):
-            m = trimesh.creation.cylinder(radius=float(radius), sections=int(sides),
-                                          segment=[center - half, center + half])
+            v, f = _trimesh_cylinder(float(radius), int(sides), [center - half, center + half])
     except FloatingPointError:
         raise SceneError(f"a cylinder of radius {radius:g} and height {height:g} at "
                          f"{center.tolist()} is too large to build (coordinates up to about "
                          "1e10 units)") from None
-    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
     # exact normals: radial on the side, the axis on the caps (whose faces are normal to it)
     a = axis / n
     tri = v[f]

@@ -174,14 +174,38 @@ def test_sphere_without_trimesh_equals_trimesh_icosphere():
                                           np.asarray(m.vertices)[m.faces] + [0.5, -1.0, 2.0])
 
 
-def test_render_of_teapot_bars_and_spheres_does_not_import_trimesh():
+def test_cylinder_without_trimesh_equals_trimesh_cylinder():
+    """shapes._trimesh_cylinder gives trimesh.creation.cylinder's vertices and faces bit for
+    bit (the lattice's rods and the cylinder shape: their triangle order is the images'
+    IDs), along the axes and off them, at rest at the origin and far from it."""
+    import trimesh
+    from tbuffer.shapes import _trimesh_cylinder
+    rng = np.random.default_rng(5)
+    axes = [(1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0), (0, 0, -1.0), (-1.0, 0, 0), (0.3, -0.2, 0.9)]
+    for k in range(60):
+        axis = np.array(axes[k % len(axes)] if k % 4 else rng.normal(size=3))
+        center = np.zeros(3) if k % 5 == 0 else rng.uniform(-50.0, 50.0, 3)
+        radius, height = [(0.04, 11.0), (0.5, 1.0), (2.5, 0.3), (1e-3, 40.0)][k % 4]
+        sides = int([8, 16, 3, 64, rng.integers(3, 100)][k % 5])
+        half = axis / np.linalg.norm(axis) * height / 2
+        segment = [center - half, center + half]
+        m = trimesh.creation.cylinder(radius=radius, sections=sides, segment=segment)
+        v, f = _trimesh_cylinder(radius, sides, segment)
+        np.testing.assert_array_equal(f, np.asarray(m.faces, np.int64))
+        assert v.tobytes() == np.asarray(m.vertices, np.float64).tobytes(), (axis, center, sides)
+
+
+def test_render_of_the_built_in_shapes_does_not_import_trimesh():
     import subprocess
     import sys
     from pathlib import Path
     code = ("import sys, tbuffer\n"
             "from tbuffer.geometry import build_geometry\n"
+            "from tbuffer.shapes import build_mesh\n"
             "for s in ('teapot', 'bars', 'spheres'):\n"
             "    build_geometry(tbuffer.load_scene(s))\n"
+            "build_mesh('lattice', {'count': 2})\n"
+            "build_mesh('cylinder', {'axis': [0.3, 0.2, 1.0]})\n"
             "import tbuffer.pipeline.renderer, tbuffer.tools.cli\n"
             "print(sorted(m for m in ('trimesh', 'matplotlib', 'dask', 'colour', 'scipy') "
             "if m in sys.modules))\n")
