@@ -150,6 +150,58 @@ def built_in_meshes_built_once():
     shapes.build_mesh = build
 
 
+GEOMETRY_MEMO_BYTES = 256 * 2**20      # the scenes' geometries a test process keeps
+
+
+@pytest.fixture(scope="session", autouse=True)
+def scene_geometry_built_once():
+    """A scene's geometry (geometry.build_geometry: its triangles renumbered, normals, the
+    per-row arrays) built once a test process for the renderers' SceneCache (prepared.py):
+    a memo under prepared.geometry_key, the last GEOMETRY_MEMO_BYTES of them. Each caller
+    gets a shallow copy of its own (one SceneGeometry object a cache, as a fresh build
+    gives: a cache's builds count and _LIVE_GEOMETRY's weak references behave as they
+    would), whose arrays the renderers only read, as they do when two caches share one
+    (_LIVE_GEOMETRY). Not kept: scenes with mesh files or textures (a test may rewrite a
+    file under the same name and time stamp), and errors (raised every time). The same
+    built-in scenes are prepared again by fresh renderers and the tracer in many tests;
+    build_geometry stays tested by the first build of each key and by the tests that call
+    it directly."""
+    import copy
+    from collections import OrderedDict
+
+    from tbuffer import prepared
+    build = prepared.build_geometry
+    kept: OrderedDict = OrderedDict()
+    kept_bytes = [0]
+
+    def size(geometry) -> int:
+        return sum(v.nbytes for v in vars(geometry).values() if isinstance(v, np.ndarray))
+
+    def own_copy(geometry):
+        mine = copy.copy(geometry)
+        mine.textures = list(geometry.textures)
+        return mine
+
+    def memoised(scene):
+        if any(o.shape == "mesh" or o.texture is not None for o in scene.objects):
+            return build(scene)
+        key = prepared.geometry_key(scene)
+        if key in kept:
+            kept.move_to_end(key)
+            return own_copy(kept[key])
+        geometry = build(scene)
+        if size(geometry) <= GEOMETRY_MEMO_BYTES // 8:
+            kept[key] = geometry
+            kept_bytes[0] += size(geometry)
+            while kept_bytes[0] > GEOMETRY_MEMO_BYTES:
+                kept_bytes[0] -= size(kept.popitem(last=False)[1])
+        return own_copy(geometry)
+
+    prepared.build_geometry = memoised
+    yield
+    prepared.build_geometry = build
+
+
 def failure_dir(name: str) -> Path:
     """tests/_failures/<name>/ (created), for a test that keeps more than images."""
     folder = FAILURES / re.sub(r"[^\w.-]+", "_", name)
