@@ -1,7 +1,7 @@
 """Shared fixtures and helpers: one OpenCL renderer and one reference ray tracer per test
-session (kernels are built once), each built-in shape's mesh built once a test process,
-the one place that keeps failure images (tests/_failures/), and the headless browser of
-the page tests (one a test process)."""
+session (kernels are built once), each built-in shape's mesh and each scene's geometry
+built once a test process, the one place that keeps failure images (tests/_failures/), and
+the headless browser of the page tests (one a test process)."""
 from __future__ import annotations
 
 import os
