@@ -15,6 +15,7 @@ maps it onto the paper's section 4.2.
 """
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -45,6 +46,10 @@ ROW_BYTES = ROW_VEC4S * 16
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
+# the row textures (glsl TB_ROWS): images where a program is built with TB_IMAGES (_bind)
+ROW_TEXTURES = frozenset(("u_records", "u_frames", "u_colors", "u_shading", "u_texels",
+                          "u_table1d", "u_table2d", "u_material"))
+PIXEL_R_UNIT = 1          # the image unit of the r of every pixel (visibility.frag TB_PIXEL_R)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
 
@@ -217,6 +222,7 @@ class GLRenderer:
         self._rows = None                # the setup pass's output (_setup_rows)
         self._pixel_r_key = None         # the view the pixel_r texture was made for
         self._view_kept = None           # (basis, sample, view_uniform_values: _view_values)
+        self._arrays = ReadBackArrays()  # the read-backs' arrays, used again once free
         self.scenes = SceneCache()       # the model's work, kept while its keys are unchanged
         self.geometry_key = None
         self._geometry: SceneGeometry | None = None
@@ -232,6 +238,16 @@ class GLRenderer:
         self.point_tile = min(POINT_TILE, self.point_box)
         self.tile_split = TILE_SPLIT
         self.trim_pixels = TRIM_PIXELS
+        # the row textures read as images (TB_IMAGES) on desktop GL where the rasterizer is
+        # llvmpipe, whose image loads cost fewer instructions than its texel fetches (a GPU
+        # keeps its samplers, and its image units to the least GL 4.3 guarantees)
+        llvmpipe = "llvmpipe" in self.ctx.info["GL_RENDERER"]
+        self.row_images = not webgl_subset and llvmpipe
+        # trimmed boxes of one centre merged on the host, not drawn: only where the
+        # rasterizer runs on the host's own CPU (a GPU draws a point for less than the
+        # read-back and write of the keys would cost)
+        self.merge_singles = llvmpipe
+        self._singles = None             # (slots, bits of s, pixels) of the last setup
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
                           widest > POINT_TILE if compacted is None else compacted)
         self.batch_device = self.device_name
@@ -264,6 +280,7 @@ class GLRenderer:
     def _compute(self, name: str, **defines):
         """The compute program of glsl/<name> (desktop GL 4.3), built once per set of defines."""
         defines = {"TB_TEX_WIDTH": self.tex_width, "TB_COMPUTE": 1,
+                   **({"TB_IMAGES": 1} if self.row_images else {}),
                    "TB_GROUP_SIZE": GROUP_SIZE, **self._point_defines, **defines}
         key = (name, tuple(sorted(defines.items())))
         if key not in self._programs:
@@ -478,12 +495,10 @@ class GLRenderer:
         t2 = time.perf_counter()
         bounds = self.drawn_bounds
         self._resolve(p, sample, t_from, keys_tex, res_fbo, bounds)
-        size = (basis.height, basis.width)
-        # (fresh arrays: the Image keeps views)
-        colour = read_back(res_fbo, 0, bounds, size, np.float32([*p.background, 0.0]))
+        colour = self._read_back(res_fbo, 0, bounds, basis, np.float32([*p.background, 0.0]))
         key = None
         if channels:
-            key = read_back(res_fbo, 1, bounds, size, BACKGROUND_CHANNELS)
+            key = self._read_back(res_fbo, 1, bounds, basis, BACKGROUND_CHANNELS)
             if self.screens_range and bounds is not None:
                 import moderngl
                 self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
@@ -496,6 +511,13 @@ class GLRenderer:
         timings["tbuffer"] += t2 - t1
         timings["shading"] += t3 - t2
         return key, colour
+
+    def _read_back(self, fbo, attachment: int, bounds, basis, background) -> np.ndarray:
+        """read_back into an array no Image holds (ReadBackArrays: the Image keeps views)."""
+        entry, stale = self._arrays.take(attachment, (basis.height, basis.width), background)
+        out = read_back(fbo, attachment, bounds, entry[0], stale, background)
+        entry[2] = bounds                       # (what the next frame in it must clear)
+        return out
 
     def _view_values(self, basis: CameraBasis, sample) -> dict:
         """view_uniform_values, kept for the last basis (frozen) and sample: a frame's
@@ -510,10 +532,16 @@ class GLRenderer:
         for name, v in self._view_values(basis, sample).items():
             set_uniform(prog, name, v)
 
-    def _bind(self, prog, textures: dict, first_unit: int = 0):
+    def _bind(self, prog, textures: dict, first_unit: int = 0, images: bool = False):
+        """Bind prog's textures (uniform -> name in self._textures, or a texture) to units from
+        first_unit on; images: a program built with TB_IMAGES, whose row textures (TB_ROWS:
+        ROW_TEXTURES) are read-only images on image units of the same numbers."""
         for unit, (uniform, name) in enumerate(textures.items(), first_unit):
             tex = self._textures[name] if isinstance(name, str) else name
-            tex.use(location=unit)
+            if images and uniform in ROW_TEXTURES:
+                tex.bind_to_image(unit, read=True, write=False)
+            else:
+                tex.use(location=unit)
             set_uniform(prog, uniform, unit)
 
     # The setup pass's row per triangle (glsl/setup.vert), as the visibility pass reads it
@@ -523,7 +551,7 @@ class GLRenderer:
                         "a_corner2")
     SETUP_BYTES = 29 * 4
 
-    def _doppler_uniforms(self, p: PreparedScene, prog):
+    def _doppler_uniforms(self, p: PreparedScene, prog, images=False):
         """The prepared spectral tables (tbuffer/spectral.py: row textures, uploaded while
         their key is unchanged) and the DopplerView as uniforms."""
         tables = p.doppler.tables
@@ -539,7 +567,7 @@ class GLRenderer:
             spectrum[:p.lights.count] = np.asarray(tables.light_rows)[:, :2]
         write_uniform(prog, "u_light_spectrum", spectrum)
         self._bind(prog, {"u_table1d": "table1d", "u_table2d": "table2d",
-                          "u_material": "material"}, first_unit=8)
+                          "u_material": "material"}, first_unit=8, images=images)
 
     def _visibility(self, n: int, basis, sample, fbo):
         """The visibility pass into fbo: the point path (a vertex per triangle sets it up
@@ -574,15 +602,19 @@ class GLRenderer:
         if self.compacted:
             if points is not None:
                 prog = self._program("visibility_compact.vert", "visibility.frag",
-                                     TB_PIXEL_R=1)
+                                     header=DESKTOP_HEADER, TB_PIXEL_R=PIXEL_R_UNIT,
+                                     **self._point_defines)
                 self._view_uniforms(prog, basis, sample)
                 set_uniform(prog, "u_triangles", n)
-                self._bind(prog, {"u_pixel_r": self._pixel_r(basis, sample)})
+                self._pixel_r(basis, sample).bind_to_image(PIXEL_R_UNIT, read=True,
+                                                           write=False)
                 index, count = points
                 self.last_points = count
                 self._point_vao(prog, self._storage("setup_rows", 0), index).render(
                     moderngl.POINTS, vertices=count)
             ctx.disable(moderngl.DEPTH_TEST)
+            if self._singles is not None:
+                self._merge_singles(fbo, basis)
             return
         points = self._program("visibility_points.vert", "visibility.frag")
         self._setup_uniforms(points, basis, sample, n, textures)
@@ -607,10 +639,32 @@ class GLRenderer:
             self._vao(prog, rows).render(moderngl.TRIANGLES, vertices=6 * grid ** 2, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
 
+    def _merge_singles(self, fbo, basis):
+        """The singles (setup.comp: triangles whose trimmed box is one pixel centre, with the
+        hit distance there) merged into the drawn keys and depth within the drawn bounds,
+        as the draw would have left them had it drawn them too (merge_singles): a point
+        costs llvmpipe ~0.2 us, the merge a read and a write of the bounds."""
+        tri, bits, pixel = self._singles
+        x0, y0, x1, y1 = self.drawn_bounds
+        width = x1 - x0
+        keys = np.empty((y1 - y0, width, 2), np.uint32)
+        viewport = (x0, y0, width, y1 - y0)
+        fbo.read_into(keys, viewport=viewport, components=2, dtype="u4", attachment=0)
+        pixel = pixel.astype(np.int64)
+        x, y = pixel % basis.width - x0, pixel // basis.width - y0     # (inside the bounds)
+        won, won_bits = merge_singles(keys.reshape(-1, 2), tri, bits, y * width + x)
+        if len(won):
+            depth = np.empty((y1 - y0, width), np.float32)
+            fbo.read_into(depth, viewport=viewport, components=1, dtype="f4", attachment=-1)
+            depth.reshape(-1)[won] = hit_depth(won_bits)
+            fbo.color_attachments[0].write(keys, viewport=viewport)
+            fbo.depth_attachment.write(depth, viewport=viewport)
+
     @property
     def _point_defines(self) -> dict:
         return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
-                "TB_TILE_SPLIT": self.tile_split, "TB_TRIM_PIXELS": self.trim_pixels}
+                "TB_TILE_SPLIT": self.tile_split, "TB_TRIM_PIXELS": self.trim_pixels,
+                "TB_SINGLES": int(self.merge_singles)}
 
     def _compacted_points(self, n: int, basis, sample, textures):
         """The compacted point path's rows and index list (glsl/tb_compact.glsl): the setup
@@ -626,13 +680,22 @@ class GLRenderer:
         counts = self._storage("point_counts", n * 4)
         reach = self._storage("point_reach", n * 16)
         setup = self._compute("setup.comp")
-        self._setup_uniforms(setup, basis, sample, n, textures)
+        self._setup_uniforms(setup, basis, sample, n, textures, images=self.row_images)
         rows.bind_to_storage_buffer(0)
         counts.bind_to_storage_buffer(1)
         reach.bind_to_storage_buffer(2)
+        if self.merge_singles:
+            singles = self._storage("singles", n * 8)
+            singles.bind_to_storage_buffer(3)
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
+        self._singles = None
+        if self.merge_singles:
+            single = np.frombuffer(singles.read(size=n * 8), np.uint32).reshape(n, 2)
+            slots = np.flatnonzero(single[:, 0])        # (bits of an s > 0 are never 0)
+            if len(slots):
+                self._singles = (n - 1 - slots, single[slots, 0], single[slots, 1])
         wide = np.flatnonzero(count > 1)
         whole = np.flatnonzero(count == 1)
         if len(wide):
@@ -726,13 +789,13 @@ class GLRenderer:
     SETUP_BOX = slice(16, 20)     # a_box's floats in a setup row (SETUP_FORMAT)
     SETUP_DILATED = 27            # a_corner2.z: 1 where the dilated image is drawn
 
-    def _setup_uniforms(self, prog, basis, sample, triangles, textures):
+    def _setup_uniforms(self, prog, basis, sample, triangles, textures, images=False):
         """What tb_setup.glsl reads: the view, the triangle count, the back-face cull, the
-        records and frames."""
+        records and frames (images: as _bind's)."""
         self._view_uniforms(prog, basis, sample)
         set_uniform(prog, "u_triangles", triangles)
         set_uniform(prog, "u_cull_back", 1)
-        self._bind(prog, textures)
+        self._bind(prog, textures, images=images)
 
     def _setup_rows(self, triangles: int):
         """The setup pass's output buffer (kept while the triangle count stays)."""
@@ -767,10 +830,12 @@ class GLRenderer:
         # desktop GL: the double hit distance (WebGL2 takes the float one, TB_FP64 0)
         doppler = p.doppler is not None
         fp64 = not self.webgl_subset
+        images = fp64 and self.row_images
         prog = self._program("fullscreen.vert", "resolve.frag",
                              header=DESKTOP_HEADER if fp64 else VERSION_HEADER,
                              TB_TEXTURES=max(len(self._texture_info), 1),
                              TB_LIGHTS=max(p.lights.count, 1), TB_FP64=int(fp64),
+                             **({"TB_IMAGES": 1} if images else {}),
                              TB_DOPPLER=int(doppler), **self._resolve_features,
                              **({"TB_RANGE_SCREEN": 1} if self.screens_range else {}))
         if self.screens_range:
@@ -779,11 +844,11 @@ class GLRenderer:
             screen.bind_to_storage_buffer(0)
             set_uniform(prog, "u_range_z", float(self._range_z))
         if doppler:
-            self._doppler_uniforms(p, prog)
+            self._doppler_uniforms(p, prog, images=images)
         self._view_uniforms(prog, basis, sample)
         self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
                           "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",
-                          "u_prim_ids": "prim_ids"})
+                          "u_prim_ids": "prim_ids"}, images=images)
         for name, rows in self._light_uniforms.items():
             write_uniform(prog, name, rows)
         write_uniform(prog, "u_texture_info", self._texture_info)
@@ -836,6 +901,45 @@ class GLRenderer:
 BACKGROUND_CHANNELS = np.array([0xFFFFFFFF, 0xFFFFFFFF, 0xFF800000, 0x7F800000], np.uint32)
 
 
+S_LO, S_HI = 0x20800000, 0x5E800000     # visibility.frag's bounds of s's bits: 2^-62, 2^62
+
+
+def depth_order(bits: np.ndarray) -> np.ndarray:
+    """visibility.frag's depth of a hit distance's bits (uint32), less 2^23, as uint64: the
+    larger, the later the emission (the depth test keeps the larger, the first drawn of
+    equals)."""
+    return np.uint64(S_HI) - np.minimum(np.maximum(bits, S_LO), S_HI).astype(np.uint64)
+
+
+def hit_depth(bits: np.ndarray) -> np.ndarray:
+    """The depth (float32) visibility.frag writes for a hit distance's bits (uint32): its
+    S_HI - clamp(bits) + 2^23 as float bits."""
+    return (depth_order(bits) + np.uint64(0x00800000)).astype(np.uint32).view(np.float32)
+
+
+def merge_singles(keys: np.ndarray, tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray):
+    """Merge hits of triangles `tri` (bits of s > 0; each triangle once) at `pixel` (indices
+    into keys) into the drawn keys (N, 2) uint32 (triangle + 1, bits of s; 0: none; C
+    order) in place, each pixel's key the one the draw would have kept from all its
+    fragments: the larger depth_order, of equals the larger triangle (the draw runs from
+    the last triangle to the first and its compare is strict), as the OpenCL key's order.
+    Returns the pixels whose key changed, and their new bits of s."""
+    one, high = np.uint64(1), np.uint64(32)
+    rank = (depth_order(bits) << high | np.asarray(tri, np.uint64)) + one   # (0: no key)
+    best = np.zeros(len(keys), np.uint64)
+    np.maximum.at(best, pixel, rank)                    # each pixel's best single
+    packed = keys.view("<u8").reshape(-1)   # (the pair as one, little-endian: x low, y high)
+    drawn = packed[pixel]
+    drawn_tri = drawn & np.uint64(0xFFFFFFFF)
+    drawn_rank = np.where(drawn_tri > 0, (depth_order((drawn >> high).astype(np.uint32)) << high
+                                          | (drawn_tri - one)) + one, np.uint64(0))
+    wins = (rank == best[pixel]) & (rank > drawn_rank)  # (ranks differ: tri in each)
+    won, won_bits = pixel[wins], np.asarray(bits, np.uint32)[wins]
+    tri_plus_one = ((rank[wins] - one) & np.uint64(0xFFFFFFFF)) + one
+    packed[won] = (won_bits.astype(np.uint64) << high) | tri_plus_one
+    return won, won_bits
+
+
 def drawn_bounds(reach: np.ndarray, width: int, height: int):
     """The pixels the compacted point path's draw can write: (x0, y0, x1, y1), ends
     exclusive, or None where nothing is drawn, from each triangle's window bounds of its
@@ -846,35 +950,68 @@ def drawn_bounds(reach: np.ndarray, width: int, height: int):
     return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
 
-def read_back(fbo, attachment: int, bounds, size, background: np.ndarray) -> np.ndarray:
-    """A fresh (H, W, 4) array (size (H, W)) of fbo's colour attachment (0: RGBA32F, 1:
-    RGBA32UI): the pixels within bounds (x0, y0, x1, y1, or None) read back, the others
-    the `background` pixel (4 values of the attachment's type: what background.frag
-    writes). Window row y is image row y."""
-    out = np.empty((*size, 4), background.dtype)
+def read_back(fbo, attachment: int, bounds, out: np.ndarray, stale,
+              background: np.ndarray) -> np.ndarray:
+    """`out` (H, W, 4) as fbo's colour attachment (0: RGBA32F, 1: RGBA32UI): the pixels within
+    bounds (x0, y0, x1, y1, or None) read back, the others the `background` pixel (4 values
+    of the attachment's type: what background.frag writes), given that `out` holds it
+    already outside `stale` (a rectangle as bounds, or None: everywhere). Window row y is
+    image row y."""
     pixel = np.ascontiguousarray(background).view("V16")
 
     def fill(region):                           # (16-byte pixels: a plain fill)
         np.copyto(region.view("V16"), pixel)
 
+    if stale is not None:
+        x0, y0, x1, y1 = stale
+        fill(out[y0:y1, x0:x1])
     if bounds is None:
-        fill(out)
         return out
     x0, y0, x1, y1 = bounds
     dtype = "f4" if attachment == 0 else "u4"
-    fill(out[:y0])
-    fill(out[y1:])
-    if x0 == 0 and x1 == size[1]:               # whole rows: straight into the array
+    if x0 == 0 and x1 == out.shape[1]:          # whole rows: straight into the array
         fbo.read_into(out[y0:y1], viewport=(0, y0, x1, y1 - y0), components=4, dtype=dtype,
                       attachment=attachment)
         return out
     inside = np.empty((y1 - y0, x1 - x0, 4), background.dtype)
     fbo.read_into(inside, viewport=(x0, y0, x1 - x0, y1 - y0), components=4, dtype=dtype,
                   attachment=attachment)
-    fill(out[y0:y1, :x0])
-    fill(out[y0:y1, x1:])
     out[y0:y1, x0:x1] = inside
     return out
+
+
+class ReadBackArrays:
+    """The read-backs' full-size (H, W, 4) arrays, each used again once nothing else holds
+    it (an Image keeps views of the arrays it was made from, and a view holds its array):
+    such an array needs the background again only within the bounds its last frame read
+    back, not the fill of all its 4 MB (at 512 x 512) that a fresh one needs, ~0.5 ms a
+    frame of memory-bound writes. KEEP arrays are kept per attachment, so a caller may
+    hold the last frames' Images while the next one renders."""
+
+    KEEP = 3
+
+    def __init__(self):
+        # attachment -> [[array, its refcount when held here alone, stale, background], ...]
+        self._kept: dict = {}
+
+    def take(self, attachment: int, size, background: np.ndarray):
+        """(entry, stale) for read_back: entry[0] an array of `size` (H, W) that no one else
+        holds, and the rectangle outside which it already holds the `background` pixel
+        (None: everywhere; a fresh array: the whole image). The caller sets entry[2] to the
+        bounds it reads back."""
+        kept = self._kept.setdefault(attachment, [])
+        whole = (0, 0, size[1], size[0])
+        for entry in kept:
+            if sys.getrefcount(entry[0]) == entry[1] and entry[0].shape[:2] == tuple(size):
+                stale = entry[2] if entry[3] == background.tobytes() else whole
+                entry[2], entry[3] = whole, background.tobytes()   # (until read_back ends)
+                return entry, stale
+        entry = [np.empty((*size, 4), background.dtype), 0, whole, background.tobytes()]
+        if len(kept) >= self.KEEP:
+            kept.pop(0)
+        kept.append(entry)
+        entry[1] = sys.getrefcount(entry[0])
+        return entry, whole
 
 
 def tile_grid(rows, triangles: int) -> int:

@@ -28,21 +28,50 @@ vec4 point_tile(vec4 box, int t)
     return vec4(lo, min(lo + float(TB_POINT_TILE), box.zw));
 }
 
+/* Where the point over a row's box (borders as point_tile's) starts: its square of side
+ * max(box sides) + 0.5 spans [start - 0.25, start + side + 0.25] on each axis, so it holds
+ * `side` pixel centres a side, from pixel `start` on. Along the box's longer side that is
+ * the box; along the shorter one the square must hold the box's centres and is otherwise
+ * free: it starts at a multiple of 4 where it can (llvmpipe shades whole 4 x 4 blocks, and
+ * every block a point's centres reach costs its fragment shader on all 16 lanes), and stays
+ * within the image where the image is large enough. The centres outside the box are
+ * discarded by the exact test, as before; a box's point reaches at most side - (box side)
+ * pixels past it (setup.comp's reach). */
+vec2 point_start(vec4 box)
+{
+    vec2 size = box.zw - box.xy;
+    float side = max(size.x, size.y);
+    vec2 lo = max(box.zw - side, 0.0), hi = min(box.xy, u_size - side);
+    vec2 aligned = 4.0 * ceil(lo * 0.25);
+    vec2 start = mix(lo, aligned, lessThanEqual(aligned, hi));
+    /* (an image narrower than the square: centred on the box) */
+    return mix(start, box.xy + 0.5 * (size - side), greaterThan(lo, hi));
+}
+
 #ifdef TB_COMPUTE
 /* The box (borders as a point_tile's) shrunk to the pixel centres in it where
  * visibility.frag's exact test passes (tb_common.glsl exact_hit, r as pixel_r.comp's), all
  * 0 where none does: the draw discards outside those centres anyway, so the image is the
  * same from fewer and smaller points (llvmpipe's cost is per point and per 4 x 4 block).
- * As the page's tbufferTrimRows. */
-vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num)
+ * As the page's tbufferTrimRows. s_hit: the hit distance at the last centre that passes
+ * (the only one, where the box shrinks to one centre: setup.comp's singles). */
+vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num,
+                 out float s_hit)
 {
+    s_hit = 0.0;
     vec2 lo = box.zw, hi = box.xy - 1.0;
-    for (float y = box.y; y < box.w; y += 1.0)
-        for (float x = box.x; x < box.z; x += 1.0) {
-            float s;
-            if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s))
-                lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
-        }
+    /* one loop over the centres, row by row: the SIMD lanes of a group then loop as often
+     * as the group's largest box has centres, not its widest times its tallest */
+    float x = box.x, y = box.y;
+    int centres = int((box.z - box.x) * (box.w - box.y));
+    for (int k = 0; k < centres; ++k) {
+        float s;
+        if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s))
+            lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y)), s_hit = s;
+        bool row_done = x + 1.0 >= box.z;
+        x = row_done ? box.x : x + 1.0;
+        y = row_done ? y + 1.0 : y;
+    }
     return lo.x <= hi.x ? vec4(lo, hi + 1.0) : vec4(0.0);
 }
 
