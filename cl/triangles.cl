@@ -31,6 +31,7 @@
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
 #define MISS_EPS 0.002f      /* pixels of margin of select_lanes' single-sample miss test */
+#define FEW_SAMPLES 16       /* the most pixel samples of a box whose keys the setup stores */
 #ifndef TB_CELL_TEST
 #define TB_CELL_TEST 1       /* 0: no cell_test (the tests compare the candidates) */
 #endif
@@ -284,24 +285,35 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
 
     /* One pixel sample in the box (most triangles at a million): its key, with raster.cl's
      * arithmetic, stored in the Time-Buffer here; the triangle skips binning and raster.
-     * Two to four samples (a box of 2 x 2 at most: most triangles at ~100K) likewise, each
-     * sample's key or 0 (not covered). Translucent triangles are binned. */
+     * Two to FEW_SAMPLES samples (a box of w x h samples, w h <= FEW_SAMPLES: nearly every
+     * triangle at a million and 1080p, whose boxes are up to 4 x 4) likewise, each covered
+     * sample's key. Translucent triangles are binned. */
     int16 opaque = (flag.v & TB_TRANSLUCENT) == 0;
     int16 one_pixel = (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & opaque;
     FloatLanes s = {sample_distance(view, &e0, &e1, &e2, &den, num, fx_lo.v, fy_lo.v)};
-    int16 few = keep & ~one_pixel & opaque & (fx_hi.v - fx_lo.v <= 1.0f) & (fy_hi.v - fy_lo.v <= 1.0f);
-    IntLanes keys[4] = {{(int16)(0)}, {(int16)(0)}, {(int16)(0)}, {(int16)(0)}};
-    if (lane_mask(few)) {
-        keys[0].v = s.v > 0.0f ? ~as_int16(s.v) : (int16)(0);     /* (the box's first sample) */
-        for (int q = 1; q < 4; ++q) {
-            float16 x = fx_lo.v + (float)(q & 1), y = fy_lo.v + (float)(q >> 1);
+    float16 box_w = fx_hi.v - fx_lo.v + 1.0f, box_samples = box_w * (fy_hi.v - fy_lo.v + 1.0f);
+    int16 few = keep & ~one_pixel & opaque & (box_samples <= (float)FEW_SAMPLES);
+    /* sample q of a few-pixel box: (q mod w, q div w) from its corner; bit q of `hits`:
+     * covered, keys[q] its key's high word */
+    IntLanes keys[FEW_SAMPLES], hits = {(int16)(0)};
+    uint few_lanes = lane_mask(few);
+    if (few_lanes) {
+        int samples = (int)max_lanes(few ? box_samples : (float16)(0.0f));
+        /* q div w as floor((q + 1/2) / w): (q + 1/2) / w lies at least 1 / (2 FEW_SAMPLES)
+         * from a whole number, far beyond the rounding of the product */
+        float16 inv_w = 1.0f / box_w;
+        keys[0].v = ~as_int16(s.v);
+        hits.v = few & (s.v > 0.0f) ? (int16)(1) : (int16)(0);
+        for (int q = 1; q < samples; ++q) {
+            float16 dy = __builtin_elementwise_floor(((float)q + 0.5f) * inv_w);
+            float16 x = fx_lo.v + ((float)q - dy * box_w), y = fy_lo.v + dy;
             float16 s_q = sample_distance(view, &e0, &e1, &e2, &den, num, x, y);
-            keys[q].v = ((x <= fx_hi.v) & (y <= fy_hi.v) & (s_q > 0.0f)) ? ~as_int16(s_q) : (int16)(0);
+            keys[q].v = ~as_int16(s_q);
+            hits.v |= few & ((float)q < box_samples) & (s_q > 0.0f) ? (int16)(1 << q) : (int16)(0);
         }
     }
-    int16 few_hit = (keys[0].v | keys[1].v | keys[2].v | keys[3].v) != 0;
     IntLanes state = {(keep & one_pixel & (s.v > 0.0f)) ? (int16)(TB_ONE_PIXEL)
-                      : (few & few_hit) ? (int16)(TB_FEW_PIXELS)
+                      : (few & (hits.v != 0)) ? (int16)(TB_FEW_PIXELS)
                       : (keep & ~one_pixel & ~few) ? (int16)(TB_BINNED) : (int16)(TB_DROPPED)};
 
     /* The stores: the states of the block's slots in one vector store (the slots past
@@ -320,21 +332,22 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     quad_lanes(as_int16(den.a), as_int16(den.b), as_int16(den.c), as_int16(den.e), &rows[3]);
     quad_lanes(as_int16(num), columns, as_int16(fy_lo.v), as_int16(fy_hi.v), &rows[4]);
     quad_lanes(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H, &tiles);
-    IntLanes pixel = {py_lo * view->width + px_lo};
-    /* the high words of a one-pixel triangle's key, of a few-pixel one's four */
-    int16 one = state.v == TB_ONE_PIXEL;
-    IntLanes high[4] = {{one ? ~as_int16(s.v) : keys[0].v}, keys[1], keys[2], keys[3]};
+    IntLanes pixel = {py_lo * view->width + px_lo}, width = {px_hi - px_lo + 1};
     int W = view->width;
     uint valid = (1u << mini(LANES, count - first)) - 1u;       /* (count - first >= 1) */
-    for (uint keyed = lane_mask(one | (state.v == TB_FEW_PIXELS)) & valid; keyed != 0;
-         keyed &= keyed - 1) {
+    for (uint keyed = lane_mask(state.v == TB_ONE_PIXEL) & valid; keyed != 0; keyed &= keyed - 1) {
         int j = __builtin_ctz(keyed);
-        /* samples (x, y), (x + 1, y), (x, y + 1), (x + 1, y + 1) of the box (0: not
-         * covered; a one-pixel box has the first only) */
-        int at[4] = {pixel.s[j], pixel.s[j] + 1, pixel.s[j] + W, pixel.s[j] + W + 1};
-        for (int q = 0; q < 4; ++q)
-            if (high[q].s[j] != 0)
-                atom_max(&tbuffer[at[q]], ((ulong)(uint)high[q].s[j] << 32) | (ulong)(uint)tri.s[j]);
+        atom_max(&tbuffer[pixel.s[j]], ((ulong)~as_uint(s.s[j]) << 32) | (ulong)(uint)tri.s[j]);
+    }
+    /* a few-pixel box's covered samples, row by row (w of them a row) */
+    for (uint keyed = lane_mask(state.v == TB_FEW_PIXELS) & valid; keyed != 0; keyed &= keyed - 1) {
+        int j = __builtin_ctz(keyed), w = width.s[j], q = 0, at = pixel.s[j];
+        uint row_bits = (1u << w) - 1u;
+        for (uint left = (uint)hits.s[j]; left != 0; left >>= w, q += w, at += W)
+            for (uint row = left & row_bits; row != 0; row &= row - 1) {
+                int dx = __builtin_ctz(row);
+                atom_max(&tbuffer[at + dx], ((ulong)(uint)keys[q + dx].s[j] << 32) | (ulong)(uint)tri.s[j]);
+            }
     }
     /* only binned triangles are read again */
     for (uint kept = lane_mask(state.v == TB_BINNED) & valid; kept != 0; kept &= kept - 1) {
