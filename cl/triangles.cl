@@ -75,10 +75,24 @@ typedef struct {
     float16 a, b, c, e;
 } PixelForms;
 
-/* a x + b y + c + e r at one pixel per lane, in raster.cl's order of operations (form16) */
-inline float16 form_at(PixelForms f, float16 x, float16 y, float16 r)
+/* The same forms of 8 of the triangles (a half of PixelForms' lanes: on AVX2 a 16-lane
+ * comparison's mask goes through bytes, an 8-lane one stays a register, as in raster.cl's
+ * triangle_hits) */
+typedef struct {
+    float8 a, b, c, e;
+} PixelForms8;
+
+inline PixelForms8 forms_half(const PixelForms* f, int hi)
 {
-    return f.a * x + (f.b * y + f.c) + f.e * r;
+    PixelForms8 h = {hi ? f->a.hi : f->a.lo, hi ? f->b.hi : f->b.lo, hi ? f->c.hi : f->c.lo,
+                     hi ? f->e.hi : f->e.lo};
+    return h;
+}
+
+/* a x + b y + c + e r at one pixel per lane, in raster.cl's order of operations (form8) */
+inline float8 form_at(const PixelForms8* f, float8 x, float8 y, float8 r)
+{
+    return f->a * x + (f->b * y + f->c) + f->e * r;
 }
 
 /* The S' frames of 16 triangles (the FrameView members the setup reads). */
@@ -218,20 +232,28 @@ inline void transform_vertices(int first, int count, int frame, __global const f
     cv->y_min = min_lanes(y_min), cv->y_max = max_lanes(y_max);
 }
 
-/* The hit distance s of the pixel sample (x, y) (whole numbers) with raster.cl's
- * arithmetic (row_r, triangle_hits), or 0 where the edge functions leave it outside. */
-inline float16 sample_distance(__constant const View* view, const PixelForms* e0,
-                               const PixelForms* e1, const PixelForms* e2,
-                               const PixelForms* den, float16 num, float16 x, float16 y)
+/* The hit distance s of the pixel samples (x, y) (whole numbers) of 8 triangles (forms:
+ * their three edges and the denominator, forms_half) with raster.cl's arithmetic (row_r,
+ * triangle_hits), or 0 where the edge functions leave it outside. */
+inline float8 sample_distance(__constant const View* view, const PixelForms8* forms,
+                              float8 num, float8 x, float8 y)
 {
-    float16 row_x = view->p00.x + y * view->py.x, row_y = view->p00.y + y * view->py.y;
-    float16 row_z = view->p00.z + y * view->py.z;
-    float16 dx = row_x + x * view->px.x, dy = row_y + x * view->px.y, dz = row_z + x * view->px.z;
-    float16 r = sqrt(dx * dx + dy * dy + dz * dz);          /* as raster.cl's row_r */
-    int16 inside = (form_at(*e0, x, y, r) >= 0.0f) & (form_at(*e1, x, y, r) >= 0.0f) &
-                   (form_at(*e2, x, y, r) >= 0.0f);
-    float16 s = num * r / form_at(*den, x, y, r);
-    return inside ? s : (float16)(0.0f);
+    float8 row_x = view->p00.x + y * view->py.x, row_y = view->p00.y + y * view->py.y;
+    float8 row_z = view->p00.z + y * view->py.z;
+    float8 dx = row_x + x * view->px.x, dy = row_y + x * view->px.y, dz = row_z + x * view->px.z;
+    float8 r = sqrt(dx * dx + dy * dy + dz * dz);           /* as raster.cl's row_r */
+    int8 inside = (form_at(&forms[0], x, y, r) >= 0.0f) & (form_at(&forms[1], x, y, r) >= 0.0f) &
+                  (form_at(&forms[2], x, y, r) >= 0.0f);
+    float8 s = num * r / form_at(&forms[3], x, y, r);
+    return inside ? s : (float8)(0.0f);
+}
+
+/* The largest of 8 lanes, with swizzles only (PoCL's vector max is a call). */
+inline float max_lane8(float8 v)
+{
+    float4 a = v.lo > v.hi ? v.lo : v.hi;
+    float2 b = a.lo > a.hi ? a.lo : a.hi;
+    return b.x > b.y ? b.x : b.y;
 }
 
 /* The full setup of a cluster's candidates first .. first + LANES - 1 of `count` (lanes
@@ -290,28 +312,43 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
      * sample's key. Translucent triangles are binned. */
     int16 opaque = (flag.v & TB_TRANSLUCENT) == 0;
     int16 one_pixel = (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & opaque;
-    FloatLanes s = {sample_distance(view, &e0, &e1, &e2, &den, num, fx_lo.v, fy_lo.v)};
     float16 box_w = fx_hi.v - fx_lo.v + 1.0f, box_samples = box_w * (fy_hi.v - fy_lo.v + 1.0f);
     int16 few = keep & ~one_pixel & opaque & (box_samples <= (float)FEW_SAMPLES);
-    /* sample q of a few-pixel box: (q mod w, q div w) from its corner; bit q of `hits`:
-     * covered, keys[q] its key's high word */
-    IntLanes keys[FEW_SAMPLES], hits = {(int16)(0)};
+    /* The box's samples in halves of 8 lanes: sample q of a few-pixel box is (q mod w,
+     * q div w) from its corner (q = 0: the corner, every lane's); bit q of `hits`: covered,
+     * keys[q] its key's high word. q div w as floor((q + 1/2) / w): (q + 1/2) / w lies at
+     * least 1 / (2 FEW_SAMPLES) from a whole number, far beyond the product's rounding. */
+    FloatLanes s;
+    IntLanes keys[FEW_SAMPLES], hits;
     uint few_lanes = lane_mask(few);
-    if (few_lanes) {
-        int samples = (int)max_lanes(few ? box_samples : (float16)(0.0f));
-        /* q div w as floor((q + 1/2) / w): (q + 1/2) / w lies at least 1 / (2 FEW_SAMPLES)
-         * from a whole number, far beyond the rounding of the product */
-        float16 inv_w = 1.0f / box_w;
-        keys[0].v = ~as_int16(s.v);
-        hits.v = few & (s.v > 0.0f) ? (int16)(1) : (int16)(0);
+    float16 inv_w = 1.0f / box_w;
+    for (int h = 0; h < 2; ++h) {
+        PixelForms8 forms[4] = {forms_half(&e0, h), forms_half(&e1, h), forms_half(&e2, h),
+                                forms_half(&den, h)};
+        float8 num_h = h ? num.hi : num.lo, x_lo = h ? fx_lo.v.hi : fx_lo.v.lo;
+        float8 y_lo = h ? fy_lo.v.hi : fy_lo.v.lo;
+        float8 s_h = sample_distance(view, forms, num_h, x_lo, y_lo);
+        int8 few_h = h ? few.hi : few.lo, bits = few_h & (s_h > 0.0f) ? (int8)(1) : (int8)(0);
+        float8 w_h = h ? box_w.hi : box_w.lo, samples_h = h ? box_samples.hi : box_samples.lo;
+        float8 inv_w_h = h ? inv_w.hi : inv_w.lo;
+        int samples = (few_lanes >> (8 * h)) & 0xffu ?
+                      (int)max_lane8(few_h ? samples_h : (float8)(0.0f)) : 0;
         for (int q = 1; q < samples; ++q) {
-            float16 dy = __builtin_elementwise_floor(((float)q + 0.5f) * inv_w);
-            float16 x = fx_lo.v + ((float)q - dy * box_w), y = fy_lo.v + dy;
-            float16 s_q = sample_distance(view, &e0, &e1, &e2, &den, num, x, y);
-            keys[q].v = ~as_int16(s_q);
-            hits.v |= few & ((float)q < box_samples) & (s_q > 0.0f) ? (int16)(1 << q) : (int16)(0);
+            float8 dy = __builtin_elementwise_floor(((float)q + 0.5f) * inv_w_h);
+            float8 s_q = sample_distance(view, forms, num_h, x_lo + ((float)q - dy * w_h), y_lo + dy);
+            int8 key = ~as_int8(s_q);
+            if (h)
+                keys[q].v.hi = key;
+            else
+                keys[q].v.lo = key;
+            bits |= few_h & ((float)q < samples_h) & (s_q > 0.0f) ? (int8)(1 << q) : (int8)(0);
         }
+        if (h)
+            s.v.hi = s_h, hits.v.hi = bits;
+        else
+            s.v.lo = s_h, hits.v.lo = bits;
     }
+    keys[0].v = ~as_int16(s.v);
     IntLanes state = {(keep & one_pixel & (s.v > 0.0f)) ? (int16)(TB_ONE_PIXEL)
                       : (few & (hits.v != 0)) ? (int16)(TB_FEW_PIXELS)
                       : (keep & ~one_pixel & ~few) ? (int16)(TB_BINNED) : (int16)(TB_DROPPED)};
@@ -323,17 +360,8 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     *(__global uchar16*)(binned + base + first) = __builtin_convertvector(state.v, uchar16);
     int16 px_lo = __builtin_convertvector(fx_lo.v, int16), px_hi = __builtin_convertvector(fx_hi.v, int16);
     int16 py_lo = __builtin_convertvector(fy_lo.v, int16), py_hi = __builtin_convertvector(fy_hi.v, int16);
-    int16 columns = px_lo | (px_hi << TB_COLUMN_BITS) |
-                    ((flag.v & TB_TRANSLUCENT) != 0 ? (int16)(TB_ROWS_TRANSLUCENT) : (int16)(0));
-    LaneQuads rows[5], tiles;                  /* TriSetup (TriRows last); a tile box */
-    quad_lanes(as_int16(e0.a), as_int16(e0.b), as_int16(e0.c), as_int16(e0.e), &rows[0]);
-    quad_lanes(as_int16(e1.a), as_int16(e1.b), as_int16(e1.c), as_int16(e1.e), &rows[1]);
-    quad_lanes(as_int16(e2.a), as_int16(e2.b), as_int16(e2.c), as_int16(e2.e), &rows[2]);
-    quad_lanes(as_int16(den.a), as_int16(den.b), as_int16(den.c), as_int16(den.e), &rows[3]);
-    quad_lanes(as_int16(num), columns, as_int16(fy_lo.v), as_int16(fy_hi.v), &rows[4]);
-    quad_lanes(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H, &tiles);
-    IntLanes pixel = {py_lo * view->width + px_lo}, width = {px_hi - px_lo + 1};
     int W = view->width;
+    IntLanes pixel = {py_lo * W + px_lo}, width = {px_hi - px_lo + 1};
     uint valid = (1u << mini(LANES, count - first)) - 1u;       /* (count - first >= 1) */
     for (uint keyed = lane_mask(state.v == TB_ONE_PIXEL) & valid; keyed != 0; keyed &= keyed - 1) {
         int j = __builtin_ctz(keyed);
@@ -349,15 +377,27 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
                 atom_max(&tbuffer[at + dx], ((ulong)(uint)keys[q + dx].s[j] << 32) | (ulong)(uint)tri.s[j]);
             }
     }
-    /* only binned triangles are read again */
-    for (uint kept = lane_mask(state.v == TB_BINNED) & valid; kept != 0; kept &= kept - 1) {
+    /* only binned triangles are read again (none in most blocks at a million triangles) */
+    uint binned_lanes = lane_mask(state.v == TB_BINNED) & valid;
+    if (binned_lanes == 0)
+        return false;
+    int16 columns = px_lo | (px_hi << TB_COLUMN_BITS) |
+                    ((flag.v & TB_TRANSLUCENT) != 0 ? (int16)(TB_ROWS_TRANSLUCENT) : (int16)(0));
+    LaneQuads rows[5], tiles;                  /* TriSetup (TriRows last); a tile box */
+    quad_lanes(as_int16(e0.a), as_int16(e0.b), as_int16(e0.c), as_int16(e0.e), &rows[0]);
+    quad_lanes(as_int16(e1.a), as_int16(e1.b), as_int16(e1.c), as_int16(e1.e), &rows[1]);
+    quad_lanes(as_int16(e2.a), as_int16(e2.b), as_int16(e2.c), as_int16(e2.e), &rows[2]);
+    quad_lanes(as_int16(den.a), as_int16(den.b), as_int16(den.c), as_int16(den.e), &rows[3]);
+    quad_lanes(as_int16(num), columns, as_int16(fy_lo.v), as_int16(fy_hi.v), &rows[4]);
+    quad_lanes(px_lo / TILE_W, py_lo / TILE_H, px_hi / TILE_W, py_hi / TILE_H, &tiles);
+    for (uint kept = binned_lanes; kept != 0; kept &= kept - 1) {
         int j = __builtin_ctz(kept);
         tile_box[base + first + j] = tiles.lane[j];
         __global int4* out = (__global int4*)(setup + tri.s[j]);
         for (int m = 0; m < 5; ++m)
             out[m] = rows[m].lane[j];
     }
-    return lane_mask(state.v == TB_BINNED) != 0;
+    return true;
 }
 
 /* Triangles tri.s[0 .. valid - 1] (faces `face`) of the cluster whose vertices are `cv`
