@@ -89,10 +89,14 @@ inline uint box_blocks(__global const TriSetup* ts, int4 blocks, int width, int 
 {
     IntLanes at;
     uint valid = 0;
+    /* block j0 + j's column and row, stepped (no division per lane) */
+    int row = j0 / width, column = j0 - row * width;
     for (int j = 0; j < LANES; ++j) {
-        int b = mini(j0 + j, count - 1);
         valid |= (uint)(j0 + j < count) << j;
-        at.s[j] = (blocks.y + b / width) * blocks_x + blocks.x + b % width;
+        at.s[j] = j0 + j < count ? (blocks.y + row) * blocks_x + blocks.x + column
+                                 : blocks.y * blocks_x + blocks.x;
+        if (++column == width)
+            column = 0, ++row;
     }
     return lanes_may_cover(ts, block_table, at, valid);
 }
@@ -101,13 +105,14 @@ inline uint box_blocks(__global const TriSetup* ts, int4 blocks, int width, int 
 inline ulong tile_mask(__global const TriSetup* ts, int4 box, __global const float8* tile_table,
                        int tiles_x)
 {
-    int nx = box.z - box.x + 1, ny = box.w - box.y + 1;
     ulong mask = 0;
-    for (int j = 0; j < nx * ny; ++j) {
-        float8 t = tile_table[(box.y + j / nx) * tiles_x + box.x + j % nx];
-        if (tile_may_cover(ts, t.s0123, t.s45))
-            mask |= (ulong)1 << j;
-    }
+    int j = 0;
+    for (int ty = box.y; ty <= box.w; ++ty)
+        for (int tx = box.x; tx <= box.z; ++tx, ++j) {
+            float8 t = tile_table[ty * tiles_x + tx];
+            if (tile_may_cover(ts, t.s0123, t.s45))
+                mask |= (ulong)1 << j;
+        }
     return mask;
 }
 
@@ -200,9 +205,12 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
         ulong mask = counting ? tile_mask(ts, box, tile_table, tiles_x) : tile_masks[k];
         if (counting)
             tile_masks[k] = mask;
-        for (int j = 0; mask != 0; ++j, mask >>= 1)
-            if (mask & 1)
-                add_entry(run, (box.y + j / nx) * tiles_x + box.x + j % nx, i, lists);
+        /* its rows' bits in turn (nx of them a row) */
+        ulong row_bits = nx >= 64 ? ~(ulong)0 : ((ulong)1 << nx) - 1;
+        for (int row = box.y * tiles_x + box.x; mask != 0; mask = nx >= 64 ? 0 : mask >> nx,
+             row += tiles_x)
+            for (ulong left = mask & row_bits; left != 0; left &= left - 1)
+                add_entry(run, row + (int)__builtin_ctzl(left), i, lists);
         return;
     }
     int blocks_x = (tiles_x + TILE_BLOCK - 1) / TILE_BLOCK;
@@ -215,9 +223,12 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
                       : box_blocks(ts, blocks, width, count, j0, block_table, blocks_x);
         if (kept && counting)                   /* (then j0 < 64) */
             mask |= (ulong)covers << j0;
+        int row0 = j0 / width, column0 = j0 - row0 * width;      /* block j0's */
         for (; covers != 0; covers &= covers - 1) {
-            int j = j0 + __builtin_ctz(covers);
-            int bx = blocks.x + j % width, by = blocks.y + j / width;
+            int column = column0 + __builtin_ctz(covers), row = row0;
+            for (; column >= width; column -= width)
+                ++row;
+            int bx = blocks.x + column, by = blocks.y + row;
             /* its tiles in the box, row by row (the order of a tile-by-tile walk) */
             uint t = block_tiles(ts, bx, by, box, tile_table, tiles_x);
             for (; t != 0; t &= t - 1) {
