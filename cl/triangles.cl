@@ -31,7 +31,7 @@
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
 #define MISS_EPS 0.002f      /* pixels of margin of select_lanes' single-sample miss test */
-#define FEW_SAMPLES 16       /* the most pixel samples of a box whose keys the setup stores */
+#define FEW_SAMPLES 32       /* the most pixel samples of a box whose keys the setup stores */
 #ifndef TB_CELL_TEST
 #define TB_CELL_TEST 1       /* 0: no cell_test (the tests compare the candidates) */
 #endif
@@ -341,7 +341,7 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
                 keys[q].v.hi = key;
             else
                 keys[q].v.lo = key;
-            bits |= few_h & ((float)q < samples_h) & (s_q > 0.0f) ? (int8)(1 << q) : (int8)(0);
+            bits |= few_h & ((float)q < samples_h) & (s_q > 0.0f) ? (int8)((int)(1u << q)) : (int8)(0);
         }
         if (h)
             s.v.hi = s_h, hits.v.hi = bits;
@@ -370,8 +370,8 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     /* a few-pixel box's covered samples, row by row (w of them a row) */
     for (uint keyed = lane_mask(state.v == TB_FEW_PIXELS) & valid; keyed != 0; keyed &= keyed - 1) {
         int j = __builtin_ctz(keyed), w = width.s[j], q = 0, at = pixel.s[j];
-        uint row_bits = (1u << w) - 1u;
-        for (uint left = (uint)hits.s[j]; left != 0; left >>= w, q += w, at += W)
+        uint row_bits = w >= 32 ? ~0u : (1u << w) - 1u;
+        for (uint left = (uint)hits.s[j]; left != 0; left = w >= 32 ? 0u : left >> w, q += w, at += W)
             for (uint row = left & row_bits; row != 0; row &= row - 1) {
                 int dx = __builtin_ctz(row);
                 atom_max(&tbuffer[at + dx], ((ulong)(uint)keys[q + dx].s[j] << 32) | (ulong)(uint)tri.s[j]);
