@@ -13,9 +13,9 @@
  *  - the three edge functions and the hit-distance denominator as `a x + b y + c + e r`
  *    in the pixel (x, y) (docs/ARCHITECTURE.md, One frame); back faces of closed surfaces
  *    are dropped here;
- *  - for a triangle with one to four pixel centres in its box (2 x 2 at most: most
- *    candidates from ~100K triangles on), their Time-Buffer keys, stored here (atom_max):
- *    it skips binning and raster.
+ *  - for a triangle with one to FEW_SAMPLES pixel centres in its box (nearly every
+ *    candidate at a million triangles and 1080p, most of the teapot's at 512x512), their
+ *    Time-Buffer keys, stored here (atom_max): it skips binning and raster.
  * Every step takes LANES = 16 vertices or triangles at a time, one per lane of float16 (PoCL does not
  * vectorise this kernel across work-items by itself: docs/ARCHITECTURE.md, PoCL notes).
  * Every triangle runs every test, without early exits; the stores, lane by lane, come last.

@@ -566,7 +566,7 @@ def read_candidates(renderer, triangles):
 def test_tiny_triangles_far_from_the_imaging_event_leave_no_holes(renderer, tmp_path, size, state):
     """A finely tessellated sphere at 0.9c, 25 units from x'_from, a quarter pixel per
     triangle at 96 x 96 (most take the one-pixel path) and about two pixels at 256 x 256
-    (most take the few-pixel path, boxes of 2 x 2 samples at most): every pixel covered in
+    (most take the few-pixel path, boxes of a few samples): every pixel covered in
     the exact image is covered in the T-Buffer (the fast paths and the tight boxes are
     conservative) and sees the same triangle."""
     from oracle import brute_force_rows
