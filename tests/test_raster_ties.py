@@ -81,8 +81,8 @@ def candidate_states(r, triangles: int) -> dict:
 DUPLICATES = [
     (2, 2, "one chunk"),                 # 8 triangles a copy: a tile's list is one chunk
     (40, 1, "many chunks"),              # 80 entries in every tile: copies in 2 chunks
-    (3, 16, "many chunks"),              # ~30-50 a copy per tile (boxes of over 16
-                                         # samples, binned): triples split and not
+    (6, 12, "many chunks"),              # ~15-30 a copy per tile (boxes of over 32
+                                         # samples, binned): copies split and not
     (2, 200, "one pixel"),               # sub-pixel triangles: the triangle stage's keys
     (2, 64, "few pixels"),               # ~1.5 px triangles: its keys of 2 to 16 samples
     (2, 24, "few pixels"),               # ~6 px triangles, boxes of up to 4 x 4 samples
