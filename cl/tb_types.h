@@ -101,7 +101,7 @@ typedef struct {
 #define TB_DROPPED 0         /* covers no pixel centre, faces away, or its frame is left out */
 #define TB_BINNED 1          /* setup[i] and tile_box[k] (tiles x_lo, y_lo, x_hi, y_hi) */
 #define TB_ONE_PIXEL 2       /* its key stored in the Time-Buffer by the triangle stage */
-#define TB_FEW_PIXELS 3      /* a box of 2 to 32 pixel samples (FEW_SAMPLES, cl/triangles.cl),
+#define TB_FEW_PIXELS 3      /* a box of 2 to 16 pixel samples (FEW_SAMPLES, cl/triangles.cl),
                               * some covered: their keys likewise */
 /* cluster_candidates[c]: the number of cluster c's candidates, plus TB_CLUSTER_BINNED where
  * some are binned (binning reads only those clusters). */

@@ -31,7 +31,13 @@
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
 #define MISS_EPS 0.002f      /* pixels of margin of select_lanes' single-sample miss test */
-#define FEW_SAMPLES 32       /* the most pixel samples of a box whose keys the setup stores */
+#ifndef FEW_SAMPLES
+#define FEW_SAMPLES 16       /* the most pixel samples of a box whose keys the setup stores (1:
+                              * one-sample boxes only; the tests compare the images) */
+#endif
+#if FEW_SAMPLES > 32
+#error "FEW_SAMPLES: a box's covered samples are the bits of an int"
+#endif
 #ifndef TB_CELL_TEST
 #define TB_CELL_TEST 1       /* 0: no cell_test (the tests compare the candidates) */
 #endif

@@ -640,6 +640,36 @@ def test_the_cell_test_drops_only_triangles_that_select_drops(renderer, tmp_path
     np.testing.assert_array_equal(img.prim_id, plain.prim_id)
 
 
+@pytest.mark.parametrize("size", [256, 512])
+def test_few_pixel_keys_are_raster_keys(renderer, tmp_path, monkeypatch, size):
+    """cl/triangles.cl stores the keys of boxes of 2 to FEW_SAMPLES pixel samples itself;
+    a build with one-sample boxes only (FEW_SAMPLES=1) bins and rasterizes those triangles
+    instead (cl/raster.cl): every channel is the same bit for bit, on a sphere at 0.9c of
+    triangles of ~2 px (boxes of 2 x 2 samples) and ~8 px (up to 4 x 4)."""
+    from tbuffer.pipeline.constants import TB_BINNED
+    from tbuffer.pipeline.opencl import ProgramCache
+    scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (size, size), tmp_path)
+    img = renderer.render(scene)
+    _, states = read_candidates(renderer, img.info["triangles"])
+    kernel = ProgramCache.kernel
+
+    def one_sample_boxes(self, file, name, flags=(), **defines):
+        if "triangles.cl" in file:
+            defines = dict(defines, FEW_SAMPLES=1)
+        return kernel(self, file, name, flags, **defines)
+    monkeypatch.setattr(ProgramCache, "kernel", one_sample_boxes)
+    r = tbuffer.Renderer(context=renderer.context)
+    assert any("FEW_SAMPLES=1" in k for k in r.programs.build_seconds)
+    binned = r.render(scene)
+    _, states_binned = read_candidates(r, img.info["triangles"])
+    assert (states == TB_FEW_PIXELS).mean() > 0.5               # the paths under test
+    assert (states_binned == TB_BINNED).mean() > 0.5
+    assert img.covered.mean() > 0.3
+    for channel in ("prim_id", "obj_id", "t", "z", "rgb"):
+        a, b = np.asarray(getattr(img, channel)), np.asarray(getattr(binned, channel))
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), channel
+
+
 def test_cluster_vertices_index_each_clusters_own_copy_of_its_vertices(tmp_path):
     """cluster_vertices (tbuffer/pipeline/clusters.py): the triangle stage's per-cluster
     vertex lists give back every triangle's vertices and frame, a cluster's indices fit its
