@@ -1,7 +1,7 @@
 """Shared fixtures and helpers: one OpenCL renderer and one reference ray tracer per test
-session (kernels are built once), each built-in shape's mesh built once a test process,
-the one place that keeps failure images (tests/_failures/), and the headless browser of
-the page tests (one a test process)."""
+session (kernels are built once), each built-in shape's mesh and each scene's geometry
+built once a test process, the one place that keeps failure images (tests/_failures/), and
+the headless browser of the page tests (one a test process)."""
 from __future__ import annotations
 
 import os
@@ -150,6 +150,58 @@ def built_in_meshes_built_once():
     shapes.build_mesh = build
 
 
+GEOMETRY_MEMO_BYTES = 256 * 2**20      # the scenes' geometries a test process keeps
+
+
+@pytest.fixture(scope="session", autouse=True)
+def scene_geometry_built_once():
+    """A scene's geometry (geometry.build_geometry: its triangles renumbered, normals, the
+    per-row arrays) built once a test process for the renderers' SceneCache (prepared.py):
+    a memo under prepared.geometry_key, the last GEOMETRY_MEMO_BYTES of them. Each caller
+    gets a shallow copy of its own (one SceneGeometry object a cache, as a fresh build
+    gives: a cache's builds count and _LIVE_GEOMETRY's weak references behave as they
+    would), whose arrays the renderers only read, as they do when two caches share one
+    (_LIVE_GEOMETRY). Not kept: scenes with mesh files or textures (a test may rewrite a
+    file under the same name and time stamp), and errors (raised every time). The same
+    built-in scenes are prepared again by fresh renderers and the tracer in many tests;
+    build_geometry stays tested by the first build of each key and by the tests that call
+    it directly."""
+    import copy
+    from collections import OrderedDict
+
+    from tbuffer import prepared
+    build = prepared.build_geometry
+    kept: OrderedDict = OrderedDict()
+    kept_bytes = [0]
+
+    def size(geometry) -> int:
+        return sum(v.nbytes for v in vars(geometry).values() if isinstance(v, np.ndarray))
+
+    def own_copy(geometry):
+        mine = copy.copy(geometry)
+        mine.textures = list(geometry.textures)
+        return mine
+
+    def memoised(scene):
+        if any(o.shape == "mesh" or o.texture is not None for o in scene.objects):
+            return build(scene)
+        key = prepared.geometry_key(scene)
+        if key in kept:
+            kept.move_to_end(key)
+            return own_copy(kept[key])
+        geometry = build(scene)
+        if size(geometry) <= GEOMETRY_MEMO_BYTES // 8:
+            kept[key] = geometry
+            kept_bytes[0] += size(geometry)
+            while kept_bytes[0] > GEOMETRY_MEMO_BYTES:
+                kept_bytes[0] -= size(kept.popitem(last=False)[1])
+        return own_copy(geometry)
+
+    prepared.build_geometry = memoised
+    yield
+    prepared.build_geometry = build
+
+
 def failure_dir(name: str) -> Path:
     """tests/_failures/<name>/ (created), for a test that keeps more than images."""
     folder = FAILURES / re.sub(r"[^\w.-]+", "_", name)
@@ -202,6 +254,25 @@ def pytest_collection_modifyitems(items):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
     items.sort(key=lambda item: (item.get_closest_marker("slow") is None,       # (stable)
                                  item.get_closest_marker("xdist_group") is None))
+
+
+def pytest_collection_finish(session):
+    """What the imports and the collection made (modules, the tests' items) stays to the
+    end: moved out of the garbage collector's reach, so that its full collections during
+    the run do not walk it again each time (~0.2-0.4 CPU-seconds a test process)."""
+    import gc
+    gc.freeze()
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """Every object left at the end is moved out of the garbage collector's reach: the
+    interpreter's shutdown would otherwise collect them all (a test process's modules,
+    renderers, tracers and memos: ~1.3 CPU-seconds a process, each pytest-xdist worker's
+    and the run's own, which waits for its workers). Nothing is saved by a collection at
+    exit (the reports are written by then; atexit handlers still run)."""
+    import gc
+    gc.freeze()
 
 
 @pytest.hookimpl(hookwrapper=True)
