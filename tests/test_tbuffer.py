@@ -613,25 +613,33 @@ def test_only_triangles_whose_box_holds_a_pixel_centre_are_set_up(renderer, tmp_
     assert spans.all()
 
 
+def renderer_with_triangle_defines(renderer, monkeypatch, **overrides):
+    """A fresh Renderer (on `renderer`'s context) whose cl/triangles.cl is built with the
+    `overrides` defines (the other kernels as usual)."""
+    from tbuffer.pipeline.opencl import ProgramCache
+    kernel = ProgramCache.kernel
+
+    def with_overrides(self, file, name, flags=(), **defines):
+        if "triangles.cl" in file:
+            defines = dict(defines, **overrides)
+        return kernel(self, file, name, flags, **defines)
+    monkeypatch.setattr(ProgramCache, "kernel", with_overrides)
+    r = tbuffer.Renderer(context=renderer.context)
+    for key, value in overrides.items():
+        assert any(f"{key}={value}" in k for k in r.programs.build_seconds)
+    return r
+
+
 @pytest.mark.parametrize("size", [96, 200])
 def test_the_cell_test_drops_only_triangles_that_select_drops(renderer, tmp_path, monkeypatch,
                                                                size):
     """cl/triangles.cl cell_test, which rejects the triangles whose vertex images lie inside
     one pixel column or row before select_lanes: the candidates (triangles and states) are
     those of a build without it (TB_CELL_TEST=0), on a sphere of sub-pixel triangles."""
-    from tbuffer.pipeline.opencl import ProgramCache
     scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (size, size), tmp_path)
     img = renderer.render(scene)
     with_test = read_candidates(renderer, img.info["triangles"])
-    kernel = ProgramCache.kernel
-
-    def without_cell_test(self, file, name, flags=(), **defines):
-        if "triangles.cl" in file:
-            defines = dict(defines, TB_CELL_TEST=0)
-        return kernel(self, file, name, flags, **defines)
-    monkeypatch.setattr(ProgramCache, "kernel", without_cell_test)
-    r = tbuffer.Renderer(context=renderer.context)
-    assert any("TB_CELL_TEST=0" in k for k in r.programs.build_seconds)
+    r = renderer_with_triangle_defines(renderer, monkeypatch, TB_CELL_TEST=0)
     plain = r.render(scene)
     without = read_candidates(r, img.info["triangles"])
     assert len(with_test[0]) > 500
@@ -647,19 +655,10 @@ def test_few_pixel_keys_are_raster_keys(renderer, tmp_path, monkeypatch, size):
     instead (cl/raster.cl): every channel is the same bit for bit, on a sphere at 0.9c of
     triangles of ~2 px (boxes of 2 x 2 samples) and ~8 px (up to 4 x 4)."""
     from tbuffer.pipeline.constants import TB_BINNED
-    from tbuffer.pipeline.opencl import ProgramCache
     scene = scene_from_toml(TINY_TRIANGLES_SPHERE % (size, size), tmp_path)
     img = renderer.render(scene)
     _, states = read_candidates(renderer, img.info["triangles"])
-    kernel = ProgramCache.kernel
-
-    def one_sample_boxes(self, file, name, flags=(), **defines):
-        if "triangles.cl" in file:
-            defines = dict(defines, FEW_SAMPLES=1)
-        return kernel(self, file, name, flags, **defines)
-    monkeypatch.setattr(ProgramCache, "kernel", one_sample_boxes)
-    r = tbuffer.Renderer(context=renderer.context)
-    assert any("FEW_SAMPLES=1" in k for k in r.programs.build_seconds)
+    r = renderer_with_triangle_defines(renderer, monkeypatch, FEW_SAMPLES=1)
     binned = r.render(scene)
     _, states_binned = read_candidates(r, img.info["triangles"])
     assert (states == TB_FEW_PIXELS).mean() > 0.5               # the paths under test
