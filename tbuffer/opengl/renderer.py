@@ -15,6 +15,7 @@ maps it onto the paper's section 4.2.
 """
 from __future__ import annotations
 
+import re
 import sys
 import time
 
@@ -29,7 +30,7 @@ from ..pipeline.frame_setup import frames_template, pack_frames
 from ..pipeline.renderer import RANGE_REMEDY
 from ..prepared import PreparedLights, PreparedScene, SceneCache
 from ..scene import Scene
-from .shaders import DESKTOP_HEADER, SETUP_VARYINGS, VERSION_HEADER, program_source
+from .shaders import DESKTOP_HEADER, SETUP_VARYINGS, VERSION_HEADER, glsl_file, program_source
 
 TEX_WIDTH = 4096          # texels per row of the row textures (WebGL2 guarantees 2048+)
 TILE_GRID = 8             # tiles a side of a wide box's grid (tile_grid)
@@ -901,7 +902,15 @@ class GLRenderer:
 BACKGROUND_CHANNELS = np.array([0xFFFFFFFF, 0xFFFFFFFF, 0xFF800000, 0x7F800000], np.uint32)
 
 
-S_LO, S_HI = 0x20800000, 0x5E800000     # visibility.frag's bounds of s's bits: 2^-62, 2^62
+def _depth_bounds() -> tuple[int, int]:
+    """visibility.frag's bounds of s's bits (2^-62, 2^62), read from the shader: the one
+    place they are written."""
+    frag = glsl_file("visibility.frag")
+    return tuple(int(re.search(rf"#define {name} (0x[0-9A-Fa-f]+)u", frag).group(1), 16)
+                 for name in ("S_LO", "S_HI"))
+
+
+S_LO, S_HI = _depth_bounds()
 
 
 def depth_order(bits: np.ndarray) -> np.ndarray:
