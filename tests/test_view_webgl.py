@@ -312,12 +312,12 @@ def test_settings_changed_in_the_page_agree_with_frame(webgl_browser, teapot):
 
 
 SETUP_JS = """
-const [payload, N] = arguments;
+const [payload, N, BOX0, BOX1] = arguments;   // a setup row's floats, its box's
 const e = new TBufferGL(document.createElement('canvas'));
 e.load(payload);
 const gl = e.gl, n = e.triangles, u = payload.uniforms;
 e.setupPass(n, u, e.textures);
-const shader = new Float32Array(n * 29);
+const shader = new Float32Array(n * N);
 gl.bindBuffer(gl.ARRAY_BUFFER, e.rows);
 gl.getBufferSubData(gl.ARRAY_BUFFER, 0, shader);
 const rows = new Float32Array(n * ROW_FLOATS);
@@ -326,9 +326,9 @@ const {kept, overflow} = tbufferSetupRows(tbufferMesh(e.records, n), e.frameRows
 // of the 2 MB a teapot's rows take to send back)
 const index = [];
 for (let i = 0; i < n; i++)
-  if (shader.subarray(29 * i + 16, 29 * i + 20).some((v) => v !== 0)) index.push(i);
-const keptRows = new Float32Array(index.length * 29);
-index.forEach((i, k) => keptRows.set(shader.subarray(29 * i, 29 * i + 29), 29 * k));
+  if (shader.subarray(N * i + BOX0, N * i + BOX1).some((v) => v !== 0)) index.push(i);
+const keptRows = new Float32Array(index.length * N);
+index.forEach((i, k) => keptRows.set(shader.subarray(N * i, N * i + N), N * k));
 return {shader: tbufferBase64(keptRows), index: tbufferBase64(new Int32Array(index)),
         script: tbufferBase64(rows.subarray(0, kept * ROW_FLOATS)),
         kept, overflow, rowFloats: ROW_FLOATS};
@@ -368,13 +368,15 @@ def test_the_scripts_setup_is_the_shaders(webgl_browser, case):
         payload["textures"]["records"] = _rows(random_records(n, payload["textures"]["frames"]["height"], 7))
         payload["triangles"] = n
         payload["uniforms"]["u_triangles"] = ["i", [n]]
-    out = engine_script(webgl_browser, SETUP_JS, payload)
-    want = np.frombuffer(base64.b64decode(out["shader"]), np.float32).reshape(-1, 29)
+    from tbuffer.opengl.renderer import GLRenderer
+    floats, box = GLRenderer.SETUP_BYTES // 4, GLRenderer.SETUP_BOX
+    out = engine_script(webgl_browser, SETUP_JS, payload, floats, box.start, box.stop)
+    want = np.frombuffer(base64.b64decode(out["shader"]), np.float32).reshape(-1, floats)
     kept = np.frombuffer(base64.b64decode(out["index"]), np.int32)   # (a box: kept)
     script = np.frombuffer(base64.b64decode(out["script"]), np.float32).reshape(
         -1, out["rowFloats"])
     n = payload["triangles"]
-    assert (want[:, 16:20] != 0).any(axis=1).all() and np.all(np.diff(kept) > 0)
+    assert (want[:, box] != 0).any(axis=1).all() and np.all(np.diff(kept) > 0)
     assert out["kept"] == len(kept) > 0
     if case == "random":
         assert 0.1 * n < len(kept) < 0.9 * n            # some of each
