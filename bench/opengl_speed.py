@@ -6,13 +6,19 @@ workers are threads of this process), the OpenGL back end's stages, and the load
 before and after (on a shared machine only ratios measured in one run mean anything).
 
     python bench/opengl_speed.py [--scene teapot] [--beta 0.9,0,0] [--size 512] [--frames 21]
+                                 [--parts]
 
 The image pair of the last frame is checked for agreement (same triangle id on covered
-pixels) so that a fast but wrong back end cannot pass.
+pixels) so that a fast but wrong back end cannot pass. --parts then renders as many OpenGL
+frames again, alone, with glFinish around each part of the frame (the setup pass and the
+index list, the draw, the singles' merge, the resolve, the read-backs: GLRenderer's own
+methods, timed from outside), and reports each part's CPU and wall medians: where
+llvmpipe's time goes (the finishes cost a little, so the parts' sum exceeds a frame above).
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import statistics
@@ -27,6 +33,8 @@ def main(argv=None):
     ap.add_argument("--beta", default="0.9,0,0")
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--frames", type=int, default=21)
+    ap.add_argument("--parts", action="store_true",
+                    help="then time the OpenGL frame's parts (glFinish around each)")
     ap.add_argument("--json", help="also write the numbers here")
     args = ap.parse_args(argv)
     beta = tuple(float(v) for v in args.beta.split(","))
@@ -71,10 +79,68 @@ def main(argv=None):
                                                     out["opengl_stages_ms"].items()))
     print(f"load average {out['load_average'][0]:.1f} -> {load_after[0]:.1f} (other jobs "
           f"share the cores: compare ratios measured in one run)")
+    if args.parts:
+        out["opengl_parts_ms"] = parts = frame_parts(gl, scene, args.frames)
+        print(f"OpenGL frame parts (median ms, CPU / wall, glFinish around each; "
+              f"{gl.last_points} points drawn, compacted path: {gl.compacted}): " +
+              ", ".join(f"{k} {v['cpu']:.2f} / {v['wall']:.2f}" for k, v in parts.items()))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
     return out
+
+
+# GLRenderer's methods that make up a frame's parts; the draw is what _visibility spends
+# beyond the setup pass and the merge it calls
+PART_METHODS = {"_compacted_points": "setup pass + index list", "_merge_singles": "merge",
+                "_resolve": "resolve", "_read_back": "read-backs", "_visibility": None}
+
+
+def frame_parts(gl, scene, frames: int) -> dict:
+    """Median CPU (process, every thread) and wall ms of each part of gl's frame over
+    `frames` renders, each part between two glFinish calls (instance wrappers of
+    PART_METHODS, removed afterwards)."""
+    spent: dict[str, list] = {}
+
+    def timed(name, method):
+        @functools.wraps(method)
+        def run(*a, **k):
+            gl.ctx.finish()
+            t0, c0 = time.perf_counter(), time.process_time()
+            result = method(*a, **k)
+            gl.ctx.finish()
+            spent[name][-1][0] += time.perf_counter() - t0
+            spent[name][-1][1] += time.process_time() - c0
+            return result
+        return run
+
+    for name in PART_METHODS:
+        setattr(gl, name, timed(name, getattr(gl, name)))
+    try:
+        frame = []
+        for _ in range(frames):
+            for name in PART_METHODS:
+                spent.setdefault(name, []).append([0.0, 0.0])
+            t0, c0 = time.perf_counter(), time.process_time()
+            gl.render(scene)
+            frame.append((time.perf_counter() - t0, time.process_time() - c0))
+    finally:
+        for name in PART_METHODS:
+            delattr(gl, name)
+    per_frame = {label or "draw": [] for label in PART_METHODS.values()}
+    per_frame["rest (host)"] = []
+    for i, (wall, cpu) in enumerate(frame):
+        got = {name: spent[name][i] for name in PART_METHODS}
+        draw = [got["_visibility"][k] - got["_compacted_points"][k] - got["_merge_singles"][k]
+                for k in (0, 1)]
+        for name, label in PART_METHODS.items():
+            per_frame[label or "draw"].append(draw if label is None else got[name])
+        counted = [got["_visibility"][k] + got["_resolve"][k] + got["_read_back"][k]
+                   for k in (0, 1)]
+        per_frame["rest (host)"].append([wall - counted[0], cpu - counted[1]])
+    return {label: {"wall": statistics.median(v[0] for v in values) * 1e3,
+                    "cpu": statistics.median(v[1] for v in values) * 1e3}
+            for label, values in per_frame.items()}
 
 
 if __name__ == "__main__":

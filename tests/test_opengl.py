@@ -952,3 +952,70 @@ def test_a_prepared_scene_renders_at_any_imaging_time(gl):
         np.testing.assert_array_equal(frame.t, gl.render(at).t)
     with pytest.raises(TypeError, match="imaging_time is for a prepared scene"):
         gl.render(scene, 1.0)
+
+
+@pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("spheres", None),
+                                        ("doppler_lamps", None)])
+def test_merged_hits_give_the_drawn_image(gl, name, beta):
+    """setup.comp's merged hits (GLRenderer.merge_hits): a triangle whose trimmed box has
+    at most that many pixel centres that pass the exact test is not drawn, its hits are
+    merged into the keys on the host as the depth test would keep them (merge_singles).
+    With 1, the default and 36 (every trimmed triangle) the image is that of drawing every
+    triangle, bit for bit; each merged triangle is one point less, and with more than one
+    hit allowed some triangles merge several."""
+    from tbuffer.opengl.renderer import MERGE_HITS
+    scene = builtin(name, width=160, height=120, beta=beta)
+    drawn = tbuffer.GLRenderer(context=gl.ctx)
+    drawn.merge_singles = False
+    ref = drawn.render(scene)
+    points = []
+    for hits in (1, MERGE_HITS, 36):
+        merging = tbuffer.GLRenderer(context=gl.ctx)
+        merging.merge_hits = hits
+        assert_same_bits(merging.render(scene), ref)
+        merged, tri = merging._singles[0], merging._singles[1]
+        assert merging.last_points + len(merged) == drawn.last_points
+        assert set(tri.tolist()) == set(merged.tolist()) and len(set(merged.tolist())) == len(merged)
+        assert len(tri) == len(merged) if hits == 1 else len(tri) >= len(merged)
+        if name == "teapot" and hits > 1:   # (the others' small triangles: single hits here)
+            assert len(tri) > len(merged)
+        points.append(merging.last_points)
+    assert points[0] >= points[1] >= points[2] and (name != "teapot" or points[0] > points[1])
+
+
+def test_merged_hits_of_coplanar_duplicates_keep_the_larger_index(gl, renderer, tmp_path):
+    """Four copies of one finely divided plane, its triangles so small in the image that
+    every one's hits are merged (merge_hits 36): equal keys at a pixel from several merged
+    triangles, and from merged and drawn ones (merge_hits 4), resolve to the last copy's
+    triangle, as the OpenCL key's tie-break and the draw's."""
+    path = tmp_path / "duplicates.toml"
+    path.write_text(DUPLICATES.replace("divisions = 3", "divisions = 12"))
+    scene = tbuffer.load_scene(path)
+    ref = renderer.render(scene)
+    drawn = tbuffer.GLRenderer(context=gl.ctx)
+    drawn.merge_singles = False
+    want = drawn.render(scene)
+    for hits, every in ((36, True), (4, False)):
+        merging = tbuffer.GLRenderer(context=gl.ctx)
+        merging.merge_hits = hits
+        img = merging.render(scene)
+        assert img.covered.sum() > 100 and np.all(img.obj_id[img.covered] == 3)
+        np.testing.assert_array_equal(img.prim_id, ref.prim_id)
+        assert_same_bits(img, want)
+        assert (merging.last_points == 0) == every and len(merging._singles[0]) > 0
+
+
+@pytest.mark.slow
+def test_opengl_speed_script_times_the_frames_parts(capsys, gl):
+    """bench/opengl_speed.py --parts: each part of the OpenGL frame with glFinish around it,
+    every part there, and the renderer's methods unwrapped afterwards."""
+    import runpy
+    from pathlib import Path
+    bench = Path(__file__).resolve().parent.parent / "bench" / "opengl_speed.py"
+    res = runpy.run_path(str(bench))["main"](["--frames", "2", "--size", "32", "--parts"])
+    out = capsys.readouterr().out
+    parts = res["opengl_parts_ms"]
+    assert set(parts) == {"setup pass + index list", "merge", "resolve", "read-backs", "draw",
+                          "rest (host)"}
+    assert all(v["cpu"] >= 0 and v["wall"] > 0 for k, v in parts.items() if k != "rest (host)")
+    assert "OpenGL frame parts" in out and "points drawn" in out

@@ -44,6 +44,8 @@ TRIM_PIXELS = 36          # a box of at most this many pixel centres trimmed to 
 TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
 ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.glsl)
 ROW_BYTES = ROW_VEC4S * 16
+MERGE_HITS = 4            # a trimmed box where at most this many centres pass is merged
+                          # (glsl/setup.comp), not drawn (renderer.py merge_singles)
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
@@ -248,7 +250,9 @@ class GLRenderer:
         # rasterizer runs on the host's own CPU (a GPU draws a point for less than the
         # read-back and write of the keys would cost)
         self.merge_singles = llvmpipe
-        self._singles = None             # (slots, bits of s, pixels) of the last setup
+        self.merge_hits = MERGE_HITS
+        # of the last setup: the merged triangles, and per hit its triangle, bits of s, pixel
+        self._singles = None
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
                           widest > POINT_TILE if compacted is None else compacted)
         self.batch_device = self.device_name
@@ -641,11 +645,13 @@ class GLRenderer:
         ctx.disable(moderngl.DEPTH_TEST)
 
     def _merge_singles(self, fbo, basis):
-        """The singles (setup.comp: triangles whose trimmed box is one pixel centre, with the
-        hit distance there) merged into the drawn keys and depth within the drawn bounds,
-        as the draw would have left them had it drawn them too (merge_singles): a point
-        costs llvmpipe ~0.2 us, the merge a read and a write of the bounds."""
-        tri, bits, pixel = self._singles
+        """The merged hits (setup.comp: of the triangles whose trimmed box has at most
+        merge_hits pixel centres that pass the exact test, each such centre with the hit
+        distance there) merged into the drawn keys and depth within the drawn bounds, as
+        the draw would have left them had it drawn those triangles too (merge_singles): a
+        point costs llvmpipe ~0.3 us and its 4 x 4 blocks ~0.1 us each, the merge a read and
+        a write of the bounds and ~20 ns of numpy a hit."""
+        _, tri, bits, pixel = self._singles
         x0, y0, x1, y1 = self.drawn_bounds
         width = x1 - x0
         keys = np.empty((y1 - y0, width, 2), np.uint32)
@@ -665,7 +671,7 @@ class GLRenderer:
     def _point_defines(self) -> dict:
         return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
                 "TB_TILE_SPLIT": self.tile_split, "TB_TRIM_PIXELS": self.trim_pixels,
-                "TB_SINGLES": int(self.merge_singles)}
+                "TB_SINGLES": int(self.merge_singles), "TB_HITS": self.merge_hits}
 
     def _compacted_points(self, n: int, basis, sample, textures):
         """The compacted point path's rows and index list (glsl/tb_compact.glsl): the setup
@@ -686,17 +692,24 @@ class GLRenderer:
         counts.bind_to_storage_buffer(1)
         reach.bind_to_storage_buffer(2)
         if self.merge_singles:
-            singles = self._storage("singles", n * 8)
+            singles = self._storage("singles", n * 8 * self.merge_hits)
             singles.bind_to_storage_buffer(3)
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
         self._singles = None
         if self.merge_singles:
-            single = np.frombuffer(singles.read(size=n * 8), np.uint32).reshape(n, 2)
-            slots = np.flatnonzero(single[:, 0])        # (bits of an s > 0 are never 0)
-            if len(slots):
-                self._singles = (n - 1 - slots, single[slots, 0], single[slots, 1])
+            # merge_hits (bits of s, pixel) a slot, each pair one little-endian uint64, 0
+            # where no hit (bits of an s > 0 are never 0; numpy's nonzero of a bool array
+            # is several times faster than of the integers)
+            pair = np.frombuffer(singles.read(size=n * 8 * self.merge_hits), "<u8")
+            entries = np.flatnonzero(pair != 0)
+            if len(entries):
+                tri = n - 1 - entries // self.merge_hits        # (descending)
+                pair = pair[entries]
+                first = np.flatnonzero(np.diff(tri, prepend=n))   # (each triangle's first)
+                self._singles = (tri[first], tri, pair.astype(np.uint32),
+                                 (pair >> np.uint64(32)).astype(np.uint32))
         wide = np.flatnonzero(count > 1)
         whole = np.flatnonzero(count == 1)
         if len(wide):
@@ -927,9 +940,9 @@ def hit_depth(bits: np.ndarray) -> np.ndarray:
 
 
 def merge_singles(keys: np.ndarray, tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray):
-    """Merge hits of triangles `tri` (bits of s > 0; each triangle once) at `pixel` (indices
-    into keys) into the drawn keys (N, 2) uint32 (triangle + 1, bits of s; 0: none; C
-    order) in place, each pixel's key the one the draw would have kept from all its
+    """Merge hits of triangles `tri` (bits of s > 0; a triangle at most once a pixel) at
+    `pixel` (indices into keys) into the drawn keys (N, 2) uint32 (triangle + 1, bits of
+    s; 0: none; C order) in place, each pixel's key the one the draw would have kept from all its
     fragments: the larger depth_order, of equals the larger triangle (the draw runs from
     the last triangle to the first and its compare is strict), as the OpenCL key's order.
     Returns the pixels whose key changed, and their new bits of s."""

@@ -1,29 +1,32 @@
 /* The desktop's triangle setup (renderer.py _compacted_points), a compute pass: one
  * invocation per draw slot j, the setup of triangle T - 1 - j (tb_setup.glsl: the points
  * are drawn from the last triangle to the first, so ties keep the larger index), its row
- * j (tb_compact.glsl), how many points it needs (0: dropped, or a single), the window
+ * j (tb_compact.glsl), how many points it needs (0: dropped, or merged), the window
  * bounds its points can reach (the host's bound on the pixels the draw writes:
- * renderer.py drawn_bounds), and under TB_SINGLES, where its trimmed box is one pixel
- * centre, that centre and its hit distance (the host merges these singles into the keys
- * instead of drawing them: renderer.py merge_singles). */
+ * renderer.py drawn_bounds), and under TB_SINGLES, where at most TB_HITS centres of its
+ * trimmed box pass the exact test, those centres and their hit distances (the host merges
+ * these hits into the keys instead of drawing the triangle: renderer.py merge_singles). */
 layout(local_size_x = TB_GROUP_SIZE) in;
 layout(std430, binding = 0) writeonly buffer SetupRows { vec4 rows[]; };
 layout(std430, binding = 1) writeonly buffer PointCounts { uint counts[]; };
 layout(std430, binding = 2) writeonly buffer PointReach { vec4 reach[]; };
 #if TB_SINGLES
-layout(std430, binding = 3) writeonly buffer Singles { uvec2 singles[]; };  /* (bits of s,
-                                  * pixel y * width + x) of a single, (0, 0) otherwise */
+layout(std430, binding = 3) writeonly buffer Singles { uvec2 singles[]; };  /* TB_HITS a
+                  * triangle: (bits of s, pixel y * width + x) of a merged hit, (0, 0) else */
 #endif
 
 /* A box of at most TB_TRIM_PIXELS pixel centres shrunk to those its triangle covers
- * (tb_compact.glsl covered_box), all 0 where none (the triangle is dropped); s_hit as
- * covered_box's (0: not trimmed) */
-vec4 trimmed_box(TriangleSetup ts, out float s_hit)
+ * (tb_compact.glsl covered_box), all 0 where none (the triangle is dropped); hits and
+ * passed as covered_box's (passed 0: not trimmed) */
+vec4 trimmed_box(TriangleSetup ts, out uvec2 hits[TB_HITS], out int passed)
 {
     vec2 size = ts.box.zw - ts.box.xy;
-    s_hit = 0.0;
-    return ts.box.z > ts.box.x && size.x * size.y <= float(TB_TRIM_PIXELS)
-        ? covered_box(ts.box, ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num, s_hit) : ts.box;
+    if (ts.box.z > ts.box.x && size.x * size.y <= float(TB_TRIM_PIXELS))
+        return covered_box(ts.box, ts.edge0, ts.edge1, ts.edge2, ts.den, ts.num, hits, passed);
+    for (int h = 0; h < TB_HITS; ++h)
+        hits[h] = uvec2(0u);
+    passed = 0;
+    return ts.box;
 }
 
 void main()
@@ -32,8 +35,9 @@ void main()
     if (j >= uint(u_triangles))
         return;
     TriangleSetup ts = setup_triangle(u_triangles - 1 - int(j));
-    float s_hit;
-    ts.box = trimmed_box(ts, s_hit);
+    uvec2 hits[TB_HITS];
+    int passed;
+    ts.box = trimmed_box(ts, hits, passed);
     uint row = ROW_VEC4S * j;
     rows[row] = ts.edge0, rows[row + 1u] = ts.edge1, rows[row + 2u] = ts.edge2;
     rows[row + 3u] = ts.den, rows[row + 4u] = ts.box;
@@ -41,12 +45,11 @@ void main()
     ivec2 grid = point_grid(ts.box);
     counts[j] = ts.box.z > ts.box.x ? uint(grid.x * grid.y) : 0u;    /* (a dropped box is 0) */
 #if TB_SINGLES
-    /* a trimmed box of one centre: its key is known (s_hit > 0 there), no point drawn */
-    bool single = s_hit > 0.0 && ts.box.z - ts.box.x == 1.0 && ts.box.w - ts.box.y == 1.0;
-    singles[j] = single ? uvec2(floatBitsToUint(s_hit), uint(ts.box.y) * uint(u_size.x) +
-                                uint(ts.box.x))
-                        : uvec2(0u);
-    if (single)
+    /* at most TB_HITS centres pass: their keys are known, no point drawn */
+    bool merged = passed > 0 && passed <= TB_HITS;
+    for (int h = 0; h < TB_HITS; ++h)
+        singles[uint(TB_HITS) * j + uint(h)] = merged ? hits[h] : uvec2(0u);
+    if (merged)
         counts[j] = 0u;
 #endif
     /* a point is a square of side max(box sides) + 0.5 over its box (tb_compact.glsl

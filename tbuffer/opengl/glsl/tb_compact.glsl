@@ -49,16 +49,22 @@ vec2 point_start(vec4 box)
 }
 
 #ifdef TB_COMPUTE
+#ifndef TB_HITS
+#define TB_HITS 1
+#endif
 /* The box (borders as a point_tile's) shrunk to the pixel centres in it where
  * visibility.frag's exact test passes (tb_common.glsl exact_hit, r as pixel_r.comp's), all
  * 0 where none does: the draw discards outside those centres anyway, so the image is the
  * same from fewer and smaller points (llvmpipe's cost is per point and per 4 x 4 block).
- * As the page's tbufferTrimRows. s_hit: the hit distance at the last centre that passes
- * (the only one, where the box shrinks to one centre: setup.comp's singles). */
+ * As the page's tbufferTrimRows. hits: the first TB_HITS centres that pass, (bits of s,
+ * pixel y * width + x) each ((0, 0) past the last), and passed: how many pass (setup.comp's
+ * merged hits: a triangle with at most TB_HITS is not drawn). */
 vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float num,
-                 out float s_hit)
+                 out uvec2 hits[TB_HITS], out int passed)
 {
-    s_hit = 0.0;
+    for (int h = 0; h < TB_HITS; ++h)
+        hits[h] = uvec2(0u);
+    passed = 0;
     vec2 lo = box.zw, hi = box.xy - 1.0;
     /* one loop over the centres, row by row: the SIMD lanes of a group then loop as often
      * as the group's largest box has centres, not its widest times its tallest */
@@ -66,8 +72,13 @@ vec4 covered_box(vec4 box, vec4 edge0, vec4 edge1, vec4 edge2, vec4 den, float n
     int centres = int((box.z - box.x) * (box.w - box.y));
     for (int k = 0; k < centres; ++k) {
         float s;
-        if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s))
-            lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y)), s_hit = s;
+        if (exact_hit(edge0, edge1, edge2, den, num, x, y, pixel_r(x, y), s)) {
+            lo = min(lo, vec2(x, y)), hi = max(hi, vec2(x, y));
+            uvec2 hit = uvec2(floatBitsToUint(s), uint(y) * uint(u_size.x) + uint(x));
+            for (int h = 0; h < TB_HITS; ++h)       /* (constant indices: no local array) */
+                hits[h] = passed == h ? hit : hits[h];
+            passed += 1;
+        }
         bool row_done = x + 1.0 >= box.z;
         x = row_done ? box.x : x + 1.0;
         y = row_done ? y + 1.0 : y;
