@@ -657,9 +657,12 @@ class GLRenderer:
         keys = np.empty((y1 - y0, width, 2), np.uint32)
         viewport = (x0, y0, width, y1 - y0)
         fbo.read_into(keys, viewport=viewport, components=2, dtype="u4", attachment=0)
-        pixel = pixel.astype(np.int64)
-        x, y = pixel % basis.width - x0, pixel // basis.width - y0     # (inside the bounds)
-        won, won_bits = merge_singles(keys.reshape(-1, 2), tri, bits, y * width + x)
+        # the pixel y W + x (uint32) as an index into the bounds, (y - y0) width + (x - x0),
+        # by one division (every hit lies inside the bounds: no term is negative)
+        row = pixel // np.uint32(basis.width)
+        inside = (pixel - np.uint32(y0 * basis.width + x0)
+                  - (row - np.uint32(y0)) * np.uint32(basis.width - width)).astype(np.intp)
+        won, won_bits = merge_singles(keys.reshape(-1, 2), tri, bits, inside)
         if len(won):
             depth = np.empty((y1 - y0, width), np.float32)
             fbo.read_into(depth, viewport=viewport, components=1, dtype="f4", attachment=-1)
