@@ -945,8 +945,8 @@ def hit_depth(bits: np.ndarray) -> np.ndarray:
 def merge_singles(keys: np.ndarray, tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray):
     """Merge hits of triangles `tri` (bits of s > 0; a triangle at most once a pixel) at
     `pixel` (indices into keys) into the drawn keys (N, 2) uint32 (triangle + 1, bits of
-    s; 0: none; C order) in place, each pixel's key the one the draw would have kept from all its
-    fragments: the larger depth_order, of equals the larger triangle (the draw runs from
+    s; 0: none; C order) in place, each pixel's key the one the draw would have kept from
+    all its fragments: the larger depth_order, of equals the larger triangle (the draw runs from
     the last triangle to the first and its compare is strict), as the OpenCL key's order.
     Returns the pixels whose key changed, and their new bits of s."""
     one, high = np.uint64(1), np.uint64(32)
