@@ -4,6 +4,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -261,9 +262,26 @@ def check_float32_range(scene, in_play: np.ndarray, z: np.ndarray, obj_id: np.nd
             f"{float(z[seen][worst]):.3g}; {remedy} (docs/conventions.md, Numeric range)")
 
 
+class FrameRange(NamedTuple):
+    """What check_frame_range works with before it looks at a frame's pixels: the frame's
+    coordinates in play (coordinates_in_play), the placement bound of the largest and a
+    pixel's angle (pixel_angle)."""
+    in_play: np.ndarray
+    placement: float
+    pixel: float
+
+
+def frame_range(scene, extents: np.ndarray, times, linear: bool,
+                camera_extents=None) -> FrameRange:
+    """check_frame_range's FrameRange at the imaging `times`, which needs no pixel: a
+    renderer computes it while the device renders the frame (the T-Buffer)."""
+    in_play = coordinates_in_play(scene, extents, times, linear, camera_extents)
+    return FrameRange(in_play, FLOAT32_PLACEMENT * float(in_play.max()), pixel_angle(scene.camera))
+
+
 def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.ndarray,
                       obj_id: np.ndarray, linear: bool, remedy: str, screened=None,
-                      camera_extents=None) -> float:
+                      camera_extents=None, in_range: FrameRange | None = None) -> float:
     """The numeric-range checks of a rendered frame (docs/conventions.md, Numeric range):
     its covered pixels' Z finite (check_covered_finite), its emission times within float32
     (check_times_in_range) and its visible points placed within a pixel
@@ -275,11 +293,13 @@ def check_frame_range(scene, extents: np.ndarray, times, t: np.ndarray, z: np.nd
     Z or a Z below z_below (a float32); background pixels are T -inf, Z +inf and no object.
     With no flag set and z_below at or above the Z bound, every check passes: the channels
     are not read (0.4-1 ms of numpy passes at 512x512). camera_extents: coordinates_in_play's.
+    in_range: frame_range of these arguments, where the caller has it (then extents, times,
+    linear and camera_extents are not looked at).
     Returns the Z bound, below which check_float32_range looks at a pixel (its fast path),
     for the next frame's screening."""
-    in_play = coordinates_in_play(scene, extents, times, linear, camera_extents)
-    pixel = pixel_angle(scene.camera)
-    placement = FLOAT32_PLACEMENT * in_play.max()
+    if in_range is None:
+        in_range = frame_range(scene, extents, times, linear, camera_extents)
+    in_play, placement, pixel = in_range
     if screened is not None:
         flags, z_below = screened
         # check_float32_range's fast path with z_below, at most every surface pixel's Z

@@ -56,7 +56,9 @@ def object_from_camera(x_camera, t_camera, beta, c: float = 1.0, origin=None,
                        origin_time: float = 0.0):
     """Lorentz transformation S -> S' (paper eq. 1), about the frame's origin event.
 
-    x_camera (..., 3), t_camera (...) -> (x_object (..., 3), t_object (...)).
+    x_camera (..., 3), t_camera (...) -> (x_object (..., 3), t_object (...)). beta (3,), or
+    (..., 3) with origin (..., 3) and origin_time (...): one frame per row (each row's
+    numbers those of its own call).
     X' = X + [(gamma-1)/|V|^2 (X.V) - gamma t] V,  t' = gamma (t - X.V/c^2), V = beta c,
     with X = x - origin, t = t - origin_time (origin None: the frames coincide at 0, 0).
     """
@@ -64,16 +66,31 @@ def object_from_camera(x_camera, t_camera, beta, c: float = 1.0, origin=None,
     t = np.asarray(t_camera, dtype=np.float64)
     if origin is not None:
         x = x - np.asarray(origin, dtype=np.float64)
-    if origin_time:
+    if np.ndim(origin_time):
+        t = t - np.asarray(origin_time, dtype=np.float64)   # (0 leaves t's bits as they are)
+    elif origin_time:
         t = t - float(origin_time)
     beta = np.asarray(beta, dtype=np.float64)
-    g = gamma_of(beta)
-    x_dot_beta = x @ beta
-    speed2 = float(beta @ beta)
-    k = (g - 1.0) / speed2 * x_dot_beta if speed2 > 0 else np.zeros_like(x_dot_beta)
+    if beta.ndim == 1:
+        g = gamma_of(beta)
+        x_dot_beta = x @ beta
+        speed2 = float(beta @ beta)
+        k = (g - 1.0) / speed2 * x_dot_beta if speed2 > 0 else np.zeros_like(x_dot_beta)
+    else:      # a velocity per row: each row's bits those of its own call, in one pass
+        speed2 = _row_dot(beta, beta)
+        g = 1.0 / np.sqrt(1.0 - speed2)
+        x_dot_beta = _row_dot(x, beta)
+        # at rest (speed2 0, gamma 1, x_dot_beta +0) k is 0 / 1 * 0 = 0, the scalar form's 0
+        k = (g - 1.0) / np.where(speed2 > 0, speed2, 1.0) * x_dot_beta
     x_object = x + (k - g * c * t)[..., None] * beta
     t_object = g * (t - x_dot_beta / c)
     return x_object, t_object
+
+
+def _row_dot(a, b):
+    """a . b over the last axis of 3-vectors, to the bit as `@` gives one pair (numpy sums
+    three numbers from 0.0 in order, as the 3-vector dot does; tests/test_relativity.py)."""
+    return (a * b).sum(-1)
 
 
 def camera_from_object(x_object, t_object, beta, c: float = 1.0, origin=None,

@@ -17,8 +17,10 @@ from tbuffer.prepared import SceneCache, prepare
 MODEL = {f"tbuffer.{m}" for m in ("scene", "geometry", "shapes", "textures", "checks", "camera",
                                    "relativity", "spectral", "lights", "prepared")}
 # What a frame may ask the model, each depending on the imaging time (prepared.py docstring)
+# (checks.frame_range: check_frame_range's part that needs no pixel, which the T-Buffer
+# computes while the device renders)
 PER_FRAME = {"tbuffer.camera.exposure_times", "tbuffer.checks.check_camera_outside",
-             "tbuffer.checks.check_frame_range",
+             "tbuffer.checks.check_frame_range", "tbuffer.checks.frame_range",
              "tbuffer.relativity.object_from_camera", "tbuffer.spectral.doppler_rgb_direct"}
 CHANNELS = ("rgb", "t", "z", "prim_id", "obj_id")
 BACK_ENDS = ("tbuffer.pipeline", "tbuffer.opengl", "raytrace_ref")
@@ -78,7 +80,7 @@ def test_a_frame_asks_the_model_only_what_depends_on_the_time(which, name, rende
     r.render_frame(p, p.time)                          # uploads, builds the BVHs, JIT
     calls = model_calls(lambda: r.render_frame(p, p.time + 0.25))
     assert calls <= PER_FRAME, sorted(calls - PER_FRAME)
-    assert len(calls) <= 4
+    assert len(calls) <= 5
     assert "tbuffer.camera.exposure_times" in calls    # (the profiler sees the calls)
     if which == "tbuffer":
         assert "tbuffer.relativity.object_from_camera" in calls
@@ -92,7 +94,7 @@ def test_an_opengl_frame_asks_the_model_only_what_depends_on_the_time(name, rend
     gl.render_frame(p, p.time)                         # uploads, builds the programs
     calls = model_calls(lambda: gl.render_frame(p, p.time + 0.25))
     assert calls <= PER_FRAME, sorted(calls - PER_FRAME)
-    assert len(calls) <= 4
+    assert len(calls) <= 5
     assert {"tbuffer.camera.exposure_times", "tbuffer.checks.check_camera_outside",
             "tbuffer.checks.check_frame_range",
             "tbuffer.relativity.object_from_camera"} <= calls
@@ -116,7 +118,7 @@ def test_render_of_a_scene_prepares_then_renders_one_frame(which, request):
     calls = model_calls(lambda: r.render(later))
     allowed = PER_FRAME | {"tbuffer.prepared.prepare"}
     assert calls <= allowed, sorted(calls - allowed)
-    assert len(calls - {"tbuffer.prepared.prepare"}) <= 4
+    assert len(calls - {"tbuffer.prepared.prepare"}) <= 5
 
 
 @pytest.mark.parametrize("which", ["tbuffer", "raytrace", "opengl"])

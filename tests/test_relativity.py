@@ -51,3 +51,29 @@ def test_pure_x_boost_is_paper_eq1():
 def test_bad_beta_rejected(bad):
     with pytest.raises(SceneError):
         rel.check_beta(bad)
+
+
+def test_a_velocity_per_row_gives_each_row_the_bits_of_its_own_call():
+    """object_from_camera with beta (F, 3) (frame_setup.frame_events: every frame of a frame
+    at once) computes what F calls with one velocity each would, to the bit: at rest,
+    with origins and origin times, signed zeros and magnitudes far apart."""
+    rows = 4000
+    beta = rng.uniform(-0.57, 0.57, size=(rows, 3))
+    beta[::5] = 0.0                                   # frames at rest
+    beta[1::7, 1:] = 0.0                              # boosts along one axis
+    origin = rng.normal(size=(rows, 3)) * 10.0 ** rng.integers(-3, 7, size=(rows, 1))
+    origin[::3] = 0.0
+    origin_time = rng.normal(size=rows) * 100.0
+    origin_time[::2] = 0.0
+    x = rng.normal(size=(rows, 3)) * 10.0 ** rng.integers(-3, 7, size=(rows, 1))
+    x[::11] = -0.0
+    t = rng.normal(size=rows) * 10.0 ** rng.integers(-3, 7, size=rows)
+    t[::13] = -0.0
+    for c in (1.0, 2.5):
+        xs, ts = rel.object_from_camera(x, t, beta, c, origin, origin_time)
+        for i in range(0, rows, 7):
+            xo, to = rel.object_from_camera(x[i], t[i], beta[i], c,
+                                            origin[i] if origin[i].any() else None,
+                                            float(origin_time[i]))
+            assert xs[i].tobytes() == np.asarray(xo).tobytes(), i
+            assert ts[i].tobytes() == np.asarray(to).tobytes(), i

@@ -133,15 +133,17 @@ class BinningStage:
                                           np.int64, is_blocking=False)
         return totals
 
-    def overflowed(self, queue, totals=None) -> bool:
+    def overflowed(self, queue, totals=None, keep_map=False) -> bool:
         """Did the last pass's lists exceed their capacity? totals: map_totals' array once
         the queue has finished; None: mapped and waited for now (opencl.wait_idle). If so
-        the capacity grows to fit them (a quarter more)."""
+        the capacity grows to fit them (a quarter more). keep_map: the caller releases
+        totals' map (with its next commands)."""
         if totals is None:
             totals = self.map_totals(queue)
             wait_idle(queue)
         entries = int(totals[0])
-        totals.base.release()
+        if not keep_map:
+            totals.base.release()
         if entries <= self.capacity:
             return False
         if entries >= 2**31:

@@ -7,6 +7,7 @@ from the fields of the prepared scene (tbuffer/prepared.py).
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -71,26 +72,70 @@ def view_template(basis: CameraBasis, triangles: int, tile_height: int, c: float
 def view_at(template: np.ndarray, basis: CameraBasis, t_from: float) -> np.ndarray:
     """A copy of view_template's record with the imaging event (the camera's position,
     t_from) as float32 and the float32 residual."""
-    out = template.copy()
-    event = np.empty(4)
-    event[:3], event[3] = basis.position, t_from
-    out["x_from"] = event
-    out["x_from_lo"] = event - out["x_from"].astype(np.float64)
+    out = copy_records(template)
+    event = np.empty((1, 4))
+    event[0, :3], event[0, 3] = basis.position, t_from
+    _put_events(out, event)
     return out
+
+
+def copy_records(records_: np.ndarray) -> np.ndarray:
+    """A writable copy of 1-D records, byte for byte (numpy copies a structured array
+    field by field: ~35 us for a View record, against ~2 us for its bytes)."""
+    return np.frombuffer(bytearray(records_.tobytes()), records_.dtype)
+
+
+def _put_events(out: np.ndarray, event: np.ndarray) -> None:
+    """Records `out`'s x_from, the events (len(out), 4) float64 as float32, and x_from_lo,
+    the float32 residuals, written as the records' float32 words (x_from_lo follows x_from
+    in cl/tb_types.h: one slice each; a record's fields by name cost several numpy calls)."""
+    words = out.view(np.float32).reshape(len(out), -1)
+    at = _EVENT_WORD[out.dtype]
+    hi = event.astype(np.float32)
+    words[:, at:at + 4] = hi
+    words[:, at + 4:at + 8] = event - hi.astype(np.float64)
+
+
+def _event_word(dtype: np.dtype) -> int:
+    """The float32 word of a View or FrameView record where x_from starts."""
+    at, after = dtype.fields["x_from"][1], dtype.fields["x_from_lo"][1]
+    assert after == at + 16 and at % 4 == 0 and dtype.itemsize % 4 == 0, dtype
+    return at // 4
+
+
+_EVENT_WORD = {VIEW: _event_word(VIEW), FRAME_VIEW: _event_word(FRAME_VIEW)}
+
+
+class FrameMotions(NamedTuple):
+    """The frames' velocities (F, 3), origins (F, 3) and origin times (F,) stacked (zeros
+    where a frame coincides with the rendering frame at 0, 0), for frame_events; a renderer
+    stacks them once per prepared scene."""
+    betas: np.ndarray
+    origins: np.ndarray
+    origin_times: np.ndarray
+
+
+def frame_motions(betas, origins=None) -> FrameMotions:
+    """FrameMotions of velocities `betas` (F, 3) and origins as pack_frames'."""
+    betas = np.asarray(betas, np.float64).reshape(-1, 3)
+    pairs = origins or [(None, 0.0)] * len(betas)
+    stacked = np.zeros((len(betas), 3))
+    for i, (origin, _) in enumerate(pairs):
+        if origin is not None:
+            stacked[i] = origin
+    return FrameMotions(betas, stacked, np.array([float(t) for _, t in pairs]).reshape(-1))
 
 
 def frame_events(betas, x_from, t_from: float, c: float = 1.0, origins=None) -> np.ndarray:
     """(F, 4) float64: the imaging event (x_from, t_from) in each frame's rest coordinates
-    (velocities `betas` (F, 3), origins as pack_frames'). A frame's renderer computes them
-    once and gives them to pack_frames and to the range check
+    (velocities `betas` (F, 3), origins as pack_frames'; or betas a FrameMotions). A frame's
+    renderer computes them once and gives them to pack_frames and to the range check
     (checks.check_frame_range's camera_extents)."""
-    betas = np.asarray(betas, np.float64)
-    if origins is None:
-        origins = [(None, 0.0)] * len(betas)
-    event = np.empty((len(betas), 4))
-    for i, (beta, (origin, origin_time)) in enumerate(zip(betas, origins)):
-        event[i, :3], event[i, 3] = object_from_camera(x_from, t_from, beta, c, origin,
-                                                       origin_time)
+    m = betas if isinstance(betas, FrameMotions) else frame_motions(betas, origins)
+    event = np.empty((len(m.betas), 4))
+    # every frame in one call (the numbers of a call per frame: relativity's row form)
+    event[:, :3], event[:, 3] = object_from_camera(x_from, t_from, m.betas, c, m.origins,
+                                                   m.origin_times)
     return event
 
 
@@ -107,10 +152,9 @@ def pack_frames(betas, x_from, t_from: float, c: float = 1.0, enabled=None,
     betas = np.asarray(betas, np.float64)
     if origins is None:
         origins = [(None, 0.0)] * len(betas)
-    out = (frames_template(betas, c, origins) if template is None else template).copy()
+    out = copy_records(frames_template(betas, c, origins) if template is None else template)
     event = frame_events(betas, x_from, t_from, c, origins) if events is None else events
-    out["x_from"] = event
-    out["x_from_lo"] = event - out["x_from"].astype(np.float64)
+    _put_events(out, event)
     if enabled is not None:
         out["bhat"][~np.asarray(enabled, bool), 3] = -1.0
     return out

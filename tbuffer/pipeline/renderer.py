@@ -19,11 +19,11 @@ import numpy as np
 from .binning import BinningStage
 from .constants import TB_CULL_BACK, TB_TRANSLUCENT
 from ..camera import exposure_times
-from ..checks import check_camera_outside, check_frame_range
+from ..checks import check_camera_outside, check_frame_range, frame_range
 from ..errors import SceneError
 from .device_buffers import DeviceBuffers, check_device_memory
-from .frame_setup import (frame_events, frames_template, pack_frames, pack_lights, view_at,
-                          view_template)
+from .frame_setup import (frame_events, frame_motions, frames_template, pack_frames,
+                          pack_lights, view_at, view_template)
 from ..geometry import SceneGeometry
 from ..image import Image
 from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
@@ -71,6 +71,8 @@ class _ClusterEvent:
     def same(self, other: "_ClusterEvent") -> bool:
         return self.fixed == other.fixed and self.key() == other.key()
 
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 # What a scene refused by the T-Buffer's numeric-range check can do (checks.check_frame_range)
 RANGE_REMEDY = ("move the objects at rest in the camera frame nearer the origin, or give them a "
@@ -176,7 +178,9 @@ def stage_seconds(markers, names) -> dict:
     """{name: device seconds between consecutive completed markers}: names[i] is the time
     from markers[i] to markers[i + 1] (each marker's end asked of the runtime once)."""
     import pyopencl as cl
-    ends = [m.get_profiling_info(cl.profiling_info.END) for m in markers]
+    asked = {}                  # (a stage that enqueued nothing ends with its neighbour's event)
+    ends = [asked[m] if m in asked else asked.setdefault(m, m.get_profiling_info(
+        cl.profiling_info.END)) for m in markers]
     return {name: max(b - a, 0) * 1e-9 for name, a, b in zip(names, ends, ends[1:])}
 
 
@@ -225,6 +229,9 @@ class Renderer:
         self._doppler_view_rows = None
         self._lights_rows = None
         self._templates, self._templates_of = {}, None   # _setup_templates
+        self._info, self._info_of = None, None           # _frame_info
+        self._held_maps: list = []                       # _release_held_maps
+        self._motions, self._motions_of = None, None     # _frame_motions
 
     @property
     def device_name(self) -> str:
@@ -352,8 +359,8 @@ class Renderer:
         times = exposure_times(t_camera, p.shutter, p.samples, p.seed)
         # the imaging events in each frame's rest coordinates, once per imaging time: the
         # camera check's, the passes' FrameView rows and the range check's camera extents
-        events = [frame_events(p.frame_beta, p.basis.position, float(t), p.c, p.frame_origins)
-                  for t in times]
+        motions = self._frame_motions(p)
+        events = [frame_events(motions, p.basis.position, float(t), p.c) for t in times]
         camera_events = (events[0][:, None, :3] if len(events) == 1     # (frames, times, 3)
                          else np.stack(events, axis=1)[:, :, :3])
         check_camera_outside(p.scene, p.geometry, times, t_camera, camera_events)
@@ -373,12 +380,21 @@ class Renderer:
             passes.append((len(times) - 1, None))
         rgb_sum = None
         info = {}
-        camera_extents = np.abs(camera_events).max(axis=(1, 2))
-        for ti, offset in passes:
-            out, stage, event_info = self._render_event(p, float(times[ti]), doppler,
-                                                        offset or (0.5, 0.5),
-                                                        shade=offset is not None,
-                                                        events=events[ti])
+        frame_info = {}
+
+        def while_last_pass_runs():
+            # what needs no output, while the device runs the last pass: Python after the
+            # frame's wait runs several times slower (docs/ARCHITECTURE.md, frame budget)
+            camera_extents = np.abs(camera_events).max(axis=(1, 2))
+            frame_info["range"] = frame_range(p.scene, p.vertex_extents, times, linear=False,
+                                              camera_extents=camera_extents)
+            frame_info["info"] = self._frame_info(p, times)
+
+        for i, (ti, offset) in enumerate(passes):
+            out, stage, event_info = self._render_event(
+                p, float(times[ti]), doppler, offset or (0.5, 0.5), shade=offset is not None,
+                events=events[ti], while_running=while_last_pass_runs if i + 1 == len(passes)
+                else None)
             for k in timings:
                 timings[k] += stage[k]
             if offset is None:                    # the channels' pass: its colour unlit
@@ -403,21 +419,10 @@ class Renderer:
         z_bound = check_frame_range(p.scene, p.vertex_extents, times, out["t"], out["z"],
                                     out["obj_id"], linear=False, remedy=RANGE_REMEDY,
                                     screened=(out["range"], self._range_z),
-                                    camera_extents=camera_extents)
-        self._range_z = np.float32(min(2.0 * z_bound, np.finfo(np.float32).max))
+                                    in_range=frame_info["range"])
+        self._range_z = np.float32(min(2.0 * z_bound, FLOAT32_MAX))
         timings["total"] = time.perf_counter() - t_start
-        geometry = p.geometry
-        info.update({"renderer": "tbuffer", "device": self.device_name, "scene": p.name,
-                     "precision": self.precision,
-                     "triangles": p.triangle_count, "polygons": geometry.polygons,
-                     "degenerate_skipped": geometry.degenerate, "samples": len(times),
-                     "spp": spp,
-                     "device_bytes": self.buffers.total_bytes,
-                     "device_bytes_per_triangle": self.buffers.total_bytes
-                     / max(p.triangle_count, 1),
-                     "imaging_times": [float(t) for t in times]})
-        if doppler is not None:
-            info["doppler"] = dict(p.doppler.tables.info, searchlight=p.searchlight)
+        info.update(frame_info["info"])
         # D: Doppler factor of the visible surface (of the latest imaging time), 0 = nothing.
         weights = len(times) * spp
         rgb = rgb_sum if len(passes) == 1 else (rgb_sum / weights).astype(np.float32)
@@ -434,6 +439,7 @@ class Renderer:
         queue has run, and renders again). cull_back: drop the back faces of closed opaque
         surfaces (camera views: the camera is never inside one; not from a light)."""
         q, b = self.queue, self.buffers
+        self._release_held_maps()       # (before binning and resolve write those buffers)
         view_buf = b.upload_rows(q, name + "_view", view_rows)
         frames_buf = b.upload_rows(q, name + "_frames", frame_rows)
         pixels = basis.width * basis.height
@@ -466,10 +472,12 @@ class Renderer:
             self._cluster_event = None               # the pass runs again, all of it
 
     def _render_event(self, prepared: PreparedScene, t_from, doppler=None,
-                      pixel_offset=(0.5, 0.5), shade=True, events=None):
+                      pixel_offset=(0.5, 0.5), shade=True, events=None, while_running=None):
         """One pass. shade False: only T, Z, ID, OBJ and D are wanted (the pixel-centre
         pass of spp > 1): no lights in its view and no shadows (its RGB is left unlit).
         events: frame_setup.frame_events at t_from, where the caller has them.
+        while_running: called once the pass is enqueued, before the wait (host work that
+        needs no output, done while the device runs).
         The device idles between frames and takes ~0.1 ms to wake: the setup rows are
         packed before the first command, and the lights go up once the pass is enqueued."""
         q, b = self.queue, self.buffers
@@ -529,17 +537,57 @@ class Renderer:
         unchecked = bool(n_tri and not checked)
         outputs = self.resolve.map_outputs(q)
         totals = self.binning.map_totals(q) if unchecked else None
+        if while_running is not None:
+            while_running()
         # The frame's one wait, after the maps (enqueued, not waited for: the wait is one
         # clFinish, opencl.wait_idle)
         wait_idle(q)
-        outputs.release()
+        # (the maps are released with the next pass's commands: an unmap here is a PoCL
+        # command that wakes its workers, ~10-20 us of the host thread after the wait)
+        self._held_maps.append(outputs)
         b.release_retired()
         self.shadows.frame_done()
-        if unchecked and self.binning.overflowed(q, totals):  # lists outgrew buffers
-            return self._render_event(p, t_from, doppler, pixel_offset, shade, events)
+        if totals is not None:
+            self._held_maps.append(totals.base)
+        if unchecked and self.binning.overflowed(q, totals, keep_map=True):  # lists outgrew
+            # (while_running again: the buffers' bytes have grown)
+            return self._render_event(p, t_from, doppler, pixel_offset, shade, events,
+                                      while_running)
         stage = stage_seconds((started, binned.binned, rastered, shadowed, done),
                               ("scan", "tbuffer", "shadows", "shading"))
         return out, stage, info
+
+    def _release_held_maps(self) -> None:
+        """Unmaps the last pass's output block and list totals (enqueued: in-order, before
+        any command that writes them)."""
+        for mapped in self._held_maps:
+            mapped.release()
+        self._held_maps.clear()
+
+    def _frame_info(self, p: PreparedScene, times) -> dict:
+        """An Image's info but for the shadow and fragment counts: the prepared scene's part
+        kept (a copy per frame), the buffers' bytes and the imaging times."""
+        if self._info_of is not p:
+            geometry = p.geometry
+            self._info = {"renderer": "tbuffer", "device": self.device_name, "scene": p.name,
+                          "precision": self.precision,
+                          "triangles": p.triangle_count, "polygons": geometry.polygons,
+                          "degenerate_skipped": geometry.degenerate, "samples": None,
+                          "spp": p.spp}
+            self._info_of = p
+        device_bytes = self.buffers.total_bytes
+        info = dict(self._info, samples=len(times), device_bytes=device_bytes,
+                    device_bytes_per_triangle=device_bytes / max(p.triangle_count, 1),
+                    imaging_times=[float(t) for t in times])
+        if p.doppler is not None:
+            info["doppler"] = dict(p.doppler.tables.info, searchlight=p.searchlight)
+        return info
+
+    def _frame_motions(self, p: PreparedScene):
+        """The prepared scene's frame motions stacked for frame_events, once per scene."""
+        if self._motions_of is not p:
+            self._motions, self._motions_of = frame_motions(p.frame_beta, p.frame_origins), p
+        return self._motions
 
     def _setup_templates(self, prepared: PreparedScene, pixel_offset):
         """The View and FrameView records' members that do not depend on the imaging
