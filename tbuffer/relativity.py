@@ -66,8 +66,9 @@ def object_from_camera(x_camera, t_camera, beta, c: float = 1.0, origin=None,
     t = np.asarray(t_camera, dtype=np.float64)
     if origin is not None:
         x = x - np.asarray(origin, dtype=np.float64)
-    if np.ndim(origin_time):
-        t = t - np.asarray(origin_time, dtype=np.float64)   # (0 leaves t's bits as they are)
+    if np.ndim(origin_time):          # (a row's 0 or -0.0 subtracts nothing, as a call's)
+        origin_time = np.asarray(origin_time, dtype=np.float64)
+        t = np.where(origin_time == 0.0, t, t - origin_time)
     elif origin_time:
         t = t - float(origin_time)
     beta = np.asarray(beta, dtype=np.float64)

@@ -195,3 +195,19 @@ def test_a_dropped_image_changed_in_place_leaves_no_trace_in_later_frames(render
         del img, plane
     for k in range(3):
         assert same(copies(renderer.render_frame(p, p.time + 0.1 * k)), expected[k])
+
+
+def test_a_frames_maps_are_released_with_the_next_frames_commands(renderer):
+    """The output block's and the list totals' maps outlive the frame's wait (no unmap
+    command after it) and are released by the next pass, before its commands write those
+    buffers: none pile up, and each frame is exact though the last one's block is mapped."""
+    scene = table_scene("teapot", 0.9, 48, False)
+    p = renderer.scenes.prepare(scene)
+    expected = [copies(renderer.render_frame(p, p.time + 0.1 * k)) for k in range(3)]
+    for k in range(6):
+        img = copies(renderer.render_frame(p, p.time + 0.1 * (k % 3)))
+        held = list(renderer._held_maps)
+        assert len(held) == 2                          # this frame's output block and totals
+        assert same(img, expected[k % 3])
+    renderer.render_frame(p, p.time)
+    assert not any(m is h for m in renderer._held_maps for h in held)

@@ -65,6 +65,7 @@ def test_a_velocity_per_row_gives_each_row_the_bits_of_its_own_call():
     origin[::3] = 0.0
     origin_time = rng.normal(size=rows) * 100.0
     origin_time[::2] = 0.0
+    origin_time[::6] = -0.0
     x = rng.normal(size=(rows, 3)) * 10.0 ** rng.integers(-3, 7, size=(rows, 1))
     x[::11] = -0.0
     t = rng.normal(size=rows) * 10.0 ** rng.integers(-3, 7, size=rows)

@@ -108,22 +108,25 @@ _EVENT_WORD = {VIEW: _event_word(VIEW), FRAME_VIEW: _event_word(FRAME_VIEW)}
 
 class FrameMotions(NamedTuple):
     """The frames' velocities (F, 3), origins (F, 3) and origin times (F,) stacked (zeros
-    where a frame coincides with the rendering frame at 0, 0), for frame_events; a renderer
-    stacks them once per prepared scene."""
+    where a frame coincides with the rendering frame at 0, 0; None and 0.0 where every frame
+    does: nothing to subtract), for frame_events; a renderer stacks them once per prepared
+    scene."""
     betas: np.ndarray
-    origins: np.ndarray
-    origin_times: np.ndarray
+    origins: np.ndarray | None
+    origin_times: np.ndarray | float
 
 
 def frame_motions(betas, origins=None) -> FrameMotions:
     """FrameMotions of velocities `betas` (F, 3) and origins as pack_frames'."""
     betas = np.asarray(betas, np.float64).reshape(-1, 3)
     pairs = origins or [(None, 0.0)] * len(betas)
-    stacked = np.zeros((len(betas), 3))
+    stacked = np.zeros((len(betas), 3))      # (x - 0.0 is x, to the bit)
     for i, (origin, _) in enumerate(pairs):
         if origin is not None:
             stacked[i] = origin
-    return FrameMotions(betas, stacked, np.array([float(t) for _, t in pairs]).reshape(-1))
+    times = np.array([float(t) for _, t in pairs]).reshape(-1)
+    return FrameMotions(betas, stacked if any(o is not None for o, _ in pairs) else None,
+                        times if times.any() else 0.0)
 
 
 def frame_events(betas, x_from, t_from: float, c: float = 1.0, origins=None) -> np.ndarray:
