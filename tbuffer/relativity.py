@@ -38,8 +38,13 @@ def gamma_of(beta):
     (..., 3) (an array)."""
     beta = np.asarray(beta, dtype=np.float64)
     if beta.ndim == 1:
-        return 1.0 / np.sqrt(1.0 - float(beta @ beta))
-    return 1.0 / np.sqrt(1.0 - np.einsum("...i,...i->...", beta, beta))
+        return gamma_of_speed2(float(beta @ beta))
+    return gamma_of_speed2(np.einsum("...i,...i->...", beta, beta))
+
+
+def gamma_of_speed2(speed2):
+    """Lorentz factor 1/sqrt(1 - speed2) of |beta|^2 (a float or an array)."""
+    return 1.0 / np.sqrt(1.0 - speed2)
 
 
 def boost_matrix(beta) -> np.ndarray:
@@ -79,7 +84,7 @@ def object_from_camera(x_camera, t_camera, beta, c: float = 1.0, origin=None,
         k = (g - 1.0) / speed2 * x_dot_beta if speed2 > 0 else np.zeros_like(x_dot_beta)
     else:      # a velocity per row: each row's bits those of its own call, in one pass
         speed2 = _row_dot(beta, beta)
-        g = 1.0 / np.sqrt(1.0 - speed2)
+        g = gamma_of_speed2(speed2)
         x_dot_beta = _row_dot(x, beta)
         # at rest (speed2 0, gamma 1, x_dot_beta +0) k is 0 / 1 * 0 = 0, the scalar form's 0
         k = (g - 1.0) / np.where(speed2 > 0, speed2, 1.0) * x_dot_beta
