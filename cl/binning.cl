@@ -43,11 +43,23 @@ inline bool tile_may_cover(__global const TriSetup* ts, float4 corners, float2 r
     return true;
 }
 
-/* tile_may_cover on LANES entries of `table` at once (lane j: entry at.s[j], counted where
- * bit j of `valid` is set; the others hold some valid entry), with the same floats and
- * operations, so the same verdicts: bit j of the result is lane j's. One vector test
- * instead of up to 16 scalar ones, for the blocks and tiles of large boxes (the bars at
- * 0.9c: 251 triangles take the whole screen). */
+/* tile_may_cover on LANES tiles at once (lane j: bounds .s[j]), with the same floats and
+ * operations, so the same verdicts: bit j of the result is lane j's, where bit j of
+ * `valid` is set. One vector test instead of up to 16 scalar ones, for the blocks and
+ * tiles of large boxes (the bars at 0.9c: 251 triangles take the whole screen). */
+inline uint bounds_may_cover(__global const TriSetup* ts, float16 x_lo, float16 x_hi,
+                             float16 y_lo, float16 y_hi, float16 r_lo, float16 r_hi, uint valid)
+{
+    int16 out = (int16)(0);
+    for (int k = 0; k < 3; ++k) {
+        float4 f = ts->edge[k];
+        out |= EDGE_MISSES(f, max16, x_lo, x_hi, y_lo, y_hi, r_lo, r_hi);
+    }
+    return ~lane_mask(out) & valid;
+}
+
+/* bounds_may_cover on LANES entries of `table` (lane j: entry at.s[j]; the lanes not in
+ * `valid` hold some valid entry). */
 inline uint lanes_may_cover(__global const TriSetup* ts, __global const float8* table,
                             IntLanes at, uint valid)
 {
@@ -57,29 +69,25 @@ inline uint lanes_may_cover(__global const TriSetup* ts, __global const float8* 
         x_lo.s[j] = t.s0, x_hi.s[j] = t.s1, y_lo.s[j] = t.s2, y_hi.s[j] = t.s3;
         r_lo.s[j] = t.s4, r_hi.s[j] = t.s5;
     }
-    int16 out = (int16)(0);
-    for (int k = 0; k < 3; ++k) {
-        float4 f = ts->edge[k];
-        out |= EDGE_MISSES(f, max16, x_lo.v, x_hi.v, y_lo.v, y_hi.v, r_lo.v, r_hi.v);
-    }
-    return ~lane_mask(out) & valid;
+    return bounds_may_cover(ts, x_lo.v, x_hi.v, y_lo.v, y_hi.v, r_lo.v, r_hi.v, valid);
 }
 
 /* The tiles of block (bx, by) inside the box (x_lo, y_lo, x_hi, y_hi) that triangle ts may
  * cover: bit 4 r + c for the block's row r, column c (row-major, a tile-by-tile walk's
- * order). */
+ * order). block_lanes: per block its tiles' table entries transposed (6 x float16:
+ * binning.py block_lanes), loaded as vectors rather than gathered tile by tile (count and
+ * fill at the bars at 0.9c: a third of their time went to the gathers). */
 inline uint block_tiles(__global const TriSetup* ts, int bx, int by, int4 box,
-                        __global const float8* tile_table, int tiles_x)
+                        __global const float16* block_lanes, int blocks_x)
 {
-    IntLanes at;
     uint inside = 0;
     for (int j = 0; j < LANES; ++j) {
         int tx = bx * TILE_BLOCK + j % TILE_BLOCK, ty = by * TILE_BLOCK + j / TILE_BLOCK;
         bool in_box = tx >= box.x && tx <= box.z && ty >= box.y && ty <= box.w;
         inside |= (uint)in_box << j;
-        at.s[j] = in_box ? ty * tiles_x + tx : box.y * tiles_x + box.x;
     }
-    return lanes_may_cover(ts, tile_table, at, inside);
+    __global const float16* t = block_lanes + 6 * (by * blocks_x + bx);
+    return bounds_may_cover(ts, t[0], t[1], t[2], t[3], t[4], t[5], inside);
 }
 
 /* Blocks j0 .. j0 + LANES - 1 (of `count`, row-major, `width` a row) of the box's `blocks`
@@ -188,8 +196,8 @@ inline void add_entry(TileRun* run, int tile, uint i, const TileLists* lists)
 inline void bin_triangle(int k, uint i, __global const int4* tile_box,
                          __global const TriSetup* setup, __constant const View* view,
                          __global const float8* tile_table, __global const float8* block_table,
-                         __global ulong* tile_masks, bool counting, const TileLists* lists,
-                         TileRun* run)
+                         __global const float16* block_lanes, __global ulong* tile_masks,
+                         bool counting, const TileLists* lists, TileRun* run)
 {
     __global const TriSetup* ts = &setup[i];
     int4 box = tile_box[k];
@@ -230,7 +238,7 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
                 ++row;
             int bx = blocks.x + column, by = blocks.y + row;
             /* its tiles in the box, row by row (the order of a tile-by-tile walk) */
-            uint t = block_tiles(ts, bx, by, box, tile_table, tiles_x);
+            uint t = block_tiles(ts, bx, by, box, block_lanes, blocks_x);
             for (; t != 0; t &= t - 1) {
                 int q = __builtin_ctz(t);
                 add_entry(run, (by * TILE_BLOCK + q / TILE_BLOCK) * tiles_x + bx * TILE_BLOCK +
@@ -256,7 +264,8 @@ inline void bin_share(__global const int* candidates, __global const int* cluste
                       __global const int4* tile_box, __global const TriSetup* setup,
                       __global const uchar* binned, __constant const View* view,
                       __global const float8* tile_table, __global const float8* block_table,
-                      __global ulong* tile_masks, bool counting, const TileLists* lists)
+                      __global const float16* block_lanes, __global ulong* tile_masks,
+                      bool counting, const TileLists* lists)
 {
     int c, end;
     cluster_share(view, &c, &end);
@@ -278,7 +287,7 @@ inline void bin_share(__global const int* candidates, __global const int* cluste
             for (int k = first; k < mini(first + LANES, last); ++k)
                 if (binned[k] == TB_BINNED)
                     bin_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
-                                 block_table, tile_masks, counting, lists, &run);
+                                 block_table, block_lanes, tile_masks, counting, lists, &run);
             flush_run(&run, lists);
         }
     }
@@ -289,11 +298,12 @@ __kernel void count_tiles(__global const int* candidates,
                           __global const int4* tile_box, __global const TriSetup* setup,
                           __global const uchar* binned, __constant const View* view,
                           __global const float8* tile_table, __global const float8* block_table,
-                          __global ulong* tile_masks, __global volatile int* tile_count)
+                          __global const float16* block_lanes, __global ulong* tile_masks,
+                          __global volatile int* tile_count)
 {
     TileLists lists = {tile_count, 0, 0, 0};
     bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
-              block_table, tile_masks, true, &lists);
+              block_table, block_lanes, tile_masks, true, &lists);
 }
 
 /* chunks: (tile, first entry, end, 0), a tile's chunks one after another (raster takes
@@ -324,10 +334,11 @@ __kernel void fill_tiles(__global const int* candidates, __global const int* clu
                          __global const int4* tile_box, __global const TriSetup* setup,
                          __global const uchar* binned, __constant const View* view,
                          __global const float8* tile_table, __global const float8* block_table,
-                         __global ulong* tile_masks, __global volatile uint* tile_cursor,
+                         __global const float16* block_lanes, __global ulong* tile_masks,
+                         __global volatile uint* tile_cursor,
                          __global uint* tile_list, int capacity)
 {
     TileLists lists = {0, tile_cursor, tile_list, capacity};
     bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
-              block_table, tile_masks, false, &lists);
+              block_table, block_lanes, tile_masks, false, &lists);
 }

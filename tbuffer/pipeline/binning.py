@@ -35,6 +35,20 @@ def block_table(table: np.ndarray) -> np.ndarray:
     return blocks
 
 
+def block_lanes(table: np.ndarray) -> np.ndarray:
+    """The tile table's entries 0-5 (x_lo, x_hi, y_lo, y_hi, r_min, r_max) of each block's
+    TILE_BLOCK x TILE_BLOCK tiles, transposed: (blocks, 6, 16) float32, entry e of the
+    block's tile j (row-major) at [block, e, j], so that cl/binning.cl's block_tiles loads
+    each as one float16 instead of gathering 16 entries (the last row and column of tiles
+    repeated into the blocks' spare places, which it leaves out)."""
+    ty, tx = table.shape[:2]
+    by, bx = -(-ty // TILE_BLOCK), -(-tx // TILE_BLOCK)
+    padded = np.pad(table, ((0, by * TILE_BLOCK - ty), (0, bx * TILE_BLOCK - tx), (0, 0)),
+                    mode="edge").reshape(by, TILE_BLOCK, bx, TILE_BLOCK, 8)
+    lanes = padded[..., :6].transpose(0, 2, 4, 1, 3).reshape(by * bx, 6, TILE_BLOCK ** 2)
+    return np.ascontiguousarray(lanes, np.float32)
+
+
 class BinningStage:
     def __init__(self, programs, tile_height: int):
         self.tile_height = tile_height
@@ -50,8 +64,9 @@ class BinningStage:
         """Per tile (x_lo, x_hi, y_lo, y_hi, r_min, r_max, 0, 0) float32: its pixel range
         and the range of r = |p| over its samples, at `sample` in each pixel (the centres
         unless a render.spp pass shifts them), and the same per block of TILE_BLOCK x
-        TILE_BLOCK tiles (block_table). Returns the two buffers, uploaded once per camera
-        lens, size and sample position, the last TILE_TABLES_KEPT kept."""
+        TILE_BLOCK tiles (block_table), and the blocks' tiles' entries transposed (block_lanes).
+        Returns the three buffers, uploaded once per camera lens, size and sample position,
+        the last TILE_TABLES_KEPT kept."""
         W, H, th = basis.width, basis.height, basis.tan_half_fov
         ox, oy = float(sample[0]), float(sample[1])
         key = (W, H, th, self.tile_height, ox, oy)
@@ -77,13 +92,14 @@ class BinningStage:
             table[..., 4] = np.sqrt(1 + xn[None] ** 2 + yn[:, None] ** 2) * (1 - 1e-6)
             table[..., 5] = np.sqrt(1 + xf[None] ** 2 + yf[:, None] ** 2) * (1 + 1e-6)
             if len(self._tables) >= TILE_TABLES_KEPT:     # the least recently used goes
-                name, _, _ = self._tables.pop(next(iter(self._tables)))
+                name = self._tables.pop(next(iter(self._tables)))[0]
             else:
                 name = f"tile_table_{len(self._tables)}"
             kept = (name, buffers.upload(queue, name, table),
-                    buffers.upload(queue, name + "_blocks", block_table(table)))
+                    buffers.upload(queue, name + "_blocks", block_table(table)),
+                    buffers.upload(queue, name + "_lanes", block_lanes(table)))
         self._tables[key] = kept
-        return kept[1], kept[2]
+        return kept[1:]
 
     def run(self, queue, buffers, candidates, view_buf, basis, triangles: int,
             sample=(0.5, 0.5)):
@@ -96,7 +112,7 @@ class BinningStage:
         import pyopencl as cl
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
         n_tiles = tiles_x * tiles_y
-        table_buf, blocks_buf = self.tile_table(queue, buffers, basis, sample)
+        table_buf, blocks_buf, lanes_buf = self.tile_table(queue, buffers, basis, sample)
         masks_buf = candidates.tile_masks
         # the counts start zeroed: the last pass's scan left them so (cl/binning.cl
         # scan_tiles), and only a new buffer, or one whose last count was not scanned, is
@@ -114,12 +130,12 @@ class BinningStage:
         c = candidates
         grid = list_grid(triangles)
         self.count(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
-                   view_buf, table_buf, blocks_buf, masks_buf, counts_buf)
+                   view_buf, table_buf, blocks_buf, lanes_buf, masks_buf, counts_buf)
         self.scan(queue, (1,), (1,), counts_buf, np.int32(n_tiles), cursor_buf, chunks_buf,
                   np.int32(chunk_capacity), totals_buf)
         self._zeroed_counts = counts_buf           # (scan_tiles zeroes what it read)
         self.finished = self.fill(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
-                  view_buf, table_buf, blocks_buf, masks_buf, cursor_buf, list_buf,
+                  view_buf, table_buf, blocks_buf, lanes_buf, masks_buf, cursor_buf, list_buf,
                   np.int32(capacity))
         self._totals_buf = totals_buf
         return chunks_buf, totals_buf, list_buf, capacity
