@@ -188,6 +188,19 @@ inline void narrow_rows(const TriSetup* ts, float x0, const RowBounds* b, int* l
     }
 }
 
+/* The Time-Buffer keys of 8 pixels (at `line`) raised to those of hits (s, triangle): the key
+ * ~bits(s) << 32 | triangle where s < inf, 0 (no change) elsewhere, in vector operations
+ * (a loop over the hit lanes' bits was a tenth of raster at the bars at 0.9c). */
+inline void merge_keys(float8 s, uint8 tri, __global ulong8* line)
+{
+    int8 hit = s < INFINITY;
+    uint8 lo = hit ? tri : (uint8)(0u), hi = hit ? ~as_uint8(s) : (uint8)(0u);
+    ulong8 key = as_ulong8((uint16)(lo.s0, hi.s0, lo.s1, hi.s1, lo.s2, hi.s2, lo.s3, hi.s3,
+                                    lo.s4, hi.s4, lo.s5, hi.s5, lo.s6, hi.s6, lo.s7, hi.s7));
+    ulong8 old = *line;
+    *line = key > old ? key : old;
+}
+
 /* Opaque triangles: the nearest hit per pixel (translucent ones are skipped), kept as
  * (s, triangle) per lane and compared like the key: smaller s, then larger index.
  * One work-item takes a tile's chunks first .. last (a run of its share): each triangle is
@@ -284,11 +297,21 @@ inline void raster_tile(__global const int4* chunks, int first, int last, int en
         uint hits = lane_mask(row_s < INFINITY) & ((1u << lanes) - 1u);
         if (hits == 0)
             continue;
+        int pixel = (y0 + j) * W + x0;
+        if (whole && lanes == TILE_W && W % 8 == 0) {
+            /* the plain max of 8 keys at once (64-byte aligned: rows of a multiple of 8
+             * pixels), per half row that holds a hit (misses: key 0, which leaves the key
+             * there) */
+            for (int h = 0; h < 2; ++h)
+                if ((hits >> (8 * h)) & 0xffu)
+                    merge_keys(best_s[j][h], best_tri[j][h],
+                               (__global ulong8*)(tbuffer + pixel + 8 * h));
+            continue;
+        }
         float s_out[16];
         uint t_out[16];
         vstore16(row_s, 0, s_out);
         vstore16((uint16)(best_tri[j][0], best_tri[j][1]), 0, t_out);
-        int pixel = (y0 + j) * W + x0;
         for (; hits != 0; hits &= hits - 1u) {
             int i = __builtin_ctz(hits);
             ulong key = ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i];
