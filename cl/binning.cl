@@ -25,7 +25,7 @@
  * is negative at every pixel centre of it: the linear part peaks at a corner, e r at r_min
  * or r_max. The tile: x_lo, x_hi, y_lo, y_hi pixel centres and r_lo, r_hi (r_min, r_max),
  * all float (MAX maxf) or all float16 (MAX max16): one formula for tile_may_cover and
- * lanes_may_cover, so both give the same verdicts. */
+ * bounds_may_cover, so both give the same verdicts. */
 #define EDGE_MISSES(f, MAX, x_lo, x_hi, y_lo, y_hi, r_lo, r_hi)                                \
     (MAX((f).x * (x_lo), (f).x * (x_hi)) + MAX((f).y * (y_lo), (f).y * (y_hi)) + (f).z +     \
      MAX((f).w * (r_lo), (f).w * (r_hi)) <                                                 \
@@ -90,17 +90,39 @@ inline uint block_tiles(__global const TriSetup* ts, int bx, int by, int4 box,
     return bounds_may_cover(ts, t[0], t[1], t[2], t[3], t[4], t[5], inside);
 }
 
-/* Blocks j0 .. j0 + LANES - 1 (of `count`, row-major, `width` a row) of the box's `blocks`
- * (first block column and row in x, y) that triangle ts may cover, as bits. */
-inline uint box_blocks(__global const TriSetup* ts, int4 blocks, int width, int count, int j0,
-                       __global const float8* block_table, int blocks_x)
+/* 16 floats from any address (a packed struct: an unaligned vector load, not PoCL's
+ * vload16 call). */
+typedef struct __attribute__((packed)) {
+    float16 v;
+} UnalignedFloat16;
+
+inline float16 load_unaligned16(__global const float* p)
 {
+    return ((__global const UnalignedFloat16*)p)->v;
+}
+
+/* Blocks j0 .. j0 + LANES - 1 (of `count`, row-major, `width` a row) of the box's `blocks`
+ * (first block column and row in x, y) that triangle ts may cover, as bits. A box as wide
+ * as the grid (the bars' triangles that take the whole screen) holds consecutive blocks of
+ * the grid, whose entries are loaded from the block planes (binning.py block_planes, one
+ * plane of `planes` floats per entry) as vectors; the others are gathered block by block
+ * from the table (the same floats either way). */
+inline uint box_blocks(__global const TriSetup* ts, int4 blocks, int width, int count, int j0,
+                       __global const float8* block_table, __global const float* block_planes,
+                       int blocks_x, int planes)
+{
+    uint valid = count - j0 >= LANES ? 0xffffu : (1u << (count - j0)) - 1u;
+    if (width == blocks_x) {
+        __global const float* p = block_planes + blocks.y * blocks_x + j0;
+        return bounds_may_cover(ts, load_unaligned16(p), load_unaligned16(p + planes),
+                                load_unaligned16(p + 2 * planes), load_unaligned16(p + 3 * planes),
+                                load_unaligned16(p + 4 * planes), load_unaligned16(p + 5 * planes),
+                                valid);
+    }
     IntLanes at;
-    uint valid = 0;
     /* block j0 + j's column and row, stepped (no division per lane) */
     int row = j0 / width, column = j0 - row * width;
     for (int j = 0; j < LANES; ++j) {
-        valid |= (uint)(j0 + j < count) << j;
         at.s[j] = j0 + j < count ? (blocks.y + row) * blocks_x + blocks.x + column
                                  : blocks.y * blocks_x + blocks.x;
         if (++column == width)
@@ -196,8 +218,9 @@ inline void add_entry(TileRun* run, int tile, uint i, const TileLists* lists)
 inline void bin_triangle(int k, uint i, __global const int4* tile_box,
                          __global const TriSetup* setup, __constant const View* view,
                          __global const float8* tile_table, __global const float8* block_table,
-                         __global const float16* block_lanes, __global ulong* tile_masks,
-                         bool counting, const TileLists* lists, TileRun* run)
+                         __global const float* block_planes, __global const float16* block_lanes,
+                         __global ulong* tile_masks, bool counting, const TileLists* lists,
+                         TileRun* run)
 {
     __global const TriSetup* ts = &setup[i];
     int4 box = tile_box[k];
@@ -222,13 +245,15 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
         return;
     }
     int blocks_x = (tiles_x + TILE_BLOCK - 1) / TILE_BLOCK;
+    int blocks_y = (view->tiles_y + TILE_BLOCK - 1) / TILE_BLOCK;
     int4 blocks = box / TILE_BLOCK;     /* the blocks the box meets */
     int width = blocks.z - blocks.x + 1, count = width * (blocks.w - blocks.y + 1);
     bool kept = count <= 64;
     ulong mask = kept && !counting ? tile_masks[k] : 0;
     for (int j0 = 0; j0 < count; j0 += LANES) {
         uint covers = kept && !counting ? (uint)(mask >> j0) & 0xffffu
-                      : box_blocks(ts, blocks, width, count, j0, block_table, blocks_x);
+                      : box_blocks(ts, blocks, width, count, j0, block_table, block_planes,
+                                   blocks_x, blocks_x * blocks_y + LANES);
         if (kept && counting)                   /* (then j0 < 64) */
             mask |= (ulong)covers << j0;
         int row0 = j0 / width, column0 = j0 - row0 * width;      /* block j0's */
@@ -264,7 +289,8 @@ inline void bin_share(__global const int* candidates, __global const int* cluste
                       __global const int4* tile_box, __global const TriSetup* setup,
                       __global const uchar* binned, __constant const View* view,
                       __global const float8* tile_table, __global const float8* block_table,
-                      __global const float16* block_lanes, __global ulong* tile_masks,
+                      __global const float* block_planes, __global const float16* block_lanes,
+                      __global ulong* tile_masks,
                       bool counting, const TileLists* lists)
 {
     int c, end;
@@ -287,7 +313,8 @@ inline void bin_share(__global const int* candidates, __global const int* cluste
             for (int k = first; k < mini(first + LANES, last); ++k)
                 if (binned[k] == TB_BINNED)
                     bin_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
-                                 block_table, block_lanes, tile_masks, counting, lists, &run);
+                                 block_table, block_planes, block_lanes, tile_masks, counting,
+                                 lists, &run);
             flush_run(&run, lists);
         }
     }
@@ -298,12 +325,12 @@ __kernel void count_tiles(__global const int* candidates,
                           __global const int4* tile_box, __global const TriSetup* setup,
                           __global const uchar* binned, __constant const View* view,
                           __global const float8* tile_table, __global const float8* block_table,
-                          __global const float16* block_lanes, __global ulong* tile_masks,
-                          __global volatile int* tile_count)
+                          __global const float* block_planes, __global const float16* block_lanes,
+                          __global ulong* tile_masks, __global volatile int* tile_count)
 {
     TileLists lists = {tile_count, 0, 0, 0};
     bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
-              block_table, block_lanes, tile_masks, true, &lists);
+              block_table, block_planes, block_lanes, tile_masks, true, &lists);
 }
 
 /* chunks: (tile, first entry, end, 0), a tile's chunks one after another (raster takes
@@ -334,11 +361,12 @@ __kernel void fill_tiles(__global const int* candidates, __global const int* clu
                          __global const int4* tile_box, __global const TriSetup* setup,
                          __global const uchar* binned, __constant const View* view,
                          __global const float8* tile_table, __global const float8* block_table,
-                         __global const float16* block_lanes, __global ulong* tile_masks,
+                         __global const float* block_planes, __global const float16* block_lanes,
+                         __global ulong* tile_masks,
                          __global volatile uint* tile_cursor,
                          __global uint* tile_list, int capacity)
 {
     TileLists lists = {0, tile_cursor, tile_list, capacity};
     bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
-              block_table, block_lanes, tile_masks, false, &lists);
+              block_table, block_planes, block_lanes, tile_masks, false, &lists);
 }

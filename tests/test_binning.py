@@ -75,7 +75,7 @@ def test_large_boxes_go_into_the_tiles_of_the_tile_by_tile_test(renderer, width,
     renderer.render(prepared)
     n = prepared.triangle_count
     tiles_x, tiles_y = -(-width // TILE_W), -(-height // renderer.tile_height)
-    table_buf, _, _ = renderer.binning.tile_table(renderer.queue, renderer.buffers, prepared.basis)
+    table_buf, *_ = renderer.binning.tile_table(renderer.queue, renderer.buffers, prepared.basis)
     import pyopencl as cl
     table = np.empty((tiles_y * tiles_x, 8), np.float32)
     cl.enqueue_copy(renderer.queue, table, table_buf)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import CHUNK, TILE_BLOCK, TILE_W
+from .constants import CHUNK, LANES, TILE_BLOCK, TILE_W
 from .opencl import wait_idle
 from .frame_setup import pipeline_kernel, tiles
 from .triangles import list_grid
@@ -49,6 +49,15 @@ def block_lanes(table: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(lanes, np.float32)
 
 
+def block_planes(blocks: np.ndarray) -> np.ndarray:
+    """The block table's entries 0-5 (block_table) as six planes of the blocks in row-major
+    order, each padded with LANES zeros: (6, blocks + LANES) float32, so that cl/binning.cl's
+    box_blocks loads 16 consecutive blocks' entries as one float16 each where a box spans
+    the whole width of the grid (the padding's lanes are left out)."""
+    flat = blocks.reshape(-1, 8)[:, :6].T
+    return np.ascontiguousarray(np.pad(flat, ((0, 0), (0, LANES))), np.float32)
+
+
 class BinningStage:
     def __init__(self, programs, tile_height: int):
         self.tile_height = tile_height
@@ -64,9 +73,9 @@ class BinningStage:
         """Per tile (x_lo, x_hi, y_lo, y_hi, r_min, r_max, 0, 0) float32: its pixel range
         and the range of r = |p| over its samples, at `sample` in each pixel (the centres
         unless a render.spp pass shifts them), and the same per block of TILE_BLOCK x
-        TILE_BLOCK tiles (block_table), and the blocks' tiles' entries transposed (block_lanes).
-        Returns the three buffers, uploaded once per camera lens, size and sample position,
-        the last TILE_TABLES_KEPT kept."""
+        TILE_BLOCK tiles (block_table, and as planes: block_planes), and the blocks' tiles'
+        entries transposed (block_lanes). Returns the four buffers, uploaded once per camera
+        lens, size and sample position, the last TILE_TABLES_KEPT kept."""
         W, H, th = basis.width, basis.height, basis.tan_half_fov
         ox, oy = float(sample[0]), float(sample[1])
         key = (W, H, th, self.tile_height, ox, oy)
@@ -95,8 +104,10 @@ class BinningStage:
                 name = self._tables.pop(next(iter(self._tables)))[0]
             else:
                 name = f"tile_table_{len(self._tables)}"
+            blocks = block_table(table)
             kept = (name, buffers.upload(queue, name, table),
-                    buffers.upload(queue, name + "_blocks", block_table(table)),
+                    buffers.upload(queue, name + "_blocks", blocks),
+                    buffers.upload(queue, name + "_planes", block_planes(blocks)),
                     buffers.upload(queue, name + "_lanes", block_lanes(table)))
         self._tables[key] = kept
         return kept[1:]
@@ -112,7 +123,8 @@ class BinningStage:
         import pyopencl as cl
         tiles_x, tiles_y = tiles(basis.width, TILE_W), tiles(basis.height, self.tile_height)
         n_tiles = tiles_x * tiles_y
-        table_buf, blocks_buf, lanes_buf = self.tile_table(queue, buffers, basis, sample)
+        table_buf, blocks_buf, planes_buf, lanes_buf = self.tile_table(queue, buffers, basis,
+                                                                       sample)
         masks_buf = candidates.tile_masks
         # the counts start zeroed: the last pass's scan left them so (cl/binning.cl
         # scan_tiles), and only a new buffer, or one whose last count was not scanned, is
@@ -130,13 +142,13 @@ class BinningStage:
         c = candidates
         grid = list_grid(triangles)
         self.count(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
-                   view_buf, table_buf, blocks_buf, lanes_buf, masks_buf, counts_buf)
+                   view_buf, table_buf, blocks_buf, planes_buf, lanes_buf, masks_buf, counts_buf)
         self.scan(queue, (1,), (1,), counts_buf, np.int32(n_tiles), cursor_buf, chunks_buf,
                   np.int32(chunk_capacity), totals_buf)
         self._zeroed_counts = counts_buf           # (scan_tiles zeroes what it read)
-        self.finished = self.fill(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
-                  view_buf, table_buf, blocks_buf, lanes_buf, masks_buf, cursor_buf, list_buf,
-                  np.int32(capacity))
+        self.finished = self.fill(queue, *grid, c.triangles, c.cluster_counts, c.tile_box,
+                                  c.setup, c.binned, view_buf, table_buf, blocks_buf, planes_buf,
+                                  lanes_buf, masks_buf, cursor_buf, list_buf, np.int32(capacity))
         self._totals_buf = totals_buf
         return chunks_buf, totals_buf, list_buf, capacity
 
