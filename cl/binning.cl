@@ -80,11 +80,16 @@ inline uint lanes_may_cover(__global const TriSetup* ts, __global const float8* 
 inline uint block_tiles(__global const TriSetup* ts, int bx, int by, int4 box,
                         __global const float16* block_lanes, int blocks_x)
 {
-    uint inside = 0;
-    for (int j = 0; j < LANES; ++j) {
-        int tx = bx * TILE_BLOCK + j % TILE_BLOCK, ty = by * TILE_BLOCK + j / TILE_BLOCK;
-        bool in_box = tx >= box.x && tx <= box.z && ty >= box.y && ty <= box.w;
-        inside |= (uint)in_box << j;
+    int tx0 = bx * TILE_BLOCK, ty0 = by * TILE_BLOCK;
+    uint inside = 0xffffu;                      /* (most blocks of a large box lie inside it) */
+    if (tx0 < box.x || tx0 + TILE_BLOCK - 1 > box.z || ty0 < box.y ||
+        ty0 + TILE_BLOCK - 1 > box.w) {
+        inside = 0;
+        for (int j = 0; j < LANES; ++j) {
+            int tx = tx0 + j % TILE_BLOCK, ty = ty0 + j / TILE_BLOCK;
+            bool in_box = tx >= box.x && tx <= box.z && ty >= box.y && ty <= box.w;
+            inside |= (uint)in_box << j;
+        }
     }
     __global const float16* t = block_lanes + 6 * (by * blocks_x + bx);
     return bounds_may_cover(ts, t[0], t[1], t[2], t[3], t[4], t[5], inside);
