@@ -298,10 +298,10 @@ inline void raster_tile(__global const int4* chunks, int first, int last, int en
         if (hits == 0)
             continue;
         int pixel = (y0 + j) * W + x0;
-        if (whole && lanes == TILE_W && W % 8 == 0) {
-            /* the plain max of 8 keys at once (64-byte aligned: rows of a multiple of 8
-             * pixels), per half row that holds a hit (misses: key 0, which leaves the key
-             * there) */
+        if (whole && lanes == TILE_W && ((size_t)(tbuffer + pixel) & 63) == 0) {
+            /* the plain max of 8 keys at once (where the row's keys are 64-byte aligned:
+             * rows of a multiple of 8 pixels), per half row that holds a hit (misses: key
+             * 0, which leaves the key there) */
             for (int h = 0; h < 2; ++h)
                 if ((hits >> (8 * h)) & 0xffu)
                     merge_keys(best_s[j][h], best_tri[j][h],
