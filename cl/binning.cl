@@ -25,7 +25,7 @@
  * is negative at every pixel centre of it: the linear part peaks at a corner, e r at r_min
  * or r_max. The tile: x_lo, x_hi, y_lo, y_hi pixel centres and r_lo, r_hi (r_min, r_max),
  * all float (MAX maxf) or all float16 (MAX max16): one formula for tile_may_cover and
- * lanes_may_cover, so both give the same verdicts. */
+ * bounds_may_cover, so both give the same verdicts. */
 #define EDGE_MISSES(f, MAX, x_lo, x_hi, y_lo, y_hi, r_lo, r_hi)                                \
     (MAX((f).x * (x_lo), (f).x * (x_hi)) + MAX((f).y * (y_lo), (f).y * (y_hi)) + (f).z +     \
      MAX((f).w * (r_lo), (f).w * (r_hi)) <                                                 \
@@ -43,11 +43,23 @@ inline bool tile_may_cover(__global const TriSetup* ts, float4 corners, float2 r
     return true;
 }
 
-/* tile_may_cover on LANES entries of `table` at once (lane j: entry at.s[j], counted where
- * bit j of `valid` is set; the others hold some valid entry), with the same floats and
- * operations, so the same verdicts: bit j of the result is lane j's. One vector test
- * instead of up to 16 scalar ones, for the blocks and tiles of large boxes (the bars at
- * 0.9c: 251 triangles take the whole screen). */
+/* tile_may_cover on LANES tiles at once (lane j: bounds .s[j]), with the same floats and
+ * operations, so the same verdicts: bit j of the result is lane j's, where bit j of
+ * `valid` is set. One vector test instead of up to 16 scalar ones, for the blocks and
+ * tiles of large boxes (the bars at 0.9c: 251 triangles take the whole screen). */
+inline uint bounds_may_cover(__global const TriSetup* ts, float16 x_lo, float16 x_hi,
+                             float16 y_lo, float16 y_hi, float16 r_lo, float16 r_hi, uint valid)
+{
+    int16 out = (int16)(0);
+    for (int k = 0; k < 3; ++k) {
+        float4 f = ts->edge[k];
+        out |= EDGE_MISSES(f, max16, x_lo, x_hi, y_lo, y_hi, r_lo, r_hi);
+    }
+    return ~lane_mask(out) & valid;
+}
+
+/* bounds_may_cover on LANES entries of `table` (lane j: entry at.s[j]; the lanes not in
+ * `valid` hold some valid entry). */
 inline uint lanes_may_cover(__global const TriSetup* ts, __global const float8* table,
                             IntLanes at, uint valid)
 {
@@ -57,42 +69,65 @@ inline uint lanes_may_cover(__global const TriSetup* ts, __global const float8* 
         x_lo.s[j] = t.s0, x_hi.s[j] = t.s1, y_lo.s[j] = t.s2, y_hi.s[j] = t.s3;
         r_lo.s[j] = t.s4, r_hi.s[j] = t.s5;
     }
-    int16 out = (int16)(0);
-    for (int k = 0; k < 3; ++k) {
-        float4 f = ts->edge[k];
-        out |= EDGE_MISSES(f, max16, x_lo.v, x_hi.v, y_lo.v, y_hi.v, r_lo.v, r_hi.v);
-    }
-    return ~lane_mask(out) & valid;
+    return bounds_may_cover(ts, x_lo.v, x_hi.v, y_lo.v, y_hi.v, r_lo.v, r_hi.v, valid);
 }
 
 /* The tiles of block (bx, by) inside the box (x_lo, y_lo, x_hi, y_hi) that triangle ts may
  * cover: bit 4 r + c for the block's row r, column c (row-major, a tile-by-tile walk's
- * order). */
+ * order). block_lanes: per block its tiles' table entries transposed (6 x float16:
+ * binning.py block_lanes), loaded as vectors rather than gathered tile by tile (count and
+ * fill at the bars at 0.9c: a third of their time went to the gathers). */
 inline uint block_tiles(__global const TriSetup* ts, int bx, int by, int4 box,
-                        __global const float8* tile_table, int tiles_x)
+                        __global const float16* block_lanes, int blocks_x)
 {
-    IntLanes at;
-    uint inside = 0;
-    for (int j = 0; j < LANES; ++j) {
-        int tx = bx * TILE_BLOCK + j % TILE_BLOCK, ty = by * TILE_BLOCK + j / TILE_BLOCK;
-        bool in_box = tx >= box.x && tx <= box.z && ty >= box.y && ty <= box.w;
-        inside |= (uint)in_box << j;
-        at.s[j] = in_box ? ty * tiles_x + tx : box.y * tiles_x + box.x;
+    int tx0 = bx * TILE_BLOCK, ty0 = by * TILE_BLOCK;
+    uint inside = 0xffffu;                      /* (most blocks of a large box lie inside it) */
+    if (tx0 < box.x || tx0 + TILE_BLOCK - 1 > box.z || ty0 < box.y ||
+        ty0 + TILE_BLOCK - 1 > box.w) {
+        inside = 0;
+        for (int j = 0; j < LANES; ++j) {
+            int tx = tx0 + j % TILE_BLOCK, ty = ty0 + j / TILE_BLOCK;
+            bool in_box = tx >= box.x && tx <= box.z && ty >= box.y && ty <= box.w;
+            inside |= (uint)in_box << j;
+        }
     }
-    return lanes_may_cover(ts, tile_table, at, inside);
+    __global const float16* t = block_lanes + 6 * (by * blocks_x + bx);
+    return bounds_may_cover(ts, t[0], t[1], t[2], t[3], t[4], t[5], inside);
+}
+
+/* 16 floats from any address (a packed struct: an unaligned vector load, not PoCL's
+ * vload16 call). */
+typedef struct __attribute__((packed)) {
+    float16 v;
+} UnalignedFloat16;
+
+inline float16 load_unaligned16(__global const float* p)
+{
+    return ((__global const UnalignedFloat16*)p)->v;
 }
 
 /* Blocks j0 .. j0 + LANES - 1 (of `count`, row-major, `width` a row) of the box's `blocks`
- * (first block column and row in x, y) that triangle ts may cover, as bits. */
+ * (first block column and row in x, y) that triangle ts may cover, as bits. A box as wide
+ * as the grid (the bars' triangles that take the whole screen) holds consecutive blocks of
+ * the grid, whose entries are loaded from the block planes (binning.py block_planes, one
+ * plane of `planes` floats per entry) as vectors; the others are gathered block by block
+ * from the table (the same floats either way). */
 inline uint box_blocks(__global const TriSetup* ts, int4 blocks, int width, int count, int j0,
-                       __global const float8* block_table, int blocks_x)
+                       __global const float8* block_table, __global const float* block_planes,
+                       int blocks_x, int planes)
 {
+    uint valid = count - j0 >= LANES ? 0xffffu : (1u << (count - j0)) - 1u;
+    if (width == blocks_x) {
+        __global const float* p = block_planes + blocks.y * blocks_x + j0;
+        return bounds_may_cover(ts, load_unaligned16(p), load_unaligned16(p + planes),
+                                load_unaligned16(p + 2 * planes), load_unaligned16(p + 3 * planes),
+                                load_unaligned16(p + 4 * planes), load_unaligned16(p + 5 * planes),
+                                valid);
+    }
     IntLanes at;
-    uint valid = 0;
     /* block j0 + j's column and row, stepped (no division per lane) */
     int row = j0 / width, column = j0 - row * width;
     for (int j = 0; j < LANES; ++j) {
-        valid |= (uint)(j0 + j < count) << j;
         at.s[j] = j0 + j < count ? (blocks.y + row) * blocks_x + blocks.x + column
                                  : blocks.y * blocks_x + blocks.x;
         if (++column == width)
@@ -188,6 +223,7 @@ inline void add_entry(TileRun* run, int tile, uint i, const TileLists* lists)
 inline void bin_triangle(int k, uint i, __global const int4* tile_box,
                          __global const TriSetup* setup, __constant const View* view,
                          __global const float8* tile_table, __global const float8* block_table,
+                         __global const float* block_planes, __global const float16* block_lanes,
                          __global ulong* tile_masks, bool counting, const TileLists* lists,
                          TileRun* run)
 {
@@ -214,13 +250,15 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
         return;
     }
     int blocks_x = (tiles_x + TILE_BLOCK - 1) / TILE_BLOCK;
+    int blocks_y = (view->tiles_y + TILE_BLOCK - 1) / TILE_BLOCK;
     int4 blocks = box / TILE_BLOCK;     /* the blocks the box meets */
     int width = blocks.z - blocks.x + 1, count = width * (blocks.w - blocks.y + 1);
     bool kept = count <= 64;
     ulong mask = kept && !counting ? tile_masks[k] : 0;
     for (int j0 = 0; j0 < count; j0 += LANES) {
         uint covers = kept && !counting ? (uint)(mask >> j0) & 0xffffu
-                      : box_blocks(ts, blocks, width, count, j0, block_table, blocks_x);
+                      : box_blocks(ts, blocks, width, count, j0, block_table, block_planes,
+                                   blocks_x, blocks_x * blocks_y + LANES);
         if (kept && counting)                   /* (then j0 < 64) */
             mask |= (ulong)covers << j0;
         int row0 = j0 / width, column0 = j0 - row0 * width;      /* block j0's */
@@ -230,7 +268,7 @@ inline void bin_triangle(int k, uint i, __global const int4* tile_box,
                 ++row;
             int bx = blocks.x + column, by = blocks.y + row;
             /* its tiles in the box, row by row (the order of a tile-by-tile walk) */
-            uint t = block_tiles(ts, bx, by, box, tile_table, tiles_x);
+            uint t = block_tiles(ts, bx, by, box, block_lanes, blocks_x);
             for (; t != 0; t &= t - 1) {
                 int q = __builtin_ctz(t);
                 add_entry(run, (by * TILE_BLOCK + q / TILE_BLOCK) * tiles_x + bx * TILE_BLOCK +
@@ -256,7 +294,9 @@ inline void bin_share(__global const int* candidates, __global const int* cluste
                       __global const int4* tile_box, __global const TriSetup* setup,
                       __global const uchar* binned, __constant const View* view,
                       __global const float8* tile_table, __global const float8* block_table,
-                      __global ulong* tile_masks, bool counting, const TileLists* lists)
+                      __global const float* block_planes, __global const float16* block_lanes,
+                      __global ulong* tile_masks,
+                      bool counting, const TileLists* lists)
 {
     int c, end;
     cluster_share(view, &c, &end);
@@ -278,7 +318,8 @@ inline void bin_share(__global const int* candidates, __global const int* cluste
             for (int k = first; k < mini(first + LANES, last); ++k)
                 if (binned[k] == TB_BINNED)
                     bin_triangle(k, (uint)candidates[k], tile_box, setup, view, tile_table,
-                                 block_table, tile_masks, counting, lists, &run);
+                                 block_table, block_planes, block_lanes, tile_masks, counting,
+                                 lists, &run);
             flush_run(&run, lists);
         }
     }
@@ -289,11 +330,12 @@ __kernel void count_tiles(__global const int* candidates,
                           __global const int4* tile_box, __global const TriSetup* setup,
                           __global const uchar* binned, __constant const View* view,
                           __global const float8* tile_table, __global const float8* block_table,
+                          __global const float* block_planes, __global const float16* block_lanes,
                           __global ulong* tile_masks, __global volatile int* tile_count)
 {
     TileLists lists = {tile_count, 0, 0, 0};
     bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
-              block_table, tile_masks, true, &lists);
+              block_table, block_planes, block_lanes, tile_masks, true, &lists);
 }
 
 /* chunks: (tile, first entry, end, 0), a tile's chunks one after another (raster takes
@@ -324,10 +366,12 @@ __kernel void fill_tiles(__global const int* candidates, __global const int* clu
                          __global const int4* tile_box, __global const TriSetup* setup,
                          __global const uchar* binned, __constant const View* view,
                          __global const float8* tile_table, __global const float8* block_table,
-                         __global ulong* tile_masks, __global volatile uint* tile_cursor,
+                         __global const float* block_planes, __global const float16* block_lanes,
+                         __global ulong* tile_masks,
+                         __global volatile uint* tile_cursor,
                          __global uint* tile_list, int capacity)
 {
     TileLists lists = {0, tile_cursor, tile_list, capacity};
     bin_share(candidates, cluster_candidates, tile_box, setup, binned, view, tile_table,
-              block_table, tile_masks, false, &lists);
+              block_table, block_planes, block_lanes, tile_masks, false, &lists);
 }
