@@ -9,6 +9,7 @@ corner normals, used by `normals = "smooth"`; the others get area-weighted ones
 """
 from __future__ import annotations
 
+import inspect
 import json
 from dataclasses import dataclass
 from functools import lru_cache
@@ -559,6 +560,37 @@ def _gltf_material(material, path):
 
 BUILDERS = {"sphere": sphere, "box": box, "cylinder": cylinder, "plane": plane,
             "teapot": teapot, "bars": bars, "lattice": lattice}
+
+
+# The triangles each builder makes, from its parameters alone (tests/test_clear_errors.py
+# checks them against the builders): a scene too large for the device is refused before
+# any is built (seconds at millions of triangles). Degenerate ones are dropped only later
+# (geometry.py): an upper bound of what is drawn, the exact count of what is built.
+TRIANGLES = {
+    "sphere": lambda subdivisions: 20 * 4 ** subdivisions,
+    "box": lambda: 12,
+    "cylinder": lambda sides: 4 * sides,
+    "plane": lambda divisions: 2 * divisions ** 2,
+    "teapot": lambda tessellation: 64 * tessellation ** 2,
+    "bars": lambda rows, columns, base: 12 * (rows * columns + bool(base)),
+    "lattice": lambda count: 80 * count ** 3 + (96 * count ** 2 if count > 1 else 0),
+}
+
+
+def built_triangles(shape: str, params: dict) -> int:
+    """The number of triangles build_mesh(shape, params) makes; 0 for a mesh file (not read
+    yet). Parameters not given take the builder's defaults."""
+    if shape not in TRIANGLES:
+        return 0
+    return int(TRIANGLES[shape](*(params.get(n, default)
+                                  for n, default in _count_parameters(shape))))
+
+
+@lru_cache(maxsize=None)
+def _count_parameters(shape: str) -> tuple:
+    """((name, the builder's default), ...) of TRIANGLES[shape]'s parameters."""
+    defaults = inspect.signature(BUILDERS[shape]).parameters
+    return tuple((n, defaults[n].default) for n in inspect.signature(TRIANGLES[shape]).parameters)
 
 
 def scene_object_mesh(scene, index: int) -> Mesh:

@@ -149,18 +149,52 @@ def test_resolution_too_large_for_the_device_is_refused(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+BIG_PLANE = ('[camera]\nposition = [0.0, 5.0, 10.0]\nlook_at = [0.0, 0.0, 0.0]\n'
+             'width = 64\nheight = 64\n[[objects]]\nshape = "plane"\ndivisions = 1350\n')
+
+
 @pytest.mark.slow
 def test_scene_too_large_for_the_device_is_refused(tmp_path):
     """3.65M triangles under a 1 GiB device (PoCL's POCL_MEMORY_LIMIT): their records just
-    past the quarter of it that one allocation may take (a bigger plane only costs time)."""
+    past the quarter of it that one allocation may take (refused from the plane's
+    parameters, before it is built: the test below)."""
     scene = tmp_path / "big.toml"
-    scene.write_text('[camera]\nposition = [0.0, 5.0, 10.0]\nlook_at = [0.0, 0.0, 0.0]\n'
-                     'width = 64\nheight = 64\n[[objects]]\nshape = "plane"\n'
-                     'divisions = 1350\n')
+    scene.write_text(BIG_PLANE)
     r = _render_limited(tmp_path, scene)
     one_clear_line(r.returncode, r.stderr, "big.toml: 3645000 triangles: 278 MiB in one "
                    "device buffer, more than the 256 MiB")
     assert [p.name for p in tmp_path.iterdir()] == ["big.toml"]
+
+
+def test_too_many_triangles_are_refused_before_any_is_built(renderer, tmp_path, monkeypatch):
+    """The shapes' triangle count, from their parameters (shapes.built_triangles), meets the
+    device's limits before any mesh is built: the 1 GiB device's refusal (above) without
+    seconds of building 3.65M triangles. (A stand-in device: PoCL reads its limit once.)"""
+    from types import SimpleNamespace
+    from tbuffer import shapes
+    scene = tmp_path / "big.toml"
+    scene.write_text(BIG_PLANE)
+    scene = tbuffer.load_scene(scene)
+
+    def no_build(*args):
+        raise AssertionError("a mesh was built")
+    monkeypatch.setattr(shapes, "build_mesh", no_build)
+    monkeypatch.setattr(renderer, "device", SimpleNamespace(
+        global_mem_size=2**30, max_mem_alloc_size=2**28, name="a 1 GiB device "))
+    with pytest.raises(DeviceError, match=r"big.toml: 3645000 triangles: 278 MiB in one device "
+                                          r"buffer, more than the 256 MiB one allocation may "
+                                          r"take on a 1 GiB device: reduce"):
+        renderer.render(scene)
+
+
+@pytest.mark.parametrize("shape, params", [
+    ("sphere", {}), ("sphere", {"subdivisions": 0}), ("box", {}), ("cylinder", {}),
+    ("cylinder", {"sides": 5}), ("plane", {}), ("plane", {"divisions": 3}),
+    ("teapot", {"tessellation": 3}), ("bars", {"rows": 2, "columns": 3, "base": False}),
+    ("bars", {}), ("lattice", {"count": 1}), ("lattice", {"count": 3})])
+def test_the_triangle_count_from_the_parameters_is_what_the_builder_makes(shape, params):
+    from tbuffer.shapes import build_mesh, built_triangles
+    assert built_triangles(shape, params) == len(build_mesh(shape, params).faces)
 
 
 @pytest.mark.parametrize("c", [1e300, 1e-300, 0.0, -1.0])

@@ -33,6 +33,7 @@ from ..prepared import PreparedScene, SceneCache
 from .raster import RasterStage
 from .resolve import ResolveStage, pack_doppler_view
 from ..scene import Scene
+from ..shapes import built_triangles
 from .shadows import ShadowStage, faces_rows, no_shadows
 from .clusters import ClusterStage
 from .triangles import TriangleStage
@@ -234,33 +235,55 @@ class Renderer:
             self._device_name = device_label(self.device)
         return self._device_name
 
-    def device_memory_need(self, scene: Scene, geometry: SceneGeometry) -> dict:
-        """{what: (device bytes, bytes of its largest buffer)} of a render, for
-        check_device_memory: per triangle its records, setup, cluster and tile rows (~220 B,
-        measured on the buffers a frame allocates); per pixel the output planes (one buffer,
-        resolve's), the Time-Buffer's key and the A-Buffer's fragment keys."""
+    @staticmethod
+    def triangle_bytes(n_tri: int) -> tuple[int, int]:
+        """(device bytes, bytes of the largest buffer) of n_tri triangles' rows: per
+        triangle its records, setup, cluster and tile rows (~220 B, measured on the buffers
+        a frame allocates)."""
         from .layouts import TRI_SETUP
-        n_tri = geometry.triangle_count
         per_tri = TRI_RECORD.itemsize + TRI_SETUP.itemsize + 36 + 16 + 8 + 4 * 4 + 2
-        shaded = len(geometry.corner_normals) * TRI_SHADING.itemsize
-        texels = sum(t.shape[0] * t.shape[1] for t in geometry.textures) * 16
+        return n_tri * per_tri, n_tri * max(TRI_SETUP.itemsize, TRI_RECORD.itemsize)
+
+    def device_memory_need(self, scene: Scene, geometry: SceneGeometry | None = None,
+                           triangles: int = 0) -> dict:
+        """{what: (device bytes, bytes of its largest buffer)} of a render, for
+        check_device_memory: its triangles' rows (triangle_bytes), shading rows and texels;
+        per pixel the output planes (one buffer, resolve's), the Time-Buffer's key and the
+        A-Buffer's fragment keys. Without a geometry (before it is built): that of
+        `triangles` triangles, less what only a built one tells (shading rows, texels,
+        fragment slots)."""
+        n_tri = triangles if geometry is None else geometry.triangle_count
+        tri_total, tri_largest = self.triangle_bytes(n_tri)
+        shaded = texels = slots = 0
+        if geometry is not None:
+            shaded = len(geometry.corner_normals) * TRI_SHADING.itemsize
+            texels = sum(t.shape[0] * t.shape[1] for t in geometry.textures) * 16
+            slots = scene.render.fragments if geometry.translucent_count else 0
         pixels = scene.camera.width * scene.camera.height
-        slots = scene.render.fragments if geometry.translucent_count else 0
         outputs = sum(k * np.dtype(dt).itemsize for _, _, dt, k in ResolveStage.OUTPUTS) * pixels
         cam = scene.camera
         return {
-            f"{geometry.triangle_count} triangles":
-                (n_tri * per_tri + shaded + texels,
-                 max(n_tri * TRI_SETUP.itemsize, n_tri * TRI_RECORD.itemsize, shaded, texels)),
+            f"{n_tri} triangles": (tri_total + shaded + texels, max(tri_largest, shaded, texels)),
             f"a {cam.width}x{cam.height} image":
                 (outputs + pixels * 8 * (1 + slots), max(outputs, pixels * 8 * max(slots, 1))),
         }
 
-    def check_device_memory(self, scene: Scene, geometry: SceneGeometry) -> None:
-        """DeviceError before any allocation when the render cannot fit on the device."""
+    def check_device_memory(self, scene: Scene, geometry: SceneGeometry | None = None) -> None:
+        """DeviceError before any allocation when the render cannot fit on the device.
+        Without a geometry, before it is built: when the triangles the scene's shapes make
+        (shapes.built_triangles, from their parameters) cannot, so that millions of them are
+        refused at once, not after seconds of building (the rest is checked once built)."""
         d = self.device
-        check_device_memory(scene, self.device_memory_need(scene, geometry),
-                            d.global_mem_size, d.max_mem_alloc_size, d.name.strip())
+        if geometry is None:
+            triangles = sum(built_triangles(o.shape, o.params) for o in scene.objects)
+            total, largest = self.triangle_bytes(triangles)
+            if total <= d.global_mem_size and largest <= d.max_mem_alloc_size:
+                return
+            need = self.device_memory_need(scene, triangles=triangles)
+        else:
+            need = self.device_memory_need(scene, geometry)
+        check_device_memory(scene, need, d.global_mem_size, d.max_mem_alloc_size,
+                            d.name.strip())
 
     def prepare(self, scene: Scene) -> SceneGeometry:
         """Prepare `scene` (tbuffer.prepared.prepare, through this renderer's SceneCache) and
@@ -330,6 +353,7 @@ class Renderer:
             return self.render_frame(scene, imaging_time, t_start)
         if imaging_time is not None:
             raise TypeError("imaging_time is for a prepared scene (set scene.camera.time)")
+        self.check_device_memory(scene)               # before its geometry is built
         return self.render_frame(self.scenes.prepare(scene), t_start=t_start)
 
     def render_frame(self, prepared: PreparedScene, imaging_time: float | None = None,
