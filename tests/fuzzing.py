@@ -75,63 +75,85 @@ def toml_document(doc: dict) -> str:
 
 # ----------------------------------------------------------------------------- values
 
+def pick(*options):
+    """One of `options`, each equally likely (a repeated option weighs more): one choice and
+    the option's own draws. Cheaper than st.one_of, which builds a filtered sampled_from at
+    every draw and merges repeated options into one (an option given 4 times would weigh
+    as 1)."""
+    return st.sampled_from(options).flatmap(_itself)
+
+
+def _itself(x):
+    return x
+
+
+def triple(element):
+    """3 drawn from element, as a tuple (TOML writes it as an array): a tuple draws no
+    length, cheaper than st.lists."""
+    return st.tuples(element, element, element)
+
+
 EXTREME = [0.0, -0.0, 1e-308, 5e-324, 1e-30, 1e30, 1e300, -1e300, 1.7976931348623157e308,
            -1.7976931348623157e308, 3.4e38, 1e7, -1e7, 0.5, 1.0, 0.999999999, 1 - 1e-16]
-floats = st.one_of(st.floats(-10, 10), st.floats(-10, 10), st.floats(-10, 10),
-                   st.sampled_from(EXTREME), st.floats(-1e30, 1e30))
-sizes = st.one_of(st.floats(0.05, 3), st.floats(0.05, 3), floats)     # radii, lengths
-ints = st.one_of(st.integers(-3, 20), st.sampled_from([2**31, 2**63 - 1, -2**63, 10**30]))
-text = st.one_of(st.sampled_from(["", "camera", "ship", "sphere", "lambert", "flat", "smooth",
-                                  "ü∂ß", "\u202e", "a\nb", "🚀", "..", "/"]),
-                 st.text(max_size=8))
-scalars = st.one_of(floats, ints, st.booleans(), text,
-                    st.sampled_from([math.nan, math.inf, -math.inf]))
-junk = st.recursive(scalars, lambda inner: st.one_of(
-    st.lists(inner, max_size=4), st.dictionaries(text, inner, max_size=3)), max_leaves=8)
+floats = pick(st.floats(-10, 10), st.floats(-10, 10), st.floats(-10, 10),
+              st.sampled_from(EXTREME), st.floats(-1e30, 1e30))
+sizes = pick(st.floats(0.05, 3), st.floats(0.05, 3), floats)     # radii, lengths
+ints = pick(st.integers(-3, 20), st.sampled_from([2**31, 2**63 - 1, -2**63, 10**30]))
+text = pick(st.sampled_from(["", "camera", "ship", "sphere", "lambert", "flat", "smooth",
+                             "ü∂ß", "\u202e", "a\nb", "🚀", "..", "/"]),
+            st.text(max_size=8))
+scalars = pick(floats, ints, st.booleans(), text,
+               st.sampled_from([math.nan, math.inf, -math.inf]))
+# Scalars, and arrays and tables of them nested two deep (a fixed depth: st.recursive's
+# draws cost several times these)
+_junk1 = pick(scalars, st.lists(scalars, max_size=4),
+              st.dictionaries(text, scalars, max_size=3))
+junk = pick(scalars, scalars, st.lists(_junk1, max_size=4),
+            st.dictionaries(text, _junk1, max_size=3))
 # Huge for a scene: far past what any key takes and what a message may quote (80
 # characters); not larger, since parsing the TOML was a third of the fuzz's time at 10x.
 HUGE_ARRAYS = ([0.0] * 2000, [[1.0, 2.0, 3.0]] * 500, list(range(1000)))
 huge_array = st.sampled_from(HUGE_ARRAYS)
 _HUGE_TEXT: list = []
 _HUGE_TEXT.extend((a, toml_value(a)) for a in HUGE_ARRAYS)
-vec3 = st.lists(floats, min_size=3, max_size=3)
-unit3 = st.lists(st.floats(0, 1), min_size=3, max_size=3)
-beta3 = st.one_of(*[st.lists(st.floats(-0.6, 0.6), min_size=3, max_size=3)] * 4,
-                  st.just([0.9999999, 0.0, 0.0]), st.just([1.0, 0.0, 0.0]))
+vec3 = triple(floats)
+unit3 = triple(st.floats(0, 1))
+# (a third each: the mix the tests have run, st.one_of having merged a repeated option)
+beta3 = pick(triple(st.floats(-0.6, 0.6)), st.just([0.9999999, 0.0, 0.0]),
+             st.just([1.0, 0.0, 0.0]))
+
+_MAYBE: dict = {}
 
 
 def maybe(good, p_junk=True):
-    """Mostly `good`; about one in 20 junk of any type, one in 100 a huge array."""
+    """Mostly `good`; about one in 20 junk of any type, one in 100 a huge array. Made once
+    per strategy (see section)."""
     if not p_junk:
         return good
-    return st.one_of(st.integers(0, 99).flatmap(
-        lambda r: junk if r < 4 else huge_array if r == 4 else good))
+    if id(good) not in _MAYBE:
+        _MAYBE[id(good)] = (pick(*[good] * 95, *[junk] * 4, huge_array), good)  # good: id lives
+    return _MAYBE[id(good)][0]
 
 
-def small_int(lo, hi):
-    return maybe(st.integers(lo, hi))
-
-
-CAMERA = {"position": maybe(vec3), "look_at": maybe(vec3), "up": maybe(vec3),
-          "fov": maybe(st.floats(0.0, 200.0)), "width": small_int(-1, 12),
-          "height": small_int(-1, 12), "time": maybe(floats),
-          "shutter": maybe(st.floats(0, 3)), "samples": small_int(0, 3),
-          "seed": small_int(-1, 100)}
-RENDER = {"shading": maybe(st.sampled_from(["lambert", "flat", "phong"])),
-          "ambient": maybe(st.floats(0, 2)), "doppler": maybe(st.booleans()),
-          "searchlight": maybe(st.booleans()), "shadows": maybe(st.booleans()),
-          "background": maybe(unit3), "max_depth": small_int(-1, 3),
-          "spp": small_int(0, 3), "fragments": small_int(0, 4)}
+# (a section's values: section() makes some of them junk)
+CAMERA = {"position": vec3, "look_at": vec3, "up": vec3, "fov": st.floats(0.0, 200.0),
+          "width": st.integers(-1, 12), "height": st.integers(-1, 12), "time": floats,
+          "shutter": st.floats(0, 3), "samples": st.integers(0, 3),
+          "seed": st.integers(-1, 100)}
+RENDER = {"shading": st.sampled_from(["lambert", "flat", "phong"]),
+          "ambient": st.floats(0, 2), "doppler": st.booleans(), "searchlight": st.booleans(),
+          "shadows": st.booleans(), "background": unit3, "max_depth": st.integers(-1, 3),
+          "spp": st.integers(0, 3), "fragments": st.integers(0, 4)}
 SHAPE_PARAMS = {
     "sphere": {"center": vec3, "radius": sizes, "subdivisions": st.integers(-1, 2)},
-    "box": {"center": vec3, "size": st.one_of(sizes, vec3)},
-    "plane": {"center": vec3, "normal": vec3, "size": st.one_of(sizes, vec3),
+    "box": {"center": vec3, "size": pick(sizes, vec3)},
+    "plane": {"center": vec3, "normal": vec3, "size": pick(sizes, vec3),
               "divisions": st.integers(0, 4)},
     "cylinder": {"center": vec3, "radius": sizes, "height": sizes, "axis": vec3,
                  "sides": st.integers(2, 12)},
     "teapot": {"center": vec3, "scale": sizes, "tessellation": st.integers(0, 3)},
     "bars": {"center": vec3, "rows": st.integers(0, 3), "columns": st.integers(0, 3),
-             "spacing": sizes, "bar_size": st.one_of(sizes, vec3), "base": st.booleans()},
+             "spacing": sizes, "bar_size": pick(sizes, vec3), "base": st.booleans()},
     "lattice": {"center": vec3, "count": st.integers(0, 3), "spacing": sizes,
                 "node_radius": sizes, "rod_radius": sizes},
     "mesh": {"path": st.sampled_from(["mesh.obj", "missing.ply", "", "."])},
@@ -140,25 +162,38 @@ MATERIAL = {"color": unit3, "reflectivity": st.floats(0, 1.2), "transmission": s
             "ior": st.floats(0.5, 11), "opacity": st.floats(0, 1),
             "normals": st.sampled_from(["flat", "smooth", "x"]),
             "texture": st.sampled_from(["tex.png", "missing.png"]),
-            "transform": st.one_of(
+            "transform": pick(
                 st.fixed_dictionaries({}, optional={"translate": vec3, "rotate": vec3,
-                                                    "scale": st.one_of(floats, vec3)}),
-                st.lists(st.lists(floats, min_size=4, max_size=4), min_size=4, max_size=4))}
+                                                    "scale": pick(floats, vec3)}),
+                st.tuples(*[st.tuples(*[floats] * 4)] * 4))}
 
 
 _SECTIONS: dict = {}
+# which present key of a section (if any) is junk: one in 12 of them; a fifth of those a
+# huge array (one integer per section, not one per key: the draws are the fuzz's cost)
+JUNK_SLOT = st.integers(0, 11)
+JUNK_OR_HUGE = pick(junk, junk, junk, junk, huge_array)
 
 
 def section(spec: dict, extra_junk=True):
-    """A table with some of spec's keys (their values drawn) and perhaps a junk key. Made
-    once per spec (its values are module-level strategies): a strategy made afresh at every
-    draw is validated afresh, which cost more than drawing from it."""
+    """A table with some of spec's keys, each there or not (one drawn bit mask), their
+    values drawn, perhaps one of them junk, and perhaps a junk key. Made once per spec (its
+    values are module-level strategies): a strategy made afresh at every draw is validated
+    afresh, which cost more than drawing from it."""
     key = (tuple(spec), tuple(id(v) for v in spec.values()), extra_junk)
     if key not in _SECTIONS:
-        optional = {k: maybe(v) for k, v in spec.items()}
-        if extra_junk:
-            optional["junk_ünknown"] = junk
-        _SECTIONS[key] = (st.fixed_dictionaries({}, optional=optional), spec)   # spec: ids live
+        names = list(spec) + (["junk_ünknown"] if extra_junk else [])
+        values = list(spec.values()) + ([junk] if extra_junk else [])
+        mask = st.integers(0, 2 ** len(names) - 1)
+
+        @st.composite
+        def table(draw, keys=tuple(names)):   # (keys: a label of its own, for hypothesis's
+            bits = draw(mask)                  # mutator, which swaps spans of one label)
+            present = [i for i in range(len(names)) if bits >> i & 1]
+            slot = draw(JUNK_SLOT) if present else None
+            return {names[i]: draw(JUNK_OR_HUGE if j == slot else values[i])
+                    for j, i in enumerate(present)}
+        _SECTIONS[key] = (table(), spec)   # spec: its ids live
     return _SECTIONS[key][0]
 
 
@@ -167,7 +202,7 @@ def _scene_doc_parts(shapes: tuple) -> dict:
     """scene_docs' strategies, made once (see section)."""
     return {
         "top": st.fixed_dictionaries({}, optional={
-            "c": maybe(st.one_of(st.floats(0.01, 10), st.sampled_from(EXTREME))),
+            "c": maybe(pick(st.floats(0.01, 10), st.sampled_from(EXTREME))),
             "name": maybe(text), "description": maybe(text)}),
         "frames": st.lists(st.fixed_dictionaries(
             {"name": maybe(st.sampled_from(["ship", "camera", "probe"])), "beta": maybe(beta3)},
@@ -177,7 +212,7 @@ def _scene_doc_parts(shapes: tuple) -> dict:
         "frame": maybe(st.sampled_from(["camera", "ship", "nowhere"])),
         "lights": st.lists(st.fixed_dictionaries(
             {"position": maybe(vec3)},
-            optional={"intensity": maybe(st.one_of(floats, vec3)),
+            optional={"intensity": maybe(pick(floats, vec3)),
                       "blackbody": maybe(st.floats(0, 2e6)),
                       "frame": st.sampled_from(["camera", "ship"])}), max_size=2)}
 
@@ -317,14 +352,17 @@ def scene_cases(draw) -> Case:
                 draw(st.booleans()))
 
 
+MULTIPLYING = ("count", "tessellation")          # lattice, teapot
+
+
 @lru_cache(maxsize=None)
 def _clean_parts() -> dict:
     """clean_scene_cases' strategies, made once (see section)."""
-    near3 = st.one_of(*[st.lists(st.floats(-10, 10), min_size=3, max_size=3)] * 4, vec3)
+    near3 = pick(triple(st.floats(-10, 10)), vec3)     # (half each: as beta3)
     shapes = [k for k in SHAPE_PARAMS if k != "mesh"]
     return {
         "small": st.floats(-3, 3), "near3": near3,
-        "position": st.one_of(st.just([0.0, 0.0, 6.0]), near3), "size": st.integers(1, 12),
+        "position": pick(st.just([0.0, 0.0, 6.0]), near3), "size": st.integers(1, 12),
         "camera": st.fixed_dictionaries({}, optional={
             "time": floats, "shutter": st.floats(0, 2), "samples": st.integers(1, 3),
             "fov": st.floats(1, 179), "up": near3, "look_at": near3}),
@@ -336,9 +374,12 @@ def _clean_parts() -> dict:
         "frame": st.fixed_dictionaries({}, optional={"origin": near3, "origin_time": floats}),
         "count": st.integers(1, 3), "shape": st.sampled_from(shapes),
         "frame_name": st.sampled_from(["camera", "ship"]), "z": st.floats(-8, -2),
-        "object": {shape: st.fixed_dictionaries({}, optional={
-            k: v for k, v in {**SHAPE_PARAMS[shape], **MATERIAL}.items()
-            if k not in ("center", "texture")}) for shape in shapes},
+        # the counts that multiply a shape's triangles always drawn (small): the defaults
+        # are scenes' sizes (a lattice's 12^3 nodes: 152,064 triangles, ~0.6 s a case)
+        "object": {shape: st.fixed_dictionaries(
+            {k: v for k, v in SHAPE_PARAMS[shape].items() if k in MULTIPLYING},
+            optional={k: v for k, v in {**SHAPE_PARAMS[shape], **MATERIAL}.items()
+                      if k not in ("center", "texture", *MULTIPLYING)}) for shape in shapes},
         "kelvin": st.floats(1000, 20000),
         "renderer": st.sampled_from(["tbuffer", "tbuffer", "raytrace"])}
 
@@ -411,41 +452,62 @@ def texture_cases(draw) -> Case:
 
 
 SWEEP = {"mode": st.sampled_from(["zip", "product", "spiral"]),
-         "time": st.one_of(st.lists(floats, max_size=3),
-                           st.fixed_dictionaries({"start": floats, "stop": floats,
-                                                  "count": st.one_of(st.integers(-1, 3),
-                                                                     st.just(10**12))})),
-         "beta": st.one_of(st.lists(st.one_of(beta3, st.floats(-1.1, 1.1)), max_size=3),
-                           st.fixed_dictionaries({"start": beta3, "stop": beta3,
-                                                  "count": st.integers(0, 3)})),
+         "time": pick(st.lists(floats, max_size=3),
+                      st.fixed_dictionaries({"start": floats, "stop": floats,
+                                             "count": pick(st.integers(-1, 3),
+                                                           st.just(10**12))})),
+         "beta": pick(st.lists(pick(beta3, st.floats(-1.1, 1.1)), max_size=3),
+                      st.fixed_dictionaries({"start": beta3, "stop": beta3,
+                                             "count": st.integers(0, 3)})),
          "beta.ship": st.lists(beta3, max_size=2),
          "position": st.lists(vec3, max_size=2), "look_at": st.lists(vec3, max_size=2)}
 
 
-@st.composite
-def job_cases(draw) -> Case:
-    doc = draw(st.fixed_dictionaries(
+@lru_cache(maxsize=None)
+def _job_doc() -> st.SearchStrategy:
+    """job_cases' strategy, made once (see section)."""
+    return st.fixed_dictionaries(
         {"scene": maybe(st.sampled_from(["spheres", "bars", "scene.toml", "nope", ""]))},
         optional={"renderer": maybe(st.sampled_from(["tbuffer", "raytrace", "opengl"])),
                   "output": maybe(st.sampled_from(
                       ["f/{index}.exr", "f/{index:04d}.png", "f/x.exr", "{bad}.exr",
                        "f/{time}.exr", "f/{index}.jpg", "{index!r}.exr", "{index:q}.exr",
                        "../{index}.exr", "/{index}.exr"])),
-                  "width": small_int(-1, 8), "height": small_int(-1, 8),
-                  "exposure": maybe(st.one_of(floats, st.just("auto"))),
+                  "width": maybe(st.integers(-1, 8)), "height": maybe(st.integers(-1, 8)),
+                  "exposure": maybe(pick(floats, st.just("auto"))),
                   "tonemap": maybe(st.sampled_from(["clip", "reinhard", "x"])),
-                  "render": section(RENDER), "sweep": section(SWEEP), "junk": junk}))
-    scene = toml_document({"camera": dict(SIMPLE_CAMERA),
+                  "render": section(RENDER), "sweep": section(SWEEP), "junk": junk})
+
+
+JOB_SCENE = toml_document({"camera": dict(SIMPLE_CAMERA),
                            "frames": [{"name": "ship", "beta": [0.5, 0.0, 0.0]}],
                            "objects": [{"shape": "sphere", "frame": "ship",
-                                        "center": [0.0, 0.0, -3.0]}]})
+                                        "center": [0.0, 0.0, -3.0]}]}).encode()
+
+
+@st.composite
+def job_cases(draw) -> Case:
+    doc = draw(_job_doc())
     return Case("job", {"job.toml": toml_document(doc).encode("utf-8", "surrogatepass"),
-                        "scene.toml": scene.encode()})
+                        "scene.toml": JOB_SCENE})
 
 
-any_case = st.one_of(scene_cases(), scene_cases(), clean_scene_cases(), clean_scene_cases(),
-                     toml_text_cases(),
-                     mesh_cases(), texture_cases(), job_cases())
+# The kinds of case and their shares of a run (fuzz): fixed counts in proportion, about
+# those that one run of all kinds mixed gave on 2500 cases (scene 619, clean 939, toml_text
+# 331, mesh 196, texture 204, job 211), where hypothesis's engine drew a kind's count
+# anywhere from half to twice its share from one seed to the next.
+KINDS = ((scene_cases(), 3), (clean_scene_cases(), 5), (toml_text_cases(), 2),
+         (mesh_cases(), 1), (texture_cases(), 1), (job_cases(), 1))
+any_case = pick(*[kind for kind, share in KINDS for _ in range(share)])   # one of any kind
+
+
+def kind_counts(n: int) -> list[int]:
+    """n cases shared out over KINDS in proportion (the remainder to the first kinds)."""
+    total = sum(share for _, share in KINDS)
+    counts = [n * share // total for _, share in KINDS]
+    for i in range(n - sum(counts)):
+        counts[i] += 1
+    return counts
 
 
 # ----------------------------------------------------------------------------- the property
@@ -600,9 +662,10 @@ def _fuzz_doppler_tables(scene, extra_colors=None):
     return spectral.build_doppler_tables(scene, extra_colors=extra_colors)
 
 
-def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None,
+def fuzz(n: int, strategy=None, on_case=None, seed: int | None = None,
          renderers: dict | None = None):
-    """Run n seeded cases of `strategy`; on_case(case, outcome) after each passing one.
+    """Run n seeded cases of `strategy` (default: every kind of KINDS, kind_counts(n) of
+    each, one hypothesis run a kind); on_case(case, outcome) after each passing one.
     seed: None derandomizes (the same cases every run); an int picks another fixed set of
     cases (the slow tier runs its share in several seeded parts, which pytest-xdist can
     spread over the cores). renderers: {"tbuffer": ..., "raytrace": ...} to render with
@@ -611,13 +674,18 @@ def fuzz(n: int, strategy=any_case, on_case=None, seed: int | None = None,
     from hypothesis import seed as with_seed
     from tbuffer import spectral
     import_local_modules()
-
-    @fuzz_settings(n)
-    @given(strategy)
-    def prop(case):
-        outcome = check_case(case)
-        if on_case is not None:
-            on_case(case, outcome)
+    runs = ([(strategy, n)] if strategy is not None else
+            [(kind, count) for (kind, _), count in zip(KINDS, kind_counts(n))])
     with mock.patch.object(spectral, "cached_doppler_tables", _fuzz_doppler_tables), \
             mock.patch.dict(_RENDERERS, renderers or {}):
-        (prop if seed is None else with_seed(seed)(prop))()
+        for cases, count in runs:
+            if not count:
+                continue
+
+            @fuzz_settings(count)
+            @given(cases)
+            def prop(case):
+                outcome = check_case(case)
+                if on_case is not None:
+                    on_case(case, outcome)
+            (prop if seed is None else with_seed(seed)(prop))()
