@@ -34,6 +34,7 @@ from .geometry import SceneGeometry, build_geometry, geometry_key
 from .lights import light_rgb
 from .relativity import event_matrix, event_offset, gamma_of
 from .scene import Scene
+from .shapes import built_triangles
 
 DOPPLER_TABLE_SETS = 8          # Doppler table sets kept on the host (switching scenes)
 
@@ -138,9 +139,13 @@ class SceneCache:
     """What prepare() keeps between scenes: the last geometry (under geometry_key) and the
     last few Doppler table sets (under spectral.doppler_tables_key). One per renderer, as
     each renderer keeps its own device copies; a part another cache of the process still
-    holds under the same key is taken from it, not built again (`builds` counts builds)."""
+    holds under the same key is taken from it, not built again (`builds` counts builds).
+    before_build(scene, triangles), a renderer's, is asked before a geometry is built with
+    the number of triangles its shapes make (shapes.built_triangles, from their parameters):
+    a DeviceError there refuses a scene too large for the device without building it."""
 
-    def __init__(self):
+    def __init__(self, before_build=None):
+        self.before_build = before_build
         self.geometry_key = None
         self.geometry: SceneGeometry | None = None
         self.extents: tuple | None = None      # (frame count, checks.vertex_extents)
@@ -156,6 +161,9 @@ class SceneCache:
         if key != self.geometry_key or self.geometry is None:
             geometry = _LIVE_GEOMETRY.get(key)
             if geometry is None:
+                if self.before_build is not None:
+                    self.before_build(scene, sum(built_triangles(o.shape, o.params)
+                                                 for o in scene.objects))
                 geometry = _LIVE_GEOMETRY[key] = build_geometry(scene)
                 self.builds["geometry"] += 1
             self.geometry, self.geometry_key = geometry, key

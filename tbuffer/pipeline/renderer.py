@@ -33,7 +33,6 @@ from ..prepared import PreparedScene, SceneCache
 from .raster import RasterStage
 from .resolve import ResolveStage, pack_doppler_view
 from ..scene import Scene
-from ..shapes import built_triangles
 from .shadows import ShadowStage, faces_rows, no_shadows
 from .clusters import ClusterStage
 from .triangles import TriangleStage
@@ -215,7 +214,7 @@ class Renderer:
         self._cluster_event, self._cluster_visible = None, None   # visibility: reused stage
         # The model's caches (geometry, Doppler tables) and what is on the device: the
         # prepared scene last uploaded, its geometry (under geometry_key) and Doppler tables.
-        self.scenes = SceneCache()
+        self.scenes = SceneCache(before_build=self.check_triangles)
         self._uploaded: PreparedScene | None = None
         self.geometry_key = None
         self._geometry: SceneGeometry | None = None
@@ -268,22 +267,22 @@ class Renderer:
                 (outputs + pixels * 8 * (1 + slots), max(outputs, pixels * 8 * max(slots, 1))),
         }
 
-    def check_device_memory(self, scene: Scene, geometry: SceneGeometry | None = None) -> None:
-        """DeviceError before any allocation when the render cannot fit on the device.
-        Without a geometry, before it is built: when the triangles the scene's shapes make
-        (shapes.built_triangles, from their parameters) cannot, so that millions of them are
-        refused at once, not after seconds of building (the rest is checked once built)."""
+    def check_device_memory(self, scene: Scene, geometry: SceneGeometry) -> None:
+        """DeviceError before any allocation when the render cannot fit on the device."""
         d = self.device
-        if geometry is None:
-            triangles = sum(built_triangles(o.shape, o.params) for o in scene.objects)
-            total, largest = self.triangle_bytes(triangles)
-            if total <= d.global_mem_size and largest <= d.max_mem_alloc_size:
-                return
-            need = self.device_memory_need(scene, triangles=triangles)
-        else:
-            need = self.device_memory_need(scene, geometry)
-        check_device_memory(scene, need, d.global_mem_size, d.max_mem_alloc_size,
-                            d.name.strip())
+        check_device_memory(scene, self.device_memory_need(scene, geometry),
+                            d.global_mem_size, d.max_mem_alloc_size, d.name.strip())
+
+    def check_triangles(self, scene: Scene, triangles: int) -> None:
+        """The SceneCache's check before it builds a geometry: DeviceError when the
+        `triangles` the scene's shapes make cannot fit on the device, so that millions of
+        them are refused at once, not after seconds of building (the rest is checked once
+        built: check_device_memory)."""
+        d = self.device
+        total, largest = self.triangle_bytes(triangles)
+        if total > d.global_mem_size or largest > d.max_mem_alloc_size:
+            check_device_memory(scene, self.device_memory_need(scene, triangles=triangles),
+                                d.global_mem_size, d.max_mem_alloc_size, d.name.strip())
 
     def prepare(self, scene: Scene) -> SceneGeometry:
         """Prepare `scene` (tbuffer.prepared.prepare, through this renderer's SceneCache) and
@@ -353,7 +352,6 @@ class Renderer:
             return self.render_frame(scene, imaging_time, t_start)
         if imaging_time is not None:
             raise TypeError("imaging_time is for a prepared scene (set scene.camera.time)")
-        self.check_device_memory(scene)               # before its geometry is built
         return self.render_frame(self.scenes.prepare(scene), t_start=t_start)
 
     def render_frame(self, prepared: PreparedScene, imaging_time: float | None = None,
