@@ -218,7 +218,7 @@ class Renderer:
         self._cluster_event, self._cluster_visible = None, None   # visibility: reused stage
         # The model's caches (geometry, Doppler tables) and what is on the device: the
         # prepared scene last uploaded, its geometry (under geometry_key) and Doppler tables.
-        self.scenes = SceneCache()
+        self.scenes = SceneCache(before_build=self.check_triangles)
         self._uploaded: PreparedScene | None = None
         self.geometry_key = None
         self._geometry: SceneGeometry | None = None
@@ -241,24 +241,35 @@ class Renderer:
             self._device_name = device_label(self.device)
         return self._device_name
 
-    def device_memory_need(self, scene: Scene, geometry: SceneGeometry) -> dict:
-        """{what: (device bytes, bytes of its largest buffer)} of a render, for
-        check_device_memory: per triangle its records, setup, cluster and tile rows (~220 B,
-        measured on the buffers a frame allocates); per pixel the output planes (one buffer,
-        resolve's), the Time-Buffer's key and the A-Buffer's fragment keys."""
+    @staticmethod
+    def triangle_bytes(n_tri: int) -> tuple[int, int]:
+        """(device bytes, bytes of the largest buffer) of n_tri triangles' rows: per
+        triangle its records, setup, cluster and tile rows (~220 B, measured on the buffers
+        a frame allocates)."""
         from .layouts import TRI_SETUP
-        n_tri = geometry.triangle_count
         per_tri = TRI_RECORD.itemsize + TRI_SETUP.itemsize + 36 + 16 + 8 + 4 * 4 + 2
-        shaded = len(geometry.corner_normals) * TRI_SHADING.itemsize
-        texels = sum(t.shape[0] * t.shape[1] for t in geometry.textures) * 16
+        return n_tri * per_tri, n_tri * max(TRI_SETUP.itemsize, TRI_RECORD.itemsize)
+
+    def device_memory_need(self, scene: Scene, geometry: SceneGeometry | None = None,
+                           triangles: int = 0) -> dict:
+        """{what: (device bytes, bytes of its largest buffer)} of a render, for
+        check_device_memory: its triangles' rows (triangle_bytes), shading rows and texels;
+        per pixel the output planes (one buffer, resolve's), the Time-Buffer's key and the
+        A-Buffer's fragment keys. Without a geometry (before it is built): that of
+        `triangles` triangles, less what only a built one tells (shading rows, texels,
+        fragment slots)."""
+        n_tri = triangles if geometry is None else geometry.triangle_count
+        tri_total, tri_largest = self.triangle_bytes(n_tri)
+        shaded = texels = slots = 0
+        if geometry is not None:
+            shaded = len(geometry.corner_normals) * TRI_SHADING.itemsize
+            texels = sum(t.shape[0] * t.shape[1] for t in geometry.textures) * 16
+            slots = scene.render.fragments if geometry.translucent_count else 0
         pixels = scene.camera.width * scene.camera.height
-        slots = scene.render.fragments if geometry.translucent_count else 0
         outputs = sum(k * np.dtype(dt).itemsize for _, _, dt, k in ResolveStage.OUTPUTS) * pixels
         cam = scene.camera
         return {
-            f"{geometry.triangle_count} triangles":
-                (n_tri * per_tri + shaded + texels,
-                 max(n_tri * TRI_SETUP.itemsize, n_tri * TRI_RECORD.itemsize, shaded, texels)),
+            f"{n_tri} triangles": (tri_total + shaded + texels, max(tri_largest, shaded, texels)),
             f"a {cam.width}x{cam.height} image":
                 (outputs + pixels * 8 * (1 + slots), max(outputs, pixels * 8 * max(slots, 1))),
         }
@@ -268,6 +279,17 @@ class Renderer:
         d = self.device
         check_device_memory(scene, self.device_memory_need(scene, geometry),
                             d.global_mem_size, d.max_mem_alloc_size, d.name.strip())
+
+    def check_triangles(self, scene: Scene, triangles: int) -> None:
+        """The SceneCache's check before it builds a geometry: DeviceError when the
+        `triangles` the scene's shapes make cannot fit on the device, so that millions of
+        them are refused at once, not after seconds of building (the rest is checked once
+        built: check_device_memory)."""
+        d = self.device
+        total, largest = self.triangle_bytes(triangles)
+        if total > d.global_mem_size or largest > d.max_mem_alloc_size:
+            check_device_memory(scene, self.device_memory_need(scene, triangles=triangles),
+                                d.global_mem_size, d.max_mem_alloc_size, d.name.strip())
 
     def prepare(self, scene: Scene) -> SceneGeometry:
         """Prepare `scene` (tbuffer.prepared.prepare, through this renderer's SceneCache) and
