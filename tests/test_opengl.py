@@ -17,7 +17,7 @@ from tbuffer.errors import SceneError
 from tbuffer.image import BACKGROUND_ID, read_exr
 from tbuffer.tools import reference
 
-from conftest import engine_page, engine_script, saved_on_failure, scene_from_toml
+from conftest import engine_page, engine_script, run_main, saved_on_failure, scene_from_toml
 
 BUILTIN_SUPPORTED = ("bars", "bars_approach", "bars_blur", "lattice", "spheres", "teapot",
                      "textured", "doppler_lamps", "doppler_lattice_05", "doppler_lattice_09",
@@ -624,22 +624,27 @@ def test_cli_backend_opengl_writes_the_channels(gl, tmp_path):
     (["teapot", "--backend", "opengl", "--device", "0"], "--device picks an OpenCL device"),
     (["teapot", "--backend", "vulkan"], "Invalid value for '--backend'"),
 ])
-def test_cli_errors_are_one_line_exit_2_no_file(gl, tmp_path, args, message):
-    r = run_cli("render", *args, "-o", "x.exr", cwd=tmp_path)
-    assert r.returncode == 2
-    assert message in r.stderr and "Traceback" not in r.stderr
-    assert not (tmp_path / "x.exr").exists()
+def test_cli_errors_are_one_line_exit_2_no_file(gl, tmp_path, args, message, capsys):
+    """In-process (run_main: the exit code the process would have; ~0.7-1.5 s a subprocess
+    saved): the real process's exit of `tbuffer render --backend opengl` is
+    test_cli_backend_opengl_writes_the_channels's."""
+    out = tmp_path / "x.exr"
+    code = run_main("render", *args, "-o", out)
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
 
 
 @pytest.mark.slow
-def test_batch_job_renderer_opengl(gl, tmp_path):
+def test_batch_job_renderer_opengl(gl, renderer, tmp_path):
     (tmp_path / "job.toml").write_text(
         'scene = "spheres"\nrenderer = "opengl"\noutput = "f_{index}.exr"\nwidth = 32\n'
         'height = 24\n[sweep]\ntime = [0.0, 1.0]\n')
     r = subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "batch", "job.toml", "-j", "1",
                         "-q"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    ref = tbuffer.Renderer().render(tbuffer.load_scene("spheres", width=32, height=24, time=1.0))
+    ref = renderer.render(tbuffer.load_scene("spheres", width=32, height=24, time=1.0))
     np.testing.assert_array_equal(read_exr(tmp_path / "f_1.exr").prim_id, ref.prim_id)
 
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import io
 import ipaddress
 import json
@@ -669,5 +670,10 @@ def command(scene, port, host, no_browser, width, height, beta, time_, device, t
         # from here only the interpreter's exit (ms): ignore Ctrl-C (Python would otherwise
         # restore the default action while it finalises, and a second one would kill it)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        # and every object left out of the garbage collector's reach: its last collection at
+        # exit walks all that the renderers and their imports made (numba's, PoCL's), ~1 s
+        # of the stop here, to free memory the process's exit frees anyway (objects not in
+        # cycles are still freed, and their finalisers run, as modules are torn down)
+        gc.freeze()
     finally:
         viewer.stop()
