@@ -44,8 +44,10 @@ def measure(repeats: int = 5, scene: str = "teapot", size: int = 64) -> dict:
         render = [sys.executable, "-m", "tbuffer.tools.cli", "render", scene, "-o", out,
                   "--width", str(size), "--height", str(size)]
         floor = [sys.executable, "-c", FLOOR]
-        _wall(render, env)                     # warm-up: fills PoCL's kernel cache
-        _wall(floor, env)
+        # warm-up: fills PoCL's kernel cache, and the page cache with what the floor reads
+        # too (python, numpy, pyopencl, the OpenCL loader and PoCL: the render imports and
+        # makes each), so the floor needs no warm-up run of its own
+        _wall(render, env)
         floors, renders = [], []
         for _ in range(repeats):               # interleaved, so load drifts hit both alike
             floors.append(_wall(floor, env))

@@ -250,12 +250,14 @@ def test_the_real_probe_passes_on_the_chosen_device(real_probe_cache, monkeypatc
 
 
 def test_pocl_is_chosen_wherever_one_builds(real_probe_cache, monkeypatch):
+    """Probed up to the first PoCL that builds (any(): the one the test above chose, whose
+    verdict is cached; a second PoCL's probe is a child process, ~1.5 s, that the claim
+    does not need)."""
     monkeypatch.setenv(CACHE_ENV, str(real_probe_cache))
     found = real_candidates()
     if any(c.is_gpu for c in found):
         pytest.skip("a GPU is preferred on this machine")
-    working = [c for c in found if c.is_pocl and c.is_cpu and devices.probe(c).ok]
-    if not working:
+    if not any(c.is_pocl and c.is_cpu and devices.probe(c).ok for c in found):
         pytest.skip("no PoCL builds on this machine")
     assert devices.choose()[0].is_pocl
 
