@@ -658,15 +658,28 @@ def test_cli_serves_frame_like_tbuffer_render_and_stops_on_ctrl_c(scene_path, tm
 
 @pytest.mark.slow
 def test_ctrl_c_does_not_wait_for_a_render_in_flight(scene_path):
-    """A 4096 x 4096 ray trace takes seconds here; Ctrl-C while it runs stops at once."""
+    """A 4096 x 4096 ray trace takes seconds here; Ctrl-C while it runs stops at once. The
+    render has begun once the server has spent 0.1 CPU-seconds on the request (its event
+    loop at rest spends next to none, parsing the query a millisecond): the render thread
+    is making the ray tracer or tracing, well short of the seconds the frame takes."""
+    import psutil
     slow = "frame?width=4096&height=4096&renderer=raytrace&shadows=1"
     with view_process(scene_path, "--port", 0) as (proc, url, lines):
         assert url, lines
+        server = psutil.Process(proc.pid)
+
+        def cpu() -> float:
+            t = server.cpu_times()
+            return t.user + t.system
+
         def request():
             with contextlib.suppress(OSError, http.client.HTTPException):  # cut off: expected
                 get(url + slow)
+        at_rest = cpu()
         threading.Thread(target=request, daemon=True).start()
-        time.sleep(1.0)                               # the render has begun
+        deadline = time.monotonic() + 30
+        while cpu() - at_rest < 0.1 and time.monotonic() < deadline:
+            time.sleep(0.02)
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
         assert proc.wait(20) == 0
