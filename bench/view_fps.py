@@ -126,11 +126,10 @@ return (s && s.lossless && window.tbuffer.stats().engine === arguments[0]) || no
 
 
 def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: str,
-            compositor: str, warmup: float = 1.0, d=None) -> dict:
-    """Open the page in a fresh Chromium (`d`, if given: one started for this run, not
-    used before), orbit for `seconds`, and measure."""
+            compositor: str, warmup: float = 1.0) -> dict:
+    """Open the page in a fresh Chromium, orbit for `seconds`, and measure."""
     query = "?engine=webgl" if engine == "webgl" else ("?encoding=" + encoding if encoding else "")
-    d = d or browser(compositor)
+    d = browser(compositor)
     try:
         d.get(url + query)
         wait_for(d, SETTLED, engine)
@@ -182,37 +181,19 @@ def measure(scene: str = "teapot", size: int = 512, seconds: float = 10.0,
     """The first run's figures at the top level (fps, engine, ...), every run in "runs".
     `engine` may name both, comma-separated ("stream,webgl": an A/B on one server); the
     encodings are the stream's (the webgl engine renders in the page: one run a round)."""
-    from concurrent.futures import ThreadPoolExecutor
-
     from tbuffer.tools.view import launch
     engines = engine.split(",")
-    plan = [(e, enc, compositor or default_compositor(e)) for _ in range(rounds) for e in engines
-            for enc in (encodings if e == "stream" else ("",))]
-    # the first run's Chromium starts while the server builds its kernels (its CPU is
-    # counted from the orbit's start, as every run's)
-    with ThreadPoolExecutor(1) as pool:
-        first = pool.submit(browser, plan[0][2])
-        proc, url, _, _ = launch(scene, "--port", "0", "--width", size, "--height", size,
-                                 timeout=600)
-        try:
-            d = first.result()
-        except BaseException:         # (no browser: the server goes too)
-            proc.kill()
-            proc.wait()
-            raise
+    proc, url, _, _ = launch(scene, "--port", "0", "--width", size, "--height", size,
+                             timeout=600)
     if url is None:
-        d.quit()
         proc.kill()
         raise SystemExit(f"tbuffer view did not start (exit {proc.wait()})")
     try:
-        runs = []
-        for e, enc, comp in plan:
-            started, d = d, None      # (one_run quits the browser it is given)
-            runs.append(one_run(url, proc.pid, seconds, e, enc, comp, warmup, started)
-                        | {"compositor": comp})
+        runs = [one_run(url, proc.pid, seconds, e, enc, compositor or default_compositor(e),
+                        warmup) | {"compositor": compositor or default_compositor(e)}
+                for _ in range(rounds) for e in engines
+                for enc in (encodings if e == "stream" else ("",))]
     finally:
-        if d is not None:
-            d.quit()
         proc.send_signal(signal.SIGINT)
         proc.wait(30)
     render_s = in_process_render_s(scene, size)         # (no server running)
