@@ -73,10 +73,10 @@ def browser(compositor: str = "swiftshader"):
     return d
 
 
-def wait_for(d, script: str, timeout: float = 120.0):
+def wait_for(d, script: str, *args, timeout: float = 120.0):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
-        value = d.execute_script(script)
+        value = d.execute_script(script, *args)
         if value:
             return value
         time.sleep(0.05)
@@ -118,6 +118,13 @@ return [window.tbuffer.stats(), s && s.server_ms, s && s.timings && s.timings.tb
         s.timings.tbuffer.total];"""
 
 
+# The page shows its first lossless frame in the engine asked for, or says why it streams
+# instead (its engine note: a scene the in-browser T-Buffer cannot render), whichever comes
+# first: a refusal ends the run at once, without waiting for the stream's first frame.
+SETTLED = """const s = window.tbView.shown, note = document.getElementById('engine-note').textContent;
+return (s && s.lossless && window.tbuffer.stats().engine === arguments[0]) || note;"""
+
+
 def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: str,
             compositor: str, warmup: float = 1.0) -> dict:
     """Open the page in a fresh Chromium, orbit for `seconds`, and measure."""
@@ -125,7 +132,7 @@ def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: st
     d = browser(compositor)
     try:
         d.get(url + query)
-        wait_for(d, "const s = window.tbView.shown; return s && s.lossless")
+        wait_for(d, SETTLED, engine)
         got = d.execute_script("return window.tbuffer.stats().engine")
         if got != engine:
             note = d.execute_script("return document.getElementById('engine-note').textContent")
