@@ -691,7 +691,7 @@ def test_ctrl_c_does_not_wait_for_a_render_in_flight(scene_path):
 
 @pytest.mark.slow
 def test_a_second_ctrl_c_while_stopping_has_no_traceback(scene_path):
-    for pause in (0.0, 0.01, 0.03, 0.2):
+    for pause in (0.0, 0.01, 0.03, 0.06):   # (a stop takes ~0.1 s)
         with view_process(scene_path, "--port", 0) as (proc, url, lines):
             assert url, lines
             assert get(url + "frame?width=8&height=8")[0] == 200
