@@ -52,9 +52,7 @@ void main()
         vec2 hi = min(lo + step, a_box.zw);
         if (lo.x < a_box.z && lo.y < a_box.w) {
             vec4 tile = vec4(lo.x, hi.x - 1.0, lo.y, hi.y - 1.0);   /* pixel indices */
-            vec2 r = tile_r(tile);
-            if (edge_may_cover(a_edge0, tile, r) && edge_may_cover(a_edge1, tile, r) &&
-                edge_may_cover(a_edge2, tile, r)) {
+            if (tile_may_cover(tile, a_edge0, a_edge1, a_edge2)) {
                 drawn = true;
                 corner = vec2((quad & 1) != 0 ? hi.x : lo.x, (quad & 2) != 0 ? hi.y : lo.y);
             }

@@ -17,13 +17,11 @@ layout(std430, binding = 1) readonly buffer WideSlots { uint slots[]; };
 layout(std430, binding = 2) buffer TileCounts { uint kept[]; };    /* zeroed by the host */
 uniform int u_wide;
 
-/* The conservative edge test of the tile of pixels with borders b (point_tile's) */
+/* The conservative edge test (tb_tiles.glsl) of the tile of pixels with borders b
+ * (point_tile's) */
 bool tile_kept(vec4 b, vec4 e0, vec4 e1, vec4 e2)
 {
-    vec4 tile = vec4(b.x, b.z - 1.0, b.y, b.w - 1.0);              /* pixel indices */
-    vec2 r = tile_r(tile);
-    return edge_may_cover(e0, tile, r) && edge_may_cover(e1, tile, r) &&
-           edge_may_cover(e2, tile, r);
+    return tile_may_cover(vec4(b.x, b.z - 1.0, b.y, b.w - 1.0), e0, e1, e2);  /* indices */
 }
 
 void main()
