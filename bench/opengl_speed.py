@@ -13,7 +13,9 @@ pixels) so that a fast but wrong back end cannot pass. --parts then renders as m
 frames again, alone, with glFinish around each part of the frame (the setup pass and the
 index list, the draw, the singles' merge, the resolve, the read-backs: GLRenderer's own
 methods, timed from outside), and reports each part's CPU and wall medians: where
-llvmpipe's time goes (the finishes cost a little, so the parts' sum exceeds a frame above).
+llvmpipe's time goes (the finishes cost a little, so the parts' sum exceeds a frame above),
+and, on the compacted point path, the pixel centres under the points against the image's
+covered pixels.
 """
 from __future__ import annotations
 
@@ -84,10 +86,32 @@ def main(argv=None):
         print(f"OpenGL frame parts (median ms, CPU / wall, glFinish around each; "
               f"{gl.last_points} points drawn, compacted path: {gl.compacted}): " +
               ", ".join(f"{k} {v['cpu']:.2f} / {v['wall']:.2f}" for k, v in parts.items()))
+        if gl.compacted:
+            out["opengl_fragments"] = frags = drawn_centres(gl, b)
+            print(f"the points' squares hold {frags['squares']} pixel centres (their boxes "
+                  f"{frags['boxes']}), the image covers {frags['covered']} "
+                  f"({frags['covered'] / args.size ** 2:.1%} of its pixels)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
     return out
+
+
+def drawn_centres(gl, image) -> dict:
+    """The pixel centres under the compacted path's points in gl's last frame (each point a
+    square of side max(box sides) + 0.5: glsl/tb_compact.glsl point_start), under their
+    boxes, and the image's covered pixels: the fragments drawn against the true coverage."""
+    import numpy as np
+    from tbuffer.opengl.renderer import ROW_VEC4S
+    total = gl.last_points
+    if not total:                               # (nothing drawn: no index list)
+        return {"squares": 0, "boxes": 0, "covered": int(image.covered.sum())}
+    index = np.frombuffer(gl._buffers["point_index"].read(size=total * 4), np.uint32)
+    rows = np.frombuffer(gl._buffers["setup_rows"].read(), np.float32).reshape(-1, ROW_VEC4S, 4)
+    box = rows[index, 4]                        # borders x_lo, y_lo, x_hi + 1, y_hi + 1
+    size = (box[:, 2:] - box[:, :2]).astype(np.int64)
+    return {"squares": int((size.max(1) ** 2).sum()), "boxes": int(size.prod(1).sum()),
+            "covered": int(image.covered.sum())}
 
 
 # GLRenderer's methods that make up a frame's parts; the draw is what _visibility spends

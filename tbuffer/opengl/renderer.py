@@ -716,7 +716,7 @@ class GLRenderer:
         wide = np.flatnonzero(count > 1)
         whole = np.flatnonzero(count == 1)
         if len(wide):
-            count[wide] = self._wide_tiles(wide, basis, sample)
+            count[wide] = self._wide_tiles(wide, count[wide], basis, sample)
         self.drawn_bounds = drawn_bounds(
             np.frombuffer(reach.read(size=n * 16), np.float32).reshape(n, 4),
             basis.width, basis.height)
@@ -733,10 +733,9 @@ class GLRenderer:
             tiled = np.ones(total, bool)
             tiled[ends[whole] - 1] = False
             index[tiled] = n + np.arange(tiles, dtype=np.uint32)
-            kept = wide[count[wide] > 0]
-            first = n + np.cumsum(count[kept]) - count[kept]
+            first = n + np.cumsum(count[wide]) - count[wide]
             self._storage("setup_rows", (n + tiles) * ROW_BYTES, keep=n * ROW_BYTES)
-            self._wide_tiles(kept, basis, sample, first=first)
+            self._wide_tiles(wide, None, basis, sample, first=first)
         indices = self._storage("point_index", total * 4)
         indices.write(index.tobytes())
         return indices, total
@@ -763,26 +762,34 @@ class GLRenderer:
             self._pixel_r_key = key
         return self._textures["pixel_r"]
 
-    def _wide_tiles(self, slots: np.ndarray, basis, sample, first=None):
+    def _wide_tiles(self, slots: np.ndarray, grids, basis, sample, first=None):
         """wide_tiles.comp over the wide boxes of these draw slots: without `first`, the
-        number of each one's tiles the edge test keeps; with it, a row for each of those
-        tiles from row first[w] on."""
+        number of each one's tiles the edge test keeps (of `grids`, its grid's tiles), the
+        kept tiles listed in a buffer; with it (the same slots, after that call), a row for
+        each listed tile from row first[w] on."""
         import moderngl
         write = first is not None
         prog = self._compute("wide_tiles.comp", TB_WRITE=int(write))
-        self._view_uniforms(prog, basis, sample)
         set_uniform(prog, "u_wide", len(slots))
         wide = self._storage("wide_slots", len(slots) * 4)
-        wide.write(slots.astype(np.uint32).tobytes())
         kept = self._storage("wide_kept", len(slots) * 4)
-        kept.write(np.zeros(len(slots), np.uint32).tobytes())
+        grid_first = self._storage("wide_grid_first", len(slots) * 4)
         if write:
             starts = self._storage("wide_first", len(slots) * 4)
             starts.write(np.asarray(first, np.uint32).tobytes())
-            starts.bind_to_storage_buffer(3)
+            starts.bind_to_storage_buffer(5)
+        else:
+            self._view_uniforms(prog, basis, sample)
+            wide.write(slots.astype(np.uint32).tobytes())
+            kept.write(np.zeros(len(slots), np.uint32).tobytes())
+            ends = np.cumsum(grids)
+            grid_first.write((ends - grids).astype(np.uint32).tobytes())
+            self._storage("wide_tiles", int(ends[-1]) * 4)
         self._storage("setup_rows", 0).bind_to_storage_buffer(0)
         wide.bind_to_storage_buffer(1)
         kept.bind_to_storage_buffer(2)
+        self._storage("wide_tiles", 0).bind_to_storage_buffer(3)
+        grid_first.bind_to_storage_buffer(4)
         dispatch(prog, len(slots) * GROUP_SIZE)         # a work group per box
         self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         if not write:

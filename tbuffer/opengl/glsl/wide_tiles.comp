@@ -1,24 +1,31 @@
 /* The desktop's tiles of wide boxes (renderer.py _compacted_points), a compute pass: one
- * work group per triangle whose box is wider than TB_POINT_BOX (draw slot slots[w]), its
- * invocations looping over the box's tiles (tb_compact.glsl) with the conservative edge
- * test of cl/binning.cl, first on blocks of tiles. TB_WRITE 0 counts the tiles kept;
- * TB_WRITE 1 writes a row for each (the triangle's, with the tile for its box) from row
- * first[w] on, in any order within the triangle: its tiles are disjoint on whole pixels,
- * and where two points' squares overlap they give the same fragments of one triangle, so
- * the image does not depend on it. */
+ * work group per triangle whose box is wider than TB_POINT_BOX (draw slot slots[w]).
+ * TB_WRITE 0: its invocations loop over the box's tiles (tb_compact.glsl) with the
+ * conservative edge test (tb_tiles.glsl), first on blocks of tiles, count the tiles kept
+ * (kept[w]) and list their numbers from tiles[grid_first[w]] on (grid_first: the prefix
+ * sums of the boxes' grids). TB_WRITE 1 writes a row for each listed tile (the triangle's,
+ * with the tile for its box) from row first[w] on, with no second test. Within a triangle
+ * the order is any: its tiles are disjoint on whole pixels, and where two points' squares
+ * overlap they give the same fragments of one triangle, so the image does not depend on it. */
 layout(local_size_x = TB_GROUP_SIZE) in;
 #if TB_WRITE
 layout(std430, binding = 0) buffer SetupRows { vec4 rows[]; };
-layout(std430, binding = 3) readonly buffer FirstRows { uint first[]; };
+layout(std430, binding = 2) readonly buffer TileCounts { uint kept[]; };
+layout(std430, binding = 3) readonly buffer TileList { uint tiles[]; };
+layout(std430, binding = 5) readonly buffer FirstRows { uint first[]; };
 #else
 layout(std430, binding = 0) readonly buffer SetupRows { vec4 rows[]; };
+layout(std430, binding = 2) buffer TileCounts { uint kept[]; };    /* zeroed by the host */
+layout(std430, binding = 3) writeonly buffer TileList { uint tiles[]; };
 #endif
 layout(std430, binding = 1) readonly buffer WideSlots { uint slots[]; };
-layout(std430, binding = 2) buffer TileCounts { uint kept[]; };    /* zeroed by the host */
+layout(std430, binding = 4) readonly buffer GridFirst { uint grid_first[]; };
 uniform int u_wide;
+#if TB_TILE_SPLIT * TB_TILE_SPLIT > 32
+#error "a block's kept tiles are a 32-bit mask: TB_TILE_SPLIT is at most 5"
+#endif
 
-/* The conservative edge test (tb_tiles.glsl) of the tile of pixels with borders b
- * (point_tile's) */
+/* The conservative edge test of the tile of pixels with borders b (point_tile's) */
 bool tile_kept(vec4 b, vec4 e0, vec4 e1, vec4 e2)
 {
     return tile_may_cover(vec4(b.x, b.z - 1.0, b.y, b.w - 1.0), e0, e1, e2);  /* indices */
@@ -30,12 +37,21 @@ void main()
     if (w >= uint(u_wide))
         return;
     uint j = slots[w], row = ROW_VEC4S * j;
-    vec4 box = rows[row + 4u], e0 = rows[row], e1 = rows[row + 1u], e2 = rows[row + 2u];
+    vec4 box = rows[row + 4u];
+#if TB_WRITE
+    for (uint i = gl_LocalInvocationID.x; i < kept[w]; i += uint(TB_GROUP_SIZE)) {
+        uint out_row = ROW_VEC4S * (first[w] + i);
+        rows[out_row] = rows[row], rows[out_row + 1u] = rows[row + 1u];
+        rows[out_row + 2u] = rows[row + 2u], rows[out_row + 3u] = rows[row + 3u];
+        rows[out_row + 4u] = point_tile(box, int(tiles[grid_first[w] + i]));
+        rows[out_row + 5u] = rows[row + 5u];
+    }
+#else
+    vec4 e0 = rows[row], e1 = rows[row + 1u], e2 = rows[row + 2u];
     ivec2 grid = point_grid(box);
     /* the tiles in blocks of TB_TILE_SPLIT x TB_TILE_SPLIT, each block tested first: a
      * block the test rules out holds no pixel the exact test keeps */
     ivec2 blocks = (grid + TB_TILE_SPLIT - 1) / TB_TILE_SPLIT;
-    uint count = 0u;
     for (int c = int(gl_LocalInvocationID.x); c < blocks.x * blocks.y; c += TB_GROUP_SIZE) {
         ivec2 lo = TB_TILE_SPLIT * ivec2(c % blocks.x, c / blocks.x);
         ivec2 hi = min(lo + TB_TILE_SPLIT, grid);
@@ -43,23 +59,18 @@ void main()
                           point_tile(box, (hi.y - 1) * grid.x + hi.x - 1).zw);
         if (!tile_kept(block, e0, e1, e2))
             continue;
+        uint mask = 0u;                             /* the block's kept tiles, row by row */
         for (int y = lo.y; y < hi.y; y++)
-            for (int x = lo.x; x < hi.x; x++) {
-                int t = y * grid.x + x;
-                if (tile_kept(point_tile(box, t), e0, e1, e2)) {
-#if TB_WRITE
-                    uint out_row = ROW_VEC4S * (first[w] + atomicAdd(kept[w], 1u));
-                    rows[out_row] = e0, rows[out_row + 1u] = e1, rows[out_row + 2u] = e2;
-                    rows[out_row + 3u] = rows[row + 3u], rows[out_row + 4u] = point_tile(box, t);
-                    rows[out_row + 5u] = rows[row + 5u];
-#else
-                    count++;
-#endif
-                }
-            }
+            for (int x = lo.x; x < hi.x; x++)
+                if (tile_kept(point_tile(box, y * grid.x + x), e0, e1, e2))
+                    mask |= 1u << ((y - lo.y) * TB_TILE_SPLIT + x - lo.x);
+        if (mask == 0u)
+            continue;
+        uint at = grid_first[w] + atomicAdd(kept[w], uint(bitCount(mask)));
+        for (; mask != 0u; mask &= mask - 1u) {         /* one atomic a block, not a tile */
+            int bit = findLSB(mask);
+            tiles[at++] = uint((lo.y + bit / TB_TILE_SPLIT) * grid.x + lo.x + bit % TB_TILE_SPLIT);
+        }
     }
-#if !TB_WRITE
-    if (count != 0u)
-        atomicAdd(kept[w], count);
 #endif
 }
