@@ -19,8 +19,9 @@ Required (each is checked and reported; exit status 1 if one fails):
 - the slow client's frames are dropped, not queued: the server sends it fewer than half as
   many frames as it asked for (counting those still buffered when it stops asking, which
   it then drains), and the last is that of its latest request;
-- every other client keeps at least half its solo frame rate (each measured alone first,
-  for --solo seconds);
+- every other client keeps at least half the solo frame rate: one orbiting client's,
+  measured alone first for --solo seconds (the orbiting clients differ only in their
+  orbit's phase, so one solo rate stands for each; the slow reader is not compared);
 - every PNG served over the WebSocket has the pixels of /frame for its params.
 
     python bench/view_soak.py                       # 8 clients, 60 s (the run)
@@ -47,6 +48,7 @@ sys.path.insert(0, str(ROOT))
 from tbuffer.tools.view import unpack_frame  # noqa: E402  (the repo's tbuffer, above)
 
 RSS_LIMIT_MB = 100
+WARMUP_SECONDS = 0.5       # a warm-up client's run; it lasts until its first frame comes
 
 
 
@@ -248,13 +250,13 @@ async def run_soak(url: str, pid: int, clients: int, seconds: float, solo: float
         orbits = [Orbit(summary, 2 * math.pi * i / clients, size) for i in range(clients)]
         # the slow reader asks for 4x the side: the TCP buffers hold fewer of its frames
         orbits[-1].size = (4 * size[0], 4 * size[1])
-        # warm-up, then each orbiting client alone: its solo frame rate
-        await orbit_client(session, ws_url, orbits[0], rate, time.monotonic() + 1.0, [])
-        solo_fps = []
-        for i in range(normal):
-            r = await orbit_client(session, ws_url, orbits[i], rate,
-                                   time.monotonic() + solo, [], rest_every=1e9)
-            solo_fps.append(r["frames"] / r["seconds"])
+        # warm-up (at least the server's first frame, which builds and compiles: before the
+        # RSS baseline and the solo window), then one orbiting client alone: the solo rate
+        await orbit_client(session, ws_url, orbits[0], rate,
+                           time.monotonic() + WARMUP_SECONDS, [])
+        r = await orbit_client(session, ws_url, orbits[0], rate, time.monotonic() + solo, [],
+                               rest_every=1e9)
+        solo_fps = r["frames"] / r["seconds"]
         rss: list = []
         pngs: list = []
         until = time.monotonic() + seconds
@@ -289,8 +291,8 @@ def verdicts(report: dict) -> dict[str, bool]:
         "slow client: frames dropped, not queued": (
             slow["received"] + slow["backlog"] < slow["sent"] / 2
             and slow["last"] == slow["sent"]),
-        "other clients keep >= half their solo rate": all(
-            lo >= 0.5 * so for lo, so in zip(report["loaded_fps"], report["solo_fps"])),
+        "other clients keep >= half the solo rate": all(
+            lo >= 0.5 * report["solo_fps"] for lo in report["loaded_fps"]),
         "/frame: only 200 and 400": set(report["frame_statuses"]) <= {200, 400}
         and 400 in report["frame_statuses"] and 200 in report["frame_statuses"],
         "hostile messages survived": all(v > 0 for v in report["hostile_survived"].values()),
@@ -330,7 +332,8 @@ def main(argv=None) -> int:
     p.add_argument("--scene", default="teapot")
     p.add_argument("--clients", type=int, default=8)
     p.add_argument("--seconds", type=float, default=60.0)
-    p.add_argument("--solo", type=float, default=2.0, help="seconds of each solo run")
+    p.add_argument("--solo", type=float, default=2.0,
+                   help="seconds of the solo run (one orbiting client alone)")
     p.add_argument("--rate", type=float, default=10.0, help="requests per second per client")
     p.add_argument("--slow-read", type=float, default=0.5,
                    help="the slow client reads one message per this many seconds")
@@ -344,7 +347,7 @@ def main(argv=None) -> int:
     rss = r["rss_mb"]
     print(f"view soak: {r['clients']} clients ({r['clients'] - 1} orbiting, 1 slow reader), "
           f"{r['seconds']:g} s, {args.scene} at {args.size}")
-    print("  solo fps:   " + " ".join(f"{v:.1f}" for v in r["solo_fps"]))
+    print(f"  solo fps:   {r['solo_fps']:.1f} (one orbiting client alone)")
     print("  loaded fps: " + " ".join(f"{v:.1f}" for v in r["loaded_fps"]))
     print(f"  slow client: {r['slow']}")
     print(f"  /frame statuses: {r['frame_statuses']}; hostile messages survived: "

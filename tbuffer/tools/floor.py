@@ -2,7 +2,8 @@
 on this machine (issue 12).
 
 The same triangles as the scene (`tbuffer.geometry.build_geometry`: v0, v1, v2 in their
-rest frames, at rest, no relativity), one closest-hit query per pixel-centre ray from the
+rest frames, at rest, no relativity; taken from the renderers' SceneCache, so a scene the
+bench renders and floors is built once, untimed as before), one closest-hit query per pixel-centre ray from the
 camera position (`scene.camera.basis().pixel_directions()`), primID-only (embreex runs those
 without the GIL), on every core through a thread pool over row chunks. Nothing else: no
 frame transforms, no float64 hit parameter, no shading, no image. A renderer that does the
@@ -26,9 +27,14 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from ..errors import TBufferError
+from ..prepared import SceneCache
 
 # Row chunks per thread: a few, so that a chunk of sky and a chunk of dense geometry even out.
 CHUNKS_PER_THREAD = 4
+
+# The floor's geometry: the renderers' (a scene built once per process, under its
+# geometry_key, whichever of them asks first); the last one is kept for the next measurement.
+_SCENES = SceneCache()
 
 
 def embree_available() -> tuple[bool, str]:
@@ -47,10 +53,8 @@ class EmbreeFloor:
         from embreex import rtcore_scene as rtcs
         from embreex.mesh_construction import TriangleMesh
 
-        from ..geometry import build_geometry
-
         self.threads = max(int(threads or os.cpu_count() or 1), 1)
-        g = build_geometry(scene)
+        g = _SCENES.geometry_of(scene)[0]
         self.triangles = int(len(g.v0))
         if self.triangles == 0:
             raise TBufferError("Embree floor: the scene has no triangles")
