@@ -3,8 +3,8 @@ run with 8 WebSocket clients (7 orbiting, 1 reading slowly) for 12 s, a stream o
 requests (a quarter malformed) and hostile WebSocket messages, against a real `tbuffer view`
 subprocess on loopback. Each requirement is one verdict: no crash, RSS growth < 100 MB,
 the slow client's frames dropped (not queued), the others at >= half the solo rate (one
-orbiting client's, measured alone in the same run), every PNG served equal to /frame's. (The bench script
-does the issue's 60 s run.)"""
+orbiting client's, measured alone in the same run), every PNG served equal to /frame's.
+(The bench script does the issue's 60 s run.)"""
 from __future__ import annotations
 
 import runpy
@@ -29,10 +29,10 @@ def test_view_soak_8_clients_12_seconds():
     orbiting client's, alone for 0.6 s (3 paced requests; the bench's default is 2 s), after
     a 0.5 s warm-up (the server's first frame): the orbiting clients differ only in their
     orbit's phase, so one solo run stands for the 7 (7 runs and a 1 s warm-up took 5.2 s
-    before the loaded phase, now 1.1 s). A client that paces itself at 5 per second measures 5 frames/s in any window
-    while the server keeps up (frames over the seconds up to the end of its last pacing
-    interval), and 1/render time when it does not, so the short window measures the same
-    rate. The frame-rate verdict alone is a timing: when only it fails, the run is repeated
+    before the loaded phase, now 1.1 s). A client that paces itself at 5 per second
+    measures 5 frames/s in any window while the server keeps up (frames over the seconds up
+    to the end of its last pacing interval), and 1/render time when it does not, so the
+    short window measures the same rate. The frame-rate verdict alone is a timing: when only it fails, the run is repeated
     once (load from other work can land on the loaded phase alone)."""
     soak = runpy.run_path(str(BENCH / "view_soak.py"))["soak"]
     for attempt in range(2):

@@ -2,13 +2,13 @@
 on this machine (issue 12).
 
 The same triangles as the scene (`tbuffer.geometry.build_geometry`: v0, v1, v2 in their
-rest frames, at rest, no relativity; taken from the renderers' SceneCache, so a scene the
-bench renders and floors is built once, untimed as before), one closest-hit query per
-pixel-centre ray from the camera position (`scene.camera.basis().pixel_directions()`), primID-only (embreex runs those
-without the GIL), on every core through a thread pool over row chunks. Nothing else: no
-frame transforms, no float64 hit parameter, no shading, no image. A renderer that does the
-relativistic work can be measured against this pass; no ray tracer doing at least one
-primary ray per pixel on the same BVH library can beat it.
+rest frames, at rest, no relativity; taken from the renderers' SceneCache, so a scene that
+the bench renders and floors is built once, untimed as before), one closest-hit query per
+pixel-centre ray from the camera position (`scene.camera.basis().pixel_directions()`),
+primID-only (embreex runs those without the GIL), on every core through a thread pool over
+row chunks. Nothing else: no frame transforms, no float64 hit parameter, no shading, no
+image. A renderer that does the relativistic work can be measured against this pass; no ray
+tracer doing at least one primary ray per pixel on the same BVH library can beat it.
 
 The BVH build is timed apart and reused across frames; the rays are generated once, before
 timing (the floor is the traversal alone). Frame time = the median of `repeats` frames
