@@ -32,8 +32,9 @@ def test_view_soak_8_clients_12_seconds():
     before the loaded phase, now 1.1 s). A client that paces itself at 5 per second
     measures 5 frames/s in any window while the server keeps up (frames over the seconds up
     to the end of its last pacing interval), and 1/render time when it does not, so the
-    short window measures the same rate. The frame-rate verdict alone is a timing: when only it fails, the run is repeated
-    once (load from other work can land on the loaded phase alone)."""
+    short window measures the same rate. The frame-rate verdict alone is a timing: when
+    only it fails, the run is repeated once (load from other work can land on the loaded
+    phase alone)."""
     soak = runpy.run_path(str(BENCH / "view_soak.py"))["soak"]
     for attempt in range(2):
         report = soak(clients=8, seconds=12.0, solo=0.6, rate=5.0, slow_read=1.0)
