@@ -130,13 +130,18 @@ def test_wide_triangles_take_the_quad_path_and_agree(gl, renderer, tmp_path, web
     assert_agrees(page, ref, "webgl_page_quads")
 
 
-def test_tiled_wide_boxes_give_the_same_image_bit_for_bit(gl, renderer, monkeypatch):
+@pytest.mark.parametrize("beta", [(0.9, 0.0, 0.0), (0.0, 0.0, -0.95), (0.55, 0.6, 0.3),
+                                  (-0.7, 0.2, 0.6)])
+def test_tiled_wide_boxes_give_the_same_image_bit_for_bit(gl, renderer, monkeypatch, beta):
     """The bars at 0.9c: their long triangles take the whole screen, and the quad path draws
     such boxes as a grid of tiles, collapsing those the conservative edge test rules out
-    (glsl/visibility.vert). The culling must drop no pixel the exact test keeps: every
-    channel equals the box-whole draw's bit for bit, and the image agrees with OpenCL."""
+    (glsl/tb_tiles.glsl: per tile the edge form's bound at its corners or its tangent plane
+    at the centre); the compacted point path keeps the tiles the same test passes
+    (glsl/wide_tiles.comp). The culling must drop no pixel the exact test keeps: on
+    velocities in several directions, both paths' every channel equals the box-whole
+    draw's bit for bit, and the image agrees with OpenCL."""
     from tbuffer.opengl import renderer as gl_renderer
-    scene = builtin("bars", beta=(0.9, 0.0, 0.0), width=160, height=120)
+    scene = builtin("bars", beta=beta, width=160, height=120)
     drawn = draw_paths(gl)
     monkeypatch.setattr(gl_renderer, "PIXELS_PER_VERTEX", 0)    # the tiles, whatever the cost
     tiled = drawn.render(scene)
@@ -145,6 +150,7 @@ def test_tiled_wide_boxes_give_the_same_image_bit_for_bit(gl, renderer, monkeypa
     whole = drawn.render(scene)
     assert (drawn.last_path, drawn.last_tile_grid) == ("quads", 1)
     assert_same_bits(tiled, whole)
+    assert_same_bits(gl.render(scene), whole)
     assert tiled.covered.mean() > 0.05
     assert_agrees(tiled, renderer.render(scene), "opengl_tiles")
 
