@@ -14,6 +14,7 @@
 #include "tb_types.h"
 #include "tb_fast.h"
 #include "tb_lanes.h"
+#include "tb_keys.h"
 
 
 #if TILE_W != 16
@@ -189,7 +190,7 @@ inline void narrow_rows(const TriSetup* ts, float x0, const RowBounds* b, int* l
 }
 
 /* The Time-Buffer keys of 8 pixels (at `line`) raised to those of hits (s, triangle): the key
- * ~bits(s) << 32 | triangle where s < inf, 0 (no change) elsewhere, in vector operations
+ * time_key(s, triangle) where s < inf, 0 (no change) elsewhere, in vector operations
  * (a loop over the hit lanes' bits was a tenth of raster at the bars at 0.9c). */
 inline void merge_keys(float8 s, uint8 tri, __global ulong8* line)
 {
@@ -314,7 +315,7 @@ inline void raster_tile(__global const int4* chunks, int first, int last, int en
         vstore16((uint16)(best_tri[j][0], best_tri[j][1]), 0, t_out);
         for (; hits != 0; hits &= hits - 1u) {
             int i = __builtin_ctz(hits);
-            ulong key = ((ulong)(~as_uint(s_out[i])) << 32) | (ulong)t_out[i];
+            ulong key = time_key(s_out[i], t_out[i]);
             if (!whole)
                 atom_max(&tbuffer[pixel + i], key);
             else if (key > tbuffer[pixel + i])
@@ -360,7 +361,7 @@ inline void fragments_chunk(int4 chunk, __global const uint* tile_list,
             if (!in_lane[j])
                 continue;
             int pix = y * W + x0 + j;
-            ulong key = ((ulong)(~as_uint(s_lane[j])) << 32) | (ulong)tri;
+            ulong key = time_key(s_lane[j], tri);
             if (key <= tbuffer[pix])            /* behind the opaque surface */
                 continue;
             for (int slot = 0; slot < slots && key != 0; ++slot) {

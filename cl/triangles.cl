@@ -25,6 +25,7 @@
 #pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 #include "tb_types.h"
 #include "tb_lanes.h"
+#include "tb_keys.h"
 
 #ifndef TILE_H
 #error "TILE_H: the host passes the tile height (-DTILE_H, tbuffer/pipeline/frame_setup.py)"
@@ -371,7 +372,7 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     uint valid = (1u << mini(LANES, count - first)) - 1u;       /* (count - first >= 1) */
     for (uint keyed = lane_mask(state.v == TB_ONE_PIXEL) & valid; keyed != 0; keyed &= keyed - 1) {
         int j = __builtin_ctz(keyed);
-        atom_max(&tbuffer[pixel.s[j]], ((ulong)~as_uint(s.s[j]) << 32) | (ulong)(uint)tri.s[j]);
+        atom_max(&tbuffer[pixel.s[j]], time_key(s.s[j], (uint)tri.s[j]));
     }
     /* a few-pixel box's covered samples, row by row (w of them a row) */
     for (uint keyed = lane_mask(state.v == TB_FEW_PIXELS) & valid; keyed != 0; keyed &= keyed - 1) {
