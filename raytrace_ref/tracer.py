@@ -254,10 +254,8 @@ class RayTracer:
                    "intersect": stats["intersect_s"], "shade": stats["shade_s"],
                    "shadow": stats["shadow_s"], "total": t_end - t_start}
         info = {"renderer": "raytrace_ref", "device": f"CPU, Embree (embreex), {self.threads} threads",
-                "scene": p.name, "triangles": p.triangle_count,
-                "polygons": geometry.polygons, "degenerate_skipped": geometry.degenerate,
-                "samples": len(times), "imaging_times": [float(t) for t in times], "spp": spp,
-                "max_depth": p.max_depth, "shadows": p.shadows,
+                **p.info, "samples": len(times), "imaging_times": [float(t) for t in times],
+                "spp": spp, "max_depth": p.max_depth, "shadows": p.shadows,
                 "fresnel": self.fresnel, "threads": self.threads,
                 "camera_rays": stats["camera_rays"], "secondary_rays": stats["secondary_rays"],
                 "shadow_rays": stats["shadow_rays"], "rays": rays_total,

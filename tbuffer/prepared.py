@@ -25,6 +25,7 @@ import time as _time
 import weakref
 from dataclasses import dataclass
 from functools import lru_cache
+from types import MappingProxyType
 
 import numpy as np
 
@@ -32,7 +33,7 @@ from .camera import CameraBasis, imaging_times, subpixel_offsets
 from .checks import check_host_memory, vertex_extents, warn_if_empty
 from .geometry import SceneGeometry, build_geometry, geometry_key
 from .lights import light_rgb
-from .relativity import event_matrix, event_offset, gamma_of
+from .relativity import FrameMotions, event_matrix, event_offset, frame_motions, gamma_of
 from .scene import Scene
 from .shapes import built_triangles
 
@@ -90,13 +91,17 @@ class PreparedScene:
     frame_origins: per frame (origin (3,), origin_time); frame_offset (F, 4) each origin
     event under its frame's linear event matrix (relativity.event_offset), frame_matrices
     (F, 2, 4, 4) the event matrices object_from_camera and camera_from_object
-    (relativity.event_matrix of beta and -beta).
+    (relativity.event_matrix of beta and -beta); frame_motions the same velocities and
+    origin events stacked for relativity.object_from_camera's row form (every frame's
+    imaging event in one call: pipeline/frame_setup.frame_events).
     lights (PreparedLights); doppler (PreparedDoppler) or None without render.doppler
     (its tables None when prepare was asked for none: the tracer integrates spectra itself).
     needs_exact_shadows: some occluder is not at rest with some light, or is translucent
     (a T-Buffer with shadows builds the exact lists every frame).
     vertex_extents (F,): per frame the largest |coordinate| of its vertices
     (checks.vertex_extents, for the per-frame numeric-range check).
+    info: the scene's part of every back end's Image.info (read-only: scene, triangles,
+    polygons, degenerate_skipped).
     """
     scene: Scene
     source: str
@@ -132,7 +137,9 @@ class PreparedScene:
     time_count: int
     frame_offset: np.ndarray
     frame_matrices: np.ndarray
+    frame_motions: FrameMotions
     vertex_extents: np.ndarray
+    info: MappingProxyType
 
 
 class SceneCache:
@@ -215,6 +222,7 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
         tuple((tuple(b.tolist()),
                None if f.origin is None else tuple(np.ravel(f.origin).tolist()),
                float(f.origin_time)) for b, f in zip(betas, scene.frames)), scene.c))
+    origins = tuple((f.origin, f.origin_time) for f in scene.frames)
     used = geometry.used_frames
     return PreparedScene(
         scene=scene, source=scene.source, name=scene.name,
@@ -228,13 +236,16 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
         searchlight=bool(render.searchlight), fragments=render.fragments,
         max_depth=render.max_depth, frames=tuple(scene.frames), frame_beta=betas,
         frame_gamma=gammas,
-        frame_origins=tuple((f.origin, f.origin_time) for f in scene.frames),
-        lights=lights,
+        frame_origins=origins, lights=lights,
         doppler=_prepare_doppler(scene, geometry, key, cache, doppler_tables) if doppler else None,
         needs_exact_shadows=bool(geometry.translucent_count) or any(
             used - {f} for f in frame_of),
         time_count=n_times, frame_offset=offsets, frame_matrices=matrices,
-        vertex_extents=cache.extents_of(geometry, len(scene.frames)))
+        frame_motions=frame_motions(betas, origins),
+        vertex_extents=cache.extents_of(geometry, len(scene.frames)),
+        info=MappingProxyType({"scene": scene.name, "triangles": geometry.triangle_count,
+                               "polygons": geometry.polygons,
+                               "degenerate_skipped": geometry.degenerate}))
 
 
 def prepare_lights(scene: Scene, spectra: bool = False) -> PreparedLights:

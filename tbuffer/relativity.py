@@ -12,6 +12,7 @@ Mirrored for the kernels in ``cl/tb_relativity.h``.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -91,6 +92,30 @@ def object_from_camera(x_camera, t_camera, beta, c: float = 1.0, origin=None,
     x_object = x + (k - g * c * t)[..., None] * beta
     t_object = g * (t - x_dot_beta / c)
     return x_object, t_object
+
+
+class FrameMotions(NamedTuple):
+    """The frames' velocities (F, 3), origins (F, 3) and origin times (F,) stacked (zeros
+    where a frame coincides with the rendering frame at 0, 0; None and 0.0 where every frame
+    does: nothing to subtract), for object_from_camera's row form (one frame per row);
+    prepare stacks them once per scene (PreparedScene.frame_motions)."""
+    betas: np.ndarray
+    origins: np.ndarray | None
+    origin_times: np.ndarray | float
+
+
+def frame_motions(betas, origins=None) -> FrameMotions:
+    """FrameMotions of velocities `betas` (F, 3) and origins: None (every frame coincides
+    with S at 0, 0) or one (origin (3,) or None, origin_time) per frame."""
+    betas = np.asarray(betas, np.float64).reshape(-1, 3)
+    pairs = origins or [(None, 0.0)] * len(betas)
+    stacked = np.zeros((len(betas), 3))      # (x - 0.0 is x, to the bit)
+    for i, (origin, _) in enumerate(pairs):
+        if origin is not None:
+            stacked[i] = origin
+    times = np.array([float(t) for _, t in pairs]).reshape(-1)
+    return FrameMotions(betas, stacked if any(o is not None for o, _ in pairs) else None,
+                        times if times.any() else 0.0)
 
 
 def _row_dot(a, b):

@@ -26,7 +26,7 @@ from ..checks import check_camera_outside, check_frame_range
 from ..errors import DeviceError, SceneError
 from ..geometry import SceneGeometry
 from ..image import Image
-from ..pipeline.frame_setup import frames_template, pack_frames
+from ..pipeline.frame_setup import frame_events, frames_template, pack_frames
 from ..pipeline.renderer import RANGE_REMEDY
 from ..prepared import PreparedLights, PreparedScene, SceneCache
 from ..scene import Scene
@@ -490,8 +490,9 @@ class GLRenderer:
         Z; None unless `channels`) and colour (H, W, 4) float32 (rgb, D)."""
         t0 = time.perf_counter()
         basis = p.basis
+        events = frame_events(p.frame_motions, basis.position, t_from, p.c)
         frames = pack_frames(p.frame_beta, basis.position, t_from, p.c, origins=p.frame_origins,
-                             template=self._frames_template)
+                             template=self._frames_template, events=events)
         self._texture("frames", (len(FRAME_MEMBERS), len(frames)), frame_rows(frames))
         t1 = time.perf_counter()
         keys_tex, _, colour_tex, _, vis_fbo, res_fbo = self._framebuffers(basis.width, basis.height)
@@ -907,11 +908,8 @@ class GLRenderer:
         """The Image from the read-backs of the pass at the pixel centres of the latest
         imaging time t_from: channels (H, W, 4) uint32 (ID, OBJ, bits of T and Z), colour
         (H, W, 4) float32 (rgb, D); rgb (H, W, 3) the passes' average."""
-        geometry = p.geometry
         info = {"renderer": "tbuffer", "backend": BACKEND, "device": self.device_name,
-                "scene": p.name, "triangles": p.triangle_count,
-                "polygons": geometry.polygons, "degenerate_skipped": geometry.degenerate,
-                "samples": 1, "spp": 1, "imaging_times": [float(t_from)]}
+                **p.info, "samples": 1, "spp": 1, "imaging_times": [float(t_from)]}
         # views into the two read-backs, no copies (Image.channels makes them contiguous
         # for the EXR)
         channels = channels.view(np.float32)

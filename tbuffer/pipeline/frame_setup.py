@@ -7,12 +7,11 @@ from the fields of the prepared scene (tbuffer/prepared.py).
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import NamedTuple
-
 import numpy as np
 
 from ..camera import CameraBasis
-from ..relativity import boost_matrix, event_offset, gamma_of, object_from_camera
+from ..relativity import (FrameMotions, boost_matrix, event_offset, frame_motions, gamma_of,
+                          object_from_camera)
 from ..scene import Scene
 from .constants import TILE_W
 from .opencl import BUILD_FLAGS   # (the device probe builds with them too)
@@ -104,29 +103,6 @@ def _event_word(dtype: np.dtype) -> int:
 
 
 _EVENT_WORD = {VIEW: _event_word(VIEW), FRAME_VIEW: _event_word(FRAME_VIEW)}
-
-
-class FrameMotions(NamedTuple):
-    """The frames' velocities (F, 3), origins (F, 3) and origin times (F,) stacked (zeros
-    where a frame coincides with the rendering frame at 0, 0; None and 0.0 where every frame
-    does: nothing to subtract), for frame_events; a renderer stacks them once per prepared
-    scene."""
-    betas: np.ndarray
-    origins: np.ndarray | None
-    origin_times: np.ndarray | float
-
-
-def frame_motions(betas, origins=None) -> FrameMotions:
-    """FrameMotions of velocities `betas` (F, 3) and origins as pack_frames'."""
-    betas = np.asarray(betas, np.float64).reshape(-1, 3)
-    pairs = origins or [(None, 0.0)] * len(betas)
-    stacked = np.zeros((len(betas), 3))      # (x - 0.0 is x, to the bit)
-    for i, (origin, _) in enumerate(pairs):
-        if origin is not None:
-            stacked[i] = origin
-    times = np.array([float(t) for _, t in pairs]).reshape(-1)
-    return FrameMotions(betas, stacked if any(o is not None for o, _ in pairs) else None,
-                        times if times.any() else 0.0)
 
 
 def frame_events(betas, x_from, t_from: float, c: float = 1.0, origins=None) -> np.ndarray:

@@ -22,7 +22,7 @@ from ..camera import exposure_times
 from ..checks import check_camera_outside, check_frame_range, frame_range
 from ..errors import SceneError
 from .device_buffers import DeviceBuffers, check_device_memory
-from .frame_setup import (frame_events, frame_motions, frames_template, pack_frames,
+from .frame_setup import (frame_events, frames_template, pack_frames,
                           pack_lights, view_at, view_template)
 from ..geometry import SceneGeometry
 from ..image import Image
@@ -229,9 +229,7 @@ class Renderer:
         self._doppler_view_rows = None
         self._lights_rows = None
         self._templates, self._templates_of = {}, None   # _setup_templates
-        self._info, self._info_of = None, None           # _frame_info
         self._held_maps: list = []                       # _release_held_maps
-        self._motions, self._motions_of = None, None     # _frame_motions
 
     @property
     def device_name(self) -> str:
@@ -381,8 +379,7 @@ class Renderer:
         times = exposure_times(t_camera, p.shutter, p.samples, p.seed)
         # the imaging events in each frame's rest coordinates, once per imaging time: the
         # camera check's, the passes' FrameView rows and the range check's camera extents
-        motions = self._frame_motions(p)
-        events = [frame_events(motions, p.basis.position, float(t), p.c) for t in times]
+        events = [frame_events(p.frame_motions, p.basis.position, float(t), p.c) for t in times]
         camera_events = (events[0][:, None, :3] if len(events) == 1     # (frames, times, 3)
                          else np.stack(events, axis=1)[:, :, :3])
         check_camera_outside(p.scene, p.geometry, times, t_camera, camera_events)
@@ -587,29 +584,16 @@ class Renderer:
         self._held_maps.clear()
 
     def _frame_info(self, p: PreparedScene, times) -> dict:
-        """An Image's info but for the shadow and fragment counts: the prepared scene's part
-        kept (a copy per frame), the buffers' bytes and the imaging times."""
-        if self._info_of is not p:
-            geometry = p.geometry
-            self._info = {"renderer": "tbuffer", "device": self.device_name, "scene": p.name,
-                          "precision": self.precision,
-                          "triangles": p.triangle_count, "polygons": geometry.polygons,
-                          "degenerate_skipped": geometry.degenerate, "samples": None,
-                          "spp": p.spp}
-            self._info_of = p
+        """An Image's info but for the shadow and fragment counts."""
         device_bytes = self.buffers.total_bytes
-        info = dict(self._info, samples=len(times), device_bytes=device_bytes,
-                    device_bytes_per_triangle=device_bytes / max(p.triangle_count, 1),
-                    imaging_times=[float(t) for t in times])
+        info = {"renderer": "tbuffer", "device": self.device_name, **p.info,
+                "precision": self.precision, "samples": len(times), "spp": p.spp,
+                "device_bytes": device_bytes,
+                "device_bytes_per_triangle": device_bytes / max(p.triangle_count, 1),
+                "imaging_times": [float(t) for t in times]}
         if p.doppler is not None:
             info["doppler"] = dict(p.doppler.tables.info, searchlight=p.searchlight)
         return info
-
-    def _frame_motions(self, p: PreparedScene):
-        """The prepared scene's frame motions stacked for frame_events, once per scene."""
-        if self._motions_of is not p:
-            self._motions, self._motions_of = frame_motions(p.frame_beta, p.frame_origins), p
-        return self._motions
 
     def _setup_templates(self, prepared: PreparedScene, pixel_offset):
         """The View and FrameView records' members that do not depend on the imaging
