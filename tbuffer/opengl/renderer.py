@@ -38,7 +38,8 @@ TILE_MIN = 64             # pixels: a wider box is drawn as tiles (glsl/visibili
 PIXELS_PER_VERTEX = 15    # (tile_grid; measured on llvmpipe)
 POINT_MAX = 64            # pixels: wider boxes take the quad path (visibility_points.vert)
 POINT_BOX = 32            # pixels: the compacted point path draws a box this wide whole,
-POINT_TILE = 16           # a wider one as tiles this wide (glsl/tb_compact.glsl),
+POINT_TILE = 64           # a wider one as quads over its tiles this wide, clipped to the
+                          # edges' linear bounds (glsl/visibility_tiles.vert),
 TRIM_PIXELS = 36          # a box of at most this many pixel centres trimmed to those its
                           # triangle covers (glsl/setup.comp trimmed_box)
 TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
@@ -46,6 +47,8 @@ ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.g
 ROW_BYTES = ROW_VEC4S * 16
 MERGE_HITS = 4            # a trimmed box where at most this many centres pass is merged
                           # (glsl/setup.comp), not drawn (renderer.py merge_singles)
+WIDE_BOX = 1 << 31        # setup.comp's flag on a wide box's count of tiles (tb_compact.glsl)
+CLIP_DISTANCE0 = 0x3000   # GL_CLIP_DISTANCE0 (visibility_tiles.vert's three)
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
@@ -238,7 +241,7 @@ class GLRenderer:
         widest = self.ctx.info.get("GL_POINT_SIZE_RANGE", (1, 1))[1]
         self.point_max = float(min(POINT_MAX, widest))
         self.point_box = int(min(POINT_BOX, widest - 1))      # (a box's point: + 0.5)
-        self.point_tile = min(POINT_TILE, self.point_box)
+        self.point_tile = POINT_TILE                          # (quads: no size limit)
         self.tile_split = TILE_SPLIT
         self.trim_pixels = TRIM_PIXELS
         # the row textures read as images (TB_IMAGES) on desktop GL where the rasterizer is
@@ -254,7 +257,9 @@ class GLRenderer:
         # of the last setup: the merged triangles, and per hit its triangle, bits of s, pixel
         self._singles = None
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
-                          widest > POINT_TILE if compacted is None else compacted)
+                          widest > POINT_BOX and
+                          self.ctx.info.get("GL_MAX_VERTEX_SHADER_STORAGE_BLOCKS", 0) > 0
+                          if compacted is None else compacted)
         self.batch_device = self.device_name
 
     @property
@@ -586,7 +591,7 @@ class GLRenderer:
         fbo.viewport = (0, 0, basis.width, basis.height)
         fbo.color_mask = (True, True, False, False)
         self.last_path, self.last_tile_grid = "compacted" if self.compacted else "points", 1
-        self.last_points = 0            # (the compacted point path's points drawn)
+        self.last_points = 0            # (the compacted path's points or quads drawn)
         # the pixels the draw can write (x0, y0, x1, y1; None: none): the compacted path
         # bounds them (and the resolve and the clear keep to them), the others take the image
         self.drawn_bounds = (0, 0, basis.width, basis.height) if n else None
@@ -606,17 +611,26 @@ class GLRenderer:
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
         if self.compacted:
             if points is not None:
-                prog = self._program("visibility_compact.vert", "visibility.frag",
-                                     header=DESKTOP_HEADER, TB_PIXEL_R=PIXEL_R_UNIT,
-                                     **self._point_defines)
+                quads, index, count = points
+                stage = "visibility_tiles.vert" if quads else "visibility_compact.vert"
+                prog = self._program(stage, "visibility.frag", header=DESKTOP_HEADER,
+                                     TB_PIXEL_R=PIXEL_R_UNIT, **self._point_defines)
                 self._view_uniforms(prog, basis, sample)
                 set_uniform(prog, "u_triangles", n)
                 self._pixel_r(basis, sample).bind_to_image(PIXEL_R_UNIT, read=True,
                                                            write=False)
-                index, count = points
                 self.last_points = count
-                self._point_vao(prog, self._storage("setup_rows", 0), index).render(
-                    moderngl.POINTS, vertices=count)
+                rows = self._storage("setup_rows", 0)
+                if quads:
+                    rows.bind_to_storage_buffer(0)
+                    for i in range(3):
+                        ctx.enable_direct(CLIP_DISTANCE0 + i)
+                    self._tile_vao(prog, index).render(moderngl.TRIANGLE_STRIP, vertices=4,
+                                                       instances=count)
+                    for i in range(3):
+                        ctx.disable_direct(CLIP_DISTANCE0 + i)
+                else:
+                    self._point_vao(prog, rows, index).render(moderngl.POINTS, vertices=count)
             ctx.disable(moderngl.DEPTH_TEST)
             if self._singles is not None:
                 self._merge_singles(fbo, basis)
@@ -677,15 +691,19 @@ class GLRenderer:
                 "TB_SINGLES": int(self.merge_singles), "TB_HITS": self.merge_hits}
 
     def _compacted_points(self, n: int, basis, sample, textures):
-        """The compacted point path's rows and index list (glsl/tb_compact.glsl): the setup
-        of every triangle in a compute pass (setup.comp: its row, how many points it
-        needs: 0 dropped, 1 its box, or its box's tiles), and for the wide boxes two
-        compute passes (wide_tiles.comp: count the tiles the conservative edge test keeps,
-        then write a row for each after the triangles'); the host lays out the index list
-        in draw order by prefix sums of the counts. Dropped triangles and tiles never reach
-        the rasterizer. Returns (index buffer, count), or None when nothing is drawn."""
+        """The compacted path's rows and draw list (glsl/tb_compact.glsl): the setup of
+        every triangle in a compute pass (setup.comp: its row, how many points it needs: 0
+        dropped, 1 its box, or its wide box's tiles), and for the wide boxes a compute pass
+        listing the tiles the conservative edge test keeps (wide_tiles.comp); the host lays
+        out the list in draw order by prefix sums of the counts. Dropped triangles and tiles
+        never reach the rasterizer. Returns (quads, buffer, count): without a wide box the
+        points' index list (visibility_compact.vert), else every kept triangle's (draw
+        slot, tile) pairs for the quads' draw (visibility_tiles.vert; a box drawn whole is
+        tile 0); None when nothing is drawn."""
         import moderngl
         ctx = self.ctx
+        if ROW_VEC4S * n >= 2**32:                  # (the shaders index vec4s by uint)
+            raise DeviceError(f"the opengl backend: {n} triangles in one frame are too many")
         rows = self._storage("setup_rows", n * ROW_BYTES)
         counts = self._storage("point_counts", n * 4)
         reach = self._storage("point_reach", n * 16)
@@ -699,7 +717,7 @@ class GLRenderer:
             singles.bind_to_storage_buffer(3)
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
-        count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
+        flagged = np.frombuffer(counts.read(size=n * 4), np.uint32)
         self._singles = None
         if self.merge_singles:
             # merge_hits (bits of s, pixel) a slot, each pair one little-endian uint64, 0
@@ -713,32 +731,32 @@ class GLRenderer:
                 first = np.flatnonzero(np.diff(tri, prepend=n))   # (each triangle's first)
                 self._singles = (tri[first], tri, pair.astype(np.uint32),
                                  (pair >> np.uint64(32)).astype(np.uint32))
-        wide = np.flatnonzero(count > 1)
-        whole = np.flatnonzero(count == 1)
-        if len(wide):
-            count[wide] = self._wide_tiles(wide, count[wide], basis, sample)
         self.drawn_bounds = drawn_bounds(
             np.frombuffer(reach.read(size=n * 16), np.float32).reshape(n, 4),
             basis.width, basis.height)
+        wide = np.flatnonzero(flagged >= WIDE_BOX)
+        if not len(wide):                       # points: one a kept triangle
+            index = np.flatnonzero(flagged).astype(np.uint32)
+            if not len(index):
+                return None
+            indices = self._storage("point_index", len(index) * 4)
+            indices.write(index.tobytes())
+            return False, indices, len(index)
+        count = (flagged & np.uint32(WIDE_BOX - 1)).astype(np.int64)
+        kept, tiles, grid_first = self._wide_tiles(wide, count[wide], basis, sample)
+        count[wide] = kept
         ends = np.cumsum(count)
-        total = int(ends[-1]) if n else 0
+        total = int(ends[-1])
         if not total:
             return None
-        if ROW_VEC4S * (n + total) >= 2**32:        # (the shaders index vec4s by uint)
-            raise DeviceError(f"the opengl backend: {total} points in one frame are too many")
-        index = np.empty(total, np.uint32)
-        index[ends[whole] - 1] = whole
-        tiles = total - len(whole)
-        if tiles:                               # the tiles' rows follow the triangles'
-            tiled = np.ones(total, bool)
-            tiled[ends[whole] - 1] = False
-            index[tiled] = n + np.arange(tiles, dtype=np.uint32)
-            first = n + np.cumsum(count[wide]) - count[wide]
-            self._storage("setup_rows", (n + tiles) * ROW_BYTES, keep=n * ROW_BYTES)
-            self._wide_tiles(wide, None, basis, sample, first=first)
-        indices = self._storage("point_index", total * 4)
-        indices.write(index.tobytes())
-        return indices, total
+        pairs = np.zeros((total, 2), np.uint32)     # (draw slot, tile), in draw order
+        pairs[:, 0] = np.repeat(np.arange(n, dtype=np.uint32), count)
+        tiled = np.flatnonzero(np.repeat(flagged >= WIDE_BOX, count))
+        # a wide slot's entries ends - kept .. ends - 1 take its listed tiles in order
+        pairs[tiled, 1] = tiles[np.repeat(grid_first - (ends[wide] - kept), kept) + tiled]
+        buffer = self._storage("tile_pairs", total * 8)
+        buffer.write(pairs.tobytes())
+        return True, buffer, total
 
     def _pixel_r(self, basis, sample):
         """The R32F texture of r = |p(x, y)| at every pixel (glsl/pixel_r.comp), kept while
@@ -762,38 +780,40 @@ class GLRenderer:
             self._pixel_r_key = key
         return self._textures["pixel_r"]
 
-    def _wide_tiles(self, slots: np.ndarray, grids, basis, sample, first=None):
-        """wide_tiles.comp over the wide boxes of these draw slots: without `first`, the
-        number of each one's tiles the edge test keeps (of `grids`, its grid's tiles), the
-        kept tiles listed in a buffer; with it (the same slots, after that call), a row for
-        each listed tile from row first[w] on."""
+    def _wide_tiles(self, slots: np.ndarray, grids, basis, sample):
+        """wide_tiles.comp over the wide boxes of these draw slots (`grids`: each one's
+        tiles): how many of each one's tiles the edge test keeps, the list of their numbers
+        (each box's from its grid_first on) and grid_first."""
         import moderngl
-        write = first is not None
-        prog = self._compute("wide_tiles.comp", TB_WRITE=int(write))
+        prog = self._compute("wide_tiles.comp")
         set_uniform(prog, "u_wide", len(slots))
+        self._view_uniforms(prog, basis, sample)
         wide = self._storage("wide_slots", len(slots) * 4)
         kept = self._storage("wide_kept", len(slots) * 4)
         grid_first = self._storage("wide_grid_first", len(slots) * 4)
-        if write:
-            starts = self._storage("wide_first", len(slots) * 4)
-            starts.write(np.asarray(first, np.uint32).tobytes())
-            starts.bind_to_storage_buffer(5)
-        else:
-            self._view_uniforms(prog, basis, sample)
-            wide.write(slots.astype(np.uint32).tobytes())
-            kept.write(np.zeros(len(slots), np.uint32).tobytes())
-            ends = np.cumsum(grids)
-            grid_first.write((ends - grids).astype(np.uint32).tobytes())
-            self._storage("wide_tiles", int(ends[-1]) * 4)
+        wide.write(slots.astype(np.uint32).tobytes())
+        kept.write(np.zeros(len(slots), np.uint32).tobytes())
+        ends = np.cumsum(grids)
+        first = ends - grids
+        grid_first.write(first.astype(np.uint32).tobytes())
+        tiles = self._storage("wide_tiles", int(ends[-1]) * 4)
         self._storage("setup_rows", 0).bind_to_storage_buffer(0)
         wide.bind_to_storage_buffer(1)
         kept.bind_to_storage_buffer(2)
-        self._storage("wide_tiles", 0).bind_to_storage_buffer(3)
+        tiles.bind_to_storage_buffer(3)
         grid_first.bind_to_storage_buffer(4)
         dispatch(prog, len(slots) * GROUP_SIZE)         # a work group per box
         self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
-        if not write:
-            return np.frombuffer(kept.read(size=len(slots) * 4), np.uint32)
+        return (np.frombuffer(kept.read(size=len(slots) * 4), np.uint32).astype(np.int64),
+                np.frombuffer(tiles.read(size=int(ends[-1]) * 4), np.uint32), first)
+
+    def _tile_vao(self, prog, pairs):
+        """The quads' vertex array (visibility_tiles.vert): a (draw slot, tile) pair an
+        instance."""
+        key = (id(prog), id(pairs))
+        if key not in self._vaos:
+            self._vaos[key] = self.ctx.vertex_array(prog, [(pairs, "2u/i", "a_slot_tile")])
+        return self._vaos[key]
 
     def _point_vao(self, prog, rows, index):
         """The compacted point path's vertex array: the rows as attributes (COMPACT_FORMAT),

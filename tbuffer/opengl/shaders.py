@@ -49,7 +49,8 @@ STAGE_INCLUDES = {"resolve.frag": ("tb_spectral.glsl",), "setup.vert": ("tb_setu
                   # the desktop's compacted point path (compute shaders: not in WebGL2)
                   "setup.comp": ("tb_setup.glsl", "tb_compact.glsl"),
                   "wide_tiles.comp": ("tb_tiles.glsl", "tb_compact.glsl"),
-                  "visibility_compact.vert": ("tb_compact.glsl",)}
+                  "visibility_compact.vert": ("tb_compact.glsl",),
+                  "visibility_tiles.vert": ("tb_tiles.glsl", "tb_compact.glsl")}
 
 
 def program_source(stage: str, defines: dict | None = None,

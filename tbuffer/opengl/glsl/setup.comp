@@ -43,7 +43,9 @@ void main()
     rows[row + 3u] = ts.den, rows[row + 4u] = ts.box;
     rows[row + 5u] = vec4(ts.num, float(j), 0.0, 0.0);    /* (exact: T < 2^24) */
     ivec2 grid = point_grid(ts.box);
-    counts[j] = ts.box.z > ts.box.x ? uint(grid.x * grid.y) : 0u;    /* (a dropped box is 0) */
+    bool wide = box_is_wide(ts.box);
+    counts[j] = ts.box.z > ts.box.x ? uint(grid.x * grid.y) | (wide ? WIDE_BOX : 0u)
+                                    : 0u;                       /* (a dropped box is 0) */
 #if TB_SINGLES
     /* at most TB_HITS centres pass: their keys are known, no point drawn */
     bool merged = passed > 0 && passed <= TB_HITS;
@@ -53,11 +55,11 @@ void main()
         counts[j] = 0u;
 #endif
     /* a point is a square of side max(box sides) + 0.5 over its box (tb_compact.glsl
-     * point_start), up to the difference of the box's sides past it; a tile's
-     * (wide_tiles.comp) past its tile, and so past the box, by less than a tile. A dropped
-     * box reaches nothing (empty bounds). */
+     * point_start), up to the difference of the box's sides past it; a quad
+     * (visibility_tiles.vert: a wide box's tiles, and in such a frame every box) a
+     * quarter pixel. A dropped box reaches nothing (empty bounds). */
     vec2 size = ts.box.zw - ts.box.xy;
-    float past = (grid.x * grid.y > 1 ? float(TB_POINT_TILE) : abs(size.x - size.y)) + 0.25;
+    float past = (wide ? 0.0 : abs(size.x - size.y)) + 0.25;
     reach[j] = ts.box.z > ts.box.x ? vec4(ts.box.xy - past, ts.box.zw + past)
                                    : vec4(3.0e38, 3.0e38, -3.0e38, -3.0e38);
 }

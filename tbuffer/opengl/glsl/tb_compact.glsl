@@ -1,29 +1,36 @@
 /* The desktop's compacted point path (renderer.py _compacted_points: GL 4.3 compute
- * shaders, which WebGL2 lacks). A kept triangle is drawn as points: one over its box, or,
- * where the box is wider than TB_POINT_BOX pixels, one per tile of TB_POINT_TILE pixels
- * a side that the conservative tile test (tb_tiles.glsl) keeps (wide_tiles.comp). Each
- * point is a row of ROW_VEC4S vec4s in one buffer, which the draw fetches as vertex
- * attributes by an index list in draw order: edge0, edge1, edge2, den, the box (or the
- * tile's, in the same form), (num, draw slot, 0, 0). Rows 0..T-1 are the
- * triangles' (setup.comp), the tiles' follow. */
+ * shaders, which WebGL2 lacks). A kept triangle is drawn as a point over its box, or,
+ * where some box in the frame is wider than TB_POINT_BOX pixels, every kept triangle as a
+ * quad over its box (visibility_tiles.vert), a wide box as quads over its tiles of
+ * TB_POINT_TILE pixels a side that the conservative tile test (tb_tiles.glsl) keeps
+ * (wide_tiles.comp). Each triangle is a row of ROW_VEC4S vec4s in one buffer
+ * (setup.comp), which the points' draw fetches as vertex attributes by an index list in
+ * draw order, the quads' draw from the buffer by a list of (draw slot, tile): edge0,
+ * edge1, edge2, den, the box, (num, draw slot, 0, 0). */
 #define ROW_VEC4S 6
+
+/* Whether a box is drawn as tiles (wider than TB_POINT_BOX pixels); setup.comp flags its
+ * count of tiles with WIDE_BOX */
+#define WIDE_BOX 0x80000000u
+bool box_is_wide(vec4 box)
+{
+    vec2 size = box.zw - box.xy;
+    return max(size.x, size.y) > float(TB_POINT_BOX);
+}
 
 /* The tiles a side of a box's grid: (1, 1) for a box drawn whole */
 ivec2 point_grid(vec4 box)
 {
-    vec2 size = box.zw - box.xy;
-    return max(size.x, size.y) <= float(TB_POINT_BOX) ? ivec2(1)
-                                                      : ivec2(ceil(size / float(TB_POINT_TILE)));
+    return box_is_wide(box) ? ivec2(ceil((box.zw - box.xy) / float(TB_POINT_TILE))) : ivec2(1);
 }
 
 /* Tile t of the box's grid (row by row), its borders as the box's: x_lo, y_lo, x_hi + 1,
  * y_hi + 1 (window coordinates of whole pixels); the box itself when drawn whole */
 vec4 point_tile(vec4 box, int t)
 {
-    ivec2 grid = point_grid(box);
-    if (grid == ivec2(1))
+    if (!box_is_wide(box))
         return box;
-    int columns = grid.x;
+    int columns = point_grid(box).x;
     vec2 lo = box.xy + float(TB_POINT_TILE) * vec2(t % columns, t / columns);
     return vec4(lo, min(lo + float(TB_POINT_TILE), box.zw));
 }

@@ -1,24 +1,15 @@
 /* The desktop's tiles of wide boxes (renderer.py _compacted_points), a compute pass: one
- * work group per triangle whose box is wider than TB_POINT_BOX (draw slot slots[w]).
- * TB_WRITE 0: its invocations loop over the box's tiles (tb_compact.glsl) with the
- * conservative edge test (tb_tiles.glsl), first on blocks of tiles, count the tiles kept
- * (kept[w]) and list their numbers from tiles[grid_first[w]] on (grid_first: the prefix
- * sums of the boxes' grids). TB_WRITE 1 writes a row for each listed tile (the triangle's,
- * with the tile for its box) from row first[w] on, with no second test. Within a triangle
- * the order is any: its tiles are disjoint on whole pixels, and where two points' squares
- * overlap they give the same fragments of one triangle, so the image does not depend on it. */
+ * work group per triangle whose box is wider than TB_POINT_BOX (draw slot slots[w]). Its
+ * invocations loop over the box's tiles (tb_compact.glsl) with the conservative edge test
+ * (tb_tiles.glsl), first on blocks of tiles, count the tiles kept (kept[w]) and list their
+ * numbers from tiles[grid_first[w]] on (grid_first: the prefix sums of the boxes' grids),
+ * which the host turns into the draw's (slot, tile) list (visibility_tiles.vert). Within a
+ * triangle the order is any: its tiles are disjoint on whole pixels. */
 layout(local_size_x = TB_GROUP_SIZE) in;
-#if TB_WRITE
-layout(std430, binding = 0) buffer SetupRows { vec4 rows[]; };
-layout(std430, binding = 2) readonly buffer TileCounts { uint kept[]; };
-layout(std430, binding = 3) readonly buffer TileList { uint tiles[]; };
-layout(std430, binding = 5) readonly buffer FirstRows { uint first[]; };
-#else
 layout(std430, binding = 0) readonly buffer SetupRows { vec4 rows[]; };
+layout(std430, binding = 1) readonly buffer WideSlots { uint slots[]; };
 layout(std430, binding = 2) buffer TileCounts { uint kept[]; };    /* zeroed by the host */
 layout(std430, binding = 3) writeonly buffer TileList { uint tiles[]; };
-#endif
-layout(std430, binding = 1) readonly buffer WideSlots { uint slots[]; };
 layout(std430, binding = 4) readonly buffer GridFirst { uint grid_first[]; };
 uniform int u_wide;
 #if TB_TILE_SPLIT * TB_TILE_SPLIT > 32
@@ -38,15 +29,6 @@ void main()
         return;
     uint j = slots[w], row = ROW_VEC4S * j;
     vec4 box = rows[row + 4u];
-#if TB_WRITE
-    for (uint i = gl_LocalInvocationID.x; i < kept[w]; i += uint(TB_GROUP_SIZE)) {
-        uint out_row = ROW_VEC4S * (first[w] + i);
-        rows[out_row] = rows[row], rows[out_row + 1u] = rows[row + 1u];
-        rows[out_row + 2u] = rows[row + 2u], rows[out_row + 3u] = rows[row + 3u];
-        rows[out_row + 4u] = point_tile(box, int(tiles[grid_first[w] + i]));
-        rows[out_row + 5u] = rows[row + 5u];
-    }
-#else
     vec4 e0 = rows[row], e1 = rows[row + 1u], e2 = rows[row + 2u];
     ivec2 grid = point_grid(box);
     /* the tiles in blocks of TB_TILE_SPLIT x TB_TILE_SPLIT, each block tested first: a
@@ -72,5 +54,4 @@ void main()
             tiles[at++] = uint((lo.y + bit / TB_TILE_SPLIT) * grid.x + lo.x + bit % TB_TILE_SPLIT);
         }
     }
-#endif
 }
