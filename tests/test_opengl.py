@@ -155,6 +155,53 @@ def test_tiled_wide_boxes_give_the_same_image_bit_for_bit(gl, renderer, monkeypa
     assert_agrees(tiled, renderer.render(scene), "opengl_tiles")
 
 
+RANDOM_WIDE = """
+[camera]
+position = [0.0, 0.0, 0.0]
+look_at = [0.0, 0.0, -1.0]
+up = [0.0, 1.0, 0.0]
+fov = 70.0
+width = 160
+height = 120
+[[frames]]
+name = "ship"
+beta = [BETA]
+[[objects]]
+shape = "mesh"
+path = "wide.obj"
+frame = "ship"
+color = [0.7, 0.6, 0.5]
+"""
+
+
+@pytest.mark.parametrize("beta", ["0.0, 0.0, 0.0", "0.9, 0.0, 0.0", "0.3, -0.6, 0.6"])
+def test_clipped_tiles_of_random_wide_triangles_keep_every_pixel(gl, tmp_path, beta):
+    """The compacted path's quads (glsl/visibility_tiles.vert) clip each tile of a wide box
+    to linear upper bounds of its edge forms: 400 random triangles, long and thin to large,
+    many across the screen, near and far, at rest and moving, give the page's paths' image
+    bit for bit, with the default 64-pixel tiles and with tiles of 2 pixels (a box wider
+    than 3 pixels tiled)."""
+    rng = np.random.default_rng(17)
+    n = 400
+    centre = rng.normal(0.0, 2.0, (n, 1, 3)) + np.array([0.0, 0.0, -6.0])
+    v = centre + rng.normal(0.0, 1.0, (n, 3, 3)) * rng.choice([0.3, 3.0, 12.0], (n, 1, 1))
+    v[::3, 1] = v[::3, 0] + 0.02 * (v[::3, 2] - v[::3, 0])      # a thin sliver
+    v[:, :, 2] = np.minimum(v[:, :, 2], -0.5)                  # (in front of the camera)
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v.reshape(-1, 3)]
+    lines += [f"f {3 * i + 1} {3 * i + 2} {3 * i + 3}" for i in range(n)]
+    (tmp_path / "wide.obj").write_text("\n".join(lines) + "\n")
+    scene = scene_from_toml(RANDOM_WIDE.replace("BETA", beta), tmp_path)
+    want = draw_paths(gl).render(scene)
+    for tiles in POINT_LISTS:
+        compacted = tbuffer.GLRenderer(context=gl.ctx)
+        if tiles:
+            compacted.point_box, compacted.point_tile = tiles
+        img = compacted.render(scene)
+        assert compacted.last_quads and compacted.last_points > 50
+        assert_same_bits(img, want)
+    assert want.covered.mean() > 0.3
+
+
 def draw_paths(gl) -> tbuffer.GLRenderer:
     """A renderer on gl's context with the page's visibility paths (points, or quads where
     a bound is wider than a point) instead of the desktop's compacted point path."""
@@ -169,9 +216,9 @@ def assert_same_bits(a, b):
     assert np.array_equal(a.extra["D"].view(np.uint32), b.extra["D"].view(np.uint32)), "D"
 
 
-# (point_box, point_tile, tile_split): the default, and tiny tiles in partial blocks, so
-# that nearly every box is tiled and most grids end in part-filled rows and blocks
-POINT_LISTS = [None, (3, 2, 3)]
+# (point_box, point_tile): the default, and tiny tiles, so that nearly every box is tiled
+# and most grids end in part-filled rows
+POINT_LISTS = [None, (3, 2)]
 
 
 # Each scene's draw paths image, the reference of its 6 cases below (rendered once: the
@@ -195,13 +242,13 @@ def drawn_image(gl, name, beta, fov_scale=1.0):
 
 def compacted_renderer(gl, name, beta, tiles=None, trim=None) -> tbuffer.GLRenderer:
     """The scene's shared compacted point path renderer with these point lists (point_box,
-    point_tile, tile_split; None: the defaults) and trim_pixels (None: the default)."""
+    point_tile; None: the defaults) and trim_pixels (None: the default)."""
     if (name, beta) not in COMPACTED:
         r = tbuffer.GLRenderer(context=gl.ctx)
-        COMPACTED[name, beta] = r, (r.point_box, r.point_tile, r.tile_split, r.trim_pixels)
+        COMPACTED[name, beta] = r, (r.point_box, r.point_tile, r.trim_pixels)
     r, defaults = COMPACTED[name, beta]
-    r.point_box, r.point_tile, r.tile_split = tiles or defaults[:3]
-    r.trim_pixels = defaults[3] if trim is None else trim
+    r.point_box, r.point_tile = tiles or defaults[:2]
+    r.trim_pixels = defaults[2] if trim is None else trim
     return r
 
 
@@ -299,7 +346,7 @@ def test_the_resolve_keeps_to_the_drawn_bounds(gl, tiles):
     shrink."""
     compacted = tbuffer.GLRenderer(context=gl.ctx)
     if tiles:
-        compacted.point_box, compacted.point_tile, compacted.tile_split = tiles
+        compacted.point_box, compacted.point_tile = tiles
     views = [("teapot", (0.9, 0.0, 0.0)), ("bars", (0.9, 0.0, 0.0)), ("spheres", None),
              ("teapot", (0.0, 0.0, -0.9), 0.5)]
     for view in views + views[::-1]:
@@ -407,7 +454,8 @@ def test_compute_passes_wider_than_one_dispatch_row(gl, monkeypatch):
             self.prog.run(group_x=group_x, group_y=group_y)
 
     dispatch = gl_renderer.dispatch
-    monkeypatch.setattr(gl_renderer, "dispatch", lambda prog, k: dispatch(Recording(prog), k))
+    monkeypatch.setattr(gl_renderer, "dispatch",
+                        lambda prog, *args: dispatch(Recording(prog), *args))
     assert_same_bits(tbuffer.GLRenderer(context=gl.ctx).render(scene), one_row)
     assert runs and all(x <= 3 for x, _ in runs) and max(y for _, y in runs) > 1
 
@@ -492,7 +540,7 @@ def test_coplanar_duplicates_resolve_to_the_larger_index(gl, renderer, tmp_path)
     scene = scene_from_toml(DUPLICATES, tmp_path)
     ref = renderer.render(scene)
     tiny = tbuffer.GLRenderer(context=gl.ctx)           # the copies' boxes in many tiles
-    tiny.point_box, tiny.point_tile, tiny.tile_split = POINT_LISTS[1]
+    tiny.point_box, tiny.point_tile = POINT_LISTS[1]
     for r in (gl, draw_paths(gl), tiny):
         img = r.render(scene)
         assert img.covered.sum() > 500

@@ -42,14 +42,15 @@ POINT_TILE = 64           # a wider one as quads over its tiles this wide, clipp
                           # edges' linear bounds (glsl/visibility_tiles.vert),
 TRIM_PIXELS = 36          # a box of at most this many pixel centres trimmed to those its
                           # triangle covers (glsl/setup.comp trimmed_box)
-TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles first
 ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.glsl)
 ROW_BYTES = ROW_VEC4S * 16
 MERGE_HITS = 4            # a trimmed box where at most this many centres pass is merged
                           # (glsl/setup.comp), not drawn (renderer.py merge_singles)
 WIDE_BOX = 1 << 31        # setup.comp's flag on a wide box's count of tiles (tb_compact.glsl)
 CLIP_DISTANCE0 = 0x3000   # GL_CLIP_DISTANCE0 (visibility_tiles.vert's three)
-GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
+GROUP_SIZE = 64           # a compute pass's local size (setup.comp, pixel_r.comp)
+WIDE_GROUP_SIZE = 8       # wide_tiles.comp's (a box a group, its tiles in a loop: llvmpipe
+                          # runs a group 8 lanes at a time, each run with the box's loads)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
 # the row textures (glsl TB_ROWS): images where a program is built with TB_IMAGES (_bind)
@@ -242,7 +243,6 @@ class GLRenderer:
         self.point_max = float(min(POINT_MAX, widest))
         self.point_box = int(min(POINT_BOX, widest - 1))      # (a box's point: + 0.5)
         self.point_tile = POINT_TILE                          # (quads: no size limit)
-        self.tile_split = TILE_SPLIT
         self.trim_pixels = TRIM_PIXELS
         # the row textures read as images (TB_IMAGES) on desktop GL where the rasterizer is
         # llvmpipe, whose image loads cost fewer instructions than its texel fetches (a GPU
@@ -592,6 +592,7 @@ class GLRenderer:
         fbo.color_mask = (True, True, False, False)
         self.last_path, self.last_tile_grid = "compacted" if self.compacted else "points", 1
         self.last_points = 0            # (the compacted path's points or quads drawn)
+        self.last_quads = False         # (whether they were quads: visibility_tiles.vert)
         # the pixels the draw can write (x0, y0, x1, y1; None: none): the compacted path
         # bounds them (and the resolve and the clear keep to them), the others take the image
         self.drawn_bounds = (0, 0, basis.width, basis.height) if n else None
@@ -619,7 +620,7 @@ class GLRenderer:
                 set_uniform(prog, "u_triangles", n)
                 self._pixel_r(basis, sample).bind_to_image(PIXEL_R_UNIT, read=True,
                                                            write=False)
-                self.last_points = count
+                self.last_points, self.last_quads = count, quads
                 rows = self._storage("setup_rows", 0)
                 if quads:
                     rows.bind_to_storage_buffer(0)
@@ -687,7 +688,7 @@ class GLRenderer:
     @property
     def _point_defines(self) -> dict:
         return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
-                "TB_TILE_SPLIT": self.tile_split, "TB_TRIM_PIXELS": self.trim_pixels,
+                "TB_TRIM_PIXELS": self.trim_pixels,
                 "TB_SINGLES": int(self.merge_singles), "TB_HITS": self.merge_hits}
 
     def _compacted_points(self, n: int, basis, sample, textures):
@@ -785,7 +786,7 @@ class GLRenderer:
         tiles): how many of each one's tiles the edge test keeps, the list of their numbers
         (each box's from its grid_first on) and grid_first."""
         import moderngl
-        prog = self._compute("wide_tiles.comp")
+        prog = self._compute("wide_tiles.comp", TB_GROUP_SIZE=WIDE_GROUP_SIZE)
         set_uniform(prog, "u_wide", len(slots))
         self._view_uniforms(prog, basis, sample)
         wide = self._storage("wide_slots", len(slots) * 4)
@@ -802,7 +803,7 @@ class GLRenderer:
         kept.bind_to_storage_buffer(2)
         tiles.bind_to_storage_buffer(3)
         grid_first.bind_to_storage_buffer(4)
-        dispatch(prog, len(slots) * GROUP_SIZE)         # a work group per box
+        dispatch(prog, len(slots) * WIDE_GROUP_SIZE, WIDE_GROUP_SIZE)     # a group a box
         self.ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         return (np.frombuffer(kept.read(size=len(slots) * 4), np.uint32).astype(np.int64),
                 np.frombuffer(tiles.read(size=int(ends[-1]) * 4), np.uint32), first)
@@ -1082,10 +1083,10 @@ def tile_grid(rows, triangles: int) -> int:
     return TILE_GRID if pixels > PIXELS_PER_VERTEX * 6 * TILE_GRID ** 2 * triangles else 1
 
 
-def dispatch(program, invocations: int) -> None:
-    """Run a compute program (GROUP_SIZE invocations a group) over `invocations`, in two
+def dispatch(program, invocations: int, group_size: int = GROUP_SIZE) -> None:
+    """Run a compute program (group_size invocations a group) over `invocations`, in two
     dimensions where one would pass MAX_GROUPS (glsl/tb_compact.glsl invocation_index)."""
-    groups = -(-invocations // GROUP_SIZE)
+    groups = -(-invocations // group_size)
     rows = -(-groups // MAX_GROUPS)
     program.run(group_x=-(-groups // rows), group_y=rows)
 
