@@ -84,12 +84,15 @@ def main(argv=None):
     if args.parts:
         out["opengl_parts_ms"] = parts = frame_parts(gl, scene, args.frames)
         print(f"OpenGL frame parts (median ms, CPU / wall, glFinish around each; "
-              f"{gl.last_points} points drawn, compacted path: {gl.compacted}): " +
+              f"{gl.last_points} {'quads' if gl.last_quads else 'points'} drawn, compacted path: "
+              f"{gl.compacted}): " +
               ", ".join(f"{k} {v['cpu']:.2f} / {v['wall']:.2f}" for k, v in parts.items()))
         if gl.compacted:
             out["opengl_fragments"] = frags = drawn_centres(gl, b)
-            print(f"the points' squares hold {frags['squares']} pixel centres (their boxes "
-                  f"{frags['boxes']}), the image covers {frags['covered']} "
+            held = ("the quads' tiles hold {squares} pixel centres before their clipping"
+                    if gl.last_quads else
+                    "the points' squares hold {squares} pixel centres (their boxes {boxes})")
+            print(held.format(**frags) + f", the image covers {frags['covered']} "
                   f"({frags['covered'] / args.size ** 2:.1%} of its pixels)")
     if args.json:
         with open(args.json, "w") as f:
@@ -98,16 +101,30 @@ def main(argv=None):
 
 
 def drawn_centres(gl, image) -> dict:
-    """The pixel centres under the compacted path's points in gl's last frame (each point a
-    square of side max(box sides) + 0.5: glsl/tb_compact.glsl point_start), under their
-    boxes, and the image's covered pixels: the fragments drawn against the true coverage."""
+    """The pixel centres under the compacted path's points or quads in gl's last frame
+    (a point a square of side max(box sides) + 0.5: glsl/tb_compact.glsl point_start; a
+    quad its tile, before its clipping: glsl/visibility_tiles.vert), under their boxes
+    (tiles), and the image's covered pixels: the fragments drawn against the true
+    coverage."""
     import numpy as np
     from tbuffer.opengl.renderer import ROW_VEC4S
     total = gl.last_points
     if not total:                               # (nothing drawn: no index list)
         return {"squares": 0, "boxes": 0, "covered": int(image.covered.sum())}
-    index = np.frombuffer(gl._buffers["point_index"].read(size=total * 4), np.uint32)
     rows = np.frombuffer(gl._buffers["setup_rows"].read(), np.float32).reshape(-1, ROW_VEC4S, 4)
+    if gl.last_quads:                           # (draw slot, tile) pairs
+        pairs = np.frombuffer(gl._buffers["tile_pairs"].read(size=total * 8),
+                              np.uint32).reshape(-1, 2)
+        box = rows[pairs[:, 0], 4].astype(np.int64)  # borders x_lo, y_lo, x_hi + 1, y_hi + 1
+        wide = (box[:, 2:] - box[:, :2]).max(1) > gl.point_box
+        columns = -(-(box[:, 2] - box[:, 0]) // gl.point_tile)
+        lo = box[:, :2] + gl.point_tile * np.stack([pairs[:, 1] % columns,
+                                                    pairs[:, 1] // columns], 1)
+        tile = np.concatenate([lo, np.minimum(lo + gl.point_tile, box[:, 2:])], 1)
+        size = np.where(wide[:, None], tile[:, 2:] - tile[:, :2], box[:, 2:] - box[:, :2])
+        area = int(size.prod(1).sum())
+        return {"squares": area, "boxes": area, "covered": int(image.covered.sum())}
+    index = np.frombuffer(gl._buffers["point_index"].read(size=total * 4), np.uint32)
     box = rows[index, 4]                        # borders x_lo, y_lo, x_hi + 1, y_hi + 1
     size = (box[:, 2:] - box[:, :2]).astype(np.int64)
     return {"squares": int((size.max(1) ** 2).sum()), "boxes": int(size.prod(1).sum()),
