@@ -256,8 +256,8 @@ class GLRenderer:
         self.merge_hits = MERGE_HITS
         # of the last setup: the merged triangles, and per hit its triangle, bits of s, pixel
         self._singles = None
+        # (any point size will do: where points are narrower, more boxes are wide, quads)
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
-                          widest > POINT_BOX and
                           self.ctx.info.get("GL_MAX_VERTEX_SHADER_STORAGE_BLOCKS", 0) > 0
                           if compacted is None else compacted)
         self.batch_device = self.device_name
