@@ -33,7 +33,8 @@ from .camera import CameraBasis, imaging_times, subpixel_offsets
 from .checks import check_host_memory, vertex_extents, warn_if_empty
 from .geometry import SceneGeometry, build_geometry, geometry_key
 from .lights import light_rgb
-from .relativity import FrameMotions, event_matrix, event_offset, frame_motions, gamma_of
+from .relativity import (BoostTerms, FrameMotions, boost_terms, event_matrix, event_offset,
+                         frame_motions, gamma_of)
 from .scene import Scene
 from .shapes import built_triangles
 
@@ -102,6 +103,9 @@ class PreparedScene:
     (checks.vertex_extents, for the per-frame numeric-range check).
     info: the scene's part of every back end's Image.info (read-only: scene, triangles,
     polygons, degenerate_skipped).
+    camera_boost: relativity.boost_terms of the camera position in the frames of
+    frame_motions: what transforming the imaging event into every frame needs that depends
+    on no time (the T-Buffer's frame_setup.frame_events then computes only the time's part).
     """
     scene: Scene
     source: str
@@ -140,6 +144,7 @@ class PreparedScene:
     frame_motions: FrameMotions
     vertex_extents: np.ndarray
     info: MappingProxyType
+    camera_boost: BoostTerms
 
 
 class SceneCache:
@@ -223,12 +228,14 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
                None if f.origin is None else tuple(np.ravel(f.origin).tolist()),
                float(f.origin_time)) for b, f in zip(betas, scene.frames)), scene.c))
     origins = tuple((f.origin, f.origin_time) for f in scene.frames)
+    motions = frame_motions(betas, origins)
+    basis = cam.basis()
     used = geometry.used_frames
     return PreparedScene(
         scene=scene, source=scene.source, name=scene.name,
         geometry=geometry, geometry_key=key, triangle_count=geometry.triangle_count,
         translucent_count=geometry.translucent_count,
-        basis=cam.basis(), width=cam.width, height=cam.height, time=float(cam.time),
+        basis=basis, width=cam.width, height=cam.height, time=float(cam.time),
         shutter=cam.shutter, samples=cam.samples, seed=cam.seed, spp=render.spp,
         subpixel=subpixel, c=scene.c, ambient=render.ambient,
         background=np.asarray(render.background, np.float64),
@@ -241,11 +248,12 @@ def prepare(scene: Scene, cache: SceneCache | None = None,
         needs_exact_shadows=bool(geometry.translucent_count) or any(
             used - {f} for f in frame_of),
         time_count=n_times, frame_offset=offsets, frame_matrices=matrices,
-        frame_motions=frame_motions(betas, origins),
+        frame_motions=motions,
         vertex_extents=cache.extents_of(geometry, len(scene.frames)),
         info=MappingProxyType({"scene": scene.name, "triangles": geometry.triangle_count,
                                "polygons": geometry.polygons,
-                               "degenerate_skipped": geometry.degenerate}))
+                               "degenerate_skipped": geometry.degenerate}),
+        camera_boost=boost_terms(basis.position, motions.betas, scene.c, motions.origins))
 
 
 def prepare_lights(scene: Scene, spectra: bool = False) -> PreparedLights:

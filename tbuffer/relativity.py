@@ -59,7 +59,7 @@ def boost_matrix(beta) -> np.ndarray:
 
 
 def object_from_camera(x_camera, t_camera, beta, c: float = 1.0, origin=None,
-                       origin_time: float = 0.0):
+                       origin_time: float = 0.0, terms: "BoostTerms | None" = None):
     """Lorentz transformation S -> S' (paper eq. 1), about the frame's origin event.
 
     x_camera (..., 3), t_camera (...) -> (x_object (..., 3), t_object (...)). beta (3,), or
@@ -67,16 +67,39 @@ def object_from_camera(x_camera, t_camera, beta, c: float = 1.0, origin=None,
     numbers those of its own call).
     X' = X + [(gamma-1)/|V|^2 (X.V) - gamma t] V,  t' = gamma (t - X.V/c^2), V = beta c,
     with X = x - origin, t = t - origin_time (origin None: the frames coincide at 0, 0).
+    terms: boost_terms(x_camera, beta, c, origin), from a caller that transforms one position
+    at many times (the T-Buffer's camera at each frame's imaging time): only the time's part
+    is computed then, to the same bits.
     """
-    x = np.asarray(x_camera, dtype=np.float64)
+    if terms is None:
+        terms = boost_terms(x_camera, beta, c, origin)
     t = np.asarray(t_camera, dtype=np.float64)
-    if origin is not None:
-        x = x - np.asarray(origin, dtype=np.float64)
     if np.ndim(origin_time):          # (a row's 0 or -0.0 subtracts nothing, as a call's)
         origin_time = np.asarray(origin_time, dtype=np.float64)
         t = np.where(origin_time == 0.0, t, t - origin_time)
     elif origin_time:
         t = t - float(origin_time)
+    x_object = terms.x + (terms.k - terms.gamma_c * t)[..., None] * terms.beta
+    t_object = terms.gamma * (t - terms.x_dot_beta_c)
+    return x_object, t_object
+
+
+class BoostTerms(NamedTuple):
+    """object_from_camera's terms that depend on no time: X = x - origin, beta, gamma,
+    k = (gamma-1)/|beta|^2 (X.beta), gamma c and (X.beta)/c."""
+    x: np.ndarray
+    beta: np.ndarray
+    gamma: object
+    k: object
+    gamma_c: object
+    x_dot_beta_c: object
+
+
+def boost_terms(x_camera, beta, c: float = 1.0, origin=None) -> BoostTerms:
+    """The BoostTerms of object_from_camera(x_camera, ., beta, c, origin)."""
+    x = np.asarray(x_camera, dtype=np.float64)
+    if origin is not None:
+        x = x - np.asarray(origin, dtype=np.float64)
     beta = np.asarray(beta, dtype=np.float64)
     if beta.ndim == 1:
         g = gamma_of(beta)
@@ -89,9 +112,7 @@ def object_from_camera(x_camera, t_camera, beta, c: float = 1.0, origin=None,
         x_dot_beta = _row_dot(x, beta)
         # at rest (speed2 0, gamma 1, x_dot_beta +0) k is 0 / 1 * 0 = 0, the scalar form's 0
         k = (g - 1.0) / np.where(speed2 > 0, speed2, 1.0) * x_dot_beta
-    x_object = x + (k - g * c * t)[..., None] * beta
-    t_object = g * (t - x_dot_beta / c)
-    return x_object, t_object
+    return BoostTerms(x, beta, g, k, g * c, x_dot_beta / c)
 
 
 class FrameMotions(NamedTuple):

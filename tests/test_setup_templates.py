@@ -112,6 +112,10 @@ def test_frame_events_are_the_rows_events_and_the_range_checks_coordinates(name,
     times = exposure_times(p.time, p.shutter, p.samples, p.seed)
     events = [frame_events(p.frame_beta, p.basis.position, float(t), p.c, p.frame_origins)
               for t in times]
+    # the renderer's form: the prepared scene's motions and camera_boost kept, the time's part
+    kept = [frame_events(p.frame_motions, p.basis.position, float(t), p.c,
+                         terms=p.camera_boost) for t in times]
+    assert [e.tobytes() for e in kept] == [e.tobytes() for e in events]
     for t, e in zip(times, events):       # (all frames in one call: each frame's own bits)
         for (origin, origin_time), beta, row in zip(p.frame_origins, p.frame_beta, e):
             x, t_frame = object_from_camera(p.basis.position, float(t), beta, p.c, origin,

@@ -105,16 +105,19 @@ def _event_word(dtype: np.dtype) -> int:
 _EVENT_WORD = {VIEW: _event_word(VIEW), FRAME_VIEW: _event_word(FRAME_VIEW)}
 
 
-def frame_events(betas, x_from, t_from: float, c: float = 1.0, origins=None) -> np.ndarray:
+def frame_events(betas, x_from, t_from: float, c: float = 1.0, origins=None,
+                 terms=None) -> np.ndarray:
     """(F, 4) float64: the imaging event (x_from, t_from) in each frame's rest coordinates
     (velocities `betas` (F, 3), origins as pack_frames'; or betas a FrameMotions). A frame's
     renderer computes them once and gives them to pack_frames and to the range check
-    (checks.check_frame_range's camera_extents)."""
+    (checks.check_frame_range's camera_extents). terms: relativity.boost_terms of x_from,
+    the frames' velocities, c and origins (PreparedScene.camera_boost), from a renderer
+    whose camera renders many imaging times: only the time's part is computed then."""
     m = betas if isinstance(betas, FrameMotions) else frame_motions(betas, origins)
     event = np.empty((len(m.betas), 4))
     # every frame in one call (the numbers of a call per frame: relativity's row form)
     event[:, :3], event[:, 3] = object_from_camera(x_from, t_from, m.betas, c, m.origins,
-                                                   m.origin_times)
+                                                   m.origin_times, terms=terms)
     return event
 
 

@@ -379,7 +379,8 @@ class Renderer:
         times = exposure_times(t_camera, p.shutter, p.samples, p.seed)
         # the imaging events in each frame's rest coordinates, once per imaging time: the
         # camera check's, the passes' FrameView rows and the range check's camera extents
-        events = [frame_events(p.frame_motions, p.basis.position, float(t), p.c) for t in times]
+        events = [frame_events(p.frame_motions, p.basis.position, float(t), p.c,
+                               terms=p.camera_boost) for t in times]
         camera_events = (events[0][:, None, :3] if len(events) == 1     # (frames, times, 3)
                          else np.stack(events, axis=1)[:, :, :3])
         check_camera_outside(p.scene, p.geometry, times, t_camera, camera_events)
