@@ -8,8 +8,9 @@ from __future__ import annotations
 import functools
 import json
 import os
-import tempfile
-import threading
+import secrets
+import struct
+import zlib
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -105,31 +106,22 @@ class Image:
         return channel_panels(self, *channels, **options)
 
     def save(self, path, exposure: float = 0.0, tonemap: str = "clip",
-             exr_compression: str = EXR_COMPRESSION, png_compression: int = PNG_COMPRESSION
-             ) -> Path:
+             exr_compression: str = EXR_COMPRESSION, png_compression: int = PNG_COMPRESSION,
+             jit: bool = False) -> Path:
         """Write .exr (all channels, linear; exr_compression one of EXR_COMPRESSIONS) or
-        .png (tone-mapped preview; png_compression a zlib level 0-9) atomically."""
+        .png (tone-mapped preview; png_compression a zlib level 0-9) atomically. jit: the
+        preview's lookup compiled by numba (preview_rgb8_fast; for processes that write
+        many frames, such as tbuffer batch's workers: the first call imports numba)."""
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix == ".exr":
             write_exr(path, self.exr_planes(), self.info, exr_compression)
         elif suffix == ".png":
-            write_png(path, preview_rgb8_fast(self.rgb, exposure, tonemap), png_compression)
+            write_png(path, preview_rgb8_fast(self.rgb, exposure, tonemap, jit),
+                      png_compression)
         else:
             check_writable(path, OUTPUT_TYPES)
         return path
-
-
-_umask_lock = threading.Lock()
-
-
-def _umask() -> int:
-    """The process's umask. Reading it means setting it for a moment: the lock keeps another
-    writer thread (tbuffer batch writes on several) from reading that 0 as the umask."""
-    with _umask_lock:
-        umask = os.umask(0)
-        os.umask(umask)
-    return umask
 
 
 @contextmanager
@@ -137,21 +129,27 @@ def atomic_output(path: Path):
     """Yield a temporary path beside `path`; rename it onto `path` only on success."""
     path = Path(path)
     check_writable(path)
+    # created here with mode 0666, which the kernel narrows by the umask as for any new
+    # file: mkstemp's 0600 would need a chmod and the umask read (0.2-0.3 ms a batch frame)
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}{TEMPORARY_PART}{path.suffix}"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            break
+        except FileExistsError:
+            continue
+        except OSError as e:
+            raise TBufferError(f"{path}: cannot write there ({e.strerror})") from None
+    else:
+        raise TBufferError(f"{path}: cannot write there (no free temporary name)")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMPORARY_PART + path.suffix,
-                                   dir=path.parent)
-    except OSError as e:
-        raise TBufferError(f"{path}: cannot write there ({e.strerror})") from None
-    os.close(fd)
-    os.chmod(tmp, 0o666 & ~_umask())       # mkstemp's 0600 would stick to the final file
-    try:
-        yield Path(tmp)
+        yield tmp
         try:
             os.replace(tmp, path)
         except OSError as e:
             raise TBufferError(f"{path}: cannot write there ({e.strerror})") from None
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
 
 
@@ -160,7 +158,7 @@ TEMPORARY_PART = ".part"      # atomic_output's temporary: .NAME.XXXXXXXX.partSU
 
 def temporary_of(name: str) -> str | None:
     """The output name whose atomic_output temporary file `name` is (.NAME.XXXXXXXX.partSUFFIX:
-    mkstemp's 8 characters, no dot among them), else None: what a killed run left."""
+    8 random characters, no dot among them), else None: what a killed run left."""
     head, dot, suffix = name.rpartition(".")
     stem = head.removesuffix(TEMPORARY_PART)
     if not name.startswith(".") or not dot or stem == head:
@@ -469,14 +467,42 @@ def _preview_table(stops: float) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def png_bytes(rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
-    """uint8 (H, W, 3) -> the contents of an RGB8 PNG: libpng through imagecodecs, every row
-    with PNG's Up filter (the row above subtracted), zlib at `compression` (0-9). Pillow
-    tries four filters on every row, with no option to stop it: one filter costs half the
-    CPU for ~10% more bytes (bench/README.md)."""
-    import imagecodecs
+    """uint8 (H, W, 3) -> the contents of an RGB8 PNG: every row with PNG's Up filter (the
+    row above subtracted; an encoder that tries every filter on every row costs 2-5x the
+    CPU for ~10% fewer bytes), deflated at zlib level `compression` (0-9) by zlib-ng where
+    imagecodecs has it (40-60% of zlib's CPU at the same level, bench/README.md), else by
+    zlib. Any PNG reader decodes the same pixels."""
     level = check_png_compression(compression)
-    return imagecodecs.png_encode(np.ascontiguousarray(rgb8), level=level,
-                                  filter=imagecodecs.PNG.FILTER.UP)
+    rgb8 = np.asarray(rgb8)
+    if rgb8.dtype != np.uint8 or rgb8.ndim != 3 or rgb8.shape[2] != 3:
+        raise TBufferError(f"a PNG preview is uint8 (H, W, 3), got {rgb8.dtype} {rgb8.shape}")
+    height, width = rgb8.shape[:2]
+    rows = rgb8.reshape(height, 3 * width)
+    filtered = np.empty((height, 1 + 3 * width), np.uint8)
+    filtered[:, 0] = 2                                        # filter type 2: Up
+    filtered[:1, 1:] = rows[:1]                               # the row above row 0 is zeros
+    np.subtract(rows[1:], rows[:-1], out=filtered[1:, 1:])    # modulo 256, as PNG's
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)   # 8 bits, RGB
+    return b"".join((b"\x89PNG\r\n\x1a\n", _png_chunk(b"IHDR", header),
+                     _png_chunk(b"IDAT", _zlib_compress()(filtered, level)),
+                     _png_chunk(b"IEND", b"")))
+
+
+def _png_chunk(kind: bytes, body: bytes) -> bytes:
+    return b"".join((struct.pack(">I", len(body)), kind, body,
+                     struct.pack(">I", zlib.crc32(body, zlib.crc32(kind)))))
+
+
+@functools.cache
+def _zlib_compress():
+    """(data, level) -> a zlib stream: zlib-ng through imagecodecs, else Python's zlib."""
+    try:
+        import imagecodecs
+        if imagecodecs.ZLIBNG.available:
+            return lambda data, level: imagecodecs.zlibng_encode(data, level=level)
+    except (ImportError, AttributeError):
+        pass
+    return lambda data, level: zlib.compress(data, level)
 
 
 def write_png(path: Path, rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> None:
