@@ -143,8 +143,7 @@ def encode_cpu_ms(renderer, job, scenes, folder: Path, count: int = 24) -> float
 
     def save(i, img):
         img.save(folder / f"encode_{i % 4}{suffix}", exposure=job.exposure, tonemap=job.tonemap,
-                 exr_compression=job.exr_compression, png_compression=job.png_compression,
-                 jit=True)
+                 exr_compression=job.exr_compression, png_compression=job.png_compression)
     save(0, images[0])        # warm-up: the PNG preview's table and the zstd level, once
     c0 = time.process_time()
     for i, img in enumerate(images):

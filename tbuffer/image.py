@@ -106,19 +106,16 @@ class Image:
         return channel_panels(self, *channels, **options)
 
     def save(self, path, exposure: float = 0.0, tonemap: str = "clip",
-             exr_compression: str = EXR_COMPRESSION, png_compression: int = PNG_COMPRESSION,
-             jit: bool = False) -> Path:
+             exr_compression: str = EXR_COMPRESSION, png_compression: int = PNG_COMPRESSION
+             ) -> Path:
         """Write .exr (all channels, linear; exr_compression one of EXR_COMPRESSIONS) or
-        .png (tone-mapped preview; png_compression a zlib level 0-9) atomically. jit: the
-        preview's lookup compiled by numba (preview_rgb8_fast; for processes that write
-        many frames, such as tbuffer batch's workers: the first call imports numba)."""
+        .png (tone-mapped preview; png_compression a zlib level 0-9) atomically."""
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix == ".exr":
             write_exr(path, self.exr_planes(), self.info, exr_compression)
         elif suffix == ".png":
-            write_png(path, preview_rgb8_fast(self.rgb, exposure, tonemap, jit),
-                      png_compression)
+            write_png(path, preview_rgb8_fast(self.rgb, exposure, tonemap), png_compression)
         else:
             check_writable(path, OUTPUT_TYPES)
         return path
@@ -413,8 +410,10 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
         b = min(a + n, flat.size)
         m = b - a
         np.right_shift(flat[a:b].view(np.uint32), 16, out=bucket[:m], casting="unsafe")
-        np.take(start, bucket[:m], out=out[a:b])                  # take() is fastest with intp
-        np.take(step, bucket[:m], out=threshold[:m])
+        # take() is fastest with intp, and with mode "clip" (no bounds check: every bucket
+        # is a top-16-bit value, within the 2^16 entries; 2.4 against 3-4 ms at 512x512)
+        start.take(bucket[:m], out=out[a:b], mode="clip")
+        step.take(bucket[:m], out=threshold[:m], mode="clip")
         np.greater_equal(flat[a:b], threshold[:m], out=up[:m])
         out[a:b] += up[:m]
     return out.reshape(rgb.shape)

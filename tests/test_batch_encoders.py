@@ -1,5 +1,6 @@
-"""The batch's encoders and their CPU accounting: PNGs through libpng (imagecodecs) with the
-Up filter on every row, read back bit for bit; the writer threads' OS names, by which
+"""The batch's encoders and their CPU accounting: PNGs with the Up filter on every row,
+deflated by zlib-ng (imagecodecs) or zlib, read back bit for bit; atomic_output's
+temporaries and their permissions; the writer threads' OS names, by which
 bench/batch_rate.py splits a batch's CPU time."""
 import io
 import os
@@ -17,6 +18,7 @@ import pytest
 from PIL import Image as PILImage
 
 import tbuffer
+from tbuffer import image
 from tbuffer.image import png_bytes, preview_rgb8, write_png
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
@@ -51,6 +53,56 @@ def test_png_is_rgb8_with_the_up_filter_and_reads_back_exactly(level):
     assert np.all(filters == 2)                              # Up on every row
     with PILImage.open(io.BytesIO(data)) as im:
         assert im.mode == "RGB" and np.array_equal(np.asarray(im), rgb8)
+
+
+@pytest.mark.parametrize("deflate", ["zlib-ng", "zlib"])
+def test_png_reads_back_exactly_through_either_deflate(deflate, monkeypatch):
+    """zlib where imagecodecs has no zlib-ng: the same pixels, valid to Pillow and to zlib,
+    at every level; the smaller level-9 stream against level 1 shows the level is used."""
+    import imagecodecs
+    if deflate == "zlib-ng" and not imagecodecs.ZLIBNG.available:
+        pytest.skip("this imagecodecs has no zlib-ng")
+    if deflate == "zlib":
+        monkeypatch.setattr(image, "_zlib_compress", lambda: lambda data, level:
+                            zlib.compress(data, level))
+    rng = np.random.default_rng(5)
+    rgb8 = np.repeat(rng.integers(0, 256, (1, 64, 3), dtype=np.uint8), 40, axis=0)
+    rgb8[::7] = rng.integers(0, 256, (6, 64, 3), dtype=np.uint8)
+    sizes = {}
+    for level in range(10):
+        data = png_bytes(rgb8, level)
+        assert np.all(_png_rows(data)[1] == 2)
+        with PILImage.open(io.BytesIO(data)) as im:
+            im.load()
+            assert im.mode == "RGB" and np.array_equal(np.asarray(im), rgb8)
+        sizes[level] = len(data)
+    assert sizes[9] < sizes[1] < sizes[0]
+
+
+def test_png_of_a_wrong_array_is_one_message():
+    for bad in (np.zeros((4, 4, 3), np.float32), np.zeros((4, 4), np.uint8),
+                np.zeros((4, 4, 4), np.uint8)):
+        with pytest.raises(tbuffer.TBufferError, match=r"uint8 \(H, W, 3\)"):
+            png_bytes(bad, 1)
+
+
+def test_temporaries_take_the_umask_and_go_when_the_write_fails(tmp_path):
+    """atomic_output creates its temporary 0666 under the process's umask (no chmod): the
+    output gets the permissions of any new file; a failed write leaves nothing."""
+    import os
+    old = os.umask(0o027)
+    try:
+        with image.atomic_output(tmp_path / "a.png") as tmp:
+            assert image.temporary_of(tmp.name) == "a.png"
+            assert tmp.stat().st_mode & 0o777 == 0o640
+            tmp.write_bytes(b"x")
+        with pytest.raises(InterruptedError):
+            with image.atomic_output(tmp_path / "b.png") as tmp:
+                raise InterruptedError
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.png").stat().st_mode & 0o777 == 0o640
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png"]
 
 
 def test_batch_png_frame_is_the_preview_bit_for_bit(tmp_path, renderer):

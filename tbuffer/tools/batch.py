@@ -98,8 +98,7 @@ def save_frame(img, task: dict) -> None:
     img.info["batch"] = {"job": task["job"], "index": task["index"], "key": task["key"]}
     out = Path(task["output"])
     img.save(out, exposure=task.get("exposure", 0.0), tonemap=task.get("tonemap", "clip"),
-             exr_compression=task["exr_compression"], png_compression=task["png_compression"],
-             jit=True)
+             exr_compression=task["exr_compression"], png_compression=task["png_compression"])
 
 
 def _render(task: dict) -> tuple[dict, object]:
