@@ -469,8 +469,8 @@ def png_bytes(rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
     """uint8 (H, W, 3) -> the contents of an RGB8 PNG: every row with PNG's Up filter (the
     row above subtracted; an encoder that tries every filter on every row costs 2-5x the
     CPU for ~10% fewer bytes), deflated at zlib level `compression` (0-9) by zlib-ng where
-    imagecodecs has it (40-60% of zlib's CPU at the same level, bench/README.md), else by
-    zlib. Any PNG reader decodes the same pixels."""
+    imagecodecs has it (a third to a half of libpng's CPU at levels 1-6, bench/README.md),
+    else by zlib. Any PNG reader decodes the same pixels."""
     level = check_png_compression(compression)
     rgb8 = np.asarray(rgb8)
     if rgb8.dtype != np.uint8 or rgb8.ndim != 3 or rgb8.shape[2] != 3:
