@@ -483,7 +483,7 @@ def png_bytes(rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> bytes:
     np.subtract(rows[1:], rows[:-1], out=filtered[1:, 1:])    # modulo 256, as PNG's
     header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)   # 8 bits, RGB
     return b"".join((b"\x89PNG\r\n\x1a\n", _png_chunk(b"IHDR", header),
-                     _png_chunk(b"IDAT", _zlib_compress()(filtered, level)),
+                     _png_chunk(b"IDAT", png_deflate()[1](filtered, level)),
                      _png_chunk(b"IEND", b"")))
 
 
@@ -493,15 +493,16 @@ def _png_chunk(kind: bytes, body: bytes) -> bytes:
 
 
 @functools.cache
-def _zlib_compress():
-    """(data, level) -> a zlib stream: zlib-ng through imagecodecs, else Python's zlib."""
+def png_deflate() -> tuple:
+    """(name, compress) of PNG's deflate, compress(data, level) giving a zlib stream:
+    zlib-ng through imagecodecs, else Python's zlib."""
     try:
         import imagecodecs
         if imagecodecs.ZLIBNG.available:
-            return lambda data, level: imagecodecs.zlibng_encode(data, level=level)
+            return "zlib-ng", lambda data, level: imagecodecs.zlibng_encode(data, level=level)
     except (ImportError, AttributeError):
         pass
-    return lambda data, level: zlib.compress(data, level)
+    return "zlib", zlib.compress
 
 
 def write_png(path: Path, rgb8: np.ndarray, compression: int = PNG_COMPRESSION) -> None:

@@ -585,11 +585,13 @@ def test_zstd_exrs_are_written_at_the_chosen_level_in_strips(tmp_path, renderer)
 
 
 def test_manifest_names_the_encoder(tmp_path):
+    from tbuffer.image import png_deflate
     from tbuffer.tools.batch import encoder_description
+    deflate = png_deflate()[0]                               # zlib-ng, else zlib
     cases = {'output = "o/{index}.exr"': "EXR, zstd level 1 in 8-row strips",
              'output = "o/{index}.exr"\nexr_compression = "piz"': "EXR, piz",
-             'output = "o/{index}.png"': "PNG, zlib level 1",
-             'output = "o/{index}.png"\npng_compression = 6': "PNG, zlib level 6"}
+             'output = "o/{index}.png"': f"PNG, {deflate} level 1",
+             'output = "o/{index}.png"\npng_compression = 6': f"PNG, {deflate} level 6"}
     for text, expected in cases.items():
         job = load_job(write_job(tmp_path, f'scene = "bars"\n{text}\n'))
         assert encoder_description(job) == expected

@@ -63,8 +63,7 @@ def test_png_reads_back_exactly_through_either_deflate(deflate, monkeypatch):
     if deflate == "zlib-ng" and not imagecodecs.ZLIBNG.available:
         pytest.skip("this imagecodecs has no zlib-ng")
     if deflate == "zlib":
-        monkeypatch.setattr(image, "_zlib_compress", lambda: lambda data, level:
-                            zlib.compress(data, level))
+        monkeypatch.setattr(image, "png_deflate", lambda: ("zlib", zlib.compress))
     rng = np.random.default_rng(5)
     rgb8 = np.repeat(rng.integers(0, 256, (1, 64, 3), dtype=np.uint8), 40, axis=0)
     rgb8[::7] = rng.integers(0, 256, (6, 64, 3), dtype=np.uint8)

@@ -31,7 +31,7 @@ import click
 
 from .batch_job import (FrameSpec, Job, JobError, check_exr_compression, expand_job, load_job,
                         output_state)
-from ..image import EXR_COMPRESSIONS, EXR_ZSTD_STRIP, exr_zstd_level, temporary_of
+from ..image import EXR_COMPRESSIONS, EXR_ZSTD_STRIP, exr_zstd_level, png_deflate, temporary_of
 from ..errors import TBufferError
 
 MANIFEST = "manifest.json"
@@ -635,9 +635,9 @@ class BatchRun:
 
 def encoder_description(job: Job) -> str:
     """How the frames are encoded, for the manifest: 'EXR, zstd level 1 in 8-row strips',
-    'EXR, zip', 'PNG, zlib level 1'."""
+    'EXR, zip', 'PNG, zlib-ng level 1'."""
     if Path(job.output).suffix.lower() == ".png":
-        return f"PNG, zlib level {job.png_compression}"
+        return f"PNG, {png_deflate()[0]} level {job.png_compression}"
     if job.exr_compression == "zstd":
         level = exr_zstd_level()
         return (f"EXR, zstd{'' if level is None else f' level {level}'} in "
