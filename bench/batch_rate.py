@@ -218,7 +218,7 @@ def main(argv=None) -> dict:
     res = measure(a.scene, a.size, a.frames, a.rounds, a.format, a.exr_compression,
                   a.png_compression, a.workers, a.baseline)
     how = {"exr": f"EXR, compression {a.exr_compression or 'default'}",
-           "png": f"PNG, zlib level {a.png_compression if a.png_compression is not None else 'default'}"}
+           "png": f"PNG, level {a.png_compression if a.png_compression is not None else 'default'}"}
     print(f"{a.scene} {a.size}x{a.size}, {a.frames} imaging times, {how[a.format]}; "
           f"{res['device']}; load average {res['load']:.1f} at the end")
     print(f"renderer's own rate: {res['render_fps']:.1f} frames/s, "

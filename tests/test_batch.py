@@ -501,7 +501,7 @@ def test_overlapped_writes_equal_sequential_ones_and_single_renders(tmp_path, re
 def test_png_frames_are_the_preview_and_compression_is_chosen(tmp_path, renderer, capsys):
     """In this process, one worker a run (a worker process costs ~1 CPU-second to start): the
     frames' encoding and the options' precedence are the claim, not the CLI's process."""
-    from tbuffer.image import preview_rgb8
+    from tbuffer.image import png_deflate, preview_rgb8
     from PIL import Image as PILImage
     for level in (0, 9):
         write_job(tmp_path, f"""
@@ -525,7 +525,7 @@ def test_png_frames_are_the_preview_and_compression_is_chosen(tmp_path, renderer
             with PILImage.open(tmp_path / f"png{level}" / f"{i}.png") as im:
                 assert np.array_equal(np.asarray(im.convert("RGB")), expected)
     assert (tmp_path / "png0" / "0.png").stat().st_size > (tmp_path / "png9" / "0.png").stat().st_size
-    assert manifest(tmp_path / "png9")["encoder"] == "PNG, zlib level 9"
+    assert manifest(tmp_path / "png9")["encoder"] == f"PNG, {png_deflate()[0]} level 9"
     # an option on the command line wins over the job's
     code, _, err = batch_inprocess([tmp_path / "png0.toml", "--workers", "1", "--force", "-q",
                                     "--png-compression", "9"], capsys)
