@@ -127,7 +127,7 @@ def atomic_output(path: Path):
     path = Path(path)
     check_writable(path)
     # created here with mode 0666, which the kernel narrows by the umask as for any new
-    # file: mkstemp's 0600 would need a chmod and the umask read (0.2-0.3 ms a batch frame)
+    # file: mkstemp's 0600 would need a chmod and the umask read (~0.05 ms a file more)
     for _ in range(100):
         tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}{TEMPORARY_PART}{path.suffix}"
         try:
