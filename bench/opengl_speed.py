@@ -116,7 +116,7 @@ def drawn_centres(gl, image) -> dict:
 
 # GLRenderer's methods that make up a frame's parts; the draw is what _visibility spends
 # beyond the setup pass and the merge it calls
-PART_METHODS = {"_compacted_points": "setup pass + index list", "_merge_singles": "merge",
+PART_METHODS = {"_compacted_points": "setup pass + index list", "_merge_hits": "merge",
                 "_resolve": "resolve", "_read_back": "read-backs", "_visibility": None}
 
 
@@ -155,7 +155,7 @@ def frame_parts(gl, scene, frames: int) -> dict:
     per_frame["rest (host)"] = []
     for i, (wall, cpu) in enumerate(frame):
         got = {name: spent[name][i] for name in PART_METHODS}
-        draw = [got["_visibility"][k] - got["_compacted_points"][k] - got["_merge_singles"][k]
+        draw = [got["_visibility"][k] - got["_compacted_points"][k] - got["_merge_hits"][k]
                 for k in (0, 1)]
         for name, label in PART_METHODS.items():
             per_frame[label or "draw"].append(draw if label is None else got[name])

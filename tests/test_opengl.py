@@ -264,8 +264,8 @@ def test_only_kept_triangles_reach_the_rasterizer(gl):
     untrimmed.render(scene)
     assert 0 < untrimmed.last_points == kept < n / 2
     # trimmed (setup.comp trimmed_box): the small boxes where no pixel centre passes the
-    # exact test are dropped too, and those left with one centre are merged into the keys
-    # (renderer.py merge_singles), not drawn
+    # exact test are dropped too, and those left with few centres are merged into the keys
+    # (renderer.py _merge_hits), not drawn
     singles = len(compacted._singles[0]) if compacted._singles is not None else 0
     assert singles > 0 and 0 < compacted.last_points + singles < 0.8 * kept
     unmerged = tbuffer.GLRenderer(context=gl.ctx)
@@ -294,9 +294,9 @@ def test_the_resolve_keeps_to_the_drawn_bounds(gl, tiles):
     draw can write (renderer.py drawn_bounds; the rest of the image is the host's copy of
     the background): every pixel the page's paths cover lies inside, the teapot's bounds
     are a small part of the image, and with every attachment first filled with other values
-    (a depth that no fragment passes, keys, colours and channels of another frame) the
-    image is still the page's paths' bit for bit, over frames whose bounds move and
-    shrink."""
+    (a depth that no fragment passes, keys, merged hits, colours and channels of another
+    frame) the image is still the page's paths' bit for bit, over frames whose bounds move
+    and shrink."""
     compacted = tbuffer.GLRenderer(context=gl.ctx)
     if tiles:
         compacted.point_box, compacted.point_tile, compacted.tile_split = tiles
@@ -308,6 +308,7 @@ def test_the_resolve_keeps_to_the_drawn_bounds(gl, tiles):
         vis, res = fbos[4], fbos[5]
         vis.color_mask = (True, True, False, False)
         vis.clear(7.0, 7.0, 0.0, 0.0, depth=1.0)            # (keys 7: another triangle)
+        fbos[6].write(np.full((scene.camera.height, scene.camera.width, 2), 7, np.uint32))
         res.depth_mask = False
         res.clear(0.5, 0.25, 0.125, 3.0)
         img = compacted.render(scene)
@@ -348,34 +349,24 @@ def test_read_back_arrays_are_used_again_only_once_free(gl):
     assert not fresh[len(scenes) + 3].covered.any()         # (the empty view)
 
 
-def test_singles_merge_as_the_depth_test_would_keep_them():
-    """renderer.merge_singles: hits of triangles whose trimmed box is one pixel centre,
-    merged into the drawn keys as the draw's inverted compare would have kept them: the
-    smaller s (clamped to [2^-62, 2^62], as the depth) wins, of equal ones the larger
-    triangle, whether the rival was drawn or another single; empty pixels take the best
-    single; s beyond the clamp ties."""
-    from tbuffer.opengl.renderer import S_HI, S_LO, hit_depth, merge_singles
+def test_best_hits_as_the_depth_test_would_keep_them():
+    """renderer.best_hits: of the merged hits at a pixel, the one the draw's inverted
+    compare would have kept: the smaller s (clamped to [2^-62, 2^62], as the depth) wins,
+    of equal ones the larger triangle; s beyond the clamp ties; a pixel without a hit has
+    no key. (resolve.frag takes the drawn key or this hit by the same rule, which
+    test_merged_hits_of_coplanar_duplicates_keep_the_larger_index holds to the draw's.)"""
+    from tbuffer.opengl.renderer import S_HI, S_LO, best_hits
 
     def bits(s):
         return np.float32(s).view(np.uint32)
 
-    keys = np.zeros((6, 2), np.uint32)
-    keys[0] = (8, bits(2.0))            # drawn triangle 7 at s = 2
-    keys[1] = (8, bits(2.0))
-    keys[2] = (8, bits(2.0))
-    keys[4] = (3, bits(2.0**63))        # beyond the clamp: ties with any s >= 2^62
     tri = np.array([5, 9, 3, 4, 6, 0, 1])
     s = np.array([1.0, 2.0, 2.0, 5.0, 3.0, 2.0**70, 2.0**62], np.float32).view(np.uint32)
-    pixel = np.array([0, 1, 2, 3, 3, 4, 4])
-    won, won_bits = merge_singles(keys, tri, s, pixel)
-    assert sorted(won.tolist()) == [0, 1, 3]
-    assert np.array_equal(keys[won, 1], won_bits)
-    assert keys.tolist() == [[6, bits(1.0)], [10, bits(2.0)], [8, bits(2.0)],
-                             [7, bits(3.0)], [3, bits(2.0**63)], [0, 0]]
-    depth = hit_depth(keys[:5, 1]).view(np.uint32)    # (visibility.frag's depths)
-    assert depth[0] == S_HI - bits(1.0) + 0x00800000
-    assert depth[4] == 0x00800000 + S_HI - S_HI        # (the clamp's far end)
-    assert (S_LO, S_HI) == (bits(2.0**-62), bits(2.0**62))  # (read from visibility.frag)
+    pixel = np.array([0, 1, 1, 3, 3, 4, 4])
+    keys = best_hits(tri, s, pixel, 6).view(np.uint32).reshape(6, 2)   # (little-endian)
+    assert keys.tolist() == [[6, bits(1.0)], [10, bits(2.0)], [0, 0], [7, bits(3.0)],
+                             [2, bits(2.0**62)], [0, 0]]
+    assert (S_LO, S_HI) == (bits(2.0**-62), bits(2.0**62))  # (read from tb_common.glsl)
 
 
 @pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("textured", None),
@@ -970,7 +961,8 @@ def test_a_prepared_scene_renders_at_any_imaging_time(gl):
 def test_merged_hits_give_the_drawn_image(gl, name, beta):
     """setup.comp's merged hits (GLRenderer.merge_hits): a triangle whose trimmed box has
     at most that many pixel centres that pass the exact test is not drawn, its hits are
-    merged into the keys on the host as the depth test would keep them (merge_singles).
+    merged on the host and taken in the resolve as the depth test would keep them
+    (renderer.py _merge_hits, best_hits; resolve.frag TB_MERGED).
     With 1, the default and 36 (every trimmed triangle) the image is that of drawing every
     triangle, bit for bit; each merged triangle is one point less, and with more than one
     hit allowed some triangles merge several."""

@@ -15,9 +15,11 @@ maps it onto the paper's section 4.2.
 """
 from __future__ import annotations
 
+import ctypes
 import re
 import sys
 import time
+from functools import lru_cache
 
 import numpy as np
 
@@ -139,7 +141,6 @@ def keep_freed_heap(ctx) -> bool:
     the C library is not glibc. Returns whether it was set."""
     if "llvmpipe" not in ctx.info.get("GL_RENDERER", ""):
         return False
-    import ctypes
     try:
         return bool(ctypes.CDLL("libc.so.6").mallopt(M_TOP_PAD, HEAP_TOP_PAD))
     except (OSError, AttributeError):
@@ -339,8 +340,9 @@ class GLRenderer:
 
     def _framebuffers(self, width: int, height: int):
         """The visibility pass's key texture (RG32UI: triangle + 1, bits of s) and depth
-        (32F), and the resolve pass's colour (RGBA32F: rgb, D) and channels (RGBA32UI: ID,
-        OBJ, bits of T and Z), kept per size."""
+        (32F), the resolve pass's colour (RGBA32F: rgb, D) and channels (RGBA32UI: ID,
+        OBJ, bits of T and Z), their framebuffers, and the merged hits' keys (RG32UI, as
+        the key texture: _merge_hits), kept per size."""
         key = (width, height)
         if key not in self._fbos:
             for fbos in self._fbos.values():
@@ -358,7 +360,8 @@ class GLRenderer:
             # early depth test (GL_LESS) only where a key was written, so the shading runs on
             # the covered pixels alone (llvmpipe runs both sides of a branch)
             res = ctx.framebuffer(color_attachments=[colour, channels], depth_attachment=depth)
-            self._fbos[key] = (keys, depth, colour, channels, vis, res)
+            merged = ctx.texture((width, height), 2, dtype="u4")
+            self._fbos[key] = (keys, depth, colour, channels, vis, res, merged)
         return self._fbos[key]
 
     # -- the stages -------------------------------------------------------------------------
@@ -494,12 +497,13 @@ class GLRenderer:
                              template=self._frames_template)
         self._texture("frames", (len(FRAME_MEMBERS), len(frames)), frame_rows(frames))
         t1 = time.perf_counter()
-        keys_tex, _, colour_tex, _, vis_fbo, res_fbo = self._framebuffers(basis.width, basis.height)
-        self._visibility(p.triangle_count, basis, sample, vis_fbo)
+        keys_tex, _, colour_tex, _, vis_fbo, res_fbo, merged = self._framebuffers(basis.width,
+                                                                                 basis.height)
+        self._visibility(p.triangle_count, basis, sample, vis_fbo, merged)
         self.ctx.finish()
         t2 = time.perf_counter()
         bounds = self.drawn_bounds
-        self._resolve(p, sample, t_from, keys_tex, res_fbo, bounds)
+        self._resolve(p, sample, t_from, keys_tex, res_fbo, bounds, merged)
         colour = self._read_back(res_fbo, 0, bounds, basis, np.float32([*p.background, 0.0]))
         key = None
         if channels:
@@ -574,7 +578,7 @@ class GLRenderer:
         self._bind(prog, {"u_table1d": "table1d", "u_table2d": "table2d",
                           "u_material": "material"}, first_unit=8, images=images)
 
-    def _visibility(self, n: int, basis, sample, fbo):
+    def _visibility(self, n: int, basis, sample, fbo, merged):
         """The visibility pass into fbo: the point path (a vertex per triangle sets it up
         and draws a point over its bound), and where some triangle's bound is too wide for
         a point, the quad path instead (the setup pass by transform feedback, then a quad
@@ -587,6 +591,7 @@ class GLRenderer:
         fbo.color_mask = (True, True, False, False)
         self.last_path, self.last_tile_grid = "compacted" if self.compacted else "points", 1
         self.last_points = 0            # (the compacted point path's points drawn)
+        self.last_merged = False        # (whether merged hits are in `merged` this frame)
         # the pixels the draw can write (x0, y0, x1, y1; None: none): the compacted path
         # bounds them (and the resolve and the clear keep to them), the others take the image
         self.drawn_bounds = (0, 0, basis.width, basis.height) if n else None
@@ -617,9 +622,10 @@ class GLRenderer:
                 self.last_points = count
                 self._point_vao(prog, self._storage("setup_rows", 0), index).render(
                     moderngl.POINTS, vertices=count)
+                gl_function("glFlush")()        # (llvmpipe rasterizes while the host merges)
             ctx.disable(moderngl.DEPTH_TEST)
-            if self._singles is not None:
-                self._merge_singles(fbo, basis)
+            if self.merge_singles:
+                self._merge_hits(n, basis, merged)
             return
         points = self._program("visibility_points.vert", "visibility.frag")
         self._setup_uniforms(points, basis, sample, n, textures)
@@ -644,31 +650,36 @@ class GLRenderer:
             self._vao(prog, rows).render(moderngl.TRIANGLES, vertices=6 * grid ** 2, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
 
-    def _merge_singles(self, fbo, basis):
+    def _merge_hits(self, n: int, basis, merged):
         """The merged hits (setup.comp: of the triangles whose trimmed box has at most
         merge_hits pixel centres that pass the exact test, each such centre with the hit
-        distance there) merged into the drawn keys and depth within the drawn bounds, as
-        the draw would have left them had it drawn those triangles too (merge_singles): a
-        point costs llvmpipe ~0.3 us and its 4 x 4 blocks ~0.1 us each, the merge a read and
-        a write of the bounds and ~20 ns of numpy a hit."""
-        _, tri, bits, pixel = self._singles
+        distance there), the best of each pixel's as a key into `merged` within the drawn
+        bounds (best_hits), while llvmpipe rasterizes the draw; the resolve pass takes the
+        drawn key or that hit as the depth test would have (resolve.frag TB_MERGED). A point
+        costs llvmpipe ~0.3 us and its 4 x 4 blocks ~0.1 us each, a hit ~20 ns of numpy."""
+        # merge_hits (bits of s, pixel) a slot, each pair one little-endian uint64, 0 where
+        # no hit (bits of an s > 0 are never 0; numpy's nonzero of a bool array is several
+        # times faster than of the integers)
+        k = self.merge_hits
+        pair = np.frombuffer(self._storage("singles", 0).read(size=n * 8 * k), "<u8")
+        entries = np.flatnonzero(pair != 0)
+        if not len(entries):
+            return
+        tri = n - 1 - entries // k                          # (descending)
+        pair = pair[entries]
+        first = np.flatnonzero(np.diff(tri, prepend=n))     # (each triangle's first)
+        bits, pixel = pair.astype(np.uint32), (pair >> np.uint64(32)).astype(np.uint32)
+        self._singles = (tri[first], tri, bits, pixel)
         x0, y0, x1, y1 = self.drawn_bounds
         width = x1 - x0
-        keys = np.empty((y1 - y0, width, 2), np.uint32)
-        viewport = (x0, y0, width, y1 - y0)
-        fbo.read_into(keys, viewport=viewport, components=2, dtype="u4", attachment=0)
         # the pixel y W + x (uint32) as an index into the bounds, (y - y0) width + (x - x0),
         # by one division (every hit lies inside the bounds: no term is negative)
         row = pixel // np.uint32(basis.width)
         inside = (pixel - np.uint32(y0 * basis.width + x0)
                   - (row - np.uint32(y0)) * np.uint32(basis.width - width)).astype(np.intp)
-        won, won_bits = merge_singles(keys.reshape(-1, 2), tri, bits, inside)
-        if len(won):
-            depth = np.empty((y1 - y0, width), np.float32)
-            fbo.read_into(depth, viewport=viewport, components=1, dtype="f4", attachment=-1)
-            depth.reshape(-1)[won] = hit_depth(won_bits)
-            fbo.color_attachments[0].write(keys, viewport=viewport)
-            fbo.depth_attachment.write(depth, viewport=viewport)
+        keys = best_hits(tri, bits, inside, (y1 - y0) * width)
+        merged.write(keys, viewport=(x0, y0, width, y1 - y0))
+        self.last_merged = True
 
     @property
     def _point_defines(self) -> dict:
@@ -700,19 +711,7 @@ class GLRenderer:
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
-        self._singles = None
-        if self.merge_singles:
-            # merge_hits (bits of s, pixel) a slot, each pair one little-endian uint64, 0
-            # where no hit (bits of an s > 0 are never 0; numpy's nonzero of a bool array
-            # is several times faster than of the integers)
-            pair = np.frombuffer(singles.read(size=n * 8 * self.merge_hits), "<u8")
-            entries = np.flatnonzero(pair != 0)
-            if len(entries):
-                tri = n - 1 - entries // self.merge_hits        # (descending)
-                pair = pair[entries]
-                first = np.flatnonzero(np.diff(tri, prepend=n))   # (each triangle's first)
-                self._singles = (tri[first], tri, pair.astype(np.uint32),
-                                 (pair >> np.uint64(32)).astype(np.uint32))
+        self._singles = None            # (read after the draw is issued: _merge_hits)
         wide = np.flatnonzero(count > 1)
         whole = np.flatnonzero(count == 1)
         if len(wide):
@@ -843,10 +842,11 @@ class GLRenderer:
             cache[key] = self.ctx.vertex_array(prog, content)
         return cache[key]
 
-    def _resolve(self, p: PreparedScene, sample, t_from, keys_tex, fbo, bounds):
+    def _resolve(self, p: PreparedScene, sample, t_from, keys_tex, fbo, bounds, merged):
         """The background and the shading into fbo's attachments within bounds (x0, y0, x1,
         y1: pixels; None: nothing drawn, nothing to do); read_back gives the pixels outside
-        the background on the host."""
+        the background on the host. Where the frame merged hits (last_merged), each
+        pixel's key is the drawn one or the hit in `merged` (resolve.frag TB_MERGED)."""
         import moderngl
         if bounds is None:
             return
@@ -861,7 +861,8 @@ class GLRenderer:
                              TB_LIGHTS=max(p.lights.count, 1), TB_FP64=int(fp64),
                              **({"TB_IMAGES": 1} if images else {}),
                              TB_DOPPLER=int(doppler), **self._resolve_features,
-                             **({"TB_RANGE_SCREEN": 1} if self.screens_range else {}))
+                             **({"TB_RANGE_SCREEN": 1} if self.screens_range else {}),
+                             **({"TB_MERGED": 1} if self.last_merged else {}))
         if self.screens_range:
             screen = self._storage("range_screen", 4)
             screen.write(np.zeros(1, np.uint32).tobytes())
@@ -872,7 +873,8 @@ class GLRenderer:
         self._view_uniforms(prog, basis, sample)
         self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
                           "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",
-                          "u_prim_ids": "prim_ids"}, images=images)
+                          "u_prim_ids": "prim_ids",
+                          **({"u_merged": merged} if self.last_merged else {})}, images=images)
         for name, rows in self._light_uniforms.items():
             write_uniform(prog, name, rows)
         write_uniform(prog, "u_texture_info", self._texture_info)
@@ -897,8 +899,9 @@ class GLRenderer:
         # every pixel the background (without a depth test: cheaper on llvmpipe than
         # GL_EQUAL), then the covered ones shaded over it
         self._vao(empty).render(moderngl.TRIANGLES, vertices=3)
-        ctx.enable(moderngl.DEPTH_TEST)
-        ctx.depth_func = "<"                    # a key written: shaded
+        if not self.last_merged:                # (merged: a pixel with no key discards)
+            ctx.enable(moderngl.DEPTH_TEST)
+            ctx.depth_func = "<"                # a key written: shaded
         self._vao(prog).render(moderngl.TRIANGLES, vertices=3)
         ctx.disable(moderngl.DEPTH_TEST)
         fbo.scissor = None
@@ -926,9 +929,9 @@ BACKGROUND_CHANNELS = np.array([0xFFFFFFFF, 0xFFFFFFFF, 0xFF800000, 0x7F800000],
 
 
 def _depth_bounds() -> tuple[int, int]:
-    """visibility.frag's bounds of s's bits (2^-62, 2^62), read from the shader: the one
-    place they are written."""
-    frag = glsl_file("visibility.frag")
+    """tb_common.glsl's bounds of s's bits (2^-62, 2^62) in hit_order, read from the shader:
+    the one place they are written."""
+    frag = glsl_file("tb_common.glsl")
     return tuple(int(re.search(rf"#define {name} (0x[0-9A-Fa-f]+)u", frag).group(1), 16)
                  for name in ("S_LO", "S_HI"))
 
@@ -937,39 +940,27 @@ S_LO, S_HI = _depth_bounds()
 
 
 def depth_order(bits: np.ndarray) -> np.ndarray:
-    """visibility.frag's depth of a hit distance's bits (uint32), less 2^23, as uint64: the
-    larger, the later the emission (the depth test keeps the larger, the first drawn of
-    equals)."""
+    """tb_common.glsl's hit_order of a hit distance's bits (uint32), as uint64: visibility.frag's
+    depth less 2^23, the larger, the later the emission (the depth test keeps the larger,
+    the first drawn of equals)."""
     return np.uint64(S_HI) - np.minimum(np.maximum(bits, S_LO), S_HI).astype(np.uint64)
 
 
-def hit_depth(bits: np.ndarray) -> np.ndarray:
-    """The depth (float32) visibility.frag writes for a hit distance's bits (uint32): its
-    S_HI - clamp(bits) + 2^23 as float bits."""
-    return (depth_order(bits) + np.uint64(0x00800000)).astype(np.uint32).view(np.float32)
-
-
-def merge_singles(keys: np.ndarray, tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray):
-    """Merge hits of triangles `tri` (bits of s > 0; a triangle at most once a pixel) at
-    `pixel` (indices into keys) into the drawn keys (N, 2) uint32 (triangle + 1, bits of
-    s; 0: none; C order) in place, each pixel's key the one the draw would have kept from
-    all its fragments: the larger depth_order, of equals the larger triangle (the draw runs from
-    the last triangle to the first and its compare is strict), as the OpenCL key's order.
-    Returns the pixels whose key changed, and their new bits of s."""
+def best_hits(tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray, size: int) -> np.ndarray:
+    """The best of the hits of triangles `tri` (bits of s > 0; a triangle at most once a
+    pixel) at each `pixel` (indices into `size` pixels), as the draw's compare would have
+    kept them had it drawn them: the larger depth_order, of equals the larger triangle (the
+    draw runs from the last triangle to the first and its compare is strict), as the OpenCL
+    key's order. Returns (size,) uint64 keys as the key texture's (little-endian: triangle
+    + 1 low, bits of s high; 0: no hit)."""
     one, high = np.uint64(1), np.uint64(32)
-    rank = (depth_order(bits) << high | np.asarray(tri, np.uint64)) + one   # (0: no key)
-    best = np.zeros(len(keys), np.uint64)
-    np.maximum.at(best, pixel, rank)                    # each pixel's best single
-    packed = keys.view("<u8").reshape(-1)   # (the pair as one, little-endian: x low, y high)
-    drawn = packed[pixel]
-    drawn_tri = drawn & np.uint64(0xFFFFFFFF)
-    drawn_rank = np.where(drawn_tri > 0, (depth_order((drawn >> high).astype(np.uint32)) << high
-                                          | (drawn_tri - one)) + one, np.uint64(0))
-    wins = (rank == best[pixel]) & (rank > drawn_rank)  # (ranks differ: tri in each)
-    won, won_bits = pixel[wins], np.asarray(bits, np.uint32)[wins]
-    tri_plus_one = ((rank[wins] - one) & np.uint64(0xFFFFFFFF)) + one
-    packed[won] = (won_bits.astype(np.uint64) << high) | tri_plus_one
-    return won, won_bits
+    tri = np.asarray(tri, np.uint64)
+    rank = (depth_order(bits) << high | tri) + one      # (0: no hit)
+    best = np.zeros(size, np.uint64)
+    np.maximum.at(best, pixel, rank)                    # each pixel's best rank
+    wins = rank == best[pixel]                          # (ranks differ: tri in each)
+    best[pixel[wins]] = np.asarray(bits, np.uint64)[wins] << high | (tri[wins] + one)
+    return best
 
 
 def drawn_bounds(reach: np.ndarray, width: int, height: int):
@@ -980,6 +971,9 @@ def drawn_bounds(reach: np.ndarray, width: int, height: int):
     x1 = min(int(np.ceil(reach[:, 2].max())) + 1, width)
     y1 = min(int(np.ceil(reach[:, 3].max())) + 1, height)
     return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
+
+
+GL_PACK_ROW_LENGTH = 0x0D02
 
 
 def read_back(fbo, attachment: int, bounds, out: np.ndarray, stale,
@@ -994,21 +988,27 @@ def read_back(fbo, attachment: int, bounds, out: np.ndarray, stale,
     def fill(region):                           # (16-byte pixels: a plain fill)
         np.copyto(region.view("V16"), pixel)
 
-    if stale is not None:
-        x0, y0, x1, y1 = stale
-        fill(out[y0:y1, x0:x1])
+    if stale is not None:                       # stale less bounds (the read writes those)
+        sx0, sy0, sx1, sy1 = stale
+        x0, y0, x1, y1 = bounds if bounds is not None else (sx0, sy1, sx0, sy1)
+        fill(out[sy0:min(sy1, y0), sx0:sx1])
+        fill(out[max(sy0, y1):sy1, sx0:sx1])
+        rows = slice(max(sy0, y0), min(sy1, y1))
+        fill(out[rows, sx0:min(sx1, x0)])
+        fill(out[rows, max(sx0, x1):sx1])
     if bounds is None:
         return out
     x0, y0, x1, y1 = bounds
-    dtype = "f4" if attachment == 0 else "u4"
-    if x0 == 0 and x1 == out.shape[1]:          # whole rows: straight into the array
-        fbo.read_into(out[y0:y1], viewport=(0, y0, x1, y1 - y0), components=4, dtype=dtype,
-                      attachment=attachment)
-        return out
-    inside = np.empty((y1 - y0, x1 - x0, 4), background.dtype)
-    fbo.read_into(inside, viewport=(x0, y0, x1 - x0, y1 - y0), components=4, dtype=dtype,
-                  attachment=attachment)
-    out[y0:y1, x0:x1] = inside
+    width = out.shape[1]
+    # straight into the array: its rows W pixels apart (GL_PACK_ROW_LENGTH), from the
+    # bounds' first pixel on
+    gl_function("glPixelStorei", ctypes.c_uint, ctypes.c_int)(GL_PACK_ROW_LENGTH, width)
+    try:
+        fbo.read_into(out, viewport=(x0, y0, x1 - x0, y1 - y0), components=4,
+                      dtype="f4" if attachment == 0 else "u4", attachment=attachment,
+                      write_offset=(y0 * width + x0) * out.strides[1])
+    finally:
+        gl_function("glPixelStorei", ctypes.c_uint, ctypes.c_int)(GL_PACK_ROW_LENGTH, 0)
     return out
 
 
@@ -1105,21 +1105,25 @@ def light_uniform_values(lights: PreparedLights) -> dict:
     return {"u_light_position": positions, "u_light_intensity": intensity}
 
 
-def float_depth(texture, width: int, height: int) -> None:
-    """Give moderngl's depth texture (DEPTH_COMPONENT24) DEPTH_COMPONENT32F storage: the
-    visibility pass's depth is a float that must keep every bit (WebGL2 has the format as
-    it is). Through EGL's function lookup, on the context moderngl made current."""
-    import ctypes
+@lru_cache(maxsize=None)
+def gl_function(name: str, *args):
+    """The GL function `name` (argument types: ctypes) that moderngl does not wrap, through
+    EGL's function lookup; it acts on the thread's current context."""
     egl = ctypes.CDLL("libEGL.so.1")
     egl.eglGetProcAddress.restype = ctypes.c_void_p
     egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
-    u, i = ctypes.c_uint, ctypes.c_int
+    address = egl.eglGetProcAddress(name.encode())
+    if not address:
+        raise DeviceError(f"the opengl backend: EGL has no {name}")
+    return ctypes.CFUNCTYPE(None, *args)(address)
 
-    def gl(name, *args):
-        address = egl.eglGetProcAddress(name.encode())
-        if not address:
-            raise DeviceError(f"the opengl backend: EGL has no {name}")
-        return ctypes.CFUNCTYPE(None, *args)(address)
+
+def float_depth(texture, width: int, height: int) -> None:
+    """Give moderngl's depth texture (DEPTH_COMPONENT24) DEPTH_COMPONENT32F storage: the
+    visibility pass's depth is a float that must keep every bit (WebGL2 has the format as
+    it is). On the context moderngl made current."""
+    u, i = ctypes.c_uint, ctypes.c_int
+    gl = gl_function
 
     GL_TEXTURE_2D, GL_DEPTH_COMPONENT32F, GL_DEPTH_COMPONENT, GL_FLOAT = 0x0DE1, 0x8CAC, 0x1902, 0x1406
     gl("glBindTexture", u, u)(GL_TEXTURE_2D, texture.glo)

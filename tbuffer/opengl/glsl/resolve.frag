@@ -3,6 +3,11 @@
  * Lambert (cosine law in S', each light's photon from its retarded event, aberrated into
  * S'), with smooth normals, base colour factors and bilinear textures. */
 uniform usampler2D u_keys;      /* the visibility pass's output */
+#ifdef TB_MERGED
+/* the compacted point path on llvmpipe (renderer.py merged_hits): per pixel the best of the
+ * hits merged on the host instead of drawn, as a key (triangle + 1, bits of s; 0: none) */
+uniform highp usampler2D u_merged;
+#endif
 TB_ROWS u_records;              /* as visibility.vert's */
 TB_ROWS u_colors;               /* a row per object: its colour */
 TB_ROWS u_shading;              /* 5 rows per TriShading row (cl/tb_types.h): n0, n1, n2
@@ -115,6 +120,17 @@ void main()
     /* (only covered pixels run: the depth test passes where a key was written) */
     ivec2 pixel = ivec2(gl_FragCoord.xy);
     uvec2 key = texelFetch(u_keys, pixel, 0).xy;
+#ifdef TB_MERGED
+    /* (no depth test: a pixel with a key or a merged hit runs) the drawn key or the merged
+     * hit, as the depth test would have kept them had the hit's triangle been drawn too:
+     * the larger hit_order, of equal ones the larger triangle (drawn first) */
+    uvec2 hit = texelFetch(u_merged, pixel, 0).xy;
+    if (key.x == 0u && hit.x == 0u)
+        discard;
+    uint key_order = hit_order(key.y), hit_at = hit_order(hit.y);
+    if (hit.x != 0u && (key.x == 0u || hit_at > key_order || (hit_at == key_order && hit.x > key.x)))
+        key = hit;
+#endif
     int tri = int(key.x) - 1;
     float x = float(pixel.x), y = float(pixel.y);
     vec4 r0 = row_at(u_records, 4 * tri), r1 = row_at(u_records, 4 * tri + 1);

@@ -111,6 +111,14 @@ vec4 object_from_camera(Frame fv, vec4 e_camera, float c)
     return object_from_camera_vec(fv, e_camera, c) - fv.offset;
 }
 
+/* The T-Buffer's order of hit distances s as 32 bits (S_HI - clamp(bits(s))): the larger,
+ * the smaller s and the later the emission time t = t_from - s/c, exact and one-to-one for
+ * 2^-62 <= s <= 2^62. visibility.frag's depth (the inverted compare) and resolve.frag's
+ * choice between a drawn key and a merged hit. */
+#define S_LO 0x20800000u    /* bits of 2^-62 */
+#define S_HI 0x5E800000u    /* bits of 2^62 */
+uint hit_order(uint bits) { return S_HI - clamp(bits, S_LO, S_HI); }
+
 /* a x + b y + c + e r at pixel (x, y), in raster.cl's order of operations (form16) */
 float pixel_form(vec4 f, float x, float y, float r)
 {

@@ -2,9 +2,7 @@
  * pixel centre, in the triangle's rest frame (three edge signs of the backward light ray,
  * and its hit distance s > 0), then the paper's inverted compare: gl_FragDepth is an
  * order-reversing map of s's bits (a smaller s, a later emission time, gives a larger
- * depth; the host compares GL_GREATER), exact and one-to-one for 2^-62 <= s <= 2^62. */
-#define S_LO 0x20800000u    /* bits of 2^-62 */
-#define S_HI 0x5E800000u    /* bits of 2^62 */
+ * depth; the host compares GL_GREATER): tb_common.glsl hit_order. */
 
 flat in vec4 v_edge0, v_edge1, v_edge2, v_den;
 flat in float v_num;
@@ -35,6 +33,6 @@ void main()
     if (!exact_hit(v_edge0, v_edge1, v_edge2, v_den, v_num, x, y, r, s))
         discard;
     uint bits = floatBitsToUint(s);
-    gl_FragDepth = uintBitsToFloat(S_HI - clamp(bits, S_LO, S_HI) + 0x00800000u);
+    gl_FragDepth = uintBitsToFloat(hit_order(bits) + 0x00800000u);
     o_key = uvec2(uint(v_tri) + 1u, bits);
 }
