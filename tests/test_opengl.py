@@ -266,7 +266,7 @@ def test_only_kept_triangles_reach_the_rasterizer(gl):
     # trimmed (setup.comp trimmed_box): the small boxes where no pixel centre passes the
     # exact test are dropped too, and those left with few centres are merged into the keys
     # (renderer.py _merge_hits), not drawn
-    singles = len(compacted._singles[0]) if compacted._singles is not None else 0
+    singles = len(np.unique(compacted._singles[0])) if compacted._singles is not None else 0
     assert singles > 0 and 0 < compacted.last_points + singles < 0.8 * kept
     unmerged = tbuffer.GLRenderer(context=gl.ctx)
     unmerged.merge_singles = False
@@ -363,7 +363,8 @@ def test_best_hits_as_the_depth_test_would_keep_them():
     tri = np.array([5, 9, 3, 4, 6, 0, 1])
     s = np.array([1.0, 2.0, 2.0, 5.0, 3.0, 2.0**70, 2.0**62], np.float32).view(np.uint32)
     pixel = np.array([0, 1, 1, 3, 3, 4, 4])
-    keys = best_hits(tri, s, pixel, 6).view(np.uint32).reshape(6, 2)   # (little-endian)
+    keys = best_hits(tri.astype(np.uint32), s, pixel, np.full(6, 7, np.uint64))
+    keys = keys.view(np.uint32).reshape(6, 2)                       # (little-endian)
     assert keys.tolist() == [[6, bits(1.0)], [10, bits(2.0)], [0, 0], [7, bits(3.0)],
                              [2, bits(2.0**62)], [0, 0]]
     assert (S_LO, S_HI) == (bits(2.0**-62), bits(2.0**62))  # (read from tb_common.glsl)
@@ -976,9 +977,10 @@ def test_merged_hits_give_the_drawn_image(gl, name, beta):
         merging = tbuffer.GLRenderer(context=gl.ctx)
         merging.merge_hits = hits
         assert_same_bits(merging.render(scene), ref)
-        merged, tri = merging._singles[0], merging._singles[1]
+        tri = merging._singles[0]                   # (each merged hit's triangle)
+        merged, per_triangle = np.unique(tri, return_counts=True)
         assert merging.last_points + len(merged) == drawn.last_points
-        assert set(tri.tolist()) == set(merged.tolist()) and len(set(merged.tolist())) == len(merged)
+        assert per_triangle.max() <= hits
         assert len(tri) == len(merged) if hits == 1 else len(tri) >= len(merged)
         if name == "teapot" and hits > 1:   # (the others' small triangles: single hits here)
             assert len(tri) > len(merged)

@@ -47,7 +47,7 @@ TILE_SPLIT = 4            # tested in blocks of TILE_SPLIT x TILE_SPLIT tiles fi
 ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.glsl)
 ROW_BYTES = ROW_VEC4S * 16
 MERGE_HITS = 4            # a trimmed box where at most this many centres pass is merged
-                          # (glsl/setup.comp), not drawn (renderer.py merge_singles)
+                          # (glsl/setup.comp), not drawn (renderer.py _merge_hits)
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
@@ -252,8 +252,9 @@ class GLRenderer:
         # read-back and write of the keys would cost)
         self.merge_singles = llvmpipe
         self.merge_hits = MERGE_HITS
-        # of the last setup: the merged triangles, and per hit its triangle, bits of s, pixel
+        # of the last frame: per merged hit its triangle, bits of s, pixel (_merge_hits)
         self._singles = None
+        self._merged_keys = None         # (best_hits' array, kept)
         self.compacted = (not webgl_subset and self.ctx.version_code >= 430 and
                           widest > POINT_TILE if compacted is None else compacted)
         self.batch_device = self.device_name
@@ -661,23 +662,25 @@ class GLRenderer:
         # no hit (bits of an s > 0 are never 0; numpy's nonzero of a bool array is several
         # times faster than of the integers)
         k = self.merge_hits
-        pair = np.frombuffer(self._storage("singles", 0).read(size=n * 8 * k), "<u8")
-        entries = np.flatnonzero(pair != 0)
+        pairs = np.frombuffer(self._storage("singles", 0).read(size=n * 8 * k), np.uint32)
+        entries = np.flatnonzero(pairs.view("<u8") != 0)
         if not len(entries):
             return
-        tri = n - 1 - entries // k                          # (descending)
-        pair = pair[entries]
-        first = np.flatnonzero(np.diff(tri, prepend=n))     # (each triangle's first)
-        bits, pixel = pair.astype(np.uint32), (pair >> np.uint64(32)).astype(np.uint32)
-        self._singles = (tri[first], tri, bits, pixel)
+        pairs = pairs.reshape(-1, 2)
+        bits, pixel = pairs[entries, 0], pairs[entries, 1]
+        tri = np.uint32(n - 1) - entries.astype(np.uint32) // np.uint32(k)     # (descending)
+        self._singles = (tri, bits, pixel)
         x0, y0, x1, y1 = self.drawn_bounds
         width = x1 - x0
-        # the pixel y W + x (uint32) as an index into the bounds, (y - y0) width + (x - x0),
-        # by one division (every hit lies inside the bounds: no term is negative)
+        # the pixel y W + x as an index into the bounds, (y - y0) width + (x - x0), by one
+        # division (every hit lies inside the bounds: no term is negative)
         row = pixel // np.uint32(basis.width)
         inside = (pixel - np.uint32(y0 * basis.width + x0)
-                  - (row - np.uint32(y0)) * np.uint32(basis.width - width)).astype(np.intp)
-        keys = best_hits(tri, bits, inside, (y1 - y0) * width)
+                  - (row - np.uint32(y0)) * np.uint32(basis.width - width))
+        keys = self._merged_keys
+        if keys is None or len(keys) < (y1 - y0) * width:
+            keys = self._merged_keys = np.empty(basis.width * basis.height, np.uint64)
+        keys = best_hits(tri, bits, inside, keys[:(y1 - y0) * width])
         merged.write(keys, viewport=(x0, y0, width, y1 - y0))
         self.last_merged = True
 
@@ -946,21 +949,25 @@ def depth_order(bits: np.ndarray) -> np.ndarray:
     return np.uint64(S_HI) - np.minimum(np.maximum(bits, S_LO), S_HI).astype(np.uint64)
 
 
-def best_hits(tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray, size: int) -> np.ndarray:
-    """The best of the hits of triangles `tri` (bits of s > 0; a triangle at most once a
-    pixel) at each `pixel` (indices into `size` pixels), as the draw's compare would have
-    kept them had it drawn them: the larger depth_order, of equals the larger triangle (the
-    draw runs from the last triangle to the first and its compare is strict), as the OpenCL
-    key's order. Returns (size,) uint64 keys as the key texture's (little-endian: triangle
-    + 1 low, bits of s high; 0: no hit)."""
-    one, high = np.uint64(1), np.uint64(32)
-    tri = np.asarray(tri, np.uint64)
-    rank = (depth_order(bits) << high | tri) + one      # (0: no hit)
-    best = np.zeros(size, np.uint64)
-    np.maximum.at(best, pixel, rank)                    # each pixel's best rank
-    wins = rank == best[pixel]                          # (ranks differ: tri in each)
-    best[pixel[wins]] = np.asarray(bits, np.uint64)[wins] << high | (tri[wins] + one)
-    return best
+def best_hits(tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """The best of the hits of triangles `tri` (uint32; bits of s > 0, uint32; a triangle at
+    most once a pixel) at each `pixel` (indices into `out`), as the draw's compare would
+    have kept them had it drawn them: the larger depth_order, of equals the larger triangle
+    (the draw runs from the last triangle to the first and its compare is strict), as the
+    OpenCL key's order. Writes `out` (uint64: keys as the key texture's, little-endian
+    triangle + 1 low, bits of s high; 0: no hit) and returns it."""
+    high = np.uint64(32)
+    rank = (np.uint32(S_HI) - np.clip(bits, np.uint32(S_LO), np.uint32(S_HI))).astype(np.uint64)
+    rank <<= high
+    rank |= tri
+    rank += np.uint64(1)                                # (0: no hit)
+    out.fill(0)
+    np.maximum.at(out, pixel, rank)                     # each pixel's best rank
+    wins = rank == out[pixel]                           # (ranks differ: tri in each)
+    key = bits.astype(np.uint64) << high
+    key |= tri + np.uint32(1)
+    out[pixel[wins]] = key[wins]
+    return out
 
 
 def drawn_bounds(reach: np.ndarray, width: int, height: int):

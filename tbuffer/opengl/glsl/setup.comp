@@ -1,11 +1,12 @@
 /* The desktop's triangle setup (renderer.py _compacted_points), a compute pass: one
  * invocation per draw slot j, the setup of triangle T - 1 - j (tb_setup.glsl: the points
  * are drawn from the last triangle to the first, so ties keep the larger index), its row
- * j (tb_compact.glsl), how many points it needs (0: dropped, or merged), the window
- * bounds its points can reach (the host's bound on the pixels the draw writes:
- * renderer.py drawn_bounds), and under TB_SINGLES, where at most TB_HITS centres of its
- * trimmed box pass the exact test, those centres and their hit distances (the host merges
- * these hits into the keys instead of drawing the triangle: renderer.py merge_singles). */
+ * j (tb_compact.glsl; only where it is drawn), how many points it needs (0: dropped, or
+ * merged), the window bounds its points can reach (the host's bound on the pixels the
+ * draw writes: renderer.py drawn_bounds), and under TB_SINGLES, where at most TB_HITS
+ * centres of its trimmed box pass the exact test, those centres and their hit distances
+ * (the host takes the best hit of each pixel instead of drawing the triangle, and the
+ * resolve pass the drawn key or that hit: renderer.py _merge_hits). */
 layout(local_size_x = TB_GROUP_SIZE) in;
 layout(std430, binding = 0) writeonly buffer SetupRows { vec4 rows[]; };
 layout(std430, binding = 1) writeonly buffer PointCounts { uint counts[]; };
@@ -38,20 +39,25 @@ void main()
     uvec2 hits[TB_HITS];
     int passed;
     ts.box = trimmed_box(ts, hits, passed);
-    uint row = ROW_VEC4S * j;
-    rows[row] = ts.edge0, rows[row + 1u] = ts.edge1, rows[row + 2u] = ts.edge2;
-    rows[row + 3u] = ts.den, rows[row + 4u] = ts.box;
-    rows[row + 5u] = vec4(ts.num, float(j), 0.0, 0.0);    /* (exact: T < 2^24) */
     ivec2 grid = point_grid(ts.box);
-    counts[j] = ts.box.z > ts.box.x ? uint(grid.x * grid.y) : 0u;    /* (a dropped box is 0) */
+    uint count = ts.box.z > ts.box.x ? uint(grid.x * grid.y) : 0u;    /* (a dropped box: 0) */
 #if TB_SINGLES
     /* at most TB_HITS centres pass: their keys are known, no point drawn */
     bool merged = passed > 0 && passed <= TB_HITS;
     for (int h = 0; h < TB_HITS; ++h)
         singles[uint(TB_HITS) * j + uint(h)] = merged ? hits[h] : uvec2(0u);
     if (merged)
-        counts[j] = 0u;
+        count = 0u;
 #endif
+    counts[j] = count;
+    /* the row only where it is drawn, or its box tiled (wide_tiles.comp): llvmpipe stores
+     * a storage buffer lane by lane, and skips the lanes a branch leaves out */
+    if (count > 0u) {
+        uint row = ROW_VEC4S * j;
+        rows[row] = ts.edge0, rows[row + 1u] = ts.edge1, rows[row + 2u] = ts.edge2;
+        rows[row + 3u] = ts.den, rows[row + 4u] = ts.box;
+        rows[row + 5u] = vec4(ts.num, float(j), 0.0, 0.0);    /* (exact: T < 2^24) */
+    }
     /* a point is a square of side max(box sides) + 0.5 over its box (tb_compact.glsl
      * point_start), up to the difference of the box's sides past it; a tile's
      * (wide_tiles.comp) past its tile, and so past the box, by less than a tile. A dropped
