@@ -247,9 +247,9 @@ class GLRenderer:
         # keeps its samplers, and its image units to the least GL 4.3 guarantees)
         llvmpipe = "llvmpipe" in self.ctx.info["GL_RENDERER"]
         self.row_images = not webgl_subset and llvmpipe
-        # trimmed boxes of one centre merged on the host, not drawn: only where the
-        # rasterizer runs on the host's own CPU (a GPU draws a point for less than the
-        # read-back and write of the keys would cost)
+        # trimmed boxes of at most merge_hits passing centres merged on the host, not drawn:
+        # only where the rasterizer runs on the host's own CPU (a GPU draws a point for less
+        # than the hits' read-back and the keys' upload would cost)
         self.merge_singles = llvmpipe
         self.merge_hits = MERGE_HITS
         # of the last frame: per merged hit its triangle, bits of s, pixel (_merge_hits)
