@@ -368,6 +368,10 @@ def test_best_hits_as_the_depth_test_would_keep_them():
     assert keys.tolist() == [[6, bits(1.0)], [10, bits(2.0)], [0, 0], [7, bits(3.0)],
                              [2, bits(2.0**62)], [0, 0]]
     assert (S_LO, S_HI) == (bits(2.0**-62), bits(2.0**62))  # (read from tb_common.glsl)
+    # a merged hit's pixel gets a depth above the clear's 0, a normal float (llvmpipe
+    # flushes denormals), below every depth the compacted draw writes (TB_DEPTH_LEAST)
+    from tbuffer.opengl.renderer import HIT_PIXEL_DEPTH
+    assert np.uint32(HIT_PIXEL_DEPTH).view(np.float32) == np.finfo(np.float32).tiny
 
 
 @pytest.mark.parametrize("name, beta", [("teapot", (0.9, 0.0, 0.0)), ("textured", None),

@@ -48,6 +48,8 @@ ROW_VEC4S = 6             # a row of the compacted point path (glsl/tb_compact.g
 ROW_BYTES = ROW_VEC4S * 16
 MERGE_HITS = 4            # a trimmed box where at most this many centres pass is merged
                           # (glsl/setup.comp), not drawn (renderer.py _merge_hits)
+HIT_PIXEL_DEPTH = 0x00800000  # bits of the depth (2^-126) of a pixel with a merged hit:
+                          # below the draw's (visibility.frag TB_DEPTH_LEAST), above 0
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, wide_tiles.comp)
 MAX_GROUPS = 65535        # work groups a side of a dispatch (GL's least maximum)
 MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibility.frag)
@@ -607,6 +609,8 @@ class GLRenderer:
             if self.drawn_bounds is not None:
                 x0, y0, x1, y1 = self.drawn_bounds
                 fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0, viewport=(x0, y0, x1 - x0, y1 - y0))
+                if self.merge_singles:
+                    self._hit_pixels(n, basis, fbo)
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
@@ -614,6 +618,7 @@ class GLRenderer:
             if points is not None:
                 prog = self._program("visibility_compact.vert", "visibility.frag",
                                      header=DESKTOP_HEADER, TB_PIXEL_R=PIXEL_R_UNIT,
+                                     TB_DEPTH_LEAST=f"{HIT_PIXEL_DEPTH + 1:#x}u",
                                      **self._point_defines)
                 self._view_uniforms(prog, basis, sample)
                 set_uniform(prog, "u_triangles", n)
@@ -623,10 +628,9 @@ class GLRenderer:
                 self.last_points = count
                 self._point_vao(prog, self._storage("setup_rows", 0), index).render(
                     moderngl.POINTS, vertices=count)
-                gl_function("glFlush")()        # (llvmpipe rasterizes while the host merges)
             ctx.disable(moderngl.DEPTH_TEST)
-            if self.merge_singles:
-                self._merge_hits(n, basis, merged)
+            if self._singles is not None:
+                self._merge_hits(basis, merged)
             return
         points = self._program("visibility_points.vert", "visibility.frag")
         self._setup_uniforms(points, basis, sample, n, textures)
@@ -651,13 +655,14 @@ class GLRenderer:
             self._vao(prog, rows).render(moderngl.TRIANGLES, vertices=6 * grid ** 2, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
 
-    def _merge_hits(self, n: int, basis, merged):
+    def _hit_pixels(self, n: int, basis, fbo):
         """The merged hits (setup.comp: of the triangles whose trimmed box has at most
         merge_hits pixel centres that pass the exact test, each such centre with the hit
-        distance there), the best of each pixel's as a key into `merged` within the drawn
-        bounds (best_hits), while llvmpipe rasterizes the draw; the resolve pass takes the
-        drawn key or that hit as the depth test would have (resolve.frag TB_MERGED). A point
-        costs llvmpipe ~0.3 us and its 4 x 4 blocks ~0.1 us each, a hit ~20 ns of numpy."""
+        distance there) read back, as _singles (triangle, bits of s, pixel within the drawn
+        bounds), and their pixels given the depth HIT_PIXEL_DEPTH, below every depth the
+        draw writes (visibility.frag TB_DEPTH_LEAST), so that the resolve's depth test
+        shades them too. A point costs llvmpipe ~0.3 us and its 4 x 4 blocks ~0.1 us each,
+        a hit ~20 ns of numpy."""
         # merge_hits (bits of s, pixel) a slot, each pair one little-endian uint64, 0 where
         # no hit (bits of an s > 0 are never 0; numpy's nonzero of a bool array is several
         # times faster than of the integers)
@@ -669,7 +674,6 @@ class GLRenderer:
         pairs = pairs.reshape(-1, 2)
         bits, pixel = pairs[entries, 0], pairs[entries, 1]
         tri = np.uint32(n - 1) - entries.astype(np.uint32) // np.uint32(k)     # (descending)
-        self._singles = (tri, bits, pixel)
         x0, y0, x1, y1 = self.drawn_bounds
         width = x1 - x0
         # the pixel y W + x as an index into the bounds, (y - y0) width + (x - x0), by one
@@ -677,11 +681,23 @@ class GLRenderer:
         row = pixel // np.uint32(basis.width)
         inside = (pixel - np.uint32(y0 * basis.width + x0)
                   - (row - np.uint32(y0)) * np.uint32(basis.width - width))
+        self._singles = (tri, bits, inside)
+        depth = np.zeros((y1 - y0) * width, np.uint32)
+        depth[inside] = HIT_PIXEL_DEPTH
+        fbo.depth_attachment.write(depth, viewport=(x0, y0, width, y1 - y0))
+
+    def _merge_hits(self, basis, merged):
+        """The best merged hit of each pixel (_hit_pixels, best_hits) as a key into
+        `merged` within the drawn bounds, after the draw is issued; the resolve pass takes
+        the drawn key or that hit as the depth test would have (resolve.frag TB_MERGED)."""
+        tri, bits, inside = self._singles
+        x0, y0, x1, y1 = self.drawn_bounds
+        size = (y1 - y0) * (x1 - x0)
         keys = self._merged_keys
-        if keys is None or len(keys) < (y1 - y0) * width:
+        if keys is None or len(keys) < size:
             keys = self._merged_keys = np.empty(basis.width * basis.height, np.uint64)
-        keys = best_hits(tri, bits, inside, keys[:(y1 - y0) * width])
-        merged.write(keys, viewport=(x0, y0, width, y1 - y0))
+        keys = best_hits(tri, bits, inside, keys[:size])
+        merged.write(keys, viewport=(x0, y0, x1 - x0, y1 - y0))
         self.last_merged = True
 
     @property
@@ -714,7 +730,7 @@ class GLRenderer:
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
-        self._singles = None            # (read after the draw is issued: _merge_hits)
+        self._singles = None            # (the merged hits, read before the draw: _hit_pixels)
         wide = np.flatnonzero(count > 1)
         whole = np.flatnonzero(count == 1)
         if len(wide):
@@ -902,9 +918,8 @@ class GLRenderer:
         # every pixel the background (without a depth test: cheaper on llvmpipe than
         # GL_EQUAL), then the covered ones shaded over it
         self._vao(empty).render(moderngl.TRIANGLES, vertices=3)
-        if not self.last_merged:                # (merged: a pixel with no key discards)
-            ctx.enable(moderngl.DEPTH_TEST)
-            ctx.depth_func = "<"                # a key written: shaded
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.depth_func = "<"                    # a key written or a hit merged: shaded
         self._vao(prog).render(moderngl.TRIANGLES, vertices=3)
         ctx.disable(moderngl.DEPTH_TEST)
         fbo.scissor = None

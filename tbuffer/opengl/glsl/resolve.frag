@@ -121,12 +121,10 @@ void main()
     ivec2 pixel = ivec2(gl_FragCoord.xy);
     uvec2 key = texelFetch(u_keys, pixel, 0).xy;
 #ifdef TB_MERGED
-    /* (no depth test: a pixel with a key or a merged hit runs) the drawn key or the merged
-     * hit, as the depth test would have kept them had the hit's triangle been drawn too:
-     * the larger hit_order, of equal ones the larger triangle (drawn first) */
+    /* (a pixel with a merged hit has a depth too) the drawn key or the merged hit, as the
+     * depth test would have kept them had the hit's triangle been drawn too: the larger
+     * hit_order, of equal ones the larger triangle (drawn first) */
     uvec2 hit = texelFetch(u_merged, pixel, 0).xy;
-    if (key.x == 0u && hit.x == 0u)
-        discard;
     uint key_order = hit_order(key.y), hit_at = hit_order(hit.y);
     if (hit.x != 0u && (key.x == 0u || hit_at > key_order || (hit_at == key_order && hit.x > key.x)))
         key = hit;

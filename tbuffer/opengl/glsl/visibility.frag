@@ -15,6 +15,9 @@ layout(r32f, binding = TB_PIXEL_R) readonly uniform highp image2D u_pixel_r;
 #endif
 
 layout(location = 0) out uvec2 o_key;   /* triangle index + 1 (0: nothing), bits of s */
+#ifndef TB_DEPTH_LEAST      /* the least depth's bits (2^-126); the compacted path draws from */
+#define TB_DEPTH_LEAST 0x00800000u  /* the next one up (renderer.py HIT_PIXEL_DEPTH) */
+#endif
 
 void main()
 {
@@ -33,6 +36,6 @@ void main()
     if (!exact_hit(v_edge0, v_edge1, v_edge2, v_den, v_num, x, y, r, s))
         discard;
     uint bits = floatBitsToUint(s);
-    gl_FragDepth = uintBitsToFloat(hit_order(bits) + 0x00800000u);
+    gl_FragDepth = uintBitsToFloat(hit_order(bits) + TB_DEPTH_LEAST);
     o_key = uvec2(uint(v_tri) + 1u, bits);
 }
