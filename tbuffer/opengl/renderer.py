@@ -608,9 +608,13 @@ class GLRenderer:
             fbo.use()
             if self.drawn_bounds is not None:
                 x0, y0, x1, y1 = self.drawn_bounds
+                # the merged hits and their pixels' depths first, uploaded with the bounds'
+                # zeros (before anything is queued: llvmpipe would finish what is queued
+                # before an upload); then the clear keeps the depth
+                uploaded = self.merge_singles and self._merge_hits(n, basis, fbo, merged)
+                fbo.depth_mask = not uploaded
                 fbo.clear(0.0, 0.0, 0.0, 0.0, depth=0.0, viewport=(x0, y0, x1 - x0, y1 - y0))
-                if self.merge_singles:
-                    self._hit_pixels(n, basis, fbo)
+                fbo.depth_mask = True
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST | moderngl.PROGRAM_POINT_SIZE)
         ctx.depth_func = ">"            # the paper's inverted compare: the later emission wins
@@ -629,8 +633,6 @@ class GLRenderer:
                 self._point_vao(prog, self._storage("setup_rows", 0), index).render(
                     moderngl.POINTS, vertices=count)
             ctx.disable(moderngl.DEPTH_TEST)
-            if self._singles is not None:
-                self._merge_hits(basis, merged)
             return
         points = self._program("visibility_points.vert", "visibility.frag")
         self._setup_uniforms(points, basis, sample, n, textures)
@@ -655,14 +657,17 @@ class GLRenderer:
             self._vao(prog, rows).render(moderngl.TRIANGLES, vertices=6 * grid ** 2, instances=n)
         ctx.disable(moderngl.DEPTH_TEST)
 
-    def _hit_pixels(self, n: int, basis, fbo):
+    def _merge_hits(self, n: int, basis, fbo, merged) -> bool:
         """The merged hits (setup.comp: of the triangles whose trimmed box has at most
         merge_hits pixel centres that pass the exact test, each such centre with the hit
         distance there) read back, as _singles (triangle, bits of s, pixel within the drawn
-        bounds), and their pixels given the depth HIT_PIXEL_DEPTH, below every depth the
-        draw writes (visibility.frag TB_DEPTH_LEAST), so that the resolve's depth test
-        shades them too. A point costs llvmpipe ~0.3 us and its 4 x 4 blocks ~0.1 us each,
-        a hit ~20 ns of numpy."""
+        bounds); the best of each pixel's (best_hits) as a key into `merged`, and fbo's
+        depth uploaded within the drawn bounds: 0, and at the hits' pixels HIT_PIXEL_DEPTH,
+        below every depth the draw writes (visibility.frag TB_DEPTH_LEAST), so that the
+        resolve's depth test shades them too; the resolve pass takes the drawn key or the
+        hit as the depth test would have (resolve.frag TB_MERGED). Returns whether there
+        were hits (and so the depth uploaded). A point costs llvmpipe ~0.3 us and its 4 x 4
+        blocks ~0.1 us each, a hit ~20 ns of numpy."""
         # merge_hits (bits of s, pixel) a slot, each pair one little-endian uint64, 0 where
         # no hit (bits of an s > 0 are never 0; numpy's nonzero of a bool array is several
         # times faster than of the integers)
@@ -670,7 +675,7 @@ class GLRenderer:
         pairs = np.frombuffer(self._storage("singles", 0).read(size=n * 8 * k), np.uint32)
         entries = np.flatnonzero(pairs.view("<u8") != 0)
         if not len(entries):
-            return
+            return False
         pairs = pairs.reshape(-1, 2)
         bits, pixel = pairs[entries, 0], pairs[entries, 1]
         tri = np.uint32(n - 1) - entries.astype(np.uint32) // np.uint32(k)     # (descending)
@@ -682,23 +687,18 @@ class GLRenderer:
         inside = (pixel - np.uint32(y0 * basis.width + x0)
                   - (row - np.uint32(y0)) * np.uint32(basis.width - width))
         self._singles = (tri, bits, inside)
-        depth = np.zeros((y1 - y0) * width, np.uint32)
-        depth[inside] = HIT_PIXEL_DEPTH
-        fbo.depth_attachment.write(depth, viewport=(x0, y0, width, y1 - y0))
-
-    def _merge_hits(self, basis, merged):
-        """The best merged hit of each pixel (_hit_pixels, best_hits) as a key into
-        `merged` within the drawn bounds, after the draw is issued; the resolve pass takes
-        the drawn key or that hit as the depth test would have (resolve.frag TB_MERGED)."""
-        tri, bits, inside = self._singles
-        x0, y0, x1, y1 = self.drawn_bounds
-        size = (y1 - y0) * (x1 - x0)
+        viewport = (x0, y0, width, y1 - y0)
+        size = (y1 - y0) * width
         keys = self._merged_keys
         if keys is None or len(keys) < size:
             keys = self._merged_keys = np.empty(basis.width * basis.height, np.uint64)
-        keys = best_hits(tri, bits, inside, keys[:size])
-        merged.write(keys, viewport=(x0, y0, x1 - x0, y1 - y0))
+        merged.write(best_hits(tri, bits, inside, keys[:size]), viewport=viewport)
+        depth = keys[:size].view(np.uint32)[:size]      # (the keys are on the device now)
+        depth.fill(0)
+        depth[inside] = HIT_PIXEL_DEPTH
+        fbo.depth_attachment.write(depth, viewport=viewport)
         self.last_merged = True
+        return True
 
     @property
     def _point_defines(self) -> dict:
@@ -730,7 +730,7 @@ class GLRenderer:
         dispatch(setup, n)
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         count = np.frombuffer(counts.read(size=n * 4), np.uint32).astype(np.int64)
-        self._singles = None            # (the merged hits, read before the draw: _hit_pixels)
+        self._singles = None            # (the merged hits, read before the draw: _merge_hits)
         wide = np.flatnonzero(count > 1)
         whole = np.flatnonzero(count == 1)
         if len(wide):
