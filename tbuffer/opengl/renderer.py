@@ -57,6 +57,7 @@ MARKER = 0xFFFFFFFF       # the key of the point path's overflow marker (visibil
 ROW_TEXTURES = frozenset(("u_records", "u_frames", "u_colors", "u_shading", "u_texels",
                           "u_table1d", "u_table2d", "u_material"))
 PIXEL_R_UNIT = 1          # the image unit of the r of every pixel (visibility.frag TB_PIXEL_R)
+MERGED_UNIT = 12          # resolve.frag's unit of the merged hits (TB_MERGED: past _bind's)
 EXACT_FLOAT_INTS = 2**24  # object, frame and shading-row indices travel as float32
 BACKEND = "opengl"
 
@@ -881,7 +882,7 @@ class GLRenderer:
                              **({"TB_IMAGES": 1} if images else {}),
                              TB_DOPPLER=int(doppler), **self._resolve_features,
                              **({"TB_RANGE_SCREEN": 1} if self.screens_range else {}),
-                             **({"TB_MERGED": 1} if self.last_merged else {}))
+                             **({"TB_MERGED": MERGED_UNIT} if self.last_merged else {}))
         if self.screens_range:
             screen = self._storage("range_screen", 4)
             screen.write(np.zeros(1, np.uint32).tobytes())
@@ -893,7 +894,10 @@ class GLRenderer:
         self._bind(prog, {"u_keys": keys_tex, "u_records": "records", "u_frames": "frames",
                           "u_colors": "colors", "u_shading": "shading", "u_texels": "texels",
                           "u_prim_ids": "prim_ids",
-                          **({"u_merged": merged} if self.last_merged else {})}, images=images)
+                          **({"u_merged": merged} if self.last_merged and not images else {})},
+                   images=images)
+        if self.last_merged and images:         # (its unit fixed in the shader)
+            merged.bind_to_image(MERGED_UNIT, read=True, write=False)
         for name, rows in self._light_uniforms.items():
             write_uniform(prog, name, rows)
         write_uniform(prog, "u_texture_info", self._texture_info)

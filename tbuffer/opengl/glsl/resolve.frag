@@ -4,9 +4,16 @@
  * S'), with smooth normals, base colour factors and bilinear textures. */
 uniform usampler2D u_keys;      /* the visibility pass's output */
 #ifdef TB_MERGED
-/* the compacted point path on llvmpipe (renderer.py merged_hits): per pixel the best of the
- * hits merged on the host instead of drawn, as a key (triangle + 1, bits of s; 0: none) */
+/* the compacted point path on llvmpipe (renderer.py _merge_hits): per pixel the best of the
+ * hits merged on the host instead of drawn, as a key (triangle + 1, bits of s; 0: none);
+ * under TB_IMAGES an image on unit TB_MERGED (llvmpipe loads it in fewer instructions) */
+#ifdef TB_IMAGES
+layout(rg32ui, binding = TB_MERGED) readonly uniform highp uimage2D u_merged;
+#define merged_at(pixel) imageLoad(u_merged, pixel).xy
+#else
 uniform highp usampler2D u_merged;
+#define merged_at(pixel) texelFetch(u_merged, pixel, 0).xy
+#endif
 #endif
 TB_ROWS u_records;              /* as visibility.vert's */
 TB_ROWS u_colors;               /* a row per object: its colour */
@@ -124,7 +131,7 @@ void main()
     /* (a pixel with a merged hit has a depth too) the drawn key or the merged hit, as the
      * depth test would have kept them had the hit's triangle been drawn too: the larger
      * hit_order, of equal ones the larger triangle (drawn first) */
-    uvec2 hit = texelFetch(u_merged, pixel, 0).xy;
+    uvec2 hit = merged_at(pixel);
     uint key_order = hit_order(key.y), hit_at = hit_order(hit.y);
     if (hit.x != 0u && (key.x == 0u || hit_at > key_order || (hit_at == key_order && hit.x > key.x)))
         key = hit;
