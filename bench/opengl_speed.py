@@ -4,6 +4,9 @@ interleaved (OpenCL, OpenGL, OpenCL, ...) so that both see the same load; median
 wall-clock frame times and of the process's CPU time (all threads: PoCL's and llvmpipe's
 workers are threads of this process), the OpenGL back end's stages, and the load average
 before and after (on a shared machine only ratios measured in one run mean anything).
+Every frame is a new imaging time, as in a user's animation and in `tbuffer bench`: each
+renderer prepares the scene once and renders render_frame(prepared, time), both at the same
+times.
 
     python bench/opengl_speed.py [--scene teapot] [--beta 0.9,0,0] [--size 512] [--frames 21]
                                  [--parts]
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import json
 import os
 import statistics
@@ -42,23 +46,28 @@ def main(argv=None):
     beta = tuple(float(v) for v in args.beta.split(","))
     scene = tbuffer.load_scene(args.scene, width=args.size, height=args.size, beta=beta)
     cl, gl = tbuffer.Renderer(), tbuffer.GLRenderer()
+    prepared = {r: r.scenes.prepare(scene) for r in (cl, gl)}
+    times_of = animation_times(scene.camera.time)
+    t = next(times_of)
     for r in (cl, gl):                  # warm-up: kernels, shaders, geometry uploads
-        r.render(scene)
+        r.render_frame(prepared[r], t)
     load_before = os.getloadavg()
     times = {"opencl": [], "opengl": []}
     cpu = {"opencl": [], "opengl": []}
     stages: dict[str, list] = {}
     for _ in range(args.frames):
+        t = next(times_of)
         for name, r in (("opencl", cl), ("opengl", gl)):
             t0, c0 = time.perf_counter(), time.process_time()
-            img = r.render(scene)
+            img = r.render_frame(prepared[r], t)
             times[name].append(time.perf_counter() - t0)
             cpu[name].append(time.process_time() - c0)
             if name == "opengl":
                 for k, v in img.timings.items():
                     stages.setdefault(k, []).append(v)
     load_after = os.getloadavg()
-    a, b = cl.render(scene), gl.render(scene)
+    t = next(times_of)
+    a, b = cl.render_frame(prepared[cl], t), gl.render_frame(prepared[gl], t)
     covered = a.covered | b.covered
     agree = float((a.prim_id == b.prim_id)[covered].mean()) if covered.any() else 1.0
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -82,7 +91,7 @@ def main(argv=None):
     print(f"load average {out['load_average'][0]:.1f} -> {load_after[0]:.1f} (other jobs "
           f"share the cores: compare ratios measured in one run)")
     if args.parts:
-        out["opengl_parts_ms"] = parts = frame_parts(gl, scene, args.frames)
+        out["opengl_parts_ms"] = parts = frame_parts(gl, prepared[gl], times_of, args.frames)
         print(f"OpenGL frame parts (median ms, CPU / wall, glFinish around each; "
               f"{gl.last_points} {'quads' if gl.last_quads else 'points'} drawn, compacted path: "
               f"{gl.compacted}): " +
@@ -137,10 +146,16 @@ PART_METHODS = {"_compacted_points": "setup pass + index list", "_merge_hits": "
                 "_resolve": "resolve", "_read_back": "read-backs", "_visibility": None}
 
 
-def frame_parts(gl, scene, frames: int) -> dict:
+def animation_times(t_camera: float):
+    """The imaging times of the frames: each a new one, as the bench's animation frames."""
+    from tbuffer.tools.bench.measure import ANIMATION_STEP
+    return (t_camera + ANIMATION_STEP * k for k in itertools.count(1))
+
+
+def frame_parts(gl, prepared, times_of, frames: int) -> dict:
     """Median CPU (process, every thread) and wall ms of each part of gl's frame over
-    `frames` renders, each part between two glFinish calls (instance wrappers of
-    PART_METHODS, removed afterwards)."""
+    `frames` renders of the prepared scene at the next times of `times_of`, each part
+    between two glFinish calls (instance wrappers of PART_METHODS, removed afterwards)."""
     spent: dict[str, list] = {}
 
     def timed(name, method):
@@ -163,7 +178,7 @@ def frame_parts(gl, scene, frames: int) -> dict:
             for name in PART_METHODS:
                 spent.setdefault(name, []).append([0.0, 0.0])
             t0, c0 = time.perf_counter(), time.process_time()
-            gl.render(scene)
+            gl.render_frame(prepared, next(times_of))
             frame.append((time.perf_counter() - t0, time.process_time() - c0))
     finally:
         for name in PART_METHODS:
