@@ -502,7 +502,8 @@ class GLRenderer:
         Z; None unless `channels`) and colour (H, W, 4) float32 (rgb, D)."""
         t0 = time.perf_counter()
         basis = p.basis
-        events = frame_events(p.frame_motions, basis.position, t_from, p.c)
+        events = frame_events(p.frame_motions, basis.position, t_from, p.c,
+                              terms=p.camera_boost)
         frames = pack_frames(p.frame_beta, basis.position, t_from, p.c, origins=p.frame_origins,
                              template=self._frames_template, events=events)
         self._texture("frames", (len(FRAME_MEMBERS), len(frames)), frame_rows(frames))
