@@ -747,16 +747,16 @@ function tbufferTrimRows(rows, count, uniforms) {
 
 // The visibility pass of the script's point path, in the script (SwiftShader's cost is
 // per point and per fragment; here only the fragments' arithmetic): each row of
-// tbufferSetupRows / tbufferTrimRows, in their order, is the point glsl/visibility_rows.vert
-// draws (a square of side max(box sides) + 1/2 centred on the box: the pixels whose
-// centres it holds, its edges a quarter pixel from any centre), clipped to the image; at
-// each of its pixels visibility.frag's exact test in float32, its operations in order
-// (pixel_r, pixel_form, s = num r / den), and the depth test GL_GREATER of its depth
-// S_HI - clamp(bits(s)) + 2^23 (as bits: the order of the floats), the first drawn winning
-// a tie. So the keys (triangle + 1, bits of s) and the depth are the GPU point pass's, bit
-// for bit (tests/test_view_webgl.py). vis: tbufferVisibilityBuffers, zero where nothing
-// was written; writes keys, depth bits and the tiles holding a key (marks: 255); returns
-// the rectangle [x0, y0, x1, y1] the points reach (x0 > x1: none).
+// tbufferSetupRows / tbufferTrimRows, in their order, at each pixel of its box (the
+// conservative bound of the triangle's curved image, as cl/raster.cl and the quad path
+// test it: the point glsl/visibility_rows.vert draws is the square about it, whose other
+// pixels fail the exact test), visibility.frag's exact test in float32, its operations
+// in order (pixel_r, pixel_form, s = num r / den), and the depth test GL_GREATER of its
+// depth S_HI - clamp(bits(s)) + 2^23 (as bits: the order of the floats), the first drawn
+// winning a tie. So the keys (triangle + 1, bits of s) and the depth are the GPU point
+// pass's, bit for bit (tests/test_view_webgl.py). vis: tbufferVisibilityBuffers, zero
+// where nothing was written; writes keys, depth bits and the tiles holding a key (marks:
+// 255); returns the rectangle [x0, y0, x1, y1] the boxes reach (x0 > x1: none).
 const VIS_S_LO = 0x20800000, VIS_S_HI = 0x5E800000;     // bits of 2^-62, 2^62
 const VIS_FLOAT = new Float32Array(1), VIS_BITS = new Uint32Array(VIS_FLOAT.buffer);
 
@@ -768,25 +768,18 @@ function tbufferVisibilityBuffers(W, H, tile) {
 }
 
 function tbufferVisibility(rows, count, uniforms, vis) {
-  const W = vis.width, H = vis.height, keys = vis.keys, depth = vis.depthBits, rTable = vis.r;
+  const W = vis.width, keys = vis.keys, depth = vis.depthBits, rTable = vis.r;
   const marks = vis.marks, T = vis.tile, columns = vis.columns;
-  // the points' squares (pixel ranges, into `squares`), and the rectangle they reach
-  const squares = new Int32Array(4 * count);
-  let bx0 = W, by0 = H, bx1 = -1, by1 = -1;
-  for (let k = 0, o = 0; k < count; k++, o += ROW_FLOATS) {
-    const lox = rows[o + 16], loy = rows[o + 17], hix = rows[o + 18], hiy = rows[o + 19];
-    const half = 0.5 * (Math.max(hix - lox, hiy - loy) + 0.5);
-    const cx = 0.5 * (lox + hix), cy = 0.5 * (loy + hiy);
-    const xa = Math.max(Math.ceil(cx - half - 0.5), 0), xb = Math.min(Math.floor(cx + half - 0.5), W - 1);
-    const ya = Math.max(Math.ceil(cy - half - 0.5), 0), yb = Math.min(Math.floor(cy + half - 0.5), H - 1);
-    squares[4 * k] = xa; squares[4 * k + 1] = ya; squares[4 * k + 2] = xb; squares[4 * k + 3] = yb;
-    if (xa > xb || ya > yb) continue;
-    bx0 = Math.min(bx0, xa); by0 = Math.min(by0, ya); bx1 = Math.max(bx1, xb); by1 = Math.max(by1, yb);
+  // the rectangle the boxes reach (each within the image: tbufferSetupRows clips it)
+  let bx0 = vis.width, by0 = vis.height, bx1 = -1, by1 = -1;
+  for (let o = 0; o < count * ROW_FLOATS; o += ROW_FLOATS) {
+    bx0 = Math.min(bx0, rows[o + 16]); by0 = Math.min(by0, rows[o + 17]);
+    bx1 = Math.max(bx1, rows[o + 18] - 1); by1 = Math.max(by1, rows[o + 19] - 1);
   }
   for (let y = by0; y <= by1; y++)             // r over the rectangle
     pixelRRow(uniforms, y, bx0, bx1, rTable, y * W + bx0);
-  for (let k = 0, o = 0; k < count; k++, o += ROW_FLOATS) {
-    const xa = squares[4 * k], ya = squares[4 * k + 1], xb = squares[4 * k + 2], yb = squares[4 * k + 3];
+  for (let o = 0; o < count * ROW_FLOATS; o += ROW_FLOATS) {
+    const xa = rows[o + 16], ya = rows[o + 17], xb = rows[o + 18] - 1, yb = rows[o + 19] - 1;
     const a0 = rows[o], b0 = rows[o + 1], c0 = rows[o + 2], e0 = rows[o + 3];
     const a1 = rows[o + 4], b1 = rows[o + 5], c1 = rows[o + 6], e1 = rows[o + 7];
     const a2 = rows[o + 8], b2 = rows[o + 9], c2 = rows[o + 10], e2 = rows[o + 11];
