@@ -109,25 +109,44 @@ class TBufferGL {
   }
 
   // Every uniform of the payload the program has, and its samplers: u_<texture name>.
+  // (Each program's locations are looked up once, and a uniform is set only where its
+  // value changed since the program last had it: each WebGL call costs the page and the
+  // GPU process a few microseconds, and most of the payload's uniforms never change.)
   use(name, uniforms, textures) {
     const gl = this.gl, p = this.programs[name];
     gl.useProgram(p);
-    for (const [u, [type, v]] of Object.entries(uniforms)) {
-      const at = gl.getUniformLocation(p, u);
-      if (at === null) continue;
-      ({f: () => gl.uniform1f(at, v[0]), i: () => gl.uniform1i(at, v[0]),
-        "2f": () => gl.uniform2fv(at, v), "3f": () => gl.uniform3fv(at, v),
-        "4f": () => gl.uniform4fv(at, v), "2fv": () => gl.uniform2fv(at, v),
-        "3fv": () => gl.uniform3fv(at, v), "4fv": () => gl.uniform4fv(at, v),
-        "4iv": () => gl.uniform4iv(at, v)})[type]();
+    const at = p.tbLocations || (p.tbLocations = new Map()), last = p.tbValues || (p.tbValues = new Map());
+    const location = (u) => {
+      if (!at.has(u)) at.set(u, gl.getUniformLocation(p, u));
+      return at.get(u);
+    };
+    for (const u in uniforms) {
+      const loc = location(u);
+      if (loc === null) continue;
+      const [type, v] = uniforms[u], before = last.get(u);
+      if (before && before.length === v.length && before.every((x, i) => Object.is(x, v[i]))) continue;
+      last.set(u, Array.from(v));
+      switch (type) {
+        case "f": gl.uniform1f(loc, v[0]); break;
+        case "i": gl.uniform1i(loc, v[0]); break;
+        case "2f": case "2fv": gl.uniform2fv(loc, v); break;
+        case "3f": case "3fv": gl.uniform3fv(loc, v); break;
+        case "4f": case "4fv": gl.uniform4fv(loc, v); break;
+        case "4iv": gl.uniform4iv(loc, v); break;
+        default: throw new Error(`${u}: no uniform type ${type}`);
+      }
     }
     let unit = 0;
-    for (const [t, tex] of Object.entries(textures)) {
-      const at = gl.getUniformLocation(p, "u_" + t);
-      if (at === null) continue;
+    for (const t in textures) {
+      const loc = location("u_" + t);
+      if (loc === null) continue;
       gl.activeTexture(gl.TEXTURE0 + unit);
-      gl.bindTexture(gl.TEXTURE_2D, tex);
-      gl.uniform1i(at, unit++);
+      gl.bindTexture(gl.TEXTURE_2D, textures[t]);
+      if (last.get("u_" + t) !== unit) {
+        gl.uniform1i(loc, unit);
+        last.set("u_" + t, unit);
+      }
+      unit++;
     }
   }
 
