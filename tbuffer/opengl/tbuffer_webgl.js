@@ -798,7 +798,8 @@ function tbufferVisibility(rows, count, uniforms, vis) {
   for (let y = by0; y <= by1; y++)             // r over the rectangle
     pixelRRow(uniforms, y, bx0, bx1, rTable, y * W + bx0);
   for (let o = 0; o < count * ROW_FLOATS; o += ROW_FLOATS) {
-    const xa = rows[o + 16], ya = rows[o + 17], xb = rows[o + 18] - 1, yb = rows[o + 19] - 1;
+    // (as integers: a float induction variable costs V8 a conversion at each index)
+    const xa = rows[o + 16] | 0, ya = rows[o + 17] | 0, xb = (rows[o + 18] | 0) - 1, yb = (rows[o + 19] | 0) - 1;
     const a0 = rows[o], b0 = rows[o + 1], c0 = rows[o + 2], e0 = rows[o + 3];
     const a1 = rows[o + 4], b1 = rows[o + 5], c1 = rows[o + 6], e1 = rows[o + 7];
     const a2 = rows[o + 8], b2 = rows[o + 9], c2 = rows[o + 10], e2 = rows[o + 11];
