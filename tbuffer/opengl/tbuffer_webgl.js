@@ -109,25 +109,44 @@ class TBufferGL {
   }
 
   // Every uniform of the payload the program has, and its samplers: u_<texture name>.
+  // (Each program's locations are looked up once, and a uniform is set only where its
+  // value changed since the program last had it: each WebGL call costs the page and the
+  // GPU process a few microseconds, and most of the payload's uniforms never change.)
   use(name, uniforms, textures) {
     const gl = this.gl, p = this.programs[name];
     gl.useProgram(p);
-    for (const [u, [type, v]] of Object.entries(uniforms)) {
-      const at = gl.getUniformLocation(p, u);
-      if (at === null) continue;
-      ({f: () => gl.uniform1f(at, v[0]), i: () => gl.uniform1i(at, v[0]),
-        "2f": () => gl.uniform2fv(at, v), "3f": () => gl.uniform3fv(at, v),
-        "4f": () => gl.uniform4fv(at, v), "2fv": () => gl.uniform2fv(at, v),
-        "3fv": () => gl.uniform3fv(at, v), "4fv": () => gl.uniform4fv(at, v),
-        "4iv": () => gl.uniform4iv(at, v)})[type]();
+    const at = p.tbLocations || (p.tbLocations = new Map()), last = p.tbValues || (p.tbValues = new Map());
+    const location = (u) => {
+      if (!at.has(u)) at.set(u, gl.getUniformLocation(p, u));
+      return at.get(u);
+    };
+    for (const u in uniforms) {
+      const loc = location(u);
+      if (loc === null) continue;
+      const [type, v] = uniforms[u], before = last.get(u);
+      if (before && before.length === v.length && before.every((x, i) => Object.is(x, v[i]))) continue;
+      last.set(u, Array.from(v));
+      switch (type) {
+        case "f": gl.uniform1f(loc, v[0]); break;
+        case "i": gl.uniform1i(loc, v[0]); break;
+        case "2f": case "2fv": gl.uniform2fv(loc, v); break;
+        case "3f": case "3fv": gl.uniform3fv(loc, v); break;
+        case "4f": case "4fv": gl.uniform4fv(loc, v); break;
+        case "4iv": gl.uniform4iv(loc, v); break;
+        default: throw new Error(`${u}: no uniform type ${type}`);
+      }
     }
     let unit = 0;
-    for (const [t, tex] of Object.entries(textures)) {
-      const at = gl.getUniformLocation(p, "u_" + t);
-      if (at === null) continue;
+    for (const t in textures) {
+      const loc = location("u_" + t);
+      if (loc === null) continue;
       gl.activeTexture(gl.TEXTURE0 + unit);
-      gl.bindTexture(gl.TEXTURE_2D, tex);
-      gl.uniform1i(at, unit++);
+      gl.bindTexture(gl.TEXTURE_2D, textures[t]);
+      if (last.get("u_" + t) !== unit) {
+        gl.uniform1i(loc, unit);
+        last.set("u_" + t, unit);
+      }
+      unit++;
     }
   }
 
@@ -747,16 +766,16 @@ function tbufferTrimRows(rows, count, uniforms) {
 
 // The visibility pass of the script's point path, in the script (SwiftShader's cost is
 // per point and per fragment; here only the fragments' arithmetic): each row of
-// tbufferSetupRows / tbufferTrimRows, in their order, is the point glsl/visibility_rows.vert
-// draws (a square of side max(box sides) + 1/2 centred on the box: the pixels whose
-// centres it holds, its edges a quarter pixel from any centre), clipped to the image; at
-// each of its pixels visibility.frag's exact test in float32, its operations in order
-// (pixel_r, pixel_form, s = num r / den), and the depth test GL_GREATER of its depth
-// S_HI - clamp(bits(s)) + 2^23 (as bits: the order of the floats), the first drawn winning
-// a tie. So the keys (triangle + 1, bits of s) and the depth are the GPU point pass's, bit
-// for bit (tests/test_view_webgl.py). vis: tbufferVisibilityBuffers, zero where nothing
-// was written; writes keys, depth bits and the tiles holding a key (marks: 255); returns
-// the rectangle [x0, y0, x1, y1] the points reach (x0 > x1: none).
+// tbufferSetupRows / tbufferTrimRows, in their order, at each pixel of its box (the
+// conservative bound of the triangle's curved image, as cl/raster.cl and the quad path
+// test it: the point glsl/visibility_rows.vert draws is the square about it, whose other
+// pixels fail the exact test), visibility.frag's exact test in float32, its operations
+// in order (pixel_r, pixel_form, s = num r / den), and the depth test GL_GREATER of its
+// depth S_HI - clamp(bits(s)) + 2^23 (as bits: the order of the floats), the first drawn
+// winning a tie. So the keys (triangle + 1, bits of s) and the depth are the GPU point
+// pass's, bit for bit (tests/test_view_webgl.py). vis: tbufferVisibilityBuffers, zero
+// where nothing was written; writes keys, depth bits and the tiles holding a key (marks:
+// 255); returns the rectangle [x0, y0, x1, y1] the boxes reach (x0 > x1: none).
 const VIS_S_LO = 0x20800000, VIS_S_HI = 0x5E800000;     // bits of 2^-62, 2^62
 const VIS_FLOAT = new Float32Array(1), VIS_BITS = new Uint32Array(VIS_FLOAT.buffer);
 
@@ -768,25 +787,19 @@ function tbufferVisibilityBuffers(W, H, tile) {
 }
 
 function tbufferVisibility(rows, count, uniforms, vis) {
-  const W = vis.width, H = vis.height, keys = vis.keys, depth = vis.depthBits, rTable = vis.r;
+  const W = vis.width, keys = vis.keys, depth = vis.depthBits, rTable = vis.r;
   const marks = vis.marks, T = vis.tile, columns = vis.columns;
-  // the points' squares (pixel ranges, into `squares`), and the rectangle they reach
-  const squares = new Int32Array(4 * count);
-  let bx0 = W, by0 = H, bx1 = -1, by1 = -1;
-  for (let k = 0, o = 0; k < count; k++, o += ROW_FLOATS) {
-    const lox = rows[o + 16], loy = rows[o + 17], hix = rows[o + 18], hiy = rows[o + 19];
-    const half = 0.5 * (Math.max(hix - lox, hiy - loy) + 0.5);
-    const cx = 0.5 * (lox + hix), cy = 0.5 * (loy + hiy);
-    const xa = Math.max(Math.ceil(cx - half - 0.5), 0), xb = Math.min(Math.floor(cx + half - 0.5), W - 1);
-    const ya = Math.max(Math.ceil(cy - half - 0.5), 0), yb = Math.min(Math.floor(cy + half - 0.5), H - 1);
-    squares[4 * k] = xa; squares[4 * k + 1] = ya; squares[4 * k + 2] = xb; squares[4 * k + 3] = yb;
-    if (xa > xb || ya > yb) continue;
-    bx0 = Math.min(bx0, xa); by0 = Math.min(by0, ya); bx1 = Math.max(bx1, xb); by1 = Math.max(by1, yb);
+  // the rectangle the boxes reach (each within the image: tbufferSetupRows clips it)
+  let bx0 = vis.width, by0 = vis.height, bx1 = -1, by1 = -1;
+  for (let o = 0; o < count * ROW_FLOATS; o += ROW_FLOATS) {
+    bx0 = Math.min(bx0, rows[o + 16]); by0 = Math.min(by0, rows[o + 17]);
+    bx1 = Math.max(bx1, rows[o + 18] - 1); by1 = Math.max(by1, rows[o + 19] - 1);
   }
   for (let y = by0; y <= by1; y++)             // r over the rectangle
     pixelRRow(uniforms, y, bx0, bx1, rTable, y * W + bx0);
-  for (let k = 0, o = 0; k < count; k++, o += ROW_FLOATS) {
-    const xa = squares[4 * k], ya = squares[4 * k + 1], xb = squares[4 * k + 2], yb = squares[4 * k + 3];
+  for (let o = 0; o < count * ROW_FLOATS; o += ROW_FLOATS) {
+    // (as integers: a float induction variable costs V8 a conversion at each index)
+    const xa = rows[o + 16] | 0, ya = rows[o + 17] | 0, xb = (rows[o + 18] | 0) - 1, yb = (rows[o + 19] | 0) - 1;
     const a0 = rows[o], b0 = rows[o + 1], c0 = rows[o + 2], e0 = rows[o + 3];
     const a1 = rows[o + 4], b1 = rows[o + 5], c1 = rows[o + 6], e1 = rows[o + 7];
     const a2 = rows[o + 8], b2 = rows[o + 9], c2 = rows[o + 10], e2 = rows[o + 11];
