@@ -25,7 +25,7 @@ times (render, and render + preview) from the frames' headers, and the load aver
 
     python3 bench/view_fps.py [--engine stream|webgl|stream,webgl] [--scene teapot] [--size 512]
                               [--seconds 10] [--warmup 1] [--encoding rgba8,jpeg] [--rounds 2]
-                              [--compositor swiftshader]
+                              [--compositor swiftshader] [--window 1200x900]
 """
 from __future__ import annotations
 
@@ -55,7 +55,10 @@ COMPOSITOR_ARGS = {"software": ("--disable-gpu",),
                    "swiftshader": ("--use-angle=swiftshader", "--enable-unsafe-swiftshader")}
 
 
-def browser(compositor: str = "swiftshader"):
+WINDOW = (1200, 900)        # the browser window (the page shows a 512 canvas at 768 px)
+
+
+def browser(compositor: str = "swiftshader", window=WINDOW):
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
     chromium = (shutil.which("chromium") or shutil.which("chromium-browser")
@@ -69,7 +72,7 @@ def browser(compositor: str = "swiftshader"):
               *COMPOSITOR_ARGS[compositor]):
         opts.add_argument(a)
     d = webdriver.Chrome(service=Service(driver), options=opts)
-    d.set_window_size(1200, 900)
+    d.set_window_size(*window)
     return d
 
 
@@ -126,10 +129,10 @@ return (s && s.lossless && window.tbuffer.stats().engine === arguments[0]) || no
 
 
 def one_run(url: str, server_pid: int, seconds: float, engine: str, encoding: str,
-            compositor: str, warmup: float = 1.0) -> dict:
+            compositor: str, warmup: float = 1.0, window=WINDOW) -> dict:
     """Open the page in a fresh Chromium, orbit for `seconds`, and measure."""
     query = "?engine=webgl" if engine == "webgl" else ("?encoding=" + encoding if encoding else "")
-    d = browser(compositor)
+    d = browser(compositor, window)
     try:
         d.get(url + query)
         wait_for(d, SETTLED, engine)
@@ -177,7 +180,7 @@ def default_compositor(engine: str) -> str:
 
 def measure(scene: str = "teapot", size: int = 512, seconds: float = 10.0,
             engine: str = "stream", encodings=("",), rounds: int = 1,
-            compositor: str | None = None, warmup: float = 1.0) -> dict:
+            compositor: str | None = None, warmup: float = 1.0, window=WINDOW) -> dict:
     """The first run's figures at the top level (fps, engine, ...), every run in "runs".
     `engine` may name both, comma-separated ("stream,webgl": an A/B on one server); the
     encodings are the stream's (the webgl engine renders in the page: one run a round)."""
@@ -190,7 +193,7 @@ def measure(scene: str = "teapot", size: int = 512, seconds: float = 10.0,
         raise SystemExit(f"tbuffer view did not start (exit {proc.wait()})")
     try:
         runs = [one_run(url, proc.pid, seconds, e, enc, compositor or default_compositor(e),
-                        warmup) | {"compositor": compositor or default_compositor(e)}
+                        warmup, window) | {"compositor": compositor or default_compositor(e)}
                 for _ in range(rounds) for e in engines
                 for enc in (encodings if e == "stream" else ("",))]
     finally:
@@ -216,7 +219,16 @@ def main(argv=None) -> dict:
     ap.add_argument("--compositor", choices=tuple(COMPOSITOR_ARGS),
                     help="Chromium's compositing (default: software for the stream, swiftshader "
                          "for webgl, which needs it)")
+    ap.add_argument("--window", default="x".join(map(str, WINDOW)),
+                    help="the browser window, WIDTHxHEIGHT (Chromium composites all of it on "
+                         "the CPU every frame: a larger window costs its GPU process more)")
     a = ap.parse_args(argv)
+    try:
+        window = tuple(int(v) for v in a.window.lower().split("x"))
+    except ValueError:
+        window = ()
+    if len(window) != 2 or min(window) < 100:
+        ap.error(f"--window takes WIDTHxHEIGHT of at least 100x100, got {a.window!r}")
     encodings = a.encoding.split(",")
     if not set(encodings) <= {"", "rgba8", "jpeg"}:
         ap.error(f"--encoding takes rgba8 and jpeg, got {a.encoding!r}")
@@ -224,8 +236,9 @@ def main(argv=None) -> dict:
     if not engines or not set(engines) <= {"stream", "webgl"} or len(set(engines)) < len(engines):
         ap.error(f"--engine takes stream, webgl or both comma-separated, got {a.engine!r}")
     res = measure(a.scene, a.size, a.seconds, a.engine, encodings, max(a.rounds, 1), a.compositor,
-                  max(a.warmup, 0.0))
-    print(f"{a.scene} {a.size}x{a.size} in headless Chromium, engine {a.engine}; goal >= 30 fps")
+                  max(a.warmup, 0.0), window)
+    print(f"{a.scene} {a.size}x{a.size} in headless Chromium ({window[0]}x{window[1]} window), "
+          f"engine {a.engine}; goal >= 30 fps")
     for r in res["runs"]:
         cpu = ", ".join(f"{k} {v:.1f}" for k, v in sorted(r["cpu_ms_per_frame"].items()))
         print(f"  {r['engine']} ({r['compositor']} compositing) {r['encoding']:6s} orbiting for {r['seconds']:.1f} s: shown {r['fps']:.1f} fps "

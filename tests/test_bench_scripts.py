@@ -93,6 +93,16 @@ def test_shadow_cost_script_reports_both_frames_and_the_first(capsys):
     assert res["with_s"] > 0 and res["without_s"] > 0 and res["exact"]["exact_pairs"] > 0
 
 
+@pytest.mark.parametrize("window", ["800", "800x", "axb", "50x600", "800x600x2"])
+def test_view_fps_script_refuses_a_bad_window(capsys, window):
+    """--window is WIDTHxHEIGHT, each at least 100: anything else is a usage error (exit 2)
+    before any server or browser starts."""
+    main = runpy.run_path(str(BENCH / "view_fps.py"))["main"]
+    with pytest.raises(SystemExit) as e:
+        main(["--window", window])
+    assert e.value.code == 2 and "--window takes WIDTHxHEIGHT" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_view_fps_script_reports_the_shown_rate(capsys):
     """Short runs (0.2 s of orbiting into the steady state, 0.5 s measured: a rate above 0
@@ -101,10 +111,11 @@ def test_view_fps_script_reports_the_shown_rate(capsys):
     from conftest import _browser_or_skip
     _browser_or_skip()
     main = runpy.run_path(str(BENCH / "view_fps.py"))["main"]
-    short = ["--size", "32", "--seconds", "0.5", "--warmup", "0.2"]
+    short = ["--size", "32", "--seconds", "0.5", "--warmup", "0.2", "--window", "640x480"]
     res = main([*short, "--scene", "bars", "--engine", "stream,webgl"])
     out = capsys.readouterr().out
     assert "orbiting for" in out and "goal >= 30" in out and res["engine"] == "stream"
+    assert "(640x480 window)" in out, out
     assert res["fps"] > 0 and res["render_s"] > 0
     assert [r["engine"] for r in res["runs"]] == ["stream", "webgl"], res
     assert [r["compositor"] for r in res["runs"]] == ["software", "swiftshader"], res
