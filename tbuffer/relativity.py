@@ -171,6 +171,15 @@ def event_offset(beta, c: float = 1.0, origin=None, origin_time: float = 0.0) ->
     return event_matrix(beta, c) @ np.array([*o, float(origin_time)])
 
 
+def velocity_in_frame(beta, beta_frame, c: float = 1.0) -> np.ndarray:
+    """(3,) the velocity, in the rest coordinates of a frame of velocity beta_frame, of a
+    point at rest in a frame of velocity beta (both (3,) in units of c, relative to S):
+    its four-velocity, (beta c, 1) per unit of S time, boosted by event_matrix (Einstein's
+    velocity addition: (beta - beta_frame) c / (1 - beta . beta_frame) where collinear)."""
+    u = event_matrix(beta_frame, c) @ np.append(c * np.asarray(beta, dtype=np.float64), 1.0)
+    return u[:3] / u[3]
+
+
 def event_matrix(beta, c: float = 1.0) -> np.ndarray:
     """4x4 matrix M with (x', t') = M @ (x, t) for the S -> S' boost (paper eq. 1)."""
     beta = np.asarray(beta, dtype=np.float64)

@@ -78,3 +78,40 @@ def test_a_velocity_per_row_gives_each_row_the_bits_of_its_own_call():
                                             float(origin_time[i]))
             assert xs[i].tobytes() == np.asarray(xo).tobytes(), i
             assert ts[i].tobytes() == np.asarray(to).tobytes(), i
+
+
+@pytest.mark.parametrize("beta, beta_frame, expected", [
+    ((0.0, 0.0, 0.0), (0.8, 0.0, 0.0), (-0.8, 0.0, 0.0)),        # at rest in S
+    ((0.8, 0.0, 0.0), (0.8, 0.0, 0.0), (0.0, 0.0, 0.0)),         # at rest in the frame
+    ((0.6, 0.0, 0.0), (-0.6, 0.0, 0.0), (1.2 / 1.36, 0.0, 0.0)), # collinear: Einstein's sum
+    ((0.0, 0.6, 0.0), (0.8, 0.0, 0.0), (-0.8, 0.36, 0.0)),       # across: u_y / gamma
+])
+def test_velocity_in_frame_is_the_relativistic_velocity_addition(beta, beta_frame, expected):
+    from tbuffer.relativity import velocity_in_frame
+    for c in (1.0, 3.0):
+        np.testing.assert_allclose(velocity_in_frame(beta, beta_frame, c),
+                                   c * np.array(expected), atol=1e-15 * c)
+
+
+def test_shadow_worldlines_move_with_the_frame_at_any_origin_time():
+    """worldlines_in_light_frame: each point's light-frame event at rest time 1 lies on its
+    worldline (x0 + (t - t0) v), and at an origin time of 1e19 (where a difference of two
+    events along the worldline is 0 / 0) the velocity is still the frame's, finite."""
+    import warnings
+    from types import SimpleNamespace
+    from tbuffer.pipeline.shadows import worldlines_in_light_frame
+    from tbuffer.relativity import camera_from_object, object_from_camera
+    x_rest = np.array([[0.5, -1.0, 2.0], [3.0, 0.25, -1.5]])
+    beta, beta_light = np.array([0.7, 0.2, 0.0]), np.array([-0.3, 0.0, 0.4])
+    frame = SimpleNamespace(origin=np.array([1.0, 2.0, 0.0]), origin_time=0.5)
+    light = SimpleNamespace(origin=None, origin_time=-2.0)
+    x0, t0, v = worldlines_in_light_frame(x_rest, beta, beta_light, 1.0, frame, light)
+    x_s, t_s = camera_from_object(x_rest, np.ones(2), beta, 1.0, frame.origin, frame.origin_time)
+    x1, t1 = object_from_camera(x_s, t_s, beta_light, 1.0, light.origin, light.origin_time)
+    np.testing.assert_allclose(x0 + (t1 - t0)[:, None] * v, x1, atol=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")           # no divide-by-zero on the way
+        far = SimpleNamespace(origin=None, origin_time=1.8e19)
+        _, _, v_far = worldlines_in_light_frame(x_rest, beta, beta_light, 1.0, far, light)
+    assert np.isfinite(v_far).all()
+    np.testing.assert_array_equal(v_far, v)

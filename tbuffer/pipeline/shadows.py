@@ -519,15 +519,15 @@ def worldlines_in_light_frame(x_rest, beta, beta_light, c: float = 1.0, frame=No
     (Lorentz-contracted, moving with the frame's velocity in the light frame). frame and
     frame_light (scene Frames, optional) bring their origin events (docs/scenes.md); without
     them both frames coincide with S at 0, 0."""
-    from ..relativity import camera_from_object, object_from_camera
+    from ..relativity import camera_from_object, object_from_camera, velocity_in_frame
     x_rest = np.asarray(x_rest, np.float64)
     o, ot = (None, 0.0) if frame is None else (frame.origin, frame.origin_time)
     ol, olt = (None, 0.0) if frame_light is None else (frame_light.origin, frame_light.origin_time)
-    events = []
-    for tau in (0.0, 1.0):
-        x_s, t_s = camera_from_object(x_rest, np.full(len(x_rest), tau), beta, c, o, ot)
-        events.append(object_from_camera(x_s, t_s, beta_light, c, ol, olt))
-    (xa, ta), (xb, tb) = events
-    return xa, ta, (xb - xa) / (tb - ta)[:, None]
+    x_s, t_s = camera_from_object(x_rest, np.zeros(len(x_rest)), beta, c, o, ot)
+    xa, ta = object_from_camera(x_s, t_s, beta_light, c, ol, olt)
+    # one velocity for the whole frame, from the boost itself: a difference of two events
+    # along each worldline cancels to 0 / 0 where the times are large (an origin time of 1e19)
+    v = velocity_in_frame(beta, beta_light, c)
+    return xa, ta, np.broadcast_to(v, xa.shape).copy()
 
 
