@@ -102,9 +102,9 @@ def boost_terms(x_camera, beta, c: float = 1.0, origin=None) -> BoostTerms:
         x = x - np.asarray(origin, dtype=np.float64)
     beta = np.asarray(beta, dtype=np.float64)
     if beta.ndim == 1:
-        g = gamma_of(beta)
-        x_dot_beta = x @ beta
         speed2 = float(beta @ beta)
+        g = gamma_of_speed2(speed2)
+        x_dot_beta = x @ beta
         k = (g - 1.0) / speed2 * x_dot_beta if speed2 > 0 else np.zeros_like(x_dot_beta)
     else:      # a velocity per row: each row's bits those of its own call, in one pass
         speed2 = _row_dot(beta, beta)

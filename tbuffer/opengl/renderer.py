@@ -989,7 +989,8 @@ def depth_order(bits: np.ndarray) -> np.ndarray:
     return np.uint64(S_HI) - np.minimum(np.maximum(bits, S_LO), S_HI).astype(np.uint64)
 
 
-def best_hits(tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray, out: np.ndarray) -> np.ndarray:
+def best_hits(tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray,
+              out: np.ndarray) -> np.ndarray:
     """The best of the hits of triangles `tri` (uint32; bits of s > 0, uint32; a triangle at
     most once a pixel) at each `pixel` (indices into `out`), as the draw's compare would
     have kept them had it drawn them: the larger depth_order, of equals the larger triangle
@@ -997,7 +998,7 @@ def best_hits(tri: np.ndarray, bits: np.ndarray, pixel: np.ndarray, out: np.ndar
     OpenCL key's order. Writes `out` (uint64: keys as the key texture's, little-endian
     triangle + 1 low, bits of s high; 0: no hit) and returns it."""
     high = np.uint64(32)
-    rank = (np.uint32(S_HI) - np.clip(bits, np.uint32(S_LO), np.uint32(S_HI))).astype(np.uint64)
+    rank = depth_order(bits)
     rank <<= high
     rank |= tri
     rank += np.uint64(1)                                # (0: no hit)
@@ -1035,9 +1036,12 @@ def read_back(fbo, attachment: int, bounds, out: np.ndarray, stale,
     def fill(region):                           # (16-byte pixels: a plain fill)
         np.copyto(region.view("V16"), pixel)
 
-    if stale is not None:                       # stale less bounds (the read writes those)
+    if stale is not None and bounds is None:
         sx0, sy0, sx1, sy1 = stale
-        x0, y0, x1, y1 = bounds if bounds is not None else (sx0, sy1, sx0, sy1)
+        fill(out[sy0:sy1, sx0:sx1])
+    elif stale is not None:                     # stale less bounds (the read writes those)
+        sx0, sy0, sx1, sy1 = stale
+        x0, y0, x1, y1 = bounds
         fill(out[sy0:min(sy1, y0), sx0:sx1])
         fill(out[max(sy0, y1):sy1, sx0:sx1])
         rows = slice(max(sy0, y0), min(sy1, y1))

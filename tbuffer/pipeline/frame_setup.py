@@ -7,6 +7,7 @@ from the fields of the prepared scene (tbuffer/prepared.py).
 from __future__ import annotations
 
 from functools import lru_cache
+
 import numpy as np
 
 from ..camera import CameraBasis

@@ -22,8 +22,8 @@ from ..camera import exposure_times
 from ..checks import check_camera_outside, check_frame_range, frame_range
 from ..errors import SceneError
 from .device_buffers import DeviceBuffers, check_device_memory
-from .frame_setup import (frame_events, frames_template, pack_frames,
-                          pack_lights, view_at, view_template)
+from .frame_setup import (frame_events, frames_template, pack_frames, pack_lights, view_at,
+                          view_template)
 from ..geometry import SceneGeometry
 from ..image import Image
 from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
