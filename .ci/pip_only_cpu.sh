@@ -33,5 +33,5 @@ test ! -e "$work/none.exr"
 test "$(grep -c . "$work/none.txt")" -eq 1
 grep -q "pocl-opencl-icd" "$work/none.txt"
 
-echo "== the quick tier on the fallback"
-python3 -m pytest -q -m "not slow" -p no:cacheprovider
+echo "== the README's test command on the fallback (the whole suite: a Zen 5 pip-only user runs it)"
+python3 -m pytest -q -p no:cacheprovider

@@ -134,7 +134,10 @@ def test_device_memory_estimate_covers_what_a_frame_allocates():
 
 
 def _render_limited(tmp_path, *args) -> subprocess.CompletedProcess:
-    env = dict(os.environ, POCL_MEMORY_LIMIT="1")        # GiB, read when PoCL starts
+    # A 1 GiB device whose one allocation may take 256 MiB, on either CPU runtime: PoCL
+    # reads its limit (GiB, a quarter of it per allocation), Intel's runtime its two.
+    env = dict(os.environ, POCL_MEMORY_LIMIT="1", CL_CONFIG_CPU_FORCE_GLOBAL_MEM_SIZE="1GB",
+               CL_CONFIG_CPU_FORCE_MAX_MEM_ALLOC_SIZE="256MB")
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH")) if p)
     return subprocess.run([sys.executable, "-m", "tbuffer.tools.cli", "render", *args,
                            "-o", str(tmp_path / "out.exr")], env=env, capture_output=True,
@@ -155,7 +158,7 @@ BIG_PLANE = ('[camera]\nposition = [0.0, 5.0, 10.0]\nlook_at = [0.0, 0.0, 0.0]\n
 
 @pytest.mark.slow
 def test_scene_too_large_for_the_device_is_refused(tmp_path):
-    """3.65M triangles under a 1 GiB device (PoCL's POCL_MEMORY_LIMIT): their records just
+    """3.65M triangles under a 1 GiB device (the runtime's memory limit): their records just
     past the quarter of it that one allocation may take (refused from the plane's
     parameters, before it is built: the test below)."""
     scene = tmp_path / "big.toml"
