@@ -859,7 +859,13 @@ inline bool store_plain_run(__constant const View* view, const ulong* restrict k
  * recycled block and written where they differ, in a few vector stores; in the others each
  * pixel is shaded in turn (a plain run's 16 together). range_out: per run, 1 where a
  * surface pixel is range_suspect (background pixels never are: T -inf, Z +inf, no object),
- * so that the host scans the channels only then. */
+ * so that the host scans the channels only then.
+ * vec_type_hint(float16): a work-item already works 16 pixels wide, in loops that the
+ * compiler vectorises. Without it Intel's CPU runtime also vectorises across 16
+ * work-items, which keeps each private run array as 16 x 16 values in memory (60 KB
+ * private, 228 gathers, 150 scatters): teapot 512x512's resolve took ~15x PoCL's time.
+ * PoCL only reports the attribute (the same machine code). */
+__attribute__((vec_type_hint(float16)))
 __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view,
                             __global const FrameView* frames, __global const LightData* lights,
                             __global const TriRecord* records,
