@@ -82,22 +82,40 @@ typedef struct {
     float16 a, b, c, e;
 } PixelForms;
 
-/* The same forms of 8 of the triangles (a half of PixelForms' lanes: on AVX2 a 16-lane
+/* The box samples' lanes (setup_candidates): all 16 where the device has AVX-512 (a
+ * comparison's mask is a k register there), else halves of 8 (on AVX2 a 16-lane
  * comparison's mask goes through bytes, an 8-lane one stays a register, as in raster.cl's
- * triangle_hits) */
-typedef struct {
-    float8 a, b, c, e;
-} PixelForms8;
+ * triangle_hits). The same arithmetic in every lane either way. */
+#if defined(__AVX512F__) && !TB_PORTABLE
+#define FEW_LANES 16
+typedef float16 FewFloat;
+typedef int16 FewInt;
+#define FEW_PART(v, h) (v)                       /* the part of a 16-lane value: all of it */
+#define FEW_SET(dst, h, value) ((dst) = (value))
+#define as_few_int as_int16
+#else
+#define FEW_LANES 8
+typedef float8 FewFloat;
+typedef int8 FewInt;
+#define FEW_PART(v, h) ((h) ? (v).hi : (v).lo)
+#define FEW_SET(dst, h, value) ((h) ? ((dst).hi = (value)) : ((dst).lo = (value)))
+#define as_few_int as_int8
+#endif
+#define FEW_PARTS (LANES / FEW_LANES)
 
-inline PixelForms8 forms_half(const PixelForms* f, int hi)
+/* The same forms of FEW_LANES of the triangles (part h of PixelForms' lanes) */
+typedef struct {
+    FewFloat a, b, c, e;
+} FewForms;
+
+inline FewForms forms_part(const PixelForms* f, int h)
 {
-    PixelForms8 h = {hi ? f->a.hi : f->a.lo, hi ? f->b.hi : f->b.lo, hi ? f->c.hi : f->c.lo,
-                     hi ? f->e.hi : f->e.lo};
-    return h;
+    FewForms part = {FEW_PART(f->a, h), FEW_PART(f->b, h), FEW_PART(f->c, h), FEW_PART(f->e, h)};
+    return part;
 }
 
 /* a x + b y + c + e r at one pixel per lane, in raster.cl's order of operations (form8) */
-inline float8 form_at(const PixelForms8* f, float8 x, float8 y, float8 r)
+inline FewFloat form_at(const FewForms* f, FewFloat x, FewFloat y, FewFloat r)
 {
     return f->a * x + (f->b * y + f->c) + f->e * r;
 }
@@ -239,26 +257,31 @@ inline void transform_vertices(int first, int count, int frame, __global const f
     cv->y_min = min_lanes(y_min), cv->y_max = max_lanes(y_max);
 }
 
-/* The hit distance s of the pixel samples (x, y) (whole numbers) of 8 triangles (forms:
- * their three edges and the denominator, forms_half) with raster.cl's arithmetic (row_r,
- * triangle_hits), or 0 where the edge functions leave it outside. */
-inline float8 sample_distance(__constant const View* view, const PixelForms8* forms,
-                              float8 num, float8 x, float8 y)
+/* The hit distance s of the pixel samples (x, y) (whole numbers) of FEW_LANES triangles
+ * (forms: their three edges and the denominator, forms_part) with raster.cl's arithmetic
+ * (row_r, triangle_hits), or 0 where the edge functions leave it outside. */
+inline FewFloat sample_distance(__constant const View* view, const FewForms* forms,
+                                FewFloat num, FewFloat x, FewFloat y)
 {
-    float8 row_x = view->p00.x + y * view->py.x, row_y = view->p00.y + y * view->py.y;
-    float8 row_z = view->p00.z + y * view->py.z;
-    float8 dx = row_x + x * view->px.x, dy = row_y + x * view->px.y, dz = row_z + x * view->px.z;
-    float8 r = sqrt(dx * dx + dy * dy + dz * dz);           /* as raster.cl's row_r */
-    int8 inside = (form_at(&forms[0], x, y, r) >= 0.0f) & (form_at(&forms[1], x, y, r) >= 0.0f) &
-                  (form_at(&forms[2], x, y, r) >= 0.0f);
-    float8 s = num * r / form_at(&forms[3], x, y, r);
-    return inside ? s : (float8)(0.0f);
+    FewFloat row_x = view->p00.x + y * view->py.x, row_y = view->p00.y + y * view->py.y;
+    FewFloat row_z = view->p00.z + y * view->py.z;
+    FewFloat dx = row_x + x * view->px.x, dy = row_y + x * view->px.y, dz = row_z + x * view->px.z;
+    FewFloat r = sqrt(dx * dx + dy * dy + dz * dz);         /* as raster.cl's row_r */
+    FewInt inside = (form_at(&forms[0], x, y, r) >= 0.0f) & (form_at(&forms[1], x, y, r) >= 0.0f) &
+                    (form_at(&forms[2], x, y, r) >= 0.0f);
+    FewFloat s = num * r / form_at(&forms[3], x, y, r);
+    return inside ? s : (FewFloat)(0.0f);
 }
 
-/* The largest of 8 lanes, with swizzles only (PoCL's vector max is a call). */
-inline float max_lane8(float8 v)
+/* The largest of FEW_LANES lanes, with swizzles only (PoCL's vector max is a call). */
+inline float max_few_lane(FewFloat v)
 {
-    float4 a = v.lo > v.hi ? v.lo : v.hi;
+#if FEW_LANES == 16
+    float8 a8 = v.lo > v.hi ? v.lo : v.hi;
+#else
+    float8 a8 = v;
+#endif
+    float4 a = a8.lo > a8.hi ? a8.lo : a8.hi;
     float2 b = a.lo > a.hi ? a.lo : a.hi;
     return b.x > b.y ? b.x : b.y;
 }
@@ -321,7 +344,7 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     int16 one_pixel = (fx_lo.v == fx_hi.v) & (fy_lo.v == fy_hi.v) & opaque;
     float16 box_w = fx_hi.v - fx_lo.v + 1.0f, box_samples = box_w * (fy_hi.v - fy_lo.v + 1.0f);
     int16 few = keep & ~one_pixel & opaque & (box_samples <= (float)FEW_SAMPLES);
-    /* The box's samples in halves of 8 lanes: sample q of a few-pixel box is (q mod w,
+    /* The box's samples FEW_LANES lanes at a time: sample q of a few-pixel box is (q mod w,
      * q div w) from its corner (q = 0: the corner, every lane's); bit q of `hits`: covered,
      * keys[q] its key's high word. q div w as floor((q + 1/2) / w): (q + 1/2) / w lies at
      * least 1 / (2 FEW_SAMPLES) from a whole number, far beyond the product's rounding. */
@@ -329,31 +352,25 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     IntLanes keys[FEW_SAMPLES], hits;
     uint few_lanes = lane_mask(few);
     float16 inv_w = 1.0f / box_w;
-    for (int h = 0; h < 2; ++h) {
-        PixelForms8 forms[4] = {forms_half(&e0, h), forms_half(&e1, h), forms_half(&e2, h),
-                                forms_half(&den, h)};
-        float8 num_h = h ? num.hi : num.lo, x_lo = h ? fx_lo.v.hi : fx_lo.v.lo;
-        float8 y_lo = h ? fy_lo.v.hi : fy_lo.v.lo;
-        float8 s_h = sample_distance(view, forms, num_h, x_lo, y_lo);
-        int8 few_h = h ? few.hi : few.lo, bits = few_h & (s_h > 0.0f) ? (int8)(1) : (int8)(0);
-        float8 w_h = h ? box_w.hi : box_w.lo, samples_h = h ? box_samples.hi : box_samples.lo;
-        float8 inv_w_h = h ? inv_w.hi : inv_w.lo;
-        int samples = (few_lanes >> (8 * h)) & 0xffu ?
-                      (int)max_lane8(few_h ? samples_h : (float8)(0.0f)) : 0;
+    for (int h = 0; h < FEW_PARTS; ++h) {
+        FewForms forms[4] = {forms_part(&e0, h), forms_part(&e1, h), forms_part(&e2, h),
+                             forms_part(&den, h)};
+        FewFloat num_h = FEW_PART(num, h), x_lo = FEW_PART(fx_lo.v, h);
+        FewFloat y_lo = FEW_PART(fy_lo.v, h);
+        FewFloat s_h = sample_distance(view, forms, num_h, x_lo, y_lo);
+        FewInt few_h = FEW_PART(few, h), bits = few_h & (s_h > 0.0f) ? (FewInt)(1) : (FewInt)(0);
+        FewFloat w_h = FEW_PART(box_w, h), samples_h = FEW_PART(box_samples, h);
+        FewFloat inv_w_h = FEW_PART(inv_w, h);
+        int samples = (few_lanes >> (FEW_LANES * h)) & ((1u << FEW_LANES) - 1u) ?
+                      (int)max_few_lane(few_h ? samples_h : (FewFloat)(0.0f)) : 0;
         for (int q = 1; q < samples; ++q) {
-            float8 dy = __builtin_elementwise_floor(((float)q + 0.5f) * inv_w_h);
-            float8 s_q = sample_distance(view, forms, num_h, x_lo + ((float)q - dy * w_h), y_lo + dy);
-            int8 key = ~as_int8(s_q);
-            if (h)
-                keys[q].v.hi = key;
-            else
-                keys[q].v.lo = key;
-            bits |= few_h & ((float)q < samples_h) & (s_q > 0.0f) ? (int8)((int)(1u << q)) : (int8)(0);
+            FewFloat dy = __builtin_elementwise_floor(((float)q + 0.5f) * inv_w_h);
+            FewFloat s_q = sample_distance(view, forms, num_h, x_lo + ((float)q - dy * w_h), y_lo + dy);
+            FEW_SET(keys[q].v, h, ~as_few_int(s_q));
+            bits |= few_h & ((float)q < samples_h) & (s_q > 0.0f) ? (FewInt)((int)(1u << q)) : (FewInt)(0);
         }
-        if (h)
-            s.v.hi = s_h, hits.v.hi = bits;
-        else
-            s.v.lo = s_h, hits.v.lo = bits;
+        FEW_SET(s.v, h, s_h);
+        FEW_SET(hits.v, h, bits);
     }
     keys[0].v = ~as_int16(s.v);
     IntLanes state = {(keep & one_pixel & (s.v > 0.0f)) ? (int16)(TB_ONE_PIXEL)
