@@ -188,7 +188,14 @@ inline real hit_distance(const ShadeInputs* in, const PreciseView* pv, const Tri
 /* The hit distances of the TB_RESOLVE_RUN pixels from `first`, their records in `staged`,
  * all in frame pf (lanes without a hit compute one that is not used), in a loop that LLVM
  * vectorises: each pixel is a chain of double square roots and divisions, which one pixel
- * at a time leaves unoverlapped. */
+ * at a time leaves unoverlapped. With AVX-512 in 8 lanes (zmm): LLVM 15 for skylake-avx512
+ * would take 4 (its preferred vector width is 256 bits). */
+#if defined(__AVX512F__) && !TB_PORTABLE
+#define TB_RUN_LANES _Pragma("clang loop vectorize_width(8)")
+__attribute__((min_vector_width(512)))
+#else
+#define TB_RUN_LANES
+#endif
 inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
                               const TriRecord* staged, int first, int W, real* s)
 {
@@ -196,6 +203,7 @@ inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
     const PreciseView pv = *view;
     const PreciseFrame frame = *pf;
     int x0 = first % W, y0 = first / W;         /* a run crosses at most one row end */
+    TB_RUN_LANES
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         int wrap = x0 + j >= W;
         s[j] = precise_hit_distance(&pv, &frame, x0 + j - (wrap ? W : 0), y0 + wrap,
