@@ -292,6 +292,7 @@ inline void raster_tile(__global const int4* chunks, int first, int last, int en
      * raster). Loading the key first to skip atom_max where it would not change it cost
      * the crowded tiles of the teapot more than it saved. */
     int lanes = min(TILE_W, W - x0);
+    __global uchar* marks = TB_RUN_MARKS(tbuffer, W * view->height);
     for (int j = 0; j < rows; ++j) {
         float16 row_s = (float16)(best_s[j][0], best_s[j][1]);
         /* the row's hit lanes as bits, then only those (a branch per lane mispredicts) */
@@ -299,6 +300,7 @@ inline void raster_tile(__global const int4* chunks, int first, int last, int en
         if (hits == 0)
             continue;
         int pixel = (y0 + j) * W + x0;
+        mark_runs(marks, pixel + __builtin_ctz(hits), pixel + 31 - __builtin_clz(hits));
         if (whole && lanes == TILE_W && ((size_t)(tbuffer + pixel) & 63) == 0) {
             /* the plain max of 8 keys at once (where the row's keys are 64-byte aligned:
              * rows of a multiple of 8 pixels), per half row that holds a hit (misses: key

@@ -912,7 +912,12 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     }
 #endif
     ulong keys[TB_RESOLVE_RUN], any = 0;
-    if (count == TB_RESOLVE_RUN)                /* (a plain vector load, not a masked one) */
+    __global uchar* mark = TB_RUN_MARKS(tbuffer, n) + get_global_id(0);
+    bool marked = *mark != 0;
+    if (!marked)                                 /* (every key 0: none read) */
+        for (int j = 0; j < TB_RESOLVE_RUN; ++j)
+            keys[j] = 0;
+    else if (count == TB_RESOLVE_RUN)            /* (a plain vector load, not a masked one) */
         for (int j = 0; j < TB_RESOLVE_RUN; ++j)
             keys[j] = tbuffer[first + j];
     else
@@ -923,6 +928,8 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
 #if !TB_FRAGMENTS
     if (any == 0) {                              /* background: no shading inputs needed */
         range_out[get_global_id(0)] = 0;
+        if (marked)
+            *mark = 0;
         if (count == TB_RESOLVE_RUN)
             store_background_run(view, first, rgb, t_out, z_out, id_out, obj_out, d_out);
         else
@@ -936,6 +943,8 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     if (any != 0)
         for (int j = 0; j < count; ++j)
             tbuffer[first + j] = 0;
+    if (marked)
+        *mark = 0;
     /* The run's triangle records first: at a million triangles each shaded pixel's record
      * is a cache miss, and loads in a loop of their own overlap (the shading in between
      * would keep them one at a time). */

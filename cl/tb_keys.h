@@ -11,4 +11,11 @@ inline ulong time_key(float s, uint tri)
     return ((ulong)(~as_uint(s)) << 32) | (ulong)tri;
 }
 
+/* Marks the runs of pixels lo .. hi (cl/tb_types.h TB_RUN_MARKS), where keys were stored */
+inline void mark_runs(__global uchar* marks, int lo, int hi)
+{
+    for (int run = lo / TB_RESOLVE_RUN; run <= hi / TB_RESOLVE_RUN; ++run)
+        marks[run] = 1;
+}
+
 #endif

@@ -97,6 +97,13 @@ typedef struct {
 /* Pixels per work-item of resolve (cl/resolve.cl, tbuffer/pipeline/resolve.py). */
 #define TB_RESOLVE_RUN 16
 
+/* The Time-Buffer's run marks, after the keys of its `pixels` pixels (the buffer's size:
+ * tbuffer/pipeline/raster.py tbuffer_bytes): one byte per run of TB_RESOLVE_RUN pixels, set
+ * by each writer of a key in the run (a plain store of 1: every writer stores the same) and
+ * zeroed, with the run's keys, by resolve, which reads no keys of an unmarked run (most runs
+ * are background, and their keys were ~a fifth of the bytes it read). 0: every key 0. */
+#define TB_RUN_MARKS(tbuffer, pixels) ((__global uchar*)((__global ulong*)(tbuffer) + (pixels)))
+
 /* What the triangle stage made of a candidate (its `binned` byte). */
 #define TB_DROPPED 0         /* covers no pixel centre, faces away, or its frame is left out */
 #define TB_BINNED 1          /* setup[i] and tile_box[k] (tiles x_lo, y_lo, x_hi, y_hi) */

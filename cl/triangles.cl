@@ -387,19 +387,26 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     int W = view->width;
     IntLanes pixel = {py_lo * W + px_lo}, width = {px_hi - px_lo + 1};
     uint valid = (1u << mini(LANES, count - first)) - 1u;       /* (count - first >= 1) */
+    __global uchar* marks = TB_RUN_MARKS(tbuffer, W * view->height);
     for (uint keyed = lane_mask(state.v == TB_ONE_PIXEL) & valid; keyed != 0; keyed &= keyed - 1) {
         int j = __builtin_ctz(keyed);
         atom_max(&tbuffer[pixel.s[j]], time_key(s.s[j], (uint)tri.s[j]));
+        mark_runs(marks, pixel.s[j], pixel.s[j]);
     }
     /* a few-pixel box's covered samples, row by row (w of them a row) */
     for (uint keyed = lane_mask(state.v == TB_FEW_PIXELS) & valid; keyed != 0; keyed &= keyed - 1) {
         int j = __builtin_ctz(keyed), w = width.s[j], q = 0, at = pixel.s[j];
         uint row_bits = w >= 32 ? ~0u : (1u << w) - 1u;
-        for (uint left = (uint)hits.s[j]; left != 0; left = w >= 32 ? 0u : left >> w, q += w, at += W)
-            for (uint row = left & row_bits; row != 0; row &= row - 1) {
+        for (uint left = (uint)hits.s[j]; left != 0; left = w >= 32 ? 0u : left >> w, q += w, at += W) {
+            uint row = left & row_bits;
+            if (row == 0)
+                continue;
+            mark_runs(marks, at + __builtin_ctz(row), at + 31 - __builtin_clz(row));
+            for (; row != 0; row &= row - 1) {
                 int dx = __builtin_ctz(row);
                 atom_max(&tbuffer[at + dx], ((ulong)(uint)keys[q + dx].s[j] << 32) | (ulong)(uint)tri.s[j]);
             }
+        }
     }
     /* only binned triangles are read again (none in most blocks at a million triangles) */
     uint binned_lanes = lane_mask(state.v == TB_BINNED) & valid;

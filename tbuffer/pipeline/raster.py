@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import TILE_W
+from .constants import TB_RESOLVE_RUN, TILE_W
 from .frame_setup import pipeline_kernel
 from .opencl import wait_idle
 
@@ -17,6 +17,13 @@ from .opencl import wait_idle
 RASTER_SHARES = 64
 
 
+def tbuffer_bytes(pixels: int) -> int:
+    """Bytes of a Time-Buffer of `pixels` pixels: a ulong key per pixel, then a byte per run
+    of TB_RESOLVE_RUN pixels (cl/tb_types.h TB_RUN_MARKS), to a whole number of keys."""
+    runs = -(-pixels // TB_RESOLVE_RUN)
+    return pixels * 8 + -(-runs // 8) * 8
+
+
 class RasterStage:
     def __init__(self, programs, tile_height: int):
         self.tile_height = tile_height
@@ -26,10 +33,11 @@ class RasterStage:
         self.fragments_kernel = pipeline_kernel(programs, "raster_fragments", tile_height)
 
     def clear(self, queue, buffers, pixels, name="tbuffer"):
-        """The Time-Buffer `name` (ulong per pixel), cleared to 0 = nothing: filled, unless
-        the buffer's last reader left it cleared (`left_cleared`)."""
+        """The Time-Buffer `name` (ulong per pixel, then its run marks: tbuffer_bytes),
+        cleared to 0 = nothing: filled, unless the buffer's last reader left it cleared
+        (`left_cleared`)."""
         import pyopencl as cl
-        tbuf = buffers.get(name, pixels * 8)
+        tbuf = buffers.get(name, tbuffer_bytes(pixels))
         if self._cleared.pop(name, None) is not tbuf:
             cl.enqueue_fill_buffer(queue, tbuf, np.uint64(0), 0, tbuf.size)
         return tbuf

@@ -30,7 +30,7 @@ from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
 from .devices import create_context, device_label
 from .opencl import ProgramCache, check_device, wait_idle
 from ..prepared import PreparedScene, SceneCache
-from .raster import RasterStage
+from .raster import RasterStage, tbuffer_bytes
 from .resolve import ResolveStage, pack_doppler_view
 from ..scene import Scene
 from .shadows import ShadowStage, faces_rows, no_shadows
@@ -269,7 +269,8 @@ class Renderer:
         return {
             f"{n_tri} triangles": (tri_total + shaded + texels, max(tri_largest, shaded, texels)),
             f"a {cam.width}x{cam.height} image":
-                (outputs + pixels * 8 * (1 + slots), max(outputs, pixels * 8 * max(slots, 1))),
+                (outputs + tbuffer_bytes(pixels) + pixels * 8 * slots,
+                 max(outputs, tbuffer_bytes(pixels), pixels * 8 * slots)),
         }
 
     def check_device_memory(self, scene: Scene, geometry: SceneGeometry) -> None:
