@@ -38,7 +38,8 @@
 #define TB_NO_PLAIN_RUNS 0                      /* reference for the plain-run path) */
 #endif
 #ifndef TB_RESOLVE_AHEAD                        /* runs ahead of the output lines prefetched */
-#define TB_RESOLVE_AHEAD 8                      /* (0: none) */
+#define TB_RESOLVE_AHEAD 16                     /* (0: none; 8 was too near once background
+                                                 * runs read no keys: the run marks) */
 #endif
 #ifndef TB_DOPPLER_TEXTURES                     /* with TB_DOPPLER: textured or base-coloured */
 #define TB_DOPPLER_TEXTURES 0                   /* triangles read palette maps (below) */
