@@ -32,9 +32,14 @@
 #endif
 #define PIXEL_EPS 0.01f      /* pixels of margin around a triangle's conservative box */
 #define MISS_EPS 0.002f      /* pixels of margin of select_lanes' single-sample miss test */
-#ifndef FEW_SAMPLES
-#define FEW_SAMPLES 16       /* the most pixel samples of a box whose keys the setup stores (1:
+#ifndef FEW_SAMPLES         /* the most pixel samples of a box whose keys the setup stores (1:
                               * one-sample boxes only; the tests compare the images) */
+#if defined(__AVX512F__) && !TB_PORTABLE
+#define FEW_SAMPLES 32       /* (16 lanes at a time there, FEW_LANES: the teapot's frame 0.93x
+                              * of 16's, binning and raster's work a third; 24: 0.97x of 32's) */
+#else
+#define FEW_SAMPLES 16       /* (on AVX2 32 cost the setup as much as it saved) */
+#endif
 #endif
 #if FEW_SAMPLES > 32
 #error "FEW_SAMPLES: a box's covered samples are the bits of an int"
