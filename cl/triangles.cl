@@ -398,19 +398,17 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
         atom_max(&tbuffer[pixel.s[j]], time_key(s.s[j], (uint)tri.s[j]));
         mark_runs(marks, pixel.s[j], pixel.s[j]);
     }
-    /* a few-pixel box's covered samples, row by row (w of them a row) */
+    /* a few-pixel box's covered samples, bit q of hits (w of them a row): sample q lies
+     * q div w rows and q mod w columns from the corner, q div w as (q m) >> 16 with
+     * m = ceil(2^16 / w), exact for q, w <= 32 */
     for (uint keyed = lane_mask(state.v == TB_FEW_PIXELS) & valid; keyed != 0; keyed &= keyed - 1) {
-        int j = __builtin_ctz(keyed), w = width.s[j], q = 0, at = pixel.s[j];
-        uint row_bits = w >= 32 ? ~0u : (1u << w) - 1u;
-        for (uint left = (uint)hits.s[j]; left != 0; left = w >= 32 ? 0u : left >> w, q += w, at += W) {
-            uint row = left & row_bits;
-            if (row == 0)
-                continue;
-            mark_runs(marks, at + __builtin_ctz(row), at + 31 - __builtin_clz(row));
-            for (; row != 0; row &= row - 1) {
-                int dx = __builtin_ctz(row);
-                atom_max(&tbuffer[at + dx], ((ulong)(uint)keys[q + dx].s[j] << 32) | (ulong)(uint)tri.s[j]);
-            }
+        int j = __builtin_ctz(keyed), w = width.s[j], at = pixel.s[j];
+        uint m = (65535u + (uint)w) / (uint)w;
+        for (uint left = (uint)hits.s[j]; left != 0; left &= left - 1) {
+            int q = __builtin_ctz(left), dy = (int)(((uint)q * m) >> 16);
+            int pix = at + dy * W + (q - dy * w);
+            atom_max(&tbuffer[pix], ((ulong)(uint)keys[q].s[j] << 32) | (ulong)(uint)tri.s[j]);
+            marks[pix / TB_RESOLVE_RUN] = 1;
         }
     }
     /* only binned triangles are read again (none in most blocks at a million triangles) */
