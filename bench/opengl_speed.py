@@ -98,7 +98,7 @@ def main(argv=None):
               ", ".join(f"{k} {v['cpu']:.2f} / {v['wall']:.2f}" for k, v in parts.items()))
         if gl.compacted:
             out["opengl_fragments"] = frags = drawn_centres(gl, b)
-            held = ("the quads' tiles hold {squares} pixel centres before their clipping"
+            held = ("the quads' tiles hold {squares} pixel centres before their clipping or scissoring"
                     if gl.last_quads else
                     "the points' squares hold {squares} pixel centres (their boxes {boxes})")
             print(held.format(**frags) + f", the image covers {frags['covered']} "
@@ -112,7 +112,8 @@ def main(argv=None):
 def drawn_centres(gl, image) -> dict:
     """The pixel centres under the compacted path's points or quads in gl's last frame
     (a point a square of side max(box sides) + 0.5: glsl/tb_compact.glsl point_start; a
-    quad its tile, before its clipping: glsl/visibility_tiles.vert), under their boxes
+    quad its tile, before its clipping or scissoring: glsl/visibility_tiles.vert), under
+    their boxes
     (tiles), and the image's covered pixels: the fragments drawn against the true
     coverage."""
     import numpy as np
@@ -126,11 +127,16 @@ def drawn_centres(gl, image) -> dict:
                               np.uint32).reshape(-1, 2)
         box = rows[pairs[:, 0], 4].astype(np.int64)  # borders x_lo, y_lo, x_hi + 1, y_hi + 1
         wide = (box[:, 2:] - box[:, :2]).max(1) > gl.point_box
-        columns = -(-(box[:, 2] - box[:, 0]) // gl.point_tile)
-        lo = box[:, :2] + gl.point_tile * np.stack([pairs[:, 1] % columns,
-                                                    pairs[:, 1] // columns], 1)
-        tile = np.concatenate([lo, np.minimum(lo + gl.point_tile, box[:, 2:])], 1)
-        size = np.where(wide[:, None], tile[:, 2:] - tile[:, :2], box[:, 2:] - box[:, :2])
+        # the grid from the box's first pixel, or (scissored tiles) from the image's tile
+        # it lies in, every box tiled (tb_compact.glsl grid_tile)
+        tiled = wide | gl.scissored_tiles
+        origin = box[:, :2] // gl.point_tile * gl.point_tile if gl.scissored_tiles else box[:, :2]
+        columns = -(-(box[:, 2] - origin[:, 0]) // gl.point_tile)
+        lo = origin + gl.point_tile * np.stack([pairs[:, 1] % columns,
+                                                pairs[:, 1] // columns], 1)
+        tile = np.concatenate([np.maximum(lo, box[:, :2]),
+                               np.minimum(lo + gl.point_tile, box[:, 2:])], 1)
+        size = np.where(tiled[:, None], tile[:, 2:] - tile[:, :2], box[:, 2:] - box[:, :2])
         area = int(size.prod(1).sum())
         return {"squares": area, "boxes": area, "covered": int(image.covered.sum())}
     index = np.frombuffer(gl._buffers["point_index"].read(size=total * 4), np.uint32)

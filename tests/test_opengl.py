@@ -5,6 +5,7 @@ moderngl is missing (the `gl` fixture of conftest.py); TBUFFER_REQUIRE_OPENGL=1 
 makes that a failure."""
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 
@@ -180,7 +181,8 @@ def test_clipped_tiles_of_random_wide_triangles_keep_every_pixel(gl, tmp_path, b
     to linear upper bounds of its edge forms: 400 random triangles, long and thin to large,
     many across the screen, near and far, at rest and moving, give the page's paths' image
     bit for bit, with the default 64-pixel tiles and with tiles of 2 pixels (a box wider
-    than 3 pixels tiled)."""
+    than 3 pixels tiled), each tile drawn as its bounds' triangle within its scissor
+    rectangle (TB_SCISSORED, where GL has it) and as the clipped quad."""
     rng = np.random.default_rng(17)
     n = 400
     centre = rng.normal(0.0, 2.0, (n, 1, 3)) + np.array([0.0, 0.0, -6.0])
@@ -192,10 +194,12 @@ def test_clipped_tiles_of_random_wide_triangles_keep_every_pixel(gl, tmp_path, b
     (tmp_path / "wide.obj").write_text("\n".join(lines) + "\n")
     scene = scene_from_toml(RANDOM_WIDE.replace("BETA", beta), tmp_path)
     want = draw_paths(gl).render(scene)
-    for tiles in POINT_LISTS:
+    compacted = tbuffer.GLRenderer(context=gl.ctx)
+    for tiles, scissored in itertools.product(POINT_LISTS, {compacted.scissored_tiles, False}):
         compacted = tbuffer.GLRenderer(context=gl.ctx)
         if tiles:
             compacted.point_box, compacted.point_tile = tiles
+        compacted.scissored_tiles = scissored
         img = compacted.render(scene)
         assert compacted.last_quads and compacted.last_points > 50
         assert_same_bits(img, want)

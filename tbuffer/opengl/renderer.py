@@ -247,6 +247,11 @@ class GLRenderer:
         self.point_max = float(min(POINT_MAX, widest))
         self.point_box = int(min(POINT_BOX, widest - 1))      # (a box's point: + 0.5)
         self.point_tile = POINT_TILE                          # (quads: no size limit)
+        # in a frame of quads, a tile drawn as one triangle within its scissor rectangle
+        # (visibility_tiles.vert TB_SCISSORED), where GL selects one per vertex
+        self.scissored_tiles = (
+            not webgl_subset and self.ctx.info.get("GL_MAX_VIEWPORTS", 0) >= 16
+            and "GL_ARB_shader_viewport_layer_array" in self.ctx.extensions)
         self.trim_pixels = TRIM_PIXELS
         # the row textures read as images (TB_IMAGES) on desktop GL where the rasterizer is
         # llvmpipe, whose image loads cost fewer instructions than its texel fetches (a GPU
@@ -631,7 +636,10 @@ class GLRenderer:
             if points is not None:
                 quads, index, count = points
                 stage = "visibility_tiles.vert" if quads else "visibility_compact.vert"
-                prog = self._program(stage, "visibility.frag", header=DESKTOP_HEADER,
+                header = DESKTOP_HEADER
+                if quads and self.scissored_tiles:  # (gl_ViewportIndex in the vertex stage)
+                    header += "#extension GL_ARB_shader_viewport_layer_array : require\n"
+                prog = self._program(stage, "visibility.frag", header=header,
                                      TB_PIXEL_R=PIXEL_R_UNIT,
                                      TB_DEPTH_LEAST=f"{HIT_PIXEL_DEPTH + 1:#x}u",
                                      **self._point_defines)
@@ -645,8 +653,12 @@ class GLRenderer:
                     rows.bind_to_storage_buffer(0)
                     for i in range(3):
                         ctx.enable_direct(CLIP_DISTANCE0 + i)
-                    self._tile_vao(prog, index).render(moderngl.TRIANGLE_STRIP, vertices=4,
-                                                       instances=count)
+                    if self.scissored_tiles:
+                        index.bind_to_storage_buffer(1)
+                        draw_scissored(self._vao(prog), self._tile_groups, self.point_tile)
+                    else:
+                        self._tile_vao(prog, index).render(moderngl.TRIANGLE_STRIP,
+                                                           vertices=4, instances=count)
                     for i in range(3):
                         ctx.disable_direct(CLIP_DISTANCE0 + i)
                 else:
@@ -721,7 +733,8 @@ class GLRenderer:
 
     @property
     def _point_defines(self) -> dict:
-        return {"TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
+        scissored = {"TB_SCISSORED": 1} if self.scissored_tiles else {}
+        return {**scissored, "TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
                 "TB_TRIM_PIXELS": self.trim_pixels,
                 "TB_SINGLES": int(self.merge_singles), "TB_HITS": self.merge_hits}
 
@@ -754,9 +767,8 @@ class GLRenderer:
         ctx.memory_barrier(moderngl.ALL_BARRIER_BITS)
         flagged = np.frombuffer(counts.read(size=n * 4), np.uint32)
         self._singles = None            # (the merged hits, read before the draw: _merge_hits)
-        self.drawn_bounds = drawn_bounds(
-            np.frombuffer(reach.read(size=n * 16), np.float32).reshape(n, 4),
-            basis.width, basis.height)
+        reaches = np.frombuffer(reach.read(size=n * 16), np.float32).reshape(n, 4)
+        self.drawn_bounds = drawn_bounds(reaches, basis.width, basis.height)
         wide = np.flatnonzero(flagged >= WIDE_BOX)
         if not len(wide):                       # points: one a kept triangle
             index = np.flatnonzero(flagged).astype(np.uint32)
@@ -775,8 +787,15 @@ class GLRenderer:
         pairs = np.zeros((total, 2), np.uint32)     # (draw slot, tile), in draw order
         pairs[:, 0] = np.repeat(np.arange(n, dtype=np.uint32), count)
         tiled = np.flatnonzero(np.repeat(flagged >= WIDE_BOX, count))
+        if self.scissored_tiles:                # a small box's tiles: 0, 1, ... in order
+            pairs[:, 1] = np.arange(total) - np.repeat(ends - count, count)
         # a wide slot's entries ends - kept .. ends - 1 take its listed tiles in order
         pairs[tiled, 1] = tiles[np.repeat(grid_first - (ends[wide] - kept), kept) + tiled]
+        if self.scissored_tiles:
+            drawn = np.flatnonzero(count)
+            pairs, self._tile_groups = scissor_groups(
+                pairs, count[drawn], reaches[drawn], flagged[drawn] >= WIDE_BOX, basis.width,
+                self.point_tile)
         buffer = self._storage("tile_pairs", total * 8)
         buffer.write(pairs.tobytes())
         return True, buffer, total
@@ -1022,6 +1041,7 @@ def drawn_bounds(reach: np.ndarray, width: int, height: int):
 
 
 GL_PACK_ROW_LENGTH = 0x0D02
+GL_SCISSOR_TEST = 0x0C11
 
 
 def read_back(fbo, attachment: int, bounds, out: np.ndarray, stale,
@@ -1167,6 +1187,51 @@ def gl_function(name: str, *args):
     if not address:
         raise DeviceError(f"the opengl backend: EGL has no {name}")
     return ctypes.CFUNCTYPE(None, *args)(address)
+
+
+def scissor_groups(pairs, counts, reach, wide, width: int, tile: int):
+    """The (draw slot, tile) pairs regrouped by the blocks of 4 x 4 of the image's tiles
+    their tiles lie in (draw order kept within a block: the blocks are disjoint), and the
+    blocks drawn: (block x, block y, first pair, pairs). counts, reach and wide: of each
+    slot drawn, in order, its pairs, its reach (setup.comp) and whether its box is wide. A
+    tile of a box's grid (tb_compact.glsl grid_tile, TB_SCISSORED) lies in the image's
+    tile (x0 + t % columns, y0 + t / columns), (x0, y0) the one of the box's first pixel."""
+    # the box from its reach: setup.comp's `past` beyond it on every side is a quarter
+    # pixel, and for a small box the difference of its sides too (exact in float32)
+    size = reach[:, 2:] - reach[:, :2]
+    past = np.where(wide, 0.0, np.abs(size[:, 0] - size[:, 1])) + 0.25
+    box = (reach[:, :3] + past[:, None] * np.array([1.0, 1.0, -1.0])).astype(np.int32)
+    first = box[:, :2] // tile
+    columns = -(-box[:, 2] // tile) - first[:, 0]
+    t = pairs[:, 1].astype(np.int32)
+    columns, first = np.repeat(columns, counts), np.repeat(first, counts, axis=0)
+    blocks_x = -(-width // (4 * tile))
+    block = (first[:, 0] + t % columns >> 2) + blocks_x * (first[:, 1] + t // columns >> 2)
+    order = np.argsort(block, kind="stable")
+    drawn = np.bincount(block)
+    starts = np.cumsum(drawn) - drawn
+    blocks = [(int(b) % blocks_x, int(b) // blocks_x, int(starts[b]), int(drawn[b]))
+              for b in np.flatnonzero(drawn)]
+    return pairs[order], blocks
+
+
+def draw_scissored(vao, groups, tile):
+    """visibility_tiles.vert TB_SCISSORED's draw: per block of 4 x 4 tiles, its pairs as
+    6 vertices each, with the 16 scissor rectangles of its tiles (gl_ViewportIndex)."""
+    import moderngl
+    i = ctypes.c_int
+    scissor_array = gl_function("glScissorArrayv", ctypes.c_uint, i, ctypes.POINTER(i))
+    gl_function("glEnable", ctypes.c_uint)(GL_SCISSOR_TEST)
+    try:
+        for gx, gy, first, count in groups:
+            rects = (i * 64)()
+            for k in range(16):
+                rects[4 * k:4 * k + 4] = [tile * (4 * gx + k % 4), tile * (4 * gy + k // 4),
+                                          tile, tile]
+            scissor_array(0, 16, rects)
+            vao.render(moderngl.TRIANGLES, vertices=6 * count, first=6 * first)
+    finally:
+        gl_function("glDisable", ctypes.c_uint)(GL_SCISSOR_TEST)
 
 
 def float_depth(texture, width: int, height: int) -> None:

@@ -18,21 +18,42 @@ bool box_is_wide(vec4 box)
     return max(size.x, size.y) > float(TB_POINT_BOX);
 }
 
+/* Where a box's grid of tiles starts: its first pixel, or (TB_SCISSORED: every box tiled
+ * on the image's tiles, the scissor rectangles of visibility_tiles.vert) the first pixel
+ * of the image's tile it starts in */
+vec2 grid_origin(vec4 box)
+{
+#ifdef TB_SCISSORED
+    return float(TB_POINT_TILE) * floor(box.xy / float(TB_POINT_TILE));
+#else
+    return box.xy;
+#endif
+}
+
+/* Tile t of the grid from grid_origin (row by row), within the box */
+vec4 grid_tile(vec4 box, int t)
+{
+    vec2 origin = grid_origin(box);
+    int columns = int(ceil((box.z - origin.x) / float(TB_POINT_TILE)));
+    vec2 lo = origin + float(TB_POINT_TILE) * vec2(t % columns, t / columns);
+    return vec4(max(lo, box.xy), min(lo + float(TB_POINT_TILE), box.zw));
+}
+
 /* The tiles a side of a box's grid: (1, 1) for a box drawn whole */
 ivec2 point_grid(vec4 box)
 {
-    return box_is_wide(box) ? ivec2(ceil((box.zw - box.xy) / float(TB_POINT_TILE))) : ivec2(1);
+#ifndef TB_SCISSORED
+    if (!box_is_wide(box))
+        return ivec2(1);
+#endif
+    return ivec2(ceil((box.zw - grid_origin(box)) / float(TB_POINT_TILE)));
 }
 
 /* Tile t of the box's grid (row by row), its borders as the box's: x_lo, y_lo, x_hi + 1,
  * y_hi + 1 (window coordinates of whole pixels); the box itself when drawn whole */
 vec4 point_tile(vec4 box, int t)
 {
-    if (!box_is_wide(box))
-        return box;
-    int columns = point_grid(box).x;
-    vec2 lo = box.xy + float(TB_POINT_TILE) * vec2(t % columns, t / columns);
-    return vec4(lo, min(lo + float(TB_POINT_TILE), box.zw));
+    return box_is_wide(box) ? grid_tile(box, t) : box;
 }
 
 /* Where the point over a row's box (borders as point_tile's) starts: its square of side
