@@ -129,8 +129,8 @@ def drawn_centres(gl, image) -> dict:
         wide = (box[:, 2:] - box[:, :2]).max(1) > gl.point_box
         # the grid from the box's first pixel, or (scissored tiles) from the image's tile
         # it lies in, every box tiled (tb_compact.glsl grid_tile)
-        tiled = wide | gl.scissored_tiles
-        origin = box[:, :2] // gl.point_tile * gl.point_tile if gl.scissored_tiles else box[:, :2]
+        tiled = wide | gl.last_scissored
+        origin = box[:, :2] // gl.point_tile * gl.point_tile if gl.last_scissored else box[:, :2]
         columns = -(-(box[:, 2] - origin[:, 0]) // gl.point_tile)
         lo = origin + gl.point_tile * np.stack([pairs[:, 1] % columns,
                                                 pairs[:, 1] // columns], 1)

@@ -182,7 +182,8 @@ def test_clipped_tiles_of_random_wide_triangles_keep_every_pixel(gl, tmp_path, b
     many across the screen, near and far, at rest and moving, give the page's paths' image
     bit for bit, with the default 64-pixel tiles and with tiles of 2 pixels (a box wider
     than 3 pixels tiled), each tile drawn as its bounds' triangle within its scissor
-    rectangle (TB_SCISSORED, where GL has it) and as the clipped quad."""
+    rectangle (TB_SCISSORED, where GL has it: a renderer's first frame, and none after it
+    where scissored_pairs exceeds its pairs) and as the clipped quad."""
     rng = np.random.default_rng(17)
     n = 400
     centre = rng.normal(0.0, 2.0, (n, 1, 3)) + np.array([0.0, 0.0, -6.0])
@@ -194,15 +195,16 @@ def test_clipped_tiles_of_random_wide_triangles_keep_every_pixel(gl, tmp_path, b
     (tmp_path / "wide.obj").write_text("\n".join(lines) + "\n")
     scene = scene_from_toml(RANDOM_WIDE.replace("BETA", beta), tmp_path)
     want = draw_paths(gl).render(scene)
-    compacted = tbuffer.GLRenderer(context=gl.ctx)
-    for tiles, scissored in itertools.product(POINT_LISTS, {compacted.scissored_tiles, False}):
+    for tiles, scissored in itertools.product(POINT_LISTS, {gl.scissored_tiles, False}):
         compacted = tbuffer.GLRenderer(context=gl.ctx)
         if tiles:
             compacted.point_box, compacted.point_tile = tiles
-        compacted.scissored_tiles = scissored
-        img = compacted.render(scene)
-        assert compacted.last_quads and compacted.last_points > 50
-        assert_same_bits(img, want)
+        compacted.scissored_tiles, compacted.scissored_pairs = scissored, 2**62
+        for frame in range(1 + scissored):
+            img = compacted.render(scene)
+            assert compacted.last_quads and compacted.last_points > 50
+            assert compacted.last_scissored == (scissored and frame == 0)
+            assert_same_bits(img, want)
     assert want.covered.mean() > 0.3
 
 

@@ -16,6 +16,7 @@ maps it onto the paper's section 4.2.
 from __future__ import annotations
 
 import ctypes
+import math
 import re
 import sys
 import time
@@ -50,6 +51,13 @@ MERGE_HITS = 4            # a trimmed box where at most this many centres pass i
                           # (glsl/setup.comp), not drawn (renderer.py _merge_hits)
 HIT_PIXEL_DEPTH = 0x00800000  # bits of the depth (2^-126) of a pixel with a merged hit:
                           # below the draw's (visibility.frag TB_DEPTH_LEAST), above 0
+SCISSORED_PAIRS = 900     # (slot, tile) pairs in the renderer's frame before, at least, for a
+                          # frame of quads drawn scissored (draw_scissored); else the clipped
+                          # quads on the boxes' own grids in one draw. Built-in scenes at
+                          # 128-512 px, both ways in one process (Zen 5, z5few): up to ~450
+                          # pairs scissored cost 2-32% more (mean 15%: the grouping, the draw
+                          # per block, the small boxes cut at the image's tiles), ~550-1400
+                          # even (-6% .. +14%, mean +1%), from ~1500 on 2-22% less (mean 11%)
 WIDE_BOX = 1 << 31        # setup.comp's flag on a wide box's count of tiles (tb_compact.glsl)
 CLIP_DISTANCE0 = 0x3000   # GL_CLIP_DISTANCE0 (visibility_tiles.vert's three)
 GROUP_SIZE = 64           # a compute pass's local size (setup.comp, pixel_r.comp)
@@ -248,10 +256,16 @@ class GLRenderer:
         self.point_box = int(min(POINT_BOX, widest - 1))      # (a box's point: + 0.5)
         self.point_tile = POINT_TILE                          # (quads: no size limit)
         # in a frame of quads, a tile drawn as one triangle within its scissor rectangle
-        # (visibility_tiles.vert TB_SCISSORED), where GL selects one per vertex
+        # (visibility_tiles.vert TB_SCISSORED), where GL selects one per vertex, when the
+        # frame before drew at least scissored_pairs pairs (the grids are chosen before the
+        # setup pass counts this frame's); a first frame as after many (a wide frame's gain,
+        # the bars' ~3 ms, outweighs a small one's loss, ~0.3 ms)
         self.scissored_tiles = (
             not webgl_subset and self.ctx.info.get("GL_MAX_VIEWPORTS", 0) >= 16
             and "GL_ARB_shader_viewport_layer_array" in self.ctx.extensions)
+        self.scissored_pairs = SCISSORED_PAIRS
+        self._pairs_before = math.inf   # (the last frame's pairs; 0 after points)
+        self._scissored = False         # (this frame's choice: _point_defines)
         self.trim_pixels = TRIM_PIXELS
         # the row textures read as images (TB_IMAGES) on desktop GL where the rasterizer is
         # llvmpipe, whose image loads cost fewer instructions than its texel fetches (a GPU
@@ -608,6 +622,7 @@ class GLRenderer:
         self.last_path, self.last_tile_grid = "compacted" if self.compacted else "points", 1
         self.last_points = 0            # (the compacted path's points or quads drawn)
         self.last_quads = False         # (whether they were quads: visibility_tiles.vert)
+        self.last_scissored = False     # (and drawn scissored: draw_scissored)
         self.last_merged = False        # (whether merged hits are in `merged` this frame)
         # the pixels the draw can write (x0, y0, x1, y1; None: none): the compacted path
         # bounds them (and the resolve and the clear keep to them), the others take the image
@@ -637,7 +652,7 @@ class GLRenderer:
                 quads, index, count = points
                 stage = "visibility_tiles.vert" if quads else "visibility_compact.vert"
                 header = DESKTOP_HEADER
-                if quads and self.scissored_tiles:  # (gl_ViewportIndex in the vertex stage)
+                if self.last_scissored:         # (gl_ViewportIndex in the vertex stage)
                     header += "#extension GL_ARB_shader_viewport_layer_array : require\n"
                 prog = self._program(stage, "visibility.frag", header=header,
                                      TB_PIXEL_R=PIXEL_R_UNIT,
@@ -653,7 +668,7 @@ class GLRenderer:
                     rows.bind_to_storage_buffer(0)
                     for i in range(3):
                         ctx.enable_direct(CLIP_DISTANCE0 + i)
-                    if self.scissored_tiles:
+                    if self.last_scissored:
                         index.bind_to_storage_buffer(1)
                         draw_scissored(self._vao(prog), self._tile_groups, self.point_tile)
                     else:
@@ -733,7 +748,7 @@ class GLRenderer:
 
     @property
     def _point_defines(self) -> dict:
-        scissored = {"TB_SCISSORED": 1} if self.scissored_tiles else {}
+        scissored = {"TB_SCISSORED": 1} if self._scissored else {}
         return {**scissored, "TB_POINT_BOX": self.point_box, "TB_POINT_TILE": self.point_tile,
                 "TB_TRIM_PIXELS": self.trim_pixels,
                 "TB_SINGLES": int(self.merge_singles), "TB_HITS": self.merge_hits}
@@ -752,6 +767,8 @@ class GLRenderer:
         ctx = self.ctx
         if ROW_VEC4S * n >= 2**32:                  # (the shaders index vec4s by uint)
             raise DeviceError(f"the opengl backend: {n} triangles in one frame are too many")
+        self._scissored = self.scissored_tiles and self._pairs_before >= self.scissored_pairs
+        self._pairs_before = 0
         rows = self._storage("setup_rows", n * ROW_BYTES)
         counts = self._storage("point_counts", n * 4)
         reach = self._storage("point_reach", n * 16)
@@ -787,11 +804,12 @@ class GLRenderer:
         pairs = np.zeros((total, 2), np.uint32)     # (draw slot, tile), in draw order
         pairs[:, 0] = np.repeat(np.arange(n, dtype=np.uint32), count)
         tiled = np.flatnonzero(np.repeat(flagged >= WIDE_BOX, count))
-        if self.scissored_tiles:                # a small box's tiles: 0, 1, ... in order
+        if self._scissored:                     # a small box's tiles: 0, 1, ... in order
             pairs[:, 1] = np.arange(total) - np.repeat(ends - count, count)
         # a wide slot's entries ends - kept .. ends - 1 take its listed tiles in order
         pairs[tiled, 1] = tiles[np.repeat(grid_first - (ends[wide] - kept), kept) + tiled]
-        if self.scissored_tiles:
+        self._pairs_before, self.last_scissored = total, self._scissored
+        if self._scissored:
             drawn = np.flatnonzero(count)
             pairs, self._tile_groups = scissor_groups(
                 pairs, count[drawn], reaches[drawn], flagged[drawn] >= WIDE_BOX, basis.width,
