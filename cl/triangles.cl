@@ -408,7 +408,7 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
             int q = __builtin_ctz(left), dy = (int)(((uint)q * m) >> 16);
             int pix = at + dy * W + (q - dy * w);
             atom_max(&tbuffer[pix], ((ulong)(uint)keys[q].s[j] << 32) | (ulong)(uint)tri.s[j]);
-            marks[pix / TB_RESOLVE_RUN] = 1;
+            mark_runs(marks, pix, pix);
         }
     }
     /* only binned triangles are read again (none in most blocks at a million triangles) */
