@@ -190,14 +190,21 @@ inline real hit_distance(const ShadeInputs* in, const PreciseView* pv, const Tri
  * all in frame pf (lanes without a hit compute one that is not used), in a loop that LLVM
  * vectorises: each pixel is a chain of double square roots and divisions, which one pixel
  * at a time leaves unoverlapped. With AVX-512 in 8 lanes (zmm): LLVM 15 for skylake-avx512
- * would take 4 (its preferred vector width is 256 bits). */
+ * would take 4 (its preferred vector width is 256 bits). TB_WIDE functions may use zmm;
+ * TB_RUN_LANES16 runs a float loop over a run's 16 pixels as one zmm iteration, not two ymm
+ * ones (shade_plain_run, store_plain_run: resolve -10% at the bars at 0.9c, -5% at the
+ * teapot, on the Zen 5, interleaved in one process; the same operations per lane, so bit
+ * for bit the same). */
 #if defined(__AVX512F__) && !TB_PORTABLE
+#define TB_WIDE __attribute__((min_vector_width(512)))
 #define TB_RUN_LANES _Pragma("clang loop vectorize_width(8)")
-__attribute__((min_vector_width(512)))
+#define TB_RUN_LANES16 _Pragma("clang loop vectorize_width(16)")
 #else
+#define TB_WIDE
 #define TB_RUN_LANES
+#define TB_RUN_LANES16
 #endif
-inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
+TB_WIDE inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
                               const TriRecord* staged, int first, int W, real* s)
 {
     /* local copies, which s cannot alias: their loads leave the loop */
@@ -647,7 +654,7 @@ inline void run_receiver_events(__constant const View* view, const float* restri
     }
 }
 
-inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
+TB_WIDE inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
                             const TriRecord* restrict staged, const real* restrict s_run,
                             int first, int W, int f, RunChannels* restrict out)
 {
@@ -666,12 +673,14 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
     float s_float[TB_RESOLVE_RUN];
     int hits[TB_RESOLVE_RUN];
     /* the double arithmetic in a loop of its own: the float loop below then runs 8 lanes
-     * wide (AVX2), not the 4 that a loop with doubles gets */
+     * wide (AVX2) or 16 (AVX-512), not the 4 or 8 that a loop with doubles gets */
+    TB_RUN_LANES
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         hits[j] = keys[j] != 0;
         out->t[j] = hits[j] ? (float)(t_from - s_run[j] / c) : -INFINITY;
         s_float[j] = (float)s_run[j];
     }
+    TB_RUN_LANES16
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         float s = s_float[j];
         bool hit = hits[j];
@@ -692,6 +701,7 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
         const S3 position = FIELD3(light, LightData, position);
         const S3 intensity = FIELD3(light, LightData, intensity);
         float cos_run[TB_RESOLVE_RUN], k_run[TB_RESOLVE_RUN], visible[TB_RESOLVE_RUN];
+        TB_RUN_LANES16
         for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
             S3 to_light = s3_sub(position, s3(xo[j], yo[j], zo[j]));
             float dist2 = s3_dot(to_light, to_light);
@@ -707,6 +717,7 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
             run_light_visibility(in, &info, l, f, keys, cos_run, ex, ey, ez, et, nx, ny, nz,
                                  visible);
         }
+        TB_RUN_LANES16
         for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
             bool lit = cos_run[j] > 0.0f;
             float k = k_run[j];
@@ -721,6 +732,7 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
     /* the lanes' albedos gathered in a loop of their own, so that the colours' loop
      * vectorises (with the gathers in it, it ran one lane at a time) */
     float albedo_r[TB_RESOLVE_RUN], albedo_g[TB_RESOLVE_RUN], albedo_b[TB_RESOLVE_RUN];
+    TB_RUN_LANES16
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         bool hit = hits[j];
         uint obj = as_uint(FIELD_W((const float*)(staged + j), TriRecord, v1));
@@ -729,6 +741,7 @@ inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
         __global const float* albedo = (__global const float*)(in->color + obj);
         albedo_r[j] = albedo[0], albedo_g[j] = albedo[1], albedo_b[j] = albedo[2];
     }
+    TB_RUN_LANES16
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         bool hit = hits[j];
         float r = lambert ? albedo_r[j] * (ambient + ir[j]) : albedo_r[j];
@@ -826,7 +839,7 @@ inline bool range_suspect(float t, float z, float range_z)
  * whether a surface pixel is range_suspect. A whole run in one loop of plain copies, which
  * LLVM vectorises (the stores of store_pixel and store_background, one pixel at a time
  * and branching on each key, were ~5% of the teapot's resolve). */
-inline bool store_plain_run(__constant const View* view, const ulong* restrict keys,
+TB_WIDE inline bool store_plain_run(__constant const View* view, const ulong* restrict keys,
                             const TriRecord* restrict staged, const RunChannels* restrict run,
                             int first, int count, float range_z,
                             __global float* restrict rgb, __global float* restrict t_out,
@@ -848,6 +861,7 @@ inline bool store_plain_run(__constant const View* view, const ulong* restrict k
         }
         return suspect;
     }
+    TB_RUN_LANES16
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         int pix = first + j;
         rgb[3 * pix] = run->r[j];
