@@ -138,14 +138,13 @@ inline bool tile_row_bounds(const float16* r, int rows, int y0, RowBounds* b)
 
 /* Rows of group g of a tile (x0: its first column) where triangle `ts` may cover a pixel
  * centre of half row h, as bits (bit j: the group's row j; the lanes are rows here), in
- * keep[h], from its edge functions bounded over the half's 8 centres: the linear part
- * peaks at an end of the half, e r at the half's least or largest r. A row is left out only
- * where an edge's bound lies below -1e-5 of the edge's largest magnitude over the tile, far
- * beyond the rounding of either evaluation, so the test would find no lane inside: the
- * hits are the same, bit for bit (binning's tile test, per half row). Both halves share the
- * y part of each edge. */
-inline void halves_may_cover(const TriSetup* ts, float x0, const RowBounds* b, int g,
-                             uint keep[2])
+ * bits 16 h .. 16 h + 15 of the result, from its edge functions bounded over the half's 8
+ * centres: the linear part peaks at an end of the half, e r at the half's least or largest
+ * r. A row is left out only where an edge's bound lies below -1e-5 of the edge's largest
+ * magnitude over the tile, far beyond the rounding of either evaluation, so the test would
+ * find no lane inside: the hits are the same, bit for bit (binning's tile test, per half
+ * row). Both halves share the y part of each edge. */
+TB_INLINE uint halves_may_cover(const TriSetup* ts, float x0, const RowBounds* b, int g)
 {
     int16 out0 = (int16)(0), out1 = (int16)(0);
     float x_hi = x0 + (float)(TILE_W - 1);
@@ -160,33 +159,31 @@ inline void halves_may_cover(const TriSetup* ts, float x0, const RowBounds* b, i
         out0 |= (lin0 + y_part) + f.w * (rising ? b->r_hi[g][0].v : b->r_lo[g][0].v) < margin;
         out1 |= (lin1 + y_part) + f.w * (rising ? b->r_hi[g][1].v : b->r_lo[g][1].v) < margin;
     }
-    keep[0] = ~lane_mask(out0) & 0xffffu;
-    keep[1] = ~lane_mask(out1) & 0xffffu;
+    return ~(lane_mask(out0) | (lane_mask(out1) << 16));
 }
 
 /* Narrows the rows lo[h] .. hi[h] (of the tile) of each half row h to the first and last
- * that halves_may_cover keeps there (none: hi < lo); the rows between are tested as before
- * (a plain loop runs faster than one over the kept rows' bits). Per half, the bars' long
- * triangles at 0.9c take 47% of the half-row tests that whole rows took. */
-inline void narrow_rows(const TriSetup* ts, float x0, const RowBounds* b, int* lo, int* hi)
+ * that halves_may_cover keeps there (none: lo past hi); the rows between are tested as
+ * before (a plain loop runs faster than one over the kept rows' bits). Per half, the bars'
+ * long triangles at 0.9c take 47% of the half-row tests that whole rows took. Inlined and
+ * without branches on the kept bits (selects): a call and its mispredicted branches were a
+ * third of raster there. */
+TB_INLINE void narrow_rows(const TriSetup* ts, float x0, const RowBounds* b, int* lo, int* hi)
 {
-    int first[2] = {-1, -1}, last[2] = {-2, -2};
+    int first0 = TILE_H, first1 = TILE_H, last0 = -1, last1 = -1;
     int g_lo = min(lo[0], lo[1]) / 16, g_hi = max(hi[0], hi[1]) / 16;
     for (int g = g_lo; g <= g_hi; ++g) {
-        uint keep[2];
-        halves_may_cover(ts, x0, b, g, keep);
-        for (int h = 0; h < 2; ++h) {
-            if (keep[h] == 0)
-                continue;
-            if (first[h] < 0)
-                first[h] = 16 * g + __builtin_ctz(keep[h]);
-            last[h] = 16 * g + 31 - __builtin_clz(keep[h]);
-        }
+        uint keep = halves_may_cover(ts, x0, b, g);
+        uint keep0 = keep & 0xffffu, keep1 = keep >> 16;
+        /* (| 0x10000, | 1: the same bits where the mask is not empty, and defined where
+         * it is) */
+        first0 = min(first0, keep0 ? 16 * g + (int)__builtin_ctz(keep0 | 0x10000u) : TILE_H);
+        first1 = min(first1, keep1 ? 16 * g + (int)__builtin_ctz(keep1 | 0x10000u) : TILE_H);
+        last0 = keep0 ? 16 * g + 31 - (int)__builtin_clz(keep0 | 1u) : last0;
+        last1 = keep1 ? 16 * g + 31 - (int)__builtin_clz(keep1 | 1u) : last1;
     }
-    for (int h = 0; h < 2; ++h) {
-        lo[h] = max(lo[h], first[h] < 0 ? hi[h] + 1 : first[h]);
-        hi[h] = min(hi[h], last[h]);
-    }
+    lo[0] = max(lo[0], first0), hi[0] = min(hi[0], last0);
+    lo[1] = max(lo[1], first1), hi[1] = min(hi[1], last1);
 }
 
 /* The Time-Buffer keys of 8 pixels (at `line`) raised to those of hits (s, triangle): the key
