@@ -183,10 +183,53 @@ inline real hit_distance(const ShadeInputs* in, const PreciseView* pv, const Tri
     int f = as_int(rec->v0.w);
     if (f != *pf_frame)
         *pf = precise_frame(in->frames[f]), *pf_frame = f;
-    return precise_hit_distance(pv, pf, x, y, (const float*)rec);
+    return precise_hit_distance(pv, pf, x, y, (const float*)rec, 1);
 }
 
-/* The hit distances of the TB_RESOLVE_RUN pixels from `first`, their records in `staged`,
+#if TB_RESOLVE_RUN != 16
+#error "resolve.cl transposes a run's 16 records (run_columns)"
+#endif
+/* A run's TriRecords as columns: f[m][j] = float m of pixel j's record (16 floats a record),
+ * so that loops over the run's pixels read a member in one vector load, not a gather
+ * (gathers of the records' members were ~a tenth of resolve at the bars at 0.9c). */
+typedef union {
+    float16 v[16];
+    float f[16][TB_RESOLVE_RUN];
+} RunColumns;
+
+/* A TriRecord as one float16 line (run_columns' rows). */
+typedef union {
+    float16 v;
+    TriRecord r;
+} RecordLine;
+
+/* The 16 x 16 transpose of rows[] (as float16 lines) into c: 4 rounds of 16 two-vector
+ * shuffles, each swapping the off-diagonal blocks of its pairs of rows (blocks of 8, 4, 2,
+ * then 1 floats). */
+#define TB_IDX(...) __VA_ARGS__
+#define TB_SWAP_BLOCKS(a, b, d, lo, hi)                                                         \
+    for (int i = 0; i < 16; ++i)                                                               \
+        if ((i & d) == 0) {                                                                    \
+            float16 x = a[i], y = a[i + d];                                                    \
+            b[i] = __builtin_shufflevector(x, y, lo);                                          \
+            b[i + d] = __builtin_shufflevector(x, y, hi);                                      \
+        }
+inline void run_columns(const float16* rows, RunColumns* c)
+{
+    float16 t[16];
+    TB_SWAP_BLOCKS(rows, t, 8, TB_IDX(0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23),
+                   TB_IDX(8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31))
+    TB_SWAP_BLOCKS(t, c->v, 4, TB_IDX(0, 1, 2, 3, 16, 17, 18, 19, 8, 9, 10, 11, 24, 25, 26, 27),
+                   TB_IDX(4, 5, 6, 7, 20, 21, 22, 23, 12, 13, 14, 15, 28, 29, 30, 31))
+    TB_SWAP_BLOCKS(c->v, t, 2, TB_IDX(0, 1, 16, 17, 4, 5, 20, 21, 8, 9, 24, 25, 12, 13, 28, 29),
+                   TB_IDX(2, 3, 18, 19, 6, 7, 22, 23, 10, 11, 26, 27, 14, 15, 30, 31))
+    TB_SWAP_BLOCKS(t, c->v, 1, TB_IDX(0, 16, 2, 18, 4, 20, 6, 22, 8, 24, 10, 26, 12, 28, 14, 30),
+                   TB_IDX(1, 17, 3, 19, 5, 21, 7, 23, 9, 25, 11, 27, 13, 29, 15, 31))
+}
+#undef TB_SWAP_BLOCKS
+#undef TB_IDX
+
+/* The hit distances of the TB_RESOLVE_RUN pixels from `first`, their records in `cols`,
  * all in frame pf (lanes without a hit compute one that is not used), in a loop that LLVM
  * vectorises: each pixel is a chain of double square roots and divisions, which one pixel
  * at a time leaves unoverlapped. With AVX-512 in 8 lanes (zmm): LLVM 15 for skylake-avx512
@@ -205,7 +248,7 @@ inline real hit_distance(const ShadeInputs* in, const PreciseView* pv, const Tri
 #define TB_RUN_LANES16
 #endif
 TB_WIDE inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
-                              const TriRecord* staged, int first, int W, real* s)
+                                      const RunColumns* cols, int first, int W, real* s)
 {
     /* local copies, which s cannot alias: their loads leave the loop */
     const PreciseView pv = *view;
@@ -215,7 +258,7 @@ TB_WIDE inline void run_hit_distances(const PreciseView* view, const PreciseFram
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         int wrap = x0 + j >= W;
         s[j] = precise_hit_distance(&pv, &frame, x0 + j - (wrap ? W : 0), y0 + wrap,
-                                    (const float*)(staged + j));
+                                    &cols->f[0][j], TB_RESOLVE_RUN);
     }
 }
 
@@ -655,7 +698,7 @@ inline void run_receiver_events(__constant const View* view, const float* restri
 }
 
 TB_WIDE inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
-                            const TriRecord* restrict staged, const real* restrict s_run,
+                            const RunColumns* restrict cols, const real* restrict s_run,
                             int first, int W, int f, RunChannels* restrict out)
 {
     __constant const View* view = in->view;
@@ -689,7 +732,9 @@ TB_WIDE inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
         S3 dir = s3_ray_direction(a0, a1, a2, gbeta, d_camera);
         out->doppler[j] = hit ? 1.0f / __builtin_sqrtf(s3_dot(dir, dir)) : 0.0f;
         xo[j] = x_from.x + s * dir.x, yo[j] = x_from.y + s * dir.y, zo[j] = x_from.z + s * dir.z;
-        S3 n = FIELD3((const float*)(staged + j), TriRecord, normal);   /* (floats: see tb_scalar.h) */
+        S3 n = s3(cols->f[FLOATS_TO(TriRecord, normal)][j],
+                  cols->f[FLOATS_TO(TriRecord, normal) + 1][j],
+                  cols->f[FLOATS_TO(TriRecord, normal) + 2][j]);
         bool flip = s3_dot(n, dir) > 0.0f;
         nx[j] = flip ? -n.x : n.x, ny[j] = flip ? -n.y : n.y, nz[j] = flip ? -n.z : n.z;
         ir[j] = ig[j] = ib[j] = 0.0f;
@@ -735,9 +780,9 @@ TB_WIDE inline void shade_plain_run(const ShadeInputs* in, const ulong* keys,
     TB_RUN_LANES16
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         bool hit = hits[j];
-        uint obj = as_uint(FIELD_W((const float*)(staged + j), TriRecord, v1));
+        uint obj = as_uint(cols->f[FLOATS_TO(TriRecord, v1) + 3][j]);
         out->obj[j] = hit ? obj : 0xffffffffu;
-        out->id[j] = hit ? as_uint(FIELD_W((const float*)(staged + j), TriRecord, v2)) : 0xffffffffu;
+        out->id[j] = hit ? as_uint(cols->f[FLOATS_TO(TriRecord, v2) + 3][j]) : 0xffffffffu;
         __global const float* albedo = (__global const float*)(in->color + obj);
         albedo_r[j] = albedo[0], albedo_g[j] = albedo[1], albedo_b[j] = albedo[2];
     }
@@ -963,9 +1008,12 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     /* The run's triangle records first: at a million triangles each shaded pixel's record
      * is a cache miss, and loads in a loop of their own overlap (the shading in between
      * would keep them one at a time). */
-    TriRecord staged[TB_RESOLVE_RUN];           /* (no hit: triangle 0, never used) */
-    for (int j = 0; j < TB_RESOLVE_RUN; ++j)
-        staged[j] = records[(uint)(keys[j] & 0xffffffffUL)];
+    RecordLine lines[TB_RESOLVE_RUN];           /* (no hit: triangle 0, never used) */
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        const TriRecord r = records[(uint)(keys[j] & 0xffffffffUL)];
+        lines[j].v = (float16)(r.v0, r.v1, r.v2, r.normal);
+    }
+    const TriRecord* staged = &lines[0].r;
     /* ... and the next run's records are fetched into the cache while this run is shaded
      * (PoCL runs the next work-item's run right after this one) */
     if (first + 2 * TB_RESOLVE_RUN <= n)
@@ -985,14 +1033,16 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
             int f = as_int(staged[j].v0.w);
             run_frame = run_frame == -2 || run_frame == f ? f : -1;
         }
+    RunColumns cols;                            /* (where run_frame >= 0) */
     if (run_frame >= 0) {
         pf = precise_frame(frames[run_frame]), pf_frame = run_frame;
-        run_hit_distances(&pv, &pf, staged, first, W, s_run);
+        run_columns(&lines[0].v, &cols);
+        run_hit_distances(&pv, &pf, &cols, first, W, s_run);
     }
 #if !TB_DOPPLER && !TB_FRAGMENTS && !TB_NO_PLAIN_RUNS
     if (plain_run(&in, keys, staged, run_frame)) {
         RunChannels run;
-        shade_plain_run(&in, keys, staged, s_run, first, W, run_frame, &run);
+        shade_plain_run(&in, keys, &cols, s_run, first, W, run_frame, &run);
         range_out[get_global_id(0)] = store_plain_run(view, keys, staged, &run, first, count,
                                                       range_z, rgb, t_out, z_out, id_out,
                                                       obj_out, d_out);

@@ -77,12 +77,13 @@ inline void precise_ray_direction(const PreciseFrame* pf, real dx, real dy, real
 }
 
 /* S-distance from the imaging event along pixel (x, y)'s backward ray to the plane of the
- * triangle at rest in frame pf whose vertices are v[0..2], v[4..6] and v[8..10] (a
- * TriRecord's first floats). Written in scalars, so that a loop over pixels of it
+ * triangle at rest in frame pf whose vertices are v[k * stride] for k = 0..2, 4..6 and
+ * 8..10 (a TriRecord's first floats: stride 1; a run's records as columns, resolve.cl
+ * RunColumns: the run's length). Written in scalars, so that a loop over pixels of it
  * vectorises (resolve.cl run_hit_distances). */
 __attribute__((always_inline))          /* (inlined, so that the run's loop vectorises) */
 inline real precise_hit_distance(const PreciseView* pv, const PreciseFrame* pf, int x, int y,
-                                 const float* v)
+                                 const float* v, int stride)
 {
     real dx = pv->p00x + (real)x * pv->pxx + (real)y * pv->pyx;
     real dy = pv->p00y + (real)x * pv->pxy + (real)y * pv->pyy;
@@ -91,9 +92,11 @@ inline real precise_hit_distance(const PreciseView* pv, const PreciseFrame* pf, 
     dx = dx / len, dy = dy / len, dz = dz / len;
     real ox, oy, oz;
     precise_ray_direction(pf, dx, dy, dz, &ox, &oy, &oz);
-    real ax = v[0], ay = v[1], az = v[2];
-    real e1x = (real)v[4] - ax, e1y = (real)v[5] - ay, e1z = (real)v[6] - az;
-    real e2x = (real)v[8] - ax, e2y = (real)v[9] - ay, e2z = (real)v[10] - az;
+    real ax = v[0], ay = v[stride], az = v[2 * stride];
+    real e1x = (real)v[4 * stride] - ax, e1y = (real)v[5 * stride] - ay;
+    real e1z = (real)v[6 * stride] - az;
+    real e2x = (real)v[8 * stride] - ax, e2y = (real)v[9 * stride] - ay;
+    real e2z = (real)v[10 * stride] - az;
     real nx = e1y * e2z - e1z * e2y, ny = e1z * e2x - e1x * e2z, nz = e1x * e2y - e1y * e2x;
     real wx = ax - pf->x_from.x, wy = ay - pf->x_from.y, wz = az - pf->x_from.z;
     return (nx * wx + ny * wy + nz * wz) / (nx * ox + ny * oy + nz * oz);
