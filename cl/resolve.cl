@@ -208,12 +208,13 @@ typedef union {
  * then 1 floats). */
 #define TB_IDX(...) __VA_ARGS__
 #define TB_SWAP_BLOCKS(a, b, d, lo, hi)                                                         \
-    for (int i = 0; i < 16; ++i)                                                               \
-        if ((i & d) == 0) {                                                                    \
-            float16 x = a[i], y = a[i + d];                                                    \
-            b[i] = __builtin_shufflevector(x, y, lo);                                          \
-            b[i + d] = __builtin_shufflevector(x, y, hi);                                      \
-        }
+    _Pragma("unroll")                                                                          \
+    for (int p = 0; p < 8; ++p) {                     /* (rows i and i + d, bit d of i 0) */  \
+        int i = p / d * 2 * d + p % d;                                                         \
+        float16 x = a[i], y = a[i + d];                                                        \
+        b[i] = __builtin_shufflevector(x, y, lo);                                              \
+        b[i + d] = __builtin_shufflevector(x, y, hi);                                          \
+    }
 inline void run_columns(const float16* rows, RunColumns* c)
 {
     float16 t[16];
