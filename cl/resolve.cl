@@ -502,11 +502,12 @@ TB_INLINE float3 shade_hit(const ShadeInputs* in, const TriRecord rec, int x, in
 /* A plain run: every hit in one frame f, on a flat untextured triangle (no TriShading row),
  * flat-shaded or lit (Lambert) only by lights at rest in f, shadowed or not. Nearly every
  * run of the benchmark scenes is one. */
-inline bool plain_run(const ShadeInputs* in, const ulong* keys, const TriRecord* staged, int f)
+inline bool plain_run(const ShadeInputs* in, const ulong* keys, const RunColumns* cols, int f)
 {
-    bool plain = f >= 0;
-    for (int j = 0; j < TB_RESOLVE_RUN; ++j)
-        plain = plain && (keys[j] == 0 || as_int(staged[j].normal.w) < 0);
+    int rows = -1;                              /* (the AND of the hits' TriShading rows: */
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j)    /* negative where every one is, -1) */
+        rows &= keys[j] != 0 ? as_int(cols->f[FLOATS_TO(TriRecord, normal) + 3][j]) : -1;
+    bool plain = f >= 0 && rows < 0;
     for (int l = 0; l < in->view->lights && plain; ++l)
         plain = (int)in->lights[l].position.w == f;
     return plain;
@@ -1028,20 +1029,23 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
     int pf_frame = -1;
     /* The run's hit distances together when its hits are all in one frame (nearly always) */
     real s_run[TB_RESOLVE_RUN];
-    int run_frame = -2;                          /* -2: no hit yet, -1: several frames */
-    for (int j = 0; j < count; ++j)
-        if (keys[j] != 0) {
-            int f = as_int(staged[j].v0.w);
-            run_frame = run_frame == -2 || run_frame == f ? f : -1;
-        }
-    RunColumns cols;                            /* (where run_frame >= 0) */
+    RunColumns cols;
+    run_columns(&lines[0].v, &cols);
+    /* run_frame: the hits' frame, -2: no hit, -1: several frames (the least and largest
+     * frame of the hits, in a loop without branches: keys past `count` are 0) */
+    int frame_lo = INT_MAX, frame_hi = -1;
+    for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
+        int f = as_int(cols.f[FLOATS_TO(TriRecord, v0) + 3][j]);
+        frame_lo = keys[j] != 0 ? mini(frame_lo, f) : frame_lo;
+        frame_hi = keys[j] != 0 ? maxi(frame_hi, f) : frame_hi;
+    }
+    int run_frame = frame_hi < 0 ? -2 : frame_lo == frame_hi ? frame_lo : -1;
     if (run_frame >= 0) {
         pf = precise_frame(frames[run_frame]), pf_frame = run_frame;
-        run_columns(&lines[0].v, &cols);
         run_hit_distances(&pv, &pf, &cols, first, W, s_run);
     }
 #if !TB_DOPPLER && !TB_FRAGMENTS && !TB_NO_PLAIN_RUNS
-    if (plain_run(&in, keys, staged, run_frame)) {
+    if (plain_run(&in, keys, &cols, run_frame)) {
         RunChannels run;
         shade_plain_run(&in, keys, &cols, s_run, first, W, run_frame, &run);
         range_out[get_global_id(0)] = store_plain_run(view, keys, staged, &run, first, count,
