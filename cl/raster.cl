@@ -166,8 +166,8 @@ TB_INLINE uint halves_may_cover(const TriSetup* ts, float x0, const RowBounds* b
  * that halves_may_cover keeps there (none: lo past hi); the rows between are tested as
  * before (a plain loop runs faster than one over the kept rows' bits). Per half, the bars'
  * long triangles at 0.9c take 47% of the half-row tests that whole rows took. Inlined and
- * without branches on the kept bits (selects): a call and its mispredicted branches were a
- * third of raster there. */
+ * without branches on the kept bits (selects): as a call with branches it was ~30% of
+ * raster's samples there, and this form took raster -7% (Zen 5, in one process). */
 TB_INLINE void narrow_rows(const TriSetup* ts, float x0, const RowBounds* b, int* lo, int* hi)
 {
     int first0 = TILE_H, first1 = TILE_H, last0 = -1, last1 = -1;
