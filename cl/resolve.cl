@@ -191,7 +191,8 @@ inline real hit_distance(const ShadeInputs* in, const PreciseView* pv, const Tri
 #endif
 /* A run's TriRecords as columns: f[m][j] = float m of pixel j's record (16 floats a record),
  * so that loops over the run's pixels read a member in one vector load, not a gather
- * (gathers of the records' members were ~a tenth of resolve at the bars at 0.9c). */
+ * (gathers of the records' members were ~a tenth of resolve's samples at the bars at 0.9c;
+ * the columns, with the transpose unrolled, took resolve -14% there, on the Zen 5). */
 typedef union {
     float16 v[16];
     float f[16][TB_RESOLVE_RUN];
@@ -205,7 +206,8 @@ typedef union {
 
 /* The 16 x 16 transpose of rows[] (as float16 lines) into c: 4 rounds of 16 two-vector
  * shuffles, each swapping the off-diagonal blocks of its pairs of rows (blocks of 8, 4, 2,
- * then 1 floats). */
+ * then 1 floats). Unrolled: as a loop over the rows that tested bit d, LLVM kept it a loop
+ * of branches and stores, which cost more than the gathers. */
 #define TB_IDX(...) __VA_ARGS__
 #define TB_SWAP_BLOCKS(a, b, d, lo, hi)                                                         \
     _Pragma("unroll")                                                                          \
