@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .constants import CHUNK, LANES, TILE_BLOCK, TILE_W
-from .opencl import wait_idle
+from .opencl import release_queue, wait_idle
 from .frame_setup import pipeline_kernel, tiles
 from .triangles import list_grid
 
@@ -143,6 +143,9 @@ class BinningStage:
         grid = list_grid(triangles)
         self.count(queue, *grid, c.triangles, c.cluster_counts, c.tile_box, c.setup, c.binned,
                    view_buf, table_buf, blocks_buf, planes_buf, lanes_buf, masks_buf, counts_buf)
+        # the pass's held first commands (opencl.hold_queue) run from here, while the host
+        # enqueues the rest
+        release_queue(queue)
         self.scan(queue, (1,), (1,), counts_buf, np.int32(n_tiles), cursor_buf, chunks_buf,
                   np.int32(chunk_capacity), totals_buf)
         self._zeroed_counts = counts_buf           # (scan_tiles zeroes what it read)

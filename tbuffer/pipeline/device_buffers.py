@@ -6,6 +6,7 @@ import mmap
 import numpy as np
 
 from ..errors import DeviceError
+from .opencl import release_queue
 
 FILL_UPLOAD_BYTES = 1024      # arrays up to this size are uploaded as fills (upload)
 HUGE_PAGE = 2 << 20           # buffers of at least this size, on a CPU device: in huge pages
@@ -129,6 +130,7 @@ class DeviceBuffers:
         array = np.array(array, order="C", copy=True) if small else np.ascontiguousarray(array)
         buf = self.get(name, array.nbytes)
         if array.nbytes:
+            release_queue(queue)        # (PoCL's write waited for held commands: a deadlock)
             self._cl.enqueue_copy(queue, buf, array, is_blocking=not small)
         return buf
 

@@ -21,6 +21,31 @@ from .launcher import Launcher
 INCLUDE = re.compile(r'\s*#\s*include\s+"([^"]+)"\s*')
 
 
+def hold_queue(queue):
+    """Enqueues a marker that holds the commands enqueued after it until release_queue
+    (a user event it waits for); returns the marker's event (its end: the release). A
+    frame's first commands (uploads, culling, the triangle setup) are short, and PoCL's
+    pthread device runs each as soon as it comes: its workers take both cores of a
+    2-core machine from the host thread, which enqueues the next one only once they are
+    done, and every command wakes them again (~20-40 us of each). Held, they run back to
+    back once the frame's first long kernel is enqueued: teapot 0.9c 512x512 frames took
+    0.93-0.98x as long, the bars 0.96-0.98x (interleaved in one process, Zen 5, 2 cores).
+    Whatever would wait on the queue releases it first (wait_idle, DeviceBuffers.upload)."""
+    import pyopencl as cl
+    release_queue(queue)
+    queue.tbuffer_held = cl.UserEvent(queue.context)
+    return cl.enqueue_marker(queue, wait_for=[queue.tbuffer_held])
+
+
+def release_queue(queue) -> None:
+    """Lets the commands held by hold_queue run (nothing if none are held)."""
+    held = getattr(queue, "tbuffer_held", None)
+    if held is not None:
+        import pyopencl as cl
+        queue.tbuffer_held = None
+        held.set_status(cl.command_execution_status.COMPLETE)
+
+
 def wait_idle(queue) -> None:
     """Waits until everything enqueued on `queue` has run: clFinish, which PoCL 3.1 (pthread
     device) waits in on a condition variable, without spinning (the host thread's CPU time
@@ -28,7 +53,9 @@ def wait_idle(queue) -> None:
     ~13 times a 4 ms frame, each wake-up taking a core from PoCL's workers on a machine with
     as many cores as workers: frames took 1.09-1.11x as long at the teapot and the 1.31M
     triangle dense case (interleaved frame by frame in one process, tests in
-    docs/limits.md), and noticed the end up to a poll late."""
+    docs/limits.md), and noticed the end up to a poll late. Held commands (hold_queue) are
+    released first."""
+    release_queue(queue)
     queue.finish()
 
 

@@ -28,7 +28,7 @@ from ..geometry import SceneGeometry
 from ..image import Image
 from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
 from .devices import create_context, device_label
-from .opencl import ProgramCache, check_device, wait_idle
+from .opencl import ProgramCache, check_device, hold_queue, release_queue, wait_idle
 from ..prepared import PreparedScene, SceneCache
 from .raster import RasterStage, tbuffer_bytes
 from .resolve import ResolveStage, pack_doppler_view
@@ -512,11 +512,16 @@ class Renderer:
             view_rows["lights"] = 0
         frame_rows = pack_frames(p.frame_beta, basis.position, t_from, p.c,
                                  origins=p.frame_origins, template=frames_fixed, events=events)
-        started = cl_marker(q)
         # Static shadow maps' passes bin into the same lists: before them the pass is checked.
         shadows = bool(shade and p.shadows and p.lights.count)
         checked = shadows and self.shadows.static_maps_due(p)
-        tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=checked)
+        # the pass's first commands wait until binning's first kernel is enqueued (it
+        # releases them; opencl.hold_queue): the marker's end starts the stage times
+        started = hold_queue(q)
+        try:
+            tbuf, binned = self.visibility(view_rows, frame_rows, basis, n_tri, check=checked)
+        finally:
+            release_queue(q)             # (no triangles, or an error: nothing else would)
         lights_buf = b.upload_rows(q, "lights", self._lights_rows)
         fragments = None
         info = {}
