@@ -29,7 +29,8 @@ def hold_queue(queue):
     2-core machine from the host thread, which enqueues the next one only once they are
     done, and every command wakes them again (~20-40 us of each). Held, they run back to
     back once the frame's first long kernel is enqueued: teapot 0.9c 512x512 frames took
-    0.93-0.98x as long, the bars 0.96-0.98x (interleaved in one process, Zen 5, 2 cores).
+    0.95-0.98x as long, the bars 0.93-0.97x (interleaved in one process, Zen 5, 2 cores:
+    docs/limits.md, the third round).
     Whatever would wait on the queue releases it first (wait_idle, DeviceBuffers.upload)."""
     import pyopencl as cl
     release_queue(queue)
