@@ -892,6 +892,35 @@ def test_wait_idle_returns_once_the_queue_has_run(renderer):
     assert (out == 2).all()
 
 
+def test_held_commands_wait_for_the_release_and_no_wait_deadlocks(renderer):
+    """opencl.hold_queue (a frame's first commands held until binning releases them): a
+    command enqueued after the hold has not run before the release; an upload large
+    enough to be a write and wait_idle both release first, instead of waiting forever;
+    and a frame leaves nothing held."""
+    import time
+    import pyopencl as cl
+    from tbuffer.pipeline.opencl import hold_queue, release_queue, wait_idle
+    q, b = renderer.queue, renderer.buffers
+    buf = cl.Buffer(renderer.context, cl.mem_flags.READ_WRITE, 4096)
+    hold_queue(q)
+    held = cl.enqueue_fill_buffer(q, buf, np.uint32(7), 0, 4096)
+    time.sleep(0.05)
+    assert held.command_execution_status != cl.command_execution_status.COMPLETE
+    big = np.arange(1 << 21, dtype=np.uint32)            # 8 MiB: a blocking write
+    b.upload(q, "test_held_upload", big)
+    assert held.command_execution_status == cl.command_execution_status.COMPLETE
+    hold_queue(q)
+    after = cl.enqueue_fill_buffer(q, buf, np.uint32(9), 0, 4096)
+    wait_idle(q)
+    assert after.command_execution_status == cl.command_execution_status.COMPLETE
+    out = np.zeros(4, np.uint32)
+    cl.enqueue_copy(q, out, buf)
+    assert (out == 9).all()
+    release_queue(q)                                     # (nothing held: no-op)
+    renderer.render(tbuffer.load_scene("teapot", width=64, height=48))
+    assert getattr(q, "tbuffer_held", None) is None
+
+
 SIGNAL_CHECK = """
 import ctypes, signal, sys
 import tbuffer
