@@ -352,7 +352,9 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     /* The box's samples FEW_LANES lanes at a time: sample q of a few-pixel box is (q mod w,
      * q div w) from its corner (q = 0: the corner, every lane's); bit q of `hits`: covered,
      * keys[q] its key's high word. q div w as floor((q + 1/2) / w): (q + 1/2) / w lies at
-     * least 1 / (2 FEW_SAMPLES) from a whole number, far beyond the product's rounding. */
+     * least 1 / (2 FEW_SAMPLES) from a whole number, far beyond the product's rounding.
+     * (Packing the boxes' samples 16 to a vector whatever box each is from, half as many
+     * vectors at the teapot, cost the kernel 1.06x: the 21 permutes a vector.) */
     FloatLanes s;
     IntLanes keys[FEW_SAMPLES], hits;
     uint few_lanes = lane_mask(few);
@@ -393,6 +395,14 @@ inline bool setup_candidates(int first, int count, int base, const Kept* kept,
     IntLanes pixel = {py_lo * W + px_lo}, width = {px_hi - px_lo + 1};
     uint valid = (1u << mini(LANES, count - first)) - 1u;       /* (count - first >= 1) */
     __global uchar* marks = TB_RUN_MARKS(tbuffer, W * view->height);
+    /* The keys' atom_max (the teapot at 512x512: 35k a frame, a third of them leaving the
+     * key there) is ~a quarter of this kernel; the locked instruction itself, not the lines'
+     * misses: a second atom_max on each, its line then hot, cost the kernel 1.20x; plain
+     * stores instead 0.80x, a plain max 0.90x (one PoCL thread: 0.87x, 0.97x). Not kept
+     * (Zen 5, PoCL 3.1, interleaved, load 0.8-3): prefetchw of the boxes' rows at select_lanes
+     * (1.03x) or at the block's start (0.99x), plain loads first to skip the atom_max that
+     * would leave the key, by a branch each (1.07x) or by gathers (1.3x), a first
+     * compare-and-swap against 0 (1.27x). */
     for (uint keyed = lane_mask(state.v == TB_ONE_PIXEL) & valid; keyed != 0; keyed &= keyed - 1) {
         int j = __builtin_ctz(keyed);
         atom_max(&tbuffer[pixel.s[j]], time_key(s.s[j], (uint)tri.s[j]));
