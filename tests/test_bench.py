@@ -91,6 +91,25 @@ def _fake(table, renderer, shadows, total, status="ok"):
             "seconds": {"total": total}}
 
 
+def test_beta_ratio_is_judged_from_the_alternating_pair_where_it_ran():
+    """beta_ratio: from beta_pair (0.0c and 0.9c frames alternating) where the bench ran it,
+    else from Tables 1 and 2's rows; a failed pair case falls back to the rows."""
+    rows = [_fake(1, "tbuffer", False, 0.002), _fake(2, "tbuffer", False, 0.004)]   # 2x: fails
+    pair = [dict(_fake(1, "tbuffer", False, 0.002), frames=30),
+            dict(_fake(2, "tbuffer", False, 0.0021), frames=30)]
+    def beta(results):
+        goals = {g["id"]: g for g in bench.check_goals(dict(results, config={"size": 512}))}
+        return goals["beta_ratio"]
+    g = beta({"cases": rows, "beta_pair": pair})
+    assert g["measured"] == pytest.approx(1.05) and g["passed"] is True
+    assert "30 frames each" in g["note"]
+    g = beta({"cases": rows})
+    assert g["measured"] == pytest.approx(2.0) and g["passed"] is False
+    assert "Tables 1 and 2" in g["note"]
+    g = beta({"cases": rows, "beta_pair": [pair[0], dict(pair[1], status="error")]})
+    assert g["measured"] == pytest.approx(2.0)
+
+
 def test_goal_logic_on_synthetic_results():
     cases = []
     for table, _, _ in TABLES:

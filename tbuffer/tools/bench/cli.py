@@ -69,7 +69,7 @@ def command(quick, json_path, markdown, plots, size, repeats, no_sweeps, no_rayt
                   features=False, floor_big_subdivisions=None)
     if only_anchors or only_scaling:            # nothing but the parts asked for
         kw.update(shadows=(), shadow_scenes=False, runtimes=False, anchors=only_anchors,
-                  scaling=only_scaling)
+                  scaling=only_scaling, beta_pair_rounds=0)
         if only_anchors and not no_dense:
             kw["dense"] = True                  # the dense case is the point, even in --quick
     config = (BenchConfig.tiny if tiny else BenchConfig.quick if quick else BenchConfig.full)(**kw)

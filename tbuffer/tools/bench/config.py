@@ -65,6 +65,9 @@ class BenchConfig:
     rt_repeats: int = 5              # frames per ray-tracer case
     rt_warmup: int = 1
     shadows: tuple = (False, True)
+    # The 0.9c / 0.0c goal: teapot frames at the two velocities alternating, repeats // 2 of
+    # each a round (0: judged from the table rows instead)
+    beta_pair_rounds: int = 6
     # Sweeps (an empty list switches a sweep off).
     sphere_subdivisions: list = field(default_factory=lambda: [1, 2, 3, 4, 5, 6])
     resolutions: list = field(default_factory=lambda: [256, 512, 1024, 2048])

@@ -44,9 +44,15 @@ def check_goals(results: dict) -> list[dict]:
     t00 = case_total(find_case(cases, table=1, renderer="tbuffer", shadows=False))
     goals.append(_goal("frame_10ms", f"teapot 0.9c {res}, visibility + Lambert: frame <= 10 ms",
                        t09, 0.010, "s", "<=", off, at512))
-    ratio = (t09 / t00) if (t09 and t00) else None
+    pair = results.get("beta_pair") or []
+    p00, p09 = (case_total(c) for c in pair) if len(pair) == 2 else (None, None)
+    if p00 and p09:          # (measured alternating, in rounds: the same spells of noise)
+        ratio, how = p09 / p00, f"{pair[0]['frames']} frames each, the two alternating"
+    else:
+        ratio, how = ((t09 / t00) if (t09 and t00) else None), "Tables 1 and 2's rows"
     goals.append(_goal("beta_ratio", "teapot frame at 0.9c <= 1.15x the 0.0c frame "
-                                     f"(paper: {PAPER_SLOWDOWN_09:.2f}x)", ratio, 1.15, "x", "<=", off, at512))
+                                     f"(paper: {PAPER_SLOWDOWN_09:.2f}x)", ratio, 1.15, "x", "<=",
+                       off or how, at512))
     for shadows in (False, True):
         speedups = []
         for table, name, beta in TABLES:

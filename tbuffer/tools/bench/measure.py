@@ -253,6 +253,7 @@ class _Bench:
         n += 2 * (len(c.sphere_subdivisions) + len(c.resolutions) + len(c.betas))
         n += len(c.tile_heights) + (1 if c.goal_1m else 0) + (len(FEATURES) if c.features else 0)
         n += 1 if c.floor_big_subdivisions is not None else 0
+        n += 1 if c.beta_pair_rounds else 0
         if c.anchors:
             n += len(c.anchor_scenes) + (1 if c.dense else 0)
         if c.scaling:
@@ -308,6 +309,20 @@ class _Bench:
         middle = between(before)
         after = self.run_tbuffer(scene, repeats=half, step=False, **extra)
         return merge_cases(before, after), middle
+
+    def run_tbuffer_alternating(self, scenes, rounds: int, **extra) -> list[dict]:
+        """The T-Buffer's frames of `scenes` in turn, config.repeats // 2 of each a round, for
+        `rounds` rounds: a ratio of two of the merged cases (one per scene) sees the same
+        spells of machine noise, as the table rows, measured one after another with the
+        other renderers between them, do not."""
+        merged = [None] * len(scenes)
+        for _ in range(rounds):
+            for i, scene in enumerate(scenes):
+                case = self.run_tbuffer(scene, repeats=max(self.config.repeats // 2, 1),
+                                        step=False, **extra)
+                merged[i] = case if merged[i] is None else merge_cases(merged[i], case)
+        self.step("T-Buffer 0.0c / 0.9c")
+        return merged
 
     def run_raytrace(self, scene, counts=None, repeats=None, capped=None, **extra):
         c = self.config
@@ -507,6 +522,10 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
                     table=table)
                 cases += [attach_floor(tb, floor), attach_floor(rt, floor)]
                 opengl_cases.append(opengl_record(table, tb, gl))
+        # the 0.9c / 0.0c goal's frames, the two velocities alternating
+        beta_pair = (b.run_tbuffer_alternating(
+            [table_scene("teapot", beta, config.size, False) for beta in (0.0, 0.9)],
+            config.beta_pair_rounds, paired="beta") if config.beta_pair_rounds else [])
         sweeps = {"triangles": [], "resolution": [], "beta": [], "tile_height": [], "features": []}
         for s in config.sphere_subdivisions:
             scene = sphere_grid_scene(s, config.size, config.size)
@@ -582,6 +601,7 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
         "cases": cases, "sweeps": sweeps, "goal_cases": goal_cases,
         "shadow_cases": shadow_cases, "runtime_cases": runtime_cases,
         "anchor_cases": anchor_cases, "scaling": scaling, "opengl_cases": opengl_cases,
+        "beta_pair": beta_pair,
         "wall_seconds": None,
     }
     results["goals"] = check_goals(results)
