@@ -55,7 +55,7 @@ typedef struct {
     __global const float4* color;
     __global const TextureInfo* texture_info;
     __global const float4* texels;
-    __global const ulong* shadow_maps;
+    __global const float* shadow_maps;          /* occluder distances (tb_shadow.h) */
     __global const ShadowInfo* shadow_info;
     __global const float4* shadow_faces;
     __constant const DopplerView* dv;
@@ -523,13 +523,11 @@ TB_INLINE float dot_floats(float ax, float ay, float az, float bx, float by, flo
 
 /* One texel's term of cube_visibility (tb_shadow.h): weight w where the first occluder of
  * texel (xi, yi) of the face at `map` lies beyond dist - bias. */
-TB_INLINE float texel_visibility(__global const ulong* maps, size_t map, int n, int xi, int yi,
+TB_INLINE float texel_visibility(__global const float* maps, size_t map, int n, int xi, int yi,
                                  float w, float dist, float bias)
 {
     xi = maxi(mini(xi, n - 1), 0), yi = maxi(mini(yi, n - 1), 0);
-    ulong key = maps[map + yi * n + xi];
-    float s_occluder = key ? as_float(~(uint)(key >> 32)) : INFINITY;
-    return dist <= s_occluder + bias ? w : 0.0f;
+    return dist <= maps[map + yi * n + xi] + bias ? w : 0.0f;
 }
 
 /* light_visibility (tb_shadow.h) for the lit hits (keys[j] != 0, cos_in[j] > 0) of a plain
@@ -539,7 +537,7 @@ TB_INLINE float texel_visibility(__global const ulong* maps, size_t map, int n, 
  * vectorises (on scalars, the same operations in the same order, so bit for bit the same;
  * lanes that skip a lookup read index 0 of its buffer); only the lanes whose tile lists hold
  * triangles take the photon-segment test, one by one. */
-inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p, int l, int f,
+TB_WIDE inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p, int l, int f,
                                  const ulong* restrict keys, const float* restrict cos_in,
                                  const float* restrict ex, const float* restrict ey,
                                  const float* restrict ez, const float* restrict et,
@@ -573,6 +571,7 @@ inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p
     bool lit[TB_RESOLVE_RUN], map_test[TB_RESOLVE_RUN];
     /* the light-frame direction and distance of each receiver, its cube face, the plane test
      * (on floats: S3 values here would leave <2 x float> pairs in the loop, which stop LLVM) */
+    TB_RUN_LANES16
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         lit[j] = (keys[j] != 0) & (cos_in[j] > 0.0f);
         /* e_light = object_from_camera(lv, e_camera, c), lv = fv */
@@ -611,7 +610,8 @@ inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p
     }
     if (use_map) {                              /* cube_visibility */
         const float texel = 2.0f / n;
-        __global const ulong* maps = in->shadow_maps;
+        __global const float* maps = in->shadow_maps;
+        TB_RUN_LANES16
         for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
             bool test = map_test[j];
             float ci = cos_in[j];
@@ -636,6 +636,7 @@ inline void run_light_visibility(const ShadeInputs* in, const ShadowInfo* info_p
     __global const int* tile_start = in->occluders.tile_start;
     int tile[TB_RESOLVE_RUN], fine[TB_RESOLVE_RUN];
     bool segment[TB_RESOLVE_RUN], any_segment = false;
+    TB_RUN_LANES16
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         bool test = lit[j] & (visible[j] > 0.0f);
         int k = maxi(mini((int)floorf_((t_emit[j] - info.slice_start) / info.slice_length),
@@ -686,7 +687,7 @@ TB_INLINE S3 run_pixel_direction(S3 p00, S3 px, S3 py, int first, int W, int j)
 /* The receiver events in S (shade_hit's e_camera, floats) of a plain run's pixels at
  * distances s: what the shadowed lights' run_light_visibility needs, computed only for
  * them. */
-inline void run_receiver_events(__constant const View* view, const float* restrict s, int first,
+TB_WIDE inline void run_receiver_events(__constant const View* view, const float* restrict s, int first,
                                 int W, float* restrict ex, float* restrict ey,
                                 float* restrict ez, float* restrict et)
 {
@@ -694,6 +695,7 @@ inline void run_receiver_events(__constant const View* view, const float* restri
     const S3 p00 = FIELD3(vw, View, p00), px = FIELD3(vw, View, px), py = FIELD3(vw, View, py);
     const S3 x_camera = FIELD3(vw, View, x_from);
     const float t_camera = view->x_from.w, c = view->c;
+    TB_RUN_LANES16
     for (int j = 0; j < TB_RESOLVE_RUN; ++j) {
         S3 d_camera = run_pixel_direction(p00, px, py, first, W, j);
         ex[j] = x_camera.x + s[j] * d_camera.x, ey[j] = x_camera.y + s[j] * d_camera.y;
@@ -943,7 +945,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
                             __global const TriRecord* records,
                             __global const TriShading* shading, __global const float4* color,
                             __global const TextureInfo* texture_info,
-                            __global const float4* texels, __global const ulong* shadow_maps,
+                            __global const float4* texels, __global const float* shadow_maps,
                             __global const ShadowInfo* shadow_info,
                             __global const float4* shadow_faces,
                             __constant const DopplerView* dv, __global const float4* table1d,

@@ -17,9 +17,11 @@ inline int cube_coords(__global const float4* faces, float3 v, float* sx, float*
 }
 
 /* Fraction of 2x2 nearest texels of cube map `first_face` whose first occluder along the
- * direction v (map frame) lies beyond dist - bias: 1 lit, 0 in shadow. faces holds each
- * face's forward, right, up axes (fov 90 degrees). */
-inline float cube_visibility(__global const ulong* maps, int first_face, int n,
+ * direction v (map frame) lies beyond dist - bias: 1 lit, 0 in shadow. maps: each texel's
+ * first occluder distance, INFINITY where none (shadows.py occluder_distances, 4 bytes a
+ * texel: half the gathers' and the cache's load of the keys). faces holds each face's
+ * forward, right, up axes (fov 90 degrees). */
+inline float cube_visibility(__global const float* maps, int first_face, int n,
                              __global const float4* faces, float3 v, float dist, float bias)
 {
     float sx, sy;
@@ -27,13 +29,12 @@ inline float cube_visibility(__global const ulong* maps, int first_face, int n,
     float px = (sx + 1.0f) * 0.5f * n - 0.5f, py = (1.0f - sy) * 0.5f * n - 0.5f;
     int x0 = (int)floorf_(px), y0 = (int)floorf_(py);
     float fx = px - x0, fy = py - y0;
-    __global const ulong* map = maps + (size_t)(first_face + face) * n * n;
+    __global const float* map = maps + (size_t)(first_face + face) * n * n;
     float vis = 0.0f;
     for (int dy = 0; dy < 2; ++dy)
         for (int dx = 0; dx < 2; ++dx) {
             int xi = maxi(mini(x0 + dx, n - 1), 0), yi = maxi(mini(y0 + dy, n - 1), 0);
-            ulong key = map[yi * n + xi];
-            float s_occluder = key ? as_float(~(uint)(key >> 32)) : INFINITY;
+            float s_occluder = map[yi * n + xi];
             float w = (dx ? fx : 1.0f - fx) * (dy ? fy : 1.0f - fy);
             vis += dist <= s_occluder + bias ? w : 0.0f;
         }
@@ -147,7 +148,7 @@ inline float segment_visibility(const ShadowInfo info, const FrameView lv, float
  * unit normal n_object (facing the viewer) there. The static map holds the opaque occluders
  * at rest with the light (exact up to its texels); every other occluder is tested exactly
  * against the receiver's own photon segment (exact_visibility). */
-inline float light_visibility(__global const ulong* maps, const ShadowInfo info,
+inline float light_visibility(__global const float* maps, const ShadowInfo info,
                               __global const float4* faces, const FrameView lv, float3 x_light,
                               float4 e_camera, float c, float cos_in, const FrameView fv,
                               float3 n_object, const ShadowOccluders* occ)

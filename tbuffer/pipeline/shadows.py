@@ -101,7 +101,8 @@ class ShadowStage:
         self._pending = None                          # (stats, mapped entry count): frame_done
 
     def _render_cube(self, basis_position, t_from, betas, enabled, geometry, c, faces=range(6)):
-        """Keys (6, N, N) uint64 of one cube map; faces not asked for stay empty (lit)."""
+        """Keys (6, N, N) uint64 of one cube map; faces not asked for stay empty (lit).
+        (resolve reads them as occluder_distances.)"""
         import pyopencl as cl
         r = self.renderer
         n = self.resolution
@@ -333,9 +334,10 @@ class ShadowStage:
         """Static maps and exact lists for every light of a prepared scene
         (tbuffer.prepared.PreparedScene). receivers: None (no exact lists needed) or the
         visible pass's device buffers (tbuf, view, frames, lights, width, height, fragments or
-        None) for window() and occupancy(). Returns (maps (M, N, N) uint64, info: ShadowInfo
-        records (layouts.SHADOW_INFO), lists: None or the device buffers (tile_start,
-        tile_tris) of the exact lists, error bound in scene units, stats dict)."""
+        None) for window() and occupancy(). Returns (maps (M, N, N) float32 occluder
+        distances (occluder_distances), info: ShadowInfo records (layouts.SHADOW_INFO),
+        lists: None or the device buffers (tile_start, tile_tris) of the exact lists, error
+        bound in scene units, stats dict)."""
         n = self.resolution
         geometry, lights = prepared.geometry, prepared.lights
         n_lights, n_frames = lights.count, len(prepared.frames)
@@ -365,8 +367,8 @@ class ShadowStage:
                     # In the light's frame: its own occluders at rest, the light as camera.
                     betas = np.zeros((n_frames, 3))
                     enabled = [f == lf for f in range(n_frames)]
-                    self._static[li] = self._render_cube(lights.position[li], 0.0, betas,
-                                                         enabled, geometry, prepared.c)
+                    self._static[li] = occluder_distances(self._render_cube(
+                        lights.position[li], 0.0, betas, enabled, geometry, prepared.c))
                 maps.append(self._static[li])
                 info[li]["first_face"] = faces
                 faces += 6
@@ -415,7 +417,7 @@ class ShadowStage:
         if faces == len(self._static) * 6 and self._static_maps is not None:
             all_maps = self._static_maps          # static maps only: the same array as before
         else:
-            all_maps = np.concatenate(maps) if maps else np.zeros((1, 1, 1), np.uint64)
+            all_maps = np.concatenate(maps) if maps else np.full((1, 1, 1), np.inf, np.float32)
             if faces == len(self._static) * 6:
                 self._static_maps = all_maps
         return all_maps, info, lists, 0.0, stats
@@ -503,6 +505,15 @@ def common_plane(geometry, mask):
     w = float(n @ geometry.v0[idx[k]].astype(np.float64))
     size = max(float(np.abs(verts).max()), 1e-6)
     return (n, w) if np.abs(verts @ n - w).max() <= 1e-6 * size else None
+
+
+def occluder_distances(keys: np.ndarray) -> np.ndarray:
+    """The first occluder's distance s (float32) of each Time-Buffer key (cl/tb_keys.h
+    time_key: s's bits inverted in the high word), +inf where no key (0): what the resolve
+    kernel's shadow-map lookups compare (cl/tb_shadow.h cube_visibility)."""
+    keys = np.asarray(keys, np.uint64)
+    s = (~(keys >> np.uint64(32)).astype(np.uint32)).view(np.float32)
+    return np.where(keys != 0, s, np.float32(np.inf))
 
 
 def decode_ordered(ints: np.ndarray) -> np.ndarray:
