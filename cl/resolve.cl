@@ -240,16 +240,7 @@ inline void run_columns(const float16* rows, RunColumns* c)
  * TB_RUN_LANES16 runs a float loop over a run's 16 pixels as one zmm iteration, not two ymm
  * ones (shade_plain_run, store_plain_run: resolve -10% at the bars at 0.9c, -5% at the
  * teapot, on the Zen 5, interleaved in one process; the same operations per lane, so bit
- * for bit the same). */
-#if defined(__AVX512F__) && !TB_PORTABLE
-#define TB_WIDE __attribute__((min_vector_width(512)))
-#define TB_RUN_LANES _Pragma("clang loop vectorize_width(8)")
-#define TB_RUN_LANES16 _Pragma("clang loop vectorize_width(16)")
-#else
-#define TB_WIDE
-#define TB_RUN_LANES
-#define TB_RUN_LANES16
-#endif
+ * for bit the same). (tb_scalar.h defines them.) */
 TB_WIDE inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
                                       const RunColumns* cols, int first, int W, real* s)
 {

@@ -68,8 +68,9 @@ inline void photon_times(const FloatFrame* lf, float xl, float yl, float zl, flo
 }
 
 /* One work-item per image row; the row's pixels in a loop that LLVM vectorises (on floats,
- * the minima and maxima on ordered() ints, which order as the floats do). */
-__kernel void shadow_window(__global const ulong* tbuffer, __constant const View* view,
+ * the minima and maxima on ordered() ints, which order as the floats do), 16 lanes wide on
+ * AVX-512 (TB_WIDE, TB_RUN_LANES16: LLVM took 4). */
+TB_WIDE __kernel void shadow_window(__global const ulong* tbuffer, __constant const View* view,
                             __global const FrameView* frames, __global const LightData* lights,
                             __global const ulong* fragments, __global int* window)
 {
@@ -90,6 +91,7 @@ __kernel void shadow_window(__global const ulong* tbuffer, __constant const View
         const float zl = light[FLOATS_TO(LightData, position) + 2];
         const FloatFrame lf = float_frame(frames + (int)FIELD_W(light, LightData, position));
         int lo = INT_MAX, mid = INT_MIN, hi = INT_MIN;
+        TB_RUN_LANES16
         for (int x = 0; x < W; ++x) {
             int pix = y * W + x;
             float fx = (float)x;

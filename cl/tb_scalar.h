@@ -13,6 +13,23 @@
 #define TB_SCALAR_H
 #include "tb_formulas.h"
 
+/* Where the device has AVX-512: TB_WIDE functions may use zmm (LLVM 15 for skylake-avx512
+ * prefers 256 bits), and TB_RUN_LANES16 / TB_RUN_LANES vectorise the next loop 16 floats or
+ * 8 doubles wide (resolve.cl's runs of 16 pixels, shadow_window.cl's rows); the same
+ * operations per lane, so bit for bit the same. Elsewhere and with TB_PORTABLE: nothing. */
+#ifndef TB_PORTABLE
+#define TB_PORTABLE 0
+#endif
+#if defined(__AVX512F__) && !TB_PORTABLE
+#define TB_WIDE __attribute__((min_vector_width(512)))
+#define TB_RUN_LANES _Pragma("clang loop vectorize_width(8)")
+#define TB_RUN_LANES16 _Pragma("clang loop vectorize_width(16)")
+#else
+#define TB_WIDE
+#define TB_RUN_LANES
+#define TB_RUN_LANES16
+#endif
+
 typedef struct {
     float x, y, z;
 } S3;
