@@ -62,10 +62,7 @@ inline V3 camera_ray_lanes(V3 n_object, V3 bhat, V3 gbeta, float16 gamma)
 /* base[index.s[j]] in lane j, from private arrays: one 16-wide gather where the device has
  * AVX-512 (PoCL on such a CPU; LLVM turns the scalar loop into 8-wide gathers, whose two
  * halves, stored and read back as one vector, stall the load), else the scalar loop (and
- * with -DTB_PORTABLE=1: tbuffer/pipeline/opencl.py ProgramCache). */
-#ifndef TB_PORTABLE
-#define TB_PORTABLE 0
-#endif
+ * with -DTB_PORTABLE=1: tbuffer/pipeline/opencl.py ProgramCache; its default: tb_scalar.h). */
 inline float16 gather16(const float* base, int16 index)
 {
 #if defined(__AVX512F__) && !TB_PORTABLE
