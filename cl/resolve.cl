@@ -235,12 +235,8 @@ inline void run_columns(const float16* rows, RunColumns* c)
 /* The hit distances of the TB_RESOLVE_RUN pixels from `first`, their records in `cols`,
  * all in frame pf (lanes without a hit compute one that is not used), in a loop that LLVM
  * vectorises: each pixel is a chain of double square roots and divisions, which one pixel
- * at a time leaves unoverlapped. With AVX-512 in 8 lanes (zmm): LLVM 15 for skylake-avx512
- * would take 4 (its preferred vector width is 256 bits). TB_WIDE functions may use zmm;
- * TB_RUN_LANES16 runs a float loop over a run's 16 pixels as one zmm iteration, not two ymm
- * ones (shade_plain_run, store_plain_run: resolve -10% at the bars at 0.9c, -5% at the
- * teapot, on the Zen 5, interleaved in one process; the same operations per lane, so bit
- * for bit the same). (tb_scalar.h defines them.) */
+ * at a time leaves unoverlapped. With AVX-512 in 8 lanes (zmm, TB_RUN_LANES: tb_scalar.h):
+ * LLVM 15 for skylake-avx512 would take 4. */
 TB_WIDE inline void run_hit_distances(const PreciseView* view, const PreciseFrame* pf,
                                       const RunColumns* cols, int first, int W, real* s)
 {

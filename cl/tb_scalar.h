@@ -16,7 +16,9 @@
 /* Where the device has AVX-512: TB_WIDE functions may use zmm (LLVM 15 for skylake-avx512
  * prefers 256 bits), and TB_RUN_LANES16 / TB_RUN_LANES vectorise the next loop 16 floats or
  * 8 doubles wide (resolve.cl's runs of 16 pixels, shadow_window.cl's rows); the same
- * operations per lane, so bit for bit the same. Elsewhere and with TB_PORTABLE: nothing. */
+ * operations per lane, so bit for bit the same. Elsewhere and with TB_PORTABLE: nothing.
+ * (Zen 5, interleaved in one process: a run's float loops 16 wide took resolve -10% at the
+ * bars at 0.9c and -5% at the teapot; a run's hit distances 8 wide, resolve 0.85x.) */
 #ifndef TB_PORTABLE
 #define TB_PORTABLE 0
 #endif

@@ -310,7 +310,7 @@ class _Bench:
         after = self.run_tbuffer(scene, repeats=half, step=False, **extra)
         return merge_cases(before, after), middle
 
-    def run_tbuffer_alternating(self, scenes, rounds: int, **extra) -> list[dict]:
+    def run_tbuffer_alternating(self, scenes, rounds: int, label: str, **extra) -> list[dict]:
         """The T-Buffer's frames of `scenes` in turn, config.repeats // 2 of each a round, for
         `rounds` rounds: a ratio of two of the merged cases (one per scene) sees the same
         spells of machine noise, as the table rows, measured one after another with the
@@ -321,7 +321,7 @@ class _Bench:
                 case = self.run_tbuffer(scene, repeats=max(self.config.repeats // 2, 1),
                                         step=False, **extra)
                 merged[i] = case if merged[i] is None else merge_cases(merged[i], case)
-        self.step("T-Buffer 0.0c / 0.9c")
+        self.step(f"T-Buffer {label}")
         return merged
 
     def run_raytrace(self, scene, counts=None, repeats=None, capped=None, **extra):
@@ -525,7 +525,8 @@ def run_bench(config: BenchConfig | None = None, progress: bool = False) -> dict
         # the 0.9c / 0.0c goal's frames, the two velocities alternating
         beta_pair = (b.run_tbuffer_alternating(
             [table_scene("teapot", beta, config.size, False) for beta in (0.0, 0.9)],
-            config.beta_pair_rounds, paired="beta") if config.beta_pair_rounds else [])
+            config.beta_pair_rounds, "teapot 0.0c / 0.9c", paired="beta")
+            if config.beta_pair_rounds else [])
         sweeps = {"triangles": [], "resolution": [], "beta": [], "tile_height": [], "features": []}
         for s in config.sphere_subdivisions:
             scene = sphere_grid_scene(s, config.size, config.size)
