@@ -12,7 +12,8 @@ load on a shared machine moves least. The two kinds of run alternate, --rounds t
 so load drifts hit both alike; medians. The goal: steady batch >= 0.5x the renderer's own
 rate. The encoder alone (Image.save of rendered frames with the job's settings) is timed
 too: a batch on a CPU that keeps as many cores busy as the renderer reaches at most
-render / (render + encode) CPU of its rate, however its writes overlap.
+render / (render + encode) CPU of its rate, however its writes overlap (render: as a
+batch worker renders, a PNG job's frames with the device's 8-bit preview).
 --baseline DIR adds a third run each round: the `tbuffer batch` of another checkout
 (e.g. a worktree of main), for before/after ratios from one run.
 
@@ -126,19 +127,30 @@ def batch_rate(job: Path, frames: int, skip: int, workers: int | None,
     return frames / wall, (frames - 1 - skip) / span if span > 0 else float("inf"), cpu_ms
 
 
-def render_cpu_ms(renderer, scenes) -> float:
-    """The renderer's CPU ms per frame over the job's frames (this process)."""
+def batch_render(renderer, job, scene):
+    """renderer.render(scene) as a batch worker renders the job's frames: a PNG job's with
+    the device's 8-bit preview (batch.device_preview)."""
+    from tbuffer.tools.batch import device_preview
+    preview = device_preview({"renderer": "tbuffer", "output": job.output,
+                              "exposure": job.exposure, "tonemap": job.tonemap})
+    return renderer.render(scene, preview=preview) if preview else renderer.render(scene)
+
+
+def render_cpu_ms(renderer, job, scenes) -> float:
+    """The renderer's CPU ms per frame over the job's frames (this process), as a batch
+    worker renders them (batch_render)."""
     c0 = time.process_time()
     for sc in scenes:
-        renderer.render(sc)
+        batch_render(renderer, job, sc)
     return 1e3 * (time.process_time() - c0) / len(scenes)
 
 
 def encode_cpu_ms(renderer, job, scenes, folder: Path, count: int = 24) -> float:
     """CPU ms per frame of the batch's encoder alone (Image.save with the job's EXR or PNG
     settings, as a batch worker calls it) on up to `count` of the job's frames, rendered
-    first, one warm-up write before; in this process, one thread, no render beside it."""
-    images = [renderer.render(sc) for sc in scenes[:count]]
+    first as a worker renders them, one warm-up write before; in this process, one thread,
+    no render beside it."""
+    images = [batch_render(renderer, job, sc) for sc in scenes[:count]]
     suffix = Path(job.output).suffix
 
     def save(i, img):
@@ -175,7 +187,7 @@ def measure(scene: str = "teapot", size: int = 512, frames: int = 120, rounds: i
                              ("ratio", steady / renders[-1])):
                     got[name][k].append(v)
                 # the renderer's and the encoder's CPU beside each batch run: the same load
-                render_cpus.append(render_cpu_ms(renderer, scenes))
+                render_cpus.append(render_cpu_ms(renderer, loaded, scenes))
                 encode_cpus.append(encode_cpu_ms(renderer, loaded, scenes, Path(tmp)))
     med = statistics.median
     render_fps = med(renders)
@@ -221,8 +233,8 @@ def main(argv=None) -> dict:
            "png": f"PNG, level {a.png_compression if a.png_compression is not None else 'default'}"}
     print(f"{a.scene} {a.size}x{a.size}, {a.frames} imaging times, {how[a.format]}; "
           f"{res['device']}; load average {res['load']:.1f} at the end")
-    print(f"renderer's own rate: {res['render_fps']:.1f} frames/s, "
-          f"{res['render_cpu_ms']:.1f} ms CPU a frame")
+    print(f"renderer's own rate: {res['render_fps']:.1f} frames/s; "
+          f"{res['render_cpu_ms']:.1f} ms CPU a frame as a batch worker renders them")
     print(f"encoder alone ({res['encoder']}): {res['encode_cpu_ms']:.1f} ms CPU a frame; "
           f"a batch as busy as the renderer: at most {res['cpu_bound_ratio']:.2f}x "
           f"(render / (render + encode) CPU)")

@@ -54,6 +54,9 @@ class Image:
     timings: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    # 8-bit previews the renderer made with the frame (Renderer.render(preview=...)), by
+    # preview_key: what preview() and save() of a .png then use
+    previews: dict = field(default_factory=dict)
 
     @property
     def height(self) -> int:
@@ -105,6 +108,12 @@ class Image:
         which takes the options)."""
         return channel_panels(self, *channels, **options)
 
+    def preview(self, exposure: float | str = 0.0, tonemap: str = "clip") -> np.ndarray:
+        """The 8-bit preview (H, W, 3) of rgb: preview_rgb8's pixels, the renderer's own
+        where it made them with the frame (previews), else made now."""
+        made = self.previews.get(preview_key(exposure, tonemap))
+        return made if made is not None else preview_rgb8_fast(self.rgb, exposure, tonemap)
+
     def save(self, path, exposure: float = 0.0, tonemap: str = "clip",
              exr_compression: str = EXR_COMPRESSION, png_compression: int = PNG_COMPRESSION
              ) -> Path:
@@ -115,7 +124,7 @@ class Image:
         if suffix == ".exr":
             write_exr(path, self.exr_planes(), self.info, exr_compression)
         elif suffix == ".png":
-            write_png(path, preview_rgb8_fast(self.rgb, exposure, tonemap), png_compression)
+            write_png(path, self.preview(exposure, tonemap), png_compression)
         else:
             check_writable(path, OUTPUT_TYPES)
         return path
@@ -420,6 +429,23 @@ def preview_rgb8_fast(rgb: np.ndarray, exposure: float | str = 0.0,
 
 
 PREVIEW_SLICE = 16384            # preview_rgb8_fast's slice: its buffers ~0.2 MB, in L2
+
+
+def preview_key(exposure: float | str, tonemap: str) -> tuple | None:
+    """What names a preview whose tables hold for any image (Image.previews): a numeric
+    exposure with clipping; None for other settings ("auto" depends on the image)."""
+    if tonemap != "clip" or isinstance(exposure, str):
+        return None
+    return float(exposure), tonemap
+
+
+def preview_table(exposure: float | str, tonemap: str = "clip"
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """preview_rgb8_fast's (start, step) tables for these settings where they hold for any
+    float32 image (preview_key), for a device to look the preview up (cl/preview.cl); else
+    None."""
+    key = preview_key(exposure, tonemap)
+    return None if key is None else _preview_table(key[0])
 
 
 @functools.cache

@@ -25,11 +25,12 @@ from .device_buffers import DeviceBuffers, check_device_memory
 from .frame_setup import (frame_events, frames_template, pack_frames, pack_lights, view_at,
                           view_template)
 from ..geometry import SceneGeometry
-from ..image import Image
+from ..image import Image, preview_key, preview_table
 from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
 from .devices import create_context, device_label
 from .opencl import ProgramCache, check_device, hold_queue, release_queue, wait_idle
 from ..prepared import PreparedScene, SceneCache
+from .preview import PreviewStage
 from .raster import RasterStage, tbuffer_bytes
 from .resolve import ResolveStage, pack_doppler_view
 from ..scene import Scene
@@ -206,6 +207,7 @@ class Renderer:
         self.binning = BinningStage(self.programs, tile_height)
         self.raster = RasterStage(self.programs, tile_height)
         self.resolve = ResolveStage(self.programs)
+        self.preview = PreviewStage(self.programs)
         self.build_seconds = time.perf_counter() - t0
         self.buffers = DeviceBuffers(self.context)
         self.shadows = ShadowStage(self, shadow_resolution)
@@ -264,7 +266,8 @@ class Renderer:
             texels = sum(t.shape[0] * t.shape[1] for t in geometry.textures) * 16
             slots = scene.render.fragments if geometry.translucent_count else 0
         pixels = scene.camera.width * scene.camera.height
-        outputs = sum(k * np.dtype(dt).itemsize for _, _, dt, k in ResolveStage.OUTPUTS) * pixels
+        outputs = pixels * sum(k * np.dtype(dt).itemsize for _, _, dt, k
+                               in ResolveStage.OUTPUTS + ResolveStage.LATER_OUTPUTS)
         cam = scene.camera
         return {
             f"{n_tri} triangles": (tri_total + shaded + texels, max(tri_largest, shaded, texels)),
@@ -349,19 +352,21 @@ class Renderer:
         self._lights_rows = pack_lights(lights.position, lights.frame, lights.rgb, spectral_rows)
         self._uploaded = prepared
 
-    def render(self, scene: Scene | PreparedScene, imaging_time: float | None = None) -> Image:
+    def render(self, scene: Scene | PreparedScene, imaging_time: float | None = None,
+               preview: tuple | None = None) -> Image:
         """Render `scene` at its camera's time: prepare it (the model's work, kept while its
         parts' keys are unchanged: tbuffer/prepared.py) and render that frame. Given a
-        PreparedScene, render its frame at imaging_time (render_frame)."""
+        PreparedScene, render its frame at imaging_time (render_frame). preview: the
+        (exposure, tonemap) of a PNG preview the caller will write (render_frame)."""
         t_start = time.perf_counter()
         if isinstance(scene, PreparedScene):
-            return self.render_frame(scene, imaging_time, t_start)
+            return self.render_frame(scene, imaging_time, t_start, preview)
         if imaging_time is not None:
             raise TypeError("imaging_time is for a prepared scene (set scene.camera.time)")
-        return self.render_frame(self.scenes.prepare(scene), t_start=t_start)
+        return self.render_frame(self.scenes.prepare(scene), t_start=t_start, preview=preview)
 
     def render_frame(self, prepared: PreparedScene, imaging_time: float | None = None,
-                     t_start: float | None = None) -> Image:
+                     t_start: float | None = None, preview: tuple | None = None) -> Image:
         """One frame of a prepared scene with the camera's exposure ending at imaging_time
         (default: the scene camera's time). With shutter > 0, RGB averages the imaging-time
         samples and T, Z, ID, OBJ (and D) are those of the latest sample, which lies in the
@@ -371,7 +376,10 @@ class Renderer:
         (prepared.subpixel), RGB their average, and one more pass at the pixel centres of
         the latest time gives the other channels. The passes of one imaging time share its
         cluster stage; the triangle stage, binning, raster, shadows and resolve run per pass.
-        Per frame the model is asked only what depends on the time (tbuffer/prepared.py)."""
+        Per frame the model is asked only what depends on the time (tbuffer/prepared.py).
+        preview (exposure, tonemap): the device makes the 8-bit preview of those settings
+        with the frame (Image.previews; cl/preview.cl) where a table gives it
+        (image.preview_table) and the frame is one pass; else Image.preview makes it."""
         t_start = time.perf_counter() if t_start is None else t_start
         self._cluster_event = None        # stages are shared within one render, never across
         self.upload(prepared)
@@ -402,6 +410,10 @@ class Renderer:
         rgb_sum = None
         info = {}
         frame_info = {}
+        preview_of = None           # (its key, its tables), where the device makes it
+        if preview is not None and len(passes) == 1:
+            table = preview_table(*preview)
+            preview_of = None if table is None else (preview_key(*preview), table)
 
         def while_last_pass_runs():
             # what needs no output, while the device runs the last pass: Python after the
@@ -415,7 +427,7 @@ class Renderer:
             out, stage, event_info = self._render_event(
                 p, float(times[ti]), doppler, offset or (0.5, 0.5), shade=offset is not None,
                 events=events[ti], while_running=while_last_pass_runs if i + 1 == len(passes)
-                else None)
+                else None, preview=preview_of)
             for k in timings:
                 timings[k] += stage[k]
             if offset is None:                    # the channels' pass: its colour unlit
@@ -449,7 +461,8 @@ class Renderer:
         rgb = rgb_sum if len(passes) == 1 else (rgb_sum / weights).astype(np.float32)
         return Image(rgb=rgb, t=out["t"], z=out["z"],
                      prim_id=out["prim_id"], obj_id=out["obj_id"], timings=timings, info=info,
-                     extra={"D": out["d"]})
+                     extra={"D": out["d"]},
+                     previews={preview_of[0]: out["preview"]} if preview_of else {})
 
     def visibility(self, view_rows, frame_rows, basis, triangles, name="tbuffer", check=True,
                    cull_back=True):
@@ -493,12 +506,14 @@ class Renderer:
             self._cluster_event = None               # the pass runs again, all of it
 
     def _render_event(self, prepared: PreparedScene, t_from, doppler=None,
-                      pixel_offset=(0.5, 0.5), shade=True, events=None, while_running=None):
+                      pixel_offset=(0.5, 0.5), shade=True, events=None, while_running=None,
+                      preview=None):
         """One pass. shade False: only T, Z, ID, OBJ and D are wanted (the pixel-centre
         pass of spp > 1): no lights in its view and no shadows (its RGB is left unlit).
         events: frame_setup.frame_events at t_from, where the caller has them.
         while_running: called once the pass is enqueued, before the wait (host work that
-        needs no output, done while the device runs).
+        needs no output, done while the device runs). preview: None, or (key, tables) of
+        the 8-bit preview that the device makes of the pass's RGB (out["preview"]).
         The device idles between frames and takes ~0.1 ms to wake: the setup rows are
         packed before the first command, and the lights go up once the pass is enqueued."""
         q, b = self.queue, self.buffers
@@ -560,6 +575,9 @@ class Renderer:
                                doppler, fragments, tiles, range_z=self._range_z)
         self.raster.left_cleared("tbuffer", tbuf)
         done = self.resolve.finished           # (resolve's own event: no marker)
+        if preview is not None:                # (the preview ends the shading stage)
+            planes = self.resolve.planes
+            done = self.preview.run(q, b, *preview, planes["rgb"], planes["preview"], 3 * W * H)
         unchecked = bool(n_tri and not checked)
         outputs = self.resolve.map_outputs(q)
         totals = self.binning.map_totals(q) if unchecked else None
@@ -578,7 +596,7 @@ class Renderer:
         if unchecked and self.binning.overflowed(q, totals, keep_map=True):  # lists outgrew
             # (while_running again: the buffers' bytes have grown)
             return self._render_event(p, t_from, doppler, pixel_offset, shade, events,
-                                      while_running)
+                                      while_running, preview)
         stage = stage_seconds((started, binned.binned, rastered, shadowed, done),
                               ("scan", "tbuffer", "shadows", "shading"))
         return out, stage, info

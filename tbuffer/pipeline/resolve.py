@@ -39,6 +39,7 @@ class ResolveStage:
         self.programs = programs
         self._blocks: list[OutputBlock] = []   # _output_planes
         self._written = None                    # the last run's output buffer (map_outputs)
+        self.planes = {}                        # the last run's sub-buffers, by output name
         self.finished = None                    # the last run's kernel event
         self.variants = {(False, 0, False): programs.kernel("resolve.cl", "resolve_shade")}
 
@@ -91,11 +92,11 @@ class ResolveStage:
             opacity=g["opacity"], shadow_tile_start=shadow_tiles[0],
             shadow_tile_tris=shadow_tiles[1],
             range_z=np.float32(range_z),
-            **{arg: plane for (_, arg, _, _), plane in zip(self.OUTPUTS + self.RUN_OUTPUTS,
-                                                           planes)})
+            **{arg: planes[name] for name, arg, _, _ in self.OUTPUTS + self.RUN_OUTPUTS})
         groups = max(-(-n // (TB_RESOLVE_RUN * LOCAL_SIZE)), 1)
         self.finished = kernel(queue, (groups * LOCAL_SIZE,), (LOCAL_SIZE,), *args)
         self._written = buf
+        self.planes = planes
         return views
 
     def map_outputs(self, queue):
@@ -114,6 +115,9 @@ class ResolveStage:
                ("obj_id", "obj_out", np.uint32, 1), ("d", "d_out", np.float32, 1))
     # the same, one value per run of TB_RESOLVE_RUN pixels (a flat array)
     RUN_OUTPUTS = (("range", "range_out", np.uint8, 1),)
+    # planes of the block that later stages write, not resolve: the 8-bit preview
+    # (preview.py, where a frame asks for it)
+    LATER_OUTPUTS = (("preview", None, np.uint8, 3),)
 
     def _output_planes(self, buffers, width, height):
         """A host block no Image still uses (the Image keeps its planes), wrapped as the
@@ -125,7 +129,8 @@ class ResolveStage:
         for block in self._blocks:
             if block.size == (width, height) and block.free():
                 return block.buf, block.planes, dict(block.views)
-        block = OutputBlock(buffers, width, height, self.OUTPUTS, self.RUN_OUTPUTS)
+        block = OutputBlock(buffers, width, height, self.OUTPUTS + self.LATER_OUTPUTS,
+                            self.RUN_OUTPUTS)
         self._blocks = [b for b in self._blocks if b.size == (width, height)
                         ][-(OUTPUT_BLOCKS_KEPT - 1):] + [block]
         return block.buf, block.planes, dict(block.views)
@@ -136,7 +141,8 @@ OUTPUT_BLOCKS_KEPT = 4
 
 class OutputBlock:
     """One frame's output planes: a host block, its device buffer (CL_MEM_USE_HOST_PTR),
-    one aligned sub-buffer and one host view per output (ResolveStage.OUTPUTS, RUN_OUTPUTS)."""
+    one aligned sub-buffer (planes, by name) and one host view per output
+    (ResolveStage.OUTPUTS, LATER_OUTPUTS, RUN_OUTPUTS)."""
 
     def __init__(self, buffers, width: int, height: int, outputs, run_outputs):
         import pyopencl as cl
@@ -157,8 +163,8 @@ class OutputBlock:
         host = self.raw[start:start + size]
         self.buf = cl.Buffer(buffers.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
                              hostbuf=host)
-        self.planes = [self.buf.get_sub_region(o, count * np.dtype(dt).itemsize)
-                       for o, (_, _, dt, count, _) in zip(offsets, layout)]
+        self.planes = {name: self.buf.get_sub_region(o, count * np.dtype(dt).itemsize)
+                       for o, (name, _, dt, count, _) in zip(offsets, layout)}
         self.views = {name: host[o:o + count * np.dtype(dt).itemsize].view(dt).reshape(shape)
                       for o, (name, _, dt, count, shape) in zip(offsets, layout)}
         del host

@@ -101,6 +101,15 @@ def save_frame(img, task: dict) -> None:
              exr_compression=task["exr_compression"], png_compression=task["png_compression"])
 
 
+def device_preview(task: dict) -> tuple | None:
+    """The (exposure, tonemap) of the 8-bit preview that the T-Buffer's device makes with a
+    task's frame where its output is a PNG (Renderer.render(preview=...): the writer then
+    only filters and deflates); else None."""
+    if task["renderer"] == "tbuffer" and task["output"].lower().endswith(".png"):
+        return task["exposure"], task["tonemap"]
+    return None
+
+
 def _render(task: dict) -> tuple[dict, object]:
     """(the frame's result, its Image or None) in this worker process. Never raises for a
     render error: the result says 'failed' with the message, and 'fatal' when the renderer
@@ -119,7 +128,9 @@ def _render(task: dict) -> tuple[dict, object]:
         _maybe_fault(index)
         t1 = time.perf_counter()
         try:
-            img = renderer.render(task["scene"])
+            preview = device_preview(task)
+            img = (renderer.render(task["scene"], preview=preview) if preview
+                   else renderer.render(task["scene"]))
         except Exception as e:
             return result | {"status": "failed", "error": _one_line(e),
                              "seconds": time.perf_counter() - t1,

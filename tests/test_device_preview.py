@@ -1,0 +1,76 @@
+"""The 8-bit preview the T-Buffer's device makes with a frame (cl/preview.cl,
+tbuffer/pipeline/preview.py) for PNG outputs: preview_rgb8's bytes, bit for bit."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import tbuffer
+from tbuffer.image import preview_key, preview_rgb8, preview_table
+from tbuffer.tools.batch import device_preview
+
+
+def _floats() -> np.ndarray:
+    """Floats over every decade a frame's RGB can hold, the special values, and for
+    exposure 0 every float where the 8-bit value steps up and the float just below it."""
+    rng = np.random.default_rng(11)
+    x = rng.standard_normal(3 * 4096) * np.exp(rng.uniform(-30, 8, 3 * 4096))
+    special = [np.nan, -np.nan, np.inf, -np.inf, -0.0, 0.0, 1e-45, -1e-45, 1.17e-38,
+               3.4e38, -3.4e38, 1.0, 0.5, 0.0031308]
+    _, step = preview_table(0.0, "clip")
+    steps = step[np.isfinite(step)]
+    edges = np.concatenate([steps, np.nextafter(steps, np.float32(0))])
+    out = np.concatenate([x, special, edges]).astype(np.float32)
+    return np.concatenate([out, np.zeros(-len(out) % 3, np.float32)])
+
+
+@pytest.mark.parametrize("exposure", [0.0, -1.3, 2.7, 12.0])
+def test_device_preview_of_any_floats_is_preview_rgb8(renderer, exposure):
+    import pyopencl as cl
+    rgb = _floats()
+    q, b = renderer.queue, renderer.buffers
+    rgb_buf = b.upload(q, "test_preview_rgb", rgb)
+    out_buf = b.get("test_preview_out", rgb.size)
+    renderer.preview.run(q, b, preview_key(exposure, "clip"), preview_table(exposure, "clip"),
+                         rgb_buf, out_buf, rgb.size)
+    got = np.empty(rgb.size, np.uint8)
+    cl.enqueue_copy(q, got, out_buf)
+    q.finish()
+    np.testing.assert_array_equal(got, preview_rgb8(rgb.reshape(-1, 1, 3), exposure).ravel())
+
+
+@pytest.mark.parametrize("name", ["teapot", "doppler_lamps", "shadow_box"])
+def test_rendered_frame_carries_the_device_preview(renderer, name):
+    scene = tbuffer.load_scene(name, width=96, height=64)
+    for exposure in (0.0, 1.5, -2.0):
+        img = renderer.render(scene, preview=(exposure, "clip"))
+        made = img.previews[(exposure, "clip")]
+        np.testing.assert_array_equal(made, preview_rgb8(img.rgb, exposure))
+        assert img.preview(exposure, "clip") is made        # what save() writes
+        plain = renderer.render(scene)                     # no preview asked: none made
+        assert plain.previews == {}
+        np.testing.assert_array_equal(plain.preview(exposure), made)
+
+
+def test_settings_without_a_table_or_several_passes_make_it_on_the_host(renderer):
+    """Settings whose 8-bit values depend on the image ("auto"), other tone maps, and frames
+    of several passes (a shutter, spp > 1) get no device preview; Image.preview makes the
+    same bytes from RGB."""
+    scene = tbuffer.load_scene("doppler_lamps", width=64, height=48)
+    for settings in (("auto", "clip"), (0.0, "reinhard"), ("auto", "reinhard")):
+        img = renderer.render(scene, preview=settings)
+        assert img.previews == {}
+        np.testing.assert_array_equal(img.preview(*settings), preview_rgb8(img.rgb, *settings))
+    for name in ("bars_blur", "textured"):                 # shutter samples; spp 4
+        img = renderer.render(tbuffer.load_scene(name, width=64, height=48),
+                              preview=(0.0, "clip"))
+        assert img.previews == {}
+        np.testing.assert_array_equal(img.preview(0.0), preview_rgb8(img.rgb, 0.0))
+
+
+def test_batch_asks_the_tbuffer_device_for_png_previews_only():
+    task = {"renderer": "tbuffer", "output": "out/f_1.PNG", "exposure": 0.5, "tonemap": "clip"}
+    assert device_preview(task) == (0.5, "clip")
+    assert device_preview(task | {"output": "out/f_1.exr"}) is None
+    assert device_preview(task | {"renderer": "raytrace"}) is None
+    assert device_preview(task | {"renderer": "opengl"}) is None
