@@ -27,6 +27,7 @@
 #include "tb_precise.h"
 #include "tb_spectral.h"
 #include "tb_scalar.h"
+#include "tb_preview.h"
 
 #ifndef TB_DOPPLER
 #define TB_DOPPLER 0
@@ -823,6 +824,13 @@ inline void store_background(__constant const View* view, int pix, __global floa
                 z_out, id_out, obj_out, d_out);
 }
 
+/* The background's RGB as a run's first 16 floats hold it: r, g, b, r, g, ..., r */
+inline float16 background_rgb16(__constant const View* view)
+{
+    float r = view->background.x, g = view->background.y, b = view->background.z;
+    return (float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r);
+}
+
 /* The same for a whole run of TB_RESOLVE_RUN pixels from `first` (a multiple of 16: every
  * plane starts 64-byte aligned, resolve.py), in float16 stores. Plain stores, not streaming
  * ones: the host block is recycled and stays in the cache (on the AMD VM, streaming stores
@@ -832,11 +840,12 @@ inline void store_background_run(__constant const View* view, int first, __globa
                                  __global uint* id_out, __global uint* obj_out,
                                  __global float* d_out)
 {
-    float r = view->background.x, g = view->background.y, b = view->background.z;
     __global float16* rgb16 = (__global float16*)(rgb + 3 * first);
-    const float16 rgb0 = (float16)(r, g, b, r, g, b, r, g, b, r, g, b, r, g, b, r);
-    const float16 rgb1 = (float16)(g, b, r, g, b, r, g, b, r, g, b, r, g, b, r, g);
-    const float16 rgb2 = (float16)(b, r, g, b, r, g, b, r, g, b, r, g, b, r, g, b);
+    const float16 rgb0 = background_rgb16(view);
+    const float16 rgb1 = __builtin_shufflevector(rgb0, rgb0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0,
+                                                 1, 2, 0, 1);
+    const float16 rgb2 = __builtin_shufflevector(rgb0, rgb0, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1,
+                                                 2, 0, 1, 2);
     __global uint16* t16 = (__global uint16*)(t_out + first);
     __global uint16* z16 = (__global uint16*)(z_out + first);
     __global uint16* d16 = (__global uint16*)(d_out + first);
@@ -920,7 +929,8 @@ TB_WIDE inline bool store_plain_run(__constant const View* view, const ulong* re
  * recycled block and written where they differ, in a few vector stores; in the others each
  * pixel is shaded in turn (a plain run's 16 together). range_out: per run, 1 where a
  * surface pixel is range_suspect (background pixels never are: T -inf, Z +inf, no object),
- * so that the host scans the channels only then.
+ * so that the host scans the channels only then. preview_out: where preview_range.x is 1,
+ * the run's 8-bit preview (tb_preview.h), from its RGB just stored.
  * vec_type_hint(float16): a work-item already works 16 pixels wide, in loops that the
  * compiler vectorises. Without it Intel's CPU runtime also vectorises across 16
  * work-items, which keeps each private run array as 16 x 16 values in memory (60 KB
@@ -942,7 +952,9 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
                             __global const int2* shadow_tile_tris,
                             __global float* rgb, __global float* t_out, __global float* z_out,
                             __global uint* id_out, __global uint* obj_out, __global float* d_out,
-                            float range_z, __global uchar* range_out)
+                            float range_z, __global uchar* range_out,
+                            __global const uint* preview_table, int4 preview_range,
+                            __global uchar* preview_out)
 {
     int W = view->width, n = W * view->height;
     int first = get_global_id(0) * TB_RESOLVE_RUN;
@@ -983,11 +995,15 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         range_out[get_global_id(0)] = 0;
         if (marked)
             *mark = 0;
-        if (count == TB_RESOLVE_RUN)
+        if (count == TB_RESOLVE_RUN) {
             store_background_run(view, first, rgb, t_out, z_out, id_out, obj_out, d_out);
-        else
+            store_preview_background_run(background_rgb16(view), first, preview_table,
+                                         preview_range, preview_out);
+        } else {
             for (int j = 0; j < count; ++j)
                 store_background(view, first + j, rgb, t_out, z_out, id_out, obj_out, d_out);
+            store_preview_run(rgb, first, count, preview_table, preview_range, preview_out);
+        }
         return;
     }
 #endif
@@ -1042,6 +1058,7 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         range_out[get_global_id(0)] = store_plain_run(view, keys, staged, &run, first, count,
                                                       range_z, rgb, t_out, z_out, id_out,
                                                       obj_out, d_out);
+        store_preview_run(rgb, first, count, preview_table, preview_range, preview_out);
         return;
     }
 #endif
@@ -1094,4 +1111,5 @@ __kernel void resolve_shade(__global ulong* tbuffer, __constant const View* view
         suspect |= any_surface && range_suspect(hit.t, hit.z, range_z);
     }
     range_out[get_global_id(0)] = suspect;
+    store_preview_run(rgb, first, count, preview_table, preview_range, preview_out);
 }

@@ -442,7 +442,7 @@ def preview_key(exposure: float | str, tonemap: str) -> tuple | None:
 def preview_table(exposure: float | str, tonemap: str = "clip"
                   ) -> tuple[np.ndarray, np.ndarray] | None:
     """preview_rgb8_fast's (start, step) tables for these settings where they hold for any
-    float32 image (preview_key), for a device to look the preview up (cl/preview.cl); else
+    float32 image (preview_key), for a device to look the preview up (cl/tb_preview.h); else
     None."""
     key = preview_key(exposure, tonemap)
     return None if key is None else _preview_table(key[0])

@@ -1,4 +1,4 @@
-"""The 8-bit preview the T-Buffer's device makes with a frame (cl/preview.cl,
+"""The 8-bit preview that the T-Buffer's resolve writes with a frame (cl/tb_preview.h,
 tbuffer/pipeline/preview.py) for PNG outputs: preview_rgb8's bytes, bit for bit."""
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import pytest
 
 import tbuffer
 from tbuffer.image import preview_key, preview_rgb8, preview_table
+from tbuffer.pipeline.preview import PreviewTables
 from tbuffer.tools.batch import device_preview
 
 
@@ -26,16 +27,25 @@ def _floats() -> np.ndarray:
 
 @pytest.mark.parametrize("exposure", [0.0, -1.3, 2.7, 12.0])
 def test_device_preview_of_any_floats_is_preview_rgb8(renderer, exposure):
+    """cl/tb_preview.h's store_preview_run, as resolve calls it, through cl/preview_check.cl:
+    runs of 16 pixels, the last one short."""
     import pyopencl as cl
+    from tbuffer.pipeline.kernel_args import ordered_args
     rgb = _floats()
+    pixels = rgb.size // 3
     q, b = renderer.queue, renderer.buffers
-    rgb_buf = b.upload(q, "test_preview_rgb", rgb)
+    table, arange = PreviewTables().arguments(q, b, preview_key(exposure, "clip"),
+                                              preview_table(exposure, "clip"))
     out_buf = b.get("test_preview_out", rgb.size)
-    renderer.preview.run(q, b, preview_key(exposure, "clip"), preview_table(exposure, "clip"),
-                         rgb_buf, out_buf, rgb.size)
+    kernel = renderer.programs.kernel("preview_check.cl", "preview_check")
+    kernel(q, (-(-pixels // 16),), None, *ordered_args(
+        "preview_check.cl", "preview_check", rgb=b.upload(q, "test_preview_rgb", rgb),
+        preview_table=table, preview_range=arange, preview_out=out_buf,
+        pixels=np.int32(pixels)))
     got = np.empty(rgb.size, np.uint8)
     cl.enqueue_copy(q, got, out_buf)
     q.finish()
+    assert pixels % 16 != 0
     np.testing.assert_array_equal(got, preview_rgb8(rgb.reshape(-1, 1, 3), exposure).ravel())
 
 
@@ -50,6 +60,21 @@ def test_rendered_frame_carries_the_device_preview(renderer, name):
         plain = renderer.render(scene)                     # no preview asked: none made
         assert plain.previews == {}
         np.testing.assert_array_equal(plain.preview(exposure), made)
+
+
+def test_recycled_blocks_carry_each_frames_own_preview(renderer):
+    """Background runs store their preview only where the recycled output block's differs
+    (resolve.py keeps a few blocks): frames at new times, one setting then another, and a
+    frame without a preview between, each hold their own."""
+    scene = tbuffer.load_scene("bars", width=96, height=64)
+    for i, exposure in enumerate([0.0] * 6 + [2.0] * 3 + [None] + [0.0] * 3):
+        scene.camera.time = 10.0 + 0.25 * i
+        if exposure is None:
+            renderer.render(scene)
+            continue
+        img = renderer.render(scene, preview=(exposure, "clip"))
+        np.testing.assert_array_equal(img.previews[(exposure, "clip")],
+                                      preview_rgb8(img.rgb, exposure), err_msg=str(i))
 
 
 def test_settings_without_a_table_or_several_passes_make_it_on_the_host(renderer):
@@ -74,3 +99,15 @@ def test_batch_asks_the_tbuffer_device_for_png_previews_only():
     assert device_preview(task | {"output": "out/f_1.exr"}) is None
     assert device_preview(task | {"renderer": "raytrace"}) is None
     assert device_preview(task | {"renderer": "opengl"}) is None
+
+
+def test_compact_table_refuses_tables_it_cannot_hold():
+    from tbuffer.pipeline.preview import packed_table
+    start, step = preview_table(0.0, "clip")
+    table, first, last = packed_table(start, step)
+    assert 1000 < len(table) < 2000 and table[0] == table[-1] - (255 << 17)
+    for bucket in (0x7F90, 0x7F00):        # a NaN's bucket not 0; a bright one not 255
+        bad = start.copy()
+        bad[bucket] = 3
+        with pytest.raises(ValueError, match="cannot hold"):
+            packed_table(bad, step)

@@ -26,7 +26,7 @@ def wheel(tmp_path_factory):
 def test_wheel_contains_kernels_scenes_and_data(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for k in ("clusters.cl", "triangles.cl", "binning.cl", "raster.cl", "resolve.cl",
-              "preview.cl", "shadow_window.cl", "shadow_bin.cl", "layout_check.cl", "tb_types.h",
+              "tb_preview.h", "shadow_window.cl", "shadow_bin.cl", "layout_check.cl", "tb_types.h",
               "tb_relativity.h", "tb_shadow.h", "tb_fast.h", "tb_precise.h", "tb_spectral.h",
               "tb_lanes.h", "tb_scalar.h"):
         assert f"tbuffer/cl/{k}" in names

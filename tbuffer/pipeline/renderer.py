@@ -30,7 +30,7 @@ from .layouts import TEXTURE_INFO, TRI_RECORD, TRI_SHADING, records
 from .devices import create_context, device_label
 from .opencl import ProgramCache, check_device, hold_queue, release_queue, wait_idle
 from ..prepared import PreparedScene, SceneCache
-from .preview import PreviewStage
+from .preview import PreviewTables
 from .raster import RasterStage, tbuffer_bytes
 from .resolve import ResolveStage, pack_doppler_view
 from ..scene import Scene
@@ -207,7 +207,7 @@ class Renderer:
         self.binning = BinningStage(self.programs, tile_height)
         self.raster = RasterStage(self.programs, tile_height)
         self.resolve = ResolveStage(self.programs)
-        self.preview = PreviewStage(self.programs)
+        self.preview = PreviewTables()
         self.build_seconds = time.perf_counter() - t0
         self.buffers = DeviceBuffers(self.context)
         self.shadows = ShadowStage(self, shadow_resolution)
@@ -267,7 +267,7 @@ class Renderer:
             slots = scene.render.fragments if geometry.translucent_count else 0
         pixels = scene.camera.width * scene.camera.height
         outputs = pixels * sum(k * np.dtype(dt).itemsize for _, _, dt, k
-                               in ResolveStage.OUTPUTS + ResolveStage.LATER_OUTPUTS)
+                               in ResolveStage.OUTPUTS + ResolveStage.ASKED_OUTPUTS)
         cam = scene.camera
         return {
             f"{n_tri} triangles": (tri_total + shaded + texels, max(tri_largest, shaded, texels)),
@@ -378,7 +378,7 @@ class Renderer:
         cluster stage; the triangle stage, binning, raster, shadows and resolve run per pass.
         Per frame the model is asked only what depends on the time (tbuffer/prepared.py).
         preview (exposure, tonemap): the device makes the 8-bit preview of those settings
-        with the frame (Image.previews; cl/preview.cl) where a table gives it
+        with the frame (Image.previews; resolve: cl/tb_preview.h) where a table gives it
         (image.preview_table) and the frame is one pass; else Image.preview makes it."""
         t_start = time.perf_counter() if t_start is None else t_start
         self._cluster_event = None        # stages are shared within one render, never across
@@ -513,7 +513,7 @@ class Renderer:
         events: frame_setup.frame_events at t_from, where the caller has them.
         while_running: called once the pass is enqueued, before the wait (host work that
         needs no output, done while the device runs). preview: None, or (key, tables) of
-        the 8-bit preview that the device makes of the pass's RGB (out["preview"]).
+        the 8-bit preview that resolve writes beside the pass's RGB (out["preview"]).
         The device idles between frames and takes ~0.1 ms to wake: the setup rows are
         packed before the first command, and the lights go up once the pass is enqueued."""
         q, b = self.queue, self.buffers
@@ -572,12 +572,10 @@ class Renderer:
         shadowed = cl_marker(q) if shadows else rastered
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
                                self._geometry_buffers, maps_buf, info_buf, self._faces_buf, W, H,
-                               doppler, fragments, tiles, range_z=self._range_z)
+                               doppler, fragments, tiles, range_z=self._range_z,
+                               preview=self.preview.arguments(q, b, *(preview or ())))
         self.raster.left_cleared("tbuffer", tbuf)
         done = self.resolve.finished           # (resolve's own event: no marker)
-        if preview is not None:                # (the preview ends the shading stage)
-            planes = self.resolve.planes
-            done = self.preview.run(q, b, *preview, planes["rgb"], planes["preview"], 3 * W * H)
         unchecked = bool(n_tri and not checked)
         outputs = self.resolve.map_outputs(q)
         totals = self.binning.map_totals(q) if unchecked else None

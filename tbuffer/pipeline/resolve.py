@@ -39,7 +39,6 @@ class ResolveStage:
         self.programs = programs
         self._blocks: list[OutputBlock] = []   # _output_planes
         self._written = None                    # the last run's output buffer (map_outputs)
-        self.planes = {}                        # the last run's sub-buffers, by output name
         self.finished = None                    # the last run's kernel event
         self.variants = {(False, 0, False): programs.kernel("resolve.cl", "resolve_shade")}
 
@@ -64,7 +63,7 @@ class ResolveStage:
 
     def run(self, queue, buffers, tbuf, view_buf, frames_buf, lights_buf, g, maps_buf, info_buf,
             faces_buf, width, height, doppler=None, fragments=None, shadow_tiles=None,
-            range_z=np.inf):
+            range_z=np.inf, preview=None):
         """Enqueues the kernel; returns host arrays rgb (H, W, 3), t, z, d (H, W) float32,
         prim_id, obj_id (H, W) uint32, which hold the image once map_outputs' map is done. doppler: None (RGB shading) or the device buffers (view, table1d, table2d,
         material, palette textures: bool) of the spectral Doppler shading. fragments: None or (buffer, slots) of the
@@ -72,7 +71,9 @@ class ResolveStage:
         (tile_start, tile_tris) of the exact shadow lists (tbuffer/pipeline/shadows.py).
         range_z: the kernel's screening for the numeric-range checks (checks.py
         check_frame_range): views["range"] (uint8 per run of TB_RESOLVE_RUN pixels) is 1
-        where a surface pixel has a non-finite T or Z or a Z below range_z."""
+        where a surface pixel has a non-finite T or Z or a Z below range_z. preview: the
+        kernel's (preview_table, preview_range) (preview.PreviewTables): where its range's x
+        is 1, views["preview"] holds the 8-bit preview (cl/tb_preview.h)."""
         n = width * height
         buf, planes, views = self._output_planes(buffers, width, height)
         kernel = self.variant(doppler is not None, fragments[1] if fragments else 0,
@@ -81,6 +82,8 @@ class ResolveStage:
             doppler = (buffers.get("doppler_unused_view", DOPPLER_VIEW.itemsize),
                        *(buffers.get("doppler_unused", 16),) * 3)
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)
+        if preview is None:                     # (no preview: a small unread stand-in)
+            preview = (buffers.get("preview_unused", 16), np.zeros(4, np.int32))
         if shadow_tiles is None:
             shadow_tiles = (buffers.get("shadow_tiles_unused", 16),) * 2
         args = ordered_args(
@@ -91,12 +94,12 @@ class ResolveStage:
             table2d=doppler[2], material_index=doppler[3], fragments=fragments_buf,
             opacity=g["opacity"], shadow_tile_start=shadow_tiles[0],
             shadow_tile_tris=shadow_tiles[1],
-            range_z=np.float32(range_z),
-            **{arg: planes[name] for name, arg, _, _ in self.OUTPUTS + self.RUN_OUTPUTS})
+            range_z=np.float32(range_z), preview_table=preview[0], preview_range=preview[1],
+            **{arg: planes[name] for name, arg, _, _ in self.OUTPUTS + self.RUN_OUTPUTS
+               + self.ASKED_OUTPUTS})
         groups = max(-(-n // (TB_RESOLVE_RUN * LOCAL_SIZE)), 1)
         self.finished = kernel(queue, (groups * LOCAL_SIZE,), (LOCAL_SIZE,), *args)
         self._written = buf
-        self.planes = planes
         return views
 
     def map_outputs(self, queue):
@@ -115,9 +118,8 @@ class ResolveStage:
                ("obj_id", "obj_out", np.uint32, 1), ("d", "d_out", np.float32, 1))
     # the same, one value per run of TB_RESOLVE_RUN pixels (a flat array)
     RUN_OUTPUTS = (("range", "range_out", np.uint8, 1),)
-    # planes of the block that later stages write, not resolve: the 8-bit preview
-    # (preview.py, where a frame asks for it)
-    LATER_OUTPUTS = (("preview", None, np.uint8, 3),)
+    # what resolve writes only where a frame asks for it: the 8-bit preview (preview.py)
+    ASKED_OUTPUTS = (("preview", "preview_out", np.uint8, 3),)
 
     def _output_planes(self, buffers, width, height):
         """A host block no Image still uses (the Image keeps its planes), wrapped as the
@@ -129,7 +131,7 @@ class ResolveStage:
         for block in self._blocks:
             if block.size == (width, height) and block.free():
                 return block.buf, block.planes, dict(block.views)
-        block = OutputBlock(buffers, width, height, self.OUTPUTS + self.LATER_OUTPUTS,
+        block = OutputBlock(buffers, width, height, self.OUTPUTS + self.ASKED_OUTPUTS,
                             self.RUN_OUTPUTS)
         self._blocks = [b for b in self._blocks if b.size == (width, height)
                         ][-(OUTPUT_BLOCKS_KEPT - 1):] + [block]
@@ -142,7 +144,7 @@ OUTPUT_BLOCKS_KEPT = 4
 class OutputBlock:
     """One frame's output planes: a host block, its device buffer (CL_MEM_USE_HOST_PTR),
     one aligned sub-buffer (planes, by name) and one host view per output
-    (ResolveStage.OUTPUTS, LATER_OUTPUTS, RUN_OUTPUTS)."""
+    (ResolveStage.OUTPUTS, ASKED_OUTPUTS, RUN_OUTPUTS)."""
 
     def __init__(self, buffers, width: int, height: int, outputs, run_outputs):
         import pyopencl as cl
