@@ -147,7 +147,7 @@ def _render_limited(tmp_path, *args) -> subprocess.CompletedProcess:
 @pytest.mark.slow
 def test_resolution_too_large_for_the_device_is_refused(tmp_path):
     r = _render_limited(tmp_path, "spheres", "--width", "8192", "--height", "8192")
-    one_clear_line(r.returncode, r.stderr, "a 8192x8192 image: 2048 MiB in one device buffer",
+    one_clear_line(r.returncode, r.stderr, "a 8192x8192 image: 2240 MiB in one device buffer",
                    "more than the 256 MiB one allocation may take")
     assert not list(tmp_path.iterdir())
 

@@ -25,10 +25,10 @@ def test_named_arguments_come_back_in_the_kernel_order():
     import tbuffer.pipeline.kernel_args as ka
     ka.kernel_parameters.cache_clear()
     params = kernel_parameters("resolve.cl", "resolve_shade")
-    assert len(params) == 28 and params[0] == "tbuffer" and params[-1] == "range_out"
+    assert len(params) == 31 and params[0] == "tbuffer" and params[-1] == "preview_out"
     values = {p: i for i, p in enumerate(params)}
     assert ordered_args("resolve.cl", "resolve_shade", **dict(reversed(values.items()))) == \
-        list(range(28))
+        list(range(31))
 
 
 @pytest.mark.parametrize("change", ["missing", "unknown", "renamed"])
@@ -58,7 +58,8 @@ def test_the_stages_name_every_parameter_of_their_kernels():
                 names = {k.arg for k in node.keywords if k.arg}
                 if any(k.arg is None for k in node.keywords):      # resolve's output planes
                     names |= {arg for _, arg, _, _ in resolve.ResolveStage.OUTPUTS
-                              + resolve.ResolveStage.RUN_OUTPUTS}
+                              + resolve.ResolveStage.RUN_OUTPUTS
+                              + resolve.ResolveStage.ASKED_OUTPUTS}
                 assert names == set(kernel_parameters(file, kernel)), kernel
                 calls += 1
     assert calls == 3
