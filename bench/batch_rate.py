@@ -87,13 +87,15 @@ def _tree_cpu(proc) -> dict:
 
 
 def batch_rate(job: Path, frames: int, skip: int, workers: int | None,
-               root: Path = ROOT) -> tuple[float, float, dict]:
+               root: Path = ROOT, writers: int | None = None) -> tuple[float, float, dict]:
     """(end-to-end frames/s, steady frames/s, steady CPU ms per frame: 'total', and by
     part as _tree_cpu) of one `tbuffer batch --force` run of the checkout at `root`."""
     import psutil
     args = [sys.executable, "-m", "tbuffer.tools.cli", "batch", str(job), "--force", "-q"]
     if workers:
         args += ["--workers", str(workers)]
+    if writers is not None:
+        args += ["--writers", str(writers)]
     env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     out = job.parent / "out"
 
@@ -247,7 +249,8 @@ def main(argv=None) -> dict:
               f"{res[f'{pre}batch_cpu_ms']:.1f} ms CPU a frame")   # nan: too few frames
         parts = res[f"{pre}batch_cpu_parts_ms"]
         print(f"{what}, CPU a frame by part: workers' render {parts['render']:.1f} ms "
-              f"(renderer, its PoCL threads, hand-offs), writer threads "
+              f"(renderer, its PoCL threads, hand-offs; the encoding too where a worker "
+              f"has no writer threads), writer threads "
               f"{parts['writers']:.1f} ms (encoding, files), batch process "
               f"{parts['process']:.1f} ms")
         print(f"{what}, end to end (start-up included): "

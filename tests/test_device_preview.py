@@ -111,3 +111,16 @@ def test_compact_table_refuses_tables_it_cannot_hold():
         bad[bucket] = 3
         with pytest.raises(ValueError, match="cannot hold"):
             packed_table(bad, step)
+
+
+def test_pngs_whose_preview_the_device_makes_are_written_by_the_workers_themselves():
+    """Their writes are short: no writer threads by default (an EXR's or the tracer's PNG
+    keep one per core a worker has); --writers still wins."""
+    from tbuffer.tools.batch import _cores, _local_pool
+    share = max(1, _cores() // min(2, _cores()))
+    pool = lambda renderer, output, writers=None: _local_pool(    # noqa: E731
+        2, 10, renderer, None, None, writers, output)[0].writers
+    assert pool("tbuffer", "f/{index}.png") == 0
+    assert pool("tbuffer", "f/{index}.exr") == share
+    assert pool("raytrace", "f/{index}.png") == share
+    assert pool("tbuffer", "f/{index}.png", writers=2) == 2

@@ -101,11 +101,17 @@ def save_frame(img, task: dict) -> None:
              exr_compression=task["exr_compression"], png_compression=task["png_compression"])
 
 
+def device_previews(renderer: str, output: str) -> bool:
+    """Whether the device makes the 8-bit previews of a job's frames with them: PNG outputs
+    of the T-Buffer (Renderer.render(preview=...): the writer then only filters and
+    deflates)."""
+    return renderer == "tbuffer" and output.lower().endswith(".png")
+
+
 def device_preview(task: dict) -> tuple | None:
-    """The (exposure, tonemap) of the 8-bit preview that the T-Buffer's device makes with a
-    task's frame where its output is a PNG (Renderer.render(preview=...): the writer then
-    only filters and deflates); else None."""
-    if task["renderer"] == "tbuffer" and task["output"].lower().endswith(".png"):
+    """The (exposure, tonemap) of the preview that the device makes with a task's frame
+    (device_previews), else None."""
+    if device_previews(task["renderer"], task["output"]):
         return task["exposure"], task["tonemap"]
     return None
 
@@ -768,12 +774,16 @@ def _cores() -> int:
 
 
 def _local_pool(workers: int | None, todo: int, renderer: str, device: str | None,
-                threads: int | None, writers: int | None = None) -> tuple[LocalPool, int | None]:
-    """The local pool for `todo` frames (default: one worker per core, each with one writer
-    thread per core it has), and the ray-tracing threads per worker. The workers share the
-    cores rather than each using all of them. (On the 2-core VM, teapot 512x512 EXR frames:
-    2 workers with a writer each wrote 21-22 frames/s, 1 worker with 2 writers 13-16: one
-    process's renderer and writers share its GIL.)"""
+                threads: int | None, writers: int | None = None, output: str = ""
+                ) -> tuple[LocalPool, int | None]:
+    """The local pool for `todo` frames of the output pattern `output` (default: one worker
+    per core, each with one writer thread per core it has, none where the device makes the
+    PNG previews), and the ray-tracing threads per worker. The workers share the cores
+    rather than each using all of them. (On the 2-core VM, teapot 512x512 EXR frames: 2
+    workers with a writer each wrote 21-22 frames/s, 1 worker with 2 writers 13-16: one
+    process's renderer and writers share its GIL. PNG frames whose preview the device made,
+    ~0.7 ms of CPU to write: 2 workers writing each frame before the next reached 0.68-0.80x
+    the renderer's rate, with a writer each 0.61-0.69x, three runs of 6-10 rounds.)"""
     if device is not None and renderer == "tbuffer":
         from ..pipeline.devices import choose
         choose(device)               # a bad --device is a bad job: say so before any work
@@ -786,7 +796,9 @@ def _local_pool(workers: int | None, todo: int, renderer: str, device: str | Non
                 env[var] = str(share)
     if threads is None and renderer == "raytrace":
         threads = share
-    return LocalPool(n, env, share if writers is None else writers), threads
+    if writers is None:
+        writers = 0 if device_previews(renderer, output) else share
+    return LocalPool(n, env, writers), threads
 
 
 @click.command("batch")
@@ -807,7 +819,8 @@ def _local_pool(workers: int | None, todo: int, renderer: str, device: str | Non
               help="Ray-tracing threads per worker (raytrace; default: cores / workers).")
 @click.option("--writers", type=int, default=None,
               help="Writer threads per local worker: frames are written while the next render "
-                   "(default: cores / workers; 0 writes each frame before the next renders).")
+                   "(default: cores / workers, 0 for the tbuffer renderer's PNGs, whose "
+                   "preview the device makes; 0 writes each frame before the next renders).")
 @click.option("--exr-compression", type=click.Choice(EXR_COMPRESSIONS), default=None,
               help="EXR compression, lossless (default: the job's exr_compression, else zstd).")
 @click.option("--png-compression", type=click.IntRange(0, 9), default=None,
@@ -871,7 +884,7 @@ def command(job_file, workers, scheduler, connect_timeout, dry_run, force, video
             executor = DaskCluster(scheduler, connect_timeout)
         else:
             executor, threads = _local_pool(workers, len(run.todo), job.renderer, device,
-                                            threads, writers)
+                                            threads, writers, job.output)
     restore_sigterm = _sigterm_as_interrupt()
     try:
         if executor is not None:
