@@ -41,18 +41,14 @@ def packed_table(start: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, int, 
 class PreviewTables:
     """The device's preview table: resolve's preview_table and preview_range arguments."""
 
-    OFF = np.array([0, 0, 0, 0], np.int32)     # preview_range: no preview wanted
-
     def __init__(self):
         self._settings = None                  # the settings whose table is on the device
-        self._range = self.OFF
+        self._range = None
 
-    def arguments(self, queue, buffers, settings=None, tables=None) -> tuple:
-        """(preview_table, preview_range) for a pass: tables, image.preview_table's (start,
-        step) for `settings`, packed and sent up when the settings change; settings None:
-        no preview (the table buffer then is whatever it holds, unread)."""
-        if settings is None:
-            return buffers.get("preview_table", 16), self.OFF
+    def arguments(self, queue, buffers, settings, tables) -> tuple:
+        """(preview_table, preview_range) for a pass that makes the preview of `settings`:
+        tables, image.preview_table's (start, step) for them, packed and sent up when the
+        settings change."""
         if settings != self._settings:
             table, first, last = packed_table(*tables)
             buffers.upload(queue, "preview_table", table)

@@ -207,7 +207,7 @@ class Renderer:
         self.binning = BinningStage(self.programs, tile_height)
         self.raster = RasterStage(self.programs, tile_height)
         self.resolve = ResolveStage(self.programs)
-        self.preview = PreviewTables()
+        self.preview_tables = PreviewTables()
         self.build_seconds = time.perf_counter() - t0
         self.buffers = DeviceBuffers(self.context)
         self.shadows = ShadowStage(self, shadow_resolution)
@@ -573,7 +573,8 @@ class Renderer:
         out = self.resolve.run(q, b, tbuf, binned.view, binned.frames, lights_buf,
                                self._geometry_buffers, maps_buf, info_buf, self._faces_buf, W, H,
                                doppler, fragments, tiles, range_z=self._range_z,
-                               preview=self.preview.arguments(q, b, *(preview or ())))
+                               preview=self.preview_tables.arguments(q, b, *preview)
+                               if preview else None)
         self.raster.left_cleared("tbuffer", tbuf)
         done = self.resolve.finished           # (resolve's own event: no marker)
         unchecked = bool(n_tri and not checked)

@@ -71,9 +71,9 @@ class ResolveStage:
         (tile_start, tile_tris) of the exact shadow lists (tbuffer/pipeline/shadows.py).
         range_z: the kernel's screening for the numeric-range checks (checks.py
         check_frame_range): views["range"] (uint8 per run of TB_RESOLVE_RUN pixels) is 1
-        where a surface pixel has a non-finite T or Z or a Z below range_z. preview: the
-        kernel's (preview_table, preview_range) (preview.PreviewTables): where its range's x
-        is 1, views["preview"] holds the 8-bit preview (cl/tb_preview.h)."""
+        where a surface pixel has a non-finite T or Z or a Z below range_z. preview: None, or
+        the kernel's (preview_table, preview_range) (preview.PreviewTables): then
+        views["preview"] holds the 8-bit preview (cl/tb_preview.h)."""
         n = width * height
         buf, planes, views = self._output_planes(buffers, width, height)
         kernel = self.variant(doppler is not None, fragments[1] if fragments else 0,
@@ -82,7 +82,7 @@ class ResolveStage:
             doppler = (buffers.get("doppler_unused_view", DOPPLER_VIEW.itemsize),
                        *(buffers.get("doppler_unused", 16),) * 3)
         fragments_buf = fragments[0] if fragments else buffers.get("fragments_unused", 16)
-        if preview is None:                     # (no preview: a small unread stand-in)
+        if preview is None:                     # (no preview: range x 0, an unread stand-in)
             preview = (buffers.get("preview_unused", 16), np.zeros(4, np.int32))
         if shadow_tiles is None:
             shadow_tiles = (buffers.get("shadow_tiles_unused", 16),) * 2
