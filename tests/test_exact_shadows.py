@@ -358,6 +358,31 @@ def test_time_window_bounds_every_receiver(renderer):
     assert hi >= t_l.max() - tol and hi <= t_l.max() + tol
 
 
+def test_a_frame_without_visible_receivers_is_the_background(renderer, tracer):
+    """The camera turned to the empty sky, as an animation's pan may: the window of a light
+    that no receiver reached is empty (+inf, -inf, -inf), not an overflow (its ints as the
+    device left them decoded as NaN, which was refused as one), and the frame is the
+    background in both renderers."""
+    scene = tbuffer.load_scene("shadow_box", width=48, height=32)
+    cam = scene.camera
+    cam.look_at = cam.position + 10.0 * (cam.position - np.asarray(cam.look_at))
+    seen = {}
+    window = renderer.shadows.window
+    def spy(*a, **k):
+        seen["w"] = window(*a, **k)
+        return seen["w"]
+    renderer.shadows.window = spy
+    try:
+        img = renderer.render(scene)
+    finally:
+        del renderer.shadows.window
+    ref = tracer.render(scene)
+    assert not img.covered.any() and not ref.covered.any()
+    assert np.array_equal(seen["w"], [[np.inf, -np.inf, -np.inf]] * len(scene.lights))
+    np.testing.assert_array_equal(img.rgb, ref.rgb)
+    assert img.info["shadow_exact"]["exact_pairs"] == 0
+
+
 def test_steady_frames_read_back_only_a_few_numbers(renderer, monkeypatch):
     """Shadow data stays on the device: after the first frame (static cube maps), a frame
     with exact lists copies only a few numbers to the host (window, list size)."""

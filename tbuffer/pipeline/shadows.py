@@ -121,8 +121,9 @@ class ShadowStage:
     def window(self, tbuf, view_buf, frames_buf, lights_buf, lights: int, height: int,
                fragments=None):
         """Per light, the light-frame earliest emission, latest emission and latest reception
-        times of the photons lighting the visible receivers: (L, 3) float64 (NaN, or first >
-        last: no receivers). Runs on the device; reads back 4 ints per light."""
+        times of the photons lighting the visible receivers: (L, 3) float64 (+inf, -inf,
+        -inf: no receivers; NaN or infinities otherwise: the times overflowed). Runs on the
+        device; reads back 4 ints per light."""
         import pyopencl as cl
         r = self.renderer
         q, b = r.queue, r.buffers
@@ -137,7 +138,7 @@ class ShadowStage:
                              window=out_buf))
         wait_idle(q)                              # (the read then finds the queue idle)
         cl.enqueue_copy(q, init, out_buf)
-        return decode_ordered(init).astype(np.float64)[:lights, :3]
+        return windows_of(init, lights)
 
     @staticmethod
     def epsilon(geometry) -> float:
@@ -375,6 +376,8 @@ class ShadowStage:
             if windows is None or len(exact) == 0:
                 continue
             lo, mid, hi = windows[li]
+            if lo > mid:                              # no visible receivers
+                continue
             if not np.all(np.isfinite([lo, mid, hi])):   # times near 1e30 at beta ~ 1
                 from ..errors import SceneError
                 raise SceneError(f"{prepared.source}: exact shadows: light {li}: the shadow "
@@ -514,6 +517,14 @@ def occluder_distances(keys: np.ndarray) -> np.ndarray:
     keys = np.asarray(keys, np.uint64)
     s = (~(keys >> np.uint64(32)).astype(np.uint32)).view(np.float32)
     return np.where(keys != 0, s, np.float32(np.inf))
+
+
+def windows_of(ints: np.ndarray, lights: int) -> np.ndarray:
+    """cl/shadow_window.cl's ints (L, 4) -> ShadowStage.window's (L, 3) float64 windows; a
+    light that no receiver reached (its ints as initialised) gets (+inf, -inf, -inf)."""
+    out = decode_ordered(ints).astype(np.float64)[:lights, :3]
+    out[ints[:lights, 0] == np.iinfo(np.int32).max] = (np.inf, -np.inf, -np.inf)
+    return out
 
 
 def decode_ordered(ints: np.ndarray) -> np.ndarray:
