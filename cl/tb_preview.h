@@ -15,22 +15,16 @@
  * (255, no step); infinities, NaN and negative floats (buckets from 0x7F80 on) are 0. */
 #ifndef TB_PREVIEW_H
 #define TB_PREVIEW_H
-#include "tb_scalar.h"
 
-/* table[at.s[j]] in lane j: one 16-wide gather where the device has AVX-512 (PoCL on such
- * a CPU), else a loop (and with -DTB_PORTABLE=1: tbuffer/pipeline/opencl.py) */
+/* table[at.s[j]] in lane j (LLVM vectorises the loop; an explicit AVX-512 gather measured
+ * the same: +0.43 against +0.44 ms of CPU a 512x512 teapot frame with the preview) */
 inline uint16 preview_entries(__global const uint* table, int16 at)
 {
-#if defined(__AVX512F__) && !TB_PORTABLE
-    return as_uint16(__builtin_ia32_gathersiv16si((int16)(0), (const __global void*)table, at,
-                                                  (ushort)0xffff, 4));
-#else
     union { int16 v; int s[16]; } index = {at};
     union { uint16 v; uint s[16]; } out;
     for (int j = 0; j < 16; ++j)
         out.s[j] = table[index.s[j]];
     return out.v;
-#endif
 }
 
 /* The preview's 8-bit values of 16 floats (int lanes 0..255) */
