@@ -330,12 +330,8 @@ def test_sphere_shadow_on_a_plane_closed_form(renderer, tmp_path, save_on_failur
         assert (floor & (frozen < 1) & ~shadowed).sum() > 100
 
 
-def test_time_window_bounds_every_receiver(renderer):
-    """The device reduction's window holds every visible receiver's light-frame emission
-    and reception times (computed here from the image's Z in numpy)."""
-    from tbuffer.camera import camera_basis
-    from tbuffer.relativity import object_from_camera
-    scene = tbuffer.load_scene("shadow_sphere", width=96, height=64)
+def render_seeing_windows(renderer, scene):
+    """(the image, the exact lists' windows that ShadowStage.window found for it)"""
     seen = {}
     window = renderer.shadows.window
     def spy(*a, **k):
@@ -343,10 +339,19 @@ def test_time_window_bounds_every_receiver(renderer):
         return seen["w"]
     renderer.shadows.window = spy
     try:
-        img = renderer.render(scene)
+        return renderer.render(scene), seen["w"]
     finally:
         del renderer.shadows.window
-    lo, mid, hi = seen["w"][0]
+
+
+def test_time_window_bounds_every_receiver(renderer):
+    """The device reduction's window holds every visible receiver's light-frame emission
+    and reception times (computed here from the image's Z in numpy)."""
+    from tbuffer.camera import camera_basis
+    from tbuffer.relativity import object_from_camera
+    scene = tbuffer.load_scene("shadow_sphere", width=96, height=64)
+    img, windows = render_seeing_windows(renderer, scene)
+    lo, mid, hi = windows[0]
     cam = scene.camera
     basis = camera_basis(cam.position, cam.look_at, cam.up, cam.fov, cam.width, cam.height)
     z = img.z[img.covered]
@@ -366,19 +371,10 @@ def test_a_frame_without_visible_receivers_is_the_background(renderer, tracer):
     scene = tbuffer.load_scene("shadow_box", width=48, height=32)
     cam = scene.camera
     cam.look_at = cam.position + 10.0 * (cam.position - np.asarray(cam.look_at))
-    seen = {}
-    window = renderer.shadows.window
-    def spy(*a, **k):
-        seen["w"] = window(*a, **k)
-        return seen["w"]
-    renderer.shadows.window = spy
-    try:
-        img = renderer.render(scene)
-    finally:
-        del renderer.shadows.window
+    img, windows = render_seeing_windows(renderer, scene)
     ref = tracer.render(scene)
     assert not img.covered.any() and not ref.covered.any()
-    assert np.array_equal(seen["w"], [[np.inf, -np.inf, -np.inf]] * len(scene.lights))
+    assert np.array_equal(windows, [[np.inf, -np.inf, -np.inf]] * len(scene.lights))
     np.testing.assert_array_equal(img.rgb, ref.rgb)
     assert img.info["shadow_exact"]["exact_pairs"] == 0
 
