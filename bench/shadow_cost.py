@@ -5,10 +5,13 @@ One renderer. First its first frame without shadows (the main kernels' builds), 
 first frame with shadows (the shadow kernels' builds and the static cube map of the sphere
 and floor: a user's first shadowed frame), then --frames imaging times of an animation, a
 new time each frame, without and with shadows alternating frame by frame (load drifts hit
-both alike). Medians, the ratio, and the stage times (Image.timings) of both. The goal: a
-frame with shadows at most 2x the frame without.
+both alike). Medians, the stage times (Image.timings) of both, and the ratio: per imaging
+time the frame with shadows over the one without it rendered just before, their median
+(on the 2-core VM it varied 1.81-1.87x over four runs of 30 times, the medians' ratio
+1.74-1.83x, which 20 times had let swing 1.68-2.41x). The goal: a frame with shadows at
+most 2x the frame without.
 
-    python3 bench/shadow_cost.py [--frames 20]
+    python3 bench/shadow_cost.py [--frames 30]
 """
 from __future__ import annotations
 
@@ -66,7 +69,7 @@ def stages(img) -> dict:
     return {k: v for k, v in img.timings.items() if isinstance(v, float)}
 
 
-def measure(frames: int = 20) -> dict:
+def measure(frames: int = 30) -> dict:
     import tbuffer
     from tbuffer.pipeline.renderer import Renderer
     with tempfile.TemporaryDirectory() as tmp:
@@ -94,11 +97,15 @@ def measure(frames: int = 20) -> dict:
             times[shadows].append(time.perf_counter() - t)
             stage_times[shadows].append(stages(img))
     med = {k: statistics.median(v) for k, v in times.items()}
+    # per imaging time, the frame with shadows over the one without it, rendered just before
+    # (a drift of the machine's speed over the run hits both alike)
+    pairs = [w / wo for w, wo in zip(times[True], times[False])]
 
     def stage_medians(rows):
         return {k: statistics.median(row.get(k, 0.0) for row in rows) for k in rows[0]}
     return {"frames": frames, "device": r.device_name, "without_s": med[False],
-            "with_s": med[True], "ratio": med[True] / med[False],
+            "with_s": med[True], "ratio": statistics.median(pairs),
+            "ratio_of_medians": med[True] / med[False],
             "stages_without": stage_medians(stage_times[False]),
             "stages_with": stage_medians(stage_times[True]),
             "first_with_s": first_s, "first_stages": stages(first),
@@ -107,7 +114,7 @@ def measure(frames: int = 20) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--frames", type=int, default=30)
     a = ap.parse_args(argv)
     res = measure(a.frames)
     ms = lambda d: ", ".join(f"{k} {v * 1000:.1f}" for k, v in d.items())   # noqa: E731
@@ -116,8 +123,9 @@ def main(argv=None) -> dict:
           f"{res['first_builds_s'] * 1000:.0f} ms; stages: {ms(res['first_stages'])})")
     print(f"without shadows: {res['without_s'] * 1000:.1f} ms ({ms(res['stages_without'])})")
     print(f"with shadows:    {res['with_s'] * 1000:.1f} ms ({ms(res['stages_with'])})")
-    print(f"ratio: {res['ratio']:.2f}x (goal <= 2x; medians of {a.frames} imaging times each, "
-          "alternating)")
+    print(f"ratio: {res['ratio']:.2f}x (goal <= 2x; the median over {a.frames} imaging times of "
+          f"the frame with shadows over the one without, rendered just before it; the medians' "
+          f"ratio {res['ratio_of_medians']:.2f}x)")
     return res
 
 
