@@ -150,10 +150,13 @@ class RayTracer:
         self._pool: ThreadPoolExecutor | None = None
         keep_freed_memory()
 
-    def render(self, scene, imaging_time: float | None = None) -> Image:
+    def render(self, scene, imaging_time: float | None = None,
+               preview: tuple | None = None) -> Image:
         """Render `scene` at its camera's time: prepare it (tbuffer/prepared.py, the model's
         work, kept while its parts' keys are unchanged) and render that frame. Given a
-        PreparedScene, render its frame at imaging_time (render_frame)."""
+        PreparedScene, render its frame at imaging_time (render_frame). preview: as in
+        tbuffer's Renderer.render, which makes it on its device; here Image.preview makes
+        it from RGB on the host (the same bytes)."""
         t_start = time.perf_counter()
         if isinstance(scene, PreparedScene):
             return self.render_frame(scene, imaging_time, t_start)

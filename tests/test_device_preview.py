@@ -124,3 +124,13 @@ def test_pngs_whose_preview_the_device_makes_are_written_by_the_workers_themselv
     assert pool("tbuffer", "f/{index}.exr") == share
     assert pool("raytrace", "f/{index}.png") == share
     assert pool("tbuffer", "f/{index}.png", writers=2) == 2
+
+
+def test_the_other_renderers_take_the_preview_argument_and_make_it_on_the_host(tmp_path):
+    """The interface of Renderer.render: the tracer (and the OpenGL back end) accept
+    preview=...; their Image.preview is preview_rgb8's, made from RGB."""
+    from raytrace_ref import RayTracer
+    scene = tbuffer.load_scene("teapot", width=48, height=32)
+    img = RayTracer().render(scene, preview=(0.5, "clip"))
+    assert img.previews == {}
+    np.testing.assert_array_equal(img.preview(0.5), preview_rgb8(img.rgb, 0.5))

@@ -98,6 +98,15 @@ def test_builtin_scenes_agree_with_the_opencl_tbuffer(gl, renderer, name):
     assert_agrees(gl.render(scene), renderer.render(scene), f"opengl_{name}")
 
 
+def test_preview_argument_is_made_on_the_host(gl):
+    """GLRenderer.render takes Renderer.render's preview=...; Image.preview makes it from
+    RGB (preview_rgb8's bytes)."""
+    from tbuffer.image import preview_rgb8
+    img = gl.render(tbuffer.load_scene("teapot", width=48, height=32), preview=(0.5, "clip"))
+    assert img.previews == {}
+    np.testing.assert_array_equal(img.preview(0.5), preview_rgb8(img.rgb, 0.5))
+
+
 @pytest.mark.parametrize("beta", [(0.9, 0.0, 0.0), (0.99, 0.0, 0.0), (0.0, 0.0, -0.9),
                                   (-0.6, 0.3, -0.6)])
 def test_the_teapot_agrees_at_speed(gl, renderer, beta):

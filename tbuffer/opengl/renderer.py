@@ -454,11 +454,12 @@ class GLRenderer:
         self._frames_template = frames_template(p.frame_beta, p.c, p.frame_origins)
         self._uploaded = prepared
 
-    def render(self, scene: Scene | PreparedScene, imaging_time: float | None = None) -> Image:
+    def render(self, scene: Scene | PreparedScene, imaging_time: float | None = None,
+               preview: tuple | None = None) -> Image:
         """Render `scene` at its camera's time: prepare it (the model's work, kept while its
         parts' keys are unchanged: tbuffer/prepared.py) and render that frame. Given a
         PreparedScene, render its frame at imaging_time (render_frame). The interface of
-        Renderer.render."""
+        Renderer.render; preview: Image.preview makes it from RGB on the host."""
         t_start = time.perf_counter()
         if isinstance(scene, PreparedScene):
             return self.render_frame(scene, imaging_time, t_start)
