@@ -132,10 +132,10 @@ def batch_rate(job: Path, frames: int, skip: int, workers: int | None,
 def batch_render(renderer, job, scene):
     """renderer.render(scene) as a batch worker renders the job's frames: a PNG job's with
     the device's 8-bit preview (batch.device_preview)."""
-    from tbuffer.tools.batch import device_preview
-    preview = device_preview({"renderer": "tbuffer", "output": job.output,
-                              "exposure": job.exposure, "tonemap": job.tonemap})
-    return renderer.render(scene, preview=preview) if preview else renderer.render(scene)
+    from tbuffer.tools.batch import device_previews
+    if device_previews("tbuffer", job.output):
+        return renderer.render(scene, preview=(job.exposure, job.tonemap))
+    return renderer.render(scene)
 
 
 def render_cpu_ms(renderer, job, scenes) -> float:

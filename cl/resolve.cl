@@ -842,10 +842,7 @@ inline void store_background_run(__constant const View* view, int first, __globa
 {
     __global float16* rgb16 = (__global float16*)(rgb + 3 * first);
     const float16 rgb0 = background_rgb16(view);
-    const float16 rgb1 = __builtin_shufflevector(rgb0, rgb0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0,
-                                                 1, 2, 0, 1);
-    const float16 rgb2 = __builtin_shufflevector(rgb0, rgb0, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1,
-                                                 2, 0, 1, 2);
+    const float16 rgb1 = TB_RGB_LINE2(rgb0), rgb2 = TB_RGB_LINE3(rgb0);   /* (tb_preview.h) */
     __global uint16* t16 = (__global uint16*)(t_out + first);
     __global uint16* z16 = (__global uint16*)(z_out + first);
     __global uint16* d16 = (__global uint16*)(d_out + first);

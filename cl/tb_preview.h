@@ -16,6 +16,12 @@
 #ifndef TB_PREVIEW_H
 #define TB_PREVIEW_H
 
+/* A run of 16 pixels of one colour as its three 16-lane lines of interleaved RGB (floats,
+ * or their 8-bit values): the second (g, b, r, ...) and third (b, r, g, ...) from the first
+ * (r, g, b, ...); resolve.cl's store_background_run and store_preview_background_run. */
+#define TB_RGB_LINE2(v) __builtin_shufflevector(v, v, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1)
+#define TB_RGB_LINE3(v) __builtin_shufflevector(v, v, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2)
+
 /* table[at.s[j]] in lane j (LLVM vectorises the loop; an explicit AVX-512 gather measured
  * the same: +0.43 against +0.44 ms of CPU a 512x512 teapot frame with the preview) */
 inline uint16 preview_entries(__global const uint* table, int16 at)
@@ -72,10 +78,7 @@ inline void store_preview_background_run(float16 rgb0, int first, __global const
         return;
     int16 v = preview_values(rgb0, table, table_range);
     uchar16 p0 = convert_uchar16(v);
-    uchar16 p1 = convert_uchar16(__builtin_shufflevector(v, v, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0,
-                                                         1, 2, 0, 1));
-    uchar16 p2 = convert_uchar16(__builtin_shufflevector(v, v, 2, 0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1,
-                                                         2, 0, 1, 2));
+    uchar16 p1 = convert_uchar16(TB_RGB_LINE2(v)), p2 = convert_uchar16(TB_RGB_LINE3(v));
     __global uchar* out = preview_out + 3 * first;
     uchar16 diff = (vload16(0, out) ^ p0) | (vload16(1, out) ^ p1) | (vload16(2, out) ^ p2);
     if (as_ulong2(diff).x == 0 && as_ulong2(diff).y == 0)
